@@ -1,0 +1,67 @@
+"""The exception tree of armtwin's core.
+
+    ArmtwinError
+     ├── InvalidInput (also a ValueError): NaN, infinity, wrong shape, unknown name or option
+     │    └── JointLimitError: a joint value outside its position, velocity or acceleration limit
+     ├── Unreachable: a target outside the workspace; says how far outside, in metres
+     ├── DescriptionError: a robot description (URDF) that is not the seed's kind of arm
+     └── TrajectoryRefused: a plan that cannot be executed; names the sample and the reason
+
+The server maps each class to one problem type; nothing here knows about HTTP.
+"""
+
+from __future__ import annotations
+
+
+class ArmtwinError(Exception):
+    """Base of every error armtwin raises on purpose."""
+
+
+class InvalidInput(ArmtwinError, ValueError):
+    """An argument that is not a finite number of the right shape, or an unknown option."""
+
+
+class JointLimitError(InvalidInput):
+    """A joint value outside its limit.
+
+    Attributes: joint (name), value and the violated bound, in rad, rad/s or rad/s^2.
+    """
+
+    def __init__(self, message: str, *, joint: str, value: float, limit: float) -> None:
+        super().__init__(message)
+        self.joint = joint
+        self.value = value
+        self.limit = limit
+
+
+class Unreachable(ArmtwinError):
+    """A target the arm cannot reach with any configuration.
+
+    `distance` is how far the target lies outside the workspace, in metres (> 0).
+    """
+
+    def __init__(self, message: str, *, distance: float) -> None:
+        super().__init__(message)
+        self.distance = distance
+
+
+class DescriptionError(ArmtwinError):
+    """A URDF or limits file that does not describe the seed's 4-joint arm."""
+
+
+class TrajectoryRefused(ArmtwinError):
+    """A trajectory that leaves the workspace, the joint limits or crosses a singularity.
+
+    `sample` is the index of the first offending sample (None when the whole plan is
+    refused, e.g. an impossible duration), `time` its time in s, `reason` a short code:
+    "unreachable", "joint_limit", "velocity_limit", "acceleration_limit", "singularity",
+    "branch_change".
+    """
+
+    def __init__(
+        self, message: str, *, reason: str, sample: int | None = None, time: float | None = None
+    ) -> None:
+        super().__init__(message)
+        self.reason = reason
+        self.sample = sample
+        self.time = time

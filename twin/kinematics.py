@@ -1,0 +1,357 @@
+"""Forward, differential and velocity kinematics of the seed's arm (pure numpy).
+
+Frames: everything is in the base frame (DH frame 0, z up, see `twin.model`). Units: m, rad,
+m/s, rad/s. The tool point is the origin of DH frame 4 (the suction cup's face).
+
+Because j2..j4 are parallel pitch axes, the arm is a base yaw q1 on top of a planar 3R chain:
+with theta2 = q2, theta3 = q2 + q3, theta4 = q2 + q3 + q4 (= the tool pitch phi),
+
+    r = L1 + L2 cos(theta2) + L3 cos(theta3) + L4 cos(theta4)     (radial distance)
+    z =      L2 sin(theta2) + L3 sin(theta3) + L4 sin(theta4)
+    x = r cos(q1),  y = r sin(q1)
+
+which is the seed's X, Y, Z expression simplified (tests check it against a transcription).
+Single-configuration functions use `math` on Python floats (a few hundred ns); the `*_batch`
+functions take (N, 4) arrays.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import InvalidInput
+from .model import N_JOINTS, ArmModel
+
+JointsLike = Sequence[float] | np.ndarray
+
+#: |sin(q3)| below this is an elbow singularity (arm stretched or folded).
+ELBOW_SINGULAR = 1e-3
+#: tool point closer than this to the j1 axis (m) makes the base yaw ineffective.
+AXIS_SINGULAR = 1e-3
+
+
+def unpack(model: ArmModel, q: JointsLike, check_limits: bool = True) -> tuple[float, ...]:
+    """q as four Python floats, checked finite (and inside the limits when asked).
+
+    The fast path of every single-configuration function; raises InvalidInput or
+    JointLimitError with the same messages as `ArmModel.check_joints`.
+    """
+    values = q.tolist() if isinstance(q, np.ndarray) else q
+    try:
+        q1, q2, q3, q4 = (float(v) for v in values)
+    except (TypeError, ValueError):
+        model.check_joints(q, within_limits=False)  # raises the detailed error
+        raise
+    lo, hi = model.limits.lower, model.limits.upper
+    if not (math.isfinite(q1) and math.isfinite(q2) and math.isfinite(q3) and math.isfinite(q4)):
+        raise InvalidInput(f"joints must be finite, got {[q1, q2, q3, q4]}")
+    if check_limits and not (lo[0] <= q1 <= hi[0] and lo[1] <= q2 <= hi[1]
+                             and lo[2] <= q3 <= hi[2] and lo[3] <= q4 <= hi[3]):
+        model.check_limits(np.array((q1, q2, q3, q4)))
+    return q1, q2, q3, q4
+
+
+def wrap_angle(angle: float) -> float:
+    """angle (rad) wrapped into [-pi, pi)."""
+    return (angle + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def _planar(model: ArmModel, q2: float, q3: float, q4: float) -> tuple[float, ...]:
+    """r, z of the tool point and the partial derivatives dr/dq2..4, dz/dq2..4."""
+    t3 = q2 + q3
+    t4 = t3 + q4
+    c2, s2, c3, s3, c4, s4 = (math.cos(q2), math.sin(q2), math.cos(t3), math.sin(t3),
+                              math.cos(t4), math.sin(t4))
+    L1, L2, L3, L4 = model.lengths
+    rz4, zz4 = L4 * c4, L4 * s4
+    rz3, zz3 = L3 * c3 + rz4, L3 * s3 + zz4
+    rz2, zz2 = L2 * c2 + rz3, L2 * s2 + zz3
+    # r = L1 + rz2, z = zz2; dr/dq_k = -zz_k, dz/dq_k = rz_k
+    return L1 + rz2, zz2, -zz2, -zz3, -zz4, rz2, rz3, rz4
+
+
+def tool_point(model: ArmModel, q: JointsLike, check_limits: bool = True) -> np.ndarray:
+    """p_base_tool (3,), m: the suction cup's face in the base frame."""
+    q1, q2, q3, q4 = unpack(model, q, check_limits)
+    L1, L2, L3, L4 = model.lengths
+    t3 = q2 + q3
+    t4 = t3 + q4
+    r = L1 + L2 * math.cos(q2) + L3 * math.cos(t3) + L4 * math.cos(t4)
+    z = L2 * math.sin(q2) + L3 * math.sin(t3) + L4 * math.sin(t4)
+    return np.array((r * math.cos(q1), r * math.sin(q1), z))
+
+
+def tool_pitch(model: ArmModel, q: JointsLike, check_limits: bool = True) -> float:
+    """phi = q2 + q3 + q4 wrapped into [-pi, pi), rad; -pi/2 is the cup pointing down."""
+    _, q2, q3, q4 = unpack(model, q, check_limits)
+    return wrap_angle(q2 + q3 + q4)
+
+
+def tool_pose(model: ArmModel, q: JointsLike, check_limits: bool = True) -> np.ndarray:
+    """T_base_tool (4, 4): DH frame 4 in the base frame; x_tool is the cup's approach axis."""
+    q1, q2, q3, q4 = unpack(model, q, check_limits)
+    r, z = _planar(model, q2, q3, q4)[:2]
+    c1, s1 = math.cos(q1), math.sin(q1)
+    cp, sp = math.cos(q2 + q3 + q4), math.sin(q2 + q3 + q4)
+    # R = Rz(q1) Rx(pi/2) Rz(phi): columns x_tool, y_tool, z_tool
+    return np.array((
+        (c1 * cp, -c1 * sp, s1, r * c1),
+        (s1 * cp, -s1 * sp, -c1, r * s1),
+        (sp, cp, 0.0, z),
+        (0.0, 0.0, 0.0, 1.0),
+    ))
+
+
+def dh_transform(theta: float, d: float, a: float, alpha: float) -> np.ndarray:
+    """A_i = Rz(theta) Tz(d) Tx(a) Rx(alpha), the classic DH link transform (4, 4)."""
+    ct, st, ca, sa = math.cos(theta), math.sin(theta), math.cos(alpha), math.sin(alpha)
+    return np.array((
+        (ct, -st * ca, st * sa, a * ct),
+        (st, ct * ca, -ct * sa, a * st),
+        (0.0, sa, ca, d),
+        (0.0, 0.0, 0.0, 1.0),
+    ))
+
+
+def frames(model: ArmModel, q: JointsLike, check_limits: bool = True) -> np.ndarray:
+    """T_base_i for the DH frames i = 0..4, shape (5, 4, 4), by the product of the DH table.
+
+    Frame i sits on the axis of joint i + 1 (frame 4: the tool). This is the reference the
+    closed-form functions are tested against, and what the URDF must agree with.
+    """
+    joints = unpack(model, q, check_limits)
+    out = np.empty((N_JOINTS + 1, 4, 4))
+    out[0] = np.eye(4)
+    for i, (row, theta) in enumerate(zip(model.dh_table(), joints, strict=True)):
+        link = dh_transform(theta + row["theta_offset"], row["d"], row["a"], row["alpha"])
+        out[i + 1] = out[i] @ link
+    return out
+
+
+def jacobian_position(model: ArmModel, q: JointsLike, check_limits: bool = True) -> np.ndarray:
+    """J_v (3, 4): d p_base_tool / d q, so that v_tool = J_v qd (m/s per rad/s)."""
+    q1, q2, q3, q4 = unpack(model, q, check_limits)
+    r, _, dr2, dr3, dr4, dz2, dz3, dz4 = _planar(model, q2, q3, q4)
+    c1, s1 = math.cos(q1), math.sin(q1)
+    return np.array((
+        (-s1 * r, c1 * dr2, c1 * dr3, c1 * dr4),
+        (c1 * r, s1 * dr2, s1 * dr3, s1 * dr4),
+        (0.0, dz2, dz3, dz4),
+    ))
+
+
+def jacobian(model: ArmModel, q: JointsLike, check_limits: bool = True) -> np.ndarray:
+    """Geometric Jacobian (6, 4) in the base frame: rows (v_x, v_y, v_z, w_x, w_y, w_z).
+
+    The linear rows are the tool point's velocity; the angular rows are the joint axes:
+    z0 = (0, 0, 1) for j1 and z1 = (sin q1, -cos q1, 0) for the pitch joints.
+    """
+    q1 = unpack(model, q, check_limits)[0]
+    J = np.zeros((6, N_JOINTS))
+    J[:3] = jacobian_position(model, q, check_limits=False)
+    J[5, 0] = 1.0
+    J[3, 1:] = math.sin(q1)
+    J[4, 1:] = -math.cos(q1)
+    return J
+
+
+def jacobian_task(model: ArmModel, q: JointsLike, check_limits: bool = True) -> np.ndarray:
+    """J_task (4, 4): d (x, y, z, phi) / d q, the square Jacobian of position + tool pitch."""
+    J = np.empty((4, N_JOINTS))
+    J[:3] = jacobian_position(model, q, check_limits)
+    J[3] = (0.0, 1.0, 1.0, 1.0)
+    return J
+
+
+@dataclass(frozen=True)
+class Singularity:
+    """How close a configuration is to losing a direction of motion.
+
+    manipulability: sqrt(det(J_v J_v^T)) of the position Jacobian (m^3); task_determinant:
+    det(J_task) = -r L2 L3 sin(q3) for position + pitch, where r is the tool point's distance
+    from the j1 axis. reasons lists what is singular: "arm stretched" / "arm folded"
+    (|sin q3| < ELBOW_SINGULAR) and "tool over the base axis" (r < AXIS_SINGULAR m).
+    """
+
+    manipulability: float
+    task_determinant: float
+    reasons: tuple[str, ...]
+
+    @property
+    def singular(self) -> bool:
+        return bool(self.reasons)
+
+
+def manipulability(model: ArmModel, q: JointsLike, check_limits: bool = True) -> float:
+    """Yoshikawa's measure sqrt(det(J_v J_v^T)) of the position Jacobian, m^3."""
+    Jv = jacobian_position(model, q, check_limits)
+    return math.sqrt(max(float(np.linalg.det(Jv @ Jv.T)), 0.0))
+
+
+def singularity(model: ArmModel, q: JointsLike, check_limits: bool = True) -> Singularity:
+    """The Singularity report for configuration q (rad)."""
+    q1, q2, q3, q4 = unpack(model, q, check_limits)
+    r = _planar(model, q2, q3, q4)[0]
+    reasons = []
+    if abs(math.sin(q3)) < ELBOW_SINGULAR:
+        reasons.append("arm stretched" if math.cos(q3) > 0 else "arm folded")
+    if abs(r) < AXIS_SINGULAR:
+        reasons.append("tool over the base axis")
+    return Singularity(
+        manipulability=manipulability(model, q, check_limits=False),
+        task_determinant=-r * model.L2 * model.L3 * math.sin(q3),
+        reasons=tuple(reasons),
+    )
+
+
+def tool_velocity(
+    model: ArmModel, q: JointsLike, qd: JointsLike, check_limits: bool = True
+) -> np.ndarray:
+    """Forward velocity kinematics: (v, w) = J(q) qd, shape (6,), m/s and rad/s, base frame."""
+    rates = model.check_joints(qd, within_limits=False, what="joint velocities")
+    return jacobian(model, q, check_limits) @ rates
+
+
+@dataclass(frozen=True)
+class JointVelocity:
+    """Inverse velocity kinematics result.
+
+    qd: joint velocities (rad/s) after damping and scaling; scale (0, 1]: the uniform factor
+    applied so that every |qd_j| <= its velocity limit (1 when none was exceeded); damping:
+    the lambda^2 used (0 away from singularities); achieved: the task velocity qd produces.
+    """
+
+    qd: np.ndarray
+    scale: float
+    damping: float
+    achieved: np.ndarray
+
+
+def joint_velocity(
+    model: ArmModel,
+    q: JointsLike,
+    v_tool: Sequence[float] | np.ndarray,
+    pitch_rate: float | None = None,
+    *,
+    damping: float = 1e-4,
+    threshold: float = 0.02,
+    check_limits: bool = True,
+) -> JointVelocity:
+    """Joint velocities (rad/s) for a tool point velocity v_tool (3,), m/s, base frame.
+
+    With pitch_rate (rad/s) the task is position + pitch (square, 4x4), else position only
+    (minimum-norm). Damped least squares qd = J^T (J J^T + lambda^2 I)^-1 xd with
+    lambda^2 = damping (1 - w / threshold)^2 when the manipulability-like measure w
+    (|det J_task| or Yoshikawa's) falls below `threshold`, so the velocity stays bounded
+    near singularities. The result is scaled uniformly to respect the velocity limits.
+    """
+    q_arr = model.check_joints(q, within_limits=check_limits)
+    v = np.array(v_tool, dtype=float)
+    if v.shape != (3,) or not np.all(np.isfinite(v)):
+        raise InvalidInput(f"v_tool must be 3 finite numbers, got {np.asarray(v_tool).tolist()}")
+    if pitch_rate is None:
+        J = jacobian_position(model, q_arr, check_limits=False)
+        xd = v
+    else:
+        if not math.isfinite(pitch_rate):
+            raise InvalidInput(f"pitch_rate must be finite, got {pitch_rate}")
+        J = jacobian_task(model, q_arr, check_limits=False)
+        xd = np.append(v, pitch_rate)
+    A = J @ J.T
+    w = math.sqrt(max(float(np.linalg.det(A)), 0.0))
+    lam2 = damping * (1.0 - w / threshold) ** 2 if w < threshold else 0.0
+    qd = J.T @ np.linalg.solve(A + lam2 * np.eye(len(xd)), xd)
+    ratio = float(np.max(np.abs(qd) / model.limits.velocity))
+    scale = 1.0 / ratio if ratio > 1.0 else 1.0
+    qd = qd * scale
+    return JointVelocity(qd=qd, scale=scale, damping=lam2, achieved=J @ qd)
+
+
+def check_batch(model: ArmModel, Q: np.ndarray, check_limits: bool = True) -> np.ndarray:
+    """Q as a float (N, 4) array, checked finite (and inside the limits when asked)."""
+    Q = np.asarray(Q, dtype=float)
+    if Q.ndim != 2 or Q.shape[1] != N_JOINTS:
+        raise InvalidInput(f"configurations must have shape (N, {N_JOINTS}), got {Q.shape}")
+    if not np.isfinite(Q).all():
+        bad = int(np.argwhere(~np.isfinite(Q))[0, 0])
+        raise InvalidInput(f"configuration {bad} is not finite: {Q[bad].tolist()}")
+    if check_limits:
+        ok = model.within_limits(Q)
+        if not ok.all():
+            bad = int(np.argmin(ok))
+            model.check_limits(Q[bad], what=f"configuration {bad}")
+    return Q
+
+
+def tool_points_batch(model: ArmModel, Q: np.ndarray, check_limits: bool = True) -> np.ndarray:
+    """p_base_tool for N configurations: Q (N, 4) rad -> (N, 3) m."""
+    Q = check_batch(model, Q, check_limits)
+    L1, L2, L3, L4 = model.lengths
+    q1, q2 = Q[:, 0], Q[:, 1]
+    t3 = q2 + Q[:, 2]
+    t4 = t3 + Q[:, 3]
+    r = np.cos(q2)
+    r *= L2
+    r += L1
+    r += L3 * np.cos(t3)
+    r += L4 * np.cos(t4)
+    out = np.empty((len(Q), 3))
+    np.sin(q2, out=out[:, 2])
+    out[:, 2] *= L2
+    out[:, 2] += L3 * np.sin(t3)
+    out[:, 2] += L4 * np.sin(t4)
+    np.multiply(r, np.cos(q1), out=out[:, 0])
+    np.multiply(r, np.sin(q1), out=out[:, 1])
+    return out
+
+
+def tool_pitch_batch(model: ArmModel, Q: np.ndarray, check_limits: bool = True) -> np.ndarray:
+    """phi = q2 + q3 + q4 wrapped into [-pi, pi) for N configurations, (N,) rad."""
+    Q = check_batch(model, Q, check_limits)
+    return (Q[:, 1:].sum(axis=1) + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def jacobian_task_batch(model: ArmModel, Q: np.ndarray) -> np.ndarray:
+    """J_task for N configurations (N, 4, 4); Q is assumed checked."""
+    L1, L2, L3, L4 = model.lengths
+    q1, q2 = Q[:, 0], Q[:, 1]
+    t3 = q2 + Q[:, 2]
+    t4 = t3 + Q[:, 3]
+    rz4, zz4 = L4 * np.cos(t4), L4 * np.sin(t4)
+    rz3, zz3 = L3 * np.cos(t3) + rz4, L3 * np.sin(t3) + zz4
+    rz2, zz2 = L2 * np.cos(q2) + rz3, L2 * np.sin(q2) + zz3
+    c1, s1 = np.cos(q1), np.sin(q1)
+    r = L1 + rz2
+    J = np.zeros((len(Q), 4, 4))
+    J[:, 0, 0], J[:, 1, 0] = -s1 * r, c1 * r
+    for k, (dr, dz) in enumerate(((-zz2, rz2), (-zz3, rz3), (-zz4, rz4)), start=1):
+        J[:, 0, k], J[:, 1, k], J[:, 2, k] = c1 * dr, s1 * dr, dz
+    J[:, 3, 1:] = 1.0
+    return J
+
+
+def task_bias_batch(model: ArmModel, Q: np.ndarray, Qd: np.ndarray) -> np.ndarray:
+    """Jdot(q) qd for position + pitch, (N, 4): the task acceleration at zero joint
+    acceleration (centripetal and Coriolis terms), so that xdd = J qdd + Jdot qd."""
+    L1, L2, L3, L4 = model.lengths
+    q1, q2 = Q[:, 0], Q[:, 1]
+    t3 = q2 + Q[:, 2]
+    t4 = t3 + Q[:, 3]
+    w1, w2 = Qd[:, 0], Qd[:, 1]
+    w3 = w2 + Qd[:, 2]
+    w4 = w3 + Qd[:, 3]
+    c2, s2, c3, s3, c4, s4 = np.cos(q2), np.sin(q2), np.cos(t3), np.sin(t3), np.cos(t4), np.sin(t4)
+    r = L1 + L2 * c2 + L3 * c3 + L4 * c4
+    rd = -(L2 * s2 * w2 + L3 * s3 * w3 + L4 * s4 * w4)
+    rdd = -(L2 * c2 * w2**2 + L3 * c3 * w3**2 + L4 * c4 * w4**2)  # at zero joint acceleration
+    zdd = -(L2 * s2 * w2**2 + L3 * s3 * w3**2 + L4 * s4 * w4**2)
+    c1, s1 = np.cos(q1), np.sin(q1)
+    out = np.zeros((len(Q), 4))
+    out[:, 0] = c1 * rdd - 2.0 * s1 * w1 * rd - c1 * w1**2 * r
+    out[:, 1] = s1 * rdd + 2.0 * c1 * w1 * rd - s1 * w1**2 * r
+    out[:, 2] = zdd
+    return out
