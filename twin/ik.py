@@ -272,16 +272,17 @@ def ik_numeric(
     q0: JointsLike | None = None,
     tolerance: float = 1e-9,
     max_iterations: int = 50,
-    restarts: int = 20,
+    restarts: int = 100,
     seed: int = 0,
 ) -> IKResult:
-    """Numeric IK from q0 (default: the `home` pose or mid-range): tool point at `position`
-    (m), and tool pitch `pitch` (rad) when given. Converged when the position error is below
-    `tolerance` (m) and the pitch error below `tolerance` (rad).
+    """Numeric IK from q0 (default: the `home` pose with its yaw turned to the target):
+    tool point at `position` (m), and tool pitch `pitch` (rad) when given. Converged when
+    every task error component is below `tolerance` (m, rad).
 
-    Raises Unreachable for a target outside the workspace; a target inside it that the
-    solver cannot reach within the limits (after `restarts` random starts) is a result with
-    success False and the best residual found.
+    Restarts draw the pitch joints at random inside the limits (seeded: reproducible) with
+    the yaw aimed at the target, front and back in turn. Raises Unreachable for a target
+    outside the workspace; one inside it that no search reaches within the limits is a
+    result with success False and the best error found.
     """
     x, y, z = _point(position)
     phi = _pitch(pitch) if pitch is not None else None
@@ -290,99 +291,104 @@ def ik_numeric(
     if max_iterations < 1 or restarts < 0 or not tolerance > 0:
         raise InvalidInput("max_iterations >= 1, restarts >= 0 and tolerance > 0 are required")
     lo, hi = model.limits.lower.tolist(), model.limits.upper.tolist()
+    aim = math.atan2(y, x)
     if q0 is not None:
-        start = list(unpack(model, q0, check_limits=False))
-        start = [min(max(v, a), b) for v, a, b in zip(start, lo, hi, strict=True)]
-    elif "home" in model.named_poses:
-        start = list(model.named_poses["home"])
+        start = [min(max(v, a), b) for v, a, b in
+                 zip(unpack(model, q0, check_limits=False), lo, hi, strict=True)]
     else:
-        start = [(a + b) / 2 for a, b in zip(lo, hi, strict=True)]
+        start = list(model.named_poses.get("home", [(a + b) / 2 for a, b in zip(lo, hi,
+                                                                               strict=True)]))
+        start[0] = min(max(aim, lo[0]), hi[0])
     rng: np.random.Generator | None = None
-    total = 0
-    best: tuple[float, list[float]] = (math.inf, start)
+    total, best = 0, math.inf
     for search in range(restarts + 1):
         if search:
             rng = rng or np.random.default_rng(seed)
             start = rng.uniform(lo, hi).tolist()
+            start[0] = min(max(wrap_angle(aim + math.pi * (search % 2 == 0)), lo[0]), hi[0])
         q, err, iterations, converged = _dls(model, (x, y, z), phi, start, lo, hi, tolerance,
                                              max_iterations)
         total += iterations
-        if err < best[0]:
-            best = (err, q)
+        best = min(best, err)
         if converged:
             residual = _position_error(model, q, (x, y, z))
             solution = IKSolution(np.array(q), residual, "numeric", 0.0)
             return IKResult(True, "ok", (solution,), residual, total, search + 1)
     return IKResult(False, f"no convergence in {restarts + 1} searches ({total} iterations); "
-                    f"best error {best[0]:.3g}", (), math.inf, total, restarts + 1)
+                    f"best error {best:.3g}", (), math.inf, total, restarts + 1)
 
 
-def _position_error(model: ArmModel, q: list[float], target: tuple[float, float, float]) -> float:
+def _position_error(model: ArmModel, q: Sequence[float], target: Sequence[float]) -> float:
     r, z = _planar(model, q[1], q[2], q[3])[:2]
     return math.sqrt((r * math.cos(q[0]) - target[0]) ** 2
                      + (r * math.sin(q[0]) - target[1]) ** 2 + (z - target[2]) ** 2)
 
 
-def _residual(model: ArmModel, q: list[float], target: tuple[float, float, float],
-              phi: float | None) -> tuple[list[float], list[list[float]], float]:
-    """Task error e (3 or 4), Jacobian rows (3 or 4 x 4) and |e|^2 at q."""
-    q1, q2, q3, q4 = q
-    r, z, dr2, dr3, dr4, dz2, dz3, dz4 = _planar(model, q2, q3, q4)
-    c1, s1 = math.cos(q1), math.sin(q1)
-    e = [target[0] - r * c1, target[1] - r * s1, target[2] - z]
-    J = [[-s1 * r, c1 * dr2, c1 * dr3, c1 * dr4],
-         [c1 * r, s1 * dr2, s1 * dr3, s1 * dr4],
-         [0.0, dz2, dz3, dz4]]
-    if phi is not None:
-        e.append(wrap_angle(phi - (q2 + q3 + q4)))
-        J.append([0.0, 1.0, 1.0, 1.0])
-    return e, J, sum(v * v for v in e)
+#: Levenberg-Marquardt damping lambda = MU |e|^2 + LAMBDA_MIN (Sugihara's choice, tuned)
+MU = 0.1
+LAMBDA_MIN = 1e-9
 
 
 def _dls(model: ArmModel, target: tuple[float, float, float], phi: float | None,
          q: list[float], lo: list[float], hi: list[float], tolerance: float,
-         max_iterations: int) -> tuple[list[float], float, int, bool]:
-    """One damped least squares search from q; returns (q, |e|, iterations, converged)."""
-    e, J, err2 = _residual(model, q, target, phi)
-    m = len(e)
-    tol2 = tolerance * tolerance
-    for iteration in range(1, max_iterations + 1):
-        if max(abs(v) for v in e) < tolerance and err2 < tol2 * m:
-            return q, math.sqrt(err2), iteration - 1, True
-        # A = J J^T + lambda I, lambda = |e|^2 + bias (Levenberg-Marquardt, Sugihara)
-        lam = err2 + 1e-9
-        A = [[sum(a * b for a, b in zip(Ji, Jk, strict=True)) for Jk in J] for Ji in J]
-        for i in range(m):
-            A[i][i] += lam
-        y = _solve_spd(A, e)
-        dq = [sum(J[i][j] * y[i] for i in range(m)) for j in range(N_JOINTS)]
+         max_iterations: int) -> tuple[tuple[float, ...], float, int, bool]:
+    """One damped least squares search from q; returns (q, |e|, iterations, converged).
+
+    The step is dq = J^T (J J^T + lambda I)^-1 e, computed in the frame turned by q1 about
+    z: there the tangential row of J is (r, 0, 0, 0) and decouples from the radial, height
+    and pitch rows, leaving a 2x2 (position) or 3x3 (position + pitch) system over q2..q4.
+    """
+    x, y, z = target
+
+    def evaluate(q1: float, q2: float, q3: float, q4: float) -> tuple[float, ...]:
+        r, zz, dr2, dr3, dr4, dz2, dz3, dz4 = _planar(model, q2, q3, q4)
+        c1, s1 = math.cos(q1), math.sin(q1)
+        ex, ey, ez = x - r * c1, y - r * s1, z - zz
+        ep = 0.0 if phi is None else wrap_angle(phi - (q2 + q3 + q4))
+        err2 = ex * ex + ey * ey + ez * ez + ep * ep
+        return ex, ey, ez, ep, err2, r, c1, s1, dr2, dr3, dr4, dz2, dz3, dz4
+
+    q1, q2, q3, q4 = q
+    state = evaluate(q1, q2, q3, q4)
+    for iteration in range(max_iterations + 1):
+        ex, ey, ez, ep, err2, r, c1, s1, a2, a3, a4, b2, b3, b4 = state
+        if abs(ex) < tolerance and abs(ey) < tolerance and abs(ez) < tolerance \
+                and abs(ep) < tolerance:
+            return (q1, q2, q3, q4), math.sqrt(err2), iteration, True
+        if iteration == max_iterations:
+            break
+        er, et = c1 * ex + s1 * ey, c1 * ey - s1 * ex
+        # a_k = dr/dq_k (radial row), b_k = dz/dq_k (height row)
+        lam = MU * err2 + LAMBDA_MIN
+        d1 = r * et / (r * r + lam)
+        Aaa = a2 * a2 + a3 * a3 + a4 * a4 + lam
+        Abb = b2 * b2 + b3 * b3 + b4 * b4 + lam
+        Aab = a2 * b2 + a3 * b3 + a4 * b4
+        if phi is None:
+            det = Aaa * Abb - Aab * Aab
+            ya, yb = (Abb * er - Aab * ez) / det, (Aaa * ez - Aab * er) / det
+            d2, d3, d4 = a2 * ya + b2 * yb, a3 * ya + b3 * yb, a4 * ya + b4 * yb
+        else:  # symmetric 3x3 [[Aaa, Aab, Aac], [Aab, Abb, Abc], [Aac, Abc, Acc]], by cofactors
+            Aac, Abc, Acc = a2 + a3 + a4, b2 + b3 + b4, 3.0 + lam
+            m11, m12, m13 = Abb * Acc - Abc * Abc, Aab * Acc - Abc * Aac, Aab * Abc - Abb * Aac
+            m22, m23, m33 = Aaa * Acc - Aac * Aac, Aaa * Abc - Aab * Aac, Aaa * Abb - Aab * Aab
+            det = Aaa * m11 - Aab * m12 + Aac * m13
+            ya = (m11 * er - m12 * ez + m13 * ep) / det
+            yb = (-m12 * er + m22 * ez - m23 * ep) / det
+            yc = (m13 * er - m23 * ez + m33 * ep) / det
+            d2, d3, d4 = a2 * ya + b2 * yb + yc, a3 * ya + b3 * yb + yc, a4 * ya + b4 * yb + yc
         step = 1.0
-        for _ in range(4):
-            trial = [min(max(v + step * d, a), b) for v, d, a, b in zip(q, dq, lo, hi, strict=True)]
-            e_t, J_t, err2_t = _residual(model, trial, target, phi)
-            if err2_t < err2:
+        for _ in range(4):  # halve the step until the error falls
+            n1 = min(max(q1 + step * d1, lo[0]), hi[0])
+            n2 = min(max(q2 + step * d2, lo[1]), hi[1])
+            n3 = min(max(q3 + step * d3, lo[2]), hi[2])
+            n4 = min(max(q4 + step * d4, lo[3]), hi[3])
+            trial = evaluate(n1, n2, n3, n4)
+            if trial[4] < err2:
                 break
             step *= 0.5
         else:
-            return q, math.sqrt(err2), iteration, False  # stuck at a limit or a local minimum
-        q, e, J, err2 = trial, e_t, J_t, err2_t
-    converged = max(abs(v) for v in e) < tolerance
-    return q, math.sqrt(err2), max_iterations, converged
+            return (q1, q2, q3, q4), math.sqrt(err2), iteration, False  # stuck: restart
+        q1, q2, q3, q4, state = n1, n2, n3, n4, trial
+    return (q1, q2, q3, q4), math.sqrt(state[4]), max_iterations, False
 
-
-def _solve_spd(A: list[list[float]], b: list[float]) -> list[float]:
-    """x with A x = b for a small symmetric positive definite A (Cholesky, in place)."""
-    n = len(b)
-    for j in range(n):
-        row = A[j]
-        d = row[j] - sum(v * v for v in row[:j])
-        row[j] = d = math.sqrt(d)
-        for i in range(j + 1, n):
-            other = A[i]
-            other[j] = (other[j] - sum(other[k] * row[k] for k in range(j))) / d
-    x = list(b)
-    for i in range(n):
-        x[i] = (x[i] - sum(A[i][k] * x[k] for k in range(i))) / A[i][i]
-    for i in reversed(range(n)):
-        x[i] = (x[i] - sum(A[k][i] * x[k] for k in range(i + 1, n))) / A[i][i]
-    return x

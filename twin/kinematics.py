@@ -194,7 +194,7 @@ def manipulability(model: ArmModel, q: JointsLike, check_limits: bool = True) ->
 
 def singularity(model: ArmModel, q: JointsLike, check_limits: bool = True) -> Singularity:
     """The Singularity report for configuration q (rad)."""
-    q1, q2, q3, q4 = unpack(model, q, check_limits)
+    _, q2, q3, q4 = unpack(model, q, check_limits)
     r = _planar(model, q2, q3, q4)[0]
     reasons = []
     if abs(math.sin(q3)) < ELBOW_SINGULAR:

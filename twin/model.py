@@ -154,7 +154,7 @@ class ArmModel:
                 )
 
     def within_limits(self, Q: np.ndarray, tolerance: float = 0.0) -> np.ndarray:
-        """Boolean mask over the last axis of Q (..., 4): all joints within limits +- tolerance (rad)."""
+        """Mask over the last axis of Q (..., 4): every joint within limits +- tolerance (rad)."""
         lo = self.limits.lower - tolerance
         hi = self.limits.upper + tolerance
         return np.all((Q >= lo) & (Q <= hi), axis=-1)
