@@ -115,7 +115,8 @@ def plan_line(
     timing: "constant" (the seed's), "quintic" or "trapezoid" (blend 0.25). duration (s):
     None for the shortest within the joints' velocity and acceleration limits, plus 0.1 %
     (for `constant`, the velocity steps at both ends are the seed's and are not counted).
-    The branch is the start's IK solution nearest to `near` (default: the `home` pose). The line is checked every 1 / CHECK_RATE s and at every dt, when given.
+    The branch is the start's IK solution nearest to `near` (default: the `home` pose).
+    The line is checked every 1 / CHECK_RATE s (at least MIN_CHECKS times) and at every dt.
     """
     if timing not in TIMINGS:
         raise InvalidInput(f"unknown timing {timing!r}; choose one of {', '.join(TIMINGS)}")

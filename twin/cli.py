@@ -1,0 +1,188 @@
+"""The `armtwin` command line: fk, ik, plan and demo (the model and the seed's motions).
+
+Every subcommand takes --json for scripts: one JSON document on stdout, field names as in
+the README. Errors print one line on stderr and exit with status 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .description import load_model
+from .errors import ArmtwinError, InvalidInput
+from .ik import ik_closed_form, ik_numeric
+from .kinematics import tool_pitch, tool_point, tool_pose
+from .line import TIMINGS, plan_line
+from .model import ArmModel
+from .trajectory import PROFILES, JointTrajectory, PointToPoint, plan_joint
+
+#: the seed's Cartesian points (m): joint move P1 -> P2 over 5 s, then line P2 -> P3 over 3 s
+SEED_P1 = (0.91971765, -0.03076838, 0.27)
+SEED_P2 = (0.0, 0.9, 0.3)
+SEED_P3 = (0.0, 0.9, 0.0)
+SEED_PITCH = -math.pi / 2
+
+
+def _numbers(values: Sequence[str], count: int, what: str) -> list[float]:
+    try:
+        numbers = [float(v) for v in values]
+    except ValueError:
+        raise InvalidInput(f"{what} must be {count} numbers, got {' '.join(values)}") from None
+    if len(numbers) != count:
+        raise InvalidInput(f"{what} must be {count} numbers, got {len(numbers)}")
+    return numbers
+
+
+def _joints(model: ArmModel, values: Sequence[str], what: str) -> np.ndarray:
+    """A named pose (one word) or four joint values, rad."""
+    if len(values) == 1 and not values[0].lstrip("+-").replace(".", "", 1).isdigit():
+        return model.pose(values[0])
+    return model.check_joints(_numbers(values, 4, what), what=what)
+
+
+def _fk(model: ArmModel, args: argparse.Namespace) -> dict[str, Any]:
+    q = model.check_joints(_numbers(args.joints, 4, "joints"))
+    return {"joints": q.tolist(), "position": tool_point(model, q).tolist(),
+            "pitch": tool_pitch(model, q), "T": tool_pose(model, q).tolist()}
+
+
+def _ik(model: ArmModel, args: argparse.Namespace) -> dict[str, Any]:
+    target = _numbers(args.position, 3, "position")
+    near = model.check_joints(_numbers(args.near, 4, "--near"), within_limits=False) \
+        if args.near else None
+    if args.pitch is None or args.method == "numeric":
+        result = ik_numeric(model, target, args.pitch, q0=near)
+    else:
+        result = ik_closed_form(model, target, args.pitch, near=near)
+    if not result.success:
+        raise InvalidInput(result.reason)
+    chosen = result.solutions if args.all else result.solutions[:1]
+    return {"position": target, "pitch": args.pitch, "iterations": result.iterations,
+            "solutions": [{"joints": s.joints.tolist(), "residual": s.residual,
+                           "branch": s.branch} for s in chosen]}
+
+
+def _plan(model: ArmModel, args: argparse.Namespace) -> JointTrajectory:
+    if args.kind == "joint":
+        if args.timing is not None:
+            raise InvalidInput("--timing is for line plans; use --profile")
+        return plan_joint(model, _joints(model, args.start, "--from"),
+                          _joints(model, args.goal, "--to"), args.profile or "quintic",
+                          args.duration)
+    if args.profile is not None:
+        raise InvalidInput("--profile is for joint plans; use --timing")
+    return plan_line(model, _numbers(args.start, 3, "--from"), _numbers(args.goal, 3, "--to"),
+                     args.pitch, args.timing or "quintic", args.duration, dt=args.dt)
+
+
+def plan_document(trajectory: JointTrajectory, dt: float) -> dict[str, Any]:
+    """A plan as JSON: profile, duration, coefficients (or null) and its samples at dt."""
+    samples = trajectory.sample(dt)
+    coefficients = trajectory.coefficients if isinstance(trajectory, PointToPoint) else None
+    return {
+        "profile": trajectory.profile, "duration": trajectory.duration,
+        "coefficients": None if coefficients is None else coefficients.tolist(),
+        "samples": {"t": samples.t.tolist(), "q": samples.q.tolist(), "qd": samples.qd.tolist(),
+                    "qdd": samples.qdd.tolist(), "tool": samples.tool.tolist(),
+                    "pitch": samples.pitch.tolist()},
+    }
+
+
+def _print_samples(trajectory: JointTrajectory, dt: float) -> None:
+    s = trajectory.sample(dt)
+    print(f"{trajectory.profile} trajectory, {trajectory.duration:.4f} s, {len(s.t)} samples")
+    print(f"{'t':>7} " + " ".join(f"{'q' + str(i):>8}" for i in range(1, 5))
+          + f" {'x':>8} {'y':>8} {'z':>8}")
+    for k in range(len(s.t)):
+        print(f"{s.t[k]:7.3f} " + " ".join(f"{v:8.4f}" for v in s.q[k])
+              + " " + " ".join(f"{v:8.4f}" for v in s.tool[k]))
+
+
+def _demo(model: ArmModel) -> None:
+    print(f"armtwin: {model.name}, links L1..L4 = {model.lengths} m, reach {model.reach:.3f} m")
+    print(f"{'joint':>5} {'lower':>8} {'upper':>8} {'vel':>6} {'acc':>6} {'jerk':>6}")
+    lim = model.limits
+    for i, name in enumerate(model.joint_names):
+        print(f"{name:>5} {lim.lower[i]:8.4f} {lim.upper[i]:8.4f} {lim.velocity[i]:6.2f} "
+              f"{lim.acceleration[i]:6.2f} {lim.jerk[i]:6.1f}")
+    home = model.pose("home")
+    q1 = ik_closed_form(model, SEED_P1, SEED_PITCH, near=home).joints
+    q2 = ik_closed_form(model, SEED_P2, SEED_PITCH, near=q1).joints
+    print(f"\nSeed joint move {SEED_P1} -> {SEED_P2} m, cup down, quintic over 5 s:")
+    _print_samples(plan_joint(model, q1, q2, "quintic", 5.0), 0.5)
+    fastest = plan_joint(model, q1, q2, "jerk")
+    print(f"(the same move jerk-limited within the joint limits takes {fastest.duration:.3f} s)")
+    print(f"\nSeed line {SEED_P2} -> {SEED_P3} m, constant speed over 3 s:")
+    _print_samples(plan_line(model, SEED_P2, SEED_P3, SEED_PITCH, "constant", 3.0, near=q2), 0.5)
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="armtwin", description=__doc__.splitlines()[0])
+    parser.add_argument("--urdf", type=Path, help="robot description (default: urdf/)")
+    sub = parser.add_subparsers(dest="command", required=True)
+    fk = sub.add_parser("fk", help="forward kinematics of joints Q1..Q4 (rad)")
+    fk.add_argument("joints", nargs=4, metavar="Q")
+    ik = sub.add_parser("ik", help="inverse kinematics of tool point X Y Z (m)")
+    ik.add_argument("position", nargs=3, metavar="X")
+    ik.add_argument("--pitch", type=float, help="tool pitch, rad (-1.5708: cup down); without "
+                    "it, position-only numeric IK")
+    ik.add_argument("--near", nargs=4, metavar="Q", help="sort by distance from these joints")
+    ik.add_argument("--all", action="store_true", help="every solution, not only the best")
+    ik.add_argument("--method", choices=("closed", "numeric"), default="closed")
+    plan = sub.add_parser("plan", help="plan a joint or straight-line trajectory")
+    plan.add_argument("kind", choices=("joint", "line"))
+    plan.add_argument("--from", dest="start", nargs="+", required=True,
+                      help="joint: a pose name or Q1..Q4 rad; line: X Y Z m")
+    plan.add_argument("--to", dest="goal", nargs="+", required=True, help="as --from")
+    plan.add_argument("--profile", choices=PROFILES, help="joint plans (default quintic)")
+    plan.add_argument("--timing", choices=TIMINGS, help="line plans (default quintic)")
+    plan.add_argument("--pitch", type=float, default=SEED_PITCH, help="line plans, rad")
+    plan.add_argument("--duration", type=float, help="s; default: the shortest within limits")
+    plan.add_argument("--dt", type=float, default=0.1, help="sample period, s (default 0.1)")
+    plan.add_argument("--csv", type=Path, metavar="FILE", help="write the samples as CSV")
+    sub.add_parser("demo", help="print the model and plan the seed's two motions")
+    for child in (fk, ik, plan):
+        child.add_argument("--json", action="store_true", help="one JSON document on stdout")
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    try:
+        model = load_model(args.urdf) if args.urdf else load_model()
+        if args.command == "demo":
+            _demo(model)
+            return 0
+        if args.command == "plan":
+            trajectory = _plan(model, args)
+            if args.csv:
+                args.csv.write_text(trajectory.sample(args.dt).to_csv())
+            if args.json:
+                document = plan_document(trajectory, args.dt)
+            else:
+                _print_samples(trajectory, args.dt)
+                return 0
+        else:
+            document = (_fk if args.command == "fk" else _ik)(model, args)
+            if not args.json:
+                for key, value in document.items():
+                    print(f"{key}: {json.dumps(value)}")
+                return 0
+        json.dump(document, sys.stdout)
+        print()
+        return 0
+    except (ArmtwinError, OSError) as exc:
+        print(f"armtwin: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
