@@ -32,6 +32,8 @@ from .model import N_JOINTS, ArmModel
 #: closed-form branches in the order (base turned, elbow up)
 BRANCHES = ("front/elbow-up", "front/elbow-down", "back/elbow-up", "back/elbow-down")
 _TWO_PI = 2.0 * math.pi
+#: a solution this close (rad) outside a limit is round-off: it is clamped onto the limit
+LIMIT_ROUNDING = 1e-9
 
 
 class IKSolution(NamedTuple):
@@ -166,10 +168,13 @@ def ik_closed_form(
             q4 = wrap_angle(phi - q2 - q3)
             q = (q1, q2, q3, q4)
             branch = BRANCHES[2 * turned + (not elbow_up)]
-            if within_limits and not (lo[0] <= q1 <= hi[0] and lo[1] <= q2 <= hi[1]
-                                      and lo[2] <= q3 <= hi[2] and lo[3] <= q4 <= hi[3]):
-                rejected.append(branch)
-                continue
+            if within_limits:
+                if not all(a - LIMIT_ROUNDING <= v <= b + LIMIT_ROUNDING
+                           for v, a, b in zip(q, lo, hi, strict=True)):
+                    rejected.append(branch)
+                    continue
+                q1, q2, q3, q4 = q = tuple(min(max(v, a), b) for v, a, b in
+                                           zip(q, lo, hi, strict=True))
             rr, zz = _planar(model, q2, q3, q4)[:2]
             residual = math.sqrt((rr * math.cos(q1) - x) ** 2 + (rr * math.sin(q1) - y) ** 2
                                  + (zz - z) ** 2)
@@ -245,7 +250,8 @@ def ik_closed_form_batch(
             sol[~ok] = np.nan
     valid = ~np.isnan(candidates[..., 0])
     if within_limits:
-        valid &= model.within_limits(candidates)
+        valid &= model.within_limits(candidates, LIMIT_ROUNDING)
+        np.clip(candidates, model.limits.lower, model.limits.upper, out=candidates)
     if branch is not None:
         pick = np.full(n, branch)
         success = valid[branch]
@@ -277,7 +283,7 @@ def ik_numeric(
 ) -> IKResult:
     """Numeric IK from q0 (default: the `home` pose with its yaw turned to the target):
     tool point at `position` (m), and tool pitch `pitch` (rad) when given. Converged when
-    every task error component is below `tolerance` (m, rad).
+    the norm of the task error (position in m and pitch in rad together) is below `tolerance`.
 
     Restarts draw the pitch joints at random inside the limits (seeded: reproducible) with
     the yaw aimed at the target, front and back in turn. Raises Unreachable for a target
@@ -339,6 +345,7 @@ def _dls(model: ArmModel, target: tuple[float, float, float], phi: float | None,
     and pitch rows, leaving a 2x2 (position) or 3x3 (position + pitch) system over q2..q4.
     """
     x, y, z = target
+    tol2 = tolerance * tolerance
 
     def evaluate(q1: float, q2: float, q3: float, q4: float) -> tuple[float, ...]:
         r, zz, dr2, dr3, dr4, dz2, dz3, dz4 = _planar(model, q2, q3, q4)
@@ -352,8 +359,7 @@ def _dls(model: ArmModel, target: tuple[float, float, float], phi: float | None,
     state = evaluate(q1, q2, q3, q4)
     for iteration in range(max_iterations + 1):
         ex, ey, ez, ep, err2, r, c1, s1, a2, a3, a4, b2, b3, b4 = state
-        if abs(ex) < tolerance and abs(ey) < tolerance and abs(ez) < tolerance \
-                and abs(ep) < tolerance:
+        if err2 < tol2:
             return (q1, q2, q3, q4), math.sqrt(err2), iteration, True
         if iteration == max_iterations:
             break

@@ -1,0 +1,24 @@
+"""Shared fixtures: the arm model from urdf/ and random configurations inside its limits."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from twin.description import load_model
+from twin.model import ArmModel
+
+
+@pytest.fixture(scope="session")
+def model() -> ArmModel:
+    return load_model()
+
+
+@pytest.fixture
+def random_q(model: ArmModel):
+    """rng-seeded (N, 4) configurations uniformly inside the joint limits."""
+
+    def draw(n: int, seed: int = 0) -> np.ndarray:
+        return np.random.default_rng(seed).uniform(model.limits.lower, model.limits.upper, (n, 4))
+
+    return draw

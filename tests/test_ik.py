@@ -1,0 +1,135 @@
+"""Inverse kinematics: every closed-form solution reproduces the target, numeric IK converges,
+unreachable targets are typed errors, bad input changes nothing."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from twin.description import load_model
+from twin.errors import InvalidInput, Unreachable
+from twin.ik import BRANCHES, ik_closed_form, ik_closed_form_batch, ik_numeric
+from twin.kinematics import tool_pitch, tool_point, tool_points_batch
+
+MODEL = load_model()
+joint = st.tuples(*(st.floats(float(lo), float(hi)) for lo, hi in
+                    zip(MODEL.limits.lower, MODEL.limits.upper, strict=True)))
+
+
+@settings(max_examples=300, deadline=None)
+@given(joint)
+def test_closed_form_reproduces_fk_on_every_branch(q):
+    target, pitch = tool_point(MODEL, q), tool_pitch(MODEL, q)
+    result = ik_closed_form(MODEL, target, pitch, near=q)
+    assert result.success
+    for solution in result.solutions:
+        assert solution.residual < 1e-9
+        assert np.allclose(tool_point(MODEL, solution.joints), target, atol=1e-9)
+        assert math.isclose(math.cos(tool_pitch(MODEL, solution.joints) - pitch), 1.0)
+    # the original configuration is among the solutions, and the nearest one
+    assert np.allclose(result.solutions[0].joints, q, atol=1e-6)
+    distances = [s.distance for s in result.solutions]
+    assert distances == sorted(distances)
+
+
+@settings(max_examples=200, deadline=None)
+@given(joint)
+def test_numeric_reproduces_fk(q):
+    target = tool_point(MODEL, q)
+    for pitch in (None, tool_pitch(MODEL, q)):
+        result = ik_numeric(MODEL, target, pitch)
+        assert result.success, result.reason
+        assert result.residual < 1e-9
+        found = result.joints
+        assert np.all(found >= MODEL.limits.lower) and np.all(found <= MODEL.limits.upper)
+        assert np.allclose(tool_point(MODEL, found), target, atol=1e-9)
+        if pitch is not None:
+            assert abs(math.remainder(tool_pitch(MODEL, found) - pitch, 2 * math.pi)) < 1e-9
+
+
+def test_seed_points_give_both_elbows(model):
+    result = ik_closed_form(model, (0.0, 0.9, 0.3), -math.pi / 2, near=model.pose("home"))
+    assert [s.branch for s in result.solutions] == ["front/elbow-up", "front/elbow-down"]
+    up = result.solutions[0].joints
+    # c3 = (0.8^2 + 0.4^2 - 0.5) / 0.5 = 0.6 exactly: q3 = -acos(0.6), q2 = -q3, q4 = -pi/2
+    assert np.allclose(up, [math.pi / 2, math.acos(0.6), -math.acos(0.6), -math.pi / 2],
+                       atol=1e-15)
+
+
+def test_solutions_outside_limits_are_filtered_and_explained(model):
+    # reaching backwards over the base needs j2 beyond its upper limit on one elbow
+    all_solutions = ik_closed_form(model, (-0.3, 0.0, 0.2), 0.0, within_limits=False)
+    inside = ik_closed_form(model, (-0.3, 0.0, 0.2), 0.0)
+    assert len(inside.solutions) < len(all_solutions.solutions)
+    for s in inside.solutions:
+        assert np.all(s.joints >= model.limits.lower) and np.all(s.joints <= model.limits.upper)
+    # close under the shoulder: geometrically fine, every solution out of limits
+    result = ik_closed_form(model, (0.123, 0.157, -0.612), 0.156)
+    assert not result.success and "joint limits" in result.reason and result.solutions == ()
+    with pytest.raises(InvalidInput, match="no IK solution"):
+        _ = result.joints
+
+
+@pytest.mark.parametrize("solver", ["closed", "numeric"])
+def test_unreachable_says_how_far_outside(model, solver):
+    target = (model.reach + 0.5, 0.0, 0.0)
+    with pytest.raises(Unreachable) as info:
+        if solver == "closed":
+            ik_closed_form(model, target, 0.0)
+        else:
+            ik_numeric(model, target)
+    assert info.value.distance == pytest.approx(0.5, abs=1e-12)
+    assert "0.5 m outside" in str(info.value)
+
+
+def test_closed_form_outside_workspace_at_that_pitch(model):
+    # 1.1 m out at the shoulder height is reachable horizontally, not with the cup down
+    ik_closed_form(model, (1.1, 0.0, 0.0), 0.0)
+    with pytest.raises(Unreachable) as info:
+        ik_closed_form(model, (1.1, 0.0, 0.0), -math.pi / 2)
+    wrist = math.hypot(1.1 - model.L1, model.L4)
+    assert info.value.distance == pytest.approx(wrist - (model.L2 + model.L3))
+
+
+def test_batch_matches_single(model, random_q):
+    Q = random_q(500, seed=11)
+    P = tool_points_batch(model, Q)
+    pitch = Q[:, 1:].sum(axis=1)
+    batch = ik_closed_form_batch(model, P, pitch, near=Q)
+    assert batch.success.all()
+    assert np.allclose(batch.joints, Q, atol=1e-6)
+    for k in range(0, 500, 50):
+        single = ik_closed_form(model, P[k], pitch[k], near=Q[k])
+        assert np.allclose(single.joints, batch.joints[k], atol=1e-12)
+        assert BRANCHES[batch.branch[k]] == single.solutions[0].branch
+    fixed = ik_closed_form_batch(model, P[:1].repeat(2, 0), pitch[:2] * 0 - math.pi / 2, branch=0)
+    assert fixed.joints.shape == (2, 4)
+
+
+def test_batch_marks_unreachable_targets_without_raising(model):
+    P = np.array([[0.0, 0.9, 0.3], [5.0, 0.0, 0.0]])
+    batch = ik_closed_form_batch(model, P, -math.pi / 2)
+    assert batch.success.tolist() == [True, False]
+    assert np.isnan(batch.joints[1]).all() and batch.branch[1] == -1
+
+
+@pytest.mark.parametrize("bad", [(0.0, math.nan, 0.3), (0.0, 0.9), (0, 0.9, 0.3, 1), "xyz",
+                                 (0.0, math.inf, 0.0)])
+def test_bad_targets_are_a_clear_error(model, bad):
+    with pytest.raises(InvalidInput):
+        ik_closed_form(model, bad, 0.0)
+    with pytest.raises(InvalidInput):
+        ik_numeric(model, bad)
+
+
+def test_bad_pitch_and_options_are_errors(model):
+    with pytest.raises(InvalidInput, match="pitch"):
+        ik_closed_form(model, (0.0, 0.9, 0.3), math.nan)
+    with pytest.raises(InvalidInput):
+        ik_numeric(model, (0.0, 0.9, 0.3), max_iterations=0)
+    with pytest.raises(InvalidInput):
+        ik_closed_form_batch(model, np.zeros((2, 3)), 0.0, branch=7)
