@@ -31,7 +31,7 @@ def test_line_rates_are_exact_derivatives(model, timing):
     plan = plan_line(model, [0.5, 0.2, 0.3], [0.3, 0.6, -0.1], DOWN, timing, 2.0)
     t = np.linspace(0.05, 1.95, 9)
     h = 1e-5
-    q, qd, qdd = plan.evaluate(t)
+    _, qd, qdd = plan.evaluate(t)
     qp, qdp, _ = plan.evaluate(t + h)
     qm, qdm, _ = plan.evaluate(t - h)
     assert np.allclose((qp - qm) / (2 * h), qd, atol=1e-8)

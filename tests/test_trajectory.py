@@ -46,7 +46,7 @@ def numeric_rates(plan, dt=1e-4):
 def test_minimum_time_moves_touch_a_limit_and_never_pass_it(model, profile):
     start, goal = model.pose("home"), np.array([1.2, 0.4, 0.6, -1.0])
     plan = plan_joint(model, start, goal, profile)
-    s, qd_fd, qdd_fd = numeric_rates(plan)
+    s, qd_fd, _ = numeric_rates(plan)
     assert np.allclose(s.q[0], start) and np.allclose(s.q[-1], goal, atol=1e-12)
     assert np.allclose(s.qd[[0, -1]], 0, atol=1e-9)
     assert np.allclose(s.qd[1:-1], qd_fd[1:-1], atol=2e-3)  # the rates are the derivatives

@@ -145,7 +145,7 @@ def ik_closed_form(
     rho = math.hypot(x, y)
     yaw = math.atan2(y, x) if rho > 1e-12 else (ref[0] if ref is not None else 0.0)
     cphi, sphi = math.cos(phi), math.sin(phi)
-    lo, hi = model.limits.lower, model.limits.upper
+    lo, hi = model.limits.lower_floats, model.limits.upper_floats
     found: list[IKSolution] = []
     rejected: list[str] = []
     reachable = False
@@ -168,7 +168,8 @@ def ik_closed_form(
             q4 = wrap_angle(phi - q2 - q3)
             q = (q1, q2, q3, q4)
             branch = BRANCHES[2 * turned + (not elbow_up)]
-            if within_limits:
+            if within_limits and not (lo[0] <= q1 <= hi[0] and lo[1] <= q2 <= hi[1]
+                                      and lo[2] <= q3 <= hi[2] and lo[3] <= q4 <= hi[3]):
                 if not all(a - LIMIT_ROUNDING <= v <= b + LIMIT_ROUNDING
                            for v, a, b in zip(q, lo, hi, strict=True)):
                     rejected.append(branch)
@@ -296,7 +297,7 @@ def ik_numeric(
         _raise_unreachable(model, (x, y, z), phi)
     if max_iterations < 1 or restarts < 0 or not tolerance > 0:
         raise InvalidInput("max_iterations >= 1, restarts >= 0 and tolerance > 0 are required")
-    lo, hi = model.limits.lower.tolist(), model.limits.upper.tolist()
+    lo, hi = model.limits.lower_floats, model.limits.upper_floats
     aim = math.atan2(y, x)
     if q0 is not None:
         start = [min(max(v, a), b) for v, a, b in

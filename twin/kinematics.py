@@ -40,13 +40,13 @@ def unpack(model: ArmModel, q: JointsLike, check_limits: bool = True) -> tuple[f
     The fast path of every single-configuration function; raises InvalidInput or
     JointLimitError with the same messages as `ArmModel.check_joints`.
     """
-    values = q.tolist() if isinstance(q, np.ndarray) else q
     try:
-        q1, q2, q3, q4 = (float(v) for v in values)
+        q1, q2, q3, q4 = q.tolist() if isinstance(q, np.ndarray) else q
+        q1, q2, q3, q4 = float(q1), float(q2), float(q3), float(q4)
     except (TypeError, ValueError):
         model.check_joints(q, within_limits=False)  # raises the detailed error
         raise
-    lo, hi = model.limits.lower, model.limits.upper
+    lo, hi = model.limits.lower_floats, model.limits.upper_floats
     if not (math.isfinite(q1) and math.isfinite(q2) and math.isfinite(q3) and math.isfinite(q4)):
         raise InvalidInput(f"joints must be finite, got {[q1, q2, q3, q4]}")
     if check_limits and not (lo[0] <= q1 <= hi[0] and lo[1] <= q2 <= hi[1]

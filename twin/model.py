@@ -54,10 +54,15 @@ class JointLimits:
     acceleration: np.ndarray
     jerk: np.ndarray
     effort: np.ndarray
+    #: lower and upper as tuples of Python floats, for the scalar fast paths
+    lower_floats: tuple[float, ...] = field(init=False, repr=False)
+    upper_floats: tuple[float, ...] = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         for name in ("lower", "upper", "velocity", "acceleration", "jerk", "effort"):
             object.__setattr__(self, name, _frozen(getattr(self, name), name))
+        object.__setattr__(self, "lower_floats", tuple(self.lower.tolist()))
+        object.__setattr__(self, "upper_floats", tuple(self.upper.tolist()))
         if np.any(self.lower >= self.upper):
             raise InvalidInput(f"lower limits {self.lower} must be below upper {self.upper}")
         for name in ("velocity", "acceleration", "jerk", "effort"):
