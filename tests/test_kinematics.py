@@ -162,3 +162,27 @@ def test_joints_outside_limits_name_the_joint(model):
         kin.tool_points_batch(model, np.array([[0, 0, 0, 0], [math.nan, 0, 0, 0]]))
     with pytest.raises(InvalidInput, match="shape"):
         kin.tool_points_batch(model, np.zeros((3, 3)))
+
+
+def test_cos_sin_from_half_angle_tangent_matches_numpy():
+    x = np.random.default_rng(9).uniform(-10, 10, 100_000)
+    c, s = kin.cos_sin(np.append(x, [0.0, math.pi, -math.pi, math.pi / 2]))
+    assert np.abs(c[:-4] - np.cos(x)).max() < 5e-16
+    assert np.abs(s[:-4] - np.sin(x)).max() < 5e-16
+    assert np.allclose(c[-4:], [1, -1, -1, 0], atol=1e-15)
+
+
+def test_closed_form_task_solve_matches_lapack(model, random_q):
+    Q = random_q(1000, seed=10)
+    X = np.random.default_rng(11).normal(size=(1000, 4))
+    reference = np.linalg.solve(kin.jacobian_task_batch(model, Q), X[..., None])[..., 0]
+    assert np.allclose(kin.solve_task_batch(model, Q, X), reference, rtol=1e-9, atol=1e-12)
+    singular = np.array([[0.0, 0.3, 0.0, 0.2]])  # elbow straight
+    assert np.isnan(kin.solve_task_batch(model, singular, np.ones((1, 4)))).all()
+
+
+def test_batch_errors_name_the_row_across_blocks(model):
+    Q = np.zeros((kin.BLOCK + 10, 4))
+    Q[kin.BLOCK + 3, 1] = 3.0
+    with pytest.raises(JointLimitError, match=f"configuration {kin.BLOCK + 3}"):
+        kin.tool_points_batch(model, Q)

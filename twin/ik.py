@@ -26,7 +26,7 @@ from typing import NamedTuple
 import numpy as np
 
 from .errors import InvalidInput, Unreachable
-from .kinematics import JointsLike, _planar, check_batch, unpack, wrap_angle
+from .kinematics import JointsLike, check_batch, unpack, wrap_angle
 from .model import N_JOINTS, ArmModel
 
 #: closed-form branches in the order (base turned, elbow up)
@@ -72,9 +72,9 @@ class IKResult:
 
 
 def _point(position: Sequence[float] | np.ndarray) -> tuple[float, float, float]:
-    values = position.tolist() if isinstance(position, np.ndarray) else position
     try:
-        x, y, z = (float(v) for v in values)
+        x, y, z = position.tolist() if type(position) is np.ndarray else position
+        x, y, z = float(x), float(y), float(z)
     except (TypeError, ValueError):
         raise InvalidInput(f"position must be 3 numbers (m), got {position!r}") from None
     if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
@@ -109,6 +109,8 @@ def _outside(model: ArmModel, rho: float, z: float, pitch: float | None) -> floa
             d = math.hypot(side * rho - L1 - L4 * math.cos(pitch), z - L4 * math.sin(pitch))
             inner, outer = abs(L2 - L3), L2 + L3
         best = min(best, max(d - outer, inner - d))
+        if best <= 0.0:
+            break  # inside on this side: the target is reachable
     return best
 
 
@@ -149,36 +151,38 @@ def ik_closed_form(
     found: list[IKSolution] = []
     rejected: list[str] = []
     reachable = False
+    zw = z - L4 * sphi
     for turned in (False, True):
-        r = -rho if turned else rho
-        q1 = wrap_angle(yaw + math.pi) if turned else yaw
-        rw, zw = r - L1 - L4 * cphi, z - L4 * sphi
+        rw = (-rho if turned else rho) - L1 - L4 * cphi
         c3 = (rw * rw + zw * zw - L2 * L2 - L3 * L3) / (2.0 * L2 * L3)
         if c3 > 1.0 + 1e-12 or c3 < -1.0 - 1e-12:
             continue
         reachable = True
+        c3 = min(1.0, max(-1.0, c3))
+        s3_abs = math.sqrt(1.0 - c3 * c3)
         base = math.atan2(zw, rw)
+        yaw_branch = wrap_angle(yaw + math.pi) if turned else yaw
         for elbow_up in (True, False):
-            s3 = math.sqrt(max(0.0, 1.0 - c3 * c3))
             # elbow above the shoulder-wrist line <=> rw * sin(q3) < 0
-            if (rw >= 0.0) == elbow_up:
-                s3 = -s3
-            q3 = math.atan2(s3, min(1.0, max(-1.0, c3)))
-            q2 = wrap_angle(base - math.atan2(L3 * s3, L2 + L3 * c3))
-            q4 = wrap_angle(phi - q2 - q3)
-            q = (q1, q2, q3, q4)
+            s3 = -s3_abs if (rw >= 0.0) == elbow_up else s3_abs
+            q = (yaw_branch, wrap_angle(base - math.atan2(L3 * s3, L2 + L3 * c3)),
+                 math.atan2(s3, c3), 0.0)
+            q = (q[0], q[1], q[2], wrap_angle(phi - q[1] - q[2]))
             branch = BRANCHES[2 * turned + (not elbow_up)]
-            if within_limits and not (lo[0] <= q1 <= hi[0] and lo[1] <= q2 <= hi[1]
-                                      and lo[2] <= q3 <= hi[2] and lo[3] <= q4 <= hi[3]):
-                if not all(a - LIMIT_ROUNDING <= v <= b + LIMIT_ROUNDING
-                           for v, a, b in zip(q, lo, hi, strict=True)):
+            if within_limits and not (lo[0] <= q[0] <= hi[0] and lo[1] <= q[1] <= hi[1]
+                                      and lo[2] <= q[2] <= hi[2] and lo[3] <= q[3] <= hi[3]):
+                e = LIMIT_ROUNDING
+                if not (lo[0] - e <= q[0] <= hi[0] + e and lo[1] - e <= q[1] <= hi[1] + e
+                        and lo[2] - e <= q[2] <= hi[2] + e and lo[3] - e <= q[3] <= hi[3] + e):
                     rejected.append(branch)
                     continue
-                q1, q2, q3, q4 = q = tuple(min(max(v, a), b) for v, a, b in
-                                           zip(q, lo, hi, strict=True))
-            rr, zz = _planar(model, q2, q3, q4)[:2]
-            residual = math.sqrt((rr * math.cos(q1) - x) ** 2 + (rr * math.sin(q1) - y) ** 2
-                                 + (zz - z) ** 2)
+                q = tuple(min(max(v, a), b) for v, a, b in zip(q, lo, hi, strict=True))
+            # residual: the forward kinematics of the solution, against the target
+            t2, t3 = q[1] + q[2], q[1] + q[2] + q[3]
+            rr = L1 + L2 * math.cos(q[1]) + L3 * math.cos(t2) + L4 * math.cos(t3)
+            zz = L2 * math.sin(q[1]) + L3 * math.sin(t2) + L4 * math.sin(t3)
+            residual = math.sqrt((rr * math.cos(q[0]) - x) ** 2
+                                 + (rr * math.sin(q[0]) - y) ** 2 + (zz - z) ** 2)
             distance = math.dist(q, ref) if ref is not None else float(len(found))
             found.append(IKSolution(np.array(q), residual, branch, distance))
     if not reachable:
@@ -231,31 +235,31 @@ def ik_closed_form_batch(
     yaw = np.arctan2(P[:, 1], P[:, 0])
     cphi, sphi = np.cos(phi), np.sin(phi)
     zw = P[:, 2] - L4 * sphi
-    candidates = np.full((4, n, N_JOINTS), np.nan)
-    for turned in (0, 1):
-        r = -rho if turned else rho
-        rw = r - L1 - L4 * cphi
+    indices = tuple(range(4)) if branch is None else (branch,)
+    candidates = np.empty((len(indices), n, N_JOINTS))
+    valid = np.empty((len(indices), n), dtype=bool)
+    for slot, index in enumerate(indices):
+        turned, elbow_down = divmod(index, 2)
+        rw = (-rho if turned else rho) - L1 - L4 * cphi
         c3 = (rw * rw + zw * zw - L2 * L2 - L3 * L3) / (2.0 * L2 * L3)
         ok = np.abs(c3) <= 1.0 + 1e-12
-        c3 = np.clip(c3, -1.0, 1.0)
-        s3abs = np.sqrt(1.0 - c3 * c3)
-        q1 = (yaw + math.pi * (1 + turned)) % _TWO_PI - math.pi
-        base = np.arctan2(zw, rw)
-        for elbow_down in (0, 1):
-            s3 = np.where((rw >= 0.0) != bool(elbow_down), -s3abs, s3abs)
-            q3 = np.arctan2(s3, c3)
-            q2 = (base - np.arctan2(L3 * s3, L2 + L3 * c3) + math.pi) % _TWO_PI - math.pi
-            q4 = (phi - q2 - q3 + math.pi) % _TWO_PI - math.pi
-            sol = candidates[2 * turned + elbow_down]
-            sol[:, 0], sol[:, 1], sol[:, 2], sol[:, 3] = q1, q2, q3, q4
-            sol[~ok] = np.nan
-    valid = ~np.isnan(candidates[..., 0])
-    if within_limits:
-        valid &= model.within_limits(candidates, LIMIT_ROUNDING)
-        np.clip(candidates, model.limits.lower, model.limits.upper, out=candidates)
+        np.clip(c3, -1.0, 1.0, out=c3)
+        s3 = np.sqrt(1.0 - c3 * c3)
+        # elbow above the shoulder-wrist line <=> rw * sin(q3) < 0
+        np.negative(s3, out=s3, where=(rw >= 0.0) != bool(elbow_down))
+        sol = candidates[slot]
+        sol[:, 0] = (yaw + math.pi * (1 + turned)) % _TWO_PI - math.pi if turned else yaw
+        sol[:, 2] = np.arctan2(s3, c3)
+        sol[:, 1] = (np.arctan2(zw, rw) - np.arctan2(L3 * s3, L2 + L3 * c3) + math.pi) \
+            % _TWO_PI - math.pi
+        sol[:, 3] = (phi - sol[:, 1] - sol[:, 2] + math.pi) % _TWO_PI - math.pi
+        if within_limits:
+            ok &= model.within_limits(sol, LIMIT_ROUNDING)
+            np.clip(sol, model.limits.lower, model.limits.upper, out=sol)
+        valid[slot] = ok
     if branch is not None:
-        pick = np.full(n, branch)
-        success = valid[branch]
+        pick = np.zeros(n, dtype=int)
+        success = valid[0]
     else:
         if near is None:
             cost = np.arange(4.0)[:, None] * np.ones(n)
@@ -266,9 +270,10 @@ def ik_closed_form_batch(
         cost = np.where(valid, cost, np.inf)
         pick = np.argmin(cost, axis=0)
         success = np.isfinite(cost[pick, np.arange(n)])
-    joints = candidates[pick, np.arange(n)]
+    joints = candidates[0] if branch is not None else candidates[pick, np.arange(n)]
     joints[~success] = np.nan
-    return IKBatch(joints=joints, success=success, branch=np.where(success, pick, -1))
+    chosen = np.asarray(indices)[pick]
+    return IKBatch(joints=joints, success=success, branch=np.where(success, chosen, -1))
 
 
 def ik_numeric(
@@ -303,8 +308,8 @@ def ik_numeric(
         start = [min(max(v, a), b) for v, a, b in
                  zip(unpack(model, q0, check_limits=False), lo, hi, strict=True)]
     else:
-        start = list(model.named_poses.get("home", [(a + b) / 2 for a, b in zip(lo, hi,
-                                                                               strict=True)]))
+        home = model.named_poses.get("home")
+        start = list(home) if home else [(a + b) / 2 for a, b in zip(lo, hi, strict=True)]
         start[0] = min(max(aim, lo[0]), hi[0])
     rng: np.random.Generator | None = None
     total, best = 0, math.inf
@@ -313,22 +318,15 @@ def ik_numeric(
             rng = rng or np.random.default_rng(seed)
             start = rng.uniform(lo, hi).tolist()
             start[0] = min(max(wrap_angle(aim + math.pi * (search % 2 == 0)), lo[0]), hi[0])
-        q, err, iterations, converged = _dls(model, (x, y, z), phi, start, lo, hi, tolerance,
-                                             max_iterations)
+        q, err, residual, iterations, converged = _dls(model, (x, y, z), phi, start, lo, hi,
+                                                       tolerance, max_iterations)
         total += iterations
         best = min(best, err)
         if converged:
-            residual = _position_error(model, q, (x, y, z))
             solution = IKSolution(np.array(q), residual, "numeric", 0.0)
             return IKResult(True, "ok", (solution,), residual, total, search + 1)
     return IKResult(False, f"no convergence in {restarts + 1} searches ({total} iterations); "
                     f"best error {best:.3g}", (), math.inf, total, restarts + 1)
-
-
-def _position_error(model: ArmModel, q: Sequence[float], target: Sequence[float]) -> float:
-    r, z = _planar(model, q[1], q[2], q[3])[:2]
-    return math.sqrt((r * math.cos(q[0]) - target[0]) ** 2
-                     + (r * math.sin(q[0]) - target[1]) ** 2 + (z - target[2]) ** 2)
 
 
 #: Levenberg-Marquardt damping lambda = MU |e|^2 + LAMBDA_MIN (Sugihara's choice, tuned)
@@ -338,8 +336,10 @@ LAMBDA_MIN = 1e-9
 
 def _dls(model: ArmModel, target: tuple[float, float, float], phi: float | None,
          q: list[float], lo: list[float], hi: list[float], tolerance: float,
-         max_iterations: int) -> tuple[tuple[float, ...], float, int, bool]:
-    """One damped least squares search from q; returns (q, |e|, iterations, converged).
+         max_iterations: int) -> tuple[tuple[float, ...], float, float, int, bool]:
+    """One damped least squares search from q.
+
+    Returns (q, |e| of the whole task, |e| of the position alone in m, iterations, converged).
 
     The step is dq = J^T (J J^T + lambda I)^-1 e, computed in the frame turned by q1 about
     z: there the tangential row of J is (r, 0, 0, 0) and decouples from the radial, height
@@ -348,20 +348,29 @@ def _dls(model: ArmModel, target: tuple[float, float, float], phi: float | None,
     x, y, z = target
     tol2 = tolerance * tolerance
 
+    L1, L2, L3, L4 = model.lengths
+    cos, sin = math.cos, math.sin
+
     def evaluate(q1: float, q2: float, q3: float, q4: float) -> tuple[float, ...]:
-        r, zz, dr2, dr3, dr4, dz2, dz3, dz4 = _planar(model, q2, q3, q4)
-        c1, s1 = math.cos(q1), math.sin(q1)
-        ex, ey, ez = x - r * c1, y - r * s1, z - zz
-        ep = 0.0 if phi is None else wrap_angle(phi - (q2 + q3 + q4))
+        """Task error, its squared norm, r, cos/sin q1 and the planar partials at q."""
+        t3 = q2 + q3
+        t4 = t3 + q4
+        rz4, zz4 = L4 * cos(t4), L4 * sin(t4)
+        rz3, zz3 = L3 * cos(t3) + rz4, L3 * sin(t3) + zz4
+        rz2, zz2 = L2 * cos(q2) + rz3, L2 * sin(q2) + zz3
+        r = L1 + rz2
+        c1, s1 = cos(q1), sin(q1)
+        ex, ey, ez = x - r * c1, y - r * s1, z - zz2
+        ep = 0.0 if phi is None else (phi - t4 + math.pi) % _TWO_PI - math.pi
         err2 = ex * ex + ey * ey + ez * ez + ep * ep
-        return ex, ey, ez, ep, err2, r, c1, s1, dr2, dr3, dr4, dz2, dz3, dz4
+        return ex, ey, ez, ep, err2, r, c1, s1, -zz2, -zz3, -zz4, rz2, rz3, rz4
 
     q1, q2, q3, q4 = q
     state = evaluate(q1, q2, q3, q4)
     for iteration in range(max_iterations + 1):
         ex, ey, ez, ep, err2, r, c1, s1, a2, a3, a4, b2, b3, b4 = state
         if err2 < tol2:
-            return (q1, q2, q3, q4), math.sqrt(err2), iteration, True
+            return (q1, q2, q3, q4), math.sqrt(err2), math.sqrt(err2 - ep * ep), iteration, True
         if iteration == max_iterations:
             break
         er, et = c1 * ex + s1 * ey, c1 * ey - s1 * ex
@@ -395,7 +404,7 @@ def _dls(model: ArmModel, target: tuple[float, float, float], phi: float | None,
                 break
             step *= 0.5
         else:
-            return (q1, q2, q3, q4), math.sqrt(err2), iteration, False  # stuck: restart
+            return (q1, q2, q3, q4), math.sqrt(err2), math.inf, iteration, False  # stuck
         q1, q2, q3, q4, state = n1, n2, n3, n4, trial
-    return (q1, q2, q3, q4), math.sqrt(state[4]), max_iterations, False
+    return (q1, q2, q3, q4), math.sqrt(state[4]), math.inf, max_iterations, False
 

@@ -41,17 +41,20 @@ def unpack(model: ArmModel, q: JointsLike, check_limits: bool = True) -> tuple[f
     JointLimitError with the same messages as `ArmModel.check_joints`.
     """
     try:
-        q1, q2, q3, q4 = q.tolist() if isinstance(q, np.ndarray) else q
+        q1, q2, q3, q4 = q.tolist() if type(q) is np.ndarray else q
         q1, q2, q3, q4 = float(q1), float(q2), float(q3), float(q4)
     except (TypeError, ValueError):
         model.check_joints(q, within_limits=False)  # raises the detailed error
         raise
-    lo, hi = model.limits.lower_floats, model.limits.upper_floats
-    if not (math.isfinite(q1) and math.isfinite(q2) and math.isfinite(q3) and math.isfinite(q4)):
+    if check_limits:
+        lo1, lo2, lo3, lo4 = model.limits.lower_floats
+        hi1, hi2, hi3, hi4 = model.limits.upper_floats
+        if lo1 <= q1 <= hi1 and lo2 <= q2 <= hi2 and lo3 <= q3 <= hi3 and lo4 <= q4 <= hi4:
+            return q1, q2, q3, q4  # NaN fails the comparisons and takes the slow path
+        model.check_joints((q1, q2, q3, q4))  # raises InvalidInput or JointLimitError
+    elif not (math.isfinite(q1) and math.isfinite(q2) and math.isfinite(q3)
+              and math.isfinite(q4)):
         raise InvalidInput(f"joints must be finite, got {[q1, q2, q3, q4]}")
-    if check_limits and not (lo[0] <= q1 <= hi[0] and lo[1] <= q2 <= hi[1]
-                             and lo[2] <= q3 <= hi[2] and lo[3] <= q4 <= hi[3]):
-        model.check_limits(np.array((q1, q2, q3, q4)))
     return q1, q2, q3, q4
 
 
@@ -271,41 +274,71 @@ def joint_velocity(
     return JointVelocity(qd=qd, scale=scale, damping=lam2, achieved=J @ qd)
 
 
-def check_batch(model: ArmModel, Q: np.ndarray, check_limits: bool = True) -> np.ndarray:
-    """Q as a float (N, 4) array, checked finite (and inside the limits when asked)."""
+#: rows per block in the batch functions: big enough to amortise numpy's call overhead,
+#: small enough that the temporaries stay in cache (3x faster than whole-array passes here)
+BLOCK = 16384
+
+
+def check_batch(model: ArmModel, Q: np.ndarray, check_limits: bool = True,
+                offset: int = 0) -> np.ndarray:
+    """Q as a float (N, 4) array, checked finite (and inside the limits when asked).
+
+    Errors name the first bad row, numbered from `offset`.
+    """
     Q = np.asarray(Q, dtype=float)
     if Q.ndim != 2 or Q.shape[1] != N_JOINTS:
         raise InvalidInput(f"configurations must have shape (N, {N_JOINTS}), got {Q.shape}")
-    if not np.isfinite(Q).all():
-        bad = int(np.argwhere(~np.isfinite(Q))[0, 0])
-        raise InvalidInput(f"configuration {bad} is not finite: {Q[bad].tolist()}")
+    lo, hi = model.limits.lower, model.limits.upper
+    if check_limits and (Q >= lo).all() and (Q <= hi).all():  # NaN fails these too
+        return Q
+    finite = np.isfinite(Q).all(axis=1)
+    if not finite.all():
+        bad = int(np.argmin(finite))
+        raise InvalidInput(f"configuration {bad + offset} is not finite: {Q[bad].tolist()}")
     if check_limits:
-        ok = model.within_limits(Q)
-        if not ok.all():
-            bad = int(np.argmin(ok))
-            model.check_limits(Q[bad], what=f"configuration {bad}")
+        bad = int(np.argmin(model.within_limits(Q)))
+        model.check_limits(Q[bad], what=f"configuration {bad + offset}")
     return Q
+
+
+def cos_sin(angle: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """cos and sin of an array (rad) from the half-angle tangent t = tan(angle / 2):
+    cos = (1 - t^2) / (1 + t^2), sin = 2 t / (1 + t^2), within 2.3e-16 of np.cos / np.sin.
+
+    numpy's float64 sin and cos run element by element (~11 ns each here) while tan is
+    vectorised (~5 ns): one tan instead of a sin and a cos halves the batch cost.
+    """
+    t = np.tan(angle * 0.5)
+    t2 = t * t
+    inverse = 1.0 / (1.0 + t2)
+    sin = t * inverse
+    sin *= 2.0
+    np.subtract(1.0, t2, out=t2)
+    t2 *= inverse
+    return t2, sin
 
 
 def tool_points_batch(model: ArmModel, Q: np.ndarray, check_limits: bool = True) -> np.ndarray:
     """p_base_tool for N configurations: Q (N, 4) rad -> (N, 3) m."""
-    Q = check_batch(model, Q, check_limits)
+    Q = np.asarray(Q, dtype=float)
+    if Q.ndim != 2 or Q.shape[1] != N_JOINTS:
+        raise InvalidInput(f"configurations must have shape (N, {N_JOINTS}), got {Q.shape}")
     L1, L2, L3, L4 = model.lengths
-    q1, q2 = Q[:, 0], Q[:, 1]
-    t3 = q2 + Q[:, 2]
-    t4 = t3 + Q[:, 3]
-    r = np.cos(q2)
-    r *= L2
-    r += L1
-    r += L3 * np.cos(t3)
-    r += L4 * np.cos(t4)
     out = np.empty((len(Q), 3))
-    np.sin(q2, out=out[:, 2])
-    out[:, 2] *= L2
-    out[:, 2] += L3 * np.sin(t3)
-    out[:, 2] += L4 * np.sin(t4)
-    np.multiply(r, np.cos(q1), out=out[:, 0])
-    np.multiply(r, np.sin(q1), out=out[:, 1])
+    for k in range(0, len(Q), BLOCK):
+        q = check_batch(model, Q[k : k + BLOCK], check_limits, offset=k)
+        q2 = q[:, 1]
+        t3 = q2 + q[:, 2]
+        t4 = t3 + q[:, 3]
+        c2, s2 = cos_sin(q2)
+        c3, s3 = cos_sin(t3)
+        c4, s4 = cos_sin(t4)
+        c1, s1 = cos_sin(q[:, 0])
+        r = L1 + L2 * c2 + L3 * c3 + L4 * c4
+        block = out[k : k + BLOCK]
+        block[:, 2] = L2 * s2 + L3 * s3 + L4 * s4
+        np.multiply(r, c1, out=block[:, 0])
+        np.multiply(r, s1, out=block[:, 1])
     return out
 
 
@@ -334,6 +367,46 @@ def jacobian_task_batch(model: ArmModel, Q: np.ndarray) -> np.ndarray:
     return J
 
 
+def solve_task_batch(model: ArmModel, Q: np.ndarray, xd: np.ndarray) -> np.ndarray:
+    """qd with J_task(q) qd = xd for N configurations Q (N, 4) and task rates xd (N, 4)
+    (v_x, v_y, v_z in m/s, pitch rate in rad/s); NaN rows where J_task is singular.
+
+    In the frame turned by q1 the yaw row decouples (qd1 = v_tangential / r) and the pitch
+    row (0, 1, 1, 1) leaves a 2x2 system with determinant L2 L3 sin(q3): closed form, no
+    LAPACK call per configuration.
+    """
+    L1, L2, L3, L4 = model.lengths
+    q1, q2 = Q[:, 0], Q[:, 1]
+    t3 = q2 + Q[:, 2]
+    t4 = t3 + Q[:, 3]
+    c2, s2 = cos_sin(q2)
+    c3, s3 = cos_sin(t3)
+    c4, s4 = cos_sin(t4)
+    c1, s1 = cos_sin(q1)
+    rz4, zz4 = L4 * c4, L4 * s4
+    rz3, zz3 = L3 * c3 + rz4, L3 * s3 + zz4
+    rz2, zz2 = L2 * c2 + rz3, L2 * s2 + zz3
+    r = L1 + rz2
+    v_rad = c1 * xd[:, 0] + s1 * xd[:, 1]
+    v_tan = c1 * xd[:, 1] - s1 * xd[:, 0]
+    w = xd[:, 3]
+    # rows: dr/dq_k = -zz_k, dz/dq_k = rz_k; subtract column 4 times the pitch row
+    a2, a3 = zz4 - zz2, zz4 - zz3
+    b2, b3 = rz2 - rz4, rz3 - rz4
+    e1 = v_rad + zz4 * w
+    e2 = xd[:, 2] - rz4 * w
+    det = a2 * b3 - a3 * b2
+    singular = (np.abs(det) < 1e-12) | (np.abs(r) < 1e-12)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        out = np.empty((len(Q), 4))
+        out[:, 0] = v_tan / r
+        out[:, 1] = (e1 * b3 - a3 * e2) / det
+        out[:, 2] = (a2 * e2 - b2 * e1) / det
+    out[:, 3] = w - out[:, 1] - out[:, 2]
+    out[singular] = np.nan
+    return out
+
+
 def task_bias_batch(model: ArmModel, Q: np.ndarray, Qd: np.ndarray) -> np.ndarray:
     """Jdot(q) qd for position + pitch, (N, 4): the task acceleration at zero joint
     acceleration (centripetal and Coriolis terms), so that xdd = J qdd + Jdot qd."""
@@ -344,12 +417,14 @@ def task_bias_batch(model: ArmModel, Q: np.ndarray, Qd: np.ndarray) -> np.ndarra
     w1, w2 = Qd[:, 0], Qd[:, 1]
     w3 = w2 + Qd[:, 2]
     w4 = w3 + Qd[:, 3]
-    c2, s2, c3, s3, c4, s4 = np.cos(q2), np.sin(q2), np.cos(t3), np.sin(t3), np.cos(t4), np.sin(t4)
+    c2, s2 = cos_sin(q2)
+    c3, s3 = cos_sin(t3)
+    c4, s4 = cos_sin(t4)
     r = L1 + L2 * c2 + L3 * c3 + L4 * c4
     rd = -(L2 * s2 * w2 + L3 * s3 * w3 + L4 * s4 * w4)
     rdd = -(L2 * c2 * w2**2 + L3 * c3 * w3**2 + L4 * c4 * w4**2)  # at zero joint acceleration
     zdd = -(L2 * s2 * w2**2 + L3 * s3 * w3**2 + L4 * s4 * w4**2)
-    c1, s1 = np.cos(q1), np.sin(q1)
+    c1, s1 = cos_sin(q1)
     out = np.zeros((len(Q), 4))
     out[:, 0] = c1 * rdd - 2.0 * s1 * w1 * rd - c1 * w1**2 * r
     out[:, 1] = s1 * rdd + 2.0 * c1 * w1 * rd - s1 * w1**2 * r

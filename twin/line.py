@@ -25,7 +25,7 @@ from .kinematics import (
     AXIS_SINGULAR,
     ELBOW_SINGULAR,
     JointsLike,
-    jacobian_task_batch,
+    solve_task_batch,
     task_bias_batch,
 )
 from .model import ArmModel
@@ -73,22 +73,13 @@ class LineTrajectory(JointTrajectory):
         return ik.joints, ik.success
 
     def rates(self, q: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """qd = J^-1 xd and qdd = J^-1 (xdd - Jdot qd) at joints q (N, 4), times t (N,).
-
-        NaN where J is singular (|det J| < 1e-12) or q is NaN."""
+        """qd = J^-1 xd and qdd = J^-1 (xdd - Jdot qd) at joints q (N, 4), times t (N,);
+        NaN where J is singular or q is NaN."""
         _, pd, pdd = self.path(t)
-        n = len(t)
-        qd = np.full((n, 4), np.nan)
-        qdd = np.full((n, 4), np.nan)
-        good = np.isfinite(q).all(axis=1)
-        J = jacobian_task_batch(self.model, q[good])
-        regular = np.abs(np.linalg.det(J)) > 1e-12
-        good[good] = regular
-        J = J[regular]
-        zero = np.zeros((len(J), 1))
-        qd[good] = np.linalg.solve(J, np.hstack([pd[good], zero])[..., None])[..., 0]
-        bias = task_bias_batch(self.model, q[good], qd[good])
-        qdd[good] = np.linalg.solve(J, (np.hstack([pdd[good], zero]) - bias)[..., None])[..., 0]
+        zero = np.zeros((len(t), 1))
+        qd = solve_task_batch(self.model, q, np.hstack([pd, zero]))
+        bias = task_bias_batch(self.model, q, qd)
+        qdd = solve_task_batch(self.model, q, np.hstack([pdd, zero]) - bias)
         return qd, qdd
 
 

@@ -72,9 +72,10 @@ class TimeLaw:
         tau = np.clip(np.asarray(tau, dtype=float), 0.0, 1.0)
         coefficients = self.coefficients
         if coefficients is not None:
-            poly = np.polynomial.Polynomial(coefficients)
-            d1 = poly.deriv()
-            return poly(tau), d1(tau), d1.deriv()(tau)
+            c = np.asarray(coefficients)
+            d1 = c[1:] * np.arange(1, len(c))
+            d2 = d1[1:] * np.arange(1, len(d1))
+            return _horner(c, tau), _horner(d1, tau), _horner(d2, tau)
         f = self.blend
         v = 1.0 / (1.0 - f)
         a = v / f
@@ -85,6 +86,15 @@ class TimeLaw:
         ds = np.where(rise, a * tau, np.where(fall, a * rest, v))
         dds = np.where(rise, a, np.where(fall, -a, 0.0))
         return s, ds, dds
+
+
+def _horner(coefficients: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """sum_k coefficients[k] x^k (ascending), by Horner's rule."""
+    out = np.full_like(x, coefficients[-1]) if len(coefficients) else np.zeros_like(x)
+    for c in coefficients[-2::-1]:
+        out *= x
+        out += c
+    return out
 
 
 def trapezoid_for_limits(rate: float, curvature: float) -> tuple[float, TimeLaw]:
