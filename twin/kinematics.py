@@ -402,7 +402,7 @@ def solve_task_batch(model: ArmModel, Q: np.ndarray, xd: np.ndarray) -> np.ndarr
         out[:, 0] = v_tan / r
         out[:, 1] = (e1 * b3 - a3 * e2) / det
         out[:, 2] = (a2 * e2 - b2 * e1) / det
-    out[:, 3] = w - out[:, 1] - out[:, 2]
+        out[:, 3] = w - out[:, 1] - out[:, 2]
     out[singular] = np.nan
     return out
 
