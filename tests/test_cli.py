@@ -59,7 +59,7 @@ def test_plan_line_csv_and_json(tmp_path):
     assert out.returncode == 0, out.stderr
     doc = json.loads(out.stdout)
     assert doc["profile"] == "constant" and doc["duration"] == 3.0
-    rows = list(csv.DictReader(path.open()))
+    rows = list(csv.DictReader(path.read_text().splitlines()))
     assert len(rows) == 31 == len(doc["samples"]["t"])
     for row in rows:
         assert math.isclose(float(row["z"]), 0.3 - 0.1 * float(row["t"]), abs_tol=1e-14)
