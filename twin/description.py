@@ -31,6 +31,12 @@ def _floats(text: str | None, default: str) -> tuple[float, ...]:
     return tuple(float(v) for v in (text or default).split())
 
 
+def _attribute(element: ET.Element, child: str, name: str) -> str | None:
+    """The attribute `name` of element's first `child`, or None when either is missing."""
+    found = element.find(child)
+    return None if found is None else found.get(name)
+
+
 def _close(a: tuple[float, ...], b: tuple[float, ...], tol: float = _TOL) -> bool:
     return len(a) == len(b) and all(abs(x - y) <= tol for x, y in zip(a, b, strict=True))
 
@@ -50,11 +56,9 @@ def load_model(urdf: Path = DEFAULT_URDF, limits: Path = DEFAULT_LIMITS) -> ArmM
         joint = joints.get(name)
         if joint is None or joint.get("type") != "revolute":
             raise DescriptionError(f"{urdf}: no revolute joint {name!r}")
-        origin = joint.find("origin")
-        xyz = _floats(origin.get("xyz") if origin is not None else None, "0 0 0")
-        rpy = _floats(origin.get("rpy") if origin is not None else None, "0 0 0")
-        axis_found = _floats(joint.find("axis").get("xyz") if joint.find("axis") is not None
-                             else None, "1 0 0")
+        xyz = _floats(_attribute(joint, "origin", "xyz"), "0 0 0")
+        rpy = _floats(_attribute(joint, "origin", "rpy"), "0 0 0")
+        axis_found = _floats(_attribute(joint, "axis", "xyz"), "1 0 0")
         if not _close(axis_found, axis) or not _close(rpy, (0.0, 0.0, 0.0)):
             raise DescriptionError(f"{urdf}: joint {name} must turn about {axis} with rpy 0")
         if not _close(xyz[1:], (0.0, 0.0)) or (index == 0) != (abs(xyz[0]) <= _TOL):
@@ -66,12 +70,12 @@ def load_model(urdf: Path = DEFAULT_URDF, limits: Path = DEFAULT_LIMITS) -> ArmM
             raise DescriptionError(f"{urdf}: joint {name} has no <limit>")
         for key in bounds:
             bounds[key].append(float(limit.get(key, "nan")))
-    tool = next((j for j in joints.values() if j.find("child") is not None
-                 and j.find("child").get("link") == TOOL_LINK), None)
+    tool = next((j for j in joints.values() if _attribute(j, "child", "link") == TOOL_LINK),
+                None)
     if tool is None or tool.get("type") != "fixed" or tool.find("origin") is None:
         raise DescriptionError(f"{urdf}: no fixed joint to the {TOOL_LINK!r} link")
-    xyz = _floats(tool.find("origin").get("xyz"), "0 0 0")
-    rpy = _floats(tool.find("origin").get("rpy"), "0 0 0")
+    xyz = _floats(_attribute(tool, "origin", "xyz"), "0 0 0")
+    rpy = _floats(_attribute(tool, "origin", "rpy"), "0 0 0")
     if not _close(xyz[1:], (0.0, 0.0)) or not _close(rpy, (math.pi / 2, 0.0, 0.0)):
         raise DescriptionError(f"{urdf}: tool joint must be at (L4, 0, 0) with rpy (pi/2, 0, 0)")
     lengths.append(xyz[0])
@@ -83,8 +87,9 @@ def load_model(urdf: Path = DEFAULT_URDF, limits: Path = DEFAULT_LIMITS) -> ArmM
             acceleration=np.array(table["acceleration"], dtype=float),
             jerk=np.array(table["jerk"], dtype=float),
         )
+        L1, L2, L3, L4 = lengths
         return ArmModel(
-            name=root.get("name", "arm"), lengths=tuple(lengths), limits=joint_limits,
+            name=root.get("name", "arm"), lengths=(L1, L2, L3, L4), limits=joint_limits,
             joint_names=_JOINTS, named_poses=extra.get("poses", {}),
         )
     except (KeyError, ValueError, TypeError) as exc:

@@ -165,7 +165,8 @@ def ik_closed_form(
         for elbow_up in (True, False):
             # elbow above the shoulder-wrist line <=> rw * sin(q3) < 0
             s3 = -s3_abs if (rw >= 0.0) == elbow_up else s3_abs
-            q = (yaw_branch, wrap_angle(base - math.atan2(L3 * s3, L2 + L3 * c3)),
+            q: tuple[float, ...] = (yaw_branch,
+                                    wrap_angle(base - math.atan2(L3 * s3, L2 + L3 * c3)),
                  math.atan2(s3, c3), 0.0)
             q = (q[0], q[1], q[2], wrap_angle(phi - q[1] - q[2]))
             branch = BRANCHES[2 * turned + (not elbow_up)]
@@ -335,7 +336,7 @@ LAMBDA_MIN = 1e-9
 
 
 def _dls(model: ArmModel, target: tuple[float, float, float], phi: float | None,
-         q: list[float], lo: list[float], hi: list[float], tolerance: float,
+         q: list[float], lo: Sequence[float], hi: Sequence[float], tolerance: float,
          max_iterations: int) -> tuple[tuple[float, ...], float, float, int, bool]:
     """One damped least squares search from q.
 

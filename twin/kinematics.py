@@ -130,7 +130,7 @@ def frames(model: ArmModel, q: JointsLike, check_limits: bool = True) -> np.ndar
     out = np.empty((N_JOINTS + 1, 4, 4))
     out[0] = np.eye(4)
     for i, (row, theta) in enumerate(zip(model.dh_table(), joints, strict=True)):
-        link = dh_transform(theta + row["theta_offset"], row["d"], row["a"], row["alpha"])
+        link = dh_transform(theta + row.theta_offset, row.d, row.a, row.alpha)
         out[i + 1] = out[i] @ link
     return out
 

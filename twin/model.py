@@ -22,6 +22,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
@@ -38,6 +39,16 @@ def _frozen(values: Sequence[float] | np.ndarray, name: str) -> np.ndarray:
         raise InvalidInput(f"{name} must be finite, got {array.tolist()}")
     array.setflags(write=False)
     return array
+
+
+class DHRow(NamedTuple):
+    """One DH row: theta = q + theta_offset (rad), d (m), a (m), alpha (rad)."""
+
+    joint: str
+    theta_offset: float
+    d: float
+    a: float
+    alpha: float
 
 
 @dataclass(frozen=True)
@@ -110,13 +121,11 @@ class ArmModel:
         """Largest distance of the tool point from the base z axis, in m."""
         return sum(self.lengths)
 
-    def dh_table(self) -> list[dict[str, float]]:
-        """The seed's DH rows (theta offset, d, a, alpha) for frames i-1 -> i, i = 1..4."""
+    def dh_table(self) -> tuple[DHRow, ...]:
+        """The seed's DH rows for frames i-1 -> i, i = 1..4."""
         alphas = (math.pi / 2, 0.0, 0.0, 0.0)
-        return [
-            {"joint": name, "theta_offset": 0.0, "d": 0.0, "a": a, "alpha": alpha}
-            for name, a, alpha in zip(self.joint_names, self.lengths, alphas, strict=True)
-        ]
+        return tuple(DHRow(name, 0.0, 0.0, a, alpha)
+                     for name, a, alpha in zip(self.joint_names, self.lengths, alphas, strict=True))
 
     def pose(self, name: str) -> np.ndarray:
         """A named pose's joint values in rad; an unknown name is an InvalidInput."""
