@@ -124,6 +124,31 @@ def _demo(model: ArmModel) -> None:
     _print_samples(plan_line(model, SEED_P2, SEED_P3, SEED_PITCH, "constant", 3.0, near=q2), 0.5)
 
 
+def _emulate(args: argparse.Namespace) -> int:
+    """Run the emulator in this process until SIGTERM, SIGINT or a "stop" command."""
+    import signal
+
+    from .emulator.plant import PlantLayout
+    from .emulator.server import Emulator, EmulatorSettings, Faults
+
+    if not 0.0 <= args.drop <= 1.0 or not 0.0 <= args.corrupt <= 1.0 or args.latency_ms < 0:
+        raise InvalidInput("--drop and --corrupt are fractions in [0, 1]; --latency-ms >= 0")
+    if any(j not in (1, 2, 3, 4) for j in args.stall) or not 1 <= args.feedback_hz <= 2000:
+        raise InvalidInput("--stall takes joints 1..4; --feedback-hz 1..2000")
+    faults = Faults(drop=args.drop, corrupt=args.corrupt, latency_ms=args.latency_ms,
+                    stalled={j - 1 for j in args.stall}, leak=args.leak,
+                    estop_button=args.estop)
+    layout = PlantLayout(parts=[(x, y, 0.08, 0.01) for x, y in args.part])
+    emulator = Emulator(EmulatorSettings(link=args.link, pty_file=args.pty_file,
+                                         control=args.control, rate_hz=args.rate,
+                                         feedback_hz=args.feedback_hz, layout=layout,
+                                         faults=faults))
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: emulator.stop())
+    emulator.run()
+    return 0
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="armtwin", description=__doc__.splitlines()[0])
     parser.add_argument("--urdf", type=Path, help="robot description (default: urdf/)")
@@ -149,6 +174,23 @@ def _parser() -> argparse.ArgumentParser:
     plan.add_argument("--dt", type=float, default=0.1, help="sample period, s (default 0.1)")
     plan.add_argument("--csv", type=Path, metavar="FILE", help="write the samples as CSV")
     sub.add_parser("demo", help="print the model and plan the seed's two motions")
+    emulate = sub.add_parser("emulate", help="run the emulated controller and cell on a pty")
+    emulate.add_argument("--link", type=Path, help="keep a symlink to the pty here (stable "
+                         "across vanish/return, like /dev/serial/by-id)")
+    emulate.add_argument("--pty-file", type=Path, help="write the pty's path to this file")
+    emulate.add_argument("--control", type=Path, help="UNIX socket for run-time commands")
+    emulate.add_argument("--rate", type=float, default=1000.0, help="control rate, Hz")
+    emulate.add_argument("--feedback-hz", type=int, default=250, help="state frames per s")
+    emulate.add_argument("--drop", type=float, default=0.0, help="drop this fraction of frames")
+    emulate.add_argument("--corrupt", type=float, default=0.0,
+                         help="corrupt a byte in this fraction of outgoing frames")
+    emulate.add_argument("--latency-ms", type=float, default=0.0, help="delay outgoing frames")
+    emulate.add_argument("--stall", type=int, action="append", default=[], metavar="JOINT",
+                         help="joint (1..4) that misses its steps; repeatable")
+    emulate.add_argument("--leak", action="store_true", help="the vacuum leaks")
+    emulate.add_argument("--estop", action="store_true", help="the e-stop button is pressed")
+    emulate.add_argument("--part", type=float, nargs=2, action="append", default=[],
+                         metavar=("X", "Y"), help="an 80 mm part on the belt at X Y (m)")
     for child in (fk, ik, plan):
         child.add_argument("--json", action="store_true", help="one JSON document on stdout")
     return parser
@@ -161,6 +203,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.command == "demo":
             _demo(model)
             return 0
+        if args.command == "emulate":
+            return _emulate(args)
         if args.command == "plan":
             trajectory = _plan(model, args)
             if args.csv:

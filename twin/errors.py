@@ -5,7 +5,10 @@
      │    └── JointLimitError: a joint value outside its position, velocity or acceleration limit
      ├── Unreachable: a target outside the workspace; says how far outside, in metres
      ├── DescriptionError: a robot description (URDF) that is not the seed's kind of arm
-     └── TrajectoryRefused: a plan that cannot be executed; names the sample and the reason
+     ├── TrajectoryRefused: a plan that cannot be executed; names the sample and the reason
+     ├── LinkDown: the serial device is absent or vanished (the link reconnects by itself)
+     ├── LinkTimeout: the controller did not answer in time
+     └── ProtocolError (twin.link.protocol): a frame that does not decode to its type
 
 The server maps each class to one problem type; nothing here knows about HTTP.
 """
@@ -65,3 +68,16 @@ class TrajectoryRefused(ArmtwinError):
         self.reason = reason
         self.sample = sample
         self.time = time
+
+
+class LinkDown(ArmtwinError):
+    """The serial port is not open: never opened yet, unplugged, or vanished. The link keeps
+    trying to reconnect with backoff; `reason` says what the last attempt saw."""
+
+    def __init__(self, message: str, *, reason: str = "") -> None:
+        super().__init__(message)
+        self.reason = reason
+
+
+class LinkTimeout(ArmtwinError):
+    """No answer (acknowledgement or state) from the controller within the time allowed."""

@@ -1,0 +1,197 @@
+"""The controller's firmware, as the Arduino runs it: state machine, watchdog, and per joint a
+PID position loop driving a stepper (velocity and acceleration limits, microstep counts).
+
+Pure and clock-free: `tick(now_us, encoder_counts, inputs)` is called at the control rate and
+returns the step counts the drivers should be at; the emulator's server feeds it frames and
+the plant. Time is the device's own microsecond clock.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..link.protocol import (
+    COUNTS_PER_RAD,
+    KIND_OF,
+    N_JOINTS,
+    Ack,
+    AckResult,
+    Configure,
+    ControllerState,
+    Enable,
+    EStop,
+    FaultCode,
+    Heartbeat,
+    Inputs,
+    Message,
+    Reset,
+    Setpoint,
+    Suction,
+)
+
+#: time from power-up to IDLE, us
+BOOT_US = 100_000
+
+
+@dataclass
+class Settings:
+    """Configurable at run time by a CONFIGURE frame; units as in `Configure`."""
+
+    kp: np.ndarray = field(default_factory=lambda: np.full(N_JOINTS, 25.0))
+    ki: np.ndarray = field(default_factory=lambda: np.zeros(N_JOINTS))
+    kd: np.ndarray = field(default_factory=lambda: np.zeros(N_JOINTS))
+    max_velocity: np.ndarray = field(default_factory=lambda: np.array([2.0, 1.5, 2.0, 3.0]))
+    max_acceleration: np.ndarray = field(default_factory=lambda: np.array([5.0, 4.0, 5.0, 8.0]))
+    lower: np.ndarray = field(default_factory=lambda: np.array([-2.96706, -1.5708, -2.61799,
+                                                                -2.61799]))
+    upper: np.ndarray = field(default_factory=lambda: np.array([2.96706, 2.61799, 2.61799,
+                                                                2.61799]))
+    feedback_hz: int = 250
+    watchdog_ms: int = 200
+
+
+class Controller:
+    """The firmware's state: BOOT -> IDLE -> ENABLED, FAULT and ESTOP latched until RESET."""
+
+    def __init__(self, now_us: int, settings: Settings | None = None) -> None:
+        self.settings = settings or Settings()
+        self.state = ControllerState.BOOT
+        self.fault = FaultCode.NONE
+        self.suction = False
+        self.boot_us = now_us
+        self.last_heard_us = now_us
+        self.last_setpoint = 0
+        self._target: np.ndarray | None = None  # setpoint position, rad
+        self._feedforward = np.zeros(N_JOINTS)  # setpoint velocity, rad/s
+        self._rate = np.zeros(N_JOINTS)  # commanded joint velocity, rad/s
+        self._integral = np.zeros(N_JOINTS)
+        self._last_error = np.zeros(N_JOINTS)
+        self._steps: np.ndarray | None = None  # step generator position, counts (float)
+        self._last_tick_us: int | None = None
+
+    # -- frames from the host -------------------------------------------------------------
+
+    def handle(self, message: Message, seq: int, now_us: int) -> Ack:
+        """Apply one host frame; every frame is acknowledged."""
+        return Ack(KIND_OF[type(message)], seq, self._apply(message, seq, now_us))
+
+    def _apply(self, message: Message, seq: int, now_us: int) -> AckResult:
+        if isinstance(message, EStop):
+            self.estop(FaultCode.NONE)
+            return AckResult.OK
+        if isinstance(message, Heartbeat):
+            self.last_heard_us = now_us
+            return AckResult.OK
+        if isinstance(message, Setpoint):
+            if self.state != ControllerState.ENABLED:
+                return AckResult.REJECTED
+            target = np.array(message.position)
+            if np.any(target < self.settings.lower) or np.any(target > self.settings.upper):
+                self._fail(FaultCode.BAD_SETPOINT)
+                return AckResult.INVALID
+            self._target, self._feedforward = target, np.array(message.velocity)
+            self.last_setpoint = seq
+            self.last_heard_us = now_us
+            return AckResult.OK
+        if isinstance(message, Enable):
+            if not message.on:
+                if self.state == ControllerState.ENABLED:
+                    self.state = ControllerState.IDLE
+                return AckResult.OK
+            if self.state != ControllerState.IDLE:
+                return AckResult.REJECTED
+            self.state = ControllerState.ENABLED
+            self._target = None  # hold where the joints are until a setpoint arrives
+            self._steps = None  # re-align the step generators with the encoders
+            self._integral[:] = 0.0
+            self.last_heard_us = now_us
+            return AckResult.OK
+        if isinstance(message, Suction):
+            if self.state in (ControllerState.ESTOP, ControllerState.BOOT) and message.on:
+                return AckResult.REJECTED
+            self.suction = message.on
+            return AckResult.OK
+        if isinstance(message, Reset):
+            if self.state not in (ControllerState.FAULT, ControllerState.ESTOP):
+                return AckResult.OK
+            if self.fault == FaultCode.ESTOP_BUTTON and self._button:
+                return AckResult.REJECTED
+            self.state, self.fault = ControllerState.IDLE, FaultCode.NONE
+            return AckResult.OK
+        if isinstance(message, Configure):
+            values = [np.array(g, dtype=float) for g in (
+                message.kp, message.ki, message.kd, message.max_velocity,
+                message.max_acceleration, message.lower, message.upper)]
+            if (np.any(values[3] <= 0) or np.any(values[4] <= 0) or np.any(values[0] < 0)
+                    or np.any(values[5] >= values[6]) or not 1 <= message.feedback_hz <= 2000
+                    or not 10 <= message.watchdog_ms <= 10_000):
+                return AckResult.INVALID
+            self.settings = Settings(*values, feedback_hz=message.feedback_hz,
+                                     watchdog_ms=message.watchdog_ms)
+            return AckResult.OK
+        return AckResult.INVALID  # pragma: no cover - every host message is handled above
+
+    _button = False
+
+    def estop(self, fault: FaultCode) -> None:
+        """Stop category 0: the drives stop at once; latched as ESTOP."""
+        self.state = ControllerState.ESTOP
+        self.fault = fault  # the vacuum valve is not a drive: a held part stays held
+        self._rate[:] = 0.0
+        self._target = None
+
+    def _fail(self, fault: FaultCode) -> None:
+        """A controlled stop (category 1): decelerate at the limits, then hold; latched."""
+        if self.state != ControllerState.ESTOP:
+            self.state, self.fault = ControllerState.FAULT, fault
+        self._target = None
+
+    # -- the control tick -------------------------------------------------------------------
+
+    def tick(self, now_us: int, counts: np.ndarray, inputs: Inputs) -> np.ndarray:
+        """One control period: returns the step generators' positions, counts (4,)."""
+        position = counts / COUNTS_PER_RAD
+        if self._steps is None:
+            self._steps = counts.astype(float)
+        dt = 0.0 if self._last_tick_us is None else (now_us - self._last_tick_us) * 1e-6
+        self._last_tick_us = now_us
+        self._button = bool(inputs & Inputs.ESTOP_BUTTON)
+        if self.state == ControllerState.BOOT and now_us - self.boot_us >= BOOT_US:
+            self.state = ControllerState.IDLE
+        if self._button and self.state != ControllerState.ESTOP:
+            self.estop(FaultCode.ESTOP_BUTTON)
+        limits = inputs & (Inputs.LIMIT_J1 | Inputs.LIMIT_J2 | Inputs.LIMIT_J3 | Inputs.LIMIT_J4)
+        if limits and self.state == ControllerState.ENABLED:
+            self._fail(FaultCode.LIMIT_SWITCH)
+        if (self.state == ControllerState.ENABLED
+                and now_us - self.last_heard_us > self.settings.watchdog_ms * 1000):
+            self._fail(FaultCode.COMMS_TIMEOUT)
+        if dt <= 0.0:
+            return np.rint(self._steps)
+        s = self.settings
+        if self.state == ControllerState.ENABLED:
+            target = position if self._target is None else self._target
+            error = target - position
+            self._integral += error * dt
+            derivative = (error - self._last_error) / dt
+            self._last_error = error
+            feedforward = 0.0 if self._target is None else self._feedforward
+            wanted = feedforward + s.kp * error + s.ki * self._integral + s.kd * derivative
+        else:
+            wanted = np.zeros(N_JOINTS)  # decelerate to a stop
+            self._integral[:] = 0.0
+        if self.state == ControllerState.ESTOP:
+            self._rate[:] = 0.0
+        else:
+            wanted = np.clip(wanted, -s.max_velocity, s.max_velocity)
+            step = s.max_acceleration * dt
+            self._rate += np.clip(wanted - self._rate, -step, step)
+        self._steps += self._rate * dt * COUNTS_PER_RAD
+        return np.rint(self._steps)
+
+    @property
+    def velocity(self) -> np.ndarray:
+        """The commanded joint velocities, rad/s (what the step rates are)."""
+        return self._rate.copy()

@@ -1,0 +1,248 @@
+"""The messages of the serial protocol and their payload codecs (spec: PROTOCOL.md).
+
+Shared by the host link and the emulator, so both sides agree by construction. Payloads are
+little-endian; angles are float32 rad, except joint positions in the controller's state,
+which are the encoders' int32 counts (COUNTS_PER_RAD). A payload of the wrong size or with
+an out-of-range enum decodes to a ProtocolError, never to a half-filled message.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from dataclasses import dataclass
+from enum import IntEnum, IntFlag
+
+from ..errors import ArmtwinError
+from .framing import Frame
+
+N_JOINTS = 4
+#: 200 full steps x 16 microsteps x a 20:1 gearbox per turn: 98 microrad per count
+COUNTS_PER_RAD = 200 * 16 * 20 / (2.0 * math.pi)
+
+
+class ProtocolError(ArmtwinError):
+    """A frame whose payload does not decode to its message type."""
+
+
+class Kind(IntEnum):
+    """Message types: host to controller below 0x80, controller to host from 0x80."""
+
+    SETPOINT = 0x01
+    SUCTION = 0x02
+    ENABLE = 0x03
+    ESTOP = 0x04
+    RESET = 0x05
+    HEARTBEAT = 0x06
+    CONFIGURE = 0x07
+    STATE = 0x81
+    ACK = 0x82
+
+
+class ControllerState(IntEnum):
+    BOOT = 0
+    IDLE = 1
+    ENABLED = 2
+    FAULT = 3
+    ESTOP = 4
+
+
+class FaultCode(IntEnum):
+    NONE = 0
+    COMMS_TIMEOUT = 1  # no valid setpoint or heartbeat within the watchdog time
+    LIMIT_SWITCH = 2  # a joint reached its end-of-travel switch
+    BAD_SETPOINT = 3  # a setpoint outside the configured joint limits
+    ESTOP_BUTTON = 4  # the cell's e-stop button is pressed
+
+
+class AckResult(IntEnum):
+    OK = 0
+    REJECTED = 1  # valid, but not in this controller state (e.g. a setpoint while IDLE)
+    INVALID = 2  # out-of-range values
+
+
+class Inputs(IntFlag):
+    """Digital inputs in the state frame."""
+
+    PART_PRESENT = 0x01
+    ESTOP_BUTTON = 0x02
+    LIMIT_J1 = 0x04
+    LIMIT_J2 = 0x08
+    LIMIT_J3 = 0x10
+    LIMIT_J4 = 0x20
+
+
+def _floats(values: tuple[float, ...] | list[float], what: str) -> tuple[float, ...]:
+    out = tuple(float(v) for v in values)
+    if len(out) != N_JOINTS or not all(math.isfinite(v) for v in out):
+        raise ProtocolError(f"{what} must be {N_JOINTS} finite numbers, got {values}")
+    return out
+
+
+@dataclass(frozen=True)
+class Setpoint:
+    """Per-joint position (rad) and velocity (rad/s) to track, stamped with host time (us)."""
+
+    host_time_us: int
+    position: tuple[float, ...]
+    velocity: tuple[float, ...]
+
+    FORMAT = struct.Struct("<I4f4f")
+
+
+@dataclass(frozen=True)
+class Suction:
+    on: bool
+    FORMAT = struct.Struct("<B")
+
+
+@dataclass(frozen=True)
+class Enable:
+    """on: enable the drives (IDLE -> ENABLED); off: controlled stop and disable."""
+
+    on: bool
+    FORMAT = struct.Struct("<B")
+
+
+@dataclass(frozen=True)
+class EStop:
+    """Stop category 0: drives off at once. Handled on decode, ahead of any queue."""
+
+    FORMAT = struct.Struct("<")
+
+
+@dataclass(frozen=True)
+class Reset:
+    """Clear a FAULT or ESTOP (if its cause is gone): back to IDLE."""
+
+    FORMAT = struct.Struct("<")
+
+
+@dataclass(frozen=True)
+class Heartbeat:
+    host_time_us: int
+    FORMAT = struct.Struct("<I")
+
+
+@dataclass(frozen=True)
+class Configure:
+    """PID gains per joint (kp 1/s, ki 1/s^2, kd dimensionless on the position error's
+    rate), velocity (rad/s) and acceleration (rad/s^2) limits, joint position limits (rad),
+    feedback rate (Hz) and watchdog timeout (ms)."""
+
+    kp: tuple[float, ...]
+    ki: tuple[float, ...]
+    kd: tuple[float, ...]
+    max_velocity: tuple[float, ...]
+    max_acceleration: tuple[float, ...]
+    lower: tuple[float, ...]
+    upper: tuple[float, ...]
+    feedback_hz: int
+    watchdog_ms: int
+
+    FORMAT = struct.Struct("<4f4f4f4f4f4f4fHH")
+
+
+@dataclass(frozen=True)
+class State:
+    """The controller's feedback: device time (us, wraps at 2^32), encoder counts, joint
+    velocities (rad/s), vacuum (kPa gauge, negative is suction), contact force at the cup (N),
+    digital inputs, controller state, fault code, seq of the last applied setpoint."""
+
+    device_time_us: int
+    counts: tuple[int, ...]
+    velocity: tuple[float, ...]
+    vacuum_kpa: float
+    force_n: float
+    inputs: Inputs
+    state: ControllerState
+    fault: FaultCode
+    last_setpoint: int
+
+    FORMAT = struct.Struct("<I4i4fffBBBH")
+
+    @property
+    def position(self) -> tuple[float, ...]:
+        """Joint positions (rad) from the encoder counts."""
+        return tuple(c / COUNTS_PER_RAD for c in self.counts)
+
+
+@dataclass(frozen=True)
+class Ack:
+    """The controller's answer to a command frame (every kind but SETPOINT and HEARTBEAT,
+    whose application shows in State.last_setpoint)."""
+
+    kind: Kind
+    seq: int
+    result: AckResult
+    FORMAT = struct.Struct("<BHB")
+
+
+Message = Setpoint | Suction | Enable | EStop | Reset | Heartbeat | Configure | State | Ack
+
+KIND_OF: dict[type, Kind] = {
+    Setpoint: Kind.SETPOINT, Suction: Kind.SUCTION, Enable: Kind.ENABLE, EStop: Kind.ESTOP,
+    Reset: Kind.RESET, Heartbeat: Kind.HEARTBEAT, Configure: Kind.CONFIGURE,
+    State: Kind.STATE, Ack: Kind.ACK,
+}
+CLASS_OF = {kind: cls for cls, kind in KIND_OF.items()}
+
+
+def encode(message: Message) -> tuple[int, bytes]:
+    """(message type, payload bytes) of a message."""
+    kind = KIND_OF[type(message)]
+    fmt = message.FORMAT
+    match message:
+        case Setpoint(t, p, v):
+            return kind, fmt.pack(t, *_floats(p, "position"), *_floats(v, "velocity"))
+        case Suction(on) | Enable(on):
+            return kind, fmt.pack(int(bool(on)))
+        case EStop() | Reset():
+            return kind, b""
+        case Heartbeat(t):
+            return kind, fmt.pack(t)
+        case Configure():
+            groups = (message.kp, message.ki, message.kd, message.max_velocity,
+                      message.max_acceleration, message.lower, message.upper)
+            values = [v for g, name in zip(groups, ("kp", "ki", "kd", "max_velocity",
+                      "max_acceleration", "lower", "upper"), strict=True)
+                      for v in _floats(g, name)]
+            return kind, fmt.pack(*values, message.feedback_hz, message.watchdog_ms)
+        case State():
+            return kind, fmt.pack(message.device_time_us, *message.counts, *message.velocity,
+                                  message.vacuum_kpa, message.force_n, int(message.inputs),
+                                  int(message.state), int(message.fault), message.last_setpoint)
+        case Ack(k, seq, result):
+            return kind, fmt.pack(int(k), seq, int(result))
+    raise ProtocolError(f"cannot encode {message!r}")  # pragma: no cover - exhaustive match
+
+
+def decode(frame: Frame) -> Message:
+    """The message in a frame; ProtocolError for an unknown type or a malformed payload."""
+    try:
+        cls = CLASS_OF[Kind(frame.kind)]
+    except ValueError:
+        raise ProtocolError(f"unknown message type 0x{frame.kind:02x}") from None
+    fmt = cls.FORMAT
+    if len(frame.payload) != fmt.size:
+        raise ProtocolError(f"{cls.__name__} payload is {len(frame.payload)} bytes, "
+                            f"expected {fmt.size}")
+    v = fmt.unpack(frame.payload)
+    try:
+        if cls is Setpoint:
+            return Setpoint(v[0], v[1:5], v[5:9])
+        if cls in (Suction, Enable):
+            return cls(bool(v[0]))
+        if cls in (EStop, Reset):
+            return cls()
+        if cls is Heartbeat:
+            return Heartbeat(v[0])
+        if cls is Configure:
+            g = [tuple(v[i : i + 4]) for i in range(0, 28, 4)]
+            return Configure(*g, feedback_hz=v[28], watchdog_ms=v[29])
+        if cls is State:
+            return State(v[0], v[1:5], v[5:9], v[9], v[10], Inputs(v[11]),
+                         ControllerState(v[12]), FaultCode(v[13]), v[14])
+        return Ack(Kind(v[0]), v[1], AckResult(v[2]))
+    except ValueError as exc:
+        raise ProtocolError(f"{cls.__name__}: {exc}") from None

@@ -1,0 +1,258 @@
+"""The host's serial link: any pyserial port or URL, a reader thread, reconnection.
+
+    link = SerialLink("/dev/ttyACM0")          # or a pty path, or "loop://"
+    link.start()
+    seq = link.send(Enable(True))
+    link.wait_ack(seq, timeout=0.5)
+    state, received_at = link.latest()         # newest State and its monotonic receive time
+
+The reader thread owns the blocking reads and feeds the framing Decoder; `send` may be
+called from any thread. A port that vanishes (unplugged, emulator gone) raises LinkDown to
+senders while the reader reopens it with exponential backoff; nothing else stops.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import statistics
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import serial
+
+from ..errors import LinkDown, LinkTimeout
+from .framing import Decoder, DecoderStats, encode_frame
+from .protocol import Ack, Message, ProtocolError, State, decode, encode
+
+#: a command frame's acknowledgement times kept for the latency figures
+LATENCY_WINDOW = 10_000
+
+
+@dataclass(frozen=True)
+class LinkStats:
+    """Counters since start. frames_rx/tx: good frames; crc_errors, malformed, resyncs: from
+    the decoder; dropped: state frames missing from the controller's sequence; unanswered:
+    commands never acknowledged (evicted); protocol_errors: frames of unknown shape;
+    rtt_ms_p50/p99: send-to-acknowledgement round trip over the last LATENCY_WINDOW
+    commands; reconnects; connected; last_error."""
+
+    frames_rx: int
+    frames_tx: int
+    crc_errors: int
+    malformed: int
+    resyncs: int
+    dropped: int
+    protocol_errors: int
+    rtt_ms_p50: float | None
+    rtt_ms_p99: float | None
+    reconnects: int
+    connected: bool
+    last_error: str
+
+
+class SerialLink:
+    """A framed, checksummed link to the controller over a pyserial port."""
+
+    def __init__(self, url: str, baudrate: int = 1_000_000, *, backoff: float = 0.05,
+                 max_backoff: float = 2.0, clock: Callable[[], float] = time.monotonic) -> None:
+        self.url = url
+        self.baudrate = baudrate
+        self.backoff = backoff
+        self.max_backoff = max_backoff
+        self.clock = clock
+        self._port: serial.SerialBase | None = None
+        self._lock = threading.Lock()  # guards the port and the counters below
+        self._changed = threading.Condition(self._lock)
+        self._thread: threading.Thread | None = None
+        self._closing = False
+        self._seq = 0
+        self._sent: dict[int, float] = {}
+        self._acks: dict[int, Ack] = {}
+        self._rtts: deque[float] = deque(maxlen=LATENCY_WINDOW)
+        self._latest: tuple[State, float] | None = None
+        self._last_state_seq: int | None = None
+        self._decoder = Decoder()
+        self._decoded = DecoderStats()
+        self._frames_tx = 0
+        self._dropped = 0
+        self._protocol_errors = 0
+        self._reconnects = -1
+        self._last_error = "not started"
+
+    def __enter__(self) -> SerialLink:
+        self.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def start(self) -> None:
+        """Start the reader thread; it opens the port (and reopens it whenever it vanishes)."""
+        if self._thread is None:
+            self._thread = threading.Thread(target=self._run, name="serial-link", daemon=True)
+            self._thread.start()
+
+    def close(self) -> None:
+        self._closing = True
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+        self._disconnect("closed")
+
+    @property
+    def connected(self) -> bool:
+        return self._port is not None
+
+    def wait_connected(self, timeout: float) -> None:
+        """Block until the port is open; LinkDown after `timeout` s."""
+        with self._changed:
+            if not self._changed.wait_for(lambda: self._port is not None, timeout):
+                raise LinkDown(f"{self.url}: not connected after {timeout} s "
+                               f"({self._last_error})", reason=self._last_error)
+
+    # -- sending -------------------------------------------------------------------------------
+
+    def send(self, message: Message) -> int:
+        """Frame and write a message; returns its sequence number. LinkDown if not open."""
+        kind, payload = encode(message)
+        with self._lock:
+            if self._port is None:
+                raise LinkDown(f"{self.url} is not connected ({self._last_error})",
+                               reason=self._last_error)
+            self._seq = (self._seq + 1) & 0xFFFF
+            seq = self._seq
+            frame = encode_frame(kind, seq, payload)
+            self._sent[seq] = self.clock()
+            if len(self._sent) > 4096:  # never acknowledged: forget the oldest
+                self._sent.pop(next(iter(self._sent)))
+            try:
+                self._port.write(frame)
+            except (serial.SerialException, OSError) as exc:
+                self._drop_port(f"write failed: {exc}")
+                raise LinkDown(f"{self.url}: {exc}", reason=str(exc)) from exc
+            self._frames_tx += 1
+        return seq
+
+    def wait_ack(self, seq: int, timeout: float) -> Ack:
+        """The acknowledgement of frame `seq`; LinkTimeout when none comes in time."""
+        with self._changed:
+            if not self._changed.wait_for(lambda: seq in self._acks, timeout):
+                raise LinkTimeout(f"no acknowledgement of frame {seq} within {timeout} s")
+            return self._acks.pop(seq)
+
+    # -- receiving -----------------------------------------------------------------------------
+
+    def latest(self) -> tuple[State, float] | None:
+        """The newest State frame and its receive time (the link's clock, s), or None."""
+        return self._latest
+
+    def wait_state(self, predicate: Callable[[State], bool], timeout: float) -> State:
+        """The first State received from now on that satisfies predicate; LinkTimeout."""
+        with self._changed:
+            start = self._latest[1] if self._latest else -1.0
+            ok = self._changed.wait_for(lambda: self._latest is not None
+                                        and self._latest[1] > start
+                                        and predicate(self._latest[0]), timeout)
+            if not ok:
+                raise LinkTimeout(f"no matching state within {timeout} s")
+            assert self._latest is not None
+            return self._latest[0]
+
+    def stats(self) -> LinkStats:
+        with self._lock:
+            rtts = sorted(self._rtts)
+            d = self._decoded
+            live = self._decoder.stats
+            return LinkStats(
+                frames_rx=d.frames + live.frames, frames_tx=self._frames_tx,
+                crc_errors=d.crc_errors + live.crc_errors, malformed=d.malformed + live.malformed,
+                resyncs=d.resyncs + live.resyncs, dropped=self._dropped,
+                protocol_errors=self._protocol_errors,
+                rtt_ms_p50=statistics.median(rtts) * 1e3 if rtts else None,
+                rtt_ms_p99=rtts[min(len(rtts) - 1, int(0.99 * len(rtts)))] * 1e3 if rtts
+                else None,
+                reconnects=max(self._reconnects, 0), connected=self._port is not None,
+                last_error=self._last_error)
+
+    def _run(self) -> None:
+        delay = self.backoff
+        while not self._closing:
+            port = self._port
+            if port is None:
+                if self._open():
+                    delay = self.backoff
+                else:
+                    time.sleep(delay)
+                    delay = min(delay * 2.0, self.max_backoff)
+                continue
+            try:
+                data = port.read(port.in_waiting or 1)
+            except (serial.SerialException, OSError, TypeError, AttributeError) as exc:
+                # pyserial: "device reports readiness to read but returned no data" = unplugged
+                self._disconnect(f"read failed: {exc}")
+                continue
+            if data:
+                self._handle(data)
+
+    def _open(self) -> bool:
+        try:
+            port = serial.serial_for_url(self.url, baudrate=self.baudrate, timeout=0.02,
+                                         write_timeout=0.5)
+        except (serial.SerialException, OSError, ValueError) as exc:
+            self._last_error = f"open failed: {exc}"
+            return False
+        with self._changed:
+            self._port = port
+            self._decoder = Decoder()
+            self._last_state_seq = None
+            self._reconnects += 1
+            self._last_error = ""
+            self._changed.notify_all()
+        return True
+
+    def _drop_port(self, reason: str) -> None:
+        """Forget a broken port (the reader reopens it). Call with or without the lock."""
+        port, self._port = self._port, None
+        self._last_error = reason
+        if port is not None:
+            with contextlib.suppress(serial.SerialException, OSError):
+                port.close()
+            d, live = self._decoded, self._decoder.stats
+            d.frames += live.frames
+            d.crc_errors += live.crc_errors
+            d.malformed += live.malformed
+            d.resyncs += live.resyncs
+            self._decoder = Decoder()
+
+    def _disconnect(self, reason: str) -> None:
+        with self._lock:
+            self._drop_port(reason)
+
+    def _handle(self, data: bytes) -> None:
+        now = self.clock()
+        frames = self._decoder.feed(data)
+        if not frames:
+            return
+        with self._changed:
+            for frame in frames:
+                try:
+                    message = decode(frame)
+                except ProtocolError:
+                    self._protocol_errors += 1
+                    continue
+                if isinstance(message, State):
+                    if self._last_state_seq is not None:
+                        gap = (frame.seq - self._last_state_seq) & 0xFFFF
+                        self._dropped += max(0, gap - 1) if gap < 0x8000 else 0
+                    self._last_state_seq = frame.seq
+                    self._latest = (message, now)
+                elif isinstance(message, Ack):
+                    sent = self._sent.pop(message.seq, None)
+                    if sent is not None:
+                        self._rtts.append(now - sent)
+                    self._acks[message.seq] = message
+                    if len(self._acks) > 4096:
+                        self._acks.pop(next(iter(self._acks)))
+            self._changed.notify_all()
