@@ -197,13 +197,13 @@ class Plant:
         return total
 
     def part_present(self) -> bool:
-        """The pick station's sensor: a part lying within pick_radius of the station."""
+        """The pick station's light barrier: a part within pick_radius of the station and
+        within 15 mm of the belt's surface (a lifted part is gone from it)."""
         x0, y0 = self.layout.pick_station
+        top = self.layout.belt_center[2] + self.layout.belt_half_extents[2]
         for part in self.parts:
-            if self.held and part == self.held[0]:
-                continue
-            (x, y, _), _ = pybullet.getBasePositionAndOrientation(part,
+            (x, y, z), _ = pybullet.getBasePositionAndOrientation(part,
                                                                  physicsClientId=self.client)
-            if math.hypot(x - x0, y - y0) < self.layout.pick_radius:
+            if math.hypot(x - x0, y - y0) < self.layout.pick_radius and z - top < 0.015:
                 return True
         return False

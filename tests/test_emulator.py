@@ -1,0 +1,215 @@
+"""The host link against the emulator on a real pty: enable, stream the seed's trajectory,
+watchdog, e-stop, suction on a part, fault injection, and the device vanishing."""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+import pytest
+
+from twin.cli import SEED_P1, SEED_P2, SEED_PITCH
+from twin.errors import LinkDown
+from twin.ik import ik_closed_form
+from twin.link.protocol import (
+    AckResult,
+    ControllerState,
+    Enable,
+    EStop,
+    FaultCode,
+    Heartbeat,
+    Inputs,
+    Reset,
+    Setpoint,
+    Suction,
+)
+from twin.link.transport import SerialLink
+from twin.trajectory import JointTrajectory, plan_joint
+
+from .emulated import EmulatorProcess
+
+STREAM_HZ = 100.0
+
+
+@pytest.fixture
+def emulator(tmp_path):
+    process = EmulatorProcess(tmp_path, "--part", "0", "0.9")
+    yield process
+    process.close()
+
+
+@pytest.fixture
+def link(emulator):
+    with SerialLink(str(emulator.link)) as link:
+        link.wait_connected(5.0)
+        link.wait_state(lambda s: s.state == ControllerState.IDLE, 5.0)
+        yield link
+
+
+def enable(link: SerialLink) -> np.ndarray:
+    assert link.wait_ack(link.send(Enable(True)), 1.0).result == AckResult.OK
+    return np.array(link.wait_state(lambda s: s.state == ControllerState.ENABLED, 1.0).position)
+
+
+def stream(link: SerialLink, plan: JointTrajectory) -> list[float]:
+    """Send the plan's setpoints in real time; the worst joint error (rad) seen per state."""
+    samples = plan.sample(1.0 / STREAM_HZ)
+    start = time.monotonic()
+    errors = []
+    for t, q, qd in zip(samples.t, samples.q, samples.qd, strict=True):
+        delay = start + t - time.monotonic()
+        if delay > 0:
+            time.sleep(delay)
+        link.send(Setpoint(int(t * 1e6), tuple(q), tuple(qd)))
+        state, _ = link.latest()
+        planned, _, _ = plan.evaluate(np.array([max(0.0, time.monotonic() - start - 0.004)]))
+        errors.append(float(np.max(np.abs(np.array(state.position) - planned[0]))))
+    return errors
+
+
+def test_streams_the_seed_joint_trajectory_and_follows(link, model):
+    enable(link)
+    q_home = np.array(link.latest()[0].position)
+    q1 = ik_closed_form(model, SEED_P1, SEED_PITCH, near=q_home).joints
+    q2 = ik_closed_form(model, SEED_P2, SEED_PITCH, near=q1).joints
+    stream(link, plan_joint(model, q_home, q1, "quintic"))
+    errors = stream(link, plan_joint(model, q1, q2, "quintic", 5.0))  # the seed's 5 s move
+    assert max(errors) < 0.01  # rad: within 10 mrad of the plan throughout
+    for _ in range(30):
+        link.send(Setpoint(0, tuple(q2), (0.0,) * 4))
+        time.sleep(0.01)
+    final = np.array(link.latest()[0].position)
+    assert np.max(np.abs(final - q2)) < 1e-3
+    stats = link.stats()
+    assert stats.crc_errors == 0 and stats.dropped == 0
+    assert stats.rtt_ms_p99 is not None and stats.rtt_ms_p99 < 20
+
+
+def test_watchdog_stops_the_joints_when_the_host_goes_quiet(link, model):
+    q = enable(link)
+    goal = q + np.array([1.0, 0, 0, 0])
+    plan = plan_joint(model, q, goal, "quintic", 2.0)
+    stream(link, plan.__class__(model, 1.0, q, q + (goal - q) / 2, plan.law))  # half way, fast
+    quiet = time.monotonic()
+    state = link.wait_state(lambda s: s.state == ControllerState.FAULT, 1.0)
+    assert state.fault == FaultCode.COMMS_TIMEOUT
+    assert 0.15 < time.monotonic() - quiet < 0.5  # the 200 ms watchdog
+    stopped = link.wait_state(lambda s: max(abs(v) for v in s.velocity) < 1e-3, 1.0)
+    time.sleep(0.2)
+    assert link.latest()[0].counts == stopped.counts
+
+
+def test_estop_frame_stops_the_joints_and_latches(link, model):
+    q = enable(link)
+    sent = time.monotonic()
+    for k in range(40):  # accelerate j1 to 1 rad/s
+        link.send(Setpoint(k, (q[0] + 0.01 * k, *q[1:]), (1.0, 0.0, 0.0, 0.0)))
+        time.sleep(0.01)
+    assert abs(link.latest()[0].velocity[0]) > 0.3
+    sent = time.monotonic()
+    assert link.wait_ack(link.send(EStop()), 1.0).result == AckResult.OK
+    state = link.wait_state(lambda s: s.state == ControllerState.ESTOP, 1.0)
+    stopped = link.wait_state(lambda s: abs(s.velocity[0]) < 0.05, 1.0)
+    assert time.monotonic() - sent < 0.1
+    assert state.state == ControllerState.ESTOP
+    assert link.wait_ack(link.send(Enable(True)), 1.0).result == AckResult.REJECTED
+    assert link.wait_ack(link.send(Reset()), 1.0).result == AckResult.OK
+    assert link.wait_state(lambda s: s.state == ControllerState.IDLE, 1.0)
+    assert abs(stopped.position[0] - link.latest()[0].position[0]) < 0.01
+
+
+def test_suction_holds_a_part_only_when_sealed(link, emulator, model):
+    assert link.latest()[0].inputs & Inputs.PART_PRESENT
+    link.wait_ack(link.send(Suction(True)), 1.0)
+    time.sleep(0.5)
+    assert -10.0 < link.latest()[0].vacuum_kpa < -3.0  # open cup: a weak flow, no seal
+    link.wait_ack(link.send(Suction(False)), 1.0)
+    q = enable(link)
+    above = ik_closed_form(model, (0.0, 0.9, 0.05), SEED_PITCH, near=q).joints
+    touch = ik_closed_form(model, (0.0, 0.9, 0.0005), SEED_PITCH, near=above).joints
+    stream(link, plan_joint(model, q, above, "quintic"))
+    stream(link, plan_joint(model, above, touch, "quintic", 1.0))
+    link.wait_ack(link.send(Suction(True)), 1.0)
+    start = time.monotonic()
+    held = link.wait_state(lambda s: s.vacuum_kpa < -40.0, 2.0)
+    rise = time.monotonic() - start
+    assert 0.05 < rise < 0.6  # a pump with a time constant of 150 ms
+    assert held.inputs & Inputs.PART_PRESENT
+    stream(link, plan_joint(model, touch, above, "quintic", 1.0))
+    truth = emulator.command(cmd="truth")
+    assert truth["held"] and not link.latest()[0].inputs & Inputs.PART_PRESENT
+    link.wait_ack(link.send(Suction(False)), 1.0)
+    link.wait_state(lambda s: s.vacuum_kpa > -5.0, 2.0)
+    time.sleep(0.3)
+    assert not emulator.command(cmd="truth")["held"]
+    assert link.latest()[0].inputs & Inputs.PART_PRESENT  # the part fell back on the belt
+
+
+def test_a_stalled_joint_stays_put_while_the_others_move(link, emulator, model):
+    q = enable(link)
+    emulator.command(cmd="faults", stalled=[1])  # j2 misses its steps
+    goal = q + np.array([0.3, 0.2, 0.0, 0.0])
+    stream(link, plan_joint(model, q, goal, "quintic", 1.0))
+    now = np.array(link.latest()[0].position)
+    assert abs(now[0] - goal[0]) < 0.01
+    assert abs(now[1] - q[1]) < 0.005  # the stalled joint did not follow
+
+
+def test_dropped_and_corrupted_frames_are_counted_not_fatal(link, emulator):
+    emulator.command(cmd="faults", drop=0.2, corrupt=0.2)
+    time.sleep(1.0)
+    stats = link.stats()
+    assert stats.crc_errors + stats.malformed > 10
+    assert stats.dropped > 10
+    assert stats.frames_rx > 100  # feedback keeps coming
+    emulator.command(cmd="faults", drop=0.0, corrupt=0.0)
+    assert link.wait_state(lambda s: s.state == ControllerState.IDLE, 1.0)
+
+
+def test_latency_injection_shows_in_the_round_trip(link, emulator):
+    emulator.command(cmd="faults", latency_ms=30.0)
+    sent = time.monotonic()
+    link.wait_ack(link.send(Heartbeat(0)), 1.0)
+    assert time.monotonic() - sent > 0.025
+
+
+def test_vanish_and_return_is_survived_with_reconnection(link, emulator):
+    emulator.command(cmd="vanish", seconds=0.6)
+    deadline = time.monotonic() + 2.0
+    while link.connected and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert not link.connected
+    with pytest.raises(LinkDown):
+        link.send(Heartbeat(0))
+    link.wait_connected(5.0)
+    assert link.stats().reconnects == 1
+    # the controller lost power: it boots again into IDLE
+    state = link.wait_state(lambda s: s.state == ControllerState.IDLE, 3.0)
+    assert state.fault == FaultCode.NONE
+    assert link.wait_ack(link.send(Enable(True)), 1.0).result == AckResult.OK
+
+
+def test_estop_button_latches_until_released(tmp_path):
+    process = EmulatorProcess(tmp_path, "--estop")
+    try:
+        with SerialLink(str(process.link)) as link:
+            link.wait_connected(5.0)
+            state = link.wait_state(lambda s: s.state == ControllerState.ESTOP, 3.0)
+            assert state.fault == FaultCode.ESTOP_BUTTON and state.inputs & Inputs.ESTOP_BUTTON
+            assert link.wait_ack(link.send(Reset()), 1.0).result == AckResult.REJECTED
+            process.command(cmd="faults", estop_button=False)
+            time.sleep(0.05)
+            assert link.wait_ack(link.send(Reset()), 1.0).result == AckResult.OK
+    finally:
+        process.close()
+
+
+def test_bad_emulator_flags_exit_2(tmp_path):
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-m", "twin.cli", "emulate", "--drop", "2"],
+                         capture_output=True, text=True, timeout=30, check=False)
+    assert out.returncode == 2 and "fractions" in out.stderr
+    assert math.isfinite(0.0)
