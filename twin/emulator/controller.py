@@ -128,7 +128,9 @@ class Controller:
                     or np.any(values[5] >= values[6]) or not 1 <= message.feedback_hz <= 2000
                     or not 10 <= message.watchdog_ms <= 10_000):
                 return AckResult.INVALID
-            self.settings = Settings(*values, feedback_hz=message.feedback_hz,
+            kp, ki, kd, max_velocity, max_acceleration, lower, upper = values
+            self.settings = Settings(kp, ki, kd, max_velocity, max_acceleration, lower, upper,
+                                     feedback_hz=message.feedback_hz,
                                      watchdog_ms=message.watchdog_ms)
             return AckResult.OK
         return AckResult.INVALID  # pragma: no cover - every host message is handled above

@@ -87,13 +87,10 @@ class Setpoint:
     position: tuple[float, ...]
     velocity: tuple[float, ...]
 
-    FORMAT = struct.Struct("<I4f4f")
-
 
 @dataclass(frozen=True)
 class Suction:
     on: bool
-    FORMAT = struct.Struct("<B")
 
 
 @dataclass(frozen=True)
@@ -101,27 +98,21 @@ class Enable:
     """on: enable the drives (IDLE -> ENABLED); off: controlled stop and disable."""
 
     on: bool
-    FORMAT = struct.Struct("<B")
 
 
 @dataclass(frozen=True)
 class EStop:
     """Stop category 0: drives off at once. Handled on decode, ahead of any queue."""
 
-    FORMAT = struct.Struct("<")
-
 
 @dataclass(frozen=True)
 class Reset:
     """Clear a FAULT or ESTOP (if its cause is gone): back to IDLE."""
 
-    FORMAT = struct.Struct("<")
-
 
 @dataclass(frozen=True)
 class Heartbeat:
     host_time_us: int
-    FORMAT = struct.Struct("<I")
 
 
 @dataclass(frozen=True)
@@ -140,8 +131,6 @@ class Configure:
     feedback_hz: int
     watchdog_ms: int
 
-    FORMAT = struct.Struct("<4f4f4f4f4f4f4fHH")
-
 
 @dataclass(frozen=True)
 class State:
@@ -159,8 +148,6 @@ class State:
     fault: FaultCode
     last_setpoint: int
 
-    FORMAT = struct.Struct("<I4i4fffBBBH")
-
     @property
     def position(self) -> tuple[float, ...]:
         """Joint positions (rad) from the encoder counts."""
@@ -175,7 +162,6 @@ class Ack:
     kind: Kind
     seq: int
     result: AckResult
-    FORMAT = struct.Struct("<BHB")
 
 
 Message = Setpoint | Suction | Enable | EStop | Reset | Heartbeat | Configure | State | Ack
@@ -186,12 +172,20 @@ KIND_OF: dict[type, Kind] = {
     State: Kind.STATE, Ack: Kind.ACK,
 }
 CLASS_OF = {kind: cls for cls, kind in KIND_OF.items()}
+FORMATS = {
+    Kind.SETPOINT: struct.Struct("<I4f4f"), Kind.SUCTION: struct.Struct("<B"),
+    Kind.ENABLE: struct.Struct("<B"), Kind.ESTOP: struct.Struct("<"),
+    Kind.RESET: struct.Struct("<"), Kind.HEARTBEAT: struct.Struct("<I"),
+    Kind.CONFIGURE: struct.Struct("<4f4f4f4f4f4f4fHH"),
+    Kind.STATE: struct.Struct("<I4i4fffBBBH"), Kind.ACK: struct.Struct("<BHB"),
+}
+"""the payload layout of each message type"""
 
 
 def encode(message: Message) -> tuple[int, bytes]:
     """(message type, payload bytes) of a message."""
     kind = KIND_OF[type(message)]
-    fmt = message.FORMAT
+    fmt = FORMATS[kind]
     match message:
         case Setpoint(t, p, v):
             return kind, fmt.pack(t, *_floats(p, "position"), *_floats(v, "velocity"))
@@ -220,27 +214,31 @@ def encode(message: Message) -> tuple[int, bytes]:
 def decode(frame: Frame) -> Message:
     """The message in a frame; ProtocolError for an unknown type or a malformed payload."""
     try:
-        cls = CLASS_OF[Kind(frame.kind)]
+        kind = Kind(frame.kind)
     except ValueError:
         raise ProtocolError(f"unknown message type 0x{frame.kind:02x}") from None
-    fmt = cls.FORMAT
+    cls, fmt = CLASS_OF[kind], FORMATS[kind]
     if len(frame.payload) != fmt.size:
         raise ProtocolError(f"{cls.__name__} payload is {len(frame.payload)} bytes, "
                             f"expected {fmt.size}")
     v = fmt.unpack(frame.payload)
     try:
-        if cls is Setpoint:
+        if kind == Kind.SETPOINT:
             return Setpoint(v[0], v[1:5], v[5:9])
-        if cls in (Suction, Enable):
-            return cls(bool(v[0]))
-        if cls in (EStop, Reset):
-            return cls()
-        if cls is Heartbeat:
+        if kind == Kind.SUCTION:
+            return Suction(bool(v[0]))
+        if kind == Kind.ENABLE:
+            return Enable(bool(v[0]))
+        if kind == Kind.ESTOP:
+            return EStop()
+        if kind == Kind.RESET:
+            return Reset()
+        if kind == Kind.HEARTBEAT:
             return Heartbeat(v[0])
-        if cls is Configure:
-            g = [tuple(v[i : i + 4]) for i in range(0, 28, 4)]
-            return Configure(*g, feedback_hz=v[28], watchdog_ms=v[29])
-        if cls is State:
+        if kind == Kind.CONFIGURE:
+            return Configure(v[0:4], v[4:8], v[8:12], v[12:16], v[16:20], v[20:24], v[24:28],
+                             feedback_hz=v[28], watchdog_ms=v[29])
+        if kind == Kind.STATE:
             return State(v[0], v[1:5], v[5:9], v[9], v[10], Inputs(v[11]),
                          ControllerState(v[12]), FaultCode(v[13]), v[14])
         return Ack(Kind(v[0]), v[1], AckResult(v[2]))

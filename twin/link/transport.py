@@ -20,6 +20,7 @@ import time
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import cast
 
 import serial
 
@@ -63,7 +64,7 @@ class SerialLink:
         self.backoff = backoff
         self.max_backoff = max_backoff
         self.clock = clock
-        self._port: serial.SerialBase | None = None
+        self._port: serial.Serial | None = None
         self._lock = threading.Lock()  # guards the port and the counters below
         self._changed = threading.Condition(self._lock)
         self._thread: threading.Thread | None = None
@@ -198,8 +199,9 @@ class SerialLink:
 
     def _open(self) -> bool:
         try:
-            port = serial.serial_for_url(self.url, baudrate=self.baudrate, timeout=0.02,
-                                         write_timeout=0.5)
+            # every URL handler (loop://, socket://, a device) has Serial's interface
+            port = cast(serial.Serial, serial.serial_for_url(
+                self.url, baudrate=self.baudrate, timeout=0.02, write_timeout=0.5))
         except (serial.SerialException, OSError, ValueError) as exc:
             self._last_error = f"open failed: {exc}"
             return False
