@@ -32,6 +32,7 @@ test: $(VENV)/.installed-test system-deps
 
 bench: $(VENV)/.installed-test
 	$(BIN)/python tests/bench/bench_core.py
+	$(BIN)/python tests/bench/bench_link.py
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache .hypothesis

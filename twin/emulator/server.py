@@ -170,7 +170,8 @@ class Emulator:
                 self._receive()
             self._tick()
             if self.master is not None and now >= next_feedback:
-                next_feedback = now + 1.0 / self.controller.settings.feedback_hz
+                feedback_period = 1.0 / self.controller.settings.feedback_hz
+                next_feedback = max(next_feedback + feedback_period, now - feedback_period)
                 self._send_state()
             self._flush()
             next_tick += period
