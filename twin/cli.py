@@ -128,7 +128,6 @@ def _emulate(args: argparse.Namespace) -> int:
     """Run the emulator in this process until SIGTERM, SIGINT or a "stop" command."""
     import signal
 
-    from .emulator.plant import PlantLayout
     from .emulator.server import Emulator, EmulatorSettings, Faults
 
     if not 0.0 <= args.drop <= 1.0 or not 0.0 <= args.corrupt <= 1.0 or args.latency_ms < 0:
@@ -138,10 +137,10 @@ def _emulate(args: argparse.Namespace) -> int:
     faults = Faults(drop=args.drop, corrupt=args.corrupt, latency_ms=args.latency_ms,
                     stalled={j - 1 for j in args.stall}, leak=args.leak,
                     estop_button=args.estop)
-    layout = PlantLayout(parts=[(x, y, 0.08, 0.01) for x, y in args.part])
+    parts = tuple((x, y, 0.08, 0.01) for x, y in args.part)
     emulator = Emulator(EmulatorSettings(link=args.link, pty_file=args.pty_file,
                                          control=args.control, rate_hz=args.rate,
-                                         feedback_hz=args.feedback_hz, layout=layout,
+                                         feedback_hz=args.feedback_hz, parts=parts,
                                          faults=faults))
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: emulator.stop())

@@ -12,12 +12,13 @@ Frames: pybullet's world frame is the arm's base frame (DH frame 0), z up, m.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 import pybullet
 
 from ..description import DEFAULT_URDF, TOOL_LINK
+from ..layout import Box, CellLayout
 
 #: gravity, m/s^2
 GRAVITY = 9.81
@@ -43,26 +44,15 @@ class VacuumModel:
     released_kpa: float = -30.0  # ... and drops above this (hysteresis)
 
 
-@dataclass
-class PlantLayout:
-    """Where the cell's objects are (m, base frame). The cell issue fills this from the
-    layout settings; the emulator's default is the seed's pick station."""
-
-    belt_center: tuple[float, float, float] = (0.0, 0.9, -0.035)
-    belt_half_extents: tuple[float, float, float] = (0.6, 0.15, 0.025)
-    pick_station: tuple[float, float] = (0.0, 0.9)
-    pick_radius: float = 0.06
-    parts: list[tuple[float, float, float, float]] = field(default_factory=list)
-    """(x, y, size, thickness) of square parts lying on the belt at start, m"""
-
-
 class Plant:
     """The physical arm, belt and parts; stepped at a fixed dt (s)."""
 
-    def __init__(self, dt: float = 1e-3, layout: PlantLayout | None = None,
+    def __init__(self, dt: float = 1e-3, layout: CellLayout | None = None,
+                 parts: tuple[tuple[float, float, float, float], ...] = (),
                  vacuum: VacuumModel | None = None) -> None:
+        """parts: (x, y, size, thickness) of square parts lying on the belt at start, m."""
         self.dt = dt
-        self.layout = layout or PlantLayout()
+        self.layout = layout or CellLayout()
         self.vacuum_model = vacuum or VacuumModel()
         self.client = pybullet.connect(pybullet.DIRECT)
         c = self.client
@@ -75,13 +65,10 @@ class Plant:
         self.tool = names[TOOL_LINK]
         self.effort = [pybullet.getJointInfo(self.arm, j, physicsClientId=c)[10]
                        for j in self.joints]
-        shape = pybullet.createCollisionShape(pybullet.GEOM_BOX,
-                                              halfExtents=self.layout.belt_half_extents,
-                                              physicsClientId=c)
-        self.belt = pybullet.createMultiBody(0, shape, basePosition=self.layout.belt_center,
-                                             physicsClientId=c)
+        self.belt = _static_box(c, self.layout.belt)
+        self.obstacles = [_static_box(c, box) for box in self.layout.obstacles]
         self.parts: list[int] = []
-        for x, y, size, thickness in self.layout.parts:
+        for x, y, size, thickness in parts:
             self.spawn_part(x, y, size, thickness)
         self.stalled = [False] * 4
         self.pressure_kpa = 0.0
@@ -98,7 +85,7 @@ class Plant:
                    thickness: float = 0.01) -> int:
         """A square part of `size` (m) and `thickness` (m) lying on the belt at (x, y)."""
         c = self.client
-        top = self.layout.belt_center[2] + self.layout.belt_half_extents[2]
+        top = self.layout.belt.top
         half = (size / 2, size / 2, thickness / 2)
         shape = pybullet.createCollisionShape(pybullet.GEOM_BOX, halfExtents=half,
                                               physicsClientId=c)
@@ -200,10 +187,17 @@ class Plant:
         """The pick station's light barrier: a part within pick_radius of the station and
         within 15 mm of the belt's surface (a lifted part is gone from it)."""
         x0, y0 = self.layout.pick_station
-        top = self.layout.belt_center[2] + self.layout.belt_half_extents[2]
+        top = self.layout.belt.top
         for part in self.parts:
             (x, y, z), _ = pybullet.getBasePositionAndOrientation(part,
                                                                  physicsClientId=self.client)
             if math.hypot(x - x0, y - y0) < self.layout.pick_radius and z - top < 0.015:
                 return True
         return False
+
+
+def _static_box(client: int, box: Box) -> int:
+    """A fixed (mass 0) box body in a pybullet world."""
+    shape = pybullet.createCollisionShape(pybullet.GEOM_BOX, halfExtents=box.half_extents,
+                                          physicsClientId=client)
+    return pybullet.createMultiBody(0, shape, basePosition=box.center, physicsClientId=client)

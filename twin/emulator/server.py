@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from ..description import load_model
+from ..layout import CellLayout
 from ..link.framing import Decoder, encode_frame
 from ..link.protocol import (
     COUNTS_PER_RAD,
@@ -40,7 +41,7 @@ from ..link.protocol import (
     encode,
 )
 from .controller import Controller, Settings
-from .plant import Plant, PlantLayout
+from .plant import Plant
 
 
 @dataclass
@@ -71,7 +72,8 @@ class EmulatorSettings:
     rate_hz: float = 1000.0  # control and physics rate
     feedback_hz: int = 250
     seed: int = 0
-    layout: PlantLayout = field(default_factory=PlantLayout)
+    layout: CellLayout = field(default_factory=CellLayout)
+    parts: tuple[tuple[float, float, float, float], ...] = ()  # (x, y, size, thickness), m
     faults: Faults = field(default_factory=Faults)
 
 
@@ -83,7 +85,7 @@ class Emulator:
         self.faults = settings.faults
         self.random = random.Random(settings.seed)
         self.model = load_model()
-        self.plant = Plant(1.0 / settings.rate_hz, settings.layout)
+        self.plant = Plant(1.0 / settings.rate_hz, settings.layout, settings.parts)
         self.plant.set_joints(self.model.pose("home"))
         self.start = time.monotonic()
         self.controller = self._new_controller()
