@@ -6,6 +6,7 @@
      ├── Unreachable: a target outside the workspace; says how far outside, in metres
      ├── DescriptionError: a robot description (URDF) that is not the seed's kind of arm
      ├── TrajectoryRefused: a plan that cannot be executed; names the sample and the reason
+     ├── Conflict: a command the twin's state does not allow now (not enabled, e-stop latched)
      ├── LinkDown: the serial device is absent or vanished (the link reconnects by itself)
      ├── LinkTimeout: the controller did not answer in time
      └── ProtocolError (twin.link.protocol): a frame that does not decode to its type
@@ -81,3 +82,12 @@ class LinkDown(ArmtwinError):
 
 class LinkTimeout(ArmtwinError):
     """No answer (acknowledgement or state) from the controller within the time allowed."""
+
+
+class Conflict(ArmtwinError):
+    """A valid command that the twin's current state does not allow (not enabled, a motion
+    running, e-stop latched, faults not acknowledged); `state` names that state."""
+
+    def __init__(self, message: str, *, state: str) -> None:
+        super().__init__(message)
+        self.state = state

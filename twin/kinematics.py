@@ -342,6 +342,24 @@ def tool_points_batch(model: ArmModel, Q: np.ndarray, check_limits: bool = True)
     return out
 
 
+def joint_points_batch(model: ArmModel, Q: np.ndarray) -> np.ndarray:
+    """Positions (N, 4, 3), m, of the shoulder (j2 axis), elbow (j3), wrist (j4) and tool
+    point for configurations Q (N, 4) (assumed checked): the DH frames 1..4's origins."""
+    L1, L2, L3, L4 = model.lengths
+    q1, q2 = Q[:, 0], Q[:, 1]
+    t3 = q2 + Q[:, 2]
+    t4 = t3 + Q[:, 3]
+    c1, s1 = cos_sin(q1)
+    c2, s2 = cos_sin(q2)
+    c3, s3 = cos_sin(t3)
+    c4, s4 = cos_sin(t4)
+    radial = np.stack([np.full_like(q1, L1), L1 + L2 * c2, L1 + L2 * c2 + L3 * c3,
+                       L1 + L2 * c2 + L3 * c3 + L4 * c4], axis=1)
+    height = np.stack([np.zeros_like(q1), L2 * s2, L2 * s2 + L3 * s3,
+                       L2 * s2 + L3 * s3 + L4 * s4], axis=1)
+    return np.stack([radial * c1[:, None], radial * s1[:, None], height], axis=2)
+
+
 def tool_pitch_batch(model: ArmModel, Q: np.ndarray, check_limits: bool = True) -> np.ndarray:
     """phi = q2 + q3 + q4 wrapped into [-pi, pi) for N configurations, (N,) rad."""
     Q = check_batch(model, Q, check_limits)

@@ -33,6 +33,8 @@ from ..link.protocol import (
 
 #: time from power-up to IDLE, us
 BOOT_US = 100_000
+#: position errors below 1.5 encoder counts are not corrected (rad)
+DEADBAND = 1.5 / COUNTS_PER_RAD
 
 
 @dataclass
@@ -176,6 +178,7 @@ class Controller:
         if self.state == ControllerState.ENABLED:
             target = position if self._target is None else self._target
             error = target - position
+            error[np.abs(error) < DEADBAND] = 0.0  # no hunting around the encoder's last count
             self._integral += error * dt
             derivative = (error - self._last_error) / dt
             self._last_error = error

@@ -1,0 +1,128 @@
+"""The shadow: a pybullet DIRECT world of the arm and the cell's fixed objects, owned by the
+control loop's thread, set every cycle to the twin's estimated joints.
+
+It answers what the twin cannot see in the feedback: the tool pose as pybullet computes it,
+the clearance from every link to the cell and between non-adjacent links, and whether a plan
+stays clear before it is sent. It never reads the emulator's world (the plant).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pybullet
+
+from .description import DEFAULT_URDF, TOOL_LINK
+from .errors import TrajectoryRefused
+from .kinematics import joint_points_batch
+from .layout import Box, CellLayout
+from .model import ArmModel
+
+#: how far (m) the clearance queries look; beyond it a clearance is reported as this
+HORIZON = 0.5
+LINKS = ("base_link", "link1", "link2", "link3", "link4", TOOL_LINK)
+#: link pairs that can touch: not neighbours in the chain (link4-tool are one rigid body)
+SELF_PAIRS = (("base_link", "link2"), ("base_link", "link3"), ("base_link", "link4"),
+              ("base_link", TOOL_LINK), ("link1", "link3"), ("link1", "link4"),
+              ("link1", TOOL_LINK), ("link2", "link4"), ("link2", TOOL_LINK))
+#: links that can reach the cell's objects
+MOVING = ("link2", "link3", "link4", TOOL_LINK)
+
+
+@dataclass(frozen=True)
+class Clearance:
+    """Smallest distances, m (negative: penetration): from a moving link to a cell object,
+    and between two non-adjacent links; with the links involved."""
+
+    cell_m: float
+    cell_link: str
+    self_m: float
+    self_pair: tuple[str, str]
+
+
+class Shadow:
+    """The twin's model world; `margin` (m) is the clearance a plan must keep."""
+
+    def __init__(self, model: ArmModel, layout: CellLayout | None = None,
+                 margin: float = 0.003) -> None:
+        self.model = model
+        self.layout = layout or CellLayout()
+        self.margin = margin
+        c = self.client = pybullet.connect(pybullet.DIRECT)
+        self.arm = pybullet.loadURDF(str(DEFAULT_URDF), useFixedBase=True, physicsClientId=c)
+        index = {pybullet.getJointInfo(self.arm, j, physicsClientId=c)[12].decode(): j
+                 for j in range(pybullet.getNumJoints(self.arm, physicsClientId=c))}
+        self.link = {"base_link": -1, **index}
+        self.joints = [index[f"link{i}"] for i in (1, 2, 3, 4)]
+        self.objects = [self._box(box) for box in (self.layout.belt, *self.layout.obstacles)]
+
+    def _box(self, box: Box) -> int:
+        shape = pybullet.createCollisionShape(pybullet.GEOM_BOX, halfExtents=box.half_extents,
+                                              physicsClientId=self.client)
+        return pybullet.createMultiBody(0, shape, basePosition=box.center,
+                                        physicsClientId=self.client)
+
+    def close(self) -> None:
+        pybullet.disconnect(self.client)
+
+    def set_joints(self, q: np.ndarray) -> None:
+        pybullet.resetJointStatesMultiDof(self.arm, self.joints, [[float(v)] for v in q],
+                                          physicsClientId=self.client)
+
+    def tool_pose(self) -> np.ndarray:
+        """T_base_tool (4, 4) as pybullet sees it (single precision)."""
+        state = pybullet.getLinkState(self.arm, self.link[TOOL_LINK],
+                                      computeForwardKinematics=1, physicsClientId=self.client)
+        T = np.eye(4)
+        T[:3, :3] = np.reshape(pybullet.getMatrixFromQuaternion(state[5]), (3, 3))
+        T[:3, 3] = state[4]
+        return T
+
+    def _distance(self, body_b: int, link_a: str, link_b: int) -> float:
+        points = pybullet.getClosestPoints(self.arm, body_b, HORIZON, self.link[link_a], link_b,
+                                           physicsClientId=self.client)
+        return min((p[8] for p in points), default=HORIZON)
+
+    def clearance(self) -> Clearance:
+        """Clearances at the joints last set."""
+        cell = min(((self._distance(body, name, -1), name) for name in MOVING
+                    for body in self.objects), default=(HORIZON, ""))
+        own = min((self._distance(self.arm, a, self.link[b]), (a, b)) for a, b in SELF_PAIRS)
+        return Clearance(cell[0], cell[1], own[0], own[1])
+
+    def check_plan(self, t: np.ndarray, Q: np.ndarray) -> None:
+        """Refuse (TrajectoryRefused, first offending sample) a plan sampled at t (N,) s as
+        Q (N, 4) rad: joint limits, every joint point inside the workspace box, clearance to
+        the cell and between links above the margin."""
+        lo, hi = self.model.limits.lower, self.model.limits.upper
+        outside = ~self.model.within_limits(Q, 1e-9)
+        if outside.any():
+            k = int(np.argmax(outside))
+            j = int(np.argmax((Q[k] < lo - 1e-9) | (Q[k] > hi + 1e-9)))
+            raise TrajectoryRefused(
+                f"sample {k} (t = {t[k]:.3f} s): {self.model.joint_names[j]} = {Q[k, j]:.4f} rad "
+                f"outside [{lo[j]:.4f}, {hi[j]:.4f}]", reason="joint_limit", sample=k,
+                time=float(t[k]))
+        box = self.layout.workspace
+        points = joint_points_batch(self.model, Q)
+        low = np.array(box.center) - box.half_extents
+        high = np.array(box.center) + box.half_extents
+        out = ~np.all((points >= low) & (points <= high), axis=(1, 2))
+        if out.any():
+            k = int(np.argmax(out))
+            raise TrajectoryRefused(
+                f"sample {k} (t = {t[k]:.3f} s) leaves the workspace box {low.tolist()} .. "
+                f"{high.tolist()} m", reason="workspace", sample=k, time=float(t[k]))
+        for k, q in enumerate(Q):
+            self.set_joints(q)
+            c = self.clearance()
+            if c.self_m < self.margin:
+                raise TrajectoryRefused(
+                    f"sample {k} (t = {t[k]:.3f} s): {c.self_pair[0]} and {c.self_pair[1]} "
+                    f"collide (clearance {c.self_m:.4f} m)", reason="self_collision", sample=k,
+                    time=float(t[k]))
+            if c.cell_m < self.margin:
+                raise TrajectoryRefused(
+                    f"sample {k} (t = {t[k]:.3f} s): {c.cell_link} hits the cell (clearance "
+                    f"{c.cell_m:.4f} m)", reason="collision", sample=k, time=float(t[k]))

@@ -1,0 +1,197 @@
+"""The recorder: what the twin saw and did, in SQLite (the embedded default).
+
+Tables: events, faults, commands, motions (plan and outcome) and telemetry (down-sampled to
+`telemetry_hz`, kept for `retention_s`). One writer thread owns the connection and commits in
+batches; every `record` call returns a Receipt whose `wait()` is true once the row is
+committed. The database runs in WAL mode with synchronous=NORMAL: a process crash (kill -9)
+loses nothing that was committed (power loss may lose the last batch; `durable=True` uses
+synchronous=FULL for that). Readers use their own connections, never blocking the writer.
+"""
+
+from __future__ import annotations
+
+import json
+import queue
+import sqlite3
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from .errors import InvalidInput
+
+SCHEMA = """
+CREATE TABLE IF NOT EXISTS events (
+    id INTEGER PRIMARY KEY, t REAL NOT NULL, kind TEXT NOT NULL, source TEXT NOT NULL,
+    message TEXT NOT NULL, data TEXT NOT NULL);
+CREATE TABLE IF NOT EXISTS faults (
+    id INTEGER PRIMARY KEY, t REAL NOT NULL, fault_id INTEGER NOT NULL, code TEXT NOT NULL,
+    action TEXT NOT NULL, severity TEXT NOT NULL, count INTEGER NOT NULL,
+    message TEXT NOT NULL, data TEXT NOT NULL);
+CREATE TABLE IF NOT EXISTS commands (
+    id INTEGER PRIMARY KEY, t REAL NOT NULL, name TEXT NOT NULL, source TEXT NOT NULL,
+    params TEXT NOT NULL, result TEXT NOT NULL);
+CREATE TABLE IF NOT EXISTS motions (
+    id INTEGER PRIMARY KEY, t REAL NOT NULL, motion_id INTEGER NOT NULL,
+    profile TEXT NOT NULL, duration REAL NOT NULL, outcome TEXT NOT NULL,
+    reason TEXT NOT NULL, plan TEXT NOT NULL);
+CREATE TABLE IF NOT EXISTS telemetry (
+    id INTEGER PRIMARY KEY, t REAL NOT NULL, data TEXT NOT NULL);
+CREATE INDEX IF NOT EXISTS events_t ON events (t);
+CREATE INDEX IF NOT EXISTS faults_t ON faults (t);
+CREATE INDEX IF NOT EXISTS commands_t ON commands (t);
+CREATE INDEX IF NOT EXISTS motions_t ON motions (t);
+CREATE INDEX IF NOT EXISTS telemetry_t ON telemetry (t);
+"""
+TABLES = ("events", "faults", "commands", "motions", "telemetry")
+#: rows committed per transaction at most
+BATCH = 512
+
+
+@dataclass
+class Receipt:
+    """Set once the row is committed; `id` is its rowid."""
+
+    _done: threading.Event = field(default_factory=threading.Event)
+    id: int | None = None
+
+    def wait(self, timeout: float | None = None) -> bool:
+        return self._done.wait(timeout)
+
+
+class Recorder:
+    """Asynchronous, batched SQLite writer with a small query API."""
+
+    def __init__(self, path: Path | str, *, telemetry_hz: float = 10.0,
+                 retention_s: float = 7 * 24 * 3600.0, durable: bool = False,
+                 clock: Callable[[], float] = time.time) -> None:
+        if not telemetry_hz > 0 or not retention_s > 0:
+            raise InvalidInput("telemetry_hz and retention_s must be positive")
+        self.path = Path(path)
+        self.telemetry_hz = telemetry_hz
+        self.retention_s = retention_s
+        self.clock = clock
+        self._last_telemetry = -float("inf")
+        self._queue: queue.Queue[tuple[str, tuple[Any, ...], Receipt] | None] = queue.Queue()
+        connection = self._connect()
+        connection.executescript(SCHEMA)
+        connection.execute(f"PRAGMA synchronous={'FULL' if durable else 'NORMAL'}")
+        self._writer = connection
+        self._thread = threading.Thread(target=self._run, name="recorder", daemon=True)
+        self._thread.start()
+
+    def _connect(self) -> sqlite3.Connection:
+        connection = sqlite3.connect(self.path, timeout=10.0, check_same_thread=False)
+        connection.execute("PRAGMA journal_mode=WAL")
+        return connection
+
+    # -- writing ------------------------------------------------------------------------------
+
+    def _put(self, table: str, row: tuple[Any, ...]) -> Receipt:
+        receipt = Receipt()
+        self._queue.put((table, row, receipt))
+        return receipt
+
+    def event(self, kind: str, source: str, message: str, **data: Any) -> Receipt:
+        return self._put("events", (self.clock(), kind, source, message, json.dumps(data)))
+
+    def fault(self, fault_id: int, code: str, action: str, severity: str, count: int,
+              message: str, **data: Any) -> Receipt:
+        """action: "raised", "repeated", "acknowledged", "reset"."""
+        return self._put("faults", (self.clock(), fault_id, code, action, severity, count,
+                                    message, json.dumps(data)))
+
+    def command(self, name: str, source: str, params: dict[str, Any], result: str) -> Receipt:
+        return self._put("commands", (self.clock(), name, source, json.dumps(params), result))
+
+    def motion(self, motion_id: int, profile: str, duration: float, outcome: str, reason: str,
+               plan: dict[str, Any]) -> Receipt:
+        """outcome: "succeeded", "aborted", "preempted", "cancelled"; plan: a summary."""
+        return self._put("motions", (self.clock(), motion_id, profile, duration, outcome,
+                                     reason, json.dumps(plan)))
+
+    def telemetry(self, t: float, data: dict[str, Any]) -> Receipt | None:
+        """Record one telemetry sample unless it comes sooner than 1 / telemetry_hz after
+        the last one (then None: down-sampled away)."""
+        if t - self._last_telemetry < 1.0 / self.telemetry_hz:
+            return None
+        self._last_telemetry = t
+        return self._put("telemetry", (t, json.dumps(data)))
+
+    def flush(self, timeout: float = 5.0) -> bool:
+        """Wait until everything queued so far is committed."""
+        return self._put("flush", ()).wait(timeout)
+
+    def close(self) -> None:
+        self._queue.put(None)
+        self._thread.join(timeout=10.0)
+        self._writer.close()
+
+    def _run(self) -> None:
+        columns = {
+            "events": "t, kind, source, message, data",
+            "faults": "t, fault_id, code, action, severity, count, message, data",
+            "commands": "t, name, source, params, result",
+            "motions": "t, motion_id, profile, duration, outcome, reason, plan",
+            "telemetry": "t, data",
+        }
+        last_prune = 0.0
+        stopping = False
+        while not stopping:
+            items = [self._queue.get()]
+            while len(items) < BATCH:
+                try:
+                    items.append(self._queue.get_nowait())
+                except queue.Empty:
+                    break
+            stopping = None in items  # close() queues None last
+            batch = [item for item in items if item is not None]
+            with self._writer:
+                for table, row, receipt in batch:
+                    if table == "flush":
+                        continue
+                    marks = ", ".join("?" * len(row))
+                    cursor = self._writer.execute(
+                        f"INSERT INTO {table} ({columns[table]}) VALUES ({marks})", row)
+                    receipt.id = cursor.lastrowid
+                now = time.monotonic()
+                if now - last_prune > 60.0:
+                    last_prune = now
+                    self._writer.execute("DELETE FROM telemetry WHERE t < ?",
+                                         (self.clock() - self.retention_s,))
+            for _, _, receipt in batch:
+                receipt._done.set()
+
+    # -- reading ------------------------------------------------------------------------------
+
+    def latest(self, table: str, n: int = 100) -> list[dict[str, Any]]:
+        """The newest n rows of a table, newest first."""
+        return self._query(table, "ORDER BY id DESC LIMIT ?", (n,))
+
+    def between(self, table: str, t0: float, t1: float, limit: int = 10_000,
+                offset: int = 0) -> list[dict[str, Any]]:
+        """Rows with t0 <= t <= t1, oldest first, paged by limit and offset."""
+        return self._query(table, "WHERE t BETWEEN ? AND ? ORDER BY id LIMIT ? OFFSET ?",
+                           (t0, t1, limit, offset))
+
+    def _query(self, table: str, clause: str, args: tuple[Any, ...]) -> list[dict[str, Any]]:
+        if table not in TABLES:
+            raise InvalidInput(f"unknown table {table!r}; choose one of {', '.join(TABLES)}")
+        if any(isinstance(a, int) and a < 0 for a in args):
+            raise InvalidInput("limits and offsets must not be negative")
+        connection = self._connect()
+        try:
+            connection.row_factory = sqlite3.Row
+            rows = connection.execute(f"SELECT * FROM {table} {clause}", args).fetchall()
+        finally:
+            connection.close()
+        out = []
+        for row in rows:
+            record = dict(row)
+            for key in ("data", "params", "plan"):
+                if key in record:
+                    record[key] = json.loads(record[key])
+            out.append(record)
+        return out

@@ -1,0 +1,721 @@
+"""The control loop: one thread at a fixed rate between the API and the controller.
+
+Each cycle: apply queued commands; take the newest feedback; update the state estimate;
+follow the lifecycle and raise or clear faults; sample the active motion, jog or brake and
+send the setpoint (a heartbeat when not commanding); set the shadow to the estimate and
+check its clearance; publish an immutable Snapshot and hand telemetry to the recorder.
+
+Lifecycle, like ros2_control hardware:
+
+    DISCONNECTED -> CONNECTED (feedback, drives off) -> ENABLED (holding) -> MOVING | JOGGING
+    FAULT and ESTOP latch until every fault is acknowledged and reset() clears them; the
+    hold point after a reset is the measured position, never a stale trajectory point.
+
+Commands arrive through a queue and answer with a Future; `estop()` skips the queue and
+writes the e-stop frame from the caller's thread at once. pybullet objects (the shadow)
+belong to the loop's thread; plans are checked in a shadow of the caller's own thread.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import queue
+import statistics
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from concurrent.futures import Future
+from dataclasses import dataclass, field
+from enum import StrEnum
+from typing import Any
+
+import numpy as np
+
+from ..errors import ArmtwinError, Conflict, InvalidInput, LinkDown, LinkTimeout
+from ..faults import Fault, FaultManager
+from ..kinematics import tool_pitch, tool_point
+from ..layout import CellLayout
+from ..link.protocol import (
+    ControllerState,
+    Enable,
+    EStop,
+    FaultCode,
+    Heartbeat,
+    Inputs,
+    Reset,
+    Setpoint,
+    Suction,
+)
+from ..link.transport import LinkStats, SerialLink
+from ..model import ArmModel
+from ..shadow import Clearance, Shadow
+from ..store import Recorder
+from ..trajectory import JointTrajectory
+from .estimator import Estimator
+from .jog import Jog, jog_velocity, make_jog
+from .monitor import MotionMonitor, Tolerances
+
+
+class Lifecycle(StrEnum):
+    DISCONNECTED = "disconnected"
+    CONNECTED = "connected"
+    ENABLED = "enabled"
+    MOVING = "moving"
+    JOGGING = "jogging"
+    FAULT = "fault"
+    ESTOP = "estop"
+
+
+COMMANDING = (Lifecycle.ENABLED, Lifecycle.MOVING, Lifecycle.JOGGING, Lifecycle.FAULT)
+JITTER_WINDOW = 1000
+
+
+@dataclass(frozen=True)
+class SyncSettings:
+    """rate_hz: the loop rate; stale_after: feedback older than this (s) is stale;
+    stale_cycles: that many stale cycles raise FEEDBACK_TIMEOUT; link_error_rate: errors/s
+    that raise LINK_ERRORS; start_tolerance: how far (rad) a plan may start from the hold
+    point; vacuum thresholds (kPa) for "holding a part"; clock: seconds, monotonic."""
+
+    rate_hz: float = 100.0
+    stale_after: float = 0.05
+    stale_cycles: int = 10
+    link_error_rate: float = 5.0
+    tolerances: Tolerances = field(default_factory=Tolerances)
+    start_tolerance: float = 0.05
+    vacuum_held_kpa: float = -40.0
+    vacuum_released_kpa: float = -30.0
+    command_timeout: float = 2.0
+    clock: Callable[[], float] = time.monotonic
+
+
+@dataclass(frozen=True)
+class MotionStatus:
+    """The running (or last) motion: elapsed of duration s, worst path error per joint."""
+
+    id: int
+    profile: str
+    duration: float
+    elapsed: float
+    outcome: str  # "running", "braking", "succeeded", "aborted", "preempted", "cancelled"
+    reason: str
+    worst_error: tuple[float, ...]
+
+
+@dataclass(frozen=True)
+class LoopStats:
+    """cycles run; measured rate (Hz) and start-time jitter (ms) over the last cycles;
+    overruns: cycles that started a full period late."""
+
+    cycles: int
+    rate_hz: float
+    jitter_p50_ms: float
+    jitter_p99_ms: float
+    jitter_max_ms: float
+    overruns: int
+
+
+@dataclass(frozen=True)
+class Snapshot:
+    """Everything the twin knows at one cycle; immutable, safe to share across threads.
+
+    q / qd: the estimate (rad, rad/s); q_measured: the last feedback; q_command: the last
+    setpoint; tool: FK of the estimate (m, base frame); stale with feedback_age (s)."""
+
+    seq: int
+    time: float
+    lifecycle: Lifecycle
+    controller: str
+    controller_fault: str
+    q: tuple[float, ...]
+    qd: tuple[float, ...]
+    q_measured: tuple[float, ...]
+    q_command: tuple[float, ...]
+    tool: tuple[float, ...]
+    pitch: float
+    stale: bool
+    feedback_age: float
+    latency: float
+    motion: MotionStatus | None
+    jog_reason: str
+    vacuum_kpa: float
+    force_n: float
+    part_present: bool
+    estop_button: bool
+    suction: bool
+    holding: bool
+    faults: tuple[Fault, ...]
+    clearance: Clearance | None
+    loop: LoopStats
+    link: LinkStats
+
+
+class SyncLoop:
+    """Owns the link's command stream, the estimate, the motions and the faults."""
+
+    def __init__(self, model: ArmModel, link: SerialLink, settings: SyncSettings | None = None,
+                 recorder: Recorder | None = None, layout: CellLayout | None = None) -> None:
+        self.model = model
+        self.link = link
+        self.settings = settings or SyncSettings()
+        if not 1.0 <= self.settings.rate_hz <= 1000.0:
+            raise InvalidInput(f"rate_hz must be in [1, 1000], got {self.settings.rate_hz}")
+        self.recorder = recorder
+        self.layout = layout or CellLayout()
+        self.faults = FaultManager()
+        self.estimator = Estimator()
+        self._commands: queue.Queue[tuple[str, tuple[Any, ...], Future[Any]]] = queue.Queue()
+        self._estop = threading.Event()
+        self._changed = threading.Condition()
+        self._thread: threading.Thread | None = None
+        self._running = False
+        self._checkers = threading.local()
+        self._shadow: Shadow | None = None
+        self.lifecycle = Lifecycle.DISCONNECTED
+        self._hold = np.zeros(4)
+        self._q_cmd = np.zeros(4)
+        self._qd_cmd = np.zeros(4)
+        self._motion: tuple[int, JointTrajectory, MotionMonitor, float] | None = None
+        self._queued: tuple[int, JointTrajectory, Future[Any]] | None = None
+        self._braking_outcome = ""
+        self._last_motion: MotionStatus | None = None
+        self._motion_ids = 0
+        self._jog: Jog | None = None
+        self._jog_reason = ""
+        self._pending: list[tuple[Callable[[], bool], Future[Any], float, str]] = []
+        self._stale_cycles = 0
+        self._holding = False
+        self._suction = False
+        self._errors: deque[tuple[float, int]] = deque(maxlen=200)
+        self._starts: deque[float] = deque(maxlen=JITTER_WINDOW)
+        self._jitter: deque[float] = deque(maxlen=JITTER_WINDOW)
+        self._overruns = 0
+        self._cycles = 0
+        self._snapshot: Snapshot | None = None
+        self._estimate_q: np.ndarray | None = None
+        self._estop_origin = "operator"
+
+    # -- thread --------------------------------------------------------------------------------
+
+    def start(self) -> None:
+        if self._thread is None:
+            self._running = True
+            self._thread = threading.Thread(target=self._run, name="sync-loop", daemon=True)
+            self._thread.start()
+
+    def stop(self) -> None:
+        self._running = False
+        if self._thread is not None:
+            self._thread.join(timeout=5.0)
+            self._thread = None
+
+    def _run(self) -> None:
+        self._shadow = Shadow(self.model, self.layout, margin=0.0)
+        period = 1.0 / self.settings.rate_hz
+        clock = self.settings.clock
+        deadline = clock()
+        try:
+            while self._running:
+                start = clock()
+                self._jitter.append(max(0.0, start - deadline))
+                if start - deadline > period:
+                    self._overruns += 1
+                    deadline = start
+                self._starts.append(start)
+                self.cycle(start)
+                deadline += period
+                delay = deadline - clock()
+                if delay > 0:
+                    self._estop.wait(delay)  # an e-stop wakes the loop at once
+        finally:
+            self._shadow.close()
+
+    # -- the API (any thread) ------------------------------------------------------------------
+
+    def _submit(self, name: str, *args: Any) -> Future[Any]:
+        future: Future[Any] = Future()
+        self._commands.put((name, args, future))
+        return future
+
+    def enable(self) -> Future[Any]:
+        """Enable the drives; resolves once the controller reports ENABLED."""
+        return self._submit("enable")
+
+    def disable(self) -> Future[Any]:
+        return self._submit("disable")
+
+    def execute(self, trajectory: JointTrajectory, check_dt: float = 0.01) -> Future[Any]:
+        """Check the plan in a shadow (TrajectoryRefused names the sample), then queue it;
+        resolves with its motion id once accepted. A running motion is preempted: it brakes
+        to a stop and the new one starts from there."""
+        checker = getattr(self._checkers, "shadow", None)
+        if checker is None:
+            checker = self._checkers.shadow = Shadow(self.model, self.layout)
+        samples = trajectory.sample(check_dt)
+        checker.check_plan(samples.t, samples.q)
+        return self._submit("execute", trajectory)
+
+    def stop_motion(self) -> Future[Any]:
+        """Cancel the motion or jog: decelerate to a stop and hold. Always allowed."""
+        return self._submit("stop")
+
+    def jog(self, mode: str, velocity: list[float] | tuple[float, ...],
+            pitch_rate: float = 0.0) -> Future[Any]:
+        """Start or renew a jog (deadman: it expires 0.2 s after the last renewal)."""
+        return self._submit("jog", make_jog(self.model, mode, velocity, pitch_rate,
+                                            self.settings.clock()))
+
+    def suction(self, on: bool) -> Future[Any]:
+        return self._submit("suction", bool(on))
+
+    def acknowledge(self, fault_id: int | None = None) -> Future[Any]:
+        """Acknowledge one fault (or all with None)."""
+        return self._submit("ack", fault_id)
+
+    def reset(self) -> Future[Any]:
+        """Reset latched faults (all must be acknowledged and their causes gone); resets the
+        controller too. Resolves once the twin is out of FAULT / ESTOP."""
+        return self._submit("reset")
+
+    def estop(self, origin: str = "operator") -> None:
+        """Emergency stop: the frame is written now, from this thread; the loop latches."""
+        # if the link is down the controller's own watchdog stops it; the twin still latches
+        with contextlib.suppress(LinkDown):
+            self.link.send(EStop())
+        self._estop_origin = origin
+        self._estop.set()
+
+    def snapshot(self) -> Snapshot | None:
+        return self._snapshot
+
+    def wait_for(self, predicate: Callable[[Snapshot], bool], timeout: float) -> Snapshot:
+        """The first snapshot (from now on) satisfying predicate; LinkTimeout otherwise."""
+        with self._changed:
+            ok = self._changed.wait_for(
+                lambda: self._snapshot is not None and predicate(self._snapshot), timeout)
+            if not ok or self._snapshot is None:
+                raise LinkTimeout(f"the twin did not reach the expected state in {timeout} s")
+            return self._snapshot
+
+    def wait_motion(self, motion_id: int, timeout: float) -> MotionStatus:
+        """The final status of motion `motion_id` (succeeded, aborted, cancelled, ...)."""
+        snapshot = self.wait_for(lambda s: s.motion is not None and s.motion.id == motion_id
+                                 and s.motion.outcome not in ("running", "braking"), timeout)
+        assert snapshot.motion is not None
+        return snapshot.motion
+
+    # -- one cycle (the loop's thread) ---------------------------------------------------------
+
+    def cycle(self, now: float) -> Snapshot:
+        """Run one cycle at time `now` (s)."""
+        if self._shadow is None:  # driven without the thread (tests): own the shadow here
+            self._shadow = Shadow(self.model, self.layout, margin=0.0)
+        dt = 1.0 / self.settings.rate_hz
+        self._apply_commands(now)
+        if self._estop.is_set():
+            self._estop.clear()
+            self._raise("ESTOP", now, origin=self._estop_origin)
+        latest = self.link.latest()
+        state, received = latest if latest else (None, -1.0)
+        measurement = None
+        if state is not None:
+            measurement = (np.array(state.position), np.array(state.velocity),
+                           state.device_time_us, received)
+        estimate = self.estimator.update(now, self._qd_cmd, measurement)
+        self._estimate_q = estimate.q if estimate is not None else None
+        age = now - received if state is not None else float("inf")
+        stale = age > self.settings.stale_after
+        self._watch(now, state, stale, age, estimate)
+        self._command(now, dt, estimate)
+        self._send(now, state)
+        clearance = None
+        if estimate is not None:
+            self._shadow.set_joints(estimate.q)
+            clearance = self._shadow.clearance()
+            if self.lifecycle in (Lifecycle.MOVING, Lifecycle.JOGGING) and (
+                    clearance.cell_m < 0.0 or clearance.self_m < 0.0):
+                what = (f"{clearance.cell_link} touches the cell" if clearance.cell_m < 0
+                        else f"{clearance.self_pair[0]} touches {clearance.self_pair[1]}")
+                self._raise("COLLISION_PREDICTED", now, what=what,
+                            clearance=min(clearance.cell_m, clearance.self_m))
+        self._resolve_pending(now)
+        snapshot = self._publish(now, state, stale, age, estimate, clearance)
+        if self.recorder is not None and estimate is not None:
+            self.recorder.telemetry(now, {
+                "lifecycle": snapshot.lifecycle.value, "q": snapshot.q, "qd": snapshot.qd,
+                "q_command": snapshot.q_command, "tool": snapshot.tool,
+                "vacuum_kpa": snapshot.vacuum_kpa, "force_n": snapshot.force_n,
+                "stale": stale})
+        return snapshot
+
+    def _event(self, kind: str, message: str, **data: Any) -> None:
+        if self.recorder is not None:
+            self.recorder.event(kind, "sync", message, **data)
+
+    def _set_lifecycle(self, lifecycle: Lifecycle, now: float, why: str) -> None:
+        if lifecycle != self.lifecycle:
+            self._event("lifecycle", f"{self.lifecycle.value} -> {lifecycle.value}: {why}",
+                        previous=self.lifecycle.value, current=lifecycle.value)
+            self.lifecycle = lifecycle
+
+    def _raise(self, code: str, now: float, **details: Any) -> None:
+        """Raise a fault on its rising edge (a condition that persists is one occurrence)."""
+        if self.faults.present(code):
+            return
+        fault, new = self.faults.raise_fault(code, now, **details)
+        if self.recorder is not None:
+            self.recorder.fault(fault.id, code, "raised" if new else "repeated",
+                                fault.severity.name, fault.count, fault.message, **details)
+        if fault.stop_category is None or self.lifecycle == Lifecycle.ESTOP:
+            return
+        if code == "ESTOP":
+            self._end_motion("aborted", fault.message)
+            self._jog = None
+            self._qd_cmd = np.zeros(4)
+            self._set_lifecycle(Lifecycle.ESTOP, now, fault.message)
+        elif self.lifecycle != Lifecycle.FAULT:
+            if self.lifecycle in COMMANDING:
+                self._end_motion("aborted", fault.message)
+                self._jog = None
+                self._braking_outcome = "fault"
+                if self._estimate_q is not None:  # brake from where the arm is, not the plan
+                    self._q_cmd = self._estimate_q.copy()
+            self._set_lifecycle(Lifecycle.FAULT, now, fault.message)
+
+    def _watch(self, now: float, state: Any, stale: bool, age: float, estimate: Any) -> None:
+        """Faults from the link, the controller, the estimate and the vacuum."""
+        self._stale_cycles = self._stale_cycles + 1 if stale else 0
+        connected = self.link.connected
+        if not connected and self.lifecycle != Lifecycle.DISCONNECTED:
+            self._raise("LINK_DOWN", now, reason=self.link.stats().last_error or "closed")
+        elif connected:
+            self.faults.condition_cleared("LINK_DOWN")
+        if self._stale_cycles >= self.settings.stale_cycles and \
+                self.lifecycle != Lifecycle.DISCONNECTED:
+            self._raise("FEEDBACK_TIMEOUT", now, age_ms=min(age, 1e6) * 1e3)
+        if not stale:
+            self.faults.condition_cleared("FEEDBACK_TIMEOUT")
+        stats = self.link.stats()
+        self._errors.append((now, stats.crc_errors + stats.malformed + stats.dropped))
+        t0, e0 = self._errors[0]
+        if now - t0 >= 1.0:
+            rate = (self._errors[-1][1] - e0) / (now - t0)
+            if rate > self.settings.link_error_rate:
+                self._raise("LINK_ERRORS", now, rate=rate, limit=self.settings.link_error_rate)
+            else:
+                self.faults.condition_cleared("LINK_ERRORS")
+        if state is None or stale or estimate is None:
+            return
+        controller = state.state
+        if self.lifecycle == Lifecycle.DISCONNECTED:
+            self._hold = estimate.q.copy()
+            self._q_cmd = self._hold.copy()
+            self._set_lifecycle(Lifecycle.CONNECTED, now, "feedback received")
+        if self.lifecycle == Lifecycle.CONNECTED and controller == ControllerState.ENABLED:
+            self._hold = estimate.q.copy()
+            self._q_cmd = self._hold.copy()
+            self._set_lifecycle(Lifecycle.ENABLED, now, "drives enabled")
+        if controller == ControllerState.ESTOP:
+            origin = ("the e-stop button" if state.fault == FaultCode.ESTOP_BUTTON
+                      else "the controller")
+            self._raise("ESTOP", now, origin=origin)
+        else:
+            if not state.inputs & Inputs.ESTOP_BUTTON:
+                self.faults.condition_cleared("ESTOP")
+        if controller == ControllerState.FAULT:
+            self._raise("CONTROLLER_FAULT", now, fault=state.fault.name)
+        elif self.lifecycle in (Lifecycle.ENABLED, Lifecycle.MOVING, Lifecycle.JOGGING) and \
+                controller != ControllerState.ENABLED:
+            self._raise("CONTROLLER_FAULT", now, fault=f"drives {controller.name}")
+        elif controller in (ControllerState.IDLE, ControllerState.ENABLED):
+            self.faults.condition_cleared("CONTROLLER_FAULT")
+        lo, hi = self.model.limits.lower - 0.01, self.model.limits.upper + 0.01
+        outside = (estimate.q < lo) | (estimate.q > hi)
+        if outside.any():
+            j = int(np.argmax(outside))
+            self._raise("JOINT_LIMIT", now, joint=self.model.joint_names[j],
+                        value=float(estimate.q[j]), lower=float(lo[j]), upper=float(hi[j]))
+        else:
+            self.faults.condition_cleared("JOINT_LIMIT")
+        s = self.settings
+        if self._suction and state.vacuum_kpa < s.vacuum_held_kpa:
+            self._holding = True
+        elif self._holding and state.vacuum_kpa > s.vacuum_released_kpa:
+            self._holding = False
+            if self._suction:
+                self._raise("VACUUM_LOST", now, vacuum_kpa=state.vacuum_kpa)
+
+    def _command(self, now: float, dt: float, estimate: Any) -> None:
+        """The setpoint for this cycle: motion, jog, braking or hold."""
+        limits = self.model.limits
+        if self._motion is not None:
+            motion_id, plan, monitor, start = self._motion
+            elapsed = now - start
+            q, qd, _ = plan.evaluate(np.array([min(elapsed, plan.duration)]))
+            # past its end a plan holds its goal at rest (the constant timing ends at speed)
+            self._q_cmd, self._qd_cmd = q[0], qd[0] if elapsed < plan.duration else np.zeros(4)
+            if estimate is not None:
+                verdict = monitor.check(elapsed, estimate.q, estimate.qd)
+                if verdict.status == "succeeded":
+                    self._hold = plan.evaluate(np.array([plan.duration]))[0][0]
+                    self._q_cmd, self._qd_cmd = self._hold.copy(), np.zeros(4)
+                    self._end_motion("succeeded", "")
+                    self._set_lifecycle(Lifecycle.ENABLED, now, f"motion {motion_id} done")
+                elif verdict.status == "aborted":
+                    self._raise(verdict.fault, now, **verdict.details)
+            return
+        if self._jog is not None or self._braking_outcome:
+            target = np.zeros(4)
+            if self._jog is not None:
+                target, self._jog_reason = jog_velocity(self.model, self._jog, self._q_cmd, now)
+                if self._jog_reason == "deadman expired":
+                    self._jog = None
+                    self._braking_outcome = self._braking_outcome or "jog"
+            step = limits.acceleration * dt
+            self._qd_cmd = self._qd_cmd + np.clip(target - self._qd_cmd, -step, step)
+            self._q_cmd = np.clip(self._q_cmd + self._qd_cmd * dt, limits.lower, limits.upper)
+            if self._jog is None and not np.any(self._qd_cmd):
+                self._hold = self._q_cmd.copy()
+                self._finish_braking(now)
+            return
+        if self.lifecycle in (Lifecycle.ESTOP, Lifecycle.CONNECTED, Lifecycle.DISCONNECTED) \
+                and estimate is not None:
+            self._hold = estimate.q.copy()  # drives off: the arm is where it is measured
+        self._q_cmd, self._qd_cmd = self._hold.copy(), np.zeros(4)
+
+    def _finish_braking(self, now: float) -> None:
+        outcome, self._braking_outcome = self._braking_outcome, ""
+        if self.lifecycle in (Lifecycle.JOGGING, Lifecycle.MOVING):
+            self._set_lifecycle(Lifecycle.ENABLED, now, f"stopped ({outcome})")
+        if self._queued is not None and self.lifecycle == Lifecycle.ENABLED:
+            motion_id, plan, future = self._queued
+            self._queued = None
+            try:
+                self._start_motion(motion_id, plan, now)
+                future.set_result(motion_id)
+            except ArmtwinError as exc:
+                future.set_exception(exc)
+
+    def _end_motion(self, outcome: str, reason: str) -> None:
+        if self._motion is None:
+            return
+        motion_id, plan, monitor, _ = self._motion
+        self._motion = None
+        self._last_motion = MotionStatus(motion_id, plan.profile, plan.duration,
+                                         plan.duration, outcome, reason,
+                                         tuple(float(v) for v in monitor.worst))
+        if outcome != "succeeded":
+            self._braking_outcome = outcome
+        if self.recorder is not None:
+            self.recorder.motion(motion_id, plan.profile, plan.duration, outcome, reason, {
+                "start": plan.evaluate(np.array([0.0]))[0][0].tolist(),
+                "goal": plan.evaluate(np.array([plan.duration]))[0][0].tolist(),
+                "worst_error": monitor.worst.tolist()})
+
+    def _start_motion(self, motion_id: int, plan: JointTrajectory, now: float) -> None:
+        start = plan.evaluate(np.array([0.0]))[0][0]
+        gap = float(np.max(np.abs(start - self._hold)))
+        if gap > self.settings.start_tolerance:
+            raise Conflict(f"the plan starts {gap:.4f} rad from the arm's position "
+                           f"(tolerance {self.settings.start_tolerance} rad): plan from the "
+                           f"current state", state=self.lifecycle.value)
+        monitor = MotionMonitor(plan, self.settings.tolerances, self.model.joint_names)
+        self._motion = (motion_id, plan, monitor, now)
+        self._set_lifecycle(Lifecycle.MOVING, now, f"motion {motion_id} ({plan.profile}, "
+                                                   f"{plan.duration:.3f} s)")
+
+    def _send(self, now: float, state: Any) -> None:
+        try:
+            if state is not None and state.state == ControllerState.ENABLED and \
+                    self.lifecycle in COMMANDING:
+                self.link.send(Setpoint(int(now * 1e6) & 0xFFFFFFFF,
+                                        tuple(float(v) for v in self._q_cmd),
+                                        tuple(float(v) for v in self._qd_cmd)))
+            elif self.link.connected:
+                self.link.send(Heartbeat(int(now * 1e6) & 0xFFFFFFFF))
+        except LinkDown:
+            pass  # seen by _watch as LINK_DOWN on the next cycle
+
+    # -- commands (the loop's thread) ----------------------------------------------------------
+
+    def _apply_commands(self, now: float) -> None:
+        while True:
+            try:
+                name, args, future = self._commands.get_nowait()
+            except queue.Empty:
+                return
+            try:
+                result = self._apply(name, args, future, now)
+                if result is not _PENDING:
+                    future.set_result(result)
+            except ArmtwinError as exc:
+                future.set_exception(exc)
+            if self.recorder is not None:
+                outcome = "pending" if not future.done() else (
+                    "ok" if future.exception() is None else f"error: {future.exception()}")
+                self.recorder.command(name, "api", {"args": [str(a) for a in args]}, outcome)
+
+    def _wait(self, predicate: Callable[[], bool], future: Future[Any], now: float,
+              what: str) -> object:
+        self._pending.append((predicate, future, now + self.settings.command_timeout, what))
+        return _PENDING
+
+    def _resolve_pending(self, now: float) -> None:
+        for item in list(self._pending):
+            predicate, future, deadline, what = item
+            if predicate():
+                future.set_result(self.lifecycle.value)
+                self._pending.remove(item)
+            elif now > deadline:
+                remaining = "; ".join(f.message for f in self.faults.active()) or "none"
+                future.set_exception(LinkTimeout(f"{what} did not complete in "
+                                                 f"{self.settings.command_timeout} s "
+                                                 f"(faults: {remaining})"))
+                self._pending.remove(item)
+
+    def _apply(self, name: str, args: tuple[Any, ...], future: Future[Any],
+               now: float) -> object:
+        life = self.lifecycle
+        if name == "stop":
+            if self._motion is not None:
+                self._end_motion("cancelled", "stopped by the operator")
+            elif self._jog is not None:
+                self._jog = None
+                self._braking_outcome = "jog"
+            return life.value
+        if name == "ack":
+            (fault_id,) = args
+            if fault_id is None:
+                self.faults.acknowledge_all()
+                acked = list(self.faults.active())
+            else:
+                acked = [self.faults.acknowledge(int(fault_id))]
+            for fault in acked:
+                if self.recorder is not None:
+                    self.recorder.fault(fault.id, fault.code, "acknowledged",
+                                        fault.severity.name, fault.count, fault.message)
+            return [f.id for f in acked]
+        if name == "reset":
+            unacknowledged = [f.code for f in self.faults.active() if not f.acknowledged]
+            if unacknowledged:
+                raise Conflict(f"acknowledge first: {', '.join(unacknowledged)}",
+                               state=life.value)
+            latest = self.link.latest()
+            if latest and latest[0].state in (ControllerState.FAULT, ControllerState.ESTOP):
+                self.link.send(Reset())
+            return self._wait(lambda: self._try_reset(), future, now, "reset")
+        if life in (Lifecycle.FAULT, Lifecycle.ESTOP):
+            raise Conflict(f"{life.value} is latched: acknowledge and reset first",
+                           state=life.value)
+        if name == "suction":
+            (on,) = args
+            self.link.send(Suction(on))
+            self._suction = on
+            if not on:
+                self._holding = False
+            return on
+        if name == "enable":
+            if life == Lifecycle.DISCONNECTED:
+                raise Conflict("no feedback from the controller", state=life.value)
+            if life != Lifecycle.CONNECTED:
+                return life.value
+            self.link.send(Enable(True))
+            return self._wait(lambda: self.lifecycle == Lifecycle.ENABLED, future, now,
+                              "enable")
+        if name == "disable":
+            if life in (Lifecycle.MOVING, Lifecycle.JOGGING):
+                raise Conflict("stop the motion first", state=life.value)
+            self.link.send(Enable(False))
+            self._set_lifecycle(Lifecycle.CONNECTED, now, "disabled")
+            return Lifecycle.CONNECTED.value
+        if name == "execute":
+            (plan,) = args
+            if life not in (Lifecycle.ENABLED, Lifecycle.MOVING):
+                raise Conflict(f"cannot execute while {life.value}", state=life.value)
+            self._motion_ids += 1
+            if self._motion is not None:  # preempt: brake, then start from the stop
+                self._end_motion("preempted", f"preempted by motion {self._motion_ids}")
+                self._queued = (self._motion_ids, plan, future)
+                return _PENDING
+            self._start_motion(self._motion_ids, plan, now)
+            return self._motion_ids
+        if name == "jog":
+            (jog,) = args
+            if life not in (Lifecycle.ENABLED, Lifecycle.JOGGING):
+                raise Conflict(f"cannot jog while {life.value}", state=life.value)
+            self._jog = jog
+            self._set_lifecycle(Lifecycle.JOGGING, now, f"{jog.mode} jog")
+            return life.value
+        raise InvalidInput(f"unknown command {name!r}")
+
+    def _check_controller_enabled(self) -> bool:
+        latest = self.link.latest()
+        return bool(latest and latest[0].state == ControllerState.ENABLED)
+
+    def _try_reset(self) -> bool:
+        """Complete a reset once the causes are gone; the hold point is the measured one."""
+        removed, remaining = self.faults.reset()
+        if self.recorder is not None:
+            for fault in removed:
+                self.recorder.fault(fault.id, fault.code, "reset", fault.severity.name,
+                                    fault.count, fault.message)
+        if remaining:
+            return False
+        estimate = self.estimator.update(self.settings.clock(), np.zeros(4), None)
+        if estimate is not None:
+            self._hold = estimate.q.copy()
+            self._q_cmd, self._qd_cmd = self._hold.copy(), np.zeros(4)
+        self._braking_outcome = ""
+        after = Lifecycle.ENABLED if self._check_controller_enabled() else Lifecycle.CONNECTED
+        self._set_lifecycle(after, self.settings.clock(), "reset")
+        return True
+
+    # -- publishing ----------------------------------------------------------------------------
+
+    def _loop_stats(self) -> LoopStats:
+        starts = list(self._starts)
+        rate = (len(starts) - 1) / (starts[-1] - starts[0]) if len(starts) > 1 and \
+            starts[-1] > starts[0] else 0.0
+        jitter = sorted(self._jitter) or [0.0]
+        return LoopStats(self._cycles, rate, statistics.median(jitter) * 1e3,
+                         jitter[min(len(jitter) - 1, int(0.99 * len(jitter)))] * 1e3,
+                         jitter[-1] * 1e3, self._overruns)
+
+    def _publish(self, now: float, state: Any, stale: bool, age: float, estimate: Any,
+                 clearance: Clearance | None) -> Snapshot:
+        self._cycles += 1
+        q = estimate.q if estimate is not None else self._hold
+        qd = estimate.qd if estimate is not None else np.zeros(4)
+        motion = self._last_motion
+        if self._motion is not None:
+            motion_id, plan, monitor, start = self._motion
+            motion = MotionStatus(motion_id, plan.profile, plan.duration,
+                                  min(now - start, plan.duration), "running", "",
+                                  tuple(float(v) for v in monitor.worst))
+        elif self._braking_outcome in ("preempted", "cancelled", "fault") and motion is not None:
+            motion = MotionStatus(**{**motion.__dict__, "outcome": "braking"})
+        snapshot = Snapshot(
+            seq=self._cycles, time=now, lifecycle=self.lifecycle,
+            controller=state.state.name if state is not None else "UNKNOWN",
+            controller_fault=state.fault.name if state is not None else "NONE",
+            q=tuple(float(v) for v in q), qd=tuple(float(v) for v in qd),
+            q_measured=tuple(state.position) if state is not None else (),
+            q_command=tuple(float(v) for v in self._q_cmd),
+            tool=tuple(float(v) for v in tool_point(self.model, q, check_limits=False)),
+            pitch=tool_pitch(self.model, q, check_limits=False), stale=stale,
+            feedback_age=age, latency=estimate.latency if estimate is not None else 0.0,
+            motion=motion, jog_reason=self._jog_reason if self._jog is not None else "",
+            vacuum_kpa=state.vacuum_kpa if state is not None else 0.0,
+            force_n=state.force_n if state is not None else 0.0,
+            part_present=bool(state is not None and state.inputs & Inputs.PART_PRESENT),
+            estop_button=bool(state is not None and state.inputs & Inputs.ESTOP_BUTTON),
+            suction=self._suction, holding=self._holding, faults=self.faults.active(),
+            clearance=clearance, loop=self._loop_stats(), link=self.link.stats())
+        with self._changed:
+            self._snapshot = snapshot
+            self._changed.notify_all()
+        return snapshot
+
+
+_PENDING = object()
