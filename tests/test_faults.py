@@ -1,0 +1,55 @@
+"""The fault manager: latching, counting, acknowledge and reset rules."""
+
+from __future__ import annotations
+
+import pytest
+
+from twin.errors import InvalidInput
+from twin.faults import CATALOGUE, FaultManager, Severity
+
+
+def test_catalogue_entries_are_complete():
+    for code, spec in CATALOGUE.items():
+        assert spec.code == code and spec.source and spec.clears_when
+        assert spec.stop_category in (None, 0, 1, 2)
+    assert CATALOGUE["ESTOP"].stop_category == 0 and CATALOGUE["ESTOP"].severity == \
+        Severity.CRITICAL
+
+
+def test_repeats_are_counted_not_added():
+    faults = FaultManager()
+    first, new = faults.raise_fault("FOLLOWING_ERROR", 1.0, joint="j2", error=0.1, limit=0.05)
+    assert new and first.count == 1 and "j2 following error 0.1000" in first.message
+    again, new = faults.raise_fault("FOLLOWING_ERROR", 2.5, joint="j3", error=0.2, limit=0.05)
+    assert not new and again.id == first.id and again.count == 2
+    assert again.first_time == 1.0 and again.last_time == 2.5 and "j3" in again.message
+    assert len(faults.active()) == 1
+
+
+def test_reset_needs_acknowledge_and_a_cleared_condition():
+    faults = FaultManager()
+    fault, _ = faults.raise_fault("FEEDBACK_TIMEOUT", 0.0, age_ms=120)
+    assert faults.reset() == ([], [faults.active()[0]])
+    faults.acknowledge(fault.id)
+    removed, remaining = faults.reset()
+    assert not removed and remaining[0].acknowledged  # the condition is still there
+    faults.condition_cleared("FEEDBACK_TIMEOUT")
+    removed, remaining = faults.reset()
+    assert [f.code for f in removed] == ["FEEDBACK_TIMEOUT"] and remaining == []
+    assert faults.stop_category() is None
+
+
+def test_stop_category_is_the_most_severe():
+    faults = FaultManager()
+    faults.raise_fault("VACUUM_LOST", 0.0, vacuum_kpa=-10.0)
+    assert faults.stop_category() == 2
+    faults.raise_fault("ESTOP", 0.0, origin="operator")
+    assert faults.stop_category() == 0
+
+
+def test_unknown_codes_and_ids_are_errors():
+    faults = FaultManager()
+    with pytest.raises(InvalidInput):
+        faults.raise_fault("NOPE", 0.0)
+    with pytest.raises(InvalidInput, match="no active fault"):
+        faults.acknowledge(42)

@@ -1,0 +1,85 @@
+"""The shadow world: the same tool pose as the DH model, clearances, plan checks."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from twin.errors import TrajectoryRefused
+from twin.ik import ik_closed_form
+from twin.kinematics import tool_pose
+from twin.layout import Box, CellLayout
+from twin.line import plan_line
+from twin.shadow import Shadow
+from twin.trajectory import plan_joint
+
+DOWN = -math.pi / 2
+
+
+@pytest.fixture
+def shadow(model):
+    world = Shadow(model)
+    yield world
+    world.close()
+
+
+def test_tool_pose_matches_the_dh_model(shadow, model, random_q):
+    for q in random_q(100, seed=21):
+        shadow.set_joints(q)
+        assert np.allclose(shadow.tool_pose(), tool_pose(model, q), atol=1e-6)
+
+
+def test_clearance_to_the_belt_is_the_cup_height(shadow, model):
+    q = ik_closed_form(model, (0.0, 0.9, 0.05), DOWN, near=model.pose("home")).joints
+    shadow.set_joints(q)
+    clearance = shadow.clearance()
+    # the cup's face is 50 mm above the part height, 60 mm above the belt's top (-10 mm),
+    # less pybullet's collision margin (~1 mm)
+    assert clearance.cell_link == "tool"
+    assert clearance.cell_m == pytest.approx(0.06, abs=2e-3)
+    assert clearance.self_m > 0.05
+
+
+def test_the_seed_line_is_clear(shadow, model):
+    line = plan_line(model, (0, 0.9, 0.3), (0, 0.9, 0.0), DOWN, "constant", 3.0)
+    s = line.sample(0.05)
+    shadow.check_plan(s.t, s.q)
+
+
+def test_a_line_into_the_belt_is_refused_at_the_first_contact(shadow, model):
+    line = plan_line(model, (0, 0.9, 0.1), (0, 0.9, -0.03), DOWN, "constant", 1.3)
+    s = line.sample(0.01)
+    with pytest.raises(TrajectoryRefused) as info:
+        shadow.check_plan(s.t, s.q)
+    assert info.value.reason == "collision" and "tool" in str(info.value)
+    # the cup (z = 0.1 - 0.1 t) reaches the belt's top at z = -0.01 + margin at t ~ 1.07 s
+    assert info.value.time == pytest.approx(1.07, abs=0.02)
+
+
+def test_self_collision_is_refused(shadow, model):
+    folded = np.array([0.66, -1.26, -1.33, 0.39])  # the forearm folded into the pedestal
+    shadow.set_joints(folded)
+    assert shadow.clearance().self_m < 0
+    plan = plan_joint(model, model.pose("home"), folded, "quintic")
+    s = plan.sample(0.02)
+    with pytest.raises(TrajectoryRefused) as info:
+        shadow.check_plan(s.t, s.q)
+    assert info.value.reason in ("self_collision", "collision")
+    assert 0 < info.value.sample < len(s.t)
+
+
+def test_workspace_box_and_joint_limits(model):
+    small = Shadow(model, CellLayout(workspace=Box((0.0, 0.0, 0.3), (0.9, 0.9, 0.45))))
+    try:
+        line = plan_line(model, (0.5, 0.0, 0.3), (0.5, 0.0, 0.8), 0.0, "quintic", 2.0)
+        s = line.sample(0.02)
+        with pytest.raises(TrajectoryRefused) as info:
+            small.check_plan(s.t, s.q)
+        assert info.value.reason == "workspace"
+        with pytest.raises(TrajectoryRefused, match="j3") as info:
+            small.check_plan(np.array([0.0]), np.array([[0.0, 1.0, 3.0, 0.0]]))
+        assert info.value.reason == "joint_limit"
+    finally:
+        small.close()

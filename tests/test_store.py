@@ -1,0 +1,91 @@
+"""The SQLite recorder: rows, queries, down-sampling, retention, and kill -9 durability."""
+
+from __future__ import annotations
+
+import os
+import signal
+import sqlite3
+import subprocess
+import sys
+import textwrap
+import time
+
+import pytest
+
+from twin.errors import InvalidInput
+from twin.store import Recorder
+
+
+def test_records_and_queries(tmp_path):
+    recorder = Recorder(tmp_path / "twin.db")
+    try:
+        receipts = [recorder.event("lifecycle", "sync", f"step {i}", i=i) for i in range(300)]
+        recorder.fault(1, "ESTOP", "raised", "CRITICAL", 1, "emergency stop: operator")
+        recorder.command("execute", "api", {"plan": 7}, "ok")
+        recorder.motion(3, "quintic", 5.0, "succeeded", "", {"goal": [0, 1, 2, 3]})
+        assert receipts[-1].wait(5.0) and receipts[-1].id == 300
+        assert recorder.flush()
+        newest = recorder.latest("events", 2)
+        assert [r["data"]["i"] for r in newest] == [299, 298]
+        now = time.time()
+        assert len(recorder.between("events", now - 60, now + 1, limit=50, offset=280)) == 20
+        assert recorder.latest("motions", 1)[0]["plan"] == {"goal": [0, 1, 2, 3]}
+        assert recorder.latest("commands", 1)[0]["params"] == {"plan": 7}
+        with pytest.raises(InvalidInput):
+            recorder.latest("passwords")
+        with pytest.raises(InvalidInput):
+            recorder.between("events", 0, 1, limit=-1)
+    finally:
+        recorder.close()
+    mode = sqlite3.connect(tmp_path / "twin.db").execute("PRAGMA journal_mode").fetchone()[0]
+    assert mode == "wal"
+
+
+def test_telemetry_is_down_sampled_and_pruned(tmp_path):
+    clock = [1000.0]
+    recorder = Recorder(tmp_path / "t.db", telemetry_hz=10.0, retention_s=5.0,
+                        clock=lambda: clock[0])
+    try:
+        kept = [recorder.telemetry(1000.0 + t / 100.0, {"k": t}) for t in range(100)]  # 100 Hz
+        assert sum(r is not None for r in kept) == 10
+        assert recorder.flush()
+        assert len(recorder.latest("telemetry", 100)) == 10
+    finally:
+        recorder.close()
+    clock[0] = 2000.0  # much later: everything is past retention
+    recorder = Recorder(tmp_path / "t.db", retention_s=5.0, clock=lambda: clock[0])
+    try:
+        recorder.event("x", "y", "z")
+        assert recorder.flush()
+        assert recorder.latest("telemetry") == []
+    finally:
+        recorder.close()
+
+
+def test_kill_9_loses_nothing_reported_as_recorded(tmp_path):
+    db = tmp_path / "crash.db"
+    script = textwrap.dedent(f"""
+        import sys
+        from twin.store import Recorder
+        recorder = Recorder({str(db)!r})
+        i = 0
+        while True:
+            receipt = recorder.event("tick", "test", "n", i=i)
+            if i % 50 == 49:
+                receipt.wait(5.0)
+                print(i, flush=True)  # everything up to i is committed
+            i += 1
+    """)
+    process = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE,
+                               text=True)
+    reported = -1
+    deadline = time.monotonic() + 20.0
+    assert process.stdout is not None
+    while reported < 2000 and time.monotonic() < deadline:
+        reported = int(process.stdout.readline())
+    os.kill(process.pid, signal.SIGKILL)
+    process.wait()
+    process.stdout.close()
+    rows = sqlite3.connect(db).execute("SELECT json_extract(data, '$.i') FROM events").fetchall()
+    numbers = {r[0] for r in rows}
+    assert set(range(reported + 1)) <= numbers
