@@ -59,15 +59,15 @@ def test_a_line_into_the_belt_is_refused_at_the_first_contact(shadow, model):
 
 
 def test_self_collision_is_refused(shadow, model):
-    folded = np.array([0.66, -1.26, -1.33, 0.39])  # the forearm folded into the pedestal
+    folded = np.array([0.81, -0.44, -2.4, -2.53])  # the forearm folded into the pedestal
     shadow.set_joints(folded)
     assert shadow.clearance().self_m < 0
     plan = plan_joint(model, model.pose("home"), folded, "quintic")
     s = plan.sample(0.02)
     with pytest.raises(TrajectoryRefused) as info:
         shadow.check_plan(s.t, s.q)
-    assert info.value.reason in ("self_collision", "collision")
-    assert 0 < info.value.sample < len(s.t)
+    assert info.value.reason == "self_collision" and "base_link and link3" in str(info.value)
+    assert 0 < info.value.sample < len(s.t) - 1
 
 
 def test_workspace_box_and_joint_limits(model):

@@ -96,26 +96,17 @@ class Shadow:
         Q (N, 4) rad: joint limits, every joint point inside the workspace box, clearance to
         the cell and between links above the margin."""
         lo, hi = self.model.limits.lower, self.model.limits.upper
-        outside = ~self.model.within_limits(Q, 1e-9)
-        if outside.any():
-            k = int(np.argmax(outside))
-            j = int(np.argmax((Q[k] < lo - 1e-9) | (Q[k] > hi + 1e-9)))
-            raise TrajectoryRefused(
-                f"sample {k} (t = {t[k]:.3f} s): {self.model.joint_names[j]} = {Q[k, j]:.4f} rad "
-                f"outside [{lo[j]:.4f}, {hi[j]:.4f}]", reason="joint_limit", sample=k,
-                time=float(t[k]))
         box = self.layout.workspace
-        points = joint_points_batch(self.model, Q)
         low = np.array(box.center) - box.half_extents
         high = np.array(box.center) + box.half_extents
+        outside = ~self.model.within_limits(Q, 1e-9)
+        points = joint_points_batch(self.model, Q)
         out = ~np.all((points >= low) & (points <= high), axis=(1, 2))
-        if out.any():
-            k = int(np.argmax(out))
-            raise TrajectoryRefused(
-                f"sample {k} (t = {t[k]:.3f} s) leaves the workspace box {low.tolist()} .. "
-                f"{high.tolist()} m", reason="workspace", sample=k, time=float(t[k]))
-        for k, q in enumerate(Q):
-            self.set_joints(q)
+        n = len(Q)
+        k_limit = int(np.argmax(outside)) if outside.any() else n
+        k_box = int(np.argmax(out)) if out.any() else n
+        for k in range(min(k_limit, k_box)):  # the earliest problem of any kind is reported
+            self.set_joints(Q[k])
             c = self.clearance()
             if c.self_m < self.margin:
                 raise TrajectoryRefused(
@@ -126,3 +117,15 @@ class Shadow:
                 raise TrajectoryRefused(
                     f"sample {k} (t = {t[k]:.3f} s): {c.cell_link} hits the cell (clearance "
                     f"{c.cell_m:.4f} m)", reason="collision", sample=k, time=float(t[k]))
+        if k_limit < n and k_limit <= k_box:
+            k = k_limit
+            j = int(np.argmax((Q[k] < lo - 1e-9) | (Q[k] > hi + 1e-9)))
+            raise TrajectoryRefused(
+                f"sample {k} (t = {t[k]:.3f} s): {self.model.joint_names[j]} = {Q[k, j]:.4f} rad "
+                f"outside [{lo[j]:.4f}, {hi[j]:.4f}]", reason="joint_limit", sample=k,
+                time=float(t[k]))
+        if k_box < n:
+            k = k_box
+            raise TrajectoryRefused(
+                f"sample {k} (t = {t[k]:.3f} s) leaves the workspace box {low.tolist()} .. "
+                f"{high.tolist()} m", reason="workspace", sample=k, time=float(t[k]))
