@@ -35,6 +35,7 @@ class FaultSpec:
     source: str
     message: str
     clears_when: str
+    event: bool = False  # an occurrence, not a lasting condition: only a reset clears it
 
 
 CATALOGUE: dict[str, FaultSpec] = {spec.code: spec for spec in (
@@ -47,17 +48,17 @@ CATALOGUE: dict[str, FaultSpec] = {spec.code: spec for spec in (
               "the limit"),
     FaultSpec("FOLLOWING_ERROR", Severity.ERROR, 1, "monitor",
               "{joint} following error {error:.4f} rad exceeds {limit:.4f} rad",
-              "operator reset (the arm holds where it is)"),
+              "operator reset (the arm holds where it is)", event=True),
     FaultSpec("GOAL_TOLERANCE", Severity.ERROR, 2, "monitor",
               "{joint} missed its goal by {error:.4f} rad (tolerance {limit:.4f} rad) "
-              "{late:.2f} s after the goal time", "operator reset"),
+              "{late:.2f} s after the goal time", "operator reset", event=True),
     FaultSpec("JOINT_LIMIT", Severity.ERROR, 1, "monitor",
               "{joint} at {value:.4f} rad is outside its limits [{lower:.4f}, {upper:.4f}]",
               "the joint is back inside its limits"),
     FaultSpec("COLLISION_PREDICTED", Severity.ERROR, 1, "shadow",
               "{what}: clearance {clearance:.4f} m", "clearance restored"),
     FaultSpec("VACUUM_LOST", Severity.ERROR, 2, "cell",
-              "vacuum {vacuum_kpa:.1f} kPa while holding a part", "operator reset"),
+              "vacuum {vacuum_kpa:.1f} kPa while holding a part", "operator reset", event=True),
     FaultSpec("CONTROLLER_FAULT", Severity.ERROR, 1, "controller",
               "the controller reports {fault}", "the controller's fault is reset"),
     FaultSpec("ESTOP", Severity.CRITICAL, 0, "operator", "emergency stop: {origin}",
@@ -100,11 +101,12 @@ class FaultManager:
         current = self._active.get(code)
         if current is not None:
             fault = replace(current, last_time=now, count=current.count + 1, message=message,
-                            condition_active=True, details=dict(details))
+                            condition_active=not spec.event, details=dict(details))
             self._active[code] = fault
             return fault, False
         fault = Fault(next(self._ids), code, spec.severity, spec.stop_category, spec.source,
-                      message, spec.clears_when, now, now, 1, False, True, dict(details))
+                      message, spec.clears_when, now, now, 1, False, not spec.event,
+                      dict(details))
         self._active[code] = fault
         return fault, True
 

@@ -333,12 +333,14 @@ class SyncLoop:
         if estimate is not None:
             self._shadow.set_joints(estimate.q)
             clearance = self._shadow.clearance()
-            if self.lifecycle in (Lifecycle.MOVING, Lifecycle.JOGGING) and (
-                    clearance.cell_m < 0.0 or clearance.self_m < 0.0):
+            touching = clearance.cell_m < 0.0 or clearance.self_m < 0.0
+            if touching and self.lifecycle in (Lifecycle.MOVING, Lifecycle.JOGGING):
                 what = (f"{clearance.cell_link} touches the cell" if clearance.cell_m < 0
                         else f"{clearance.self_pair[0]} touches {clearance.self_pair[1]}")
                 self._raise("COLLISION_PREDICTED", now, what=what,
                             clearance=min(clearance.cell_m, clearance.self_m))
+            elif not touching:
+                self.faults.condition_cleared("COLLISION_PREDICTED")
         self._resolve_pending(now)
         snapshot = self._publish(now, state, stale, age, estimate, clearance)
         if self.recorder is not None and estimate is not None:

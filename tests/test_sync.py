@@ -1,0 +1,220 @@
+"""The twin synchroniser against the emulator on a real pty: the seed's motions, fidelity to
+the plant, a stalled joint, the device vanishing, e-stop, jogging, refusals, the record."""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+import pytest
+
+from twin.cli import SEED_P1, SEED_P2, SEED_P3, SEED_PITCH
+from twin.errors import Conflict, TrajectoryRefused
+from twin.ik import ik_closed_form
+from twin.kinematics import jacobian_position
+from twin.line import plan_line
+from twin.link.transport import SerialLink
+from twin.store import Recorder
+from twin.sync.loop import Lifecycle, SyncLoop
+from twin.trajectory import plan_joint
+
+from .emulated import EmulatorProcess
+
+
+@pytest.fixture
+def cell(tmp_path, model):
+    emulator = EmulatorProcess(tmp_path)
+    link = SerialLink(str(emulator.link))
+    link.start()
+    recorder = Recorder(tmp_path / "twin.db")
+    loop = SyncLoop(model, link, recorder=recorder)
+    loop.start()
+    loop.wait_for(lambda s: s.lifecycle == Lifecycle.CONNECTED and s.controller == "IDLE", 10)
+    assert loop.enable().result(5) == "enabled"
+    yield emulator, loop, recorder
+    loop.stop()
+    link.close()
+    recorder.close()
+    emulator.close()
+
+
+def run(loop: SyncLoop, plan, timeout: float = 15.0):
+    return loop.wait_motion(loop.execute(plan).result(5), timeout)
+
+
+def here(loop: SyncLoop) -> np.ndarray:
+    return np.array(loop.snapshot().q)
+
+
+def test_seed_motions_reach_their_targets_within_1_mm(cell, model):
+    emulator, loop, _ = cell
+    q1 = ik_closed_form(model, SEED_P1, SEED_PITCH, near=here(loop)).joints
+    q2 = ik_closed_form(model, SEED_P2, SEED_PITCH, near=q1).joints
+    assert run(loop, plan_joint(model, here(loop), q1)).outcome == "succeeded"
+    seed_move = run(loop, plan_joint(model, q1, q2, "quintic", 5.0))
+    assert seed_move.outcome == "succeeded"
+    assert max(seed_move.worst_error) < 0.01  # rad, inside the 0.05 rad path tolerance
+    snapshot = loop.snapshot()
+    assert np.linalg.norm(np.array(snapshot.tool) - SEED_P2) < 1e-3
+    line = run(loop, plan_line(model, SEED_P2, SEED_P3, SEED_PITCH, "constant", 3.0, near=q2))
+    assert line.outcome == "succeeded"
+    time.sleep(0.1)
+    truth = emulator.command(cmd="truth")
+    assert np.linalg.norm(np.array(truth["tool"]) - SEED_P3) < 1e-3
+    assert np.linalg.norm(np.array(loop.snapshot().tool) - SEED_P3) < 1e-3
+
+
+def test_twin_tool_point_follows_the_plant_within_1_mm_rms(cell, model):
+    emulator, loop, _ = cell
+    q1 = ik_closed_form(model, SEED_P1, SEED_PITCH, near=here(loop)).joints
+    q2 = ik_closed_form(model, SEED_P2, SEED_PITCH, near=q1).joints
+    run(loop, plan_joint(model, here(loop), q1))
+    motion = loop.execute(plan_joint(model, q1, q2, "quintic", 5.0)).result(5)  # the seed's
+    loop.wait_for(lambda s: s.motion is not None and s.motion.id == motion, 2)
+    errors = []
+    while True:
+        twin = loop.snapshot()
+        if twin.motion is None or twin.motion.id != motion or twin.motion.outcome != "running":
+            break
+        truth = emulator.command(cmd="truth")
+        # the plant's instant on the host clock, through the twin's device clock mapping
+        t_truth = truth["time_us"] * 1e-6 + loop.estimator.clock.offset
+        velocity = jacobian_position(model, twin.q, check_limits=False) @ np.array(twin.qd)
+        predicted = np.array(twin.tool) + velocity * (t_truth - twin.time)
+        errors.append(np.linalg.norm(predicted - np.array(truth["tool"])))
+        time.sleep(0.02)
+    assert loop.wait_motion(motion, 5).outcome == "succeeded"
+    assert len(errors) > 100
+    rms = math.sqrt(float(np.mean(np.square(errors))))
+    assert rms < 1e-3, f"RMS {rms * 1e3:.3f} mm"
+
+
+def test_stalled_joint_raises_following_error_and_holds(cell, model):
+    emulator, loop, recorder = cell
+    emulator.command(cmd="faults", stalled=[1])  # j2 misses its steps
+    start = here(loop)
+    goal = start + np.array([0.0, 0.4, -0.4, 0.0])
+    motion = loop.execute(plan_joint(model, start, goal, "quintic", 1.5)).result(5)
+    status = loop.wait_motion(motion, 5)
+    assert status.outcome == "aborted" and "j2 following error" in status.reason
+    snapshot = loop.wait_for(lambda s: s.lifecycle == Lifecycle.FAULT, 2)
+    fault = next(f for f in snapshot.faults if f.code == "FOLLOWING_ERROR")
+    assert fault.details["joint"] == "j2" and fault.details["limit"] == 0.05
+    time.sleep(0.5)  # the arm holds: nothing moves any more
+    held = here(loop)
+    time.sleep(0.3)
+    assert np.max(np.abs(here(loop) - held)) < 2e-3
+    with pytest.raises(Conflict):
+        loop.execute(plan_joint(model, held, start, "quintic", 1.0)).result(2)
+    emulator.command(cmd="faults", stalled=[])
+    loop.acknowledge().result(2)
+    assert loop.reset().result(5) == "enabled"
+    assert np.max(np.abs(np.array(loop.snapshot().q_command) - here(loop))) < 2e-3
+    assert recorder.flush()
+    assert any(r["code"] == "FOLLOWING_ERROR" for r in recorder.latest("faults", 20))
+
+
+def test_vanish_goes_stale_then_faults_then_recovers_without_a_jump(cell, model):
+    emulator, loop, _ = cell
+    before = here(loop)
+    emulator.command(cmd="vanish", seconds=1.0)
+    stale = loop.wait_for(lambda s: s.stale, 2)
+    assert stale.feedback_age > 0.05
+    faulted = loop.wait_for(lambda s: s.lifecycle == Lifecycle.FAULT, 2)
+    assert {f.code for f in faulted.faults} & {"FEEDBACK_TIMEOUT", "LINK_DOWN"}
+    back = loop.wait_for(lambda s: not s.stale and s.controller == "IDLE", 10)
+    assert np.max(np.abs(np.array(back.q) - before)) < 2e-3  # nothing moved meanwhile
+    loop.acknowledge().result(2)
+    assert loop.reset().result(5) == "connected"  # the controller rebooted: drives are off
+    assert loop.enable().result(5) == "enabled"
+    snapshot = loop.snapshot()
+    assert np.max(np.abs(np.array(snapshot.q_command) - np.array(snapshot.q))) < 2e-3
+
+
+def test_estop_latches_until_acknowledged_and_reset(cell, model):
+    emulator, loop, _ = cell
+    start = here(loop)
+    loop.execute(plan_joint(model, start, start + np.array([1.0, 0, 0, 0]), "quintic", 2.0))
+    loop.wait_for(lambda s: s.lifecycle == Lifecycle.MOVING and s.motion.elapsed > 0.8, 5)
+    called = time.monotonic()
+    loop.estop()
+    snapshot = loop.wait_for(lambda s: s.lifecycle == Lifecycle.ESTOP, 1)
+    assert time.monotonic() - called < 0.1
+    assert any(f.code == "ESTOP" and f.stop_category == 0 for f in snapshot.faults)
+    loop.wait_for(lambda s: s.controller == "ESTOP", 1)
+    deadline = time.monotonic() + 0.2  # drives off: the joints come to rest on their brakes
+    while max(abs(v) for v in emulator.command(cmd="truth")["qd"]) > 0.01:
+        assert time.monotonic() < deadline
+    with pytest.raises(Conflict, match="acknowledge first"):
+        loop.reset().result(2)
+    with pytest.raises(Conflict):
+        loop.enable().result(2)
+    loop.acknowledge().result(2)
+    assert loop.reset().result(5) == "connected"
+    assert loop.snapshot().controller == "IDLE"
+
+
+def test_joint_jog_moves_while_renewed_and_stops_on_release(cell, model):
+    _, loop, _ = cell
+    start = here(loop)
+    end = time.monotonic() + 0.6
+    while time.monotonic() < end:
+        loop.jog("joint", [0.5, 0.0, 0.0, 0.0]).result(2)
+        time.sleep(0.05)
+    assert loop.snapshot().lifecycle == Lifecycle.JOGGING
+    released = time.monotonic()
+    loop.wait_for(lambda s: s.lifecycle == Lifecycle.ENABLED, 2)
+    assert time.monotonic() - released < 0.2 + 0.1 + 0.15  # deadman + deceleration + slack
+    time.sleep(0.3)  # the arm settles on the hold point
+    moved = here(loop)[0] - start[0]
+    assert 0.2 < moved < 0.45  # about 0.5 rad/s for 0.6 s plus the deadman's tail
+    assert abs(loop.snapshot().q_command[0] - here(loop)[0]) < 2e-3
+    time.sleep(0.3)
+    assert abs(here(loop)[0] - start[0] - moved) < 2e-3
+
+
+def test_cartesian_jog_is_capped_at_250_mm_per_s(cell, model):
+    _, loop, _ = cell
+    start = np.array(loop.snapshot().tool)
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < 0.5:
+        loop.jog("cartesian", [0.0, 0.0, 1.0]).result(2)  # asks for 1 m/s up
+        time.sleep(0.05)
+    snapshot = loop.snapshot()
+    assert "250 mm/s" in snapshot.jog_reason
+    loop.stop_motion().result(2)
+    loop.wait_for(lambda s: s.lifecycle == Lifecycle.ENABLED, 2)
+    rise = np.array(loop.snapshot().tool) - start
+    assert 0.05 < rise[2] < 0.25 * 0.5 + 0.03
+    assert abs(rise[0]) < 0.01 and abs(rise[1]) < 0.01
+
+
+def test_refused_plans_change_nothing(cell, model):
+    _, loop, _ = cell
+    before = loop.snapshot()
+    line = plan_line(model, (0, 0.9, 0.1), (0, 0.9, -0.03), SEED_PITCH, "constant", 1.3)
+    with pytest.raises(TrajectoryRefused, match="hits the cell"):
+        loop.execute(line)
+    far = plan_joint(model, before.q, np.array(before.q) + [0.3, 0, 0, 0], "quintic", 1.0)
+    assert run(loop, far).outcome == "succeeded"
+    stale_start = plan_joint(model, before.q, np.array(before.q) + [0.6, 0, 0, 0])
+    with pytest.raises(Conflict, match="starts 0.3"):
+        loop.execute(stale_start).result(5)
+    assert loop.snapshot().lifecycle == Lifecycle.ENABLED
+
+
+def test_a_new_motion_preempts_with_a_controlled_stop(cell, model):
+    _, loop, recorder = cell
+    start = here(loop)
+    first = loop.execute(plan_joint(model, start, start + [1.0, 0, 0, 0], "quintic", 3.0))
+    first_id = first.result(5)
+    loop.wait_for(lambda s: s.motion is not None and s.motion.elapsed > 1.0, 5)
+    q_now = here(loop)
+    second = plan_joint(model, q_now + [0.02, 0, 0, 0], q_now + [-0.2, 0, 0, 0], "quintic",
+                        1.0)
+    second_id = loop.execute(second).result(5)
+    assert loop.wait_motion(second_id, 5).outcome == "succeeded"
+    assert recorder.flush()
+    outcomes = {r["motion_id"]: r["outcome"] for r in recorder.latest("motions", 10)}
+    assert outcomes[first_id] == "preempted" and outcomes[second_id] == "succeeded"
