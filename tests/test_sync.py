@@ -196,10 +196,10 @@ def test_refused_plans_change_nothing(cell, model):
     line = plan_line(model, (0, 0.9, 0.1), (0, 0.9, -0.03), SEED_PITCH, "constant", 1.3)
     with pytest.raises(TrajectoryRefused, match="hits the cell"):
         loop.execute(line)
-    far = plan_joint(model, before.q, np.array(before.q) + [0.3, 0, 0, 0], "quintic", 1.0)
+    far = plan_joint(model, before.q, np.array(before.q) + np.array([0.3, 0, 0, 0]), "quintic", 1.0)
     assert run(loop, far).outcome == "succeeded"
-    stale_start = plan_joint(model, before.q, np.array(before.q) + [0.6, 0, 0, 0])
-    with pytest.raises(Conflict, match="starts 0.3"):
+    stale_start = plan_joint(model, before.q, np.array(before.q) + np.array([0.6, 0, 0, 0]))
+    with pytest.raises(Conflict, match=r"starts 0\.3"):
         loop.execute(stale_start).result(5)
     assert loop.snapshot().lifecycle == Lifecycle.ENABLED
 
@@ -207,12 +207,12 @@ def test_refused_plans_change_nothing(cell, model):
 def test_a_new_motion_preempts_with_a_controlled_stop(cell, model):
     _, loop, recorder = cell
     start = here(loop)
-    first = loop.execute(plan_joint(model, start, start + [1.0, 0, 0, 0], "quintic", 3.0))
+    first = loop.execute(plan_joint(model, start, start + np.array([1.0, 0, 0, 0]), "quintic", 3.0))
     first_id = first.result(5)
     loop.wait_for(lambda s: s.motion is not None and s.motion.elapsed > 1.0, 5)
     q_now = here(loop)
-    second = plan_joint(model, q_now + [0.02, 0, 0, 0], q_now + [-0.2, 0, 0, 0], "quintic",
-                        1.0)
+    second = plan_joint(model, q_now + np.array([0.02, 0, 0, 0]),
+                        q_now + np.array([-0.2, 0, 0, 0]), "quintic", 1.0)
     second_id = loop.execute(second).result(5)
     assert loop.wait_motion(second_id, 5).outcome == "succeeded"
     assert recorder.flush()
