@@ -33,6 +33,7 @@ test: $(VENV)/.installed-test system-deps
 bench: $(VENV)/.installed-test
 	$(BIN)/python tests/bench/bench_core.py
 	$(BIN)/python tests/bench/bench_link.py
+	$(BIN)/python tests/bench/bench_sync.py
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache .hypothesis

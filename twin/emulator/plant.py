@@ -114,16 +114,22 @@ class Plant:
         return np.array(state[4])
 
     def step(self, drive_targets: np.ndarray | None) -> None:
-        """Advance dt: motors track `drive_targets` (rad; None = drives off, brakes hold)."""
+        """Advance dt: motors track `drive_targets` (rad); None: drives off, the holding
+        brakes stop the joints (at up to the effort limit) and hold them."""
         c = self.client
-        if drive_targets is not None:
+        if drive_targets is None:  # holding brakes at the effort limit stop the joints
+            pybullet.setJointMotorControlArray(
+                self.arm, self.joints, pybullet.VELOCITY_CONTROL, targetVelocities=[0.0] * 4,
+                forces=self.effort, physicsClientId=c)
+            self._targets = self.joint_state()[0]  # on power-up the drives hold here
+        else:
             for i, stalled in enumerate(self.stalled):
                 if not stalled:
                     self._targets[i] = drive_targets[i]
-        pybullet.setJointMotorControlArray(
-            self.arm, self.joints, pybullet.POSITION_CONTROL,
-            targetPositions=self._targets.tolist(), positionGains=[0.5] * 4,
-            forces=self.effort, physicsClientId=c)
+            pybullet.setJointMotorControlArray(
+                self.arm, self.joints, pybullet.POSITION_CONTROL,
+                targetPositions=self._targets.tolist(), positionGains=[0.5] * 4,
+                forces=self.effort, physicsClientId=c)
         self._vacuum()
         pybullet.stepSimulation(physicsClientId=c)
         self.time_s += self.dt

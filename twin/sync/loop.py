@@ -68,7 +68,6 @@ class Lifecycle(StrEnum):
 
 
 COMMANDING = (Lifecycle.ENABLED, Lifecycle.MOVING, Lifecycle.JOGGING, Lifecycle.FAULT)
-JITTER_WINDOW = 1000
 
 
 @dataclass(frozen=True)
@@ -76,7 +75,8 @@ class SyncSettings:
     """rate_hz: the loop rate; stale_after: feedback older than this (s) is stale;
     stale_cycles: that many stale cycles raise FEEDBACK_TIMEOUT; link_error_rate: errors/s
     that raise LINK_ERRORS; start_tolerance: how far (rad) a plan may start from the hold
-    point; vacuum thresholds (kPa) for "holding a part"; clock: seconds, monotonic."""
+    point; vacuum thresholds (kPa) for "holding a part"; command_timeout: how long enable and
+    reset may take (s); jitter_window: cycles in the loop statistics; clock: s, monotonic."""
 
     rate_hz: float = 100.0
     stale_after: float = 0.05
@@ -87,6 +87,7 @@ class SyncSettings:
     vacuum_held_kpa: float = -40.0
     vacuum_released_kpa: float = -30.0
     command_timeout: float = 2.0
+    jitter_window: int = 1000  # cycles the loop statistics cover
     clock: Callable[[], float] = time.monotonic
 
 
@@ -188,8 +189,8 @@ class SyncLoop:
         self._holding = False
         self._suction = False
         self._errors: deque[tuple[float, int]] = deque(maxlen=200)
-        self._starts: deque[float] = deque(maxlen=JITTER_WINDOW)
-        self._jitter: deque[float] = deque(maxlen=JITTER_WINDOW)
+        self._starts: deque[float] = deque(maxlen=self.settings.jitter_window)
+        self._jitter: deque[float] = deque(maxlen=self.settings.jitter_window)
         self._overruns = 0
         self._cycles = 0
         self._snapshot: Snapshot | None = None
@@ -622,9 +623,16 @@ class SyncLoop:
                 raise Conflict("no feedback from the controller", state=life.value)
             if life != Lifecycle.CONNECTED:
                 return life.value
-            self.link.send(Enable(True))
-            return self._wait(lambda: self.lifecycle == Lifecycle.ENABLED, future, now,
-                              "enable")
+            sent = [False]
+
+            def enabled() -> bool:  # a booting controller is asked once it is IDLE
+                latest = self.link.latest()
+                if not sent[0] and latest and latest[0].state == ControllerState.IDLE:
+                    self.link.send(Enable(True))
+                    sent[0] = True
+                return self.lifecycle == Lifecycle.ENABLED
+
+            return self._wait(enabled, future, now, "enable")
         if name == "disable":
             if life in (Lifecycle.MOVING, Lifecycle.JOGGING):
                 raise Conflict("stop the motion first", state=life.value)

@@ -1,0 +1,133 @@
+"""Benchmark of the twin synchroniser against the emulator on a real pty.
+
+Run: `make bench` (all benchmarks) or `.venv/bin/python tests/bench/bench_sync.py [--quick]`.
+Rows: the loop's achieved rate and cycle start jitter (p50 / p99 / max) at 100 and 250 Hz
+while it streams back-and-forth motions for 60 s (10 s with --quick), and the e-stop latency
+from `SyncLoop.estop()` to the emulator's plant joints at rest (|qd| < 0.01 rad/s), over 20
+trials (5). Targets: 250 Hz with p99 jitter <= 1 ms; e-stop p99 <= 20 ms.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
+
+from tests.emulated import EmulatorProcess
+from twin.description import load_model
+from twin.link.transport import SerialLink
+from twin.sync.loop import Lifecycle, SyncLoop, SyncSettings
+from twin.trajectory import plan_joint
+
+MODEL = load_model()
+
+
+def session(folder: Path, rate: float, feedback: int):
+    emulator = EmulatorProcess(folder, "--feedback-hz", str(feedback))
+    link = SerialLink(str(emulator.link))
+    link.start()
+    return emulator, link
+
+
+def loop_rate(rate: float, seconds: float) -> tuple[float, float, float, float, int]:
+    with tempfile.TemporaryDirectory() as folder:
+        emulator, link = session(Path(folder), rate, 500)
+        loop = SyncLoop(MODEL, link, SyncSettings(rate_hz=rate,
+                                                   jitter_window=int(rate * seconds) + 10))
+        try:
+            loop.start()
+            loop.wait_for(lambda s: s.lifecycle == Lifecycle.CONNECTED, 10)
+            loop.enable().result(5)
+            home = np.array(loop.snapshot().q)
+            away = home + np.array([0.6, -0.2, 0.3, -0.3])
+            t0 = time.monotonic()
+            forth = True
+            while time.monotonic() - t0 < seconds:
+                start, goal = (home, away) if forth else (away, home)
+                plan = plan_joint(MODEL, np.array(loop.snapshot().q_command), goal, "quintic",
+                                  max(1.0, plan_joint(MODEL, start, goal).duration))
+                loop.wait_motion(loop.execute(plan).result(5), 10)
+                forth = not forth
+            stats = loop.snapshot().loop
+            return stats.rate_hz, stats.jitter_p50_ms, stats.jitter_p99_ms, stats.jitter_max_ms, \
+                stats.overruns
+        finally:
+            loop.stop()
+            link.close()
+            emulator.close()
+
+
+def estop_latency(trials: int) -> tuple[list[float], list[float]]:
+    """(call -> the controller in ESTOP, call -> the plant's joints at rest), s, sorted."""
+    latencies, signals = [], []
+    with tempfile.TemporaryDirectory() as folder:
+        emulator, link = session(Path(folder), 250, 500)
+        loop = SyncLoop(MODEL, link, SyncSettings(rate_hz=250))
+        try:
+            loop.start()
+            loop.wait_for(lambda s: s.lifecycle == Lifecycle.CONNECTED, 10)
+            for _ in range(trials):
+                loop.enable().result(5)
+                q = np.array(loop.snapshot().q_command)
+                sign = 1.0 if q[0] < 0 else -1.0
+                loop.execute(plan_joint(MODEL, q, q + np.array([sign * 1.0, 0, 0, 0]),
+                                        "quintic", 2.0)).result(5)
+                loop.wait_for(lambda s: s.motion is not None and s.motion.elapsed > 0.9, 5)
+                called = time.perf_counter()
+                loop.estop()
+                signalled = None
+                while True:
+                    truth = emulator.command(cmd="truth")
+                    if signalled is None and truth["state"] == "ESTOP":
+                        signalled = time.perf_counter() - called
+                    if signalled is not None and max(abs(v) for v in truth["qd"]) < 0.01:
+                        break
+                latencies.append(time.perf_counter() - called)
+                signals.append(signalled)
+                loop.wait_for(lambda s: s.lifecycle == Lifecycle.ESTOP, 2)
+                loop.acknowledge().result(2)
+                loop.reset().result(5)
+        finally:
+            loop.stop()
+            link.close()
+            emulator.close()
+    return sorted(signals), sorted(latencies)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="10 s per rate, 5 e-stops")
+    args = parser.parse_args()
+    seconds = 10.0 if args.quick else 60.0
+    trials = 5 if args.quick else 20
+    rows = []
+    for rate in (100.0, 250.0):
+        achieved, p50, p99, worst, overruns = loop_rate(rate, seconds)
+        rows.append((f"loop at {rate:.0f} Hz for {seconds:.0f} s, streaming motions",
+                     f"{achieved:.2f} Hz, jitter p50 {p50:.3f} / p99 {p99:.3f} / max "
+                     f"{worst:.2f} ms, {overruns} overruns",
+                     "p99 <= 1 ms" if rate == 250 else ""))
+    signals, latencies = estop_latency(trials)
+    for what, values, target in (("e-stop call -> controller in ESTOP", signals, ""),
+                                 ("e-stop call -> plant joints at rest", latencies,
+                                  "p99 <= 20 ms")):
+        p99 = values[min(len(values) - 1, int(0.99 * len(values)))]
+        rows.append((f"{what}, {trials} trials",
+                     f"p50 {statistics.median(values) * 1e3:.1f} ms, p99 {p99 * 1e3:.1f} ms",
+                     target))
+    width = [max(len(r[i]) for r in rows) for i in range(3)]
+    print(f"{'what':<{width[0]}}  {'measured':<{width[1]}}  target")
+    print("-" * (sum(width) + 10))
+    for what, value, target in rows:
+        print(f"{what:<{width[0]}}  {value:<{width[1]}}  {target}")
+
+
+if __name__ == "__main__":
+    main()
