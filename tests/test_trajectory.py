@@ -96,6 +96,15 @@ def test_jerk_profile_respects_jerk_limits(model):
                                       "trapezoid").duration
 
 
+def test_jerk_profile_on_ruckigs_boundary_case(model):
+    # j3 moving 2 amax^3 / jmax^2 = 0.1 rad from -1.6 is a case ruckig 0.19 alone rejects
+    start = np.array([0.0, 1.2, -1.6, -1.17])
+    plan = plan_joint(model, start, start + np.array([0.0, 0.0, 0.1, 0.0]), "jerk")
+    s = plan.sample(1e-3)
+    assert np.allclose(s.q[-1], start + np.array([0.0, 0.0, 0.1, 0.0]), atol=1e-9)
+    assert np.all(np.abs(s.qdd) <= model.limits.acceleration * (1 + 1e-9))
+
+
 def test_spline_through_waypoints_is_c2_and_within_limits(model):
     points = np.array([model.pose("home"), [0.5, 0.8, -0.5, -0.5], [1.0, 0.5, 0.5, -1.0],
                        [0.2, 1.0, -1.2, 0.3]])

@@ -18,7 +18,18 @@ from __future__ import annotations
 
 
 class ArmtwinError(Exception):
-    """Base of every error armtwin raises on purpose."""
+    """Base of every error armtwin raises on purpose. Picklable with its attributes, so an
+    error raised in the control loop's process arrives whole in the server's."""
+
+    def __reduce__(self) -> tuple[object, ...]:
+        return (_restore, (type(self), str(self), dict(self.__dict__)))
+
+
+def _restore(cls: type[ArmtwinError], message: str, state: dict[str, object]) -> ArmtwinError:
+    error = cls.__new__(cls)
+    Exception.__init__(error, message)
+    error.__dict__.update(state)
+    return error
 
 
 class InvalidInput(ArmtwinError, ValueError):

@@ -139,6 +139,10 @@ class JerkLimited(JointTrajectory):
     def profile(self) -> str:
         return "jerk"
 
+    def __reduce__(self) -> tuple[object, ...]:
+        """ruckig's Trajectory does not pickle: re-plan (deterministic) from the inputs."""
+        return (_replan_jerk, (self.model, self.start, self.goal, self.duration))
+
     def evaluate(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         times = np.clip(np.asarray(t, dtype=float), 0.0, self.duration)
         rows = [self.plan.at_time(float(ti)) for ti in times]
@@ -244,17 +248,27 @@ def plan_joint(
 
 def _plan_jerk(model: ArmModel, q0: np.ndarray, q1: np.ndarray,
                duration: float | None) -> JerkLimited:
-    inp = ruckig.InputParameter(N_JOINTS)
-    inp.current_position, inp.target_position = q0.tolist(), q1.tolist()
-    inp.current_velocity = inp.current_acceleration = [0.0] * N_JOINTS
-    inp.target_velocity = inp.target_acceleration = [0.0] * N_JOINTS
-    inp.max_velocity = model.limits.velocity.tolist()
-    inp.max_acceleration = model.limits.acceleration.tolist()
-    inp.max_jerk = model.limits.jerk.tolist()
-    if duration is not None:
-        inp.minimum_duration = duration
-    plan = ruckig.Trajectory(N_JOINTS)
-    result = ruckig.Ruckig(N_JOINTS).calculate(inp, plan)
+    # ruckig 0.19 fails ("error in step 1") exactly on some profile boundaries, e.g. a move
+    # of 2 amax^3 / jmax^2 (0.1 rad for j3): a jerk limit lower by one part in a million
+    # steps off the boundary and stays within the limits.
+    for jerk_scale in (1.0, 1.0 - 1e-6):
+        inp = ruckig.InputParameter(N_JOINTS)
+        inp.current_position, inp.target_position = q0.tolist(), q1.tolist()
+        inp.current_velocity = inp.current_acceleration = [0.0] * N_JOINTS
+        inp.target_velocity = inp.target_acceleration = [0.0] * N_JOINTS
+        inp.max_velocity = model.limits.velocity.tolist()
+        inp.max_acceleration = model.limits.acceleration.tolist()
+        inp.max_jerk = (model.limits.jerk * jerk_scale).tolist()
+        if duration is not None:
+            inp.minimum_duration = duration
+        plan = ruckig.Trajectory(N_JOINTS)
+        try:
+            result = ruckig.Ruckig(N_JOINTS).calculate(inp, plan)
+            break
+        except ruckig.RuckigError as exc:
+            error = exc
+    else:
+        raise TrajectoryRefused(f"ruckig cannot plan this move: {error}", reason="planner")
     if result not in (ruckig.Result.Working, ruckig.Result.Finished):
         raise TrajectoryRefused(f"ruckig cannot plan this move: {result}", reason="planner")
     if duration is not None and plan.duration > duration * (1.0 + LIMIT_SLACK):
@@ -262,6 +276,16 @@ def _plan_jerk(model: ArmModel, q0: np.ndarray, q1: np.ndarray,
             f"a jerk-limited move of {duration:.6g} s breaks the joints' limits; the shortest "
             f"is {plan.duration:.6g} s", reason="jerk_limit")
     return JerkLimited(model, float(plan.duration), q0, q1, plan)
+
+
+def _replan_jerk(model: ArmModel, q0: np.ndarray, q1: np.ndarray,
+                 duration: float) -> JerkLimited:
+    """The same jerk-limited plan again (for unpickling); ruckig is asked for a minimum
+    duration only when the plan was stretched beyond its shortest."""
+    plan = _plan_jerk(model, q0, q1, None)
+    if duration > plan.duration * (1.0 + LIMIT_SLACK):
+        plan = _plan_jerk(model, q0, q1, duration)
+    return plan
 
 
 def _spline_velocities(knots: np.ndarray, points: np.ndarray) -> np.ndarray:

@@ -1,6 +1,7 @@
 """Benchmark of the twin synchroniser against the emulator on a real pty.
 
 Run: `make bench` (all benchmarks) or `.venv/bin/python tests/bench/bench_sync.py [--quick]`.
+The loop runs in its own process (twin.sync.process), as `armtwin serve` runs it.
 Rows: the loop's achieved rate and cycle start jitter (p50 / p99 / max) at 100 and 250 Hz
 while it streams back-and-forth motions for 60 s (10 s with --quick), and the e-stop latency
 from `SyncLoop.estop()` to the emulator's plant joints at rest (|qd| < 0.01 rad/s), over 20
@@ -22,28 +23,29 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
 from tests.emulated import EmulatorProcess
 from twin.description import load_model
-from twin.link.transport import SerialLink
-from twin.sync.loop import Lifecycle, SyncLoop, SyncSettings
+from twin.layout import CellLayout
+from twin.sync.loop import Lifecycle, SyncSettings
+from twin.sync.process import ProcessConfig, SyncProcess
 from twin.trajectory import plan_joint
 
 MODEL = load_model()
 
 
-def session(folder: Path, rate: float, feedback: int):
-    emulator = EmulatorProcess(folder, "--feedback-hz", str(feedback))
-    link = SerialLink(str(emulator.link))
-    link.start()
-    return emulator, link
+def session(folder: Path, settings: SyncSettings) -> tuple[EmulatorProcess, SyncProcess]:
+    """The emulator and the twin's loop in its own process, as the server runs it."""
+    emulator = EmulatorProcess(folder, "--feedback-hz", "500")
+    loop = SyncProcess(ProcessConfig(MODEL, str(emulator.link), 1_000_000, settings,
+                                     CellLayout(), None))
+    loop.start()
+    loop.wait_for(lambda s: s.lifecycle == Lifecycle.CONNECTED, 30)
+    return emulator, loop
 
 
 def loop_rate(rate: float, seconds: float) -> tuple[float, float, float, float, int]:
     with tempfile.TemporaryDirectory() as folder:
-        emulator, link = session(Path(folder), rate, 500)
-        loop = SyncLoop(MODEL, link, SyncSettings(rate_hz=rate,
-                                                   jitter_window=int(rate * seconds) + 10))
+        emulator, loop = session(Path(folder), SyncSettings(
+            rate_hz=rate, jitter_window=int(rate * seconds) + 10))
         try:
-            loop.start()
-            loop.wait_for(lambda s: s.lifecycle == Lifecycle.CONNECTED, 10)
             loop.enable().result(5)
             home = np.array(loop.snapshot().q)
             away = home + np.array([0.6, -0.2, 0.3, -0.3])
@@ -60,7 +62,6 @@ def loop_rate(rate: float, seconds: float) -> tuple[float, float, float, float, 
                 stats.overruns
         finally:
             loop.stop()
-            link.close()
             emulator.close()
 
 
@@ -68,11 +69,8 @@ def estop_latency(trials: int) -> tuple[list[float], list[float]]:
     """(call -> the controller in ESTOP, call -> the plant's joints at rest), s, sorted."""
     latencies, signals = [], []
     with tempfile.TemporaryDirectory() as folder:
-        emulator, link = session(Path(folder), 250, 500)
-        loop = SyncLoop(MODEL, link, SyncSettings(rate_hz=250))
+        emulator, loop = session(Path(folder), SyncSettings(rate_hz=250))
         try:
-            loop.start()
-            loop.wait_for(lambda s: s.lifecycle == Lifecycle.CONNECTED, 10)
             for _ in range(trials):
                 loop.enable().result(5)
                 q = np.array(loop.snapshot().q_command)
@@ -96,7 +94,6 @@ def estop_latency(trials: int) -> tuple[list[float], list[float]]:
                 loop.reset().result(5)
         finally:
             loop.stop()
-            link.close()
             emulator.close()
     return sorted(signals), sorted(latencies)
 

@@ -171,7 +171,6 @@ class SyncLoop:
         self._changed = threading.Condition()
         self._thread: threading.Thread | None = None
         self._running = False
-        self._checkers = threading.local()
         self._shadow: Shadow | None = None
         self.lifecycle = Lifecycle.DISCONNECTED
         self._hold = np.zeros(4)
@@ -247,14 +246,14 @@ class SyncLoop:
         return self._submit("disable")
 
     def execute(self, trajectory: JointTrajectory, check_dt: float = 0.01) -> Future[Any]:
-        """Check the plan in a shadow (TrajectoryRefused names the sample), then queue it;
-        resolves with its motion id once accepted. A running motion is preempted: it brakes
-        to a stop and the new one starts from there."""
-        checker = getattr(self._checkers, "shadow", None)
-        if checker is None:
-            checker = self._checkers.shadow = Shadow(self.model, self.layout)
-        samples = trajectory.sample(check_dt)
-        checker.check_plan(samples.t, samples.q)
+        """Check the plan in a shadow of the caller's thread (TrajectoryRefused names the
+        sample), then queue it; resolves with its motion id once accepted. A running motion is
+        preempted: it brakes to a stop and the new one starts from there."""
+        check_plan(self.model, self.layout, trajectory, check_dt)
+        return self.submit(trajectory)
+
+    def submit(self, trajectory: JointTrajectory) -> Future[Any]:
+        """Queue a plan that `check_plan` has passed (execute() without the check)."""
         return self._submit("execute", trajectory)
 
     def stop_motion(self) -> Future[Any]:
@@ -729,3 +728,14 @@ class SyncLoop:
 
 
 _PENDING = object()
+_CHECKERS = threading.local()
+
+
+def check_plan(model: ArmModel, layout: CellLayout, trajectory: JointTrajectory,
+               check_dt: float = 0.01) -> None:
+    """Check a plan every check_dt s in a shadow owned by the calling thread."""
+    checker = getattr(_CHECKERS, "shadow", None)
+    if checker is None or checker.layout != layout or checker.model is not model:
+        checker = _CHECKERS.shadow = Shadow(model, layout)
+    samples = trajectory.sample(check_dt)
+    checker.check_plan(samples.t, samples.q)

@@ -1,0 +1,260 @@
+"""The control loop in a process of its own.
+
+Python threads share one interpreter lock: a planning request, a WebSocket fan-out or the
+viser scene in the server's process would delay the loop's cycles by tens of milliseconds
+(measured: a thread checking plans cut a 100 Hz loop to 73 Hz with 103 ms stalls). So the
+server runs the loop here, in a child process that owns the serial link, the shadow, the
+estimate and the recorder, and talks to it through pipes:
+
+    requests  parent -> child   (id, method, args): answered by a reply with the same id
+    estop     parent -> child   a dedicated pipe and thread: the frame goes out at once
+    events    child -> parent   snapshots (every cycle) and replies
+
+`SyncProcess` has the same methods as `SyncLoop`; their Futures resolve in the parent.
+Plans are checked in the parent's own shadow before they are sent.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import itertools
+import multiprocessing
+import sys
+import threading
+from collections.abc import Callable
+from concurrent.futures import Future
+from dataclasses import dataclass
+from multiprocessing.connection import Connection
+from pathlib import Path
+from typing import Any
+
+from ..errors import ArmtwinError, LinkDown, LinkTimeout
+from ..layout import CellLayout
+from ..model import ArmModel
+from ..trajectory import JointTrajectory
+from .loop import MotionStatus, Snapshot, SyncLoop, SyncSettings, check_plan
+
+#: the child's thread switch interval, s: the loop thread waits at most this for the lock
+SWITCH_INTERVAL = 0.0005
+
+
+@dataclass(frozen=True)
+class ProcessConfig:
+    """What the child needs to build the loop (all picklable)."""
+
+    model: ArmModel
+    url: str
+    baudrate: int
+    settings: SyncSettings
+    layout: CellLayout
+    database: Path | None
+
+
+class SyncProcess:
+    """A SyncLoop running in a child process; the same API, from the parent."""
+
+    def __init__(self, config: ProcessConfig) -> None:
+        self.config = config
+        self.model = config.model
+        self.layout = config.layout
+        context = multiprocessing.get_context("spawn")
+        self._requests, child_requests = context.Pipe()
+        child_events, self._events = context.Pipe()
+        self._estop_pipe, child_estop = context.Pipe()
+        self._process = context.Process(
+            target=_serve, args=(config, child_requests, child_events, child_estop),
+            name="armtwin-sync", daemon=True)
+        self._ids = itertools.count(1)
+        self._futures: dict[int, Future[Any]] = {}
+        self._lock = threading.Lock()
+        self._changed = threading.Condition()
+        self._snapshot: Snapshot | None = None
+        self._reader: threading.Thread | None = None
+        self._stopped = False
+
+    def start(self) -> None:
+        self._process.start()
+        self._reader = threading.Thread(target=self._read, name="sync-events", daemon=True)
+        self._reader.start()
+
+    def stop(self) -> None:
+        if self._stopped:
+            return
+        self._stopped = True
+        with contextlib.suppress(ArmtwinError, TimeoutError, OSError):
+            self._call("shutdown").result(10)
+        self._process.join(timeout=10)
+        if self._process.is_alive():
+            self._process.kill()
+            self._process.join()
+        for connection in (self._requests, self._events, self._estop_pipe):
+            connection.close()
+
+    @property
+    def alive(self) -> bool:
+        return self._process.is_alive()
+
+    def _read(self) -> None:
+        while True:
+            try:
+                kind, *payload = self._events.recv()
+            except (EOFError, OSError):
+                break
+            if kind == "snapshot":
+                with self._changed:
+                    self._snapshot = payload[0]
+                    self._changed.notify_all()
+            else:
+                request, ok, value = payload
+                with self._lock:
+                    future = self._futures.pop(request, None)
+                if future is not None:
+                    if ok:
+                        future.set_result(value)
+                    else:
+                        future.set_exception(value)
+        with self._lock:  # the child is gone: nobody will answer
+            for future in self._futures.values():
+                future.set_exception(LinkDown("the control loop's process ended",
+                                              reason="process ended"))
+            self._futures.clear()
+
+    def _call(self, method: str, *args: Any) -> Future[Any]:
+        future: Future[Any] = Future()
+        request = next(self._ids)
+        with self._lock:
+            self._futures[request] = future
+            try:
+                self._requests.send((request, method, args))
+            except (OSError, ValueError) as exc:
+                self._futures.pop(request)
+                future.set_exception(LinkDown(f"the control loop's process is gone: {exc}",
+                                              reason="process ended"))
+        return future
+
+    # -- the SyncLoop API ----------------------------------------------------------------------
+
+    def enable(self) -> Future[Any]:
+        return self._call("enable")
+
+    def disable(self) -> Future[Any]:
+        return self._call("disable")
+
+    def execute(self, trajectory: JointTrajectory, check_dt: float = 0.01) -> Future[Any]:
+        check_plan(self.model, self.layout, trajectory, check_dt)
+        return self._call("submit", trajectory)
+
+    def stop_motion(self) -> Future[Any]:
+        return self._call("stop_motion")
+
+    def jog(self, mode: str, velocity: list[float] | tuple[float, ...],
+            pitch_rate: float = 0.0) -> Future[Any]:
+        return self._call("jog", mode, tuple(velocity), pitch_rate)
+
+    def suction(self, on: bool) -> Future[Any]:
+        return self._call("suction", bool(on))
+
+    def acknowledge(self, fault_id: int | None = None) -> Future[Any]:
+        return self._call("acknowledge", fault_id)
+
+    def reset(self) -> Future[Any]:
+        return self._call("reset")
+
+    def estop(self, origin: str = "operator") -> None:
+        """Straight to the child's e-stop thread, ahead of every request."""
+        # with no process there are no setpoints either: the controller's watchdog stops
+        with contextlib.suppress(OSError, ValueError):
+            self._estop_pipe.send(origin)
+
+    def snapshot(self) -> Snapshot | None:
+        return self._snapshot
+
+    def wait_for(self, predicate: Callable[[Snapshot], bool], timeout: float) -> Snapshot:
+        with self._changed:
+            ok = self._changed.wait_for(
+                lambda: self._snapshot is not None and predicate(self._snapshot), timeout)
+            if not ok or self._snapshot is None:
+                raise LinkTimeout(f"the twin did not reach the expected state in {timeout} s")
+            return self._snapshot
+
+    def wait_motion(self, motion_id: int, timeout: float) -> MotionStatus:
+        snapshot = self.wait_for(lambda s: s.motion is not None and s.motion.id == motion_id
+                                 and s.motion.outcome not in ("running", "braking"), timeout)
+        assert snapshot.motion is not None
+        return snapshot.motion
+
+
+def _serve(config: ProcessConfig, requests: Connection, events: Connection,
+           estop: Connection) -> None:
+    """The child: build the link, recorder and loop; serve requests until shutdown."""
+    from ..link.transport import SerialLink
+    from ..store import Recorder
+
+    sys.setswitchinterval(SWITCH_INTERVAL)
+    link = SerialLink(config.url, config.baudrate)
+    link.start()
+    recorder = Recorder(config.database) if config.database else None
+    loop = SyncLoop(config.model, link, config.settings, recorder, config.layout)
+    loop.start()
+    send_lock = threading.Lock()
+    running = True
+
+    def send(message: tuple[Any, ...]) -> None:
+        with send_lock, contextlib.suppress(OSError, ValueError):
+            events.send(message)
+
+    def publish() -> None:
+        seq = -1
+
+        def newer(snapshot: Snapshot) -> bool:
+            return snapshot.seq > seq
+
+        while running:
+            try:
+                snapshot = loop.wait_for(newer, 0.5)
+            except LinkTimeout:
+                continue
+            seq = snapshot.seq
+            send(("snapshot", snapshot))
+
+    def estops() -> None:
+        while True:
+            try:
+                origin = estop.recv()
+            except (EOFError, OSError):
+                return
+            loop.estop(origin)
+
+    threading.Thread(target=publish, name="publish", daemon=True).start()
+    threading.Thread(target=estops, name="estop", daemon=True).start()
+    methods = {"enable", "disable", "submit", "stop_motion", "jog", "suction", "acknowledge",
+               "reset"}
+    try:
+        while True:
+            try:
+                request, method, args = requests.recv()
+            except (EOFError, OSError):
+                break
+            if method == "shutdown":
+                send(("reply", request, True, None))
+                break
+            if method not in methods:
+                send(("reply", request, False, ArmtwinError(f"unknown method {method!r}")))
+                continue
+            try:
+                future = getattr(loop, method)(*args)
+            except ArmtwinError as exc:
+                send(("reply", request, False, exc))
+                continue
+
+            def done(f: Future[Any], request: int = request) -> None:
+                error = f.exception()
+                send(("reply", request, error is None, f.result() if error is None else error))
+
+            future.add_done_callback(done)
+    finally:
+        running = False
+        loop.stop()
+        link.close()
+        if recorder is not None:
+            recorder.close()
