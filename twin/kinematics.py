@@ -366,17 +366,27 @@ def tool_pitch_batch(model: ArmModel, Q: np.ndarray, check_limits: bool = True) 
     return (Q[:, 1:].sum(axis=1) + math.pi) % (2.0 * math.pi) - math.pi
 
 
-def jacobian_task_batch(model: ArmModel, Q: np.ndarray) -> np.ndarray:
-    """J_task for N configurations (N, 4, 4); Q is assumed checked."""
-    L1, L2, L3, L4 = model.lengths
-    q1, q2 = Q[:, 0], Q[:, 1]
+def _tails_batch(model: ArmModel, Q: np.ndarray) -> tuple[np.ndarray, ...]:
+    """cos q1, sin q1 and the chain's tail sums for N configurations: rz_k / zz_k = the
+    radial / height reach of links k..4 (so dr/dq_k = -zz_k, dz/dq_k = rz_k)."""
+    _, L2, L3, L4 = model.lengths
+    q2 = Q[:, 1]
     t3 = q2 + Q[:, 2]
     t4 = t3 + Q[:, 3]
-    rz4, zz4 = L4 * np.cos(t4), L4 * np.sin(t4)
-    rz3, zz3 = L3 * np.cos(t3) + rz4, L3 * np.sin(t3) + zz4
-    rz2, zz2 = L2 * np.cos(q2) + rz3, L2 * np.sin(q2) + zz3
-    c1, s1 = np.cos(q1), np.sin(q1)
-    r = L1 + rz2
+    c1, s1 = cos_sin(Q[:, 0])
+    c2, s2 = cos_sin(q2)
+    c3, s3 = cos_sin(t3)
+    c4, s4 = cos_sin(t4)
+    rz4, zz4 = L4 * c4, L4 * s4
+    rz3, zz3 = L3 * c3 + rz4, L3 * s3 + zz4
+    rz2, zz2 = L2 * c2 + rz3, L2 * s2 + zz3
+    return c1, s1, rz2, rz3, rz4, zz2, zz3, zz4
+
+
+def jacobian_task_batch(model: ArmModel, Q: np.ndarray) -> np.ndarray:
+    """J_task for N configurations (N, 4, 4); Q is assumed checked."""
+    c1, s1, rz2, rz3, rz4, zz2, zz3, zz4 = _tails_batch(model, Q)
+    r = model.L1 + rz2
     J = np.zeros((len(Q), 4, 4))
     J[:, 0, 0], J[:, 1, 0] = -s1 * r, c1 * r
     for k, (dr, dz) in enumerate(((-zz2, rz2), (-zz3, rz3), (-zz4, rz4)), start=1):
@@ -393,18 +403,8 @@ def solve_task_batch(model: ArmModel, Q: np.ndarray, xd: np.ndarray) -> np.ndarr
     row (0, 1, 1, 1) leaves a 2x2 system with determinant L2 L3 sin(q3): closed form, no
     LAPACK call per configuration.
     """
-    L1, L2, L3, L4 = model.lengths
-    q1, q2 = Q[:, 0], Q[:, 1]
-    t3 = q2 + Q[:, 2]
-    t4 = t3 + Q[:, 3]
-    c2, s2 = cos_sin(q2)
-    c3, s3 = cos_sin(t3)
-    c4, s4 = cos_sin(t4)
-    c1, s1 = cos_sin(q1)
-    rz4, zz4 = L4 * c4, L4 * s4
-    rz3, zz3 = L3 * c3 + rz4, L3 * s3 + zz4
-    rz2, zz2 = L2 * c2 + rz3, L2 * s2 + zz3
-    r = L1 + rz2
+    c1, s1, rz2, rz3, rz4, zz2, zz3, zz4 = _tails_batch(model, Q)
+    r = model.L1 + rz2
     v_rad = c1 * xd[:, 0] + s1 * xd[:, 1]
     v_tan = c1 * xd[:, 1] - s1 * xd[:, 0]
     w = xd[:, 3]

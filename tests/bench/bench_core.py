@@ -10,11 +10,16 @@ from __future__ import annotations
 import argparse
 import math
 import statistics
+import sys
 import time
 import warnings
+from pathlib import Path
 
 import numpy as np
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
+
+from tests.bench.table import print_table
 from twin.description import DEFAULT_URDF, load_model
 from twin.ik import ik_closed_form, ik_closed_form_batch, ik_numeric
 from twin.kinematics import jacobian, tool_point, tool_points_batch
@@ -138,11 +143,7 @@ def main() -> None:
     rows.append(("line 3 s, planned + sampled at 1 kHz", f"{per_call(line, 20) * 1e3:.2f} ms",
                  "<= 2 ms"))
 
-    width = [max(len(r[i]) for r in rows) for i in range(3)]
-    print(f"{'what':<{width[0]}}  {'measured':<{width[1]}}  target / peer")
-    print("-" * (sum(width) + 16))
-    for what, value, note in rows:
-        print(f"{what:<{width[0]}}  {value:<{width[1]}}  {note}")
+    print_table(("what", "measured", "target / peer"), rows)
 
 
 if __name__ == "__main__":

@@ -17,6 +17,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
+from tests.bench.table import print_table
 from tests.emulated import EmulatorProcess
 from twin.link.protocol import ControllerState, Enable, Setpoint
 from twin.link.transport import SerialLink
@@ -54,17 +55,16 @@ def main() -> None:
             emulator.close()
     acks = (after.frames_tx - before.frames_tx)
     states = after.frames_rx - received_before - acks
-    print(f"{'what':<44}  {'measured':<32}  target")
-    print("-" * 96)
     p50, p99 = statistics.median(rtts) * 1e3, rtts[int(0.99 * len(rtts))] * 1e3
-    print(f"{f'setpoint -> ack round trip, {frames} frames':<44}  "
-          f"{f'p50 {p50:.3f} ms, p99 {p99:.3f} ms':<32}  p99 <= 5 ms")
-    print(f"{f'feedback at 500 Hz for {seconds:.0f} s':<44}  "
-          f"{f'{states / elapsed:.1f} Hz decoded, {after.dropped - before.dropped} lost':<32}  "
-          f"500 Hz, 0 lost")
-    print(f"{'link errors (crc, malformed) over the run':<44}  "
-          f"{f'{after.crc_errors}, {after.malformed}':<32}  0, 0")
-
+    print_table(("what", "measured", "target"), [
+        (f"setpoint -> ack round trip, {frames} frames", f"p50 {p50:.3f} ms, p99 {p99:.3f} ms",
+         "p99 <= 5 ms"),
+        (f"feedback at 500 Hz for {seconds:.0f} s",
+         f"{states / elapsed:.1f} Hz decoded, {after.dropped - before.dropped} lost",
+         "500 Hz, 0 lost"),
+        ("link errors (crc, malformed) over the run", f"{after.crc_errors}, {after.malformed}",
+         "0, 0"),
+    ])
 
 if __name__ == "__main__":
     main()

@@ -21,6 +21,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
+from tests.bench.table import print_table
 from tests.emulated import EmulatorProcess
 from twin.description import load_model
 from twin.layout import CellLayout
@@ -119,11 +120,7 @@ def main() -> None:
         rows.append((f"{what}, {trials} trials",
                      f"p50 {statistics.median(values) * 1e3:.1f} ms, p99 {p99 * 1e3:.1f} ms",
                      target))
-    width = [max(len(r[i]) for r in rows) for i in range(3)]
-    print(f"{'what':<{width[0]}}  {'measured':<{width[1]}}  target")
-    print("-" * (sum(width) + 10))
-    for what, value, target in rows:
-        print(f"{what:<{width[0]}}  {value:<{width[1]}}  {target}")
+    print_table(("what", "measured", "target"), rows)
 
 
 if __name__ == "__main__":

@@ -152,7 +152,33 @@ class Snapshot:
     link: LinkStats
 
 
-class SyncLoop:
+class SnapshotSource:
+    """Waiting on published snapshots; the loop and its process proxy share it."""
+
+    _changed: threading.Condition
+    _snapshot: Snapshot | None
+
+    def snapshot(self) -> Snapshot | None:
+        return self._snapshot
+
+    def wait_for(self, predicate: Callable[[Snapshot], bool], timeout: float) -> Snapshot:
+        """The first snapshot (from now on) satisfying predicate; LinkTimeout otherwise."""
+        with self._changed:
+            ok = self._changed.wait_for(
+                lambda: self._snapshot is not None and predicate(self._snapshot), timeout)
+            if not ok or self._snapshot is None:
+                raise LinkTimeout(f"the twin did not reach the expected state in {timeout} s")
+            return self._snapshot
+
+    def wait_motion(self, motion_id: int, timeout: float) -> MotionStatus:
+        """The final status of motion `motion_id` (succeeded, aborted, cancelled, ...)."""
+        snapshot = self.wait_for(lambda s: s.motion is not None and s.motion.id == motion_id
+                                 and s.motion.outcome not in ("running", "braking"), timeout)
+        assert snapshot.motion is not None
+        return snapshot.motion
+
+
+class SyncLoop(SnapshotSource):
     """Owns the link's command stream, the estimate, the motions and the faults."""
 
     def __init__(self, model: ArmModel, link: SerialLink, settings: SyncSettings | None = None,
@@ -285,25 +311,6 @@ class SyncLoop:
             self.link.send(EStop())
         self._estop_origin = origin
         self._estop.set()
-
-    def snapshot(self) -> Snapshot | None:
-        return self._snapshot
-
-    def wait_for(self, predicate: Callable[[Snapshot], bool], timeout: float) -> Snapshot:
-        """The first snapshot (from now on) satisfying predicate; LinkTimeout otherwise."""
-        with self._changed:
-            ok = self._changed.wait_for(
-                lambda: self._snapshot is not None and predicate(self._snapshot), timeout)
-            if not ok or self._snapshot is None:
-                raise LinkTimeout(f"the twin did not reach the expected state in {timeout} s")
-            return self._snapshot
-
-    def wait_motion(self, motion_id: int, timeout: float) -> MotionStatus:
-        """The final status of motion `motion_id` (succeeded, aborted, cancelled, ...)."""
-        snapshot = self.wait_for(lambda s: s.motion is not None and s.motion.id == motion_id
-                                 and s.motion.outcome not in ("running", "braking"), timeout)
-        assert snapshot.motion is not None
-        return snapshot.motion
 
     # -- one cycle (the loop's thread) ---------------------------------------------------------
 

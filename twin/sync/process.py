@@ -21,7 +21,6 @@ import itertools
 import multiprocessing
 import sys
 import threading
-from collections.abc import Callable
 from concurrent.futures import Future
 from dataclasses import dataclass
 from multiprocessing.connection import Connection
@@ -32,7 +31,7 @@ from ..errors import ArmtwinError, LinkDown, LinkTimeout
 from ..layout import CellLayout
 from ..model import ArmModel
 from ..trajectory import JointTrajectory
-from .loop import MotionStatus, Snapshot, SyncLoop, SyncSettings, check_plan
+from .loop import Snapshot, SnapshotSource, SyncLoop, SyncSettings, check_plan
 
 #: the child's thread switch interval, s: the loop thread waits at most this for the lock
 SWITCH_INTERVAL = 0.0005
@@ -50,7 +49,7 @@ class ProcessConfig:
     database: Path | None
 
 
-class SyncProcess:
+class SyncProcess(SnapshotSource):
     """A SyncLoop running in a child process; the same API, from the parent."""
 
     def __init__(self, config: ProcessConfig) -> None:
@@ -165,23 +164,6 @@ class SyncProcess:
         # with no process there are no setpoints either: the controller's watchdog stops
         with contextlib.suppress(OSError, ValueError):
             self._estop_pipe.send(origin)
-
-    def snapshot(self) -> Snapshot | None:
-        return self._snapshot
-
-    def wait_for(self, predicate: Callable[[Snapshot], bool], timeout: float) -> Snapshot:
-        with self._changed:
-            ok = self._changed.wait_for(
-                lambda: self._snapshot is not None and predicate(self._snapshot), timeout)
-            if not ok or self._snapshot is None:
-                raise LinkTimeout(f"the twin did not reach the expected state in {timeout} s")
-            return self._snapshot
-
-    def wait_motion(self, motion_id: int, timeout: float) -> MotionStatus:
-        snapshot = self.wait_for(lambda s: s.motion is not None and s.motion.id == motion_id
-                                 and s.motion.outcome not in ("running", "braking"), timeout)
-        assert snapshot.motion is not None
-        return snapshot.motion
 
 
 def _serve(config: ProcessConfig, requests: Connection, events: Connection,
