@@ -42,7 +42,9 @@ def session(folder: Path, settings: SyncSettings) -> tuple[EmulatorProcess, Sync
     return emulator, loop
 
 
-def loop_rate(rate: float, seconds: float) -> tuple[float, float, float, float, int]:
+def loop_rate(rate: float, seconds: float) -> tuple[float, float, float, float, int, list[str]]:
+    """The loop's statistics after `seconds` of back-and-forth motions, and the faults it
+    raised meanwhile (each acknowledged and reset so that the run goes on)."""
     with tempfile.TemporaryDirectory() as folder:
         emulator, loop = session(Path(folder), SyncSettings(
             rate_hz=rate, jitter_window=int(rate * seconds) + 10))
@@ -52,15 +54,20 @@ def loop_rate(rate: float, seconds: float) -> tuple[float, float, float, float, 
             away = home + np.array([0.6, -0.2, 0.3, -0.3])
             t0 = time.monotonic()
             forth = True
+            faults: list[str] = []
             while time.monotonic() - t0 < seconds:
                 start, goal = (home, away) if forth else (away, home)
                 plan = plan_joint(MODEL, np.array(loop.snapshot().q_command), goal, "quintic",
                                   max(1.0, plan_joint(MODEL, start, goal).duration))
-                loop.wait_motion(loop.execute(plan).result(5), 10)
+                status = loop.wait_motion(loop.execute(plan).result(5), 10)
+                if status.outcome != "succeeded":
+                    faults.append(status.reason)
+                    loop.acknowledge().result(5)
+                    loop.reset().result(5)
                 forth = not forth
             stats = loop.snapshot().loop
             return stats.rate_hz, stats.jitter_p50_ms, stats.jitter_p99_ms, stats.jitter_max_ms, \
-                stats.overruns
+                stats.overruns, faults
         finally:
             loop.stop()
             emulator.close()
@@ -107,11 +114,13 @@ def main() -> None:
     trials = 5 if args.quick else 20
     rows = []
     for rate in (100.0, 250.0):
-        achieved, p50, p99, worst, overruns = loop_rate(rate, seconds)
+        achieved, p50, p99, worst, overruns, faults = loop_rate(rate, seconds)
         rows.append((f"loop at {rate:.0f} Hz for {seconds:.0f} s, streaming motions",
                      f"{achieved:.2f} Hz, jitter p50 {p50:.3f} / p99 {p99:.3f} / max "
-                     f"{worst:.2f} ms, {overruns} overruns",
+                     f"{worst:.2f} ms, {overruns} overruns, {len(faults)} aborted motions",
                      "p99 <= 1 ms" if rate == 250 else ""))
+        for reason in faults:
+            print(f"  {rate:.0f} Hz: a motion aborted: {reason}")
     signals, latencies = estop_latency(trials)
     for what, values, target in (("e-stop call -> controller in ESTOP", signals, ""),
                                  ("e-stop call -> plant joints at rest", latencies,

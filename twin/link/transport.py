@@ -82,6 +82,8 @@ class SerialLink:
         self._protocol_errors = 0
         self._reconnects = -1
         self._last_error = "not started"
+        self._percentiles: tuple[float | None, float | None] = (None, None)
+        self._percentiles_time = -1.0
 
     def __enter__(self) -> SerialLink:
         self.start()
@@ -162,8 +164,15 @@ class SerialLink:
             return self._latest[0]
 
     def stats(self) -> LinkStats:
+        """Counters now; the round-trip percentiles are recomputed at most every 0.5 s."""
         with self._lock:
-            rtts = sorted(self._rtts)
+            now = self.clock()
+            if now - self._percentiles_time > 0.5 or len(self._rtts) < 100:
+                rtts = sorted(self._rtts)
+                self._percentiles = (
+                    statistics.median(rtts) * 1e3 if rtts else None,
+                    rtts[min(len(rtts) - 1, int(0.99 * len(rtts)))] * 1e3 if rtts else None)
+                self._percentiles_time = now
             d = self._decoded
             live = self._decoder.stats
             return LinkStats(
@@ -171,9 +180,7 @@ class SerialLink:
                 crc_errors=d.crc_errors + live.crc_errors, malformed=d.malformed + live.malformed,
                 resyncs=d.resyncs + live.resyncs, dropped=self._dropped,
                 protocol_errors=self._protocol_errors,
-                rtt_ms_p50=statistics.median(rtts) * 1e3 if rtts else None,
-                rtt_ms_p99=rtts[min(len(rtts) - 1, int(0.99 * len(rtts)))] * 1e3 if rtts
-                else None,
+                rtt_ms_p50=self._percentiles[0], rtt_ms_p99=self._percentiles[1],
                 reconnects=max(self._reconnects, 0), connected=self._port is not None,
                 last_error=self._last_error)
 

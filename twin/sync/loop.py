@@ -26,7 +26,7 @@ import time
 from collections import deque
 from collections.abc import Callable
 from concurrent.futures import Future
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from enum import StrEnum
 from typing import Any
 
@@ -202,7 +202,7 @@ class SyncLoop(SnapshotSource):
         self._hold = np.zeros(4)
         self._q_cmd = np.zeros(4)
         self._qd_cmd = np.zeros(4)
-        self._motion: tuple[int, JointTrajectory, MotionMonitor, float] | None = None
+        self._motion: tuple[int, JointTrajectory, MotionMonitor, float] | None = None  # elapsed s
         self._queued: tuple[int, JointTrajectory, Future[Any]] | None = None
         self._braking_outcome = ""
         self._last_motion: MotionStatus | None = None
@@ -220,6 +220,9 @@ class SyncLoop(SnapshotSource):
         self._cycles = 0
         self._snapshot: Snapshot | None = None
         self._estimate_q: np.ndarray | None = None
+        self._stats: LoopStats | None = None
+        self._last_cycle = 0.0
+        self._stats_time = 0.0
         self._estop_origin = "operator"
 
     # -- thread --------------------------------------------------------------------------------
@@ -333,7 +336,8 @@ class SyncLoop(SnapshotSource):
         self._estimate_q = estimate.q if estimate is not None else None
         age = now - received if state is not None else float("inf")
         stale = age > self.settings.stale_after
-        self._watch(now, state, stale, age, estimate)
+        link_stats = self.link.stats()
+        self._watch(now, state, stale, age, estimate, link_stats)
         self._command(now, dt, estimate)
         self._send(now, state)
         clearance = None
@@ -349,7 +353,8 @@ class SyncLoop(SnapshotSource):
             elif not touching:
                 self.faults.condition_cleared("COLLISION_PREDICTED")
         self._resolve_pending(now)
-        snapshot = self._publish(now, state, stale, age, estimate, clearance)
+        self._last_cycle = now
+        snapshot = self._publish(now, state, stale, age, estimate, clearance, link_stats)
         if self.recorder is not None and estimate is not None:
             self.recorder.telemetry(now, {
                 "lifecycle": snapshot.lifecycle.value, "q": snapshot.q, "qd": snapshot.qd,
@@ -392,12 +397,13 @@ class SyncLoop(SnapshotSource):
                     self._q_cmd = self._estimate_q.copy()
             self._set_lifecycle(Lifecycle.FAULT, now, fault.message)
 
-    def _watch(self, now: float, state: Any, stale: bool, age: float, estimate: Any) -> None:
+    def _watch(self, now: float, state: Any, stale: bool, age: float, estimate: Any,
+               stats: LinkStats) -> None:
         """Faults from the link, the controller, the estimate and the vacuum."""
         self._stale_cycles = self._stale_cycles + 1 if stale else 0
         connected = self.link.connected
         if not connected and self.lifecycle != Lifecycle.DISCONNECTED:
-            self._raise("LINK_DOWN", now, reason=self.link.stats().last_error or "closed")
+            self._raise("LINK_DOWN", now, reason=stats.last_error or "closed")
         elif connected:
             self.faults.condition_cleared("LINK_DOWN")
         if self._stale_cycles >= self.settings.stale_cycles and \
@@ -405,7 +411,6 @@ class SyncLoop(SnapshotSource):
             self._raise("FEEDBACK_TIMEOUT", now, age_ms=min(age, 1e6) * 1e3)
         if not stale:
             self.faults.condition_cleared("FEEDBACK_TIMEOUT")
-        stats = self.link.stats()
         self._errors.append((now, stats.crc_errors + stats.malformed + stats.dropped))
         t0, e0 = self._errors[0]
         if now - t0 >= 1.0:
@@ -459,8 +464,11 @@ class SyncLoop(SnapshotSource):
         """The setpoint for this cycle: motion, jog, braking or hold."""
         limits = self.model.limits
         if self._motion is not None:
-            motion_id, plan, monitor, start = self._motion
-            elapsed = now - start
+            motion_id, plan, monitor, elapsed = self._motion
+            # the plan's clock advances with the loop: a late cycle (machine busy) moves it by
+            # at most two periods, so a stall slows the motion instead of jumping ahead
+            elapsed += min(max(now - self._last_cycle, 0.0), 2.0 * dt)
+            self._motion = (motion_id, plan, monitor, elapsed)
             q, qd, _ = plan.evaluate(np.array([min(elapsed, plan.duration)]))
             # past its end a plan holds its goal at rest (the constant timing ends at speed)
             self._q_cmd, self._qd_cmd = q[0], qd[0] if elapsed < plan.duration else np.zeros(4)
@@ -530,7 +538,7 @@ class SyncLoop(SnapshotSource):
                            f"(tolerance {self.settings.start_tolerance} rad): plan from the "
                            f"current state", state=self.lifecycle.value)
         monitor = MotionMonitor(plan, self.settings.tolerances, self.model.joint_names)
-        self._motion = (motion_id, plan, monitor, now)
+        self._motion = (motion_id, plan, monitor, 0.0)
         self._set_lifecycle(Lifecycle.MOVING, now, f"motion {motion_id} ({plan.profile}, "
                                                    f"{plan.duration:.3f} s)")
 
@@ -689,25 +697,31 @@ class SyncLoop(SnapshotSource):
 
     # -- publishing ----------------------------------------------------------------------------
 
-    def _loop_stats(self) -> LoopStats:
+    def _loop_stats(self, now: float) -> LoopStats:
+        """The loop's statistics, recomputed once a second (sorting the window every cycle
+        would itself cost cycles)."""
+        if self._stats is not None and now - self._stats_time < 1.0:
+            return replace(self._stats, cycles=self._cycles, overruns=self._overruns)
+        self._stats_time = now
         starts = list(self._starts)
         rate = (len(starts) - 1) / (starts[-1] - starts[0]) if len(starts) > 1 and \
             starts[-1] > starts[0] else 0.0
         jitter = sorted(self._jitter) or [0.0]
-        return LoopStats(self._cycles, rate, statistics.median(jitter) * 1e3,
-                         jitter[min(len(jitter) - 1, int(0.99 * len(jitter)))] * 1e3,
-                         jitter[-1] * 1e3, self._overruns)
+        self._stats = LoopStats(self._cycles, rate, statistics.median(jitter) * 1e3,
+                                jitter[min(len(jitter) - 1, int(0.99 * len(jitter)))] * 1e3,
+                                jitter[-1] * 1e3, self._overruns)
+        return self._stats
 
     def _publish(self, now: float, state: Any, stale: bool, age: float, estimate: Any,
-                 clearance: Clearance | None) -> Snapshot:
+                 clearance: Clearance | None, link_stats: LinkStats) -> Snapshot:
         self._cycles += 1
         q = estimate.q if estimate is not None else self._hold
         qd = estimate.qd if estimate is not None else np.zeros(4)
         motion = self._last_motion
         if self._motion is not None:
-            motion_id, plan, monitor, start = self._motion
+            motion_id, plan, monitor, elapsed = self._motion
             motion = MotionStatus(motion_id, plan.profile, plan.duration,
-                                  min(now - start, plan.duration), "running", "",
+                                  min(elapsed, plan.duration), "running", "",
                                   tuple(float(v) for v in monitor.worst))
         elif self._braking_outcome in ("preempted", "cancelled", "fault") and motion is not None:
             motion = MotionStatus(**{**motion.__dict__, "outcome": "braking"})
@@ -727,7 +741,7 @@ class SyncLoop(SnapshotSource):
             part_present=bool(state is not None and state.inputs & Inputs.PART_PRESENT),
             estop_button=bool(state is not None and state.inputs & Inputs.ESTOP_BUTTON),
             suction=self._suction, holding=self._holding, faults=self.faults.active(),
-            clearance=clearance, loop=self._loop_stats(), link=self.link.stats())
+            clearance=clearance, loop=self._loop_stats(now), link=link_stats)
         with self._changed:
             self._snapshot = snapshot
             self._changed.notify_all()
