@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from twin.cli import SEED_P1, SEED_P2, SEED_PITCH
+from twin.emulator.process import EmulatorProcess
 from twin.errors import LinkDown
 from twin.ik import ik_closed_form
 from twin.link.protocol import (
@@ -26,8 +27,6 @@ from twin.link.protocol import (
 )
 from twin.link.transport import SerialLink
 from twin.trajectory import JointTrajectory, plan_joint
-
-from .emulated import EmulatorProcess
 
 STREAM_HZ = 100.0
 

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from twin.cli import SEED_P1, SEED_P2, SEED_P3, SEED_PITCH
+from twin.emulator.process import EmulatorProcess
 from twin.errors import Conflict, TrajectoryRefused
 from twin.ik import ik_closed_form
 from twin.kinematics import jacobian_position
@@ -18,8 +19,6 @@ from twin.link.transport import SerialLink
 from twin.store import Recorder
 from twin.sync.loop import Lifecycle, SyncLoop
 from twin.trajectory import plan_joint
-
-from .emulated import EmulatorProcess
 
 
 @pytest.fixture

@@ -18,7 +18,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
 from tests.bench.table import print_table
-from tests.emulated import EmulatorProcess
+from twin.emulator.process import EmulatorProcess
 from twin.link.protocol import ControllerState, Enable, Setpoint
 from twin.link.transport import SerialLink
 

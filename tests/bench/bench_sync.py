@@ -22,8 +22,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
 from tests.bench.table import print_table
-from tests.emulated import EmulatorProcess
 from twin.description import load_model
+from twin.emulator.process import EmulatorProcess
 from twin.layout import CellLayout
 from twin.sync.loop import Lifecycle, SyncSettings
 from twin.sync.process import ProcessConfig, SyncProcess

@@ -1,0 +1,87 @@
+"""Bearer tokens with roles, stored hashed in SQLite.
+
+Roles are ordered: viewer (read) < operator (motion) < admin (tokens, settings, lease
+takeover). A MES/PLC gateway gets an operator or viewer token of its own. Tokens are 32
+random bytes (url-safe base64); only their SHA-256 is stored: they are high-entropy secrets,
+not passwords, so a slow hash adds nothing.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import secrets
+import sqlite3
+import threading
+import time
+from dataclasses import dataclass
+from enum import IntEnum
+from pathlib import Path
+
+from twin.errors import InvalidInput
+
+
+class Role(IntEnum):
+    VIEWER = 1
+    OPERATOR = 2
+    ADMIN = 3
+
+
+@dataclass(frozen=True)
+class Principal:
+    """Who is calling: the token's id, name and role."""
+
+    token_id: int
+    name: str
+    role: Role
+
+
+def _digest(token: str) -> str:
+    return hashlib.sha256(token.encode()).hexdigest()
+
+
+class TokenStore:
+    """Tokens in `path` (SQLite); thread-safe."""
+
+    def __init__(self, path: Path) -> None:
+        self._db = sqlite3.connect(path, check_same_thread=False, timeout=10.0)
+        self._db.execute("PRAGMA journal_mode=WAL")
+        self._db.execute("""CREATE TABLE IF NOT EXISTS tokens (
+            id INTEGER PRIMARY KEY, name TEXT NOT NULL, role TEXT NOT NULL,
+            digest TEXT NOT NULL UNIQUE, created REAL NOT NULL)""")
+        self._db.commit()
+        self._lock = threading.Lock()
+
+    def close(self) -> None:
+        self._db.close()
+
+    def count(self) -> int:
+        with self._lock:
+            return int(self._db.execute("SELECT COUNT(*) FROM tokens").fetchone()[0])
+
+    def add(self, name: str, role: Role, token: str | None = None) -> tuple[str, Principal]:
+        """Store a token (a new random one unless given); returns it and its principal."""
+        if not name or len(name) > 100:
+            raise InvalidInput("a token needs a name of 1 to 100 characters")
+        token = token or secrets.token_urlsafe(32)
+        with self._lock, self._db:
+            cursor = self._db.execute(
+                "INSERT OR IGNORE INTO tokens (name, role, digest, created) VALUES (?, ?, ?, ?)",
+                (name, role.name.lower(), _digest(token), time.time()))
+            token_id = cursor.lastrowid if cursor.rowcount else self._db.execute(
+                "SELECT id FROM tokens WHERE digest = ?", (_digest(token),)).fetchone()[0]
+        return token, Principal(int(token_id or 0), name, role)
+
+    def verify(self, token: str) -> Principal | None:
+        with self._lock:
+            row = self._db.execute("SELECT id, name, role FROM tokens WHERE digest = ?",
+                                   (_digest(token),)).fetchone()
+        return None if row is None else Principal(row[0], row[1], Role[row[2].upper()])
+
+    def list(self) -> list[dict[str, object]]:
+        with self._lock:
+            rows = self._db.execute("SELECT id, name, role, created FROM tokens ORDER BY id")
+            return [{"id": r[0], "name": r[1], "role": r[2], "created": r[3]} for r in rows]
+
+    def revoke(self, token_id: int) -> bool:
+        with self._lock, self._db:
+            return self._db.execute("DELETE FROM tokens WHERE id = ?", (token_id,)).rowcount > 0

@@ -1,0 +1,109 @@
+"""What the routes share: settings, the twin (its loop in a child process), tokens, the
+lease, the stored plans, the recorder; and the FastAPI dependencies over them."""
+
+from __future__ import annotations
+
+import itertools
+import threading
+import uuid
+from collections import OrderedDict
+from dataclasses import dataclass, field
+from typing import Annotated
+
+from fastapi import Depends, Header, HTTPException, Request, WebSocket
+
+from twin.emulator.process import EmulatorProcess
+from twin.layout import CellLayout
+from twin.model import ArmModel
+from twin.store import Recorder
+from twin.sync.process import SyncProcess
+from twin.trajectory import JointTrajectory
+
+from .auth import Principal, Role, TokenStore
+from .lease import ControlLease
+from .settings import Settings
+
+#: stored plans kept (oldest dropped first)
+MAX_PLANS = 200
+
+
+@dataclass
+class StoredPlan:
+    id: int
+    kind: str
+    trajectory: JointTrajectory
+    dt: float
+
+
+@dataclass
+class Context:
+    settings: Settings
+    model: ArmModel
+    layout: CellLayout
+    twin: SyncProcess
+    tokens: TokenStore
+    lease: ControlLease
+    recorder: Recorder
+    emulator: EmulatorProcess | None = None
+    session: str = field(default_factory=lambda: uuid.uuid4().hex)
+    plans: OrderedDict[int, StoredPlan] = field(default_factory=OrderedDict)
+    _plan_ids: itertools.count[int] = field(default_factory=lambda: itertools.count(1))
+    _lock: threading.Lock = field(default_factory=threading.Lock)
+
+    def store_plan(self, kind: str, trajectory: JointTrajectory, dt: float) -> StoredPlan:
+        with self._lock:
+            plan = StoredPlan(next(self._plan_ids), kind, trajectory, dt)
+            self.plans[plan.id] = plan
+            while len(self.plans) > MAX_PLANS:
+                self.plans.popitem(last=False)
+            return plan
+
+    def plan(self, plan_id: int) -> StoredPlan:
+        with self._lock:
+            found = self.plans.get(plan_id)
+        if found is None:
+            raise HTTPException(404, f"no stored plan {plan_id}")
+        return found
+
+
+def context(request: Request) -> Context:
+    return request.app.state.context  # type: ignore[no-any-return]
+
+
+def _principal(ctx: Context, authorization: str | None) -> Principal:
+    if not authorization or not authorization.lower().startswith("bearer "):
+        raise HTTPException(401, "a bearer token is required")
+    principal = ctx.tokens.verify(authorization[7:].strip())
+    if principal is None:
+        raise HTTPException(401, "unknown token")
+    return principal
+
+
+def principal(ctx: Annotated[Context, Depends(context)],
+              authorization: Annotated[str | None, Header()] = None) -> Principal:
+    return _principal(ctx, authorization)
+
+
+def websocket_principal(websocket: WebSocket) -> Principal:
+    """WebSockets carry the token as ?token= (browsers cannot set headers) or a header."""
+    ctx: Context = websocket.app.state.context
+    token = websocket.query_params.get("token")
+    header = f"Bearer {token}" if token else websocket.headers.get("authorization")
+    return _principal(ctx, header)
+
+
+def role(minimum: Role):  # noqa: ANN201 - a dependency factory
+    def check(who: Annotated[Principal, Depends(principal)]) -> Principal:
+        if who.role < minimum:
+            raise HTTPException(403, f"{minimum.name.lower()} role required; "
+                                     f"{who.name!r} is a {who.role.name.lower()}")
+        return who
+    return check
+
+
+Ctx = Annotated[Context, Depends(context)]
+Viewer = Annotated[Principal, Depends(role(Role.VIEWER))]
+Operator = Annotated[Principal, Depends(role(Role.OPERATOR))]
+Admin = Annotated[Principal, Depends(role(Role.ADMIN))]
+LeaseId = Annotated[str | None, Header(alias="X-Lease",
+                                       description="the control lease's id (motion commands)")]

@@ -1,0 +1,81 @@
+"""The exclusive control lease: only its holder may command motion.
+
+Acquired, renewed and released through the API; it expires when not renewed within the
+lease time; an admin may take it over (the takeover is logged). Stopping needs no lease.
+"""
+
+from __future__ import annotations
+
+import secrets
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from twin.errors import Conflict
+
+from .auth import Principal, Role
+
+
+@dataclass(frozen=True)
+class Lease:
+    id: str
+    holder: str
+    token_id: int
+    expires: float  # on the lease's clock (monotonic s)
+
+
+class ControlLease:
+    def __init__(self, seconds: float, clock: Callable[[], float] = time.monotonic) -> None:
+        self.seconds = seconds
+        self.clock = clock
+        self._lease: Lease | None = None
+        self._lock = threading.Lock()
+
+    def current(self) -> Lease | None:
+        with self._lock:
+            if self._lease is not None and self._lease.expires < self.clock():
+                self._lease = None
+            return self._lease
+
+    def acquire(self, principal: Principal, takeover: bool = False) -> tuple[Lease, str | None]:
+        """The lease for `principal`; returns (lease, previous holder taken over or None).
+        Conflict when another holds it, unless an admin takes it over."""
+        current = self.current()
+        with self._lock:
+            previous = None
+            if current is not None and current.token_id != principal.token_id:
+                if not (takeover and principal.role >= Role.ADMIN):
+                    left = current.expires - self.clock()
+                    raise Conflict(f"the control lease is held by {current.holder!r} "
+                                   f"for {left:.1f} s more", state="leased")
+                previous = current.holder
+            self._lease = Lease(secrets.token_urlsafe(12), principal.name, principal.token_id,
+                                self.clock() + self.seconds)
+            return self._lease, previous
+
+    def renew(self, lease_id: str, principal: Principal) -> Lease:
+        current = self.current()
+        with self._lock:
+            if current is None or current.id != lease_id or \
+                    current.token_id != principal.token_id:
+                raise Conflict("no such lease of yours (expired or taken over)", state="leased")
+            self._lease = Lease(current.id, current.holder, current.token_id,
+                                self.clock() + self.seconds)
+            return self._lease
+
+    def release(self, lease_id: str, principal: Principal) -> None:
+        current = self.current()
+        with self._lock:
+            if current is not None and current.id == lease_id and \
+                    current.token_id == principal.token_id:
+                self._lease = None
+
+    def require(self, principal: Principal, lease_id: str | None) -> None:
+        """Conflict unless `principal` holds the lease `lease_id` (X-Lease header)."""
+        current = self.current()
+        if current is None:
+            raise Conflict("acquire the control lease first (POST /api/v1/lease)",
+                           state="no lease")
+        if current.token_id != principal.token_id or current.id != lease_id:
+            raise Conflict(f"the control lease is held by {current.holder!r}", state="leased")

@@ -1,0 +1,147 @@
+"""The HTTP boundary's pydantic models (field names as in the CLI's --json). Floats must be
+finite; joint vectors have exactly 4 values, points 3."""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+Joints = Annotated[list[float], Field(min_length=4, max_length=4,
+                                      examples=[[0.0, 1.2, -1.6, -1.1708]])]
+Point = Annotated[list[float], Field(min_length=3, max_length=3, examples=[[0.0, 0.9, 0.3]])]
+
+
+class Model(BaseModel):
+    model_config = ConfigDict(allow_inf_nan=False, extra="forbid")
+
+
+class FKRequest(Model):
+    joints: Joints
+
+
+class FKResponse(Model):
+    joints: Joints
+    position: Point
+    pitch: float = Field(examples=[-1.5708])
+    T: list[list[float]] = Field(description="T_base_tool, 4x4, m")
+
+
+class IKRequest(Model):
+    position: Point
+    pitch: float | None = Field(None, description="rad; null: position-only numeric IK",
+                                examples=[-1.5707963267948966])
+    near: Joints | None = None
+    method: Literal["closed", "numeric"] = "closed"
+    all: bool = Field(False, description="every solution, not only the best")
+
+
+class IKSolutionModel(Model):
+    joints: Joints
+    residual: float = Field(description="tool point error, m")
+    branch: str = Field(examples=["front/elbow-up"])
+
+
+class IKResponse(Model):
+    position: Point
+    pitch: float | None
+    iterations: int
+    solutions: list[IKSolutionModel]
+
+
+class JacobianResponse(Model):
+    joints: Joints
+    geometric: list[list[float]] = Field(description="6x4: (v, w) per joint rate")
+    position: list[list[float]] = Field(description="3x4")
+    manipulability: float
+    singular: bool
+    reasons: list[str]
+
+
+class PlanPoint(Model):
+    """Exactly one of: current (the twin's state), pose (a named pose), joints, point."""
+
+    current: bool = False
+    pose: str | None = Field(None, examples=["home"])
+    joints: Joints | None = None
+    point: Point | None = None
+
+    @model_validator(mode="after")
+    def one(self) -> PlanPoint:
+        given = [self.current, self.pose is not None, self.joints is not None,
+                 self.point is not None]
+        if sum(given) != 1:
+            raise ValueError("give exactly one of current, pose, joints, point")
+        return self
+
+
+class PlanRequest(Model):
+    kind: Literal["joint", "line"]
+    start: PlanPoint = Field(examples=[{"current": True}])
+    goal: PlanPoint = Field(examples=[{"point": [0.0, 0.9, 0.3]}])
+    profile: Literal["quintic", "cubic", "trapezoid", "jerk"] = "quintic"
+    timing: Literal["constant", "quintic", "trapezoid"] = "quintic"
+    pitch: float = Field(-1.5707963267948966, description="tool pitch for points, rad")
+    duration: float | None = Field(None, gt=0, le=600, description="s; null: minimum time")
+    dt: float = Field(0.01, gt=0, le=1.0, description="sample period of the stored plan, s")
+
+
+class PlanSummary(Model):
+    id: int
+    kind: str
+    profile: str
+    duration: float
+    samples: int
+    coefficients: list[list[float]] | None
+
+
+class PlanSamples(Model):
+    t: list[float]
+    q: list[list[float]]
+    qd: list[list[float]]
+    qdd: list[list[float]]
+    tool: list[list[float]]
+    pitch: list[float]
+
+
+class PlanDetail(PlanSummary):
+    checks: str = Field(description="what was checked before the plan was stored")
+    data: PlanSamples
+
+
+class ExecuteRequest(Model):
+    plan_id: int
+
+
+class JogRequest(Model):
+    mode: Literal["joint", "cartesian"]
+    velocity: list[float] = Field(min_length=3, max_length=4, examples=[[0.0, 0.0, 0.05]],
+                                  description="joint: 4 rad/s; cartesian: 3 m/s")
+    pitch_rate: float = 0.0
+
+
+class SuctionRequest(Model):
+    on: bool
+
+
+class LeaseModel(Model):
+    id: str
+    holder: str
+    expires_in: float = Field(description="s")
+    took_over: str | None = None
+
+
+class TokenRequest(Model):
+    name: str = Field(min_length=1, max_length=100, examples=["plc-line-3"])
+    role: Literal["viewer", "operator", "admin"]
+
+
+class TokenCreated(Model):
+    id: int
+    name: str
+    role: str
+    token: str = Field(description="shown once; only its hash is stored")
+
+
+class Result(Model):
+    result: str | int | list[int] | bool | None

@@ -1,0 +1,80 @@
+"""Errors as RFC 9457 problem details (application/problem+json), mapped in one place.
+
+Each typed error of `twin` has a stable `type` (a URI under /problems/) and a status:
+bad input 422, a state conflict 409, the controller unreachable 503, a timeout 504.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse
+from starlette.exceptions import HTTPException
+
+from twin.errors import (
+    ArmtwinError,
+    Conflict,
+    DescriptionError,
+    InvalidInput,
+    JointLimitError,
+    LinkDown,
+    LinkTimeout,
+    TrajectoryRefused,
+    Unreachable,
+)
+
+MEDIA_TYPE = "application/problem+json"
+#: error class -> (status, type slug, title); the first matching class in order wins
+MAPPING: list[tuple[type[ArmtwinError], int, str, str]] = [
+    (JointLimitError, 422, "joint-limit", "A joint value is outside its limits"),
+    (InvalidInput, 422, "invalid-input", "The request is not valid"),
+    (Unreachable, 422, "unreachable", "The target is outside the workspace"),
+    (TrajectoryRefused, 422, "trajectory-refused", "The trajectory cannot be executed"),
+    (Conflict, 409, "conflict", "The twin's state does not allow this now"),
+    (LinkDown, 503, "link-down", "The controller is not connected"),
+    (LinkTimeout, 504, "timeout", "The controller did not answer in time"),
+    (DescriptionError, 500, "description", "The robot description is invalid"),
+]
+EXTRA = ("distance", "joint", "value", "limit", "reason", "sample", "time", "state")
+
+
+def problem(status: int, slug: str, title: str, detail: str,
+            **extra: Any) -> JSONResponse:
+    body = {"type": f"/problems/{slug}", "title": title, "status": status, "detail": detail,
+            **{k: v for k, v in extra.items() if v is not None}}
+    return JSONResponse(body, status_code=status, media_type=MEDIA_TYPE)
+
+
+def for_error(error: ArmtwinError) -> JSONResponse:
+    for cls, status, slug, title in MAPPING:
+        if isinstance(error, cls):
+            extra = {k: getattr(error, k) for k in EXTRA if hasattr(error, k)}
+            return problem(status, slug, title, str(error), **extra)
+    return problem(400, "error", "The request failed", str(error))
+
+
+def install(app: FastAPI) -> None:
+    """Register the handlers: typed errors, validation errors, HTTP errors."""
+
+    @app.exception_handler(ArmtwinError)
+    async def armtwin_error(_: Request, error: ArmtwinError) -> JSONResponse:
+        return for_error(error)
+
+    @app.exception_handler(RequestValidationError)
+    async def validation_error(_: Request, error: RequestValidationError) -> JSONResponse:
+        errors = [{"field": ".".join(str(p) for p in e.get("loc", ()) if p != "body"),
+                   "message": e.get("msg", "")} for e in error.errors()]
+        detail = "; ".join(f"{e['field']}: {e['message']}" for e in errors) or "invalid"
+        return problem(422, "validation", "The request is not valid", detail, errors=errors)
+
+    @app.exception_handler(HTTPException)
+    async def http_error(_: Request, error: HTTPException) -> JSONResponse:
+        slugs = {401: "unauthorized", 403: "forbidden", 404: "not-found", 405: "not-allowed",
+                 413: "too-large"}
+        response = problem(error.status_code, slugs.get(error.status_code, "http"),
+                           str(error.detail), str(error.detail))
+        if error.status_code == 401:
+            response.headers["WWW-Authenticate"] = "Bearer"
+        return response

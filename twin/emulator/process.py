@@ -1,0 +1,63 @@
+"""The emulator as a child process on a real pty, with its control socket: what the server
+starts when no serial port is given, and what the tests and benchmarks run against."""
+
+from __future__ import annotations
+
+import json
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from ..errors import ArmtwinError, LinkDown
+
+
+class EmulatorProcess:
+    """`armtwin emulate` in a subprocess; its pty link, control socket and log in `folder`."""
+
+    def __init__(self, folder: Path, *args: str, timeout: float = 20.0) -> None:
+        folder.mkdir(parents=True, exist_ok=True)
+        self.link = folder / "ttyARM"
+        self.control_path = folder / "emulator.sock"
+        self.log = folder / "emulator.log"
+        with self.log.open("w") as log:
+            self.process = subprocess.Popen(
+                [sys.executable, "-m", "twin.cli", "emulate", "--link", str(self.link),
+                 "--control", str(self.control_path), *args],
+                stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+        deadline = time.monotonic() + timeout
+        while not (self.link.exists() and self.control_path.exists()):
+            if self.process.poll() is not None or time.monotonic() > deadline:
+                self.process.kill()
+                raise LinkDown(f"the emulator did not start: {self.log.read_text()[-500:]}",
+                               reason="emulator")
+            time.sleep(0.02)
+        self._socket = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        self._socket.connect(str(self.control_path))
+        self._socket.settimeout(5.0)
+        self._buffer = b""
+
+    def command(self, **command: Any) -> dict[str, Any]:
+        """Send one control command (see README) and return its JSON answer."""
+        self._socket.sendall((json.dumps(command) + "\n").encode())
+        while b"\n" not in self._buffer:
+            chunk = self._socket.recv(65536)
+            if not chunk:
+                raise LinkDown("the emulator closed its control socket", reason="emulator")
+            self._buffer += chunk
+        line, self._buffer = self._buffer.split(b"\n", 1)
+        reply: dict[str, Any] = json.loads(line)
+        if not reply.get("ok"):
+            raise ArmtwinError(f"emulator command {command.get('cmd')!r}: {reply.get('error')}")
+        return reply
+
+    def close(self) -> None:
+        self._socket.close()
+        self.process.terminate()
+        try:
+            self.process.wait(timeout=5)
+        except subprocess.TimeoutExpired:
+            self.process.kill()
+            self.process.wait()
