@@ -23,7 +23,7 @@ system-deps:
 		DEBIAN_FRONTEND=noninteractive apt-get install -y -qq liburdfdom-tools; }
 
 run: $(VENV)/.installed
-	$(BIN)/armtwin demo
+	$(BIN)/armtwin serve
 
 test: $(VENV)/.installed-test system-deps
 	$(BIN)/ruff check .

@@ -7,6 +7,7 @@ import itertools
 import threading
 import uuid
 from collections import OrderedDict
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Annotated
 
@@ -67,7 +68,8 @@ class Context:
 
 
 def context(request: Request) -> Context:
-    return request.app.state.context  # type: ignore[no-any-return]
+    ctx: Context = request.app.state.context
+    return ctx
 
 
 def _principal(ctx: Context, authorization: str | None) -> Principal:
@@ -92,7 +94,9 @@ def websocket_principal(websocket: WebSocket) -> Principal:
     return _principal(ctx, header)
 
 
-def role(minimum: Role):  # noqa: ANN201 - a dependency factory
+def role(minimum: Role) -> Callable[[Principal], Principal]:
+    """A dependency admitting `minimum` and higher roles (403 otherwise)."""
+
     def check(who: Annotated[Principal, Depends(principal)]) -> Principal:
         if who.role < minimum:
             raise HTTPException(403, f"{minimum.name.lower()} role required; "

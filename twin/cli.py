@@ -1,4 +1,5 @@
-"""The `armtwin` command line: fk, ik, plan and demo (the model and the seed's motions).
+"""The `armtwin` command line: fk, ik, plan, demo (the model and the seed's motions) and
+emulate. `armtwin serve` (the server) is added by `server.cli`, which wraps this one.
 
 Every subcommand takes --json for scripts: one JSON document on stdout, field names as in
 the README. Errors print one line on stderr and exit with status 2.

@@ -1,0 +1,121 @@
+"""The application: `create_app(settings)` builds the FastAPI app whose lifespan starts the
+emulator (unless a serial port is given), the twin's control loop in its own process, the
+token store, the control lease and the telemetry fan-out; `serve()` is `armtwin serve`."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import sys
+from collections.abc import AsyncIterator, Awaitable, Callable, Sequence
+from pathlib import Path
+
+from fastapi import FastAPI, Request, Response
+from fastapi.middleware.cors import CORSMiddleware
+from fastapi.staticfiles import StaticFiles
+
+from twin.description import load_model
+from twin.emulator.process import EmulatorProcess
+from twin.errors import ArmtwinError
+from twin.layout import CellLayout
+from twin.store import Recorder
+from twin.sync.loop import SyncSettings
+from twin.sync.process import ProcessConfig, SyncProcess
+
+from . import problems
+from .auth import Role, TokenStore
+from .context import Context
+from .lease import ControlLease
+from .routes import kinematics, motion, twin
+from .settings import Settings
+from .telemetry import Broadcaster, telemetry
+
+API = "/api/v1"
+WEB = Path(__file__).resolve().parent.parent / "web"
+
+
+def bootstrap_tokens(tokens: TokenStore, settings: Settings) -> str | None:
+    """The admin token to print in the dashboard URL: generated on a first start with no
+    tokens (as Jupyter does), or None when tokens exist or ARMTWIN_ADMIN_TOKEN sets one."""
+    if settings.admin_token:
+        tokens.add("admin", Role.ADMIN, settings.admin_token)
+        return None
+    if tokens.count() == 0:
+        token, _ = tokens.add("admin", Role.ADMIN)
+        return token
+    return None
+
+
+def create_app(settings: Settings) -> FastAPI:
+    @contextlib.asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        data = settings.data_dir
+        data.mkdir(parents=True, exist_ok=True)
+        model, layout = load_model(), CellLayout()
+        tokens = TokenStore(data / "tokens.db")
+        generated = bootstrap_tokens(tokens, settings)
+        emulator = None if settings.serial_port else EmulatorProcess(data / "emulator")
+        url = settings.serial_port or str(emulator.link)  # type: ignore[union-attr]
+        database = data / "twin.db"
+        recorder = Recorder(database)
+        process = SyncProcess(ProcessConfig(model, url, settings.baudrate,
+                                            SyncSettings(rate_hz=settings.rate_hz), layout,
+                                            database))
+        process.start()
+        ctx = Context(settings, model, layout, process, tokens,
+                      ControlLease(settings.lease_seconds), recorder, emulator)
+        app.state.context = ctx
+        broadcaster = app.state.broadcaster = Broadcaster(ctx)
+        fan_out = asyncio.create_task(broadcaster.run())
+        recorder.event("server", "server", f"started; controller at {url}", session=ctx.session)
+        base = f"http://{settings.host}:{settings.port}/"
+        print(f"armtwin: dashboard {base}" + (f"?token={generated}" if generated else ""),
+              f"(API {base}api/v1, docs {base}docs; controller {url})", flush=True)
+        try:
+            yield
+        finally:
+            fan_out.cancel()
+            process.stop()
+            recorder.close()
+            tokens.close()
+            if emulator is not None:
+                emulator.close()
+
+    app = FastAPI(title="armtwin", version="0.1.0", lifespan=lifespan,
+                  description="Digital twin of a 4-joint suction handling robot: REST for "
+                              "operators and MES/PLC gateways, WebSocket telemetry.")
+    problems.install(app)
+    for module in (kinematics, motion, twin):
+        app.include_router(module.router, prefix=API)
+    app.add_api_websocket_route(f"{API}/telemetry", telemetry)
+
+    @app.middleware("http")
+    async def limit_body(request: Request,
+                         call_next: Callable[[Request], Awaitable[Response]]) -> Response:
+        length = request.headers.get("content-length")
+        if length is not None and (not length.isdigit() or int(length) >
+                                   settings.max_body_bytes):
+            return problems.problem(413, "too-large", "Request body too large",
+                                    f"at most {settings.max_body_bytes} bytes")
+        return await call_next(request)
+
+    if settings.cors_origins:
+        app.add_middleware(CORSMiddleware, allow_origins=list(settings.cors_origins),
+                           allow_methods=["*"], allow_headers=["*"])
+    if (WEB / "index.html").exists():
+        app.mount("/", StaticFiles(directory=WEB, html=True), name="web")
+    return app
+
+
+def serve(argv: Sequence[str]) -> int:
+    """`armtwin serve [--host H] [--port P] ...`: run until interrupted."""
+    import uvicorn
+
+    try:
+        settings = Settings.load(argv)
+    except ArmtwinError as exc:
+        print(f"armtwin serve: {exc}", file=sys.stderr)
+        return 2
+    uvicorn.run(create_app(settings), host=settings.host, port=settings.port,
+                log_level="warning")
+    return 0

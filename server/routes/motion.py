@@ -1,0 +1,105 @@
+"""Commanding the arm. Motion needs the operator role and the control lease (X-Lease);
+stop and e-stop need neither: every authenticated role may stop the robot."""
+
+from __future__ import annotations
+
+from fastapi import APIRouter
+
+from ..context import Ctx, LeaseId, Operator, Principal, Viewer
+from ..models import ExecuteRequest, JogRequest, LeaseModel, Result, SuctionRequest
+
+router = APIRouter(tags=["motion"])
+TIMEOUT = 10.0
+
+
+def _leased(ctx: Ctx, who: Principal, lease: str | None) -> None:
+    ctx.lease.require(who, lease)
+
+
+def _record(ctx: Ctx, who: Principal, name: str, params: dict[str, object],
+            result: str) -> None:
+    ctx.recorder.command(name, who.name, params, result)
+
+
+@router.post("/lease", response_model=LeaseModel, tags=["lease"],
+             summary="Acquire the exclusive control lease (admins may take it over)")
+def acquire(ctx: Ctx, who: Operator, takeover: bool = False) -> LeaseModel:
+    lease, previous = ctx.lease.acquire(who, takeover)
+    if previous is not None:
+        ctx.recorder.event("lease", who.name, f"{who.name} took the lease over from {previous}",
+                           previous=previous)
+    return LeaseModel(id=lease.id, holder=lease.holder,
+                      expires_in=lease.expires - ctx.lease.clock(), took_over=previous)
+
+
+@router.put("/lease/{lease_id}", response_model=LeaseModel, tags=["lease"],
+            summary="Renew the control lease")
+def renew(lease_id: str, ctx: Ctx, who: Operator) -> LeaseModel:
+    lease = ctx.lease.renew(lease_id, who)
+    return LeaseModel(id=lease.id, holder=lease.holder,
+                      expires_in=lease.expires - ctx.lease.clock())
+
+
+@router.delete("/lease/{lease_id}", status_code=204, tags=["lease"],
+               summary="Release the control lease")
+def release(lease_id: str, ctx: Ctx, who: Operator) -> None:
+    ctx.lease.release(lease_id, who)
+
+
+@router.post("/motion/enable", response_model=Result, summary="Enable the drives")
+def enable(ctx: Ctx, who: Operator, x_lease: LeaseId = None) -> Result:
+    _leased(ctx, who, x_lease)
+    result = ctx.twin.enable().result(TIMEOUT)
+    _record(ctx, who, "enable", {}, str(result))
+    return Result(result=result)
+
+
+@router.post("/motion/execute", response_model=Result, status_code=202,
+             summary="Execute a stored plan (checked in the shadow first)")
+def execute(body: ExecuteRequest, ctx: Ctx, who: Operator, x_lease: LeaseId = None) -> Result:
+    _leased(ctx, who, x_lease)
+    stored = ctx.plan(body.plan_id)
+    motion = ctx.twin.execute(stored.trajectory).result(TIMEOUT)
+    _record(ctx, who, "execute", {"plan_id": body.plan_id}, f"motion {motion}")
+    return Result(result=motion)
+
+
+@router.post("/motion/jog", response_model=Result,
+             summary="Start or renew a jog (it stops 0.2 s after the last renewal)")
+def jog(body: JogRequest, ctx: Ctx, who: Operator, x_lease: LeaseId = None) -> Result:
+    _leased(ctx, who, x_lease)
+    return Result(result=ctx.twin.jog(body.mode, body.velocity, body.pitch_rate)
+                  .result(TIMEOUT))
+
+
+@router.post("/motion/stop", response_model=Result,
+             summary="Decelerate to a stop (any role, no lease)")
+def stop(ctx: Ctx, who: Viewer) -> Result:
+    result = ctx.twin.stop_motion().result(TIMEOUT)
+    _record(ctx, who, "stop", {}, str(result))
+    return Result(result=result)
+
+
+@router.post("/motion/estop", response_model=Result,
+             summary="Emergency stop (any role, no lease)")
+def estop(ctx: Ctx, who: Viewer) -> Result:
+    ctx.twin.estop(f"{who.name} (API)")
+    _record(ctx, who, "estop", {}, "sent")
+    return Result(result="estop")
+
+
+@router.post("/motion/reset", response_model=Result,
+             summary="Reset acknowledged faults (the twin and the controller)")
+def reset(ctx: Ctx, who: Operator, x_lease: LeaseId = None) -> Result:
+    _leased(ctx, who, x_lease)
+    result = ctx.twin.reset().result(TIMEOUT)
+    _record(ctx, who, "reset", {}, str(result))
+    return Result(result=result)
+
+
+@router.post("/suction", response_model=Result, summary="Vacuum on or off")
+def suction(body: SuctionRequest, ctx: Ctx, who: Operator, x_lease: LeaseId = None) -> Result:
+    _leased(ctx, who, x_lease)
+    result = ctx.twin.suction(body.on).result(TIMEOUT)
+    _record(ctx, who, "suction", {"on": body.on}, str(result))
+    return Result(result=result)

@@ -1,0 +1,128 @@
+"""The twin's state, faults, the record, health, metrics and token administration."""
+
+from __future__ import annotations
+
+import time
+from typing import Any, Literal
+
+from fastapi import APIRouter, HTTPException, Query
+from fastapi.responses import JSONResponse, PlainTextResponse
+
+from twin.errors import Conflict
+
+from ..auth import Role
+from ..context import Admin, Ctx, Operator, Viewer
+from ..models import Result, TokenCreated, TokenRequest
+from ..serialize import plain, snapshot_json
+
+router = APIRouter(tags=["twin"])
+
+
+def _snapshot(ctx: Ctx) -> Any:
+    snapshot = ctx.twin.snapshot()
+    if snapshot is None:
+        raise Conflict("the twin has no state yet", state="starting")
+    return snapshot
+
+
+@router.get("/twin/state", summary="The latest snapshot of the twin")
+def state(ctx: Ctx, _: Viewer) -> dict[str, Any]:
+    return {"session": ctx.session, **snapshot_json(_snapshot(ctx))}
+
+
+@router.get("/twin/link", summary="Serial link statistics")
+def link(ctx: Ctx, _: Viewer) -> dict[str, Any]:
+    data: dict[str, Any] = plain(_snapshot(ctx).link)
+    return data
+
+
+@router.get("/faults", summary="Active faults", tags=["faults"])
+def faults(ctx: Ctx, _: Viewer) -> list[dict[str, Any]]:
+    return [plain(f) for f in _snapshot(ctx).faults]
+
+
+@router.post("/faults/{fault_id}/ack", response_model=Result, tags=["faults"],
+             summary="Acknowledge a fault")
+def acknowledge(fault_id: int, ctx: Ctx, who: Operator) -> Result:
+    acked = ctx.twin.acknowledge(fault_id).result(10)
+    ctx.recorder.command("ack", who.name, {"fault_id": fault_id}, "ok")
+    return Result(result=acked)
+
+
+@router.get("/events", summary="The record, newest first, paged", tags=["record"])
+def events(ctx: Ctx, _: Viewer,
+           table: Literal["events", "faults", "commands", "motions"] = "events",
+           limit: int = Query(100, ge=1, le=1000), offset: int = Query(0, ge=0),
+           since: float | None = None, until: float | None = None) -> list[dict[str, Any]]:
+    if since is None and until is None:
+        rows = ctx.recorder.latest(table, limit + offset)[offset:]
+    else:
+        rows = ctx.recorder.between(table, since or 0.0, until or time.time() + 1.0, limit,
+                                    offset)
+    return [plain(r) for r in rows]
+
+
+@router.get("/health", summary="Liveness and readiness with reasons", tags=["health"])
+def health(ctx: Ctx) -> JSONResponse:
+    snapshot = ctx.twin.snapshot()
+    reasons = []
+    if not ctx.twin.alive:
+        reasons.append("the control loop's process is not running")
+    if snapshot is None:
+        reasons.append("no snapshot yet")
+    else:
+        if snapshot.stale:
+            reasons.append(f"controller feedback is {snapshot.feedback_age:.2f} s old")
+        if snapshot.lifecycle.value in ("fault", "estop"):
+            reasons.append(f"the twin is in {snapshot.lifecycle.value}")
+    ready = not reasons
+    return JSONResponse({"live": True, "ready": ready, "reasons": reasons,
+                         "session": ctx.session}, status_code=200 if ready else 503)
+
+
+@router.get("/metrics", response_class=PlainTextResponse, tags=["health"],
+            summary="Prometheus text format")
+def metrics(ctx: Ctx) -> PlainTextResponse:
+    snapshot = ctx.twin.snapshot()
+    lines = ["# TYPE armtwin_up gauge", f"armtwin_up {1 if ctx.twin.alive else 0}"]
+    if snapshot is not None:
+        s, link_stats, loop = snapshot, snapshot.link, snapshot.loop
+        values = {
+            "armtwin_loop_rate_hz": loop.rate_hz, "armtwin_loop_jitter_p99_ms":
+            loop.jitter_p99_ms, "armtwin_loop_overruns_total": loop.overruns,
+            "armtwin_feedback_age_seconds": min(s.feedback_age, 1e9),
+            "armtwin_link_frames_rx_total": link_stats.frames_rx,
+            "armtwin_link_frames_tx_total": link_stats.frames_tx,
+            "armtwin_link_crc_errors_total": link_stats.crc_errors,
+            "armtwin_link_dropped_total": link_stats.dropped,
+            "armtwin_link_reconnects_total": link_stats.reconnects,
+            "armtwin_faults_active": len(s.faults), "armtwin_vacuum_kpa": s.vacuum_kpa,
+        }
+        for name, value in values.items():
+            kind = "counter" if name.endswith("_total") else "gauge"
+            lines += [f"# TYPE {name} {kind}", f"{name} {value}"]
+        lines += ["# TYPE armtwin_joint_position_rad gauge"]
+        lines += [f'armtwin_joint_position_rad{{joint="j{i + 1}"}} {v}'
+                  for i, v in enumerate(s.q)]
+    return PlainTextResponse("\n".join(lines) + "\n",
+                             media_type="text/plain; version=0.0.4")
+
+
+@router.post("/tokens", response_model=TokenCreated, status_code=201, tags=["admin"],
+             summary="Create a token (e.g. for a MES/PLC gateway)")
+def create_token(body: TokenRequest, ctx: Ctx, who: Admin) -> TokenCreated:
+    token, principal = ctx.tokens.add(body.name, Role[body.role.upper()])
+    ctx.recorder.event("token", who.name, f"token {body.name!r} ({body.role}) created")
+    return TokenCreated(id=principal.token_id, name=body.name, role=body.role, token=token)
+
+
+@router.get("/tokens", tags=["admin"], summary="Tokens (names and roles, never secrets)")
+def list_tokens(ctx: Ctx, _: Admin) -> list[dict[str, object]]:
+    return ctx.tokens.list()
+
+
+@router.delete("/tokens/{token_id}", status_code=204, tags=["admin"], summary="Revoke")
+def revoke(token_id: int, ctx: Ctx, who: Admin) -> None:
+    if not ctx.tokens.revoke(token_id):
+        raise HTTPException(404, f"no token {token_id}")
+    ctx.recorder.event("token", who.name, f"token {token_id} revoked")

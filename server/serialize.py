@@ -1,0 +1,32 @@
+"""Snapshots and other twin values as JSON-ready dicts (enums by name, floats finite)."""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+import math
+from typing import Any
+
+from twin.sync.loop import Snapshot
+
+
+def plain(value: Any) -> Any:
+    """dataclasses, enums, tuples and numpy scalars -> JSON types (inf/NaN -> None)."""
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        return {f.name: plain(getattr(value, f.name)) for f in dataclasses.fields(value)}
+    if isinstance(value, enum.Enum):
+        return value.name.lower() if isinstance(value, enum.IntEnum) else value.value
+    if isinstance(value, dict):
+        return {str(k): plain(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [plain(v) for v in value]
+    if hasattr(value, "item") and not isinstance(value, str | bytes):
+        value = value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+def snapshot_json(snapshot: Snapshot) -> dict[str, Any]:
+    data: dict[str, Any] = plain(snapshot)
+    return data

@@ -1,0 +1,164 @@
+"""WebSocket telemetry at /api/v1/telemetry.
+
+A client connects with ?token=..., then sends {"subscribe": ["state", "faults", "events",
+"motion", "link"], "rate_hz": 20}. Every message is {"topic", "seq" (per connection,
+monotonic), "time" (s, server clock), "session", "data"}; a "hello" answers the subscription
+and tells the session id, so a client notices a server restart.
+
+Each client has its own bounded queue of data frames: when it is full (or a frame is older
+than MAX_AGE) the oldest frames are dropped and the client is told how many, in a "dropped"
+control message. Control messages (hello, dropped, error) are never dropped. One broadcaster
+task reads the twin's snapshots; a slow client never slows it or the other clients.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Any
+
+from fastapi import WebSocket, WebSocketDisconnect
+
+from .context import Context, websocket_principal
+from .serialize import plain, snapshot_json
+
+TOPICS = ("state", "faults", "events", "motion", "link")
+MAX_RATE = 100.0
+MAX_AGE = 1.0  # s: a data frame older than this is dropped rather than sent
+
+
+@dataclass
+class Client:
+    topics: set[str]
+    rate_hz: float
+    capacity: int
+    frames: deque[tuple[float, dict[str, Any]]] = field(default_factory=deque)
+    control: deque[dict[str, Any]] = field(default_factory=deque)
+    wake: asyncio.Event = field(default_factory=asyncio.Event)
+    seq: int = 0
+    dropped: int = 0
+    last_state: float = 0.0
+
+    def offer(self, message: dict[str, Any], now: float) -> None:
+        self.frames.append((now, message))
+        while len(self.frames) > self.capacity or (self.frames and
+                                                   now - self.frames[0][0] > MAX_AGE):
+            self.frames.popleft()
+            self.dropped += 1
+        self.wake.set()
+
+
+class Broadcaster:
+    """Fans the twin's snapshots, faults, events and motions out to the clients."""
+
+    def __init__(self, ctx: Context) -> None:
+        self.ctx = ctx
+        self.clients: set[Client] = set()
+        self._last_seq = -1
+        self._last_faults: Any = None
+        self._last_motion: Any = None
+        self._last_event = 0
+        self._last_link = 0.0
+        self._last_events_poll = 0.0
+
+    def message(self, topic: str, data: Any) -> dict[str, Any]:
+        return {"topic": topic, "time": time.time(), "session": self.ctx.session, "data": data}
+
+    async def run(self) -> None:
+        while True:
+            await asyncio.sleep(1.0 / MAX_RATE)
+            with contextlib.suppress(Exception):  # one bad tick must not end the fan-out
+                self.tick(time.monotonic())
+
+    def tick(self, now: float) -> None:
+        snapshot = self.ctx.twin.snapshot()
+        if snapshot is None or not self.clients:
+            return
+        messages: dict[str, dict[str, Any]] = {}
+        fresh = snapshot.seq != self._last_seq
+        self._last_seq = snapshot.seq
+        if fresh:
+            messages["state"] = self.message("state", snapshot_json(snapshot))
+        faults = snapshot.faults
+        if faults != self._last_faults:
+            self._last_faults = faults
+            messages["faults"] = self.message("faults", plain(faults))
+        if snapshot.motion != self._last_motion:
+            self._last_motion = snapshot.motion
+            messages["motion"] = self.message("motion", plain(snapshot.motion))
+        if now - self._last_link >= 1.0:
+            self._last_link = now
+            messages["link"] = self.message("link", plain(snapshot.link))
+        if now - self._last_events_poll >= 0.5:
+            self._last_events_poll = now
+            rows = [r for r in self.ctx.recorder.latest("events", 50) if r["id"] > self._last_event]
+            if rows:
+                self._last_event = max(r["id"] for r in rows)
+                messages["events"] = self.message("events", plain(sorted(rows,
+                                                                          key=lambda r: r["id"])))
+        for client in list(self.clients):
+            for topic, message in messages.items():
+                if topic not in client.topics:
+                    continue
+                if topic == "state":
+                    if now - client.last_state < 1.0 / client.rate_hz - 1e-4:
+                        continue
+                    client.last_state = now
+                client.offer(message, now)
+
+
+async def telemetry(websocket: WebSocket) -> None:
+    """The WebSocket endpoint (the token is checked before the handshake completes)."""
+    ctx: Context = websocket.app.state.context
+    try:
+        websocket_principal(websocket)
+    except Exception:  # an HTTPException: refuse the handshake with a policy violation
+        await websocket.close(code=1008)
+        return
+    await websocket.accept()
+    broadcaster: Broadcaster = websocket.app.state.broadcaster
+    client = Client({"state"}, 10.0, ctx.settings.telemetry_queue)
+    try:
+        request = await asyncio.wait_for(websocket.receive_json(), timeout=5.0)
+        topics = set(request.get("subscribe", ["state"]))
+        rate = float(request.get("rate_hz", 10.0))
+        if not topics <= set(TOPICS) or not 0.1 <= rate <= MAX_RATE:
+            raise ValueError(f"topics must be among {TOPICS}, rate_hz in [0.1, {MAX_RATE}]")
+        client.topics, client.rate_hz = topics, rate
+    except (TimeoutError, ValueError, TypeError, AttributeError) as exc:
+        await websocket.send_json(broadcaster.message("error", str(exc)) | {"seq": 0})
+        await websocket.close(code=1003)
+        return
+    client.control.append(broadcaster.message("hello", {
+        "session": ctx.session, "topics": sorted(topics), "rate_hz": rate}))
+    broadcaster.clients.add(client)
+    receiver = asyncio.create_task(_drain(websocket))
+    try:
+        while not receiver.done():
+            if not client.control and not client.frames:
+                client.wake.clear()
+                waiter = asyncio.create_task(client.wake.wait())
+                await asyncio.wait({waiter, receiver}, return_when=asyncio.FIRST_COMPLETED)
+                waiter.cancel()
+                continue
+            if client.dropped:
+                client.control.append(broadcaster.message("dropped", {"frames": client.dropped}))
+                client.dropped = 0
+            message = client.control.popleft() if client.control else client.frames.popleft()[1]
+            client.seq += 1
+            await websocket.send_json({**message, "seq": client.seq})
+    except (WebSocketDisconnect, RuntimeError):
+        pass
+    finally:
+        broadcaster.clients.discard(client)
+        receiver.cancel()
+
+
+async def _drain(websocket: WebSocket) -> None:
+    """Read (and ignore) what the client sends, to notice when it goes away."""
+    with contextlib.suppress(WebSocketDisconnect, RuntimeError):
+        while True:
+            await websocket.receive_text()
