@@ -7,8 +7,10 @@ and tells the session id, so a client notices a server restart.
 
 Each client has its own bounded queue of data frames: when it is full (or a frame is older
 than MAX_AGE) the oldest frames are dropped and the client is told how many, in a "dropped"
-control message. Control messages (hello, dropped, error) are never dropped. One broadcaster
-task reads the twin's snapshots; a slow client never slows it or the other clients.
+control message. (On loopback the kernel's socket buffers absorb megabytes first: a stalled
+local client fills them before its queue.) Control messages (hello, dropped, error) are
+never dropped. One broadcaster task reads the twin's snapshots; a slow client never slows
+it or the other clients.
 """
 
 from __future__ import annotations
@@ -30,7 +32,7 @@ MAX_RATE = 100.0
 MAX_AGE = 1.0  # s: a data frame older than this is dropped rather than sent
 
 
-@dataclass
+@dataclass(eq=False)  # clients are kept in a set by identity
 class Client:
     topics: set[str]
     rate_hz: float

@@ -1,0 +1,302 @@
+"""The HTTP API against a real `armtwin serve` on loopback (emulator, control loop process,
+SQLite): every route family, errors as problem+json, roles, the lease, telemetry."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import socket
+import subprocess
+import sys
+import time
+
+import httpx
+import numpy as np
+import pytest
+from websockets.exceptions import InvalidStatus
+from websockets.sync.client import connect
+
+from twin.cli import SEED_P2, SEED_P3, SEED_PITCH
+from twin.description import load_model
+from twin.ik import ik_closed_form
+from twin.kinematics import tool_point
+
+ADMIN = "admin-token-for-the-tests-0123456789"
+MODEL = load_model()
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory):
+    data = tmp_path_factory.mktemp("server")
+    port = free_port()
+    env = {**os.environ, "ARMTWIN_ADMIN_TOKEN": ADMIN, "ARMTWIN_DATA_DIR": str(data)}
+    log = (data / "server.log").open("w")
+    process = subprocess.Popen([sys.executable, "-m", "server.cli", "serve", "--port", str(port),
+                                "--lease-seconds", "3"], env=env, stdout=log,
+                               stderr=subprocess.STDOUT)
+    base = f"http://127.0.0.1:{port}"
+    deadline = time.monotonic() + 60
+    while True:
+        try:
+            if httpx.get(f"{base}/api/v1/health", timeout=1).status_code == 200:
+                break
+        except httpx.HTTPError:
+            pass
+        assert process.poll() is None and time.monotonic() < deadline, \
+            (data / "server.log").read_text()
+        time.sleep(0.2)
+    yield base, port, data
+    process.terminate()
+    process.wait(timeout=20)
+    log.close()
+
+
+def client(base: str, token: str | None = ADMIN) -> httpx.Client:
+    headers = {"Authorization": f"Bearer {token}"} if token else {}
+    return httpx.Client(base_url=f"{base}/api/v1", headers=headers, timeout=15)
+
+
+@pytest.fixture(scope="module")
+def tokens(server):
+    base, _, _ = server
+    with client(base) as admin:
+        made = {role: admin.post("/tokens", json={"name": f"{role}-1", "role": role}).json()
+                for role in ("viewer", "operator")}
+        made["operator2"] = admin.post("/tokens", json={"name": "plc-gateway",
+                                                        "role": "operator"}).json()
+    return {k: v["token"] for k, v in made.items()}
+
+
+def problem(response: httpx.Response, status: int, slug: str) -> dict:
+    assert response.status_code == status, response.text
+    assert response.headers["content-type"].startswith("application/problem+json")
+    body = response.json()
+    assert body["type"] == f"/problems/{slug}" and body["status"] == status
+    return body
+
+
+def test_health_and_metrics(server):
+    base, _, _ = server
+    health = httpx.get(f"{base}/api/v1/health").json()
+    assert health["live"] and health["ready"] and len(health["session"]) == 32
+    metrics = httpx.get(f"{base}/api/v1/metrics").text
+    assert "armtwin_up 1" in metrics and 'armtwin_joint_position_rad{joint="j2"}' in metrics
+
+
+def test_authentication_and_roles(server, tokens):
+    base, _, _ = server
+    problem(httpx.get(f"{base}/api/v1/robot"), 401, "unauthorized")
+    with client(base, "wrong") as wrong:
+        problem(wrong.get("/robot"), 401, "unauthorized")
+    with client(base, tokens["viewer"]) as viewer:
+        assert viewer.get("/robot").json()["dimensions"]["L2"] == 0.5
+        problem(viewer.post("/motion/enable"), 403, "forbidden")
+        problem(viewer.post("/tokens", json={"name": "x", "role": "admin"}), 403, "forbidden")
+    with client(base, tokens["operator"]) as operator:
+        body = problem(operator.post("/motion/enable"), 409, "conflict")
+        assert "lease" in body["detail"]
+    with client(base) as admin:
+        names = [t["name"] for t in admin.get("/tokens").json()]
+        assert {"admin", "viewer-1", "operator-1", "plc-gateway"} <= set(names)
+        assert "token" not in admin.get("/tokens").json()[0]
+
+
+def test_kinematics_routes_match_the_core(server):
+    base, _, _ = server
+    with client(base) as api:
+        fk = api.post("/kinematics/fk", json={"joints": [0.1, 0.9, -1.2, -0.5]}).json()
+        assert np.allclose(fk["position"], tool_point(MODEL, [0.1, 0.9, -1.2, -0.5]))
+        assert math.isclose(fk["pitch"], -0.8)
+        ik = api.post("/kinematics/ik", json={"position": list(SEED_P2), "pitch": SEED_PITCH,
+                                               "all": True}).json()
+        assert len(ik["solutions"]) == 2
+        for s in ik["solutions"]:
+            assert np.allclose(tool_point(MODEL, s["joints"]), SEED_P2, atol=1e-12)
+        jac = api.post("/kinematics/jacobian", json={"joints": [0, 0.3, 0, 0.2]}).json()
+        assert jac["singular"] and "arm stretched" in jac["reasons"]
+        assert np.array(jac["geometric"]).shape == (6, 4)
+
+
+def test_bad_input_is_422_naming_the_field(server):
+    base, _, _ = server
+    with client(base) as api:
+        nan = api.post("/kinematics/fk", content='{"joints": [0, NaN, 0, 0]}',
+                       headers={"content-type": "application/json"})
+        assert "joints" in problem(nan, 422, "validation")["detail"]
+        problem(api.post("/kinematics/fk", json={"joints": [0, 0, 0]}), 422, "validation")
+        limit = problem(api.post("/kinematics/fk", json={"joints": [0, 3.0, 0, 0]}), 422,
+                        "joint-limit")
+        assert limit["joint"] == "j2" and limit["limit"] == pytest.approx(2.61799)
+        far = problem(api.post("/kinematics/ik", json={"position": [3, 0, 0], "pitch": 0}), 422,
+                      "unreachable")
+        assert far["distance"] == pytest.approx(1.8)
+        bad_pose = api.post("/trajectories", json={"kind": "joint", "start": {"pose": "nope"},
+                                                   "goal": {"pose": "home"}})
+        assert "unknown pose" in problem(bad_pose, 422, "invalid-input")["detail"]
+        both = api.post("/trajectories", json={"kind": "joint", "start": {"pose": "home",
+                                               "current": True}, "goal": {"pose": "home"}})
+        problem(both, 422, "validation")
+        problem(api.get("/trajectories/999999"), 404, "not-found")
+        big = api.post("/kinematics/fk", content=b"x" * 2_000_000,
+                       headers={"content-type": "application/json"})
+        problem(big, 413, "too-large")
+
+
+def test_plans_are_stored_with_samples_and_csv(server):
+    base, _, _ = server
+    with client(base) as api:
+        line = api.post("/trajectories", json={
+            "kind": "line", "start": {"point": list(SEED_P2)}, "goal": {"point": list(SEED_P3)},
+            "timing": "constant", "duration": 3.0, "dt": 0.1})
+        assert line.status_code == 201, line.text
+        plan = line.json()
+        assert plan["samples"] == 31 and plan["coefficients"] is None
+        detail = api.get(f"/trajectories/{plan['id']}").json()
+        z = np.array(detail["data"]["tool"])[:, 2]
+        assert np.allclose(z, 0.3 - 0.1 * np.array(detail["data"]["t"]), atol=1e-12)
+        csv = api.get(f"/trajectories/{plan['id']}.csv")
+        assert csv.headers["content-type"].startswith("text/csv")
+        assert len(csv.text.strip().splitlines()) == 32
+        refused = api.post("/trajectories", json={
+            "kind": "line", "start": {"point": [0, 0.9, 0.3]}, "goal": {"point": [0, 1.9, 0.3]}})
+        assert problem(refused, 422, "trajectory-refused")["reason"] == "unreachable"
+
+
+def state(api: httpx.Client) -> dict:
+    return api.get("/twin/state").json()
+
+
+def wait_state(api: httpx.Client, predicate, timeout: float = 15.0) -> dict:
+    deadline = time.monotonic() + timeout
+    while True:
+        snapshot = state(api)
+        if predicate(snapshot):
+            return snapshot
+        assert time.monotonic() < deadline, snapshot["lifecycle"]
+        time.sleep(0.05)
+
+
+def test_lease_rules(server, tokens):
+    base, _, _ = server
+    with client(base, tokens["operator"]) as first, client(base, tokens["operator2"]) as second:
+        lease = first.post("/lease").json()
+        assert lease["holder"] == "operator-1" and lease["expires_in"] > 2
+        body = problem(second.post("/lease"), 409, "conflict")
+        assert "operator-1" in body["detail"]
+        problem(second.post("/lease", params={"takeover": True}), 409, "conflict")  # not admin
+        renewed = first.put(f"/lease/{lease['id']}").json()
+        assert renewed["id"] == lease["id"]
+        with client(base) as admin:
+            taken = admin.post("/lease", params={"takeover": True}).json()
+            assert taken["took_over"] == "operator-1"
+            events = admin.get("/events").json()
+            assert any("took the lease over" in e["message"] for e in events)
+            admin.delete(f"/lease/{taken['id']}")
+        problem(first.put(f"/lease/{lease['id']}"), 409, "conflict")  # taken over, gone
+        time.sleep(0.1)
+        again = second.post("/lease").json()
+        time.sleep(3.2)  # not renewed: it expires
+        assert first.post("/lease").json()["holder"] == "operator-1"
+        problem(second.put(f"/lease/{again['id']}"), 409, "conflict")
+
+
+def test_execute_the_seed_line_then_estop_and_reset(server, tokens):
+    base, _, _ = server
+    with client(base, tokens["operator"]) as api:
+        lease = api.post("/lease", params={"takeover": False})
+        if lease.status_code == 409:  # an earlier test's lease may still run
+            time.sleep(3.2)
+            lease = api.post("/lease")
+        lease_id = lease.json()["id"]
+        api.headers["X-Lease"] = lease_id
+        assert api.post("/motion/enable").json()["result"] == "enabled"
+        q = np.array(state(api)["q_command"])
+        q2 = ik_closed_form(MODEL, SEED_P2, SEED_PITCH, near=q).joints
+        to_p2 = api.post("/trajectories", json={"kind": "joint", "start": {"current": True},
+                                                "goal": {"joints": q2.tolist()}}).json()
+        motion = api.post("/motion/execute", json={"plan_id": to_p2["id"]})
+        assert motion.status_code == 202, motion.text
+        wait_state(api, lambda s: s["motion"] and s["motion"]["id"] == motion.json()["result"]
+                   and s["motion"]["outcome"] == "succeeded")
+        line = api.post("/trajectories", json={
+            "kind": "line", "start": {"current": True}, "goal": {"point": list(SEED_P3)},
+            "timing": "constant", "duration": 3.0}).json()
+        motion_id = api.post("/motion/execute", json={"plan_id": line["id"]}).json()["result"]
+        api.headers["X-Lease"] = api.post("/lease").json()["id"]  # re-acquire: still ours
+        done = wait_state(api, lambda s: s["motion"]["id"] == motion_id
+                          and s["motion"]["outcome"] == "succeeded")
+        assert np.linalg.norm(np.array(done["tool"]) - SEED_P3) < 1e-3
+        with client(base, tokens["viewer"]) as viewer:  # any role may stop
+            assert viewer.post("/motion/estop").json()["result"] == "estop"
+        faulted = wait_state(api, lambda s: s["lifecycle"] == "estop")
+        assert any(f["code"] == "ESTOP" for f in faulted["faults"])
+        api.headers["X-Lease"] = api.post("/lease").json()["id"]  # 3 s leases in this test
+        assert problem(api.post("/motion/reset"), 409, "conflict")["detail"].startswith(
+            "acknowledge first")
+        for fault in api.get("/faults").json():
+            api.post(f"/faults/{fault['id']}/ack")
+        assert api.post("/motion/reset").json()["result"] == "connected"
+        records = api.get("/events", params={"table": "commands"}).json()
+        assert {"execute", "estop", "reset"} <= {r["name"] for r in records}
+
+
+def test_telemetry_topics_seq_and_session(server):
+    _, port, _ = server
+    url = f"ws://127.0.0.1:{port}/api/v1/telemetry?token={ADMIN}"
+    with connect(url) as ws:
+        ws.send(json.dumps({"subscribe": ["state", "link"], "rate_hz": 20}))
+        hello = json.loads(ws.recv(timeout=5))
+        assert hello["topic"] == "hello" and hello["data"]["rate_hz"] == 20
+        messages = [json.loads(ws.recv(timeout=5)) for _ in range(30)]
+    seqs = [m["seq"] for m in messages]
+    assert seqs == list(range(hello["seq"] + 1, hello["seq"] + 31))
+    assert {m["session"] for m in messages} == {hello["data"]["session"]}
+    states = [m for m in messages if m["topic"] == "state"]
+    gaps = np.diff([m["time"] for m in states])
+    assert np.median(gaps) == pytest.approx(0.05, abs=0.02)  # 20 Hz
+    assert len(states[0]["data"]["q"]) == 4
+
+
+def test_telemetry_needs_a_token_and_valid_topics(server):
+    _, port, _ = server
+    with pytest.raises(InvalidStatus) as refused:  # the handshake is refused: HTTP 403
+        connect(f"ws://127.0.0.1:{port}/api/v1/telemetry?token=wrong")
+    assert refused.value.response.status_code == 403
+    with connect(f"ws://127.0.0.1:{port}/api/v1/telemetry?token={ADMIN}") as ws:
+        ws.send(json.dumps({"subscribe": ["weather"]}))
+        assert json.loads(ws.recv(timeout=5))["topic"] == "error"
+
+
+def test_a_stalled_client_does_not_slow_the_others(server):
+    _, port, _ = server
+    url = f"ws://127.0.0.1:{port}/api/v1/telemetry?token={ADMIN}"
+    with connect(url, max_queue=1) as stalled, connect(url) as fast:
+        stalled.send(json.dumps({"subscribe": ["state"], "rate_hz": 100}))
+        fast.send(json.dumps({"subscribe": ["state"], "rate_hz": 50}))
+        stalled.recv(timeout=5)
+        fast.recv(timeout=5)
+        received = []
+        start = time.monotonic()
+        while time.monotonic() - start < 3.0:  # the stalled one reads nothing meanwhile
+            received.append(json.loads(fast.recv(timeout=5)))
+        assert len(received) > 120  # the fast client kept its ~50 Hz
+        ages = [time.time() - m["time"] for m in received[-10:]]
+        assert max(ages) < 0.5
+
+
+def test_client_queue_drops_oldest_frames_and_counts():
+    from server.telemetry import MAX_AGE, Client
+
+    client = Client({"state"}, 100.0, capacity=8)
+    for k in range(20):
+        client.offer({"k": k}, now=100.0)
+    assert [m["k"] for _, m in client.frames] == list(range(12, 20)) and client.dropped == 12
+    client.offer({"k": 20}, now=100.0 + MAX_AGE + 0.1)  # everything older is stale
+    assert [m["k"] for _, m in client.frames] == [20] and client.dropped == 20
