@@ -212,3 +212,23 @@ def test_bad_emulator_flags_exit_2(tmp_path):
                          capture_output=True, text=True, timeout=30, check=False)
     assert out.returncode == 2 and "fractions" in out.stderr
     assert math.isfinite(0.0)
+
+
+def test_the_emulator_exits_with_the_process_that_started_it(tmp_path):
+    import os
+    import subprocess
+    import sys
+
+    code = ("from pathlib import Path; from twin.emulator.process import EmulatorProcess; "
+            f"e = EmulatorProcess(Path({str(tmp_path)!r})); print(e.process.pid, flush=True); "
+            "import os; os._exit(0)")  # the parent dies without cleaning up
+    pid = int(subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                             timeout=60, check=True).stdout)
+    deadline = time.monotonic() + 5.0
+    while os.path.exists(f"/proc/{pid}") and time.monotonic() < deadline:
+        with open(f"/proc/{pid}/stat") as stat:
+            if stat.read().split()[2] == "Z":
+                break
+        time.sleep(0.1)
+    else:
+        assert not os.path.exists(f"/proc/{pid}"), "the emulator outlived its parent"

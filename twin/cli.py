@@ -142,7 +142,7 @@ def _emulate(args: argparse.Namespace) -> int:
     emulator = Emulator(EmulatorSettings(link=args.link, pty_file=args.pty_file,
                                          control=args.control, rate_hz=args.rate,
                                          feedback_hz=args.feedback_hz, parts=parts,
-                                         faults=faults))
+                                         parent_pid=args.parent_pid, faults=faults))
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: emulator.stop())
     emulator.run()
@@ -191,6 +191,7 @@ def _parser() -> argparse.ArgumentParser:
     emulate.add_argument("--estop", action="store_true", help="the e-stop button is pressed")
     emulate.add_argument("--part", type=float, nargs=2, action="append", default=[],
                          metavar=("X", "Y"), help="an 80 mm part on the belt at X Y (m)")
+    emulate.add_argument("--parent-pid", type=int, help="exit when this process is gone")
     for child in (fk, ik, plan):
         child.add_argument("--json", action="store_true", help="one JSON document on stdout")
     return parser

@@ -4,6 +4,7 @@ starts when no serial port is given, and what the tests and benchmarks run again
 from __future__ import annotations
 
 import json
+import os
 import socket
 import subprocess
 import sys
@@ -25,7 +26,7 @@ class EmulatorProcess:
         with self.log.open("w") as log:
             self.process = subprocess.Popen(
                 [sys.executable, "-m", "twin.cli", "emulate", "--link", str(self.link),
-                 "--control", str(self.control_path), *args],
+                 "--control", str(self.control_path), "--parent-pid", str(os.getpid()), *args],
                 stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
         deadline = time.monotonic() + timeout
         while not (self.link.exists() and self.control_path.exists()):

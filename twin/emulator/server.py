@@ -72,6 +72,7 @@ class EmulatorSettings:
     rate_hz: float = 1000.0  # control and physics rate
     feedback_hz: int = 250
     seed: int = 0
+    parent_pid: int | None = None  # stop when this process is gone (no orphans)
     layout: CellLayout = field(default_factory=CellLayout)
     parts: tuple[tuple[float, float, float, float], ...] = ()  # (x, y, size, thickness), m
     faults: Faults = field(default_factory=Faults)
@@ -160,8 +161,13 @@ class Emulator:
         period = 1.0 / self.settings.rate_hz
         next_tick = time.monotonic()
         next_feedback = 0.0
+        next_parent_check = 0.0
         while self.running:
             now = time.monotonic()
+            if self.settings.parent_pid is not None and now >= next_parent_check:
+                next_parent_check = now + 0.5
+                if os.getppid() != self.settings.parent_pid:
+                    break  # the process that started us is gone
             if self.vanished_until is not None and now >= self.vanished_until:
                 self.vanished_until = None
                 self.controller = self._new_controller()  # powered up again: BOOT
