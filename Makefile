@@ -34,6 +34,7 @@ bench: $(VENV)/.installed-test
 	$(BIN)/python tests/bench/bench_core.py
 	$(BIN)/python tests/bench/bench_link.py
 	$(BIN)/python tests/bench/bench_sync.py
+	$(BIN)/python tests/bench/bench_server.py
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache .hypothesis

@@ -1,0 +1,163 @@
+"""Benchmark of the server: REST FK requests per second on one worker, and telemetry fan-out
+to 1, 10 and 100 WebSocket clients at 50 Hz (delivered rate, latency from the control loop's
+publish to the client, p50/p99) with the loop's jitter meanwhile.
+
+Run: `make bench` (all) or `.venv/bin/python tests/bench/bench_server.py [--quick]`. The
+clients run in two processes of their own; the server is a real `armtwin serve` on loopback.
+Targets: 100 clients at 50 Hz with p99 <= 20 ms and no change in the loop's jitter.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import os
+import socket
+import statistics
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import httpx
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
+
+from tests.bench.table import print_table
+
+TOKEN = "bench-admin-token-0123456789abcdef"
+
+
+async def _clients(url: str, count: int, seconds: float) -> dict[str, object]:
+    """`count` clients for `seconds`: their latencies (s) and message counts."""
+    import websockets
+
+    latencies: list[float] = []
+    counts: list[int] = []
+
+    async def one() -> None:
+        received = 0
+        async with websockets.connect(url, max_queue=None) as ws:
+            await ws.send(json.dumps({"subscribe": ["state"], "rate_hz": 50}))
+            await ws.recv()
+            end = time.monotonic() + seconds
+            while time.monotonic() < end:
+                message = json.loads(await ws.recv())
+                if message["topic"] == "state":
+                    latencies.append(time.monotonic() - message["data"]["time"])
+                    received += 1
+        counts.append(received)
+
+    await asyncio.gather(*(one() for _ in range(count)))
+    return {"latencies": latencies, "counts": counts}
+
+
+def fan_out(port: int, clients: int, seconds: float) -> tuple[list[float], list[int]]:
+    url = f"ws://127.0.0.1:{port}/api/v1/telemetry?token={TOKEN}"
+    halves = [clients - clients // 2, clients // 2] if clients > 1 else [1]
+    workers = [subprocess.Popen([sys.executable, __file__, "--worker", url, str(n),
+                                 str(seconds)], stdout=subprocess.PIPE, text=True)
+               for n in halves if n]
+    latencies: list[float] = []
+    counts: list[int] = []
+    for worker in workers:
+        out, _ = worker.communicate(timeout=seconds + 60)
+        result = json.loads(out)
+        latencies += result["latencies"]
+        counts += result["counts"]
+    return sorted(latencies), counts
+
+
+def rest_rate(base: str, seconds: float, threads: int) -> tuple[float, float]:
+    """(requests/s with `threads` clients, median latency in ms of one client)."""
+    body = {"joints": [0.1, 0.9, -1.2, -0.5]}
+    times: list[float] = []
+    done = [0]
+    lock = threading.Lock()
+
+    def work(record: bool) -> None:
+        with httpx.Client(base_url=base, headers={"Authorization": f"Bearer {TOKEN}"}) as c:
+            end = time.monotonic() + seconds
+            while time.monotonic() < end:
+                start = time.perf_counter()
+                c.post("/api/v1/kinematics/fk", json=body).raise_for_status()
+                if record:
+                    times.append(time.perf_counter() - start)
+                with lock:
+                    done[0] += 1
+
+    pool = [threading.Thread(target=work, args=(i == 0,)) for i in range(threads)]
+    for t in pool:
+        t.start()
+    for t in pool:
+        t.join()
+    return done[0] / seconds, statistics.median(times) * 1e3
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="3 s per row")
+    parser.add_argument("--worker", nargs=3, help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args.worker:
+        url, count, seconds = args.worker
+        print(json.dumps(asyncio.run(_clients(url, int(count), float(seconds)))))
+        return
+    seconds = 3.0 if args.quick else 10.0
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    with tempfile.TemporaryDirectory() as data:
+        env = {**os.environ, "ARMTWIN_ADMIN_TOKEN": TOKEN, "ARMTWIN_DATA_DIR": data}
+        server = subprocess.Popen([sys.executable, "-m", "server.cli", "serve", "--port",
+                                   str(port)], env=env, stdout=subprocess.DEVNULL)
+        base = f"http://127.0.0.1:{port}"
+        try:
+            deadline = time.monotonic() + 60
+            while True:
+                try:
+                    if httpx.get(f"{base}/api/v1/health").status_code == 200:
+                        break
+                except httpx.HTTPError:
+                    pass
+                if time.monotonic() > deadline:
+                    raise SystemExit("the server did not start")
+                time.sleep(0.2)
+            headers = {"Authorization": f"Bearer {TOKEN}"}
+
+            def loop_stats() -> dict[str, float]:
+                stats: dict[str, float] = httpx.get(f"{base}/api/v1/twin/state",
+                                                    headers=headers).json()["loop"]
+                return stats
+
+            rows = []
+            for threads in (1, 4):
+                rate, median = rest_rate(base, seconds, threads)
+                rows.append((f"REST FK, {threads} client(s), one worker",
+                             f"{rate:.0f} requests/s, median {median:.2f} ms", ""))
+            time.sleep(2.0)  # let the loop's jitter window refill without load
+            quiet = loop_stats()
+            rows.append(("loop with no telemetry clients",
+                         f"jitter p99 {quiet['jitter_p99_ms']:.3f} ms, max "
+                         f"{quiet['jitter_max_ms']:.2f} ms", ""))
+            for clients in (1, 10, 100):
+                latencies, counts = fan_out(port, clients, seconds)
+                busy = loop_stats()
+                p99 = latencies[int(0.99 * len(latencies))] * 1e3
+                rate = statistics.median(counts) / seconds
+                rows.append((f"telemetry to {clients} client(s) at 50 Hz",
+                             f"{rate:.1f} Hz each, latency p50 "
+                             f"{statistics.median(latencies) * 1e3:.2f} / p99 {p99:.2f} ms; "
+                             f"loop jitter p99 {busy['jitter_p99_ms']:.3f} ms",
+                             "p99 <= 20 ms" if clients == 100 else ""))
+        finally:
+            server.terminate()
+            server.wait(timeout=30)
+    print_table(("what", "measured", "target"), rows)
+
+
+if __name__ == "__main__":
+    main()
