@@ -5,10 +5,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import socket
-import subprocess
-import sys
 import time
 
 import httpx
@@ -22,40 +18,15 @@ from twin.description import load_model
 from twin.ik import ik_closed_form
 from twin.kinematics import tool_point
 
+from .served import serve_for_tests
+
 ADMIN = "admin-token-for-the-tests-0123456789"
 MODEL = load_model()
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 @pytest.fixture(scope="module")
 def server(tmp_path_factory):
-    data = tmp_path_factory.mktemp("server")
-    port = free_port()
-    env = {**os.environ, "ARMTWIN_ADMIN_TOKEN": ADMIN, "ARMTWIN_DATA_DIR": str(data)}
-    log = (data / "server.log").open("w")
-    process = subprocess.Popen([sys.executable, "-m", "server.cli", "serve", "--port", str(port),
-                                "--lease-seconds", "3"], env=env, stdout=log,
-                               stderr=subprocess.STDOUT)
-    base = f"http://127.0.0.1:{port}"
-    deadline = time.monotonic() + 60
-    while True:
-        try:
-            if httpx.get(f"{base}/api/v1/health", timeout=1).status_code == 200:
-                break
-        except httpx.HTTPError:
-            pass
-        assert process.poll() is None and time.monotonic() < deadline, \
-            (data / "server.log").read_text()
-        time.sleep(0.2)
-    yield base, port, data
-    process.terminate()
-    process.wait(timeout=20)
-    log.close()
+    yield from serve_for_tests(tmp_path_factory.mktemp("server"), ADMIN)
 
 
 def client(base: str, token: str | None = ADMIN) -> httpx.Client:

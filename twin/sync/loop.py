@@ -585,10 +585,14 @@ class SyncLoop(SnapshotSource):
                 future.set_result(self.lifecycle.value)
                 self._pending.remove(item)
             elif now > deadline:
-                remaining = "; ".join(f.message for f in self.faults.active()) or "none"
-                future.set_exception(LinkTimeout(f"{what} did not complete in "
-                                                 f"{self.settings.command_timeout} s "
-                                                 f"(faults: {remaining})"))
+                remaining = "; ".join(f.message for f in self.faults.active())
+                if remaining:  # the twin's state, not the link, holds it up
+                    error: ArmtwinError = Conflict(f"{what} did not complete: {remaining}",
+                                                   state=self.lifecycle.value)
+                else:
+                    error = LinkTimeout(f"{what} did not complete in "
+                                        f"{self.settings.command_timeout} s")
+                future.set_exception(error)
                 self._pending.remove(item)
 
     def _apply(self, name: str, args: tuple[Any, ...], future: Future[Any],
