@@ -7,12 +7,14 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import sys
-from collections.abc import AsyncIterator, Awaitable, Callable, Sequence
+from collections.abc import AsyncIterator, Sequence
 from pathlib import Path
 
-from fastapi import FastAPI, Request, Response
+from fastapi import FastAPI
 from fastapi.middleware.cors import CORSMiddleware
 from fastapi.staticfiles import StaticFiles
+from starlette.exceptions import HTTPException
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from twin.description import load_model
 from twin.emulator.process import EmulatorProcess
@@ -89,22 +91,45 @@ def create_app(settings: Settings) -> FastAPI:
         app.include_router(module.router, prefix=API)
     app.add_api_websocket_route(f"{API}/telemetry", telemetry)
 
-    @app.middleware("http")
-    async def limit_body(request: Request,
-                         call_next: Callable[[Request], Awaitable[Response]]) -> Response:
-        length = request.headers.get("content-length")
-        if length is not None and (not length.isdigit() or int(length) >
-                                   settings.max_body_bytes):
-            return problems.problem(413, "too-large", "Request body too large",
-                                    f"at most {settings.max_body_bytes} bytes")
-        return await call_next(request)
-
+    app.add_middleware(BodyLimit, limit=settings.max_body_bytes)
     if settings.cors_origins:
         app.add_middleware(CORSMiddleware, allow_origins=list(settings.cors_origins),
                            allow_methods=["*"], allow_headers=["*"])
     if (WEB / "index.html").exists():
         app.mount("/", StaticFiles(directory=WEB, html=True), name="web")
     return app
+
+
+class BodyLimit:
+    """413 for a request whose declared or streamed body exceeds `limit` bytes (a plain
+    ASGI middleware: no per-request task, unlike @app.middleware)."""
+
+    def __init__(self, app: ASGIApp, limit: int) -> None:
+        self.app = app
+        self.limit = limit
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        headers = dict(scope.get("headers", ()))
+        length = headers.get(b"content-length", b"0")
+        if not length.isdigit() or int(length) > self.limit:
+            response = problems.problem(413, "too-large", "Request body too large",
+                                        f"at most {self.limit} bytes")
+            await response(scope, receive, send)
+            return
+        received = 0
+
+        async def counted() -> Message:
+            nonlocal received
+            message = await receive()
+            received += len(message.get("body", b""))
+            if received > self.limit:
+                raise HTTPException(413, f"at most {self.limit} bytes")
+            return message
+
+        await self.app(scope, counted, send)
 
 
 def serve(argv: Sequence[str]) -> int:

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import json
 import time
 from collections import deque
 from dataclasses import dataclass, field
@@ -37,14 +38,14 @@ class Client:
     topics: set[str]
     rate_hz: float
     capacity: int
-    frames: deque[tuple[float, dict[str, Any]]] = field(default_factory=deque)
-    control: deque[dict[str, Any]] = field(default_factory=deque)
+    frames: deque[tuple[float, str]] = field(default_factory=deque)
+    control: deque[str] = field(default_factory=deque)
     wake: asyncio.Event = field(default_factory=asyncio.Event)
     seq: int = 0
     dropped: int = 0
     last_state: float = 0.0
 
-    def offer(self, message: dict[str, Any], now: float) -> None:
+    def offer(self, message: str, now: float) -> None:
         self.frames.append((now, message))
         while len(self.frames) > self.capacity or (self.frames and
                                                    now - self.frames[0][0] > MAX_AGE):
@@ -66,12 +67,25 @@ class Broadcaster:
         self._last_link = 0.0
         self._last_events_poll = 0.0
 
-    def message(self, topic: str, data: Any) -> dict[str, Any]:
-        return {"topic": topic, "time": time.time(), "session": self.ctx.session, "data": data}
+    def message(self, topic: str, data: Any) -> str:
+        """A message as JSON text without its seq (added per client by `stamp`)."""
+        return json.dumps({"topic": topic, "time": time.time(), "session": self.ctx.session,
+                           "data": data}, separators=(",", ":"))
 
     async def run(self) -> None:
+        """Wake on every new snapshot (the twin's reader thread signals this loop), at least
+        every 0.5 s for the slower topics."""
+        loop = asyncio.get_running_loop()
+        fresh = asyncio.Event()
+
+        def wake() -> None:
+            loop.call_soon_threadsafe(fresh.set)
+
+        self.ctx.twin.on_snapshot(wake)
         while True:
-            await asyncio.sleep(1.0 / MAX_RATE)
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(fresh.wait(), 0.5)
+            fresh.clear()
             with contextlib.suppress(Exception):  # one bad tick must not end the fan-out
                 self.tick(time.monotonic())
 
@@ -79,7 +93,7 @@ class Broadcaster:
         snapshot = self.ctx.twin.snapshot()
         if snapshot is None or not self.clients:
             return
-        messages: dict[str, dict[str, Any]] = {}
+        messages: dict[str, str] = {}
         fresh = snapshot.seq != self._last_seq
         self._last_seq = snapshot.seq
         if fresh:
@@ -131,7 +145,7 @@ async def telemetry(websocket: WebSocket) -> None:
             raise ValueError(f"topics must be among {TOPICS}, rate_hz in [0.1, {MAX_RATE}]")
         client.topics, client.rate_hz = topics, rate
     except (TimeoutError, ValueError, TypeError, AttributeError) as exc:
-        await websocket.send_json(broadcaster.message("error", str(exc)) | {"seq": 0})
+        await websocket.send_text(stamp(broadcaster.message("error", str(exc)), 0))
         await websocket.close(code=1003)
         return
     client.control.append(broadcaster.message("hello", {
@@ -151,12 +165,17 @@ async def telemetry(websocket: WebSocket) -> None:
                 client.dropped = 0
             message = client.control.popleft() if client.control else client.frames.popleft()[1]
             client.seq += 1
-            await websocket.send_json({**message, "seq": client.seq})
+            await websocket.send_text(stamp(message, client.seq))
     except (WebSocketDisconnect, RuntimeError):
         pass
     finally:
         broadcaster.clients.discard(client)
         receiver.cancel()
+
+
+def stamp(message: str, seq: int) -> str:
+    """The message's JSON with this connection's seq added as the first field."""
+    return f'{{"seq":{seq},{message[1:]}'
 
 
 async def _drain(websocket: WebSocket) -> None:

@@ -157,9 +157,21 @@ class SnapshotSource:
 
     _changed: threading.Condition
     _snapshot: Snapshot | None
+    _listeners: list[Callable[[], None]]
 
     def snapshot(self) -> Snapshot | None:
         return self._snapshot
+
+    def on_snapshot(self, callback: Callable[[], None]) -> None:
+        """Call `callback` (from the publishing thread; keep it short) on every snapshot."""
+        self._listeners.append(callback)
+
+    def _published(self, snapshot: Snapshot) -> None:
+        with self._changed:
+            self._snapshot = snapshot
+            self._changed.notify_all()
+        for callback in self._listeners:
+            callback()
 
     def wait_for(self, predicate: Callable[[Snapshot], bool], timeout: float) -> Snapshot:
         """The first snapshot (from now on) satisfying predicate; LinkTimeout otherwise."""
@@ -219,6 +231,7 @@ class SyncLoop(SnapshotSource):
         self._overruns = 0
         self._cycles = 0
         self._snapshot: Snapshot | None = None
+        self._listeners = []
         self._estimate_q: np.ndarray | None = None
         self._stats: LoopStats | None = None
         self._last_cycle = 0.0
@@ -746,9 +759,7 @@ class SyncLoop(SnapshotSource):
             estop_button=bool(state is not None and state.inputs & Inputs.ESTOP_BUTTON),
             suction=self._suction, holding=self._holding, faults=self.faults.active(),
             clearance=clearance, loop=self._loop_stats(now), link=link_stats)
-        with self._changed:
-            self._snapshot = snapshot
-            self._changed.notify_all()
+        self._published(snapshot)
         return snapshot
 
 

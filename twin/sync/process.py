@@ -68,6 +68,7 @@ class SyncProcess(SnapshotSource):
         self._lock = threading.Lock()
         self._changed = threading.Condition()
         self._snapshot: Snapshot | None = None
+        self._listeners = []
         self._reader: threading.Thread | None = None
         self._stopped = False
 
@@ -100,9 +101,7 @@ class SyncProcess(SnapshotSource):
             except (EOFError, OSError):
                 break
             if kind == "snapshot":
-                with self._changed:
-                    self._snapshot = payload[0]
-                    self._changed.notify_all()
+                self._published(payload[0])
             else:
                 request, ok, value = payload
                 with self._lock:
