@@ -43,7 +43,7 @@ class Client:
     wake: asyncio.Event = field(default_factory=asyncio.Event)
     seq: int = 0
     dropped: int = 0
-    last_state: float = 0.0
+    next_state: float = 0.0  # when the next state frame is due (s, monotonic)
 
     def offer(self, message: str, now: float) -> None:
         self.frames.append((now, message))
@@ -119,10 +119,11 @@ class Broadcaster:
             for topic, message in messages.items():
                 if topic not in client.topics:
                     continue
-                if topic == "state":
-                    if now - client.last_state < 1.0 / client.rate_hz - 1e-4:
+                if topic == "state":  # on a schedule, so the rate is exact on average
+                    if now < client.next_state:
                         continue
-                    client.last_state = now
+                    period = 1.0 / client.rate_hz
+                    client.next_state = max(client.next_state + period, now - period / 2)
                 client.offer(message, now)
 
 
