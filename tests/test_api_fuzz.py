@@ -25,7 +25,7 @@ def fuzz(operation: Any, checks: list[Any]) -> None:
     """Run generated cases of one operation against the server."""
 
     @given(case=operation.as_strategy())
-    @settings(max_examples=15, deadline=None, database=None,
+    @settings(max_examples=15, deadline=None, database=None, derandomize=True,
               suppress_health_check=list(HealthCheck))
     def check(case: schemathesis.Case) -> None:
         response = case.call(headers={"Authorization": f"Bearer {ADMIN}"}, timeout=20)

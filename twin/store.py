@@ -179,8 +179,8 @@ class Recorder:
     def _query(self, table: str, clause: str, args: tuple[Any, ...]) -> list[dict[str, Any]]:
         if table not in TABLES:
             raise InvalidInput(f"unknown table {table!r}; choose one of {', '.join(TABLES)}")
-        if any(isinstance(a, int) and a < 0 for a in args):
-            raise InvalidInput("limits and offsets must not be negative")
+        if any(isinstance(a, int) and not 0 <= a < 2**63 for a in args):
+            raise InvalidInput("limits and offsets must be in [0, 2^63)")
         connection = self._connect()
         try:
             connection.row_factory = sqlite3.Row

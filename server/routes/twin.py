@@ -52,7 +52,7 @@ def acknowledge(fault_id: int, ctx: Ctx, who: Operator) -> Result:
 @router.get("/events", summary="The record, newest first, paged", tags=["record"])
 def events(ctx: Ctx, _: Viewer,
            table: Literal["events", "faults", "commands", "motions"] = "events",
-           limit: int = Query(100, ge=1, le=1000), offset: int = Query(0, ge=0),
+           limit: int = Query(100, ge=1, le=1000), offset: int = Query(0, ge=0, le=10_000_000),
            since: float | None = None, until: float | None = None) -> list[dict[str, Any]]:
     if since is None and until is None:
         rows = ctx.recorder.latest(table, limit + offset)[offset:]
