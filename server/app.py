@@ -31,6 +31,7 @@ from .lease import ControlLease
 from .routes import kinematics, motion, twin
 from .settings import Settings
 from .telemetry import Broadcaster, telemetry
+from .view import View
 
 API = "/api/v1"
 WEB = Path(__file__).resolve().parent.parent / "web"
@@ -69,14 +70,17 @@ def create_app(settings: Settings) -> FastAPI:
         app.state.context = ctx
         broadcaster = app.state.broadcaster = Broadcaster(ctx)
         fan_out = asyncio.create_task(broadcaster.run())
+        view = app.state.view = View(settings.host, settings.viser_port, process, layout)
         recorder.event("server", "server", f"started; controller at {url}", session=ctx.session)
         base = f"http://{settings.host}:{settings.port}/"
         print(f"armtwin: dashboard {base}" + (f"?token={generated}" if generated else ""),
-              f"(API {base}api/v1, docs {base}docs; controller {url})", flush=True)
+              f"(API {base}api/v1, docs {base}docs, 3D view http://{settings.host}:"
+              f"{view.port}/; controller {url})", flush=True)
         try:
             yield
         finally:
             fan_out.cancel()
+            view.stop()
             process.stop()
             recorder.close()
             tokens.close()

@@ -28,7 +28,8 @@ def serve_for_tests(data: Path, admin: str, *args: str
     with log_path.open("w") as log:
         process = subprocess.Popen(
             [sys.executable, "-m", "server.cli", "serve", "--port", str(port),
-             "--lease-seconds", "3", *args], env=env, stdout=log, stderr=subprocess.STDOUT)
+             "--viser-port", str(free_port()), "--lease-seconds", "3", *args], env=env,
+            stdout=log, stderr=subprocess.STDOUT)
     base = f"http://127.0.0.1:{port}"
     deadline = time.monotonic() + 60
     while True:

@@ -61,6 +61,14 @@ def test_health_and_metrics(server):
     assert "armtwin_up 1" in metrics and 'armtwin_joint_position_rad{joint="j2"}' in metrics
 
 
+def test_the_viser_view_is_served(server):
+    base, _, _ = server
+    with client(base) as api:
+        view = api.get("/view").json()
+    page = httpx.get(view["url"], timeout=10)  # viser's bundled web client, no network
+    assert page.status_code == 200 and "<html" in page.text.lower()
+
+
 def test_authentication_and_roles(server, tokens):
     base, _, _ = server
     problem(httpx.get(f"{base}/api/v1/robot"), 401, "unauthorized")

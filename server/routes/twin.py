@@ -5,7 +5,7 @@ from __future__ import annotations
 import time
 from typing import Any, Literal
 
-from fastapi import APIRouter, HTTPException, Query
+from fastapi import APIRouter, HTTPException, Query, Request
 from fastapi.responses import JSONResponse, PlainTextResponse
 
 from twin.errors import Conflict
@@ -60,6 +60,12 @@ def events(ctx: Ctx, _: Viewer,
         rows = ctx.recorder.between(table, since or 0.0, until or time.time() + 1.0, limit,
                                     offset)
     return [plain(r) for r in rows]
+
+
+@router.get("/view", summary="Where the viser 3D view is served", tags=["health"])
+def view(request: Request, ctx: Ctx, _: Viewer) -> dict[str, object]:
+    return {"port": request.app.state.view.port,
+            "url": f"http://{ctx.settings.host}:{request.app.state.view.port}/"}
 
 
 @router.get("/health", summary="Liveness and readiness with reasons", tags=["health"])

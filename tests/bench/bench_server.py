@@ -113,7 +113,8 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as data:
         env = {**os.environ, "ARMTWIN_ADMIN_TOKEN": TOKEN, "ARMTWIN_DATA_DIR": data}
         server = subprocess.Popen([sys.executable, "-m", "server.cli", "serve", "--port",
-                                   str(port)], env=env, stdout=subprocess.DEVNULL)
+                                   str(port), "--viser-port", str(port + 1)], env=env,
+                                  stdout=subprocess.DEVNULL)
         base = f"http://127.0.0.1:{port}"
         try:
             deadline = time.monotonic() + 60
