@@ -28,6 +28,7 @@ from . import problems
 from .auth import Role, TokenStore
 from .context import Context
 from .lease import ControlLease
+from .models import PROBLEMS
 from .routes import kinematics, motion, twin
 from .settings import Settings
 from .telemetry import Broadcaster, telemetry
@@ -92,7 +93,7 @@ def create_app(settings: Settings) -> FastAPI:
                               "operators and MES/PLC gateways, WebSocket telemetry.")
     problems.install(app)
     for module in (kinematics, motion, twin):
-        app.include_router(module.router, prefix=API)
+        app.include_router(module.router, prefix=API, responses=PROBLEMS)
     app.add_api_websocket_route(f"{API}/telemetry", telemetry)
 
     app.add_middleware(BodyLimit, limit=settings.max_body_bytes)

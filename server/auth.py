@@ -50,6 +50,11 @@ class TokenStore:
             digest TEXT NOT NULL UNIQUE, created REAL NOT NULL)""")
         self._db.commit()
         self._lock = threading.Lock()
+        # every request checks a token: keep the digests in memory (this process is the only
+        # writer of the table, so the cache is updated wherever the table is)
+        self._known: dict[str, Principal] = {
+            digest: Principal(token_id, name, Role[role.upper()]) for token_id, name, role, digest
+            in self._db.execute("SELECT id, name, role, digest FROM tokens")}
 
     def close(self) -> None:
         self._db.close()
@@ -69,13 +74,12 @@ class TokenStore:
                 (name, role.name.lower(), _digest(token), time.time()))
             token_id = cursor.lastrowid if cursor.rowcount else self._db.execute(
                 "SELECT id FROM tokens WHERE digest = ?", (_digest(token),)).fetchone()[0]
-        return token, Principal(int(token_id or 0), name, role)
+            principal = self._known.setdefault(_digest(token),
+                                               Principal(int(token_id or 0), name, role))
+        return token, principal
 
     def verify(self, token: str) -> Principal | None:
-        with self._lock:
-            row = self._db.execute("SELECT id, name, role FROM tokens WHERE digest = ?",
-                                   (_digest(token),)).fetchone()
-        return None if row is None else Principal(row[0], row[1], Role[row[2].upper()])
+        return self._known.get(_digest(token))
 
     def list(self) -> list[dict[str, object]]:
         with self._lock:
@@ -84,4 +88,6 @@ class TokenStore:
 
     def revoke(self, token_id: int) -> bool:
         with self._lock, self._db:
-            return self._db.execute("DELETE FROM tokens WHERE id = ?", (token_id,)).rowcount > 0
+            gone = self._db.execute("DELETE FROM tokens WHERE id = ?", (token_id,)).rowcount > 0
+            self._known = {d: p for d, p in self._known.items() if p.token_id != token_id}
+            return gone

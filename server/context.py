@@ -7,7 +7,7 @@ import itertools
 import threading
 import uuid
 from collections import OrderedDict
-from collections.abc import Callable
+from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, field
 from typing import Annotated
 
@@ -67,7 +67,7 @@ class Context:
         return found
 
 
-def context(request: Request) -> Context:
+async def context(request: Request) -> Context:
     ctx: Context = request.app.state.context
     return ctx
 
@@ -81,8 +81,8 @@ def _principal(ctx: Context, authorization: str | None) -> Principal:
     return principal
 
 
-def principal(ctx: Annotated[Context, Depends(context)],
-              authorization: Annotated[str | None, Header()] = None) -> Principal:
+async def principal(ctx: Annotated[Context, Depends(context)],
+                    authorization: Annotated[str | None, Header()] = None) -> Principal:
     return _principal(ctx, authorization)
 
 
@@ -94,10 +94,10 @@ def websocket_principal(websocket: WebSocket) -> Principal:
     return _principal(ctx, header)
 
 
-def role(minimum: Role) -> Callable[[Principal], Principal]:
+def role(minimum: Role) -> Callable[[Principal], Awaitable[Principal]]:
     """A dependency admitting `minimum` and higher roles (403 otherwise)."""
 
-    def check(who: Annotated[Principal, Depends(principal)]) -> Principal:
+    async def check(who: Annotated[Principal, Depends(principal)]) -> Principal:
         if who.role < minimum:
             raise HTTPException(403, f"{minimum.name.lower()} role required; "
                                      f"{who.name!r} is a {who.role.name.lower()}")

@@ -145,3 +145,35 @@ class TokenCreated(Model):
 
 class Result(Model):
     result: str | int | list[int] | bool | None
+
+
+class Health(Model):
+    live: bool
+    ready: bool
+    reasons: list[str] = Field(description="why not ready (empty when ready)")
+    session: str
+
+
+class Problem(BaseModel):
+    """An RFC 9457 problem (application/problem+json); extra members depend on the type:
+    errors (validation), joint, value, limit (joint-limit), distance (unreachable), reason,
+    sample, time (trajectory-refused), state (conflict)."""
+
+    model_config = ConfigDict(extra="allow")
+
+    type: str = Field(examples=["/problems/conflict"])
+    title: str
+    status: int
+    detail: str
+
+
+#: the error responses every route may give, documented once
+PROBLEMS: dict[int | str, dict[str, object]] = {
+    status: {"model": Problem, "description": text,
+             "content": {"application/problem+json": {"schema": {"$ref":
+                                                                "#/components/schemas/Problem"}}}}
+    for status, text in ((401, "No or unknown bearer token"), (403, "Role too low"),
+                         (404, "Not found"), (409, "The twin's state does not allow this"),
+                         (413, "Body too large"), (422, "Invalid input"),
+                         (503, "Controller not connected"), (504, "Controller timeout"))
+}

@@ -40,7 +40,7 @@ router = APIRouter(tags=["robot"])
 
 
 @router.get("/robot", summary="Joints, limits, dimensions, DH table, named poses")
-def robot(ctx: Ctx, _: Viewer) -> dict[str, object]:
+async def robot(ctx: Ctx, _: Viewer) -> dict[str, object]:
     m = ctx.model
     lim = m.limits
     return {
@@ -56,7 +56,7 @@ def robot(ctx: Ctx, _: Viewer) -> dict[str, object]:
 
 
 @router.post("/kinematics/fk", response_model=FKResponse, summary="Forward kinematics")
-def fk(body: FKRequest, ctx: Ctx, _: Viewer) -> FKResponse:
+async def fk(body: FKRequest, ctx: Ctx, _: Viewer) -> FKResponse:
     q = ctx.model.check_joints(body.joints)
     return FKResponse(joints=q.tolist(), position=tool_point(ctx.model, q).tolist(),
                       pitch=tool_pitch(ctx.model, q), T=tool_pose(ctx.model, q).tolist())
@@ -80,7 +80,7 @@ def ik(body: IKRequest, ctx: Ctx, _: Viewer) -> IKResponse:
 
 @router.post("/kinematics/jacobian", response_model=JacobianResponse,
              summary="Jacobians, manipulability and singularity")
-def jacobians(body: FKRequest, ctx: Ctx, _: Viewer) -> JacobianResponse:
+async def jacobians(body: FKRequest, ctx: Ctx, _: Viewer) -> JacobianResponse:
     q = ctx.model.check_joints(body.joints)
     report = singularity(ctx.model, q)
     return JacobianResponse(joints=q.tolist(), geometric=jacobian(ctx.model, q).tolist(),

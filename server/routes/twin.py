@@ -12,7 +12,7 @@ from twin.errors import Conflict
 
 from ..auth import Role
 from ..context import Admin, Ctx, Operator, Viewer
-from ..models import Result, TokenCreated, TokenRequest
+from ..models import Health, Result, TokenCreated, TokenRequest
 from ..serialize import plain, snapshot_json
 
 router = APIRouter(tags=["twin"])
@@ -68,7 +68,9 @@ def view(request: Request, ctx: Ctx, _: Viewer) -> dict[str, object]:
             "url": f"http://{ctx.settings.host}:{request.app.state.view.port}/"}
 
 
-@router.get("/health", summary="Liveness and readiness with reasons", tags=["health"])
+@router.get("/health", summary="Liveness and readiness with reasons", tags=["health"],
+            response_model=Health,
+            responses={503: {"model": Health, "description": "Live but not ready"}})
 def health(ctx: Ctx) -> JSONResponse:
     snapshot = ctx.twin.snapshot()
     reasons = []
