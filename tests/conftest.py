@@ -4,9 +4,14 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import settings
 
 from twin.description import load_model
 from twin.model import ArmModel
+
+# the same examples on every run (CI included): a property test that fails, fails every time
+settings.register_profile("armtwin", derandomize=True, deadline=None)
+settings.load_profile("armtwin")
 
 
 @pytest.fixture(scope="session")

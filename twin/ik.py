@@ -378,22 +378,38 @@ def _dls(model: ArmModel, target: tuple[float, float, float], phi: float | None,
         # a_k = dr/dq_k (radial row), b_k = dz/dq_k (height row)
         lam = MU * err2 + LAMBDA_MIN
         d1 = r * et / (r * r + lam)
-        Aaa = a2 * a2 + a3 * a3 + a4 * a4 + lam
-        Abb = b2 * b2 + b3 * b3 + b4 * b4 + lam
-        Aab = a2 * b2 + a3 * b3 + a4 * b4
-        if phi is None:
-            det = Aaa * Abb - Aab * Aab
-            ya, yb = (Abb * er - Aab * ez) / det, (Aaa * ez - Aab * er) / det
-            d2, d3, d4 = a2 * ya + b2 * yb, a3 * ya + b3 * yb, a4 * ya + b4 * yb
-        else:  # symmetric 3x3 [[Aaa, Aab, Aac], [Aab, Abb, Abc], [Aac, Abc, Acc]], by cofactors
-            Aac, Abc, Acc = a2 + a3 + a4, b2 + b3 + b4, 3.0 + lam
-            m11, m12, m13 = Abb * Acc - Abc * Abc, Aab * Acc - Abc * Aac, Aab * Abc - Abb * Aac
-            m22, m23, m33 = Aaa * Acc - Aac * Aac, Aaa * Abc - Aab * Aac, Aaa * Abb - Aab * Aab
-            det = Aaa * m11 - Aab * m12 + Aac * m13
-            ya = (m11 * er - m12 * ez + m13 * ep) / det
-            yb = (-m12 * er + m22 * ez - m23 * ep) / det
-            yc = (m13 * er - m23 * ez + m33 * ep) / det
-            d2, d3, d4 = a2 * ya + b2 * yb + yc, a3 * ya + b3 * yb + yc, a4 * ya + b4 * yb + yc
+        if (q1 <= lo[0] and d1 < 0) or (q1 >= hi[0] and d1 > 0):
+            d1 = 0.0  # at its limit and pushed outwards: held
+        # active set: a pitch joint on a limit that the step pushes outwards is taken out of
+        # the system (f_k = 0) and the others solve the task without it, in a second pass
+        f2 = f3 = f4 = 1.0
+        for _ in range(2):
+            A2, A3, A4, B2, B3, B4 = a2 * f2, a3 * f3, a4 * f4, b2 * f2, b3 * f3, b4 * f4
+            Aaa = A2 * A2 + A3 * A3 + A4 * A4 + lam
+            Abb = B2 * B2 + B3 * B3 + B4 * B4 + lam
+            Aab = A2 * B2 + A3 * B3 + A4 * B4
+            if phi is None:
+                det = Aaa * Abb - Aab * Aab
+                ya, yb = (Abb * er - Aab * ez) / det, (Aaa * ez - Aab * er) / det
+                d2, d3, d4 = A2 * ya + B2 * yb, A3 * ya + B3 * yb, A4 * ya + B4 * yb
+            else:  # symmetric 3x3 [[Aaa, Aab, Aac], [Aab, Abb, Abc], [Aac, Abc, Acc]]
+                Aac, Abc, Acc = A2 + A3 + A4, B2 + B3 + B4, f2 + f3 + f4 + lam
+                m11, m12 = Abb * Acc - Abc * Abc, Aab * Acc - Abc * Aac
+                m13, m22 = Aab * Abc - Abb * Aac, Aaa * Acc - Aac * Aac
+                m23, m33 = Aaa * Abc - Aab * Aac, Aaa * Abb - Aab * Aab
+                det = Aaa * m11 - Aab * m12 + Aac * m13
+                ya = (m11 * er - m12 * ez + m13 * ep) / det
+                yb = (-m12 * er + m22 * ez - m23 * ep) / det
+                yc = (m13 * er - m23 * ez + m33 * ep) / det
+                d2 = A2 * ya + B2 * yb + yc * f2
+                d3 = A3 * ya + B3 * yb + yc * f3
+                d4 = A4 * ya + B4 * yb + yc * f4
+            g2 = 0.0 if (q2 <= lo[1] and d2 < 0) or (q2 >= hi[1] and d2 > 0) else f2
+            g3 = 0.0 if (q3 <= lo[2] and d3 < 0) or (q3 >= hi[2] and d3 > 0) else f3
+            g4 = 0.0 if (q4 <= lo[3] and d4 < 0) or (q4 >= hi[3] and d4 > 0) else f4
+            if (g2, g3, g4) == (f2, f3, f4):
+                break
+            f2, f3, f4 = g2, g3, g4
         step = 1.0
         for _ in range(4):  # halve the step until the error falls
             n1 = min(max(q1 + step * d1, lo[0]), hi[0])
@@ -408,4 +424,3 @@ def _dls(model: ArmModel, target: tuple[float, float, float], phi: float | None,
             return (q1, q2, q3, q4), math.sqrt(err2), math.inf, iteration, False  # stuck
         q1, q2, q3, q4, state = n1, n2, n3, n4, trial
     return (q1, q2, q3, q4), math.sqrt(state[4]), math.inf, max_iterations, False
-
