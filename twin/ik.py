@@ -383,8 +383,10 @@ def _dls(model: ArmModel, target: tuple[float, float, float], phi: float | None,
         # active set: a pitch joint on a limit that the step pushes outwards is taken out of
         # the system (f_k = 0) and the others solve the task without it, in a second pass
         f2 = f3 = f4 = 1.0
+        A2, A3, A4, B2, B3, B4 = a2, a3, a4, b2, b3, b4
+        on_limit = (q2 <= lo[1] or q2 >= hi[1] or q3 <= lo[2] or q3 >= hi[2]
+                    or q4 <= lo[3] or q4 >= hi[3])
         for _ in range(2):
-            A2, A3, A4, B2, B3, B4 = a2 * f2, a3 * f3, a4 * f4, b2 * f2, b3 * f3, b4 * f4
             Aaa = A2 * A2 + A3 * A3 + A4 * A4 + lam
             Abb = B2 * B2 + B3 * B3 + B4 * B4 + lam
             Aab = A2 * B2 + A3 * B3 + A4 * B4
@@ -404,12 +406,15 @@ def _dls(model: ArmModel, target: tuple[float, float, float], phi: float | None,
                 d2 = A2 * ya + B2 * yb + yc * f2
                 d3 = A3 * ya + B3 * yb + yc * f3
                 d4 = A4 * ya + B4 * yb + yc * f4
+            if not on_limit:
+                break
             g2 = 0.0 if (q2 <= lo[1] and d2 < 0) or (q2 >= hi[1] and d2 > 0) else f2
             g3 = 0.0 if (q3 <= lo[2] and d3 < 0) or (q3 >= hi[2] and d3 > 0) else f3
             g4 = 0.0 if (q4 <= lo[3] and d4 < 0) or (q4 >= hi[3] and d4 > 0) else f4
-            if (g2, g3, g4) == (f2, f3, f4):
+            if g2 == f2 and g3 == f3 and g4 == f4:
                 break
             f2, f3, f4 = g2, g3, g4
+            A2, A3, A4, B2, B3, B4 = a2 * f2, a3 * f3, a4 * f4, b2 * f2, b3 * f3, b4 * f4
         step = 1.0
         for _ in range(4):  # halve the step until the error falls
             n1 = min(max(q1 + step * d1, lo[0]), hi[0])
