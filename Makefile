@@ -17,10 +17,12 @@ $(VENV)/.installed-test: pyproject.toml | $(BIN)/python
 	$(BIN)/pip install --quiet -e '.[test,bench]'
 	touch $@ $(VENV)/.installed
 
-# check_urdf (Debian's liburdfdom-tools) validates urdf/ in the tests.
+# check_urdf (Debian's liburdfdom-tools) validates urdf/ in the tests; Debian's Chromium
+# runs the dashboard's browser tests (Playwright drives it; it downloads no browser).
 system-deps:
-	@command -v check_urdf >/dev/null || { apt-get update -qq && \
-		DEBIAN_FRONTEND=noninteractive apt-get install -y -qq liburdfdom-tools; }
+	@{ command -v check_urdf >/dev/null && command -v chromium >/dev/null; } || { \
+		apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq \
+		liburdfdom-tools chromium; }
 
 run: $(VENV)/.installed
 	$(BIN)/armtwin serve

@@ -21,6 +21,13 @@ def _record(ctx: Ctx, who: Principal, name: str, params: dict[str, object],
     ctx.recorder.command(name, who.name, params, result)
 
 
+@router.get("/lease", tags=["lease"], summary="Who holds the control lease")
+def current_lease(ctx: Ctx, _: Viewer) -> dict[str, object]:
+    lease = ctx.lease.current()
+    return {"holder": lease.holder if lease else None,
+            "expires_in": lease.expires - ctx.lease.clock() if lease else None}
+
+
 @router.post("/lease", response_model=LeaseModel, tags=["lease"],
              summary="Acquire the exclusive control lease (admins may take it over)")
 def acquire(ctx: Ctx, who: Operator, takeover: bool = False) -> LeaseModel:

@@ -1,0 +1,92 @@
+"""The dashboard in a real browser (Debian's Chromium, headless, driven by Playwright)
+against a real server with the emulator: log in, live state, hold-to-run jog, e-stop,
+acknowledge and reset. Screenshots of each step go to tests/artifacts/."""
+
+from __future__ import annotations
+
+import os
+import shutil
+from pathlib import Path
+
+import pytest
+from playwright.sync_api import expect, sync_playwright
+
+from .served import serve_for_tests
+
+ADMIN = "dashboard-admin-token-0123456789"
+CHROMIUM = "/usr/bin/chromium"
+FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
+         "--disable-component-update", "--disable-sync", "--no-first-run"]
+ARTIFACTS = Path(__file__).parent / "artifacts"
+
+
+@pytest.fixture(scope="module")
+def browser_page(tmp_path_factory):
+    if not shutil.which(CHROMIUM):
+        if os.environ.get("CI"):
+            pytest.fail("Chromium is missing: .ci/run (make test) installs Debian's chromium")
+        pytest.skip("Chromium is not installed (apt-get install chromium)")
+    ARTIFACTS.mkdir(exist_ok=True)
+    for served in serve_for_tests(tmp_path_factory.mktemp("dashboard"), ADMIN):
+        with sync_playwright() as playwright:
+            browser = playwright.chromium.launch(executable_path=CHROMIUM, args=FLAGS)
+            page = browser.new_page(viewport={"width": 1280, "height": 900})
+            yield served[0], page
+            browser.close()
+
+
+def test_dashboard_login_jog_estop_and_reset(browser_page):
+    base, page = browser_page
+    page.goto(f"{base}/?token={ADMIN}")
+    expect(page.locator("#app")).to_be_visible()
+    assert "token" not in page.url  # the token left the address bar
+    expect(page.locator("#lifecycle")).to_have_text("connected", timeout=15000)
+    page.screenshot(path=ARTIFACTS / "1-connected.png")
+
+    page.click("#take")
+    expect(page.locator("#lease")).to_have_text("admin", timeout=5000)
+    page.click("#enable")
+    expect(page.locator("#lifecycle")).to_have_text("enabled", timeout=10000)
+    before = float(page.locator("#q0").inner_text())
+
+    jog = page.locator("#jog-j1-plus")
+    jog.hover()
+    page.mouse.down()  # hold to run
+    expect(page.locator("#lifecycle")).to_have_text("jogging", timeout=5000)
+    page.wait_for_timeout(800)
+    page.screenshot(path=ARTIFACTS / "2-jogging.png")
+    page.mouse.up()  # released: the jog stops
+    expect(page.locator("#lifecycle")).to_have_text("enabled", timeout=5000)
+    page.wait_for_timeout(600)
+    moved = float(page.locator("#q0").inner_text()) - before
+    assert 0.1 < moved < 0.5, moved  # ~0.3 rad/s for ~0.8 s
+    settled = page.locator("#q0").inner_text()
+    page.wait_for_timeout(500)
+    assert page.locator("#q0").inner_text() == settled  # it stays stopped
+
+    page.keyboard.press("Escape")  # the e-stop shortcut
+    expect(page.locator("#lifecycle")).to_have_text("estop", timeout=5000)
+    expect(page.locator('#faults li[data-code="ESTOP"]')).to_be_visible()
+    page.screenshot(path=ARTIFACTS / "3-estop.png")
+    for button in page.locator("#faults button").all():
+        button.click()
+    page.wait_for_timeout(300)
+    page.click("#reset")
+    expect(page.locator("#lifecycle")).to_have_text("connected", timeout=10000)
+    expect(page.locator("#faults li.none")).to_be_visible()
+    page.screenshot(path=ARTIFACTS / "4-reset.png")
+
+
+def test_login_form_and_bad_token(browser_page):
+    base, page = browser_page
+    context = page.context.browser.new_context()
+    fresh = context.new_page()
+    fresh.goto(f"{base}/")
+    expect(fresh.locator("#login")).to_be_visible()
+    fresh.fill("#token", "not-a-token")
+    fresh.click("#login-form button")
+    expect(fresh.locator("#login-error")).to_contain_text("unknown token")
+    fresh.fill("#token", ADMIN)
+    fresh.click("#login-form button")
+    expect(fresh.locator("#app")).to_be_visible()
+    context.close()

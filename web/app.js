@@ -1,0 +1,188 @@
+// armtwin dashboard: live state over the telemetry WebSocket, commands over REST.
+// The token comes from ?token= (then leaves the URL) or the login form, and lives in
+// sessionStorage for this tab only.
+
+const API = "/api/v1";
+const JOINTS = ["j1", "j2", "j3", "j4"];
+const JOG_RENEW_MS = 100; // well inside the 200 ms deadman
+let token = null;
+let lease = null;
+let leaseTimer = null;
+let jogTimer = null;
+let socket = null;
+
+const $ = (id) => document.getElementById(id);
+
+function say(text, error = false) {
+  $("message").textContent = text;
+  $("message").className = error ? "message error" : "message";
+}
+
+async function call(method, path, body, extra = {}) {
+  const headers = { Authorization: `Bearer ${token}`, ...extra };
+  if (lease) headers["X-Lease"] = lease;
+  if (body !== undefined) headers["Content-Type"] = "application/json";
+  const response = await fetch(API + path, {
+    method, headers, body: body === undefined ? undefined : JSON.stringify(body),
+  });
+  const data = response.status === 204 ? null : await response.json();
+  if (!response.ok) throw new Error(data && data.detail ? data.detail : response.statusText);
+  return data;
+}
+
+async function act(what, fn) {
+  try {
+    await fn();
+    say(`${what}: done`);
+  } catch (error) {
+    say(`${what}: ${error.message}`, true);
+  }
+}
+
+// -- the control lease: taken on request, renewed while held ------------------------------
+async function takeControl() {
+  const got = await call("POST", "/lease");
+  lease = got.id;
+  clearInterval(leaseTimer);
+  leaseTimer = setInterval(() => call("PUT", `/lease/${lease}`).catch(() => {
+    lease = null;
+    clearInterval(leaseTimer);
+    say("the control lease was lost", true);
+  }), Math.max(1000, (got.expires_in * 1000) / 3));
+}
+
+// -- jogging: hold to run; release, leaving the button, blur or a lost socket stop it ----
+function startJog(joint, sign) {
+  stopJog(false);
+  const speed = Number($("speed").value);
+  const velocity = JOINTS.map((_, i) => (i === joint ? sign * speed : 0));
+  const renew = () => call("POST", "/motion/jog", { mode: "joint", velocity })
+    .catch((error) => { say(`jog: ${error.message}`, true); stopJog(true); });
+  renew();
+  jogTimer = setInterval(renew, JOG_RENEW_MS);
+}
+
+function stopJog(send = true) {
+  if (jogTimer === null) return;
+  clearInterval(jogTimer);
+  jogTimer = null;
+  if (send) call("POST", "/motion/stop").catch(() => {});
+}
+
+function buildJoints() {
+  const body = $("joints").querySelector("tbody");
+  JOINTS.forEach((name, i) => {
+    const row = document.createElement("tr");
+    row.innerHTML = `<td>${name}</td><td id="q${i}">-</td><td></td>`;
+    for (const sign of [-1, 1]) {
+      const button = document.createElement("button");
+      button.className = "jog";
+      button.id = `jog-${name}-${sign > 0 ? "plus" : "minus"}`;
+      button.textContent = sign > 0 ? "+" : "−";
+      button.addEventListener("pointerdown", (e) => {
+        button.setPointerCapture(e.pointerId);
+        startJog(i, sign);
+      });
+      for (const end of ["pointerup", "pointercancel", "lostpointercapture"]) {
+        button.addEventListener(end, () => stopJog());
+      }
+      row.lastChild.appendChild(button);
+    }
+    body.appendChild(row);
+  });
+  window.addEventListener("blur", () => stopJog());
+}
+
+// -- live state --------------------------------------------------------------------------
+function showState(s) {
+  $("lifecycle").textContent = s.lifecycle;
+  $("controller").textContent = s.controller.toLowerCase();
+  $("link").textContent = s.stale ? `stale ${s.feedback_age.toFixed(2)} s`
+    : `ok, ${s.link.crc_errors} crc errors`;
+  s.q.forEach((v, i) => { $(`q${i}`).textContent = v.toFixed(4); });
+  $("tool").textContent = s.tool.map((v) => v.toFixed(3)).join(", ");
+  $("pitch").textContent = s.pitch.toFixed(3);
+  const list = $("faults");
+  list.innerHTML = "";
+  if (!s.faults.length) list.innerHTML = '<li class="none">none</li>';
+  for (const f of s.faults) {
+    const item = document.createElement("li");
+    item.className = "fault";
+    item.dataset.code = f.code;
+    item.textContent = `${f.code} (${f.severity}, x${f.count}): ${f.message} `;
+    if (!f.acknowledged) {
+      const ack = document.createElement("button");
+      ack.textContent = "Acknowledge";
+      ack.addEventListener("click", () => act("acknowledge", () =>
+        call("POST", `/faults/${f.id}/ack`)));
+      item.appendChild(ack);
+    }
+    list.appendChild(item);
+  }
+}
+
+function connect() {
+  const scheme = location.protocol === "https:" ? "wss" : "ws";
+  socket = new WebSocket(`${scheme}://${location.host}${API}/telemetry?token=${token}`);
+  socket.onopen = () => socket.send(JSON.stringify({ subscribe: ["state"], rate_hz: 10 }));
+  socket.onmessage = (event) => {
+    const message = JSON.parse(event.data);
+    if (message.topic === "state") showState(message.data);
+  };
+  socket.onclose = () => {
+    stopJog();
+    $("link").textContent = "dashboard disconnected";
+    setTimeout(connect, 1000);
+  };
+}
+
+async function refreshLease() {
+  try {
+    const current = await call("GET", "/lease");
+    $("lease").textContent = current.holder || "free";
+  } catch { /* shown on the next try */ }
+}
+
+async function start() {
+  try {
+    await call("GET", "/robot");
+  } catch (error) {
+    sessionStorage.removeItem("armtwin-token");
+    $("login").hidden = false;
+    $("login-error").textContent = error.message;
+    return;
+  }
+  $("login").hidden = true;
+  $("app").hidden = false;
+  buildJoints();
+  connect();
+  setInterval(refreshLease, 1000);
+  const view = await call("GET", "/view");
+  $("view").src = `${location.protocol}//${location.hostname}:${view.port}/`;
+}
+
+$("estop").addEventListener("click", () => act("e-stop", () => call("POST", "/motion/estop")));
+window.addEventListener("keydown", (e) => {
+  if (e.key === "Escape") act("e-stop", () => call("POST", "/motion/estop"));
+});
+$("take").addEventListener("click", () => act("take control", takeControl));
+$("enable").addEventListener("click", () => act("enable", () => call("POST", "/motion/enable")));
+$("stop").addEventListener("click", () => act("stop", () => call("POST", "/motion/stop")));
+$("reset").addEventListener("click", () => act("reset", () => call("POST", "/motion/reset")));
+$("speed").addEventListener("input", () => {
+  $("speed-value").textContent = Number($("speed").value).toFixed(2);
+});
+$("login-form").addEventListener("submit", (e) => {
+  e.preventDefault();
+  token = $("token").value.trim();
+  sessionStorage.setItem("armtwin-token", token);
+  start();
+});
+
+const fromUrl = new URLSearchParams(location.search).get("token");
+if (fromUrl) {
+  sessionStorage.setItem("armtwin-token", fromUrl);
+  history.replaceState(null, "", location.pathname); // the token leaves the URL
+}
+token = sessionStorage.getItem("armtwin-token");
+if (token) start(); else $("login").hidden = false;
