@@ -27,7 +27,9 @@ def browser_page(tmp_path_factory):
             pytest.fail("Chromium is missing: .ci/run (make test) installs Debian's chromium")
         pytest.skip("Chromium is not installed (apt-get install chromium)")
     ARTIFACTS.mkdir(exist_ok=True)
-    for served in serve_for_tests(tmp_path_factory.mktemp("dashboard"), ADMIN):
+    # a 10 s lease: the page renews it every few seconds even on a loaded machine
+    for served in serve_for_tests(tmp_path_factory.mktemp("dashboard"), ADMIN,
+                                  "--lease-seconds", "10"):
         with sync_playwright() as playwright:
             browser = playwright.chromium.launch(executable_path=CHROMIUM, args=FLAGS)
             page = browser.new_page(viewport={"width": 1280, "height": 900})
@@ -40,11 +42,13 @@ def test_dashboard_login_jog_estop_and_reset(browser_page):
     page.goto(f"{base}/?token={ADMIN}")
     expect(page.locator("#app")).to_be_visible()
     assert "token" not in page.url  # the token left the address bar
+    page.screenshot(path=ARTIFACTS / "0-opened.png")
     expect(page.locator("#lifecycle")).to_have_text("connected", timeout=15000)
     page.screenshot(path=ARTIFACTS / "1-connected.png")
 
     page.click("#take")
-    expect(page.locator("#lease")).to_have_text("admin", timeout=5000)
+    expect(page.locator("#message")).to_have_text("take control: done", timeout=10000)
+    expect(page.locator("#lease")).to_have_text("admin", timeout=10000)
     page.click("#enable")
     expect(page.locator("#lifecycle")).to_have_text("enabled", timeout=10000)
     before = float(page.locator("#q0").inner_text())

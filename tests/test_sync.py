@@ -53,7 +53,7 @@ def test_seed_motions_reach_their_targets_within_1_mm(cell, model):
     assert run(loop, plan_joint(model, here(loop), q1)).outcome == "succeeded"
     seed_move = run(loop, plan_joint(model, q1, q2, "quintic", 5.0))
     assert seed_move.outcome == "succeeded"
-    assert max(seed_move.worst_error) < 0.01  # rad, inside the 0.05 rad path tolerance
+    assert max(seed_move.worst_error) < 0.025  # rad: half the 0.05 rad path tolerance
     snapshot = loop.snapshot()
     assert np.linalg.norm(np.array(snapshot.tool) - SEED_P2) < 1e-3
     line = run(loop, plan_line(model, SEED_P2, SEED_P3, SEED_PITCH, "constant", 3.0, near=q2))

@@ -234,6 +234,7 @@ class SyncLoop(SnapshotSource):
         self._listeners = []
         self._estimate_q: np.ndarray | None = None
         self._stats: LoopStats | None = None
+        self._resetting = False  # a reset is under way: latched conditions may clear
         self._last_cycle = 0.0
         self._stats_time = 0.0
         self._estop_origin = "operator"
@@ -420,7 +421,9 @@ class SyncLoop(SnapshotSource):
         elif connected:
             self.faults.condition_cleared("LINK_DOWN")
         if self._stale_cycles >= self.settings.stale_cycles and \
-                self.lifecycle != Lifecycle.DISCONNECTED:
+                self.lifecycle in (Lifecycle.ENABLED, Lifecycle.MOVING, Lifecycle.JOGGING):
+            # with the drives off a gap only makes the state stale; while commanding, it
+            # is a fault and the arm holds
             self._raise("FEEDBACK_TIMEOUT", now, age_ms=min(age, 1e6) * 1e3)
         if not stale:
             self.faults.condition_cleared("FEEDBACK_TIMEOUT")
@@ -447,9 +450,10 @@ class SyncLoop(SnapshotSource):
             origin = ("the e-stop button" if state.fault == FaultCode.ESTOP_BUTTON
                       else "the controller")
             self._raise("ESTOP", now, origin=origin)
-        else:
-            if not state.inputs & Inputs.ESTOP_BUTTON:
-                self.faults.condition_cleared("ESTOP")
+        elif self._resetting and not state.inputs & Inputs.ESTOP_BUTTON:
+            # only once the operator resets: the controller's ESTOP shows a frame or two
+            # after an e-stop from here, and must count as the same occurrence
+            self.faults.condition_cleared("ESTOP")
         if controller == ControllerState.FAULT:
             self._raise("CONTROLLER_FAULT", now, fault=state.fault.name)
         elif self.lifecycle in (Lifecycle.ENABLED, Lifecycle.MOVING, Lifecycle.JOGGING) and \
@@ -638,6 +642,7 @@ class SyncLoop(SnapshotSource):
             latest = self.link.latest()
             if latest and latest[0].state in (ControllerState.FAULT, ControllerState.ESTOP):
                 self.link.send(Reset())
+            self._resetting = True
             return self._wait(lambda: self._try_reset(), future, now, "reset")
         if life in (Lifecycle.FAULT, Lifecycle.ESTOP):
             raise Conflict(f"{life.value} is latched: acknowledge and reset first",
@@ -703,6 +708,7 @@ class SyncLoop(SnapshotSource):
                                     fault.count, fault.message)
         if remaining:
             return False
+        self._resetting = False
         estimate = self.estimator.update(self.settings.clock(), np.zeros(4), None)
         if estimate is not None:
             self._hold = estimate.q.copy()
