@@ -68,6 +68,16 @@ def test_dashboard_login_jog_estop_and_reset(browser_page):
     page.wait_for_timeout(500)
     assert page.locator("#q0").inner_text() == settled  # it stays stopped
 
+    z0 = float(page.locator("#tool").inner_text().split(",")[2])
+    page.keyboard.down("PageUp")  # Cartesian jog up at the slider's 50 mm/s, held
+    expect(page.locator("#lifecycle")).to_have_text("jogging", timeout=5000)
+    page.wait_for_timeout(1000)
+    page.keyboard.up("PageUp")
+    expect(page.locator("#lifecycle")).to_have_text("enabled", timeout=5000)
+    page.wait_for_timeout(400)
+    rise = float(page.locator("#tool").inner_text().split(",")[2]) - z0
+    assert 0.02 < rise < 0.09, rise  # ~50 mm/s for ~1 s
+
     page.keyboard.press("Escape")  # the e-stop shortcut
     expect(page.locator("#lifecycle")).to_have_text("estop", timeout=5000)
     expect(page.locator('#faults li[data-code="ESTOP"]')).to_be_visible()

@@ -52,11 +52,9 @@ async function takeControl() {
 }
 
 // -- jogging: hold to run; release, leaving the button, blur or a lost socket stop it ----
-function startJog(joint, sign) {
+function startJog(mode, velocity) {
   stopJog(false);
-  const speed = Number($("speed").value);
-  const velocity = JOINTS.map((_, i) => (i === joint ? sign * speed : 0));
-  const renew = () => call("POST", "/motion/jog", { mode: "joint", velocity })
+  const renew = () => call("POST", "/motion/jog", { mode, velocity })
     .catch((error) => { say(`jog: ${error.message}`, true); stopJog(true); });
   renew();
   jogTimer = setInterval(renew, JOG_RENEW_MS);
@@ -79,19 +77,58 @@ function buildJoints() {
       button.className = "jog";
       button.id = `jog-${name}-${sign > 0 ? "plus" : "minus"}`;
       button.textContent = sign > 0 ? "+" : "−";
-      button.addEventListener("pointerdown", (e) => {
-        button.setPointerCapture(e.pointerId);
-        startJog(i, sign);
+      holdToRun(button, () => {
+        const speed = Number($("speed").value);
+        return ["joint", JOINTS.map((_, k) => (k === i ? sign * speed : 0))];
       });
-      for (const end of ["pointerup", "pointercancel", "lostpointercapture"]) {
-        button.addEventListener(end, () => stopJog());
-      }
       row.lastChild.appendChild(button);
     }
     body.appendChild(row);
   });
+  for (const [axis, index] of [["x", 0], ["y", 1], ["z", 2]]) {
+    for (const sign of [-1, 1]) {
+      const button = document.createElement("button");
+      button.className = "jog";
+      button.id = `jog-${axis}-${sign > 0 ? "plus" : "minus"}`;
+      button.textContent = `${axis}${sign > 0 ? "+" : "−"}`;
+      holdToRun(button, () => ["cartesian", cartesian(index, sign)]);
+      $("cartesian").appendChild(button);
+    }
+  }
   window.addEventListener("blur", () => stopJog());
 }
+
+function cartesian(index, sign) {
+  const speed = Number($("cart-speed").value) / 1000; // m/s
+  return [0, 1, 2].map((k) => (k === index ? sign * speed : 0));
+}
+
+function holdToRun(button, command) {
+  button.addEventListener("pointerdown", (e) => {
+    button.setPointerCapture(e.pointerId);
+    startJog(...command());
+  });
+  for (const end of ["pointerup", "pointercancel", "lostpointercapture"]) {
+    button.addEventListener(end, () => stopJog());
+  }
+}
+
+// keyboard jogging, hold-to-run as well: the key's release (or blur) stops it
+const KEYS = { ArrowLeft: [0, -1], ArrowRight: [0, 1], ArrowDown: [1, -1], ArrowUp: [1, 1],
+               PageDown: [2, -1], PageUp: [2, 1] };
+let heldKey = null;
+window.addEventListener("keydown", (e) => {
+  if (!(e.key in KEYS) || e.repeat || $("app").hidden) return;
+  e.preventDefault();
+  heldKey = e.key;
+  startJog("cartesian", cartesian(...KEYS[e.key]));
+});
+window.addEventListener("keyup", (e) => {
+  if (e.key === heldKey) {
+    heldKey = null;
+    stopJog();
+  }
+});
 
 // -- live state --------------------------------------------------------------------------
 function showState(s) {
@@ -171,6 +208,9 @@ $("stop").addEventListener("click", () => act("stop", () => call("POST", "/motio
 $("reset").addEventListener("click", () => act("reset", () => call("POST", "/motion/reset")));
 $("speed").addEventListener("input", () => {
   $("speed-value").textContent = Number($("speed").value).toFixed(2);
+});
+$("cart-speed").addEventListener("input", () => {
+  $("cart-speed-value").textContent = $("cart-speed").value;
 });
 $("login-form").addEventListener("submit", (e) => {
   e.preventDefault();
