@@ -68,6 +68,24 @@ def test_dashboard_login_jog_estop_and_reset(browser_page):
     page.wait_for_timeout(500)
     assert page.locator("#q0").inner_text() == settled  # it stays stopped
 
+    # plan the seed's motions from the current state and execute them
+    page.click("#plan")  # joint move to the default goal, the seed's [0, 0.9, 0.3]
+    expect(page.locator("#plan-info")).to_contain_text("joint quintic", timeout=5000)
+    page.click("#execute")
+    expect(page.locator("#motion")).to_contain_text("succeeded", timeout=15000)
+    page.select_option("#plan-kind", "line")
+    page.select_option("#timing", "constant")
+    page.fill("#goal-z", "0")
+    page.fill("#duration", "3")
+    page.click("#plan")
+    expect(page.locator("#plan-info")).to_contain_text("line constant, 3.000 s")
+    page.click("#execute")
+    expect(page.locator("#motion")).to_contain_text("running", timeout=5000)
+    page.screenshot(path=ARTIFACTS / "2b-line.png")
+    expect(page.locator("#motion")).to_contain_text("succeeded", timeout=15000)
+    tool = [float(v) for v in page.locator("#tool").inner_text().split(",")]
+    assert abs(tool[0]) < 2e-3 and abs(tool[1] - 0.9) < 2e-3 and abs(tool[2]) < 2e-3
+
     z0 = float(page.locator("#tool").inner_text().split(",")[2])
     page.keyboard.down("PageUp")  # Cartesian jog up at the slider's 50 mm/s, held
     expect(page.locator("#lifecycle")).to_have_text("jogging", timeout=5000)

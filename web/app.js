@@ -130,6 +130,37 @@ window.addEventListener("keyup", (e) => {
   }
 });
 
+// -- planning: from the current state to a point or a named pose, then execute --------
+let planId = null;
+
+async function plan() {
+  const kind = $("plan-kind").value;
+  const goal = $("goal-kind").value === "pose" ? { pose: $("goal-pose").value }
+    : { point: ["goal-x", "goal-y", "goal-z"].map((id) => Number($(id).value)) };
+  const duration = $("duration").value.trim();
+  const body = { kind, start: { current: true }, goal, profile: $("profile").value,
+                 timing: $("timing").value, duration: duration ? Number(duration) : null };
+  const planned = await call("POST", "/trajectories", body);
+  planId = planned.id;
+  $("plan-info").textContent =
+    `#${planned.id} ${planned.kind} ${planned.profile}, ${planned.duration.toFixed(3)} s`;
+  $("execute").disabled = false;
+}
+
+$("goal-kind").addEventListener("change", () => {
+  const pose = $("goal-kind").value === "pose";
+  $("goal-pose").hidden = !pose;
+  for (const id of ["goal-x", "goal-y", "goal-z"]) $(id).hidden = pose;
+});
+$("plan-form").addEventListener("submit", (e) => {
+  e.preventDefault();
+  act("plan", plan);
+});
+$("execute").addEventListener("click", () => act("execute", async () => {
+  await call("POST", "/motion/execute", { plan_id: planId });
+  $("execute").disabled = true; // a plan starts where the arm was: plan again from here
+}));
+
 // -- live state --------------------------------------------------------------------------
 function showState(s) {
   $("lifecycle").textContent = s.lifecycle;
@@ -139,6 +170,11 @@ function showState(s) {
   s.q.forEach((v, i) => { $(`q${i}`).textContent = v.toFixed(4); });
   $("tool").textContent = s.tool.map((v) => v.toFixed(3)).join(", ");
   $("pitch").textContent = s.pitch.toFixed(3);
+  if (s.motion) {
+    const m = s.motion;
+    $("motion").textContent = `#${m.id} ${m.outcome} ${m.elapsed.toFixed(2)} / ` +
+      `${m.duration.toFixed(2)} s${m.reason ? ": " + m.reason : ""}`;
+  }
   const list = $("faults");
   list.innerHTML = "";
   if (!s.faults.length) list.innerHTML = '<li class="none">none</li>';
