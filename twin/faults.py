@@ -140,9 +140,6 @@ class FaultManager:
     def active(self) -> tuple[Fault, ...]:
         return tuple(self._active.values())
 
-    def has(self, code: str) -> bool:
-        return code in self._active
-
     def present(self, code: str) -> bool:
         """Active with its condition still present (raising it again adds nothing)."""
         fault = self._active.get(code)

@@ -104,7 +104,7 @@ def _joints(ctx: Ctx, where: PlanPoint, what: str) -> np.ndarray:
                        f"'line' for points")
 
 
-def _point(ctx: Ctx, where: PlanPoint, pitch: float, what: str) -> np.ndarray:
+def _point(ctx: Ctx, where: PlanPoint, what: str) -> np.ndarray:
     if where.point is not None:
         return np.array(where.point)
     return tool_point(ctx.model, _joints(ctx, where, what), check_limits=False)
@@ -123,8 +123,8 @@ def plan(body: PlanRequest, ctx: Ctx, _: Viewer) -> PlanSummary:
         trajectory = plan_joint(ctx.model, start, goal, body.profile, body.duration)
     else:
         near = _joints(ctx, body.start, "start") if body.start.point is None else None
-        trajectory = plan_line(ctx.model, _point(ctx, body.start, body.pitch, "start"),
-                               _point(ctx, body.goal, body.pitch, "goal"), body.pitch,
+        trajectory = plan_line(ctx.model, _point(ctx, body.start, "start"),
+                               _point(ctx, body.goal, "goal"), body.pitch,
                                body.timing, body.duration, near=near, dt=body.dt)
     stored = ctx.store_plan(body.kind, trajectory, body.dt)
     return _summary(stored)

@@ -75,7 +75,6 @@ class Plant:
         self.pump = False
         self.leak = False
         self.held: tuple[int, int] | None = None  # (part body, constraint)
-        self.time_s = 0.0
         self.set_joints(np.array([0.0, 1.2, -1.6, -math.pi / 2 + 0.4]))
 
     def close(self) -> None:
@@ -132,7 +131,6 @@ class Plant:
                 forces=self.effort, physicsClientId=c)
         self._vacuum()
         pybullet.stepSimulation(physicsClientId=c)
-        self.time_s += self.dt
 
     def _sealed_part(self) -> int | None:
         """The part the cup seals on: its face within 2 mm and the cup pointing into it."""

@@ -15,7 +15,6 @@ import contextlib
 import json
 import os
 import random
-import selectors
 import socket
 import time
 import tty
@@ -91,7 +90,6 @@ class Emulator:
         self.start = time.monotonic()
         self.controller = self._new_controller()
         self.decoder = Decoder()
-        self.selector = selectors.DefaultSelector()
         self.master: int | None = None
         self.slave: int | None = None
         self.outgoing: deque[tuple[float, bytes]] = deque()
