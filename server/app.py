@@ -19,7 +19,7 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 from twin.description import load_model
 from twin.emulator.process import EmulatorProcess
 from twin.errors import ArmtwinError
-from twin.layout import CellLayout
+from twin.layout import load_layout
 from twin.store import Recorder
 from twin.sync.loop import SyncSettings
 from twin.sync.process import ProcessConfig, SyncProcess
@@ -55,7 +55,7 @@ def create_app(settings: Settings) -> FastAPI:
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         data = settings.data_dir
         data.mkdir(parents=True, exist_ok=True)
-        model, layout = load_model(), CellLayout()
+        model, layout = load_model(), load_layout()
         tokens = TokenStore(data / "tokens.db")
         generated = bootstrap_tokens(tokens, settings)
         emulator = None if settings.serial_port else EmulatorProcess(data / "emulator")

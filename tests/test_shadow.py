@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -10,7 +11,7 @@ import pytest
 from twin.errors import TrajectoryRefused
 from twin.ik import ik_closed_form
 from twin.kinematics import tool_pose
-from twin.layout import Box, CellLayout
+from twin.layout import Box, load_layout
 from twin.line import plan_line
 from twin.shadow import Shadow
 from twin.trajectory import plan_joint
@@ -35,10 +36,11 @@ def test_clearance_to_the_belt_is_the_cup_height(shadow, model):
     q = ik_closed_form(model, (0.0, 0.9, 0.05), DOWN, near=model.pose("home")).joints
     shadow.set_joints(q)
     clearance = shadow.clearance()
-    # the cup's face is 50 mm above the part height, 60 mm above the belt's top (-10 mm),
-    # less pybullet's collision margin (~1 mm)
+    # the bellows' lip is 50 mm above the part height, 60 mm above the belt's top (-10 mm);
+    # the soft bellows does not collide, its rigid holder starts 12 mm above the lip (less
+    # pybullet's collision margin, ~1 mm)
     assert clearance.cell_link == "tool"
-    assert clearance.cell_m == pytest.approx(0.06, abs=2e-3)
+    assert clearance.cell_m == pytest.approx(0.06 + 0.012, abs=2e-3)
     assert clearance.self_m > 0.05
 
 
@@ -54,12 +56,15 @@ def test_a_line_into_the_belt_is_refused_at_the_first_contact(shadow, model):
     with pytest.raises(TrajectoryRefused) as info:
         shadow.check_plan(s.t, s.q)
     assert info.value.reason == "collision" and "tool" in str(info.value)
-    # the cup (z = 0.1 - 0.1 t) reaches the belt's top at z = -0.01 + margin at t ~ 1.07 s
-    assert info.value.time == pytest.approx(1.07, abs=0.02)
+    # the lip runs z = 0.1 - 0.1 t; the cup's rigid holder, 12 mm above it, comes within the
+    # 3 mm margin (+ ~1 mm collision margin) of the belt's top (z = -0.01) at t ~ 1.18 s
+    assert info.value.time == pytest.approx(1.18, abs=0.02)
 
 
 def test_self_collision_is_refused(shadow, model):
-    folded = np.array([0.81, -0.44, -2.4, -2.53])  # the forearm folded into the pedestal
+    # the forearm folded into the pedestal, facing away from the cell's objects (towards
+    # +x the way passes the fence post, and the first problem would be that collision)
+    folded = np.array([2.9, -0.44, -2.4, -2.53])
     shadow.set_joints(folded)
     assert shadow.clearance().self_m < 0
     plan = plan_joint(model, model.pose("home"), folded, "quintic")
@@ -71,7 +76,8 @@ def test_self_collision_is_refused(shadow, model):
 
 
 def test_workspace_box_and_joint_limits(model):
-    small = Shadow(model, CellLayout(workspace=Box((0.0, 0.0, 0.3), (0.9, 0.9, 0.45))))
+    box = Box((0.0, 0.0, 0.3), (0.9, 0.9, 0.45))
+    small = Shadow(model, dataclasses.replace(load_layout(), workspace=box))
     try:
         line = plan_line(model, (0.5, 0.0, 0.3), (0.5, 0.0, 0.8), 0.0, "quintic", 2.0)
         s = line.sample(0.02)

@@ -8,7 +8,7 @@ import pytest
 
 from twin.emulator.process import EmulatorProcess
 from twin.errors import Conflict, InvalidInput, LinkDown, TrajectoryRefused
-from twin.layout import CellLayout
+from twin.layout import load_layout
 from twin.line import plan_line
 from twin.sync.loop import Lifecycle, SyncSettings
 from twin.sync.process import ProcessConfig, SyncProcess
@@ -19,7 +19,7 @@ from twin.trajectory import plan_joint
 def twin(tmp_path, model):
     emulator = EmulatorProcess(tmp_path)
     process = SyncProcess(ProcessConfig(model, str(emulator.link), 1_000_000, SyncSettings(),
-                                        CellLayout(), tmp_path / "twin.db"))
+                                        load_layout(), tmp_path / "twin.db"))
     process.start()
     process.wait_for(lambda s: s.lifecycle == Lifecycle.CONNECTED, 30)
     yield emulator, process

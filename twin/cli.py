@@ -129,6 +129,7 @@ def _emulate(args: argparse.Namespace) -> int:
     """Run the emulator in this process until SIGTERM, SIGINT or a "stop" command."""
     import signal
 
+    from .emulator.feeder import StreamSettings
     from .emulator.server import Emulator, EmulatorSettings, Faults
 
     if not 0.0 <= args.drop <= 1.0 or not 0.0 <= args.corrupt <= 1.0 or args.latency_ms < 0:
@@ -139,9 +140,16 @@ def _emulate(args: argparse.Namespace) -> int:
                     stalled={j - 1 for j in args.stall}, leak=args.leak,
                     estop_button=args.estop)
     parts = tuple((x, y, 0.08, 0.01) for x, y in args.part)
+    try:
+        stream = StreamSettings(count=args.pieces, seed=args.seed, scrap=args.scrap,
+                                unknown=args.unknown, holed=args.holed)
+    except ValueError as exc:
+        raise InvalidInput(f"--pieces >= 0; --scrap, --unknown, --holed in [0, 1]: {exc}") \
+            from None
     emulator = Emulator(EmulatorSettings(link=args.link, pty_file=args.pty_file,
                                          control=args.control, rate_hz=args.rate,
                                          feedback_hz=args.feedback_hz, parts=parts,
+                                         stream=stream, seed=args.seed,
                                          parent_pid=args.parent_pid, faults=faults))
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: emulator.stop())
@@ -191,6 +199,15 @@ def _parser() -> argparse.ArgumentParser:
     emulate.add_argument("--estop", action="store_true", help="the e-stop button is pressed")
     emulate.add_argument("--part", type=float, nargs=2, action="append", default=[],
                          metavar=("X", "Y"), help="an 80 mm part on the belt at X Y (m)")
+    emulate.add_argument("--pieces", type=int, default=0,
+                         help="pieces the production line feeds while the belt indexes")
+    emulate.add_argument("--scrap", type=float, default=0.3, help="fraction of scrap pieces")
+    emulate.add_argument("--unknown", type=float, default=0.05,
+                         help="fraction of pieces whose marking cannot be read")
+    emulate.add_argument("--holed", type=float, default=0.0,
+                         help="fraction of pieces with a hole under the first pick point")
+    emulate.add_argument("--seed", type=int, default=0, help="random seed of the stream "
+                         "and the fault injection")
     emulate.add_argument("--parent-pid", type=int, help="exit when this process is gone")
     for child in (fk, ik, plan):
         child.add_argument("--json", action="store_true", help="one JSON document on stdout")

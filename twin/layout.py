@@ -1,10 +1,22 @@
 """The cell's fixed geometry, known to the twin by configuration (never read from the plant):
-the belt, the pick station, fixed obstacles and the workspace boundary. Metres, base frame.
-The cell issue extends this into the full layout settings file."""
+the input conveyor with its pick station, the output conveyor, the scrap racks and their
+slots, fixed obstacles, the floor and the workspace boundary. Metres, the arm's base frame.
+
+One file holds it (`urdf/cell.toml`); the emulator's plant, the twin's shadow, the cell's
+sequencer and the 3D view all load the same file.
+"""
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import math
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from .errors import DescriptionError
+
+DEFAULT_CELL = Path(__file__).resolve().parent.parent / "urdf" / "cell.toml"
 
 
 @dataclass(frozen=True)
@@ -18,14 +30,116 @@ class Box:
     def top(self) -> float:
         return self.center[2] + self.half_extents[2]
 
+    def contains_xy(self, x: float, y: float, margin: float = 0.0) -> bool:
+        """Whether (x, y) lies over the box, at least `margin` (m) inside its edges."""
+        return (abs(x - self.center[0]) <= self.half_extents[0] - margin
+                and abs(y - self.center[1]) <= self.half_extents[1] - margin)
+
+
+@dataclass(frozen=True)
+class Conveyor:
+    """A belt (its box's top is the surface) running along `direction` (unit (x, y)) at
+    `speed` m/s; `spot` is the pick station (input) or the place spot (output), (x, y)."""
+
+    box: Box
+    speed: float
+    spot: tuple[float, float]
+    direction: tuple[float, float]
+
+
+@dataclass(frozen=True)
+class Rack:
+    """A scrap rack: a shelf (box) with slots at (x, y), each taking a stack of up to
+    `capacity` pieces."""
+
+    name: str
+    box: Box
+    slots: tuple[tuple[float, float], ...]
+    capacity: int
+
 
 @dataclass(frozen=True)
 class CellLayout:
-    """belt: the input conveyor; pick_station (x, y) and pick_radius: where the part sensor
-    looks; obstacles: fixed boxes; workspace: the box every link frame must stay inside."""
+    """The cell: input and output conveyors, racks, obstacles, workspace box, floor height;
+    sensor_radius: how close (m) to the station a piece's centre trips the light barrier."""
 
-    belt: Box = Box((0.0, 0.9, -0.035), (0.6, 0.15, 0.025))
-    pick_station: tuple[float, float] = (0.0, 0.9)
-    pick_radius: float = 0.06
-    obstacles: tuple[Box, ...] = field(default_factory=tuple)
-    workspace: Box = Box((0.0, 0.0, 0.35), (1.25, 1.25, 1.1))
+    input: Conveyor
+    output: Conveyor
+    racks: tuple[Rack, ...]
+    obstacles: tuple[Box, ...]
+    workspace: Box
+    floor_z: float
+    sensor_radius: float
+
+    @property
+    def belt(self) -> Box:
+        """The input conveyor's box."""
+        return self.input.box
+
+    @property
+    def pick_station(self) -> tuple[float, float]:
+        return self.input.spot
+
+    def fixed_boxes(self) -> tuple[Box, ...]:
+        """Every fixed body of the cell: conveyors, racks and obstacles."""
+        return (self.input.box, self.output.box, *(r.box for r in self.racks), *self.obstacles)
+
+
+def load_layout(path: Path = DEFAULT_CELL) -> CellLayout:
+    """The layout in a cell file; DescriptionError naming the entry that is wrong."""
+    try:
+        data = tomllib.loads(Path(path).read_text())
+        layout = CellLayout(
+            input=_conveyor(data["input"], "station", (1.0, 0.0)),
+            output=_conveyor(data["output"], "place", (0.0, 1.0)),
+            racks=tuple(_rack(r) for r in data.get("racks", [])),
+            obstacles=tuple(_box(b) for b in data.get("obstacles", [])),
+            workspace=_box(data["workspace"]),
+            floor_z=float(data["floor_z"]),
+            sensor_radius=float(data["input"]["sensor_radius"]))
+    except (OSError, tomllib.TOMLDecodeError) as exc:
+        raise DescriptionError(f"cannot read the cell file {path}: {exc}") from None
+    except (KeyError, TypeError, ValueError) as exc:
+        raise DescriptionError(f"cell file {path}: missing or malformed entry {exc}") from None
+    _validate(layout, path)
+    return layout
+
+
+def _floats(values: Any, n: int, what: str) -> tuple[float, ...]:
+    out = tuple(float(v) for v in values)
+    if len(out) != n or not all(math.isfinite(v) for v in out):
+        raise ValueError(f"{what} must be {n} finite numbers, got {values!r}")
+    return out
+
+
+def _box(data: dict[str, Any]) -> Box:
+    center = _floats(data["center"], 3, "center")
+    half = _floats(data["half_extents"], 3, "half_extents")
+    if min(half) <= 0:
+        raise ValueError(f"half_extents must be positive, got {half}")
+    return Box(center, half)  # type: ignore[arg-type]
+
+
+def _conveyor(data: dict[str, Any], spot: str, direction: tuple[float, float]) -> Conveyor:
+    speed = float(data["speed"])
+    if not 0 < speed <= 2.0:
+        raise ValueError(f"speed must be in (0, 2] m/s, got {speed}")
+    return Conveyor(_box(data), speed, _floats(data[spot], 2, spot), direction)  # type: ignore[arg-type]
+
+
+def _rack(data: dict[str, Any]) -> Rack:
+    capacity = int(data["capacity"])
+    slots = tuple(_floats(s, 2, "slot") for s in data["slots"])
+    if capacity < 1 or not slots:
+        raise ValueError(f"rack {data.get('name')!r} needs slots and a capacity >= 1")
+    return Rack(str(data["name"]), _box(data), slots, capacity)  # type: ignore[arg-type]
+
+
+def _validate(layout: CellLayout, path: Path) -> None:
+    spots = [("the pick station", layout.input.spot, layout.input.box),
+             ("the output place spot", layout.output.spot, layout.output.box)]
+    spots += [(f"{r.name} slot {i}", s, r.box) for r in layout.racks
+              for i, s in enumerate(r.slots)]
+    for what, (x, y), box in spots:
+        if not box.contains_xy(x, y):
+            raise DescriptionError(f"cell file {path}: {what} ({x}, {y}) is not on its box")

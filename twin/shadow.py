@@ -16,7 +16,7 @@ import pybullet
 from .description import DEFAULT_URDF, TOOL_LINK
 from .errors import TrajectoryRefused
 from .kinematics import joint_points_batch
-from .layout import Box, CellLayout
+from .layout import Box, CellLayout, load_layout
 from .model import ArmModel
 
 #: how far (m) the clearance queries look; beyond it a clearance is reported as this
@@ -47,7 +47,7 @@ class Shadow:
     def __init__(self, model: ArmModel, layout: CellLayout | None = None,
                  margin: float = 0.003) -> None:
         self.model = model
-        self.layout = layout or CellLayout()
+        self.layout = layout or load_layout()
         self.margin = margin
         c = self.client = pybullet.connect(pybullet.DIRECT)
         self.arm = pybullet.loadURDF(str(DEFAULT_URDF), useFixedBase=True, physicsClientId=c)
@@ -55,7 +55,7 @@ class Shadow:
                  for j in range(pybullet.getNumJoints(self.arm, physicsClientId=c))}
         self.link = {"base_link": -1, **index}
         self.joints = [index[f"link{i}"] for i in (1, 2, 3, 4)]
-        self.objects = [self._box(box) for box in (self.layout.belt, *self.layout.obstacles)]
+        self.objects = [self._box(box) for box in self.layout.fixed_boxes()]
 
     def _box(self, box: Box) -> int:
         shape = pybullet.createCollisionShape(pybullet.GEOM_BOX, halfExtents=box.half_extents,

@@ -14,6 +14,7 @@
   <material name="arm"><color rgba="0.95 0.55 0.10 1"/></material>
   <material name="joint"><color rgba="0.20 0.20 0.22 1"/></material>
   <material name="cup"><color rgba="0.10 0.35 0.80 1"/></material>
+  <material name="bellows"><color rgba="0.12 0.12 0.12 1"/></material>
 
   <link name="base_link">
     <inertial>
@@ -158,17 +159,24 @@
   </joint>
 
   <link name="tool">
+    <!-- The tool frame's origin is the lip of the suction cup's bellows, uncompressed; x is
+         the approach axis. The bellows (12 mm stroke, radius 15 mm) is soft: the emulator's
+         plant models its spring and seal, so only the rigid cup holder above it collides. -->
     <inertial>
-      <origin xyz="-0.01 0 0" rpy="0 0 0"/>
+      <origin xyz="-0.02 0 0" rpy="0 0 0"/>
       <mass value="0.1"/>
       <inertia ixx="3.125e-05" ixy="0" ixz="0" iyy="1.89583e-05" iyz="0" izz="1.89583e-05"/>
     </inertial>
     <visual>
-      <origin xyz="-0.01 0 0" rpy="0 1.5708 0"/>
+      <origin xyz="-0.022 0 0" rpy="0 1.5708 0"/>
       <geometry><cylinder radius="0.025" length="0.02"/></geometry><material name="cup"/>
     </visual>
+    <visual>
+      <origin xyz="-0.006 0 0" rpy="0 1.5708 0"/>
+      <geometry><cylinder radius="0.015" length="0.012"/></geometry><material name="bellows"/>
+    </visual>
     <collision>
-      <origin xyz="-0.01 0 0" rpy="0 1.5708 0"/>
+      <origin xyz="-0.022 0 0" rpy="0 1.5708 0"/>
       <geometry><cylinder radius="0.025" length="0.02"/></geometry>
     </collision>
   </link>

@@ -24,7 +24,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 from tests.bench.table import print_table
 from twin.description import load_model
 from twin.emulator.process import EmulatorProcess
-from twin.layout import CellLayout
+from twin.layout import load_layout
 from twin.sync.loop import Lifecycle, SyncSettings
 from twin.sync.process import ProcessConfig, SyncProcess
 from twin.trajectory import plan_joint
@@ -36,7 +36,7 @@ def session(folder: Path, settings: SyncSettings) -> tuple[EmulatorProcess, Sync
     """The emulator and the twin's loop in its own process, as the server runs it."""
     emulator = EmulatorProcess(folder, "--feedback-hz", "500")
     loop = SyncProcess(ProcessConfig(MODEL, str(emulator.link), 1_000_000, settings,
-                                     CellLayout(), None))
+                                     load_layout(), None))
     loop.start()
     loop.wait_for(lambda s: s.lifecycle == Lifecycle.CONNECTED, 30)
     return emulator, loop

@@ -18,8 +18,10 @@ from ..link.protocol import (
     N_JOINTS,
     Ack,
     AckResult,
+    BeltMode,
     Configure,
     ControllerState,
+    Conveyor,
     Enable,
     EStop,
     FaultCode,
@@ -62,6 +64,7 @@ class Controller:
         self.state = ControllerState.BOOT
         self.fault = FaultCode.NONE
         self.suction = False
+        self.belt = BeltMode.STOP
         self.boot_us = now_us
         self.last_heard_us = now_us
         self.last_setpoint = 0
@@ -109,6 +112,9 @@ class Controller:
             self._steps = None  # re-align the step generators with the encoders
             self._integral[:] = 0.0
             self.last_heard_us = now_us
+            return AckResult.OK
+        if isinstance(message, Conveyor):
+            self.belt = message.mode
             return AckResult.OK
         if isinstance(message, Suction):
             if self.state in (ControllerState.ESTOP, ControllerState.BOOT) and message.on:

@@ -2,9 +2,12 @@
 
 Joints are stepper-driven: each joint's motor tracks the step generator's position (stiff
 position control within the URDF's effort limit); a stalled joint (missed steps) stops
-following. The vacuum pump's pressure follows first-order dynamics and seals only on a part
-under the cup; a sealed part is held by a constraint whose strength follows the vacuum, and
-falls when the vacuum is lost. The twin never reads this world: only the serial feedback.
+following. The suction cup's bellows is a spring (the load cell reads its compression) and
+seals only when its lip sits on a piece, fully inside the piece's edges; the vacuum pump's
+pressure follows first-order dynamics; a sealed piece is held by a constraint whose strength
+follows the vacuum, and falls when the vacuum is lost. The input conveyor indexes pieces to
+the pick station (or flushes them into the reject chute), the output conveyor carries
+blanks away. The twin never reads this world: only the serial feedback.
 
 Frames: pybullet's world frame is the arm's base frame (DH frame 0), z up, m.
 """
@@ -18,12 +21,31 @@ import numpy as np
 import pybullet
 
 from ..description import DEFAULT_URDF, TOOL_LINK
-from ..layout import Box, CellLayout
+from ..layout import Box, CellLayout, load_layout
+from ..link.protocol import BeltMode, PieceKind
 
 #: gravity, m/s^2
 GRAVITY = 9.81
-#: the suction cup's face area, m^2 (25 mm radius)
-CUP_AREA = math.pi * 0.025**2
+#: the bellows' lip radius, m, and its face area, m^2
+CUP_RADIUS = 0.015
+CUP_AREA = math.pi * CUP_RADIUS**2
+#: the bellows' stroke (m) above the tool frame's origin, and its spring rate, N/m
+BELLOWS_STROKE = 0.012
+BELLOWS_RATE = 1500.0
+#: the lip seals when it is this close to a surface (m) and overhangs an edge by at most this
+SEAL_GAP = 0.002
+SEAL_OVERHANG = 0.003
+
+
+@dataclass(frozen=True)
+class Piece:
+    """A cut piece: id from the line, its true kind, square side and thickness (m)."""
+
+    id: int
+    kind: PieceKind
+    size: float
+    thickness: float
+    hole: float = 0.0  # radius (m) of a punched hole at the centre: the cup leaks over it
 
 
 @dataclass
@@ -45,14 +67,14 @@ class VacuumModel:
 
 
 class Plant:
-    """The physical arm, belt and parts; stepped at a fixed dt (s)."""
+    """The physical arm, conveyors and pieces; stepped at a fixed dt (s)."""
 
     def __init__(self, dt: float = 1e-3, layout: CellLayout | None = None,
                  parts: tuple[tuple[float, float, float, float], ...] = (),
                  vacuum: VacuumModel | None = None) -> None:
-        """parts: (x, y, size, thickness) of square parts lying on the belt at start, m."""
+        """parts: (x, y, size, thickness) of square pieces lying on the belt at start, m."""
         self.dt = dt
-        self.layout = layout or CellLayout()
+        self.layout = layout or load_layout()
         self.vacuum_model = vacuum or VacuumModel()
         self.client = pybullet.connect(pybullet.DIRECT)
         c = self.client
@@ -65,35 +87,80 @@ class Plant:
         self.tool = names[TOOL_LINK]
         self.effort = [pybullet.getJointInfo(self.arm, j, physicsClientId=c)[10]
                        for j in self.joints]
-        self.belt = _static_box(c, self.layout.belt)
-        self.obstacles = [_static_box(c, box) for box in self.layout.obstacles]
-        self.parts: list[int] = []
+        lay = self.layout
+        self.fixed = [_static_box(c, box) for box in lay.fixed_boxes()]
+        self.floor = _static_box(c, Box((0.0, 0.0, lay.floor_z - 0.05), (3.0, 3.0, 0.05)))
+        self.pieces: dict[int, Piece] = {}  # body -> piece
+        self.delivered: list[int] = []  # ids carried off the output conveyor's end
+        self.belt_mode = BeltMode.STOP
         for x, y, size, thickness in parts:
             self.spawn_part(x, y, size, thickness)
         self.stalled = [False] * 4
         self.pressure_kpa = 0.0
         self.pump = False
         self.leak = False
-        self.held: tuple[int, int] | None = None  # (part body, constraint)
+        self.held: tuple[int, int] | None = None  # (piece body, constraint)
+        self._cup: tuple[int, np.ndarray, float] | None = None  # (body, hit point, gap m)
         self.set_joints(np.array([0.0, 1.2, -1.6, -math.pi / 2 + 0.4]))
 
     def close(self) -> None:
         pybullet.disconnect(self.client)
 
-    def spawn_part(self, x: float, y: float, size: float = 0.08,
-                   thickness: float = 0.01) -> int:
-        """A square part of `size` (m) and `thickness` (m) lying on the belt at (x, y)."""
+    def spawn_part(self, x: float, y: float, size: float = 0.08, thickness: float = 0.01,
+                   yaw: float = 0.0, kind: PieceKind = PieceKind.BLANK,
+                   piece_id: int | None = None, hole: float = 0.0) -> int:
+        """A square piece of `size` and `thickness` (m) lying on the input belt at (x, y) m,
+        turned by `yaw` rad; returns its body."""
+        if not (0.02 <= size <= 0.2 and 0.001 <= thickness <= 0.05):
+            raise ValueError(f"a piece must be 20..200 mm wide and 1..50 mm thick, got "
+                             f"{size} x {thickness} m")
         c = self.client
         top = self.layout.belt.top
         half = (size / 2, size / 2, thickness / 2)
         shape = pybullet.createCollisionShape(pybullet.GEOM_BOX, halfExtents=half,
                                               physicsClientId=c)
-        mass = 2700.0 * size * size * thickness * 0.1  # thin aluminium-ish blank, ~0.2 kg
-        body = pybullet.createMultiBody(mass, shape, basePosition=(x, y, top + thickness / 2),
-                                        physicsClientId=c)
+        mass = 2700.0 * size * size * thickness * 0.1  # thin aluminium-ish blank, <= 0.2 kg
+        body = pybullet.createMultiBody(
+            mass, shape, basePosition=(x, y, top + thickness / 2),
+            baseOrientation=pybullet.getQuaternionFromEuler((0.0, 0.0, yaw)),
+            physicsClientId=c)
         pybullet.changeDynamics(body, -1, lateralFriction=0.8, physicsClientId=c)
-        self.parts.append(body)
+        number = piece_id if piece_id is not None else len(self.pieces) + 1
+        self.pieces[body] = Piece(number, kind, size, thickness, hole)
         return body
+
+    def remove_piece(self, body: int) -> None:
+        """Take a piece out of the world (carried away, or an operator removed it)."""
+        if self.held and self.held[0] == body:
+            pybullet.removeConstraint(self.held[1], physicsClientId=self.client)
+            self.held = None
+        pybullet.removeBody(body, physicsClientId=self.client)
+        del self.pieces[body]
+
+    def piece_pose(self, body: int) -> tuple[np.ndarray, float]:
+        """A piece's centre (m) and its yaw (rad)."""
+        position, orientation = pybullet.getBasePositionAndOrientation(
+            body, physicsClientId=self.client)
+        return np.array(position), pybullet.getEulerFromQuaternion(orientation)[2]
+
+    def piece_velocity(self, body: int) -> float:
+        """A piece's speed, m/s."""
+        v, _ = pybullet.getBaseVelocity(body, physicsClientId=self.client)
+        return math.sqrt(v[0] ** 2 + v[1] ** 2 + v[2] ** 2)
+
+    def where(self, body: int) -> str:
+        """Where a piece is: "held", "input", "output", a rack's name, "floor" or "moving"."""
+        if self.held and self.held[0] == body:
+            return "held"
+        p, _ = self.piece_pose(body)
+        lay = self.layout
+        if p[2] < lay.floor_z + 0.06:
+            return "floor"
+        for name, box in (("input", lay.input.box), ("output", lay.output.box),
+                          *((r.name, r.box) for r in lay.racks)):
+            if box.contains_xy(p[0], p[1]) and box.top < p[2] < box.top + 0.2:
+                return name
+        return "moving"
 
     def set_joints(self, q: np.ndarray) -> None:
         """Place the arm (rad) at rest: power-up position, before any stepping."""
@@ -107,7 +174,7 @@ class Plant:
         return np.array([s[0] for s in states]), np.array([s[1] for s in states])
 
     def tool_point(self) -> np.ndarray:
-        """The cup's face in the base frame, m (pybullet's own forward kinematics)."""
+        """The bellows' lip in the base frame, m (pybullet's own forward kinematics)."""
         state = pybullet.getLinkState(self.arm, self.tool, computeForwardKinematics=1,
                                       physicsClientId=self.client)
         return np.array(state[4])
@@ -129,24 +196,65 @@ class Plant:
                 self.arm, self.joints, pybullet.POSITION_CONTROL,
                 targetPositions=self._targets.tolist(), positionGains=[0.5] * 4,
                 forces=self.effort, physicsClientId=c)
+        self._cup = self._cup_contact()
+        self._bellows_push()
         self._vacuum()
+        self._convey()
         pybullet.stepSimulation(physicsClientId=c)
 
+    def _cup_contact(self) -> tuple[int, np.ndarray, float] | None:
+        """What is under the bellows: (body, hit point, gap from the lip in m, negative when
+        compressed), along the cup's axis; None if nothing within the seal gap."""
+        c = self.client
+        state = pybullet.getLinkState(self.arm, self.tool, computeForwardKinematics=1,
+                                      physicsClientId=c)
+        lip = np.array(state[4])
+        axis = np.reshape(pybullet.getMatrixFromQuaternion(state[5]), (3, 3))[:, 0]
+        start = lip - axis * (BELLOWS_STROKE - 0.0005)
+        end = lip + axis * SEAL_GAP
+        body, _, fraction, point, _ = pybullet.rayTest(start.tolist(), end.tolist(),
+                                                       physicsClientId=c)[0]
+        if body < 0 or body == self.arm:
+            return None
+        gap = fraction * float(np.linalg.norm(end - start)) - (BELLOWS_STROKE - 0.0005)
+        return body, np.array(point), gap
+
+    def _bellows_push(self) -> None:
+        """The compressed bellows pushes the piece under it down."""
+        if self._cup is None or self.held is not None:
+            return
+        body, point, gap = self._cup
+        if body in self.pieces and gap < 0.0:
+            pybullet.applyExternalForce(body, -1, (0.0, 0.0, BELLOWS_RATE * gap),
+                                        point.tolist(), pybullet.WORLD_FRAME,
+                                        physicsClientId=self.client)
+
     def _sealed_part(self) -> int | None:
-        """The part the cup seals on: its face within 2 mm and the cup pointing into it."""
+        """The piece the cup seals on: the lip within SEAL_GAP of its top, the cup pointing
+        down within ~16 degrees, the whole lip on the piece (at most SEAL_OVERHANG over an
+        edge), and no hole in the piece under the cup."""
+        if self.held:
+            return self.held[0]
+        if self._cup is None or self._cup[0] not in self.pieces:
+            return None
         c = self.client
         state = pybullet.getLinkState(self.arm, self.tool, computeForwardKinematics=1,
                                       physicsClientId=c)
         axis = np.reshape(pybullet.getMatrixFromQuaternion(state[5]), (3, 3))[:, 0]
-        if axis[2] > -0.96:  # the cup's approach axis must point down within ~16 degrees
+        if axis[2] > -0.96:
             return None
-        for part in self.parts:
-            if self.held and part == self.held[0]:
-                return part
-            if pybullet.getClosestPoints(self.arm, part, 0.002, self.tool, -1,
-                                         physicsClientId=c):
-                return part
-        return None
+        body, point, _ = self._cup
+        centre, yaw = self.piece_pose(body)
+        dx, dy = point[0] - centre[0], point[1] - centre[1]
+        local_x = math.cos(yaw) * dx + math.sin(yaw) * dy
+        local_y = -math.sin(yaw) * dx + math.cos(yaw) * dy
+        piece = self.pieces[body]
+        inside = piece.size / 2 - CUP_RADIUS + SEAL_OVERHANG
+        if max(abs(local_x), abs(local_y)) > inside:
+            return None
+        if piece.hole and math.hypot(local_x, local_y) < CUP_RADIUS + piece.hole:
+            return None
+        return body
 
     def _vacuum(self) -> None:
         m = self.vacuum_model
@@ -163,7 +271,8 @@ class Plant:
             tool = pybullet.getLinkState(self.arm, self.tool, computeForwardKinematics=1,
                                          physicsClientId=c)
             pose = pybullet.getBasePositionAndOrientation(part, physicsClientId=c)
-            inverse = pybullet.invertTransform(tool[4], tool[5])
+            # a constraint's parent frame is relative to the link's centre of mass
+            inverse = pybullet.invertTransform(tool[0], tool[1])
             local = pybullet.multiplyTransforms(*inverse, *pose)
             constraint = pybullet.createConstraint(
                 self.arm, self.tool, part, -1, pybullet.JOINT_FIXED, (0, 0, 0), local[0],
@@ -177,27 +286,79 @@ class Plant:
                 force = -self.pressure_kpa * 1000.0 * CUP_AREA  # N
                 pybullet.changeConstraint(self.held[1], maxForce=force, physicsClientId=c)
 
-    def contact_force(self) -> float:
-        """Normal force at the cup from everything but a held part, N (the load cell)."""
+    def _convey(self) -> None:
+        """Belt friction as velocity: pieces on the input belt run along +x while indexing
+        (until one reaches the station) or flushing; pieces on the output conveyor run along
+        +y and leave the world past its end."""
+        lay = self.layout
         held = self.held[0] if self.held else None
+        station_x = lay.input.spot[0]
+        at_station = self.belt_mode == BeltMode.INDEX and any(
+            abs(p[0] - station_x) < 0.5 * self.pieces[b].size and self._on(lay.input.box, b, p)
+            and p[0] >= station_x for b, p in self._positions() if b != held)
+        for body, p in list(self._positions()):
+            if body == held:
+                continue
+            if self._on(lay.input.box, body, p):
+                running = self.belt_mode == BeltMode.FLUSH or (
+                    self.belt_mode == BeltMode.INDEX and not at_station)
+                if running:
+                    self._drive(body, lay.input.speed * np.array(lay.input.direction))
+            elif self._on(lay.output.box, body, p):
+                box = lay.output.box
+                if p[1] > box.center[1] + box.half_extents[1] - 0.5 * self.pieces[body].size:
+                    self.delivered.append(self.pieces[body].id)
+                    self.remove_piece(body)
+                else:
+                    self._drive(body, lay.output.speed * np.array(lay.output.direction))
+
+    def _positions(self) -> list[tuple[int, tuple[float, float, float]]]:
+        return [(b, pybullet.getBasePositionAndOrientation(b, physicsClientId=self.client)[0])
+                for b in self.pieces]
+
+    def _on(self, box: Box, body: int, p: tuple[float, float, float]) -> bool:
+        """Whether a piece lies on a box's top surface."""
+        return box.contains_xy(p[0], p[1]) and \
+            abs(p[2] - box.top - self.pieces[body].thickness / 2) < 0.004
+
+    def _drive(self, body: int, velocity: np.ndarray) -> None:
+        v, _ = pybullet.getBaseVelocity(body, physicsClientId=self.client)
+        pybullet.resetBaseVelocity(body, (float(velocity[0]), float(velocity[1]), v[2]),
+                                   (0.0, 0.0, 0.0), physicsClientId=self.client)
+
+    def contact_force(self) -> float:
+        """The load cell, N: the bellows' spring and any hard contact at the cup; while a
+        piece is held, what that piece presses on."""
+        c = self.client
         total = 0.0
+        if self.held is not None:
+            for contact in pybullet.getContactPoints(bodyA=self.held[0], physicsClientId=c):
+                if contact[2] != self.arm:
+                    total += contact[9]
+        elif self._cup is not None and self._cup[2] < 0.0:
+            total += -BELLOWS_RATE * self._cup[2]
+        held = self.held[0] if self.held else None
         for contact in pybullet.getContactPoints(bodyA=self.arm, linkIndexA=self.tool,
-                                                 physicsClientId=self.client):
+                                                 physicsClientId=c):
             if contact[2] != held:
                 total += contact[9]
         return total
 
     def part_present(self) -> bool:
-        """The pick station's light barrier: a part within pick_radius of the station and
-        within 15 mm of the belt's surface (a lifted part is gone from it)."""
+        """The pick station's light barrier: a piece's centre within the sensor radius of
+        the station, lying on the belt (a lifted piece is gone from it)."""
+        return self.station_piece(True) is not None
+
+    def station_piece(self, held_too: bool = False) -> int | None:
+        """The body of the piece lying at the pick station, if any (held_too: even if the
+        cup holds it there)."""
         x0, y0 = self.layout.pick_station
-        top = self.layout.belt.top
-        for part in self.parts:
-            (x, y, z), _ = pybullet.getBasePositionAndOrientation(part,
-                                                                 physicsClientId=self.client)
-            if math.hypot(x - x0, y - y0) < self.layout.pick_radius and z - top < 0.015:
-                return True
-        return False
+        held = self.held[0] if self.held and not held_too else None
+        for body, p in self._positions():
+            if body != held and math.hypot(p[0] - x0, p[1] - y0) < self.layout.sensor_radius \
+                    and self._on(self.layout.belt, body, p):
+                return body
+        return None
 
 
 def _static_box(client: int, box: Box) -> int:

@@ -6,7 +6,9 @@ The host opens the pty's slave path (or the stable symlink given with --link, li
 and at run time through a control socket (JSON lines on a UNIX socket): drop or corrupt
 frames, add latency, stall a joint, leak vacuum, press the e-stop button, vanish (close the
 pty) and come back (a new pty behind the same symlink). The control socket also answers
-{"cmd": "truth"} with the plant's own joint state and tool point: a test-only channel.
+{"cmd": "truth"} with the plant's own joint state and tool point, and {"cmd": "pieces"} with
+every piece and where it lies: test-only channels. {"cmd": "empty_rack", "rack": name} is the
+operator emptying a scrap rack.
 """
 
 from __future__ import annotations
@@ -26,20 +28,24 @@ from typing import Any
 import numpy as np
 
 from ..description import load_model
-from ..layout import CellLayout
+from ..layout import CellLayout, load_layout
 from ..link.framing import Decoder, encode_frame
 from ..link.protocol import (
     COUNTS_PER_RAD,
     Ack,
+    BeltMode,
     ControllerState,
     EStop,
     Inputs,
+    Part,
+    PieceKind,
     ProtocolError,
     State,
     decode,
     encode,
 )
 from .controller import Controller, Settings
+from .feeder import Feeder, StreamSettings
 from .plant import Plant
 
 
@@ -72,8 +78,9 @@ class EmulatorSettings:
     feedback_hz: int = 250
     seed: int = 0
     parent_pid: int | None = None  # stop when this process is gone (no orphans)
-    layout: CellLayout = field(default_factory=CellLayout)
+    layout: CellLayout = field(default_factory=load_layout)
     parts: tuple[tuple[float, float, float, float], ...] = ()  # (x, y, size, thickness), m
+    stream: StreamSettings = field(default_factory=StreamSettings)
     faults: Faults = field(default_factory=Faults)
 
 
@@ -87,6 +94,7 @@ class Emulator:
         self.model = load_model()
         self.plant = Plant(1.0 / settings.rate_hz, settings.layout, settings.parts)
         self.plant.set_joints(self.model.pose("home"))
+        self.feeder = Feeder(self.plant, settings.stream)
         self.start = time.monotonic()
         self.controller = self._new_controller()
         self.decoder = Decoder()
@@ -160,6 +168,7 @@ class Emulator:
         next_tick = time.monotonic()
         next_feedback = 0.0
         next_parent_check = 0.0
+        next_part = 0.0
         while self.running:
             now = time.monotonic()
             if self.settings.parent_pid is not None and now >= next_parent_check:
@@ -179,6 +188,11 @@ class Emulator:
                 feedback_period = 1.0 / self.controller.settings.feedback_hz
                 next_feedback = max(next_feedback + feedback_period, now - feedback_period)
                 self._send_state()
+            if self.master is not None and now >= next_part:
+                next_part = now + 0.1
+                report = self.feeder.report()
+                if report is not None:
+                    self._queue(report)
             self._flush()
             next_tick += period
             delay = next_tick - time.monotonic()
@@ -239,11 +253,14 @@ class Emulator:
         self.plant.leak = self.faults.leak
         if self.vanished_until is not None:  # no power: brakes hold, valve vents
             self.plant.pump = False
+            self.plant.belt_mode = BeltMode.STOP
             self.plant.step(None)
             return
         steps = controller.tick(self.now_us(), self._counts(), self._inputs())
         drives_on = controller.state not in (ControllerState.ESTOP, ControllerState.BOOT)
         self.plant.pump = controller.suction
+        self.plant.belt_mode = controller.belt if drives_on else BeltMode.STOP
+        self.feeder.step()
         self.plant.step(steps / COUNTS_PER_RAD if drives_on else None)
 
     def _send_state(self) -> None:
@@ -256,7 +273,7 @@ class Emulator:
                       c.last_setpoint)
         self._queue(state)
 
-    def _queue(self, message: State | Ack, first: bool = False) -> None:
+    def _queue(self, message: State | Ack | Part, first: bool = False) -> None:
         kind, payload = encode(message)
         seq = self.tx_seq[kind] = (self.tx_seq.get(kind, 0) + 1) & 0xFFFF
         frame = bytearray(encode_frame(kind, seq, payload))
@@ -308,6 +325,17 @@ class Emulator:
                 with contextlib.suppress(OSError):
                     client.sendall((json.dumps(reply) + "\n").encode())
 
+    def _pieces(self) -> list[dict[str, Any]]:
+        """Every piece in the world and where it lies (a test-only channel, like truth)."""
+        out = []
+        for body, piece in self.plant.pieces.items():
+            position, yaw = self.plant.piece_pose(body)
+            out.append({"id": piece.id, "kind": piece.kind.name.lower(), "size": piece.size,
+                        "thickness": piece.thickness, "hole": piece.hole,
+                        "position": position.tolist(), "yaw": yaw,
+                        "where": self.plant.where(body)})
+        return out
+
     def _command(self, line: str) -> dict[str, Any]:
         try:
             command = json.loads(line)
@@ -329,7 +357,19 @@ class Emulator:
             elif name == "spawn_part":
                 self.plant.spawn_part(float(command["x"]), float(command["y"]),
                                       float(command.get("size", 0.08)),
-                                      float(command.get("thickness", 0.01)))
+                                      float(command.get("thickness", 0.01)),
+                                      float(command.get("yaw", 0.0)),
+                                      PieceKind(int(command.get("kind", PieceKind.BLANK))),
+                                      command.get("id"), float(command.get("hole", 0.0)))
+            elif name == "pieces":
+                return {"ok": True, "pieces": self._pieces(),
+                        "delivered": self.plant.delivered, "fed": self.feeder.fed,
+                        "remaining": self.feeder.remaining}
+            elif name == "empty_rack":
+                rack = str(command["rack"])
+                for body in list(self.plant.pieces):
+                    if self.plant.where(body) == rack:
+                        self.plant.remove_piece(body)
             elif name == "truth":
                 q, qd = self.plant.joint_state()
                 return {"ok": True, "time_us": self.now_us(), "q": q.tolist(),

@@ -35,8 +35,10 @@ class Kind(IntEnum):
     RESET = 0x05
     HEARTBEAT = 0x06
     CONFIGURE = 0x07
+    CONVEYOR = 0x08
     STATE = 0x81
     ACK = 0x82
+    PART = 0x83
 
 
 class ControllerState(IntEnum):
@@ -59,6 +61,23 @@ class AckResult(IntEnum):
     OK = 0
     REJECTED = 1  # valid, but not in this controller state (e.g. a setpoint while IDLE)
     INVALID = 2  # out-of-range values
+
+
+class BeltMode(IntEnum):
+    """The input conveyor: stopped, indexing the next piece to the pick station, or running
+    the piece at the station on into the reject chute."""
+
+    STOP = 0
+    INDEX = 1
+    FLUSH = 2
+
+
+class PieceKind(IntEnum):
+    """What the line's marking on a piece says (UNKNOWN: the mark could not be read)."""
+
+    UNKNOWN = 0
+    BLANK = 1
+    SCRAP = 2
 
 
 class Inputs(IntFlag):
@@ -108,6 +127,27 @@ class EStop:
 @dataclass(frozen=True)
 class Reset:
     """Clear a FAULT or ESTOP (if its cause is gone): back to IDLE."""
+
+
+@dataclass(frozen=True)
+class Conveyor:
+    """Set the input conveyor's mode (the output conveyor always runs)."""
+
+    mode: BeltMode
+
+
+@dataclass(frozen=True)
+class Part:
+    """The pick station's vision report of the piece lying there, repeated while it lies
+    there: the line's piece id and marking, its measured side (m), centre (x, y, m, base
+    frame) and yaw (rad)."""
+
+    part_id: int
+    kind: PieceKind
+    size: float
+    x: float
+    y: float
+    yaw: float
 
 
 @dataclass(frozen=True)
@@ -164,12 +204,13 @@ class Ack:
     result: AckResult
 
 
-Message = Setpoint | Suction | Enable | EStop | Reset | Heartbeat | Configure | State | Ack
+Message = (Setpoint | Suction | Enable | EStop | Reset | Heartbeat | Configure | Conveyor
+           | State | Ack | Part)
 
 KIND_OF: dict[type, Kind] = {
     Setpoint: Kind.SETPOINT, Suction: Kind.SUCTION, Enable: Kind.ENABLE, EStop: Kind.ESTOP,
     Reset: Kind.RESET, Heartbeat: Kind.HEARTBEAT, Configure: Kind.CONFIGURE,
-    State: Kind.STATE, Ack: Kind.ACK,
+    Conveyor: Kind.CONVEYOR, State: Kind.STATE, Ack: Kind.ACK, Part: Kind.PART,
 }
 CLASS_OF = {kind: cls for cls, kind in KIND_OF.items()}
 FORMATS = {
@@ -177,7 +218,8 @@ FORMATS = {
     Kind.ENABLE: struct.Struct("<B"), Kind.ESTOP: struct.Struct("<"),
     Kind.RESET: struct.Struct("<"), Kind.HEARTBEAT: struct.Struct("<I"),
     Kind.CONFIGURE: struct.Struct("<4f4f4f4f4f4f4fHH"),
-    Kind.STATE: struct.Struct("<I4i4fffBBBH"), Kind.ACK: struct.Struct("<BHB"),
+    Kind.CONVEYOR: struct.Struct("<B"), Kind.STATE: struct.Struct("<I4i4fffBBBH"),
+    Kind.ACK: struct.Struct("<BHB"), Kind.PART: struct.Struct("<IB4f"),
 }
 """the payload layout of each message type"""
 
@@ -195,6 +237,13 @@ def encode(message: Message) -> tuple[int, bytes]:
             return kind, b""
         case Heartbeat(t):
             return kind, fmt.pack(t)
+        case Conveyor(mode):
+            return kind, fmt.pack(int(mode))
+        case Part(part_id, piece, size, x, y, yaw):
+            values = (size, x, y, yaw)
+            if not all(math.isfinite(v) for v in values):
+                raise ProtocolError(f"part values must be finite, got {values}")
+            return kind, fmt.pack(part_id, int(piece), *values)
         case Configure():
             groups = (message.kp, message.ki, message.kd, message.max_velocity,
                       message.max_acceleration, message.lower, message.upper)
@@ -238,6 +287,10 @@ def decode(frame: Frame) -> Message:
         if kind == Kind.CONFIGURE:
             return Configure(v[0:4], v[4:8], v[8:12], v[12:16], v[16:20], v[20:24], v[24:28],
                              feedback_hz=v[28], watchdog_ms=v[29])
+        if kind == Kind.CONVEYOR:
+            return Conveyor(BeltMode(v[0]))
+        if kind == Kind.PART:
+            return Part(v[0], PieceKind(v[1]), *v[2:6])
         if kind == Kind.STATE:
             return State(v[0], v[1:5], v[5:9], v[9], v[10], Inputs(v[11]),
                          ControllerState(v[12]), FaultCode(v[13]), v[14])

@@ -35,7 +35,7 @@ import numpy as np
 from ..errors import ArmtwinError, Conflict, InvalidInput, LinkDown, LinkTimeout
 from ..faults import Fault, FaultManager
 from ..kinematics import tool_pitch, tool_point
-from ..layout import CellLayout
+from ..layout import CellLayout, load_layout
 from ..link.protocol import (
     ControllerState,
     Enable,
@@ -201,7 +201,7 @@ class SyncLoop(SnapshotSource):
         if not 1.0 <= self.settings.rate_hz <= 1000.0:
             raise InvalidInput(f"rate_hz must be in [1, 1000], got {self.settings.rate_hz}")
         self.recorder = recorder
-        self.layout = layout or CellLayout()
+        self.layout = layout or load_layout()
         self.faults = FaultManager()
         self.estimator = Estimator()
         self._commands: queue.Queue[tuple[str, tuple[Any, ...], Future[Any]]] = queue.Queue()
