@@ -59,6 +59,21 @@ CATALOGUE: dict[str, FaultSpec] = {spec.code: spec for spec in (
               "{what}: clearance {clearance:.4f} m", "clearance restored"),
     FaultSpec("VACUUM_LOST", Severity.ERROR, 2, "cell",
               "vacuum {vacuum_kpa:.1f} kPa while holding a part", "operator reset", event=True),
+    FaultSpec("OVERFORCE", Severity.ERROR, 2, "cell",
+              "contact force {force_n:.1f} N above the limit {limit_n:.1f} N",
+              "the force falls below the limit"),
+    FaultSpec("PICK_FAILED", Severity.WARNING, None, "cell",
+              "piece {part_id}: no seal after {attempts} attempts (vacuum {vacuum_kpa:.1f} kPa)",
+              "the operator resolves it in the cell panel (retry, scrap, abort)"),
+    FaultSpec("PART_MISSING", Severity.WARNING, None, "cell",
+              "piece {part_id} is no longer at the pick station",
+              "the operator resolves it in the cell panel"),
+    FaultSpec("RACK_FULL", Severity.WARNING, None, "cell",
+              "every scrap rack slot is full ({capacity} pieces)",
+              "the operator empties the racks and resolves it in the cell panel"),
+    FaultSpec("PART_DROPPED", Severity.ERROR, None, "cell",
+              "piece {part_id} dropped during {phase} (vacuum {vacuum_kpa:.1f} kPa)",
+              "the operator resolves it in the cell panel"),
     FaultSpec("CONTROLLER_FAULT", Severity.ERROR, 1, "controller",
               "the controller reports {fault}", "the controller's fault is reset"),
     FaultSpec("ESTOP", Severity.CRITICAL, 0, "operator", "emergency stop: {origin}",
@@ -122,6 +137,10 @@ class FaultManager:
                 self._active[code] = replace(fault, acknowledged=True)
                 return self._active[code]
         raise InvalidInput(f"no active fault with id {fault_id}")
+
+    def resolve(self, code: str) -> Fault | None:
+        """An operator's decision ends the fault (the cell's faults): it goes at once."""
+        return self._active.pop(code, None)
 
     def acknowledge_all(self) -> None:
         for code, fault in self._active.items():

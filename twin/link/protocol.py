@@ -240,10 +240,10 @@ def encode(message: Message) -> tuple[int, bytes]:
         case Conveyor(mode):
             return kind, fmt.pack(int(mode))
         case Part(part_id, piece, size, x, y, yaw):
-            values = (size, x, y, yaw)
-            if not all(math.isfinite(v) for v in values):
-                raise ProtocolError(f"part values must be finite, got {values}")
-            return kind, fmt.pack(part_id, int(piece), *values)
+            measured = (size, x, y, yaw)
+            if not all(math.isfinite(v) for v in measured):
+                raise ProtocolError(f"part values must be finite, got {measured}")
+            return kind, fmt.pack(part_id, int(piece), *measured)
         case Configure():
             groups = (message.kp, message.ki, message.kd, message.max_velocity,
                       message.max_acceleration, message.lower, message.upper)

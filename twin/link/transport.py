@@ -26,7 +26,7 @@ import serial
 
 from ..errors import LinkDown, LinkTimeout
 from .framing import Decoder, DecoderStats, encode_frame
-from .protocol import Ack, Message, ProtocolError, State, decode, encode
+from .protocol import Ack, Message, Part, ProtocolError, State, decode, encode
 
 #: a command frame's acknowledgement times kept for the latency figures
 LATENCY_WINDOW = 10_000
@@ -74,6 +74,7 @@ class SerialLink:
         self._acks: dict[int, Ack] = {}
         self._rtts: deque[float] = deque(maxlen=LATENCY_WINDOW)
         self._latest: tuple[State, float] | None = None
+        self._part: tuple[Part, float] | None = None
         self._last_state_seq: int | None = None
         self._decoder = Decoder()
         self._decoded = DecoderStats()
@@ -150,6 +151,10 @@ class SerialLink:
     def latest(self) -> tuple[State, float] | None:
         """The newest State frame and its receive time (the link's clock, s), or None."""
         return self._latest
+
+    def latest_part(self) -> tuple[Part, float] | None:
+        """The newest PART report (the station's vision) and its receive time, or None."""
+        return self._part
 
     def wait_state(self, predicate: Callable[[State], bool], timeout: float) -> State:
         """The first State received from now on that satisfies predicate; LinkTimeout."""
@@ -257,6 +262,8 @@ class SerialLink:
                         self._dropped += max(0, gap - 1) if gap < 0x8000 else 0
                     self._last_state_seq = frame.seq
                     self._latest = (message, now)
+                elif isinstance(message, Part):
+                    self._part = (message, now)
                 elif isinstance(message, Ack):
                     sent = self._sent.pop(message.seq, None)
                     if sent is not None:

@@ -37,12 +37,15 @@ from ..faults import Fault, FaultManager
 from ..kinematics import tool_pitch, tool_point
 from ..layout import CellLayout, load_layout
 from ..link.protocol import (
+    BeltMode,
     ControllerState,
+    Conveyor,
     Enable,
     EStop,
     FaultCode,
     Heartbeat,
     Inputs,
+    Part,
     Reset,
     Setpoint,
     Suction,
@@ -76,7 +79,8 @@ class SyncSettings:
     stale_cycles: that many stale cycles raise FEEDBACK_TIMEOUT; link_error_rate: errors/s
     that raise LINK_ERRORS; start_tolerance: how far (rad) a plan may start from the hold
     point; vacuum thresholds (kPa) for "holding a part"; command_timeout: how long enable and
-    reset may take (s); jitter_window: cycles in the loop statistics; clock: s, monotonic."""
+    reset may take (s); force_limit_n: the load cell's limit (N) while commanding (OVERFORCE);
+    jitter_window: cycles in the loop statistics; clock: s, monotonic."""
 
     rate_hz: float = 100.0
     stale_after: float = 0.05
@@ -86,6 +90,7 @@ class SyncSettings:
     start_tolerance: float = 0.05
     vacuum_held_kpa: float = -40.0
     vacuum_released_kpa: float = -30.0
+    force_limit_n: float = 20.0
     command_timeout: float = 2.0
     jitter_window: int = 1000  # cycles the loop statistics cover
     clock: Callable[[], float] = time.monotonic
@@ -93,15 +98,19 @@ class SyncSettings:
 
 @dataclass(frozen=True)
 class MotionStatus:
-    """The running (or last) motion: elapsed of duration s, worst path error per joint."""
+    """The running (or last) motion: elapsed of duration s, worst path error per joint (rad);
+    the guard and the peak contact force, N."""
 
     id: int
     profile: str
     duration: float
     elapsed: float
-    outcome: str  # "running", "braking", "succeeded", "aborted", "preempted", "cancelled"
+    outcome: str  # "running", "braking", "succeeded", "touched", "aborted", "preempted",
+    #               "cancelled"
     reason: str
     worst_error: tuple[float, ...]
+    guard_n: float | None = None  # a guarded move ends ("touched") when the force passes it
+    peak_force_n: float = 0.0  # the load cell's highest reading during the motion
 
 
 @dataclass(frozen=True)
@@ -122,7 +131,8 @@ class Snapshot:
     """Everything the twin knows at one cycle; immutable, safe to share across threads.
 
     q / qd: the estimate (rad, rad/s); q_measured: the last feedback; q_command: the last
-    setpoint; tool: FK of the estimate (m, base frame); stale with feedback_age (s)."""
+    setpoint; tool: FK of the estimate (m, base frame); stale with feedback_age (s); part:
+    the station's vision report of the piece lying there (None when none is fresh)."""
 
     seq: int
     time: float
@@ -144,6 +154,7 @@ class Snapshot:
     force_n: float
     part_present: bool
     estop_button: bool
+    part: Part | None
     suction: bool
     holding: bool
     faults: tuple[Fault, ...]
@@ -215,7 +226,9 @@ class SyncLoop(SnapshotSource):
         self._q_cmd = np.zeros(4)
         self._qd_cmd = np.zeros(4)
         self._motion: tuple[int, JointTrajectory, MotionMonitor, float] | None = None  # elapsed s
-        self._queued: tuple[int, JointTrajectory, Future[Any]] | None = None
+        self._queued: tuple[int, JointTrajectory, float | None, Future[Any]] | None = None
+        self._guard: float | None = None
+        self._peak_force = 0.0
         self._braking_outcome = ""
         self._last_motion: MotionStatus | None = None
         self._motion_ids = 0
@@ -288,16 +301,31 @@ class SyncLoop(SnapshotSource):
     def disable(self) -> Future[Any]:
         return self._submit("disable")
 
-    def execute(self, trajectory: JointTrajectory, check_dt: float = 0.01) -> Future[Any]:
+    def execute(self, trajectory: JointTrajectory, check_dt: float = 0.01,
+                guard_n: float | None = None) -> Future[Any]:
         """Check the plan in a shadow of the caller's thread (TrajectoryRefused names the
         sample), then queue it; resolves with its motion id once accepted. A running motion is
-        preempted: it brakes to a stop and the new one starts from there."""
+        preempted: it brakes to a stop and the new one starts from there. With `guard_n` (N)
+        it is a guarded move: it ends, outcome "touched", braking at once, in the first cycle
+        the load cell reads at least that force."""
         check_plan(self.model, self.layout, trajectory, check_dt)
-        return self.submit(trajectory)
+        return self.submit(trajectory, guard_n)
 
-    def submit(self, trajectory: JointTrajectory) -> Future[Any]:
+    def submit(self, trajectory: JointTrajectory, guard_n: float | None = None) -> Future[Any]:
         """Queue a plan that `check_plan` has passed (execute() without the check)."""
-        return self._submit("execute", trajectory)
+        if guard_n is not None and not 0.0 < guard_n < self.settings.force_limit_n:
+            raise InvalidInput(f"guard_n must be in (0, {self.settings.force_limit_n}) N, "
+                               f"got {guard_n}")
+        return self._submit("execute", trajectory, guard_n)
+
+    def conveyor(self, mode: int) -> Future[Any]:
+        """Set the input conveyor: 0 stop (always allowed), 1 index, 2 flush."""
+        try:
+            belt = BeltMode(int(mode))
+        except ValueError:
+            raise InvalidInput(f"conveyor mode must be 0 (stop), 1 (index) or 2 (flush), "
+                               f"got {mode!r}") from None
+        return self._submit("conveyor", belt)
 
     def stop_motion(self) -> Future[Any]:
         """Cancel the motion or jog: decelerate to a stop and hold. Always allowed."""
@@ -315,6 +343,15 @@ class SyncLoop(SnapshotSource):
     def acknowledge(self, fault_id: int | None = None) -> Future[Any]:
         """Acknowledge one fault (or all with None)."""
         return self._submit("ack", fault_id)
+
+    def raise_fault(self, code: str, details: dict[str, Any]) -> Future[Any]:
+        """Raise a fault another part of the twin detected (the cell's); resolves with it."""
+        return self._submit("raise", code, dict(details))
+
+    def resolve_fault(self, code: str, how: str) -> Future[Any]:
+        """End a cell fault by the operator's decision `how`; resolves with whether it was
+        active."""
+        return self._submit("resolve", code, how)
 
     def reset(self) -> Future[Any]:
         """Reset latched faults (all must be acknowledged and their causes gone); resets the
@@ -347,12 +384,13 @@ class SyncLoop(SnapshotSource):
             measurement = (np.array(state.position), np.array(state.velocity),
                            state.device_time_us, received)
         estimate = self.estimator.update(now, self._qd_cmd, measurement)
+        force = state.force_n if state is not None else 0.0
         self._estimate_q = estimate.q if estimate is not None else None
         age = now - received if state is not None else float("inf")
         stale = age > self.settings.stale_after
         link_stats = self.link.stats()
         self._watch(now, state, stale, age, estimate, link_stats)
-        self._command(now, dt, estimate)
+        self._command(now, dt, estimate, force)
         self._send(now, state)
         clearance = None
         if estimate is not None:
@@ -470,6 +508,10 @@ class SyncLoop(SnapshotSource):
         else:
             self.faults.condition_cleared("JOINT_LIMIT")
         s = self.settings
+        if state.force_n > s.force_limit_n and self.lifecycle in COMMANDING:
+            self._raise("OVERFORCE", now, force_n=state.force_n, limit_n=s.force_limit_n)
+        elif state.force_n < s.force_limit_n:
+            self.faults.condition_cleared("OVERFORCE")
         if self._suction and state.vacuum_kpa < s.vacuum_held_kpa:
             self._holding = True
         elif self._holding and state.vacuum_kpa > s.vacuum_released_kpa:
@@ -477,10 +519,14 @@ class SyncLoop(SnapshotSource):
             if self._suction:
                 self._raise("VACUUM_LOST", now, vacuum_kpa=state.vacuum_kpa)
 
-    def _command(self, now: float, dt: float, estimate: Any) -> None:
+    def _command(self, now: float, dt: float, estimate: Any, force: float) -> None:
         """The setpoint for this cycle: motion, jog, braking or hold."""
         limits = self.model.limits
         if self._motion is not None:
+            self._peak_force = max(self._peak_force, force)
+            if self._guard is not None and force >= self._guard:
+                self._end_motion("touched", f"contact force {force:.2f} N >= {self._guard} N")
+                return self._command(now, dt, estimate, force)  # brake from here
             motion_id, plan, monitor, elapsed = self._motion
             # the plan's clock advances with the loop: a late cycle (machine busy) moves it by
             # at most two periods, so a stall slows the motion instead of jumping ahead
@@ -523,10 +569,10 @@ class SyncLoop(SnapshotSource):
         if self.lifecycle in (Lifecycle.JOGGING, Lifecycle.MOVING):
             self._set_lifecycle(Lifecycle.ENABLED, now, f"stopped ({outcome})")
         if self._queued is not None and self.lifecycle == Lifecycle.ENABLED:
-            motion_id, plan, future = self._queued
+            motion_id, plan, guard, future = self._queued
             self._queued = None
             try:
-                self._start_motion(motion_id, plan, now)
+                self._start_motion(motion_id, plan, now, guard)
                 future.set_result(motion_id)
             except ArmtwinError as exc:
                 future.set_exception(exc)
@@ -534,20 +580,23 @@ class SyncLoop(SnapshotSource):
     def _end_motion(self, outcome: str, reason: str) -> None:
         if self._motion is None:
             return
-        motion_id, plan, monitor, _ = self._motion
+        motion_id, plan, monitor, elapsed = self._motion
         self._motion = None
         self._last_motion = MotionStatus(motion_id, plan.profile, plan.duration,
-                                         plan.duration, outcome, reason,
-                                         tuple(float(v) for v in monitor.worst))
+                                         min(elapsed, plan.duration), outcome, reason,
+                                         tuple(float(v) for v in monitor.worst), self._guard,
+                                         self._peak_force)
         if outcome != "succeeded":
             self._braking_outcome = outcome
         if self.recorder is not None:
             self.recorder.motion(motion_id, plan.profile, plan.duration, outcome, reason, {
                 "start": plan.evaluate(np.array([0.0]))[0][0].tolist(),
                 "goal": plan.evaluate(np.array([plan.duration]))[0][0].tolist(),
-                "worst_error": monitor.worst.tolist()})
+                "worst_error": monitor.worst.tolist(), "guard_n": self._guard,
+                "peak_force_n": self._peak_force})
 
-    def _start_motion(self, motion_id: int, plan: JointTrajectory, now: float) -> None:
+    def _start_motion(self, motion_id: int, plan: JointTrajectory, now: float,
+                      guard_n: float | None = None) -> None:
         start = plan.evaluate(np.array([0.0]))[0][0]
         gap = float(np.max(np.abs(start - self._hold)))
         if gap > self.settings.start_tolerance:
@@ -556,6 +605,7 @@ class SyncLoop(SnapshotSource):
                            f"current state", state=self.lifecycle.value)
         monitor = MotionMonitor(plan, self.settings.tolerances, self.model.joint_names)
         self._motion = (motion_id, plan, monitor, 0.0)
+        self._guard, self._peak_force = guard_n, 0.0
         self._set_lifecycle(Lifecycle.MOVING, now, f"motion {motion_id} ({plan.profile}, "
                                                    f"{plan.duration:.3f} s)")
 
@@ -644,9 +694,26 @@ class SyncLoop(SnapshotSource):
                 self.link.send(Reset())
             self._resetting = True
             return self._wait(lambda: self._try_reset(), future, now, "reset")
+        if name == "raise":
+            code, details = args
+            self._raise(code, now, **details)
+            return next(f for f in self.faults.active() if f.code == code)
+        if name == "resolve":
+            code, how = args
+            ended = self.faults.resolve(code)
+            if ended is not None and self.recorder is not None:
+                self.recorder.fault(ended.id, code, f"resolved: {how}", ended.severity.name,
+                                    ended.count, ended.message)
+            return ended is not None
+        if name == "conveyor" and args[0] == BeltMode.STOP:
+            self.link.send(Conveyor(BeltMode.STOP))
+            return BeltMode.STOP.name.lower()
         if life in (Lifecycle.FAULT, Lifecycle.ESTOP):
             raise Conflict(f"{life.value} is latched: acknowledge and reset first",
                            state=life.value)
+        if name == "conveyor":
+            self.link.send(Conveyor(args[0]))
+            return args[0].name.lower()
         if name == "suction":
             (on,) = args
             self.link.send(Suction(on))
@@ -676,15 +743,16 @@ class SyncLoop(SnapshotSource):
             self._set_lifecycle(Lifecycle.CONNECTED, now, "disabled")
             return Lifecycle.CONNECTED.value
         if name == "execute":
-            (plan,) = args
+            plan, guard = args
             if life not in (Lifecycle.ENABLED, Lifecycle.MOVING):
                 raise Conflict(f"cannot execute while {life.value}", state=life.value)
             self._motion_ids += 1
-            if self._motion is not None:  # preempt: brake, then start from the stop
+            if self._motion is not None or self._braking_outcome:
+                # preempt (or wait for a braking arm): brake, then start from the stop
                 self._end_motion("preempted", f"preempted by motion {self._motion_ids}")
-                self._queued = (self._motion_ids, plan, future)
+                self._queued = (self._motion_ids, plan, guard, future)
                 return _PENDING
-            self._start_motion(self._motion_ids, plan, now)
+            self._start_motion(self._motion_ids, plan, now, guard)
             return self._motion_ids
         if name == "jog":
             (jog,) = args
@@ -735,6 +803,13 @@ class SyncLoop(SnapshotSource):
                                 jitter[-1] * 1e3, self._overruns)
         return self._stats
 
+    def _fresh_part(self, now: float) -> Part | None:
+        """The station's last vision report, if it came within PART_FRESH_S."""
+        latest = self.link.latest_part()
+        if latest is None or now - latest[1] > PART_FRESH_S:
+            return None
+        return latest[0]
+
     def _publish(self, now: float, state: Any, stale: bool, age: float, estimate: Any,
                  clearance: Clearance | None, link_stats: LinkStats) -> Snapshot:
         self._cycles += 1
@@ -745,8 +820,10 @@ class SyncLoop(SnapshotSource):
             motion_id, plan, monitor, elapsed = self._motion
             motion = MotionStatus(motion_id, plan.profile, plan.duration,
                                   min(elapsed, plan.duration), "running", "",
-                                  tuple(float(v) for v in monitor.worst))
-        elif self._braking_outcome in ("preempted", "cancelled", "fault") and motion is not None:
+                                  tuple(float(v) for v in monitor.worst), self._guard,
+                                  self._peak_force)
+        elif self._braking_outcome in ("preempted", "cancelled", "fault", "touched") and \
+                motion is not None:
             motion = MotionStatus(**{**motion.__dict__, "outcome": "braking"})
         snapshot = Snapshot(
             seq=self._cycles, time=now, lifecycle=self.lifecycle,
@@ -763,12 +840,15 @@ class SyncLoop(SnapshotSource):
             force_n=state.force_n if state is not None else 0.0,
             part_present=bool(state is not None and state.inputs & Inputs.PART_PRESENT),
             estop_button=bool(state is not None and state.inputs & Inputs.ESTOP_BUTTON),
+            part=self._fresh_part(now),
             suction=self._suction, holding=self._holding, faults=self.faults.active(),
             clearance=clearance, loop=self._loop_stats(now), link=link_stats)
         self._published(snapshot)
         return snapshot
 
 
+#: a vision report older than this (s) no longer says a piece lies at the station
+PART_FRESH_S = 0.35
 _PENDING = object()
 _CHECKERS = threading.local()
 

@@ -138,9 +138,19 @@ class SyncProcess(SnapshotSource):
     def disable(self) -> Future[Any]:
         return self._call("disable")
 
-    def execute(self, trajectory: JointTrajectory, check_dt: float = 0.01) -> Future[Any]:
+    def execute(self, trajectory: JointTrajectory, check_dt: float = 0.01,
+                guard_n: float | None = None) -> Future[Any]:
         check_plan(self.model, self.layout, trajectory, check_dt)
-        return self._call("submit", trajectory)
+        return self._call("submit", trajectory, guard_n)
+
+    def conveyor(self, mode: int) -> Future[Any]:
+        return self._call("conveyor", mode)
+
+    def raise_fault(self, code: str, details: dict[str, Any]) -> Future[Any]:
+        return self._call("raise_fault", code, dict(details))
+
+    def resolve_fault(self, code: str, how: str) -> Future[Any]:
+        return self._call("resolve_fault", code, how)
 
     def stop_motion(self) -> Future[Any]:
         return self._call("stop_motion")
@@ -209,7 +219,7 @@ def _serve(config: ProcessConfig, requests: Connection, events: Connection,
     threading.Thread(target=publish, name="publish", daemon=True).start()
     threading.Thread(target=estops, name="estop", daemon=True).start()
     methods = {"enable", "disable", "submit", "stop_motion", "jog", "suction", "acknowledge",
-               "reset"}
+               "reset", "conveyor", "raise_fault", "resolve_fault"}
     try:
         while True:
             try:
