@@ -59,9 +59,27 @@ class Rack:
 
 
 @dataclass(frozen=True)
+class Cup:
+    """The bellows suction cup: lip radius, stroke and spring rate (N/m), and the seal's
+    gap and edge overhang tolerances, m."""
+
+    radius: float
+    stroke: float
+    rate: float
+    seal_gap: float
+    seal_overhang: float
+
+    @property
+    def area(self) -> float:
+        """The lip's face area, m^2."""
+        return math.pi * self.radius**2
+
+
+@dataclass(frozen=True)
 class CellLayout:
-    """The cell: input and output conveyors, racks, obstacles, workspace box, floor height;
-    sensor_radius: how close (m) to the station a piece's centre trips the light barrier."""
+    """The cell: input and output conveyors, racks, obstacles, workspace box, floor height,
+    the suction cup; sensor_radius: how close (m) to the station a piece's centre trips the
+    light barrier."""
 
     input: Conveyor
     output: Conveyor
@@ -70,6 +88,7 @@ class CellLayout:
     workspace: Box
     floor_z: float
     sensor_radius: float
+    cup: Cup
 
     @property
     def belt(self) -> Box:
@@ -96,7 +115,8 @@ def load_layout(path: Path = DEFAULT_CELL) -> CellLayout:
             obstacles=tuple(_box(b) for b in data.get("obstacles", [])),
             workspace=_box(data["workspace"]),
             floor_z=float(data["floor_z"]),
-            sensor_radius=float(data["input"]["sensor_radius"]))
+            sensor_radius=float(data["input"]["sensor_radius"]),
+            cup=_cup(data["cup"]))
     except (OSError, tomllib.TOMLDecodeError) as exc:
         raise DescriptionError(f"cannot read the cell file {path}: {exc}") from None
     except (KeyError, TypeError, ValueError) as exc:
@@ -133,6 +153,14 @@ def _rack(data: dict[str, Any]) -> Rack:
     if capacity < 1 or not slots:
         raise ValueError(f"rack {data.get('name')!r} needs slots and a capacity >= 1")
     return Rack(str(data["name"]), _box(data), slots, capacity)  # type: ignore[arg-type]
+
+
+def _cup(data: dict[str, Any]) -> Cup:
+    cup = Cup(*(float(data[k]) for k in ("radius", "stroke", "rate", "seal_gap",
+                                         "seal_overhang")))
+    if min(cup.radius, cup.stroke, cup.rate, cup.seal_gap) <= 0 or cup.seal_overhang < 0:
+        raise ValueError(f"cup values must be positive, got {cup}")
+    return cup
 
 
 def _validate(layout: CellLayout, path: Path) -> None:

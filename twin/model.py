@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import NamedTuple
 
 import numpy as np
@@ -90,6 +90,17 @@ class ArmModel:
     limits: JointLimits
     joint_names: tuple[str, str, str, str] = ("j1", "j2", "j3", "j4")
     named_poses: Mapping[str, tuple[float, ...]] = field(default_factory=dict)
+
+    def scaled(self, speed: float) -> ArmModel:
+        """The same arm with its motion limits scaled to run every move `speed` (0, 1] times
+        as fast: velocity x speed, acceleration x speed^2, jerk x speed^3, so a minimum-time
+        plan takes exactly 1 / speed as long (headroom for the drives to track it)."""
+        if not 0.0 < speed <= 1.0:
+            raise InvalidInput(f"speed must be in (0, 1], got {speed}")
+        lim = self.limits
+        limits = JointLimits(lim.lower, lim.upper, lim.velocity * speed,
+                             lim.acceleration * speed**2, lim.jerk * speed**3, lim.effort)
+        return replace(self, limits=limits)
 
     def __post_init__(self) -> None:
         lengths = tuple(float(v) for v in self.lengths)

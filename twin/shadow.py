@@ -8,6 +8,7 @@ stays clear before it is sent. It never reads the emulator's world (the plant).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -15,7 +16,7 @@ import pybullet
 
 from .description import DEFAULT_URDF, TOOL_LINK
 from .errors import TrajectoryRefused
-from .kinematics import joint_points_batch
+from .kinematics import joint_points_batch, tool_pose
 from .layout import Box, CellLayout, load_layout
 from .model import ArmModel
 
@@ -41,6 +42,17 @@ class Clearance:
     self_pair: tuple[str, str]
 
 
+@dataclass(frozen=True)
+class Payload:
+    """A piece the cup holds, for plan checks: a disc of `radius` (m; a square piece's half
+    diagonal, so any turn of it fits) and `thickness` (m), on the cup's axis with its top
+    `top` m beyond the lip (negative: the bellows is compressed)."""
+
+    radius: float
+    thickness: float
+    top: float
+
+
 class Shadow:
     """The twin's model world; `margin` (m) is the clearance a plan must keep."""
 
@@ -56,6 +68,7 @@ class Shadow:
         self.link = {"base_link": -1, **index}
         self.joints = [index[f"link{i}"] for i in (1, 2, 3, 4)]
         self.objects = [self._box(box) for box in self.layout.fixed_boxes()]
+        self._payload: tuple[Payload, int] | None = None
 
     def _box(self, box: Box) -> int:
         shape = pybullet.createCollisionShape(pybullet.GEOM_BOX, halfExtents=box.half_extents,
@@ -91,10 +104,41 @@ class Shadow:
         own = min((self._distance(self.arm, a, self.link[b]), (a, b)) for a, b in SELF_PAIRS)
         return Clearance(cell[0], cell[1], own[0], own[1])
 
-    def check_plan(self, t: np.ndarray, Q: np.ndarray) -> None:
+    def _payload_body(self, payload: Payload) -> int:
+        if self._payload is not None and self._payload[0] == payload:
+            return self._payload[1]
+        if self._payload is not None:
+            pybullet.removeBody(self._payload[1], physicsClientId=self.client)
+        shape = pybullet.createCollisionShape(pybullet.GEOM_CYLINDER, radius=payload.radius,
+                                              height=payload.thickness,
+                                              physicsClientId=self.client)
+        body = pybullet.createMultiBody(0, shape, physicsClientId=self.client)
+        self._payload = (payload, body)
+        return body
+
+    def payload_clearance(self, q: np.ndarray, payload: Payload) -> float:
+        """The held piece's smallest distance to the cell's objects at joints q, m."""
+        body = self._payload_body(payload)
+        T = tool_pose(self.model, q, check_limits=False)
+        axis = T[:3, 0]
+        centre = T[:3, 3] + axis * (payload.top + payload.thickness / 2)
+        # the cylinder's own axis is z; a disc is the same either way up, so turn z onto
+        # whichever of +-axis is nearer (never the degenerate half turn)
+        a = axis if axis[2] >= 0.0 else -axis
+        x, y, z = float(-a[1]), float(a[0]), 0.0  # z cross a
+        w = 1.0 + float(a[2])
+        norm = math.sqrt(x * x + y * y + z * z + w * w)
+        quaternion = (x / norm, y / norm, z / norm, w / norm)
+        pybullet.resetBasePositionAndOrientation(body, centre.tolist(), quaternion,
+                                                 physicsClientId=self.client)
+        return min((p[8] for obj in self.objects for p in pybullet.getClosestPoints(
+            body, obj, HORIZON, physicsClientId=self.client)), default=HORIZON)
+
+    def check_plan(self, t: np.ndarray, Q: np.ndarray, payload: Payload | None = None) -> None:
         """Refuse (TrajectoryRefused, first offending sample) a plan sampled at t (N,) s as
         Q (N, 4) rad: joint limits, every joint point inside the workspace box, clearance to
-        the cell and between links above the margin."""
+        the cell and between links above the margin, and of a held piece (payload) to the
+        cell."""
         lo, hi = self.model.limits.lower, self.model.limits.upper
         box = self.layout.workspace
         low = np.array(box.center) - box.half_extents
@@ -117,6 +161,13 @@ class Shadow:
                 raise TrajectoryRefused(
                     f"sample {k} (t = {t[k]:.3f} s): {c.cell_link} hits the cell (clearance "
                     f"{c.cell_m:.4f} m)", reason="collision", sample=k, time=float(t[k]))
+            if payload is not None:
+                held = self.payload_clearance(Q[k], payload)
+                if held < self.margin:
+                    raise TrajectoryRefused(
+                        f"sample {k} (t = {t[k]:.3f} s): the held piece hits the cell "
+                        f"(clearance {held:.4f} m)", reason="collision", sample=k,
+                        time=float(t[k]))
         if k_limit < n and k_limit <= k_box:
             k = k_limit
             j = int(np.argmax((Q[k] < lo - 1e-9) | (Q[k] > hi + 1e-9)))

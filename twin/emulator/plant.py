@@ -26,15 +26,6 @@ from ..link.protocol import BeltMode, PieceKind
 
 #: gravity, m/s^2
 GRAVITY = 9.81
-#: the bellows' lip radius, m, and its face area, m^2
-CUP_RADIUS = 0.015
-CUP_AREA = math.pi * CUP_RADIUS**2
-#: the bellows' stroke (m) above the tool frame's origin, and its spring rate, N/m
-BELLOWS_STROKE = 0.012
-BELLOWS_RATE = 1500.0
-#: the lip seals when it is this close to a surface (m) and overhangs an edge by at most this
-SEAL_GAP = 0.002
-SEAL_OVERHANG = 0.003
 
 
 @dataclass(frozen=True)
@@ -76,6 +67,7 @@ class Plant:
         self.dt = dt
         self.layout = layout or load_layout()
         self.vacuum_model = vacuum or VacuumModel()
+        self.cup = self.layout.cup
         self.client = pybullet.connect(pybullet.DIRECT)
         c = self.client
         pybullet.setGravity(0, 0, -GRAVITY, physicsClientId=c)
@@ -210,13 +202,14 @@ class Plant:
                                       physicsClientId=c)
         lip = np.array(state[4])
         axis = np.reshape(pybullet.getMatrixFromQuaternion(state[5]), (3, 3))[:, 0]
-        start = lip - axis * (BELLOWS_STROKE - 0.0005)
-        end = lip + axis * SEAL_GAP
+        stroke = self.cup.stroke - 0.0005  # the ray starts just outside the rigid holder
+        start = lip - axis * stroke
+        end = lip + axis * self.cup.seal_gap
         body, _, fraction, point, _ = pybullet.rayTest(start.tolist(), end.tolist(),
                                                        physicsClientId=c)[0]
         if body < 0 or body == self.arm:
             return None
-        gap = fraction * float(np.linalg.norm(end - start)) - (BELLOWS_STROKE - 0.0005)
+        gap = fraction * float(np.linalg.norm(end - start)) - stroke
         return body, np.array(point), gap
 
     def _bellows_push(self) -> None:
@@ -225,14 +218,14 @@ class Plant:
             return
         body, point, gap = self._cup
         if body in self.pieces and gap < 0.0:
-            pybullet.applyExternalForce(body, -1, (0.0, 0.0, BELLOWS_RATE * gap),
+            pybullet.applyExternalForce(body, -1, (0.0, 0.0, self.cup.rate * gap),
                                         point.tolist(), pybullet.WORLD_FRAME,
                                         physicsClientId=self.client)
 
     def _sealed_part(self) -> int | None:
-        """The piece the cup seals on: the lip within SEAL_GAP of its top, the cup pointing
-        down within ~16 degrees, the whole lip on the piece (at most SEAL_OVERHANG over an
-        edge), and no hole in the piece under the cup."""
+        """The piece the cup seals on: the lip within the seal gap of its top, the cup
+        pointing down within ~16 degrees, the whole lip on the piece (within the overhang
+        tolerance), and no hole in the piece under the cup."""
         if self.held:
             return self.held[0]
         if self._cup is None or self._cup[0] not in self.pieces:
@@ -249,10 +242,10 @@ class Plant:
         local_x = math.cos(yaw) * dx + math.sin(yaw) * dy
         local_y = -math.sin(yaw) * dx + math.cos(yaw) * dy
         piece = self.pieces[body]
-        inside = piece.size / 2 - CUP_RADIUS + SEAL_OVERHANG
+        inside = piece.size / 2 - self.cup.radius + self.cup.seal_overhang
         if max(abs(local_x), abs(local_y)) > inside:
             return None
-        if piece.hole and math.hypot(local_x, local_y) < CUP_RADIUS + piece.hole:
+        if piece.hole and math.hypot(local_x, local_y) < self.cup.radius + piece.hole:
             return None
         return body
 
@@ -283,7 +276,7 @@ class Plant:
                 pybullet.removeConstraint(self.held[1], physicsClientId=c)
                 self.held = None
             else:
-                force = -self.pressure_kpa * 1000.0 * CUP_AREA  # N
+                force = -self.pressure_kpa * 1000.0 * self.cup.area  # N
                 pybullet.changeConstraint(self.held[1], maxForce=force, physicsClientId=c)
 
     def _convey(self) -> None:
@@ -336,7 +329,7 @@ class Plant:
                 if contact[2] != self.arm:
                     total += contact[9]
         elif self._cup is not None and self._cup[2] < 0.0:
-            total += -BELLOWS_RATE * self._cup[2]
+            total += -self.cup.rate * self._cup[2]
         held = self.held[0] if self.held else None
         for contact in pybullet.getContactPoints(bodyA=self.arm, linkIndexA=self.tool,
                                                  physicsClientId=c):

@@ -52,7 +52,7 @@ from ..link.protocol import (
 )
 from ..link.transport import LinkStats, SerialLink
 from ..model import ArmModel
-from ..shadow import Clearance, Shadow
+from ..shadow import Clearance, Payload, Shadow
 from ..store import Recorder
 from ..trajectory import JointTrajectory
 from .estimator import Estimator
@@ -302,13 +302,14 @@ class SyncLoop(SnapshotSource):
         return self._submit("disable")
 
     def execute(self, trajectory: JointTrajectory, check_dt: float = 0.01,
-                guard_n: float | None = None) -> Future[Any]:
+                guard_n: float | None = None, payload: Payload | None = None) -> Future[Any]:
         """Check the plan in a shadow of the caller's thread (TrajectoryRefused names the
         sample), then queue it; resolves with its motion id once accepted. A running motion is
         preempted: it brakes to a stop and the new one starts from there. With `guard_n` (N)
         it is a guarded move: it ends, outcome "touched", braking at once, in the first cycle
-        the load cell reads at least that force."""
-        check_plan(self.model, self.layout, trajectory, check_dt)
+        the load cell reads at least that force. `payload`: the piece the cup holds, checked
+        against the cell too."""
+        check_plan(self.model, self.layout, trajectory, check_dt, payload)
         return self.submit(trajectory, guard_n)
 
     def submit(self, trajectory: JointTrajectory, guard_n: float | None = None) -> Future[Any]:
@@ -854,10 +855,10 @@ _CHECKERS = threading.local()
 
 
 def check_plan(model: ArmModel, layout: CellLayout, trajectory: JointTrajectory,
-               check_dt: float = 0.01) -> None:
+               check_dt: float = 0.01, payload: Payload | None = None) -> None:
     """Check a plan every check_dt s in a shadow owned by the calling thread."""
     checker = getattr(_CHECKERS, "shadow", None)
     if checker is None or checker.layout != layout or checker.model is not model:
         checker = _CHECKERS.shadow = Shadow(model, layout)
     samples = trajectory.sample(check_dt)
-    checker.check_plan(samples.t, samples.q)
+    checker.check_plan(samples.t, samples.q, payload)

@@ -30,6 +30,7 @@ from typing import Any
 from ..errors import ArmtwinError, LinkDown, LinkTimeout
 from ..layout import CellLayout
 from ..model import ArmModel
+from ..shadow import Payload
 from ..trajectory import JointTrajectory
 from .loop import Snapshot, SnapshotSource, SyncLoop, SyncSettings, check_plan
 
@@ -139,8 +140,8 @@ class SyncProcess(SnapshotSource):
         return self._call("disable")
 
     def execute(self, trajectory: JointTrajectory, check_dt: float = 0.01,
-                guard_n: float | None = None) -> Future[Any]:
-        check_plan(self.model, self.layout, trajectory, check_dt)
+                guard_n: float | None = None, payload: Payload | None = None) -> Future[Any]:
+        check_plan(self.model, self.layout, trajectory, check_dt, payload)
         return self._call("submit", trajectory, guard_n)
 
     def conveyor(self, mode: int) -> Future[Any]:

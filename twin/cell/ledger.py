@@ -1,0 +1,232 @@
+"""The cell's accounting in SQLite: every piece that entered the cell and what became of it,
+the MES jobs, and what lies in the scrap racks. It survives a restart (WAL, one commit per
+change), so counts and rack contents carry over.
+
+A piece's status: "in_cell" (seen at the station, not yet done), "placed" (a blank on the
+output conveyor), "scrapped" (in a rack slot, or flushed into the reject chute), "failed"
+(with the reason: dropped, missing, aborted).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sqlite3
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from ..errors import Conflict, InvalidInput
+
+STATUSES = ("in_cell", "placed", "scrapped", "failed")
+KINDS = ("blank", "scrap")
+
+_SCHEMA = """
+CREATE TABLE IF NOT EXISTS pieces (
+    id INTEGER PRIMARY KEY, entered REAL NOT NULL, finished REAL, status TEXT NOT NULL,
+    reported TEXT NOT NULL, expected TEXT, sorted_as TEXT, flags TEXT NOT NULL DEFAULT '',
+    reason TEXT NOT NULL DEFAULT '', destination TEXT NOT NULL DEFAULT '',
+    rack TEXT, slot INTEGER, emptied INTEGER NOT NULL DEFAULT 0, size REAL,
+    thickness REAL, attempts INTEGER NOT NULL DEFAULT 0, retries INTEGER NOT NULL DEFAULT 0,
+    peak_force REAL, cycle_time REAL);
+CREATE TABLE IF NOT EXISTS jobs (
+    id TEXT PRIMARY KEY, created REAL NOT NULL, pieces TEXT NOT NULL);
+CREATE TABLE IF NOT EXISTS job_pieces (
+    job TEXT NOT NULL, piece INTEGER NOT NULL, kind TEXT NOT NULL, PRIMARY KEY (job, piece));
+CREATE INDEX IF NOT EXISTS job_pieces_piece ON job_pieces (piece);
+"""
+
+_FIELDS = ("id", "entered", "finished", "status", "reported", "expected", "sorted_as",
+           "flags", "reason", "destination", "rack", "slot", "emptied", "size", "thickness",
+           "attempts", "retries", "peak_force", "cycle_time")
+
+
+@dataclass(frozen=True)
+class Metrics:
+    """Over the finished pieces: counts per status; cycle time median and last (s); picks
+    per minute over the last `window` finished cycles; the share of picks that held on the
+    first attempt; retries in all."""
+
+    counts: dict[str, int]
+    cycle_time_median_s: float | None
+    cycle_time_last_s: float | None
+    picks_per_minute: float | None
+    first_try_rate: float | None
+    retries: int
+
+
+class Ledger:
+    """The accounting database (thread-safe: the sequencer writes, the API reads)."""
+
+    def __init__(self, path: Path, clock: Any = time.time) -> None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        self.clock = clock
+        self._lock = threading.Lock()
+        self._db = sqlite3.connect(str(path), check_same_thread=False, isolation_level=None)
+        self._db.execute("PRAGMA journal_mode=WAL")
+        self._db.execute("PRAGMA synchronous=NORMAL")
+        self._db.executescript(_SCHEMA)
+
+    def close(self) -> None:
+        with self._lock:
+            self._db.close()
+
+    # -- pieces ----------------------------------------------------------------------------------
+
+    def enter(self, piece_id: int, reported: str, size: float) -> dict[str, Any]:
+        """A piece seen at the station; an id seen before keeps its record."""
+        with self._lock:
+            self._db.execute(
+                "INSERT OR IGNORE INTO pieces (id, entered, status, reported, size, expected) "
+                "VALUES (?, ?, 'in_cell', ?, ?, (SELECT kind FROM job_pieces WHERE piece = ? "
+                "ORDER BY rowid DESC LIMIT 1))", (piece_id, self.clock(), reported, size,
+                                                  piece_id))
+        return self.piece(piece_id)
+
+    def update(self, piece_id: int, **fields: Any) -> dict[str, Any]:
+        """Change a piece's fields (status, reason, destination, ...); a final status stamps
+        the finish time."""
+        unknown = set(fields) - set(_FIELDS)
+        if unknown:
+            raise InvalidInput(f"unknown piece fields {sorted(unknown)}")
+        if "status" in fields and fields["status"] not in STATUSES:
+            raise InvalidInput(f"status must be one of {STATUSES}")
+        if fields.get("status") in ("placed", "scrapped", "failed"):
+            fields.setdefault("finished", self.clock())
+        columns = ", ".join(f"{k} = ?" for k in fields)
+        with self._lock:
+            self._db.execute(f"UPDATE pieces SET {columns} WHERE id = ?",
+                             (*fields.values(), piece_id))
+        return self.piece(piece_id)
+
+    def piece(self, piece_id: int) -> dict[str, Any]:
+        with self._lock:
+            row = self._db.execute(f"SELECT {', '.join(_FIELDS)} FROM pieces WHERE id = ?",
+                                   (piece_id,)).fetchone()
+        if row is None:
+            raise InvalidInput(f"no piece {piece_id} in the cell's record")
+        return dict(zip(_FIELDS, row, strict=True))
+
+    def history(self, limit: int = 100, offset: int = 0,
+                status: str | None = None) -> list[dict[str, Any]]:
+        """Pieces, newest first."""
+        if status is not None and status not in STATUSES:
+            raise InvalidInput(f"status must be one of {STATUSES}")
+        where, args = ("WHERE status = ?", [status]) if status else ("", [])
+        with self._lock:
+            rows = self._db.execute(
+                f"SELECT {', '.join(_FIELDS)} FROM pieces {where} ORDER BY entered DESC, id "
+                f"DESC LIMIT ? OFFSET ?", (*args, limit, offset)).fetchall()
+        return [dict(zip(_FIELDS, row, strict=True)) for row in rows]
+
+    def counts(self) -> dict[str, int]:
+        with self._lock:
+            rows = self._db.execute("SELECT status, COUNT(*) FROM pieces GROUP BY status")
+            found = dict(rows.fetchall())
+        return {status: int(found.get(status, 0)) for status in STATUSES}
+
+    # -- racks -----------------------------------------------------------------------------------
+
+    def rack_stacks(self) -> dict[tuple[str, int], tuple[int, float]]:
+        """(rack, slot) -> (pieces, stack height m) of the scrap lying in the racks."""
+        with self._lock:
+            rows = self._db.execute(
+                "SELECT rack, slot, COUNT(*), SUM(thickness) FROM pieces WHERE rack IS NOT "
+                "NULL AND emptied = 0 GROUP BY rack, slot").fetchall()
+        return {(rack, int(slot)): (int(n), float(height or 0.0))
+                for rack, slot, n, height in rows}
+
+    def empty_racks(self, names: list[str] | None = None) -> int:
+        """The operator emptied racks (all with None); returns how many pieces left them."""
+        with self._lock:
+            if names is None:
+                cursor = self._db.execute("UPDATE pieces SET emptied = 1 WHERE rack IS NOT "
+                                          "NULL AND emptied = 0")
+            else:
+                marks = ", ".join("?" * len(names))
+                cursor = self._db.execute(f"UPDATE pieces SET emptied = 1 WHERE rack IN "
+                                          f"({marks}) AND emptied = 0", names)
+        return cursor.rowcount
+
+    # -- jobs ------------------------------------------------------------------------------------
+
+    def submit_job(self, job_id: str, pieces: list[tuple[int, str]]) -> dict[str, Any]:
+        """An MES job: the pieces it expects, (id, "blank" | "scrap"); Conflict if the id is
+        taken, InvalidInput for a bad list (nothing is stored then)."""
+        if not job_id or len(job_id) > 64:
+            raise InvalidInput("a job id is 1..64 characters")
+        if not pieces:
+            raise InvalidInput("a job lists at least one piece")
+        ids = [p for p, _ in pieces]
+        if len(set(ids)) != len(ids):
+            raise InvalidInput("a job lists each piece once")
+        for piece_id, kind in pieces:
+            if kind not in KINDS or not 0 <= piece_id < 2**32:
+                raise InvalidInput(f"piece {piece_id}: kind must be one of {KINDS} and the id "
+                                   f"a u32")
+        with self._lock:
+            try:
+                self._db.execute("BEGIN")
+                self._db.execute("INSERT INTO jobs VALUES (?, ?, ?)",
+                                 (job_id, self.clock(), json.dumps(pieces)))
+                self._db.executemany("INSERT INTO job_pieces VALUES (?, ?, ?)",
+                                     [(job_id, p, k) for p, k in pieces])
+                # pieces already seen learn what the job expects of them
+                self._db.executemany("UPDATE pieces SET expected = ? WHERE id = ? AND "
+                                     "status = 'in_cell'", [(k, p) for p, k in pieces])
+                self._db.execute("COMMIT")
+            except sqlite3.IntegrityError:
+                self._db.execute("ROLLBACK")
+                raise Conflict(f"job {job_id!r} exists already", state="job") from None
+        return self.job(job_id)
+
+    def expected(self, piece_id: int) -> str | None:
+        """What the newest job that lists the piece says it is."""
+        with self._lock:
+            row = self._db.execute("SELECT kind FROM job_pieces WHERE piece = ? ORDER BY "
+                                   "rowid DESC LIMIT 1", (piece_id,)).fetchone()
+        return row[0] if row else None
+
+    def job(self, job_id: str) -> dict[str, Any]:
+        """A job with each piece's status ("pending" until the piece is seen)."""
+        with self._lock:
+            job = self._db.execute("SELECT id, created FROM jobs WHERE id = ?",
+                                   (job_id,)).fetchone()
+            if job is None:
+                raise InvalidInput(f"no job {job_id!r}")
+            rows = self._db.execute(
+                "SELECT j.piece, j.kind, p.status, p.sorted_as, p.destination, p.reason FROM "
+                "job_pieces j LEFT JOIN pieces p ON p.id = j.piece WHERE j.job = ? ORDER BY "
+                "j.rowid", (job_id,)).fetchall()
+        pieces = [{"id": p, "kind": k, "status": s or "pending", "sorted_as": a,
+                   "destination": d or "", "reason": r or ""} for p, k, s, a, d, r in rows]
+        done = sum(p["status"] in ("placed", "scrapped", "failed") for p in pieces)
+        return {"id": job[0], "created": job[1], "pieces": pieces,
+                "done": done, "complete": done == len(pieces)}
+
+    def jobs(self) -> list[str]:
+        with self._lock:
+            return [r[0] for r in self._db.execute("SELECT id FROM jobs ORDER BY created")]
+
+    # -- metrics ---------------------------------------------------------------------------------
+
+    def metrics(self, window: int = 20) -> Metrics:
+        with self._lock:
+            cycles = [r[0] for r in self._db.execute(
+                "SELECT cycle_time FROM pieces WHERE cycle_time IS NOT NULL ORDER BY finished")]
+            finished = [r[0] for r in self._db.execute(
+                "SELECT finished FROM pieces WHERE status IN ('placed', 'scrapped') AND "
+                "cycle_time IS NOT NULL ORDER BY finished DESC LIMIT ?", (window + 1,))]
+            picks = self._db.execute(
+                "SELECT COUNT(*), SUM(attempts = 1), SUM(retries) FROM pieces WHERE "
+                "attempts > 0").fetchone()
+        median = sorted(cycles)[len(cycles) // 2] if cycles else None
+        rate = None
+        if len(finished) >= 2 and finished[0] > finished[-1]:
+            rate = 60.0 * (len(finished) - 1) / (finished[0] - finished[-1])
+        first = picks[1] / picks[0] if picks[0] else None
+        return Metrics(self.counts(), median, cycles[-1] if cycles else None,
+                       rate if rate is None or math.isfinite(rate) else None, first,
+                       int(picks[2] or 0))

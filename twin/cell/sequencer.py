@@ -1,0 +1,680 @@
+"""The pick-and-place sequencer: one state machine cycle per piece.
+
+    wait for a piece -> approach above it (time-optimal joint move) -> descend on a straight
+    line until the load cell reads the touch force -> suction on -> verify held (after a
+    settle time) -> lift on a line -> transfer (joint move) -> place: down on a line to the
+    stack's height -> release and verify released -> retreat -> next
+
+Every move goes through the twin's `execute`, which checks it in the shadow first. Which
+piece is scrap comes from the MES job when one lists it, else from the line's marking that
+the vision reports; an unreadable marking is sorted as scrap and flagged.
+
+A pick that does not hold is retried beside the first point (a search pattern), then the
+cell asks the operator (retry, scrap: flush the piece into the reject chute, abort). A full
+rack, a piece gone from the station and a piece dropped on the way each raise their own
+fault and wait for the operator. Pause (at the next phase boundary), resume, stop at the end
+of the cycle and single-step are always possible.
+
+The sequencer runs in a thread of the process that owns the twin's API (the control loop
+stays in its own process); it only reads snapshots and sends commands.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from enum import StrEnum
+from typing import Any, Protocol
+
+import numpy as np
+
+from ..errors import ArmtwinError, Conflict, InvalidInput, LinkTimeout, TrajectoryRefused
+from ..ik import ik_closed_form
+from ..kinematics import tool_point
+from ..layout import CellLayout
+from ..line import plan_line
+from ..link.protocol import BeltMode, Part, PieceKind
+from ..model import ArmModel
+from ..shadow import Payload
+from ..sync.loop import Lifecycle, MotionStatus, Snapshot
+from ..trajectory import JointTrajectory, plan_joint, plan_waypoints
+from .ledger import Ledger, Metrics
+
+DOWN = -math.pi / 2
+
+
+class Mode(StrEnum):
+    STOPPED = "stopped"
+    RUNNING = "running"
+    PAUSED = "paused"
+    STOPPING = "stopping"  # finishing the cycle, then stopped
+    OPERATOR = "operator"  # waiting for the operator's decision
+
+
+class Phase(StrEnum):
+    IDLE = "idle"
+    WAIT_PART = "wait_part"
+    APPROACH = "approach"
+    DESCEND = "descend"
+    GRIP = "grip"
+    LIFT = "lift"
+    TRANSFER = "transfer"
+    PLACE = "place"
+    RELEASE = "release"
+    RETREAT = "retreat"
+
+
+class Twin(Protocol):
+    """What the sequencer needs of the twin (SyncLoop and SyncProcess both are)."""
+
+    model: ArmModel
+    layout: CellLayout
+
+    def snapshot(self) -> Snapshot | None: ...
+    def wait_for(self, predicate: Callable[[Snapshot], bool], timeout: float) -> Snapshot: ...
+    def wait_motion(self, motion_id: int, timeout: float) -> MotionStatus: ...
+    def execute(self, trajectory: JointTrajectory, check_dt: float = 0.01,
+                guard_n: float | None = None, payload: Payload | None = None) -> Any: ...
+    def enable(self) -> Any: ...
+    def suction(self, on: bool) -> Any: ...
+    def conveyor(self, mode: int) -> Any: ...
+    def raise_fault(self, code: str, details: dict[str, Any]) -> Any: ...
+    def resolve_fault(self, code: str, how: str) -> Any: ...
+
+
+@dataclass(frozen=True)
+class CellSettings:
+    """Heights in m (base frame), speeds m/s, forces N, times s.
+
+    speed: moves are planned minimum-time at this fraction of the joints' limits (exact time
+    scaling: 1 / speed as long), the drives' headroom to follow them;
+    approach_clearance: the lip's height above the belt before the descent (above the
+    thickest piece); transfer_z: the lip's height for moves between stations; retract_radius:
+    how far from the base axis a transfer passes when the direct way would take the piece
+    into the cell's objects; overtravel:
+    how far below the belt's top the descent aims (it ends on touch long before);
+    touch_speed / touch_force: the guarded descent; settle: wait before judging the vacuum;
+    grip_timeout / release_timeout: how long the vacuum may take; search_offset: how far
+    beside the first point a retry goes; retries: search points before asking the operator;
+    place_gap: the piece's height above the surface when it is let go; released_kpa: the
+    vacuum (kPa) above which a piece counts as let go (the held threshold, -40 kPa, is the
+    twin's: hysteresis); profile: joint moves
+    (time-optimal: "jerk" is ruckig's, "trapezoid" the velocity/acceleration one)."""
+
+    speed: float = 0.97
+    approach_clearance: float = 0.04
+    transfer_z: float = 0.10
+    retract_radius: float = 0.6
+    overtravel: float = 0.004
+    touch_speed: float = 0.04
+    touch_force: float = 4.0
+    settle: float = 0.1
+    grip_timeout: float = 0.6
+    release_timeout: float = 0.6
+    search_offset: float = 0.02
+    retries: int = 4
+    place_gap: float = 0.002
+    released_kpa: float = -30.0
+    profile: str = "jerk"
+    line_timing: str = "trapezoid"
+
+
+@dataclass(frozen=True)
+class Prompt:
+    """A question to the operator: the fault, the piece, and the answers allowed."""
+
+    code: str
+    piece_id: int | None
+    message: str
+    actions: tuple[str, ...]
+
+
+@dataclass(frozen=True)
+class RackSlot:
+    rack: str
+    slot: int
+    pieces: int
+    capacity: int
+    height_m: float
+
+
+@dataclass(frozen=True)
+class CellStatus:
+    """The cell as the API and the dashboard show it."""
+
+    mode: Mode
+    phase: Phase
+    piece: dict[str, Any] | None
+    prompt: Prompt | None
+    cycles: int
+    metrics: Metrics
+    racks: tuple[RackSlot, ...]
+    message: str
+    time: float = field(default_factory=time.time)
+
+
+class _Abort(Exception):
+    """The operator aborted: the cycle ends, the cell stops."""
+
+
+class _Stopped(Exception):
+    """The cell was stopped while waiting for a piece."""
+
+
+class Cell:
+    """The pick-and-place cell's sequencer (its own thread)."""
+
+    def __init__(self, twin: Twin, ledger: Ledger, settings: CellSettings | None = None,
+                 on_racks_emptied: Callable[[], None] | None = None) -> None:
+        self.twin = twin
+        self.settings = settings or CellSettings()
+        self.model = twin.model.scaled(self.settings.speed)
+        self.layout = twin.layout
+        self.ledger = ledger
+        self.on_racks_emptied = on_racks_emptied
+        self._lock = threading.Condition()
+        self._mode = Mode.STOPPED
+        self._phase = Phase.IDLE
+        self._resume_mode = Mode.RUNNING
+        self._steps = 0
+        self._prompt: Prompt | None = None
+        self._answer: str | None = None
+        self._piece: dict[str, Any] | None = None
+        self._message = ""
+        self._cycles = 0
+        self._listeners: list[Callable[[CellStatus], None]] = []
+        self._thread: threading.Thread | None = None
+        self._closing = False
+
+    # -- the operator's and the MES's commands ---------------------------------------------------
+
+    def start(self) -> CellStatus:
+        """Start (or restart after a stop): enables the drives if needed, runs the belt."""
+        with self._lock:
+            if self._mode != Mode.STOPPED or (self._thread and self._thread.is_alive()):
+                raise Conflict(f"the cell is {self._mode.value}", state=self._mode.value)
+        snapshot = self.twin.snapshot()
+        life = snapshot.lifecycle if snapshot else Lifecycle.DISCONNECTED
+        if life in (Lifecycle.FAULT, Lifecycle.ESTOP, Lifecycle.DISCONNECTED):
+            raise Conflict(f"the twin is {life.value}: acknowledge and reset first",
+                           state=life.value)
+        if life in (Lifecycle.MOVING, Lifecycle.JOGGING):
+            raise Conflict(f"the arm is {life.value}: stop it first", state=life.value)
+        if life == Lifecycle.CONNECTED:
+            self.twin.enable().result(5)
+        with self._lock:
+            self._mode = Mode.RUNNING
+            self._message = "started"
+            self._thread = threading.Thread(target=self._main, name="cell", daemon=True)
+            self._thread.start()
+            self._lock.notify_all()
+        self._publish()
+        return self.status()
+
+    def pause(self) -> CellStatus:
+        """Pause at the next phase boundary (the running move ends first)."""
+        with self._lock:
+            if self._mode in (Mode.RUNNING, Mode.STOPPING):
+                self._resume_mode, self._mode = self._mode, Mode.PAUSED
+                self._message = "paused"
+            elif self._mode != Mode.PAUSED:
+                raise Conflict(f"cannot pause while {self._mode.value}", state=self._mode.value)
+            self._lock.notify_all()
+        self._publish()
+        return self.status()
+
+    def resume(self) -> CellStatus:
+        with self._lock:
+            if self._mode != Mode.PAUSED:
+                raise Conflict(f"cannot resume while {self._mode.value}", state=self._mode.value)
+            self._mode, self._message = self._resume_mode, "resumed"
+            self._lock.notify_all()
+        self._publish()
+        return self.status()
+
+    def stop(self) -> CellStatus:
+        """Stop at the end of the cycle (at once if waiting for a piece)."""
+        with self._lock:
+            if self._mode in (Mode.RUNNING, Mode.PAUSED):
+                self._mode, self._message = Mode.STOPPING, "stopping at the end of the cycle"
+            elif self._mode == Mode.OPERATOR:
+                raise Conflict("answer the operator prompt first (abort stops the cell)",
+                               state=self._mode.value)
+            self._lock.notify_all()
+        self._publish()
+        return self.status()
+
+    def step(self) -> CellStatus:
+        """While paused: run one phase, then pause again."""
+        with self._lock:
+            if self._mode != Mode.PAUSED:
+                raise Conflict("single steps are taken while paused", state=self._mode.value)
+            self._steps += 1
+            self._lock.notify_all()
+        return self.status()
+
+    def resolve(self, action: str) -> CellStatus:
+        """The operator's answer to the prompt; Conflict when there is none or the twin must
+        be reset first, InvalidInput for an answer the prompt does not offer."""
+        with self._lock:
+            prompt = self._prompt
+            if prompt is None:
+                raise Conflict("nothing to resolve", state=self._mode.value)
+            if action not in prompt.actions:
+                raise InvalidInput(f"{prompt.code}: answer one of {', '.join(prompt.actions)}")
+            snapshot = self.twin.snapshot()
+            if action != "abort" and snapshot is not None and \
+                    snapshot.lifecycle in (Lifecycle.FAULT, Lifecycle.ESTOP):
+                raise Conflict(f"the twin is {snapshot.lifecycle.value}: acknowledge and reset "
+                               f"it first", state=snapshot.lifecycle.value)
+            self._answer = action
+            self._lock.notify_all()
+        return self.status()
+
+    def close(self) -> None:
+        with self._lock:
+            self._closing = True
+            self._lock.notify_all()
+        if self._thread is not None:
+            self._thread.join(timeout=10)
+
+    def on_change(self, callback: Callable[[CellStatus], None]) -> None:
+        self._listeners.append(callback)
+
+    def status(self) -> CellStatus:
+        stacks = self.ledger.rack_stacks()
+        racks = []
+        for rack in self.layout.racks:
+            for i in range(len(rack.slots)):
+                count, height = stacks.get((rack.name, i), (0, 0.0))
+                racks.append(RackSlot(rack.name, i, count, rack.capacity, height))
+        with self._lock:
+            return CellStatus(self._mode, self._phase, self._piece, self._prompt, self._cycles,
+                              self.ledger.metrics(), tuple(racks), self._message)
+
+    # -- the thread ------------------------------------------------------------------------------
+
+    def _publish(self) -> None:
+        if self._listeners:
+            status = self.status()
+            for callback in self._listeners:
+                callback(status)
+
+    def _main(self) -> None:
+        try:
+            self.twin.conveyor(BeltMode.INDEX).result(5)
+            while True:
+                with self._lock:
+                    if self._closing:
+                        return
+                    if self._mode == Mode.STOPPING:
+                        self._mode = Mode.STOPPED
+                    if self._mode == Mode.STOPPED:
+                        self._phase, self._piece = Phase.IDLE, None
+                        break
+                self._publish()
+                try:
+                    self._cycle()
+                except _Abort:
+                    with self._lock:
+                        self._mode, self._message = Mode.STOPPED, "aborted by the operator"
+                except _Stopped:
+                    pass
+        except ArmtwinError as exc:
+            with self._lock:
+                self._mode, self._message = Mode.STOPPED, f"stopped: {exc}"
+        finally:
+            with self._lock:
+                self._phase, self._piece = Phase.IDLE, None
+                if self._mode != Mode.STOPPED and not self._closing:
+                    self._mode = Mode.STOPPED
+            # if the twin is gone, its controller's watchdog stops the belt
+            with contextlib.suppress(ArmtwinError):
+                self.twin.conveyor(BeltMode.STOP).result(5)
+            self._publish()
+
+    def _enter(self, phase: Phase) -> None:
+        """A phase boundary: honour pause and single steps; publish."""
+        with self._lock:
+            self._phase = phase
+            while True:
+                if self._closing:
+                    raise _Abort()
+                if self._mode != Mode.PAUSED:
+                    break
+                if self._steps > 0:
+                    self._steps -= 1
+                    break
+                self._lock.wait(0.5)
+        self._publish()
+
+    def _ask(self, code: str, piece_id: int | None, message: str, actions: tuple[str, ...],
+             details: dict[str, Any]) -> str:
+        """Raise the cell fault, wait for the operator's answer, resolve the fault."""
+        self.twin.raise_fault(code, details).result(5)
+        with self._lock:
+            before = self._mode if self._mode != Mode.OPERATOR else Mode.RUNNING
+            self._prompt = Prompt(code, piece_id, message, actions)
+            self._answer = None
+            self._mode, self._message = Mode.OPERATOR, message
+        self._publish()
+        with self._lock:
+            while self._answer is None and not self._closing:
+                self._lock.wait(0.5)
+            answer = self._answer or "abort"
+            self._prompt, self._answer = None, None
+            self._mode = before
+            self._message = f"{code}: {answer}"
+        self.twin.resolve_fault(code, answer).result(5)
+        self._publish()
+        if answer == "abort":
+            raise _Abort()
+        return answer
+
+    # -- one cycle -------------------------------------------------------------------------------
+
+    def _cycle(self) -> None:
+        part = self._wait_part()
+        s = self.settings
+        record = self.ledger.enter(part.part_id, part.kind.name.lower(), part.size)
+        if record["status"] == "failed":  # a dropped piece back at the station: again
+            record = self.ledger.update(part.part_id, status="in_cell", finished=None)
+        sorted_as, flags = self._sort(part, record.get("expected"))
+        record = self.ledger.update(part.part_id, sorted_as=sorted_as, flags=",".join(flags))
+        with self._lock:
+            self._piece = record
+        started = time.monotonic()
+        destination = self._destination(sorted_as, part)
+        grip = self._pick(part)
+        if grip is None:
+            return  # flushed, missing or skipped: accounted for already
+        thickness, compression, peak, attempts = grip
+        self.ledger.update(part.part_id, thickness=thickness, peak_force=peak,
+                           attempts=attempts, retries=attempts - 1)
+        name, (x, y), surface = destination
+        place_z = surface + s.place_gap + thickness - compression
+        above = (x, y, max(s.transfer_z, place_z + 0.04))
+        payload = Payload(part.size / math.sqrt(2.0), thickness, -compression)
+        self._enter(Phase.LIFT)
+        here = self._lip()
+        # the lift and the place are vertical lines that start (end) with the piece on its
+        # surface: the shadow checks the held piece on the transfer between them
+        if not self._carry(part, "the lift",
+                           lambda: self._line((here[0], here[1], s.transfer_z))):
+            return
+        self._enter(Phase.TRANSFER)
+        if not self._carry(part, "the transfer", lambda: self._transfer(above, payload)):
+            return
+        self._enter(Phase.PLACE)
+        if not self._carry(part, "the place", lambda: self._line((x, y, place_z))):
+            return
+        self._enter(Phase.RELEASE)
+        self._release()
+        self._enter(Phase.RETREAT)
+        self._line(above)
+        rack, slot = (None, None) if name == "output" else name.split(":")
+        status = "placed" if name == "output" else "scrapped"
+        record = self.ledger.update(
+            part.part_id, status=status, destination=name, rack=rack,
+            slot=int(slot) if slot is not None else None,
+            cycle_time=time.monotonic() - started)
+        with self._lock:
+            self._cycles += 1
+            self._piece = record
+        self._publish()
+
+    def _wait_part(self) -> Part:
+        """The next piece the station's vision reports (not one already done)."""
+        self._enter(Phase.WAIT_PART)
+        while True:
+            with self._lock:
+                if self._closing:
+                    raise _Abort()
+                if self._mode == Mode.STOPPING:
+                    self._mode = Mode.STOPPED
+                    raise _Stopped()
+            snapshot = self.twin.snapshot()
+            part = snapshot.part if snapshot is not None else None
+            if part is not None:
+                try:
+                    status = self.ledger.piece(part.part_id)["status"]
+                except InvalidInput:
+                    status = "new"
+                if status in ("new", "in_cell", "failed"):
+                    return part
+            time.sleep(0.02)
+
+    def _sort(self, part: Part, expected: str | None) -> tuple[str, list[str]]:
+        """blank or scrap, and flags: the job decides, else the marking; unknown is scrap."""
+        flags: list[str] = []
+        marked = {PieceKind.BLANK: "blank", PieceKind.SCRAP: "scrap"}.get(part.kind)
+        if marked is None:
+            flags.append("unknown")
+        if expected is not None:
+            if marked is not None and marked != expected:
+                flags.append("mismatch")
+            return expected, flags
+        return marked or "scrap", flags
+
+    def _destination(self, sorted_as: str,
+                     part: Part) -> tuple[str, tuple[float, float], float]:
+        """Where the piece goes: ("output" | "rack:slot", (x, y), surface height m); a full
+        set of racks asks the operator to empty them first."""
+        if sorted_as == "blank":
+            return "output", self.layout.output.spot, self.layout.output.box.top
+        while True:
+            stacks = self.ledger.rack_stacks()
+            for rack in self.layout.racks:
+                for i, spot in enumerate(rack.slots):
+                    count, height = stacks.get((rack.name, i), (0, 0.0))
+                    if count < rack.capacity:
+                        return f"{rack.name}:{i}", spot, rack.box.top + height
+            capacity = sum(r.capacity * len(r.slots) for r in self.layout.racks)
+            self._ask("RACK_FULL", part.part_id, f"every scrap rack slot is full ({capacity} "
+                      "pieces): empty the racks", ("emptied", "abort"),
+                      {"capacity": capacity})
+            self.ledger.empty_racks()
+            if self.on_racks_emptied is not None:
+                self.on_racks_emptied()
+
+    # -- picking ---------------------------------------------------------------------------------
+
+    def _search(self, part: Part) -> list[tuple[float, float]]:
+        """The pick points: the vision's centre, then beside it along the piece's own axes,
+        never so far that the lip would leave the piece."""
+        cup = self.layout.cup
+        reach = max(0.0, min(self.settings.search_offset,
+                             part.size / 2 - cup.radius + cup.seal_overhang - 0.002))
+        c, s = math.cos(part.yaw), math.sin(part.yaw)
+        points = [(part.x, part.y)]
+        for ox, oy in ((1, 0), (-1, 0), (0, 1), (0, -1), (1, 1), (-1, -1), (1, -1), (-1, 1)):
+            if len(points) > self.settings.retries:
+                break
+            norm = reach / math.hypot(ox, oy)
+            points.append((part.x + norm * (c * ox - s * oy), part.y + norm * (s * ox + c * oy)))
+        return points
+
+    def _pick(self, part: Part) -> tuple[float, float, float, int] | None:
+        """Approach, descend to touch, grip; retries, then the operator. Returns (thickness,
+        bellows compression, peak force, attempts) once held, None if the piece went
+        elsewhere (flushed, missing)."""
+        s, belt = self.settings, self.layout.belt
+        attempts, peak, vacuum = 0, 0.0, 0.0
+        while True:
+            for x, y in self._search(part):
+                attempts += 1
+                self._enter(Phase.APPROACH)
+                approach = (x, y, belt.top + s.approach_clearance)
+                self._joint_to(approach)
+                if not self._snapshot().part_present:
+                    self._missing(part, attempts)
+                    return None
+                self._enter(Phase.DESCEND)
+                touch = self._line((x, y, belt.top - s.overtravel), s.touch_speed,
+                                   guard=s.touch_force)
+                peak = max(peak, touch.peak_force_n)
+                snapshot = self._snapshot()
+                compression = snapshot.force_n / self.layout.cup.rate
+                thickness = snapshot.tool[2] + compression - belt.top
+                if touch.outcome != "touched" or thickness < 0.001:
+                    self._line(approach)
+                    self._missing(part, attempts)
+                    return None
+                self._enter(Phase.GRIP)
+                failed = self._grip()
+                if failed is None:
+                    return thickness, compression, peak, attempts
+                vacuum = failed
+                self._line(approach)
+            answer = self._ask(
+                "PICK_FAILED", part.part_id, f"piece {part.part_id}: no seal after {attempts} "
+                "attempts", ("retry", "scrap", "abort"),
+                {"part_id": part.part_id, "attempts": attempts, "vacuum_kpa": vacuum})
+            if answer == "scrap":
+                self._flush(part, f"no seal after {attempts} attempts; flushed into the "
+                                  "reject chute by the operator", attempts, peak)
+                return None
+
+    def _grip(self) -> float | None:
+        """Suction on; None once held, else the vacuum reached (kPa), suction off again."""
+        s = self.settings
+        self.twin.suction(True).result(5)
+        time.sleep(s.settle)
+        try:
+            self.twin.wait_for(lambda snap: snap.holding, s.grip_timeout)
+            return None
+        except LinkTimeout:
+            vacuum = self._snapshot().vacuum_kpa
+            self.twin.suction(False).result(5)
+            self.twin.wait_for(lambda snap: snap.vacuum_kpa > -5.0, s.release_timeout + 1.0)
+            return vacuum
+
+    def _release(self) -> None:
+        """Suction off; verified once the vacuum is above the released threshold."""
+        s = self.settings
+        self.twin.suction(False).result(5)
+        self.twin.wait_for(lambda snap: snap.vacuum_kpa > s.released_kpa, s.release_timeout)
+        time.sleep(s.settle)
+
+    def _missing(self, part: Part, attempts: int) -> None:
+        self.ledger.update(part.part_id, status="failed", attempts=attempts,
+                           reason="missing: no piece under the cup at the station")
+        self._ask("PART_MISSING", part.part_id, f"piece {part.part_id} is not at the pick "
+                  "station", ("continue", "abort"), {"part_id": part.part_id})
+
+    def _flush(self, part: Part, reason: str, attempts: int, peak: float) -> None:
+        """Run the piece into the reject chute and account it as scrap there."""
+        self.twin.conveyor(BeltMode.FLUSH).result(5)
+        try:
+            self.twin.wait_for(lambda snap: not snap.part_present, 10.0)
+        finally:
+            self.twin.conveyor(BeltMode.INDEX).result(5)
+        self.ledger.update(part.part_id, status="scrapped", destination="reject chute",
+                           reason=reason, attempts=attempts, retries=attempts - 1,
+                           peak_force=peak)
+
+    def _carry(self, part: Part, phase: str, move: Callable[[], Any]) -> bool:
+        """A move with the piece held; False when the piece was dropped (accounted for and
+        resolved with the operator)."""
+        failure: _MoveFailed | None = None
+        try:
+            move()
+        except _MoveFailed as exc:
+            failure = exc
+        snapshot = self._snapshot()
+        if snapshot.holding and failure is None:
+            return True
+        if snapshot.holding and failure is not None:
+            raise failure
+        self.ledger.update(part.part_id, status="failed",
+                           reason=f"dropped during {phase} (vacuum {snapshot.vacuum_kpa:.1f} kPa)")
+        self._ask("PART_DROPPED", part.part_id, f"piece {part.part_id} dropped during {phase}: "
+                  "acknowledge and reset the twin, fix the vacuum, then continue",
+                  ("continue", "abort"),
+                  {"part_id": part.part_id, "phase": phase, "vacuum_kpa": snapshot.vacuum_kpa})
+        self.twin.suction(False).result(5)
+        self._line((*self._lip()[:2], self.settings.transfer_z))
+        return False
+
+    # -- moves -----------------------------------------------------------------------------------
+
+    def _snapshot(self) -> Snapshot:
+        snapshot = self.twin.snapshot()
+        if snapshot is None:
+            raise Conflict("no state from the twin yet", state="disconnected")
+        return snapshot
+
+    def _lip(self) -> tuple[float, float, float]:
+        x, y, z = self._snapshot().tool
+        return (x, y, z)
+
+    def _start(self) -> np.ndarray:
+        """Where the next plan starts: the twin's hold point once the arm is at rest."""
+        snapshot = self.twin.wait_for(
+            lambda snap: snap.lifecycle != Lifecycle.MOVING, 10.0)
+        if snapshot.lifecycle != Lifecycle.ENABLED:
+            raise _MoveFailed(f"the twin is {snapshot.lifecycle.value}")
+        return np.array(snapshot.q_command)
+
+    def _joint_to(self, point: tuple[float, float, float],
+                  payload: Payload | None = None) -> MotionStatus:
+        """The time-optimal joint move to the cup-down pose over `point` (m)."""
+        start = self._start()
+        goal = ik_closed_form(self.model, point, DOWN, near=start).joints
+        return self._run(plan_joint(self.model, start, goal, self.settings.profile),
+                         payload=payload)
+
+    def _transfer(self, point: tuple[float, float, float], payload: Payload) -> MotionStatus:
+        """The time-optimal joint move with the piece; if the shadow finds the piece would
+        hit the cell, a spline through a pose pulled in towards the base instead."""
+        try:
+            return self._joint_to(point, payload)
+        except _MoveFailed as exc:
+            if not isinstance(exc.__cause__, TrajectoryRefused):
+                raise
+        start = self._start()
+        goal = ik_closed_form(self.model, point, DOWN, near=start).joints
+        middle = start + 0.5 * (goal - start)
+        x, y, _ = tool_point(self.model, middle, check_limits=False)
+        r = math.hypot(x, y)
+        scale = min(1.0, self.settings.retract_radius / r) if r > 0 else 1.0
+        pulled = (x * scale, y * scale, self.settings.transfer_z)
+        via = ik_closed_form(self.model, pulled, DOWN, near=middle).joints
+        plan = plan_waypoints(self.model, np.array([start, via, goal]))
+        return self._run(plan, payload=payload)
+
+    def _line(self, point: tuple[float, float, float], speed: float | None = None,
+              guard: float | None = None, payload: Payload | None = None) -> MotionStatus:
+        """A straight line of the lip to `point`, cup down: minimum time, or at a constant
+        `speed` (m/s) for a guarded descent."""
+        start = self._start()
+        here = self._lip()
+        length = math.dist(here, point)
+        if length < 1e-4:
+            return MotionStatus(0, "line", 0.0, 0.0, "succeeded", "already there", ())
+        if speed is None:
+            plan: JointTrajectory = plan_line(self.model, here, point, DOWN,
+                                              self.settings.line_timing, near=start)
+        else:
+            plan = plan_line(self.model, here, point, DOWN, "constant", length / speed,
+                             near=start)
+        return self._run(plan, guard, payload)
+
+    def _run(self, plan: JointTrajectory, guard: float | None = None,
+             payload: Payload | None = None) -> MotionStatus:
+        try:
+            motion_id = self.twin.execute(plan, guard_n=guard, payload=payload).result(5)
+            status = self.twin.wait_motion(motion_id, plan.duration + 10.0)
+        except ArmtwinError as exc:
+            raise _MoveFailed(str(exc)) from exc
+        if status.outcome not in ("succeeded", "touched"):
+            raise _MoveFailed(f"motion {motion_id} {status.outcome}: {status.reason}")
+        return status
+
+
+class _MoveFailed(ArmtwinError):
+    """A move did not complete (the twin faulted, refused it or stopped it)."""
