@@ -13,14 +13,18 @@ from twin.link.framing import Decoder, Frame, cobs_decode, cobs_encode, crc16, e
 from twin.link.protocol import (
     Ack,
     AckResult,
+    BeltMode,
     Configure,
     ControllerState,
+    Conveyor,
     Enable,
     EStop,
     FaultCode,
     Heartbeat,
     Inputs,
     Kind,
+    Part,
+    PieceKind,
     ProtocolError,
     Reset,
     Setpoint,
@@ -39,6 +43,8 @@ MESSAGES = [
     State(99, (10, -20, 30000, -40000), (0.5, -0.25, 0.0, 1.0), -62.5, 3.25,
           Inputs.PART_PRESENT | Inputs.LIMIT_J3, ControllerState.ENABLED, FaultCode.NONE, 65535),
     Ack(Kind.SETPOINT, 17, AckResult.REJECTED),
+    Conveyor(BeltMode.FLUSH),
+    Part(4_000_000_001, PieceKind.UNKNOWN, 0.125, 0.01, 0.9, -0.5),
 ]
 
 
@@ -70,7 +76,7 @@ def test_every_message_round_trips(message):
     frames = Decoder().feed(encode_frame(kind, 4242, payload))
     assert len(frames) == 1 and frames[0].seq == 4242
     decoded = decode(frames[0])
-    if isinstance(message, Setpoint | State | Configure):  # float32 on the wire
+    if isinstance(message, Setpoint | State | Configure | Part):  # float32 on the wire
         assert type(decoded) is type(message)
         assert encode(decoded) == (kind, payload)
     else:
@@ -89,6 +95,10 @@ def test_bad_payloads_are_protocol_errors():
         decode(Frame(state_kind, 1, bytes(bad_state)))
     with pytest.raises(ProtocolError):
         encode(Setpoint(0, (0.0, float("nan"), 0.0, 0.0), (0.0,) * 4))
+    with pytest.raises(ProtocolError, match="finite"):
+        encode(Part(1, PieceKind.BLANK, 0.1, float("inf"), 0.0, 0.0))
+    with pytest.raises(ProtocolError):
+        decode(Frame(Kind.CONVEYOR, 1, b"\x07"))  # belt mode 7 does not exist
 
 
 frames_strategy = st.lists(st.tuples(st.integers(0, 255), st.integers(0, 0xFFFF),

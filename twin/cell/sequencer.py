@@ -35,7 +35,7 @@ import numpy as np
 from ..errors import ArmtwinError, Conflict, InvalidInput, LinkTimeout, TrajectoryRefused
 from ..ik import ik_closed_form
 from ..kinematics import tool_point
-from ..layout import CellLayout
+from ..layout import CellLayout, Cup
 from ..line import plan_line
 from ..link.protocol import BeltMode, Part, PieceKind
 from ..model import ArmModel
@@ -155,6 +155,36 @@ class CellStatus:
     racks: tuple[RackSlot, ...]
     message: str
     time: float = field(default_factory=time.time)
+
+
+def sort_piece(part: Part, expected: str | None) -> tuple[str, list[str]]:
+    """"blank" or "scrap", and flags: the MES job's word (`expected`) decides, else the
+    line's marking; an unreadable marking is scrap, flagged "unknown"; a job that contradicts
+    the marking is flagged "mismatch"."""
+    flags: list[str] = []
+    marked = {PieceKind.BLANK: "blank", PieceKind.SCRAP: "scrap"}.get(part.kind)
+    if marked is None:
+        flags.append("unknown")
+    if expected is not None:
+        if marked is not None and marked != expected:
+            flags.append("mismatch")
+        return expected, flags
+    return marked or "scrap", flags
+
+
+def search_points(part: Part, cup: Cup, offset: float, retries: int) -> list[tuple[float, float]]:
+    """The pick points (x, y) m: the vision's centre, then up to `retries` points `offset`
+    beside it along the piece's own axes and diagonals, never so far that the lip would
+    leave the piece."""
+    reach = max(0.0, min(offset, part.size / 2 - cup.radius + cup.seal_overhang - 0.002))
+    c, s = math.cos(part.yaw), math.sin(part.yaw)
+    points = [(part.x, part.y)]
+    for ox, oy in ((1, 0), (-1, 0), (0, 1), (0, -1), (1, 1), (-1, -1), (1, -1), (-1, 1)):
+        if len(points) > retries:
+            break
+        norm = reach / math.hypot(ox, oy)
+        points.append((part.x + norm * (c * ox - s * oy), part.y + norm * (s * ox + c * oy)))
+    return points
 
 
 class _Abort(Exception):
@@ -321,7 +351,8 @@ class Cell:
                     self._cycle()
                 except _Abort:
                     with self._lock:
-                        self._mode, self._message = Mode.STOPPED, "aborted by the operator"
+                        self._mode = Mode.STOPPED
+                        self._message = "closed" if self._closing else "aborted by the operator"
                 except _Stopped:
                     pass
         except ArmtwinError as exc:
@@ -383,7 +414,7 @@ class Cell:
         record = self.ledger.enter(part.part_id, part.kind.name.lower(), part.size)
         if record["status"] == "failed":  # a dropped piece back at the station: again
             record = self.ledger.update(part.part_id, status="in_cell", finished=None)
-        sorted_as, flags = self._sort(part, record.get("expected"))
+        sorted_as, flags = sort_piece(part, record.get("expected"))
         record = self.ledger.update(part.part_id, sorted_as=sorted_as, flags=",".join(flags))
         with self._lock:
             self._piece = record
@@ -448,18 +479,6 @@ class Cell:
                     return part
             time.sleep(0.02)
 
-    def _sort(self, part: Part, expected: str | None) -> tuple[str, list[str]]:
-        """blank or scrap, and flags: the job decides, else the marking; unknown is scrap."""
-        flags: list[str] = []
-        marked = {PieceKind.BLANK: "blank", PieceKind.SCRAP: "scrap"}.get(part.kind)
-        if marked is None:
-            flags.append("unknown")
-        if expected is not None:
-            if marked is not None and marked != expected:
-                flags.append("mismatch")
-            return expected, flags
-        return marked or "scrap", flags
-
     def _destination(self, sorted_as: str,
                      part: Part) -> tuple[str, tuple[float, float], float]:
         """Where the piece goes: ("output" | "rack:slot", (x, y), surface height m); a full
@@ -483,21 +502,6 @@ class Cell:
 
     # -- picking ---------------------------------------------------------------------------------
 
-    def _search(self, part: Part) -> list[tuple[float, float]]:
-        """The pick points: the vision's centre, then beside it along the piece's own axes,
-        never so far that the lip would leave the piece."""
-        cup = self.layout.cup
-        reach = max(0.0, min(self.settings.search_offset,
-                             part.size / 2 - cup.radius + cup.seal_overhang - 0.002))
-        c, s = math.cos(part.yaw), math.sin(part.yaw)
-        points = [(part.x, part.y)]
-        for ox, oy in ((1, 0), (-1, 0), (0, 1), (0, -1), (1, 1), (-1, -1), (1, -1), (-1, 1)):
-            if len(points) > self.settings.retries:
-                break
-            norm = reach / math.hypot(ox, oy)
-            points.append((part.x + norm * (c * ox - s * oy), part.y + norm * (s * ox + c * oy)))
-        return points
-
     def _pick(self, part: Part) -> tuple[float, float, float, int] | None:
         """Approach, descend to touch, grip; retries, then the operator. Returns (thickness,
         bellows compression, peak force, attempts) once held, None if the piece went
@@ -505,7 +509,8 @@ class Cell:
         s, belt = self.settings, self.layout.belt
         attempts, peak, vacuum = 0, 0.0, 0.0
         while True:
-            for x, y in self._search(part):
+            for x, y in search_points(part, self.layout.cup, self.settings.search_offset,
+                                      self.settings.retries):
                 attempts += 1
                 self._enter(Phase.APPROACH)
                 approach = (x, y, belt.top + s.approach_clearance)

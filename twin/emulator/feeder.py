@@ -15,7 +15,7 @@ import random
 from dataclasses import dataclass
 
 from ..link.protocol import BeltMode, Part, PieceKind
-from .plant import Plant
+from .plant import Piece, Plant
 
 #: how far (m) from the belt's upstream end a new piece is laid down
 LAY_DOWN = 0.03
@@ -54,6 +54,7 @@ class Feeder:
         self.settings = settings
         self.random = random.Random(settings.seed)
         self.fed = 0
+        self.log: list[Piece] = []  # every piece laid down, for the test-only truth channel
         self.unreadable: set[int] = set()  # ids whose marking the vision cannot read
 
     @property
@@ -85,8 +86,9 @@ class Feeder:
         belt = plant.layout.belt
         x = belt.center[0] - belt.half_extents[0] + size / 2 * math.sqrt(2) + LAY_DOWN
         y = plant.layout.pick_station[1] + r.uniform(-0.01, 0.01)
-        plant.spawn_part(x, y, size, thickness, r.uniform(-math.pi / 4, math.pi / 4), kind,
-                         piece_id, hole)
+        body = plant.spawn_part(x, y, size, thickness, r.uniform(-math.pi / 4, math.pi / 4),
+                                kind, piece_id, hole)
+        self.log.append(plant.pieces[body])
         self.fed += 1
 
     def report(self) -> Part | None:

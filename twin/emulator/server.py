@@ -362,8 +362,10 @@ class Emulator:
                                       PieceKind(int(command.get("kind", PieceKind.BLANK))),
                                       command.get("id"), float(command.get("hole", 0.0)))
             elif name == "pieces":
+                fed = [{"id": p.id, "kind": p.kind.name.lower(), "size": p.size,
+                        "thickness": p.thickness, "hole": p.hole} for p in self.feeder.log]
                 return {"ok": True, "pieces": self._pieces(),
-                        "delivered": self.plant.delivered, "fed": self.feeder.fed,
+                        "delivered": self.plant.delivered, "fed": fed,
                         "remaining": self.feeder.remaining}
             elif name == "empty_rack":
                 rack = str(command["rack"])

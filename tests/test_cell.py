@@ -1,0 +1,214 @@
+"""The pick-and-place cell end to end: the emulator's line feeds pieces on a real pty, the
+control loop runs in its own process as the server runs it, the sequencer sorts them, and an
+operator answers the cell's prompts. Every piece is checked against the emulator's truth."""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections import Counter
+
+import pytest
+
+from twin.cell.ledger import Ledger
+from twin.cell.sequencer import Cell, CellSettings, Mode, Phase
+from twin.emulator.process import EmulatorProcess
+from twin.errors import Conflict
+from twin.layout import load_layout
+from twin.store import Recorder
+from twin.sync.loop import Lifecycle, SyncSettings
+from twin.sync.process import ProcessConfig, SyncProcess
+
+
+class Rig:
+    """Emulator + twin process + ledger + cell, closed in reverse order."""
+
+    def __init__(self, folder, model, *emulator_args: str, layout=None) -> None:
+        self.emulator = EmulatorProcess(folder, *emulator_args)
+        self.layout = layout or load_layout()
+        self.twin = SyncProcess(ProcessConfig(model, str(self.emulator.link), 1_000_000,
+                                              SyncSettings(), self.layout,
+                                              folder / "twin.db"))
+        self.twin.start()
+        self.twin.wait_for(lambda s: s.lifecycle == Lifecycle.CONNECTED
+                           and s.controller == "IDLE", 15)
+        self.ledger = Ledger(folder / "cell.db")
+        self.cell = Cell(self.twin, self.ledger, CellSettings(),
+                         on_racks_emptied=self.empty_racks)
+        self.answers: Counter[str] = Counter()
+
+    def empty_racks(self) -> None:
+        for rack in self.layout.racks:  # the operator's hands, in the emulated cell
+            self.emulator.command(cmd="empty_rack", rack=rack.name)
+
+    def operate(self, count: int, timeout: float, during=None) -> None:
+        """Answer prompts like an operator until `count` pieces are done."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            status = self.cell.status()
+            counts = status.metrics.counts
+            if counts["placed"] + counts["scrapped"] + counts["failed"] >= count:
+                return
+            if during is not None:
+                during(status)
+            if status.prompt is not None:
+                code = status.prompt.code
+                self.answers[code] += 1
+                if code == "PART_DROPPED":
+                    self.emulator.command(cmd="faults", leak=False)  # maintenance fixes it
+                    with pytest.raises(Conflict):
+                        self.cell.resolve("continue")  # the twin must be reset first
+                    self.twin.acknowledge(None).result(5)
+                    self.twin.reset().result(10)
+                    self.cell.resolve("continue")
+                elif code == "PICK_FAILED":
+                    self.cell.resolve("scrap")
+                elif code == "RACK_FULL":
+                    self.cell.resolve("emptied")
+                else:
+                    self.cell.resolve("continue")
+            time.sleep(0.05)
+        raise AssertionError(f"not done in {timeout} s: {self.cell.status()}")
+
+    def close(self) -> None:
+        self.cell.close()
+        self.twin.stop()
+        self.ledger.close()
+        self.emulator.close()
+
+
+@pytest.mark.timeout(1500)
+def test_fifty_pieces_with_pick_failures_and_a_vacuum_leak(tmp_path, model):
+    rig = Rig(tmp_path, model, "--pieces", "50", "--holed", "0.1", "--seed", "11")
+    leak = {"injected": False}
+
+    def leak_once(status) -> None:
+        if not leak["injected"] and status.cycles >= 8 and status.phase == Phase.TRANSFER:
+            rig.emulator.command(cmd="faults", leak=True)
+            leak["injected"] = True
+
+    try:
+        rig.cell.start()
+        rig.operate(50, 1400, leak_once)
+        truth = rig.emulator.command(cmd="pieces")
+        metrics = rig.cell.status().metrics
+    finally:
+        rig.close()
+    fed = {p["id"]: p for p in truth["fed"]}
+    where = {p["id"]: p["where"] for p in truth["pieces"]}
+    assert len(fed) == 50
+    book = Ledger(tmp_path / "cell.db")  # the record, reopened as after a restart
+    records = {r["id"]: r for r in book.history(limit=1000)}
+    book.close()
+    assert set(records) == set(fed)  # every piece that entered is accounted for
+    assert metrics.counts["in_cell"] == 0
+    dropped = [r for r in records.values() if r["reason"].startswith("dropped")]
+    assert len(dropped) == 1 and rig.answers["PART_DROPPED"] == 1
+    for piece_id, record in records.items():
+        truth_piece = fed[piece_id]
+        if record["status"] == "placed":
+            assert truth_piece["kind"] == "blank"  # no scrap ever reaches the output
+            assert piece_id in truth["delivered"] or where.get(piece_id) == "output"
+        elif record["status"] == "scrapped" and record["rack"]:
+            assert where[piece_id] == record["rack"] and not record["emptied"]
+        elif record["status"] == "scrapped":
+            assert record["destination"] == "reject chute" and where[piece_id] == "floor"
+            assert truth_piece["hole"] > 0  # only holed pieces defeat the search
+        else:
+            assert record["status"] == "failed" and record in dropped
+        if truth_piece["kind"] == "blank" and record["status"] == "scrapped" and \
+                record["rack"]:
+            assert "unknown" in record["flags"]  # a blank in a rack only if unreadable
+        if record["thickness"] is not None:  # touched: thickness from the touch height
+            assert record["thickness"] == pytest.approx(truth_piece["thickness"], abs=1.5e-3)
+            assert 4.0 <= record["peak_force"] < 10.0
+    holed = [i for i, p in fed.items() if p["hole"] > 0]
+    assert holed and all(records[i]["attempts"] > 1 for i in holed
+                         if records[i]["status"] != "failed")
+    assert metrics.retries > 0 and rig.answers["PICK_FAILED"] == sum(
+        r["destination"] == "reject chute" for r in records.values())
+    recorder = Recorder(tmp_path / "twin.db")
+    try:
+        codes = Counter(f["code"] for f in recorder.latest("faults", 10_000)
+                        if f["action"] == "raised")
+    finally:
+        recorder.close()
+    assert codes["COLLISION_PREDICTED"] == 0 and codes["OVERFORCE"] == 0
+    assert codes["VACUUM_LOST"] == 1 and codes["PART_DROPPED"] == 1
+    assert codes["PICK_FAILED"] == rig.answers["PICK_FAILED"]
+    print(f"\n50 pieces: {metrics}")
+
+
+@pytest.mark.timeout(600)
+def test_a_full_rack_waits_for_the_operator_and_jobs_decide_the_sort(tmp_path, model):
+    base = load_layout()
+    small = dataclasses.replace(base, racks=tuple(
+        dataclasses.replace(r, capacity=1) for r in base.racks))
+    rig = Rig(tmp_path, model, "--pieces", "6", "--scrap", "0", "--unknown", "0",
+              "--seed", "5", layout=small)
+    try:
+        # the MES says every piece is scrap although the line marks them all blank
+        rig.ledger.submit_job("MES-1", [(1001 + i, "scrap") for i in range(6)])
+        with pytest.raises(Conflict):
+            rig.cell.resume()  # nothing to resume
+        with pytest.raises(Conflict):
+            rig.cell.resolve("retry")  # nothing to resolve
+        rig.cell.start()
+        with pytest.raises(Conflict):
+            rig.cell.start()
+        rig.operate(6, 500)
+        status = rig.cell.status()
+        rig.cell.stop()
+        wait_cell(rig.cell, lambda c: c.mode == Mode.STOPPED)
+        job = rig.ledger.job("MES-1")
+        truth = rig.emulator.command(cmd="pieces")
+    finally:
+        rig.close()
+    assert rig.answers["RACK_FULL"] == 1  # 4 slots of 1: the fifth piece waits for emptying
+    assert job["complete"] and all(p["sorted_as"] == "scrap" and "mismatch" in
+                                   _flags(tmp_path, p["id"]) for p in job["pieces"])
+    assert status.metrics.counts["scrapped"] == 6
+    in_racks = [p for p in truth["pieces"] if p["where"].startswith("scrap-")]
+    assert len(in_racks) == 2  # four were emptied out, two placed since
+    assert truth["delivered"] == []
+
+
+def wait_cell(cell: Cell, predicate, timeout: float = 10.0) -> None:
+    deadline = time.monotonic() + timeout
+    while not predicate(cell.status()):
+        assert time.monotonic() < deadline, f"the cell did not get there: {cell.status()}"
+        time.sleep(0.02)
+
+
+def _flags(folder, piece_id: int) -> str:
+    book = Ledger(folder / "cell.db")
+    try:
+        return book.piece(piece_id)["flags"]
+    finally:
+        book.close()
+
+
+def test_cell_commands_are_refused_in_the_wrong_state(tmp_path, model):
+    rig = Rig(tmp_path, model)
+    try:
+        with pytest.raises(Conflict):
+            rig.cell.pause()
+        with pytest.raises(Conflict):
+            rig.cell.step()
+        rig.twin.estop("test")
+        rig.twin.wait_for(lambda s: s.lifecycle == Lifecycle.ESTOP, 5)
+        with pytest.raises(Conflict, match="estop"):
+            rig.cell.start()  # a latched twin does not start the cell
+        assert rig.cell.status().mode == Mode.STOPPED
+        rig.twin.acknowledge(None).result(5)
+        rig.twin.reset().result(10)
+        rig.twin.wait_for(lambda s: s.lifecycle == Lifecycle.CONNECTED, 5)
+        rig.cell.start()  # enables the drives; no pieces: it waits at the station
+        wait_cell(rig.cell, lambda c: c.phase == Phase.WAIT_PART)
+        rig.cell.pause()
+        assert rig.cell.status().mode == Mode.PAUSED
+        rig.cell.resume()
+        rig.cell.stop()  # waiting for a piece: stops at once
+        wait_cell(rig.cell, lambda c: c.mode == Mode.STOPPED and c.phase == Phase.IDLE)
+    finally:
+        rig.close()

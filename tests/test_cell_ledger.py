@@ -1,0 +1,146 @@
+"""The cell's accounting and its pure decisions: the ledger in a real SQLite file (restart,
+jobs, racks, metrics, bad input changing nothing), sorting and the pick search pattern."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from twin.cell.ledger import Ledger
+from twin.cell.sequencer import search_points, sort_piece
+from twin.errors import Conflict, InvalidInput
+from twin.layout import load_layout
+from twin.link.protocol import Part, PieceKind
+
+
+class Clock:
+    def __init__(self) -> None:
+        self.now = 1000.0
+
+    def __call__(self) -> float:
+        return self.now
+
+
+@pytest.fixture
+def clock():
+    return Clock()
+
+
+@pytest.fixture
+def ledger(tmp_path, clock):
+    book = Ledger(tmp_path / "cell.db", clock)
+    yield book
+    book.close()
+
+
+def test_pieces_and_counts_survive_a_restart(tmp_path, clock):
+    book = Ledger(tmp_path / "cell.db", clock)
+    book.enter(1, "blank", 0.1)
+    book.enter(2, "scrap", 0.05)
+    book.enter(3, "unknown", 0.08)
+    clock.now += 5.5
+    book.update(1, status="placed", destination="output", cycle_time=5.5)
+    book.update(2, status="scrapped", destination="scrap-A:0", rack="scrap-A", slot=0,
+                thickness=0.004, cycle_time=6.0)
+    book.close()
+    again = Ledger(tmp_path / "cell.db", clock)
+    try:
+        assert again.counts() == {"in_cell": 1, "placed": 1, "scrapped": 1, "failed": 0}
+        assert again.piece(1)["finished"] == pytest.approx(1005.5)
+        assert again.rack_stacks() == {("scrap-A", 0): (1, pytest.approx(0.004))}
+        assert [p["id"] for p in again.history()] == [3, 2, 1]
+        assert [p["id"] for p in again.history(status="in_cell")] == [3]
+        again.enter(1, "blank", 0.1)  # seen again: the record stays
+        assert again.piece(1)["status"] == "placed"
+    finally:
+        again.close()
+
+
+def test_jobs_say_what_pieces_are_and_report_their_status(ledger):
+    ledger.enter(7, "blank", 0.1)  # seen before the job arrived
+    job = ledger.submit_job("J-1", [(7, "scrap"), (8, "blank")])
+    assert [p["status"] for p in job["pieces"]] == ["in_cell", "pending"]
+    assert ledger.piece(7)["expected"] == "scrap"
+    assert ledger.enter(8, "unknown", 0.1)["expected"] == "blank"
+    ledger.update(7, status="scrapped", destination="reject chute")
+    job = ledger.job("J-1")
+    assert job["done"] == 1 and not job["complete"]
+    assert ledger.jobs() == ["J-1"]
+
+
+@pytest.mark.parametrize("job_id, pieces, error", [
+    ("", [(1, "blank")], InvalidInput),
+    ("J", [], InvalidInput),
+    ("J", [(1, "blank"), (1, "scrap")], InvalidInput),
+    ("J", [(1, "gold")], InvalidInput),
+    ("J", [(-1, "blank")], InvalidInput),
+])
+def test_a_bad_job_is_refused_and_stores_nothing(ledger, job_id, pieces, error):
+    with pytest.raises(error):
+        ledger.submit_job(job_id, pieces)
+    assert ledger.jobs() == []
+    assert ledger.expected(1) is None
+
+
+def test_a_duplicate_job_is_a_conflict_and_changes_nothing(ledger):
+    ledger.submit_job("J", [(1, "blank")])
+    with pytest.raises(Conflict):
+        ledger.submit_job("J", [(1, "scrap"), (2, "scrap")])
+    assert ledger.expected(1) == "blank" and ledger.expected(2) is None
+
+
+def test_bad_updates_change_nothing(ledger):
+    ledger.enter(1, "blank", 0.1)
+    with pytest.raises(InvalidInput):
+        ledger.update(1, status="lost")
+    with pytest.raises(InvalidInput):
+        ledger.update(1, colour="red")
+    with pytest.raises(InvalidInput):
+        ledger.piece(99)
+    assert ledger.piece(1)["status"] == "in_cell"
+
+
+def test_racks_empty_and_metrics(ledger, clock):
+    for i in range(1, 5):
+        ledger.enter(i, "scrap", 0.1)
+        clock.now += 6.0
+        ledger.update(i, status="scrapped", rack="scrap-B", slot=i % 2, thickness=0.01,
+                      attempts=1 + (i == 4), retries=int(i == 4), cycle_time=6.0)
+    assert ledger.rack_stacks()[("scrap-B", 0)] == (2, pytest.approx(0.02))
+    metrics = ledger.metrics()
+    assert metrics.picks_per_minute == pytest.approx(10.0)  # one every 6 s
+    assert metrics.first_try_rate == pytest.approx(0.75) and metrics.retries == 1
+    assert metrics.cycle_time_median_s == pytest.approx(6.0)
+    assert ledger.empty_racks(["scrap-B"]) == 4
+    assert ledger.rack_stacks() == {}
+    assert ledger.counts()["scrapped"] == 4  # emptied racks keep their pieces' record
+
+
+def part(kind: PieceKind, size: float = 0.1, yaw: float = 0.0) -> Part:
+    return Part(1, kind, size, 0.01, 0.9, yaw)
+
+
+@pytest.mark.parametrize("kind, expected, result, flags", [
+    (PieceKind.BLANK, None, "blank", []),
+    (PieceKind.SCRAP, None, "scrap", []),
+    (PieceKind.UNKNOWN, None, "scrap", ["unknown"]),
+    (PieceKind.UNKNOWN, "blank", "blank", ["unknown"]),
+    (PieceKind.BLANK, "scrap", "scrap", ["mismatch"]),
+])
+def test_sorting_follows_the_job_then_the_marking(kind, expected, result, flags):
+    assert sort_piece(part(kind), expected) == (result, flags)
+
+
+def test_search_points_stay_on_the_piece():
+    cup = load_layout().cup
+    big = search_points(part(PieceKind.BLANK, 0.12, 0.3), cup, 0.02, 4)
+    assert big[0] == (0.01, 0.9) and len(big) == 5
+    for x, y in big[1:]:
+        assert math.dist((x, y), big[0]) == pytest.approx(0.02)
+    # turned with the piece: the first offset lies along its own x axis
+    assert math.atan2(big[1][1] - 0.9, big[1][0] - 0.01) == pytest.approx(0.3)
+    small = search_points(part(PieceKind.BLANK, 0.04), cup, 0.02, 4)
+    reach = 0.02 - cup.radius + cup.seal_overhang - 0.002  # the lip must stay on the piece
+    assert all(math.dist(p, small[0]) <= reach + 1e-12 for p in small)
+    assert len(search_points(part(PieceKind.BLANK), cup, 0.02, 0)) == 1
