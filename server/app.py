@@ -16,6 +16,8 @@ from fastapi.staticfiles import StaticFiles
 from starlette.exceptions import HTTPException
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
+from twin.cell.ledger import Ledger
+from twin.cell.sequencer import Cell
 from twin.description import load_model
 from twin.emulator.process import EmulatorProcess
 from twin.errors import ArmtwinError
@@ -29,6 +31,7 @@ from .auth import Role, TokenStore
 from .context import Context
 from .lease import ControlLease
 from .models import PROBLEMS
+from .routes import cell as cell_routes
 from .routes import kinematics, motion, twin
 from .settings import Settings
 from .telemetry import Broadcaster, telemetry
@@ -58,7 +61,8 @@ def create_app(settings: Settings) -> FastAPI:
         model, layout = load_model(), load_layout()
         tokens = TokenStore(data / "tokens.db")
         generated = bootstrap_tokens(tokens, settings)
-        emulator = None if settings.serial_port else EmulatorProcess(data / "emulator")
+        emulator = None if settings.serial_port else EmulatorProcess(
+            data / "emulator", "--pieces", str(settings.pieces), "--holed", str(settings.holed))
         url = settings.serial_port or str(emulator.link)  # type: ignore[union-attr]
         database = data / "twin.db"
         recorder = Recorder(database)
@@ -66,8 +70,15 @@ def create_app(settings: Settings) -> FastAPI:
                                             SyncSettings(rate_hz=settings.rate_hz), layout,
                                             database))
         process.start()
+        ledger = Ledger(data / "cell.db")
+
+        def racks_emptied() -> None:  # the operator's hands, in the emulated cell
+            for rack in layout.racks:
+                emulator.command(cmd="empty_rack", rack=rack.name)  # type: ignore[union-attr]
+
+        cell = Cell(process, ledger, on_racks_emptied=racks_emptied if emulator else None)
         ctx = Context(settings, model, layout, process, tokens,
-                      ControlLease(settings.lease_seconds), recorder, emulator)
+                      ControlLease(settings.lease_seconds), recorder, ledger, cell, emulator)
         app.state.context = ctx
         broadcaster = app.state.broadcaster = Broadcaster(ctx)
         fan_out = asyncio.create_task(broadcaster.run())
@@ -82,7 +93,9 @@ def create_app(settings: Settings) -> FastAPI:
         finally:
             fan_out.cancel()
             view.stop()
+            cell.close()
             process.stop()
+            ledger.close()
             recorder.close()
             tokens.close()
             if emulator is not None:
@@ -92,7 +105,7 @@ def create_app(settings: Settings) -> FastAPI:
                   description="Digital twin of a 4-joint suction handling robot: REST for "
                               "operators and MES/PLC gateways, WebSocket telemetry.")
     problems.install(app)
-    for module in (kinematics, motion, twin):
+    for module in (kinematics, motion, twin, cell_routes):
         app.include_router(module.router, prefix=API, responses=PROBLEMS)
     app.add_api_websocket_route(f"{API}/telemetry", telemetry)
 

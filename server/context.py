@@ -1,5 +1,6 @@
 """What the routes share: settings, the twin (its loop in a child process), tokens, the
-lease, the stored plans, the recorder; and the FastAPI dependencies over them."""
+lease, the stored plans, the recorder, the cell and its ledger; and the FastAPI dependencies
+over them."""
 
 from __future__ import annotations
 
@@ -13,6 +14,8 @@ from typing import Annotated
 
 from fastapi import Depends, Header, HTTPException, Request, WebSocket
 
+from twin.cell.ledger import Ledger
+from twin.cell.sequencer import Cell
 from twin.emulator.process import EmulatorProcess
 from twin.layout import CellLayout
 from twin.model import ArmModel
@@ -45,6 +48,8 @@ class Context:
     tokens: TokenStore
     lease: ControlLease
     recorder: Recorder
+    ledger: Ledger
+    cell: Cell
     emulator: EmulatorProcess | None = None
     session: str = field(default_factory=lambda: uuid.uuid4().hex)
     plans: OrderedDict[int, StoredPlan] = field(default_factory=OrderedDict)

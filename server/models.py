@@ -143,6 +143,104 @@ class TokenCreated(Model):
     token: str = Field(description="shown once; only its hash is stored")
 
 
+class PieceRecord(Model):
+    """A piece in the cell's record (ledger): status in_cell, placed, scrapped or failed."""
+
+    id: int
+    entered: float = Field(description="s since the epoch")
+    finished: float | None
+    status: Literal["in_cell", "placed", "scrapped", "failed"]
+    reported: str = Field(description="the line's marking: blank, scrap or unknown")
+    expected: str | None = Field(description="what the MES job says, if one lists the piece")
+    sorted_as: str | None
+    flags: str = Field(description="comma-separated: unknown, mismatch")
+    reason: str
+    destination: str = Field(examples=["output", "scrap-A:0", "reject chute"])
+    rack: str | None
+    slot: int | None
+    emptied: int
+    size: float | None = Field(description="m, measured by the vision")
+    thickness: float | None = Field(description="m, measured by the touch")
+    attempts: int
+    retries: int
+    peak_force: float | None = Field(description="N, the load cell's peak on the descents")
+    cycle_time: float | None = Field(description="s")
+
+
+class CellPrompt(Model):
+    code: str = Field(examples=["PICK_FAILED"])
+    piece_id: int | None
+    message: str
+    actions: list[str] = Field(examples=[["retry", "scrap", "abort"]])
+
+
+class CellMetrics(Model):
+    counts: dict[str, int]
+    cycle_time_median_s: float | None
+    cycle_time_last_s: float | None
+    picks_per_minute: float | None
+    first_try_rate: float | None
+    retries: int
+
+
+class RackSlotState(Model):
+    rack: str
+    slot: int
+    pieces: int
+    capacity: int
+    height_m: float
+
+
+class CellState(Model):
+    """The cell: mode (stopped, running, paused, stopping, operator), the cycle's phase, the
+    piece in hand, the operator prompt if any, metrics and the racks."""
+
+    mode: str = Field(examples=["running"])
+    phase: str = Field(examples=["descend"])
+    piece: PieceRecord | None
+    prompt: CellPrompt | None
+    cycles: int
+    metrics: CellMetrics
+    racks: list[RackSlotState]
+    message: str
+    time: float
+
+
+class ResolveRequest(Model):
+    action: Literal["retry", "scrap", "abort", "continue", "emptied"] = Field(
+        description="one of the prompt's actions")
+
+
+class JobPiece(Model):
+    id: int = Field(ge=0, lt=2**32, examples=[1001])
+    kind: Literal["blank", "scrap"]
+
+
+class JobRequest(Model):
+    """A MES job: the pieces the line will bring, and what each one is."""
+
+    id: str = Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.:-]+$",
+                    examples=["MES-2026-12-13-001"])
+    pieces: list[JobPiece] = Field(min_length=1, max_length=10_000)
+
+
+class JobPieceStatus(Model):
+    id: int
+    kind: str
+    status: str = Field(description="pending until the piece is seen, then as in the record")
+    sorted_as: str | None
+    destination: str
+    reason: str
+
+
+class Job(Model):
+    id: str
+    created: float
+    pieces: list[JobPieceStatus]
+    done: int
+    complete: bool
+
+
 class Result(Model):
     result: str | int | list[int] | bool | None
 

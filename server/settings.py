@@ -19,7 +19,9 @@ class Settings:
     (None: start the emulator); baudrate; rate_hz: the control loop; admin_token: use this
     admin token instead of generating one; cors_origins: allowed browser origins (none: CORS
     closed); max_body_bytes: request size limit; lease_seconds: the control lease's life
-    without renewal; telemetry_queue: frames a slow WebSocket client may fall behind."""
+    without renewal; telemetry_queue: frames a slow WebSocket client may fall behind; pieces,
+    holed: the emulated production line's stream (how many pieces it feeds once the cell
+    runs, the fraction with a hole under the first pick point)."""
 
     host: str = "127.0.0.1"
     port: int = 8080
@@ -33,6 +35,8 @@ class Settings:
     max_body_bytes: int = 1_000_000
     lease_seconds: float = 10.0
     telemetry_queue: int = 64
+    pieces: int = 1000
+    holed: float = 0.05
 
     def __post_init__(self) -> None:
         if not 0 < self.port < 65536 or not 0 < self.viser_port < 65536:
@@ -41,6 +45,8 @@ class Settings:
             raise InvalidInput("rate_hz must be in [1, 1000]")
         if self.max_body_bytes < 1024 or self.lease_seconds <= 0 or self.telemetry_queue < 4:
             raise InvalidInput("max_body_bytes >= 1024, lease_seconds > 0, telemetry_queue >= 4")
+        if self.pieces < 0 or not 0.0 <= self.holed <= 1.0:
+            raise InvalidInput("pieces >= 0 and holed in [0, 1]")
         if self.admin_token is not None and len(self.admin_token) < 16:
             raise InvalidInput("ARMTWIN_ADMIN_TOKEN must have at least 16 characters")
 
@@ -68,9 +74,10 @@ class Settings:
 
 def _convert(name: str, raw: str) -> object:
     try:
-        if name in ("port", "viser_port", "baudrate", "max_body_bytes", "telemetry_queue"):
+        if name in ("port", "viser_port", "baudrate", "max_body_bytes", "telemetry_queue",
+                    "pieces"):
             return int(raw)
-        if name in ("rate_hz", "lease_seconds"):
+        if name in ("rate_hz", "lease_seconds", "holed"):
             return float(raw)
         if name == "data_dir":
             return Path(raw)

@@ -1,7 +1,7 @@
 """WebSocket telemetry at /api/v1/telemetry.
 
 A client connects with ?token=..., then sends {"subscribe": ["state", "faults", "events",
-"motion", "link"], "rate_hz": 20}. Every message is {"topic", "seq" (per connection,
+"motion", "link", "cell"], "rate_hz": 20}. Every message is {"topic", "seq" (per connection,
 monotonic), "time" (s, server clock), "session", "data"}; a "hello" answers the subscription
 and tells the session id, so a client notices a server restart.
 
@@ -28,7 +28,9 @@ from fastapi import WebSocket, WebSocketDisconnect
 from .context import Context, websocket_principal
 from .serialize import plain, snapshot_json
 
-TOPICS = ("state", "faults", "events", "motion", "link")
+TOPICS = ("state", "faults", "events", "motion", "link", "cell")
+#: how often (s) the cell's state is looked at; it is sent when it changed
+CELL_PERIOD = 0.25
 MAX_RATE = 100.0
 MAX_AGE = 1.0  # s: a data frame older than this is dropped rather than sent
 
@@ -66,6 +68,8 @@ class Broadcaster:
         self._last_event = 0
         self._last_link = 0.0
         self._last_events_poll = 0.0
+        self._last_cell: Any = None
+        self._last_cell_poll = 0.0
 
     def message(self, topic: str, data: Any) -> str:
         """A message as JSON text without its seq (added per client by `stamp`)."""
@@ -115,6 +119,14 @@ class Broadcaster:
                 self._last_event = max(r["id"] for r in rows)
                 messages["events"] = self.message("events", plain(sorted(rows,
                                                                           key=lambda r: r["id"])))
+        if now - self._last_cell_poll >= CELL_PERIOD and any(
+                "cell" in c.topics for c in self.clients):
+            self._last_cell_poll = now
+            cell = plain(self.ctx.cell.status())
+            cell.pop("time")
+            if cell != self._last_cell:
+                self._last_cell = cell
+                messages["cell"] = self.message("cell", cell)
         for client in list(self.clients):
             for topic, message in messages.items():
                 if topic not in client.topics:

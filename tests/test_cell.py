@@ -60,6 +60,8 @@ class Rig:
                         self.cell.resolve("continue")  # the twin must be reset first
                     self.twin.acknowledge(None).result(5)
                     self.twin.reset().result(10)
+                    self.twin.wait_for(lambda s: s.lifecycle not in (Lifecycle.FAULT,
+                                                                     Lifecycle.ESTOP), 5)
                     self.cell.resolve("continue")
                 elif code == "PICK_FAILED":
                     self.cell.resolve("scrap")

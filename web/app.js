@@ -194,13 +194,74 @@ function showState(s) {
   }
 }
 
+// -- the pick-and-place cell ---------------------------------------------------------------
+const fixed = (v, digits) => (v === null || v === undefined ? "-" : v.toFixed(digits));
+
+function showCell(c) {
+  $("cell-mode").textContent = c.mode;
+  $("cell-phase").textContent = c.phase;
+  $("cell-piece").textContent = c.piece ? `${c.piece.id} (${c.piece.sorted_as || "?"})` : "-";
+  const m = c.metrics;
+  for (const k of ["placed", "scrapped", "failed"]) $(`cell-${k}`).textContent = m.counts[k];
+  $("cell-cycle").textContent = `${fixed(m.cycle_time_median_s, 2)} s`;
+  $("cell-ppm").textContent = fixed(m.picks_per_minute, 1);
+  $("cell-first").textContent = m.first_try_rate === null ? "-"
+    : `${(100 * m.first_try_rate).toFixed(0)} %`;
+  $("cell-racks").textContent = c.racks.map((r) => `${r.rack}:${r.slot} ${r.pieces}/` +
+    `${r.capacity}`).join(", ");
+  $("cell-message").textContent = c.message;
+  const prompt = $("cell-prompt");
+  prompt.hidden = !c.prompt;
+  if (c.prompt && prompt.dataset.code !== `${c.prompt.code}:${c.prompt.piece_id}`) {
+    prompt.dataset.code = `${c.prompt.code}:${c.prompt.piece_id}`;
+    $("cell-prompt-text").textContent = `${c.prompt.code}: ${c.prompt.message}`;
+    const actions = $("cell-actions");
+    actions.innerHTML = "";
+    for (const action of c.prompt.actions) {
+      const button = document.createElement("button");
+      button.id = `cell-action-${action}`;
+      button.textContent = action;
+      button.addEventListener("click", () => act(`cell ${action}`, () =>
+        call("POST", "/cell/resolve", { action })));
+      actions.appendChild(button);
+    }
+  }
+  if (!c.prompt) prompt.dataset.code = "";
+  refreshPieces();
+}
+
+async function refreshPieces() {
+  const pieces = await call("GET", "/cell/parts?limit=8").catch(() => []);
+  const body = $("pieces").querySelector("tbody");
+  body.innerHTML = "";
+  for (const p of pieces) {
+    const row = document.createElement("tr");
+    row.className = p.status;
+    row.title = [p.flags, p.reason].filter(Boolean).join("; ");
+    for (const text of [p.id, p.status, p.sorted_as || "-", p.destination || "-",
+      p.thickness === null ? "-" : (1000 * p.thickness).toFixed(1), fixed(p.peak_force, 1)]) {
+      const cell = document.createElement("td");
+      cell.textContent = text;
+      row.appendChild(cell);
+    }
+    body.appendChild(row);
+  }
+}
+
+for (const name of ["start", "pause", "resume", "step", "stop"]) {
+  $(`cell-${name}`).addEventListener("click", () => act(`cell ${name}`, () =>
+    call("POST", `/cell/${name}`)));
+}
+
 function connect() {
   const scheme = location.protocol === "https:" ? "wss" : "ws";
   socket = new WebSocket(`${scheme}://${location.host}${API}/telemetry?token=${token}`);
-  socket.onopen = () => socket.send(JSON.stringify({ subscribe: ["state"], rate_hz: 10 }));
+  socket.onopen = () => socket.send(JSON.stringify({ subscribe: ["state", "cell"],
+    rate_hz: 10 }));
   socket.onmessage = (event) => {
     const message = JSON.parse(event.data);
     if (message.topic === "state") showState(message.data);
+    if (message.topic === "cell") showCell(message.data);
   };
   socket.onclose = () => {
     stopJog();
@@ -229,6 +290,7 @@ async function start() {
   $("app").hidden = false;
   buildJoints();
   connect();
+  call("GET", "/cell").then(showCell).catch(() => {});
   setInterval(refreshLease, 1000);
   const view = await call("GET", "/view");
   $("view").src = `${location.protocol}//${location.hostname}:${view.port}/`;

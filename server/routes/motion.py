@@ -5,6 +5,8 @@ from __future__ import annotations
 
 from fastapi import APIRouter
 
+from twin.errors import Conflict
+
 from ..context import Ctx, LeaseId, Operator, Principal, Viewer
 from ..models import ExecuteRequest, JogRequest, LeaseModel, Result, SuctionRequest
 
@@ -14,6 +16,15 @@ TIMEOUT = 10.0
 
 def _leased(ctx: Ctx, who: Principal, lease: str | None) -> None:
     ctx.lease.require(who, lease)
+
+
+def _manual(ctx: Ctx, who: Principal, lease: str | None) -> None:
+    """Manual motion needs the lease and a stopped cell (the sequencer owns the arm)."""
+    _leased(ctx, who, lease)
+    mode = ctx.cell.status().mode
+    if mode.value != "stopped":
+        raise Conflict(f"the cell is {mode.value}: stop it first (manual motion while the "
+                       "sequencer runs would fight it)", state=f"cell {mode.value}")
 
 
 def _record(ctx: Ctx, who: Principal, name: str, params: dict[str, object],
@@ -64,7 +75,7 @@ def enable(ctx: Ctx, who: Operator, x_lease: LeaseId = None) -> Result:
 @router.post("/motion/execute", response_model=Result, status_code=202,
              summary="Execute a stored plan (checked in the shadow first)")
 def execute(body: ExecuteRequest, ctx: Ctx, who: Operator, x_lease: LeaseId = None) -> Result:
-    _leased(ctx, who, x_lease)
+    _manual(ctx, who, x_lease)
     stored = ctx.plan(body.plan_id)
     motion = ctx.twin.execute(stored.trajectory).result(TIMEOUT)
     _record(ctx, who, "execute", {"plan_id": body.plan_id}, f"motion {motion}")
@@ -74,7 +85,7 @@ def execute(body: ExecuteRequest, ctx: Ctx, who: Operator, x_lease: LeaseId = No
 @router.post("/motion/jog", response_model=Result,
              summary="Start or renew a jog (it stops 0.2 s after the last renewal)")
 def jog(body: JogRequest, ctx: Ctx, who: Operator, x_lease: LeaseId = None) -> Result:
-    _leased(ctx, who, x_lease)
+    _manual(ctx, who, x_lease)
     return Result(result=ctx.twin.jog(body.mode, body.velocity, body.pitch_rate)
                   .result(TIMEOUT))
 
@@ -106,7 +117,7 @@ def reset(ctx: Ctx, who: Operator, x_lease: LeaseId = None) -> Result:
 
 @router.post("/suction", response_model=Result, summary="Vacuum on or off")
 def suction(body: SuctionRequest, ctx: Ctx, who: Operator, x_lease: LeaseId = None) -> Result:
-    _leased(ctx, who, x_lease)
+    _manual(ctx, who, x_lease)
     result = ctx.twin.suction(body.on).result(TIMEOUT)
     _record(ctx, who, "suction", {"on": body.on}, str(result))
     return Result(result=result)

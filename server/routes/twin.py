@@ -112,6 +112,18 @@ def metrics(ctx: Ctx) -> PlainTextResponse:
         lines += ["# TYPE armtwin_joint_position_rad gauge"]
         lines += [f'armtwin_joint_position_rad{{joint="j{i + 1}"}} {v}'
                   for i, v in enumerate(s.q)]
+    cell = ctx.ledger.metrics()
+    lines += ["# TYPE armtwin_cell_pieces gauge"]
+    lines += [f'armtwin_cell_pieces{{status="{k}"}} {v}' for k, v in cell.counts.items()]
+    cell_values: tuple[tuple[str, float | None], ...] = (
+        ("armtwin_cell_cycle_time_seconds", cell.cycle_time_median_s),
+        ("armtwin_cell_picks_per_minute", cell.picks_per_minute),
+        ("armtwin_cell_first_try_ratio", cell.first_try_rate),
+        ("armtwin_cell_retries_total", cell.retries))
+    for name, cell_value in cell_values:
+        if cell_value is not None:
+            kind = "counter" if name.endswith("_total") else "gauge"
+            lines += [f"# TYPE {name} {kind}", f"{name} {cell_value}"]
     return PlainTextResponse("\n".join(lines) + "\n",
                              media_type="text/plain; version=0.0.4")
 

@@ -769,13 +769,15 @@ class SyncLoop(SnapshotSource):
         return bool(latest and latest[0].state == ControllerState.ENABLED)
 
     def _try_reset(self) -> bool:
-        """Complete a reset once the causes are gone; the hold point is the measured one."""
+        """Complete a reset once the causes of every stopping fault are gone (warnings and
+        the cell's own faults, which stop nothing, stay listed); the hold point is the
+        measured one."""
         removed, remaining = self.faults.reset()
         if self.recorder is not None:
             for fault in removed:
                 self.recorder.fault(fault.id, fault.code, "reset", fault.severity.name,
                                     fault.count, fault.message)
-        if remaining:
+        if any(f.stop_category is not None for f in remaining):
             return False
         self._resetting = False
         estimate = self.estimator.update(self.settings.clock(), np.zeros(4), None)

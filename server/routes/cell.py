@@ -1,0 +1,107 @@
+"""The pick-and-place cell: its state and commands, MES jobs and the pieces' record.
+
+Starting, resuming, single steps and answers to the operator's prompts move the robot: the
+operator role and the control lease. Pausing and stopping (at the end of the cycle) are
+always allowed to every role, like stopping the arm. A MES/PLC gateway submits jobs with an
+operator token; submitting moves nothing, so it needs no lease.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Any
+
+from fastapi import APIRouter, HTTPException, Query
+
+from twin.cell.sequencer import CellStatus
+from twin.errors import InvalidInput
+
+from ..context import Ctx, LeaseId, Operator, Principal, Viewer
+from ..models import CellState, Job, JobRequest, PieceRecord, ResolveRequest
+from ..serialize import plain
+
+router = APIRouter(prefix="/cell", tags=["cell"])
+
+
+def _state(status: CellStatus) -> CellState:
+    return CellState.model_validate(plain(status))
+
+
+def _command(ctx: Ctx, who: Principal, name: str, status: CellStatus, **params: Any) -> CellState:
+    ctx.recorder.command(f"cell.{name}", who.name, params, status.mode.value)
+    return _state(status)
+
+
+@router.get("", response_model=CellState, summary="The cell's state, metrics and racks")
+def cell_state(ctx: Ctx, _: Viewer) -> CellState:
+    return _state(ctx.cell.status())
+
+
+@router.post("/start", response_model=CellState,
+             summary="Start the cell (enables the drives, runs the input belt)")
+def start(ctx: Ctx, who: Operator, x_lease: LeaseId = None) -> CellState:
+    ctx.lease.require(who, x_lease)
+    return _command(ctx, who, "start", ctx.cell.start())
+
+
+@router.post("/pause", response_model=CellState,
+             summary="Pause at the next phase boundary (any role, no lease)")
+def pause(ctx: Ctx, who: Viewer) -> CellState:
+    return _command(ctx, who, "pause", ctx.cell.pause())
+
+
+@router.post("/resume", response_model=CellState, summary="Resume a paused cell")
+def resume(ctx: Ctx, who: Operator, x_lease: LeaseId = None) -> CellState:
+    ctx.lease.require(who, x_lease)
+    return _command(ctx, who, "resume", ctx.cell.resume())
+
+
+@router.post("/stop", response_model=CellState,
+             summary="Stop at the end of the cycle (any role, no lease)")
+def stop(ctx: Ctx, who: Viewer) -> CellState:
+    return _command(ctx, who, "stop", ctx.cell.stop())
+
+
+@router.post("/step", response_model=CellState,
+             summary="While paused: run one phase, then pause again")
+def step(ctx: Ctx, who: Operator, x_lease: LeaseId = None) -> CellState:
+    ctx.lease.require(who, x_lease)
+    return _command(ctx, who, "step", ctx.cell.step())
+
+
+@router.post("/resolve", response_model=CellState,
+             summary="Answer the operator prompt (retry, scrap, abort, continue, emptied)")
+def resolve(body: ResolveRequest, ctx: Ctx, who: Operator, x_lease: LeaseId = None) -> CellState:
+    ctx.lease.require(who, x_lease)
+    return _command(ctx, who, "resolve", ctx.cell.resolve(body.action), action=body.action)
+
+
+@router.get("/jobs", summary="The MES jobs' ids, oldest first")
+def jobs(ctx: Ctx, _: Viewer) -> list[str]:
+    return ctx.ledger.jobs()
+
+
+@router.post("/jobs", response_model=Job, status_code=201,
+             summary="Submit a MES job: the pieces to expect, blank or scrap")
+def submit_job(body: JobRequest, ctx: Ctx, who: Operator) -> Job:
+    job = ctx.ledger.submit_job(body.id, [(p.id, p.kind) for p in body.pieces])
+    ctx.recorder.event("job", who.name, f"job {body.id!r} with {len(body.pieces)} pieces",
+                       job=body.id)
+    return Job.model_validate(job)
+
+
+@router.get("/jobs/{job_id}", response_model=Job, summary="A job and each piece's status")
+def job(job_id: str, ctx: Ctx, _: Viewer) -> Job:
+    try:
+        return Job.model_validate(ctx.ledger.job(job_id))
+    except InvalidInput:
+        raise HTTPException(404, f"no job {job_id!r}") from None
+
+
+@router.get("/parts", response_model=list[PieceRecord],
+            summary="The pieces that entered the cell, newest first")
+def parts(ctx: Ctx, _: Viewer,
+          status: Annotated[str | None, Query(
+              pattern="^(in_cell|placed|scrapped|failed)$")] = None,
+          limit: Annotated[int, Query(ge=1, le=1000)] = 100,
+          offset: Annotated[int, Query(ge=0)] = 0) -> list[PieceRecord]:
+    return [PieceRecord.model_validate(r) for r in ctx.ledger.history(limit, offset, status)]

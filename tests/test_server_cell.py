@@ -1,0 +1,93 @@
+"""The cell over HTTP against a real `armtwin serve` (emulator feeding three pieces): a MES
+job, roles and the lease, the cell's telemetry topic, manual motion refused while it runs,
+the pieces' record and the metrics."""
+
+from __future__ import annotations
+
+import json
+import time
+
+import pytest
+from websockets.sync.client import connect
+
+from .served import serve_for_tests
+from .test_server import ADMIN, client, problem
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory):
+    yield from serve_for_tests(tmp_path_factory.mktemp("cell-server"), ADMIN, "--pieces", "3",
+                               "--holed", "0")
+
+
+def wait_cell(api, predicate, timeout: float = 120.0) -> dict:
+    deadline = time.monotonic() + timeout
+    while True:
+        state = api.get("/cell").json()
+        if predicate(state):
+            return state
+        assert time.monotonic() < deadline, state
+        time.sleep(0.2)
+
+
+@pytest.mark.timeout(400)
+def test_the_cell_runs_a_mes_job_over_rest(server):
+    base, port, _ = server
+    with client(base) as admin:
+        tokens = {role: admin.post("/tokens", json={"name": f"{role}-c", "role": role})
+                  .json()["token"] for role in ("viewer", "operator")}
+    with client(base, tokens["operator"]) as mes, client(base, tokens["viewer"]) as viewer:
+        # a bad job is refused naming the field, and stores nothing
+        body = problem(mes.post("/cell/jobs", json={"id": "J 1", "pieces": []}), 422,
+                       "validation")
+        assert {e["field"] for e in body["errors"]} == {"id", "pieces"}
+        assert mes.get("/cell/jobs").json() == []
+        job = mes.post("/cell/jobs", json={"id": "MES-1", "pieces": [
+            {"id": 1001, "kind": "scrap"}, {"id": 1002, "kind": "blank"},
+            {"id": 1003, "kind": "blank"}]})
+        assert job.status_code == 201 and job.json()["pieces"][0]["status"] == "pending"
+        problem(mes.post("/cell/jobs", json={"id": "MES-1", "pieces": [
+            {"id": 9, "kind": "blank"}]}), 409, "conflict")
+        problem(viewer.post("/cell/jobs", json={"id": "V", "pieces": [
+            {"id": 9, "kind": "blank"}]}), 403, "forbidden")
+        assert viewer.get("/cell/jobs/nothing").status_code == 404
+        problem(viewer.post("/cell/start"), 403, "forbidden")
+        problem(mes.post("/cell/start"), 409, "conflict")  # no lease
+        lease = mes.post("/lease").json()["id"]
+        mes.headers["X-Lease"] = lease
+        problem(mes.post("/cell/resolve", json={"action": "retry"}), 409, "conflict")
+        problem(mes.post("/cell/resolve", json={"action": "dance"}), 422, "validation")
+        url = f"ws://127.0.0.1:{port}/api/v1/telemetry?token={tokens['viewer']}"
+        with connect(url) as ws:
+            ws.send(json.dumps({"subscribe": ["cell"], "rate_hz": 10}))
+            assert json.loads(ws.recv(timeout=5))["topic"] == "hello"
+            started = mes.post("/cell/start")
+            assert started.status_code == 200 and started.json()["mode"] == "running"
+            phases = set()
+            deadline = time.monotonic() + 60
+            while not {"descend", "grip", "transfer"} <= phases:
+                message = json.loads(ws.recv(timeout=10))
+                assert message["topic"] == "cell"
+                phases.add(message["data"]["phase"])
+                assert time.monotonic() < deadline, phases
+        # the sequencer owns the arm while it runs
+        mes.headers["X-Lease"] = mes.post("/lease").json()["id"]
+        body = problem(mes.post("/suction", json={"on": True}), 409, "conflict")
+        assert "cell is running" in body["detail"]
+        done = wait_cell(mes, lambda s: s["metrics"]["counts"]["placed"]
+                         + s["metrics"]["counts"]["scrapped"] == 3)
+        assert done["metrics"]["picks_per_minute"] > 3
+        stopped = viewer.post("/cell/stop")  # any role may stop the cell
+        assert stopped.status_code == 200
+        wait_cell(viewer, lambda s: s["mode"] == "stopped")
+        job = viewer.get("/cell/jobs/MES-1").json()
+        assert job["complete"] and [p["sorted_as"] for p in job["pieces"]] == [
+            "scrap", "blank", "blank"]
+        assert job["pieces"][0]["destination"].startswith("scrap-")
+        parts = viewer.get("/cell/parts", params={"status": "placed"}).json()
+        assert sorted(p["id"] for p in parts) == [1002, 1003]
+        assert all(0.002 < p["thickness"] < 0.022 and p["peak_force"] >= 4.0 for p in parts)
+        problem(viewer.get("/cell/parts", params={"status": "lost"}), 422, "validation")
+        metrics = viewer.get("/metrics").text
+        assert 'armtwin_cell_pieces{status="placed"} 2' in metrics
+        assert "armtwin_cell_picks_per_minute" in metrics
