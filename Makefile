@@ -37,6 +37,7 @@ bench: $(VENV)/.installed-test
 	$(BIN)/python tests/bench/bench_link.py
 	$(BIN)/python tests/bench/bench_sync.py
 	$(BIN)/python tests/bench/bench_server.py
+	$(BIN)/python tests/bench/bench_cell.py
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache .hypothesis

@@ -54,15 +54,15 @@ class Rig:
             if status.prompt is not None:
                 code = status.prompt.code
                 self.answers[code] += 1
-                if code == "PART_DROPPED":
+                if code in ("PART_DROPPED", "MOTION_FAILED"):
                     self.emulator.command(cmd="faults", leak=False)  # maintenance fixes it
                     with pytest.raises(Conflict):
-                        self.cell.resolve("continue")  # the twin must be reset first
+                        self.cell.resolve(status.prompt.actions[0])  # reset the twin first
                     self.twin.acknowledge(None).result(5)
                     self.twin.reset().result(10)
                     self.twin.wait_for(lambda s: s.lifecycle not in (Lifecycle.FAULT,
                                                                      Lifecycle.ESTOP), 5)
-                    self.cell.resolve("continue")
+                    self.cell.resolve(status.prompt.actions[0])
                 elif code == "PICK_FAILED":
                     self.cell.resolve("scrap")
                 elif code == "RACK_FULL":
@@ -138,7 +138,9 @@ def test_fifty_pieces_with_pick_failures_and_a_vacuum_leak(tmp_path, model):
     assert codes["COLLISION_PREDICTED"] == 0 and codes["OVERFORCE"] == 0
     assert codes["VACUUM_LOST"] == 1 and codes["PART_DROPPED"] == 1
     assert codes["PICK_FAILED"] == rig.answers["PICK_FAILED"]
-    print(f"\n50 pieces: {metrics}")
+    # a following error under the machine's load is recovered by the operator's retry
+    assert codes["MOTION_FAILED"] == rig.answers["MOTION_FAILED"] <= 2
+    print(f"\n50 pieces: {metrics}; operator answers {dict(rig.answers)}")
 
 
 @pytest.mark.timeout(600)

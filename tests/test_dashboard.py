@@ -1,6 +1,7 @@
 """The dashboard in a real browser (Debian's Chromium, headless, driven by Playwright)
 against a real server with the emulator: log in, live state, hold-to-run jog, e-stop,
-acknowledge and reset. Screenshots of each step go to tests/artifacts/."""
+acknowledge and reset, and the cell sorting pieces. Screenshots of each step go to
+tests/artifacts/."""
 
 from __future__ import annotations
 
@@ -29,7 +30,7 @@ def browser_page(tmp_path_factory):
     ARTIFACTS.mkdir(exist_ok=True)
     # a 10 s lease: the page renews it every few seconds even on a loaded machine
     for served in serve_for_tests(tmp_path_factory.mktemp("dashboard"), ADMIN,
-                                  "--lease-seconds", "10"):
+                                  "--lease-seconds", "10", "--holed", "0"):
         with sync_playwright() as playwright:
             browser = playwright.chromium.launch(executable_path=CHROMIUM, args=FLAGS)
             page = browser.new_page(viewport={"width": 1280, "height": 900})
@@ -107,6 +108,27 @@ def test_dashboard_login_jog_estop_and_reset(browser_page):
     expect(page.locator("#lifecycle")).to_have_text("connected", timeout=10000)
     expect(page.locator("#faults li.none")).to_be_visible()
     page.screenshot(path=ARTIFACTS / "4-reset.png")
+
+    # the cell: start it from the page, see pieces sorted, pause, resume, stop
+    page.click("#cell-start")
+    expect(page.locator("#cell-mode")).to_have_text("running", timeout=10000)
+    expect(page.locator("#cell-phase")).to_have_text("descend", timeout=30000)
+    page.screenshot(path=ARTIFACTS / "5-cell-descend.png")
+    expect(page.locator("#pieces tbody tr").first).to_be_visible(timeout=30000)
+    page.wait_for_function(
+        "() => Number(document.getElementById('cell-placed').textContent) + "
+        "Number(document.getElementById('cell-scrapped').textContent) >= 2", timeout=60000)
+    page.click("#cell-pause")
+    expect(page.locator("#cell-mode")).to_have_text("paused", timeout=10000)
+    page.screenshot(path=ARTIFACTS / "6-cell-paused.png")
+    page.click("#cell-resume")
+    expect(page.locator("#cell-mode")).not_to_have_text("paused", timeout=10000)
+    page.click("#cell-stop")
+    expect(page.locator("#cell-mode")).to_have_text("stopped", timeout=30000)
+    statuses = page.locator("#pieces tbody td:nth-child(2)").all_inner_texts()
+    assert {"placed", "scrapped"} & set(statuses), statuses
+    assert page.locator("#cell-cycle").inner_text() != "- s"
+    page.screenshot(path=ARTIFACTS / "7-cell-stopped.png")
 
 
 def test_login_form_and_bad_token(browser_page):

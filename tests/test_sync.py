@@ -11,7 +11,7 @@ import pytest
 
 from twin.cli import SEED_P1, SEED_P2, SEED_P3, SEED_PITCH
 from twin.emulator.process import EmulatorProcess
-from twin.errors import Conflict, TrajectoryRefused
+from twin.errors import Conflict, InvalidInput, TrajectoryRefused
 from twin.ik import ik_closed_form
 from twin.kinematics import jacobian_position
 from twin.line import plan_line
@@ -217,3 +217,33 @@ def test_a_new_motion_preempts_with_a_controlled_stop(cell, model):
     assert recorder.flush()
     outcomes = {r["motion_id"]: r["outcome"] for r in recorder.latest("motions", 10)}
     assert outcomes[first_id] == "preempted" and outcomes[second_id] == "succeeded"
+
+
+def test_a_guarded_descent_ends_on_touch_and_overforce_stops_the_arm(cell, model):
+    emulator, loop, _ = cell
+    top = loop.layout.belt.top
+    emulator.command(cmd="spawn_part", x=0.0, y=0.9, size=0.1, thickness=0.012)
+    start = here(loop)
+    above = ik_closed_form(model, (0.0, 0.9, 0.05), SEED_PITCH, near=start).joints
+    assert run(loop, plan_joint(model, start, above)).outcome == "succeeded"
+    bottom = top - 0.004  # below the belt's top: the touch ends it long before
+    descent = plan_line(model, (0.0, 0.9, 0.05), (0.0, 0.9, bottom), SEED_PITCH,
+                        "constant", (0.05 - bottom) / 0.04, near=above)
+    status = loop.wait_motion(loop.execute(descent, guard_n=4.0).result(5), 10)
+    assert status.outcome == "touched" and status.elapsed < descent.duration
+    assert 4.0 <= status.peak_force_n < 8.0
+    snapshot = loop.wait_for(lambda s: s.lifecycle == Lifecycle.ENABLED, 2)
+    compression = snapshot.force_n / loop.layout.cup.rate
+    # the piece's top (belt top + 12 mm) from the touch height and the bellows' compression
+    assert snapshot.tool[2] + compression - top == pytest.approx(0.012, abs=1e-3)
+    with pytest.raises(InvalidInput):
+        loop.execute(descent, guard_n=50.0)  # a guard above the force limit is refused
+    # unguarded, 12 mm deeper than the bellows' stroke: the load cell passes the limit
+    here_q = here(loop)
+    press = plan_line(model, tuple(snapshot.tool), (0.0, 0.9, bottom), SEED_PITCH,
+                      "constant", 1.0, near=here_q)
+    motion = loop.execute(press).result(5)
+    assert loop.wait_motion(motion, 5).outcome == "aborted"
+    faulted = loop.wait_for(lambda s: s.lifecycle == Lifecycle.FAULT, 2)
+    overforce = next(f for f in faulted.faults if f.code == "OVERFORCE")
+    assert overforce.details["force_n"] > loop.settings.force_limit_n

@@ -74,6 +74,8 @@ CATALOGUE: dict[str, FaultSpec] = {spec.code: spec for spec in (
     FaultSpec("PART_DROPPED", Severity.ERROR, None, "cell",
               "piece {part_id} dropped during {phase} (vacuum {vacuum_kpa:.1f} kPa)",
               "the operator resolves it in the cell panel"),
+    FaultSpec("MOTION_FAILED", Severity.WARNING, None, "cell",
+              "a cell move failed: {reason}", "the operator resets the twin and retries"),
     FaultSpec("CONTROLLER_FAULT", Severity.ERROR, 1, "controller",
               "the controller reports {fault}", "the controller's fault is reset"),
     FaultSpec("ESTOP", Severity.CRITICAL, 0, "operator", "emergency stop: {origin}",

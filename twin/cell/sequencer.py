@@ -103,9 +103,12 @@ class CellSettings:
     place_gap: the piece's height above the surface when it is let go; released_kpa: the
     vacuum (kPa) above which a piece counts as let go (the held threshold, -40 kPa, is the
     twin's: hysteresis); profile: joint moves
-    (time-optimal: "jerk" is ruckig's, "trapezoid" the velocity/acceleration one)."""
+    (time-optimal: "jerk" is ruckig's, "trapezoid" the velocity/acceleration one) and
+    line_timing; joint_duration / line_duration: fixed move times instead of the minimum
+    (the seed's 5 s and 3 s are the benchmark's baseline; a fixed line time also sets the
+    descent's speed)."""
 
-    speed: float = 0.97
+    speed: float = 0.96
     approach_clearance: float = 0.04
     transfer_z: float = 0.10
     retract_radius: float = 0.6
@@ -121,6 +124,8 @@ class CellSettings:
     released_kpa: float = -30.0
     profile: str = "jerk"
     line_timing: str = "trapezoid"
+    joint_duration: float | None = None
+    line_duration: float | None = None
 
 
 @dataclass(frozen=True)
@@ -628,10 +633,13 @@ class Cell:
     def _joint_to(self, point: tuple[float, float, float],
                   payload: Payload | None = None) -> MotionStatus:
         """The time-optimal joint move to the cup-down pose over `point` (m)."""
-        start = self._start()
-        goal = ik_closed_form(self.model, point, DOWN, near=start).joints
-        return self._run(plan_joint(self.model, start, goal, self.settings.profile),
-                         payload=payload)
+        s = self.settings
+
+        def make(start: np.ndarray) -> JointTrajectory:
+            goal = ik_closed_form(self.model, point, DOWN, near=start).joints
+            return plan_joint(self.model, start, goal, s.profile, s.joint_duration)
+
+        return self._moving(make, payload=payload)
 
     def _transfer(self, point: tuple[float, float, float], payload: Payload) -> MotionStatus:
         """The time-optimal joint move with the piece; if the shadow finds the piece would
@@ -641,33 +649,61 @@ class Cell:
         except _MoveFailed as exc:
             if not isinstance(exc.__cause__, TrajectoryRefused):
                 raise
-        start = self._start()
-        goal = ik_closed_form(self.model, point, DOWN, near=start).joints
-        middle = start + 0.5 * (goal - start)
-        x, y, _ = tool_point(self.model, middle, check_limits=False)
-        r = math.hypot(x, y)
-        scale = min(1.0, self.settings.retract_radius / r) if r > 0 else 1.0
-        pulled = (x * scale, y * scale, self.settings.transfer_z)
-        via = ik_closed_form(self.model, pulled, DOWN, near=middle).joints
-        plan = plan_waypoints(self.model, np.array([start, via, goal]))
-        return self._run(plan, payload=payload)
+
+        def make(start: np.ndarray) -> JointTrajectory:
+            goal = ik_closed_form(self.model, point, DOWN, near=start).joints
+            middle = start + 0.5 * (goal - start)
+            x, y, _ = tool_point(self.model, middle, check_limits=False)
+            r = math.hypot(x, y)
+            scale = min(1.0, self.settings.retract_radius / r) if r > 0 else 1.0
+            pulled = (x * scale, y * scale, self.settings.transfer_z)
+            via = ik_closed_form(self.model, pulled, DOWN, near=middle).joints
+            return plan_waypoints(self.model, np.array([start, via, goal]))
+
+        return self._moving(make, payload=payload)
 
     def _line(self, point: tuple[float, float, float], speed: float | None = None,
               guard: float | None = None, payload: Payload | None = None) -> MotionStatus:
         """A straight line of the lip to `point`, cup down: minimum time, or at a constant
         `speed` (m/s) for a guarded descent."""
-        start = self._start()
-        here = self._lip()
-        length = math.dist(here, point)
-        if length < 1e-4:
-            return MotionStatus(0, "line", 0.0, 0.0, "succeeded", "already there", ())
-        if speed is None:
-            plan: JointTrajectory = plan_line(self.model, here, point, DOWN,
-                                              self.settings.line_timing, near=start)
-        else:
-            plan = plan_line(self.model, here, point, DOWN, "constant", length / speed,
-                             near=start)
-        return self._run(plan, guard, payload)
+        fixed = self.settings.line_duration
+
+        def make(start: np.ndarray) -> JointTrajectory | None:
+            here = self._lip()
+            length = math.dist(here, point)
+            if length < 1e-4:
+                return None
+            if speed is None:
+                return plan_line(self.model, here, point, DOWN, self.settings.line_timing,
+                                 fixed, near=start)
+            return plan_line(self.model, here, point, DOWN, "constant",
+                             fixed or length / speed, near=start)
+
+        return self._moving(make, guard, payload)
+
+    def _moving(self, make: Callable[[np.ndarray], JointTrajectory | None],
+                guard: float | None = None, payload: Payload | None = None) -> MotionStatus:
+        """Plan a move from where the arm holds now and run it. When the twin faults on the
+        way (a following error, say), the operator is asked to acknowledge and reset it and
+        the move is planned again from where the arm stopped; a refused plan and a lost
+        vacuum go to the caller (they need another way, or the piece is gone)."""
+        while True:
+            try:
+                plan = make(self._start())
+                if plan is None:
+                    return MotionStatus(0, "line", 0.0, 0.0, "succeeded", "already there", ())
+                return self._run(plan, guard, payload)
+            except _MoveFailed as exc:
+                snapshot = self._snapshot()
+                if isinstance(exc.__cause__, TrajectoryRefused) or any(
+                        f.code == "VACUUM_LOST" for f in snapshot.faults):
+                    raise
+                piece = self._piece["id"] if self._piece else None
+                self._ask("MOTION_FAILED", piece, f"a move failed ({exc}): acknowledge and "
+                          "reset the twin, then retry", ("retry", "abort"),
+                          {"reason": str(exc)})
+                if self._snapshot().lifecycle == Lifecycle.CONNECTED:
+                    self.twin.enable().result(5)
 
     def _run(self, plan: JointTrajectory, guard: float | None = None,
              payload: Payload | None = None) -> MotionStatus:

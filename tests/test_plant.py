@@ -1,0 +1,119 @@
+"""The emulator's cell physics on its own (the plant's real pybullet world): the input belt
+indexes the line's pieces to the station and the vision reports them; a flushed piece falls
+into the reject chute; the bellows' load cell; the seal's tolerances and holes; the output
+conveyor carries blanks away."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pybullet
+import pytest
+
+from twin.emulator.feeder import Feeder, StreamSettings
+from twin.emulator.plant import Plant
+from twin.ik import ik_closed_form
+from twin.layout import load_layout
+from twin.link.protocol import BeltMode, PieceKind
+
+DOWN = -math.pi / 2
+LAYOUT = load_layout()
+TOP = LAYOUT.belt.top
+
+
+@pytest.fixture
+def plant():
+    world = Plant(layout=LAYOUT)
+    yield world
+    world.close()
+
+
+def hold_cup(plant: Plant, model, x: float, y: float, z: float,
+             steps: int = 300) -> np.ndarray:
+    """Put the cup's lip at (x, y, z) pointing down and hold it there; returns the joints."""
+    q = ik_closed_form(model, (x, y, z), DOWN, near=model.pose("home")).joints
+    plant.set_joints(q)
+    for _ in range(steps):
+        plant.step(q)
+    return q
+
+
+def run(plant: Plant, steps: int, feeder: Feeder | None = None) -> None:
+    for _ in range(steps):
+        if feeder is not None:
+            feeder.step()
+        plant.step(None)
+
+
+def test_the_belt_indexes_a_piece_to_the_station_and_the_vision_reports_it(plant):
+    feeder = Feeder(plant, StreamSettings(count=2, seed=4, scrap=0.0, unknown=0.0))
+    plant.belt_mode = BeltMode.INDEX
+    assert feeder.report() is None
+    run(plant, 200, feeder)
+    assert feeder.fed == 1  # one piece at a time on the belt
+    assert feeder.report() is None  # still on its way
+    run(plant, 3500, feeder)
+    body = plant.station_piece()
+    assert body is not None and plant.part_present() and feeder.fed == 1
+    position, yaw = plant.piece_pose(body)
+    assert LAYOUT.pick_station[0] <= position[0] < LAYOUT.pick_station[0] + 0.01
+    report = feeder.report()
+    piece = plant.pieces[body]
+    assert report.part_id == piece.id == 1001 and report.kind == PieceKind.BLANK
+    assert math.hypot(report.x - position[0], report.y - position[1]) < 0.002
+    assert report.size == pytest.approx(piece.size, abs=0.002)
+    turn = (report.yaw - yaw + math.pi / 4) % (math.pi / 2) - math.pi / 4  # a square's turn
+    assert abs(turn) < 0.02
+
+
+def test_a_flushed_piece_falls_into_the_reject_chute(plant):
+    body = plant.spawn_part(0.0, 0.9, 0.06, 0.01)
+    plant.belt_mode = BeltMode.FLUSH
+    run(plant, 4000)
+    assert plant.where(body) == "floor" and not plant.part_present()
+
+
+def test_the_load_cell_reads_the_bellows_spring(plant, model):
+    plant.spawn_part(0.0, 0.9, 0.1, 0.01)  # top at TOP + 0.01
+    hold_cup(plant, model, 0.0, 0.9, TOP + 0.02)
+    assert plant.contact_force() == 0.0  # 10 mm above the piece
+    for compression in (0.002, 0.004, 0.008):
+        hold_cup(plant, model, 0.0, 0.9, TOP + 0.01 - compression)
+        assert plant.contact_force() == pytest.approx(LAYOUT.cup.rate * compression, rel=0.1)
+
+
+@pytest.mark.parametrize("size, hole, offset, seals", [
+    (0.10, 0.0, 0.0, True),
+    (0.10, 0.0, 0.035, True),  # the lip 0 mm over the edge: inside the tolerance
+    (0.10, 0.0, 0.041, False),  # 6 mm over: it leaks
+    (0.12, 0.003, 0.0, False),  # the hole under the cup
+    (0.12, 0.003, 0.02, True),  # beside the hole (the sequencer's search)
+    (0.04, 0.003, 0.006, False),  # a small holed piece: no point beside the hole
+])
+def test_the_cup_seals_only_on_the_piece_within_tolerance(plant, model, size, hole, offset,
+                                                          seals):
+    plant.spawn_part(0.0, 0.9, size, 0.01, hole=hole)
+    q = hold_cup(plant, model, offset, 0.9, TOP + 0.01 - 0.003)  # 3 mm into the bellows
+    plant.pump = True
+    for _ in range(500):
+        plant.step(q)
+    if seals:
+        assert plant.pressure_kpa < -60.0 and plant.held is not None
+    else:
+        assert -10.0 < plant.pressure_kpa < -3.0 and plant.held is None
+
+
+def test_the_output_conveyor_carries_blanks_away(plant):
+    x, y = LAYOUT.output.spot
+    body = plant.spawn_part(0.0, 0.9, 0.08, 0.01, piece_id=77)
+    top = LAYOUT.output.box.top  # the piece is put down on the output conveyor, as the arm would
+    pybullet.resetBasePositionAndOrientation(body, (x, y, top + 0.006), (0, 0, 0, 1),
+                                             physicsClientId=plant.client)
+    run(plant, 200)
+    assert plant.where(body) == "output"
+    travel = (LAYOUT.output.box.center[1] + LAYOUT.output.box.half_extents[1] - y) / \
+        LAYOUT.output.speed
+    run(plant, int(1000 * travel) + 500)
+    assert plant.delivered == [77] and body not in plant.pieces
+    assert np.isfinite(plant.pressure_kpa)
