@@ -428,13 +428,14 @@ class Cell:
         grip = self._pick(part)
         if grip is None:
             return  # flushed, missing or skipped: accounted for already
-        thickness, compression, peak, attempts = grip
+        thickness, compression, peak, attempts, off_centre = grip
         self.ledger.update(part.part_id, thickness=thickness, peak_force=peak,
                            attempts=attempts, retries=attempts - 1)
         name, (x, y), surface = destination
         place_z = surface + s.place_gap + thickness - compression
         above = (x, y, max(s.transfer_z, place_z + 0.04))
-        payload = Payload(part.size / math.sqrt(2.0), thickness, -compression)
+        # the piece hangs off the cup's axis by how far beside its centre it was gripped
+        payload = Payload(part.size / math.sqrt(2.0) + off_centre, thickness, -compression)
         self._enter(Phase.LIFT)
         here = self._lip()
         # the lift and the place are vertical lines that start (end) with the piece on its
@@ -507,10 +508,10 @@ class Cell:
 
     # -- picking ---------------------------------------------------------------------------------
 
-    def _pick(self, part: Part) -> tuple[float, float, float, int] | None:
+    def _pick(self, part: Part) -> tuple[float, float, float, int, float] | None:
         """Approach, descend to touch, grip; retries, then the operator. Returns (thickness,
-        bellows compression, peak force, attempts) once held, None if the piece went
-        elsewhere (flushed, missing)."""
+        bellows compression, peak force, attempts, grip point's distance from the piece's
+        centre) once held, None if the piece went elsewhere (flushed, missing)."""
         s, belt = self.settings, self.layout.belt
         attempts, peak, vacuum = 0, 0.0, 0.0
         while True:
@@ -537,7 +538,8 @@ class Cell:
                 self._enter(Phase.GRIP)
                 failed = self._grip()
                 if failed is None:
-                    return thickness, compression, peak, attempts
+                    return (thickness, compression, peak, attempts,
+                            math.hypot(x - part.x, y - part.y))
                 vacuum = failed
                 self._line(approach)
             answer = self._ask(
