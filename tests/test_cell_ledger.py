@@ -98,6 +98,10 @@ def test_bad_updates_change_nothing(ledger):
         ledger.update(1, colour="red")
     with pytest.raises(InvalidInput):
         ledger.piece(99)
+    with pytest.raises(InvalidInput):
+        ledger.history(offset=2**70)  # beyond SQLite's integers: refused, not a crash
+    with pytest.raises(InvalidInput):
+        ledger.history(limit=0)
     assert ledger.piece(1)["status"] == "in_cell"
 
 

@@ -103,5 +103,5 @@ def parts(ctx: Ctx, _: Viewer,
           status: Annotated[str | None, Query(
               pattern="^(in_cell|placed|scrapped|failed)$")] = None,
           limit: Annotated[int, Query(ge=1, le=1000)] = 100,
-          offset: Annotated[int, Query(ge=0)] = 0) -> list[PieceRecord]:
+          offset: Annotated[int, Query(ge=0, le=1_000_000_000)] = 0) -> list[PieceRecord]:
     return [PieceRecord.model_validate(r) for r in ctx.ledger.history(limit, offset, status)]

@@ -114,6 +114,8 @@ class Ledger:
         """Pieces, newest first."""
         if status is not None and status not in STATUSES:
             raise InvalidInput(f"status must be one of {STATUSES}")
+        if not (0 < limit <= 100_000 and 0 <= offset < 2**62):
+            raise InvalidInput("limit must be in 1..100000 and offset in 0..2^62")
         where, args = ("WHERE status = ?", [status]) if status else ("", [])
         with self._lock:
             rows = self._db.execute(
