@@ -17,6 +17,13 @@ $(VENV)/.installed-test: pyproject.toml | $(BIN)/python
 	$(BIN)/pip install --quiet -e '.[test,bench]'
 	touch $@ $(VENV)/.installed
 
+# The dashboard's charting library (uPlot), pinned by web/package-lock.json; the server
+# serves it from web/node_modules, so the page needs no CDN.
+WEB_DEPS := web/node_modules/.installed
+$(WEB_DEPS): web/package.json web/package-lock.json
+	npm ci --prefix web --no-audit --no-fund --silent
+	touch $@
+
 # check_urdf (Debian's liburdfdom-tools) validates urdf/ in the tests; Debian's Chromium
 # runs the dashboard's browser tests (Playwright drives it; it downloads no browser).
 system-deps:
@@ -24,10 +31,10 @@ system-deps:
 		apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq \
 		liburdfdom-tools chromium; }
 
-run: $(VENV)/.installed
+run: $(VENV)/.installed $(WEB_DEPS)
 	$(BIN)/armtwin serve
 
-test: $(VENV)/.installed-test system-deps
+test: $(VENV)/.installed-test $(WEB_DEPS) system-deps
 	$(BIN)/ruff check .
 	$(BIN)/mypy
 	$(BIN)/python -m pytest -q

@@ -114,6 +114,9 @@ def create_app(settings: Settings) -> FastAPI:
         app.add_middleware(CORSMiddleware, allow_origins=list(settings.cors_origins),
                            allow_methods=["*"], allow_headers=["*"])
     if (WEB / "index.html").exists():
+        uplot = WEB / "node_modules" / "uplot" / "dist"  # `npm ci --prefix web` (make)
+        if uplot.is_dir():
+            app.mount("/vendor/uplot", StaticFiles(directory=uplot), name="uplot")
         app.mount("/", StaticFiles(directory=WEB, html=True), name="web")
     return app
 

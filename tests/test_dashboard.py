@@ -40,6 +40,8 @@ def browser_page(tmp_path_factory):
 
 def test_dashboard_login_jog_estop_and_reset(browser_page):
     base, page = browser_page
+    requested: list[str] = []
+    page.on("request", lambda request: requested.append(request.url))
     page.goto(f"{base}/?token={ADMIN}")
     expect(page.locator("#app")).to_be_visible()
     assert "token" not in page.url  # the token left the address bar
@@ -72,6 +74,12 @@ def test_dashboard_login_jog_estop_and_reset(browser_page):
     # plan the seed's motions from the current state and execute them
     page.click("#plan")  # joint move to the default goal, the seed's [0, 0.9, 0.3]
     expect(page.locator("#plan-info")).to_contain_text("joint quintic", timeout=5000)
+    # the seed's figures: q(t) and qd(t) of the four joints, drawn by uPlot
+    for plot in ("#plot-q", "#plot-qd"):
+        expect(page.locator(f"{plot} canvas")).to_be_visible(timeout=5000)
+        legend = page.locator(f"{plot} .u-legend").inner_text()
+        assert all(joint in legend for joint in ("j1", "j2", "j3", "j4")), legend
+    page.locator("#plots").screenshot(path=ARTIFACTS / "2a-plan-plots.png")
     page.click("#execute")
     expect(page.locator("#motion")).to_contain_text("succeeded", timeout=15000)
     page.select_option("#plan-kind", "line")
@@ -87,6 +95,17 @@ def test_dashboard_login_jog_estop_and_reset(browser_page):
     tool = [float(v) for v in page.locator("#tool").inner_text().split(",")]
     assert abs(tool[0]) < 2e-3 and abs(tool[1] - 0.9) < 2e-3 and abs(tool[2]) < 2e-3
 
+    # a preview from a named pose to joints: plotted, not executable from here
+    page.select_option("#start-kind", "pose")
+    page.fill("#start-value", "home")
+    page.select_option("#plan-kind", "joint")
+    page.select_option("#goal-kind", "joints")
+    page.fill("#goal-pose", "0.5, 1.0, -1.4, -1.1708")
+    page.click("#plan")
+    expect(page.locator("#plan-info")).to_contain_text("joint quintic", timeout=5000)
+    expect(page.locator("#execute")).to_be_disabled()
+    page.select_option("#start-kind", "current")
+
     z0 = float(page.locator("#tool").inner_text().split(",")[2])
     page.keyboard.down("PageUp")  # Cartesian jog up at the slider's 50 mm/s, held
     expect(page.locator("#lifecycle")).to_have_text("jogging", timeout=5000)
@@ -100,6 +119,7 @@ def test_dashboard_login_jog_estop_and_reset(browser_page):
     page.keyboard.press("Escape")  # the e-stop shortcut
     expect(page.locator("#lifecycle")).to_have_text("estop", timeout=5000)
     expect(page.locator('#faults li[data-code="ESTOP"]')).to_be_visible()
+    expect(page.locator("#events li", has_text="estop")).not_to_have_count(0, timeout=5000)
     page.screenshot(path=ARTIFACTS / "3-estop.png")
     for button in page.locator("#faults button").all():
         button.click()
@@ -128,7 +148,10 @@ def test_dashboard_login_jog_estop_and_reset(browser_page):
     statuses = page.locator("#pieces tbody td:nth-child(2)").all_inner_texts()
     assert {"placed", "scrapped"} & set(statuses), statuses
     assert page.locator("#cell-cycle").inner_text() != "- s"
-    page.screenshot(path=ARTIFACTS / "7-cell-stopped.png")
+    page.screenshot(path=ARTIFACTS / "7-cell-stopped.png", full_page=True)
+    # offline: every request the page made went to this server
+    assert requested and all(url.startswith(base) or url.startswith("ws://127.0.0.1")
+                             or "127.0.0.1" in url for url in requested), requested
 
 
 def test_login_form_and_bad_token(browser_page):

@@ -133,24 +133,59 @@ window.addEventListener("keyup", (e) => {
 // -- planning: from the current state to a point or a named pose, then execute --------
 let planId = null;
 
+const numbers = (text) => text.split(",").map((v) => Number(v.trim()));
+
+function endpoint(kind, text) {
+  if (kind === "current") return { current: true };
+  if (kind === "pose") return { pose: text.trim() };
+  return { [kind]: numbers(text) };
+}
+
 async function plan() {
   const kind = $("plan-kind").value;
-  const goal = $("goal-kind").value === "pose" ? { pose: $("goal-pose").value }
-    : { point: ["goal-x", "goal-y", "goal-z"].map((id) => Number($(id).value)) };
+  const goalKind = $("goal-kind").value;
+  const goal = goalKind === "point"
+    ? { point: ["goal-x", "goal-y", "goal-z"].map((id) => Number($(id).value)) }
+    : endpoint(goalKind, $("goal-pose").value);
+  const start = endpoint($("start-kind").value, $("start-value").value);
   const duration = $("duration").value.trim();
-  const body = { kind, start: { current: true }, goal, profile: $("profile").value,
+  const body = { kind, start, goal, profile: $("profile").value,
                  timing: $("timing").value, duration: duration ? Number(duration) : null };
   const planned = await call("POST", "/trajectories", body);
   planId = planned.id;
   $("plan-info").textContent =
     `#${planned.id} ${planned.kind} ${planned.profile}, ${planned.duration.toFixed(3)} s`;
-  $("execute").disabled = false;
+  $("execute").disabled = !start.current; // a plan runs from where the arm is
+  plot(await call("GET", `/trajectories/${planned.id}`));
+}
+
+// -- the plan's q(t) and qd(t), as the seed's figures: uPlot (web/node_modules, no CDN) ---
+const COLOURS = ["#d0021b", "#0a7d32", "#1f5fbf", "#e8a200"];
+const charts = {};
+
+function plot(detail) {
+  const { t, q, qd } = detail.data;
+  for (const [id, values, unit] of [["plot-q", q, "rad"], ["plot-qd", qd, "rad/s"]]) {
+    const data = [t, ...JOINTS.map((_, j) => values.map((row) => row[j]))];
+    if (charts[id]) charts[id].destroy();
+    charts[id] = new uPlot({
+      title: id === "plot-q" ? "q(t), rad" : "qd(t), rad/s", width: 520, height: 260,
+      scales: { x: { time: false } },
+      axes: [{ label: "t (s)" }, { label: unit }],
+      series: [{ label: "t" }, ...JOINTS.map((name, j) => ({
+        label: name, stroke: COLOURS[j], width: 2 }))],
+    }, data, $(id));
+  }
 }
 
 $("goal-kind").addEventListener("change", () => {
-  const pose = $("goal-kind").value === "pose";
-  $("goal-pose").hidden = !pose;
-  for (const id of ["goal-x", "goal-y", "goal-z"]) $(id).hidden = pose;
+  const point = $("goal-kind").value === "point";
+  $("goal-pose").hidden = point;
+  $("goal-pose").value = $("goal-kind").value === "pose" ? "home" : "0, 1.2, -1.6, -1.1708";
+  for (const id of ["goal-x", "goal-y", "goal-z"]) $(id).hidden = !point;
+});
+$("start-kind").addEventListener("change", () => {
+  $("start-value").hidden = $("start-kind").value === "current";
 });
 $("plan-form").addEventListener("submit", (e) => {
   e.preventDefault();
@@ -253,15 +288,27 @@ for (const name of ["start", "pause", "resume", "step", "stop"]) {
     call("POST", `/cell/${name}`)));
 }
 
+function showEvents(rows) {
+  const list = $("events");
+  for (const row of rows) {
+    const item = document.createElement("li");
+    const when = new Date(row.t * 1000).toLocaleTimeString();
+    item.textContent = `${when} ${row.kind} (${row.source}): ${row.message}`;
+    list.prepend(item);
+  }
+  while (list.children.length > 50) list.lastChild.remove();
+}
+
 function connect() {
   const scheme = location.protocol === "https:" ? "wss" : "ws";
   socket = new WebSocket(`${scheme}://${location.host}${API}/telemetry?token=${token}`);
-  socket.onopen = () => socket.send(JSON.stringify({ subscribe: ["state", "cell"],
+  socket.onopen = () => socket.send(JSON.stringify({ subscribe: ["state", "cell", "events"],
     rate_hz: 10 }));
   socket.onmessage = (event) => {
     const message = JSON.parse(event.data);
     if (message.topic === "state") showState(message.data);
     if (message.topic === "cell") showCell(message.data);
+    if (message.topic === "events") showEvents(message.data);
   };
   socket.onclose = () => {
     stopJog();
