@@ -82,7 +82,10 @@ def create_app(settings: Settings) -> FastAPI:
         app.state.context = ctx
         broadcaster = app.state.broadcaster = Broadcaster(ctx)
         fan_out = asyncio.create_task(broadcaster.run())
-        view = app.state.view = View(settings.host, settings.viser_port, process, layout)
+        view = app.state.view = View(
+            settings.host, settings.viser_port, process, model, layout,
+            store_plan=lambda trajectory: ctx.store_plan("joint", trajectory, 0.01).id)
+        ctx.preview = view.preview
         recorder.event("server", "server", f"started; controller at {url}", session=ctx.session)
         base = f"http://{settings.host}:{settings.port}/"
         print(f"armtwin: dashboard {base}" + (f"?token={generated}" if generated else ""),

@@ -51,6 +51,7 @@ class Context:
     ledger: Ledger
     cell: Cell
     emulator: EmulatorProcess | None = None
+    preview: Callable[[JointTrajectory], None] | None = None  # the 3D view's ghost
     session: str = field(default_factory=lambda: uuid.uuid4().hex)
     plans: OrderedDict[int, StoredPlan] = field(default_factory=OrderedDict)
     _plan_ids: itertools.count[int] = field(default_factory=lambda: itertools.count(1))

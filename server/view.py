@@ -1,52 +1,195 @@
-"""The viser 3D view: the arm from urdf/ with the twin's live joints, and the cell's belt.
+"""The viser 3D view: the arm from urdf/ with the twin's live joints, the cell from its layout
+file, a translucent ghost that previews the last planned trajectory (scrub and play) with its
+tool path, the arm drawn red while a fault is active, and a draggable target whose cup-down
+IK solution the ghost shows live and that can be turned into a stored plan.
 
 viser runs its own thread, asyncio loop and HTTP/WebSocket port (it cannot be mounted in
 FastAPI), so the view is started in the app's lifespan and stopped on shutdown; it only reads
 the twin's snapshots. If the port is busy viser takes the next one: `port` is the real one.
-The operator UI issue extends this scene (ghost previews, tool path, faults, IK target).
+Executing a plan needs the control lease, so the view only plans: the dashboard executes.
 """
 
 from __future__ import annotations
 
+import math
 import threading
+from collections.abc import Callable
 
 import numpy as np
 
 from twin.description import DEFAULT_URDF
-from twin.layout import CellLayout
+from twin.errors import ArmtwinError
+from twin.ik import ik_closed_form
+from twin.layout import Box, CellLayout
+from twin.model import ArmModel
 from twin.sync.loop import SnapshotSource
+from twin.trajectory import JointTrajectory, plan_joint
 
 #: scene updates per second
 RATE_HZ = 30.0
+#: the preview's sample period, s
+PREVIEW_DT = 0.02
+DOWN = -math.pi / 2
 
 
 class View:
-    def __init__(self, host: str, port: int, twin: SnapshotSource, layout: CellLayout) -> None:
+    def __init__(self, host: str, port: int, twin: SnapshotSource, model: ArmModel,
+                 layout: CellLayout,
+                 store_plan: Callable[[JointTrajectory], int] | None = None) -> None:
         import viser
         from viser.extras import ViserUrdf
 
         self.server = viser.ViserServer(host=host, port=port, verbose=False)
         self.port = self.server.get_port()
         self.twin = twin
-        self.urdf = ViserUrdf(self.server, DEFAULT_URDF, root_node_name="/arm",
-                              load_meshes=True)
+        self.model = model
+        self.store_plan = store_plan
+        scene = self.server.scene
+        # the live arm and its red twin for faults; the ghost for previews and the target
+        self.frames = {name: scene.add_frame(f"/{name}", show_axes=False)
+                       for name in ("arm", "fault", "ghost")}
+        self.urdf = ViserUrdf(self.server, DEFAULT_URDF, root_node_name="/arm")
+        self.fault_urdf = ViserUrdf(self.server, DEFAULT_URDF, root_node_name="/fault",
+                                    mesh_color_override=(0.85, 0.05, 0.05))
+        self.ghost = ViserUrdf(self.server, DEFAULT_URDF, root_node_name="/ghost",
+                               mesh_color_override=(0.25, 0.55, 1.0, 0.35))
+        self.frames["fault"].visible = False
+        self.frames["ghost"].visible = False
         self.order = list(self.urdf.get_actuated_joint_names())  # j1..j4 by name
-        belt = layout.belt
-        self.server.scene.add_box("/cell/belt", color=(60, 60, 66),
-                                  dimensions=2.0 * np.array(belt.half_extents),
-                                  position=belt.center)
+        self._cell(layout)
+        self._preview: tuple[np.ndarray, np.ndarray] | None = None  # (t, Q)
+        self._lock = threading.Lock()
+        gui = self.server.gui
+        self.time = gui.add_slider("preview t (s)", 0.0, 1.0, PREVIEW_DT, 0.0, disabled=True)
+        self.play = gui.add_checkbox("play the preview", False, disabled=True)
+        self.time.on_update(lambda _: self._show_preview())
+        self.target = scene.add_transform_controls("/target", scale=0.15,
+                                                   disable_rotations=True,
+                                                   position=(0.0, 0.9, 0.3))
+        self.ik_text = gui.add_markdown("Drag the target: the ghost shows its IK solution.")
+        self.plan_button = gui.add_button("Plan to the target", disabled=store_plan is None)
+        self.target.on_update(lambda _: self.show_target())
+        self.plan_button.on_click(self._plan_clicked)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="viser-view", daemon=True)
         self._thread.start()
+
+    def _cell(self, layout: CellLayout) -> None:
+        scene = self.server.scene
+
+        def box(name: str, b: Box, color: tuple[int, int, int], **kwargs: object) -> None:
+            scene.add_box(name, color=color, dimensions=2.0 * np.array(b.half_extents),
+                          position=b.center, **kwargs)  # type: ignore[arg-type]
+
+        box("/cell/input", layout.input.box, (60, 60, 66))
+        box("/cell/output", layout.output.box, (40, 90, 60))
+        for rack in layout.racks:
+            box(f"/cell/{rack.name}", rack.box, (150, 110, 40))
+        for i, obstacle in enumerate(layout.obstacles):
+            box(f"/cell/obstacle-{i}", obstacle, (230, 200, 0))
+        box("/cell/workspace", layout.workspace, (120, 120, 120), wireframe=True)
+
+    def _joints(self, q: np.ndarray | tuple[float, ...]) -> np.ndarray:
+        named = dict(zip(("j1", "j2", "j3", "j4"), q, strict=True))
+        return np.array([named[name] for name in self.order])
+
+    # -- previews ------------------------------------------------------------------------------
+
+    def preview(self, trajectory: JointTrajectory) -> None:
+        """Show a plan: the ghost at its start, the tool path, the scrubber over its time."""
+        samples = trajectory.sample(PREVIEW_DT)
+        with self._lock:
+            self._preview = (samples.t, samples.q)
+        self.server.scene.add_spline_catmull_rom(
+            "/preview/path", np.asarray(samples.tool, dtype=float), color=(30, 110, 255),
+            thickness=0.004)
+        self.time.max = float(samples.t[-1]) if samples.t[-1] > 0 else PREVIEW_DT
+        self.time.disabled = False
+        self.play.disabled = False
+        self.time.value = 0.0  # type: ignore[misc]  # viser's setter, typed read-only
+        self._show_preview()
+
+    def _show_preview(self) -> None:
+        with self._lock:
+            preview = self._preview
+        if preview is None:
+            return
+        t, Q = preview
+        k = min(int(np.searchsorted(t, self.time.value)), len(t) - 1)
+        self.frames["ghost"].visible = True
+        self.ghost.update_cfg(self._joints(Q[k]))
+
+    # -- the draggable target ------------------------------------------------------------------
+
+    def _target_solution(self) -> tuple[np.ndarray | None, str]:
+        snapshot = self.twin.snapshot()
+        near = np.array(snapshot.q) if snapshot is not None else self.model.pose("home")
+        point = np.asarray(self.target.position, dtype=float)
+        where = ", ".join(f"{v:.3f}" for v in point)
+        try:
+            result = ik_closed_form(self.model, point, DOWN, near=near)
+        except ArmtwinError as exc:  # out of reach: how far, in the message
+            return None, f"target ({where}) m: **{exc}**"
+        if not result.success:
+            return None, f"target ({where}) m: **{result.reason}**"
+        q = result.joints
+        return q, f"target ({where}) m: q = ({', '.join(f'{v:.3f}' for v in q)}) rad"
+
+    def show_target(self) -> None:
+        """The ghost at the target's cup-down IK solution (or why there is none)."""
+        q, text = self._target_solution()
+        self.ik_text.content = text
+        if q is not None:
+            with self._lock:
+                self._preview = None
+            self.frames["ghost"].visible = True
+            self.ghost.update_cfg(self._joints(q))
+
+    def _plan_clicked(self, _: object) -> None:
+        self.plan_to_target()
+
+    def plan_to_target(self) -> int | None:
+        """Store the minimum-time joint plan from the arm's hold point to the target."""
+        snapshot = self.twin.snapshot()
+        q, text = self._target_solution()
+        if q is None or snapshot is None or self.store_plan is None:
+            self.ik_text.content = text
+            return None
+        try:
+            trajectory = plan_joint(self.model, np.array(snapshot.q_command), q, "quintic")
+        except ArmtwinError as exc:
+            self.ik_text.content = f"cannot plan: {exc}"
+            return None
+        plan_id = self.store_plan(trajectory)
+        self.preview(trajectory)
+        self.ik_text.content = (f"stored plan **#{plan_id}** ({trajectory.duration:.2f} s): "
+                                "execute it from the dashboard")
+        return plan_id
+
+    # -- the loop --------------------------------------------------------------------------------
 
     def _run(self) -> None:
         while not self._stop.wait(1.0 / RATE_HZ):
             snapshot = self.twin.snapshot()
             if snapshot is None:
                 continue
-            q = dict(zip(("j1", "j2", "j3", "j4"), snapshot.q, strict=True))
+            q = self._joints(snapshot.q)
+            faulted = any(f.stop_category is not None for f in snapshot.faults)
             with self.server.atomic():
-                self.urdf.update_cfg(np.array([q[name] for name in self.order]))
+                if faulted:
+                    self.fault_urdf.update_cfg(q)
+                else:
+                    self.urdf.update_cfg(q)
+                self.frames["fault"].visible = faulted
+                self.frames["arm"].visible = not faulted
+                if self.play.value and self._preview is not None:
+                    t = self.time.value + 1.0 / RATE_HZ
+                    self.time.value = t if t <= self.time.max else 0.0  # type: ignore[misc]
+
+    @property
+    def faulted(self) -> bool:
+        """Whether the arm is drawn as faulted now."""
+        return bool(self.frames["fault"].visible)
 
     def stop(self) -> None:
         self._stop.set()

@@ -127,6 +127,8 @@ def plan(body: PlanRequest, ctx: Ctx, _: Viewer) -> PlanSummary:
                                _point(ctx, body.goal, "goal"), body.pitch,
                                body.timing, body.duration, near=near, dt=body.dt)
     stored = ctx.store_plan(body.kind, trajectory, body.dt)
+    if ctx.preview is not None:
+        ctx.preview(trajectory)
     return _summary(stored)
 
 

@@ -1,0 +1,78 @@
+"""The viser 3D view on a real twin (emulator on a pty, the control loop) and a real viser
+server on loopback: the plan preview and its scrubber, the draggable target's live IK, a plan
+to the target, the arm drawn red while a fault is active."""
+
+from __future__ import annotations
+
+import time
+
+import httpx
+import numpy as np
+import pytest
+
+from server.view import View
+from twin.emulator.process import EmulatorProcess
+from twin.layout import load_layout
+from twin.link.transport import SerialLink
+from twin.sync.loop import Lifecycle, SyncLoop
+from twin.trajectory import plan_joint
+
+from .served import free_port
+
+
+@pytest.fixture
+def view(tmp_path, model):
+    emulator = EmulatorProcess(tmp_path)
+    link = SerialLink(str(emulator.link))
+    link.start()
+    loop = SyncLoop(model, link)
+    loop.start()
+    loop.wait_for(lambda s: s.lifecycle == Lifecycle.CONNECTED and s.controller == "IDLE", 10)
+    stored: list[object] = []
+
+    def store(trajectory) -> int:
+        stored.append(trajectory)
+        return len(stored)
+
+    shown = View("127.0.0.1", free_port(), loop, model, load_layout(), store)
+    yield shown, loop, stored
+    shown.stop()
+    loop.stop()
+    link.close()
+    emulator.close()
+
+
+def test_preview_target_and_fault_colour(view, model):
+    shown, loop, stored = view
+    assert httpx.get(f"http://127.0.0.1:{shown.port}/", timeout=10).status_code == 200
+    start = np.array(loop.snapshot().q)
+    plan = plan_joint(model, start, start + np.array([0.6, -0.2, 0.3, 0.0]), "quintic", 2.0)
+    shown.preview(plan)
+    assert shown.time.max == pytest.approx(2.0) and not shown.time.disabled
+    assert shown.frames["ghost"].visible
+    shown.time.value = 1.0  # scrub: the ghost follows the plan's middle
+
+    shown.target.position = (0.3, 0.7, 0.2)
+    shown.show_target()
+    assert "q = (" in shown.ik_text.content
+    shown.target.position = (2.0, 0.0, 0.0)  # beyond the arm's reach
+    shown.show_target()
+    assert "q = (" not in shown.ik_text.content and "**" in shown.ik_text.content
+    assert shown.plan_to_target() is None and stored == []
+    shown.target.position = (0.3, 0.7, 0.2)
+    assert shown.plan_to_target() == 1
+    goal = stored[0].evaluate(np.array([stored[0].duration]))[0][0]
+    assert np.linalg.norm(goal - start) > 0.1 and "#1" in shown.ik_text.content
+
+    assert not shown.faulted
+    loop.estop("test")
+    deadline = time.monotonic() + 2
+    while not shown.faulted:
+        assert time.monotonic() < deadline, "the arm was not drawn as faulted"
+        time.sleep(0.05)
+    loop.acknowledge().result(2)
+    loop.reset().result(5)
+    deadline = time.monotonic() + 2
+    while shown.faulted:
+        assert time.monotonic() < deadline, "the fault colour stayed after the reset"
+        time.sleep(0.05)
