@@ -9,7 +9,9 @@ import os
 import shutil
 from pathlib import Path
 
+import httpx
 import pytest
+from PIL import Image
 from playwright.sync_api import expect, sync_playwright
 
 from .served import serve_for_tests
@@ -167,3 +169,20 @@ def test_login_form_and_bad_token(browser_page):
     fresh.click("#login-form button")
     expect(fresh.locator("#app")).to_be_visible()
     context.close()
+
+
+def test_the_3d_view_draws_the_robot_and_the_cell(browser_page):
+    base, page = browser_page
+    view = httpx.get(f"{base}/api/v1/view", headers={"Authorization": f"Bearer {ADMIN}"},
+                     timeout=10).json()
+    context = page.context.browser.new_context(viewport={"width": 900, "height": 700})
+    scene = context.new_page()
+    scene.goto(view["url"])
+    expect(scene.locator("canvas").first).to_be_visible(timeout=20000)
+    scene.wait_for_timeout(4000)  # the scene arrives over viser's websocket; WebGL in software
+    shot = ARTIFACTS / "8-3d-view.png"
+    scene.screenshot(path=shot)
+    context.close()
+    with Image.open(shot) as image:
+        colours = image.convert("RGB").resize((225, 175)).getcolors(maxcolors=1 << 16)
+    assert colours is not None and len(colours) > 200, "the 3D view is blank"
