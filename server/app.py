@@ -165,6 +165,8 @@ def serve(argv: Sequence[str]) -> int:
     except ArmtwinError as exc:
         print(f"armtwin serve: {exc}", file=sys.stderr)
         return 2
+    # no per-message deflate on the telemetry WebSocket: compressing every frame for every
+    # client costs the controller PC's CPU, and the API serves a plant network, not the web
     uvicorn.run(create_app(settings), host=settings.host, port=settings.port,
-                log_level="warning")
+                log_level="warning", ws_per_message_deflate=False)
     return 0

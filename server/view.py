@@ -14,6 +14,7 @@ from __future__ import annotations
 import math
 import threading
 from collections.abc import Callable
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -22,8 +23,11 @@ from twin.errors import ArmtwinError
 from twin.ik import ik_closed_form
 from twin.layout import Box, CellLayout
 from twin.model import ArmModel
-from twin.sync.loop import SnapshotSource
+from twin.sync.loop import Snapshot, SnapshotSource
 from twin.trajectory import JointTrajectory, plan_joint
+
+if TYPE_CHECKING:
+    from viser import BoxHandle
 
 #: scene updates per second
 RATE_HZ = 30.0
@@ -57,6 +61,8 @@ class View:
         self.frames["ghost"].visible = False
         self.order = list(self.urdf.get_actuated_joint_names())  # j1..j4 by name
         self._cell(layout)
+        self.layout = layout
+        self._piece: tuple[int, float, float, BoxHandle] | None = None  # id, size, yaw
         self._preview: tuple[np.ndarray, np.ndarray] | None = None  # (t, Q)
         self._lock = threading.Lock()
         gui = self.server.gui
@@ -182,9 +188,40 @@ class View:
                     self.urdf.update_cfg(q)
                 self.frames["fault"].visible = faulted
                 self.frames["arm"].visible = not faulted
+                self._show_piece(snapshot)
                 if self.play.value and self._preview is not None:
                     t = self.time.value + 1.0 / RATE_HZ
                     self.time.value = t if t <= self.time.max else 0.0  # type: ignore[misc]
+
+    def _show_piece(self, snapshot: Snapshot) -> None:
+        """The piece the station's vision reports, on the belt (its thickness is unknown
+        until the touch: drawn 5 mm thin), or under the cup while the twin holds it."""
+        part = snapshot.part
+        if part is not None:
+            key, size, yaw = part.part_id, part.size, part.yaw
+            position = (part.x, part.y, self.layout.belt.top + 0.0025)
+        elif snapshot.holding and self._piece is not None:
+            key, size, yaw = self._piece[0], self._piece[1], self._piece[2]
+            position = (snapshot.tool[0], snapshot.tool[1], snapshot.tool[2] - 0.0025)
+        else:
+            if self._piece is not None:
+                self._piece[3].remove()
+                self._piece = None
+            return
+        if self._piece is None or self._piece[0] != key:
+            if self._piece is not None:
+                self._piece[3].remove()
+            handle = self.server.scene.add_box("/cell/piece", color=(200, 200, 210),
+                                               dimensions=(size, size, 0.005))
+            self._piece = (key, size, yaw, handle)
+        handle = self._piece[3]
+        handle.position = position
+        handle.wxyz = (math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2))
+
+    @property
+    def piece_shown(self) -> int | None:
+        """The id of the piece drawn in the cell, if any."""
+        return self._piece[0] if self._piece is not None else None
 
     @property
     def faulted(self) -> bool:

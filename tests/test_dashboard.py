@@ -6,6 +6,7 @@ tests/artifacts/."""
 from __future__ import annotations
 
 import os
+import re
 import shutil
 from pathlib import Path
 
@@ -48,6 +49,10 @@ def test_dashboard_login_jog_estop_and_reset(browser_page):
     expect(page.locator("#app")).to_be_visible()
     assert "token" not in page.url  # the token left the address bar
     page.screenshot(path=ARTIFACTS / "0-opened.png")
+    # the embedded 3D view renders WebGL in software here (~1.2 cores of 2): unload it so the
+    # real-time emulator and control loop keep their timing; the next test draws the view
+    expect(page.locator("#view")).to_have_attribute("src", re.compile("^http"), timeout=10000)
+    page.evaluate("document.getElementById('view').src = 'about:blank'")
     expect(page.locator("#lifecycle")).to_have_text("connected", timeout=15000)
     page.screenshot(path=ARTIFACTS / "1-connected.png")
 
@@ -131,7 +136,11 @@ def test_dashboard_login_jog_estop_and_reset(browser_page):
     expect(page.locator("#faults li.none")).to_be_visible()
     page.screenshot(path=ARTIFACTS / "4-reset.png")
 
-    # the cell: start it from the page, see pieces sorted, pause, resume, stop
+    # the cell: a MES job, started from the page, pieces sorted, pause, resume, stop
+    job = httpx.post(f"{base}/api/v1/cell/jobs", headers={"Authorization": f"Bearer {ADMIN}"},
+                     json={"id": "MES-D", "pieces": [{"id": 1001, "kind": "scrap"},
+                                                     {"id": 1002, "kind": "blank"}]})
+    assert job.status_code == 201, job.text
     page.click("#cell-start")
     expect(page.locator("#cell-mode")).to_have_text("running", timeout=10000)
     expect(page.locator("#cell-phase")).to_have_text("descend", timeout=30000)
@@ -140,6 +149,7 @@ def test_dashboard_login_jog_estop_and_reset(browser_page):
     page.wait_for_function(
         "() => Number(document.getElementById('cell-placed').textContent) + "
         "Number(document.getElementById('cell-scrapped').textContent) >= 2", timeout=60000)
+    expect(page.locator("#cell-jobs")).to_contain_text("MES-D 2/2 complete", timeout=10000)
     page.click("#cell-pause")
     expect(page.locator("#cell-mode")).to_have_text("paused", timeout=10000)
     page.screenshot(path=ARTIFACTS / "6-cell-paused.png")

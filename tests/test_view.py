@@ -1,6 +1,6 @@
 """The viser 3D view on a real twin (emulator on a pty, the control loop) and a real viser
 server on loopback: the plan preview and its scrubber, the draggable target's live IK, a plan
-to the target, the arm drawn red while a fault is active."""
+to the target, the station's piece, the arm drawn red while a fault is active."""
 
 from __future__ import annotations
 
@@ -22,7 +22,7 @@ from .served import free_port
 
 @pytest.fixture
 def view(tmp_path, model):
-    emulator = EmulatorProcess(tmp_path)
+    emulator = EmulatorProcess(tmp_path, "--part", "0", "0.9")  # a piece at the station
     link = SerialLink(str(emulator.link))
     link.start()
     loop = SyncLoop(model, link)
@@ -63,6 +63,11 @@ def test_preview_target_and_fault_colour(view, model):
     assert shown.plan_to_target() == 1
     goal = stored[0].evaluate(np.array([stored[0].duration]))[0][0]
     assert np.linalg.norm(goal - start) > 0.1 and "#1" in shown.ik_text.content
+
+    deadline = time.monotonic() + 3
+    while shown.piece_shown is None:  # the vision's report of the piece at the station
+        assert time.monotonic() < deadline, "the station's piece is not drawn"
+        time.sleep(0.05)
 
     assert not shown.faulted
     loop.estop("test")

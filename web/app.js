@@ -265,7 +265,17 @@ function showCell(c) {
   refreshPieces();
 }
 
+async function refreshJobs() {
+  const ids = await call("GET", "/cell/jobs").catch(() => []);
+  const latest = await Promise.all(ids.slice(-3).map((id) =>
+    call("GET", `/cell/jobs/${encodeURIComponent(id)}`).catch(() => null)));
+  $("cell-jobs").textContent = latest.filter(Boolean).map((job) =>
+    `${job.id} ${job.done}/${job.pieces.length}${job.complete ? " complete" : ""}`)
+    .join(", ") || "none";
+}
+
 async function refreshPieces() {
+  refreshJobs();
   const pieces = await call("GET", "/cell/parts?limit=8").catch(() => []);
   const body = $("pieces").querySelector("tbody");
   body.innerHTML = "";

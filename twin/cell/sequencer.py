@@ -100,7 +100,8 @@ class CellSettings:
     touch_speed / touch_force: the guarded descent; settle: wait before judging the vacuum;
     grip_timeout / release_timeout: how long the vacuum may take; search_offset: how far
     beside the first point a retry goes; retries: search points before asking the operator;
-    place_gap: the piece's height above the surface when it is let go; released_kpa: the
+    place_gap: the piece's height above the surface when it is let go; place_guarded:
+    the last part of the way down to it, run guarded at the touch speed; released_kpa: the
     vacuum (kPa) above which a piece counts as let go (the held threshold, -40 kPa, is the
     twin's: hysteresis); profile: joint moves
     (time-optimal: "jerk" is ruckig's, "trapezoid" the velocity/acceleration one) and
@@ -121,6 +122,7 @@ class CellSettings:
     search_offset: float = 0.02
     retries: int = 4
     place_gap: float = 0.002
+    place_guarded: float = 0.01
     released_kpa: float = -30.0
     profile: str = "jerk"
     line_timing: str = "trapezoid"
@@ -447,7 +449,13 @@ class Cell:
         if not self._carry(part, "the transfer", lambda: self._transfer(above, payload)):
             return
         self._enter(Phase.PLACE)
-        if not self._carry(part, "the place", lambda: self._line((x, y, place_z))):
+        # down fast to just above the release height, the rest guarded: a piece that meets
+        # the surface early (a stack higher than recorded) stops at the touch force
+        if not self._carry(part, "the place",
+                           lambda: self._line((x, y, place_z + s.place_guarded))):
+            return
+        if not self._carry(part, "the place", lambda: self._line(
+                (x, y, place_z), s.touch_speed, guard=s.touch_force)):
             return
         self._enter(Phase.RELEASE)
         self._release()
