@@ -17,7 +17,7 @@ from starlette.exceptions import HTTPException
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from twin.cell.ledger import Ledger
-from twin.cell.sequencer import Cell
+from twin.cell.sequencer import Cell, CellSettings
 from twin.description import load_model
 from twin.emulator.process import EmulatorProcess
 from twin.errors import ArmtwinError
@@ -76,7 +76,8 @@ def create_app(settings: Settings) -> FastAPI:
             for rack in layout.racks:
                 emulator.command(cmd="empty_rack", rack=rack.name)  # type: ignore[union-attr]
 
-        cell = Cell(process, ledger, on_racks_emptied=racks_emptied if emulator else None)
+        cell = Cell(process, ledger, CellSettings(speed=settings.cell_speed),
+                    on_racks_emptied=racks_emptied if emulator else None)
         ctx = Context(settings, model, layout, process, tokens,
                       ControlLease(settings.lease_seconds), recorder, ledger, cell, emulator)
         app.state.context = ctx

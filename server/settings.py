@@ -21,7 +21,8 @@ class Settings:
     closed); max_body_bytes: request size limit; lease_seconds: the control lease's life
     without renewal; telemetry_queue: frames a slow WebSocket client may fall behind; pieces,
     holed: the emulated production line's stream (how many pieces it feeds once the cell
-    runs, the fraction with a hole under the first pick point)."""
+    runs, the fraction with a hole under the first pick point); cell_speed: the cell's speed
+    override, the fraction of the joints' limits its minimum-time moves are planned at."""
 
     host: str = "127.0.0.1"
     port: int = 8080
@@ -37,6 +38,7 @@ class Settings:
     telemetry_queue: int = 64
     pieces: int = 1000
     holed: float = 0.05
+    cell_speed: float = 0.96
 
     def __post_init__(self) -> None:
         if not 0 < self.port < 65536 or not 0 < self.viser_port < 65536:
@@ -47,6 +49,8 @@ class Settings:
             raise InvalidInput("max_body_bytes >= 1024, lease_seconds > 0, telemetry_queue >= 4")
         if self.pieces < 0 or not 0.0 <= self.holed <= 1.0:
             raise InvalidInput("pieces >= 0 and holed in [0, 1]")
+        if not 0.05 <= self.cell_speed <= 1.0:
+            raise InvalidInput("cell_speed must be in [0.05, 1]")
         if self.admin_token is not None and len(self.admin_token) < 16:
             raise InvalidInput("ARMTWIN_ADMIN_TOKEN must have at least 16 characters")
 
@@ -77,7 +81,7 @@ def _convert(name: str, raw: str) -> object:
         if name in ("port", "viser_port", "baudrate", "max_body_bytes", "telemetry_queue",
                     "pieces"):
             return int(raw)
-        if name in ("rate_hz", "lease_seconds", "holed"):
+        if name in ("rate_hz", "lease_seconds", "holed", "cell_speed"):
             return float(raw)
         if name == "data_dir":
             return Path(raw)

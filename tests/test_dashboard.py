@@ -33,7 +33,10 @@ def browser_page(tmp_path_factory):
     ARTIFACTS.mkdir(exist_ok=True)
     # a 10 s lease: the page renews it every few seconds even on a loaded machine
     for served in serve_for_tests(tmp_path_factory.mktemp("dashboard"), ADMIN,
-                                  "--lease-seconds", "10", "--holed", "0"):
+                                  "--lease-seconds", "10", "--holed", "0",
+                                  # Chromium shares the 2 cores with the real-time emulator:
+                                  # the cell runs at a 60 % speed override here
+                                  "--cell-speed", "0.6"):
         with sync_playwright() as playwright:
             browser = playwright.chromium.launch(executable_path=CHROMIUM, args=FLAGS)
             page = browser.new_page(viewport={"width": 1280, "height": 900})

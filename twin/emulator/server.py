@@ -48,6 +48,9 @@ from .controller import Controller, Settings
 from .feeder import Feeder, StreamSettings
 from .plant import Plant
 
+#: the emulator's scheduling priority (nice value; lower runs first)
+EMULATOR_NICE = -10
+
 
 @dataclass
 class Faults:
@@ -164,6 +167,10 @@ class Emulator:
     # -- the loop -----------------------------------------------------------------------------
 
     def run(self) -> None:
+        # the emulator stands in for a microcontroller that never waits for a CPU: ahead of
+        # ordinary processes when allowed (root or CAP_SYS_NICE), as it is
+        with contextlib.suppress(OSError):
+            os.setpriority(os.PRIO_PROCESS, 0, EMULATOR_NICE)
         period = 1.0 / self.settings.rate_hz
         next_tick = time.monotonic()
         next_feedback = 0.0

@@ -19,6 +19,7 @@ from __future__ import annotations
 import contextlib
 import itertools
 import multiprocessing
+import os
 import sys
 import threading
 from concurrent.futures import Future
@@ -36,6 +37,8 @@ from .loop import Snapshot, SnapshotSource, SyncLoop, SyncSettings, check_plan
 
 #: the child's thread switch interval, s: the loop thread waits at most this for the lock
 SWITCH_INTERVAL = 0.0005
+#: the child's scheduling priority (nice value; lower runs first)
+LOOP_NICE = -5
 
 
 @dataclass(frozen=True)
@@ -183,6 +186,10 @@ def _serve(config: ProcessConfig, requests: Connection, events: Connection,
     from ..store import Recorder
 
     sys.setswitchinterval(SWITCH_INTERVAL)
+    # a real-time loop: ahead of the API, the browser and the tests when allowed (root or
+    # CAP_SYS_NICE); otherwise it keeps the default priority
+    with contextlib.suppress(OSError):
+        os.setpriority(os.PRIO_PROCESS, 0, LOOP_NICE)
     link = SerialLink(config.url, config.baudrate)
     link.start()
     recorder = Recorder(config.database) if config.database else None
