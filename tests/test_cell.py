@@ -54,8 +54,11 @@ class Rig:
             if status.prompt is not None:
                 code = status.prompt.code
                 self.answers[code] += 1
-                if code in ("PART_DROPPED", "MOTION_FAILED"):
+                latched = self.twin.snapshot().lifecycle in (Lifecycle.FAULT, Lifecycle.ESTOP)
+                if code == "PART_DROPPED" or (code == "MOTION_FAILED" and latched):
                     self.emulator.command(cmd="faults", leak=False)  # maintenance fixes it
+                    if code == "PART_DROPPED":  # and takes the fallen piece away
+                        self.emulator.command(cmd="remove_piece", id=status.prompt.piece_id)
                     with pytest.raises(Conflict):
                         self.cell.resolve(status.prompt.actions[0])  # reset the twin first
                     self.twin.acknowledge(None).result(5)
@@ -63,6 +66,8 @@ class Rig:
                     self.twin.wait_for(lambda s: s.lifecycle not in (Lifecycle.FAULT,
                                                                      Lifecycle.ESTOP), 5)
                     self.cell.resolve(status.prompt.actions[0])
+                elif code == "MOTION_FAILED":
+                    self.cell.resolve("retry")
                 elif code == "PICK_FAILED":
                     self.cell.resolve("scrap")
                 elif code == "RACK_FULL":

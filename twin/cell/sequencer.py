@@ -34,7 +34,7 @@ import numpy as np
 
 from ..errors import ArmtwinError, Conflict, InvalidInput, LinkTimeout, TrajectoryRefused
 from ..ik import ik_closed_form
-from ..kinematics import tool_point
+from ..kinematics import tool_pitch, tool_point
 from ..layout import CellLayout, Cup
 from ..line import plan_line
 from ..link.protocol import BeltMode, Part, PieceKind
@@ -45,6 +45,8 @@ from ..trajectory import JointTrajectory, plan_joint, plan_waypoints
 from .ledger import Ledger, Metrics
 
 DOWN = -math.pi / 2
+#: how far (rad) from cup-down a line may start: beyond it a joint move squares up first
+PITCH_SLACK = 0.005
 
 
 class Mode(StrEnum):
@@ -435,15 +437,15 @@ class Cell:
                            attempts=attempts, retries=attempts - 1)
         name, (x, y), surface = destination
         place_z = surface + s.place_gap + thickness - compression
-        above = (x, y, max(s.transfer_z, place_z + 0.04))
+        travel = self._travel_z(thickness)
+        above = (x, y, max(travel, place_z + 0.04))
         # the piece hangs off the cup's axis by how far beside its centre it was gripped
         payload = Payload(part.size / math.sqrt(2.0) + off_centre, thickness, -compression)
         self._enter(Phase.LIFT)
         here = self._lip()
         # the lift and the place are vertical lines that start (end) with the piece on its
         # surface: the shadow checks the held piece on the transfer between them
-        if not self._carry(part, "the lift",
-                           lambda: self._line((here[0], here[1], s.transfer_z))):
+        if not self._carry(part, "the lift", lambda: self._line((here[0], here[1], travel))):
             return
         self._enter(Phase.TRANSFER)
         if not self._carry(part, "the transfer", lambda: self._transfer(above, payload)):
@@ -471,6 +473,14 @@ class Cell:
             self._cycles += 1
             self._piece = record
         self._publish()
+
+    def _travel_z(self, thickness: float) -> float:
+        """The lip's height for moves between stations: transfer_z, or higher so that the
+        held piece clears the tallest scrap stack in the racks by 30 mm."""
+        stacks = self.ledger.rack_stacks()
+        tops = [rack.box.top + stacks.get((rack.name, i), (0, 0.0))[1]
+                for rack in self.layout.racks for i in range(len(rack.slots))]
+        return max([self.settings.transfer_z] + [top + thickness + 0.03 for top in tops])
 
     def _wait_part(self) -> Part:
         """The next piece the station's vision reports (not one already done)."""
@@ -613,11 +623,12 @@ class Cell:
         self.ledger.update(part.part_id, status="failed",
                            reason=f"dropped during {phase} (vacuum {snapshot.vacuum_kpa:.1f} kPa)")
         self._ask("PART_DROPPED", part.part_id, f"piece {part.part_id} dropped during {phase}: "
-                  "acknowledge and reset the twin, fix the vacuum, then continue",
+                  "acknowledge and reset the twin, fix the vacuum, take the piece out of the "
+                  "cell, then continue",
                   ("continue", "abort"),
                   {"part_id": part.part_id, "phase": phase, "vacuum_kpa": snapshot.vacuum_kpa})
         self.twin.suction(False).result(5)
-        self._line((*self._lip()[:2], self.settings.transfer_z))
+        self._joint_to((*self._lip()[:2], self._travel_z(0.0)))
         return False
 
     # -- moves -----------------------------------------------------------------------------------
@@ -666,7 +677,7 @@ class Cell:
             x, y, _ = tool_point(self.model, middle, check_limits=False)
             r = math.hypot(x, y)
             scale = min(1.0, self.settings.retract_radius / r) if r > 0 else 1.0
-            pulled = (x * scale, y * scale, self.settings.transfer_z)
+            pulled = (x * scale, y * scale, point[2])
             via = ik_closed_form(self.model, pulled, DOWN, near=middle).joints
             return plan_waypoints(self.model, np.array([start, via, goal]))
 
@@ -679,7 +690,11 @@ class Cell:
         fixed = self.settings.line_duration
 
         def make(start: np.ndarray) -> JointTrajectory | None:
-            here = self._lip()
+            if abs(tool_pitch(self.model, start, check_limits=False) - DOWN) > PITCH_SLACK:
+                # stopped off cup-down (a joint-space brake after a fault): square up first
+                self._joint_to(tuple(tool_point(self.model, start, check_limits=False)))
+                start = self._start()
+            here = tuple(tool_point(self.model, start, check_limits=False))
             length = math.dist(here, point)
             if length < 1e-4:
                 return None

@@ -8,7 +8,8 @@ frames, add latency, stall a joint, leak vacuum, press the e-stop button, vanish
 pty) and come back (a new pty behind the same symlink). The control socket also answers
 {"cmd": "truth"} with the plant's own joint state and tool point, and {"cmd": "pieces"} with
 every piece and where it lies: test-only channels. {"cmd": "empty_rack", "rack": name} is the
-operator emptying a scrap rack.
+operator emptying a scrap rack, {"cmd": "remove_piece", "id": N} the operator taking a piece
+out of the cell.
 """
 
 from __future__ import annotations
@@ -48,6 +49,9 @@ from .controller import Controller, Settings
 from .feeder import Feeder, StreamSettings
 from .plant import Plant
 
+#: the drives' velocity and acceleration clamps over the URDF's limits: a plan at the limits
+#: leaves the position loop room to correct (a drive rated at the limits could not)
+DRIVE_HEADROOM = 1.1
 #: the emulator's scheduling priority (nice value; lower runs first)
 EMULATOR_NICE = -10
 
@@ -125,8 +129,9 @@ class Emulator:
 
     def _new_controller(self) -> Controller:
         lim = self.model.limits
-        settings = Settings(max_velocity=lim.velocity.copy(),
-                            max_acceleration=lim.acceleration.copy(), lower=lim.lower.copy(),
+        settings = Settings(max_velocity=lim.velocity * DRIVE_HEADROOM,
+                            max_acceleration=lim.acceleration * DRIVE_HEADROOM,
+                            lower=lim.lower.copy(),
                             upper=lim.upper.copy(), feedback_hz=self.settings.feedback_hz)
         return Controller(self.now_us(), settings)
 
@@ -374,6 +379,10 @@ class Emulator:
                 return {"ok": True, "pieces": self._pieces(),
                         "delivered": self.plant.delivered, "fed": fed,
                         "remaining": self.feeder.remaining}
+            elif name == "remove_piece":  # the operator takes a piece out of the cell
+                for body, piece in list(self.plant.pieces.items()):
+                    if piece.id == int(command["id"]):
+                        self.plant.remove_piece(body)
             elif name == "empty_rack":
                 rack = str(command["rack"])
                 for body in list(self.plant.pieces):
