@@ -6,8 +6,9 @@ Run: `make bench` (all benchmarks) or `.venv/bin/python tests/bench/bench_cell.p
 Each configuration sorts N pieces (8, 3 with --quick) from the emulated line, no injected
 failures. Every move the cell sends is recorded on its way to the twin and compared with the
 minimum time the joints' limits allow for the same start and goal (the unscaled model; the
-guarded descents, limited by the touch speed, are listed apart). Target: every move within
-5 % of that minimum.
+guarded descents, limited by the touch speed, are listed apart). A move the twin aborts (a
+following error) is reset and retried as an operator would, and counted. Target: every move
+within 5 % of that minimum.
 """
 
 from __future__ import annotations
@@ -81,14 +82,22 @@ def run(pieces: int, settings: CellSettings) -> dict[str, Any]:
                           and s.controller == "IDLE", 30)
             cell = Cell(recording, ledger, settings)  # type: ignore[arg-type]
             started = time.monotonic()
+            aborted = 0
             cell.start()
             deadline = started + 60 * pieces
             while time.monotonic() < deadline:
                 counts = cell.status().metrics.counts
                 if counts["placed"] + counts["scrapped"] + counts["failed"] >= pieces:
                     break
-                if cell.status().prompt is not None:
-                    raise RuntimeError(f"the cell asked the operator: {cell.status().prompt}")
+                prompt = cell.status().prompt
+                if prompt is not None and prompt.code != "MOTION_FAILED":
+                    raise RuntimeError(f"the cell asked the operator: {prompt}")
+                if prompt is not None:  # an aborted move: reset and retry, counted
+                    aborted += 1
+                    twin.acknowledge(None).result(5)
+                    twin.reset().result(10)
+                    twin.wait_for(lambda s: s.lifecycle != Lifecycle.FAULT, 5)
+                    cell.resolve("retry")
                 time.sleep(0.1)
             wall = time.monotonic() - started
             cycles = [r["cycle_time"] for r in ledger.history(1000) if r["cycle_time"]]
@@ -103,7 +112,8 @@ def run(pieces: int, settings: CellSettings) -> dict[str, Any]:
     return {"cycle_median": statistics.median(cycles), "cycle_max": max(cycles),
             "per_minute": 60.0 * len(cycles) / wall, "moves": len(free),
             "ratio_median": statistics.median(ratios), "ratio_max": max(ratios),
-            "descent_median": statistics.median(descents), "done": len(cycles)}
+            "descent_median": statistics.median(descents), "done": len(cycles),
+            "aborted": aborted}
 
 
 def main() -> None:
@@ -119,9 +129,9 @@ def main() -> None:
                     ("seed timings (5 s joint, 3 s line)", seed)):
         rows.append([name, str(r["done"]), f"{r['cycle_median']:.2f}", f"{r['cycle_max']:.2f}",
                      f"{r['per_minute']:.2f}", str(r["moves"]), f"{r['ratio_median']:.3f}",
-                     f"{r['ratio_max']:.3f}", f"{r['descent_median']:.2f}"])
+                     f"{r['ratio_max']:.3f}", f"{r['descent_median']:.2f}", str(r["aborted"])])
     print_table(["configuration", "pieces", "cycle p50 s", "cycle max s", "picks/min",
-                 "moves", "move/min p50", "move/min max", "descent s"], rows)
+                 "moves", "move/min p50", "move/min max", "descent s", "aborted moves"], rows)
     print(f"speed-up over the seed's timings: "
           f"{seed['cycle_median'] / default['cycle_median']:.2f}x cycle time; target: every "
           f"move within 5 % of its minimum: {'met' if default['ratio_max'] <= 1.05 else 'NOT met'}"
