@@ -10,7 +10,6 @@ output conveyor), "scrapped" (in a rack slot, or flushed into the reject chute),
 from __future__ import annotations
 
 import json
-import math
 import sqlite3
 import threading
 import time
@@ -229,6 +228,5 @@ class Ledger:
         if len(finished) >= 2 and finished[0] > finished[-1]:
             rate = 60.0 * (len(finished) - 1) / (finished[0] - finished[-1])
         first = picks[1] / picks[0] if picks[0] else None
-        return Metrics(self.counts(), median, cycles[-1] if cycles else None,
-                       rate if rate is None or math.isfinite(rate) else None, first,
+        return Metrics(self.counts(), median, cycles[-1] if cycles else None, rate, first,
                        int(picks[2] or 0))

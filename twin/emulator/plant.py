@@ -286,10 +286,11 @@ class Plant:
         lay = self.layout
         held = self.held[0] if self.held else None
         station_x = lay.input.spot[0]
+        positions = self._positions()  # one pose query per piece and step
         at_station = self.belt_mode == BeltMode.INDEX and any(
             abs(p[0] - station_x) < 0.5 * self.pieces[b].size and self._on(lay.input.box, b, p)
-            and p[0] >= station_x for b, p in self._positions() if b != held)
-        for body, p in list(self._positions()):
+            and p[0] >= station_x for b, p in positions if b != held)
+        for body, p in positions:
             if body == held:
                 continue
             if self._on(lay.input.box, body, p):
