@@ -67,6 +67,23 @@ def test_the_belt_indexes_a_piece_to_the_station_and_the_vision_reports_it(plant
     assert abs(turn) < 0.02
 
 
+def test_the_piece_stream_is_the_same_for_a_seed_however_often_the_vision_looks(plant):
+    """A test's seed names its pieces: vision noise must not shift the stream's draws."""
+    station = LAYOUT.pick_station
+    plant.spawn_part(station[0], station[1], 0.06, 0.01)
+    run(plant, 300)
+    settings = StreamSettings(count=5, seed=11, holed=0.5)
+    quiet, watched = Feeder(plant, settings), Feeder(plant, settings)
+    for _ in range(settings.count):
+        quiet._lay_down()
+        for _ in range(7):
+            assert watched.report() is not None
+        watched._lay_down()
+    describe = [(p.size, p.thickness, p.kind, p.hole) for p in quiet.log]
+    assert describe == [(p.size, p.thickness, p.kind, p.hole) for p in watched.log]
+    assert quiet.unreadable == watched.unreadable
+
+
 def test_a_flushed_piece_falls_into_the_reject_chute(plant):
     body = plant.spawn_part(0.0, 0.9, 0.06, 0.01)
     plant.belt_mode = BeltMode.FLUSH

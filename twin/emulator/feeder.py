@@ -52,7 +52,8 @@ class Feeder:
     def __init__(self, plant: Plant, settings: StreamSettings) -> None:
         self.plant = plant
         self.settings = settings
-        self.random = random.Random(settings.seed)
+        self.random = random.Random(settings.seed)  # the piece stream: the same for a seed
+        self.noise = random.Random(settings.seed + 1)  # vision noise, drawn per report
         self.fed = 0
         self.log: list[Piece] = []  # every piece laid down, for the test-only truth channel
         self.unreadable: set[int] = set()  # ids whose marking the vision cannot read
@@ -102,7 +103,7 @@ class Feeder:
             return None
         piece = plant.pieces[body]
         position, yaw = plant.piece_pose(body)
-        r = self.random
+        r = self.noise
         kind = PieceKind.UNKNOWN if piece.id in self.unreadable else piece.kind
         yaw = (yaw + r.gauss(0.0, VISION_NOISE_RAD) + math.pi / 4) % (math.pi / 2) - math.pi / 4
         return Part(piece.id, kind, piece.size + r.gauss(0.0, VISION_NOISE_M),
