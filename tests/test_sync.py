@@ -189,6 +189,28 @@ def test_cartesian_jog_is_capped_at_250_mm_per_s(cell, model):
     assert abs(rise[0]) < 0.01 and abs(rise[1]) < 0.01
 
 
+def test_a_reset_waits_for_the_brake_and_the_next_plan_starts_at_rest(cell, model):
+    """A fault at full speed: the arm brakes; a reset asked for at once completes only when
+    it has stopped, where it stopped, so the move planned from there runs cleanly."""
+    _, loop, _ = cell
+    start = here(loop)
+    motion = loop.execute(plan_joint(model, start, start + np.array([2.0, 0, 0, 0]),
+                                     "jerk")).result(5)
+    loop.wait_for(lambda s: s.motion is not None and s.motion.id == motion
+                  and abs(s.qd[0]) > 1.5, 5)
+    loop.raise_fault("VACUUM_LOST", {"vacuum_kpa": -12.0}).result(2)  # category 2: brake
+    loop.acknowledge().result(2)
+    asked = time.monotonic()
+    assert loop.reset().result(5) == "enabled"
+    took = time.monotonic() - asked
+    snapshot = loop.snapshot()
+    assert max(abs(v) for v in snapshot.qd) < 0.05, (took, snapshot.qd)
+    assert np.max(np.abs(np.array(snapshot.q_command) - np.array(snapshot.q))) < 5e-3
+    assert loop.wait_motion(motion, 1).outcome == "aborted"
+    back = run(loop, plan_joint(model, here(loop), start, "jerk"))
+    assert back.outcome == "succeeded" and max(back.worst_error) < 0.02
+
+
 def test_refused_plans_change_nothing(cell, model):
     _, loop, _ = cell
     before = loop.snapshot()

@@ -47,6 +47,9 @@ from .ledger import Ledger, Metrics
 DOWN = -math.pi / 2
 #: how far (rad) from cup-down a line may start: beyond it a joint move squares up first
 PITCH_SLACK = 0.005
+#: the arm counts as at rest for the next plan below this joint speed, rad/s (the twin
+#: refuses a plan from rest above its start_velocity_tolerance, 0.05)
+REST_RAD_S = 0.02
 
 
 class Mode(StrEnum):
@@ -644,9 +647,14 @@ class Cell:
         return (x, y, z)
 
     def _start(self) -> np.ndarray:
-        """Where the next plan starts: the twin's hold point once the arm is at rest."""
-        snapshot = self.twin.wait_for(
-            lambda snap: snap.lifecycle != Lifecycle.MOVING, 10.0)
+        """Where the next plan starts: the twin's hold point once the arm is at rest (after
+        a fault's brake the arm may still be coming to a stop)."""
+        try:
+            snapshot = self.twin.wait_for(
+                lambda snap: snap.lifecycle != Lifecycle.MOVING and
+                max(abs(v) for v in snap.qd) < REST_RAD_S, 10.0)
+        except LinkTimeout as exc:
+            raise _MoveFailed(f"the arm did not come to rest: {exc}") from exc
         if snapshot.lifecycle != Lifecycle.ENABLED:
             raise _MoveFailed(f"the twin is {snapshot.lifecycle.value}")
         return np.array(snapshot.q_command)

@@ -2,12 +2,13 @@
 
 Joints are stepper-driven: each joint's motor tracks the step generator's position (stiff
 position control within the URDF's effort limit); a stalled joint (missed steps) stops
-following. The suction cup's bellows is a spring (the load cell reads its compression) and
-seals only when its lip sits on a piece, fully inside the piece's edges; the vacuum pump's
-pressure follows first-order dynamics; a sealed piece is held by a constraint whose strength
-follows the vacuum, and falls when the vacuum is lost. The input conveyor indexes pieces to
-the pick station (or flushes them into the reject chute), the output conveyor carries
-blanks away. The twin never reads this world: only the serial feedback.
+following, and the steps it missed stay missed when it turns again (the encoder shows it).
+The suction cup's bellows is a spring (the load cell reads its compression) and seals only
+when its lip sits on a piece, fully inside the piece's edges; the vacuum pump's pressure
+follows first-order dynamics; a sealed piece is held by a constraint whose strength follows
+the vacuum, and falls when the vacuum is lost. The input conveyor indexes pieces to the pick
+station (or flushes them into the reject chute), the output conveyor carries blanks away.
+The twin never reads this world: only the serial feedback.
 
 Frames: pybullet's world frame is the arm's base frame (DH frame 0), z up, m.
 """
@@ -159,6 +160,7 @@ class Plant:
         for j, value in zip(self.joints, q, strict=True):
             pybullet.resetJointState(self.arm, j, float(value), 0.0, physicsClientId=self.client)
         self._targets = np.asarray(q, dtype=float).copy()
+        self._lost = np.zeros(4)  # per joint, the steps a stall cost (rad): never made up
 
     def joint_state(self) -> tuple[np.ndarray, np.ndarray]:
         """True joint positions (rad) and velocities (rad/s)."""
@@ -180,10 +182,13 @@ class Plant:
                 self.arm, self.joints, pybullet.VELOCITY_CONTROL, targetVelocities=[0.0] * 4,
                 forces=self.effort, physicsClientId=c)
             self._targets = self.joint_state()[0]  # on power-up the drives hold here
+            self._lost[:] = 0.0  # and the step generators start from the encoders
         else:
             for i, stalled in enumerate(self.stalled):
-                if not stalled:
-                    self._targets[i] = drive_targets[i]
+                if stalled:  # the rotor slips: the steps sent to it are lost
+                    self._lost[i] = drive_targets[i] - self._targets[i]
+                else:
+                    self._targets[i] = drive_targets[i] - self._lost[i]
             pybullet.setJointMotorControlArray(
                 self.arm, self.joints, pybullet.POSITION_CONTROL,
                 targetPositions=self._targets.tolist(), positionGains=[0.5] * 4,

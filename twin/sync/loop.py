@@ -78,9 +78,11 @@ class SyncSettings:
     """rate_hz: the loop rate; stale_after: feedback older than this (s) is stale;
     stale_cycles: that many stale cycles raise FEEDBACK_TIMEOUT; link_error_rate: errors/s
     that raise LINK_ERRORS; start_tolerance: how far (rad) a plan may start from the hold
-    point; vacuum thresholds (kPa) for "holding a part"; command_timeout: how long enable and
-    reset may take (s); force_limit_n: the load cell's limit (N) while commanding (OVERFORCE);
-    jitter_window: cycles in the loop statistics; clock: s, monotonic."""
+    point; start_velocity_tolerance: the arm's speed (rad/s) under which it counts as at
+    rest for a new plan and for a reset; vacuum thresholds (kPa) for "holding a part";
+    command_timeout: how long enable and reset may take (s); force_limit_n: the load cell's
+    limit (N) while commanding (OVERFORCE); jitter_window: cycles in the loop statistics;
+    clock: s, monotonic."""
 
     rate_hz: float = 100.0
     stale_after: float = 0.05
@@ -88,6 +90,7 @@ class SyncSettings:
     link_error_rate: float = 5.0
     tolerances: Tolerances = field(default_factory=Tolerances)
     start_tolerance: float = 0.05
+    start_velocity_tolerance: float = 0.05
     vacuum_held_kpa: float = -40.0
     vacuum_released_kpa: float = -30.0
     force_limit_n: float = 20.0
@@ -246,6 +249,7 @@ class SyncLoop(SnapshotSource):
         self._snapshot: Snapshot | None = None
         self._listeners = []
         self._estimate_q: np.ndarray | None = None
+        self._estimate_qd: np.ndarray | None = None
         self._stats: LoopStats | None = None
         self._resetting = False  # a reset is under way: latched conditions may clear
         self._last_cycle = 0.0
@@ -387,6 +391,7 @@ class SyncLoop(SnapshotSource):
         estimate = self.estimator.update(now, self._qd_cmd, measurement)
         force = state.force_n if state is not None else 0.0
         self._estimate_q = estimate.q if estimate is not None else None
+        self._estimate_qd = estimate.qd if estimate is not None else None
         age = now - received if state is not None else float("inf")
         stale = age > self.settings.stale_after
         link_stats = self.link.stats()
@@ -604,6 +609,13 @@ class SyncLoop(SnapshotSource):
             raise Conflict(f"the plan starts {gap:.4f} rad from the arm's position "
                            f"(tolerance {self.settings.start_tolerance} rad): plan from the "
                            f"current state", state=self.lifecycle.value)
+        if self._estimate_qd is not None:  # a plan starts from rest: a moving arm would
+            speed = np.abs(self._estimate_qd)  # fail its first cycles
+            if float(speed.max()) > self.settings.start_velocity_tolerance:
+                j = int(np.argmax(speed))
+                raise Conflict(f"the arm is still moving ({self.model.joint_names[j]} at "
+                               f"{self._estimate_qd[j]:.3f} rad/s): start when it has "
+                               f"stopped", state=self.lifecycle.value)
         monitor = MotionMonitor(plan, self.settings.tolerances, self.model.joint_names)
         self._motion = (motion_id, plan, monitor, 0.0)
         self._guard, self._peak_force = guard_n, 0.0
@@ -770,8 +782,12 @@ class SyncLoop(SnapshotSource):
 
     def _try_reset(self) -> bool:
         """Complete a reset once the causes of every stopping fault are gone (warnings and
-        the cell's own faults, which stop nothing, stay listed); the hold point is the
+        the cell's own faults, which stop nothing, stay listed) and the fault's brake has
+        brought the arm to rest (a reset never cuts a brake short); the hold point is the
         measured one."""
+        if self._braking_outcome or (self._estimate_qd is not None and float(np.max(np.abs(
+                self._estimate_qd))) > self.settings.start_velocity_tolerance):
+            return False
         removed, remaining = self.faults.reset()
         if self.recorder is not None:
             for fault in removed:
