@@ -48,8 +48,8 @@ DOWN = -math.pi / 2
 #: how far (rad) from cup-down a line may start: beyond it a joint move squares up first
 PITCH_SLACK = 0.005
 #: the arm counts as at rest for the next plan below this joint speed, rad/s (the twin
-#: refuses a plan from rest above its start_velocity_tolerance, 0.05)
-REST_RAD_S = 0.02
+#: refuses a plan above its start_velocity_tolerance, 0.2)
+REST_RAD_S = 0.1
 
 
 class Mode(StrEnum):

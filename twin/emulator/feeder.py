@@ -68,8 +68,7 @@ class Feeder:
             return
         belt = plant.layout.belt
         held = plant.held[0] if plant.held else None
-        for body in plant.pieces:
-            position, _ = plant.piece_pose(body)
+        for body, position in plant.positions():
             if body != held and belt.contains_xy(position[0], position[1]) and \
                     position[2] < belt.top + 0.05:
                 return  # one piece on the belt at a time

@@ -86,6 +86,7 @@ class Plant:
         self.pieces: dict[int, Piece] = {}  # body -> piece
         self.delivered: list[int] = []  # ids carried off the output conveyor's end
         self.belt_mode = BeltMode.STOP
+        self._poses: dict[int, tuple[float, float, float]] = {}  # piece centres, last step
         for x, y, size, thickness in parts:
             self.spawn_part(x, y, size, thickness)
         self.stalled = [False] * 4
@@ -117,7 +118,11 @@ class Plant:
             mass, shape, basePosition=(x, y, top + thickness / 2),
             baseOrientation=pybullet.getQuaternionFromEuler((0.0, 0.0, yaw)),
             physicsClientId=c)
-        pybullet.changeDynamics(body, -1, lateralFriction=0.8, physicsClientId=c)
+        # a piece at rest sleeps (a full rack costs the solver nothing) until touched
+        pybullet.changeDynamics(body, -1, lateralFriction=0.8,
+                                activationState=pybullet.ACTIVATION_STATE_ENABLE_SLEEPING,
+                                physicsClientId=c)
+        self._poses[body] = pybullet.getBasePositionAndOrientation(body, physicsClientId=c)[0]
         number = piece_id if piece_id is not None else len(self.pieces) + 1
         self.pieces[body] = Piece(number, kind, size, thickness, hole)
         return body
@@ -129,6 +134,7 @@ class Plant:
             self.held = None
         pybullet.removeBody(body, physicsClientId=self.client)
         del self.pieces[body]
+        del self._poses[body]
 
     def piece_pose(self, body: int) -> tuple[np.ndarray, float]:
         """A piece's centre (m) and its yaw (rad)."""
@@ -198,6 +204,8 @@ class Plant:
         self._vacuum()
         self._convey()
         pybullet.stepSimulation(physicsClientId=c)
+        self._poses = {b: pybullet.getBasePositionAndOrientation(b, physicsClientId=c)[0]
+                       for b in self.pieces}
 
     def _cup_contact(self) -> tuple[int, np.ndarray, float] | None:
         """What is under the bellows: (body, hit point, gap from the lip in m, negative when
@@ -291,7 +299,7 @@ class Plant:
         lay = self.layout
         held = self.held[0] if self.held else None
         station_x = lay.input.spot[0]
-        positions = self._positions()  # one pose query per piece and step
+        positions = self.positions()
         at_station = self.belt_mode == BeltMode.INDEX and any(
             abs(p[0] - station_x) < 0.5 * self.pieces[b].size and self._on(lay.input.box, b, p)
             and p[0] >= station_x for b, p in positions if b != held)
@@ -311,9 +319,9 @@ class Plant:
                 else:
                     self._drive(body, lay.output.speed * np.array(lay.output.direction))
 
-    def _positions(self) -> list[tuple[int, tuple[float, float, float]]]:
-        return [(b, pybullet.getBasePositionAndOrientation(b, physicsClientId=self.client)[0])
-                for b in self.pieces]
+    def positions(self) -> list[tuple[int, tuple[float, float, float]]]:
+        """Every piece's body and centre (m) after the last step (one query per step)."""
+        return list(self._poses.items())
 
     def _on(self, box: Box, body: int, p: tuple[float, float, float]) -> bool:
         """Whether a piece lies on a box's top surface."""
@@ -321,9 +329,12 @@ class Plant:
             abs(p[2] - box.top - self.pieces[body].thickness / 2) < 0.004
 
     def _drive(self, body: int, velocity: np.ndarray) -> None:
-        v, _ = pybullet.getBaseVelocity(body, physicsClientId=self.client)
+        c = self.client
+        pybullet.changeDynamics(body, -1, activationState=pybullet.ACTIVATION_STATE_WAKE_UP,
+                                physicsClientId=c)  # a belt moves a sleeping piece too
+        v, _ = pybullet.getBaseVelocity(body, physicsClientId=c)
         pybullet.resetBaseVelocity(body, (float(velocity[0]), float(velocity[1]), v[2]),
-                                   (0.0, 0.0, 0.0), physicsClientId=self.client)
+                                   (0.0, 0.0, 0.0), physicsClientId=c)
 
     def contact_force(self) -> float:
         """The load cell, N: the bellows' spring and any hard contact at the cup; while a
@@ -353,7 +364,7 @@ class Plant:
         cup holds it there)."""
         x0, y0 = self.layout.pick_station
         held = self.held[0] if self.held and not held_too else None
-        for body, p in self._positions():
+        for body, p in self.positions():
             if body != held and math.hypot(p[0] - x0, p[1] - y0) < self.layout.sensor_radius \
                     and self._on(self.layout.belt, body, p):
                 return body

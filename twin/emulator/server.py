@@ -112,8 +112,10 @@ class Emulator:
         self.running = True
         self.vanished_until: float | None = None
         self.clients: list[socket.socket] = []
+        # link counters, and the control tick's timing: periods that started > 2 ms late
         self.counters = {"rx_frames": 0, "tx_frames": 0, "tx_dropped": 0, "rx_dropped": 0,
-                         "tx_overflow": 0, "protocol_errors": 0}
+                         "tx_overflow": 0, "protocol_errors": 0, "ticks": 0, "late_ticks": 0,
+                         "max_late_us": 0}
         self._open_pty()
         self.listener: socket.socket | None = None
         if settings.control:
@@ -208,6 +210,11 @@ class Emulator:
             self._flush()
             next_tick += period
             delay = next_tick - time.monotonic()
+            self.counters["ticks"] += 1
+            if delay < -0.002:  # the firmware's real-time health: a late control period
+                self.counters["late_ticks"] += 1
+                self.counters["max_late_us"] = max(self.counters["max_late_us"],
+                                                   int(-delay * 1e6))
             if delay > 0:
                 time.sleep(delay)
             elif delay < -0.05:  # fell far behind (machine busy): do not try to catch up

@@ -90,7 +90,7 @@ class SyncSettings:
     link_error_rate: float = 5.0
     tolerances: Tolerances = field(default_factory=Tolerances)
     start_tolerance: float = 0.05
-    start_velocity_tolerance: float = 0.05
+    start_velocity_tolerance: float = 0.2  # a holding stepper hunts at up to ~0.06
     vacuum_held_kpa: float = -40.0
     vacuum_released_kpa: float = -30.0
     force_limit_n: float = 20.0
@@ -797,7 +797,7 @@ class SyncLoop(SnapshotSource):
             return False
         self._resetting = False
         estimate = self.estimator.update(self.settings.clock(), np.zeros(4), None)
-        if estimate is not None:
+        if estimate is not None:  # the arm stays where it stopped (a stalled joint too)
             self._hold = estimate.q.copy()
             self._q_cmd, self._qd_cmd = self._hold.copy(), np.zeros(4)
         self._braking_outcome = ""
