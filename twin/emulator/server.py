@@ -19,6 +19,7 @@ import json
 import os
 import random
 import socket
+import sys
 import time
 import tty
 from collections import deque
@@ -45,6 +46,7 @@ from ..link.protocol import (
     decode,
     encode,
 )
+from ..priority import prefer_realtime
 from .controller import Controller, Settings
 from .feeder import Feeder, StreamSettings
 from .plant import Plant
@@ -52,7 +54,8 @@ from .plant import Plant
 #: the drives' velocity and acceleration clamps over the URDF's limits: a plan at the limits
 #: leaves the position loop room to correct (a drive rated at the limits could not)
 DRIVE_HEADROOM = 1.1
-#: the emulator's scheduling priority (nice value; lower runs first)
+#: the emulator's scheduling priority: SCHED_FIFO priority (above the loop's), else nice
+EMULATOR_FIFO = 20
 EMULATOR_NICE = -10
 
 
@@ -175,14 +178,14 @@ class Emulator:
 
     def run(self) -> None:
         # the emulator stands in for a microcontroller that never waits for a CPU: ahead of
-        # ordinary processes when allowed (root or CAP_SYS_NICE), as it is
-        with contextlib.suppress(OSError):
-            os.setpriority(os.PRIO_PROCESS, 0, EMULATOR_NICE)
+        # the control loop and everything else when allowed
+        prefer_realtime(EMULATOR_FIFO, EMULATOR_NICE)
         period = 1.0 / self.settings.rate_hz
         next_tick = time.monotonic()
         next_feedback = 0.0
         next_parent_check = 0.0
         next_part = 0.0
+        next_report = 0.0
         while self.running:
             now = time.monotonic()
             if self.settings.parent_pid is not None and now >= next_parent_check:
@@ -209,12 +212,18 @@ class Emulator:
                     self._queue(report)
             self._flush()
             next_tick += period
-            delay = next_tick - time.monotonic()
+            done = time.monotonic()
+            delay = next_tick - done
             self.counters["ticks"] += 1
             if delay < -0.002:  # the firmware's real-time health: a late control period
                 self.counters["late_ticks"] += 1
                 self.counters["max_late_us"] = max(self.counters["max_late_us"],
                                                    int(-delay * 1e6))
+                if delay < -0.02 and done >= next_report:  # worth a line in the log
+                    next_report = done + 0.5
+                    print(f"armtwin emulator: control period {-delay * 1e3:.1f} ms late at "
+                          f"{self.now_us() * 1e-6:.3f} s (this period's work took "
+                          f"{(done - now) * 1e3:.1f} ms)", file=sys.stderr, flush=True)
             if delay > 0:
                 time.sleep(delay)
             elif delay < -0.05:  # fell far behind (machine busy): do not try to catch up

@@ -19,7 +19,6 @@ from __future__ import annotations
 import contextlib
 import itertools
 import multiprocessing
-import os
 import sys
 import threading
 from concurrent.futures import Future
@@ -31,13 +30,15 @@ from typing import Any
 from ..errors import ArmtwinError, LinkDown, LinkTimeout
 from ..layout import CellLayout
 from ..model import ArmModel
+from ..priority import prefer_realtime
 from ..shadow import Payload
 from ..trajectory import JointTrajectory
 from .loop import Snapshot, SnapshotSource, SyncLoop, SyncSettings, check_plan
 
 #: the child's thread switch interval, s: the loop thread waits at most this for the lock
 SWITCH_INTERVAL = 0.0005
-#: the child's scheduling priority (nice value; lower runs first)
+#: the child's scheduling priority: SCHED_FIFO priority (below the emulator's), else nice
+LOOP_FIFO = 10
 LOOP_NICE = -5
 
 
@@ -186,10 +187,9 @@ def _serve(config: ProcessConfig, requests: Connection, events: Connection,
     from ..store import Recorder
 
     sys.setswitchinterval(SWITCH_INTERVAL)
-    # a real-time loop: ahead of the API, the browser and the tests when allowed (root or
-    # CAP_SYS_NICE); otherwise it keeps the default priority
-    with contextlib.suppress(OSError):
-        os.setpriority(os.PRIO_PROCESS, 0, LOOP_NICE)
+    # a real-time loop: ahead of the API, the browser and the tests when allowed; its
+    # threads (the loop, the link's reader, the requests) inherit it
+    prefer_realtime(LOOP_FIFO, LOOP_NICE)
     link = SerialLink(config.url, config.baudrate)
     link.start()
     recorder = Recorder(config.database) if config.database else None
