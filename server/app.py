@@ -39,6 +39,8 @@ from .view import View
 
 API = "/api/v1"
 WEB = Path(__file__).resolve().parent.parent / "web"
+#: the server process's thread switch interval, s
+SWITCH_INTERVAL = 0.001
 
 
 def bootstrap_tokens(tokens: TokenStore, settings: Settings) -> str | None:
@@ -166,6 +168,10 @@ def serve(argv: Sequence[str]) -> int:
     except ArmtwinError as exc:
         print(f"armtwin serve: {exc}", file=sys.stderr)
         return 2
+    # the event loop shares the interpreter with the snapshot reader and the 3D view's
+    # threads: switch every 1 ms instead of 5, so a thread holding the lock delays the
+    # telemetry fan-out by at most that
+    sys.setswitchinterval(SWITCH_INTERVAL)
     # no per-message deflate on the telemetry WebSocket: compressing every frame for every
     # client costs the controller PC's CPU, and the API serves a plant network, not the web
     uvicorn.run(create_app(settings), host=settings.host, port=settings.port,

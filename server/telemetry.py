@@ -46,6 +46,7 @@ class Client:
     seq: int = 0
     dropped: int = 0
     next_state: float = 0.0  # when the next state frame is due (s, monotonic)
+    closed: bool = False  # the client went away (its sender stops)
 
     def offer(self, message: str, now: float) -> None:
         self.frames.append((now, message))
@@ -99,8 +100,8 @@ class Broadcaster:
             return
         messages: dict[str, str] = {}
         fresh = snapshot.seq != self._last_seq
-        self._last_seq = snapshot.seq
-        if fresh:
+        if fresh and any("state" in c.topics and now >= c.next_state for c in self.clients):
+            self._last_seq = snapshot.seq  # serialised only when some client is due for it
             messages["state"] = self.message("state", snapshot_json(snapshot))
         faults = snapshot.faults
         if faults != self._last_faults:
@@ -164,14 +165,12 @@ async def telemetry(websocket: WebSocket) -> None:
     client.control.append(broadcaster.message("hello", {
         "session": ctx.session, "topics": sorted(topics), "rate_hz": rate}))
     broadcaster.clients.add(client)
-    receiver = asyncio.create_task(_drain(websocket))
+    receiver = asyncio.create_task(_drain(websocket, client))
     try:
-        while not receiver.done():
+        while not client.closed:
             if not client.control and not client.frames:
                 client.wake.clear()
-                waiter = asyncio.create_task(client.wake.wait())
-                await asyncio.wait({waiter, receiver}, return_when=asyncio.FIRST_COMPLETED)
-                waiter.cancel()
+                await client.wake.wait()
                 continue
             if client.dropped:
                 client.control.append(broadcaster.message("dropped", {"frames": client.dropped}))
@@ -191,8 +190,13 @@ def stamp(message: str, seq: int) -> str:
     return f'{{"seq":{seq},{message[1:]}'
 
 
-async def _drain(websocket: WebSocket) -> None:
-    """Read (and ignore) what the client sends, to notice when it goes away."""
-    with contextlib.suppress(WebSocketDisconnect, RuntimeError):
-        while True:
-            await websocket.receive_text()
+async def _drain(websocket: WebSocket, client: Client) -> None:
+    """Read (and ignore) what the client sends, to notice when it goes away; then wake its
+    sender to end."""
+    try:
+        with contextlib.suppress(WebSocketDisconnect, RuntimeError):
+            while True:
+                await websocket.receive_text()
+    finally:
+        client.closed = True
+        client.wake.set()

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 import threading
+import time
 from collections.abc import Callable
 from typing import TYPE_CHECKING
 
@@ -31,6 +32,8 @@ if TYPE_CHECKING:
 
 #: scene updates per second
 RATE_HZ = 30.0
+#: the scene's refresh rate with no client connected, Hz
+IDLE_RATE_HZ = 2.0
 #: the preview's sample period, s
 PREVIEW_DT = 0.02
 DOWN = -math.pi / 2
@@ -175,7 +178,12 @@ class View:
     # -- the loop --------------------------------------------------------------------------------
 
     def _run(self) -> None:
+        last = 0.0
         while not self._stop.wait(1.0 / RATE_HZ):
+            now = time.monotonic()
+            if not self.server.get_clients() and now - last < 1.0 / IDLE_RATE_HZ:
+                continue  # nobody watching: keep the scene recent for the next client only
+            last = now
             snapshot = self.twin.snapshot()
             if snapshot is None:
                 continue

@@ -58,16 +58,19 @@ async def _clients(url: str, count: int, seconds: float) -> dict[str, object]:
 def fan_out(port: int, clients: int, seconds: float) -> tuple[list[float], list[int]]:
     url = f"ws://127.0.0.1:{port}/api/v1/telemetry?token={TOKEN}"
     halves = [clients - clients // 2, clients // 2] if clients > 1 else [1]
-    workers = [subprocess.Popen([sys.executable, __file__, "--worker", url, str(n),
-                                 str(seconds)], stdout=subprocess.PIPE, text=True)
-               for n in halves if n]
     latencies: list[float] = []
     counts: list[int] = []
-    for worker in workers:
-        out, _ = worker.communicate(timeout=seconds + 60)
-        result = json.loads(out)
-        latencies += result["latencies"]
-        counts += result["counts"]
+    with tempfile.TemporaryDirectory() as folder:
+        outputs = [Path(folder) / f"worker{i}.json" for i in range(len(halves))]
+        workers = [subprocess.Popen([sys.executable, __file__, "--worker", url, str(n),
+                                     str(seconds), str(output)])
+                   for n, output in zip(halves, outputs, strict=True)]
+        for worker, output in zip(workers, outputs, strict=True):
+            if worker.wait(timeout=seconds + 60) != 0:
+                raise SystemExit("a telemetry client process failed")
+            result = json.loads(output.read_text())
+            latencies += result["latencies"]
+            counts += result["counts"]
     return sorted(latencies), counts
 
 
@@ -100,11 +103,16 @@ def rest_rate(base: str, seconds: float, threads: int) -> tuple[float, float]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="3 s per row")
-    parser.add_argument("--worker", nargs=3, help=argparse.SUPPRESS)
+    parser.add_argument("--worker", nargs=4, help=argparse.SUPPRESS)
     args = parser.parse_args()
-    if args.worker:
-        url, count, seconds = args.worker
-        print(json.dumps(asyncio.run(_clients(url, int(count), float(seconds)))))
+    if args.worker:  # the subscribers stand in for other machines: as fast as they can be
+        url, count, seconds, output = args.worker
+        try:
+            import uvloop
+            run = uvloop.run
+        except ImportError:
+            run = asyncio.run
+        Path(output).write_text(json.dumps(run(_clients(url, int(count), float(seconds)))))
         return
     seconds = 3.0 if args.quick else 10.0
     with socket.socket() as s:
