@@ -211,6 +211,23 @@ def test_a_reset_waits_for_the_brake_and_the_next_plan_starts_at_rest(cell, mode
     assert back.outcome == "succeeded" and max(back.worst_error) < 0.02
 
 
+def test_a_held_up_emulator_catches_up_without_a_following_error(cell, model):
+    """The machine stops running the emulator for 60 ms in a move at full speed (as a VM's
+    host does now and then): the setpoints that queued meanwhile reach the firmware at the
+    times they were sent, the emulated device catches up, and the arm keeps to its plan."""
+    emulator, loop, _ = cell
+    start = here(loop)
+    motion = loop.execute(plan_joint(model, start, start + np.array([2.0, 0, 0, 0]),
+                                     "jerk")).result(5)
+    loop.wait_for(lambda s: s.motion is not None and s.motion.id == motion
+                  and abs(s.qd[0]) > 1.5, 5)
+    emulator.command(cmd="faults", freeze_ms=60)
+    status = loop.wait_motion(motion, 10)
+    assert status.outcome == "succeeded", status.reason
+    assert max(status.worst_error) < 0.02
+    assert emulator.command(cmd="truth")["counters"]["max_late_us"] >= 50_000  # it froze
+
+
 def test_refused_plans_change_nothing(cell, model):
     _, loop, _ = cell
     before = loop.snapshot()

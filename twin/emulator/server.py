@@ -1,15 +1,22 @@
 """The emulator process: a pseudo terminal speaking the serial protocol, the controller's
 firmware model and the plant, in real time at the controller's rate.
 
+The device's clock is the emulated one (one control period per tick, the plant's time). A
+microcontroller is never held up; this process sometimes is (the machine did not run it):
+it then catches up period by period, and the frames that queued meanwhile reach the firmware
+at the times they were sent (a setpoint's host stamp through the clock offset seen while on
+time), not all at once, so the arm moves as if nothing had happened. Held up for more than
+0.25 s, it gives that time up.
+
 The host opens the pty's slave path (or the stable symlink given with --link, like
-/dev/serial/by-id/...) exactly as it opens /dev/ttyACM0. Faults are injected by flags at start
-and at run time through a control socket (JSON lines on a UNIX socket): drop or corrupt
-frames, add latency, stall a joint, leak vacuum, press the e-stop button, vanish (close the
-pty) and come back (a new pty behind the same symlink). The control socket also answers
-{"cmd": "truth"} with the plant's own joint state and tool point, and {"cmd": "pieces"} with
-every piece and where it lies: test-only channels. {"cmd": "empty_rack", "rack": name} is the
-operator emptying a scrap rack, {"cmd": "remove_piece", "id": N} the operator taking a piece
-out of the cell.
+/dev/serial/by-id/...) exactly as it opens /dev/ttyACM0. Faults are injected by flags at
+start and at run time through a control socket (JSON lines on a UNIX socket): drop or
+corrupt frames, add latency, stall a joint, leak vacuum, press the e-stop button, freeze the
+process for a while, vanish (close the pty) and come back (a new pty behind the same
+symlink). The control socket also answers {"cmd": "truth"} with the plant's own joint state
+and tool point, and {"cmd": "pieces"} with every piece and where it lies: test-only
+channels. {"cmd": "empty_rack", "rack": name} is the operator emptying a scrap rack, {"cmd":
+"remove_piece", "id": N} the operator taking a piece out of the cell.
 """
 
 from __future__ import annotations
@@ -39,9 +46,11 @@ from ..link.protocol import (
     ControllerState,
     EStop,
     Inputs,
+    Message,
     Part,
     PieceKind,
     ProtocolError,
+    Setpoint,
     State,
     decode,
     encode,
@@ -57,6 +66,10 @@ DRIVE_HEADROOM = 1.1
 #: the emulator's scheduling priority: SCHED_FIFO priority (above the loop's), else nice
 EMULATOR_FIFO = 20
 EMULATOR_NICE = -10
+#: held up for longer than this (s), the emulator gives the time up instead of catching up
+MAX_BEHIND_S = 0.25
+#: behind real time by less than this (us), the emulator counts as on time
+CATCH_UP_US = 2_000
 
 
 @dataclass
@@ -66,7 +79,8 @@ class Faults:
     drop: probability of dropping each frame, both directions; corrupt: probability of
     flipping one byte of each outgoing frame; latency_ms: delay added to outgoing frames;
     stalled: joints (0-based) that miss their steps; leak: vacuum leak; estop_button: the
-    cell's e-stop button pressed.
+    cell's e-stop button pressed; freeze_ms: the emulator's process stops for this long once
+    (as when the machine does not run it), then catches up.
     """
 
     drop: float = 0.0
@@ -75,6 +89,7 @@ class Faults:
     stalled: set[int] = field(default_factory=set)
     leak: bool = False
     estop_button: bool = False
+    freeze_ms: float = 0.0
 
 
 @dataclass
@@ -106,6 +121,11 @@ class Emulator:
         self.plant.set_joints(self.model.pose("home"))
         self.feeder = Feeder(self.plant, settings.stream)
         self.start = time.monotonic()
+        self.clock_us = 0  # the emulated device's clock: one control period per tick
+        self.inbox: deque[tuple[int, Message, int]] = deque()  # (arrival us, message, seq)
+        self._host_offset: int | None = None  # device clock - host stamp, on time, us
+        self._host_raw: int | None = None  # the last host stamp (u32) and its unwrapped value
+        self._host_us = 0
         self.controller = self._new_controller()
         self.decoder = Decoder()
         self.master: int | None = None
@@ -130,7 +150,12 @@ class Emulator:
             self.listener.setblocking(False)
 
     def now_us(self) -> int:
-        return int((time.monotonic() - self.start) * 1e6)
+        """The device's clock, us: the control periods run so far (the plant's time)."""
+        return self.clock_us
+
+    def behind_us(self) -> int:
+        """How far the emulated device is behind real time, us (0 when on time)."""
+        return max(0, int((time.monotonic() - self.start) * 1e6) - self.clock_us)
 
     def _new_controller(self) -> Controller:
         lim = self.model.limits
@@ -181,13 +206,14 @@ class Emulator:
         # the control loop and everything else when allowed
         prefer_realtime(EMULATOR_FIFO, EMULATOR_NICE)
         period = 1.0 / self.settings.rate_hz
+        period_us = round(period * 1e6)
         next_tick = time.monotonic()
         next_feedback = 0.0
         next_parent_check = 0.0
         next_part = 0.0
         next_report = 0.0
         while self.running:
-            now = time.monotonic()
+            now, cpu = time.monotonic(), time.thread_time()
             if self.settings.parent_pid is not None and now >= next_parent_check:
                 next_parent_check = now + 0.5
                 if os.getppid() != self.settings.parent_pid:
@@ -200,17 +226,23 @@ class Emulator:
             self._serve_control()
             if self.master is not None:
                 self._receive()
+            self._deliver()
             self._tick()
-            if self.master is not None and now >= next_feedback:
+            device = self.now_us() * 1e-6
+            if self.master is not None and device >= next_feedback:
                 feedback_period = 1.0 / self.controller.settings.feedback_hz
-                next_feedback = max(next_feedback + feedback_period, now - feedback_period)
+                next_feedback = max(next_feedback + feedback_period, device - feedback_period)
                 self._send_state()
-            if self.master is not None and now >= next_part:
-                next_part = now + 0.1
+            if self.master is not None and device >= next_part:
+                next_part = device + 0.1
                 report = self.feeder.report()
                 if report is not None:
                     self._queue(report)
             self._flush()
+            self.clock_us += period_us
+            if self.faults.freeze_ms > 0:  # injected: the machine stops running us
+                time.sleep(self.faults.freeze_ms / 1000.0)
+                self.faults.freeze_ms = 0.0
             next_tick += period
             done = time.monotonic()
             delay = next_tick - done
@@ -222,12 +254,14 @@ class Emulator:
                 if delay < -0.02 and done >= next_report:  # worth a line in the log
                     next_report = done + 0.5
                     print(f"armtwin emulator: control period {-delay * 1e3:.1f} ms late at "
-                          f"{self.now_us() * 1e-6:.3f} s (this period's work took "
-                          f"{(done - now) * 1e3:.1f} ms)", file=sys.stderr, flush=True)
+                          f"{self.now_us() * 1e-6:.3f} s (this period took {(done - now) * 1e3:.1f}"
+                          f" ms, {(time.thread_time() - cpu) * 1e3:.1f} ms of it on the CPU)",
+                          file=sys.stderr, flush=True)
             if delay > 0:
                 time.sleep(delay)
-            elif delay < -0.05:  # fell far behind (machine busy): do not try to catch up
+            elif delay < -MAX_BEHIND_S:  # too far behind to catch up: that time is lost
                 next_tick = time.monotonic()
+                self.start += -delay  # (the device's clock does not jump)
         self._close_pty()
         self.plant.close()
 
@@ -252,9 +286,36 @@ class Emulator:
             except ProtocolError:
                 self.counters["protocol_errors"] += 1
                 continue
-            # frames apply as they are decoded (no command queue); an e-stop's answer also
-            # jumps the outgoing queue
-            ack = self.controller.handle(message, frame.seq, self.now_us())
+            self.inbox.append((self._arrival(message), message, frame.seq))
+
+    def _arrival(self, message: Message) -> int:
+        """When a frame reached the device, on its clock (us). On time: now. After the
+        emulator's process was held up (the machine did not run it), the frames that queued
+        meanwhile arrived over that time, not at once: a setpoint at its host stamp mapped by
+        the offset seen while on time, other frames with the frame before them."""
+        now, last = self.now_us(), self.inbox[-1][0] if self.inbox else 0
+        if not isinstance(message, Setpoint):
+            return max(now, last)
+        delta = (message.host_time_us - (self._host_raw or 0)) & 0xFFFFFFFF
+        self._host_us += delta - (1 << 32) if delta >= 1 << 31 else delta
+        self._host_raw = message.host_time_us
+        if self.behind_us() < CATCH_UP_US:  # on time: learn the offset from this frame
+            offset = now - self._host_us
+            self._host_offset = offset if self._host_offset is None else min(
+                self._host_offset, offset)
+            return max(now, last)
+        if self._host_offset is None:
+            return max(now, last)
+        # (never later than real time: a stamp from a restarted host cannot hold a frame)
+        return max(now, last, min(self._host_us + self._host_offset, now + self.behind_us()))
+
+    def _deliver(self) -> None:
+        """Hand the frames that have arrived by now to the firmware, in order; an e-stop's
+        answer jumps the outgoing queue."""
+        now = self.now_us()
+        while self.inbox and self.inbox[0][0] <= now:
+            _, message, seq = self.inbox.popleft()
+            ack = self.controller.handle(message, seq, now)
             self._queue(ack, first=isinstance(message, EStop))
 
     def _inputs(self) -> Inputs:
@@ -378,6 +439,7 @@ class Emulator:
                 f.latency_ms = float(command.get("latency_ms", f.latency_ms))
                 f.leak = bool(command.get("leak", f.leak))
                 f.estop_button = bool(command.get("estop_button", f.estop_button))
+                f.freeze_ms = float(command.get("freeze_ms", f.freeze_ms))
                 if "stalled" in command:
                     f.stalled = {int(j) for j in command["stalled"]}
             elif name == "vanish":
