@@ -86,13 +86,29 @@ class Broadcaster:
         def wake() -> None:
             loop.call_soon_threadsafe(fresh.set)
 
+        def cell_changed(status: Any) -> None:  # from the cell's thread: every change, so a
+            loop.call_soon_threadsafe(self.offer_cell, status)  # short phase is seen too
+
         self.ctx.twin.on_snapshot(wake)
+        self.ctx.cell.on_change(cell_changed)
         while True:
             with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(fresh.wait(), 0.5)
             fresh.clear()
             with contextlib.suppress(Exception):  # one bad tick must not end the fan-out
                 self.tick(time.monotonic())
+
+    def offer_cell(self, status: Any) -> None:
+        """Send the cell's status to its subscribers if it changed."""
+        cell = plain(status)
+        cell.pop("time")
+        if cell == self._last_cell:
+            return
+        self._last_cell = cell
+        message, now = self.message("cell", cell), time.monotonic()
+        for client in list(self.clients):
+            if "cell" in client.topics:
+                client.offer(message, now)
 
     def tick(self, now: float) -> None:
         snapshot = self.ctx.twin.snapshot()
@@ -122,12 +138,8 @@ class Broadcaster:
                                                                           key=lambda r: r["id"])))
         if now - self._last_cell_poll >= CELL_PERIOD and any(
                 "cell" in c.topics for c in self.clients):
-            self._last_cell_poll = now
-            cell = plain(self.ctx.cell.status())
-            cell.pop("time")
-            if cell != self._last_cell:
-                self._last_cell = cell
-                messages["cell"] = self.message("cell", cell)
+            self._last_cell_poll = now  # what changes without a notice (the record's metrics)
+            self.offer_cell(self.ctx.cell.status())
         for client in list(self.clients):
             for topic, message in messages.items():
                 if topic not in client.topics:
@@ -164,6 +176,10 @@ async def telemetry(websocket: WebSocket) -> None:
         return
     client.control.append(broadcaster.message("hello", {
         "session": ctx.session, "topics": sorted(topics), "rate_hz": rate}))
+    if "cell" in topics:  # where the cell is now, then every change
+        cell = plain(ctx.cell.status())
+        cell.pop("time")
+        client.offer(broadcaster.message("cell", cell), time.monotonic())
     broadcaster.clients.add(client)
     receiver = asyncio.create_task(_drain(websocket, client))
     try:

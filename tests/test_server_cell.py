@@ -61,6 +61,8 @@ def test_the_cell_runs_a_mes_job_over_rest(server):
         with connect(url) as ws:
             ws.send(json.dumps({"subscribe": ["cell"], "rate_hz": 10}))
             assert json.loads(ws.recv(timeout=5))["topic"] == "hello"
+            now = json.loads(ws.recv(timeout=5))  # where the cell is, at once
+            assert now["topic"] == "cell" and now["data"]["mode"] == "stopped"
             started = mes.post("/cell/start")
             assert started.status_code == 200 and started.json()["mode"] == "running"
             phases = set()
