@@ -22,6 +22,7 @@ channels. {"cmd": "empty_rack", "rack": name} is the operator emptying a scrap r
 from __future__ import annotations
 
 import contextlib
+import gc
 import json
 import os
 import random
@@ -205,6 +206,10 @@ class Emulator:
         # the emulator stands in for a microcontroller that never waits for a CPU: ahead of
         # the control loop and everything else when allowed
         prefer_realtime(EMULATOR_FIFO, EMULATOR_NICE)
+        # what exists now lives as long as the process: out of the collector's full passes
+        # (6 ms each over ~23,000 objects here, in a 1 ms period)
+        gc.collect()
+        gc.freeze()
         period = 1.0 / self.settings.rate_hz
         period_us = round(period * 1e6)
         next_tick = time.monotonic()

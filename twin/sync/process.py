@@ -17,6 +17,7 @@ Plans are checked in the parent's own shadow before they are sent.
 from __future__ import annotations
 
 import contextlib
+import gc
 import itertools
 import multiprocessing
 import sys
@@ -194,6 +195,8 @@ def _serve(config: ProcessConfig, requests: Connection, events: Connection,
     link.start()
     recorder = Recorder(config.database) if config.database else None
     loop = SyncLoop(config.model, link, config.settings, recorder, config.layout)
+    gc.collect()  # what exists now lives as long as the process: out of the full passes
+    gc.freeze()
     loop.start()
     send_lock = threading.Lock()
     running = True
