@@ -122,10 +122,12 @@ def main() -> None:
     args = parser.parse_args()
     pieces = 3 if args.quick else 8
     default = run(pieces, CellSettings())
+    full = run(pieces, CellSettings(speed=1.0))
     seed = run(pieces, CellSettings(profile="quintic", joint_duration=5.0,
                                     line_timing="constant", line_duration=3.0))
     rows = []
-    for name, r in (("default limits (minimum time)", default),
+    for name, r in ((f"default: minimum time at {CellSettings().speed:.0%} of the limits",
+                     default), ("minimum time at 100 % of the limits", full),
                     ("seed timings (5 s joint, 3 s line)", seed)):
         rows.append([name, str(r["done"]), f"{r['cycle_median']:.2f}", f"{r['cycle_max']:.2f}",
                      f"{r['per_minute']:.2f}", str(r["moves"]), f"{r['ratio_median']:.3f}",
