@@ -46,6 +46,17 @@ def here(loop: SyncLoop) -> np.ndarray:
     return np.array(loop.snapshot().q)
 
 
+def at_full_speed(loop: SyncLoop, model) -> tuple[np.ndarray, int]:
+    """Start a 2 rad minimum-time j1 move; return (its start, its id) once j1 passes
+    1.5 rad/s."""
+    start = here(loop)
+    motion = loop.execute(plan_joint(model, start, start + np.array([2.0, 0, 0, 0]),
+                                     "jerk")).result(5)
+    loop.wait_for(lambda s: s.motion is not None and s.motion.id == motion
+                  and abs(s.qd[0]) > 1.5, 5)
+    return start, motion
+
+
 def test_seed_motions_reach_their_targets_within_1_mm(cell, model):
     emulator, loop, _ = cell
     q1 = ik_closed_form(model, SEED_P1, SEED_PITCH, near=here(loop)).joints
@@ -193,11 +204,7 @@ def test_a_reset_waits_for_the_brake_and_the_next_plan_starts_at_rest(cell, mode
     """A fault at full speed: the arm brakes; a reset asked for at once completes only when
     it has stopped, where it stopped, so the move planned from there runs cleanly."""
     _, loop, _ = cell
-    start = here(loop)
-    motion = loop.execute(plan_joint(model, start, start + np.array([2.0, 0, 0, 0]),
-                                     "jerk")).result(5)
-    loop.wait_for(lambda s: s.motion is not None and s.motion.id == motion
-                  and abs(s.qd[0]) > 1.5, 5)
+    start, motion = at_full_speed(loop, model)
     loop.raise_fault("VACUUM_LOST", {"vacuum_kpa": -12.0}).result(2)  # category 2: brake
     loop.acknowledge().result(2)
     asked = time.monotonic()
@@ -212,16 +219,13 @@ def test_a_reset_waits_for_the_brake_and_the_next_plan_starts_at_rest(cell, mode
 
 
 def test_a_held_up_emulator_catches_up_without_a_following_error(cell, model):
-    """The machine stops running the emulator for 60 ms in a move at full speed (as a VM's
-    host does now and then): the setpoints that queued meanwhile reach the firmware at the
-    times they were sent, the emulated device catches up, and the arm keeps to its plan."""
+    """The machine stops running the emulator for 90 ms in a move at full speed (as a VM's
+    host does now and then; the twin calls feedback older than 100 ms a timeout): the
+    emulated device catches up on its own clock, firmware and physics together, and the arm
+    keeps to its plan (a firmware on the wall clock stepped 60 ms of motion at once here)."""
     emulator, loop, _ = cell
-    start = here(loop)
-    motion = loop.execute(plan_joint(model, start, start + np.array([2.0, 0, 0, 0]),
-                                     "jerk")).result(5)
-    loop.wait_for(lambda s: s.motion is not None and s.motion.id == motion
-                  and abs(s.qd[0]) > 1.5, 5)
-    emulator.command(cmd="faults", freeze_ms=60)
+    _, motion = at_full_speed(loop, model)
+    emulator.command(cmd="faults", freeze_ms=90)
     status = loop.wait_motion(motion, 10)
     assert status.outcome == "succeeded", status.reason
     assert max(status.worst_error) < 0.02

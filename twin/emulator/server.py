@@ -1,12 +1,11 @@
 """The emulator process: a pseudo terminal speaking the serial protocol, the controller's
 firmware model and the plant, in real time at the controller's rate.
 
-The device's clock is the emulated one (one control period per tick, the plant's time). A
-microcontroller is never held up; this process sometimes is (the machine did not run it):
-it then catches up period by period, and the frames that queued meanwhile reach the firmware
-at the times they were sent (a setpoint's host stamp through the clock offset seen while on
-time), not all at once, so the arm moves as if nothing had happened. Held up for more than
-0.25 s, it gives that time up.
+The device's clock is the emulated one: one control period per tick, the plant's own time.
+A microcontroller is never held up; this process sometimes is (the machine did not run it):
+it then catches up period by period, the firmware and the physics stepping together, so a
+hold-up delays the feedback but never jumps the drives. Held up for more than 0.25 s, it
+gives that time up.
 
 The host opens the pty's slave path (or the stable symlink given with --link, like
 /dev/serial/by-id/...) exactly as it opens /dev/ttyACM0. Faults are injected by flags at
@@ -47,11 +46,9 @@ from ..link.protocol import (
     ControllerState,
     EStop,
     Inputs,
-    Message,
     Part,
     PieceKind,
     ProtocolError,
-    Setpoint,
     State,
     decode,
     encode,
@@ -69,8 +66,6 @@ EMULATOR_FIFO = 20
 EMULATOR_NICE = -10
 #: held up for longer than this (s), the emulator gives the time up instead of catching up
 MAX_BEHIND_S = 0.25
-#: behind real time by less than this (us), the emulator counts as on time
-CATCH_UP_US = 2_000
 
 
 @dataclass
@@ -121,12 +116,7 @@ class Emulator:
         self.plant = Plant(1.0 / settings.rate_hz, settings.layout, settings.parts)
         self.plant.set_joints(self.model.pose("home"))
         self.feeder = Feeder(self.plant, settings.stream)
-        self.start = time.monotonic()
         self.clock_us = 0  # the emulated device's clock: one control period per tick
-        self.inbox: deque[tuple[int, Message, int]] = deque()  # (arrival us, message, seq)
-        self._host_offset: int | None = None  # device clock - host stamp, on time, us
-        self._host_raw: int | None = None  # the last host stamp (u32) and its unwrapped value
-        self._host_us = 0
         self.controller = self._new_controller()
         self.decoder = Decoder()
         self.master: int | None = None
@@ -153,10 +143,6 @@ class Emulator:
     def now_us(self) -> int:
         """The device's clock, us: the control periods run so far (the plant's time)."""
         return self.clock_us
-
-    def behind_us(self) -> int:
-        """How far the emulated device is behind real time, us (0 when on time)."""
-        return max(0, int((time.monotonic() - self.start) * 1e6) - self.clock_us)
 
     def _new_controller(self) -> Controller:
         lim = self.model.limits
@@ -231,7 +217,6 @@ class Emulator:
             self._serve_control()
             if self.master is not None:
                 self._receive()
-            self._deliver()
             self._tick()
             device = self.now_us() * 1e-6
             if self.master is not None and device >= next_feedback:
@@ -265,8 +250,7 @@ class Emulator:
             if delay > 0:
                 time.sleep(delay)
             elif delay < -MAX_BEHIND_S:  # too far behind to catch up: that time is lost
-                next_tick = time.monotonic()
-                self.start += -delay  # (the device's clock does not jump)
+                next_tick = time.monotonic()  # (the device's clock does not jump)
         self._close_pty()
         self.plant.close()
 
@@ -291,36 +275,9 @@ class Emulator:
             except ProtocolError:
                 self.counters["protocol_errors"] += 1
                 continue
-            self.inbox.append((self._arrival(message), message, frame.seq))
-
-    def _arrival(self, message: Message) -> int:
-        """When a frame reached the device, on its clock (us). On time: now. After the
-        emulator's process was held up (the machine did not run it), the frames that queued
-        meanwhile arrived over that time, not at once: a setpoint at its host stamp mapped by
-        the offset seen while on time, other frames with the frame before them."""
-        now, last = self.now_us(), self.inbox[-1][0] if self.inbox else 0
-        if not isinstance(message, Setpoint):
-            return max(now, last)
-        delta = (message.host_time_us - (self._host_raw or 0)) & 0xFFFFFFFF
-        self._host_us += delta - (1 << 32) if delta >= 1 << 31 else delta
-        self._host_raw = message.host_time_us
-        if self.behind_us() < CATCH_UP_US:  # on time: learn the offset from this frame
-            offset = now - self._host_us
-            self._host_offset = offset if self._host_offset is None else min(
-                self._host_offset, offset)
-            return max(now, last)
-        if self._host_offset is None:
-            return max(now, last)
-        # (never later than real time: a stamp from a restarted host cannot hold a frame)
-        return max(now, last, min(self._host_us + self._host_offset, now + self.behind_us()))
-
-    def _deliver(self) -> None:
-        """Hand the frames that have arrived by now to the firmware, in order; an e-stop's
-        answer jumps the outgoing queue."""
-        now = self.now_us()
-        while self.inbox and self.inbox[0][0] <= now:
-            _, message, seq = self.inbox.popleft()
-            ack = self.controller.handle(message, seq, now)
+            # frames apply as they are decoded (no command queue); an e-stop's answer also
+            # jumps the outgoing queue
+            ack = self.controller.handle(message, frame.seq, self.now_us())
             self._queue(ack, first=isinstance(message, EStop))
 
     def _inputs(self) -> Inputs:
