@@ -98,10 +98,17 @@ class Broadcaster:
             with contextlib.suppress(Exception):  # one bad tick must not end the fan-out
                 self.tick(time.monotonic())
 
+    @staticmethod
+    def cell_data(status: Any) -> dict[str, Any]:
+        """The cell's status as the `cell` topic's data (without its timestamp, so equal
+        states compare equal)."""
+        cell: dict[str, Any] = plain(status)
+        cell.pop("time")
+        return cell
+
     def offer_cell(self, status: Any) -> None:
         """Send the cell's status to its subscribers if it changed."""
-        cell = plain(status)
-        cell.pop("time")
+        cell = self.cell_data(status)
         if cell == self._last_cell:
             return
         self._last_cell = cell
@@ -177,9 +184,8 @@ async def telemetry(websocket: WebSocket) -> None:
     client.control.append(broadcaster.message("hello", {
         "session": ctx.session, "topics": sorted(topics), "rate_hz": rate}))
     if "cell" in topics:  # where the cell is now, then every change
-        cell = plain(ctx.cell.status())
-        cell.pop("time")
-        client.offer(broadcaster.message("cell", cell), time.monotonic())
+        client.offer(broadcaster.message("cell", broadcaster.cell_data(ctx.cell.status())),
+                     time.monotonic())
     broadcaster.clients.add(client)
     receiver = asyncio.create_task(_drain(websocket, client))
     try:

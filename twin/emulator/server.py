@@ -191,7 +191,8 @@ class Emulator:
     def run(self) -> None:
         # the emulator stands in for a microcontroller that never waits for a CPU: ahead of
         # the control loop and everything else when allowed
-        prefer_realtime(EMULATOR_FIFO, EMULATOR_NICE)
+        print(f"armtwin emulator: scheduling {prefer_realtime(EMULATOR_FIFO, EMULATOR_NICE)}",
+              file=sys.stderr, flush=True)
         # what exists now lives as long as the process: out of the collector's full passes
         # (6 ms each over ~23,000 objects here, in a 1 ms period)
         gc.collect()

@@ -609,13 +609,11 @@ class SyncLoop(SnapshotSource):
             raise Conflict(f"the plan starts {gap:.4f} rad from the arm's position "
                            f"(tolerance {self.settings.start_tolerance} rad): plan from the "
                            f"current state", state=self.lifecycle.value)
-        if self._estimate_qd is not None:  # a plan starts from rest: a moving arm would
-            speed = np.abs(self._estimate_qd)  # fail its first cycles
-            if float(speed.max()) > self.settings.start_velocity_tolerance:
-                j = int(np.argmax(speed))
-                raise Conflict(f"the arm is still moving ({self.model.joint_names[j]} at "
-                               f"{self._estimate_qd[j]:.3f} rad/s): start when it has "
-                               f"stopped", state=self.lifecycle.value)
+        j = self._moving_joint()  # a plan starts from rest: a moving arm fails its first cycles
+        if j is not None and self._estimate_qd is not None:
+            raise Conflict(f"the arm is still moving ({self.model.joint_names[j]} at "
+                           f"{self._estimate_qd[j]:.3f} rad/s): start when it has stopped",
+                           state=self.lifecycle.value)
         monitor = MotionMonitor(plan, self.settings.tolerances, self.model.joint_names)
         self._motion = (motion_id, plan, monitor, 0.0)
         self._guard, self._peak_force = guard_n, 0.0
@@ -780,13 +778,21 @@ class SyncLoop(SnapshotSource):
         latest = self.link.latest()
         return bool(latest and latest[0].state == ControllerState.ENABLED)
 
+    def _moving_joint(self) -> int | None:
+        """The fastest joint if the estimate says the arm is not at rest
+        (start_velocity_tolerance), else None."""
+        if self._estimate_qd is None:
+            return None
+        speed = np.abs(self._estimate_qd)
+        j = int(np.argmax(speed))
+        return j if speed[j] > self.settings.start_velocity_tolerance else None
+
     def _try_reset(self) -> bool:
         """Complete a reset once the causes of every stopping fault are gone (warnings and
         the cell's own faults, which stop nothing, stay listed) and the fault's brake has
         brought the arm to rest (a reset never cuts a brake short); the hold point is the
         measured one."""
-        if self._braking_outcome or (self._estimate_qd is not None and float(np.max(np.abs(
-                self._estimate_qd))) > self.settings.start_velocity_tolerance):
+        if self._braking_outcome or self._moving_joint() is not None:
             return False
         removed, remaining = self.faults.reset()
         if self.recorder is not None:

@@ -190,7 +190,8 @@ def _serve(config: ProcessConfig, requests: Connection, events: Connection,
     sys.setswitchinterval(SWITCH_INTERVAL)
     # a real-time loop: ahead of the API, the browser and the tests when allowed; its
     # threads (the loop, the link's reader, the requests) inherit it
-    prefer_realtime(LOOP_FIFO, LOOP_NICE)
+    print(f"armtwin control loop: scheduling {prefer_realtime(LOOP_FIFO, LOOP_NICE)}",
+          file=sys.stderr, flush=True)
     link = SerialLink(config.url, config.baudrate)
     link.start()
     recorder = Recorder(config.database) if config.database else None
