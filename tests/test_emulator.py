@@ -26,6 +26,7 @@ from twin.link.protocol import (
     Suction,
 )
 from twin.link.transport import SerialLink
+from twin.sync.estimator import DeviceClock
 from twin.trajectory import JointTrajectory, plan_joint
 
 STREAM_HZ = 100.0
@@ -52,8 +53,12 @@ def enable(link: SerialLink) -> np.ndarray:
 
 
 def stream(link: SerialLink, plan: JointTrajectory) -> list[float]:
-    """Send the plan's setpoints in real time; the worst joint error (rad) seen per state."""
+    """Send the plan's setpoints in real time; per state frame, the worst joint error (rad)
+    against the plan at the instant the controller measured it (its device timestamp on the
+    host clock, as the twin maps it: a frame delayed on its way is compared with its own
+    instant, not with now)."""
     samples = plan.sample(1.0 / STREAM_HZ)
+    clock = DeviceClock()
     start = time.monotonic()
     errors = []
     for t, q, qd in zip(samples.t, samples.q, samples.qd, strict=True):
@@ -61,8 +66,9 @@ def stream(link: SerialLink, plan: JointTrajectory) -> list[float]:
         if delay > 0:
             time.sleep(delay)
         link.send(Setpoint(int(t * 1e6), tuple(q), tuple(qd)))
-        state, _ = link.latest()
-        planned, _, _ = plan.evaluate(np.array([max(0.0, time.monotonic() - start - 0.004)]))
+        state, received = link.latest()
+        measured = clock.host_time(state.device_time_us, received)
+        planned, _, _ = plan.evaluate(np.array([max(0.0, measured - start)]))
         errors.append(float(np.max(np.abs(np.array(state.position) - planned[0]))))
     return errors
 
