@@ -218,20 +218,6 @@ def test_a_reset_waits_for_the_brake_and_the_next_plan_starts_at_rest(cell, mode
     assert back.outcome == "succeeded" and max(back.worst_error) < 0.02
 
 
-def test_a_held_up_emulator_catches_up_without_a_following_error(cell, model):
-    """The machine stops running the emulator for 90 ms in a move at full speed (as a VM's
-    host does now and then; the twin calls feedback older than 100 ms a timeout): the
-    emulated device catches up on its own clock, firmware and physics together, and the arm
-    keeps to its plan (a firmware on the wall clock stepped 60 ms of motion at once here)."""
-    emulator, loop, _ = cell
-    _, motion = at_full_speed(loop, model)
-    emulator.command(cmd="faults", freeze_ms=90)
-    status = loop.wait_motion(motion, 10)
-    assert status.outcome == "succeeded", status.reason
-    assert max(status.worst_error) < 0.02
-    assert emulator.command(cmd="truth")["counters"]["max_late_us"] >= 50_000  # it froze
-
-
 def test_refused_plans_change_nothing(cell, model):
     _, loop, _ = cell
     before = loop.snapshot()

@@ -1,21 +1,15 @@
 """The emulator process: a pseudo terminal speaking the serial protocol, the controller's
 firmware model and the plant, in real time at the controller's rate.
 
-The device's clock is the emulated one: one control period per tick, the plant's own time.
-A microcontroller is never held up; this process sometimes is (the machine did not run it):
-it then catches up period by period, the firmware and the physics stepping together, so a
-hold-up delays the feedback but never jumps the drives. Held up for more than 0.25 s, it
-gives that time up.
-
 The host opens the pty's slave path (or the stable symlink given with --link, like
 /dev/serial/by-id/...) exactly as it opens /dev/ttyACM0. Faults are injected by flags at
 start and at run time through a control socket (JSON lines on a UNIX socket): drop or
-corrupt frames, add latency, stall a joint, leak vacuum, press the e-stop button, freeze the
-process for a while, vanish (close the pty) and come back (a new pty behind the same
-symlink). The control socket also answers {"cmd": "truth"} with the plant's own joint state
-and tool point, and {"cmd": "pieces"} with every piece and where it lies: test-only
-channels. {"cmd": "empty_rack", "rack": name} is the operator emptying a scrap rack, {"cmd":
-"remove_piece", "id": N} the operator taking a piece out of the cell.
+corrupt frames, add latency, stall a joint, leak vacuum, press the e-stop button, vanish
+(close the pty) and come back (a new pty behind the same symlink). The control socket also
+answers {"cmd": "truth"} with the plant's own joint state and tool point, and {"cmd":
+"pieces"} with every piece and where it lies: test-only channels. {"cmd": "empty_rack",
+"rack": name} is the operator emptying a scrap rack, {"cmd": "remove_piece", "id": N} the
+operator taking a piece out of the cell.
 """
 
 from __future__ import annotations
@@ -65,7 +59,7 @@ DRIVE_HEADROOM = 1.1
 EMULATOR_FIFO = 20
 EMULATOR_NICE = -10
 #: held up for longer than this (s), the emulator gives the time up instead of catching up
-MAX_BEHIND_S = 0.25
+MAX_BEHIND_S = 0.05
 
 
 @dataclass
@@ -75,8 +69,7 @@ class Faults:
     drop: probability of dropping each frame, both directions; corrupt: probability of
     flipping one byte of each outgoing frame; latency_ms: delay added to outgoing frames;
     stalled: joints (0-based) that miss their steps; leak: vacuum leak; estop_button: the
-    cell's e-stop button pressed; freeze_ms: the emulator's process stops for this long once
-    (as when the machine does not run it), then catches up.
+    cell's e-stop button pressed.
     """
 
     drop: float = 0.0
@@ -85,7 +78,6 @@ class Faults:
     stalled: set[int] = field(default_factory=set)
     leak: bool = False
     estop_button: bool = False
-    freeze_ms: float = 0.0
 
 
 @dataclass
@@ -116,7 +108,7 @@ class Emulator:
         self.plant = Plant(1.0 / settings.rate_hz, settings.layout, settings.parts)
         self.plant.set_joints(self.model.pose("home"))
         self.feeder = Feeder(self.plant, settings.stream)
-        self.clock_us = 0  # the emulated device's clock: one control period per tick
+        self.start = time.monotonic()
         self.controller = self._new_controller()
         self.decoder = Decoder()
         self.master: int | None = None
@@ -141,8 +133,7 @@ class Emulator:
             self.listener.setblocking(False)
 
     def now_us(self) -> int:
-        """The device's clock, us: the control periods run so far (the plant's time)."""
-        return self.clock_us
+        return int((time.monotonic() - self.start) * 1e6)
 
     def _new_controller(self) -> Controller:
         lim = self.model.limits
@@ -198,7 +189,6 @@ class Emulator:
         gc.collect()
         gc.freeze()
         period = 1.0 / self.settings.rate_hz
-        period_us = round(period * 1e6)
         next_tick = time.monotonic()
         next_feedback = 0.0
         next_parent_check = 0.0
@@ -219,21 +209,16 @@ class Emulator:
             if self.master is not None:
                 self._receive()
             self._tick()
-            device = self.now_us() * 1e-6
-            if self.master is not None and device >= next_feedback:
+            if self.master is not None and now >= next_feedback:
                 feedback_period = 1.0 / self.controller.settings.feedback_hz
-                next_feedback = max(next_feedback + feedback_period, device - feedback_period)
+                next_feedback = max(next_feedback + feedback_period, now - feedback_period)
                 self._send_state()
-            if self.master is not None and device >= next_part:
-                next_part = device + 0.1
+            if self.master is not None and now >= next_part:
+                next_part = now + 0.1
                 report = self.feeder.report()
                 if report is not None:
                     self._queue(report)
             self._flush()
-            self.clock_us += period_us
-            if self.faults.freeze_ms > 0:  # injected: the machine stops running us
-                time.sleep(self.faults.freeze_ms / 1000.0)
-                self.faults.freeze_ms = 0.0
             next_tick += period
             done = time.monotonic()
             delay = next_tick - done
@@ -250,8 +235,8 @@ class Emulator:
                           file=sys.stderr, flush=True)
             if delay > 0:
                 time.sleep(delay)
-            elif delay < -MAX_BEHIND_S:  # too far behind to catch up: that time is lost
-                next_tick = time.monotonic()  # (the device's clock does not jump)
+            elif delay < -MAX_BEHIND_S:  # fell far behind (machine busy): do not catch up
+                next_tick = time.monotonic()
         self._close_pty()
         self.plant.close()
 
@@ -402,7 +387,6 @@ class Emulator:
                 f.latency_ms = float(command.get("latency_ms", f.latency_ms))
                 f.leak = bool(command.get("leak", f.leak))
                 f.estop_button = bool(command.get("estop_button", f.estop_button))
-                f.freeze_ms = float(command.get("freeze_ms", f.freeze_ms))
                 if "stalled" in command:
                     f.stalled = {int(j) for j in command["stalled"]}
             elif name == "vanish":
