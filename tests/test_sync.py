@@ -218,6 +218,24 @@ def test_a_reset_waits_for_the_brake_and_the_next_plan_starts_at_rest(cell, mode
     assert back.outcome == "succeeded" and max(back.worst_error) < 0.02
 
 
+def test_a_held_up_emulator_catches_up_without_a_following_error(cell, model):
+    """The machine stops running the emulator for 60 ms in a move at full speed (as this
+    VM does now and then): the emulated device runs the overdue periods back to back,
+    firmware and physics together, with the setpoints that queued meanwhile handed over at
+    the times they were sent, and the arm keeps to its plan. (An emulator that stepped the
+    hold-up's motion at once aborted this move on j1 at 0.083 rad.)"""
+    emulator, loop, _ = cell
+    _, motion = at_full_speed(loop, model)
+    before = emulator.command(cmd="truth")["counters"]["caught_up_ticks"]
+    emulator.command(cmd="faults", freeze_ms=60)
+    status = loop.wait_motion(motion, 10)
+    assert status.outcome == "succeeded", status.reason
+    assert max(status.worst_error) < 0.02
+    counters = emulator.command(cmd="truth")["counters"]
+    assert counters["caught_up_ticks"] - before >= 50  # it froze and caught up
+    assert counters["lost_us"] == 0
+
+
 def test_refused_plans_change_nothing(cell, model):
     _, loop, _ = cell
     before = loop.snapshot()

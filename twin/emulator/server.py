@@ -1,6 +1,15 @@
 """The emulator process: a pseudo terminal speaking the serial protocol, the controller's
 firmware model and the plant, in real time at the controller's rate.
 
+A microcontroller is never held up; this process sometimes is (the machine did not run it,
+or a step of its own took long). The device's clock is real time, one control period per
+tick; when periods are overdue the emulator runs them back to back, firmware and physics
+together at each period's own time, and hands each frame that queued meanwhile to the
+firmware at the time it was sent (a setpoint's or heartbeat's host stamp, through the
+smallest offset seen between that stamp and its arrival), so the arm moves as if nothing had
+happened and only the feedback is late. Held up for more than a second, it gives that time
+up.
+
 The host opens the pty's slave path (or the stable symlink given with --link, like
 /dev/serial/by-id/...) exactly as it opens /dev/ttyACM0. Faults are injected by flags at
 start and at run time through a control socket (JSON lines on a UNIX socket): drop or
@@ -19,6 +28,7 @@ import gc
 import json
 import os
 import random
+import resource
 import socket
 import sys
 import time
@@ -39,10 +49,13 @@ from ..link.protocol import (
     BeltMode,
     ControllerState,
     EStop,
+    Heartbeat,
     Inputs,
+    Message,
     Part,
     PieceKind,
     ProtocolError,
+    Setpoint,
     State,
     decode,
     encode,
@@ -58,8 +71,10 @@ DRIVE_HEADROOM = 1.1
 #: the emulator's scheduling priority: SCHED_FIFO priority (above the loop's), else nice
 EMULATOR_FIFO = 20
 EMULATOR_NICE = -10
-#: held up for longer than this (s), the emulator gives the time up instead of catching up
-MAX_BEHIND_S = 0.05
+#: held up for longer than this (us), the emulator gives the time up instead of catching up
+MAX_BEHIND_US = 1_000_000
+#: a host stamp further than this (us) from the offset learnt so far: the host's clock changed
+HOST_CLOCK_JUMP_US = 500_000
 
 
 @dataclass
@@ -69,7 +84,8 @@ class Faults:
     drop: probability of dropping each frame, both directions; corrupt: probability of
     flipping one byte of each outgoing frame; latency_ms: delay added to outgoing frames;
     stalled: joints (0-based) that miss their steps; leak: vacuum leak; estop_button: the
-    cell's e-stop button pressed.
+    cell's e-stop button pressed; freeze_ms: the emulator's process stops for this long once
+    (as when the machine does not run it), then catches up.
     """
 
     drop: float = 0.0
@@ -78,6 +94,7 @@ class Faults:
     stalled: set[int] = field(default_factory=set)
     leak: bool = False
     estop_button: bool = False
+    freeze_ms: float = 0.0
 
 
 @dataclass
@@ -109,6 +126,11 @@ class Emulator:
         self.plant.set_joints(self.model.pose("home"))
         self.feeder = Feeder(self.plant, settings.stream)
         self.start = time.monotonic()
+        self.clock_us = 0  # the device's clock: the time of the current control period, us
+        self.inbox: deque[tuple[int, Message, int]] = deque()  # (arrival us, message, seq)
+        self._host_offset: int | None = None  # arrival - host stamp, the smallest seen, us
+        self._host_raw: int | None = None  # the last host stamp (u32) ...
+        self._host_us = 0  # ... and unwrapped
         self.controller = self._new_controller()
         self.decoder = Decoder()
         self.master: int | None = None
@@ -121,7 +143,7 @@ class Emulator:
         # link counters, and the control tick's timing: periods that started > 2 ms late
         self.counters = {"rx_frames": 0, "tx_frames": 0, "tx_dropped": 0, "rx_dropped": 0,
                          "tx_overflow": 0, "protocol_errors": 0, "ticks": 0, "late_ticks": 0,
-                         "max_late_us": 0}
+                         "max_late_us": 0, "caught_up_ticks": 0, "lost_us": 0}
         self._open_pty()
         self.listener: socket.socket | None = None
         if settings.control:
@@ -133,6 +155,12 @@ class Emulator:
             self.listener.setblocking(False)
 
     def now_us(self) -> int:
+        """The device's clock, us: the time of the control period being run (real time, or
+        behind it while catching up)."""
+        return self.clock_us
+
+    def wall_us(self) -> int:
+        """Real time since the emulator started, us."""
         return int((time.monotonic() - self.start) * 1e6)
 
     def _new_controller(self) -> Controller:
@@ -188,55 +216,71 @@ class Emulator:
         # (6 ms each over ~23,000 objects here, in a 1 ms period)
         gc.collect()
         gc.freeze()
-        period = 1.0 / self.settings.rate_hz
-        next_tick = time.monotonic()
-        next_feedback = 0.0
+        period_us = round(1e6 / self.settings.rate_hz)
+        self.clock_us = self.wall_us()
+        next_feedback = next_part = self.clock_us
         next_parent_check = 0.0
-        next_part = 0.0
         next_report = 0.0
         while self.running:
-            now, cpu = time.monotonic(), time.thread_time()
-            if self.settings.parent_pid is not None and now >= next_parent_check:
-                next_parent_check = now + 0.5
+            wall = time.monotonic()
+            usage = resource.getrusage(resource.RUSAGE_THREAD)
+            if self.settings.parent_pid is not None and wall >= next_parent_check:
+                next_parent_check = wall + 0.5
                 if os.getppid() != self.settings.parent_pid:
                     break  # the process that started us is gone
-            if self.vanished_until is not None and now >= self.vanished_until:
+            if self.vanished_until is not None and wall >= self.vanished_until:
                 self.vanished_until = None
                 self.controller = self._new_controller()  # powered up again: BOOT
                 self.decoder = Decoder()
                 self._open_pty()
             self._serve_control()
+            served = time.monotonic()
+            behind = self.wall_us() - self.clock_us
+            if behind > MAX_BEHIND_US:  # held up too long to catch up: that time is lost
+                self.counters["lost_us"] += behind - period_us
+                self.clock_us += behind - period_us
             if self.master is not None:
                 self._receive()
-            self._tick()
-            if self.master is not None and now >= next_feedback:
-                feedback_period = 1.0 / self.controller.settings.feedback_hz
-                next_feedback = max(next_feedback + feedback_period, now - feedback_period)
-                self._send_state()
-            if self.master is not None and now >= next_part:
-                next_part = now + 0.1
+            due = max(1, (self.wall_us() - self.clock_us) // period_us)
+            for _ in range(due):  # one period, or the overdue ones back to back
+                self.clock_us += period_us
+                self._deliver()
+                self._tick()
+                if self.master is not None and self.clock_us >= next_feedback:
+                    feedback_us = 1_000_000 // self.controller.settings.feedback_hz
+                    next_feedback = max(next_feedback + feedback_us, self.clock_us - feedback_us)
+                    self._send_state()
+            ticked = time.monotonic()
+            self.counters["ticks"] += due
+            self.counters["caught_up_ticks"] += due - 1
+            if self.master is not None and self.clock_us >= next_part:
+                next_part = self.clock_us + 100_000
                 report = self.feeder.report()
                 if report is not None:
                     self._queue(report)
             self._flush()
-            next_tick += period
+            if self.faults.freeze_ms > 0:  # injected: the machine stops running us
+                time.sleep(self.faults.freeze_ms / 1000.0)
+                self.faults.freeze_ms = 0.0
             done = time.monotonic()
-            delay = next_tick - done
-            self.counters["ticks"] += 1
-            if delay < -0.002:  # the firmware's real-time health: a late control period
+            late = self.wall_us() - (self.clock_us + period_us)  # past the next period's start
+            if late > 2_000:  # the firmware's real-time health: a late control period
                 self.counters["late_ticks"] += 1
-                self.counters["max_late_us"] = max(self.counters["max_late_us"],
-                                                   int(-delay * 1e6))
-                if delay < -0.02 and done >= next_report:  # worth a line in the log
+                self.counters["max_late_us"] = max(self.counters["max_late_us"], late)
+                if late > 20_000 and done >= next_report:  # worth a line in the log
                     next_report = done + 0.5
-                    print(f"armtwin emulator: control period {-delay * 1e3:.1f} ms late at "
-                          f"{self.now_us() * 1e-6:.3f} s (this period took {(done - now) * 1e3:.1f}"
-                          f" ms, {(time.thread_time() - cpu) * 1e3:.1f} ms of it on the CPU)",
+                    used = resource.getrusage(resource.RUSAGE_THREAD)
+                    print(f"armtwin emulator: {late / 1e3:.1f} ms behind at "
+                          f"{self.clock_us * 1e-6:.3f} s, catching up (this pass took "
+                          f"{(done - wall) * 1e3:.1f} ms: control socket "
+                          f"{(served - wall) * 1e3:.1f} ms, {due} periods "
+                          f"{(ticked - served) * 1e3:.1f} ms; on the CPU "
+                          f"{(used.ru_utime - usage.ru_utime) * 1e3:.1f} ms user, "
+                          f"{(used.ru_stime - usage.ru_stime) * 1e3:.1f} ms system; "
+                          f"{used.ru_minflt - usage.ru_minflt} page faults)",
                           file=sys.stderr, flush=True)
-            if delay > 0:
-                time.sleep(delay)
-            elif delay < -MAX_BEHIND_S:  # fell far behind (machine busy): do not catch up
-                next_tick = time.monotonic()
+            if late < 0:
+                time.sleep(-late * 1e-6)
         self._close_pty()
         self.plant.close()
 
@@ -261,9 +305,33 @@ class Emulator:
             except ProtocolError:
                 self.counters["protocol_errors"] += 1
                 continue
-            # frames apply as they are decoded (no command queue); an e-stop's answer also
-            # jumps the outgoing queue
-            ack = self.controller.handle(message, frame.seq, self.now_us())
+            self.inbox.append((self._arrival(message), message, frame.seq))
+
+    def _arrival(self, message: Message) -> int:
+        """When a frame read now reached the device, on its clock (us): on time, now; after a
+        hold-up, when it was sent. A stamped frame (setpoint, heartbeat) at its host stamp
+        plus the smallest (arrival - stamp) seen, other frames with the frame before them;
+        never before the frame before it, never after now."""
+        now = self.wall_us()
+        floor = self.inbox[-1][0] if self.inbox else self.clock_us
+        if not isinstance(message, Setpoint | Heartbeat):
+            return floor
+        delta = (message.host_time_us - (self._host_raw or 0)) & 0xFFFFFFFF
+        self._host_us += delta - (1 << 32) if delta >= 1 << 31 else delta
+        self._host_raw = message.host_time_us
+        offset = now - self._host_us
+        if self._host_offset is None or abs(offset - self._host_offset) > HOST_CLOCK_JUMP_US:
+            self._host_offset = offset  # the first stamp, or a host with another clock
+        else:
+            self._host_offset = min(self._host_offset, offset)
+        return min(max(self._host_us + self._host_offset, floor), now)
+
+    def _deliver(self) -> None:
+        """Hand the frames that have arrived by this period to the firmware, in order; an
+        e-stop's answer jumps the outgoing queue."""
+        while self.inbox and self.inbox[0][0] <= self.clock_us:
+            _, message, seq = self.inbox.popleft()
+            ack = self.controller.handle(message, seq, self.clock_us)
             self._queue(ack, first=isinstance(message, EStop))
 
     def _inputs(self) -> Inputs:
@@ -387,6 +455,7 @@ class Emulator:
                 f.latency_ms = float(command.get("latency_ms", f.latency_ms))
                 f.leak = bool(command.get("leak", f.leak))
                 f.estop_button = bool(command.get("estop_button", f.estop_button))
+                f.freeze_ms = float(command.get("freeze_ms", f.freeze_ms))
                 if "stalled" in command:
                     f.stalled = {int(j) for j in command["stalled"]}
             elif name == "vanish":
