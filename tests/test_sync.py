@@ -4,6 +4,7 @@ the plant, a stalled joint, the device vanishing, e-stop, jogging, refusals, the
 from __future__ import annotations
 
 import math
+import sys
 import time
 
 import numpy as np
@@ -234,6 +235,29 @@ def test_a_held_up_emulator_catches_up_without_a_following_error(cell, model):
     counters = emulator.command(cmd="truth")["counters"]
     assert counters["caught_up_ticks"] - before >= 50  # it froze and caught up
     assert counters["lost_us"] == 0
+
+
+def test_a_held_up_host_loop_leaves_the_move_on_plan(cell, model):
+    """The host's loop is held up for 45 ms in a move at full speed (this thread keeps the
+    interpreter, as a long collection or a busy API thread would): the controller carries the
+    last setpoint on with its velocity and the plan's clock runs on by real time, so both
+    agree where the arm should be afterwards (with the controller stopping at the last target
+    after 15 ms and the plan's clock slowed to two periods, j1 erred 0.037 rad here)."""
+    _, loop, _ = cell
+    _, motion = at_full_speed(loop, model)
+    interval = sys.getswitchinterval()
+    sys.setswitchinterval(5.0)
+    try:
+        end = time.perf_counter() + 0.045
+        while time.perf_counter() < end:
+            pass
+    finally:
+        sys.setswitchinterval(interval)
+    status = loop.wait_motion(motion, 10)
+    assert status.outcome == "succeeded", status.reason
+    assert max(status.worst_error) < 0.025  # rad: half the path tolerance
+    time.sleep(1.1)  # the loop's statistics are refreshed once a second
+    assert loop.snapshot().loop.jitter_max_ms > 35.0  # it was held up
 
 
 def test_refused_plans_change_nothing(cell, model):

@@ -16,6 +16,7 @@ from ..link.protocol import (
     COUNTS_PER_RAD,
     KIND_OF,
     N_JOINTS,
+    SETPOINT_HORIZON_US,
     Ack,
     AckResult,
     BeltMode,
@@ -37,9 +38,6 @@ from ..link.protocol import (
 BOOT_US = 100_000
 #: position errors below 1.5 encoder counts are not corrected (rad)
 DEADBAND = 1.5 / COUNTS_PER_RAD
-#: between setpoints the target moves on with the setpoint's velocity for 1.5 setpoint
-#: intervals (a host that stalls longer stops the arm at the last target), at most this, us
-EXTRAPOLATE_US = 50_000
 
 
 @dataclass
@@ -74,7 +72,6 @@ class Controller:
         self._target: np.ndarray | None = None  # setpoint position, rad
         self._feedforward = np.zeros(N_JOINTS)  # setpoint velocity, rad/s
         self._target_us = 0  # when the setpoint arrived
-        self._interval_us = 10_000  # between the last two setpoints
         self._rate = np.zeros(N_JOINTS)  # commanded joint velocity, rad/s
         self._integral = np.zeros(N_JOINTS)
         self._last_error = np.zeros(N_JOINTS)
@@ -102,7 +99,6 @@ class Controller:
                 self._fail(FaultCode.BAD_SETPOINT)
                 return AckResult.INVALID
             self._target, self._feedforward = target, np.array(message.velocity)
-            self._interval_us = min(max(now_us - self._target_us, 1_000), EXTRAPOLATE_US)
             self._target_us = now_us
             self.last_setpoint = seq
             self.last_heard_us = now_us
@@ -192,7 +188,7 @@ class Controller:
             if self._target is None:
                 target = position
             else:  # the setpoint moves on with its velocity until the next one arrives
-                age = min(now_us - self._target_us, 1.5 * self._interval_us) * 1e-6
+                age = min(now_us - self._target_us, SETPOINT_HORIZON_US) * 1e-6
                 target = np.clip(self._target + self._feedforward * age, s.lower, s.upper)
             error = target - position
             error[np.abs(error) < DEADBAND] = 0.0  # no hunting around the encoder's last count

@@ -242,9 +242,10 @@ class Emulator:
             if self.master is not None:
                 self._receive()
             due = max(1, (self.wall_us() - self.clock_us) // period_us)
-            for _ in range(due):  # one period, or the overdue ones back to back
+            for i in range(due):  # one period, or the overdue ones back to back
                 self.clock_us += period_us
-                self._deliver()
+                # the pass's last period takes everything read (it arrived by now)
+                self._deliver(self.clock_us if i < due - 1 else None)
                 self._tick()
                 if self.master is not None and self.clock_us >= next_feedback:
                     feedback_us = 1_000_000 // self.controller.settings.feedback_hz
@@ -326,10 +327,10 @@ class Emulator:
             self._host_offset = min(self._host_offset, offset)
         return min(max(self._host_us + self._host_offset, floor), now)
 
-    def _deliver(self) -> None:
-        """Hand the frames that have arrived by this period to the firmware, in order; an
-        e-stop's answer jumps the outgoing queue."""
-        while self.inbox and self.inbox[0][0] <= self.clock_us:
+    def _deliver(self, until_us: int | None) -> None:
+        """Hand the frames that arrived by `until_us` (None: all) to the firmware, in order,
+        at this period's time; an e-stop's answer jumps the outgoing queue."""
+        while self.inbox and (until_us is None or self.inbox[0][0] <= until_us):
             _, message, seq = self.inbox.popleft()
             ack = self.controller.handle(message, seq, self.clock_us)
             self._queue(ack, first=isinstance(message, EStop))

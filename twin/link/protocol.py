@@ -19,6 +19,10 @@ from .framing import Frame
 N_JOINTS = 4
 #: 200 full steps x 16 microsteps x a 20:1 gearbox per turn: 98 microrad per count
 COUNTS_PER_RAD = 200 * 16 * 20 / (2.0 * math.pi)
+#: the controller carries the last setpoint on with its velocity for this long (us), and
+#: the host's plan clock runs on by real time for as long through a late cycle: a host or
+#: controller held up for up to this long leaves both agreeing where the arm should be
+SETPOINT_HORIZON_US = 50_000
 
 
 class ProtocolError(ArmtwinError):

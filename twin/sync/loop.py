@@ -37,6 +37,7 @@ from ..faults import Fault, FaultManager
 from ..kinematics import tool_pitch, tool_point
 from ..layout import CellLayout, load_layout
 from ..link.protocol import (
+    SETPOINT_HORIZON_US,
     BeltMode,
     ControllerState,
     Conveyor,
@@ -534,9 +535,10 @@ class SyncLoop(SnapshotSource):
                 self._end_motion("touched", f"contact force {force:.2f} N >= {self._guard} N")
                 return self._command(now, dt, estimate, force)  # brake from here
             motion_id, plan, monitor, elapsed = self._motion
-            # the plan's clock advances with the loop: a late cycle (machine busy) moves it by
-            # at most two periods, so a stall slows the motion instead of jumping ahead
-            elapsed += min(max(now - self._last_cycle, 0.0), 2.0 * dt)
+            # the plan's clock runs with real time through a late cycle (machine busy) as far
+            # as the controller carries the last setpoint on; a longer stall slows the
+            # motion instead of jumping ahead
+            elapsed += min(max(now - self._last_cycle, 0.0), SETPOINT_HORIZON_US * 1e-6)
             self._motion = (motion_id, plan, monitor, elapsed)
             q, qd, _ = plan.evaluate(np.array([min(elapsed, plan.duration)]))
             # past its end a plan holds its goal at rest (the constant timing ends at speed)
