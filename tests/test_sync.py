@@ -18,7 +18,8 @@ from twin.kinematics import jacobian_position
 from twin.line import plan_line
 from twin.link.transport import SerialLink
 from twin.store import Recorder
-from twin.sync.loop import Lifecycle, SyncLoop
+from twin.sync.jog import DEADMAN
+from twin.sync.loop import Lifecycle, SyncLoop, SyncSettings
 from twin.trajectory import plan_joint
 
 
@@ -318,3 +319,81 @@ def test_a_guarded_descent_ends_on_touch_and_overforce_stops_the_arm(cell, model
     faulted = loop.wait_for(lambda s: s.lifecycle == Lifecycle.FAULT, 2)
     overforce = next(f for f in faulted.faults if f.code == "OVERFORCE")
     assert overforce.details["force_n"] > loop.settings.force_limit_n
+
+
+@pytest.fixture
+def light_cell(tmp_path, model):
+    """The cell of `cell`, with a 12 N force limit: below what the fully compressed bellows
+    push (18 N), so an arm stopped pressing on the belt stays above the limit."""
+    emulator = EmulatorProcess(tmp_path)
+    link = SerialLink(str(emulator.link))
+    link.start()
+    loop = SyncLoop(model, link, SyncSettings(force_limit_n=12.0))
+    loop.start()
+    loop.wait_for(lambda s: s.lifecycle == Lifecycle.CONNECTED and s.controller == "IDLE", 10)
+    assert loop.enable().result(5) == "enabled"
+    yield emulator, loop
+    loop.stop()
+    link.close()
+    emulator.close()
+
+
+def jog_for(loop: SyncLoop, velocity: list[float], until, timeout: float):
+    """Renew a Cartesian jog every 50 ms until `until(snapshot)` or the timeout; return the
+    last snapshot."""
+    deadline = time.monotonic() + timeout
+    while True:
+        loop.jog("cartesian", velocity).result(2)
+        snapshot = loop.snapshot()
+        if until(snapshot) or time.monotonic() > deadline:
+            return snapshot
+        time.sleep(0.05)
+
+
+def at_rest(loop: SyncLoop):
+    """The snapshot once a jog's deadman has run out and the arm has stopped."""
+    time.sleep(DEADMAN + 0.05)
+    return loop.wait_for(lambda s: max(map(abs, s.qd)) < 0.01, 3)
+
+
+def test_a_relief_jog_frees_an_arm_pressing_on_the_belt(light_cell, model):
+    """Stopped pressing on the belt above the force limit, the arm cannot be reset (the
+    cause lasts) nor planned; once the fault is acknowledged the operator may jog it free in
+    fault, at a tenth of the jog speed, never pressing harder (a jog down stops once the
+    force rises 5 N, and that way is refused after); free, only the reset is left."""
+    emulator, loop = light_cell
+    top = loop.layout.belt.top
+    start = here(loop)
+    above = ik_closed_form(model, (0.0, 0.9, 0.05), SEED_PITCH, near=start).joints
+    assert run(loop, plan_joint(model, start, above)).outcome == "succeeded"
+    # on a 12 mm piece, at 80 mm/s towards 10 mm of compression (15 N): stopped past 12 N
+    emulator.command(cmd="spawn_part", x=0.0, y=0.9, size=0.1, thickness=0.012)
+    bottom = top + 0.012 - 0.010
+    press = plan_line(model, (0.0, 0.9, 0.05), (0.0, 0.9, bottom), SEED_PITCH,
+                      "constant", (0.05 - bottom) / 0.08, near=above)
+    assert run(loop, press).outcome == "aborted"
+    pressing = at_rest(loop)
+    assert pressing.lifecycle == Lifecycle.FAULT and pressing.force_n > 12.0
+    with pytest.raises(Conflict, match="acknowledge OVERFORCE first"):
+        loop.jog("cartesian", [0.0, 0.0, 0.05]).result(2)
+    loop.acknowledge(None).result(2)
+    with pytest.raises(Conflict, match="contact force"):
+        loop.reset().result(5)
+    # pushing further down: stopped at the rise (10 mm more would press the rigid holder on
+    # the piece), and that way is refused from then on
+    with pytest.raises(Conflict, match="that way pressed harder"):
+        jog_for(loop, [0.0, 0.0, -0.05], lambda s: False, 2.0)
+    stopped = at_rest(loop)
+    assert stopped.lifecycle == Lifecycle.FAULT
+    assert stopped.force_n < pressing.force_n + 5.0 + 5.0  # (+ the brake's way)
+    with pytest.raises(Conflict, match="that way pressed harder"):
+        loop.jog("cartesian", [0.01, 0.0, -0.05]).result(2)
+    # up, held for 3 s: a tenth of the 50 mm/s asked for, until the bellows is free
+    z0 = stopped.tool[2]
+    free = jog_for(loop, [0.0, 0.0, 0.05], lambda s: False, 3.0)
+    assert 0.010 < free.tool[2] - z0 < 0.018  # m (5 mm/s for 3 s, less its start)
+    assert free.force_n < 1.0 and free.lifecycle == Lifecycle.FAULT
+    at_rest(loop)
+    with pytest.raises(Conflict, match="nothing to relieve"):
+        loop.jog("cartesian", [0.0, 0.0, 0.05]).result(2)
+    assert loop.reset().result(5) == "enabled"

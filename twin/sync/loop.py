@@ -72,6 +72,13 @@ class Lifecycle(StrEnum):
 
 
 COMMANDING = (Lifecycle.ENABLED, Lifecycle.MOVING, Lifecycle.JOGGING, Lifecycle.FAULT)
+#: stopping faults whose cause only a motion removes: while they are the only ones left, and
+#: acknowledged, the operator may jog the arm free in FAULT (a relief jog)
+RELIEVABLE = ("OVERFORCE",)
+#: a relief jog runs at this fraction of the jog speeds ...
+RELIEF_SPEED = 0.1
+#: ... and stops when the contact force rises this far (N) above the force it started at
+RELIEF_FORCE_RISE = 5.0
 
 
 @dataclass(frozen=True)
@@ -238,6 +245,8 @@ class SyncLoop(SnapshotSource):
         self._motion_ids = 0
         self._jog: Jog | None = None
         self._jog_reason = ""
+        self._relief_force: float | None = None  # N, the least since this relief jog began
+        self._harder: tuple[str, np.ndarray] | None = None  # a relief jog's way that pressed
         self._pending: list[tuple[Callable[[], bool], Future[Any], float, str]] = []
         self._stale_cycles = 0
         self._holding = False
@@ -447,6 +456,9 @@ class SyncLoop(SnapshotSource):
             self._jog = None
             self._qd_cmd = np.zeros(4)
             self._set_lifecycle(Lifecycle.ESTOP, now, fault.message)
+        elif self.lifecycle == Lifecycle.FAULT and self._jog is not None:
+            self._jog = None  # a relief jog ends on any new stopping fault
+            self._braking_outcome = "fault"
         elif self.lifecycle != Lifecycle.FAULT:
             if self.lifecycle in COMMANDING:
                 self._end_motion("aborted", fault.message)
@@ -557,6 +569,17 @@ class SyncLoop(SnapshotSource):
             target = np.zeros(4)
             if self._jog is not None:
                 target, self._jog_reason = jog_velocity(self.model, self._jog, self._q_cmd, now)
+                if self.lifecycle == Lifecycle.FAULT and self._relief_force is not None:
+                    target *= RELIEF_SPEED  # freeing the arm: slowly, never pressing harder
+                    self._relief_force = min(self._relief_force, force)
+                    if force > self._relief_force + RELIEF_FORCE_RISE:
+                        self._jog_reason = (f"stopped: the contact force rose to {force:.1f} N"
+                                            f" (from {self._relief_force:.1f} N)")
+                        self._event("jog", self._jog_reason, force_n=force)
+                        way = np.array(self._jog.velocity)
+                        self._harder = (self._jog.mode, way / (np.linalg.norm(way) or 1.0))
+                        self._jog, target = None, np.zeros(4)
+                        self._braking_outcome = self._braking_outcome or "jog"
                 if self._jog_reason == "deadman expired":
                     self._jog = None
                     self._braking_outcome = self._braking_outcome or "jog"
@@ -721,6 +744,8 @@ class SyncLoop(SnapshotSource):
         if name == "conveyor" and args[0] == BeltMode.STOP:
             self.link.send(Conveyor(BeltMode.STOP))
             return BeltMode.STOP.name.lower()
+        if name == "jog" and life == Lifecycle.FAULT:
+            return self._relief_jog(args[0])
         if life in (Lifecycle.FAULT, Lifecycle.ESTOP):
             raise Conflict(f"{life.value} is latched: acknowledge and reset first",
                            state=life.value)
@@ -789,12 +814,46 @@ class SyncLoop(SnapshotSource):
         j = int(np.argmax(speed))
         return j if speed[j] > self.settings.start_velocity_tolerance else None
 
+    def _relief_jog(self, jog: Jog) -> str:
+        """Start or renew a jog in FAULT that frees the arm from what it presses on: allowed
+        while every stopping fault is acknowledged and the only causes left are RELIEVABLE
+        (the arm pressing on something), with the drives on and the fault's brake done. It
+        runs at RELIEF_SPEED and stops if the force rises RELIEF_FORCE_RISE N above the least
+        it saw; a jog that way (within 60 degrees) is refused after that, so renewals cannot
+        press on in steps."""
+        stopping = [f for f in self.faults.active() if f.stop_category is not None]
+        unacknowledged = [f.code for f in stopping if not f.acknowledged]
+        others = [f.code for f in stopping if f.condition_active and f.code not in RELIEVABLE]
+        # (a relief jog under way is renewed until released, though its cause has cleared)
+        pressing = any(f.condition_active for f in stopping) or self._jog is not None
+        why = (f"acknowledge {', '.join(unacknowledged)} first" if unacknowledged else
+               f"{', '.join(others)} must clear first" if others else
+               "" if pressing else "nothing to relieve: reset")
+        if why:
+            raise Conflict(f"cannot jog while fault: {why} (a jog in fault only frees an arm "
+                           f"pressing on something)", state=Lifecycle.FAULT.value)
+        latest = self.link.latest()
+        if latest is None or latest[0].state != ControllerState.ENABLED or \
+                (self._braking_outcome and self._jog is None):
+            raise Conflict("cannot jog while fault: the drives are off or the arm is still "
+                           "braking", state=Lifecycle.FAULT.value)
+        way = np.array(jog.velocity)
+        way = way / (np.linalg.norm(way) or 1.0)
+        if self._harder is not None and self._harder[0] == jog.mode and \
+                float(way @ self._harder[1]) > 0.5:
+            raise Conflict("cannot jog while fault: that way pressed harder; jog the arm "
+                           "another way", state=Lifecycle.FAULT.value)
+        if self._jog is None:
+            self._relief_force = latest[0].force_n
+        self._jog = jog
+        return Lifecycle.FAULT.value
+
     def _try_reset(self) -> bool:
         """Complete a reset once the causes of every stopping fault are gone (warnings and
         the cell's own faults, which stop nothing, stay listed) and the fault's brake has
         brought the arm to rest (a reset never cuts a brake short); the hold point is the
         measured one."""
-        if self._braking_outcome or self._moving_joint() is not None:
+        if self._braking_outcome or self._jog is not None or self._moving_joint() is not None:
             return False
         removed, remaining = self.faults.reset()
         if self.recorder is not None:
@@ -804,6 +863,7 @@ class SyncLoop(SnapshotSource):
         if any(f.stop_category is not None for f in remaining):
             return False
         self._resetting = False
+        self._relief_force, self._harder = None, None
         estimate = self.estimator.update(self.settings.clock(), np.zeros(4), None)
         if estimate is not None:  # the arm stays where it stopped (a stalled joint too)
             self._hold = estimate.q.copy()
