@@ -385,7 +385,9 @@ def test_a_relief_jog_frees_an_arm_pressing_on_the_belt(light_cell, model):
         jog_for(loop, [0.0, 0.0, -0.05], lambda s: False, 2.0)
     stopped = at_rest(loop)
     assert stopped.lifecycle == Lifecycle.FAULT
-    assert stopped.force_n < pressing.force_n + 5.0 + 5.0  # (+ the brake's way)
+    # stopped at the rise: past 18 N the rigid holder meets the piece, where 0.1 mm is
+    # several N (22-24 N seen); pushed on for the 2 s it reaches ~150 N (measured)
+    assert stopped.force_n < 40.0
     with pytest.raises(Conflict, match="that way pressed harder"):
         loop.jog("cartesian", [0.01, 0.0, -0.05]).result(2)
     # up, held for 3 s: a tenth of the 50 mm/s asked for, until the bellows is free
