@@ -732,9 +732,12 @@ class Cell:
                         f.code == "VACUUM_LOST" for f in snapshot.faults):
                     raise
                 piece = self._piece["id"] if self._piece else None
-                self._ask("MOTION_FAILED", piece, f"a move failed ({exc}): acknowledge and "
-                          "reset the twin, then retry", ("retry", "abort"),
-                          {"reason": str(exc)})
+                pressing = any(f.code == "OVERFORCE" and f.condition_active
+                               for f in snapshot.faults)
+                self._ask("MOTION_FAILED", piece, f"a move failed ({exc}): acknowledge"
+                          + (", jog the arm off what it presses on (allowed in fault)," if
+                             pressing else " and") + " reset the twin, then retry",
+                          ("retry", "abort"), {"reason": str(exc)})
                 if self._snapshot().lifecycle == Lifecycle.CONNECTED:
                     self.twin.enable().result(5)
 
