@@ -23,13 +23,13 @@ from twin.sync.loop import Lifecycle, SyncLoop, SyncSettings
 from twin.trajectory import plan_joint
 
 
-@pytest.fixture
-def cell(tmp_path, model):
+def enabled_cell(tmp_path, model, settings: SyncSettings | None = None):
+    """The emulator on a pty, a recorder and an enabled loop (with `settings`); closed after."""
     emulator = EmulatorProcess(tmp_path)
     link = SerialLink(str(emulator.link))
     link.start()
     recorder = Recorder(tmp_path / "twin.db")
-    loop = SyncLoop(model, link, recorder=recorder)
+    loop = SyncLoop(model, link, settings, recorder=recorder)
     loop.start()
     loop.wait_for(lambda s: s.lifecycle == Lifecycle.CONNECTED and s.controller == "IDLE", 10)
     assert loop.enable().result(5) == "enabled"
@@ -38,6 +38,11 @@ def cell(tmp_path, model):
     link.close()
     recorder.close()
     emulator.close()
+
+
+@pytest.fixture
+def cell(tmp_path, model):
+    yield from enabled_cell(tmp_path, model)
 
 
 def run(loop: SyncLoop, plan, timeout: float = 15.0):
@@ -325,17 +330,7 @@ def test_a_guarded_descent_ends_on_touch_and_overforce_stops_the_arm(cell, model
 def light_cell(tmp_path, model):
     """The cell of `cell`, with a 12 N force limit: below what the fully compressed bellows
     push (18 N), so an arm stopped pressing on the belt stays above the limit."""
-    emulator = EmulatorProcess(tmp_path)
-    link = SerialLink(str(emulator.link))
-    link.start()
-    loop = SyncLoop(model, link, SyncSettings(force_limit_n=12.0))
-    loop.start()
-    loop.wait_for(lambda s: s.lifecycle == Lifecycle.CONNECTED and s.controller == "IDLE", 10)
-    assert loop.enable().result(5) == "enabled"
-    yield emulator, loop
-    loop.stop()
-    link.close()
-    emulator.close()
+    yield from enabled_cell(tmp_path, model, SyncSettings(force_limit_n=12.0))
 
 
 def jog_for(loop: SyncLoop, velocity: list[float], until, timeout: float):
@@ -361,7 +356,7 @@ def test_a_relief_jog_frees_an_arm_pressing_on_the_belt(light_cell, model):
     cause lasts) nor planned; once the fault is acknowledged the operator may jog it free in
     fault, at a tenth of the jog speed, never pressing harder (a jog down stops once the
     force rises 5 N, and that way is refused after); free, only the reset is left."""
-    emulator, loop = light_cell
+    emulator, loop, _ = light_cell
     top = loop.layout.belt.top
     start = here(loop)
     above = ik_closed_form(model, (0.0, 0.9, 0.05), SEED_PITCH, near=start).joints

@@ -77,7 +77,7 @@ COMMANDING = (Lifecycle.ENABLED, Lifecycle.MOVING, Lifecycle.JOGGING, Lifecycle.
 RELIEVABLE = ("OVERFORCE",)
 #: a relief jog runs at this fraction of the jog speeds ...
 RELIEF_SPEED = 0.1
-#: ... and stops when the contact force rises this far (N) above the force it started at
+#: ... and stops when the contact force rises this far (N) above the least it saw
 RELIEF_FORCE_RISE = 5.0
 
 
@@ -576,8 +576,7 @@ class SyncLoop(SnapshotSource):
                         self._jog_reason = (f"stopped: the contact force rose to {force:.1f} N"
                                             f" (from {self._relief_force:.1f} N)")
                         self._event("jog", self._jog_reason, force_n=force)
-                        way = np.array(self._jog.velocity)
-                        self._harder = (self._jog.mode, way / (np.linalg.norm(way) or 1.0))
+                        self._harder = (self._jog.mode, _direction(self._jog))
                         self._jog, target = None, np.zeros(4)
                         self._braking_outcome = self._braking_outcome or "jog"
                 if self._jog_reason == "deadman expired":
@@ -634,10 +633,11 @@ class SyncLoop(SnapshotSource):
             raise Conflict(f"the plan starts {gap:.4f} rad from the arm's position "
                            f"(tolerance {self.settings.start_tolerance} rad): plan from the "
                            f"current state", state=self.lifecycle.value)
-        j = self._moving_joint()  # a plan starts from rest: a moving arm fails its first cycles
-        if j is not None and self._estimate_qd is not None:
+        moving = self._moving_joint()  # a plan starts from rest: a moving arm fails its
+        if moving is not None:  # first cycles
+            j, speed = moving
             raise Conflict(f"the arm is still moving ({self.model.joint_names[j]} at "
-                           f"{self._estimate_qd[j]:.3f} rad/s): start when it has stopped",
+                           f"{speed:.3f} rad/s): start when it has stopped",
                            state=self.lifecycle.value)
         monitor = MotionMonitor(plan, self.settings.tolerances, self.model.joint_names)
         self._motion = (motion_id, plan, monitor, 0.0)
@@ -805,14 +805,14 @@ class SyncLoop(SnapshotSource):
         latest = self.link.latest()
         return bool(latest and latest[0].state == ControllerState.ENABLED)
 
-    def _moving_joint(self) -> int | None:
-        """The fastest joint if the estimate says the arm is not at rest
-        (start_velocity_tolerance), else None."""
+    def _moving_joint(self) -> tuple[int, float] | None:
+        """The fastest joint and its velocity (rad/s) if the estimate says the arm is not at
+        rest (start_velocity_tolerance), else None."""
         if self._estimate_qd is None:
             return None
-        speed = np.abs(self._estimate_qd)
-        j = int(np.argmax(speed))
-        return j if speed[j] > self.settings.start_velocity_tolerance else None
+        j = int(np.argmax(np.abs(self._estimate_qd)))
+        qd = float(self._estimate_qd[j])
+        return (j, qd) if abs(qd) > self.settings.start_velocity_tolerance else None
 
     def _relief_jog(self, jog: Jog) -> str:
         """Start or renew a jog in FAULT that frees the arm from what it presses on: allowed
@@ -837,10 +837,8 @@ class SyncLoop(SnapshotSource):
                 (self._braking_outcome and self._jog is None):
             raise Conflict("cannot jog while fault: the drives are off or the arm is still "
                            "braking", state=Lifecycle.FAULT.value)
-        way = np.array(jog.velocity)
-        way = way / (np.linalg.norm(way) or 1.0)
         if self._harder is not None and self._harder[0] == jog.mode and \
-                float(way @ self._harder[1]) > 0.5:
+                float(_direction(jog) @ self._harder[1]) > 0.5:
             raise Conflict("cannot jog while fault: that way pressed harder; jog the arm "
                            "another way", state=Lifecycle.FAULT.value)
         if self._jog is None:
@@ -948,3 +946,9 @@ def check_plan(model: ArmModel, layout: CellLayout, trajectory: JointTrajectory,
         checker = _CHECKERS.shadow = Shadow(model, layout)
     samples = trajectory.sample(check_dt)
     checker.check_plan(samples.t, samples.q, payload)
+
+
+def _direction(jog: Jog) -> np.ndarray:
+    """A jog's velocity as a unit vector (zero for a zero jog)."""
+    way = np.array(jog.velocity)
+    return way / (np.linalg.norm(way) or 1.0)
