@@ -1,11 +1,15 @@
 """Errors as RFC 9457 problem details (application/problem+json), mapped in one place.
 
 Each typed error of `twin` has a stable `type` (a URI under /problems/) and a status:
-bad input 422, a state conflict 409, the controller unreachable 503, a timeout 504.
+bad input 422, a state conflict 409, the controller unreachable 503, a timeout 504. A
+command the twin does not answer in time is a 504 and anything unforeseen a 500, both as
+problems that carry the twin's active faults: no plain-text 500 ever leaves the API.
 """
 
 from __future__ import annotations
 
+import sys
+import traceback
 from typing import Any
 
 from fastapi import FastAPI, Request
@@ -55,8 +59,31 @@ def for_error(error: ArmtwinError) -> JSONResponse:
     return problem(400, "error", "The request failed", str(error))
 
 
+def _active_faults(request: Request) -> list[dict[str, Any]]:
+    """The twin's active faults (code, message), or none when it has no state."""
+    context = getattr(request.app.state, "context", None)
+    snapshot = context.twin.snapshot() if context is not None else None
+    if snapshot is None:
+        return []
+    return [{"code": f.code, "message": f.message} for f in snapshot.faults]
+
+
 def install(app: FastAPI) -> None:
-    """Register the handlers: typed errors, validation errors, HTTP errors."""
+    """Register the handlers: typed errors, validation errors, HTTP errors, timeouts and
+    anything unforeseen."""
+
+    @app.exception_handler(TimeoutError)
+    async def timeout(request: Request, error: TimeoutError) -> JSONResponse:
+        return problem(504, "timeout", "The twin did not answer in time",
+                       str(error) or "the control loop did not answer the command in time",
+                       faults=_active_faults(request))
+
+    @app.exception_handler(Exception)
+    async def unforeseen(request: Request, error: Exception) -> JSONResponse:
+        print(f"armtwin: {request.method} {request.url.path} failed:\n"
+              + "".join(traceback.format_exception(error)), file=sys.stderr, flush=True)
+        return problem(500, "internal", "The server failed to handle the request",
+                       f"{type(error).__name__}: {error}", faults=_active_faults(request))
 
     @app.exception_handler(ArmtwinError)
     async def armtwin_error(_: Request, error: ArmtwinError) -> JSONResponse:

@@ -11,6 +11,7 @@ from hypothesis import strategies as st
 
 from twin.link.framing import Decoder, Frame, cobs_decode, cobs_encode, crc16, encode_frame
 from twin.link.protocol import (
+    FORMATS,
     Ack,
     AckResult,
     BeltMode,
@@ -99,6 +100,33 @@ def test_bad_payloads_are_protocol_errors():
         encode(Part(1, PieceKind.BLANK, 0.1, float("inf"), 0.0, 0.0))
     with pytest.raises(ProtocolError):
         decode(Frame(Kind.CONVEYOR, 1, b"\x07"))  # belt mode 7 does not exist
+
+
+FLOAT_MESSAGES = [m for m in MESSAGES if isinstance(m, Setpoint | Configure | State | Part)]
+
+
+@pytest.mark.parametrize("message", FLOAT_MESSAGES, ids=lambda m: type(m).__name__)
+@pytest.mark.parametrize("bad", [float("nan"), float("inf"), float("-inf")])
+def test_a_crc_valid_frame_with_a_non_finite_float_never_decodes(message, bad):
+    kind, payload = encode(message)
+    fmt = FORMATS[kind]
+    values = fmt.unpack(payload)
+    floats = [i for i, v in enumerate(values) if isinstance(v, float)]
+    assert floats  # every such message carries floats
+    decoder = Decoder()
+    for i in floats:  # each float field in turn, the frame otherwise intact
+        forged = list(values)
+        forged[i] = bad
+        (frame,) = decoder.feed(encode_frame(kind, 7, fmt.pack(*forged)))
+        with pytest.raises(ProtocolError, match=f"field {i} .* must be finite"):
+            decode(frame)
+    assert decoder.stats.crc_errors == 0  # the frames were intact: only the codec refuses
+    with pytest.raises(ProtocolError, match="finite"):
+        encode(State(1, (0,) * 4, (0.0, bad, 0.0, 0.0), -1.0, 0.0, Inputs(0),
+                     ControllerState.IDLE, FaultCode.NONE, 0))
+    with pytest.raises(ProtocolError, match="finite"):
+        encode(State(1, (0,) * 4, (0.0,) * 4, bad, 0.0, Inputs(0), ControllerState.IDLE,
+                     FaultCode.NONE, 0))
 
 
 frames_strategy = st.lists(st.tuples(st.integers(0, 255), st.integers(0, 0xFFFF),

@@ -1,14 +1,28 @@
-"""The host transport on pyserial's loop:// (an echo port): framing, latest state, acks,
-round-trip statistics, and a port that is absent."""
+"""The host transport on pyserial's loop:// (an echo port) and on a real pty: framing,
+latest state, acks, round-trip statistics, a port that is absent, and STATE frames out of
+order, replayed, with a forged seq or from a controller that restarted."""
 
 from __future__ import annotations
 
+import os
 import time
+import tty
+from dataclasses import replace
 
 import pytest
 
 from twin.errors import LinkDown, LinkTimeout
-from twin.link.protocol import Ack, AckResult, ControllerState, FaultCode, Inputs, Kind, State
+from twin.link.framing import encode_frame
+from twin.link.protocol import (
+    Ack,
+    AckResult,
+    ControllerState,
+    FaultCode,
+    Inputs,
+    Kind,
+    State,
+    encode,
+)
 from twin.link.transport import SerialLink
 
 
@@ -55,3 +69,88 @@ def test_absent_port_is_link_down_and_keeps_retrying(tmp_path):
         assert not link.stats().connected
     finally:
         link.close()
+
+
+@pytest.fixture
+def wire():
+    """A real pty: the link opens its slave, the test writes raw frames on the master."""
+    master, slave = os.openpty()
+    tty.setraw(master)
+    tty.setraw(slave)
+    link = SerialLink(os.ttyname(slave))
+    link.start()
+    link.wait_connected(2.0)
+
+    def write(seq: int, message: State) -> None:
+        os.write(master, encode_frame(Kind.STATE, seq, encode(message)[1]))
+
+    yield link, write
+    link.close()
+    os.close(master)
+    os.close(slave)
+
+
+def settle(link: SerialLink, frames: int) -> None:
+    deadline = time.monotonic() + 2.0
+    while link.stats().frames_rx < frames and time.monotonic() < deadline:
+        time.sleep(0.005)
+    assert link.stats().frames_rx == frames
+
+
+def test_a_replayed_or_duplicate_state_is_counted_never_taken(wire):
+    link, write = wire
+    for seq in (1, 2, 3):
+        write(seq, state(10_000 * seq))
+    settle(link, 3)
+    write(2, state(20_000))  # an old frame replayed
+    write(3, state(30_000))  # a duplicate
+    write(9, state(25_000))  # a newer seq with an older device time
+    settle(link, 6)
+    stats = link.stats()
+    assert link.latest()[0].device_time_us == 30_000  # the estimate never goes back
+    assert stats.replayed == 3 and stats.dropped == 0 and stats.controller_restarts == 0
+    write(5, state(50_000))  # seq 4 was lost on the way: one frame dropped
+    settle(link, 7)
+    assert link.latest()[0].device_time_us == 50_000 and link.stats().dropped == 1
+
+
+def test_a_seq_jump_beyond_what_the_clock_allows_is_not_counted_as_losses(wire):
+    link, write = wire
+    write(1, state(10_000))
+    write(30_001, state(20_000))  # 10 ms later: at most 21 frames at 2 kHz, not 29,999
+    write(2, state(30_000))  # the real sequence goes on
+    write(3, state(40_000))
+    settle(link, 4)
+    stats = link.stats()
+    assert stats.dropped == 0 and stats.replayed == 2
+    assert link.latest()[0].device_time_us == 40_000  # the real frames are still taken
+
+
+def test_a_controller_that_boots_again_is_a_restart(wire):
+    link, write = wire
+    running = replace(state(5_000_000), state=ControllerState.ENABLED)
+    write(700, running)
+    write(701, replace(running, device_time_us=5_010_000))
+    settle(link, 2)
+    write(1, replace(state(2_000), state=ControllerState.BOOT))  # clock and seq start again
+    settle(link, 3)
+    assert link.stats().controller_restarts == 1 and link.stats().replayed == 0
+    assert link.latest()[0].state == ControllerState.BOOT  # taken: the twin must see it
+    write(2, replace(state(12_000), state=ControllerState.IDLE))
+    settle(link, 4)
+    assert link.stats().controller_restarts == 1 and link.latest()[0].device_time_us == 12_000
+
+
+def test_a_clock_that_stays_behind_is_taken_as_a_restart_after_half_a_second(wire):
+    link, write = wire
+    write(500, replace(state(900_000_000), state=ControllerState.ENABLED))
+    settle(link, 1)
+    start = time.monotonic()
+    seq = 1
+    while link.stats().controller_restarts == 0 and time.monotonic() - start < 2.0:
+        write(seq, state(seq * 10_000))  # a controller that restarted unseen, past BOOT
+        seq += 1
+        time.sleep(0.01)
+    waited = time.monotonic() - start
+    assert link.stats().controller_restarts == 1 and 0.5 <= waited < 1.0
+    assert link.latest()[0].device_time_us < 900_000_000  # its frames are taken from then on

@@ -76,6 +76,12 @@ CATALOGUE: dict[str, FaultSpec] = {spec.code: spec for spec in (
               "the operator resolves it in the cell panel"),
     FaultSpec("MOTION_FAILED", Severity.WARNING, None, "cell",
               "a cell move failed: {reason}", "the operator resets the twin and retries"),
+    FaultSpec("CONTROLLER_RESTARTED", Severity.ERROR, 1, "controller",
+              "the controller restarted: the arm's position is lost (the twin held "
+              "{q} rad)", "the operator checks the arm's position (re-home it if in doubt) "
+              "and resets; the twin then holds where the controller measures", event=True),
+    FaultSpec("TWIN_ERROR", Severity.ERROR, 1, "sync",
+              "the twin's control cycle failed: {error}", "cycles run again, then reset"),
     FaultSpec("CONTROLLER_FAULT", Severity.ERROR, 1, "controller",
               "the controller reports {fault}", "the controller's fault is reset"),
     FaultSpec("ESTOP", Severity.CRITICAL, 0, "operator", "emergency stop: {origin}",

@@ -16,6 +16,13 @@ from ..models import Health, Result, TokenCreated, TokenRequest
 from ..serialize import plain, snapshot_json
 
 router = APIRouter(tags=["twin"])
+#: faults that make the twin "not ready" though it publishes: what it shows is in doubt
+NOT_READY = ("TWIN_ERROR", "RECORD_FAILED", "CONTROLLER_RESTARTED")
+
+
+def silent_after(ctx: Ctx) -> float:
+    """How long (s) the loop may go without publishing before health says so: 3 periods."""
+    return 3.0 / ctx.settings.rate_hz
 
 
 def _snapshot(ctx: Ctx) -> Any:
@@ -79,6 +86,12 @@ def health(ctx: Ctx) -> JSONResponse:
     if snapshot is None:
         reasons.append("no snapshot yet")
     else:
+        age, limit = ctx.twin.snapshot_age(), silent_after(ctx)
+        if age > limit:
+            reasons.append(f"the control loop has not published for {age * 1e3:.0f} ms "
+                           f"(limit {limit * 1e3:.0f} ms: 3 periods)")
+        failing = [f.message for f in snapshot.faults if f.code in NOT_READY]
+        reasons += failing
         if snapshot.stale:
             reasons.append(f"controller feedback is {snapshot.feedback_age:.2f} s old")
         if snapshot.lifecycle.value in ("fault", "estop"):
@@ -92,17 +105,28 @@ def health(ctx: Ctx) -> JSONResponse:
             summary="Prometheus text format")
 def metrics(ctx: Ctx) -> PlainTextResponse:
     snapshot = ctx.twin.snapshot()
-    lines = ["# TYPE armtwin_up gauge", f"armtwin_up {1 if ctx.twin.alive else 0}"]
+    age = ctx.twin.snapshot_age()
+    publishing = ctx.twin.alive and age <= silent_after(ctx)
+    lines = ["# TYPE armtwin_up gauge", f"armtwin_up {1 if publishing else 0}",
+             "# TYPE armtwin_snapshot_age_seconds gauge",
+             f"armtwin_snapshot_age_seconds {min(age, 1e9)}"]
     if snapshot is not None:
         s, link_stats, loop = snapshot, snapshot.link, snapshot.loop
         values = {
-            "armtwin_loop_rate_hz": loop.rate_hz, "armtwin_loop_jitter_p99_ms":
-            loop.jitter_p99_ms, "armtwin_loop_overruns_total": loop.overruns,
+            # a loop that stopped publishing runs at 0 Hz, whatever its last figures said
+            "armtwin_loop_rate_hz": loop.rate_hz if publishing else 0.0,
+            "armtwin_loop_cycle_ms": loop.cycle_ms,
+            "armtwin_loop_failed_cycles_total": loop.failed_cycles,
+            "armtwin_loop_jitter_p99_ms": loop.jitter_p99_ms,
+            "armtwin_loop_overruns_total": loop.overruns,
             "armtwin_feedback_age_seconds": min(s.feedback_age, 1e9),
             "armtwin_link_frames_rx_total": link_stats.frames_rx,
             "armtwin_link_frames_tx_total": link_stats.frames_tx,
             "armtwin_link_crc_errors_total": link_stats.crc_errors,
             "armtwin_link_dropped_total": link_stats.dropped,
+            "armtwin_link_replayed_total": link_stats.replayed,
+            "armtwin_link_protocol_errors_total": link_stats.protocol_errors,
+            "armtwin_controller_restarts_total": link_stats.controller_restarts,
             "armtwin_link_reconnects_total": link_stats.reconnects,
             "armtwin_faults_active": len(s.faults), "armtwin_vacuum_kpa": s.vacuum_kpa,
         }

@@ -3,7 +3,8 @@
 Shared by the host link and the emulator, so both sides agree by construction. Payloads are
 little-endian; angles are float32 rad, except joint positions in the controller's state,
 which are the encoders' int32 counts (COUNTS_PER_RAD). A payload of the wrong size or with
-an out-of-range enum decodes to a ProtocolError, never to a half-filled message.
+an out-of-range enum or a float that is not finite (NaN, infinity: CRC-valid garbage from a
+broken controller) decodes to a ProtocolError, never to a half-filled message.
 """
 
 from __future__ import annotations
@@ -256,6 +257,10 @@ def encode(message: Message) -> tuple[int, bytes]:
                       for v in _floats(g, name)]
             return kind, fmt.pack(*values, message.feedback_hz, message.watchdog_ms)
         case State():
+            _floats(message.velocity, "velocity")
+            if not (math.isfinite(message.vacuum_kpa) and math.isfinite(message.force_n)):
+                raise ProtocolError(f"vacuum and force must be finite, got "
+                                    f"{message.vacuum_kpa}, {message.force_n}")
             return kind, fmt.pack(message.device_time_us, *message.counts, *message.velocity,
                                   message.vacuum_kpa, message.force_n, int(message.inputs),
                                   int(message.state), int(message.fault), message.last_setpoint)
@@ -275,6 +280,10 @@ def decode(frame: Frame) -> Message:
         raise ProtocolError(f"{cls.__name__} payload is {len(frame.payload)} bytes, "
                             f"expected {fmt.size}")
     v = fmt.unpack(frame.payload)
+    bad = [i for i, x in enumerate(v) if isinstance(x, float) and not math.isfinite(x)]
+    if bad:
+        raise ProtocolError(f"{cls.__name__}: field {bad[0]} of the payload is {v[bad[0]]}: "
+                            f"every float must be finite")
     try:
         if kind == Kind.SETPOINT:
             return Setpoint(v[0], v[1:5], v[5:9])

@@ -26,17 +26,26 @@ import serial
 
 from ..errors import LinkDown, LinkTimeout
 from .framing import Decoder, DecoderStats, encode_frame
-from .protocol import Ack, Message, Part, ProtocolError, State, decode, encode
+from .protocol import Ack, ControllerState, Message, Part, ProtocolError, State, decode, encode
 
 #: a command frame's acknowledgement times kept for the latency figures
 LATENCY_WINDOW = 10_000
+#: STATE frames refused as not newer for this long (s, receive time) mean the reference is
+#: wrong (a frame from the future was taken, or the controller restarted unseen): the next
+#: frame is taken as a restart of the controller, which the twin treats as a lost position
+REFUSED_REBASE_S = 0.5
+#: the shortest STATE period the protocol allows (CONFIGURE's feedback_hz <= 2000), us
+MIN_STATE_PERIOD_US = 500
 
 
 @dataclass(frozen=True)
 class LinkStats:
     """Counters since start. frames_rx/tx: good frames; crc_errors, malformed, resyncs: from
-    the decoder; dropped: state frames missing from the controller's sequence; unanswered:
-    commands never acknowledged (evicted); protocol_errors: frames of unknown shape;
+    the decoder; dropped: state frames missing from the controller's sequence; replayed: state
+    frames not newer than the last one taken (a duplicate, a replay, out of order: never
+    delivered); protocol_errors: frames of unknown shape or with a non-finite float;
+    controller_restarts: times the controller's device clock started again (a reboot: its
+    position is lost);
     rtt_ms_p50/p99: send-to-acknowledgement round trip over the last LATENCY_WINDOW
     commands; reconnects; connected; last_error."""
 
@@ -46,7 +55,9 @@ class LinkStats:
     malformed: int
     resyncs: int
     dropped: int
+    replayed: int
     protocol_errors: int
+    controller_restarts: int
     rtt_ms_p50: float | None
     rtt_ms_p99: float | None
     reconnects: int
@@ -75,11 +86,15 @@ class SerialLink:
         self._rtts: deque[float] = deque(maxlen=LATENCY_WINDOW)
         self._latest: tuple[State, float] | None = None
         self._part: tuple[Part, float] | None = None
-        self._last_state_seq: int | None = None
+        self._last_state: tuple[int, int] | None = None  # (seq, device time us) taken last
+        self._refused_since: float | None = None
+        self._reopened = False  # the port was reopened since the last STATE taken
         self._decoder = Decoder()
         self._decoded = DecoderStats()
         self._frames_tx = 0
         self._dropped = 0
+        self._replayed = 0
+        self._restarts = 0
         self._protocol_errors = 0
         self._reconnects = -1
         self._last_error = "not started"
@@ -184,7 +199,8 @@ class SerialLink:
                 frames_rx=d.frames + live.frames, frames_tx=self._frames_tx,
                 crc_errors=d.crc_errors + live.crc_errors, malformed=d.malformed + live.malformed,
                 resyncs=d.resyncs + live.resyncs, dropped=self._dropped,
-                protocol_errors=self._protocol_errors,
+                replayed=self._replayed, protocol_errors=self._protocol_errors,
+                controller_restarts=self._restarts,
                 rtt_ms_p50=self._percentiles[0], rtt_ms_p99=self._percentiles[1],
                 reconnects=max(self._reconnects, 0), connected=self._port is not None,
                 last_error=self._last_error)
@@ -220,7 +236,7 @@ class SerialLink:
         with self._changed:
             self._port = port
             self._decoder = Decoder()
-            self._last_state_seq = None
+            self._reopened = True
             self._reconnects += 1
             self._last_error = ""
             self._changed.notify_all()
@@ -257,11 +273,8 @@ class SerialLink:
                     self._protocol_errors += 1
                     continue
                 if isinstance(message, State):
-                    if self._last_state_seq is not None:
-                        gap = (frame.seq - self._last_state_seq) & 0xFFFF
-                        self._dropped += max(0, gap - 1) if gap < 0x8000 else 0
-                    self._last_state_seq = frame.seq
-                    self._latest = (message, now)
+                    if self._take_state(frame.seq, message, now):
+                        self._latest = (message, now)
                 elif isinstance(message, Part):
                     self._part = (message, now)
                 elif isinstance(message, Ack):
@@ -272,3 +285,45 @@ class SerialLink:
                     if len(self._acks) > 4096:
                         self._acks.pop(next(iter(self._acks)))
             self._changed.notify_all()
+
+    def _take_state(self, seq: int, state: State, now: float) -> bool:
+        """Whether a STATE frame is newer than the last one taken (call with the lock).
+
+        The device clock orders frames: one whose time does not advance (within half the
+        u32 range) is a duplicate, a replay or late, counted in `replayed` and never
+        delivered. Seq gaps count lost frames, except where the seq jumps further than the
+        device time allows (a corrupted or forged seq: counted as replayed). A controller in
+        BOOT after running is a restart; so is a clock that went back in the first frame
+        after the port was reopened (a board that resets on connect), or a run of refused
+        frames longer than REFUSED_REBASE_S."""
+        last = self._last_state
+        if last is None:
+            self._last_state, self._reopened = (seq, state.device_time_us), False
+            return True
+        last_seq, last_time = last
+        elapsed = (state.device_time_us - last_time) & 0xFFFFFFFF
+        gap = (seq - last_seq) & 0xFFFF
+        restarted = state.state == ControllerState.BOOT and self._latest is not None and \
+            self._latest[0].state != ControllerState.BOOT
+        if elapsed == 0 or elapsed >= 0x80000000:
+            overdue = self._refused_since is not None and \
+                now - self._refused_since > REFUSED_REBASE_S
+            if not (restarted or self._reopened or overdue):
+                self._replayed += 1
+                if self._refused_since is None:
+                    self._refused_since = now
+                return False
+            restarted = True
+        self._refused_since, self._reopened = None, False
+        self._last_state = (seq, state.device_time_us)
+        if restarted:
+            self._restarts += 1
+        elif gap == 0 or gap >= 0x8000:
+            self._replayed += 1  # the seq went back while the clock went on: not a loss
+        elif gap > 1:
+            # as many lost frames as the elapsed time allows at the top feedback rate
+            if gap - 1 <= elapsed // MIN_STATE_PERIOD_US + 1:
+                self._dropped += gap - 1
+            else:
+                self._replayed += 1
+        return True

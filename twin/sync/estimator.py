@@ -65,12 +65,14 @@ class Estimator:
     def update(self, now: float, commanded_qd: np.ndarray,
                measurement: tuple[np.ndarray, np.ndarray, int, float] | None) -> Estimate | None:
         """Advance to `now` (s). measurement: (q, qd, device_time_us, received) of the
-        newest state frame, or None. Returns None until a first measurement arrives."""
+        newest state frame, or None; one with a non-finite value is never taken. Returns None
+        until a first measurement arrives."""
         dt = 0.0 if self._time is None else now - self._time
         self._time = now
         if self._q is not None:
             self._q = self._q + commanded_qd * dt
-        if measurement is not None and measurement[3] > self._last_received:
+        if measurement is not None and measurement[3] > self._last_received and \
+                np.all(np.isfinite(measurement[0])) and np.all(np.isfinite(measurement[1])):
             q, qd, device_us, received = measurement
             self._last_received = received
             self._measured_at = self.clock.host_time(device_us, received)

@@ -19,10 +19,13 @@ belong to the loop's thread; plans are checked in a shadow of the caller's own t
 from __future__ import annotations
 
 import contextlib
+import math
 import queue
 import statistics
+import sys
 import threading
 import time
+import traceback
 from collections import deque
 from collections.abc import Callable
 from concurrent.futures import Future
@@ -127,7 +130,8 @@ class MotionStatus:
 @dataclass(frozen=True)
 class LoopStats:
     """cycles run; measured rate (Hz) and start-time jitter (ms) over the last cycles;
-    overruns: cycles that started a full period late."""
+    overruns: cycles that started a full period late; cycle_ms: how long the last cycle's
+    work took; failed_cycles: cycles that raised (each latches TWIN_ERROR)."""
 
     cycles: int
     rate_hz: float
@@ -135,6 +139,8 @@ class LoopStats:
     jitter_p99_ms: float
     jitter_max_ms: float
     overruns: int
+    cycle_ms: float = 0.0
+    failed_cycles: int = 0
 
 
 @dataclass(frozen=True)
@@ -180,9 +186,14 @@ class SnapshotSource:
     _changed: threading.Condition
     _snapshot: Snapshot | None
     _listeners: list[Callable[[], None]]
+    _published_at: float = -math.inf
 
     def snapshot(self) -> Snapshot | None:
         return self._snapshot
+
+    def snapshot_age(self) -> float:
+        """Seconds (monotonic, this process) since the last snapshot arrived; inf if none."""
+        return time.monotonic() - self._published_at
 
     def on_snapshot(self, callback: Callable[[], None]) -> None:
         """Call `callback` (from the publishing thread; keep it short) on every snapshot."""
@@ -191,6 +202,7 @@ class SnapshotSource:
     def _published(self, snapshot: Snapshot) -> None:
         with self._changed:
             self._snapshot = snapshot
+            self._published_at = time.monotonic()
             self._changed.notify_all()
         for callback in self._listeners:
             callback()
@@ -265,6 +277,9 @@ class SyncLoop(SnapshotSource):
         self._last_cycle = 0.0
         self._stats_time = 0.0
         self._estop_origin = "operator"
+        self._failed_cycles = 0
+        self._cycle_ms = 0.0
+        self._restarts_seen = 0
 
     # -- thread --------------------------------------------------------------------------------
 
@@ -293,7 +308,12 @@ class SyncLoop(SnapshotSource):
                     self._overruns += 1
                     deadline = start
                 self._starts.append(start)
-                self.cycle(start)
+                try:
+                    self.cycle(start)
+                    self.faults.condition_cleared("TWIN_ERROR")
+                except Exception as exc:  # one bad cycle must never end the loop
+                    self._cycle_failed(start, exc)
+                self._cycle_ms = (clock() - start) * 1e3
                 deadline += period
                 delay = deadline - clock()
                 if delay > 0:
@@ -382,6 +402,40 @@ class SyncLoop(SnapshotSource):
         self._estop.set()
 
     # -- one cycle (the loop's thread) ---------------------------------------------------------
+
+    def _cycle_failed(self, now: float, exc: Exception) -> None:
+        """A cycle raised: latch TWIN_ERROR naming the cause, hold the arm where it was
+        commanded, and publish what is known, so the API sees the fault at once."""
+        self._failed_cycles += 1
+        if self._failed_cycles == 1 or self._failed_cycles % 1000 == 0:
+            print(f"armtwin control loop: cycle failed ({self._failed_cycles} so far):\n"
+                  + "".join(traceback.format_exception(exc)), file=sys.stderr, flush=True)
+        with contextlib.suppress(Exception):
+            self._raise("TWIN_ERROR", now, error=f"{type(exc).__name__}: {exc}"[:300])
+        if not np.all(np.isfinite(self._q_cmd)):
+            self._q_cmd = self._hold.copy() if np.all(np.isfinite(self._hold)) else \
+                self._q_cmd
+        self._qd_cmd = np.zeros(4)
+        latest = None
+        with contextlib.suppress(Exception):
+            latest = self.link.latest()
+            if latest is not None and latest[0].state == ControllerState.ENABLED and \
+                    np.all(np.isfinite(self._q_cmd)):
+                self.link.send(Setpoint(int(now * 1e6) & 0xFFFFFFFF,
+                                        tuple(float(v) for v in self._q_cmd), (0.0,) * 4))
+            else:
+                self.link.send(Heartbeat(int(now * 1e6) & 0xFFFFFFFF))
+        with contextlib.suppress(Exception):
+            self._resolve_pending(now)
+        self._last_cycle = now
+        previous = self._snapshot
+        if previous is not None:
+            self._cycles += 1
+            self._published(replace(
+                previous, seq=self._cycles, time=now, lifecycle=self.lifecycle,
+                faults=self.faults.active(), feedback_age=now - (latest[1] if latest else -1.0),
+                loop=replace(previous.loop, cycles=self._cycles,
+                             failed_cycles=self._failed_cycles)))
 
     def cycle(self, now: float) -> Snapshot:
         """Run one cycle at time `now` (s)."""
@@ -484,7 +538,11 @@ class SyncLoop(SnapshotSource):
             self._raise("FEEDBACK_TIMEOUT", now, age_ms=min(age, 1e6) * 1e3)
         if not stale:
             self.faults.condition_cleared("FEEDBACK_TIMEOUT")
-        self._errors.append((now, stats.crc_errors + stats.malformed + stats.dropped))
+        if stats.controller_restarts > self._restarts_seen:
+            self._restarts_seen = stats.controller_restarts
+            self._raise("CONTROLLER_RESTARTED", now, q=[round(v, 4) for v in self._hold])
+        self._errors.append((now, stats.crc_errors + stats.malformed + stats.dropped
+                             + stats.protocol_errors + stats.replayed))
         t0, e0 = self._errors[0]
         if now - t0 >= 1.0:
             rate = (self._errors[-1][1] - e0) / (now - t0)
@@ -877,7 +935,8 @@ class SyncLoop(SnapshotSource):
         """The loop's statistics, recomputed once a second (sorting the window every cycle
         would itself cost cycles)."""
         if self._stats is not None and now - self._stats_time < 1.0:
-            return replace(self._stats, cycles=self._cycles, overruns=self._overruns)
+            return replace(self._stats, cycles=self._cycles, overruns=self._overruns,
+                           cycle_ms=self._cycle_ms, failed_cycles=self._failed_cycles)
         self._stats_time = now
         starts = list(self._starts)
         rate = (len(starts) - 1) / (starts[-1] - starts[0]) if len(starts) > 1 and \
@@ -885,7 +944,8 @@ class SyncLoop(SnapshotSource):
         jitter = sorted(self._jitter) or [0.0]
         self._stats = LoopStats(self._cycles, rate, statistics.median(jitter) * 1e3,
                                 jitter[min(len(jitter) - 1, int(0.99 * len(jitter)))] * 1e3,
-                                jitter[-1] * 1e3, self._overruns)
+                                jitter[-1] * 1e3, self._overruns, self._cycle_ms,
+                                self._failed_cycles)
         return self._stats
 
     def _fresh_part(self, now: float) -> Part | None:

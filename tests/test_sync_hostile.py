@@ -1,0 +1,174 @@
+"""The control loop against a hostile wire, with a real man in the middle on the pty between
+the emulator and the twin: CRC-valid frames carrying NaN and infinity, replayed and forged
+frames, a controller that reboots mid-move, and a cycle that raises. The loop never dies, a
+fault is latched, and an e-stop shows in the twin within a cycle."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from twin.emulator.process import EmulatorProcess
+from twin.errors import Conflict
+from twin.link.protocol import FORMATS, Kind
+from twin.link.transport import SerialLink
+from twin.store import Recorder
+from twin.sync.loop import Lifecycle, SyncLoop
+from twin.trajectory import plan_joint
+
+from .wiretap import WireTap
+
+STATE = FORMATS[Kind.STATE]
+#: the STATE payload's float fields: velocity j1..j4, vacuum, force
+FIELDS = {"velocity": 5, "vacuum": 9, "force": 10}
+
+
+@pytest.fixture
+def tapped(tmp_path, model):
+    """The emulator, a wire tap in front of it, and an enabled loop on the tap's pty."""
+    emulator = EmulatorProcess(tmp_path)
+    tap = WireTap(emulator.link)
+    link = SerialLink(tap.path)
+    link.start()
+    recorder = Recorder(tmp_path / "twin.db")
+    loop = SyncLoop(model, link, recorder=recorder)
+    loop.start()
+    loop.wait_for(lambda s: s.lifecycle == Lifecycle.CONNECTED and s.controller == "IDLE", 10)
+    assert loop.enable().result(5) == "enabled"
+    yield emulator, tap, loop
+    loop.stop()
+    link.close()
+    tap.close()
+    recorder.close()
+    emulator.close()
+
+
+def last_state(tap: WireTap) -> tuple[int, tuple]:
+    """The seq and payload fields of the newest STATE the controller sent."""
+    frame = next(f for f in reversed(tap.frames) if f.kind == Kind.STATE)
+    return frame.seq, STATE.unpack(frame.payload)
+
+
+def publishes(loop: SyncLoop, seconds: float = 0.3) -> int:
+    """How many snapshots the loop published in `seconds`."""
+    first = loop.snapshot().seq
+    time.sleep(seconds)
+    return loop.snapshot().seq - first
+
+
+def estop_shows_within_a_cycle(loop: SyncLoop) -> None:
+    before = loop.snapshot().seq
+    loop.estop()
+    shown = loop.wait_for(lambda s: s.lifecycle == Lifecycle.ESTOP, 1.0)
+    # the cycle under way when the e-stop came, then at most the next one
+    assert shown.seq <= before + 2 and any(f.code == "ESTOP" for f in shown.faults)
+
+
+@pytest.mark.parametrize("bad", [float("nan"), float("inf"), float("-inf")])
+def test_non_finite_feedback_is_refused_and_the_loop_goes_on(tapped, bad):
+    _, tap, loop = tapped
+    time.sleep(0.2)
+    for index in FIELDS.values():  # 10 forged frames per field, each CRC-valid
+        for _ in range(10):
+            seq, values = last_state(tap)
+            forged = list(values)
+            forged[index] = bad
+            forged[0] += 1  # a frame newer than the last: only the codec stands in the way
+            tap.inject(Kind.STATE, (seq + 1) & 0xFFFF, STATE.pack(*forged))
+            time.sleep(0.005)
+    snapshot = loop.wait_for(lambda s: s.link.protocol_errors >= 30, 2.0)
+    assert snapshot.link.protocol_errors == 30 and snapshot.link.crc_errors == 0
+    assert all(np.isfinite(snapshot.qd)) and np.isfinite(snapshot.vacuum_kpa)
+    assert publishes(loop) >= 20  # 100 Hz: the loop keeps publishing
+    faulted = loop.wait_for(lambda s: any(f.code == "LINK_ERRORS" for f in s.faults), 3.0)
+    assert faulted.loop.failed_cycles == 0
+    estop_shows_within_a_cycle(loop)
+
+
+def test_a_cycle_that_raises_latches_a_fault_holds_and_goes_on(tapped, model):
+    """Whatever a cycle raises (here the link's `latest` fails, as a bug in it would), the
+    loop latches TWIN_ERROR naming it, holds the arm and goes on publishing."""
+    emulator, _, loop = tapped
+    link = loop.link
+    real_latest = link.latest
+
+    def broken():
+        raise RuntimeError("a bug in the link")
+
+    held = np.array(loop.snapshot().q)
+    link.latest = broken  # type: ignore[method-assign]
+    try:
+        faulted = loop.wait_for(lambda s: any(f.code == "TWIN_ERROR" for f in s.faults), 2.0)
+        fault = next(f for f in faulted.faults if f.code == "TWIN_ERROR")
+        assert "RuntimeError: a bug in the link" in fault.message
+        assert faulted.lifecycle == Lifecycle.FAULT
+        assert publishes(loop) >= 20  # every failed cycle still publishes
+        assert loop.snapshot().loop.failed_cycles > 20
+        estop_shows_within_a_cycle(loop)
+    finally:
+        link.latest = real_latest  # type: ignore[method-assign]
+    truth = np.array(emulator.command(cmd="truth")["q"])
+    assert np.max(np.abs(truth - held)) < 2e-3  # the arm held (then the e-stop came)
+    loop.wait_for(lambda s: not any(f.condition_active for f in s.faults
+                                    if f.code == "TWIN_ERROR"), 2.0)
+    loop.acknowledge().result(2)
+    assert loop.reset().result(5) == "connected"
+    assert loop.enable().result(5) == "enabled"
+
+
+def test_a_replayed_state_never_takes_the_estimate_back(tapped, model):
+    _, tap, loop = tapped
+    start = np.array(loop.snapshot().q)
+    motion = loop.execute(plan_joint(model, start, start + np.array([0.6, 0, 0, 0]),
+                                     "quintic", 1.5)).result(5)
+    loop.wait_for(lambda s: s.motion is not None and s.motion.elapsed > 0.7, 5)
+    old = [f for f in tap.frames if f.kind == Kind.STATE][-60:-50]  # ~0.2 s old, moving
+    for frame in old:
+        tap.inject(frame.kind, frame.seq, frame.payload)
+    seq, values = last_state(tap)  # and one with its seq forged 30,000 ahead
+    tap.inject(Kind.STATE, (seq + 30_000) & 0xFFFF, STATE.pack(values[0] + 1, *values[1:]))
+    status = loop.wait_motion(motion, 5)
+    assert status.outcome == "succeeded", status.reason
+    stats = loop.snapshot().link
+    assert stats.replayed >= 10 and stats.dropped < 5 and stats.controller_restarts == 0
+
+
+def test_a_controller_that_reboots_mid_move_needs_the_operator(tmp_path, model):
+    emulator = EmulatorProcess(tmp_path)
+    link = SerialLink(str(emulator.link))
+    link.start()
+    loop = SyncLoop(model, link)
+    loop.start()
+    try:
+        loop.wait_for(lambda s: s.lifecycle == Lifecycle.CONNECTED and s.controller == "IDLE",
+                      10)
+        assert loop.enable().result(5) == "enabled"
+        start = np.array(loop.snapshot().q)
+        loop.execute(plan_joint(model, start, start + np.array([0.8, 0, 0, 0]), "quintic",
+                                2.0)).result(5)
+        moved = loop.wait_for(lambda s: s.q[0] - start[0] > 0.25, 5)
+        emulator.process.kill()  # power gone mid-move; another controller on the same line
+        emulator.process.wait()
+        emulator.close()
+        emulator = EmulatorProcess(tmp_path)
+        faulted = loop.wait_for(lambda s: any(f.code == "CONTROLLER_RESTARTED"
+                                              for f in s.faults), 10)
+        assert faulted.lifecycle == Lifecycle.FAULT
+        assert faulted.link.controller_restarts == 1
+        fault = next(f for f in faulted.faults if f.code == "CONTROLLER_RESTARTED")
+        assert "position is lost" in fault.message and moved.q[0] > start[0] + 0.25
+        with pytest.raises(Conflict):
+            loop.enable().result(2)  # no silent jump back to work
+        loop.wait_for(lambda s: not s.stale and s.controller == "IDLE", 5)
+        loop.acknowledge().result(2)
+        assert loop.reset().result(5) == "connected"
+        assert loop.enable().result(5) == "enabled"
+        snapshot = loop.snapshot()  # the twin now holds where the new controller measures
+        assert np.max(np.abs(np.array(snapshot.q_command) - np.array(snapshot.q))) < 2e-3
+    finally:
+        loop.stop()
+        link.close()
+        emulator.close()
+
