@@ -5,6 +5,7 @@ over them."""
 from __future__ import annotations
 
 import itertools
+import math
 import threading
 import uuid
 from collections import OrderedDict
@@ -17,6 +18,7 @@ from fastapi import Depends, Header, HTTPException, Request, WebSocket
 from twin.cell.ledger import Ledger
 from twin.cell.sequencer import Cell
 from twin.emulator.process import EmulatorProcess
+from twin.errors import InvalidInput
 from twin.layout import CellLayout
 from twin.model import ArmModel
 from twin.store import Recorder
@@ -29,6 +31,10 @@ from .settings import Settings
 
 #: stored plans kept (oldest dropped first)
 MAX_PLANS = 200
+#: the most samples one plan may have at its dt (a 422 names duration and dt beyond it) ...
+MAX_PLAN_SAMPLES = 200_000
+#: ... and all stored plans together (the oldest are dropped first)
+MAX_STORED_SAMPLES = 2_000_000
 
 
 @dataclass
@@ -37,6 +43,26 @@ class StoredPlan:
     kind: str
     trajectory: JointTrajectory
     dt: float
+
+    @property
+    def samples(self) -> int:
+        """How many samples the plan has at its dt (the last at its duration)."""
+        return plan_samples(self.trajectory.duration, self.dt)
+
+
+def plan_samples(duration: float, dt: float) -> int:
+    """Samples of a plan of `duration` s at `dt` s: 0, dt, ... and the duration itself."""
+    return math.floor(duration / dt + 1e-9) + 1 + (
+        abs(math.floor(duration / dt + 1e-9) * dt - duration) > 1e-9 * max(1.0, duration))
+
+
+def check_plan_size(duration: float, dt: float) -> None:
+    """InvalidInput when a plan of `duration` s sampled every `dt` s has too many samples."""
+    ratio = duration / dt
+    if not ratio < MAX_PLAN_SAMPLES:
+        raise InvalidInput(f"duration {duration:g} s at dt {dt:g} s gives "
+                           f"{ratio + 1:.4g} samples; a stored plan has at most "
+                           f"{MAX_PLAN_SAMPLES:,} (raise dt or shorten the plan)")
 
 
 @dataclass
@@ -56,13 +82,16 @@ class Context:
     plans: OrderedDict[int, StoredPlan] = field(default_factory=OrderedDict)
     _plan_ids: itertools.count[int] = field(default_factory=lambda: itertools.count(1))
     _lock: threading.Lock = field(default_factory=threading.Lock)
+    _stored_samples: int = 0
 
     def store_plan(self, kind: str, trajectory: JointTrajectory, dt: float) -> StoredPlan:
         with self._lock:
             plan = StoredPlan(next(self._plan_ids), kind, trajectory, dt)
             self.plans[plan.id] = plan
-            while len(self.plans) > MAX_PLANS:
-                self.plans.popitem(last=False)
+            self._stored_samples += plan.samples
+            while len(self.plans) > MAX_PLANS or self._stored_samples > MAX_STORED_SAMPLES:
+                _, dropped = self.plans.popitem(last=False)
+                self._stored_samples -= dropped.samples
             return plan
 
     def plan(self, plan_id: int) -> StoredPlan:

@@ -83,7 +83,8 @@ class PlanRequest(Model):
     timing: Literal["constant", "quintic", "trapezoid"] = "quintic"
     pitch: float = Field(-1.5707963267948966, description="tool pitch for points, rad")
     duration: float | None = Field(None, gt=0, le=600, description="s; null: minimum time")
-    dt: float = Field(0.01, gt=0, le=1.0, description="sample period of the stored plan, s")
+    dt: float = Field(0.01, ge=1e-4, le=1.0, description="sample period of the stored plan, s "
+                      "(a plan has at most 200,000 samples: duration / dt < 200,000)")
 
 
 class PlanSummary(Model):
@@ -106,6 +107,9 @@ class PlanSamples(Model):
 
 class PlanDetail(PlanSummary):
     checks: str = Field(description="what was checked before the plan was stored")
+    offset: int = Field(description="the index of the first sample in data")
+    next_offset: int | None = Field(description="where the next page starts (null: the last "
+                                    "page)")
     data: PlanSamples
 
 
@@ -273,5 +277,6 @@ PROBLEMS: dict[int | str, dict[str, object]] = {
     for status, text in ((401, "No or unknown bearer token"), (403, "Role too low"),
                          (404, "Not found"), (409, "The twin's state does not allow this"),
                          (413, "Body too large"), (422, "Invalid input"),
-                         (503, "Controller not connected"), (504, "Controller timeout"))
+                         (503, "Controller not connected"), (504, "Controller timeout"),
+                         (507, "The record cannot be written (disk full)"))
 }

@@ -25,6 +25,7 @@ from twin.errors import (
     JointLimitError,
     LinkDown,
     LinkTimeout,
+    StorageError,
     TrajectoryRefused,
     Unreachable,
 )
@@ -40,6 +41,7 @@ MAPPING: list[tuple[type[ArmtwinError], int, str, str]] = [
     (LinkDown, 503, "link-down", "The controller is not connected"),
     (LinkTimeout, 504, "timeout", "The controller did not answer in time"),
     (DescriptionError, 500, "description", "The robot description is invalid"),
+    (StorageError, 507, "storage", "The record cannot be written (disk full?)"),
 ]
 EXTRA = ("distance", "joint", "value", "limit", "reason", "sample", "time", "state")
 

@@ -1,6 +1,12 @@
-"""Shared fixtures: the arm model from urdf/ and random configurations inside its limits."""
+"""Shared fixtures: the arm model from urdf/, random configurations inside its limits, and
+a small real filesystem to fill up."""
 
 from __future__ import annotations
+
+import contextlib
+import os
+import subprocess
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -27,3 +33,37 @@ def random_q(model: ArmModel):
         return np.random.default_rng(seed).uniform(model.limits.lower, model.limits.upper, (n, 4))
 
     return draw
+
+
+@pytest.fixture
+def small_disk(tmp_path):
+    """A real 4 MB tmpfs and a way to fill it up and free it again (mounting needs root, as
+    CI runs; elsewhere the test is skipped with the reason)."""
+    mount = tmp_path / "disk"
+    mount.mkdir()
+    done = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=4m", "tmpfs", str(mount)],
+                          capture_output=True, text=True)
+    if done.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs here: {done.stderr.strip()}")
+    yield Disk(mount)
+    subprocess.run(["umount", "-l", str(mount)], check=False)
+
+
+class Disk:
+    """A small filesystem: `fill()` leaves no free block, `free()` gives the space back."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.filler = path / "filler"
+
+    def fill(self) -> None:
+        fd = os.open(self.filler, os.O_WRONLY | os.O_CREAT | os.O_APPEND)
+        try:
+            with contextlib.suppress(OSError):  # ENOSPC: full
+                while True:
+                    os.write(fd, b"\xff" * 4096)
+        finally:
+            os.close(fd)
+
+    def free(self) -> None:
+        self.filler.unlink(missing_ok=True)

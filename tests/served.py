@@ -47,3 +47,20 @@ def serve_for_tests(data: Path, admin: str, *args: str
     finally:
         process.terminate()
         process.wait(timeout=30)
+
+
+def loop_pid(port: int) -> int:
+    """The pid of the control loop's process of the `armtwin serve` listening on `port`."""
+    procs = {}
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                cmdline = (entry / "cmdline").read_bytes().split(b"\0")
+                ppid = int((entry / "stat").read_text().rsplit(")", 1)[1].split()[1])
+            except (OSError, ValueError, IndexError):
+                continue
+            procs[int(entry.name)] = (ppid, cmdline)
+    server = next(pid for pid, (_, cmd) in procs.items()
+                  if b"serve" in cmd and str(port).encode() in cmd)
+    return next(pid for pid, (ppid, cmd) in procs.items()
+                if ppid == server and any(b"spawn_main" in part for part in cmd))

@@ -23,16 +23,18 @@ from twin.sync.process import ProcessConfig, SyncProcess
 class Rig:
     """Emulator + twin process + ledger + cell, closed in reverse order."""
 
-    def __init__(self, folder, model, *emulator_args: str, layout=None) -> None:
+    def __init__(self, folder, model, *emulator_args: str, layout=None, data=None) -> None:
+        """The emulator in `folder`, the databases in `data` (default: `folder` too)."""
+        data = data or folder
         self.emulator = EmulatorProcess(folder, *emulator_args)
         self.layout = layout or load_layout()
         self.twin = SyncProcess(ProcessConfig(model, str(self.emulator.link), 1_000_000,
                                               SyncSettings(), self.layout,
-                                              folder / "twin.db"))
+                                              data / "twin.db"))
         self.twin.start()
         self.twin.wait_for(lambda s: s.lifecycle == Lifecycle.CONNECTED
                            and s.controller == "IDLE", 15)
-        self.ledger = Ledger(folder / "cell.db")
+        self.ledger = Ledger(data / "cell.db")
         self.cell = Cell(self.twin, self.ledger, CellSettings(),
                          on_racks_emptied=self.empty_racks)
         self.answers: Counter[str] = Counter()
@@ -221,4 +223,44 @@ def test_cell_commands_are_refused_in_the_wrong_state(tmp_path, model):
         rig.cell.stop()  # waiting for a piece: stops at once
         wait_cell(rig.cell, lambda c: c.mode == Mode.STOPPED and c.phase == Phase.IDLE)
     finally:
+        rig.close()
+
+
+def test_a_full_disk_stops_the_cell_safely_and_keeps_the_record(tmp_path, small_disk, model):
+    rig = Rig(tmp_path, model, "--pieces", "3", "--seed", "5", data=small_disk.path)
+    try:
+        rig.cell.start()
+        deadline = time.monotonic() + 120
+        while rig.cell.status().phase != Phase.TRANSFER:  # the first piece on its way
+            assert time.monotonic() < deadline, rig.cell.status()
+            time.sleep(0.02)
+        piece = rig.cell.status().piece["id"]
+        small_disk.fill()
+        while rig.cell.status().mode != Mode.STOPPED:
+            assert time.monotonic() < deadline, rig.cell.status()
+            time.sleep(0.05)
+        status = rig.cell.status()
+        assert "cannot be written" in status.message and f"piece {piece}" in status.message
+        faulted = rig.twin.wait_for(lambda s: {"CELL_RECORD_FAILED", "RECORD_FAILED"}
+                                    <= {f.code for f in s.faults}, 5)
+        assert not faulted.suction and faulted.lifecycle == Lifecycle.ENABLED  # put down
+        assert rig.ledger.pending >= 1 and rig.ledger.piece(piece)["status"] == "in_cell"
+        with pytest.raises(Conflict, match="free space"):
+            rig.cell.start()
+        small_disk.free()
+        rig.twin.suction(True).result(5)  # an operator tries with the cup on: refused
+        rig.twin.wait_for(lambda s: s.suction, 2)
+        with pytest.raises(Conflict, match="holds a piece"):
+            rig.cell.start()
+        rig.twin.suction(False).result(5)
+        rig.twin.wait_for(lambda s: not s.suction, 2)
+        rig.cell.start()  # writes what waited first
+        assert rig.ledger.pending == 0
+        assert rig.ledger.piece(piece)["status"] in ("placed", "scrapped")
+        rig.twin.wait_for(lambda s: not any(f.code == "CELL_RECORD_FAILED" for f in s.faults)
+                          and not any(f.code == "RECORD_FAILED" and f.condition_active
+                                      for f in s.faults), 10)
+        rig.operate(2, 120)  # and the cell works on
+    finally:
+        rig.cell.stop()
         rig.close()

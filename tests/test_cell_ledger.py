@@ -9,7 +9,7 @@ import pytest
 
 from twin.cell.ledger import Ledger
 from twin.cell.sequencer import search_points, sort_piece
-from twin.errors import Conflict, InvalidInput
+from twin.errors import Conflict, InvalidInput, StorageError
 from twin.layout import load_layout
 from twin.link.protocol import Part, PieceKind
 
@@ -148,3 +148,29 @@ def test_search_points_stay_on_the_piece():
     reach = 0.02 - cup.radius + cup.seal_overhang - 0.002  # the lip must stay on the piece
     assert all(math.dist(p, small[0]) <= reach + 1e-12 for p in small)
     assert len(search_points(part(PieceKind.BLANK), cup, 0.02, 0)) == 1
+
+
+def test_a_full_disk_keeps_the_failed_changes_until_space_returns(small_disk):
+    ledger = Ledger(small_disk.path / "cell.db")
+    try:
+        ledger.enter(1001, "blank", 0.1)
+        small_disk.fill()
+        with pytest.raises(StorageError, match=r"cannot be written .*full") as info:
+            ledger.update(1001, status="placed", destination="output", cycle_time=5.0)
+        assert "full" in info.value.reason and ledger.pending == 1
+        with pytest.raises(StorageError):
+            ledger.update(1001, peak_force=3.0)  # waits behind the first, in order
+        assert ledger.pending == 2
+        assert ledger.piece(1001)["status"] == "in_cell"  # what was committed stays
+        with pytest.raises(StorageError):
+            ledger.retry()
+        small_disk.free()
+        ledger.retry()
+        assert ledger.pending == 0
+        record = ledger.piece(1001)
+        assert record["status"] == "placed" and record["peak_force"] == 3.0
+    finally:
+        ledger.close()
+    reopened = Ledger(small_disk.path / "cell.db")  # and it is on disk
+    assert reopened.piece(1001)["status"] == "placed"
+    reopened.close()

@@ -1,4 +1,5 @@
-"""The SQLite recorder: rows, queries, down-sampling, retention, and kill -9 durability."""
+"""The SQLite recorder: rows, queries, down-sampling, retention, kill -9 durability and a
+full disk (a real tmpfs)."""
 
 from __future__ import annotations
 
@@ -13,7 +14,7 @@ import time
 import pytest
 
 from twin.errors import InvalidInput
-from twin.store import Recorder
+from twin.store import MAX_QUEUED, Recorder
 
 
 def test_records_and_queries(tmp_path):
@@ -89,3 +90,32 @@ def test_kill_9_loses_nothing_reported_as_recorded(tmp_path):
     rows = sqlite3.connect(db).execute("SELECT json_extract(data, '$.i') FROM events").fetchall()
     numbers = {r[0] for r in rows}
     assert set(range(reported + 1)) <= numbers
+
+
+def test_a_full_disk_is_reported_counted_and_survived(small_disk):
+    recorder = Recorder(small_disk.path / "twin.db")
+    try:
+        kept = [recorder.event("test", "t", f"before {i}") for i in range(100)]
+        assert recorder.flush() and all(r.wait(1) for r in kept)
+        small_disk.fill()
+        refused = [recorder.event("test", "t", "x" * 2000, i=i) for i in range(3000)]
+        deadline = time.monotonic() + 10
+        while not recorder.failure and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert "full" in recorder.failure  # "database or disk is full"
+        assert recorder.lost > 0 and not refused[-1].wait(5) and refused[-1].error
+        burst = [recorder.event("test", "t", "y") for _ in range(MAX_QUEUED + 5000)]
+        assert recorder.dropped > 0 and burst[-1].error == "the recorder's queue is full"
+        assert recorder._thread.is_alive()  # the writer lives on
+        small_disk.free()
+        deadline = time.monotonic() + 20
+        after = recorder.event("test", "t", "after")
+        while not after.wait(0.1):
+            assert time.monotonic() < deadline, recorder.failure
+            after = recorder.event("test", "t", "after")
+        assert recorder.failure == ""
+        messages = [r["message"] for r in recorder.between("events", 0, time.time() + 1,
+                                                            limit=200)]
+        assert messages[:100] == [f"before {i}" for i in range(100)]  # nothing committed lost
+    finally:
+        recorder.close()

@@ -9,6 +9,7 @@
      ├── Conflict: a command the twin's state does not allow now (not enabled, e-stop latched)
      ├── LinkDown: the serial device is absent or vanished (the link reconnects by itself)
      ├── LinkTimeout: the controller did not answer in time
+     ├── StorageError: the record (SQLite) could not be written: a full disk, an I/O error
      └── ProtocolError (twin.link.protocol): a frame that does not decode to its type
 
 The server maps each class to one problem type; nothing here knows about HTTP.
@@ -102,3 +103,12 @@ class Conflict(ArmtwinError):
     def __init__(self, message: str, *, state: str) -> None:
         super().__init__(message)
         self.state = state
+
+
+class StorageError(ArmtwinError):
+    """A database write failed (disk full, read-only, I/O error): what was committed before
+    is kept; `reason` says what SQLite said."""
+
+    def __init__(self, message: str, *, reason: str = "") -> None:
+        super().__init__(message)
+        self.reason = reason

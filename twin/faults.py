@@ -76,6 +76,12 @@ CATALOGUE: dict[str, FaultSpec] = {spec.code: spec for spec in (
               "the operator resolves it in the cell panel"),
     FaultSpec("MOTION_FAILED", Severity.WARNING, None, "cell",
               "a cell move failed: {reason}", "the operator resets the twin and retries"),
+    FaultSpec("RECORD_FAILED", Severity.ERROR, None, "store",
+              "the twin's record cannot be written: {reason} ({lost} rows lost, {dropped} "
+              "dropped)", "the disk takes writes again (free space on the data folder)"),
+    FaultSpec("CELL_RECORD_FAILED", Severity.ERROR, None, "cell",
+              "the cell's record cannot be written: {reason}; the cell stopped",
+              "space is freed and the cell started again (it writes what waits first)"),
     FaultSpec("CONTROLLER_RESTARTED", Severity.ERROR, 1, "controller",
               "the controller restarted: the arm's position is lost (the twin held "
               "{q} rad)", "the operator checks the arm's position (re-home it if in doubt) "

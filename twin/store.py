@@ -6,6 +6,11 @@ batches; every `record` call returns a Receipt whose `wait()` is true once the r
 committed. The database runs in WAL mode with synchronous=NORMAL: a process crash (kill -9)
 loses nothing that was committed (power loss may lose the last batch; `durable=True` uses
 synchronous=FULL for that). Readers use their own connections, never blocking the writer.
+
+Storage trouble never ends the writer: a batch that SQLite refuses (a full disk, an I/O
+error) is rolled back and counted as lost, `failure` says why until a batch commits again,
+and the queue is bounded (MAX_QUEUED rows; what does not fit is counted as dropped). What
+was committed before stays.
 """
 
 from __future__ import annotations
@@ -48,6 +53,8 @@ CREATE INDEX IF NOT EXISTS telemetry_t ON telemetry (t);
 TABLES = ("events", "faults", "commands", "motions", "telemetry")
 #: rows committed per transaction at most
 BATCH = 512
+#: rows waiting for the writer at most (beyond, new rows are dropped and counted)
+MAX_QUEUED = 20_000
 
 
 @dataclass
@@ -56,9 +63,11 @@ class Receipt:
 
     _done: threading.Event = field(default_factory=threading.Event)
     id: int | None = None
+    error: str = ""  # why the row was not written (set, and done, when it was lost)
 
     def wait(self, timeout: float | None = None) -> bool:
-        return self._done.wait(timeout)
+        """True once the row is committed; False if it was lost or `timeout` passed."""
+        return self._done.wait(timeout) and not self.error
 
 
 class Recorder:
@@ -74,7 +83,11 @@ class Recorder:
         self.retention_s = retention_s
         self.clock = clock
         self._last_telemetry = -float("inf")
-        self._queue: queue.Queue[tuple[str, tuple[Any, ...], Receipt] | None] = queue.Queue()
+        self._queue: queue.Queue[tuple[str, tuple[Any, ...], Receipt] | None] = \
+            queue.Queue(MAX_QUEUED)
+        self.failure = ""  # why the last batch failed; empty once one commits again
+        self.lost = 0  # rows SQLite refused
+        self.dropped = 0  # rows that found the queue full
         connection = self._connect()
         connection.executescript(SCHEMA)
         connection.execute(f"PRAGMA synchronous={'FULL' if durable else 'NORMAL'}")
@@ -91,7 +104,12 @@ class Recorder:
 
     def _put(self, table: str, row: tuple[Any, ...]) -> Receipt:
         receipt = Receipt()
-        self._queue.put((table, row, receipt))
+        try:
+            self._queue.put_nowait((table, row, receipt))
+        except queue.Full:
+            self.dropped += 1
+            receipt.error = "the recorder's queue is full"
+            receipt._done.set()
         return receipt
 
     def event(self, kind: str, source: str, message: str, **data: Any) -> Receipt:
@@ -125,7 +143,7 @@ class Recorder:
         return self._put("flush", ()).wait(timeout)
 
     def close(self) -> None:
-        self._queue.put(None)
+        self._queue.put(None)  # waits for room: close() comes after the producers stop
         self._thread.join(timeout=10.0)
         self._writer.close()
 
@@ -148,33 +166,51 @@ class Recorder:
                     break
             stopping = None in items  # close() queues None last
             batch = [item for item in items if item is not None]
-            with self._writer:
-                for table, row, receipt in batch:
-                    if table == "flush":
-                        continue
-                    marks = ", ".join("?" * len(row))
-                    cursor = self._writer.execute(
-                        f"INSERT INTO {table} ({columns[table]}) VALUES ({marks})", row)
-                    receipt.id = cursor.lastrowid
-                now = time.monotonic()
-                if now - last_prune > 60.0:
-                    last_prune = now
-                    self._writer.execute("DELETE FROM telemetry WHERE t < ?",
-                                         (self.clock() - self.retention_s,))
+            try:
+                with self._writer:  # one transaction: committed whole, or rolled back
+                    for table, row, receipt in batch:
+                        if table == "flush":
+                            continue
+                        marks = ", ".join("?" * len(row))
+                        cursor = self._writer.execute(
+                            f"INSERT INTO {table} ({columns[table]}) VALUES ({marks})", row)
+                        receipt.id = cursor.lastrowid
+                    now = time.monotonic()
+                    if now - last_prune > 60.0:
+                        last_prune = now
+                        self._writer.execute("DELETE FROM telemetry WHERE t < ?",
+                                             (self.clock() - self.retention_s,))
+                self.failure = ""
+            except sqlite3.Error as exc:
+                self.failure = f"{type(exc).__name__}: {exc}"
+                rows = [r for t, _, r in batch if t != "flush"]
+                self.lost += len(rows)
+                for receipt in rows:
+                    receipt.error, receipt.id = self.failure, None
+                if not stopping:
+                    time.sleep(0.05)  # a full disk stays full for a while: do not spin
             for _, _, receipt in batch:
                 receipt._done.set()
 
     # -- reading ------------------------------------------------------------------------------
 
-    def latest(self, table: str, n: int = 100) -> list[dict[str, Any]]:
-        """The newest n rows of a table, newest first."""
-        return self._query(table, "ORDER BY id DESC LIMIT ?", (n,))
+    def latest(self, table: str, n: int = 100, offset: int = 0,
+               before_id: int | None = None) -> list[dict[str, Any]]:
+        """The newest n rows of a table, newest first, after skipping `offset`; with
+        `before_id`, only rows older than that id (keyset paging: the next page starts
+        before the last id of this one, at the cost of one index seek)."""
+        if before_id is None:
+            return self._query(table, "ORDER BY id DESC LIMIT ? OFFSET ?", (n, offset))
+        return self._query(table, "WHERE id < ? ORDER BY id DESC LIMIT ? OFFSET ?",
+                           (before_id, n, offset))
 
     def between(self, table: str, t0: float, t1: float, limit: int = 10_000,
-                offset: int = 0) -> list[dict[str, Any]]:
-        """Rows with t0 <= t <= t1, oldest first, paged by limit and offset."""
-        return self._query(table, "WHERE t BETWEEN ? AND ? ORDER BY id LIMIT ? OFFSET ?",
-                           (t0, t1, limit, offset))
+                offset: int = 0, after_id: int | None = None) -> list[dict[str, Any]]:
+        """Rows with t0 <= t <= t1, oldest first, paged by limit and offset, and with
+        `after_id` only rows newer than that id (keyset paging)."""
+        return self._query(table, "WHERE t BETWEEN ? AND ? AND id > ? ORDER BY id "
+                           "LIMIT ? OFFSET ?", (t0, t1, 0 if after_id is None else after_id,
+                                                limit, offset))
 
     def _query(self, table: str, clause: str, args: tuple[Any, ...]) -> list[dict[str, Any]]:
         if table not in TABLES:

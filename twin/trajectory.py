@@ -42,13 +42,15 @@ class Samples:
     tool: np.ndarray
     pitch: np.ndarray
 
-    def to_csv(self) -> str:
-        """CSV text: t, q1..q4, qd1..qd4, qdd1..qdd4, x, y, z, pitch (SI units)."""
+    def to_csv(self, header: bool = True) -> str:
+        """CSV text: t, q1..q4, qd1..qd4, qdd1..qdd4, x, y, z, pitch (SI units); without
+        the header line for the chunks after the first."""
         names = ["t", *(f"{p}{i}" for p in ("q", "qd", "qdd") for i in range(1, 5)),
                  "x", "y", "z", "pitch"]
         table = np.column_stack([self.t, self.q, self.qd, self.qdd, self.tool, self.pitch])
         out = io.StringIO()
-        np.savetxt(out, table, delimiter=",", header=",".join(names), comments="", fmt="%.17g")
+        np.savetxt(out, table, delimiter=",", header=",".join(names) if header else "",
+                   comments="", fmt="%.17g")
         return out.getvalue()
 
 
@@ -58,9 +60,10 @@ def sample_times(duration: float, dt: float) -> np.ndarray:
         raise InvalidInput(f"dt must be a positive number of seconds, got {dt}")
     if duration == 0.0:
         return np.zeros(1)
-    n = math.floor(duration / dt + 1e-9)
-    if n > 10_000_000:
+    ratio = duration / dt
+    if not ratio <= 10_000_000:  # also catches an overflow to infinity
         raise InvalidInput(f"dt {dt} s gives more than 10 million samples over {duration} s")
+    n = math.floor(ratio + 1e-9)
     t = np.arange(n + 1) * dt
     return t if abs(t[-1] - duration) <= 1e-9 * max(1.0, duration) else np.append(t, duration)
 
@@ -81,9 +84,10 @@ class JointTrajectory(ABC):
     def evaluate(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """q, qd, qdd (N, 4) at times t (N,) s, clipped to [0, duration]."""
 
-    def sample(self, dt: float) -> Samples:
-        """Samples every dt seconds, the last one at the duration."""
-        t = sample_times(self.duration, dt)
+    def sample(self, dt: float, first: int = 0, count: int | None = None) -> Samples:
+        """Samples every dt seconds, the last one at the duration; `first` and `count` pick
+        a window of them by index (for paging)."""
+        t = sample_times(self.duration, dt)[first:None if count is None else first + count]
         q, qd, qdd = self.evaluate(t)
         return Samples(t, q, qd, qdd, tool_points_batch(self.model, q, check_limits=False),
                        tool_pitch_batch(self.model, q, check_limits=False))

@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-import math
+from collections.abc import Iterator
 
 import numpy as np
-from fastapi import APIRouter
-from fastapi.responses import PlainTextResponse
+from fastapi import APIRouter, Query
+from fastapi.responses import Response, StreamingResponse
 
 from twin.errors import Conflict, InvalidInput
 from twin.ik import ik_closed_form, ik_numeric
@@ -21,7 +21,7 @@ from twin.kinematics import (
 from twin.line import plan_line
 from twin.trajectory import JointTrajectory, PointToPoint, plan_joint
 
-from ..context import Ctx, StoredPlan, Viewer
+from ..context import Ctx, StoredPlan, Viewer, check_plan_size
 from ..models import (
     FKRequest,
     FKResponse,
@@ -37,6 +37,9 @@ from ..models import (
 )
 
 router = APIRouter(tags=["robot"])
+#: samples in one page of a plan's JSON detail (about 3 MB) and in one chunk of its CSV
+PAGE_SAMPLES = 10_000
+CSV_CHUNK = 5_000
 
 
 @router.get("/robot", summary="Joints, limits, dimensions, DH table, named poses")
@@ -114,6 +117,8 @@ def _point(ctx: Ctx, where: PlanPoint, what: str) -> np.ndarray:
              tags=["trajectories"], summary="Plan and store a joint or straight-line motion")
 def plan(body: PlanRequest, ctx: Ctx, _: Viewer) -> PlanSummary:
     trajectory: JointTrajectory
+    if body.duration is not None:  # refused before any work
+        check_plan_size(body.duration, body.dt)
     if body.kind == "joint":
         start = _joints(ctx, body.start, "start")
         if body.goal.point is not None:
@@ -126,6 +131,7 @@ def plan(body: PlanRequest, ctx: Ctx, _: Viewer) -> PlanSummary:
         trajectory = plan_line(ctx.model, _point(ctx, body.start, "start"),
                                _point(ctx, body.goal, "goal"), body.pitch,
                                body.timing, body.duration, near=near, dt=body.dt)
+    check_plan_size(trajectory.duration, body.dt)
     stored = ctx.store_plan(body.kind, trajectory, body.dt)
     if ctx.preview is not None:
         ctx.preview(trajectory)
@@ -136,24 +142,38 @@ def _summary(stored: StoredPlan) -> PlanSummary:
     t = stored.trajectory
     coefficients = t.coefficients if isinstance(t, PointToPoint) else None
     return PlanSummary(id=stored.id, kind=stored.kind, profile=t.profile, duration=t.duration,
-                       samples=math.floor(t.duration / stored.dt + 1e-9) + 1,
+                       samples=stored.samples,
                        coefficients=None if coefficients is None else coefficients.tolist())
 
 
-@router.get("/trajectories/{plan_id}.csv", response_class=PlainTextResponse,
-            tags=["trajectories"], summary="A stored plan's samples as CSV")
-def plan_csv(plan_id: int, ctx: Ctx, _: Viewer) -> PlainTextResponse:
+@router.get("/trajectories/{plan_id}.csv", response_class=StreamingResponse,
+            tags=["trajectories"], summary="A stored plan's samples as CSV (streamed)",
+            responses={200: {"content": {"text/csv": {}}}})
+def plan_csv(plan_id: int, ctx: Ctx, _: Viewer) -> StreamingResponse:
     stored = ctx.plan(plan_id)
-    return PlainTextResponse(stored.trajectory.sample(stored.dt).to_csv(), media_type="text/csv")
+
+    def chunks() -> Iterator[str]:  # iterated in a worker thread, a chunk at a time
+        for first in range(0, stored.samples, CSV_CHUNK):
+            yield stored.trajectory.sample(stored.dt, first, CSV_CHUNK).to_csv(first == 0)
+
+    return StreamingResponse(chunks(), media_type="text/csv")
 
 
 @router.get("/trajectories/{plan_id}", response_model=PlanDetail, tags=["trajectories"],
-            summary="A stored plan with its samples")
-def plan_detail(plan_id: int, ctx: Ctx, _: Viewer) -> PlanDetail:
+            summary="A stored plan with a page of its samples")
+def plan_detail(plan_id: int, ctx: Ctx, _: Viewer, offset: int = Query(0, ge=0),
+                limit: int = Query(PAGE_SAMPLES, ge=1, le=PAGE_SAMPLES)) -> Response:
     stored = ctx.plan(plan_id)
-    s = stored.trajectory.sample(stored.dt)
+    if offset >= stored.samples:
+        raise InvalidInput(f"offset {offset} is past the plan's {stored.samples} samples")
+    s = stored.trajectory.sample(stored.dt, offset, limit)
     data = PlanSamples(t=s.t.tolist(), q=s.q.tolist(), qd=s.qd.tolist(), qdd=s.qdd.tolist(),
                        tool=s.tool.tolist(), pitch=s.pitch.tolist())
     summary = _summary(stored)
-    return PlanDetail(**summary.model_dump(), checks="limits and workspace at planning; the "
-                      "shadow's collision check at execution", data=data)
+    end = offset + len(s.t)
+    detail = PlanDetail(**summary.model_dump(), checks="limits and workspace at planning; "
+                        "the shadow's collision check at execution", offset=offset,
+                        next_offset=end if end < stored.samples else None, data=data)
+    # encoded here, in the worker thread: the event loop (which serves the stops) only
+    # writes the bytes
+    return Response(detail.model_dump_json(), media_type="application/json")

@@ -3,6 +3,8 @@ stop and e-stop need neither: every authenticated role may stop the robot."""
 
 from __future__ import annotations
 
+import asyncio
+
 from fastapi import APIRouter
 
 from twin.errors import Conflict
@@ -90,17 +92,19 @@ def jog(body: JogRequest, ctx: Ctx, who: Operator, x_lease: LeaseId = None) -> R
                   .result(TIMEOUT))
 
 
+# Stop and e-stop are coroutines: they run on the event loop itself, never waiting for a
+# worker thread that heavy requests (planning, sampling) may all be holding.
 @router.post("/motion/stop", response_model=Result,
              summary="Decelerate to a stop (any role, no lease)")
-def stop(ctx: Ctx, who: Viewer) -> Result:
-    result = ctx.twin.stop_motion().result(TIMEOUT)
+async def stop(ctx: Ctx, who: Viewer) -> Result:
+    result = await asyncio.wait_for(asyncio.wrap_future(ctx.twin.stop_motion()), TIMEOUT)
     _record(ctx, who, "stop", {}, str(result))
     return Result(result=result)
 
 
 @router.post("/motion/estop", response_model=Result,
              summary="Emergency stop (any role, no lease)")
-def estop(ctx: Ctx, who: Viewer) -> Result:
+async def estop(ctx: Ctx, who: Viewer) -> Result:
     ctx.twin.estop(f"{who.name} (API)")
     _record(ctx, who, "estop", {}, "sent")
     return Result(result="estop")

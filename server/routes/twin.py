@@ -16,8 +16,10 @@ from ..models import Health, Result, TokenCreated, TokenRequest
 from ..serialize import plain, snapshot_json
 
 router = APIRouter(tags=["twin"])
+#: the most rows /events skips by offset (SQLite still reads them): page by id beyond it
+MAX_OFFSET = 10_000
 #: faults that make the twin "not ready" though it publishes: what it shows is in doubt
-NOT_READY = ("TWIN_ERROR", "RECORD_FAILED", "CONTROLLER_RESTARTED")
+NOT_READY = ("TWIN_ERROR", "RECORD_FAILED", "CELL_RECORD_FAILED", "CONTROLLER_RESTARTED")
 
 
 def silent_after(ctx: Ctx) -> float:
@@ -56,16 +58,23 @@ def acknowledge(fault_id: int, ctx: Ctx, who: Operator) -> Result:
     return Result(result=acked)
 
 
-@router.get("/events", summary="The record, newest first, paged", tags=["record"])
+@router.get("/events", summary="The record, paged: newest first (before_id pages back), or "
+            "oldest first between since and until (after_id pages on)", tags=["record"])
 def events(ctx: Ctx, _: Viewer,
            table: Literal["events", "faults", "commands", "motions"] = "events",
-           limit: int = Query(100, ge=1, le=1000), offset: int = Query(0, ge=0, le=10_000_000),
+           limit: int = Query(100, ge=1, le=1000),
+           offset: int = Query(0, ge=0, le=MAX_OFFSET, description="rows to skip; beyond "
+                               f"{MAX_OFFSET:,} page by id"),
+           before_id: int | None = Query(None, ge=1, le=2**63 - 1,
+                                         description="newest first: rows older than this id"),
+           after_id: int | None = Query(None, ge=0, le=2**63 - 1, description="with since / "
+                                        "until: rows newer than this id"),
            since: float | None = None, until: float | None = None) -> list[dict[str, Any]]:
-    if since is None and until is None:
-        rows = ctx.recorder.latest(table, limit + offset)[offset:]
+    if since is None and until is None and after_id is None:
+        rows = ctx.recorder.latest(table, limit, offset, before_id)
     else:
         rows = ctx.recorder.between(table, since or 0.0, until or time.time() + 1.0, limit,
-                                    offset)
+                                    offset, after_id)
     return [plain(r) for r in rows]
 
 
@@ -90,12 +99,14 @@ def health(ctx: Ctx) -> JSONResponse:
         if age > limit:
             reasons.append(f"the control loop has not published for {age * 1e3:.0f} ms "
                            f"(limit {limit * 1e3:.0f} ms: 3 periods)")
-        failing = [f.message for f in snapshot.faults if f.code in NOT_READY]
-        reasons += failing
+        reasons += [f.message for f in snapshot.faults
+                    if f.code in NOT_READY and f.condition_active]
         if snapshot.stale:
             reasons.append(f"controller feedback is {snapshot.feedback_age:.2f} s old")
         if snapshot.lifecycle.value in ("fault", "estop"):
             reasons.append(f"the twin is in {snapshot.lifecycle.value}")
+    if ctx.recorder.failure:
+        reasons.append(f"the server's record cannot be written: {ctx.recorder.failure}")
     ready = not reasons
     return JSONResponse({"live": True, "ready": ready, "reasons": reasons,
                          "session": ctx.session}, status_code=200 if ready else 503)

@@ -1,6 +1,8 @@
 """The cell's accounting in SQLite: every piece that entered the cell and what became of it,
 the MES jobs, and what lies in the scrap racks. It survives a restart (WAL, one commit per
-change), so counts and rack contents carry over.
+change), so counts and rack contents carry over. A write that fails (a full disk) raises
+StorageError and is kept in memory, in order, until `retry()` writes it: nothing already
+committed is lost, and the piece's final status is written once space returns.
 
 A piece's status: "in_cell" (seen at the station, not yet done), "placed" (a blank on the
 output conveyor), "scrapped" (in a rack slot, or flushed into the reject chute), "failed"
@@ -17,7 +19,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from ..errors import Conflict, InvalidInput
+from ..errors import Conflict, InvalidInput, StorageError
 
 STATUSES = ("in_cell", "placed", "scrapped", "failed")
 KINDS = ("blank", "scrap")
@@ -67,6 +69,40 @@ class Ledger:
         self._db.execute("PRAGMA journal_mode=WAL")
         self._db.execute("PRAGMA synchronous=NORMAL")
         self._db.executescript(_SCHEMA)
+        self._pending: list[tuple[str, tuple[Any, ...]]] = []  # writes not yet committed
+
+    @property
+    def pending(self) -> int:
+        """Writes that failed and wait for `retry()`."""
+        return len(self._pending)
+
+    def retry(self) -> None:
+        """Write what failed before, in order; StorageError if the disk still refuses."""
+        with self._lock:
+            self._flush()
+
+    def _flush(self) -> None:
+        while self._pending:
+            sql, args = self._pending[0]
+            try:
+                self._db.execute(sql, args)
+            except sqlite3.OperationalError as exc:
+                raise StorageError(f"the cell's record cannot be written ({exc}); "
+                                   f"{len(self._pending)} changes wait", reason=str(exc)
+                                   ) from None
+            self._pending.pop(0)
+
+    def _write(self, sql: str, args: tuple[Any, ...]) -> int:
+        """One write after every pending one (call with the lock); its row count. On a
+        failure the write joins the pending ones and StorageError is raised."""
+        if not self._pending:
+            try:
+                return self._db.execute(sql, args).rowcount
+            except sqlite3.OperationalError:
+                pass
+        self._pending.append((sql, args))
+        self._flush()  # raises the StorageError, or writes everything if space came back
+        return 0
 
     def close(self) -> None:
         with self._lock:
@@ -77,7 +113,7 @@ class Ledger:
     def enter(self, piece_id: int, reported: str, size: float) -> dict[str, Any]:
         """A piece seen at the station; an id seen before keeps its record."""
         with self._lock:
-            self._db.execute(
+            self._write(
                 "INSERT OR IGNORE INTO pieces (id, entered, status, reported, size, expected) "
                 "VALUES (?, ?, 'in_cell', ?, ?, (SELECT kind FROM job_pieces WHERE piece = ? "
                 "ORDER BY rowid DESC LIMIT 1))", (piece_id, self.clock(), reported, size,
@@ -96,8 +132,8 @@ class Ledger:
             fields.setdefault("finished", self.clock())
         columns = ", ".join(f"{k} = ?" for k in fields)
         with self._lock:
-            self._db.execute(f"UPDATE pieces SET {columns} WHERE id = ?",
-                             (*fields.values(), piece_id))
+            self._write(f"UPDATE pieces SET {columns} WHERE id = ?",
+                        (*fields.values(), piece_id))
         return self.piece(piece_id)
 
     def piece(self, piece_id: int) -> dict[str, Any]:
@@ -143,13 +179,11 @@ class Ledger:
         """The operator emptied racks (all with None); returns how many pieces left them."""
         with self._lock:
             if names is None:
-                cursor = self._db.execute("UPDATE pieces SET emptied = 1 WHERE rack IS NOT "
-                                          "NULL AND emptied = 0")
-            else:
-                marks = ", ".join("?" * len(names))
-                cursor = self._db.execute(f"UPDATE pieces SET emptied = 1 WHERE rack IN "
-                                          f"({marks}) AND emptied = 0", names)
-        return cursor.rowcount
+                return self._write("UPDATE pieces SET emptied = 1 WHERE rack IS NOT NULL AND "
+                                   "emptied = 0", ())
+            marks = ", ".join("?" * len(names))
+            return self._write(f"UPDATE pieces SET emptied = 1 WHERE rack IN ({marks}) AND "
+                               f"emptied = 0", tuple(names))
 
     # -- jobs ------------------------------------------------------------------------------------
 
@@ -168,6 +202,7 @@ class Ledger:
                 raise InvalidInput(f"piece {piece_id}: kind must be one of {KINDS} and the id "
                                    f"a u32")
         with self._lock:
+            self._flush()  # the pieces' own changes first
             try:
                 self._db.execute("BEGIN")
                 self._db.execute("INSERT INTO jobs VALUES (?, ?, ?)",
@@ -181,6 +216,11 @@ class Ledger:
             except sqlite3.IntegrityError:
                 self._db.execute("ROLLBACK")
                 raise Conflict(f"job {job_id!r} exists already", state="job") from None
+            except sqlite3.OperationalError as exc:  # the job is not stored: resubmit it
+                if self._db.in_transaction:
+                    self._db.execute("ROLLBACK")
+                raise StorageError(f"job {job_id!r} could not be stored ({exc})",
+                                   reason=str(exc)) from None
         return self.job(job_id)
 
     def expected(self, piece_id: int) -> str | None:

@@ -32,7 +32,14 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from ..errors import ArmtwinError, Conflict, InvalidInput, LinkTimeout, TrajectoryRefused
+from ..errors import (
+    ArmtwinError,
+    Conflict,
+    InvalidInput,
+    LinkTimeout,
+    StorageError,
+    TrajectoryRefused,
+)
 from ..ik import ik_closed_form
 from ..kinematics import tool_pitch, tool_point
 from ..layout import CellLayout, Cup
@@ -237,8 +244,13 @@ class Cell:
     def start(self) -> CellStatus:
         """Start (or restart after a stop): enables the drives if needed, runs the belt."""
         with self._lock:
-            if self._mode != Mode.STOPPED or (self._thread and self._thread.is_alive()):
+            if self._mode != Mode.STOPPED:
                 raise Conflict(f"the cell is {self._mode.value}", state=self._mode.value)
+            thread = self._thread
+        if thread is not None:
+            thread.join(10)  # a stop's last steps (the belt, the fault) finish first
+            if thread.is_alive():
+                raise Conflict("the cell is still stopping", state=self._mode.value)
         snapshot = self.twin.snapshot()
         life = snapshot.lifecycle if snapshot else Lifecycle.DISCONNECTED
         if life in (Lifecycle.FAULT, Lifecycle.ESTOP, Lifecycle.DISCONNECTED):
@@ -246,6 +258,17 @@ class Cell:
                            state=life.value)
         if life in (Lifecycle.MOVING, Lifecycle.JOGGING):
             raise Conflict(f"the arm is {life.value}: stop it first", state=life.value)
+        if snapshot is not None and (snapshot.suction or snapshot.holding):
+            raise Conflict("the cup holds a piece (suction on): set it down and release it "
+                           "(manual suction off) before starting", state="holding")
+        if self.ledger.pending:
+            try:  # what the last run could not write comes first
+                self.ledger.retry()
+            except StorageError as exc:
+                raise Conflict(f"{exc}: free space on the data folder first",
+                               state="storage") from None
+            with contextlib.suppress(ArmtwinError):
+                self.twin.resolve_fault("CELL_RECORD_FAILED", "written").result(5)
         if life == Lifecycle.CONNECTED:
             self.twin.enable().result(5)
         with self._lock:
@@ -367,9 +390,25 @@ class Cell:
                         self._message = "closed" if self._closing else "aborted by the operator"
                 except _Stopped:
                     pass
+        except StorageError as exc:
+            # the belt stops, the cup keeps what it holds, the operator is told: start()
+            # refuses until the record can be written and the cup is empty
+            kept = self._piece
+            with self._lock:
+                self._mode = Mode.STOPPED
+                self._message = (f"stopped: {exc}" + (f"; piece {kept['id']} was in hand "
+                                 f"during {self._phase.value}" if kept else ""))
+            with contextlib.suppress(ArmtwinError):
+                self.twin.raise_fault("CELL_RECORD_FAILED", {"reason": exc.reason or str(exc)}
+                                      ).result(5)
         except ArmtwinError as exc:
             with self._lock:
                 self._mode, self._message = Mode.STOPPED, f"stopped: {exc}"
+        except Exception as exc:  # a bug must not leave the cell "running" with no thread
+            with self._lock:
+                self._mode, self._message = Mode.STOPPED, f"stopped by an internal error: " \
+                                                          f"{type(exc).__name__}: {exc}"
+            raise
         finally:
             with self._lock:
                 self._phase, self._piece = Phase.IDLE, None

@@ -205,7 +205,11 @@ class SnapshotSource:
             self._published_at = time.monotonic()
             self._changed.notify_all()
         for callback in self._listeners:
-            callback()
+            try:
+                callback()
+            except Exception as exc:  # a listener's failure must not stop the publishing
+                print(f"armtwin: a snapshot listener failed: {exc!r}", file=sys.stderr,
+                      flush=True)
 
     def wait_for(self, predicate: Callable[[Snapshot], bool], timeout: float) -> Snapshot:
         """The first snapshot (from now on) satisfying predicate; LinkTimeout otherwise."""
@@ -538,6 +542,12 @@ class SyncLoop(SnapshotSource):
             self._raise("FEEDBACK_TIMEOUT", now, age_ms=min(age, 1e6) * 1e3)
         if not stale:
             self.faults.condition_cleared("FEEDBACK_TIMEOUT")
+        recorder = self.recorder
+        if recorder is not None and recorder.failure:
+            self._raise("RECORD_FAILED", now, reason=recorder.failure, lost=recorder.lost,
+                        dropped=recorder.dropped)
+        elif recorder is not None:
+            self.faults.condition_cleared("RECORD_FAILED")
         if stats.controller_restarts > self._restarts_seen:
             self._restarts_seen = stats.controller_restarts
             self._raise("CONTROLLER_RESTARTED", now, q=[round(v, 4) for v in self._hold])

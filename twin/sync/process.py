@@ -22,7 +22,7 @@ import itertools
 import multiprocessing
 import sys
 import threading
-from concurrent.futures import Future
+from concurrent.futures import Future, InvalidStateError
 from dataclasses import dataclass
 from multiprocessing.connection import Connection
 from pathlib import Path
@@ -112,15 +112,19 @@ class SyncProcess(SnapshotSource):
                 request, ok, value = payload
                 with self._lock:
                     future = self._futures.pop(request, None)
+                # a caller that gave up may have cancelled its future: never let that (or
+                # anything) end the reader, which carries every snapshot
                 if future is not None:
-                    if ok:
-                        future.set_result(value)
-                    else:
-                        future.set_exception(value)
+                    with contextlib.suppress(InvalidStateError):
+                        if ok:
+                            future.set_result(value)
+                        else:
+                            future.set_exception(value)
         with self._lock:  # the child is gone: nobody will answer
             for future in self._futures.values():
-                future.set_exception(LinkDown("the control loop's process ended",
-                                              reason="process ended"))
+                if not future.done():
+                    future.set_exception(LinkDown("the control loop's process ended",
+                                                  reason="process ended"))
             self._futures.clear()
 
     def _call(self, method: str, *args: Any) -> Future[Any]:
