@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import os
 import sys
 from collections.abc import AsyncIterator, Sequence
 from pathlib import Path
@@ -28,6 +29,7 @@ from twin.sync.process import ProcessConfig, SyncProcess
 
 from . import problems
 from .auth import Role, TokenStore
+from .connections import guarded_http
 from .context import Context
 from .lease import ControlLease
 from .models import PROBLEMS
@@ -41,13 +43,15 @@ API = "/api/v1"
 WEB = Path(__file__).resolve().parent.parent / "web"
 #: the server process's thread switch interval, s
 SWITCH_INTERVAL = 0.001
+#: the name of the admin token that ARMTWIN_ADMIN_TOKEN (or its file) gives
+ENV_ADMIN = "admin (ARMTWIN_ADMIN_TOKEN)"
 
 
 def bootstrap_tokens(tokens: TokenStore, settings: Settings) -> str | None:
     """The admin token to print in the dashboard URL: generated on a first start with no
     tokens (as Jupyter does), or None when tokens exist or ARMTWIN_ADMIN_TOKEN sets one."""
     if settings.admin_token:
-        tokens.add("admin", Role.ADMIN, settings.admin_token)
+        tokens.replace_named(ENV_ADMIN, Role.ADMIN, settings.admin_token)
         return None
     if tokens.count() == 0:
         token, _ = tokens.add("admin", Role.ADMIN)
@@ -60,6 +64,7 @@ def create_app(settings: Settings) -> FastAPI:
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         data = settings.data_dir
         data.mkdir(parents=True, exist_ok=True)
+        data.chmod(0o700)  # tokens' digests, the record: for the server's user only
         model, layout = load_model(), load_layout()
         tokens = TokenStore(data / "tokens.db")
         generated = bootstrap_tokens(tokens, settings)
@@ -73,6 +78,8 @@ def create_app(settings: Settings) -> FastAPI:
                                             database))
         process.start()
         ledger = Ledger(data / "cell.db")
+        for database in data.glob("*.db*"):  # SQLite gives its -wal and -shm the same mode
+            database.chmod(0o600)
 
         def racks_emptied() -> None:  # the operator's hands, in the emulated cell
             for rack in layout.racks:
@@ -116,6 +123,7 @@ def create_app(settings: Settings) -> FastAPI:
     app.add_api_websocket_route(f"{API}/telemetry", telemetry)
 
     app.add_middleware(BodyLimit, limit=settings.max_body_bytes)
+    app.add_middleware(SecurityHeaders, viser_port=settings.viser_port)
     if settings.cors_origins:
         app.add_middleware(CORSMiddleware, allow_origins=list(settings.cors_origins),
                            allow_methods=["*"], allow_headers=["*"])
@@ -125,6 +133,36 @@ def create_app(settings: Settings) -> FastAPI:
             app.mount("/vendor/uplot", StaticFiles(directory=uplot), name="uplot")
         app.mount("/", StaticFiles(directory=WEB, html=True), name="web")
     return app
+
+
+class SecurityHeaders:
+    """The headers a server on a plant network owes its browsers: a content security policy
+    (scripts, styles and connections from this server only; the 3D view framed from its own
+    port), no framing by other sites, no MIME sniffing, no referrer. /docs and /redoc keep
+    FastAPI's pages as they are."""
+
+    def __init__(self, app: ASGIApp, viser_port: int) -> None:
+        self.app = app
+        policy = ("default-src 'self'; img-src 'self' data: blob:; style-src 'self'; "
+                  f"frame-src 'self' http://*:{viser_port} https://*:{viser_port}; "
+                  "frame-ancestors 'none'; base-uri 'none'; form-action 'self'")
+        self.common = [(b"x-frame-options", b"DENY"), (b"x-content-type-options", b"nosniff"),
+                       (b"referrer-policy", b"no-referrer")]
+        self.policy = (b"content-security-policy", policy.encode())
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        docs = scope["path"] in ("/docs", "/redoc", "/docs/oauth2-redirect")
+        extra = self.common if docs else [*self.common, self.policy]
+
+        async def with_headers(message: Message) -> None:
+            if message["type"] == "http.response.start":
+                message["headers"] = [*message.get("headers", ()), *extra]
+            await send(message)
+
+        await self.app(scope, receive, with_headers)
 
 
 class BodyLimit:
@@ -168,6 +206,7 @@ def serve(argv: Sequence[str]) -> int:
     except ArmtwinError as exc:
         print(f"armtwin serve: {exc}", file=sys.stderr)
         return 2
+    os.environ.pop("ARMTWIN_ADMIN_TOKEN", None)  # read: the emulator and the loop never see it
     # the event loop shares the interpreter with the snapshot reader and the 3D view's
     # threads: switch every 1 ms instead of 5, so a thread holding the lock delays the
     # telemetry fan-out by at most that
@@ -175,5 +214,6 @@ def serve(argv: Sequence[str]) -> int:
     # no per-message deflate on the telemetry WebSocket: compressing every frame for every
     # client costs the controller PC's CPU, and the API serves a plant network, not the web
     uvicorn.run(create_app(settings), host=settings.host, port=settings.port,
-                log_level="warning", ws_per_message_deflate=False)
+                log_level="warning", ws_per_message_deflate=False,
+                http=guarded_http(settings.header_timeout, settings.max_connections))
     return 0

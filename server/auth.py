@@ -9,15 +9,20 @@ not passwords, so a slow hash adds nothing.
 from __future__ import annotations
 
 import hashlib
+import logging
 import secrets
 import sqlite3
 import threading
 import time
+from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass
 from enum import IntEnum
 from pathlib import Path
 
 from twin.errors import InvalidInput
+
+LOG = logging.getLogger("armtwin.auth")
 
 
 class Role(IntEnum):
@@ -81,6 +86,16 @@ class TokenStore:
     def verify(self, token: str) -> Principal | None:
         return self._known.get(_digest(token))
 
+    def replace_named(self, name: str, role: Role, token: str) -> tuple[str, Principal]:
+        """Store `token` under `name`, revoking every other token of that name (the admin
+        token from the environment: a new one ends the old)."""
+        with self._lock, self._db:
+            old = [r[0] for r in self._db.execute(
+                "SELECT id FROM tokens WHERE name = ? AND digest != ?", (name, _digest(token)))]
+        for token_id in old:
+            self.revoke(token_id)
+        return self.add(name, role, token)
+
     def list(self) -> list[dict[str, object]]:
         with self._lock:
             rows = self._db.execute("SELECT id, name, role, created FROM tokens ORDER BY id")
@@ -91,3 +106,49 @@ class TokenStore:
             gone = self._db.execute("DELETE FROM tokens WHERE id = ?", (token_id,)).rowcount > 0
             self._known = {d: p for d, p in self._known.items() if p.token_id != token_id}
             return gone
+
+
+class AuthThrottle:
+    """Failed authentications per client address: after MAX_FAILURES within WINDOW_S the
+    address's wrong tokens get 429 (with Retry-After, unchecked and unlogged) until its
+    failures age out (a valid token always passes); each failure is logged,
+    at most once a second per address. Guessing a 256-bit token is hopeless anyway; this keeps
+    a scanner from filling the log and the CPU."""
+
+    MAX_FAILURES = 20
+    WINDOW_S = 10.0
+
+    def __init__(self, clock: Callable[[], float] = time.monotonic) -> None:
+        self.clock = clock
+        self._failures: dict[str, deque[float]] = {}
+        self._logged: dict[str, float] = {}
+        self._lock = threading.Lock()
+
+    def retry_after(self, address: str) -> float:
+        """Seconds until `address` may try again (0: now)."""
+        with self._lock:
+            times = self._failures.get(address)
+            if not times:
+                return 0.0
+            now = self.clock()
+            while times and now - times[0] > self.WINDOW_S:
+                times.popleft()
+            if len(times) < self.MAX_FAILURES:
+                return 0.0
+            return times[0] + self.WINDOW_S - now
+
+    def failed(self, address: str, why: str) -> None:
+        now = self.clock()
+        with self._lock:
+            if len(self._failures) > 10_000:  # many addresses: forget the quiet ones
+                self._failures = {a: t for a, t in self._failures.items()
+                                  if t and now - t[-1] < self.WINDOW_S}
+            times = self._failures.setdefault(address, deque(maxlen=self.MAX_FAILURES))
+            times.append(now)
+            count = len(times)
+            log = now - self._logged.get(address, -1e9) >= 1.0
+            if log:
+                self._logged[address] = now
+        if log:
+            LOG.warning("failed authentication from %s (%s; %d in %.0f s)", address, why, count,
+                        self.WINDOW_S)

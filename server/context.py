@@ -25,7 +25,7 @@ from twin.store import Recorder
 from twin.sync.process import SyncProcess
 from twin.trajectory import JointTrajectory
 
-from .auth import Principal, Role, TokenStore
+from .auth import AuthThrottle, Principal, Role, TokenStore
 from .lease import ControlLease
 from .settings import Settings
 
@@ -79,6 +79,7 @@ class Context:
     emulator: EmulatorProcess | None = None
     preview: Callable[[JointTrajectory], None] | None = None  # the 3D view's ghost
     session: str = field(default_factory=lambda: uuid.uuid4().hex)
+    throttle: AuthThrottle = field(default_factory=AuthThrottle)
     plans: OrderedDict[int, StoredPlan] = field(default_factory=OrderedDict)
     _plan_ids: itertools.count[int] = field(default_factory=lambda: itertools.count(1))
     _lock: threading.Lock = field(default_factory=threading.Lock)
@@ -107,18 +108,26 @@ async def context(request: Request) -> Context:
     return ctx
 
 
-def _principal(ctx: Context, authorization: str | None) -> Principal:
+def _principal(ctx: Context, authorization: str | None, address: str) -> Principal:
+    """The caller of a valid bearer token (always let through: an address that guesses does
+    not lock out the operator beside it); 401 for none or a wrong one, 429 for an address
+    that guessed wrong too often (AuthThrottle)."""
     if not authorization or not authorization.lower().startswith("bearer "):
         raise HTTPException(401, "a bearer token is required")
     principal = ctx.tokens.verify(authorization[7:].strip())
-    if principal is None:
-        raise HTTPException(401, "unknown token")
-    return principal
+    if principal is not None:
+        return principal
+    wait = ctx.throttle.retry_after(address)
+    if wait > 0:
+        raise HTTPException(429, f"too many failed authentications from {address}: try again "
+                                 f"in {wait:.0f} s", headers={"Retry-After": f"{wait:.0f}"})
+    ctx.throttle.failed(address, "unknown token")
+    raise HTTPException(401, "unknown token")
 
 
-async def principal(ctx: Annotated[Context, Depends(context)],
+async def principal(request: Request, ctx: Annotated[Context, Depends(context)],
                     authorization: Annotated[str | None, Header()] = None) -> Principal:
-    return _principal(ctx, authorization)
+    return _principal(ctx, authorization, request.client.host if request.client else "")
 
 
 def websocket_principal(websocket: WebSocket) -> Principal:
@@ -126,7 +135,7 @@ def websocket_principal(websocket: WebSocket) -> Principal:
     ctx: Context = websocket.app.state.context
     token = websocket.query_params.get("token")
     header = f"Bearer {token}" if token else websocket.headers.get("authorization")
-    return _principal(ctx, header)
+    return _principal(ctx, header, websocket.client.host if websocket.client else "")
 
 
 def role(minimum: Role) -> Callable[[Principal], Awaitable[Principal]]:

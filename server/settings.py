@@ -22,7 +22,12 @@ class Settings:
     without renewal; telemetry_queue: frames a slow WebSocket client may fall behind; pieces,
     holed: the emulated production line's stream (how many pieces it feeds once the cell
     runs, the fraction with a hole under the first pick point); cell_speed: the cell's speed
-    override, the fraction of the joints' limits its minimum-time moves are planned at."""
+    override, the fraction of the joints' limits its minimum-time moves are planned at;
+    header_timeout: seconds a client has to send a request's headers; max_connections: open
+    connections at most (beyond, new ones are closed at once).
+
+    The admin token is a secret: it comes from ARMTWIN_ADMIN_TOKEN or from a file
+    (--admin-token-file), never a flag, which every user of the machine would see in `ps`."""
 
     host: str = "127.0.0.1"
     port: int = 8080
@@ -39,6 +44,9 @@ class Settings:
     pieces: int = 1000
     holed: float = 0.05
     cell_speed: float = 0.96
+    admin_token_file: Path | None = None
+    header_timeout: float = 10.0
+    max_connections: int = 1000
 
     def __post_init__(self) -> None:
         if not 0 < self.port < 65536 or not 0 < self.viser_port < 65536:
@@ -53,6 +61,8 @@ class Settings:
             raise InvalidInput("cell_speed must be in [0.05, 1]")
         if self.admin_token is not None and len(self.admin_token) < 16:
             raise InvalidInput("ARMTWIN_ADMIN_TOKEN must have at least 16 characters")
+        if not 0.1 <= self.header_timeout <= 600 or self.max_connections < 10:
+            raise InvalidInput("header_timeout in [0.1, 600] s, max_connections >= 10")
 
     @classmethod
     def load(cls, argv: Sequence[str] = (), environ: Mapping[str, str] | None = None
@@ -64,26 +74,37 @@ class Settings:
             raw = environ.get(f"ARMTWIN_{f.name.upper()}")
             if raw is not None:
                 values[f.name] = _convert(f.name, raw)
+        argv = list(argv)
+        if any(a == "--admin-token" or a.startswith("--admin-token=") for a in argv):
+            raise InvalidInput("--admin-token would show the secret in `ps`: set "
+                               "ARMTWIN_ADMIN_TOKEN or pass --admin-token-file FILE")
         parser = argparse.ArgumentParser(prog="armtwin serve", add_help=False)
         for f in fields(cls):
-            parser.add_argument(f"--{f.name.replace('_', '-')}", dest=f.name, default=None)
-        parsed, unknown = parser.parse_known_args(list(argv))
+            if f.name != "admin_token":
+                parser.add_argument(f"--{f.name.replace('_', '-')}", dest=f.name, default=None)
+        parsed, unknown = parser.parse_known_args(argv)
         if unknown:
             raise InvalidInput(f"unknown option(s): {' '.join(unknown)}")
         for name, raw in vars(parsed).items():
             if raw is not None:
                 values[name] = _convert(name, raw)
+        path = values.get("admin_token_file")
+        if isinstance(path, Path):
+            try:
+                values["admin_token"] = path.read_text().strip()
+            except OSError as exc:
+                raise InvalidInput(f"admin_token_file: {exc}") from None
         return cls(**values)  # type: ignore[arg-type]
 
 
 def _convert(name: str, raw: str) -> object:
     try:
         if name in ("port", "viser_port", "baudrate", "max_body_bytes", "telemetry_queue",
-                    "pieces"):
+                    "pieces", "max_connections"):
             return int(raw)
-        if name in ("rate_hz", "lease_seconds", "holed", "cell_speed"):
+        if name in ("rate_hz", "lease_seconds", "holed", "cell_speed", "header_timeout"):
             return float(raw)
-        if name == "data_dir":
+        if name in ("data_dir", "admin_token_file"):
             return Path(raw)
         if name == "cors_origins":
             return tuple(o.strip() for o in raw.split(",") if o.strip())

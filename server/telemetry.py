@@ -22,6 +22,7 @@ import time
 from collections import deque
 from dataclasses import dataclass, field
 from typing import Any
+from urllib.parse import urlsplit
 
 from fastapi import WebSocket, WebSocketDisconnect
 
@@ -40,6 +41,7 @@ class Client:
     topics: set[str]
     rate_hz: float
     capacity: int
+    token_id: int = 0  # whose token opened it (a revoked token closes it)
     frames: deque[tuple[float, str]] = field(default_factory=deque)
     control: deque[str] = field(default_factory=deque)
     wake: asyncio.Event = field(default_factory=asyncio.Event)
@@ -47,6 +49,7 @@ class Client:
     dropped: int = 0
     next_state: float = 0.0  # when the next state frame is due (s, monotonic)
     closed: bool = False  # the client went away (its sender stops)
+    revoked: bool = False  # its token was revoked: the server closes it
 
     def offer(self, message: str, now: float) -> None:
         self.frames.append((now, message))
@@ -71,6 +74,14 @@ class Broadcaster:
         self._last_events_poll = 0.0
         self._last_cell: Any = None
         self._last_cell_poll = 0.0
+
+    def revoke(self, token_id: int) -> int:
+        """Close every client whose token was revoked; how many there were."""
+        gone = [c for c in self.clients if c.token_id == token_id]
+        for client in gone:
+            client.revoked = client.closed = True
+            client.wake.set()
+        return len(gone)
 
     def message(self, topic: str, data: Any) -> str:
         """A message as JSON text without its seq (added per client by `stamp`)."""
@@ -159,27 +170,47 @@ class Broadcaster:
                 client.offer(message, now)
 
 
+def _origin_allowed(websocket: WebSocket, allowed: tuple[str, ...]) -> bool:
+    """A browser's Origin must be this server itself or one of the allowed origins; a client
+    that sends none (a gateway, a script) is not a browser page and is let through."""
+    origin = websocket.headers.get("origin")
+    if origin is None:
+        return True
+    host = websocket.headers.get("host", "")
+    return origin in allowed or urlsplit(origin).netloc == host
+
+
 async def telemetry(websocket: WebSocket) -> None:
-    """The WebSocket endpoint (the token is checked before the handshake completes)."""
+    """The WebSocket endpoint (the token and the origin are checked before the handshake
+    completes)."""
     ctx: Context = websocket.app.state.context
     try:
-        websocket_principal(websocket)
+        who = websocket_principal(websocket)
     except Exception:  # an HTTPException: refuse the handshake with a policy violation
         await websocket.close(code=1008)
         return
+    if not _origin_allowed(websocket, ctx.settings.cors_origins):
+        await websocket.close(code=1008)  # a page of another site, with a stolen token
+        return
     await websocket.accept()
     broadcaster: Broadcaster = websocket.app.state.broadcaster
-    client = Client({"state"}, 10.0, ctx.settings.telemetry_queue)
+    client = Client({"state"}, 10.0, ctx.settings.telemetry_queue, who.token_id)
     try:
-        request = await asyncio.wait_for(websocket.receive_json(), timeout=5.0)
+        first = await asyncio.wait_for(websocket.receive(), timeout=5.0)
+        if first["type"] == "websocket.disconnect":
+            return  # gone before subscribing: nothing to say
+        if first.get("text") is None:
+            raise ValueError("the subscription is a JSON text message, not binary")
+        request = json.loads(first["text"])
         topics = set(request.get("subscribe", ["state"]))
         rate = float(request.get("rate_hz", 10.0))
         if not topics <= set(TOPICS) or not 0.1 <= rate <= MAX_RATE:
             raise ValueError(f"topics must be among {TOPICS}, rate_hz in [0.1, {MAX_RATE}]")
         client.topics, client.rate_hz = topics, rate
     except (TimeoutError, ValueError, TypeError, AttributeError) as exc:
-        await websocket.send_text(stamp(broadcaster.message("error", str(exc)), 0))
-        await websocket.close(code=1003)
+        with contextlib.suppress(WebSocketDisconnect, RuntimeError):
+            await websocket.send_text(stamp(broadcaster.message("error", str(exc)), 0))
+            await websocket.close(code=1003)
         return
     client.control.append(broadcaster.message("hello", {
         "session": ctx.session, "topics": sorted(topics), "rate_hz": rate}))
@@ -200,6 +231,8 @@ async def telemetry(websocket: WebSocket) -> None:
             message = client.control.popleft() if client.control else client.frames.popleft()[1]
             client.seq += 1
             await websocket.send_text(stamp(message, client.seq))
+        if client.revoked:
+            await websocket.close(code=1008, reason="token revoked")
     except (WebSocketDisconnect, RuntimeError):
         pass
     finally:

@@ -1,18 +1,29 @@
 """The API against a hostile or unlucky client, on a real `armtwin serve`: a control loop
 that stops publishing (health, metrics and commands say so, as problems), plans too large to
-store, huge responses paged and streamed, deep paging of the record."""
+store, huge responses paged and streamed, deep paging of the record, token revocation and
+replacement, guessing tokens, WebSocket abuse, slow headers, file modes and headers."""
 
 from __future__ import annotations
 
 import csv
 import io
+import json
 import os
 import signal
+import socket
+import stat
+import subprocess
+import sys
 import time
+from pathlib import Path
 
 import httpx
 import numpy as np
 import pytest
+from websockets.exceptions import ConnectionClosed, InvalidStatus
+from websockets.sync.client import connect
+
+from server.settings import Settings
 
 from .served import loop_pid, serve_for_tests
 from .test_server import ADMIN, client, problem
@@ -20,7 +31,8 @@ from .test_server import ADMIN, client, problem
 
 @pytest.fixture(scope="module")
 def server(tmp_path_factory):
-    yield from serve_for_tests(tmp_path_factory.mktemp("hostile"), ADMIN)
+    yield from serve_for_tests(tmp_path_factory.mktemp("hostile"), ADMIN,
+                               "--header-timeout", "1.5")
 
 
 def test_a_loop_that_stops_publishing_is_not_ready_and_commands_answer_problems(server):
@@ -114,3 +126,139 @@ def test_the_record_pages_by_id_and_caps_offsets(server):
         on = api.get("/events", params={"since": 0, "limit": 2,
                                         "after_id": oldest[-1]["id"]}).json()
         assert oldest[0]["id"] < oldest[1]["id"] < on[0]["id"]
+
+
+def telemetry_url(port: int, token: str) -> str:
+    return f"ws://127.0.0.1:{port}/api/v1/telemetry?token={token}"
+
+
+def test_revoking_a_token_closes_its_telemetry(server):
+    base, port, _ = server
+    with client(base) as admin:
+        made = admin.post("/tokens", json={"name": "to-revoke", "role": "viewer"}).json()
+        other = admin.post("/tokens", json={"name": "stays", "role": "viewer"}).json()
+        with connect(telemetry_url(port, made["token"])) as doomed, \
+                connect(telemetry_url(port, other["token"])) as kept:
+            for ws in (doomed, kept):
+                ws.send(json.dumps({"subscribe": ["state"], "rate_hz": 50}))
+                assert json.loads(ws.recv(5))["topic"] == "hello"
+            assert admin.delete(f"/tokens/{made['id']}").status_code == 204
+            with pytest.raises(ConnectionClosed) as closed:
+                for _ in range(500):  # a few frames may be on their way still
+                    doomed.recv(5)
+            assert closed.value.rcvd.code == 1008 and "revoked" in closed.value.rcvd.reason
+            assert json.loads(kept.recv(5))["topic"] == "state"  # the others go on
+        with pytest.raises(InvalidStatus):
+            connect(telemetry_url(port, made["token"]))
+        problem(admin.delete("/tokens/48885545990416090481557504"), 422, "validation")
+        problem(admin.delete("/tokens/0"), 422, "validation")
+        problem(admin.delete("/tokens/999999"), 404, "not-found")
+        problem(admin.post("/faults/48885545990416090481557504/ack"), 422, "validation")
+
+
+def test_websocket_abuse_gets_a_close_code_not_a_traceback(server):
+    _, port, data = server
+    with connect(telemetry_url(port, ADMIN)) as ws:
+        ws.send(b"\x00\x01binary")
+        assert json.loads(ws.recv(5))["topic"] == "error"
+        with pytest.raises(ConnectionClosed) as closed:
+            ws.recv(5)
+        assert closed.value.rcvd.code == 1003
+    with connect(telemetry_url(port, ADMIN)):
+        pass  # gone before subscribing
+    with pytest.raises(InvalidStatus):  # another site's page with a stolen token
+        connect(telemetry_url(port, ADMIN), origin="http://evil.example")
+    with connect(telemetry_url(port, ADMIN), origin=f"http://127.0.0.1:{port}") as ws:
+        ws.send(json.dumps({"subscribe": ["state"]}))
+        assert json.loads(ws.recv(5))["topic"] == "hello"  # the dashboard's own origin
+    time.sleep(0.3)
+    log = (data / "server.log").read_text()
+    assert "Traceback" not in log and "ERROR" not in log, log[-2000:]
+
+
+def test_guessing_tokens_is_throttled_and_logged(server):
+    base, _, data = server
+    with client(base, token="wrong-token-0123456789") as guesser:
+        codes = [guesser.get("/twin/state").status_code for _ in range(25)]
+    first_429 = codes.index(429)  # 20 failures in 10 s (earlier tests may have made some)
+    assert 15 <= first_429 <= 20 and set(codes[first_429:]) == {429}
+    with client(base) as operator:  # the right token from the same address still works
+        assert operator.get("/twin/state").status_code == 200
+    with client(base, token="wrong-token-0123456789") as guesser:
+        body = problem(guesser.get("/twin/state"), 429, "http")
+        assert "too many failed authentications" in body["detail"]
+    time.sleep(0.2)
+    assert "failed authentication from 127.0.0.1" in (data / "server.log").read_text()
+
+
+def test_slow_headers_are_cut_off_and_the_api_stays_up(server):
+    base, port, _ = server
+    slow = []
+    for _ in range(50):
+        s = socket.create_connection(("127.0.0.1", port))
+        s.sendall(b"GET /api/v1/health HTTP/1.1\r\nHost: x\r\n")  # and never the rest
+        slow.append(s)
+    assert httpx.get(f"{base}/api/v1/health").status_code == 200  # others are served
+    time.sleep(2.5)  # the header timeout is 1.5 s here
+    for s in slow:
+        s.settimeout(2)
+        assert s.recv(100) == b""  # closed by the server
+        s.close()
+
+
+def test_headers_and_file_modes(server):
+    base, _, data = server
+    page = httpx.get(f"{base}/")
+    csp = page.headers["content-security-policy"]
+    assert "default-src 'self'" in csp and "frame-ancestors 'none'" in csp
+    assert page.headers["x-frame-options"] == "DENY"
+    assert page.headers["x-content-type-options"] == "nosniff"
+    assert page.headers["referrer-policy"] == "no-referrer"
+    assert stat.S_IMODE(data.stat().st_mode) == 0o700
+    for name in ("tokens.db", "twin.db", "cell.db"):
+        assert stat.S_IMODE((data / name).stat().st_mode) == 0o600, name
+
+
+def test_the_admin_token_is_never_a_flag_nor_inherited(tmp_path):
+    refused = subprocess.run([sys.executable, "-m", "server.cli", "serve", "--admin-token",
+                              "x" * 20], capture_output=True, text=True, timeout=60)
+    assert refused.returncode == 2 and "ps" in refused.stderr
+    token_file = tmp_path / "admin.token"
+    token_file.write_text("from-a-file-admin-token-0123\n")
+    assert Settings.load(["--admin-token-file", str(token_file)], {}).admin_token == \
+        "from-a-file-admin-token-0123"
+    first, second = "first-admin-token-0123456789", "second-admin-token-0123456789"
+    for token in (first, second):  # the same data folder, a new token: the old one ends
+        for base, port, _ in serve_for_tests(tmp_path, token):
+            with client(base, token) as api:
+                names = [t["name"] for t in api.get("/tokens").json()]
+                assert names.count("admin (ARMTWIN_ADMIN_TOKEN)") == 1
+            if token == second:
+                with client(base, first) as old:
+                    assert old.get("/twin/state").status_code == 401
+            server = next(p for p in Path("/proc").iterdir() if _serves(p, port))
+            children = _children(int(server.name))
+            assert len(children) >= 2  # the control loop and the emulator never see it
+            for proc in children:
+                assert b"ARMTWIN_ADMIN_TOKEN" not in (proc / "environ").read_bytes()
+
+
+def _serves(proc: Path, port: int) -> bool:
+    try:
+        cmdline = (proc / "cmdline").read_bytes()
+    except OSError:
+        return False
+    return b"server.cli" in cmdline and f"--port\0{port}\0".encode() in cmdline
+
+
+def _children(pid: int) -> list[Path]:
+    found = []
+    for proc in Path("/proc").iterdir():
+        if proc.name.isdigit():
+            try:
+                ppid = int((proc / "stat").read_text().rsplit(")", 1)[1].split()[1])
+            except (OSError, ValueError, IndexError):
+                continue
+            if ppid == pid:
+                found.append(proc)
+    return found

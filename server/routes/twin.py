@@ -2,10 +2,11 @@
 
 from __future__ import annotations
 
+import asyncio
 import time
 from typing import Any, Literal
 
-from fastapi import APIRouter, HTTPException, Query, Request
+from fastapi import APIRouter, HTTPException, Path, Query, Request
 from fastapi.responses import JSONResponse, PlainTextResponse
 
 from twin.errors import Conflict
@@ -52,7 +53,7 @@ def faults(ctx: Ctx, _: Viewer) -> list[dict[str, Any]]:
 
 @router.post("/faults/{fault_id}/ack", response_model=Result, tags=["faults"],
              summary="Acknowledge a fault")
-def acknowledge(fault_id: int, ctx: Ctx, who: Operator) -> Result:
+def acknowledge(ctx: Ctx, who: Operator, fault_id: int = Path(ge=1, le=2**63 - 1)) -> Result:
     acked = ctx.twin.acknowledge(fault_id).result(10)
     ctx.recorder.command("ack", who.name, {"fault_id": fault_id}, "ok")
     return Result(result=acked)
@@ -176,8 +177,12 @@ def list_tokens(ctx: Ctx, _: Admin) -> list[dict[str, object]]:
     return ctx.tokens.list()
 
 
-@router.delete("/tokens/{token_id}", status_code=204, tags=["admin"], summary="Revoke")
-def revoke(token_id: int, ctx: Ctx, who: Admin) -> None:
-    if not ctx.tokens.revoke(token_id):
+@router.delete("/tokens/{token_id}", status_code=204, tags=["admin"],
+               summary="Revoke (its open telemetry connections close)")
+async def revoke(request: Request, ctx: Ctx, who: Admin,
+                 token_id: int = Path(ge=1, le=2**63 - 1)) -> None:
+    if not await asyncio.to_thread(ctx.tokens.revoke, token_id):
         raise HTTPException(404, f"no token {token_id}")
-    ctx.recorder.event("token", who.name, f"token {token_id} revoked")
+    closed = request.app.state.broadcaster.revoke(token_id)
+    ctx.recorder.event("token", who.name, f"token {token_id} revoked ({closed} telemetry "
+                       f"connections closed)")
