@@ -264,3 +264,42 @@ def test_a_full_disk_stops_the_cell_safely_and_keeps_the_record(tmp_path, small_
     finally:
         rig.cell.stop()
         rig.close()
+
+
+def test_a_restart_accounts_for_pieces_in_flight_and_asks_about_a_known_id(tmp_path, model):
+    before = Ledger(tmp_path / "cell.db")  # the record of a run that was killed mid-cycle:
+    before.enter(990, "blank", 0.1)  # a piece in flight ...
+    before.enter(1001, "blank", 0.1)  # ... and one done, whose id the line will use again
+    before.update(1001, status="placed", destination="output")
+    before.close()
+    rig = Rig(tmp_path, model, "--pieces", "2", "--seed", "5")
+
+    def prompted(code: str, timeout: float):
+        deadline = time.monotonic() + timeout
+        while (prompt := rig.cell.status().prompt) is None or prompt.code != code:
+            assert time.monotonic() < deadline, rig.cell.status()
+            time.sleep(0.05)
+        return prompt
+
+    try:
+        rig.cell.start()
+        unaccounted = prompted("PIECE_UNACCOUNTED", 5)
+        assert unaccounted.piece_id == 990 and "scrap" in unaccounted.actions
+        assert any(f.code == "PIECE_UNACCOUNTED" for f in rig.twin.snapshot().faults)
+        rig.cell.resolve("scrap")  # the operator took it out
+        deadline = time.monotonic() + 5
+        while rig.ledger.piece(990)["status"] != "failed":
+            assert time.monotonic() < deadline
+            time.sleep(0.02)
+        repeated = prompted("PIECE_REPEATED", 20)  # not a silent wait
+        assert repeated.piece_id == 1001 and "placed" in repeated.message
+        rig.cell.resolve("retry")  # a new piece that carries the old id
+        deadline = time.monotonic() + 120
+        while rig.ledger.piece(1001)["status"] == "in_cell" or rig.cell.status().cycles < 1:
+            assert time.monotonic() < deadline, rig.cell.status()
+            time.sleep(0.1)
+        record = rig.ledger.piece(1001)
+        assert record["status"] in ("placed", "scrapped") and "id reused" in record["reason"]
+    finally:
+        rig.cell.stop()
+        rig.close()

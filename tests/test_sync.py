@@ -326,6 +326,27 @@ def test_a_guarded_descent_ends_on_touch_and_overforce_stops_the_arm(cell, model
     assert overforce.details["force_n"] > loop.settings.force_limit_n
 
 
+def test_an_unguarded_move_that_ends_pressing_warns(cell, model):
+    emulator, loop, recorder = cell
+    top, rate = loop.layout.belt.top, loop.layout.cup.rate
+    emulator.command(cmd="spawn_part", x=0.0, y=0.9, size=0.1, thickness=0.012)
+    start = here(loop)
+    above = ik_closed_form(model, (0.0, 0.9, 0.05), SEED_PITCH, near=start).joints
+    free = run(loop, plan_joint(model, start, above))
+    assert free.outcome == "succeeded" and free.warning == ""  # nothing touched
+    pressed = top + 0.012 - 12.0 / rate  # the bellows compressed to ~12 N: below the limit
+    line = plan_line(model, (0.0, 0.9, 0.05), (0.0, 0.9, pressed), SEED_PITCH, "quintic",
+                     3.0, near=above)
+    status = run(loop, line)
+    assert status.outcome == "succeeded"  # no fault: but the operator is told
+    assert "pressed on something" in status.warning and 5.0 < status.peak_force_n < 20.0
+    assert recorder.flush()
+    contact = [e for e in recorder.latest("events", 50) if e["kind"] == "contact"]
+    assert len(contact) == 1 and contact[0]["data"]["force_n"] > 5.0
+    motion = recorder.latest("motions", 1)[0]
+    assert "pressed on something" in motion["plan"]["warning"]
+
+
 @pytest.fixture
 def light_cell(tmp_path, model):
     """The cell of `cell`, with a 12 N force limit: below what the fully compressed bellows

@@ -68,6 +68,14 @@ CATALOGUE: dict[str, FaultSpec] = {spec.code: spec for spec in (
     FaultSpec("PART_MISSING", Severity.WARNING, None, "cell",
               "piece {part_id} is no longer at the pick station",
               "the operator resolves it in the cell panel"),
+    FaultSpec("PIECE_UNACCOUNTED", Severity.WARNING, None, "cell",
+              "piece {part_id} was in the cell when it last stopped and is not accounted for",
+              "the operator says where it is in the cell panel (continue: still on the line; "
+              "scrap: taken out)"),
+    FaultSpec("PIECE_REPEATED", Severity.WARNING, None, "cell",
+              "piece {part_id} at the station is recorded as {status} already",
+              "the operator decides in the cell panel (retry: a new piece with that id; scrap: "
+              "into the reject chute; abort)"),
     FaultSpec("RACK_FULL", Severity.WARNING, None, "cell",
               "every scrap rack slot is full ({capacity} pieces)",
               "the operator empties the racks and resolves it in the cell panel"),

@@ -54,6 +54,9 @@ from .ledger import Ledger, Metrics
 DOWN = -math.pi / 2
 #: how far (rad) from cup-down a line may start: beyond it a joint move squares up first
 PITCH_SLACK = 0.005
+#: a piece at the station that the record says is done already is asked about after it has
+#: lain there this long (s): the vision repeats its report every 0.1 s
+REPEATED_AFTER_S = 1.0
 #: the arm counts as at rest for the next plan below this joint speed, rad/s (the twin
 #: refuses a plan above its start_velocity_tolerance, 0.2)
 REST_RAD_S = 0.1
@@ -371,6 +374,7 @@ class Cell:
 
     def _main(self) -> None:
         try:
+            self._reconcile()
             self.twin.conveyor(BeltMode.INDEX).result(5)
             while True:
                 with self._lock:
@@ -524,9 +528,27 @@ class Cell:
                 for rack in self.layout.racks for i in range(len(rack.slots))]
         return max([self.settings.transfer_z] + [top + thickness + 0.03 for top in tops])
 
+    def _reconcile(self) -> None:
+        """Before the first cycle: every piece still recorded as in the cell (the last run
+        ended in a crash, a kill or an abort) is the operator's to account for: still on the
+        line (continue) or taken out (scrap: recorded as failed)."""
+        for record in self.ledger.history(limit=1000, status="in_cell"):
+            piece = record["id"]
+            answer = self._ask("PIECE_UNACCOUNTED", piece, f"piece {piece} was in the cell "
+                               f"when it last stopped: is it still on the line (continue) or "
+                               f"was it taken out (scrap)?", ("continue", "scrap", "abort"),
+                               {"part_id": piece})
+            if answer == "scrap":
+                self.ledger.update(piece, status="failed", reason="unaccounted for after a "
+                                   "restart: taken out of the cell (operator)")
+
     def _wait_part(self) -> Part:
-        """The next piece the station's vision reports (not one already done)."""
+        """The next piece the station's vision reports. One recorded as done already (the
+        line's numbering restarted, or a piece came back) is the operator's call once it has
+        lain there for REPEATED_AFTER_S: a new piece with that id (retry), into the reject
+        chute (scrap), or abort."""
         self._enter(Phase.WAIT_PART)
+        known_since: tuple[int, float] | None = None
         while True:
             with self._lock:
                 if self._closing:
@@ -542,6 +564,24 @@ class Cell:
                 except InvalidInput:
                     status = "new"
                 if status in ("new", "in_cell", "failed"):
+                    return part
+                now = time.monotonic()
+                if known_since is None or known_since[0] != part.part_id:
+                    known_since = (part.part_id, now)
+                elif now - known_since[1] > REPEATED_AFTER_S:
+                    answer = self._ask(
+                        "PIECE_REPEATED", part.part_id, f"piece {part.part_id} at the station "
+                        f"is recorded as {status} already: a new piece with that id (retry), "
+                        f"into the reject chute (scrap), or abort?", ("retry", "scrap", "abort"),
+                        {"part_id": part.part_id, "status": status})
+                    note = f"id reused: an earlier piece {part.part_id} was {status}"
+                    if answer == "scrap":
+                        self._flush(part, note, 0, 0.0)
+                        known_since = None
+                        continue
+                    self.ledger.update(part.part_id, status="in_cell", finished=None,
+                                       reason=note, destination="", rack=None, slot=None,
+                                       cycle_time=None)
                     return part
             time.sleep(0.02)
 

@@ -82,6 +82,9 @@ RELIEVABLE = ("OVERFORCE",)
 RELIEF_SPEED = 0.1
 #: ... and stops when the contact force rises this far (N) above the least it saw
 RELIEF_FORCE_RISE = 5.0
+#: an unguarded motion whose contact force rises this far (N) above its start's warns: it
+#: pressed on something it was not planned to touch (the lift off a piece starts in contact)
+CONTACT_WARNING_RISE_N = 5.0
 
 
 @dataclass(frozen=True)
@@ -125,6 +128,7 @@ class MotionStatus:
     worst_error: tuple[float, ...]
     guard_n: float | None = None  # a guarded move ends ("touched") when the force passes it
     peak_force_n: float = 0.0  # the load cell's highest reading during the motion
+    warning: str = ""  # e.g. an unguarded motion that pressed on something
 
 
 @dataclass(frozen=True)
@@ -256,6 +260,8 @@ class SyncLoop(SnapshotSource):
         self._queued: tuple[int, JointTrajectory, float | None, Future[Any]] | None = None
         self._guard: float | None = None
         self._peak_force = 0.0
+        self._start_force = 0.0  # N, the load cell when the running motion started
+        self._warning = ""
         self._braking_outcome = ""
         self._last_motion: MotionStatus | None = None
         self._motion_ids = 0
@@ -611,6 +617,12 @@ class SyncLoop(SnapshotSource):
         limits = self.model.limits
         if self._motion is not None:
             self._peak_force = max(self._peak_force, force)
+            if self._guard is None and not self._warning and \
+                    force > self._start_force + CONTACT_WARNING_RISE_N:
+                self._warning = (f"pressed on something: contact force {force:.1f} N during an "
+                                 f"unguarded motion (from {self._start_force:.1f} N)")
+                self._event("contact", f"motion {self._motion[0]}: {self._warning}",
+                            motion=self._motion[0], force_n=force)
             if self._guard is not None and force >= self._guard:
                 self._end_motion("touched", f"contact force {force:.2f} N >= {self._guard} N")
                 return self._command(now, dt, estimate, force)  # brake from here
@@ -683,7 +695,7 @@ class SyncLoop(SnapshotSource):
         self._last_motion = MotionStatus(motion_id, plan.profile, plan.duration,
                                          min(elapsed, plan.duration), outcome, reason,
                                          tuple(float(v) for v in monitor.worst), self._guard,
-                                         self._peak_force)
+                                         self._peak_force, self._warning)
         if outcome != "succeeded":
             self._braking_outcome = outcome
         if self.recorder is not None:
@@ -691,7 +703,7 @@ class SyncLoop(SnapshotSource):
                 "start": plan.evaluate(np.array([0.0]))[0][0].tolist(),
                 "goal": plan.evaluate(np.array([plan.duration]))[0][0].tolist(),
                 "worst_error": monitor.worst.tolist(), "guard_n": self._guard,
-                "peak_force_n": self._peak_force})
+                "peak_force_n": self._peak_force, "warning": self._warning})
 
     def _start_motion(self, motion_id: int, plan: JointTrajectory, now: float,
                       guard_n: float | None = None) -> None:
@@ -709,7 +721,9 @@ class SyncLoop(SnapshotSource):
                            state=self.lifecycle.value)
         monitor = MotionMonitor(plan, self.settings.tolerances, self.model.joint_names)
         self._motion = (motion_id, plan, monitor, 0.0)
-        self._guard, self._peak_force = guard_n, 0.0
+        self._guard, self._peak_force, self._warning = guard_n, 0.0, ""
+        latest = self.link.latest()
+        self._start_force = latest[0].force_n if latest is not None else 0.0
         self._set_lifecycle(Lifecycle.MOVING, now, f"motion {motion_id} ({plan.profile}, "
                                                    f"{plan.duration:.3f} s)")
 
@@ -976,7 +990,7 @@ class SyncLoop(SnapshotSource):
             motion = MotionStatus(motion_id, plan.profile, plan.duration,
                                   min(elapsed, plan.duration), "running", "",
                                   tuple(float(v) for v in monitor.worst), self._guard,
-                                  self._peak_force)
+                                  self._peak_force, self._warning)
         elif self._braking_outcome in ("preempted", "cancelled", "fault", "touched") and \
                 motion is not None:
             motion = MotionStatus(**{**motion.__dict__, "outcome": "braking"})
