@@ -26,8 +26,9 @@ from twin.layout import load_layout
 from twin.store import Recorder
 from twin.sync.loop import SyncSettings
 from twin.sync.process import ProcessConfig, SyncProcess
+from twin.trajectory import JointTrajectory
 
-from . import problems
+from . import problems, view_proxy
 from .auth import Role, TokenStore
 from .connections import guarded_http
 from .context import Context
@@ -38,23 +39,25 @@ from .routes import kinematics, motion, twin
 from .settings import Settings
 from .telemetry import Broadcaster, telemetry
 from .view import View
+from .view_proxy import ViewProxy
 
 API = "/api/v1"
 WEB = Path(__file__).resolve().parent.parent / "web"
 #: the server process's thread switch interval, s
 SWITCH_INTERVAL = 0.001
-#: the name of the admin token that ARMTWIN_ADMIN_TOKEN (or its file) gives
-ENV_ADMIN = "admin (ARMTWIN_ADMIN_TOKEN)"
+#: the bootstrap admin token's name: the one generated on a first start, or the one that
+#: ARMTWIN_ADMIN_TOKEN (or --admin-token-file) gives, which replaces any other of that name
+BOOTSTRAP_ADMIN = "admin"
 
 
 def bootstrap_tokens(tokens: TokenStore, settings: Settings) -> str | None:
     """The admin token to print in the dashboard URL: generated on a first start with no
     tokens (as Jupyter does), or None when tokens exist or ARMTWIN_ADMIN_TOKEN sets one."""
     if settings.admin_token:
-        tokens.replace_named(ENV_ADMIN, Role.ADMIN, settings.admin_token)
+        tokens.replace_named(BOOTSTRAP_ADMIN, Role.ADMIN, settings.admin_token)
         return None
     if tokens.count() == 0:
-        token, _ = tokens.add("admin", Role.ADMIN)
+        token, _ = tokens.add(BOOTSTRAP_ADMIN, Role.ADMIN)
         return token
     return None
 
@@ -92,15 +95,25 @@ def create_app(settings: Settings) -> FastAPI:
         app.state.context = ctx
         broadcaster = app.state.broadcaster = Broadcaster(ctx)
         fan_out = asyncio.create_task(broadcaster.run())
-        view = app.state.view = View(
-            settings.host, settings.viser_port, process, model, layout,
-            store_plan=lambda trajectory: ctx.store_plan("joint", trajectory, 0.01).id)
+        view_plans: list[int] = []
+
+        def store_view_plan(trajectory: JointTrajectory) -> int:
+            """The view keeps one plan of its own: a new one replaces it (its clicks never
+            evict the operators' plans)."""
+            if view_plans:
+                ctx.drop_plan(view_plans.pop())
+            view_plans.append(ctx.store_plan("joint", trajectory, 0.01).id)
+            return view_plans[0]
+
+        view = app.state.view = View(settings.viser_port, process, model, layout,
+                                     store_plan=store_view_plan)
+        app.state.view_proxy = ViewProxy(view.port)
         ctx.preview = view.preview
         recorder.event("server", "server", f"started; controller at {url}", session=ctx.session)
         base = f"http://{settings.host}:{settings.port}/"
         print(f"armtwin: dashboard {base}" + (f"?token={generated}" if generated else ""),
-              f"(API {base}api/v1, docs {base}docs, 3D view http://{settings.host}:"
-              f"{view.port}/; controller {url})", flush=True)
+              f"(API {base}api/v1, docs {base}docs, 3D view {base}view/; controller {url})",
+              flush=True)
         try:
             yield
         finally:
@@ -121,9 +134,11 @@ def create_app(settings: Settings) -> FastAPI:
     for module in (kinematics, motion, twin, cell_routes):
         app.include_router(module.router, prefix=API, responses=PROBLEMS)
     app.add_api_websocket_route(f"{API}/telemetry", telemetry)
+    app.include_router(view_proxy.router)
+    app.add_api_websocket_route("/view", view_proxy.socket)
 
     app.add_middleware(BodyLimit, limit=settings.max_body_bytes)
-    app.add_middleware(SecurityHeaders, viser_port=settings.viser_port)
+    app.add_middleware(SecurityHeaders)
     if settings.cors_origins:
         app.add_middleware(CORSMiddleware, allow_origins=list(settings.cors_origins),
                            allow_methods=["*"], allow_headers=["*"])
@@ -137,25 +152,31 @@ def create_app(settings: Settings) -> FastAPI:
 
 class SecurityHeaders:
     """The headers a server on a plant network owes its browsers: a content security policy
-    (scripts, styles and connections from this server only; the 3D view framed from its own
-    port), no framing by other sites, no MIME sniffing, no referrer. /docs and /redoc keep
-    FastAPI's pages as they are."""
+    (scripts, styles and connections from this server only), no framing by other sites, no
+    MIME sniffing, no referrer. The 3D view's page (viser's bundle: inline scripts, workers
+    from blobs, WebAssembly) gets a policy of its own and may be framed by the dashboard;
+    /docs and /redoc keep FastAPI's pages as they are."""
 
-    def __init__(self, app: ASGIApp, viser_port: int) -> None:
+    def __init__(self, app: ASGIApp) -> None:
         self.app = app
-        policy = ("default-src 'self'; img-src 'self' data: blob:; style-src 'self'; "
-                  f"frame-src 'self' http://*:{viser_port} https://*:{viser_port}; "
-                  "frame-ancestors 'none'; base-uri 'none'; form-action 'self'")
-        self.common = [(b"x-frame-options", b"DENY"), (b"x-content-type-options", b"nosniff"),
-                       (b"referrer-policy", b"no-referrer")]
-        self.policy = (b"content-security-policy", policy.encode())
+        common = [(b"x-content-type-options", b"nosniff"), (b"referrer-policy", b"no-referrer")]
+        page = ("default-src 'self'; img-src 'self' data: blob:; style-src 'self'; "
+                "frame-src 'self'; frame-ancestors 'none'; base-uri 'none'; form-action 'self'")
+        view = ("default-src 'self' 'unsafe-inline' 'unsafe-eval' 'wasm-unsafe-eval' blob: "
+                "data:; connect-src 'self'; frame-ancestors 'self'; base-uri 'none'")
+        self.page = [*common, (b"x-frame-options", b"DENY"),
+                     (b"content-security-policy", page.encode())]
+        self.view = [*common, (b"x-frame-options", b"SAMEORIGIN"),
+                     (b"content-security-policy", view.encode())]
+        self.docs = [*common, (b"x-frame-options", b"DENY")]
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] != "http":
             await self.app(scope, receive, send)
             return
-        docs = scope["path"] in ("/docs", "/redoc", "/docs/oauth2-redirect")
-        extra = self.common if docs else [*self.common, self.policy]
+        path = scope["path"]
+        extra = (self.docs if path in ("/docs", "/redoc", "/docs/oauth2-redirect") else
+                 self.view if path.startswith("/view/") else self.page)
 
         async def with_headers(message: Message) -> None:
             if message["type"] == "http.response.start":

@@ -12,6 +12,7 @@ from collections import OrderedDict
 from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, field
 from typing import Annotated
+from urllib.parse import urlsplit
 
 from fastapi import Depends, Header, HTTPException, Request, WebSocket
 
@@ -95,6 +96,12 @@ class Context:
                 self._stored_samples -= dropped.samples
             return plan
 
+    def drop_plan(self, plan_id: int) -> None:
+        with self._lock:
+            dropped = self.plans.pop(plan_id, None)
+            if dropped is not None:
+                self._stored_samples -= dropped.samples
+
     def plan(self, plan_id: int) -> StoredPlan:
         with self._lock:
             found = self.plans.get(plan_id)
@@ -108,7 +115,7 @@ async def context(request: Request) -> Context:
     return ctx
 
 
-def _principal(ctx: Context, authorization: str | None, address: str) -> Principal:
+def authenticate(ctx: Context, authorization: str | None, address: str) -> Principal:
     """The caller of a valid bearer token (always let through: an address that guesses does
     not lock out the operator beside it); 401 for none or a wrong one, 429 for an address
     that guessed wrong too often (AuthThrottle)."""
@@ -127,7 +134,7 @@ def _principal(ctx: Context, authorization: str | None, address: str) -> Princip
 
 async def principal(request: Request, ctx: Annotated[Context, Depends(context)],
                     authorization: Annotated[str | None, Header()] = None) -> Principal:
-    return _principal(ctx, authorization, request.client.host if request.client else "")
+    return authenticate(ctx, authorization, request.client.host if request.client else "")
 
 
 def websocket_principal(websocket: WebSocket) -> Principal:
@@ -135,7 +142,7 @@ def websocket_principal(websocket: WebSocket) -> Principal:
     ctx: Context = websocket.app.state.context
     token = websocket.query_params.get("token")
     header = f"Bearer {token}" if token else websocket.headers.get("authorization")
-    return _principal(ctx, header, websocket.client.host if websocket.client else "")
+    return authenticate(ctx, header, websocket.client.host if websocket.client else "")
 
 
 def role(minimum: Role) -> Callable[[Principal], Awaitable[Principal]]:
@@ -155,3 +162,13 @@ Operator = Annotated[Principal, Depends(role(Role.OPERATOR))]
 Admin = Annotated[Principal, Depends(role(Role.ADMIN))]
 LeaseId = Annotated[str | None, Header(alias="X-Lease",
                                        description="the control lease's id (motion commands)")]
+
+
+def origin_allowed(websocket: WebSocket, allowed: tuple[str, ...]) -> bool:
+    """A browser's Origin must be this server itself or one of the allowed origins; a client
+    that sends none (a gateway, a script) is not a browser page and is let through."""
+    origin = websocket.headers.get("origin")
+    if origin is None:
+        return True
+    host = websocket.headers.get("host", "")
+    return origin in allowed or urlsplit(origin).netloc == host

@@ -22,11 +22,10 @@ import time
 from collections import deque
 from dataclasses import dataclass, field
 from typing import Any
-from urllib.parse import urlsplit
 
 from fastapi import WebSocket, WebSocketDisconnect
 
-from .context import Context, websocket_principal
+from .context import Context, origin_allowed, websocket_principal
 from .serialize import plain, snapshot_json
 
 TOPICS = ("state", "faults", "events", "motion", "link", "cell")
@@ -170,16 +169,6 @@ class Broadcaster:
                 client.offer(message, now)
 
 
-def _origin_allowed(websocket: WebSocket, allowed: tuple[str, ...]) -> bool:
-    """A browser's Origin must be this server itself or one of the allowed origins; a client
-    that sends none (a gateway, a script) is not a browser page and is let through."""
-    origin = websocket.headers.get("origin")
-    if origin is None:
-        return True
-    host = websocket.headers.get("host", "")
-    return origin in allowed or urlsplit(origin).netloc == host
-
-
 async def telemetry(websocket: WebSocket) -> None:
     """The WebSocket endpoint (the token and the origin are checked before the handshake
     completes)."""
@@ -189,7 +178,7 @@ async def telemetry(websocket: WebSocket) -> None:
     except Exception:  # an HTTPException: refuse the handshake with a policy violation
         await websocket.close(code=1008)
         return
-    if not _origin_allowed(websocket, ctx.settings.cors_origins):
+    if not origin_allowed(websocket, ctx.settings.cors_origins):
         await websocket.close(code=1008)  # a page of another site, with a stolen token
         return
     await websocket.accept()

@@ -5,8 +5,11 @@ IK solution the ghost shows live and that can be turned into a stored plan.
 
 viser runs its own thread, asyncio loop and HTTP/WebSocket port (it cannot be mounted in
 FastAPI), so the view is started in the app's lifespan and stopped on shutdown; it only reads
-the twin's snapshots. If the port is busy viser takes the next one: `port` is the real one.
-Executing a plan needs the control lease, so the view only plans: the dashboard executes.
+the twin's snapshots. It listens on loopback only: browsers reach it through the API server's
+/view/ (server/view_proxy.py), behind the same tokens. If the port is busy viser takes the
+next one: `port` is the real one. Executing a plan needs the control lease, so the view only
+plans: the dashboard executes. Scene updates come from viser's callback threads and the
+view's own: one lock serialises them.
 """
 
 from __future__ import annotations
@@ -40,13 +43,13 @@ DOWN = -math.pi / 2
 
 
 class View:
-    def __init__(self, host: str, port: int, twin: SnapshotSource, model: ArmModel,
+    def __init__(self, port: int, twin: SnapshotSource, model: ArmModel,
                  layout: CellLayout,
                  store_plan: Callable[[JointTrajectory], int] | None = None) -> None:
         import viser
         from viser.extras import ViserUrdf
 
-        self.server = viser.ViserServer(host=host, port=port, verbose=False)
+        self.server = viser.ViserServer(host="127.0.0.1", port=port, verbose=False)
         self.port = self.server.get_port()
         self.twin = twin
         self.model = model
@@ -68,6 +71,7 @@ class View:
         self._piece: tuple[int, float, float, BoxHandle] | None = None  # id, size, yaw
         self._preview: tuple[np.ndarray, np.ndarray] | None = None  # (t, Q)
         self._lock = threading.Lock()
+        self._scene = threading.RLock()  # one scene update at a time
         gui = self.server.gui
         self.time = gui.add_slider("preview t (s)", 0.0, 1.0, PREVIEW_DT, 0.0, disabled=True)
         self.play = gui.add_checkbox("play the preview", False, disabled=True)
@@ -109,14 +113,15 @@ class View:
         samples = trajectory.sample(PREVIEW_DT)
         with self._lock:
             self._preview = (samples.t, samples.q)
-        self.server.scene.add_spline_catmull_rom(
-            "/preview/path", np.asarray(samples.tool, dtype=float), color=(30, 110, 255),
-            thickness=0.004)
-        self.time.max = float(samples.t[-1]) if samples.t[-1] > 0 else PREVIEW_DT
-        self.time.disabled = False
-        self.play.disabled = False
-        self.time.value = 0.0  # type: ignore[misc]  # viser's setter, typed read-only
-        self._show_preview()
+        with self._scene:
+            self.server.scene.add_spline_catmull_rom(
+                "/preview/path", np.asarray(samples.tool, dtype=float), color=(30, 110, 255),
+                thickness=0.004)
+            self.time.max = float(samples.t[-1]) if samples.t[-1] > 0 else PREVIEW_DT
+            self.time.disabled = False
+            self.play.disabled = False
+            self.time.value = 0.0  # type: ignore[misc]  # viser's setter, typed read-only
+            self._show_preview()
 
     def _show_preview(self) -> None:
         with self._lock:
@@ -124,9 +129,10 @@ class View:
         if preview is None:
             return
         t, Q = preview
-        k = min(int(np.searchsorted(t, self.time.value)), len(t) - 1)
-        self.frames["ghost"].visible = True
-        self.ghost.update_cfg(self._joints(Q[k]))
+        with self._scene:
+            k = min(int(np.searchsorted(t, self.time.value)), len(t) - 1)
+            self.frames["ghost"].visible = True
+            self.ghost.update_cfg(self._joints(Q[k]))
 
     # -- the draggable target ------------------------------------------------------------------
 
@@ -151,8 +157,9 @@ class View:
         if q is not None:
             with self._lock:
                 self._preview = None
-            self.frames["ghost"].visible = True
-            self.ghost.update_cfg(self._joints(q))
+            with self._scene:
+                self.frames["ghost"].visible = True
+                self.ghost.update_cfg(self._joints(q))
 
     def _plan_clicked(self, _: object) -> None:
         self.plan_to_target()
@@ -189,7 +196,7 @@ class View:
                 continue
             q = self._joints(snapshot.q)
             faulted = any(f.stop_category is not None for f in snapshot.faults)
-            with self.server.atomic():
+            with self._scene, self.server.atomic():
                 if faulted:
                     self.fault_urdf.update_cfg(q)
                 else:

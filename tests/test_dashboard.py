@@ -54,7 +54,7 @@ def test_dashboard_login_jog_estop_and_reset(browser_page):
     page.screenshot(path=ARTIFACTS / "0-opened.png")
     # the embedded 3D view renders WebGL in software here (~1.2 cores of 2): unload it so the
     # real-time emulator and control loop keep their timing; the next test draws the view
-    expect(page.locator("#view")).to_have_attribute("src", re.compile("^http"), timeout=10000)
+    expect(page.locator("#view")).to_have_attribute("src", re.compile("^/view/"), timeout=10000)
     page.evaluate("document.getElementById('view').src = 'about:blank'")
     expect(page.locator("#lifecycle")).to_have_text("connected", timeout=15000)
     page.screenshot(path=ARTIFACTS / "1-connected.png")
@@ -190,7 +190,7 @@ def test_the_3d_view_draws_the_robot_and_the_cell(browser_page):
                      timeout=10).json()
     context = page.context.browser.new_context(viewport={"width": 900, "height": 700})
     scene = context.new_page()
-    scene.goto(view["url"])
+    scene.goto(f"{base}{view['url']}?token={ADMIN}")  # behind the same token
     expect(scene.locator("canvas").first).to_be_visible(timeout=20000)
     scene.wait_for_timeout(4000)  # the scene arrives over viser's websocket; WebGL in software
     shot = ARTIFACTS / "8-3d-view.png"

@@ -10,6 +10,7 @@ import time
 import httpx
 import numpy as np
 import pytest
+import viser
 from websockets.exceptions import InvalidStatus
 from websockets.sync.client import connect
 
@@ -62,11 +63,23 @@ def test_health_and_metrics(server):
 
 
 def test_the_viser_view_is_served(server):
-    base, _, _ = server
+    base, port, _ = server
     with client(base) as api:
         view = api.get("/view").json()
-    page = httpx.get(view["url"], timeout=10)  # viser's bundled web client, no network
-    assert page.status_code == 200 and "<html" in page.text.lower()
+    assert view["url"] == "/view/"
+    problem(httpx.get(f"{base}/view/", timeout=10), 401, "unauthorized")  # behind the token
+    with httpx.Client(base_url=base, timeout=10) as browser:
+        page = browser.get(f"/view/?token={ADMIN}")  # viser's bundled web client, no network
+        assert page.status_code == 200 and "<html" in page.text.lower()
+        assert browser.get("/view/").status_code == 200  # the cookie it set lets it in again
+        cookie = browser.cookies["armtwin_view"]
+    # its WebSocket: viser's own messages, passed through with the cookie, refused without
+    with connect(f"ws://127.0.0.1:{port}/view", subprotocols=[f"viser-v{viser.__version__}"],
+                 additional_headers={"Cookie": f"armtwin_view={cookie}"}) as ws:
+        assert isinstance(ws.recv(10), bytes)  # msgpack scene messages
+    with pytest.raises(InvalidStatus):
+        connect(f"ws://127.0.0.1:{port}/view", subprotocols=[f"viser-v{viser.__version__}"])
+
 
 
 def test_authentication_and_roles(server, tokens):

@@ -232,7 +232,7 @@ def test_the_admin_token_is_never_a_flag_nor_inherited(tmp_path):
         for base, port, _ in serve_for_tests(tmp_path, token):
             with client(base, token) as api:
                 names = [t["name"] for t in api.get("/tokens").json()]
-                assert names.count("admin (ARMTWIN_ADMIN_TOKEN)") == 1
+                assert names.count("admin") == 1
             if token == second:
                 with client(base, first) as old:
                     assert old.get("/twin/state").status_code == 401

@@ -34,7 +34,7 @@ def view(tmp_path, model):
         stored.append(trajectory)
         return len(stored)
 
-    shown = View("127.0.0.1", free_port(), loop, model, load_layout(), store)
+    shown = View(free_port(), loop, model, load_layout(), store)
     yield shown, loop, stored
     shown.stop()
     loop.stop()

@@ -350,7 +350,8 @@ async function start() {
   call("GET", "/cell").then(showCell).catch(() => {});
   setInterval(refreshLease, 1000);
   const view = await call("GET", "/view");
-  $("view").src = `${location.protocol}//${location.hostname}:${view.port}/`;
+  // the view sits behind the same token: the first load sets it as its cookie
+  $("view").src = `${view.url}?token=${encodeURIComponent(token)}`;
 }
 
 $("estop").addEventListener("click", () => act("e-stop", () => call("POST", "/motion/estop")));

@@ -79,10 +79,10 @@ def events(ctx: Ctx, _: Viewer,
     return [plain(r) for r in rows]
 
 
-@router.get("/view", summary="Where the viser 3D view is served", tags=["health"])
+@router.get("/view", summary="Where the viser 3D view is served (behind the same tokens: "
+            "load it once with ?token=)", tags=["health"])
 def view(request: Request, ctx: Ctx, _: Viewer) -> dict[str, object]:
-    return {"port": request.app.state.view.port,
-            "url": f"http://{ctx.settings.host}:{request.app.state.view.port}/"}
+    return {"url": "/view/"}
 
 
 @router.get("/health", summary="Liveness and readiness with reasons", tags=["health"],
@@ -184,5 +184,6 @@ async def revoke(request: Request, ctx: Ctx, who: Admin,
     if not await asyncio.to_thread(ctx.tokens.revoke, token_id):
         raise HTTPException(404, f"no token {token_id}")
     closed = request.app.state.broadcaster.revoke(token_id)
-    ctx.recorder.event("token", who.name, f"token {token_id} revoked ({closed} telemetry "
-                       f"connections closed)")
+    views = await request.app.state.view_proxy.revoke(token_id)
+    ctx.recorder.event("token", who.name, f"token {token_id} revoked ({closed} telemetry and "
+                       f"{views} 3D view connections closed)")
