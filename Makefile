@@ -3,7 +3,7 @@ PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 
-.PHONY: run test lint bench clean system-deps
+.PHONY: run test test-load lint bench clean system-deps
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -39,11 +39,16 @@ test: $(VENV)/.installed-test $(WEB_DEPS) system-deps
 	$(BIN)/mypy
 	$(BIN)/python -m pytest -q
 
+# The end-to-end tests (server, cell, dashboard) with two busy-loop processes beside them.
+test-load: $(VENV)/.installed-test $(WEB_DEPS) system-deps
+	$(BIN)/python tests/under_load.py
+
 bench: $(VENV)/.installed-test
 	$(BIN)/python tests/bench/bench_core.py
 	$(BIN)/python tests/bench/bench_link.py
 	$(BIN)/python tests/bench/bench_sync.py
 	$(BIN)/python tests/bench/bench_server.py
+	$(BIN)/python tests/bench/bench_estop.py
 	$(BIN)/python tests/bench/bench_cell.py
 
 clean:
