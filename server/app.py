@@ -34,6 +34,7 @@ from .connections import guarded_http
 from .context import Context
 from .lease import ControlLease
 from .models import PROBLEMS
+from .offload import Offload
 from .routes import cell as cell_routes
 from .routes import kinematics, motion, twin
 from .settings import Settings
@@ -91,7 +92,8 @@ def create_app(settings: Settings) -> FastAPI:
         cell = Cell(process, ledger, CellSettings(speed=settings.cell_speed),
                     on_racks_emptied=racks_emptied if emulator else None)
         ctx = Context(settings, model, layout, process, tokens,
-                      ControlLease(settings.lease_seconds), recorder, ledger, cell, emulator)
+                      ControlLease(settings.lease_seconds), recorder, ledger, cell, Offload(),
+                      emulator)
         app.state.context = ctx
         broadcaster = app.state.broadcaster = Broadcaster(ctx)
         fan_out = asyncio.create_task(broadcaster.run())
@@ -118,6 +120,7 @@ def create_app(settings: Settings) -> FastAPI:
             yield
         finally:
             fan_out.cancel()
+            ctx.offload.close()
             view.stop()
             cell.close()
             process.stop()

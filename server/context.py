@@ -1,6 +1,6 @@
 """What the routes share: settings, the twin (its loop in a child process), tokens, the
-lease, the stored plans, the recorder, the cell and its ledger; and the FastAPI dependencies
-over them."""
+lease, the stored plans, the recorder, the cell and its ledger, the worker process for heavy
+requests; and the FastAPI dependencies over them."""
 
 from __future__ import annotations
 
@@ -28,6 +28,7 @@ from twin.trajectory import JointTrajectory
 
 from .auth import AuthThrottle, Principal, Role, TokenStore
 from .lease import ControlLease
+from .offload import Offload
 from .settings import Settings
 
 #: stored plans kept (oldest dropped first)
@@ -77,6 +78,7 @@ class Context:
     recorder: Recorder
     ledger: Ledger
     cell: Cell
+    offload: Offload
     emulator: EmulatorProcess | None = None
     preview: Callable[[JointTrajectory], None] | None = None  # the 3D view's ghost
     session: str = field(default_factory=lambda: uuid.uuid4().hex)

@@ -37,8 +37,9 @@ if TYPE_CHECKING:
 RATE_HZ = 30.0
 #: the scene's refresh rate with no client connected, Hz
 IDLE_RATE_HZ = 2.0
-#: the preview's sample period, s
+#: the preview's sample period, s, and its most points
 PREVIEW_DT = 0.02
+PREVIEW_POINTS = 1000
 DOWN = -math.pi / 2
 
 
@@ -110,7 +111,8 @@ class View:
 
     def preview(self, trajectory: JointTrajectory) -> None:
         """Show a plan: the ghost at its start, the tool path, the scrubber over its time."""
-        samples = trajectory.sample(PREVIEW_DT)
+        # at most PREVIEW_POINTS points, however long the plan
+        samples = trajectory.sample(max(PREVIEW_DT, trajectory.duration / PREVIEW_POINTS))
         with self._lock:
             self._preview = (samples.t, samples.q)
         with self._scene:

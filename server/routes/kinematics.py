@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+import asyncio
+from collections.abc import AsyncIterator
 
 import numpy as np
 from fastapi import APIRouter, Query
@@ -18,9 +19,9 @@ from twin.kinematics import (
     tool_point,
     tool_pose,
 )
-from twin.line import plan_line
-from twin.trajectory import JointTrajectory, PointToPoint, plan_joint
+from twin.trajectory import PointToPoint
 
+from .. import offload
 from ..context import Ctx, StoredPlan, Viewer, check_plan_size
 from ..models import (
     FKRequest,
@@ -32,7 +33,6 @@ from ..models import (
     PlanDetail,
     PlanPoint,
     PlanRequest,
-    PlanSamples,
     PlanSummary,
 )
 
@@ -115,26 +115,27 @@ def _point(ctx: Ctx, where: PlanPoint, what: str) -> np.ndarray:
 
 @router.post("/trajectories", response_model=PlanSummary, status_code=201,
              tags=["trajectories"], summary="Plan and store a joint or straight-line motion")
-def plan(body: PlanRequest, ctx: Ctx, _: Viewer) -> PlanSummary:
-    trajectory: JointTrajectory
+async def plan(body: PlanRequest, ctx: Ctx, _: Viewer) -> PlanSummary:
     if body.duration is not None:  # refused before any work
         check_plan_size(body.duration, body.dt)
+    near = None
     if body.kind == "joint":
         start = _joints(ctx, body.start, "start")
         if body.goal.point is not None:
             goal = ik_closed_form(ctx.model, body.goal.point, body.pitch, near=start).joints
         else:
             goal = _joints(ctx, body.goal, "goal")
-        trajectory = plan_joint(ctx.model, start, goal, body.profile, body.duration)
     else:
         near = _joints(ctx, body.start, "start") if body.start.point is None else None
-        trajectory = plan_line(ctx.model, _point(ctx, body.start, "start"),
-                               _point(ctx, body.goal, "goal"), body.pitch,
-                               body.timing, body.duration, near=near, dt=body.dt)
+        start, goal = _point(ctx, body.start, "start"), _point(ctx, body.goal, "goal")
+    # the planning itself (a line checks every sample) in the worker process
+    trajectory = await ctx.offload.run(offload.plan, ctx.model, body.kind, start, goal, {
+        "profile": body.profile, "timing": body.timing, "pitch": body.pitch,
+        "duration": body.duration, "near": near, "dt": body.dt})
     check_plan_size(trajectory.duration, body.dt)
     stored = ctx.store_plan(body.kind, trajectory, body.dt)
     if ctx.preview is not None:
-        ctx.preview(trajectory)
+        await asyncio.to_thread(ctx.preview, trajectory)
     return _summary(stored)
 
 
@@ -149,31 +150,29 @@ def _summary(stored: StoredPlan) -> PlanSummary:
 @router.get("/trajectories/{plan_id}.csv", response_class=StreamingResponse,
             tags=["trajectories"], summary="A stored plan's samples as CSV (streamed)",
             responses={200: {"content": {"text/csv": {}}}})
-def plan_csv(plan_id: int, ctx: Ctx, _: Viewer) -> StreamingResponse:
+async def plan_csv(plan_id: int, ctx: Ctx, _: Viewer) -> StreamingResponse:
     stored = ctx.plan(plan_id)
 
-    def chunks() -> Iterator[str]:  # iterated in a worker thread, a chunk at a time
+    async def chunks() -> AsyncIterator[bytes]:  # made in the worker process, one at a time
         for first in range(0, stored.samples, CSV_CHUNK):
-            yield stored.trajectory.sample(stored.dt, first, CSV_CHUNK).to_csv(first == 0)
+            yield await ctx.offload.run(offload.csv_chunk, stored.trajectory, stored.dt, first,
+                                        CSV_CHUNK)
 
     return StreamingResponse(chunks(), media_type="text/csv")
 
 
 @router.get("/trajectories/{plan_id}", response_model=PlanDetail, tags=["trajectories"],
             summary="A stored plan with a page of its samples")
-def plan_detail(plan_id: int, ctx: Ctx, _: Viewer, offset: int = Query(0, ge=0),
-                limit: int = Query(PAGE_SAMPLES, ge=1, le=PAGE_SAMPLES)) -> Response:
+async def plan_detail(plan_id: int, ctx: Ctx, _: Viewer, offset: int = Query(0, ge=0),
+                      limit: int = Query(PAGE_SAMPLES, ge=1, le=PAGE_SAMPLES)) -> Response:
     stored = ctx.plan(plan_id)
     if offset >= stored.samples:
         raise InvalidInput(f"offset {offset} is past the plan's {stored.samples} samples")
-    s = stored.trajectory.sample(stored.dt, offset, limit)
-    data = PlanSamples(t=s.t.tolist(), q=s.q.tolist(), qd=s.qd.tolist(), qdd=s.qdd.tolist(),
-                       tool=s.tool.tolist(), pitch=s.pitch.tolist())
-    summary = _summary(stored)
-    end = offset + len(s.t)
-    detail = PlanDetail(**summary.model_dump(), checks="limits and workspace at planning; "
-                        "the shadow's collision check at execution", offset=offset,
-                        next_offset=end if end < stored.samples else None, data=data)
-    # encoded here, in the worker thread: the event loop (which serves the stops) only
-    # writes the bytes
-    return Response(detail.model_dump_json(), media_type="application/json")
+    end = min(offset + limit, stored.samples)
+    summary = {**_summary(stored).model_dump(), "next_offset": end if end < stored.samples
+               else None, "checks": "limits and workspace at planning; the shadow's collision "
+               "check at execution"}
+    # sampled and encoded in the worker process: the event loop only writes the bytes
+    body = await ctx.offload.run(offload.page_json, stored.trajectory, stored.dt, offset,
+                                 limit, summary)
+    return Response(body, media_type="application/json")
