@@ -68,7 +68,12 @@ def test_the_cell_runs_a_mes_job_over_rest(server):
             phases = set()
             deadline = time.monotonic() + 60
             while not {"descend", "grip", "transfer"} <= phases:
-                message = json.loads(ws.recv(timeout=10))
+                try:
+                    message = json.loads(ws.recv(timeout=10))
+                except TimeoutError:  # say what the cell and the twin were doing
+                    raise AssertionError(f"no cell change in 10 s after {phases}: cell "
+                                         f"{mes.get('/cell').json()}, faults "
+                                         f"{mes.get('/faults').json()}") from None
                 assert message["topic"] == "cell"
                 phases.add(message["data"]["phase"])
                 assert time.monotonic() < deadline, phases
