@@ -7,12 +7,16 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import os
+import socket
 import sys
 from collections.abc import AsyncIterator, Sequence
+from importlib.resources import files
 from pathlib import Path
 
 from fastapi import FastAPI
 from fastapi.middleware.cors import CORSMiddleware
+from fastapi.openapi.docs import get_swagger_ui_html
+from fastapi.responses import HTMLResponse
 from fastapi.staticfiles import StaticFiles
 from starlette.exceptions import HTTPException
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
@@ -43,7 +47,8 @@ from .view import View
 from .view_proxy import ViewProxy
 
 API = "/api/v1"
-WEB = Path(__file__).resolve().parent.parent / "web"
+#: the dashboard and its browser libraries (web/ in the repository, package data `server.web`)
+WEB = Path(str(files("server.web")))
 #: the server process's thread switch interval, s
 SWITCH_INTERVAL = 0.001
 #: the bootstrap admin token's name: the one generated on a first start, or the one that
@@ -63,76 +68,87 @@ def bootstrap_tokens(tokens: TokenStore, settings: Settings) -> str | None:
     return None
 
 
+def _start(app: FastAPI, settings: Settings, stack: contextlib.ExitStack) -> None:
+    """Start everything the app needs, each part's stop registered on `stack` (so they stop
+    in reverse order, also when a later part fails to start). The admin token is made and
+    printed last, once everything else runs: a failed start never leaves a token nobody saw."""
+    data = settings.data_dir
+    data.mkdir(parents=True, exist_ok=True)
+    data.chmod(0o700)  # tokens' digests, the record: for the server's user only
+    model, layout = load_model(), load_layout()
+    tokens = TokenStore(data / "tokens.db")
+    stack.callback(tokens.close)
+    emulator = None
+    if not settings.serial_port:
+        emulator = EmulatorProcess(data / "emulator", "--pieces", str(settings.pieces),
+                                   "--holed", str(settings.holed))
+        stack.callback(emulator.close)
+    url = settings.serial_port or str(emulator.link)  # type: ignore[union-attr]
+    database = data / "twin.db"
+    recorder = Recorder(database)
+    stack.callback(recorder.close)
+    ledger = Ledger(data / "cell.db")
+    stack.callback(ledger.close)
+    process = SyncProcess(ProcessConfig(model, url, settings.baudrate,
+                                        SyncSettings(rate_hz=settings.rate_hz), layout, database))
+    process.start()
+    stack.callback(process.stop)
+    for path in data.glob("*.db*"):  # SQLite gives its -wal and -shm the same mode
+        path.chmod(0o600)
+
+    def racks_emptied() -> None:  # the operator's hands, in the emulated cell
+        for rack in layout.racks:
+            emulator.command(cmd="empty_rack", rack=rack.name)  # type: ignore[union-attr]
+
+    cell = Cell(process, ledger, CellSettings(speed=settings.cell_speed),
+                on_racks_emptied=racks_emptied if emulator else None)
+    stack.callback(cell.close)
+    work = Offload()
+    stack.callback(work.close)
+    ctx = Context(settings, model, layout, process, tokens, ControlLease(settings.lease_seconds),
+                  recorder, ledger, cell, work, emulator)
+    app.state.context = ctx
+    view_plans: list[int] = []
+
+    def store_view_plan(trajectory: JointTrajectory) -> int:
+        """The view keeps one plan of its own: a new one replaces it (its clicks never evict
+        the operators' plans)."""
+        if view_plans:
+            ctx.drop_plan(view_plans.pop())
+        view_plans.append(ctx.store_plan("joint", trajectory, 0.01).id)
+        return view_plans[0]
+
+    view = app.state.view = View(settings.viser_port, process, model, layout,
+                                 store_plan=store_view_plan)
+    stack.callback(view.stop)
+    app.state.view_proxy = ViewProxy(view.port)
+    ctx.preview = view.preview
+    broadcaster = app.state.broadcaster = Broadcaster(ctx)
+    fan_out = asyncio.get_running_loop().create_task(broadcaster.run())
+    stack.callback(fan_out.cancel)
+    generated = bootstrap_tokens(tokens, settings)
+    recorder.event("server", "server", f"started; controller at {url}", session=ctx.session)
+    base = f"http://{settings.host}:{settings.port}/"
+    way_in = f"?token={generated}" if generated else ""
+    print(f"armtwin: dashboard {base}{way_in} (API {base}api/v1, docs {base}docs, 3D view "
+          f"{base}view/; controller {url})", flush=True)
+    if not generated:
+        print("armtwin: log in with your token (no token at hand? `armtwin token create --name "
+              f"NAME --role admin --data-dir {data}` makes one)", flush=True)
+
+
 def create_app(settings: Settings) -> FastAPI:
     @contextlib.asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
-        data = settings.data_dir
-        data.mkdir(parents=True, exist_ok=True)
-        data.chmod(0o700)  # tokens' digests, the record: for the server's user only
-        model, layout = load_model(), load_layout()
-        tokens = TokenStore(data / "tokens.db")
-        generated = bootstrap_tokens(tokens, settings)
-        emulator = None if settings.serial_port else EmulatorProcess(
-            data / "emulator", "--pieces", str(settings.pieces), "--holed", str(settings.holed))
-        url = settings.serial_port or str(emulator.link)  # type: ignore[union-attr]
-        database = data / "twin.db"
-        recorder = Recorder(database)
-        process = SyncProcess(ProcessConfig(model, url, settings.baudrate,
-                                            SyncSettings(rate_hz=settings.rate_hz), layout,
-                                            database))
-        process.start()
-        ledger = Ledger(data / "cell.db")
-        for database in data.glob("*.db*"):  # SQLite gives its -wal and -shm the same mode
-            database.chmod(0o600)
-
-        def racks_emptied() -> None:  # the operator's hands, in the emulated cell
-            for rack in layout.racks:
-                emulator.command(cmd="empty_rack", rack=rack.name)  # type: ignore[union-attr]
-
-        cell = Cell(process, ledger, CellSettings(speed=settings.cell_speed),
-                    on_racks_emptied=racks_emptied if emulator else None)
-        ctx = Context(settings, model, layout, process, tokens,
-                      ControlLease(settings.lease_seconds), recorder, ledger, cell, Offload(),
-                      emulator)
-        app.state.context = ctx
-        broadcaster = app.state.broadcaster = Broadcaster(ctx)
-        fan_out = asyncio.create_task(broadcaster.run())
-        view_plans: list[int] = []
-
-        def store_view_plan(trajectory: JointTrajectory) -> int:
-            """The view keeps one plan of its own: a new one replaces it (its clicks never
-            evict the operators' plans)."""
-            if view_plans:
-                ctx.drop_plan(view_plans.pop())
-            view_plans.append(ctx.store_plan("joint", trajectory, 0.01).id)
-            return view_plans[0]
-
-        view = app.state.view = View(settings.viser_port, process, model, layout,
-                                     store_plan=store_view_plan)
-        app.state.view_proxy = ViewProxy(view.port)
-        ctx.preview = view.preview
-        recorder.event("server", "server", f"started; controller at {url}", session=ctx.session)
-        base = f"http://{settings.host}:{settings.port}/"
-        print(f"armtwin: dashboard {base}" + (f"?token={generated}" if generated else ""),
-              f"(API {base}api/v1, docs {base}docs, 3D view {base}view/; controller {url})",
-              flush=True)
-        try:
+        with contextlib.ExitStack() as stack:  # a start that fails midway undoes itself
+            _start(app, settings, stack)  # in the event loop (the fan-out is its task)
             yield
-        finally:
-            fan_out.cancel()
-            ctx.offload.close()
-            view.stop()
-            cell.close()
-            process.stop()
-            ledger.close()
-            recorder.close()
-            tokens.close()
-            if emulator is not None:
-                emulator.close()
 
-    app = FastAPI(title="armtwin", version="0.1.0", lifespan=lifespan,
+    app = FastAPI(title="armtwin", version="0.1.0", lifespan=lifespan, docs_url=None,
+                  redoc_url=None,
                   description="Digital twin of a 4-joint suction handling robot: REST for "
-                              "operators and MES/PLC gateways, WebSocket telemetry.")
+                              "operators and MES/PLC gateways, WebSocket telemetry. "
+                              "Authorize with an armtwin token (bearer).")
     problems.install(app)
     for module in (kinematics, motion, twin, cell_routes):
         app.include_router(module.router, prefix=API, responses=PROBLEMS)
@@ -145,10 +161,24 @@ def create_app(settings: Settings) -> FastAPI:
     if settings.cors_origins:
         app.add_middleware(CORSMiddleware, allow_origins=list(settings.cors_origins),
                            allow_methods=["*"], allow_headers=["*"])
+
+    @app.get("/docs", include_in_schema=False)
+    async def docs() -> HTMLResponse:
+        """Swagger UI from this server's own copy (swagger-ui-dist, pinned in web/): the page
+        works on a plant network with no way out."""
+        return get_swagger_ui_html(openapi_url=app.openapi_url or "/openapi.json",
+                                   title="armtwin API",
+                                   swagger_js_url="/vendor/swagger-ui/swagger-ui-bundle.js",
+                                   swagger_css_url="/vendor/swagger-ui/swagger-ui.css",
+                                   swagger_favicon_url="/vendor/swagger-ui/favicon-32x32.png")
+
+    # the browser libraries, pinned by web/package-lock.json (`npm ci --prefix web`; a wheel
+    # carries them)
+    for name, folder in (("uplot", "uplot/dist"), ("swagger-ui", "swagger-ui-dist")):
+        if (WEB / "node_modules" / folder).is_dir():
+            app.mount(f"/vendor/{name}", StaticFiles(directory=WEB / "node_modules" / folder),
+                      name=name)
     if (WEB / "index.html").exists():
-        uplot = WEB / "node_modules" / "uplot" / "dist"  # `npm ci --prefix web` (make)
-        if uplot.is_dir():
-            app.mount("/vendor/uplot", StaticFiles(directory=uplot), name="uplot")
         app.mount("/", StaticFiles(directory=WEB, html=True), name="web")
     return app
 
@@ -158,7 +188,7 @@ class SecurityHeaders:
     (scripts, styles and connections from this server only), no framing by other sites, no
     MIME sniffing, no referrer. The 3D view's page (viser's bundle: inline scripts, workers
     from blobs, WebAssembly) gets a policy of its own and may be framed by the dashboard;
-    /docs and /redoc keep FastAPI's pages as they are."""
+    /docs (Swagger UI's page starts it with an inline script) has none."""
 
     def __init__(self, app: ASGIApp) -> None:
         self.app = app
@@ -178,7 +208,7 @@ class SecurityHeaders:
             await self.app(scope, receive, send)
             return
         path = scope["path"]
-        extra = (self.docs if path in ("/docs", "/redoc", "/docs/oauth2-redirect") else
+        extra = (self.docs if path == "/docs" else
                  self.view if path.startswith("/view/") else self.page)
 
         async def with_headers(message: Message) -> None:
@@ -221,6 +251,17 @@ class BodyLimit:
         await self.app(scope, counted, send)
 
 
+def _port_in_use(host: str, port: int) -> str:
+    """Why `host:port` cannot be listened on, or "" when it can."""
+    try:
+        with socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET) as probe:
+            probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            probe.bind((host, port))
+    except OSError as exc:
+        return exc.strerror or str(exc)
+    return ""
+
+
 def serve(argv: Sequence[str]) -> int:
     """`armtwin serve [--host H] [--port P] ...`: run until interrupted."""
     import uvicorn
@@ -231,6 +272,11 @@ def serve(argv: Sequence[str]) -> int:
         print(f"armtwin serve: {exc}", file=sys.stderr)
         return 2
     os.environ.pop("ARMTWIN_ADMIN_TOKEN", None)  # read: the emulator and the loop never see it
+    busy = _port_in_use(settings.host, settings.port)
+    if busy:  # before anything starts (uvicorn binds only after the app's start-up)
+        print(f"armtwin serve: cannot listen on {settings.host}:{settings.port}: {busy} "
+              f"(choose another with --port)", file=sys.stderr)
+        return 2
     # the event loop shares the interpreter with the snapshot reader and the 3D view's
     # threads: switch every 1 ms instead of 5, so a thread holding the lock delays the
     # telemetry fan-out by at most that

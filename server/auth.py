@@ -55,8 +55,8 @@ class TokenStore:
             digest TEXT NOT NULL UNIQUE, created REAL NOT NULL)""")
         self._db.commit()
         self._lock = threading.Lock()
-        # every request checks a token: keep the digests in memory (this process is the only
-        # writer of the table, so the cache is updated wherever the table is)
+        # every request checks a token: keep the digests in memory (a digest it does not know
+        # is looked up in the table: `armtwin token create` may have added it)
         self._known: dict[str, Principal] = {
             digest: Principal(token_id, name, Role[role.upper()]) for token_id, name, role, digest
             in self._db.execute("SELECT id, name, role, digest FROM tokens")}
@@ -84,7 +84,20 @@ class TokenStore:
         return token, principal
 
     def verify(self, token: str) -> Principal | None:
-        return self._known.get(_digest(token))
+        """The token's principal, or None. A token another process added (`armtwin token
+        create` while the server runs) is found in the table and remembered."""
+        digest = _digest(token)
+        known = self._known.get(digest)
+        if known is not None:
+            return known
+        with self._lock:
+            row = self._db.execute("SELECT id, name, role FROM tokens WHERE digest = ?",
+                                   (digest,)).fetchone()
+        if row is None:
+            return None
+        principal = self._known.setdefault(digest, Principal(row[0], row[1],
+                                                             Role[row[2].upper()]))
+        return principal
 
     def replace_named(self, name: str, role: Role, token: str) -> tuple[str, Principal]:
         """Store `token` under `name`, revoking every other token of that name (the admin

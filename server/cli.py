@@ -1,21 +1,83 @@
-"""The `armtwin` command: `armtwin serve` runs the server; every other subcommand is the
-core's (`twin.cli`: fk, ik, plan, demo, emulate), which knows nothing of the server."""
+"""The `armtwin` command: `armtwin serve` runs the server and `armtwin token` makes and lists
+tokens; every other subcommand is the core's (`twin.cli`: fk, ik, plan, demo, emulate), which
+knows nothing of the server."""
 
 from __future__ import annotations
 
+import argparse
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 
 from twin import cli as twin_cli
+from twin.errors import ArmtwinError
+
+SERVER_COMMANDS = {
+    "serve": "run the twin: emulator (or --serial-port), control loop, API, dashboard, 3D view "
+             "(armtwin serve --help lists its settings)",
+    "token": "create or list tokens in the data folder (e.g. a new admin token)",
+}
+
+
+def _token_parser() -> argparse.ArgumentParser:
+    parser = twin_cli.Parser(prog="armtwin token", description=SERVER_COMMANDS["token"]
+                                     + "; a running server takes a new token at once")
+    sub = parser.add_subparsers(dest="action", required=True)
+    create = sub.add_parser("create", help="make a token and print it (only its SHA-256 is "
+                            "stored)")
+    create.add_argument("--name", required=True, help="who or what uses it, e.g. plc-gateway")
+    create.add_argument("--role", choices=("viewer", "operator", "admin"), default="viewer",
+                        help="viewer < operator < admin (default: viewer)")
+    listing = sub.add_parser("list", help="the tokens' ids, names and roles (never secrets)")
+    for command in (create, listing):
+        command.add_argument("--data-dir", type=Path, default=Path("data"),
+                             help="the server's data folder (default: data)")
+    return parser
+
+
+def token(argv: Sequence[str]) -> int:
+    """`armtwin token create|list ...`."""
+    from .auth import Role, TokenStore
+
+    args = _token_parser().parse_args(argv)
+    path = args.data_dir / "tokens.db"
+    if args.action == "list" and not path.exists():
+        print(f"armtwin token: no tokens in {args.data_dir} yet", file=sys.stderr)
+        return 2
+    args.data_dir.mkdir(parents=True, exist_ok=True)
+    store = TokenStore(path)
+    try:
+        if args.action == "create":
+            secret, principal = store.add(args.name, Role[args.role.upper()])
+            print(secret)
+            print(f"armtwin token: {args.role} token {principal.token_id} ({args.name!r}) "
+                  f"created; log in with it, or open http://HOST:PORT/?token=<it>",
+                  file=sys.stderr)
+        else:
+            for row in store.list():
+                print(f"{row['id']}\t{row['role']}\t{row['name']}")
+    except ArmtwinError as exc:
+        print(f"armtwin token: {exc}", file=sys.stderr)
+        return 2
+    finally:
+        store.close()
+    return 0
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = list(sys.argv[1:] if argv is None else argv)
     if args[:1] == ["serve"]:
+        if {"-h", "--help"} & set(args):  # without starting anything (or importing pybullet)
+            from .settings import parser
+
+            parser().print_help()
+            return 0
         from .app import serve
 
         return serve(args[1:])
-    return twin_cli.main(args)
+    if args[:1] == ["token"]:
+        return token(args[1:])
+    return twin_cli.main(args, SERVER_COMMANDS)
 
 
 if __name__ == "__main__":

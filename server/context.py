@@ -15,6 +15,7 @@ from typing import Annotated
 from urllib.parse import urlsplit
 
 from fastapi import Depends, Header, HTTPException, Request, WebSocket
+from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
 from twin.cell.ledger import Ledger
 from twin.cell.sequencer import Cell
@@ -134,9 +135,17 @@ def authenticate(ctx: Context, authorization: str | None, address: str) -> Princ
     raise HTTPException(401, "unknown token")
 
 
+#: the bearer scheme, declared so that the OpenAPI docs have an Authorize button (the
+#: check itself is `authenticate`'s)
+BEARER = HTTPBearer(auto_error=False, description="an armtwin token (`armtwin token create`, "
+                    "POST /tokens, or the one `armtwin serve` printed)")
+
+
 async def principal(request: Request, ctx: Annotated[Context, Depends(context)],
-                    authorization: Annotated[str | None, Header()] = None) -> Principal:
-    return authenticate(ctx, authorization, request.client.host if request.client else "")
+                    credentials: Annotated[HTTPAuthorizationCredentials | None,
+                                           Depends(BEARER)] = None) -> Principal:
+    header = f"Bearer {credentials.credentials}" if credentials is not None else None
+    return authenticate(ctx, header, request.client.host if request.client else "")
 
 
 def websocket_principal(websocket: WebSocket) -> Principal:

@@ -13,6 +13,7 @@ from __future__ import annotations
 import asyncio
 import json
 import multiprocessing
+import signal
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
 from typing import Any, TypeVar
@@ -30,7 +31,8 @@ class Offload:
     """A pool of one worker process (spawned, so it shares nothing with the server)."""
 
     def __init__(self, workers: int = 1) -> None:
-        self._pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"))
+        self._pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
+                                         initializer=_ignore_interrupts)
         self._pool.submit(_ready).result(60)  # imports done before the first request
 
     async def run(self, function: Callable[..., T], *args: Any) -> T:
@@ -42,6 +44,11 @@ class Offload:
 
 def _ready() -> bool:
     return True
+
+
+def _ignore_interrupts() -> None:
+    """Ctrl-C reaches the whole process group: the server shuts the pool down itself."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 def plan(model: ArmModel, kind: str, start: np.ndarray, goal: np.ndarray, options: dict[str, Any]

@@ -1,52 +1,67 @@
 """One Settings object for the server, from flags and ARMTWIN_* environment variables
-(flags win). Every field is documented in the README's table."""
+(flags win). Each field carries its help text: `armtwin serve --help` prints them."""
 
 from __future__ import annotations
 
 import argparse
 import os
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field, fields
+from dataclasses import MISSING, dataclass, field, fields
 from pathlib import Path
+from typing import Any
 
+from twin.cli import Parser
 from twin.errors import InvalidInput
+
+
+def _setting(default: object, text: str, *, factory: bool = False) -> Any:
+    """A field with its help text (the one place each setting is described)."""
+    if factory:
+        return field(default_factory=tuple, metadata={"help": text})
+    return field(default=default, metadata={"help": text})
 
 
 @dataclass(frozen=True)
 class Settings:
-    """host/port: the HTTP API (127.0.0.1 only unless set); viser_port: the 3D view;
-    data_dir: SQLite files and the emulator's pty link; serial_port: a real controller
-    (None: start the emulator); baudrate; rate_hz: the control loop; admin_token: use this
-    admin token instead of generating one; cors_origins: allowed browser origins (none: CORS
-    closed); max_body_bytes: request size limit; lease_seconds: the control lease's life
-    without renewal; telemetry_queue: frames a slow WebSocket client may fall behind; pieces,
-    holed: the emulated production line's stream (how many pieces it feeds once the cell
-    runs, the fraction with a hole under the first pick point); cell_speed: the cell's speed
-    override, the fraction of the joints' limits its minimum-time moves are planned at;
-    header_timeout: seconds a client has to send a request's headers; max_connections: open
-    connections at most (beyond, new ones are closed at once).
+    """The server's settings: defaults, then ARMTWIN_<NAME> environment variables, then
+    --<name> flags. Each field's help text is its documentation (`armtwin serve --help`
+    prints it; the README's table is checked against it).
 
     The admin token is a secret: it comes from ARMTWIN_ADMIN_TOKEN or from a file
     (--admin-token-file), never a flag, which every user of the machine would see in `ps`."""
 
-    host: str = "127.0.0.1"
-    port: int = 8080
-    viser_port: int = 8081
-    data_dir: Path = Path("data")
-    serial_port: str | None = None
-    baudrate: int = 1_000_000
-    rate_hz: float = 100.0
-    admin_token: str | None = None
-    cors_origins: tuple[str, ...] = field(default_factory=tuple)
-    max_body_bytes: int = 1_000_000
-    lease_seconds: float = 10.0
-    telemetry_queue: int = 64
-    pieces: int = 1000
-    holed: float = 0.05
-    cell_speed: float = 0.96
-    admin_token_file: Path | None = None
-    header_timeout: float = 10.0
-    max_connections: int = 1000
+    host: str = _setting("127.0.0.1", "where the API listens (loopback only by default)")
+    port: int = _setting(8080, "the API's port")
+    viser_port: int = _setting(8081, "viser's own port, on 127.0.0.1 only: browsers reach the "
+                               "3D view through the API at /view/")
+    data_dir: Path = _setting(Path("data"), "SQLite files (twin.db, cell.db, tokens.db), the "
+                              "emulator's pty link and log; 0700")
+    serial_port: str | None = _setting(None, "a real controller (/dev/ttyACM0, "
+                                       "/dev/serial/by-id/..., any pyserial URL); unset: the "
+                                       "emulator")
+    baudrate: int = _setting(1_000_000, "the serial link's baud rate")
+    rate_hz: float = _setting(100.0, "the control loop's rate, Hz")
+    admin_token: str | None = _setting(None, "the admin token (16+ characters), from "
+                                       "ARMTWIN_ADMIN_TOKEN only; unset: generated on a first "
+                                       "start and printed")
+    cors_origins: tuple[str, ...] = _setting((), "comma-separated browser origins allowed "
+                                             "(unset: CORS closed)", factory=True)
+    max_body_bytes: int = _setting(1_000_000, "request body limit, bytes (413 above)")
+    lease_seconds: float = _setting(10.0, "the control lease's life without renewal, s")
+    telemetry_queue: int = _setting(64, "data frames a WebSocket client may fall behind "
+                                    "before the oldest are dropped")
+    pieces: int = _setting(1000, "with the emulator: pieces its production line feeds once the "
+                           "cell runs")
+    holed: float = _setting(0.05, "with the emulator: the fraction of pieces with a hole under "
+                            "the first pick point")
+    cell_speed: float = _setting(0.96, "the cell's speed override: the fraction of the joints' "
+                                 "limits its minimum-time moves are planned at")
+    admin_token_file: Path | None = _setting(None, "a file holding the admin token (instead of "
+                                             "ARMTWIN_ADMIN_TOKEN); it replaces the previous "
+                                             "one")
+    header_timeout: float = _setting(10.0, "seconds a client has to send a request's headers")
+    max_connections: int = _setting(1000, "open connections at most; a new one beyond is "
+                                    "closed at once")
 
     def __post_init__(self) -> None:
         if not 0 < self.port < 65536 or not 0 < self.viser_port < 65536:
@@ -78,13 +93,10 @@ class Settings:
         if any(a == "--admin-token" or a.startswith("--admin-token=") for a in argv):
             raise InvalidInput("--admin-token would show the secret in `ps`: set "
                                "ARMTWIN_ADMIN_TOKEN or pass --admin-token-file FILE")
-        parser = argparse.ArgumentParser(prog="armtwin serve", add_help=False)
-        for f in fields(cls):
-            if f.name != "admin_token":
-                parser.add_argument(f"--{f.name.replace('_', '-')}", dest=f.name, default=None)
-        parsed, unknown = parser.parse_known_args(argv)
+        parsed, unknown = parser().parse_known_args(argv)
         if unknown:
-            raise InvalidInput(f"unknown option(s): {' '.join(unknown)}")
+            raise InvalidInput(f"unknown option(s): {' '.join(unknown)} (armtwin serve --help "
+                               f"lists them)")
         for name, raw in vars(parsed).items():
             if raw is not None:
                 values[name] = _convert(name, raw)
@@ -95,6 +107,25 @@ class Settings:
             except OSError as exc:
                 raise InvalidInput(f"admin_token_file: {exc}") from None
         return cls(**values)  # type: ignore[arg-type]
+
+
+def parser() -> argparse.ArgumentParser:
+    """`armtwin serve`'s flags, with each setting's help text and default."""
+    described = Parser(
+        prog="armtwin serve", add_help=False,
+        description="Run the twin: the emulator (unless --serial-port), the control loop, the "
+                    "HTTP API, the dashboard and the 3D view. Every setting is also read from "
+                    "ARMTWIN_<NAME> (flags win).")
+    for f in fields(Settings):
+        if f.name == "admin_token":
+            continue  # a secret: the environment or --admin-token-file only
+        default = f.default_factory() if f.default_factory is not MISSING else f.default
+        shown = ",".join(default) if isinstance(default, tuple) else default
+        described.add_argument(f"--{f.name.replace('_', '-')}", dest=f.name, default=None,
+                               metavar=f.name.upper(), help=f"{f.metadata['help']} "
+                               f"(default: {'unset' if shown in (None, '') else shown}; "
+                               f"ARMTWIN_{f.name.upper()})")
+    return described
 
 
 def _convert(name: str, raw: str) -> object:

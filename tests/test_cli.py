@@ -53,11 +53,16 @@ def test_bad_input_exits_2():
 
 def test_plan_line_csv_and_json(tmp_path):
     path = tmp_path / "line.csv"
-    out = armtwin("plan", "line", "--from", "0", "0.9", "0.3", "--to", "0", "0.9", "0",
-                  "--timing", "constant", "--duration", "3", "--dt", "0.1", "--csv", str(path),
-                  "--json")
+    line = ("plan", "line", "--from", "0", "0.9", "0.3", "--to", "0", "0.9", "0", "--timing",
+            "constant", "--duration", "3", "--dt", "0.1")
+    assert armtwin(*line, "--csv", str(path)).returncode == 0
+    out = armtwin(*line, "--json")
     assert out.returncode == 0, out.stderr
     doc = json.loads(out.stdout)
+    to_stdout = armtwin(*line, "--csv", "-")  # "-" is stdout, not a file named "-"
+    assert to_stdout.stdout == path.read_text() and not (tmp_path / "-").exists()
+    both = armtwin(*line, "--csv", str(path), "--json")
+    assert both.returncode == 2 and "choose one" in both.stderr
     assert doc["profile"] == "constant" and doc["duration"] == 3.0
     rows = list(csv.DictReader(path.read_text().splitlines()))
     assert len(rows) == 31 == len(doc["samples"]["t"])
@@ -78,3 +83,66 @@ def test_demo_plans_the_seed_motions():
     assert out.returncode == 0, out.stderr
     assert "quintic trajectory, 5.0000 s" in out.stdout
     assert "constant trajectory, 3.0000 s" in out.stdout
+
+
+def server_cli(*args: str) -> subprocess.CompletedProcess:
+    """`armtwin` as installed (server.cli wraps twin.cli)."""
+    return subprocess.run([sys.executable, "-m", "server.cli", *args], capture_output=True,
+                          text=True, check=False, timeout=60)
+
+
+def test_every_command_has_help_with_its_flags():
+    top = server_cli("--help")
+    assert top.returncode == 0
+    for command in ("serve", "token", "fk", "ik", "plan", "demo", "emulate"):
+        assert f"    {command}" in top.stdout, command
+    assert "tells more." in top.stdout  # the description is whole
+    serve = server_cli("serve", "--help")
+    assert serve.returncode == 0 and serve.stderr == ""  # nothing started to print help
+    for flag in ("--port", "--data-dir", "--serial-port", "--header-timeout",
+                 "--admin-token-file"):
+        assert flag in serve.stdout, flag
+    assert "(default: 8080; ARMTWIN_PORT)" in " ".join(serve.stdout.split())
+    assert "--admin-token " not in serve.stdout  # a secret is never a flag
+    assert server_cli("token", "create", "--help").returncode == 0
+    unknown = server_cli("serve", "--no-such-flag")
+    assert unknown.returncode == 2 and "unknown option" in unknown.stderr
+
+
+def test_overflowing_and_wrong_inputs_are_one_line_exit_2():
+    for args in (("plan", "joint", "--from", "home", "--to", "zero", "--dt", "1e-320"),
+                 ("plan", "joint", "--from", "home", "--to", "zero", "--duration", "1e308",
+                  "--dt", "1e-300"),
+                 ("plan", "line", "--from", "0.6", "0", "0.2", "--to", "0.7", "0", "0.2",
+                  "--duration", "1e307"),
+                 ("plan", "line", "--from", "0.6", "0", "0.2", "--to", "0.7", "0", "0.2",
+                  "--timing", "sideways"),
+                 ("fk", "1e308", "1e308", "1e308", "1e308"),
+                 ("plan", "joint", "--from", "home", "--to", "1", "2")):
+        out = armtwin(*args)
+        assert out.returncode == 2 and out.stderr.count("\n") == 1, (args, out.stderr)
+        assert "Traceback" not in out.stderr and out.stderr.startswith("armtwin")
+
+
+def test_plan_joint_to_a_point_is_cup_down_ik(model):
+    out = armtwin("plan", "joint", "--from", "home", "--to", "0", "0.9", "0.3", "--json")
+    assert out.returncode == 0, out.stderr
+    end = np.array(json.loads(out.stdout)["samples"]["q"][-1])
+    assert np.allclose(tool_point(model, end), [0, 0.9, 0.3], atol=1e-12)
+    assert math.isclose(float(end[1:].sum()), -math.pi / 2, abs_tol=1e-12)
+
+
+def test_the_core_refuses_what_would_overflow(model):
+    from twin.errors import InvalidInput
+    from twin.line import plan_line
+
+    for call in (lambda: tool_point(model, [1e308] * 4, check_limits=False),
+                 lambda: plan_line(model, (0.6, 0, 0.2), (0.7, 0, 0.2), timing="x"),
+                 lambda: plan_line(model, (0.6, 0, 0.2), (0.7, 0, 0.2), duration=1e307)):
+        try:
+            call()
+        except InvalidInput:
+            continue
+        raise AssertionError("accepted")
+    long = plan_line(model, (0.6, 0, 0.2), (0.7, 0, 0.2), duration=1e6)  # no dt asked for
+    assert long.duration == 1e6

@@ -262,3 +262,42 @@ def _children(pid: int) -> list[Path]:
             if ppid == pid:
                 found.append(proc)
     return found
+
+
+def test_a_token_made_on_the_command_line_works_at_once(server):
+    base, _, data = server
+    made = subprocess.run([sys.executable, "-m", "server.cli", "token", "create", "--name",
+                           "night-shift", "--role", "operator", "--data-dir", str(data)],
+                          capture_output=True, text=True, timeout=60)
+    assert made.returncode == 0, made.stderr
+    token = made.stdout.strip()
+    with client(base, token) as api:  # the running server takes it without a restart
+        assert api.get("/twin/state").status_code == 200
+    listed = subprocess.run([sys.executable, "-m", "server.cli", "token", "list", "--data-dir",
+                             str(data)], capture_output=True, text=True, timeout=60)
+    assert "operator\tnight-shift" in listed.stdout and token not in listed.stdout
+    bad = subprocess.run([sys.executable, "-m", "server.cli", "token", "create", "--name", "x",
+                          "--role", "king"], capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and bad.stderr.count("\n") == 1
+
+
+def test_the_docs_work_offline_with_an_authorize_button(server):
+    base, _, _ = server
+    page = httpx.get(f"{base}/docs")
+    assert page.status_code == 200
+    assets = ["/vendor/swagger-ui/swagger-ui-bundle.js", "/vendor/swagger-ui/swagger-ui.css"]
+    for asset in assets:  # from this server, not a CDN
+        assert asset in page.text
+        assert httpx.get(f"{base}{asset}").status_code == 200
+    assert "cdn" not in page.text.lower()
+    schema = httpx.get(f"{base}/openapi.json").json()
+    schemes = schema["components"]["securitySchemes"]
+    assert any(s["type"] == "http" and s["scheme"] == "bearer" for s in schemes.values())
+    assert schema["paths"]["/api/v1/twin/state"]["get"]["security"]
+
+
+def test_a_start_that_prints_no_token_says_how_to_get_in(tmp_path):
+    for _ in serve_for_tests(tmp_path, ADMIN):  # the token is the environment's: not printed
+        pass
+    log = (tmp_path / "server.log").read_text()
+    assert "?token=" not in log and "armtwin token create" in log

@@ -11,9 +11,9 @@ import argparse
 import json
 import math
 import sys
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 import numpy as np
 
@@ -42,10 +42,18 @@ def _numbers(values: Sequence[str], count: int, what: str) -> list[float]:
     return numbers
 
 
-def _joints(model: ArmModel, values: Sequence[str], what: str) -> np.ndarray:
-    """A named pose (one word) or four joint values, rad."""
+def _joints(model: ArmModel, values: Sequence[str], what: str, pitch: float = SEED_PITCH,
+            near: np.ndarray | None = None) -> np.ndarray:
+    """A named pose (one word), four joint values (rad), or a tool point X Y Z (m) reached
+    at `pitch` (cup down by default) on the IK branch nearest `near`."""
     if len(values) == 1 and not values[0].lstrip("+-").replace(".", "", 1).isdigit():
         return model.pose(values[0])
+    if len(values) == 3:
+        point = _numbers(values, 3, what)
+        return ik_closed_form(model, point, pitch, near=near).joints
+    if len(values) != 4:
+        raise InvalidInput(f"{what} takes a pose name, Q1..Q4 (rad) or X Y Z (m), got "
+                           f"{len(values)} values")
     return model.check_joints(_numbers(values, 4, what), what=what)
 
 
@@ -75,9 +83,9 @@ def _plan(model: ArmModel, args: argparse.Namespace) -> JointTrajectory:
     if args.kind == "joint":
         if args.timing is not None:
             raise InvalidInput("--timing is for line plans; use --profile")
-        return plan_joint(model, _joints(model, args.start, "--from"),
-                          _joints(model, args.goal, "--to"), args.profile or "quintic",
-                          args.duration)
+        start = _joints(model, args.start, "--from", args.pitch)
+        return plan_joint(model, start, _joints(model, args.goal, "--to", args.pitch, start),
+                          args.profile or "quintic", args.duration)
     if args.profile is not None:
         raise InvalidInput("--profile is for joint plans; use --timing")
     return plan_line(model, _numbers(args.start, 3, "--from"), _numbers(args.goal, 3, "--to"),
@@ -157,10 +165,25 @@ def _emulate(args: argparse.Namespace) -> int:
     return 0
 
 
-def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="armtwin", description=__doc__.splitlines()[0])
-    parser.add_argument("--urdf", type=Path, help="robot description (default: urdf/)")
-    sub = parser.add_subparsers(dest="command", required=True)
+class Parser(argparse.ArgumentParser):
+    """argparse with one-line errors (exit status 2), like every other error here."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: {message} (see {self.prog} --help)\n")
+
+
+def _parser(more: Mapping[str, str]) -> argparse.ArgumentParser:
+    """The command line; `more`: further subcommands (name: help) that a wrapper handles
+    (the server's), listed here so that `armtwin --help` shows them."""
+    parser = Parser(
+        prog="armtwin", description="The digital twin of a 4-joint suction handling robot: "
+        "its kinematics, trajectories, emulator and (with serve) the server. `armtwin COMMAND "
+        "--help` tells more.")
+    parser.add_argument("--urdf", type=Path, help="robot description (default: the packaged "
+                        "one)")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for name, text in more.items():
+        sub.add_parser(name, help=text, add_help=False)
     fk = sub.add_parser("fk", help="forward kinematics of joints Q1..Q4 (rad)")
     fk.add_argument("joints", nargs=4, metavar="Q")
     ik = sub.add_parser("ik", help="inverse kinematics of tool point X Y Z (m)")
@@ -173,14 +196,16 @@ def _parser() -> argparse.ArgumentParser:
     plan = sub.add_parser("plan", help="plan a joint or straight-line trajectory")
     plan.add_argument("kind", choices=("joint", "line"))
     plan.add_argument("--from", dest="start", nargs="+", required=True,
-                      help="joint: a pose name or Q1..Q4 rad; line: X Y Z m")
+                      help="joint: a pose name, Q1..Q4 rad or X Y Z m (at --pitch); line: X Y "
+                      "Z m")
     plan.add_argument("--to", dest="goal", nargs="+", required=True, help="as --from")
     plan.add_argument("--profile", choices=PROFILES, help="joint plans (default quintic)")
     plan.add_argument("--timing", choices=TIMINGS, help="line plans (default quintic)")
-    plan.add_argument("--pitch", type=float, default=SEED_PITCH, help="line plans, rad")
+    plan.add_argument("--pitch", type=float, default=SEED_PITCH,
+                      help="tool pitch for points, rad (default: cup down, -1.5708)")
     plan.add_argument("--duration", type=float, help="s; default: the shortest within limits")
     plan.add_argument("--dt", type=float, default=0.1, help="sample period, s (default 0.1)")
-    plan.add_argument("--csv", type=Path, metavar="FILE", help="write the samples as CSV")
+    plan.add_argument("--csv", metavar="FILE", help="write the samples as CSV (- : stdout)")
     sub.add_parser("demo", help="print the model and plan the seed's two motions")
     emulate = sub.add_parser("emulate", help="run the emulated controller and cell on a pty")
     emulate.add_argument("--link", type=Path, help="keep a symlink to the pty here (stable "
@@ -214,8 +239,9 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    args = _parser().parse_args(argv)
+def main(argv: Sequence[str] | None = None, more: Mapping[str, str] | None = None) -> int:
+    """Run one command; `more`: subcommands a wrapper handles, for the help only."""
+    args = _parser(more or {}).parse_args(argv)
     try:
         model = load_model(args.urdf) if args.urdf else load_model()
         if args.command == "demo":
@@ -224,9 +250,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.command == "emulate":
             return _emulate(args)
         if args.command == "plan":
+            if args.csv and args.json:
+                raise InvalidInput("--csv and --json both write the samples: choose one")
             trajectory = _plan(model, args)
+            if args.csv == "-":
+                sys.stdout.write(trajectory.sample(args.dt).to_csv())
+                return 0
             if args.csv:
-                args.csv.write_text(trajectory.sample(args.dt).to_csv())
+                Path(args.csv).write_text(trajectory.sample(args.dt).to_csv())
             if args.json:
                 document = plan_document(trajectory, args.dt)
             else:

@@ -1,4 +1,5 @@
-"""Reads the robot description in `urdf/` into an ArmModel (the only I/O of the model).
+"""Reads the robot description in `urdf/` (package data `twin.robot`) into an ArmModel (the
+only I/O of the model).
 
 The URDF must be the seed's kind of arm: j1 about +z at the base origin, j2..j4 about -y at
 (a, 0, 0) offsets, a fixed tool joint at (L4, 0, 0) turned by rpy (pi/2, 0, 0). Anything else
@@ -10,6 +11,7 @@ from __future__ import annotations
 import math
 import tomllib
 import xml.etree.ElementTree as ET
+from importlib.resources import files
 from pathlib import Path
 
 import numpy as np
@@ -17,7 +19,9 @@ import numpy as np
 from .errors import DescriptionError
 from .model import ArmModel, JointLimits
 
-URDF_DIR = Path(__file__).resolve().parent.parent / "urdf"
+#: the packaged description (urdf/ in the repository, the package `twin.robot` once
+#: installed: pybullet and viser need real files, which an installed wheel has)
+URDF_DIR = Path(str(files("twin.robot")))
 DEFAULT_URDF = URDF_DIR / "armtwin.urdf"
 DEFAULT_LIMITS = URDF_DIR / "armtwin.toml"
 TOOL_LINK = "tool"

@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import InvalidInput
-from .model import N_JOINTS, ArmModel
+from .model import MAX_ABS_RAD, N_JOINTS, ArmModel
 
 JointsLike = Sequence[float] | np.ndarray
 
@@ -52,9 +52,9 @@ def unpack(model: ArmModel, q: JointsLike, check_limits: bool = True) -> tuple[f
         if lo1 <= q1 <= hi1 and lo2 <= q2 <= hi2 and lo3 <= q3 <= hi3 and lo4 <= q4 <= hi4:
             return q1, q2, q3, q4  # NaN fails the comparisons and takes the slow path
         model.check_joints((q1, q2, q3, q4))  # raises InvalidInput or JointLimitError
-    elif not (math.isfinite(q1) and math.isfinite(q2) and math.isfinite(q3)
-              and math.isfinite(q4)):
-        raise InvalidInput(f"joints must be finite, got {[q1, q2, q3, q4]}")
+    elif not (abs(q1) <= MAX_ABS_RAD and abs(q2) <= MAX_ABS_RAD and abs(q3) <= MAX_ABS_RAD
+              and abs(q4) <= MAX_ABS_RAD):  # NaN fails too
+        model.check_joints((q1, q2, q3, q4), within_limits=False)  # raises the detailed error
     return q1, q2, q3, q4
 
 

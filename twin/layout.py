@@ -14,9 +14,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from .description import URDF_DIR
 from .errors import DescriptionError
 
-DEFAULT_CELL = Path(__file__).resolve().parent.parent / "urdf" / "cell.toml"
+DEFAULT_CELL = URDF_DIR / "cell.toml"
 
 
 @dataclass(frozen=True)

@@ -30,13 +30,15 @@ from .kinematics import (
 )
 from .model import ArmModel
 from .timing import TimeLaw
-from .trajectory import LIMIT_SLACK, JointTrajectory, sample_times
+from .trajectory import LIMIT_SLACK, JointTrajectory, check_duration, sample_times
 
 TIMINGS = ("constant", "quintic", "trapezoid")
 #: samples per second used to check a line (and find its minimum duration) besides dt
 CHECK_RATE = 100.0
-#: fewest check samples of a line, whatever its duration
+#: fewest and most check samples of a line, whatever its duration (the path's geometry
+#: does not depend on it; a long line's rates are only smaller)
 MIN_CHECKS = 500
+MAX_CHECKS = 100_000
 
 
 @dataclass(frozen=True, eq=False)
@@ -117,8 +119,7 @@ def plan_line(
     length = float(np.linalg.norm(p1 - p0))
     if length == 0.0:
         raise InvalidInput("start and goal are the same point")
-    if duration is not None and not (math.isfinite(duration) and duration > 0):
-        raise InvalidInput(f"duration must be a positive number of seconds, got {duration!r}")
+    duration = check_duration(duration)
     reference = near if near is not None else model.named_poses.get("home")
     first = ik_closed_form(model, p0, pitch, near=reference)
     if not first.success:
@@ -129,7 +130,8 @@ def plan_line(
     # check the path's geometry (and find its shortest duration) at unit duration
     unit = LineTrajectory(model, 1.0, p0, p1, float(pitch), law, branch)
     T_check = duration or 1.0
-    tau = sample_times(1.0, 1.0 / max(MIN_CHECKS, math.ceil(CHECK_RATE * T_check)))
+    checks = min(MAX_CHECKS, max(MIN_CHECKS, math.ceil(min(CHECK_RATE * T_check, MAX_CHECKS))))
+    tau = sample_times(1.0, 1.0 / checks)
     q, ok = unit.joints(tau)
     _check_geometry(model, unit, q, ok, tau, tau * T_check)
     qd, qdd = unit.rates(q, tau)

@@ -29,6 +29,9 @@ import numpy as np
 from .errors import InvalidInput, JointLimitError
 
 N_JOINTS = 4
+#: the largest joint value (rad) any function takes, limits checked or not: sums of angles
+#: must stay finite (1e308 + 1e308 is infinity, and cos(inf) is an error)
+MAX_ABS_RAD = 1e6
 
 
 def _frozen(values: Sequence[float] | np.ndarray, name: str) -> np.ndarray:
@@ -162,6 +165,9 @@ class ArmModel:
             raise InvalidInput(f"{what} must have {N_JOINTS} values, got shape {array.shape}")
         if not np.all(np.isfinite(array)):
             raise InvalidInput(f"{what} must be finite, got {array.tolist()}")
+        if np.any(np.abs(array) > MAX_ABS_RAD):
+            raise InvalidInput(f"{what} must be within +-{MAX_ABS_RAD:g} rad, got "
+                               f"{array.tolist()}")
         if within_limits:
             self.check_limits(array, what=what)
         return array

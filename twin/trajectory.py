@@ -194,11 +194,18 @@ def _unit_budgets(model: ArmModel, delta: np.ndarray) -> tuple[float, float]:
             float(np.min(model.limits.acceleration[moving] / span)))
 
 
-def _duration(value: float | None) -> float | None:
+#: the longest plan, s (11.6 days: beyond, powers of the duration overflow)
+MAX_DURATION_S = 1e6
+
+
+def check_duration(value: float | None) -> float | None:
+    """A plan's duration (s) as a float, or None (minimum time); InvalidInput unless in
+    (0, MAX_DURATION_S]."""
     if value is None:
         return None
-    if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
-        raise InvalidInput(f"duration must be a positive number of seconds, got {value!r}")
+    if not (isinstance(value, int | float) and 0 < value <= MAX_DURATION_S):  # NaN fails
+        raise InvalidInput(f"duration must be a positive number of seconds up to "
+                           f"{MAX_DURATION_S:g}, got {value!r}")
     return float(value)
 
 
@@ -225,7 +232,7 @@ def plan_joint(
         raise InvalidInput(f"unknown profile {profile!r}; choose one of {', '.join(PROFILES)}")
     q0 = model.check_joints(start, what="start")
     q1 = model.check_joints(goal, what="goal")
-    wanted = _duration(duration)
+    wanted = check_duration(duration)
     if profile == "jerk":
         return _plan_jerk(model, q0, q1, wanted)
     V, A = _unit_budgets(model, q1 - q0)

@@ -20,6 +20,7 @@ import contextlib
 import gc
 import itertools
 import multiprocessing
+import signal
 import sys
 import threading
 from concurrent.futures import Future, InvalidStateError
@@ -191,6 +192,9 @@ def _serve(config: ProcessConfig, requests: Connection, events: Connection,
     from ..link.transport import SerialLink
     from ..store import Recorder
 
+    # Ctrl-C in a terminal reaches the whole process group: the parent stops this process
+    # in order (a KeyboardInterrupt here would only print a traceback)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     sys.setswitchinterval(SWITCH_INTERVAL)
     # a real-time loop: ahead of the API, the browser and the tests when allowed; its
     # threads (the loop, the link's reader, the requests) inherit it
