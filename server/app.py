@@ -39,6 +39,7 @@ from .context import Context
 from .lease import ControlLease
 from .models import PROBLEMS
 from .offload import Offload
+from .recorded_twin import RecordedTwin
 from .routes import cell as cell_routes
 from .routes import kinematics, motion, twin
 from .settings import Settings
@@ -100,7 +101,7 @@ def _start(app: FastAPI, settings: Settings, stack: contextlib.ExitStack) -> Non
         for rack in layout.racks:
             emulator.command(cmd="empty_rack", rack=rack.name)  # type: ignore[union-attr]
 
-    cell = Cell(process, ledger, CellSettings(speed=settings.cell_speed),
+    cell = Cell(RecordedTwin(process, recorder), ledger, CellSettings(speed=settings.cell_speed),
                 on_racks_emptied=racks_emptied if emulator else None)
     stack.callback(cell.close)
     work = Offload()

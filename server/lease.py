@@ -31,12 +31,21 @@ class ControlLease:
         self.clock = clock
         self._lease: Lease | None = None
         self._lock = threading.Lock()
+        self.expired: list[str] = []  # holders whose lease ran out unrenewed, not yet told
 
     def current(self) -> Lease | None:
         with self._lock:
             if self._lease is not None and self._lease.expires < self.clock():
+                self.expired.append(self._lease.holder)
                 self._lease = None
             return self._lease
+
+    def lapsed(self) -> list[str]:
+        """The holders whose leases expired since the last call (for the record)."""
+        self.current()
+        with self._lock:
+            gone, self.expired = self.expired, []
+        return gone
 
     def acquire(self, principal: Principal, takeover: bool = False) -> tuple[Lease, str | None]:
         """The lease for `principal`; returns (lease, previous holder taken over or None).

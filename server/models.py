@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import AliasChoices, BaseModel, ConfigDict, Field, model_validator
 
 Joints = Annotated[list[float], Field(min_length=4, max_length=4,
                                       examples=[[0.0, 1.2, -1.6, -1.1708]])]
@@ -22,13 +22,15 @@ class FKRequest(Model):
 
 class FKResponse(Model):
     joints: Joints
-    position: Point
+    point: Point = Field(description="the tool point, m, base frame (as plans call it)")
     pitch: float = Field(examples=[-1.5708])
     T: list[list[float]] = Field(description="T_base_tool, 4x4, m")
 
 
 class IKRequest(Model):
-    position: Point
+    point: Point = Field(validation_alias=AliasChoices("point", "position"),
+                         description="the tool point, m, base frame (`position`, its old name, "
+                         "is accepted too)")
     pitch: float | None = Field(None, description="rad; null: position-only numeric IK",
                                 examples=[-1.5707963267948966])
     near: Joints | None = None
@@ -43,7 +45,7 @@ class IKSolutionModel(Model):
 
 
 class IKResponse(Model):
-    position: Point
+    point: Point
     pitch: float | None
     iterations: int
     solutions: list[IKSolutionModel]
@@ -90,7 +92,9 @@ class PlanRequest(Model):
 class PlanSummary(Model):
     id: int
     kind: str
-    profile: str
+    profile: str | None = Field(description="a joint plan's profile (null for a line)")
+    timing: str | None = Field(description="a line's timing (null for a joint plan), as the "
+                               "request named it")
     duration: float
     samples: int
     coefficients: list[list[float]] | None
@@ -179,10 +183,14 @@ class CellPrompt(Model):
 
 
 class CellMetrics(Model):
+    """From the record of every piece (it survives restarts)."""
+
     counts: dict[str, int]
-    cycle_time_median_s: float | None
+    cycle_time_median_s: float | None = Field(description="a piece's cycle, from the station "
+                                              "to placed, median over all pieces, s")
     cycle_time_last_s: float | None
-    picks_per_minute: float | None
+    picks_per_minute: float | None = Field(description="over the finish times of the last 20 "
+                                           "pieces: time the cell stood still counts too")
     first_try_rate: float | None
     retries: int
 
@@ -207,6 +215,10 @@ class CellState(Model):
     metrics: CellMetrics
     racks: list[RackSlotState]
     message: str
+    running_s: float = Field(description="how long the cell has run since the server started "
+                             "(waiting for pieces and for the operator included), s")
+    picks_per_minute_running: float | None = Field(
+        description="pieces done per minute of running_s: the cell's own rate")
     time: float
 
 
@@ -226,6 +238,9 @@ class JobRequest(Model):
     id: str = Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.:-]+$",
                     examples=["MES-2026-12-13-001"])
     pieces: list[JobPiece] = Field(min_length=1, max_length=10_000)
+    at_end: Literal["stop", "run_on"] = Field(
+        "stop", description="once every piece is done: the cell stops (the default), or runs "
+        "on with the line's next pieces")
 
 
 class JobPieceStatus(Model):
@@ -240,6 +255,8 @@ class JobPieceStatus(Model):
 class Job(Model):
     id: str
     created: float
+    at_end: str = Field(description="what the cell does once the job is complete: stop or "
+                        "run_on")
     pieces: list[JobPieceStatus]
     done: int
     complete: bool

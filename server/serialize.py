@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import enum
 import math
+import time
 from typing import Any
 
 from twin.sync.loop import Snapshot
@@ -28,5 +29,10 @@ def plain(value: Any) -> Any:
 
 
 def snapshot_json(snapshot: Snapshot) -> dict[str, Any]:
+    """A snapshot as JSON. One clock convention in the whole API: `time` is wall-clock epoch
+    seconds (as every event's `t` and every message's `time`); the control loop's own
+    monotonic clock is named so: `monotonic_time` (s, for latencies on this machine)."""
     data: dict[str, Any] = plain(snapshot)
+    data["monotonic_time"] = snapshot.time
+    data["time"] = time.time() - (time.monotonic() - snapshot.time)
     return data

@@ -142,3 +142,18 @@ def _convert(name: str, raw: str) -> object:
         return raw or None
     except ValueError:
         raise InvalidInput(f"{name}: {raw!r} is not a valid value") from None
+
+
+def settings_table() -> str:
+    """The settings as the README's Markdown table (a test keeps the README equal to it)."""
+    rows = ["Settings (flag, or the environment variable `ARMTWIN_<NAME>`; flags win; "
+            "`armtwin serve --help`\nprints the same, from `server/settings.py`):", "",
+            "| flag | default | meaning |", "| --- | --- | --- |"]
+    for f in fields(Settings):
+        default = f.default_factory() if f.default_factory is not MISSING else f.default
+        shown = ",".join(default) if isinstance(default, tuple) else default
+        flag = ("`ARMTWIN_ADMIN_TOKEN` (environment only)" if f.name == "admin_token"
+                else f"`--{f.name.replace('_', '-')}`")
+        rows.append(f"| {flag} | {'(unset)' if shown in (None, '') else shown} | "
+                    f"{f.metadata['help']} |")
+    return "\n".join(rows)

@@ -102,8 +102,12 @@ class Broadcaster:
         self.ctx.twin.on_snapshot(wake)
         self.ctx.cell.on_change(cell_changed)
         while True:
+            # asyncio.timeout, not wait_for: in Python 3.11 wait_for may swallow a
+            # cancellation that arrives as the event is set (100 times a second here), and
+            # the server then hung at shutdown waiting for this task
             with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(fresh.wait(), 0.5)
+                async with asyncio.timeout(0.5):
+                    await fresh.wait()
             fresh.clear()
             with contextlib.suppress(Exception):  # one bad tick must not end the fan-out
                 self.tick(time.monotonic())
@@ -185,7 +189,8 @@ async def telemetry(websocket: WebSocket) -> None:
     broadcaster: Broadcaster = websocket.app.state.broadcaster
     client = Client({"state"}, 10.0, ctx.settings.telemetry_queue, who.token_id)
     try:
-        first = await asyncio.wait_for(websocket.receive(), timeout=5.0)
+        async with asyncio.timeout(5.0):
+            first = await websocket.receive()
         if first["type"] == "websocket.disconnect":
             return  # gone before subscribing: nothing to say
         if first.get("text") is None:

@@ -174,3 +174,34 @@ def test_a_full_disk_keeps_the_failed_changes_until_space_returns(small_disk):
     reopened = Ledger(small_disk.path / "cell.db")  # and it is on disk
     assert reopened.piece(1001)["status"] == "placed"
     reopened.close()
+
+
+def test_a_job_says_whether_the_cell_stops_at_its_end(ledger, tmp_path):
+    ledger.submit_job("STOPS", [(1, "blank"), (2, "scrap")], at_end="stop")
+    ledger.submit_job("RUNS-ON", [(2, "scrap")], at_end="run_on")
+    assert ledger.job("STOPS")["at_end"] == "stop"
+    for piece in (1, 2):
+        ledger.enter(piece, "blank", 0.1)
+    ledger.update(1, status="placed")
+    assert ledger.stopping_jobs(1) == []  # piece 2 is still to come
+    ledger.update(2, status="scrapped")
+    assert ledger.stopping_jobs(2) == ["STOPS"]  # RUNS-ON is complete too, but runs on
+    with pytest.raises(InvalidInput):
+        ledger.submit_job("BAD", [(3, "blank")], at_end="maybe")
+    assert "BAD" not in ledger.jobs()
+
+
+def test_a_record_from_before_at_end_opens_and_its_jobs_run_on(tmp_path):
+    import sqlite3
+
+    old = sqlite3.connect(tmp_path / "cell.db")  # the jobs table as it was
+    old.execute("CREATE TABLE jobs (id TEXT PRIMARY KEY, created REAL NOT NULL, pieces TEXT "
+                "NOT NULL)")
+    old.execute("INSERT INTO jobs VALUES ('OLD', 1.0, '[]')")
+    old.commit()
+    old.close()
+    book = Ledger(tmp_path / "cell.db")
+    try:
+        assert book.job("OLD")["at_end"] == "run_on"
+    finally:
+        book.close()

@@ -22,10 +22,10 @@ def test_fk_json(model):
     out = armtwin("fk", "0.1", "0.2", "-0.3", "0.4", "--json")
     assert out.returncode == 0, out.stderr
     doc = json.loads(out.stdout)
-    assert set(doc) == {"joints", "position", "pitch", "T"}
-    assert np.allclose(doc["position"], tool_point(model, [0.1, 0.2, -0.3, 0.4]), atol=1e-15)
+    assert set(doc) == {"joints", "point", "pitch", "T"}
+    assert np.allclose(doc["point"], tool_point(model, [0.1, 0.2, -0.3, 0.4]), atol=1e-15)
     assert math.isclose(doc["pitch"], 0.3)
-    assert np.allclose(np.array(doc["T"])[:3, 3], doc["position"])
+    assert np.allclose(np.array(doc["T"])[:3, 3], doc["point"])
 
 
 def test_ik_json_all_solutions_and_near(model):
@@ -146,3 +146,12 @@ def test_the_core_refuses_what_would_overflow(model):
         raise AssertionError("accepted")
     long = plan_line(model, (0.6, 0, 0.2), (0.7, 0, 0.2), duration=1e6)  # no dt asked for
     assert long.duration == 1e6
+
+
+def test_the_readme_lists_the_settings_as_the_server_describes_them():
+    from pathlib import Path
+
+    from server.settings import settings_table
+
+    readme = (Path(__file__).parents[1] / "README.md").read_text()
+    assert settings_table() in readme  # regenerate with server.settings.settings_table()

@@ -142,7 +142,8 @@ def test_dashboard_login_jog_estop_and_reset(browser_page):
     # the cell: a MES job, started from the page, pieces sorted, pause, resume, stop
     job = httpx.post(f"{base}/api/v1/cell/jobs", headers={"Authorization": f"Bearer {ADMIN}"},
                      json={"id": "MES-D", "pieces": [{"id": 1001, "kind": "scrap"},
-                                                     {"id": 1002, "kind": "blank"}]})
+                                                     {"id": 1002, "kind": "blank"}],
+                           "at_end": "run_on"})  # the line's pieces go on after the job
     assert job.status_code == 201, job.text
     page.click("#cell-start")
     expect(page.locator("#cell-mode")).to_have_text("running", timeout=10000)

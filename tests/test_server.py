@@ -104,11 +104,13 @@ def test_kinematics_routes_match_the_core(server):
     base, _, _ = server
     with client(base) as api:
         fk = api.post("/kinematics/fk", json={"joints": [0.1, 0.9, -1.2, -0.5]}).json()
-        assert np.allclose(fk["position"], tool_point(MODEL, [0.1, 0.9, -1.2, -0.5]))
+        assert np.allclose(fk["point"], tool_point(MODEL, [0.1, 0.9, -1.2, -0.5]))
         assert math.isclose(fk["pitch"], -0.8)
-        ik = api.post("/kinematics/ik", json={"position": list(SEED_P2), "pitch": SEED_PITCH,
+        ik = api.post("/kinematics/ik", json={"point": list(SEED_P2), "pitch": SEED_PITCH,
                                                "all": True}).json()
-        assert len(ik["solutions"]) == 2
+        assert len(ik["solutions"]) == 2 and ik["point"] == list(SEED_P2)
+        old = api.post("/kinematics/ik", json={"position": list(SEED_P2), "pitch": SEED_PITCH})
+        assert old.status_code == 200  # the old name still works
         for s in ik["solutions"]:
             assert np.allclose(tool_point(MODEL, s["joints"]), SEED_P2, atol=1e-12)
         jac = api.post("/kinematics/jacobian", json={"joints": [0, 0.3, 0, 0.2]}).json()
@@ -126,7 +128,7 @@ def test_bad_input_is_422_naming_the_field(server):
         limit = problem(api.post("/kinematics/fk", json={"joints": [0, 3.0, 0, 0]}), 422,
                         "joint-limit")
         assert limit["joint"] == "j2" and limit["limit"] == pytest.approx(2.61799)
-        far = problem(api.post("/kinematics/ik", json={"position": [3, 0, 0], "pitch": 0}), 422,
+        far = problem(api.post("/kinematics/ik", json={"point": [3, 0, 0], "pitch": 0}), 422,
                       "unreachable")
         assert far["distance"] == pytest.approx(1.8)
         bad_pose = api.post("/trajectories", json={"kind": "joint", "start": {"pose": "nope"},
@@ -150,6 +152,7 @@ def test_plans_are_stored_with_samples_and_csv(server):
         assert line.status_code == 201, line.text
         plan = line.json()
         assert plan["samples"] == 31 and plan["coefficients"] is None
+        assert plan["timing"] == "constant" and plan["profile"] is None  # as asked for
         detail = api.get(f"/trajectories/{plan['id']}").json()
         z = np.array(detail["data"]["tool"])[:, 2]
         assert np.allclose(z, 0.3 - 0.1 * np.array(detail["data"]["t"]), atol=1e-12)
@@ -159,6 +162,24 @@ def test_plans_are_stored_with_samples_and_csv(server):
         refused = api.post("/trajectories", json={
             "kind": "line", "start": {"point": [0, 0.9, 0.3]}, "goal": {"point": [0, 1.9, 0.3]}})
         assert problem(refused, 422, "trajectory-refused")["reason"] == "unreachable"
+
+
+def test_one_clock_convention_and_commands_recorded_once_as_json(server):
+    base, _, _ = server
+    with client(base) as api:
+        snapshot = api.get("/twin/state").json()
+        assert abs(snapshot["time"] - time.time()) < 5  # wall clock, like every other time
+        assert abs(snapshot["monotonic_time"] - time.monotonic()) < 5  # named so
+        lease = api.post("/lease").json()
+        api.post("/suction", json={"on": False}, headers={"X-Lease": lease["id"]})
+        api.delete(f"/lease/{lease['id']}")
+        commands = api.get("/events", params={"table": "commands", "limit": 5}).json()
+        suction = [c for c in commands if c["name"] == "suction"]
+        assert len(suction) == 1 and suction[0]["params"] == {"on": False}  # once, JSON
+        assert suction[0]["source"] == "admin"
+        events = [e["message"] for e in api.get("/events", params={"limit": 20}).json()]
+        assert "admin took the control lease" in events
+        assert "admin released the control lease" in events
 
 
 def state(api: httpx.Client) -> dict:

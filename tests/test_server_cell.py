@@ -63,6 +63,7 @@ def test_the_cell_runs_a_mes_job_over_rest(server):
             assert json.loads(ws.recv(timeout=5))["topic"] == "hello"
             now = json.loads(ws.recv(timeout=5))  # where the cell is, at once
             assert now["topic"] == "cell" and now["data"]["mode"] == "stopped"
+            started_at = time.monotonic()
             started = mes.post("/cell/start")
             assert started.status_code == 200 and started.json()["mode"] == "running"
             phases = set()
@@ -84,10 +85,19 @@ def test_the_cell_runs_a_mes_job_over_rest(server):
         done = wait_cell(mes, lambda s: s["metrics"]["counts"]["placed"]
                          + s["metrics"]["counts"]["scrapped"] == 3)
         assert done["metrics"]["picks_per_minute"] > 3
-        stopped = viewer.post("/cell/stop")  # any role may stop the cell
+        # the job says "stop" at its end (the default): the cell takes no 4th piece
+        ended = wait_cell(viewer, lambda s: s["mode"] == "stopped", 30)
+        assert "job MES-1 complete" in ended["message"] and ended["cycles"] == 3
+        # the rate over the cell's running time: between the pieces' own cycle times and the
+        # wall time from the start to now
+        cycles = sum(p["cycle_time"] for p in viewer.get("/cell/parts").json())
+        assert cycles <= ended["running_s"] <= time.monotonic() - started_at
+        assert ended["picks_per_minute_running"] == pytest.approx(
+            60 * 3 / ended["running_s"], rel=1e-9)
+        stopped = viewer.post("/cell/stop")  # any role may stop the cell, stopped or not
         assert stopped.status_code == 200
-        wait_cell(viewer, lambda s: s["mode"] == "stopped")
         job = viewer.get("/cell/jobs/MES-1").json()
+        assert job["at_end"] == "stop"
         assert job["complete"] and [p["sorted_as"] for p in job["pieces"]] == [
             "scrap", "blank", "blank"]
         assert job["pieces"][0]["destination"].startswith("scrap-")

@@ -24,7 +24,7 @@ async def _in_process(settings: Settings) -> None:
             transport=httpx.ASGITransport(app=app), base_url="http://twin",
             headers=headers) as api:
         fk = await api.post("/api/v1/kinematics/fk", json={"joints": [0, 0, 0, 0]})
-        assert fk.status_code == 200 and fk.json()["position"] == pytest.approx([1.2, 0, 0])
+        assert fk.status_code == 200 and fk.json()["point"] == pytest.approx([1.2, 0, 0])
         jac = await api.post("/api/v1/kinematics/jacobian",
                              json={"joints": [0, 1.2, -1.6, -1.17]})
         assert jac.json()["singular"] is False

@@ -59,7 +59,7 @@ def _joints(model: ArmModel, values: Sequence[str], what: str, pitch: float = SE
 
 def _fk(model: ArmModel, args: argparse.Namespace) -> dict[str, Any]:
     q = model.check_joints(_numbers(args.joints, 4, "joints"))
-    return {"joints": q.tolist(), "position": tool_point(model, q).tolist(),
+    return {"joints": q.tolist(), "point": tool_point(model, q).tolist(),
             "pitch": tool_pitch(model, q), "T": tool_pose(model, q).tolist()}
 
 
@@ -74,7 +74,7 @@ def _ik(model: ArmModel, args: argparse.Namespace) -> dict[str, Any]:
     if not result.success:
         raise InvalidInput(result.reason)
     chosen = result.solutions if args.all else result.solutions[:1]
-    return {"position": target, "pitch": args.pitch, "iterations": result.iterations,
+    return {"point": target, "pitch": args.pitch, "iterations": result.iterations,
             "solutions": [{"joints": s.joints.tolist(), "residual": s.residual,
                            "branch": s.branch} for s in chosen]}
 

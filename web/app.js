@@ -154,7 +154,8 @@ async function plan() {
   const planned = await call("POST", "/trajectories", body);
   planId = planned.id;
   $("plan-info").textContent =
-    `#${planned.id} ${planned.kind} ${planned.profile}, ${planned.duration.toFixed(3)} s`;
+    `#${planned.id} ${planned.kind} ${planned.profile ?? planned.timing}, ` +
+    `${planned.duration.toFixed(3)} s`;
   $("execute").disabled = !start.current; // a plan runs from where the arm is
   plot(await call("GET", `/trajectories/${planned.id}`));
 }

@@ -83,7 +83,7 @@ def jobs(ctx: Ctx, _: Viewer) -> list[str]:
 @router.post("/jobs", response_model=Job, status_code=201,
              summary="Submit a MES job: the pieces to expect, blank or scrap")
 def submit_job(body: JobRequest, ctx: Ctx, who: Operator) -> Job:
-    job = ctx.ledger.submit_job(body.id, [(p.id, p.kind) for p in body.pieces])
+    job = ctx.ledger.submit_job(body.id, [(p.id, p.kind) for p in body.pieces], body.at_end)
     ctx.recorder.event("job", who.name, f"job {body.id!r} with {len(body.pieces)} pieces",
                        job=body.id)
     return Job.model_validate(job)

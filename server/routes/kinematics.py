@@ -61,7 +61,7 @@ async def robot(ctx: Ctx, _: Viewer) -> dict[str, object]:
 @router.post("/kinematics/fk", response_model=FKResponse, summary="Forward kinematics")
 async def fk(body: FKRequest, ctx: Ctx, _: Viewer) -> FKResponse:
     q = ctx.model.check_joints(body.joints)
-    return FKResponse(joints=q.tolist(), position=tool_point(ctx.model, q).tolist(),
+    return FKResponse(joints=q.tolist(), point=tool_point(ctx.model, q).tolist(),
                       pitch=tool_pitch(ctx.model, q), T=tool_pose(ctx.model, q).tolist())
 
 
@@ -70,13 +70,13 @@ def ik(body: IKRequest, ctx: Ctx, _: Viewer) -> IKResponse:
     near = ctx.model.check_joints(body.near, within_limits=False, what="near") \
         if body.near is not None else None
     if body.pitch is None or body.method == "numeric":
-        result = ik_numeric(ctx.model, body.position, body.pitch, q0=near)
+        result = ik_numeric(ctx.model, body.point, body.pitch, q0=near)
     else:
-        result = ik_closed_form(ctx.model, body.position, body.pitch, near=near)
+        result = ik_closed_form(ctx.model, body.point, body.pitch, near=near)
     if not result.success:
         raise InvalidInput(result.reason)
     chosen = result.solutions if body.all else result.solutions[:1]
-    return IKResponse(position=body.position, pitch=body.pitch, iterations=result.iterations,
+    return IKResponse(point=body.point, pitch=body.pitch, iterations=result.iterations,
                       solutions=[IKSolutionModel(joints=s.joints.tolist(), residual=s.residual,
                                                  branch=s.branch) for s in chosen])
 
@@ -142,7 +142,9 @@ async def plan(body: PlanRequest, ctx: Ctx, _: Viewer) -> PlanSummary:
 def _summary(stored: StoredPlan) -> PlanSummary:
     t = stored.trajectory
     coefficients = t.coefficients if isinstance(t, PointToPoint) else None
-    return PlanSummary(id=stored.id, kind=stored.kind, profile=t.profile, duration=t.duration,
+    line = stored.kind == "line"
+    return PlanSummary(id=stored.id, kind=stored.kind, profile=None if line else t.profile,
+                       timing=t.profile if line else None, duration=t.duration,
                        samples=stored.samples,
                        coefficients=None if coefficients is None else coefficients.tolist())
 

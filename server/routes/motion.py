@@ -45,9 +45,12 @@ def current_lease(ctx: Ctx, _: Viewer) -> dict[str, object]:
              summary="Acquire the exclusive control lease (admins may take it over)")
 def acquire(ctx: Ctx, who: Operator, takeover: bool = False) -> LeaseModel:
     lease, previous = ctx.lease.acquire(who, takeover)
+    _lease_events(ctx)
     if previous is not None:
         ctx.recorder.event("lease", who.name, f"{who.name} took the lease over from {previous}",
                            previous=previous)
+    else:
+        ctx.recorder.event("lease", who.name, f"{who.name} took the control lease")
     return LeaseModel(id=lease.id, holder=lease.holder,
                       expires_in=lease.expires - ctx.lease.clock(), took_over=previous)
 
@@ -64,6 +67,14 @@ def renew(lease_id: str, ctx: Ctx, who: Operator) -> LeaseModel:
                summary="Release the control lease")
 def release(lease_id: str, ctx: Ctx, who: Operator) -> None:
     ctx.lease.release(lease_id, who)
+    ctx.recorder.event("lease", who.name, f"{who.name} released the control lease")
+
+
+def _lease_events(ctx: Ctx) -> None:
+    """Leases that ran out unrenewed, into the record (noticed at the next lease call)."""
+    for holder in ctx.lease.lapsed():
+        ctx.recorder.event("lease", holder, f"the control lease of {holder} expired "
+                           f"(not renewed in {ctx.lease.seconds:g} s)")
 
 
 @router.post("/motion/enable", response_model=Result, summary="Enable the drives")
@@ -97,7 +108,8 @@ def jog(body: JogRequest, ctx: Ctx, who: Operator, x_lease: LeaseId = None) -> R
 @router.post("/motion/stop", response_model=Result,
              summary="Decelerate to a stop (any role, no lease)")
 async def stop(ctx: Ctx, who: Viewer) -> Result:
-    result = await asyncio.wait_for(asyncio.wrap_future(ctx.twin.stop_motion()), TIMEOUT)
+    async with asyncio.timeout(TIMEOUT):
+        result = await asyncio.wrap_future(ctx.twin.stop_motion())
     _record(ctx, who, "stop", {}, str(result))
     return Result(result=result)
 

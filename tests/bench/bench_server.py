@@ -47,7 +47,7 @@ async def _clients(url: str, count: int, seconds: float) -> dict[str, object]:
             while time.monotonic() < end:
                 message = json.loads(await ws.recv())
                 if message["topic"] == "state":
-                    latencies.append(time.monotonic() - message["data"]["time"])
+                    latencies.append(time.monotonic() - message["data"]["monotonic_time"])
                     received += 1
         counts.append(received)
 

@@ -22,6 +22,8 @@ from typing import Any
 from ..errors import Conflict, InvalidInput, StorageError
 
 STATUSES = ("in_cell", "placed", "scrapped", "failed")
+#: what the cell does when a job's last piece is done: stop, or run on with the line
+AT_END = ("stop", "run_on")
 KINDS = ("blank", "scrap")
 
 _SCHEMA = """
@@ -33,7 +35,8 @@ CREATE TABLE IF NOT EXISTS pieces (
     thickness REAL, attempts INTEGER NOT NULL DEFAULT 0, retries INTEGER NOT NULL DEFAULT 0,
     peak_force REAL, cycle_time REAL);
 CREATE TABLE IF NOT EXISTS jobs (
-    id TEXT PRIMARY KEY, created REAL NOT NULL, pieces TEXT NOT NULL);
+    id TEXT PRIMARY KEY, created REAL NOT NULL, pieces TEXT NOT NULL,
+    at_end TEXT NOT NULL DEFAULT 'run_on');
 CREATE TABLE IF NOT EXISTS job_pieces (
     job TEXT NOT NULL, piece INTEGER NOT NULL, kind TEXT NOT NULL, PRIMARY KEY (job, piece));
 CREATE INDEX IF NOT EXISTS job_pieces_piece ON job_pieces (piece);
@@ -69,6 +72,10 @@ class Ledger:
         self._db.execute("PRAGMA journal_mode=WAL")
         self._db.execute("PRAGMA synchronous=NORMAL")
         self._db.executescript(_SCHEMA)
+        columns = {row[1] for row in self._db.execute("PRAGMA table_info(jobs)")}
+        if "at_end" not in columns:  # a record from before jobs said what happens at their end
+            self._db.execute("ALTER TABLE jobs ADD COLUMN at_end TEXT NOT NULL DEFAULT "
+                             "'run_on'")
         self._pending: list[tuple[str, tuple[Any, ...]]] = []  # writes not yet committed
 
     @property
@@ -187,9 +194,13 @@ class Ledger:
 
     # -- jobs ------------------------------------------------------------------------------------
 
-    def submit_job(self, job_id: str, pieces: list[tuple[int, str]]) -> dict[str, Any]:
-        """An MES job: the pieces it expects, (id, "blank" | "scrap"); Conflict if the id is
-        taken, InvalidInput for a bad list (nothing is stored then)."""
+    def submit_job(self, job_id: str, pieces: list[tuple[int, str]], at_end: str = "run_on"
+                   ) -> dict[str, Any]:
+        """An MES job: the pieces it expects, (id, "blank" | "scrap"), and what the cell does
+        once they are all done (at_end: "stop" or "run_on"); Conflict if the id is taken,
+        InvalidInput for a bad list (nothing is stored then)."""
+        if at_end not in AT_END:
+            raise InvalidInput(f"at_end must be one of {AT_END}")
         if not job_id or len(job_id) > 64:
             raise InvalidInput("a job id is 1..64 characters")
         if not pieces:
@@ -205,8 +216,9 @@ class Ledger:
             self._flush()  # the pieces' own changes first
             try:
                 self._db.execute("BEGIN")
-                self._db.execute("INSERT INTO jobs VALUES (?, ?, ?)",
-                                 (job_id, self.clock(), json.dumps(pieces)))
+                self._db.execute("INSERT INTO jobs (id, created, pieces, at_end) VALUES "
+                                 "(?, ?, ?, ?)", (job_id, self.clock(), json.dumps(pieces),
+                                                  at_end))
                 self._db.executemany("INSERT INTO job_pieces VALUES (?, ?, ?)",
                                      [(job_id, p, k) for p, k in pieces])
                 # pieces already seen learn what the job expects of them
@@ -233,7 +245,7 @@ class Ledger:
     def job(self, job_id: str) -> dict[str, Any]:
         """A job with each piece's status ("pending" until the piece is seen)."""
         with self._lock:
-            job = self._db.execute("SELECT id, created FROM jobs WHERE id = ?",
+            job = self._db.execute("SELECT id, created, at_end FROM jobs WHERE id = ?",
                                    (job_id,)).fetchone()
             if job is None:
                 raise InvalidInput(f"no job {job_id!r}")
@@ -244,8 +256,16 @@ class Ledger:
         pieces = [{"id": p, "kind": k, "status": s or "pending", "sorted_as": a,
                    "destination": d or "", "reason": r or ""} for p, k, s, a, d, r in rows]
         done = sum(p["status"] in ("placed", "scrapped", "failed") for p in pieces)
-        return {"id": job[0], "created": job[1], "pieces": pieces,
+        return {"id": job[0], "created": job[1], "at_end": job[2], "pieces": pieces,
                 "done": done, "complete": done == len(pieces)}
+
+    def stopping_jobs(self, piece_id: int) -> list[str]:
+        """The jobs that list `piece_id`, say "stop" at their end, and are now complete."""
+        with self._lock:
+            ids = [r[0] for r in self._db.execute(
+                "SELECT DISTINCT j.id FROM jobs j JOIN job_pieces p ON p.job = j.id WHERE "
+                "p.piece = ? AND j.at_end = 'stop'", (piece_id,))]
+        return [job for job in ids if self.job(job)["complete"]]
 
     def jobs(self) -> list[str]:
         with self._lock:

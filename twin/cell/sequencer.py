@@ -176,6 +176,8 @@ class CellStatus:
     metrics: Metrics
     racks: tuple[RackSlot, ...]
     message: str
+    running_s: float = 0.0  # how long the cell has run since this server started (s)
+    picks_per_minute_running: float | None = None  # cycles done / running_s, per minute
     time: float = field(default_factory=time.time)
 
 
@@ -241,6 +243,8 @@ class Cell:
         self._listeners: list[Callable[[CellStatus], None]] = []
         self._thread: threading.Thread | None = None
         self._closing = False
+        self._ran_s = 0.0  # running time of the runs that ended (s)
+        self._run_started: float | None = None  # monotonic, while a run is under way
 
     # -- the operator's and the MES's commands ---------------------------------------------------
 
@@ -277,6 +281,7 @@ class Cell:
         with self._lock:
             self._mode = Mode.RUNNING
             self._message = "started"
+            self._run_started = time.monotonic()
             self._thread = threading.Thread(target=self._main, name="cell", daemon=True)
             self._thread.start()
             self._lock.notify_all()
@@ -361,8 +366,12 @@ class Cell:
                 count, height = stacks.get((rack.name, i), (0, 0.0))
                 racks.append(RackSlot(rack.name, i, count, rack.capacity, height))
         with self._lock:
+            running = self._ran_s + (time.monotonic() - self._run_started
+                                     if self._run_started is not None else 0.0)
+            rate = 60.0 * self._cycles / running if self._cycles and running > 0 else None
             return CellStatus(self._mode, self._phase, self._piece, self._prompt, self._cycles,
-                              self.ledger.metrics(), tuple(racks), self._message)
+                              self.ledger.metrics(), tuple(racks), self._message, running,
+                              rate)
 
     # -- the thread ------------------------------------------------------------------------------
 
@@ -388,6 +397,7 @@ class Cell:
                 self._publish()
                 try:
                     self._cycle()
+                    self._job_end()
                 except _Abort:
                     with self._lock:
                         self._mode = Mode.STOPPED
@@ -415,6 +425,9 @@ class Cell:
             raise
         finally:
             with self._lock:
+                if self._run_started is not None:
+                    self._ran_s += time.monotonic() - self._run_started
+                    self._run_started = None
                 self._phase, self._piece = Phase.IDLE, None
                 if self._mode != Mode.STOPPED and not self._closing:
                     self._mode = Mode.STOPPED
@@ -462,6 +475,16 @@ class Cell:
         return answer
 
     # -- one cycle -------------------------------------------------------------------------------
+
+    def _job_end(self) -> None:
+        """Stop after this piece if it completed a job that says "stop" at its end."""
+        piece = self._piece["id"] if self._piece else None
+        jobs = self.ledger.stopping_jobs(piece) if piece is not None else []
+        if jobs:
+            with self._lock:
+                if self._mode in (Mode.RUNNING, Mode.PAUSED, Mode.STOPPING):
+                    self._mode = Mode.STOPPING
+                    self._message = f"job {', '.join(jobs)} complete: the cell stops"
 
     def _cycle(self) -> None:
         part = self._wait_part()

@@ -753,10 +753,8 @@ class SyncLoop(SnapshotSource):
                     future.set_result(result)
             except ArmtwinError as exc:
                 future.set_exception(exc)
-            if self.recorder is not None:
-                outcome = "pending" if not future.done() else (
-                    "ok" if future.exception() is None else f"error: {future.exception()}")
-                self.recorder.command(name, "api", {"args": [str(a) for a in args]}, outcome)
+            # (commands are recorded once, by whoever gave them: the API under the caller's
+            # name, the cell as "cell"; the loop records what they caused)
 
     def _wait(self, predicate: Callable[[], bool], future: Future[Any], now: float,
               what: str) -> object:
