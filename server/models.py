@@ -3,7 +3,7 @@ finite; joint vectors have exactly 4 values, points 3."""
 
 from __future__ import annotations
 
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 
 from pydantic import AliasChoices, BaseModel, ConfigDict, Field, model_validator
 
@@ -271,6 +271,100 @@ class Health(Model):
     ready: bool
     reasons: list[str] = Field(description="why not ready (empty when ready)")
     session: str
+
+
+class FaultModel(Model):
+    """An active fault (twin/faults.py); times are wall clock, epoch s."""
+
+    id: int
+    code: str = Field(examples=["FOLLOWING_ERROR"])
+    severity: str = Field(examples=["error"])
+    stop_category: int | None = Field(description="IEC 60204-1: 0, 1, 2, or null (no stop)")
+    source: str
+    message: str
+    clears_when: str
+    first_time: float
+    last_time: float
+    count: int
+    acknowledged: bool
+    condition_active: bool
+    details: dict[str, Any]
+
+
+class LeaseState(Model):
+    holder: str | None = Field(description="who holds the control lease (null: free)")
+    expires_in: float | None = Field(description="s until it lapses unless renewed")
+
+
+class JointInfo(Model):
+    name: str
+    lower: float = Field(description="rad")
+    upper: float = Field(description="rad")
+    velocity: float = Field(description="rad/s")
+    acceleration: float = Field(description="rad/s^2")
+    jerk: float = Field(description="rad/s^3")
+    effort: float = Field(description="N m")
+
+
+class DHRowModel(Model):
+    joint: str
+    theta_offset: float = Field(description="rad (theta = q + offset)")
+    d: float = Field(description="m")
+    a: float = Field(description="m")
+    alpha: float = Field(description="rad")
+
+
+class RobotInfo(Model):
+    name: str
+    joints: list[JointInfo]
+    dimensions: dict[str, float] = Field(description="L1..L4 and the reach, m")
+    dh_table: list[DHRowModel]
+    named_poses: dict[str, list[float]] = Field(description="rad")
+
+
+class RecordRow(BaseModel):
+    """One row of the record: its id and wall-clock time `t` (epoch s), then the table's own
+    columns (events: kind, source, message, data; faults: fault_id, code, action, ...)."""
+
+    model_config = ConfigDict(extra="allow")
+    id: int
+    t: float
+
+
+class TwinState(BaseModel):
+    """The twin's latest snapshot (twin/sync/loop.py Snapshot): m, rad, s, base frame; `time`
+    wall clock (epoch s), `monotonic_time` the control loop's clock."""
+
+    model_config = ConfigDict(extra="allow")
+    session: str
+    seq: int
+    time: float
+    monotonic_time: float
+    lifecycle: str = Field(examples=["enabled"])
+    controller: str = Field(examples=["ENABLED"])
+    controller_fault: str
+    q: list[float]
+    qd: list[float]
+    q_measured: list[float]
+    q_command: list[float]
+    tool: list[float]
+    pitch: float
+    stale: bool
+    feedback_age: float | None
+    latency: float
+    motion: dict[str, Any] | None
+    jog_reason: str
+    vacuum_kpa: float
+    force_n: float
+    part_present: bool
+    estop_button: bool
+    part: dict[str, Any] | None
+    suction: bool
+    holding: bool
+    faults: list[FaultModel]
+    clearance: dict[str, Any] | None
+    loop: dict[str, Any]
+    link: dict[str, Any]
 
 
 class Problem(BaseModel):

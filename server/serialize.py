@@ -8,6 +8,7 @@ import math
 import time
 from typing import Any
 
+from twin.faults import Fault
 from twin.sync.loop import Snapshot
 
 
@@ -34,5 +35,19 @@ def snapshot_json(snapshot: Snapshot) -> dict[str, Any]:
     monotonic clock is named so: `monotonic_time` (s, for latencies on this machine)."""
     data: dict[str, Any] = plain(snapshot)
     data["monotonic_time"] = snapshot.time
-    data["time"] = time.time() - (time.monotonic() - snapshot.time)
+    data["time"] = wall_time(snapshot.time)
+    data["faults"] = [fault_json(f) for f in snapshot.faults]
+    return data
+
+
+def wall_time(monotonic: float) -> float:
+    """A time on this machine's monotonic clock (the twin's) as wall-clock epoch seconds."""
+    return time.time() - (time.monotonic() - monotonic)
+
+
+def fault_json(fault: Fault) -> dict[str, Any]:
+    """A fault as JSON, its times on the wall clock."""
+    data: dict[str, Any] = plain(fault)
+    data["first_time"], data["last_time"] = wall_time(fault.first_time), \
+        wall_time(fault.last_time)
     return data

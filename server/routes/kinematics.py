@@ -34,6 +34,7 @@ from ..models import (
     PlanPoint,
     PlanRequest,
     PlanSummary,
+    RobotInfo,
 )
 
 router = APIRouter(tags=["robot"])
@@ -42,7 +43,8 @@ PAGE_SAMPLES = 10_000
 CSV_CHUNK = 5_000
 
 
-@router.get("/robot", summary="Joints, limits, dimensions, DH table, named poses")
+@router.get("/robot", summary="Joints, limits, dimensions, DH table, named poses",
+            response_model=RobotInfo)
 async def robot(ctx: Ctx, _: Viewer) -> dict[str, object]:
     m = ctx.model
     lim = m.limits

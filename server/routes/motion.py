@@ -10,7 +10,7 @@ from fastapi import APIRouter
 from twin.errors import Conflict
 
 from ..context import Ctx, LeaseId, Operator, Principal, Viewer
-from ..models import ExecuteRequest, JogRequest, LeaseModel, Result, SuctionRequest
+from ..models import ExecuteRequest, JogRequest, LeaseModel, LeaseState, Result, SuctionRequest
 
 router = APIRouter(tags=["motion"])
 TIMEOUT = 10.0
@@ -34,11 +34,12 @@ def _record(ctx: Ctx, who: Principal, name: str, params: dict[str, object],
     ctx.recorder.command(name, who.name, params, result)
 
 
-@router.get("/lease", tags=["lease"], summary="Who holds the control lease")
-def current_lease(ctx: Ctx, _: Viewer) -> dict[str, object]:
+@router.get("/lease", tags=["lease"], summary="Who holds the control lease",
+            response_model=LeaseState)
+def current_lease(ctx: Ctx, _: Viewer) -> LeaseState:
     lease = ctx.lease.current()
-    return {"holder": lease.holder if lease else None,
-            "expires_in": lease.expires - ctx.lease.clock() if lease else None}
+    return LeaseState(holder=lease.holder if lease else None,
+                      expires_in=lease.expires - ctx.lease.clock() if lease else None)
 
 
 @router.post("/lease", response_model=LeaseModel, tags=["lease"],

@@ -13,8 +13,16 @@ from twin.errors import Conflict
 
 from ..auth import Role
 from ..context import Admin, Ctx, Operator, Viewer
-from ..models import Health, Result, TokenCreated, TokenRequest
-from ..serialize import plain, snapshot_json
+from ..models import (
+    FaultModel,
+    Health,
+    RecordRow,
+    Result,
+    TokenCreated,
+    TokenRequest,
+    TwinState,
+)
+from ..serialize import fault_json, plain, snapshot_json
 
 router = APIRouter(tags=["twin"])
 #: the most rows /events skips by offset (SQLite still reads them): page by id beyond it
@@ -35,7 +43,7 @@ def _snapshot(ctx: Ctx) -> Any:
     return snapshot
 
 
-@router.get("/twin/state", summary="The latest snapshot of the twin")
+@router.get("/twin/state", summary="The latest snapshot of the twin", response_model=TwinState)
 def state(ctx: Ctx, _: Viewer) -> dict[str, Any]:
     return {"session": ctx.session, **snapshot_json(_snapshot(ctx))}
 
@@ -46,9 +54,10 @@ def link(ctx: Ctx, _: Viewer) -> dict[str, Any]:
     return data
 
 
-@router.get("/faults", summary="Active faults", tags=["faults"])
+@router.get("/faults", summary="Active faults", tags=["faults"],
+            response_model=list[FaultModel])
 def faults(ctx: Ctx, _: Viewer) -> list[dict[str, Any]]:
-    return [plain(f) for f in _snapshot(ctx).faults]
+    return [fault_json(f) for f in _snapshot(ctx).faults]
 
 
 @router.post("/faults/{fault_id}/ack", response_model=Result, tags=["faults"],
@@ -70,13 +79,13 @@ def events(ctx: Ctx, _: Viewer,
                                          description="newest first: rows older than this id"),
            after_id: int | None = Query(None, ge=0, le=2**63 - 1, description="with since / "
                                         "until: rows newer than this id"),
-           since: float | None = None, until: float | None = None) -> list[dict[str, Any]]:
+           since: float | None = None, until: float | None = None) -> list[RecordRow]:
     if since is None and until is None and after_id is None:
         rows = ctx.recorder.latest(table, limit, offset, before_id)
     else:
         rows = ctx.recorder.between(table, since or 0.0, until or time.time() + 1.0, limit,
                                     offset, after_id)
-    return [plain(r) for r in rows]
+    return [RecordRow.model_validate(plain(r)) for r in rows]
 
 
 @router.get("/view", summary="Where the viser 3D view is served (behind the same tokens: "
