@@ -37,7 +37,6 @@ from .auth import Role, TokenStore
 from .connections import guarded_http
 from .context import Context
 from .lease import ControlLease
-from .models import PROBLEMS
 from .offload import Offload
 from .recorded_twin import RecordedTwin
 from .routes import cell as cell_routes
@@ -152,7 +151,8 @@ def create_app(settings: Settings) -> FastAPI:
                               "Authorize with an armtwin token (bearer).")
     problems.install(app)
     for module in (kinematics, motion, twin, cell_routes):
-        app.include_router(module.router, prefix=API, responses=PROBLEMS)
+        problems.document(module.router)
+        app.include_router(module.router, prefix=API)
     app.add_api_websocket_route(f"{API}/telemetry", telemetry)
     app.include_router(view_proxy.router)
     app.add_api_websocket_route("/view", view_proxy.socket)

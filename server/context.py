@@ -164,6 +164,8 @@ def role(minimum: Role) -> Callable[[Principal], Awaitable[Principal]]:
             raise HTTPException(403, f"{minimum.name.lower()} role required; "
                                      f"{who.name!r} is a {who.role.name.lower()}")
         return who
+
+    check.minimum = minimum  # type: ignore[attr-defined]  # for the docs (problems.document)
     return check
 
 

@@ -380,7 +380,8 @@ class Problem(BaseModel):
     detail: str
 
 
-#: the error responses every route may give, documented once
+#: the error responses a route may give, documented once (problems.document picks each
+#: route's own)
 PROBLEMS: dict[int | str, dict[str, object]] = {
     status: {"model": Problem, "description": text,
              "content": {"application/problem+json": {"schema": {"$ref":
@@ -388,6 +389,7 @@ PROBLEMS: dict[int | str, dict[str, object]] = {
     for status, text in ((401, "No or unknown bearer token"), (403, "Role too low"),
                          (404, "Not found"), (409, "The twin's state does not allow this"),
                          (413, "Body too large"), (422, "Invalid input"),
+                         (429, "Too many wrong tokens from this address"),
                          (503, "Controller not connected"), (504, "Controller timeout"),
                          (507, "The record cannot be written (disk full)"))
 }

@@ -12,7 +12,7 @@ import sys
 import traceback
 from typing import Any
 
-from fastapi import FastAPI, Request
+from fastapi import APIRouter, FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException
@@ -107,3 +107,56 @@ def install(app: FastAPI) -> None:
         if error.status_code == 401:
             response.headers["WWW-Authenticate"] = "Bearer"
         return response
+
+
+#: routes that wait for the control loop (409 when its state refuses, 503 without a
+#: controller, 504 when it does not answer), and routes whose state may refuse (409)
+TWIN_COMMANDS = ("/motion/", "/suction", "/faults/{fault_id}/ack", "/cell/start",
+                 "/cell/resume", "/cell/step", "/cell/resolve")
+STATE_CONFLICTS = ("/twin/state", "/twin/link", "/faults", "/lease", "/cell/pause",
+                   "/cell/stop", "/cell/jobs", "/trajectories")
+
+
+def document(router: APIRouter) -> None:
+    """Give each route the problems it can return in the OpenAPI schema: 401 and 429 where a
+    token is needed, 403 above the viewer role, 404 for ids, 413 and 422 for bodies and
+    parameters, 409/503/504 for what the twin decides, 507 where the record is written."""
+    from fastapi.routing import APIRoute
+
+    from .models import PROBLEMS
+
+    for route in router.routes:
+        if not isinstance(route, APIRoute):
+            continue
+        path, dependant, methods = route.path, route.dependant, route.methods or set()
+        calls = _calls(dependant)
+        codes = set()
+        if any(getattr(c, "__name__", "") == "principal" for c in calls):
+            codes |= {401, 429}
+        if any(getattr(c, "minimum", 1) > 1 for c in calls):
+            codes.add(403)
+        if dependant.path_params:
+            codes |= {404, 422}
+        if dependant.body_params:
+            codes |= {413, 422}
+        if dependant.query_params or any(p.name == "X-Lease" for p in dependant.header_params):
+            codes.add(422)
+        if path == "/motion/stop":  # always allowed: only the loop's silence stands in the way
+            codes |= {503, 504}
+        elif path.startswith(TWIN_COMMANDS) and path != "/motion/estop":  # e-stop: never fails
+            codes |= {409, 503, 504}
+        if (path.startswith(STATE_CONFLICTS) and methods != {"GET"}) or \
+                path in ("/twin/state", "/twin/link", "/faults"):
+            codes.add(409)
+        if path.startswith(("/cell/jobs", "/cell/start")) and "POST" in methods:
+            codes.add(507)
+        route.responses = {**{c: PROBLEMS[c] for c in sorted(codes)}, **route.responses}
+
+
+def _calls(dependant: Any) -> list[Any]:
+    """Every dependency's callable under `dependant`, depth first."""
+    found = []
+    for sub in dependant.dependencies:
+        found.append(sub.call)
+        found += _calls(sub)
+    return found

@@ -294,6 +294,16 @@ def test_the_docs_work_offline_with_an_authorize_button(server):
     schemes = schema["components"]["securitySchemes"]
     assert any(s["type"] == "http" and s["scheme"] == "bearer" for s in schemes.values())
     assert schema["paths"]["/api/v1/twin/state"]["get"]["security"]
+    def errors(path: str, method: str) -> set[str]:
+        return {c for c in schema["paths"][path][method]["responses"] if c[0] in "45"}
+
+    # each route lists the errors it can return, not all of them
+    assert errors("/api/v1/motion/estop", "post") == {"401", "429"}  # an e-stop never fails
+    assert errors("/api/v1/motion/enable", "post") >= {"403", "409", "503", "504"}
+    assert "403" not in errors("/api/v1/twin/state", "get")  # every role may read
+    assert errors("/api/v1/health", "get") == {"503"}  # no token needed
+    assert "404" in errors("/api/v1/trajectories/{plan_id}", "get")
+    assert "404" not in errors("/api/v1/kinematics/fk", "post")
 
 
 def test_a_start_that_prints_no_token_says_how_to_get_in(tmp_path):
