@@ -237,7 +237,10 @@ class JobRequest(Model):
 
     id: str = Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.:-]+$",
                     examples=["MES-2026-12-13-001"])
-    pieces: list[JobPiece] = Field(min_length=1, max_length=10_000)
+    pieces: list[JobPiece] | None = Field(None, min_length=1, max_length=10_000,
+                                          description="the pieces by id, with their kind")
+    next: int | None = Field(None, ge=1, le=10_000, description="instead of `pieces`: the "
+                             "next N new pieces the line brings, sorted by their marking")
     at_end: Literal["stop", "run_on"] = Field(
         "stop", description="once every piece is done: the cell stops (the default), or runs "
         "on with the line's next pieces")
@@ -257,6 +260,8 @@ class Job(Model):
     created: float
     at_end: str = Field(description="what the cell does once the job is complete: stop or "
                         "run_on")
+    count: int | None = Field(description="a job of the next N pieces: N (its pieces are "
+                              "listed as they come, kind `marked`)")
     pieces: list[JobPieceStatus]
     done: int
     complete: bool

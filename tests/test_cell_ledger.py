@@ -205,3 +205,23 @@ def test_a_record_from_before_at_end_opens_and_its_jobs_run_on(tmp_path):
         assert book.job("OLD")["at_end"] == "run_on"
     finally:
         book.close()
+
+
+def test_a_job_can_take_the_next_n_pieces(ledger):
+    ledger.enter(7, "blank", 0.1)  # seen before the job: not the job's
+    ledger.submit_job("NEXT-2", [], at_end="stop", count=2)
+    assert ledger.job("NEXT-2")["pieces"] == [] and not ledger.job("NEXT-2")["complete"]
+    for piece, marking in ((8, "scrap"), (9, "blank"), (10, "blank")):
+        ledger.enter(piece, marking, 0.1)
+    job = ledger.job("NEXT-2")
+    assert [p["id"] for p in job["pieces"]] == [8, 9] and job["count"] == 2
+    assert {p["kind"] for p in job["pieces"]} == {"marked"}
+    assert ledger.piece(8)["expected"] is None  # sorted by its own marking
+    ledger.enter(8, "scrap", 0.1)  # seen again: claimed once
+    assert len(ledger.job("NEXT-2")["pieces"]) == 2
+    ledger.update(8, status="scrapped")
+    ledger.update(9, status="placed")
+    assert ledger.job("NEXT-2")["complete"] and ledger.stopping_jobs(9) == ["NEXT-2"]
+    for bad in ({"pieces": [(1, "blank")], "count": 2}, {"pieces": [], "count": 0}):
+        with pytest.raises(InvalidInput):
+            ledger.submit_job("BAD", bad["pieces"], count=bad["count"])

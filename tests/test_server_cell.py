@@ -41,6 +41,10 @@ def test_the_cell_runs_a_mes_job_over_rest(server):
         body = problem(mes.post("/cell/jobs", json={"id": "J 1", "pieces": []}), 422,
                        "validation")
         assert {e["field"] for e in body["errors"]} == {"id", "pieces"}
+        both = problem(mes.post("/cell/jobs", json={"id": "J2", "next": 2, "pieces": [
+            {"id": 5, "kind": "blank"}]}), 422, "invalid-input")
+        assert "either" in both["detail"]
+        problem(mes.post("/cell/jobs", json={"id": "J3"}), 422, "invalid-input")
         assert mes.get("/cell/jobs").json() == []
         job = mes.post("/cell/jobs", json={"id": "MES-1", "pieces": [
             {"id": 1001, "kind": "scrap"}, {"id": 1002, "kind": "blank"},

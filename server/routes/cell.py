@@ -83,9 +83,13 @@ def jobs(ctx: Ctx, _: Viewer) -> list[str]:
 @router.post("/jobs", response_model=Job, status_code=201,
              summary="Submit a MES job: the pieces to expect, blank or scrap")
 def submit_job(body: JobRequest, ctx: Ctx, who: Operator) -> Job:
-    job = ctx.ledger.submit_job(body.id, [(p.id, p.kind) for p in body.pieces], body.at_end)
-    ctx.recorder.event("job", who.name, f"job {body.id!r} with {len(body.pieces)} pieces",
-                       job=body.id)
+    if (body.pieces is None) == (body.next is None):
+        raise InvalidInput("a job gives either `pieces` (ids and kinds) or `next` (the next N "
+                           "pieces)")
+    pieces: list[tuple[int, str]] = [(p.id, p.kind) for p in body.pieces or []]
+    job = ctx.ledger.submit_job(body.id, pieces, body.at_end, body.next)
+    what = f"{len(pieces)} pieces" if body.next is None else f"the next {body.next} pieces"
+    ctx.recorder.event("job", who.name, f"job {body.id!r} with {what}", job=body.id)
     return Job.model_validate(job)
 
 

@@ -36,7 +36,7 @@ CREATE TABLE IF NOT EXISTS pieces (
     peak_force REAL, cycle_time REAL);
 CREATE TABLE IF NOT EXISTS jobs (
     id TEXT PRIMARY KEY, created REAL NOT NULL, pieces TEXT NOT NULL,
-    at_end TEXT NOT NULL DEFAULT 'run_on');
+    at_end TEXT NOT NULL DEFAULT 'run_on', count INTEGER);
 CREATE TABLE IF NOT EXISTS job_pieces (
     job TEXT NOT NULL, piece INTEGER NOT NULL, kind TEXT NOT NULL, PRIMARY KEY (job, piece));
 CREATE INDEX IF NOT EXISTS job_pieces_piece ON job_pieces (piece);
@@ -76,6 +76,8 @@ class Ledger:
         if "at_end" not in columns:  # a record from before jobs said what happens at their end
             self._db.execute("ALTER TABLE jobs ADD COLUMN at_end TEXT NOT NULL DEFAULT "
                              "'run_on'")
+        if "count" not in columns:  # ... and before a job could take the next N pieces
+            self._db.execute("ALTER TABLE jobs ADD COLUMN count INTEGER")
         self._pending: list[tuple[str, tuple[Any, ...]]] = []  # writes not yet committed
 
     @property
@@ -118,13 +120,20 @@ class Ledger:
     # -- pieces ----------------------------------------------------------------------------------
 
     def enter(self, piece_id: int, reported: str, size: float) -> dict[str, Any]:
-        """A piece seen at the station; an id seen before keeps its record."""
+        """A piece seen at the station; an id seen before keeps its record. A new piece is
+        claimed by the oldest job that takes the next N pieces and has room."""
         with self._lock:
-            self._write(
+            new = self._write(
                 "INSERT OR IGNORE INTO pieces (id, entered, status, reported, size, expected) "
                 "VALUES (?, ?, 'in_cell', ?, ?, (SELECT kind FROM job_pieces WHERE piece = ? "
-                "ORDER BY rowid DESC LIMIT 1))", (piece_id, self.clock(), reported, size,
-                                                  piece_id))
+                "AND kind != 'marked' ORDER BY rowid DESC LIMIT 1))",
+                (piece_id, self.clock(), reported, size, piece_id))
+            if new:
+                self._write(
+                    "INSERT OR IGNORE INTO job_pieces (job, piece, kind) SELECT j.id, ?, "
+                    "'marked' FROM jobs j WHERE j.count IS NOT NULL AND (SELECT COUNT(*) FROM "
+                    "job_pieces p WHERE p.job = j.id) < j.count ORDER BY j.created, j.rowid "
+                    "LIMIT 1", (piece_id,))
         return self.piece(piece_id)
 
     def update(self, piece_id: int, **fields: Any) -> dict[str, Any]:
@@ -194,16 +203,19 @@ class Ledger:
 
     # -- jobs ------------------------------------------------------------------------------------
 
-    def submit_job(self, job_id: str, pieces: list[tuple[int, str]], at_end: str = "run_on"
-                   ) -> dict[str, Any]:
-        """An MES job: the pieces it expects, (id, "blank" | "scrap"), and what the cell does
-        once they are all done (at_end: "stop" or "run_on"); Conflict if the id is taken,
-        InvalidInput for a bad list (nothing is stored then)."""
+    def submit_job(self, job_id: str, pieces: list[tuple[int, str]], at_end: str = "run_on",
+                   count: int | None = None) -> dict[str, Any]:
+        """An MES job: the pieces it expects, (id, "blank" | "scrap"), or (with `count` and
+        no pieces) the next `count` new pieces the line brings, sorted by their marking; and
+        what the cell does once they are all done (at_end: "stop" or "run_on"). Conflict if
+        the id is taken, InvalidInput for a bad job (nothing is stored then)."""
         if at_end not in AT_END:
             raise InvalidInput(f"at_end must be one of {AT_END}")
         if not job_id or len(job_id) > 64:
             raise InvalidInput("a job id is 1..64 characters")
-        if not pieces:
+        if count is not None and (pieces or not 1 <= count <= 10_000):
+            raise InvalidInput("a job takes either its pieces' ids or the next 1..10000 pieces")
+        if not pieces and count is None:
             raise InvalidInput("a job lists at least one piece")
         ids = [p for p, _ in pieces]
         if len(set(ids)) != len(ids):
@@ -216,9 +228,9 @@ class Ledger:
             self._flush()  # the pieces' own changes first
             try:
                 self._db.execute("BEGIN")
-                self._db.execute("INSERT INTO jobs (id, created, pieces, at_end) VALUES "
-                                 "(?, ?, ?, ?)", (job_id, self.clock(), json.dumps(pieces),
-                                                  at_end))
+                self._db.execute("INSERT INTO jobs (id, created, pieces, at_end, count) VALUES "
+                                 "(?, ?, ?, ?, ?)", (job_id, self.clock(), json.dumps(pieces),
+                                                     at_end, count))
                 self._db.executemany("INSERT INTO job_pieces VALUES (?, ?, ?)",
                                      [(job_id, p, k) for p, k in pieces])
                 # pieces already seen learn what the job expects of them
@@ -238,14 +250,15 @@ class Ledger:
     def expected(self, piece_id: int) -> str | None:
         """What the newest job that lists the piece says it is."""
         with self._lock:
-            row = self._db.execute("SELECT kind FROM job_pieces WHERE piece = ? ORDER BY "
-                                   "rowid DESC LIMIT 1", (piece_id,)).fetchone()
+            row = self._db.execute("SELECT kind FROM job_pieces WHERE piece = ? AND kind != "
+                                   "'marked' ORDER BY rowid DESC LIMIT 1",
+                                   (piece_id,)).fetchone()
         return row[0] if row else None
 
     def job(self, job_id: str) -> dict[str, Any]:
         """A job with each piece's status ("pending" until the piece is seen)."""
         with self._lock:
-            job = self._db.execute("SELECT id, created, at_end FROM jobs WHERE id = ?",
+            job = self._db.execute("SELECT id, created, at_end, count FROM jobs WHERE id = ?",
                                    (job_id,)).fetchone()
             if job is None:
                 raise InvalidInput(f"no job {job_id!r}")
@@ -256,8 +269,9 @@ class Ledger:
         pieces = [{"id": p, "kind": k, "status": s or "pending", "sorted_as": a,
                    "destination": d or "", "reason": r or ""} for p, k, s, a, d, r in rows]
         done = sum(p["status"] in ("placed", "scrapped", "failed") for p in pieces)
-        return {"id": job[0], "created": job[1], "at_end": job[2], "pieces": pieces,
-                "done": done, "complete": done == len(pieces)}
+        wanted = job[3] if job[3] is not None else len(pieces)
+        return {"id": job[0], "created": job[1], "at_end": job[2], "count": job[3],
+                "pieces": pieces, "done": done, "complete": done == wanted}
 
     def stopping_jobs(self, piece_id: int) -> list[str]:
         """The jobs that list `piece_id`, say "stop" at their end, and are now complete."""
