@@ -59,11 +59,11 @@ def publishes(loop: SyncLoop, seconds: float = 0.3) -> int:
 
 
 def estop_shows_within_a_cycle(loop: SyncLoop) -> None:
-    before = loop.snapshot().seq
     loop.estop()
+    after = loop.snapshot().seq  # read after the call: however late this thread runs
     shown = loop.wait_for(lambda s: s.lifecycle == Lifecycle.ESTOP, 1.0)
-    # the cycle under way when the e-stop came, then at most the next one
-    assert shown.seq <= before + 2 and any(f.code == "ESTOP" for f in shown.faults)
+    # the cycle under way when the e-stop came may miss it; the next one shows it
+    assert shown.seq <= after + 2 and any(f.code == "ESTOP" for f in shown.faults)
 
 
 @pytest.mark.parametrize("bad", [float("nan"), float("inf"), float("-inf")])

@@ -15,10 +15,8 @@ from __future__ import annotations
 import argparse
 import json
 import multiprocessing
-import os
 import socket
 import statistics
-import subprocess
 import sys
 import tempfile
 import threading
@@ -30,6 +28,7 @@ import httpx
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
 from tests.bench.table import print_table
+from tests.served import serve_for_tests
 
 TOKEN = "bench-admin-token-0123456789abcdef"
 PLAN = {"kind": "joint", "start": {"pose": "home"}, "goal": {"pose": "zero"},
@@ -123,26 +122,8 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true", help="15 trials a row, not 60")
     args = parser.parse_args()
     n = 15 if args.quick else 60
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
-    with tempfile.TemporaryDirectory() as data:
-        env = {**os.environ, "ARMTWIN_ADMIN_TOKEN": TOKEN, "ARMTWIN_DATA_DIR": data}
-        server = subprocess.Popen([sys.executable, "-m", "server.cli", "serve", "--port",
-                                   str(port), "--viser-port", str(port + 1)], env=env,
-                                  stdout=subprocess.DEVNULL)
-        base = f"http://127.0.0.1:{port}"
-        try:
-            deadline = time.monotonic() + 60
-            while True:
-                try:
-                    if httpx.get(f"{base}/api/v1/health").status_code == 200:
-                        break
-                except httpx.HTTPError:
-                    pass
-                if time.monotonic() > deadline:
-                    raise SystemExit("the server did not start")
-                time.sleep(0.2)
+    with tempfile.TemporaryDirectory() as folder:
+        for base, _, data in serve_for_tests(Path(folder), TOKEN):  # a real armtwin serve
             emulator = Emulator(Path(data) / "emulator" / "emulator.sock")
             with httpx.Client(base_url=f"{base}/api/v1", timeout=30,
                               headers={"Authorization": f"Bearer {TOKEN}"}) as api:
@@ -159,9 +140,6 @@ def main() -> None:
                 loader.join(seconds + 120)
                 rows.append(row(f"4 clients on the worst requests ({counts.get()} requests "
                                 f"in {seconds:.0f} s)", *loaded, "p99 <= 20 ms"))
-        finally:
-            server.terminate()
-            server.wait(timeout=30)
     print_table(("e-stop", "measured (call -> controller ESTOP; call -> API answer)", "target"),
                 rows)
 
