@@ -1,0 +1,161 @@
+#include "controller.h"
+
+#include <math.h>
+
+namespace armtwin {
+
+namespace {
+constexpr float kDeadband = 1.5f / kCountsPerRad;  // no hunting around the last count
+
+float clamp(float v, float lo, float hi) { return v < lo ? lo : (v > hi ? hi : v); }
+}  // namespace
+
+Controller::Controller(uint32_t now_us) : boot_us_(now_us), last_heard_us_(now_us) {}
+
+void Controller::estop(FaultCode why) {
+    state = ESTOPPED;  // the drives stop at once; the vacuum valve is not a drive
+    fault = why;
+    for (float& r : rate) r = 0.0f;
+    has_target_ = false;
+}
+
+void Controller::fail(FaultCode why) {
+    if (state != ESTOPPED) {  // a controlled stop: decelerate at the limits, then hold
+        state = FAULT;
+        fault = why;
+    }
+    has_target_ = false;
+}
+
+AckResult Controller::handle(const Message& m, uint16_t seq, uint32_t now_us) {
+    const Value* v = m.fields;
+    switch (m.kind) {
+        case ESTOP:
+            estop(NONE);
+            return OK;
+        case HEARTBEAT:
+            last_heard_us_ = now_us;
+            return OK;
+        case SETPOINT: {
+            if (state != ENABLED) return REJECTED;
+            for (int j = 0; j < kJoints; ++j) {
+                if (v[1 + j].f < settings.lower[j] || v[1 + j].f > settings.upper[j]) {
+                    fail(BAD_SETPOINT);
+                    return INVALID;
+                }
+            }
+            for (int j = 0; j < kJoints; ++j) {
+                target_[j] = v[1 + j].f;
+                feedforward_[j] = v[5 + j].f;
+            }
+            has_target_ = true;
+            target_us_ = now_us;
+            last_setpoint = seq;
+            last_heard_us_ = now_us;
+            return OK;
+        }
+        case ENABLE:
+            if (v[0].i == 0) {
+                if (state == ENABLED) state = IDLE;
+                return OK;
+            }
+            if (state != IDLE) return REJECTED;
+            state = ENABLED;
+            has_target_ = false;  // hold where the joints are until a setpoint arrives
+            aligned_ = false;     // re-align the step generators with the encoders
+            for (float& i : integral_) i = 0.0f;
+            last_heard_us_ = now_us;
+            return OK;
+        case CONVEYOR:
+            belt = static_cast<uint8_t>(v[0].i);
+            return OK;
+        case SUCTION:
+            if ((state == ESTOPPED || state == BOOT) && v[0].i != 0) return REJECTED;
+            suction = v[0].i != 0;
+            return OK;
+        case RESET:
+            if (state != FAULT && state != ESTOPPED) return OK;
+            if (fault == ESTOP_BUTTON && button_) return REJECTED;
+            state = IDLE;
+            fault = NONE;
+            return OK;
+        case CONFIGURE: {
+            Settings s;
+            for (int j = 0; j < kJoints; ++j) {
+                s.kp[j] = v[j].f;
+                s.ki[j] = v[4 + j].f;
+                s.kd[j] = v[8 + j].f;
+                s.max_velocity[j] = v[12 + j].f;
+                s.max_acceleration[j] = v[16 + j].f;
+                s.lower[j] = v[20 + j].f;
+                s.upper[j] = v[24 + j].f;
+                if (s.max_velocity[j] <= 0 || s.max_acceleration[j] <= 0 || s.kp[j] < 0 ||
+                    s.lower[j] >= s.upper[j]) {
+                    return INVALID;
+                }
+            }
+            s.feedback_hz = static_cast<uint16_t>(v[28].i);
+            s.watchdog_ms = static_cast<uint16_t>(v[29].i);
+            if (s.feedback_hz < 1 || s.feedback_hz > 2000 || s.watchdog_ms < 10 ||
+                s.watchdog_ms > 10000) {
+                return INVALID;
+            }
+            settings = s;
+            return OK;
+        }
+        default:
+            return INVALID;  // a controller-to-host type sent to the controller
+    }
+}
+
+void Controller::tick(uint32_t now_us, const int32_t counts[kJoints], uint8_t inputs,
+                      int32_t steps[kJoints]) {
+    if (!aligned_) {
+        for (int j = 0; j < kJoints; ++j) steps_[j] = static_cast<float>(counts[j]);
+        aligned_ = true;
+    }
+    float dt = ticked_ ? static_cast<float>(now_us - last_tick_us_) * 1e-6f : 0.0f;
+    ticked_ = true;
+    last_tick_us_ = now_us;
+    button_ = (inputs & ESTOP_PRESSED) != 0;
+    if (state == BOOT && now_us - boot_us_ >= kBootUs) state = IDLE;
+    if (button_ && state != ESTOPPED) estop(ESTOP_BUTTON);
+    if ((inputs & LIMITS) && state == ENABLED) fail(LIMIT_SWITCH);
+    if (state == ENABLED && now_us - last_heard_us_ > settings.watchdog_ms * 1000UL) {
+        fail(COMMS_TIMEOUT);
+    }
+    if (dt > 0.0f) {
+        const Settings& s = settings;
+        float age = static_cast<float>(now_us - target_us_ < kSetpointHorizonUs
+                                           ? now_us - target_us_ : kSetpointHorizonUs) * 1e-6f;
+        for (int j = 0; j < kJoints; ++j) {
+            float wanted = 0.0f;
+            if (state == ENABLED) {
+                float position = static_cast<float>(counts[j]) / kCountsPerRad;
+                float target = has_target_
+                    ? clamp(target_[j] + feedforward_[j] * age, s.lower[j], s.upper[j])
+                    : position;
+                float error = target - position;
+                if (fabsf(error) < kDeadband) error = 0.0f;
+                integral_[j] += error * dt;
+                float derivative = (error - last_error_[j]) / dt;
+                last_error_[j] = error;
+                wanted = (has_target_ ? feedforward_[j] : 0.0f) + s.kp[j] * error +
+                         s.ki[j] * integral_[j] + s.kd[j] * derivative;
+            } else {
+                integral_[j] = 0.0f;  // decelerate to a stop
+            }
+            if (state == ESTOPPED) {
+                rate[j] = 0.0f;
+            } else {
+                wanted = clamp(wanted, -s.max_velocity[j], s.max_velocity[j]);
+                float step = s.max_acceleration[j] * dt;
+                rate[j] += clamp(wanted - rate[j], -step, step);
+            }
+            steps_[j] += rate[j] * dt * kCountsPerRad;
+        }
+    }
+    for (int j = 0; j < kJoints; ++j) steps[j] = static_cast<int32_t>(lrintf(steps_[j]));
+}
+
+}  // namespace armtwin

@@ -1,0 +1,66 @@
+// The controller's behaviour (twin/link/PROTOCOL.md), portable: the state machine (BOOT ->
+// IDLE -> ENABLED; FAULT and ESTOP latched until RESET), the watchdog, CONFIGURE, and per
+// joint a PID position loop with velocity feed-forward, clamped to the velocity limit and
+// slewed at the acceleration limit, driving a step generator. Clock-free: the board calls
+// `tick` at the control rate with its own microsecond clock. It is the Python model's
+// (twin/emulator/controller.py) twin: tests/test_firmware_controller.py runs both on the
+// same scripts.
+#pragma once
+
+#include <stdint.h>
+
+#include "messages.h"
+
+namespace armtwin {
+
+constexpr int kJoints = 4;
+// 200 full steps x 16 microsteps x a 20:1 gearbox per turn: 98 microrad per count
+constexpr float kCountsPerRad = 200.0f * 16.0f * 20.0f / (2.0f * 3.14159265358979f);
+constexpr uint32_t kBootUs = 100000;          // power-up to IDLE
+constexpr uint32_t kSetpointHorizonUs = 50000; // a setpoint runs on with its velocity this long
+
+enum State : uint8_t { BOOT = 0, IDLE = 1, ENABLED = 2, FAULT = 3, ESTOPPED = 4 };
+enum FaultCode : uint8_t { NONE = 0, COMMS_TIMEOUT = 1, LIMIT_SWITCH = 2, BAD_SETPOINT = 3,
+                           ESTOP_BUTTON = 4 };
+enum AckResult : uint8_t { OK = 0, REJECTED = 1, INVALID = 2 };
+enum Input : uint8_t { PART_PRESENT = 0x01, ESTOP_PRESSED = 0x02, LIMITS = 0x3C };
+
+struct Settings {
+    float kp[kJoints] = {25, 25, 25, 25};
+    float ki[kJoints] = {0, 0, 0, 0};
+    float kd[kJoints] = {0, 0, 0, 0};
+    float max_velocity[kJoints] = {2.0f, 1.5f, 2.0f, 3.0f};
+    float max_acceleration[kJoints] = {5.0f, 4.0f, 5.0f, 8.0f};
+    float lower[kJoints] = {-2.96706f, -1.5708f, -2.61799f, -2.61799f};
+    float upper[kJoints] = {2.96706f, 2.61799f, 2.61799f, 2.61799f};
+    uint16_t feedback_hz = 250;
+    uint16_t watchdog_ms = 200;
+};
+
+class Controller {
+public:
+    explicit Controller(uint32_t now_us);
+    // Apply one host message (decoded); every frame is acknowledged with the result.
+    AckResult handle(const Message& message, uint16_t seq, uint32_t now_us);
+    // One control period: the step generators' positions (counts) for the drivers.
+    void tick(uint32_t now_us, const int32_t counts[kJoints], uint8_t inputs,
+              int32_t steps[kJoints]);
+
+    State state = BOOT;
+    FaultCode fault = NONE;
+    bool suction = false;
+    uint8_t belt = 0;
+    uint16_t last_setpoint = 0;
+    Settings settings;
+    float rate[kJoints] = {0, 0, 0, 0};  // commanded joint velocities, rad/s
+
+private:
+    void estop(FaultCode why);
+    void fail(FaultCode why);
+    uint32_t boot_us_, last_heard_us_, target_us_ = 0, last_tick_us_ = 0;
+    bool ticked_ = false, has_target_ = false, aligned_ = false, button_ = false;
+    float target_[kJoints] = {}, feedforward_[kJoints] = {}, integral_[kJoints] = {};
+    float last_error_[kJoints] = {}, steps_[kJoints] = {};
+};
+
+}  // namespace armtwin

@@ -1,0 +1,182 @@
+"""One behaviour, two implementations: the firmware's controller (firmware/core, built here
+with the host's g++) and the emulator's Python model (twin/emulator/controller.py) run the
+same scripts (boot, enable, the seed's quintic joint move streamed at 100 Hz, the watchdog,
+the e-stop button, bad setpoints and settings, suction and the belt) with ideal drivers, and
+must agree: every acknowledgement and every tick's state and fault exactly, the step
+generators to within 2 counts (float32 on the board, float64 in the model)."""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from twin.cli import SEED_P1, SEED_P2, SEED_PITCH
+from twin.emulator.controller import Controller
+from twin.ik import ik_closed_form
+from twin.link.framing import Decoder, encode_frame
+from twin.link.protocol import (
+    COUNTS_PER_RAD,
+    Configure,
+    Conveyor,
+    Enable,
+    EStop,
+    Heartbeat,
+    Inputs,
+    Reset,
+    Setpoint,
+    Suction,
+    decode,
+    encode,
+)
+from twin.trajectory import plan_joint
+
+FIRMWARE = Path(__file__).resolve().parents[1] / "firmware"
+TICK_US = 1000  # the control period of both, us
+
+
+@pytest.fixture(scope="module")
+def firmware(tmp_path_factory):
+    """Runs a script through the firmware's controller; its answer lines."""
+    compiler = shutil.which("g++")
+    if compiler is None:
+        pytest.skip("g++ is not installed")
+    binary = tmp_path_factory.mktemp("firmware") / "scenario"
+    subprocess.run([compiler, "-std=c++17", "-O2", "-Wall", "-Wextra", "-Werror", "-o",
+                    str(binary), str(FIRMWARE / "test" / "scenario.cpp"),
+                    *(str(p) for p in sorted((FIRMWARE / "core").glob("*.cpp")))], check=True)
+
+    def run(script: list[str]) -> list[str]:
+        done = subprocess.run([str(binary)], input="\n".join(script) + "\n", text=True,
+                              capture_output=True, check=True, timeout=120)
+        return done.stdout.splitlines()
+
+    return run
+
+
+def python_model(script: list[str]) -> list[str]:
+    """The same script through the Python model, answered in the same words."""
+    out: list[str] = []
+    controller: Controller | None = None
+    counts = np.zeros(4)
+    for line in script:
+        word, *args = line.split()
+        if word == "new":
+            controller = Controller(int(args[0]))
+            counts = np.array([float(a) for a in args[1:]])
+        elif word == "frame":
+            assert controller is not None
+            (frame,) = Decoder().feed(bytes.fromhex(args[1]))
+            ack = controller.handle(decode(frame), frame.seq, int(args[0]))
+            out.append(f"ack {frame.kind} {frame.seq} {int(ack.result)}")
+        elif word == "tick":
+            assert controller is not None
+            steps = controller.tick(int(args[0]), counts, Inputs(int(args[1])))
+            counts = steps
+            out.append("tick " + " ".join(str(int(s)) for s in steps)
+                       + f" {int(controller.state)} {int(controller.fault)}")
+    return out
+
+
+class Script:
+    """A script: host frames at given times between control ticks every TICK_US."""
+
+    def __init__(self, q: np.ndarray) -> None:
+        counts = np.rint(q * COUNTS_PER_RAD).astype(int)
+        self.lines = [f"new 0 {' '.join(str(c) for c in counts)}"]
+        self.now = 0
+        self.seq = 0
+
+    def send(self, message) -> None:
+        self.seq += 1
+        kind, payload = encode(message)
+        self.lines.append(f"frame {self.now} {encode_frame(kind, self.seq, payload).hex()}")
+
+    def run(self, us: int, inputs: int = 0, every=None) -> None:
+        """Tick for `us`; `every(now)` may send frames before each tick."""
+        for _ in range(us // TICK_US):
+            self.now += TICK_US
+            if every is not None:
+                every(self.now)
+            self.lines.append(f"tick {self.now} {inputs}")
+
+
+def compare(firmware, script: Script) -> list[str]:
+    ours, theirs = firmware(script.lines), python_model(script.lines)
+    assert len(ours) == len(theirs)
+    worst = 0
+    for k, (a, b) in enumerate(zip(ours, theirs, strict=True)):
+        if a.startswith("ack"):
+            assert a == b, (k, a, b)
+        else:
+            fa, fb = a.split(), b.split()
+            assert fa[5:] == fb[5:], (k, a, b)  # state and fault
+            worst = max(worst, *(abs(int(x) - int(y)) for x, y in zip(fa[1:5], fb[1:5],
+                                                                       strict=True)))
+    assert worst <= 2, worst
+    return ours
+
+
+def test_the_seed_move_then_the_watchdog(firmware, model):
+    arm = model
+    q1 = ik_closed_form(arm, SEED_P1, SEED_PITCH, near=arm.pose("home")).joints
+    q2 = ik_closed_form(arm, SEED_P2, SEED_PITCH, near=q1).joints
+    plan = plan_joint(arm, q1, q2, "quintic", 5.0)  # the seed's move
+    script = Script(q1)
+    script.send(Suction(True))  # refused while booting
+    script.run(150_000)  # BOOT -> IDLE at 100 ms
+    script.send(Enable(True))
+    start = script.now
+
+    def stream(now: int) -> None:
+        if (now - start) % 10_000 == 0:  # setpoints at 100 Hz, as the twin sends them
+            t = min((now - start) * 1e-6, plan.duration)
+            q, qd, _ = plan.evaluate(np.array([t]))
+            script.send(Setpoint(now, tuple(q[0]), tuple(qd[0])))
+
+    script.run(5_200_000, every=stream)
+    script.send(Conveyor(1))
+    script.run(300_000)  # silence: the watchdog's controlled stop at 200 ms
+    answers = compare(firmware, script)
+    ticks = [a.split() for a in answers if a.startswith("tick")]
+    assert ticks[120][5] == "1" and ticks[200][5] == "2"  # IDLE after boot, ENABLED
+    assert ticks[-1][5:] == ["3", "1"]  # FAULT, COMMS_TIMEOUT
+    moved = np.array([int(v) for v in ticks[150 + 5100][1:5]]) / COUNTS_PER_RAD
+    assert np.max(np.abs(moved - q2)) < 2e-3  # the firmware followed the seed's move
+    assert answers[0] == f"ack {0x02} 1 1"  # suction while booting: REJECTED
+
+
+def test_estop_button_reset_bad_setpoints_and_settings(firmware):
+    script = Script(np.array([0.0, 1.2, -1.6, -1.1708]))
+    script.run(120_000)
+    script.send(Enable(True))
+    script.run(20_000)
+    script.send(Setpoint(script.now, (0.0, 3.0, -1.6, -1.1708), (0.0,) * 4))  # j2 beyond
+    script.run(20_000)
+    script.send(Reset())
+    script.send(Enable(True))
+    script.run(20_000, every=lambda now: script.send(Heartbeat(now)))
+    script.run(30_000, inputs=int(Inputs.ESTOP_BUTTON))  # the button: ESTOP at once
+    script.send(Reset())  # refused while it is pressed
+    script.run(10_000)
+    script.send(Reset())
+    script.send(EStop())
+    script.send(Reset())
+    good = Configure((25.0,) * 4, (0.0,) * 4, (0.0,) * 4, (2.0, 1.5, 2.0, 3.0),
+                     (5.0, 4.0, 5.0, 8.0), (-2.9,) * 4, (2.9,) * 4, 500, 300)
+    script.send(good)
+    bad = Configure(*(getattr(good, f) for f in ("kp", "ki", "kd", "max_velocity",
+                                                 "max_acceleration", "lower")), (-3.0,) * 4,
+                    500, 300)  # upper below lower
+    script.send(bad)
+    script.send(Setpoint(script.now, (0.0,) * 4, (0.0,) * 4))  # while IDLE
+    script.run(50_000, inputs=int(Inputs.LIMIT_J3))
+    answers = compare(firmware, script)
+    acks = [a.split()[3] for a in answers if a.startswith("ack")]
+    # enable ok, setpoint invalid, reset ok, enable ok, heartbeats ok..., reset refused,
+    # reset ok, e-stop ok, reset ok, good settings ok, bad invalid, setpoint while idle refused
+    assert acks[:4] == ["0", "2", "0", "0"]
+    assert acks[-7:] == ["1", "0", "0", "0", "0", "2", "1"]
