@@ -8,39 +8,21 @@ from __future__ import annotations
 
 import random
 import re
-import shutil
 import struct
-import subprocess
-from pathlib import Path
 
 import pytest
 
 from twin.link.framing import Decoder, encode_frame
 from twin.link.protocol import FORMATS, Kind, ProtocolError, decode, encode
 
+from .firmware_host import host_program
 from .test_framing import MESSAGES
-
-FIRMWARE = Path(__file__).resolve().parents[1] / "firmware"
 
 
 @pytest.fixture(scope="module")
 def vectors(tmp_path_factory):
-    """The C++ vector runner, built from the firmware's sources; answers one line a line."""
-    compiler = shutil.which("g++")
-    if compiler is None:
-        pytest.skip("g++ is not installed")
-    binary = tmp_path_factory.mktemp("firmware") / "vectors"
-    subprocess.run([compiler, "-std=c++17", "-O1", "-Wall", "-Wextra", "-Werror", "-o",
-                    str(binary), str(FIRMWARE / "test" / "vectors.cpp"),
-                    str(FIRMWARE / "core" / "framing.cpp"),
-                    str(FIRMWARE / "core" / "messages.cpp")], check=True)
-
-    def ask(lines: list[str]) -> list[str]:
-        done = subprocess.run([str(binary)], input="\n".join(lines) + "\n", text=True,
-                              capture_output=True, check=True, timeout=60)
-        return done.stdout.splitlines()
-
-    return ask
+    """The C++ vector runner, built from the firmware's sources."""
+    return host_program(tmp_path_factory.mktemp("firmware"), "vectors")
 
 
 def wire(kind: int, seq: int, payload: bytes) -> str:

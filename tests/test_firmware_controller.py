@@ -7,10 +7,6 @@ generators to within 2 counts (float32 on the board, float64 in the model)."""
 
 from __future__ import annotations
 
-import shutil
-import subprocess
-from pathlib import Path
-
 import numpy as np
 import pytest
 
@@ -34,27 +30,15 @@ from twin.link.protocol import (
 )
 from twin.trajectory import plan_joint
 
-FIRMWARE = Path(__file__).resolve().parents[1] / "firmware"
+from .firmware_host import host_program
+
 TICK_US = 1000  # the control period of both, us
 
 
 @pytest.fixture(scope="module")
 def firmware(tmp_path_factory):
-    """Runs a script through the firmware's controller; its answer lines."""
-    compiler = shutil.which("g++")
-    if compiler is None:
-        pytest.skip("g++ is not installed")
-    binary = tmp_path_factory.mktemp("firmware") / "scenario"
-    subprocess.run([compiler, "-std=c++17", "-O2", "-Wall", "-Wextra", "-Werror", "-o",
-                    str(binary), str(FIRMWARE / "test" / "scenario.cpp"),
-                    *(str(p) for p in sorted((FIRMWARE / "core").glob("*.cpp")))], check=True)
-
-    def run(script: list[str]) -> list[str]:
-        done = subprocess.run([str(binary)], input="\n".join(script) + "\n", text=True,
-                              capture_output=True, check=True, timeout=120)
-        return done.stdout.splitlines()
-
-    return run
+    """The firmware's controller on a script."""
+    return host_program(tmp_path_factory.mktemp("firmware"), "scenario")
 
 
 def python_model(script: list[str]) -> list[str]:
