@@ -25,11 +25,13 @@ $(WEB_DEPS): web/package.json web/package-lock.json
 	touch $@
 
 # check_urdf (Debian's liburdfdom-tools) validates urdf/ in the tests; Debian's Chromium
-# runs the dashboard's browser tests (Playwright drives it; it downloads no browser).
+# runs the dashboard's browser tests (Playwright drives it; it downloads no browser); g++
+# builds the firmware's portable core for the host's tests.
 system-deps:
-	@{ command -v check_urdf >/dev/null && command -v chromium >/dev/null; } || { \
+	@{ command -v check_urdf >/dev/null && command -v chromium >/dev/null && \
+		command -v g++ >/dev/null; } || { \
 		apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq \
-		liburdfdom-tools chromium; }
+		liburdfdom-tools chromium g++; }
 
 run: $(VENV)/.installed $(WEB_DEPS)
 	$(BIN)/armtwin serve
