@@ -73,6 +73,7 @@ class View:
         self._preview: tuple[np.ndarray, np.ndarray] | None = None  # (t, Q)
         self._lock = threading.Lock()
         self._scene = threading.RLock()  # one scene update at a time
+        self.ghost_q: np.ndarray | None = None  # the ghost's joints (j1..j4, rad) now
         gui = self.server.gui
         self.time = gui.add_slider("preview t (s)", 0.0, 1.0, PREVIEW_DT, 0.0, disabled=True)
         self.play = gui.add_checkbox("play the preview", False, disabled=True)
@@ -135,6 +136,7 @@ class View:
             k = min(int(np.searchsorted(t, self.time.value)), len(t) - 1)
             self.frames["ghost"].visible = True
             self.ghost.update_cfg(self._joints(Q[k]))
+            self.ghost_q = Q[k].copy()
 
     # -- the draggable target ------------------------------------------------------------------
 
@@ -162,6 +164,7 @@ class View:
             with self._scene:
                 self.frames["ghost"].visible = True
                 self.ghost.update_cfg(self._joints(q))
+                self.ghost_q = q.copy()
 
     def _plan_clicked(self, _: object) -> None:
         self.plan_to_target()

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from twin.emulator.controller import BOOT_US, Controller, Settings
+from twin.emulator.controller import BOOT_US, Controller
 from twin.link.protocol import (
     COUNTS_PER_RAD,
     AckResult,
@@ -149,4 +149,4 @@ def test_invalid_configuration_changes_nothing():
                      (1.0,) * 4, 500, 100)
     assert bench.send(good) == AckResult.OK
     assert bench.c.settings.feedback_hz == 500 and bench.c.settings.watchdog_ms == 100
-    assert isinstance(bench.c.settings, Settings)
+    assert list(bench.c.settings.kp) == [10.0] * 4  # the new gains, not the defaults

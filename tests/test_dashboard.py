@@ -5,7 +5,6 @@ tests/artifacts/."""
 
 from __future__ import annotations
 
-import os
 import re
 import shutil
 from pathlib import Path
@@ -26,10 +25,8 @@ ARTIFACTS = Path(__file__).parent / "artifacts"
 
 @pytest.fixture(scope="module")
 def browser_page(tmp_path_factory):
-    if not shutil.which(CHROMIUM):
-        if os.environ.get("CI"):
-            pytest.fail("Chromium is missing: .ci/run (make test) installs Debian's chromium")
-        pytest.skip("Chromium is not installed (apt-get install chromium)")
+    if not shutil.which(CHROMIUM):  # as check_urdf: a missing tool fails, it never skips
+        pytest.fail("Chromium is missing: `make test` installs Debian's chromium")
     ARTIFACTS.mkdir(exist_ok=True)
     # a 10 s lease: the page renews it every few seconds even on a loaded machine
     for served in serve_for_tests(tmp_path_factory.mktemp("dashboard"), ADMIN,
@@ -166,8 +163,9 @@ def test_dashboard_login_jog_estop_and_reset(browser_page):
     assert page.locator("#cell-cycle").inner_text() != "- s"
     page.screenshot(path=ARTIFACTS / "7-cell-stopped.png", full_page=True)
     # offline: every request the page made went to this server
-    assert requested and all(url.startswith(base) or url.startswith("ws://127.0.0.1")
-                             or "127.0.0.1" in url for url in requested), requested
+    own = (base, base.replace("http://", "ws://"), "about:", "blob:", "data:")
+    assert requested and all(url.startswith(own) for url in requested), \
+        [url for url in requested if not url.startswith(own)]
 
 
 def test_login_form_and_bad_token(browser_page):

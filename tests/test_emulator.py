@@ -3,7 +3,6 @@ watchdog, e-stop, suction on a part, fault injection, and the device vanishing."
 
 from __future__ import annotations
 
-import math
 import time
 
 import numpy as np
@@ -120,7 +119,8 @@ def test_estop_frame_stops_the_joints_and_latches(link, model):
     assert state.state == ControllerState.ESTOP
     assert link.wait_ack(link.send(Enable(True)), 1.0).result == AckResult.REJECTED
     assert link.wait_ack(link.send(Reset()), 1.0).result == AckResult.OK
-    assert link.wait_state(lambda s: s.state == ControllerState.IDLE, 1.0)
+    assert link.wait_state(lambda s: s.state == ControllerState.IDLE, 1.0).fault == \
+        FaultCode.NONE
     assert abs(stopped.position[0] - link.latest()[0].position[0]) < 0.01
 
 
@@ -217,7 +217,8 @@ def test_bad_emulator_flags_exit_2(tmp_path):
     out = subprocess.run([sys.executable, "-m", "twin.cli", "emulate", "--drop", "2"],
                          capture_output=True, text=True, timeout=30, check=False)
     assert out.returncode == 2 and "fractions" in out.stderr
-    assert math.isfinite(0.0)
+    # one line of ours (pybullet's own build banner may come before it)
+    assert out.stderr.splitlines()[-1].startswith("armtwin: ") and "Traceback" not in out.stderr
 
 
 def test_the_emulator_exits_with_the_process_that_started_it(tmp_path):

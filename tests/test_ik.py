@@ -107,8 +107,14 @@ def test_batch_matches_single(model, random_q):
         single = ik_closed_form(model, P[k], pitch[k], near=Q[k])
         assert np.allclose(single.joints, batch.joints[k], atol=1e-12)
         assert BRANCHES[batch.branch[k]] == single.solutions[0].branch
-    fixed = ik_closed_form_batch(model, P[:1].repeat(2, 0), pitch[:2] * 0 - math.pi / 2, branch=0)
-    assert fixed.joints.shape == (2, 4)
+    # a fixed branch: the front, elbow-up solution of a cup-down target, checked by FK
+    target = np.array([[0.0, 0.9, 0.3], [0.6, 0.2, 0.1]])
+    fixed = ik_closed_form_batch(model, target, np.full(2, -math.pi / 2), branch=0)
+    assert fixed.success.all() and (fixed.branch == 0).all()
+    assert np.allclose(tool_points_batch(model, fixed.joints), target, atol=1e-12)
+    assert np.allclose(fixed.joints[:, 1:].sum(axis=1), -math.pi / 2, atol=1e-12)
+    single = ik_closed_form(model, target[0], -math.pi / 2, near=fixed.joints[0])
+    assert single.solutions[0].branch == BRANCHES[0]
 
 
 def test_batch_marks_unreachable_targets_without_raising(model):

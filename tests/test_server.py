@@ -215,9 +215,12 @@ def test_lease_rules(server, tokens):
         problem(first.put(f"/lease/{lease['id']}"), 409, "conflict")  # taken over, gone
         time.sleep(0.1)
         again = second.post("/lease").json()
-        time.sleep(3.2)  # not renewed: it expires
+        time.sleep(3.2)  # not renewed: it expires on the server's own clock
         assert first.post("/lease").json()["holder"] == "operator-1"
         problem(second.put(f"/lease/{again['id']}"), 409, "conflict")
+        with client(base) as admin:
+            events = [e["message"] for e in admin.get("/events").json()]
+        assert "the control lease of plc-gateway expired (not renewed in 3 s)" in events
 
 
 def test_execute_the_seed_line_then_estop_and_reset(server, tokens):

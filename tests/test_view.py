@@ -51,6 +51,11 @@ def test_preview_target_and_fault_colour(view, model):
     assert shown.time.max == pytest.approx(2.0) and not shown.time.disabled
     assert shown.frames["ghost"].visible
     shown.time.value = 1.0  # scrub: the ghost follows the plan's middle
+    middle = plan.evaluate(np.array([1.0]))[0][0]
+    deadline = time.monotonic() + 5
+    while shown.ghost_q is None or np.max(np.abs(shown.ghost_q - middle)) > 0.02:
+        assert time.monotonic() < deadline, (shown.ghost_q, middle)
+        time.sleep(0.02)
 
     shown.target.position = (0.3, 0.7, 0.2)
     shown.show_target()
