@@ -5,7 +5,6 @@ requests; and the FastAPI dependencies over them."""
 from __future__ import annotations
 
 import itertools
-import math
 import threading
 import uuid
 from collections import OrderedDict
@@ -25,7 +24,7 @@ from twin.layout import CellLayout
 from twin.model import ArmModel
 from twin.store import Recorder
 from twin.sync.process import SyncProcess
-from twin.trajectory import JointTrajectory
+from twin.trajectory import JointTrajectory, sample_count
 
 from .auth import AuthThrottle, Principal, Role, TokenStore
 from .lease import ControlLease
@@ -50,13 +49,7 @@ class StoredPlan:
     @property
     def samples(self) -> int:
         """How many samples the plan has at its dt (the last at its duration)."""
-        return plan_samples(self.trajectory.duration, self.dt)
-
-
-def plan_samples(duration: float, dt: float) -> int:
-    """Samples of a plan of `duration` s at `dt` s: 0, dt, ... and the duration itself."""
-    return math.floor(duration / dt + 1e-9) + 1 + (
-        abs(math.floor(duration / dt + 1e-9) * dt - duration) > 1e-9 * max(1.0, duration))
+        return sample_count(self.trajectory.duration, self.dt)
 
 
 def check_plan_size(duration: float, dt: float) -> None:

@@ -6,7 +6,7 @@ from __future__ import annotations
 import argparse
 import os
 from collections.abc import Mapping, Sequence
-from dataclasses import MISSING, dataclass, field, fields
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -14,10 +14,8 @@ from twin.cli import Parser
 from twin.errors import InvalidInput
 
 
-def _setting(default: object, text: str, *, factory: bool = False) -> Any:
+def _setting(default: object, text: str) -> Any:
     """A field with its help text (the one place each setting is described)."""
-    if factory:
-        return field(default_factory=tuple, metadata={"help": text})
     return field(default=default, metadata={"help": text})
 
 
@@ -45,7 +43,7 @@ class Settings:
                                        "ARMTWIN_ADMIN_TOKEN only; unset: generated on a first "
                                        "start and printed")
     cors_origins: tuple[str, ...] = _setting((), "comma-separated browser origins allowed "
-                                             "(unset: CORS closed)", factory=True)
+                                             "(unset: CORS closed)")
     max_body_bytes: int = _setting(1_000_000, "request body limit, bytes (413 above)")
     lease_seconds: float = _setting(10.0, "the control lease's life without renewal, s")
     telemetry_queue: int = _setting(64, "data frames a WebSocket client may fall behind "
@@ -119,11 +117,9 @@ def parser() -> argparse.ArgumentParser:
     for f in fields(Settings):
         if f.name == "admin_token":
             continue  # a secret: the environment or --admin-token-file only
-        default = f.default_factory() if f.default_factory is not MISSING else f.default
-        shown = ",".join(default) if isinstance(default, tuple) else default
         described.add_argument(f"--{f.name.replace('_', '-')}", dest=f.name, default=None,
                                metavar=f.name.upper(), help=f"{f.metadata['help']} "
-                               f"(default: {'unset' if shown in (None, '') else shown}; "
+                               f"(default: {_shown(f.default, 'unset')}; "
                                f"ARMTWIN_{f.name.upper()})")
     return described
 
@@ -150,10 +146,14 @@ def settings_table() -> str:
             "`armtwin serve --help`\nprints the same, from `server/settings.py`):", "",
             "| flag | default | meaning |", "| --- | --- | --- |"]
     for f in fields(Settings):
-        default = f.default_factory() if f.default_factory is not MISSING else f.default
-        shown = ",".join(default) if isinstance(default, tuple) else default
         flag = ("`ARMTWIN_ADMIN_TOKEN` (environment only)" if f.name == "admin_token"
                 else f"`--{f.name.replace('_', '-')}`")
-        rows.append(f"| {flag} | {'(unset)' if shown in (None, '') else shown} | "
-                    f"{f.metadata['help']} |")
+        rows.append(f"| {flag} | {_shown(f.default, '(unset)')} | {f.metadata['help']} |")
     return "\n".join(rows)
+
+
+def _shown(default: object, unset: str) -> str:
+    """A setting's default as the help and the README show it."""
+    if isinstance(default, tuple):
+        default = ",".join(default)
+    return unset if default in (None, "") else str(default)

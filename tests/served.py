@@ -49,9 +49,9 @@ def serve_for_tests(data: Path, admin: str, *args: str
         process.wait(timeout=30)
 
 
-def loop_pid(port: int) -> int:
-    """The pid of the control loop's process of the `armtwin serve` listening on `port`."""
-    procs = {}
+def processes() -> dict[int, tuple[int, list[bytes]]]:
+    """Every process now: pid -> (parent pid, command line arguments)."""
+    found = {}
     for entry in Path("/proc").iterdir():
         if entry.name.isdigit():
             try:
@@ -59,8 +59,23 @@ def loop_pid(port: int) -> int:
                 ppid = int((entry / "stat").read_text().rsplit(")", 1)[1].split()[1])
             except (OSError, ValueError, IndexError):
                 continue
-            procs[int(entry.name)] = (ppid, cmdline)
-    server = next(pid for pid, (_, cmd) in procs.items()
-                  if b"serve" in cmd and str(port).encode() in cmd)
-    return next(pid for pid, (ppid, cmd) in procs.items()
+            found[int(entry.name)] = (ppid, cmdline)
+    return found
+
+
+def server_pid(port: int) -> int:
+    """The pid of the `armtwin serve` listening on `port`."""
+    return next(pid for pid, (_, cmd) in processes().items()
+                if b"serve" in cmd and str(port).encode() in cmd)
+
+
+def children(pid: int) -> list[int]:
+    """The pids of `pid`'s child processes."""
+    return [child for child, (ppid, _) in processes().items() if ppid == pid]
+
+
+def loop_pid(port: int) -> int:
+    """The pid of the control loop's process of the `armtwin serve` listening on `port`."""
+    server, everyone = server_pid(port), processes()
+    return next(pid for pid, (ppid, cmd) in everyone.items()
                 if ppid == server and any(b"spawn_main" in part for part in cmd))

@@ -25,7 +25,7 @@ from websockets.sync.client import connect
 
 from server.settings import Settings
 
-from .served import loop_pid, serve_for_tests
+from .served import children, loop_pid, serve_for_tests, server_pid
 from .test_server import ADMIN, client, problem
 
 
@@ -236,32 +236,12 @@ def test_the_admin_token_is_never_a_flag_nor_inherited(tmp_path):
             if token == second:
                 with client(base, first) as old:
                     assert old.get("/twin/state").status_code == 401
-            server = next(p for p in Path("/proc").iterdir() if _serves(p, port))
-            children = _children(int(server.name))
-            assert len(children) >= 2  # the control loop and the emulator never see it
-            for proc in children:
-                assert b"ARMTWIN_ADMIN_TOKEN" not in (proc / "environ").read_bytes()
+            kids = children(server_pid(port))
+            assert len(kids) >= 2  # the control loop and the emulator never see it
+            for pid in kids:
+                environ = Path(f"/proc/{pid}/environ").read_bytes()
+                assert b"ARMTWIN_ADMIN_TOKEN" not in environ
 
-
-def _serves(proc: Path, port: int) -> bool:
-    try:
-        cmdline = (proc / "cmdline").read_bytes()
-    except OSError:
-        return False
-    return b"server.cli" in cmdline and f"--port\0{port}\0".encode() in cmdline
-
-
-def _children(pid: int) -> list[Path]:
-    found = []
-    for proc in Path("/proc").iterdir():
-        if proc.name.isdigit():
-            try:
-                ppid = int((proc / "stat").read_text().rsplit(")", 1)[1].split()[1])
-            except (OSError, ValueError, IndexError):
-                continue
-            if ppid == pid:
-                found.append(proc)
-    return found
 
 
 def test_a_token_made_on_the_command_line_works_at_once(server):

@@ -130,7 +130,7 @@ def plan_line(
     # check the path's geometry (and find its shortest duration) at unit duration
     unit = LineTrajectory(model, 1.0, p0, p1, float(pitch), law, branch)
     T_check = duration or 1.0
-    checks = min(MAX_CHECKS, max(MIN_CHECKS, math.ceil(min(CHECK_RATE * T_check, MAX_CHECKS))))
+    checks = max(MIN_CHECKS, math.ceil(min(CHECK_RATE * T_check, MAX_CHECKS)))
     tau = sample_times(1.0, 1.0 / checks)
     q, ok = unit.joints(tau)
     _check_geometry(model, unit, q, ok, tau, tau * T_check)

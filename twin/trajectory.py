@@ -54,18 +54,27 @@ class Samples:
         return out.getvalue()
 
 
-def sample_times(duration: float, dt: float) -> np.ndarray:
-    """0, dt, 2 dt, ... and the duration itself (always the last sample), s."""
+def sample_count(duration: float, dt: float) -> int:
+    """How many samples `sample_times(duration, dt)` gives, without making them."""
     if not (math.isfinite(dt) and dt > 0):
         raise InvalidInput(f"dt must be a positive number of seconds, got {dt}")
     if duration == 0.0:
-        return np.zeros(1)
+        return 1
     ratio = duration / dt
     if not ratio <= 10_000_000:  # also catches an overflow to infinity
         raise InvalidInput(f"dt {dt} s gives more than 10 million samples over {duration} s")
     n = math.floor(ratio + 1e-9)
+    return n + 1 + (abs(n * dt - duration) > 1e-9 * max(1.0, duration))
+
+
+def sample_times(duration: float, dt: float) -> np.ndarray:
+    """0, dt, 2 dt, ... and the duration itself (always the last sample), s."""
+    count = sample_count(duration, dt)
+    if duration == 0.0:
+        return np.zeros(1)
+    n = math.floor(duration / dt + 1e-9)
     t = np.arange(n + 1) * dt
-    return t if abs(t[-1] - duration) <= 1e-9 * max(1.0, duration) else np.append(t, duration)
+    return t if count == n + 1 else np.append(t, duration)
 
 
 @dataclass(frozen=True, eq=False)

@@ -422,9 +422,8 @@ class SyncLoop(SnapshotSource):
                   + "".join(traceback.format_exception(exc)), file=sys.stderr, flush=True)
         with contextlib.suppress(Exception):
             self._raise("TWIN_ERROR", now, error=f"{type(exc).__name__}: {exc}"[:300])
-        if not np.all(np.isfinite(self._q_cmd)):
-            self._q_cmd = self._hold.copy() if np.all(np.isfinite(self._hold)) else \
-                self._q_cmd
+        if not np.all(np.isfinite(self._q_cmd)) and np.all(np.isfinite(self._hold)):
+            self._q_cmd = self._hold.copy()
         self._qd_cmd = np.zeros(4)
         latest = None
         with contextlib.suppress(Exception):
