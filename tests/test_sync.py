@@ -49,6 +49,21 @@ def run(loop: SyncLoop, plan, timeout: float = 15.0):
     return loop.wait_motion(loop.execute(plan).result(5), timeout)
 
 
+def succeeds(loop: SyncLoop, plan, timeout: float = 15.0):
+    """Run `plan`; its status, which must be a success (else the reason, the faults and the
+    loop's and link's statistics say why)."""
+    status = run(loop, plan, timeout)
+    assert status.outcome == "succeeded", why(loop, status)
+    return status
+
+
+def why(loop: SyncLoop, status) -> str:
+    """What a failed motion's test shows: the status, the faults, the loop and the link."""
+    snapshot = loop.snapshot()
+    faults = [(f.code, f.message, f.details) for f in snapshot.faults]
+    return f"{status}\nfaults {faults}\nloop {snapshot.loop}\nlink {snapshot.link}"
+
+
 def here(loop: SyncLoop) -> np.ndarray:
     return np.array(loop.snapshot().q)
 
@@ -68,14 +83,12 @@ def test_seed_motions_reach_their_targets_within_1_mm(cell, model):
     emulator, loop, _ = cell
     q1 = ik_closed_form(model, SEED_P1, SEED_PITCH, near=here(loop)).joints
     q2 = ik_closed_form(model, SEED_P2, SEED_PITCH, near=q1).joints
-    assert run(loop, plan_joint(model, here(loop), q1)).outcome == "succeeded"
-    seed_move = run(loop, plan_joint(model, q1, q2, "quintic", 5.0))
-    assert seed_move.outcome == "succeeded"
+    succeeds(loop, plan_joint(model, here(loop), q1))
+    seed_move = succeeds(loop, plan_joint(model, q1, q2, "quintic", 5.0))
     assert max(seed_move.worst_error) < 0.025  # rad: half the 0.05 rad path tolerance
     snapshot = loop.snapshot()
     assert np.linalg.norm(np.array(snapshot.tool) - SEED_P2) < 1e-3
-    line = run(loop, plan_line(model, SEED_P2, SEED_P3, SEED_PITCH, "constant", 3.0, near=q2))
-    assert line.outcome == "succeeded"
+    succeeds(loop, plan_line(model, SEED_P2, SEED_P3, SEED_PITCH, "constant", 3.0, near=q2))
     time.sleep(0.1)
     truth = emulator.command(cmd="truth")
     assert np.linalg.norm(np.array(truth["tool"]) - SEED_P3) < 1e-3
@@ -101,7 +114,8 @@ def test_twin_tool_point_follows_the_plant_within_1_mm_rms(cell, model):
         predicted = np.array(twin.tool) + velocity * (t_truth - twin.time)
         errors.append(np.linalg.norm(predicted - np.array(truth["tool"])))
         time.sleep(0.02)
-    assert loop.wait_motion(motion, 5).outcome == "succeeded"
+    status = loop.wait_motion(motion, 5)
+    assert status.outcome == "succeeded", why(loop, status)
     assert len(errors) > 100
     rms = math.sqrt(float(np.mean(np.square(errors))))
     assert rms < 1e-3, f"RMS {rms * 1e3:.3f} mm"
@@ -221,8 +235,8 @@ def test_a_reset_waits_for_the_brake_and_the_next_plan_starts_at_rest(cell, mode
     assert max(abs(v) for v in snapshot.qd) < 0.2, (took, snapshot.qd)  # at rest
     assert np.max(np.abs(np.array(snapshot.q_command) - np.array(snapshot.q))) < 5e-3
     assert loop.wait_motion(motion, 1).outcome == "aborted"
-    back = run(loop, plan_joint(model, here(loop), start, "jerk"))
-    assert back.outcome == "succeeded" and max(back.worst_error) < 0.02
+    back = succeeds(loop, plan_joint(model, here(loop), start, "jerk"))
+    assert max(back.worst_error) < 0.02
 
 
 def test_a_held_up_emulator_catches_up_without_a_following_error(cell, model):
@@ -236,7 +250,7 @@ def test_a_held_up_emulator_catches_up_without_a_following_error(cell, model):
     before = emulator.command(cmd="truth")["counters"]["caught_up_ticks"]
     emulator.command(cmd="faults", freeze_ms=60)
     status = loop.wait_motion(motion, 10)
-    assert status.outcome == "succeeded", status.reason
+    assert status.outcome == "succeeded", why(loop, status)
     assert max(status.worst_error) < 0.02
     counters = emulator.command(cmd="truth")["counters"]
     assert counters["caught_up_ticks"] - before >= 50  # it froze and caught up
@@ -260,7 +274,7 @@ def test_a_held_up_host_loop_leaves_the_move_on_plan(cell, model):
     finally:
         sys.setswitchinterval(interval)
     status = loop.wait_motion(motion, 10)
-    assert status.outcome == "succeeded", status.reason
+    assert status.outcome == "succeeded", why(loop, status)
     assert max(status.worst_error) < 0.025  # rad: half the path tolerance
     time.sleep(1.1)  # the loop's statistics are refreshed once a second
     assert loop.snapshot().loop.jitter_max_ms > 35.0  # it was held up
@@ -273,7 +287,7 @@ def test_refused_plans_change_nothing(cell, model):
     with pytest.raises(TrajectoryRefused, match="hits the cell"):
         loop.execute(line)
     far = plan_joint(model, before.q, np.array(before.q) + np.array([0.3, 0, 0, 0]), "quintic", 1.0)
-    assert run(loop, far).outcome == "succeeded"
+    succeeds(loop, far)
     stale_start = plan_joint(model, before.q, np.array(before.q) + np.array([0.6, 0, 0, 0]))
     with pytest.raises(Conflict, match=r"starts 0\.3"):
         loop.execute(stale_start).result(5)
@@ -290,7 +304,8 @@ def test_a_new_motion_preempts_with_a_controlled_stop(cell, model):
     second = plan_joint(model, q_now + np.array([0.02, 0, 0, 0]),
                         q_now + np.array([-0.2, 0, 0, 0]), "quintic", 1.0)
     second_id = loop.execute(second).result(5)
-    assert loop.wait_motion(second_id, 5).outcome == "succeeded"
+    status = loop.wait_motion(second_id, 5)
+    assert status.outcome == "succeeded", why(loop, status)
     assert recorder.flush()
     outcomes = {r["motion_id"]: r["outcome"] for r in recorder.latest("motions", 10)}
     assert outcomes[first_id] == "preempted" and outcomes[second_id] == "succeeded"
@@ -302,7 +317,7 @@ def test_a_guarded_descent_ends_on_touch_and_overforce_stops_the_arm(cell, model
     emulator.command(cmd="spawn_part", x=0.0, y=0.9, size=0.1, thickness=0.012)
     start = here(loop)
     above = ik_closed_form(model, (0.0, 0.9, 0.05), SEED_PITCH, near=start).joints
-    assert run(loop, plan_joint(model, start, above)).outcome == "succeeded"
+    succeeds(loop, plan_joint(model, start, above))
     bottom = top - 0.004  # below the belt's top: the touch ends it long before
     descent = plan_line(model, (0.0, 0.9, 0.05), (0.0, 0.9, bottom), SEED_PITCH,
                         "constant", (0.05 - bottom) / 0.04, near=above)
@@ -332,13 +347,12 @@ def test_an_unguarded_move_that_ends_pressing_warns(cell, model):
     emulator.command(cmd="spawn_part", x=0.0, y=0.9, size=0.1, thickness=0.012)
     start = here(loop)
     above = ik_closed_form(model, (0.0, 0.9, 0.05), SEED_PITCH, near=start).joints
-    free = run(loop, plan_joint(model, start, above))
-    assert free.outcome == "succeeded" and free.warning == ""  # nothing touched
+    free = succeeds(loop, plan_joint(model, start, above))
+    assert free.warning == ""  # nothing touched
     pressed = top + 0.012 - 12.0 / rate  # the bellows compressed to ~12 N: below the limit
     line = plan_line(model, (0.0, 0.9, 0.05), (0.0, 0.9, pressed), SEED_PITCH, "quintic",
                      3.0, near=above)
-    status = run(loop, line)
-    assert status.outcome == "succeeded"  # no fault: but the operator is told
+    status = succeeds(loop, line)  # no fault: but the operator is told
     assert "pressed on something" in status.warning and 5.0 < status.peak_force_n < 20.0
     assert recorder.flush()
     contact = [e for e in recorder.latest("events", 50) if e["kind"] == "contact"]
@@ -381,7 +395,7 @@ def test_a_relief_jog_frees_an_arm_pressing_on_the_belt(light_cell, model):
     top = loop.layout.belt.top
     start = here(loop)
     above = ik_closed_form(model, (0.0, 0.9, 0.05), SEED_PITCH, near=start).joints
-    assert run(loop, plan_joint(model, start, above)).outcome == "succeeded"
+    succeeds(loop, plan_joint(model, start, above))
     # on a 12 mm piece, at 80 mm/s towards 10 mm of compression (15 N): stopped past 12 N
     emulator.command(cmd="spawn_part", x=0.0, y=0.9, size=0.1, thickness=0.012)
     bottom = top + 0.012 - 0.010
