@@ -3,7 +3,7 @@ PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 
-.PHONY: run test test-load lint bench clean system-deps
+.PHONY: run test test-load lint bench clean system-deps firmware-deps firmware flash
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -27,16 +27,37 @@ $(WEB_DEPS): web/package.json web/package-lock.json
 # check_urdf (Debian's liburdfdom-tools) validates urdf/ in the tests; Debian's Chromium
 # runs the dashboard's browser tests (Playwright drives it; it downloads no browser); g++
 # builds the firmware's portable core for the host's tests.
-system-deps:
+system-deps: firmware-deps
 	@{ command -v check_urdf >/dev/null && command -v chromium >/dev/null && \
 		command -v g++ >/dev/null; } || { \
 		apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq \
 		liburdfdom-tools chromium g++; }
 
+# The firmware (firmware/README.md): Debian's AVR toolchain and Arduino core build it,
+# simavr runs it in the tests, avrdude flashes a board.
+AVR_PACKAGES := gcc-avr avr-libc arduino-core-avr arduino-mk avrdude simavr libsimavr-dev \
+	libelf-dev pkg-config
+firmware-deps:
+	@{ command -v avr-gcc >/dev/null && test -f /usr/share/arduino/Arduino.mk && \
+		test -f /usr/include/simavr/sim_avr.h && command -v avrdude >/dev/null && \
+		command -v pkg-config >/dev/null; } || { \
+		apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq \
+		$(AVR_PACKAGES); }
+
+# firmware/build/armtwin.elf and .hex for the board, libarmtwin_chip.so for the emulator
+firmware: firmware-deps
+	$(MAKE) -s -C firmware
+
+# flash a Mega 2560 over its USB serial port: make flash PORT=/dev/ttyACM0
+flash: firmware
+	@test -n "$(PORT)" || { echo "make flash PORT=/dev/ttyACM0 (the board's serial port)"; \
+		exit 2; }
+	$(MAKE) -s -C firmware upload MONITOR_PORT=$(PORT)
+
 run: $(VENV)/.installed $(WEB_DEPS)
 	$(BIN)/armtwin serve
 
-test: $(VENV)/.installed-test $(WEB_DEPS) system-deps
+test: $(VENV)/.installed-test $(WEB_DEPS) system-deps firmware
 	$(BIN)/ruff check .
 	$(BIN)/mypy
 	$(BIN)/python -m pytest -q
@@ -54,4 +75,4 @@ bench: $(VENV)/.installed-test
 	$(BIN)/python tests/bench/bench_cell.py
 
 clean:
-	rm -rf $(VENV) .pytest_cache .ruff_cache .hypothesis
+	rm -rf $(VENV) .pytest_cache .ruff_cache .hypothesis firmware/build

@@ -88,8 +88,8 @@ def test_steps_respect_velocity_and_acceleration_limits():
         bench.run(1)
         velocities.append(bench.c.velocity[0])
     v = np.array(velocities)
-    assert v.max() == pytest.approx(2.0)  # j1's velocity limit
-    assert np.max(np.abs(np.diff(v))) <= 5.0 * 1e-3 + 1e-12  # 5 rad/s^2 at 1 kHz
+    assert v.max() == pytest.approx(2.2)  # j1's drive clamp: its 2 rad/s limit x 1.1
+    assert np.max(np.abs(np.diff(v))) <= 5.5 * 1e-3 + 1e-12  # 5.5 rad/s^2 at 1 kHz
 
 
 def test_watchdog_stops_the_joints_and_latches_comms_timeout():
@@ -101,7 +101,7 @@ def test_watchdog_stops_the_joints_and_latches_comms_timeout():
     bench.run(60)
     assert bench.c.state == ControllerState.FAULT and bench.c.fault == FaultCode.COMMS_TIMEOUT
     moving = bench.c.velocity[0]
-    bench.run(int(moving / 5.0 * 1000) - 5)  # decelerating at 5 rad/s^2
+    bench.run(int(moving / 5.5 * 1000) - 5)  # decelerating at the 5.5 rad/s^2 clamp
     assert 0.0 < bench.c.velocity[0] < 0.05
     bench.run(7)
     assert bench.c.velocity[0] == 0.0

@@ -154,11 +154,16 @@ def _emulate(args: argparse.Namespace) -> int:
     except ValueError as exc:
         raise InvalidInput(f"--pieces >= 0; --scrap, --unknown, --holed in [0, 1]: {exc}") \
             from None
-    emulator = Emulator(EmulatorSettings(link=args.link, pty_file=args.pty_file,
-                                         control=args.control, rate_hz=args.rate,
-                                         feedback_hz=args.feedback_hz, parts=parts,
-                                         stream=stream, seed=args.seed,
-                                         parent_pid=args.parent_pid, faults=faults))
+    settings = EmulatorSettings(link=args.link, pty_file=args.pty_file, control=args.control,
+                                rate_hz=args.rate, feedback_hz=args.feedback_hz, parts=parts,
+                                stream=stream, seed=args.seed, parent_pid=args.parent_pid,
+                                faults=faults)
+    if args.firmware is not None:
+        from .emulator.firmware import FirmwareEmulator
+
+        emulator: Emulator = FirmwareEmulator(settings, args.firmware)
+    else:
+        emulator = Emulator(settings)
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: emulator.stop())
     emulator.run()
@@ -212,6 +217,10 @@ def _parser(more: Mapping[str, str]) -> argparse.ArgumentParser:
                          "across vanish/return, like /dev/serial/by-id)")
     emulate.add_argument("--pty-file", type=Path, help="write the pty's path to this file")
     emulate.add_argument("--control", type=Path, help="UNIX socket for run-time commands")
+    emulate.add_argument("--firmware", type=Path, metavar="ELF",
+                         help="run this firmware build (firmware/build/armtwin.elf, from `make "
+                              "firmware`) on a simulated ATmega2560 in place of the Python "
+                              "controller model")
     emulate.add_argument("--rate", type=float, default=1000.0, help="control rate, Hz")
     emulate.add_argument("--feedback-hz", type=int, default=250, help="state frames per s")
     emulate.add_argument("--drop", type=float, default=0.0, help="drop this fraction of frames")

@@ -17,6 +17,9 @@ constexpr int kJoints = 4;
 // 200 full steps x 16 microsteps x a 20:1 gearbox per turn: 98 microrad per count
 constexpr float kCountsPerRad = 200.0f * 16.0f * 20.0f / (2.0f * 3.14159265358979f);
 constexpr uint32_t kBootUs = 100000;          // power-up to IDLE
+// Without encoders the step generators know where the joints are only from where they
+// started: the arm powers up parked in the URDF's "home" pose (rad), on its park bracket
+constexpr float kParkPose[kJoints] = {0.0f, 1.2f, -1.6f, -1.1707963267948966f};
 constexpr uint32_t kSetpointHorizonUs = 50000; // a setpoint runs on with its velocity this long
 
 enum State : uint8_t { BOOT = 0, IDLE = 1, ENABLED = 2, FAULT = 3, ESTOPPED = 4 };
@@ -29,8 +32,10 @@ struct Settings {
     float kp[kJoints] = {25, 25, 25, 25};
     float ki[kJoints] = {0, 0, 0, 0};
     float kd[kJoints] = {0, 0, 0, 0};
-    float max_velocity[kJoints] = {2.0f, 1.5f, 2.0f, 3.0f};
-    float max_acceleration[kJoints] = {5.0f, 4.0f, 5.0f, 8.0f};
+    // the drives' clamps: the URDF's limits x 1.1, so a plan at the limits leaves the
+    // position loop room to correct (twin/emulator/server.py DRIVE_HEADROOM)
+    float max_velocity[kJoints] = {2.2f, 1.65f, 2.2f, 3.3f};
+    float max_acceleration[kJoints] = {5.5f, 4.4f, 5.5f, 8.8f};
     float lower[kJoints] = {-2.96706f, -1.5708f, -2.61799f, -2.61799f};
     float upper[kJoints] = {2.96706f, 2.61799f, 2.61799f, 2.61799f};
     uint16_t feedback_hz = 250;

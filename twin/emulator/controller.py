@@ -47,8 +47,9 @@ class Settings:
     kp: np.ndarray = field(default_factory=lambda: np.full(N_JOINTS, 25.0))
     ki: np.ndarray = field(default_factory=lambda: np.zeros(N_JOINTS))
     kd: np.ndarray = field(default_factory=lambda: np.zeros(N_JOINTS))
-    max_velocity: np.ndarray = field(default_factory=lambda: np.array([2.0, 1.5, 2.0, 3.0]))
-    max_acceleration: np.ndarray = field(default_factory=lambda: np.array([5.0, 4.0, 5.0, 8.0]))
+    # the drives' clamps: the URDF's limits x DRIVE_HEADROOM (1.1), as the firmware's
+    max_velocity: np.ndarray = field(default_factory=lambda: np.array([2.2, 1.65, 2.2, 3.3]))
+    max_acceleration: np.ndarray = field(default_factory=lambda: np.array([5.5, 4.4, 5.5, 8.8]))
     lower: np.ndarray = field(default_factory=lambda: np.array([-2.96706, -1.5708, -2.61799,
                                                                 -2.61799]))
     upper: np.ndarray = field(default_factory=lambda: np.array([2.96706, 2.61799, 2.61799,

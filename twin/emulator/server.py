@@ -132,6 +132,7 @@ class Emulator:
         self._host_raw: int | None = None  # the last host stamp (u32) ...
         self._host_us = 0  # ... and unwrapped
         self.controller = self._new_controller()
+        self._power_up()
         self.decoder = Decoder()
         self.master: int | None = None
         self.slave: int | None = None
@@ -231,6 +232,7 @@ class Emulator:
             if self.vanished_until is not None and wall >= self.vanished_until:
                 self.vanished_until = None
                 self.controller = self._new_controller()  # powered up again: BOOT
+                self._power_up()
                 self.decoder = Decoder()
                 self._open_pty()
             self._serve_control()
@@ -283,7 +285,20 @@ class Emulator:
             if late < 0:
                 time.sleep(-late * 1e-6)
         self._close_pty()
+        self._power_down()
         self.plant.close()
+
+    # -- what a controller on a chip does differently (twin/emulator/firmware.py) ------------
+
+    def _power_up(self) -> None:
+        """The controller gets power (at start and after vanishing)."""
+
+    def _power_down(self) -> None:
+        """The controller loses power (at the end)."""
+
+    def controller_state(self) -> str:
+        """The controller's state's name, as its last STATE frame would say."""
+        return self.controller.state.name
 
     def stop(self) -> None:
         self.running = False
@@ -382,7 +397,10 @@ class Emulator:
     def _queue(self, message: State | Ack | Part, first: bool = False) -> None:
         kind, payload = encode(message)
         seq = self.tx_seq[kind] = (self.tx_seq.get(kind, 0) + 1) & 0xFFFF
-        frame = bytearray(encode_frame(kind, seq, payload))
+        self._queue_frame(bytearray(encode_frame(kind, seq, payload)), first)
+
+    def _queue_frame(self, frame: bytearray, first: bool = False) -> None:
+        """One outgoing frame's bytes through the injected faults to the outgoing queue."""
         if self.random.random() < self.faults.drop:
             self.counters["tx_dropped"] += 1
             return
@@ -489,7 +507,7 @@ class Emulator:
                         "qd": qd.tolist(), "tool": self.plant.tool_point().tolist(),
                         "pressure_kpa": self.plant.pressure_kpa,
                         "held": self.plant.held is not None,
-                        "state": self.controller.state.name, "counters": self.counters}
+                        "state": self.controller_state(), "counters": self.counters}
             elif name == "stop":
                 self.stop()
             else:

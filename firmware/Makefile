@@ -1,0 +1,24 @@
+# The controller's firmware for an Arduino Mega 2560 with Debian's toolchain only (gcc-avr,
+# avr-libc, arduino-core-avr, arduino-mk): `make` writes build/armtwin.elf and .hex, and the
+# simulated board (sim/chip.c against simavr) as build/libarmtwin_chip.so for the emulator;
+# `make upload MONITOR_PORT=/dev/ttyACM0` flashes the board with avrdude (the top-level
+# Makefile's `make flash PORT=...`).
+BOARD_TAG = mega
+BOARD_SUB = atmega2560
+ARDUINO_DIR = /usr/share/arduino
+TARGET = armtwin
+OBJDIR = build
+LOCAL_INO_SRCS =
+LOCAL_C_SRCS =
+LOCAL_CPP_SRCS = $(wildcard core/*.cpp board/*.cpp)
+# Debian's avr-libc lacks DECIMAL_DIG, which the core's WString.cpp needs; UART buffers of
+# 256 bytes so a STATE frame (58 bytes on the wire) and the acks queue without waiting
+CPPFLAGS += -DDECIMAL_DIG=17 -DSERIAL_TX_BUFFER_SIZE=256 -DSERIAL_RX_BUFFER_SIZE=256
+CXXFLAGS_STD = -std=gnu++11
+include /usr/share/arduino/Arduino.mk
+
+SIM_LIB = $(OBJDIR)/libarmtwin_chip.so
+all: $(SIM_LIB)
+$(SIM_LIB): sim/chip.c | $(OBJDIR)
+	gcc -std=gnu11 -O2 -fPIC -shared -Wall -Wextra -Wno-unused-parameter -Werror -o $@ $< \
+		$(shell pkg-config --cflags --libs simavr simavrparts) -lelf

@@ -1,0 +1,137 @@
+#include "stepper.h"
+
+#include <avr/interrupt.h>
+#include <util/atomic.h>
+
+#include "pins.h"
+
+namespace board {
+
+namespace {
+
+constexpr uint16_t kTop = F_CPU / kStepHz - 1;  // Timer1 counts at F_CPU: 799 for 20 kHz
+// a step pulse's high time: 2 us (A4988 needs 1 us, DRV8825 1.9 us, TMC2209 0.1 us)
+constexpr uint8_t kPulseCycles = F_CPU / 500000;
+
+volatile int32_t position_[4];  // counts, written by the interrupt only
+volatile int32_t goal_[4];
+volatile uint16_t rate_[4];     // steps per interrupt, 0.16 fixed point
+uint16_t phase_[4];             // the interrupt's own
+volatile uint16_t worst_ = 0;
+
+inline void set(volatile uint8_t& port, uint8_t bit, bool high) {
+    if (high) port |= static_cast<uint8_t>(1u << bit); else port &= static_cast<uint8_t>(~(1u << bit));
+}
+
+}  // namespace
+
+void stepper_begin(const int32_t start[4]) {
+    for (uint8_t j = 0; j < 4; ++j) position_[j] = goal_[j] = start[j];
+    DDRF |= _BV(J1_STEP_BIT) | _BV(J1_DIR_BIT) | _BV(J2_STEP_BIT) | _BV(J2_DIR_BIT) |
+            _BV(J2_EN_BIT);
+    DDRD |= _BV(J1_EN_BIT);
+    DDRL |= _BV(J3_STEP_BIT) | _BV(J3_DIR_BIT);
+    DDRK |= _BV(J3_EN_BIT);
+    DDRA |= _BV(J4_STEP_BIT) | _BV(J4_DIR_BIT) | _BV(J4_EN_BIT);
+    DDRB |= _BV(PROBE_ISR_BIT) | _BV(PROBE_LOOP_BIT);
+    stepper_enable(false);
+    TCCR1A = 0;
+    TCCR1B = _BV(WGM12) | _BV(CS10);  // CTC on OCR1A, no prescaler
+    OCR1A = kTop;
+    TCNT1 = 0;
+    TIMSK1 |= _BV(OCIE1A);
+}
+
+void stepper_enable(bool on) {
+    set(J1_EN_PORT, J1_EN_BIT, !on);
+    set(J2_EN_PORT, J2_EN_BIT, !on);
+    set(J3_EN_PORT, J3_EN_BIT, !on);
+    set(J4_EN_PORT, J4_EN_BIT, !on);
+}
+
+void stepper_goal(const int32_t goal[4], uint32_t period_us) {
+    // interrupts in the period; the rate covers the distance in them (or saturates at one
+    // step per interrupt, and the goal is reached in later periods)
+    uint32_t ticks = period_us * (kStepHz / 1000) / 1000;
+    if (ticks == 0) ticks = 1;
+    int32_t position[4];
+    stepper_position(position);
+    uint16_t rate[4];
+    for (uint8_t j = 0; j < 4; ++j) {
+        int32_t d = goal[j] - position[j];
+        uint32_t distance = static_cast<uint32_t>(d < 0 ? -d : d);
+        rate[j] = distance >= ticks ? 0xFFFF
+                                    : static_cast<uint16_t>((distance << 16) / ticks);
+    }
+    ATOMIC_BLOCK(ATOMIC_RESTORESTATE) {
+        for (uint8_t j = 0; j < 4; ++j) {
+            goal_[j] = goal[j];
+            rate_[j] = rate[j];
+        }
+    }
+}
+
+void stepper_halt() {
+    ATOMIC_BLOCK(ATOMIC_RESTORESTATE) {
+        for (uint8_t j = 0; j < 4; ++j) {
+            goal_[j] = position_[j];
+            rate_[j] = 0;
+        }
+    }
+}
+
+void stepper_position(int32_t out[4]) {
+    ATOMIC_BLOCK(ATOMIC_RESTORESTATE) {
+        for (uint8_t j = 0; j < 4; ++j) out[j] = position_[j];
+    }
+}
+
+uint16_t stepper_worst_cycles() {
+    uint16_t w;
+    ATOMIC_BLOCK(ATOMIC_RESTORESTATE) { w = worst_; }
+    return w;
+}
+
+}  // namespace board
+
+// One joint's share of an interrupt: advance its phase; on a carry, set the direction and
+// mark the step toward the goal in that port's pulse mask.
+#define STEP_JOINT(J, MASK, STEP_BIT, DIR_PORT, DIR_BIT)                                \
+    do {                                                                              \
+        uint16_t before = phase_[J];                                                  \
+        phase_[J] = before + rate_[J];                                                \
+        if (phase_[J] < before || rate_[J] == 0xFFFF) {                               \
+            int32_t p = position_[J], g = goal_[J];                                   \
+            if (p < g) {                                                              \
+                DIR_PORT |= _BV(DIR_BIT);                                             \
+                MASK |= _BV(STEP_BIT);                                                \
+                position_[J] = p + 1;                                                 \
+            } else if (p > g) {                                                       \
+                DIR_PORT &= static_cast<uint8_t>(~_BV(DIR_BIT));                      \
+                MASK |= _BV(STEP_BIT);                                                \
+                position_[J] = p - 1;                                                 \
+            }                                                                         \
+        }                                                                             \
+    } while (0)
+
+ISR(TIMER1_COMPA_vect) {
+    using namespace board;
+    PROBE_ISR_PORT |= _BV(PROBE_ISR_BIT);
+    uint8_t f = 0, l = 0, a = 0;  // the step pins to pulse, by port
+    STEP_JOINT(0, f, J1_STEP_BIT, J1_DIR_PORT, J1_DIR_BIT);
+    STEP_JOINT(1, f, J2_STEP_BIT, J2_DIR_PORT, J2_DIR_BIT);
+    STEP_JOINT(2, l, J3_STEP_BIT, J3_DIR_PORT, J3_DIR_BIT);
+    STEP_JOINT(3, a, J4_STEP_BIT, J4_DIR_PORT, J4_DIR_BIT);
+    if (f | l | a) {  // the directions settled above (>= 200 ns before the edge)
+        J1_STEP_PORT |= f;
+        J3_STEP_PORT |= l;
+        J4_STEP_PORT |= a;
+        __builtin_avr_delay_cycles(kPulseCycles);  // the drivers' minimum high time
+        J1_STEP_PORT &= static_cast<uint8_t>(~f);
+        J3_STEP_PORT &= static_cast<uint8_t>(~l);
+        J4_STEP_PORT &= static_cast<uint8_t>(~a);
+    }
+    uint16_t cycles = TCNT1;  // counts from the compare match, one per cycle
+    if (cycles > worst_) worst_ = cycles;
+    PROBE_ISR_PORT &= static_cast<uint8_t>(~_BV(PROBE_ISR_BIT));
+}

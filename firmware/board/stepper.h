@@ -1,0 +1,26 @@
+// The step generator: one Timer1 compare interrupt at kStepHz drives all four drivers. Each
+// control period the main loop hands it a goal per joint (counts) and the rate that reaches
+// it within the period; a 16-bit phase accumulator per joint (a DDA, as GRBL's) spreads the
+// steps evenly, at most one per joint per interrupt, and never passes the goal.
+#pragma once
+
+#include <stdint.h>
+
+namespace board {
+
+constexpr uint32_t kStepHz = 20000;  // interrupts per second: the fastest step rate per joint
+
+// Start with the step generators at `start` (counts), the drivers off.
+void stepper_begin(const int32_t start[4]);
+// The goals (counts) for the next `period_us` microseconds.
+void stepper_goal(const int32_t goal[4], uint32_t period_us);
+// Stop stepping at once (e-stop): the goals become where each joint is.
+void stepper_halt();
+// Where the step generators are, counts (what the drivers were told).
+void stepper_position(int32_t out[4]);
+// Drivers powered (holding torque) or free.
+void stepper_enable(bool on);
+// The longest interrupt so far, CPU cycles from the compare match to its last instruction.
+uint16_t stepper_worst_cycles();
+
+}  // namespace board

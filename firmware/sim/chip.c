@@ -1,0 +1,265 @@
+/* The board around the simulated chip: simavr runs the firmware's ELF as an ATmega2560 at
+ * 16 MHz, and this library is the RAMPS 1.4 shield and the cell's wiring around it. It
+ * counts the step pulses of the four drivers (with their direction pins), reads the enable
+ * pins and the MOSFET outputs, drives the analog inputs (millivolts) and the switches, and
+ * carries UART0's bytes both ways through byte queues. It has no clock of its own: the
+ * caller runs the chip to a cycle (twin/emulator/chip.py paces it to the wall clock), and
+ * probes two pins the firmware raises in its step interrupt and toggles per main loop, so
+ * the interrupt's cycles and the loop's period are measured in chip time. Pins: pins.h. */
+#include <stdint.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "avr_adc.h"
+#include "avr_extint.h"
+#include "avr_ioport.h"
+#include "avr_uart.h"
+#include "sim_avr.h"
+#include "sim_elf.h"
+#include "sim_irq.h"
+
+#define QUEUE 65536 /* bytes each way */
+#define LOOP_BINS 4096 /* main loop periods, one bin per microsecond (16 cycles) */
+
+typedef struct { uint8_t data[QUEUE]; uint32_t head, tail; } queue_t;
+
+typedef struct chip {
+    avr_t *avr;
+    int32_t counts[4];
+    uint8_t dir[4], enable_low[4], outputs[4]; /* outputs: pump, valve, belt, flush */
+    queue_t rx, tx;                            /* rx: host -> chip, tx: chip -> host */
+    int xon, isr_high;
+    int32_t input_bits; /* the switch levels last driven (-1: none yet) */
+    uint8_t external_mask[12], external_value[12]; /* by port, A..L: the switches' pins */
+    avr_irq_t *uart_in;
+    uint64_t isr_rise, isr_busy, isr_count, isr_worst, loop_last, loop_count, loop_worst;
+    uint32_t loop_bins[LOOP_BINS];
+    struct pinref { struct chip *chip; int index; } refs[16];
+} chip_t;
+
+static uint32_t queue_size(const queue_t *q) { return q->head - q->tail; }
+
+static void feed(chip_t *c) {
+    while (c->xon && queue_size(&c->rx)) {
+        uint8_t byte = c->rx.data[c->rx.tail++ % QUEUE];
+        avr_raise_irq(c->uart_in, byte);
+    }
+}
+
+static void on_xon(avr_irq_t *irq, uint32_t value, void *param) {
+    chip_t *c = param;
+    c->xon = 1;
+    feed(c);
+}
+
+static void on_xoff(avr_irq_t *irq, uint32_t value, void *param) { ((chip_t *)param)->xon = 0; }
+
+static void on_uart_out(avr_irq_t *irq, uint32_t value, void *param) {
+    chip_t *c = param;
+    if (queue_size(&c->tx) < QUEUE) c->tx.data[c->tx.head++ % QUEUE] = (uint8_t)value;
+}
+
+/* pin refs: 0..3 step, 4..7 dir, 8..11 enable, 12..15 outputs */
+static void on_pin(avr_irq_t *irq, uint32_t value, void *param) {
+    struct pinref *r = param;
+    chip_t *c = r->chip;
+    int i = r->index;
+    if (i < 4) {
+        if (value) c->counts[i] += c->dir[i] ? 1 : -1;
+    } else if (i < 8) {
+        c->dir[i - 4] = value != 0;
+    } else if (i < 12) {
+        c->enable_low[i - 8] = value == 0;
+    } else {
+        c->outputs[i - 12] = value != 0;
+    }
+}
+
+static void on_isr_probe(avr_irq_t *irq, uint32_t value, void *param) {
+    chip_t *c = param;
+    if (value) {
+        c->isr_rise = c->avr->cycle;
+        c->isr_high = 1;
+        return;
+    }
+    if (!c->isr_high) return; /* the pin's setup, not an interrupt */
+    c->isr_high = 0;
+    uint64_t busy = c->avr->cycle - c->isr_rise;
+    c->isr_busy += busy;
+    c->isr_count++;
+    if (busy > c->isr_worst) c->isr_worst = busy;
+}
+
+static void on_loop_probe(avr_irq_t *irq, uint32_t value, void *param) {
+    chip_t *c = param;
+    uint64_t now = c->avr->cycle;
+    if (c->loop_last) {
+        uint64_t period = now - c->loop_last;
+        uint64_t bin = period / 16;
+        c->loop_bins[bin < LOOP_BINS ? bin : LOOP_BINS - 1]++;
+        c->loop_count++;
+        if (period > c->loop_worst) c->loop_worst = period;
+    }
+    c->loop_last = now;
+}
+
+static void watch(chip_t *c, char port, int bit, int index) {
+    c->refs[index].chip = c;
+    c->refs[index].index = index;
+    avr_irq_register_notify(avr_io_getirq(c->avr, AVR_IOCTL_IOPORT_GETIRQ(port), bit), on_pin,
+                            &c->refs[index]);
+}
+
+/* Drive an input pin to `level` as the switch wired to it does: declared external (simavr
+ * otherwise lets the firmware's pull-up win on every write to that port), then raised. */
+static void set_pin(chip_t *c, char port, int bit, int level) {
+    avr_ioport_external_t external = {.name = port, .mask = 0, .value = 0};
+    int k = port - 'A';
+    c->external_mask[k] |= (uint8_t)(1u << bit);
+    if (level) c->external_value[k] |= (uint8_t)(1u << bit);
+    else c->external_value[k] &= (uint8_t)~(1u << bit);
+    external.mask = c->external_mask[k];
+    external.value = c->external_value[k];
+    avr_ioctl(c->avr, AVR_IOCTL_IOPORT_SET_EXTERNAL(port), &external);
+    avr_irq_t *irq = avr_io_getirq(c->avr, AVR_IOCTL_IOPORT_GETIRQ(port), bit);
+    if (c->input_bits < 0) avr_raise_irq(irq, !level); /* an irq ignores its current value */
+    avr_raise_irq(irq, level ? 1 : 0);
+}
+
+chip_t *chip_open(const char *elf, uint32_t hz) {
+    elf_firmware_t firmware;
+    memset(&firmware, 0, sizeof firmware);
+    if (elf_read_firmware(elf, &firmware) != 0) return NULL;
+    avr_t *avr = avr_make_mcu_by_name("atmega2560");
+    if (!avr) return NULL;
+    chip_t *c = calloc(1, sizeof *c);
+    c->avr = avr;
+    c->input_bits = -1;
+    avr_init(avr);
+    avr->frequency = hz;
+    avr->vcc = avr->avcc = avr->aref = 5000;
+    avr->log = 0;
+    avr_load_firmware(avr, &firmware);
+    avr->frequency = hz;
+    /* the limit switches sit on INT3..INT5 (masked: the firmware polls them); simavr 1.6
+     * re-checks a low external interrupt pin every cycle unless told it need not (5x slower) */
+    for (int n = 0; n < 8; n++) avr_extint_set_strict_lvl_trig(avr, n, 0);
+    uint32_t flags = 0;
+    avr_ioctl(avr, AVR_IOCTL_UART_GET_FLAGS('0'), &flags);
+    flags &= ~(AVR_UART_FLAG_STDIO | AVR_UART_FLAG_POLL_SLEEP);
+    avr_ioctl(avr, AVR_IOCTL_UART_SET_FLAGS('0'), &flags);
+    c->uart_in = avr_io_getirq(avr, AVR_IOCTL_UART_GETIRQ('0'), UART_IRQ_INPUT);
+    avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_UART_GETIRQ('0'), UART_IRQ_OUTPUT),
+                            on_uart_out, c);
+    avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_UART_GETIRQ('0'), UART_IRQ_OUT_XON),
+                            on_xon, c);
+    avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_UART_GETIRQ('0'), UART_IRQ_OUT_XOFF),
+                            on_xoff, c);
+    /* RAMPS 1.4: X, Y, Z, E0 step / dir / enable (firmware/board/pins.h) */
+    const char step_port[4] = {'F', 'F', 'L', 'A'}, dir_port[4] = {'F', 'F', 'L', 'A'};
+    const int step_bit[4] = {0, 6, 3, 4}, dir_bit[4] = {1, 7, 1, 6};
+    const char en_port[4] = {'D', 'F', 'K', 'A'};
+    const int en_bit[4] = {7, 2, 0, 2};
+    for (int j = 0; j < 4; j++) {
+        watch(c, step_port[j], step_bit[j], j);
+        watch(c, dir_port[j], dir_bit[j], 4 + j);
+        watch(c, en_port[j], en_bit[j], 8 + j);
+        c->enable_low[j] = 0;
+    }
+    /* pump D10 (PB4), valve D9 (PH6), belt D8 (PH5), flush gate D5 (PE3) */
+    watch(c, 'B', 4, 12);
+    watch(c, 'H', 6, 13);
+    watch(c, 'H', 5, 14);
+    watch(c, 'E', 3, 15);
+    avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ('B'), 7), on_isr_probe, c);
+    avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ('B'), 5), on_loop_probe, c);
+    return c;
+}
+
+void chip_close(chip_t *c) {
+    if (!c) return;
+    avr_terminate(c->avr);
+    free(c);
+}
+
+/* Run to `cycle`; the chip's state after (cpu_Running, cpu_Sleeping, ... cpu_Crashed). */
+int chip_run_until(chip_t *c, uint64_t cycle) {
+    int state = c->avr->state;
+    while (c->avr->cycle < cycle) {
+        state = avr_run(c->avr);
+        if (state == cpu_Done || state == cpu_Crashed) break;
+    }
+    return state;
+}
+
+uint64_t chip_cycle(chip_t *c) { return c->avr->cycle; }
+
+void chip_counts(chip_t *c, int32_t out[4]) { memcpy(out, c->counts, sizeof c->counts); }
+
+/* bit 0: every driver enabled; 1: pump; 2: valve; 3: belt motor; 4: flush gate */
+uint32_t chip_outputs(chip_t *c) {
+    uint32_t bits = c->enable_low[0] && c->enable_low[1] && c->enable_low[2] && c->enable_low[3];
+    for (int i = 0; i < 4; i++) bits |= (uint32_t)c->outputs[i] << (i + 1);
+    return bits;
+}
+
+/* The vacuum gauge on A3 and the load cell amplifier on A4, millivolts. */
+void chip_set_analog(chip_t *c, uint32_t vacuum_mv, uint32_t force_mv) {
+    avr_raise_irq(avr_io_getirq(c->avr, AVR_IOCTL_ADC_GETIRQ, ADC_IRQ_ADC3), vacuum_mv);
+    avr_raise_irq(avr_io_getirq(c->avr, AVR_IOCTL_ADC_GETIRQ, ADC_IRQ_ADC4), force_mv);
+}
+
+/* The protocol's input bits: 0x01 light barrier (D43), 0x02 e-stop (D41), 0x04.. limits
+ * j1..j4 (D3, D14, D18, D2); a set bit drives the pin high (tripped). */
+void chip_set_inputs(chip_t *c, uint32_t bits) {
+    /* only on a change: simavr schedules work per raise on an external interrupt pin
+     * (INT4, INT5, INT3 here), and raising the same level every period slows it 5x */
+    if ((int32_t)bits == c->input_bits) return;
+    set_pin(c, 'L', 6, bits & 0x01);
+    set_pin(c, 'G', 0, bits & 0x02);
+    set_pin(c, 'E', 5, bits & 0x04);
+    set_pin(c, 'J', 1, bits & 0x08);
+    set_pin(c, 'D', 3, bits & 0x10);
+    set_pin(c, 'E', 4, bits & 0x20);
+    c->input_bits = (int32_t)bits;
+}
+
+/* Queue host bytes for UART0's receiver; how many fit. */
+uint32_t chip_uart_write(chip_t *c, const uint8_t *data, uint32_t n) {
+    uint32_t i = 0;
+    for (; i < n && queue_size(&c->rx) < QUEUE; i++) c->rx.data[c->rx.head++ % QUEUE] = data[i];
+    feed(c);
+    return i;
+}
+
+/* Take up to `n` bytes the firmware sent; how many. */
+uint32_t chip_uart_read(chip_t *c, uint8_t *out, uint32_t n) {
+    uint32_t i = 0;
+    for (; i < n && queue_size(&c->tx); i++) out[i] = c->tx.data[c->tx.tail++ % QUEUE];
+    return i;
+}
+
+uint32_t chip_uart_pending(chip_t *c) { return queue_size(&c->rx); }
+
+/* The probes: step interrupts run, their total and worst cycles; main loop periods, the
+ * worst (cycles) and a histogram of them in microseconds (LOOP_BINS bins; the last: more). */
+void chip_probes(chip_t *c, uint64_t out[5]) {
+    out[0] = c->isr_count;
+    out[1] = c->isr_busy;
+    out[2] = c->isr_worst;
+    out[3] = c->loop_count;
+    out[4] = c->loop_worst;
+}
+
+/* Start the probes' statistics afresh (after the firmware's setup, say). */
+void chip_reset_probes(chip_t *c) {
+    c->isr_busy = c->isr_count = c->isr_worst = 0;
+    c->loop_last = c->loop_count = c->loop_worst = 0;
+    memset(c->loop_bins, 0, sizeof c->loop_bins);
+}
+
+uint32_t chip_loop_histogram(chip_t *c, uint32_t *out, uint32_t n) {
+    uint32_t k = n < LOOP_BINS ? n : LOOP_BINS;
+    memcpy(out, c->loop_bins, k * sizeof(uint32_t));
+    return k;
+}

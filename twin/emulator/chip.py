@@ -1,0 +1,150 @@
+"""The firmware's very ELF on a simulated ATmega2560 (simavr), with the RAMPS 1.4 board and
+the cell's wiring around it (firmware/sim/chip.c, built by `make firmware` beside the ELF as
+libarmtwin_chip.so).
+
+The chip has no clock of its own: `run_to(us)` runs it cycle-accurately to that instant of
+its own time (16 cycles per microsecond); the emulator paces it to the wall clock. What the
+board's pins say comes back as step counts, the drivers' enable and the outputs; the plant's
+sensors go in as millivolts and switch levels, and UART0's bytes through byte queues.
+"""
+
+from __future__ import annotations
+
+import ctypes
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import InvalidInput
+from ..link.protocol import BeltMode
+
+#: the board's crystal, Hz
+CLOCK_HZ = 16_000_000
+#: the firmware's transfer functions (firmware/board/sensors.h): the vacuum gauge, Vout =
+#: Vs (0.007652 P + 0.92) with P in kPa (gauge), and the load cell amplifier, 0.5 V + 0.1 V/N
+SUPPLY_MV = 5000.0
+VACUUM_SLOPE, VACUUM_OFFSET = 0.007652, 0.92
+FORCE_ZERO_MV, FORCE_MV_PER_N = 500.0, 100.0
+#: the chip's cpu states (simavr's enum) that end a simulation
+CPU_DONE, CPU_CRASHED = 7, 8
+LIBRARY = "libarmtwin_chip.so"
+
+
+@dataclass(frozen=True)
+class Probes:
+    """Chip-time measurements: step interrupts run and the cycles they took (total, worst);
+    main loop passes and the longest (cycles)."""
+
+    interrupts: int
+    interrupt_cycles: int
+    worst_interrupt_cycles: int
+    loops: int
+    worst_loop_cycles: int
+
+
+def _library(path: Path) -> ctypes.CDLL:
+    lib = ctypes.CDLL(str(path))
+    handle, u32, u64 = ctypes.c_void_p, ctypes.c_uint32, ctypes.c_uint64
+    signatures = {
+        "chip_open": ([ctypes.c_char_p, u32], handle),
+        "chip_close": ([handle], None),
+        "chip_run_until": ([handle, u64], ctypes.c_int),
+        "chip_cycle": ([handle], u64),
+        "chip_counts": ([handle, ctypes.POINTER(ctypes.c_int32)], None),
+        "chip_outputs": ([handle], u32),
+        "chip_set_analog": ([handle, u32, u32], None),
+        "chip_set_inputs": ([handle, u32], None),
+        "chip_uart_write": ([handle, ctypes.c_char_p, u32], u32),
+        "chip_uart_read": ([handle, ctypes.c_char_p, u32], u32),
+        "chip_uart_pending": ([handle], u32),
+        "chip_probes": ([handle, ctypes.POINTER(u64)], None),
+        "chip_reset_probes": ([handle], None),
+        "chip_loop_histogram": ([handle, ctypes.POINTER(u32), u32], u32),
+    }
+    for name, (arguments, result) in signatures.items():
+        function = getattr(lib, name)
+        function.argtypes, function.restype = arguments, result
+    return lib
+
+
+class Chip:
+    """One powered-up board running `elf`; `close()` is the power going off."""
+
+    def __init__(self, elf: Path) -> None:
+        elf = Path(elf)
+        library = elf.with_name(LIBRARY)
+        if not elf.is_file():
+            raise InvalidInput(f"no firmware at {elf}: build it with `make firmware`")
+        if not library.is_file():
+            raise InvalidInput(f"no {LIBRARY} beside {elf}: build it with `make firmware`")
+        self._lib = _library(library)
+        self._chip = self._lib.chip_open(str(elf).encode(), CLOCK_HZ)
+        if not self._chip:
+            raise InvalidInput(f"simavr could not load {elf} as an ATmega2560")
+        self._counts = (ctypes.c_int32 * 4)()
+        self._buffer = ctypes.create_string_buffer(65536)
+        self.crashed = False
+        self.set_inputs(0)
+
+    @property
+    def now_us(self) -> float:
+        """The chip's time since power-up, us."""
+        return self._lib.chip_cycle(self._chip) / (CLOCK_HZ / 1e6)
+
+    def run_to(self, us: float) -> None:
+        """Run the chip to `us` of its own time (cycle-accurate)."""
+        state = self._lib.chip_run_until(self._chip, int(us * CLOCK_HZ / 1e6))
+        self.crashed = self.crashed or state in (CPU_DONE, CPU_CRASHED)
+
+    def counts(self) -> np.ndarray:
+        """The step pulses each driver was given, signed by its direction pin (counts)."""
+        self._lib.chip_counts(self._chip, self._counts)
+        return np.array(self._counts[:], dtype=float)
+
+    def outputs(self) -> tuple[bool, bool, BeltMode]:
+        """(drives enabled, vacuum pump on, conveyor mode) from the pins."""
+        bits = self._lib.chip_outputs(self._chip)
+        belt = BeltMode.STOP if not bits & 0x08 else (
+            BeltMode.FLUSH if bits & 0x10 else BeltMode.INDEX)
+        return bool(bits & 0x01), bool(bits & 0x02), belt
+
+    def set_sensors(self, vacuum_kpa: float, force_n: float) -> None:
+        """The vacuum gauge (kPa, gauge) and the load cell (N) as their sensors' voltages."""
+        vacuum = SUPPLY_MV * (VACUUM_SLOPE * vacuum_kpa + VACUUM_OFFSET)
+        force = FORCE_ZERO_MV + FORCE_MV_PER_N * force_n
+        self._lib.chip_set_analog(self._chip, int(np.clip(vacuum, 0, SUPPLY_MV)),
+                                  int(np.clip(force, 0, SUPPLY_MV)))
+
+    def set_inputs(self, bits: int) -> None:
+        """The switches, as the protocol's input bits (a set bit: the pin reads high)."""
+        self._lib.chip_set_inputs(self._chip, int(bits))
+
+    def write(self, data: bytes) -> int:
+        """Queue bytes for UART0's receiver; how many fit (64 KiB queued at most)."""
+        return int(self._lib.chip_uart_write(self._chip, data, len(data)))
+
+    def read(self) -> bytes:
+        """What the firmware sent on UART0 since the last read."""
+        n = self._lib.chip_uart_read(self._chip, self._buffer, len(self._buffer))
+        return self._buffer.raw[:n]
+
+    def probes(self) -> Probes:
+        out = (ctypes.c_uint64 * 5)()
+        self._lib.chip_probes(self._chip, out)
+        return Probes(*(int(v) for v in out))
+
+    def reset_probes(self) -> None:
+        """Start the probes' statistics afresh."""
+        self._lib.chip_reset_probes(self._chip)
+
+    def loop_histogram(self) -> np.ndarray:
+        """Main loop periods, a count per microsecond of chip time (the last bin: longer)."""
+        out = (ctypes.c_uint32 * 4096)()
+        n = self._lib.chip_loop_histogram(self._chip, out, 4096)
+        return np.array(out[:n], dtype=np.int64)
+
+    def close(self) -> None:
+        if self._chip:
+            self._lib.chip_close(self._chip)
+            self._chip = None

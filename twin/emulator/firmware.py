@@ -1,0 +1,123 @@
+"""The emulator with the firmware in place of the Python controller model: the very ELF one
+would flash runs on a simulated ATmega2560 (twin/emulator/chip.py), between the same pty and
+the same pybullet plant.
+
+Each control period the chip runs one period of its own time, cycle-accurate: the bytes the
+host wrote reach its UART (at 1,000,000 baud, as the board's), its step pulses move the
+plant's joints (a stalled joint misses them: the firmware, without encoders, cannot tell),
+and the plant's vacuum, load cell, limit switches, light barrier and e-stop button drive its
+pins. What it sends goes to the host frame by frame, through the injected faults. The cell's
+vision reports (PART) are not the board's: the emulator still makes them, between frames.
+
+The steppers know where the joints are only from where they started: the firmware assumes
+the arm powers up parked in the "home" pose (firmware/core/controller.h kParkPose), which is
+where the emulator starts the plant. After the power goes (vanish), the arm's brakes hold
+wherever it stood and the firmware comes back believing it is parked: the twin sees a
+controller restart with the arm somewhere else, as on a real arm without encoders.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+
+from ..link.framing import Decoder
+from ..link.protocol import COUNTS_PER_RAD, BeltMode, ProtocolError, State, decode
+from .chip import Chip
+from .server import Emulator, EmulatorSettings
+
+
+class FirmwareEmulator(Emulator):
+    """Runs `elf` on the simulated chip behind the pty, with the plant, until `stop()`."""
+
+    def __init__(self, settings: EmulatorSettings, elf: Path) -> None:
+        self.elf = Path(elf)
+        self.chip: Chip | None = None
+        self._rx = b""  # host bytes of an unfinished frame
+        self._tx = b""  # chip bytes of an unfinished frame
+        self._seen = Decoder()  # reads the chip's frames, for the state in `truth`
+        self._state = "BOOT"
+        self._powered_us: int | None = None  # the device clock at power-up, us
+        super().__init__(settings)
+        self._park = np.rint(self.model.pose("home") * COUNTS_PER_RAD)
+
+    def _power_up(self) -> None:
+        if self.chip is not None:
+            self.chip.close()
+        self.chip = Chip(self.elf)
+        self._powered_us = None  # set by the first period
+        self._rx = self._tx = b""
+        self._state = "BOOT"
+
+    def _power_down(self) -> None:
+        if self.chip is not None:
+            self.chip.close()
+            self.chip = None
+
+    def controller_state(self) -> str:
+        return self._state
+
+    def _receive(self) -> None:
+        assert self.master is not None and self.chip is not None
+        try:
+            data = self._rx + os.read(self.master, 65536)
+        except (BlockingIOError, OSError):
+            return
+        *frames, self._rx = data.split(b"\x00")
+        for body in frames:
+            if not body:
+                continue  # the delimiters between frames
+            if self.random.random() < self.faults.drop:
+                self.counters["rx_dropped"] += 1
+                continue
+            self.counters["rx_frames"] += 1
+            if self.chip.write(b"\x00" + body + b"\x00") < len(body) + 2:
+                self.counters["protocol_errors"] += 1  # the chip's queue is full: lost
+
+    def _deliver(self, until_us: int | None) -> None:
+        """Frames reach the chip's UART as they are read (see `_receive`)."""
+
+    def _send_state(self) -> None:
+        """The firmware sends its own STATE at its configured rate."""
+
+    def _tick(self) -> None:
+        chip = self.chip
+        assert chip is not None
+        self.plant.stalled = [i in self.faults.stalled for i in range(4)]
+        self.plant.leak = self.faults.leak
+        if self.vanished_until is not None:  # no power: brakes hold, valve vents
+            self.plant.pump = False
+            self.plant.belt_mode = BeltMode.STOP
+            self.plant.step(None)
+            return
+        chip.set_inputs(int(self._inputs()))
+        chip.set_sensors(self.plant.pressure_kpa, self.plant.contact_force())
+        if self._powered_us is None:
+            self._powered_us = self.clock_us
+        chip.run_to(self.clock_us - self._powered_us)
+        drives, pump, belt = chip.outputs()
+        self.plant.pump = pump
+        self.plant.belt_mode = belt if drives else BeltMode.STOP
+        self.feeder.step()
+        target = (self._park + chip.counts()) / COUNTS_PER_RAD
+        self.plant.step(target if drives else None)
+        self._take_output(chip.read())
+
+    def _take_output(self, data: bytes) -> None:
+        """The chip's bytes, frame by frame, to the outgoing queue."""
+        *frames, self._tx = (self._tx + data).split(b"\x00")
+        for body in frames:
+            if not body:
+                continue
+            frame = b"\x00" + body + b"\x00"
+            for decoded in self._seen.feed(frame):
+                try:
+                    message = decode(decoded)
+                except ProtocolError:
+                    continue
+                if isinstance(message, State):
+                    self._state = message.state.name
+            if self.master is not None:
+                self._queue_frame(bytearray(frame))
