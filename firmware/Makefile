@@ -11,10 +11,11 @@ OBJDIR = build
 LOCAL_INO_SRCS =
 LOCAL_C_SRCS =
 LOCAL_CPP_SRCS = $(wildcard core/*.cpp board/*.cpp)
-# Debian's avr-libc lacks DECIMAL_DIG, which the core's WString.cpp needs; UART buffers of
-# 256 bytes so a STATE frame (58 bytes on the wire) and the acks queue without waiting
-CPPFLAGS += -DDECIMAL_DIG=17 -DSERIAL_TX_BUFFER_SIZE=256 -DSERIAL_RX_BUFFER_SIZE=256
+# Debian's avr-libc lacks DECIMAL_DIG, which the core's WString.cpp needs
+CPPFLAGS += -DDECIMAL_DIG=17
 CXXFLAGS_STD = -std=gnu++11
+# speed over size: flash is 5 % used, and -Os makes every shift a loop
+OPTIMIZATION_LEVEL = 2
 include /usr/share/arduino/Arduino.mk
 
 SIM_LIB = $(OBJDIR)/libarmtwin_chip.so

@@ -80,8 +80,9 @@ def _start(app: FastAPI, settings: Settings, stack: contextlib.ExitStack) -> Non
     stack.callback(tokens.close)
     emulator = None
     if not settings.serial_port:
+        firmware = ("--firmware", str(settings.firmware.resolve())) if settings.firmware else ()
         emulator = EmulatorProcess(data / "emulator", "--pieces", str(settings.pieces),
-                                   "--holed", str(settings.holed))
+                                   "--holed", str(settings.holed), *firmware)
         stack.callback(emulator.close)
     url = settings.serial_port or str(emulator.link)  # type: ignore[union-attr]
     database = data / "twin.db"

@@ -37,6 +37,10 @@ class Settings:
     serial_port: str | None = _setting(None, "a real controller (/dev/ttyACM0, "
                                        "/dev/serial/by-id/..., any pyserial URL); unset: the "
                                        "emulator")
+    firmware: Path | None = _setting(None, "with the emulator: run this firmware build "
+                                     "(firmware/build/armtwin.elf, from `make firmware`) on a "
+                                     "simulated ATmega2560 in place of the Python controller "
+                                     "model")
     baudrate: int = _setting(1_000_000, "the serial link's baud rate")
     rate_hz: float = _setting(100.0, "the control loop's rate, Hz")
     admin_token: str | None = _setting(None, "the admin token (16+ characters), from "
@@ -70,6 +74,10 @@ class Settings:
             raise InvalidInput("max_body_bytes >= 1024, lease_seconds > 0, telemetry_queue >= 4")
         if self.pieces < 0 or not 0.0 <= self.holed <= 1.0:
             raise InvalidInput("pieces >= 0 and holed in [0, 1]")
+        if self.firmware is not None and (self.serial_port or not self.firmware.is_file()):
+            raise InvalidInput(f"firmware: {self.firmware} is not a file (build it with `make "
+                               f"firmware`), or a serial port is set too (the firmware runs "
+                               f"in the emulator)")
         if not 0.05 <= self.cell_speed <= 1.0:
             raise InvalidInput("cell_speed must be in [0.05, 1]")
         if self.admin_token is not None and len(self.admin_token) < 16:
@@ -131,7 +139,7 @@ def _convert(name: str, raw: str) -> object:
             return int(raw)
         if name in ("rate_hz", "lease_seconds", "holed", "cell_speed", "header_timeout"):
             return float(raw)
-        if name in ("data_dir", "admin_token_file"):
+        if name in ("data_dir", "admin_token_file", "firmware"):
             return Path(raw)
         if name == "cors_origins":
             return tuple(o.strip() for o in raw.split(",") if o.strip())

@@ -30,3 +30,17 @@ def host_program(folder: Path, name: str) -> Callable[[list[str]], list[str]]:
         return done.stdout.splitlines()
 
     return run
+
+
+def firmware_elf() -> Path:
+    """The firmware built for the board (firmware/build/armtwin.elf) and the simulated board
+    beside it, by `make firmware` (Debian's avr toolchain and simavr, as `make test` installs);
+    a missing toolchain is a failure, not a skip."""
+    for tool in ("avr-gcc", "pkg-config"):
+        if shutil.which(tool) is None:
+            pytest.fail(f"{tool} is needed to build the firmware: `make firmware-deps`")
+    done = subprocess.run(["make", "-s", "-C", str(FIRMWARE)], capture_output=True, text=True,
+                          timeout=600)
+    if done.returncode != 0:
+        pytest.fail(f"make -C firmware failed:\n{done.stdout[-2000:]}\n{done.stderr[-2000:]}")
+    return FIRMWARE / "build" / "armtwin.elf"

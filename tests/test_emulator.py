@@ -1,5 +1,7 @@
 """The host link against the emulator on a real pty: enable, stream the seed's trajectory,
-watchdog, e-stop, suction on a part, fault injection, and the device vanishing."""
+watchdog, e-stop, suction on a part, fault injection, and the device vanishing. Each test
+runs twice: on the emulator's Python controller model and on the firmware itself (the very
+ELF, on a simulated ATmega2560); one behaviour, two implementations."""
 
 from __future__ import annotations
 
@@ -28,12 +30,20 @@ from twin.link.transport import SerialLink
 from twin.sync.estimator import DeviceClock
 from twin.trajectory import JointTrajectory, plan_joint
 
+from .firmware_host import firmware_elf
+
 STREAM_HZ = 100.0
 
 
+@pytest.fixture(scope="module", params=["model", "firmware"])
+def controller(request) -> tuple[str, ...]:
+    """The emulator's flags for each controller: the Python model, or the firmware's ELF."""
+    return () if request.param == "model" else ("--firmware", str(firmware_elf()))
+
+
 @pytest.fixture
-def emulator(tmp_path):
-    process = EmulatorProcess(tmp_path, "--part", "0", "0.9")
+def emulator(tmp_path, controller):
+    process = EmulatorProcess(tmp_path, "--part", "0", "0.9", *controller)
     yield process
     process.close()
 
@@ -151,14 +161,19 @@ def test_suction_holds_a_part_only_when_sealed(link, emulator, model):
     assert link.latest()[0].inputs & Inputs.PART_PRESENT  # the part fell back on the belt
 
 
-def test_a_stalled_joint_stays_put_while_the_others_move(link, emulator, model):
+def test_a_stalled_joint_stays_put_while_the_others_move(link, emulator, model, controller):
     q = enable(link)
     emulator.command(cmd="faults", stalled=[1])  # j2 misses its steps
     goal = q + np.array([0.3, 0.2, 0.0, 0.0])
     stream(link, plan_joint(model, q, goal, "quintic", 1.0))
     now = np.array(link.latest()[0].position)
-    assert abs(now[0] - goal[0]) < 0.01
-    assert abs(now[1] - q[1]) < 0.005  # the stalled joint did not follow
+    truth = np.array(emulator.command(cmd="truth")["q"])
+    assert abs(now[0] - goal[0]) < 0.01 and abs(truth[0] - goal[0]) < 0.01
+    assert abs(truth[1] - q[1]) < 0.005  # the stalled joint did not follow
+    if controller:  # the firmware counts its own steps (no encoders): it cannot tell
+        assert abs(now[1] - goal[1]) < 0.01
+    else:  # the model reads encoders
+        assert abs(now[1] - q[1]) < 0.005
 
 
 def test_dropped_and_corrupted_frames_are_counted_not_fatal(link, emulator):
@@ -195,8 +210,8 @@ def test_vanish_and_return_is_survived_with_reconnection(link, emulator):
     assert link.wait_ack(link.send(Enable(True)), 1.0).result == AckResult.OK
 
 
-def test_estop_button_latches_until_released(tmp_path):
-    process = EmulatorProcess(tmp_path, "--estop")
+def test_estop_button_latches_until_released(tmp_path, controller):
+    process = EmulatorProcess(tmp_path, "--estop", *controller)
     try:
         with SerialLink(str(process.link)) as link:
             link.wait_connected(5.0)

@@ -4,6 +4,7 @@
 // kControlUs, sends STATE at the configured rate, reads the inputs and drives the outputs;
 // the step interrupt (stepper.cpp) makes the pulses.
 #include <Arduino.h>
+#include <string.h>
 
 #include "../core/controller.h"
 #include "../core/framing.h"
@@ -11,13 +12,15 @@
 #include "pins.h"
 #include "sensors.h"
 #include "stepper.h"
+#include "uart.h"
 
 using namespace armtwin;
 
 namespace {
 
-constexpr uint32_t kBaud = 1000000;
-constexpr uint32_t kControlUs = 1000;  // the control period (PID, slew, step goals)
+// the control period (PID, slew, step goals): 500 Hz; a period's float arithmetic takes
+// ~12,000 cycles, 75 % of the chip at 1 kHz (tests/bench/bench_firmware.py)
+constexpr uint32_t kControlUs = 4000;
 
 Controller instance(0);  // powered up at 0 us of the chip's clock (micros())
 Controller* const controller = &instance;
@@ -27,20 +30,16 @@ Message message;
 uint16_t tx_seq[3];  // STATE, ACK, PART: each type numbered on its own (losses show as gaps)
 uint32_t next_control_us, next_state_us;
 uint8_t wire[kMaxFrame];
-uint32_t tx_full = 0;  // frames not sent: the UART's buffer had no room
 
-// Send a message if the transmit buffer has room for all of it (never block the loop).
-void send(const Message& m, uint8_t slot) {
-    Frame out;
-    out.kind = m.kind;
-    out.length = static_cast<uint8_t>(encode(m, out.payload));
+Frame out;  // the frame being sent
+
+// Send `out` (its kind, length and payload set) if the transmit buffer has room for all of
+// it (never block the loop: a frame that does not fit is lost, and shows as a gap in its
+// type's sequence numbers).
+void send(uint8_t slot) {
     out.seq = ++tx_seq[slot];
     size_t n = encode_frame(out, wire);
-    if (static_cast<size_t>(Serial.availableForWrite()) < n) {
-        ++tx_full;
-        return;
-    }
-    Serial.write(wire, n);
+    board::uart_write(wire, n);
 }
 
 void ack(uint8_t kind, uint16_t seq, AckResult result) {
@@ -50,27 +49,36 @@ void ack(uint8_t kind, uint16_t seq, AckResult result) {
     m.fields[0].i = kind;
     m.fields[1].i = seq;
     m.fields[2].i = result;
-    send(m, 1);
+    out.kind = ACK;
+    out.length = static_cast<uint8_t>(encode(m, out.payload));
+    send(1);
 }
 
+// Append a value's bytes (little-endian, as the wire and the AVR) at `at`.
+template <typename T>
+void put(uint8_t*& at, T value) {
+    memcpy(at, &value, sizeof value);
+    at += sizeof value;
+}
+
+// STATE, packed field by field ("I4i4fffBBBH", as messages.cpp's layout): the generic
+// encoder's Message costs ~10,000 cycles more, 2.5 % of the chip at 250 Hz.
 void send_state(uint32_t now_us) {
     int32_t counts[kJoints];
     board::stepper_position(counts);
-    Message m{};
-    m.kind = STATE;
-    m.count = 15;
-    m.fields[0].i = now_us;
-    for (int j = 0; j < kJoints; ++j) {
-        m.fields[1 + j].i = counts[j];
-        m.fields[5 + j].f = controller->rate[j];  // no encoders: the commanded step rate
-    }
-    m.fields[9].f = board::vacuum_kpa();
-    m.fields[10].f = board::force_n();
-    m.fields[11].i = board::inputs();
-    m.fields[12].i = controller->state;
-    m.fields[13].i = controller->fault;
-    m.fields[14].i = controller->last_setpoint;
-    send(m, 0);
+    uint8_t* at = out.payload;
+    put(at, now_us);
+    for (int j = 0; j < kJoints; ++j) put(at, counts[j]);
+    for (int j = 0; j < kJoints; ++j) put(at, controller->rate[j]);  // no encoders: the
+    put(at, board::vacuum_kpa());                                      // step rates
+    put(at, board::force_n());
+    put(at, board::inputs());
+    put(at, static_cast<uint8_t>(controller->state));
+    put(at, static_cast<uint8_t>(controller->fault));
+    put(at, controller->last_setpoint);
+    out.kind = STATE;
+    out.length = static_cast<uint8_t>(at - out.payload);
+    send(0);
 }
 
 void drive_outputs() {
@@ -85,9 +93,10 @@ void drive_outputs() {
 }
 
 void receive(uint32_t now_us) {
-    int budget = 64;  // bytes per pass: the control period is never held up by a flood
-    while (budget-- > 0 && Serial.available() > 0) {
-        if (!decoder.feed(static_cast<uint8_t>(Serial.read()), frame)) continue;
+    int budget = 256;  // bytes per pass: a flood never holds the control period up long
+    uint8_t byte;
+    while (budget-- > 0 && board::uart_read(byte)) {
+        if (!decoder.feed(byte, frame)) continue;
         if (decode(frame.kind, frame.payload, frame.length, message) != Refusal::NONE) {
             continue;  // intact but unreadable: counted by the host's missing ack
         }
@@ -101,6 +110,7 @@ void receive(uint32_t now_us) {
 }
 
 void control(uint32_t now_us) {
+    PROBE_CONTROL_PORT |= _BV(PROBE_CONTROL_BIT);
     int32_t counts[kJoints], goal[kJoints];
     board::stepper_position(counts);
     controller->tick(now_us, counts, board::inputs(), goal);
@@ -110,6 +120,7 @@ void control(uint32_t now_us) {
         board::stepper_goal(goal, kControlUs);
     }
     drive_outputs();
+    PROBE_CONTROL_PORT &= static_cast<uint8_t>(~_BV(PROBE_CONTROL_BIT));
 }
 
 }  // namespace
@@ -124,7 +135,7 @@ void setup() {
     for (int j = 0; j < kJoints; ++j) park[j] = static_cast<int32_t>(lrintf(kParkPose[j] * kCountsPerRad));
     board::stepper_begin(park);
     drive_outputs();
-    Serial.begin(kBaud);
+    board::uart_begin();
     next_control_us = next_state_us = micros();
 }
 

@@ -44,8 +44,11 @@ constexpr uint8_t kAdcVacuum = 3;                  // A3 (AUX-1): the vacuum gau
 constexpr uint8_t kAdcForce = 4;                   // A4 (AUX-1): the load cell amplifier
 
 // Timing probes for the benchmark (a scope on the real board, simavr's pin watch here):
-// high while the step interrupt runs (D13, the LED) and toggled once per main loop (D11).
+// high while the step interrupt runs (D13, the LED) and while a control period runs (D12),
+// toggled once per main loop (D11).
 #define PROBE_ISR_PORT PORTB
 #define PROBE_ISR_BIT 7
+#define PROBE_CONTROL_PORT PORTB
+#define PROBE_CONTROL_BIT 6
 #define PROBE_LOOP_PORT PORTB
 #define PROBE_LOOP_BIT 5

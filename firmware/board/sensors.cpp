@@ -8,7 +8,7 @@ namespace board {
 
 namespace {
 
-volatile uint16_t raw_[2] = {0, 0};  // the last reading of each channel, 0..1023
+uint16_t raw_[2] = {0, 0};           // the last reading of each channel, 0..1023
 uint8_t channel_ = 0;                // 0: vacuum, 1: force
 
 void start(uint8_t adc) {
@@ -17,7 +17,11 @@ void start(uint8_t adc) {
     ADCSRA |= _BV(ADSC);
 }
 
-float volts(uint16_t raw) { return raw * (5.0f / 1023.0f); }
+// the transfer functions (sensors.h) folded into one multiply and one add per reading
+constexpr float kKpaPerCount = 1.0f / (1023.0f * kVacuumSlope);
+constexpr float kKpaAtZero = -kVacuumOffset / kVacuumSlope;
+constexpr float kNewtonPerCount = 5.0f / (1023.0f * kForceVoltsPerN);
+constexpr float kNewtonAtZero = -kForceZeroV / kForceVoltsPerN;
 
 }  // namespace
 
@@ -36,20 +40,21 @@ void sensors_poll() {
     start(channel_ == 0 ? kAdcVacuum : kAdcForce);
 }
 
-float vacuum_kpa() { return (volts(raw_[0]) / 5.0f - kVacuumOffset) / kVacuumSlope; }
+float vacuum_kpa() { return raw_[0] * kKpaPerCount + kKpaAtZero; }
 
 float force_n() {
-    float f = (volts(raw_[1]) - kForceZeroV) / kForceVoltsPerN;
+    float f = raw_[1] * kNewtonPerCount + kNewtonAtZero;
     return f < 0.0f ? 0.0f : f;
 }
 
-uint8_t inputs() {
+uint8_t inputs() {  // the pins read directly (pins.h), not through digitalRead's tables
     uint8_t bits = 0;
-    if (digitalRead(kPinBarrier) == HIGH) bits |= 0x01;
-    if (digitalRead(kPinEstop) == HIGH) bits |= 0x02;
-    for (uint8_t j = 0; j < 4; ++j) {
-        if (digitalRead(kPinLimit[j]) == HIGH) bits |= static_cast<uint8_t>(0x04 << j);
-    }
+    if (PINL & _BV(6)) bits |= 0x01;  // D43: the light barrier
+    if (PING & _BV(0)) bits |= 0x02;  // D41: the e-stop button
+    if (PINE & _BV(5)) bits |= 0x04;  // D3: j1's limit
+    if (PINJ & _BV(1)) bits |= 0x08;  // D14: j2's
+    if (PIND & _BV(3)) bits |= 0x10;  // D18: j3's
+    if (PINE & _BV(4)) bits |= 0x20;  // D2: j4's
     return bits;
 }
 

@@ -33,7 +33,7 @@ void stepper_begin(const int32_t start[4]) {
     DDRL |= _BV(J3_STEP_BIT) | _BV(J3_DIR_BIT);
     DDRK |= _BV(J3_EN_BIT);
     DDRA |= _BV(J4_STEP_BIT) | _BV(J4_DIR_BIT) | _BV(J4_EN_BIT);
-    DDRB |= _BV(PROBE_ISR_BIT) | _BV(PROBE_LOOP_BIT);
+    DDRB |= _BV(PROBE_ISR_BIT) | _BV(PROBE_CONTROL_BIT) | _BV(PROBE_LOOP_BIT);
     stepper_enable(false);
     TCCR1A = 0;
     TCCR1B = _BV(WGM12) | _BV(CS10);  // CTC on OCR1A, no prescaler
@@ -54,14 +54,14 @@ void stepper_goal(const int32_t goal[4], uint32_t period_us) {
     // step per interrupt, and the goal is reached in later periods)
     uint32_t ticks = period_us * (kStepHz / 1000) / 1000;
     if (ticks == 0) ticks = 1;
+    uint16_t per_count = static_cast<uint16_t>(65535 / ticks);  // phase per step, one divide
     int32_t position[4];
     stepper_position(position);
     uint16_t rate[4];
     for (uint8_t j = 0; j < 4; ++j) {
         int32_t d = goal[j] - position[j];
         uint32_t distance = static_cast<uint32_t>(d < 0 ? -d : d);
-        rate[j] = distance >= ticks ? 0xFFFF
-                                    : static_cast<uint16_t>((distance << 16) / ticks);
+        rate[j] = distance >= ticks ? 0xFFFF : static_cast<uint16_t>(distance * per_count);
     }
     ATOMIC_BLOCK(ATOMIC_RESTORESTATE) {
         for (uint8_t j = 0; j < 4; ++j) {

@@ -5,7 +5,8 @@
 namespace armtwin {
 
 namespace {
-constexpr float kDeadband = 1.5f / kCountsPerRad;  // no hunting around the last count
+constexpr float kRadPerCount = 1.0f / kCountsPerRad;
+constexpr float kDeadband = 1.5f * kRadPerCount;  // no hunting around the last count
 
 float clamp(float v, float lo, float hi) { return v < lo ? lo : (v > hi ? hi : v); }
 }  // namespace
@@ -128,20 +129,22 @@ void Controller::tick(uint32_t now_us, const int32_t counts[kJoints], uint8_t in
         const Settings& s = settings;
         float age = static_cast<float>(now_us - target_us_ < kSetpointHorizonUs
                                            ? now_us - target_us_ : kSetpointHorizonUs) * 1e-6f;
+        float per_dt = 1.0f / dt;  // one division per period (an AVR divides in ~500 cycles)
+        float counts_per_dt = dt * kCountsPerRad;
         for (int j = 0; j < kJoints; ++j) {
             float wanted = 0.0f;
             if (state == ENABLED) {
-                float position = static_cast<float>(counts[j]) / kCountsPerRad;
+                float position = static_cast<float>(counts[j]) * kRadPerCount;
                 float target = has_target_
                     ? clamp(target_[j] + feedforward_[j] * age, s.lower[j], s.upper[j])
                     : position;
                 float error = target - position;
                 if (fabsf(error) < kDeadband) error = 0.0f;
                 integral_[j] += error * dt;
-                float derivative = (error - last_error_[j]) / dt;
-                last_error_[j] = error;
                 wanted = (has_target_ ? feedforward_[j] : 0.0f) + s.kp[j] * error +
-                         s.ki[j] * integral_[j] + s.kd[j] * derivative;
+                         s.ki[j] * integral_[j];
+                if (s.kd[j] != 0.0f) wanted += s.kd[j] * (error - last_error_[j]) * per_dt;
+                last_error_[j] = error;
             } else {
                 integral_[j] = 0.0f;  // decelerate to a stop
             }
@@ -152,7 +155,7 @@ void Controller::tick(uint32_t now_us, const int32_t counts[kJoints], uint8_t in
                 float step = s.max_acceleration[j] * dt;
                 rate[j] += clamp(wanted - rate[j], -step, step);
             }
-            steps_[j] += rate[j] * dt * kCountsPerRad;
+            steps_[j] += rate[j] * counts_per_dt;
         }
     }
     for (int j = 0; j < kJoints; ++j) steps[j] = static_cast<int32_t>(lrintf(steps_[j]));

@@ -14,8 +14,9 @@
 namespace armtwin {
 
 constexpr int kJoints = 4;
-// 200 full steps x 16 microsteps x a 20:1 gearbox per turn: 98 microrad per count
-constexpr float kCountsPerRad = 200.0f * 16.0f * 20.0f / (2.0f * 3.14159265358979f);
+// 200 full steps x 4 microsteps x a 20:1 gearbox per turn: 393 microrad per count (as
+// twin/link/protocol.py's COUNTS_PER_RAD; 16 microsteps do not fit: README.md "Budget")
+constexpr float kCountsPerRad = 200.0f * 4.0f * 20.0f / (2.0f * 3.14159265358979f);
 constexpr uint32_t kBootUs = 100000;          // power-up to IDLE
 // Without encoders the step generators know where the joints are only from where they
 // started: the arm powers up parked in the URDF's "home" pose (rad), on its park bracket

@@ -79,8 +79,8 @@ Refusal decode(uint8_t kind, const uint8_t* payload, size_t length, Message& mes
         Value& value = message.fields[message.count++];
         value.i = 0;
         value.f = 0.0f;
-        uint32_t raw = 0;
-        for (size_t b = 0; b < width(code); ++b) raw |= static_cast<uint32_t>(payload[at + b]) << (8 * b);
+        uint32_t raw = 0;  // little-endian on the wire, as on the AVR and x86-64
+        memcpy(&raw, payload + at, width(code));
         at += width(code);
         if (code == 'f') {
             memcpy(&value.f, &raw, sizeof(float));
@@ -107,7 +107,8 @@ size_t encode(const Message& message, uint8_t* out) {
         } else {
             raw = static_cast<uint32_t>(value.i);
         }
-        for (size_t b = 0; b < width(code); ++b) out[at++] = static_cast<uint8_t>(raw >> (8 * b));
+        memcpy(out + at, &raw, width(code));  // little-endian, as the wire
+        at += width(code);
     });
     return at;
 }

@@ -4,8 +4,8 @@
  * pins and the MOSFET outputs, drives the analog inputs (millivolts) and the switches, and
  * carries UART0's bytes both ways through byte queues. It has no clock of its own: the
  * caller runs the chip to a cycle (twin/emulator/chip.py paces it to the wall clock), and
- * probes two pins the firmware raises in its step interrupt and toggles per main loop, so
- * the interrupt's cycles and the loop's period are measured in chip time. Pins: pins.h. */
+ * probes three pins the firmware raises in its step interrupt and its control period and
+ * toggles per main loop, so their cycles and the loop's period are measured in chip time. Pins: pins.h. */
 #include <stdint.h>
 #include <stdlib.h>
 #include <string.h>
@@ -23,16 +23,21 @@
 
 typedef struct { uint8_t data[QUEUE]; uint32_t head, tail; } queue_t;
 
+/* a pin the firmware holds high while it is busy: how often, how long in all, the longest */
+typedef struct { struct chip *chip; uint64_t rise, busy, count, worst; int high; } busy_t;
+
 typedef struct chip {
     avr_t *avr;
     int32_t counts[4];
     uint8_t dir[4], enable_low[4], outputs[4]; /* outputs: pump, valve, belt, flush */
     queue_t rx, tx;                            /* rx: host -> chip, tx: chip -> host */
-    int xon, isr_high;
+    int xon;
     int32_t input_bits; /* the switch levels last driven (-1: none yet) */
     uint8_t external_mask[12], external_value[12]; /* by port, A..L: the switches' pins */
     avr_irq_t *uart_in;
-    uint64_t isr_rise, isr_busy, isr_count, isr_worst, loop_last, loop_count, loop_worst;
+    uint64_t last_step; /* the cycle of the last step pulse on any driver */
+    busy_t isr, control; /* the step interrupt (PB7) and the control period (PB6) */
+    uint64_t loop_last, loop_count, loop_worst;
     uint32_t loop_bins[LOOP_BINS];
     struct pinref { struct chip *chip; int index; } refs[16];
 } chip_t;
@@ -65,7 +70,10 @@ static void on_pin(avr_irq_t *irq, uint32_t value, void *param) {
     chip_t *c = r->chip;
     int i = r->index;
     if (i < 4) {
-        if (value) c->counts[i] += c->dir[i] ? 1 : -1;
+        if (value) {
+            c->counts[i] += c->dir[i] ? 1 : -1;
+            c->last_step = c->avr->cycle;
+        }
     } else if (i < 8) {
         c->dir[i - 4] = value != 0;
     } else if (i < 12) {
@@ -75,19 +83,19 @@ static void on_pin(avr_irq_t *irq, uint32_t value, void *param) {
     }
 }
 
-static void on_isr_probe(avr_irq_t *irq, uint32_t value, void *param) {
-    chip_t *c = param;
+static void on_busy_probe(avr_irq_t *irq, uint32_t value, void *param) {
+    busy_t *b = param;
     if (value) {
-        c->isr_rise = c->avr->cycle;
-        c->isr_high = 1;
+        b->rise = b->chip->avr->cycle;
+        b->high = 1;
         return;
     }
-    if (!c->isr_high) return; /* the pin's setup, not an interrupt */
-    c->isr_high = 0;
-    uint64_t busy = c->avr->cycle - c->isr_rise;
-    c->isr_busy += busy;
-    c->isr_count++;
-    if (busy > c->isr_worst) c->isr_worst = busy;
+    if (!b->high) return; /* the pin's setup, not a busy spell */
+    b->high = 0;
+    uint64_t busy = b->chip->avr->cycle - b->rise;
+    b->busy += busy;
+    b->count++;
+    if (busy > b->worst) b->worst = busy;
 }
 
 static void on_loop_probe(avr_irq_t *irq, uint32_t value, void *param) {
@@ -171,7 +179,11 @@ chip_t *chip_open(const char *elf, uint32_t hz) {
     watch(c, 'H', 6, 13);
     watch(c, 'H', 5, 14);
     watch(c, 'E', 3, 15);
-    avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ('B'), 7), on_isr_probe, c);
+    c->isr.chip = c->control.chip = c;
+    avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ('B'), 7), on_busy_probe,
+                            &c->isr);
+    avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ('B'), 6), on_busy_probe,
+                            &c->control);
     avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ('B'), 5), on_loop_probe, c);
     return c;
 }
@@ -242,18 +254,25 @@ uint32_t chip_uart_read(chip_t *c, uint8_t *out, uint32_t n) {
 uint32_t chip_uart_pending(chip_t *c) { return queue_size(&c->rx); }
 
 /* The probes: step interrupts run, their total and worst cycles; main loop periods, the
- * worst (cycles) and a histogram of them in microseconds (LOOP_BINS bins; the last: more). */
-void chip_probes(chip_t *c, uint64_t out[5]) {
-    out[0] = c->isr_count;
-    out[1] = c->isr_busy;
-    out[2] = c->isr_worst;
+ * worst (cycles); the cycle of the last step pulse; control periods run, their total and
+ * worst cycles. chip_loop_histogram: the loop's periods in microseconds (LOOP_BINS bins;
+ * the last: longer). */
+void chip_probes(chip_t *c, uint64_t out[9]) {
+    out[0] = c->isr.count;
+    out[1] = c->isr.busy;
+    out[2] = c->isr.worst;
     out[3] = c->loop_count;
     out[4] = c->loop_worst;
+    out[5] = c->last_step;
+    out[6] = c->control.count;
+    out[7] = c->control.busy;
+    out[8] = c->control.worst;
 }
 
 /* Start the probes' statistics afresh (after the firmware's setup, say). */
 void chip_reset_probes(chip_t *c) {
-    c->isr_busy = c->isr_count = c->isr_worst = 0;
+    c->isr.busy = c->isr.count = c->isr.worst = 0;
+    c->control.busy = c->control.count = c->control.worst = 0;
     c->loop_last = c->loop_count = c->loop_worst = 0;
     memset(c->loop_bins, 0, sizeof c->loop_bins);
 }

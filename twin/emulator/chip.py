@@ -34,13 +34,18 @@ LIBRARY = "libarmtwin_chip.so"
 @dataclass(frozen=True)
 class Probes:
     """Chip-time measurements: step interrupts run and the cycles they took (total, worst);
-    main loop passes and the longest (cycles)."""
+    main loop passes and the longest (cycles); the cycle of the last step pulse; control
+    periods run and their cycles (total, worst)."""
 
     interrupts: int
     interrupt_cycles: int
     worst_interrupt_cycles: int
     loops: int
     worst_loop_cycles: int
+    last_step_cycle: int
+    controls: int
+    control_cycles: int
+    worst_control_cycles: int
 
 
 def _library(path: Path) -> ctypes.CDLL:
@@ -130,7 +135,7 @@ class Chip:
         return self._buffer.raw[:n]
 
     def probes(self) -> Probes:
-        out = (ctypes.c_uint64 * 5)()
+        out = (ctypes.c_uint64 * 9)()
         self._lib.chip_probes(self._chip, out)
         return Probes(*(int(v) for v in out))
 

@@ -18,14 +18,17 @@ controller restart with the arm somewhere else, as on a real arm without encoder
 
 from __future__ import annotations
 
+import json
 import os
+from dataclasses import asdict
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from ..link.framing import Decoder
 from ..link.protocol import COUNTS_PER_RAD, BeltMode, ProtocolError, State, decode
-from .chip import Chip
+from .chip import CLOCK_HZ, Chip
 from .server import Emulator, EmulatorSettings
 
 
@@ -40,6 +43,9 @@ class FirmwareEmulator(Emulator):
         self._seen = Decoder()  # reads the chip's frames, for the state in `truth`
         self._state = "BOOT"
         self._powered_us: int | None = None  # the device clock at power-up, us
+        self._written: dict[int, float] = {}  # per message type: the chip's time (us) its
+        # last frame entered the UART's receiver
+        self._heard = Decoder()  # reads the host's frames, for their types
         super().__init__(settings)
         self._park = np.rint(self.model.pose("home") * COUNTS_PER_RAD)
 
@@ -59,6 +65,19 @@ class FirmwareEmulator(Emulator):
     def controller_state(self) -> str:
         return self._state
 
+    def _command(self, line: str) -> dict[str, Any]:
+        """As the emulator's, and {"cmd": "chip"}: the chip's probes (chip time, us and
+        cycles) and when each message type last entered its UART (a test-only channel)."""
+        try:
+            name = json.loads(line).get("cmd")
+        except (json.JSONDecodeError, AttributeError):
+            name = None
+        if name != "chip" or self.chip is None:
+            return super()._command(line)
+        return {"ok": True, "now_us": self.chip.now_us, "clock_hz": CLOCK_HZ,
+                "probes": asdict(self.chip.probes()),
+                "written_us": {str(k): v for k, v in self._written.items()}}
+
     def _receive(self) -> None:
         assert self.master is not None and self.chip is not None
         try:
@@ -73,8 +92,11 @@ class FirmwareEmulator(Emulator):
                 self.counters["rx_dropped"] += 1
                 continue
             self.counters["rx_frames"] += 1
-            if self.chip.write(b"\x00" + body + b"\x00") < len(body) + 2:
+            frame = b"\x00" + body + b"\x00"
+            if self.chip.write(frame) < len(frame):
                 self.counters["protocol_errors"] += 1  # the chip's queue is full: lost
+            for heard in self._heard.feed(frame):
+                self._written[heard.kind] = self.chip.now_us
 
     def _deliver(self, until_us: int | None) -> None:
         """Frames reach the chip's UART as they are read (see `_receive`)."""

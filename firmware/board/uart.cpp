@@ -1,0 +1,88 @@
+#include "uart.h"
+
+#include <avr/interrupt.h>
+#include <avr/io.h>
+
+namespace board {
+
+namespace {
+
+constexpr uint32_t kBaud = 1000000;
+// U2X: 8 samples per bit, so 16 MHz / (8 x 1,000,000) - 1 = 1 is exact (0 % error)
+constexpr uint16_t kUbrr = F_CPU / (8 * kBaud) - 1;
+
+// the transmit ring: 256 bytes indexed by a byte (the index wraps by itself); the receive
+// ring: 1 KiB, 10 ms of the line, so a long control period never loses what arrived
+constexpr uint16_t kRx = 1024;
+volatile uint8_t rx_[kRx], tx_[256];
+volatile uint16_t rx_head_ = 0, rx_tail_ = 0;
+volatile uint8_t tx_head_ = 0, tx_tail_ = 0;
+volatile uint16_t overruns_ = 0;
+
+}  // namespace
+
+void uart_begin() {
+    UBRR0 = kUbrr;
+    UCSR0A = _BV(U2X0);
+    UCSR0C = _BV(UCSZ01) | _BV(UCSZ00);  // 8N1
+    UCSR0B = _BV(RXEN0) | _BV(TXEN0) | _BV(RXCIE0);
+}
+
+bool uart_write(const uint8_t* data, size_t n) {
+    uint8_t head = tx_head_;
+    uint8_t free_bytes = static_cast<uint8_t>(tx_tail_ - head - 1);  // one slot stays empty
+    if (n > free_bytes) return false;
+    for (size_t i = 0; i < n; ++i) tx_[head++] = data[i];
+    tx_head_ = head;
+    UCSR0B |= _BV(UDRIE0);  // the data-register-empty interrupt sends them
+    return true;
+}
+
+bool uart_read(uint8_t& byte) {
+    uint16_t tail = rx_tail_, head;
+    uint8_t sreg = SREG;
+    cli();  // a 16-bit index is two bytes: read it whole
+    head = rx_head_;
+    SREG = sreg;
+    if (tail == head) return false;
+    byte = rx_[tail];
+    tail = static_cast<uint16_t>((tail + 1) & (kRx - 1));
+    cli();
+    rx_tail_ = tail;
+    SREG = sreg;
+    return true;
+}
+
+uint16_t uart_overruns() {
+    uint8_t sreg = SREG;
+    cli();
+    uint16_t n = overruns_;
+    SREG = sreg;
+    return n;
+}
+
+}  // namespace board
+
+ISR(USART0_RX_vect) {
+    using namespace board;
+    uint8_t byte = UDR0;
+    uint16_t head = rx_head_;
+    uint16_t next = static_cast<uint16_t>((head + 1) & (kRx - 1));
+    if (next == rx_tail_) {
+        ++overruns_;
+        return;
+    }
+    rx_[head] = byte;
+    rx_head_ = next;
+}
+
+ISR(USART0_UDRE_vect) {
+    using namespace board;
+    uint8_t tail = tx_tail_;
+    if (tail == tx_head_) {
+        UCSR0B &= static_cast<uint8_t>(~_BV(UDRIE0));  // nothing left: quiet
+        return;
+    }
+    UDR0 = tx_[tail];
+    tx_tail_ = static_cast<uint8_t>(tail + 1);
+}

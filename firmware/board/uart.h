@@ -1,0 +1,19 @@
+// UART0 (the USB serial port) at 1,000,000 baud with interrupt-driven ring buffers (1 KiB
+// in, 256 bytes out): a byte costs its interrupt ~40 cycles, where the Arduino core's
+// Serial took ~270 per byte written.
+#pragma once
+
+#include <stddef.h>
+#include <stdint.h>
+
+namespace board {
+
+void uart_begin();
+// Queue `n` bytes for sending if all of them fit (never waits); false if they do not.
+bool uart_write(const uint8_t* data, size_t n);
+// The next received byte into `byte`; false if none is waiting.
+bool uart_read(uint8_t& byte);
+// Bytes lost because the receive buffer was full (the main loop fell behind).
+uint16_t uart_overruns();
+
+}  // namespace board

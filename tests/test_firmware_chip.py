@@ -1,0 +1,226 @@
+"""The firmware itself (firmware/build/armtwin.elf, built by `make firmware`) on a simulated
+ATmega2560 at 16 MHz (simavr, cycle-accurate), with the plant on its pins and the project's
+own SerialLink on the other end of the pty: every message answered, STATE at its rate without
+gaps, the watchdog and the e-stop timed in the chip's own time, and a hostile wire.
+
+The chip's times come from the emulator's test-only "chip" command: its clock, when each
+message type last entered the chip's UART, and the cycle of the last step pulse; a STATE's
+device_time_us is the firmware's micros(), the same clock."""
+
+from __future__ import annotations
+
+import itertools
+import random
+import time
+
+import numpy as np
+import pytest
+import serial
+
+from twin.emulator.process import EmulatorProcess
+from twin.link.framing import Decoder, encode_frame
+from twin.link.protocol import (
+    COUNTS_PER_RAD,
+    AckResult,
+    BeltMode,
+    Configure,
+    ControllerState,
+    Conveyor,
+    Enable,
+    EStop,
+    FaultCode,
+    Heartbeat,
+    Kind,
+    Reset,
+    Setpoint,
+    Suction,
+    decode,
+    encode,
+)
+from twin.link.transport import SerialLink
+
+from .firmware_host import firmware_elf
+
+#: the firmware's control period and its UART's byte time at 1,000,000 baud, us
+CONTROL_US = 4000
+BYTE_US = 10
+
+
+@pytest.fixture(scope="module")
+def elf():
+    return firmware_elf()
+
+
+@pytest.fixture
+def chip(tmp_path, elf):
+    process = EmulatorProcess(tmp_path, "--firmware", str(elf))
+    yield process
+    process.close()
+
+
+@pytest.fixture
+def link(chip):
+    with SerialLink(str(chip.link)) as link:
+        link.wait_connected(5.0)
+        link.wait_state(lambda s: s.state == ControllerState.IDLE, 5.0)
+        yield link
+
+
+def answer(link: SerialLink, message) -> AckResult:
+    return link.wait_ack(link.send(message), 1.0).result
+
+
+def configure(**changes) -> Configure:
+    """The firmware's defaults (firmware/core/controller.h), with `changes`."""
+    values = dict(kp=(25.0,) * 4, ki=(0.0,) * 4, kd=(0.0,) * 4,
+                  max_velocity=(2.2, 1.65, 2.2, 3.3), max_acceleration=(5.5, 4.4, 5.5, 8.8),
+                  lower=(-2.96706, -1.5708, -2.61799, -2.61799),
+                  upper=(2.96706, 2.61799, 2.61799, 2.61799), feedback_hz=250, watchdog_ms=200)
+    values.update(changes)
+    return Configure(**values)
+
+
+def test_every_message_is_answered_with_its_result(link, chip):
+    state = link.latest()[0]
+    assert state.fault == FaultCode.NONE  # parked in the home pose: j2 at 1.2 rad
+    assert state.counts[1] == round(1.2 * COUNTS_PER_RAD)
+    held = np.array(state.position)
+    assert answer(link, Heartbeat(1)) == AckResult.OK
+    assert answer(link, Setpoint(1, tuple(held), (0.0,) * 4)) == AckResult.REJECTED  # idle
+    assert answer(link, Reset()) == AckResult.OK  # nothing latched: nothing to do
+    assert answer(link, configure(max_velocity=(0.0,) * 4)) == AckResult.INVALID
+    assert answer(link, configure(feedback_hz=5000)) == AckResult.INVALID
+    assert answer(link, Enable(True)) == AckResult.OK
+    assert link.wait_state(lambda s: s.state == ControllerState.ENABLED, 1.0)
+    assert answer(link, Enable(True)) == AckResult.REJECTED  # already enabled
+    assert answer(link, Setpoint(2, tuple(held), (0.0,) * 4)) == AckResult.OK
+    assert link.wait_state(lambda s: s.last_setpoint > 0, 1.0)
+    assert answer(link, Suction(True)) == AckResult.OK
+    assert answer(link, Conveyor(BeltMode.INDEX)) == AckResult.OK
+    assert answer(link, Conveyor(BeltMode.STOP)) == AckResult.OK
+    assert answer(link, Suction(False)) == AckResult.OK
+    beyond = (held[0], 3.0, held[2], held[3])  # j2's upper limit is 2.618 rad
+    assert answer(link, Setpoint(3, beyond, (0.0,) * 4)) == AckResult.INVALID
+    faulted = link.wait_state(lambda s: s.state == ControllerState.FAULT, 1.0)
+    assert faulted.fault == FaultCode.BAD_SETPOINT
+    assert answer(link, Reset()) == AckResult.OK
+    assert link.wait_state(lambda s: s.state == ControllerState.IDLE, 1.0)
+    assert answer(link, configure(watchdog_ms=300)) == AckResult.OK
+    assert answer(link, EStop()) == AckResult.OK
+    assert link.wait_state(lambda s: s.state == ControllerState.ESTOP, 1.0)
+    assert answer(link, Enable(True)) == AckResult.REJECTED
+    assert answer(link, Suction(True)) == AckResult.REJECTED  # no suction in e-stop
+    assert answer(link, Reset()) == AckResult.OK
+    assert link.wait_state(lambda s: s.state == ControllerState.IDLE, 1.0)
+    stats = link.stats()
+    assert stats.crc_errors == stats.malformed == stats.protocol_errors == 0
+
+
+def test_state_comes_at_the_configured_rate_without_gaps(link):
+    for rate_hz, seconds in ((250, 10.0), (500, 3.0)):
+        assert answer(link, configure(feedback_hz=rate_hz)) == AckResult.OK
+        time.sleep(0.1)  # the new rate is under way
+        before, first = link.stats(), link.latest()[0]
+        time.sleep(seconds)
+        after, last = link.stats(), link.latest()[0]
+        frames = after.frames_rx - before.frames_rx  # nothing else was sent: STATE only
+        span_us = (last.device_time_us - first.device_time_us) % (1 << 32)
+        assert after.dropped == before.dropped and after.replayed == before.replayed
+        assert frames == pytest.approx(span_us * rate_hz / 1e6, abs=1)  # no gap, no extra
+        assert frames > 0.9 * seconds * rate_hz  # and the chip kept real time
+        assert last.state == ControllerState.IDLE
+
+
+def chip_us(chip: EmulatorProcess) -> dict:
+    return chip.command(cmd="chip")
+
+
+def test_watchdog_stops_at_200_ms_of_chip_time(link, chip):
+    assert answer(link, configure(feedback_hz=1000)) == AckResult.OK  # a STATE per period
+    assert answer(link, Enable(True)) == AckResult.OK
+    held = link.wait_state(lambda s: s.state == ControllerState.ENABLED, 1.0).position
+    for k in range(20):
+        link.send(Setpoint(k, held, (0.0,) * 4))
+        time.sleep(0.01)
+    faulted = link.wait_state(lambda s: s.state == ControllerState.FAULT, 2.0)
+    assert faulted.fault == FaultCode.COMMS_TIMEOUT
+    last_heard = chip_us(chip)["written_us"][str(int(Kind.SETPOINT))]
+    setpoint_bytes = len(encode_frame(Kind.SETPOINT, 0, encode(Setpoint(0, held, held))[1]))
+    quiet_ms = (faulted.device_time_us - last_heard) / 1e3
+    # the frame's last byte is read ~0.45 ms after it entered the UART; the watchdog fires
+    # at the first control period past 200 ms; a STATE per period reports it
+    assert 200.0 + setpoint_bytes * BYTE_US / 1e3 <= quiet_ms <= 200.0 + 0.45 + 2 * CONTROL_US \
+        / 1e3, quiet_ms
+
+
+def test_estop_stops_the_step_pulses_within_a_millisecond_of_chip_time(link, chip):
+    assert answer(link, Enable(True)) == AckResult.OK
+    q = np.array(link.wait_state(lambda s: s.state == ControllerState.ENABLED, 1.0).position)
+    for k in range(50):  # j1 up to 1 rad/s: a step every 98 us
+        link.send(Setpoint(k, (q[0] + 0.01 * k, *q[1:]), (1.0, 0.0, 0.0, 0.0)))
+        time.sleep(0.01)
+    assert answer(link, EStop()) == AckResult.OK
+    stopped = link.wait_state(lambda s: s.state == ControllerState.ESTOP, 1.0)
+    time.sleep(0.1)
+    probes = chip_us(chip)
+    frame_in = probes["written_us"][str(int(Kind.ESTOP))]
+    last_step = probes["probes"]["last_step_cycle"] / (probes["clock_hz"] / 1e6)
+    assert frame_in - 500 < last_step  # it was stepping when the frame came
+    assert last_step - frame_in < 1000, last_step - frame_in  # and stopped within 1 ms
+    assert link.latest()[0].counts == stopped.counts  # and stays stopped
+
+
+def hostile_bytes(rng: random.Random, link_seq: int, count: int) -> tuple[bytes, set[int]]:
+    """64 KiB of garbage with `count` heartbeat frames among it, a fifth of them with a byte
+    flipped; the bytes and the sequence numbers of the intact ones."""
+    garbage = bytearray(rng.randbytes(64 * 1024))
+    chunks, intact = [], set()
+    step = len(garbage) // count
+    for i in range(count):
+        seq = link_seq + i
+        frame = bytearray(encode_frame(Kind.HEARTBEAT, seq, encode(Heartbeat(seq))[1]))
+        if rng.random() < 0.2:
+            frame[rng.randrange(1, len(frame) - 1)] ^= 1 << rng.randrange(8)
+        else:
+            intact.add(seq)
+        chunks.append(bytes(garbage[i * step:(i + 1) * step]) + bytes(frame))
+    return b"".join(chunks), intact
+
+
+def test_garbage_and_corrupted_frames_never_reset_the_chip(chip):
+    rng = random.Random(7)
+    data, intact = hostile_bytes(rng, 1000, 200)
+    port = serial.Serial(str(chip.link), 1_000_000, timeout=0)  # reads never wait
+    decoder = Decoder()
+    acks, states = set(), []
+
+    def take() -> None:
+        for frame in decoder.feed(port.read(65536)):
+            message = decode(frame)
+            if frame.kind == Kind.ACK and message.kind == Kind.HEARTBEAT:
+                acks.add(message.seq)
+            elif frame.kind == Kind.STATE:
+                states.append(message)
+
+    try:
+        deadline = time.monotonic() + 5
+        while not (states and states[-1].state == ControllerState.IDLE) and \
+                time.monotonic() < deadline:  # booted and talking
+            take()
+            time.sleep(0.01)
+        states.clear()
+        for start in range(0, len(data), 256):  # 25 kB/s: a quarter of the line's rate
+            port.write(data[start:start + 256])
+            take()
+            time.sleep(0.01)
+        deadline = time.monotonic() + 1.0
+        while time.monotonic() < deadline:
+            take()
+            time.sleep(0.01)
+    finally:
+        port.close()
+    assert intact <= acks, sorted(intact - acks)  # every intact frame answered
+    times = [s.device_time_us for s in states]
+    assert all(b > a for a, b in itertools.pairwise(times))  # one clock: no reset
+    assert {s.state for s in states} == {ControllerState.IDLE}
+    assert len(states) > 250 * 3  # and the feedback never stopped
