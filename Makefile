@@ -66,13 +66,14 @@ test: $(VENV)/.installed-test $(WEB_DEPS) system-deps firmware
 test-load: $(VENV)/.installed-test $(WEB_DEPS) system-deps
 	$(BIN)/python tests/under_load.py
 
-bench: $(VENV)/.installed-test
+bench: $(VENV)/.installed-test firmware
 	$(BIN)/python tests/bench/bench_core.py
 	$(BIN)/python tests/bench/bench_link.py
 	$(BIN)/python tests/bench/bench_sync.py
 	$(BIN)/python tests/bench/bench_server.py
 	$(BIN)/python tests/bench/bench_estop.py
 	$(BIN)/python tests/bench/bench_cell.py
+	$(BIN)/python tests/bench/bench_firmware.py
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache .hypothesis firmware/build

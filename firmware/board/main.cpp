@@ -33,6 +33,12 @@ uint8_t wire[kMaxFrame];
 
 Frame out;  // the frame being sent
 
+// The work probe (pins.h) up or down.
+inline void working(bool on) {
+    if (on) PROBE_WORK_PORT |= _BV(PROBE_WORK_BIT);
+    else PROBE_WORK_PORT &= static_cast<uint8_t>(~_BV(PROBE_WORK_BIT));
+}
+
 // Send `out` (its kind, length and payload set) if the transmit buffer has room for all of
 // it (never block the loop: a frame that does not fit is lost, and shows as a gap in its
 // type's sequence numbers).
@@ -69,7 +75,7 @@ void send_state(uint32_t now_us) {
     uint8_t* at = out.payload;
     put(at, now_us);
     for (int j = 0; j < kJoints; ++j) put(at, counts[j]);
-    for (int j = 0; j < kJoints; ++j) put(at, controller->rate[j]);  // no encoders: the
+    for (int j = 0; j < kJoints; ++j) put(at, controller->velocity(j));  // no encoders: the
     put(at, board::vacuum_kpa());                                      // step rates
     put(at, board::force_n());
     put(at, board::inputs());
@@ -95,7 +101,9 @@ void drive_outputs() {
 void receive(uint32_t now_us) {
     int budget = 256;  // bytes per pass: a flood never holds the control period up long
     uint8_t byte;
+    bool any = false;
     while (budget-- > 0 && board::uart_read(byte)) {
+        if (!any) working(any = true);
         if (!decoder.feed(byte, frame)) continue;
         if (decode(frame.kind, frame.payload, frame.length, message) != Refusal::NONE) {
             continue;  // intact but unreadable: counted by the host's missing ack
@@ -107,6 +115,7 @@ void receive(uint32_t now_us) {
         }
         ack(frame.kind, frame.seq, result);
     }
+    if (any) working(false);
 }
 
 void control(uint32_t now_us) {
@@ -145,14 +154,18 @@ void loop() {
     receive(now);
     board::sensors_poll();
     if (static_cast<int32_t>(now - next_control_us) >= 0) {
+        working(true);
         next_control_us += kControlUs;
         if (static_cast<int32_t>(now - next_control_us) > 0) next_control_us = now + kControlUs;
         control(now);
+        working(false);
     }
     if (static_cast<int32_t>(now - next_state_us) >= 0) {
+        working(true);
         uint32_t period = 1000000UL / controller->settings.feedback_hz;
         next_state_us += period;
         if (static_cast<int32_t>(now - next_state_us) > 0) next_state_us = now + period;
         send_state(now);
+        working(false);
     }
 }

@@ -44,11 +44,17 @@ constexpr uint8_t kAdcVacuum = 3;                  // A3 (AUX-1): the vacuum gau
 constexpr uint8_t kAdcForce = 4;                   // A4 (AUX-1): the load cell amplifier
 
 // Timing probes for the benchmark (a scope on the real board, simavr's pin watch here):
-// high while the step interrupt runs (D13, the LED) and while a control period runs (D12),
-// toggled once per main loop (D11).
+// high while the step interrupt runs (D13, the LED), while a UART interrupt runs (D52),
+// while a control period runs (D12) and
+// while the main loop works (D53: bytes, a control period or a STATE; the CPU's load is this
+// plus the interrupts outside it), toggled once per main loop pass (D11).
 #define PROBE_ISR_PORT PORTB
 #define PROBE_ISR_BIT 7
 #define PROBE_CONTROL_PORT PORTB
 #define PROBE_CONTROL_BIT 6
+#define PROBE_UART_PORT PORTB
+#define PROBE_UART_BIT 1
+#define PROBE_WORK_PORT PORTB
+#define PROBE_WORK_BIT 0
 #define PROBE_LOOP_PORT PORTB
 #define PROBE_LOOP_BIT 5

@@ -9,7 +9,7 @@ namespace board {
 
 namespace {
 
-constexpr uint16_t kTop = F_CPU / kStepHz - 1;  // Timer1 counts at F_CPU: 799 for 20 kHz
+constexpr uint16_t kTop = F_CPU / kStepHz - 1;  // Timer1 counts at F_CPU: 999 for 16 kHz
 // a step pulse's high time: 2 us (A4988 needs 1 us, DRV8825 1.9 us, TMC2209 0.1 us)
 constexpr uint8_t kPulseCycles = F_CPU / 500000;
 
@@ -17,7 +17,7 @@ volatile int32_t position_[4];  // counts, written by the interrupt only
 volatile int32_t goal_[4];
 volatile uint16_t rate_[4];     // steps per interrupt, 0.16 fixed point
 uint16_t phase_[4];             // the interrupt's own
-volatile uint16_t worst_ = 0;
+// (rate_ and the goals change only under ATOMIC_BLOCK: the interrupt may read them plainly)
 
 inline void set(volatile uint8_t& port, uint8_t bit, bool high) {
     if (high) port |= static_cast<uint8_t>(1u << bit); else port &= static_cast<uint8_t>(~(1u << bit));
@@ -33,7 +33,8 @@ void stepper_begin(const int32_t start[4]) {
     DDRL |= _BV(J3_STEP_BIT) | _BV(J3_DIR_BIT);
     DDRK |= _BV(J3_EN_BIT);
     DDRA |= _BV(J4_STEP_BIT) | _BV(J4_DIR_BIT) | _BV(J4_EN_BIT);
-    DDRB |= _BV(PROBE_ISR_BIT) | _BV(PROBE_CONTROL_BIT) | _BV(PROBE_LOOP_BIT);
+    DDRB |= _BV(PROBE_ISR_BIT) | _BV(PROBE_CONTROL_BIT) | _BV(PROBE_WORK_BIT) |
+            _BV(PROBE_UART_BIT) | _BV(PROBE_LOOP_BIT);
     stepper_enable(false);
     TCCR1A = 0;
     TCCR1B = _BV(WGM12) | _BV(CS10);  // CTC on OCR1A, no prescaler
@@ -86,21 +87,16 @@ void stepper_position(int32_t out[4]) {
     }
 }
 
-uint16_t stepper_worst_cycles() {
-    uint16_t w;
-    ATOMIC_BLOCK(ATOMIC_RESTORESTATE) { w = worst_; }
-    return w;
-}
-
 }  // namespace board
 
 // One joint's share of an interrupt: advance its phase; on a carry, set the direction and
-// mark the step toward the goal in that port's pulse mask.
+// mark the step toward the goal in that port's pulse mask. (At the full rate, 0xFFFF, the
+// phase carries on every interrupt but the first.)
 #define STEP_JOINT(J, MASK, STEP_BIT, DIR_PORT, DIR_BIT)                                \
     do {                                                                              \
         uint16_t before = phase_[J];                                                  \
         phase_[J] = before + rate_[J];                                                \
-        if (phase_[J] < before || rate_[J] == 0xFFFF) {                               \
+        if (phase_[J] < before) {                                                     \
             int32_t p = position_[J], g = goal_[J];                                   \
             if (p < g) {                                                              \
                 DIR_PORT |= _BV(DIR_BIT);                                             \
@@ -131,7 +127,5 @@ ISR(TIMER1_COMPA_vect) {
         J3_STEP_PORT &= static_cast<uint8_t>(~l);
         J4_STEP_PORT &= static_cast<uint8_t>(~a);
     }
-    uint16_t cycles = TCNT1;  // counts from the compare match, one per cycle
-    if (cycles > worst_) worst_ = cycles;
     PROBE_ISR_PORT &= static_cast<uint8_t>(~_BV(PROBE_ISR_BIT));
 }

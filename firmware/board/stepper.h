@@ -8,7 +8,7 @@
 
 namespace board {
 
-constexpr uint32_t kStepHz = 20000;  // interrupts per second: the fastest step rate per joint
+constexpr uint32_t kStepHz = 16000;  // interrupts per second: the fastest step rate per joint
 
 // Start with the step generators at `start` (counts), the drivers off.
 void stepper_begin(const int32_t start[4]);
@@ -20,7 +20,5 @@ void stepper_halt();
 void stepper_position(int32_t out[4]);
 // Drivers powered (holding torque) or free.
 void stepper_enable(bool on);
-// The longest interrupt so far, CPU cycles from the compare match to its last instruction.
-uint16_t stepper_worst_cycles();
 
 }  // namespace board

@@ -3,6 +3,8 @@
 #include <avr/interrupt.h>
 #include <avr/io.h>
 
+#include "pins.h"
+
 namespace board {
 
 namespace {
@@ -65,24 +67,28 @@ uint16_t uart_overruns() {
 
 ISR(USART0_RX_vect) {
     using namespace board;
+    PROBE_UART_PORT |= _BV(PROBE_UART_BIT);
     uint8_t byte = UDR0;
     uint16_t head = rx_head_;
     uint16_t next = static_cast<uint16_t>((head + 1) & (kRx - 1));
     if (next == rx_tail_) {
         ++overruns_;
-        return;
+    } else {
+        rx_[head] = byte;
+        rx_head_ = next;
     }
-    rx_[head] = byte;
-    rx_head_ = next;
+    PROBE_UART_PORT &= static_cast<uint8_t>(~_BV(PROBE_UART_BIT));
 }
 
 ISR(USART0_UDRE_vect) {
     using namespace board;
+    PROBE_UART_PORT |= _BV(PROBE_UART_BIT);
     uint8_t tail = tx_tail_;
     if (tail == tx_head_) {
         UCSR0B &= static_cast<uint8_t>(~_BV(UDRIE0));  // nothing left: quiet
-        return;
+    } else {
+        UDR0 = tx_[tail];
+        tx_tail_ = static_cast<uint8_t>(tail + 1);
     }
-    UDR0 = tx_[tail];
-    tx_tail_ = static_cast<uint8_t>(tail + 1);
+    PROBE_UART_PORT &= static_cast<uint8_t>(~_BV(PROBE_UART_BIT));
 }

@@ -6,17 +6,30 @@ namespace armtwin {
 
 namespace {
 constexpr float kRadPerCount = 1.0f / kCountsPerRad;
-constexpr float kDeadband = 1.5f * kRadPerCount;  // no hunting around the last count
+constexpr float kDeadbandCounts = 1.5f;  // no hunting around the last count
 
 float clamp(float v, float lo, float hi) { return v < lo ? lo : (v > hi ? hi : v); }
 }  // namespace
 
-Controller::Controller(uint32_t now_us) : boot_us_(now_us), last_heard_us_(now_us) {}
+Controller::Controller(uint32_t now_us) : boot_us_(now_us), last_heard_us_(now_us) {
+    derive();
+}
+
+void Controller::derive() {
+    for (int j = 0; j < kJoints; ++j) {
+        lower_[j] = settings.lower[j] * kCountsPerRad;
+        upper_[j] = settings.upper[j] * kCountsPerRad;
+        max_rate_[j] = settings.max_velocity[j] * kCountsPerRad;
+        max_slew_[j] = settings.max_acceleration[j] * kCountsPerRad;
+    }
+}
+
+float Controller::velocity(int j) const { return rate_[j] * kRadPerCount; }
 
 void Controller::estop(FaultCode why) {
     state = ESTOPPED;  // the drives stop at once; the vacuum valve is not a drive
     fault = why;
-    for (float& r : rate) r = 0.0f;
+    for (float& r : rate_) r = 0.0f;
     has_target_ = false;
 }
 
@@ -45,9 +58,9 @@ AckResult Controller::handle(const Message& m, uint16_t seq, uint32_t now_us) {
                     return INVALID;
                 }
             }
-            for (int j = 0; j < kJoints; ++j) {
-                target_[j] = v[1 + j].f;
-                feedforward_[j] = v[5 + j].f;
+            for (int j = 0; j < kJoints; ++j) {  // in counts: converted once, not per period
+                target_[j] = v[1 + j].f * kCountsPerRad;
+                feedforward_[j] = v[5 + j].f * kCountsPerRad;
             }
             has_target_ = true;
             target_us_ = now_us;
@@ -102,6 +115,7 @@ AckResult Controller::handle(const Message& m, uint16_t seq, uint32_t now_us) {
                 return INVALID;
             }
             settings = s;
+            derive();
             return OK;
         }
         default:
@@ -130,32 +144,36 @@ void Controller::tick(uint32_t now_us, const int32_t counts[kJoints], uint8_t in
         float age = static_cast<float>(now_us - target_us_ < kSetpointHorizonUs
                                            ? now_us - target_us_ : kSetpointHorizonUs) * 1e-6f;
         float per_dt = 1.0f / dt;  // one division per period (an AVR divides in ~500 cycles)
-        float counts_per_dt = dt * kCountsPerRad;
-        for (int j = 0; j < kJoints; ++j) {
+        for (int j = 0; j < kJoints; ++j) {  // in counts and counts/s
             float wanted = 0.0f;
             if (state == ENABLED) {
-                float position = static_cast<float>(counts[j]) * kRadPerCount;
+                float position = static_cast<float>(counts[j]);
                 float target = has_target_
-                    ? clamp(target_[j] + feedforward_[j] * age, s.lower[j], s.upper[j])
+                    ? clamp(target_[j] + feedforward_[j] * age, lower_[j], upper_[j])
                     : position;
                 float error = target - position;
-                if (fabsf(error) < kDeadband) error = 0.0f;
-                integral_[j] += error * dt;
-                wanted = (has_target_ ? feedforward_[j] : 0.0f) + s.kp[j] * error +
-                         s.ki[j] * integral_[j];
+                if (fabsf(error) < kDeadbandCounts) error = 0.0f;
+                wanted = (has_target_ ? feedforward_[j] : 0.0f) + s.kp[j] * error;
+                // the integral and derivative terms only where configured: each costs the
+                // AVR's software floats ~450 cycles a joint (they act on counts as on rad:
+                // the gains are per second, the same in any unit of angle)
+                if (s.ki[j] != 0.0f) {
+                    integral_[j] += error * dt;
+                    wanted += s.ki[j] * integral_[j];
+                }
                 if (s.kd[j] != 0.0f) wanted += s.kd[j] * (error - last_error_[j]) * per_dt;
                 last_error_[j] = error;
             } else {
                 integral_[j] = 0.0f;  // decelerate to a stop
             }
             if (state == ESTOPPED) {
-                rate[j] = 0.0f;
+                rate_[j] = 0.0f;
             } else {
-                wanted = clamp(wanted, -s.max_velocity[j], s.max_velocity[j]);
-                float step = s.max_acceleration[j] * dt;
-                rate[j] += clamp(wanted - rate[j], -step, step);
+                wanted = clamp(wanted, -max_rate_[j], max_rate_[j]);
+                float step = max_slew_[j] * dt;
+                rate_[j] += clamp(wanted - rate_[j], -step, step);
             }
-            steps_[j] += rate[j] * counts_per_dt;
+            steps_[j] += rate_[j] * dt;
         }
     }
     for (int j = 0; j < kJoints; ++j) steps[j] = static_cast<int32_t>(lrintf(steps_[j]));

@@ -58,13 +58,19 @@ public:
     uint8_t belt = 0;
     uint16_t last_setpoint = 0;
     Settings settings;
-    float rate[kJoints] = {0, 0, 0, 0};  // commanded joint velocities, rad/s
+    // The commanded velocity of joint j, rad/s (the step rate the drivers are given).
+    float velocity(int j) const;
 
 private:
     void estop(FaultCode why);
     void fail(FaultCode why);
+    void derive();  // the settings in counts (the control period works in counts: an AVR
+                    // multiplies floats in software, ~150 cycles each)
+    float lower_[kJoints], upper_[kJoints], max_rate_[kJoints], max_slew_[kJoints];
+    float rate_[kJoints] = {};  // commanded velocities, counts/s
     uint32_t boot_us_, last_heard_us_, target_us_ = 0, last_tick_us_ = 0;
     bool ticked_ = false, has_target_ = false, aligned_ = false, button_ = false;
+    // the setpoint (counts, counts/s) and the PID's state (counts s, counts)
     float target_[kJoints] = {}, feedforward_[kJoints] = {}, integral_[kJoints] = {};
     float last_error_[kJoints] = {}, steps_[kJoints] = {};
 };

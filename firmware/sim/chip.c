@@ -24,7 +24,12 @@
 typedef struct { uint8_t data[QUEUE]; uint32_t head, tail; } queue_t;
 
 /* a pin the firmware holds high while it is busy: how often, how long in all, the longest */
-typedef struct { struct chip *chip; uint64_t rise, busy, count, worst; int high; } busy_t;
+typedef struct busy {
+    struct chip *chip;
+    struct busy *within; /* time spent while this other probe was high is counted apart */
+    uint64_t rise, busy, count, worst, nested;
+    int high;
+} busy_t;
 
 typedef struct chip {
     avr_t *avr;
@@ -36,7 +41,8 @@ typedef struct chip {
     uint8_t external_mask[12], external_value[12]; /* by port, A..L: the switches' pins */
     avr_irq_t *uart_in;
     uint64_t last_step; /* the cycle of the last step pulse on any driver */
-    busy_t isr, control; /* the step interrupt (PB7) and the control period (PB6) */
+    busy_t isr, uart, control, work; /* the step interrupt (PB7), the UART's (PB1), the
+                                      * control period (PB6) and the main loop's work (PB0) */
     uint64_t loop_last, loop_count, loop_worst;
     uint32_t loop_bins[LOOP_BINS];
     struct pinref { struct chip *chip; int index; } refs[16];
@@ -96,6 +102,7 @@ static void on_busy_probe(avr_irq_t *irq, uint32_t value, void *param) {
     b->busy += busy;
     b->count++;
     if (busy > b->worst) b->worst = busy;
+    if (b->within && b->within->high) b->nested += busy;
 }
 
 static void on_loop_probe(avr_irq_t *irq, uint32_t value, void *param) {
@@ -179,11 +186,16 @@ chip_t *chip_open(const char *elf, uint32_t hz) {
     watch(c, 'H', 6, 13);
     watch(c, 'H', 5, 14);
     watch(c, 'E', 3, 15);
-    c->isr.chip = c->control.chip = c;
+    c->isr.chip = c->uart.chip = c->control.chip = c->work.chip = c;
+    c->isr.within = c->uart.within = &c->work;
     avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ('B'), 7), on_busy_probe,
                             &c->isr);
     avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ('B'), 6), on_busy_probe,
                             &c->control);
+    avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ('B'), 0), on_busy_probe,
+                            &c->work);
+    avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ('B'), 1), on_busy_probe,
+                            &c->uart);
     avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ('B'), 5), on_loop_probe, c);
     return c;
 }
@@ -255,9 +267,11 @@ uint32_t chip_uart_pending(chip_t *c) { return queue_size(&c->rx); }
 
 /* The probes: step interrupts run, their total and worst cycles; main loop periods, the
  * worst (cycles); the cycle of the last step pulse; control periods run, their total and
- * worst cycles. chip_loop_histogram: the loop's periods in microseconds (LOOP_BINS bins;
+ * worst cycles; the main loop's working cycles and the interrupts' cycles within them (the
+ * CPU's load: work + interrupts - interrupts within); the UART interrupts' cycles.
+ * chip_loop_histogram: the loop's periods in microseconds (LOOP_BINS bins;
  * the last: longer). */
-void chip_probes(chip_t *c, uint64_t out[9]) {
+void chip_probes(chip_t *c, uint64_t out[12]) {
     out[0] = c->isr.count;
     out[1] = c->isr.busy;
     out[2] = c->isr.worst;
@@ -267,12 +281,17 @@ void chip_probes(chip_t *c, uint64_t out[9]) {
     out[6] = c->control.count;
     out[7] = c->control.busy;
     out[8] = c->control.worst;
+    out[9] = c->work.busy;
+    out[10] = c->isr.nested + c->uart.nested;
+    out[11] = c->uart.busy;
 }
 
 /* Start the probes' statistics afresh (after the firmware's setup, say). */
 void chip_reset_probes(chip_t *c) {
     c->isr.busy = c->isr.count = c->isr.worst = 0;
     c->control.busy = c->control.count = c->control.worst = 0;
+    c->work.busy = c->work.count = c->work.worst = c->isr.nested = 0;
+    c->uart.busy = c->uart.count = c->uart.worst = c->uart.nested = 0;
     c->loop_last = c->loop_count = c->loop_worst = 0;
     memset(c->loop_bins, 0, sizeof c->loop_bins);
 }

@@ -35,7 +35,8 @@ LIBRARY = "libarmtwin_chip.so"
 class Probes:
     """Chip-time measurements: step interrupts run and the cycles they took (total, worst);
     main loop passes and the longest (cycles); the cycle of the last step pulse; control
-    periods run and their cycles (total, worst)."""
+    periods run and their cycles (total, worst); the main loop's working cycles and the
+    interrupts' cycles within them; the UART interrupts' cycles."""
 
     interrupts: int
     interrupt_cycles: int
@@ -46,6 +47,15 @@ class Probes:
     controls: int
     control_cycles: int
     worst_control_cycles: int
+    work_cycles: int
+    interrupt_cycles_within_work: int
+    uart_cycles: int
+
+    def load(self, cycles: float) -> float:
+        """The CPU's busy share over `cycles`: the loop's work and the interrupts (step and
+        UART) outside it."""
+        return (self.work_cycles + self.interrupt_cycles + self.uart_cycles
+                - self.interrupt_cycles_within_work) / cycles
 
 
 def _library(path: Path) -> ctypes.CDLL:
@@ -135,7 +145,7 @@ class Chip:
         return self._buffer.raw[:n]
 
     def probes(self) -> Probes:
-        out = (ctypes.c_uint64 * 9)()
+        out = (ctypes.c_uint64 * 12)()
         self._lib.chip_probes(self._chip, out)
         return Probes(*(int(v) for v in out))
 

@@ -1,0 +1,203 @@
+"""Benchmark of the firmware on its simulated ATmega2560 (chip time, cycle-accurate).
+
+Run: `make bench` (or `.venv/bin/python tests/bench/bench_firmware.py [--quick]`); builds the
+firmware first (`make firmware`).
+Rows: flash and RAM (targets <= 50 % each); with all four joints at their URDF velocity
+limits together and STATE at 500 Hz: the step interrupt's worst cycles and CPU share, the
+control period's cycles and share, the UART interrupts' share, the CPU's load (and at
+250 Hz), the main loop's period p99, the UART's load, the step rates; the setpoint -> ack
+round trip over the pty, the firmware against the Python model in the same run; and the
+simulator's speed here (simulated MHz per wall second).
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
+
+from tests.bench.table import print_table
+from twin.description import load_model
+from twin.emulator.chip import CLOCK_HZ, Chip
+from twin.emulator.process import EmulatorProcess
+from twin.link.framing import encode_frame
+from twin.link.protocol import (
+    COUNTS_PER_RAD,
+    Configure,
+    ControllerState,
+    Enable,
+    Message,
+    Setpoint,
+    encode,
+)
+from twin.link.transport import SerialLink
+
+ROOT = Path(__file__).resolve().parents[2]
+ELF = ROOT / "firmware" / "build" / "armtwin.elf"
+FLASH_BYTES, RAM_BYTES = 256 * 1024, 8 * 1024
+#: the firmware's own periods (firmware/board/main.cpp, stepper.h), us
+CONTROL_US, STEP_HZ = 4000, 16_000
+
+
+def sizes() -> tuple[int, int]:
+    """(flash, RAM) bytes of the ELF: text + data, data + bss (the stack comes on top)."""
+    out = subprocess.run(["avr-size", str(ELF)], capture_output=True, text=True,
+                         check=True).stdout.splitlines()[1].split()
+    text, data, bss = (int(v) for v in out[:3])
+    return text + data, data + bss
+
+
+def frame(message: Message, seq: int) -> bytes:
+    kind, payload = encode(message)
+    return encode_frame(kind, seq, payload)
+
+
+def full_speed(seconds: float, feedback_hz: int) -> dict[str, float]:
+    """Every joint at its URDF velocity limit at once, STATE at `feedback_hz`; chip-time
+    figures over the last `seconds` - 0.6 s (after the acceleration)."""
+    model = load_model()
+    limits = model.limits
+    chip = Chip(ELF)
+    chip.set_inputs(0)
+    chip.set_sensors(0.0, 0.0)
+    chip.run_to(200_000)  # booted
+    configure = Configure(kp=(25.0,) * 4, ki=(0.0,) * 4, kd=(0.0,) * 4,
+                          max_velocity=tuple(limits.velocity * 1.1),
+                          max_acceleration=tuple(limits.acceleration * 1.1),
+                          lower=tuple(limits.lower), upper=tuple(limits.upper),
+                          feedback_hz=feedback_hz, watchdog_ms=200)
+    chip.write(frame(configure, 1) + frame(Enable(True), 2))
+    chip.run_to(210_000)
+    start = model.pose("home")
+    velocity = limits.velocity * np.array([1, -1, 1, 1])  # away from each joint's near limit
+    t_us, seq, sent = 210_000.0, 3, 0
+    measured_from = t_us + 0.6e6
+    counts_from = None
+    chip.read()
+    while t_us < 210_000 + seconds * 1e6:
+        elapsed = (t_us - 210_000) * 1e-6
+        q = start + velocity * elapsed
+        chip.write(frame(Setpoint(int(t_us), tuple(q), tuple(velocity)), seq))
+        seq += 1
+        t_us += 10_000  # setpoints at 100 Hz, as the twin streams them
+        if counts_from is None and t_us >= measured_from:
+            chip.run_to(measured_from)
+            chip.reset_probes()
+            chip.read()
+            counts_from = chip.counts()
+        chip.run_to(t_us)
+        if counts_from is not None:
+            sent += len(chip.read())
+    span = (t_us - measured_from) * 1e-6
+    probes = chip.probes()
+    histogram = chip.loop_histogram()
+    steps = (chip.counts() - counts_from) / span
+    chip.close()
+    cumulative = np.cumsum(histogram) / histogram.sum()
+    cycles = span * CLOCK_HZ
+    return {
+        "isr_worst": probes.worst_interrupt_cycles,
+        "isr_share": probes.interrupt_cycles / cycles,
+        "isr_rate": probes.interrupts / span,
+        "control_mean": probes.control_cycles / max(probes.controls, 1),
+        "control_worst": probes.worst_control_cycles,
+        "control_share": probes.control_cycles / cycles,
+        "uart_share": probes.uart_cycles / cycles,
+        "load": probes.load(cycles),
+        "loop_p99_us": float(np.searchsorted(cumulative, 0.99)),
+        "loop_worst_us": probes.worst_loop_cycles / (CLOCK_HZ / 1e6),
+        "uart_bytes_s": sent / span,
+        "steps": steps,
+        "rad_s": steps / COUNTS_PER_RAD,
+    }
+
+
+def round_trips(controller: tuple[str, ...], frames: int) -> list[float]:
+    """Setpoint -> ack over the pty through SerialLink, seconds."""
+    with tempfile.TemporaryDirectory() as folder:
+        emulator = EmulatorProcess(Path(folder), *controller)
+        try:
+            with SerialLink(str(emulator.link)) as link:
+                link.wait_connected(5.0)
+                state = link.wait_state(lambda s: s.state == ControllerState.IDLE, 5.0)
+                link.wait_ack(link.send(Enable(True)), 1.0)
+                hold = Setpoint(0, state.position, (0.0,) * 4)
+                rtts = []
+                for _ in range(frames):
+                    start = time.perf_counter()
+                    link.wait_ack(link.send(hold), 1.0)
+                    rtts.append(time.perf_counter() - start)
+        finally:
+            emulator.close()
+    return sorted(rtts)
+
+
+def simulator_speed(seconds: float) -> float:
+    """Simulated MHz per wall second, the firmware idle in IDLE."""
+    chip = Chip(ELF)
+    chip.set_inputs(0)
+    chip.run_to(100_000)
+    start = time.perf_counter()
+    chip.run_to(100_000 + seconds * 1e6)
+    wall = time.perf_counter() - start
+    chip.close()
+    return seconds * CLOCK_HZ / wall / 1e6
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="shorter runs, 300 round trips")
+    args = parser.parse_args()
+    subprocess.run(["make", "-s", "-C", str(ROOT), "firmware"], check=True)
+    flash, ram = sizes()
+    fast = full_speed(1.0 if args.quick else 1.2, 500)
+    usual = full_speed(1.0 if args.quick else 1.2, 250)
+    frames = 300 if args.quick else 2000
+    model_rtt = round_trips((), frames)
+    chip_rtt = round_trips(("--firmware", str(ELF)), frames)
+    speed = statistics.median(simulator_speed(1.0 if args.quick else 3.0) for _ in range(3))
+
+    def pct(rtts: list[float]) -> str:
+        return f"p50 {statistics.median(rtts) * 1e3:.2f} ms, p99 " \
+               f"{rtts[int(0.99 * len(rtts))] * 1e3:.2f} ms"
+
+    print_table(("what (chip time unless said)", "measured", "target"), [
+        ("flash (text + data)", f"{flash:,} B ({flash / FLASH_BYTES:.1%})", "<= 50 %"),
+        ("RAM (data + bss; the stack on top)", f"{ram:,} B ({ram / RAM_BYTES:.1%})", "<= 50 %"),
+        ("step rates, all joints at their limits",
+         ", ".join(f"{s:,.0f}" for s in fast["steps"]) + " steps/s ("
+         + ", ".join(f"{v:.2f}" for v in fast["rad_s"]) + " rad/s)",
+         f"<= 70 % of {STEP_HZ:,}/s"),
+        ("step interrupt: worst, CPU share",
+         f"{fast['isr_worst']} cycles, {fast['isr_share']:.1%} "
+         f"({fast['isr_rate']:,.0f}/s)", f"< {16_000_000 // STEP_HZ} cycles (its period)"),
+        (f"control period ({1e6 / CONTROL_US:.0f} Hz): mean, worst, share",
+         f"{fast['control_mean']:,.0f}, {fast['control_worst']:,} cycles, "
+         f"{fast['control_share']:.1%}", ""),
+        ("UART interrupts' share", f"{fast['uart_share']:.1%}", ""),
+        ("CPU load: the loop's work + the interrupts outside it",
+         f"{fast['load']:.1%} (headroom {1 - fast['load']:.1%})", "headroom >= 30 %"),
+        ("... with STATE at 250 Hz (the default)",
+         f"{usual['load']:.1%} (headroom {1 - usual['load']:.1%})", "headroom >= 30 %"),
+        ("main loop period: p99, worst",
+         f"{fast['loop_p99_us']:.0f} us, {fast['loop_worst_us']:.0f} us", ""),
+        ("UART load at 1,000,000 baud, STATE at 500 Hz",
+         f"{fast['uart_bytes_s']:,.0f} B/s ({fast['uart_bytes_s'] / 100_000:.1%})", "< 50 %"),
+        (f"setpoint -> ack round trip over the pty, {frames} frames: Python model",
+         pct(model_rtt), "(wall time)"),
+        ("... the same on the firmware", pct(chip_rtt), "(wall time)"),
+        ("simulator speed (firmware idle), median of 3", f"{speed:.1f} MHz per wall s "
+         f"({speed / 16:.2f}x real time)", ">= 16 MHz"),
+    ])
+
+
+if __name__ == "__main__":
+    main()
