@@ -7,7 +7,7 @@ import socket
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import httpx
@@ -47,6 +47,19 @@ def serve_for_tests(data: Path, admin: str, *args: str
     finally:
         process.terminate()
         process.wait(timeout=30)
+
+
+def wait_for(api: httpx.Client, path: str, predicate: Callable[[dict], bool],
+             timeout: float, period: float = 0.05) -> dict:
+    """GET `path` until its JSON satisfies `predicate`; the last answer fails the test after
+    `timeout` s."""
+    deadline = time.monotonic() + timeout
+    while True:
+        answer = api.get(path).json()
+        if predicate(answer):
+            return answer
+        assert time.monotonic() < deadline, answer
+        time.sleep(period)
 
 
 def processes() -> dict[int, tuple[int, list[bytes]]]:

@@ -4,8 +4,6 @@ a simulated ATmega2560 in place of the Python controller model."""
 
 from __future__ import annotations
 
-import time
-
 import httpx
 import numpy as np
 import pytest
@@ -16,26 +14,16 @@ from twin.description import load_model
 from twin.ik import ik_closed_form
 
 from .firmware_host import firmware_elf
-from .served import serve_for_tests
+from .served import serve_for_tests, wait_for
 from .test_cell import Rig
 
 ADMIN = "admin-token-for-the-firmware-tests-0123"
 
 
-def wait_state(api: httpx.Client, predicate, timeout: float = 20.0) -> dict:
-    deadline = time.monotonic() + timeout
-    while True:
-        snapshot = api.get("/twin/state").json()
-        if predicate(snapshot):
-            return snapshot
-        assert time.monotonic() < deadline, snapshot
-        time.sleep(0.05)
-
-
 def finished(api: httpx.Client, motion_id: int) -> dict:
     """The twin's state once motion `motion_id` has ended."""
-    return wait_state(api, lambda s: s["motion"] and s["motion"]["id"] == motion_id
-                      and s["motion"]["outcome"] != "running")
+    return wait_for(api, "/twin/state", lambda s: s["motion"] and s["motion"]["id"] == motion_id
+                    and s["motion"]["outcome"] != "running", 20.0)
 
 
 def test_the_seed_joint_move_and_line_through_armtwin_serve(tmp_path):

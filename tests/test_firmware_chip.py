@@ -148,16 +148,18 @@ def test_watchdog_stops_at_200_ms_of_chip_time(link, chip):
     setpoint_bytes = len(encode_frame(Kind.SETPOINT, 0, encode(Setpoint(0, held, held))[1]))
     quiet_ms = (faulted.device_time_us - last_heard) / 1e3
     # the frame's last byte is read ~0.45 ms after it entered the UART; the watchdog fires
-    # at the first control period past 200 ms; a STATE per period reports it
-    assert 200.0 + setpoint_bytes * BYTE_US / 1e3 <= quiet_ms <= 200.0 + 0.45 + 2 * CONTROL_US \
-        / 1e3, quiet_ms
+    # at the first control period past 200 ms; a STATE per period reports it. The firmware's
+    # clock (micros(), in STATE) starts ~0.3 ms after the chip's: its C runtime clears RAM
+    assert 200.0 <= quiet_ms <= 200.0 + setpoint_bytes * BYTE_US / 1e3 + 2 * CONTROL_US / 1e3, \
+        quiet_ms
 
 
-def test_estop_stops_the_step_pulses_within_a_millisecond_of_chip_time(link, chip):
+def test_estop_stops_the_step_pulses_within_its_own_bytes_time(link, chip):
     assert answer(link, Enable(True)) == AckResult.OK
     q = np.array(link.wait_state(lambda s: s.state == ControllerState.ENABLED, 1.0).position)
-    for k in range(50):  # j1 up to 1 rad/s: a step every 98 us
-        link.send(Setpoint(k, (q[0] + 0.01 * k, *q[1:]), (1.0, 0.0, 0.0, 0.0)))
+    velocity = np.array([1.0, -1.0, 1.0, 1.0])  # rad/s, away from the home pose's limits:
+    for k in range(50):  # 2,546 steps/s a joint, a pulse every ~100 us among the four
+        link.send(Setpoint(k, tuple(q + velocity * 0.01 * k), tuple(velocity)))
         time.sleep(0.01)
     assert answer(link, EStop()) == AckResult.OK
     stopped = link.wait_state(lambda s: s.state == ControllerState.ESTOP, 1.0)
@@ -165,8 +167,12 @@ def test_estop_stops_the_step_pulses_within_a_millisecond_of_chip_time(link, chi
     probes = chip_us(chip)
     frame_in = probes["written_us"][str(int(Kind.ESTOP))]
     last_step = probes["probes"]["last_step_cycle"] / (probes["clock_hz"] / 1e6)
-    assert frame_in - 500 < last_step  # it was stepping when the frame came
-    assert last_step - frame_in < 1000, last_step - frame_in  # and stopped within 1 ms
+    assert frame_in - 400 < last_step  # it was stepping when the frame came
+    # and stopped as its last byte came in: 9 bytes at 10 us, then the receive interrupt
+    # (not the main loop, which may be in a 1.4 ms control period)
+    estop_bytes = len(encode_frame(Kind.ESTOP, 0, b""))
+    assert last_step - frame_in < estop_bytes * BYTE_US + 200, last_step - frame_in
+    print(f"\nlast step pulse {last_step - frame_in:.1f} us after the ESTOP frame entered")
     assert link.latest()[0].counts == stopped.counts  # and stays stopped
 
 

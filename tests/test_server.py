@@ -19,7 +19,7 @@ from twin.description import load_model
 from twin.ik import ik_closed_form
 from twin.kinematics import tool_point
 
-from .served import serve_for_tests
+from .served import serve_for_tests, wait_for
 
 ADMIN = "admin-token-for-the-tests-0123456789"
 MODEL = load_model()
@@ -187,13 +187,7 @@ def state(api: httpx.Client) -> dict:
 
 
 def wait_state(api: httpx.Client, predicate, timeout: float = 15.0) -> dict:
-    deadline = time.monotonic() + timeout
-    while True:
-        snapshot = state(api)
-        if predicate(snapshot):
-            return snapshot
-        assert time.monotonic() < deadline, snapshot["lifecycle"]
-        time.sleep(0.05)
+    return wait_for(api, "/twin/state", predicate, timeout)
 
 
 def test_lease_rules(server, tokens):

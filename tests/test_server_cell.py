@@ -10,7 +10,7 @@ import time
 import pytest
 from websockets.sync.client import connect
 
-from .served import serve_for_tests
+from .served import serve_for_tests, wait_for
 from .test_server import ADMIN, client, problem
 
 
@@ -21,13 +21,7 @@ def server(tmp_path_factory):
 
 
 def wait_cell(api, predicate, timeout: float = 120.0) -> dict:
-    deadline = time.monotonic() + timeout
-    while True:
-        state = api.get("/cell").json()
-        if predicate(state):
-            return state
-        assert time.monotonic() < deadline, state
-        time.sleep(0.2)
+    return wait_for(api, "/cell", predicate, timeout, period=0.2)
 
 
 @pytest.mark.timeout(400)

@@ -109,8 +109,8 @@ void receive(uint32_t now_us) {
             continue;  // intact but unreadable: counted by the host's missing ack
         }
         AckResult result = controller->handle(message, frame.seq, now_us);
-        if (message.kind == ESTOP) {  // category 0 now, not at the next control period
-            board::stepper_halt();
+        if (message.kind == ESTOP) {  // category 0 now (if the receive interrupt's e-stop
+            board::stepper_halt();    // watch has not already), not at the next period
             drive_outputs();
         }
         ack(frame.kind, frame.seq, result);
@@ -126,6 +126,9 @@ void control(uint32_t now_us) {
     if (controller->state == ESTOPPED || controller->state == BOOT) {
         board::stepper_halt();
     } else {
+        // out of ESTOP (reset) or never in it; an e-stop the receive interrupt caught but
+        // the loop has not decoded yet keeps the steppers halted
+        if (board::stepper_halted() && !board::uart_estop_pending()) board::stepper_release();
         board::stepper_goal(goal, kControlUs);
     }
     drive_outputs();
@@ -151,6 +154,12 @@ void setup() {
 void loop() {
     PROBE_LOOP_PORT ^= _BV(PROBE_LOOP_BIT);
     uint32_t now = micros();
+    if (board::uart_take_estop()) {  // the receive interrupt halted the steppers on an ESTOP:
+        Message stop{};              // latch it now (its frame is acknowledged when decoded)
+        stop.kind = ESTOP;
+        controller->handle(stop, 0, now);
+        drive_outputs();
+    }
     receive(now);
     board::sensors_poll();
     if (static_cast<int32_t>(now - next_control_us) >= 0) {

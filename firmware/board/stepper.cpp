@@ -17,6 +17,7 @@ volatile int32_t position_[4];  // counts, written by the interrupt only
 volatile int32_t goal_[4];
 volatile uint16_t rate_[4];     // steps per interrupt, 0.16 fixed point
 uint16_t phase_[4];             // the interrupt's own
+volatile bool halted_ = false;  // an e-stop latched until the controller leaves ESTOP
 // (rate_ and the goals change only under ATOMIC_BLOCK: the interrupt may read them plainly)
 
 inline void set(volatile uint8_t& port, uint8_t bit, bool high) {
@@ -44,6 +45,7 @@ void stepper_begin(const int32_t start[4]) {
 }
 
 void stepper_enable(bool on) {
+    on = on && !halted_;
     set(J1_EN_PORT, J1_EN_BIT, !on);
     set(J2_EN_PORT, J2_EN_BIT, !on);
     set(J3_EN_PORT, J3_EN_BIT, !on);
@@ -51,6 +53,7 @@ void stepper_enable(bool on) {
 }
 
 void stepper_goal(const int32_t goal[4], uint32_t period_us) {
+    if (halted_) return;
     // interrupts in the period; the rate covers the distance in them (or saturates at one
     // step per interrupt, and the goal is reached in later periods)
     uint32_t ticks = period_us * (kStepHz / 1000) / 1000;
@@ -74,12 +77,18 @@ void stepper_goal(const int32_t goal[4], uint32_t period_us) {
 
 void stepper_halt() {
     ATOMIC_BLOCK(ATOMIC_RESTORESTATE) {
+        halted_ = true;
         for (uint8_t j = 0; j < 4; ++j) {
             goal_[j] = position_[j];
             rate_[j] = 0;
         }
+        stepper_enable(false);
     }
 }
+
+void stepper_release() { halted_ = false; }
+
+bool stepper_halted() { return halted_; }
 
 void stepper_position(int32_t out[4]) {
     ATOMIC_BLOCK(ATOMIC_RESTORESTATE) {

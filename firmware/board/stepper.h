@@ -14,8 +14,11 @@ constexpr uint32_t kStepHz = 16000;  // interrupts per second: the fastest step 
 void stepper_begin(const int32_t start[4]);
 // The goals (counts) for the next `period_us` microseconds.
 void stepper_goal(const int32_t goal[4], uint32_t period_us);
-// Stop stepping at once (e-stop): the goals become where each joint is.
+// Stop stepping at once and cut the drivers' power (e-stop; safe in an interrupt): the goals
+// become where each joint is, and goals and enabling are ignored until stepper_release().
 void stepper_halt();
+void stepper_release();
+bool stepper_halted();
 // Where the step generators are, counts (what the drivers were told).
 void stepper_position(int32_t out[4]);
 // Drivers powered (holding torque) or free.

@@ -3,7 +3,10 @@
 #include <avr/interrupt.h>
 #include <avr/io.h>
 
+#include "../core/framing.h"
+#include "../core/messages.h"
 #include "pins.h"
+#include "stepper.h"
 
 namespace board {
 
@@ -20,6 +23,39 @@ volatile uint8_t rx_[kRx], tx_[256];
 volatile uint16_t rx_head_ = 0, rx_tail_ = 0;
 volatile uint8_t tx_head_ = 0, tx_tail_ = 0;
 volatile uint16_t overruns_ = 0;
+
+// The e-stop watch: the receive interrupt keeps the bytes since the last delimiter while
+// there are at most 7 (an ESTOP frame: COBS of type, seq, length 0 and CRC, 6 bytes); on the
+// closing delimiter a CRC-valid ESTOP halts the steppers there and then, ahead of the main
+// loop, which may be a whole control period (~1.4 ms) away from reading it. The loop still
+// decodes the same frame, latches ESTOP and acknowledges it.
+constexpr uint8_t kEstopEncoded = 7;
+uint8_t short_[kEstopEncoded];
+uint8_t short_length_ = 0;
+bool short_open_ = false;
+volatile bool estop_seen_ = false;
+
+void watch_estop(uint8_t byte) {
+    if (byte != 0) {
+        if (short_open_ && short_length_ < kEstopEncoded) {
+            short_[short_length_++] = byte;
+        } else {
+            short_open_ = false;
+        }
+        return;
+    }
+    if (short_open_ && short_length_ == kEstopEncoded) {
+        uint8_t raw[kEstopEncoded];
+        int n = armtwin::cobs_decode(short_, kEstopEncoded, raw);
+        if (n == 6 && raw[0] == armtwin::ESTOP && raw[3] == 0 &&
+            armtwin::crc16(raw, 4) == static_cast<uint16_t>(raw[4] | (raw[5] << 8))) {
+            stepper_halt();
+            estop_seen_ = true;
+        }
+    }
+    short_open_ = true;
+    short_length_ = 0;
+}
 
 }  // namespace
 
@@ -55,6 +91,17 @@ bool uart_read(uint8_t& byte) {
     return true;
 }
 
+bool uart_estop_pending() { return estop_seen_; }
+
+bool uart_take_estop() {
+    uint8_t sreg = SREG;
+    cli();
+    bool seen = estop_seen_;
+    estop_seen_ = false;
+    SREG = sreg;
+    return seen;
+}
+
 uint16_t uart_overruns() {
     uint8_t sreg = SREG;
     cli();
@@ -77,6 +124,7 @@ ISR(USART0_RX_vect) {
         rx_[head] = byte;
         rx_head_ = next;
     }
+    watch_estop(byte);
     PROBE_UART_PORT &= static_cast<uint8_t>(~_BV(PROBE_UART_BIT));
 }
 

@@ -15,5 +15,9 @@ bool uart_write(const uint8_t* data, size_t n);
 bool uart_read(uint8_t& byte);
 // Bytes lost because the receive buffer was full (the main loop fell behind).
 uint16_t uart_overruns();
+// An ESTOP frame the receive interrupt saw (and halted the steppers for) that the loop has
+// not taken yet; uart_take_estop() takes it (true once per such frame).
+bool uart_estop_pending();
+bool uart_take_estop();
 
 }  // namespace board

@@ -24,6 +24,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
+from tests.bench.bench_link import round_trips
 from tests.bench.table import print_table
 from twin.description import load_model
 from twin.emulator.chip import CLOCK_HZ, Chip
@@ -120,7 +121,7 @@ def full_speed(seconds: float, feedback_hz: int) -> dict[str, float]:
     }
 
 
-def round_trips(controller: tuple[str, ...], frames: int) -> list[float]:
+def pty_round_trips(controller: tuple[str, ...], frames: int) -> list[float]:
     """Setpoint -> ack over the pty through SerialLink, seconds."""
     with tempfile.TemporaryDirectory() as folder:
         emulator = EmulatorProcess(Path(folder), *controller)
@@ -129,15 +130,9 @@ def round_trips(controller: tuple[str, ...], frames: int) -> list[float]:
                 link.wait_connected(5.0)
                 state = link.wait_state(lambda s: s.state == ControllerState.IDLE, 5.0)
                 link.wait_ack(link.send(Enable(True)), 1.0)
-                hold = Setpoint(0, state.position, (0.0,) * 4)
-                rtts = []
-                for _ in range(frames):
-                    start = time.perf_counter()
-                    link.wait_ack(link.send(hold), 1.0)
-                    rtts.append(time.perf_counter() - start)
+                return round_trips(link, Setpoint(0, state.position, (0.0,) * 4), frames)
         finally:
             emulator.close()
-    return sorted(rtts)
 
 
 def simulator_speed(seconds: float) -> float:
@@ -161,8 +156,8 @@ def main() -> None:
     fast = full_speed(1.0 if args.quick else 1.2, 500)
     usual = full_speed(1.0 if args.quick else 1.2, 250)
     frames = 300 if args.quick else 2000
-    model_rtt = round_trips((), frames)
-    chip_rtt = round_trips(("--firmware", str(ELF)), frames)
+    model_rtt = pty_round_trips((), frames)
+    chip_rtt = pty_round_trips(("--firmware", str(ELF)), frames)
     speed = statistics.median(simulator_speed(1.0 if args.quick else 3.0) for _ in range(3))
 
     def pct(rtts: list[float]) -> str:

@@ -23,6 +23,16 @@ from twin.link.protocol import ControllerState, Enable, Setpoint
 from twin.link.transport import SerialLink
 
 
+def round_trips(link: SerialLink, message: Setpoint, frames: int) -> list[float]:
+    """`frames` sequential frame -> acknowledgement round trips, sorted, s."""
+    rtts = []
+    for _ in range(frames):
+        start = time.perf_counter()
+        link.wait_ack(link.send(message), 1.0)
+        rtts.append(time.perf_counter() - start)
+    return sorted(rtts)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="1,000 frames, 3 s of feedback")
@@ -37,12 +47,7 @@ def main() -> None:
                 state = link.wait_state(lambda s: s.state == ControllerState.IDLE, 5.0)
                 link.wait_ack(link.send(Enable(True)), 1.0)
                 hold = Setpoint(0, state.position, (0.0,) * 4)
-                rtts = []
-                for _ in range(frames):
-                    start = time.perf_counter()
-                    link.wait_ack(link.send(hold), 1.0)
-                    rtts.append(time.perf_counter() - start)
-                rtts.sort()
+                rtts = round_trips(link, hold, frames)
                 before = link.stats()
                 received_before = before.frames_rx
                 t0 = time.monotonic()

@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from ..link.framing import Decoder
-from ..link.protocol import COUNTS_PER_RAD, BeltMode, ProtocolError, State, decode
+from ..link.protocol import COUNTS_PER_RAD, ProtocolError, State, decode
 from .chip import CLOCK_HZ, Chip
 from .server import Emulator, EmulatorSettings
 
@@ -107,24 +107,14 @@ class FirmwareEmulator(Emulator):
     def _tick(self) -> None:
         chip = self.chip
         assert chip is not None
-        self.plant.stalled = [i in self.faults.stalled for i in range(4)]
-        self.plant.leak = self.faults.leak
-        if self.vanished_until is not None:  # no power: brakes hold, valve vents
-            self.plant.pump = False
-            self.plant.belt_mode = BeltMode.STOP
-            self.plant.step(None)
+        if not self._powered():
             return
         chip.set_inputs(int(self._inputs()))
         chip.set_sensors(self.plant.pressure_kpa, self.plant.contact_force())
         if self._powered_us is None:
             self._powered_us = self.clock_us
         chip.run_to(self.clock_us - self._powered_us)
-        drives, pump, belt = chip.outputs()
-        self.plant.pump = pump
-        self.plant.belt_mode = belt if drives else BeltMode.STOP
-        self.feeder.step()
-        target = (self._park + chip.counts()) / COUNTS_PER_RAD
-        self.plant.step(target if drives else None)
+        self._drive(*chip.outputs(), (self._park + chip.counts()) / COUNTS_PER_RAD)
         self._take_output(chip.read())
 
     def _take_output(self, data: bytes) -> None:

@@ -369,20 +369,32 @@ class Emulator:
         return np.rint(q * COUNTS_PER_RAD)
 
     def _tick(self) -> None:
-        controller = self.controller
-        self.plant.stalled = [i in self.faults.stalled for i in range(4)]
-        self.plant.leak = self.faults.leak
-        if self.vanished_until is not None:  # no power: brakes hold, valve vents
-            self.plant.pump = False
-            self.plant.belt_mode = BeltMode.STOP
-            self.plant.step(None)
+        if not self._powered():
             return
+        controller = self.controller
         steps = controller.tick(self.now_us(), self._counts(), self._inputs())
         drives_on = controller.state not in (ControllerState.ESTOP, ControllerState.BOOT)
-        self.plant.pump = controller.suction
-        self.plant.belt_mode = controller.belt if drives_on else BeltMode.STOP
+        self._drive(drives_on, controller.suction, controller.belt, steps / COUNTS_PER_RAD)
+
+    def _powered(self) -> bool:
+        """Apply the injected plant faults; without power (vanished) the brakes hold and the
+        valve vents for this period: False."""
+        self.plant.stalled = [i in self.faults.stalled for i in range(4)]
+        self.plant.leak = self.faults.leak
+        if self.vanished_until is None:
+            return True
+        self.plant.pump = False
+        self.plant.belt_mode = BeltMode.STOP
+        self.plant.step(None)
+        return False
+
+    def _drive(self, drives_on: bool, pump: bool, belt: BeltMode, target: np.ndarray) -> None:
+        """One period of the plant under the controller's outputs: the joints to `target`
+        (rad) while the drives have power, held by their brakes when not."""
+        self.plant.pump = pump
+        self.plant.belt_mode = belt if drives_on else BeltMode.STOP
         self.feeder.step()
-        self.plant.step(steps / COUNTS_PER_RAD if drives_on else None)
+        self.plant.step(target if drives_on else None)
 
     def _send_state(self) -> None:
         c = self.controller
