@@ -8,6 +8,7 @@ BOARD_SUB = atmega2560
 ARDUINO_DIR = /usr/share/arduino
 TARGET = armtwin
 OBJDIR = build
+ARDUINO_QUIET = 1
 LOCAL_INO_SRCS =
 LOCAL_C_SRCS =
 LOCAL_CPP_SRCS = $(wildcard core/*.cpp board/*.cpp)

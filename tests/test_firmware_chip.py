@@ -148,9 +148,11 @@ def test_watchdog_stops_at_200_ms_of_chip_time(link, chip):
     setpoint_bytes = len(encode_frame(Kind.SETPOINT, 0, encode(Setpoint(0, held, held))[1]))
     quiet_ms = (faulted.device_time_us - last_heard) / 1e3
     # the frame's last byte is read ~0.45 ms after it entered the UART; the watchdog fires
-    # at the first control period past 200 ms; a STATE per period reports it. The firmware's
-    # clock (micros(), in STATE) starts ~0.3 ms after the chip's: its C runtime clears RAM
-    assert 200.0 <= quiet_ms <= 200.0 + setpoint_bytes * BYTE_US / 1e3 + 2 * CONTROL_US / 1e3, \
+    # at the first control period (4 ms) past 200 ms; a STATE (1 ms) reports it, within a
+    # loop pass (~1.5 ms). The firmware's clock (micros(), in STATE) starts up to 1 ms after
+    # the chip's (its C runtime first clears RAM), so the quiet time reads up to 1 ms short
+    bytes_ms = setpoint_bytes * BYTE_US / 1e3
+    assert 200.0 + bytes_ms - 1.0 <= quiet_ms <= 200.0 + bytes_ms + CONTROL_US / 1e3 + 2.5, \
         quiet_ms
 
 

@@ -31,33 +31,10 @@ uint16_t tx_seq[3];  // STATE, ACK, PART: each type numbered on its own (losses 
 uint32_t next_control_us, next_state_us;
 uint8_t wire[kMaxFrame];
 
-Frame out;  // the frame being sent
-
 // The work probe (pins.h) up or down.
 inline void working(bool on) {
     if (on) PROBE_WORK_PORT |= _BV(PROBE_WORK_BIT);
     else PROBE_WORK_PORT &= static_cast<uint8_t>(~_BV(PROBE_WORK_BIT));
-}
-
-// Send `out` (its kind, length and payload set) if the transmit buffer has room for all of
-// it (never block the loop: a frame that does not fit is lost, and shows as a gap in its
-// type's sequence numbers).
-void send(uint8_t slot) {
-    out.seq = ++tx_seq[slot];
-    size_t n = encode_frame(out, wire);
-    board::uart_write(wire, n);
-}
-
-void ack(uint8_t kind, uint16_t seq, AckResult result) {
-    Message m{};
-    m.kind = ACK;
-    m.count = 3;
-    m.fields[0].i = kind;
-    m.fields[1].i = seq;
-    m.fields[2].i = result;
-    out.kind = ACK;
-    out.length = static_cast<uint8_t>(encode(m, out.payload));
-    send(1);
 }
 
 // Append a value's bytes (little-endian, as the wire and the AVR) at `at`.
@@ -67,24 +44,46 @@ void put(uint8_t*& at, T value) {
     at += sizeof value;
 }
 
-// STATE, packed field by field ("I4i4fffBBBH", as messages.cpp's layout): the generic
-// encoder's Message costs ~10,000 cycles more, 2.5 % of the chip at 250 Hz.
+// Frame `body` (its first `n` bytes: type, seq, length, payload) and queue it if the
+// transmit buffer has room for all of it (never block the loop: a frame that does not fit
+// is lost, and shows as a gap in its type's sequence numbers).
+void send(uint8_t* body, uint8_t* end) {
+    board::uart_write(wire, encode_body(body, static_cast<size_t>(end - body), wire));
+}
+
+// An ACK ("BHB": the frame's type, its seq, the result), packed as STATE is.
+void ack(uint8_t kind, uint16_t seq, AckResult result) {
+    uint8_t body[kHeader + 4 + kCrc];
+    uint8_t* at = body;
+    put(at, static_cast<uint8_t>(ACK));
+    put(at, ++tx_seq[1]);
+    put(at, static_cast<uint8_t>(4));
+    put(at, kind);
+    put(at, seq);
+    put(at, static_cast<uint8_t>(result));
+    send(body, at);
+}
+
+// STATE, packed field by field into the frame's body ("I4i4fffBBBH", as messages.cpp's
+// layout): the generic encoder's Message and copies cost ~12,000 cycles more a frame.
 void send_state(uint32_t now_us) {
+    uint8_t body[kHeader + 49 + kCrc];
     int32_t counts[kJoints];
     board::stepper_position(counts);
-    uint8_t* at = out.payload;
+    uint8_t* at = body;
+    put(at, static_cast<uint8_t>(STATE));
+    put(at, ++tx_seq[0]);
+    put(at, static_cast<uint8_t>(49));
     put(at, now_us);
     for (int j = 0; j < kJoints; ++j) put(at, counts[j]);
     for (int j = 0; j < kJoints; ++j) put(at, controller->velocity(j));  // no encoders: the
-    put(at, board::vacuum_kpa());                                      // step rates
+    put(at, board::vacuum_kpa());                                          // step rates
     put(at, board::force_n());
     put(at, board::inputs());
     put(at, static_cast<uint8_t>(controller->state));
     put(at, static_cast<uint8_t>(controller->fault));
     put(at, controller->last_setpoint);
-    out.kind = STATE;
-    out.length = static_cast<uint8_t>(at - out.payload);
-    send(0);
+    send(body, at);
 }
 
 void drive_outputs() {

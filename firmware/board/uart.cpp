@@ -2,6 +2,7 @@
 
 #include <avr/interrupt.h>
 #include <avr/io.h>
+#include <string.h>
 
 #include "../core/framing.h"
 #include "../core/messages.h"
@@ -17,8 +18,8 @@ constexpr uint32_t kBaud = 1000000;
 constexpr uint16_t kUbrr = F_CPU / (8 * kBaud) - 1;
 
 // the transmit ring: 256 bytes indexed by a byte (the index wraps by itself); the receive
-// ring: 1 KiB, 10 ms of the line, so a long control period never loses what arrived
-constexpr uint16_t kRx = 1024;
+// ring: 512 bytes, 5 ms of the line, over three times the longest control period
+constexpr uint16_t kRx = 512;
 volatile uint8_t rx_[kRx], tx_[256];
 volatile uint16_t rx_head_ = 0, rx_tail_ = 0;
 volatile uint8_t tx_head_ = 0, tx_tail_ = 0;
@@ -70,8 +71,12 @@ bool uart_write(const uint8_t* data, size_t n) {
     uint8_t head = tx_head_;
     uint8_t free_bytes = static_cast<uint8_t>(tx_tail_ - head - 1);  // one slot stays empty
     if (n > free_bytes) return false;
-    for (size_t i = 0; i < n; ++i) tx_[head++] = data[i];
-    tx_head_ = head;
+    // up to the ring's end, then from its start (the interrupt only reads what head passed)
+    uint8_t* ring = const_cast<uint8_t*>(tx_);
+    size_t first = 256u - head < n ? 256u - head : n;
+    memcpy(ring + head, data, first);
+    memcpy(ring, data + first, n - first);
+    tx_head_ = static_cast<uint8_t>(head + n);
     UCSR0B |= _BV(UDRIE0);  // the data-register-empty interrupt sends them
     return true;
 }

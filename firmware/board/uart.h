@@ -1,4 +1,4 @@
-// UART0 (the USB serial port) at 1,000,000 baud with interrupt-driven ring buffers (1 KiB
+// UART0 (the USB serial port) at 1,000,000 baud with interrupt-driven ring buffers (512 B
 // in, 256 bytes out): a byte costs its interrupt ~40 cycles, where the Arduino core's
 // Serial took ~270 per byte written.
 #pragma once

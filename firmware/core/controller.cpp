@@ -1,6 +1,7 @@
 #include "controller.h"
 
 #include <math.h>
+#include <string.h>
 
 namespace armtwin {
 
@@ -8,7 +9,18 @@ namespace {
 constexpr float kRadPerCount = 1.0f / kCountsPerRad;
 constexpr float kDeadbandCounts = 1.5f;  // no hunting around the last count
 
-float clamp(float v, float lo, float hi) { return v < lo ? lo : (v > hi ? hi : v); }
+// A float's bits as an integer that orders as the floats do (finite values: the decoder
+// refuses the rest). An AVR compares floats in software, ~45 cycles a call; this is ~10.
+int32_t order(float v) {
+    int32_t bits;
+    memcpy(&bits, &v, sizeof bits);
+    return bits >= 0 ? bits : INT32_MIN - bits;  // -0.0 and 0.0 both map to 0
+}
+
+float clamp(float v, float lo, float hi) {
+    int32_t k = order(v);
+    return k < order(lo) ? lo : (k > order(hi) ? hi : v);
+}
 }  // namespace
 
 Controller::Controller(uint32_t now_us) : boot_us_(now_us), last_heard_us_(now_us) {
@@ -16,7 +28,10 @@ Controller::Controller(uint32_t now_us) : boot_us_(now_us), last_heard_us_(now_u
 }
 
 void Controller::derive() {
+    uses_ki_ = uses_kd_ = 0;
     for (int j = 0; j < kJoints; ++j) {
+        if (settings.ki[j] != 0.0f) uses_ki_ |= static_cast<uint8_t>(1 << j);
+        if (settings.kd[j] != 0.0f) uses_kd_ |= static_cast<uint8_t>(1 << j);
         lower_[j] = settings.lower[j] * kCountsPerRad;
         upper_[j] = settings.upper[j] * kCountsPerRad;
         max_rate_[j] = settings.max_velocity[j] * kCountsPerRad;
@@ -152,16 +167,16 @@ void Controller::tick(uint32_t now_us, const int32_t counts[kJoints], uint8_t in
                     ? clamp(target_[j] + feedforward_[j] * age, lower_[j], upper_[j])
                     : position;
                 float error = target - position;
-                if (fabsf(error) < kDeadbandCounts) error = 0.0f;
+                if (order(fabsf(error)) < order(kDeadbandCounts)) error = 0.0f;
                 wanted = (has_target_ ? feedforward_[j] : 0.0f) + s.kp[j] * error;
                 // the integral and derivative terms only where configured: each costs the
                 // AVR's software floats ~450 cycles a joint (they act on counts as on rad:
                 // the gains are per second, the same in any unit of angle)
-                if (s.ki[j] != 0.0f) {
+                if (uses_ki_ & (1 << j)) {
                     integral_[j] += error * dt;
                     wanted += s.ki[j] * integral_[j];
                 }
-                if (s.kd[j] != 0.0f) wanted += s.kd[j] * (error - last_error_[j]) * per_dt;
+                if (uses_kd_ & (1 << j)) wanted += s.kd[j] * (error - last_error_[j]) * per_dt;
                 last_error_[j] = error;
             } else {
                 integral_[j] = 0.0f;  // decelerate to a stop

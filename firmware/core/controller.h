@@ -68,6 +68,7 @@ private:
                     // multiplies floats in software, ~150 cycles each)
     float lower_[kJoints], upper_[kJoints], max_rate_[kJoints], max_slew_[kJoints];
     float rate_[kJoints] = {};  // commanded velocities, counts/s
+    uint8_t uses_ki_ = 0, uses_kd_ = 0;  // the joints with an integral, a derivative term
     uint32_t boot_us_, last_heard_us_, target_us_ = 0, last_tick_us_ = 0;
     bool ticked_ = false, has_target_ = false, aligned_ = false, button_ = false;
     // the setpoint (counts, counts/s) and the PID's state (counts s, counts)

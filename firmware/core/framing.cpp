@@ -102,7 +102,10 @@ size_t encode_frame(const Frame& frame, uint8_t* out) {
     body[2] = static_cast<uint8_t>(frame.seq >> 8);
     body[3] = frame.length;
     for (size_t i = 0; i < frame.length; ++i) body[kHeader + i] = frame.payload[i];
-    size_t n = kHeader + frame.length;
+    return encode_body(body, kHeader + frame.length, out);
+}
+
+size_t encode_body(uint8_t* body, size_t n, uint8_t* out) {
     uint16_t crc = crc16(body, n);
     body[n++] = static_cast<uint8_t>(crc & 0xFF);
     body[n++] = static_cast<uint8_t>(crc >> 8);

@@ -32,6 +32,9 @@ struct Frame {
 
 // The wire bytes of a frame into `out` (room for kMaxFrame): 0x00, COBS(body + crc), 0x00.
 size_t encode_frame(const Frame& frame, uint8_t* out);
+// The same from the frame's body already laid out (type, seq, length, payload: `n` bytes,
+// with room for the 2 CRC bytes after them), as the board packs STATE: no copy.
+size_t encode_body(uint8_t* body, size_t n, uint8_t* out);
 
 struct DecoderStats {
     uint32_t frames = 0;

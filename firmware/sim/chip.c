@@ -41,6 +41,7 @@ typedef struct chip {
     uint8_t external_mask[12], external_value[12]; /* by port, A..L: the switches' pins */
     avr_irq_t *uart_in;
     uint64_t last_step; /* the cycle of the last step pulse on any driver */
+    uint16_t lowest_sp; /* the stack pointer's lowest value seen: the stack's high-water */
     busy_t isr, uart, control, work; /* the step interrupt (PB7), the UART's (PB1), the
                                       * control period (PB6) and the main loop's work (PB0) */
     uint64_t loop_last, loop_count, loop_worst;
@@ -150,6 +151,7 @@ chip_t *chip_open(const char *elf, uint32_t hz) {
     chip_t *c = calloc(1, sizeof *c);
     c->avr = avr;
     c->input_bits = -1;
+    c->lowest_sp = 0xFFFF;
     avr_init(avr);
     avr->frequency = hz;
     avr->vcc = avr->avcc = avr->aref = 5000;
@@ -209,8 +211,11 @@ void chip_close(chip_t *c) {
 /* Run to `cycle`; the chip's state after (cpu_Running, cpu_Sleeping, ... cpu_Crashed). */
 int chip_run_until(chip_t *c, uint64_t cycle) {
     int state = c->avr->state;
-    while (c->avr->cycle < cycle) {
-        state = avr_run(c->avr);
+    avr_t *avr = c->avr;
+    while (avr->cycle < cycle) {
+        state = avr_run(avr);
+        uint16_t sp = (uint16_t)(avr->data[R_SPL] | (avr->data[R_SPH] << 8));
+        if (sp < c->lowest_sp) c->lowest_sp = sp;
         if (state == cpu_Done || state == cpu_Crashed) break;
     }
     return state;
@@ -268,10 +273,11 @@ uint32_t chip_uart_pending(chip_t *c) { return queue_size(&c->rx); }
 /* The probes: step interrupts run, their total and worst cycles; main loop periods, the
  * worst (cycles); the cycle of the last step pulse; control periods run, their total and
  * worst cycles; the main loop's working cycles and the interrupts' cycles within them (the
- * CPU's load: work + interrupts - interrupts within); the UART interrupts' cycles.
+ * CPU's load: work + interrupts - interrupts within); the UART interrupts' cycles; the
+ * stack's deepest reach, bytes.
  * chip_loop_histogram: the loop's periods in microseconds (LOOP_BINS bins;
  * the last: longer). */
-void chip_probes(chip_t *c, uint64_t out[12]) {
+void chip_probes(chip_t *c, uint64_t out[13]) {
     out[0] = c->isr.count;
     out[1] = c->isr.busy;
     out[2] = c->isr.worst;
@@ -284,6 +290,7 @@ void chip_probes(chip_t *c, uint64_t out[12]) {
     out[9] = c->work.busy;
     out[10] = c->isr.nested + c->uart.nested;
     out[11] = c->uart.busy;
+    out[12] = c->avr->ramend - c->lowest_sp; /* the stack's deepest, bytes */
 }
 
 /* Start the probes' statistics afresh (after the firmware's setup, say). */

@@ -112,6 +112,7 @@ def full_speed(seconds: float, feedback_hz: int) -> dict[str, float]:
         "control_worst": probes.worst_control_cycles,
         "control_share": probes.control_cycles / cycles,
         "uart_share": probes.uart_cycles / cycles,
+        "stack": probes.stack_bytes,
         "load": probes.load(cycles),
         "loop_p99_us": float(np.searchsorted(cumulative, 0.99)),
         "loop_worst_us": probes.worst_loop_cycles / (CLOCK_HZ / 1e6),
@@ -166,7 +167,9 @@ def main() -> None:
 
     print_table(("what (chip time unless said)", "measured", "target"), [
         ("flash (text + data)", f"{flash:,} B ({flash / FLASH_BYTES:.1%})", "<= 50 %"),
-        ("RAM (data + bss; the stack on top)", f"{ram:,} B ({ram / RAM_BYTES:.1%})", "<= 50 %"),
+        ("RAM: data + bss, and with the stack's deepest reach",
+         f"{ram:,} B ({ram / RAM_BYTES:.1%}); {ram + fast['stack']:,} B "
+         f"({(ram + fast['stack']) / RAM_BYTES:.1%})", "<= 50 %"),
         ("step rates, all joints at their limits",
          ", ".join(f"{s:,.0f}" for s in fast["steps"]) + " steps/s ("
          + ", ".join(f"{v:.2f}" for v in fast["rad_s"]) + " rad/s)",

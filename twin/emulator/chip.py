@@ -36,7 +36,8 @@ class Probes:
     """Chip-time measurements: step interrupts run and the cycles they took (total, worst);
     main loop passes and the longest (cycles); the cycle of the last step pulse; control
     periods run and their cycles (total, worst); the main loop's working cycles and the
-    interrupts' cycles within them; the UART interrupts' cycles."""
+    interrupts' cycles within them; the UART interrupts' cycles; the stack's deepest reach
+    (bytes below the top of RAM)."""
 
     interrupts: int
     interrupt_cycles: int
@@ -50,6 +51,7 @@ class Probes:
     work_cycles: int
     interrupt_cycles_within_work: int
     uart_cycles: int
+    stack_bytes: int
 
     def load(self, cycles: float) -> float:
         """The CPU's busy share over `cycles`: the loop's work and the interrupts (step and
@@ -145,7 +147,7 @@ class Chip:
         return self._buffer.raw[:n]
 
     def probes(self) -> Probes:
-        out = (ctypes.c_uint64 * 12)()
+        out = (ctypes.c_uint64 * 13)()
         self._lib.chip_probes(self._chip, out)
         return Probes(*(int(v) for v in out))
 
