@@ -232,3 +232,32 @@ def test_garbage_and_corrupted_frames_never_reset_the_chip(chip):
     assert all(b > a for a, b in itertools.pairwise(times))  # one clock: no reset
     assert {s.state for s in states} == {ControllerState.IDLE}
     assert len(states) > 250 * 3  # and the feedback never stopped
+
+
+def test_a_flood_at_the_line_rate_loses_frames_but_not_the_estop(chip):
+    """At 100 kB/s the chip cannot parse everything and run its control period: the receive
+    ring overflows and frames are lost. It never resets, and an ESTOP among the flood stops
+    it: the receive interrupt sees every byte."""
+    rng = random.Random(11)
+    flood = rng.randbytes(48 * 1024) + encode_frame(Kind.ESTOP, 77, b"") + \
+        rng.randbytes(16 * 1024)
+    port = serial.Serial(str(chip.link), 1_000_000, timeout=0)
+    decoder = Decoder()
+    states = []
+    try:
+        deadline = time.monotonic() + 5
+        while not (states and states[-1].state == ControllerState.IDLE) and \
+                time.monotonic() < deadline:
+            states += [decode(f) for f in decoder.feed(port.read(65536)) if f.kind == Kind.STATE]
+            time.sleep(0.01)
+        states.clear()
+        port.write(flood)  # the pty takes it at once; the chip's UART at 10 us a byte
+        deadline = time.monotonic() + 2.0
+        while time.monotonic() < deadline:
+            states += [decode(f) for f in decoder.feed(port.read(65536)) if f.kind == Kind.STATE]
+            time.sleep(0.01)
+    finally:
+        port.close()
+    times = [s.device_time_us for s in states]
+    assert all(b > a for a, b in itertools.pairwise(times))  # no reset
+    assert states[-1].state == ControllerState.ESTOP and states[-1].fault == FaultCode.NONE

@@ -23,7 +23,6 @@ constexpr uint16_t kRx = 512;
 volatile uint8_t rx_[kRx], tx_[256];
 volatile uint16_t rx_head_ = 0, rx_tail_ = 0;
 volatile uint8_t tx_head_ = 0, tx_tail_ = 0;
-volatile uint16_t overruns_ = 0;
 
 // The e-stop watch: the receive interrupt keeps the bytes since the last delimiter while
 // there are at most 7 (an ESTOP frame: COBS of type, seq, length 0 and CRC, 6 bytes); on the
@@ -107,14 +106,6 @@ bool uart_take_estop() {
     return seen;
 }
 
-uint16_t uart_overruns() {
-    uint8_t sreg = SREG;
-    cli();
-    uint16_t n = overruns_;
-    SREG = sreg;
-    return n;
-}
-
 }  // namespace board
 
 ISR(USART0_RX_vect) {
@@ -123,9 +114,7 @@ ISR(USART0_RX_vect) {
     uint8_t byte = UDR0;
     uint16_t head = rx_head_;
     uint16_t next = static_cast<uint16_t>((head + 1) & (kRx - 1));
-    if (next == rx_tail_) {
-        ++overruns_;
-    } else {
+    if (next != rx_tail_) {  // a full ring drops the byte: the frame fails its CRC
         rx_[head] = byte;
         rx_head_ = next;
     }

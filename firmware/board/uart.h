@@ -13,8 +13,6 @@ void uart_begin();
 bool uart_write(const uint8_t* data, size_t n);
 // The next received byte into `byte`; false if none is waiting.
 bool uart_read(uint8_t& byte);
-// Bytes lost because the receive buffer was full (the main loop fell behind).
-uint16_t uart_overruns();
 // An ESTOP frame the receive interrupt saw (and halted the steppers for) that the loop has
 // not taken yet; uart_take_estop() takes it (true once per such frame).
 bool uart_estop_pending();
