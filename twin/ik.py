@@ -26,7 +26,7 @@ from typing import NamedTuple
 import numpy as np
 
 from .errors import InvalidInput, Unreachable
-from .kinematics import JointsLike, check_batch, unpack, wrap_angle
+from .kinematics import JointsLike, check_batch, check_point, planar, unpack, wrap_angle
 from .model import N_JOINTS, ArmModel
 
 #: closed-form branches in the order (base turned, elbow up)
@@ -69,17 +69,6 @@ class IKResult:
         if not self.solutions:
             raise InvalidInput(f"no IK solution: {self.reason}")
         return self.solutions[0].joints
-
-
-def _point(position: Sequence[float] | np.ndarray) -> tuple[float, float, float]:
-    try:
-        x, y, z = position.tolist() if type(position) is np.ndarray else position
-        x, y, z = float(x), float(y), float(z)
-    except (TypeError, ValueError):
-        raise InvalidInput(f"position must be 3 numbers (m), got {position!r}") from None
-    if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
-        raise InvalidInput(f"position must be finite, got {[x, y, z]}")
-    return x, y, z
 
 
 def _pitch(pitch: float) -> float:
@@ -140,7 +129,7 @@ def ik_closed_form(
     With within_limits, solutions outside the limits are dropped; if none is left the result
     has success False and a reason naming the limits that were hit.
     """
-    x, y, z = _point(position)
+    x, y, z = check_point(position)
     phi = _pitch(pitch)
     ref = unpack(model, near, check_limits=False) if near is not None else None
     L1, L2, L3, L4 = model.lengths
@@ -297,7 +286,7 @@ def ik_numeric(
     outside the workspace; one inside it that no search reaches within the limits is a
     result with success False and the best error found.
     """
-    x, y, z = _point(position)
+    x, y, z = check_point(position)
     phi = _pitch(pitch) if pitch is not None else None
     if _outside(model, math.hypot(x, y), z, phi) > 1e-12:
         _raise_unreachable(model, (x, y, z), phi)
@@ -348,23 +337,16 @@ def _dls(model: ArmModel, target: tuple[float, float, float], phi: float | None,
     """
     x, y, z = target
     tol2 = tolerance * tolerance
-
-    L1, L2, L3, L4 = model.lengths
     cos, sin = math.cos, math.sin
 
     def evaluate(q1: float, q2: float, q3: float, q4: float) -> tuple[float, ...]:
         """Task error, its squared norm, r, cos/sin q1 and the planar partials at q."""
-        t3 = q2 + q3
-        t4 = t3 + q4
-        rz4, zz4 = L4 * cos(t4), L4 * sin(t4)
-        rz3, zz3 = L3 * cos(t3) + rz4, L3 * sin(t3) + zz4
-        rz2, zz2 = L2 * cos(q2) + rz3, L2 * sin(q2) + zz3
-        r = L1 + rz2
+        r, height, a2, a3, a4, b2, b3, b4 = planar(model, q2, q3, q4)
         c1, s1 = cos(q1), sin(q1)
-        ex, ey, ez = x - r * c1, y - r * s1, z - zz2
-        ep = 0.0 if phi is None else (phi - t4 + math.pi) % _TWO_PI - math.pi
+        ex, ey, ez = x - r * c1, y - r * s1, z - height
+        ep = 0.0 if phi is None else (phi - q2 - q3 - q4 + math.pi) % _TWO_PI - math.pi
         err2 = ex * ex + ey * ey + ez * ez + ep * ep
-        return ex, ey, ez, ep, err2, r, c1, s1, -zz2, -zz3, -zz4, rz2, rz3, rz4
+        return ex, ey, ez, ep, err2, r, c1, s1, a2, a3, a4, b2, b3, b4
 
     q1, q2, q3, q4 = q
     state = evaluate(q1, q2, q3, q4)

@@ -63,8 +63,9 @@ def wrap_angle(angle: float) -> float:
     return (angle + math.pi) % (2.0 * math.pi) - math.pi
 
 
-def _planar(model: ArmModel, q2: float, q3: float, q4: float) -> tuple[float, ...]:
-    """r, z of the tool point and the partial derivatives dr/dq2..4, dz/dq2..4."""
+def planar(model: ArmModel, q2: float, q3: float, q4: float) -> tuple[float, ...]:
+    """r, z of the tool point in the arm's plane (m) and the partial derivatives
+    dr/dq2..4, dz/dq2..4 (m/rad): the chain's sum, once for the scalar paths."""
     t3 = q2 + q3
     t4 = t3 + q4
     c2, s2, c3, s3, c4, s4 = (math.cos(q2), math.sin(q2), math.cos(t3), math.sin(t3),
@@ -97,7 +98,7 @@ def tool_pitch(model: ArmModel, q: JointsLike, check_limits: bool = True) -> flo
 def tool_pose(model: ArmModel, q: JointsLike, check_limits: bool = True) -> np.ndarray:
     """T_base_tool (4, 4): DH frame 4 in the base frame; x_tool is the cup's approach axis."""
     q1, q2, q3, q4 = unpack(model, q, check_limits)
-    r, z = _planar(model, q2, q3, q4)[:2]
+    r, z = planar(model, q2, q3, q4)[:2]
     c1, s1 = math.cos(q1), math.sin(q1)
     cp, sp = math.cos(q2 + q3 + q4), math.sin(q2 + q3 + q4)
     # R = Rz(q1) Rx(pi/2) Rz(phi): columns x_tool, y_tool, z_tool
@@ -138,7 +139,7 @@ def frames(model: ArmModel, q: JointsLike, check_limits: bool = True) -> np.ndar
 def jacobian_position(model: ArmModel, q: JointsLike, check_limits: bool = True) -> np.ndarray:
     """J_v (3, 4): d p_base_tool / d q, so that v_tool = J_v qd (m/s per rad/s)."""
     q1, q2, q3, q4 = unpack(model, q, check_limits)
-    r, _, dr2, dr3, dr4, dz2, dz3, dz4 = _planar(model, q2, q3, q4)
+    r, _, dr2, dr3, dr4, dz2, dz3, dz4 = planar(model, q2, q3, q4)
     c1, s1 = math.cos(q1), math.sin(q1)
     return np.array((
         (-s1 * r, c1 * dr2, c1 * dr3, c1 * dr4),
@@ -198,7 +199,7 @@ def manipulability(model: ArmModel, q: JointsLike, check_limits: bool = True) ->
 def singularity(model: ArmModel, q: JointsLike, check_limits: bool = True) -> Singularity:
     """The Singularity report for configuration q (rad)."""
     _, q2, q3, q4 = unpack(model, q, check_limits)
-    r = _planar(model, q2, q3, q4)[0]
+    r = planar(model, q2, q3, q4)[0]
     reasons = []
     if abs(math.sin(q3)) < ELBOW_SINGULAR:
         reasons.append("arm stretched" if math.cos(q3) > 0 else "arm folded")
@@ -279,6 +280,18 @@ def joint_velocity(
 BLOCK = 16384
 
 
+def check_point(position: Sequence[float] | np.ndarray) -> tuple[float, float, float]:
+    """A tool point (m, base frame) as three finite floats; InvalidInput otherwise."""
+    try:
+        x, y, z = position.tolist() if type(position) is np.ndarray else position
+        x, y, z = float(x), float(y), float(z)
+    except (TypeError, ValueError):
+        raise InvalidInput(f"position must be 3 numbers (m), got {position!r}") from None
+    if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
+        raise InvalidInput(f"position must be finite, got {[x, y, z]}")
+    return x, y, z
+
+
 def check_batch(model: ArmModel, Q: np.ndarray, check_limits: bool = True,
                 offset: int = 0) -> np.ndarray:
     """Q as a float (N, 4) array, checked finite (and inside the limits when asked).
@@ -318,6 +331,18 @@ def cos_sin(angle: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return t2, sin
 
 
+def link_cos_sin(Q: np.ndarray) -> tuple[np.ndarray, ...]:
+    """cos and sin of q1 and of the links' absolute angles in the arm's plane (q2, q2 + q3,
+    q2 + q3 + q4) for configurations Q (N, 4): (c1, s1, c2, s2, c3, s3, c4, s4)."""
+    q2 = Q[:, 1]
+    t3 = q2 + Q[:, 2]
+    c1, s1 = cos_sin(Q[:, 0])
+    c2, s2 = cos_sin(q2)
+    c3, s3 = cos_sin(t3)
+    c4, s4 = cos_sin(t3 + Q[:, 3])
+    return c1, s1, c2, s2, c3, s3, c4, s4
+
+
 def tool_points_batch(model: ArmModel, Q: np.ndarray, check_limits: bool = True) -> np.ndarray:
     """p_base_tool for N configurations: Q (N, 4) rad -> (N, 3) m."""
     Q = np.asarray(Q, dtype=float)
@@ -327,13 +352,7 @@ def tool_points_batch(model: ArmModel, Q: np.ndarray, check_limits: bool = True)
     out = np.empty((len(Q), 3))
     for k in range(0, len(Q), BLOCK):
         q = check_batch(model, Q[k : k + BLOCK], check_limits, offset=k)
-        q2 = q[:, 1]
-        t3 = q2 + q[:, 2]
-        t4 = t3 + q[:, 3]
-        c2, s2 = cos_sin(q2)
-        c3, s3 = cos_sin(t3)
-        c4, s4 = cos_sin(t4)
-        c1, s1 = cos_sin(q[:, 0])
+        c1, s1, c2, s2, c3, s3, c4, s4 = link_cos_sin(q)
         r = L1 + L2 * c2 + L3 * c3 + L4 * c4
         block = out[k : k + BLOCK]
         block[:, 2] = L2 * s2 + L3 * s3 + L4 * s4
@@ -346,16 +365,10 @@ def joint_points_batch(model: ArmModel, Q: np.ndarray) -> np.ndarray:
     """Positions (N, 4, 3), m, of the shoulder (j2 axis), elbow (j3), wrist (j4) and tool
     point for configurations Q (N, 4) (assumed checked): the DH frames 1..4's origins."""
     L1, L2, L3, L4 = model.lengths
-    q1, q2 = Q[:, 0], Q[:, 1]
-    t3 = q2 + Q[:, 2]
-    t4 = t3 + Q[:, 3]
-    c1, s1 = cos_sin(q1)
-    c2, s2 = cos_sin(q2)
-    c3, s3 = cos_sin(t3)
-    c4, s4 = cos_sin(t4)
-    radial = np.stack([np.full_like(q1, L1), L1 + L2 * c2, L1 + L2 * c2 + L3 * c3,
+    c1, s1, c2, s2, c3, s3, c4, s4 = link_cos_sin(Q)
+    radial = np.stack([np.full_like(c1, L1), L1 + L2 * c2, L1 + L2 * c2 + L3 * c3,
                        L1 + L2 * c2 + L3 * c3 + L4 * c4], axis=1)
-    height = np.stack([np.zeros_like(q1), L2 * s2, L2 * s2 + L3 * s3,
+    height = np.stack([np.zeros_like(c1), L2 * s2, L2 * s2 + L3 * s3,
                        L2 * s2 + L3 * s3 + L4 * s4], axis=1)
     return np.stack([radial * c1[:, None], radial * s1[:, None], height], axis=2)
 
@@ -370,13 +383,7 @@ def _tails_batch(model: ArmModel, Q: np.ndarray) -> tuple[np.ndarray, ...]:
     """cos q1, sin q1 and the chain's tail sums for N configurations: rz_k / zz_k = the
     radial / height reach of links k..4 (so dr/dq_k = -zz_k, dz/dq_k = rz_k)."""
     _, L2, L3, L4 = model.lengths
-    q2 = Q[:, 1]
-    t3 = q2 + Q[:, 2]
-    t4 = t3 + Q[:, 3]
-    c1, s1 = cos_sin(Q[:, 0])
-    c2, s2 = cos_sin(q2)
-    c3, s3 = cos_sin(t3)
-    c4, s4 = cos_sin(t4)
+    c1, s1, c2, s2, c3, s3, c4, s4 = link_cos_sin(Q)
     rz4, zz4 = L4 * c4, L4 * s4
     rz3, zz3 = L3 * c3 + rz4, L3 * s3 + zz4
     rz2, zz2 = L2 * c2 + rz3, L2 * s2 + zz3
@@ -429,20 +436,14 @@ def task_bias_batch(model: ArmModel, Q: np.ndarray, Qd: np.ndarray) -> np.ndarra
     """Jdot(q) qd for position + pitch, (N, 4): the task acceleration at zero joint
     acceleration (centripetal and Coriolis terms), so that xdd = J qdd + Jdot qd."""
     L1, L2, L3, L4 = model.lengths
-    q1, q2 = Q[:, 0], Q[:, 1]
-    t3 = q2 + Q[:, 2]
-    t4 = t3 + Q[:, 3]
     w1, w2 = Qd[:, 0], Qd[:, 1]
     w3 = w2 + Qd[:, 2]
     w4 = w3 + Qd[:, 3]
-    c2, s2 = cos_sin(q2)
-    c3, s3 = cos_sin(t3)
-    c4, s4 = cos_sin(t4)
+    c1, s1, c2, s2, c3, s3, c4, s4 = link_cos_sin(Q)
     r = L1 + L2 * c2 + L3 * c3 + L4 * c4
     rd = -(L2 * s2 * w2 + L3 * s3 * w3 + L4 * s4 * w4)
     rdd = -(L2 * c2 * w2**2 + L3 * c3 * w3**2 + L4 * c4 * w4**2)  # at zero joint acceleration
     zdd = -(L2 * s2 * w2**2 + L3 * s3 * w3**2 + L4 * s4 * w4**2)
-    c1, s1 = cos_sin(q1)
     out = np.zeros((len(Q), 4))
     out[:, 0] = c1 * rdd - 2.0 * s1 * w1 * rd - c1 * w1**2 * r
     out[:, 1] = s1 * rdd + 2.0 * c1 * w1 * rd - s1 * w1**2 * r

@@ -20,11 +20,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import InvalidInput, TrajectoryRefused
-from .ik import BRANCHES, _point, ik_closed_form, ik_closed_form_batch
+from .ik import BRANCHES, ik_closed_form, ik_closed_form_batch
 from .kinematics import (
     AXIS_SINGULAR,
     ELBOW_SINGULAR,
     JointsLike,
+    check_point,
     solve_task_batch,
     task_bias_batch,
 )
@@ -87,7 +88,7 @@ class LineTrajectory(JointTrajectory):
 
 def _vector(value: Sequence[float] | np.ndarray, name: str) -> np.ndarray:
     try:
-        return np.array(_point(value))
+        return np.array(check_point(value))
     except InvalidInput as exc:
         raise InvalidInput(f"{name}: {exc}") from None
 

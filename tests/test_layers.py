@@ -1,0 +1,93 @@
+"""The layers of DESIGN.md, checked over the sources' import statements (the AST, so a lazy
+import inside a function counts too): who may import whom."""
+
+from __future__ import annotations
+
+import ast
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+#: the pure maths: numpy, ruckig, the standard library and each other only
+MATHS = {"twin.model", "twin.kinematics", "twin.ik", "twin.timing", "twin.trajectory",
+         "twin.line"}
+
+
+def module_name(path: Path) -> str:
+    parts = list(path.relative_to(ROOT).with_suffix("").parts)
+    if parts[-1] == "__init__":
+        parts.pop()
+    return ".".join(parts)
+
+
+def imports(path: Path) -> list[tuple[str, list[str], int]]:
+    """(module imported, the names taken from it, line) for every import in `path`,
+    relative ones resolved."""
+    package = module_name(path).split(".")
+    if path.name != "__init__.py":
+        package.pop()
+    found = []
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if isinstance(node, ast.Import):
+            found += [(alias.name, [], node.lineno) for alias in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            base = package[:len(package) - node.level + 1] if node.level else []
+            module = ".".join([*base, *([node.module] if node.module else [])])
+            found.append((module, [alias.name for alias in node.names], node.lineno))
+    return found
+
+
+SOURCES = {module_name(p): p for folder in ("twin", "server")
+           for p in sorted((ROOT / folder).rglob("*.py"))}
+
+
+def violations(rule) -> list[str]:
+    return [f"{SOURCES[name].relative_to(ROOT)}:{line} imports {imported}"
+            for name in SOURCES for imported, _, line in imports(SOURCES[name])
+            if not rule(name, imported)]
+
+
+def under(module: str, *packages: str) -> bool:
+    return any(module == p or module.startswith(p + ".") for p in packages)
+
+
+def test_the_module_names_resolve():
+    assert {"twin.kinematics", "twin.sync.loop", "server.app", "twin.emulator"} <= set(SOURCES)
+    found = {module: names for module, names, _ in imports(SOURCES["twin.emulator.firmware"])}
+    assert found["twin.emulator.chip"] == ["CLOCK_HZ", "Chip"]  # from .chip import ...
+    assert "decode" in found["twin.link.protocol"]  # from ..link.protocol import ...
+    lazy = {module for module, _, _ in imports(SOURCES["twin.cli"])}
+    assert "twin.emulator.firmware" in lazy  # an import inside a function counts
+
+
+def test_twin_never_imports_server():
+    assert violations(lambda name, imported: not (under(name, "twin")
+                                                  and under(imported, "server"))) == []
+
+
+def test_the_maths_imports_only_numpy_ruckig_and_itself():
+    allowed = MATHS | {"twin.errors", "numpy", "ruckig", "__future__"}
+
+    def rule(name: str, imported: str) -> bool:
+        return name not in MATHS or imported in allowed or \
+            imported.split(".")[0] in sys.stdlib_module_names
+    assert violations(rule) == []
+
+
+@pytest.mark.parametrize(("layer", "never"), [
+    ("twin.emulator", ("twin.sync", "twin.shadow", "twin.cell", "twin.store")),  # the hardware
+    ("twin.link", ("twin.sync", "twin.cell", "twin.emulator")),  # the wire is below them
+    ("twin.sync", ("twin.cell", "twin.emulator")),  # the loop is below the cell
+])
+def test_a_layer_never_reaches_up(layer, never):
+    assert violations(lambda name, imported: not (under(name, layer)
+                                                  and under(imported, *never))) == []
+
+
+def test_no_module_takes_another_ones_private_names():
+    taken = [f"{SOURCES[name].relative_to(ROOT)}:{line} takes {module}.{n}"
+             for name in SOURCES for module, names, line in imports(SOURCES[name])
+             for n in names if n.startswith("_") and n != "__future__"]
+    assert taken == []
