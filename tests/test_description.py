@@ -16,6 +16,7 @@ from twin.description import DEFAULT_LIMITS, DEFAULT_URDF, TOOL_LINK, load_model
 from twin.errors import DescriptionError
 from twin.ik import ik_closed_form
 from twin.kinematics import frames
+from twin.pybullet_arm import load_arm
 
 SEED_POINTS = [(0.91971765, -0.03076838, 0.27), (0.0, 0.9, 0.3), (0.0, 0.9, 0.0)]
 
@@ -81,24 +82,11 @@ def test_dh_model_equals_yourdfpy_to_1e_9(model, random_q):
 def test_dh_model_equals_pybullet_to_1e_6(model, random_q):
     client = pybullet.connect(pybullet.DIRECT)
     try:
-        body = pybullet.loadURDF(str(DEFAULT_URDF), useFixedBase=True, physicsClientId=client)
-        index = {pybullet.getJointInfo(body, j, physicsClientId=client)[12].decode(): j
-                 for j in range(pybullet.getNumJoints(body, physicsClientId=client))}
-        joints = [index[f"link{i}"] for i in (1, 2, 3, 4)]  # joint j_i's child is link_i
-
-        def pose(name: str) -> np.ndarray:
-            state = pybullet.getLinkState(body, index[name], computeForwardKinematics=1,
-                                          physicsClientId=client)
-            T = np.eye(4)
-            T[:3, :3] = np.reshape(pybullet.getMatrixFromQuaternion(state[5]), (3, 3))
-            T[:3, 3] = state[4]
-            return T
-
+        arm = load_arm(client)
         worst = 0.0
         for q in random_q(1000, seed=2):
-            pybullet.resetJointStatesMultiDof(body, joints, [[v] for v in q],
-                                              physicsClientId=client)
-            ref = urdf_frames_as_dh(model, pose)
+            arm.set_joints(q)
+            ref = urdf_frames_as_dh(model, arm.pose)
             worst = max(worst, float(np.abs(frames(model, q)[1:] - ref).max()))
         assert worst < 1e-6
     finally:

@@ -14,11 +14,12 @@ from dataclasses import dataclass
 import numpy as np
 import pybullet
 
-from .description import DEFAULT_URDF, TOOL_LINK
+from .description import TOOL_LINK
 from .errors import TrajectoryRefused
 from .kinematics import joint_points_batch, tool_pose
 from .layout import Box, CellLayout, load_layout
 from .model import ArmModel
+from .pybullet_arm import load_arm
 
 #: how far (m) the clearance queries look; beyond it a clearance is reported as this
 HORIZON = 0.5
@@ -62,11 +63,8 @@ class Shadow:
         self.layout = layout or load_layout()
         self.margin = margin
         c = self.client = pybullet.connect(pybullet.DIRECT)
-        self.arm = pybullet.loadURDF(str(DEFAULT_URDF), useFixedBase=True, physicsClientId=c)
-        index = {pybullet.getJointInfo(self.arm, j, physicsClientId=c)[12].decode(): j
-                 for j in range(pybullet.getNumJoints(self.arm, physicsClientId=c))}
-        self.link = {"base_link": -1, **index}
-        self.joints = [index[f"link{i}"] for i in (1, 2, 3, 4)]
+        self.body = load_arm(c)
+        self.arm, self.link = self.body.body, self.body.links
         self.objects = [self._box(box) for box in self.layout.fixed_boxes()]
         self._payload: tuple[Payload, int] | None = None
 
@@ -80,17 +78,11 @@ class Shadow:
         pybullet.disconnect(self.client)
 
     def set_joints(self, q: np.ndarray) -> None:
-        pybullet.resetJointStatesMultiDof(self.arm, self.joints, [[float(v)] for v in q],
-                                          physicsClientId=self.client)
+        self.body.set_joints(q)
 
     def tool_pose(self) -> np.ndarray:
         """T_base_tool (4, 4) as pybullet sees it (single precision)."""
-        state = pybullet.getLinkState(self.arm, self.link[TOOL_LINK],
-                                      computeForwardKinematics=1, physicsClientId=self.client)
-        T = np.eye(4)
-        T[:3, :3] = np.reshape(pybullet.getMatrixFromQuaternion(state[5]), (3, 3))
-        T[:3, 3] = state[4]
-        return T
+        return self.body.pose(TOOL_LINK)
 
     def _distance(self, body_b: int, link_a: str, link_b: int) -> float:
         points = pybullet.getClosestPoints(self.arm, body_b, HORIZON, self.link[link_a], link_b,

@@ -24,6 +24,7 @@ from twin.description import DEFAULT_URDF, load_model
 from twin.ik import ik_closed_form, ik_closed_form_batch, ik_numeric
 from twin.kinematics import jacobian, tool_point, tool_points_batch
 from twin.line import plan_line
+from twin.pybullet_arm import load_arm
 
 MODEL = load_model()
 
@@ -52,12 +53,12 @@ def pybullet_fk_peer(Q: np.ndarray) -> float:
     import pybullet
 
     client = pybullet.connect(pybullet.DIRECT)
-    body = pybullet.loadURDF(str(DEFAULT_URDF), useFixedBase=True, physicsClientId=client)
-    tool = pybullet.getNumJoints(body, physicsClientId=client) - 1
+    arm = load_arm(client)
+    body, joints, tool = arm.body, list(arm.joints), arm.tool
     q = [[v] for v in Q[0]]
 
     def call() -> None:
-        pybullet.resetJointStatesMultiDof(body, [0, 1, 2, 3], q, physicsClientId=client)
+        pybullet.resetJointStatesMultiDof(body, joints, q, physicsClientId=client)
         pybullet.getLinkState(body, tool, computeForwardKinematics=1, physicsClientId=client)
 
     seconds = per_call(call, 20000)

@@ -21,9 +21,9 @@ from dataclasses import dataclass
 import numpy as np
 import pybullet
 
-from ..description import DEFAULT_URDF, TOOL_LINK
 from ..layout import Box, CellLayout, load_layout
 from ..link.protocol import BeltMode, PieceKind
+from ..pybullet_arm import load_arm
 
 #: gravity, m/s^2
 GRAVITY = 9.81
@@ -73,11 +73,8 @@ class Plant:
         c = self.client
         pybullet.setGravity(0, 0, -GRAVITY, physicsClientId=c)
         pybullet.setTimeStep(dt, physicsClientId=c)
-        self.arm = pybullet.loadURDF(str(DEFAULT_URDF), useFixedBase=True, physicsClientId=c)
-        names = {pybullet.getJointInfo(self.arm, j, physicsClientId=c)[12].decode(): j
-                 for j in range(pybullet.getNumJoints(self.arm, physicsClientId=c))}
-        self.joints = [names[f"link{i}"] for i in (1, 2, 3, 4)]
-        self.tool = names[TOOL_LINK]
+        arm = load_arm(c)
+        self.arm, self.joints, self.tool = arm.body, list(arm.joints), arm.tool
         self.effort = [pybullet.getJointInfo(self.arm, j, physicsClientId=c)[10]
                        for j in self.joints]
         lay = self.layout
