@@ -11,7 +11,6 @@ from __future__ import annotations
 import hashlib
 import logging
 import secrets
-import sqlite3
 import threading
 import time
 from collections import deque
@@ -20,6 +19,7 @@ from dataclasses import dataclass
 from enum import IntEnum
 from pathlib import Path
 
+from twin.database import open_database
 from twin.errors import InvalidInput
 
 LOG = logging.getLogger("armtwin.auth")
@@ -44,16 +44,17 @@ def _digest(token: str) -> str:
     return hashlib.sha256(token.encode()).hexdigest()
 
 
+#: the tokens' schema, step by step (twin/database.py)
+SCHEMA = ("""CREATE TABLE IF NOT EXISTS tokens (
+    id INTEGER PRIMARY KEY, name TEXT NOT NULL, role TEXT NOT NULL,
+    digest TEXT NOT NULL UNIQUE, created REAL NOT NULL)""",)
+
+
 class TokenStore:
     """Tokens in `path` (SQLite); thread-safe."""
 
     def __init__(self, path: Path) -> None:
-        self._db = sqlite3.connect(path, check_same_thread=False, timeout=10.0)
-        self._db.execute("PRAGMA journal_mode=WAL")
-        self._db.execute("""CREATE TABLE IF NOT EXISTS tokens (
-            id INTEGER PRIMARY KEY, name TEXT NOT NULL, role TEXT NOT NULL,
-            digest TEXT NOT NULL UNIQUE, created REAL NOT NULL)""")
-        self._db.commit()
+        self._db = open_database(path, SCHEMA)
         self._lock = threading.Lock()
         # every request checks a token: keep the digests in memory (a digest it does not know
         # is looked up in the table: `armtwin token create` may have added it)

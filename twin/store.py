@@ -25,9 +25,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from .database import open_database
 from .errors import InvalidInput
 
-SCHEMA = """
+#: the record's schema, step by step (twin/database.py)
+SCHEMA = ("""
 CREATE TABLE IF NOT EXISTS events (
     id INTEGER PRIMARY KEY, t REAL NOT NULL, kind TEXT NOT NULL, source TEXT NOT NULL,
     message TEXT NOT NULL, data TEXT NOT NULL);
@@ -49,7 +51,7 @@ CREATE INDEX IF NOT EXISTS faults_t ON faults (t);
 CREATE INDEX IF NOT EXISTS commands_t ON commands (t);
 CREATE INDEX IF NOT EXISTS motions_t ON motions (t);
 CREATE INDEX IF NOT EXISTS telemetry_t ON telemetry (t);
-"""
+""",)
 TABLES = ("events", "faults", "commands", "motions", "telemetry")
 #: rows committed per transaction at most
 BATCH = 512
@@ -88,10 +90,8 @@ class Recorder:
         self.failure = ""  # why the last batch failed; empty once one commits again
         self.lost = 0  # rows SQLite refused
         self.dropped = 0  # rows that found the queue full
-        connection = self._connect()
-        connection.executescript(SCHEMA)
-        connection.execute(f"PRAGMA synchronous={'FULL' if durable else 'NORMAL'}")
-        self._writer = connection
+        self._writer = open_database(self.path, SCHEMA,
+                                     synchronous="FULL" if durable else "NORMAL")
         self._thread = threading.Thread(target=self._run, name="recorder", daemon=True)
         self._thread.start()
 

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from ..database import add_column, open_database
 from ..errors import Conflict, InvalidInput, StorageError
 
 STATUSES = ("in_cell", "placed", "scrapped", "failed")
@@ -26,21 +27,25 @@ STATUSES = ("in_cell", "placed", "scrapped", "failed")
 AT_END = ("stop", "run_on")
 KINDS = ("blank", "scrap")
 
-_SCHEMA = """
-CREATE TABLE IF NOT EXISTS pieces (
-    id INTEGER PRIMARY KEY, entered REAL NOT NULL, finished REAL, status TEXT NOT NULL,
-    reported TEXT NOT NULL, expected TEXT, sorted_as TEXT, flags TEXT NOT NULL DEFAULT '',
-    reason TEXT NOT NULL DEFAULT '', destination TEXT NOT NULL DEFAULT '',
-    rack TEXT, slot INTEGER, emptied INTEGER NOT NULL DEFAULT 0, size REAL,
-    thickness REAL, attempts INTEGER NOT NULL DEFAULT 0, retries INTEGER NOT NULL DEFAULT 0,
-    peak_force REAL, cycle_time REAL);
-CREATE TABLE IF NOT EXISTS jobs (
-    id TEXT PRIMARY KEY, created REAL NOT NULL, pieces TEXT NOT NULL,
-    at_end TEXT NOT NULL DEFAULT 'run_on', count INTEGER);
-CREATE TABLE IF NOT EXISTS job_pieces (
-    job TEXT NOT NULL, piece INTEGER NOT NULL, kind TEXT NOT NULL, PRIMARY KEY (job, piece));
-CREATE INDEX IF NOT EXISTS job_pieces_piece ON job_pieces (piece);
-"""
+#: the ledger's schema, step by step (twin/database.py): the first as it began, then what
+#: was added since
+_SCHEMA = (
+    """CREATE TABLE IF NOT EXISTS pieces (
+        id INTEGER PRIMARY KEY, entered REAL NOT NULL, finished REAL, status TEXT NOT NULL,
+        reported TEXT NOT NULL, expected TEXT, sorted_as TEXT, flags TEXT NOT NULL DEFAULT '',
+        reason TEXT NOT NULL DEFAULT '', destination TEXT NOT NULL DEFAULT '',
+        rack TEXT, slot INTEGER, emptied INTEGER NOT NULL DEFAULT 0, size REAL,
+        thickness REAL, attempts INTEGER NOT NULL DEFAULT 0,
+        retries INTEGER NOT NULL DEFAULT 0, peak_force REAL, cycle_time REAL);
+    CREATE TABLE IF NOT EXISTS jobs (
+        id TEXT PRIMARY KEY, created REAL NOT NULL, pieces TEXT NOT NULL);
+    CREATE TABLE IF NOT EXISTS job_pieces (
+        job TEXT NOT NULL, piece INTEGER NOT NULL, kind TEXT NOT NULL,
+        PRIMARY KEY (job, piece));
+    CREATE INDEX IF NOT EXISTS job_pieces_piece ON job_pieces (piece)""",
+    add_column("jobs", "at_end", "TEXT NOT NULL DEFAULT 'run_on'"),  # what a job's end does
+    add_column("jobs", "count", "INTEGER"),  # a job that takes the next N pieces
+)
 
 _FIELDS = ("id", "entered", "finished", "status", "reported", "expected", "sorted_as",
            "flags", "reason", "destination", "rack", "slot", "emptied", "size", "thickness",
@@ -68,16 +73,7 @@ class Ledger:
         path.parent.mkdir(parents=True, exist_ok=True)
         self.clock = clock
         self._lock = threading.Lock()
-        self._db = sqlite3.connect(str(path), check_same_thread=False, isolation_level=None)
-        self._db.execute("PRAGMA journal_mode=WAL")
-        self._db.execute("PRAGMA synchronous=NORMAL")
-        self._db.executescript(_SCHEMA)
-        columns = {row[1] for row in self._db.execute("PRAGMA table_info(jobs)")}
-        if "at_end" not in columns:  # a record from before jobs said what happens at their end
-            self._db.execute("ALTER TABLE jobs ADD COLUMN at_end TEXT NOT NULL DEFAULT "
-                             "'run_on'")
-        if "count" not in columns:  # ... and before a job could take the next N pieces
-            self._db.execute("ALTER TABLE jobs ADD COLUMN count INTEGER")
+        self._db = open_database(path, _SCHEMA, isolation_level=None)
         self._pending: list[tuple[str, tuple[Any, ...]]] = []  # writes not yet committed
 
     @property
