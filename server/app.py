@@ -21,16 +21,16 @@ from fastapi.staticfiles import StaticFiles
 from starlette.exceptions import HTTPException
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
+from twin.arm.trajectory import JointTrajectory
 from twin.cell.ledger import Ledger
 from twin.cell.sequencer import Cell, CellSettings
 from twin.description import load_model
 from twin.emulator.process import EmulatorProcess
 from twin.errors import ArmtwinError
 from twin.layout import load_layout
-from twin.store import Recorder
+from twin.record.store import Recorder
 from twin.sync.loop import SyncSettings
 from twin.sync.process import ProcessConfig, SyncProcess
-from twin.trajectory import JointTrajectory
 
 from . import problems, view_proxy
 from .auth import Role, TokenStore

@@ -19,8 +19,8 @@ from dataclasses import dataclass
 from enum import IntEnum
 from pathlib import Path
 
-from twin.database import open_database
 from twin.errors import InvalidInput
+from twin.record.database import open_database
 
 LOG = logging.getLogger("armtwin.auth")
 
@@ -44,7 +44,7 @@ def _digest(token: str) -> str:
     return hashlib.sha256(token.encode()).hexdigest()
 
 
-#: the tokens' schema, step by step (twin/database.py)
+#: the tokens' schema, step by step (twin/record/database.py)
 SCHEMA = ("""CREATE TABLE IF NOT EXISTS tokens (
     id INTEGER PRIMARY KEY, name TEXT NOT NULL, role TEXT NOT NULL,
     digest TEXT NOT NULL UNIQUE, created REAL NOT NULL)""",)

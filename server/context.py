@@ -16,15 +16,15 @@ from urllib.parse import urlsplit
 from fastapi import Depends, Header, HTTPException, Request, WebSocket
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
+from twin.arm.model import ArmModel
+from twin.arm.trajectory import JointTrajectory, sample_count
 from twin.cell.ledger import Ledger
 from twin.cell.sequencer import Cell
 from twin.emulator.process import EmulatorProcess
 from twin.errors import InvalidInput
 from twin.layout import CellLayout
-from twin.model import ArmModel
-from twin.store import Recorder
+from twin.record.store import Recorder
 from twin.sync.process import SyncProcess
-from twin.trajectory import JointTrajectory, sample_count
 
 from .auth import AuthThrottle, Principal, Role, TokenStore
 from .lease import ControlLease

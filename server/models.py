@@ -279,7 +279,7 @@ class Health(Model):
 
 
 class FaultModel(Model):
-    """An active fault (twin/faults.py); times are wall clock, epoch s."""
+    """An active fault (twin/record/faults.py); times are wall clock, epoch s."""
 
     id: int
     code: str = Field(examples=["FOLLOWING_ERROR"])

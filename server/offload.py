@@ -20,9 +20,9 @@ from typing import Any, TypeVar
 
 import numpy as np
 
-from twin.line import plan_line
-from twin.model import ArmModel
-from twin.trajectory import JointTrajectory, plan_joint
+from twin.arm.line import plan_line
+from twin.arm.model import ArmModel
+from twin.arm.trajectory import JointTrajectory, plan_joint
 
 T = TypeVar("T")
 

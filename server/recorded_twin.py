@@ -7,11 +7,11 @@ from collections.abc import Callable
 from concurrent.futures import Future
 from typing import Any
 
-from twin.shadow import Payload
-from twin.store import Recorder
+from twin.arm.trajectory import JointTrajectory
+from twin.record.store import Recorder
+from twin.sim.shadow import Payload
 from twin.sync.loop import MotionStatus, Snapshot
 from twin.sync.process import SyncProcess
-from twin.trajectory import JointTrajectory
 
 
 class RecordedTwin:

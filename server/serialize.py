@@ -8,7 +8,7 @@ import math
 import time
 from typing import Any
 
-from twin.faults import Fault
+from twin.record.faults import Fault
 from twin.sync.loop import Snapshot
 
 

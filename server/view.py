@@ -22,13 +22,13 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from twin.arm.ik import ik_closed_form
+from twin.arm.model import ArmModel
+from twin.arm.trajectory import JointTrajectory, plan_joint
 from twin.description import DEFAULT_URDF
 from twin.errors import ArmtwinError
-from twin.ik import ik_closed_form
 from twin.layout import Box, CellLayout
-from twin.model import ArmModel
 from twin.sync.loop import Snapshot, SnapshotSource
-from twin.trajectory import JointTrajectory, plan_joint
 
 if TYPE_CHECKING:
     from viser import BoxHandle

@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 from hypothesis import settings
 
+from twin.arm.model import ArmModel
 from twin.description import load_model
-from twin.model import ArmModel
 
 # the same examples on every run (CI included): a property test that fails, fails every time
 settings.register_profile("armtwin", derandomize=True, deadline=None)

@@ -15,7 +15,7 @@ from twin.cell.sequencer import Cell, CellSettings, Mode, Phase
 from twin.emulator.process import EmulatorProcess
 from twin.errors import Conflict
 from twin.layout import load_layout
-from twin.store import Recorder
+from twin.record.store import Recorder
 from twin.sync.loop import Lifecycle, SyncSettings
 from twin.sync.process import ProcessConfig, SyncProcess
 

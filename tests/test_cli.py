@@ -10,7 +10,7 @@ import sys
 
 import numpy as np
 
-from twin.kinematics import tool_point
+from twin.arm.kinematics import tool_point
 
 
 def armtwin(*args: str) -> subprocess.CompletedProcess:
@@ -133,8 +133,8 @@ def test_plan_joint_to_a_point_is_cup_down_ik(model):
 
 
 def test_the_core_refuses_what_would_overflow(model):
+    from twin.arm.line import plan_line
     from twin.errors import InvalidInput
-    from twin.line import plan_line
 
     for call in (lambda: tool_point(model, [1e308] * 4, check_limits=False),
                  lambda: plan_line(model, (0.6, 0, 0.2), (0.7, 0, 0.2), timing="x"),

@@ -1,6 +1,6 @@
-"""The databases' schema steps (twin/database.py) on real SQLite files: a database from before
-versioning brought up to date, one from a newer armtwin refused untouched, a failing step
-rolled back whole."""
+"""The databases' schema steps (twin/record/database.py) on real SQLite files: a database
+from before versioning brought up to date, one from a newer armtwin refused untouched, a
+failing step rolled back whole."""
 
 from __future__ import annotations
 
@@ -9,8 +9,8 @@ import sqlite3
 import pytest
 
 from twin.cell.ledger import Ledger
-from twin.database import add_column, migrate, open_database
 from twin.errors import StorageError
+from twin.record.database import add_column, migrate, open_database
 
 
 def columns(path, table: str) -> set[str]:

@@ -12,11 +12,11 @@ import pybullet
 import pytest
 import yourdfpy
 
+from twin.arm.ik import ik_closed_form
+from twin.arm.kinematics import frames
 from twin.description import DEFAULT_LIMITS, DEFAULT_URDF, TOOL_LINK, load_model
 from twin.errors import DescriptionError
-from twin.ik import ik_closed_form
-from twin.kinematics import frames
-from twin.pybullet_arm import load_arm
+from twin.sim.pybullet_arm import load_arm
 
 SEED_POINTS = [(0.91971765, -0.03076838, 0.27), (0.0, 0.9, 0.3), (0.0, 0.9, 0.0)]
 

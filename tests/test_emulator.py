@@ -10,10 +10,11 @@ import time
 import numpy as np
 import pytest
 
+from twin.arm.ik import ik_closed_form
+from twin.arm.trajectory import JointTrajectory, plan_joint
 from twin.cli import SEED_P1, SEED_P2, SEED_PITCH
 from twin.emulator.process import EmulatorProcess
 from twin.errors import LinkDown
-from twin.ik import ik_closed_form
 from twin.link.protocol import (
     AckResult,
     ControllerState,
@@ -28,7 +29,6 @@ from twin.link.protocol import (
 )
 from twin.link.transport import SerialLink
 from twin.sync.estimator import DeviceClock
-from twin.trajectory import JointTrajectory, plan_joint
 
 from .firmware_host import firmware_elf
 

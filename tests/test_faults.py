@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 
 from twin.errors import InvalidInput
-from twin.faults import CATALOGUE, FaultManager, Severity
+from twin.record.faults import CATALOGUE, FaultManager, Severity
 
 
 def test_catalogue_entries_are_complete():

@@ -8,10 +8,10 @@ import httpx
 import numpy as np
 import pytest
 
+from twin.arm.ik import ik_closed_form
 from twin.cell.ledger import Ledger
 from twin.cli import SEED_P2, SEED_P3, SEED_PITCH
 from twin.description import load_model
-from twin.ik import ik_closed_form
 
 from .firmware_host import firmware_elf
 from .served import serve_for_tests, wait_for

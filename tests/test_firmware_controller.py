@@ -10,9 +10,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from twin.arm.ik import ik_closed_form
+from twin.arm.trajectory import plan_joint
 from twin.cli import SEED_P1, SEED_P2, SEED_PITCH
 from twin.emulator.controller import Controller
-from twin.ik import ik_closed_form
 from twin.link.framing import Decoder, encode_frame
 from twin.link.protocol import (
     COUNTS_PER_RAD,
@@ -28,7 +29,6 @@ from twin.link.protocol import (
     decode,
     encode,
 )
-from twin.trajectory import plan_joint
 
 from .firmware_host import host_program
 

@@ -10,10 +10,10 @@ import pytest
 from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
+from twin.arm.ik import BRANCHES, ik_closed_form, ik_closed_form_batch, ik_numeric
+from twin.arm.kinematics import tool_pitch, tool_point, tool_points_batch
 from twin.description import load_model
 from twin.errors import InvalidInput, Unreachable
-from twin.ik import BRANCHES, ik_closed_form, ik_closed_form_batch, ik_numeric
-from twin.kinematics import tool_pitch, tool_point, tool_points_batch
 
 MODEL = load_model()
 joint = st.tuples(*(st.floats(float(lo), float(hi)) for lo, hi in

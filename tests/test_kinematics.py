@@ -8,9 +8,9 @@ import math
 import numpy as np
 import pytest
 
-from twin import kinematics as kin
+from twin.arm import kinematics as kin
+from twin.arm.ik import ik_closed_form
 from twin.errors import InvalidInput, JointLimitError
-from twin.ik import ik_closed_form
 
 EPS = 1e-6
 

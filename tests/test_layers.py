@@ -11,8 +11,8 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 #: the pure maths: numpy, ruckig, the standard library and each other only
-MATHS = {"twin.model", "twin.kinematics", "twin.ik", "twin.timing", "twin.trajectory",
-         "twin.line"}
+MATHS = {"twin.arm", "twin.arm.model", "twin.arm.kinematics", "twin.arm.ik", "twin.arm.timing",
+         "twin.arm.trajectory", "twin.arm.line"}
 
 
 def module_name(path: Path) -> str:
@@ -54,7 +54,7 @@ def under(module: str, *packages: str) -> bool:
 
 
 def test_the_module_names_resolve():
-    assert {"twin.kinematics", "twin.sync.loop", "server.app", "twin.emulator"} <= set(SOURCES)
+    assert {"twin.arm.kinematics", "twin.sync.loop", "server.app", "twin.emulator"} <= set(SOURCES)
     found = {module: names for module, names, _ in imports(SOURCES["twin.emulator.firmware"])}
     assert found["twin.emulator.chip"] == ["CLOCK_HZ", "Chip"]  # from .chip import ...
     assert "decode" in found["twin.link.protocol"]  # from ..link.protocol import ...
@@ -77,7 +77,8 @@ def test_the_maths_imports_only_numpy_ruckig_and_itself():
 
 
 @pytest.mark.parametrize(("layer", "never"), [
-    ("twin.emulator", ("twin.sync", "twin.shadow", "twin.cell", "twin.store")),  # the hardware
+    # the emulator is the hardware: it never sees the twin (its loop, shadow, cell, record)
+    ("twin.emulator", ("twin.sync", "twin.sim.shadow", "twin.cell", "twin.record")),
     ("twin.link", ("twin.sync", "twin.cell", "twin.emulator")),  # the wire is below them
     ("twin.sync", ("twin.cell", "twin.emulator")),  # the loop is below the cell
 ])

@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
+from twin.arm.line import plan_line
 from twin.errors import InvalidInput, TrajectoryRefused
-from twin.line import plan_line
 
 DOWN = -math.pi / 2
 

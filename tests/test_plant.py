@@ -11,9 +11,9 @@ import numpy as np
 import pybullet
 import pytest
 
+from twin.arm.ik import ik_closed_form
 from twin.emulator.feeder import Feeder, StreamSettings
 from twin.emulator.plant import Plant
-from twin.ik import ik_closed_form
 from twin.layout import load_layout
 from twin.link.protocol import BeltMode, PieceKind
 

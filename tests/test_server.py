@@ -14,10 +14,10 @@ import viser
 from websockets.exceptions import InvalidStatus
 from websockets.sync.client import connect
 
+from twin.arm.ik import ik_closed_form
+from twin.arm.kinematics import tool_point
 from twin.cli import SEED_P2, SEED_P3, SEED_PITCH
 from twin.description import load_model
-from twin.ik import ik_closed_form
-from twin.kinematics import tool_point
 
 from .served import serve_for_tests, wait_for
 

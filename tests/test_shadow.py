@@ -8,13 +8,13 @@ import math
 import numpy as np
 import pytest
 
+from twin.arm.ik import ik_closed_form
+from twin.arm.kinematics import tool_pose
+from twin.arm.line import plan_line
+from twin.arm.trajectory import plan_joint
 from twin.errors import TrajectoryRefused
-from twin.ik import ik_closed_form
-from twin.kinematics import tool_pose
 from twin.layout import Box, load_layout
-from twin.line import plan_line
-from twin.shadow import Shadow
-from twin.trajectory import plan_joint
+from twin.sim.shadow import Shadow
 
 DOWN = -math.pi / 2
 

@@ -14,7 +14,7 @@ import time
 import pytest
 
 from twin.errors import InvalidInput
-from twin.store import MAX_QUEUED, Recorder
+from twin.record.store import MAX_QUEUED, Recorder
 
 
 def test_records_and_queries(tmp_path):
@@ -67,7 +67,7 @@ def test_kill_9_loses_nothing_reported_as_recorded(tmp_path):
     db = tmp_path / "crash.db"
     script = textwrap.dedent(f"""
         import sys
-        from twin.store import Recorder
+        from twin.record.store import Recorder
         recorder = Recorder({str(db)!r})
         i = 0
         while True:

@@ -10,17 +10,17 @@ import time
 import numpy as np
 import pytest
 
+from twin.arm.ik import ik_closed_form
+from twin.arm.kinematics import jacobian_position
+from twin.arm.line import plan_line
+from twin.arm.trajectory import plan_joint
 from twin.cli import SEED_P1, SEED_P2, SEED_P3, SEED_PITCH
 from twin.emulator.process import EmulatorProcess
 from twin.errors import Conflict, InvalidInput, TrajectoryRefused
-from twin.ik import ik_closed_form
-from twin.kinematics import jacobian_position
-from twin.line import plan_line
 from twin.link.transport import SerialLink
-from twin.store import Recorder
+from twin.record.store import Recorder
 from twin.sync.jog import DEADMAN
 from twin.sync.loop import Lifecycle, SyncLoop, SyncSettings
-from twin.trajectory import plan_joint
 
 
 def enabled_cell(tmp_path, model, settings: SyncSettings | None = None):

@@ -10,13 +10,13 @@ import time
 import numpy as np
 import pytest
 
+from twin.arm.trajectory import plan_joint
 from twin.emulator.process import EmulatorProcess
 from twin.errors import Conflict
 from twin.link.protocol import FORMATS, Kind
 from twin.link.transport import SerialLink
-from twin.store import Recorder
+from twin.record.store import Recorder
 from twin.sync.loop import Lifecycle, SyncLoop
-from twin.trajectory import plan_joint
 
 from .wiretap import WireTap
 

@@ -5,12 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from twin.arm.kinematics import jacobian_position
+from twin.arm.trajectory import plan_joint
 from twin.errors import InvalidInput
-from twin.kinematics import jacobian_position
 from twin.sync.estimator import WRAP, DeviceClock, Estimator
 from twin.sync.jog import CARTESIAN_SPEED, DEADMAN, jog_velocity, make_jog
 from twin.sync.monitor import MotionMonitor, Tolerances
-from twin.trajectory import plan_joint
 
 
 def test_device_clock_unwraps_and_maps_to_host_time():

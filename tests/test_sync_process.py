@@ -6,13 +6,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from twin.arm.line import plan_line
+from twin.arm.trajectory import plan_joint
 from twin.emulator.process import EmulatorProcess
 from twin.errors import Conflict, InvalidInput, LinkDown, TrajectoryRefused
 from twin.layout import load_layout
-from twin.line import plan_line
 from twin.sync.loop import Lifecycle, SyncSettings
 from twin.sync.process import ProcessConfig, SyncProcess
-from twin.trajectory import plan_joint
 
 
 @pytest.fixture

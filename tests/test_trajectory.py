@@ -7,9 +7,9 @@ import math
 import numpy as np
 import pytest
 
+from twin.arm.timing import TimeLaw
+from twin.arm.trajectory import PROFILES, plan_joint, plan_waypoints, sample_times
 from twin.errors import InvalidInput, JointLimitError, TrajectoryRefused
-from twin.timing import TimeLaw
-from twin.trajectory import PROFILES, plan_joint, plan_waypoints, sample_times
 
 # the seed's printed joint polynomials: q = a5 t^5 + a4 t^4 + a3 t^3 + a0, T = 5 s
 SEED = np.array([

@@ -11,11 +11,11 @@ import numpy as np
 import pytest
 
 from server.view import View
+from twin.arm.trajectory import plan_joint
 from twin.emulator.process import EmulatorProcess
 from twin.layout import load_layout
 from twin.link.transport import SerialLink
 from twin.sync.loop import Lifecycle, SyncLoop
-from twin.trajectory import plan_joint
 
 from .served import free_port
 

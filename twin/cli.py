@@ -17,13 +17,13 @@ from typing import Any, NoReturn
 
 import numpy as np
 
+from .arm.ik import ik_closed_form, ik_numeric
+from .arm.kinematics import tool_pitch, tool_point, tool_pose
+from .arm.line import TIMINGS, plan_line
+from .arm.model import ArmModel
+from .arm.trajectory import PROFILES, JointTrajectory, PointToPoint, plan_joint
 from .description import load_model
 from .errors import ArmtwinError, InvalidInput
-from .ik import ik_closed_form, ik_numeric
-from .kinematics import tool_pitch, tool_point, tool_pose
-from .line import TIMINGS, plan_line
-from .model import ArmModel
-from .trajectory import PROFILES, JointTrajectory, PointToPoint, plan_joint
 
 #: the seed's Cartesian points (m): joint move P1 -> P2 over 5 s, then line P2 -> P3 over 3 s
 SEED_P1 = (0.91971765, -0.03076838, 0.27)

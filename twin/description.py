@@ -16,8 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .arm.model import ArmModel, JointLimits
 from .errors import DescriptionError
-from .model import ArmModel, JointLimits
 
 #: the packaged description (urdf/ in the repository, the package `twin.robot` once
 #: installed: pybullet and viser need real files, which an installed wheel has)

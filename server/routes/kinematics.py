@@ -9,9 +9,8 @@ import numpy as np
 from fastapi import APIRouter, Query
 from fastapi.responses import Response, StreamingResponse
 
-from twin.errors import Conflict, InvalidInput
-from twin.ik import ik_closed_form, ik_numeric
-from twin.kinematics import (
+from twin.arm.ik import ik_closed_form, ik_numeric
+from twin.arm.kinematics import (
     jacobian,
     jacobian_position,
     singularity,
@@ -19,7 +18,8 @@ from twin.kinematics import (
     tool_point,
     tool_pose,
 )
-from twin.trajectory import PointToPoint
+from twin.arm.trajectory import PointToPoint
+from twin.errors import Conflict, InvalidInput
 
 from .. import offload
 from ..context import Ctx, StoredPlan, Viewer, check_plan_size

@@ -26,15 +26,15 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
 from tests.bench.table import print_table
+from twin.arm.line import LineTrajectory, plan_line
+from twin.arm.trajectory import JointTrajectory, Spline, plan_joint, plan_waypoints
 from twin.cell.ledger import Ledger
 from twin.cell.sequencer import Cell, CellSettings
 from twin.description import load_model
 from twin.emulator.process import EmulatorProcess
 from twin.layout import load_layout
-from twin.line import LineTrajectory, plan_line
 from twin.sync.loop import Lifecycle, SyncSettings
 from twin.sync.process import ProcessConfig, SyncProcess
-from twin.trajectory import JointTrajectory, Spline, plan_joint, plan_waypoints
 
 MODEL = load_model()
 

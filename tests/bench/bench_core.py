@@ -20,11 +20,11 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
 from tests.bench.table import print_table
+from twin.arm.ik import ik_closed_form, ik_closed_form_batch, ik_numeric
+from twin.arm.kinematics import jacobian, tool_point, tool_points_batch
+from twin.arm.line import plan_line
 from twin.description import DEFAULT_URDF, load_model
-from twin.ik import ik_closed_form, ik_closed_form_batch, ik_numeric
-from twin.kinematics import jacobian, tool_point, tool_points_batch
-from twin.line import plan_line
-from twin.pybullet_arm import load_arm
+from twin.sim.pybullet_arm import load_arm
 
 MODEL = load_model()
 

@@ -22,12 +22,12 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
 from tests.bench.table import print_table
+from twin.arm.trajectory import plan_joint
 from twin.description import load_model
 from twin.emulator.process import EmulatorProcess
 from twin.layout import load_layout
 from twin.sync.loop import Lifecycle, SyncSettings
 from twin.sync.process import ProcessConfig, SyncProcess
-from twin.trajectory import plan_joint
 
 MODEL = load_model()
 

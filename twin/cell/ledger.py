@@ -19,15 +19,15 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from ..database import add_column, open_database
 from ..errors import Conflict, InvalidInput, StorageError
+from ..record.database import add_column, open_database
 
 STATUSES = ("in_cell", "placed", "scrapped", "failed")
 #: what the cell does when a job's last piece is done: stop, or run on with the line
 AT_END = ("stop", "run_on")
 KINDS = ("blank", "scrap")
 
-#: the ledger's schema, step by step (twin/database.py): the first as it began, then what
+#: the ledger's schema, step by step (twin/record/database.py): the first as it began, then what
 #: was added since
 _SCHEMA = (
     """CREATE TABLE IF NOT EXISTS pieces (

@@ -32,6 +32,11 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from ..arm.ik import ik_closed_form
+from ..arm.kinematics import tool_pitch, tool_point
+from ..arm.line import plan_line
+from ..arm.model import ArmModel
+from ..arm.trajectory import JointTrajectory, plan_joint, plan_waypoints
 from ..errors import (
     ArmtwinError,
     Conflict,
@@ -40,15 +45,10 @@ from ..errors import (
     StorageError,
     TrajectoryRefused,
 )
-from ..ik import ik_closed_form
-from ..kinematics import tool_pitch, tool_point
 from ..layout import CellLayout, Cup
-from ..line import plan_line
 from ..link.protocol import BeltMode, Part, PieceKind
-from ..model import ArmModel
-from ..shadow import Payload
+from ..sim.shadow import Payload
 from ..sync.loop import Lifecycle, MotionStatus, Snapshot
-from ..trajectory import JointTrajectory, plan_joint, plan_waypoints
 from .ledger import Ledger, Metrics
 
 DOWN = -math.pi / 2

@@ -23,7 +23,7 @@ import pybullet
 
 from ..layout import Box, CellLayout, load_layout
 from ..link.protocol import BeltMode, PieceKind
-from ..pybullet_arm import load_arm
+from ..sim.pybullet_arm import load_arm
 
 #: gravity, m/s^2
 GRAVITY = 9.81

@@ -13,9 +13,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..arm.kinematics import joint_velocity, manipulability
+from ..arm.model import ArmModel
 from ..errors import InvalidInput
-from ..kinematics import joint_velocity, manipulability
-from ..model import ArmModel
 
 DEADMAN = 0.2  # s
 CARTESIAN_SPEED = 0.25  # m/s

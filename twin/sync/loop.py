@@ -35,9 +35,10 @@ from typing import Any
 
 import numpy as np
 
+from ..arm.kinematics import tool_pitch, tool_point
+from ..arm.model import ArmModel
+from ..arm.trajectory import JointTrajectory
 from ..errors import ArmtwinError, Conflict, InvalidInput, LinkDown, LinkTimeout
-from ..faults import Fault, FaultManager
-from ..kinematics import tool_pitch, tool_point
 from ..layout import CellLayout, load_layout
 from ..link.protocol import (
     SETPOINT_HORIZON_US,
@@ -55,10 +56,9 @@ from ..link.protocol import (
     Suction,
 )
 from ..link.transport import LinkStats, SerialLink
-from ..model import ArmModel
-from ..shadow import Clearance, Payload, Shadow
-from ..store import Recorder
-from ..trajectory import JointTrajectory
+from ..record.faults import Fault, FaultManager
+from ..record.store import Recorder
+from ..sim.shadow import Clearance, Payload, Shadow
 from .estimator import Estimator
 from .jog import Jog, jog_velocity, make_jog
 from .monitor import MotionMonitor, Tolerances

@@ -8,7 +8,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..trajectory import JointTrajectory
+from ..arm.trajectory import JointTrajectory
 
 
 def _full(value: float) -> np.ndarray:

@@ -29,12 +29,12 @@ from multiprocessing.connection import Connection
 from pathlib import Path
 from typing import Any
 
+from ..arm.model import ArmModel
+from ..arm.trajectory import JointTrajectory
 from ..errors import ArmtwinError, LinkDown, LinkTimeout
 from ..layout import CellLayout
-from ..model import ArmModel
 from ..priority import prefer_realtime
-from ..shadow import Payload
-from ..trajectory import JointTrajectory
+from ..sim.shadow import Payload
 from .loop import Snapshot, SnapshotSource, SyncLoop, SyncSettings, check_plan
 
 #: the child's thread switch interval, s: the loop thread waits at most this for the lock
@@ -190,7 +190,7 @@ def _serve(config: ProcessConfig, requests: Connection, events: Connection,
            estop: Connection) -> None:
     """The child: build the link, recorder and loop; serve requests until shutdown."""
     from ..link.transport import SerialLink
-    from ..store import Recorder
+    from ..record.store import Recorder
 
     # Ctrl-C in a terminal reaches the whole process group: the parent stops this process
     # in order (a KeyboardInterrupt here would only print a traceback)

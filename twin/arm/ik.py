@@ -25,7 +25,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .errors import InvalidInput, Unreachable
+from ..errors import InvalidInput, Unreachable
 from .kinematics import JointsLike, check_batch, check_point, planar, unpack, wrap_angle
 from .model import N_JOINTS, ArmModel
 

@@ -26,7 +26,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .errors import InvalidInput, JointLimitError
+from ..errors import InvalidInput, JointLimitError
 
 N_JOINTS = 4
 #: the largest joint value (rad) any function takes, limits checked or not: sums of angles

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 import pybullet
 
-from .description import DEFAULT_URDF, TOOL_LINK
+from ..description import DEFAULT_URDF, TOOL_LINK
 
 
 @dataclass(frozen=True)

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import InvalidInput, TrajectoryRefused
+from ..errors import InvalidInput, TrajectoryRefused
 from .ik import BRANCHES, ik_closed_form, ik_closed_form_batch
 from .kinematics import (
     AXIS_SINGULAR,

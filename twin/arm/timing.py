@@ -2,7 +2,7 @@
 
 Every law rises from s(0) = 0 to s(1) = 1. Derivatives are with respect to tau; for a motion
 of duration T, ds/dt = s'(tau) / T and d2s/dt2 = s''(tau) / T^2, which is what makes the
-minimum duration of a path a closed-form scaling (see `twin.trajectory`).
+minimum duration of a path a closed-form scaling (see `twin.arm.trajectory`).
 """
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import InvalidInput
+from ..errors import InvalidInput
 
 #: s(tau) as ascending polynomial coefficients: rest to rest, zero end accelerations (quintic)
 QUINTIC = (0.0, 0.0, 0.0, 10.0, -15.0, 6.0)

@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import ruckig
 
-from .errors import InvalidInput, TrajectoryRefused
+from ..errors import InvalidInput, TrajectoryRefused
 from .kinematics import JointsLike, tool_pitch_batch, tool_points_batch
 from .model import N_JOINTS, ArmModel
 from .timing import TimeLaw, trapezoid_for_limits

@@ -10,7 +10,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Literal
 
-from .errors import StorageError
+from ..errors import StorageError
 
 #: one schema step: SQL statements, or a function for what SQL cannot say conditionally
 Step = str | Callable[[sqlite3.Connection], None]

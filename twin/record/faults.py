@@ -15,7 +15,7 @@ from dataclasses import dataclass, field, replace
 from enum import IntEnum
 from typing import Any
 
-from .errors import InvalidInput
+from ..errors import InvalidInput
 
 
 class Severity(IntEnum):

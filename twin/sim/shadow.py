@@ -14,11 +14,11 @@ from dataclasses import dataclass
 import numpy as np
 import pybullet
 
-from .description import TOOL_LINK
-from .errors import TrajectoryRefused
-from .kinematics import joint_points_batch, tool_pose
-from .layout import Box, CellLayout, load_layout
-from .model import ArmModel
+from ..arm.kinematics import joint_points_batch, tool_pose
+from ..arm.model import ArmModel
+from ..description import TOOL_LINK
+from ..errors import TrajectoryRefused
+from ..layout import Box, CellLayout, load_layout
 from .pybullet_arm import load_arm
 
 #: how far (m) the clearance queries look; beyond it a clearance is reported as this

@@ -25,10 +25,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from ..errors import InvalidInput
 from .database import open_database
-from .errors import InvalidInput
 
-#: the record's schema, step by step (twin/database.py)
+#: the record's schema, step by step (twin/record/database.py)
 SCHEMA = ("""
 CREATE TABLE IF NOT EXISTS events (
     id INTEGER PRIMARY KEY, t REAL NOT NULL, kind TEXT NOT NULL, source TEXT NOT NULL,

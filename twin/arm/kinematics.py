@@ -1,7 +1,7 @@
 """Forward, differential and velocity kinematics of the seed's arm (pure numpy).
 
-Frames: everything is in the base frame (DH frame 0, z up, see `twin.model`). Units: m, rad,
-m/s, rad/s. The tool point is the origin of DH frame 4 (the suction cup's face).
+Frames: everything is in the base frame (DH frame 0, z up, see `twin.arm.model`). Units:
+m, rad, m/s, rad/s. The tool point is the origin of DH frame 4 (the suction cup's face).
 
 Because j2..j4 are parallel pitch axes, the arm is a base yaw q1 on top of a planar 3R chain:
 with theta2 = q2, theta3 = q2 + q3, theta4 = q2 + q3 + q4 (= the tool pitch phi),
@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import InvalidInput
+from ..errors import InvalidInput
 from .model import MAX_ABS_RAD, N_JOINTS, ArmModel
 
 JointsLike = Sequence[float] | np.ndarray
