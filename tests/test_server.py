@@ -11,6 +11,7 @@ import httpx
 import numpy as np
 import pytest
 import viser
+from prometheus_client.parser import text_string_to_metric_families
 from websockets.exceptions import InvalidStatus
 from websockets.sync.client import connect
 
@@ -60,6 +61,12 @@ def test_health_and_metrics(server):
     assert health["live"] and health["ready"] and len(health["session"]) == 32
     metrics = httpx.get(f"{base}/api/v1/metrics").text
     assert "armtwin_up 1" in metrics and 'armtwin_joint_position_rad{joint="j2"}' in metrics
+    families = {f.name: f for f in text_string_to_metric_families(metrics)}  # Prometheus's
+    assert families["armtwin_link_frames_rx"].type == "counter"  # own parser reads it
+    assert families["armtwin_link_frames_rx"].samples[0].value > 0
+    assert {s.labels["joint"] for s in families["armtwin_joint_position_rad"].samples} == {
+        "j1", "j2", "j3", "j4"}
+    assert all(f.documentation for f in families.values())  # every one has its HELP
 
 
 def test_the_viser_view_is_served(server):

@@ -4,15 +4,18 @@ from __future__ import annotations
 
 import asyncio
 import time
+from collections.abc import Iterator
 from typing import Any, Literal
 
 from fastapi import APIRouter, HTTPException, Path, Query, Request
 from fastapi.responses import JSONResponse, PlainTextResponse
+from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
+from prometheus_client.core import CounterMetricFamily, GaugeMetricFamily, Metric
 
 from twin.errors import Conflict
 
 from ..auth import Role
-from ..context import Admin, Ctx, Operator, Viewer
+from ..context import Admin, Context, Ctx, Operator, Viewer
 from ..models import (
     FaultModel,
     Health,
@@ -125,52 +128,78 @@ def health(ctx: Ctx) -> JSONResponse:
 @router.get("/metrics", response_class=PlainTextResponse, tags=["health"],
             summary="Prometheus text format")
 def metrics(ctx: Ctx) -> PlainTextResponse:
-    snapshot = ctx.twin.snapshot()
-    age = ctx.twin.snapshot_age()
-    publishing = ctx.twin.alive and age <= silent_after(ctx)
-    lines = ["# TYPE armtwin_up gauge", f"armtwin_up {1 if publishing else 0}",
-             "# TYPE armtwin_snapshot_age_seconds gauge",
-             f"armtwin_snapshot_age_seconds {min(age, 1e9)}"]
-    if snapshot is not None:
-        s, link_stats, loop = snapshot, snapshot.link, snapshot.loop
-        values = {
-            # a loop that stopped publishing runs at 0 Hz, whatever its last figures said
-            "armtwin_loop_rate_hz": loop.rate_hz if publishing else 0.0,
-            "armtwin_loop_cycle_ms": loop.cycle_ms,
-            "armtwin_loop_failed_cycles_total": loop.failed_cycles,
-            "armtwin_loop_jitter_p99_ms": loop.jitter_p99_ms,
-            "armtwin_loop_overruns_total": loop.overruns,
-            "armtwin_feedback_age_seconds": min(s.feedback_age, 1e9),
-            "armtwin_link_frames_rx_total": link_stats.frames_rx,
-            "armtwin_link_frames_tx_total": link_stats.frames_tx,
-            "armtwin_link_crc_errors_total": link_stats.crc_errors,
-            "armtwin_link_dropped_total": link_stats.dropped,
-            "armtwin_link_replayed_total": link_stats.replayed,
-            "armtwin_link_protocol_errors_total": link_stats.protocol_errors,
-            "armtwin_controller_restarts_total": link_stats.controller_restarts,
-            "armtwin_link_reconnects_total": link_stats.reconnects,
-            "armtwin_faults_active": len(s.faults), "armtwin_vacuum_kpa": s.vacuum_kpa,
-        }
-        for name, value in values.items():
-            kind = "counter" if name.endswith("_total") else "gauge"
-            lines += [f"# TYPE {name} {kind}", f"{name} {value}"]
-        lines += ["# TYPE armtwin_joint_position_rad gauge"]
-        lines += [f'armtwin_joint_position_rad{{joint="j{i + 1}"}} {v}'
-                  for i, v in enumerate(s.q)]
-    cell = ctx.ledger.metrics()
-    lines += ["# TYPE armtwin_cell_pieces gauge"]
-    lines += [f'armtwin_cell_pieces{{status="{k}"}} {v}' for k, v in cell.counts.items()]
-    cell_values: tuple[tuple[str, float | None], ...] = (
-        ("armtwin_cell_cycle_time_seconds", cell.cycle_time_median_s),
-        ("armtwin_cell_picks_per_minute", cell.picks_per_minute),
-        ("armtwin_cell_first_try_ratio", cell.first_try_rate),
-        ("armtwin_cell_retries_total", cell.retries))
-    for name, cell_value in cell_values:
-        if cell_value is not None:
-            kind = "counter" if name.endswith("_total") else "gauge"
-            lines += [f"# TYPE {name} {kind}", f"{name} {cell_value}"]
-    return PlainTextResponse("\n".join(lines) + "\n",
-                             media_type="text/plain; version=0.0.4")
+    return PlainTextResponse(generate_latest(TwinMetrics(ctx)).decode(),
+                             media_type=CONTENT_TYPE_LATEST)
+
+
+class TwinMetrics:
+    """The twin's figures for one scrape, as prometheus_client families (it writes the text
+    format, HELP lines and escaping), read from the newest snapshot and the ledger."""
+
+    def __init__(self, ctx: Context) -> None:
+        self.ctx = ctx
+
+    def collect(self) -> Iterator[Metric]:
+        ctx = self.ctx
+        snapshot = ctx.twin.snapshot()
+        age = ctx.twin.snapshot_age()
+        publishing = ctx.twin.alive and age <= silent_after(ctx)
+        yield GaugeMetricFamily("armtwin_up", "1 while the control loop publishes snapshots",
+                                value=1 if publishing else 0)
+        yield GaugeMetricFamily("armtwin_snapshot_age_seconds", "age of the newest snapshot",
+                                value=min(age, 1e9))
+        if snapshot is not None:
+            s, link, loop = snapshot, snapshot.link, snapshot.loop
+            gauges = (
+                # a loop that stopped publishing runs at 0 Hz, whatever its last figures said
+                ("armtwin_loop_rate_hz", "the control loop's measured rate",
+                 loop.rate_hz if publishing else 0.0),
+                ("armtwin_loop_cycle_ms", "the last cycle's work", loop.cycle_ms),
+                ("armtwin_loop_jitter_p99_ms", "cycle start jitter, p99", loop.jitter_p99_ms),
+                ("armtwin_feedback_age_seconds", "age of the controller's last state",
+                 min(s.feedback_age, 1e9)),
+                ("armtwin_faults_active", "faults latched now", len(s.faults)),
+                ("armtwin_vacuum_kpa", "the cup's vacuum, kPa gauge", s.vacuum_kpa))
+            for name, text, value in gauges:
+                yield GaugeMetricFamily(name, text, value=value)
+            counters = (
+                ("armtwin_loop_failed_cycles", "cycles that raised", loop.failed_cycles),
+                ("armtwin_loop_overruns", "cycles that started a period late", loop.overruns),
+                ("armtwin_link_frames_rx", "frames received", link.frames_rx),
+                ("armtwin_link_frames_tx", "frames sent", link.frames_tx),
+                ("armtwin_link_crc_errors", "frames with a bad CRC", link.crc_errors),
+                ("armtwin_link_dropped", "state frames missing from the sequence",
+                 link.dropped),
+                ("armtwin_link_replayed", "state frames not newer than the last",
+                 link.replayed),
+                ("armtwin_link_protocol_errors", "intact frames that did not decode",
+                 link.protocol_errors),
+                ("armtwin_controller_restarts", "controller restarts seen",
+                 link.controller_restarts),
+                ("armtwin_link_reconnects", "serial port reopenings", link.reconnects))
+            for name, text, value in counters:
+                yield CounterMetricFamily(name, text, value=value)
+            joints = GaugeMetricFamily("armtwin_joint_position_rad", "estimated joint angle",
+                                       labels=["joint"])
+            for i, v in enumerate(s.q):
+                joints.add_metric([f"j{i + 1}"], v)
+            yield joints
+        cell = ctx.ledger.metrics()
+        pieces = GaugeMetricFamily("armtwin_cell_pieces", "pieces by status",
+                                   labels=["status"])
+        for status, count in cell.counts.items():
+            pieces.add_metric([status], count)
+        yield pieces
+        for name, text, cell_value in (
+                ("armtwin_cell_cycle_time_seconds", "median cycle time",
+                 cell.cycle_time_median_s),
+                ("armtwin_cell_picks_per_minute", "picks per minute, recent cycles",
+                 cell.picks_per_minute),
+                ("armtwin_cell_first_try_ratio", "picks that held at the first attempt",
+                 cell.first_try_rate)):
+            if cell_value is not None:
+                yield GaugeMetricFamily(name, text, value=cell_value)
+        yield CounterMetricFamily("armtwin_cell_retries", "pick retries", value=cell.retries)
 
 
 @router.post("/tokens", response_model=TokenCreated, status_code=201, tags=["admin"],
