@@ -7,7 +7,7 @@ namespace armtwin {
 
 namespace {
 constexpr float kRadPerCount = 1.0f / kCountsPerRad;
-constexpr float kDeadbandCounts = 1.5f;  // no hunting around the last count
+constexpr float kDeadbandCounts = 1.0f;  // no hunting around the last count (as DEADBAND)
 
 // A float's bits as an integer that orders as the floats do (finite values: the decoder
 // refuses the rest). An AVR compares floats in software, ~45 cycles a call; this is ~10.

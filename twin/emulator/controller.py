@@ -36,8 +36,9 @@ from ..link.protocol import (
 
 #: time from power-up to IDLE, us
 BOOT_US = 100_000
-#: position errors below 1.5 encoder counts are not corrected (rad)
-DEADBAND = 1.5 / COUNTS_PER_RAD
+#: position errors below one encoder count are not corrected (rad): no hunting around the
+#: last count, and a hold within 0.39 mrad a joint (under 1 mm at the tool)
+DEADBAND = 1.0 / COUNTS_PER_RAD
 
 
 @dataclass
