@@ -49,6 +49,7 @@ from ..layout import CellLayout, Cup
 from ..link.protocol import BeltMode, Part, PieceKind
 from ..sim.shadow import Payload
 from ..sync.loop import Lifecycle, MotionStatus, Snapshot
+from ..sync.monitor import Outcome
 from .ledger import Ledger, Metrics
 
 DOWN = -math.pi / 2
@@ -654,7 +655,7 @@ class Cell:
                 snapshot = self._snapshot()
                 compression = snapshot.force_n / self.layout.cup.rate
                 thickness = snapshot.tool[2] + compression - belt.top
-                if touch.outcome != "touched" or thickness < 0.001:
+                if touch.outcome != Outcome.TOUCHED or thickness < 0.001:
                     self._line(approach)
                     self._missing(part, attempts)
                     return None
@@ -826,7 +827,7 @@ class Cell:
             try:
                 plan = make(self._start())
                 if plan is None:
-                    return MotionStatus(0, "line", 0.0, 0.0, "succeeded", "already there", ())
+                    return MotionStatus(0, "line", 0.0, 0.0, Outcome.SUCCEEDED, "already there", ())
                 return self._run(plan, guard, payload)
             except _MoveFailed as exc:
                 snapshot = self._snapshot()
@@ -850,7 +851,7 @@ class Cell:
             status = self.twin.wait_motion(motion_id, plan.duration + 10.0)
         except ArmtwinError as exc:
             raise _MoveFailed(str(exc)) from exc
-        if status.outcome not in ("succeeded", "touched"):
+        if status.outcome not in (Outcome.SUCCEEDED, Outcome.TOUCHED):
             raise _MoveFailed(f"motion {motion_id} {status.outcome}: {status.reason}")
         return status
 

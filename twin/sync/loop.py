@@ -61,7 +61,7 @@ from ..record.store import Recorder
 from ..sim.shadow import Clearance, Payload, Shadow
 from .estimator import Estimator
 from .jog import Jog, jog_velocity, make_jog
-from .monitor import MotionMonitor, Tolerances
+from .monitor import MotionMonitor, Outcome, Tolerances
 
 
 class Lifecycle(StrEnum):
@@ -86,6 +86,19 @@ RELIEF_FORCE_RISE = 5.0
 #: pressed on something it was not planned to touch (the lift off a piece starts in contact)
 CONTACT_WARNING_RISE_N = 5.0
 
+
+
+class Braking(StrEnum):
+    """Why the arm is braking to a stop (NONE: it is not): a motion that ended otherwise
+    than succeeding, a fault, or a jog let go."""
+
+    NONE = ""
+    ABORTED = "aborted"
+    TOUCHED = "touched"
+    PREEMPTED = "preempted"
+    CANCELLED = "cancelled"
+    FAULT = "fault"
+    JOG = "jog"
 
 @dataclass(frozen=True)
 class SyncSettings:
@@ -122,8 +135,7 @@ class MotionStatus:
     profile: str
     duration: float
     elapsed: float
-    outcome: str  # "running", "braking", "succeeded", "touched", "aborted", "preempted",
-    #               "cancelled"
+    outcome: Outcome
     reason: str
     worst_error: tuple[float, ...]
     guard_n: float | None = None  # a guarded move ends ("touched") when the force passes it
@@ -227,7 +239,8 @@ class SnapshotSource:
     def wait_motion(self, motion_id: int, timeout: float) -> MotionStatus:
         """The final status of motion `motion_id` (succeeded, aborted, cancelled, ...)."""
         snapshot = self.wait_for(lambda s: s.motion is not None and s.motion.id == motion_id
-                                 and s.motion.outcome not in ("running", "braking"), timeout)
+                                 and s.motion.outcome not in (Outcome.RUNNING, Outcome.BRAKING),
+                                 timeout)
         assert snapshot.motion is not None
         return snapshot.motion
 
@@ -262,7 +275,7 @@ class SyncLoop(SnapshotSource):
         self._peak_force = 0.0
         self._start_force = 0.0  # N, the load cell when the running motion started
         self._warning = ""
-        self._braking_outcome = ""
+        self._braking = Braking.NONE
         self._last_motion: MotionStatus | None = None
         self._motion_ids = 0
         self._jog: Jog | None = None
@@ -515,18 +528,18 @@ class SyncLoop(SnapshotSource):
         if fault.stop_category is None or self.lifecycle == Lifecycle.ESTOP:
             return
         if code == "ESTOP":
-            self._end_motion("aborted", fault.message)
+            self._end_motion(Outcome.ABORTED, fault.message)
             self._jog = None
             self._qd_cmd = np.zeros(4)
             self._set_lifecycle(Lifecycle.ESTOP, now, fault.message)
         elif self.lifecycle == Lifecycle.FAULT and self._jog is not None:
             self._jog = None  # a relief jog ends on any new stopping fault
-            self._braking_outcome = "fault"
+            self._braking = Braking.FAULT
         elif self.lifecycle != Lifecycle.FAULT:
             if self.lifecycle in COMMANDING:
-                self._end_motion("aborted", fault.message)
+                self._end_motion(Outcome.ABORTED, fault.message)
                 self._jog = None
-                self._braking_outcome = "fault"
+                self._braking = Braking.FAULT
                 if self._estimate_q is not None:  # brake from where the arm is, not the plan
                     self._q_cmd = self._estimate_q.copy()
             self._set_lifecycle(Lifecycle.FAULT, now, fault.message)
@@ -623,7 +636,7 @@ class SyncLoop(SnapshotSource):
                 self._event("contact", f"motion {self._motion[0]}: {self._warning}",
                             motion=self._motion[0], force_n=force)
             if self._guard is not None and force >= self._guard:
-                self._end_motion("touched", f"contact force {force:.2f} N >= {self._guard} N")
+                self._end_motion(Outcome.TOUCHED, f"contact force {force:.2f} N >= {self._guard} N")
                 return self._command(now, dt, estimate, force)  # brake from here
             motion_id, plan, monitor, elapsed = self._motion
             # the plan's clock runs with real time through a late cycle (machine busy) as far
@@ -636,15 +649,15 @@ class SyncLoop(SnapshotSource):
             self._q_cmd, self._qd_cmd = q[0], qd[0] if elapsed < plan.duration else np.zeros(4)
             if estimate is not None:
                 verdict = monitor.check(elapsed, estimate.q, estimate.qd)
-                if verdict.status == "succeeded":
+                if verdict.status == Outcome.SUCCEEDED:
                     self._hold = plan.evaluate(np.array([plan.duration]))[0][0]
                     self._q_cmd, self._qd_cmd = self._hold.copy(), np.zeros(4)
-                    self._end_motion("succeeded", "")
+                    self._end_motion(Outcome.SUCCEEDED, "")
                     self._set_lifecycle(Lifecycle.ENABLED, now, f"motion {motion_id} done")
-                elif verdict.status == "aborted":
+                elif verdict.status == Outcome.ABORTED:
                     self._raise(verdict.fault, now, **verdict.details)
             return
-        if self._jog is not None or self._braking_outcome:
+        if self._jog is not None or self._braking:
             target = np.zeros(4)
             if self._jog is not None:
                 target, self._jog_reason = jog_velocity(self.model, self._jog, self._q_cmd, now)
@@ -657,10 +670,10 @@ class SyncLoop(SnapshotSource):
                         self._event("jog", self._jog_reason, force_n=force)
                         self._harder = (self._jog.mode, _direction(self._jog))
                         self._jog, target = None, np.zeros(4)
-                        self._braking_outcome = self._braking_outcome or "jog"
+                        self._braking = self._braking or Braking.JOG
                 if self._jog_reason == "deadman expired":
                     self._jog = None
-                    self._braking_outcome = self._braking_outcome or "jog"
+                    self._braking = self._braking or Braking.JOG
             step = limits.acceleration * dt
             self._qd_cmd = self._qd_cmd + np.clip(target - self._qd_cmd, -step, step)
             self._q_cmd = np.clip(self._q_cmd + self._qd_cmd * dt, limits.lower, limits.upper)
@@ -674,7 +687,7 @@ class SyncLoop(SnapshotSource):
         self._q_cmd, self._qd_cmd = self._hold.copy(), np.zeros(4)
 
     def _finish_braking(self, now: float) -> None:
-        outcome, self._braking_outcome = self._braking_outcome, ""
+        outcome, self._braking = self._braking, Braking.NONE
         if self.lifecycle in (Lifecycle.JOGGING, Lifecycle.MOVING):
             self._set_lifecycle(Lifecycle.ENABLED, now, f"stopped ({outcome})")
         if self._queued is not None and self.lifecycle == Lifecycle.ENABLED:
@@ -686,7 +699,7 @@ class SyncLoop(SnapshotSource):
             except ArmtwinError as exc:
                 future.set_exception(exc)
 
-    def _end_motion(self, outcome: str, reason: str) -> None:
+    def _end_motion(self, outcome: Outcome, reason: str) -> None:
         if self._motion is None:
             return
         motion_id, plan, monitor, elapsed = self._motion
@@ -695,8 +708,8 @@ class SyncLoop(SnapshotSource):
                                          min(elapsed, plan.duration), outcome, reason,
                                          tuple(float(v) for v in monitor.worst), self._guard,
                                          self._peak_force, self._warning)
-        if outcome != "succeeded":
-            self._braking_outcome = outcome
+        if outcome != Outcome.SUCCEEDED:
+            self._braking = Braking(outcome.value)
         if self.recorder is not None:
             self.recorder.motion(motion_id, plan.profile, plan.duration, outcome, reason, {
                 "start": plan.evaluate(np.array([0.0]))[0][0].tolist(),
@@ -782,10 +795,10 @@ class SyncLoop(SnapshotSource):
         life = self.lifecycle
         if name == "stop":
             if self._motion is not None:
-                self._end_motion("cancelled", "stopped by the operator")
+                self._end_motion(Outcome.CANCELLED, "stopped by the operator")
             elif self._jog is not None:
                 self._jog = None
-                self._braking_outcome = "jog"
+                self._braking = Braking.JOG
             return life.value
         if name == "ack":
             (fault_id,) = args
@@ -864,9 +877,9 @@ class SyncLoop(SnapshotSource):
             if life not in (Lifecycle.ENABLED, Lifecycle.MOVING):
                 raise Conflict(f"cannot execute while {life.value}", state=life.value)
             self._motion_ids += 1
-            if self._motion is not None or self._braking_outcome:
+            if self._motion is not None or self._braking:
                 # preempt (or wait for a braking arm): brake, then start from the stop
-                self._end_motion("preempted", f"preempted by motion {self._motion_ids}")
+                self._end_motion(Outcome.PREEMPTED, f"preempted by motion {self._motion_ids}")
                 self._queued = (self._motion_ids, plan, guard, future)
                 return _PENDING
             self._start_motion(self._motion_ids, plan, now, guard)
@@ -913,7 +926,7 @@ class SyncLoop(SnapshotSource):
                            f"pressing on something)", state=Lifecycle.FAULT.value)
         latest = self.link.latest()
         if latest is None or latest[0].state != ControllerState.ENABLED or \
-                (self._braking_outcome and self._jog is None):
+                (self._braking and self._jog is None):
             raise Conflict("cannot jog while fault: the drives are off or the arm is still "
                            "braking", state=Lifecycle.FAULT.value)
         if self._harder is not None and self._harder[0] == jog.mode and \
@@ -930,7 +943,7 @@ class SyncLoop(SnapshotSource):
         the cell's own faults, which stop nothing, stay listed) and the fault's brake has
         brought the arm to rest (a reset never cuts a brake short); the hold point is the
         measured one."""
-        if self._braking_outcome or self._jog is not None or self._moving_joint() is not None:
+        if self._braking or self._jog is not None or self._moving_joint() is not None:
             return False
         removed, remaining = self.faults.reset()
         if self.recorder is not None:
@@ -945,7 +958,7 @@ class SyncLoop(SnapshotSource):
         if estimate is not None:  # the arm stays where it stopped (a stalled joint too)
             self._hold = estimate.q.copy()
             self._q_cmd, self._qd_cmd = self._hold.copy(), np.zeros(4)
-        self._braking_outcome = ""
+        self._braking = Braking.NONE
         after = Lifecycle.ENABLED if self._check_controller_enabled() else Lifecycle.CONNECTED
         self._set_lifecycle(after, self.settings.clock(), "reset")
         return True
@@ -985,12 +998,12 @@ class SyncLoop(SnapshotSource):
         if self._motion is not None:
             motion_id, plan, monitor, elapsed = self._motion
             motion = MotionStatus(motion_id, plan.profile, plan.duration,
-                                  min(elapsed, plan.duration), "running", "",
+                                  min(elapsed, plan.duration), Outcome.RUNNING, "",
                                   tuple(float(v) for v in monitor.worst), self._guard,
                                   self._peak_force, self._warning)
-        elif self._braking_outcome in ("preempted", "cancelled", "fault", "touched") and \
-                motion is not None:
-            motion = MotionStatus(**{**motion.__dict__, "outcome": "braking"})
+        elif self._braking in (Braking.PREEMPTED, Braking.CANCELLED, Braking.FAULT,
+                               Braking.TOUCHED) and motion is not None:
+            motion = replace(motion, outcome=Outcome.BRAKING)
         snapshot = Snapshot(
             seq=self._cycles, time=now, lifecycle=self.lifecycle,
             controller=state.state.name if state is not None else "UNKNOWN",

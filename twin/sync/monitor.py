@@ -5,6 +5,7 @@ goal reached. A violation names the joint, the error and the limit."""
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from enum import StrEnum
 
 import numpy as np
 
@@ -27,12 +28,24 @@ class Tolerances:
     stopped_velocity: float = 0.01
 
 
+class Outcome(StrEnum):
+    """How a motion stands or ended (its JSON is the value)."""
+
+    RUNNING = "running"
+    BRAKING = "braking"  # ended, the arm still decelerating
+    SUCCEEDED = "succeeded"
+    TOUCHED = "touched"  # a guarded move met its force
+    ABORTED = "aborted"  # a fault stopped it
+    PREEMPTED = "preempted"  # a newer motion took over
+    CANCELLED = "cancelled"  # the operator stopped it
+
+
 @dataclass(frozen=True)
 class Verdict:
-    """status: "running", "succeeded" or "aborted"; for an abort, the fault code and its
-    details (joint, error, limit)."""
+    """status: running, succeeded or aborted; for an abort, the fault code and its details
+    (joint, error, limit)."""
 
-    status: str
+    status: Outcome
     fault: str = ""
     details: dict[str, float | str] = field(default_factory=dict)
 
@@ -58,15 +71,15 @@ class MotionMonitor:
             over = error > tol.path
             if over.any():
                 j = int(np.argmax(error - tol.path))
-                return Verdict("aborted", "FOLLOWING_ERROR", {
+                return Verdict(Outcome.ABORTED, "FOLLOWING_ERROR", {
                     "joint": self.names[j], "error": float(error[j]),
                     "limit": float(tol.path[j])})
-            return Verdict("running")
+            return Verdict(Outcome.RUNNING)
         if np.all(error <= tol.goal) and np.all(np.abs(qd) <= tol.stopped_velocity):
-            return Verdict("succeeded")
+            return Verdict(Outcome.SUCCEEDED)
         if elapsed > T + tol.goal_time:
             j = int(np.argmax(error - tol.goal))
-            return Verdict("aborted", "GOAL_TOLERANCE", {
+            return Verdict(Outcome.ABORTED, "GOAL_TOLERANCE", {
                 "joint": self.names[j], "error": float(error[j]), "limit": float(tol.goal[j]),
                 "late": elapsed - T})
-        return Verdict("running")
+        return Verdict(Outcome.RUNNING)
