@@ -84,6 +84,22 @@ class Phase(StrEnum):
     RETREAT = "retreat"
 
 
+@dataclass(frozen=True)
+class Destination:
+    """Where a piece is put down: a scrap rack's slot (rack, slot), or the output conveyor
+    (both None); the spot (x, y) and the surface's height there, m (base frame)."""
+
+    rack: str | None
+    slot: int | None
+    spot: tuple[float, float]
+    surface: float
+
+    @property
+    def name(self) -> str:
+        """As the ledger records it: "output", or "rack:slot"."""
+        return "output" if self.rack is None else f"{self.rack}:{self.slot}"
+
+
 class Twin(Protocol):
     """What the sequencer needs of the twin (SyncLoop and SyncProcess both are)."""
 
@@ -505,7 +521,7 @@ class Cell:
         thickness, compression, peak, attempts, off_centre = grip
         self.ledger.update(part.part_id, thickness=thickness, peak_force=peak,
                            attempts=attempts, retries=attempts - 1)
-        name, (x, y), surface = destination
+        (x, y), surface = destination.spot, destination.surface
         place_z = surface + s.place_gap + thickness - compression
         travel = self._travel_z(thickness)
         above = (x, y, max(travel, place_z + 0.04))
@@ -533,11 +549,9 @@ class Cell:
         self._release()
         self._enter(Phase.RETREAT)
         self._line(above)
-        rack, slot = (None, None) if name == "output" else name.split(":")
-        status = "placed" if name == "output" else "scrapped"
         record = self.ledger.update(
-            part.part_id, status=status, destination=name, rack=rack,
-            slot=int(slot) if slot is not None else None,
+            part.part_id, status="placed" if destination.rack is None else "scrapped",
+            destination=destination.name, rack=destination.rack, slot=destination.slot,
             cycle_time=time.monotonic() - started)
         with self._lock:
             self._cycles += 1
@@ -609,19 +623,18 @@ class Cell:
                     return part
             time.sleep(0.02)
 
-    def _destination(self, sorted_as: str,
-                     part: Part) -> tuple[str, tuple[float, float], float]:
-        """Where the piece goes: ("output" | "rack:slot", (x, y), surface height m); a full
-        set of racks asks the operator to empty them first."""
+    def _destination(self, sorted_as: str, part: Part) -> Destination:
+        """Where the piece goes (the output conveyor, or a scrap rack's slot); a full set of
+        racks asks the operator to empty them first."""
         if sorted_as == "blank":
-            return "output", self.layout.output.spot, self.layout.output.box.top
+            return Destination(None, None, self.layout.output.spot, self.layout.output.box.top)
         while True:
             stacks = self.ledger.rack_stacks()
             for rack in self.layout.racks:
                 for i, spot in enumerate(rack.slots):
                     count, height = stacks.get((rack.name, i), (0, 0.0))
                     if count < rack.capacity:
-                        return f"{rack.name}:{i}", spot, rack.box.top + height
+                        return Destination(rack.name, i, spot, rack.box.top + height)
             capacity = sum(r.capacity * len(r.slots) for r in self.layout.racks)
             self._ask("RACK_FULL", part.part_id, f"every scrap rack slot is full ({capacity} "
                       "pieces): empty the racks", ("emptied", "abort"),
