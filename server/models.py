@@ -7,6 +7,9 @@ from typing import Annotated, Any, Literal
 
 from pydantic import AliasChoices, BaseModel, ConfigDict, Field, model_validator
 
+from twin.arm.line import Timing
+from twin.arm.trajectory import Profile
+
 Joints = Annotated[list[float], Field(min_length=4, max_length=4,
                                       examples=[[0.0, 1.2, -1.6, -1.1708]])]
 Point = Annotated[list[float], Field(min_length=3, max_length=3, examples=[[0.0, 0.9, 0.3]])]
@@ -81,8 +84,8 @@ class PlanRequest(Model):
     kind: Literal["joint", "line"]
     start: PlanPoint = Field(examples=[{"current": True}])
     goal: PlanPoint = Field(examples=[{"point": [0.0, 0.9, 0.3]}])
-    profile: Literal["quintic", "cubic", "trapezoid", "jerk"] = "quintic"
-    timing: Literal["constant", "quintic", "trapezoid"] = "quintic"
+    profile: Profile = "quintic"
+    timing: Timing = "quintic"
     pitch: float = Field(-1.5707963267948966, description="tool pitch for points, rad")
     duration: float | None = Field(None, gt=0, le=600, description="s; null: minimum time")
     dt: float = Field(0.01, ge=1e-4, le=1.0, description="sample period of the stored plan, s "

@@ -16,6 +16,7 @@ import itertools
 import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
+from typing import Literal, get_args
 
 import numpy as np
 import ruckig
@@ -25,7 +26,9 @@ from .kinematics import JointsLike, tool_pitch_batch, tool_points_batch
 from .model import N_JOINTS, ArmModel
 from .timing import TimeLaw, trapezoid_for_limits
 
-PROFILES = ("quintic", "cubic", "trapezoid", "jerk")
+#: a point-to-point move's profile (the API's request type is this one declaration)
+Profile = Literal["quintic", "cubic", "trapezoid", "jerk"]
+PROFILES: tuple[str, ...] = get_args(Profile)
 #: relative slack when comparing a motion with its limits (round-off only)
 LIMIT_SLACK = 1e-9
 
