@@ -401,7 +401,8 @@ def test_a_relief_jog_frees_an_arm_pressing_on_the_belt(light_cell, model):
     bottom = top + 0.012 - 0.010
     press = plan_line(model, (0.0, 0.9, 0.05), (0.0, 0.9, bottom), SEED_PITCH,
                       "constant", (0.05 - bottom) / 0.08, near=above)
-    assert run(loop, press).outcome == "aborted"
+    pressed = run(loop, press)
+    assert pressed.outcome == "aborted", why(loop, pressed)
     pressing = at_rest(loop)
     assert pressing.lifecycle == Lifecycle.FAULT and pressing.force_n > 12.0
     with pytest.raises(Conflict, match="acknowledge OVERFORCE first"):
@@ -416,8 +417,10 @@ def test_a_relief_jog_frees_an_arm_pressing_on_the_belt(light_cell, model):
     stopped = at_rest(loop)
     assert stopped.lifecycle == Lifecycle.FAULT
     # stopped at the rise: past 18 N the rigid holder meets the piece, where 0.1 mm is
-    # several N (22-24 N seen); pushed on for the 2 s it reaches ~150 N (measured)
-    assert stopped.force_n < 40.0
+    # several N, and a count of the drives (0.39 mrad, 0.35 mm at the tool) up to ~25 N
+    # (22-24 N seen at 16 microsteps, 38-43 N at 4); pushed on for the 2 s it reaches
+    # ~150 N (measured)
+    assert stopped.force_n < 60.0
     with pytest.raises(Conflict, match="that way pressed harder"):
         loop.jog("cartesian", [0.01, 0.0, -0.05]).result(2)
     # up, held for 3 s: a tenth of the 50 mm/s asked for, until the bellows is free
