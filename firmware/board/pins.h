@@ -1,7 +1,7 @@
 // The RAMPS 1.4 shield on an Arduino Mega 2560: which AVR port and bit each signal is on
 // (the Arduino pin number in the comment; firmware/README.md has the wiring table). Step,
 // direction and enable pins are written by port and bit, not digitalWrite (~4 cycles, not
-// ~60: the step interrupt writes up to eight of them 20,000 times a second).
+// ~60: the step interrupt writes up to eight of them 16,000 times a second).
 #pragma once
 
 #include <avr/io.h>

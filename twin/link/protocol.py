@@ -19,8 +19,8 @@ from .framing import Frame
 
 N_JOINTS = 4
 #: 200 full steps x 4 microsteps x a 20:1 gearbox per turn: 393 microrad per count. Four,
-#: not sixteen: j4 at its drive clamp (3.3 rad/s) then needs 8,400 steps/s, 42 % of the
-#: firmware's 20 kHz step interrupt (16 would need 33,600; firmware/README.md "Budget")
+#: not sixteen: j4 at its drive clamp (3.3 rad/s) then needs 8,400 steps/s, 53 % of the
+#: firmware's 16 kHz step interrupt (16 would need 33,600; firmware/README.md "Budget")
 COUNTS_PER_RAD = 200 * 4 * 20 / (2.0 * math.pi)
 #: the controller carries the last setpoint on with its velocity for this long (us), and
 #: the host's plan clock runs on by real time for as long through a late cycle: a host or
