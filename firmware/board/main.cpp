@@ -1,8 +1,9 @@
 // The board layer: the Arduino core's setup() and loop() around the portable controller
-// (core/). The main loop reads the UART, answers every intact frame (an e-stop is applied the
-// moment its frame decodes, ahead of anything queued), runs the control period every
-// kControlUs, sends STATE at the configured rate, reads the inputs and drives the outputs;
-// the step interrupt (stepper.cpp) makes the pulses.
+// (core/). The main loop reads the UART, answers every intact frame, runs the control period
+// every kControlUs, sends STATE at the configured rate, reads the inputs and drives the
+// outputs; the step interrupt (stepper.cpp) makes the pulses. An ESTOP halts the steppers in
+// the receive interrupt as its last byte arrives (uart.cpp); the loop latches it in the
+// controller and acknowledges it when it decodes the frame.
 #include <Arduino.h>
 #include <string.h>
 
@@ -18,8 +19,9 @@ using namespace armtwin;
 
 namespace {
 
-// the control period (PID, slew, step goals): 500 Hz; a period's float arithmetic takes
-// ~12,000 cycles, 75 % of the chip at 1 kHz (tests/bench/bench_firmware.py)
+// the control period (PID, slew, step goals): 250 Hz. Its software floats take ~15,000
+// cycles a period (~19,600 with the interrupts in it): 31 % of the chip at 250 Hz, more than
+// the whole chip at 1 kHz (tests/bench/bench_firmware.py)
 constexpr uint32_t kControlUs = 4000;
 
 Controller instance(0);  // powered up at 0 us of the chip's clock (micros())
@@ -27,7 +29,7 @@ Controller* const controller = &instance;
 Decoder decoder;
 Frame frame;
 Message message;
-uint16_t tx_seq[3];  // STATE, ACK, PART: each type numbered on its own (losses show as gaps)
+uint16_t tx_seq[2];  // STATE, ACK: each type numbered on its own (losses show as gaps)
 uint32_t next_control_us, next_state_us;
 uint8_t wire[kMaxFrame];
 
