@@ -12,6 +12,7 @@ from twin.record.store import Recorder
 from twin.sim.shadow import Payload
 from twin.sync.loop import MotionStatus, Snapshot
 from twin.sync.process import SyncProcess
+from twin.sync.station import Belt
 
 
 class RecordedTwin:
@@ -55,8 +56,8 @@ class RecordedTwin:
     def suction(self, on: bool) -> Future[Any]:
         return self._recorded("suction", {"on": on}, self.twin.suction(on))
 
-    def conveyor(self, mode: int) -> Future[Any]:
-        return self._recorded("conveyor", {"mode": int(mode)}, self.twin.conveyor(mode))
+    def conveyor(self, mode: Belt) -> Future[Any]:
+        return self._recorded("conveyor", {"mode": str(mode)}, self.twin.conveyor(mode))
 
     def raise_fault(self, code: str, details: dict[str, Any]) -> Future[Any]:
         return self._recorded("raise_fault", {"code": code, **details},

@@ -11,7 +11,7 @@ from twin.cell.ledger import Ledger
 from twin.cell.sequencer import search_points, sort_piece
 from twin.errors import Conflict, InvalidInput, StorageError
 from twin.layout import load_layout
-from twin.link.protocol import Part, PieceKind
+from twin.sync.station import Marking, PieceReport
 
 
 class Clock:
@@ -121,16 +121,16 @@ def test_racks_empty_and_metrics(ledger, clock):
     assert ledger.counts()["scrapped"] == 4  # emptied racks keep their pieces' record
 
 
-def part(kind: PieceKind, size: float = 0.1, yaw: float = 0.0) -> Part:
-    return Part(1, kind, size, 0.01, 0.9, yaw)
+def part(kind: Marking, size: float = 0.1, yaw: float = 0.0) -> PieceReport:
+    return PieceReport(1, kind, size, 0.01, 0.9, yaw)
 
 
 @pytest.mark.parametrize("kind, expected, result, flags", [
-    (PieceKind.BLANK, None, "blank", []),
-    (PieceKind.SCRAP, None, "scrap", []),
-    (PieceKind.UNKNOWN, None, "scrap", ["unknown"]),
-    (PieceKind.UNKNOWN, "blank", "blank", ["unknown"]),
-    (PieceKind.BLANK, "scrap", "scrap", ["mismatch"]),
+    (Marking.BLANK, None, "blank", []),
+    (Marking.SCRAP, None, "scrap", []),
+    (Marking.UNKNOWN, None, "scrap", ["unknown"]),
+    (Marking.UNKNOWN, "blank", "blank", ["unknown"]),
+    (Marking.BLANK, "scrap", "scrap", ["mismatch"]),
 ])
 def test_sorting_follows_the_job_then_the_marking(kind, expected, result, flags):
     assert sort_piece(part(kind), expected) == (result, flags)
@@ -138,16 +138,16 @@ def test_sorting_follows_the_job_then_the_marking(kind, expected, result, flags)
 
 def test_search_points_stay_on_the_piece():
     cup = load_layout().cup
-    big = search_points(part(PieceKind.BLANK, 0.12, 0.3), cup, 0.02, 4)
+    big = search_points(part(Marking.BLANK, 0.12, 0.3), cup, 0.02, 4)
     assert big[0] == (0.01, 0.9) and len(big) == 5
     for x, y in big[1:]:
         assert math.dist((x, y), big[0]) == pytest.approx(0.02)
     # turned with the piece: the first offset lies along its own x axis
     assert math.atan2(big[1][1] - 0.9, big[1][0] - 0.01) == pytest.approx(0.3)
-    small = search_points(part(PieceKind.BLANK, 0.04), cup, 0.02, 4)
+    small = search_points(part(Marking.BLANK, 0.04), cup, 0.02, 4)
     reach = 0.02 - cup.radius + cup.seal_overhang - 0.002  # the lip must stay on the piece
     assert all(math.dist(p, small[0]) <= reach + 1e-12 for p in small)
-    assert len(search_points(part(PieceKind.BLANK), cup, 0.02, 0)) == 1
+    assert len(search_points(part(Marking.BLANK), cup, 0.02, 0)) == 1
 
 
 def test_a_full_disk_keeps_the_failed_changes_until_space_returns(small_disk):

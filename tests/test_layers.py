@@ -81,6 +81,7 @@ def test_the_maths_imports_only_numpy_ruckig_and_itself():
     ("twin.emulator", ("twin.sync", "twin.sim.shadow", "twin.cell", "twin.record")),
     ("twin.link", ("twin.sync", "twin.cell", "twin.emulator")),  # the wire is below them
     ("twin.sync", ("twin.cell", "twin.emulator")),  # the loop is below the cell
+    ("twin.cell", ("twin.link", "twin.emulator")),  # the cell works in the twin's terms
 ])
 def test_a_layer_never_reaches_up(layer, never):
     assert violations(lambda name, imported: not (under(name, layer)

@@ -46,10 +46,10 @@ from ..errors import (
     TrajectoryRefused,
 )
 from ..layout import CellLayout, Cup
-from ..link.protocol import BeltMode, Part, PieceKind
 from ..sim.shadow import Payload
 from ..sync.loop import Lifecycle, MotionStatus, Snapshot
 from ..sync.monitor import Outcome
+from ..sync.station import Belt, Marking, PieceReport
 from .ledger import Ledger, Metrics
 
 DOWN = -math.pi / 2
@@ -113,7 +113,7 @@ class Twin(Protocol):
                 guard_n: float | None = None, payload: Payload | None = None) -> Any: ...
     def enable(self) -> Any: ...
     def suction(self, on: bool) -> Any: ...
-    def conveyor(self, mode: int) -> Any: ...
+    def conveyor(self, mode: Belt) -> Any: ...
     def raise_fault(self, code: str, details: dict[str, Any]) -> Any: ...
     def resolve_fault(self, code: str, how: str) -> Any: ...
 
@@ -198,12 +198,12 @@ class CellStatus:
     time: float = field(default_factory=time.time)
 
 
-def sort_piece(part: Part, expected: str | None) -> tuple[str, list[str]]:
+def sort_piece(part: PieceReport, expected: str | None) -> tuple[str, list[str]]:
     """"blank" or "scrap", and flags: the MES job's word (`expected`) decides, else the
     line's marking; an unreadable marking is scrap, flagged "unknown"; a job that contradicts
     the marking is flagged "mismatch"."""
     flags: list[str] = []
-    marked = {PieceKind.BLANK: "blank", PieceKind.SCRAP: "scrap"}.get(part.kind)
+    marked = {Marking.BLANK: "blank", Marking.SCRAP: "scrap"}.get(part.kind)
     if marked is None:
         flags.append("unknown")
     if expected is not None:
@@ -213,7 +213,8 @@ def sort_piece(part: Part, expected: str | None) -> tuple[str, list[str]]:
     return marked or "scrap", flags
 
 
-def search_points(part: Part, cup: Cup, offset: float, retries: int) -> list[tuple[float, float]]:
+def search_points(part: PieceReport, cup: Cup, offset: float,
+                  retries: int) -> list[tuple[float, float]]:
     """The pick points (x, y) m: the vision's centre, then up to `retries` points `offset`
     beside it along the piece's own axes and diagonals, never so far that the lip would
     leave the piece."""
@@ -401,7 +402,7 @@ class Cell:
     def _main(self) -> None:
         try:
             self._reconcile()
-            self.twin.conveyor(BeltMode.INDEX).result(5)
+            self.twin.conveyor(Belt.INDEX).result(5)
             while True:
                 with self._lock:
                     if self._closing:
@@ -450,7 +451,7 @@ class Cell:
                     self._mode = Mode.STOPPED
             # if the twin is gone, its controller's watchdog stops the belt
             with contextlib.suppress(ArmtwinError):
-                self.twin.conveyor(BeltMode.STOP).result(5)
+                self.twin.conveyor(Belt.STOP).result(5)
             self._publish()
 
     def _enter(self, phase: Phase) -> None:
@@ -506,7 +507,7 @@ class Cell:
     def _cycle(self) -> None:
         part = self._wait_part()
         s = self.settings
-        record = self.ledger.enter(part.part_id, part.kind.name.lower(), part.size)
+        record = self.ledger.enter(part.part_id, part.kind.value, part.size)
         if record["status"] == "failed":  # a dropped piece back at the station: again
             record = self.ledger.update(part.part_id, status="in_cell", finished=None)
         sorted_as, flags = sort_piece(part, record.get("expected"))
@@ -580,7 +581,7 @@ class Cell:
                 self.ledger.update(piece, status="failed", reason="unaccounted for after a "
                                    "restart: taken out of the cell (operator)")
 
-    def _wait_part(self) -> Part:
+    def _wait_part(self) -> PieceReport:
         """The next piece the station's vision reports. One recorded as done already (the
         line's numbering restarted, or a piece came back) is the operator's call once it has
         lain there for REPEATED_AFTER_S: a new piece with that id (retry), into the reject
@@ -623,7 +624,7 @@ class Cell:
                     return part
             time.sleep(0.02)
 
-    def _destination(self, sorted_as: str, part: Part) -> Destination:
+    def _destination(self, sorted_as: str, part: PieceReport) -> Destination:
         """Where the piece goes (the output conveyor, or a scrap rack's slot); a full set of
         racks asks the operator to empty them first."""
         if sorted_as == "blank":
@@ -645,7 +646,7 @@ class Cell:
 
     # -- picking ---------------------------------------------------------------------------------
 
-    def _pick(self, part: Part) -> tuple[float, float, float, int, float] | None:
+    def _pick(self, part: PieceReport) -> tuple[float, float, float, int, float] | None:
         """Approach, descend to touch, grip; retries, then the operator. Returns (thickness,
         bellows compression, peak force, attempts, grip point's distance from the piece's
         centre) once held, None if the piece went elsewhere (flushed, missing)."""
@@ -709,24 +710,24 @@ class Cell:
         self.twin.wait_for(lambda snap: snap.vacuum_kpa > s.released_kpa, s.release_timeout)
         time.sleep(s.settle)
 
-    def _missing(self, part: Part, attempts: int) -> None:
+    def _missing(self, part: PieceReport, attempts: int) -> None:
         self.ledger.update(part.part_id, status="failed", attempts=attempts,
                            reason="missing: no piece under the cup at the station")
         self._ask("PART_MISSING", part.part_id, f"piece {part.part_id} is not at the pick "
                   "station", ("continue", "abort"), {"part_id": part.part_id})
 
-    def _flush(self, part: Part, reason: str, attempts: int, peak: float) -> None:
+    def _flush(self, part: PieceReport, reason: str, attempts: int, peak: float) -> None:
         """Run the piece into the reject chute and account it as scrap there."""
-        self.twin.conveyor(BeltMode.FLUSH).result(5)
+        self.twin.conveyor(Belt.FLUSH).result(5)
         try:
             self.twin.wait_for(lambda snap: not snap.part_present, 10.0)
         finally:
-            self.twin.conveyor(BeltMode.INDEX).result(5)
+            self.twin.conveyor(Belt.INDEX).result(5)
         self.ledger.update(part.part_id, status="scrapped", destination="reject chute",
                            reason=reason, attempts=attempts, retries=attempts - 1,
                            peak_force=peak)
 
-    def _carry(self, part: Part, phase: str, move: Callable[[], Any]) -> bool:
+    def _carry(self, part: PieceReport, phase: str, move: Callable[[], Any]) -> bool:
         """A move with the piece held; False when the piece was dropped (accounted for and
         resolved with the operator)."""
         failure: _MoveFailed | None = None

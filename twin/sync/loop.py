@@ -50,7 +50,7 @@ from ..link.protocol import (
     FaultCode,
     Heartbeat,
     Inputs,
-    Part,
+    PieceKind,
     Reset,
     Setpoint,
     Suction,
@@ -62,6 +62,7 @@ from ..sim.shadow import Clearance, Payload, Shadow
 from .estimator import Estimator
 from .jog import Jog, jog_velocity, make_jog
 from .monitor import MotionMonitor, Outcome, Tolerances
+from .station import Belt, Marking, PieceReport
 
 
 class Lifecycle(StrEnum):
@@ -87,6 +88,12 @@ RELIEF_FORCE_RISE = 5.0
 CONTACT_WARNING_RISE_N = 5.0
 
 
+
+#: the station's types translated at the loop, the one place the wire's meet the twin's
+BELT_ON_THE_WIRE = {Belt.STOP: BeltMode.STOP, Belt.INDEX: BeltMode.INDEX,
+                    Belt.FLUSH: BeltMode.FLUSH}
+MARKING_OFF_THE_WIRE = {PieceKind.UNKNOWN: Marking.UNKNOWN, PieceKind.BLANK: Marking.BLANK,
+                        PieceKind.SCRAP: Marking.SCRAP}
 
 class Braking(StrEnum):
     """Why the arm is braking to a stop (NONE: it is not): a motion that ended otherwise
@@ -187,7 +194,7 @@ class Snapshot:
     force_n: float
     part_present: bool
     estop_button: bool
-    part: Part | None
+    part: PieceReport | None
     suction: bool
     holding: bool
     faults: tuple[Fault, ...]
@@ -376,14 +383,14 @@ class SyncLoop(SnapshotSource):
                                f"got {guard_n}")
         return self._submit("execute", trajectory, guard_n)
 
-    def conveyor(self, mode: int) -> Future[Any]:
-        """Set the input conveyor: 0 stop (always allowed), 1 index, 2 flush."""
+    def conveyor(self, mode: Belt | str) -> Future[Any]:
+        """Set the input conveyor: stop (always allowed), index or flush."""
         try:
-            belt = BeltMode(int(mode))
+            belt = Belt(mode)
         except ValueError:
-            raise InvalidInput(f"conveyor mode must be 0 (stop), 1 (index) or 2 (flush), "
-                               f"got {mode!r}") from None
-        return self._submit("conveyor", belt)
+            raise InvalidInput(f"conveyor mode must be stop, index or flush, got {mode!r}") \
+                from None
+        return self._submit("conveyor", BELT_ON_THE_WIRE[belt])
 
     def stop_motion(self) -> Future[Any]:
         """Cancel the motion or jog: decelerate to a stop and hold. Always allowed."""
@@ -982,12 +989,15 @@ class SyncLoop(SnapshotSource):
                                 self._failed_cycles)
         return self._stats
 
-    def _fresh_part(self, now: float) -> Part | None:
-        """The station's last vision report, if it came within PART_FRESH_S."""
+    def _fresh_part(self, now: float) -> PieceReport | None:
+        """The station's last vision report, if it came within PART_FRESH_S, in the twin's
+        terms."""
         latest = self.link.latest_part()
         if latest is None or now - latest[1] > PART_FRESH_S:
             return None
-        return latest[0]
+        part = latest[0]
+        return PieceReport(part.part_id, MARKING_OFF_THE_WIRE[part.kind], part.size, part.x,
+                           part.y, part.yaw)
 
     def _publish(self, now: float, state: Any, stale: bool, age: float, estimate: Any,
                  clearance: Clearance | None, link_stats: LinkStats) -> Snapshot:

@@ -36,6 +36,7 @@ from ..layout import CellLayout
 from ..priority import prefer_realtime
 from ..sim.shadow import Payload
 from .loop import Snapshot, SnapshotSource, SyncLoop, SyncSettings, check_plan
+from .station import Belt
 
 #: the child's thread switch interval, s: the loop thread waits at most this for the lock
 SWITCH_INTERVAL = 0.0005
@@ -154,7 +155,7 @@ class SyncProcess(SnapshotSource):
         check_plan(self.model, self.layout, trajectory, check_dt, payload)
         return self._call("submit", trajectory, guard_n)
 
-    def conveyor(self, mode: int) -> Future[Any]:
+    def conveyor(self, mode: Belt | str) -> Future[Any]:
         return self._call("conveyor", mode)
 
     def raise_fault(self, code: str, details: dict[str, Any]) -> Future[Any]:
