@@ -82,7 +82,7 @@ def stream(link: SerialLink, plan: JointTrajectory) -> list[float]:
     return errors
 
 
-def test_streams_the_seed_joint_trajectory_and_follows(link, model):
+def test_streams_the_seed_joint_trajectory_and_follows(link, model, controller):
     enable(link)
     q_home = np.array(link.latest()[0].position)
     q1 = ik_closed_form(model, SEED_P1, SEED_PITCH, near=q_home).joints
@@ -97,7 +97,10 @@ def test_streams_the_seed_joint_trajectory_and_follows(link, model):
     assert np.max(np.abs(final - q2)) < 1e-3
     stats = link.stats()
     assert stats.crc_errors == 0 and stats.dropped == 0
-    assert stats.rtt_ms_p99 is not None and stats.rtt_ms_p99 < 20
+    # the firmware's round trip adds the setpoint's 45 bytes on the line and the chip's main
+    # loop pass (a 4 ms control period can hold it up), and its emulator needs ~3x the CPU
+    # of the model's: p99 ~10 ms alone (tests/bench/bench_firmware.py), 34 ms seen in a CI
+    assert stats.rtt_ms_p99 is not None and stats.rtt_ms_p99 < (60 if controller else 20)
 
 
 def test_watchdog_stops_the_joints_when_the_host_goes_quiet(link, model):
