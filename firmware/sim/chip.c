@@ -268,8 +268,6 @@ uint32_t chip_uart_read(chip_t *c, uint8_t *out, uint32_t n) {
     return i;
 }
 
-uint32_t chip_uart_pending(chip_t *c) { return queue_size(&c->rx); }
-
 /* The probes: step interrupts run, their total and worst cycles; main loop periods, the
  * worst (cycles); the cycle of the last step pulse; control periods run, their total and
  * worst cycles; the main loop's working cycles and the interrupts' cycles within them (the

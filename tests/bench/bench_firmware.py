@@ -29,6 +29,7 @@ from tests.bench.table import print_table
 from twin.description import load_model
 from twin.emulator.chip import CLOCK_HZ, Chip
 from twin.emulator.process import EmulatorProcess
+from twin.emulator.server import DRIVE_HEADROOM
 from twin.link.framing import encode_frame
 from twin.link.protocol import (
     COUNTS_PER_RAD,
@@ -71,8 +72,8 @@ def full_speed(seconds: float, feedback_hz: int) -> dict[str, float]:
     chip.set_sensors(0.0, 0.0)
     chip.run_to(200_000)  # booted
     configure = Configure(kp=(25.0,) * 4, ki=(0.0,) * 4, kd=(0.0,) * 4,
-                          max_velocity=tuple(limits.velocity * 1.1),
-                          max_acceleration=tuple(limits.acceleration * 1.1),
+                          max_velocity=tuple(limits.velocity * DRIVE_HEADROOM),
+                          max_acceleration=tuple(limits.acceleration * DRIVE_HEADROOM),
                           lower=tuple(limits.lower), upper=tuple(limits.upper),
                           feedback_hz=feedback_hz, watchdog_ms=200)
     chip.write(frame(configure, 1) + frame(Enable(True), 2))

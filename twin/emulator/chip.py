@@ -74,7 +74,6 @@ def _library(path: Path) -> ctypes.CDLL:
         "chip_set_inputs": ([handle, u32], None),
         "chip_uart_write": ([handle, ctypes.c_char_p, u32], u32),
         "chip_uart_read": ([handle, ctypes.c_char_p, u32], u32),
-        "chip_uart_pending": ([handle], u32),
         "chip_probes": ([handle, ctypes.POINTER(u64)], None),
         "chip_reset_probes": ([handle], None),
         "chip_loop_histogram": ([handle, ctypes.POINTER(u32), u32], u32),

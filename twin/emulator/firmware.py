@@ -67,7 +67,8 @@ class FirmwareEmulator(Emulator):
 
     def _command(self, line: str) -> dict[str, Any]:
         """As the emulator's, and {"cmd": "chip"}: the chip's probes (chip time, us and
-        cycles) and when each message type last entered its UART (a test-only channel)."""
+        cycles), whether simavr stopped it (a crash), and when each message type last
+        entered its UART (a test-only channel)."""
         try:
             name = json.loads(line).get("cmd")
         except (json.JSONDecodeError, AttributeError):
@@ -75,6 +76,7 @@ class FirmwareEmulator(Emulator):
         if name != "chip" or self.chip is None:
             return super()._command(line)
         return {"ok": True, "now_us": self.chip.now_us, "clock_hz": CLOCK_HZ,
+                "crashed": self.chip.crashed,
                 "probes": asdict(self.chip.probes()),
                 "written_us": {str(k): v for k, v in self._written.items()}}
 
