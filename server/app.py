@@ -29,8 +29,8 @@ from twin.emulator.process import EmulatorProcess
 from twin.errors import ArmtwinError
 from twin.layout import load_layout
 from twin.record.store import Recorder
-from twin.sync.loop import SyncSettings
 from twin.sync.process import ProcessConfig, SyncProcess
+from twin.sync.settings import SyncSettings
 
 from . import problems, view_proxy
 from .auth import Role, TokenStore

@@ -9,7 +9,7 @@ import time
 from typing import Any
 
 from twin.record.faults import Fault
-from twin.sync.loop import Snapshot
+from twin.sync.snapshot import Snapshot
 
 
 def plain(value: Any) -> Any:

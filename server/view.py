@@ -28,7 +28,7 @@ from twin.arm.trajectory import JointTrajectory, plan_joint
 from twin.description import DEFAULT_URDF
 from twin.errors import ArmtwinError
 from twin.layout import Box, CellLayout
-from twin.sync.loop import Snapshot, SnapshotSource
+from twin.sync.snapshot import Snapshot, SnapshotSource
 
 if TYPE_CHECKING:
     from viser import BoxHandle

@@ -16,8 +16,9 @@ from twin.emulator.process import EmulatorProcess
 from twin.errors import Conflict
 from twin.layout import load_layout
 from twin.record.store import Recorder
-from twin.sync.loop import Lifecycle, SyncSettings
+from twin.sync.lifecycle import Lifecycle
 from twin.sync.process import ProcessConfig, SyncProcess
+from twin.sync.settings import SyncSettings
 
 
 class Rig:

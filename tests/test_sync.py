@@ -20,7 +20,9 @@ from twin.errors import Conflict, InvalidInput, TrajectoryRefused
 from twin.link.transport import SerialLink
 from twin.record.store import Recorder
 from twin.sync.jog import DEADMAN
-from twin.sync.loop import Lifecycle, SyncLoop, SyncSettings
+from twin.sync.lifecycle import Lifecycle
+from twin.sync.loop import SyncLoop
+from twin.sync.settings import SyncSettings
 
 
 def enabled_cell(tmp_path, model, settings: SyncSettings | None = None):

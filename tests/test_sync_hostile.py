@@ -16,7 +16,8 @@ from twin.errors import Conflict
 from twin.link.protocol import FORMATS, Kind
 from twin.link.transport import SerialLink
 from twin.record.store import Recorder
-from twin.sync.loop import Lifecycle, SyncLoop
+from twin.sync.lifecycle import Lifecycle
+from twin.sync.loop import SyncLoop
 
 from .wiretap import WireTap
 

@@ -11,8 +11,9 @@ from twin.arm.trajectory import plan_joint
 from twin.emulator.process import EmulatorProcess
 from twin.errors import Conflict, InvalidInput, LinkDown, TrajectoryRefused
 from twin.layout import load_layout
-from twin.sync.loop import Lifecycle, SyncSettings
+from twin.sync.lifecycle import Lifecycle
 from twin.sync.process import ProcessConfig, SyncProcess
+from twin.sync.settings import SyncSettings
 
 
 @pytest.fixture

@@ -15,7 +15,8 @@ from twin.arm.trajectory import plan_joint
 from twin.emulator.process import EmulatorProcess
 from twin.layout import load_layout
 from twin.link.transport import SerialLink
-from twin.sync.loop import Lifecycle, SyncLoop
+from twin.sync.lifecycle import Lifecycle
+from twin.sync.loop import SyncLoop
 
 from .served import free_port
 

@@ -33,8 +33,9 @@ from twin.cell.sequencer import Cell, CellSettings
 from twin.description import load_model
 from twin.emulator.process import EmulatorProcess
 from twin.layout import load_layout
-from twin.sync.loop import Lifecycle, SyncSettings
+from twin.sync.lifecycle import Lifecycle
 from twin.sync.process import ProcessConfig, SyncProcess
+from twin.sync.settings import SyncSettings
 
 MODEL = load_model()
 

@@ -47,8 +47,9 @@ from ..errors import (
 )
 from ..layout import CellLayout, Cup
 from ..sim.shadow import Payload
-from ..sync.loop import Lifecycle, MotionStatus, Snapshot
+from ..sync.lifecycle import Lifecycle
 from ..sync.monitor import Outcome
+from ..sync.snapshot import MotionStatus, Snapshot
 from ..sync.station import Belt, Marking, PieceReport
 from .ledger import Ledger, Metrics
 

@@ -6,12 +6,14 @@ viser scene in the server's process would delay the loop's cycles by tens of mil
 server runs the loop here, in a child process that owns the serial link, the shadow, the
 estimate and the recorder, and talks to it through pipes:
 
-    requests  parent -> child   (id, method, args): answered by a reply with the same id
+    requests  parent -> child   (id, command): a typed command (commands.py), answered by a
+                                reply with the same id
     estop     parent -> child   a dedicated pipe and thread: the frame goes out at once
     events    child -> parent   snapshots (every cycle) and replies
 
-`SyncProcess` has the same methods as `SyncLoop`; their Futures resolve in the parent.
-Plans are checked in the parent's own shadow before they are sent.
+`SyncProcess` has the same command API as `SyncLoop` (TwinCommands: the arguments are
+validated and plans checked in the parent, in its own shadow); their Futures resolve in the
+parent.
 """
 
 from __future__ import annotations
@@ -30,13 +32,16 @@ from pathlib import Path
 from typing import Any
 
 from ..arm.model import ArmModel
-from ..arm.trajectory import JointTrajectory
 from ..errors import ArmtwinError, LinkDown, LinkTimeout
 from ..layout import CellLayout
 from ..priority import prefer_realtime
-from ..sim.shadow import Payload
-from .loop import Snapshot, SnapshotSource, SyncLoop, SyncSettings, check_plan
-from .station import Belt
+from .commands import Command, TwinCommands
+from .loop import SyncLoop
+from .settings import SyncSettings
+from .snapshot import Snapshot, SnapshotSource
+
+#: the request that ends the child
+SHUTDOWN = "shutdown"
 
 #: the child's thread switch interval, s: the loop thread waits at most this for the lock
 SWITCH_INTERVAL = 0.0005
@@ -57,13 +62,14 @@ class ProcessConfig:
     database: Path | None
 
 
-class SyncProcess(SnapshotSource):
+class SyncProcess(TwinCommands, SnapshotSource):
     """A SyncLoop running in a child process; the same API, from the parent."""
 
     def __init__(self, config: ProcessConfig) -> None:
         self.config = config
         self.model = config.model
         self.layout = config.layout
+        self.settings = config.settings
         context = multiprocessing.get_context("spawn")
         self._requests, child_requests = context.Pipe()
         child_events, self._events = context.Pipe()
@@ -90,7 +96,7 @@ class SyncProcess(SnapshotSource):
             return
         self._stopped = True
         with contextlib.suppress(ArmtwinError, TimeoutError, OSError):
-            self._call("shutdown").result(10)
+            self._call(SHUTDOWN).result(10)
         self._process.join(timeout=10)
         if self._process.is_alive():
             self._process.kill()
@@ -129,56 +135,22 @@ class SyncProcess(SnapshotSource):
                                                   reason="process ended"))
             self._futures.clear()
 
-    def _call(self, method: str, *args: Any) -> Future[Any]:
+    def _call(self, command: Command | str) -> Future[Any]:
         future: Future[Any] = Future()
         request = next(self._ids)
         with self._lock:
             self._futures[request] = future
             try:
-                self._requests.send((request, method, args))
+                self._requests.send((request, command))
             except (OSError, ValueError) as exc:
                 self._futures.pop(request)
                 future.set_exception(LinkDown(f"the control loop's process is gone: {exc}",
                                               reason="process ended"))
         return future
 
-    # -- the SyncLoop API ----------------------------------------------------------------------
-
-    def enable(self) -> Future[Any]:
-        return self._call("enable")
-
-    def disable(self) -> Future[Any]:
-        return self._call("disable")
-
-    def execute(self, trajectory: JointTrajectory, check_dt: float = 0.01,
-                guard_n: float | None = None, payload: Payload | None = None) -> Future[Any]:
-        check_plan(self.model, self.layout, trajectory, check_dt, payload)
-        return self._call("submit", trajectory, guard_n)
-
-    def conveyor(self, mode: Belt | str) -> Future[Any]:
-        return self._call("conveyor", mode)
-
-    def raise_fault(self, code: str, details: dict[str, Any]) -> Future[Any]:
-        return self._call("raise_fault", code, dict(details))
-
-    def resolve_fault(self, code: str, how: str) -> Future[Any]:
-        return self._call("resolve_fault", code, how)
-
-    def stop_motion(self) -> Future[Any]:
-        return self._call("stop_motion")
-
-    def jog(self, mode: str, velocity: list[float] | tuple[float, ...],
-            pitch_rate: float = 0.0) -> Future[Any]:
-        return self._call("jog", mode, tuple(velocity), pitch_rate)
-
-    def suction(self, on: bool) -> Future[Any]:
-        return self._call("suction", bool(on))
-
-    def acknowledge(self, fault_id: int | None = None) -> Future[Any]:
-        return self._call("acknowledge", fault_id)
-
-    def reset(self) -> Future[Any]:
-        return self._call("reset")
+    def dispatch(self, command: Command) -> Future[Any]:
+        """Send a command to the loop in the child."""
+        return self._call(command)
 
     def estop(self, origin: str = "operator") -> None:
         """Straight to the child's e-stop thread, ahead of every request."""
@@ -239,25 +211,16 @@ def _serve(config: ProcessConfig, requests: Connection, events: Connection,
 
     threading.Thread(target=publish, name="publish", daemon=True).start()
     threading.Thread(target=estops, name="estop", daemon=True).start()
-    methods = {"enable", "disable", "submit", "stop_motion", "jog", "suction", "acknowledge",
-               "reset", "conveyor", "raise_fault", "resolve_fault"}
     try:
         while True:
             try:
-                request, method, args = requests.recv()
+                request, command = requests.recv()
             except (EOFError, OSError):
                 break
-            if method == "shutdown":
+            if command == SHUTDOWN:
                 send(("reply", request, True, None))
                 break
-            if method not in methods:
-                send(("reply", request, False, ArmtwinError(f"unknown method {method!r}")))
-                continue
-            try:
-                future = getattr(loop, method)(*args)
-            except ArmtwinError as exc:
-                send(("reply", request, False, exc))
-                continue
+            future = loop.dispatch(command)  # an unknown command fails its future
 
             def done(f: Future[Any], request: int = request) -> None:
                 error = f.exception()

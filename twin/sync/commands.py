@@ -1,0 +1,212 @@
+"""The twin's commands as typed objects, and the API that builds them.
+
+Each API method validates its arguments in the caller's thread (InvalidInput; a plan is
+checked in a shadow of the caller's own thread, TrajectoryRefused), builds one command and
+hands it to `dispatch`, which says where commands go: the loop's queue (SyncLoop), a pipe to
+the loop's process (SyncProcess), or the twin with each command recorded (the server's
+RecordedTwin). The loop applies each command type with one handler, from one table.
+"""
+
+from __future__ import annotations
+
+import threading
+from concurrent.futures import Future
+from dataclasses import dataclass, field
+from typing import Any, ClassVar
+
+from ..arm.model import ArmModel
+from ..arm.trajectory import JointTrajectory
+from ..errors import InvalidInput
+from ..layout import CellLayout
+from ..sim.shadow import Payload, Shadow
+from .jog import Jog, make_jog
+from .settings import SyncSettings
+from .station import Belt
+
+
+@dataclass(frozen=True)
+class EnableDrives:
+    """Enable the drives; done once the controller reports ENABLED."""
+
+    name: ClassVar[str] = "enable"
+
+
+@dataclass(frozen=True)
+class DisableDrives:
+    name: ClassVar[str] = "disable"
+
+
+@dataclass(frozen=True)
+class RunPlan:
+    """Run a plan that passed `check_plan`; guard_n (N): end it ("touched") at that force."""
+
+    trajectory: JointTrajectory
+    guard_n: float | None = None
+    name: ClassVar[str] = "execute"
+
+    def params(self) -> dict[str, Any]:
+        return {"profile": self.trajectory.profile, "duration": self.trajectory.duration,
+                "guard_n": self.guard_n}
+
+
+@dataclass(frozen=True)
+class SetBelt:
+    belt: Belt
+    name: ClassVar[str] = "conveyor"
+
+
+@dataclass(frozen=True)
+class StopMotion:
+    """Cancel the motion or jog: brake to a stop and hold."""
+
+    name: ClassVar[str] = "stop"
+
+
+@dataclass(frozen=True)
+class RenewJog:
+    """Start or renew a jog (validated by make_jog; the loop stamps its renewal time)."""
+
+    jog: Jog
+    name: ClassVar[str] = "jog"
+
+
+@dataclass(frozen=True)
+class SetSuction:
+    on: bool
+    name: ClassVar[str] = "suction"
+
+
+@dataclass(frozen=True)
+class Acknowledge:
+    """Acknowledge one fault by id, or every fault (None)."""
+
+    fault_id: int | None = None
+    name: ClassVar[str] = "acknowledge"
+
+
+@dataclass(frozen=True)
+class RaiseFault:
+    """A fault another part of the twin detected (the cell's)."""
+
+    code: str
+    details: dict[str, Any] = field(default_factory=dict)
+    name: ClassVar[str] = "raise_fault"
+
+    def params(self) -> dict[str, Any]:
+        return {"code": self.code, **self.details}
+
+
+@dataclass(frozen=True)
+class ResolveFault:
+    """End a cell fault by the operator's decision `how`."""
+
+    code: str
+    how: str
+    name: ClassVar[str] = "resolve_fault"
+
+
+@dataclass(frozen=True)
+class ResetFaults:
+    """Clear latched faults (all acknowledged, their causes gone) and reset the controller."""
+
+    name: ClassVar[str] = "reset"
+
+
+Command = (EnableDrives | DisableDrives | RunPlan | SetBelt | StopMotion | RenewJog
+           | SetSuction | Acknowledge | RaiseFault | ResolveFault | ResetFaults)
+
+
+def params(command: Command) -> dict[str, Any]:
+    """A command's arguments as JSON-able values, for the record."""
+    if isinstance(command, RunPlan | RaiseFault):
+        return command.params()
+    if isinstance(command, RenewJog):
+        return {"mode": command.jog.mode, "velocity": list(command.jog.velocity),
+                "pitch_rate": command.jog.pitch_rate}
+    return {k: (str(v) if isinstance(v, Belt) else v) for k, v in vars(command).items()}
+
+
+class TwinCommands:
+    """The command API; subclasses implement `dispatch`. Every method returns a Future."""
+
+    model: ArmModel
+    layout: CellLayout
+    settings: SyncSettings
+
+    def dispatch(self, command: Command) -> Future[Any]:
+        raise NotImplementedError
+
+    def enable(self) -> Future[Any]:
+        """Enable the drives; resolves once the controller reports ENABLED."""
+        return self.dispatch(EnableDrives())
+
+    def disable(self) -> Future[Any]:
+        return self.dispatch(DisableDrives())
+
+    def execute(self, trajectory: JointTrajectory, check_dt: float = 0.01,
+                guard_n: float | None = None, payload: Payload | None = None) -> Future[Any]:
+        """Check the plan in a shadow of the caller's thread (TrajectoryRefused names the
+        sample), then queue it; resolves with its motion id once accepted. A running motion is
+        preempted: it brakes to a stop and the new one starts from there. With `guard_n` (N)
+        it is a guarded move: it ends, outcome "touched", braking at once, in the first cycle
+        the load cell reads at least that force. `payload`: the piece the cup holds, checked
+        against the cell too."""
+        limit = self.settings.force_limit_n
+        if guard_n is not None and not 0.0 < guard_n < limit:
+            raise InvalidInput(f"guard_n must be in (0, {limit}) N, got {guard_n}")
+        check_plan(self.model, self.layout, trajectory, check_dt, payload)
+        return self.dispatch(RunPlan(trajectory, guard_n))
+
+    def conveyor(self, mode: Belt | str) -> Future[Any]:
+        """Set the input conveyor: stop (always allowed), index or flush."""
+        try:
+            belt = Belt(mode)
+        except ValueError:
+            raise InvalidInput(f"conveyor mode must be stop, index or flush, got {mode!r}") \
+                from None
+        return self.dispatch(SetBelt(belt))
+
+    def stop_motion(self) -> Future[Any]:
+        """Cancel the motion or jog: decelerate to a stop and hold. Always allowed."""
+        return self.dispatch(StopMotion())
+
+    def jog(self, mode: str, velocity: list[float] | tuple[float, ...],
+            pitch_rate: float = 0.0) -> Future[Any]:
+        """Start or renew a jog (deadman: it expires 0.2 s after the last renewal)."""
+        return self.dispatch(RenewJog(make_jog(self.model, mode, velocity, pitch_rate,
+                                               self.settings.clock())))
+
+    def suction(self, on: bool) -> Future[Any]:
+        return self.dispatch(SetSuction(bool(on)))
+
+    def acknowledge(self, fault_id: int | None = None) -> Future[Any]:
+        """Acknowledge one fault (or all with None); resolves with the ids acknowledged."""
+        return self.dispatch(Acknowledge(fault_id))
+
+    def raise_fault(self, code: str, details: dict[str, Any]) -> Future[Any]:
+        """Raise a fault another part of the twin detected (the cell's); resolves with it."""
+        return self.dispatch(RaiseFault(code, dict(details)))
+
+    def resolve_fault(self, code: str, how: str) -> Future[Any]:
+        """End a cell fault by the operator's decision `how`; resolves with whether it was
+        active."""
+        return self.dispatch(ResolveFault(code, how))
+
+    def reset(self) -> Future[Any]:
+        """Reset latched faults (all must be acknowledged and their causes gone); resets the
+        controller too. Resolves once the twin is out of FAULT / ESTOP."""
+        return self.dispatch(ResetFaults())
+
+
+_CHECKERS = threading.local()
+
+
+def check_plan(model: ArmModel, layout: CellLayout, trajectory: JointTrajectory,
+               check_dt: float = 0.01, payload: Payload | None = None) -> None:
+    """Check a plan every check_dt s in a shadow owned by the calling thread (pybullet
+    objects belong to one thread)."""
+    checker = getattr(_CHECKERS, "shadow", None)
+    if checker is None or checker.layout != layout or checker.model is not model:
+        checker = _CHECKERS.shadow = Shadow(model, layout)
+    samples = trajectory.sample(check_dt)
+    checker.check_plan(samples.t, samples.q, payload)

@@ -1,0 +1,35 @@
+"""The control loop's settings (picklable: the loop's process receives them)."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+from .monitor import Tolerances
+
+
+@dataclass(frozen=True)
+class SyncSettings:
+    """rate_hz: the loop rate; stale_after: feedback older than this (s) is stale;
+    stale_cycles: that many stale cycles raise FEEDBACK_TIMEOUT; link_error_rate: errors/s
+    that raise LINK_ERRORS; start_tolerance: how far (rad) a plan may start from the hold
+    point; start_velocity_tolerance: the arm's speed (rad/s) under which it counts as at
+    rest for a new plan and for a reset; vacuum thresholds (kPa) for "holding a part";
+    command_timeout: how long enable and reset may take (s); force_limit_n: the load cell's
+    limit (N) while commanding (OVERFORCE); jitter_window: cycles in the loop statistics;
+    clock: s, monotonic."""
+
+    rate_hz: float = 100.0
+    stale_after: float = 0.05
+    stale_cycles: int = 10
+    link_error_rate: float = 5.0
+    tolerances: Tolerances = field(default_factory=Tolerances)
+    start_tolerance: float = 0.05
+    start_velocity_tolerance: float = 0.2  # a holding stepper hunts at up to ~0.06
+    vacuum_held_kpa: float = -40.0
+    vacuum_released_kpa: float = -30.0
+    force_limit_n: float = 20.0
+    command_timeout: float = 2.0
+    jitter_window: int = 1000  # cycles the loop statistics cover
+    clock: Callable[[], float] = time.monotonic
