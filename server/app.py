@@ -23,7 +23,8 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from twin.arm.trajectory import JointTrajectory
 from twin.cell.ledger import Ledger
-from twin.cell.sequencer import Cell, CellSettings
+from twin.cell.sequencer import Cell
+from twin.cell.settings import CellSettings
 from twin.description import load_model
 from twin.emulator.process import EmulatorProcess
 from twin.errors import ArmtwinError

@@ -11,7 +11,9 @@ from collections import Counter
 import pytest
 
 from twin.cell.ledger import Ledger
-from twin.cell.sequencer import Cell, CellSettings, Mode, Phase
+from twin.cell.sequencer import Cell
+from twin.cell.settings import CellSettings
+from twin.cell.status import Mode, Phase
 from twin.emulator.process import EmulatorProcess
 from twin.errors import Conflict
 from twin.layout import load_layout

@@ -7,8 +7,8 @@ import math
 
 import pytest
 
+from twin.cell.decisions import search_points, sort_piece
 from twin.cell.ledger import Ledger
-from twin.cell.sequencer import search_points, sort_piece
 from twin.errors import Conflict, InvalidInput, StorageError
 from twin.layout import load_layout
 from twin.sync.station import Marking, PieceReport

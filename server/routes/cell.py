@@ -12,7 +12,7 @@ from typing import Annotated, Any
 
 from fastapi import APIRouter, HTTPException, Query
 
-from twin.cell.sequencer import CellStatus
+from twin.cell.status import CellStatus
 from twin.errors import InvalidInput
 
 from ..context import Ctx, LeaseId, Operator, Principal, Viewer

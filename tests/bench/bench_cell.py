@@ -29,7 +29,8 @@ from tests.bench.table import print_table
 from twin.arm.line import LineTrajectory, plan_line
 from twin.arm.trajectory import JointTrajectory, Spline, plan_joint, plan_waypoints
 from twin.cell.ledger import Ledger
-from twin.cell.sequencer import Cell, CellSettings
+from twin.cell.sequencer import Cell
+from twin.cell.settings import CellSettings
 from twin.description import load_model
 from twin.emulator.process import EmulatorProcess
 from twin.layout import load_layout

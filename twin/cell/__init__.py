@@ -1,1 +1,3 @@
-"""The pick-and-place cell: the sequencer (sequencer.py) and its accounting (ledger.py)."""
+"""The pick-and-place cell: its operator side and thread (sequencer.py), one cycle per piece
+(cycle.py), its moves (mover.py), its pure decisions (decisions.py), its accounting
+(ledger.py), its settings and the status it shows."""

@@ -1,0 +1,297 @@
+"""One cycle of the cell per piece, as a state machine of phases:
+
+    wait for a piece -> approach above it (time-optimal joint move) -> descend on a straight
+    line until the load cell reads the touch force -> suction on -> verify held (after a
+    settle time) -> lift on a line -> transfer (joint move) -> place: down on a line to the
+    stack's height -> release and verify released -> retreat -> next
+
+A pick that does not hold is retried beside the first point (a search pattern), then the
+cell asks the operator (retry, scrap: flush the piece into the reject chute, abort). A full
+rack, a piece gone from the station and a piece dropped on the way each raise their own
+fault and wait for the operator. The phases' boundaries and the prompts are the Cell's
+(sequencer.py); the moves the Mover's (mover.py); the decisions pure (decisions.py).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from typing import Any, Protocol
+
+from ..errors import InvalidInput, LinkTimeout
+from ..sim.shadow import Payload
+from ..sync.monitor import Outcome
+from ..sync.station import Belt, PieceReport
+from .decisions import Destination, destination, search_points, sort_piece, travel_z
+from .ledger import Ledger
+from .mover import MoveFailed, Mover, Operator, Twin
+from .settings import CellSettings
+from .status import Phase
+
+#: a piece at the station that the record says is done already is asked about after it has
+#: lain there this long (s): the vision repeats its report every 0.1 s
+REPEATED_AFTER_S = 1.0
+
+
+class Aborted(Exception):
+    """The operator aborted: the cycle ends, the cell stops."""
+
+
+class Stopped(Exception):
+    """The cell was stopped while waiting for a piece."""
+
+
+class Sequencer(Operator, Protocol):
+    """What a cycle needs of the cell's operator side (the Cell is one)."""
+
+    def enter(self, phase: Phase) -> None: ...
+    def keep_waiting(self) -> None: ...
+    def working_on(self, record: dict[str, Any]) -> None: ...
+    def placed(self, record: dict[str, Any]) -> None: ...
+
+
+class PieceCycle:
+    """The cycle's steps, on the twin, the ledger and the cell's operator side."""
+
+    def __init__(self, twin: Twin, ledger: Ledger, settings: CellSettings, mover: Mover,
+                 cell: Sequencer, on_racks_emptied: Callable[[], None] | None = None) -> None:
+        self.twin = twin
+        self.ledger = ledger
+        self.settings = settings
+        self.layout = twin.layout
+        self.mover = mover
+        self.cell = cell
+        self.on_racks_emptied = on_racks_emptied
+
+    def run(self) -> None:
+        """One piece: wait, sort, pick, carry, place, release, retreat."""
+        part = self._wait_part()
+        s = self.settings
+        record = self.ledger.enter(part.part_id, part.kind.value, part.size)
+        if record["status"] == "failed":  # a dropped piece back at the station: again
+            record = self.ledger.update(part.part_id, status="in_cell", finished=None)
+        sorted_as, flags = sort_piece(part, record.get("expected"))
+        record = self.ledger.update(part.part_id, sorted_as=sorted_as, flags=",".join(flags))
+        self.cell.working_on(record)
+        started = time.monotonic()
+        destination = self._destination(sorted_as, part)
+        grip = self._pick(part)
+        if grip is None:
+            return  # flushed, missing or skipped: accounted for already
+        thickness, compression, peak, attempts, off_centre = grip
+        self.ledger.update(part.part_id, thickness=thickness, peak_force=peak,
+                           attempts=attempts, retries=attempts - 1)
+        (x, y), surface = destination.spot, destination.surface
+        place_z = surface + s.place_gap + thickness - compression
+        travel = self._travel_z(thickness)
+        above = (x, y, max(travel, place_z + 0.04))
+        # the piece hangs off the cup's axis by how far beside its centre it was gripped
+        payload = Payload(part.size / math.sqrt(2.0) + off_centre, thickness, -compression)
+        self.cell.enter(Phase.LIFT)
+        here = self.mover.lip()
+        # the lift and the place are vertical lines that start (end) with the piece on its
+        # surface: the shadow checks the held piece on the transfer between them
+        if not self._carry(part, "the lift",
+                           lambda: self.mover.line((here[0], here[1], travel))):
+            return
+        self.cell.enter(Phase.TRANSFER)
+        if not self._carry(part, "the transfer", lambda: self.mover.transfer(above, payload)):
+            return
+        self.cell.enter(Phase.PLACE)
+        # down fast to just above the release height, the rest guarded: a piece that meets
+        # the surface early (a stack higher than recorded) stops at the touch force
+        if not self._carry(part, "the place",
+                           lambda: self.mover.line((x, y, place_z + s.place_guarded))):
+            return
+        if not self._carry(part, "the place", lambda: self.mover.line(
+                (x, y, place_z), s.touch_speed, guard=s.touch_force)):
+            return
+        self.cell.enter(Phase.RELEASE)
+        self._release()
+        self.cell.enter(Phase.RETREAT)
+        self.mover.line(above)
+        record = self.ledger.update(
+            part.part_id, status="placed" if destination.rack is None else "scrapped",
+            destination=destination.name, rack=destination.rack, slot=destination.slot,
+            cycle_time=time.monotonic() - started)
+        self.cell.placed(record)
+
+    def _travel_z(self, thickness: float) -> float:
+        return travel_z(self.layout, self.ledger.rack_stacks(), self.settings.transfer_z,
+                        thickness)
+
+    def reconcile(self) -> None:
+        """Before the first cycle: every piece still recorded as in the cell (the last run
+        ended in a crash, a kill or an abort) is the operator's to account for: still on the
+        line (continue) or taken out (scrap: recorded as failed)."""
+        for record in self.ledger.history(limit=1000, status="in_cell"):
+            piece = record["id"]
+            answer = self.cell.ask("PIECE_UNACCOUNTED", piece, f"piece {piece} was in the cell "
+                               f"when it last stopped: is it still on the line (continue) or "
+                               f"was it taken out (scrap)?", ("continue", "scrap", "abort"),
+                               {"part_id": piece})
+            if answer == "scrap":
+                self.ledger.update(piece, status="failed", reason="unaccounted for after a "
+                                   "restart: taken out of the cell (operator)")
+
+    def _wait_part(self) -> PieceReport:
+        """The next piece the station's vision reports. One recorded as done already (the
+        line's numbering restarted, or a piece came back) is the operator's call once it has
+        lain there for REPEATED_AFTER_S: a new piece with that id (retry), into the reject
+        chute (scrap), or abort."""
+        self.cell.enter(Phase.WAIT_PART)
+        known_since: tuple[int, float] | None = None
+        while True:
+            self.cell.keep_waiting()
+            snapshot = self.twin.snapshot()
+            part = snapshot.part if snapshot is not None else None
+            if part is not None:
+                try:
+                    status = self.ledger.piece(part.part_id)["status"]
+                except InvalidInput:
+                    status = "new"
+                if status in ("new", "in_cell", "failed"):
+                    return part
+                now = time.monotonic()
+                if known_since is None or known_since[0] != part.part_id:
+                    known_since = (part.part_id, now)
+                elif now - known_since[1] > REPEATED_AFTER_S:
+                    answer = self.cell.ask(
+                        "PIECE_REPEATED", part.part_id, f"piece {part.part_id} at the station "
+                        f"is recorded as {status} already: a new piece with that id (retry), "
+                        f"into the reject chute (scrap), or abort?", ("retry", "scrap", "abort"),
+                        {"part_id": part.part_id, "status": status})
+                    note = f"id reused: an earlier piece {part.part_id} was {status}"
+                    if answer == "scrap":
+                        self._flush(part, note, 0, 0.0)
+                        known_since = None
+                        continue
+                    self.ledger.update(part.part_id, status="in_cell", finished=None,
+                                       reason=note, destination="", rack=None, slot=None,
+                                       cycle_time=None)
+                    return part
+            time.sleep(0.02)
+
+    def _destination(self, sorted_as: str, part: PieceReport) -> Destination:
+        """Where the piece goes; a full set of racks asks the operator to empty them."""
+        while True:
+            chosen = destination(sorted_as, self.layout, self.ledger.rack_stacks())
+            if chosen is not None:
+                return chosen
+            capacity = sum(r.capacity * len(r.slots) for r in self.layout.racks)
+            self.cell.ask("RACK_FULL", part.part_id, f"every scrap rack slot is full ({capacity} "
+                          "pieces): empty the racks", ("emptied", "abort"),
+                          {"capacity": capacity})
+            self.ledger.empty_racks()
+            if self.on_racks_emptied is not None:
+                self.on_racks_emptied()
+
+    # -- picking ---------------------------------------------------------------------------------
+
+    def _pick(self, part: PieceReport) -> tuple[float, float, float, int, float] | None:
+        """Approach, descend to touch, grip; retries, then the operator. Returns (thickness,
+        bellows compression, peak force, attempts, grip point's distance from the piece's
+        centre) once held, None if the piece went elsewhere (flushed, missing)."""
+        s, belt = self.settings, self.layout.belt
+        attempts, peak, vacuum = 0, 0.0, 0.0
+        while True:
+            for x, y in search_points(part, self.layout.cup, s.search_offset, s.retries):
+                attempts += 1
+                self.cell.enter(Phase.APPROACH)
+                approach = (x, y, belt.top + s.approach_clearance)
+                self.mover.joint_to(approach)
+                if not self.mover.snapshot().part_present:
+                    self._missing(part, attempts)
+                    return None
+                self.cell.enter(Phase.DESCEND)
+                touch = self.mover.line((x, y, belt.top - s.overtravel), s.touch_speed,
+                                        guard=s.touch_force)
+                touched = touch is not None and touch.outcome == Outcome.TOUCHED
+                peak = max(peak, touch.peak_force_n if touch is not None else 0.0)
+                snapshot = self.mover.snapshot()
+                compression = snapshot.force_n / self.layout.cup.rate
+                thickness = snapshot.tool[2] + compression - belt.top
+                if not touched or thickness < 0.001:
+                    self.mover.line(approach)
+                    self._missing(part, attempts)
+                    return None
+                self.cell.enter(Phase.GRIP)
+                failed = self._grip()
+                if failed is None:
+                    return (thickness, compression, peak, attempts,
+                            math.hypot(x - part.x, y - part.y))
+                vacuum = failed
+                self.mover.line(approach)
+            answer = self.cell.ask(
+                "PICK_FAILED", part.part_id, f"piece {part.part_id}: no seal after {attempts} "
+                "attempts", ("retry", "scrap", "abort"),
+                {"part_id": part.part_id, "attempts": attempts, "vacuum_kpa": vacuum})
+            if answer == "scrap":
+                self._flush(part, f"no seal after {attempts} attempts; flushed into the "
+                                  "reject chute by the operator", attempts, peak)
+                return None
+
+    def _grip(self) -> float | None:
+        """Suction on; None once held, else the vacuum reached (kPa), suction off again."""
+        s = self.settings
+        self.twin.suction(True).result(5)
+        time.sleep(s.settle)
+        try:
+            self.twin.wait_for(lambda snap: snap.holding, s.grip_timeout)
+            return None
+        except LinkTimeout:
+            vacuum = self.mover.snapshot().vacuum_kpa
+            self.twin.suction(False).result(5)
+            self.twin.wait_for(lambda snap: snap.vacuum_kpa > -5.0, s.release_timeout + 1.0)
+            return vacuum
+
+    def _release(self) -> None:
+        """Suction off; verified once the vacuum is above the released threshold."""
+        s = self.settings
+        self.twin.suction(False).result(5)
+        self.twin.wait_for(lambda snap: snap.vacuum_kpa > s.released_kpa, s.release_timeout)
+        time.sleep(s.settle)
+
+    def _missing(self, part: PieceReport, attempts: int) -> None:
+        self.ledger.update(part.part_id, status="failed", attempts=attempts,
+                           reason="missing: no piece under the cup at the station")
+        self.cell.ask("PART_MISSING", part.part_id, f"piece {part.part_id} is not at the pick "
+                  "station", ("continue", "abort"), {"part_id": part.part_id})
+
+    def _flush(self, part: PieceReport, reason: str, attempts: int, peak: float) -> None:
+        """Run the piece into the reject chute and account it as scrap there."""
+        self.twin.conveyor(Belt.FLUSH).result(5)
+        try:
+            self.twin.wait_for(lambda snap: not snap.part_present, 10.0)
+        finally:
+            self.twin.conveyor(Belt.INDEX).result(5)
+        self.ledger.update(part.part_id, status="scrapped", destination="reject chute",
+                           reason=reason, attempts=attempts, retries=attempts - 1,
+                           peak_force=peak)
+
+    def _carry(self, part: PieceReport, phase: str, move: Callable[[], Any]) -> bool:
+        """A move with the piece held; False when the piece was dropped (accounted for and
+        resolved with the operator)."""
+        failure: MoveFailed | None = None
+        try:
+            move()
+        except MoveFailed as exc:
+            failure = exc
+        snapshot = self.mover.snapshot()
+        if snapshot.holding and failure is None:
+            return True
+        if snapshot.holding and failure is not None:
+            raise failure
+        self.ledger.update(part.part_id, status="failed",
+                           reason=f"dropped during {phase} (vacuum {snapshot.vacuum_kpa:.1f} kPa)")
+        self.cell.ask("PART_DROPPED", part.part_id, f"piece {part.part_id} dropped during {phase}: "
+                  "acknowledge and reset the twin, fix the vacuum, take the piece out of the "
+                  "cell, then continue",
+                  ("continue", "abort"),
+                  {"part_id": part.part_id, "phase": phase, "vacuum_kpa": snapshot.vacuum_kpa})
+        self.twin.suction(False).result(5)
+        self.mover.joint_to((*self.mover.lip()[:2], self._travel_z(0.0)))
+        return False
+
+    # -- moves -----------------------------------------------------------------------------------

@@ -1,0 +1,197 @@
+"""The cell's moves: each planned from where the arm holds now, checked by the twin's shadow
+and run to its end; a move the twin fails on the way is the operator's to reset, then it is
+planned again from where the arm stopped.
+
+    joint_to  the time-optimal joint move to the cup-down pose over a point
+    transfer  the same with a piece held; pulled in towards the base when the shadow says
+              the direct way would take the piece into the cell
+    line      a straight line of the lip, cup down: minimum time, or guarded at a speed
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import Any, Protocol
+
+import numpy as np
+
+from ..arm.ik import ik_closed_form
+from ..arm.kinematics import tool_pitch, tool_point
+from ..arm.line import plan_line
+from ..arm.model import ArmModel
+from ..arm.trajectory import JointTrajectory, plan_joint, plan_waypoints
+from ..errors import ArmtwinError, Conflict, LinkTimeout, TrajectoryRefused
+from ..layout import CellLayout
+from ..sim.shadow import Payload
+from ..sync.lifecycle import Lifecycle
+from ..sync.monitor import Outcome
+from ..sync.snapshot import MotionStatus, Snapshot
+from ..sync.station import Belt
+from .settings import CellSettings
+
+DOWN = -math.pi / 2
+#: how far (rad) from cup-down a line may start: beyond it a joint move squares up first
+PITCH_SLACK = 0.005
+#: the arm counts as at rest for the next plan below this joint speed, rad/s (the twin
+#: refuses a plan above its start_velocity_tolerance, 0.2)
+REST_RAD_S = 0.1
+
+
+class Twin(Protocol):
+    """What the cell needs of the twin (SyncLoop, SyncProcess and RecordedTwin all are; a
+    test's fake can be)."""
+
+    model: ArmModel
+    layout: CellLayout
+
+    def snapshot(self) -> Snapshot | None: ...
+    def wait_for(self, predicate: Callable[[Snapshot], bool], timeout: float) -> Snapshot: ...
+    def wait_motion(self, motion_id: int, timeout: float) -> MotionStatus: ...
+    def execute(self, trajectory: JointTrajectory, check_dt: float = 0.01,
+                guard_n: float | None = None, payload: Payload | None = None) -> Any: ...
+    def enable(self) -> Any: ...
+    def suction(self, on: bool) -> Any: ...
+    def conveyor(self, mode: Belt) -> Any: ...
+    def raise_fault(self, code: str, details: dict[str, Any]) -> Any: ...
+    def resolve_fault(self, code: str, how: str) -> Any: ...
+
+
+class Operator(Protocol):
+    """What the cycle needs of the cell's operator side (the Cell is one)."""
+
+    def ask(self, code: str, piece_id: int | None, message: str, actions: tuple[str, ...],
+            details: dict[str, Any]) -> str: ...
+    def piece_id(self) -> int | None: ...
+
+
+class MoveFailed(ArmtwinError):
+    """A move did not complete (the twin faulted, refused it or stopped it)."""
+
+
+class Mover:
+    """Runs the cell's moves on the twin, at the cell's speed (`model`: the twin's, scaled)."""
+
+    def __init__(self, twin: Twin, model: ArmModel, settings: CellSettings,
+                 operator: Operator) -> None:
+        self.twin = twin
+        self.model = model
+        self.settings = settings
+        self.operator = operator
+
+    def snapshot(self) -> Snapshot:
+        snapshot = self.twin.snapshot()
+        if snapshot is None:
+            raise Conflict("no state from the twin yet", state="disconnected")
+        return snapshot
+
+    def lip(self) -> tuple[float, float, float]:
+        x, y, z = self.snapshot().tool
+        return (x, y, z)
+
+    def start(self) -> np.ndarray:
+        """Where the next plan starts: the twin's hold point once the arm is at rest (after
+        a fault's brake the arm may still be coming to a stop)."""
+        try:
+            snapshot = self.twin.wait_for(
+                lambda snap: snap.lifecycle != Lifecycle.MOVING and
+                max(abs(v) for v in snap.qd) < REST_RAD_S, 10.0)
+        except LinkTimeout as exc:
+            raise MoveFailed(f"the arm did not come to rest: {exc}") from exc
+        if snapshot.lifecycle != Lifecycle.ENABLED:
+            raise MoveFailed(f"the twin is {snapshot.lifecycle.value}")
+        return np.array(snapshot.q_command)
+
+    def joint_to(self, point: tuple[float, float, float],
+                 payload: Payload | None = None) -> MotionStatus | None:
+        """The time-optimal joint move to the cup-down pose over `point` (m)."""
+        s = self.settings
+
+        def make(start: np.ndarray) -> JointTrajectory:
+            goal = ik_closed_form(self.model, point, DOWN, near=start).joints
+            return plan_joint(self.model, start, goal, s.profile, s.joint_duration)
+
+        return self._moving(make, payload=payload)
+
+    def transfer(self, point: tuple[float, float, float],
+                 payload: Payload) -> MotionStatus | None:
+        """The time-optimal joint move with the piece; if the shadow finds the piece would
+        hit the cell, a spline through a pose pulled in towards the base instead."""
+        try:
+            return self.joint_to(point, payload)
+        except MoveFailed as exc:
+            if not isinstance(exc.__cause__, TrajectoryRefused):
+                raise
+
+        def make(start: np.ndarray) -> JointTrajectory:
+            goal = ik_closed_form(self.model, point, DOWN, near=start).joints
+            middle = start + 0.5 * (goal - start)
+            x, y, _ = tool_point(self.model, middle, check_limits=False)
+            r = math.hypot(x, y)
+            scale = min(1.0, self.settings.retract_radius / r) if r > 0 else 1.0
+            pulled = (x * scale, y * scale, point[2])
+            via = ik_closed_form(self.model, pulled, DOWN, near=middle).joints
+            return plan_waypoints(self.model, np.array([start, via, goal]))
+
+        return self._moving(make, payload=payload)
+
+    def line(self, point: tuple[float, float, float], speed: float | None = None,
+             guard: float | None = None, payload: Payload | None = None) -> MotionStatus | None:
+        """A straight line of the lip to `point`, cup down: minimum time, or at a constant
+        `speed` (m/s) for a guarded descent; None when the lip is there already."""
+        fixed = self.settings.line_duration
+
+        def make(start: np.ndarray) -> JointTrajectory | None:
+            if abs(tool_pitch(self.model, start, check_limits=False) - DOWN) > PITCH_SLACK:
+                # stopped off cup-down (a joint-space brake after a fault): square up first
+                self.joint_to(tuple(tool_point(self.model, start, check_limits=False)))
+                start = self.start()
+            here = tuple(tool_point(self.model, start, check_limits=False))
+            length = math.dist(here, point)
+            if length < 1e-4:
+                return None
+            if speed is None:
+                return plan_line(self.model, here, point, DOWN, self.settings.line_timing,
+                                 fixed, near=start)
+            return plan_line(self.model, here, point, DOWN, "constant",
+                             fixed or length / speed, near=start)
+
+        return self._moving(make, guard, payload)
+
+    def _moving(self, make: Callable[[np.ndarray], JointTrajectory | None],
+                guard: float | None = None,
+                payload: Payload | None = None) -> MotionStatus | None:
+        """Plan a move from where the arm holds now and run it. When the twin faults on the
+        way (a following error, say), the operator is asked to acknowledge and reset it and
+        the move is planned again from where the arm stopped; a refused plan and a lost
+        vacuum go to the caller (they need another way, or the piece is gone)."""
+        while True:
+            try:
+                plan = make(self.start())
+                return None if plan is None else self._run(plan, guard, payload)
+            except MoveFailed as exc:
+                snapshot = self.snapshot()
+                if isinstance(exc.__cause__, TrajectoryRefused) or any(
+                        f.code == "VACUUM_LOST" for f in snapshot.faults):
+                    raise
+                piece = self.operator.piece_id()
+                pressing = any(f.code == "OVERFORCE" and f.condition_active
+                               for f in snapshot.faults)
+                self.operator.ask(
+                    "MOTION_FAILED", piece, f"a move failed ({exc}): acknowledge"
+                    + (", jog the arm off what it presses on (allowed in fault)," if pressing
+                       else " and") + " reset the twin, then retry",
+                    ("retry", "abort"), {"reason": str(exc)})
+                if self.snapshot().lifecycle == Lifecycle.CONNECTED:
+                    self.twin.enable().result(5)
+
+    def _run(self, plan: JointTrajectory, guard: float | None = None,
+             payload: Payload | None = None) -> MotionStatus:
+        try:
+            motion_id = self.twin.execute(plan, guard_n=guard, payload=payload).result(5)
+            status = self.twin.wait_motion(motion_id, plan.duration + 10.0)
+        except ArmtwinError as exc:
+            raise MoveFailed(str(exc)) from exc
+        if status.outcome not in (Outcome.SUCCEEDED, Outcome.TOUCHED):
+            raise MoveFailed(f"motion {motion_id} {status.outcome}: {status.reason}")
+        return status
