@@ -129,8 +129,7 @@ class FakeTwin(TwinCommands, SnapshotSource):
 
     def _apply(self, command: Command) -> object:
         if isinstance(command, RaiseFault):
-            self.faults.raise_fault(command.code, 0.0, **command.details)
-            return command.code
+            return self.faults.raise_fault(command.spec, 0.0, **command.details)[0]
         if isinstance(command, ResolveFault):
             return self.faults.resolve(command.code) is not None
         if isinstance(command, Acknowledge):

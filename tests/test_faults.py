@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import pytest
 
+from twin.cell.faults import CELL_FAULTS
 from twin.errors import InvalidInput
 from twin.record.faults import CATALOGUE, FaultManager, Severity
 
@@ -53,3 +54,15 @@ def test_unknown_codes_and_ids_are_errors():
         faults.raise_fault("NOPE", 0.0)
     with pytest.raises(InvalidInput, match="no active fault"):
         faults.acknowledge(42)
+
+
+def test_the_cell_declares_its_own_faults_and_the_manager_takes_them():
+    assert not set(CELL_FAULTS) & set(CATALOGUE)  # one declaration per code
+    for code, spec in CELL_FAULTS.items():
+        assert spec.code == code and spec.source == "cell" and spec.stop_category is None
+    faults = FaultManager()
+    fault, new = faults.raise_fault(CELL_FAULTS["RACK_FULL"], 3.0, capacity=24)
+    assert new and fault.message == "every scrap rack slot is full (24 pieces)"
+    assert fault.stop_category is None and faults.stop_category() is None
+    with pytest.raises(InvalidInput, match="unknown fault code 'RACK_FULL'"):
+        faults.raise_fault("RACK_FULL", 0.0, capacity=24)  # not the twin's catalogue's

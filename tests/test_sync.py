@@ -18,6 +18,7 @@ from twin.cli import SEED_P1, SEED_P2, SEED_P3, SEED_PITCH
 from twin.emulator.process import EmulatorProcess
 from twin.errors import Conflict, InvalidInput, TrajectoryRefused
 from twin.link.transport import SerialLink
+from twin.record.faults import CATALOGUE
 from twin.record.store import Recorder
 from twin.sync.jog import DEADMAN
 from twin.sync.lifecycle import Lifecycle
@@ -228,7 +229,7 @@ def test_a_reset_waits_for_the_brake_and_the_next_plan_starts_at_rest(cell, mode
     it has stopped, where it stopped, so the move planned from there runs cleanly."""
     _, loop, _ = cell
     start, motion = at_full_speed(loop, model)
-    loop.raise_fault("VACUUM_LOST", {"vacuum_kpa": -12.0}).result(2)  # category 2: brake
+    loop.raise_fault(CATALOGUE["VACUUM_LOST"], {"vacuum_kpa": -12.0}).result(2)  # category 2
     loop.acknowledge().result(2)
     asked = time.monotonic()
     assert loop.reset().result(5) == "enabled"

@@ -23,6 +23,7 @@ from ..errors import ArmtwinError, Conflict, InvalidInput, StorageError
 from ..sync.lifecycle import Lifecycle
 from ..sync.station import Belt
 from .cycle import Aborted, PieceCycle, Stopped
+from .faults import CELL_FAULTS
 from .ledger import Ledger
 from .mover import Mover, Twin
 from .settings import CellSettings
@@ -225,8 +226,8 @@ class Cell:
                 self._message = (f"stopped: {exc}" + (f"; piece {kept['id']} was in hand "
                                  f"during {self._phase.value}" if kept else ""))
             with contextlib.suppress(ArmtwinError):
-                self.twin.raise_fault("CELL_RECORD_FAILED", {"reason": exc.reason or str(exc)}
-                                      ).result(5)
+                self.twin.raise_fault(CELL_FAULTS["CELL_RECORD_FAILED"],
+                                      {"reason": exc.reason or str(exc)}).result(5)
         except ArmtwinError as exc:
             with self._lock:
                 self._mode, self._message = Mode.STOPPED, f"stopped: {exc}"
@@ -268,7 +269,7 @@ class Cell:
     def ask(self, code: str, piece_id: int | None, message: str, actions: tuple[str, ...],
              details: dict[str, Any]) -> str:
         """Raise the cell fault, wait for the operator's answer, resolve the fault."""
-        self.twin.raise_fault(code, details).result(5)
+        self.twin.raise_fault(CELL_FAULTS[code], details).result(5)
         with self._lock:
             before = self._mode if self._mode != Mode.OPERATOR else Mode.RUNNING
             self._prompt = Prompt(code, piece_id, message, actions)

@@ -1,4 +1,5 @@
-"""The fault model: a catalogue of what can go wrong, and the latching, counting manager.
+"""The fault model: the twin's catalogue of what can go wrong, and the latching, counting
+manager (which takes other parts' specs too: the cell declares its own faults).
 
 Each fault has a code, a severity, a stop category (IEC 60204-1: 0 = remove power at once,
 1 = controlled stop then remove power, 2 = controlled stop, power kept; None = no stop), a
@@ -62,34 +63,9 @@ CATALOGUE: dict[str, FaultSpec] = {spec.code: spec for spec in (
     FaultSpec("OVERFORCE", Severity.ERROR, 2, "cell",
               "contact force {force_n:.1f} N above the limit {limit_n:.1f} N",
               "the force falls below the limit"),
-    FaultSpec("PICK_FAILED", Severity.WARNING, None, "cell",
-              "piece {part_id}: no seal after {attempts} attempts (vacuum {vacuum_kpa:.1f} kPa)",
-              "the operator resolves it in the cell panel (retry, scrap, abort)"),
-    FaultSpec("PART_MISSING", Severity.WARNING, None, "cell",
-              "piece {part_id} is no longer at the pick station",
-              "the operator resolves it in the cell panel"),
-    FaultSpec("PIECE_UNACCOUNTED", Severity.WARNING, None, "cell",
-              "piece {part_id} was in the cell when it last stopped and is not accounted for",
-              "the operator says where it is in the cell panel (continue: still on the line; "
-              "scrap: taken out)"),
-    FaultSpec("PIECE_REPEATED", Severity.WARNING, None, "cell",
-              "piece {part_id} at the station is recorded as {status} already",
-              "the operator decides in the cell panel (retry: a new piece with that id; scrap: "
-              "into the reject chute; abort)"),
-    FaultSpec("RACK_FULL", Severity.WARNING, None, "cell",
-              "every scrap rack slot is full ({capacity} pieces)",
-              "the operator empties the racks and resolves it in the cell panel"),
-    FaultSpec("PART_DROPPED", Severity.ERROR, None, "cell",
-              "piece {part_id} dropped during {phase} (vacuum {vacuum_kpa:.1f} kPa)",
-              "the operator resolves it in the cell panel"),
-    FaultSpec("MOTION_FAILED", Severity.WARNING, None, "cell",
-              "a cell move failed: {reason}", "the operator resets the twin and retries"),
     FaultSpec("RECORD_FAILED", Severity.ERROR, None, "store",
               "the twin's record cannot be written: {reason} ({lost} rows lost, {dropped} "
               "dropped)", "the disk takes writes again (free space on the data folder)"),
-    FaultSpec("CELL_RECORD_FAILED", Severity.ERROR, None, "cell",
-              "the cell's record cannot be written: {reason}; the cell stopped",
-              "space is freed and the cell started again (it writes what waits first)"),
     FaultSpec("CONTROLLER_RESTARTED", Severity.ERROR, 1, "controller",
               "the controller restarted: the arm's position is lost (the twin held "
               "{q} rad)", "the operator checks the arm's position (re-home it if in doubt) "
@@ -129,11 +105,15 @@ class FaultManager:
         self._active: dict[str, Fault] = {}
         self._ids = itertools.count(1)
 
-    def raise_fault(self, code: str, now: float, **details: Any) -> tuple[Fault, bool]:
-        """Raise (or count again) a fault; returns it and whether it is new."""
-        spec = CATALOGUE.get(code)
+    def raise_fault(self, what: str | FaultSpec, now: float,
+                    **details: Any) -> tuple[Fault, bool]:
+        """Raise (or count again) a fault: a code of the CATALOGUE, or the spec of a fault
+        another part of the twin declares (the cell's, twin/cell/faults.py); returns it and
+        whether it is new."""
+        spec = what if isinstance(what, FaultSpec) else CATALOGUE.get(what)
         if spec is None:
-            raise InvalidInput(f"unknown fault code {code!r}")
+            raise InvalidInput(f"unknown fault code {what!r}")
+        code = spec.code
         message = spec.message.format(**details)
         current = self._active.get(code)
         if current is not None:

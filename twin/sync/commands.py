@@ -18,6 +18,7 @@ from ..arm.model import ArmModel
 from ..arm.trajectory import JointTrajectory
 from ..errors import InvalidInput
 from ..layout import CellLayout
+from ..record.faults import FaultSpec
 from ..sim.shadow import Payload, Shadow
 from .jog import Jog, make_jog
 from .settings import SyncSettings
@@ -86,14 +87,14 @@ class Acknowledge:
 
 @dataclass(frozen=True)
 class RaiseFault:
-    """A fault another part of the twin detected (the cell's)."""
+    """A fault another part of the twin detected and declares (the cell's)."""
 
-    code: str
+    spec: FaultSpec
     details: dict[str, Any] = field(default_factory=dict)
     name: ClassVar[str] = "raise_fault"
 
     def params(self) -> dict[str, Any]:
-        return {"code": self.code, **self.details}
+        return {"code": self.spec.code, **self.details}
 
 
 @dataclass(frozen=True)
@@ -183,9 +184,10 @@ class TwinCommands:
         """Acknowledge one fault (or all with None); resolves with the ids acknowledged."""
         return self.dispatch(Acknowledge(fault_id))
 
-    def raise_fault(self, code: str, details: dict[str, Any]) -> Future[Any]:
-        """Raise a fault another part of the twin detected (the cell's); resolves with it."""
-        return self.dispatch(RaiseFault(code, dict(details)))
+    def raise_fault(self, spec: FaultSpec, details: dict[str, Any]) -> Future[Any]:
+        """Raise a fault another part of the twin detected (the cell's, which declares its
+        spec); resolves with the active fault."""
+        return self.dispatch(RaiseFault(spec, dict(details)))
 
     def resolve_fault(self, code: str, how: str) -> Future[Any]:
         """End a cell fault by the operator's decision `how`; resolves with whether it was

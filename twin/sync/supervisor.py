@@ -22,7 +22,7 @@ from ..arm.model import ArmModel
 from ..errors import ArmtwinError, Conflict, LinkTimeout
 from ..link.protocol import ControllerState, Enable, FaultCode, Inputs, Reset, State
 from ..link.transport import LinkStats, SerialLink
-from ..record.faults import Fault, FaultManager
+from ..record.faults import Fault, FaultManager, FaultSpec
 from ..record.store import Recorder
 from ..sim.shadow import Clearance
 from .commands import Acknowledge, RaiseFault, ResolveFault
@@ -59,12 +59,14 @@ class Supervisor:
 
     # -- raising -------------------------------------------------------------------------------
 
-    def raise_fault(self, code: str, now: float, **details: Any) -> None:
-        """Raise a fault on its rising edge (a condition that persists is one occurrence);
-        a stopping one stops the arm and latches FAULT (ESTOP for the e-stop)."""
+    def raise_fault(self, spec: str | FaultSpec, now: float, **details: Any) -> None:
+        """Raise a fault (a catalogue code, or another part's spec) on its rising edge (a
+        condition that persists is one occurrence); a stopping one stops the arm and latches
+        FAULT (ESTOP for the e-stop)."""
+        code = spec.code if isinstance(spec, FaultSpec) else spec
         if self.faults.present(code):
             return
-        fault, new = self.faults.raise_fault(code, now, **details)
+        fault, new = self.faults.raise_fault(spec, now, **details)
         self._record(fault, "raised" if new else "repeated", **details)
         life = self.lifecycle.now
         if fault.stop_category is None or life == Lifecycle.ESTOP:
@@ -203,8 +205,8 @@ class Supervisor:
         return [f.id for f in acked]
 
     def raise_for(self, command: RaiseFault, now: float) -> Fault:
-        self.raise_fault(command.code, now, **command.details)
-        return next(f for f in self.faults.active() if f.code == command.code)
+        self.raise_fault(command.spec, now, **command.details)
+        return next(f for f in self.faults.active() if f.code == command.spec.code)
 
     def resolve(self, command: ResolveFault) -> bool:
         ended = self.faults.resolve(command.code)
