@@ -3,7 +3,7 @@ PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 
-.PHONY: run test test-load lint bench clean system-deps firmware-deps firmware flash
+.PHONY: run test test-load lint bench clean system-deps firmware-deps firmware flash web-types
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -53,6 +53,12 @@ flash: firmware
 	@test -n "$(PORT)" || { echo "make flash PORT=/dev/ttyACM0 (the board's serial port)"; \
 		exit 2; }
 	$(MAKE) -s -C firmware upload MONITOR_PORT=$(PORT)
+
+# the dashboard's types (web/api.d.ts) from the API's OpenAPI; the tests check it is current
+web-types: $(VENV)/.installed $(WEB_DEPS)
+	$(BIN)/armtwin openapi > web/openapi.json
+	node web/node_modules/openapi-typescript/bin/cli.js web/openapi.json -o web/api.d.ts
+	rm web/openapi.json
 
 run: $(VENV)/.installed $(WEB_DEPS)
 	$(BIN)/armtwin serve

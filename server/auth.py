@@ -40,6 +40,16 @@ class Principal:
     role: Role
 
 
+@dataclass(frozen=True)
+class TokenInfo:
+    """A stored token as the admin sees it (never its secret): created, epoch s."""
+
+    id: int
+    name: str
+    role: str
+    created: float
+
+
 def _digest(token: str) -> str:
     return hashlib.sha256(token.encode()).hexdigest()
 
@@ -110,10 +120,10 @@ class TokenStore:
             self.revoke(token_id)
         return self.add(name, role, token)
 
-    def list(self) -> list[dict[str, object]]:
+    def list(self) -> list[TokenInfo]:
         with self._lock:
             rows = self._db.execute("SELECT id, name, role, created FROM tokens ORDER BY id")
-            return [{"id": r[0], "name": r[1], "role": r[2], "created": r[3]} for r in rows]
+            return [TokenInfo(*r) for r in rows]
 
     def revoke(self, token_id: int) -> bool:
         with self._lock, self._db:

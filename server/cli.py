@@ -1,10 +1,11 @@
-"""The `armtwin` command: `armtwin serve` runs the server and `armtwin token` makes and lists
-tokens; every other subcommand is the core's (`twin.cli`: fk, ik, plan, demo, emulate), which
-knows nothing of the server."""
+"""The `armtwin` command: `armtwin serve` runs the server, `armtwin token` makes and lists
+tokens, `armtwin openapi` prints the API's document; every other subcommand is the core's
+(`twin.cli`: fk, ik, plan, demo, emulate), which knows nothing of the server."""
 
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -16,6 +17,8 @@ SERVER_COMMANDS = {
     "serve": "run the twin: emulator (or --serial-port), control loop, API, dashboard, 3D view "
              "(armtwin serve --help lists its settings)",
     "token": "create or list tokens in the data folder (e.g. a new admin token)",
+    "openapi": "print the API's OpenAPI document (JSON) without starting anything: for a "
+               "gateway's integrator, and the dashboard's generated types (web/api.d.ts)",
 }
 
 
@@ -55,12 +58,27 @@ def token(argv: Sequence[str]) -> int:
                   file=sys.stderr)
         else:
             for row in store.list():
-                print(f"{row['id']}\t{row['role']}\t{row['name']}")
+                print(f"{row.id}\t{row.role}\t{row.name}")
     except ArmtwinError as exc:
         print(f"armtwin token: {exc}", file=sys.stderr)
         return 2
     finally:
         store.close()
+    return 0
+
+
+def openapi(argv: Sequence[str]) -> int:
+    """Print the OpenAPI document of the app `armtwin serve` would run (nothing started)."""
+    twin_cli.Parser(prog="armtwin openapi", description=SERVER_COMMANDS["openapi"]
+                    ).parse_args(argv)
+    import tempfile
+
+    from .app import create_app
+    from .settings import Settings
+
+    with tempfile.TemporaryDirectory() as data:
+        document = create_app(Settings.load([], {"ARMTWIN_DATA": data})).openapi()
+    print(json.dumps(document, indent=2, sort_keys=True))
     return 0
 
 
@@ -77,6 +95,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return serve(args[1:])
     if args[:1] == ["token"]:
         return token(args[1:])
+    if args[:1] == ["openapi"]:
+        return openapi(args[1:])
     return twin_cli.main(args, SERVER_COMMANDS)
 
 

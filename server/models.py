@@ -3,12 +3,19 @@ finite; joint vectors have exactly 4 values, points 3."""
 
 from __future__ import annotations
 
-from typing import Annotated, Any, Literal
+from typing import Annotated, Literal
 
 from pydantic import AliasChoices, BaseModel, ConfigDict, Field, model_validator
 
 from twin.arm.line import Timing
 from twin.arm.trajectory import Profile
+from twin.cell.status import CellStatus
+from twin.link.transport import LinkStats
+from twin.record.faults import Fault
+from twin.sync.snapshot import Snapshot
+
+from .auth import TokenInfo
+from .shapes import api_model
 
 Joints = Annotated[list[float], Field(min_length=4, max_length=4,
                                       examples=[[0.0, 1.2, -1.6, -1.1708]])]
@@ -178,53 +185,6 @@ class PieceRecord(Model):
     cycle_time: float | None = Field(description="s")
 
 
-class CellPrompt(Model):
-    code: str = Field(examples=["PICK_FAILED"])
-    piece_id: int | None
-    message: str
-    actions: list[str] = Field(examples=[["retry", "scrap", "abort"]])
-
-
-class CellMetrics(Model):
-    """From the record of every piece (it survives restarts)."""
-
-    counts: dict[str, int]
-    cycle_time_median_s: float | None = Field(description="a piece's cycle, from the station "
-                                              "to placed, median over all pieces, s")
-    cycle_time_last_s: float | None
-    picks_per_minute: float | None = Field(description="over the finish times of the last 20 "
-                                           "pieces: time the cell stood still counts too")
-    first_try_rate: float | None
-    retries: int
-
-
-class RackSlotState(Model):
-    rack: str
-    slot: int
-    pieces: int
-    capacity: int
-    height_m: float
-
-
-class CellState(Model):
-    """The cell: mode (stopped, running, paused, stopping, operator), the cycle's phase, the
-    piece in hand, the operator prompt if any, metrics and the racks."""
-
-    mode: str = Field(examples=["running"])
-    phase: str = Field(examples=["descend"])
-    piece: PieceRecord | None
-    prompt: CellPrompt | None
-    cycles: int
-    metrics: CellMetrics
-    racks: list[RackSlotState]
-    message: str
-    running_s: float = Field(description="how long the cell has run since the server started "
-                             "(waiting for pieces and for the operator included), s")
-    picks_per_minute_running: float | None = Field(
-        description="pieces done per minute of running_s: the cell's own rate")
-    time: float
-
-
 class ResolveRequest(Model):
     action: Literal["retry", "scrap", "abort", "continue", "emptied"] = Field(
         description="one of the prompt's actions")
@@ -281,24 +241,6 @@ class Health(Model):
     session: str
 
 
-class FaultModel(Model):
-    """An active fault (twin/record/faults.py); times are wall clock, epoch s."""
-
-    id: int
-    code: str = Field(examples=["FOLLOWING_ERROR"])
-    severity: str = Field(examples=["error"])
-    stop_category: int | None = Field(description="IEC 60204-1: 0, 1, 2, or null (no stop)")
-    source: str
-    message: str
-    clears_when: str
-    first_time: float
-    last_time: float
-    count: int
-    acknowledged: bool
-    condition_active: bool
-    details: dict[str, Any]
-
-
 class LeaseState(Model):
     holder: str | None = Field(description="who holds the control lease (null: free)")
     expires_in: float | None = Field(description="s until it lapses unless renewed")
@@ -339,40 +281,8 @@ class RecordRow(BaseModel):
     t: float
 
 
-class TwinState(BaseModel):
-    """The twin's latest snapshot (twin/sync/loop.py Snapshot): m, rad, s, base frame; `time`
-    wall clock (epoch s), `monotonic_time` the control loop's clock."""
-
-    model_config = ConfigDict(extra="allow")
-    session: str
-    seq: int
-    time: float
-    monotonic_time: float
-    lifecycle: str = Field(examples=["enabled"])
-    controller: str = Field(examples=["ENABLED"])
-    controller_fault: str
-    q: list[float]
-    qd: list[float]
-    q_measured: list[float]
-    q_command: list[float]
-    tool: list[float]
-    pitch: float
-    stale: bool
-    feedback_age: float | None
-    latency: float
-    motion: dict[str, Any] | None
-    jog_reason: str
-    vacuum_kpa: float
-    force_n: float
-    part_present: bool
-    estop_button: bool
-    part: dict[str, Any] | None
-    suction: bool
-    holding: bool
-    faults: list[FaultModel]
-    clearance: dict[str, Any] | None
-    loop: dict[str, Any]
-    link: dict[str, Any]
+class ViewLink(Model):
+    url: str = Field(description="where the viser 3D view is served, on this server")
 
 
 class Problem(BaseModel):
@@ -401,3 +311,20 @@ PROBLEMS: dict[int | str, dict[str, object]] = {
                          (503, "Controller not connected"), (504, "Controller timeout"),
                          (507, "The record cannot be written (disk full)"))
 }
+
+
+# -- generated from the twin's dataclasses (shapes.py): one declaration per shape ------------
+
+#: an active fault (twin/record/faults.py); times are wall clock, epoch s
+FaultModel = api_model(Fault)
+#: the twin's latest snapshot (twin/sync/snapshot.py): m, rad, s, base frame; `time` wall
+#: clock (epoch s), `monotonic_time` the control loop's clock; `feedback_age` null before any
+#: feedback (never)
+TwinState = api_model(Snapshot, "TwinState", extra={"session": str, "monotonic_time": float},
+                      nullable=("feedback_age",))
+#: the serial link's counters (twin/link/transport.py)
+LinkState = api_model(LinkStats, "LinkState")
+#: a stored token, never its secret (server/auth.py)
+TokenModel = api_model(TokenInfo, "Token")
+#: the cell (twin/cell/status.py): its piece in hand is a row of the record (PieceRecord)
+CellState = api_model(CellStatus, "CellState", types={"piece": PieceRecord | None})

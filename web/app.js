@@ -1,6 +1,20 @@
+// @ts-check
 // armtwin dashboard: live state over the telemetry WebSocket, commands over REST.
 // The token comes from ?token= (then leaves the URL) or the login form, and lives in
-// sessionStorage for this tab only.
+// sessionStorage for this tab only. The API's shapes are the OpenAPI's (api.d.ts, generated:
+// make web-types), checked by tsc --checkJs in the tests; the browser runs this file as is.
+
+/** @typedef {import("./api").components["schemas"]} Schemas */
+/** @typedef {Omit<Schemas["TwinState"], "session">} TwinState the telemetry's state topic */
+/** @typedef {Schemas["CellState"]} CellState */
+/** @typedef {Schemas["RecordRow"]} RecordRow */
+/** @typedef {Schemas["PlanDetail"]} PlanDetail */
+/** @typedef {Schemas["PlanSummary"]} PlanSummary */
+/** @typedef {Schemas["LeaseModel"]} LeaseModel */
+/** @typedef {Schemas["LeaseState"]} LeaseState */
+/** @typedef {Schemas["PieceRecord"]} PieceRecord */
+/** @typedef {Schemas["Job"]} Job */
+/** @typedef {Schemas["ViewLink"]} ViewLink */
 
 const API = "/api/v1";
 const JOINTS = ["j1", "j2", "j3", "j4"];
@@ -11,6 +25,9 @@ let leaseTimer = null;
 let jogTimer = null;
 let socket = null;
 
+/** The page's element `id` (the page is fixed: the browser tests find a missing one).
+ * @param {string} id
+ * @returns {any} */
 const $ = (id) => document.getElementById(id);
 
 function say(text, error = false) {
@@ -18,7 +35,14 @@ function say(text, error = false) {
   $("message").className = error ? "message error" : "message";
 }
 
+/** A REST call; resolves with the response's JSON (null for 204), throws with its detail.
+ * @param {string} method
+ * @param {string} path
+ * @param {object} [body]
+ * @param {Record<string, string>} [extra] further headers
+ * @returns {Promise<any>} */
 async function call(method, path, body, extra = {}) {
+  /** @type {Record<string, string>} */
   const headers = { Authorization: `Bearer ${token}`, ...extra };
   if (lease) headers["X-Lease"] = lease;
   if (body !== undefined) headers["Content-Type"] = "application/json";
@@ -35,12 +59,13 @@ async function act(what, fn) {
     await fn();
     say(`${what}: done`);
   } catch (error) {
-    say(`${what}: ${error.message}`, true);
+    say(`${what}: ${/** @type {Error} */ (error).message}`, true);
   }
 }
 
 // -- the control lease: taken on request, renewed while held ------------------------------
 async function takeControl() {
+  /** @type {LeaseModel} */
   const got = await call("POST", "/lease");
   lease = got.id;
   clearInterval(leaseTimer);
@@ -81,7 +106,7 @@ function buildJoints() {
         const speed = Number($("speed").value);
         return ["joint", JOINTS.map((_, k) => (k === i ? sign * speed : 0))];
       });
-      row.lastChild.appendChild(button);
+      /** @type {HTMLElement} */ (row.lastChild).appendChild(button);
     }
     body.appendChild(row);
   });
@@ -151,6 +176,7 @@ async function plan() {
   const duration = $("duration").value.trim();
   const body = { kind, start, goal, profile: $("profile").value,
                  timing: $("timing").value, duration: duration ? Number(duration) : null };
+  /** @type {PlanSummary} */
   const planned = await call("POST", "/trajectories", body);
   planId = planned.id;
   $("plan-info").textContent =
@@ -164,9 +190,12 @@ async function plan() {
 const COLOURS = ["#d0021b", "#0a7d32", "#1f5fbf", "#e8a200"];
 const charts = {};
 
+/** @param {PlanDetail} detail */
 function plot(detail) {
   const { t, q, qd } = detail.data;
-  for (const [id, values, unit] of [["plot-q", q, "rad"], ["plot-qd", qd, "rad/s"]]) {
+  /** @type {[string, number[][], string][]} */
+  const figures = [["plot-q", q, "rad"], ["plot-qd", qd, "rad/s"]];
+  for (const [id, values, unit] of figures) {
     const data = [t, ...JOINTS.map((_, j) => values.map((row) => row[j]))];
     if (charts[id]) charts[id].destroy();
     charts[id] = new uPlot({
@@ -198,10 +227,13 @@ $("execute").addEventListener("click", () => act("execute", async () => {
 }));
 
 // -- live state --------------------------------------------------------------------------
+/** @param {TwinState} s */
 function showState(s) {
   $("lifecycle").textContent = s.lifecycle;
   $("controller").textContent = s.controller.toLowerCase();
-  $("link").textContent = s.stale ? `stale ${s.feedback_age.toFixed(2)} s`
+  // (no feedback yet: the age is null, JSON having no infinity)
+  $("link").textContent = s.stale ? `stale, ${s.feedback_age === null ? "no feedback yet"
+    : `${s.feedback_age.toFixed(2)} s`}`
     : `ok, ${s.link.crc_errors} crc errors`;
   s.q.forEach((v, i) => { $(`q${i}`).textContent = v.toFixed(4); });
   $("tool").textContent = s.tool.map((v) => v.toFixed(3)).join(", ");
@@ -233,6 +265,7 @@ function showState(s) {
 // -- the pick-and-place cell ---------------------------------------------------------------
 const fixed = (v, digits) => (v === null || v === undefined ? "-" : v.toFixed(digits));
 
+/** @param {CellState} c */
 function showCell(c) {
   $("cell-mode").textContent = c.mode;
   $("cell-phase").textContent = c.phase;
@@ -267,16 +300,19 @@ function showCell(c) {
 }
 
 async function refreshJobs() {
+  /** @type {string[]} */
   const ids = await call("GET", "/cell/jobs").catch(() => []);
+  /** @type {(Job | null)[]} */
   const latest = await Promise.all(ids.slice(-3).map((id) =>
     call("GET", `/cell/jobs/${encodeURIComponent(id)}`).catch(() => null)));
-  $("cell-jobs").textContent = latest.filter(Boolean).map((job) =>
+  $("cell-jobs").textContent = latest.filter((job) => job !== null).map((job) =>
     `${job.id} ${job.done}/${job.pieces.length}${job.complete ? " complete" : ""}`)
     .join(", ") || "none";
 }
 
 async function refreshPieces() {
   refreshJobs();
+  /** @type {PieceRecord[]} */
   const pieces = await call("GET", "/cell/parts?limit=8").catch(() => []);
   const body = $("pieces").querySelector("tbody");
   body.innerHTML = "";
@@ -299,6 +335,7 @@ for (const name of ["start", "pause", "resume", "step", "stop"]) {
     call("POST", `/cell/${name}`)));
 }
 
+/** @param {RecordRow[]} rows */
 function showEvents(rows) {
   const list = $("events");
   for (const row of rows) {
@@ -330,6 +367,7 @@ function connect() {
 
 async function refreshLease() {
   try {
+    /** @type {LeaseState} */
     const current = await call("GET", "/lease");
     $("lease").textContent = current.holder || "free";
   } catch { /* shown on the next try */ }
@@ -341,7 +379,7 @@ async function start() {
   } catch (error) {
     sessionStorage.removeItem("armtwin-token");
     $("login").hidden = false;
-    $("login-error").textContent = error.message;
+    $("login-error").textContent = /** @type {Error} */ (error).message;
     return;
   }
   $("login").hidden = true;
@@ -350,6 +388,7 @@ async function start() {
   connect();
   call("GET", "/cell").then(showCell).catch(() => {});
   setInterval(refreshLease, 1000);
+  /** @type {ViewLink} */
   const view = await call("GET", "/view");
   // the view sits behind the same token: the first load sets it as its cookie
   $("view").src = `${view.url}?token=${encodeURIComponent(token)}`;

@@ -11,6 +11,7 @@ from __future__ import annotations
 from typing import Annotated, Any
 
 from fastapi import APIRouter, HTTPException, Query
+from pydantic import BaseModel
 
 from twin.cell.status import CellStatus
 from twin.errors import InvalidInput
@@ -22,55 +23,55 @@ from ..serialize import plain
 router = APIRouter(prefix="/cell", tags=["cell"])
 
 
-def _state(status: CellStatus) -> CellState:
+def _state(status: CellStatus) -> BaseModel:
     return CellState.model_validate(plain(status))
 
 
-def _command(ctx: Ctx, who: Principal, name: str, status: CellStatus, **params: Any) -> CellState:
+def _command(ctx: Ctx, who: Principal, name: str, status: CellStatus, **params: Any) -> BaseModel:
     ctx.recorder.command(f"cell.{name}", who.name, params, status.mode.value)
     return _state(status)
 
 
 @router.get("", response_model=CellState, summary="The cell's state, metrics and racks")
-def cell_state(ctx: Ctx, _: Viewer) -> CellState:
+def cell_state(ctx: Ctx, _: Viewer) -> BaseModel:
     return _state(ctx.cell.status())
 
 
 @router.post("/start", response_model=CellState,
              summary="Start the cell (enables the drives, runs the input belt)")
-def start(ctx: Ctx, who: Operator, x_lease: LeaseId = None) -> CellState:
+def start(ctx: Ctx, who: Operator, x_lease: LeaseId = None) -> BaseModel:
     ctx.lease.require(who, x_lease)
     return _command(ctx, who, "start", ctx.cell.start())
 
 
 @router.post("/pause", response_model=CellState,
              summary="Pause at the next phase boundary (any role, no lease)")
-def pause(ctx: Ctx, who: Viewer) -> CellState:
+def pause(ctx: Ctx, who: Viewer) -> BaseModel:
     return _command(ctx, who, "pause", ctx.cell.pause())
 
 
 @router.post("/resume", response_model=CellState, summary="Resume a paused cell")
-def resume(ctx: Ctx, who: Operator, x_lease: LeaseId = None) -> CellState:
+def resume(ctx: Ctx, who: Operator, x_lease: LeaseId = None) -> BaseModel:
     ctx.lease.require(who, x_lease)
     return _command(ctx, who, "resume", ctx.cell.resume())
 
 
 @router.post("/stop", response_model=CellState,
              summary="Stop at the end of the cycle (any role, no lease)")
-def stop(ctx: Ctx, who: Viewer) -> CellState:
+def stop(ctx: Ctx, who: Viewer) -> BaseModel:
     return _command(ctx, who, "stop", ctx.cell.stop())
 
 
 @router.post("/step", response_model=CellState,
              summary="While paused: run one phase, then pause again")
-def step(ctx: Ctx, who: Operator, x_lease: LeaseId = None) -> CellState:
+def step(ctx: Ctx, who: Operator, x_lease: LeaseId = None) -> BaseModel:
     ctx.lease.require(who, x_lease)
     return _command(ctx, who, "step", ctx.cell.step())
 
 
 @router.post("/resolve", response_model=CellState,
              summary="Answer the operator prompt (retry, scrap, abort, continue, emptied)")
-def resolve(body: ResolveRequest, ctx: Ctx, who: Operator, x_lease: LeaseId = None) -> CellState:
+def resolve(body: ResolveRequest, ctx: Ctx, who: Operator, x_lease: LeaseId = None) -> BaseModel:
     ctx.lease.require(who, x_lease)
     return _command(ctx, who, "resolve", ctx.cell.resolve(body.action), action=body.action)
 

@@ -19,11 +19,14 @@ from ..context import Admin, Context, Ctx, Operator, Viewer
 from ..models import (
     FaultModel,
     Health,
+    LinkState,
     RecordRow,
     Result,
     TokenCreated,
+    TokenModel,
     TokenRequest,
     TwinState,
+    ViewLink,
 )
 from ..serialize import fault_json, plain, snapshot_json
 
@@ -51,14 +54,14 @@ def state(ctx: Ctx, _: Viewer) -> dict[str, Any]:
     return {"session": ctx.session, **snapshot_json(_snapshot(ctx))}
 
 
-@router.get("/twin/link", summary="Serial link statistics")
+@router.get("/twin/link", summary="Serial link statistics", response_model=LinkState)
 def link(ctx: Ctx, _: Viewer) -> dict[str, Any]:
     data: dict[str, Any] = plain(_snapshot(ctx).link)
     return data
 
 
 @router.get("/faults", summary="Active faults", tags=["faults"],
-            response_model=list[FaultModel])
+            response_model=list[FaultModel])  # type: ignore[valid-type]  # (generated)
 def faults(ctx: Ctx, _: Viewer) -> list[dict[str, Any]]:
     return [fault_json(f) for f in _snapshot(ctx).faults]
 
@@ -93,8 +96,8 @@ def events(ctx: Ctx, _: Viewer,
 
 @router.get("/view", summary="Where the viser 3D view is served (behind the same tokens: "
             "load it once with ?token=)", tags=["health"])
-def view(request: Request, ctx: Ctx, _: Viewer) -> dict[str, object]:
-    return {"url": "/view/"}
+def view(request: Request, ctx: Ctx, _: Viewer) -> ViewLink:
+    return ViewLink(url="/view/")
 
 
 @router.get("/health", summary="Liveness and readiness with reasons", tags=["health"],
@@ -210,9 +213,10 @@ def create_token(body: TokenRequest, ctx: Ctx, who: Admin) -> TokenCreated:
     return TokenCreated(id=principal.token_id, name=body.name, role=body.role, token=token)
 
 
-@router.get("/tokens", tags=["admin"], summary="Tokens (names and roles, never secrets)")
-def list_tokens(ctx: Ctx, _: Admin) -> list[dict[str, object]]:
-    return ctx.tokens.list()
+@router.get("/tokens", tags=["admin"], summary="Tokens (names and roles, never secrets)",
+            response_model=list[TokenModel])  # type: ignore[valid-type]  # (generated)
+def list_tokens(ctx: Ctx, _: Admin) -> list[dict[str, Any]]:
+    return [plain(token) for token in ctx.tokens.list()]
 
 
 @router.delete("/tokens/{token_id}", status_code=204, tags=["admin"],
