@@ -93,3 +93,15 @@ def test_no_module_takes_another_ones_private_names():
              for name in SOURCES for module, names, line in imports(SOURCES[name])
              for n in names if n.startswith("_") and n != "__future__"]
     assert taken == []
+
+
+def test_no_source_file_is_long_without_saying_why():
+    """~400 lines is what a reader takes in one sitting; a longer module says why in its
+    docstring ("Long (...) for a reason: ...")."""
+    long = []
+    for path in SOURCES.values():
+        text = path.read_text()
+        if text.count("\n") > 420 and "for a reason:" not in (ast.get_docstring(
+                ast.parse(text)) or ""):
+            long.append(f"{path.relative_to(ROOT)}: {text.count(chr(10))} lines")
+    assert long == []

@@ -14,6 +14,9 @@ lambda = |e|^2 + a singularity term (Sugihara 2011, Nakamura-Hanafusa 1986), ste
 the error grows, joints clamped to their limits, random restarts inside the limits. Works on
 position only (3 tasks, 4 joints: minimum-norm steps) or position + pitch. Scalar float maths:
 the systems are 3x3 or 4x4, where numpy's call overhead would dominate.
+
+Long (~420 lines) for a reason: the closed form's branches and the numeric solver's aimed
+restarts share the branch bookkeeping and the limit checks.
 """
 
 from __future__ import annotations

@@ -13,6 +13,10 @@ with theta2 = q2, theta3 = q2 + q3, theta4 = q2 + q3 + q4 (= the tool pitch phi)
 which is the seed's X, Y, Z expression simplified (tests check it against a transcription).
 Single-configuration functions use `math` on Python floats (a few hundred ns); the `*_batch`
 functions take (N, 4) arrays.
+
+Long (~450 lines) for a reason: FK, the Jacobians, singularities and the velocity
+kinematics, single and batch, share the planar-chain helpers above; apart, each would
+re-derive them.
 """
 
 from __future__ import annotations

@@ -1,2 +1,3 @@
-"""The twin synchroniser: the fixed-rate control loop, its state estimate, execution
-monitoring and jogging. `SyncLoop` is the entry point."""
+"""The twin synchroniser: the fixed-rate control loop (`SyncLoop`, the entry point; in a
+process of its own, `SyncProcess`), its typed commands, executor, supervisor, state estimate,
+execution monitoring and jogging."""
