@@ -1,32 +1,46 @@
-"""One Settings object for the server, from flags and ARMTWIN_* environment variables
-(flags win). Each field carries its help text: `armtwin serve --help` prints them."""
+"""One Settings object for the server (pydantic-settings), from ARMTWIN_* environment
+variables and flags (flags win). Each field carries its help text: `armtwin serve --help`
+prints them, and the README's table is made from them."""
 
 from __future__ import annotations
 
 import argparse
-import os
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field, fields
+from contextvars import ContextVar
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any
+
+from pydantic import Field, ValidationError, field_validator, model_validator
+from pydantic_settings import (
+    BaseSettings,
+    EnvSettingsSource,
+    NoDecode,
+    PydanticBaseSettingsSource,
+    SettingsConfigDict,
+)
 
 from twin.cli import Parser
 from twin.errors import InvalidInput
 
+#: the environment `Settings.load` reads (None: the process's own)
+_ENVIRON: ContextVar[Mapping[str, str] | None] = ContextVar("environ", default=None)
+
 
 def _setting(default: object, text: str) -> Any:
     """A field with its help text (the one place each setting is described)."""
-    return field(default=default, metadata={"help": text})
+    return Field(default=default, description=text)
 
 
-@dataclass(frozen=True)
-class Settings:
+class Settings(BaseSettings):
     """The server's settings: defaults, then ARMTWIN_<NAME> environment variables, then
     --<name> flags. Each field's help text is its documentation (`armtwin serve --help`
     prints it; the README's table is checked against it).
 
     The admin token is a secret: it comes from ARMTWIN_ADMIN_TOKEN or from a file
     (--admin-token-file), never a flag, which every user of the machine would see in `ps`."""
+
+    model_config = SettingsConfigDict(env_prefix="ARMTWIN_", frozen=True, extra="forbid",
+                                      allow_inf_nan=False)
 
     host: str = _setting("127.0.0.1", "where the API listens (loopback only by default)")
     port: int = _setting(8080, "the API's port")
@@ -46,8 +60,8 @@ class Settings:
     admin_token: str | None = _setting(None, "the admin token (16+ characters), from "
                                        "ARMTWIN_ADMIN_TOKEN only; unset: generated on a first "
                                        "start and printed")
-    cors_origins: tuple[str, ...] = _setting((), "comma-separated browser origins allowed "
-                                             "(unset: CORS closed)")
+    cors_origins: Annotated[tuple[str, ...], NoDecode] = _setting(
+        (), "comma-separated browser origins allowed (unset: CORS closed)")
     max_body_bytes: int = _setting(1_000_000, "request body limit, bytes (413 above)")
     lease_seconds: float = _setting(10.0, "the control lease's life without renewal, s")
     telemetry_queue: int = _setting(64, "data frames a WebSocket client may fall behind "
@@ -65,7 +79,21 @@ class Settings:
     max_connections: int = _setting(1000, "open connections at most; a new one beyond is "
                                     "closed at once")
 
-    def __post_init__(self) -> None:
+    @field_validator("cors_origins", mode="before")
+    @classmethod
+    def _origins(cls, value: object) -> object:
+        if isinstance(value, str):
+            return tuple(o.strip() for o in value.split(",") if o.strip())
+        return value
+
+    @field_validator("serial_port", "admin_token", "firmware", "admin_token_file",
+                     mode="before")
+    @classmethod
+    def _unset(cls, value: object) -> object:
+        return None if value == "" else value  # an empty variable is an unset one
+
+    @model_validator(mode="after")
+    def _check(self) -> Settings:
         if not 0 < self.port < 65536 or not 0 < self.viser_port < 65536:
             raise InvalidInput("ports must be in 1..65535")
         if not 1.0 <= self.rate_hz <= 1000.0:
@@ -84,17 +112,25 @@ class Settings:
             raise InvalidInput("ARMTWIN_ADMIN_TOKEN must have at least 16 characters")
         if not 0.1 <= self.header_timeout <= 600 or self.max_connections < 10:
             raise InvalidInput("header_timeout in [0.1, 600] s, max_connections >= 10")
+        return self
+
+    @classmethod
+    def settings_customise_sources(cls, settings_cls: type[BaseSettings],
+                                   init_settings: PydanticBaseSettingsSource,
+                                   env_settings: PydanticBaseSettingsSource,
+                                   dotenv_settings: PydanticBaseSettingsSource,
+                                   file_secret_settings: PydanticBaseSettingsSource
+                                   ) -> tuple[PydanticBaseSettingsSource, ...]:
+        """The flags (given as init values), then the environment; no .env file."""
+        environ = _ENVIRON.get()
+        return (init_settings, env_settings if environ is None
+                else _Environment(settings_cls, environ))
 
     @classmethod
     def load(cls, argv: Sequence[str] = (), environ: Mapping[str, str] | None = None
              ) -> Settings:
-        """Defaults, overridden by ARMTWIN_<FIELD> variables, overridden by --<field> flags."""
-        environ = os.environ if environ is None else environ
-        values: dict[str, object] = {}
-        for f in fields(cls):
-            raw = environ.get(f"ARMTWIN_{f.name.upper()}")
-            if raw is not None:
-                values[f.name] = _convert(f.name, raw)
+        """Defaults, overridden by ARMTWIN_<FIELD> variables (of `environ`, default the
+        process's), overridden by --<field> flags; InvalidInput names a bad one."""
         argv = list(argv)
         if any(a == "--admin-token" or a.startswith("--admin-token=") for a in argv):
             raise InvalidInput("--admin-token would show the secret in `ps`: set "
@@ -103,16 +139,39 @@ class Settings:
         if unknown:
             raise InvalidInput(f"unknown option(s): {' '.join(unknown)} (armtwin serve --help "
                                f"lists them)")
-        for name, raw in vars(parsed).items():
-            if raw is not None:
-                values[name] = _convert(name, raw)
-        path = values.get("admin_token_file")
-        if isinstance(path, Path):
-            try:
-                values["admin_token"] = path.read_text().strip()
-            except OSError as exc:
-                raise InvalidInput(f"admin_token_file: {exc}") from None
-        return cls(**values)  # type: ignore[arg-type]
+        flags = {name: raw for name, raw in vars(parsed).items() if raw is not None}
+        reset = _ENVIRON.set(environ)
+        try:
+            settings = cls(**flags)
+            if settings.admin_token_file is not None:
+                try:
+                    token = settings.admin_token_file.read_text().strip()
+                except OSError as exc:
+                    raise InvalidInput(f"admin_token_file: {exc}") from None
+                settings = cls(**flags, admin_token=token)
+        except ValidationError as exc:
+            raise InvalidInput("; ".join(_problem(e) for e in exc.errors())) from None
+        finally:
+            _ENVIRON.reset(reset)
+        return settings
+
+
+class _Environment(EnvSettingsSource):
+    """ARMTWIN_<NAME> variables of a given mapping instead of the process's."""
+
+    def __init__(self, settings_cls: type[BaseSettings], environ: Mapping[str, str]) -> None:
+        self._given = environ
+        super().__init__(settings_cls)
+
+    def _load_env_vars(self) -> Mapping[str, str | None]:
+        return {key.lower(): value for key, value in self._given.items()}
+
+
+def _problem(error: Any) -> str:
+    """One validation error in words: the setting and what is wrong."""
+    where = ".".join(str(p) for p in error["loc"]) or "settings"
+    message = str(error["msg"]).removeprefix("Value error, ")
+    return f"{where}: {message}" if error["loc"] else message
 
 
 def parser() -> argparse.ArgumentParser:
@@ -122,30 +181,14 @@ def parser() -> argparse.ArgumentParser:
         description="Run the twin: the emulator (unless --serial-port), the control loop, the "
                     "HTTP API, the dashboard and the 3D view. Every setting is also read from "
                     "ARMTWIN_<NAME> (flags win).")
-    for f in fields(Settings):
-        if f.name == "admin_token":
+    for name, f in Settings.model_fields.items():
+        if name == "admin_token":
             continue  # a secret: the environment or --admin-token-file only
-        described.add_argument(f"--{f.name.replace('_', '-')}", dest=f.name, default=None,
-                               metavar=f.name.upper(), help=f"{f.metadata['help']} "
+        described.add_argument(f"--{name.replace('_', '-')}", dest=name, default=None,
+                               metavar=name.upper(), help=f"{f.description} "
                                f"(default: {_shown(f.default, 'unset')}; "
-                               f"ARMTWIN_{f.name.upper()})")
+                               f"ARMTWIN_{name.upper()})")
     return described
-
-
-def _convert(name: str, raw: str) -> object:
-    try:
-        if name in ("port", "viser_port", "baudrate", "max_body_bytes", "telemetry_queue",
-                    "pieces", "max_connections"):
-            return int(raw)
-        if name in ("rate_hz", "lease_seconds", "holed", "cell_speed", "header_timeout"):
-            return float(raw)
-        if name in ("data_dir", "admin_token_file", "firmware"):
-            return Path(raw)
-        if name == "cors_origins":
-            return tuple(o.strip() for o in raw.split(",") if o.strip())
-        return raw or None
-    except ValueError:
-        raise InvalidInput(f"{name}: {raw!r} is not a valid value") from None
 
 
 def settings_table() -> str:
@@ -153,10 +196,10 @@ def settings_table() -> str:
     rows = ["Settings (flag, or the environment variable `ARMTWIN_<NAME>`; flags win; "
             "`armtwin serve --help`\nprints the same, from `server/settings.py`):", "",
             "| flag | default | meaning |", "| --- | --- | --- |"]
-    for f in fields(Settings):
-        flag = ("`ARMTWIN_ADMIN_TOKEN` (environment only)" if f.name == "admin_token"
-                else f"`--{f.name.replace('_', '-')}`")
-        rows.append(f"| {flag} | {_shown(f.default, '(unset)')} | {f.metadata['help']} |")
+    for name, f in Settings.model_fields.items():
+        flag = ("`ARMTWIN_ADMIN_TOKEN` (environment only)" if name == "admin_token"
+                else f"`--{name.replace('_', '-')}`")
+        rows.append(f"| {flag} | {_shown(f.default, '(unset)')} | {f.description} |")
     return "\n".join(rows)
 
 
