@@ -1,6 +1,8 @@
 """The pick-and-place cell end to end: the emulator's line feeds pieces on a real pty, the
 control loop runs in its own process as the server runs it, the sequencer sorts them, and an
-operator answers the cell's prompts. Every piece is checked against the emulator's truth."""
+operator answers the cell's prompts. Every piece is checked against the emulator's truth.
+Each branch of the cycle and each prompt on its own, refusals and restarts included, are
+tests/test_cell_cycle.py's, on a fake twin, in seconds."""
 
 from __future__ import annotations
 
@@ -203,32 +205,6 @@ def _flags(folder, piece_id: int) -> str:
         book.close()
 
 
-def test_cell_commands_are_refused_in_the_wrong_state(tmp_path, model):
-    rig = Rig(tmp_path, model)
-    try:
-        with pytest.raises(Conflict):
-            rig.cell.pause()
-        with pytest.raises(Conflict):
-            rig.cell.step()
-        rig.twin.estop("test")
-        rig.twin.wait_for(lambda s: s.lifecycle == Lifecycle.ESTOP, 5)
-        with pytest.raises(Conflict, match="estop"):
-            rig.cell.start()  # a latched twin does not start the cell
-        assert rig.cell.status().mode == Mode.STOPPED
-        rig.twin.acknowledge(None).result(5)
-        rig.twin.reset().result(10)
-        rig.twin.wait_for(lambda s: s.lifecycle == Lifecycle.CONNECTED, 5)
-        rig.cell.start()  # enables the drives; no pieces: it waits at the station
-        wait_cell(rig.cell, lambda c: c.phase == Phase.WAIT_PART)
-        rig.cell.pause()
-        assert rig.cell.status().mode == Mode.PAUSED
-        rig.cell.resume()
-        rig.cell.stop()  # waiting for a piece: stops at once
-        wait_cell(rig.cell, lambda c: c.mode == Mode.STOPPED and c.phase == Phase.IDLE)
-    finally:
-        rig.close()
-
-
 def test_a_full_disk_stops_the_cell_safely_and_keeps_the_record(tmp_path, small_disk, model):
     rig = Rig(tmp_path, model, "--pieces", "3", "--seed", "5", data=small_disk.path)
     try:
@@ -264,45 +240,6 @@ def test_a_full_disk_stops_the_cell_safely_and_keeps_the_record(tmp_path, small_
                           and not any(f.code == "RECORD_FAILED" and f.condition_active
                                       for f in s.faults), 10)
         rig.operate(2, 120)  # and the cell works on
-    finally:
-        rig.cell.stop()
-        rig.close()
-
-
-def test_a_restart_accounts_for_pieces_in_flight_and_asks_about_a_known_id(tmp_path, model):
-    before = Ledger(tmp_path / "cell.db")  # the record of a run that was killed mid-cycle:
-    before.enter(990, "blank", 0.1)  # a piece in flight ...
-    before.enter(1001, "blank", 0.1)  # ... and one done, whose id the line will use again
-    before.update(1001, status="placed", destination="output")
-    before.close()
-    rig = Rig(tmp_path, model, "--pieces", "2", "--seed", "5")
-
-    def prompted(code: str, timeout: float):
-        deadline = time.monotonic() + timeout
-        while (prompt := rig.cell.status().prompt) is None or prompt.code != code:
-            assert time.monotonic() < deadline, rig.cell.status()
-            time.sleep(0.05)
-        return prompt
-
-    try:
-        rig.cell.start()
-        unaccounted = prompted("PIECE_UNACCOUNTED", 5)
-        assert unaccounted.piece_id == 990 and "scrap" in unaccounted.actions
-        assert any(f.code == "PIECE_UNACCOUNTED" for f in rig.twin.snapshot().faults)
-        rig.cell.resolve("scrap")  # the operator took it out
-        deadline = time.monotonic() + 5
-        while rig.ledger.piece(990)["status"] != "failed":
-            assert time.monotonic() < deadline
-            time.sleep(0.02)
-        repeated = prompted("PIECE_REPEATED", 20)  # not a silent wait
-        assert repeated.piece_id == 1001 and "placed" in repeated.message
-        rig.cell.resolve("retry")  # a new piece that carries the old id
-        deadline = time.monotonic() + 120
-        while rig.ledger.piece(1001)["status"] == "in_cell" or rig.cell.status().cycles < 1:
-            assert time.monotonic() < deadline, rig.cell.status()
-            time.sleep(0.1)
-        record = rig.ledger.piece(1001)
-        assert record["status"] in ("placed", "scrapped") and "id reused" in record["reason"]
     finally:
         rig.cell.stop()
         rig.close()

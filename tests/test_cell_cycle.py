@@ -7,6 +7,7 @@ Heights are checked against the layout's own numbers, the search points against
 
 from __future__ import annotations
 
+import dataclasses
 import time
 
 import numpy as np
@@ -22,7 +23,8 @@ from twin.cell.settings import CellSettings
 from twin.cell.status import Mode, Phase
 from twin.errors import Conflict, InvalidInput
 from twin.layout import load_layout
-from twin.sync.commands import RunPlan, SetBelt, SetSuction
+from twin.sync.commands import EnableDrives, RaiseFault, RunPlan, SetBelt, SetSuction
+from twin.sync.lifecycle import Lifecycle
 from twin.sync.station import Belt, Marking, PieceReport
 
 from .fake_twin import FakeTwin, Piece
@@ -34,8 +36,8 @@ QUICK = CellSettings(settle=0.01, grip_timeout=0.05, release_timeout=0.2)
 class Bench:
     """A cell on a fake twin; `phases` records every phase the cell entered."""
 
-    def __init__(self, tmp_path, model, settings: CellSettings = QUICK) -> None:
-        self.layout = load_layout()
+    def __init__(self, tmp_path, model, settings: CellSettings = QUICK, layout=None) -> None:
+        self.layout = layout or load_layout()
         x, y = self.layout.input.spot
         q0 = ik_closed_form(model, (x, y, self.layout.belt.top + 0.1), DOWN).joints
         self.twin = FakeTwin(model, self.layout, q0)
@@ -235,7 +237,9 @@ def test_a_known_id_at_the_station_is_asked_about(bench):
     assert not bench.plans()
     bench.cell.resolve("retry")  # a new piece that reuses the id
     bench.until(lambda: bench.cell.status().cycles == 1, what="the piece placed")
-    assert bench.ledger.piece(7)["status"] == "placed"
+    record = bench.ledger.piece(7)
+    assert record["status"] == "placed" and "id reused" in record["reason"]
+    assert not bench.twin.faults.active()  # the answer resolved PIECE_REPEATED
 
 
 def test_pieces_left_in_the_cell_are_accounted_for_before_the_first_cycle(bench):
@@ -244,7 +248,8 @@ def test_pieces_left_in_the_cell_are_accounted_for_before_the_first_cycle(bench)
     bench.cell.start()
     assert bench.prompt("PIECE_UNACCOUNTED").piece_id == 5
     assert not any(isinstance(c, SetBelt) for c in bench.twin.commands)  # belt still
-    bench.cell.resolve("scrap")
+    assert bench.twin.faults.present("PIECE_UNACCOUNTED")
+    bench.cell.resolve("scrap")  # the operator took it out
     bench.done(2)
     assert bench.ledger.piece(5)["status"] == "failed"
     assert "taken out" in bench.ledger.piece(5)["reason"]
@@ -294,3 +299,65 @@ def test_a_job_that_stops_at_its_end_stops_the_cell(bench):
         bench.ledger.piece(2)
     assert "job J1 complete" in bench.cell.status().message
     assert bench.cell.status().cycles == 1
+
+
+def test_commands_in_the_wrong_state_are_refused_and_change_nothing(bench):
+    cell, twin = bench.cell, bench.twin
+    for refused in (cell.pause, cell.step, cell.resume, lambda: cell.resolve("retry")):
+        with pytest.raises(Conflict):
+            refused()
+    assert cell.status().mode == Mode.STOPPED and not twin.commands
+    twin.lifecycle = Lifecycle.ESTOP
+    twin.publish()
+    with pytest.raises(Conflict, match="estop"):
+        cell.start()  # a latched twin does not start the cell
+    assert cell.status().mode == Mode.STOPPED and not twin.commands
+    twin.lifecycle, twin.suction_on = Lifecycle.CONNECTED, True
+    twin.publish()
+    with pytest.raises(Conflict, match="holds a piece"):
+        cell.start()  # the cup is on: the operator sets the piece down first
+    twin.suction_on = False
+    twin.publish()
+    cell.start()  # enables the drives; no pieces: it waits at the station
+    assert isinstance(twin.commands[0], EnableDrives)
+    with pytest.raises(Conflict):
+        cell.start()
+    bench.until(lambda: cell.status().phase == Phase.WAIT_PART, what="waiting")
+    cell.pause()
+    assert cell.status().mode == Mode.PAUSED
+    cell.resume()
+    cell.stop()  # waiting for a piece: stops at once
+    bench.until(lambda: cell.status().mode == Mode.STOPPED and cell.status().phase ==
+                Phase.IDLE, what="stopped")
+    assert twin.commands[-1] == SetBelt(Belt.STOP)
+
+
+def test_a_job_sorts_against_the_marking_and_full_racks_are_emptied_once(tmp_path, model):
+    """Racks of one piece per slot (4 slots), six pieces marked blank that the MES job calls
+    scrap: every one goes to a rack, flagged as a mismatch, and the fifth waits for the
+    operator to empty the racks (once)."""
+    base = load_layout()
+    small = dataclasses.replace(base, racks=tuple(dataclasses.replace(r, capacity=1)
+                                                  for r in base.racks))
+    bench = Bench(tmp_path, model, layout=small)
+    try:
+        bench.ledger.submit_job("MES-1", [(1001 + i, "scrap") for i in range(6)], at_end="stop")
+        bench.twin.feed(*(Piece(1001 + i, Marking.BLANK) for i in range(6)))
+        bench.cell.start()
+        bench.prompt("RACK_FULL")
+        assert bench.ledger.counts().get("scrapped") == 4
+        bench.cell.resolve("emptied")
+        bench.until(lambda: bench.cell.status().mode == Mode.STOPPED, what="the job's end")
+        job = bench.ledger.job("MES-1")
+        assert job["complete"] and bench.racks_emptied == 1
+        for piece in job["pieces"]:
+            record = bench.ledger.piece(piece["id"])
+            assert (record["sorted_as"], record["status"]) == ("scrap", "scrapped")
+            assert "mismatch" in record["flags"]
+        codes = [c.spec.code for c in bench.twin.commands if isinstance(c, RaiseFault)]
+        assert codes == ["RACK_FULL"]
+        # after emptying, the racks fill again from the first slot
+        assert [bench.ledger.piece(1005 + i)["destination"] for i in range(2)] == \
+            ["scrap-A:0", "scrap-A:1"]
+    finally:
+        bench.close()
