@@ -3,6 +3,7 @@ unreachable targets are typed errors, bad input changes nothing."""
 
 from __future__ import annotations
 
+import contextlib
 import math
 
 import numpy as np
@@ -10,7 +11,14 @@ import pytest
 from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
-from twin.arm.ik import BRANCHES, ik_closed_form, ik_closed_form_batch, ik_numeric
+from twin.arm.ik import (
+    BRANCHES,
+    PITCH_GRID,
+    _pitch_scan,
+    ik_closed_form,
+    ik_closed_form_batch,
+    ik_numeric,
+)
 from twin.arm.kinematics import tool_pitch, tool_point, tool_points_batch
 from twin.description import load_model
 from twin.errors import InvalidInput, Unreachable
@@ -140,3 +148,42 @@ def test_bad_pitch_and_options_are_errors(model):
         ik_numeric(model, (0.0, 0.9, 0.3), max_iterations=0)
     with pytest.raises(InvalidInput):
         ik_closed_form_batch(model, np.zeros((2, 3)), 0.0, branch=7)
+
+
+def _refusable_targets(model, count: int):
+    """Tool points of configurations outside the joint limits that numeric IK refuses."""
+    rng = np.random.default_rng(11)
+    found = []
+    for q in rng.uniform(-math.pi, math.pi, (4000, 4)):
+        if model.within_limits(q[None])[0]:
+            continue
+        point = tool_point(model, q, check_limits=False)
+        result = ik_numeric(model, point)
+        if not result.success:
+            found.append((point, result))
+        if len(found) == count:
+            return found
+    raise AssertionError("too few refusals to test")
+
+
+def test_numeric_ik_refuses_only_what_no_configuration_within_the_limits_reaches(model):
+    """A refusal is checked against the closed form at every 0.1 degree of tool pitch (an
+    independent, dense search): none of its solutions is within the limits."""
+    for point, result in _refusable_targets(model, 12):
+        assert "within the joint limits" in result.reason and result.searches == 2
+        for phi in np.radians(np.arange(-180.0, 180.0, 0.1)):
+            with contextlib.suppress(Unreachable):
+                assert not ik_closed_form(model, point, phi).success, (point, phi)
+
+
+def test_numeric_ik_finds_a_target_reached_at_one_pitch_only(model):
+    """At full stretch (the workspace's edge) one tool pitch reaches the target: the search
+    finds it from the workspace's edge pitches, where a grid would miss it."""
+    q = np.array([0.3, 0.7, 0.0, 0.0])
+    target = tool_point(model, q)
+    start = np.array([0.3, -1.0, 1.5, 0.5])  # far from it: the first search fails
+    assert _pitch_scan(model, tuple(target), PITCH_GRID, start)[0] is None  # every degree
+    result = ik_numeric(model, target, q0=start)
+    assert result.success and result.residual < 1e-9 and result.searches == 2
+    assert np.allclose(tool_point(model, result.joints), target, atol=1e-9)
+    assert tool_pitch(model, result.joints) == pytest.approx(0.7, abs=1e-4)

@@ -23,6 +23,7 @@ from tests.bench.table import print_table
 from twin.arm.ik import ik_closed_form, ik_closed_form_batch, ik_numeric
 from twin.arm.kinematics import jacobian, tool_point, tool_points_batch
 from twin.arm.line import plan_line
+from twin.arm.trajectory import plan_joint
 from twin.description import DEFAULT_URDF, load_model
 from twin.sim.pybullet_arm import load_arm
 
@@ -66,7 +67,8 @@ def pybullet_fk_peer(Q: np.ndarray) -> float:
     return seconds
 
 
-def ikpy_peer(targets: np.ndarray) -> tuple[list[float], int]:
+def ikpy_peer(targets: np.ndarray) -> tuple[list[float], list[np.ndarray]]:
+    """ikpy's position IK of each target from `home`: (seconds per call, joints found)."""
     from ikpy.chain import Chain
 
     with warnings.catch_warnings():
@@ -74,14 +76,72 @@ def ikpy_peer(targets: np.ndarray) -> tuple[list[float], int]:
         chain = Chain.from_urdf_file(str(DEFAULT_URDF), base_elements=["base_link"],
                                      active_links_mask=[False, True, True, True, True, False])
     home = [0.0, *MODEL.named_poses["home"], 0.0]
-    ok = 0
-    times = []
+    times, found = [], []
     for p in targets:
         start = time.perf_counter()
         q = chain.inverse_kinematics(target_position=p, initial_position=home)
         times.append(time.perf_counter() - start)
-        ok += np.linalg.norm(chain.forward_kinematics(q)[:3, 3] - p) < 1e-6
-    return times, ok
+        found.append(np.asarray(q[1:5]))
+    return times, found
+
+
+class Judge:
+    """One independent check for every solver: pybullet's forward kinematics of the joints
+    found (not the solver's own residual), within the joint limits, residual < 1e-6 m."""
+
+    def __init__(self) -> None:
+        import pybullet
+
+        self.pb = pybullet
+        self.client = pybullet.connect(pybullet.DIRECT)
+        self.arm = load_arm(self.client)
+
+    def ok(self, q: np.ndarray | None, target: np.ndarray) -> bool:
+        if q is None or not MODEL.within_limits(np.asarray(q)[None], 1e-9)[0]:
+            return False
+        pb, arm = self.pb, self.arm
+        pb.resetJointStatesMultiDof(arm.body, list(arm.joints), [[v] for v in q],
+                                    physicsClientId=self.client)
+        state = pb.getLinkState(arm.body, arm.tool, computeForwardKinematics=1,
+                                physicsClientId=self.client)
+        return float(np.linalg.norm(np.array(state[4]) - target)) < 1e-6
+
+    def rate(self, found, targets) -> str:
+        good = sum(self.ok(q, t) for q, t in zip(found, targets, strict=True))
+        return f"{100 * good / len(targets):.1f} % ok"
+
+
+def timed(solve, targets) -> tuple[list[float], list[np.ndarray | None]]:
+    times, found = [], []
+    for target in targets:
+        start = time.perf_counter()
+        result = solve(target)
+        times.append(time.perf_counter() - start)
+        found.append(result.joints if result.success else None)
+    return times, found
+
+
+def spread(times: list[float]) -> str:
+    return (f"median {statistics.median(times) * 1e6:.1f} us, p99 "
+            f"{np.percentile(times, 99) * 1e6:.0f} us")
+
+
+def outside_the_limits(rng: np.random.Generator, count: int) -> list[np.ndarray]:
+    """Targets inside the workspace that no configuration within the joint limits reaches:
+    tool points of configurations outside the limits, refused (and so checked) by the closed
+    form at every 0.5 degree of tool pitch."""
+    found: list[np.ndarray] = []
+    for q in rng.uniform(-math.pi, math.pi, (200 * count, 4)):
+        if MODEL.within_limits(q[None])[0]:
+            continue
+        point = tool_point(MODEL, q, check_limits=False)
+        pitches = np.radians(np.arange(-180.0, 180.0, 0.5))
+        batch = ik_closed_form_batch(MODEL, np.repeat(point[None], len(pitches), 0), pitches)
+        if not batch.success.any():
+            found.append(point)
+            if len(found) == count:
+                break
+    return found
 
 
 def main() -> None:
@@ -104,45 +164,60 @@ def main() -> None:
     rows.append(("FK batch, 1e6 configurations", f"{len(Q) / batch / 1e6:.1f} M/s",
                  ">= 10 M/s"))
     jac = per_call(lambda: jacobian(MODEL, q), 50_000)
-    rows.append(("Jacobian 6x4, one configuration", f"{jac * 1e6:.2f} us/call", ""))
+    rows.append(("Jacobian 6x4, one configuration", f"{jac * 1e6:.2f} us/call", "<= 1.5 us"))
 
     P = tool_points_batch(MODEL, Q[:n_ik])
     pitch = Q[:n_ik, 1:].sum(axis=1)
     targets = list(zip(P.tolist(), pitch.tolist(), strict=True))
     cf = each(lambda tp: ik_closed_form(MODEL, tp[0], tp[1]), targets)
-    rows.append(("closed-form IK, one target (all solutions)",
-                 f"{statistics.median(cf) * 1e6:.2f} us/call", "<= 5 us"))
+    rows.append(("closed-form IK, one target (all solutions)", spread(cf), "<= 5 us"))
     PB, pitchB = tool_points_batch(MODEL, Q[:100_000]), Q[:100_000, 1:].sum(axis=1)
     cfb = per_call(lambda: ik_closed_form_batch(MODEL, PB, pitchB), 1, 5)
     rows.append(("closed-form IK batch, 1e5 targets", f"{cfb / len(PB) * 1e9:.0f} ns/target",
                  ""))
 
+    judge = Judge()
+    home = np.array(MODEL.named_poses["home"])
+    # the peer and armtwin on the same targets, from the same start, judged the same way
+    peer_targets = P[:n_ikpy]
+    ikpy_times, ikpy_found = ikpy_peer(peer_targets)
+    rows.append((f"  peer: ikpy (position) from home, {n_ikpy} targets",
+                 f"{judge.rate(ikpy_found, peer_targets)}, {spread(ikpy_times)}", ""))
+    single_times, single = timed(lambda p: ik_numeric(MODEL, p, q0=home, restart=False),
+                                 peer_targets)
+    rows.append(("numeric IK (position) from home, single shot, same targets",
+                 f"{judge.rate(single, peer_targets)}, {spread(single_times)}",
+                 f"median {statistics.median(ikpy_times) / statistics.median(single_times):.0f}"
+                 f"x ikpy's"))
+    full_times, full = timed(lambda p: ik_numeric(MODEL, p, q0=home), peer_targets)
+    rows.append(("numeric IK (position) from home, with its restarts, same targets",
+                 f"{judge.rate(full, peer_targets)}, {spread(full_times)}",
+                 f"p99 {np.percentile(ikpy_times, 99) / np.percentile(full_times, 99):.0f}x "
+                 f"ikpy's"))
     for label, use_pitch in (("position", False), ("position + pitch", True)):
-        results = []
-
-        def solve(tp, use_pitch=use_pitch, results=results):
-            results.append(ik_numeric(MODEL, tp[0], tp[1] if use_pitch else None))
-
-        times = each(solve, targets)
-        ok = sum(r.success and r.residual < 1e-6 for r in results)
+        times, found = timed(lambda tp, use_pitch=use_pitch: ik_numeric(
+            MODEL, tp[0], tp[1] if use_pitch else None), targets)
         rows.append((f"numeric IK ({label}), {n_ik} random targets",
-                     f"{100 * ok / n_ik:.2f} % ok, median {statistics.median(times) * 1e6:.1f} us,"
-                     f" p99 {np.percentile(times, 99) * 1e6:.0f} us",
-                     "100 %, median <= 20 us"))
-        if not use_pitch:
-            numeric_median = statistics.median(times)
-    ikpy_times, ikpy_ok = ikpy_peer(P[:n_ikpy])
-    rows.append((f"  peer: ikpy (position), first {n_ikpy} targets",
-                 f"{100 * ikpy_ok / n_ikpy:.1f} % ok, median "
-                 f"{statistics.median(ikpy_times) * 1e6:.0f} us",
-                 f"armtwin {statistics.median(ikpy_times) / numeric_median:.0f}x faster "
-                 f"(target >= 300x)"))
+                     f"{judge.rate(found, P[:n_ik])}, {spread(times)}",
+                     "100 %, p99 <= 150 us" + (", median <= 15 us" if not use_pitch else "")))
+    refusals = outside_the_limits(rng, 50 if args.quick else 200)
+    times, found = timed(lambda p: ik_numeric(MODEL, p), refusals)
+    assert not any(q is not None for q in found)
+    rows.append((f"numeric IK refusing {len(refusals)} targets outside the joint limits",
+                 spread(times), "<= 100 us"))
 
     def line() -> None:
         plan_line(MODEL, [0, 0.9, 0.3], [0, 0.9, 0], -math.pi / 2, "constant", 3.0).sample(1e-3)
 
     rows.append(("line 3 s, planned + sampled at 1 kHz", f"{per_call(line, 20) * 1e3:.2f} ms",
-                 "<= 2 ms"))
+                 "<= 1.5 ms"))
+
+    def quintic() -> None:
+        plan_joint(MODEL, home, np.array(MODEL.named_poses["home"]) + 0.5, "quintic",
+                   5.0).sample(0.1)
+
+    rows.append(("quintic 5 s joint move, planned + sampled at 0.1 s",
+                 f"{per_call(quintic, 2000) * 1e6:.0f} us", "ahead of the 36 us peer"))
 
     print_table(("what", "measured", "target / peer"), rows)
 

@@ -11,9 +11,11 @@ filtered by the joint limits and sorted by distance from a given configuration.
 
 Numeric. The seed's Newton-Raphson q <- q + J^-1 e, made robust: Levenberg-Marquardt damping
 lambda = |e|^2 + a singularity term (Sugihara 2011, Nakamura-Hanafusa 1986), step halving when
-the error grows, joints clamped to their limits, random restarts inside the limits. Works on
-position only (3 tasks, 4 joints: minimum-norm steps) or position + pitch. Scalar float maths:
-the systems are 3x3 or 4x4, where numpy's call overhead would dominate.
+the error grows, joints clamped to their limits. Works on position only (3 tasks, 4 joints:
+minimum-norm steps) or position + pitch. Scalar float maths: the systems are 3x3 or 4x4,
+where numpy's call overhead would dominate. A search that does not converge restarts from
+the closed form (below), which also says at once when no configuration within the limits
+reaches the target: no random restarts, no long refusals.
 
 Long (~420 lines) for a reason: the closed form's branches and the numeric solver's aimed
 restarts share the branch bookkeeping and the limit checks.
@@ -21,6 +23,7 @@ restarts share the branch bookkeeping and the limit checks.
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -269,6 +272,16 @@ def ik_closed_form_batch(
     return IKBatch(joints=joints, success=success, branch=np.where(success, chosen, -1))
 
 
+#: the position-only search's tool pitches: every 1 degree ...
+PITCH_GRID = np.linspace(-math.pi, math.pi, 360, endpoint=False)
+#: ... then every 0.01 degree within 1 degree of the nearest miss
+PITCH_FINE = np.radians(np.linspace(-1.0, 1.0, 201))
+#: the first search's iterations (from q0): nearly all that converge do so within 8
+FIRST_SEARCH = 10
+#: before a scan, the closed form is tried at q0's pitch plus these (rad), nearest first
+PITCH_STEPS = tuple(math.radians(sign * k * 30) for k in range(1, 7) for sign in (1, -1))[:-1]
+
+
 def ik_numeric(
     model: ArmModel,
     position: Sequence[float] | np.ndarray,
@@ -277,49 +290,164 @@ def ik_numeric(
     q0: JointsLike | None = None,
     tolerance: float = 1e-9,
     max_iterations: int = 50,
-    restarts: int = 100,
-    seed: int = 0,
+    restart: bool = True,
 ) -> IKResult:
     """Numeric IK from q0 (default: the `home` pose with its yaw turned to the target):
     tool point at `position` (m), and tool pitch `pitch` (rad) when given. Converged when
     the norm of the task error (position in m and pitch in rad together) is below `tolerance`.
 
-    Restarts draw the pitch joints at random inside the limits (seeded: reproducible) with
-    the yaw aimed at the target, front and back in turn. Raises Unreachable for a target
-    outside the workspace; one inside it that no search reaches within the limits is a
-    result with success False and the best error found.
+    With `pitch`, the search starts from the closed form's solution nearest q0 (the closed
+    form lists every solution: none within the limits is a refusal at once). Without, a
+    search from q0 that does not converge within FIRST_SEARCH iterations is restarted, with
+    max_iterations, from a closed-form solution within the limits: at the pitch it ended at or
+    q0's, else the one nearest q0 over a scan of the tool pitch (every degree, the workspace's
+    edges, every 0.01 degree about the nearest miss). restart=False: the one search from q0
+    only, with max_iterations (a local solution or none). Raises Unreachable for a target
+    outside the workspace; one inside it that no configuration within the limits reaches
+    is a result with success False saying so.
     """
     x, y, z = check_point(position)
     phi = _pitch(pitch) if pitch is not None else None
     if _outside(model, math.hypot(x, y), z, phi) > 1e-12:
         _raise_unreachable(model, (x, y, z), phi)
-    if max_iterations < 1 or restarts < 0 or not tolerance > 0:
-        raise InvalidInput("max_iterations >= 1, restarts >= 0 and tolerance > 0 are required")
+    if max_iterations < 1 or not tolerance > 0:
+        raise InvalidInput("max_iterations >= 1 and tolerance > 0 are required")
     lo, hi = model.limits.lower_floats, model.limits.upper_floats
-    aim = math.atan2(y, x)
     if q0 is not None:
         start = [min(max(v, a), b) for v, a, b in
                  zip(unpack(model, q0, check_limits=False), lo, hi, strict=True)]
     else:
         home = model.named_poses.get("home")
         start = list(home) if home else [(a + b) / 2 for a, b in zip(lo, hi, strict=True)]
-        start[0] = min(max(aim, lo[0]), hi[0])
-    rng: np.random.Generator | None = None
-    total, best = 0, math.inf
-    for search in range(restarts + 1):
-        if search:
-            rng = rng or np.random.default_rng(seed)
-            start = rng.uniform(lo, hi).tolist()
-            start[0] = min(max(wrap_angle(aim + math.pi * (search % 2 == 0)), lo[0]), hi[0])
-        q, err, residual, iterations, converged = _dls(model, (x, y, z), phi, start, lo, hi,
-                                                       tolerance, max_iterations)
-        total += iterations
-        best = min(best, err)
+        start[0] = min(max(math.atan2(y, x), lo[0]), hi[0])
+    total, searches = 0, 1
+    if not restart:
+        q, err, residual, total, converged = _dls(model, (x, y, z), phi, start, lo, hi,
+                                                  tolerance, max_iterations)
+        solutions = (IKSolution(np.array(q), residual, "numeric", 0.0),) if converged else ()
+        return IKResult(converged, "ok" if converged else f"no convergence from q0 (error "
+                        f"{err:.3g})", solutions, residual if converged else math.inf, total)
+    if phi is not None:  # the closed form lists every solution: its nearest is the seed
+        closed = ik_closed_form(model, (x, y, z), phi, near=start)
+        seed = closed.solutions[0].joints if closed.success else None
+        why = closed.reason
+    else:
+        q, err, residual, total, converged = _dls(model, (x, y, z), phi, start, lo, hi,
+                                                  tolerance, min(max_iterations, FIRST_SEARCH))
         if converged:
-            solution = IKSolution(np.array(q), residual, "numeric", 0.0)
-            return IKResult(True, "ok", (solution,), residual, total, search + 1)
-    return IKResult(False, f"no convergence in {restarts + 1} searches ({total} iterations); "
-                    f"best error {best:.3g}", (), math.inf, total, restarts + 1)
+            return IKResult(True, "ok", (IKSolution(np.array(q), residual, "numeric", 0.0),),
+                            residual, total, 1)
+        seed, why = _nearest_at_any_pitch(model, (x, y, z), start, q[1] + q[2] + q[3])
+        searches = 2
+    if seed is None:
+        return IKResult(False, "no configuration within the joint limits reaches the target: "
+                        + why, (), math.inf, total, searches)
+    q, err, residual, iterations, converged = _dls(model, (x, y, z), phi, seed.tolist(), lo,
+                                                   hi, tolerance, max_iterations)
+    total += iterations
+    if not converged:  # (the closed form's solution is exact: round-off at most)
+        return IKResult(False, f"no convergence from the closed form's solution (error "
+                        f"{err:.3g})", (), math.inf, total, searches)
+    return IKResult(True, "ok", (IKSolution(np.array(q), residual, "numeric", 0.0),),
+                    residual, total, searches)
+
+
+def _nearest_at_any_pitch(model: ArmModel, target: tuple[float, float, float],
+                          start: Sequence[float], tried: float) -> tuple[np.ndarray | None, str]:
+    """A closed-form solution within the limits: at the pitch the search ended at (`tried`,
+    rad), the start's, or the start's plus PITCH_STEPS, the first that has one (nearest
+    `start`); else the nearest `start` (joint distance) over the tool pitches of PITCH_GRID
+    and the edges, refined by PITCH_FINE about the nearest miss; None and why when there is
+    none."""
+    here = start[1] + start[2] + start[3]
+    for phi in (tried, here, *(here + step for step in PITCH_STEPS)):
+        try:
+            closed = ik_closed_form(model, target, phi, near=start)
+        except Unreachable:
+            continue  # not at this pitch
+        if closed.success:
+            return closed.solutions[0].joints, "ok"
+    ref = np.asarray(start, dtype=float)
+    pitches = np.concatenate((PITCH_GRID, _edge_pitches(model, target)))
+    joints, violation = _pitch_scan(model, target, pitches, ref)
+    if joints is None:
+        if not np.isfinite(violation).any():
+            return None, "no tool pitch reaches it"
+        closest = pitches[int(np.argmin(violation))]
+        joints, violation = _pitch_scan(model, target, closest + PITCH_FINE, ref)
+    if joints is None:
+        return None, (f"every configuration violates the joint limits, by "
+                      f"{float(np.min(violation)):.3g} rad at the least (tool pitch every 1 "
+                      f"degree, and every 0.01 degree about the nearest miss)")
+    return joints, "ok"
+
+
+def _edge_pitches(model: ArmModel, target: tuple[float, float, float]) -> np.ndarray:
+    """The tool pitches (rad) at which the wrist is at the arm's full stretch or full fold
+    from the shoulder, with the midpoints between them: a target near the workspace's edge
+    is reached only in a narrow band of pitches (at the edge, at one), which a grid misses.
+
+    The wrist is L4 behind the tool point along the pitch: (a - L4 cos phi, b - L4 sin phi)
+    in the arm's plane, at distance R from the shoulder where a cos phi + b sin phi =
+    (a^2 + b^2 + L4^2 - R^2) / (2 L4)."""
+    L1, L2, L3, L4 = model.lengths
+    x, y, z = target
+    rho = math.hypot(x, y)
+    found: list[float] = []
+    for a in (rho - L1, -rho - L1):
+        norm = math.hypot(a, z)
+        if norm == 0.0:
+            continue
+        edges = []
+        for reach in (L2 + L3, abs(L2 - L3)):
+            k = (a * a + z * z + L4 * L4 - reach * reach) / (2.0 * L4 * norm)
+            if -1.0 <= k <= 1.0:
+                mid, half = math.atan2(z, a), math.acos(k)
+                edges += [mid - half, mid + half]
+        edges.sort()
+        found += edges + [(u + v) / 2 for u, v in itertools.pairwise(edges)]
+    return np.array(found)
+
+
+def _pitch_scan(model: ArmModel, target: tuple[float, float, float], pitches: np.ndarray,
+                ref: np.ndarray) -> tuple[np.ndarray | None, np.ndarray]:
+    """Every closed-form branch at each tool pitch at once (arrays of branch x pitch): the
+    solution within the limits nearest `ref`, or None; and per pitch the least limit
+    violation over its branches (rad; inf where no branch reaches the target)."""
+    L1, L2, L3, L4 = model.lengths
+    x, y, z = target
+    rho, yaw = math.hypot(x, y), math.atan2(y, x)
+    lo, hi = model.limits.lower_floats, model.limits.upper_floats
+    yaws = (yaw, wrap_angle(yaw + math.pi))  # front, back (turned)
+    yaw_over = np.array([[max(lo[0] - v, v - hi[0], 0.0)] for v in yaws])  # (2, 1)
+    zw = z - L4 * np.sin(pitches)  # (n,)
+    rw = np.array([[rho - L1], [-rho - L1]]) - L4 * np.cos(pitches)  # (2, n)
+    c3 = (rw * rw + zw * zw - (L2 * L2 + L3 * L3)) / (2.0 * L2 * L3)
+    reached = np.abs(c3) <= 1.0 + 1e-12
+    np.clip(c3, -1.0, 1.0, out=c3)
+    # elbow up <=> rw * sin(q3) < 0: rows (front up, back up, front down, back down)
+    up = np.where(rw >= 0.0, -1.0, 1.0) * np.sqrt(1.0 - c3 * c3)
+    s3 = np.concatenate((up, -up))
+    c3 = np.concatenate((c3, c3))
+    rw2 = np.concatenate((rw, rw))
+    q3 = np.arctan2(s3, c3)
+    q2 = (np.arctan2(zw, rw2) - np.arctan2(L3 * s3, L2 + L3 * c3) + math.pi) % _TWO_PI \
+        - math.pi
+    q4 = (pitches - q2 - q3 + math.pi) % _TWO_PI - math.pi
+    over = np.maximum.reduce([np.concatenate((yaw_over, yaw_over)) + 0.0 * q2,
+                              lo[1] - q2, q2 - hi[1], lo[2] - q3, q3 - hi[2], lo[3] - q4,
+                              q4 - hi[3]])
+    ok = np.concatenate((reached, reached))
+    violation = np.min(np.where(ok, np.maximum(over, 0.0), math.inf), axis=0)
+    ok &= over <= LIMIT_ROUNDING
+    if not ok.any():
+        return None, violation
+    rows, cols = np.nonzero(ok)
+    q1 = np.array([yaws[0], yaws[1], yaws[0], yaws[1]])[rows]
+    candidates = np.clip(np.stack((q1, q2[rows, cols], q3[rows, cols], q4[rows, cols]),
+                                  axis=1), model.limits.lower, model.limits.upper)
+    best = int(np.argmin(np.sum((candidates - ref) ** 2, axis=1)))
+    return candidates[best], violation
 
 
 #: Levenberg-Marquardt damping lambda = MU |e|^2 + LAMBDA_MIN (Sugihara's choice, tuned)
