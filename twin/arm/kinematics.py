@@ -158,13 +158,16 @@ def jacobian(model: ArmModel, q: JointsLike, check_limits: bool = True) -> np.nd
     The linear rows are the tool point's velocity; the angular rows are the joint axes:
     z0 = (0, 0, 1) for j1 and z1 = (sin q1, -cos q1, 0) for the pitch joints.
     """
-    q1 = unpack(model, q, check_limits)[0]
-    J = np.zeros((6, N_JOINTS))
-    J[:3] = jacobian_position(model, q, check_limits=False)
-    J[5, 0] = 1.0
-    J[3, 1:] = math.sin(q1)
-    J[4, 1:] = -math.cos(q1)
-    return J
+    q1, q2, q3, q4 = unpack(model, q, check_limits)
+    r, _, dr2, dr3, dr4, dz2, dz3, dz4 = planar(model, q2, q3, q4)
+    c1, s1 = math.cos(q1), math.sin(q1)
+    # one flat array from Python floats (the call overheads are the cost here), as 6 x 4
+    return np.fromiter((-s1 * r, c1 * dr2, c1 * dr3, c1 * dr4,
+                        c1 * r, s1 * dr2, s1 * dr3, s1 * dr4,
+                        0.0, dz2, dz3, dz4,
+                        0.0, s1, s1, s1,
+                        0.0, -c1, -c1, -c1,
+                        1.0, 0.0, 0.0, 0.0), float, 24).reshape(6, N_JOINTS)
 
 
 def jacobian_task(model: ArmModel, q: JointsLike, check_limits: bool = True) -> np.ndarray:
