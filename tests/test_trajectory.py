@@ -158,3 +158,22 @@ def test_time_laws_validate_and_rise_from_zero_to_one():
         TimeLaw("linear")
     with pytest.raises(InvalidInput):
         TimeLaw("trapezoid", 0.7)
+
+
+def test_the_benchmarks_rest_to_rest_bound_is_ruckigs_time_optimum():
+    """bench_cell judges the cell's moves by a closed-form seven-segment bound written apart
+    from the planner; it equals ruckig's time-optimal one-joint duration."""
+    from ruckig import InputParameter, Ruckig, Trajectory
+
+    from .bench.bench_cell import rest_to_rest
+
+    rng = np.random.default_rng(1)
+    for _ in range(200):
+        distance = float(rng.uniform(1e-3, 4.0))
+        v, a, j = (float(rng.uniform(*r)) for r in ((0.5, 3.0), (2.0, 8.0), (20.0, 80.0)))
+        given = InputParameter(1)
+        given.current_position, given.target_position = [0.0], [distance]
+        given.max_velocity, given.max_acceleration, given.max_jerk = [v], [a], [j]
+        optimum = Trajectory(1)
+        Ruckig(1).calculate(given, optimum)
+        assert rest_to_rest(distance, v, a, j) == pytest.approx(optimum.duration, abs=1e-9)

@@ -5,10 +5,11 @@ timings (every joint move a 5 s quintic, every line 3 s at constant speed) as th
 Run: `make bench` (all benchmarks) or `.venv/bin/python tests/bench/bench_cell.py [--quick]`.
 Each configuration sorts N pieces (8, 3 with --quick) from the emulated line, no injected
 failures. Every move the cell sends is recorded on its way to the twin and compared with the
-minimum time the joints' limits allow for the same start and goal (the unscaled model; the
+lower bound on any move between the same ends: the slowest joint's rest-to-rest time under its
+velocity, acceleration and jerk limits, in closed form, computed apart from the planner (the
 guarded descents, limited by the touch speed, are listed apart). A move the twin aborts (a
-following error) is reset and retried as an operator would, and counted. Target: every move
-within 5 % of that minimum.
+following error) is reset and retried as an operator would, and counted. The breakdown says
+where a cycle's time goes, phase by phase.
 """
 
 from __future__ import annotations
@@ -25,9 +26,11 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
+import itertools
+import math
+
 from tests.bench.table import print_table
-from twin.arm.line import LineTrajectory, plan_line
-from twin.arm.trajectory import JointTrajectory, Spline, plan_joint, plan_waypoints
+from twin.arm.trajectory import JointTrajectory
 from twin.cell.ledger import Ledger
 from twin.cell.sequencer import Cell
 from twin.cell.settings import CellSettings
@@ -57,16 +60,32 @@ class Recording:
         return getattr(self._twin, name)
 
 
-def minimum(plan: JointTrajectory) -> float:
-    """The shortest time the unscaled joint limits allow for the same move."""
-    if isinstance(plan, LineTrajectory):
-        near = plan.evaluate(np.array([0.0]))[0][0]
-        return plan_line(MODEL, plan.start, plan.goal, plan.pitch, plan.profile,
-                         near=near).duration
-    if isinstance(plan, Spline):
-        return plan_waypoints(MODEL, plan.waypoints).duration
+def rest_to_rest(distance: float, v: float, a: float, j: float) -> float:
+    """The shortest time (s) one joint moves `distance` (rad) from rest to rest under its
+    velocity, acceleration and jerk limits: the textbook seven-segment profile, in closed
+    form (no planner). Reaching speed u takes u/a + a/j (or 2 sqrt(u/j) when a is never
+    reached) and covers u times that, accelerating and braking together."""
+    if distance <= 0.0:
+        return 0.0
+
+    def ramp(u: float) -> float:
+        return u / a + a / j if u >= a * a / j else 2.0 * math.sqrt(u / j)
+
+    if v * ramp(v) <= distance:  # cruises at v
+        return distance / v + ramp(v)
+    peak = (math.sqrt((a / j) ** 2 + 4.0 * distance / a) - a / j) * a / 2.0
+    if peak < a * a / j:
+        peak = (distance * math.sqrt(j) / 2.0) ** (2.0 / 3.0)
+    return 2.0 * ramp(peak)
+
+
+def bound(plan: JointTrajectory) -> float:
+    """A lower bound on any move between the plan's ends under the arm's (unscaled) limits,
+    computed apart from the planner: the slowest joint's rest-to-rest time."""
     ends = plan.evaluate(np.array([0.0, plan.duration]))[0]
-    return plan_joint(MODEL, ends[0], ends[1], plan.profile).duration
+    lim = MODEL.limits
+    return max(rest_to_rest(abs(float(ends[1][k] - ends[0][k])), float(lim.velocity[k]),
+                            float(lim.acceleration[k]), float(lim.jerk[k])) for k in range(4))
 
 
 def run(pieces: int, settings: CellSettings) -> dict[str, Any]:
@@ -83,6 +102,13 @@ def run(pieces: int, settings: CellSettings) -> dict[str, Any]:
             twin.wait_for(lambda s: s.lifecycle == Lifecycle.CONNECTED
                           and s.controller == "IDLE", 30)
             cell = Cell(recording, ledger, settings)  # type: ignore[arg-type]
+            phases: list[tuple[float, str]] = []
+
+            def seen(status: Any) -> None:
+                if not phases or phases[-1][1] != status.phase.value:
+                    phases.append((time.monotonic(), status.phase.value))
+
+            cell.on_change(seen)
             started = time.monotonic()
             aborted = 0
             cell.start()
@@ -108,10 +134,14 @@ def run(pieces: int, settings: CellSettings) -> dict[str, Any]:
             twin.stop()
             ledger.close()
             emulator.close()
-    free = [(plan.duration, minimum(plan)) for plan, guard in recording.plans if guard is None]
-    ratios = [d / m for d, m in free if m > 0]
+    free = [(plan.duration, bound(plan)) for plan, guard in recording.plans if guard is None]
+    ratios = [d / m for d, m in free if m > 1e-3]
     descents = [plan.duration for plan, guard in recording.plans if guard is not None]
-    return {"cycle_median": statistics.median(cycles), "cycle_max": max(cycles),
+    spent: dict[str, float] = {}
+    for (t0, phase), (t1, _) in itertools.pairwise(phases):
+        spent[phase] = spent.get(phase, 0.0) + t1 - t0
+    return {"breakdown": {k: v / len(cycles) for k, v in spent.items()},
+            "cycle_median": statistics.median(cycles), "cycle_max": max(cycles),
             "per_minute": 60.0 * len(cycles) / wall, "moves": len(free),
             "ratio_median": statistics.median(ratios), "ratio_max": max(ratios),
             "descent_median": statistics.median(descents), "done": len(cycles),
@@ -121,25 +151,37 @@ def run(pieces: int, settings: CellSettings) -> dict[str, Any]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true")
+    parser.add_argument("--default-only", action="store_true",
+                        help="the default configuration alone (its breakdown)")
     args = parser.parse_args()
     pieces = 3 if args.quick else 8
     default = run(pieces, CellSettings())
-    full = run(pieces, CellSettings(speed=1.0))
-    seed = run(pieces, CellSettings(profile="quintic", joint_duration=5.0,
-                                    line_timing="constant", line_duration=3.0))
+    results = {f"default: minimum time at {CellSettings().speed:.0%} of the limits": default}
+    if not args.default_only:
+        results["minimum time at 100 % of the limits"] = run(pieces, CellSettings(speed=1.0))
+        results["seed timings (5 s joint, 3 s line)"] = run(pieces, CellSettings(
+            profile="quintic", joint_duration=5.0, line_timing="constant", line_duration=3.0))
     rows = []
-    for name, r in ((f"default: minimum time at {CellSettings().speed:.0%} of the limits",
-                     default), ("minimum time at 100 % of the limits", full),
-                    ("seed timings (5 s joint, 3 s line)", seed)):
+    for name, r in results.items():
         rows.append([name, str(r["done"]), f"{r['cycle_median']:.2f}", f"{r['cycle_max']:.2f}",
                      f"{r['per_minute']:.2f}", str(r["moves"]), f"{r['ratio_median']:.3f}",
                      f"{r['ratio_max']:.3f}", f"{r['descent_median']:.2f}", str(r["aborted"])])
     print_table(["configuration", "pieces", "cycle p50 s", "cycle max s", "picks/min",
-                 "moves", "move/min p50", "move/min max", "descent s", "aborted moves"], rows)
-    print(f"speed-up over the seed's timings: "
-          f"{seed['cycle_median'] / default['cycle_median']:.2f}x cycle time; target: every "
-          f"move within 5 % of its minimum: {'met' if default['ratio_max'] <= 1.05 else 'NOT met'}"
-          f" (max {default['ratio_max']:.3f})")
+                 "moves", "move/bound p50", "move/bound max", "descent s", "aborted moves"],
+                rows)
+    order = ("wait_part", "approach", "descend", "grip", "lift", "transfer", "place",
+             "release", "retreat")
+    print("\nwhere a cycle's time goes, s per piece (phase entry to the next phase's entry):")
+    print_table(["configuration", *order, "sum"], [
+        [name.split(":")[0], *(f"{r['breakdown'].get(k, 0.0):.2f}" for k in order),
+         f"{sum(r['breakdown'].get(k, 0.0) for k in order):.2f}"]
+        for name, r in results.items()])
+    seed = results.get("seed timings (5 s joint, 3 s line)")
+    if seed is not None:
+        print(f"speed-up over the seed's timings: "
+              f"{seed['cycle_median'] / default['cycle_median']:.2f}x cycle time")
+    print("move/bound: each unguarded move's duration over the slowest joint's rest-to-rest "
+          "bound at the full limits (lines follow a path, so they take longer than it)")
 
 
 if __name__ == "__main__":
