@@ -35,10 +35,26 @@ class EmulatorProcess:
                 raise LinkDown(f"the emulator did not start: {self.log.read_text()[-500:]}",
                                reason="emulator")
             time.sleep(0.02)
-        self._socket = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
-        self._socket.connect(str(self.control_path))
-        self._socket.settimeout(5.0)
+        self._socket = self._connect(deadline)
         self._buffer = b""
+
+    def _connect(self, deadline: float) -> socket.socket:
+        """The control socket; its file exists from bind() on but refuses until listen():
+        retried until `deadline`, each failed socket closed."""
+        while True:
+            client = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+            try:
+                client.connect(str(self.control_path))
+            except ConnectionRefusedError:
+                client.close()
+                if self.process.poll() is not None or time.monotonic() > deadline:
+                    self.process.kill()
+                    raise LinkDown(f"the emulator's control socket refused: "
+                                   f"{self.log.read_text()[-500:]}", reason="emulator") from None
+                time.sleep(0.02)
+                continue
+            client.settimeout(5.0)
+            return client
 
     def command(self, **command: Any) -> dict[str, Any]:
         """Send one control command (see README) and return its JSON answer."""

@@ -135,7 +135,7 @@ class Emulator:
         self._host_offset: int | None = None  # arrival - host stamp, the smallest seen, us
         self._host_raw: int | None = None  # the last host stamp (u32) ...
         self._host_us = 0  # ... and unwrapped
-        self.controller = self._new_controller()
+        self.controller: Controller | None = None  # the Python model's, while powered
         self._power_up()
         self.decoder = Decoder()
         self.master: int | None = None
@@ -167,6 +167,11 @@ class Emulator:
     def wall_us(self) -> int:
         """Real time since the emulator started, us."""
         return int((time.monotonic() - self.start) * 1e6)
+
+    def _model(self) -> Controller:
+        """The Python controller model (the firmware emulator has none)."""
+        assert self.controller is not None, "the controller model runs only while powered"
+        return self.controller
 
     def _new_controller(self) -> Controller:
         lim = self.model.limits
@@ -235,8 +240,7 @@ class Emulator:
                     break  # the process that started us is gone
             if self.vanished_until is not None and wall >= self.vanished_until:
                 self.vanished_until = None
-                self.controller = self._new_controller()  # powered up again: BOOT
-                self._power_up()
+                self._power_up()  # powered up again: BOOT
                 self.decoder = Decoder()
                 self._open_pty()
             self._serve_control()
@@ -254,7 +258,7 @@ class Emulator:
                 self._deliver(self.clock_us if i < due - 1 else None)
                 self._tick()
                 if self.master is not None and self.clock_us >= next_feedback:
-                    feedback_us = 1_000_000 // self.controller.settings.feedback_hz
+                    feedback_us = 1_000_000 // self.settings.feedback_hz
                     next_feedback = max(next_feedback + feedback_us, self.clock_us - feedback_us)
                     self._send_state()
             ticked = time.monotonic()
@@ -295,14 +299,15 @@ class Emulator:
     # -- what a controller on a chip does differently (twin/emulator/firmware.py) ------------
 
     def _power_up(self) -> None:
-        """The controller gets power (at start and after vanishing)."""
+        """The controller gets power (at start and after vanishing): it boots afresh."""
+        self.controller = self._new_controller()
 
     def _power_down(self) -> None:
         """The controller loses power (at the end)."""
 
     def controller_state(self) -> str:
         """The controller's state's name, as its last STATE frame would say."""
-        return self.controller.state.name
+        return self._model().state.name
 
     def stop(self) -> None:
         self.running = False
@@ -351,7 +356,7 @@ class Emulator:
         at this period's time; an e-stop's answer jumps the outgoing queue."""
         while self.inbox and (until_us is None or self.inbox[0][0] <= until_us):
             _, message, seq = self.inbox.popleft()
-            ack = self.controller.handle(message, seq, self.clock_us)
+            ack = self._model().handle(message, seq, self.clock_us)
             self._queue(ack, first=isinstance(message, EStop))
 
     def _inputs(self) -> Inputs:
@@ -375,7 +380,7 @@ class Emulator:
     def _tick(self) -> None:
         if not self._powered():
             return
-        controller = self.controller
+        controller = self._model()
         steps = controller.tick(self.now_us(), self._counts(), self._inputs())
         drives_on = controller.state not in (ControllerState.ESTOP, ControllerState.BOOT)
         self._drive(drives_on, controller.suction, controller.belt, steps / COUNTS_PER_RAD)
@@ -401,7 +406,7 @@ class Emulator:
         self.plant.step(target if drives_on else None)
 
     def _send_state(self) -> None:
-        c = self.controller
+        c = self._model()
         counts = self._counts().astype(int)
         _, velocity = self.plant.joint_state()
         state = State(self.now_us() % (1 << 32), tuple(int(v) for v in counts),
