@@ -118,7 +118,14 @@ def test_a_blank_goes_to_the_output_and_scrap_to_a_rack_slot(bench):
                                      - compression, abs=1e-6)
     assert place[:2] == pytest.approx(layout.output.spot, abs=1e-6)
     suction = [c.on for c in bench.twin.commands if isinstance(c, SetSuction)]
-    assert suction == [True, False, True, False]
+    assert suction == [True, False] * 2  # on at rest on the piece, off to release it
+    # the descent: fast to just above the thickest piece, then guarded
+    commands = bench.twin.commands
+    for k in (commands.index(guarded[0]), commands.index(guarded[2])):
+        fast = commands[k - 1]
+        assert isinstance(fast, RunPlan) and fast.guard_n is None
+        assert bench.end_point(fast)[2] == pytest.approx(
+            layout.belt.top + s.thickest + s.touch_margin, abs=1e-9)
     status = bench.cell.status()
     assert status.cycles == 2 and status.mode == Mode.RUNNING
     assert [(r.rack, r.slot, r.pieces) for r in status.racks][:2] == [("scrap-A", 0, 1),

@@ -177,3 +177,37 @@ def test_the_benchmarks_rest_to_rest_bound_is_ruckigs_time_optimum():
         optimum = Trajectory(1)
         Ruckig(1).calculate(given, optimum)
         assert rest_to_rest(distance, v, a, j) == pytest.approx(optimum.duration, abs=1e-9)
+
+
+def test_a_move_through_a_via_point_does_not_stop_there(model):
+    """plan_via: through the via point exactly, with position, velocity and acceleration
+    continuous there, at rest at both ends, every limit kept (sampled at 1 ms), faster than
+    the C2 spline through the same points; it pickles (the loop's process gets it)."""
+    import pickle
+
+    from twin.arm.trajectory import plan_via
+
+    start = np.array([1.5, 0.3, -1.1, -0.8])
+    via = np.array([0.0, 0.8, -1.9, -0.5])
+    goal = np.array([-1.4, 0.3, -1.0, -0.9])
+    chain = plan_via(model, start, via, goal)
+    first = chain.segments[0].duration
+    q, qd, qdd = chain.evaluate(np.array([0.0, first - 1e-9, first, first + 1e-9,
+                                          chain.duration]))
+    assert np.allclose(q[0], start, atol=1e-12) and np.allclose(q[-1], goal, atol=1e-12)
+    assert np.allclose(q[2], via, atol=1e-9)
+    assert np.allclose(qd[[0, -1]], 0.0, atol=1e-12)
+    assert abs(qd[2, 0]) > 1.0  # the yaw passes the via at speed
+    assert np.allclose(qd[1], qd[3], atol=1e-6) and np.allclose(qdd[1], qdd[3], atol=1e-3)
+    t = np.arange(0.0, chain.duration, 1e-3)
+    q, qd, qdd = chain.evaluate(t)
+    limits = model.limits
+    assert np.all(np.abs(qd) <= limits.velocity * (1 + 1e-6))
+    assert np.all(np.abs(qdd) <= limits.acceleration * (1 + 1e-6))
+    jerk = np.diff(qdd, axis=0) / 1e-3
+    assert np.all(np.abs(jerk) <= limits.jerk * 1.01)
+    assert np.all(model.within_limits(q, 1e-9))
+    spline = plan_waypoints(model, np.array([start, via, goal]))
+    assert chain.duration < spline.duration
+    again = pickle.loads(pickle.dumps(chain))
+    assert np.allclose(again.evaluate(t)[0], q, atol=1e-12)

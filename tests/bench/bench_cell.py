@@ -64,7 +64,8 @@ def rest_to_rest(distance: float, v: float, a: float, j: float) -> float:
     """The shortest time (s) one joint moves `distance` (rad) from rest to rest under its
     velocity, acceleration and jerk limits: the textbook seven-segment profile, in closed
     form (no planner). Reaching speed u takes u/a + a/j (or 2 sqrt(u/j) when a is never
-    reached) and covers u times that, accelerating and braking together."""
+    reached) and covers u times that, accelerating and braking together; j = inf gives the
+    velocity/acceleration (trapezoid) bound."""
     if distance <= 0.0:
         return 0.0
 
@@ -81,11 +82,14 @@ def rest_to_rest(distance: float, v: float, a: float, j: float) -> float:
 
 def bound(plan: JointTrajectory) -> float:
     """A lower bound on any move between the plan's ends under the arm's (unscaled) limits,
-    computed apart from the planner: the slowest joint's rest-to-rest time."""
+    computed apart from the planner: the slowest joint's rest-to-rest time, jerk-limited for
+    a jerk-limited plan (ruckig's), under velocity and acceleration alone for the others (a
+    trapezoid's jerk is unbounded)."""
     ends = plan.evaluate(np.array([0.0, plan.duration]))[0]
     lim = MODEL.limits
+    jerk = lim.jerk if plan.profile == "jerk" else np.full(4, math.inf)
     return max(rest_to_rest(abs(float(ends[1][k] - ends[0][k])), float(lim.velocity[k]),
-                            float(lim.acceleration[k]), float(lim.jerk[k])) for k in range(4))
+                            float(lim.acceleration[k]), float(jerk[k])) for k in range(4))
 
 
 def run(pieces: int, settings: CellSettings) -> dict[str, Any]:

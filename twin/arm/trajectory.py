@@ -145,11 +145,14 @@ class PointToPoint(JointTrajectory):
 
 @dataclass(frozen=True, eq=False)
 class JerkLimited(JointTrajectory):
-    """ruckig's time-optimal, jerk-limited, time-synchronised motion, rest to rest."""
+    """ruckig's time-optimal, jerk-limited, time-synchronised motion, from rest (or from
+    start_velocity) to rest (or to goal_velocity), rad/s."""
 
     start: np.ndarray
     goal: np.ndarray
     plan: ruckig.Trajectory = field(repr=False)
+    start_velocity: np.ndarray | None = None
+    goal_velocity: np.ndarray | None = None
 
     @property
     def profile(self) -> str:
@@ -157,13 +160,43 @@ class JerkLimited(JointTrajectory):
 
     def __reduce__(self) -> tuple[object, ...]:
         """ruckig's Trajectory does not pickle: re-plan (deterministic) from the inputs."""
-        return (_replan_jerk, (self.model, self.start, self.goal, self.duration))
+        return (_replan_jerk, (self.model, self.start, self.goal, self.duration,
+                               self.start_velocity, self.goal_velocity))
 
     def evaluate(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         times = np.clip(np.asarray(t, dtype=float), 0.0, self.duration)
         rows = [self.plan.at_time(float(ti)) for ti in times]
         q, qd, qdd = (np.array([row[k] for row in rows]).reshape(len(times), N_JOINTS)
                       for k in range(3))
+        return q, qd, qdd
+
+
+@dataclass(frozen=True, eq=False)
+class JerkChain(JointTrajectory):
+    """Jerk-limited segments one after the other, each starting at its predecessor's end
+    position and velocity: a move through via points without stopping at them."""
+
+    segments: tuple[JerkLimited, ...]
+
+    @property
+    def profile(self) -> str:
+        return "jerk"
+
+    @property
+    def waypoints(self) -> np.ndarray:
+        """The start, the via points and the goal (K, 4) rad."""
+        return np.array([self.segments[0].start, *(seg.goal for seg in self.segments)])
+
+    def evaluate(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        times = np.clip(np.asarray(t, dtype=float), 0.0, self.duration)
+        ends = np.cumsum([seg.duration for seg in self.segments])
+        index = np.minimum(np.searchsorted(ends, times, side="right"), len(ends) - 1)
+        q, qd, qdd = (np.empty((len(times), N_JOINTS)) for _ in range(3))
+        for k, seg in enumerate(self.segments):
+            mine = index == k
+            if mine.any():
+                offset = ends[k] - seg.duration
+                q[mine], qd[mine], qdd[mine] = seg.evaluate(times[mine] - offset)
         return q, qd, qdd
 
 
@@ -269,16 +302,17 @@ def plan_joint(
     return PointToPoint(model, wanted or t_min, q0, q1, law)
 
 
-def _plan_jerk(model: ArmModel, q0: np.ndarray, q1: np.ndarray,
-               duration: float | None) -> JerkLimited:
+def _plan_jerk(model: ArmModel, q0: np.ndarray, q1: np.ndarray, duration: float | None,
+               v0: np.ndarray | None = None, v1: np.ndarray | None = None) -> JerkLimited:
     # ruckig 0.19 fails ("error in step 1") exactly on some profile boundaries, e.g. a move
     # of 2 amax^3 / jmax^2 (0.1 rad for j3): a jerk limit lower by one part in a million
     # steps off the boundary and stays within the limits.
     for jerk_scale in (1.0, 1.0 - 1e-6):
         inp = ruckig.InputParameter(N_JOINTS)
         inp.current_position, inp.target_position = q0.tolist(), q1.tolist()
-        inp.current_velocity = inp.current_acceleration = [0.0] * N_JOINTS
-        inp.target_velocity = inp.target_acceleration = [0.0] * N_JOINTS
+        inp.current_acceleration = inp.target_acceleration = [0.0] * N_JOINTS
+        inp.current_velocity = [0.0] * N_JOINTS if v0 is None else v0.tolist()
+        inp.target_velocity = [0.0] * N_JOINTS if v1 is None else v1.tolist()
         inp.max_velocity = model.limits.velocity.tolist()
         inp.max_acceleration = model.limits.acceleration.tolist()
         inp.max_jerk = (model.limits.jerk * jerk_scale).tolist()
@@ -298,17 +332,36 @@ def _plan_jerk(model: ArmModel, q0: np.ndarray, q1: np.ndarray,
         raise TrajectoryRefused(
             f"a jerk-limited move of {duration:.6g} s breaks the joints' limits; the shortest "
             f"is {plan.duration:.6g} s", reason="jerk_limit")
-    return JerkLimited(model, float(plan.duration), q0, q1, plan)
+    return JerkLimited(model, float(plan.duration), q0, q1, plan, v0, v1)
 
 
-def _replan_jerk(model: ArmModel, q0: np.ndarray, q1: np.ndarray,
-                 duration: float) -> JerkLimited:
+def _replan_jerk(model: ArmModel, q0: np.ndarray, q1: np.ndarray, duration: float,
+                 v0: np.ndarray | None = None, v1: np.ndarray | None = None) -> JerkLimited:
     """The same jerk-limited plan again (for unpickling); ruckig is asked for a minimum
     duration only when the plan was stretched beyond its shortest."""
-    plan = _plan_jerk(model, q0, q1, None)
+    plan = _plan_jerk(model, q0, q1, None, v0, v1)
     if duration > plan.duration * (1.0 + LIMIT_SLACK):
-        plan = _plan_jerk(model, q0, q1, duration)
+        plan = _plan_jerk(model, q0, q1, duration, v0, v1)
     return plan
+
+
+def plan_via(model: ArmModel, start: np.ndarray, via: np.ndarray,
+             goal: np.ndarray) -> JerkChain:
+    """A jerk-limited move from rest at `start` through `via` to rest at `goal` (rad) that
+    does not stop at the via point: a joint that keeps its direction there passes it at the
+    speed it could reach from rest over the shorter of its two legs (at most its limit),
+    sqrt(a d) within the velocity limit; a joint that turns back there passes it at rest."""
+    q0, qv, q1 = (model.check_joints(q, what=w) for q, w in
+                  ((start, "start"), (via, "via"), (goal, "goal")))
+    first, second = qv - q0, q1 - qv
+    keeps = np.sign(first) * np.sign(second) > 0
+    speed = np.minimum(np.sqrt(model.limits.acceleration * np.minimum(np.abs(first),
+                                                                      np.abs(second))),
+                       model.limits.velocity)
+    passing = np.where(keeps, np.sign(first) * speed * (1.0 - 1e-6), 0.0)
+    legs = (_plan_jerk(model, q0, qv, None, None, passing),
+            _plan_jerk(model, qv, q1, None, passing, None))
+    return JerkChain(model, legs[0].duration + legs[1].duration, legs)
 
 
 def _spline_velocities(knots: np.ndarray, points: np.ndarray) -> np.ndarray:

@@ -205,6 +205,11 @@ class PieceCycle:
                     self._missing(part, attempts)
                     return None
                 self.cell.enter(Phase.DESCEND)
+                guarded_from = belt.top + s.thickest + s.touch_margin
+                if s.line_duration is None and guarded_from < approach[2]:
+                    self.mover.line((x, y, guarded_from))  # nothing thicker lies there
+                # (the suction comes on at rest only: sealing pulls the bellows down, and
+                # with the arm still moving that pressed 30 N on the piece in a test)
                 touch = self.mover.line((x, y, belt.top - s.overtravel), s.touch_speed,
                                         guard=s.touch_force)
                 touched = touch is not None and touch.outcome == Outcome.TOUCHED

@@ -3,8 +3,9 @@ and run to its end; a move the twin fails on the way is the operator's to reset,
 planned again from where the arm stopped.
 
     joint_to  the time-optimal joint move to the cup-down pose over a point
-    transfer  the same with a piece held; pulled in towards the base when the shadow says
-              the direct way would take the piece into the cell
+    transfer  the same with a piece held; through a pose pulled in towards the base, without
+              stopping there, when the shadow says the direct way would take the piece
+              into the cell
     line      a straight line of the lip, cup down: minimum time, or guarded at a speed
 """
 
@@ -20,7 +21,7 @@ from ..arm.ik import ik_closed_form
 from ..arm.kinematics import tool_pitch, tool_point
 from ..arm.line import plan_line
 from ..arm.model import ArmModel
-from ..arm.trajectory import JointTrajectory, plan_joint, plan_waypoints
+from ..arm.trajectory import JointTrajectory, plan_joint, plan_via, plan_waypoints
 from ..errors import ArmtwinError, Conflict, LinkTimeout, TrajectoryRefused
 from ..layout import CellLayout
 from ..record.faults import FaultSpec
@@ -117,24 +118,40 @@ class Mover:
     def transfer(self, point: tuple[float, float, float],
                  payload: Payload) -> MotionStatus | None:
         """The time-optimal joint move with the piece; if the shadow finds the piece would
-        hit the cell, a spline through a pose pulled in towards the base instead."""
+        hit the cell, a move through a pose pulled in towards the base: jerk-limited without
+        stopping there (plan_via), else a spline through it."""
         try:
             return self.joint_to(point, payload)
         except MoveFailed as exc:
             if not isinstance(exc.__cause__, TrajectoryRefused):
                 raise
+        s = self.settings
 
-        def make(start: np.ndarray) -> JointTrajectory:
+        def pulled(start: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
             goal = ik_closed_form(self.model, point, DOWN, near=start).joints
             middle = start + 0.5 * (goal - start)
             x, y, _ = tool_point(self.model, middle, check_limits=False)
             r = math.hypot(x, y)
-            scale = min(1.0, self.settings.retract_radius / r) if r > 0 else 1.0
-            pulled = (x * scale, y * scale, point[2])
-            via = ik_closed_form(self.model, pulled, DOWN, near=middle).joints
+            scale = min(1.0, s.retract_radius / r) if r > 0 else 1.0
+            via = ik_closed_form(self.model, (x * scale, y * scale, point[2]), DOWN,
+                                 near=middle).joints
+            return via, goal
+
+        def chained(start: np.ndarray) -> JointTrajectory:
+            via, goal = pulled(start)
+            return plan_via(self.model, start, via, goal)
+
+        def spline(start: np.ndarray) -> JointTrajectory:
+            via, goal = pulled(start)
             return plan_waypoints(self.model, np.array([start, via, goal]))
 
-        return self._moving(make, payload=payload)
+        if s.joint_duration is None:  # (fixed move times: the spline, as the seed's)
+            try:
+                return self._moving(chained, payload=payload)
+            except MoveFailed as exc:
+                if not isinstance(exc.__cause__, TrajectoryRefused):
+                    raise
+        return self._moving(spline, payload=payload)
 
     def line(self, point: tuple[float, float, float], speed: float | None = None,
              guard: float | None = None, payload: Payload | None = None) -> MotionStatus | None:

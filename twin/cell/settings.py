@@ -11,8 +11,9 @@ class CellSettings:
 
     speed: moves are planned minimum-time at this fraction of the joints' limits (exact time
     scaling: 1 / speed as long), the drives' headroom to follow them;
-    approach_clearance: the lip's height above the belt before the descent (above the
-    thickest piece); transfer_z: the lip's height for moves between stations; retract_radius:
+    approach_clearance: the lip's height above the belt at the end of the approach;
+    thickest: the thickest piece the line cuts (m): the descent runs fast to touch_margin
+    above it and guarded from there; transfer_z: the lip's height for moves between stations; retract_radius:
     how far from the base axis a transfer passes when the direct way would take the piece
     into the cell's objects; overtravel:
     how far below the belt's top the descent aims (it ends on touch long before);
@@ -30,6 +31,8 @@ class CellSettings:
 
     speed: float = 0.96
     approach_clearance: float = 0.04
+    thickest: float = 0.02
+    touch_margin: float = 0.005
     transfer_z: float = 0.10
     retract_radius: float = 0.6
     overtravel: float = 0.004
@@ -41,7 +44,7 @@ class CellSettings:
     search_offset: float = 0.02
     retries: int = 4
     place_gap: float = 0.002
-    place_guarded: float = 0.01
+    place_guarded: float = 0.005
     released_kpa: float = -30.0
     profile: str = "jerk"
     line_timing: str = "trapezoid"
