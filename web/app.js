@@ -240,8 +240,12 @@ function showState(s) {
   $("pitch").textContent = s.pitch.toFixed(3);
   if (s.motion) {
     const m = s.motion;
-    $("motion").textContent = `#${m.id} ${m.outcome} ${m.elapsed.toFixed(2)} / ` +
-      `${m.duration.toFixed(2)} s${m.reason ? ": " + m.reason : ""}`;
+    // a motion that pressed on something it was not planned to touch says so, loudly,
+    // even when it reached its goal ("succeeded" alone misled an operator at 13 N)
+    $("motion").textContent = `#${m.id} ${m.outcome}${m.warning ? " with a warning" : ""} ` +
+      `${m.elapsed.toFixed(2)} / ${m.duration.toFixed(2)} s` +
+      `${m.reason ? ": " + m.reason : ""}${m.warning ? ": " + m.warning : ""}`;
+    $("motion").className = m.warning ? "warning" : "";
   }
   const list = $("faults");
   list.innerHTML = "";

@@ -13,9 +13,9 @@ class CellSettings:
     scaling: 1 / speed as long), the drives' headroom to follow them;
     approach_clearance: the lip's height above the belt at the end of the approach;
     thickest: the thickest piece the line cuts (m): the descent runs fast to touch_margin
-    above it and guarded from there; transfer_z: the lip's height for moves between stations; retract_radius:
-    how far from the base axis a transfer passes when the direct way would take the piece
-    into the cell's objects; overtravel:
+    above it and guarded from there; transfer_z: the lip's height for moves between
+    stations; retract_radius: how far from the base axis a transfer passes when the direct
+    way would take the piece into the cell's objects; overtravel:
     how far below the belt's top the descent aims (it ends on touch long before);
     touch_speed / touch_force: the guarded descent; settle: wait before judging the vacuum;
     grip_timeout / release_timeout: how long the vacuum may take; search_offset: how far
