@@ -19,10 +19,11 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
-def serve_for_tests(data: Path, admin: str, *args: str
+def serve_for_tests(data: Path, admin: str, *args: str, port: int | None = None
                     ) -> Iterator[tuple[str, int, Path]]:
-    """Yields (base URL, port, data folder) once /health answers 200; stops it after."""
-    port = free_port()
+    """Yields (base URL, port, data folder) once /health answers 200; stops it after.
+    `port`: the API's (default: a free one), e.g. to start a server again where it was."""
+    port = port or free_port()
     env = {**os.environ, "ARMTWIN_ADMIN_TOKEN": admin, "ARMTWIN_DATA_DIR": str(data)}
     log_path = data / "server.log"
     with log_path.open("w") as log:

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import re
 import shutil
+import time
 from pathlib import Path
 
 import httpx
@@ -14,7 +15,7 @@ import pytest
 from PIL import Image
 from playwright.sync_api import expect, sync_playwright
 
-from .served import serve_for_tests
+from .served import free_port, serve_for_tests
 
 ADMIN = "dashboard-admin-token-0123456789"
 CHROMIUM = "/usr/bin/chromium"
@@ -36,7 +37,8 @@ def browser_page(tmp_path_factory):
                                   "--cell-speed", "0.6"):
         with sync_playwright() as playwright:
             browser = playwright.chromium.launch(executable_path=CHROMIUM, args=FLAGS)
-            page = browser.new_page(viewport={"width": 1280, "height": 900})
+            # (a context of its own, so that a test can open a second tab beside the page)
+            page = browser.new_context(viewport={"width": 1280, "height": 900}).new_page()
             yield served[0], page
             browser.close()
 
@@ -183,6 +185,38 @@ def test_login_form_and_bad_token(browser_page):
     context.close()
 
 
+def test_control_is_kept_with_the_page_in_a_background_tab_and_its_loss_is_loud(
+        browser_page):
+    """The page holds the lease (10 s, renewed every ~3 s by its worker's timer) while
+    another tab is in front for longer than a lease lifetime; when the lease is taken away
+    it says so in a banner. (Headless Chromium keeps every tab "visible", so the background
+    tab's slowed timers, which the worker's timer escapes, are not reproduced here.)"""
+    base, page = browser_page
+    api = httpx.Client(base_url=f"{base}/api/v1", headers={"Authorization": f"Bearer {ADMIN}"})
+    page.goto(f"{base}/?token={ADMIN}")
+    expect(page.locator("#app")).to_be_visible()
+    page.evaluate("document.getElementById('view').src = 'about:blank'")
+    page.click("#take")
+    expect(page.locator("#lease")).to_have_text("admin", timeout=10000)
+    other = page.context.new_page()
+    other.goto(f"{base}/api/v1/health")
+    other.bring_to_front()
+    deadline = time.monotonic() + 12
+    while time.monotonic() < deadline:  # beyond a lease lifetime, checked from outside
+        assert api.get("/lease").json()["holder"] == "admin"
+        time.sleep(1)
+    page.bring_to_front()
+    other.close()
+    assert page.locator("#lease-lost").is_hidden()
+    lease = page.locator("#lease").get_attribute("data-lease")
+    assert api.delete(f"/lease/{lease}").status_code == 204  # taken away (released for it)
+    expect(page.locator("#lease-lost")).to_be_visible(timeout=10000)
+    page.screenshot(path=ARTIFACTS / "lease-lost.png")
+    page.click("#take")
+    expect(page.locator("#lease-lost")).to_be_hidden(timeout=10000)
+    api.close()
+
+
 def test_the_3d_view_draws_the_robot_and_the_cell(browser_page):
     base, page = browser_page
     view = httpx.get(f"{base}/api/v1/view", headers={"Authorization": f"Bearer {ADMIN}"},
@@ -198,3 +232,43 @@ def test_the_3d_view_draws_the_robot_and_the_cell(browser_page):
     with Image.open(shot) as image:
         colours = image.convert("RGB").resize((225, 175)).getcolors(maxcolors=1 << 16)
     assert colours is not None and len(colours) > 200, "the 3D view is blank"
+
+
+def test_a_lost_server_is_shown_over_everything_within_a_second_and_recovers(
+        tmp_path_factory, browser_page):
+    """The server stops: within 1 s the page says so in a banner over everything, greys its
+    values and disables every control but the e-stop; the server comes back on the same
+    port: the page reconnects by itself and the controls return."""
+    data = tmp_path_factory.mktemp("offline")
+    port = free_port()
+    first = serve_for_tests(data, ADMIN, "--holed", "0", port=port)
+    base, _, _ = next(first)
+    context = browser_page[1].context.browser.new_context(
+        viewport={"width": 1280, "height": 900})
+    page = context.new_page()
+    try:
+        page.goto(f"{base}/?token={ADMIN}")
+        expect(page.locator("#lifecycle")).to_have_text("connected", timeout=20000)
+        page.evaluate("document.getElementById('view').src = 'about:blank'")
+        assert page.locator("#offline").is_hidden()
+        assert page.locator("#enable").is_enabled()
+        stopped = page.evaluate("Date.now()")
+        first.close()  # the server stops (its process ends)
+        expect(page.locator("#offline")).to_be_visible(timeout=5000)
+        shown = int(page.locator("#offline").get_attribute("data-since"))
+        assert shown - stopped < 1000, shown - stopped
+        page.screenshot(path=ARTIFACTS / "offline.png")
+        assert page.locator("#lifecycle").inner_text() == "-"
+        for control in ("#take", "#enable", "#stop", "#reset", "#cell-start"):
+            assert page.locator(control).is_disabled(), control
+        assert page.locator("#estop").is_enabled()
+        again = serve_for_tests(data, ADMIN, "--holed", "0", port=port)
+        next(again)
+        try:
+            expect(page.locator("#offline")).to_be_hidden(timeout=20000)
+            expect(page.locator("#lifecycle")).to_have_text("connected", timeout=10000)
+            assert page.locator("#enable").is_enabled()
+        finally:
+            again.close()
+    finally:
+        context.close()

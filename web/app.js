@@ -21,7 +21,6 @@ const JOINTS = ["j1", "j2", "j3", "j4"];
 const JOG_RENEW_MS = 100; // well inside the 200 ms deadman
 let token = null;
 let lease = null;
-let leaseTimer = null;
 let jogTimer = null;
 let socket = null;
 
@@ -64,16 +63,29 @@ async function act(what, fn) {
 }
 
 // -- the control lease: taken on request, renewed while held ------------------------------
+// renewals are paced by a worker (ticker.js): a background tab's own timers are slowed
+const ticker = new Worker("ticker.js");
+ticker.onmessage = () => {
+  if (lease === null) return;
+  call("PUT", `/lease/${lease}`).catch(() => leaseLost());
+};
+
+/** Losing control is loud: a banner until control is taken again. */
+function leaseLost() {
+  lease = null;
+  delete $("lease").dataset.lease;
+  ticker.postMessage(0);
+  $("lease-lost").hidden = false;
+  say("you no longer have control of the arm: take control again", true);
+}
+
 async function takeControl() {
   /** @type {LeaseModel} */
   const got = await call("POST", "/lease");
   lease = got.id;
-  clearInterval(leaseTimer);
-  leaseTimer = setInterval(() => call("PUT", `/lease/${lease}`).catch(() => {
-    lease = null;
-    clearInterval(leaseTimer);
-    say("the control lease was lost", true);
-  }), Math.max(1000, (got.expires_in * 1000) / 3));
+  $("lease").dataset.lease = got.id; // (what the tests read; the page's own capability)
+  $("lease-lost").hidden = true;
+  ticker.postMessage(Math.max(1000, (got.expires_in * 1000) / 3));
 }
 
 // -- jogging: hold to run; release, leaving the button, blur or a lost socket stop it ----
@@ -351,21 +363,67 @@ function showEvents(rows) {
   while (list.children.length > 50) list.lastChild.remove();
 }
 
+// -- the connection: loud when lost, back by itself -----------------------------------------
+const SILENT_MS = 1000; // the state topic comes at 10 Hz: a second of silence is a lost link
+let lastMessage = 0;
+/** @type {boolean | null} null until the first message or the first loss */
+let online = null;
+let retryMs = 500;
+
+/** Online: values live, controls as their own state says. Offline: a banner over the page,
+ * values greyed and blanked, every control but the e-stop disabled.
+ * @param {boolean} now */
+function setOnline(now) {
+  if (now === online) return;
+  online = now;
+  document.body.classList.toggle("offline", !now);
+  $("offline").hidden = now;
+  if (!now) $("offline").dataset.since = String(Date.now());
+  for (const button of document.querySelectorAll("#app button")) {
+    const b = /** @type {HTMLButtonElement} */ (button);
+    if (!now) {
+      b.dataset.wasDisabled = String(b.disabled);
+      b.disabled = true;
+    } else if (b.dataset.wasDisabled !== undefined) {
+      b.disabled = b.dataset.wasDisabled === "true";
+      delete b.dataset.wasDisabled;
+    }
+  }
+  if (!now) {
+    stopJog(false);
+    for (const id of ["lifecycle", "controller", "lease"]) $(id).textContent = "-";
+    $("link").textContent = "dashboard disconnected";
+  }
+}
+
+setInterval(() => {
+  if (online && Date.now() - lastMessage > SILENT_MS) {
+    setOnline(false); // open but silent: as good as lost
+    if (socket) socket.close();
+  }
+}, 250);
+
 function connect() {
   const scheme = location.protocol === "https:" ? "wss" : "ws";
-  socket = new WebSocket(`${scheme}://${location.host}${API}/telemetry?token=${token}`);
-  socket.onopen = () => socket.send(JSON.stringify({ subscribe: ["state", "cell", "events"],
+  const ws = new WebSocket(`${scheme}://${location.host}${API}/telemetry?token=${token}`);
+  socket = ws;
+  ws.onopen = () => ws.send(JSON.stringify({ subscribe: ["state", "cell", "events"],
     rate_hz: 10 }));
-  socket.onmessage = (event) => {
+  ws.onmessage = (event) => {
+    lastMessage = Date.now();
+    retryMs = 500;
+    setOnline(true);
     const message = JSON.parse(event.data);
     if (message.topic === "state") showState(message.data);
     if (message.topic === "cell") showCell(message.data);
     if (message.topic === "events") showEvents(message.data);
   };
-  socket.onclose = () => {
-    stopJog();
-    $("link").textContent = "dashboard disconnected";
-    setTimeout(connect, 1000);
+  ws.onclose = () => {
+    if (socket !== ws) return; // an old socket, replaced already
+    socket = null;
+    setOnline(false);
+    setTimeout(connect, retryMs); // back off: 0.5, 1, 2, 4, 5, 5 ... s
+    retryMs = Math.min(2 * retryMs, 5000);
   };
 }
 

@@ -7,6 +7,10 @@ duration, T is the shortest that keeps every joint within its velocity and accel
 with V = min_j vmax_j / |dq_j| and A = min_j amax_j / |dq_j| (the unit path's speed and
 acceleration budgets), T = max(peak_rate / V, sqrt(peak_curvature / A)); the trapezoid picks
 its blend to be time-optimal. The `jerk` profile is ruckig's time-optimal jerk-limited motion.
+
+Long (~450 lines) for a reason: every kind of joint trajectory (time law, jerk-limited,
+jerk-limited through via points, spline) shares the one base class, the sampling and the
+limit budgets here, and the planners' one entry, plan_joint.
 """
 
 from __future__ import annotations

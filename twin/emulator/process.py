@@ -3,6 +3,7 @@ starts when no serial port is given, and what the tests and benchmarks run again
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import socket
@@ -23,6 +24,9 @@ class EmulatorProcess:
         self.link = folder / "ttyARM"
         self.control_path = folder / "emulator.sock"
         self.log = folder / "emulator.log"
+        for stale in (self.link, self.control_path):  # a killed emulator's: not this one's
+            with contextlib.suppress(FileNotFoundError):
+                stale.unlink()
         with self.log.open("w") as log:
             self.process = subprocess.Popen(
                 [sys.executable, "-m", "twin.cli", "emulate", "--link", str(self.link),
