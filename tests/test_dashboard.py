@@ -217,6 +217,57 @@ def test_control_is_kept_with_the_page_in_a_background_tab_and_its_loss_is_loud(
     api.close()
 
 
+def test_releasing_a_jog_wins_over_a_renewal_still_in_flight(browser_page):
+    """Every jog renewal is held 150 ms on its way to the server (a slow link, inside the
+    200 ms deadman): the one in flight when the button is let go reaches the server before
+    the stop, so once the stop is answered the arm stays stopped (a stop overtaken by that
+    renewal restarted the jog for another deadman)."""
+    base, page = browser_page
+    page.goto(f"{base}/?token={ADMIN}")
+    expect(page.locator("#app")).to_be_visible()
+    page.evaluate("document.getElementById('view').src = 'about:blank'")
+    page.click("#take")
+    expect(page.locator("#lease")).to_have_text("admin", timeout=10000)
+    expect(page.locator("#lifecycle")).not_to_have_text("-", timeout=10000)
+    if page.locator("#lifecycle").inner_text() != "enabled":
+        page.click("#enable")
+    expect(page.locator("#lifecycle")).to_have_text("enabled", timeout=10000)
+    stops: list[str] = []
+    order: list[str] = []  # the wire's order: a stop sent, a renewal answered
+    page.on("request", lambda r: order.append("stop sent") if "/motion/stop" in r.url else None)
+    page.on("requestfinished",
+            lambda request: stops.append(request.url) if "/motion/stop" in request.url else None)
+    page.on("requestfinished",
+            lambda r: order.append("jog answered") if "/motion/jog" in r.url else None)
+
+    def slow(route):
+        time.sleep(0.15)
+        route.continue_()
+
+    page.route("**/api/v1/motion/jog", slow)
+    try:
+        page.locator("#jog-j1-minus").hover()
+        page.mouse.down()
+        expect(page.locator("#lifecycle")).to_have_text("jogging", timeout=5000)
+        page.wait_for_timeout(600)
+        page.mouse.up()
+        for _ in range(50):  # the stop goes out after the renewal in flight, and is answered
+            if stops:
+                break
+            page.wait_for_timeout(100)
+        assert stops, "no stop was sent"
+        # no renewal reached the server after the stop went out
+        assert "jog answered" not in order[order.index("stop sent"):], order[-6:]
+        expect(page.locator("#lifecycle")).to_have_text("enabled", timeout=5000)
+        seen = set()
+        for _ in range(15):  # 1.5 s: longer than a renewal's delay plus the deadman
+            seen.add(page.locator("#lifecycle").inner_text())
+            page.wait_for_timeout(100)
+        assert seen == {"enabled"}, seen
+    finally:
+        page.unroute("**/api/v1/motion/jog")
+
+
 def test_the_3d_view_draws_the_robot_and_the_cell(browser_page):
     base, page = browser_page
     view = httpx.get(f"{base}/api/v1/view", headers={"Authorization": f"Bearer {ADMIN}"},

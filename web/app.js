@@ -89,9 +89,25 @@ async function takeControl() {
 }
 
 // -- jogging: hold to run; release, leaving the button, blur or a lost socket stop it ----
+// Release always wins: renewals and the stop go out one after the other on one chain, so a
+// renewal still in flight when the button is let go is answered before the stop is sent,
+// and the server can never take it after the stop (and jog on for its deadman). On a link
+// slower than the 200 ms deadman the renewals then fall behind and the jog stops: safe.
+/** @type {Promise<unknown>} */
+let jogChain = Promise.resolve();
+let jogHeld = 0; // the hold's number: a renewal queued for an earlier hold is dropped
+
+/** @param {() => Promise<unknown>} request */
+function onJogChain(request) {
+  jogChain = jogChain.then(request, request);
+  return jogChain;
+}
+
 function startJog(mode, velocity) {
   stopJog(false);
-  const renew = () => call("POST", "/motion/jog", { mode, velocity })
+  const hold = ++jogHeld;
+  const renew = () => onJogChain(() => hold !== jogHeld ? Promise.resolve()
+    : call("POST", "/motion/jog", { mode, velocity }))
     .catch((error) => { say(`jog: ${error.message}`, true); stopJog(true); });
   renew();
   jogTimer = setInterval(renew, JOG_RENEW_MS);
@@ -101,7 +117,8 @@ function stopJog(send = true) {
   if (jogTimer === null) return;
   clearInterval(jogTimer);
   jogTimer = null;
-  if (send) call("POST", "/motion/stop").catch(() => {});
+  jogHeld++; // renewals still queued for this hold are dropped
+  if (send) onJogChain(() => call("POST", "/motion/stop")).catch(() => {});
 }
 
 function buildJoints() {
