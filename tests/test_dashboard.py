@@ -185,6 +185,16 @@ def test_login_form_and_bad_token(browser_page):
     context.close()
 
 
+def in_control(page, base: str) -> None:
+    """The dashboard opened afresh (the 3D view unloaded: it renders WebGL in software, ~1.2
+    of the 2 cores) and control taken."""
+    page.goto(f"{base}/?token={ADMIN}")
+    expect(page.locator("#app")).to_be_visible()
+    page.evaluate("document.getElementById('view').src = 'about:blank'")
+    page.click("#take")
+    expect(page.locator("#lease")).to_have_text("admin", timeout=10000)
+
+
 def test_control_is_kept_with_the_page_in_a_background_tab_and_its_loss_is_loud(
         browser_page):
     """The page holds the lease (10 s, renewed every ~3 s by its worker's timer) while
@@ -193,11 +203,7 @@ def test_control_is_kept_with_the_page_in_a_background_tab_and_its_loss_is_loud(
     tab's slowed timers, which the worker's timer escapes, are not reproduced here.)"""
     base, page = browser_page
     api = httpx.Client(base_url=f"{base}/api/v1", headers={"Authorization": f"Bearer {ADMIN}"})
-    page.goto(f"{base}/?token={ADMIN}")
-    expect(page.locator("#app")).to_be_visible()
-    page.evaluate("document.getElementById('view').src = 'about:blank'")
-    page.click("#take")
-    expect(page.locator("#lease")).to_have_text("admin", timeout=10000)
+    in_control(page, base)
     other = page.context.new_page()
     other.goto(f"{base}/api/v1/health")
     other.bring_to_front()
@@ -223,11 +229,7 @@ def test_releasing_a_jog_wins_over_a_renewal_still_in_flight(browser_page):
     the stop, so once the stop is answered the arm stays stopped (a stop overtaken by that
     renewal restarted the jog for another deadman)."""
     base, page = browser_page
-    page.goto(f"{base}/?token={ADMIN}")
-    expect(page.locator("#app")).to_be_visible()
-    page.evaluate("document.getElementById('view').src = 'about:blank'")
-    page.click("#take")
-    expect(page.locator("#lease")).to_have_text("admin", timeout=10000)
+    in_control(page, base)
     expect(page.locator("#lifecycle")).not_to_have_text("-", timeout=10000)
     if page.locator("#lifecycle").inner_text() != "enabled":
         page.click("#enable")

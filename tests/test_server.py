@@ -16,9 +16,10 @@ from websockets.exceptions import InvalidStatus
 from websockets.sync.client import connect
 
 from twin.arm.ik import ik_closed_form
-from twin.arm.kinematics import tool_point
+from twin.arm.kinematics import jacobian_position, tool_point
 from twin.cli import SEED_P2, SEED_P3, SEED_PITCH
 from twin.description import load_model
+from twin.link.protocol import COUNTS_PER_RAD
 
 from .served import serve_for_tests, wait_for
 
@@ -249,7 +250,18 @@ def test_execute_the_seed_line_then_estop_and_reset(server, tokens):
         api.headers["X-Lease"] = api.post("/lease").json()["id"]  # re-acquire: still ours
         done = wait_state(api, lambda s: s["motion"]["id"] == motion_id
                           and s["motion"]["outcome"] == "succeeded")
-        assert np.linalg.norm(np.array(done["tool"]) - SEED_P3) < 1e-3
+        # "succeeded" is the goal tolerance reached (0.002 rad a joint) at rest; the hold
+        # then settles each drive within its 1-count deadband: 0.93 mm at the tool at most,
+        # one count a joint through the Jacobian (1.0476 mm was seen once at the moment of
+        # success)
+        time.sleep(0.5)
+        settled = state(api)
+        q = np.array(settled["q"])
+        worst = float(np.sum(np.linalg.norm(jacobian_position(MODEL, q), axis=0))
+                      / COUNTS_PER_RAD)
+        assert worst < 1e-3
+        assert np.linalg.norm(np.array(settled["tool"]) - SEED_P3) < 1e-3, (done["tool"],
+                                                                            settled["tool"])
         with client(base, tokens["viewer"]) as viewer:  # any role may stop
             assert viewer.post("/motion/estop").json()["result"] == "estop"
         faulted = wait_state(api, lambda s: s["lifecycle"] == "estop")
