@@ -71,13 +71,11 @@ def openapi(argv: Sequence[str]) -> int:
     """Print the OpenAPI document of the app `armtwin serve` would run (nothing started)."""
     twin_cli.Parser(prog="armtwin openapi", description=SERVER_COMMANDS["openapi"]
                     ).parse_args(argv)
-    import tempfile
-
     from .app import create_app
     from .settings import Settings
 
-    with tempfile.TemporaryDirectory() as data:
-        document = create_app(Settings.load([], {"ARMTWIN_DATA": data})).openapi()
+    # (the defaults: building the app touches no file; only its start would)
+    document = create_app(Settings.load([], {})).openapi()
     print(json.dumps(document, indent=2, sort_keys=True))
     return 0
 

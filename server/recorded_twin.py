@@ -8,7 +8,7 @@ from concurrent.futures import Future
 from typing import Any
 
 from twin.record.store import Recorder
-from twin.sync.commands import Command, TwinCommands, params
+from twin.sync.commands import Command, TwinCommands
 from twin.sync.process import SyncProcess
 from twin.sync.snapshot import MotionStatus, Snapshot
 
@@ -29,7 +29,7 @@ class RecordedTwin(TwinCommands):
         def done(f: Future[Any]) -> None:
             error = f.exception()
             result = f"error: {error}" if error is not None else str(f.result())
-            self.recorder.command(command.name, self.source, params(command), result)
+            self.recorder.command(command.name, self.source, command.params(), result)
 
         future = self.twin.dispatch(command)
         future.add_done_callback(done)

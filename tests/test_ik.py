@@ -47,6 +47,7 @@ def test_closed_form_reproduces_fk_on_every_branch(q):
 @settings(max_examples=200, deadline=None)
 @given(joint)
 @example((0.0, -1.5708, -1.0, 0.0))  # j2 on its limit: needs the active set (found in CI)
+@example((0.0, 1.0, 0.0, 0.0))  # full stretch: its one pitch found though k = 1 + round-off
 def test_numeric_reproduces_fk(q):
     target = tool_point(MODEL, q)
     for pitch in (None, tool_pitch(MODEL, q)):

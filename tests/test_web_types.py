@@ -22,7 +22,7 @@ def node(*args: str | Path) -> subprocess.CompletedProcess[str]:
 
 
 def test_the_dashboards_types_are_generated_from_todays_openapi(tmp_path):
-    document = create_app(Settings.load([], {"ARMTWIN_DATA": str(tmp_path)})).openapi()
+    document = create_app(Settings.load([], {})).openapi()
     spec = tmp_path / "openapi.json"
     spec.write_text(json.dumps(document, indent=2, sort_keys=True))
     made = node(BIN / "openapi-typescript/bin/cli.js", spec, "-o", tmp_path / "api.d.ts")

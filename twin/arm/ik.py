@@ -201,6 +201,40 @@ class IKBatch:
     branch: np.ndarray
 
 
+def _branches(model: ArmModel, P: np.ndarray, phi: np.ndarray,
+              indices: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:
+    """The closed form's solutions of the branches `indices` (into BRANCHES) for positions
+    P (N, 3) m at pitches phi (N,) rad, limits not applied: joints (B, N, 4) rad and whether
+    the branch reaches each target (B, N).
+
+    Rows 0 and 1 of the work arrays are the base front and turned; the elbow-down solution is
+    the elbow-up one mirrored (q3 -> -q3, q2 -> base + offset), so each transcendental is
+    taken once per side."""
+    L1, L2, L3, L4 = model.lengths
+    rho = np.hypot(P[:, 0], P[:, 1])
+    yaw = np.arctan2(P[:, 1], P[:, 0])
+    zw = P[:, 2] - L4 * np.sin(phi)
+    reach = L1 + L4 * np.cos(phi)
+    rw = np.stack((rho - reach, -rho - reach))  # (2, N)
+    c3 = (rw * rw + zw * zw - L2 * L2 - L3 * L3) / (2.0 * L2 * L3)
+    reached = np.abs(c3) <= 1.0 + 1e-12
+    np.clip(c3, -1.0, 1.0, out=c3)
+    s3 = np.sqrt(1.0 - c3 * c3)
+    # elbow above the shoulder-wrist line <=> rw * sin(q3) < 0
+    np.negative(s3, out=s3, where=rw >= 0.0)
+    base, q3, offset = np.arctan2(zw, rw), np.arctan2(s3, c3), np.arctan2(L3 * s3, L2 + L3 * c3)
+    yaws = (yaw, (yaw + _TWO_PI) % _TWO_PI - math.pi)
+    q = np.empty((len(indices), len(P), N_JOINTS))
+    for slot, index in enumerate(indices):
+        side, down = divmod(index, 2)
+        sign = -1.0 if down else 1.0
+        q[slot, :, 0] = yaws[side]
+        q[slot, :, 2] = sign * q3[side]
+        q[slot, :, 1] = (base[side] - sign * offset[side] + math.pi) % _TWO_PI - math.pi
+        q[slot, :, 3] = (phi - q[slot, :, 1] - q[slot, :, 2] + math.pi) % _TWO_PI - math.pi
+    return q, reached[[index // 2 for index in indices]]
+
+
 def ik_closed_form_batch(
     model: ArmModel,
     positions: np.ndarray,
@@ -226,33 +260,11 @@ def ik_closed_form_batch(
         raise InvalidInput("pitch must be finite")
     if branch is not None and branch not in range(len(BRANCHES)):
         raise InvalidInput(f"branch must be 0..{len(BRANCHES) - 1}, got {branch}")
-    L1, L2, L3, L4 = model.lengths
-    rho = np.hypot(P[:, 0], P[:, 1])
-    yaw = np.arctan2(P[:, 1], P[:, 0])
-    cphi, sphi = np.cos(phi), np.sin(phi)
-    zw = P[:, 2] - L4 * sphi
     indices = tuple(range(4)) if branch is None else (branch,)
-    candidates = np.empty((len(indices), n, N_JOINTS))
-    valid = np.empty((len(indices), n), dtype=bool)
-    for slot, index in enumerate(indices):
-        turned, elbow_down = divmod(index, 2)
-        rw = (-rho if turned else rho) - L1 - L4 * cphi
-        c3 = (rw * rw + zw * zw - L2 * L2 - L3 * L3) / (2.0 * L2 * L3)
-        ok = np.abs(c3) <= 1.0 + 1e-12
-        np.clip(c3, -1.0, 1.0, out=c3)
-        s3 = np.sqrt(1.0 - c3 * c3)
-        # elbow above the shoulder-wrist line <=> rw * sin(q3) < 0
-        np.negative(s3, out=s3, where=(rw >= 0.0) != bool(elbow_down))
-        sol = candidates[slot]
-        sol[:, 0] = (yaw + math.pi * (1 + turned)) % _TWO_PI - math.pi if turned else yaw
-        sol[:, 2] = np.arctan2(s3, c3)
-        sol[:, 1] = (np.arctan2(zw, rw) - np.arctan2(L3 * s3, L2 + L3 * c3) + math.pi) \
-            % _TWO_PI - math.pi
-        sol[:, 3] = (phi - sol[:, 1] - sol[:, 2] + math.pi) % _TWO_PI - math.pi
-        if within_limits:
-            ok &= model.within_limits(sol, LIMIT_ROUNDING)
-            np.clip(sol, model.limits.lower, model.limits.upper, out=sol)
-        valid[slot] = ok
+    candidates, valid = _branches(model, P, phi, indices)
+    if within_limits:
+        valid &= model.within_limits(candidates, LIMIT_ROUNDING)
+        np.clip(candidates, model.limits.lower, model.limits.upper, out=candidates)
     if branch is not None:
         pick = np.zeros(n, dtype=int)
         success = valid[0]
@@ -401,8 +413,8 @@ def _edge_pitches(model: ArmModel, target: tuple[float, float, float]) -> np.nda
         edges = []
         for reach in (L2 + L3, abs(L2 - L3)):
             k = (a * a + z * z + L4 * L4 - reach * reach) / (2.0 * L4 * norm)
-            if -1.0 <= k <= 1.0:
-                mid, half = math.atan2(z, a), math.acos(k)
+            if -1.0 - 1e-9 <= k <= 1.0 + 1e-9:  # (at full stretch k is 1 to round-off)
+                mid, half = math.atan2(z, a), math.acos(min(1.0, max(-1.0, k)))
                 edges += [mid - half, mid + half]
         edges.sort()
         found += edges + [(u + v) / 2 for u, v in itertools.pairwise(edges)]
@@ -411,41 +423,20 @@ def _edge_pitches(model: ArmModel, target: tuple[float, float, float]) -> np.nda
 
 def _pitch_scan(model: ArmModel, target: tuple[float, float, float], pitches: np.ndarray,
                 ref: np.ndarray) -> tuple[np.ndarray | None, np.ndarray]:
-    """Every closed-form branch at each tool pitch at once (arrays of branch x pitch): the
-    solution within the limits nearest `ref`, or None; and per pitch the least limit
-    violation over its branches (rad; inf where no branch reaches the target)."""
-    L1, L2, L3, L4 = model.lengths
-    x, y, z = target
-    rho, yaw = math.hypot(x, y), math.atan2(y, x)
+    """Every closed-form branch at each tool pitch at once: the solution within the limits
+    nearest `ref`, or None; and per pitch the least limit violation over its branches (rad;
+    inf where no branch reaches the target)."""
+    P = np.broadcast_to(np.asarray(target, dtype=float), (len(pitches), 3))
+    q, reached = _branches(model, P, pitches, range(len(BRANCHES)))
     lo, hi = model.limits.lower_floats, model.limits.upper_floats
-    yaws = (yaw, wrap_angle(yaw + math.pi))  # front, back (turned)
-    yaw_over = np.array([[max(lo[0] - v, v - hi[0], 0.0)] for v in yaws])  # (2, 1)
-    zw = z - L4 * np.sin(pitches)  # (n,)
-    rw = np.array([[rho - L1], [-rho - L1]]) - L4 * np.cos(pitches)  # (2, n)
-    c3 = (rw * rw + zw * zw - (L2 * L2 + L3 * L3)) / (2.0 * L2 * L3)
-    reached = np.abs(c3) <= 1.0 + 1e-12
-    np.clip(c3, -1.0, 1.0, out=c3)
-    # elbow up <=> rw * sin(q3) < 0: rows (front up, back up, front down, back down)
-    up = np.where(rw >= 0.0, -1.0, 1.0) * np.sqrt(1.0 - c3 * c3)
-    s3 = np.concatenate((up, -up))
-    c3 = np.concatenate((c3, c3))
-    rw2 = np.concatenate((rw, rw))
-    q3 = np.arctan2(s3, c3)
-    q2 = (np.arctan2(zw, rw2) - np.arctan2(L3 * s3, L2 + L3 * c3) + math.pi) % _TWO_PI \
-        - math.pi
-    q4 = (pitches - q2 - q3 + math.pi) % _TWO_PI - math.pi
-    over = np.maximum.reduce([np.concatenate((yaw_over, yaw_over)) + 0.0 * q2,
-                              lo[1] - q2, q2 - hi[1], lo[2] - q3, q3 - hi[2], lo[3] - q4,
-                              q4 - hi[3]])
-    ok = np.concatenate((reached, reached))
-    violation = np.min(np.where(ok, np.maximum(over, 0.0), math.inf), axis=0)
-    ok &= over <= LIMIT_ROUNDING
+    over = np.full(reached.shape, -math.inf)  # (branch, pitch): the worst joint's excess
+    for k in range(N_JOINTS):  # (joint by joint: broadcasting the short last axis is slow)
+        np.maximum(over, np.maximum(lo[k] - q[..., k], q[..., k] - hi[k]), out=over)
+    violation = np.min(np.where(reached, np.maximum(over, 0.0), math.inf), axis=0)
+    ok = reached & (over <= LIMIT_ROUNDING)
     if not ok.any():
         return None, violation
-    rows, cols = np.nonzero(ok)
-    q1 = np.array([yaws[0], yaws[1], yaws[0], yaws[1]])[rows]
-    candidates = np.clip(np.stack((q1, q2[rows, cols], q3[rows, cols], q4[rows, cols]),
-                                  axis=1), model.limits.lower, model.limits.upper)
+    candidates = np.clip(q[ok], model.limits.lower, model.limits.upper)
     best = int(np.argmin(np.sum((candidates - ref) ** 2, axis=1)))
     return candidates[best], violation
 

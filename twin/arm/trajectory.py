@@ -186,11 +186,6 @@ class JerkChain(JointTrajectory):
     def profile(self) -> str:
         return "jerk"
 
-    @property
-    def waypoints(self) -> np.ndarray:
-        """The start, the via points and the goal (K, 4) rad."""
-        return np.array([self.segments[0].start, *(seg.goal for seg in self.segments)])
-
     def evaluate(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         times = np.clip(np.asarray(t, dtype=float), 0.0, self.duration)
         ends = np.cumsum([seg.duration for seg in self.segments])

@@ -12,6 +12,7 @@ from __future__ import annotations
 import threading
 from concurrent.futures import Future
 from dataclasses import dataclass, field
+from enum import Enum
 from typing import Any, ClassVar
 
 from ..arm.model import ArmModel
@@ -26,19 +27,30 @@ from .station import Belt
 
 
 @dataclass(frozen=True)
-class EnableDrives:
+class _Command:
+    """A command: its name and arguments as the record keeps them."""
+
+    name: ClassVar[str]
+
+    def params(self) -> dict[str, Any]:
+        """The arguments as JSON-able values (an enum by its value)."""
+        return {k: (v.value if isinstance(v, Enum) else v) for k, v in vars(self).items()}
+
+
+@dataclass(frozen=True)
+class EnableDrives(_Command):
     """Enable the drives; done once the controller reports ENABLED."""
 
     name: ClassVar[str] = "enable"
 
 
 @dataclass(frozen=True)
-class DisableDrives:
+class DisableDrives(_Command):
     name: ClassVar[str] = "disable"
 
 
 @dataclass(frozen=True)
-class RunPlan:
+class RunPlan(_Command):
     """Run a plan that passed `check_plan`; guard_n (N): end it ("touched") at that force."""
 
     trajectory: JointTrajectory
@@ -51,34 +63,38 @@ class RunPlan:
 
 
 @dataclass(frozen=True)
-class SetBelt:
+class SetBelt(_Command):
     belt: Belt
     name: ClassVar[str] = "conveyor"
 
 
 @dataclass(frozen=True)
-class StopMotion:
+class StopMotion(_Command):
     """Cancel the motion or jog: brake to a stop and hold."""
 
     name: ClassVar[str] = "stop"
 
 
 @dataclass(frozen=True)
-class RenewJog:
+class RenewJog(_Command):
     """Start or renew a jog (validated by make_jog; the loop stamps its renewal time)."""
 
     jog: Jog
     name: ClassVar[str] = "jog"
 
+    def params(self) -> dict[str, Any]:
+        return {"mode": self.jog.mode, "velocity": list(self.jog.velocity),
+                "pitch_rate": self.jog.pitch_rate}
+
 
 @dataclass(frozen=True)
-class SetSuction:
+class SetSuction(_Command):
     on: bool
     name: ClassVar[str] = "suction"
 
 
 @dataclass(frozen=True)
-class Acknowledge:
+class Acknowledge(_Command):
     """Acknowledge one fault by id, or every fault (None)."""
 
     fault_id: int | None = None
@@ -86,7 +102,7 @@ class Acknowledge:
 
 
 @dataclass(frozen=True)
-class RaiseFault:
+class RaiseFault(_Command):
     """A fault another part of the twin detected and declares (the cell's)."""
 
     spec: FaultSpec
@@ -98,7 +114,7 @@ class RaiseFault:
 
 
 @dataclass(frozen=True)
-class ResolveFault:
+class ResolveFault(_Command):
     """End a cell fault by the operator's decision `how`."""
 
     code: str
@@ -107,7 +123,7 @@ class ResolveFault:
 
 
 @dataclass(frozen=True)
-class ResetFaults:
+class ResetFaults(_Command):
     """Clear latched faults (all acknowledged, their causes gone) and reset the controller."""
 
     name: ClassVar[str] = "reset"
@@ -115,16 +131,6 @@ class ResetFaults:
 
 Command = (EnableDrives | DisableDrives | RunPlan | SetBelt | StopMotion | RenewJog
            | SetSuction | Acknowledge | RaiseFault | ResolveFault | ResetFaults)
-
-
-def params(command: Command) -> dict[str, Any]:
-    """A command's arguments as JSON-able values, for the record."""
-    if isinstance(command, RunPlan | RaiseFault):
-        return command.params()
-    if isinstance(command, RenewJog):
-        return {"mode": command.jog.mode, "velocity": list(command.jog.velocity),
-                "pitch_rate": command.jog.pitch_rate}
-    return {k: (str(v) if isinstance(v, Belt) else v) for k, v in vars(command).items()}
 
 
 class TwinCommands:
