@@ -301,10 +301,14 @@ def test_a_lost_server_is_shown_over_everything_within_a_second_and_recovers(
     page = context.new_page()
     try:
         page.goto(f"{base}/?token={ADMIN}")
-        expect(page.locator("#lifecycle")).to_have_text("connected", timeout=20000)
+        # the 3D view off first: rendering in software it can hold the page's thread for a
+        # second, which the page rightly shows as a lost link
+        expect(page.locator("#view")).to_have_attribute("src", re.compile("^/view/"),
+                                                         timeout=10000)
         page.evaluate("document.getElementById('view').src = 'about:blank'")
-        assert page.locator("#offline").is_hidden()
-        assert page.locator("#enable").is_enabled()
+        expect(page.locator("#lifecycle")).to_have_text("connected", timeout=20000)
+        expect(page.locator("#offline")).to_be_hidden(timeout=5000)
+        expect(page.locator("#enable")).to_be_enabled(timeout=5000)
         stopped = page.evaluate("Date.now()")
         first.close()  # the server stops (its process ends)
         expect(page.locator("#offline")).to_be_visible(timeout=5000)
@@ -320,7 +324,7 @@ def test_a_lost_server_is_shown_over_everything_within_a_second_and_recovers(
         try:
             expect(page.locator("#offline")).to_be_hidden(timeout=20000)
             expect(page.locator("#lifecycle")).to_have_text("connected", timeout=10000)
-            assert page.locator("#enable").is_enabled()
+            expect(page.locator("#enable")).to_be_enabled(timeout=5000)
         finally:
             again.close()
     finally:
