@@ -4,6 +4,7 @@ requests; and the FastAPI dependencies over them."""
 
 from __future__ import annotations
 
+import base64
 import itertools
 import threading
 import uuid
@@ -141,10 +142,31 @@ async def principal(request: Request, ctx: Annotated[Context, Depends(context)],
     return authenticate(ctx, header, request.client.host if request.client else "")
 
 
+#: the WebSocket subprotocol a page offers with its token (browsers cannot set headers on a
+#: WebSocket, and a token in the URL ends up in access logs): ["armtwin", TOKEN_PROTOCOL +
+#: base64url(token) without padding]; the server answers "armtwin"
+SUBPROTOCOL = "armtwin"
+TOKEN_PROTOCOL = "armtwin.token."
+
+
+def websocket_token(websocket: WebSocket) -> str | None:
+    """The token a WebSocket client offered as a subprotocol, if any (None if malformed)."""
+    offered = websocket.headers.get("sec-websocket-protocol", "")
+    for protocol in (p.strip() for p in offered.split(",")):
+        if protocol.startswith(TOKEN_PROTOCOL):
+            encoded = protocol[len(TOKEN_PROTOCOL):]
+            try:
+                return base64.urlsafe_b64decode(encoded + "=" * (-len(encoded) % 4)).decode()
+            except (ValueError, UnicodeDecodeError):
+                return None
+    return None
+
+
 def websocket_principal(websocket: WebSocket) -> Principal:
-    """WebSockets carry the token as ?token= (browsers cannot set headers) or a header."""
+    """A WebSocket's token: offered as a subprotocol (the dashboard's way: not in the URL),
+    in an Authorization header (a gateway), or as ?token= (scripts; it reaches access logs)."""
     ctx: Context = websocket.app.state.context
-    token = websocket.query_params.get("token")
+    token = websocket_token(websocket) or websocket.query_params.get("token")
     header = f"Bearer {token}" if token else websocket.headers.get("authorization")
     return authenticate(ctx, header, websocket.client.host if websocket.client else "")
 

@@ -50,4 +50,6 @@ def fault_json(fault: Fault) -> dict[str, Any]:
     data: dict[str, Any] = plain(fault)
     data["first_time"], data["last_time"] = wall_time(fault.first_time), \
         wall_time(fault.last_time)
+    if fault.acknowledged_time is not None:
+        data["acknowledged_time"] = wall_time(fault.acknowledged_time)
     return data

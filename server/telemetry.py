@@ -1,9 +1,11 @@
 """WebSocket telemetry at /api/v1/telemetry.
 
-A client connects with ?token=..., then sends {"subscribe": ["state", "faults", "events",
-"motion", "link", "cell"], "rate_hz": 20}. Every message is {"topic", "seq" (per connection,
-monotonic), "time" (s, server clock), "session", "data"}; a "hello" answers the subscription
-and tells the session id, so a client notices a server restart.
+A client connects with its token (offered as the subprotocol "armtwin.token.<base64url>"
+beside "armtwin", as the dashboard does; or an Authorization header; or ?token=), then
+sends {"subscribe": ["state", "faults", "events", "motion", "link", "cell"], "rate_hz": 20}.
+Every message is {"topic", "seq" (per connection, monotonic), "time" (s, server clock),
+"session", "data"}; a "hello" answers the subscription and tells the session id, so a
+client notices a server restart.
 
 Each client has its own bounded queue of data frames: when it is full (or a frame is older
 than MAX_AGE) the oldest frames are dropped and the client is told how many, in a "dropped"
@@ -25,8 +27,8 @@ from typing import Any
 
 from fastapi import WebSocket, WebSocketDisconnect
 
-from .context import Context, origin_allowed, websocket_principal
-from .serialize import plain, snapshot_json
+from .context import SUBPROTOCOL, Context, origin_allowed, websocket_principal
+from .serialize import fault_json, plain, snapshot_json
 
 TOPICS = ("state", "faults", "events", "motion", "link", "cell")
 #: how often (s) the cell's state is looked at; it is sent when it changed
@@ -143,7 +145,7 @@ class Broadcaster:
         faults = snapshot.faults
         if faults != self._last_faults:
             self._last_faults = faults
-            messages["faults"] = self.message("faults", plain(faults))
+            messages["faults"] = self.message("faults", [fault_json(f) for f in faults])
         if snapshot.motion != self._last_motion:
             self._last_motion = snapshot.motion
             messages["motion"] = self.message("motion", plain(snapshot.motion))
@@ -185,7 +187,11 @@ async def telemetry(websocket: WebSocket) -> None:
     if not origin_allowed(websocket, ctx.settings.cors_origins):
         await websocket.close(code=1008)  # a page of another site, with a stolen token
         return
-    await websocket.accept()
+    offered = websocket.headers.get("sec-websocket-protocol", "")
+    # a browser that offered subprotocols (the token among them) closes a socket whose
+    # answer names none of them
+    await websocket.accept(subprotocol=SUBPROTOCOL if SUBPROTOCOL in
+                           (p.strip() for p in offered.split(",")) else None)
     broadcaster: Broadcaster = websocket.app.state.broadcaster
     client = Client({"state"}, 10.0, ctx.settings.telemetry_queue, who.token_id)
     try:

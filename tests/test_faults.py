@@ -40,6 +40,20 @@ def test_reset_needs_acknowledge_and_a_cleared_condition():
     assert faults.stop_category() is None
 
 
+def test_the_first_acknowledgement_is_kept_with_who_and_when():
+    faults = FaultManager()
+    estop, _ = faults.raise_fault("ESTOP", 1.0, origin="operator")
+    faults.raise_fault("VACUUM_LOST", 2.0, vacuum_kpa=-10.0)
+    assert faults.acknowledge(estop.id, "operator-1", 3.0).acknowledged_by == "operator-1"
+    again = faults.acknowledge(estop.id, "plc-gateway", 4.0)  # seen again: the first stays
+    assert (again.acknowledged_by, again.acknowledged_time) == ("operator-1", 3.0)
+    fresh = faults.acknowledge_all("plc-gateway", 5.0)  # only what nobody acknowledged yet
+    assert [(f.code, f.acknowledged_by, f.acknowledged_time) for f in fresh] == [
+        ("VACUUM_LOST", "plc-gateway", 5.0)]
+    assert faults.acknowledge_all("plc-gateway", 6.0) == []
+    assert all(f.acknowledged for f in faults.active())
+
+
 def test_stop_category_is_the_most_severe():
     faults = FaultManager()
     faults.raise_fault("VACUUM_LOST", 0.0, vacuum_kpa=-10.0)

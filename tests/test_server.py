@@ -3,6 +3,7 @@ SQLite): every route family, errors as problem+json, roles, the lease, telemetry
 
 from __future__ import annotations
 
+import base64
 import json
 import math
 import time
@@ -301,6 +302,59 @@ def test_telemetry_needs_a_token_and_valid_topics(server):
     with connect(f"ws://127.0.0.1:{port}/api/v1/telemetry?token={ADMIN}") as ws:
         ws.send(json.dumps({"subscribe": ["weather"]}))
         assert json.loads(ws.recv(timeout=5))["topic"] == "error"
+
+
+def offered_token(token: str) -> list[str]:
+    """The subprotocols the dashboard offers: its token rides there, not in the URL."""
+    encoded = base64.urlsafe_b64encode(token.encode()).decode().rstrip("=")
+    return ["armtwin", f"armtwin.token.{encoded}"]
+
+
+def test_telemetry_takes_the_token_as_a_subprotocol_and_faults_say_who_acknowledged(
+        server, tokens):
+    """The token offered as a subprotocol opens the socket (the answer names "armtwin"; a
+    wrong one is refused at the handshake); the faults topic carries wall-clock times and,
+    once acknowledged, by whom and when; acknowledging all twice acknowledges nothing more."""
+    base, port, _ = server
+    url = f"ws://127.0.0.1:{port}/api/v1/telemetry"
+    with pytest.raises(InvalidStatus) as refused:
+        connect(url, subprotocols=offered_token("wrong"))
+    assert refused.value.response.status_code == 403
+    with pytest.raises(InvalidStatus):  # not base64 at all: refused, not an error
+        connect(url, subprotocols=["armtwin", "armtwin.token.%%%"])
+
+    def faults_message(ws, predicate):
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline:
+            message = json.loads(ws.recv(timeout=5))
+            if message["topic"] == "faults" and predicate(message["data"]):
+                return message
+        raise AssertionError("no such faults message")
+
+    with connect(url, subprotocols=offered_token(ADMIN)) as ws, client(base) as api:
+        assert ws.subprotocol == "armtwin"
+        ws.send(json.dumps({"subscribe": ["faults"], "rate_hz": 10}))
+        assert json.loads(ws.recv(timeout=5))["topic"] == "hello"
+        before = time.time()
+        with client(base, tokens["operator"]) as operator:
+            assert operator.post("/motion/estop").status_code == 200
+            raised = faults_message(ws, lambda data: any(f["code"] == "ESTOP" for f in data))
+            estop = next(f for f in raised["data"] if f["code"] == "ESTOP")
+            assert before - 0.5 < estop["first_time"] <= time.time() + 0.5  # the wall clock
+            assert estop["acknowledged_by"] == "" and estop["acknowledged_time"] is None
+            acked = operator.post("/faults/ack")
+            assert acked.status_code == 200, acked.text
+            assert estop["id"] in acked.json()["result"]
+            done = faults_message(ws, lambda data: all(f["acknowledged"] for f in data))
+            assert operator.post("/faults/ack").json()["result"] == []  # nothing more
+        mine = next(f for f in done["data"] if f["code"] == "ESTOP")
+        assert mine["acknowledged_by"] == "operator-1"
+        assert before < mine["acknowledged_time"] <= time.time() + 0.5
+        wait_for(api, "/lease", lambda lease: lease["holder"] is None, 10)  # (3 s leases)
+        lease = api.post("/lease").json()["id"]
+        api.headers["X-Lease"] = lease
+        assert api.post("/motion/reset").json()["result"] == "connected"
+        api.delete(f"/lease/{lease}")
 
 
 def test_a_stalled_client_does_not_slow_the_others(server):

@@ -69,8 +69,16 @@ def faults(ctx: Ctx, _: Viewer) -> list[dict[str, Any]]:
 @router.post("/faults/{fault_id}/ack", response_model=Result, tags=["faults"],
              summary="Acknowledge a fault")
 def acknowledge(ctx: Ctx, who: Operator, fault_id: int = Path(ge=1, le=2**63 - 1)) -> Result:
-    acked = ctx.twin.acknowledge(fault_id).result(10)
+    acked = ctx.twin.acknowledge(fault_id, who.name).result(10)
     ctx.recorder.command("ack", who.name, {"fault_id": fault_id}, "ok")
+    return Result(result=acked)
+
+
+@router.post("/faults/ack", response_model=Result, tags=["faults"],
+             summary="Acknowledge every fault not acknowledged yet (the ids acknowledged)")
+def acknowledge_all(ctx: Ctx, who: Operator) -> Result:
+    acked = ctx.twin.acknowledge(None, who.name).result(10)
+    ctx.recorder.command("ack", who.name, {"fault_id": None}, "ok")
     return Result(result=acked)
 
 

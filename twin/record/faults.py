@@ -96,6 +96,8 @@ class Fault:
     acknowledged: bool
     condition_active: bool
     details: dict[str, Any] = field(default_factory=dict)
+    acknowledged_by: str = ""  # who acknowledged it first (a token's name), "" if not yet
+    acknowledged_time: float | None = None  # when (s, the twin's clock)
 
 
 class FaultManager:
@@ -132,11 +134,14 @@ class FaultManager:
         if code in self._active:
             self._active[code] = replace(self._active[code], condition_active=False)
 
-    def acknowledge(self, fault_id: int) -> Fault:
-        """The operator has seen the fault; InvalidInput for an unknown id."""
+    def acknowledge(self, fault_id: int, by: str = "", now: float | None = None) -> Fault:
+        """The operator `by` has seen the fault at `now` (s, the twin's clock): the first
+        acknowledgement is kept; InvalidInput for an unknown id."""
         for code, fault in self._active.items():
             if fault.id == fault_id:
-                self._active[code] = replace(fault, acknowledged=True)
+                if not fault.acknowledged:
+                    self._active[code] = replace(fault, acknowledged=True, acknowledged_by=by,
+                                                 acknowledged_time=now)
                 return self._active[code]
         raise InvalidInput(f"no active fault with id {fault_id}")
 
@@ -144,9 +149,12 @@ class FaultManager:
         """An operator's decision ends the fault (the cell's faults): it goes at once."""
         return self._active.pop(code, None)
 
-    def acknowledge_all(self) -> None:
-        for code, fault in self._active.items():
-            self._active[code] = replace(fault, acknowledged=True)
+    def acknowledge_all(self, by: str = "", now: float | None = None) -> list[Fault]:
+        """Acknowledge every fault not acknowledged yet; those it acknowledged."""
+        fresh = [f for f in self._active.values() if not f.acknowledged]
+        for fault in fresh:
+            self.acknowledge(fault.id, by, now)
+        return [self._active[f.code] for f in fresh]
 
     def reset(self) -> tuple[list[Fault], list[Fault]]:
         """Remove every acknowledged fault whose condition has cleared.

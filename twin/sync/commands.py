@@ -95,9 +95,10 @@ class SetSuction(_Command):
 
 @dataclass(frozen=True)
 class Acknowledge(_Command):
-    """Acknowledge one fault by id, or every fault (None)."""
+    """Acknowledge one fault by id, or every fault (None), as operator `by`."""
 
     fault_id: int | None = None
+    by: str = ""
     name: ClassVar[str] = "acknowledge"
 
 
@@ -186,9 +187,10 @@ class TwinCommands:
     def suction(self, on: bool) -> Future[Any]:
         return self.dispatch(SetSuction(bool(on)))
 
-    def acknowledge(self, fault_id: int | None = None) -> Future[Any]:
-        """Acknowledge one fault (or all with None); resolves with the ids acknowledged."""
-        return self.dispatch(Acknowledge(fault_id))
+    def acknowledge(self, fault_id: int | None = None, by: str = "") -> Future[Any]:
+        """Acknowledge one fault (or all not yet acknowledged, with None) as operator `by`;
+        resolves with the ids acknowledged."""
+        return self.dispatch(Acknowledge(fault_id, by))
 
     def raise_fault(self, spec: FaultSpec, details: dict[str, Any]) -> Future[Any]:
         """Raise a fault another part of the twin detected (the cell's, which declares its

@@ -99,7 +99,7 @@ class SyncLoop(TwinCommands, SnapshotSource):
         self.faults = self.supervisor.faults
         self._handlers: dict[type, Callable[[Any, Future[Any], float], object]] = {
             StopMotion: lambda c, f, now: self._stop(),
-            Acknowledge: lambda c, f, now: self.supervisor.acknowledge(c),
+            Acknowledge: lambda c, f, now: self.supervisor.acknowledge(c, now),
             ResetFaults: lambda c, f, now: self.supervisor.reset(f, now),
             RaiseFault: lambda c, f, now: self.supervisor.raise_for(c, now),
             ResolveFault: lambda c, f, now: self.supervisor.resolve(c),

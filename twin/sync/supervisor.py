@@ -194,12 +194,11 @@ class Supervisor:
             raise Conflict(f"{life.value} is latched: acknowledge and reset first",
                            state=life.value)
 
-    def acknowledge(self, command: Acknowledge) -> list[int]:
+    def acknowledge(self, command: Acknowledge, now: float) -> list[int]:
         if command.fault_id is None:
-            self.faults.acknowledge_all()
-            acked = list(self.faults.active())
+            acked = self.faults.acknowledge_all(command.by, now)
         else:
-            acked = [self.faults.acknowledge(int(command.fault_id))]
+            acked = [self.faults.acknowledge(int(command.fault_id), command.by, now)]
         for fault in acked:
             self._record(fault, "acknowledged")
         return [f.id for f in acked]
