@@ -190,8 +190,9 @@ class SecurityHeaders:
     """The headers a server on a plant network owes its browsers: a content security policy
     (scripts, styles and connections from this server only), no framing by other sites, no
     MIME sniffing, no referrer. The 3D view's page (viser's bundle: inline scripts, workers
-    from blobs, WebAssembly) gets a policy of its own and may be framed by the dashboard;
-    /docs (Swagger UI's page starts it with an inline script) has none."""
+    from blobs, WebAssembly fetched from a data: URL) gets a policy of its own and may be
+    framed by the dashboard; /docs (Swagger UI's page starts it with an inline script) has
+    none."""
 
     def __init__(self, app: ASGIApp) -> None:
         self.app = app
@@ -199,7 +200,7 @@ class SecurityHeaders:
         page = ("default-src 'self'; img-src 'self' data: blob:; style-src 'self'; "
                 "frame-src 'self'; frame-ancestors 'none'; base-uri 'none'; form-action 'self'")
         view = ("default-src 'self' 'unsafe-inline' 'unsafe-eval' 'wasm-unsafe-eval' blob: "
-                "data:; connect-src 'self'; frame-ancestors 'self'; base-uri 'none'")
+                "data:; connect-src 'self' data:; frame-ancestors 'self'; base-uri 'none'")
         self.page = [*common, (b"x-frame-options", b"DENY"),
                      (b"content-security-policy", page.encode())]
         self.view = [*common, (b"x-frame-options", b"SAMEORIGIN"),

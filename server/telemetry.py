@@ -35,6 +35,8 @@ TOPICS = ("state", "faults", "events", "motion", "link", "cell")
 CELL_PERIOD = 0.25
 MAX_RATE = 100.0
 MAX_AGE = 1.0  # s: a data frame older than this is dropped rather than sent
+#: the most events one poll (every 0.5 s) sends: a burst beyond it follows in the next ones
+EVENTS_PER_POLL = 1000
 
 
 @dataclass(eq=False)  # clients are kept in a set by identity
@@ -154,11 +156,14 @@ class Broadcaster:
             messages["link"] = self.message("link", plain(snapshot.link))
         if now - self._last_events_poll >= 0.5:
             self._last_events_poll = now
-            rows = [r for r in self.ctx.recorder.latest("events", 50) if r["id"] > self._last_event]
+            # every event since the last poll (a burst is sent whole, up to EVENTS_PER_POLL
+            # a poll); the first poll sends the latest few as a start
+            rows = self.ctx.recorder.since("events", self._last_event, EVENTS_PER_POLL) \
+                if self._last_event else sorted(self.ctx.recorder.latest("events", 50),
+                                                key=lambda r: r["id"])
             if rows:
-                self._last_event = max(r["id"] for r in rows)
-                messages["events"] = self.message("events", plain(sorted(rows,
-                                                                          key=lambda r: r["id"])))
+                self._last_event = rows[-1]["id"]
+                messages["events"] = self.message("events", plain(rows))
         if now - self._last_cell_poll >= CELL_PERIOD and any(
                 "cell" in c.topics for c in self.clients):
             self._last_cell_poll = now  # what changes without a notice (the record's metrics)

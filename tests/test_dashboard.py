@@ -127,15 +127,14 @@ def test_dashboard_login_jog_estop_and_reset(browser_page):
 
     page.keyboard.press("Escape")  # the e-stop shortcut
     expect(page.locator("#lifecycle")).to_have_text("estop", timeout=5000)
-    expect(page.locator('#faults li[data-code="ESTOP"]')).to_be_visible()
+    expect(page.locator('#faults tr[data-code="ESTOP"]')).to_be_visible()
     expect(page.locator("#events li", has_text="estop")).not_to_have_count(0, timeout=5000)
     page.screenshot(path=ARTIFACTS / "3-estop.png")
-    for button in page.locator("#faults button").all():
-        button.click()
-    page.wait_for_timeout(300)
+    page.click("#ack-all")
+    expect(page.locator("#reset")).to_be_enabled(timeout=5000)
     page.click("#reset")
     expect(page.locator("#lifecycle")).to_have_text("connected", timeout=10000)
-    expect(page.locator("#faults li.none")).to_be_visible()
+    expect(page.locator("#faults-none")).to_be_visible()
     page.screenshot(path=ARTIFACTS / "4-reset.png")
 
     # the cell: a MES job, started from the page, pieces sorted, pause, resume, stop
@@ -193,6 +192,12 @@ def in_control(page, base: str) -> None:
     page.evaluate("document.getElementById('view').src = 'about:blank'")
     page.click("#take")
     expect(page.locator("#lease")).to_have_text("admin", timeout=10000)
+    expect(page.locator("#lifecycle")).not_to_have_text("-", timeout=10000)
+    if page.locator("#lifecycle").inner_text() in ("fault", "estop"):  # say which
+        faults = httpx.get(f"{base}/api/v1/faults", timeout=10,
+                           headers={"Authorization": f"Bearer {ADMIN}"}).json()
+        raise AssertionError(f"the twin is {page.locator('#lifecycle').inner_text()}: "
+                             f"{[(f['code'], f['message']) for f in faults]}")
 
 
 def test_control_is_kept_with_the_page_in_a_background_tab_and_its_loss_is_loud(
@@ -308,7 +313,7 @@ def test_a_lost_server_is_shown_over_everything_within_a_second_and_recovers(
         page.evaluate("document.getElementById('view').src = 'about:blank'")
         expect(page.locator("#lifecycle")).to_have_text("connected", timeout=20000)
         expect(page.locator("#offline")).to_be_hidden(timeout=5000)
-        expect(page.locator("#enable")).to_be_enabled(timeout=5000)
+        expect(page.locator("#take")).to_be_enabled(timeout=5000)
         stopped = page.evaluate("Date.now()")
         first.close()  # the server stops (its process ends)
         expect(page.locator("#offline")).to_be_visible(timeout=5000)
@@ -324,8 +329,192 @@ def test_a_lost_server_is_shown_over_everything_within_a_second_and_recovers(
         try:
             expect(page.locator("#offline")).to_be_hidden(timeout=20000)
             expect(page.locator("#lifecycle")).to_have_text("connected", timeout=10000)
-            expect(page.locator("#enable")).to_be_enabled(timeout=5000)
+            expect(page.locator("#take")).to_be_enabled(timeout=5000)
         finally:
             again.close()
     finally:
+        context.close()
+
+
+@pytest.fixture
+def api(browser_page):
+    """The REST API as the admin, beside the page."""
+    with httpx.Client(base_url=f"{browser_page[0]}/api/v1", timeout=10,
+                      headers={"Authorization": f"Bearer {ADMIN}"}) as client:
+        yield client
+
+
+def let_go(page, api: httpx.Client) -> None:
+    """The fixture's page lets go of control (it leaves; its lease is released)."""
+    lease = page.locator("#lease").get_attribute("data-lease") if page.url.startswith(
+        "http") else None
+    page.goto("about:blank")
+    if lease:
+        api.delete(f"/lease/{lease}")
+
+
+def gated(page, control: str) -> str:
+    """A control's tooltip once it is disabled (the reason it says), failing if enabled."""
+    expect(page.locator(control)).to_be_disabled(timeout=5000)
+    return page.locator(control).get_attribute("title") or ""
+
+
+def test_the_state_banner_and_the_controls_follow_the_state(browser_page, api):
+    """One banner says what the twin does and what to do next, in words and colour; each
+    button is enabled only when its action is allowed and says why not on hover; the page's
+    WebSocket carries no token in its URL."""
+    base, page = browser_page
+    sockets: list[str] = []
+    page.on("websocket", lambda ws: sockets.append(ws.url))
+    let_go(page, api)
+    # drives off to begin with (an e-stop, acknowledged and reset, over REST)
+    api.post("/motion/estop")
+    api.post("/faults/ack")
+    lease = api.post("/lease").json()["id"]
+    assert api.post("/motion/reset", headers={"X-Lease": lease}).json()["result"] == "connected"
+    api.delete(f"/lease/{lease}")
+    page.goto(f"{base}/?token={ADMIN}")
+    expect(page.locator("#app")).to_be_visible()
+    page.evaluate("document.getElementById('view').src = 'about:blank'")
+    banner = page.locator("#state-banner")
+    expect(banner).to_contain_text("Take control to command the arm", timeout=15000)
+    assert banner.get_attribute("data-level") == "normal"  # grey: nothing is wrong
+    for control in ("#enable", "#reset", "#cell-start", "#jog-j1-plus", "#cell-resume"):
+        assert "take control first" in gated(page, control), control
+    assert "nothing is moving" in gated(page, "#stop")
+    assert "plan a move first" in gated(page, "#execute")
+    assert "no alarm to acknowledge" in gated(page, "#ack-all")
+    page.screenshot(path=ARTIFACTS / "state-1-no-control.png")
+
+    page.click("#take")
+    expect(banner).to_contain_text("Press Enable", timeout=5000)
+    assert "you have control" in gated(page, "#take")
+    assert "press Enable first" in gated(page, "#jog-j1-plus")
+    assert "nothing to reset" in gated(page, "#reset")
+    expect(page.locator("#enable")).to_be_enabled()
+    expect(page.locator("#cell-start")).to_be_enabled()
+    page.click("#enable")
+    expect(banner).to_have_attribute("data-level", "normal", timeout=5000)
+    expect(banner).to_contain_text("READY", timeout=5000)
+    assert "the drives are on" in gated(page, "#enable")
+    expect(page.locator("#jog-j1-plus")).to_be_enabled()
+    page.screenshot(path=ARTIFACTS / "state-2-ready.png")
+
+    # a plan from here may run once; after it ran, the arm is elsewhere: plan again
+    page.fill("#goal-z", "0.25")
+    page.click("#plan")
+    expect(page.locator("#execute")).to_be_enabled(timeout=5000)
+    page.click("#execute")
+    assert "plan a move first" in gated(page, "#execute")
+    expect(banner).to_have_attribute("data-level", "running", timeout=5000)
+    expect(banner).to_contain_text("MOVING", timeout=5000)
+    expect(page.locator("#stop")).to_be_enabled()
+    page.screenshot(path=ARTIFACTS / "state-3-moving.png")
+    expect(banner).to_contain_text("READY", timeout=15000)
+
+    page.click("#estop")
+    expect(banner).to_have_attribute("data-level", "alarm", timeout=5000)
+    expect(banner).to_contain_text("EMERGENCY STOP")
+    expect(banner).to_contain_text("acknowledge the alarms, then press Reset",
+                                   ignore_case=True)
+    assert "acknowledge the alarms first" in gated(page, "#reset")
+    assert "acknowledge the alarms and press Reset first" in gated(page, "#cell-start")
+    expect(page.locator("#alarm-banner")).to_be_visible()
+    expect(page.locator("#estop")).to_be_enabled()  # never gated
+    page.screenshot(path=ARTIFACTS / "state-4-estop.png")
+    page.click("#ack-all")
+    expect(banner).to_contain_text("Press Reset", timeout=5000)
+    expect(page.locator("#alarm-banner")).to_be_hidden()
+    page.click("#reset")
+    expect(banner).to_contain_text("DRIVES OFF", timeout=10000)
+    # connected -> enabled -> moving -> enabled -> estop -> connected: one line in the log
+    expect(page.locator("#events li").first).to_contain_text("changes)", timeout=5000)
+    assert sockets and all("token" not in url for url in sockets), sockets
+
+
+def test_an_alarm_is_acknowledged_while_state_frames_stream(browser_page):
+    """The alarm list is the faults topic's, kept in place: the acknowledge button stays put
+    (the same element, the same place) while state frames arrive at 10 Hz; acknowledging
+    says by whom and when; Acknowledge all takes every alarm not acknowledged yet."""
+    base, page = browser_page
+    frames: list[float] = []  # state frames the page receives
+
+    def count(ws) -> None:
+        ws.on("framereceived", lambda payload: frames.append(time.monotonic())
+              if '"topic":"state"' in str(payload) else None)
+
+    page.on("websocket", count)
+    in_control(page, base)
+    page.click("#estop")
+    row = page.locator('#faults tr[data-code="ESTOP"]')
+    expect(row).to_be_visible(timeout=5000)
+    button = row.locator("button")
+    button.evaluate("b => { b.dataset.marked = 'yes'; }")
+    boxes, streamed = set(), len(frames)
+    for _ in range(10):  # a second of state frames
+        box = button.bounding_box()
+        boxes.add((round(box["x"]), round(box["y"])))
+        page.wait_for_timeout(100)
+    assert len(frames) - streamed >= 5, "no state frames streamed meanwhile"
+    assert len(boxes) == 1, boxes
+    assert button.get_attribute("data-marked") == "yes"  # not rebuilt
+    expect(page.locator("#alarm-banner")).to_contain_text("ESTOP")
+    page.screenshot(path=ARTIFACTS / "alarm-1-raised.png")
+    button.click()
+    expect(row.locator(".ack")).to_contain_text("admin", timeout=5000)
+    assert re.search(r"admin \d{1,2}:\d{2}:\d{2}", row.locator(".ack").inner_text())
+    expect(button).to_be_hidden()
+    expect(page.locator("#alarm-banner")).to_be_hidden()
+    page.click("#reset")
+    expect(page.locator("#faults-none")).to_be_visible(timeout=10000)
+
+    page.click("#estop")  # again, now acknowledged with Acknowledge all
+    expect(page.locator("#alarm-banner")).to_be_visible(timeout=5000)
+    page.click("#ack-all")
+    expect(page.locator('#faults tr[data-code="ESTOP"] .ack')).to_contain_text("admin",
+                                                                               timeout=5000)
+    page.screenshot(path=ARTIFACTS / "alarm-2-acknowledged.png")
+    page.click("#reset")
+    expect(page.locator("#faults-none")).to_be_visible(timeout=10000)
+    page.remove_listener("websocket", count)
+
+
+def test_the_layout_fits_1366_and_1920_and_the_event_log_is_bounded(browser_page, api):
+    """No sideways scrolling at 1366x768 and 1920x1080, with 250 events in the log: the log
+    keeps its newest 200 in a box of its own, filters by kind, and folds a run of
+    lifecycle changes into one line."""
+    base, page = browser_page
+    let_go(page, api)
+    for size in ((1366, 768), (1920, 1080)):
+        context = page.context.browser.new_context(viewport=dict(zip(("width", "height"),
+                                                                     size, strict=True)))
+        view = context.new_page()
+        view.goto(f"{base}/?token={ADMIN}")
+        expect(view.locator("#lifecycle")).not_to_have_text("-", timeout=15000)
+        view.evaluate("document.getElementById('view').src = 'about:blank'")
+        if size[0] == 1366:  # lease taken and released: two events each, 250 in all
+            for _ in range(125):
+                lease = api.post("/lease").json()["id"]
+                api.delete(f"/lease/{lease}")
+            expect(view.locator("#events li")).to_have_count(200, timeout=10000)
+        else:
+            expect(view.locator("#events li")).not_to_have_count(0, timeout=10000)
+        view.wait_for_timeout(500)
+        width = view.evaluate("[document.documentElement.scrollWidth, "
+                              "document.documentElement.clientWidth]")
+        assert width[0] <= width[1], (size, width)
+        log = view.evaluate("(() => { const e = document.getElementById('events'); "
+                            "const rem = parseFloat(getComputedStyle(document.documentElement)"
+                            ".fontSize); return [e.clientHeight, e.scrollHeight, 14 * rem]; })()")
+        assert log[0] <= log[2] + 1, log  # its own box (14rem), scrolled inside
+        view.screenshot(path=ARTIFACTS / f"layout-{size[0]}x{size[1]}.png")
+        if size[0] == 1366:
+            assert log[1] > log[0], log
+            view.select_option("#events-filter", "lifecycle")
+            kinds = view.evaluate("[...document.querySelectorAll('#events li')]"
+                                  ".filter(li => !li.hidden).map(li => li.dataset.kind)")
+            assert set(kinds) <= {"lifecycle"}, kinds
+            view.select_option("#events-filter", "lease")
+            shown = view.locator("#events li:visible")
+            assert shown.count() > 100 and all("lease" in t for t in shown.all_inner_texts())
         context.close()

@@ -1,7 +1,7 @@
 """The dashboard's JavaScript against the API's own types: web/api.d.ts is what
 openapi-typescript makes of the app's OpenAPI today (so a changed shape is a changed
-file), and tsc --checkJs finds app.js consistent with it (a field read that the API does not
-have, a null not handled)."""
+file), and tsc --checkJs finds the page's modules consistent with it (a field read that the
+API does not have, a null not handled)."""
 
 from __future__ import annotations
 
@@ -47,6 +47,8 @@ def test_a_wrong_field_fails_the_check(tmp_path):
     """The check can fail: a copy of app.js reading a field the state does not have."""
     source = (WEB / "app.js").read_text()
     assert "s.pitch.toFixed(3)" in source
+    for module in WEB.glob("*.js"):  # app.js imports the page's other modules
+        (tmp_path / module.name).write_text(module.read_text())
     (tmp_path / "app.js").write_text(source.replace("s.pitch.toFixed(3)", "s.pich.toFixed(3)"))
     for name in ("api.d.ts", "globals.d.ts"):
         (tmp_path / name).write_text((WEB / name).read_text())

@@ -204,6 +204,11 @@ class Recorder:
         return self._query(table, "WHERE id < ? ORDER BY id DESC LIMIT ? OFFSET ?",
                            (before_id, n, offset))
 
+    def since(self, table: str, after_id: int, limit: int = 1000) -> list[dict[str, Any]]:
+        """The rows newer than `after_id`, oldest first, at most `limit` (a follower's
+        read: none is skipped however fast they come)."""
+        return self._query(table, "WHERE id > ? ORDER BY id LIMIT ?", (after_id, limit))
+
     def between(self, table: str, t0: float, t1: float, limit: int = 10_000,
                 offset: int = 0, after_id: int | None = None) -> list[dict[str, Any]]:
         """Rows with t0 <= t <= t1, oldest first, paged by limit and offset, and with

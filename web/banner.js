@@ -1,0 +1,83 @@
+// @ts-check
+// The state banner, stack-light style: one line saying what the twin and the cell are doing,
+// in words and one colour, and the next action in words. ISA-101: grey while all is normal,
+// colour only when something needs the operator.
+
+import { live, unacknowledged } from "./live.js";
+
+/** @typedef {"normal" | "running" | "attention" | "alarm" | "offline"} Level */
+
+/** The banner for what the page knows now: level (its colour), title and next action.
+ * @returns {{ level: Level, title: string, action: string }} */
+export function banner() {
+  const s = live.state;
+  const c = live.cell;
+  const control = live.inControl ? "" : "Take control, then ";
+  const lower = (text) => (control ? text : text[0].toUpperCase() + text.slice(1));
+  if (!live.online || s === null) {
+    return { level: "offline", title: "DISCONNECTED",
+      action: "This page has lost the twin: what it shows is out of date. It reconnects by " +
+        "itself; check the server and the network." };
+  }
+  const alarms = unacknowledged();
+  if (s.lifecycle === "estop") {
+    const steps = [s.estop_button ? "release the e-stop button" : "",
+      alarms.length ? "acknowledge the alarms" : "", "press Reset"].filter(Boolean);
+    return { level: "alarm", title: "EMERGENCY STOP",
+      action: control + lower(steps.join(", then ")) + "." };
+  }
+  if (s.lifecycle === "fault") {
+    const active = live.faults.filter((f) => f.condition_active && f.acknowledged);
+    const steps = [alarms.length ? "acknowledge the alarms" : "",
+      active.length ? `clear the cause (${active.map((f) => f.code).join(", ")})` : "",
+      "press Reset"].filter(Boolean);
+    return { level: "alarm", title: `FAULT: ${(alarms[0] || live.faults[0] || { code: "" }).code}`,
+      action: control + lower(steps.join(", then ")) + "." };
+  }
+  if (c && c.prompt) {
+    return { level: "attention", title: "CELL WAITS FOR THE OPERATOR",
+      action: `Answer the cell's prompt: ${c.prompt.message}` };
+  }
+  if (s.lifecycle === "disconnected") {
+    return { level: "attention", title: "NO CONTROLLER",
+      action: "The controller does not answer: check its power and the serial cable." };
+  }
+  if (c && c.mode === "paused") {
+    return { level: "attention", title: "CELL PAUSED",
+      action: "Press Resume to go on, Step for one phase, or Stop at end of cycle." };
+  }
+  if (c && (c.mode === "running" || c.mode === "stopping")) {
+    const piece = c.piece ? `piece ${c.piece.id}` : "waiting for a piece";
+    return { level: "running", title: c.mode === "running" ? "CELL RUNNING" : "CELL STOPPING",
+      action: `${piece}, ${c.phase.replace("_", " ")}. Pause or Stop at end of cycle to ` +
+        "take the arm back." };
+  }
+  if (s.lifecycle === "moving" || s.lifecycle === "jogging") {
+    const what = s.lifecycle === "jogging" ? "JOGGING" : `MOVING${s.motion ? ` #${s.motion.id}`
+      : ""}`;
+    return { level: "running", title: what, action: "Stop halts the arm; E-STOP in danger." };
+  }
+  if (alarms.length) {
+    return { level: "attention", title: `ALARM: ${alarms[0].code}`,
+      action: "Acknowledge the alarm." };
+  }
+  if (s.lifecycle === "connected") {
+    return { level: "normal", title: "DRIVES OFF",
+      action: live.inControl ? "Press Enable to power the drives, or Start the cell."
+        : live.holder ? `${live.holder} has control of the arm.`
+          : "Take control to command the arm." };
+  }
+  return { level: "normal", title: "READY",
+    action: live.inControl ? "Plan a move, jog, or Start the cell."
+      : live.holder ? `${live.holder} has control of the arm.`
+        : "Take control to command the arm." };
+}
+
+/** Show the banner (#state-banner). */
+export function showBanner() {
+  const { level, title, action } = banner();
+  const element = /** @type {HTMLElement} */ (document.getElementById("state-banner"));
+  element.dataset.level = level;
+  /** @type {HTMLElement} */ (element.querySelector(".title")).textContent = title;
+  /** @type {HTMLElement} */ (element.querySelector(".action")).textContent = action;
+}

@@ -1,0 +1,78 @@
+// @ts-check
+// Which controls may be used now, and why not: a button is enabled only when its action is
+// allowed in the state the page knows (the server checks again), and a disabled one says
+// why on hover. The E-STOP is never gated.
+
+import { live, unacknowledged } from "./live.js";
+
+const UNDER_WAY = ["moving", "jogging"];
+
+/** Why each control may not be used now ("" when it may), by element id (jog buttons under
+ * "jog").
+ * @returns {Record<string, string>} */
+export function reasons() {
+  const s = live.state;
+  const c = live.cell;
+  /** @type {Record<string, string>} */
+  const why = {};
+  const ids = ["take", "enable", "stop", "reset", "jog", "plan", "execute", "cell-start",
+    "cell-pause", "cell-resume", "cell-step", "cell-stop", "ack-all"];
+  if (!live.online || s === null) {
+    for (const id of ids) why[id] = "disconnected from the twin";
+    return why;
+  }
+  const life = s.lifecycle;
+  const control = live.inControl ? "" : "take control first";
+  const cellOwns = c !== null && ["running", "stopping", "operator"].includes(c.mode)
+    ? "the cell has the arm: pause or stop the cell first" : "";
+  why.take = live.inControl ? "you have control"
+    : live.holder ? `${live.holder} has control of the arm` : "";
+  why.enable = control || (life === "connected" ? ""
+    : life === "disconnected" ? "the controller does not answer"
+      : ["estop", "fault"].includes(life) ? "acknowledge the alarms and press Reset first"
+        : "the drives are on");
+  why.stop = UNDER_WAY.includes(life) ? "" : "nothing is moving";
+  why.reset = control || (!["estop", "fault"].includes(life) ? "nothing to reset"
+    : unacknowledged().length ? "acknowledge the alarms first"
+      : s.estop_button ? "release the e-stop button first" : "");
+  // a relief jog is allowed in a fault: that is how an arm pressing on something is freed
+  why.jog = control || cellOwns || (["enabled", "jogging", "fault"].includes(life) ? ""
+    : life === "connected" ? "press Enable first" : `the arm is ${life}`);
+  why.plan = "";
+  const plan = live.plan;
+  const newest = s.motion ? s.motion.id : 0;
+  why.execute = plan === null ? "plan a move first"
+    : !plan.fromCurrent ? "this plan does not start where the arm is: plan from current"
+      : plan.after !== newest ? "the arm moved since: plan again from here"
+        : control || cellOwns || (life === "enabled" ? "" : life === "connected"
+          ? "press Enable first" : `the arm is ${life}`);
+  const mode = c ? c.mode : "stopped";
+  why["cell-start"] = control || (mode !== "stopped" ? `the cell is ${mode}`
+    : ["estop", "fault"].includes(life) ? "acknowledge the alarms and press Reset first"
+      : life === "disconnected" ? "the controller does not answer"
+        : UNDER_WAY.includes(life) ? "the arm is moving: stop it first"
+          : s.suction || s.holding ? "the cup holds a piece: set it down and switch the " +
+            "suction off first" : "");
+  why["cell-pause"] = ["running", "stopping"].includes(mode) ? "" : `the cell is ${mode}`;
+  why["cell-resume"] = control || (mode === "paused" ? "" : "the cell is not paused");
+  why["cell-step"] = control || (mode === "paused" ? "" : "single steps are taken while paused");
+  why["cell-stop"] = ["running", "paused"].includes(mode) ? ""
+    : mode === "operator" ? "answer the cell's prompt first" : `the cell is ${mode}`;
+  why["ack-all"] = unacknowledged().length ? "" : "no alarm to acknowledge";
+  return why;
+}
+
+/** Enable or disable every gated control, with the reason as its tooltip. */
+export function applyControls() {
+  const why = reasons();
+  for (const [id, reason] of Object.entries(why)) {
+    const targets = id === "jog" ? [...document.querySelectorAll("button.jog")]
+      : [document.getElementById(id)];
+    for (const target of targets) {
+      const button = /** @type {HTMLButtonElement | null} */ (target);
+      if (button === null) continue;
+      button.disabled = reason !== "";
+      button.title = reason ? `Not now: ${reason}` : (button.dataset.hint || "");
+    }
+  }
+}

@@ -1,0 +1,44 @@
+// @ts-check
+// What the page knows of the twin, the cell and its own control, in one place: the panels
+// read it, and every change calls the listeners (the banner and the controls' gating).
+
+/** @typedef {import("./api").components["schemas"]} Schemas */
+/** @typedef {Omit<Schemas["TwinState"], "session">} TwinState the telemetry's state topic */
+/** @typedef {Schemas["CellState"]} CellState */
+/** @typedef {Schemas["Fault"]} Fault */
+
+export const live = {
+  /** @type {boolean | null} null until the first message or the first loss */
+  online: null,
+  /** @type {TwinState | null} */
+  state: null,
+  /** @type {CellState | null} */
+  cell: null,
+  /** @type {Fault[]} the faults topic's latest list */
+  faults: [],
+  /** @type {string | null} who holds the control lease (null: free) */
+  holder: null,
+  /** this tab holds the lease */
+  inControl: false,
+  /** @type {{ id: number, fromCurrent: boolean, after: number } | null} the plan on show,
+   * and the motion id that was the newest when it was made (a motion since: it is stale) */
+  plan: null,
+};
+
+/** @type {(() => void)[]} */
+const listeners = [];
+
+/** @param {() => void} listener */
+export function onChange(listener) {
+  listeners.push(listener);
+}
+
+export function changed() {
+  for (const listener of listeners) listener();
+}
+
+/** The alarms not acknowledged yet, newest first. */
+export function unacknowledged() {
+  return live.faults.filter((f) => !f.acknowledged)
+    .sort((a, b) => b.last_time - a.last_time);
+}

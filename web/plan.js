@@ -1,0 +1,91 @@
+// @ts-check
+// Planning from the current state (or a named pose, joints, a point: a preview) to a point,
+// a named pose or joints; the plan's q(t) and qd(t) drawn as the seed's figures (uPlot from
+// web/node_modules, no CDN); Execute runs a plan that starts where the arm is.
+
+import { act } from "./act.js";
+import { call } from "./rest.js";
+import { JOINTS } from "./jog.js";
+import { changed, live } from "./live.js";
+
+/** @typedef {import("./api").components["schemas"]} Schemas */
+/** @typedef {Schemas["PlanDetail"]} PlanDetail */
+/** @typedef {Schemas["PlanSummary"]} PlanSummary */
+
+const COLOURS = ["#d0021b", "#0a7d32", "#1f5fbf", "#e8a200"];
+/** @type {Record<string, any>} */
+const charts = {};
+const byId = (id) => /** @type {HTMLInputElement} */ (document.getElementById(id));
+/** @param {string} text */
+const numbers = (text) => text.split(",").map((v) => Number(v.trim()));
+
+/** @param {string} kind @param {string} text */
+function endpoint(kind, text) {
+  if (kind === "current") return { current: true };
+  if (kind === "pose") return { pose: text.trim() };
+  return { [kind]: numbers(text) };
+}
+
+async function plan() {
+  const goalKind = byId("goal-kind").value;
+  const goal = goalKind === "point"
+    ? { point: ["goal-x", "goal-y", "goal-z"].map((id) => Number(byId(id).value)) }
+    : endpoint(goalKind, byId("goal-pose").value);
+  const start = endpoint(byId("start-kind").value, byId("start-value").value);
+  const duration = byId("duration").value.trim();
+  const body = { kind: byId("plan-kind").value, start, goal, profile: byId("profile").value,
+    timing: byId("timing").value, duration: duration ? Number(duration) : null };
+  /** @type {PlanSummary} */
+  const planned = await call("POST", "/trajectories", body);
+  const motion = live.state && live.state.motion ? live.state.motion.id : 0;
+  live.plan = { id: planned.id, fromCurrent: "current" in start, after: motion };
+  byId("plan-info").textContent =
+    `#${planned.id} ${planned.kind} ${planned.profile ?? planned.timing}, ` +
+    `${planned.duration.toFixed(3)} s`;
+  changed();
+  plot(await call("GET", `/trajectories/${planned.id}`));
+}
+
+/** @param {PlanDetail} detail */
+function plot(detail) {
+  const { t, q, qd } = detail.data;
+  /** @type {HTMLElement} */ (document.getElementById("plots-hint")).hidden = true;
+  /** @type {[string, number[][], string][]} */
+  const figures = [["plot-q", q, "rad"], ["plot-qd", qd, "rad/s"]];
+  for (const [id, values, unit] of figures) {
+    const data = [t, ...JOINTS.map((_, j) => values.map((row) => row[j]))];
+    if (charts[id]) charts[id].destroy();
+    const box = /** @type {HTMLElement} */ (document.getElementById(id));
+    charts[id] = new uPlot({
+      title: id === "plot-q" ? "q(t), rad" : "qd(t), rad/s",
+      width: Math.max(240, box.clientWidth - 8), height: 200,
+      scales: { x: { time: false } },
+      axes: [{ label: "t (s)" }, { label: unit }],
+      series: [{ label: "t" }, ...JOINTS.map((name, j) => ({
+        label: name, stroke: COLOURS[j], width: 2 }))],
+    }, data, box);
+  }
+}
+
+export function setupPlan() {
+  byId("goal-kind").addEventListener("change", () => {
+    const point = byId("goal-kind").value === "point";
+    byId("goal-pose").hidden = point;
+    byId("goal-pose").value = byId("goal-kind").value === "pose" ? "home"
+      : "0, 1.2, -1.6, -1.1708";
+    for (const id of ["goal-x", "goal-y", "goal-z"]) byId(id).hidden = !point;
+  });
+  byId("start-kind").addEventListener("change", () => {
+    byId("start-value").hidden = byId("start-kind").value === "current";
+  });
+  byId("plan-form").addEventListener("submit", (e) => {
+    e.preventDefault();
+    act("plan", plan);
+  });
+  byId("execute").addEventListener("click", () => act("execute", async () => {
+    if (live.plan === null) return;
+    await call("POST", "/motion/execute", { plan_id: live.plan.id });
+    live.plan = null; // a plan starts where the arm was: plan again from here
+    changed();
+  }));
+}
