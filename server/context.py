@@ -28,7 +28,7 @@ from twin.record.store import Recorder
 from twin.sync.process import SyncProcess
 
 from .auth import AuthThrottle, Principal, Role, TokenStore
-from .lease import ControlLease
+from .lease import ControlLease, ReleasedHolds
 from .offload import Offload
 from .settings import Settings
 
@@ -78,6 +78,7 @@ class Context:
     preview: Callable[[JointTrajectory], None] | None = None  # the 3D view's ghost
     session: str = field(default_factory=lambda: uuid.uuid4().hex)
     throttle: AuthThrottle = field(default_factory=AuthThrottle)
+    released_holds: ReleasedHolds = field(default_factory=ReleasedHolds)
     plans: OrderedDict[int, StoredPlan] = field(default_factory=OrderedDict)
     _plan_ids: itertools.count[int] = field(default_factory=lambda: itertools.count(1))
     _lock: threading.Lock = field(default_factory=threading.Lock)

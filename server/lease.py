@@ -9,6 +9,7 @@ from __future__ import annotations
 import secrets
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -88,3 +89,27 @@ class ControlLease:
                            state="no lease")
         if current.token_id != principal.token_id or current.id != lease_id:
             raise Conflict(f"the control lease is held by {current.holder!r}", state="leased")
+
+
+class ReleasedHolds:
+    """The hold-to-run jogs a stop has ended, by the client's hold id (the newest `size`):
+    a renewal of one is refused, and a renewal that raced the stop past its check is
+    stopped again after it is sent, so a stop always wins over the renewals of its hold.
+    Lock-free: the check, the send and the re-check of a renewal and the mark and the send
+    of a stop interleave safely in any order."""
+
+    def __init__(self, size: int = 1024) -> None:
+        self._order: deque[str] = deque()
+        self._ids: set[str] = set()
+        self.size = size
+
+    def release(self, hold: str) -> None:
+        if hold in self._ids:
+            return
+        self._order.append(hold)
+        self._ids.add(hold)
+        while len(self._order) > self.size:
+            self._ids.discard(self._order.popleft())
+
+    def released(self, hold: str | None) -> bool:
+        return hold is not None and hold in self._ids

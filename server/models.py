@@ -136,6 +136,9 @@ class JogRequest(Model):
     velocity: list[float] = Field(min_length=3, max_length=4, examples=[[0.0, 0.0, 0.05]],
                                   description="joint: 4 rad/s; cartesian: 3 m/s")
     pitch_rate: float = 0.0
+    hold: str | None = Field(None, min_length=1, max_length=64, description="the hold's id "
+                             "(one per press of a hold-to-run button): once a stop names it, "
+                             "its renewals are refused, even one that overtook the stop")
 
 
 class SuctionRequest(Model):

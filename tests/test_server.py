@@ -16,6 +16,7 @@ from prometheus_client.parser import text_string_to_metric_families
 from websockets.exceptions import InvalidStatus
 from websockets.sync.client import connect
 
+from server.lease import ReleasedHolds
 from twin.arm.ik import ik_closed_form
 from twin.arm.kinematics import jacobian_position, tool_point
 from twin.cli import SEED_P2, SEED_P3, SEED_PITCH
@@ -357,6 +358,36 @@ def test_telemetry_takes_the_token_as_a_subprotocol_and_faults_say_who_acknowled
         api.delete(f"/lease/{lease}")
 
 
+def test_a_stop_wins_over_the_renewals_of_its_hold(server):
+    """A jog's renewals name their hold; once a stop named it, a renewal of it (one that
+    overtook the stop on another connection) is refused and the arm stays stopped; a new
+    hold jogs again."""
+    base, _, _ = server
+    with client(base) as api:
+        wait_for(api, "/lease", lambda lease: lease["holder"] is None, 10)  # (3 s leases)
+        api.headers["X-Lease"] = api.post("/lease").json()["id"]
+        if state(api)["lifecycle"] in ("fault", "estop"):
+            api.post("/faults/ack")
+            api.post("/motion/reset")
+        if state(api)["lifecycle"] == "connected":
+            assert api.post("/motion/enable").status_code == 200
+        jog = {"mode": "joint", "velocity": [0.05, 0, 0, 0], "hold": "press-1"}
+        assert api.post("/motion/jog", json=jog).status_code == 200
+        wait_state(api, lambda s: s["lifecycle"] == "jogging")
+        assert api.post("/motion/stop", params={"hold": "press-1"}).status_code == 200
+        late = api.post("/motion/jog", json=jog)  # a renewal that overtook the stop
+        assert problem(late, 409, "conflict")["state"] == "released"
+        time.sleep(0.5)  # beyond the 0.2 s deadman: nothing restarted it
+        assert state(api)["lifecycle"] == "enabled"
+        again = api.post("/motion/jog", json={**jog, "hold": "press-2"})  # a new press
+        assert again.status_code == 200, again.text
+        wait_state(api, lambda s: s["lifecycle"] == "jogging")
+        api.post("/motion/stop", params={"hold": "press-2"})
+        wait_state(api, lambda s: s["lifecycle"] == "enabled")
+        problem(api.post("/motion/jog", json={**jog, "hold": ""}), 422, "validation")
+        api.delete(f"/lease/{api.headers['X-Lease']}")
+
+
 def test_a_stalled_client_does_not_slow_the_others(server):
     _, port, _ = server
     url = f"ws://127.0.0.1:{port}/api/v1/telemetry?token={ADMIN}"
@@ -383,3 +414,10 @@ def test_client_queue_drops_oldest_frames_and_counts():
     assert [m["k"] for _, m in client.frames] == list(range(12, 20)) and client.dropped == 12
     client.offer({"k": 20}, now=100.0 + MAX_AGE + 0.1)  # everything older is stale
     assert [m["k"] for _, m in client.frames] == [20] and client.dropped == 20
+
+
+def test_released_holds_are_bounded():
+    holds = ReleasedHolds(size=2)
+    for hold in ("a", "b", "b", "c"):
+        holds.release(hold)
+    assert [holds.released(h) for h in ("a", "b", "c", None)] == [False, True, True, False]

@@ -1011,6 +1011,11 @@ export interface components {
         /** JogRequest */
         JogRequest: {
             /**
+             * Hold
+             * @description the hold's id (one per press of a hold-to-run button): once a stop names it, its renewals are refused, even one that overtook the stop
+             */
+            hold?: string | null;
+            /**
              * Mode
              * @enum {string}
              */
@@ -3753,7 +3758,10 @@ export interface operations {
     };
     stop_api_v1_motion_stop_post: {
         parameters: {
-            query?: never;
+            query?: {
+                /** @description the jog hold this stop ends: its renewals are refused from now on */
+                hold?: string | null;
+            };
             header?: never;
             path?: never;
             cookie?: never;
@@ -3771,6 +3779,16 @@ export interface operations {
             };
             /** @description No or unknown bearer token */
             401: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description Invalid input */
+            422: {
                 headers: {
                     [name: string]: unknown;
                 };

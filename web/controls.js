@@ -23,8 +23,9 @@ export function reasons() {
   }
   const life = s.lifecycle;
   const control = live.inControl ? "" : "take control first";
-  const cellOwns = c !== null && ["running", "stopping", "operator"].includes(c.mode)
-    ? "the cell has the arm: pause or stop the cell first" : "";
+  // manual motion needs the cell stopped: the sequencer owns the arm otherwise
+  const cellOwns = c !== null && c.mode !== "stopped"
+    ? `the cell has the arm (${c.mode}): stop the cell first` : "";
   why.take = live.inControl ? "you have control"
     : live.holder ? `${live.holder} has control of the arm` : "";
   why.enable = control || (life === "connected" ? ""

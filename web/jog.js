@@ -7,7 +7,7 @@
 // slower than the 200 ms deadman the renewals then fall behind and the jog stops: safe.
 
 import { say } from "./act.js";
-import { call } from "./rest.js";
+import { call, operatorWords } from "./rest.js";
 
 export const JOINTS = ["j1", "j2", "j3", "j4"];
 const JOG_RENEW_MS = 100; // well inside the 200 ms deadman
@@ -26,13 +26,23 @@ function onJogChain(request) {
   return jogChain;
 }
 
+/** This hold's id, which its renewals and its stop name: the server refuses a renewal of a
+ * hold it was told to stop (ordering stop after renew on its side too). */
+let holdId = "";
+
 /** @param {string} mode @param {number[]} velocity */
 function startJog(mode, velocity) {
   stopJog(false);
   const hold = ++jogHeld;
+  holdId = crypto.randomUUID();
+  const body = { mode, velocity, hold: holdId };
   const renew = () => onJogChain(() => hold !== jogHeld ? Promise.resolve()
-    : call("POST", "/motion/jog", { mode, velocity }))
-    .catch((error) => { say(`jog: ${error.message}`, true); stopJog(true); });
+    : call("POST", "/motion/jog", body))
+    .catch((error) => {
+      if (hold !== jogHeld) return; // a renewal of a hold released already: refused, rightly
+      say(`jog: ${operatorWords(error)}`, true);
+      stopJog(true);
+    });
   renew();
   jogTimer = setInterval(renew, JOG_RENEW_MS);
 }
@@ -43,7 +53,8 @@ export function stopJog(send = true) {
   clearInterval(jogTimer);
   jogTimer = null;
   jogHeld++; // renewals still queued for this hold are dropped
-  if (send) onJogChain(() => call("POST", "/motion/stop")).catch(() => {});
+  const path = `/motion/stop?hold=${encodeURIComponent(holdId)}`;
+  if (send) onJogChain(() => call("POST", path)).catch(() => {});
 }
 
 const byId = (id) => /** @type {HTMLInputElement} */ (document.getElementById(id));

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import asyncio
 
-from fastapi import APIRouter
+from fastapi import APIRouter, Query
 
 from twin.errors import Conflict
 
@@ -100,15 +100,26 @@ def execute(body: ExecuteRequest, ctx: Ctx, who: Operator, x_lease: LeaseId = No
              summary="Start or renew a jog (it stops 0.2 s after the last renewal)")
 def jog(body: JogRequest, ctx: Ctx, who: Operator, x_lease: LeaseId = None) -> Result:
     _manual(ctx, who, x_lease)
-    return Result(result=ctx.twin.jog(body.mode, body.velocity, body.pitch_rate)
-                  .result(TIMEOUT))
+    holds = ctx.released_holds
+    if holds.released(body.hold):
+        raise Conflict("this jog was released: press the button again", state="released")
+    result = ctx.twin.jog(body.mode, body.velocity, body.pitch_rate)
+    if holds.released(body.hold):  # its stop came while it was on its way: stop again
+        ctx.twin.stop_motion()
+        raise Conflict("this jog was released: press the button again", state="released")
+    return Result(result=result.result(TIMEOUT))
 
 
 # Stop and e-stop are coroutines: they run on the event loop itself, never waiting for a
 # worker thread that heavy requests (planning, sampling) may all be holding.
 @router.post("/motion/stop", response_model=Result,
              summary="Decelerate to a stop (any role, no lease)")
-async def stop(ctx: Ctx, who: Viewer) -> Result:
+async def stop(ctx: Ctx, who: Viewer,
+               hold: str | None = Query(None, min_length=1, max_length=64,
+                                        description="the jog hold this stop ends: its "
+                                        "renewals are refused from now on")) -> Result:
+    if hold is not None:
+        ctx.released_holds.release(hold)
     async with asyncio.timeout(TIMEOUT):
         result = await asyncio.wrap_future(ctx.twin.stop_motion())
     _record(ctx, who, "stop", {}, str(result))
