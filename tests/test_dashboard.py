@@ -518,3 +518,38 @@ def test_the_layout_fits_1366_and_1920_and_the_event_log_is_bounded(browser_page
             shown = view.locator("#events li:visible")
             assert shown.count() > 100 and all("lease" in t for t in shown.all_inner_texts())
         context.close()
+
+
+AXE = Path(__file__).resolve().parents[1] / "web" / "node_modules" / "axe-core" / "axe.min.js"
+
+
+def test_the_page_has_no_critical_accessibility_violations(browser_page, api):
+    """axe-core (npm; the test injects it into a context that lets it past the page's
+    script policy; the page never loads it) finds no critical or serious violation on the
+    page in control, nor with an alarm up."""
+    base, page = browser_page
+    let_go(page, api)
+    context = page.context.browser.new_context(viewport={"width": 1366, "height": 768},
+                                               bypass_csp=True)
+    checked = context.new_page()
+    try:
+        in_control(checked, base)
+        expect(checked.locator("#offline")).to_be_hidden(timeout=10000)
+        found = {}
+        for stage in ("in control", "alarm"):
+            if stage == "alarm":
+                checked.click("#estop")
+                expect(checked.locator("#alarm-banner")).to_be_visible(timeout=5000)
+            checked.add_script_tag(path=str(AXE))
+            result = checked.evaluate("axe.run(document, {resultTypes: ['violations']})")
+            found[stage] = [(v["id"], v["impact"], len(v["nodes"]),
+                             [n["target"] for n in v["nodes"][:3]])
+                            for v in result["violations"]]
+            bad = [v for v in found[stage] if v[1] in ("critical", "serious")]
+            assert not bad, (stage, bad)
+        print("axe-core, minor and moderate:", found)
+        checked.click("#ack-all")
+        checked.click("#reset")
+        expect(checked.locator("#faults-none")).to_be_visible(timeout=10000)
+    finally:
+        context.close()
