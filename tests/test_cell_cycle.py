@@ -15,6 +15,7 @@ import pytest
 
 from twin.arm.ik import ik_closed_form
 from twin.arm.kinematics import tool_point
+from twin.arm.trajectory import JerkChain
 from twin.cell.decisions import search_points
 from twin.cell.ledger import Ledger
 from twin.cell.mover import DOWN
@@ -104,9 +105,15 @@ def test_a_blank_goes_to_the_output_and_scrap_to_a_rack_slot(bench):
     # the touch measured the piece: its thickness to the fake's 2 ms sampling of a 40 mm/s
     # descent (0.08 mm)
     assert blank["thickness"] == pytest.approx(0.012, abs=1e-4)
+    # the second piece lay there already: the retreat was the next approach's first leg
     assert bench.phases[1:10] == [Phase.WAIT_PART, Phase.APPROACH, Phase.DESCEND, Phase.GRIP,
                                   Phase.LIFT, Phase.TRANSFER, Phase.PLACE, Phase.RELEASE,
-                                  Phase.RETREAT]
+                                  Phase.WAIT_PART]
+    bench.until(lambda: bench.phases[-2:] == [Phase.RETREAT, Phase.WAIT_PART],
+                what="the last piece's retreat, with no next piece there")
+    sweeps = [p for p in bench.plans() if isinstance(p.trajectory, JerkChain)
+              and len(p.trajectory.segments) >= 3]
+    assert len(sweeps) == 3  # two transfers and the approach between them
     # the blank's place ends where the layout says: the output's top + the gap + the piece,
     # less the bellows' compression at the touch force
     s, layout = QUICK, bench.layout

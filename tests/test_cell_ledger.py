@@ -1,13 +1,15 @@
 """The cell's accounting and its pure decisions: the ledger in a real SQLite file (restart,
-jobs, racks, metrics, bad input changing nothing), sorting and the pick search pattern."""
+jobs, racks, metrics, bad input changing nothing), sorting, the pick search pattern and the
+check of a path against the scrap stacks."""
 
 from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 
-from twin.cell.decisions import search_points, sort_piece
+from twin.cell.decisions import clear_of_stacks, search_points, sort_piece
 from twin.cell.ledger import Ledger
 from twin.errors import Conflict, InvalidInput, StorageError
 from twin.layout import load_layout
@@ -148,6 +150,27 @@ def test_search_points_stay_on_the_piece():
     reach = 0.02 - cup.radius + cup.seal_overhang - 0.002  # the lip must stay on the piece
     assert all(math.dist(p, small[0]) <= reach + 1e-12 for p in small)
     assert len(search_points(part(Marking.BLANK), cup, 0.02, 0)) == 1
+
+
+def test_a_path_must_clear_the_scrap_stacks_it_passes():
+    """clear_of_stacks: what hangs below the lip must pass 10 mm above a stack within reach
+    sideways; an empty slot, a stack out of reach and a path high enough pass."""
+    layout = load_layout()
+    rack = layout.racks[0]
+    (sx, sy), top = rack.slots[0], rack.box.top
+    stacks = {(rack.name, 0): (3, 0.045)}  # 45 mm of pieces on the first slot
+
+    def over(z: float, dx: float = 0.0) -> np.ndarray:
+        return np.array([[sx + dx - 0.3, sy, 0.3], [sx + dx, sy, z], [sx + dx + 0.3, sy, 0.3]])
+
+    below = 0.012  # a held piece's bottom under the lip
+    assert clear_of_stacks(layout, stacks, over(top + 0.045 + below + 0.011), below, 0.2)
+    assert not clear_of_stacks(layout, stacks, over(top + 0.045 + below + 0.009), below, 0.2)
+    assert clear_of_stacks(layout, stacks, over(top + 0.02, dx=0.21), below, 0.2)  # beside it
+    assert not clear_of_stacks(layout, stacks, over(top + 0.02, dx=0.19), below, 0.2)
+    assert clear_of_stacks(layout, {}, over(top + 0.02), below, 0.2)  # nothing stacked
+    empty = {(rack.name, 0): (0, 0.0)}
+    assert clear_of_stacks(layout, empty, over(top + 0.02), below, 0.2)
 
 
 def test_a_full_disk_keeps_the_failed_changes_until_space_returns(small_disk):

@@ -5,6 +5,7 @@ tests/artifacts/."""
 
 from __future__ import annotations
 
+import json
 import re
 import shutil
 import time
@@ -89,8 +90,20 @@ def test_dashboard_login_jog_estop_and_reset(browser_page):
         legend = page.locator(f"{plot} .u-legend").inner_text()
         assert all(joint in legend for joint in ("j1", "j2", "j3", "j4")), legend
     page.locator("#plots").screenshot(path=ARTIFACTS / "2a-plan-plots.png")
+    plan_id = int(page.locator("#plan-info").inner_text().split()[0].lstrip("#"))
     page.click("#execute")
     expect(page.locator("#motion")).to_contain_text("succeeded", timeout=15000)
+    # its execution traced over the plan from telemetry: the cursor at the end, and the
+    # last measured joints where the plan ends (the drives' 1-count deadband, 0.4 mrad)
+    planned = httpx.get(f"{base}/api/v1/trajectories/{plan_id}", timeout=10,
+                        headers={"Authorization": f"Bearer {ADMIN}"}).json()
+    trace = page.locator("#plot-q")
+    page.wait_for_function(f"() => Math.abs(Number(document.getElementById('plot-q')"
+                           f".dataset.cursor) - {planned['duration']}) < 0.02", timeout=5000)
+    assert int(trace.get_attribute("data-measured")) >= 10 * planned["duration"] - 3
+    end = json.loads(trace.get_attribute("data-end"))
+    assert max(abs(a - b) for a, b in zip(end, planned["data"]["q"][-1], strict=True)) < 0.003
+    page.locator("#plots").screenshot(path=ARTIFACTS / "2a-plan-measured.png")
     page.select_option("#plan-kind", "line")
     page.select_option("#timing", "constant")
     page.fill("#goal-z", "0")
@@ -146,6 +159,8 @@ def test_dashboard_login_jog_estop_and_reset(browser_page):
     page.click("#cell-start")
     expect(page.locator("#cell-mode")).to_have_text("running", timeout=10000)
     expect(page.locator("#cell-phase")).to_have_text("descend", timeout=30000)
+    expect(page.locator("#plot-q")).to_have_attribute("data-mode", "cell")  # its own moves
+    assert int(page.locator("#plot-q").get_attribute("data-measured")) > 0
     page.screenshot(path=ARTIFACTS / "5-cell-descend.png")
     expect(page.locator("#pieces tbody tr").first).to_be_visible(timeout=30000)
     page.wait_for_function(

@@ -88,6 +88,11 @@ def test_streams_the_seed_joint_trajectory_and_follows(link, model, controller):
     q1 = ik_closed_form(model, SEED_P1, SEED_PITCH, near=q_home).joints
     q2 = ik_closed_form(model, SEED_P2, SEED_PITCH, near=q1).joints
     stream(link, plan_joint(model, q_home, q1, "quintic"))
+    for _ in range(200):  # held at q1 until the drives are there (a loaded machine's
+        link.send(Setpoint(0, tuple(q1), (0.0,) * 4))  # emulator lags a fast move's end)
+        time.sleep(0.01)
+        if np.max(np.abs(np.array(link.latest()[0].position) - q1)) < 1e-3:
+            break
     errors = stream(link, plan_joint(model, q1, q2, "quintic", 5.0))  # the seed's 5 s move
     assert max(errors) < 0.02  # rad: within 20 mrad of the plan throughout (10 seen idle)
     for _ in range(30):

@@ -211,3 +211,35 @@ def test_a_move_through_a_via_point_does_not_stop_there(model):
     assert chain.duration < spline.duration
     again = pickle.loads(pickle.dumps(chain))
     assert np.allclose(again.evaluate(t)[0], q, atol=1e-12)
+
+
+def test_a_move_through_several_vias_passes_each_and_keeps_the_limits(model):
+    """plan_through: through each via exactly, continuous there, at rest at both ends and
+    every limit kept (sampled at 1 ms); a joint that does not move on one side of a via
+    passes it at rest (the yaw over a vertical leg: the lift before a sweep); one via is
+    plan_via."""
+    from twin.arm.trajectory import plan_through, plan_via
+
+    start = np.array([1.5, 0.9, -1.6, -0.9])
+    lifted = np.array([1.5, 0.8, -1.5, -0.9])  # a rise: the yaw stays
+    middle = np.array([0.0, 0.7, -1.5, -0.8])
+    low = np.array([-1.4, 0.9, -1.7, -0.8])
+    chain = plan_through(model, start, [lifted, middle], low)
+    ends = np.cumsum([seg.duration for seg in chain.segments])
+    assert len(ends) == 3 and chain.duration == pytest.approx(ends[-1])
+    q, qd, _ = chain.evaluate(np.concatenate([[0.0], ends[:-1], [chain.duration]]))
+    assert np.allclose(q[1], lifted, atol=1e-9) and np.allclose(q[2], middle, atol=1e-9)
+    assert np.allclose(q[-1], low, atol=1e-12) and np.allclose(qd[[0, -1]], 0.0, atol=1e-12)
+    assert abs(qd[1, 0]) < 1e-9  # the yaw rests where the lift ends: it did not move there
+    assert abs(qd[1, 1]) > 0.1 and abs(qd[2, 0]) > 1.0  # the rest pass at speed
+    t = np.arange(0.0, chain.duration, 1e-3)
+    q, qd, qdd = chain.evaluate(t)
+    assert np.all(np.abs(qd) <= model.limits.velocity * (1 + 1e-6))
+    assert np.all(np.abs(qdd) <= model.limits.acceleration * (1 + 1e-6))
+    left, right = chain.evaluate(ends[:-1] - 1e-9), chain.evaluate(ends[:-1] + 1e-9)
+    assert np.allclose(left[1], right[1], atol=1e-6)  # velocity continuous at the vias
+    one = plan_via(model, start, middle, low)
+    assert np.allclose(one.evaluate(t)[0], plan_through(model, start, [middle], low)
+                       .evaluate(t)[0], atol=1e-12)
+    with pytest.raises(JointLimitError, match="via 2"):
+        plan_through(model, start, [lifted, np.array([9.0, 0, 0, 0])], low)

@@ -5,7 +5,8 @@
 // URL. The API's shapes are the OpenAPI's (api.d.ts, generated: make web-types), checked by
 // tsc --checkJs in the tests; the browser runs these modules as they are (no build step).
 // The panels: banner.js (the state banner), controls.js (what may be pressed now),
-// alarms.js, events.js, jog.js, plan.js, cell.js; live.js holds what the page knows.
+// alarms.js, events.js, jog.js, plan.js, plots.js, cell.js; live.js holds what the page
+// knows.
 
 import { act, say } from "./act.js";
 import { setupAlarms, showAlarms } from "./alarms.js";
@@ -17,6 +18,7 @@ import { setupEvents, showEvents } from "./events.js";
 import { setupJog, stopJog } from "./jog.js";
 import { changed, live, onChange } from "./live.js";
 import { setupPlan } from "./plan.js";
+import { plotCell, plotState } from "./plots.js";
 
 /** @typedef {import("./api").components["schemas"]} Schemas */
 /** @typedef {import("./live.js").TwinState} TwinState */
@@ -98,6 +100,7 @@ function showState(s) {
       `${m.reason ? ": " + m.reason : ""}${m.warning ? ": " + m.warning : ""}`;
     $("motion").className = m.warning ? "warning" : "";
   }
+  plotState(s);
   changed();
 }
 
@@ -159,6 +162,7 @@ function connect() {
     if (message.topic === "cell") {
       live.cell = message.data;
       showCell(message.data);
+      plotCell(message.data.mode);
       changed();
     }
     if (message.topic === "events") showEvents(message.data);

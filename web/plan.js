@@ -1,20 +1,16 @@
 // @ts-check
 // Planning from the current state (or a named pose, joints, a point: a preview) to a point,
-// a named pose or joints; the plan's q(t) and qd(t) drawn as the seed's figures (uPlot from
-// web/node_modules, no CDN); Execute runs a plan that starts where the arm is.
+// a named pose or joints; the plan shown in plots.js; Execute runs a plan that starts where
+// the arm is, and its execution is traced over the plan.
 
 import { act } from "./act.js";
 import { call } from "./rest.js";
-import { JOINTS } from "./jog.js";
 import { changed, live } from "./live.js";
+import { showPlan, tracing } from "./plots.js";
 
 /** @typedef {import("./api").components["schemas"]} Schemas */
-/** @typedef {Schemas["PlanDetail"]} PlanDetail */
 /** @typedef {Schemas["PlanSummary"]} PlanSummary */
 
-const COLOURS = ["#d0021b", "#0a7d32", "#1f5fbf", "#e8a200"];
-/** @type {Record<string, any>} */
-const charts = {};
 const byId = (id) => /** @type {HTMLInputElement} */ (document.getElementById(id));
 /** @param {string} text */
 const numbers = (text) => text.split(",").map((v) => Number(v.trim()));
@@ -43,28 +39,7 @@ async function plan() {
     `#${planned.id} ${planned.kind} ${planned.profile ?? planned.timing}, ` +
     `${planned.duration.toFixed(3)} s`;
   changed();
-  plot(await call("GET", `/trajectories/${planned.id}`));
-}
-
-/** @param {PlanDetail} detail */
-function plot(detail) {
-  const { t, q, qd } = detail.data;
-  /** @type {HTMLElement} */ (document.getElementById("plots-hint")).hidden = true;
-  /** @type {[string, number[][], string][]} */
-  const figures = [["plot-q", q, "rad"], ["plot-qd", qd, "rad/s"]];
-  for (const [id, values, unit] of figures) {
-    const data = [t, ...JOINTS.map((_, j) => values.map((row) => row[j]))];
-    if (charts[id]) charts[id].destroy();
-    const box = /** @type {HTMLElement} */ (document.getElementById(id));
-    charts[id] = new uPlot({
-      title: id === "plot-q" ? "q(t), rad" : "qd(t), rad/s",
-      width: Math.max(240, box.clientWidth - 8), height: 200,
-      scales: { x: { time: false } },
-      axes: [{ label: "t (s)" }, { label: unit }],
-      series: [{ label: "t" }, ...JOINTS.map((name, j) => ({
-        label: name, stroke: COLOURS[j], width: 2 }))],
-    }, data, box);
-  }
+  showPlan(await call("GET", `/trajectories/${planned.id}`));
 }
 
 export function setupPlan() {
@@ -84,7 +59,8 @@ export function setupPlan() {
   });
   byId("execute").addEventListener("click", () => act("execute", async () => {
     if (live.plan === null) return;
-    await call("POST", "/motion/execute", { plan_id: live.plan.id });
+    const started = await call("POST", "/motion/execute", { plan_id: live.plan.id });
+    tracing(started.result); // its measured joints go over the plan's
     live.plan = null; // a plan starts where the arm was: plan again from here
     changed();
   }));

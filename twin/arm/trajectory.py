@@ -19,6 +19,7 @@ import io
 import itertools
 import math
 from abc import ABC, abstractmethod
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Literal, get_args
 
@@ -347,20 +348,32 @@ def _replan_jerk(model: ArmModel, q0: np.ndarray, q1: np.ndarray, duration: floa
 def plan_via(model: ArmModel, start: np.ndarray, via: np.ndarray,
              goal: np.ndarray) -> JerkChain:
     """A jerk-limited move from rest at `start` through `via` to rest at `goal` (rad) that
-    does not stop at the via point: a joint that keeps its direction there passes it at the
-    speed it could reach from rest over the shorter of its two legs (at most its limit),
-    sqrt(a d) within the velocity limit; a joint that turns back there passes it at rest."""
-    q0, qv, q1 = (model.check_joints(q, what=w) for q, w in
-                  ((start, "start"), (via, "via"), (goal, "goal")))
-    first, second = qv - q0, q1 - qv
-    keeps = np.sign(first) * np.sign(second) > 0
-    speed = np.minimum(np.sqrt(model.limits.acceleration * np.minimum(np.abs(first),
-                                                                      np.abs(second))),
-                       model.limits.velocity)
-    passing = np.where(keeps, np.sign(first) * speed * (1.0 - 1e-6), 0.0)
-    legs = (_plan_jerk(model, q0, qv, None, None, passing),
-            _plan_jerk(model, qv, q1, None, passing, None))
-    return JerkChain(model, legs[0].duration + legs[1].duration, legs)
+    does not stop at the via point (plan_through with one via)."""
+    return plan_through(model, start, [via], goal)
+
+
+def plan_through(model: ArmModel, start: np.ndarray, vias: Sequence[np.ndarray],
+                 goal: np.ndarray) -> JerkChain:
+    """A jerk-limited move from rest at `start` through each of `vias` in turn to rest at
+    `goal` (rad) that does not stop at the via points: a joint that keeps its direction at
+    a via passes it at the speed it could reach from rest over the shorter of its two legs
+    (at most its limit), sqrt(a d) within the velocity limit; a joint that turns back (or
+    does not move on one side) passes it at rest."""
+    points = [model.check_joints(start, what="start"),
+              *(model.check_joints(v, what=f"via {k + 1}") for k, v in enumerate(vias)),
+              model.check_joints(goal, what="goal")]
+    passing: list[np.ndarray | None] = [None]
+    for before, here, after in zip(points, points[1:], points[2:], strict=False):
+        first, second = here - before, after - here
+        keeps = np.sign(first) * np.sign(second) > 0
+        speed = np.minimum(np.sqrt(model.limits.acceleration *
+                                   np.minimum(np.abs(first), np.abs(second))),
+                           model.limits.velocity)
+        passing.append(np.where(keeps, np.sign(first) * speed * (1.0 - 1e-6), 0.0))
+    passing.append(None)
+    legs = tuple(_plan_jerk(model, points[k], points[k + 1], None, passing[k], passing[k + 1])
+                 for k in range(len(points) - 1))
+    return JerkChain(model, sum(leg.duration for leg in legs), legs)
 
 
 def _spline_velocities(knots: np.ndarray, points: np.ndarray) -> np.ndarray:

@@ -19,11 +19,20 @@ import time
 from collections.abc import Callable
 from typing import Any, Protocol
 
+import numpy as np
+
 from ..errors import InvalidInput, LinkTimeout
 from ..sim.shadow import Payload
 from ..sync.monitor import Outcome
 from ..sync.station import Belt, PieceReport
-from .decisions import Destination, destination, search_points, sort_piece, travel_z
+from .decisions import (
+    Destination,
+    clear_of_stacks,
+    destination,
+    search_points,
+    sort_piece,
+    travel_z,
+)
 from .ledger import Ledger
 from .mover import MoveFailed, Mover, Operator, Twin
 from .settings import CellSettings
@@ -46,6 +55,7 @@ class Sequencer(Operator, Protocol):
     """What a cycle needs of the cell's operator side (the Cell is one)."""
 
     def enter(self, phase: Phase) -> None: ...
+    def running(self) -> bool: ...
     def keep_waiting(self) -> None: ...
     def working_on(self, record: dict[str, Any]) -> None: ...
     def placed(self, record: dict[str, Any]) -> None: ...
@@ -63,6 +73,9 @@ class PieceCycle:
         self.mover = mover
         self.cell = cell
         self.on_racks_emptied = on_racks_emptied
+        #: the retreat a blended cycle left to the next approach: (the point just above the
+        #: placed piece, the point over it at the travel height), or None
+        self._exit: tuple[tuple[float, float, float], tuple[float, float, float]] | None = None
 
     def run(self) -> None:
         """One piece: wait, sort, pick, carry, place, release, retreat."""
@@ -91,12 +104,16 @@ class PieceCycle:
         self.cell.enter(Phase.LIFT)
         here = self.mover.lip()
         # the lift and the place are vertical lines that start (end) with the piece on its
-        # surface: the shadow checks the held piece on the transfer between them
-        if not self._carry(part, "the lift",
-                           lambda: self.mover.line((here[0], here[1], travel))):
+        # surface: the shadow checks the held piece on the transfer between them (blended:
+        # lifted lift_clearance, then one sweep to just above the release height)
+        lifted = (here[0], here[1], min(travel, here[2] + s.lift_clearance)
+                  if self._blends() else travel)
+        if not self._carry(part, "the lift", lambda: self.mover.line(lifted)):
             return
         self.cell.enter(Phase.TRANSFER)
-        if not self._carry(part, "the transfer", lambda: self.mover.transfer(above, payload)):
+        over = (x, y, place_z + max(s.lift_clearance, s.place_guarded))
+        if not self._carry(part, "the transfer", lambda: self._transfer(
+                above, over, (x, y, place_z + s.place_guarded), travel, payload)):
             return
         self.cell.enter(Phase.PLACE)
         # down fast to just above the release height, the rest guarded: a piece that meets
@@ -109,13 +126,58 @@ class PieceCycle:
             return
         self.cell.enter(Phase.RELEASE)
         self._release()
-        self.cell.enter(Phase.RETREAT)
-        self.mover.line(above)
+        if self._blends():  # the retreat is the next approach's first leg (or leave())
+            self._exit = ((x, y, place_z + s.lift_clearance), above)
+        else:
+            self.cell.enter(Phase.RETREAT)
+            self.mover.line(above)
         record = self.ledger.update(
             part.part_id, status="placed" if destination.rack is None else "scrapped",
             destination=destination.name, rack=destination.rack, slot=destination.slot,
             cycle_time=time.monotonic() - started)
         self.cell.placed(record)
+
+    def _blends(self) -> bool:
+        s = self.settings
+        return s.blend and s.joint_duration is None and s.line_duration is None
+
+    def _clear(self, payload: Payload | None) -> Callable[[np.ndarray], bool]:
+        """The check of a sweep's path against the scrap stacks as they are now."""
+        stacks = self.ledger.rack_stacks()
+        below = payload.thickness + payload.top if payload is not None else 0.0
+        held = payload.radius if payload is not None else self.layout.cup.radius
+        reach = held + self.settings.widest / math.sqrt(2.0)
+        return lambda path: clear_of_stacks(self.layout, stacks, path, below, reach)
+
+    def _transfer(self, above: tuple[float, float, float], over: tuple[float, float, float],
+                  end: tuple[float, float, float], travel: float, payload: Payload) -> None:
+        """Carry the held piece to `end`, just above its release height: one sweep when
+        blending, else (or when the sweep is refused or stopped) up to the travel height,
+        the transfer to `above`, and down."""
+        if self._blends():
+            try:
+                self.mover.sweep(None, over, end, travel, payload, self._clear(payload),
+                                 skip_last=True)
+                return
+            except MoveFailed:
+                if not self.mover.snapshot().holding:
+                    raise  # dropped: the caller's to account for
+        lip = self.mover.lip()
+        if lip[2] < travel - 1e-3:
+            self.mover.line((lip[0], lip[1], travel))
+        self.mover.transfer(above, payload)
+        self.mover.line(end)
+
+    def leave(self, phase: bool = True) -> None:
+        """The retreat a blended cycle left for the next approach, done now (as its own
+        phase unless `phase` is False: the cell's thread ending): no next piece is there
+        yet, the sweep was refused, or the cell pauses or stops."""
+        if self._exit is not None:
+            above = self._exit[1]
+            self._exit = None
+            if phase:
+                self.cell.enter(Phase.RETREAT)
+            self.mover.line(above)
 
     def _travel_z(self, thickness: float) -> float:
         return travel_z(self.layout, self.ledger.rack_stacks(), self.settings.transfer_z,
@@ -140,6 +202,8 @@ class PieceCycle:
         line's numbering restarted, or a piece came back) is the operator's call once it has
         lain there for REPEATED_AFTER_S: a new piece with that id (retry), into the reject
         chute (scrap), or abort."""
+        if self._exit is not None and not (self.cell.running() and self._next_is_new()):
+            self.leave()
         self.cell.enter(Phase.WAIT_PART)
         known_since: tuple[int, float] | None = None
         while True:
@@ -173,6 +237,17 @@ class PieceCycle:
                     return part
             time.sleep(0.02)
 
+    def _next_is_new(self) -> bool:
+        """A piece the record does not know lies at the station already."""
+        snapshot = self.twin.snapshot()
+        if snapshot is None or snapshot.part is None:
+            return False
+        try:
+            self.ledger.piece(snapshot.part.part_id)
+        except InvalidInput:
+            return True
+        return False
+
     def _destination(self, sorted_as: str, part: PieceReport) -> Destination:
         """Where the piece goes; a full set of racks asks the operator to empty them."""
         while True:
@@ -200,12 +275,14 @@ class PieceCycle:
                 attempts += 1
                 self.cell.enter(Phase.APPROACH)
                 approach = (x, y, belt.top + s.approach_clearance)
-                self.mover.joint_to(approach)
+                guarded_from = belt.top + s.thickest + s.touch_margin
+                swept = self._approach(approach, (x, y, guarded_from))
                 if not self.mover.snapshot().part_present:
+                    if swept:
+                        self.mover.line(approach)
                     self._missing(part, attempts)
                     return None
                 self.cell.enter(Phase.DESCEND)
-                guarded_from = belt.top + s.thickest + s.touch_margin
                 if s.line_duration is None and guarded_from < approach[2]:
                     self.mover.line((x, y, guarded_from))  # nothing thicker lies there
                 # (the suction comes on at rest only: sealing pulls the bellows down, and
@@ -236,6 +313,25 @@ class PieceCycle:
                 self._flush(part, f"no seal after {attempts} attempts; flushed into the "
                                   "reject chute by the operator", attempts, peak)
                 return None
+
+    def _approach(self, approach: tuple[float, float, float],
+                  low: tuple[float, float, float]) -> bool:
+        """Over the piece: swept from the last place through the travel height down to
+        `low` (where the guarded descent starts) when the last cycle left its retreat for
+        this (True), else the joint move to `approach` (after the retreat, if one is left:
+        also when the sweep is refused or stopped)."""
+        if self._exit is not None and low[2] < approach[2]:
+            via = self._exit[0]
+            try:
+                self.mover.sweep(via, approach, low, self._travel_z(0.0), None,
+                                 self._clear(None), skip_first=True)
+                self._exit = None
+                return True
+            except MoveFailed:
+                pass
+        self.leave(phase=False)  # (part of the approach now)
+        self.mover.joint_to(approach)
+        return False
 
     def _grip(self) -> float | None:
         """Suction on; None once held, else the vacuum reached (kPa), suction off again."""

@@ -1,11 +1,13 @@
 """The cell's decisions, pure functions of what it knows: how a piece is sorted, where it goes
 (the output conveyor or a free scrap rack slot), where a pick is tried, how high the arm
-travels between stations."""
+travels between stations, whether a path keeps clear of the scrap stacks."""
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+
+import numpy as np
 
 from ..layout import CellLayout, Cup
 from ..sync.station import Marking, PieceReport
@@ -80,3 +82,20 @@ def travel_z(layout: CellLayout, stacks: Stacks, transfer_z: float, thickness: f
     tops = [rack.box.top + stacks.get((rack.name, i), (0, 0.0))[1]
             for rack in layout.racks for i in range(len(rack.slots))]
     return max([transfer_z] + [top + thickness + 0.03 for top in tops])
+
+
+def clear_of_stacks(layout: CellLayout, stacks: Stacks, path: np.ndarray, below: float,
+                    reach: float, margin: float = 0.01) -> bool:
+    """Whether a path of the lip (N, 3; m, base frame) keeps what hangs below it (`below`
+    m: a held piece's bottom, 0 for the empty cup) `margin` m above the top of every scrap
+    stack it passes within `reach` m of sideways (the held piece's and a stacked piece's
+    half diagonals). The shadow knows the racks, not what lies on them."""
+    for rack in layout.racks:
+        for i, (sx, sy) in enumerate(rack.slots):
+            count, height = stacks.get((rack.name, i), (0, 0.0))
+            if count == 0:
+                continue
+            near = np.hypot(path[:, 0] - sx, path[:, 1] - sy) < reach
+            if np.any(path[near, 2] - below < rack.box.top + height + margin):
+                return False
+    return True

@@ -6,6 +6,7 @@ planned again from where the arm stopped.
     transfer  the same with a piece held; through a pose pulled in towards the base, without
               stopping there, when the shadow says the direct way would take the piece
               into the cell
+    sweep     from one station to another without stopping over the travel height
     line      a straight line of the lip, cup down: minimum time, or guarded at a speed
 """
 
@@ -18,10 +19,16 @@ from typing import Any, Protocol
 import numpy as np
 
 from ..arm.ik import ik_closed_form
-from ..arm.kinematics import tool_pitch, tool_point
+from ..arm.kinematics import tool_pitch, tool_point, tool_points_batch
 from ..arm.line import plan_line
 from ..arm.model import ArmModel
-from ..arm.trajectory import JointTrajectory, plan_joint, plan_via, plan_waypoints
+from ..arm.trajectory import (
+    JointTrajectory,
+    plan_joint,
+    plan_through,
+    plan_via,
+    plan_waypoints,
+)
 from ..errors import ArmtwinError, Conflict, LinkTimeout, TrajectoryRefused
 from ..layout import CellLayout
 from ..record.faults import FaultSpec
@@ -152,6 +159,62 @@ class Mover:
                 if not isinstance(exc.__cause__, TrajectoryRefused):
                     raise
         return self._moving(spline, payload=payload)
+
+    def sweep(self, first: tuple[float, float, float] | None, last: tuple[float, float, float],
+              goal: tuple[float, float, float], travel: float, payload: Payload | None = None,
+              clear: Callable[[np.ndarray], bool] | None = None, skip_first: bool = False,
+              skip_last: bool = False) -> MotionStatus:
+        """One jerk-limited move of the lip, cup down, from where the arm holds through
+        `first` (a short rise off a surface; None: from here), a pose midway at the
+        `travel` height and `last` to `goal`, without stopping at them (plan_through): a
+        joint keeps moving where its direction holds. `clear` judges the lip's sampled path
+        (N, 3; m) first, without the first leg (skip_first) or the last (skip_last): the
+        cell's stacks. Tried once, with the midway pose pulled in towards the base when the
+        shadow refuses the first: MoveFailed when refused or stopped on the way (the caller
+        goes the way with stops; a fault is then the operator's, as for any move)."""
+        start = self.start()
+        try:
+            q_first = start if first is None else ik_closed_form(
+                self.model, first, DOWN, near=start).joints
+            q_last = ik_closed_form(self.model, last, DOWN, near=q_first).joints
+            q_goal = ik_closed_form(self.model, goal, DOWN, near=q_last).joints
+        except ArmtwinError as exc:
+            raise MoveFailed(f"no sweep: {exc}") from exc
+        x, y, _ = tool_point(self.model, q_first + 0.5 * (q_last - q_first), check_limits=False)
+        height = max(travel, last[2], first[2] if first is not None else travel)
+        refused: MoveFailed | None = None
+        r = math.hypot(x, y)
+        scales = [1.0] + ([self.settings.retract_radius / r]
+                          if r > self.settings.retract_radius else [])
+        for scale in scales:
+            try:
+                q_mid = ik_closed_form(self.model, (x * scale, y * scale, height), DOWN,
+                                       near=q_first + 0.5 * (q_last - q_first)).joints
+                vias = [q_mid, q_last] if first is None else [q_first, q_mid, q_last]
+                plan = plan_through(self.model, start, vias, q_goal)
+            except ArmtwinError as exc:
+                refused = MoveFailed(f"no sweep: {exc}")
+                continue
+            if clear is not None:
+                samples = plan.sample(0.01)
+                ends = np.cumsum([leg.duration for leg in plan.segments])
+                keep = np.ones(len(samples.t), dtype=bool)
+                if skip_first:
+                    keep &= samples.t >= ends[0]
+                if skip_last:
+                    keep &= samples.t <= ends[-2]
+                path = tool_points_batch(self.model, samples.q[keep], check_limits=False)
+                if not clear(path):
+                    refused = MoveFailed("no sweep: its path passes too close to a stack")
+                    continue
+            try:
+                return self._run(plan, payload=payload)
+            except MoveFailed as exc:
+                if not isinstance(exc.__cause__, TrajectoryRefused):
+                    raise
+                refused = exc
+        assert refused is not None
+        raise refused
 
     def line(self, point: tuple[float, float, float], speed: float | None = None,
              guard: float | None = None, payload: Payload | None = None) -> MotionStatus | None:

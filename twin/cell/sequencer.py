@@ -204,9 +204,12 @@ class Cell:
                         return
                     if self._mode == Mode.STOPPING:
                         self._mode = Mode.STOPPED
-                    if self._mode == Mode.STOPPED:
+                    stopped = self._mode == Mode.STOPPED
+                if stopped:
+                    self.cycle.leave(phase=False)  # the last cycle's retreat, if left
+                    with self._lock:
                         self._phase, self._piece = Phase.IDLE, None
-                        break
+                    break
                 self._publish()
                 try:
                     self.cycle.run()
@@ -295,6 +298,11 @@ class Cell:
         """The piece the cycle works on."""
         with self._lock:
             return self._piece["id"] if self._piece else None
+
+    def running(self) -> bool:
+        """Running on (not pausing, stopping or asking the operator)."""
+        with self._lock:
+            return self._mode == Mode.RUNNING
 
     def keep_waiting(self) -> None:
         """While waiting for a piece: Aborted when closing, Stopped when stopping."""

@@ -27,7 +27,11 @@ class CellSettings:
     (time-optimal: "jerk" is ruckig's, "trapezoid" the velocity/acceleration one) and
     line_timing; joint_duration / line_duration: fixed move times instead of the minimum
     (the seed's 5 s and 3 s are the benchmark's baseline; a fixed line time also sets the
-    descent's speed)."""
+    descent's speed); blend: sweep between stations without stopping at the travel height
+    (a piece lifted lift_clearance straight off its surface first, the cup as far off a
+    placed piece; the sweep passes over the travel height, and the cell checks its path
+    against its scrap stacks, `widest` the largest side of a piece the line cuts), else
+    stop at each corner."""
 
     speed: float = 0.96
     approach_clearance: float = 0.04
@@ -50,3 +54,6 @@ class CellSettings:
     line_timing: str = "trapezoid"
     joint_duration: float | None = None
     line_duration: float | None = None
+    blend: bool = True
+    lift_clearance: float = 0.03
+    widest: float = 0.15
