@@ -220,6 +220,28 @@ def test_a_failed_motion_is_reset_by_the_operator_and_planned_again(bench):
         np.array([first.trajectory.duration / 2]))[0][0], abs=0.02)
 
 
+def test_a_sweep_that_would_pass_low_beside_a_stack_goes_the_way_with_stops(bench):
+    """The shadow does not know the stacks: the cell checks each sweep's path against them.
+    With 100 mm of scrap on slot A:1, a sweep to A:0 beside it would come down within reach
+    of that stack, so the piece goes up to the travel height, across and down instead."""
+    rack = bench.layout.racks[0]
+    for k in range(5):
+        bench.ledger.enter(900 + k, "scrap", 0.08)
+        bench.ledger.update(900 + k, status="scrapped", rack=rack.name, slot=1,
+                            destination=f"{rack.name}:1", thickness=0.02)
+    bench.twin.feed(Piece(1, Marking.SCRAP, thickness=0.012))
+    bench.cell.start()
+    bench.done(6)  # (the five stacked already count)
+    assert bench.ledger.piece(1)["destination"] == f"{rack.name}:0"
+    sweeps = [p for p in bench.plans() if isinstance(p.trajectory, JerkChain)
+              and len(p.trajectory.segments) >= 3]
+    assert sweeps == []
+    travel = rack.box.top + 0.1 + 0.012 + 0.03  # 30 mm over the tallest stack, piece held
+    ends = [bench.end_point(p) for p in bench.plans()]
+    assert any(e[:2] == pytest.approx(rack.slots[0], abs=1e-6)
+               and e[2] == pytest.approx(travel, abs=1e-3) for e in ends), ends
+
+
 def test_full_racks_wait_until_the_operator_empties_them(bench):
     layout = bench.layout
     slots = [(r.name, i, r.capacity) for r in layout.racks for i in range(len(r.slots))]
