@@ -79,6 +79,7 @@ bench: $(VENV)/.installed-test firmware
 	$(BIN)/python tests/bench/bench_server.py
 	$(BIN)/python tests/bench/bench_estop.py
 	$(BIN)/python tests/bench/bench_cell.py
+	$(BIN)/python tests/bench/bench_throughput.py
 	$(BIN)/python tests/bench/bench_firmware.py
 
 clean:

@@ -39,9 +39,11 @@ from .connections import guarded_http
 from .context import Context
 from .lease import ControlLease
 from .offload import Offload
+from .poses import PoseStore
 from .recorded_twin import RecordedTwin
 from .routes import cell as cell_routes
 from .routes import kinematics, motion, twin
+from .routes import poses as pose_routes
 from .settings import Settings
 from .telemetry import Broadcaster, telemetry
 from .view import View
@@ -95,8 +97,6 @@ def _start(app: FastAPI, settings: Settings, stack: contextlib.ExitStack) -> Non
                                         SyncSettings(rate_hz=settings.rate_hz), layout, database))
     process.start()
     stack.callback(process.stop)
-    for path in data.glob("*.db*"):  # SQLite gives its -wal and -shm the same mode
-        path.chmod(0o600)
 
     def racks_emptied() -> None:  # the operator's hands, in the emulated cell
         for rack in layout.racks:
@@ -107,8 +107,12 @@ def _start(app: FastAPI, settings: Settings, stack: contextlib.ExitStack) -> Non
     stack.callback(cell.close)
     work = Offload()
     stack.callback(work.close)
+    poses = PoseStore(data / "poses.db", model)
+    stack.callback(poses.close)
+    for path in data.glob("*.db*"):  # SQLite gives its -wal and -shm the same mode
+        path.chmod(0o600)
     ctx = Context(settings, model, layout, process, tokens, ControlLease(settings.lease_seconds),
-                  recorder, ledger, cell, work, emulator)
+                  recorder, ledger, cell, work, poses, emulator)
     app.state.context = ctx
     view_plans: list[int] = []
 
@@ -152,7 +156,7 @@ def create_app(settings: Settings) -> FastAPI:
                               "operators and MES/PLC gateways, WebSocket telemetry. "
                               "Authorize with an armtwin token (bearer).")
     problems.install(app)
-    for module in (kinematics, motion, twin, cell_routes):
+    for module in (kinematics, motion, pose_routes, twin, cell_routes):
         problems.document(module.router)
         app.include_router(module.router, prefix=API)
     app.add_api_websocket_route(f"{API}/telemetry", telemetry)

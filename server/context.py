@@ -30,6 +30,7 @@ from twin.sync.process import SyncProcess
 from .auth import AuthThrottle, Principal, Role, TokenStore
 from .lease import ControlLease, ReleasedHolds
 from .offload import Offload
+from .poses import PoseStore
 from .settings import Settings
 
 #: stored plans kept (oldest dropped first)
@@ -74,6 +75,7 @@ class Context:
     ledger: Ledger
     cell: Cell
     offload: Offload
+    poses: PoseStore
     emulator: EmulatorProcess | None = None
     preview: Callable[[JointTrajectory], None] | None = None  # the 3D view's ghost
     session: str = field(default_factory=lambda: uuid.uuid4().hex)

@@ -15,6 +15,7 @@ from twin.record.faults import Fault
 from twin.sync.snapshot import Snapshot
 
 from .auth import TokenInfo
+from .poses import Pose
 from .shapes import api_model
 
 Joints = Annotated[list[float], Field(min_length=4, max_length=4,
@@ -331,3 +332,12 @@ LinkState = api_model(LinkStats, "LinkState")
 TokenModel = api_model(TokenInfo, "Token")
 #: the cell (twin/cell/status.py): its piece in hand is a row of the record (PieceRecord)
 CellState = api_model(CellStatus, "CellState", types={"piece": PieceRecord | None})
+#: a named pose (server/poses.py): joints rad; taught (epoch s) and taught_by null for the
+#: model's own
+PoseModel = api_model(Pose, "Pose")
+
+
+class TeachRequest(Model):
+    """The joints to teach (rad); without them, where the arm holds now."""
+
+    joints: Joints | None = None

@@ -14,6 +14,7 @@ view's own: one lock serialises them.
 
 from __future__ import annotations
 
+import itertools
 import math
 import threading
 import time
@@ -68,6 +69,7 @@ class View:
         self.frames["ghost"].visible = False
         self.order = list(self.urdf.get_actuated_joint_names())  # j1..j4 by name
         self._cell(layout)
+        self._frame(layout)
         self.layout = layout
         self._piece: tuple[int, float, float, BoxHandle] | None = None  # id, size, yaw
         self._preview: tuple[np.ndarray, np.ndarray] | None = None  # (t, Q)
@@ -103,6 +105,23 @@ class View:
         for i, obstacle in enumerate(layout.obstacles):
             box(f"/cell/obstacle-{i}", obstacle, (230, 200, 0))
         box("/cell/workspace", layout.workspace, (120, 120, 120), wireframe=True)
+
+    def _frame(self, layout: CellLayout) -> None:
+        """The camera a new page starts with (and "Reset View" returns to): on the cell's
+        boxes' bounding sphere, from the front right and above, far enough that the sphere
+        fits the vertical field of view with a tenth to spare."""
+        boxes = [layout.input.box, layout.output.box, *(r.box for r in layout.racks),
+                 *layout.obstacles]
+        corners = np.array([np.array(b.center) + np.array(b.half_extents) * np.array(signs)
+                            for b in boxes for signs in itertools.product((-1, 1), repeat=3)])
+        low, high = corners.min(axis=0), corners.max(axis=0)
+        centre = (low + high) / 2.0
+        radius = float(np.linalg.norm(high - low)) / 2.0
+        camera = self.server.initial_camera
+        direction = np.array([1.0, -0.8, 0.7]) / np.linalg.norm([1.0, -0.8, 0.7])
+        distance = 1.1 * radius / math.sin(camera.fov / 2.0)
+        camera.look_at = tuple(centre)
+        camera.position = tuple(centre + distance * direction)
 
     def _joints(self, q: np.ndarray | tuple[float, ...]) -> np.ndarray:
         named = dict(zip(("j1", "j2", "j3", "j4"), q, strict=True))

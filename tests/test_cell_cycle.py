@@ -28,6 +28,7 @@ from twin.sync.commands import EnableDrives, RaiseFault, RunPlan, SetBelt, SetSu
 from twin.sync.lifecycle import Lifecycle
 from twin.sync.station import Belt, Marking, PieceReport
 
+from . import fake_twin
 from .fake_twin import FakeTwin, Piece
 
 #: quick vacuum timings: a failed grip costs 60 ms here, not 0.7 s
@@ -105,15 +106,18 @@ def test_a_blank_goes_to_the_output_and_scrap_to_a_rack_slot(bench):
     # the touch measured the piece: its thickness to the fake's 2 ms sampling of a 40 mm/s
     # descent (0.08 mm)
     assert blank["thickness"] == pytest.approx(0.012, abs=1e-4)
-    # the second piece lay there already: the retreat was the next approach's first leg
-    assert bench.phases[1:10] == [Phase.WAIT_PART, Phase.APPROACH, Phase.DESCEND, Phase.GRIP,
-                                  Phase.LIFT, Phase.TRANSFER, Phase.PLACE, Phase.RELEASE,
-                                  Phase.WAIT_PART]
+    assert bench.phases[1:9] == [Phase.WAIT_PART, Phase.APPROACH, Phase.DESCEND, Phase.GRIP,
+                                 Phase.LIFT, Phase.TRANSFER, Phase.PLACE, Phase.RELEASE]
     bench.until(lambda: bench.phases[-2:] == [Phase.RETREAT, Phase.WAIT_PART],
                 what="the last piece's retreat, with no next piece there")
+    # the transfers were sweeps; so was the second approach if the second piece lay at the
+    # station by the time the first was released (the retreat its first leg), else the
+    # retreat came first
     sweeps = [p for p in bench.plans() if isinstance(p.trajectory, JerkChain)
               and len(p.trajectory.segments) >= 3]
-    assert len(sweeps) == 3  # two transfers and the approach between them
+    blended = bench.phases[9] == Phase.WAIT_PART
+    assert bench.phases[9] in (Phase.WAIT_PART, Phase.RETREAT)
+    assert len(sweeps) == (3 if blended else 2)
     # the blank's place ends where the layout says: the output's top + the gap + the piece,
     # less the bellows' compression at the touch force
     s, layout = QUICK, bench.layout
@@ -218,6 +222,31 @@ def test_a_failed_motion_is_reset_by_the_operator_and_planned_again(bench):
     start = second.trajectory.evaluate(np.array([0.0]))[0][0]
     assert start == pytest.approx(first.trajectory.evaluate(
         np.array([first.trajectory.duration / 2]))[0][0], abs=0.02)
+
+
+@pytest.mark.parametrize("arrival_s, blended", [(0.0, True), (0.5, False)])
+def test_the_retreat_is_the_next_approach_when_the_next_piece_is_there(
+        bench, monkeypatch, arrival_s, blended):
+    """With the next piece at the station by the time a piece is released, the arm leaves
+    through the next approach's sweep (no retreat of its own); with the station still empty
+    then, it retreats to the travel height first and the approach is a joint move."""
+    monkeypatch.setattr(fake_twin, "ARRIVAL_S", arrival_s)
+    bench.twin.feed(Piece(1, Marking.BLANK), Piece(2, Marking.BLANK))
+    bench.cell.start()
+    bench.done(2)
+    bench.until(lambda: bench.phases[-2:] == [Phase.RETREAT, Phase.WAIT_PART],
+                what="the last piece's retreat")
+    first = bench.phases.index(Phase.RELEASE)
+    assert bench.phases[first + 1] == (Phase.WAIT_PART if blended else Phase.RETREAT)
+    approaches = [p for p in bench.plans() if isinstance(p.trajectory, JerkChain)
+                  and len(p.trajectory.segments) == 4]  # up, over, across, down
+    assert len(approaches) == (1 if blended else 0)
+    if blended:  # it starts where the first piece was let go and ends where the guard starts
+        start = tool_point(bench.twin.model, approaches[0].trajectory.evaluate(
+            np.array([0.0]))[0][0], check_limits=False)
+        assert start[:2] == pytest.approx(bench.layout.output.spot, abs=1e-6)
+        assert bench.end_point(approaches[0])[2] == pytest.approx(
+            bench.layout.belt.top + QUICK.thickest + QUICK.touch_margin, abs=1e-9)
 
 
 def test_a_sweep_that_would_pass_low_beside_a_stack_goes_the_way_with_stops(bench):

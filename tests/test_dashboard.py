@@ -156,6 +156,7 @@ def test_dashboard_login_jog_estop_and_reset(browser_page):
                                                      {"id": 1002, "kind": "blank"}],
                            "at_end": "run_on"})  # the line's pieces go on after the job
     assert job.status_code == 201, job.text
+    queued = page.locator('#jobs tr[data-job="MES-D"]')
     page.click("#cell-start")
     expect(page.locator("#cell-mode")).to_have_text("running", timeout=10000)
     expect(page.locator("#cell-phase")).to_have_text("descend", timeout=30000)
@@ -166,7 +167,12 @@ def test_dashboard_login_jog_estop_and_reset(browser_page):
     page.wait_for_function(
         "() => Number(document.getElementById('cell-placed').textContent) + "
         "Number(document.getElementById('cell-scrapped').textContent) >= 2", timeout=60000)
-    expect(page.locator("#cell-jobs")).to_contain_text("MES-D 2/2 complete", timeout=10000)
+    expect(queued).to_contain_text("done", timeout=10000)
+    expect(queued).to_contain_text("2/2")
+    expect(page.locator("#job-notice")).to_contain_text(
+        "Job MES-D is complete: 2 pieces (1 placed, 1 scrapped); the cell runs on.")
+    page.locator("#cell-panel").screenshot(path=ARTIFACTS / "5a-job-done.png")
+    page.click("#job-notice-close")
     page.click("#cell-pause")
     expect(page.locator("#cell-mode")).to_have_text("paused", timeout=10000)
     page.screenshot(path=ARTIFACTS / "6-cell-paused.png")
@@ -568,3 +574,38 @@ def test_the_page_has_no_critical_accessibility_violations(browser_page, api):
         expect(checked.locator("#faults-none")).to_be_visible(timeout=10000)
     finally:
         context.close()
+
+
+def test_a_pose_taught_from_the_page_is_planned_to(browser_page, api):
+    """Teach a pose where the arm holds, jog away, plan to it by name and execute: the arm
+    comes back to the taught joints (the drives' deadband: 1 count, 0.4 mrad)."""
+    base, page = browser_page
+    let_go(page, api)
+    in_control(page, base)
+    if page.locator("#lifecycle").inner_text() == "connected":
+        page.click("#enable")
+    expect(page.locator("#lifecycle")).to_have_text("enabled", timeout=10000)
+    page.fill("#pose-name", "dash-taught")
+    page.click("#teach")
+    expect(page.locator("#message")).to_have_text("teach pose: done", timeout=5000)
+    expect(page.locator("#pose-list")).to_contain_text("dash-taught (taught by admin)")
+    taught = next(p for p in api.get("/poses").json() if p["name"] == "dash-taught")
+    page.locator("#jog-j1-plus").hover()
+    page.mouse.down()
+    page.wait_for_timeout(700)
+    page.mouse.up()
+    expect(page.locator("#lifecycle")).to_have_text("enabled", timeout=5000)
+    moved = float(page.locator("#q0").inner_text())
+    assert abs(moved - taught["joints"][0]) > 0.05  # it went away
+    page.select_option("#plan-kind", "joint")
+    page.select_option("#start-kind", "current")
+    page.select_option("#goal-kind", "pose")
+    page.fill("#goal-pose", "dash-taught")
+    page.click("#plan")
+    expect(page.locator("#execute")).to_be_enabled(timeout=5000)
+    page.click("#execute")
+    expect(page.locator("#motion")).to_contain_text("succeeded", timeout=15000)
+    page.wait_for_timeout(500)  # settled within the deadband
+    q = api.get("/twin/state").json()["q"]
+    assert max(abs(a - b) for a, b in zip(q, taught["joints"], strict=True)) < 2e-3
+    assert api.delete("/poses/dash-taught").status_code == 204

@@ -388,6 +388,40 @@ def test_a_stop_wins_over_the_renewals_of_its_hold(server):
         api.delete(f"/lease/{api.headers['X-Lease']}")
 
 
+def test_poses_are_taught_from_the_arm_and_planned_to(server, tokens):
+    """An operator teaches a pose where the arm holds (no lease: nothing moves); plans name
+    it as they name the model's; the model's own names, bad names and joints outside the
+    limits are refused; a forgotten pose is unknown again."""
+    base, _, _ = server
+    with client(base, tokens["operator"]) as api, client(base, tokens["viewer"]) as viewer:
+        problem(viewer.put("/poses/over-belt"), 403, "forbidden")
+        held = state(api)["q_command"]
+        taught = api.put("/poses/over-belt")
+        assert taught.status_code == 200, taught.text
+        assert taught.json()["joints"] == pytest.approx(held, abs=1e-9)
+        assert taught.json()["taught_by"] == "operator-1"
+        given = [0.3, 1.0, -1.5, -1.1]
+        assert api.put("/poses/beside", json={"joints": given}).json()["joints"] == given
+        problem(api.put("/poses/home"), 409, "conflict")
+        problem(api.put("/poses/two words"), 422, "validation")
+        problem(api.put("/poses/far", json={"joints": [9, 0, 0, 0]}), 422, "joint-limit")
+        listed = {p["name"]: p for p in viewer.get("/poses").json()}
+        assert listed["home"]["source"] == "model" and listed["beside"]["source"] == "taught"
+        assert "far" not in listed
+        plan = api.post("/trajectories", json={"kind": "joint", "start": {"pose": "home"},
+                                               "goal": {"pose": "beside"}})
+        assert plan.status_code == 201, plan.text
+        detail = api.get(f"/trajectories/{plan.json()['id']}",
+                         params={"offset": 0, "limit": 10000}).json()
+        assert detail["data"]["q"][-1] == pytest.approx(given, abs=1e-12)
+        assert api.delete("/poses/beside").status_code == 204
+        api.delete("/poses/over-belt")
+        gone = api.post("/trajectories", json={"kind": "joint", "start": {"pose": "home"},
+                                               "goal": {"pose": "beside"}})
+        assert "unknown pose 'beside'" in problem(gone, 422, "invalid-input")["detail"]
+        problem(api.delete("/poses/home"), 409, "conflict")
+
+
 def test_a_stalled_client_does_not_slow_the_others(server):
     _, port, _ = server
     url = f"ws://127.0.0.1:{port}/api/v1/telemetry?token={ADMIN}"

@@ -87,3 +87,24 @@ def test_preview_target_and_fault_colour(view, model):
     while shown.faulted:
         assert time.monotonic() < deadline, "the fault colour stayed after the reset"
         time.sleep(0.05)
+
+
+def test_a_new_page_starts_framed_on_the_cell(view):
+    """The initial camera sees every corner of every box of the cell (belts, racks, the
+    fence post) inside its vertical field of view (the narrower one on a wide page), and
+    the arm's base in the middle third of it."""
+    shown, _, _ = view
+    camera = shown.server.initial_camera
+    layout = load_layout()
+    position, look = np.array(camera.position), np.array(camera.look_at)
+    axis = (look - position) / np.linalg.norm(look - position)
+    boxes = [layout.input.box, layout.output.box, *(r.box for r in layout.racks),
+             *layout.obstacles]
+    for box in boxes:
+        for signs in np.array(np.meshgrid(*[[-1, 1]] * 3)).T.reshape(-1, 3):
+            corner = np.array(box.center) + np.array(box.half_extents) * signs
+            ray = (corner - position) / np.linalg.norm(corner - position)
+            assert np.degrees(np.arccos(ray @ axis)) < np.degrees(camera.fov) / 2, corner
+    base = -position / np.linalg.norm(position)
+    assert np.degrees(np.arccos(base @ axis)) < np.degrees(camera.fov) / 6
+    assert 1.0 < np.linalg.norm(position - look) < 6.0  # neither inside the cell nor a dot

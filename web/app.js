@@ -17,7 +17,7 @@ import { applyControls, reasons } from "./controls.js";
 import { setupEvents, showEvents } from "./events.js";
 import { setupJog, stopJog } from "./jog.js";
 import { changed, live, onChange } from "./live.js";
-import { setupPlan } from "./plan.js";
+import { refreshPoses, setupPlan } from "./plan.js";
 import { plotCell, plotState } from "./plots.js";
 
 /** @typedef {import("./api").components["schemas"]} Schemas */
@@ -33,6 +33,13 @@ let socket = null;
  * @param {string} id
  * @returns {any} */
 const $ = (id) => document.getElementById(id);
+
+/** Set an element's text only when it changes (most values hold still between frames).
+ * @param {string} id @param {string} text */
+function put(id, text) {
+  const element = $(id);
+  if (element.textContent !== text) element.textContent = text;
+}
 
 // -- the control lease: taken on request, renewed while held ------------------------------
 // renewals are paced by a worker (ticker.js): a background tab's own timers are slowed
@@ -82,22 +89,22 @@ async function refreshLease() {
 /** @param {TwinState} s */
 function showState(s) {
   live.state = s;
-  $("lifecycle").textContent = s.lifecycle;
-  $("controller").textContent = s.controller.toLowerCase();
+  put("lifecycle", s.lifecycle);
+  put("controller", s.controller.toLowerCase());
   // (no feedback yet: the age is null, JSON having no infinity)
-  $("link").textContent = s.stale ? `stale, ${s.feedback_age === null ? "no feedback yet"
+  put("link", s.stale ? `stale, ${s.feedback_age === null ? "no feedback yet"
     : `${s.feedback_age.toFixed(2)} s`}`
-    : `ok, ${s.link.crc_errors} crc errors`;
-  s.q.forEach((v, i) => { $(`q${i}`).textContent = v.toFixed(4); });
-  $("tool").textContent = s.tool.map((v) => v.toFixed(3)).join(", ");
-  $("pitch").textContent = s.pitch.toFixed(3);
+    : `ok, ${s.link.crc_errors} crc errors`);
+  s.q.forEach((v, i) => put(`q${i}`, v.toFixed(4)));
+  put("tool", s.tool.map((v) => v.toFixed(3)).join(", "));
+  put("pitch", s.pitch.toFixed(3));
   if (s.motion) {
     const m = s.motion;
     // a motion that pressed on something it was not planned to touch says so, loudly,
     // even when it reached its goal ("succeeded" alone misled an operator at 13 N)
-    $("motion").textContent = `#${m.id} ${m.outcome}${m.warning ? " with a warning" : ""} ` +
+    put("motion", `#${m.id} ${m.outcome}${m.warning ? " with a warning" : ""} ` +
       `${m.elapsed.toFixed(2)} / ${m.duration.toFixed(2)} s` +
-      `${m.reason ? ": " + m.reason : ""}${m.warning ? ": " + m.warning : ""}`;
+      `${m.reason ? ": " + m.reason : ""}${m.warning ? ": " + m.warning : ""}`);
     $("motion").className = m.warning ? "warning" : "";
   }
   plotState(s);
@@ -204,6 +211,7 @@ async function start() {
   call("GET", "/cell").then((c) => { live.cell = c; showCell(c); changed(); }).catch(() => {});
   refreshLease();
   setInterval(refreshLease, 1000);
+  refreshPoses();
   /** @type {ViewLink} */
   const view = await call("GET", "/view");
   // the view sits behind the same token: the first load sets it as its cookie

@@ -77,7 +77,9 @@ export function banner() {
 export function showBanner() {
   const { level, title, action } = banner();
   const element = /** @type {HTMLElement} */ (document.getElementById("state-banner"));
-  element.dataset.level = level;
-  /** @type {HTMLElement} */ (element.querySelector(".title")).textContent = title;
-  /** @type {HTMLElement} */ (element.querySelector(".action")).textContent = action;
+  const [titled, said] = /** @type {HTMLElement[]} */ (
+    [element.querySelector(".title"), element.querySelector(".action")]);
+  if (element.dataset.level !== level) element.dataset.level = level;
+  if (titled.textContent !== title) titled.textContent = title; // (every state frame)
+  if (said.textContent !== action) said.textContent = action;
 }

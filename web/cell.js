@@ -1,6 +1,7 @@
 // @ts-check
 // The pick-and-place cell's panel: mode, phase and piece, Start / Pause / Resume / Step /
-// Stop, the cell's prompt with its answers, metrics, racks, MES jobs and the latest pieces.
+// Stop, the cell's prompt with its answers, metrics, racks, the MES jobs' queue (with a
+// notice when one completes) and the latest pieces.
 
 import { act } from "./act.js";
 import { call } from "./rest.js";
@@ -47,18 +48,75 @@ export function showCell(c) {
     }
   }
   if (!c.prompt) prompt.dataset.code = "";
-  refreshPieces();
+  refreshSoon();
 }
 
+const REFRESH_MS = 1000; // the pieces and jobs are read at most once a second
+let refreshAt = 0;
+/** @type {ReturnType<typeof setTimeout> | null} */
+let refreshTimer = null;
+
+/** Read the pieces and the jobs again, at most once a REFRESH_MS (the cell's state comes
+ * at every phase, and each read is a handful of requests). */
+function refreshSoon() {
+  if (refreshTimer !== null) return;
+  const wait = Math.max(0, refreshAt + REFRESH_MS - Date.now());
+  refreshTimer = setTimeout(() => {
+    refreshTimer = null;
+    refreshAt = Date.now();
+    refreshPieces();
+  }, wait);
+}
+
+/** Job ids seen incomplete: their completion is announced once. */
+const open = new Set();
+
+/** A job's place in the queue: pending (nothing of it seen yet), running, or done.
+ * @param {Job} job */
+function jobState(job) {
+  if (job.complete) return "done";
+  return job.done > 0 || job.pieces.some((p) => p.status === "in_cell") ? "running"
+    : "pending";
+}
+
+/** The MES jobs, newest six: state, pieces done, what the cell does at the end; a notice
+ * when one completes while the page watches. */
 async function refreshJobs() {
   /** @type {string[]} */
   const ids = await call("GET", "/cell/jobs").catch(() => []);
   /** @type {(Job | null)[]} */
-  const latest = await Promise.all(ids.slice(-3).map((id) =>
+  const latest = await Promise.all(ids.slice(-6).reverse().map((id) =>
     call("GET", `/cell/jobs/${encodeURIComponent(id)}`).catch(() => null)));
-  byId("cell-jobs").textContent = latest.filter((job) => job !== null).map((job) =>
-    `${job.id} ${job.done}/${job.pieces.length}${job.complete ? " complete" : ""}`)
-    .join(", ") || "none";
+  const jobs = /** @type {Job[]} */ (latest.filter((job) => job !== null));
+  const body = /** @type {HTMLElement} */ (document.querySelector("#jobs tbody"));
+  body.innerHTML = "";
+  for (const job of jobs) {
+    const state = jobState(job);
+    const row = document.createElement("tr");
+    row.dataset.job = job.id;
+    row.className = state;
+    const total = job.count ?? job.pieces.length;
+    for (const text of [job.id, state, `${job.done}/${total}`, job.at_end.replace("_", " ")]) {
+      const cell = document.createElement("td");
+      cell.textContent = text;
+      row.appendChild(cell);
+    }
+    body.appendChild(row);
+    if (!job.complete) open.add(job.id);
+    if (job.complete && open.delete(job.id)) announce(job);
+  }
+  byId("jobs-none").hidden = jobs.length > 0;
+}
+
+/** @param {Job} job */
+function announce(job) {
+  /** @type {Record<string, number>} */
+  const by = {};
+  for (const p of job.pieces) by[p.status] = (by[p.status] || 0) + 1;
+  byId("job-notice-text").textContent = `Job ${job.id} is complete: ${job.done} pieces (` +
+    Object.entries(by).sort().map(([k, n]) => `${n} ${k}`).join(", ") + ")" +
+    (job.at_end === "stop" ? "; the cell stops." : "; the cell runs on.");
+  byId("job-notice").hidden = false;
 }
 
 async function refreshPieces() {
@@ -82,6 +140,7 @@ async function refreshPieces() {
 }
 
 export function setupCell() {
+  byId("job-notice-close").addEventListener("click", () => { byId("job-notice").hidden = true; });
   for (const name of ["start", "pause", "resume", "step", "stop"]) {
     byId(`cell-${name}`).addEventListener("click", () => act(`cell ${name}`, () =>
       call("POST", `/cell/${name}`)));

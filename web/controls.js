@@ -16,7 +16,7 @@ export function reasons() {
   /** @type {Record<string, string>} */
   const why = {};
   const ids = ["take", "enable", "stop", "reset", "jog", "plan", "execute", "cell-start",
-    "cell-pause", "cell-resume", "cell-step", "cell-stop", "ack-all"];
+    "cell-pause", "cell-resume", "cell-step", "cell-stop", "ack-all", "teach"];
   if (!live.online || s === null) {
     for (const id of ids) why[id] = "disconnected from the twin";
     return why;
@@ -40,6 +40,7 @@ export function reasons() {
   why.jog = control || cellOwns || (["enabled", "jogging", "fault"].includes(life) ? ""
     : life === "connected" ? "press Enable first" : `the arm is ${life}`);
   why.plan = "";
+  why.teach = ""; // (nothing moves: no control needed; the operator role is the server's)
   const plan = live.plan;
   const newest = s.motion ? s.motion.id : 0;
   why.execute = plan === null ? "plan a move first"
@@ -72,8 +73,11 @@ export function applyControls() {
     for (const target of targets) {
       const button = /** @type {HTMLButtonElement | null} */ (target);
       if (button === null) continue;
-      button.disabled = reason !== "";
-      button.title = reason ? `Not now: ${reason}` : (button.dataset.hint || "");
+      // (set only when changed: this runs on every state frame, 10 a second)
+      const off = reason !== "";
+      const title = off ? `Not now: ${reason}` : (button.dataset.hint || "");
+      if (button.disabled !== off) button.disabled = off;
+      if (button.title !== title) button.title = title;
     }
   }
 }

@@ -42,7 +42,32 @@ async function plan() {
   showPlan(await call("GET", `/trajectories/${planned.id}`));
 }
 
+/** The named poses (the model's and the taught ones) for the pose fields and the list. */
+export async function refreshPoses() {
+  /** @type {Schemas["Pose"][]} */
+  const poses = await call("GET", "/poses").catch(() => []);
+  const list = /** @type {HTMLElement} */ (document.getElementById("pose-names"));
+  list.innerHTML = "";
+  for (const pose of poses) {
+    const option = document.createElement("option");
+    option.value = pose.name;
+    list.appendChild(option);
+  }
+  /** @type {HTMLElement} */ (document.getElementById("pose-list")).textContent =
+    poses.map((p) => p.source === "taught" ? `${p.name} (taught by ${p.taught_by})` : p.name)
+      .join(", ") || "-";
+}
+
+/** Teach the named pose where the arm holds now (nothing moves). */
+async function teach() {
+  const name = byId("pose-name").value.trim();
+  if (!name) throw new Error("name the pose first");
+  await call("PUT", `/poses/${encodeURIComponent(name)}`);
+  await refreshPoses();
+}
+
 export function setupPlan() {
+  byId("teach").addEventListener("click", () => act("teach pose", teach));
   byId("goal-kind").addEventListener("change", () => {
     const point = byId("goal-kind").value === "point";
     byId("goal-pose").hidden = point;

@@ -11,6 +11,8 @@ import { JOINTS } from "./jog.js";
 
 const COLOURS = ["#d0021b", "#0a7d32", "#1f5fbf", "#e8a200"];
 const WINDOW_S = 10;
+const CELL_DRAW_HZ = 2;
+let drawnAt = 0; // when the window was last drawn (s, the state's clock)
 /** @type {Record<string, any>} */
 const charts = {};
 
@@ -130,7 +132,11 @@ export function plotState(s) {
   } else if (shown.mode === "cell") {
     rolling.push([s.time, ...s.q, ...s.qd]);
     while (rolling.length && rolling[0][0] < s.time - WINDOW_S) rolling.shift();
-    draw();
+    // redrawn twice a second: software rendering shares the cores with the real-time loop
+    if (s.time - drawnAt >= 1 / CELL_DRAW_HZ) {
+      drawnAt = s.time;
+      draw();
+    }
   }
 }
 

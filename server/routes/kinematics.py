@@ -101,7 +101,7 @@ def _joints(ctx: Ctx, where: PlanPoint, what: str) -> np.ndarray:
             raise Conflict("the twin has no state yet", state="disconnected")
         return np.array(snapshot.q_command)
     if where.pose is not None:
-        return ctx.model.pose(where.pose)
+        return ctx.poses.joints(where.pose)
     if where.joints is not None:
         return ctx.model.check_joints(where.joints, what=what)
     assert where.point is not None

@@ -108,7 +108,9 @@ class Mover:
         except LinkTimeout as exc:
             raise MoveFailed(f"the arm did not come to rest: {exc}") from exc
         if snapshot.lifecycle != Lifecycle.ENABLED:
-            raise MoveFailed(f"the twin is {snapshot.lifecycle.value}")
+            why = "; ".join(f"{f.code}: {f.message}" for f in snapshot.faults)
+            raise MoveFailed(f"the twin is {snapshot.lifecycle.value}"
+                             + (f" ({why})" if why else ""))
         return np.array(snapshot.q_command)
 
     def joint_to(self, point: tuple[float, float, float],
