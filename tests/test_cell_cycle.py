@@ -249,6 +249,31 @@ def test_the_retreat_is_the_next_approach_when_the_next_piece_is_there(
             bench.layout.belt.top + QUICK.thickest + QUICK.touch_margin, abs=1e-9)
 
 
+def test_the_arm_retreats_before_the_operator_is_asked_to_empty_the_racks(bench, monkeypatch):
+    """The last free slot takes a piece; the next scrap finds every slot full: the arm has
+    left the racks (up at the travel height) before RACK_FULL is asked, though the next
+    piece lay at the station already."""
+    monkeypatch.setattr(fake_twin, "ARRIVAL_S", 0.0)
+    layout = bench.layout
+    piece = 100
+    for rack in layout.racks:
+        for slot in range(len(rack.slots)):
+            for _ in range(rack.capacity - (1 if (rack, slot) == (layout.racks[-1], 1) else 0)):
+                piece += 1
+                bench.ledger.enter(piece, "scrap", 0.08)
+                bench.ledger.update(piece, status="scrapped", rack=rack.name, slot=slot,
+                                    destination=f"{rack.name}:{slot}", thickness=0.005)
+    bench.twin.feed(Piece(1, Marking.SCRAP), Piece(2, Marking.SCRAP))
+    bench.cell.start()
+    bench.prompt("RACK_FULL")
+    assert bench.ledger.piece(1)["destination"] == f"{layout.racks[-1].name}:1"
+    lip = tool_point(bench.twin.model, bench.twin.q, check_limits=False)
+    travel = max(QUICK.transfer_z, layout.racks[-1].box.top + 6 * 0.005 + 0.03)
+    assert lip[2] >= travel - 1e-3, lip
+    assert Phase.RETREAT in bench.phases
+    bench.cell.resolve("abort")
+
+
 def test_a_sweep_that_would_pass_low_beside_a_stack_goes_the_way_with_stops(bench):
     """The shadow does not know the stacks: the cell checks each sweep's path against them.
     With 100 mm of scrap on slot A:1, a sweep to A:0 beside it would come down within reach

@@ -187,6 +187,7 @@ class PieceCycle:
         """Before the first cycle: every piece still recorded as in the cell (the last run
         ended in a crash, a kill or an abort) is the operator's to account for: still on the
         line (continue) or taken out (scrap: recorded as failed)."""
+        self._exit = None  # a retreat left by an aborted run: the arm may have moved since
         for record in self.ledger.history(limit=1000, status="in_cell"):
             piece = record["id"]
             answer = self.cell.ask("PIECE_UNACCOUNTED", piece, f"piece {piece} was in the cell "
@@ -255,6 +256,7 @@ class PieceCycle:
             if chosen is not None:
                 return chosen
             capacity = sum(r.capacity * len(r.slots) for r in self.layout.racks)
+            self.leave()  # up and away from the racks before anyone reaches into them
             self.cell.ask("RACK_FULL", part.part_id, f"every scrap rack slot is full ({capacity} "
                           "pieces): empty the racks", ("emptied", "abort"),
                           {"capacity": capacity})
