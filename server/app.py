@@ -125,7 +125,7 @@ def _start(app: FastAPI, settings: Settings, stack: contextlib.ExitStack) -> Non
         return view_plans[0]
 
     view = app.state.view = View(settings.viser_port, process, model, layout,
-                                 store_plan=store_view_plan)
+                                 store_plan=store_view_plan, stacks=ledger.rack_stacks)
     stack.callback(view.stop)
     app.state.view_proxy = ViewProxy(view.port)
     ctx.preview = view.preview

@@ -1,7 +1,8 @@
 """The viser 3D view: the arm from urdf/ with the twin's live joints, the cell from its layout
 file, a translucent ghost that previews the last planned trajectory (scrub and play) with its
-tool path, the arm drawn red while a fault is active, and a draggable target whose cup-down
-IK solution the ghost shows live and that can be turned into a stored plan.
+tool path, the arm drawn red while a fault is active, the station's piece (under the cup
+while held), the scrap stacked in the racks, and a draggable target whose cup-down IK
+solution the ghost shows live and that can be turned into a stored plan.
 
 viser runs its own thread, asyncio loop and HTTP/WebSocket port (it cannot be mounted in
 FastAPI), so the view is started in the app's lifespan and stopped on shutdown; it only reads
@@ -26,6 +27,7 @@ import numpy as np
 from twin.arm.ik import ik_closed_form
 from twin.arm.model import ArmModel
 from twin.arm.trajectory import JointTrajectory, plan_joint
+from twin.cell.decisions import Stacks
 from twin.description import DEFAULT_URDF
 from twin.errors import ArmtwinError
 from twin.layout import Box, CellLayout
@@ -38,6 +40,9 @@ if TYPE_CHECKING:
 RATE_HZ = 30.0
 #: the scene's refresh rate with no client connected, Hz
 IDLE_RATE_HZ = 2.0
+#: how often (s) the racks' stacks are read again, and the side (m) they are drawn with
+STACKS_PERIOD_S = 1.0
+STACK_SIDE = 0.08
 #: the preview's sample period, s, and its most points
 PREVIEW_DT = 0.02
 PREVIEW_POINTS = 1000
@@ -47,7 +52,8 @@ DOWN = -math.pi / 2
 class View:
     def __init__(self, port: int, twin: SnapshotSource, model: ArmModel,
                  layout: CellLayout,
-                 store_plan: Callable[[JointTrajectory], int] | None = None) -> None:
+                 store_plan: Callable[[JointTrajectory], int] | None = None,
+                 stacks: Callable[[], Stacks] | None = None) -> None:
         import viser
         from viser.extras import ViserUrdf
 
@@ -72,6 +78,9 @@ class View:
         self._frame(layout)
         self.layout = layout
         self._piece: tuple[int, float, float, BoxHandle] | None = None  # id, size, yaw
+        self.stacks = stacks  # the scrap in the racks, (rack, slot) -> (pieces, height m)
+        self.stacks_shown: dict[tuple[str, int], tuple[float, BoxHandle]] = {}
+        self._stacks_at = 0.0
         self._preview: tuple[np.ndarray, np.ndarray] | None = None  # (t, Q)
         self._lock = threading.Lock()
         self._scene = threading.RLock()  # one scene update at a time
@@ -228,6 +237,9 @@ class View:
                 self.frames["fault"].visible = faulted
                 self.frames["arm"].visible = not faulted
                 self._show_piece(snapshot)
+                if self.stacks is not None and now - self._stacks_at >= STACKS_PERIOD_S:
+                    self._stacks_at = now
+                    self._show_stacks(self.stacks())
                 if self.play.value and self._preview is not None:
                     t = self.time.value + 1.0 / RATE_HZ
                     self.time.value = t if t <= self.time.max else 0.0  # type: ignore[misc]
@@ -256,6 +268,24 @@ class View:
         handle = self._piece[3]
         handle.position = position
         handle.wxyz = (math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2))
+
+    def _show_stacks(self, stacks: Stacks) -> None:
+        """Each rack slot's stack of scrap as a column of its height (the pieces' sizes
+        differ: drawn STACK_SIDE m square), gone when the slot is emptied."""
+        for rack in self.layout.racks:
+            for i, (x, y) in enumerate(rack.slots):
+                key = (rack.name, i)
+                count, height = stacks.get(key, (0, 0.0))
+                shown = self.stacks_shown.get(key)
+                if shown is not None and (count == 0 or shown[0] != height):
+                    shown[1].remove()
+                    del self.stacks_shown[key]
+                if count > 0 and key not in self.stacks_shown:
+                    handle = self.server.scene.add_box(
+                        f"/cell/stacks/{rack.name}-{i}", color=(150, 150, 160),
+                        dimensions=(STACK_SIDE, STACK_SIDE, height),
+                        position=(x, y, rack.box.top + height / 2.0))
+                    self.stacks_shown[key] = (height, handle)
 
     @property
     def piece_shown(self) -> int | None:

@@ -5,6 +5,8 @@ fault is latched, and an e-stop shows in the twin within a cycle."""
 
 from __future__ import annotations
 
+import json
+import sqlite3
 import time
 
 import numpy as np
@@ -13,7 +15,7 @@ import pytest
 from twin.arm.trajectory import plan_joint
 from twin.emulator.process import EmulatorProcess
 from twin.errors import Conflict
-from twin.link.protocol import FORMATS, Kind
+from twin.link.protocol import FORMATS, ControllerState, FaultCode, Kind
 from twin.link.transport import SerialLink
 from twin.record.store import Recorder
 from twin.sync.lifecycle import Lifecycle
@@ -173,3 +175,33 @@ def test_a_controller_that_reboots_mid_move_needs_the_operator(tmp_path, model):
         link.close()
         emulator.close()
 
+
+
+def test_a_controller_fault_is_latched_and_recorded_with_its_code(tapped, tmp_path):
+    """The controller reports FAULT with a code (CRC-valid frames: the watchdog's
+    COMMS_TIMEOUT, as a stalled host gets): CONTROLLER_FAULT is latched and recorded with the
+    code in its details. (The detail is named "fault": as a keyword it once collided with
+    the recorder's own parameter and failed the control cycle, TWIN_ERROR, on every
+    controller fault.)"""
+    _, tap, loop = tapped
+    time.sleep(0.2)
+    for _ in range(5):
+        seq, values = last_state(tap)
+        forged = list(values)
+        forged[0] += 1
+        forged[12], forged[13] = ControllerState.FAULT, FaultCode.COMMS_TIMEOUT
+        tap.inject(Kind.STATE, (seq + 1) & 0xFFFF, STATE.pack(*forged))
+        time.sleep(0.005)
+    faulted = loop.wait_for(lambda s: any(f.code == "CONTROLLER_FAULT" for f in s.faults), 2.0)
+    assert not any(f.code == "TWIN_ERROR" for f in faulted.faults), faulted.faults
+    assert faulted.loop.failed_cycles == 0 and faulted.lifecycle == Lifecycle.FAULT
+    deadline = time.monotonic() + 5
+    while True:
+        with sqlite3.connect(tmp_path / "twin.db") as db:
+            rows = db.execute("SELECT action, data FROM faults WHERE code = "
+                              "'CONTROLLER_FAULT'").fetchall()
+        if rows:
+            break
+        assert time.monotonic() < deadline, "CONTROLLER_FAULT is not recorded"
+        time.sleep(0.05)
+    assert rows[0][0] == "raised" and json.loads(rows[0][1]) == {"fault": "COMMS_TIMEOUT"}

@@ -108,3 +108,36 @@ def test_a_new_page_starts_framed_on_the_cell(view):
     base = -position / np.linalg.norm(position)
     assert np.degrees(np.arccos(base @ axis)) < np.degrees(camera.fov) / 6
     assert 1.0 < np.linalg.norm(position - look) < 6.0  # neither inside the cell nor a dot
+
+
+def test_the_racks_stacks_are_drawn_to_their_height(tmp_path, model):
+    """What the cell's record says lies in the racks is drawn there, each stack a column of
+    its height on its slot; an emptied slot's column goes."""
+    emulator = EmulatorProcess(tmp_path)
+    link = SerialLink(str(emulator.link))
+    link.start()
+    loop = SyncLoop(model, link)
+    loop.start()
+    stacks = {("scrap-A", 1): (3, 0.036)}
+    layout = load_layout()
+    shown = View(free_port(), loop, model, layout, stacks=lambda: dict(stacks))
+    try:
+        deadline = time.monotonic() + 10
+        while ("scrap-A", 1) not in shown.stacks_shown:
+            assert time.monotonic() < deadline, "the stack is not drawn"
+            time.sleep(0.05)
+        height, handle = shown.stacks_shown[("scrap-A", 1)]
+        rack = layout.racks[0]
+        assert height == 0.036 and list(shown.stacks_shown) == [("scrap-A", 1)]
+        assert np.allclose(handle.position, (*rack.slots[1], rack.box.top + 0.018))
+        assert np.allclose(handle.dimensions, (0.08, 0.08, 0.036))
+        stacks.clear()  # emptied
+        deadline = time.monotonic() + 10
+        while shown.stacks_shown:
+            assert time.monotonic() < deadline, "the emptied stack is still drawn"
+            time.sleep(0.05)
+    finally:
+        shown.stop()
+        loop.stop()
+        link.close()
+        emulator.close()

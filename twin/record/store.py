@@ -112,12 +112,14 @@ class Recorder:
             receipt._done.set()
         return receipt
 
-    def event(self, kind: str, source: str, message: str, **data: Any) -> Receipt:
+    def event(self, kind: str, source: str, message: str, /, **data: Any) -> Receipt:
+        """An event; `data` may use any key (the parameters are positional only)."""
         return self._put("events", (self.clock(), kind, source, message, json.dumps(data)))
 
     def fault(self, fault_id: int, code: str, action: str, severity: str, count: int,
-              message: str, **data: Any) -> Receipt:
-        """action: "raised", "repeated", "acknowledged", "reset"."""
+              message: str, /, **data: Any) -> Receipt:
+        """action: "raised", "repeated", "acknowledged", "reset"; the fault's details in
+        `data` may use any key, "fault" and "code" included (positional parameters)."""
         return self._put("faults", (self.clock(), fault_id, code, action, severity, count,
                                     message, json.dumps(data)))
 

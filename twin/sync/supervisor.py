@@ -81,7 +81,9 @@ class Supervisor:
                 self.executor.brake_for_fault(fault.message)
             self.lifecycle.set(Lifecycle.FAULT, fault.message)
 
-    def _record(self, fault: Fault, what: str, **details: Any) -> None:
+    def _record(self, fault: Fault, what: str, /, **details: Any) -> None:
+        """Record a fault's change with its details (any key: CONTROLLER_FAULT's is
+        "fault", which crashed the control cycle as a keyword)."""
         if self.recorder is not None:
             self.recorder.fault(fault.id, fault.code, what, fault.severity.name, fault.count,
                                 fault.message, **details)
