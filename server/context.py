@@ -154,8 +154,7 @@ TOKEN_PROTOCOL = "armtwin.token."
 
 def websocket_token(websocket: WebSocket) -> str | None:
     """The token a WebSocket client offered as a subprotocol, if any (None if malformed)."""
-    offered = websocket.headers.get("sec-websocket-protocol", "")
-    for protocol in (p.strip() for p in offered.split(",")):
+    for protocol in websocket.scope.get("subprotocols", ()):  # (the ASGI server parsed them)
         if protocol.startswith(TOKEN_PROTOCOL):
             encoded = protocol[len(TOKEN_PROTOCOL):]
             try:

@@ -192,11 +192,10 @@ async def telemetry(websocket: WebSocket) -> None:
     if not origin_allowed(websocket, ctx.settings.cors_origins):
         await websocket.close(code=1008)  # a page of another site, with a stolen token
         return
-    offered = websocket.headers.get("sec-websocket-protocol", "")
     # a browser that offered subprotocols (the token among them) closes a socket whose
     # answer names none of them
     await websocket.accept(subprotocol=SUBPROTOCOL if SUBPROTOCOL in
-                           (p.strip() for p in offered.split(",")) else None)
+                           websocket.scope.get("subprotocols", ()) else None)
     broadcaster: Broadcaster = websocket.app.state.broadcaster
     client = Client({"state"}, 10.0, ctx.settings.telemetry_queue, who.token_id)
     try:
