@@ -107,7 +107,7 @@ class FaultManager:
         self._active: dict[str, Fault] = {}
         self._ids = itertools.count(1)
 
-    def raise_fault(self, what: str | FaultSpec, now: float,
+    def raise_fault(self, what: str | FaultSpec, now: float, /,
                     **details: Any) -> tuple[Fault, bool]:
         """Raise (or count again) a fault: a code of the CATALOGUE, or the spec of a fault
         another part of the twin declares (the cell's, twin/cell/faults.py); returns it and

@@ -59,7 +59,7 @@ class Supervisor:
 
     # -- raising -------------------------------------------------------------------------------
 
-    def raise_fault(self, spec: str | FaultSpec, now: float, **details: Any) -> None:
+    def raise_fault(self, spec: str | FaultSpec, now: float, /, **details: Any) -> None:
         """Raise a fault (a catalogue code, or another part's spec) on its rising edge (a
         condition that persists is one occurrence); a stopping one stops the arm and latches
         FAULT (ESTOP for the e-stop)."""
