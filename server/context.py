@@ -11,7 +11,7 @@ import uuid
 from collections import OrderedDict
 from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, field
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 from urllib.parse import urlsplit
 
 from fastapi import Depends, Header, HTTPException, Request, WebSocket
@@ -32,6 +32,9 @@ from .lease import ControlLease, ReleasedHolds
 from .offload import Offload
 from .poses import PoseStore
 from .settings import Settings
+
+if TYPE_CHECKING:
+    from .view import View
 
 #: stored plans kept (oldest dropped first)
 MAX_PLANS = 200
@@ -77,7 +80,7 @@ class Context:
     offload: Offload
     poses: PoseStore
     emulator: EmulatorProcess | None = None
-    preview: Callable[[JointTrajectory], None] | None = None  # the 3D view's ghost
+    view: View | None = None  # the viser 3D view (its ghost previews plans)
     session: str = field(default_factory=lambda: uuid.uuid4().hex)
     throttle: AuthThrottle = field(default_factory=AuthThrottle)
     released_holds: ReleasedHolds = field(default_factory=ReleasedHolds)

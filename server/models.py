@@ -9,6 +9,7 @@ from pydantic import AliasChoices, BaseModel, ConfigDict, Field, model_validator
 
 from twin.arm.line import Timing
 from twin.arm.trajectory import Profile
+from twin.cell.ledger import Piece
 from twin.cell.status import CellStatus
 from twin.link.transport import LinkStats
 from twin.record.faults import Fault
@@ -165,30 +166,6 @@ class TokenCreated(Model):
     token: str = Field(description="shown once; only its hash is stored")
 
 
-class PieceRecord(Model):
-    """A piece in the cell's record (ledger): status in_cell, placed, scrapped or failed."""
-
-    id: int
-    entered: float = Field(description="s since the epoch")
-    finished: float | None
-    status: Literal["in_cell", "placed", "scrapped", "failed"]
-    reported: str = Field(description="the line's marking: blank, scrap or unknown")
-    expected: str | None = Field(description="what the MES job says, if one lists the piece")
-    sorted_as: str | None
-    flags: str = Field(description="comma-separated: unknown, mismatch")
-    reason: str
-    destination: str = Field(examples=["output", "scrap-A:0", "reject chute"])
-    rack: str | None
-    slot: int | None
-    emptied: int
-    size: float | None = Field(description="m, measured by the vision")
-    thickness: float | None = Field(description="m, measured by the touch")
-    attempts: int
-    retries: int
-    peak_force: float | None = Field(description="N, the load cell's peak on the descents")
-    cycle_time: float | None = Field(description="s")
-
-
 class ResolveRequest(Model):
     action: Literal["retry", "scrap", "abort", "continue", "emptied"] = Field(
         description="one of the prompt's actions")
@@ -285,6 +262,20 @@ class RecordRow(BaseModel):
     t: float
 
 
+class ReplayPose(Model):
+    """The arm's joints (rad) as the record has them at `time`: the 3D view's replay arm."""
+
+    joints: Joints
+    time: float = Field(ge=0.0, le=1e11, description="the replayed time, epoch s")
+
+
+class ReplayShown(Model):
+    """The 3D view's replay arm: its joints (rad) and time (epoch s), or nulls if none."""
+
+    joints: Joints | None
+    time: float | None
+
+
 class ViewLink(Model):
     url: str = Field(description="where the viser 3D view is served, on this server")
 
@@ -330,8 +321,10 @@ TwinState = api_model(Snapshot, "TwinState", extra={"session": str, "monotonic_t
 LinkState = api_model(LinkStats, "LinkState")
 #: a stored token, never its secret (server/auth.py)
 TokenModel = api_model(TokenInfo, "Token")
+#: a piece in the cell's record (twin/cell/ledger.py)
+PieceRecord = api_model(Piece, "PieceRecord")
 #: the cell (twin/cell/status.py): its piece in hand is a row of the record (PieceRecord)
-CellState = api_model(CellStatus, "CellState", types={"piece": PieceRecord | None})
+CellState = api_model(CellStatus, "CellState")
 #: a named pose (server/poses.py): joints rad; taught (epoch s) and taught_by null for the
 #: model's own
 PoseModel = api_model(Pose, "Pose")

@@ -28,7 +28,9 @@ from typing import Any
 from fastapi import WebSocket, WebSocketDisconnect
 
 from .context import SUBPROTOCOL, Context, origin_allowed, websocket_principal
-from .serialize import fault_json, plain, snapshot_json
+from .models import RecordRow
+from .serialize import fault_json, snapshot_json
+from .shapes import as_json
 
 TOPICS = ("state", "faults", "events", "motion", "link", "cell")
 #: how often (s) the cell's state is looked at; it is sent when it changed
@@ -120,7 +122,7 @@ class Broadcaster:
     def cell_data(status: Any) -> dict[str, Any]:
         """The cell's status as the `cell` topic's data (without its timestamp, so equal
         states compare equal)."""
-        cell: dict[str, Any] = plain(status)
+        cell: dict[str, Any] = as_json(status)
         cell.pop("time")
         return cell
 
@@ -150,10 +152,10 @@ class Broadcaster:
             messages["faults"] = self.message("faults", [fault_json(f) for f in faults])
         if snapshot.motion != self._last_motion:
             self._last_motion = snapshot.motion
-            messages["motion"] = self.message("motion", plain(snapshot.motion))
+            messages["motion"] = self.message("motion", as_json(snapshot.motion))
         if now - self._last_link >= 1.0:
             self._last_link = now
-            messages["link"] = self.message("link", plain(snapshot.link))
+            messages["link"] = self.message("link", as_json(snapshot.link))
         if now - self._last_events_poll >= 0.5:
             self._last_events_poll = now
             # every event since the last poll (a burst is sent whole, up to EVENTS_PER_POLL
@@ -163,7 +165,8 @@ class Broadcaster:
                                                 key=lambda r: r["id"])
             if rows:
                 self._last_event = rows[-1]["id"]
-                messages["events"] = self.message("events", plain(rows))
+                messages["events"] = self.message("events", [
+                    RecordRow.model_validate(r).model_dump(mode="json") for r in rows])
         if now - self._last_cell_poll >= CELL_PERIOD and any(
                 "cell" in c.topics for c in self.clients):
             self._last_cell_poll = now  # what changes without a notice (the record's metrics)

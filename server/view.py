@@ -1,8 +1,10 @@
 """The viser 3D view: the arm from urdf/ with the twin's live joints, the cell from its layout
 file, a translucent ghost that previews the last planned trajectory (scrub and play) with its
-tool path, the arm drawn red while a fault is active, the station's piece (under the cup
-while held), the scrap stacked in the racks, and a draggable target whose cup-down IK
-solution the ghost shows live and that can be turned into a stored plan.
+tool path, the arm drawn red while a fault is active, the tool's live trace (its last
+TRACE_S seconds), the station's piece (under the cup while held), the scrap stacked in the
+racks, a draggable target whose cup-down IK solution the ghost shows live and that can be
+turned into a stored plan, and the record's replay (an amber arm labelled with the replayed
+time, posed by the dashboard's replay; every viewer sees it).
 
 viser runs its own thread, asyncio loop and HTTP/WebSocket port (it cannot be mounted in
 FastAPI), so the view is started in the app's lifespan and stopped on shutdown; it only reads
@@ -19,6 +21,7 @@ import itertools
 import math
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from typing import TYPE_CHECKING
 
@@ -46,6 +49,11 @@ STACK_SIDE = 0.08
 #: the preview's sample period, s, and its most points
 PREVIEW_DT = 0.02
 PREVIEW_POINTS = 1000
+#: the live trace: the tool's path over the last TRACE_S seconds, redrawn at TRACE_HZ
+TRACE_S = 10.0
+TRACE_HZ = 5.0
+#: a replayed pose not renewed for this long (s) goes (its page went live or closed)
+REPLAY_HOLD_S = 5.0
 DOWN = -math.pi / 2
 
 
@@ -65,14 +73,24 @@ class View:
         scene = self.server.scene
         # the live arm and its red twin for faults; the ghost for previews and the target
         self.frames = {name: scene.add_frame(f"/{name}", show_axes=False)
-                       for name in ("arm", "fault", "ghost")}
+                       for name in ("arm", "fault", "ghost", "replay")}
         self.urdf = ViserUrdf(self.server, DEFAULT_URDF, root_node_name="/arm")
         self.fault_urdf = ViserUrdf(self.server, DEFAULT_URDF, root_node_name="/fault",
                                     mesh_color_override=(0.85, 0.05, 0.05))
         self.ghost = ViserUrdf(self.server, DEFAULT_URDF, root_node_name="/ghost",
                                mesh_color_override=(0.25, 0.55, 1.0, 0.35))
-        self.frames["fault"].visible = False
-        self.frames["ghost"].visible = False
+        self.replay = ViserUrdf(self.server, DEFAULT_URDF, root_node_name="/replay",
+                                mesh_color_override=(1.0, 0.6, 0.1, 0.5))
+        self.replay_label = scene.add_label("/replay/label", "replay", position=(0, 0, 1.0))
+        for name in ("fault", "ghost", "replay"):
+            self.frames[name].visible = False
+        #: the replayed joints on show (j1..j4, rad) and when they were set (monotonic s)
+        self.replay_q: np.ndarray | None = None
+        self.replay_time: float | None = None
+        self._replay_at = 0.0
+        self._trace: deque[tuple[float, tuple[float, ...]]] = deque()  # (s, tool point m)
+        self._trace_at = 0.0
+        self._trace_shown = False
         self.order = list(self.urdf.get_actuated_joint_names())  # j1..j4 by name
         self._cell(layout)
         self._frame(layout)
@@ -166,6 +184,25 @@ class View:
             self.ghost.update_cfg(self._joints(Q[k]))
             self.ghost_q = Q[k].copy()
 
+    # -- the record's replay -------------------------------------------------------------------
+
+    def show_replay(self, q: np.ndarray, when: float) -> None:
+        """The arm as the record had it at `when` (epoch s, the label says it in this
+        server's local time): the amber arm, until end_replay() or REPLAY_HOLD_S without a
+        new pose."""
+        clock = time.strftime("%H:%M:%S", time.localtime(when))
+        with self._scene:
+            self.replay.update_cfg(self._joints(q))
+            self.replay_label.text = f"replay {clock}.{int(when * 10) % 10}"
+            self.frames["replay"].visible = True
+            self.replay_q, self.replay_time = np.array(q, dtype=float), when
+            self._replay_at = time.monotonic()
+
+    def end_replay(self) -> None:
+        with self._scene:
+            self.frames["replay"].visible = False
+            self.replay_q, self.replay_time = None, None
+
     # -- the draggable target ------------------------------------------------------------------
 
     def _target_solution(self) -> tuple[np.ndarray | None, str]:
@@ -237,12 +274,40 @@ class View:
                 self.frames["fault"].visible = faulted
                 self.frames["arm"].visible = not faulted
                 self._show_piece(snapshot)
+                self._show_trace(now, snapshot.tool)
+                if self.replay_q is not None and now - self._replay_at > REPLAY_HOLD_S:
+                    self.end_replay()
                 if self.stacks is not None and now - self._stacks_at >= STACKS_PERIOD_S:
                     self._stacks_at = now
                     self._show_stacks(self.stacks())
                 if self.play.value and self._preview is not None:
                     t = self.time.value + 1.0 / RATE_HZ
                     self.time.value = t if t <= self.time.max else 0.0  # type: ignore[misc]
+
+    def _show_trace(self, now: float, tool: tuple[float, ...]) -> None:
+        """The tool's path over the last TRACE_S seconds, where it moved (points closer than
+        a millimetre to the last are not kept), redrawn TRACE_HZ times a second."""
+        trace = self._trace
+        if not trace or math.dist(trace[-1][1], tool) > 1e-3:
+            trace.append((now, tool))
+        while trace and trace[0][0] < now - TRACE_S:
+            trace.popleft()
+        if now - self._trace_at < 1.0 / TRACE_HZ:
+            return
+        self._trace_at = now
+        if len(trace) >= 2:  # (re-adding a node of the same name replaces it)
+            points = self.trace
+            self.server.scene.add_line_segments(
+                "/trace", np.stack([points[:-1], points[1:]], axis=1), colors=(255, 120, 0),
+                thickness=0.004)
+        elif self._trace_shown:
+            self.server.scene.remove_by_name("/trace")
+        self._trace_shown = len(trace) >= 2
+
+    @property
+    def trace(self) -> np.ndarray:
+        """The live trace's points (m, base frame), oldest first."""
+        return np.array([point for _, point in self._trace], dtype=float).reshape(-1, 3)
 
     def _show_piece(self, snapshot: Snapshot) -> None:
         """The piece the station's vision reports, on the belt (its thickness is unknown

@@ -112,35 +112,35 @@ def test_fifty_pieces_with_pick_failures_and_a_vacuum_leak(tmp_path, model):
     where = {p["id"]: p["where"] for p in truth["pieces"]}
     assert len(fed) == 50
     book = Ledger(tmp_path / "cell.db")  # the record, reopened as after a restart
-    records = {r["id"]: r for r in book.history(limit=1000)}
+    records = {r.id: r for r in book.history(limit=1000)}
     book.close()
     assert set(records) == set(fed)  # every piece that entered is accounted for
     assert metrics.counts["in_cell"] == 0
-    dropped = [r for r in records.values() if r["reason"].startswith("dropped")]
+    dropped = [r for r in records.values() if r.reason.startswith("dropped")]
     assert len(dropped) == 1 and rig.answers["PART_DROPPED"] == 1
     for piece_id, record in records.items():
         truth_piece = fed[piece_id]
-        if record["status"] == "placed":
+        if record.status == "placed":
             assert truth_piece["kind"] == "blank"  # no scrap ever reaches the output
             assert piece_id in truth["delivered"] or where.get(piece_id) == "output"
-        elif record["status"] == "scrapped" and record["rack"]:
-            assert where[piece_id] == record["rack"] and not record["emptied"]
-        elif record["status"] == "scrapped":
-            assert record["destination"] == "reject chute" and where[piece_id] == "floor"
+        elif record.status == "scrapped" and record.rack:
+            assert where[piece_id] == record.rack and not record.emptied
+        elif record.status == "scrapped":
+            assert record.destination == "reject chute" and where[piece_id] == "floor"
             assert truth_piece["hole"] > 0  # only holed pieces defeat the search
         else:
-            assert record["status"] == "failed" and record in dropped
-        if truth_piece["kind"] == "blank" and record["status"] == "scrapped" and \
-                record["rack"]:
-            assert "unknown" in record["flags"]  # a blank in a rack only if unreadable
-        if record["thickness"] is not None:  # touched: thickness from the touch height
-            assert record["thickness"] == pytest.approx(truth_piece["thickness"], abs=1.5e-3)
-            assert 4.0 <= record["peak_force"] < 10.0
+            assert record.status == "failed" and record in dropped
+        if truth_piece["kind"] == "blank" and record.status == "scrapped" and \
+                record.rack:
+            assert "unknown" in record.flags  # a blank in a rack only if unreadable
+        if record.thickness is not None:  # touched: thickness from the touch height
+            assert record.thickness == pytest.approx(truth_piece["thickness"], abs=1.5e-3)
+            assert 4.0 <= record.peak_force < 10.0
     holed = [i for i, p in fed.items() if p["hole"] > 0]
-    assert holed and all(records[i]["attempts"] > 1 for i in holed
-                         if records[i]["status"] != "failed")
+    assert holed and all(records[i].attempts > 1 for i in holed
+                         if records[i].status != "failed")
     assert metrics.retries > 0 and rig.answers["PICK_FAILED"] == sum(
-        r["destination"] == "reject chute" for r in records.values())
+        r.destination == "reject chute" for r in records.values())
     recorder = Recorder(tmp_path / "twin.db")
     try:
         codes = Counter(f["code"] for f in recorder.latest("faults", 10_000)
@@ -200,7 +200,7 @@ def wait_cell(cell: Cell, predicate, timeout: float = 10.0) -> None:
 def _flags(folder, piece_id: int) -> str:
     book = Ledger(folder / "cell.db")
     try:
-        return book.piece(piece_id)["flags"]
+        return book.piece(piece_id).flags
     finally:
         book.close()
 
@@ -213,7 +213,7 @@ def test_a_full_disk_stops_the_cell_safely_and_keeps_the_record(tmp_path, small_
         while rig.cell.status().phase != Phase.TRANSFER:  # the first piece on its way
             assert time.monotonic() < deadline, rig.cell.status()
             time.sleep(0.02)
-        piece = rig.cell.status().piece["id"]
+        piece = rig.cell.status().piece.id
         small_disk.fill()
         while rig.cell.status().mode != Mode.STOPPED:
             assert time.monotonic() < deadline, rig.cell.status()
@@ -223,7 +223,7 @@ def test_a_full_disk_stops_the_cell_safely_and_keeps_the_record(tmp_path, small_
         faulted = rig.twin.wait_for(lambda s: {"CELL_RECORD_FAILED", "RECORD_FAILED"}
                                     <= {f.code for f in s.faults}, 5)
         assert not faulted.suction and faulted.lifecycle == Lifecycle.ENABLED  # put down
-        assert rig.ledger.pending >= 1 and rig.ledger.piece(piece)["status"] == "in_cell"
+        assert rig.ledger.pending >= 1 and rig.ledger.piece(piece).status == "in_cell"
         with pytest.raises(Conflict, match="free space"):
             rig.cell.start()
         small_disk.free()
@@ -235,7 +235,7 @@ def test_a_full_disk_stops_the_cell_safely_and_keeps_the_record(tmp_path, small_
         rig.twin.wait_for(lambda s: not s.suction, 2)
         rig.cell.start()  # writes what waited first
         assert rig.ledger.pending == 0
-        assert rig.ledger.piece(piece)["status"] in ("placed", "scrapped")
+        assert rig.ledger.piece(piece).status in ("placed", "scrapped")
         rig.twin.wait_for(lambda s: not any(f.code == "CELL_RECORD_FAILED" for f in s.faults)
                           and not any(f.code == "RECORD_FAILED" and f.condition_active
                                       for f in s.faults), 10)

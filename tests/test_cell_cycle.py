@@ -101,11 +101,11 @@ def test_a_blank_goes_to_the_output_and_scrap_to_a_rack_slot(bench):
     bench.cell.start()
     bench.done(2)
     blank, scrap = bench.ledger.piece(1), bench.ledger.piece(2)
-    assert (blank["status"], blank["destination"]) == ("placed", "output")
-    assert (scrap["status"], scrap["destination"]) == ("scrapped", "scrap-A:0")
+    assert (blank.status, blank.destination) == ("placed", "output")
+    assert (scrap.status, scrap.destination) == ("scrapped", "scrap-A:0")
     # the touch measured the piece: its thickness to the fake's 2 ms sampling of a 40 mm/s
     # descent (0.08 mm)
-    assert blank["thickness"] == pytest.approx(0.012, abs=1e-4)
+    assert blank.thickness == pytest.approx(0.012, abs=1e-4)
     assert bench.phases[1:9] == [Phase.WAIT_PART, Phase.APPROACH, Phase.DESCEND, Phase.GRIP,
                                  Phase.LIFT, Phase.TRANSFER, Phase.PLACE, Phase.RELEASE]
     bench.until(lambda: bench.phases[-2:] == [Phase.RETREAT, Phase.WAIT_PART],
@@ -125,7 +125,7 @@ def test_a_blank_goes_to_the_output_and_scrap_to_a_rack_slot(bench):
     assert [p.guard_n for p in guarded] == [s.touch_force] * 4  # descent, place; twice
     place = bench.end_point(guarded[1])
     compression = s.touch_force / layout.cup.rate
-    assert place[2] == pytest.approx(layout.output.box.top + s.place_gap + blank["thickness"]
+    assert place[2] == pytest.approx(layout.output.box.top + s.place_gap + blank.thickness
                                      - compression, abs=1e-6)
     assert place[:2] == pytest.approx(layout.output.spot, abs=1e-6)
     suction = [c.on for c in bench.twin.commands if isinstance(c, SetSuction)]
@@ -162,7 +162,7 @@ def test_a_pick_that_does_not_seal_searches_beside_it_then_asks(bench):
     bench.cell.resolve("retry")
     bench.done(1)
     piece = bench.ledger.piece(1)
-    assert (piece["status"], piece["attempts"]) == ("placed", settings.retries + 2)
+    assert (piece.status, piece.attempts) == ("placed", settings.retries + 2)
     assert not bench.twin.faults.present("PICK_FAILED")  # the answer resolved it
 
 
@@ -173,10 +173,10 @@ def test_an_unsealable_piece_is_flushed_into_the_reject_chute(bench):
     bench.cell.resolve("scrap")
     bench.done(2)
     piece = bench.ledger.piece(1)
-    assert (piece["status"], piece["destination"]) == ("scrapped", "reject chute")
+    assert (piece.status, piece.destination) == ("scrapped", "reject chute")
     belts = [c.belt for c in bench.twin.commands if isinstance(c, SetBelt)]
     assert belts[:3] == [Belt.INDEX, Belt.FLUSH, Belt.INDEX]
-    assert bench.ledger.piece(2)["status"] == "placed"
+    assert bench.ledger.piece(2).status == "placed"
 
 
 def test_a_piece_gone_from_the_station_is_the_operators_to_confirm(bench):
@@ -186,7 +186,7 @@ def test_a_piece_gone_from_the_station_is_the_operators_to_confirm(bench):
     bench.cell.resolve("continue")
     bench.done(2)
     piece = bench.ledger.piece(1)
-    assert piece["status"] == "failed" and piece["reason"].startswith("missing")
+    assert piece.status == "failed" and piece.reason.startswith("missing")
     assert not any(p.guard_n for p in bench.plans()[:1])  # no descent onto nothing
 
 
@@ -201,8 +201,8 @@ def test_a_piece_dropped_on_the_way_waits_for_a_reset_and_the_operator(bench):
     bench.cell.resolve("continue")
     bench.done(2)
     piece = bench.ledger.piece(1)
-    assert piece["status"] == "failed" and "dropped during the transfer" in piece["reason"]
-    assert bench.ledger.piece(2)["status"] == "placed"
+    assert piece.status == "failed" and "dropped during the transfer" in piece.reason
+    assert bench.ledger.piece(2).status == "placed"
 
 
 def test_a_failed_motion_is_reset_by_the_operator_and_planned_again(bench):
@@ -216,7 +216,7 @@ def test_a_failed_motion_is_reset_by_the_operator_and_planned_again(bench):
     bench.twin.reset()
     bench.cell.resolve("retry")
     bench.done(1)
-    assert bench.ledger.piece(1)["status"] == "placed"
+    assert bench.ledger.piece(1).status == "placed"
     # the retried approach starts where the failed one stopped, half way
     first, second = bench.plans()[:2]
     start = second.trajectory.evaluate(np.array([0.0]))[0][0]
@@ -266,7 +266,7 @@ def test_the_arm_retreats_before_the_operator_is_asked_to_empty_the_racks(bench,
     bench.twin.feed(Piece(1, Marking.SCRAP), Piece(2, Marking.SCRAP))
     bench.cell.start()
     bench.prompt("RACK_FULL")
-    assert bench.ledger.piece(1)["destination"] == f"{layout.racks[-1].name}:1"
+    assert bench.ledger.piece(1).destination == f"{layout.racks[-1].name}:1"
     lip = tool_point(bench.twin.model, bench.twin.q, check_limits=False)
     travel = max(QUICK.transfer_z, layout.racks[-1].box.top + 6 * 0.005 + 0.03)
     assert lip[2] >= travel - 1e-3, lip
@@ -286,7 +286,7 @@ def test_a_sweep_that_would_pass_low_beside_a_stack_goes_the_way_with_stops(benc
     bench.twin.feed(Piece(1, Marking.SCRAP, thickness=0.012))
     bench.cell.start()
     bench.done(6)  # (the five stacked already count)
-    assert bench.ledger.piece(1)["destination"] == f"{rack.name}:0"
+    assert bench.ledger.piece(1).destination == f"{rack.name}:0"
     sweeps = [p for p in bench.plans() if isinstance(p.trajectory, JerkChain)
               and len(p.trajectory.segments) >= 3]
     assert sweeps == []
@@ -314,7 +314,7 @@ def test_full_racks_wait_until_the_operator_empties_them(bench):
     bench.cell.resolve("emptied")
     bench.done(piece - 100 + 1)
     assert bench.racks_emptied == 1
-    assert bench.ledger.piece(1)["destination"] == "scrap-A:0"
+    assert bench.ledger.piece(1).destination == "scrap-A:0"
 
 
 def test_a_known_id_at_the_station_is_asked_about(bench):
@@ -328,7 +328,7 @@ def test_a_known_id_at_the_station_is_asked_about(bench):
     bench.cell.resolve("retry")  # a new piece that reuses the id
     bench.until(lambda: bench.cell.status().cycles == 1, what="the piece placed")
     record = bench.ledger.piece(7)
-    assert record["status"] == "placed" and "id reused" in record["reason"]
+    assert record.status == "placed" and "id reused" in record.reason
     assert not bench.twin.faults.active()  # the answer resolved PIECE_REPEATED
 
 
@@ -341,8 +341,8 @@ def test_pieces_left_in_the_cell_are_accounted_for_before_the_first_cycle(bench)
     assert bench.twin.faults.present("PIECE_UNACCOUNTED")
     bench.cell.resolve("scrap")  # the operator took it out
     bench.done(2)
-    assert bench.ledger.piece(5)["status"] == "failed"
-    assert "taken out" in bench.ledger.piece(5)["reason"]
+    assert bench.ledger.piece(5).status == "failed"
+    assert "taken out" in bench.ledger.piece(5).reason
 
 
 def test_abort_stops_the_cell_and_the_belt(bench):
@@ -354,7 +354,7 @@ def test_abort_stops_the_cell_and_the_belt(bench):
     bench.until(lambda: isinstance(bench.twin.commands[-1], SetBelt))
     assert bench.twin.commands[-1] == SetBelt(Belt.STOP)
     assert bench.cell.status().message == "aborted by the operator"
-    assert bench.ledger.piece(1)["status"] == "in_cell"  # the next start asks about it
+    assert bench.ledger.piece(1).status == "in_cell"  # the next start asks about it
 
 
 def test_pause_holds_at_a_phase_boundary_and_steps_one_phase_at_a_time(bench):
@@ -383,8 +383,7 @@ def test_a_job_that_stops_at_its_end_stops_the_cell(bench):
     bench.until(lambda: bench.cell.status().mode == Mode.STOPPED, what="stopped")
     piece = bench.ledger.piece(1)
     # the job's word beats the marking, flagged as a mismatch
-    assert (piece["sorted_as"], piece["flags"], piece["status"]) == ("scrap", "mismatch",
-                                                                     "scrapped")
+    assert (piece.sorted_as, piece.flags, piece.status) == ("scrap", "mismatch", "scrapped")
     with pytest.raises(InvalidInput):  # the cell stopped before piece 2 entered it
         bench.ledger.piece(2)
     assert "job J1 complete" in bench.cell.status().message
@@ -442,12 +441,12 @@ def test_a_job_sorts_against_the_marking_and_full_racks_are_emptied_once(tmp_pat
         assert job["complete"] and bench.racks_emptied == 1
         for piece in job["pieces"]:
             record = bench.ledger.piece(piece["id"])
-            assert (record["sorted_as"], record["status"]) == ("scrap", "scrapped")
-            assert "mismatch" in record["flags"]
+            assert (record.sorted_as, record.status) == ("scrap", "scrapped")
+            assert "mismatch" in record.flags
         codes = [c.spec.code for c in bench.twin.commands if isinstance(c, RaiseFault)]
         assert codes == ["RACK_FULL"]
         # after emptying, the racks fill again from the first slot
-        assert [bench.ledger.piece(1005 + i)["destination"] for i in range(2)] == \
+        assert [bench.ledger.piece(1005 + i).destination for i in range(2)] == \
             ["scrap-A:0", "scrap-A:1"]
     finally:
         bench.close()

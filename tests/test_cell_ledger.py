@@ -49,12 +49,12 @@ def test_pieces_and_counts_survive_a_restart(tmp_path, clock):
     again = Ledger(tmp_path / "cell.db", clock)
     try:
         assert again.counts() == {"in_cell": 1, "placed": 1, "scrapped": 1, "failed": 0}
-        assert again.piece(1)["finished"] == pytest.approx(1005.5)
+        assert again.piece(1).finished == pytest.approx(1005.5)
         assert again.rack_stacks() == {("scrap-A", 0): (1, pytest.approx(0.004))}
-        assert [p["id"] for p in again.history()] == [3, 2, 1]
-        assert [p["id"] for p in again.history(status="in_cell")] == [3]
+        assert [p.id for p in again.history()] == [3, 2, 1]
+        assert [p.id for p in again.history(status="in_cell")] == [3]
         again.enter(1, "blank", 0.1)  # seen again: the record stays
-        assert again.piece(1)["status"] == "placed"
+        assert again.piece(1).status == "placed"
     finally:
         again.close()
 
@@ -63,8 +63,8 @@ def test_jobs_say_what_pieces_are_and_report_their_status(ledger):
     ledger.enter(7, "blank", 0.1)  # seen before the job arrived
     job = ledger.submit_job("J-1", [(7, "scrap"), (8, "blank")])
     assert [p["status"] for p in job["pieces"]] == ["in_cell", "pending"]
-    assert ledger.piece(7)["expected"] == "scrap"
-    assert ledger.enter(8, "unknown", 0.1)["expected"] == "blank"
+    assert ledger.piece(7).expected == "scrap"
+    assert ledger.enter(8, "unknown", 0.1).expected == "blank"
     ledger.update(7, status="scrapped", destination="reject chute")
     job = ledger.job("J-1")
     assert job["done"] == 1 and not job["complete"]
@@ -104,7 +104,7 @@ def test_bad_updates_change_nothing(ledger):
         ledger.history(offset=2**70)  # beyond SQLite's integers: refused, not a crash
     with pytest.raises(InvalidInput):
         ledger.history(limit=0)
-    assert ledger.piece(1)["status"] == "in_cell"
+    assert ledger.piece(1).status == "in_cell"
 
 
 def test_racks_empty_and_metrics(ledger, clock):
@@ -184,18 +184,18 @@ def test_a_full_disk_keeps_the_failed_changes_until_space_returns(small_disk):
         with pytest.raises(StorageError):
             ledger.update(1001, peak_force=3.0)  # waits behind the first, in order
         assert ledger.pending == 2
-        assert ledger.piece(1001)["status"] == "in_cell"  # what was committed stays
+        assert ledger.piece(1001).status == "in_cell"  # what was committed stays
         with pytest.raises(StorageError):
             ledger.retry()
         small_disk.free()
         ledger.retry()
         assert ledger.pending == 0
         record = ledger.piece(1001)
-        assert record["status"] == "placed" and record["peak_force"] == 3.0
+        assert record.status == "placed" and record.peak_force == 3.0
     finally:
         ledger.close()
     reopened = Ledger(small_disk.path / "cell.db")  # and it is on disk
-    assert reopened.piece(1001)["status"] == "placed"
+    assert reopened.piece(1001).status == "placed"
     reopened.close()
 
 
@@ -239,7 +239,7 @@ def test_a_job_can_take_the_next_n_pieces(ledger):
     job = ledger.job("NEXT-2")
     assert [p["id"] for p in job["pieces"]] == [8, 9] and job["count"] == 2
     assert {p["kind"] for p in job["pieces"]} == {"marked"}
-    assert ledger.piece(8)["expected"] is None  # sorted by its own marking
+    assert ledger.piece(8).expected is None  # sorted by its own marking
     ledger.enter(8, "scrap", 0.1)  # seen again: claimed once
     assert len(ledger.job("NEXT-2")["pieces"]) == 2
     ledger.update(8, status="scrapped")

@@ -605,7 +605,98 @@ def test_a_pose_taught_from_the_page_is_planned_to(browser_page, api):
     expect(page.locator("#execute")).to_be_enabled(timeout=5000)
     page.click("#execute")
     expect(page.locator("#motion")).to_contain_text("succeeded", timeout=15000)
-    page.wait_for_timeout(500)  # settled within the deadband
-    q = api.get("/twin/state").json()["q"]
-    assert max(abs(a - b) for a, b in zip(q, taught["joints"], strict=True)) < 2e-3
+    # the goal tolerance is 2 mrad a joint; the hold then settles within the deadband (a
+    # loaded machine's first half second after the goal may not be enough: up to 3 s)
+    deadline = time.monotonic() + 3
+    while (error := max(abs(a - b) for a, b in zip(api.get("/twin/state").json()["q"],
+                                                   taught["joints"], strict=True))) >= 2e-3:
+        assert time.monotonic() < deadline, error
+        time.sleep(0.1)
     assert api.delete("/poses/dash-taught").status_code == 204
+
+
+def test_a_recorded_minute_is_replayed_on_one_timeline(browser_page, api):
+    """The last minute of the record played back: the plots (recorded joints and commands,
+    a cursor), the event log (the record's events up to the replayed time) and the 3D view's
+    replay arm move together when scrubbed and when played at a speed; the state banner
+    stays live; Live brings the page back. The record's telemetry is on the wall clock, as
+    its events are."""
+    base, page = browser_page
+    let_go(page, api)
+    in_control(page, base)
+    if page.locator("#lifecycle").inner_text() == "connected":
+        page.click("#enable")
+    expect(page.locator("#lifecycle")).to_have_text("enabled", timeout=10000)
+    page.locator("#jog-j1-plus").hover()
+    page.mouse.down()  # a move to find in the record
+    page.wait_for_timeout(800)
+    page.mouse.up()
+    expect(page.locator("#lifecycle")).to_have_text("enabled", timeout=5000)
+    page.wait_for_timeout(1500)  # recorded: 10 Hz, committed in batches
+    now = time.time()
+    recorded = api.get("/events", params={"table": "telemetry", "since": now - 60,
+                                          "limit": 1000}).json()
+    assert abs(recorded[-1]["t"] - now) < 3, recorded[-1:]  # on the wall clock, recent
+    span = recorded[-1]["t"] - recorded[0]["t"]
+    assert len(recorded) >= 8 * span, (len(recorded), span)  # 10 Hz, no gap
+    q0 = [row["data"]["q"][0] for row in recorded]
+    moving = [i for i in range(1, len(q0)) if q0[i] - q0[i - 1] > 0.01]
+    assert moving, "the jog is not in the record"
+    middle = recorded[moving[len(moving) // 2]]  # a sample in the middle of the jog
+
+    page.select_option("#replay-span", "1")
+    page.click("#replay-load")
+    player, slider = page.locator("#replay"), page.locator("#replay-time")
+    expect(player).to_have_attribute("data-state", "paused", timeout=10000)
+    assert int(player.get_attribute("data-samples")) >= len(recorded) - 30
+    expect(page.locator("body")).to_have_class(re.compile("replaying"))
+    expect(page.locator("#plot-q")).to_have_attribute("data-mode", "replay")
+    t0 = float(slider.get_attribute("data-at"))  # the replay starts at its first sample
+    assert now - 62 < t0 < middle["t"]
+
+    slider.fill(f"{middle['t'] - t0:.1f}")  # scrubbed to the middle of the jog
+    page.wait_for_function(f"() => Math.abs(Number(document.getElementById('replay-time')"
+                           f".dataset.at) - {middle['t']}) < 0.06", timeout=5000)
+    at = float(slider.get_attribute("data-at"))
+    shown_q = json.loads(slider.get_attribute("data-q"))
+    sample = max((row for row in recorded if row["t"] <= at), key=lambda row: row["t"])
+    assert shown_q == pytest.approx(sample["data"]["q"], abs=1e-12)
+    assert float(page.locator("#plot-q").get_attribute("data-cursor")) == pytest.approx(
+        at - t0, abs=2e-3)
+    upto = api.get("/events", params={"since": t0, "until": at, "limit": 1000}).json()
+    replayed = page.locator("#events-replay")
+    expect(replayed).to_be_visible()
+    expect(page.locator("#events")).to_be_hidden()
+    assert int(replayed.get_attribute("data-shown")) == len(upto)
+    expect(replayed.locator("li", has_text="jogging")).not_to_have_count(0)
+    deadline = time.monotonic() + 5
+    while (view := api.get("/view/replay").json())["time"] != sample["t"]:
+        assert time.monotonic() < deadline, view
+        time.sleep(0.1)
+    assert view["joints"] == pytest.approx(sample["data"]["q"], abs=1e-12)
+    # the banner is the twin's now, not the replay's
+    expect(page.locator("#state-banner")).to_contain_text("READY")
+    page.screenshot(path=ARTIFACTS / "replay-scrubbed.png")
+
+    page.select_option("#replay-speed", "10")
+    page.click("#replay-play")
+    expect(player).to_have_attribute("data-state", "playing")
+    page.wait_for_timeout(1000)
+    played = float(slider.get_attribute("data-at")) - at
+    assert 4.0 < played < 12.0 or player.get_attribute("data-state") == "paused", played
+    page.click("#replay-play")
+    expect(player).to_have_attribute("data-state", "paused")
+    paused_at = slider.get_attribute("data-at")
+    page.wait_for_timeout(400)
+    assert slider.get_attribute("data-at") == paused_at  # paused holds still
+
+    page.click("#replay-live")
+    expect(player).to_have_attribute("data-state", "live")
+    expect(page.locator("body")).not_to_have_class(re.compile("replaying"))
+    expect(page.locator("#events")).to_be_visible()
+    expect(replayed).to_be_hidden()
+    expect(page.locator("#plot-q")).not_to_have_attribute("data-mode", "replay")
+    deadline = time.monotonic() + 5
+    while api.get("/view/replay").json()["joints"] is not None:
+        assert time.monotonic() < deadline, "the replay arm stays after Live"
+        time.sleep(0.1)

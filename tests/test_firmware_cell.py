@@ -70,14 +70,14 @@ def test_ten_pieces_sorted_on_the_firmware(tmp_path, model):
     assert len(fed) == 10 and metrics.counts["in_cell"] == 0
     assert metrics.counts["placed"] + metrics.counts["scrapped"] == 10
     book = Ledger(tmp_path / "cell.db")
-    records = {r["id"]: r for r in book.history(limit=100)}
+    records = {r.id: r for r in book.history(limit=100)}
     book.close()
     assert set(records) == set(fed)  # every piece that entered is accounted for
     for piece_id, record in records.items():
-        if record["status"] == "placed":
+        if record.status == "placed":
             assert fed[piece_id]["kind"] == "blank"  # no scrap reaches the output
             assert piece_id in truth["delivered"] or where.get(piece_id) == "output"
         else:
-            assert record["status"] == "scrapped"
-            assert where[piece_id] == record["rack"] or record["destination"] == "reject chute"
+            assert record.status == "scrapped"
+            assert where[piece_id] == record.rack or record.destination == "reject chute"
     print(f"\nten pieces on the firmware: {metrics}; operator answers {dict(rig.answers)}")

@@ -1,6 +1,7 @@
 """The viser 3D view on a real twin (emulator on a pty, the control loop) and a real viser
 server on loopback: the plan preview and its scrubber, the draggable target's live IK, a plan
-to the target, the station's piece, the arm drawn red while a fault is active."""
+to the target, the station's piece, the arm drawn red while a fault is active, the live
+trace and the replay arm."""
 
 from __future__ import annotations
 
@@ -141,3 +142,38 @@ def test_the_racks_stacks_are_drawn_to_their_height(tmp_path, model):
         loop.stop()
         link.close()
         emulator.close()
+
+
+def test_the_live_trace_follows_the_tool_and_the_replay_arm_comes_and_goes(view, model,
+                                                                            monkeypatch):
+    """The trace: the tool's recent path, each point on the executed plan's tool path (FK of
+    its samples), from its start to its end. The replay arm: posed and labelled with the
+    replayed time, taken away on request, and gone by itself once no pose renews it."""
+    shown, loop, _ = view
+    assert loop.enable().result(5) == "enabled"
+    start = np.array(loop.snapshot().q)
+    plan = plan_joint(model, start, start + np.array([0.5, 0.2, -0.2, 0.0]), "quintic", 2.0)
+    motion = loop.wait_motion(loop.execute(plan).result(5), 10)
+    assert motion.outcome == "succeeded", motion
+    time.sleep(1.0)  # the view's loop (2 Hz with no page open) has drawn the end
+    trace, path = shown.trace, plan.sample(0.002).tool
+    assert len(trace) >= 4, trace
+    off_path = [float(np.min(np.linalg.norm(path - point, axis=1))) for point in trace]
+    assert max(off_path) < 5e-3, off_path  # the drives follow within a few mrad
+    assert np.linalg.norm(trace[-1] - path[-1]) < 3e-3
+    assert np.linalg.norm(trace[0] - path[0]) < 3e-3  # still at rest before the move
+
+    q = np.array([0.4, 1.1, -1.5, -1.2])
+    when = time.mktime((2026, 12, 15, 9, 30, 5, 0, 0, -1)) + 0.25
+    shown.show_replay(q, when)
+    assert shown.frames["replay"].visible and np.allclose(shown.replay_q, q)
+    assert shown.replay_label.text == "replay 09:30:05.2" and shown.replay_time == when
+    shown.end_replay()
+    assert not shown.frames["replay"].visible and shown.replay_q is None
+    monkeypatch.setattr("server.view.REPLAY_HOLD_S", 0.3)
+    shown.show_replay(q, when)
+    deadline = time.monotonic() + 3
+    while shown.frames["replay"].visible:  # a page that stopped posing it: it goes
+        assert time.monotonic() < deadline, "the replay arm stays without new poses"
+        time.sleep(0.05)
+    assert shown.replay_q is None

@@ -182,7 +182,7 @@ export interface paths {
             path?: never;
             cookie?: never;
         };
-        /** The record, paged: newest first (before_id pages back), or oldest first between since and until (after_id pages on) */
+        /** The record, paged: newest first (before_id pages back), or oldest first between since and until (after_id pages on); telemetry: the twin's state at 10 Hz (data: lifecycle, q, qd, q_command, tool, vacuum_kpa, force_n, stale), what a replay plays */
         get: operations["events_api_v1_events_get"];
         put?: never;
         post?: never;
@@ -667,6 +667,25 @@ export interface paths {
         put?: never;
         post?: never;
         delete?: never;
+        options?: never;
+        head?: never;
+        patch?: never;
+        trace?: never;
+    };
+    "/api/v1/view/replay": {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        /** The 3D view's replay arm */
+        get: operations["replay_shown_api_v1_view_replay_get"];
+        /** Pose the 3D view's replay arm (amber, labelled with the time; every viewer sees it; it goes after 5 s without a new pose) */
+        put: operations["replay_pose_api_v1_view_replay_put"];
+        post?: never;
+        /** Take the replay arm away (back to live) */
+        delete: operations["replay_end_api_v1_view_replay_delete"];
         options?: never;
         head?: never;
         patch?: never;
@@ -1293,10 +1312,14 @@ export interface components {
         };
         /**
          * PieceRecord
-         * @description A piece in the cell's record (ledger): status in_cell, placed, scrapped or failed.
+         * @description A piece in the cell's record (a row of the pieces table): status in_cell, placed,
+         *     scrapped or failed.
          */
         PieceRecord: {
-            /** Attempts */
+            /**
+             * Attempts
+             * @description picks tried
+             */
             attempts: number;
             /**
              * Cycle Time
@@ -1305,12 +1328,13 @@ export interface components {
             cycle_time: number | null;
             /**
              * Destination
-             * @example output
-             * @example scrap-A:0
-             * @example reject chute
+             * @description output, rack:slot or reject chute
              */
             destination: string;
-            /** Emptied */
+            /**
+             * Emptied
+             * @description 1 once the operator emptied its rack
+             */
             emptied: number;
             /**
              * Entered
@@ -1322,7 +1346,10 @@ export interface components {
              * @description what the MES job says, if one lists the piece
              */
             expected: string | null;
-            /** Finished */
+            /**
+             * Finished
+             * @description s since the epoch, once the piece is done
+             */
             finished: number | null;
             /**
              * Flags
@@ -1336,28 +1363,44 @@ export interface components {
              * @description N, the load cell's peak on the descents
              */
             peak_force: number | null;
-            /** Rack */
+            /**
+             * Rack
+             * @description the scrap rack it lies in
+             */
             rack: string | null;
-            /** Reason */
+            /**
+             * Reason
+             * @description why it was scrapped or failed
+             */
             reason: string;
             /**
              * Reported
              * @description the line's marking: blank, scrap or unknown
              */
             reported: string;
-            /** Retries */
+            /**
+             * Retries
+             * @description picks retried
+             */
             retries: number;
             /**
              * Size
              * @description m, measured by the vision
              */
             size: number | null;
-            /** Slot */
+            /**
+             * Slot
+             * @description the rack's slot
+             */
             slot: number | null;
-            /** Sorted As */
+            /**
+             * Sorted As
+             * @description blank or scrap, as the cell sorted it
+             */
             sorted_as: string | null;
             /**
              * Status
+             * @description in_cell until the piece is placed, scrapped or failed
              * @enum {string}
              */
             status: "in_cell" | "placed" | "scrapped" | "failed";
@@ -1619,6 +1662,37 @@ export interface components {
             t: number;
         } & {
             [key: string]: unknown;
+        };
+        /**
+         * ReplayPose
+         * @description The arm's joints (rad) as the record has them at `time`: the 3D view's replay arm.
+         */
+        ReplayPose: {
+            /**
+             * Joints
+             * @example [
+             *       0,
+             *       1.2,
+             *       -1.6,
+             *       -1.1708
+             *     ]
+             */
+            joints: number[];
+            /**
+             * Time
+             * @description the replayed time, epoch s
+             */
+            time: number;
+        };
+        /**
+         * ReplayShown
+         * @description The 3D view's replay arm: its joints (rad) and time (epoch s), or nulls if none.
+         */
+        ReplayShown: {
+            /** Joints */
+            joints: number[] | null;
+            /** Time */
+            time: number | null;
         };
         /** ResolveRequest */
         ResolveRequest: {
@@ -2593,7 +2667,7 @@ export interface operations {
     events_api_v1_events_get: {
         parameters: {
             query?: {
-                table?: "events" | "faults" | "commands" | "motions";
+                table?: "events" | "faults" | "commands" | "motions" | "telemetry";
                 limit?: number;
                 /** @description rows to skip; beyond 10,000 page by id */
                 offset?: number;
@@ -4743,6 +4817,150 @@ export interface operations {
                 };
                 content: {
                     "application/json": components["schemas"]["ViewLink"];
+                };
+            };
+            /** @description No or unknown bearer token */
+            401: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description Too many wrong tokens from this address */
+            429: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+        };
+    };
+    replay_shown_api_v1_view_replay_get: {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        requestBody?: never;
+        responses: {
+            /** @description Successful Response */
+            200: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ReplayShown"];
+                };
+            };
+            /** @description No or unknown bearer token */
+            401: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description Too many wrong tokens from this address */
+            429: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+        };
+    };
+    replay_pose_api_v1_view_replay_put: {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        requestBody: {
+            content: {
+                "application/json": components["schemas"]["ReplayPose"];
+            };
+        };
+        responses: {
+            /** @description Successful Response */
+            200: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ReplayShown"];
+                };
+            };
+            /** @description No or unknown bearer token */
+            401: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description Body too large */
+            413: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description Invalid input */
+            422: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description Too many wrong tokens from this address */
+            429: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+        };
+    };
+    replay_end_api_v1_view_replay_delete: {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        requestBody?: never;
+        responses: {
+            /** @description Successful Response */
+            200: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ReplayShown"];
                 };
             };
             /** @description No or unknown bearer token */

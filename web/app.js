@@ -5,8 +5,8 @@
 // URL. The API's shapes are the OpenAPI's (api.d.ts, generated: make web-types), checked by
 // tsc --checkJs in the tests; the browser runs these modules as they are (no build step).
 // The panels: banner.js (the state banner), controls.js (what may be pressed now),
-// alarms.js, events.js, jog.js, plan.js, plots.js, cell.js; live.js holds what the page
-// knows.
+// alarms.js, events.js, jog.js, plan.js, plots.js, cell.js, replay.js (the record played
+// back); live.js holds what the page knows.
 
 import { act, say } from "./act.js";
 import { setupAlarms, showAlarms } from "./alarms.js";
@@ -19,6 +19,7 @@ import { setupJog, stopJog } from "./jog.js";
 import { changed, live, onChange } from "./live.js";
 import { refreshPoses, setupPlan } from "./plan.js";
 import { plotCell, plotState } from "./plots.js";
+import { setupReplay } from "./replay.js";
 
 /** @typedef {import("./api").components["schemas"]} Schemas */
 /** @typedef {import("./live.js").TwinState} TwinState */
@@ -236,6 +237,7 @@ setupAlarms(act);
 setupEvents();
 setupPlan();
 setupCell();
+setupReplay();
 
 const fromUrl = new URLSearchParams(location.search).get("token");
 if (fromUrl) {

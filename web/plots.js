@@ -1,17 +1,22 @@
 // @ts-check
-// The joints' plots (uPlot from web/node_modules, no CDN), q(t) and qd(t) per joint, in two
+// The joints' plots (uPlot from web/node_modules, no CDN), q(t) and qd(t) per joint, in three
 // modes: a plan on show (the seed's figures) with the measured joints of its execution laid
-// over it from telemetry (dashed) and a cursor at the execution's time; or, while the cell
-// runs its own moves, the measured joints over the last WINDOW_S seconds.
+// over it from telemetry (dashed) and a cursor at the execution's time; while the cell runs
+// its own moves, the measured joints over the last WINDOW_S seconds; or a replay of the
+// record: its joints (solid) and commands (dashed) with a cursor at the replayed time.
 
 import { JOINTS } from "./jog.js";
 
 /** @typedef {import("./api").components["schemas"]["PlanDetail"]} PlanDetail */
 /** @typedef {import("./live.js").TwinState} TwinState */
+/** @typedef {{ t: number, q: number[], qd: number[], q_command: number[] }} Sample a
+ * telemetry row's data, t seconds from the replay's start */
 
 const COLOURS = ["#d0021b", "#0a7d32", "#1f5fbf", "#e8a200"];
 const WINDOW_S = 10;
 const CELL_DRAW_HZ = 2;
+const REPLAY_DRAW_HZ = 5;
+let replayDrawnAt = 0; // when the replay's cursor was last drawn (s, performance.now)
 let drawnAt = 0; // when the window was last drawn (s, the state's clock)
 /** @type {Record<string, any>} */
 const charts = {};
@@ -19,7 +24,7 @@ const charts = {};
 /** What is on show: a plan (its samples, the measured ones on its grid) or the cell's
  * moves (a rolling window). */
 let shown = {
-  mode: /** @type {"none" | "plan" | "cell"} */ ("none"),
+  mode: /** @type {"none" | "plan" | "cell" | "replay"} */ ("none"),
   planId: 0,
   /** @type {number[]} */ t: [],
   /** @type {number[][]} */ q: [],
@@ -30,6 +35,8 @@ let shown = {
   cursor: /** @type {number | null} */ (null),
   measured: 0,
 };
+/** @type {Sample[]} the replay's samples, oldest first */
+let replayed = [];
 /** the rolling window: [t, q1..q4] and [t, qd1..qd4] rows */
 /** @type {number[][]} */
 let rolling = [];
@@ -41,7 +48,7 @@ const box = (id) => /** @type {HTMLElement} */ (document.getElementById(id));
 const cursorPlugin = {
   hooks: {
     draw: [(/** @type {any} */ u) => {
-      if (shown.mode !== "plan" || shown.cursor === null) return;
+      if (shown.mode === "none" || shown.mode === "cell" || shown.cursor === null) return;
       const x = u.valToPos(shown.cursor, "x", true);
       const ctx = u.ctx;
       ctx.save();
@@ -56,17 +63,24 @@ const cursorPlugin = {
   },
 };
 
-/** @param {"plan" | "cell"} mode */
+const TITLES = {
+  plan: "Planned and measured joints",
+  cell: `Measured joints, the cell's moves (the last ${WINDOW_S} s, t = 0 now)`,
+  replay: "Replay: the recorded joints (solid) and commands (dashed)",
+};
+
+/** @param {"plan" | "cell" | "replay"} mode */
 function build(mode) {
   box("plots-hint").hidden = true;
-  box("plots-title").textContent = mode === "plan" ? "Planned and measured joints"
-    : `Measured joints, the cell's moves (the last ${WINDOW_S} s, t = 0 now)`;
+  box("plots-title").textContent = TITLES[mode];
   for (const [id, unit] of [["plot-q", "rad"], ["plot-qd", "rad/s"]]) {
     if (charts[id]) charts[id].destroy();
     const series = [{ label: "t" }, ...JOINTS.map((name, j) => ({
       label: mode === "plan" ? `${name} plan` : name, stroke: COLOURS[j], width: 2 }))];
-    if (mode === "plan") {
-      series.push(...JOINTS.map((name, j) => ({ label: `${name} measured`, stroke: COLOURS[j],
+    const second = mode === "plan" ? "measured"
+      : mode === "replay" && id === "plot-q" ? "commanded" : null;
+    if (second) {
+      series.push(...JOINTS.map((name, j) => ({ label: `${name} ${second}`, stroke: COLOURS[j],
         width: 1.5, dash: [6, 4], spanGaps: true })));
     }
     charts[id] = new uPlot({
@@ -90,9 +104,15 @@ function draw() {
     const t = rolling.map((row) => row[0] - now); // s before the latest frame
     charts["plot-q"].setData([t, ...JOINTS.map((_, j) => rolling.map((row) => row[1 + j]))]);
     charts["plot-qd"].setData([t, ...JOINTS.map((_, j) => rolling.map((row) => row[5 + j]))]);
+  } else if (shown.mode === "replay") {
+    const t = replayed.map((row) => row.t);
+    /** @param {"q" | "qd" | "q_command"} key */
+    const joints = (key) => JOINTS.map((_, j) => replayed.map((row) => row[key][j]));
+    charts["plot-q"].setData([t, ...joints("q"), ...joints("q_command")]);
+    charts["plot-qd"].setData([t, ...joints("qd")]);
   }
   box("plot-q").dataset.measured = String(shown.mode === "plan" ? shown.measured
-    : rolling.length);
+    : shown.mode === "replay" ? replayed.length : rolling.length);
   box("plot-q").dataset.cursor = shown.cursor === null ? "" : shown.cursor.toFixed(3);
   box("plot-q").dataset.mode = shown.mode;
 }
@@ -143,8 +163,43 @@ export function plotState(s) {
 /** The cell's mode: while it runs its own moves, the window replaces a manual plan.
  * @param {string} mode */
 export function plotCell(mode) {
-  if (mode !== "stopped" && shown.mode !== "cell") {
+  if (mode !== "stopped" && shown.mode !== "cell" && shown.mode !== "replay") {
     rolling = [];
     build("cell");
   }
+}
+
+/** A replay's samples to plot (t: s from its start), the cursor at its start.
+ * @param {Sample[]} samples */
+export function plotReplay(samples) {
+  replayed = samples;
+  shown = { ...shown, cursor: 0, motionId: 0 };
+  build("replay");
+  draw();
+}
+
+/** The replay's cursor moved (s from its start): redrawn at most REPLAY_DRAW_HZ times a
+ * second, and always when it stops. @param {number} t @param {boolean} [now] */
+export function replayCursor(t, now = false) {
+  if (shown.mode !== "replay") return;
+  shown.cursor = t;
+  const wall = performance.now() / 1000;
+  if (now || wall - replayDrawnAt >= 1 / REPLAY_DRAW_HZ) {
+    replayDrawnAt = wall;
+    draw();
+  }
+}
+
+/** Live again: the replay's plots go (the next plan or the cell's moves come back). */
+export function endReplayPlot() {
+  if (shown.mode !== "replay") return;
+  for (const id of ["plot-q", "plot-qd"]) {
+    if (charts[id]) charts[id].destroy();
+    delete charts[id];
+  }
+  replayed = [];
+  shown = { ...shown, mode: "none", cursor: null };
+  box("plots-title").textContent = "Planned joints";
+  box("plots-hint").hidden = false;
+  box("plot-q").dataset.mode = "none";
 }

@@ -136,8 +136,8 @@ async def plan(body: PlanRequest, ctx: Ctx, _: Viewer) -> PlanSummary:
         "duration": body.duration, "near": near, "dt": body.dt})
     check_plan_size(trajectory.duration, body.dt)
     stored = ctx.store_plan(body.kind, trajectory, body.dt)
-    if ctx.preview is not None:
-        await asyncio.to_thread(ctx.preview, trajectory)
+    if ctx.view is not None:
+        await asyncio.to_thread(ctx.view.preview, trajectory)
     return _summary(stored)
 
 

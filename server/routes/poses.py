@@ -13,7 +13,7 @@ from twin.errors import Conflict
 from ..context import Ctx, Operator, Viewer
 from ..models import PoseModel, TeachRequest
 from ..poses import NAME
-from ..serialize import plain
+from ..shapes import as_json
 
 router = APIRouter(tags=["poses"])
 PoseName = Path(min_length=1, max_length=40, pattern=NAME.pattern, examples=["over-belt"])
@@ -22,7 +22,7 @@ PoseName = Path(min_length=1, max_length=40, pattern=NAME.pattern, examples=["ov
 @router.get("/poses", response_model=list[PoseModel],  # type: ignore[valid-type]  # (generated)
             summary="Named poses: the model's own, then those the operators taught")
 def poses(ctx: Ctx, _: Viewer) -> list[dict[str, Any]]:
-    return [plain(pose) for pose in ctx.poses.all()]
+    return [as_json(pose) for pose in ctx.poses.all()]
 
 
 @router.put("/poses/{name}", response_model=PoseModel,
@@ -38,7 +38,7 @@ def teach(ctx: Ctx, who: Operator, body: TeachRequest | None = None,
         joints = list(snapshot.q_command)
     pose = ctx.poses.teach(name, tuple(joints), who.name)
     ctx.recorder.command("teach", who.name, {"name": name, "joints": list(pose.joints)}, "ok")
-    data: dict[str, Any] = plain(pose)
+    data: dict[str, Any] = as_json(pose)
     return data
 
 

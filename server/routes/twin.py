@@ -7,6 +7,7 @@ import time
 from collections.abc import Iterator
 from typing import Any, Literal
 
+import numpy as np
 from fastapi import APIRouter, HTTPException, Path, Query, Request
 from fastapi.responses import JSONResponse, PlainTextResponse
 from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
@@ -21,6 +22,8 @@ from ..models import (
     Health,
     LinkState,
     RecordRow,
+    ReplayPose,
+    ReplayShown,
     Result,
     TokenCreated,
     TokenModel,
@@ -28,7 +31,9 @@ from ..models import (
     TwinState,
     ViewLink,
 )
-from ..serialize import fault_json, plain, snapshot_json
+from ..serialize import fault_json, snapshot_json
+from ..shapes import as_json
+from ..view import View
 
 router = APIRouter(tags=["twin"])
 #: the most rows /events skips by offset (SQLite still reads them): page by id beyond it
@@ -56,7 +61,7 @@ def state(ctx: Ctx, _: Viewer) -> dict[str, Any]:
 
 @router.get("/twin/link", summary="Serial link statistics", response_model=LinkState)
 def link(ctx: Ctx, _: Viewer) -> dict[str, Any]:
-    data: dict[str, Any] = plain(_snapshot(ctx).link)
+    data: dict[str, Any] = as_json(_snapshot(ctx).link)
     return data
 
 
@@ -83,9 +88,11 @@ def acknowledge_all(ctx: Ctx, who: Operator) -> Result:
 
 
 @router.get("/events", summary="The record, paged: newest first (before_id pages back), or "
-            "oldest first between since and until (after_id pages on)", tags=["record"])
+            "oldest first between since and until (after_id pages on); telemetry: the "
+            "twin's state at 10 Hz (data: lifecycle, q, qd, q_command, tool, vacuum_kpa, "
+            "force_n, stale), what a replay plays", tags=["record"])
 def events(ctx: Ctx, _: Viewer,
-           table: Literal["events", "faults", "commands", "motions"] = "events",
+           table: Literal["events", "faults", "commands", "motions", "telemetry"] = "events",
            limit: int = Query(100, ge=1, le=1000),
            offset: int = Query(0, ge=0, le=MAX_OFFSET, description="rows to skip; beyond "
                                f"{MAX_OFFSET:,} page by id"),
@@ -99,13 +106,41 @@ def events(ctx: Ctx, _: Viewer,
     else:
         rows = ctx.recorder.between(table, since or 0.0, until or time.time() + 1.0, limit,
                                     offset, after_id)
-    return [RecordRow.model_validate(plain(r)) for r in rows]
+    return [RecordRow.model_validate(r) for r in rows]
 
 
 @router.get("/view", summary="Where the viser 3D view is served (behind the same tokens: "
             "load it once with ?token=)", tags=["health"])
 def view(request: Request, ctx: Ctx, _: Viewer) -> ViewLink:
     return ViewLink(url="/view/")
+
+
+def _view(ctx: Context) -> View:
+    if ctx.view is None:
+        raise HTTPException(404, "this server runs no 3D view")
+    return ctx.view
+
+
+@router.get("/view/replay", summary="The 3D view's replay arm", tags=["record"])
+def replay_shown(ctx: Ctx, _: Viewer) -> ReplayShown:
+    view = _view(ctx)
+    q, t = view.replay_q, view.replay_time
+    return ReplayShown(joints=None if q is None else [float(v) for v in q], time=t)
+
+
+@router.put("/view/replay", summary="Pose the 3D view's replay arm (amber, labelled with the "
+            "time; every viewer sees it; it goes after 5 s without a new pose)",
+            tags=["record"])
+def replay_pose(body: ReplayPose, ctx: Ctx, _: Viewer) -> ReplayShown:
+    _view(ctx).show_replay(np.array(body.joints), body.time)
+    return ReplayShown(joints=body.joints, time=body.time)
+
+
+@router.delete("/view/replay", summary="Take the replay arm away (back to live)",
+               tags=["record"])
+def replay_end(ctx: Ctx, _: Viewer) -> ReplayShown:
+    _view(ctx).end_replay()
+    return ReplayShown(joints=None, time=None)
 
 
 @router.get("/health", summary="Liveness and readiness with reasons", tags=["health"],
@@ -224,7 +259,7 @@ def create_token(body: TokenRequest, ctx: Ctx, who: Admin) -> TokenCreated:
 @router.get("/tokens", tags=["admin"], summary="Tokens (names and roles, never secrets)",
             response_model=list[TokenModel])  # type: ignore[valid-type]  # (generated)
 def list_tokens(ctx: Ctx, _: Admin) -> list[dict[str, Any]]:
-    return [plain(token) for token in ctx.tokens.list()]
+    return [as_json(token) for token in ctx.tokens.list()]
 
 
 @router.delete("/tokens/{token_id}", status_code=204, tags=["admin"],

@@ -132,7 +132,7 @@ def run(pieces: int, settings: CellSettings) -> dict[str, Any]:
                     cell.resolve("retry")
                 time.sleep(0.1)
             wall = time.monotonic() - started
-            cycles = [r["cycle_time"] for r in ledger.history(1000) if r["cycle_time"]]
+            cycles = [r.cycle_time for r in ledger.history(1000) if r.cycle_time]
             cell.close()
         finally:
             twin.stop()

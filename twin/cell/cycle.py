@@ -33,7 +33,7 @@ from .decisions import (
     sort_piece,
     travel_z,
 )
-from .ledger import Ledger
+from .ledger import Ledger, Piece
 from .mover import MoveFailed, Mover, Operator, Twin
 from .settings import CellSettings
 from .status import Phase
@@ -57,8 +57,8 @@ class Sequencer(Operator, Protocol):
     def enter(self, phase: Phase) -> None: ...
     def running(self) -> bool: ...
     def keep_waiting(self) -> None: ...
-    def working_on(self, record: dict[str, Any]) -> None: ...
-    def placed(self, record: dict[str, Any]) -> None: ...
+    def working_on(self, record: Piece) -> None: ...
+    def placed(self, record: Piece) -> None: ...
 
 
 class PieceCycle:
@@ -82,9 +82,9 @@ class PieceCycle:
         part = self._wait_part()
         s = self.settings
         record = self.ledger.enter(part.part_id, part.kind.value, part.size)
-        if record["status"] == "failed":  # a dropped piece back at the station: again
+        if record.status == "failed":  # a dropped piece back at the station: again
             record = self.ledger.update(part.part_id, status="in_cell", finished=None)
-        sorted_as, flags = sort_piece(part, record.get("expected"))
+        sorted_as, flags = sort_piece(part, record.expected)
         record = self.ledger.update(part.part_id, sorted_as=sorted_as, flags=",".join(flags))
         self.cell.working_on(record)
         started = time.monotonic()
@@ -189,7 +189,7 @@ class PieceCycle:
         line (continue) or taken out (scrap: recorded as failed)."""
         self._exit = None  # a retreat left by an aborted run: the arm may have moved since
         for record in self.ledger.history(limit=1000, status="in_cell"):
-            piece = record["id"]
+            piece = record.id
             answer = self.cell.ask("PIECE_UNACCOUNTED", piece, f"piece {piece} was in the cell "
                                f"when it last stopped: is it still on the line (continue) or "
                                f"was it taken out (scrap)?", ("continue", "scrap", "abort"),
@@ -213,7 +213,7 @@ class PieceCycle:
             part = snapshot.part if snapshot is not None else None
             if part is not None:
                 try:
-                    status = self.ledger.piece(part.part_id)["status"]
+                    status: str = self.ledger.piece(part.part_id).status
                 except InvalidInput:
                     status = "new"
                 if status in ("new", "in_cell", "failed"):

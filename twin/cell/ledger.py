@@ -11,18 +11,20 @@ output conveyor), "scrapped" (in a rack slot, or flushed into the reject chute),
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import sqlite3
 import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any, Literal
 
 from ..errors import Conflict, InvalidInput, StorageError
 from ..record.database import add_column, open_database
 
-STATUSES = ("in_cell", "placed", "scrapped", "failed")
+Status = Literal["in_cell", "placed", "scrapped", "failed"]
+STATUSES: tuple[Status, ...] = ("in_cell", "placed", "scrapped", "failed")
 #: what the cell does when a job's last piece is done: stop, or run on with the line
 AT_END = ("stop", "run_on")
 KINDS = ("blank", "scrap")
@@ -47,9 +49,33 @@ _SCHEMA = (
     add_column("jobs", "count", "INTEGER"),  # a job that takes the next N pieces
 )
 
-_FIELDS = ("id", "entered", "finished", "status", "reported", "expected", "sorted_as",
-           "flags", "reason", "destination", "rack", "slot", "emptied", "size", "thickness",
-           "attempts", "retries", "peak_force", "cycle_time")
+@dataclass(frozen=True)
+class Piece:
+    """A piece in the cell's record (a row of the pieces table): status in_cell, placed,
+    scrapped or failed."""
+
+    id: int
+    entered: Annotated[float, "s since the epoch"]
+    finished: Annotated[float | None, "s since the epoch, once the piece is done"]
+    status: Annotated[Status, "in_cell until the piece is placed, scrapped or failed"]
+    reported: Annotated[str, "the line's marking: blank, scrap or unknown"]
+    expected: Annotated[str | None, "what the MES job says, if one lists the piece"]
+    sorted_as: Annotated[str | None, "blank or scrap, as the cell sorted it"]
+    flags: Annotated[str, "comma-separated: unknown, mismatch"]
+    reason: Annotated[str, "why it was scrapped or failed"]
+    destination: Annotated[str, "output, rack:slot or reject chute"]
+    rack: Annotated[str | None, "the scrap rack it lies in"]
+    slot: Annotated[int | None, "the rack's slot"]
+    emptied: Annotated[int, "1 once the operator emptied its rack"]
+    size: Annotated[float | None, "m, measured by the vision"]
+    thickness: Annotated[float | None, "m, measured by the touch"]
+    attempts: Annotated[int, "picks tried"]
+    retries: Annotated[int, "picks retried"]
+    peak_force: Annotated[float | None, "N, the load cell's peak on the descents"]
+    cycle_time: Annotated[float | None, "s"]
+
+
+_FIELDS = tuple(f.name for f in dataclasses.fields(Piece))
 
 
 @dataclass(frozen=True)
@@ -115,7 +141,7 @@ class Ledger:
 
     # -- pieces ----------------------------------------------------------------------------------
 
-    def enter(self, piece_id: int, reported: str, size: float) -> dict[str, Any]:
+    def enter(self, piece_id: int, reported: str, size: float) -> Piece:
         """A piece seen at the station; an id seen before keeps its record. A new piece is
         claimed by the oldest job that takes the next N pieces and has room."""
         with self._lock:
@@ -132,7 +158,7 @@ class Ledger:
                     "LIMIT 1", (piece_id,))
         return self.piece(piece_id)
 
-    def update(self, piece_id: int, **fields: Any) -> dict[str, Any]:
+    def update(self, piece_id: int, **fields: Any) -> Piece:
         """Change a piece's fields (status, reason, destination, ...); a final status stamps
         the finish time."""
         unknown = set(fields) - set(_FIELDS)
@@ -148,16 +174,16 @@ class Ledger:
                         (*fields.values(), piece_id))
         return self.piece(piece_id)
 
-    def piece(self, piece_id: int) -> dict[str, Any]:
+    def piece(self, piece_id: int) -> Piece:
         with self._lock:
             row = self._db.execute(f"SELECT {', '.join(_FIELDS)} FROM pieces WHERE id = ?",
                                    (piece_id,)).fetchone()
         if row is None:
             raise InvalidInput(f"no piece {piece_id} in the cell's record")
-        return dict(zip(_FIELDS, row, strict=True))
+        return Piece(*row)
 
     def history(self, limit: int = 100, offset: int = 0,
-                status: str | None = None) -> list[dict[str, Any]]:
+                status: str | None = None) -> list[Piece]:
         """Pieces, newest first."""
         if status is not None and status not in STATUSES:
             raise InvalidInput(f"status must be one of {STATUSES}")
@@ -168,7 +194,7 @@ class Ledger:
             rows = self._db.execute(
                 f"SELECT {', '.join(_FIELDS)} FROM pieces {where} ORDER BY entered DESC, id "
                 f"DESC LIMIT ? OFFSET ?", (*args, limit, offset)).fetchall()
-        return [dict(zip(_FIELDS, row, strict=True)) for row in rows]
+        return [Piece(*row) for row in rows]
 
     def counts(self) -> dict[str, int]:
         with self._lock:

@@ -24,7 +24,7 @@ from ..sync.lifecycle import Lifecycle
 from ..sync.station import Belt
 from .cycle import Aborted, PieceCycle, Stopped
 from .faults import CELL_FAULTS
-from .ledger import Ledger
+from .ledger import Ledger, Piece
 from .mover import Mover, Twin
 from .settings import CellSettings
 from .status import CellStatus, Mode, Phase, Prompt, RackSlot
@@ -50,7 +50,7 @@ class Cell:
         self._steps = 0
         self._prompt: Prompt | None = None
         self._answer: str | None = None
-        self._piece: dict[str, Any] | None = None
+        self._piece: Piece | None = None
         self._message = ""
         self._cycles = 0
         self._listeners: list[Callable[[CellStatus], None]] = []
@@ -226,7 +226,7 @@ class Cell:
             kept = self._piece
             with self._lock:
                 self._mode = Mode.STOPPED
-                self._message = (f"stopped: {exc}" + (f"; piece {kept['id']} was in hand "
+                self._message = (f"stopped: {exc}" + (f"; piece {kept.id} was in hand "
                                  f"during {self._phase.value}" if kept else ""))
             with contextlib.suppress(ArmtwinError):
                 self.twin.raise_fault(CELL_FAULTS["CELL_RECORD_FAILED"],
@@ -297,7 +297,7 @@ class Cell:
     def piece_id(self) -> int | None:
         """The piece the cycle works on."""
         with self._lock:
-            return self._piece["id"] if self._piece else None
+            return self._piece.id if self._piece else None
 
     def running(self) -> bool:
         """Running on (not pausing, stopping or asking the operator)."""
@@ -313,11 +313,11 @@ class Cell:
                 self._mode = Mode.STOPPED
                 raise Stopped()
 
-    def working_on(self, record: dict[str, Any]) -> None:
+    def working_on(self, record: Piece) -> None:
         with self._lock:
             self._piece = record
 
-    def placed(self, record: dict[str, Any]) -> None:
+    def placed(self, record: Piece) -> None:
         """The cycle put its piece down: one more cycle done."""
         with self._lock:
             self._cycles += 1
@@ -326,7 +326,7 @@ class Cell:
 
     def _job_end(self) -> None:
         """Stop after this piece if it completed a job that says "stop" at its end."""
-        piece = self._piece["id"] if self._piece else None
+        piece = self._piece.id if self._piece else None
         jobs = self.ledger.stopping_jobs(piece) if piece is not None else []
         if jobs:
             with self._lock:

@@ -6,9 +6,8 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, field
 from enum import StrEnum
-from typing import Any
 
-from .ledger import Metrics
+from .ledger import Metrics, Piece
 
 
 class Mode(StrEnum):
@@ -58,7 +57,7 @@ class CellStatus:
 
     mode: Mode
     phase: Phase
-    piece: dict[str, Any] | None
+    piece: Piece | None
     prompt: Prompt | None
     cycles: int
     metrics: Metrics

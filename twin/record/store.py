@@ -133,8 +133,9 @@ class Recorder:
                                      reason, json.dumps(plan)))
 
     def telemetry(self, t: float, data: dict[str, Any]) -> Receipt | None:
-        """Record one telemetry sample unless it comes sooner than 1 / telemetry_hz after
-        the last one (then None: down-sampled away)."""
+        """Record one telemetry sample taken at `t` (the recorder's clock: wall, epoch s, as
+        every table's t) unless it comes sooner than 1 / telemetry_hz after the last one (then
+        None: down-sampled away)."""
         if t - self._last_telemetry < 1.0 / self.telemetry_hz:
             return None
         self._last_telemetry = t

@@ -322,7 +322,7 @@ class SyncLoop(TwinCommands, SnapshotSource):
         self._last_cycle = now
         snapshot = self._publish(now, state, stale, age, estimate, clearance, link_stats)
         if self.recorder is not None and estimate is not None:
-            self.recorder.telemetry(now, {
+            self.recorder.telemetry(self.recorder.clock(), {  # the record's clock (wall)
                 "lifecycle": snapshot.lifecycle.value, "q": snapshot.q, "qd": snapshot.qd,
                 "q_command": snapshot.q_command, "tool": snapshot.tool,
                 "vacuum_kpa": snapshot.vacuum_kpa, "force_n": snapshot.force_n,
