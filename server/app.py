@@ -38,6 +38,7 @@ from .auth import Role, TokenStore
 from .connections import guarded_http
 from .context import Context
 from .lease import ControlLease
+from .mode import OperatingMode
 from .offload import Offload
 from .poses import PoseStore
 from .recorded_twin import RecordedTwin
@@ -112,7 +113,7 @@ def _start(app: FastAPI, settings: Settings, stack: contextlib.ExitStack) -> Non
     for path in data.glob("*.db*"):  # SQLite gives its -wal and -shm the same mode
         path.chmod(0o600)
     ctx = Context(settings, model, layout, process, tokens, ControlLease(settings.lease_seconds),
-                  recorder, ledger, cell, work, poses, emulator)
+                  recorder, ledger, cell, work, poses, OperatingMode(settings.mode), emulator)
     app.state.context = ctx
     view_plans: list[int] = []
 
@@ -125,7 +126,8 @@ def _start(app: FastAPI, settings: Settings, stack: contextlib.ExitStack) -> Non
         return view_plans[0]
 
     view = app.state.view = View(settings.viser_port, process, model, layout,
-                                 store_plan=store_view_plan, stacks=ledger.rack_stacks)
+                                 store_plan=store_view_plan, stacks=ledger.rack_stacks,
+                                 plans=process.ran.get)
     stack.callback(view.stop)
     app.state.view_proxy = ViewProxy(view.port)
     ctx.view = view

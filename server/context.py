@@ -29,6 +29,7 @@ from twin.sync.process import SyncProcess
 
 from .auth import AuthThrottle, Principal, Role, TokenStore
 from .lease import ControlLease, ReleasedHolds
+from .mode import OperatingMode
 from .offload import Offload
 from .poses import PoseStore
 from .settings import Settings
@@ -79,6 +80,7 @@ class Context:
     cell: Cell
     offload: Offload
     poses: PoseStore
+    mode: OperatingMode
     emulator: EmulatorProcess | None = None
     view: View | None = None  # the viser 3D view (its ghost previews plans)
     session: str = field(default_factory=lambda: uuid.uuid4().hex)

@@ -16,6 +16,7 @@ from twin.record.faults import Fault
 from twin.sync.snapshot import Snapshot
 
 from .auth import TokenInfo
+from .mode import ModeState
 from .poses import Pose
 from .shapes import api_model
 
@@ -129,6 +130,18 @@ class PlanDetail(PlanSummary):
     data: PlanSamples
 
 
+class MotionPlan(Model):
+    """The plan a motion runs (or ran), the cell's moves' too, sampled every dt (s): joints
+    rad, tool m in the base frame."""
+
+    id: int = Field(description="the motion's id, as the state's motion.id")
+    profile: str
+    duration: float = Field(description="s")
+    dt: float = Field(description="s")
+    offset: int = Field(description="always 0: every sample at once")
+    data: PlanSamples
+
+
 class ExecuteRequest(Model):
     plan_id: int
 
@@ -220,6 +233,11 @@ class Health(Model):
     ready: bool
     reasons: list[str] = Field(description="why not ready (empty when ready)")
     session: str
+
+
+class ModeRequest(Model):
+    mode: Literal["manual", "auto"] = Field(description="manual: the operator's jogs and "
+                                            "plans own the arm; auto: the cell's sequencer")
 
 
 class LeaseState(Model):
@@ -325,6 +343,8 @@ TokenModel = api_model(TokenInfo, "Token")
 PieceRecord = api_model(Piece, "PieceRecord")
 #: the cell (twin/cell/status.py): its piece in hand is a row of the record (PieceRecord)
 CellState = api_model(CellStatus, "CellState")
+#: the operating mode (server/mode.py): since is epoch s, by who switched it ("" at start)
+ModeModel = api_model(ModeState, "OperatingMode")
 #: a named pose (server/poses.py): joints rad; taught (epoch s) and taught_by null for the
 #: model's own
 PoseModel = api_model(Pose, "Pose")

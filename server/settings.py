@@ -8,7 +8,7 @@ import argparse
 from collections.abc import Mapping, Sequence
 from contextvars import ContextVar
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal
 
 from pydantic import Field, ValidationError, field_validator, model_validator
 from pydantic_settings import (
@@ -72,6 +72,9 @@ class Settings(BaseSettings):
                             "the first pick point")
     cell_speed: float = _setting(0.96, "the cell's speed override: the fraction of the joints' "
                                  "limits its minimum-time moves are planned at")
+    mode: Literal["manual", "auto"] = _setting(
+        "manual", "the operating mode at start: manual (the operator's jogs and plans own the "
+        "arm) or auto (the cell's sequencer does); PUT /mode switches it")
     admin_token_file: Path | None = _setting(None, "a file holding the admin token (instead of "
                                              "ARMTWIN_ADMIN_TOKEN); it replaces the previous "
                                              "one")

@@ -1,10 +1,11 @@
 """The viser 3D view: the arm from urdf/ with the twin's live joints, the cell from its layout
 file, a translucent ghost that previews the last planned trajectory (scrub and play) with its
-tool path, the arm drawn red while a fault is active, the tool's live trace (its last
-TRACE_S seconds), the station's piece (under the cup while held), the scrap stacked in the
-racks, a draggable target whose cup-down IK solution the ghost shows live and that can be
-turned into a stored plan, and the record's replay (an amber arm labelled with the replayed
-time, posed by the dashboard's replay; every viewer sees it).
+tool path, the arm drawn red while a fault is active, the executing motion's tool path (its
+plan's, green, while it runs), the tool's live trace (its last TRACE_S seconds), the
+station's piece (under the cup while held), the scrap stacked in the racks, a draggable
+target whose cup-down IK solution the ghost shows live and that can be turned into a stored
+plan, and the record's replay (an amber arm labelled with the replayed time, posed by the
+dashboard's replay; every viewer sees it).
 
 viser runs its own thread, asyncio loop and HTTP/WebSocket port (it cannot be mounted in
 FastAPI), so the view is started in the app's lifespan and stopped on shutdown; it only reads
@@ -61,7 +62,8 @@ class View:
     def __init__(self, port: int, twin: SnapshotSource, model: ArmModel,
                  layout: CellLayout,
                  store_plan: Callable[[JointTrajectory], int] | None = None,
-                 stacks: Callable[[], Stacks] | None = None) -> None:
+                 stacks: Callable[[], Stacks] | None = None,
+                 plans: Callable[[int], JointTrajectory | None] | None = None) -> None:
         import viser
         from viser.extras import ViserUrdf
 
@@ -97,6 +99,8 @@ class View:
         self.layout = layout
         self._piece: tuple[int, float, float, BoxHandle] | None = None  # id, size, yaw
         self.stacks = stacks  # the scrap in the racks, (rack, slot) -> (pieces, height m)
+        self.plans = plans  # a motion's plan by its id (the twin's RanPlans.get)
+        self.path_of: int | None = None  # the motion whose tool path is drawn
         self.stacks_shown: dict[tuple[str, int], tuple[float, BoxHandle]] = {}
         self._stacks_at = 0.0
         self._preview: tuple[np.ndarray, np.ndarray] | None = None  # (t, Q)
@@ -275,6 +279,7 @@ class View:
                 self.frames["arm"].visible = not faulted
                 self._show_piece(snapshot)
                 self._show_trace(now, snapshot.tool)
+                self._show_motion_path(snapshot)
                 if self.replay_q is not None and now - self._replay_at > REPLAY_HOLD_S:
                     self.end_replay()
                 if self.stacks is not None and now - self._stacks_at >= STACKS_PERIOD_S:
@@ -303,6 +308,23 @@ class View:
         elif self._trace_shown:
             self.server.scene.remove_by_name("/trace")
         self._trace_shown = len(trace) >= 2
+
+    def _show_motion_path(self, snapshot: Snapshot) -> None:
+        """The running motion's planned tool path, from the moment it starts until it ends."""
+        motion = snapshot.motion
+        running = motion is not None and motion.outcome == "running"
+        if running and motion is not None and motion.id != self.path_of and \
+                self.plans is not None:
+            plan = self.plans(motion.id)
+            if plan is not None:
+                samples = plan.sample(max(PREVIEW_DT, plan.duration / PREVIEW_POINTS))
+                self.server.scene.add_spline_catmull_rom(
+                    "/motion/path", np.asarray(samples.tool, dtype=float),
+                    color=(20, 170, 60), thickness=0.004)
+                self.path_of = motion.id
+        elif not running and self.path_of is not None:
+            self.server.scene.remove_by_name("/motion/path")
+            self.path_of = None
 
     @property
     def trace(self) -> np.ndarray:

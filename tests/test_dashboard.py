@@ -157,11 +157,21 @@ def test_dashboard_login_jog_estop_and_reset(browser_page):
                            "at_end": "run_on"})  # the line's pieces go on after the job
     assert job.status_code == 201, job.text
     queued = page.locator('#jobs tr[data-job="MES-D"]')
+    assert "manual mode: switch to Auto first" in gated(page, "#cell-start")
+    page.click("#mode-auto")  # the operating mode: the cell owns the arm in auto
+    expect(page.locator("#mode-auto")).to_have_attribute("aria-pressed", "true")
     page.click("#cell-start")
     expect(page.locator("#cell-mode")).to_have_text("running", timeout=10000)
     expect(page.locator("#cell-phase")).to_have_text("descend", timeout=30000)
-    expect(page.locator("#plot-q")).to_have_attribute("data-mode", "cell")  # its own moves
-    assert int(page.locator("#plot-q").get_attribute("data-measured")) > 0
+    # its own moves: the current one's plan (fetched by its motion id) and its trace
+    expect(page.locator("#plot-q")).to_have_attribute("data-mode", "cell")
+    page.wait_for_function("() => document.getElementById('plot-q').dataset.motion !== '' && "
+                           "Number(document.getElementById('plot-q').dataset.measured) > 0",
+                           timeout=10000)
+    traced = int(page.locator("#plot-q").get_attribute("data-motion"))
+    move = httpx.get(f"{base}/api/v1/motion/{traced}/plan", timeout=10,
+                     headers={"Authorization": f"Bearer {ADMIN}"})
+    assert move.status_code == 200 and move.json()["duration"] > 0, move.text
     page.screenshot(path=ARTIFACTS / "5-cell-descend.png")
     expect(page.locator("#pieces tbody tr").first).to_be_visible(timeout=30000)
     page.wait_for_function(
@@ -180,6 +190,8 @@ def test_dashboard_login_jog_estop_and_reset(browser_page):
     expect(page.locator("#cell-mode")).not_to_have_text("paused", timeout=10000)
     page.click("#cell-stop")
     expect(page.locator("#cell-mode")).to_have_text("stopped", timeout=30000)
+    page.click("#mode-manual")  # back to the operator's motion
+    expect(page.locator("#mode-manual")).to_have_attribute("aria-pressed", "true")
     statuses = page.locator("#pieces tbody td:nth-child(2)").all_inner_texts()
     assert {"placed", "scrapped"} & set(statuses), statuses
     assert page.locator("#cell-cycle").inner_text() != "- s"
@@ -400,7 +412,8 @@ def test_the_state_banner_and_the_controls_follow_the_state(browser_page, api):
     banner = page.locator("#state-banner")
     expect(banner).to_contain_text("Take control to command the arm", timeout=15000)
     assert banner.get_attribute("data-level") == "normal"  # grey: nothing is wrong
-    for control in ("#enable", "#reset", "#cell-start", "#jog-j1-plus", "#cell-resume"):
+    for control in ("#enable", "#reset", "#cell-start", "#jog-j1-plus", "#cell-resume",
+                    "#mode-auto"):
         assert "take control first" in gated(page, control), control
     assert "nothing is moving" in gated(page, "#stop")
     assert "plan a move first" in gated(page, "#execute")
@@ -413,7 +426,15 @@ def test_the_state_banner_and_the_controls_follow_the_state(browser_page, api):
     assert "press Enable first" in gated(page, "#jog-j1-plus")
     assert "nothing to reset" in gated(page, "#reset")
     expect(page.locator("#enable")).to_be_enabled()
-    expect(page.locator("#cell-start")).to_be_enabled()
+    # the mode selector: the cell starts in auto, the arm is jogged and planned in manual
+    assert "the mode is manual" in gated(page, "#mode-manual")
+    assert "manual mode: switch to Auto first" in gated(page, "#cell-start")
+    page.click("#mode-auto")
+    expect(page.locator("#cell-start")).to_be_enabled(timeout=5000)
+    expect(banner).to_contain_text("Start the cell (auto mode)")
+    assert "auto mode: switch to Manual first" in gated(page, "#jog-j1-plus")
+    page.click("#mode-manual")
+    expect(banner).to_contain_text("(manual mode)", timeout=5000)
     page.click("#enable")
     expect(banner).to_have_attribute("data-level", "normal", timeout=5000)
     expect(banner).to_contain_text("READY", timeout=5000)
@@ -678,12 +699,13 @@ def test_a_recorded_minute_is_replayed_on_one_timeline(browser_page, api):
     expect(page.locator("#state-banner")).to_contain_text("READY")
     page.screenshot(path=ARTIFACTS / "replay-scrubbed.png")
 
+    slider.fill("0")  # from the start: the jog was just before the end
     page.select_option("#replay-speed", "10")
     page.click("#replay-play")
     expect(player).to_have_attribute("data-state", "playing")
     page.wait_for_timeout(1000)
-    played = float(slider.get_attribute("data-at")) - at
-    assert 4.0 < played < 12.0 or player.get_attribute("data-state") == "paused", played
+    played = float(slider.get_attribute("data-at")) - t0
+    assert 4.0 < played < 12.0, played  # ~10 s of record in 1 s
     page.click("#replay-play")
     expect(player).to_have_attribute("data-state", "paused")
     paused_at = slider.get_attribute("data-at")

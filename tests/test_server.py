@@ -252,6 +252,14 @@ def test_execute_the_seed_line_then_estop_and_reset(server, tokens):
         api.headers["X-Lease"] = api.post("/lease").json()["id"]  # re-acquire: still ours
         done = wait_state(api, lambda s: s["motion"]["id"] == motion_id
                           and s["motion"]["outcome"] == "succeeded")
+        # the plan a motion ran, by its id: the stored plan's samples, exactly
+        ran = api.get(f"/motion/{motion_id}/plan", params={"dt": 0.01}).json()
+        stored = api.get(f"/trajectories/{line['id']}").json()
+        assert (ran["id"], ran["profile"], ran["duration"]) == (motion_id, "constant", 3.0)
+        assert ran["data"]["t"] == stored["data"]["t"] and ran["data"]["q"] == \
+            stored["data"]["q"] and ran["data"]["tool"] == stored["data"]["tool"]
+        problem(api.get(f"/motion/{motion_id + 99}/plan"), 404, "not-found")
+        problem(api.get(f"/motion/{motion_id}/plan", params={"dt": 0.0001}), 422, "validation")
         # "succeeded" is the goal tolerance reached (0.002 rad a joint) at rest; the hold
         # then settles each drive within its 1-count deadband: 0.93 mm at the tool at most,
         # one count a joint through the Jacobian (1.0476 mm was seen once at the moment of

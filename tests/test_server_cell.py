@@ -1,6 +1,6 @@
 """The cell over HTTP against a real `armtwin serve` (emulator feeding three pieces): a MES
-job, roles and the lease, the cell's telemetry topic, manual motion refused while it runs,
-the pieces' record and the metrics."""
+job, roles and the lease, the operating mode (the cell runs in auto only; manual motion is
+refused in auto), the cell's telemetry topic, the pieces' record and the metrics."""
 
 from __future__ import annotations
 
@@ -55,6 +55,17 @@ def test_the_cell_runs_a_mes_job_over_rest(server):
         mes.headers["X-Lease"] = lease
         problem(mes.post("/cell/resolve", json={"action": "retry"}), 409, "conflict")
         problem(mes.post("/cell/resolve", json={"action": "dance"}), 422, "validation")
+        # the mode selector: the cell runs in auto only; the lease's holder switches it
+        current = viewer.get("/mode").json()
+        assert (current["mode"], current["by"]) == ("manual", "")  # as the server started
+        body = problem(mes.post("/cell/start"), 409, "conflict")
+        assert body["state"] == "manual" and "switch to auto" in body["detail"]
+        problem(viewer.put("/mode", json={"mode": "auto"}), 403, "forbidden")
+        problem(mes.put("/mode", json={"mode": "automatic"}), 422, "validation")
+        switched = mes.put("/mode", json={"mode": "auto"})
+        assert switched.status_code == 200, switched.text
+        assert (switched.json()["mode"], switched.json()["by"]) == ("auto", "operator-c")
+        assert viewer.get("/mode").json() == switched.json()
         url = f"ws://127.0.0.1:{port}/api/v1/telemetry?token={tokens['viewer']}"
         with connect(url) as ws:
             ws.send(json.dumps({"subscribe": ["cell"], "rate_hz": 10}))
@@ -76,10 +87,12 @@ def test_the_cell_runs_a_mes_job_over_rest(server):
                 assert message["topic"] == "cell"
                 phases.add(message["data"]["phase"])
                 assert time.monotonic() < deadline, phases
-        # the sequencer owns the arm while it runs
+        # the sequencer owns the arm while it runs: no manual motion, no switch to manual
         mes.headers["X-Lease"] = mes.post("/lease").json()["id"]
         body = problem(mes.post("/suction", json={"on": True}), 409, "conflict")
-        assert "cell is running" in body["detail"]
+        assert body["state"] == "auto" and "switch to manual" in body["detail"]
+        body = problem(mes.put("/mode", json={"mode": "manual"}), 409, "conflict")
+        assert "cell is running: stop it first" in body["detail"]
         done = wait_cell(mes, lambda s: s["metrics"]["counts"]["placed"]
                          + s["metrics"]["counts"]["scrapped"] == 3)
         assert done["metrics"]["picks_per_minute"] > 3
@@ -94,6 +107,11 @@ def test_the_cell_runs_a_mes_job_over_rest(server):
             60 * 3 / ended["running_s"], rel=1e-9)
         stopped = viewer.post("/cell/stop")  # any role may stop the cell, stopped or not
         assert stopped.status_code == 200
+        mes.headers["X-Lease"] = mes.post("/lease").json()["id"]
+        back = mes.put("/mode", json={"mode": "manual"})
+        assert back.status_code == 200 and back.json()["mode"] == "manual", back.text
+        switches = [e["message"] for e in viewer.get("/events").json() if e["kind"] == "mode"]
+        assert switches == ["auto -> manual", "manual -> auto"]  # recorded, newest first
         job = viewer.get("/cell/jobs/MES-1").json()
         assert job["at_end"] == "stop"
         assert job["complete"] and [p["sorted_as"] for p in job["pieces"]] == [

@@ -36,7 +36,7 @@ def view(tmp_path, model):
         stored.append(trajectory)
         return len(stored)
 
-    shown = View(free_port(), loop, model, load_layout(), store)
+    shown = View(free_port(), loop, model, load_layout(), store, plans=loop.ran.get)
     yield shown, loop, stored
     shown.stop()
     loop.stop()
@@ -144,18 +144,24 @@ def test_the_racks_stacks_are_drawn_to_their_height(tmp_path, model):
         emulator.close()
 
 
-def test_the_live_trace_follows_the_tool_and_the_replay_arm_comes_and_goes(view, model,
-                                                                            monkeypatch):
-    """The trace: the tool's recent path, each point on the executed plan's tool path (FK of
-    its samples), from its start to its end. The replay arm: posed and labelled with the
+def test_the_motion_path_the_live_trace_and_the_replay_arm(view, model, monkeypatch):
+    """The executing motion's planned tool path, drawn while it runs. The trace: the tool's
+    recent path, each point on the executed plan's tool path (FK of its samples), from its
+    start to its end. The replay arm: posed and labelled with the
     replayed time, taken away on request, and gone by itself once no pose renews it."""
     shown, loop, _ = view
     assert loop.enable().result(5) == "enabled"
     start = np.array(loop.snapshot().q)
     plan = plan_joint(model, start, start + np.array([0.5, 0.2, -0.2, 0.0]), "quintic", 2.0)
-    motion = loop.wait_motion(loop.execute(plan).result(5), 10)
+    motion_id = loop.execute(plan).result(5)
+    deadline = time.monotonic() + 2
+    while shown.path_of != motion_id:  # the running motion's planned tool path is drawn
+        assert time.monotonic() < deadline, "the executing motion's path is not drawn"
+        time.sleep(0.05)
+    motion = loop.wait_motion(motion_id, 10)
     assert motion.outcome == "succeeded", motion
     time.sleep(1.0)  # the view's loop (2 Hz with no page open) has drawn the end
+    assert shown.path_of is None  # and taken the path away
     trace, path = shown.trace, plan.sample(0.002).tool
     assert len(trace) >= 4, trace
     off_path = [float(np.min(np.linalg.norm(path - point, axis=1))) for point in trace]

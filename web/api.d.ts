@@ -133,7 +133,7 @@ export interface paths {
         };
         get?: never;
         put?: never;
-        /** Start the cell (enables the drives, runs the input belt) */
+        /** Start the cell (in auto mode; it enables the drives, runs the input belt) */
         post: operations["start_api_v1_cell_start_post"];
         delete?: never;
         options?: never;
@@ -364,6 +364,24 @@ export interface paths {
         patch?: never;
         trace?: never;
     };
+    "/api/v1/mode": {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        /** The operating mode: manual (the operator's motion) or auto (the cell's) */
+        get: operations["mode_api_v1_mode_get"];
+        /** Switch the operating mode (the lease; the cell stopped, the arm at rest) */
+        put: operations["switch_mode_api_v1_mode_put"];
+        post?: never;
+        delete?: never;
+        options?: never;
+        head?: never;
+        patch?: never;
+        trace?: never;
+    };
     "/api/v1/motion/enable": {
         parameters: {
             query?: never;
@@ -460,6 +478,23 @@ export interface paths {
         put?: never;
         /** Decelerate to a stop (any role, no lease) */
         post: operations["stop_api_v1_motion_stop_post"];
+        delete?: never;
+        options?: never;
+        head?: never;
+        patch?: never;
+        trace?: never;
+    };
+    "/api/v1/motion/{motion_id}/plan": {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        /** The plan one of the latest 16 motions runs or ran (the cell's moves too), sampled every dt: what the dashboard plots and the 3D view draws */
+        get: operations["motion_plan_api_v1_motion__motion_id__plan_get"];
+        put?: never;
+        post?: never;
         delete?: never;
         options?: never;
         head?: never;
@@ -1280,6 +1315,45 @@ export interface components {
             /** Retries */
             retries: number;
         };
+        /** ModeRequest */
+        ModeRequest: {
+            /**
+             * Mode
+             * @description manual: the operator's jogs and plans own the arm; auto: the cell's sequencer
+             * @enum {string}
+             */
+            mode: "manual" | "auto";
+        };
+        /**
+         * MotionPlan
+         * @description The plan a motion runs (or ran), the cell's moves' too, sampled every dt (s): joints
+         *     rad, tool m in the base frame.
+         */
+        MotionPlan: {
+            data: components["schemas"]["PlanSamples"];
+            /**
+             * Dt
+             * @description s
+             */
+            dt: number;
+            /**
+             * Duration
+             * @description s
+             */
+            duration: number;
+            /**
+             * Id
+             * @description the motion's id, as the state's motion.id
+             */
+            id: number;
+            /**
+             * Offset
+             * @description always 0: every sample at once
+             */
+            offset: number;
+            /** Profile */
+            profile: string;
+        };
         /**
          * MotionStatus
          * @description The running (or last) motion: elapsed of duration s, worst path error per joint (rad);
@@ -1309,6 +1383,21 @@ export interface components {
             warning: string;
             /** Worst Error */
             worst_error: number[];
+        };
+        /**
+         * OperatingMode
+         * @description The mode, since when (epoch s) and who switched it ("" at the start).
+         */
+        OperatingMode: {
+            /** By */
+            by: string;
+            /**
+             * Mode
+             * @enum {string}
+             */
+            mode: "manual" | "auto";
+            /** Since */
+            since: number;
         };
         /**
          * PieceRecord
@@ -3452,6 +3541,123 @@ export interface operations {
             };
         };
     };
+    mode_api_v1_mode_get: {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        requestBody?: never;
+        responses: {
+            /** @description Successful Response */
+            200: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["OperatingMode"];
+                };
+            };
+            /** @description No or unknown bearer token */
+            401: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description Too many wrong tokens from this address */
+            429: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+        };
+    };
+    switch_mode_api_v1_mode_put: {
+        parameters: {
+            query?: never;
+            header?: {
+                /** @description the control lease's id (motion commands) */
+                "X-Lease"?: string | null;
+            };
+            path?: never;
+            cookie?: never;
+        };
+        requestBody: {
+            content: {
+                "application/json": components["schemas"]["ModeRequest"];
+            };
+        };
+        responses: {
+            /** @description Successful Response */
+            200: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["OperatingMode"];
+                };
+            };
+            /** @description No or unknown bearer token */
+            401: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description Role too low */
+            403: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description Body too large */
+            413: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description Invalid input */
+            422: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description Too many wrong tokens from this address */
+            429: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+        };
+    };
     enable_api_v1_motion_enable_post: {
         parameters: {
             query?: never;
@@ -3913,6 +4119,100 @@ export interface operations {
             };
             /** @description No or unknown bearer token */
             401: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description Invalid input */
+            422: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description Too many wrong tokens from this address */
+            429: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description Controller not connected */
+            503: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description Controller timeout */
+            504: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+        };
+    };
+    motion_plan_api_v1_motion__motion_id__plan_get: {
+        parameters: {
+            query?: {
+                dt?: number;
+            };
+            header?: never;
+            path: {
+                motion_id: number;
+            };
+            cookie?: never;
+        };
+        requestBody?: never;
+        responses: {
+            /** @description Successful Response */
+            200: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["MotionPlan"];
+                };
+            };
+            /** @description No or unknown bearer token */
+            401: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description Not found */
+            404: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The twin's state does not allow this */
+            409: {
                 headers: {
                     [name: string]: unknown;
                 };

@@ -26,6 +26,7 @@ import { setupReplay } from "./replay.js";
 /** @typedef {Schemas["LeaseModel"]} LeaseModel */
 /** @typedef {Schemas["LeaseState"]} LeaseState */
 /** @typedef {Schemas["ViewLink"]} ViewLink */
+/** @typedef {Schemas["OperatingMode"]} OperatingMode */
 
 /** @type {WebSocket | null} */
 let socket = null;
@@ -74,7 +75,24 @@ async function takeControl() {
   changed();
 }
 
+/** The operating mode as the server has it (the selector's buttons show it).
+ * @param {OperatingMode} got */
+function showMode(got) {
+  if (live.mode !== got.mode) {
+    live.mode = got.mode;
+    changed();
+  }
+  $("mode-manual").setAttribute("aria-pressed", String(got.mode === "manual"));
+  $("mode-auto").setAttribute("aria-pressed", String(got.mode === "auto"));
+}
+
+/** @param {"manual" | "auto"} mode */
+async function switchMode(mode) {
+  showMode(await call("PUT", "/mode", { mode }));
+}
+
 async function refreshLease() {
+  call("GET", "/mode").then(showMode).catch(() => {});
   try {
     /** @type {LeaseState} */
     const current = await call("GET", "/lease");
@@ -227,6 +245,8 @@ $("take").addEventListener("click", () => act("take control", takeControl));
 $("enable").addEventListener("click", () => act("enable", () => call("POST", "/motion/enable")));
 $("stop").addEventListener("click", () => act("stop", () => call("POST", "/motion/stop")));
 $("reset").addEventListener("click", () => act("reset", () => call("POST", "/motion/reset")));
+$("mode-manual").addEventListener("click", () => act("manual mode", () => switchMode("manual")));
+$("mode-auto").addEventListener("click", () => act("auto mode", () => switchMode("auto")));
 $("login-form").addEventListener("submit", (e) => {
   e.preventDefault();
   session.token = $("token").value.trim();

@@ -63,12 +63,15 @@ export function banner() {
   }
   if (s.lifecycle === "connected") {
     return { level: "normal", title: "DRIVES OFF",
-      action: live.inControl ? "Press Enable to power the drives, or Start the cell."
+      action: live.inControl ? (live.mode === "auto"
+        ? "Press Enable, or Start the cell (auto mode)."
+        : "Press Enable to power the drives (manual mode).")
         : live.holder ? `${live.holder} has control of the arm.`
           : "Take control to command the arm." };
   }
   return { level: "normal", title: "READY",
-    action: live.inControl ? "Plan a move, jog, or Start the cell."
+    action: live.inControl ? (live.mode === "auto" ? "Start the cell (auto mode)."
+      : "Plan a move or jog (manual mode).")
       : live.holder ? `${live.holder} has control of the arm.`
         : "Take control to command the arm." };
 }

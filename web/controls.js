@@ -16,7 +16,8 @@ export function reasons() {
   /** @type {Record<string, string>} */
   const why = {};
   const ids = ["take", "enable", "stop", "reset", "jog", "plan", "execute", "cell-start",
-    "cell-pause", "cell-resume", "cell-step", "cell-stop", "ack-all", "teach"];
+    "cell-pause", "cell-resume", "cell-step", "cell-stop", "ack-all", "teach", "mode-manual",
+    "mode-auto"];
   if (!live.online || s === null) {
     for (const id of ids) why[id] = "disconnected from the twin";
     return why;
@@ -26,6 +27,14 @@ export function reasons() {
   // manual motion needs the cell stopped: the sequencer owns the arm otherwise
   const cellOwns = c !== null && c.mode !== "stopped"
     ? `the cell has the arm (${c.mode}): stop the cell first` : "";
+  // the operating mode: manual motion in manual, the cell's runs in auto
+  const inAuto = live.mode === "auto" ? "auto mode: switch to Manual first" : "";
+  const inManual = live.mode === "manual" ? "manual mode: switch to Auto first" : "";
+  for (const to of /** @type {const} */ (["manual", "auto"])) {
+    why[`mode-${to}`] = control || (live.mode === to ? `the mode is ${to}`
+      : c !== null && c.mode !== "stopped" ? `the cell is ${c.mode}: stop it first`
+        : UNDER_WAY.includes(life) ? "the arm is moving: stop it first" : "");
+  }
   why.take = live.inControl ? "you have control"
     : live.holder ? `${live.holder} has control of the arm` : "";
   why.enable = control || (life === "connected" ? ""
@@ -37,7 +46,7 @@ export function reasons() {
     : unacknowledged().length ? "acknowledge the alarms first"
       : s.estop_button ? "release the e-stop button first" : "");
   // a relief jog is allowed in a fault: that is how an arm pressing on something is freed
-  why.jog = control || cellOwns || (["enabled", "jogging", "fault"].includes(life) ? ""
+  why.jog = control || cellOwns || inAuto || (["enabled", "jogging", "fault"].includes(life) ? ""
     : life === "connected" ? "press Enable first" : `the arm is ${life}`);
   why.plan = "";
   why.teach = ""; // (nothing moves: no control needed; the operator role is the server's)
@@ -46,7 +55,7 @@ export function reasons() {
   why.execute = plan === null ? "plan a move first"
     : !plan.fromCurrent ? "this plan does not start where the arm is: plan from current"
       : plan.after !== newest ? "the arm moved since: plan again from here"
-        : control || cellOwns || (life === "enabled" ? "" : life === "connected"
+        : control || cellOwns || inAuto || (life === "enabled" ? "" : life === "connected"
           ? "press Enable first" : `the arm is ${life}`);
   const mode = c ? c.mode : "stopped";
   why["cell-start"] = control || (mode !== "stopped" ? `the cell is ${mode}`
@@ -54,10 +63,11 @@ export function reasons() {
       : life === "disconnected" ? "the controller does not answer"
         : UNDER_WAY.includes(life) ? "the arm is moving: stop it first"
           : s.suction || s.holding ? "the cup holds a piece: set it down and switch the " +
-            "suction off first" : "");
+            "suction off first" : inManual);
   why["cell-pause"] = ["running", "stopping"].includes(mode) ? "" : `the cell is ${mode}`;
-  why["cell-resume"] = control || (mode === "paused" ? "" : "the cell is not paused");
-  why["cell-step"] = control || (mode === "paused" ? "" : "single steps are taken while paused");
+  why["cell-resume"] = control || (mode === "paused" ? inManual : "the cell is not paused");
+  why["cell-step"] = control || (mode === "paused" ? inManual
+    : "single steps are taken while paused");
   why["cell-stop"] = ["running", "paused"].includes(mode) ? ""
     : mode === "operator" ? "answer the cell's prompt first" : `the cell is ${mode}`;
   why["ack-all"] = unacknowledged().length ? "" : "no alarm to acknowledge";

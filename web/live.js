@@ -20,6 +20,8 @@ export const live = {
   holder: null,
   /** this tab holds the lease */
   inControl: false,
+  /** @type {"manual" | "auto" | null} the operating mode: who owns the arm (null: unknown) */
+  mode: null,
   /** @type {{ id: number, fromCurrent: boolean, after: number } | null} the plan on show,
    * and the motion id that was the newest when it was made (a motion since: it is stale) */
   plan: null,

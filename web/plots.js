@@ -1,28 +1,31 @@
 // @ts-check
 // The joints' plots (uPlot from web/node_modules, no CDN), q(t) and qd(t) per joint, in three
 // modes: a plan on show (the seed's figures) with the measured joints of its execution laid
-// over it from telemetry (dashed) and a cursor at the execution's time; while the cell runs
-// its own moves, the measured joints over the last WINDOW_S seconds; or a replay of the
-// record: its joints (solid) and commands (dashed) with a cursor at the replayed time.
+// over it from telemetry (dashed) and a cursor at the execution's time; while the cell runs,
+// its current move the same way (each move's plan fetched by its motion id as it starts); or
+// a replay of the record: its joints (solid) and commands (dashed) with a cursor at the
+// replayed time.
 
 import { JOINTS } from "./jog.js";
+import { call } from "./rest.js";
 
 /** @typedef {import("./api").components["schemas"]["PlanDetail"]} PlanDetail */
+/** @typedef {import("./api").components["schemas"]["MotionPlan"]} MotionPlan */
 /** @typedef {import("./live.js").TwinState} TwinState */
 /** @typedef {{ t: number, q: number[], qd: number[], q_command: number[] }} Sample a
  * telemetry row's data, t seconds from the replay's start */
 
 const COLOURS = ["#d0021b", "#0a7d32", "#1f5fbf", "#e8a200"];
-const WINDOW_S = 10;
 const CELL_DRAW_HZ = 2;
 const REPLAY_DRAW_HZ = 5;
 let replayDrawnAt = 0; // when the replay's cursor was last drawn (s, performance.now)
-let drawnAt = 0; // when the window was last drawn (s, the state's clock)
+let drawnAt = 0; // when the cell's move was last drawn (s, the state's clock)
+let asked = 0; // the newest cell move whose plan was asked for
 /** @type {Record<string, any>} */
 const charts = {};
 
-/** What is on show: a plan (its samples, the measured ones on its grid) or the cell's
- * moves (a rolling window). */
+/** What is on show: a plan (its samples, the measured ones on its grid): one planned on
+ * the page, or the cell's current move. */
 let shown = {
   mode: /** @type {"none" | "plan" | "cell" | "replay"} */ ("none"),
   planId: 0,
@@ -37,9 +40,6 @@ let shown = {
 };
 /** @type {Sample[]} the replay's samples, oldest first */
 let replayed = [];
-/** the rolling window: [t, q1..q4] and [t, qd1..qd4] rows */
-/** @type {number[][]} */
-let rolling = [];
 
 /** @param {string} id */
 const box = (id) => /** @type {HTMLElement} */ (document.getElementById(id));
@@ -65,7 +65,7 @@ const cursorPlugin = {
 
 const TITLES = {
   plan: "Planned and measured joints",
-  cell: `Measured joints, the cell's moves (the last ${WINDOW_S} s, t = 0 now)`,
+  cell: "The cell's current move: planned and measured",
   replay: "Replay: the recorded joints (solid) and commands (dashed)",
 };
 
@@ -76,8 +76,8 @@ function build(mode) {
   for (const [id, unit] of [["plot-q", "rad"], ["plot-qd", "rad/s"]]) {
     if (charts[id]) charts[id].destroy();
     const series = [{ label: "t" }, ...JOINTS.map((name, j) => ({
-      label: mode === "plan" ? `${name} plan` : name, stroke: COLOURS[j], width: 2 }))];
-    const second = mode === "plan" ? "measured"
+      label: mode === "replay" ? name : `${name} plan`, stroke: COLOURS[j], width: 2 }))];
+    const second = mode === "plan" || mode === "cell" ? "measured"
       : mode === "replay" && id === "plot-q" ? "commanded" : null;
     if (second) {
       series.push(...JOINTS.map((name, j) => ({ label: `${name} ${second}`, stroke: COLOURS[j],
@@ -94,16 +94,11 @@ function build(mode) {
 }
 
 function draw() {
-  if (shown.mode === "plan") {
+  if (shown.mode === "plan" || shown.mode === "cell") {
     const columns = (rows, measured) => [shown.t, ...JOINTS.map((_, j) =>
       rows.map((row) => row[j])), ...measured];
     charts["plot-q"].setData(columns(shown.q, shown.mq));
     charts["plot-qd"].setData(columns(shown.qd, shown.mqd));
-  } else if (shown.mode === "cell") {
-    const now = rolling.length ? rolling[rolling.length - 1][0] : 0;
-    const t = rolling.map((row) => row[0] - now); // s before the latest frame
-    charts["plot-q"].setData([t, ...JOINTS.map((_, j) => rolling.map((row) => row[1 + j]))]);
-    charts["plot-qd"].setData([t, ...JOINTS.map((_, j) => rolling.map((row) => row[5 + j]))]);
   } else if (shown.mode === "replay") {
     const t = replayed.map((row) => row.t);
     /** @param {"q" | "qd" | "q_command"} key */
@@ -111,8 +106,9 @@ function draw() {
     charts["plot-q"].setData([t, ...joints("q"), ...joints("q_command")]);
     charts["plot-qd"].setData([t, ...joints("qd")]);
   }
-  box("plot-q").dataset.measured = String(shown.mode === "plan" ? shown.measured
-    : shown.mode === "replay" ? replayed.length : rolling.length);
+  box("plot-q").dataset.measured = String(shown.mode === "replay" ? replayed.length
+    : shown.measured);
+  box("plot-q").dataset.motion = String(shown.motionId || "");
   box("plot-q").dataset.cursor = shown.cursor === null ? "" : shown.cursor.toFixed(3);
   box("plot-q").dataset.mode = shown.mode;
 }
@@ -120,11 +116,29 @@ function draw() {
 /** A plan to show (its measured joints come when it is executed).
  * @param {PlanDetail} detail */
 export function showPlan(detail) {
-  const { t, q, qd } = detail.data;
-  const empty = () => JOINTS.map(() => t.map(() => null));
-  shown = { ...shown, planId: detail.id, t, q, qd, mq: empty(), mqd: empty(), motionId: 0,
-    cursor: null, measured: 0 };
+  load(detail.data, detail.id, 0);
   build("plan");
+  draw();
+}
+
+/** A plan's samples on show, none of them measured yet.
+ * @param {{ t: number[], q: number[][], qd: number[][] }} data
+ * @param {number} planId @param {number} motionId the motion traced (0: none yet) */
+function load(data, planId, motionId) {
+  const { t, q, qd } = data;
+  const empty = () => JOINTS.map(() => t.map(() => null));
+  shown = { ...shown, planId, t, q, qd, mq: empty(), mqd: empty(), motionId, cursor: null,
+    measured: 0 };
+}
+
+/** The cell's move `motionId` started: its plan, fetched by its id, replaces the last one.
+ * @param {number} motionId */
+async function followCellMove(motionId) {
+  asked = motionId;
+  /** @type {MotionPlan} */
+  const plan = await call("GET", `/motion/${motionId}/plan?dt=0.02`);
+  if (shown.mode !== "cell" || asked !== motionId) return; // the page moved on meanwhile
+  load(plan.data, 0, motionId);
   draw();
 }
 
@@ -133,10 +147,16 @@ export function tracing(motionId) {
   shown.motionId = motionId;
 }
 
-/** Every state frame: the traced execution's sample on the plan's grid, or the window.
+/** Every state frame: the traced execution's sample on the plan's grid; the cell's next
+ * move asked for as it starts.
  * @param {TwinState} s */
 export function plotState(s) {
-  if (shown.mode === "plan" && shown.motionId && s.motion && s.motion.id === shown.motionId) {
+  if (shown.mode === "cell" && s.motion && s.motion.outcome === "running" &&
+      s.motion.id > asked) {
+    followCellMove(s.motion.id).catch(() => {}); // (a move gone from the twin's latest)
+  }
+  if ((shown.mode === "plan" || shown.mode === "cell") && shown.motionId && s.motion &&
+      s.motion.id === shown.motionId) {
     const last = shown.t.length - 1;
     const dt = last > 0 ? shown.t[last] / last : 1;
     const k = Math.min(last, Math.max(0, Math.round(s.motion.elapsed / dt)));
@@ -147,24 +167,23 @@ export function plotState(s) {
     });
     shown.cursor = Math.min(s.motion.elapsed, shown.t[last]);
     box("plot-q").dataset.end = JSON.stringify(s.q); // the latest traced joints (the tests)
-    if (s.motion.outcome !== "running") shown.motionId = 0; // done: the trace is complete
-    draw();
-  } else if (shown.mode === "cell") {
-    rolling.push([s.time, ...s.q, ...s.qd]);
-    while (rolling.length && rolling[0][0] < s.time - WINDOW_S) rolling.shift();
-    // redrawn twice a second: software rendering shares the cores with the real-time loop
-    if (s.time - drawnAt >= 1 / CELL_DRAW_HZ) {
+    const done = s.motion.outcome !== "running";
+    if (done && shown.mode === "plan") shown.motionId = 0; // the trace is complete
+    // the cell's moves are redrawn twice a second: software rendering shares the cores with
+    // the real-time loop
+    if (shown.mode === "plan" || done || s.time - drawnAt >= 1 / CELL_DRAW_HZ) {
       drawnAt = s.time;
       draw();
     }
   }
 }
 
-/** The cell's mode: while it runs its own moves, the window replaces a manual plan.
+/** The cell's mode: while it runs, its moves replace a manual plan.
  * @param {string} mode */
 export function plotCell(mode) {
   if (mode !== "stopped" && shown.mode !== "cell" && shown.mode !== "replay") {
-    rolling = [];
+    load({ t: [], q: [], qd: [] }, 0, 0);
+    asked = 0;
     build("cell");
   }
 }

@@ -38,9 +38,10 @@ def cell_state(ctx: Ctx, _: Viewer) -> BaseModel:
 
 
 @router.post("/start", response_model=CellState,
-             summary="Start the cell (enables the drives, runs the input belt)")
+             summary="Start the cell (in auto mode; it enables the drives, runs the input belt)")
 def start(ctx: Ctx, who: Operator, x_lease: LeaseId = None) -> BaseModel:
     ctx.lease.require(who, x_lease)
+    ctx.mode.require("auto")
     return _command(ctx, who, "start", ctx.cell.start())
 
 
@@ -53,6 +54,7 @@ def pause(ctx: Ctx, who: Viewer) -> BaseModel:
 @router.post("/resume", response_model=CellState, summary="Resume a paused cell")
 def resume(ctx: Ctx, who: Operator, x_lease: LeaseId = None) -> BaseModel:
     ctx.lease.require(who, x_lease)
+    ctx.mode.require("auto")
     return _command(ctx, who, "resume", ctx.cell.resume())
 
 
@@ -66,6 +68,7 @@ def stop(ctx: Ctx, who: Viewer) -> BaseModel:
              summary="While paused: run one phase, then pause again")
 def step(ctx: Ctx, who: Operator, x_lease: LeaseId = None) -> BaseModel:
     ctx.lease.require(who, x_lease)
+    ctx.mode.require("auto")
     return _command(ctx, who, "step", ctx.cell.step())
 
 

@@ -1,16 +1,32 @@
-"""Commanding the arm. Motion needs the operator role and the control lease (X-Lease);
-stop and e-stop need neither: every authenticated role may stop the robot."""
+"""Commanding the arm. Motion needs the operator role, the control lease (X-Lease) and the
+manual mode (server/mode.py); stop and e-stop need none of them: every authenticated role
+may stop the robot."""
 
 from __future__ import annotations
 
 import asyncio
+from typing import Any
 
-from fastapi import APIRouter, Query
+from fastapi import APIRouter, HTTPException, Path, Query, Response
 
-from twin.errors import Conflict
+from twin.arm.trajectory import sample_count
+from twin.errors import Conflict, InvalidInput
+from twin.sync.commands import PLANS_KEPT
 
+from .. import offload
 from ..context import Ctx, LeaseId, Operator, Principal, Viewer
-from ..models import ExecuteRequest, JogRequest, LeaseModel, LeaseState, Result, SuctionRequest
+from ..models import (
+    ExecuteRequest,
+    JogRequest,
+    LeaseModel,
+    LeaseState,
+    ModeModel,
+    ModeRequest,
+    MotionPlan,
+    Result,
+    SuctionRequest,
+)
+from ..shapes import as_json
 
 router = APIRouter(tags=["motion"])
 TIMEOUT = 10.0
@@ -21,17 +37,43 @@ def _leased(ctx: Ctx, who: Principal, lease: str | None) -> None:
 
 
 def _manual(ctx: Ctx, who: Principal, lease: str | None) -> None:
-    """Manual motion needs the lease and a stopped cell (the sequencer owns the arm)."""
+    """Manual motion needs the lease, the manual mode and a stopped cell (the sequencer owns
+    the arm)."""
     _leased(ctx, who, lease)
+    ctx.mode.require("manual")
     mode = ctx.cell.status().mode
     if mode.value != "stopped":
         raise Conflict(f"the cell is {mode.value}: stop it first (manual motion while the "
                        "sequencer runs would fight it)", state=f"cell {mode.value}")
 
 
+#: the most samples a motion's plan is sent with (a larger dt for a longer plan)
+MAX_MOTION_SAMPLES = 20_000
+
+
 def _record(ctx: Ctx, who: Principal, name: str, params: dict[str, object],
             result: str) -> None:
     ctx.recorder.command(name, who.name, params, result)
+
+
+@router.get("/mode", tags=["lease"], response_model=ModeModel,  # (generated)
+            summary="The operating mode: manual (the operator's motion) or auto (the cell's)")
+def mode(ctx: Ctx, _: Viewer) -> dict[str, Any]:
+    return as_json(ctx.mode.current())
+
+
+@router.put("/mode", tags=["lease"], response_model=ModeModel,  # (generated)
+            summary="Switch the operating mode (the lease; the cell stopped, the arm at rest)")
+def switch_mode(body: ModeRequest, ctx: Ctx, who: Operator,
+                x_lease: LeaseId = None) -> dict[str, Any]:
+    _leased(ctx, who, x_lease)
+    snapshot = ctx.twin.snapshot()
+    before = ctx.mode.current().mode
+    state = ctx.mode.switch(body.mode, who.name, ctx.cell.status().mode.value,
+                            snapshot.lifecycle.value if snapshot is not None else "")
+    if state.mode != before:
+        ctx.recorder.event("mode", who.name, f"{before} -> {state.mode}")
+    return as_json(state)
 
 
 @router.get("/lease", tags=["lease"], summary="Who holds the control lease",
@@ -149,3 +191,20 @@ def suction(body: SuctionRequest, ctx: Ctx, who: Operator, x_lease: LeaseId = No
     result = ctx.twin.suction(body.on).result(TIMEOUT)
     _record(ctx, who, "suction", {"on": body.on}, str(result))
     return Result(result=result)
+
+
+@router.get("/motion/{motion_id}/plan", response_model=MotionPlan,
+            summary=f"The plan one of the latest {PLANS_KEPT} motions runs or ran (the cell's "
+            "moves too), sampled every dt: what the dashboard plots and the 3D view draws")
+async def motion_plan(ctx: Ctx, _: Viewer, motion_id: int = Path(ge=1, le=2**63 - 1),
+                      dt: float = Query(0.02, ge=0.002, le=1.0)) -> Response:
+    plan = ctx.twin.ran.get(motion_id)
+    if plan is None:
+        raise HTTPException(404, f"motion {motion_id} is not among the latest {PLANS_KEPT}")
+    count = sample_count(plan.duration, dt)
+    if count > MAX_MOTION_SAMPLES:
+        raise InvalidInput(f"{count} samples at dt {dt:g} s: at most {MAX_MOTION_SAMPLES:,} "
+                           f"(raise dt to {plan.duration / (MAX_MOTION_SAMPLES - 1):.4g} s)")
+    summary = {"id": motion_id, "profile": plan.profile, "duration": plan.duration, "dt": dt}
+    body = await ctx.offload.run(offload.page_json, plan, dt, 0, count, summary)
+    return Response(body, media_type="application/json")

@@ -34,7 +34,7 @@ def run(last: int) -> dict[str, float]:
     the last (pieces per minute, on the server's clock), and the cell's own metric."""
     with tempfile.TemporaryDirectory() as name:
         for base, _, _ in serve_for_tests(Path(name), ADMIN, "--lease-seconds", "600",
-                                          "--holed", "0"):
+                                          "--holed", "0", "--mode", "auto"):
             with httpx.Client(base_url=f"{base}/api/v1", timeout=15,
                               headers={"Authorization": f"Bearer {ADMIN}"}) as api:
                 api.headers["X-Lease"] = api.post("/lease").json()["id"]

@@ -202,12 +202,13 @@ class Cell:
                 with self._lock:
                     if self._closing:
                         return
-                    if self._mode == Mode.STOPPING:
-                        self._mode = Mode.STOPPED
-                    stopped = self._mode == Mode.STOPPED
-                if stopped:
-                    self.cycle.leave(phase=False)  # the last cycle's retreat, if left
+                    stopping = self._mode in (Mode.STOPPING, Mode.STOPPED)
+                if stopping:
+                    # the last cycle's retreat, if left: "stopped" once the arm is away and
+                    # at rest (the operator's motion and the mode selector wait for that)
+                    self.cycle.leave(phase=False)
                     with self._lock:
+                        self._mode = Mode.STOPPED
                         self._phase, self._piece = Phase.IDLE, None
                     break
                 self._publish()

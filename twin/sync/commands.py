@@ -10,6 +10,7 @@ RecordedTwin). The loop applies each command type with one handler, from one tab
 from __future__ import annotations
 
 import threading
+from collections import OrderedDict
 from concurrent.futures import Future
 from dataclasses import dataclass, field
 from enum import Enum
@@ -132,6 +133,38 @@ class ResetFaults(_Command):
 
 Command = (EnableDrives | DisableDrives | RunPlan | SetBelt | StopMotion | RenewJog
            | SetSuction | Acknowledge | RaiseFault | ResolveFault | ResetFaults)
+
+
+#: the plans kept by the motion id they ran as (the newest: what a view draws of a motion)
+PLANS_KEPT = 16
+
+
+class RanPlans:
+    """The trajectories of the latest motions, by motion id: each RunPlan's, once the loop
+    accepted it (its future resolved with the id). Thread-safe."""
+
+    def __init__(self) -> None:
+        self._plans: OrderedDict[int, JointTrajectory] = OrderedDict()
+        self._lock = threading.Lock()
+
+    def track(self, command: Command, future: Future[Any]) -> None:
+        if not isinstance(command, RunPlan):
+            return
+
+        def accepted(done: Future[Any]) -> None:
+            if done.cancelled() or done.exception() is not None:
+                return
+            with self._lock:
+                self._plans[int(done.result())] = command.trajectory
+                while len(self._plans) > PLANS_KEPT:
+                    self._plans.popitem(last=False)
+
+        future.add_done_callback(accepted)
+
+    def get(self, motion_id: int) -> JointTrajectory | None:
+        """The plan motion `motion_id` runs (or ran); None if it is not among the latest."""
+        with self._lock:
+            return self._plans.get(motion_id)
 
 
 class TwinCommands:

@@ -53,6 +53,7 @@ from .commands import (
     DisableDrives,
     EnableDrives,
     RaiseFault,
+    RanPlans,
     RenewJog,
     ResetFaults,
     ResolveFault,
@@ -112,6 +113,7 @@ class SyncLoop(TwinCommands, SnapshotSource):
                 self.executor.run, c.trajectory, c.guard_n, f, now, self._force()),
         }
         self._commands: queue.Queue[tuple[Command, Future[Any]]] = queue.Queue()
+        self.ran = RanPlans()  # the latest motions' plans, by motion id
         self._estop = threading.Event()
         self._estop_origin = "operator"
         self._changed = threading.Condition()
@@ -179,6 +181,7 @@ class SyncLoop(TwinCommands, SnapshotSource):
     def dispatch(self, command: Command) -> Future[Any]:
         """Queue a command for the next cycle."""
         future: Future[Any] = Future()
+        self.ran.track(command, future)
         self._commands.put((command, future))
         return future
 

@@ -35,7 +35,7 @@ from ..arm.model import ArmModel
 from ..errors import ArmtwinError, LinkDown, LinkTimeout
 from ..layout import CellLayout
 from ..priority import prefer_realtime
-from .commands import Command, TwinCommands
+from .commands import Command, RanPlans, TwinCommands
 from .loop import SyncLoop
 from .settings import SyncSettings
 from .snapshot import Snapshot, SnapshotSource
@@ -67,6 +67,7 @@ class SyncProcess(TwinCommands, SnapshotSource):
 
     def __init__(self, config: ProcessConfig) -> None:
         self.config = config
+        self.ran = RanPlans()  # the latest motions' plans, by motion id
         self.model = config.model
         self.layout = config.layout
         self.settings = config.settings
@@ -150,7 +151,9 @@ class SyncProcess(TwinCommands, SnapshotSource):
 
     def dispatch(self, command: Command) -> Future[Any]:
         """Send a command to the loop in the child."""
-        return self._call(command)
+        future = self._call(command)
+        self.ran.track(command, future)
+        return future
 
     def estop(self, origin: str = "operator") -> None:
         """Straight to the child's e-stop thread, ahead of every request."""
