@@ -236,7 +236,7 @@ def in_control(page, base: str) -> None:
 def test_control_is_kept_with_the_page_in_a_background_tab_and_its_loss_is_loud(
         browser_page):
     """The page holds the lease (10 s, renewed every ~3 s by its worker's timer) while
-    another tab is in front for longer than a lease lifetime; when the lease is taken away
+    another tab is in front for 30 s, three lease lifetimes; when the lease is taken away
     it says so in a banner. (Headless Chromium keeps every tab "visible", so the background
     tab's slowed timers, which the worker's timer escapes, are not reproduced here.)"""
     base, page = browser_page
@@ -245,8 +245,8 @@ def test_control_is_kept_with_the_page_in_a_background_tab_and_its_loss_is_loud(
     other = page.context.new_page()
     other.goto(f"{base}/api/v1/health")
     other.bring_to_front()
-    deadline = time.monotonic() + 12
-    while time.monotonic() < deadline:  # beyond a lease lifetime, checked from outside
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline:  # three lease lifetimes, checked from outside
         assert api.get("/lease").json()["holder"] == "admin"
         time.sleep(1)
     page.bring_to_front()
