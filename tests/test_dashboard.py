@@ -386,6 +386,15 @@ def let_go(page, api: httpx.Client) -> None:
         api.delete(f"/lease/{lease}")
 
 
+def enabled_in_control(page, api: httpx.Client, base: str) -> None:
+    """The page opened afresh (the fixture's page let go first), in control, drives on."""
+    let_go(page, api)
+    in_control(page, base)
+    if page.locator("#lifecycle").inner_text() == "connected":
+        page.click("#enable")
+    expect(page.locator("#lifecycle")).to_have_text("enabled", timeout=10000)
+
+
 def gated(page, control: str) -> str:
     """A control's tooltip once it is disabled (the reason it says), failing if enabled."""
     expect(page.locator(control)).to_be_disabled(timeout=5000)
@@ -601,11 +610,7 @@ def test_a_pose_taught_from_the_page_is_planned_to(browser_page, api):
     """Teach a pose where the arm holds, jog away, plan to it by name and execute: the arm
     comes back to the taught joints (the drives' deadband: 1 count, 0.4 mrad)."""
     base, page = browser_page
-    let_go(page, api)
-    in_control(page, base)
-    if page.locator("#lifecycle").inner_text() == "connected":
-        page.click("#enable")
-    expect(page.locator("#lifecycle")).to_have_text("enabled", timeout=10000)
+    enabled_in_control(page, api, base)
     page.fill("#pose-name", "dash-taught")
     page.click("#teach")
     expect(page.locator("#message")).to_have_text("teach pose: done", timeout=5000)
@@ -643,11 +648,7 @@ def test_a_recorded_minute_is_replayed_on_one_timeline(browser_page, api):
     stays live; Live brings the page back. The record's telemetry is on the wall clock, as
     its events are."""
     base, page = browser_page
-    let_go(page, api)
-    in_control(page, base)
-    if page.locator("#lifecycle").inner_text() == "connected":
-        page.click("#enable")
-    expect(page.locator("#lifecycle")).to_have_text("enabled", timeout=10000)
+    enabled_in_control(page, api, base)
     page.locator("#jog-j1-plus").hover()
     page.mouse.down()  # a move to find in the record
     page.wait_for_timeout(800)
