@@ -127,7 +127,7 @@ def _start(app: FastAPI, settings: Settings, stack: contextlib.ExitStack) -> Non
 
     view = app.state.view = View(settings.viser_port, process, model, layout,
                                  store_plan=store_view_plan, stacks=ledger.rack_stacks,
-                                 plans=process.ran.get)
+                                 plans=process.ran.get, flushed=ledger.flushed)
     stack.callback(view.stop)
     app.state.view_proxy = ViewProxy(view.port)
     ctx.view = view

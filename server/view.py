@@ -2,7 +2,8 @@
 file, a translucent ghost that previews the last planned trajectory (scrub and play) with its
 tool path, the arm drawn red while a fault is active, the executing motion's tool path (its
 plan's, green, while it runs), the tool's live trace (its last TRACE_S seconds), the
-station's piece (under the cup while held), the scrap stacked in the racks, a draggable
+station's piece (under the cup while held), the scrap stacked in the racks, how many
+pieces went into the reject chute (a label at the input belt's end), a draggable
 target whose cup-down IK solution the ghost shows live and that can be turned into a stored
 plan, and the record's replay (an amber arm labelled with the replayed time, posed by the
 dashboard's replay; every viewer sees it).
@@ -63,7 +64,8 @@ class View:
                  layout: CellLayout,
                  store_plan: Callable[[JointTrajectory], int] | None = None,
                  stacks: Callable[[], Stacks] | None = None,
-                 plans: Callable[[int], JointTrajectory | None] | None = None) -> None:
+                 plans: Callable[[int], JointTrajectory | None] | None = None,
+                 flushed: Callable[[], int] | None = None) -> None:
         import viser
         from viser.extras import ViserUrdf
 
@@ -100,6 +102,12 @@ class View:
         self._piece: tuple[int, float, float, BoxHandle] | None = None  # id, size, yaw
         self.stacks = stacks  # the scrap in the racks, (rack, slot) -> (pieces, height m)
         self.plans = plans  # a motion's plan by its id (the twin's RanPlans.get)
+        self.flushed = flushed  # how many pieces went into the reject chute (the record's)
+        self.chute_count: int | None = None
+        belt = layout.input.box  # the chute is at the input belt's +x end (urdf/cell.toml)
+        self.chute_label = self.server.scene.add_label(
+            "/cell/chute", "reject chute", position=(belt.center[0] + belt.half_extents[0],
+                                                     belt.center[1], belt.top + 0.05))
         self.path_of: int | None = None  # the motion whose tool path is drawn
         self.stacks_shown: dict[tuple[str, int], tuple[float, BoxHandle]] = {}
         self._stacks_at = 0.0
@@ -282,9 +290,12 @@ class View:
                 self._show_motion_path(snapshot)
                 if self.replay_q is not None and now - self._replay_at > REPLAY_HOLD_S:
                     self.end_replay()
-                if self.stacks is not None and now - self._stacks_at >= STACKS_PERIOD_S:
+                if now - self._stacks_at >= STACKS_PERIOD_S:
                     self._stacks_at = now
-                    self._show_stacks(self.stacks())
+                    if self.stacks is not None:
+                        self._show_stacks(self.stacks())
+                    if self.flushed is not None:
+                        self._show_chute(self.flushed())
                 if self.play.value and self._preview is not None:
                     t = self.time.value + 1.0 / RATE_HZ
                     self.time.value = t if t <= self.time.max else 0.0  # type: ignore[misc]
@@ -373,6 +384,11 @@ class View:
                         dimensions=(STACK_SIDE, STACK_SIDE, height),
                         position=(x, y, rack.box.top + height / 2.0))
                     self.stacks_shown[key] = (height, handle)
+
+    def _show_chute(self, count: int) -> None:
+        if count != self.chute_count:
+            self.chute_count = count
+            self.chute_label.text = f"reject chute: {count} piece{'' if count == 1 else 's'}"
 
     @property
     def piece_shown(self) -> int | None:

@@ -65,7 +65,11 @@ def test_jobs_say_what_pieces_are_and_report_their_status(ledger):
     assert [p["status"] for p in job["pieces"]] == ["in_cell", "pending"]
     assert ledger.piece(7).expected == "scrap"
     assert ledger.enter(8, "unknown", 0.1).expected == "blank"
+    assert ledger.flushed() == 0
     ledger.update(7, status="scrapped", destination="reject chute")
+    ledger.enter(9, "scrap", 0.1)
+    ledger.update(9, status="scrapped", destination="scrap-A:0", rack="scrap-A", slot=0)
+    assert ledger.flushed() == 1  # the chute's, not the rack's
     job = ledger.job("J-1")
     assert job["done"] == 1 and not job["complete"]
     assert ledger.jobs() == ["J-1"]

@@ -723,3 +723,13 @@ def test_a_recorded_minute_is_replayed_on_one_timeline(browser_page, api):
     while api.get("/view/replay").json()["joints"] is not None:
         assert time.monotonic() < deadline, "the replay arm stays after Live"
         time.sleep(0.1)
+
+    # a range that ends at a given time (the page's local time): its last sample is before
+    end = page.evaluate("Date.now() / 1000") - 20
+    page.fill("#replay-end", time.strftime("%H:%M:%S", time.localtime(end)))
+    page.click("#replay-load")
+    expect(player).to_have_attribute("data-state", "paused", timeout=10000)
+    first = float(slider.get_attribute("data-at"))
+    assert end - 62 < first and first + float(slider.get_attribute("max")) <= end + 0.2
+    page.click("#replay-live")
+    expect(player).to_have_attribute("data-state", "live")

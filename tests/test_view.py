@@ -113,15 +113,18 @@ def test_a_new_page_starts_framed_on_the_cell(view):
 
 def test_the_racks_stacks_are_drawn_to_their_height(tmp_path, model):
     """What the cell's record says lies in the racks is drawn there, each stack a column of
-    its height on its slot; an emptied slot's column goes."""
+    its height on its slot; an emptied slot's column goes; the reject chute's label counts
+    the pieces flushed into it."""
     emulator = EmulatorProcess(tmp_path)
     link = SerialLink(str(emulator.link))
     link.start()
     loop = SyncLoop(model, link)
     loop.start()
     stacks = {("scrap-A", 1): (3, 0.036)}
+    flushed = [2]
     layout = load_layout()
-    shown = View(free_port(), loop, model, layout, stacks=lambda: dict(stacks))
+    shown = View(free_port(), loop, model, layout, stacks=lambda: dict(stacks),
+                 flushed=lambda: flushed[0])
     try:
         deadline = time.monotonic() + 10
         while ("scrap-A", 1) not in shown.stacks_shown:
@@ -132,11 +135,17 @@ def test_the_racks_stacks_are_drawn_to_their_height(tmp_path, model):
         assert height == 0.036 and list(shown.stacks_shown) == [("scrap-A", 1)]
         assert np.allclose(handle.position, (*rack.slots[1], rack.box.top + 0.018))
         assert np.allclose(handle.dimensions, (0.08, 0.08, 0.036))
+        assert shown.chute_label.text == "reject chute: 2 pieces"  # the chute's count
+        belt = layout.input.box
+        assert np.allclose(shown.chute_label.position, (belt.center[0] + belt.half_extents[0],
+                                                        belt.center[1], belt.top + 0.05))
+        flushed[0] = 3
         stacks.clear()  # emptied
         deadline = time.monotonic() + 10
         while shown.stacks_shown:
             assert time.monotonic() < deadline, "the emptied stack is still drawn"
             time.sleep(0.05)
+        assert shown.chute_label.text == "reject chute: 3 pieces"
     finally:
         shown.stop()
         loop.stop()

@@ -119,9 +119,21 @@ function play() {
   seek(replay.at);
 }
 
-/** Load the last N minutes of the record and show its start. */
+/** The replay's end (epoch s): the time the operator gave (this page's local time, the
+ * latest such moment that is past), or now. */
+function ending() {
+  const given = $("replay-end").value; // "HH:MM" or "HH:MM:SS"; empty: now
+  if (!given) return Date.now() / 1000;
+  const [hours, minutes, seconds] = given.split(":").map(Number);
+  const end = new Date();
+  end.setHours(hours, minutes, seconds || 0, 0);
+  if (end.getTime() > Date.now()) end.setDate(end.getDate() - 1); // still to come: yesterday
+  return end.getTime() / 1000;
+}
+
+/** Load N minutes of the record (to the given end, or now) and show their start. */
 async function load() {
-  const until = Date.now() / 1000;
+  const until = ending();
   const since = until - 60 * Number($("replay-span").value);
   const [telemetry, events] = await Promise.all([rows("telemetry", since, until),
     rows("events", since, until)]);

@@ -213,6 +213,13 @@ class Ledger:
         return {(rack, int(slot)): (int(n), float(height or 0.0))
                 for rack, slot, n, height in rows}
 
+    def flushed(self) -> int:
+        """How many pieces went into the reject chute."""
+        with self._lock:
+            row = self._db.execute("SELECT COUNT(*) FROM pieces WHERE destination = "
+                                   "'reject chute'").fetchone()
+        return int(row[0])
+
     def empty_racks(self, names: list[str] | None = None) -> int:
         """The operator emptied racks (all with None); returns how many pieces left them."""
         with self._lock:
