@@ -225,6 +225,9 @@ def in_control(page, base: str) -> None:
     page.evaluate("document.getElementById('view').src = 'about:blank'")
     page.click("#take")
     expect(page.locator("#lease")).to_have_text("admin", timeout=10000)
+    # this page holds it (the holder's name alone may be another page's lease)
+    expect(page.locator("#lease")).to_have_attribute("data-lease", re.compile("."),
+                                                     timeout=10000)
     expect(page.locator("#lifecycle")).not_to_have_text("-", timeout=10000)
     if page.locator("#lifecycle").inner_text() in ("fault", "estop"):  # say which
         faults = httpx.get(f"{base}/api/v1/faults", timeout=10,
@@ -395,6 +398,17 @@ def enabled_in_control(page, api: httpx.Client, base: str) -> None:
     expect(page.locator("#lifecycle")).to_have_text("enabled", timeout=10000)
 
 
+def load_replay(page) -> None:
+    """Press Replay and wait for the player to hold the record (or say why it does not)."""
+    page.evaluate("document.getElementById('message').textContent = ''")
+    page.click("#replay-load")
+    page.wait_for_function("() => document.getElementById('replay').dataset.state === "
+                           "'paused' || document.getElementById('message').textContent !== ''",
+                           timeout=10000)
+    assert page.locator("#replay").get_attribute("data-state") == "paused", \
+        page.locator("#message").inner_text()
+
+
 def gated(page, control: str) -> str:
     """A control's tooltip once it is disabled (the reason it says), failing if enabled."""
     expect(page.locator(control)).to_be_disabled(timeout=5000)
@@ -548,6 +562,11 @@ def test_the_layout_fits_1366_and_1920_and_the_event_log_is_bounded(browser_page
                 lease = api.post("/lease").json()["id"]
                 api.delete(f"/lease/{lease}")
             expect(view.locator("#events li")).to_have_count(200, timeout=10000)
+            api.post("/motion/estop")  # and an alarm in the list (its row is the widest)
+            expect(view.locator('#faults tr[data-code="ESTOP"]')).to_be_visible(timeout=5000)
+            table = view.evaluate("[document.getElementById('faults').scrollWidth, document"
+                                  ".getElementById('faults').parentElement.clientWidth]")
+            assert table[0] <= table[1], table  # the Ack button in view, no scrolling
         else:
             expect(view.locator("#events li")).not_to_have_count(0, timeout=10000)
         view.wait_for_timeout(500)
@@ -568,6 +587,10 @@ def test_the_layout_fits_1366_and_1920_and_the_event_log_is_bounded(browser_page
             view.select_option("#events-filter", "lease")
             shown = view.locator("#events li:visible")
             assert shown.count() > 100 and all("lease" in t for t in shown.all_inner_texts())
+            api.post("/faults/ack")
+            lease = api.post("/lease").json()["id"]
+            assert api.post("/motion/reset", headers={"X-Lease": lease}).status_code == 200
+            api.delete(f"/lease/{lease}")
         context.close()
 
 
@@ -649,8 +672,11 @@ def test_a_recorded_minute_is_replayed_on_one_timeline(browser_page, api):
     its events are."""
     base, page = browser_page
     enabled_in_control(page, api, base)
+    expect(page.locator("#jog-j1-plus")).to_be_enabled(timeout=5000)  # (gated until then)
     page.locator("#jog-j1-plus").hover()
+    jogged = time.time()
     page.mouse.down()  # a move to find in the record
+    expect(page.locator("#lifecycle")).to_have_text("jogging", timeout=5000)
     page.wait_for_timeout(800)
     page.mouse.up()
     expect(page.locator("#lifecycle")).to_have_text("enabled", timeout=5000)
@@ -662,14 +688,14 @@ def test_a_recorded_minute_is_replayed_on_one_timeline(browser_page, api):
     span = recorded[-1]["t"] - recorded[0]["t"]
     assert len(recorded) >= 8 * span, (len(recorded), span)  # 10 Hz, no gap
     q0 = [row["data"]["q"][0] for row in recorded]
-    moving = [i for i in range(1, len(q0)) if q0[i] - q0[i - 1] > 0.01]
+    moving = [i for i in range(1, len(q0)) if q0[i] - q0[i - 1] > 0.01
+              and recorded[i]["t"] >= jogged]
     assert moving, "the jog is not in the record"
     middle = recorded[moving[len(moving) // 2]]  # a sample in the middle of the jog
 
     page.select_option("#replay-span", "1")
-    page.click("#replay-load")
     player, slider = page.locator("#replay"), page.locator("#replay-time")
-    expect(player).to_have_attribute("data-state", "paused", timeout=10000)
+    load_replay(page)
     assert int(player.get_attribute("data-samples")) >= len(recorded) - 30
     expect(page.locator("body")).to_have_class(re.compile("replaying"))
     expect(page.locator("#plot-q")).to_have_attribute("data-mode", "replay")
@@ -687,7 +713,7 @@ def test_a_recorded_minute_is_replayed_on_one_timeline(browser_page, api):
         at - t0, abs=2e-3)
     upto = api.get("/events", params={"since": t0, "until": at, "limit": 1000}).json()
     replayed = page.locator("#events-replay")
-    expect(replayed).to_be_visible()
+    assert replayed.get_attribute("hidden") is None  # (shown, if empty)
     expect(page.locator("#events")).to_be_hidden()
     assert int(replayed.get_attribute("data-shown")) == len(upto)
     expect(replayed.locator("li", has_text="jogging")).not_to_have_count(0)
@@ -704,9 +730,13 @@ def test_a_recorded_minute_is_replayed_on_one_timeline(browser_page, api):
     page.select_option("#replay-speed", "10")
     page.click("#replay-play")
     expect(player).to_have_attribute("data-state", "playing")
+    clocks = ("() => [Number(document.getElementById('replay-time').dataset.at), "
+              "performance.now() / 1000]")
+    at1, then = page.evaluate(clocks)
     page.wait_for_timeout(1000)
-    played = float(slider.get_attribute("data-at")) - t0
-    assert 4.0 < played < 12.0, played  # ~10 s of record in 1 s
+    at2, now = page.evaluate(clocks)
+    # ten times the page's own time (a step of the player is 0.1 s: 1 s of record at 10x)
+    assert abs((at2 - at1) - 10 * (now - then)) < 1.5, (at2 - at1, now - then)
     page.click("#replay-play")
     expect(player).to_have_attribute("data-state", "paused")
     paused_at = slider.get_attribute("data-at")
@@ -725,10 +755,9 @@ def test_a_recorded_minute_is_replayed_on_one_timeline(browser_page, api):
         time.sleep(0.1)
 
     # a range that ends at a given time (the page's local time): its last sample is before
-    end = page.evaluate("Date.now() / 1000") - 20
+    end = (recorded[0]["t"] + recorded[-1]["t"]) / 2  # inside what was recorded
     page.fill("#replay-end", time.strftime("%H:%M:%S", time.localtime(end)))
-    page.click("#replay-load")
-    expect(player).to_have_attribute("data-state", "paused", timeout=10000)
+    load_replay(page)
     first = float(slider.get_attribute("data-at"))
     assert end - 62 < first and first + float(slider.get_attribute("max")) <= end + 0.2
     page.click("#replay-live")

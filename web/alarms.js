@@ -33,7 +33,7 @@ function row(f) {
   tr.dataset.id = String(f.id);
   tr.innerHTML = "<td class=code></td><td class=message></td><td class=first></td>" +
     "<td class=last></td><td class=count></td><td class=ack></td>" +
-    "<td><button type=button class=ack-one>Acknowledge</button></td>";
+    "<td><button type=button class=ack-one aria-label=\"Ack: acknowledge this alarm\">Ack</button></td>";
   const button = /** @type {HTMLButtonElement} */ (tr.querySelector("button"));
   button.addEventListener("click", () => act("acknowledge", () =>
     call("POST", `/faults/${f.id}/ack`)));
