@@ -727,16 +727,20 @@ def test_a_recorded_minute_is_replayed_on_one_timeline(browser_page, api):
     page.screenshot(path=ARTIFACTS / "replay-scrubbed.png")
 
     slider.fill("0")  # from the start: the jog was just before the end
-    page.select_option("#replay-speed", "10")
+    page.select_option("#replay-speed", "5")
     page.click("#replay-play")
     expect(player).to_have_attribute("data-state", "playing")
-    clocks = ("() => [Number(document.getElementById('replay-time').dataset.at), "
-              "performance.now() / 1000]")
+    # the replayed time and the page's clock at the same step, twice, a second apart: five
+    # times as much record as page time passed (judged step by step: a page held up by
+    # rendering steps late, and further)
+    clocks = ("() => { const s = document.getElementById('replay-time'); "
+              "return [Number(s.dataset.at), Number(s.dataset.wall)]; }")
     at1, then = page.evaluate(clocks)
     page.wait_for_timeout(1000)
     at2, now = page.evaluate(clocks)
-    # ten times the page's own time (a step of the player is 0.1 s: 1 s of record at 10x)
-    assert abs((at2 - at1) - 10 * (now - then)) < 1.5, (at2 - at1, now - then)
+    assert player.get_attribute("data-state") == "playing"  # (not at the record's end yet)
+    assert now - then > 0.5, (then, now)
+    assert abs((at2 - at1) - 5 * (now - then)) < 0.01, (at2 - at1, now - then)
     page.click("#replay-play")
     expect(player).to_have_attribute("data-state", "paused")
     paused_at = slider.get_attribute("data-at")

@@ -78,6 +78,7 @@ function seek(t, settled = false) {
   const slider = $("replay-time");
   slider.value = String(replay.at - replay.t0);
   slider.dataset.at = replay.at.toFixed(3);
+  slider.dataset.wall = (performance.now() / 1000).toFixed(4); // when (the page's clock, s)
   slider.dataset.q = JSON.stringify(sample.q);
   const speed = Number($("replay-speed").value);
   $("replay-clock").textContent = `${clock(replay.at)} of ${clock(replay.t0)}` +
