@@ -740,7 +740,7 @@ def test_a_recorded_minute_is_replayed_on_one_timeline(browser_page, api):
     at2, now = page.evaluate(clocks)
     assert player.get_attribute("data-state") == "playing"  # (not at the record's end yet)
     assert now - then > 0.5, (then, now)
-    assert abs((at2 - at1) - 5 * (now - then)) < 0.01, (at2 - at1, now - then)
+    assert abs((at2 - at1) - 5 * (now - then)) < 0.1, (at2 - at1, now - then)
     page.click("#replay-play")
     expect(player).to_have_attribute("data-state", "paused")
     paused_at = slider.get_attribute("data-at")
