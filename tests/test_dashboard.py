@@ -225,9 +225,13 @@ def in_control(page, base: str) -> None:
     page.evaluate("document.getElementById('view').src = 'about:blank'")
     page.click("#take")
     expect(page.locator("#lease")).to_have_text("admin", timeout=10000)
-    # this page holds it (the holder's name alone may be another page's lease)
-    expect(page.locator("#lease")).to_have_attribute("data-lease", re.compile("."),
-                                                     timeout=10000)
+    # this page holds it (the holder's name alone may be another page's lease); if not, the
+    # page's message says why
+    page.wait_for_function("() => document.getElementById('lease').dataset.lease || "
+                           "document.getElementById('message').textContent.startsWith("
+                           "'take control:')", timeout=10000)
+    assert page.locator("#lease").get_attribute("data-lease"), \
+        page.locator("#message").inner_text()
     expect(page.locator("#lifecycle")).not_to_have_text("-", timeout=10000)
     if page.locator("#lifecycle").inner_text() in ("fault", "estop"):  # say which
         faults = httpx.get(f"{base}/api/v1/faults", timeout=10,
