@@ -23,6 +23,7 @@ const replay = {
   /** @type {Sample[]} */ samples: [],
   /** @type {number[]} the samples' times, epoch s */ times: [],
   /** @type {RecordRow[]} the range's events, oldest first */ events: [],
+  /** @type {number[]} their times, epoch s */ eventTimes: [],
   t0: 0, // the range's first sample, epoch s
   t1: 0, // its last
   at: 0, // the cursor, epoch s
@@ -52,13 +53,14 @@ async function rows(table, since, until) {
   return all;
 }
 
-/** The last sample at or before `t` (epoch s): a binary search. @param {number} t */
-function sampleAt(t) {
+/** How many of `times` (ascending, epoch s) are at or before `t`: a binary search.
+ * @param {number[]} times @param {number} t */
+function countUpTo(times, t) {
   let low = 0;
-  let high = replay.times.length - 1;
+  let high = times.length;
   while (low < high) {
-    const mid = (low + high + 1) >> 1;
-    if (replay.times[mid] <= t) low = mid; else high = mid - 1;
+    const mid = (low + high) >> 1;
+    if (times[mid] <= t) low = mid + 1; else high = mid;
   }
   return low;
 }
@@ -73,7 +75,7 @@ const clock = (t) => {
  * @param {number} t @param {boolean} [settled] the cursor stopped: draw and pose now */
 function seek(t, settled = false) {
   replay.at = Math.min(replay.t1, Math.max(replay.t0, t));
-  const k = sampleAt(replay.at);
+  const k = Math.max(0, countUpTo(replay.times, replay.at) - 1); // the sample on show
   const sample = replay.samples[k];
   const slider = $("replay-time");
   slider.value = String(replay.at - replay.t0);
@@ -84,7 +86,7 @@ function seek(t, settled = false) {
   $("replay-clock").textContent = `${clock(replay.at)} of ${clock(replay.t0)}` +
     `-${clock(replay.t1)}${replay.timer === null ? ", paused" : `, playing ${speed}x`}`;
   replayCursor(replay.at - replay.t0, settled);
-  replayEvents(replay.events.filter((row) => row.t <= replay.at));
+  replayEvents(replay.events.slice(0, countUpTo(replay.eventTimes, replay.at)));
   const now = performance.now();
   if (settled || now - replay.sentAt >= 1000 / VIEW_HZ) {
     replay.sentAt = now;
@@ -151,7 +153,9 @@ async function load() {
     const data = /** @type {{ q: number[], qd: number[], q_command: number[] }} */ (row.data);
     return { t: row.t - replay.t0, q: data.q, qd: data.qd, q_command: data.q_command };
   });
-  replay.events = events.filter((row) => row.t >= replay.t0); // on the timeline
+  // on the timeline, in time order (two processes write the record: ids are commit order)
+  replay.events = events.filter((row) => row.t >= replay.t0).sort((a, b) => a.t - b.t);
+  replay.eventTimes = replay.events.map((row) => row.t);
   replay.active = true;
   document.body.classList.add("replaying");
   const slider = $("replay-time");
