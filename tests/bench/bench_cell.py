@@ -50,11 +50,20 @@ class Recording:
     def __init__(self, twin: SyncProcess) -> None:
         self._twin = twin
         self.plans: list[tuple[JointTrajectory, float | None]] = []
+        #: (sent, finished) monotonic times (s) of each plan, in the order sent (finished
+        #: NaN: refused)
+        self.spans: list[list[float]] = []
 
     def execute(self, trajectory: JointTrajectory, check_dt: float = 0.01,
                 guard_n: float | None = None, payload: Any = None) -> Any:
         self.plans.append((trajectory, guard_n))
+        self.spans.append([time.monotonic(), math.nan])
         return self._twin.execute(trajectory, check_dt, guard_n, payload)
+
+    def wait_motion(self, motion_id: int, timeout: float) -> Any:
+        status = self._twin.wait_motion(motion_id, timeout)
+        self.spans[-1][1] = time.monotonic()
+        return status
 
     def __getattr__(self, name: str) -> Any:
         return getattr(self._twin, name)
@@ -142,9 +151,14 @@ def run(pieces: int, settings: CellSettings) -> dict[str, Any]:
     ratios = [d / m for d, m in free if m > 1e-3]
     descents = [plan.duration for plan, guard in recording.plans if guard is not None]
     spent: dict[str, float] = {}
+    moving: dict[str, float] = {}
     for (t0, phase), (t1, _) in itertools.pairwise(phases):
         spent[phase] = spent.get(phase, 0.0) + t1 - t0
+        moving[phase] = moving.get(phase, 0.0) + sum(
+            max(0.0, min(t1, end) - max(t0, sent)) for sent, end in recording.spans
+            if not math.isnan(end))  # (a plan the twin refused never ran)
     return {"breakdown": {k: v / len(cycles) for k, v in spent.items()},
+            "moving": {k: v / len(cycles) for k, v in moving.items()},
             "cycle_median": statistics.median(cycles), "cycle_max": max(cycles),
             "per_minute": 60.0 * len(cycles) / wall, "moves": len(free),
             "ratio_median": statistics.median(ratios), "ratio_max": max(ratios),
@@ -179,6 +193,11 @@ def main() -> None:
     print_table(["configuration", *order, "sum"], [
         [name.split(":")[0], *(f"{r['breakdown'].get(k, 0.0):.2f}" for k in order),
          f"{sum(r['breakdown'].get(k, 0.0) for k in order):.2f}"]
+        for name, r in results.items()])
+    print("\nof which the arm is in a motion (sent to its end reported), s per piece:")
+    print_table(["configuration", *order, "sum"], [
+        [name.split(":")[0], *(f"{r['moving'].get(k, 0.0):.2f}" for k in order),
+         f"{sum(r['moving'].get(k, 0.0) for k in order):.2f}"]
         for name, r in results.items()])
     seed = results.get("seed timings (5 s joint, 3 s line)")
     if seed is not None:

@@ -111,7 +111,7 @@ class PieceCycle:
         if not self._carry(part, "the lift", lambda: self.mover.line(lifted)):
             return
         self.cell.enter(Phase.TRANSFER)
-        over = (x, y, place_z + max(s.lift_clearance, s.place_guarded))
+        over = (x, y, place_z + max(s.place_clearance, s.place_guarded))
         if not self._carry(part, "the transfer", lambda: self._transfer(
                 above, over, (x, y, place_z + s.place_guarded), travel, payload)):
             return
@@ -127,7 +127,7 @@ class PieceCycle:
         self.cell.enter(Phase.RELEASE)
         self._release()
         if self._blends():  # the retreat is the next approach's first leg (or leave())
-            self._exit = ((x, y, place_z + s.lift_clearance), above)
+            self._exit = ((x, y, place_z + s.place_clearance), above)
         else:
             self.cell.enter(Phase.RETREAT)
             self.mover.line(above)

@@ -45,6 +45,8 @@ PITCH_SLACK = 0.005
 #: the arm counts as at rest for the next plan below this joint speed, rad/s (the twin
 #: refuses a plan above its start_velocity_tolerance, 0.2)
 REST_RAD_S = 0.1
+#: each further try of a refused sweep passes this much nearer the base axis (m)
+PULL_STEP_M = 0.1
 
 
 class Twin(Protocol):
@@ -171,8 +173,10 @@ class Mover:
         `travel` height and `last` to `goal`, without stopping at them (plan_through): a
         joint keeps moving where its direction holds. `clear` judges the lip's sampled path
         (N, 3; m) first, without the first leg (skip_first) or the last (skip_last): the
-        cell's stacks. Tried once, with the midway pose pulled in towards the base when the
-        shadow refuses the first: MoveFailed when refused or stopped on the way (the caller
+        cell's stacks. When the shadow refuses it, tried again with the midway pose pulled in
+        towards the base, PULL_STEP_M at a time down to the retract radius (just as far in
+        as the piece needs: the yaw stays the long pole): MoveFailed when refused or stopped
+        on the way (the caller
         goes the way with stops; a fault is then the operator's, as for any move)."""
         start = self.start()
         try:
@@ -186,8 +190,10 @@ class Mover:
         height = max(travel, last[2], first[2] if first is not None else travel)
         refused: MoveFailed | None = None
         r = math.hypot(x, y)
-        scales = [1.0] + ([self.settings.retract_radius / r]
-                          if r > self.settings.retract_radius else [])
+        inner = self.settings.retract_radius
+        radii = [r, *np.arange(r - PULL_STEP_M, inner, -PULL_STEP_M)] + ([inner] if r > inner
+                                                                         else [])
+        scales = [radius / r for radius in radii]
         for scale in scales:
             try:
                 q_mid = ik_closed_form(self.model, (x * scale, y * scale, height), DOWN,

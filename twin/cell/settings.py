@@ -28,13 +28,13 @@ class CellSettings:
     line_timing; joint_duration / line_duration: fixed move times instead of the minimum
     (the seed's 5 s and 3 s are the benchmark's baseline; a fixed line time also sets the
     descent's speed); blend: sweep between stations without stopping at the travel height
-    (a piece lifted lift_clearance straight off its surface first, the cup as far off a
-    placed piece; the sweep passes over the travel height, and the cell checks its path
-    against its scrap stacks, `widest` the largest side of a piece the line cuts), else
-    stop at each corner."""
+    (a piece lifted lift_clearance straight off the belt first, and lowered straight onto
+    its place over the last place_clearance, the cup as far off a placed piece; the sweep
+    passes over the travel height, and the cell checks its path against its scrap stacks,
+    `widest` the largest side of a piece the line cuts), else stop at each corner."""
 
     speed: float = 0.96
-    approach_clearance: float = 0.04
+    approach_clearance: float = 0.03
     thickest: float = 0.02
     touch_margin: float = 0.005
     transfer_z: float = 0.10
@@ -42,7 +42,7 @@ class CellSettings:
     overtravel: float = 0.004
     touch_speed: float = 0.04
     touch_force: float = 4.0
-    settle: float = 0.1
+    settle: float = 0.05
     grip_timeout: float = 0.6
     release_timeout: float = 0.6
     search_offset: float = 0.02
@@ -56,4 +56,5 @@ class CellSettings:
     line_duration: float | None = None
     blend: bool = True
     lift_clearance: float = 0.03
+    place_clearance: float = 0.012
     widest: float = 0.15
