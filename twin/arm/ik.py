@@ -53,9 +53,9 @@ class IKSolution(NamedTuple):
     distance: float
 
 
-@dataclass(frozen=True, slots=True)
-class IKResult:
-    """What an IK solver found.
+class IKResult(NamedTuple):
+    """What an IK solver found (a NamedTuple, as IKSolution: immutable, and built in half
+    the time of a frozen dataclass, which counts in a 5 us solve).
 
     success: a solution within the limits and tolerance exists; reason: why not (or "ok");
     solutions: best first; residual: the best solution's tool point error (m, inf if none);
@@ -157,13 +157,16 @@ def ik_closed_form(
         s3_abs = math.sqrt(1.0 - c3 * c3)
         base = math.atan2(zw, rw)
         yaw_branch = wrap_angle(yaw + math.pi) if turned else yaw
+        # (both elbows share the yaw: its cosine and sine, for the residual, once a side)
+        c1, s1 = math.cos(yaw_branch), math.sin(yaw_branch)
         for elbow_up in (True, False):
             # elbow above the shoulder-wrist line <=> rw * sin(q3) < 0
             s3 = -s3_abs if (rw >= 0.0) == elbow_up else s3_abs
-            q: tuple[float, ...] = (yaw_branch,
-                                    wrap_angle(base - math.atan2(L3 * s3, L2 + L3 * c3)),
-                 math.atan2(s3, c3), 0.0)
-            q = (q[0], q[1], q[2], wrap_angle(phi - q[1] - q[2]))
+            # (wrap_angle written out: a call per angle counts at this size)
+            q2 = (base - math.atan2(L3 * s3, L2 + L3 * c3) + math.pi) % _TWO_PI - math.pi
+            q3 = math.atan2(s3, c3)
+            q: tuple[float, ...] = (yaw_branch, q2, q3,
+                                    (phi - q2 - q3 + math.pi) % _TWO_PI - math.pi)
             branch = BRANCHES[2 * turned + (not elbow_up)]
             if within_limits and not (lo[0] <= q[0] <= hi[0] and lo[1] <= q[1] <= hi[1]
                                       and lo[2] <= q[2] <= hi[2] and lo[3] <= q[3] <= hi[3]):
@@ -177,8 +180,8 @@ def ik_closed_form(
             t2, t3 = q[1] + q[2], q[1] + q[2] + q[3]
             rr = L1 + L2 * math.cos(q[1]) + L3 * math.cos(t2) + L4 * math.cos(t3)
             zz = L2 * math.sin(q[1]) + L3 * math.sin(t2) + L4 * math.sin(t3)
-            residual = math.sqrt((rr * math.cos(q[0]) - x) ** 2
-                                 + (rr * math.sin(q[0]) - y) ** 2 + (zz - z) ** 2)
+            cq, sq = (c1, s1) if q[0] == yaw_branch else (math.cos(q[0]), math.sin(q[0]))
+            residual = math.sqrt((rr * cq - x) ** 2 + (rr * sq - y) ** 2 + (zz - z) ** 2)
             distance = math.dist(q, ref) if ref is not None else float(len(found))
             found.append(IKSolution(np.array(q), residual, branch, distance))
     if not reachable:
@@ -207,15 +210,22 @@ def _branches(model: ArmModel, P: np.ndarray, phi: np.ndarray,
     P (N, 3) m at pitches phi (N,) rad, limits not applied: joints (B, N, 4) rad and whether
     the branch reaches each target (B, N).
 
-    Rows 0 and 1 of the work arrays are the base front and turned; the elbow-down solution is
-    the elbow-up one mirrored (q3 -> -q3, q2 -> base + offset), so each transcendental is
-    taken once per side."""
+    The rows of the work arrays are the sides the branches need (base front, turned); the
+    elbow-down solution is the elbow-up one mirrored (q3 -> -q3, q2 -> base + offset), so
+    each transcendental is taken once per side used. A pitch that is one value for every
+    target (a broadcast scalar) has its sine and cosine taken once."""
     L1, L2, L3, L4 = model.lengths
     rho = np.hypot(P[:, 0], P[:, 1])
     yaw = np.arctan2(P[:, 1], P[:, 0])
-    zw = P[:, 2] - L4 * np.sin(phi)
-    reach = L1 + L4 * np.cos(phi)
-    rw = np.stack((rho - reach, -rho - reach))  # (2, N)
+    if phi.strides == (0,) and len(phi):
+        zw = P[:, 2] - L4 * math.sin(float(phi[0]))
+        reach: float | np.ndarray = L1 + L4 * math.cos(float(phi[0]))
+    else:
+        zw = P[:, 2] - L4 * np.sin(phi)
+        reach = L1 + L4 * np.cos(phi)
+    sides = sorted({index // 2 for index in indices})
+    row = {side: k for k, side in enumerate(sides)}
+    rw = np.stack([-rho - reach if side else rho - reach for side in sides])  # (sides, N)
     c3 = (rw * rw + zw * zw - L2 * L2 - L3 * L3) / (2.0 * L2 * L3)
     reached = np.abs(c3) <= 1.0 + 1e-12
     np.clip(c3, -1.0, 1.0, out=c3)
@@ -223,16 +233,16 @@ def _branches(model: ArmModel, P: np.ndarray, phi: np.ndarray,
     # elbow above the shoulder-wrist line <=> rw * sin(q3) < 0
     np.negative(s3, out=s3, where=rw >= 0.0)
     base, q3, offset = np.arctan2(zw, rw), np.arctan2(s3, c3), np.arctan2(L3 * s3, L2 + L3 * c3)
-    yaws = (yaw, (yaw + _TWO_PI) % _TWO_PI - math.pi)
     q = np.empty((len(indices), len(P), N_JOINTS))
     for slot, index in enumerate(indices):
         side, down = divmod(index, 2)
+        k = row[side]
         sign = -1.0 if down else 1.0
-        q[slot, :, 0] = yaws[side]
-        q[slot, :, 2] = sign * q3[side]
-        q[slot, :, 1] = (base[side] - sign * offset[side] + math.pi) % _TWO_PI - math.pi
+        q[slot, :, 0] = (yaw + _TWO_PI) % _TWO_PI - math.pi if side else yaw
+        q[slot, :, 2] = sign * q3[k]
+        q[slot, :, 1] = (base[k] - sign * offset[k] + math.pi) % _TWO_PI - math.pi
         q[slot, :, 3] = (phi - q[slot, :, 1] - q[slot, :, 2] + math.pi) % _TWO_PI - math.pi
-    return q, reached[[index // 2 for index in indices]]
+    return q, reached[[row[index // 2] for index in indices]]
 
 
 def ik_closed_form_batch(

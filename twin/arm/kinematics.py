@@ -22,7 +22,7 @@ re-derive them.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -389,8 +389,13 @@ def tool_pitch_batch(model: ArmModel, Q: np.ndarray, check_limits: bool = True) 
 def _tails_batch(model: ArmModel, Q: np.ndarray) -> tuple[np.ndarray, ...]:
     """cos q1, sin q1 and the chain's tail sums for N configurations: rz_k / zz_k = the
     radial / height reach of links k..4 (so dr/dq_k = -zz_k, dz/dq_k = rz_k)."""
+    return _tails(model, link_cos_sin(Q))
+
+
+def _tails(model: ArmModel, trig: tuple[np.ndarray, ...]) -> tuple[np.ndarray, ...]:
+    """_tails_batch from the configurations' link_cos_sin."""
     _, L2, L3, L4 = model.lengths
-    c1, s1, c2, s2, c3, s3, c4, s4 = link_cos_sin(Q)
+    c1, s1, c2, s2, c3, s3, c4, s4 = trig
     rz4, zz4 = L4 * c4, L4 * s4
     rz3, zz3 = L3 * c3 + rz4, L3 * s3 + zz4
     rz2, zz2 = L2 * c2 + rz3, L2 * s2 + zz3
@@ -417,42 +422,69 @@ def solve_task_batch(model: ArmModel, Q: np.ndarray, xd: np.ndarray) -> np.ndarr
     row (0, 1, 1, 1) leaves a 2x2 system with determinant L2 L3 sin(q3): closed form, no
     LAPACK call per configuration.
     """
-    c1, s1, rz2, rz3, rz4, zz2, zz3, zz4 = _tails_batch(model, Q)
+    return _task_solver(model, _tails_batch(model, Q))(xd)
+
+
+def task_rates_batch(model: ArmModel, Q: np.ndarray, xd: np.ndarray,
+                     xdd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """qd = J_task^-1 xd and qdd = J_task^-1 (xdd - Jdot qd) (N, 4) for configurations Q
+    (N, 4) and task rates xd, xdd (N, 4): solve_task_batch twice and task_bias_batch between,
+    on one pass of the configurations' sines and cosines and one inverse of J_task."""
+    trig = link_cos_sin(Q)
+    solve = _task_solver(model, _tails(model, trig))
+    qd = solve(xd)
+    return qd, solve(xdd - _bias(model, trig, qd))
+
+
+def _task_solver(model: ArmModel,
+                 tails: tuple[np.ndarray, ...]) -> Callable[[np.ndarray], np.ndarray]:
+    """solve_task_batch's solve for the configurations' _tails, its inverse determinants
+    taken once (NaN where singular, so that whole rows come out NaN there)."""
+    c1, s1, rz2, rz3, rz4, zz2, zz3, zz4 = tails
     r = model.L1 + rz2
-    v_rad = c1 * xd[:, 0] + s1 * xd[:, 1]
-    v_tan = c1 * xd[:, 1] - s1 * xd[:, 0]
-    w = xd[:, 3]
     # rows: dr/dq_k = -zz_k, dz/dq_k = rz_k; subtract column 4 times the pitch row
     a2, a3 = zz4 - zz2, zz4 - zz3
     b2, b3 = rz2 - rz4, rz3 - rz4
-    e1 = v_rad + zz4 * w
-    e2 = xd[:, 2] - rz4 * w
     det = a2 * b3 - a3 * b2
     singular = (np.abs(det) < 1e-12) | (np.abs(r) < 1e-12)
     with np.errstate(divide="ignore", invalid="ignore"):
-        out = np.empty((len(Q), 4))
-        out[:, 0] = v_tan / r
-        out[:, 1] = (e1 * b3 - a3 * e2) / det
-        out[:, 2] = (a2 * e2 - b2 * e1) / det
-        out[:, 3] = w - out[:, 1] - out[:, 2]
-    out[singular] = np.nan
-    return out
+        inverse_det = np.where(singular, np.nan, 1.0 / det)
+        inverse_r = np.where(singular, np.nan, 1.0 / r)
+    a2, a3, b2, b3 = a2 * inverse_det, a3 * inverse_det, b2 * inverse_det, b3 * inverse_det
+
+    def solve(xd: np.ndarray) -> np.ndarray:
+        vx, vy, vz, w = xd.T
+        e1 = c1 * vx + s1 * vy + zz4 * w  # the radial rate, less the pitch row's share
+        e2 = vz - rz4 * w
+        out = np.empty((4, len(xd)))  # (the transpose is returned: a column is a row here)
+        np.multiply(c1 * vy - s1 * vx, inverse_r, out=out[0])
+        np.subtract(e1 * b3, a3 * e2, out=out[1])
+        np.subtract(a2 * e2, b2 * e1, out=out[2])
+        np.subtract(w - out[1], out[2], out=out[3])
+        return out.T
+
+    return solve
 
 
 def task_bias_batch(model: ArmModel, Q: np.ndarray, Qd: np.ndarray) -> np.ndarray:
     """Jdot(q) qd for position + pitch, (N, 4): the task acceleration at zero joint
     acceleration (centripetal and Coriolis terms), so that xdd = J qdd + Jdot qd."""
+    return _bias(model, link_cos_sin(Q), Qd)
+
+
+def _bias(model: ArmModel, trig: tuple[np.ndarray, ...], Qd: np.ndarray) -> np.ndarray:
+    """task_bias_batch from the configurations' link_cos_sin."""
     L1, L2, L3, L4 = model.lengths
     w1, w2 = Qd[:, 0], Qd[:, 1]
     w3 = w2 + Qd[:, 2]
     w4 = w3 + Qd[:, 3]
-    c1, s1, c2, s2, c3, s3, c4, s4 = link_cos_sin(Q)
+    c1, s1, c2, s2, c3, s3, c4, s4 = trig
     r = L1 + L2 * c2 + L3 * c3 + L4 * c4
     rd = -(L2 * s2 * w2 + L3 * s3 * w3 + L4 * s4 * w4)
     rdd = -(L2 * c2 * w2**2 + L3 * c3 * w3**2 + L4 * c4 * w4**2)  # at zero joint acceleration
     zdd = -(L2 * s2 * w2**2 + L3 * s3 * w3**2 + L4 * s4 * w4**2)
-    out = np.zeros((len(Q), 4))
-    out[:, 0] = c1 * rdd - 2.0 * s1 * w1 * rd - c1 * w1**2 * r
-    out[:, 1] = s1 * rdd + 2.0 * c1 * w1 * rd - s1 * w1**2 * r
-    out[:, 2] = zdd
-    return out
+    out = np.zeros((4, len(Qd)))  # (the transpose is returned: a column is a row here)
+    out[0] = c1 * rdd - 2.0 * s1 * w1 * rd - c1 * w1**2 * r
+    out[1] = s1 * rdd + 2.0 * c1 * w1 * rd - s1 * w1**2 * r
+    out[2] = zdd
+    return out.T

@@ -27,8 +27,7 @@ from .kinematics import (
     ELBOW_SINGULAR,
     JointsLike,
     check_point,
-    solve_task_batch,
-    task_bias_batch,
+    task_rates_batch,
 )
 from .model import ArmModel
 from .timing import TimeLaw
@@ -61,32 +60,32 @@ class LineTrajectory(JointTrajectory):
 
     def path(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Tool point position, velocity and acceleration (N, 3) at times t (N,) s."""
-        s, ds, dds = self.law.evaluate(np.asarray(t, dtype=float) / self.duration)
-        delta = self.goal - self.start
         T = self.duration
-        return (self.start + np.outer(s, delta), np.outer(ds / T, delta),
-                np.outer(dds / T**2, delta))
+        rates = self.law.profile(np.asarray(t, dtype=float) / T)  # s, s', s'' (3, N)
+        rates[1] /= T
+        rates[2] /= T * T
+        p, pd, pdd = rates[:, :, None] * (self.goal - self.start)  # (3, N, 3)
+        p += self.start
+        return p, pd, pdd
 
     def evaluate(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        t = np.asarray(t, dtype=float)
-        q, _ = self.joints(t)
-        qd, qdd = self.rates(q, t)
+        q, _, qd, qdd = self.motion(np.asarray(t, dtype=float))
         return q, qd, qdd
 
-    def joints(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """q (N, 4) rad on this line's branch at times t, and the mask of samples reached."""
-        ik = ik_closed_form_batch(self.model, self.path(t)[0], self.pitch, branch=self.branch)
-        return ik.joints, ik.success
+    def motion(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """At times t (N,) s, on this line's branch: q (N, 4) rad, the mask of samples
+        reached, and qd = J^-1 xd, qdd = J^-1 (xdd - Jdot qd) (NaN where J is singular or q
+        is NaN), from one evaluation of the path."""
+        p, pd, pdd = self.path(t)
+        ik = ik_closed_form_batch(self.model, p, self.pitch, branch=self.branch)
+        qd, qdd = self._rates(ik.joints, pd, pdd)
+        return ik.joints, ik.success, qd, qdd
 
-    def rates(self, q: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """qd = J^-1 xd and qdd = J^-1 (xdd - Jdot qd) at joints q (N, 4), times t (N,);
-        NaN where J is singular or q is NaN."""
-        _, pd, pdd = self.path(t)
-        zero = np.zeros((len(t), 1))
-        qd = solve_task_batch(self.model, q, np.hstack([pd, zero]))
-        bias = task_bias_batch(self.model, q, qd)
-        qdd = solve_task_batch(self.model, q, np.hstack([pdd, zero]) - bias)
-        return qd, qdd
+    def _rates(self, q: np.ndarray, pd: np.ndarray,
+               pdd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        xd, xdd = np.zeros((4, len(pd))), np.zeros((4, len(pd)))  # (the pitch holds)
+        xd[:3], xdd[:3] = pd.T, pdd.T
+        return task_rates_batch(self.model, q, xd.T, xdd.T)
 
 
 def _vector(value: Sequence[float] | np.ndarray, name: str) -> np.ndarray:
@@ -136,9 +135,8 @@ def plan_line(
     T_check = duration or 1.0
     checks = max(MIN_CHECKS, math.ceil(min(CHECK_RATE * T_check, MAX_CHECKS)))
     tau = sample_times(1.0, 1.0 / checks)
-    q, ok = unit.joints(tau)
+    q, ok, qd, qdd = unit.motion(tau)
     _check_geometry(model, unit, q, ok, tau, tau * T_check)
-    qd, qdd = unit.rates(q, tau)
     if duration is None:
         ratio_v = float(np.max(np.abs(qd) / model.limits.velocity))
         ratio_a = float(np.max(np.abs(qdd) / model.limits.acceleration))
@@ -147,9 +145,9 @@ def plan_line(
     _check_rates(model, qd / duration, qdd / duration**2, tau * duration)
     if dt is not None:
         t = sample_times(line.duration, dt)
-        q, ok = line.joints(t)
+        q, ok, qd, qdd = line.motion(t)
         _check_geometry(model, line, q, ok, t / line.duration, t)
-        _check_rates(model, *line.rates(q, t), t)
+        _check_rates(model, qd, qdd, t)
     return line
 
 

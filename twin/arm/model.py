@@ -68,15 +68,20 @@ class JointLimits:
     acceleration: np.ndarray
     jerk: np.ndarray
     effort: np.ndarray
-    #: lower and upper as tuples of Python floats, for the scalar fast paths
+    #: lower, upper, velocity and acceleration as tuples of Python floats, for the scalar
+    #: fast paths
     lower_floats: tuple[float, ...] = field(init=False, repr=False)
     upper_floats: tuple[float, ...] = field(init=False, repr=False)
+    velocity_floats: tuple[float, ...] = field(init=False, repr=False)
+    acceleration_floats: tuple[float, ...] = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         for name in ("lower", "upper", "velocity", "acceleration", "jerk", "effort"):
             object.__setattr__(self, name, _frozen(getattr(self, name), name))
         object.__setattr__(self, "lower_floats", tuple(self.lower.tolist()))
         object.__setattr__(self, "upper_floats", tuple(self.upper.tolist()))
+        object.__setattr__(self, "velocity_floats", tuple(self.velocity.tolist()))
+        object.__setattr__(self, "acceleration_floats", tuple(self.acceleration.tolist()))
         if np.any(self.lower >= self.upper):
             raise InvalidInput(f"lower limits {self.lower} must be below upper {self.upper}")
         for name in ("velocity", "acceleration", "jerk", "effort"):
@@ -163,19 +168,19 @@ class ArmModel:
             raise InvalidInput(f"{what} must be {N_JOINTS} numbers: {exc}") from None
         if array.shape != (N_JOINTS,):
             raise InvalidInput(f"{what} must have {N_JOINTS} values, got shape {array.shape}")
-        if not np.all(np.isfinite(array)):
-            raise InvalidInput(f"{what} must be finite, got {array.tolist()}")
-        if np.any(np.abs(array) > MAX_ABS_RAD):
-            raise InvalidInput(f"{what} must be within +-{MAX_ABS_RAD:g} rad, got "
-                               f"{array.tolist()}")
+        values = array.tolist()  # four Python floats: cheaper to judge than numpy calls
+        if not all(map(math.isfinite, values)):
+            raise InvalidInput(f"{what} must be finite, got {values}")
+        if max(map(abs, values)) > MAX_ABS_RAD:
+            raise InvalidInput(f"{what} must be within +-{MAX_ABS_RAD:g} rad, got {values}")
         if within_limits:
-            self.check_limits(array, what=what)
+            self.check_limits(values, what=what)
         return array
 
-    def check_limits(self, q: np.ndarray, *, what: str = "joints") -> None:
+    def check_limits(self, q: np.ndarray | Sequence[float], *, what: str = "joints") -> None:
         """Raise JointLimitError naming the first joint of `q` (rad) outside its limits."""
-        lo, hi = self.limits.lower, self.limits.upper
-        for i, value in enumerate(q):
+        lo, hi = self.limits.lower_floats, self.limits.upper_floats
+        for i, value in enumerate(q.tolist() if isinstance(q, np.ndarray) else q):
             if value < lo[i] or value > hi[i]:
                 bound = lo[i] if value < lo[i] else hi[i]
                 raise JointLimitError(

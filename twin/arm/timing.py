@@ -69,13 +69,18 @@ class TimeLaw:
 
     def evaluate(self, tau: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """s, s', s'' at tau (clipped to [0, 1])."""
-        tau = np.clip(np.asarray(tau, dtype=float), 0.0, 1.0)
-        coefficients = self.coefficients
-        if coefficients is not None:
-            c = np.asarray(coefficients)
-            d1 = c[1:] * np.arange(1, len(c))
-            d2 = d1[1:] * np.arange(1, len(d1))
-            return _horner(c, tau), _horner(d1, tau), _horner(d2, tau)
+        s, ds, dds = self.profile(tau)
+        return s, ds, dds
+
+    def profile(self, tau: np.ndarray) -> np.ndarray:
+        """s, s', s'' at tau (N,) (clipped to [0, 1]) as the rows of one (3, N) array."""
+        # clipped by two ufuncs (np.clip's wrapper costs more than both on a short array)
+        tau = np.minimum(np.maximum(np.asarray(tau, dtype=float), 0.0), 1.0)
+        table = _DERIVATIVES.get(self.kind)
+        if table is not None:
+            # the powers 1, tau, tau^2, ... (K, N), times the law's coefficients and its
+            # derivatives': one matrix product for all three
+            return table @ (tau ** _POWERS[: table.shape[1], None])
         f = self.blend
         v = 1.0 / (1.0 - f)
         a = v / f
@@ -85,16 +90,24 @@ class TimeLaw:
                                                        v * (tau - 0.5 * f)))
         ds = np.where(rise, a * tau, np.where(fall, a * rest, v))
         dds = np.where(rise, a, np.where(fall, -a, 0.0))
-        return s, ds, dds
+        return np.stack([s, ds, dds])
 
 
-def _horner(coefficients: np.ndarray, x: np.ndarray) -> np.ndarray:
-    """sum_k coefficients[k] x^k (ascending), by Horner's rule."""
-    out = np.full_like(x, coefficients[-1]) if len(coefficients) else np.zeros_like(x)
-    for c in coefficients[-2::-1]:
-        out *= x
-        out += c
-    return out
+def _derivatives(coefficients: tuple[float, ...]) -> np.ndarray:
+    """(3, K): the ascending coefficients of s, s' and s'' (zero-padded to K)."""
+    c = np.asarray(coefficients, dtype=float)
+    d1 = c[1:] * np.arange(1, len(c))
+    d2 = d1[1:] * np.arange(1, len(d1))
+    table = np.zeros((3, len(c)))
+    table[0], table[1, : len(d1)], table[2, : len(d2)] = c, d1, d2
+    return table
+
+
+#: the exponents of the polynomial laws' powers of tau
+_POWERS = np.arange(len(QUINTIC), dtype=float)
+#: the polynomial laws' coefficient tables (see _derivatives)
+_DERIVATIVES = {"quintic": _derivatives(QUINTIC), "cubic": _derivatives(CUBIC),
+                "constant": _derivatives((0.0, 1.0))}
 
 
 def trapezoid_for_limits(rate: float, curvature: float) -> tuple[float, TimeLaw]:

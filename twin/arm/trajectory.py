@@ -21,6 +21,7 @@ import math
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Literal, get_args
 
 import numpy as np
@@ -41,14 +42,24 @@ LIMIT_SLACK = 1e-9
 @dataclass(frozen=True)
 class Samples:
     """A trajectory sampled at times t (N,) s: q, qd, qdd (N, 4) in rad, rad/s, rad/s^2;
-    tool (N, 3) the tool point in the base frame, m; pitch (N,) rad."""
+    tool (N, 3) the tool point in the base frame, m, and pitch (N,) rad, computed from q
+    when first read (a check of the joints alone never pays for the forward kinematics)."""
 
     t: np.ndarray
     q: np.ndarray
     qd: np.ndarray
     qdd: np.ndarray
-    tool: np.ndarray
-    pitch: np.ndarray
+    model: ArmModel = field(repr=False, compare=False)
+
+    @cached_property
+    def tool(self) -> np.ndarray:
+        """The tool point at each sample, (N, 3) m, base frame."""
+        return tool_points_batch(self.model, self.q, check_limits=False)
+
+    @cached_property
+    def pitch(self) -> np.ndarray:
+        """The tool pitch at each sample, (N,) rad."""
+        return tool_pitch_batch(self.model, self.q, check_limits=False)
 
     def to_csv(self, header: bool = True) -> str:
         """CSV text: t, q1..q4, qd1..qd4, qdd1..qdd4, x, y, z, pitch (SI units); without
@@ -106,8 +117,7 @@ class JointTrajectory(ABC):
         a window of them by index (for paging)."""
         t = sample_times(self.duration, dt)[first:None if count is None else first + count]
         q, qd, qdd = self.evaluate(t)
-        return Samples(t, q, qd, qdd, tool_points_batch(self.model, q, check_limits=False),
-                       tool_pitch_batch(self.model, q, check_limits=False))
+        return Samples(t, q, qd, qdd, self.model)
 
 
 @dataclass(frozen=True, eq=False)
@@ -142,10 +152,13 @@ class PointToPoint(JointTrajectory):
         if self.duration == 0.0:
             zeros = np.zeros((len(t), N_JOINTS))
             return self.start + zeros, zeros, zeros.copy()
-        s, ds, dds = self.law.evaluate(t / self.duration)
         T = self.duration
-        return (self.start + np.outer(s, delta), np.outer(ds / T, delta),
-                np.outer(dds / T**2, delta))
+        rates = self.law.profile(t / T)  # s, s', s'' (3, N) -> d/dt: s' / T, s'' / T^2
+        rates[1] /= T
+        rates[2] /= T * T
+        q, qd, qdd = rates[:, :, None] * delta  # (3, N, 4)
+        q += self.start
+        return q, qd, qdd
 
 
 @dataclass(frozen=True, eq=False)
@@ -231,12 +244,12 @@ class Spline(JointTrajectory):
 
 def _unit_budgets(model: ArmModel, delta: np.ndarray) -> tuple[float, float]:
     """(V, A): the fastest speed and acceleration (1/s, 1/s^2) along s for a move of delta."""
-    moving = np.abs(delta) > 0
-    if not moving.any():
-        return math.inf, math.inf
-    span = np.abs(delta[moving])
-    return (float(np.min(model.limits.velocity[moving] / span)),
-            float(np.min(model.limits.acceleration[moving] / span)))
+    V = A = math.inf  # (scalar maths: four joints, where numpy's calls would dominate)
+    for d, v, a in zip(delta.tolist(), model.limits.velocity_floats,
+                       model.limits.acceleration_floats, strict=True):
+        if d != 0.0:
+            V, A = min(V, v / abs(d)), min(A, a / abs(d))
+    return V, A
 
 
 #: the longest plan, s (11.6 days: beyond, powers of the duration overflow)
