@@ -243,6 +243,8 @@ class ModeRequest(Model):
 class LeaseState(Model):
     holder: str | None = Field(description="who holds the control lease (null: free)")
     expires_in: float | None = Field(description="s until it lapses unless renewed")
+    yours: bool = Field(description="held with the caller's own token (another page or a "
+                        "reload of the caller's: POST /lease takes it back without a takeover)")
 
 
 class JointInfo(Model):

@@ -265,6 +265,19 @@ def test_control_is_kept_with_the_page_in_a_background_tab_and_its_loss_is_loud(
     page.screenshot(path=ARTIFACTS / "lease-lost.png")
     page.click("#take")
     expect(page.locator("#lease-lost")).to_be_hidden(timeout=10000)
+    # a reload (or another tab with the same token) finds its own token's lease still live:
+    # it is offered back at once, not refused as someone else's until it lapses
+    before = page.locator("#lease").get_attribute("data-lease")
+    page.goto(f"{base}/?token={ADMIN}")
+    page.evaluate("document.getElementById('view').src = 'about:blank'")
+    expect(page.locator("#state-banner")).to_contain_text(
+        "Your token holds control in another page", timeout=10000)
+    expect(page.locator("#take")).to_be_enabled(timeout=5000)
+    assert api.get("/lease").json()["holder"] == "admin"  # (the old page's lease, live)
+    page.click("#take")
+    expect(page.locator("#lease")).to_have_attribute("data-lease", re.compile("."),
+                                                     timeout=10000)
+    assert page.locator("#lease").get_attribute("data-lease") != before
     api.close()
 
 

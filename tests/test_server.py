@@ -207,6 +207,15 @@ def test_lease_rules(server, tokens):
         assert lease["holder"] == "operator-1" and lease["expires_in"] > 2
         body = problem(second.post("/lease"), 409, "conflict")
         assert "operator-1" in body["detail"]
+        # whose it is, as each caller asks: the holder's own token (another page of it, a
+        # reload) may take it back; anyone else sees it taken
+        assert first.get("/lease").json()["yours"] is True
+        assert second.get("/lease").json() == {"holder": "operator-1", "yours": False,
+                                               "expires_in": pytest.approx(3, abs=0.5)}
+        back = first.post("/lease").json()  # (the same token: no takeover needed)
+        assert back["took_over"] is None and back["id"] != lease["id"]
+        problem(first.put(f"/lease/{lease['id']}"), 409, "conflict")  # the old page's: gone
+        lease = back
         problem(second.post("/lease", params={"takeover": True}), 409, "conflict")  # not admin
         renewed = first.put(f"/lease/{lease['id']}").json()
         assert renewed["id"] == lease["id"]

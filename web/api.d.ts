@@ -1186,6 +1186,11 @@ export interface components {
              * @description who holds the control lease (null: free)
              */
             holder: string | null;
+            /**
+             * Yours
+             * @description held with the caller's own token (another page or a reload of the caller's: POST /lease takes it back without a takeover)
+             */
+            yours: boolean;
         };
         /**
          * LinkState

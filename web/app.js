@@ -68,6 +68,7 @@ async function takeControl() {
   session.lease = got.id;
   live.inControl = true;
   live.holder = got.holder;
+  live.holderIsYou = true;
   $("lease").dataset.lease = got.id; // (what the tests read; the page's own capability)
   $("lease").textContent = got.holder;
   $("lease-lost").hidden = true;
@@ -96,8 +97,9 @@ async function refreshLease() {
   try {
     /** @type {LeaseState} */
     const current = await call("GET", "/lease");
-    if (live.holder !== current.holder) {
+    if (live.holder !== current.holder || live.holderIsYou !== current.yours) {
       live.holder = current.holder;
+      live.holderIsYou = current.yours;
       changed();
     }
     $("lease").textContent = current.holder || "free";

@@ -66,14 +66,20 @@ export function banner() {
       action: live.inControl ? (live.mode === "auto"
         ? "Press Enable, or Start the cell (auto mode)."
         : "Press Enable to power the drives (manual mode).")
-        : live.holder ? `${live.holder} has control of the arm.`
-          : "Take control to command the arm." };
+        : otherHolder() };
   }
   return { level: "normal", title: "READY",
     action: live.inControl ? (live.mode === "auto" ? "Start the cell (auto mode)."
       : "Plan a move or jog (manual mode).")
-      : live.holder ? `${live.holder} has control of the arm.`
-        : "Take control to command the arm." };
+      : otherHolder() };
+}
+
+/** Who has control when this page has not: another operator, or this page's own token
+ * (another tab, or this one before a reload: taking control takes it back). */
+function otherHolder() {
+  return !live.holder ? "Take control to command the arm."
+    : live.holderIsYou ? "Your token holds control in another page: Take control here."
+      : `${live.holder} has control of the arm.`;
 }
 
 /** Show the banner (#state-banner). */

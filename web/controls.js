@@ -35,8 +35,10 @@ export function reasons() {
       : c !== null && c.mode !== "stopped" ? `the cell is ${c.mode}: stop it first`
         : UNDER_WAY.includes(life) ? "the arm is moving: stop it first" : "");
   }
+  // (a lease of this page's own token, from before a reload or in another tab, is taken
+  // back: the server gives it to the same token without a takeover)
   why.take = live.inControl ? "you have control"
-    : live.holder ? `${live.holder} has control of the arm` : "";
+    : live.holder && !live.holderIsYou ? `${live.holder} has control of the arm` : "";
   why.enable = control || (life === "connected" ? ""
     : life === "disconnected" ? "the controller does not answer"
       : ["estop", "fault"].includes(life) ? "acknowledge the alarms and press Reset first"

@@ -18,6 +18,9 @@ export const live = {
   faults: [],
   /** @type {string | null} who holds the control lease (null: free) */
   holder: null,
+  /** the lease is held with this page's own token (another page of it, or this one before
+   * a reload): taking control takes it back */
+  holderIsYou: false,
   /** this tab holds the lease */
   inControl: false,
   /** @type {"manual" | "auto" | null} the operating mode: who owns the arm (null: unknown) */

@@ -78,10 +78,11 @@ def switch_mode(body: ModeRequest, ctx: Ctx, who: Operator,
 
 @router.get("/lease", tags=["lease"], summary="Who holds the control lease",
             response_model=LeaseState)
-def current_lease(ctx: Ctx, _: Viewer) -> LeaseState:
+def current_lease(ctx: Ctx, who: Viewer) -> LeaseState:
     lease = ctx.lease.current()
     return LeaseState(holder=lease.holder if lease else None,
-                      expires_in=lease.expires - ctx.lease.clock() if lease else None)
+                      expires_in=lease.expires - ctx.lease.clock() if lease else None,
+                      yours=lease is not None and lease.token_id == who.token_id)
 
 
 @router.post("/lease", response_model=LeaseModel, tags=["lease"],
