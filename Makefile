@@ -72,7 +72,11 @@ test: $(VENV)/.installed-test $(WEB_DEPS) system-deps firmware
 test-load: $(VENV)/.installed-test $(WEB_DEPS) system-deps
 	$(BIN)/python tests/under_load.py
 
-bench: $(VENV)/.installed-test firmware
+$(VENV)/.installed-peers: pyproject.toml $(VENV)/.installed-test
+	$(BIN)/pip install --quiet -e '.[test,bench,peers]'
+	touch $@
+
+bench: $(VENV)/.installed-peers firmware
 	$(BIN)/python tests/bench/bench_core.py
 	$(BIN)/python tests/bench/bench_link.py
 	$(BIN)/python tests/bench/bench_sync.py

@@ -67,6 +67,24 @@ def pybullet_fk_peer(Q: np.ndarray) -> float:
     return seconds
 
 
+def jtraj_peer(start: np.ndarray, goal: np.ndarray) -> float | None:
+    """roboticstoolbox's jtraj (the textbook quintic, q, qd and qdd of every joint) over the
+    same 5 s move at the same 0.1 s times, s per call; its samples checked against armtwin's
+    to 1e-12 first; None when the peer is not installed."""
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            import roboticstoolbox as rtb
+    except ImportError:
+        return None
+    times = np.arange(51) * 0.1
+    ours = plan_joint(MODEL, start, goal, "quintic", 5.0).sample(0.1)
+    theirs = rtb.jtraj(start, goal, times)
+    for mine, peer in ((ours.q, theirs.q), (ours.qd, theirs.qd), (ours.qdd, theirs.qdd)):
+        assert np.allclose(mine, peer, rtol=0.0, atol=1e-12), np.abs(mine - peer).max()
+    return per_call(lambda: rtb.jtraj(start, goal, times), 2000)
+
+
 def ikpy_peer(targets: np.ndarray) -> tuple[list[float], list[np.ndarray]]:
     """ikpy's position IK of each target from `home`: (seconds per call, joints found)."""
     from ikpy.chain import Chain
@@ -212,12 +230,21 @@ def main() -> None:
     rows.append(("line 3 s, planned + sampled at 1 kHz", f"{per_call(line, 20) * 1e3:.2f} ms",
                  "<= 1.5 ms"))
 
-    def quintic() -> None:
-        plan_joint(MODEL, home, np.array(MODEL.named_poses["home"]) + 0.5, "quintic",
-                   5.0).sample(0.1)
+    goal = home + 0.5
 
-    rows.append(("quintic 5 s joint move, planned + sampled at 0.1 s",
-                 f"{per_call(quintic, 2000) * 1e6:.0f} us", "ahead of the 36 us peer"))
+    def quintic() -> None:
+        plan_joint(MODEL, home, goal, "quintic", 5.0).sample(0.1)
+
+    mine = per_call(quintic, 2000)
+    rows.append(("quintic 5 s joint move, planned + sampled at 0.1 s", f"{mine * 1e6:.0f} us",
+                 "ahead of the peer"))
+    peer_quintic = jtraj_peer(home, goal)
+    if peer_quintic is None:
+        rows.append(("  peer: roboticstoolbox jtraj, same move and times", "not installed",
+                     "make bench installs it (.[peers])"))
+    else:
+        rows.append(("  peer: roboticstoolbox jtraj, same move and times",
+                     f"{peer_quintic * 1e6:.0f} us", f"armtwin {peer_quintic / mine:.2f}x faster"))
 
     print_table(("what", "measured", "target / peer"), rows)
 
