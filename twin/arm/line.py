@@ -61,7 +61,7 @@ class LineTrajectory(JointTrajectory):
     def path(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Tool point position, velocity and acceleration (N, 3) at times t (N,) s."""
         T = self.duration
-        rates = self.law.profile(np.asarray(t, dtype=float) / T)  # s, s', s'' (3, N)
+        rates = self.law.derivatives(np.asarray(t, dtype=float) / T)  # s, s', s'' (3, N)
         rates[1] /= T
         rates[2] /= T * T
         p, pd, pdd = rates[:, :, None] * (self.goal - self.start)  # (3, N, 3)

@@ -69,14 +69,14 @@ class TimeLaw:
 
     def evaluate(self, tau: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """s, s', s'' at tau (clipped to [0, 1])."""
-        s, ds, dds = self.profile(tau)
+        s, ds, dds = self.derivatives(tau)
         return s, ds, dds
 
-    def profile(self, tau: np.ndarray) -> np.ndarray:
+    def derivatives(self, tau: np.ndarray) -> np.ndarray:
         """s, s', s'' at tau (N,) (clipped to [0, 1]) as the rows of one (3, N) array."""
         # clipped by two ufuncs (np.clip's wrapper costs more than both on a short array)
         tau = np.minimum(np.maximum(np.asarray(tau, dtype=float), 0.0), 1.0)
-        table = _DERIVATIVES.get(self.kind)
+        table = _TABLES.get(self.kind)
         if table is not None:
             # the powers 1, tau, tau^2, ... (K, N), times the law's coefficients and its
             # derivatives': one matrix product for all three
@@ -93,7 +93,7 @@ class TimeLaw:
         return np.stack([s, ds, dds])
 
 
-def _derivatives(coefficients: tuple[float, ...]) -> np.ndarray:
+def _table(coefficients: tuple[float, ...]) -> np.ndarray:
     """(3, K): the ascending coefficients of s, s' and s'' (zero-padded to K)."""
     c = np.asarray(coefficients, dtype=float)
     d1 = c[1:] * np.arange(1, len(c))
@@ -105,9 +105,8 @@ def _derivatives(coefficients: tuple[float, ...]) -> np.ndarray:
 
 #: the exponents of the polynomial laws' powers of tau
 _POWERS = np.arange(len(QUINTIC), dtype=float)
-#: the polynomial laws' coefficient tables (see _derivatives)
-_DERIVATIVES = {"quintic": _derivatives(QUINTIC), "cubic": _derivatives(CUBIC),
-                "constant": _derivatives((0.0, 1.0))}
+#: the polynomial laws' coefficient tables (see _table)
+_TABLES = {"quintic": _table(QUINTIC), "cubic": _table(CUBIC), "constant": _table((0.0, 1.0))}
 
 
 def trapezoid_for_limits(rate: float, curvature: float) -> tuple[float, TimeLaw]:

@@ -153,7 +153,7 @@ class PointToPoint(JointTrajectory):
             zeros = np.zeros((len(t), N_JOINTS))
             return self.start + zeros, zeros, zeros.copy()
         T = self.duration
-        rates = self.law.profile(t / T)  # s, s', s'' (3, N) -> d/dt: s' / T, s'' / T^2
+        rates = self.law.derivatives(t / T)  # s, s', s'' (3, N) -> d/dt: s' / T, s'' / T^2
         rates[1] /= T
         rates[2] /= T * T
         q, qd, qdd = rates[:, :, None] * delta  # (3, N, 4)
