@@ -126,6 +126,25 @@ def test_batch_matches_single(model, random_q):
     assert single.solutions[0].branch == BRANCHES[0]
 
 
+def test_each_branch_alone_is_the_scalar_closed_forms_branch(model, random_q):
+    """The batch asked for one branch (one base side's work only) at one pitch for every
+    target (its sine and cosine taken once) gives what the scalar closed form gives for
+    that branch, and what the batch gives with the pitch as an array."""
+    Q = random_q(200, seed=21)
+    P = tool_points_batch(model, Q)
+    for k, name in enumerate(BRANCHES):
+        alone = ik_closed_form_batch(model, P, -1.2, branch=k, within_limits=False)
+        spread = ik_closed_form_batch(model, P, np.full(len(P), -1.2), branch=k,
+                                      within_limits=False)
+        assert np.array_equal(alone.success, spread.success)
+        assert np.allclose(alone.joints[alone.success], spread.joints[alone.success],
+                           atol=1e-15, rtol=0.0)
+        for i in np.flatnonzero(alone.success)[:20]:
+            single = {s.branch: s.joints for s in ik_closed_form(
+                model, P[i], -1.2, within_limits=False).solutions}
+            assert np.allclose(alone.joints[i], single[name], atol=1e-12), (name, i)
+
+
 def test_batch_marks_unreachable_targets_without_raising(model):
     P = np.array([[0.0, 0.9, 0.3], [5.0, 0.0, 0.0]])
     batch = ik_closed_form_batch(model, P, -math.pi / 2)

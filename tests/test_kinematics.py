@@ -181,6 +181,29 @@ def test_closed_form_task_solve_matches_lapack(model, random_q):
     assert np.isnan(kin.solve_task_batch(model, singular, np.ones((1, 4)))).all()
 
 
+def test_task_rates_match_lapack_with_the_bias_between(model, random_q):
+    """qd and qdd from one pass (a line's sampling) against LAPACK's solve of J_task, with
+    task_bias_batch (checked against the Jacobian's derivative above) between them."""
+    Q = random_q(500, seed=12)
+    rng = np.random.default_rng(13)
+    xd, xdd = rng.normal(size=(500, 4)), rng.normal(size=(500, 4))
+    J = kin.jacobian_task_batch(model, Q)
+    qd, qdd = kin.task_rates_batch(model, Q, xd, xdd)
+    qd_ref = np.linalg.solve(J, xd[..., None])[..., 0]
+    bias = kin.task_bias_batch(model, Q, qd_ref)
+    qdd_ref = np.linalg.solve(J, (xdd - bias)[..., None])[..., 0]
+    assert np.allclose(qd, qd_ref, rtol=1e-9, atol=1e-12)
+    # (qdd carries qd squared through the bias: judged where J_task is well conditioned;
+    # near a singularity both sides are huge and agree only to the conditioning)
+    tame = np.linalg.cond(J) < 1e3
+    assert tame.sum() > 400
+    assert np.allclose(qdd[tame], qdd_ref[tame], rtol=1e-9, atol=1e-10)
+    singular = np.array([[0.0, 0.3, 0.0, 0.2]])  # elbow straight: whole rows NaN
+    assert all(np.isnan(v).all() for v in kin.task_rates_batch(model, singular,
+                                                               np.ones((1, 4)),
+                                                               np.ones((1, 4))))
+
+
 def test_batch_errors_name_the_row_across_blocks(model):
     Q = np.zeros((kin.BLOCK + 10, 4))
     Q[kin.BLOCK + 3, 1] = 3.0

@@ -142,6 +142,7 @@ def run(pieces: int, settings: CellSettings) -> dict[str, Any]:
                 time.sleep(0.1)
             wall = time.monotonic() - started
             cycles = [r.cycle_time for r in ledger.history(1000) if r.cycle_time]
+            forces = [r.peak_force for r in ledger.history(1000) if r.peak_force]
             cell.close()
         finally:
             twin.stop()
@@ -163,7 +164,7 @@ def run(pieces: int, settings: CellSettings) -> dict[str, Any]:
             "per_minute": 60.0 * len(cycles) / wall, "moves": len(free),
             "ratio_median": statistics.median(ratios), "ratio_max": max(ratios),
             "descent_median": statistics.median(descents), "done": len(cycles),
-            "aborted": aborted}
+            "aborted": aborted, "force_max": max(forces, default=math.nan)}
 
 
 def main() -> None:
@@ -183,10 +184,11 @@ def main() -> None:
     for name, r in results.items():
         rows.append([name, str(r["done"]), f"{r['cycle_median']:.2f}", f"{r['cycle_max']:.2f}",
                      f"{r['per_minute']:.2f}", str(r["moves"]), f"{r['ratio_median']:.3f}",
-                     f"{r['ratio_max']:.3f}", f"{r['descent_median']:.2f}", str(r["aborted"])])
+                     f"{r['ratio_max']:.3f}", f"{r['descent_median']:.2f}",
+                     f"{r['force_max']:.1f}", str(r["aborted"])])
     print_table(["configuration", "pieces", "cycle p50 s", "cycle max s", "picks/min",
-                 "moves", "move/bound p50", "move/bound max", "descent s", "aborted moves"],
-                rows)
+                 "moves", "move/bound p50", "move/bound max", "descent s", "touch N max",
+                 "aborted moves"], rows)
     order = ("wait_part", "approach", "descend", "grip", "lift", "transfer", "place",
              "release", "retreat")
     print("\nwhere a cycle's time goes, s per piece (phase entry to the next phase's entry):")
