@@ -142,7 +142,8 @@ def ik_closed_form(
     rho = math.hypot(x, y)
     yaw = math.atan2(y, x) if rho > 1e-12 else (ref[0] if ref is not None else 0.0)
     cphi, sphi = math.cos(phi), math.sin(phi)
-    lo, hi = model.limits.lower_floats, model.limits.upper_floats
+    lo1, lo2, lo3, lo4 = model.limits.lower_floats
+    hi1, hi2, hi3, hi4 = model.limits.upper_floats
     found: list[IKSolution] = []
     rejected: list[str] = []
     reachable = False
@@ -162,26 +163,33 @@ def ik_closed_form(
         for elbow_up in (True, False):
             # elbow above the shoulder-wrist line <=> rw * sin(q3) < 0
             s3 = -s3_abs if (rw >= 0.0) == elbow_up else s3_abs
-            # (wrap_angle written out: a call per angle counts at this size)
+            # (wrap_angle written out, the joints as locals: a call or an index per angle
+            # counts at this size)
+            q1 = yaw_branch
             q2 = (base - math.atan2(L3 * s3, L2 + L3 * c3) + math.pi) % _TWO_PI - math.pi
             q3 = math.atan2(s3, c3)
-            q: tuple[float, ...] = (yaw_branch, q2, q3,
-                                    (phi - q2 - q3 + math.pi) % _TWO_PI - math.pi)
+            q4 = (phi - q2 - q3 + math.pi) % _TWO_PI - math.pi
             branch = BRANCHES[2 * turned + (not elbow_up)]
-            if within_limits and not (lo[0] <= q[0] <= hi[0] and lo[1] <= q[1] <= hi[1]
-                                      and lo[2] <= q[2] <= hi[2] and lo[3] <= q[3] <= hi[3]):
+            if within_limits and not (lo1 <= q1 <= hi1 and lo2 <= q2 <= hi2
+                                      and lo3 <= q3 <= hi3 and lo4 <= q4 <= hi4):
                 e = LIMIT_ROUNDING
-                if not (lo[0] - e <= q[0] <= hi[0] + e and lo[1] - e <= q[1] <= hi[1] + e
-                        and lo[2] - e <= q[2] <= hi[2] + e and lo[3] - e <= q[3] <= hi[3] + e):
+                if not (lo1 - e <= q1 <= hi1 + e and lo2 - e <= q2 <= hi2 + e
+                        and lo3 - e <= q3 <= hi3 + e and lo4 - e <= q4 <= hi4 + e):
                     rejected.append(branch)
                     continue
-                q = tuple(min(max(v, a), b) for v, a, b in zip(q, lo, hi, strict=True))
+                # round-off outside a limit: onto it
+                q1 = lo1 if q1 < lo1 else hi1 if q1 > hi1 else q1
+                q2 = lo2 if q2 < lo2 else hi2 if q2 > hi2 else q2
+                q3 = lo3 if q3 < lo3 else hi3 if q3 > hi3 else q3
+                q4 = lo4 if q4 < lo4 else hi4 if q4 > hi4 else q4
             # residual: the forward kinematics of the solution, against the target
-            t2, t3 = q[1] + q[2], q[1] + q[2] + q[3]
-            rr = L1 + L2 * math.cos(q[1]) + L3 * math.cos(t2) + L4 * math.cos(t3)
-            zz = L2 * math.sin(q[1]) + L3 * math.sin(t2) + L4 * math.sin(t3)
-            cq, sq = (c1, s1) if q[0] == yaw_branch else (math.cos(q[0]), math.sin(q[0]))
+            t2 = q2 + q3
+            t3 = t2 + q4
+            rr = L1 + L2 * math.cos(q2) + L3 * math.cos(t2) + L4 * math.cos(t3)
+            zz = L2 * math.sin(q2) + L3 * math.sin(t2) + L4 * math.sin(t3)
+            cq, sq = (c1, s1) if q1 == yaw_branch else (math.cos(q1), math.sin(q1))
             residual = math.sqrt((rr * cq - x) ** 2 + (rr * sq - y) ** 2 + (zz - z) ** 2)
+            q = (q1, q2, q3, q4)
             distance = math.dist(q, ref) if ref is not None else float(len(found))
             found.append(IKSolution(np.array(q), residual, branch, distance))
     if not reachable:
@@ -468,6 +476,8 @@ def _dls(model: ArmModel, target: tuple[float, float, float], phi: float | None,
     and pitch rows, leaving a 2x2 (position) or 3x3 (position + pitch) system over q2..q4.
     """
     x, y, z = target
+    lo1, lo2, lo3, lo4 = lo
+    hi1, hi2, hi3, hi4 = hi
     tol2 = tolerance * tolerance
     cos, sin = math.cos, math.sin
 
@@ -492,14 +502,14 @@ def _dls(model: ArmModel, target: tuple[float, float, float], phi: float | None,
         # a_k = dr/dq_k (radial row), b_k = dz/dq_k (height row)
         lam = MU * err2 + LAMBDA_MIN
         d1 = r * et / (r * r + lam)
-        if (q1 <= lo[0] and d1 < 0) or (q1 >= hi[0] and d1 > 0):
+        if (q1 <= lo1 and d1 < 0) or (q1 >= hi1 and d1 > 0):
             d1 = 0.0  # at its limit and pushed outwards: held
         # active set: a pitch joint on a limit that the step pushes outwards is taken out of
         # the system (f_k = 0) and the others solve the task without it, in a second pass
         f2 = f3 = f4 = 1.0
         A2, A3, A4, B2, B3, B4 = a2, a3, a4, b2, b3, b4
-        on_limit = (q2 <= lo[1] or q2 >= hi[1] or q3 <= lo[2] or q3 >= hi[2]
-                    or q4 <= lo[3] or q4 >= hi[3])
+        on_limit = (q2 <= lo2 or q2 >= hi2 or q3 <= lo3 or q3 >= hi3
+                    or q4 <= lo4 or q4 >= hi4)
         for _ in range(2):
             Aaa = A2 * A2 + A3 * A3 + A4 * A4 + lam
             Abb = B2 * B2 + B3 * B3 + B4 * B4 + lam
@@ -522,19 +532,21 @@ def _dls(model: ArmModel, target: tuple[float, float, float], phi: float | None,
                 d4 = A4 * ya + B4 * yb + yc * f4
             if not on_limit:
                 break
-            g2 = 0.0 if (q2 <= lo[1] and d2 < 0) or (q2 >= hi[1] and d2 > 0) else f2
-            g3 = 0.0 if (q3 <= lo[2] and d3 < 0) or (q3 >= hi[2] and d3 > 0) else f3
-            g4 = 0.0 if (q4 <= lo[3] and d4 < 0) or (q4 >= hi[3] and d4 > 0) else f4
+            g2 = 0.0 if (q2 <= lo2 and d2 < 0) or (q2 >= hi2 and d2 > 0) else f2
+            g3 = 0.0 if (q3 <= lo3 and d3 < 0) or (q3 >= hi3 and d3 > 0) else f3
+            g4 = 0.0 if (q4 <= lo4 and d4 < 0) or (q4 >= hi4 and d4 > 0) else f4
             if g2 == f2 and g3 == f3 and g4 == f4:
                 break
             f2, f3, f4 = g2, g3, g4
             A2, A3, A4, B2, B3, B4 = a2 * f2, a3 * f3, a4 * f4, b2 * f2, b3 * f3, b4 * f4
         step = 1.0
         for _ in range(4):  # halve the step until the error falls
-            n1 = min(max(q1 + step * d1, lo[0]), hi[0])
-            n2 = min(max(q2 + step * d2, lo[1]), hi[1])
-            n3 = min(max(q3 + step * d3, lo[2]), hi[2])
-            n4 = min(max(q4 + step * d4, lo[3]), hi[3])
+            # (clamped by comparisons: min/max calls cost ~0.4 us a trial)
+            n1, n2, n3, n4 = q1 + step * d1, q2 + step * d2, q3 + step * d3, q4 + step * d4
+            n1 = lo1 if n1 < lo1 else hi1 if n1 > hi1 else n1
+            n2 = lo2 if n2 < lo2 else hi2 if n2 > hi2 else n2
+            n3 = lo3 if n3 < lo3 else hi3 if n3 > hi3 else n3
+            n4 = lo4 if n4 < lo4 else hi4 if n4 > hi4 else n4
             trial = evaluate(n1, n2, n3, n4)
             if trial[4] < err2:
                 break
