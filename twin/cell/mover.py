@@ -176,8 +176,8 @@ class Mover:
         cell's stacks. When the shadow refuses it, tried again with the midway pose pulled in
         towards the base, PULL_STEP_M at a time down to the retract radius (just as far in
         as the piece needs: the yaw stays the long pole): MoveFailed when refused or stopped
-        on the way (the caller
-        goes the way with stops; a fault is then the operator's, as for any move)."""
+        on the way (the caller goes the way with stops; a fault is then the operator's, as
+        for any move)."""
         start = self.start()
         try:
             q_first = start if first is None else ik_closed_form(
@@ -191,8 +191,10 @@ class Mover:
         refused: MoveFailed | None = None
         r = math.hypot(x, y)
         inner = self.settings.retract_radius
-        radii = [r, *np.arange(r - PULL_STEP_M, inner, -PULL_STEP_M)] + ([inner] if r > inner
-                                                                         else [])
+        # (a step within half a step of the retract radius is left to it)
+        radii = [r, *np.arange(r - PULL_STEP_M, inner + PULL_STEP_M / 2, -PULL_STEP_M).tolist()]
+        if r > inner:
+            radii.append(inner)
         scales = [radius / r for radius in radii]
         for scale in scales:
             try:
