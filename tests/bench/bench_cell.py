@@ -141,8 +141,9 @@ def run(pieces: int, settings: CellSettings) -> dict[str, Any]:
                     cell.resolve("retry")
                 time.sleep(0.1)
             wall = time.monotonic() - started
-            cycles = [r.cycle_time for r in ledger.history(1000) if r.cycle_time]
-            forces = [r.peak_force for r in ledger.history(1000) if r.peak_force]
+            history = ledger.history(1000)
+            cycles = [r.cycle_time for r in history if r.cycle_time]
+            forces = [r.peak_force for r in history if r.peak_force]
             cell.close()
         finally:
             twin.stop()

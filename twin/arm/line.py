@@ -60,13 +60,8 @@ class LineTrajectory(JointTrajectory):
 
     def path(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Tool point position, velocity and acceleration (N, 3) at times t (N,) s."""
-        T = self.duration
-        rates = self.law.derivatives(np.asarray(t, dtype=float) / T)  # s, s', s'' (3, N)
-        rates[1] /= T
-        rates[2] /= T * T
-        p, pd, pdd = rates[:, :, None] * (self.goal - self.start)  # (3, N, 3)
-        p += self.start
-        return p, pd, pdd
+        return self.law.straight(self.start, self.goal, self.duration,
+                                 np.asarray(t, dtype=float))
 
     def evaluate(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         q, _, qd, qdd = self.motion(np.asarray(t, dtype=float))

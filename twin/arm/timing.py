@@ -18,6 +18,9 @@ from ..errors import InvalidInput
 QUINTIC = (0.0, 0.0, 0.0, 10.0, -15.0, 6.0)
 #: rest to rest, free end accelerations (cubic)
 CUBIC = (0.0, 0.0, 3.0, -2.0)
+#: the polynomial laws by kind (s = tau for the constant one)
+POLYNOMIALS: dict[str, tuple[float, ...]] = {"quintic": QUINTIC, "cubic": CUBIC,
+                                             "constant": (0.0, 1.0)}
 LAWS = ("quintic", "cubic", "trapezoid", "constant")
 
 
@@ -42,7 +45,7 @@ class TimeLaw:
     @property
     def coefficients(self) -> tuple[float, ...] | None:
         """Ascending polynomial coefficients of s(tau), or None for piecewise laws."""
-        return {"quintic": QUINTIC, "cubic": CUBIC, "constant": (0.0, 1.0)}.get(self.kind)
+        return POLYNOMIALS.get(self.kind)
 
     @property
     def peak_rate(self) -> float:
@@ -71,6 +74,17 @@ class TimeLaw:
         """s, s', s'' at tau (clipped to [0, 1])."""
         s, ds, dds = self.derivatives(tau)
         return s, ds, dds
+
+    def straight(self, start: np.ndarray, goal: np.ndarray, duration: float,
+                 t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """x = start + (goal - start) s(t / T), and its first and second time derivatives,
+        (N, D) each at times t (N,) s, for points start, goal (D,) and duration T > 0 s."""
+        rates = self.derivatives(t / duration)  # s, s', s'' -> d/dt: s' / T, s'' / T^2
+        rates[1] /= duration
+        rates[2] /= duration * duration
+        x, xd, xdd = rates[:, :, None] * (goal - start)  # (3, N, D)
+        x += start
+        return x, xd, xdd
 
     def derivatives(self, tau: np.ndarray) -> np.ndarray:
         """s, s', s'' at tau (N,) (clipped to [0, 1]) as the rows of one (3, N) array."""
@@ -106,7 +120,7 @@ def _table(coefficients: tuple[float, ...]) -> np.ndarray:
 #: the exponents of the polynomial laws' powers of tau
 _POWERS = np.arange(len(QUINTIC), dtype=float)
 #: the polynomial laws' coefficient tables (see _table)
-_TABLES = {"quintic": _table(QUINTIC), "cubic": _table(CUBIC), "constant": _table((0.0, 1.0))}
+_TABLES = {kind: _table(coefficients) for kind, coefficients in POLYNOMIALS.items()}
 
 
 def trapezoid_for_limits(rate: float, curvature: float) -> tuple[float, TimeLaw]:

@@ -148,17 +148,10 @@ class PointToPoint(JointTrajectory):
 
     def evaluate(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         t = np.asarray(t, dtype=float)
-        delta = self.goal - self.start
         if self.duration == 0.0:
             zeros = np.zeros((len(t), N_JOINTS))
             return self.start + zeros, zeros, zeros.copy()
-        T = self.duration
-        rates = self.law.derivatives(t / T)  # s, s', s'' (3, N) -> d/dt: s' / T, s'' / T^2
-        rates[1] /= T
-        rates[2] /= T * T
-        q, qd, qdd = rates[:, :, None] * delta  # (3, N, 4)
-        q += self.start
-        return q, qd, qdd
+        return self.law.straight(self.start, self.goal, self.duration, t)
 
 
 @dataclass(frozen=True, eq=False)
