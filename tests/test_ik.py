@@ -13,13 +13,12 @@ from hypothesis import strategies as st
 
 from twin.arm.ik import (
     BRANCHES,
-    PITCH_GRID,
-    _pitch_scan,
     ik_closed_form,
     ik_closed_form_batch,
     ik_numeric,
 )
 from twin.arm.kinematics import tool_pitch, tool_point, tool_points_batch
+from twin.arm.pitches import base_sides, pitch_scan
 from twin.description import load_model
 from twin.errors import InvalidInput, Unreachable
 
@@ -153,7 +152,7 @@ def test_batch_marks_unreachable_targets_without_raising(model):
 
 
 @pytest.mark.parametrize("bad", [(0.0, math.nan, 0.3), (0.0, 0.9), (0, 0.9, 0.3, 1), "xyz",
-                                 (0.0, math.inf, 0.0)])
+                                 (0.0, math.inf, 0.0), (-1.8e308, -1.8e308, 0.0), (0.0, 0.0, 1e7)])
 def test_bad_targets_are_a_clear_error(model, bad):
     with pytest.raises(InvalidInput):
         ik_closed_form(model, bad, 0.0)
@@ -202,7 +201,9 @@ def test_numeric_ik_finds_a_target_reached_at_one_pitch_only(model):
     q = np.array([0.3, 0.7, 0.0, 0.0])
     target = tool_point(model, q)
     start = np.array([0.3, -1.0, 1.5, 0.5])  # far from it: the first search fails
-    assert _pitch_scan(model, tuple(target), PITCH_GRID, start)[0] is None  # every degree
+    every_degree = np.radians(np.arange(-180.0, 180.0))
+    assert pitch_scan(model, tuple(target), base_sides(model, tuple(target)), every_degree,
+                      start)[0] is None
     result = ik_numeric(model, target, q0=start)
     assert result.success and result.residual < 1e-9 and result.searches == 2
     assert np.allclose(tool_point(model, result.joints), target, atol=1e-9)

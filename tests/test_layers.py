@@ -11,7 +11,8 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 #: the pure maths: numpy, ruckig, the standard library and each other only
-MATHS = {"twin.arm", "twin.arm.model", "twin.arm.kinematics", "twin.arm.ik", "twin.arm.timing",
+MATHS = {"twin.arm", "twin.arm.model", "twin.arm.kinematics", "twin.arm.ik", "twin.arm.pitches",
+         "twin.arm.timing",
          "twin.arm.trajectory", "twin.arm.line"}
 
 

@@ -13,17 +13,21 @@ Numeric. The seed's Newton-Raphson q <- q + J^-1 e, made robust: Levenberg-Marqu
 lambda = |e|^2 + a singularity term (Sugihara 2011, Nakamura-Hanafusa 1986), step halving when
 the error grows, joints clamped to their limits. Works on position only (3 tasks, 4 joints:
 minimum-norm steps) or position + pitch. Scalar float maths: the systems are 3x3 or 4x4,
-where numpy's call overhead would dominate. A search that does not converge restarts from
-the closed form (below), which also says at once when no configuration within the limits
-reaches the target: no random restarts, no long refusals.
+where numpy's call overhead would dominate. A search that does not converge (or stalls on a
+limit) restarts from the closed form, which also proves at once when no configuration
+within the limits reaches the target: the verdict at a tool pitch changes only at the
+critical pitches where a joint is at a limit or the wrist at full stretch or fold, each a
+two-link solution, so a few dozen pitches decide every pitch. No random restarts, no
+sampling, no long refusals.
 
-Long (~420 lines) for a reason: the closed form's branches and the numeric solver's aimed
-restarts share the branch bookkeeping and the limit checks.
+Long (~600 lines) for a reason: the closed form's branches, its batch over targets and over
+pitches, and the numeric solver's aimed restarts share the branch bookkeeping and the limit
+checks.
 """
 
 from __future__ import annotations
 
-import itertools
+import contextlib
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -33,13 +37,12 @@ import numpy as np
 
 from ..errors import InvalidInput, Unreachable
 from .kinematics import JointsLike, check_batch, check_point, planar, unpack, wrap_angle
-from .model import N_JOINTS, ArmModel
+from .model import LIMIT_ROUNDING, N_JOINTS, ArmModel
+from .pitches import base_sides, critical_pitches, pitch_scan
 
 #: closed-form branches in the order (base turned, elbow up)
 BRANCHES = ("front/elbow-up", "front/elbow-down", "back/elbow-up", "back/elbow-down")
 _TWO_PI = 2.0 * math.pi
-#: a solution this close (rad) outside a limit is round-off: it is clamped onto the limit
-LIMIT_ROUNDING = 1e-9
 
 
 class IKSolution(NamedTuple):
@@ -302,14 +305,15 @@ def ik_closed_form_batch(
     return IKBatch(joints=joints, success=success, branch=np.where(success, chosen, -1))
 
 
-#: the position-only search's tool pitches: every 1 degree ...
-PITCH_GRID = np.linspace(-math.pi, math.pi, 360, endpoint=False)
-#: ... then every 0.01 degree within 1 degree of the nearest miss
-PITCH_FINE = np.radians(np.linspace(-1.0, 1.0, 201))
 #: the first search's iterations (from q0): nearly all that converge do so within 8
 FIRST_SEARCH = 10
+#: ... and it is given up when a step leaves more than this of the error: of 1,927 random
+#: targets that converge within it, none leaves more than 0.8 after its second step, and
+#: of 200 that no configuration within the limits reaches, all do by their fourth
+STALL = 0.8
 #: before a scan, the closed form is tried at q0's pitch plus these (rad), nearest first
 PITCH_STEPS = tuple(math.radians(sign * k * 30) for k in range(1, 7) for sign in (1, -1))[:-1]
+_STEPS = np.array(PITCH_STEPS)
 
 
 def ik_numeric(
@@ -330,8 +334,8 @@ def ik_numeric(
     form lists every solution: none within the limits is a refusal at once). Without, a
     search from q0 that does not converge within FIRST_SEARCH iterations is restarted, with
     max_iterations, from a closed-form solution within the limits: at the pitch it ended at or
-    q0's, else the one nearest q0 over a scan of the tool pitch (every degree, the workspace's
-    edges, every 0.01 degree about the nearest miss). restart=False: the one search from q0
+    q0's, else the one nearest q0 over a scan of the tool pitch (every degree and the critical
+    pitches, which prove a refusal: `_nearest_at_any_pitch`). restart=False: the one search from q0
     only, with max_iterations (a local solution or none). Raises Unreachable for a target
     outside the workspace; one inside it that no configuration within the limits reaches
     is a result with success False saying so.
@@ -363,7 +367,8 @@ def ik_numeric(
         why = closed.reason
     else:
         q, err, residual, total, converged = _dls(model, (x, y, z), phi, start, lo, hi,
-                                                  tolerance, min(max_iterations, FIRST_SEARCH))
+                                                  tolerance, min(max_iterations, FIRST_SEARCH),
+                                                  STALL)
         if converged:
             return IKResult(True, "ok", (IKSolution(np.array(q), residual, "numeric", 0.0),),
                             residual, total, 1)
@@ -386,77 +391,34 @@ def _nearest_at_any_pitch(model: ArmModel, target: tuple[float, float, float],
                           start: Sequence[float], tried: float) -> tuple[np.ndarray | None, str]:
     """A closed-form solution within the limits: at the pitch the search ended at (`tried`,
     rad), the start's, or the start's plus PITCH_STEPS, the first that has one (nearest
-    `start`); else the nearest `start` (joint distance) over the tool pitches of PITCH_GRID
-    and the edges, refined by PITCH_FINE about the nearest miss; None and why when there is
-    none."""
-    here = start[1] + start[2] + start[3]
-    for phi in (tried, here, *(here + step for step in PITCH_STEPS)):
-        try:
-            closed = ik_closed_form(model, target, phi, near=start)
-        except Unreachable:
-            continue  # not at this pitch
+    `start`); else the nearest `start` (joint distance) over the critical pitches and those
+    between them; None and why when there is none.
+
+    None is a proof, not a sample: whether a pitch has a solution within the limits changes
+    only at a critical pitch (`critical_pitches`), so the critical pitches and one pitch
+    between each two neighbours decide it for every pitch."""
+    with contextlib.suppress(Unreachable):  # (not at this pitch)
+        closed = ik_closed_form(model, target, tried, near=start)
         if closed.success:
             return closed.solutions[0].joints, "ok"
+    sides = base_sides(model, target)
+    if not sides.yaws:
+        return None, (f"the base yaw is outside its limits on both sides, by {sides.floor:.3g} "
+                      f"rad at the least")
     ref = np.asarray(start, dtype=float)
-    pitches = np.concatenate((PITCH_GRID, _edge_pitches(model, target)))
-    joints, violation = _pitch_scan(model, target, pitches, ref)
+    critical = critical_pitches(model, target, sides.radial)
+    here = start[1] + start[2] + start[3]
+    steps = [here, *(here + step for step in PITCH_STEPS)]
+    pitches = np.array(steps + critical)
+    joints, violation = pitch_scan(model, target, sides, pitches, ref, len(steps))
     if joints is None:
-        if not np.isfinite(violation).any():
+        least = min(sides.floor, violation)
+        if not math.isfinite(least):
             return None, "no tool pitch reaches it"
-        closest = pitches[int(np.argmin(violation))]
-        joints, violation = _pitch_scan(model, target, closest + PITCH_FINE, ref)
-    if joints is None:
-        return None, (f"every configuration violates the joint limits, by "
-                      f"{float(np.min(violation)):.3g} rad at the least (tool pitch every 1 "
-                      f"degree, and every 0.01 degree about the nearest miss)")
+        return None, (f"every configuration violates the joint limits (at each tool pitch where "
+                      f"a limit or the reach begins or ends, and between; the least excess "
+                      f"{least:.3g} rad)")
     return joints, "ok"
-
-
-def _edge_pitches(model: ArmModel, target: tuple[float, float, float]) -> np.ndarray:
-    """The tool pitches (rad) at which the wrist is at the arm's full stretch or full fold
-    from the shoulder, with the midpoints between them: a target near the workspace's edge
-    is reached only in a narrow band of pitches (at the edge, at one), which a grid misses.
-
-    The wrist is L4 behind the tool point along the pitch: (a - L4 cos phi, b - L4 sin phi)
-    in the arm's plane, at distance R from the shoulder where a cos phi + b sin phi =
-    (a^2 + b^2 + L4^2 - R^2) / (2 L4)."""
-    L1, L2, L3, L4 = model.lengths
-    x, y, z = target
-    rho = math.hypot(x, y)
-    found: list[float] = []
-    for a in (rho - L1, -rho - L1):
-        norm = math.hypot(a, z)
-        if norm == 0.0:
-            continue
-        edges = []
-        for reach in (L2 + L3, abs(L2 - L3)):
-            k = (a * a + z * z + L4 * L4 - reach * reach) / (2.0 * L4 * norm)
-            if -1.0 - 1e-9 <= k <= 1.0 + 1e-9:  # (at full stretch k is 1 to round-off)
-                mid, half = math.atan2(z, a), math.acos(min(1.0, max(-1.0, k)))
-                edges += [mid - half, mid + half]
-        edges.sort()
-        found += edges + [(u + v) / 2 for u, v in itertools.pairwise(edges)]
-    return np.array(found)
-
-
-def _pitch_scan(model: ArmModel, target: tuple[float, float, float], pitches: np.ndarray,
-                ref: np.ndarray) -> tuple[np.ndarray | None, np.ndarray]:
-    """Every closed-form branch at each tool pitch at once: the solution within the limits
-    nearest `ref`, or None; and per pitch the least limit violation over its branches (rad;
-    inf where no branch reaches the target)."""
-    P = np.broadcast_to(np.asarray(target, dtype=float), (len(pitches), 3))
-    q, reached = _branches(model, P, pitches, range(len(BRANCHES)))
-    lo, hi = model.limits.lower_floats, model.limits.upper_floats
-    over = np.full(reached.shape, -math.inf)  # (branch, pitch): the worst joint's excess
-    for k in range(N_JOINTS):  # (joint by joint: broadcasting the short last axis is slow)
-        np.maximum(over, np.maximum(lo[k] - q[..., k], q[..., k] - hi[k]), out=over)
-    violation = np.min(np.where(reached, np.maximum(over, 0.0), math.inf), axis=0)
-    ok = reached & (over <= LIMIT_ROUNDING)
-    if not ok.any():
-        return None, violation
-    candidates = np.clip(q[ok], model.limits.lower, model.limits.upper)
-    best = int(np.argmin(np.sum((candidates - ref) ** 2, axis=1)))
-    return candidates[best], violation
 
 
 #: Levenberg-Marquardt damping lambda = MU |e|^2 + LAMBDA_MIN (Sugihara's choice, tuned)
@@ -466,8 +428,10 @@ LAMBDA_MIN = 1e-9
 
 def _dls(model: ArmModel, target: tuple[float, float, float], phi: float | None,
          q: list[float], lo: Sequence[float], hi: Sequence[float], tolerance: float,
-         max_iterations: int) -> tuple[tuple[float, ...], float, float, int, bool]:
-    """One damped least squares search from q.
+         max_iterations: int, stall: float = math.inf) -> tuple[tuple[float, ...], float, float,
+                                                          int, bool]:
+    """One damped least squares search from q; with `stall`, given up from its third step on
+    when a step leaves more than `stall` of the error (|e| ratio): stuck on a limit.
 
     Returns (q, |e| of the whole task, |e| of the position alone in m, iterations, converged).
 
@@ -492,12 +456,14 @@ def _dls(model: ArmModel, target: tuple[float, float, float], phi: float | None,
 
     q1, q2, q3, q4 = q
     state = evaluate(q1, q2, q3, q4)
+    stall2, last2 = stall * stall, math.inf
     for iteration in range(max_iterations + 1):
         ex, ey, ez, ep, err2, r, c1, s1, a2, a3, a4, b2, b3, b4 = state
         if err2 < tol2:
             return (q1, q2, q3, q4), math.sqrt(err2), math.sqrt(err2 - ep * ep), iteration, True
-        if iteration == max_iterations:
+        if iteration == max_iterations or (iteration >= 2 and err2 > stall2 * last2):
             break
+        last2 = err2
         er, et = c1 * ex + s1 * ey, c1 * ey - s1 * ex
         # a_k = dr/dq_k (radial row), b_k = dz/dq_k (height row)
         lam = MU * err2 + LAMBDA_MIN
@@ -554,4 +520,4 @@ def _dls(model: ArmModel, target: tuple[float, float, float], phi: float | None,
         else:
             return (q1, q2, q3, q4), math.sqrt(err2), math.inf, iteration, False  # stuck
         q1, q2, q3, q4, state = n1, n2, n3, n4, trial
-    return (q1, q2, q3, q4), math.sqrt(state[4]), math.inf, max_iterations, False
+    return (q1, q2, q3, q4), math.sqrt(state[4]), math.inf, iteration, False

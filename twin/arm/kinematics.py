@@ -29,7 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import InvalidInput
-from .model import MAX_ABS_RAD, N_JOINTS, ArmModel
+from .model import MAX_ABS_M, MAX_ABS_RAD, N_JOINTS, ArmModel
 
 JointsLike = Sequence[float] | np.ndarray
 
@@ -295,14 +295,16 @@ BLOCK = 16384
 
 
 def check_point(position: Sequence[float] | np.ndarray) -> tuple[float, float, float]:
-    """A tool point (m, base frame) as three finite floats; InvalidInput otherwise."""
+    """A tool point (m, base frame) as three finite floats within +-MAX_ABS_M; InvalidInput
+    otherwise (a point 1e308 m away would overflow its distance to infinity)."""
     try:
         x, y, z = position.tolist() if type(position) is np.ndarray else position
         x, y, z = float(x), float(y), float(z)
     except (TypeError, ValueError):
         raise InvalidInput(f"position must be 3 numbers (m), got {position!r}") from None
-    if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
-        raise InvalidInput(f"position must be finite, got {[x, y, z]}")
+    if not (abs(x) <= MAX_ABS_M and abs(y) <= MAX_ABS_M and abs(z) <= MAX_ABS_M):  # NaN too
+        raise InvalidInput(f"position must be finite and within +-{MAX_ABS_M:g} m, got "
+                           f"{[x, y, z]}")
     return x, y, z
 
 

@@ -29,6 +29,10 @@ import numpy as np
 from ..errors import InvalidInput, JointLimitError
 
 N_JOINTS = 4
+#: a joint this close (rad) outside a limit is round-off: a solution there is clamped onto it
+LIMIT_ROUNDING = 1e-9
+#: the largest tool point coordinate (m) any function takes: its squares must stay finite
+MAX_ABS_M = 1e6
 #: the largest joint value (rad) any function takes, limits checked or not: sums of angles
 #: must stay finite (1e308 + 1e308 is infinity, and cos(inf) is an error)
 MAX_ABS_RAD = 1e6
