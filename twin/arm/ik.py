@@ -97,16 +97,21 @@ def _outside(model: ArmModel, rho: float, z: float, pitch: float | None) -> floa
     shoulder; without, the tool point within [inner, L2 + L3 + L4] of it. Front or back.
     """
     L1, L2, L3, L4 = model.lengths
+    if pitch is None:
+        outer = L2 + L3 + L4
+        inner = 2.0 * (L2 if L2 > L3 and L2 > L4 else L3 if L3 > L4 else L4) - outer
+        a = b = 0.0
+    else:
+        outer, inner = L2 + L3, abs(L2 - L3)
+        a, b = L4 * math.cos(pitch), L4 * math.sin(pitch)
+    if inner < 0.0:
+        inner = 0.0
     best = math.inf
-    for side in (1.0, -1.0):
-        if pitch is None:
-            d = math.hypot(side * rho - L1, z)
-            inner = max(0.0, 2.0 * max(L2, L3, L4) - (L2 + L3 + L4))
-            outer = L2 + L3 + L4
-        else:
-            d = math.hypot(side * rho - L1 - L4 * math.cos(pitch), z - L4 * math.sin(pitch))
-            inner, outer = abs(L2 - L3), L2 + L3
-        best = min(best, max(d - outer, inner - d))
+    for radial in (rho - L1 - a, -rho - L1 - a):  # the front side, then the turned one
+        d = math.hypot(radial, z - b)
+        gap = d - outer if d - outer > inner - d else inner - d
+        if gap < best:
+            best = gap
         if best <= 0.0:
             break  # inside on this side: the target is reachable
     return best
@@ -353,7 +358,8 @@ def ik_numeric(
     else:
         home = model.named_poses.get("home")
         start = list(home) if home else [(a + b) / 2 for a, b in zip(lo, hi, strict=True)]
-        start[0] = min(max(math.atan2(y, x), lo[0]), hi[0])
+        yaw = math.atan2(y, x)  # (clamped by comparisons: min/max calls cost ~0.15 us)
+        start[0] = lo[0] if yaw < lo[0] else hi[0] if yaw > hi[0] else yaw
     total, searches = 0, 1
     if not restart:
         q, err, residual, total, converged = _dls(model, (x, y, z), phi, start, lo, hi,
