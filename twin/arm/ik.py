@@ -20,7 +20,7 @@ critical pitches where a joint is at a limit or the wrist at full stretch or fol
 two-link solution, so a few dozen pitches decide every pitch. No random restarts, no
 sampling, no long refusals.
 
-Long (~600 lines) for a reason: the closed form's branches, its batch over targets and over
+Long (~530 lines) for a reason: the closed form's branches, its batch over targets and over
 pitches, and the numeric solver's aimed restarts share the branch bookkeeping and the limit
 checks.
 """
@@ -316,9 +316,9 @@ FIRST_SEARCH = 10
 #: targets that converge within it, none leaves more than 0.8 after its second step, and
 #: of 200 that no configuration within the limits reaches, all do by their fourth
 STALL = 0.8
-#: before a scan, the closed form is tried at q0's pitch plus these (rad), nearest first
+#: after the pitch the search ended at, the closed form is tried at q0's pitch and then at q0's
+#: plus these (rad), nearest first: the leading pitches of the scan
 PITCH_STEPS = tuple(math.radians(sign * k * 30) for k in range(1, 7) for sign in (1, -1))[:-1]
-_STEPS = np.array(PITCH_STEPS)
 
 
 def ik_numeric(
@@ -339,11 +339,11 @@ def ik_numeric(
     form lists every solution: none within the limits is a refusal at once). Without, a
     search from q0 that does not converge within FIRST_SEARCH iterations is restarted, with
     max_iterations, from a closed-form solution within the limits: at the pitch it ended at or
-    q0's, else the one nearest q0 over a scan of the tool pitch (every degree and the critical
-    pitches, which prove a refusal: `_nearest_at_any_pitch`). restart=False: the one search from q0
-    only, with max_iterations (a local solution or none). Raises Unreachable for a target
-    outside the workspace; one inside it that no configuration within the limits reaches
-    is a result with success False saying so.
+    q0's, else the one nearest q0 over a scan of the tool pitch (the critical pitches and one
+    between each two, which prove a refusal: `_nearest_at_any_pitch`). restart=False: the one
+    search from q0 only, with max_iterations (a local solution or none). Raises Unreachable
+    for a target outside the workspace; one inside it that no configuration within the
+    limits reaches is a result with success False saying so.
     """
     x, y, z = check_point(position)
     phi = _pitch(pitch) if pitch is not None else None
