@@ -12,6 +12,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 #: the pure maths: numpy, ruckig, the standard library and each other only
 MATHS = {"twin.arm", "twin.arm.model", "twin.arm.kinematics", "twin.arm.ik", "twin.arm.pitches",
+         "twin.arm._scalar",  # (C: the CPython and numpy C APIs and libm only)
          "twin.arm.timing",
          "twin.arm.trajectory", "twin.arm.line"}
 

@@ -12,22 +12,22 @@ filtered by the joint limits and sorted by distance from a given configuration.
 Numeric. The seed's Newton-Raphson q <- q + J^-1 e, made robust: Levenberg-Marquardt damping
 lambda = |e|^2 + a singularity term (Sugihara 2011, Nakamura-Hanafusa 1986), step halving when
 the error grows, joints clamped to their limits. Works on position only (3 tasks, 4 joints:
-minimum-norm steps) or position + pitch. Scalar float maths: the systems are 3x3 or 4x4,
-where numpy's call overhead would dominate. A search that does not converge (or stalls on a
-limit) restarts from the closed form, which also proves at once when no configuration
-within the limits reaches the target: the verdict at a tool pitch changes only at the
-critical pitches where a joint is at a limit or the wrist at full stretch or fold, each a
-two-link solution, so a few dozen pitches decide every pitch. No random restarts, no
-sampling, no long refusals.
+minimum-norm steps) or position + pitch. Scalar float maths, compiled (`_scalar.c`): the
+systems are 3x3 or 4x4, where numpy's call overhead, or CPython's per operation, would
+dominate. A search that does not converge (or stalls on a limit) restarts from the closed
+form, which also proves at once when no configuration within the limits reaches the target:
+the verdict at a tool pitch changes only at the critical pitches where a joint is at a limit
+or the wrist at full stretch or fold, each a two-link solution, so a few dozen pitches decide
+every pitch. No random restarts, no sampling, no long refusals.
 
-Long (~530 lines) for a reason: the closed form's branches, its batch over targets and over
-pitches, and the numeric solver's aimed restarts share the branch bookkeeping and the limit
-checks.
+The closed form's and the search's arithmetic is in `_scalar.c`; this module checks the
+inputs, builds the results, and holds the batch closed form and the aimed restarts.
 """
 
 from __future__ import annotations
 
 import contextlib
+import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -36,7 +36,8 @@ from typing import NamedTuple
 import numpy as np
 
 from ..errors import InvalidInput, Unreachable
-from .kinematics import JointsLike, check_batch, check_point, planar, unpack, wrap_angle
+from ._scalar import closed_form, dls
+from .kinematics import JointsLike, check_batch, check_point, unpack
 from .model import LIMIT_ROUNDING, N_JOINTS, ArmModel
 from .pitches import base_sides, critical_pitches, pitch_scan
 
@@ -78,6 +79,13 @@ class IKResult(NamedTuple):
         if not self.solutions:
             raise InvalidInput(f"no IK solution: {self.reason}")
         return self.solutions[0].joints
+
+
+#: IKSolution and IKResult from a tuple of all their fields, on the fast paths (the
+#: NamedTuples' own constructors are Python functions: 0.2 us a call, a tenth of a closed
+#: form's time)
+_solution = functools.partial(tuple.__new__, IKSolution)
+_result = functools.partial(tuple.__new__, IKResult)
 
 
 def _pitch(pitch: float) -> float:
@@ -146,68 +154,17 @@ def ik_closed_form(
     x, y, z = check_point(position)
     phi = _pitch(pitch)
     ref = unpack(model, near, check_limits=False) if near is not None else None
-    L1, L2, L3, L4 = model.lengths
-    rho = math.hypot(x, y)
-    yaw = math.atan2(y, x) if rho > 1e-12 else (ref[0] if ref is not None else 0.0)
-    cphi, sphi = math.cos(phi), math.sin(phi)
-    lo1, lo2, lo3, lo4 = model.limits.lower_floats
-    hi1, hi2, hi3, hi4 = model.limits.upper_floats
-    found: list[IKSolution] = []
-    rejected: list[str] = []
-    reachable = False
-    zw = z - L4 * sphi
-    for turned in (False, True):
-        rw = (-rho if turned else rho) - L1 - L4 * cphi
-        c3 = (rw * rw + zw * zw - L2 * L2 - L3 * L3) / (2.0 * L2 * L3)
-        if c3 > 1.0 + 1e-12 or c3 < -1.0 - 1e-12:
-            continue
-        reachable = True
-        c3 = min(1.0, max(-1.0, c3))
-        s3_abs = math.sqrt(1.0 - c3 * c3)
-        base = math.atan2(zw, rw)
-        yaw_branch = wrap_angle(yaw + math.pi) if turned else yaw
-        # (both elbows share the yaw: its cosine and sine, for the residual, once a side)
-        c1, s1 = math.cos(yaw_branch), math.sin(yaw_branch)
-        for elbow_up in (True, False):
-            # elbow above the shoulder-wrist line <=> rw * sin(q3) < 0
-            s3 = -s3_abs if (rw >= 0.0) == elbow_up else s3_abs
-            # (wrap_angle written out, the joints as locals: a call or an index per angle
-            # counts at this size)
-            q1 = yaw_branch
-            q2 = (base - math.atan2(L3 * s3, L2 + L3 * c3) + math.pi) % _TWO_PI - math.pi
-            q3 = math.atan2(s3, c3)
-            q4 = (phi - q2 - q3 + math.pi) % _TWO_PI - math.pi
-            branch = BRANCHES[2 * turned + (not elbow_up)]
-            if within_limits and not (lo1 <= q1 <= hi1 and lo2 <= q2 <= hi2
-                                      and lo3 <= q3 <= hi3 and lo4 <= q4 <= hi4):
-                e = LIMIT_ROUNDING
-                if not (lo1 - e <= q1 <= hi1 + e and lo2 - e <= q2 <= hi2 + e
-                        and lo3 - e <= q3 <= hi3 + e and lo4 - e <= q4 <= hi4 + e):
-                    rejected.append(branch)
-                    continue
-                # round-off outside a limit: onto it
-                q1 = lo1 if q1 < lo1 else hi1 if q1 > hi1 else q1
-                q2 = lo2 if q2 < lo2 else hi2 if q2 > hi2 else q2
-                q3 = lo3 if q3 < lo3 else hi3 if q3 > hi3 else q3
-                q4 = lo4 if q4 < lo4 else hi4 if q4 > hi4 else q4
-            # residual: the forward kinematics of the solution, against the target
-            t2 = q2 + q3
-            t3 = t2 + q4
-            rr = L1 + L2 * math.cos(q2) + L3 * math.cos(t2) + L4 * math.cos(t3)
-            zz = L2 * math.sin(q2) + L3 * math.sin(t2) + L4 * math.sin(t3)
-            cq, sq = (c1, s1) if q1 == yaw_branch else (math.cos(q1), math.sin(q1))
-            residual = math.sqrt((rr * cq - x) ** 2 + (rr * sq - y) ** 2 + (zz - z) ** 2)
-            q = (q1, q2, q3, q4)
-            distance = math.dist(q, ref) if ref is not None else float(len(found))
-            found.append(IKSolution(np.array(q), residual, branch, distance))
+    # the four branches' arithmetic and the sort, compiled (_scalar.c)
+    reachable, kept, rejected = closed_form(
+        model.lengths, model.limits.lower_floats, model.limits.upper_floats, x, y, z,
+        math.hypot(x, y), phi, within_limits, LIMIT_ROUNDING, BRANCHES, ref)
     if not reachable:
         _raise_unreachable(model, (x, y, z), phi)
-    if not found:
+    if not kept:
         return IKResult(False, f"every solution violates the joint limits ({', '.join(rejected)})",
                         (), math.inf)
-    if ref is not None:
-        found.sort(key=lambda s: s.distance)
-    return IKResult(True, "ok", tuple(found), found[0].residual)
+    found = tuple(map(_solution, kept))
+    return _result((True, "ok", found, found[0][1], 0, 1))
 
 
 @dataclass(frozen=True)
@@ -364,7 +321,7 @@ def ik_numeric(
     if not restart:
         q, err, residual, total, converged = _dls(model, (x, y, z), phi, start, lo, hi,
                                                   tolerance, max_iterations)
-        solutions = (IKSolution(np.array(q), residual, "numeric", 0.0),) if converged else ()
+        solutions = (IKSolution(q, residual, "numeric", 0.0),) if converged else ()
         return IKResult(converged, "ok" if converged else f"no convergence from q0 (error "
                         f"{err:.3g})", solutions, residual if converged else math.inf, total)
     if phi is not None:  # the closed form lists every solution: its nearest is the seed
@@ -376,8 +333,8 @@ def ik_numeric(
                                                   tolerance, min(max_iterations, FIRST_SEARCH),
                                                   STALL)
         if converged:
-            return IKResult(True, "ok", (IKSolution(np.array(q), residual, "numeric", 0.0),),
-                            residual, total, 1)
+            return _result((True, "ok", (_solution((q, residual, "numeric", 0.0)),),
+                            residual, total, 1))
         seed, why = _nearest_at_any_pitch(model, (x, y, z), start, q[1] + q[2] + q[3])
         searches = 2
     if seed is None:
@@ -389,8 +346,8 @@ def ik_numeric(
     if not converged:  # (the closed form's solution is exact: round-off at most)
         return IKResult(False, f"no convergence from the closed form's solution (error "
                         f"{err:.3g})", (), math.inf, total, searches)
-    return IKResult(True, "ok", (IKSolution(np.array(q), residual, "numeric", 0.0),),
-                    residual, total, searches)
+    return _result((True, "ok", (_solution((q, residual, "numeric", 0.0)),), residual, total,
+                    searches))
 
 
 def _nearest_at_any_pitch(model: ArmModel, target: tuple[float, float, float],
@@ -433,97 +390,23 @@ LAMBDA_MIN = 1e-9
 
 
 def _dls(model: ArmModel, target: tuple[float, float, float], phi: float | None,
-         q: list[float], lo: Sequence[float], hi: Sequence[float], tolerance: float,
-         max_iterations: int, stall: float = math.inf) -> tuple[tuple[float, ...], float, float,
-                                                          int, bool]:
+         q: list[float], lo: tuple[float, ...], hi: tuple[float, ...], tolerance: float,
+         max_iterations: int, stall: float = math.inf) -> tuple[np.ndarray, float, float, int,
+                                                          bool]:
     """One damped least squares search from q; with `stall`, given up from its third step on
     when a step leaves more than `stall` of the error (|e| ratio): stuck on a limit.
 
-    Returns (q, |e| of the whole task, |e| of the position alone in m, iterations, converged).
+    Returns (q (4,) rad, |e| of the whole task, |e| of the position alone in m, iterations,
+    converged).
 
     The step is dq = J^T (J J^T + lambda I)^-1 e, computed in the frame turned by q1 about
     z: there the tangential row of J is (r, 0, 0, 0) and decouples from the radial, height
     and pitch rows, leaving a 2x2 (position) or 3x3 (position + pitch) system over q2..q4.
+    Damping lambda = MU |e|^2 + LAMBDA_MIN. Active set: a joint on a limit that the step
+    pushes outwards is held (j1) or taken out of the system (j2..j4, solved again without
+    it); the step is halved up to 4 times until the error falls, each trial clamped to the
+    limits; a step that never does ends the search (stuck). Compiled (`_scalar.dls`): the
+    same expressions, in the same order, as this loop written in Python.
     """
-    x, y, z = target
-    lo1, lo2, lo3, lo4 = lo
-    hi1, hi2, hi3, hi4 = hi
-    tol2 = tolerance * tolerance
-    cos, sin = math.cos, math.sin
-
-    def evaluate(q1: float, q2: float, q3: float, q4: float) -> tuple[float, ...]:
-        """Task error, its squared norm, r, cos/sin q1 and the planar partials at q."""
-        r, height, a2, a3, a4, b2, b3, b4 = planar(model, q2, q3, q4)
-        c1, s1 = cos(q1), sin(q1)
-        ex, ey, ez = x - r * c1, y - r * s1, z - height
-        ep = 0.0 if phi is None else (phi - q2 - q3 - q4 + math.pi) % _TWO_PI - math.pi
-        err2 = ex * ex + ey * ey + ez * ez + ep * ep
-        return ex, ey, ez, ep, err2, r, c1, s1, a2, a3, a4, b2, b3, b4
-
-    q1, q2, q3, q4 = q
-    state = evaluate(q1, q2, q3, q4)
-    stall2, last2 = stall * stall, math.inf
-    for iteration in range(max_iterations + 1):
-        ex, ey, ez, ep, err2, r, c1, s1, a2, a3, a4, b2, b3, b4 = state
-        if err2 < tol2:
-            return (q1, q2, q3, q4), math.sqrt(err2), math.sqrt(err2 - ep * ep), iteration, True
-        if iteration == max_iterations or (iteration >= 2 and err2 > stall2 * last2):
-            break
-        last2 = err2
-        er, et = c1 * ex + s1 * ey, c1 * ey - s1 * ex
-        # a_k = dr/dq_k (radial row), b_k = dz/dq_k (height row)
-        lam = MU * err2 + LAMBDA_MIN
-        d1 = r * et / (r * r + lam)
-        if (q1 <= lo1 and d1 < 0) or (q1 >= hi1 and d1 > 0):
-            d1 = 0.0  # at its limit and pushed outwards: held
-        # active set: a pitch joint on a limit that the step pushes outwards is taken out of
-        # the system (f_k = 0) and the others solve the task without it, in a second pass
-        f2 = f3 = f4 = 1.0
-        A2, A3, A4, B2, B3, B4 = a2, a3, a4, b2, b3, b4
-        on_limit = (q2 <= lo2 or q2 >= hi2 or q3 <= lo3 or q3 >= hi3
-                    or q4 <= lo4 or q4 >= hi4)
-        for _ in range(2):
-            Aaa = A2 * A2 + A3 * A3 + A4 * A4 + lam
-            Abb = B2 * B2 + B3 * B3 + B4 * B4 + lam
-            Aab = A2 * B2 + A3 * B3 + A4 * B4
-            if phi is None:
-                det = Aaa * Abb - Aab * Aab
-                ya, yb = (Abb * er - Aab * ez) / det, (Aaa * ez - Aab * er) / det
-                d2, d3, d4 = A2 * ya + B2 * yb, A3 * ya + B3 * yb, A4 * ya + B4 * yb
-            else:  # symmetric 3x3 [[Aaa, Aab, Aac], [Aab, Abb, Abc], [Aac, Abc, Acc]]
-                Aac, Abc, Acc = A2 + A3 + A4, B2 + B3 + B4, f2 + f3 + f4 + lam
-                m11, m12 = Abb * Acc - Abc * Abc, Aab * Acc - Abc * Aac
-                m13, m22 = Aab * Abc - Abb * Aac, Aaa * Acc - Aac * Aac
-                m23, m33 = Aaa * Abc - Aab * Aac, Aaa * Abb - Aab * Aab
-                det = Aaa * m11 - Aab * m12 + Aac * m13
-                ya = (m11 * er - m12 * ez + m13 * ep) / det
-                yb = (-m12 * er + m22 * ez - m23 * ep) / det
-                yc = (m13 * er - m23 * ez + m33 * ep) / det
-                d2 = A2 * ya + B2 * yb + yc * f2
-                d3 = A3 * ya + B3 * yb + yc * f3
-                d4 = A4 * ya + B4 * yb + yc * f4
-            if not on_limit:
-                break
-            g2 = 0.0 if (q2 <= lo2 and d2 < 0) or (q2 >= hi2 and d2 > 0) else f2
-            g3 = 0.0 if (q3 <= lo3 and d3 < 0) or (q3 >= hi3 and d3 > 0) else f3
-            g4 = 0.0 if (q4 <= lo4 and d4 < 0) or (q4 >= hi4 and d4 > 0) else f4
-            if g2 == f2 and g3 == f3 and g4 == f4:
-                break
-            f2, f3, f4 = g2, g3, g4
-            A2, A3, A4, B2, B3, B4 = a2 * f2, a3 * f3, a4 * f4, b2 * f2, b3 * f3, b4 * f4
-        step = 1.0
-        for _ in range(4):  # halve the step until the error falls
-            # (clamped by comparisons: min/max calls cost ~0.4 us a trial)
-            n1, n2, n3, n4 = q1 + step * d1, q2 + step * d2, q3 + step * d3, q4 + step * d4
-            n1 = lo1 if n1 < lo1 else hi1 if n1 > hi1 else n1
-            n2 = lo2 if n2 < lo2 else hi2 if n2 > hi2 else n2
-            n3 = lo3 if n3 < lo3 else hi3 if n3 > hi3 else n3
-            n4 = lo4 if n4 < lo4 else hi4 if n4 > hi4 else n4
-            trial = evaluate(n1, n2, n3, n4)
-            if trial[4] < err2:
-                break
-            step *= 0.5
-        else:
-            return (q1, q2, q3, q4), math.sqrt(err2), math.inf, iteration, False  # stuck
-        q1, q2, q3, q4, state = n1, n2, n3, n4, trial
-    return (q1, q2, q3, q4), math.sqrt(state[4]), math.inf, iteration, False
+    return dls(model.lengths, lo, hi, target, phi, q, tolerance, max_iterations, stall, MU,
+               LAMBDA_MIN)

@@ -11,24 +11,28 @@ with theta2 = q2, theta3 = q2 + q3, theta4 = q2 + q3 + q4 (= the tool pitch phi)
     x = r cos(q1),  y = r sin(q1)
 
 which is the seed's X, Y, Z expression simplified (tests check it against a transcription).
-Single-configuration functions use `math` on Python floats (a few hundred ns); the `*_batch`
-functions take (N, 4) arrays.
+Single-configuration functions check their inputs in Python and leave the chain's arithmetic
+to `_scalar` (twin/arm/_scalar.c, the same expressions compiled: in CPython each float
+operation costs more than the whole chain in C); the `*_batch` functions take (N, 4) arrays,
+in numpy, and share no code with it.
 
-Long (~450 lines) for a reason: FK, the Jacobians, singularities and the velocity
-kinematics, single and batch, share the planar-chain helpers above; apart, each would
-re-derive them.
+Long (~470 lines) for a reason: FK, the Jacobians, singularities and the velocity
+kinematics, single and batch, share the input checks and the batch's planar-chain helpers;
+apart, each would re-derive them.
 """
 
 from __future__ import annotations
 
 import math
-import struct
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
 from ..errors import InvalidInput
+from ._scalar import jacobian as jacobian_of
+from ._scalar import planar
+from ._scalar import tool_point as point_of
 from .model import MAX_ABS_M, MAX_ABS_RAD, N_JOINTS, ArmModel
 
 JointsLike = Sequence[float] | np.ndarray
@@ -68,30 +72,10 @@ def wrap_angle(angle: float) -> float:
     return (angle + math.pi) % (2.0 * math.pi) - math.pi
 
 
-def planar(model: ArmModel, q2: float, q3: float, q4: float) -> tuple[float, ...]:
-    """r, z of the tool point in the arm's plane (m) and the partial derivatives
-    dr/dq2..4, dz/dq2..4 (m/rad): the chain's sum, once for the scalar paths."""
-    t3 = q2 + q3
-    t4 = t3 + q4
-    c2, s2, c3, s3, c4, s4 = (math.cos(q2), math.sin(q2), math.cos(t3), math.sin(t3),
-                              math.cos(t4), math.sin(t4))
-    L1, L2, L3, L4 = model.lengths
-    rz4, zz4 = L4 * c4, L4 * s4
-    rz3, zz3 = L3 * c3 + rz4, L3 * s3 + zz4
-    rz2, zz2 = L2 * c2 + rz3, L2 * s2 + zz3
-    # r = L1 + rz2, z = zz2; dr/dq_k = -zz_k, dz/dq_k = rz_k
-    return L1 + rz2, zz2, -zz2, -zz3, -zz4, rz2, rz3, rz4
-
-
 def tool_point(model: ArmModel, q: JointsLike, check_limits: bool = True) -> np.ndarray:
     """p_base_tool (3,), m: the suction cup's face in the base frame."""
     q1, q2, q3, q4 = unpack(model, q, check_limits)
-    L1, L2, L3, L4 = model.lengths
-    t3 = q2 + q3
-    t4 = t3 + q4
-    r = L1 + L2 * math.cos(q2) + L3 * math.cos(t3) + L4 * math.cos(t4)
-    z = L2 * math.sin(q2) + L3 * math.sin(t3) + L4 * math.sin(t4)
-    return np.array((r * math.cos(q1), r * math.sin(q1), z))
+    return point_of(model.lengths, q1, q2, q3, q4)
 
 
 def tool_pitch(model: ArmModel, q: JointsLike, check_limits: bool = True) -> float:
@@ -103,7 +87,7 @@ def tool_pitch(model: ArmModel, q: JointsLike, check_limits: bool = True) -> flo
 def tool_pose(model: ArmModel, q: JointsLike, check_limits: bool = True) -> np.ndarray:
     """T_base_tool (4, 4): DH frame 4 in the base frame; x_tool is the cup's approach axis."""
     q1, q2, q3, q4 = unpack(model, q, check_limits)
-    r, z = planar(model, q2, q3, q4)[:2]
+    r, z = planar(model.lengths, q2, q3, q4)[:2]
     c1, s1 = math.cos(q1), math.sin(q1)
     cp, sp = math.cos(q2 + q3 + q4), math.sin(q2 + q3 + q4)
     # R = Rz(q1) Rx(pi/2) Rz(phi): columns x_tool, y_tool, z_tool
@@ -144,18 +128,13 @@ def frames(model: ArmModel, q: JointsLike, check_limits: bool = True) -> np.ndar
 def jacobian_position(model: ArmModel, q: JointsLike, check_limits: bool = True) -> np.ndarray:
     """J_v (3, 4): d p_base_tool / d q, so that v_tool = J_v qd (m/s per rad/s)."""
     q1, q2, q3, q4 = unpack(model, q, check_limits)
-    r, _, dr2, dr3, dr4, dz2, dz3, dz4 = planar(model, q2, q3, q4)
+    r, _, dr2, dr3, dr4, dz2, dz3, dz4 = planar(model.lengths, q2, q3, q4)
     c1, s1 = math.cos(q1), math.sin(q1)
     return np.array((
         (-s1 * r, c1 * dr2, c1 * dr3, c1 * dr4),
         (c1 * r, s1 * dr2, s1 * dr3, s1 * dr4),
         (0.0, dz2, dz3, dz4),
     ))
-
-
-#: the 6 x 4 Jacobian's 24 float64s, row by row, and its shape and type
-_JACOBIAN = struct.Struct("=24d")
-_JACOBIAN_SHAPE, _FLOAT = (6, N_JOINTS), np.dtype(float)
 
 
 def jacobian(model: ArmModel, q: JointsLike, check_limits: bool = True) -> np.ndarray:
@@ -165,17 +144,7 @@ def jacobian(model: ArmModel, q: JointsLike, check_limits: bool = True) -> np.nd
     z0 = (0, 0, 1) for j1 and z1 = (sin q1, -cos q1, 0) for the pitch joints.
     """
     q1, q2, q3, q4 = unpack(model, q, check_limits)
-    r, _, dr2, dr3, dr4, dz2, dz3, dz4 = planar(model, q2, q3, q4)
-    c1, s1 = math.cos(q1), math.sin(q1)
-    # one buffer packed from Python floats, wrapped as 6 x 4 by the array's constructor (the
-    # call overheads are the cost here: 0.13 us under np.frombuffer and a reshape)
-    return np.ndarray(_JACOBIAN_SHAPE, _FLOAT, bytearray(_JACOBIAN.pack(
-        -s1 * r, c1 * dr2, c1 * dr3, c1 * dr4,
-        c1 * r, s1 * dr2, s1 * dr3, s1 * dr4,
-        0.0, dz2, dz3, dz4,
-        0.0, s1, s1, s1,
-        0.0, -c1, -c1, -c1,
-        1.0, 0.0, 0.0, 0.0)))
+    return jacobian_of(model.lengths, q1, q2, q3, q4)
 
 
 def jacobian_task(model: ArmModel, q: JointsLike, check_limits: bool = True) -> np.ndarray:
@@ -214,7 +183,7 @@ def manipulability(model: ArmModel, q: JointsLike, check_limits: bool = True) ->
 def singularity(model: ArmModel, q: JointsLike, check_limits: bool = True) -> Singularity:
     """The Singularity report for configuration q (rad)."""
     _, q2, q3, q4 = unpack(model, q, check_limits)
-    r = planar(model, q2, q3, q4)[0]
+    r = planar(model.lengths, q2, q3, q4)[0]
     reasons = []
     if abs(math.sin(q3)) < ELBOW_SINGULAR:
         reasons.append("arm stretched" if math.cos(q3) > 0 else "arm folded")

@@ -1,0 +1,404 @@
+/* The arm's single-configuration kinematics, compiled: the planar chain with its partials,
+ * the tool point, the 6 x 4 Jacobian, the closed-form IK's four branches and the numeric IK's
+ * damped least squares search. kinematics.py and ik.py check the inputs and build the
+ * results; this file is only the arithmetic that CPython's per-operation cost made the
+ * scalar paths' whole time (a 5 us closed form is ~150 float operations).
+ *
+ * Every expression is Python's own, in Python's order: IEEE doubles, libm's cos, sin, atan2
+ * and sqrt (what the math module calls), `%` as Python's float remainder, and no fused
+ * multiply-add (built with -ffp-contract=off). So the results are bit for bit those of the
+ * same maths written in Python (tests/test_scalar.py checks them against numpy's batch
+ * functions and finite differences, which share no code with this file).
+ *
+ * Lengths L1..L4 (m) come as the model's 4-tuple of floats, limits as 4-tuples (rad), joints
+ * and points as floats (rad, m). Frames: the base frame; the planar chain is in the arm's
+ * vertical plane (r from the j1 axis, z up), turned by q1 about z.
+ */
+#define PY_SSIZE_T_CLEAN
+#include <Python.h>
+#include <math.h>
+#define NPY_NO_DEPRECATED_API NPY_1_7_API_VERSION
+#include <numpy/arrayobject.h>
+
+static const double PI = 3.141592653589793;  /* math.pi */
+static const double TWO_PI = 6.283185307179586;  /* 2.0 * math.pi */
+
+/* Python's float `a % b` for b > 0 (Objects/floatobject.c, float_rem) */
+static double py_mod(double a, double b) {
+    double m = fmod(a, b);
+    if (m != 0.0) {
+        if ((b < 0.0) != (m < 0.0)) m += b;
+    } else {
+        m = copysign(0.0, b);
+    }
+    return m;
+}
+
+/* kinematics.wrap_angle: into [-pi, pi) */
+static double wrap(double angle) { return py_mod(angle + PI, TWO_PI) - PI; }
+
+/* A 4-tuple of floats (the model's lengths or limits) into v; 0 with an exception set if not */
+static int four(PyObject *tuple, double v[4]) {
+    if (!PyTuple_CheckExact(tuple) || PyTuple_GET_SIZE(tuple) != 4) {
+        PyErr_SetString(PyExc_TypeError, "expected a tuple of 4 floats");
+        return 0;
+    }
+    for (int k = 0; k < 4; k++) {
+        v[k] = PyFloat_AsDouble(PyTuple_GET_ITEM(tuple, k));
+        if (v[k] == -1.0 && PyErr_Occurred()) return 0;
+    }
+    return 1;
+}
+
+/* doubles from args[first..first+count) into v; 0 with an exception set if one is not a number */
+static int floats(PyObject *const *args, Py_ssize_t first, Py_ssize_t count, double *v) {
+    for (Py_ssize_t k = 0; k < count; k++) {
+        v[k] = PyFloat_AsDouble(args[first + k]);
+        if (v[k] == -1.0 && PyErr_Occurred()) return 0;
+    }
+    return 1;
+}
+
+/* n doubles from a list or tuple into v; 0 with an exception set if it is not one of n numbers */
+static int sequence(PyObject *seq, Py_ssize_t n, double *v) {
+    if (!(PyList_CheckExact(seq) || PyTuple_CheckExact(seq)) || PySequence_Fast_GET_SIZE(seq) != n) {
+        PyErr_Format(PyExc_TypeError, "expected a list or tuple of %zd floats", n);
+        return 0;
+    }
+    for (Py_ssize_t k = 0; k < n; k++) {
+        v[k] = PyFloat_AsDouble(PySequence_Fast_GET_ITEM(seq, k));
+        if (v[k] == -1.0 && PyErr_Occurred()) return 0;
+    }
+    return 1;
+}
+
+static int arity(const char *name, Py_ssize_t got, Py_ssize_t want) {
+    if (got == want) return 1;
+    PyErr_Format(PyExc_TypeError, "%s takes %zd arguments (%zd given)", name, want, got);
+    return 0;
+}
+
+/* The planar chain at q2..q4: r, z (m) and dr/dq2..4, dz/dq2..4 (m/rad) into out[8] */
+static void chain(const double L[4], double q2, double q3, double q4, double out[8]) {
+    double t3 = q2 + q3;
+    double t4 = t3 + q4;
+    double c2 = cos(q2), s2 = sin(q2), c3 = cos(t3), s3 = sin(t3), c4 = cos(t4), s4 = sin(t4);
+    double rz4 = L[3] * c4, zz4 = L[3] * s4;
+    double rz3 = L[2] * c3 + rz4, zz3 = L[2] * s3 + zz4;
+    double rz2 = L[1] * c2 + rz3, zz2 = L[1] * s2 + zz3;
+    /* r = L1 + rz2, z = zz2; dr/dq_k = -zz_k, dz/dq_k = rz_k */
+    out[0] = L[0] + rz2; out[1] = zz2;
+    out[2] = -zz2; out[3] = -zz3; out[4] = -zz4;
+    out[5] = rz2; out[6] = rz3; out[7] = rz4;
+}
+
+/* A new float64 array of the given shape holding v (row by row) */
+static PyObject *array_of(const double *v, int ndim, npy_intp *shape) {
+    PyObject *a = PyArray_SimpleNew(ndim, shape, NPY_DOUBLE);
+    if (a == NULL) return NULL;
+    memcpy(PyArray_DATA((PyArrayObject *)a), v, PyArray_NBYTES((PyArrayObject *)a));
+    return a;
+}
+
+static PyObject *vector_of(const double *v, npy_intp n) { return array_of(v, 1, &n); }
+
+static PyObject *tuple_of(const double *v, Py_ssize_t n) {
+    PyObject *t = PyTuple_New(n);
+    if (t == NULL) return NULL;
+    for (Py_ssize_t k = 0; k < n; k++) {
+        PyObject *f = PyFloat_FromDouble(v[k]);
+        if (f == NULL) { Py_DECREF(t); return NULL; }
+        PyTuple_SET_ITEM(t, k, f);
+    }
+    return t;
+}
+
+PyDoc_STRVAR(planar_doc, "planar(lengths, q2, q3, q4) -> (r, z, dr/dq2, dr/dq3, dr/dq4, "
+             "dz/dq2, dz/dq3, dz/dq4)\n\nThe tool point in the arm's plane (m) and its partials "
+             "(m/rad).");
+
+static PyObject *planar(PyObject *self, PyObject *const *args, Py_ssize_t n) {
+    double L[4], q[3], out[8];
+    if (!arity("planar", n, 4) || !four(args[0], L) || !floats(args, 1, 3, q)) return NULL;
+    chain(L, q[0], q[1], q[2], out);
+    return tuple_of(out, 8);
+}
+
+PyDoc_STRVAR(tool_point_doc, "tool_point(lengths, q1, q2, q3, q4) -> ndarray (3,)\n\n"
+             "p_base_tool, m.");
+
+static PyObject *tool_point(PyObject *self, PyObject *const *args, Py_ssize_t n) {
+    double L[4], q[4];
+    if (!arity("tool_point", n, 5) || !four(args[0], L) || !floats(args, 1, 4, q)) return NULL;
+    double t3 = q[1] + q[2];
+    double t4 = t3 + q[3];
+    double r = L[0] + L[1] * cos(q[1]) + L[2] * cos(t3) + L[3] * cos(t4);
+    double p[3] = {r * cos(q[0]), r * sin(q[0]), L[1] * sin(q[1]) + L[2] * sin(t3) + L[3] * sin(t4)};
+    return vector_of(p, 3);
+}
+
+PyDoc_STRVAR(jacobian_doc, "jacobian(lengths, q1, q2, q3, q4) -> ndarray (6, 4)\n\n"
+             "The geometric Jacobian in the base frame, rows v_x, v_y, v_z, w_x, w_y, w_z.");
+
+static PyObject *jacobian(PyObject *self, PyObject *const *args, Py_ssize_t n) {
+    double L[4], q[4], p[8];
+    if (!arity("jacobian", n, 5) || !four(args[0], L) || !floats(args, 1, 4, q)) return NULL;
+    chain(L, q[1], q[2], q[3], p);
+    double r = p[0], c1 = cos(q[0]), s1 = sin(q[0]);
+    /* the linear rows: the tool point's velocity; the angular rows: z0 = (0, 0, 1) for j1,
+     * z1 = (sin q1, -cos q1, 0) for the pitch joints */
+    double J[24] = {
+        -s1 * r, c1 * p[2], c1 * p[3], c1 * p[4],
+        c1 * r, s1 * p[2], s1 * p[3], s1 * p[4],
+        0.0, p[5], p[6], p[7],
+        0.0, s1, s1, s1,
+        0.0, -c1, -c1, -c1,
+        1.0, 0.0, 0.0, 0.0,
+    };
+    npy_intp shape[2] = {6, 4};
+    return array_of(J, 2, shape);
+}
+
+PyDoc_STRVAR(closed_form_doc,
+    "closed_form(lengths, lower, upper, x, y, z, rho, phi, within_limits, rounding, names, "
+    "near) -> (reachable, solutions, rejected)\n\n"
+    "The closed form's four branches (base front/turned, elbow up/down, in the order of the "
+    "names given) for the tool point (x, y, z) m at pitch phi rad, rho = hypot(x, y). "
+    "solutions: IKSolution's fields (joints (4,) rad, residual m, name, distance rad) of each "
+    "branch kept: with near (4 joints, rad), the joint distance from it, nearest first (ties "
+    "in branch order), and near's yaw for a target on the j1 axis (rho <= 1e-12); with None, "
+    "the solution's place in branch order (0.0, 1.0, ...) and yaw 0. With within_limits, a "
+    "branch outside the limits by more than rounding rad is rejected (its name in rejected), "
+    "one within rounding is clamped onto them. reachable: some branch reaches the target, "
+    "limits aside.");
+
+static PyObject *closed_form(PyObject *self, PyObject *const *args, Py_ssize_t n) {
+    double L[4], lo[4], hi[4], v[5], e, near[4], distances[4];
+    if (!arity("closed_form", n, 12) || !four(args[0], L) || !four(args[1], lo)
+        || !four(args[2], hi) || !floats(args, 3, 5, v) || !floats(args, 9, 1, &e)) return NULL;
+    int within_limits = PyObject_IsTrue(args[8]);
+    if (within_limits < 0) return NULL;
+    PyObject *names = args[10];
+    if (!PyTuple_CheckExact(names) || PyTuple_GET_SIZE(names) != 4) {
+        PyErr_SetString(PyExc_TypeError, "names must be a tuple of the 4 branches' names");
+        return NULL;
+    }
+    int sort = args[11] != Py_None;
+    if (sort && !four(args[11], near)) return NULL;
+    double x = v[0], y = v[1], z = v[2], rho = v[3], phi = v[4];
+    double yaw = rho > 1e-12 ? atan2(y, x) : sort ? near[0] : 0.0;
+    double cphi = cos(phi), sphi = sin(phi);
+    double L1 = L[0], L2 = L[1], L3 = L[2], L4 = L[3];
+    PyObject *found = PyList_New(0), *rejected = PyList_New(0);
+    if (found == NULL || rejected == NULL) goto fail;
+    int reachable = 0;
+    double zw = z - L4 * sphi;
+    for (int turned = 0; turned < 2; turned++) {
+        double rw = (turned ? -rho : rho) - L1 - L4 * cphi;
+        double c3 = (rw * rw + zw * zw - L2 * L2 - L3 * L3) / (2.0 * L2 * L3);
+        if (c3 > 1.0 + 1e-12 || c3 < -1.0 - 1e-12) continue;
+        reachable = 1;
+        c3 = -1.0 < c3 ? c3 : -1.0;  /* min(1.0, max(-1.0, c3)) */
+        c3 = c3 < 1.0 ? c3 : 1.0;
+        double s3_abs = sqrt(1.0 - c3 * c3);
+        double base = atan2(zw, rw);
+        double yaw_branch = turned ? wrap(yaw + PI) : yaw;
+        double c1 = cos(yaw_branch), s1 = sin(yaw_branch);
+        for (int down = 0; down < 2; down++) {
+            /* elbow above the shoulder-wrist line <=> rw * sin(q3) < 0 */
+            double s3 = ((rw >= 0.0) == !down) ? -s3_abs : s3_abs;
+            double q1 = yaw_branch;
+            double q2 = py_mod(base - atan2(L3 * s3, L2 + L3 * c3) + PI, TWO_PI) - PI;
+            double q3 = atan2(s3, c3);
+            double q4 = py_mod(phi - q2 - q3 + PI, TWO_PI) - PI;
+            PyObject *name = PyTuple_GET_ITEM(names, 2 * turned + down);
+            if (within_limits && !(lo[0] <= q1 && q1 <= hi[0] && lo[1] <= q2 && q2 <= hi[1]
+                                   && lo[2] <= q3 && q3 <= hi[2] && lo[3] <= q4 && q4 <= hi[3])) {
+                if (!(lo[0] - e <= q1 && q1 <= hi[0] + e && lo[1] - e <= q2 && q2 <= hi[1] + e
+                      && lo[2] - e <= q3 && q3 <= hi[2] + e && lo[3] - e <= q4 && q4 <= hi[3] + e)) {
+                    if (PyList_Append(rejected, name) < 0) goto fail;
+                    continue;
+                }
+                /* round-off outside a limit: onto it */
+                q1 = q1 < lo[0] ? lo[0] : q1 > hi[0] ? hi[0] : q1;
+                q2 = q2 < lo[1] ? lo[1] : q2 > hi[1] ? hi[1] : q2;
+                q3 = q3 < lo[2] ? lo[2] : q3 > hi[2] ? hi[2] : q3;
+                q4 = q4 < lo[3] ? lo[3] : q4 > hi[3] ? hi[3] : q4;
+            }
+            /* residual: the forward kinematics of the solution, against the target */
+            double t2 = q2 + q3;
+            double t3 = t2 + q4;
+            double rr = L1 + L2 * cos(q2) + L3 * cos(t2) + L4 * cos(t3);
+            double zz = L2 * sin(q2) + L3 * sin(t2) + L4 * sin(t3);
+            double cq = c1, sq = s1;
+            if (q1 != yaw_branch) { cq = cos(q1); sq = sin(q1); }
+            double dx = rr * cq - x, dy = rr * sq - y, dz = zz - z;
+            double qv[4] = {q1, q2, q3, q4};
+            Py_ssize_t count = PyList_GET_SIZE(found), at = count;
+            double distance = (double)count;
+            if (sort) {
+                double d1 = q1 - near[0], d2 = q2 - near[1], d3 = q3 - near[2], d4 = q4 - near[3];
+                distance = sqrt(d1 * d1 + d2 * d2 + d3 * d3 + d4 * d4);
+                while (at > 0 && distances[at - 1] > distance) {  /* (stable: after equals) */
+                    distances[at] = distances[at - 1];
+                    at--;
+                }
+                distances[at] = distance;
+            }
+            PyObject *joints = vector_of(qv, 4);
+            PyObject *item = joints == NULL ? NULL
+                : Py_BuildValue("(NdOd)", joints, sqrt(dx * dx + dy * dy + dz * dz), name,
+                                distance);
+            if (item == NULL) goto fail;
+            if (PyList_Insert(found, at, item) < 0) {
+                Py_DECREF(item);
+                goto fail;
+            }
+            Py_DECREF(item);
+        }
+    }
+    return Py_BuildValue("(ONN)", reachable ? Py_True : Py_False, found, rejected);
+fail:
+    Py_XDECREF(found);
+    Py_XDECREF(rejected);
+    return NULL;
+}
+
+/* The numeric search's state at q: the task error, its squared norm, r, cos/sin q1 and the
+ * planar partials */
+typedef struct {
+    double ex, ey, ez, ep, err2, r, c1, s1, a2, a3, a4, b2, b3, b4;
+} State;
+
+static void evaluate(const double L[4], const double target[3], int has_pitch, double phi,
+                     double q1, double q2, double q3, double q4, State *s) {
+    double p[8];
+    chain(L, q2, q3, q4, p);
+    s->r = p[0];
+    s->a2 = p[2]; s->a3 = p[3]; s->a4 = p[4];
+    s->b2 = p[5]; s->b3 = p[6]; s->b4 = p[7];
+    s->c1 = cos(q1); s->s1 = sin(q1);
+    s->ex = target[0] - s->r * s->c1;
+    s->ey = target[1] - s->r * s->s1;
+    s->ez = target[2] - p[1];
+    s->ep = has_pitch ? py_mod(phi - q2 - q3 - q4 + PI, TWO_PI) - PI : 0.0;
+    s->err2 = s->ex * s->ex + s->ey * s->ey + s->ez * s->ez + s->ep * s->ep;
+}
+
+/* dls's result: (q as an array, error, residual, iterations, converged) */
+static PyObject *found(double q1, double q2, double q3, double q4, double error, double residual,
+                       long iterations, int converged) {
+    double q[4] = {q1, q2, q3, q4};
+    PyObject *joints = vector_of(q, 4);
+    if (joints == NULL) return NULL;
+    return Py_BuildValue("(NddlO)", joints, error, residual, iterations,
+                         converged ? Py_True : Py_False);
+}
+
+PyDoc_STRVAR(dls_doc,
+    "dls(lengths, lower, upper, target, phi, q, tolerance, max_iterations, stall, mu, "
+    "lambda_min) -> (q (4,) array, error, residual, iterations, converged)\n\n"
+    "ik._dls's search from q (its docstring says what it does); phi None: position only.");
+
+static PyObject *dls(PyObject *self, PyObject *const *args, Py_ssize_t n) {
+    double L[4], lo[4], hi[4], t[3], q[4], phi = 0.0, tail[4];
+    if (!arity("dls", n, 11) || !four(args[0], L) || !four(args[1], lo) || !four(args[2], hi)
+        || !sequence(args[3], 3, t) || !sequence(args[5], 4, q) || !floats(args, 6, 1, tail)
+        || !floats(args, 8, 3, tail + 1)) return NULL;
+    int has_pitch = args[4] != Py_None;
+    if (has_pitch && !floats(args, 4, 1, &phi)) return NULL;
+    long max_iterations = PyLong_AsLong(args[7]);
+    if (max_iterations == -1 && PyErr_Occurred()) return NULL;
+    double tol2 = tail[0] * tail[0], stall = tail[1], mu = tail[2], lambda_min = tail[3];
+    double q1 = q[0], q2 = q[1], q3 = q[2], q4 = q[3];
+    State s, trial;
+    evaluate(L, t, has_pitch, phi, q1, q2, q3, q4, &s);
+    double stall2 = stall * stall, last2 = INFINITY;
+    long iteration;  /* (the loop ends by a return or a break at max_iterations at the latest) */
+    for (iteration = 0; iteration <= max_iterations; iteration++) {
+        if (s.err2 < tol2) {
+            return found(q1, q2, q3, q4, sqrt(s.err2), sqrt(s.err2 - s.ep * s.ep), iteration, 1);
+        }
+        if (iteration == max_iterations || (iteration >= 2 && s.err2 > stall2 * last2)) break;
+        last2 = s.err2;
+        double er = s.c1 * s.ex + s.s1 * s.ey, et = s.c1 * s.ey - s.s1 * s.ex;
+        /* a_k = dr/dq_k (radial row), b_k = dz/dq_k (height row) */
+        double lam = mu * s.err2 + lambda_min;
+        double r = s.r;
+        double d1 = r * et / (r * r + lam);
+        if ((q1 <= lo[0] && d1 < 0) || (q1 >= hi[0] && d1 > 0)) d1 = 0.0;  /* held */
+        /* active set: a pitch joint on a limit that the step pushes outwards is taken out of
+         * the system (f_k = 0) and the others solve the task without it, in a second pass */
+        double f2 = 1.0, f3 = 1.0, f4 = 1.0;
+        double A2 = s.a2, A3 = s.a3, A4 = s.a4, B2 = s.b2, B3 = s.b3, B4 = s.b4;
+        int on_limit = q2 <= lo[1] || q2 >= hi[1] || q3 <= lo[2] || q3 >= hi[2]
+                       || q4 <= lo[3] || q4 >= hi[3];
+        double d2 = 0.0, d3 = 0.0, d4 = 0.0;
+        for (int pass = 0; pass < 2; pass++) {
+            double Aaa = A2 * A2 + A3 * A3 + A4 * A4 + lam;
+            double Abb = B2 * B2 + B3 * B3 + B4 * B4 + lam;
+            double Aab = A2 * B2 + A3 * B3 + A4 * B4;
+            if (!has_pitch) {
+                double det = Aaa * Abb - Aab * Aab;
+                double ya = (Abb * er - Aab * s.ez) / det, yb = (Aaa * s.ez - Aab * er) / det;
+                d2 = A2 * ya + B2 * yb; d3 = A3 * ya + B3 * yb; d4 = A4 * ya + B4 * yb;
+            } else {  /* symmetric 3x3 [[Aaa, Aab, Aac], [Aab, Abb, Abc], [Aac, Abc, Acc]] */
+                double Aac = A2 + A3 + A4, Abc = B2 + B3 + B4, Acc = f2 + f3 + f4 + lam;
+                double m11 = Abb * Acc - Abc * Abc, m12 = Aab * Acc - Abc * Aac;
+                double m13 = Aab * Abc - Abb * Aac, m22 = Aaa * Acc - Aac * Aac;
+                double m23 = Aaa * Abc - Aab * Aac, m33 = Aaa * Abb - Aab * Aab;
+                double det = Aaa * m11 - Aab * m12 + Aac * m13;
+                double ya = (m11 * er - m12 * s.ez + m13 * s.ep) / det;
+                double yb = (-m12 * er + m22 * s.ez - m23 * s.ep) / det;
+                double yc = (m13 * er - m23 * s.ez + m33 * s.ep) / det;
+                d2 = A2 * ya + B2 * yb + yc * f2;
+                d3 = A3 * ya + B3 * yb + yc * f3;
+                d4 = A4 * ya + B4 * yb + yc * f4;
+            }
+            if (!on_limit) break;
+            double g2 = (q2 <= lo[1] && d2 < 0) || (q2 >= hi[1] && d2 > 0) ? 0.0 : f2;
+            double g3 = (q3 <= lo[2] && d3 < 0) || (q3 >= hi[2] && d3 > 0) ? 0.0 : f3;
+            double g4 = (q4 <= lo[3] && d4 < 0) || (q4 >= hi[3] && d4 > 0) ? 0.0 : f4;
+            if (g2 == f2 && g3 == f3 && g4 == f4) break;
+            f2 = g2; f3 = g3; f4 = g4;
+            A2 = s.a2 * f2; A3 = s.a3 * f3; A4 = s.a4 * f4;
+            B2 = s.b2 * f2; B3 = s.b3 * f3; B4 = s.b4 * f4;
+        }
+        double step = 1.0, n1 = q1, n2 = q2, n3 = q3, n4 = q4;
+        int fell = 0;
+        for (int halving = 0; halving < 4; halving++) {  /* halve the step until the error falls */
+            n1 = q1 + step * d1; n2 = q2 + step * d2; n3 = q3 + step * d3; n4 = q4 + step * d4;
+            n1 = n1 < lo[0] ? lo[0] : n1 > hi[0] ? hi[0] : n1;
+            n2 = n2 < lo[1] ? lo[1] : n2 > hi[1] ? hi[1] : n2;
+            n3 = n3 < lo[2] ? lo[2] : n3 > hi[2] ? hi[2] : n3;
+            n4 = n4 < lo[3] ? lo[3] : n4 > hi[3] ? hi[3] : n4;
+            evaluate(L, t, has_pitch, phi, n1, n2, n3, n4, &trial);
+            if (trial.err2 < s.err2) { fell = 1; break; }
+            step *= 0.5;
+        }
+        if (!fell) {  /* stuck */
+            return found(q1, q2, q3, q4, sqrt(s.err2), INFINITY, iteration, 0);
+        }
+        q1 = n1; q2 = n2; q3 = n3; q4 = n4; s = trial;
+    }
+    return found(q1, q2, q3, q4, sqrt(s.err2), INFINITY, iteration, 0);
+}
+
+static PyMethodDef methods[] = {
+    {"planar", (PyCFunction)(void (*)(void))planar, METH_FASTCALL, planar_doc},
+    {"tool_point", (PyCFunction)(void (*)(void))tool_point, METH_FASTCALL, tool_point_doc},
+    {"jacobian", (PyCFunction)(void (*)(void))jacobian, METH_FASTCALL, jacobian_doc},
+    {"closed_form", (PyCFunction)(void (*)(void))closed_form, METH_FASTCALL, closed_form_doc},
+    {"dls", (PyCFunction)(void (*)(void))dls, METH_FASTCALL, dls_doc},
+    {NULL, NULL, 0, NULL},
+};
+
+static struct PyModuleDef module = {
+    PyModuleDef_HEAD_INIT, "_scalar",
+    "The arm's single-configuration kinematics, compiled (twin/arm/_scalar.c).", -1, methods,
+};
+
+PyMODINIT_FUNC PyInit__scalar(void) {
+    import_array();  /* numpy's C API (returns NULL with an ImportError set if it fails) */
+    return PyModule_Create(&module);
+}
