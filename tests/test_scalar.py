@@ -1,7 +1,8 @@
 """The compiled scalar kinematics (twin/arm/_scalar.c) at its boundary: its results against
 numpy's batch functions, which share no code with it; what it returns is a fresh array each
 time; bad arguments are a TypeError (never a crash); and no call, failed or not, leaks a
-reference. (The maths themselves: tests/test_kinematics.py and tests/test_ik.py.)"""
+reference. (The maths themselves: tests/test_kinematics.py, tests/test_ik.py and, for the
+critical pitches and the scan, tests/test_pitches.py against a dense grid of pitches.)"""
 
 from __future__ import annotations
 
@@ -88,6 +89,13 @@ def test_every_array_is_a_fresh_writable_float64_array(model):
              1e-9, 10, math.inf, 0.1, 1e-9)),  # a pitch that is not a number
     ("dls", ((0.1, 0.2, 0.3, 0.4), (0.0,) * 4, (1.0,) * 4, (0.3, 0.0, 0.1), None, [0.0] * 4,
              1e-9, 10.5, math.inf, 0.1, 1e-9)),  # iterations not an integer
+    ("critical", ((0.1, 0.2, 0.3, 0.4), (0.0,) * 4, (1.0,) * 4, 0.1, [0.2, 0.3, 0.4])),
+    ("scan", ((0.1, 0.2, 0.3, 0.4), (0.0,) * 4, (1.0,) * 4, 0.1, [0.0], [0.2, 0.3], [0.5],
+              [0.0] * 4, 1, 1e-9)),  # two radials for one yaw
+    ("scan", ((0.1, 0.2, 0.3, 0.4), (0.0,) * 4, (1.0,) * 4, 0.1, [0.0], [0.2], (0.5,),
+              [0.0] * 4, 1, 1e-9)),  # the pitches a tuple
+    ("scan", ((0.1, 0.2, 0.3, 0.4), (0.0,) * 4, (1.0,) * 4, 0.1, [0.0], [0.2], [0.5, None],
+              [0.0] * 4, 1, 1e-9)),
 ])
 def test_bad_arguments_are_a_type_error(call, args):
     with pytest.raises(TypeError):
@@ -112,6 +120,11 @@ def test_no_call_leaks_a_reference(model):
                     math.inf, 0.1, 1e-9)
         _scalar.dls(L, lo, hi, (0.3, 0.1, 0.2), -1.5, [0.0, 0.5, -0.5, 0.0], 1e-9, 50,
                     math.inf, 0.1, 1e-9)
+        for z in (0.2, 5.0):  # a scan with solutions, and one refused
+            radial = [0.3 - L[0], -0.3 - L[0]]
+            _scalar.scan(L, lo, hi, z, [0.0, -math.pi], radial,
+                         _scalar.critical(L, lo, hi, z, radial), [0.0, 0.5, -0.5, 0.0], 1,
+                         LIMIT_ROUNDING)
         try:  # (not pytest.raises: its traceback would hold the locals)
             _scalar.closed_form(L, lo, hi, 0.3, 0.1, 0.2, 0.3, -1.5, True, 1e-9, BRANCHES[:2],
                                 None)

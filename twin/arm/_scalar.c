@@ -1,6 +1,6 @@
 /* The arm's single-configuration kinematics, compiled: the planar chain with its partials,
- * the tool point, the 6 x 4 Jacobian, the closed-form IK's four branches and the numeric IK's
- * damped least squares search. kinematics.py and ik.py check the inputs and build the
+ * the tool point, the 6 x 4 Jacobian, the closed-form IK's four branches, the numeric IK's
+ * damped least squares search, and its restarts' critical tool pitches and scan over them. kinematics.py and ik.py check the inputs and build the
  * results; this file is only the arithmetic that CPython's per-operation cost made the
  * scalar paths' whole time (a 5 us closed form is ~150 float operations).
  *
@@ -384,18 +384,238 @@ static PyObject *dls(PyObject *self, PyObject *const *args, Py_ssize_t n) {
     return found(q1, q2, q3, q4, sqrt(s.err2), INFINITY, iteration, 0);
 }
 
+/* Appends to out[*n] the far link's absolute angles (rad) of a planar two-link chain (link
+ * lengths near, far, m) reaching the point at squared distance d2 (m^2) and `angle` (rad)
+ * from its base, both elbows; nothing when the point is out of its reach (pitches._two_link) */
+static void two_link(double d2, double angle, double near, double far, double *out, int *n) {
+    if (near * far == 0.0) {  /* one link of no length: the point at the other's length */
+        if (fabs(sqrt(d2) - near - far) <= 1e-12) out[(*n)++] = angle;
+        return;
+    }
+    double k = (d2 - near * near - far * far) / (2.0 * near * far);
+    if (!(-1.0 - 1e-12 <= k && k <= 1.0 + 1e-12)) return;
+    double elbow = acos(k > 1.0 ? 1.0 : k < -1.0 ? -1.0 : k);
+    double turn = atan2(far * sin(elbow), near + far * cos(elbow));
+    out[(*n)++] = angle - turn + elbow;
+    out[(*n)++] = angle + turn - elbow;
+}
+
+/* doubles from a list of at most max floats into v; the count, or -1 with an exception set */
+static Py_ssize_t list_of(PyObject *list, Py_ssize_t max, double *v) {
+    if (!PyList_CheckExact(list) || PyList_GET_SIZE(list) > max) {
+        PyErr_Format(PyExc_TypeError, "expected a list of at most %zd floats", max);
+        return -1;
+    }
+    Py_ssize_t n = PyList_GET_SIZE(list);
+    for (Py_ssize_t k = 0; k < n; k++) {
+        v[k] = PyFloat_AsDouble(PyList_GET_ITEM(list, k));
+        if (v[k] == -1.0 && PyErr_Occurred()) return -1;
+    }
+    return n;
+}
+
+PyDoc_STRVAR(critical_doc,
+    "critical(lengths, lower, upper, z, radial) -> list\n\n"
+    "pitches.critical_pitches (its docstring says what they are): the tool pitches (rad, in "
+    "[-pi, pi), sorted) where a pitch joint is at a limit or the wrist at full stretch or "
+    "fold, for a target at height z (m) and radial coordinates `radial` (a list of one or two "
+    "floats, m, from the shoulder), then the midpoint between each two neighbours.");
+
+static PyObject *critical(PyObject *self, PyObject *const *args, Py_ssize_t n) {
+    double L[4], lo[4], hi[4], z, radial[2], found[64];
+    if (!arity("critical", n, 5) || !four(args[0], L) || !four(args[1], lo)
+        || !four(args[2], hi) || !floats(args, 3, 1, &z)) return NULL;
+    Py_ssize_t sides = list_of(args[4], 2, radial);
+    if (sides < 0) return NULL;
+    double L2 = L[1], L3 = L[2], L4 = L[3];
+    int count = 0;
+    for (Py_ssize_t k = 0; k < sides; k++) {
+        double a = radial[k], d2 = a * a + z * z, angle = atan2(z, a);
+        two_link(d2, angle, L2 + L3, L4, found, &count);
+        two_link(d2, angle, fabs(L2 - L3), L4, found, &count);
+        for (int h = 0; h < 2; h++) {  /* q3 held: links 2 and 3 one rigid link */
+            double held = h ? hi[2] : lo[2];
+            two_link(d2, angle, hypot(L2 + L3 * cos(held), L3 * sin(held)), L4, found, &count);
+        }
+        for (int h = 0; h < 2; h++) {  /* q4 held: links 3 and 4 one, at mu to link 3 */
+            double held = h ? hi[3] : lo[3];
+            double mx = L3 + L4 * cos(held), mz = L4 * sin(held);
+            int first = count;
+            two_link(d2, angle, L2, hypot(mx, mz), found, &count);
+            double shift = held - atan2(mz, mx);
+            for (int j = first; j < count; j++) found[j] = found[j] + shift;
+        }
+        for (int h = 0; h < 2; h++) {  /* q2 held: links 3 and 4 from the elbow */
+            double held = h ? hi[1] : lo[1];
+            double vx = a - L2 * cos(held), vz = z - L2 * sin(held);
+            two_link(vx * vx + vz * vz, atan2(vz, vx), L3, L4, found, &count);
+        }
+    }
+    if (count == 0) return Py_BuildValue("[d]", 0.0);  /* nothing changes with the pitch */
+    for (int j = 0; j < count; j++) found[j] = wrap(found[j]);
+    for (int j = 1; j < count; j++) {  /* insertion sort: stable, as Python's */
+        double v = found[j];
+        int i = j;
+        while (i > 0 && found[i - 1] > v) { found[i] = found[i - 1]; i--; }
+        found[i] = v;
+    }
+    for (int j = 0; j < count; j++) {
+        double next = j + 1 < count ? found[j + 1] : found[0] + TWO_PI;
+        found[count + j] = (found[j] + next) / 2.0;
+    }
+    PyObject *list = PyList_New(2 * count);
+    if (list == NULL) return NULL;
+    for (int j = 0; j < 2 * count; j++) {
+        PyObject *f = PyFloat_FromDouble(found[j]);
+        if (f == NULL) { Py_DECREF(list); return NULL; }
+        PyList_SET_ITEM(list, j, f);
+    }
+    return list;
+}
+
+PyDoc_STRVAR(scan_doc,
+    "scan(lengths, lower, upper, z, yaws, radial, pitches, ref, preferred, rounding) -> "
+    "(joints or None, violation)\n\n"
+    "pitches.pitch_scan (its docstring says what it returns): every closed-form branch at "
+    "each tool pitch (a list, rad) on the base sides given by their yaws and "
+    "radial coordinates (lists of one or two floats, rad and m), for a target at height z "
+    "(m); ref: 4 joints (rad), a list or tuple.");
+
+/* a list of floats as a new PyMem array of doubles (*n of them); NULL with an exception set */
+static double *doubles_of(PyObject *list, Py_ssize_t *n) {
+    if (!PyList_CheckExact(list)) {
+        PyErr_SetString(PyExc_TypeError, "expected a list of floats");
+        return NULL;
+    }
+    *n = PyList_GET_SIZE(list);
+    double *v = PyMem_Malloc((size_t)(*n > 0 ? *n : 1) * sizeof(double));
+    if (v == NULL) return (double *)PyErr_NoMemory();
+    for (Py_ssize_t k = 0; k < *n; k++) {
+        v[k] = PyFloat_AsDouble(PyList_GET_ITEM(list, k));
+        if (v[k] == -1.0 && PyErr_Occurred()) { PyMem_Free(v); return NULL; }
+    }
+    return v;
+}
+
+/* One branch at one pitch in scan: q2..q4 (rad), the worst limit excess (rad), whether the
+ * target is reached and the branch within the limits */
+typedef struct {
+    double q[3], over;
+    char reached, ok;
+} Branch;
+
+static PyObject *scan(PyObject *self, PyObject *const *args, Py_ssize_t n) {
+    double L[4], lo[4], hi[4], z, yaws[2], radial[2], ref[4], e;
+    if (!arity("scan", n, 10) || !four(args[0], L) || !four(args[1], lo) || !four(args[2], hi)
+        || !floats(args, 3, 1, &z) || !sequence(args[7], 4, ref) || !floats(args, 9, 1, &e))
+        return NULL;
+    Py_ssize_t sides = list_of(args[4], 2, yaws);
+    if (sides < 0 || list_of(args[5], 2, radial) != sides) {
+        if (!PyErr_Occurred()) PyErr_SetString(PyExc_TypeError, "one radial per yaw");
+        return NULL;
+    }
+    Py_ssize_t preferred = PyLong_AsSsize_t(args[8]);
+    if (preferred == -1 && PyErr_Occurred()) return NULL;
+    Py_ssize_t count;
+    double *pitches = doubles_of(args[6], &count);
+    if (pitches == NULL) return NULL;
+    /* the branches, [side][elbow][pitch] */
+    Branch *branches = PyMem_Malloc((size_t)(4 * (count > 0 ? count : 1)) * sizeof(Branch));
+    if (branches == NULL) {
+        PyMem_Free(pitches);
+        return PyErr_NoMemory();
+    }
+#define AT(k, down, j) branches[((k) * 2 + (down)) * count + (j)]
+    double L2 = L[1], L3 = L[2], L4 = L[3];
+    int any = 0;
+    Py_ssize_t first_preferred = -1;
+    for (Py_ssize_t k = 0; k < sides; k++) {
+        for (Py_ssize_t j = 0; j < count; j++) {
+            double phi = pitches[j];
+            double rw = radial[k] - L4 * cos(phi), zw = z - L4 * sin(phi);  /* the wrist */
+            double c3 = (rw * rw + (zw * zw - (L2 * L2 + L3 * L3))) * (0.5 / (L2 * L3));
+            char reached = fabs(c3) <= 1.0 + 1e-12;
+            c3 = c3 < 1.0 ? c3 : 1.0;
+            c3 = c3 > -1.0 ? c3 : -1.0;
+            double up = -copysign(acos(c3), rw);  /* elbow up: rw * sin(q3) < 0 */
+            double offset = atan2(L3 * sin(up), L2 + L3 * c3);
+            double base = atan2(zw, rw) + PI;  /* (the pi that q2 is wrapped by) */
+            for (int down = 0; down < 2; down++) {
+                Branch *b = &AT(k, down, j);
+                double q2 = down ? base + offset : base - offset, q3 = down ? -up : up;
+                double q4 = phi + PI - q2 - q3 + PI;
+                b->q[0] = py_mod(q2, TWO_PI) - PI;
+                b->q[1] = q3;
+                b->q[2] = py_mod(q4, TWO_PI) - PI;
+                b->over = -INFINITY;
+                for (int i = 0; i < 3; i++) {
+                    double excess = fmax(lo[i + 1] - b->q[i], b->q[i] - hi[i + 1]);
+                    b->over = excess > b->over ? excess : b->over;
+                }
+                b->reached = reached;
+                b->ok = b->over <= e && reached;
+                if (b->ok) {
+                    any = 1;
+                    if (j < preferred && (first_preferred < 0 || j < first_preferred))
+                        first_preferred = j;
+                }
+            }
+        }
+    }
+    PyObject *result;
+    if (!any) {
+        double least = INFINITY;
+        for (Py_ssize_t i = 0; i < sides * 2 * count; i++) {
+            if (branches[i].reached && branches[i].over < least) least = branches[i].over;
+        }
+        result = Py_BuildValue("(Od)", Py_None, least > 0.0 ? least : 0.0);
+    } else {
+        /* the nearest ref, at the first preferred pitch with a solution if there is one */
+        Py_ssize_t last = first_preferred >= 0 ? first_preferred : count - 1;
+        double best[4] = {0.0, 0.0, 0.0, 0.0}, best_d2 = INFINITY;
+        for (Py_ssize_t k = 0; k < sides; k++) {
+            for (int down = 0; down < 2; down++) {
+                for (Py_ssize_t j = 0; j <= last; j++) {
+                    Branch *b = &AT(k, down, j);
+                    if (!b->ok) continue;
+                    double c[4] = {yaws[k], b->q[0], b->q[1], b->q[2]}, d2 = 0.0;
+                    for (int i = 0; i < 4; i++) {
+                        c[i] = c[i] < lo[i] ? lo[i] : c[i] > hi[i] ? hi[i] : c[i];
+                        d2 += (c[i] - ref[i]) * (c[i] - ref[i]);
+                    }
+                    if (d2 < best_d2) {  /* (the first of equals, as argmin) */
+                        best_d2 = d2;
+                        memcpy(best, c, sizeof best);
+                    }
+                }
+            }
+        }
+        PyObject *joints = vector_of(best, 4);
+        result = joints == NULL ? NULL : Py_BuildValue("(Nd)", joints, 0.0);
+    }
+#undef AT
+    PyMem_Free(branches);
+    PyMem_Free(pitches);
+    return result;
+}
+
 static PyMethodDef methods[] = {
     {"planar", (PyCFunction)(void (*)(void))planar, METH_FASTCALL, planar_doc},
     {"tool_point", (PyCFunction)(void (*)(void))tool_point, METH_FASTCALL, tool_point_doc},
     {"jacobian", (PyCFunction)(void (*)(void))jacobian, METH_FASTCALL, jacobian_doc},
     {"closed_form", (PyCFunction)(void (*)(void))closed_form, METH_FASTCALL, closed_form_doc},
     {"dls", (PyCFunction)(void (*)(void))dls, METH_FASTCALL, dls_doc},
+    {"critical", (PyCFunction)(void (*)(void))critical, METH_FASTCALL, critical_doc},
+    {"scan", (PyCFunction)(void (*)(void))scan, METH_FASTCALL, scan_doc},
     {NULL, NULL, 0, NULL},
 };
 
 static struct PyModuleDef module = {
-    PyModuleDef_HEAD_INIT, "_scalar",
-    "The arm's single-configuration kinematics, compiled (twin/arm/_scalar.c).", -1, methods,
+    PyModuleDef_HEAD_INIT,
+    .m_name = "_scalar",
+    .m_doc = "The arm's single-configuration kinematics, compiled (twin/arm/_scalar.c).",
+    .m_size = -1,
+    .m_methods = methods,
 };
 
 PyMODINIT_FUNC PyInit__scalar(void) {

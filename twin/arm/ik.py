@@ -368,12 +368,10 @@ def _nearest_at_any_pitch(model: ArmModel, target: tuple[float, float, float],
     if not sides.yaws:
         return None, (f"the base yaw is outside its limits on both sides, by {sides.floor:.3g} "
                       f"rad at the least")
-    ref = np.asarray(start, dtype=float)
     critical = critical_pitches(model, target, sides.radial)
     here = start[1] + start[2] + start[3]
     steps = [here, *(here + step for step in PITCH_STEPS)]
-    pitches = np.array(steps + critical)
-    joints, violation = pitch_scan(model, target, sides, pitches, ref, len(steps))
+    joints, violation = pitch_scan(model, target, sides, steps + critical, start, len(steps))
     if joints is None:
         least = min(sides.floor, violation)
         if not math.isfinite(least):
