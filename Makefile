@@ -87,4 +87,4 @@ bench: $(VENV)/.installed-peers firmware
 	$(BIN)/python tests/bench/bench_firmware.py
 
 clean:
-	rm -rf $(VENV) .pytest_cache .ruff_cache .hypothesis firmware/build
+	rm -rf $(VENV) .pytest_cache .ruff_cache .hypothesis firmware/build build twin/arm/_scalar.*.so

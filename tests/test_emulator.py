@@ -102,10 +102,12 @@ def test_streams_the_seed_joint_trajectory_and_follows(link, model, controller):
     assert np.max(np.abs(final - q2)) < 1e-3
     stats = link.stats()
     assert stats.crc_errors == 0 and stats.dropped == 0
-    # the firmware's round trip adds the setpoint's 45 bytes on the line and the chip's main
-    # loop pass (a 4 ms control period can hold it up), and its emulator needs ~3x the CPU
-    # of the model's: p99 ~10 ms alone (tests/bench/bench_firmware.py), 34 ms seen in a CI
-    assert stats.rtt_ms_p99 is not None and stats.rtt_ms_p99 < (60 if controller else 20)
+    # every setpoint answered in time to follow; how fast is the benchmark's to say
+    # (tests/bench/bench_firmware.py: the firmware's p99 ~10 ms alone). The firmware's round
+    # trip adds the setpoint's 45 bytes on the line and the chip's main loop pass, and its
+    # emulator needs ~3x the CPU of the model's: 34 and 65 ms seen in CI runs, on a loaded
+    # machine; a round trip of 0.25 s is a link that no longer keeps up
+    assert stats.rtt_ms_p99 is not None and stats.rtt_ms_p99 < (250 if controller else 20)
 
 
 def test_watchdog_stops_the_joints_when_the_host_goes_quiet(link, model):

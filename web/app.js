@@ -154,12 +154,19 @@ function setOnline(now) {
   changed();
 }
 
+const TICK_MS = 250;
+let lastTick = Date.now();
 setInterval(() => {
-  if (live.online && Date.now() - lastMessage > SILENT_MS) {
+  const now = Date.now();
+  // a tick that comes late is a page its own machine did not run (a starved browser): the
+  // frames that arrived meanwhile are still queued behind it, so this tick gives no verdict
+  const late = now - lastTick > 2 * TICK_MS;
+  lastTick = now;
+  if (!late && live.online && now - lastMessage > SILENT_MS) {
     setOnline(false); // open but silent: as good as lost
     if (socket) socket.close();
   }
-}, 250);
+}, TICK_MS);
 
 /** The token as a WebSocket subprotocol (base64url, no padding): out of the URL and logs. */
 function tokenProtocol() {
