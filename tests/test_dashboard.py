@@ -419,9 +419,11 @@ def load_replay(page) -> None:
     """Press Replay and wait for the player to hold the record (or say why it does not)."""
     page.evaluate("document.getElementById('message').textContent = ''")
     page.click("#replay-load")
+    # (a minute of the record is ~600 rows fetched in pages while the cell's emulator and a
+    # browser share two cores: 10 s ran out once in a CI run that passed everything else)
     page.wait_for_function("() => document.getElementById('replay').dataset.state === "
                            "'paused' || document.getElementById('message').textContent !== ''",
-                           timeout=10000)
+                           timeout=30000)
     assert page.locator("#replay").get_attribute("data-state") == "paused", \
         page.locator("#message").inner_text()
 
