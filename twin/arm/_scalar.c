@@ -102,6 +102,15 @@ static PyObject *array_of(const double *v, int ndim, npy_intp *shape) {
 
 static PyObject *vector_of(const double *v, npy_intp n) { return array_of(v, 1, &n); }
 
+/* The tool point in the arm's plane at q2..q4: r, z (m), summed from L1 outwards (the order
+ * kinematics.tool_point's Python had; `chain` sums from the tool inwards for its partials) */
+static void reach(const double L[4], double q2, double q3, double q4, double *r, double *z) {
+    double t3 = q2 + q3;
+    double t4 = t3 + q4;
+    *r = L[0] + L[1] * cos(q2) + L[2] * cos(t3) + L[3] * cos(t4);
+    *z = L[1] * sin(q2) + L[2] * sin(t3) + L[3] * sin(t4);
+}
+
 static PyObject *tuple_of(const double *v, Py_ssize_t n) {
     PyObject *t = PyTuple_New(n);
     if (t == NULL) return NULL;
@@ -130,10 +139,9 @@ PyDoc_STRVAR(tool_point_doc, "tool_point(lengths, q1, q2, q3, q4) -> ndarray (3,
 static PyObject *tool_point(PyObject *self, PyObject *const *args, Py_ssize_t n) {
     double L[4], q[4];
     if (!arity("tool_point", n, 5) || !four(args[0], L) || !floats(args, 1, 4, q)) return NULL;
-    double t3 = q[1] + q[2];
-    double t4 = t3 + q[3];
-    double r = L[0] + L[1] * cos(q[1]) + L[2] * cos(t3) + L[3] * cos(t4);
-    double p[3] = {r * cos(q[0]), r * sin(q[0]), L[1] * sin(q[1]) + L[2] * sin(t3) + L[3] * sin(t4)};
+    double r, z;
+    reach(L, q[1], q[2], q[3], &r, &z);
+    double p[3] = {r * cos(q[0]), r * sin(q[0]), z};
     return vector_of(p, 3);
 }
 
@@ -226,10 +234,8 @@ static PyObject *closed_form(PyObject *self, PyObject *const *args, Py_ssize_t n
                 q4 = q4 < lo[3] ? lo[3] : q4 > hi[3] ? hi[3] : q4;
             }
             /* residual: the forward kinematics of the solution, against the target */
-            double t2 = q2 + q3;
-            double t3 = t2 + q4;
-            double rr = L1 + L2 * cos(q2) + L3 * cos(t2) + L4 * cos(t3);
-            double zz = L2 * sin(q2) + L3 * sin(t2) + L4 * sin(t3);
+            double rr, zz;
+            reach(L, q2, q3, q4, &rr, &zz);
             double cq = c1, sq = s1;
             if (q1 != yaw_branch) { cq = cos(q1); sq = sin(q1); }
             double dx = rr * cq - x, dy = rr * sq - y, dz = zz - z;
