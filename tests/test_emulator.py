@@ -5,7 +5,10 @@ ELF, on a simulated ATmega2560); one behaviour, two implementations."""
 
 from __future__ import annotations
 
+import contextlib
+import threading
 import time
+from collections.abc import Iterator
 
 import numpy as np
 import pytest
@@ -59,6 +62,25 @@ def link(emulator):
 def enable(link: SerialLink) -> np.ndarray:
     assert link.wait_ack(link.send(Enable(True)), 1.0).result == AckResult.OK
     return np.array(link.wait_state(lambda s: s.state == ControllerState.ENABLED, 1.0).position)
+
+
+@contextlib.contextmanager
+def heartbeats(link: SerialLink, hz: float = 50.0) -> Iterator[None]:
+    """A host that keeps its heartbeat going (as the twin's loop does) while a test waits on
+    the controller: the watchdog trips on a quiet host, and a test's wait is not one."""
+    done = threading.Event()
+
+    def beat() -> None:
+        while not done.wait(1.0 / hz):
+            link.send(Heartbeat(int(time.monotonic() * 1e6) & 0xFFFFFFFF))
+
+    thread = threading.Thread(target=beat, daemon=True)
+    thread.start()
+    try:
+        yield
+    finally:
+        done.set()
+        thread.join()
 
 
 def stream(link: SerialLink, plan: JointTrajectory) -> list[float]:
@@ -155,10 +177,11 @@ def test_suction_holds_a_part_only_when_sealed(link, emulator, model):
     touch = ik_closed_form(model, (0.0, 0.9, 0.0005), SEED_PITCH, near=above).joints
     stream(link, plan_joint(model, q, above, "quintic"))
     stream(link, plan_joint(model, above, touch, "quintic", 1.0))
-    link.wait_ack(link.send(Suction(True)), 1.0)
-    start = time.monotonic()
-    held = link.wait_state(lambda s: s.vacuum_kpa < -40.0, 2.0)
-    rise = time.monotonic() - start
+    with heartbeats(link):  # enabled and at rest while the vacuum builds
+        link.wait_ack(link.send(Suction(True)), 1.0)
+        start = time.monotonic()
+        held = link.wait_state(lambda s: s.vacuum_kpa < -40.0, 2.0)
+        rise = time.monotonic() - start
     assert 0.05 < rise < 0.6  # a pump with a time constant of 150 ms
     assert held.inputs & Inputs.PART_PRESENT
     stream(link, plan_joint(model, touch, above, "quintic", 1.0))
@@ -169,6 +192,28 @@ def test_suction_holds_a_part_only_when_sealed(link, emulator, model):
     time.sleep(0.3)
     assert not emulator.command(cmd="truth")["held"]
     assert link.latest()[0].inputs & Inputs.PART_PRESENT  # the part fell back on the belt
+
+
+@pytest.mark.parametrize("freeze_ms", [400, 1500])
+def test_a_held_up_emulator_never_makes_its_controller_believe_the_host_went_quiet(
+        link, emulator, freeze_ms):
+    """The machine stops running the emulator for twice the 200 ms watchdog, then for longer
+    than it catches up after (a second), while the host keeps its heartbeat: the controller
+    sees the heartbeats as they were sent (the overdue periods run with them), or does not
+    see the time given up at all, so it stays enabled; the hold-up is a reported figure.
+    (The firmware that got the frames all at once as the pty was read timed out.)"""
+    enable(link)
+    with heartbeats(link):
+        emulator.command(cmd="faults", freeze_ms=freeze_ms)
+        time.sleep(freeze_ms / 1000 + 0.3)
+        state = link.latest()[0]
+        counters = emulator.command(cmd="truth")["counters"]
+    assert (state.state, state.fault) == (ControllerState.ENABLED, FaultCode.NONE)
+    assert counters["max_behind_us"] > 0.8 * freeze_ms * 1000
+    if freeze_ms < 1000:
+        assert counters["lost_us"] == 0 and counters["caught_up_ticks"] > 0.8 * freeze_ms
+    else:
+        assert counters["lost_us"] > (freeze_ms - 1000) * 1000
 
 
 def test_a_stalled_joint_stays_put_while_the_others_move(link, emulator, model, controller):

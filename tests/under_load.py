@@ -1,6 +1,7 @@
-"""The end-to-end tests (server, cell over REST, dashboard, cell) with the machine busy: two
-busy-loop processes beside them, as another job on a shared controller PC would be. Each
-busy loop ends by itself after --limit seconds (and when this runner ends).
+"""The end-to-end tests (server, cell over REST, dashboard, cell, the link to the emulator, the
+cell on the firmware's simulated chip) with the machine busy: two busy-loop processes beside
+them, as another job on a shared controller PC would be. Each busy loop ends by itself after
+--limit seconds (and when this runner ends).
 
 Run: `make test-load` (or `.venv/bin/python tests/under_load.py [pytest args]`).
 """
@@ -14,7 +15,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 END_TO_END = ["tests/test_server.py", "tests/test_server_cell.py", "tests/test_dashboard.py",
-              "tests/test_cell.py"]
+              "tests/test_cell.py", "tests/test_emulator.py", "tests/test_firmware_cell.py"]
 BUSY = "import time\nend = time.monotonic() + {limit}\nwhile time.monotonic() < end:\n    pass\n"
 
 

@@ -9,6 +9,15 @@ and the plant's vacuum, load cell, limit switches, light barrier and e-stop butt
 pins. What it sends goes to the host frame by frame, through the injected faults. The cell's
 vision reports (PART) are not the board's: the emulator still makes them, between frames.
 
+Time: the chip is paced to the host. The chip never waits; this process sometimes does. When
+it falls behind, the chip's overdue periods run back to back and each host frame enters the
+UART at the chip time it was sent (as the emulator's model gets it, server.py `_arrival`),
+not all at once when the pty is read: the firmware sees the host's heartbeats as the host
+sent them, so its watchdog trips on a host that went quiet, never on an emulator that was
+held up. Held up past a second, the chip does not run the time given up: its clock loses
+it, as a slower chip's would, and the frames that waited reach it at once. How far behind
+the emulator fell is the truth's `max_behind_us`, the time given up `lost_us`.
+
 The steppers know where the joints are only from where they started: the firmware assumes
 the arm powers up parked in the "home" pose (firmware/core/controller.h kParkPose), which is
 where the emulator starts the plant. After the power goes (vanish), the arm's brakes hold
@@ -18,8 +27,10 @@ controller restart with the arm somewhere else, as on a real arm without encoder
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
+from collections import deque
 from dataclasses import asdict
 from pathlib import Path
 from typing import Any
@@ -27,7 +38,7 @@ from typing import Any
 import numpy as np
 
 from ..link.framing import Decoder
-from ..link.protocol import COUNTS_PER_RAD, ProtocolError, State, decode
+from ..link.protocol import COUNTS_PER_RAD, Message, ProtocolError, State, decode
 from .chip import CLOCK_HZ, Chip
 from .server import Emulator, EmulatorSettings
 
@@ -45,7 +56,9 @@ class FirmwareEmulator(Emulator):
         self._powered_us: int | None = None  # the device clock at power-up, us
         self._written: dict[int, float] = {}  # per message type: the chip's time (us) its
         # last frame entered the UART's receiver
-        self._heard = Decoder()  # reads the host's frames, for their types
+        self._heard = Decoder()  # reads the host's frames, for their types and stamps
+        self._wire: deque[tuple[int, bytes, int | None]] = deque()  # frames read, not yet
+        # at the chip: (when they reach it on the device clock, us; the bytes; their type)
         super().__init__(settings)
         self._park = np.rint(self.model.pose("home") * COUNTS_PER_RAD)
 
@@ -55,6 +68,7 @@ class FirmwareEmulator(Emulator):
         self.chip = Chip(self.elf)
         self._powered_us = None  # set by the first period
         self._rx = self._tx = b""
+        self._wire.clear()
         self._state = "BOOT"
 
     def _power_down(self) -> None:
@@ -87,6 +101,7 @@ class FirmwareEmulator(Emulator):
         except (BlockingIOError, OSError):
             return
         *frames, self._rx = data.split(b"\x00")
+        read: list[tuple[bytes, int | None, Message | None]] = []
         for body in frames:
             if not body:
                 continue  # the delimiters between frames
@@ -95,13 +110,34 @@ class FirmwareEmulator(Emulator):
                 continue
             self.counters["rx_frames"] += 1
             frame = b"\x00" + body + b"\x00"
-            if self.chip.write(frame) < len(frame):
-                self.counters["protocol_errors"] += 1  # the chip's queue is full: lost
-            for heard in self._heard.feed(frame):
-                self._written[heard.kind] = self.chip.now_us
+            kind, message = None, None
+            for heard in self._heard.feed(frame):  # the firmware judges a frame, not this
+                kind = heard.kind
+                with contextlib.suppress(ProtocolError):
+                    message = decode(heard)
+            read.append((frame, kind, message))
+        floor = self._wire[-1][0] if self._wire else self.clock_us
+        arrivals = self._arrivals([message for _, _, message in read], floor)
+        self._wire.extend((at, frame, kind) for at, (frame, kind, _) in zip(arrivals, read,
+                                                                            strict=True))
 
     def _deliver(self, until_us: int | None) -> None:
-        """Frames reach the chip's UART as they are read (see `_receive`)."""
+        """Hand the frames that reached the chip by `until_us` (None: all) to its UART, in
+        order, before it runs this period."""
+        if self.chip is None:
+            return
+        while self._wire and (until_us is None or self._wire[0][0] <= until_us):
+            _, frame, kind = self._wire.popleft()
+            if self.chip.write(frame) < len(frame):
+                self.counters["protocol_errors"] += 1  # the chip's queue is full: lost
+            if kind is not None:
+                self._written[kind] = self.chip.now_us
+
+    def _give_up(self, us: int) -> None:
+        """The chip cannot skip time: it does not run what is given up (its clock loses it)."""
+        super()._give_up(us)
+        if self._powered_us is not None:
+            self._powered_us += us
 
     def _send_state(self) -> None:
         """The firmware sends its own STATE at its configured rate."""

@@ -148,7 +148,8 @@ class Emulator:
         # link counters, and the control tick's timing: periods that started > 2 ms late
         self.counters = {"rx_frames": 0, "tx_frames": 0, "tx_dropped": 0, "rx_dropped": 0,
                          "tx_overflow": 0, "protocol_errors": 0, "ticks": 0, "late_ticks": 0,
-                         "max_late_us": 0, "caught_up_ticks": 0, "lost_us": 0}
+                         "max_late_us": 0, "caught_up_ticks": 0, "lost_us": 0,
+                         "max_behind_us": 0}
         self._open_pty()
         self.listener: socket.socket | None = None
         if settings.control:
@@ -246,9 +247,9 @@ class Emulator:
             self._serve_control()
             served = time.monotonic()
             behind = self.wall_us() - self.clock_us
+            self.counters["max_behind_us"] = max(self.counters["max_behind_us"], behind)
             if behind > MAX_BEHIND_US:  # held up too long to catch up: that time is lost
-                self.counters["lost_us"] += behind - period_us
-                self.clock_us += behind - period_us
+                self._give_up(behind - period_us)
             if self.master is not None:
                 self._receive()
             due = max(1, (self.wall_us() - self.clock_us) // period_us)
@@ -296,6 +297,15 @@ class Emulator:
         self._power_down()
         self.plant.close()
 
+    def _give_up(self, us: int) -> None:
+        """Skip `us` of the device's clock that the emulator could not run: the controller
+        model's clock jumps with it (frames that waited meanwhile are delivered at once)."""
+        self.counters["lost_us"] += us
+        self.clock_us += us
+        print(f"armtwin emulator: held up {us / 1e3:.0f} ms, too long to catch up: that time "
+              f"is given up ({self.counters['lost_us'] / 1e3:.0f} ms in all)",
+              file=sys.stderr, flush=True)
+
     # -- what a controller on a chip does differently (twin/emulator/firmware.py) ------------
 
     def _power_up(self) -> None:
@@ -320,36 +330,51 @@ class Emulator:
             return
         except OSError:  # nobody holds the slave open: nothing to read
             return
+        read: list[tuple[Message, int]] = []
         for frame in self.decoder.feed(data):
             if self.random.random() < self.faults.drop:
                 self.counters["rx_dropped"] += 1
                 continue
             self.counters["rx_frames"] += 1
             try:
-                message = decode(frame)
+                read.append((decode(frame), frame.seq))
             except ProtocolError:
                 self.counters["protocol_errors"] += 1
-                continue
-            self.inbox.append((self._arrival(message), message, frame.seq))
-
-    def _arrival(self, message: Message) -> int:
-        """When a frame read now reached the device, on its clock (us): on time, now; after a
-        hold-up, when it was sent. A stamped frame (setpoint, heartbeat) at its host stamp
-        plus the smallest (arrival - stamp) seen, other frames with the frame before them;
-        never before the frame before it, never after now."""
-        now = self.wall_us()
         floor = self.inbox[-1][0] if self.inbox else self.clock_us
-        if not isinstance(message, Setpoint | Heartbeat):
-            return floor
-        delta = (message.host_time_us - (self._host_raw or 0)) & 0xFFFFFFFF
-        self._host_us += delta - (1 << 32) if delta >= 1 << 31 else delta
-        self._host_raw = message.host_time_us
-        offset = now - self._host_us
-        if self._host_offset is None or abs(offset - self._host_offset) > HOST_CLOCK_JUMP_US:
-            self._host_offset = offset  # the first stamp, or a host with another clock
-        else:
-            self._host_offset = min(self._host_offset, offset)
-        return min(max(self._host_us + self._host_offset, floor), now)
+        arrivals = self._arrivals([message for message, _ in read], floor)
+        self.inbox.extend((at, message, seq) for at, (message, seq) in zip(arrivals, read,
+                                                                           strict=True))
+
+    def _arrivals(self, messages: list[Message | None], floor: int) -> list[int]:
+        """When each of the frames read now reached the device, on its clock (us): on time,
+        now; after a hold-up, when it was sent. A stamped frame (setpoint, heartbeat) at its
+        host stamp plus the smallest (arrival - stamp) seen, other frames (and those of a
+        host clock that has since changed) when the frame before them arrived; never before
+        `floor` (the last frame's arrival), never after now. The offset is learnt from the
+        whole batch first: of the frames read at once after a hold-up the newest waited
+        least."""
+        now = self.wall_us()
+        stamps: list[int | None] = []
+        for message in messages:
+            if not isinstance(message, Setpoint | Heartbeat):
+                stamps.append(None)
+                continue
+            delta = (message.host_time_us - (self._host_raw or 0)) & 0xFFFFFFFF
+            self._host_us += delta - (1 << 32) if delta >= 1 << 31 else delta
+            self._host_raw = message.host_time_us
+            offset = now - self._host_us
+            if self._host_offset is None or abs(offset - self._host_offset) > HOST_CLOCK_JUMP_US:
+                self._host_offset = offset  # the first stamp, or a host with another clock
+                stamps = [None] * len(stamps)
+            else:
+                self._host_offset = min(self._host_offset, offset)
+            stamps.append(self._host_us)
+        arrivals = []
+        for host_us in stamps:
+            if host_us is not None and self._host_offset is not None:
+                floor = min(max(host_us + self._host_offset, floor), now)
+            arrivals.append(floor)
+        return arrivals
 
     def _deliver(self, until_us: int | None) -> None:
         """Hand the frames that arrived by `until_us` (None: all) to the firmware, in order,
