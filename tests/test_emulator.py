@@ -20,6 +20,7 @@ from twin.emulator.process import EmulatorProcess
 from twin.errors import LinkDown
 from twin.link.protocol import (
     AckResult,
+    Configure,
     ControllerState,
     Enable,
     EStop,
@@ -214,6 +215,48 @@ def test_a_held_up_emulator_never_makes_its_controller_believe_the_host_went_qui
         assert counters["lost_us"] == 0 and counters["caught_up_ticks"] > 0.8 * freeze_ms
     else:
         assert counters["lost_us"] > (freeze_ms - 1000) * 1000
+
+
+def test_a_setpoint_faster_than_the_drive_is_refused(link):
+    """A feed-forward no drive could follow (-1e30 rad/s; 2.5 rad/s on j1, whose drive
+    clamps at 2.2) is refused as a position beyond a limit is: INVALID, BAD_SETPOINT, and
+    the arm holds. (-1e30 was taken: j1 ran past its limit to -12.9 rad, enabled.)"""
+    for velocity in (-1e30, 2.5):
+        q = enable(link)
+        sent = Setpoint(0, tuple(q), (velocity, 0.0, 0.0, 0.0))
+        assert link.wait_ack(link.send(sent), 1.0).result == AckResult.INVALID
+        faulted = link.wait_state(lambda s: s.state == ControllerState.FAULT, 1.0)
+        assert faulted.fault == FaultCode.BAD_SETPOINT
+        time.sleep(0.1)
+        assert np.max(np.abs(np.array(link.latest()[0].position) - q)) < 2e-3
+        assert link.wait_ack(link.send(Reset()), 1.0).result == AckResult.OK
+        link.wait_state(lambda s: s.state == ControllerState.IDLE, 1.0)
+
+
+def test_the_feed_forward_never_carries_a_joint_past_its_limit(link, emulator, model):
+    """A last setpoint at j1's upper limit (configured at 0.3 rad here) with +1 rad/s, then
+    only heartbeats: the setpoint runs on for its 50 ms horizon, clamped at the limit, and
+    its feed-forward with it, so j1 stops at the limit. (The feed-forward ran on unclamped:
+    j1 held ff / kp = 40 mrad past the limit, 80 mrad at 2 rad/s.)"""
+    lim = model.limits
+    upper = (0.3, *(float(v) for v in lim.upper[1:]))
+    narrowed = Configure(kp=(25.0,) * 4, ki=(0.0,) * 4, kd=(0.0,) * 4,
+                         max_velocity=tuple(float(v) * 1.1 for v in lim.velocity),
+                         max_acceleration=tuple(float(v) * 1.1 for v in lim.acceleration),
+                         lower=tuple(float(v) for v in lim.lower), upper=upper,
+                         feedback_hz=250, watchdog_ms=200)
+    assert link.wait_ack(link.send(narrowed), 1.0).result == AckResult.OK
+    q = enable(link)
+    goal = q.copy()
+    goal[0] = 0.3
+    stream(link, plan_joint(model, q, goal, "quintic", 1.0))
+    with heartbeats(link):
+        link.send(Setpoint(0, tuple(goal), (1.0, 0.0, 0.0, 0.0)))
+        time.sleep(0.6)
+        truth = emulator.command(cmd="truth")["q"]
+        state = link.latest()[0]
+    assert state.state == ControllerState.ENABLED
+    assert truth[0] < 0.3 + 3e-3 and state.position[0] < 0.3 + 3e-3
 
 
 def test_a_stalled_joint_stays_put_while_the_others_move(link, emulator, model, controller):

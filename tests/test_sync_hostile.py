@@ -15,12 +15,13 @@ import pytest
 from twin.arm.trajectory import plan_joint
 from twin.emulator.process import EmulatorProcess
 from twin.errors import Conflict
-from twin.link.protocol import FORMATS, ControllerState, FaultCode, Kind
+from twin.link.protocol import COUNTS_PER_RAD, FORMATS, ControllerState, FaultCode, Kind
 from twin.link.transport import SerialLink
 from twin.record.store import Recorder
 from twin.sync.lifecycle import Lifecycle
 from twin.sync.loop import SyncLoop
 
+from .firmware_host import firmware_elf
 from .wiretap import WireTap
 
 STATE = FORMATS[Kind.STATE]
@@ -29,9 +30,12 @@ FIELDS = {"velocity": 5, "vacuum": 9, "force": 10}
 
 
 @pytest.fixture
-def tapped(tmp_path, model):
-    """The emulator, a wire tap in front of it, and an enabled loop on the tap's pty."""
-    emulator = EmulatorProcess(tmp_path)
+def tapped(request, tmp_path, model):
+    """The emulator (its Python controller model, or with `indirect` "firmware" the firmware on
+    the simulated chip), a wire tap in front of it, and an enabled loop on the tap's pty."""
+    controller = getattr(request, "param", "model")
+    emulator = EmulatorProcess(tmp_path, *(() if controller == "model" else
+                                           ("--firmware", str(firmware_elf()))))
     tap = WireTap(emulator.link)
     link = SerialLink(tap.path)
     link.start()
@@ -88,6 +92,90 @@ def test_non_finite_feedback_is_refused_and_the_loop_goes_on(tapped, bad):
     faulted = loop.wait_for(lambda s: any(f.code == "LINK_ERRORS" for f in s.faults), 3.0)
     assert faulted.loop.failed_cycles == 0
     estop_shows_within_a_cycle(loop)
+
+
+def faults_of(snapshot) -> set[str]:
+    return {f.code for f in snapshot.faults}
+
+
+@pytest.mark.parametrize("tapped", ["model", "firmware"], indirect=True)
+@pytest.mark.parametrize(("index", "value"), [(1, 2**31 - 1), (5, 3e38)],
+                         ids=["count-2^31-1", "velocity-3e38"])
+def test_one_absurd_frame_is_refused_at_the_wire_and_the_arm_stops_where_it_is(
+        tapped, model, index, value):
+    """One CRC-valid STATE frame in a joint move whose j1 count (2^31-1: 843,314 rad) or
+    velocity (3e38 rad/s) is finite but no arm's: refused before it reaches the estimate,
+    FEEDBACK_IMPLAUSIBLE, and the arm brakes from where it really is. (It once reached the
+    estimate: JOINT_LIMIT, and the brake clipped 843,314 rad to j1's upper limit and sent it:
+    the firmware drove j1 from 0.74 to 2.97 rad.)"""
+    emulator, tap, loop = tapped
+    start = np.array(loop.snapshot().q)
+    loop.execute(plan_joint(model, start, start + np.array([0.6, 0, 0, 0]), "quintic",
+                            1.5)).result(5)
+    loop.wait_for(lambda s: s.motion is not None and s.motion.elapsed > 0.5, 5)
+    def absurd(last):
+        forged = list(STATE.unpack(last.payload))
+        forged[0] += 1  # newer than the last: in order, CRC-valid
+        forged[index] = value
+        return STATE.pack(*forged)
+
+    tap.forge_state(absurd)
+    faulted = loop.wait_for(lambda s: "FEEDBACK_IMPLAUSIBLE" in faults_of(s), 2.0)
+    assert faulted.lifecycle == Lifecycle.FAULT and faulted.link.implausible == 1
+    assert "j1 at" in faulted.link.last_implausible
+    assert not faults_of(faulted) & {"JOINT_LIMIT", "TWIN_ERROR"}
+    assert faulted.loop.failed_cycles == 0
+    time.sleep(1.0)  # the brake runs to its end
+    truth = np.array(emulator.command(cmd="truth")["q"])
+    snapshot = loop.snapshot()
+    assert abs(truth[0] - faulted.q[0]) < 0.1  # braked from where it was (~0.3 rad/s)
+    assert np.max(np.abs(np.array(snapshot.q) - truth)) < 0.01  # the twin knows where
+    assert np.max(np.abs(np.array(snapshot.q_command) - truth)) < 0.01
+
+
+def test_a_jump_while_holding_is_refused_and_uncommanded_motion_is_a_standstill_fault(
+        tapped, model):
+    """Enabled and at rest: frames whose j1 jumps 1 rad are refused as implausible (within
+    a cycle or two), and frames whose j1 creeps away at 0.5 rad/s (plausible for a
+    joint) are motion nobody commanded: STANDSTILL within a few cycles of leaving the
+    window, and the twin keeps commanding the hold point, never the strayed estimate.
+    (Before, a 1 rad jump went unnoticed for 3 s with /health at 200.)"""
+    emulator, tap, loop = tapped
+    time.sleep(0.3)
+    held = np.array(loop.snapshot().q_command)
+
+    def shifted(offset):
+        def tamper(frame):
+            if frame.kind != Kind.STATE:
+                return frame.payload
+            values = list(STATE.unpack(frame.payload))
+            values[1] += round(offset() * COUNTS_PER_RAD)
+            return STATE.pack(*values)
+        return tamper
+
+    tap.tamper = shifted(lambda: 1.0)
+    faulted = loop.wait_for(lambda s: "FEEDBACK_IMPLAUSIBLE" in faults_of(s), 1.0)
+    why = faulted.link.last_implausible
+    assert why.startswith("j1 moved +") and abs(float(why.split()[2]) - 1.0) < 1e-3, why
+    tap.tamper = None
+    loop.wait_for(lambda s: not s.stale, 2.0)
+    loop.acknowledge().result(2)
+    assert loop.reset().result(5) == "enabled"  # the drives stayed on, holding
+    held = np.array(loop.snapshot().q_command)
+    began = time.monotonic()
+    tap.tamper = shifted(lambda: 0.5 * (time.monotonic() - began))
+    faulted = loop.wait_for(lambda s: "STANDSTILL" in faults_of(s), 1.0)
+    took = time.monotonic() - began
+    assert 0.1 <= took < 0.3  # 50 mrad at 0.5 rad/s, then three cycles
+    fault = next(f for f in faulted.faults if f.code == "STANDSTILL")
+    assert fault.details["joint"] == model.joint_names[0]
+    assert 0.05 < fault.details["moved"] < 0.1  # the window, and a few cycles at 0.5 rad/s
+    assert faulted.lifecycle == Lifecycle.FAULT
+    time.sleep(0.3)
+    tap.tamper = None
+    assert np.max(np.abs(np.array(loop.snapshot().q_command) - held)) < 1e-9
+    truth = np.array(emulator.command(cmd="truth")["q"])
+    assert np.max(np.abs(truth - held)) < 5e-3  # the arm never followed the false reading
 
 
 def test_a_cycle_that_raises_latches_a_fault_holds_and_goes_on(tapped, model):

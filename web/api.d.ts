@@ -1198,8 +1198,9 @@ export interface components {
          *     the decoder; dropped: state frames missing from the controller's sequence; replayed: state
          *     frames not newer than the last one taken (a duplicate, a replay, out of order: never
          *     delivered); protocol_errors: frames of unknown shape or with a non-finite float;
-         *     controller_restarts: times the controller's device clock started again (a reboot: its
-         *     position is lost);
+         *     implausible: state frames whose values no arm could have (twin/link/plausibility.py: never
+         *     delivered), and last_implausible why the last one was refused; controller_restarts:
+         *     times the controller's device clock started again (a reboot: its position is lost);
          *     rtt_ms_p50/p99: send-to-acknowledgement round trip over the last LATENCY_WINDOW
          *     commands; reconnects; connected; last_error.
          */
@@ -1216,8 +1217,12 @@ export interface components {
             frames_rx: number;
             /** Frames Tx */
             frames_tx: number;
+            /** Implausible */
+            implausible: number;
             /** Last Error */
             last_error: string;
+            /** Last Implausible */
+            last_implausible: string;
             /** Malformed */
             malformed: number;
             /** Protocol Errors */
@@ -1239,8 +1244,9 @@ export interface components {
          *     the decoder; dropped: state frames missing from the controller's sequence; replayed: state
          *     frames not newer than the last one taken (a duplicate, a replay, out of order: never
          *     delivered); protocol_errors: frames of unknown shape or with a non-finite float;
-         *     controller_restarts: times the controller's device clock started again (a reboot: its
-         *     position is lost);
+         *     implausible: state frames whose values no arm could have (twin/link/plausibility.py: never
+         *     delivered), and last_implausible why the last one was refused; controller_restarts:
+         *     times the controller's device clock started again (a reboot: its position is lost);
          *     rtt_ms_p50/p99: send-to-acknowledgement round trip over the last LATENCY_WINDOW
          *     commands; reconnects; connected; last_error.
          */
@@ -1257,8 +1263,12 @@ export interface components {
             frames_rx: number;
             /** Frames Tx */
             frames_tx: number;
+            /** Implausible */
+            implausible: number;
             /** Last Error */
             last_error: string;
+            /** Last Implausible */
+            last_implausible: string;
             /** Malformed */
             malformed: number;
             /** Protocol Errors */

@@ -67,8 +67,9 @@ AckResult Controller::handle(const Message& m, uint16_t seq, uint32_t now_us) {
             return OK;
         case SETPOINT: {
             if (state != ENABLED) return REJECTED;
-            for (int j = 0; j < kJoints; ++j) {
-                if (v[1 + j].f < settings.lower[j] || v[1 + j].f > settings.upper[j]) {
+            for (int j = 0; j < kJoints; ++j) {  // beyond a limit, or faster than the drive
+                if (v[1 + j].f < settings.lower[j] || v[1 + j].f > settings.upper[j] ||
+                    fabsf(v[5 + j].f) > settings.max_velocity[j]) {
                     fail(BAD_SETPOINT);
                     return INVALID;
                 }
@@ -156,19 +157,24 @@ void Controller::tick(uint32_t now_us, const int32_t counts[kJoints], uint8_t in
     }
     if (dt > 0.0f) {
         const Settings& s = settings;
-        float age = static_cast<float>(now_us - target_us_ < kSetpointHorizonUs
-                                           ? now_us - target_us_ : kSetpointHorizonUs) * 1e-6f;
+        bool running_on = now_us - target_us_ < kSetpointHorizonUs;
+        float age = static_cast<float>(running_on ? now_us - target_us_ : kSetpointHorizonUs)
+            * 1e-6f;
         float per_dt = 1.0f / dt;  // one division per period (an AVR divides in ~500 cycles)
         for (int j = 0; j < kJoints; ++j) {  // in counts and counts/s
             float wanted = 0.0f;
             if (state == ENABLED) {
                 float position = static_cast<float>(counts[j]);
-                float target = has_target_
-                    ? clamp(target_[j] + feedforward_[j] * age, lower_[j], upper_[j])
-                    : position;
+                float target = position, feedforward = 0.0f;
+                if (has_target_) {
+                    float ahead = target_[j] + feedforward_[j] * age;
+                    target = clamp(ahead, lower_[j], upper_[j]);
+                    // the feed-forward as long as the setpoint runs on, never past a limit
+                    if (running_on && order(target) == order(ahead)) feedforward = feedforward_[j];
+                }
                 float error = target - position;
                 if (order(fabsf(error)) < order(kDeadbandCounts)) error = 0.0f;
-                wanted = (has_target_ ? feedforward_[j] : 0.0f) + s.kp[j] * error;
+                wanted = feedforward + s.kp[j] * error;
                 // the integral and derivative terms only where configured: each costs the
                 // AVR's software floats ~450 cycles a joint (they act on counts as on rad:
                 // the gains are per second, the same in any unit of angle)

@@ -220,6 +220,8 @@ class TwinMetrics:
                  link.replayed),
                 ("armtwin_link_protocol_errors", "intact frames that did not decode",
                  link.protocol_errors),
+                ("armtwin_link_implausible", "state frames refused as implausible",
+                 link.implausible),
                 ("armtwin_controller_restarts", "controller restarts seen",
                  link.controller_restarts),
                 ("armtwin_link_reconnects", "serial port reopenings", link.reconnects))

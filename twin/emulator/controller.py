@@ -97,8 +97,9 @@ class Controller:
             if self.state != ControllerState.ENABLED:
                 return AckResult.REJECTED
             target = np.array(message.position)
-            if np.any(target < self.settings.lower) or np.any(target > self.settings.upper):
-                self._fail(FaultCode.BAD_SETPOINT)
+            if np.any(target < self.settings.lower) or np.any(target > self.settings.upper) \
+                    or np.any(np.abs(message.velocity) > self.settings.max_velocity):
+                self._fail(FaultCode.BAD_SETPOINT)  # beyond a limit, or faster than the drive
                 return AckResult.INVALID
             self._target, self._feedforward = target, np.array(message.velocity)
             self._target_us = now_us
@@ -187,17 +188,21 @@ class Controller:
             return np.rint(self._steps)
         s = self.settings
         if self.state == ControllerState.ENABLED:
+            feedforward = np.zeros(N_JOINTS)
             if self._target is None:
                 target = position
             else:  # the setpoint moves on with its velocity until the next one arrives
-                age = min(now_us - self._target_us, SETPOINT_HORIZON_US) * 1e-6
-                target = np.clip(self._target + self._feedforward * age, s.lower, s.upper)
+                age_us = now_us - self._target_us
+                ahead = self._target + self._feedforward * min(age_us, SETPOINT_HORIZON_US) * 1e-6
+                target = np.clip(ahead, s.lower, s.upper)
+                # the feed-forward as long as the setpoint runs on, and never past a limit
+                if age_us < SETPOINT_HORIZON_US:
+                    feedforward = np.where(target == ahead, self._feedforward, 0.0)
             error = target - position
             error[np.abs(error) < DEADBAND] = 0.0  # no hunting around the encoder's last count
             self._integral += error * dt
             derivative = (error - self._last_error) / dt
             self._last_error = error
-            feedforward = 0.0 if self._target is None else self._feedforward
             wanted = feedforward + s.kp * error + s.ki * self._integral + s.kd * derivative
         else:
             wanted = np.zeros(N_JOINTS)  # decelerate to a stop

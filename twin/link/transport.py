@@ -26,6 +26,7 @@ import serial
 
 from ..errors import LinkDown, LinkTimeout
 from .framing import Decoder, DecoderStats, encode_frame
+from .plausibility import Plausibility
 from .protocol import Ack, ControllerState, Message, Part, ProtocolError, State, decode, encode
 
 #: a command frame's acknowledgement times kept for the latency figures
@@ -44,8 +45,9 @@ class LinkStats:
     the decoder; dropped: state frames missing from the controller's sequence; replayed: state
     frames not newer than the last one taken (a duplicate, a replay, out of order: never
     delivered); protocol_errors: frames of unknown shape or with a non-finite float;
-    controller_restarts: times the controller's device clock started again (a reboot: its
-    position is lost);
+    implausible: state frames whose values no arm could have (twin/link/plausibility.py: never
+    delivered), and last_implausible why the last one was refused; controller_restarts:
+    times the controller's device clock started again (a reboot: its position is lost);
     rtt_ms_p50/p99: send-to-acknowledgement round trip over the last LATENCY_WINDOW
     commands; reconnects; connected; last_error."""
 
@@ -57,6 +59,8 @@ class LinkStats:
     dropped: int
     replayed: int
     protocol_errors: int
+    implausible: int
+    last_implausible: str
     controller_restarts: int
     rtt_ms_p50: float | None
     rtt_ms_p99: float | None
@@ -69,8 +73,12 @@ class SerialLink:
     """A framed, checksummed link to the controller over a pyserial port."""
 
     def __init__(self, url: str, baudrate: int = 1_000_000, *, backoff: float = 0.05,
-                 max_backoff: float = 2.0, clock: Callable[[], float] = time.monotonic) -> None:
+                 max_backoff: float = 2.0, clock: Callable[[], float] = time.monotonic,
+                 plausibility: Plausibility | None = None) -> None:
+        """plausibility: the bounds a STATE frame must keep to be delivered (None: any
+        finite frame in order is)."""
         self.url = url
+        self.plausibility = plausibility
         self.baudrate = baudrate
         self.backoff = backoff
         self.max_backoff = max_backoff
@@ -96,6 +104,8 @@ class SerialLink:
         self._replayed = 0
         self._restarts = 0
         self._protocol_errors = 0
+        self._implausible = 0
+        self._last_implausible = ""
         self._reconnects = -1
         self._last_error = "not started"
         self._percentiles: tuple[float | None, float | None] = (None, None)
@@ -200,6 +210,7 @@ class SerialLink:
                 crc_errors=d.crc_errors + live.crc_errors, malformed=d.malformed + live.malformed,
                 resyncs=d.resyncs + live.resyncs, dropped=self._dropped,
                 replayed=self._replayed, protocol_errors=self._protocol_errors,
+                implausible=self._implausible, last_implausible=self._last_implausible,
                 controller_restarts=self._restarts,
                 rtt_ms_p50=self._percentiles[0], rtt_ms_p99=self._percentiles[1],
                 reconnects=max(self._reconnects, 0), connected=self._port is not None,
@@ -295,9 +306,13 @@ class SerialLink:
         device time allows (a corrupted or forged seq: counted as replayed). A controller in
         BOOT after running is a restart; so is a clock that went back in the first frame
         after the port was reopened (a board that resets on connect), or a run of refused
-        frames longer than REFUSED_REBASE_S."""
+        frames longer than REFUSED_REBASE_S. A frame in order whose values are not plausible
+        (against the last taken, unless the controller restarted or the port was reopened)
+        is counted in `implausible` and not taken."""
         last = self._last_state
         if last is None:
+            if self._implausible_now(state, None, 0):
+                return False
             self._last_state, self._reopened = (seq, state.device_time_us), False
             return True
         last_seq, last_time = last
@@ -314,6 +329,10 @@ class SerialLink:
                     self._refused_since = now
                 return False
             restarted = True
+        previous = None if restarted or self._reopened or self._latest is None else \
+            self._latest[0]
+        if self._implausible_now(state, previous, elapsed):
+            return False
         self._refused_since, self._reopened = None, False
         self._last_state = (seq, state.device_time_us)
         if restarted:
@@ -326,4 +345,15 @@ class SerialLink:
                 self._dropped += gap - 1
             else:
                 self._replayed += 1
+        return True
+
+    def _implausible_now(self, state: State, last: State | None, elapsed_us: int) -> bool:
+        """Whether the plausibility bounds refuse `state` (counted, with why)."""
+        if self.plausibility is None:
+            return False
+        why = self.plausibility.check(state, last, elapsed_us)
+        if why is None:
+            return False
+        self._implausible += 1
+        self._last_implausible = why
         return True

@@ -53,6 +53,11 @@ CATALOGUE: dict[str, FaultSpec] = {spec.code: spec for spec in (
     FaultSpec("GOAL_TOLERANCE", Severity.ERROR, 2, "monitor",
               "{joint} missed its goal by {error:.4f} rad (tolerance {limit:.4f} rad) "
               "{late:.2f} s after the goal time", "operator reset", event=True),
+    FaultSpec("STANDSTILL", Severity.ERROR, 1, "monitor",
+              "{joint} moved {moved:+.4f} rad while holding (window {window:.3f} rad)",
+              "operator reset", event=True),
+    FaultSpec("FEEDBACK_IMPLAUSIBLE", Severity.ERROR, 1, "link",
+              "feedback refused: {why}", "operator reset", event=True),
     FaultSpec("JOINT_LIMIT", Severity.ERROR, 1, "monitor",
               "{joint} at {value:.4f} rad is outside its limits [{lower:.4f}, {upper:.4f}]",
               "the joint is back inside its limits"),

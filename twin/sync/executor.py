@@ -21,6 +21,7 @@ import numpy as np
 from ..arm.model import ArmModel
 from ..arm.trajectory import JointTrajectory
 from ..errors import ArmtwinError, Conflict
+from ..link.plausibility import TRAVEL_MARGIN_RAD
 from ..link.protocol import SETPOINT_HORIZON_US
 from ..record.faults import Fault
 from ..record.store import Recorder
@@ -178,12 +179,24 @@ class Executor:
 
     def brake_for_fault(self, reason: str) -> None:
         """A stopping fault: the motion aborts and the arm brakes from where it is measured,
-        not from the plan."""
+        not from the plan; from an estimate outside the joints' travel (which the link's
+        plausibility bounds should never let through) it holds the last command instead,
+        at rest: a brake never starts from a position the twin cannot believe. Holding at
+        rest, it keeps the hold point."""
+        holding = self.motion is None and self.jog is None and not self.braking and \
+            not np.any(self.qd_cmd)
         self.end_motion(Outcome.ABORTED, reason)
         self.jog = None
         self.braking = Braking.FAULT
-        if self.estimate is not None:
-            self.q_cmd = self.estimate.q.copy()
+        estimate = self.estimate
+        lim = self.model.limits
+        if holding:  # at rest there is nothing to brake: the hold point stays (a joint that
+            return   # strayed from it, STANDSTILL, is not followed)
+        if estimate is not None and np.all(estimate.q >= lim.lower - TRAVEL_MARGIN_RAD) and \
+                np.all(estimate.q <= lim.upper + TRAVEL_MARGIN_RAD):
+            self.q_cmd = estimate.q.copy()
+        else:
+            self.qd_cmd = np.zeros(4)
 
     def end_relief(self) -> None:
         """A new stopping fault ends a relief jog."""

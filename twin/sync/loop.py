@@ -32,6 +32,7 @@ from ..arm.kinematics import tool_pitch, tool_point
 from ..arm.model import ArmModel
 from ..errors import ArmtwinError, InvalidInput, LinkDown
 from ..layout import CellLayout, load_layout
+from ..link.plausibility import Plausibility
 from ..link.protocol import (
     BeltMode,
     ControllerState,
@@ -87,6 +88,8 @@ class SyncLoop(TwinCommands, SnapshotSource):
                  recorder: Recorder | None = None, layout: CellLayout | None = None) -> None:
         self.model = model
         self.link = link
+        if link.plausibility is None:  # the loop takes only feedback this arm could give
+            link.plausibility = Plausibility.of(model.limits)
         self.settings = settings or SyncSettings()
         if not 1.0 <= self.settings.rate_hz <= 1000.0:
             raise InvalidInput(f"rate_hz must be in [1, 1000], got {self.settings.rate_hz}")

@@ -18,7 +18,9 @@ class SyncSettings:
     rest for a new plan and for a reset; vacuum thresholds (kPa) for "holding a part";
     command_timeout: how long enable and reset may take (s); force_limit_n: the load cell's
     limit (N) while commanding (OVERFORCE); jitter_window: cycles in the loop statistics;
-    clock: s, monotonic."""
+    standstill_window: how far (rad) a holding joint may stray from its hold point for
+    standstill_cycles cycles before STANDSTILL (a drive's safe operating stop, IEC
+    61800-5-2); clock: s, monotonic."""
 
     rate_hz: float = 100.0
     stale_after: float = 0.05
@@ -32,4 +34,6 @@ class SyncSettings:
     force_limit_n: float = 20.0
     command_timeout: float = 2.0
     jitter_window: int = 1000  # cycles the loop statistics cover
+    standstill_window: float = 0.05
+    standstill_cycles: int = 3
     clock: Callable[[], float] = time.monotonic

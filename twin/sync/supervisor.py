@@ -55,6 +55,8 @@ class Supervisor:
         self._stale_cycles = 0
         self._errors: deque[tuple[float, int]] = deque(maxlen=200)
         self._restarts_seen = 0
+        self._implausible_seen = 0
+        self._strayed = 0  # cycles a holding joint has been outside the standstill window
         self._pending: list[tuple[Callable[[], bool], Future[Any], float, str]] = []
 
     # -- raising -------------------------------------------------------------------------------
@@ -97,6 +99,7 @@ class Supervisor:
         if state is None or stale or estimate is None:
             return
         self._follow_controller(now, state, estimate)
+        self._watch_standstill(now, estimate)
         lo, hi = self.model.limits.lower - 0.01, self.model.limits.upper + 0.01
         outside = (estimate.q < lo) | (estimate.q > hi)
         if outside.any():
@@ -116,6 +119,21 @@ class Supervisor:
             self.holding = False
             if self.suction:
                 self.raise_fault("VACUUM_LOST", now, vacuum_kpa=state.vacuum_kpa)
+
+    def _watch_standstill(self, now: float, estimate: Estimate) -> None:
+        """Holding (enabled, nothing commanded to move), a joint that strays from the hold
+        point beyond the window for a few cycles is a fault: motion nobody commanded."""
+        executor, s = self.executor, self.settings
+        if self.lifecycle.now != Lifecycle.ENABLED or executor.motion is not None or \
+                executor.jog is not None or executor.braking:
+            self._strayed = 0
+            return
+        moved = estimate.q - executor.hold
+        j = int(np.argmax(np.abs(moved)))
+        self._strayed = self._strayed + 1 if abs(moved[j]) > s.standstill_window else 0
+        if self._strayed >= s.standstill_cycles:
+            self.raise_fault("STANDSTILL", now, joint=self.model.joint_names[j],
+                             moved=float(moved[j]), window=s.standstill_window)
 
     def _watch_link(self, now: float, stale: bool, age: float, stats: LinkStats) -> None:
         """The link's health, the feedback's age, the recorder's, the controller's restarts."""
@@ -141,8 +159,11 @@ class Supervisor:
             self._restarts_seen = stats.controller_restarts
             self.raise_fault("CONTROLLER_RESTARTED", now,
                              q=[round(v, 4) for v in self.executor.hold])
+        if stats.implausible > self._implausible_seen:
+            self._implausible_seen = stats.implausible
+            self.raise_fault("FEEDBACK_IMPLAUSIBLE", now, why=stats.last_implausible)
         self._errors.append((now, stats.crc_errors + stats.malformed + stats.dropped
-                             + stats.protocol_errors + stats.replayed))
+                             + stats.protocol_errors + stats.replayed + stats.implausible))
         t0, e0 = self._errors[0]
         if now - t0 >= 1.0:
             rate = (self._errors[-1][1] - e0) / (now - t0)

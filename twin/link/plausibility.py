@@ -1,0 +1,67 @@
+"""What a STATE frame can say of the real arm: a CRC proves the bytes arrived as sent, not that
+the sender told the truth. A frame whose values no arm could have (a joint outside its travel,
+faster than its drive, a jump further than the time since the last frame allows, a gauge
+reading below absolute vacuum) is refused at the wire, counted, and never reaches the estimate
+(a single such frame once made the fault brake command a joint to its limit).
+
+The bounds are loose on purpose: they catch what cannot be, not what should not be (the
+supervisor's limit, following-error and standstill checks judge what should not be).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from ..arm.model import JointLimits
+from .protocol import State
+
+#: how far past its limits a joint can really be (rad): the switches sit 10 mrad past, and a
+#: stop from full speed runs on past them
+TRAVEL_MARGIN_RAD = 0.5
+#: how much faster than its URDF limit a joint can be reported (the drives clamp at 1.1x)
+SPEED_FACTOR = 2.0
+#: what a joint may move between two frames beyond the speed bound: counts, an encoder's noise
+JUMP_SLACK_RAD = 0.01
+#: the vacuum gauge's possible readings, kPa (gauge): above absolute vacuum, below a blow-off
+VACUUM_RANGE_KPA = (-105.0, 50.0)
+#: a load cell reading beyond this (N) is a broken sensor or a forged frame
+FORCE_LIMIT_N = 1000.0
+
+
+@dataclass(frozen=True)
+class Plausibility:
+    """The bounds a STATE frame's values must keep: travel (rad), speed (rad/s) per joint."""
+
+    lower: tuple[float, ...]
+    upper: tuple[float, ...]
+    max_velocity: tuple[float, ...]
+
+    @classmethod
+    def of(cls, limits: JointLimits) -> Plausibility:
+        """The bounds for an arm with these joint limits."""
+        return cls(tuple(float(v) - TRAVEL_MARGIN_RAD for v in limits.lower),
+                   tuple(float(v) + TRAVEL_MARGIN_RAD for v in limits.upper),
+                   tuple(float(v) * SPEED_FACTOR for v in limits.velocity))
+
+    def check(self, state: State, last: State | None, elapsed_us: int) -> str | None:
+        """Why `state` cannot be true, or None. `last`: the frame taken before it (None after
+        a restart or a reconnect), `elapsed_us` the device time between them."""
+        position = state.position
+        for j, (q, v) in enumerate(zip(position, state.velocity, strict=True)):
+            if not self.lower[j] <= q <= self.upper[j]:
+                return (f"j{j + 1} at {q:.4g} rad, outside its travel "
+                        f"[{self.lower[j]:.3f}, {self.upper[j]:.3f}]")
+            if abs(v) > self.max_velocity[j]:
+                return f"j{j + 1} at {v:.4g} rad/s, over {self.max_velocity[j]:.2f} rad/s"
+        if last is not None:
+            for j, (q, before) in enumerate(zip(position, last.position, strict=True)):
+                allowed = self.max_velocity[j] * elapsed_us * 1e-6 + JUMP_SLACK_RAD
+                if abs(q - before) > allowed:
+                    return (f"j{j + 1} moved {q - before:+.4f} rad in "
+                            f"{elapsed_us / 1e3:.1f} ms (at most {allowed:.4f})")
+        low, high = VACUUM_RANGE_KPA
+        if not low <= state.vacuum_kpa <= high:
+            return f"vacuum {state.vacuum_kpa:.4g} kPa, outside [{low}, {high}]"
+        if abs(state.force_n) > FORCE_LIMIT_N:
+            return f"force {state.force_n:.4g} N, over {FORCE_LIMIT_N} N"
+        return None
