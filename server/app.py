@@ -295,5 +295,6 @@ def serve(argv: Sequence[str]) -> int:
     # client costs the controller PC's CPU, and the API serves a plant network, not the web
     uvicorn.run(create_app(settings), host=settings.host, port=settings.port,
                 log_level="warning", ws_per_message_deflate=False,
-                http=guarded_http(settings.header_timeout, settings.max_connections))
+                http=guarded_http(settings.header_timeout, settings.body_timeout,
+                                  settings.max_connections))
     return 0

@@ -79,6 +79,8 @@ class Settings(BaseSettings):
                                              "ARMTWIN_ADMIN_TOKEN); it replaces the previous "
                                              "one")
     header_timeout: float = _setting(10.0, "seconds a client has to send a request's headers")
+    body_timeout: float = _setting(30.0, "seconds a client has, once its headers are in, to "
+                                   "send the request's body")
     max_connections: int = _setting(1000, "open connections at most; a new one beyond is "
                                     "closed at once")
 
@@ -113,8 +115,10 @@ class Settings(BaseSettings):
             raise InvalidInput("cell_speed must be in [0.05, 1]")
         if self.admin_token is not None and len(self.admin_token) < 16:
             raise InvalidInput("ARMTWIN_ADMIN_TOKEN must have at least 16 characters")
-        if not 0.1 <= self.header_timeout <= 600 or self.max_connections < 10:
-            raise InvalidInput("header_timeout in [0.1, 600] s, max_connections >= 10")
+        if not 0.1 <= self.header_timeout <= 600 or not 0.1 <= self.body_timeout <= 3600 or \
+                self.max_connections < 10:
+            raise InvalidInput("header_timeout in [0.1, 600] s, body_timeout in [0.1, 3600] s, "
+                               "max_connections >= 10")
         return self
 
     @classmethod

@@ -5,6 +5,7 @@ replacement, guessing tokens, WebSocket abuse, slow headers, file modes and head
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import io
 import json
@@ -204,6 +205,49 @@ def test_slow_headers_are_cut_off_and_the_api_stays_up(server):
         s.settimeout(2)
         assert s.recv(100) == b""  # closed by the server
         s.close()
+
+
+def test_the_estop_is_reached_while_slow_bodies_hold_every_connection(tmp_path):
+    """40 connections whose headers promise a 100 kB body that then trickles in a byte at a
+    time, against a pool of 20: the e-stop still gets in (on the connections kept for it,
+    where anything else is a 503), and the body timeout frees the pool. (Before, with the
+    pool full every e-stop was refused, connection closed, for as long as the bodies
+    trickled: 40 s in the attack as found.)"""
+    for base, port, _ in serve_for_tests(tmp_path, ADMIN, "--max-connections", "20",
+                                         "--body-timeout", "2.0"):
+        with client(base) as api:
+            api.headers["X-Lease"] = api.post("/lease").json()["id"]
+            assert api.post("/motion/enable").json()["result"] == "enabled"
+        held = []
+        for _ in range(40):
+            s = socket.create_connection(("127.0.0.1", port))
+            s.sendall(b"POST /api/v1/trajectories HTTP/1.1\r\nHost: 127.0.0.1\r\n"
+                      b"Authorization: Bearer " + ADMIN.encode() + b"\r\n"
+                      b"Content-Type: application/json\r\nContent-Length: 100000\r\n\r\n{")
+            held.append(s)
+        time.sleep(0.3)
+        with client(base) as api:
+            busy = api.get("/twin/state")  # a new connection: only the e-stop is served
+            assert busy.status_code == 503 and busy.json()["type"] == "/problems/busy"
+            asked = time.monotonic()
+            stopped = api.post("/motion/estop")
+            took = time.monotonic() - asked
+            assert stopped.status_code == 200 and stopped.json()["result"] == "estop", stopped
+            assert took < 1.0
+        for _ in range(6):  # a byte every 0.5 s does not keep a connection
+            for s in held:
+                with contextlib.suppress(OSError):
+                    s.sendall(b" ")
+            time.sleep(0.5)
+        for s in held:  # each closed by the server (a 503 first on the reserved ones)
+            s.settimeout(2)
+            with contextlib.suppress(ConnectionResetError):
+                while s.recv(100000):
+                    pass
+            s.close()
+        with client(base) as api:
+            state = api.get("/twin/state")
+            assert state.status_code == 200 and state.json()["lifecycle"] == "estop"
 
 
 def test_headers_and_file_modes(server):
