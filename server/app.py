@@ -29,6 +29,7 @@ from twin.description import load_model
 from twin.emulator.process import EmulatorProcess
 from twin.errors import ArmtwinError
 from twin.layout import load_layout
+from twin.record.database import make_private
 from twin.record.store import Recorder
 from twin.sync.process import ProcessConfig, SyncProcess
 from twin.sync.settings import SyncSettings
@@ -37,6 +38,7 @@ from . import problems, view_proxy
 from .auth import Role, TokenStore
 from .connections import guarded_http
 from .context import Context
+from .hosts import HostAllowList, allowed_hosts
 from .lease import ControlLease
 from .mode import OperatingMode
 from .offload import Offload
@@ -77,8 +79,7 @@ def _start(app: FastAPI, settings: Settings, stack: contextlib.ExitStack) -> Non
     in reverse order, also when a later part fails to start). The admin token is made and
     printed last, once everything else runs: a failed start never leaves a token nobody saw."""
     data = settings.data_dir
-    data.mkdir(parents=True, exist_ok=True)
-    data.chmod(0o700)  # tokens' digests, the record: for the server's user only
+    make_private(data)
     model, layout = load_model(), load_layout()
     tokens = TokenStore(data / "tokens.db")
     stack.callback(tokens.close)
@@ -110,8 +111,7 @@ def _start(app: FastAPI, settings: Settings, stack: contextlib.ExitStack) -> Non
     stack.callback(work.close)
     poses = PoseStore(data / "poses.db", model)
     stack.callback(poses.close)
-    for path in data.glob("*.db*"):  # SQLite gives its -wal and -shm the same mode
-        path.chmod(0o600)
+    make_private(data)  # the databases made since
     ctx = Context(settings, model, layout, process, tokens, ControlLease(settings.lease_seconds),
                   recorder, ledger, cell, work, poses, OperatingMode(settings.mode), emulator)
     app.state.context = ctx
@@ -167,6 +167,8 @@ def create_app(settings: Settings) -> FastAPI:
 
     app.add_middleware(BodyLimit, limit=settings.max_body_bytes)
     app.add_middleware(SecurityHeaders)
+    app.add_middleware(HostAllowList, allowed=allowed_hosts(settings.host,
+                                                            settings.allowed_hosts))
     if settings.cors_origins:
         app.add_middleware(CORSMiddleware, allow_origins=list(settings.cors_origins),
                            allow_methods=["*"], allow_headers=["*"])

@@ -54,10 +54,13 @@ def _digest(token: str) -> str:
     return hashlib.sha256(token.encode()).hexdigest()
 
 
-#: the tokens' schema, step by step (twin/record/database.py)
+#: the tokens' schema, step by step (twin/record/database.py). A revoked token keeps its row,
+#: marked (epoch s): SQLite hands a deleted largest id to the next row, and a new token must
+#: never inherit an old one's id (the lease, the record and the telemetry know tokens by it)
 SCHEMA = ("""CREATE TABLE IF NOT EXISTS tokens (
     id INTEGER PRIMARY KEY, name TEXT NOT NULL, role TEXT NOT NULL,
-    digest TEXT NOT NULL UNIQUE, created REAL NOT NULL)""",)
+    digest TEXT NOT NULL UNIQUE, created REAL NOT NULL)""",
+          "ALTER TABLE tokens ADD COLUMN revoked REAL")
 
 
 class TokenStore:
@@ -70,17 +73,20 @@ class TokenStore:
         # is looked up in the table: `armtwin token create` may have added it)
         self._known: dict[str, Principal] = {
             digest: Principal(token_id, name, Role[role.upper()]) for token_id, name, role, digest
-            in self._db.execute("SELECT id, name, role, digest FROM tokens")}
+            in self._db.execute("SELECT id, name, role, digest FROM tokens "
+                                "WHERE revoked IS NULL")}
 
     def close(self) -> None:
         self._db.close()
 
     def count(self) -> int:
         with self._lock:
-            return int(self._db.execute("SELECT COUNT(*) FROM tokens").fetchone()[0])
+            return int(self._db.execute("SELECT COUNT(*) FROM tokens WHERE revoked IS NULL")
+                       .fetchone()[0])
 
     def add(self, name: str, role: Role, token: str | None = None) -> tuple[str, Principal]:
-        """Store a token (a new random one unless given); returns it and its principal."""
+        """Store a token (a new random one unless given); returns it and its principal. A
+        given token that was revoked is live again, under its old id."""
         if not name or len(name) > 100:
             raise InvalidInput("a token needs a name of 1 to 100 characters")
         token = token or secrets.token_urlsafe(32)
@@ -89,7 +95,8 @@ class TokenStore:
                 "INSERT OR IGNORE INTO tokens (name, role, digest, created) VALUES (?, ?, ?, ?)",
                 (name, role.name.lower(), _digest(token), time.time()))
             token_id = cursor.lastrowid if cursor.rowcount else self._db.execute(
-                "SELECT id FROM tokens WHERE digest = ?", (_digest(token),)).fetchone()[0]
+                "UPDATE tokens SET revoked = NULL, name = ?, role = ? WHERE digest = ? "
+                "RETURNING id", (name, role.name.lower(), _digest(token))).fetchone()[0]
             principal = self._known.setdefault(_digest(token),
                                                Principal(int(token_id or 0), name, role))
         return token, principal
@@ -102,8 +109,8 @@ class TokenStore:
         if known is not None:
             return known
         with self._lock:
-            row = self._db.execute("SELECT id, name, role FROM tokens WHERE digest = ?",
-                                   (digest,)).fetchone()
+            row = self._db.execute("SELECT id, name, role FROM tokens WHERE digest = ? AND "
+                                   "revoked IS NULL", (digest,)).fetchone()
         if row is None:
             return None
         principal = self._known.setdefault(digest, Principal(row[0], row[1],
@@ -115,19 +122,23 @@ class TokenStore:
         token from the environment: a new one ends the old)."""
         with self._lock, self._db:
             old = [r[0] for r in self._db.execute(
-                "SELECT id FROM tokens WHERE name = ? AND digest != ?", (name, _digest(token)))]
+                "SELECT id FROM tokens WHERE name = ? AND digest != ? AND revoked IS NULL",
+                (name, _digest(token)))]
         for token_id in old:
             self.revoke(token_id)
         return self.add(name, role, token)
 
     def list(self) -> list[TokenInfo]:
         with self._lock:
-            rows = self._db.execute("SELECT id, name, role, created FROM tokens ORDER BY id")
+            rows = self._db.execute("SELECT id, name, role, created FROM tokens "
+                                    "WHERE revoked IS NULL ORDER BY id")
             return [TokenInfo(*r) for r in rows]
 
     def revoke(self, token_id: int) -> bool:
+        """Revoke a live token (its row stays, marked: its id is never given again)."""
         with self._lock, self._db:
-            gone = self._db.execute("DELETE FROM tokens WHERE id = ?", (token_id,)).rowcount > 0
+            gone = self._db.execute("UPDATE tokens SET revoked = ? WHERE id = ? AND revoked IS "
+                                    "NULL", (time.time(), token_id)).rowcount > 0
             self._known = {d: p for d, p in self._known.items() if p.token_id != token_id}
             return gone
 

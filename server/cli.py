@@ -40,6 +40,8 @@ def _token_parser() -> argparse.ArgumentParser:
 
 def token(argv: Sequence[str]) -> int:
     """`armtwin token create|list ...`."""
+    from twin.record.database import make_private
+
     from .auth import Role, TokenStore
 
     args = _token_parser().parse_args(argv)
@@ -47,8 +49,9 @@ def token(argv: Sequence[str]) -> int:
     if args.action == "list" and not path.exists():
         print(f"armtwin token: no tokens in {args.data_dir} yet", file=sys.stderr)
         return 2
-    args.data_dir.mkdir(parents=True, exist_ok=True)
+    make_private(args.data_dir)
     store = TokenStore(path)
+    make_private(args.data_dir)
     try:
         if args.action == "create":
             secret, principal = store.add(args.name, Role[args.role.upper()])

@@ -37,7 +37,7 @@ ESTOP_RESERVE_PER_CLIENT = 8
 #: a reserved connection's time for its headers, s
 ESTOP_HEADER_TIMEOUT = 1.0
 #: the one request a reserved connection serves
-ESTOP_PATH = b"/api/v1/motion/estop"
+ESTOP_PATH = "/api/v1/motion/estop"
 
 
 BUSY = json.dumps({"type": "/problems/busy", "status": 503,
@@ -110,7 +110,8 @@ def guarded_http(header_timeout: float, body_timeout: float,
 
         def _an_estop(self) -> bool:
             """The request is the e-stop, with no body to wait for."""
-            if self.parser.get_method() != b"POST" or self.url.split(b"?")[0] != ESTOP_PATH:
+            path = self.url.split(b"?")[0]
+            if self.parser.get_method() != b"POST" or path != ESTOP_PATH.encode():
                 return False
             for name, value in self.headers:
                 if name == b"transfer-encoding" or (name == b"content-length"

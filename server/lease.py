@@ -81,6 +81,15 @@ class ControlLease:
                     current.token_id == principal.token_id:
                 self._lease = None
 
+    def end_for(self, token_id: int) -> str | None:
+        """End the lease a token holds (it was revoked); the holder's name, or None."""
+        current = self.current()
+        with self._lock:
+            if current is None or current.token_id != token_id:
+                return None
+            self._lease = None
+            return current.holder
+
     def require(self, principal: Principal, lease_id: str | None) -> None:
         """Conflict unless `principal` holds the lease `lease_id` (X-Lease header)."""
         current = self.current()

@@ -104,6 +104,8 @@ def install(app: FastAPI) -> None:
                  413: "too-large"}
         response = problem(error.status_code, slugs.get(error.status_code, "http"),
                            str(error.detail), str(error.detail))
+        for name, value in (error.headers or {}).items():  # Retry-After, say
+            response.headers[name] = value
         if error.status_code == 401:
             response.headers["WWW-Authenticate"] = "Bearer"
         return response

@@ -62,6 +62,9 @@ class Settings(BaseSettings):
                                        "start and printed")
     cors_origins: Annotated[tuple[str, ...], NoDecode] = _setting(
         (), "comma-separated browser origins allowed (unset: CORS closed)")
+    allowed_hosts: Annotated[tuple[str, ...], NoDecode] = _setting(
+        (), "comma-separated host names the API answers to besides loopback, the listen "
+        "address and this machine's name (others: 400, against DNS rebinding)")
     max_body_bytes: int = _setting(1_000_000, "request body limit, bytes (413 above)")
     lease_seconds: float = _setting(10.0, "the control lease's life without renewal, s")
     telemetry_queue: int = _setting(64, "data frames a WebSocket client may fall behind "
@@ -84,7 +87,7 @@ class Settings(BaseSettings):
     max_connections: int = _setting(1000, "open connections at most; a new one beyond is "
                                     "closed at once")
 
-    @field_validator("cors_origins", mode="before")
+    @field_validator("cors_origins", "allowed_hosts", mode="before")
     @classmethod
     def _origins(cls, value: object) -> object:
         if isinstance(value, str):
@@ -151,8 +154,13 @@ class Settings(BaseSettings):
         try:
             settings = cls(**flags)
             if settings.admin_token_file is not None:
+                path = settings.admin_token_file
                 try:
-                    token = settings.admin_token_file.read_text().strip()
+                    mode = path.stat().st_mode & 0o777
+                    if mode & 0o077:
+                        raise InvalidInput(f"admin_token_file: {path} can be read by others "
+                                           f"(mode {mode:04o}): `chmod 600 {path}` first")
+                    token = path.read_text().strip()
                 except OSError as exc:
                     raise InvalidInput(f"admin_token_file: {exc}") from None
                 settings = cls(**flags, admin_token=token)

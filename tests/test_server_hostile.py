@@ -25,6 +25,7 @@ from websockets.exceptions import ConnectionClosed, InvalidStatus
 from websockets.sync.client import connect
 
 from server.settings import Settings
+from twin.errors import InvalidInput
 
 from .served import children, loop_pid, serve_for_tests, server_pid
 from .test_server import ADMIN, client, problem
@@ -157,6 +158,42 @@ def test_revoking_a_token_closes_its_telemetry(server):
         problem(admin.post("/faults/48885545990416090481557504/ack"), 422, "validation")
 
 
+def test_a_revoked_token_loses_its_lease_and_its_id_is_never_given_again(server):
+    """An operator token holding the control lease is revoked: the lease ends with it, and
+    the next token gets a new id. (The lease survived; the new token reused the id and
+    inherited the lease, taking it back without a takeover.)"""
+    base, _, _ = server
+    with client(base) as admin:
+        made = admin.post("/tokens", json={"name": "leaseholder", "role": "operator"}).json()
+        with client(base, made["token"]) as operator:
+            assert operator.post("/lease").status_code == 200
+            assert admin.get("/lease").json()["holder"] == "leaseholder"
+            assert admin.delete(f"/tokens/{made['id']}").status_code == 204
+            assert admin.get("/lease").json()["holder"] is None
+            assert operator.post("/lease").status_code == 401
+        again = admin.post("/tokens", json={"name": "next", "role": "operator"}).json()
+        assert again["id"] > made["id"]
+        assert made["id"] not in [t["id"] for t in admin.get("/tokens").json()]
+        with client(base, again["token"]) as other:
+            assert other.get("/lease").json()["yours"] is False
+
+
+def test_another_host_name_is_refused(server):
+    """DNS rebinding: a page whose own name resolves to this machine calls it with that name
+    in Host (and Origin): 400 problem+json, and the WebSocket upgrade refused; loopback names
+    are served."""
+    base, port, _ = server
+    rebound = {"Host": f"evil.example:{port}", "Origin": f"http://evil.example:{port}"}
+    refused = httpx.get(f"{base}/api/v1/metrics", headers=rebound)
+    body = problem(refused, 400, "bad-host")
+    assert "evil.example" in body["detail"]
+    with pytest.raises(InvalidStatus):
+        connect(telemetry_url(port, ADMIN), additional_headers={"Host": f"evil.example:{port}"},
+                origin=f"http://evil.example:{port}")
+    for name in (f"localhost:{port}", f"127.0.0.1:{port}"):
+        assert httpx.get(f"{base}/api/v1/health", headers={"Host": name}).status_code == 200
+
+
 def test_websocket_abuse_gets_a_close_code_not_a_traceback(server):
     _, port, data = server
     with connect(telemetry_url(port, ADMIN)) as ws:
@@ -183,11 +220,15 @@ def test_guessing_tokens_is_throttled_and_logged(server):
         codes = [guesser.get("/twin/state").status_code for _ in range(25)]
     first_429 = codes.index(429)  # 20 failures in 10 s (earlier tests may have made some)
     assert 15 <= first_429 <= 20 and set(codes[first_429:]) == {429}
-    with client(base) as operator:  # the right token from the same address still works
-        assert operator.get("/twin/state").status_code == 200
     with client(base, token="wrong-token-0123456789") as guesser:
-        body = problem(guesser.get("/twin/state"), 429, "http")
+        refused = guesser.get("/twin/state")
+        body = problem(refused, 429, "http")
         assert "too many failed authentications" in body["detail"]
+        assert 1 <= int(refused.headers["retry-after"]) <= 10
+    with client(base) as operator:  # not even a right token is checked: no oracle
+        assert operator.get("/twin/state").status_code == 429
+        stopped = operator.post("/motion/estop")  # but nobody's guessing locks out a stop
+        assert stopped.status_code == 200 and stopped.json()["result"] == "estop"
     time.sleep(0.2)
     assert "failed authentication from 127.0.0.1" in (data / "server.log").read_text()
 
@@ -250,6 +291,18 @@ def test_the_estop_is_reached_while_slow_bodies_hold_every_connection(tmp_path):
             assert state.status_code == 200 and state.json()["lifecycle"] == "estop"
 
 
+def test_token_create_before_any_serve_makes_a_private_folder(tmp_path):
+    """`armtwin token create --data-dir NEW` before the server ever ran: NEW 0700,
+    tokens.db 0600, as the server makes them. (They were 0755 and 0644.)"""
+    folder = tmp_path / "new"
+    made = subprocess.run([sys.executable, "-m", "server.cli", "token", "create", "--data-dir",
+                           str(folder), "--name", "gateway", "--role", "operator"],
+                          capture_output=True, text=True, timeout=60)
+    assert made.returncode == 0, made.stderr
+    assert stat.S_IMODE(folder.stat().st_mode) == 0o700
+    assert [p.name for p in folder.iterdir() if stat.S_IMODE(p.stat().st_mode) != 0o600] == []
+
+
 def test_headers_and_file_modes(server):
     base, _, data = server
     page = httpx.get(f"{base}/")
@@ -269,6 +322,11 @@ def test_the_admin_token_is_never_a_flag_nor_inherited(tmp_path):
     assert refused.returncode == 2 and "ps" in refused.stderr
     token_file = tmp_path / "admin.token"
     token_file.write_text("from-a-file-admin-token-0123\n")
+    for mode in (0o644, 0o640, 0o604):  # readable by the group or the world: refused
+        token_file.chmod(mode)
+        with pytest.raises(InvalidInput, match="chmod 600"):
+            Settings.load(["--admin-token-file", str(token_file)], {})
+    token_file.chmod(0o600)
     assert Settings.load(["--admin-token-file", str(token_file)], {}).admin_token == \
         "from-a-file-admin-token-0123"
     first, second = "first-admin-token-0123456789", "second-admin-token-0123456789"

@@ -265,12 +265,15 @@ def list_tokens(ctx: Ctx, _: Admin) -> list[dict[str, Any]]:
 
 
 @router.delete("/tokens/{token_id}", status_code=204, tags=["admin"],
-               summary="Revoke (its open telemetry connections close)")
+               summary="Revoke (its telemetry and 3D view connections close, its control "
+                       "lease ends; its id is never given again)")
 async def revoke(request: Request, ctx: Ctx, who: Admin,
                  token_id: int = Path(ge=1, le=2**63 - 1)) -> None:
     if not await asyncio.to_thread(ctx.tokens.revoke, token_id):
         raise HTTPException(404, f"no token {token_id}")
     closed = request.app.state.broadcaster.revoke(token_id)
     views = await request.app.state.view_proxy.revoke(token_id)
+    leased = ctx.lease.end_for(token_id)
     ctx.recorder.event("token", who.name, f"token {token_id} revoked ({closed} telemetry and "
-                       f"{views} 3D view connections closed)")
+                       f"{views} 3D view connections closed"
+                       + (f"; the control lease of {leased!r} ended)" if leased else ")"))

@@ -62,3 +62,12 @@ def add_column(table: str, column: str, declaration: str) -> Step:
         if column not in columns:
             connection.execute(f"ALTER TABLE {table} ADD COLUMN {column} {declaration}")
     return step
+
+
+def make_private(folder: Path) -> None:
+    """A data folder for its owner only, whoever made it: the folder 0700, its databases
+    (with SQLite's -wal and -shm beside them) 0600 (tokens' digests, the record)."""
+    folder.mkdir(parents=True, exist_ok=True)
+    folder.chmod(0o700)
+    for path in folder.glob("*.db*"):
+        path.chmod(0o600)
