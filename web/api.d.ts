@@ -598,7 +598,7 @@ export interface paths {
         get?: never;
         put?: never;
         post?: never;
-        /** Revoke (its open telemetry connections close) */
+        /** Revoke (its telemetry and 3D view connections close, its control lease ends; its id is never given again) */
         delete: operations["revoke_api_v1_tokens__token_id__delete"];
         options?: never;
         head?: never;
