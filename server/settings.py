@@ -84,8 +84,9 @@ class Settings(BaseSettings):
     header_timeout: float = _setting(10.0, "seconds a client has to send a request's headers")
     body_timeout: float = _setting(30.0, "seconds a client has, once its headers are in, to "
                                    "send the request's body")
-    max_connections: int = _setting(1000, "open connections at most; a new one beyond is "
-                                    "closed at once")
+    max_connections: int = _setting(1000, "open connections at most for any request; 32 "
+                                    "more serve only the e-stop; a new one beyond is closed "
+                                    "at once")
 
     @field_validator("cors_origins", "allowed_hosts", mode="before")
     @classmethod
