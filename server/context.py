@@ -29,7 +29,6 @@ from twin.record.store import Recorder
 from twin.sync.process import SyncProcess
 
 from .auth import AuthThrottle, Principal, Role, TokenStore
-from .connections import ESTOP_PATH
 from .lease import ControlLease, ReleasedHolds
 from .mode import OperatingMode
 from .offload import Offload
@@ -122,21 +121,21 @@ async def context(request: Request) -> Context:
     return ctx
 
 
-def authenticate(ctx: Context, authorization: str | None, address: str,
-                 stopping: bool = False) -> Principal:
-    """The caller of a valid bearer token; 401 for none or a wrong one, 429 with Retry-After
-    for an address that guessed wrong too often (AuthThrottle): its tokens are not checked
-    at all until its failures age out (no oracle for a guesser), except for the e-stop
-    (`stopping`: nobody's guessing locks out a stop)."""
+def authenticate(ctx: Context, authorization: str | None, address: str) -> Principal:
+    """The caller of a valid bearer token (always let through: an address that guesses does
+    not lock out the operator beside it, behind the same NAT, on the same HMI PC, or a page of
+    their own with a stale token); 401 for none or a wrong one, 429 with Retry-After for an
+    address that guessed wrong too often (AuthThrottle). A 256-bit token cannot be guessed: what
+    the throttle stops is the log flood, and a guess costs one hash."""
     if not authorization or not authorization.lower().startswith("bearer "):
         raise HTTPException(401, "a bearer token is required")
-    wait = ctx.throttle.retry_after(address)
-    if wait > 0 and not stopping:
-        raise HTTPException(429, f"too many failed authentications from {address}: try again "
-                                 f"in {wait:.0f} s", headers={"Retry-After": f"{ceil(wait)}"})
     principal = ctx.tokens.verify(authorization[7:].strip())
     if principal is not None:
         return principal
+    wait = ctx.throttle.retry_after(address)
+    if wait > 0:
+        raise HTTPException(429, f"too many failed authentications from {address}: try again "
+                                 f"in {ceil(wait)} s", headers={"Retry-After": f"{ceil(wait)}"})
     ctx.throttle.failed(address, "unknown token")
     raise HTTPException(401, "unknown token")
 
@@ -151,8 +150,7 @@ async def principal(request: Request, ctx: Annotated[Context, Depends(context)],
                     credentials: Annotated[HTTPAuthorizationCredentials | None,
                                            Depends(BEARER)] = None) -> Principal:
     header = f"Bearer {credentials.credentials}" if credentials is not None else None
-    return authenticate(ctx, header, request.client.host if request.client else "",
-                        stopping=request.url.path == ESTOP_PATH)
+    return authenticate(ctx, header, request.client.host if request.client else "")
 
 
 #: the WebSocket subprotocol a page offers with its token (browsers cannot set headers on a

@@ -217,9 +217,37 @@ def test_login_form_and_bad_token(browser_page):
     context.close()
 
 
+#: the faults this shared VM raises between tests by itself: a vCPU taken from the emulator
+#: for 140-300 ms (its log: "this pass took 165.7 ms ... on the CPU 24.0 ms") while the loop
+#: runs on the other, and the twin rightly says FEEDBACK_TIMEOUT (LINK_ERRORS from the burst)
+BETWEEN_TESTS = {"FEEDBACK_TIMEOUT", "LINK_ERRORS"}
+
+
+def recovered(base: str) -> None:
+    """The twin as the next operator finds it: a FEEDBACK_TIMEOUT latched between two tests
+    (BETWEEN_TESTS) is acknowledged and reset through the API, and said on stdout, so that one
+    stall does not fail every later test; any other fault, or one raised within a test, still
+    fails it with its name (in_control)."""
+    with httpx.Client(base_url=f"{base}/api/v1", timeout=10,
+                      headers={"Authorization": f"Bearer {ADMIN}"}) as api:
+        faults = api.get("/faults").json()
+        if not faults or not {f["code"] for f in faults} <= BETWEEN_TESTS:
+            return
+        print("recovering from", [(f["code"], f["message"]) for f in faults])
+        lease = api.post("/lease", params={"takeover": True}).json()["id"]
+        api.headers["X-Lease"] = lease
+        for fault in faults:
+            api.post(f"/faults/{fault['id']}/ack")
+        deadline = time.monotonic() + 10
+        while api.post("/motion/reset").status_code != 200 and time.monotonic() < deadline:
+            time.sleep(0.2)  # (a reset waits for the feedback to be fresh and the arm at rest)
+        api.delete(f"/lease/{lease}")
+
+
 def in_control(page, base: str) -> None:
     """The dashboard opened afresh (the 3D view unloaded: it renders WebGL in software, ~1.2
     of the 2 cores) and control taken."""
+    recovered(base)
     page.goto(f"{base}/?token={ADMIN}")
     expect(page.locator("#app")).to_be_visible()
     page.evaluate("document.getElementById('view').src = 'about:blank'")

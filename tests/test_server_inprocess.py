@@ -44,7 +44,8 @@ async def _in_process(settings: Settings) -> None:
 
 
 def test_the_app_in_process(tmp_path):
-    settings = Settings(data_dir=tmp_path, admin_token=ADMIN, viser_port=free_port())
+    settings = Settings(data_dir=tmp_path, admin_token=ADMIN, viser_port=free_port(),
+                        allowed_hosts=("twin",))  # the base URL's name
     asyncio.run(_in_process(settings))
 
 

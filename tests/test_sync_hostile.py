@@ -42,14 +42,17 @@ def tapped(request, tmp_path, model):
     recorder = Recorder(tmp_path / "twin.db")
     loop = SyncLoop(model, link, recorder=recorder)
     loop.start()
-    loop.wait_for(lambda s: s.lifecycle == Lifecycle.CONNECTED and s.controller == "IDLE", 10)
-    assert loop.enable().result(5) == "enabled"
-    yield emulator, tap, loop
-    loop.stop()
-    link.close()
-    tap.close()
-    recorder.close()
-    emulator.close()
+    try:  # a setup that fails stops what it started too
+        loop.wait_for(lambda s: s.lifecycle == Lifecycle.CONNECTED and s.controller == "IDLE",
+                      10)
+        assert loop.enable().result(5) == "enabled"
+        yield emulator, tap, loop
+    finally:
+        loop.stop()
+        link.close()
+        tap.close()
+        recorder.close()
+        emulator.close()
 
 
 def last_state(tap: WireTap) -> tuple[int, tuple]:

@@ -1,8 +1,10 @@
 """What a STATE frame can say of the real arm: a CRC proves the bytes arrived as sent, not that
 the sender told the truth. A frame whose values no arm could have (a joint outside its travel,
-faster than its drive, a jump further than the time since the last frame allows, a gauge
-reading below absolute vacuum) is refused at the wire, counted, and never reaches the estimate
-(a single such frame once made the fault brake command a joint to its limit).
+faster than its drive, a jump further than the time since the last frame allows) is refused
+at the wire, counted, and never reaches the estimate (a single such frame once made the fault
+brake command a joint to its limit). The sensors' readings are not judged here: a vacuum gauge
+reading 0 V (a broken wire, or the chip's first frame before its first conversion) is a
+sensor's fault, and refusing the frame for it would lose the joints' positions too.
 
 The bounds are loose on purpose: they catch what cannot be, not what should not be (the
 supervisor's limit, following-error and standstill checks judge what should not be).
@@ -22,10 +24,6 @@ TRAVEL_MARGIN_RAD = 0.5
 SPEED_FACTOR = 2.0
 #: what a joint may move between two frames beyond the speed bound: counts, an encoder's noise
 JUMP_SLACK_RAD = 0.01
-#: the vacuum gauge's possible readings, kPa (gauge): above absolute vacuum, below a blow-off
-VACUUM_RANGE_KPA = (-105.0, 50.0)
-#: a load cell reading beyond this (N) is a broken sensor or a forged frame
-FORCE_LIMIT_N = 1000.0
 
 
 @dataclass(frozen=True)
@@ -59,9 +57,4 @@ class Plausibility:
                 if abs(q - before) > allowed:
                     return (f"j{j + 1} moved {q - before:+.4f} rad in "
                             f"{elapsed_us / 1e3:.1f} ms (at most {allowed:.4f})")
-        low, high = VACUUM_RANGE_KPA
-        if not low <= state.vacuum_kpa <= high:
-            return f"vacuum {state.vacuum_kpa:.4g} kPa, outside [{low}, {high}]"
-        if abs(state.force_n) > FORCE_LIMIT_N:
-            return f"force {state.force_n:.4g} N, over {FORCE_LIMIT_N} N"
         return None
