@@ -17,6 +17,10 @@ CPPFLAGS += -DDECIMAL_DIG=17
 CXXFLAGS_STD = -std=gnu++11
 # speed over size: flash is 5 % used, and -Os makes every shift a loop
 OPTIMIZATION_LEVEL = 2
+# Debian's avrdude with Debian's configuration: Arduino.mk's default -C points at a file Debian
+# does not ship (/usr/share/arduino/hardware/tools/avr/etc/avrdude.conf)
+AVRDUDE = /usr/bin/avrdude
+AVRDUDE_CONF = /etc/avrdude.conf
 include /usr/share/arduino/Arduino.mk
 
 SIM_LIB = $(OBJDIR)/libarmtwin_chip.so
