@@ -217,21 +217,25 @@ def test_login_form_and_bad_token(browser_page):
     context.close()
 
 
-#: the faults this shared VM raises between tests by itself: a vCPU taken from the emulator
-#: for 140-300 ms (its log: "this pass took 165.7 ms ... on the CPU 24.0 ms") while the loop
-#: runs on the other, and the twin rightly says FEEDBACK_TIMEOUT (LINK_ERRORS from the burst)
-BETWEEN_TESTS = {"FEEDBACK_TIMEOUT", "LINK_ERRORS"}
+#: the faults this shared VM raises between tests by itself, a vCPU taken for 140-300 ms (the
+#: emulator's log: "this pass took 218.1 ms ... on the CPU 37.9 ms"; /proc/stat's steal): taken
+#: from the emulator while the loop runs on the other, the twin rightly says FEEDBACK_TIMEOUT
+#: (LINK_ERRORS from the burst); taken from the loop, the controller's 200 ms watchdog rightly
+#: trips (CONTROLLER_FAULT, COMMS_TIMEOUT)
+BETWEEN_TESTS = {("FEEDBACK_TIMEOUT", ""), ("LINK_ERRORS", ""),
+                 ("CONTROLLER_FAULT", "COMMS_TIMEOUT")}
 
 
 def recovered(base: str) -> None:
-    """The twin as the next operator finds it: a FEEDBACK_TIMEOUT latched between two tests
+    """The twin as the next operator finds it: a stall's fault latched between two tests
     (BETWEEN_TESTS) is acknowledged and reset through the API, and said on stdout, so that one
     stall does not fail every later test; any other fault, or one raised within a test, still
     fails it with its name (in_control)."""
     with httpx.Client(base_url=f"{base}/api/v1", timeout=10,
                       headers={"Authorization": f"Bearer {ADMIN}"}) as api:
         faults = api.get("/faults").json()
-        if not faults or not {f["code"] for f in faults} <= BETWEEN_TESTS:
+        if not faults or not {(f["code"], f["details"].get("fault", "") if f["code"] ==
+                               "CONTROLLER_FAULT" else "") for f in faults} <= BETWEEN_TESTS:
             return
         print("recovering from", [(f["code"], f["message"]) for f in faults])
         lease = api.post("/lease", params={"takeover": True}).json()["id"]
