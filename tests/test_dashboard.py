@@ -273,14 +273,15 @@ def in_control(page, base: str) -> None:
 
 
 def test_control_is_kept_with_the_page_in_a_background_tab_and_its_loss_is_loud(
-        browser_page):
+        browser_page, request):
     """The page holds the lease (10 s, renewed every ~3 s by its worker's timer) while
     another tab is in front for 30 s, three lease lifetimes; when the lease is taken away
     it says so in a banner. (Headless Chromium keeps every tab "visible", so the background
     tab's slowed timers, which the worker's timer escapes, are not reproduced here.)"""
     base, page = browser_page
     api = httpx.Client(base_url=f"{base}/api/v1", headers={"Authorization": f"Bearer {ADMIN}"})
-    in_control(page, base)
+    request.addfinalizer(api.close)  # also when an assertion fails (its socket would be
+    in_control(page, base)           # collected in a later test, as a ResourceWarning)
     other = page.context.new_page()
     other.goto(f"{base}/api/v1/health")
     other.bring_to_front()
@@ -310,7 +311,6 @@ def test_control_is_kept_with_the_page_in_a_background_tab_and_its_loss_is_loud(
     expect(page.locator("#lease")).to_have_attribute("data-lease", re.compile("."),
                                                      timeout=10000)
     assert page.locator("#lease").get_attribute("data-lease") != before
-    api.close()
 
 
 def test_releasing_a_jog_wins_over_a_renewal_still_in_flight(browser_page):
