@@ -110,7 +110,13 @@ def test_the_cell_runs_a_mes_job_over_rest(server):
         mes.headers["X-Lease"] = mes.post("/lease").json()["id"]
         back = mes.put("/mode", json={"mode": "manual"})
         assert back.status_code == 200 and back.json()["mode"] == "manual", back.text
-        switches = [e["message"] for e in viewer.get("/events").json() if e["kind"] == "mode"]
+        deadline = time.monotonic() + 5  # the recorder's writer commits on its own thread
+        while True:  # (a loaded machine's: ci7 read the events before the switch was in)
+            switches = [e["message"] for e in viewer.get("/events").json()
+                        if e["kind"] == "mode"]
+            if len(switches) >= 2 or time.monotonic() > deadline:
+                break
+            time.sleep(0.1)
         assert switches == ["auto -> manual", "manual -> auto"]  # recorded, newest first
         job = viewer.get("/cell/jobs/MES-1").json()
         assert job["at_end"] == "stop"
