@@ -276,12 +276,14 @@ def test_a_controller_fault_is_latched_and_recorded_with_its_code(tapped, tmp_pa
     controller fault.)"""
     _, tap, loop = tapped
     time.sleep(0.2)
-    for _ in range(5):
-        seq, values = last_state(tap)
-        forged = list(values)
-        forged[0] += 1
+    def faulted_frame(last):
+        forged = list(STATE.unpack(last.payload))
+        forged[0] += 1  # right after the newest forwarded: in order, whatever the race
         forged[12], forged[13] = ControllerState.FAULT, FaultCode.COMMS_TIMEOUT
-        tap.inject(Kind.STATE, (seq + 1) & 0xFFFF, STATE.pack(*forged))
+        return STATE.pack(*forged)
+
+    for _ in range(5):
+        tap.forge_state(faulted_frame)
         time.sleep(0.005)
     faulted = loop.wait_for(lambda s: any(f.code == "CONTROLLER_FAULT" for f in s.faults), 2.0)
     assert not any(f.code == "TWIN_ERROR" for f in faulted.faults), faulted.faults
