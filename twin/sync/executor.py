@@ -188,10 +188,10 @@ class Executor:
         self.end_motion(Outcome.ABORTED, reason)
         self.jog = None
         self.braking = Braking.FAULT
-        estimate = self.estimate
-        lim = self.model.limits
         if holding:  # at rest there is nothing to brake: the hold point stays (a joint that
             return   # strayed from it, STANDSTILL, is not followed)
+        estimate = self.estimate
+        lim = self.model.limits
         if estimate is not None and np.all(estimate.q >= lim.lower - TRAVEL_MARGIN_RAD) and \
                 np.all(estimate.q <= lim.upper + TRAVEL_MARGIN_RAD):
             self.q_cmd = estimate.q.copy()
