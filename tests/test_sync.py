@@ -273,6 +273,10 @@ def test_a_held_up_host_loop_leaves_the_move_on_plan(cell, model):
     interval = sys.getswitchinterval()
     sys.setswitchinterval(5.0)
     try:
+        # A thread already waiting for the interpreter waits out the old interval and then
+        # forces a switch (CPython reads it when the wait starts): let such waiters through
+        # first, so that the hold below is whole (ci, stop 35: a 45 ms hold, 27.6 ms seen).
+        time.sleep(0.005)
         end = time.perf_counter() + 0.045
         while time.perf_counter() < end:
             pass
