@@ -229,6 +229,40 @@ def test_a_replayed_state_never_takes_the_estimate_back(tapped, model):
     assert stats.replayed >= 10 and stats.dropped < 5 and stats.controller_restarts == 0
 
 
+def test_a_looped_replay_is_refused_and_is_one_fault_not_restarts(tapped, model):
+    """A man in the middle swallows the controller's frames and plays back a recorded move
+    in a loop for 2 s: every frame is refused as a replay, the twin never takes one as a
+    controller restart nor its position as the arm's. The silence is FEEDBACK_TIMEOUT and
+    the refused frames LINK_ERRORS, each latched once. (Before, every 0.5 s one was taken
+    as a restart: 4 CONTROLLER_RESTARTED in 3 s, the snapshot 0.17 rad off.)"""
+    emulator, tap, loop = tapped
+    start = np.array(loop.snapshot().q)
+    began = len(tap.frames)
+    motion = loop.execute(plan_joint(model, start, start + np.array([0.3, 0, 0, 0]), "quintic",
+                                     0.8)).result(5)
+    assert loop.wait_motion(motion, 5).outcome == "succeeded"
+    recording = [f for f in tap.frames[began:] if f.kind == Kind.STATE]
+    held = np.array(loop.snapshot().q)
+    tap.swallow = True
+    worst, end = 0.0, time.monotonic() + 2.0
+    while time.monotonic() < end:
+        for frame in recording[::5]:
+            tap.inject(frame.kind, frame.seq, frame.payload)
+            time.sleep(0.01)
+            worst = max(worst, float(np.max(np.abs(np.array(loop.snapshot().q) - held))))
+    snapshot = loop.snapshot()
+    tap.swallow = False
+    assert worst < 1e-3  # the estimate never went back to the recording
+    assert snapshot.link.controller_restarts == 0 and snapshot.link.replayed >= 150
+    assert faults_of(snapshot) == {"FEEDBACK_TIMEOUT", "LINK_ERRORS"}
+    assert len(snapshot.faults) == 2  # each latched once
+    truth = np.array(emulator.command(cmd="truth")["q"])
+    assert np.max(np.abs(truth - held)) < 2e-3  # and the arm held
+    loop.wait_for(lambda s: not s.stale, 2.0)  # the real frames again
+    loop.acknowledge().result(2)
+    assert loop.reset().result(5) in ("connected", "enabled")
+
+
 def test_a_controller_that_reboots_mid_move_needs_the_operator(tmp_path, model):
     emulator = EmulatorProcess(tmp_path)
     link = SerialLink(str(emulator.link))

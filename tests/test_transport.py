@@ -154,3 +154,47 @@ def test_a_clock_that_stays_behind_is_taken_as_a_restart_after_half_a_second(wir
     waited = time.monotonic() - start
     assert link.stats().controller_restarts == 1 and 0.5 <= waited < 1.0
     assert link.latest()[0].device_time_us < 900_000_000  # its frames are taken from then on
+
+
+def test_a_looped_replay_of_old_frames_is_never_taken_as_a_restart(wire):
+    """A man in the middle swallows the controller's frames and plays a recorded second of
+    them in a loop: every one is refused as a replay, for longer than REFUSED_REBASE_S, and
+    none is taken as a restart (which would take the estimate back to the recording)."""
+    link, write = wire
+    recording = [(seq, replace(state(4_000_000 + 10_000 * seq), state=ControllerState.ENABLED))
+                 for seq in range(1, 101)]
+    for seq, message in recording:
+        write(seq, message)
+    settle(link, 100)
+    start = time.monotonic()
+    sent = 100
+    while time.monotonic() - start < 1.5:  # three REFUSED_REBASE_S, the loop wrapping
+        for seq, message in recording[::10]:
+            write(seq, message)
+            sent += 1
+            time.sleep(0.01)
+    settle(link, sent)
+    stats = link.stats()
+    assert stats.controller_restarts == 0 and stats.replayed == sent - 100
+    assert link.latest()[0].device_time_us == 4_000_000 + 10_000 * 100
+    write(101, replace(state(5_020_000), state=ControllerState.ENABLED))  # the real one again
+    settle(link, sent + 1)
+    assert link.latest()[0].device_time_us == 5_020_000 and link.stats().dropped == 0
+
+
+def test_a_frame_from_the_future_is_rebased_after_half_a_second(wire):
+    """One CRC-valid frame whose clock is far ahead is taken; the real frames, now refused,
+    lie between it and the frame before it, so after REFUSED_REBASE_S they are taken again
+    (as a restart: the twin cannot trust the position it had)."""
+    link, write = wire
+    write(1, state(1_000_000))
+    write(2, state(1_010_000))
+    write(3, state(1_500_000_000))  # 25 minutes ahead
+    settle(link, 3)
+    start, seq = time.monotonic(), 3
+    while link.stats().controller_restarts == 0 and time.monotonic() - start < 2.0:
+        write(seq, state(1_010_000 + 10_000 * (seq - 2)))
+        seq += 1
+        time.sleep(0.01)
+    assert link.stats().controller_restarts == 1 and 0.5 <= time.monotonic() - start < 1.0
+    assert link.latest()[0].device_time_us < 1_500_000_000

@@ -1,6 +1,7 @@
 """A man in the middle on the serial line: the emulator's pty on one side, a new pty the
 twin opens on the other, bytes forwarded both ways by a thread. Whole frames go through as
-they are, or as `tamper` rewrites them (a function of the frame, returning its new payload);
+they are, or as `tamper` rewrites them (a function of the frame, returning its new payload),
+or not at all while `swallow` is set (still recorded in `frames`);
 `inject` puts forged frames on the twin's side between two frames, `forge_state` a STATE
 built from the newest one forwarded, just after it (so always in order)."""
 
@@ -34,6 +35,7 @@ class WireTap:
         self._decoder = Decoder()
         self.frames: list[Frame] = []  # every frame the controller sent, in order
         self.tamper: Callable[[Frame], bytes] | None = None
+        self.swallow = False
         self._running = True
         self._thread = threading.Thread(target=self._run, daemon=True)
         self._thread.start()
@@ -73,8 +75,10 @@ class WireTap:
             if cut > 0 or pending:
                 head, self._buffer = self._buffer[:max(cut, 0)], self._buffer[max(cut, 0):]
                 tamper = self.tamper
-                forwarded = Decoder().feed(head) if head else []
-                if tamper is not None:
+                forwarded = Decoder().feed(head) if head and not self.swallow else []
+                if self.swallow:
+                    head = b""
+                elif tamper is not None:
                     head = b"".join(encode_frame(f.kind, f.seq, tamper(f)) for f in forwarded)
                 for frame in forwarded:
                     if frame.kind == STATE:

@@ -31,10 +31,14 @@ from .protocol import Ack, ControllerState, Message, Part, ProtocolError, State,
 
 #: a command frame's acknowledgement times kept for the latency figures
 LATENCY_WINDOW = 10_000
-#: STATE frames refused as not newer for this long (s, receive time) mean the reference is
-#: wrong (a frame from the future was taken, or the controller restarted unseen): the next
-#: frame is taken as a restart of the controller, which the twin treats as a lost position
+#: STATE frames refused as not newer for this long (s, receive time) may mean the reference
+#: is wrong: a frame from the future was taken, or the controller restarted unseen. The next
+#: frame is then taken as a restart of the controller (which the twin treats as a lost
+#: position), if it fits one of the two; a replay of frames older than those does not
 REFUSED_REBASE_S = 0.5
+#: how far a restarted controller's first frame may be ahead of the receive time since the
+#: last frame taken (us): its clock started after that frame, give or take the line's delays
+RESTART_SLACK_US = 50_000
 #: the shortest STATE period the protocol allows (CONFIGURE's feedback_hz <= 2000), us
 MIN_STATE_PERIOD_US = 500
 
@@ -95,7 +99,9 @@ class SerialLink:
         self._latest: tuple[State, float] | None = None
         self._part: tuple[Part, float] | None = None
         self._last_state: tuple[int, int] | None = None  # (seq, device time us) taken last
-        self._refused_since: float | None = None
+        self._before_last_us: int | None = None  # the device time of the one taken before
+        self._taken_at = 0.0  # when the last STATE taken was received (s)
+        self._refused_first: tuple[float, int] | None = None  # (received s, device us)
         self._reopened = False  # the port was reopened since the last STATE taken
         self._decoder = Decoder()
         self._decoded = DecoderStats()
@@ -306,14 +312,15 @@ class SerialLink:
         device time allows (a corrupted or forged seq: counted as replayed). A controller in
         BOOT after running is a restart; so is a clock that went back in the first frame
         after the port was reopened (a board that resets on connect), or a run of refused
-        frames longer than REFUSED_REBASE_S. A frame in order whose values are not plausible
-        (against the last taken, unless the controller restarted or the port was reopened)
-        is counted in `implausible` and not taken."""
+        frames longer than REFUSED_REBASE_S that fits a restart (`_rebase_fits`). A frame in
+        order whose values are not plausible (against the last taken, unless the controller
+        restarted or the port was reopened) is counted in `implausible` and not taken."""
         last = self._last_state
         if last is None:
             if self._implausible_now(state, None, 0):
                 return False
             self._last_state, self._reopened = (seq, state.device_time_us), False
+            self._taken_at = now
             return True
         last_seq, last_time = last
         elapsed = (state.device_time_us - last_time) & 0xFFFFFFFF
@@ -321,20 +328,19 @@ class SerialLink:
         restarted = state.state == ControllerState.BOOT and self._latest is not None and \
             self._latest[0].state != ControllerState.BOOT
         if elapsed == 0 or elapsed >= 0x80000000:
-            overdue = self._refused_since is not None and \
-                now - self._refused_since > REFUSED_REBASE_S
-            if not (restarted or self._reopened or overdue):
+            if not (restarted or self._reopened or self._rebase_fits(state, now)):
                 self._replayed += 1
-                if self._refused_since is None:
-                    self._refused_since = now
+                if self._refused_first is None:
+                    self._refused_first = (now, state.device_time_us)
                 return False
             restarted = True
         previous = None if restarted or self._reopened or self._latest is None else \
             self._latest[0]
         if self._implausible_now(state, previous, elapsed):
             return False
-        self._refused_since, self._reopened = None, False
-        self._last_state = (seq, state.device_time_us)
+        self._refused_first, self._reopened = None, False
+        self._before_last_us = None if restarted else last_time
+        self._last_state, self._taken_at = (seq, state.device_time_us), now
         if restarted:
             self._restarts += 1
         elif gap == 0 or gap >= 0x8000:
@@ -346,6 +352,23 @@ class SerialLink:
             else:
                 self._replayed += 1
         return True
+
+    def _rebase_fits(self, state: State, now: float) -> bool:
+        """Whether a frame refused as not newer, after REFUSED_REBASE_S of such frames, may
+        be taken as a new reference (call with the lock): when the run's first frame has a
+        clock that started after the last frame taken (a controller that restarted unseen),
+        or when this frame lies between the last two taken (the last one was from the
+        future). Frames older than those (a replay, looped or not) never rebase."""
+        if self._refused_first is None or now - self._refused_first[0] <= REFUSED_REBASE_S:
+            return False
+        first_at, first_us = self._refused_first
+        if first_us <= (first_at - self._taken_at) * 1e6 + RESTART_SLACK_US:
+            return True
+        if self._before_last_us is None or self._last_state is None:
+            return False
+        after = (state.device_time_us - self._before_last_us) & 0xFFFFFFFF
+        before = (self._last_state[1] - state.device_time_us) & 0xFFFFFFFF
+        return 0 < after < 0x80000000 and 0 < before < 0x80000000
 
     def _implausible_now(self, state: State, last: State | None, elapsed_us: int) -> bool:
         """Whether the plausibility bounds refuse `state` (counted, with why)."""
