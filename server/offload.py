@@ -13,7 +13,10 @@ from __future__ import annotations
 import asyncio
 import json
 import multiprocessing
+import os
 import signal
+import threading
+import time
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
 from typing import Any, TypeVar
@@ -25,6 +28,8 @@ from twin.arm.model import ArmModel
 from twin.arm.trajectory import JointTrajectory, plan_joint
 
 T = TypeVar("T")
+#: how often a worker checks that the server that started it is still its parent (s)
+PARENT_CHECK_S = 0.5
 
 
 class Offload:
@@ -32,7 +37,7 @@ class Offload:
 
     def __init__(self, workers: int = 1) -> None:
         self._pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
-                                         initializer=_ignore_interrupts)
+                                         initializer=_worker_start, initargs=(os.getpid(),))
         self._pool.submit(_ready).result(60)  # imports done before the first request
 
     async def run(self, function: Callable[..., T], *args: Any) -> T:
@@ -46,9 +51,19 @@ def _ready() -> bool:
     return True
 
 
-def _ignore_interrupts() -> None:
-    """Ctrl-C reaches the whole process group: the server shuts the pool down itself."""
+def _worker_start(server_pid: int) -> None:
+    """Ctrl-C reaches the whole process group: the server shuts the pool down itself. A
+    server killed outright (kill -9) cannot: the worker, which holds its own end of the
+    pool's queues and so never reads their end, watches its parent and ends with it."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    threading.Thread(target=_end_with, args=(server_pid,), name="offload-orphan-watch",
+                     daemon=True).start()
+
+
+def _end_with(server_pid: int) -> None:
+    while os.getppid() == server_pid:
+        time.sleep(PARENT_CHECK_S)
+    os._exit(1)
 
 
 def plan(model: ArmModel, kind: str, start: np.ndarray, goal: np.ndarray, options: dict[str, Any]

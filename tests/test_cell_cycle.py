@@ -330,6 +330,9 @@ def test_a_known_id_at_the_station_is_asked_about(bench):
     record = bench.ledger.piece(7)
     assert record.status == "placed" and "id reused" in record.reason
     assert not bench.twin.faults.active()  # the answer resolved PIECE_REPEATED
+    earlier, = [p for p in bench.ledger.history() if p.id == 7 and p.record != record.record]
+    assert earlier.status == "placed" and earlier.reason == ""  # its record kept
+    assert bench.ledger.counts()["placed"] == 2  # as many as the line delivered
 
 
 def test_pieces_left_in_the_cell_are_accounted_for_before_the_first_cycle(bench):

@@ -252,3 +252,48 @@ def test_a_job_can_take_the_next_n_pieces(ledger):
     for bad in ({"pieces": [(1, "blank")], "count": 2}, {"pieces": [], "count": 0}):
         with pytest.raises(InvalidInput):
             ledger.submit_job("BAD", bad["pieces"], count=bad["count"])
+
+
+def test_a_piece_with_a_reused_id_gets_a_record_of_its_own(ledger, clock):
+    """A restarted line numbers its pieces from 1 again: the operator says the piece at the
+    station is a new one, and the earlier piece's finished record stays as it was (it was
+    overwritten: 3 placed counted where 5 blanks were delivered)."""
+    ledger.submit_job("J", [(1, "blank")])
+    first = ledger.enter(1, "blank", 0.1)
+    ledger.update(1, status="placed", destination="output", cycle_time=5.0)
+    clock.now += 10
+    assert ledger.enter(1, "blank", 0.1).record == first.record  # seen again: the same
+    second = ledger.enter_again(1, "blank", 0.1, "id reused: an earlier piece 1 was placed")
+    assert second.record > first.record and second.status == "in_cell"
+    assert second.expected == "blank"
+    assert ledger.piece(1) == second  # the newest record is the piece's
+    assert ledger.job("J")["pieces"][0]["status"] == "in_cell"
+    ledger.update(1, status="scrapped", destination="reject chute")
+    records = ledger.history()
+    assert [(p.record, p.status) for p in records] == [(second.record, "scrapped"),
+                                                      (first.record, "placed")]
+    assert records[1].destination == "output" and records[1].finished == 1000.0
+    assert ledger.counts() == {"in_cell": 0, "placed": 1, "scrapped": 1, "failed": 0}
+
+
+def test_a_record_from_before_records_opens_with_its_pieces(tmp_path):
+    """A ledger written when the line's id was the key (schema step 3) is brought up to
+    date: each piece keeps its fields and gets a record, in the order they entered."""
+    import sqlite3
+
+    from twin.cell.ledger import _SCHEMA
+    from twin.record.database import migrate
+
+    old = sqlite3.connect(tmp_path / "cell.db", isolation_level=None)
+    migrate(old, _SCHEMA[:3])
+    old.execute("INSERT INTO pieces (id, entered, status, reported, destination) VALUES "
+                "(9, 2.0, 'placed', 'blank', 'output'), (4, 1.0, 'in_cell', 'scrap', '')")
+    old.close()
+    book = Ledger(tmp_path / "cell.db")
+    try:
+        assert [(p.id, p.record, p.status) for p in book.history()] == [
+            (9, 2, "placed"), (4, 1, "in_cell")]
+        assert book.piece(9).destination == "output"
+        assert book.enter_again(9, "blank", 0.1, "again").record == 3
+    finally:
+        book.close()

@@ -27,7 +27,7 @@ from websockets.sync.client import connect
 from server.settings import Settings
 from twin.errors import InvalidInput
 
-from .served import children, loop_pid, serve_for_tests, server_pid
+from .served import children, loop_pid, processes, serve_for_tests, server_pid
 from .test_server import ADMIN, client, problem
 
 
@@ -391,3 +391,29 @@ def test_a_start_that_prints_no_token_says_how_to_get_in(tmp_path):
         pass
     log = (tmp_path / "server.log").read_text()
     assert "?token=" not in log and "armtwin token create" in log
+
+
+def descendants(pid: int) -> set[int]:
+    """Every process below `pid`, children and theirs."""
+    found, frontier = set(), [pid]
+    while frontier:
+        kids = children(frontier.pop())
+        found.update(kids)
+        frontier += kids
+    return found
+
+
+def test_a_server_killed_outright_leaves_no_process_behind(tmp_path):
+    """kill -9 of `armtwin serve`: the control loop, the emulator, the offload worker and
+    multiprocessing's resource tracker all end within seconds (the offload worker and the
+    tracker were left running, orphaned, holding the data folder's files)."""
+    for _, port, _ in serve_for_tests(tmp_path, ADMIN):
+        server = server_pid(port)
+        below = descendants(server)
+        commands = [b" ".join(processes()[pid][1]) for pid in below]
+        assert len(below) >= 4, commands  # loop, emulator, offload worker, tracker
+        os.kill(server, signal.SIGKILL)
+        deadline = time.monotonic() + 10
+        while (left := below & set(processes())) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert not left, [b" ".join(processes()[pid][1]) for pid in left if pid in processes()]

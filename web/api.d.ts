@@ -1460,7 +1460,10 @@ export interface components {
              * @description comma-separated: unknown, mismatch
              */
             flags: string;
-            /** Id */
+            /**
+             * Id
+             * @description the line's id for the piece (it may come again: see record)
+             */
             id: number;
             /**
              * Peak Force
@@ -1477,6 +1480,11 @@ export interface components {
              * @description why it was scrapped or failed
              */
             reason: string;
+            /**
+             * Record
+             * @description the record's own number, never reused
+             */
+            record: number;
             /**
              * Reported
              * @description the line's marking: blank, scrap or unknown

@@ -228,13 +228,11 @@ class PieceCycle:
                         f"into the reject chute (scrap), or abort?", ("retry", "scrap", "abort"),
                         {"part_id": part.part_id, "status": status})
                     note = f"id reused: an earlier piece {part.part_id} was {status}"
+                    self.ledger.enter_again(part.part_id, part.kind.value, part.size, note)
                     if answer == "scrap":
                         self._flush(part, note, 0, 0.0)
                         known_since = None
                         continue
-                    self.ledger.update(part.part_id, status="in_cell", finished=None,
-                                       reason=note, destination="", rack=None, slot=None,
-                                       cycle_time=None)
                     return part
             time.sleep(0.02)
 

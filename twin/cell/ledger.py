@@ -1,8 +1,10 @@
 """The cell's accounting in SQLite: every piece that entered the cell and what became of it,
-the MES jobs, and what lies in the scrap racks. It survives a restart (WAL, one commit per
-change), so counts and rack contents carry over. A write that fails (a full disk) raises
-StorageError and is kept in memory, in order, until `retry()` writes it: nothing already
-committed is lost, and the piece's final status is written once space returns.
+one record each (a line's id may come again: its numbering restarts with the line, and the
+newest record with an id is that piece's), the MES jobs, and what lies in the scrap racks.
+It survives a restart (WAL, one commit per change), so counts and rack contents carry over.
+A write that fails (a full disk) raises StorageError and is kept in memory, in order, until
+`retry()` writes it: nothing already committed is lost, and the piece's final status is
+written once space returns.
 
 A piece's status: "in_cell" (seen at the station, not yet done), "placed" (a blank on the
 output conveyor), "scrapped" (in a rack slot, or flushed into the reject chute), "failed"
@@ -29,6 +31,10 @@ STATUSES: tuple[Status, ...] = ("in_cell", "placed", "scrapped", "failed")
 AT_END = ("stop", "run_on")
 KINDS = ("blank", "scrap")
 
+#: the pieces table's columns before each piece had a record of its own
+_OLD_COLUMNS = ("id, entered, finished, status, reported, expected, sorted_as, flags, reason, "
+                "destination, rack, slot, emptied, size, thickness, attempts, retries, "
+                "peak_force, cycle_time")
 #: the ledger's schema, step by step (twin/record/database.py): the first as it began, then what
 #: was added since
 _SCHEMA = (
@@ -47,14 +53,31 @@ _SCHEMA = (
     CREATE INDEX IF NOT EXISTS job_pieces_piece ON job_pieces (piece)""",
     add_column("jobs", "at_end", "TEXT NOT NULL DEFAULT 'run_on'"),  # what a job's end does
     add_column("jobs", "count", "INTEGER"),  # a job that takes the next N pieces
+    # a record of its own per piece: a line's id may come again (a restarted line)
+    f"""CREATE TABLE pieces_by_record (
+        record INTEGER PRIMARY KEY AUTOINCREMENT, id INTEGER NOT NULL, entered REAL NOT NULL,
+        finished REAL, status TEXT NOT NULL, reported TEXT NOT NULL, expected TEXT,
+        sorted_as TEXT, flags TEXT NOT NULL DEFAULT '', reason TEXT NOT NULL DEFAULT '',
+        destination TEXT NOT NULL DEFAULT '', rack TEXT, slot INTEGER,
+        emptied INTEGER NOT NULL DEFAULT 0, size REAL, thickness REAL,
+        attempts INTEGER NOT NULL DEFAULT 0, retries INTEGER NOT NULL DEFAULT 0,
+        peak_force REAL, cycle_time REAL);
+    INSERT INTO pieces_by_record ({_OLD_COLUMNS}) SELECT {_OLD_COLUMNS} FROM pieces
+        ORDER BY entered, id;
+    DROP TABLE pieces;
+    ALTER TABLE pieces_by_record RENAME TO pieces;
+    CREATE INDEX pieces_id ON pieces (id, record)""",
 )
+#: the newest record with a line's id (an SQL condition on one parameter: the id)
+_NEWEST = "record = (SELECT MAX(record) FROM pieces WHERE id = ?)"
 
 @dataclass(frozen=True)
 class Piece:
     """A piece in the cell's record (a row of the pieces table): status in_cell, placed,
     scrapped or failed."""
 
-    id: int
+    id: Annotated[int, "the line's id for the piece (it may come again: see record)"]
+    record: Annotated[int, "the record's own number, never reused"]
     entered: Annotated[float, "s since the epoch"]
     finished: Annotated[float | None, "s since the epoch, once the piece is done"]
     status: Annotated[Status, "in_cell until the piece is placed, scrapped or failed"]
@@ -142,14 +165,25 @@ class Ledger:
     # -- pieces ----------------------------------------------------------------------------------
 
     def enter(self, piece_id: int, reported: str, size: float) -> Piece:
-        """A piece seen at the station; an id seen before keeps its record. A new piece is
-        claimed by the oldest job that takes the next N pieces and has room."""
+        """A piece seen at the station; an id seen before keeps its record (the same piece
+        again: see `enter_again` for a new one with that id). A new piece is claimed by the
+        oldest job that takes the next N pieces and has room."""
+        return self._enter(piece_id, reported, size, "", again=False)
+
+    def enter_again(self, piece_id: int, reported: str, size: float, note: str) -> Piece:
+        """A new piece with an id recorded before (the operator says so): a record of its
+        own, `note` its reason, and the earlier piece's record stays as it was."""
+        return self._enter(piece_id, reported, size, note, again=True)
+
+    def _enter(self, piece_id: int, reported: str, size: float, note: str, again: bool
+               ) -> Piece:
         with self._lock:
             new = self._write(
-                "INSERT OR IGNORE INTO pieces (id, entered, status, reported, size, expected) "
-                "VALUES (?, ?, 'in_cell', ?, ?, (SELECT kind FROM job_pieces WHERE piece = ? "
-                "AND kind != 'marked' ORDER BY rowid DESC LIMIT 1))",
-                (piece_id, self.clock(), reported, size, piece_id))
+                "INSERT INTO pieces (id, entered, status, reported, size, reason, expected) "
+                "SELECT ?, ?, 'in_cell', ?, ?, ?, (SELECT kind FROM job_pieces WHERE piece = ? "
+                "AND kind != 'marked' ORDER BY rowid DESC LIMIT 1) WHERE ? OR NOT EXISTS "
+                "(SELECT 1 FROM pieces WHERE id = ?)",
+                (piece_id, self.clock(), reported, size, note, piece_id, again, piece_id))
             if new:
                 self._write(
                     "INSERT OR IGNORE INTO job_pieces (job, piece, kind) SELECT j.id, ?, "
@@ -170,13 +204,13 @@ class Ledger:
             fields.setdefault("finished", self.clock())
         columns = ", ".join(f"{k} = ?" for k in fields)
         with self._lock:
-            self._write(f"UPDATE pieces SET {columns} WHERE id = ?",
+            self._write(f"UPDATE pieces SET {columns} WHERE {_NEWEST}",
                         (*fields.values(), piece_id))
         return self.piece(piece_id)
 
     def piece(self, piece_id: int) -> Piece:
         with self._lock:
-            row = self._db.execute(f"SELECT {', '.join(_FIELDS)} FROM pieces WHERE id = ?",
+            row = self._db.execute(f"SELECT {', '.join(_FIELDS)} FROM pieces WHERE {_NEWEST}",
                                    (piece_id,)).fetchone()
         if row is None:
             raise InvalidInput(f"no piece {piece_id} in the cell's record")
@@ -184,7 +218,7 @@ class Ledger:
 
     def history(self, limit: int = 100, offset: int = 0,
                 status: str | None = None) -> list[Piece]:
-        """Pieces, newest first."""
+        """Records, newest first."""
         if status is not None and status not in STATUSES:
             raise InvalidInput(f"status must be one of {STATUSES}")
         if not (0 < limit <= 100_000 and 0 <= offset < 2**62):
@@ -192,8 +226,8 @@ class Ledger:
         where, args = ("WHERE status = ?", [status]) if status else ("", [])
         with self._lock:
             rows = self._db.execute(
-                f"SELECT {', '.join(_FIELDS)} FROM pieces {where} ORDER BY entered DESC, id "
-                f"DESC LIMIT ? OFFSET ?", (*args, limit, offset)).fetchall()
+                f"SELECT {', '.join(_FIELDS)} FROM pieces {where} ORDER BY entered DESC, "
+                f"record DESC LIMIT ? OFFSET ?", (*args, limit, offset)).fetchall()
         return [Piece(*row) for row in rows]
 
     def counts(self) -> dict[str, int]:
@@ -263,7 +297,7 @@ class Ledger:
                 self._db.executemany("INSERT INTO job_pieces VALUES (?, ?, ?)",
                                      [(job_id, p, k) for p, k in pieces])
                 # pieces already seen learn what the job expects of them
-                self._db.executemany("UPDATE pieces SET expected = ? WHERE id = ? AND "
+                self._db.executemany(f"UPDATE pieces SET expected = ? WHERE {_NEWEST} AND "
                                      "status = 'in_cell'", [(k, p) for p, k in pieces])
                 self._db.execute("COMMIT")
             except sqlite3.IntegrityError:
@@ -285,7 +319,8 @@ class Ledger:
         return row[0] if row else None
 
     def job(self, job_id: str) -> dict[str, Any]:
-        """A job with each piece's status ("pending" until the piece is seen)."""
+        """A job with each piece's status ("pending" until the piece is seen; the newest
+        record with its id)."""
         with self._lock:
             job = self._db.execute("SELECT id, created, at_end, count FROM jobs WHERE id = ?",
                                    (job_id,)).fetchone()
@@ -293,7 +328,8 @@ class Ledger:
                 raise InvalidInput(f"no job {job_id!r}")
             rows = self._db.execute(
                 "SELECT j.piece, j.kind, p.status, p.sorted_as, p.destination, p.reason FROM "
-                "job_pieces j LEFT JOIN pieces p ON p.id = j.piece WHERE j.job = ? ORDER BY "
+                "job_pieces j LEFT JOIN pieces p ON p.record = (SELECT MAX(record) FROM pieces "
+                "WHERE id = j.piece) WHERE j.job = ? ORDER BY "
                 "j.rowid", (job_id,)).fetchall()
         pieces = [{"id": p, "kind": k, "status": s or "pending", "sorted_as": a,
                    "destination": d or "", "reason": r or ""} for p, k, s, a, d, r in rows]
