@@ -129,7 +129,7 @@ def _start(app: FastAPI, settings: Settings, stack: contextlib.ExitStack) -> Non
                                  store_plan=store_view_plan, stacks=ledger.rack_stacks,
                                  plans=process.ran.get, flushed=ledger.flushed)
     stack.callback(view.stop)
-    app.state.view_proxy = ViewProxy(view.port)
+    app.state.view_proxy = ViewProxy(view.port, view.secret)
     ctx.view = view
     broadcaster = app.state.broadcaster = Broadcaster(ctx)
     fan_out = asyncio.get_running_loop().create_task(broadcaster.run())

@@ -38,6 +38,8 @@ from twin.errors import ArmtwinError
 from twin.layout import Box, CellLayout
 from twin.sync.snapshot import Snapshot, SnapshotSource
 
+from .view_guard import guarded_viser, new_secret
+
 if TYPE_CHECKING:
     from viser import BoxHandle
 
@@ -66,10 +68,11 @@ class View:
                  stacks: Callable[[], Stacks] | None = None,
                  plans: Callable[[int], JointTrajectory | None] | None = None,
                  flushed: Callable[[], int] | None = None) -> None:
-        import viser
         from viser.extras import ViserUrdf
 
-        self.server = viser.ViserServer(host="127.0.0.1", port=port, verbose=False)
+        #: what the proxy sends viser: without it viser's port answers 403 (view_guard.py)
+        self.secret = new_secret()
+        self.server = guarded_viser(self.secret, host="127.0.0.1", port=port, verbose=False)
         self.port = self.server.get_port()
         self.twin = twin
         self.model = model

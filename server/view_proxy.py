@@ -4,7 +4,9 @@ here, at /view/ (its page) and /view (its WebSocket), as they reach the API.
 A page load carries the token once (`/view/?token=...`, as the dashboard's frame does); the
 answer sets it as an HttpOnly cookie scoped to /view, which the page's WebSocket then sends.
 The WebSocket's Origin is checked like the telemetry's, and revoking a token closes its view
-connections. viser's messages are passed through unchanged, both ways.
+connections. viser's messages are passed through unchanged, both ways. The proxy alone knows
+the per-start secret viser's port asks for (view_guard.py), so that port gives nothing to a
+local client that has no token.
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ from starlette.websockets import WebSocketDisconnect
 
 from .auth import Principal
 from .context import Context, authenticate, origin_allowed
+from .view_guard import SECRET_HEADER
 
 router = APIRouter(include_in_schema=False)
 COOKIE = "armtwin_view"
@@ -29,10 +32,11 @@ MAX_MESSAGE = 50 * 1024 * 1024
 
 
 class ViewProxy:
-    """The open view connections by token id, and viser's loopback port."""
+    """The open view connections by token id, and viser's loopback port and its secret."""
 
-    def __init__(self, port: int) -> None:
+    def __init__(self, port: int, secret: str) -> None:
         self.port = port
+        self.secret = secret
         self.sockets: dict[int, set[WebSocket]] = {}
 
     async def revoke(self, token_id: int) -> int:
@@ -48,8 +52,9 @@ def _who(ctx: Context, token: str | None, address: str) -> Principal:
     return authenticate(ctx, f"Bearer {token}" if token else None, address)
 
 
-def _fetch(url: str) -> tuple[bytes, str]:
-    with urllib.request.urlopen(url, timeout=10) as answer:  # viser, on loopback
+def _fetch(url: str, secret: str) -> tuple[bytes, str]:
+    asked = urllib.request.Request(url, headers={SECRET_HEADER: secret})
+    with urllib.request.urlopen(asked, timeout=10) as answer:  # viser, on loopback
         return answer.read(), answer.headers.get("Content-Type", "application/octet-stream")
 
 
@@ -60,7 +65,8 @@ async def page(request: Request, path: str) -> Response:
     _who(ctx, token, request.client.host if request.client else "")
     proxy: ViewProxy = request.app.state.view_proxy
     try:
-        body, media = await asyncio.to_thread(_fetch, f"http://127.0.0.1:{proxy.port}/{path}")
+        body, media = await asyncio.to_thread(_fetch, f"http://127.0.0.1:{proxy.port}/{path}",
+                                         proxy.secret)
     except urllib.error.HTTPError as exc:
         raise HTTPException(exc.code, f"the 3D view has no {path!r}") from None
     except OSError as exc:
@@ -88,6 +94,7 @@ async def socket(websocket: WebSocket) -> None:
     try:
         upstream = await websockets.connect(
             f"ws://127.0.0.1:{proxy.port}", subprotocols=offered[:1] or None,
+            additional_headers={SECRET_HEADER: proxy.secret},
             max_size=MAX_MESSAGE, compression=None, open_timeout=10)
     except (OSError, websockets.WebSocketException, TimeoutError):
         await websocket.close(code=1011)

@@ -21,6 +21,7 @@ from pathlib import Path
 import httpx
 import numpy as np
 import pytest
+from viser import __version__ as viser_version
 from websockets.exceptions import ConnectionClosed, InvalidStatus
 from websockets.sync.client import connect
 
@@ -192,6 +193,22 @@ def test_another_host_name_is_refused(server):
                 origin=f"http://evil.example:{port}")
     for name in (f"localhost:{port}", f"127.0.0.1:{port}"):
         assert httpx.get(f"{base}/api/v1/health", headers={"Host": name}).status_code == 200
+
+
+def test_the_3d_views_own_port_gives_nothing_without_the_servers_secret(server):
+    """A local client on viser's loopback port, with no token: its page and its WebSocket
+    (the whole scene, the live pose, the shared IK target) refused with 403. Before, it got
+    all of them. Through the API, with a token, the view is served."""
+    base, port, _ = server
+    command = processes()[server_pid(port)][1]
+    viser_port = int(command[command.index(b"--viser-port") + 1])
+    assert httpx.get(f"http://127.0.0.1:{viser_port}/", timeout=10).status_code == 403
+    with pytest.raises(InvalidStatus) as refused:
+        connect(f"ws://127.0.0.1:{viser_port}", subprotocols=[f"viser-v{viser_version}"],
+                open_timeout=10)
+    assert refused.value.response.status_code == 403
+    page = httpx.get(f"{base}/view/", params={"token": ADMIN}, timeout=10)
+    assert page.status_code == 200 and b"<html" in page.content.lower()
 
 
 def test_websocket_abuse_gets_a_close_code_not_a_traceback(server):

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from server.view import View
+from server.view_guard import SECRET_HEADER
 from twin.arm.trajectory import plan_joint
 from twin.emulator.process import EmulatorProcess
 from twin.layout import load_layout
@@ -46,7 +47,9 @@ def view(tmp_path, model):
 
 def test_preview_target_and_fault_colour(view, model):
     shown, loop, stored = view
-    assert httpx.get(f"http://127.0.0.1:{shown.port}/", timeout=10).status_code == 200
+    viser = f"http://127.0.0.1:{shown.port}/"
+    assert httpx.get(viser, timeout=10).status_code == 403  # only the proxy knows the secret
+    assert httpx.get(viser, headers={SECRET_HEADER: shown.secret}, timeout=10).status_code == 200
     start = np.array(loop.snapshot().q)
     plan = plan_joint(model, start, start + np.array([0.6, -0.2, 0.3, 0.0]), "quintic", 2.0)
     shown.preview(plan)
