@@ -23,6 +23,25 @@ def test_device_clock_unwraps_and_maps_to_host_time():
     assert clock.host_time(1500, 60.001) == pytest.approx(60.001)
 
 
+@pytest.mark.parametrize("rate", [0.995, 1.0, 1.005])  # a ceramic resonator: +-0.5 %
+def test_device_clock_follows_a_device_clock_that_runs_slow_or_fast(rate):
+    """100 s of frames every 10 ms from a device whose clock runs at `rate` of the host's,
+    each delayed 0.5-3 ms on the way: the stamped instant on the host clock stays within
+    the window's drift (2 s at 0.5 %: 10 ms) and the smallest delay. With the minimum over
+    all time, a slow clock's frames looked up to 0.5 s older than they were."""
+    rng = np.random.default_rng(7)
+    clock = DeviceClock()
+    worst = 0.0
+    for i in range(10_000):
+        stamped = 100.0 + i * 0.01  # host s
+        device_us = round(i * 0.01 * rate * 1e6)
+        received = stamped + rng.uniform(0.0005, 0.003)
+        error = clock.host_time(device_us, received) - stamped
+        if i > 300:  # past the first window
+            worst = max(worst, abs(error))
+    assert worst < 0.0105
+
+
 def test_estimator_compensates_latency_with_measured_velocity():
     estimator = Estimator(gain=1.0)
     assert estimator.update(0.0, np.zeros(4), None) is None

@@ -1,11 +1,22 @@
-"""Benchmark: e-stop latency while viewers run the heaviest requests the API allows.
+"""Benchmark: e-stop latency while viewers run the heaviest requests the API allows, and
+while hostile clients attack the server.
 
-The figure is the time from the REST call (POST /motion/estop) to the controller being in
-ESTOP (the emulator's own state, read on its control socket every 0.2 ms), and the call's
-own answer time; p50 / p99 / max over the trials, idle and with 4 load clients in a process
-of their own, each looping over the worst allowed requests: a 199,901-sample plan (19.99 s
-at dt 1e-4), its first 10,000-sample JSON page, its whole CSV (45 MB, streamed), the record
-at the largest offset. Target: p99 <= 20 ms under load.
+The figure is the time from the REST call (POST /motion/estop, each on a new connection, as
+a panel that connects when its button is pressed) to the controller being in ESTOP (the
+emulator's own state, read on its control socket every 0.2 ms), and the call's own answer
+time; p50 / p99 / max over the trials, in a process of their own beside the server:
+- idle;
+- 4 load clients looping over the worst allowed requests: a 199,901-sample plan (19.99 s at
+  dt 1e-4), its first 10,000-sample JSON page, its whole CSV (45 MB, streamed), the record
+  at the largest offset;
+- slow bodies: connections whose headers promise a 100 kB body that trickles in a byte at a
+  time, opened again as the body timeout closes them, so that they hold the whole pool
+  (`--max-connections 20`, `--body-timeout 2`);
+- slow headers: 50 connections that send half a request's headers and stop, opened again
+  as the header timeout closes them;
+- token guessing: a client sending wrong tokens as fast as it can (throttled: 429s).
+Target: p99 <= 20 ms under every one. The wire's attacks (forged, replayed frames) do not
+touch the e-stop's path (host to controller) and are not here.
 
 Run: `make bench` or `.venv/bin/python tests/bench/bench_estop.py [--quick]`.
 """
@@ -21,6 +32,8 @@ import sys
 import tempfile
 import threading
 import time
+from collections.abc import Callable
+from functools import partial
 from pathlib import Path
 
 import httpx
@@ -61,6 +74,58 @@ def load(base: str, token: str, clients: int, seconds: float, counts: multiproce
     counts.put(sum(done))
 
 
+def slow_bodies(port: int, token: str, seconds: float) -> None:
+    """Keep 40 connections trickling a body, a byte a second each, for `seconds`."""
+    head = (b"POST /api/v1/trajectories HTTP/1.1\r\nHost: 127.0.0.1\r\nAuthorization: "
+            b"Bearer " + token.encode() + b"\r\nContent-Type: application/json\r\n"
+            b"Content-Length: 100000\r\n\r\n{")
+    hold(port, 40, head, b" ", seconds)
+
+
+def slow_headers(port: int, token: str, seconds: float) -> None:
+    """Keep 50 connections with half-sent headers open for `seconds`."""
+    hold(port, 50, b"GET /api/v1/health HTTP/1.1\r\nHost: 127.0.0.1\r\n", b"", seconds)
+
+
+def hold(port: int, count: int, head: bytes, drip: bytes, seconds: float) -> None:
+    """`count` connections that sent `head` and then `drip` once a second, each opened
+    again as soon as the server closes it, until `seconds` have passed."""
+    held: list[socket.socket | None] = [None] * count
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        for i, s in enumerate(held):
+            try:
+                if s is None:
+                    s = held[i] = socket.create_connection(("127.0.0.1", port), timeout=1)
+                    s.sendall(head)
+                elif drip:
+                    s.sendall(drip)
+                s.setblocking(False)
+                try:
+                    if s.recv(65536) == b"":
+                        raise OSError("closed")
+                except BlockingIOError:
+                    pass
+                s.setblocking(True)
+            except OSError:
+                if s is not None:
+                    s.close()
+                held[i] = None
+        time.sleep(0.2 if not drip else 1.0)
+    for s in held:
+        if s is not None:
+            s.close()
+
+
+def guesses(port: int, token: str, seconds: float) -> None:
+    """Wrong tokens as fast as one client can send them, for `seconds`."""
+    end = time.monotonic() + seconds
+    with httpx.Client(base_url=f"http://127.0.0.1:{port}/api/v1", timeout=10,
+                      headers={"Authorization": "Bearer wrong-token-0123456789"}) as api:
+        while time.monotonic() < end:
+            api.get("/twin/state")
+
+
 class Emulator:
     """The emulator's control socket: the controller's own state."""
 
@@ -77,22 +142,40 @@ class Emulator:
         return str(json.loads(line)["state"])
 
 
+def patiently(send: Callable[[], httpx.Response]) -> httpx.Response:
+    """A control call (ack, reset, lease) while attackers may hold the pool: a 503 busy is
+    tried again for up to 30 s."""
+    end = time.monotonic() + 30
+    while True:
+        try:
+            answer = send()
+            if answer.status_code != 503 or time.monotonic() > end:
+                answer.raise_for_status()
+                return answer
+        except httpx.TransportError:
+            if time.monotonic() > end:
+                raise
+        time.sleep(0.05)
+
+
 def trials(api: httpx.Client, emulator: Emulator, n: int) -> tuple[list[float], list[float]]:
     """n e-stops: (call -> controller ESTOP, call -> API answer), s."""
-    lease = api.post("/lease").json()["id"]
+    lease = patiently(lambda: api.post("/lease")).json()["id"]
     to_controller, answered = [], []
     for _ in range(n):
-        for fault in api.get("/faults").json():
-            api.post(f"/faults/{fault['id']}/ack")
+        for fault in patiently(lambda: api.get("/faults")).json():
+            patiently(partial(api.post, f"/faults/{fault['id']}/ack"))
         if emulator.state() != "IDLE":
-            api.post("/motion/reset", headers={"X-Lease": lease}).raise_for_status()
+            patiently(lambda: api.post("/motion/reset", headers={"X-Lease": lease}))
         while emulator.state() != "IDLE":
             time.sleep(0.01)
         time.sleep(0.05)
         answer: list[float] = []
 
         def call(answer: list[float] = answer) -> None:
-            api.post("/motion/estop").raise_for_status()
+            # a new connection: the pool may be full, the e-stop has connections of its own
+            httpx.post(f"{api.base_url}motion/estop", headers=api.headers,
+                       timeout=30).raise_for_status()
             answer.append(time.perf_counter())
 
         start = time.perf_counter()
@@ -103,7 +186,7 @@ def trials(api: httpx.Client, emulator: Emulator, n: int) -> tuple[list[float], 
         to_controller.append(time.perf_counter() - start)
         caller.join()
         answered.append(answer[0] - start)
-        api.put(f"/lease/{lease}")
+        patiently(lambda: api.put(f"/lease/{lease}"))
     return to_controller, answered
 
 
@@ -123,7 +206,8 @@ def main() -> None:
     args = parser.parse_args()
     n = 15 if args.quick else 60
     with tempfile.TemporaryDirectory() as folder:
-        for base, _, data in serve_for_tests(Path(folder), TOKEN):  # a real armtwin serve
+        for base, port, data in serve_for_tests(  # a real armtwin serve
+                Path(folder), TOKEN, "--max-connections", "20", "--body-timeout", "2"):
             emulator = Emulator(Path(data) / "emulator" / "emulator.sock")
             with httpx.Client(base_url=f"{base}/api/v1", timeout=30,
                               headers={"Authorization": f"Bearer {TOKEN}"}) as api:
@@ -140,6 +224,19 @@ def main() -> None:
                 loader.join(seconds + 120)
                 rows.append(row(f"4 clients on the worst requests ({counts.get()} requests "
                                 f"in {seconds:.0f} s)", *loaded, "p99 <= 20 ms"))
+                for attack, what in ((slow_bodies, "40 slow bodies holding the pool of 20"),
+                                     (slow_headers, "50 slow headers, opened again"),
+                                     (guesses, "wrong tokens as fast as one client can")):
+                    seconds = 3.0 + n * 0.6
+                    attacker = spawn.Process(target=attack, args=(port, viewer["token"],
+                                                                  seconds))
+                    attacker.start()
+                    time.sleep(2.0)  # the attack under way
+                    attacked = trials(api, emulator, n)
+                    attacker.join(seconds + 30)
+                    if attacker.is_alive():
+                        attacker.kill()
+                    rows.append(row(what, *attacked, "p99 <= 20 ms"))
     print_table(("e-stop", "measured (call -> controller ESTOP; call -> API answer)", "target"),
                 rows)
 

@@ -2,17 +2,24 @@
 device timestamps, fused with the prediction from what the twin commanded.
 
 The device clock (u32 microseconds, wrapping) is unwrapped and mapped onto the host's clock
-by the smallest observed (receive time - device time): the least-delayed frame bounds the
-offset, so a measurement's age is `now - (device_time + offset)`, transport delay included.
+by the smallest (receive time - device time) over the last OFFSET_WINDOW_S of device time:
+the least-delayed frame bounds the offset, so a measurement's age is
+`now - (device_time + offset)`, transport delay included. The window lets the offset follow
+a device clock that runs slow (a board's ceramic resonator is good to about 0.5 %); with
+the minimum over all time, a clock 0.5 % slow made every frame look 0.5 s older per 100 s
+run, and the estimate ran that far ahead at the measured velocity.
 """
 
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
 
 WRAP = 1 << 32
+#: the span of device time (s) over which the least-delayed frame sets the offset
+OFFSET_WINDOW_S = 2.0
 
 
 class DeviceClock:
@@ -21,7 +28,13 @@ class DeviceClock:
     def __init__(self) -> None:
         self._last_raw: int | None = None
         self._epochs = 0
-        self.offset: float | None = None
+        #: (device s, receive - device s), increasing in both: the window's minimum first
+        self._candidates: deque[tuple[float, float]] = deque()
+
+    @property
+    def offset(self) -> float | None:
+        """host time - device time (s), from the least-delayed frame of the window."""
+        return self._candidates[0][1] if self._candidates else None
 
     def host_time(self, raw_us: int, received: float) -> float:
         """The host time (s) at which the controller stamped `raw_us`."""
@@ -29,12 +42,18 @@ class DeviceClock:
             if self._last_raw - raw_us > WRAP // 2:
                 self._epochs += 1  # a wrap
             else:  # the controller restarted: its clock began again
-                self._epochs, self.offset = 0, None
+                self._epochs = 0
+                self._candidates.clear()
         self._last_raw = raw_us
         device = (self._epochs * WRAP + raw_us) * 1e-6
         candidate = received - device
-        self.offset = candidate if self.offset is None else min(self.offset, candidate)
-        return device + self.offset
+        window = self._candidates
+        while window and window[-1][1] >= candidate:
+            window.pop()  # a later frame with less delay: the older one can never be the min
+        window.append((device, candidate))
+        while window[0][0] < device - OFFSET_WINDOW_S:
+            window.popleft()
+        return device + window[0][1]
 
 
 @dataclass(frozen=True)
