@@ -313,6 +313,38 @@ def test_control_is_kept_with_the_page_in_a_background_tab_and_its_loss_is_loud(
     assert page.locator("#lease").get_attribute("data-lease") != before
 
 
+def stall(page, seconds: float) -> None:
+    """Keep the page's main thread busy for `seconds` (a long render, a collection, a slow
+    machine), from a task of its own, so that this call returns at once."""
+    page.evaluate(f"setTimeout(() => {{ const t = Date.now(); while (Date.now() - t < "
+                  f"{seconds * 1000:.0f}) {{}} }}, 0)")
+
+
+def test_a_page_that_stalls_keeps_control_within_the_lease_and_says_when_it_lost_it(
+        browser_page, request):
+    """The page in control (a 10 s lease, renewed every ~3 s by its worker's timer) has its
+    main thread busy for 5 s: it keeps control throughout, checked from outside. Busy for
+    13 s, longer than the lease: the lease lapses, and the page says so when it wakes."""
+    base, page = browser_page
+    api = httpx.Client(base_url=f"{base}/api/v1", headers={"Authorization": f"Bearer {ADMIN}"})
+    request.addfinalizer(api.close)
+    in_control(page, base)
+    lease = page.locator("#lease").get_attribute("data-lease")
+    stall(page, 5.0)
+    deadline = time.monotonic() + 8.0  # the stall and 3 s after it
+    while time.monotonic() < deadline:
+        current = api.get("/lease").json()
+        assert current["holder"] == "admin" and current["expires_in"] > 0, current
+        time.sleep(0.5)
+    assert page.locator("#lease").get_attribute("data-lease") == lease
+    assert page.locator("#lease-lost").is_hidden()
+    stall(page, 13.0)
+    time.sleep(11.0)
+    assert api.get("/lease").json()["holder"] is None  # lapsed while the page was away
+    expect(page.locator("#lease-lost")).to_be_visible(timeout=10000)
+    expect(page.locator("#message")).to_contain_text("no longer have control")
+
+
 def test_releasing_a_jog_wins_over_a_renewal_still_in_flight(browser_page):
     """Every jog renewal is held 150 ms on its way to the server (a slow link, inside the
     200 ms deadman): the one in flight when the button is let go reaches the server before

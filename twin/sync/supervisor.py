@@ -52,6 +52,7 @@ class Supervisor:
         self.suction = False  # commanded
         self.holding = False  # the vacuum says the cup holds a piece
         self.resetting = False  # a reset is under way: latched conditions may clear
+        self._rest_since: float | None = None  # a reset's wait: the arm at rest since then
         self._stale_cycles = 0
         self._errors: deque[tuple[float, int]] = deque(maxlen=200)
         self._restarts_seen = 0
@@ -244,7 +245,7 @@ class Supervisor:
         latest = self.link.latest()
         if latest and latest[0].state in (ControllerState.FAULT, ControllerState.ESTOP):
             self.link.send(Reset())
-        self.resetting = True
+        self.resetting, self._rest_since = True, None
         return self.wait(self._try_reset, future, now, "reset")
 
     def enable(self, future: Future[Any], now: float) -> object:
@@ -279,9 +280,17 @@ class Supervisor:
     def _try_reset(self) -> bool:
         """Complete a reset once the causes of every stopping fault are gone (warnings and
         the cell's own faults, which stop nothing, stay listed) and the fault's brake has
-        brought the arm to rest (a reset never cuts a brake short); the hold point is the
+        brought the arm to rest, for reset_settle (a reset never cuts a brake short: a
+        hold point taken while the arm still crept at the end of its brake made it overshoot
+        and come back at 0.24 rad/s, refusing the next plan); the hold point is the
         measured one."""
+        now = self.settings.clock()
         if not self.executor.at_rest():
+            self._rest_since = None
+            return False
+        if self._rest_since is None:
+            self._rest_since = now
+        if now - self._rest_since < self.settings.reset_settle:
             return False
         removed, remaining = self.faults.reset()
         for fault in removed:
