@@ -15,8 +15,9 @@ class SyncSettings:
     stale_cycles: that many stale cycles raise FEEDBACK_TIMEOUT; link_error_rate: errors/s
     that raise LINK_ERRORS; start_tolerance: how far (rad) a plan may start from the hold
     point; start_velocity_tolerance: the arm's speed (rad/s) under which it counts as at
-    rest for a new plan and for a reset; reset_settle: how long (s) the arm must have been at
-    rest before a reset completes and takes the hold point; vacuum thresholds (kPa) for "holding a part";
+    rest for a new plan and for a reset; reset_settle: how long (s) the arm must have been
+    at rest before a reset completes and takes the hold point; vacuum thresholds (kPa) for
+    "holding a part";
     command_timeout: how long enable and reset may take (s); force_limit_n: the load cell's
     limit (N) while commanding (OVERFORCE); jitter_window: cycles in the loop statistics;
     standstill_window: how far (rad) a holding joint may stray from its hold point for
