@@ -1,10 +1,11 @@
 """Benchmark: e-stop latency while viewers run the heaviest requests the API allows, and
 while hostile clients attack the server.
 
-The figure is the time from the REST call (POST /motion/estop, each on a new connection, as
-a panel that connects when its button is pressed) to the controller being in ESTOP (the
-emulator's own state, read on its control socket every 0.2 ms), and the call's own answer
-time; p50 / p99 / max over the trials, in a process of their own beside the server:
+The figure is the time from the REST call (POST /motion/estop) to the controller being in
+ESTOP (the emulator's own state, read on its control socket every 0.2 ms), and the call's
+own answer time; p50 / p99 / max over the trials, on a kept-alive connection (as the
+dashboard's page holds one) and on a new connection for each (a panel that connects when
+its button is pressed), with load or attackers in a process of their own beside the server:
 - idle;
 - 4 load clients looping over the worst allowed requests: a 199,901-sample plan (19.99 s at
   dt 1e-4), its first 10,000-sample JSON page, its whole CSV (45 MB, streamed), the record
@@ -15,8 +16,11 @@ time; p50 / p99 / max over the trials, in a process of their own beside the serv
 - slow headers: 50 connections that send half a request's headers and stop, opened again
   as the header timeout closes them;
 - token guessing: a client sending wrong tokens as fast as it can (throttled: 429s).
-Target: p99 <= 20 ms under every one. The wire's attacks (forged, replayed frames) do not
-touch the e-stop's path (host to controller) and are not here.
+Target: p99 <= 20 ms under every one. The attackers connect from 127.0.0.2, another address
+than the operator's (the server limits the e-stop's reserve and the guesses per address; an
+attacker on the operator's own address can take that address's 8 reserved connections, as
+the README says). The wire's attacks (forged, replayed frames) do not touch the e-stop's
+path (host to controller) and are not here.
 
 Run: `make bench` or `.venv/bin/python tests/bench/bench_estop.py [--quick]`.
 """
@@ -44,6 +48,8 @@ from tests.bench.table import print_table
 from tests.served import serve_for_tests
 
 TOKEN = "bench-admin-token-0123456789abcdef"
+#: where the attackers connect from (all of 127/8 is loopback on Linux)
+ATTACKER = "127.0.0.2"
 PLAN = {"kind": "joint", "start": {"pose": "home"}, "goal": {"pose": "zero"},
         "duration": 19.99, "dt": 1e-4}
 
@@ -96,7 +102,8 @@ def hold(port: int, count: int, head: bytes, drip: bytes, seconds: float) -> Non
         for i, s in enumerate(held):
             try:
                 if s is None:
-                    s = held[i] = socket.create_connection(("127.0.0.1", port), timeout=1)
+                    s = held[i] = socket.create_connection(("127.0.0.1", port), timeout=1,
+                                                           source_address=(ATTACKER, 0))
                     s.sendall(head)
                 elif drip:
                     s.sendall(drip)
@@ -121,6 +128,7 @@ def guesses(port: int, token: str, seconds: float) -> None:
     """Wrong tokens as fast as one client can send them, for `seconds`."""
     end = time.monotonic() + seconds
     with httpx.Client(base_url=f"http://127.0.0.1:{port}/api/v1", timeout=10,
+                      transport=httpx.HTTPTransport(local_address=ATTACKER),
                       headers={"Authorization": "Bearer wrong-token-0123456789"}) as api:
         while time.monotonic() < end:
             api.get("/twin/state")
@@ -158,11 +166,24 @@ def patiently(send: Callable[[], httpx.Response]) -> httpx.Response:
         time.sleep(0.05)
 
 
-def trials(api: httpx.Client, emulator: Emulator, n: int) -> tuple[list[float], list[float]]:
-    """n e-stops: (call -> controller ESTOP, call -> API answer), s."""
+Trials = dict[str, list[float]]
+
+
+def trials(api: httpx.Client, emulator: Emulator, n: int) -> Trials:
+    """n e-stops, alternately on a kept-alive connection (as the dashboard's page holds
+    one) and on a new one (no keep-alive: a panel that connects when its button is pressed;
+    under the attacks, the pool is full and the e-stop has connections of its own): the
+    times (s) from the call to the controller in ESTOP, and to the API's answer, by kind."""
     lease = patiently(lambda: api.post("/lease")).json()["id"]
-    to_controller, answered = [], []
-    for _ in range(n):
+    found: Trials = {f"{kind} {what}": [] for kind in ("kept", "new")
+                     for what in ("estop", "answer")}
+    # (each client made once: httpx makes an SSL context for each, ~70 ms, which a panel's
+    # e-stop would not wait for)
+    kept = httpx.Client(base_url=api.base_url, headers=api.headers, timeout=30)
+    kept.get("health")  # the connection open before the first trial
+    new = httpx.Client(base_url=api.base_url, headers=api.headers, timeout=30,
+                       limits=httpx.Limits(max_keepalive_connections=0))
+    for i in range(2 * n):
         for fault in patiently(lambda: api.get("/faults")).json():
             patiently(partial(api.post, f"/faults/{fault['id']}/ack"))
         if emulator.state() != "IDLE":
@@ -170,12 +191,11 @@ def trials(api: httpx.Client, emulator: Emulator, n: int) -> tuple[list[float], 
         while emulator.state() != "IDLE":
             time.sleep(0.01)
         time.sleep(0.05)
+        kind, client = ("kept", kept) if i % 2 == 0 else ("new", new)
         answer: list[float] = []
 
-        def call(answer: list[float] = answer) -> None:
-            # a new connection: the pool may be full, the e-stop has connections of its own
-            httpx.post(f"{api.base_url}motion/estop", headers=api.headers,
-                       timeout=30).raise_for_status()
+        def call(answer: list[float] = answer, client: httpx.Client = client) -> None:
+            client.post("motion/estop").raise_for_status()
             answer.append(time.perf_counter())
 
         start = time.perf_counter()
@@ -183,26 +203,29 @@ def trials(api: httpx.Client, emulator: Emulator, n: int) -> tuple[list[float], 
         caller.start()
         while emulator.state() != "ESTOP":
             time.sleep(0.0002)
-        to_controller.append(time.perf_counter() - start)
+        found[f"{kind} estop"].append(time.perf_counter() - start)
         caller.join()
-        answered.append(answer[0] - start)
+        found[f"{kind} answer"].append(answer[0] - start)
         patiently(lambda: api.put(f"/lease/{lease}"))
-    return to_controller, answered
+    kept.close()
+    new.close()
+    return found
 
 
-def row(what: str, to_controller: list[float], answered: list[float], target: str
-        ) -> tuple[str, str, str]:
+def row(what: str, found: Trials, target: str) -> tuple[str, str, str, str]:
     def stats(values: list[float]) -> str:
         ordered = sorted(values)
         p99 = ordered[min(len(ordered) - 1, int(0.99 * len(ordered)))]
-        return (f"p50 {statistics.median(ordered) * 1e3:.2f} / p99 {p99 * 1e3:.2f} / max "
-                f"{ordered[-1] * 1e3:.2f} ms")
-    return (what, f"to ESTOP {stats(to_controller)}; answer {stats(answered)}", target)
+        return (f"{statistics.median(ordered) * 1e3:.1f} / {p99 * 1e3:.1f} / "
+                f"{ordered[-1] * 1e3:.1f}")
+    return (what, *(f"{stats(found[f'{kind} estop'])} ms (answer "
+                    f"{stats(found[f'{kind} answer'])})" for kind in ("kept", "new")), target)
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="15 trials a row, not 60")
+    parser.add_argument("--quick", action="store_true",
+                        help="15 trials a row on each kind of connection, not 60")
     args = parser.parse_args()
     n = 15 if args.quick else 60
     with tempfile.TemporaryDirectory() as folder:
@@ -212,10 +235,10 @@ def main() -> None:
             with httpx.Client(base_url=f"{base}/api/v1", timeout=30,
                               headers={"Authorization": f"Bearer {TOKEN}"}) as api:
                 viewer = api.post("/tokens", json={"name": "viewer", "role": "viewer"}).json()
-                rows = [row("idle", *trials(api, emulator, n), "")]
+                rows = [row("idle", trials(api, emulator, n), "")]
                 spawn = multiprocessing.get_context("spawn")
                 counts: multiprocessing.Queue = spawn.Queue()
-                seconds = 3.0 + n * 0.25
+                seconds = 3.0 + n * 0.5
                 loader = spawn.Process(
                     target=load, args=(base, viewer["token"], 4, seconds, counts))
                 loader.start()
@@ -223,11 +246,11 @@ def main() -> None:
                 loaded = trials(api, emulator, n)
                 loader.join(seconds + 120)
                 rows.append(row(f"4 clients on the worst requests ({counts.get()} requests "
-                                f"in {seconds:.0f} s)", *loaded, "p99 <= 20 ms"))
+                                f"in {seconds:.0f} s)", loaded, "p99 <= 20 ms"))
                 for attack, what in ((slow_bodies, "40 slow bodies holding the pool of 20"),
                                      (slow_headers, "50 slow headers, opened again"),
                                      (guesses, "wrong tokens as fast as one client can")):
-                    seconds = 3.0 + n * 0.6
+                    seconds = 3.0 + n * 1.2
                     attacker = spawn.Process(target=attack, args=(port, viewer["token"],
                                                                   seconds))
                     attacker.start()
@@ -236,9 +259,9 @@ def main() -> None:
                     attacker.join(seconds + 30)
                     if attacker.is_alive():
                         attacker.kill()
-                    rows.append(row(what, *attacked, "p99 <= 20 ms"))
-    print_table(("e-stop", "measured (call -> controller ESTOP; call -> API answer)", "target"),
-                rows)
+                    rows.append(row(what, attacked, "p99 <= 20 ms"))
+    print_table(("e-stop: call -> controller ESTOP, p50 / p99 / max", "kept-alive connection",
+                 "new connection", "target"), rows)
 
 
 if __name__ == "__main__":

@@ -45,21 +45,28 @@ async def _clients(url: str, count: int, seconds: float) -> dict[str, object]:
             await ws.recv()
             end = time.monotonic() + seconds
             while time.monotonic() < end:
-                message = json.loads(await ws.recv())
+                raw = await ws.recv()
+                arrived = time.monotonic()  # before decoding: the client's own work apart
+                message = json.loads(raw)
                 if message["topic"] == "state":
-                    latencies.append(time.monotonic() - message["data"]["monotonic_time"])
+                    latencies.append(arrived - message["data"]["monotonic_time"])
                     received += 1
         counts.append(received)
 
+    began = time.process_time()
     await asyncio.gather(*(one() for _ in range(count)))
-    return {"latencies": latencies, "counts": counts}
+    return {"latencies": latencies, "counts": counts,
+            "cpu": (time.process_time() - began) / seconds}
 
 
-def fan_out(port: int, clients: int, seconds: float) -> tuple[list[float], list[int]]:
+def fan_out(port: int, clients: int, seconds: float
+            ) -> tuple[list[float], list[int], list[float]]:
+    """(latencies s, messages per client, each client process's CPU in cores)."""
     url = f"ws://127.0.0.1:{port}/api/v1/telemetry?token={TOKEN}"
     halves = [clients - clients // 2, clients // 2] if clients > 1 else [1]
     latencies: list[float] = []
     counts: list[int] = []
+    cpu: list[float] = []
     with tempfile.TemporaryDirectory() as folder:
         outputs = [Path(folder) / f"worker{i}.json" for i in range(len(halves))]
         workers = [subprocess.Popen([sys.executable, __file__, "--worker", url, str(n),
@@ -71,7 +78,8 @@ def fan_out(port: int, clients: int, seconds: float) -> tuple[list[float], list[
             result = json.loads(output.read_text())
             latencies += result["latencies"]
             counts += result["counts"]
-    return sorted(latencies), counts
+            cpu.append(result["cpu"])
+    return sorted(latencies), counts, cpu
 
 
 def rest_rate(base: str, seconds: float, threads: int) -> tuple[float, float]:
@@ -153,14 +161,16 @@ def main() -> None:
                          f"jitter p99 {quiet['jitter_p99_ms']:.3f} ms, max "
                          f"{quiet['jitter_max_ms']:.2f} ms", ""))
             for clients in (1, 10, 100):
-                latencies, counts = fan_out(port, clients, seconds)
+                latencies, counts, cpu = fan_out(port, clients, seconds)
                 busy = loop_stats()
                 p99 = latencies[int(0.99 * len(latencies))] * 1e3
                 rate = statistics.median(counts) / seconds
                 rows.append((f"telemetry to {clients} client(s) at 50 Hz",
-                             f"{rate:.1f} Hz each, latency p50 "
+                             f"{min(counts) / seconds:.1f}-{max(counts) / seconds:.1f} Hz "
+                             f"(median {rate:.1f}), latency p50 "
                              f"{statistics.median(latencies) * 1e3:.2f} / p99 {p99:.2f} ms; "
-                             f"loop jitter p99 {busy['jitter_p99_ms']:.3f} ms",
+                             f"loop jitter p99 {busy['jitter_p99_ms']:.3f} ms; client "
+                             f"processes {', '.join(f'{c:.0%}' for c in cpu)} of a core",
                              "p99 <= 20 ms" if clients == 100 else ""))
         finally:
             server.terminate()
