@@ -304,13 +304,17 @@ def test_refused_plans_change_nothing(cell, model):
 
 
 def test_a_new_motion_preempts_with_a_controlled_stop(cell, model):
+    """A plan sent while another runs: the running one brakes to a stop (preempted) and the
+    new one starts from there. It is sent late in the first move, at ~0.25 rad/s, so that
+    the time this thread takes to plan and send it (up to 0.1 s on a loaded machine: ci8's
+    arm was 0.06 rad on at 0.6 rad/s) keeps the stop within the start tolerance."""
     _, loop, recorder = cell
     start = here(loop)
     first = loop.execute(plan_joint(model, start, start + np.array([1.0, 0, 0, 0]), "quintic", 3.0))
     first_id = first.result(5)
-    loop.wait_for(lambda s: s.motion is not None and s.motion.elapsed > 1.0, 5)
+    loop.wait_for(lambda s: s.motion is not None and s.motion.elapsed > 2.4, 5)
     q_now = here(loop)
-    second = plan_joint(model, q_now + np.array([0.02, 0, 0, 0]),
+    second = plan_joint(model, q_now + np.array([0.01, 0, 0, 0]),
                         q_now + np.array([-0.2, 0, 0, 0]), "quintic", 1.0)
     second_id = loop.execute(second).result(5)
     status = loop.wait_motion(second_id, 5)

@@ -158,7 +158,8 @@ def patiently(send: Callable[[], httpx.Response]) -> httpx.Response:
         try:
             answer = send()
             if answer.status_code != 503 or time.monotonic() > end:
-                answer.raise_for_status()
+                if answer.is_error:
+                    raise SystemExit(f"{answer.request.url}: {answer.status_code} {answer.text}")
                 return answer
         except httpx.TransportError:
             if time.monotonic() > end:
@@ -230,11 +231,14 @@ def main() -> None:
     n = 15 if args.quick else 60
     with tempfile.TemporaryDirectory() as folder:
         for base, port, data in serve_for_tests(  # a real armtwin serve
-                Path(folder), TOKEN, "--max-connections", "20", "--body-timeout", "2"):
+                Path(folder), TOKEN, "--max-connections", "20", "--body-timeout", "2",
+                "--lease-seconds", "60"):  # (a trial under attack may outlast 3 s)
             emulator = Emulator(Path(data) / "emulator" / "emulator.sock")
             with httpx.Client(base_url=f"{base}/api/v1", timeout=30,
                               headers={"Authorization": f"Bearer {TOKEN}"}) as api:
                 viewer = api.post("/tokens", json={"name": "viewer", "role": "viewer"}).json()
+                time.sleep(5.0)  # the server's start-up over (the first row ran 2x slower)
+                trials(api, emulator, 3)  # and each path warmed, unmeasured
                 rows = [row("idle", trials(api, emulator, n), "")]
                 spawn = multiprocessing.get_context("spawn")
                 counts: multiprocessing.Queue = spawn.Queue()
