@@ -44,8 +44,9 @@ class Settings(BaseSettings):
 
     host: str = _setting("127.0.0.1", "where the API listens (loopback only by default)")
     port: int = _setting(8080, "the API's port")
-    viser_port: int = _setting(8081, "viser's own port, on 127.0.0.1 only: browsers reach the "
-                               "3D view through the API at /view/")
+    viser_port: int = _setting(8081, "viser's own port, on 127.0.0.1 only, answering only the "
+                               "API's proxy (a per-start secret): browsers reach the 3D view "
+                               "through the API at /view/")
     data_dir: Path = _setting(Path("data"), "SQLite files (twin.db, cell.db, tokens.db), the "
                               "emulator's pty link and log; 0700")
     serial_port: str | None = _setting(None, "a real controller (/dev/ttyACM0, "

@@ -33,21 +33,60 @@ def serve_for_tests(data: Path, admin: str, *args: str, port: int | None = None
             stdout=log, stderr=subprocess.STDOUT)
     base = f"http://127.0.0.1:{port}"
     deadline = time.monotonic() + 60
+    last = "no answer"
     while True:
         try:
-            if httpx.get(f"{base}/api/v1/health", timeout=1).status_code == 200:
+            health = httpx.get(f"{base}/api/v1/health", timeout=1)
+            if health.status_code == 200:
                 break
-        except httpx.HTTPError:
-            pass
+            last = f"/health {health.status_code}: {health.text[:500]}"
+            if health.json().get("reasons") == ["the twin is in fault"]:
+                recovered(base, admin)  # a stall at the start (said on stdout), or the fault
+        except httpx.HTTPError as exc:
+            last = f"/health: {exc!r}"
         if process.poll() is not None or time.monotonic() > deadline:
             process.kill()
-            raise RuntimeError(f"armtwin serve did not start: {log_path.read_text()[-2000:]}")
+            process.wait(timeout=30)  # (reaped: never a "still running" warning later)
+            raise RuntimeError(f"armtwin serve did not start ({last}): "
+                               f"{log_path.read_text()[-2000:]}")
         time.sleep(0.2)
     try:
         yield base, port, data
     finally:
         process.terminate()
         process.wait(timeout=30)
+
+
+#: the faults this shared VM raises between tests by itself, a vCPU taken for 140-300 ms (the
+#: emulator's log: "this pass took 218.1 ms ... on the CPU 37.9 ms"; /proc/stat's steal): taken
+#: from the emulator while the loop runs on the other, the twin rightly says FEEDBACK_TIMEOUT
+#: (LINK_ERRORS from the burst); taken from the loop, the controller's 200 ms watchdog rightly
+#: trips (CONTROLLER_FAULT, COMMS_TIMEOUT)
+BETWEEN_TESTS = {("FEEDBACK_TIMEOUT", ""), ("LINK_ERRORS", ""),
+                 ("CONTROLLER_FAULT", "COMMS_TIMEOUT")}
+
+
+def recovered(base: str, admin: str) -> bool:
+    """The twin as the next operator finds it: a stall's fault latched between two tests, or
+    while a server started (BETWEEN_TESTS), is acknowledged and reset through the API, and
+    said on stdout, so that one stall does not fail every later test; any other fault, or
+    one raised within a test, still fails it with its name. Whether it recovered."""
+    with httpx.Client(base_url=f"{base}/api/v1", timeout=10,
+                      headers={"Authorization": f"Bearer {admin}"}) as api:
+        faults = api.get("/faults").json()
+        if not faults or not {(f["code"], f["details"].get("fault", "") if f["code"] ==
+                               "CONTROLLER_FAULT" else "") for f in faults} <= BETWEEN_TESTS:
+            return False
+        print("recovering from", [(f["code"], f["message"]) for f in faults])
+        lease = api.post("/lease", params={"takeover": True}).json()["id"]
+        api.headers["X-Lease"] = lease
+        for fault in faults:
+            api.post(f"/faults/{fault['id']}/ack")
+        deadline = time.monotonic() + 10
+        while api.post("/motion/reset").status_code != 200 and time.monotonic() < deadline:
+            time.sleep(0.2)  # (a reset waits for the feedback to be fresh and the arm at rest)
+        api.delete(f"/lease/{lease}")
+        return True
 
 
 def wait_for(api: httpx.Client, path: str, predicate: Callable[[dict], bool],

@@ -16,7 +16,7 @@ import pytest
 from PIL import Image
 from playwright.sync_api import expect, sync_playwright
 
-from .served import free_port, serve_for_tests
+from .served import free_port, recovered, serve_for_tests
 
 ADMIN = "dashboard-admin-token-0123456789"
 CHROMIUM = "/usr/bin/chromium"
@@ -217,41 +217,10 @@ def test_login_form_and_bad_token(browser_page):
     context.close()
 
 
-#: the faults this shared VM raises between tests by itself, a vCPU taken for 140-300 ms (the
-#: emulator's log: "this pass took 218.1 ms ... on the CPU 37.9 ms"; /proc/stat's steal): taken
-#: from the emulator while the loop runs on the other, the twin rightly says FEEDBACK_TIMEOUT
-#: (LINK_ERRORS from the burst); taken from the loop, the controller's 200 ms watchdog rightly
-#: trips (CONTROLLER_FAULT, COMMS_TIMEOUT)
-BETWEEN_TESTS = {("FEEDBACK_TIMEOUT", ""), ("LINK_ERRORS", ""),
-                 ("CONTROLLER_FAULT", "COMMS_TIMEOUT")}
-
-
-def recovered(base: str) -> None:
-    """The twin as the next operator finds it: a stall's fault latched between two tests
-    (BETWEEN_TESTS) is acknowledged and reset through the API, and said on stdout, so that one
-    stall does not fail every later test; any other fault, or one raised within a test, still
-    fails it with its name (in_control)."""
-    with httpx.Client(base_url=f"{base}/api/v1", timeout=10,
-                      headers={"Authorization": f"Bearer {ADMIN}"}) as api:
-        faults = api.get("/faults").json()
-        if not faults or not {(f["code"], f["details"].get("fault", "") if f["code"] ==
-                               "CONTROLLER_FAULT" else "") for f in faults} <= BETWEEN_TESTS:
-            return
-        print("recovering from", [(f["code"], f["message"]) for f in faults])
-        lease = api.post("/lease", params={"takeover": True}).json()["id"]
-        api.headers["X-Lease"] = lease
-        for fault in faults:
-            api.post(f"/faults/{fault['id']}/ack")
-        deadline = time.monotonic() + 10
-        while api.post("/motion/reset").status_code != 200 and time.monotonic() < deadline:
-            time.sleep(0.2)  # (a reset waits for the feedback to be fresh and the arm at rest)
-        api.delete(f"/lease/{lease}")
-
-
 def in_control(page, base: str) -> None:
     """The dashboard opened afresh (the 3D view unloaded: it renders WebGL in software, ~1.2
     of the 2 cores) and control taken."""
-    recovered(base)
+    recovered(base, ADMIN)
     page.goto(f"{base}/?token={ADMIN}")
     expect(page.locator("#app")).to_be_visible()
     page.evaluate("document.getElementById('view').src = 'about:blank'")

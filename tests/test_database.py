@@ -8,6 +8,7 @@ import sqlite3
 
 import pytest
 
+from twin.cell.ledger import _SCHEMA as LEDGER_STEPS
 from twin.cell.ledger import Ledger
 from twin.errors import StorageError
 from twin.record.database import add_column, migrate, open_database
@@ -30,12 +31,12 @@ def test_a_ledger_from_before_versioning_gains_its_columns_and_keeps_its_rows(tm
                    "pieces TEXT NOT NULL)")
         db.execute("INSERT INTO jobs VALUES ('J1', 1.0, '[]')")
     Ledger(path).close()
-    assert {"at_end", "count"} <= columns(path, "jobs") and version(path) == 3
+    assert {"at_end", "count"} <= columns(path, "jobs") and version(path) == len(LEDGER_STEPS)
     with sqlite3.connect(path) as db:
         assert db.execute("SELECT id, at_end, count FROM jobs").fetchall() == [
             ("J1", "run_on", None)]
     Ledger(path).close()  # opened again: nothing left to do
-    assert version(path) == 3
+    assert version(path) == len(LEDGER_STEPS)
 
 
 def test_a_database_made_before_versioning_with_every_column_is_adopted(tmp_path):
@@ -44,7 +45,7 @@ def test_a_database_made_before_versioning_with_every_column_is_adopted(tmp_path
         db.execute("CREATE TABLE jobs (id TEXT PRIMARY KEY, created REAL NOT NULL, pieces "
                    "TEXT NOT NULL, at_end TEXT NOT NULL DEFAULT 'run_on', count INTEGER)")
     Ledger(path).close()
-    assert version(path) == 3
+    assert version(path) == len(LEDGER_STEPS)
 
 
 def test_a_newer_database_is_refused_and_left_alone(tmp_path):

@@ -19,6 +19,7 @@ from twin.cli import SEED_P1, SEED_P2, SEED_PITCH
 from twin.emulator.process import EmulatorProcess
 from twin.errors import LinkDown
 from twin.link.protocol import (
+    COUNTS_PER_RAD,
     AckResult,
     Configure,
     ControllerState,
@@ -161,9 +162,15 @@ def test_estop_frame_stops_the_joints_and_latches(link, model):
     assert time.monotonic() - sent < 0.1
     assert state.state == ControllerState.ESTOP
     assert link.wait_ack(link.send(Enable(True)), 1.0).result == AckResult.REJECTED
+    time.sleep(0.1)
+    held = np.array(link.latest()[0].position)
     assert link.wait_ack(link.send(Reset()), 1.0).result == AckResult.OK
     assert link.wait_state(lambda s: s.state == ControllerState.IDLE, 1.0).fault == \
         FaultCode.NONE
+    time.sleep(0.3)
+    # a reset never moves the arm: not one step (it stepped 6-10 mrad to the steps an
+    # e-stop had dropped), and with no ENABLE there is nothing to step for
+    assert np.max(np.abs(np.array(link.latest()[0].position) - held)) <= 1.01 / COUNTS_PER_RAD
     assert abs(stopped.position[0] - link.latest()[0].position[0]) < 0.01
 
 

@@ -108,6 +108,9 @@ AckResult Controller::handle(const Message& m, uint16_t seq, uint32_t now_us) {
             if (fault == ESTOP_BUTTON && button_) return REJECTED;
             state = IDLE;
             fault = NONE;
+            // the step generators start again from where the joints are: an e-stop dropped
+            // the steps that were in flight, and stepping to them moved the arm 6-10 mrad
+            aligned_ = false;
             return OK;
         case CONFIGURE: {
             Settings s;

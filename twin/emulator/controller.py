@@ -133,6 +133,7 @@ class Controller:
             if self.fault == FaultCode.ESTOP_BUTTON and self._button:
                 return AckResult.REJECTED
             self.state, self.fault = ControllerState.IDLE, FaultCode.NONE
+            self._steps = None  # from where the joints are, as the firmware (never a step)
             return AckResult.OK
         if isinstance(message, Configure):
             values = [np.array(g, dtype=float) for g in (
