@@ -24,6 +24,7 @@ import numpy as np
 from ..errors import InvalidInput, LinkTimeout
 from ..sim.shadow import Payload
 from ..sync.monitor import Outcome
+from ..sync.snapshot import Snapshot
 from ..sync.station import Belt, PieceReport
 from .decisions import (
     Destination,
@@ -41,6 +42,12 @@ from .status import Phase
 #: a piece at the station that the record says is done already is asked about after it has
 #: lain there this long (s): the vision repeats its report every 0.1 s
 REPEATED_AFTER_S = 1.0
+#: a touch's height is read once the arm is measured at rest (below this, rad/s) on fresh
+#: feedback, waiting at most AT_REST_WAIT_S: a measurement that came late is moved on at its
+#: velocity, and read just after the touch stopped the arm that put the tool up to 1.5 mm
+#: low (a CI run's thickness, 13.5 mm for 15.0)
+AT_REST_QD = 0.01
+AT_REST_WAIT_S = 0.3
 
 
 class Aborted(Exception):
@@ -291,7 +298,7 @@ class PieceCycle:
                                         guard=s.touch_force)
                 touched = touch is not None and touch.outcome == Outcome.TOUCHED
                 peak = max(peak, touch.peak_force_n if touch is not None else 0.0)
-                snapshot = self.mover.snapshot()
+                snapshot = self._at_rest()
                 compression = snapshot.force_n / self.layout.cup.rate
                 thickness = snapshot.tool[2] + compression - belt.top
                 if not touched or thickness < 0.001:
@@ -332,6 +339,15 @@ class PieceCycle:
         self.leave(phase=False)  # (part of the approach now)
         self.mover.joint_to(approach)
         return False
+
+    def _at_rest(self) -> Snapshot:
+        """The twin's state once the arm is measured at rest on fresh feedback (or after
+        AT_REST_WAIT_S, as it is then)."""
+        try:
+            return self.twin.wait_for(lambda snap: not snap.stale and max(
+                abs(v) for v in snap.qd) < AT_REST_QD, AT_REST_WAIT_S)
+        except LinkTimeout:
+            return self.mover.snapshot()
 
     def _grip(self) -> float | None:
         """Suction on; None once held, else the vacuum reached (kPa), suction off again."""
