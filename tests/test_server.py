@@ -181,15 +181,23 @@ def test_one_clock_convention_and_commands_recorded_once_as_json(server):
         assert abs(snapshot["time"] - time.time()) < 5  # wall clock, like every other time
         assert abs(snapshot["monotonic_time"] - time.monotonic()) < 5  # named so
         lease = api.post("/lease").json()
-        api.post("/suction", json={"on": False}, headers={"X-Lease": lease["id"]})
+        answer = api.post("/suction", json={"on": False}, headers={"X-Lease": lease["id"]})
+        assert answer.status_code == 200, answer.text
         api.delete(f"/lease/{lease['id']}")
-        commands = api.get("/events", params={"table": "commands", "limit": 5}).json()
-        suction = [c for c in commands if c["name"] == "suction"]
+        # the recorder's writer thread commits the row: on a loaded machine a moment later
+        # (a CI run read the commands before it)
+        deadline = time.monotonic() + 5
+        while True:
+            commands = api.get("/events", params={"table": "commands", "limit": 5}).json()
+            suction = [c for c in commands if c["name"] == "suction"]
+            if suction or time.monotonic() > deadline:
+                break
+            time.sleep(0.05)
         assert len(suction) == 1 and suction[0]["params"] == {"on": False}  # once, JSON
         assert suction[0]["source"] == "admin"
-        events = [e["message"] for e in api.get("/events", params={"limit": 20}).json()]
-        assert "admin took the control lease" in events
-        assert "admin released the control lease" in events
+        released = wait_for(api, "/events?limit=20", lambda rows: "admin released the control "
+                            "lease" in [e["message"] for e in rows], 5.0)
+        assert "admin took the control lease" in [e["message"] for e in released]
 
 
 def state(api: httpx.Client) -> dict:
