@@ -298,7 +298,7 @@ class Supervisor:
         if any(f.stop_category is not None for f in remaining):
             return False
         self.resetting = False
-        estimate = self.estimator.update(self.settings.clock(), np.zeros(4), None)
+        estimate = self.estimator.update(now, np.zeros(4), None)
         self.executor.after_reset(estimate.q if estimate is not None else None)
         after = Lifecycle.ENABLED if self.drives_on() else Lifecycle.CONNECTED
         self.lifecycle.set(after, "reset")
