@@ -5,6 +5,7 @@
 // the receive interrupt as its last byte arrives (uart.cpp); the loop latches it in the
 // controller and acknowledges it when it decodes the frame.
 #include <Arduino.h>
+#include <avr/sleep.h>
 #include <string.h>
 
 #include "../core/controller.h"
@@ -136,9 +137,26 @@ void control(uint32_t now_us) {
     PROBE_CONTROL_PORT &= static_cast<uint8_t>(~_BV(PROBE_CONTROL_BIT));
 }
 
+// Sleep until the next interrupt unless the receive interrupt left work (a byte, an e-stop).
+// Idle mode: the timers and the UART run on, and the 16 kHz step interrupt wakes the loop at
+// least every 62.5 us. Interrupts stay off from the check to SLEEP (the instruction after
+// SEI runs before any interrupt), so a byte that comes after the check wakes the sleep.
+void idle() {
+    cli();
+    if (board::uart_work_waiting()) {
+        sei();
+        return;
+    }
+    sleep_enable();
+    sei();
+    sleep_cpu();
+    sleep_disable();
+}
+
 }  // namespace
 
 void setup() {
+    set_sleep_mode(SLEEP_MODE_IDLE);
     pinMode(kPinPump, OUTPUT);
     pinMode(kPinValve, OUTPUT);
     pinMode(kPinBelt, OUTPUT);
@@ -178,4 +196,5 @@ void loop() {
         send_state(now);
         working(false);
     }
+    idle();
 }

@@ -97,6 +97,8 @@ bool uart_read(uint8_t& byte) {
 
 bool uart_estop_pending() { return estop_seen_; }
 
+bool uart_work_waiting() { return estop_seen_ || rx_head_ != rx_tail_; }
+
 bool uart_take_estop() {
     uint8_t sreg = SREG;
     cli();

@@ -17,5 +17,7 @@ bool uart_read(uint8_t& byte);
 // not taken yet; uart_take_estop() takes it (true once per such frame).
 bool uart_estop_pending();
 bool uart_take_estop();
+// A received byte or an e-stop the loop has not taken yet (call with interrupts off).
+bool uart_work_waiting();
 
 }  // namespace board

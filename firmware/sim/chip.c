@@ -49,6 +49,13 @@ typedef struct chip {
     struct pinref { struct chip *chip; int index; } refs[16];
 } chip_t;
 
+/* simavr's raw sleep waits on the wall clock until the cycle it sleeps to: the chip is paced
+ * by its caller instead, so a sleep costs no wall time here */
+static void keep_time(avr_t *avr, avr_cycle_count_t how_long) {
+    (void)avr;
+    (void)how_long;
+}
+
 static uint32_t queue_size(const queue_t *q) { return q->head - q->tail; }
 
 static void feed(chip_t *c) {
@@ -153,6 +160,7 @@ chip_t *chip_open(const char *elf, uint32_t hz) {
     c->input_bits = -1;
     c->lowest_sp = 0xFFFF;
     avr_init(avr);
+    avr->sleep = keep_time; /* a sleeping chip skips to its next event; the caller paces */
     avr->frequency = hz;
     avr->vcc = avr->avcc = avr->aref = 5000;
     avr->log = 0;

@@ -129,8 +129,8 @@ class Chip:
         """The vacuum gauge (kPa, gauge) and the load cell (N) as their sensors' voltages."""
         vacuum = SUPPLY_MV * (VACUUM_SLOPE * vacuum_kpa + VACUUM_OFFSET)
         force = FORCE_ZERO_MV + FORCE_MV_PER_N * force_n
-        self._lib.chip_set_analog(self._chip, int(np.clip(vacuum, 0, SUPPLY_MV)),
-                                  int(np.clip(force, 0, SUPPLY_MV)))
+        self._lib.chip_set_analog(self._chip, int(min(max(vacuum, 0.0), SUPPLY_MV)),
+                                  int(min(max(force, 0.0), SUPPLY_MV)))
 
     def set_inputs(self, bits: int) -> None:
         """The switches, as the protocol's input bits (a set bit: the pin reads high)."""

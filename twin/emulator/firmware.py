@@ -30,6 +30,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import struct
 from collections import deque
 from dataclasses import asdict
 from pathlib import Path
@@ -38,9 +39,20 @@ from typing import Any
 import numpy as np
 
 from ..link.framing import Decoder
-from ..link.protocol import COUNTS_PER_RAD, Message, ProtocolError, State, decode
+from ..link.protocol import (
+    COUNTS_PER_RAD,
+    FORMATS,
+    ControllerState,
+    Kind,
+    Message,
+    ProtocolError,
+    decode,
+)
 from .chip import CLOCK_HZ, Chip
 from .server import Emulator, EmulatorSettings
+
+#: a STATE payload's length, and where its controller state byte lies (after the inputs)
+STATE_BYTES, STATE_AT = FORMATS[Kind.STATE].size, struct.calcsize("<I4i4fffB")
 
 
 class FirmwareEmulator(Emulator):
@@ -162,12 +174,9 @@ class FirmwareEmulator(Emulator):
             if not body:
                 continue
             frame = b"\x00" + body + b"\x00"
-            for decoded in self._seen.feed(frame):
-                try:
-                    message = decode(decoded)
-                except ProtocolError:
-                    continue
-                if isinstance(message, State):
-                    self._state = message.state.name
+            for decoded in self._seen.feed(frame):  # only the state byte of a STATE is read
+                if decoded.kind == Kind.STATE and len(decoded.payload) == STATE_BYTES:
+                    with contextlib.suppress(ValueError):
+                        self._state = ControllerState(decoded.payload[STATE_AT]).name
             if self.master is not None:
                 self._queue_frame(bytearray(frame))

@@ -77,6 +77,10 @@ EMULATOR_FIFO = 20
 EMULATOR_NICE = -10
 #: held up for longer than this (us), the emulator gives the time up instead of catching up
 MAX_BEHIND_US = 1_000_000
+#: catching up, at most this many periods run back to back before the link is served again
+#: (read, and what was sent flushed): a catch-up of a second would otherwise leave the host
+#: a second without a frame
+CATCH_UP_PERIODS = 20
 #: a host stamp further than this (us) from the offset learnt so far: the host's clock changed
 HOST_CLOCK_JUMP_US = 500_000
 
@@ -252,11 +256,14 @@ class Emulator:
                 self._give_up(behind - period_us)
             if self.master is not None:
                 self._receive()
-            due = max(1, (self.wall_us() - self.clock_us) // period_us)
+            overdue = (self.wall_us() - self.clock_us) // period_us
+            due = max(1, min(overdue, CATCH_UP_PERIODS))
             for i in range(due):  # one period, or the overdue ones back to back
                 self.clock_us += period_us
-                # the pass's last period takes everything read (it arrived by now)
-                self._deliver(self.clock_us if i < due - 1 else None)
+                # the last period of a pass that catches up takes everything read (it
+                # arrived by now)
+                last = i == due - 1 and overdue <= CATCH_UP_PERIODS
+                self._deliver(None if last else self.clock_us)
                 self._tick()
                 if self.master is not None and self.clock_us >= next_feedback:
                     feedback_us = 1_000_000 // self.settings.feedback_hz
