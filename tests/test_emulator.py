@@ -17,7 +17,7 @@ from twin.arm.ik import ik_closed_form
 from twin.arm.trajectory import JointTrajectory, plan_joint
 from twin.cli import SEED_P1, SEED_P2, SEED_PITCH
 from twin.emulator.process import EmulatorProcess
-from twin.errors import LinkDown
+from twin.errors import LinkDown, LinkTimeout
 from twin.link.protocol import (
     COUNTS_PER_RAD,
     AckResult,
@@ -30,10 +30,10 @@ from twin.link.protocol import (
     Inputs,
     Reset,
     Setpoint,
+    State,
     Suction,
 )
 from twin.link.transport import SerialLink
-from twin.sync.estimator import DeviceClock
 
 from .firmware_host import firmware_elf
 
@@ -85,28 +85,71 @@ def heartbeats(link: SerialLink, hz: float = 50.0) -> Iterator[None]:
         thread.join()
 
 
-def stream(link: SerialLink, plan: JointTrajectory) -> list[float]:
-    """Send the plan's setpoints in real time; per state frame, the worst joint error (rad)
-    against the plan at the instant the controller measured it (its device timestamp on the
-    host clock, as the twin maps it: a frame delayed on its way is compared with its own
-    instant, not with now)."""
+def device_seconds(since: State, until: State) -> float:
+    """The controller's own time from one STATE frame to a later one, s (its clock wraps at
+    2^32 us, 71 minutes: never within a test)."""
+    return ((until.device_time_us - since.device_time_us) & 0xFFFFFFFF) * 1e-6
+
+
+def settle(link: SerialLink, seconds: float) -> State:
+    """Wait until the controller's own clock has run `seconds` past its newest STATE frame
+    (an emulator the machine holds up runs behind the wall clock); the frame that says so."""
+    since = link.latest()[0]
+    return link.wait_state(lambda s: device_seconds(since, s) >= seconds, seconds + 5.0)
+
+
+def stream(link: SerialLink, plan: JointTrajectory) -> list[State]:
+    """Send the plan's setpoints in real time, stamped with the plan's own time (us from its
+    start); the STATE frames received meanwhile, each once."""
     samples = plan.sample(1.0 / STREAM_HZ)
-    clock = DeviceClock()
     start = time.monotonic()
-    errors = []
+    states: list[State] = []
     for t, q, qd in zip(samples.t, samples.q, samples.qd, strict=True):
         delay = start + t - time.monotonic()
         if delay > 0:
             time.sleep(delay)
-        link.send(Setpoint(int(t * 1e6), tuple(q), tuple(qd)))
-        state, received = link.latest()
-        measured = clock.host_time(state.device_time_us, received)
-        planned, _, _ = plan.evaluate(np.array([max(0.0, measured - start)]))
+        seq = link.send(Setpoint(int(t * 1e6), tuple(q), tuple(qd)))
+        state = link.latest()[0]
+        if not states or state.device_time_us != states[-1].device_time_us:
+            states.append(state)
+    # done once the controller has applied the last one (one held up runs behind the wall)
+    try:
+        states.append(link.wait_state(lambda s: s.last_setpoint == seq, 5.0))
+    except LinkTimeout:
+        raise AssertionError(f"setpoint {seq} not applied: {link.latest()[0]}") from None
+    return states
+
+
+def hold(link: SerialLink, q: np.ndarray, seconds: float) -> State:
+    """Hold the arm at `q` (setpoints at rest, at the stream's rate) until the controller's
+    own clock has run `seconds`; the STATE frame that says so."""
+    since = link.latest()[0]
+    deadline = time.monotonic() + seconds + 5.0
+    while time.monotonic() < deadline:
+        link.send(Setpoint(0, tuple(q), (0.0,) * 4))
+        time.sleep(1.0 / STREAM_HZ)
+        state = link.latest()[0]
+        if device_seconds(since, state) >= seconds:
+            return state
+    raise AssertionError(f"the controller's clock did not run {seconds} s in {seconds + 5} s")
+
+
+def tracking_errors(plan: JointTrajectory, states: list[State],
+                    host_to_device_us: int) -> list[float]:
+    """Per STATE frame, the worst joint error (rad) against the plan at the plan time its
+    device time stands for: the setpoint stamped t reached the controller at device time
+    t + host_to_device_us (the emulator's truth). The controller is judged on its own clock,
+    which falls behind the wall clock while the machine cannot keep pace with the emulator
+    (how late the link is on the wall clock is tests/bench's to say)."""
+    errors = []
+    for state in states:
+        t = max(0.0, (state.device_time_us - host_to_device_us) * 1e-6)
+        planned, _, _ = plan.evaluate(np.array([t]))
         errors.append(float(np.max(np.abs(np.array(state.position) - planned[0]))))
     return errors
 
 
-def test_streams_the_seed_joint_trajectory_and_follows(link, model, controller):
+def test_streams_the_seed_joint_trajectory_and_follows(link, emulator, model, controller):
     enable(link)
     q_home = np.array(link.latest()[0].position)
     q1 = ik_closed_form(model, SEED_P1, SEED_PITCH, near=q_home).joints
@@ -117,12 +160,13 @@ def test_streams_the_seed_joint_trajectory_and_follows(link, model, controller):
         time.sleep(0.01)
         if np.max(np.abs(np.array(link.latest()[0].position) - q1)) < 1e-3:
             break
-    errors = stream(link, plan_joint(model, q1, q2, "quintic", 5.0))  # the seed's 5 s move
+    move = plan_joint(model, q1, q2, "quintic", 5.0)  # the seed's 5 s move
+    states = stream(link, move)
+    truth = emulator.command(cmd="truth")  # before another stamp moves its figure
+    errors = tracking_errors(move, states, truth["host_to_device_us"])
+    assert len(errors) > 100  # the newest frame at each setpoint sent, most of them new
     assert max(errors) < 0.02  # rad: within 20 mrad of the plan throughout (10 seen idle)
-    for _ in range(30):
-        link.send(Setpoint(0, tuple(q2), (0.0,) * 4))
-        time.sleep(0.01)
-    final = np.array(link.latest()[0].position)
+    final = np.array(hold(link, q2, 0.3).position)
     assert np.max(np.abs(final - q2)) < 1e-3
     stats = link.stats()
     assert stats.crc_errors == 0 and stats.dropped == 0
@@ -130,8 +174,11 @@ def test_streams_the_seed_joint_trajectory_and_follows(link, model, controller):
     # (tests/bench/bench_firmware.py: the firmware's p99 ~10 ms alone). The firmware's round
     # trip adds the setpoint's 45 bytes on the line and the chip's main loop pass, and its
     # emulator needs ~3x the CPU of the model's: 34 and 65 ms seen in CI runs, on a loaded
-    # machine; a round trip of 0.25 s is a link that no longer keeps up
-    assert stats.rtt_ms_p99 is not None and stats.rtt_ms_p99 < (250 if controller else 20)
+    # machine; a round trip of 0.25 s is a link that no longer keeps up, unless the
+    # emulator says it fell that far behind the wall clock (its reported lag)
+    behind_ms = emulator.command(cmd="truth")["counters"]["max_behind_us"] / 1e3
+    assert stats.rtt_ms_p99 is not None
+    assert stats.rtt_ms_p99 < (250 if controller else 20) + behind_ms
 
 
 def test_watchdog_stops_the_joints_when_the_host_goes_quiet(link, model):
@@ -139,35 +186,32 @@ def test_watchdog_stops_the_joints_when_the_host_goes_quiet(link, model):
     goal = q + np.array([1.0, 0, 0, 0])
     plan = plan_joint(model, q, goal, "quintic", 2.0)
     stream(link, plan.__class__(model, 1.0, q, q + (goal - q) / 2, plan.law))  # half way, fast
-    quiet = time.monotonic()
+    quiet = link.latest()[0]
     state = link.wait_state(lambda s: s.state == ControllerState.FAULT, 1.0)
     assert state.fault == FaultCode.COMMS_TIMEOUT
-    assert 0.15 < time.monotonic() - quiet < 0.5  # the 200 ms watchdog
+    assert 0.15 < device_seconds(quiet, state) < 0.5  # the 200 ms watchdog, its own clock
     stopped = link.wait_state(lambda s: max(abs(v) for v in s.velocity) < 1e-3, 1.0)
-    time.sleep(0.2)
-    assert link.latest()[0].counts == stopped.counts
+    assert settle(link, 0.2).counts == stopped.counts
 
 
 def test_estop_frame_stops_the_joints_and_latches(link, model):
     q = enable(link)
-    sent = time.monotonic()
     for k in range(40):  # accelerate j1 to 1 rad/s
         link.send(Setpoint(k, (q[0] + 0.01 * k, *q[1:]), (1.0, 0.0, 0.0, 0.0)))
         time.sleep(0.01)
     assert abs(link.latest()[0].velocity[0]) > 0.3
-    sent = time.monotonic()
+    moving = link.latest()[0]
     assert link.wait_ack(link.send(EStop()), 1.0).result == AckResult.OK
     state = link.wait_state(lambda s: s.state == ControllerState.ESTOP, 1.0)
     stopped = link.wait_state(lambda s: abs(s.velocity[0]) < 0.05, 1.0)
-    assert time.monotonic() - sent < 0.1
+    assert device_seconds(moving, stopped) < 0.1  # on the controller's clock
     assert state.state == ControllerState.ESTOP
     assert link.wait_ack(link.send(Enable(True)), 1.0).result == AckResult.REJECTED
-    time.sleep(0.1)
-    held = np.array(link.latest()[0].position)
+    held = np.array(settle(link, 0.1).position)
     assert link.wait_ack(link.send(Reset()), 1.0).result == AckResult.OK
     assert link.wait_state(lambda s: s.state == ControllerState.IDLE, 1.0).fault == \
         FaultCode.NONE
-    time.sleep(0.3)
+    settle(link, 0.3)
     # a reset never moves the arm: not one step (it stepped 6-10 mrad to the steps an
     # e-stop had dropped), and with no ENABLE there is nothing to step for
     assert np.max(np.abs(np.array(link.latest()[0].position) - held)) <= 1.01 / COUNTS_PER_RAD
@@ -177,27 +221,26 @@ def test_estop_frame_stops_the_joints_and_latches(link, model):
 def test_suction_holds_a_part_only_when_sealed(link, emulator, model):
     assert link.latest()[0].inputs & Inputs.PART_PRESENT
     link.wait_ack(link.send(Suction(True)), 1.0)
-    time.sleep(0.5)
-    assert -10.0 < link.latest()[0].vacuum_kpa < -3.0  # open cup: a weak flow, no seal
+    assert -10.0 < settle(link, 0.5).vacuum_kpa < -3.0  # open cup: a weak flow, no seal
     link.wait_ack(link.send(Suction(False)), 1.0)
-    q = enable(link)
-    above = ik_closed_form(model, (0.0, 0.9, 0.05), SEED_PITCH, near=q).joints
-    touch = ik_closed_form(model, (0.0, 0.9, 0.0005), SEED_PITCH, near=above).joints
-    stream(link, plan_joint(model, q, above, "quintic"))
-    stream(link, plan_joint(model, above, touch, "quintic", 1.0))
-    with heartbeats(link):  # enabled and at rest while the vacuum builds
+    with heartbeats(link):  # enabled from here on, the host beats as the twin's loop does
+        q = enable(link)
+        above = ik_closed_form(model, (0.0, 0.9, 0.05), SEED_PITCH, near=q).joints
+        touch = ik_closed_form(model, (0.0, 0.9, 0.0005), SEED_PITCH, near=above).joints
+        stream(link, plan_joint(model, q, above, "quintic"))
+        stream(link, plan_joint(model, above, touch, "quintic", 1.0))
+        before = link.latest()[0]  # at rest while the vacuum builds
         link.wait_ack(link.send(Suction(True)), 1.0)
-        start = time.monotonic()
         held = link.wait_state(lambda s: s.vacuum_kpa < -40.0, 2.0)
-        rise = time.monotonic() - start
-    assert 0.05 < rise < 0.6  # a pump with a time constant of 150 ms
-    assert held.inputs & Inputs.PART_PRESENT
-    stream(link, plan_joint(model, touch, above, "quintic", 1.0))
-    truth = emulator.command(cmd="truth")
-    assert truth["held"] and not link.latest()[0].inputs & Inputs.PART_PRESENT
-    link.wait_ack(link.send(Suction(False)), 1.0)
-    link.wait_state(lambda s: s.vacuum_kpa > -5.0, 2.0)
-    time.sleep(0.3)
+        assert 0.05 < device_seconds(before, held) < 0.6  # a pump's 150 ms time constant
+        assert held.inputs & Inputs.PART_PRESENT
+        stream(link, plan_joint(model, touch, above, "quintic", 1.0))
+        truth = emulator.command(cmd="truth")
+        assert truth["held"] and not link.latest()[0].inputs & Inputs.PART_PRESENT
+        link.wait_ack(link.send(Suction(False)), 1.0)
+        link.wait_state(lambda s: s.vacuum_kpa > -5.0, 2.0)
+        settle(link, 0.3)
+        assert link.latest()[0].state == ControllerState.ENABLED
     assert not emulator.command(cmd="truth")["held"]
     assert link.latest()[0].inputs & Inputs.PART_PRESENT  # the part fell back on the belt
 
@@ -234,7 +277,7 @@ def test_a_setpoint_faster_than_the_drive_is_refused(link):
         assert link.wait_ack(link.send(sent), 1.0).result == AckResult.INVALID
         faulted = link.wait_state(lambda s: s.state == ControllerState.FAULT, 1.0)
         assert faulted.fault == FaultCode.BAD_SETPOINT
-        time.sleep(0.1)
+        settle(link, 0.1)
         assert np.max(np.abs(np.array(link.latest()[0].position) - q)) < 2e-3
         assert link.wait_ack(link.send(Reset()), 1.0).result == AckResult.OK
         link.wait_state(lambda s: s.state == ControllerState.IDLE, 1.0)
@@ -259,7 +302,7 @@ def test_the_feed_forward_never_carries_a_joint_past_its_limit(link, emulator, m
     stream(link, plan_joint(model, q, goal, "quintic", 1.0))
     with heartbeats(link):
         link.send(Setpoint(0, tuple(goal), (1.0, 0.0, 0.0, 0.0)))
-        time.sleep(0.6)
+        settle(link, 0.6)
         truth = emulator.command(cmd="truth")["q"]
         state = link.latest()[0]
     assert state.state == ControllerState.ENABLED

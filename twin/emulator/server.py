@@ -383,6 +383,14 @@ class Emulator:
             arrivals.append(floor)
         return arrivals
 
+    def _host_to_device_us(self) -> int | None:
+        """Where the host's stamps fall on the controller's clock (as its STATE frames stamp
+        it): a frame the host stamped s (us, its last clock) reached the controller at s plus
+        this, learnt from the least-delayed frame; None before a stamped frame."""
+        if self._host_offset is None or self._host_raw is None:
+            return None
+        return self._host_offset + self._host_us - self._host_raw
+
     def _deliver(self, until_us: int | None) -> None:
         """Hand the frames that arrived by `until_us` (None: all) to the firmware, in order,
         at this period's time; an e-stop's answer jumps the outgoing queue."""
@@ -560,7 +568,8 @@ class Emulator:
                         "qd": qd.tolist(), "tool": self.plant.tool_point().tolist(),
                         "pressure_kpa": self.plant.pressure_kpa,
                         "held": self.plant.held is not None,
-                        "state": self.controller_state(), "counters": self.counters}
+                        "state": self.controller_state(), "counters": self.counters,
+                        "host_to_device_us": self._host_to_device_us()}
             elif name == "stop":
                 self.stop()
             else:
