@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 import serial
 
+from twin.emulator.chip import Chip
 from twin.emulator.process import EmulatorProcess
 from twin.link.framing import Decoder, encode_frame
 from twin.link.protocol import (
@@ -129,6 +130,20 @@ def test_state_comes_at_the_configured_rate_without_gaps(link):
         assert frames == pytest.approx(span_us * rate_hz / 1e6, abs=1)  # no gap, no extra
         assert frames > 0.9 * seconds * rate_hz  # and the chip kept real time
         assert last.state == ControllerState.IDLE
+
+
+def test_the_simulated_line_runs_at_the_real_lines_speed(elf):
+    """1,000,000 baud, 8N1: a byte is 10 bits, 10 us. simavr fixes a byte's time when UBRR0L
+    is written, with the doubler (U2X0) as it is then, and counts a parity bit that 8N1 does
+    not have; the firmware wrote the doubler after the baud rate, and its simulated line ran
+    at 352 cycles a byte (22 us). The board keeps the byte time to the registers as they
+    are, as the hardware does; the firmware now writes the doubler first, as GRBL does."""
+    board = Chip(elf)
+    try:
+        board.run_to(100_000)  # past setup()
+        assert board.byte_us() == BYTE_US
+    finally:
+        board.close()
 
 
 def chip_us(chip: EmulatorProcess) -> dict:

@@ -60,9 +60,12 @@ void watch_estop(uint8_t byte) {
 }  // namespace
 
 void uart_begin() {
-    UBRR0 = kUbrr;
+    // the doubler and the frame format before the baud rate, as GRBL sets them: the chip
+    // reads them at every bit, but a simulator (simavr) fixes the byte time when UBRR0L is
+    // written, and the other order gave a simulated line half as fast as the real one
     UCSR0A = _BV(U2X0);
     UCSR0C = _BV(UCSZ01) | _BV(UCSZ00);  // 8N1
+    UBRR0 = kUbrr;
     UCSR0B = _BV(RXEN0) | _BV(TXEN0) | _BV(RXCIE0);
 }
 

@@ -42,6 +42,7 @@ typedef struct chip {
     avr_irq_t *uart_in;
     uint64_t last_step; /* the cycle of the last step pulse on any driver */
     uint16_t lowest_sp; /* the stack pointer's lowest value seen: the stack's high-water */
+    avr_uart_t *uart0;  /* simavr's UART0, whose byte time line_time() keeps to the registers */
     busy_t isr, uart, control, work; /* the step interrupt (PB7), the UART's (PB1), the
                                       * control period (PB6) and the main loop's work (PB0) */
     uint64_t loop_last, loop_count, loop_worst;
@@ -174,6 +175,9 @@ chip_t *chip_open(const char *elf, uint32_t hz) {
     flags &= ~(AVR_UART_FLAG_STDIO | AVR_UART_FLAG_POLL_SLEEP);
     avr_ioctl(avr, AVR_IOCTL_UART_SET_FLAGS('0'), &flags);
     c->uart_in = avr_io_getirq(avr, AVR_IOCTL_UART_GETIRQ('0'), UART_IRQ_INPUT);
+    for (avr_io_t *io = avr->io_port; io; io = io->next) /* the io is the uart's first member */
+        if (io->kind && !strcmp(io->kind, "uart") && ((avr_uart_t *)io)->name == '0')
+            c->uart0 = (avr_uart_t *)io;
     avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_UART_GETIRQ('0'), UART_IRQ_OUTPUT),
                             on_uart_out, c);
     avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_UART_GETIRQ('0'), UART_IRQ_OUT_XON),
@@ -216,8 +220,24 @@ void chip_close(chip_t *c) {
     free(c);
 }
 
+/* UART0's byte time as the hardware has it, from its registers as they are now: simavr
+ * fixes it only when UBRR0L is written, with the doubler and frame format as they were
+ * then, and counts a parity bit whether there is one or not (11 bits for 8N1). */
+static void line_time(chip_t *c) {
+    const uint8_t *r = c->avr->data;
+    if (!c->uart0 || !(r[0xC1] & 0x18)) return; /* UCSR0B: neither receiver nor transmitter */
+    uint32_t ubrr = (uint32_t)(r[0xC4] | ((r[0xC5] & 0x0F) << 8));
+    uint32_t per_bit = (ubrr + 1) * ((r[0xC0] & 0x02) ? 8 : 16); /* UCSR0A U2X0 */
+    static const int data_bits[8] = {5, 6, 7, 8, 8, 8, 8, 9};
+    int size = ((r[0xC2] >> 1) & 0x03) | ((r[0xC1] & 0x04) ? 4 : 0); /* UCSZ0[2:0] */
+    int parity = (r[0xC2] & 0x30) ? 1 : 0;                          /* UPM0 */
+    int stops = (r[0xC2] & 0x08) ? 2 : 1;                           /* USBS0 */
+    c->uart0->cycles_per_byte = per_bit * (uint32_t)(1 + data_bits[size] + parity + stops);
+}
+
 /* Run to `cycle`; the chip's state after (cpu_Running, cpu_Sleeping, ... cpu_Crashed). */
 int chip_run_until(chip_t *c, uint64_t cycle) {
+    line_time(c);
     int state = c->avr->state;
     avr_t *avr = c->avr;
     while (avr->cycle < cycle) {
@@ -226,6 +246,7 @@ int chip_run_until(chip_t *c, uint64_t cycle) {
         if (sp < c->lowest_sp) c->lowest_sp = sp;
         if (state == cpu_Done || state == cpu_Crashed) break;
     }
+    line_time(c); /* the firmware may have set its UART up in this run */
     return state;
 }
 
@@ -260,6 +281,9 @@ void chip_set_inputs(chip_t *c, uint32_t bits) {
     set_pin(c, 'E', 4, bits & 0x20);
     c->input_bits = (int32_t)bits;
 }
+
+/* The cycles one byte takes on UART0's line: 0 before UART0 is set up. */
+uint64_t chip_uart_cycles_per_byte(chip_t *c) { return c->uart0 ? c->uart0->cycles_per_byte : 0; }
 
 /* Queue host bytes for UART0's receiver; how many fit. */
 uint32_t chip_uart_write(chip_t *c, const uint8_t *data, uint32_t n) {

@@ -77,6 +77,7 @@ def _library(path: Path) -> ctypes.CDLL:
         "chip_probes": ([handle, ctypes.POINTER(u64)], None),
         "chip_reset_probes": ([handle], None),
         "chip_loop_histogram": ([handle, ctypes.POINTER(u32), u32], u32),
+        "chip_uart_cycles_per_byte": ([handle], u64),
     }
     for name, (arguments, result) in signatures.items():
         function = getattr(lib, name)
@@ -144,6 +145,11 @@ class Chip:
         """What the firmware sent on UART0 since the last read."""
         n = self._lib.chip_uart_read(self._chip, self._buffer, len(self._buffer))
         return self._buffer.raw[:n]
+
+    def byte_us(self) -> float:
+        """How long one byte takes on UART0's simulated line, us (simavr sets it when the
+        firmware writes the baud rate register); 0 before the firmware sets the UART up."""
+        return self._lib.chip_uart_cycles_per_byte(self._chip) / (CLOCK_HZ / 1e6)
 
     def probes(self) -> Probes:
         out = (ctypes.c_uint64 * 13)()
