@@ -237,7 +237,6 @@ static void line_time(chip_t *c) {
 
 /* Run to `cycle`; the chip's state after (cpu_Running, cpu_Sleeping, ... cpu_Crashed). */
 int chip_run_until(chip_t *c, uint64_t cycle) {
-    line_time(c);
     int state = c->avr->state;
     avr_t *avr = c->avr;
     while (avr->cycle < cycle) {
@@ -246,7 +245,7 @@ int chip_run_until(chip_t *c, uint64_t cycle) {
         if (sp < c->lowest_sp) c->lowest_sp = sp;
         if (state == cpu_Done || state == cpu_Crashed) break;
     }
-    line_time(c); /* the firmware may have set its UART up in this run */
+    line_time(c); /* after each run: the firmware may have set its UART up in it */
     return state;
 }
 

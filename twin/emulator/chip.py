@@ -147,8 +147,8 @@ class Chip:
         return self._buffer.raw[:n]
 
     def byte_us(self) -> float:
-        """How long one byte takes on UART0's simulated line, us (simavr sets it when the
-        firmware writes the baud rate register); 0 before the firmware sets the UART up."""
+        """How long one byte takes on UART0's simulated line, us, as the board keeps it to
+        the UART's registers after each run (firmware/sim/chip.c line_time)."""
         return self._lib.chip_uart_cycles_per_byte(self._chip) / (CLOCK_HZ / 1e6)
 
     def probes(self) -> Probes:
