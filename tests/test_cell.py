@@ -56,6 +56,8 @@ class Rig:
             counts = status.metrics.counts
             if counts["placed"] + counts["scrapped"] + counts["failed"] >= count:
                 return
+            if status.mode == Mode.STOPPED:  # by itself: nobody here stops it
+                raise AssertionError(f"the cell stopped: {status.message}: {status}")
             if during is not None:
                 during(status)
             if status.prompt is not None:
@@ -68,8 +70,7 @@ class Rig:
                         self.emulator.command(cmd="remove_piece", id=status.prompt.piece_id)
                     with pytest.raises(Conflict):
                         self.cell.resolve(status.prompt.actions[0])  # reset the twin first
-                    self.twin.acknowledge(None).result(5)
-                    self.twin.reset().result(10)
+                    self.recover()
                     self.twin.wait_for(lambda s: s.lifecycle not in (Lifecycle.FAULT,
                                                                      Lifecycle.ESTOP), 5)
                     self.cell.resolve(status.prompt.actions[0])
@@ -83,6 +84,21 @@ class Rig:
                     self.cell.resolve("continue")
             time.sleep(0.05)
         raise AssertionError(f"not done in {timeout} s: {self.cell.status()}")
+
+    def recover(self) -> None:
+        """The operator acknowledges and resets the twin; a reset that cannot complete yet
+        (a controller's fault a moment from clearing, an arm still coming to rest, on a
+        slow machine) is tried again, twice at most, and counted in the answers."""
+        for attempt in range(3):
+            self.twin.acknowledge(None).result(5)
+            try:
+                self.twin.reset().result(10)
+                return
+            except Conflict:
+                if attempt == 2:
+                    raise
+                self.answers["reset again"] += 1
+                time.sleep(1.0)
 
     def close(self) -> None:
         self.cell.close()

@@ -159,9 +159,15 @@ def test_watchdog_stops_at_200_ms_of_chip_time(link, chip):
         time.sleep(0.01)
     faulted = link.wait_state(lambda s: s.state == ControllerState.FAULT, 2.0)
     assert faulted.fault == FaultCode.COMMS_TIMEOUT
-    last_heard = chip_us(chip)["written_us"][str(int(Kind.SETPOINT))]
+    probes = chip_us(chip)
+    last_heard = probes["written_us"][str(int(Kind.SETPOINT))]
     setpoint_bytes = len(encode_frame(Kind.SETPOINT, 0, encode(Setpoint(0, held, held))[1]))
-    quiet_ms = (faulted.device_time_us - last_heard) / 1e3
+    # when the chip first said FAULT, by its own clock: the first FAULT STATE it sent (the
+    # host may have missed it: a host that does not read loses STATEs, as a board's USB
+    # bridge drops them)
+    fault_us = probes["entered_us"]["FAULT"]
+    assert fault_us <= faulted.device_time_us
+    quiet_ms = (fault_us - last_heard) / 1e3
     # the frame's last byte is read ~0.45 ms after it entered the UART; the watchdog fires
     # at the first control period (4 ms) past 200 ms; a STATE (1 ms) reports it, within a
     # loop pass (~1.5 ms). The firmware's clock (micros(), in STATE) starts up to 1 ms after
@@ -236,7 +242,13 @@ def test_garbage_and_corrupted_frames_never_reset_the_chip(chip):
             port.write(data[start:start + 256])
             take()
             time.sleep(0.01)
-        deadline = time.monotonic() + 1.0
+        # every intact frame answered: the chip may run behind the wall clock (a slow or
+        # busy host), so wait on the answers themselves, then 0.5 s more for any extra
+        deadline = time.monotonic() + 30.0
+        while not intact <= acks and time.monotonic() < deadline:
+            take()
+            time.sleep(0.01)
+        deadline = time.monotonic() + 0.5
         while time.monotonic() < deadline:
             take()
             time.sleep(0.01)

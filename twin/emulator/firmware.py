@@ -65,6 +65,8 @@ class FirmwareEmulator(Emulator):
         self._tx = b""  # chip bytes of an unfinished frame
         self._seen = Decoder()  # reads the chip's frames, for the state in `truth`
         self._state = "BOOT"
+        self._entered: dict[str, int] = {}  # per controller state: the device_time_us of
+        # the first STATE the chip sent in it, since it last entered it
         self._powered_us: int | None = None  # the device clock at power-up, us
         self._written: dict[int, float] = {}  # per message type: the chip's time (us) its
         # last frame entered the UART's receiver
@@ -82,6 +84,7 @@ class FirmwareEmulator(Emulator):
         self._rx = self._tx = b""
         self._wire.clear()
         self._state = "BOOT"
+        self._entered.clear()
 
     def _power_down(self) -> None:
         if self.chip is not None:
@@ -93,8 +96,10 @@ class FirmwareEmulator(Emulator):
 
     def _command(self, line: str) -> dict[str, Any]:
         """As the emulator's, and {"cmd": "chip"}: the chip's probes (chip time, us and
-        cycles), whether simavr stopped it (a crash), and when each message type last
-        entered its UART (a test-only channel)."""
+        cycles), whether simavr stopped it (a crash), when each message type last
+        entered its UART, and the firmware's own time (a STATE's device_time_us) at which it
+        first reported each state it is or was in (a test-only channel: what the chip sent,
+        also when the host did not read it)."""
         try:
             name = json.loads(line).get("cmd")
         except (json.JSONDecodeError, AttributeError):
@@ -104,7 +109,8 @@ class FirmwareEmulator(Emulator):
         return {"ok": True, "now_us": self.chip.now_us, "clock_hz": CLOCK_HZ,
                 "crashed": self.chip.crashed,
                 "probes": asdict(self.chip.probes()),
-                "written_us": {str(k): v for k, v in self._written.items()}}
+                "written_us": {str(k): v for k, v in self._written.items()},
+                "entered_us": dict(self._entered)}
 
     def _receive(self) -> None:
         assert self.master is not None and self.chip is not None
@@ -184,6 +190,10 @@ class FirmwareEmulator(Emulator):
             for decoded in self._seen.feed(frame):  # only the state byte of a STATE is read
                 if decoded.kind == Kind.STATE and len(decoded.payload) == STATE_BYTES:
                     with contextlib.suppress(ValueError):
-                        self._state = ControllerState(decoded.payload[STATE_AT]).name
+                        state = ControllerState(decoded.payload[STATE_AT]).name
+                        if state != self._state:
+                            self._entered[state] = int.from_bytes(decoded.payload[:4],
+                                                                  "little")
+                        self._state = state
             if self.master is not None:
                 self._queue_frame(bytearray(frame))
