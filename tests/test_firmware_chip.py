@@ -216,7 +216,11 @@ def hostile_bytes(rng: random.Random, link_seq: int, count: int) -> tuple[bytes,
     return b"".join(chunks), intact
 
 
-def test_garbage_and_corrupted_frames_never_reset_the_chip(chip):
+@pytest.mark.parametrize("held_up", [False, True], ids=["on time", "emulator held up"])
+def test_garbage_and_corrupted_frames_never_reset_the_chip(chip, held_up):
+    """Held up: the emulator stops running for 80 ms three times, as a busy host does to it;
+    what the host wrote meanwhile still reaches the chip as it was written, 256 bytes every
+    10 ms, not as one burst its 512-byte receive ring cannot take (every answer came)."""
     rng = random.Random(7)
     data, intact = hostile_bytes(rng, 1000, 200)
     port = serial.Serial(str(chip.link), 1_000_000, timeout=0)  # reads never wait
@@ -239,6 +243,8 @@ def test_garbage_and_corrupted_frames_never_reset_the_chip(chip):
             time.sleep(0.01)
         states.clear()
         for start in range(0, len(data), 256):  # 25 kB/s: a quarter of the line's rate
+            if held_up and start % (64 * 256) == 32 * 256:
+                chip.command(cmd="faults", freeze_ms=80)
             port.write(data[start:start + 256])
             take()
             time.sleep(0.01)
@@ -258,7 +264,8 @@ def test_garbage_and_corrupted_frames_never_reset_the_chip(chip):
     times = [s.device_time_us for s in states]
     assert all(b > a for a, b in itertools.pairwise(times))  # one clock: no reset
     assert {s.state for s in states} == {ControllerState.IDLE}
-    assert len(states) > 250 * 3  # and the feedback never stopped
+    span_s = (times[-1] - times[0]) / 1e6  # the chip's time the hostile bytes took
+    assert span_s > 2.0 and len(states) > 0.8 * 250 * span_s  # and feedback never stopped
 
 
 def test_a_flood_at_the_line_rate_loses_frames_but_not_the_estop(chip):

@@ -114,6 +114,7 @@ class FirmwareEmulator(Emulator):
 
     def _receive(self) -> None:
         assert self.master is not None and self.chip is not None
+        since, self._read_us = self._read_us, self.wall_us()
         try:
             data = self._rx + os.read(self.master, 65536)
         except (BlockingIOError, OSError):
@@ -135,7 +136,8 @@ class FirmwareEmulator(Emulator):
                     message = decode(heard)
             read.append((frame, kind, message))
         floor = self._wire[-1][0] if self._wire else self.clock_us
-        arrivals = self._arrivals([message for _, _, message in read], floor)
+        arrivals = self._arrivals([message for _, _, message in read], floor, since,
+                                  [len(frame) for frame, _, _ in read])
         self._wire.extend((at, frame, kind) for at, (frame, kind, _) in zip(arrivals, read,
                                                                             strict=True))
 

@@ -139,6 +139,7 @@ class Emulator:
         self._host_offset: int | None = None  # arrival - host stamp, the smallest seen, us
         self._host_raw: int | None = None  # the last host stamp (u32) ...
         self._host_us = 0  # ... and unwrapped
+        self._read_us = 0  # when the pty was last read (wall, us): what is read came since
         self.controller: Controller | None = None  # the Python model's, while powered
         self._power_up()
         self.decoder = Decoder()
@@ -331,6 +332,7 @@ class Emulator:
 
     def _receive(self) -> None:
         assert self.master is not None
+        since, self._read_us = self._read_us, self.wall_us()
         try:
             data = os.read(self.master, 65536)
         except BlockingIOError:
@@ -348,20 +350,26 @@ class Emulator:
             except ProtocolError:
                 self.counters["protocol_errors"] += 1
         floor = self.inbox[-1][0] if self.inbox else self.clock_us
-        arrivals = self._arrivals([message for message, _ in read], floor)
+        arrivals = self._arrivals([message for message, _ in read], floor, since)
         self.inbox.extend((at, message, seq) for at, (message, seq) in zip(arrivals, read,
                                                                            strict=True))
 
-    def _arrivals(self, messages: list[Message | None], floor: int) -> list[int]:
+    def _arrivals(self, messages: list[Message | None], floor: int, since: int,
+                  sizes: list[int] | None = None) -> list[int]:
         """When each of the frames read now reached the device, on its clock (us): on time,
         now; after a hold-up, when it was sent. A stamped frame (setpoint, heartbeat) at its
-        host stamp plus the smallest (arrival - stamp) seen, other frames (and those of a
-        host clock that has since changed) when the frame before them arrived; never before
-        `floor` (the last frame's arrival), never after now. The offset is learnt from the
-        whole batch first: of the frames read at once after a hold-up the newest waited
-        least."""
+        host stamp plus the smallest (arrival - stamp) seen; other frames (and those of a
+        host clock that has since changed) spread, in order and by their `sizes` (bytes;
+        default one each), over the time since the last read, `since` (wall, us), in which
+        they were written: after a hold-up, a host that wrote every 10 ms is not heard as
+        one burst. Never before `floor` (the last frame's arrival), never after now. The offset
+        is learnt from the whole batch first: of the frames read at once after a hold-up
+        the newest waited least."""
         now = self.wall_us()
+        weights = sizes if sizes is not None else [1] * len(messages)
+        total = sum(weights) or 1
         stamps: list[int | None] = []
+        relearnt = False
         for message in messages:
             if not isinstance(message, Setpoint | Heartbeat):
                 stamps.append(None)
@@ -371,15 +379,21 @@ class Emulator:
             self._host_raw = message.host_time_us
             offset = now - self._host_us
             if self._host_offset is None or abs(offset - self._host_offset) > HOST_CLOCK_JUMP_US:
-                self._host_offset = offset  # the first stamp, or a host with another clock
+                # the first stamp, or a host with another clock: learnt from, but this
+                # batch's stamps are not trusted (read now, they may have waited)
+                self._host_offset = offset
                 stamps = [None] * len(stamps)
+                relearnt = True
             else:
                 self._host_offset = min(self._host_offset, offset)
-            stamps.append(self._host_us)
-        arrivals = []
-        for host_us in stamps:
+            stamps.append(None if relearnt else self._host_us)
+        arrivals, read = [], 0
+        for host_us, weight in zip(stamps, weights, strict=True):
+            read += weight
             if host_us is not None and self._host_offset is not None:
                 floor = min(max(host_us + self._host_offset, floor), now)
+            else:
+                floor = min(max(since + (now - since) * read // total, floor), now)
             arrivals.append(floor)
         return arrivals
 
