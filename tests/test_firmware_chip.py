@@ -258,9 +258,12 @@ def test_garbage_and_corrupted_frames_never_reset_the_chip(chip, held_up):
         while time.monotonic() < deadline:
             take()
             time.sleep(0.01)
+        counters = chip.command(cmd="truth")["counters"]
     finally:
         port.close()
-    assert intact <= acks, sorted(intact - acks)  # every intact frame answered
+    # every intact frame answered (the emulator's counters say where a lost one went: the
+    # host's pty full, tx_overflow; the chip's queue, protocol_errors; else the chip's ring)
+    assert intact <= acks, f"{sorted(intact - acks)} {counters}"
     times = [s.device_time_us for s in states]
     assert all(b > a for a, b in itertools.pairwise(times))  # one clock: no reset
     assert {s.state for s in states} == {ControllerState.IDLE}

@@ -61,7 +61,7 @@ class FirmwareEmulator(Emulator):
     def __init__(self, settings: EmulatorSettings, elf: Path) -> None:
         self.elf = Path(elf)
         self.chip: Chip | None = None
-        self._rx = b""  # host bytes of an unfinished frame
+        self._rx = b""  # host bytes of an unfinished frame (already on the wire)
         self._tx = b""  # chip bytes of an unfinished frame
         self._seen = Decoder()  # reads the chip's frames, for the state in `truth`
         self._state = "BOOT"
@@ -113,40 +113,49 @@ class FirmwareEmulator(Emulator):
                 "entered_us": dict(self._entered)}
 
     def _receive(self) -> None:
+        """The host's bytes as read, to the wire: as a USB serial bridge forwards them, not
+        held back until a frame is whole (a 555-byte run of garbage without a delimiter,
+        written over 20 ms, had reached the chip in 5.5 ms). Each piece ends at a delimiter
+        or at the end of what was read; a piece that closes a frame carries its type (and a
+        dropped frame loses what was not yet sent of it: the chip sees it cut short)."""
         assert self.master is not None and self.chip is not None
         since, self._read_us = self._read_us, self.wall_us()
         try:
-            data = self._rx + os.read(self.master, 65536)
+            data = os.read(self.master, 65536)
         except (BlockingIOError, OSError):
             return
-        *frames, self._rx = data.split(b"\x00")
         read: list[tuple[bytes, int | None, Message | None]] = []
-        for body in frames:
-            if not body:
-                continue  # the delimiters between frames
-            if self.random.random() < self.faults.drop:
-                self.counters["rx_dropped"] += 1
-                continue
-            self.counters["rx_frames"] += 1
-            frame = b"\x00" + body + b"\x00"
+        *closed, rest = data.split(b"\x00")
+        for part in closed:
+            body, self._rx = self._rx + part, b""
+            piece = part + b"\x00"
             kind, message = None, None
-            for heard in self._heard.feed(frame):  # the firmware judges a frame, not this
-                kind = heard.kind
-                with contextlib.suppress(ProtocolError):
-                    message = decode(heard)
-            read.append((frame, kind, message))
+            if body:
+                if self.random.random() < self.faults.drop:  # what is left of it, lost
+                    self.counters["rx_dropped"] += 1
+                    read.append((b"\x00", None, None))
+                    continue
+                self.counters["rx_frames"] += 1
+                for heard in self._heard.feed(b"\x00" + body + b"\x00"):  # the firmware
+                    kind = heard.kind  # judges a frame, not this
+                    with contextlib.suppress(ProtocolError):
+                        message = decode(heard)
+            read.append((piece, kind, message))
+        if rest:
+            self._rx += rest
+            read.append((rest, None, None))
         floor = self._wire[-1][0] if self._wire else self.clock_us
         arrivals = self._arrivals([message for _, _, message in read], floor, since,
-                                  [len(frame) for frame, _, _ in read])
-        self._wire.extend((at, frame, kind) for at, (frame, kind, _) in zip(arrivals, read,
+                                  [len(piece) for piece, _, _ in read])
+        self._wire.extend((at, piece, kind) for at, (piece, kind, _) in zip(arrivals, read,
                                                                             strict=True))
 
-    def _deliver(self, until_us: int | None) -> None:
-        """Hand the frames that reached the chip by `until_us` (None: all) to its UART, in
-        order, before it runs this period."""
+    def _deliver(self, until_us: int) -> None:
+        """Hand the frames that reached the chip by `until_us` to its UART, in order, before
+        it runs this period."""
         if self.chip is None:
             return
-        while self._wire and (until_us is None or self._wire[0][0] <= until_us):
+        while self._wire and self._wire[0][0] <= until_us:
             _, frame, kind = self._wire.popleft()
             if self.chip.write(frame) < len(frame):
                 self.counters["protocol_errors"] += 1  # the chip's queue is full: lost

@@ -261,10 +261,12 @@ class Emulator:
             due = max(1, min(overdue, CATCH_UP_PERIODS))
             for i in range(due):  # one period, or the overdue ones back to back
                 self.clock_us += period_us
-                # the last period of a pass that catches up takes everything read (it
-                # arrived by now)
+                # the last period of a pass that catches up (or the one period on time) also
+                # takes what arrives within the next period: read now, not a period late,
+                # yet never more than a period early (after a hold-up, everything read at
+                # once reached a chip as one burst its receive ring could not take)
                 last = i == due - 1 and overdue <= CATCH_UP_PERIODS
-                self._deliver(None if last else self.clock_us)
+                self._deliver(self.clock_us + (period_us if last else 0))
                 self._tick()
                 if self.master is not None and self.clock_us >= next_feedback:
                     feedback_us = 1_000_000 // self.settings.feedback_hz
@@ -405,10 +407,10 @@ class Emulator:
             return None
         return self._host_offset + self._host_us - self._host_raw
 
-    def _deliver(self, until_us: int | None) -> None:
-        """Hand the frames that arrived by `until_us` (None: all) to the firmware, in order,
-        at this period's time; an e-stop's answer jumps the outgoing queue."""
-        while self.inbox and (until_us is None or self.inbox[0][0] <= until_us):
+    def _deliver(self, until_us: int) -> None:
+        """Hand the frames that arrived by `until_us` to the controller, in order, at this
+        period's time; an e-stop's answer jumps the outgoing queue."""
+        while self.inbox and self.inbox[0][0] <= until_us:
             _, message, seq = self.inbox.popleft()
             ack = self._model().handle(message, seq, self.clock_us)
             self._queue(ack, first=isinstance(message, EStop))
