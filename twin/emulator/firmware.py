@@ -69,10 +69,11 @@ class FirmwareEmulator(Emulator):
         # the first STATE the chip sent in it, since it last entered it
         self._powered_us: int | None = None  # the device clock at power-up, us
         self._written: dict[int, float] = {}  # per message type: the chip's time (us) its
-        # last frame entered the UART's receiver
+        # last frame's closing piece entered the UART's receiver
         self._heard = Decoder()  # reads the host's frames, for their types and stamps
-        self._wire: deque[tuple[int, bytes, int | None]] = deque()  # frames read, not yet
-        # at the chip: (when they reach it on the device clock, us; the bytes; their type)
+        self._wire: deque[tuple[int, bytes, int | None]] = deque()  # pieces read, not yet
+        # at the chip: (when they reach it on the device clock, us; the bytes; the type of
+        # the frame a piece closes)
         super().__init__(settings)
         self._park = np.rint(self.model.pose("home") * COUNTS_PER_RAD)
 
@@ -151,13 +152,13 @@ class FirmwareEmulator(Emulator):
                                                                             strict=True))
 
     def _deliver(self, until_us: int) -> None:
-        """Hand the frames that reached the chip by `until_us` to its UART, in order, before
+        """Hand the pieces that reached the chip by `until_us` to its UART, in order, before
         it runs this period."""
         if self.chip is None:
             return
         while self._wire and self._wire[0][0] <= until_us:
-            _, frame, kind = self._wire.popleft()
-            if self.chip.write(frame) < len(frame):
+            _, piece, kind = self._wire.popleft()
+            if self.chip.write(piece) < len(piece):
                 self.counters["protocol_errors"] += 1  # the chip's queue is full: lost
             if kind is not None:
                 self._written[kind] = self.chip.now_us

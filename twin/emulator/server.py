@@ -381,14 +381,13 @@ class Emulator:
             self._host_raw = message.host_time_us
             offset = now - self._host_us
             if self._host_offset is None or abs(offset - self._host_offset) > HOST_CLOCK_JUMP_US:
-                # the first stamp, or a host with another clock: learnt from, but this
-                # batch's stamps are not trusted (read now, they may have waited)
-                self._host_offset = offset
-                stamps = [None] * len(stamps)
+                self._host_offset = offset  # the first stamp, or a host with another clock
                 relearnt = True
             else:
                 self._host_offset = min(self._host_offset, offset)
-            stamps.append(None if relearnt else self._host_us)
+            stamps.append(self._host_us)
+        if relearnt:  # learnt from, but not trusted: read now, this batch may have waited
+            stamps = [None] * len(stamps)
         arrivals, read = [], 0
         for host_us, weight in zip(stamps, weights, strict=True):
             read += weight
