@@ -15,18 +15,12 @@ from twin.errors import Conflict, InvalidInput, StorageError
 from twin.layout import load_layout
 from twin.sync.station import Marking, PieceReport
 
-
-class Clock:
-    def __init__(self) -> None:
-        self.now = 1000.0
-
-    def __call__(self) -> float:
-        return self.now
+from .clocks import SetClock
 
 
 @pytest.fixture
 def clock():
-    return Clock()
+    return SetClock(wall=1000.0)
 
 
 @pytest.fixture
@@ -41,7 +35,7 @@ def test_pieces_and_counts_survive_a_restart(tmp_path, clock):
     book.enter(1, "blank", 0.1)
     book.enter(2, "scrap", 0.05)
     book.enter(3, "unknown", 0.08)
-    clock.now += 5.5
+    clock.t += 5.5
     book.update(1, status="placed", destination="output", cycle_time=5.5)
     book.update(2, status="scrapped", destination="scrap-A:0", rack="scrap-A", slot=0,
                 thickness=0.004, cycle_time=6.0)
@@ -114,7 +108,7 @@ def test_bad_updates_change_nothing(ledger):
 def test_racks_empty_and_metrics(ledger, clock):
     for i in range(1, 5):
         ledger.enter(i, "scrap", 0.1)
-        clock.now += 6.0
+        clock.t += 6.0
         ledger.update(i, status="scrapped", rack="scrap-B", slot=i % 2, thickness=0.01,
                       attempts=1 + (i == 4), retries=int(i == 4), cycle_time=6.0)
     assert ledger.rack_stacks()[("scrap-B", 0)] == (2, pytest.approx(0.02))
@@ -261,7 +255,7 @@ def test_a_piece_with_a_reused_id_gets_a_record_of_its_own(ledger, clock):
     ledger.submit_job("J", [(1, "blank")])
     first = ledger.enter(1, "blank", 0.1)
     ledger.update(1, status="placed", destination="output", cycle_time=5.0)
-    clock.now += 10
+    clock.t += 10
     assert ledger.enter(1, "blank", 0.1).record == first.record  # seen again: the same
     second = ledger.enter_again(1, "blank", 0.1, "id reused: an earlier piece 1 was placed")
     assert second.record > first.record and second.status == "in_cell"

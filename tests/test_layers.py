@@ -107,3 +107,32 @@ def test_no_source_file_is_long_without_saying_why():
                 ast.parse(text)) or ""):
             long.append(f"{path.relative_to(ROOT)}: {text.count(chr(10))} lines")
     assert long == []
+
+
+#: what reads the machine's clocks or waits on them
+CLOCK_READS = {"monotonic", "monotonic_ns", "time", "time_ns", "perf_counter", "perf_counter_ns",
+               "sleep", "process_time"}
+
+
+def clock_reads(path: Path) -> list[str]:
+    """Every `time.<a clock or sleep>` and `from time import <one>` in `path`."""
+    found = []
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if (isinstance(node, ast.Attribute) and node.attr in CLOCK_READS
+                and isinstance(node.value, ast.Name) and node.value.id == "time"):
+            found.append(f"{path.relative_to(ROOT)}:{node.lineno} time.{node.attr}")
+        elif isinstance(node, ast.ImportFrom) and node.module == "time":
+            found += [f"{path.relative_to(ROOT)}:{node.lineno} from time import {a.name}"
+                      for a in node.names if a.name in CLOCK_READS]
+    return found
+
+
+def test_the_twin_reads_the_time_only_through_its_clock():
+    """One clock, injected (DESIGN.md, time): only twin/clock.py reads the machine's."""
+    reads = [r for name, path in SOURCES.items()
+             if under(name, "twin") and name != "twin.clock" for r in clock_reads(path)]
+    assert reads == []
+    # the check sees what it is meant to: the clock's own reads, and a sleep in a test
+    assert len(clock_reads(SOURCES["twin.clock"])) == 3  # monotonic, time, sleep
+    assert clock_reads(Path(__file__).parent / "clocks.py") == []
+    assert any("time.sleep" in r for r in clock_reads(Path(__file__).parent / "test_cell.py"))

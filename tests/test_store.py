@@ -16,6 +16,8 @@ import pytest
 from twin.errors import InvalidInput
 from twin.record.store import MAX_QUEUED, Recorder
 
+from .clocks import SetClock
+
 
 def test_records_and_queries(tmp_path):
     recorder = Recorder(tmp_path / "twin.db")
@@ -43,9 +45,8 @@ def test_records_and_queries(tmp_path):
 
 
 def test_telemetry_is_down_sampled_and_pruned(tmp_path):
-    clock = [1000.0]
-    recorder = Recorder(tmp_path / "t.db", telemetry_hz=10.0, retention_s=5.0,
-                        clock=lambda: clock[0])
+    clock = SetClock(wall=1000.0)
+    recorder = Recorder(tmp_path / "t.db", telemetry_hz=10.0, retention_s=5.0, clock=clock)
     try:
         kept = [recorder.telemetry(1000.0 + t / 100.0, {"k": t}) for t in range(100)]  # 100 Hz
         assert sum(r is not None for r in kept) == 10
@@ -53,8 +54,8 @@ def test_telemetry_is_down_sampled_and_pruned(tmp_path):
         assert len(recorder.latest("telemetry", 100)) == 10
     finally:
         recorder.close()
-    clock[0] = 2000.0  # much later: everything is past retention
-    recorder = Recorder(tmp_path / "t.db", retention_s=5.0, clock=lambda: clock[0])
+    clock.set_wall(2000.0)  # much later: everything is past retention
+    recorder = Recorder(tmp_path / "t.db", retention_s=5.0, clock=clock)
     try:
         recorder.event("x", "y", "z")
         assert recorder.flush()

@@ -15,7 +15,6 @@ fault and wait for the operator. The phases' boundaries and the prompts are the 
 from __future__ import annotations
 
 import math
-import time
 from collections.abc import Callable
 from typing import Any, Protocol
 
@@ -74,6 +73,7 @@ class PieceCycle:
     def __init__(self, twin: Twin, ledger: Ledger, settings: CellSettings, mover: Mover,
                  cell: Sequencer, on_racks_emptied: Callable[[], None] | None = None) -> None:
         self.twin = twin
+        self.clock = twin.settings.clock
         self.ledger = ledger
         self.settings = settings
         self.layout = twin.layout
@@ -94,7 +94,7 @@ class PieceCycle:
         sorted_as, flags = sort_piece(part, record.expected)
         record = self.ledger.update(part.part_id, sorted_as=sorted_as, flags=",".join(flags))
         self.cell.working_on(record)
-        started = time.monotonic()
+        started = self.clock.now()
         destination = self._destination(sorted_as, part)
         grip = self._pick(part)
         if grip is None:
@@ -141,7 +141,7 @@ class PieceCycle:
         record = self.ledger.update(
             part.part_id, status="placed" if destination.rack is None else "scrapped",
             destination=destination.name, rack=destination.rack, slot=destination.slot,
-            cycle_time=time.monotonic() - started)
+            cycle_time=self.clock.now() - started)
         self.cell.placed(record)
 
     def _blends(self) -> bool:
@@ -225,7 +225,7 @@ class PieceCycle:
                     status = "new"
                 if status in ("new", "in_cell", "failed"):
                     return part
-                now = time.monotonic()
+                now = self.clock.now()
                 if known_since is None or known_since[0] != part.part_id:
                     known_since = (part.part_id, now)
                 elif now - known_since[1] > REPEATED_AFTER_S:
@@ -241,7 +241,7 @@ class PieceCycle:
                         known_since = None
                         continue
                     return part
-            time.sleep(0.02)
+            self.clock.sleep(0.02)
 
     def _next_is_new(self) -> bool:
         """A piece the record does not know lies at the station already."""
@@ -353,7 +353,7 @@ class PieceCycle:
         """Suction on; None once held, else the vacuum reached (kPa), suction off again."""
         s = self.settings
         self.twin.suction(True).result(5)
-        time.sleep(s.settle)
+        self.clock.sleep(s.settle)
         try:
             self.twin.wait_for(lambda snap: snap.holding, s.grip_timeout)
             return None
@@ -368,7 +368,7 @@ class PieceCycle:
         s = self.settings
         self.twin.suction(False).result(5)
         self.twin.wait_for(lambda snap: snap.vacuum_kpa > s.released_kpa, s.release_timeout)
-        time.sleep(s.settle)
+        self.clock.sleep(s.settle)
 
     def _missing(self, part: PieceReport, attempts: int) -> None:
         self.ledger.update(part.part_id, status="failed", attempts=attempts,

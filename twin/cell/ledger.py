@@ -17,11 +17,11 @@ import dataclasses
 import json
 import sqlite3
 import threading
-import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
+from ..clock import REAL, Clock
 from ..errors import Conflict, InvalidInput, StorageError
 from ..record.database import add_column, open_database
 
@@ -118,7 +118,8 @@ class Metrics:
 class Ledger:
     """The accounting database (thread-safe: the sequencer writes, the API reads)."""
 
-    def __init__(self, path: Path, clock: Any = time.time) -> None:
+    def __init__(self, path: Path, clock: Clock = REAL) -> None:
+        """clock: dates the record (its wall time)."""
         path.parent.mkdir(parents=True, exist_ok=True)
         self.clock = clock
         self._lock = threading.Lock()
@@ -183,7 +184,7 @@ class Ledger:
                 "SELECT ?, ?, 'in_cell', ?, ?, ?, (SELECT kind FROM job_pieces WHERE piece = ? "
                 "AND kind != 'marked' ORDER BY rowid DESC LIMIT 1) WHERE ? OR NOT EXISTS "
                 "(SELECT 1 FROM pieces WHERE id = ?)",
-                (piece_id, self.clock(), reported, size, note, piece_id, again, piece_id))
+                (piece_id, self.clock.wall(), reported, size, note, piece_id, again, piece_id))
             if new:
                 self._write(
                     "INSERT OR IGNORE INTO job_pieces (job, piece, kind) SELECT j.id, ?, "
@@ -201,7 +202,7 @@ class Ledger:
         if "status" in fields and fields["status"] not in STATUSES:
             raise InvalidInput(f"status must be one of {STATUSES}")
         if fields.get("status") in ("placed", "scrapped", "failed"):
-            fields.setdefault("finished", self.clock())
+            fields.setdefault("finished", self.clock.wall())
         columns = ", ".join(f"{k} = ?" for k in fields)
         with self._lock:
             self._write(f"UPDATE pieces SET {columns} WHERE {_NEWEST}",
@@ -292,7 +293,7 @@ class Ledger:
             try:
                 self._db.execute("BEGIN")
                 self._db.execute("INSERT INTO jobs (id, created, pieces, at_end, count) VALUES "
-                                 "(?, ?, ?, ?, ?)", (job_id, self.clock(), json.dumps(pieces),
+                                 "(?, ?, ?, ?, ?)", (job_id, self.clock.wall(), json.dumps(pieces),
                                                      at_end, count))
                 self._db.executemany("INSERT INTO job_pieces VALUES (?, ?, ?)",
                                      [(job_id, p, k) for p, k in pieces])

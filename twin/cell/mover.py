@@ -35,6 +35,7 @@ from ..record.faults import FaultSpec
 from ..sim.shadow import Payload
 from ..sync.lifecycle import Lifecycle
 from ..sync.monitor import Outcome
+from ..sync.settings import SyncSettings
 from ..sync.snapshot import MotionStatus, Snapshot
 from ..sync.station import Belt
 from .settings import CellSettings
@@ -55,6 +56,7 @@ class Twin(Protocol):
 
     model: ArmModel
     layout: CellLayout
+    settings: SyncSettings  # its clock is the cell's
 
     def snapshot(self) -> Snapshot | None: ...
     def wait_for(self, predicate: Callable[[Snapshot], bool], timeout: float) -> Snapshot: ...

@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import contextlib
 import threading
-import time
 from collections.abc import Callable
 from typing import Any
 
@@ -36,6 +35,7 @@ class Cell:
     def __init__(self, twin: Twin, ledger: Ledger, settings: CellSettings | None = None,
                  on_racks_emptied: Callable[[], None] | None = None) -> None:
         self.twin = twin
+        self.clock = twin.settings.clock
         self.settings = settings or CellSettings()
         self.model = twin.model.scaled(self.settings.speed)
         self.layout = twin.layout
@@ -57,7 +57,7 @@ class Cell:
         self._thread: threading.Thread | None = None
         self._closing = False
         self._ran_s = 0.0  # running time of the runs that ended (s)
-        self._run_started: float | None = None  # monotonic, while a run is under way
+        self._run_started: float | None = None  # the clock's now(), while a run is under way
 
     # -- the operator's and the MES's commands ---------------------------------------------------
 
@@ -94,7 +94,7 @@ class Cell:
         with self._lock:
             self._mode = Mode.RUNNING
             self._message = "started"
-            self._run_started = time.monotonic()
+            self._run_started = self.clock.now()
             self._thread = threading.Thread(target=self._main, name="cell", daemon=True)
             self._thread.start()
             self._lock.notify_all()
@@ -179,12 +179,12 @@ class Cell:
                 count, height = stacks.get((rack.name, i), (0, 0.0))
                 racks.append(RackSlot(rack.name, i, count, rack.capacity, height))
         with self._lock:
-            running = self._ran_s + (time.monotonic() - self._run_started
+            running = self._ran_s + (self.clock.now() - self._run_started
                                      if self._run_started is not None else 0.0)
             rate = 60.0 * self._cycles / running if self._cycles and running > 0 else None
             return CellStatus(self._mode, self._phase, self._piece, self._prompt, self._cycles,
                               self.ledger.metrics(), tuple(racks), self._message, running,
-                              rate)
+                              rate, self.clock.wall())
 
     # -- the thread ------------------------------------------------------------------------------
 
@@ -243,7 +243,7 @@ class Cell:
         finally:
             with self._lock:
                 if self._run_started is not None:
-                    self._ran_s += time.monotonic() - self._run_started
+                    self._ran_s += self.clock.now() - self._run_started
                     self._run_started = None
                 self._phase, self._piece = Phase.IDLE, None
                 if self._mode != Mode.STOPPED and not self._closing:

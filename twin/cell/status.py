@@ -3,8 +3,7 @@ phase (the cycle's), the operator's prompt and the racks."""
 
 from __future__ import annotations
 
-import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from enum import StrEnum
 
 from .ledger import Metrics, Piece
@@ -65,4 +64,4 @@ class CellStatus:
     message: str
     running_s: float = 0.0  # how long the cell has run since this server started (s)
     picks_per_minute_running: float | None = None  # cycles done / running_s, per minute
-    time: float = field(default_factory=time.time)
+    time: float = 0.0  # when it was taken (wall, epoch s, the cell's clock)

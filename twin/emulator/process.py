@@ -1,5 +1,7 @@
 """The emulator as a child process on a real pty, with its control socket: what the server
-starts when no serial port is given, and what the tests and benchmarks run against."""
+starts when no serial port is given, and what the tests and benchmarks run against. It waits
+for the child on the real clock (REAL): the child is a process of the machine, whatever clock
+the twin runs on."""
 
 from __future__ import annotations
 
@@ -9,10 +11,10 @@ import os
 import socket
 import subprocess
 import sys
-import time
 from pathlib import Path
 from typing import Any
 
+from ..clock import REAL
 from ..errors import ArmtwinError, LinkDown
 
 
@@ -32,13 +34,13 @@ class EmulatorProcess:
                 [sys.executable, "-m", "twin.cli", "emulate", "--link", str(self.link),
                  "--control", str(self.control_path), "--parent-pid", str(os.getpid()), *args],
                 stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
-        deadline = time.monotonic() + timeout
+        deadline = REAL.now() + timeout
         while not (self.link.exists() and self.control_path.exists()):
-            if self.process.poll() is not None or time.monotonic() > deadline:
+            if self.process.poll() is not None or REAL.now() > deadline:
                 self.process.kill()
                 raise LinkDown(f"the emulator did not start: {self.log.read_text()[-500:]}",
                                reason="emulator")
-            time.sleep(0.02)
+            REAL.sleep(0.02)
         self._socket = self._connect(deadline)
         self._buffer = b""
 
@@ -51,11 +53,11 @@ class EmulatorProcess:
                 client.connect(str(self.control_path))
             except ConnectionRefusedError:
                 client.close()
-                if self.process.poll() is not None or time.monotonic() > deadline:
+                if self.process.poll() is not None or REAL.now() > deadline:
                     self.process.kill()
                     raise LinkDown(f"the emulator's control socket refused: "
                                    f"{self.log.read_text()[-500:]}", reason="emulator") from None
-                time.sleep(0.02)
+                REAL.sleep(0.02)
                 continue
             client.settimeout(5.0)
             return client

@@ -35,7 +35,6 @@ import random
 import resource
 import socket
 import sys
-import time
 import tty
 from collections import deque
 from dataclasses import dataclass, field
@@ -44,6 +43,7 @@ from typing import Any
 
 import numpy as np
 
+from ..clock import REAL, Clock
 from ..description import load_model
 from ..layout import CellLayout, load_layout
 from ..link.framing import Decoder, encode_frame
@@ -125,15 +125,17 @@ class EmulatorSettings:
 class Emulator:
     """Runs the controller and plant behind a pty until `stop()` or the process ends."""
 
-    def __init__(self, settings: EmulatorSettings) -> None:
+    def __init__(self, settings: EmulatorSettings, clock: Clock = REAL) -> None:
+        """clock: the device's time (live: real time, its periods paced to it)."""
         self.settings = settings
+        self.clock = clock
         self.faults = settings.faults
         self.random = random.Random(settings.seed)
         self.model = load_model()
         self.plant = Plant(1.0 / settings.rate_hz, settings.layout, settings.parts)
         self.plant.set_joints(self.model.pose("home"))
         self.feeder = Feeder(self.plant, settings.stream)
-        self.start = time.monotonic()
+        self.start = self.clock.now()
         self.clock_us = 0  # the device's clock: the time of the current control period, us
         self.inbox: deque[tuple[int, Message, int]] = deque()  # (arrival us, message, seq)
         self._host_offset: int | None = None  # arrival - host stamp, the smallest seen, us
@@ -172,7 +174,7 @@ class Emulator:
 
     def wall_us(self) -> int:
         """Real time since the emulator started, us."""
-        return int((time.monotonic() - self.start) * 1e6)
+        return int((self.clock.now() - self.start) * 1e6)
 
     def _model(self) -> Controller:
         """The Python controller model (the firmware emulator has none)."""
@@ -219,7 +221,7 @@ class Emulator:
     def vanish(self, seconds: float) -> None:
         """Unplug the USB cable for `seconds`: the pty closes, the controller loses power."""
         self._close_pty()
-        self.vanished_until = time.monotonic() + seconds
+        self.vanished_until = self.clock.now() + seconds
 
     # -- the loop -----------------------------------------------------------------------------
 
@@ -238,7 +240,7 @@ class Emulator:
         next_parent_check = 0.0
         next_report = 0.0
         while self.running:
-            wall = time.monotonic()
+            wall = self.clock.now()
             usage = resource.getrusage(resource.RUSAGE_THREAD)
             if self.settings.parent_pid is not None and wall >= next_parent_check:
                 next_parent_check = wall + 0.5
@@ -250,7 +252,7 @@ class Emulator:
                 self.decoder = Decoder()
                 self._open_pty()
             self._serve_control()
-            served = time.monotonic()
+            served = self.clock.now()
             behind = self.wall_us() - self.clock_us
             self.counters["max_behind_us"] = max(self.counters["max_behind_us"], behind)
             if behind > MAX_BEHIND_US:  # held up too long to catch up: that time is lost
@@ -272,7 +274,7 @@ class Emulator:
                     feedback_us = 1_000_000 // self.settings.feedback_hz
                     next_feedback = max(next_feedback + feedback_us, self.clock_us - feedback_us)
                     self._send_state()
-            ticked = time.monotonic()
+            ticked = self.clock.now()
             self.counters["ticks"] += due
             self.counters["caught_up_ticks"] += due - 1
             if self.master is not None and self.clock_us >= next_part:
@@ -282,9 +284,9 @@ class Emulator:
                     self._queue(report)
             self._flush()
             if self.faults.freeze_ms > 0:  # injected: the machine stops running us
-                time.sleep(self.faults.freeze_ms / 1000.0)
+                self.clock.sleep(self.faults.freeze_ms / 1000.0)
                 self.faults.freeze_ms = 0.0
-            done = time.monotonic()
+            done = self.clock.now()
             late = self.wall_us() - (self.clock_us + period_us)  # past the next period's start
             if late > 2_000:  # the firmware's real-time health: a late control period
                 self.counters["late_ticks"] += 1
@@ -302,7 +304,7 @@ class Emulator:
                           f"{used.ru_minflt - usage.ru_minflt} page faults)",
                           file=sys.stderr, flush=True)
             if late < 0:
-                time.sleep(-late * 1e-6)
+                self.clock.sleep(-late * 1e-6)
         self._close_pty()
         self._power_down()
         self.plant.close()
@@ -482,14 +484,14 @@ class Emulator:
             return
         if self.random.random() < self.faults.corrupt:
             frame[self.random.randrange(1, len(frame) - 1)] ^= 1 << self.random.randrange(8)
-        entry = (time.monotonic() + self.faults.latency_ms / 1000.0, bytes(frame))
+        entry = (self.clock.now() + self.faults.latency_ms / 1000.0, bytes(frame))
         if first:
             self.outgoing.appendleft(entry)
         else:
             self.outgoing.append(entry)
 
     def _flush(self) -> None:
-        now = time.monotonic()
+        now = self.clock.now()
         while self.outgoing and self.outgoing[0][0] <= now and self.master is not None:
             _, frame = self.outgoing.popleft()
             try:

@@ -16,7 +16,6 @@ from __future__ import annotations
 import contextlib
 import statistics
 import threading
-import time
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -24,6 +23,7 @@ from typing import cast
 
 import serial
 
+from ..clock import REAL, Clock
 from ..errors import LinkDown, LinkTimeout
 from .framing import Decoder, DecoderStats, encode_frame
 from .plausibility import Plausibility
@@ -77,7 +77,7 @@ class SerialLink:
     """A framed, checksummed link to the controller over a pyserial port."""
 
     def __init__(self, url: str, baudrate: int = 1_000_000, *, backoff: float = 0.05,
-                 max_backoff: float = 2.0, clock: Callable[[], float] = time.monotonic,
+                 max_backoff: float = 2.0, clock: Clock = REAL,
                  plausibility: Plausibility | None = None) -> None:
         """plausibility: the bounds a STATE frame must keep to be delivered (None: any
         finite frame in order is)."""
@@ -159,7 +159,7 @@ class SerialLink:
             self._seq = (self._seq + 1) & 0xFFFF
             seq = self._seq
             frame = encode_frame(kind, seq, payload)
-            self._sent[seq] = self.clock()
+            self._sent[seq] = self.clock.now()
             if len(self._sent) > 4096:  # never acknowledged: forget the oldest
                 self._sent.pop(next(iter(self._sent)))
             try:
@@ -202,7 +202,7 @@ class SerialLink:
     def stats(self) -> LinkStats:
         """Counters now; the round-trip percentiles are recomputed at most every 0.5 s."""
         with self._lock:
-            now = self.clock()
+            now = self.clock.now()
             if now - self._percentiles_time > 0.5 or len(self._rtts) < 100:
                 rtts = sorted(self._rtts)
                 self._percentiles = (
@@ -230,7 +230,7 @@ class SerialLink:
                 if self._open():
                     delay = self.backoff
                 else:
-                    time.sleep(delay)
+                    self.clock.sleep(delay)
                     delay = min(delay * 2.0, self.max_backoff)
                 continue
             try:
@@ -278,7 +278,7 @@ class SerialLink:
             self._drop_port(reason)
 
     def _handle(self, data: bytes) -> None:
-        now = self.clock()
+        now = self.clock.now()
         frames = self._decoder.feed(data)
         if not frames:
             return

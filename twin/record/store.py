@@ -19,12 +19,11 @@ import json
 import queue
 import sqlite3
 import threading
-import time
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from ..clock import REAL, Clock
 from ..errors import InvalidInput
 from .database import open_database
 
@@ -77,7 +76,7 @@ class Recorder:
 
     def __init__(self, path: Path | str, *, telemetry_hz: float = 10.0,
                  retention_s: float = 7 * 24 * 3600.0, durable: bool = False,
-                 clock: Callable[[], float] = time.time) -> None:
+                 clock: Clock = REAL) -> None:
         if not telemetry_hz > 0 or not retention_s > 0:
             raise InvalidInput("telemetry_hz and retention_s must be positive")
         self.path = Path(path)
@@ -114,22 +113,22 @@ class Recorder:
 
     def event(self, kind: str, source: str, message: str, /, **data: Any) -> Receipt:
         """An event; `data` may use any key (the parameters are positional only)."""
-        return self._put("events", (self.clock(), kind, source, message, json.dumps(data)))
+        return self._put("events", (self.clock.wall(), kind, source, message, json.dumps(data)))
 
     def fault(self, fault_id: int, code: str, action: str, severity: str, count: int,
               message: str, /, **data: Any) -> Receipt:
         """action: "raised", "repeated", "acknowledged", "reset"; the fault's details in
         `data` may use any key, "fault" and "code" included (positional parameters)."""
-        return self._put("faults", (self.clock(), fault_id, code, action, severity, count,
+        return self._put("faults", (self.clock.wall(), fault_id, code, action, severity, count,
                                     message, json.dumps(data)))
 
     def command(self, name: str, source: str, params: dict[str, Any], result: str) -> Receipt:
-        return self._put("commands", (self.clock(), name, source, json.dumps(params), result))
+        return self._put("commands", (self.clock.wall(), name, source, json.dumps(params), result))
 
     def motion(self, motion_id: int, profile: str, duration: float, outcome: str, reason: str,
                plan: dict[str, Any]) -> Receipt:
         """outcome: "succeeded", "aborted", "preempted", "cancelled"; plan: a summary."""
-        return self._put("motions", (self.clock(), motion_id, profile, duration, outcome,
+        return self._put("motions", (self.clock.wall(), motion_id, profile, duration, outcome,
                                      reason, json.dumps(plan)))
 
     def telemetry(self, t: float, data: dict[str, Any]) -> Receipt | None:
@@ -158,7 +157,7 @@ class Recorder:
             "motions": "t, motion_id, profile, duration, outcome, reason, plan",
             "telemetry": "t, data",
         }
-        last_prune = 0.0
+        last_prune = -float("inf")  # the first batch prunes
         stopping = False
         while not stopping:
             items = [self._queue.get()]
@@ -178,11 +177,11 @@ class Recorder:
                         cursor = self._writer.execute(
                             f"INSERT INTO {table} ({columns[table]}) VALUES ({marks})", row)
                         receipt.id = cursor.lastrowid
-                    now = time.monotonic()
+                    now = self.clock.now()
                     if now - last_prune > 60.0:
                         last_prune = now
                         self._writer.execute("DELETE FROM telemetry WHERE t < ?",
-                                             (self.clock() - self.retention_s,))
+                                             (self.clock.wall() - self.retention_s,))
                 self.failure = ""
             except sqlite3.Error as exc:
                 self.failure = f"{type(exc).__name__}: {exc}"
@@ -191,7 +190,7 @@ class Recorder:
                 for receipt in rows:
                     receipt.error, receipt.id = self.failure, None
                 if not stopping:
-                    time.sleep(0.05)  # a full disk stays full for a while: do not spin
+                    self.clock.sleep(0.05)  # a full disk stays full for a while: do not spin
             for _, _, receipt in batch:
                 receipt._done.set()
 

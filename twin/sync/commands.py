@@ -215,7 +215,7 @@ class TwinCommands:
             pitch_rate: float = 0.0) -> Future[Any]:
         """Start or renew a jog (deadman: it expires 0.2 s after the last renewal)."""
         return self.dispatch(RenewJog(make_jog(self.model, mode, velocity, pitch_rate,
-                                               self.settings.clock())))
+                                               self.settings.clock.now())))
 
     def suction(self, on: bool) -> Future[Any]:
         return self.dispatch(SetSuction(bool(on)))

@@ -157,10 +157,10 @@ class SyncLoop(TwinCommands, SnapshotSource):
         self._shadow = Shadow(self.model, self.layout, margin=0.0)
         period = 1.0 / self.settings.rate_hz
         clock = self.settings.clock
-        deadline = clock()
+        deadline = clock.now()
         try:
             while self._running:
-                start = clock()
+                start = clock.now()
                 self._jitter.append(max(0.0, start - deadline))
                 if start - deadline > period:
                     self._overruns += 1
@@ -171,11 +171,11 @@ class SyncLoop(TwinCommands, SnapshotSource):
                     self.faults.condition_cleared("TWIN_ERROR")
                 except Exception as exc:  # one bad cycle must never end the loop
                     self._cycle_failed(start, exc)
-                self._cycle_ms = (clock() - start) * 1e3
+                self._cycle_ms = (clock.now() - start) * 1e3
                 deadline += period
-                delay = deadline - clock()
+                delay = deadline - clock.now()
                 if delay > 0:
-                    self._estop.wait(delay)  # an e-stop wakes the loop at once
+                    clock.wait(self._estop, delay)  # an e-stop wakes the loop at once
         finally:
             self._shadow.close()
 
@@ -328,7 +328,7 @@ class SyncLoop(TwinCommands, SnapshotSource):
         self._last_cycle = now
         snapshot = self._publish(now, state, stale, age, estimate, clearance, link_stats)
         if self.recorder is not None and estimate is not None:
-            self.recorder.telemetry(self.recorder.clock(), {  # the record's clock (wall)
+            self.recorder.telemetry(self.recorder.clock.wall(), {  # the record's clock (wall)
                 "lifecycle": snapshot.lifecycle.value, "q": snapshot.q, "qd": snapshot.qd,
                 "q_command": snapshot.q_command, "tool": snapshot.tool,
                 "vacuum_kpa": snapshot.vacuum_kpa, "force_n": snapshot.force_n,

@@ -176,9 +176,9 @@ def _serve(config: ProcessConfig, requests: Connection, events: Connection,
     # threads (the loop, the link's reader, the requests) inherit it
     print(f"armtwin control loop: scheduling {prefer_realtime(LOOP_FIFO, LOOP_NICE)}",
           file=sys.stderr, flush=True)
-    link = SerialLink(config.url, config.baudrate)
+    link = SerialLink(config.url, config.baudrate, clock=config.settings.clock)
     link.start()
-    recorder = Recorder(config.database) if config.database else None
+    recorder = Recorder(config.database, clock=config.settings.clock) if config.database else None
     loop = SyncLoop(config.model, link, config.settings, recorder, config.layout)
     gc.collect()  # what exists now lives as long as the process: out of the full passes
     gc.freeze()

@@ -2,10 +2,9 @@
 
 from __future__ import annotations
 
-import time
-from collections.abc import Callable
 from dataclasses import dataclass, field
 
+from ..clock import REAL, Clock
 from .monitor import Tolerances
 
 
@@ -22,7 +21,7 @@ class SyncSettings:
     limit (N) while commanding (OVERFORCE); jitter_window: cycles in the loop statistics;
     standstill_window: how far (rad) a holding joint may stray from its hold point for
     standstill_cycles cycles before STANDSTILL (a drive's safe operating stop, IEC
-    61800-5-2); clock: s, monotonic."""
+    61800-5-2); clock: the twin's (twin/clock.py)."""
 
     rate_hz: float = 100.0
     stale_after: float = 0.05
@@ -39,4 +38,4 @@ class SyncSettings:
     jitter_window: int = 1000  # cycles the loop statistics cover
     standstill_window: float = 0.05
     standstill_cycles: int = 3
-    clock: Callable[[], float] = time.monotonic
+    clock: Clock = REAL

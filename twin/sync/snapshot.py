@@ -7,7 +7,6 @@ from __future__ import annotations
 import math
 import sys
 import threading
-import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -17,6 +16,7 @@ from ..record.faults import Fault
 from ..sim.shadow import Clearance
 from .lifecycle import Lifecycle
 from .monitor import Outcome
+from .settings import SyncSettings
 from .station import PieceReport
 
 
@@ -93,6 +93,7 @@ class Snapshot:
 class SnapshotSource:
     """Waiting on published snapshots; the loop and its process proxy share it."""
 
+    settings: SyncSettings  # its clock times the snapshots' arrival
     _changed: threading.Condition
     _snapshot: Snapshot | None
     _listeners: list[Callable[[], None]]
@@ -102,8 +103,9 @@ class SnapshotSource:
         return self._snapshot
 
     def snapshot_age(self) -> float:
-        """Seconds (monotonic, this process) since the last snapshot arrived; inf if none."""
-        return time.monotonic() - self._published_at
+        """Seconds (the twin's clock, this process) since the last snapshot arrived; inf if
+        none."""
+        return self.settings.clock.now() - self._published_at
 
     def on_snapshot(self, callback: Callable[[], None]) -> None:
         """Call `callback` (from the publishing thread; keep it short) on every snapshot."""
@@ -112,7 +114,7 @@ class SnapshotSource:
     def _published(self, snapshot: Snapshot) -> None:
         with self._changed:
             self._snapshot = snapshot
-            self._published_at = time.monotonic()
+            self._published_at = self.settings.clock.now()
             self._changed.notify_all()
         for callback in self._listeners:
             try:

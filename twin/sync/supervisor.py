@@ -284,7 +284,7 @@ class Supervisor:
         hold point taken while the arm still crept at the end of its brake made it overshoot
         and come back at 0.24 rad/s, refusing the next plan); the hold point is the
         measured one."""
-        now = self.settings.clock()
+        now = self.settings.clock.now()
         if not self.executor.at_rest():
             self._rest_since = None
             return False
