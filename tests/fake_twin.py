@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import math
 import threading
-import time
 from collections import deque
 from concurrent.futures import Future
 from dataclasses import dataclass, field
@@ -25,6 +24,7 @@ import numpy as np
 from twin.arm.kinematics import tool_pitch, tool_point
 from twin.arm.model import ArmModel
 from twin.arm.trajectory import JointTrajectory
+from twin.clock import REAL, Clock
 from twin.errors import Conflict, InvalidInput
 from twin.layout import CellLayout
 from twin.link.transport import LinkStats
@@ -69,10 +69,11 @@ class Piece:
 class FakeTwin(TwinCommands, SnapshotSource):
     """The twin as the cell sees it; `commands` lists every command in order."""
 
-    def __init__(self, model: ArmModel, layout: CellLayout, q0: np.ndarray) -> None:
+    def __init__(self, model: ArmModel, layout: CellLayout, q0: np.ndarray,
+                 clock: Clock = REAL) -> None:
         self.model = model
         self.layout = layout
-        self.settings = SyncSettings()
+        self.settings = SyncSettings(clock=clock)
         self._changed = threading.Condition()
         self._snapshot: Snapshot | None = None
         self._listeners = []
@@ -207,7 +208,7 @@ class FakeTwin(TwinCommands, SnapshotSource):
         piece = self.at_station
         if piece is not None and piece.vanishes and held is None:
             # (a gap on the belt behind it: the cell must find the station empty)
-            self.at_station, self.emptied_at = None, time.monotonic() + 2.0
+            self.at_station, self.emptied_at = None, self.settings.clock.now() + 2.0
         if held is not None and self.at_station is held:
             self.at_station = None  # lifted off the belt
         self._arrive()
@@ -215,7 +216,7 @@ class FakeTwin(TwinCommands, SnapshotSource):
 
     def _arrive(self) -> None:
         """The belt brings the next piece ARRIVAL_S after the station emptied."""
-        now = time.monotonic()
+        now = self.settings.clock.now()
         if self.at_station is not None:
             self.emptied_at = max(self.emptied_at, now)
         elif self.belt == Belt.INDEX and self.line and now - self.emptied_at >= ARRIVAL_S:

@@ -8,7 +8,6 @@ Heights are checked against the layout's own numbers, the search points against
 from __future__ import annotations
 
 import dataclasses
-import time
 
 import numpy as np
 import pytest
@@ -22,6 +21,7 @@ from twin.cell.mover import DOWN
 from twin.cell.sequencer import Cell
 from twin.cell.settings import CellSettings
 from twin.cell.status import Mode, Phase
+from twin.clock import VIRTUAL_EPOCH, VirtualClock
 from twin.errors import Conflict, InvalidInput
 from twin.layout import load_layout
 from twin.sync.commands import EnableDrives, RaiseFault, RunPlan, SetBelt, SetSuction
@@ -42,8 +42,9 @@ class Bench:
         self.layout = layout or load_layout()
         x, y = self.layout.input.spot
         q0 = ik_closed_form(model, (x, y, self.layout.belt.top + 0.1), DOWN).joints
-        self.twin = FakeTwin(model, self.layout, q0)
-        self.ledger = Ledger(tmp_path / "cell.db")
+        self.clock = VirtualClock()  # the cell and the fake twin in lockstep on it
+        self.twin = FakeTwin(model, self.layout, q0, self.clock)
+        self.ledger = Ledger(tmp_path / "cell.db", self.clock)
         self.cell = Cell(self.twin, self.ledger, settings, on_racks_emptied=self.emptied)
         self.racks_emptied = 0
         self.phases: list[Phase] = []
@@ -57,13 +58,13 @@ class Bench:
         self.racks_emptied += 1
 
     def until(self, predicate, timeout: float = 10.0, what: str = "") -> None:
-        deadline = time.monotonic() + timeout
+        deadline = self.clock.now() + timeout
         while not predicate():
-            if time.monotonic() > deadline:
+            if self.clock.now() > deadline:
                 status = self.cell.status()
                 raise AssertionError(f"timed out waiting for {what}: cell {status.mode} "
                                      f"{status.phase} {status.message!r}")
-            time.sleep(0.005)
+            self.clock.sleep(0.005)
 
     def prompt(self, code: str):
         self.until(lambda: (p := self.cell.status().prompt) is not None and p.code == code,
@@ -94,6 +95,28 @@ def bench(tmp_path, model):
     made = Bench(tmp_path, model)
     yield made
     made.close()
+
+
+def test_the_cell_on_a_virtual_clock_runs_the_same_every_time(tmp_path, model):
+    """The cell and the fake twin in lockstep: the same pieces give the same commands, the
+    same record to the microsecond and the same time taken, run after run."""
+    def run(folder: str) -> tuple[list[str], list[tuple], float]:
+        bench = Bench(tmp_path / folder, model)
+        try:
+            bench.twin.feed(Piece(1, Marking.BLANK), Piece(2, Marking.SCRAP, seals=[False, True]),
+                            Piece(3, Marking.BLANK, thickness=0.015), Piece(4, Marking.SCRAP))
+            bench.cell.start()
+            bench.done(4)
+            rows = [(p.id, p.status, p.destination, p.attempts, p.entered, p.finished,
+                     p.cycle_time) for p in bench.ledger.history()]
+            return [repr(c) for c in bench.twin.commands], rows, bench.clock.now()
+        finally:
+            bench.close()
+
+    first = run("a")
+    assert len(first[1]) == 4 and first[1][0][4] >= VIRTUAL_EPOCH  # dated on its own clock
+    assert sum(row[3] for row in first[1]) == 5  # piece 2 sealed at the second try
+    assert run("b") == first
 
 
 def test_a_blank_goes_to_the_output_and_scrap_to_a_rack_slot(bench):
@@ -365,12 +388,12 @@ def test_pause_holds_at_a_phase_boundary_and_steps_one_phase_at_a_time(bench):
     bench.until(lambda: bench.cell.status().phase == Phase.WAIT_PART, what="waiting")
     bench.cell.pause()
     bench.twin.feed(Piece(1))
-    time.sleep(0.2)
+    bench.clock.sleep(0.2)
     assert not bench.plans()  # the piece waits: the cell is paused before the approach
     bench.until(lambda: bench.cell.status().phase == Phase.APPROACH, what="approach")
     bench.cell.step()  # the approach
     bench.until(lambda: bench.cell.status().phase == Phase.DESCEND, what="the descent")
-    time.sleep(0.1)
+    bench.clock.sleep(0.1)
     assert len(bench.plans()) == 1
     with pytest.raises(Conflict):
         bench.cell.start()

@@ -352,21 +352,21 @@ class PieceCycle:
     def _grip(self) -> float | None:
         """Suction on; None once held, else the vacuum reached (kPa), suction off again."""
         s = self.settings
-        self.twin.suction(True).result(5)
+        self.clock.result(self.twin.suction(True), 5)
         self.clock.sleep(s.settle)
         try:
             self.twin.wait_for(lambda snap: snap.holding, s.grip_timeout)
             return None
         except LinkTimeout:
             vacuum = self.mover.snapshot().vacuum_kpa
-            self.twin.suction(False).result(5)
+            self.clock.result(self.twin.suction(False), 5)
             self.twin.wait_for(lambda snap: snap.vacuum_kpa > -5.0, s.release_timeout + 1.0)
             return vacuum
 
     def _release(self) -> None:
         """Suction off; verified once the vacuum is above the released threshold."""
         s = self.settings
-        self.twin.suction(False).result(5)
+        self.clock.result(self.twin.suction(False), 5)
         self.twin.wait_for(lambda snap: snap.vacuum_kpa > s.released_kpa, s.release_timeout)
         self.clock.sleep(s.settle)
 
@@ -378,11 +378,11 @@ class PieceCycle:
 
     def _flush(self, part: PieceReport, reason: str, attempts: int, peak: float) -> None:
         """Run the piece into the reject chute and account it as scrap there."""
-        self.twin.conveyor(Belt.FLUSH).result(5)
+        self.clock.result(self.twin.conveyor(Belt.FLUSH), 5)
         try:
             self.twin.wait_for(lambda snap: not snap.part_present, 10.0)
         finally:
-            self.twin.conveyor(Belt.INDEX).result(5)
+            self.clock.result(self.twin.conveyor(Belt.INDEX), 5)
         self.ledger.update(part.part_id, status="scrapped", destination="reject chute",
                            reason=reason, attempts=attempts, retries=attempts - 1,
                            peak_force=peak)
@@ -407,7 +407,7 @@ class PieceCycle:
                   "cell, then continue",
                   ("continue", "abort"),
                   {"part_id": part.part_id, "phase": phase, "vacuum_kpa": snapshot.vacuum_kpa})
-        self.twin.suction(False).result(5)
+        self.clock.result(self.twin.suction(False), 5)
         self.mover.joint_to((*self.mover.lip()[:2], self._travel_z(0.0)))
         return False
 

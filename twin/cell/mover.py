@@ -88,6 +88,7 @@ class Mover:
     def __init__(self, twin: Twin, model: ArmModel, settings: CellSettings,
                  operator: Operator) -> None:
         self.twin = twin
+        self.clock = twin.settings.clock
         self.model = model
         self.settings = settings
         self.operator = operator
@@ -276,12 +277,13 @@ class Mover:
                        else " and") + " reset the twin, then retry",
                     ("retry", "abort"), {"reason": str(exc)})
                 if self.snapshot().lifecycle == Lifecycle.CONNECTED:
-                    self.twin.enable().result(5)
+                    self.clock.result(self.twin.enable(), 5)
 
     def _run(self, plan: JointTrajectory, guard: float | None = None,
              payload: Payload | None = None) -> MotionStatus:
         try:
-            motion_id = self.twin.execute(plan, guard_n=guard, payload=payload).result(5)
+            motion_id = self.clock.result(
+                self.twin.execute(plan, guard_n=guard, payload=payload), 5)
             status = self.twin.wait_motion(motion_id, plan.duration + 10.0)
         except ArmtwinError as exc:
             raise MoveFailed(str(exc)) from exc

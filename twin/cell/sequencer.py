@@ -68,7 +68,7 @@ class Cell:
                 raise Conflict(f"the cell is {self._mode.value}", state=self._mode.value)
             thread = self._thread
         if thread is not None:
-            thread.join(10)  # a stop's last steps (the belt, the fault) finish first
+            self.clock.join(thread, 10)  # a stop's last steps (the belt, the fault) finish first
             if thread.is_alive():
                 raise Conflict("the cell is still stopping", state=self._mode.value)
         snapshot = self.twin.snapshot()
@@ -88,14 +88,15 @@ class Cell:
                 raise Conflict(f"{exc}: free space on the data folder first",
                                state="storage") from None
             with contextlib.suppress(ArmtwinError):
-                self.twin.resolve_fault("CELL_RECORD_FAILED", "written").result(5)
+                self.clock.result(
+                    self.twin.resolve_fault("CELL_RECORD_FAILED", "written"), 5)
         if life == Lifecycle.CONNECTED:
-            self.twin.enable().result(5)
+            self.clock.result(self.twin.enable(), 5)
         with self._lock:
             self._mode = Mode.RUNNING
             self._message = "started"
             self._run_started = self.clock.now()
-            self._thread = threading.Thread(target=self._main, name="cell", daemon=True)
+            self._thread = self.clock.thread(self._main, "cell")
             self._thread.start()
             self._lock.notify_all()
         self._publish()
@@ -166,7 +167,7 @@ class Cell:
             self._closing = True
             self._lock.notify_all()
         if self._thread is not None:
-            self._thread.join(timeout=10)
+            self.clock.join(self._thread, 10)
 
     def on_change(self, callback: Callable[[CellStatus], None]) -> None:
         self._listeners.append(callback)
@@ -197,7 +198,7 @@ class Cell:
     def _main(self) -> None:
         try:
             self.cycle.reconcile()
-            self.twin.conveyor(Belt.INDEX).result(5)
+            self.clock.result(self.twin.conveyor(Belt.INDEX), 5)
             while True:
                 with self._lock:
                     if self._closing:
@@ -230,8 +231,8 @@ class Cell:
                 self._message = (f"stopped: {exc}" + (f"; piece {kept.id} was in hand "
                                  f"during {self._phase.value}" if kept else ""))
             with contextlib.suppress(ArmtwinError):
-                self.twin.raise_fault(CELL_FAULTS["CELL_RECORD_FAILED"],
-                                      {"reason": exc.reason or str(exc)}).result(5)
+                self.clock.result(self.twin.raise_fault(
+                    CELL_FAULTS["CELL_RECORD_FAILED"], {"reason": exc.reason or str(exc)}), 5)
         except ArmtwinError as exc:
             with self._lock:
                 self._mode, self._message = Mode.STOPPED, f"stopped: {exc}"
@@ -250,7 +251,7 @@ class Cell:
                     self._mode = Mode.STOPPED
             # if the twin is gone, its controller's watchdog stops the belt
             with contextlib.suppress(ArmtwinError):
-                self.twin.conveyor(Belt.STOP).result(5)
+                self.clock.result(self.twin.conveyor(Belt.STOP), 5)
             self._publish()
 
     # -- the cycle's side (its thread) ----------------------------------------------------------
@@ -267,13 +268,14 @@ class Cell:
                 if self._steps > 0:
                     self._steps -= 1
                     break
-                self._lock.wait(0.5)
+                self.clock.wait_for(self._lock, lambda: self._closing or self._steps > 0
+                                    or self._mode != Mode.PAUSED, 0.5)
         self._publish()
 
     def ask(self, code: str, piece_id: int | None, message: str, actions: tuple[str, ...],
              details: dict[str, Any]) -> str:
         """Raise the cell fault, wait for the operator's answer, resolve the fault."""
-        self.twin.raise_fault(CELL_FAULTS[code], details).result(5)
+        self.clock.result(self.twin.raise_fault(CELL_FAULTS[code], details), 5)
         with self._lock:
             before = self._mode if self._mode != Mode.OPERATOR else Mode.RUNNING
             self._prompt = Prompt(code, piece_id, message, actions)
@@ -281,13 +283,14 @@ class Cell:
             self._mode, self._message = Mode.OPERATOR, message
         self._publish()
         with self._lock:
-            while self._answer is None and not self._closing:
-                self._lock.wait(0.5)
+            while not self.clock.wait_for(
+                    self._lock, lambda: self._answer is not None or self._closing, 0.5):
+                pass
             answer = self._answer or "abort"
             self._prompt, self._answer = None, None
             self._mode = before
             self._message = f"{code}: {answer}"
-        self.twin.resolve_fault(code, answer).result(5)
+        self.clock.result(self.twin.resolve_fault(code, answer), 5)
         self._publish()
         if answer == "abort":
             raise Aborted()

@@ -127,13 +127,13 @@ class SerialLink:
     def start(self) -> None:
         """Start the reader thread; it opens the port (and reopens it whenever it vanishes)."""
         if self._thread is None:
-            self._thread = threading.Thread(target=self._run, name="serial-link", daemon=True)
+            self._thread = self.clock.thread(self._run, "serial-link")
             self._thread.start()
 
     def close(self) -> None:
         self._closing = True
         if self._thread is not None:
-            self._thread.join(timeout=2.0)
+            self.clock.join(self._thread, 2.0)
         self._disconnect("closed")
 
     @property
@@ -143,7 +143,7 @@ class SerialLink:
     def wait_connected(self, timeout: float) -> None:
         """Block until the port is open; LinkDown after `timeout` s."""
         with self._changed:
-            if not self._changed.wait_for(lambda: self._port is not None, timeout):
+            if not self.clock.wait_for(self._changed, lambda: self._port is not None, timeout):
                 raise LinkDown(f"{self.url}: not connected after {timeout} s "
                                f"({self._last_error})", reason=self._last_error)
 
@@ -173,7 +173,7 @@ class SerialLink:
     def wait_ack(self, seq: int, timeout: float) -> Ack:
         """The acknowledgement of frame `seq`; LinkTimeout when none comes in time."""
         with self._changed:
-            if not self._changed.wait_for(lambda: seq in self._acks, timeout):
+            if not self.clock.wait_for(self._changed, lambda: seq in self._acks, timeout):
                 raise LinkTimeout(f"no acknowledgement of frame {seq} within {timeout} s")
             return self._acks.pop(seq)
 
@@ -191,9 +191,9 @@ class SerialLink:
         """The first State received from now on that satisfies predicate; LinkTimeout."""
         with self._changed:
             start = self._latest[1] if self._latest else -1.0
-            ok = self._changed.wait_for(lambda: self._latest is not None
-                                        and self._latest[1] > start
-                                        and predicate(self._latest[0]), timeout)
+            ok = self.clock.wait_for(self._changed, lambda: self._latest is not None
+                                     and self._latest[1] > start
+                                     and predicate(self._latest[0]), timeout)
             if not ok:
                 raise LinkTimeout(f"no matching state within {timeout} s")
             assert self._latest is not None

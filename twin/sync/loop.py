@@ -144,13 +144,13 @@ class SyncLoop(TwinCommands, SnapshotSource):
     def start(self) -> None:
         if self._thread is None:
             self._running = True
-            self._thread = threading.Thread(target=self._run, name="sync-loop", daemon=True)
+            self._thread = self.settings.clock.thread(self._run, "sync-loop")
             self._thread.start()
 
     def stop(self) -> None:
         self._running = False
         if self._thread is not None:
-            self._thread.join(timeout=5.0)
+            self.settings.clock.join(self._thread, 5.0)
             self._thread = None
 
     def _run(self) -> None:

@@ -126,8 +126,9 @@ class SnapshotSource:
     def wait_for(self, predicate: Callable[[Snapshot], bool], timeout: float) -> Snapshot:
         """The first snapshot (from now on) satisfying predicate; LinkTimeout otherwise."""
         with self._changed:
-            ok = self._changed.wait_for(
-                lambda: self._snapshot is not None and predicate(self._snapshot), timeout)
+            ok = self.settings.clock.wait_for(
+                self._changed, lambda: self._snapshot is not None and predicate(self._snapshot),
+                timeout)
             if not ok or self._snapshot is None:
                 raise LinkTimeout(f"the twin did not reach the expected state in {timeout} s")
             return self._snapshot
