@@ -135,10 +135,12 @@ def _demo(model: ArmModel) -> None:
 
 def _emulate(args: argparse.Namespace) -> int:
     """Run the emulator in this process until SIGTERM, SIGINT or a "stop" command."""
+    import gc
     import signal
 
     from .emulator.feeder import StreamSettings
-    from .emulator.server import Emulator, EmulatorSettings, Faults
+    from .emulator.server import EMULATOR_FIFO, EMULATOR_NICE, Emulator, EmulatorSettings, Faults
+    from .priority import prefer_realtime
 
     if not 0.0 <= args.drop <= 1.0 or not 0.0 <= args.corrupt <= 1.0 or args.latency_ms < 0:
         raise InvalidInput("--drop and --corrupt are fractions in [0, 1]; --latency-ms >= 0")
@@ -166,6 +168,14 @@ def _emulate(args: argparse.Namespace) -> int:
         emulator = Emulator(settings)
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: emulator.stop())
+    # the emulator stands in for a microcontroller that never waits for a CPU: ahead of the
+    # control loop and everything else when allowed
+    print(f"armtwin emulator: scheduling {prefer_realtime(EMULATOR_FIFO, EMULATOR_NICE)}",
+          file=sys.stderr, flush=True)
+    # what exists now lives as long as the process: out of the collector's full passes (6 ms
+    # each over ~23,000 objects here, in a 1 ms period)
+    gc.collect()
+    gc.freeze()
     emulator.run()
     return 0
 

@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import contextlib
 import json
-import os
 import struct
 from collections import deque
 from dataclasses import asdict
@@ -119,11 +118,10 @@ class FirmwareEmulator(Emulator):
         written over 20 ms, had reached the chip in 5.5 ms). Each piece ends at a delimiter
         or at the end of what was read; a piece that closes a frame carries its type (and a
         dropped frame loses what was not yet sent of it: the chip sees it cut short)."""
-        assert self.master is not None and self.chip is not None
+        assert self.port is not None and self.chip is not None
         since, self._read_us = self._read_us, self.wall_us()
-        try:
-            data = os.read(self.master, 65536)
-        except (BlockingIOError, OSError):
+        data = self.port.read()
+        if not data:
             return
         read: list[tuple[bytes, int | None, Message | None]] = []
         *closed, rest = data.split(b"\x00")
@@ -207,5 +205,5 @@ class FirmwareEmulator(Emulator):
                             self._entered[state] = int.from_bytes(decoded.payload[:4],
                                                                   "little")
                         self._state = state
-            if self.master is not None:
+            if self.port is not None:
                 self._queue_frame(bytearray(frame))

@@ -28,14 +28,12 @@ emulator (firmware.py) overrides its steps one by one.
 from __future__ import annotations
 
 import contextlib
-import gc
 import json
 import os
 import random
 import resource
 import socket
 import sys
-import tty
 from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -64,15 +62,16 @@ from ..link.protocol import (
     decode,
     encode,
 )
-from ..priority import prefer_realtime
 from .controller import Controller, Settings
 from .feeder import Feeder, StreamSettings
 from .plant import Plant
+from .port import DevicePort, DeviceWire, PtyPort
 
 #: the drives' velocity and acceleration clamps over the URDF's limits: a plan at the limits
 #: leaves the position loop room to correct (a drive rated at the limits could not)
 DRIVE_HEADROOM = 1.1
-#: the emulator's scheduling priority: SCHED_FIFO priority (above the loop's), else nice
+#: the emulator's scheduling priority as a process of its own (`armtwin emulate`): SCHED_FIFO
+#: priority (above the loop's), else nice
 EMULATOR_FIFO = 20
 EMULATOR_NICE = -10
 #: held up for longer than this (us), the emulator gives the time up instead of catching up
@@ -125,10 +124,13 @@ class EmulatorSettings:
 class Emulator:
     """Runs the controller and plant behind a pty until `stop()` or the process ends."""
 
-    def __init__(self, settings: EmulatorSettings, clock: Clock = REAL) -> None:
-        """clock: the device's time (live: real time, its periods paced to it)."""
+    def __init__(self, settings: EmulatorSettings, clock: Clock = REAL,
+                 wire: DeviceWire | None = None) -> None:
+        """clock: the device's time (live: real time, its periods paced to it); wire: the
+        line's device end (None: a pty, published as the settings say)."""
         self.settings = settings
         self.clock = clock
+        self.wire = wire
         self.faults = settings.faults
         self.random = random.Random(settings.seed)
         self.model = load_model()
@@ -145,8 +147,7 @@ class Emulator:
         self.controller: Controller | None = None  # the Python model's, while powered
         self._power_up()
         self.decoder = Decoder()
-        self.master: int | None = None
-        self.slave: int | None = None
+        self.port: DevicePort | None = None  # the line, while plugged in
         self.outgoing: deque[tuple[float, bytes]] = deque()
         self.tx_seq: dict[int, int] = {}  # per message type, so gaps in STATE show loss
         self.running = True
@@ -192,31 +193,20 @@ class Emulator:
     # -- the pty ------------------------------------------------------------------------------
 
     def _open_pty(self) -> None:
-        self.master, self.slave = os.openpty()
-        tty.setraw(self.master)
-        tty.setraw(self.slave)
-        os.set_blocking(self.master, False)
-        path = os.ttyname(self.slave)
-        if self.settings.link:
-            temporary = self.settings.link.with_name(self.settings.link.name + ".new")
-            with contextlib.suppress(FileNotFoundError):
-                temporary.unlink()
-            temporary.symlink_to(path)
-            temporary.replace(self.settings.link)
-        if self.settings.pty_file:
-            self.settings.pty_file.write_text(path + "\n")
-        print(f"armtwin emulator: serving on {path}"
+        if self.wire is not None:
+            self.wire.open()
+            self.port = self.wire
+            return
+        pty = PtyPort(self.settings.link, self.settings.pty_file)
+        self.port = pty
+        print(f"armtwin emulator: serving on {pty.path}"
               + (f" (link {self.settings.link})" if self.settings.link else ""), flush=True)
 
     def _close_pty(self) -> None:
-        for fd in (self.master, self.slave):
-            if fd is not None:
-                os.close(fd)
-        self.master = self.slave = None
+        if self.port is not None:
+            self.port.close()
+        self.port = None
         self.outgoing.clear()
-        if self.settings.link:
-            with contextlib.suppress(FileNotFoundError):
-                self.settings.link.unlink()
 
     def vanish(self, seconds: float) -> None:
         """Unplug the USB cable for `seconds`: the pty closes, the controller loses power."""
@@ -226,14 +216,6 @@ class Emulator:
     # -- the loop -----------------------------------------------------------------------------
 
     def run(self) -> None:
-        # the emulator stands in for a microcontroller that never waits for a CPU: ahead of
-        # the control loop and everything else when allowed
-        print(f"armtwin emulator: scheduling {prefer_realtime(EMULATOR_FIFO, EMULATOR_NICE)}",
-              file=sys.stderr, flush=True)
-        # what exists now lives as long as the process: out of the collector's full passes
-        # (6 ms each over ~23,000 objects here, in a 1 ms period)
-        gc.collect()
-        gc.freeze()
         period_us = round(1e6 / self.settings.rate_hz)
         self.clock_us = self.wall_us()
         next_feedback = next_part = self.clock_us
@@ -257,7 +239,7 @@ class Emulator:
             self.counters["max_behind_us"] = max(self.counters["max_behind_us"], behind)
             if behind > MAX_BEHIND_US:  # held up too long to catch up: that time is lost
                 self._give_up(behind - period_us)
-            if self.master is not None:
+            if self.port is not None:
                 self._receive()
             overdue = (self.wall_us() - self.clock_us) // period_us
             due = max(1, min(overdue, CATCH_UP_PERIODS))
@@ -270,14 +252,14 @@ class Emulator:
                 last = i == due - 1 and overdue <= CATCH_UP_PERIODS
                 self._deliver(self.clock_us + (period_us if last else 0))
                 self._tick()
-                if self.master is not None and self.clock_us >= next_feedback:
+                if self.port is not None and self.clock_us >= next_feedback:
                     feedback_us = 1_000_000 // self.settings.feedback_hz
                     next_feedback = max(next_feedback + feedback_us, self.clock_us - feedback_us)
                     self._send_state()
             ticked = self.clock.now()
             self.counters["ticks"] += due
             self.counters["caught_up_ticks"] += due - 1
-            if self.master is not None and self.clock_us >= next_part:
+            if self.port is not None and self.clock_us >= next_part:
                 next_part = self.clock_us + 100_000
                 report = self.feeder.report()
                 if report is not None:
@@ -335,14 +317,9 @@ class Emulator:
         self.running = False
 
     def _receive(self) -> None:
-        assert self.master is not None
+        assert self.port is not None
         since, self._read_us = self._read_us, self.wall_us()
-        try:
-            data = os.read(self.master, 65536)
-        except BlockingIOError:
-            return
-        except OSError:  # nobody holds the slave open: nothing to read
-            return
+        data = self.port.read()
         read: list[tuple[Message, int]] = []
         for frame in self.decoder.feed(data):
             if self.random.random() < self.faults.drop:
@@ -492,14 +469,11 @@ class Emulator:
 
     def _flush(self) -> None:
         now = self.clock.now()
-        while self.outgoing and self.outgoing[0][0] <= now and self.master is not None:
+        while self.outgoing and self.outgoing[0][0] <= now and self.port is not None:
             _, frame = self.outgoing.popleft()
-            try:
-                os.write(self.master, frame)
+            if self.port.write(frame):
                 self.counters["tx_frames"] += 1
-            except BlockingIOError:  # the host is not reading: the buffer is full
-                self.counters["tx_overflow"] += 1
-            except OSError:
+            else:  # the host is not reading: its buffer is full
                 self.counters["tx_overflow"] += 1
 
     # -- the control socket -------------------------------------------------------------------

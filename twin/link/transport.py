@@ -19,7 +19,7 @@ import threading
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import cast
+from typing import Any, cast
 
 import serial
 
@@ -78,10 +78,13 @@ class SerialLink:
 
     def __init__(self, url: str, baudrate: int = 1_000_000, *, backoff: float = 0.05,
                  max_backoff: float = 2.0, clock: Clock = REAL,
-                 plausibility: Plausibility | None = None) -> None:
+                 plausibility: Plausibility | None = None,
+                 opener: Callable[[], Any] | None = None) -> None:
         """plausibility: the bounds a STATE frame must keep to be delivered (None: any
-        finite frame in order is)."""
+        finite frame in order is); opener: opens the port instead of pyserial's URL handlers
+        (an in-process wire's host end, twin/link/wire.py; `url` then only names it)."""
         self.url = url
+        self.opener = opener
         self.plausibility = plausibility
         self.baudrate = baudrate
         self.backoff = backoff
@@ -245,7 +248,7 @@ class SerialLink:
     def _open(self) -> bool:
         try:
             # every URL handler (loop://, socket://, a device) has Serial's interface
-            port = cast(serial.Serial, serial.serial_for_url(
+            port = cast(serial.Serial, self.opener() if self.opener else serial.serial_for_url(
                 self.url, baudrate=self.baudrate, timeout=0.02, write_timeout=0.5))
         except (serial.SerialException, OSError, ValueError) as exc:
             self._last_error = f"open failed: {exc}"

@@ -1,0 +1,126 @@
+"""The twin and the emulated controller in lockstep on one virtual clock (twin/lockstep.py),
+over an in-process wire as fast as the real line and no faster (twin/link/wire.py): the
+seed's motions on the loop and the plant, the same run twice bit for bit, and the wire's
+own timing."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import serial
+
+from twin.arm.ik import ik_closed_form
+from twin.arm.kinematics import tool_point
+from twin.arm.line import plan_line
+from twin.arm.trajectory import plan_joint
+from twin.cli import SEED_P1, SEED_P2, SEED_P3, SEED_PITCH
+from twin.clock import VirtualClock
+from twin.emulator.server import EmulatorSettings
+from twin.link.protocol import Kind
+from twin.link.wire import Wire
+from twin.lockstep import Lockstep
+from twin.sync.lifecycle import Lifecycle
+
+
+def test_the_wire_carries_a_byte_every_ten_bit_times():
+    clock = VirtualClock()
+    wire = Wire(clock, baudrate=1_000_000)  # 10 us a byte
+    host = wire.host()
+    host.write(b"x" * 100)
+    assert wire.device.read() == b""  # nothing is there before its last bit
+    clock.sleep(250e-6)
+    assert wire.device.read() == b"x" * 25
+    clock.sleep(1e-3)
+    assert wire.device.read() == b"x" * 75
+    wire.device.write(b"0123456789")
+    host.timeout = 1.0
+    assert host.read(100) == b"0"  # the read returns with the first byte, 10 us on
+    assert clock.now() == pytest.approx(1.25e-3 + 10e-6)
+    clock.sleep(45e-6)
+    assert host.in_waiting == 4 and host.read(3) == b"123"
+    assert host.read(100) == b"4"  # what is there: the rest is still on the line
+    clock.sleep(1e-3)
+    assert host.read(100) == b"56789"
+    host.timeout = 0.02
+    assert host.read(100) == b"" and clock.now() == pytest.approx(2.305e-3 + 0.02)
+
+
+def test_the_wire_loses_what_a_host_that_does_not_read_cannot_buffer():
+    clock = VirtualClock()
+    wire = Wire(clock, buffer=64)
+    host = wire.host()
+    assert wire.device.write(b"a" * 60)
+    assert not wire.device.write(b"b" * 10)  # it would overflow: lost, as through a pty
+    clock.sleep(1e-3)
+    assert host.read(100) == b"a" * 60
+    assert wire.device.write(b"b" * 10)
+
+
+def test_an_unplugged_wire_fails_the_host_until_it_is_plugged_in_and_reopened():
+    clock = VirtualClock()
+    wire = Wire(clock)
+    host = wire.host()
+    wire.device.close()
+    with pytest.raises(serial.SerialException):
+        host.read(1)
+    with pytest.raises(serial.SerialException):
+        wire.host()
+    assert not wire.device.write(b"lost")
+    wire.device.open()
+    again = wire.host()
+    assert wire.device.write(b"back")
+    clock.sleep(1e-3)
+    assert again.read(10) == b"back"
+
+
+def seed_run(model, seed: int = 0) -> tuple[bytes, bytes, list[tuple[float, ...]], float]:
+    """The seed's three motions in lockstep: the plant's final joint state (bytes), the
+    twin's estimate (bytes), the twin's tool point at each motion's end, the time taken."""
+    with Lockstep(model, EmulatorSettings(seed=seed)) as rig:
+        clock, loop = rig.clock, rig.loop
+        assert clock.result(loop.enable(), 5) == "enabled"
+        start = np.array(loop.snapshot().q)
+        q1 = ik_closed_form(model, SEED_P1, SEED_PITCH, near=start).joints
+        q2 = ik_closed_form(model, SEED_P2, SEED_PITCH, near=q1).joints
+        ends = []
+        for plan in (plan_joint(model, start, q1),
+                     plan_joint(model, q1, q2, "quintic", 5.0),
+                     plan_line(model, SEED_P2, SEED_P3, SEED_PITCH, "constant", 3.0, near=q2)):
+            status = loop.wait_motion(clock.result(loop.execute(plan), 5), plan.duration + 5)
+            assert status.outcome == "succeeded", (status, loop.snapshot().faults)
+            ends.append(loop.snapshot().tool)
+        clock.sleep(0.1)
+        q, qd = rig.emulator.plant.joint_state()
+        truth = np.concatenate([q, qd]).tobytes()
+        estimate = np.array(loop.snapshot().q + loop.snapshot().qd).tobytes()
+        assert rig.emulator.counters["late_ticks"] == 0  # virtual time is never late
+        assert loop.snapshot().lifecycle == Lifecycle.ENABLED
+        return truth, estimate, ends, clock.now()
+
+
+def test_the_seed_s_motions_run_in_lockstep_and_reach_their_targets(model):
+    truth, _, ends, took = seed_run(model)
+    assert np.linalg.norm(np.array(ends[1]) - SEED_P2) < 1e-3
+    assert np.linalg.norm(np.array(ends[2]) - SEED_P3) < 1e-3
+    q = np.frombuffer(truth)[:4]
+    assert np.linalg.norm(tool_point(model, q, check_limits=False) - SEED_P3) < 1e-3
+    assert took > 8.0  # the plans' own durations, in virtual time
+
+
+def test_the_same_settings_and_seed_give_the_same_run_bit_for_bit(model):
+    first = seed_run(model)
+    again = seed_run(model)
+    assert again == first
+
+
+def test_every_frame_the_controller_sends_reaches_the_link(model):
+    with Lockstep(model) as rig:
+        emulator, link = rig.emulator, rig.link.stats()  # (the snapshot's are a cycle old)
+        sent, states, received = (emulator.counters["tx_frames"], emulator.tx_seq[Kind.STATE],
+                                  link.frames_rx)
+        rig.clock.sleep(1.0)
+        link = rig.link.stats()
+        assert emulator.tx_seq[Kind.STATE] - states == 250  # the feedback rate, exactly
+        # all of them (and the acks), but for at most one still on the line
+        assert 0 <= (emulator.counters["tx_frames"] - sent) - (link.frames_rx - received) <= 1
+        assert link.crc_errors == link.malformed == link.dropped == 0
