@@ -1,13 +1,15 @@
-"""The pick-and-place cell end to end: the emulator's line feeds pieces on a real pty, the
-control loop runs in its own process as the server runs it, the sequencer sorts them, and an
-operator answers the cell's prompts. Every piece is checked against the emulator's truth.
-Each branch of the cycle and each prompt on its own, refusals and restarts included, are
-tests/test_cell_cycle.py's, on a fake twin, in seconds."""
+"""The pick-and-place cell end to end: the emulator's line feeds pieces, the control loop
+runs the twin, the sequencer sorts them, and an operator answers the cell's prompts, all in
+lockstep on one virtual clock (twin/lockstep.py: the same loop, link and emulator as live,
+over an in-process wire at the line's rate), so a run takes the cell's own time and no more
+and is the same every time. Every piece is checked against the emulator's truth. The cell
+over a real `armtwin serve` in real time is tests/test_server_cell.py's; each branch of the
+cycle and each prompt on its own, refusals and restarts included, tests/test_cell_cycle.py's,
+on a fake twin."""
 
 from __future__ import annotations
 
 import dataclasses
-import time
 from collections import Counter
 
 import pytest
@@ -16,30 +18,32 @@ from twin.cell.ledger import Ledger
 from twin.cell.sequencer import Cell
 from twin.cell.settings import CellSettings
 from twin.cell.status import Mode, Phase
-from twin.emulator.process import EmulatorProcess
+from twin.clock import VirtualClock
+from twin.emulator.feeder import StreamSettings
+from twin.emulator.server import EmulatorSettings
 from twin.errors import Conflict
 from twin.layout import load_layout
+from twin.lockstep import Lockstep
 from twin.record.store import Recorder
 from twin.sync.lifecycle import Lifecycle
-from twin.sync.process import ProcessConfig, SyncProcess
-from twin.sync.settings import SyncSettings
 
 
 class Rig:
-    """Emulator + twin process + ledger + cell, closed in reverse order."""
+    """Emulator + twin + record + ledger + cell in lockstep, closed in reverse order; its
+    times (timeouts, waits) are virtual seconds."""
 
-    def __init__(self, folder, model, *emulator_args: str, layout=None, data=None) -> None:
-        """The emulator in `folder`, the databases in `data` (default: `folder` too)."""
+    def __init__(self, folder, model, stream: StreamSettings, layout=None, data=None) -> None:
+        """The line's `stream` (its seed the emulator's too); the databases in `data`
+        (default: `folder`); `layout` the twin's (the emulated cell keeps the usual one)."""
         data = data or folder
-        self.emulator = EmulatorProcess(folder, *emulator_args)
+        self.clock = VirtualClock()
         self.layout = layout or load_layout()
-        self.twin = SyncProcess(ProcessConfig(model, str(self.emulator.link), 1_000_000,
-                                              SyncSettings(), self.layout,
-                                              data / "twin.db"))
-        self.twin.start()
-        self.twin.wait_for(lambda s: s.lifecycle == Lifecycle.CONNECTED
-                           and s.controller == "IDLE", 15)
-        self.ledger = Ledger(data / "cell.db")
+        self.recorder = Recorder(data / "twin.db", clock=self.clock)
+        self.lockstep = Lockstep(model, EmulatorSettings(stream=stream, seed=stream.seed),
+                                 layout=self.layout, recorder=self.recorder, clock=self.clock)
+        self.emulator = self.lockstep.emulator
+        self.twin = self.lockstep.loop
+        self.ledger = Ledger(data / "cell.db", self.clock)
         self.cell = Cell(self.twin, self.ledger, CellSettings(),
                          on_racks_emptied=self.empty_racks)
         self.answers: Counter[str] = Counter()
@@ -50,8 +54,8 @@ class Rig:
 
     def operate(self, count: int, timeout: float, during=None) -> None:
         """Answer prompts like an operator until `count` pieces are done."""
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
+        deadline = self.clock.now() + timeout
+        while self.clock.now() < deadline:
             status = self.cell.status()
             counts = status.metrics.counts
             if counts["placed"] + counts["scrapped"] + counts["failed"] >= count:
@@ -82,7 +86,7 @@ class Rig:
                     self.cell.resolve("emptied")
                 else:
                     self.cell.resolve("continue")
-            time.sleep(0.05)
+            self.clock.sleep(0.05)
         raise AssertionError(f"not done in {timeout} s: {self.cell.status()}")
 
     def recover(self) -> None:
@@ -90,26 +94,26 @@ class Rig:
         (a controller's fault a moment from clearing, an arm still coming to rest, on a
         slow machine) is tried again, twice at most, and counted in the answers."""
         for attempt in range(3):
-            self.twin.acknowledge(None).result(5)
+            self.clock.result(self.twin.acknowledge(None), 5)
             try:
-                self.twin.reset().result(10)
+                self.clock.result(self.twin.reset(), 10)
                 return
             except Conflict:
                 if attempt == 2:
                     raise
                 self.answers["reset again"] += 1
-                time.sleep(1.0)
+                self.clock.sleep(1.0)
 
     def close(self) -> None:
         self.cell.close()
-        self.twin.stop()
+        self.lockstep.close()
+        self.recorder.close()
         self.ledger.close()
-        self.emulator.close()
 
 
 @pytest.mark.timeout(1500)
 def test_fifty_pieces_with_pick_failures_and_a_vacuum_leak(tmp_path, model):
-    rig = Rig(tmp_path, model, "--pieces", "50", "--holed", "0.1", "--seed", "11")
+    rig = Rig(tmp_path, model, StreamSettings(count=50, holed=0.1, seed=11))
     leak = {"injected": False}
 
     def leak_once(status) -> None:
@@ -177,8 +181,8 @@ def test_a_full_rack_waits_for_the_operator_and_jobs_decide_the_sort(tmp_path, m
     base = load_layout()
     small = dataclasses.replace(base, racks=tuple(
         dataclasses.replace(r, capacity=1) for r in base.racks))
-    rig = Rig(tmp_path, model, "--pieces", "6", "--scrap", "0", "--unknown", "0",
-              "--seed", "5", layout=small)
+    rig = Rig(tmp_path, model, StreamSettings(count=6, scrap=0.0, unknown=0.0, seed=5),
+              layout=small)
     try:
         # the MES says every piece is scrap although the line marks them all blank
         rig.ledger.submit_job("MES-1", [(1001 + i, "scrap") for i in range(6)])
@@ -192,7 +196,7 @@ def test_a_full_rack_waits_for_the_operator_and_jobs_decide_the_sort(tmp_path, m
         rig.operate(6, 500)
         status = rig.cell.status()
         rig.cell.stop()
-        wait_cell(rig.cell, lambda c: c.mode == Mode.STOPPED)
+        wait_cell(rig, lambda c: c.mode == Mode.STOPPED)
         job = rig.ledger.job("MES-1")
         truth = rig.emulator.command(cmd="pieces")
     finally:
@@ -206,11 +210,11 @@ def test_a_full_rack_waits_for_the_operator_and_jobs_decide_the_sort(tmp_path, m
     assert truth["delivered"] == []
 
 
-def wait_cell(cell: Cell, predicate, timeout: float = 10.0) -> None:
-    deadline = time.monotonic() + timeout
-    while not predicate(cell.status()):
-        assert time.monotonic() < deadline, f"the cell did not get there: {cell.status()}"
-        time.sleep(0.02)
+def wait_cell(rig: Rig, predicate, timeout: float = 10.0) -> None:
+    deadline = rig.clock.now() + timeout
+    while not predicate(rig.cell.status()):
+        assert rig.clock.now() < deadline, f"the cell did not get there: {rig.cell.status()}"
+        rig.clock.sleep(0.02)
 
 
 def _flags(folder, piece_id: int) -> str:
@@ -222,18 +226,18 @@ def _flags(folder, piece_id: int) -> str:
 
 
 def test_a_full_disk_stops_the_cell_safely_and_keeps_the_record(tmp_path, small_disk, model):
-    rig = Rig(tmp_path, model, "--pieces", "3", "--seed", "5", data=small_disk.path)
+    rig = Rig(tmp_path, model, StreamSettings(count=3, seed=5), data=small_disk.path)
     try:
         rig.cell.start()
-        deadline = time.monotonic() + 120
+        deadline = rig.clock.now() + 120
         while rig.cell.status().phase != Phase.TRANSFER:  # the first piece on its way
-            assert time.monotonic() < deadline, rig.cell.status()
-            time.sleep(0.02)
+            assert rig.clock.now() < deadline, rig.cell.status()
+            rig.clock.sleep(0.02)
         piece = rig.cell.status().piece.id
         small_disk.fill()
         while rig.cell.status().mode != Mode.STOPPED:
-            assert time.monotonic() < deadline, rig.cell.status()
-            time.sleep(0.05)
+            assert rig.clock.now() < deadline, rig.cell.status()
+            rig.clock.sleep(0.05)
         status = rig.cell.status()
         assert "cannot be written" in status.message and f"piece {piece}" in status.message
         faulted = rig.twin.wait_for(lambda s: {"CELL_RECORD_FAILED", "RECORD_FAILED"}
@@ -243,11 +247,11 @@ def test_a_full_disk_stops_the_cell_safely_and_keeps_the_record(tmp_path, small_
         with pytest.raises(Conflict, match="free space"):
             rig.cell.start()
         small_disk.free()
-        rig.twin.suction(True).result(5)  # an operator tries with the cup on: refused
+        rig.clock.result(rig.twin.suction(True), 5)  # an operator tries with the cup on: refused
         rig.twin.wait_for(lambda s: s.suction, 2)
         with pytest.raises(Conflict, match="holds a piece"):
             rig.cell.start()
-        rig.twin.suction(False).result(5)
+        rig.clock.result(rig.twin.suction(False), 5)
         rig.twin.wait_for(lambda s: not s.suction, 2)
         rig.cell.start()  # writes what waited first
         assert rig.ledger.pending == 0

@@ -22,27 +22,29 @@ from twin.lockstep import Lockstep
 from twin.sync.lifecycle import Lifecycle
 
 
-def test_the_wire_carries_a_byte_every_ten_bit_times():
+def test_the_wire_carries_a_byte_every_ten_bit_times_and_usb_packets_to_the_host():
     clock = VirtualClock()
     wire = Wire(clock, baudrate=1_000_000)  # 10 us a byte
     host = wire.host()
     host.write(b"x" * 100)
     assert wire.device.read() == b""  # nothing is there before its last bit
     clock.sleep(250e-6)
-    assert wire.device.read() == b"x" * 25
+    assert wire.device.read() == b"x" * 25  # the controller's UART: byte by byte
     clock.sleep(1e-3)
     assert wire.device.read() == b"x" * 75
     wire.device.write(b"0123456789")
     host.timeout = 1.0
-    assert host.read(100) == b"0"  # the read returns with the first byte, 10 us on
-    assert clock.now() == pytest.approx(1.25e-3 + 10e-6)
-    clock.sleep(45e-6)
-    assert host.in_waiting == 4 and host.read(3) == b"123"
-    assert host.read(100) == b"4"  # what is there: the rest is still on the line
-    clock.sleep(1e-3)
-    assert host.read(100) == b"56789"
-    host.timeout = 0.02
-    assert host.read(100) == b"" and clock.now() == pytest.approx(2.305e-3 + 0.02)
+    assert host.read(1) == b"0"  # one packet, there with its last byte
+    assert clock.now() == pytest.approx(1.25e-3 + 100e-6)
+    assert host.in_waiting == 9 and host.read(9) == b"123456789"
+    wire.device.write(bytes(range(200)))
+    clock.sleep(700e-6)
+    assert host.in_waiting == 64  # the first packet's last byte came at 640 us
+    assert host.read(10) == bytes(range(10)) and host.in_waiting == 54
+    assert host.read(55) == bytes(range(10, 65))  # waits for the second packet, at 1280 us
+    assert clock.now() == pytest.approx(1.35e-3 + 1.28e-3)
+    assert host.read(1000) == bytes(range(65, 200))  # the timeout's end: all there is
+    assert clock.now() == pytest.approx(1.35e-3 + 1.28e-3 + 1.0)
 
 
 def test_the_wire_loses_what_a_host_that_does_not_read_cannot_buffer():
@@ -124,3 +126,4 @@ def test_every_frame_the_controller_sends_reaches_the_link(model):
         # all of them (and the acks), but for at most one still on the line
         assert 0 <= (emulator.counters["tx_frames"] - sent) - (link.frames_rx - received) <= 1
         assert link.crc_errors == link.malformed == link.dropped == 0
+

@@ -512,6 +512,11 @@ class Emulator:
                         "where": self.plant.where(body)})
         return out
 
+    def command(self, **fields: Any) -> dict[str, Any]:
+        """A control-socket command from this process (in lockstep: on the clock's turn),
+        as EmulatorProcess.command sends one: command(cmd="truth")."""
+        return self._command(json.dumps(fields))
+
     def _command(self, line: str) -> dict[str, Any]:
         try:
             command = json.loads(line)

@@ -2,9 +2,11 @@
 link and the emulated controller where live they have a pty between them.
 
 It is no kinder than the real line: each direction carries `baudrate` / 10 bytes a second
-(8N1: a start and a stop bit per byte), a byte is there for the reader once its last bit
-is, and the host's receive buffer holds `buffer` bytes (a controller that writes into a
-full one loses the frame, as it would through a USB bridge nobody reads). Unplugged
+(8N1: a start and a stop bit per byte); the controller has a byte once its last bit is in,
+the host a packet of up to 64 bytes (a USB bridge's: the board's ATmega16U2, an FTDI) once
+its last byte is; and the host's receive buffer holds `buffer` bytes (a controller that
+writes into a full one loses the frame, as it would through a USB bridge nobody reads). The
+host's end reads as pyserial's does: `read(n)` waits for n bytes or its timeout. Unplugged
 (`close()` on the device end), the host's reads and writes fail as pyserial's do on a
 vanished port, until it is plugged in again and reopened.
 
@@ -24,17 +26,22 @@ from ..clock import Clock
 
 #: what a pty or a USB bridge's driver buffers for a reader that does not read, bytes
 HOST_BUFFER = 4096
+#: a full-speed USB bulk packet, bytes: the host receives the line's bytes in these
+USB_PACKET = 64
 
 
 class _Line:
-    """One direction: bytes on their way, each there at the end of its last bit."""
+    """One direction: bytes on their way, there at the end of the last bit of their
+    `packet` (one byte, or a USB packet cut from one write)."""
 
-    def __init__(self, clock: Clock, byte_s: float) -> None:
+    def __init__(self, clock: Clock, byte_s: float, packet: int = 1) -> None:
         self.clock = clock
         self.byte_s = byte_s
+        self.packet = packet
         self.free_at = 0.0  # when the line has sent everything written so far, s
         self.chunks: deque[tuple[float, bytes]] = deque()  # (when its first byte is in, data)
         self.pending = 0  # bytes written and not yet read
+        self.head_taken = 0  # of the first chunk, bytes read already
         self.written = threading.Event()
 
     def put(self, data: bytes) -> None:
@@ -44,38 +51,50 @@ class _Line:
         self.pending += len(data)
         self.written.set()
 
+    def _in(self, first: float, data: bytes, now: float) -> int:
+        """How many of a chunk's bytes are there at `now` (whole packets, or all)."""
+        if first > now:
+            return 0
+        whole = int((now - first) / self.byte_s + 1e-9) + 1
+        return len(data) if whole >= len(data) else whole // self.packet * self.packet
+
     def arrived(self) -> int:
         """How many bytes are there for the reader now."""
-        now, count = self.clock.now(), 0
+        now, count = self.clock.now(), -self.head_taken
         for first, data in self.chunks:
-            if first > now:
+            there = self._in(first, data, now)
+            count += there
+            if there < len(data):
                 break
-            whole = int((now - first) / self.byte_s + 1e-9) + 1
-            count += min(len(data), whole)
-            if whole < len(data):
-                break
-        return count
+        return max(count, 0)
 
     def take(self, limit: int) -> bytes:
         """Up to `limit` bytes of those there now."""
         count, out = min(limit, self.arrived()), bytearray()
         while count > 0:
-            first, data = self.chunks.popleft()
-            part, rest = data[:count], data[count:]
+            _, data = self.chunks[0]
+            part = data[self.head_taken:self.head_taken + count]
             out += part
             count -= len(part)
-            if rest:
-                self.chunks.appendleft((first + len(part) * self.byte_s, rest))
+            self.head_taken += len(part)
+            if self.head_taken == len(data):
+                self.chunks.popleft()
+                self.head_taken = 0
         self.pending -= len(out)
         return bytes(out)
 
     def next_at(self) -> float | None:
-        """When the next byte not yet there will be, s; None if none is on its way."""
-        return self.chunks[0][0] if self.chunks else None
+        """When more bytes will be there, s; None if none are on their way."""
+        now = self.clock.now()
+        for first, data in self.chunks:
+            there = self._in(first, data, now)
+            if there < len(data):  # the end of its next packet
+                return first + (min(there + self.packet, len(data)) - 1) * self.byte_s
+        return None
 
     def clear(self) -> None:
         self.chunks.clear()
-        self.pending = 0
+        self.pending = self.head_taken = 0
 
 
 class HostEnd:
@@ -92,14 +111,15 @@ class HostEnd:
         return self._wire.to_host.arrived()
 
     def read(self, size: int = 1) -> bytes:
-        """Up to `size` bytes, waiting up to `timeout` (on the wire's clock) for the first."""
+        """`size` bytes, or fewer once `timeout` (s, on the wire's clock) has passed, as
+        pyserial's read."""
         line, clock = self._wire.to_host, self._wire.clock
-        deadline = clock.now() + self.timeout
+        deadline, out = clock.now() + self.timeout, bytearray()
         while True:
             self._check()
-            data = line.take(size)
-            if data or clock.now() >= deadline - 1e-9:  # (a float's rounding from it)
-                return data
+            out += line.take(size - len(out))
+            if len(out) >= size or clock.now() >= deadline - 1e-9:  # (a float's rounding)
+                return bytes(out)
             line.written.clear()
             due = line.next_at()
             until = deadline if due is None else min(due, deadline)
@@ -155,7 +175,7 @@ class Wire:
         self.clock = clock
         self.buffer = buffer
         byte_s = 10.0 / baudrate
-        self.to_host = _Line(clock, byte_s)
+        self.to_host = _Line(clock, byte_s, USB_PACKET)
         self.to_device = _Line(clock, byte_s)
         self.plugged = True
         self.device = DeviceEnd(self)
