@@ -32,15 +32,18 @@ class Rig:
     """Emulator + twin + record + ledger + cell in lockstep, closed in reverse order; its
     times (timeouts, waits) are virtual seconds."""
 
-    def __init__(self, folder, model, stream: StreamSettings, layout=None, data=None) -> None:
+    def __init__(self, folder, model, stream: StreamSettings, layout=None, data=None,
+                 firmware=None) -> None:
         """The line's `stream` (its seed the emulator's too); the databases in `data`
-        (default: `folder`); `layout` the twin's (the emulated cell keeps the usual one)."""
+        (default: `folder`); `layout` the twin's (the emulated cell keeps the usual one);
+        `firmware`: the controller's ELF on the simulated chip instead of the Python model."""
         data = data or folder
         self.clock = VirtualClock()
         self.layout = layout or load_layout()
         self.recorder = Recorder(data / "twin.db", clock=self.clock)
         self.lockstep = Lockstep(model, EmulatorSettings(stream=stream, seed=stream.seed),
-                                 layout=self.layout, recorder=self.recorder, clock=self.clock)
+                                 layout=self.layout, recorder=self.recorder, clock=self.clock,
+                                 firmware=firmware)
         self.emulator = self.lockstep.emulator
         self.twin = self.lockstep.loop
         self.ledger = Ledger(data / "cell.db", self.clock)

@@ -1,6 +1,7 @@
 """The whole system on the firmware: `armtwin serve --firmware` runs the seed's joint move and
-line over REST, and the cell sorts ten pieces, every one accounted for, with the very ELF on
-a simulated ATmega2560 in place of the Python controller model."""
+line over REST in real time, and the cell sorts ten pieces in lockstep on a virtual clock
+(tests/test_cell.py's rig), every one accounted for, with the very ELF on a simulated
+ATmega2560 in place of the Python controller model."""
 
 from __future__ import annotations
 
@@ -12,6 +13,7 @@ from twin.arm.ik import ik_closed_form
 from twin.cell.ledger import Ledger
 from twin.cli import SEED_P2, SEED_P3, SEED_PITCH
 from twin.description import load_model
+from twin.emulator.feeder import StreamSettings
 
 from .firmware_host import firmware_elf
 from .served import serve_for_tests, wait_for
@@ -56,8 +58,7 @@ def test_the_seed_joint_move_and_line_through_armtwin_serve(tmp_path):
 
 @pytest.mark.timeout(900)
 def test_ten_pieces_sorted_on_the_firmware(tmp_path, model):
-    rig = Rig(tmp_path, model, "--pieces", "10", "--seed", "5", "--firmware",
-              str(firmware_elf()))
+    rig = Rig(tmp_path, model, StreamSettings(count=10, seed=5), firmware=firmware_elf())
     try:
         rig.cell.start()
         rig.operate(10, 800)

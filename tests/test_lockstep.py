@@ -15,11 +15,12 @@ from twin.arm.line import plan_line
 from twin.arm.trajectory import plan_joint
 from twin.cli import SEED_P1, SEED_P2, SEED_P3, SEED_PITCH
 from twin.clock import VirtualClock
-from twin.emulator.server import EmulatorSettings
 from twin.link.protocol import Kind
 from twin.link.wire import Wire
 from twin.lockstep import Lockstep
 from twin.sync.lifecycle import Lifecycle
+
+from .firmware_host import firmware_elf
 
 
 def test_the_wire_carries_a_byte_every_ten_bit_times_and_usb_packets_to_the_host():
@@ -75,10 +76,11 @@ def test_an_unplugged_wire_fails_the_host_until_it_is_plugged_in_and_reopened():
     assert again.read(10) == b"back"
 
 
-def seed_run(model, seed: int = 0) -> tuple[bytes, bytes, list[tuple[float, ...]], float]:
-    """The seed's three motions in lockstep: the plant's final joint state (bytes), the
-    twin's estimate (bytes), the twin's tool point at each motion's end, the time taken."""
-    with Lockstep(model, EmulatorSettings(seed=seed)) as rig:
+def seed_run(model, firmware=None) -> tuple[bytes, bytes, list[tuple[float, ...]], float]:
+    """The seed's three motions in lockstep (on the Python controller model, or on the
+    `firmware` ELF on the simulated chip): the plant's final joint state (bytes), the twin's
+    estimate (bytes), the twin's tool point at each motion's end, the time taken."""
+    with Lockstep(model, firmware=firmware) as rig:
         clock, loop = rig.clock, rig.loop
         assert clock.result(loop.enable(), 5) == "enabled"
         start = np.array(loop.snapshot().q)
@@ -100,8 +102,14 @@ def seed_run(model, seed: int = 0) -> tuple[bytes, bytes, list[tuple[float, ...]
         return truth, estimate, ends, clock.now()
 
 
-def test_the_seed_s_motions_run_in_lockstep_and_reach_their_targets(model):
-    truth, _, ends, took = seed_run(model)
+@pytest.fixture(params=["model", "firmware"])
+def controller(request):
+    """The controller: None for the Python model, else the firmware's ELF."""
+    return firmware_elf() if request.param == "firmware" else None
+
+
+def test_the_seed_s_motions_run_in_lockstep_and_reach_their_targets(model, controller):
+    truth, _, ends, took = seed_run(model, controller)
     assert np.linalg.norm(np.array(ends[1]) - SEED_P2) < 1e-3
     assert np.linalg.norm(np.array(ends[2]) - SEED_P3) < 1e-3
     q = np.frombuffer(truth)[:4]
@@ -109,10 +117,8 @@ def test_the_seed_s_motions_run_in_lockstep_and_reach_their_targets(model):
     assert took > 8.0  # the plans' own durations, in virtual time
 
 
-def test_the_same_settings_and_seed_give_the_same_run_bit_for_bit(model):
-    first = seed_run(model)
-    again = seed_run(model)
-    assert again == first
+def test_the_same_settings_give_the_same_run_bit_for_bit(model, controller):
+    assert seed_run(model, controller) == seed_run(model, controller)
 
 
 def test_every_frame_the_controller_sends_reaches_the_link(model):

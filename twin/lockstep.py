@@ -17,6 +17,7 @@ waits on the clock (`clock.sleep`, `clock.result`, the loop's `wait_for`).
 from __future__ import annotations
 
 from dataclasses import replace
+from pathlib import Path
 from types import TracebackType
 
 from .arm.model import ArmModel
@@ -42,14 +43,17 @@ class Lockstep:
     def __init__(self, model: ArmModel, emulator: EmulatorSettings | None = None,
                  sync: SyncSettings | None = None, layout: CellLayout | None = None,
                  recorder: Recorder | None = None, clock: VirtualClock | None = None,
-                 connect_timeout: float = 5.0) -> None:
+                 firmware: Path | None = None, connect_timeout: float = 5.0) -> None:
+        """firmware: the controller's ELF, run on the simulated chip (twin/emulator/
+        firmware.py) in place of the Python controller model."""
         self.clock = clock or VirtualClock()
         self.layout = layout or load_layout()
         self.wire = Wire(self.clock, BAUDRATE)
         settings = emulator or EmulatorSettings(layout=self.layout)
         self._emulator: Emulator | None = None
         # the emulator's plant is made in its own thread, as the pybullet worlds are
-        self._device = self.clock.thread(lambda: self._run_device(settings), "emulator")
+        self._device = self.clock.thread(lambda: self._run_device(settings, firmware),
+                                         "emulator")
         self._device.start()
         self.link = SerialLink("wire://emulator", BAUDRATE, clock=self.clock,
                                opener=self.wire.host)
@@ -64,8 +68,13 @@ class Lockstep:
             self.close()
             raise
 
-    def _run_device(self, settings: EmulatorSettings) -> None:
-        self._emulator = Emulator(settings, self.clock, self.wire.device)
+    def _run_device(self, settings: EmulatorSettings, firmware: Path | None) -> None:
+        if firmware is None:
+            self._emulator = Emulator(settings, self.clock, self.wire.device)
+        else:
+            from .emulator.firmware import FirmwareEmulator  # (needs the built chip library)
+
+            self._emulator = FirmwareEmulator(settings, firmware, self.clock, self.wire.device)
         self._emulator.run()
 
     @property

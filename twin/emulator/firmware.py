@@ -37,6 +37,7 @@ from typing import Any
 
 import numpy as np
 
+from ..clock import REAL, Clock
 from ..link.framing import Decoder
 from ..link.protocol import (
     COUNTS_PER_RAD,
@@ -48,6 +49,7 @@ from ..link.protocol import (
     decode,
 )
 from .chip import CLOCK_HZ, Chip
+from .port import DeviceWire
 from .server import Emulator, EmulatorSettings
 
 #: a STATE payload's length, and where its controller state byte lies (after the inputs)
@@ -57,7 +59,9 @@ STATE_BYTES, STATE_AT = FORMATS[Kind.STATE].size, struct.calcsize("<I4i4fffB")
 class FirmwareEmulator(Emulator):
     """Runs `elf` on the simulated chip behind the pty, with the plant, until `stop()`."""
 
-    def __init__(self, settings: EmulatorSettings, elf: Path) -> None:
+    def __init__(self, settings: EmulatorSettings, elf: Path, clock: Clock = REAL,
+                 wire: DeviceWire | None = None) -> None:
+        """clock, wire: as the emulator's (the chip runs on the clock's time)."""
         self.elf = Path(elf)
         self.chip: Chip | None = None
         self._rx = b""  # host bytes of an unfinished frame (already on the wire)
@@ -73,7 +77,7 @@ class FirmwareEmulator(Emulator):
         self._wire: deque[tuple[int, bytes, int | None]] = deque()  # pieces read, not yet
         # at the chip: (when they reach it on the device clock, us; the bytes; the type of
         # the frame a piece closes)
-        super().__init__(settings)
+        super().__init__(settings, clock, wire)
         self._park = np.rint(self.model.pose("home") * COUNTS_PER_RAD)
 
     def _power_up(self) -> None:
