@@ -71,7 +71,7 @@ def test_a_future_resolves_at_the_resolver_s_time_or_times_out():
     assert got == [(7, 2.0), ("timed out", 2.5)]
 
 
-def test_a_condition_wait_sees_the_change_within_one_poll():
+def test_a_condition_wait_ends_when_a_participant_makes_it_hold():
     clock = VirtualClock(poll=0.01)
     condition = threading.Condition()
     state = {"ready": False}
@@ -83,13 +83,32 @@ def test_a_condition_wait_sees_the_change_within_one_poll():
             seen.append((clock.wait_for(condition, lambda: False, 0.25), clock.now()))
 
     clock.thread(waiter, "waiter").start()
-    clock.sleep(1.005)
+    clock.sleep(1.0037)
     with condition:  # the waiter does not hold the lock while it waits
-        state["ready"] = True
-        condition.notify_all()
+        state["ready"] = True  # (no notify: the clock looks as this participant waits)
     clock.sleep(10.0)
-    assert seen[0][0] and 1.005 <= seen[0][1] <= 1.02
-    assert not seen[1][0] and seen[1][1] == pytest.approx(seen[0][1] + 0.25)
+    assert seen == [(True, 1.0037), (False, 1.2537)]
+
+
+def test_a_condition_changed_outside_the_lockstep_is_seen_within_a_poll():
+    clock = VirtualClock(poll=0.01)
+    condition = threading.Condition()
+    state = {"ready": False}
+    seen: list[float] = []
+
+    def waiter() -> None:
+        with condition:
+            clock.wait_for(condition, lambda: state["ready"], 100.0)
+            seen.append(clock.now())
+
+    clock.thread(waiter, "waiter").start()
+    outsider = threading.Thread(target=lambda: state.update(ready=True))
+    clock.sleep(1.0)
+    outsider.start()
+    outsider.join()
+    while not seen:
+        clock.sleep(0.001)
+    assert 1.0 <= seen[0] <= 1.01 + 1e-9
 
 
 def test_join_waits_for_the_participant_and_a_failure_is_kept():

@@ -133,6 +133,19 @@ def _demo(model: ArmModel) -> None:
     _print_samples(plan_line(model, SEED_P2, SEED_P3, SEED_PITCH, "constant", 3.0, near=q2), 0.5)
 
 
+def _scenario(args: argparse.Namespace) -> int:
+    """Run a scenario file; progress on stderr, the report's summary as JSON on stdout; 0 if
+    it ran to its end, 1 if not (the verdict says why)."""
+    from .scenario import run
+
+    out = args.out or args.file.with_name(args.file.stem + "-report")
+    report = run(args.file, out, lambda line: print(line, file=sys.stderr, flush=True))
+    print(json.dumps({k: report[k] for k in ("verdict", "pieces_done", "time_s",
+                                             "picks_per_minute", "faults", "real_s",
+                                             "x_real_time")} | {"report": str(out)}))
+    return 0 if report["verdict"] == "done" else 1
+
+
 def _emulate(args: argparse.Namespace) -> int:
     """Run the emulator in this process until SIGTERM, SIGINT or a "stop" command."""
     import gc
@@ -222,6 +235,13 @@ def _parser(more: Mapping[str, str]) -> argparse.ArgumentParser:
     plan.add_argument("--dt", type=float, default=0.1, help="sample period, s (default 0.1)")
     plan.add_argument("--csv", metavar="FILE", help="write the samples as CSV (- : stdout)")
     sub.add_parser("demo", help="print the model and plan the seed's two motions")
+    scenario = sub.add_parser("scenario", help="run a production scenario in virtual time")
+    actions = scenario.add_subparsers(dest="action", required=True, metavar="ACTION")
+    once = actions.add_parser("run", help="run a scenario file (TOML, twin/scenario.py; "
+                              "examples in scenarios/): its record and report.json")
+    once.add_argument("file", type=Path)
+    once.add_argument("--out", type=Path, help="the report's folder (default: FILE without "
+                      ".toml, + -report, beside it)")
     emulate = sub.add_parser("emulate", help="run the emulated controller and cell on a pty")
     emulate.add_argument("--link", type=Path, help="keep a symlink to the pty here (stable "
                          "across vanish/return, like /dev/serial/by-id)")
@@ -268,6 +288,8 @@ def main(argv: Sequence[str] | None = None, more: Mapping[str, str] | None = Non
             return 0
         if args.command == "emulate":
             return _emulate(args)
+        if args.command == "scenario":
+            return _scenario(args)
         if args.command == "plan":
             if args.csv and args.json:
                 raise InvalidInput("--csv and --json both write the samples: choose one")

@@ -119,12 +119,30 @@ def _ns(seconds: float) -> int:
 class _Turn:
     """One participant's place in the queue: `go` is set when it may run again."""
 
-    __slots__ = ("due", "go", "watch")
+    __slots__ = ("check", "due", "go", "watch")
 
-    def __init__(self, watch: threading.Event | None = None) -> None:
+    def __init__(self, watch: threading.Event | None = None,
+                 check: tuple[threading.Condition, Callable[[], bool]] | None = None) -> None:
         self.go = threading.Event()
         self.watch = watch  # a wait on an event: due at once when it is set
+        self.check = check  # a wait on a condition: due at once when its predicate holds
         self.due = True  # False once woken (its entry in the queue is then stale)
+
+    def ready(self) -> bool:
+        """Whether what it waits on has come (a predicate that raises: wake it to raise)."""
+        if self.watch is not None and self.watch.is_set():
+            return True
+        if self.check is None:
+            return False
+        condition, predicate = self.check
+        if not condition.acquire(blocking=False):
+            return False  # held elsewhere for a moment: looked at again at the next turn
+        try:
+            return bool(predicate())
+        except Exception:
+            return True
+        finally:
+            condition.release()
 
 
 class VirtualClock:
@@ -135,14 +153,16 @@ class VirtualClock:
     nothing but the participants' own steps (not on the machine or its load).
 
     Time is kept in whole nanoseconds, so sums of periods are exact. A wait on an event, a
-    future or a participant's end ends when a participant has set it and waits in turn;
-    waits on a condition look again every `poll` s of virtual time. A
+    future or a participant's end ends when a participant has set it and waits in turn; a
+    wait on a condition, when its predicate holds as a participant waits in turn (checked
+    then, with the condition's lock if it is free), and in any case it looks again every
+    `poll` s of virtual time. A
     participant that blocks on anything else (a lock held by a waiting participant, a real
     socket) stops the run: after `stuck_after` s of real time the waiting participants
     raise ClockStuck, naming the one that holds the turn. Threads that are not participants
     may read the clock; their sleeps and waits end when virtual time has passed."""
 
-    def __init__(self, wall: float = VIRTUAL_EPOCH, poll: float = 0.001,
+    def __init__(self, wall: float = VIRTUAL_EPOCH, poll: float = 0.01,
                  stuck_after: float = 60.0) -> None:
         self._ns = 0  # virtual time, ns
         self._origin = wall
@@ -177,7 +197,8 @@ class VirtualClock:
         while not (met := predicate()) and self._ns < deadline:
             condition.release()
             try:
-                self._wait_until(min(self._ns + _ns(self.poll), deadline), None)
+                self._wait_until(min(self._ns + _ns(self.poll), deadline), None,
+                                 (condition, predicate))
             finally:
                 condition.acquire()
         return met
@@ -202,17 +223,20 @@ class VirtualClock:
 
     # -- the turns -------------------------------------------------------------------------------
 
-    def _wait_until(self, when: int, event: threading.Event | None) -> None:
-        """Give up the turn until `when` (ns, or `event`), then take it back."""
+    def _wait_until(self, when: int, event: threading.Event | None,
+                    check: tuple[threading.Condition, Callable[[], bool]] | None = None
+                    ) -> None:
+        """Give up the turn until `when` (ns), or `event` is set, or `check`'s predicate
+        holds; then take it back."""
         if threading.get_ident() not in self._participants:
             with self._moved:  # outside the lockstep: wait for the participants' time
                 while self._ns < when and not (event is not None and event.is_set()):
                     self._moved.wait(self.stuck_after)
             return
-        turn = _Turn(event)
+        turn = _Turn(event, check)
         with self._lock:
             heapq.heappush(self._queue, (when, next(self._order), turn))
-            if event is not None:
+            if event is not None or check is not None:
                 self._watching.append(turn)
             self._pass_locked()
         self._await(turn)
@@ -226,14 +250,14 @@ class VirtualClock:
     def _pass_locked(self) -> None:
         """Hand the turn to the participant due soonest (a set event: due now)."""
         for turn in self._watching:
-            if turn.watch is not None and turn.watch.is_set() and turn.due:
+            if turn.due and turn.ready():
                 heapq.heappush(self._queue, (self._ns, next(self._order), turn))
         while self._queue:
             when, _, turn = heapq.heappop(self._queue)
             if not turn.due:
                 continue  # woken already (its event came first)
             turn.due = False
-            if turn.watch is not None:
+            if turn.watch is not None or turn.check is not None:
                 self._watching.remove(turn)
             if when > self._ns:
                 self._ns = when

@@ -1,0 +1,151 @@
+"""Benchmark of virtual time against real time, in one run: the same cell sorting the same
+pieces (the emulator's line, one seed), once live (the emulator and the loop as processes of
+their own on a pty, on the wall clock, as `armtwin serve` runs them) and once in lockstep on
+a virtual clock (twin/lockstep.py), with the Python controller model and, unless --no-firmware,
+with the firmware on the simulated chip.
+
+Run: `make bench` (all benchmarks) or `.venv/bin/python tests/bench/bench_lockstep.py
+[--quick] [--no-firmware]`. Reported per run: the pieces done, the cell's time (virtual s in
+lockstep), the machine's time and the ratio of the two (how much faster than real time), the
+picks per minute and the median cycle, and the faults raised; then how far the lockstep run's
+picks per minute and median cycle lie from the live run's (the peer: if they differ, the
+virtual run is the suspect).
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import tempfile
+import time
+from collections import Counter
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
+
+from tests.bench.table import print_table
+from tests.firmware_host import firmware_elf
+from twin.cell.ledger import Ledger
+from twin.cell.sequencer import Cell
+from twin.cell.settings import CellSettings
+from twin.clock import REAL, Clock, VirtualClock
+from twin.description import load_model
+from twin.emulator.feeder import StreamSettings
+from twin.emulator.process import EmulatorProcess
+from twin.emulator.server import EmulatorSettings
+from twin.layout import load_layout
+from twin.lockstep import Lockstep
+from twin.record.store import Recorder
+from twin.sync.lifecycle import Lifecycle
+from twin.sync.process import ProcessConfig, SyncProcess
+from twin.sync.settings import SyncSettings
+
+MODEL = load_model()
+SEED = 7
+
+
+def sort(cell: Cell, clock: Clock, pieces: int) -> float:
+    """Run the cell until `pieces` are done (no operator: a prompt ends the run); the cell's
+    time taken, s on `clock`."""
+    started = clock.now()
+    cell.start()
+    while True:
+        status = cell.status()
+        counts = status.metrics.counts
+        if counts["placed"] + counts["scrapped"] + counts["failed"] >= pieces:
+            return clock.now() - started
+        if status.prompt is not None:
+            raise RuntimeError(f"the cell asked the operator: {status.prompt}")
+        if clock.now() - started > 60 * pieces:
+            raise RuntimeError(f"not done in {60 * pieces} s: {status}")
+        clock.sleep(0.05)
+
+
+def outcome(ledger: Ledger, recorder: Recorder, took: float, real: float) -> dict[str, Any]:
+    cycles = [r.cycle_time for r in ledger.history(1000) if r.cycle_time]
+    recorder.flush()
+    faults = Counter(f["code"] for f in recorder.latest("faults", 10_000)
+                     if f["action"] == "raised")
+    return {"done": len(cycles), "took": took, "real": real,
+            "per_minute": 60.0 * len(cycles) / took, "cycle": statistics.median(cycles),
+            "faults": dict(faults)}
+
+
+def live(pieces: int) -> dict[str, Any]:
+    with tempfile.TemporaryDirectory() as name:
+        folder = Path(name)
+        emulator = EmulatorProcess(folder, "--pieces", str(pieces), "--seed", str(SEED))
+        twin = SyncProcess(ProcessConfig(MODEL, str(emulator.link), 1_000_000, SyncSettings(),
+                                         load_layout(), folder / "twin.db"))
+        twin.start()
+        ledger = Ledger(folder / "cell.db")
+        try:
+            twin.wait_for(lambda s: s.lifecycle == Lifecycle.CONNECTED
+                          and s.controller == "IDLE", 30)
+            cell = Cell(twin, ledger, CellSettings())
+            started = time.perf_counter()
+            took = sort(cell, REAL, pieces)
+            real = time.perf_counter() - started
+            cell.close()
+        finally:
+            twin.stop()
+            emulator.close()
+        recorder = Recorder(folder / "twin.db")
+        try:
+            return outcome(ledger, recorder, took, real)
+        finally:
+            recorder.close()
+            ledger.close()
+
+
+def lockstep(pieces: int, firmware: Path | None) -> dict[str, Any]:
+    with tempfile.TemporaryDirectory() as name:
+        folder = Path(name)
+        clock = VirtualClock()
+        recorder = Recorder(folder / "twin.db", clock=clock)
+        ledger = Ledger(folder / "cell.db", clock)
+        settings = EmulatorSettings(stream=StreamSettings(count=pieces, seed=SEED), seed=SEED)
+        try:
+            started = time.perf_counter()
+            with Lockstep(MODEL, settings, recorder=recorder, clock=clock,
+                          firmware=firmware) as rig:
+                cell = Cell(rig.loop, ledger, CellSettings())
+                took = sort(cell, clock, pieces)
+                real = time.perf_counter() - started
+                cell.close()
+            return outcome(ledger, recorder, took, real)
+        finally:
+            recorder.close()
+            ledger.close()
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="3 pieces instead of 10")
+    parser.add_argument("--no-firmware", action="store_true")
+    args = parser.parse_args()
+    pieces = 3 if args.quick else 10
+    runs: dict[str, Callable[[], dict[str, Any]]] = {
+        "live (processes, pty, wall clock)": lambda: live(pieces),
+        "lockstep, Python controller model": lambda: lockstep(pieces, None)}
+    if not args.no_firmware:
+        runs["lockstep, firmware on the simulated chip"] = lambda: lockstep(pieces,
+                                                                           firmware_elf())
+    results = {name: run() for name, run in runs.items()}
+    print_table(["run", "pieces", "cell's time s", "machine's s", "x real time", "picks/min",
+                 "cycle p50 s", "faults raised"], [
+        [name, str(r["done"]), f"{r['took']:.1f}", f"{r['real']:.1f}",
+         f"{r['took'] / r['real']:.2f}", f"{r['per_minute']:.2f}", f"{r['cycle']:.2f}",
+         ", ".join(f"{k} {v}" for k, v in sorted(r["faults"].items())) or "none"]
+        for name, r in results.items()])
+    peer = next(iter(results.values()))
+    for name, r in list(results.items())[1:]:
+        print(f"{name}: picks/min {100 * (r['per_minute'] / peer['per_minute'] - 1):+.1f} %, "
+              f"cycle p50 {100 * (r['cycle'] / peer['cycle'] - 1):+.1f} % against live")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,318 @@
+"""A production scenario in virtual time: the cell, the twin and the emulated line run in
+lockstep (twin/lockstep.py) as a scenario file says, and a report says how it went.
+
+A scenario file (TOML; `scenarios/` holds examples) has these tables, every key optional:
+
+    [run]       seed (int: the line's pieces and the emulator's noise), controller ("model"
+                or "firmware"), firmware (for "firmware": the ELF `make firmware` builds, its
+                path relative to the file's folder), pieces (the run
+                ends when that many are done), max_time (s of the cell's time: the run ends
+                there with that verdict, never hangs)
+    [line]      the piece stream: scrap, unknown, holed (fractions)
+    [cell]      any of the cell's settings (twin/cell/settings.py: speed, settle, ...)
+    [operator]  after (s: how long the operator takes to answer a prompt), and per prompt
+                code the answer (PICK_FAILED = "scrap", ...); the answer is one the prompt
+                offers, else the run stops with that verdict
+    [[fault]]   at (s), cmd and its fields: an emulator control command at that time
+                (cmd = "faults", leak = true; cmd = "faults", stalled = [2]; ...)
+
+`run(path, out)` writes into `out` the record the live twin keeps (twin.db, cell.db: the
+dashboard's replay opens them) and `report.json`: the verdict, the pieces, picks per minute,
+cycle times, retries, the operator's answers, the faults raised by code, the worst tracking
+error, every piece's fate, and how much faster than real time it ran. The same file gives
+the same report, but for that last figure.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import re
+import statistics
+import time
+import tomllib
+from collections import Counter
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from .cell.ledger import Ledger
+from .cell.sequencer import Cell
+from .cell.settings import CellSettings
+from .cell.status import Mode
+from .clock import VirtualClock
+from .description import load_model
+from .emulator.feeder import StreamSettings
+from .emulator.server import EmulatorSettings
+from .errors import ArmtwinError, Conflict, InvalidInput
+from .lockstep import Lockstep
+from .record.store import Recorder
+from .sync.lifecycle import Lifecycle
+
+#: what the operator answers a prompt the file does not name (an answer it offers)
+DEFAULT_ANSWERS = {"PICK_FAILED": "scrap", "RACK_FULL": "emptied", "PART_DROPPED": "retry",
+                   "MOTION_FAILED": "retry", "PART_MISSING": "continue",
+                   "PIECE_UNACCOUNTED": "continue", "PIECE_REPEATED": "scrap"}
+RUN_KEYS = {"seed": int, "controller": str, "firmware": str, "pieces": int,
+            "max_time": float}
+LINE_KEYS = {"scrap": float, "unknown": float, "holed": float}
+
+
+@dataclass(frozen=True)
+class Fault:
+    """An emulator control command (`command`, with "cmd") at `at` s of the cell's time."""
+
+    at: float
+    command: dict[str, Any]
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A scenario file, checked (see the module's docstring)."""
+
+    seed: int = 0
+    firmware: Path | None = None
+    pieces: int = 10
+    max_time: float = 3600.0
+    stream: StreamSettings = field(default_factory=StreamSettings)
+    cell: CellSettings = field(default_factory=CellSettings)
+    after: float = 5.0
+    answers: dict[str, str] = field(default_factory=dict)
+    faults: tuple[Fault, ...] = ()
+
+
+def load(path: Path) -> Scenario:
+    """The scenario in `path`; InvalidInput naming the key (and its line) for an unknown key,
+    a bad value or an impossible combination, before anything runs."""
+    text = Path(path).read_text()
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise InvalidInput(f"{path}: not TOML: {exc}") from None
+
+    def bad(table: str, key: str, why: str) -> InvalidInput:
+        return InvalidInput(f"{path}:{_line(text, table, key)}: [{table}] {key}: {why}")
+
+    def typed(table: str, key: str, value: Any, kind: type) -> Any:
+        if kind is float and isinstance(value, int) and not isinstance(value, bool):
+            value = float(value)
+        if not isinstance(value, kind) or (isinstance(value, bool) and kind is not bool):
+            raise bad(table, key, f"must be {kind.__name__}, got {value!r}")
+        return value
+
+    unknown = set(data) - {"run", "line", "cell", "operator", "fault"}
+    if unknown:
+        key = sorted(unknown)[0]
+        raise InvalidInput(f"{path}:{_line(text, key, '')}: unknown table [{key}]; the tables "
+                           "are run, line, cell, operator and [[fault]]")
+    run = {}
+    for key, value in data.get("run", {}).items():
+        if key not in RUN_KEYS:
+            raise bad("run", key, f"unknown key; [run] takes {', '.join(RUN_KEYS)}")
+        run[key] = typed("run", key, value, RUN_KEYS[key])
+    controller = run.get("controller", "model")
+    if controller not in ("model", "firmware"):
+        raise bad("run", "controller", f"\"model\" or \"firmware\", got {controller!r}")
+    firmware = Path(path).resolve().parent / run["firmware"] if "firmware" in run else None
+    if controller == "firmware":
+        if firmware is None or not firmware.is_file():
+            raise bad("run", "firmware", f"the ELF (built by make firmware) is needed with "
+                      f"controller = \"firmware\"; {firmware or 'none given'} is not a file")
+    elif firmware is not None:
+        raise bad("run", "firmware", "given with controller = \"model\"")
+    pieces, max_time = run.get("pieces", 10), run.get("max_time", 3600.0)
+    if pieces < 1 or not 0 < max_time <= 7 * 24 * 3600:
+        raise bad("run", "pieces" if pieces < 1 else "max_time",
+                  "pieces >= 1 and 0 < max_time <= a week")
+    line = {k: typed("line", k, v, LINE_KEYS.get(k, float)) for k, v in
+            data.get("line", {}).items()}
+    for key in line:
+        if key not in LINE_KEYS:
+            raise bad("line", key, f"unknown key; [line] takes {', '.join(LINE_KEYS)}")
+    try:
+        stream = StreamSettings(count=pieces, seed=run.get("seed", 0), **line)
+    except ValueError as exc:
+        raise bad("line", next(iter(line), ""), str(exc)) from None
+    cell = _cell(data.get("cell", {}), bad, typed)
+    operator = dict(data.get("operator", {}))
+    after = typed("operator", "after", operator.pop("after", 5.0), float)
+    if not 0.0 <= after <= 3600.0:
+        raise bad("operator", "after", "in [0, 3600] s")
+    for code, answer in operator.items():
+        if code not in DEFAULT_ANSWERS:
+            raise bad("operator", code, f"not a prompt; the prompts are "
+                      f"{', '.join(DEFAULT_ANSWERS)}")
+        typed("operator", code, answer, str)
+    faults = []
+    for entry in data.get("fault", []):
+        entry = dict(entry)
+        at = typed("fault", "at", entry.pop("at", None), float)
+        if "cmd" not in entry or not 0.0 <= at <= max_time:
+            raise bad("fault", "at", "each [[fault]] needs at (s, within max_time) and cmd")
+        faults.append(Fault(at, entry))
+    return Scenario(run.get("seed", 0), firmware, pieces, max_time, stream, cell, after,
+                    operator, tuple(sorted(faults, key=lambda f: f.at)))
+
+
+def _cell(table: dict[str, Any], bad: Callable[[str, str, str], InvalidInput],
+          typed: Callable[[str, str, Any, type], Any]) -> CellSettings:
+    fields = {f.name: f for f in dataclasses.fields(CellSettings)}
+    values = {}
+    for key, value in table.items():
+        if key not in fields:
+            raise bad("cell", key, "unknown key; see twin/cell/settings.py")
+        default = getattr(CellSettings(), key)
+        kind = type(default) if default is not None else float
+        values[key] = typed("cell", key, value, kind)
+    try:
+        settings = CellSettings(**values)
+        load_model().scaled(settings.speed)  # (the cell refuses a speed the arm cannot take)
+    except (ValueError, ArmtwinError) as exc:
+        raise bad("cell", next(iter(values), ""), str(exc)) from None
+    return settings
+
+
+def _line(text: str, table: str, key: str) -> int:
+    """The line (1-based) of `key` in `[table]` (of the table itself for no key), or 0."""
+    inside = False
+    for number, line in enumerate(text.splitlines(), 1):
+        header = re.match(r"\s*\[\[?\s*([\w.-]+)\s*\]\]?", line)
+        if header:
+            inside = header.group(1) == table
+            if inside and not key:
+                return number
+        elif inside and re.match(rf"\s*{re.escape(key)}\s*=", line):
+            return number
+    return 0
+
+
+class _Operator:
+    """Answers the cell's prompts as the scenario says, `after` s after each appears."""
+
+    def __init__(self, scenario: Scenario, rig: Lockstep, cell: Cell) -> None:
+        self.scenario, self.rig, self.cell = scenario, rig, cell
+        self.answers: Counter[str] = Counter()
+        self._seen: tuple[str, int | None, float] | None = None  # prompt, piece, since
+
+    def tend(self) -> None:
+        prompt = self.cell.status().prompt
+        now = self.rig.clock.now()
+        if prompt is None:
+            self._seen = None
+            return
+        if self._seen is None or self._seen[:2] != (prompt.code, prompt.piece_id):
+            self._seen = (prompt.code, prompt.piece_id, now)
+        if now - self._seen[2] < self.scenario.after:
+            return
+        answer = self.scenario.answers.get(prompt.code, DEFAULT_ANSWERS[prompt.code])
+        if answer not in prompt.actions:
+            raise Conflict(f"[operator] {prompt.code} = {answer!r}: the prompt offers "
+                           f"{', '.join(prompt.actions)}", state="operator")
+        emulator, loop, clock = self.rig.emulator, self.rig.loop, self.rig.clock
+        if prompt.code == "PART_DROPPED" and prompt.piece_id is not None:
+            emulator.command(cmd="remove_piece", id=prompt.piece_id)  # picked off the floor
+        snapshot = loop.snapshot()
+        if snapshot is not None and snapshot.lifecycle in (Lifecycle.FAULT, Lifecycle.ESTOP):
+            for attempt in range(3):  # acknowledge and reset; an arm still settling: again
+                clock.result(loop.acknowledge(None), 5)
+                try:
+                    clock.result(loop.reset(), 10)
+                    break
+                except Conflict:
+                    if attempt == 2:
+                        raise
+                    clock.sleep(1.0)
+            loop.wait_for(lambda s: s.lifecycle not in (Lifecycle.FAULT, Lifecycle.ESTOP), 5)
+        self.answers[prompt.code] += 1
+        self.cell.resolve(answer)
+        self._seen = None
+
+
+def run(path: Path, out: Path, progress: Callable[[str], None] | None = None
+        ) -> dict[str, Any]:
+    """Run the scenario in `path`, writing its record and report.json into `out`; the
+    report. `progress` gets a line as each piece is done."""
+    scenario = load(path)
+    out.mkdir(parents=True, exist_ok=True)
+    for name in ("twin.db", "cell.db", "report.json"):
+        for stale in out.glob(name + "*"):
+            stale.unlink()
+    clock = VirtualClock()
+    recorder = Recorder(out / "twin.db", clock=clock)
+    ledger = Ledger(out / "cell.db", clock)
+    started = time.perf_counter()
+    verdict = "done"
+    try:
+        with Lockstep(load_model(), EmulatorSettings(stream=scenario.stream,
+                                                     seed=scenario.seed),
+                      recorder=recorder, clock=clock, firmware=scenario.firmware) as rig:
+            def empty_racks() -> None:  # the operator's hands, in the emulated cell
+                for rack in rig.layout.racks:
+                    rig.emulator.command(cmd="empty_rack", rack=rack.name)
+
+            cell = Cell(rig.loop, ledger, scenario.cell, on_racks_emptied=empty_racks)
+            operator = _Operator(scenario, rig, cell)
+            faults = list(scenario.faults)
+            done = 0
+            try:
+                cell.start()
+                while True:
+                    counts = cell.status().metrics.counts
+                    now_done = counts["placed"] + counts["scrapped"] + counts["failed"]
+                    if now_done > done and progress is not None:
+                        progress(f"{now_done}/{scenario.pieces} pieces at {clock.now():.1f} s")
+                    done = now_done
+                    if done >= scenario.pieces:
+                        break
+                    if clock.now() >= scenario.max_time:
+                        verdict = f"not done in {scenario.max_time:g} s: {done} pieces"
+                        break
+                    if cell.status().mode == Mode.STOPPED:
+                        verdict = f"the cell stopped: {cell.status().message}"
+                        break
+                    while faults and faults[0].at <= clock.now():
+                        rig.emulator.command(**faults.pop(0).command)
+                    operator.tend()
+                    clock.sleep(0.05)
+            except ArmtwinError as exc:
+                verdict = f"stopped: {exc}"
+            took = clock.now()
+            cell.close()
+        real = time.perf_counter() - started
+        report = _report(scenario, path, verdict, took, real, ledger, recorder,
+                         operator.answers)
+    finally:
+        recorder.close()
+        ledger.close()
+    (out / "report.json").write_text(json.dumps(report, indent=1) + "\n")
+    return report
+
+
+def _report(scenario: Scenario, path: Path, verdict: str, took: float, real: float,
+            ledger: Ledger, recorder: Recorder, answers: Counter[str]) -> dict[str, Any]:
+    pieces = ledger.history(limit=100_000)
+    cycles = sorted(p.cycle_time for p in pieces if p.cycle_time)
+    recorder.flush()
+    faults = Counter(f["code"] for f in recorder.latest("faults", 100_000)
+                     if f["action"] == "raised")
+    worst = max((max(m["plan"]["worst_error"])
+                 for m in recorder.latest("motions", 100_000)), default=None)
+    counts = ledger.counts()
+    done = sum(counts.get(k, 0) for k in ("placed", "scrapped", "failed"))
+
+    def quantile(q: float) -> float | None:
+        return cycles[min(len(cycles) - 1, int(q * len(cycles)))] if cycles else None
+
+    return {
+        "scenario": str(path), "verdict": verdict, "pieces_done": done,
+        "time_s": round(took, 6), "picks_per_minute": 60.0 * done / took if took else None,
+        "cycle_s": {"p50": statistics.median(cycles) if cycles else None,
+                    "p90": quantile(0.9), "max": cycles[-1] if cycles else None},
+        "counts": counts, "retries": sum(p.retries for p in pieces),
+        "rejected": sum(p.destination == "reject chute" for p in pieces),
+        "answers": dict(sorted(answers.items())), "faults": dict(sorted(faults.items())),
+        "worst_tracking_error_rad": worst,
+        "pieces": [dataclasses.asdict(p) for p in sorted(pieces, key=lambda p: p.record)],
+        "real_s": round(real, 3), "x_real_time": round(took / real, 2) if real else None}
+
