@@ -84,6 +84,10 @@ def test_the_maths_imports_only_numpy_ruckig_and_itself():
     ("twin.link", ("twin.sync", "twin.cell", "twin.emulator")),  # the wire is below them
     ("twin.sync", ("twin.cell", "twin.emulator")),  # the loop is below the cell
     ("twin.cell", ("twin.link", "twin.emulator")),  # the cell works in the twin's terms
+    # the command, the lockstep rig and the scenarios sit on top of it all, beside server/
+    *((layer, ("twin.cli", "twin.lockstep", "twin.scenario")) for layer in (
+        "twin.arm", "twin.link", "twin.emulator", "twin.sim", "twin.record", "twin.sync",
+        "twin.cell")),
 ])
 def test_a_layer_never_reaches_up(layer, never):
     assert violations(lambda name, imported: not (under(name, layer)
@@ -135,4 +139,4 @@ def test_the_twin_reads_the_time_only_through_its_clock():
     # the check sees what it is meant to: the clock's own reads, and a sleep in a test
     assert len(clock_reads(SOURCES["twin.clock"])) == 3  # monotonic, time, sleep
     assert clock_reads(Path(__file__).parent / "clocks.py") == []
-    assert any("time.sleep" in r for r in clock_reads(Path(__file__).parent / "test_cell.py"))
+    assert any("time.sleep" in r for r in clock_reads(Path(__file__).parent / "test_sync.py"))

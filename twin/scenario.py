@@ -29,7 +29,6 @@ import dataclasses
 import json
 import re
 import statistics
-import time
 import tomllib
 from collections import Counter
 from collections.abc import Callable
@@ -41,7 +40,7 @@ from .cell.ledger import Ledger
 from .cell.sequencer import Cell
 from .cell.settings import CellSettings
 from .cell.status import Mode
-from .clock import VirtualClock
+from .clock import REAL, VirtualClock
 from .description import load_model
 from .emulator.feeder import StreamSettings
 from .emulator.server import EmulatorSettings
@@ -241,7 +240,7 @@ def run(path: Path, out: Path, progress: Callable[[str], None] | None = None
     clock = VirtualClock()
     recorder = Recorder(out / "twin.db", clock=clock)
     ledger = Ledger(out / "cell.db", clock)
-    started = time.perf_counter()
+    started = REAL.now()
     verdict = "done"
     try:
         with Lockstep(load_model(), EmulatorSettings(stream=scenario.stream,
@@ -279,7 +278,7 @@ def run(path: Path, out: Path, progress: Callable[[str], None] | None = None
                 verdict = f"stopped: {exc}"
             took = clock.now()
             cell.close()
-        real = time.perf_counter() - started
+        real = REAL.now() - started
         report = _report(scenario, path, verdict, took, real, ledger, recorder,
                          operator.answers)
     finally:
