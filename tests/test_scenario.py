@@ -152,3 +152,35 @@ def test_a_bad_scenario_is_refused_before_anything_runs(tmp_path, text, says):
     status, _, log = armtwin_scenario(path, tmp_path / "out")
     assert status == 2 and says in log
     assert not (tmp_path / "out").exists()  # nothing ran, nothing was written
+
+
+def test_a_sweep_runs_every_combination_and_names_the_best(tmp_path):
+    path = scenario(tmp_path, "[run]\nseed = 3\npieces = 2\nmax_time = 300\n[line]\nholed = 0.0\n")
+    out = tmp_path / "sweep"
+    done = subprocess.run([sys.executable, "-m", "twin.cli", "scenario", "sweep", str(path),
+                           "--set", "cell.speed=0.5,0.96", "--set", "cell.blend=true",
+                           "--out", str(out)], capture_output=True, text=True, timeout=900,
+                          cwd=ROOT)
+    assert done.returncode == 0, done.stderr
+    summary = json.loads((out / "sweep.json").read_text())
+    runs = summary["runs"]
+    assert [r["settings"] for r in runs] == [{"cell.speed": 0.5, "cell.blend": True},
+                                             {"cell.speed": 0.96, "cell.blend": True}]
+    for row in runs:  # each row is its run's own report
+        report = json.loads((out / f"run-{row['run']}" / "report.json").read_text())
+        assert report["settings"] == row["settings"]
+        assert report["picks_per_minute"] == row["picks_per_minute"]
+        assert report["verdict"] == "done" and report["pieces_done"] == 2
+    slow, fast = runs
+    assert fast["picks_per_minute"] > 1.4 * slow["picks_per_minute"]  # nearly twice the speed
+    assert summary["best"] == 2 and "| 2 (best) | True | 0.96 | done |" in done.stdout
+
+
+def test_a_sweep_with_a_bad_value_is_refused_before_anything_runs(tmp_path):
+    path = scenario(tmp_path, "[run]\npieces = 2\n")
+    out = tmp_path / "sweep"
+    done = subprocess.run([sys.executable, "-m", "twin.cli", "scenario", "sweep", str(path),
+                           "--set", "cell.speed=0.5,2.0", "--out", str(out)],
+                          capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert done.returncode == 2 and "--set cell.speed:" in done.stderr
+    assert not out.exists()

@@ -138,6 +138,16 @@ def _scenario(args: argparse.Namespace) -> int:
     it ran to its end, 1 if not (the verdict says why)."""
     from .scenario import run
 
+    if args.action == "sweep":
+        from .sweep import parse_set, sweep
+
+        sets = dict(parse_set(text) for text in args.sets)
+        out = args.out or args.file.with_name(args.file.stem + "-sweep")
+        summary = sweep(args.file, out, sets, args.workers,
+                        lambda line: print(line, file=sys.stderr, flush=True))
+        print((out / "sweep.md").read_text(), end="")
+        print(f"best: run {summary['best']} ({summary['objective']}); in {out}")
+        return 0 if summary["best"] is not None else 1
     out = args.out or args.file.with_name(args.file.stem + "-report")
     report = run(args.file, out, lambda line: print(line, file=sys.stderr, flush=True))
     print(json.dumps({k: report[k] for k in ("verdict", "pieces_done", "time_s",
@@ -242,6 +252,15 @@ def _parser(more: Mapping[str, str]) -> argparse.ArgumentParser:
     once.add_argument("file", type=Path)
     once.add_argument("--out", type=Path, help="the report's folder (default: FILE without "
                       ".toml, + -report, beside it)")
+    many = actions.add_parser("sweep", help="run a scenario for every combination of some "
+                              "settings' values, in parallel; compare them (twin/sweep.py)")
+    many.add_argument("file", type=Path)
+    many.add_argument("--set", dest="sets", action="append", required=True,
+                      metavar="TABLE.KEY=V1,V2", help="a setting's values (repeatable): "
+                      "cell.speed=0.6,0.8,1.0")
+    many.add_argument("--workers", type=int, default=2, help="runs at once (default 2)")
+    many.add_argument("--out", type=Path, help="the sweep's folder (default: FILE without "
+                      ".toml, + -sweep, beside it)")
     emulate = sub.add_parser("emulate", help="run the emulated controller and cell on a pty")
     emulate.add_argument("--link", type=Path, help="keep a symlink to the pty here (stable "
                          "across vanish/return, like /dev/serial/by-id)")

@@ -81,16 +81,24 @@ class Scenario:
     faults: tuple[Fault, ...] = ()
 
 
-def load(path: Path) -> Scenario:
-    """The scenario in `path`; InvalidInput naming the key (and its line) for an unknown key,
-    a bad value or an impossible combination, before anything runs."""
+def load(path: Path, overrides: dict[str, Any] | None = None) -> Scenario:
+    """The scenario in `path`, with `overrides` ("table.key": value, a sweep's) in place of
+    the file's values; InvalidInput naming the key (and its line, or the override) for an
+    unknown key, a bad value or an impossible combination, before anything runs."""
     text = Path(path).read_text()
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise InvalidInput(f"{path}: not TOML: {exc}") from None
+    for name, value in (overrides or {}).items():
+        table, _, key = name.partition(".")
+        if not key or table == "fault" or not isinstance(data.get(table, {}), dict):
+            raise InvalidInput(f"--set {name}: give a table's key, as cell.speed")
+        data.setdefault(table, {})[key] = value
 
     def bad(table: str, key: str, why: str) -> InvalidInput:
+        if f"{table}.{key}" in (overrides or {}):
+            return InvalidInput(f"{path}: --set {table}.{key}: {why}")
         return InvalidInput(f"{path}:{_line(text, table, key)}: [{table}] {key}: {why}")
 
     def typed(table: str, key: str, value: Any, kind: type) -> Any:
@@ -228,11 +236,11 @@ class _Operator:
         self._seen = None
 
 
-def run(path: Path, out: Path, progress: Callable[[str], None] | None = None
-        ) -> dict[str, Any]:
-    """Run the scenario in `path`, writing its record and report.json into `out`; the
-    report. `progress` gets a line as each piece is done."""
-    scenario = load(path)
+def run(path: Path, out: Path, progress: Callable[[str], None] | None = None,
+        overrides: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Run the scenario in `path` (with `overrides`, as `load`), writing its record and
+    report.json into `out`; the report. `progress` gets a line as each piece is done."""
+    scenario = load(path, overrides)
     out.mkdir(parents=True, exist_ok=True)
     for name in ("twin.db", "cell.db", "report.json"):
         for stale in out.glob(name + "*"):
@@ -280,7 +288,7 @@ def run(path: Path, out: Path, progress: Callable[[str], None] | None = None
             cell.close()
         real = REAL.now() - started
         report = _report(scenario, path, verdict, took, real, ledger, recorder,
-                         operator.answers)
+                         operator.answers, overrides)
     finally:
         recorder.close()
         ledger.close()
@@ -289,7 +297,8 @@ def run(path: Path, out: Path, progress: Callable[[str], None] | None = None
 
 
 def _report(scenario: Scenario, path: Path, verdict: str, took: float, real: float,
-            ledger: Ledger, recorder: Recorder, answers: Counter[str]) -> dict[str, Any]:
+            ledger: Ledger, recorder: Recorder, answers: Counter[str],
+            overrides: dict[str, Any] | None) -> dict[str, Any]:
     pieces = ledger.history(limit=100_000)
     cycles = sorted(p.cycle_time for p in pieces if p.cycle_time)
     recorder.flush()
@@ -304,7 +313,8 @@ def _report(scenario: Scenario, path: Path, verdict: str, took: float, real: flo
         return cycles[min(len(cycles) - 1, int(q * len(cycles)))] if cycles else None
 
     return {
-        "scenario": str(path), "verdict": verdict, "pieces_done": done,
+        "scenario": str(path), "settings": dict(sorted((overrides or {}).items())),
+        "verdict": verdict, "pieces_done": done,
         "time_s": round(took, 6), "picks_per_minute": 60.0 * done / took if took else None,
         "cycle_s": {"p50": statistics.median(cycles) if cycles else None,
                     "p90": quantile(0.9), "max": cycles[-1] if cycles else None},
