@@ -16,7 +16,9 @@ not all at once when the pty is read: the firmware sees the host's heartbeats as
 sent them, so its watchdog trips on a host that went quiet, never on an emulator that was
 held up. Held up past a second, the chip does not run the time given up: its clock loses
 it, as a slower chip's would, and the frames that waited reach it at once. How far behind
-the emulator fell is the truth's `max_behind_us`, the time given up `lost_us`.
+the emulator fell is the truth's `max_behind_us`, the time given up `lost_us`. On a virtual
+clock (twin/lockstep.py) none of this arises: the chip's time is the clock's, and the host
+waits for it.
 
 The steppers know where the joints are only from where they started: the firmware assumes
 the arm powers up parked in the "home" pose (firmware/core/controller.h kParkPose), which is

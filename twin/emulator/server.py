@@ -10,6 +10,9 @@ smallest offset seen between that stamp and its arrival), so the arm moves as if
 happened and only the feedback is late. Held up for more than a second, it gives that time
 up.
 
+On a virtual clock (twin/lockstep.py, with an in-process wire for the pty) the same loop
+runs one period per turn and is never late.
+
 The host opens the pty's slave path (or the stable symlink given with --link, like
 /dev/serial/by-id/...) exactly as it opens /dev/ttyACM0. Faults are injected by flags at
 start and at run time through a control socket (JSON lines on a UNIX socket): drop or
