@@ -53,9 +53,9 @@ from .sync.lifecycle import Lifecycle
 DEFAULT_ANSWERS = {"PICK_FAILED": "scrap", "RACK_FULL": "emptied", "PART_DROPPED": "retry",
                    "MOTION_FAILED": "retry", "PART_MISSING": "continue",
                    "PIECE_UNACCOUNTED": "continue", "PIECE_REPEATED": "scrap"}
-RUN_KEYS = {"seed": int, "controller": str, "firmware": str, "pieces": int,
+RUN_KEYS: dict[str, type] = {"seed": int, "controller": str, "firmware": str, "pieces": int,
             "max_time": float}
-LINE_KEYS = {"scrap": float, "unknown": float, "holed": float}
+LINE_KEYS: dict[str, type] = {"scrap": float, "unknown": float, "holed": float}
 
 
 @dataclass(frozen=True)
@@ -113,11 +113,16 @@ def load(path: Path, overrides: dict[str, Any] | None = None) -> Scenario:
         key = sorted(unknown)[0]
         raise InvalidInput(f"{path}:{_line(text, key, '')}: unknown table [{key}]; the tables "
                            "are run, line, cell, operator and [[fault]]")
-    run = {}
-    for key, value in data.get("run", {}).items():
-        if key not in RUN_KEYS:
-            raise bad("run", key, f"unknown key; [run] takes {', '.join(RUN_KEYS)}")
-        run[key] = typed("run", key, value, RUN_KEYS[key])
+    def known(name: str, keys: dict[str, type]) -> dict[str, Any]:
+        """A table of known keys, each of its type."""
+        values = {}
+        for key, value in data.get(name, {}).items():
+            if key not in keys:
+                raise bad(name, key, f"unknown key; [{name}] takes {', '.join(keys)}")
+            values[key] = typed(name, key, value, keys[key])
+        return values
+
+    run = known("run", RUN_KEYS)
     controller = run.get("controller", "model")
     if controller not in ("model", "firmware"):
         raise bad("run", "controller", f"\"model\" or \"firmware\", got {controller!r}")
@@ -132,11 +137,7 @@ def load(path: Path, overrides: dict[str, Any] | None = None) -> Scenario:
     if pieces < 1 or not 0 < max_time <= 7 * 24 * 3600:
         raise bad("run", "pieces" if pieces < 1 else "max_time",
                   "pieces >= 1 and 0 < max_time <= a week")
-    line = {k: typed("line", k, v, LINE_KEYS.get(k, float)) for k, v in
-            data.get("line", {}).items()}
-    for key in line:
-        if key not in LINE_KEYS:
-            raise bad("line", key, f"unknown key; [line] takes {', '.join(LINE_KEYS)}")
+    line = known("line", LINE_KEYS)
     try:
         stream = StreamSettings(count=pieces, seed=run.get("seed", 0), **line)
     except ValueError as exc:
