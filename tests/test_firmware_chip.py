@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import itertools
 import random
+import subprocess
 import time
 
 import numpy as np
@@ -117,13 +118,21 @@ def test_every_message_is_answered_with_its_result(link, chip):
     assert stats.crc_errors == stats.malformed == stats.protocol_errors == 0
 
 
+def counted(link: SerialLink):
+    """The link's counters and its newest STATE, read together (no frame between them)."""
+    while True:
+        stats, state = link.stats(), link.latest()[0]
+        if link.stats().frames_rx == stats.frames_rx:
+            return stats, state
+
+
 def test_state_comes_at_the_configured_rate_without_gaps(link):
     for rate_hz, seconds in ((250, 10.0), (500, 3.0)):
         assert answer(link, configure(feedback_hz=rate_hz)) == AckResult.OK
         time.sleep(0.1)  # the new rate is under way
-        before, first = link.stats(), link.latest()[0]
+        before, first = counted(link)
         time.sleep(seconds)
-        after, last = link.stats(), link.latest()[0]
+        after, last = counted(link)
         frames = after.frames_rx - before.frames_rx  # nothing else was sent: STATE only
         span_us = (last.device_time_us - first.device_time_us) % (1 << 32)
         assert after.dropped == before.dropped and after.replayed == before.replayed
@@ -298,3 +307,115 @@ def test_a_flood_at_the_line_rate_loses_frames_but_not_the_estop(chip):
     times = [s.device_time_us for s in states]
     assert all(b > a for a, b in itertools.pairwise(times))  # no reset
     assert states[-1].state == ControllerState.ESTOP and states[-1].fault == FaultCode.NONE
+
+
+def entry_points(elf, *names: str) -> list[tuple[int, int]]:
+    """Each function's first instruction as the code range [its address, +1) in flash
+    (avr-nm's addresses): the program counter reaches it only by a call."""
+    out = subprocess.run(["avr-nm", "-C", "-S", "--defined-only", str(elf)],
+                         capture_output=True, text=True, check=True).stdout
+    table = {}
+    for line in out.splitlines():
+        fields = line.split(maxsplit=3)
+        if len(fields) == 4:
+            table[fields[3]] = (int(fields[0], 16), int(fields[0], 16) + 1)
+    return [table[name] for name in names]
+
+
+def test_an_estop_wins_every_race_with_the_enable_path(elf):
+    """The receive interrupt's e-stop halts the steppers and cuts the drives' power at once;
+    the main loop's control period then releases a halt (after a reset), hands the step
+    generator its goals and powers the drives. An e-stop is fired so that its receive
+    interrupt comes at every cycle of that path, in a period of ENABLED and in the first
+    period after a RESET: never is a driver powered again after its halt, nor a step made
+    beyond the one in flight. (Before: a halt between stepper_enable's check of the halt
+    and its pin writes, or between the loop's check of a pending e-stop and its release of
+    the last one, was undone: the drives were powered until the loop's next pass.)"""
+    tick, goal, enable, halt, received = entry_points(
+        elf, "armtwin::Controller::tick(unsigned long, long const*, unsigned char, long*)",
+        "board::stepper_goal(long const*, unsigned long)", "board::stepper_enable(bool)",
+        "board::stepper_halt()", "__vector_25")  # USART0_RX_vect
+    numbers = itertools.count(1)
+    never = 1e12  # run_to_code's bound, us: the code is always reached within a period
+
+    def frame(message) -> bytes:
+        kind, payload = encode(message)
+        return encode_frame(kind, next(numbers) % 65536, payload)
+
+    board = Chip(elf)
+    board.set_inputs(0)
+    board.set_sensors(0.0, 0.0)
+    board.run_to(200_000)  # IDLE
+    estop = frame(EStop())
+
+    def send_after_a_tick(message) -> None:
+        """`message` just after a control period began: the next period is the first to
+        see it."""
+        board.run_to_code(*tick, never)
+        board.write(frame(message))
+
+    def holding() -> None:
+        """ENABLE, past the period that aligns the step generators: the arm held (each
+        period then takes the same cycles, so an offset from the tick's entry is the same
+        point of the path in every trial)."""
+        send_after_a_tick(Enable(True))
+        board.run_to_code(*tick, never)
+        board.run_to_code(*enable, never)
+
+    def window() -> tuple[int, int]:
+        """A dry run of the next period's path, with a trial's early bytes (their receive
+        interrupts take their cycles): stepper_goal's entry and stepper_enable's end, cycles
+        after the tick's entry."""
+        t0 = board.run_to_code(*tick, never)
+        board.write(estop[:-1])
+        g = board.run_to_code(*goal, never)
+        e = board.run_to_code(*enable, never)
+        board.run_to(board.now_us + 100)
+        board.write(b"\x01")  # the unfinished frame is garbage now, never an e-stop
+        exits = [cycle for cycle, _, _ in board.power_log() if cycle > e]
+        return g - t0, (exits[-1] if exits else e + 60) - t0  # (its ~40 cycles, 60)
+
+    def trial(offset: int, interrupt_after: int) -> None:
+        """An e-stop whose closing byte's receive interrupt comes `offset` cycles after the
+        next tick's entry (it halts the steppers some 600 cycles on)."""
+        t0 = board.run_to_code(*tick, never)
+        board.write(estop[:-1])  # all but its closing delimiter, early
+        at = t0 + offset - interrupt_after
+        board.run_to_cycle(at)
+        board.write(estop[-1:])
+        halted = board.run_to_code(*halt, never)
+        board.run_to_cycle(at + 20_000)
+        again = [change for change in board.power_log() if change[0] > halted and change[2]]
+        assert not again, (offset, halted - t0, again)
+        assert not board.outputs()[0], offset
+        stepped = board.probes().last_step_cycle - halted
+        assert stepped < 1_100, (offset, stepped)  # but the step interrupt in flight
+
+    try:
+        # the closing delimiter's way to its receive interrupt (its 10 bits: 160 cycles)
+        holding()
+        t0 = board.run_to_code(*tick, never)
+        board.write(estop[:-1])
+        board.run_to_cycle(t0 + 3_000)
+        board.write(estop[-1:])
+        came = board.cycle
+        interrupt_after = board.run_to_code(*received, never) - came
+        assert 0 < interrupt_after < 400, interrupt_after
+        send_after_a_tick(Reset())
+        holding()
+        start_a, end_a = window()  # a period of ENABLED: the goals, the power
+        board.write(estop)
+        board.run_to(board.now_us + 2_000)
+        send_after_a_tick(Reset())
+        start_b, end_b = window()  # the first period after a reset: the release too
+        # from before the goal (the release, after a reset) to past the power's pin writes
+        rounds = max(end_a - start_a, end_b - start_b) + 250
+        assert 0 < rounds < 5_000, (start_a, end_a, start_b, end_b)
+        for k in range(rounds):
+            holding()
+            trial(start_a - 150 + k, interrupt_after)
+            send_after_a_tick(Reset())
+            trial(start_b - 150 + k, interrupt_after)
+            send_after_a_tick(Reset())
+    finally:
+        board.close()

@@ -123,14 +123,18 @@ void receive(uint32_t now_us) {
 void control(uint32_t now_us) {
     PROBE_CONTROL_PORT |= _BV(PROBE_CONTROL_BIT);
     int32_t counts[kJoints], goal[kJoints];
+    // a switch the step interrupt stopped on is an input even if it has closed again since;
+    // read before the counts, so they are where the joints stopped
+    uint8_t limits = board::stepper_limits();
     board::stepper_position(counts);
-    controller->tick(now_us, counts, board::inputs(), goal);
+    controller->tick(now_us, counts, board::inputs() | limits, goal);
+    if (limits) board::stepper_clear_limits(limits);  // taken: the controller holds there
     if (controller->state == ESTOPPED || controller->state == BOOT) {
         board::stepper_halt();
     } else {
         // out of ESTOP (reset) or never in it; an e-stop the receive interrupt caught but
         // the loop has not decoded yet keeps the steppers halted
-        if (board::stepper_halted() && !board::uart_estop_pending()) board::stepper_release();
+        if (board::stepper_halted()) board::stepper_release(board::uart_estop_pending);
         board::stepper_goal(goal, kControlUs);
     }
     drive_outputs();

@@ -18,6 +18,8 @@ volatile int32_t goal_[4];
 volatile uint16_t rate_[4];     // steps per interrupt, 0.16 fixed point
 uint16_t phase_[4];             // the interrupt's own
 volatile bool halted_ = false;  // an e-stop latched until the controller leaves ESTOP
+volatile uint8_t limits_ = 0;   // the switches that stopped the steps (protocol bits)
+uint8_t switches_ = 0;          // the switch pins at the last interrupt (the interrupt's own)
 // (rate_ and the goals change only under ATOMIC_BLOCK: the interrupt may read them plainly)
 
 inline void set(volatile uint8_t& port, uint8_t bit, bool high) {
@@ -45,15 +47,20 @@ void stepper_begin(const int32_t start[4]) {
 }
 
 void stepper_enable(bool on) {
-    on = on && !halted_;
-    set(J1_EN_PORT, J1_EN_BIT, !on);
-    set(J2_EN_PORT, J2_EN_BIT, !on);
-    set(J3_EN_PORT, J3_EN_BIT, !on);
-    set(J4_EN_PORT, J4_EN_BIT, !on);
+    // atomic: an e-stop's halt in the receive interrupt between the check and the writes
+    // would otherwise be undone until the loop's next pass (and PORTK's write is a
+    // read-modify-write of three instructions)
+    ATOMIC_BLOCK(ATOMIC_RESTORESTATE) {
+        on = on && !halted_;
+        set(J1_EN_PORT, J1_EN_BIT, !on);
+        set(J2_EN_PORT, J2_EN_BIT, !on);
+        set(J3_EN_PORT, J3_EN_BIT, !on);
+        set(J4_EN_PORT, J4_EN_BIT, !on);
+    }
 }
 
 void stepper_goal(const int32_t goal[4], uint32_t period_us) {
-    if (halted_) return;
+    if (halted_ || limits_) return;  // (checked again where the goals are written)
     // interrupts in the period; the rate covers the distance in them (or saturates at one
     // step per interrupt, and the goal is reached in later periods)
     uint32_t ticks = period_us * (kStepHz / 1000) / 1000;
@@ -68,6 +75,7 @@ void stepper_goal(const int32_t goal[4], uint32_t period_us) {
         rate[j] = distance >= ticks ? 0xFFFF : static_cast<uint16_t>(distance * per_count);
     }
     ATOMIC_BLOCK(ATOMIC_RESTORESTATE) {
+        if (halted_ || limits_) return;  // an e-stop or a switch came while this was worked out
         for (uint8_t j = 0; j < 4; ++j) {
             goal_[j] = goal[j];
             rate_[j] = rate[j];
@@ -86,9 +94,19 @@ void stepper_halt() {
     }
 }
 
-void stepper_release() { halted_ = false; }
+void stepper_release(bool (*still_stopped)()) {
+    ATOMIC_BLOCK(ATOMIC_RESTORESTATE) {
+        if (!still_stopped()) halted_ = false;
+    }
+}
 
 bool stepper_halted() { return halted_; }
+
+uint8_t stepper_limits() { return limits_; }
+
+void stepper_clear_limits(uint8_t taken) {
+    ATOMIC_BLOCK(ATOMIC_RESTORESTATE) { limits_ &= static_cast<uint8_t>(~taken); }
+}
 
 void stepper_position(int32_t out[4]) {
     ATOMIC_BLOCK(ATOMIC_RESTORESTATE) {
@@ -119,9 +137,26 @@ void stepper_position(int32_t out[4]) {
         }                                                                             \
     } while (0)
 
+// The four limit switches' pins in one byte (they share no bit): j1 PE5, j2 PJ1, j3 PD3,
+// j4 PE4, high when a switch is open (tripped, or a broken wire).
+#define SWITCH_PINS() static_cast<uint8_t>((PINE & 0x30) | (PINJ & 0x02) | (PIND & 0x08))
+
 ISR(TIMER1_COMPA_vect) {
     using namespace board;
     PROBE_ISR_PORT |= _BV(PROBE_ISR_BIT);
+    uint8_t pins = SWITCH_PINS();
+    uint8_t tripped = static_cast<uint8_t>(pins & ~switches_);
+    switches_ = pins;
+    if (tripped) {  // a hard limit, as GRBL's: no joint steps again until the controller
+        for (uint8_t j = 0; j < 4; ++j) {  // has taken it (the drivers keep holding)
+            goal_[j] = position_[j];
+            rate_[j] = 0;
+        }
+        limits_ |= static_cast<uint8_t>(((tripped & 0x20) ? 0x04 : 0) |
+                                        ((tripped & 0x02) ? 0x08 : 0) |
+                                        ((tripped & 0x08) ? 0x10 : 0) |
+                                        ((tripped & 0x10) ? 0x20 : 0));
+    }
     uint8_t f = 0, l = 0, a = 0;  // the step pins to pulse, by port
     STEP_JOINT(0, f, J1_STEP_BIT, J1_DIR_PORT, J1_DIR_BIT);
     STEP_JOINT(1, f, J2_STEP_BIT, J2_DIR_PORT, J2_DIR_BIT);

@@ -17,8 +17,17 @@ void stepper_goal(const int32_t goal[4], uint32_t period_us);
 // Stop stepping at once and cut the drivers' power (e-stop; safe in an interrupt): the goals
 // become where each joint is, and goals and enabling are ignored until stepper_release().
 void stepper_halt();
-void stepper_release();
+// End a halt unless `still_stopped()` (asked with interrupts off, so an e-stop that arrives
+// meanwhile is never released).
+void stepper_release(bool (*still_stopped)());
 bool stepper_halted();
+// The limit switches the step interrupt stopped on (the protocol's LIMIT bits; 0: none).
+// Each interrupt reads the four switch pins before it steps: a switch that trips (opens)
+// stops every joint's step generation there and then, the drivers still powered (holding),
+// and goals are ignored until those bits are cleared (the controller has taken them). A
+// switch that stays tripped does not stop again: the joint can be driven off it.
+uint8_t stepper_limits();
+void stepper_clear_limits(uint8_t taken);
 // Where the step generators are, counts (what the drivers were told).
 void stepper_position(int32_t out[4]);
 // Drivers powered (holding torque) or free.

@@ -36,6 +36,12 @@ void Controller::derive() {
         upper_[j] = settings.upper[j] * kCountsPerRad;
         max_rate_[j] = settings.max_velocity[j] * kCountsPerRad;
         max_slew_[j] = settings.max_acceleration[j] * kCountsPerRad;
+        low_steps_[j] = ceilf(lower_[j]);
+        high_steps_[j] = floorf(upper_[j]);
+        low_key_[j] = order(low_steps_[j]);
+        high_key_[j] = order(high_steps_[j]);
+        middle_[j] = 0.5f * (lower_[j] + upper_[j]);
+        twice_slew_[j] = 2.0f * max_slew_[j];
     }
 }
 
@@ -54,6 +60,17 @@ void Controller::fail(FaultCode why) {
         fault = why;
     }
     has_target_ = false;
+}
+
+// A limit switch tripped: stop category 0 for the step generators (they stop where the
+// joints are, as the step interrupt already did on the board), the drives still holding;
+// latched as FAULT LIMIT_SWITCH until RESET.
+void Controller::hard_limit(const int32_t counts[kJoints]) {
+    fail(LIMIT_SWITCH);
+    for (int j = 0; j < kJoints; ++j) {
+        rate_[j] = 0.0f;
+        steps_[j] = static_cast<float>(counts[j]);
+    }
 }
 
 AckResult Controller::handle(const Message& m, uint16_t seq, uint32_t now_us) {
@@ -154,7 +171,15 @@ void Controller::tick(uint32_t now_us, const int32_t counts[kJoints], uint8_t in
     button_ = (inputs & ESTOP_PRESSED) != 0;
     if (state == BOOT && now_us - boot_us_ >= kBootUs) state = IDLE;
     if (button_ && state != ESTOPPED) estop(ESTOP_BUTTON);
-    if ((inputs & LIMITS) && state == ENABLED) fail(LIMIT_SWITCH);
+    // a switch that opens stops the steps at once (not a controlled stop: 2 rad/s took
+    // 0.44 rad to decelerate past the switch); one that stays open does not stop again, so
+    // the joint can be driven off it (never further: below). One open at power-up trips as
+    // the controller leaves BOOT.
+    uint8_t limits = inputs & LIMITS;
+    if (state != BOOT) {
+        if ((limits & ~switches_) && state != ESTOPPED) hard_limit(counts);
+        switches_ = limits;
+    }
     if (state == ENABLED && now_us - last_heard_us_ > settings.watchdog_ms * 1000UL) {
         fail(COMMS_TIMEOUT);
     }
@@ -194,10 +219,35 @@ void Controller::tick(uint32_t now_us, const int32_t counts[kJoints], uint8_t in
                 rate_[j] = 0.0f;
             } else {
                 wanted = clamp(wanted, -max_rate_[j], max_rate_[j]);
+                // brake for the soft limits: once stopping at the acceleration limit from
+                // a period ahead would take the joint to one, nothing more towards it (a
+                // stale or overshooting command stops at the limit, not into it)
+                float r = rate_[j];
+                int32_t moving = order(r);
+                if (moving != 0 && (moving > 0) == (order(wanted) > 0)) {
+                    float ahead = steps_[j] + r * dt;
+                    float room = moving > 0 ? high_steps_[j] - ahead : ahead - low_steps_[j];
+                    if (order(r * r) >= order(twice_slew_[j] * room)) wanted = 0.0f;
+                }
                 float step = max_slew_[j] * dt;
                 rate_[j] += clamp(wanted - rate_[j], -step, step);
             }
-            steps_[j] += rate_[j] * dt;
+            if (limits & (0x04 << j)) {  // on its switch: only away from that end
+                bool high_end = order(steps_[j]) > order(middle_[j]);
+                if (high_end ? order(rate_[j]) > 0 : order(rate_[j]) < 0) rate_[j] = 0.0f;
+            }
+            float next = steps_[j] + rate_[j] * dt;
+            // the soft limits: never a step outward past them (0 counts of overtravel, a
+            // stale or overshooting command included); a joint beyond one may only come back
+            int32_t key = order(next);
+            if (key > high_key_[j] && order(rate_[j]) > 0) {
+                next = order(steps_[j]) > high_key_[j] ? steps_[j] : high_steps_[j];
+                rate_[j] = 0.0f;
+            } else if (key < low_key_[j] && order(rate_[j]) < 0) {
+                next = order(steps_[j]) < low_key_[j] ? steps_[j] : low_steps_[j];
+                rate_[j] = 0.0f;
+            }
+            steps_[j] = next;
         }
     }
     for (int j = 0; j < kJoints; ++j) steps[j] = static_cast<int32_t>(lrintf(steps_[j]));

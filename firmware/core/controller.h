@@ -64,9 +64,15 @@ public:
 private:
     void estop(FaultCode why);
     void fail(FaultCode why);
+    void hard_limit(const int32_t counts[kJoints]);
     void derive();  // the settings in counts (the control period works in counts: an AVR
                     // multiplies floats in software, ~150 cycles each)
     float lower_[kJoints], upper_[kJoints], max_rate_[kJoints], max_slew_[kJoints];
+    // the soft limits as whole counts inside them (the step generators never step past),
+    // their order() keys, and the middle of each joint's travel (which end a switch is at)
+    float low_steps_[kJoints], high_steps_[kJoints], middle_[kJoints], twice_slew_[kJoints];
+    int32_t low_key_[kJoints], high_key_[kJoints];
+    uint8_t switches_ = 0;  // the limit switches open at the last tick (protocol bits)
     float rate_[kJoints] = {};  // commanded velocities, counts/s
     uint8_t uses_ki_ = 0, uses_kd_ = 0;  // the joints with an integral, a derivative term
     uint32_t boot_us_, last_heard_us_, target_us_ = 0, last_tick_us_ = 0;

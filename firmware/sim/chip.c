@@ -20,6 +20,7 @@
 
 #define QUEUE 65536 /* bytes each way */
 #define LOOP_BINS 4096 /* main loop periods, one bin per microsecond (16 cycles) */
+#define POWER_LOG 64   /* the enable pins' last changes kept */
 
 typedef struct { uint8_t data[QUEUE]; uint32_t head, tail; } queue_t;
 
@@ -37,10 +38,18 @@ typedef struct chip {
     uint8_t dir[4], enable_low[4], outputs[4]; /* outputs: pump, valve, belt, flush */
     queue_t rx, tx;                            /* rx: host -> chip, tx: chip -> host */
     int xon;
-    int32_t input_bits; /* the switch levels last driven (-1: none yet) */
+    int32_t input_bits; /* the input bits last given (-1: none yet) */
+    /* the limit switches: each trips where its joint passes a limit, at the step pulse that
+     * carries it there (lo/hi in the step counts, set each period from where the plant's
+     * joint is against its steps); forced: held open by the caller (a broken wire, say) */
+    double switch_lo[4], switch_hi[4];
+    uint8_t tripped, forced, limits_driven;
     uint8_t external_mask[12], external_value[12]; /* by port, A..L: the switches' pins */
     avr_irq_t *uart_in;
     uint64_t last_step; /* the cycle of the last step pulse on any driver */
+    /* the drivers' enable pins' changes, newest last: cycle << 4 | driver << 1 | powered */
+    uint64_t power_log[POWER_LOG];
+    uint32_t power_logged;
     uint16_t lowest_sp; /* the stack pointer's lowest value seen: the stack's high-water */
     avr_uart_t *uart0;  /* simavr's UART0, whose byte time line_time() keeps to the registers */
     busy_t isr, uart, control, work; /* the step interrupt (PB7), the UART's (PB1), the
@@ -79,6 +88,25 @@ static void on_uart_out(avr_irq_t *irq, uint32_t value, void *param) {
     if (queue_size(&c->tx) < QUEUE) c->tx.data[c->tx.head++ % QUEUE] = (uint8_t)value;
 }
 
+static void set_pin(chip_t *c, char port, int bit, int level);
+
+/* the limit switches' pins, j1..j4: D3 (PE5), D14 (PJ1), D18 (PD3), D2 (PE4) */
+static const char limit_port[4] = {'E', 'J', 'D', 'E'};
+static const int limit_bit[4] = {5, 1, 3, 4};
+
+/* Drive the limit switch pins that changed (all of them when `all`): open reads high. */
+static void drive_limits(chip_t *c, int all) {
+    uint8_t level = c->tripped | c->forced;
+    for (int j = 0; j < 4; j++)
+        if (all || ((level ^ c->limits_driven) >> j & 1))
+            set_pin(c, limit_port[j], limit_bit[j], level >> j & 1);
+    c->limits_driven = level;
+}
+
+static uint8_t trips(const chip_t *c, int j) {
+    return (c->counts[j] < c->switch_lo[j] || c->counts[j] > c->switch_hi[j]) ? 1u << j : 0;
+}
+
 /* pin refs: 0..3 step, 4..7 dir, 8..11 enable, 12..15 outputs */
 static void on_pin(avr_irq_t *irq, uint32_t value, void *param) {
     struct pinref *r = param;
@@ -88,11 +116,20 @@ static void on_pin(avr_irq_t *irq, uint32_t value, void *param) {
         if (value) {
             c->counts[i] += c->dir[i] ? 1 : -1;
             c->last_step = c->avr->cycle;
+            uint8_t tripped = (uint8_t)((c->tripped & ~(1u << i)) | trips(c, i));
+            if (tripped != c->tripped) { /* the switch opens (or closes) at this pulse */
+                c->tripped = tripped;
+                drive_limits(c, 0);
+            }
         }
     } else if (i < 8) {
         c->dir[i - 4] = value != 0;
     } else if (i < 12) {
-        c->enable_low[i - 8] = value == 0;
+        uint8_t low = value == 0;
+        if (low != c->enable_low[i - 8])
+            c->power_log[c->power_logged++ % POWER_LOG] =
+                c->avr->cycle << 4 | (uint64_t)(i - 8) << 1 | low;
+        c->enable_low[i - 8] = low;
     } else {
         c->outputs[i - 12] = value != 0;
     }
@@ -160,6 +197,10 @@ chip_t *chip_open(const char *elf, uint32_t hz) {
     c->avr = avr;
     c->input_bits = -1;
     c->lowest_sp = 0xFFFF;
+    for (int j = 0; j < 4; j++) { /* no switch anywhere until the caller places them */
+        c->switch_lo[j] = -1e300;
+        c->switch_hi[j] = 1e300;
+    }
     avr_init(avr);
     avr->sleep = keep_time; /* a sleeping chip skips to its next event; the caller paces */
     avr->frequency = hz;
@@ -249,6 +290,39 @@ int chip_run_until(chip_t *c, uint64_t cycle) {
     return state;
 }
 
+/* Run until the program counter (a byte address, as avr-nm gives) enters [lo, hi) from
+ * outside it, at most to `limit`: the cycle it got there, or 0 if it did not. */
+uint64_t chip_run_to_pc(chip_t *c, uint32_t lo, uint32_t hi, uint64_t limit) {
+    avr_t *avr = c->avr;
+    int inside = avr->pc >= lo && avr->pc < hi;
+    while (avr->cycle < limit) {
+        int state = avr_run(avr);
+        if (state == cpu_Done || state == cpu_Crashed) break;
+        int now_inside = avr->pc >= lo && avr->pc < hi;
+        if (now_inside && !inside) return avr->cycle;
+        inside = now_inside;
+    }
+    line_time(c);
+    return 0;
+}
+
+/* The return address on top of the stack, as a byte address: right at an interrupt's
+ * vector, where the interrupted code resumes (the ATmega2560 pushes 3 bytes, high first). */
+uint32_t chip_return_address(chip_t *c) {
+    const uint8_t *d = c->avr->data;
+    uint16_t sp = (uint16_t)(d[R_SPL] | (d[R_SPH] << 8));
+    return ((uint32_t)d[sp + 1] << 16 | (uint32_t)d[sp + 2] << 8 | d[sp + 3]) * 2;
+}
+
+/* The drivers' enable pins' last changes (at most POWER_LOG, oldest first), each as
+ * cycle << 4 | driver << 1 | powered (the pin low); how many. */
+uint32_t chip_power_log(chip_t *c, uint64_t *out, uint32_t n) {
+    uint32_t kept = c->power_logged < POWER_LOG ? c->power_logged : POWER_LOG;
+    if (n > kept) n = kept;
+    for (uint32_t k = 0; k < n; k++) out[k] = c->power_log[(c->power_logged - n + k) % POWER_LOG];
+    return n;
+}
+
 uint64_t chip_cycle(chip_t *c) { return c->avr->cycle; }
 
 void chip_counts(chip_t *c, int32_t out[4]) { memcpy(out, c->counts, sizeof c->counts); }
@@ -267,18 +341,31 @@ void chip_set_analog(chip_t *c, uint32_t vacuum_mv, uint32_t force_mv) {
 }
 
 /* The protocol's input bits: 0x01 light barrier (D43), 0x02 e-stop (D41), 0x04.. limits
- * j1..j4 (D3, D14, D18, D2); a set bit drives the pin high (tripped). */
+ * j1..j4 (D3, D14, D18, D2) held open whatever the joints do; a set bit drives the pin high
+ * (open). The switches the joints trip are chip_set_switches'. */
 void chip_set_inputs(chip_t *c, uint32_t bits) {
     /* only on a change: simavr schedules work per raise on an external interrupt pin
      * (INT4, INT5, INT3 here), and raising the same level every period slows it 5x */
     if ((int32_t)bits == c->input_bits) return;
+    int first = c->input_bits < 0;
     set_pin(c, 'L', 6, bits & 0x01);
     set_pin(c, 'G', 0, bits & 0x02);
-    set_pin(c, 'E', 5, bits & 0x04);
-    set_pin(c, 'J', 1, bits & 0x08);
-    set_pin(c, 'D', 3, bits & 0x10);
-    set_pin(c, 'E', 4, bits & 0x20);
+    c->forced = (uint8_t)(bits >> 2 & 0x0F);
+    drive_limits(c, first);
     c->input_bits = (int32_t)bits;
+}
+
+/* Where each joint's limit switch trips, in its step counts: below lo[j] or above hi[j]
+ * (fractions allowed). The pins follow at once, and then at every step pulse. */
+void chip_set_switches(chip_t *c, const double lo[4], const double hi[4]) {
+    memcpy(c->switch_lo, lo, sizeof c->switch_lo);
+    memcpy(c->switch_hi, hi, sizeof c->switch_hi);
+    uint8_t tripped = 0;
+    for (int j = 0; j < 4; j++) tripped |= trips(c, j);
+    if (tripped != c->tripped) {
+        c->tripped = tripped;
+        if (c->input_bits >= 0) drive_limits(c, 0);
+    }
 }
 
 /* The cycles one byte takes on UART0's line: 0 before UART0 is set up. */

@@ -72,12 +72,17 @@ def _library(path: Path) -> ctypes.CDLL:
         "chip_outputs": ([handle], u32),
         "chip_set_analog": ([handle, u32, u32], None),
         "chip_set_inputs": ([handle, u32], None),
+        "chip_set_switches": ([handle, ctypes.POINTER(ctypes.c_double),
+                               ctypes.POINTER(ctypes.c_double)], None),
         "chip_uart_write": ([handle, ctypes.c_char_p, u32], u32),
         "chip_uart_read": ([handle, ctypes.c_char_p, u32], u32),
         "chip_probes": ([handle, ctypes.POINTER(u64)], None),
         "chip_reset_probes": ([handle], None),
         "chip_loop_histogram": ([handle, ctypes.POINTER(u32), u32], u32),
         "chip_uart_cycles_per_byte": ([handle], u64),
+        "chip_run_to_pc": ([handle, u32, u32, u64], u64),
+        "chip_power_log": ([handle, ctypes.POINTER(u64), u32], u32),
+        "chip_return_address": ([handle], u32),
     }
     for name, (arguments, result) in signatures.items():
         function = getattr(lib, name)
@@ -114,6 +119,34 @@ class Chip:
         state = self._lib.chip_run_until(self._chip, int(us * CLOCK_HZ / 1e6))
         self.crashed = self.crashed or state in (CPU_DONE, CPU_CRASHED)
 
+    def run_to_code(self, lo: int, hi: int, until_us: float) -> int | None:
+        """Run until the program counter enters [lo, hi) (byte addresses, as avr-nm gives
+        them) from outside, at most to `until_us`: the cycle it got there, or None."""
+        cycle = self._lib.chip_run_to_pc(self._chip, lo, hi, int(until_us * CLOCK_HZ / 1e6))
+        return int(cycle) or None
+
+    def run_to_cycle(self, cycle: int) -> None:
+        """Run the chip to `cycle` (16 per us)."""
+        state = self._lib.chip_run_until(self._chip, cycle)
+        self.crashed = self.crashed or state in (CPU_DONE, CPU_CRASHED)
+
+    @property
+    def cycle(self) -> int:
+        """The chip's clock, cycles since power-up."""
+        return int(self._lib.chip_cycle(self._chip))
+
+    def return_address(self) -> int:
+        """Where the interrupted code resumes (a byte address), read at an interrupt's
+        vector (run_to_code to it)."""
+        return int(self._lib.chip_return_address(self._chip))
+
+    def power_log(self) -> list[tuple[int, int, bool]]:
+        """The drivers' enable pins' last changes, oldest first: (cycle, driver 0..3,
+        powered)."""
+        out = (ctypes.c_uint64 * 64)()
+        n = self._lib.chip_power_log(self._chip, out, 64)
+        return [(v >> 4, (v >> 1) & 0x7, bool(v & 1)) for v in out[:n]]
+
     def counts(self) -> np.ndarray:
         """The step pulses each driver was given, signed by its direction pin (counts)."""
         self._lib.chip_counts(self._chip, self._counts)
@@ -136,6 +169,14 @@ class Chip:
     def set_inputs(self, bits: int) -> None:
         """The switches, as the protocol's input bits (a set bit: the pin reads high)."""
         self._lib.chip_set_inputs(self._chip, int(bits))
+
+    def set_switches(self, lower: np.ndarray, upper: np.ndarray) -> None:
+        """Where the limit switches trip, in each driver's step counts (below `lower`,
+        above `upper`; fractions allowed): the board opens a switch at the step pulse that
+        carries its joint past, between two runs as within one."""
+        doubles = ctypes.c_double * 4
+        self._lib.chip_set_switches(self._chip, doubles(*map(float, lower)),
+                                    doubles(*map(float, upper)))
 
     def write(self, data: bytes) -> int:
         """Queue bytes for UART0's receiver; how many fit (64 KiB queued at most)."""

@@ -39,6 +39,8 @@ BOOT_US = 100_000
 #: position errors below one encoder count are not corrected (rad): no hunting around the
 #: last count, and a hold within 0.39 mrad a joint (under 1 mm at the tool)
 DEADBAND = 1.0 / COUNTS_PER_RAD
+#: the limit switches' input bits, j1..j4
+LIMITS = (Inputs.LIMIT_J1, Inputs.LIMIT_J2, Inputs.LIMIT_J3, Inputs.LIMIT_J4)
 
 
 @dataclass
@@ -79,6 +81,7 @@ class Controller:
         self._last_error = np.zeros(N_JOINTS)
         self._steps: np.ndarray | None = None  # step generator position, counts (float)
         self._last_tick_us: int | None = None
+        self._switches = Inputs(0)  # the limit switches open at the last tick
 
     # -- frames from the host -------------------------------------------------------------
 
@@ -165,6 +168,13 @@ class Controller:
             self.state, self.fault = ControllerState.FAULT, fault
         self._target = None
 
+    def _hard_limit(self, counts: np.ndarray) -> None:
+        """A limit switch tripped: the step generators stop where the joints are (stop
+        category 0 for the steps, the drives still holding); latched as LIMIT_SWITCH."""
+        self._fail(FaultCode.LIMIT_SWITCH)
+        self._rate[:] = 0.0
+        self._steps = counts.astype(float)
+
     # -- the control tick -------------------------------------------------------------------
 
     def tick(self, now_us: int, counts: np.ndarray, inputs: Inputs) -> np.ndarray:
@@ -179,9 +189,14 @@ class Controller:
             self.state = ControllerState.IDLE
         if self._button and self.state != ControllerState.ESTOP:
             self.estop(FaultCode.ESTOP_BUTTON)
-        limits = inputs & (Inputs.LIMIT_J1 | Inputs.LIMIT_J2 | Inputs.LIMIT_J3 | Inputs.LIMIT_J4)
-        if limits and self.state == ControllerState.ENABLED:
-            self._fail(FaultCode.LIMIT_SWITCH)
+        # a switch that opens stops the steps at once; one that stays open does not stop
+        # again (the joint can be driven off it, never further); one open at power-up trips
+        # as the controller leaves BOOT (as the firmware)
+        limits = Inputs(inputs & sum(LIMITS))
+        if self.state != ControllerState.BOOT:
+            if limits & ~self._switches and self.state != ControllerState.ESTOP:
+                self._hard_limit(counts)
+            self._switches = limits
         if (self.state == ControllerState.ENABLED
                 and now_us - self.last_heard_us > self.settings.watchdog_ms * 1000):
             self._fail(FaultCode.COMMS_TIMEOUT)
@@ -212,9 +227,31 @@ class Controller:
             self._rate[:] = 0.0
         else:
             wanted = np.clip(wanted, -s.max_velocity, s.max_velocity)
+            # brake for the soft limits: once stopping at the acceleration limit from a period
+            # ahead would take the joint to one, nothing more towards it (as the firmware)
+            rate = self._rate * COUNTS_PER_RAD
+            ahead = self._steps + rate * dt
+            room = np.where(rate > 0, np.floor(s.upper * COUNTS_PER_RAD) - ahead,
+                            ahead - np.ceil(s.lower * COUNTS_PER_RAD))
+            braking = (rate != 0) & ((rate > 0) == (wanted > 0)) & (
+                rate * rate >= 2.0 * s.max_acceleration * COUNTS_PER_RAD * room)
+            wanted = np.where(braking, 0.0, wanted)
             step = s.max_acceleration * dt
             self._rate += np.clip(wanted - self._rate, -step, step)
-        self._steps += self._rate * dt * COUNTS_PER_RAD
+        steps = self._steps
+        lower, upper = s.lower * COUNTS_PER_RAD, s.upper * COUNTS_PER_RAD
+        on_switch = np.array([bool(limits & flag) for flag in LIMITS])  # only away from it
+        towards = np.where(steps > 0.5 * (lower + upper), self._rate > 0, self._rate < 0)
+        self._rate[on_switch & towards] = 0.0
+        # the soft limits: never a step outward past them (whole counts inside); a joint
+        # beyond one may only come back
+        low, high = np.ceil(lower), np.floor(upper)
+        following = steps + self._rate * dt * COUNTS_PER_RAD
+        over, under = (following > high) & (self._rate > 0), (following < low) & (self._rate < 0)
+        following = np.where(over, np.maximum(steps, high),
+                             np.where(under, np.minimum(steps, low), following))
+        self._rate[over | under] = 0.0
+        self._steps = following
         return np.rint(self._steps)
 
     @property

@@ -188,7 +188,14 @@ class FirmwareEmulator(Emulator):
         assert chip is not None
         if not self._powered():
             return
-        chip.set_inputs(int(self._inputs()))
+        chip.set_inputs(int(self._inputs(switches=False)))
+        # the switches at the joints' limits, placed in step counts from where the plant's
+        # joints are against their steps now: the board trips one at the pulse that passes
+        q, _ = self.plant.joint_state()
+        steps = chip.counts()
+        lag = q * COUNTS_PER_RAD - (self._park + steps)  # counts the joint is ahead
+        chip.set_switches(self.model.limits.lower * COUNTS_PER_RAD - self._park - lag,
+                          self.model.limits.upper * COUNTS_PER_RAD - self._park - lag)
         chip.set_sensors(self.plant.pressure_kpa, self.plant.contact_force())
         if self._powered_us is None:
             self._powered_us = self.clock_us

@@ -27,6 +27,11 @@ from ..sim.pybullet_arm import load_arm
 
 #: gravity, m/s^2
 GRAVITY = 9.81
+#: how far beyond each joint's URDF limit its mechanical end stop sits, rad: the limit switch
+#: trips at the limit (twin/emulator/server.py, firmware/sim/chip.c), and a joint that does
+#: not stop there runs on into the stop (pybullet would otherwise stop it at the limit itself,
+#: hiding any overtravel past the switch)
+END_STOP_MARGIN = 0.1
 
 
 @dataclass(frozen=True)
@@ -77,6 +82,11 @@ class Plant:
         self.arm, self.joints, self.tool = arm.body, list(arm.joints), arm.tool
         self.effort = [pybullet.getJointInfo(self.arm, j, physicsClientId=c)[10]
                        for j in self.joints]
+        for j in self.joints:  # the end stops, beyond the limits and their switches
+            lower, upper = pybullet.getJointInfo(self.arm, j, physicsClientId=c)[8:10]
+            pybullet.changeDynamics(self.arm, j, jointLowerLimit=lower - END_STOP_MARGIN,
+                                    jointUpperLimit=upper + END_STOP_MARGIN,
+                                    physicsClientId=c)
         lay = self.layout
         self.fixed = [_static_box(c, box) for box in lay.fixed_boxes()]
         self.floor = _static_box(c, Box((0.0, 0.0, lay.floor_z - 0.05), (3.0, 3.0, 0.05)))

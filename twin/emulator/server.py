@@ -65,7 +65,7 @@ from ..link.protocol import (
     decode,
     encode,
 )
-from .controller import Controller, Settings
+from .controller import LIMITS, Controller, Settings
 from .feeder import Feeder, StreamSettings
 from .plant import Plant
 from .port import DevicePort, DeviceWire, PtyPort
@@ -139,6 +139,8 @@ class Emulator:
         self.model = load_model()
         self.plant = Plant(1.0 / settings.rate_hz, settings.layout, settings.parts)
         self.plant.set_joints(self.model.pose("home"))
+        #: where the drivers were last told the joints are (the step generators), rad
+        self.steps = self.model.pose("home").copy()
         self.feeder = Feeder(self.plant, settings.stream)
         self.start = self.clock.now()
         self.clock_us = 0  # the device's clock: the time of the current control period, us
@@ -396,18 +398,21 @@ class Emulator:
             ack = self._model().handle(message, seq, self.clock_us)
             self._queue(ack, first=isinstance(message, EStop))
 
-    def _inputs(self) -> Inputs:
+    def _inputs(self, switches: bool = True) -> Inputs:
+        """The cell's inputs as the controller reads them now; the limit switches (each
+        open while its joint is past one of its limits, where the hardware puts them) only
+        when `switches`."""
         inputs = Inputs(0)
         if self.plant.part_present():
             inputs |= Inputs.PART_PRESENT
         if self.faults.estop_button:
             inputs |= Inputs.ESTOP_BUTTON
-        q, _ = self.plant.joint_state()
-        lo, hi = self.model.limits.lower, self.model.limits.upper
-        for i, flag in enumerate((Inputs.LIMIT_J1, Inputs.LIMIT_J2, Inputs.LIMIT_J3,
-                                  Inputs.LIMIT_J4)):
-            if q[i] < lo[i] - 0.01 or q[i] > hi[i] + 0.01:  # switches sit 10 mrad past
-                inputs |= flag
+        if switches:
+            q, _ = self.plant.joint_state()
+            lo, hi = self.model.limits.lower, self.model.limits.upper
+            for i, flag in enumerate(LIMITS):
+                if q[i] < lo[i] or q[i] > hi[i]:
+                    inputs |= flag
         return inputs
 
     def _counts(self) -> np.ndarray:
@@ -440,6 +445,7 @@ class Emulator:
         self.plant.pump = pump
         self.plant.belt_mode = belt if drives_on else BeltMode.STOP
         self.feeder.step()
+        self.steps = target.copy()
         self.plant.step(target if drives_on else None)
 
     def _send_state(self) -> None:
@@ -564,7 +570,8 @@ class Emulator:
             elif name == "truth":
                 q, qd = self.plant.joint_state()
                 return {"ok": True, "time_us": self.now_us(), "q": q.tolist(),
-                        "qd": qd.tolist(), "tool": self.plant.tool_point().tolist(),
+                        "qd": qd.tolist(), "steps": self.steps.tolist(),
+                        "tool": self.plant.tool_point().tolist(),
                         "pressure_kpa": self.plant.pressure_kpa,
                         "held": self.plant.held is not None,
                         "state": self.controller_state(), "counters": self.counters,

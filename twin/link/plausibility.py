@@ -17,8 +17,9 @@ from dataclasses import dataclass
 from ..arm.model import JointLimits
 from .protocol import State
 
-#: how far past its limits a joint can really be (rad): the switches sit 10 mrad past, and a
-#: stop from full speed runs on past them
+#: how far past its limits a joint can really be (rad): the switches sit at the limits and
+#: stop the steps at once, the arm's momentum carries it ~20 mrad on, and its end stops sit
+#: 0.1 rad past (a joint past a narrower configured limit, or moved by hand, can be further)
 TRAVEL_MARGIN_RAD = 0.5
 #: how much faster than its URDF limit a joint can be reported (the drives clamp at 1.1x)
 SPEED_FACTOR = 2.0

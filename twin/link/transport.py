@@ -282,10 +282,10 @@ class SerialLink:
 
     def _handle(self, data: bytes) -> None:
         now = self.clock.now()
-        frames = self._decoder.feed(data)
-        if not frames:
-            return
-        with self._changed:
+        with self._changed:  # decoded under the lock: stats() never counts a frame whose
+            frames = self._decoder.feed(data)  # message is not taken yet
+            if not frames:
+                return
             for frame in frames:
                 try:
                     message = decode(frame)
