@@ -35,6 +35,7 @@ from twin.link.protocol import (
     Kind,
     Reset,
     Setpoint,
+    State,
     Suction,
     decode,
     encode,
@@ -312,13 +313,12 @@ def test_a_flood_at_the_line_rate_loses_frames_but_not_the_estop(chip):
 def entry_points(elf, *names: str) -> list[tuple[int, int]]:
     """Each function's first instruction as the code range [its address, +1) in flash
     (avr-nm's addresses): the program counter reaches it only by a call."""
-    out = subprocess.run(["avr-nm", "-C", "-S", "--defined-only", str(elf)],
+    out = subprocess.run(["avr-nm", "-C", "--defined-only", str(elf)],
                          capture_output=True, text=True, check=True).stdout
     table = {}
     for line in out.splitlines():
-        fields = line.split(maxsplit=3)
-        if len(fields) == 4:
-            table[fields[3]] = (int(fields[0], 16), int(fields[0], 16) + 1)
+        address, _, name = line.split(maxsplit=2)
+        table[name] = (int(address, 16), int(address, 16) + 1)
     return [table[name] for name in names]
 
 
@@ -417,5 +417,42 @@ def test_an_estop_wins_every_race_with_the_enable_path(elf):
             send_after_a_tick(Reset())
             trial(start_b - 150 + k, interrupt_after)
             send_after_a_tick(Reset())
+    finally:
+        board.close()
+
+
+def test_a_hung_main_loop_resets_the_chip_with_the_drives_off(elf):
+    """The main loop hangs (its program counter sent to a jump to itself, the interrupts
+    running on, as a bug would hang it) while ENABLED: the hardware watchdog (250 ms) resets
+    the chip, setup() powers the drives down for BOOT, and the firmware reports again from
+    BOOT, its clock started afresh (which the twin takes as a controller restart). (Before: no
+    watchdog; the drives stayed powered, the comms watchdog, which runs in that loop, never
+    fired, and nothing was sent again.)"""
+    numbers = itertools.count(1)
+    board = Chip(elf)
+    try:
+        board.set_inputs(0)
+        board.set_sensors(0.0, 0.0)
+        board.run_to(200_000)
+        kind, payload = encode(Enable(True))
+        board.write(encode_frame(kind, next(numbers), payload))
+        board.run_to(220_000)
+        assert board.outputs()[0]  # powered, ENABLED
+        board.hang()
+        hung = board.cycle
+        board.read()
+        board.run_to_cycle(hung + 500 * 16_000)  # 500 ms: past the reset and its BOOT
+        offs = [cycle for cycle, _, powered in board.power_log() if cycle > hung and not powered]
+        assert offs, "the drives stayed powered"
+        off_ms = (min(offs) - hung) / 16_000
+        assert 256.0 <= off_ms <= 266.0, off_ms  # its 256 ms (128 kHz), the boot to setup()
+        states = [decode(f) for f in Decoder().feed(board.read())]
+        states = [m for m in states if isinstance(m, State)]
+        assert states and states[0].state == ControllerState.BOOT
+        assert states[0].device_time_us < 40_000  # its own clock, started again
+        assert states[-1].state == ControllerState.IDLE
+        # unpowered through BOOT (IDLE powers the drives again: issue 26's power states)
+        ons = [cycle for cycle, _, powered in board.power_log() if cycle > min(offs) and powered]
+        assert not ons or (min(ons) - min(offs)) / 16_000 > 95.0, ons
     finally:
         board.close()

@@ -133,3 +133,22 @@ def test_every_frame_the_controller_sends_reaches_the_link(model):
         assert 0 <= (emulator.counters["tx_frames"] - sent) - (link.frames_rx - received) <= 1
         assert link.crc_errors == link.malformed == link.dropped == 0
 
+
+
+def test_a_hung_firmware_is_reset_by_its_watchdog_and_the_twin_raises_the_restart(model):
+    """The firmware's main loop hangs while the twin holds the arm ENABLED (the emulator's
+    "hang" fault): the chip's watchdog resets it within its 256 ms, the drives lose power,
+    and the twin takes the new clock as a controller restart: CONTROLLER_RESTARTED, which
+    only the operator clears. The arm stays where it was."""
+    with Lockstep(model, firmware=firmware_elf()) as rig:
+        clock, loop = rig.clock, rig.loop
+        assert clock.result(loop.enable(), 5) == "enabled"
+        before, _ = rig.emulator.plant.joint_state()
+        rig.emulator.command(cmd="hang")
+        assert loop.wait_for(lambda s: any(f.code == "CONTROLLER_RESTARTED" for f in s.faults),
+                             1.0)
+        clock.sleep(0.3)  # the chip's BOOT over
+        snapshot = loop.snapshot()
+        assert snapshot.controller == "IDLE"
+        after, _ = rig.emulator.plant.joint_state()
+        assert np.max(np.abs(after - before)) < 2e-3

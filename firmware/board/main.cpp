@@ -6,6 +6,7 @@
 // controller and acknowledges it when it decodes the frame.
 #include <Arduino.h>
 #include <avr/sleep.h>
+#include <avr/wdt.h>
 #include <string.h>
 
 #include "../core/controller.h"
@@ -17,6 +18,24 @@
 #include "uart.h"
 
 using namespace armtwin;
+
+// The hardware watchdog: a main loop that stops passing (a hang, a runaway) resets the chip,
+// whose pins then float and whose setup() powers the drives down (BOOT); the twin sees the
+// controller restart. 250 ms (256 on its 128 kHz oscillator): a pass takes ~2 ms at most
+// (a control period, a STATE, a receive budget), but a flood of garbage at the line's full
+// rate leaves the loop only what the receive interrupt does not take, and passes of 32 ms
+// were measured then (firmware/README.md): 30 ms reset the chip in a flood, which a
+// hostile wire must never do. Meanwhile the step interrupt runs on only to its last goal
+// (one control period of motion) and the receive interrupt's e-stop still works.
+constexpr uint8_t kWatchdog = WDTO_250MS;
+
+// A watchdog reset leaves the watchdog on at its shortest timeout (15 ms): it is off before
+// the C runtime clears the RAM, and on again at the end of setup() (avr-libc's advice).
+extern "C" void watchdog_off_at_reset() __attribute__((naked, used, section(".init3")));
+extern "C" void watchdog_off_at_reset() {
+    MCUSR = 0;
+    wdt_disable();
+}
 
 namespace {
 
@@ -172,9 +191,11 @@ void setup() {
     drive_outputs();
     board::uart_begin();
     next_control_us = next_state_us = micros();
+    wdt_enable(kWatchdog);
 }
 
 void loop() {
+    wdt_reset();
     PROBE_LOOP_PORT ^= _BV(PROBE_LOOP_BIT);
     uint32_t now = micros();
     if (board::uart_take_estop()) {  // the receive interrupt halted the steppers on an ESTOP:

@@ -52,6 +52,8 @@ typedef struct chip {
     uint32_t power_logged;
     uint16_t lowest_sp; /* the stack pointer's lowest value seen: the stack's high-water */
     avr_uart_t *uart0;  /* simavr's UART0, whose byte time line_time() keeps to the registers */
+    avr_symbol_t **symbol; /* the ELF's symbols (their names as the linker has them) */
+    uint32_t symbols;
     busy_t isr, uart, control, work; /* the step interrupt (PB7), the UART's (PB1), the
                                       * control period (PB6) and the main loop's work (PB0) */
     uint64_t loop_last, loop_count, loop_worst;
@@ -195,6 +197,8 @@ chip_t *chip_open(const char *elf, uint32_t hz) {
     if (!avr) return NULL;
     chip_t *c = calloc(1, sizeof *c);
     c->avr = avr;
+    c->symbol = firmware.symbol;
+    c->symbols = firmware.symbolcount;
     c->input_bits = -1;
     c->lowest_sp = 0xFFFF;
     for (int j = 0; j < 4; j++) { /* no switch anywhere until the caller places them */
@@ -304,6 +308,22 @@ uint64_t chip_run_to_pc(chip_t *c, uint32_t lo, uint32_t hi, uint64_t limit) {
     }
     line_time(c);
     return 0;
+}
+
+/* The address of the ELF's symbol `name` (the linker's name: C++ names mangled, but for
+ * extern "C" ones and the Arduino core's setup and loop), or 0xFFFFFFFF if it has none. */
+uint32_t chip_symbol(chip_t *c, const char *name) {
+    for (uint32_t k = 0; k < c->symbols; k++)
+        if (c->symbol[k] && !strcmp(c->symbol[k]->symbol, name)) return c->symbol[k]->addr;
+    return 0xFFFFFFFFu;
+}
+
+/* Send the program counter to `pc` (a byte address) and run on from there: with `pc` a
+ * jump to itself (avr-libc's __stop_program), the main loop hangs as a bug would hang it,
+ * the interrupts running on. Call it where the main loop runs (run_to_pc its entry). */
+void chip_jump(chip_t *c, uint32_t pc) {
+    c->avr->pc = pc;
+    if (c->avr->state == cpu_Sleeping) c->avr->state = cpu_Running;
 }
 
 /* The return address on top of the stack, as a byte address: right at an interrupt's

@@ -83,6 +83,8 @@ def _library(path: Path) -> ctypes.CDLL:
         "chip_run_to_pc": ([handle, u32, u32, u64], u64),
         "chip_power_log": ([handle, ctypes.POINTER(u64), u32], u32),
         "chip_return_address": ([handle], u32),
+        "chip_jump": ([handle, u32], None),
+        "chip_symbol": ([handle, ctypes.c_char_p], u32),
     }
     for name, (arguments, result) in signatures.items():
         function = getattr(lib, name)
@@ -134,6 +136,25 @@ class Chip:
     def cycle(self) -> int:
         """The chip's clock, cycles since power-up."""
         return int(self._lib.chip_cycle(self._chip))
+
+    def symbol(self, name: str) -> int:
+        """The address of the firmware's symbol `name` (as the linker names it), bytes."""
+        address = int(self._lib.chip_symbol(self._chip, name.encode()))
+        if address == 0xFFFFFFFF:
+            raise InvalidInput(f"the firmware has no symbol {name!r}")
+        return address
+
+    def hang(self) -> None:
+        """Hang the firmware's main loop as a bug would (its interrupts running on): run to
+        the loop's entry and send it to avr-libc's jump to itself (`_exit` is `cli` and
+        then `__stop_program: rjmp .-2`, a label the ELF's symbols leave out)."""
+        loop = self.symbol("loop")
+        self.run_to_code(loop, loop + 1, self.now_us + 1e6)
+        self.jump(self.symbol("_exit") + 2)
+
+    def jump(self, address: int) -> None:
+        """Send the program counter to `address` (a byte address) and run on from there."""
+        self._lib.chip_jump(self._chip, address)
 
     def return_address(self) -> int:
         """Where the interrupted code resumes (a byte address), read at an interrupt's

@@ -105,11 +105,15 @@ class FirmwareEmulator(Emulator):
         cycles), whether simavr stopped it (a crash), when each message type last
         entered its UART, and the firmware's own time (a STATE's device_time_us) at which it
         first reported each state it is or was in (a test-only channel: what the chip sent,
-        also when the host did not read it)."""
+        also when the host did not read it); {"cmd": "hang"}: the firmware's main loop hangs
+        as a bug would hang it (fault injection: its watchdog resets the chip)."""
         try:
             name = json.loads(line).get("cmd")
         except (json.JSONDecodeError, AttributeError):
             name = None
+        if name == "hang" and self.chip is not None:
+            self.chip.hang()
+            return {"ok": True, "now_us": self.chip.now_us}
         if name != "chip" or self.chip is None:
             return super()._command(line)
         return {"ok": True, "now_us": self.chip.now_us, "clock_hz": CLOCK_HZ,
