@@ -6,8 +6,9 @@ Rows: flash and RAM (targets <= 50 % each); with all four joints at their URDF v
 limits together and STATE at 500 Hz: the step interrupt's worst cycles and CPU share, the
 control period's cycles and share, the UART interrupts' share, the CPU's load (and at
 250 Hz), the main loop's period p99, the UART's load, the step rates; the setpoint -> ack
-round trip over the pty, the firmware against the Python model in the same run; and the
-simulator's speed here (simulated MHz per wall second).
+round trip over the pty, the firmware against the Python model in the same run; the
+simulator's speed here (simulated MHz per wall second); and per joint, the steps past its
+limit switch at its URDF speed and past a soft limit.
 """
 
 from __future__ import annotations
@@ -36,6 +37,7 @@ from twin.link.protocol import (
     Configure,
     ControllerState,
     Enable,
+    Heartbeat,
     Message,
     Setpoint,
     encode,
@@ -137,6 +139,54 @@ def pty_round_trips(controller: tuple[str, ...], frames: int) -> list[float]:
             emulator.close()
 
 
+def limit_overtravel(joint: int, upper: bool, widen: float) -> float:
+    """Joint `joint` driven at its URDF speed towards its upper (or lower) limit, with the
+    soft limit there configured `widen` rad beyond it (0: as the URDF's); the board's
+    switch at the URDF limit, the plant an ideal follower (no lag). How far past the URDF
+    limit the steps went (mrad), once they stopped."""
+    model = load_model()
+    lim = model.limits
+    lower, higher = lim.lower.copy(), lim.upper.copy()
+    if upper:
+        higher[joint] += widen
+    else:
+        lower[joint] -= widen
+    park = np.rint(model.pose("home") * COUNTS_PER_RAD)
+    chip = Chip(ELF)
+    chip.set_inputs(0)
+    chip.set_sensors(0.0, 0.0)
+    chip.set_switches(lim.lower * COUNTS_PER_RAD - park, lim.upper * COUNTS_PER_RAD - park)
+    chip.run_to(200_000)
+    configure = Configure(kp=(25.0,) * 4, ki=(0.0,) * 4, kd=(0.0,) * 4,
+                          max_velocity=tuple(lim.velocity * DRIVE_HEADROOM),
+                          max_acceleration=tuple(lim.acceleration * DRIVE_HEADROOM),
+                          lower=tuple(lower), upper=tuple(higher), feedback_hz=250,
+                          watchdog_ms=200)
+    chip.write(frame(configure, 1) + frame(Enable(True), 2))
+    chip.run_to(210_000)
+    sign, speed, accel = (1.0 if upper else -1.0), lim.velocity[joint], lim.acceleration[joint]
+    limit = higher[joint] if upper else lower[joint]
+    start, t, seq = model.pose("home"), 0.0, 3
+    while True:  # setpoints at 100 Hz: up to speed at the acceleration limit, then on
+        ramped = min(t, speed / accel)
+        q, qd = start.copy(), np.zeros(4)
+        q[joint] += sign * (0.5 * accel * ramped ** 2 + speed * (t - ramped))
+        qd[joint] = sign * accel * ramped
+        if sign * (q[joint] - limit) > -0.05:
+            break  # the last one 50 mrad inside the soft limit, its velocity towards it
+        chip.write(frame(Setpoint(int(t * 1e6), tuple(q), tuple(qd)), seq))
+        seq += 1
+        t += 0.01
+        chip.run_to(210_000 + t * 1e6)
+    for k in range(50):  # then heartbeats only, 0.5 s
+        chip.write(frame(Heartbeat(k), seq + k))
+        chip.run_to(210_000 + (t + 0.01 * (k + 1)) * 1e6)
+    counts = park[joint] + chip.counts()[joint]
+    chip.close()
+    urdf = lim.upper[joint] if upper else lim.lower[joint]
+    return max(0.0, sign * (counts / COUNTS_PER_RAD - urdf)) * 1e3
+
+
 def simulator_speed(seconds: float) -> float:
     """Simulated MHz per wall second, the firmware idle in IDLE."""
     chip = Chip(ELF)
@@ -161,6 +211,10 @@ def main() -> None:
     model_rtt = pty_round_trips((), frames)
     chip_rtt = pty_round_trips(("--firmware", str(ELF)), frames)
     speed = statistics.median(simulator_speed(1.0 if args.quick else 3.0) for _ in range(3))
+    # each joint towards its nearer limit from the home pose
+    towards = {0: True, 1: True, 2: False, 3: False}
+    switch = [limit_overtravel(j, up, 1.0) for j, up in towards.items()]
+    soft = [limit_overtravel(j, up, 0.0) for j, up in towards.items()]
 
     def pct(rtts: list[float]) -> str:
         return f"p50 {statistics.median(rtts) * 1e3:.2f} ms, p99 " \
@@ -195,6 +249,11 @@ def main() -> None:
         ("... the same on the firmware", pct(chip_rtt), "(wall time)"),
         ("simulator speed (firmware idle), median of 3", f"{speed:.1f} MHz per wall s "
          f"({speed / 16:.2f}x real time)", ">= 16 MHz"),
+        ("steps past a limit switch at the joint's URDF speed (soft limit 1 rad beyond), "
+         "j1..j4", ", ".join(f"{v:.2f}" for v in switch) + " mrad",
+         f"< 1 mrad (a count: {1e3 / COUNTS_PER_RAD:.2f})"),
+        ("steps past a soft limit, a stale feed-forward at the URDF speed, j1..j4",
+         ", ".join(f"{v / 1e3 * COUNTS_PER_RAD:.0f}" for v in soft) + " counts", "0 counts"),
     ])
 
 
