@@ -23,9 +23,9 @@ using namespace armtwin;
 // whose pins then float and whose setup() powers the drives down (BOOT); the twin sees the
 // controller restart. 250 ms (256 on its 128 kHz oscillator): a pass takes ~2 ms at most
 // (a control period, a STATE, a receive budget), but a flood of garbage at the line's full
-// rate leaves the loop only what the receive interrupt does not take, and passes of 32 ms
-// were measured then (firmware/README.md): 30 ms reset the chip in a flood, which a
-// hostile wire must never do. Meanwhile the step interrupt runs on only to its last goal
+// rate leaves the loop only what the interrupts do not take, and passes of 17 ms were
+// measured then (32 ms before the receive interrupt only buffered; firmware/README.md):
+// 30 ms reset the chip in a flood, which a hostile wire must never do. Meanwhile the step interrupt runs on only to its last goal
 // (one control period of motion) and the receive interrupt's e-stop still works.
 constexpr uint8_t kWatchdog = WDTO_250MS;
 

@@ -24,37 +24,31 @@ volatile uint8_t rx_[kRx], tx_[256];
 volatile uint16_t rx_head_ = 0, rx_tail_ = 0;
 volatile uint8_t tx_head_ = 0, tx_tail_ = 0;
 
-// The e-stop watch: the receive interrupt keeps the bytes since the last delimiter while
-// there are at most 7 (an ESTOP frame: COBS of type, seq, length 0 and CRC, 6 bytes); on the
-// closing delimiter a CRC-valid ESTOP halts the steppers there and then, ahead of the main
-// loop, which may be a whole control period (~1.4 ms) away from reading it. The loop still
-// decodes the same frame, latches ESTOP and acknowledges it.
+// The e-stop watch. The receive interrupt only buffers: into the ring, and (whether the
+// ring has room or not: an e-stop in a flood still counts) the bytes since the last
+// delimiter while there are at most 7. A delimiter that closes a run of exactly 7 (an ESTOP
+// frame: COBS of type, seq, length 0 and CRC, 6 bytes; a RESET's too) hands them to the
+// watch and arms Timer3's compare to run it a few cycles on, with interrupts on (the next
+// byte is never held up); for a CRC-valid ESTOP it halts the steppers there and then, ahead
+// of the main loop, which may be a whole control period (~1.4 ms) away from reading it. The
+// loop still decodes the same frame, latches ESTOP and acknowledges it. (The receive
+// interrupt decoded them itself before: its calls made it save 18 registers for every byte,
+// and a flood at the line's rate spent ~68 % of the chip in it, leaving the main loop passes
+// of 22-32 ms.) A watch takes ~30 us; the next run of 7 closes 80 us on at the earliest.
 constexpr uint8_t kEstopEncoded = 7;
-uint8_t short_[kEstopEncoded];
-uint8_t short_length_ = 0;
-bool short_open_ = false;
+uint8_t run_[kEstopEncoded];        // the bytes since the last delimiter (the interrupt's)
+uint8_t run_length_ = kEstopEncoded + 1;  // capped; none counted before the first delimiter
+uint8_t watched_[kEstopEncoded];    // the run the watch checks
 volatile bool estop_seen_ = false;
 
-void watch_estop(uint8_t byte) {
-    if (byte != 0) {
-        if (short_open_ && short_length_ < kEstopEncoded) {
-            short_[short_length_++] = byte;
-        } else {
-            short_open_ = false;
-        }
-        return;
+void watch_estop() {
+    uint8_t raw[kEstopEncoded];
+    int n = armtwin::cobs_decode(watched_, kEstopEncoded, raw);
+    if (n == 6 && raw[0] == armtwin::ESTOP && raw[3] == 0 &&
+        armtwin::crc16(raw, 4) == static_cast<uint16_t>(raw[4] | (raw[5] << 8))) {
+        stepper_halt();
+        estop_seen_ = true;
     }
-    if (short_open_ && short_length_ == kEstopEncoded) {
-        uint8_t raw[kEstopEncoded];
-        int n = armtwin::cobs_decode(short_, kEstopEncoded, raw);
-        if (n == 6 && raw[0] == armtwin::ESTOP && raw[3] == 0 &&
-            armtwin::crc16(raw, 4) == static_cast<uint16_t>(raw[4] | (raw[5] << 8))) {
-            stepper_halt();
-            estop_seen_ = true;
-        }
-    }
-    short_open_ = true;
-    short_length_ = 0;
 }
 
 }  // namespace
@@ -67,6 +61,8 @@ void uart_begin() {
     UCSR0C = _BV(UCSZ01) | _BV(UCSZ00);  // 8N1
     UBRR0 = kUbrr;
     UCSR0B = _BV(RXEN0) | _BV(TXEN0) | _BV(RXCIE0);
+    TCCR3A = 0;  // Timer3 free-running at the CPU clock: its compare is the watch's trigger
+    TCCR3B = _BV(CS30);
 }
 
 bool uart_write(const uint8_t* data, size_t n) {
@@ -113,7 +109,7 @@ bool uart_take_estop() {
 
 }  // namespace board
 
-ISR(USART0_RX_vect) {
+ISR(USART0_RX_vect) {  // buffers only: no call, so few registers to save
     using namespace board;
     PROBE_UART_PORT |= _BV(PROBE_UART_BIT);
     uint8_t byte = UDR0;
@@ -123,8 +119,27 @@ ISR(USART0_RX_vect) {
         rx_[head] = byte;
         rx_head_ = next;
     }
-    watch_estop(byte);
+    uint8_t length = run_length_;
+    if (byte != 0) {
+        if (length < kEstopEncoded) run_[length] = byte;
+        if (length <= kEstopEncoded) run_length_ = static_cast<uint8_t>(length + 1);
+    } else {
+        if (length == kEstopEncoded) {  // an ESTOP's length: the watch checks it at once
+            memcpy(watched_, run_, kEstopEncoded);
+            OCR3A = static_cast<uint16_t>(TCNT3 + 16);
+            TIFR3 = _BV(OCF3A);
+            TIMSK3 |= _BV(OCIE3A);
+        }
+        run_length_ = 0;
+    }
     PROBE_UART_PORT &= static_cast<uint8_t>(~_BV(PROBE_UART_BIT));
+}
+
+// the e-stop watch, armed by the receive interrupt; interrupts on, so bytes keep coming
+ISR(TIMER3_COMPA_vect, ISR_NOBLOCK) {
+    using namespace board;
+    TIMSK3 &= static_cast<uint8_t>(~_BV(OCIE3A));  // (its own source off before the sei)
+    watch_estop();
 }
 
 ISR(USART0_UDRE_vect) {

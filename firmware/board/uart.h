@@ -1,6 +1,6 @@
 // UART0 (the USB serial port) at 1,000,000 baud with interrupt-driven ring buffers (512 B
-// in, 256 bytes out): a byte costs its interrupt ~40 cycles, where the Arduino core's
-// Serial took ~270 per byte written.
+// in, 256 bytes out): the receive interrupt only buffers (and arms the e-stop watch on
+// Timer3's compare), where the Arduino core's Serial took ~270 cycles per byte written.
 #pragma once
 
 #include <stddef.h>
