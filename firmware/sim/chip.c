@@ -40,8 +40,9 @@ typedef struct chip {
     int xon;
     int32_t input_bits; /* the input bits last given (-1: none yet) */
     /* the limit switches: each trips where its joint passes a limit, at the step pulse that
-     * carries it there (lo/hi in the step counts, set each period from where the plant's
-     * joint is against its steps); forced: held open by the caller (a broken wire, say) */
+     * carries it there, closing at the period's start (lo/hi in the step counts, set each
+     * period from where the plant's joint is against its steps); forced: held open by the
+     * caller (a broken wire, say) */
     double switch_lo[4], switch_hi[4];
     uint8_t tripped, forced, limits_driven;
     uint8_t external_mask[12], external_value[12]; /* by port, A..L: the switches' pins */
@@ -118,8 +119,12 @@ static void on_pin(avr_irq_t *irq, uint32_t value, void *param) {
         if (value) {
             c->counts[i] += c->dir[i] ? 1 : -1;
             c->last_step = c->avr->cycle;
-            uint8_t tripped = (uint8_t)((c->tripped & ~(1u << i)) | trips(c, i));
-            if (tripped != c->tripped) { /* the switch opens (or closes) at this pulse */
+            /* a pulse that carries the joint past opens its switch there and then; closing
+             * is judged at each period from where the plant's joint is (chip_set_switches):
+             * with a stale lag a pulse could close it early, and the next period open it
+             * again, an edge the switch never made */
+            uint8_t tripped = (uint8_t)(c->tripped | trips(c, i));
+            if (tripped != c->tripped) {
                 c->tripped = tripped;
                 drive_limits(c, 0);
             }
@@ -376,7 +381,9 @@ void chip_set_inputs(chip_t *c, uint32_t bits) {
 }
 
 /* Where each joint's limit switch trips, in its step counts: below lo[j] or above hi[j]
- * (fractions allowed). The pins follow at once, and then at every step pulse. */
+ * (fractions allowed; the caller places them each period from where the plant's joints are
+ * against their steps). The pins follow at once, open or closed; then a step pulse that
+ * carries a joint past opens its switch. */
 void chip_set_switches(chip_t *c, const double lo[4], const double hi[4]) {
     memcpy(c->switch_lo, lo, sizeof c->switch_lo);
     memcpy(c->switch_hi, hi, sizeof c->switch_hi);
