@@ -42,6 +42,11 @@ void Controller::derive() {
         high_key_[j] = order(high_steps_[j]);
         middle_[j] = 0.5f * (lower_[j] + upper_[j]);
         twice_slew_[j] = 2.0f * max_slew_[j];
+        // where braking for a limit can begin: the stopping distance from the top speed, and
+        // 50 ms at it (a period ahead, a late period included)
+        float reach = max_rate_[j] * max_rate_[j] / twice_slew_[j] + max_rate_[j] * 0.05f;
+        brake_high_key_[j] = order(high_steps_[j] - reach);
+        brake_low_key_[j] = order(low_steps_[j] + reach);
     }
 }
 
@@ -223,8 +228,10 @@ void Controller::tick(uint32_t now_us, const int32_t counts[kJoints], uint8_t in
                 // a period ahead would take the joint to one, nothing more towards it (a
                 // stale or overshooting command stops at the limit, not into it)
                 float r = rate_[j];
-                int32_t moving = order(r);
-                if (moving != 0 && (moving > 0) == (order(wanted) > 0)) {
+                int32_t moving = order(r), at = order(steps_[j]);
+                // (only near a limit: its floats cost ~1,250 cycles a joint, the gate ~20)
+                if (moving != 0 && (moving > 0) == (order(wanted) > 0) &&
+                    (moving > 0 ? at > brake_high_key_[j] : at < brake_low_key_[j])) {
                     float ahead = steps_[j] + r * dt;
                     float room = moving > 0 ? high_steps_[j] - ahead : ahead - low_steps_[j];
                     if (order(r * r) >= order(twice_slew_[j] * room)) wanted = 0.0f;

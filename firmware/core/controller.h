@@ -71,7 +71,8 @@ private:
     // the soft limits as whole counts inside them (the step generators never step past),
     // their order() keys, and the middle of each joint's travel (which end a switch is at)
     float low_steps_[kJoints], high_steps_[kJoints], middle_[kJoints], twice_slew_[kJoints];
-    int32_t low_key_[kJoints], high_key_[kJoints];
+    int32_t low_key_[kJoints], high_key_[kJoints], brake_low_key_[kJoints],
+        brake_high_key_[kJoints];
     uint8_t switches_ = 0;  // the limit switches open at the last tick (protocol bits)
     float rate_[kJoints] = {};  // commanded velocities, counts/s
     uint8_t uses_ki_ = 0, uses_kd_ = 0;  // the joints with an integral, a derivative term
