@@ -45,9 +45,10 @@ def serve_for_tests(data: Path, admin: str, *args: str, port: int | None = None
         except httpx.HTTPError as exc:
             last = f"/health: {exc!r}"
         if process.poll() is not None or time.monotonic() > deadline:
+            faults = latched(base, admin)  # (which fault, when it is the twin's)
             process.kill()
             process.wait(timeout=30)  # (reaped: never a "still running" warning later)
-            raise RuntimeError(f"armtwin serve did not start ({last}): "
+            raise RuntimeError(f"armtwin serve did not start ({last}; faults {faults}): "
                                f"{log_path.read_text()[-2000:]}")
         time.sleep(0.2)
     try:
@@ -64,6 +65,16 @@ def serve_for_tests(data: Path, admin: str, *args: str, port: int | None = None
 #: trips (CONTROLLER_FAULT, COMMS_TIMEOUT)
 BETWEEN_TESTS = {("FEEDBACK_TIMEOUT", ""), ("LINK_ERRORS", ""),
                  ("CONTROLLER_FAULT", "COMMS_TIMEOUT")}
+
+
+def latched(base: str, admin: str) -> list[tuple[str, str]]:
+    """The twin's faults now as (code, message), or [] if the server does not answer."""
+    try:
+        faults = httpx.get(f"{base}/api/v1/faults", timeout=2,
+                           headers={"Authorization": f"Bearer {admin}"}).json()
+        return [(f["code"], f["message"]) for f in faults]
+    except (httpx.HTTPError, ValueError, TypeError, KeyError):
+        return []
 
 
 def recovered(base: str, admin: str) -> bool:
