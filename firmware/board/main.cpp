@@ -25,8 +25,9 @@ using namespace armtwin;
 // (a control period, a STATE, a receive budget), but a flood of garbage at the line's full
 // rate leaves the loop only what the interrupts do not take, and passes of 17 ms were
 // measured then (32 ms before the receive interrupt only buffered; firmware/README.md):
-// 30 ms reset the chip in a flood, which a hostile wire must never do. Meanwhile the step interrupt runs on only to its last goal
-// (one control period of motion) and the receive interrupt's e-stop still works.
+// 30 ms reset the chip in a flood, which a hostile wire must never do. Meanwhile the step
+// interrupt runs on only to its last goal (one control period of motion) and the receive
+// interrupt's e-stop still works.
 constexpr uint8_t kWatchdog = WDTO_250MS;
 
 // A watchdog reset leaves the watchdog on at its shortest timeout (15 ms): it is off before

@@ -138,7 +138,9 @@ ISR(USART0_RX_vect) {  // buffers only: no call, so few registers to save
 // the e-stop watch, armed by the receive interrupt; interrupts on, so bytes keep coming
 ISR(TIMER3_COMPA_vect, ISR_NOBLOCK) {
     using namespace board;
-    TIMSK3 &= static_cast<uint8_t>(~_BV(OCIE3A));  // (its own source off before the sei)
+    // (ISR_NOBLOCK's sei comes first: entering cleared OCF3A, and the source goes off
+    // before the compare can match again, 4 ms on)
+    TIMSK3 &= static_cast<uint8_t>(~_BV(OCIE3A));
     watch_estop();
 }
 

@@ -331,14 +331,6 @@ void chip_jump(chip_t *c, uint32_t pc) {
     if (c->avr->state == cpu_Sleeping) c->avr->state = cpu_Running;
 }
 
-/* The return address on top of the stack, as a byte address: right at an interrupt's
- * vector, where the interrupted code resumes (the ATmega2560 pushes 3 bytes, high first). */
-uint32_t chip_return_address(chip_t *c) {
-    const uint8_t *d = c->avr->data;
-    uint16_t sp = (uint16_t)(d[R_SPL] | (d[R_SPH] << 8));
-    return ((uint32_t)d[sp + 1] << 16 | (uint32_t)d[sp + 2] << 8 | d[sp + 3]) * 2;
-}
-
 /* The drivers' enable pins' last changes (at most POWER_LOG, oldest first), each as
  * cycle << 4 | driver << 1 | powered (the pin low); how many. */
 uint32_t chip_power_log(chip_t *c, uint64_t *out, uint32_t n) {

@@ -82,7 +82,6 @@ def _library(path: Path) -> ctypes.CDLL:
         "chip_uart_cycles_per_byte": ([handle], u64),
         "chip_run_to_pc": ([handle, u32, u32, u64], u64),
         "chip_power_log": ([handle, ctypes.POINTER(u64), u32], u32),
-        "chip_return_address": ([handle], u32),
         "chip_jump": ([handle, u32], None),
         "chip_symbol": ([handle, ctypes.c_char_p], u32),
     }
@@ -118,8 +117,7 @@ class Chip:
 
     def run_to(self, us: float) -> None:
         """Run the chip to `us` of its own time (cycle-accurate)."""
-        state = self._lib.chip_run_until(self._chip, int(us * CLOCK_HZ / 1e6))
-        self.crashed = self.crashed or state in (CPU_DONE, CPU_CRASHED)
+        self.run_to_cycle(int(us * CLOCK_HZ / 1e6))
 
     def run_to_code(self, lo: int, hi: int, until_us: float) -> int | None:
         """Run until the program counter enters [lo, hi) (byte addresses, as avr-nm gives
@@ -155,11 +153,6 @@ class Chip:
     def jump(self, address: int) -> None:
         """Send the program counter to `address` (a byte address) and run on from there."""
         self._lib.chip_jump(self._chip, address)
-
-    def return_address(self) -> int:
-        """Where the interrupted code resumes (a byte address), read at an interrupt's
-        vector (run_to_code to it)."""
-        return int(self._lib.chip_return_address(self._chip))
 
     def power_log(self) -> list[tuple[int, int, bool]]:
         """The drivers' enable pins' last changes, oldest first: (cycle, driver 0..3,

@@ -203,6 +203,9 @@ class Controller:
         if dt <= 0.0:
             return np.rint(self._steps)
         s = self.settings
+        # the soft limits in counts, and the last whole counts inside them
+        lower, upper = s.lower * COUNTS_PER_RAD, s.upper * COUNTS_PER_RAD
+        low, high = np.ceil(lower), np.floor(upper)
         if self.state == ControllerState.ENABLED:
             feedforward = np.zeros(N_JOINTS)
             if self._target is None:
@@ -231,21 +234,18 @@ class Controller:
             # ahead would take the joint to one, nothing more towards it (as the firmware)
             rate = self._rate * COUNTS_PER_RAD
             ahead = self._steps + rate * dt
-            room = np.where(rate > 0, np.floor(s.upper * COUNTS_PER_RAD) - ahead,
-                            ahead - np.ceil(s.lower * COUNTS_PER_RAD))
+            room = np.where(rate > 0, high - ahead, ahead - low)
             braking = (rate != 0) & ((rate > 0) == (wanted > 0)) & (
                 rate * rate >= 2.0 * s.max_acceleration * COUNTS_PER_RAD * room)
             wanted = np.where(braking, 0.0, wanted)
             step = s.max_acceleration * dt
             self._rate += np.clip(wanted - self._rate, -step, step)
         steps = self._steps
-        lower, upper = s.lower * COUNTS_PER_RAD, s.upper * COUNTS_PER_RAD
         on_switch = np.array([bool(limits & flag) for flag in LIMITS])  # only away from it
         towards = np.where(steps > 0.5 * (lower + upper), self._rate > 0, self._rate < 0)
         self._rate[on_switch & towards] = 0.0
         # the soft limits: never a step outward past them (whole counts inside); a joint
         # beyond one may only come back
-        low, high = np.ceil(lower), np.floor(upper)
         following = steps + self._rate * dt * COUNTS_PER_RAD
         over, under = (following > high) & (self._rate > 0), (following < low) & (self._rate < 0)
         following = np.where(over, np.maximum(steps, high),

@@ -81,6 +81,10 @@ class FirmwareEmulator(Emulator):
         # the frame a piece closes)
         super().__init__(settings, clock, wire)
         self._park = np.rint(self.model.pose("home") * COUNTS_PER_RAD)
+        # the limit switches in the chip's step counts (from the park pose), for a plant
+        # that follows its steps exactly: each period shifts them by its lag
+        self._switches = (self.model.limits.lower * COUNTS_PER_RAD - self._park,
+                          self.model.limits.upper * COUNTS_PER_RAD - self._park)
 
     def _power_up(self) -> None:
         if self.chip is not None:
@@ -198,8 +202,7 @@ class FirmwareEmulator(Emulator):
         q, _ = self.plant.joint_state()
         steps = chip.counts()
         lag = q * COUNTS_PER_RAD - (self._park + steps)  # counts the joint is ahead
-        chip.set_switches(self.model.limits.lower * COUNTS_PER_RAD - self._park - lag,
-                          self.model.limits.upper * COUNTS_PER_RAD - self._park - lag)
+        chip.set_switches(self._switches[0] - lag, self._switches[1] - lag)
         chip.set_sensors(self.plant.pressure_kpa, self.plant.contact_force())
         if self._powered_us is None:
             self._powered_us = self.clock_us
