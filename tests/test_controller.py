@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from twin.emulator.controller import BOOT_US, Controller
+from twin.emulator.controller import BOOT_US, BRAKE_RELEASE_US, Controller
 from twin.link.protocol import (
     COUNTS_PER_RAD,
     AckResult,
@@ -52,6 +52,8 @@ def enabled() -> Bench:
     bench.run(BOOT_US // DT_US + 1)
     assert bench.c.state == ControllerState.IDLE
     assert bench.send(Enable(True)) == AckResult.OK
+    bench.run(BRAKE_RELEASE_US // DT_US)  # the drives powered, the brakes releasing
+    assert bench.c.state == ControllerState.ENABLED and bench.c.drives and not bench.c.brake
     return bench
 
 

@@ -61,7 +61,8 @@ def python_model(script: list[str]) -> list[str]:
             steps = controller.tick(int(args[0]), counts, Inputs(int(args[1])))
             counts = steps
             out.append("tick " + " ".join(str(int(s)) for s in steps)
-                       + f" {int(controller.state)} {int(controller.fault)}")
+                       + f" {int(controller.state)} {int(controller.fault)}"
+                       + f" {int(controller.drives)} {int(controller.brake)}")
     return out
 
 
@@ -97,7 +98,12 @@ def compare(firmware, script: Script) -> list[str]:
             assert a == b, (k, a, b)
         else:
             fa, fb = a.split(), b.split()
-            assert fa[5:] == fb[5:], (k, a, b)  # state and fault
+            assert fa[5:7] == fb[5:7], (k, a, b)  # state and fault
+            # drives and brakes: the same, or a period apart where a joint's deceleration
+            # ends (float32 against float64: its last period can fall a tick apart)
+            near = [theirs[i].split()[7:] for i in (k - 1, k, k + 1)
+                    if 0 <= i < len(theirs) and theirs[i].startswith("tick")]
+            assert fa[7:] in near, (k, a, b)
             worst = max(worst, *(abs(int(x) - int(y)) for x, y in zip(fa[1:5], fb[1:5],
                                                                        strict=True)))
     assert worst <= 2, worst
@@ -113,6 +119,7 @@ def test_the_seed_move_then_the_watchdog(firmware, model):
     script.send(Suction(True))  # refused while booting
     script.run(150_000)  # BOOT -> IDLE at 100 ms
     script.send(Enable(True))
+    script.run(60_000)  # ENABLED once the brakes are free, 50 ms on
     start = script.now
 
     def stream(now: int) -> None:
@@ -127,8 +134,8 @@ def test_the_seed_move_then_the_watchdog(firmware, model):
     answers = compare(firmware, script)
     ticks = [a.split() for a in answers if a.startswith("tick")]
     assert ticks[120][5] == "1" and ticks[200][5] == "2"  # IDLE after boot, ENABLED
-    assert ticks[-1][5:] == ["3", "1"]  # FAULT, COMMS_TIMEOUT
-    moved = np.array([int(v) for v in ticks[150 + 5100][1:5]]) / COUNTS_PER_RAD
+    assert ticks[-1][5:7] == ["3", "1"]  # FAULT, COMMS_TIMEOUT
+    moved = np.array([int(v) for v in ticks[210 + 5100][1:5]]) / COUNTS_PER_RAD
     assert np.max(np.abs(moved - q2)) < 2e-3  # the firmware followed the seed's move
     assert answers[0] == f"ack {0x02} 1 1"  # suction while booting: REJECTED
 
@@ -137,7 +144,7 @@ def test_estop_button_reset_bad_setpoints_and_settings(firmware):
     script = Script(np.array([0.0, 1.2, -1.6, -1.1708]))
     script.run(120_000)
     script.send(Enable(True))
-    script.run(20_000)
+    script.run(60_000)
     script.send(Setpoint(script.now, (0.0, 3.0, -1.6, -1.1708), (0.0,) * 4))  # j2 beyond
     script.run(20_000)
     script.send(Reset())
@@ -164,3 +171,69 @@ def test_estop_button_reset_bad_setpoints_and_settings(firmware):
     # reset ok, e-stop ok, reset ok, good settings ok, bad invalid, setpoint while idle refused
     assert acks[:4] == ["0", "2", "0", "0"]
     assert acks[-7:] == ["1", "0", "0", "0", "0", "2", "1"]
+
+
+def test_the_drives_have_power_only_from_enable_and_the_brakes_hold_whenever_they_do_not(
+        firmware):
+    park = (0.0, 1.2, -1.6, -1.1708)
+    script = Script(np.array(park))
+    marks: dict[str, int] = {}
+
+    def mark(name: str) -> None:
+        marks[name] = sum(1 for line in script.lines if line.startswith("tick"))
+
+    script.run(150_000)  # BOOT, then IDLE: unpowered, braked
+    mark("enable")
+    script.send(Enable(True))
+    script.run(100_000)
+    mark("move")
+    script.send(Setpoint(script.now, (0.3, *park[1:]), (1.0, 0.0, 0.0, 0.0)))
+    script.run(100_000)
+    mark("disable")
+    script.send(Enable(False))  # mid-move: a controlled stop, then the brakes, then power off
+    script.run(400_000)
+    mark("enable again")
+    script.send(Enable(True))
+    script.run(100_000, every=lambda now: script.send(Heartbeat(now)))
+    mark("estop")
+    script.send(EStop())
+    script.run(20_000)
+    mark("reset")
+    script.send(Reset())
+    script.run(100_000)
+    mark("switch")
+    script.send(Enable(True))
+    script.run(100_000, every=lambda now: script.send(Heartbeat(now)))
+    script.run(200_000, inputs=int(Inputs.LIMIT_J2))
+    ticks = [a.split() for a in compare(firmware, script) if a.startswith("tick")]
+    state = [int(t[5]) for t in ticks]
+    power = [(int(t[7]), int(t[8])) for t in ticks]  # (drives, brake)
+    steps = np.array([[int(v) for v in t[1:5]] for t in ticks])
+
+    def first(since: str, condition) -> int:
+        return next(k for k in range(marks[since], len(ticks)) if condition(k)) - marks[since]
+
+    assert set(power[:marks["enable"]]) == {(0, 1)}  # from power-up: no drive, brakes on
+    # ENABLE: power at once, the brakes freed, ENABLED 50 ms on (no step before)
+    assert power[marks["enable"]] == (1, 1) and state[marks["enable"]] == 1
+    released = first("enable", lambda k: state[k] == 2)
+    assert released == 49 and power[marks["enable"] + released] == (1, 0)
+    assert np.all(steps[:marks["move"]] == steps[0])
+    # disabled mid-move: still powered and free while it decelerates, then braked, then off
+    moving = first("disable", lambda k: np.all(steps[k:marks["enable again"]] == steps[k]))
+    braked = first("disable", lambda k: power[k][1] == 1)
+    unpowered = first("disable", lambda k: power[k][0] == 0)
+    assert state[marks["disable"]] == 1 and moving > 10
+    # (braked once it has settled, 100 ms after its last step rate: its last periods ask
+    # less than a count)
+    assert 100 <= braked - moving < 120 and unpowered - braked == 50
+    # an e-stop: power off and brakes on in the same period; a reset moves nothing
+    assert power[marks["estop"]] == (0, 1) and state[marks["estop"]] == 4
+    assert np.all(steps[marks["estop"]:marks["switch"]] == steps[marks["estop"]])
+    assert set(power[marks["reset"]:marks["switch"]]) == {(0, 1)}
+    assert state[marks["switch"] - 1] == 1  # IDLE after the reset
+    # a limit switch on a joint at rest (a broken wire, say): FAULT, the brakes on at once
+    # (nothing has moved for 100 ms), the drives off 50 ms on
+    tripped = first("switch", lambda k: state[k] == 3) + marks["switch"]
+    assert power[tripped] == (1, 1) and power[tripped + 49] == (1, 1)
+    assert power[tripped + 50] == (0, 1)

@@ -35,7 +35,7 @@ def hold_cup(plant: Plant, model, x: float, y: float, z: float,
     q = ik_closed_form(model, (x, y, z), DOWN, near=model.pose("home")).joints
     plant.set_joints(q)
     for _ in range(steps):
-        plant.step(q)
+        plant.step(q, braked=False)
     return q
 
 
@@ -43,7 +43,7 @@ def run(plant: Plant, steps: int, feeder: Feeder | None = None) -> None:
     for _ in range(steps):
         if feeder is not None:
             feeder.step()
-        plant.step(None)
+        plant.step(None, braked=True)
 
 
 def test_the_belt_indexes_a_piece_to_the_station_and_the_vision_reports_it(plant):
@@ -114,7 +114,7 @@ def test_the_cup_seals_only_on_the_piece_within_tolerance(plant, model, size, ho
     q = hold_cup(plant, model, offset, 0.9, TOP + 0.01 - 0.003)  # 3 mm into the bellows
     plant.pump = True
     for _ in range(500):
-        plant.step(q)
+        plant.step(q, braked=False)
     if seals:
         assert plant.pressure_kpa < -60.0 and plant.held is not None
     else:
@@ -134,3 +134,28 @@ def test_the_output_conveyor_carries_blanks_away(plant):
     run(plant, int(1000 * travel) + 500)
     assert plant.delivered == [77] and body not in plant.pieces
     assert np.isfinite(plant.pressure_kpa)
+
+
+def test_only_the_brakes_or_powered_drives_hold_the_arm_and_steps_against_a_brake_are_lost(
+        plant, model):
+    q = model.pose("home")
+    plant.set_joints(q)
+    for _ in range(500):  # drives off, brakes on: held where it was
+        plant.step(None, braked=True)
+    held, _ = plant.joint_state()
+    assert np.max(np.abs(held - q)) < 1e-3
+    ahead = q + np.array([0.0, 0.2, 0.0, 0.0])
+    for _ in range(200):  # steps sent while the brakes hold move nothing
+        plant.step(ahead, braked=True)
+    assert np.max(np.abs(plant.joint_state()[0] - q)) < 1e-3
+    for _ in range(500):  # released, the drives hold where the joints are: the steps lost
+        plant.step(ahead, braked=False)
+    assert np.max(np.abs(plant.joint_state()[0] - q)) < 1e-3
+    for _ in range(500):  # and later steps move them from there
+        plant.step(ahead + np.array([0.1, 0.0, 0.0, 0.0]), braked=False)
+    assert plant.joint_state()[0][0] == pytest.approx(q[0] + 0.1, abs=2e-3)
+    before, _ = plant.joint_state()
+    for _ in range(300):  # nothing holds it: drives off, brakes released (0.3 s)
+        plant.step(None, braked=False)
+    sagged = plant.joint_state()[0] - before
+    assert np.max(np.abs(sagged[1:])) > 0.05  # a pitch joint falls under gravity

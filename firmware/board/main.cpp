@@ -111,11 +111,10 @@ void send_state(uint32_t now_us) {
 
 void drive_outputs() {
     State s = controller->state;
-    bool powered = s != BOOT && s != ESTOPPED;  // category 0: the drives lose power
-    board::stepper_enable(powered);
+    board::stepper_enable(controller->drives, !controller->brake);
     digitalWrite(kPinPump, controller->suction ? HIGH : LOW);
     digitalWrite(kPinValve, controller->suction ? LOW : HIGH);  // vent when released
-    uint8_t belt = powered ? controller->belt : 0;
+    uint8_t belt = s != BOOT && s != ESTOPPED ? controller->belt : 0;  // category 0: no belt
     digitalWrite(kPinBelt, belt != 0 ? HIGH : LOW);
     digitalWrite(kPinBeltFlush, belt == 2 ? HIGH : LOW);
 }

@@ -31,6 +31,12 @@
 #define J4_DIR_BIT 6
 #define J4_EN_PORT PORTA    // D24
 #define J4_EN_BIT 2
+// The holding brakes' output, D6 (PH3, servo header): high powers the brakes' relay or MOSFET
+// and so their coils (released); low, or floating after a reset (the module's pull-down),
+// lets their springs engage them. Written with the enable pins, by port and bit.
+#define BRAKE_PORT PORTH
+#define BRAKE_DDR DDRH
+#define BRAKE_BIT 3
 
 // Arduino pin numbers of the rest (pinMode/digitalRead/digitalWrite are fast enough there).
 constexpr uint8_t kPinLimit[4] = {3, 14, 18, 2};  // X_MIN, Y_MIN, Z_MIN, X_MAX endstops

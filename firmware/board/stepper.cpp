@@ -36,9 +36,10 @@ void stepper_begin(const int32_t start[4]) {
     DDRL |= _BV(J3_STEP_BIT) | _BV(J3_DIR_BIT);
     DDRK |= _BV(J3_EN_BIT);
     DDRA |= _BV(J4_STEP_BIT) | _BV(J4_DIR_BIT) | _BV(J4_EN_BIT);
+    BRAKE_DDR |= _BV(BRAKE_BIT);
     DDRB |= _BV(PROBE_ISR_BIT) | _BV(PROBE_CONTROL_BIT) | _BV(PROBE_WORK_BIT) |
             _BV(PROBE_UART_BIT) | _BV(PROBE_LOOP_BIT);
-    stepper_enable(false);
+    stepper_enable(false, false);
     TCCR1A = 0;
     TCCR1B = _BV(WGM12) | _BV(CS10);  // CTC on OCR1A, no prescaler
     OCR1A = kTop;
@@ -46,7 +47,7 @@ void stepper_begin(const int32_t start[4]) {
     TIMSK1 |= _BV(OCIE1A);
 }
 
-void stepper_enable(bool on) {
+void stepper_enable(bool on, bool release) {
     // atomic: an e-stop's halt in the receive interrupt between the check and the writes
     // would otherwise be undone until the loop's next pass (and PORTK's write is a
     // read-modify-write of three instructions)
@@ -56,6 +57,7 @@ void stepper_enable(bool on) {
         set(J2_EN_PORT, J2_EN_BIT, !on);
         set(J3_EN_PORT, J3_EN_BIT, !on);
         set(J4_EN_PORT, J4_EN_BIT, !on);
+        set(BRAKE_PORT, BRAKE_BIT, on && release);  // never free without holding torque
     }
 }
 
@@ -90,7 +92,7 @@ void stepper_halt() {
             goal_[j] = position_[j];
             rate_[j] = 0;
         }
-        stepper_enable(false);
+        stepper_enable(false, false);
     }
 }
 

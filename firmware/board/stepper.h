@@ -14,7 +14,8 @@ constexpr uint32_t kStepHz = 16000;  // interrupts per second: the fastest step 
 void stepper_begin(const int32_t start[4]);
 // The goals (counts) for the next `period_us` microseconds.
 void stepper_goal(const int32_t goal[4], uint32_t period_us);
-// Stop stepping at once and cut the drivers' power (e-stop; safe in an interrupt): the goals
+// Stop stepping at once, cut the drivers' power and engage the brakes (e-stop; safe in an
+// interrupt): the goals
 // become where each joint is, and goals and enabling are ignored until stepper_release().
 void stepper_halt();
 // End a halt unless `still_stopped()` (asked with interrupts off, so an e-stop that arrives
@@ -30,7 +31,7 @@ uint8_t stepper_limits();
 void stepper_clear_limits(uint8_t taken);
 // Where the step generators are, counts (what the drivers were told).
 void stepper_position(int32_t out[4]);
-// Drivers powered (holding torque) or free.
-void stepper_enable(bool on);
+// Drivers powered (holding torque) or free; the brakes released (only with the drivers on).
+void stepper_enable(bool on, bool release);
 
 }  // namespace board

@@ -23,7 +23,8 @@ float clamp(float v, float lo, float hi) {
 }
 }  // namespace
 
-Controller::Controller(uint32_t now_us) : boot_us_(now_us), last_heard_us_(now_us) {
+Controller::Controller(uint32_t now_us)
+    : boot_us_(now_us), last_heard_us_(now_us), engaged_us_(now_us), moved_us_(now_us) {
     derive();
 }
 
@@ -53,18 +54,53 @@ void Controller::derive() {
 float Controller::velocity(int j) const { return rate_[j] * kRadPerCount; }
 
 void Controller::estop(FaultCode why) {
-    state = ESTOPPED;  // the drives stop at once; the vacuum valve is not a drive
-    fault = why;
+    state = ESTOPPED;  // the drives lose power at once, the brakes engage; the vacuum valve
+    fault = why;       // is not a drive
     for (float& r : rate_) r = 0.0f;
     has_target_ = false;
+    releasing_ = false;
+    drives = false;
+    brake = true;
 }
 
 void Controller::fail(FaultCode why) {
-    if (state != ESTOPPED) {  // a controlled stop: decelerate at the limits, then hold
-        state = FAULT;
+    if (state != ESTOPPED) {  // a controlled stop: decelerate at the limits, then the brakes
+        state = FAULT;        // and the drives off (power())
         fault = why;
     }
     has_target_ = false;
+    releasing_ = false;
+}
+
+void Controller::enabled(uint32_t now_us) {
+    state = ENABLED;
+    releasing_ = false;
+    brake = false;
+    has_target_ = false;  // hold where the joints are until a setpoint arrives
+    aligned_ = false;     // re-align the step generators with the encoders
+    for (float& i : integral_) i = 0.0f;
+    last_heard_us_ = now_us;
+}
+
+// Stop category 1 outside ENABLED: a joint still decelerating keeps its drive and its brake
+// free; kSettleUs after every joint stopped the brakes engage, and kBrakeEngageUs later the
+// drives lose power. ENABLE's release runs its own time (tick()).
+void Controller::power(uint32_t now_us) {
+    for (float r : rate_) {
+        if (order(r) != 0) moved_us_ = now_us;
+    }
+    if (state == ENABLED || releasing_) return;
+    if (state == BOOT || state == ESTOPPED) {
+        drives = false;
+        brake = true;
+        return;
+    }
+    if (now_us - moved_us_ < kSettleUs) return;
+    if (!brake) {
+        brake = true;
+        engaged_us_ = now_us;
+    }
+    if (drives && now_us - engaged_us_ >= kBrakeEngageUs) drives = false;
 }
 
 // A limit switch tripped: stop category 0 for the step generators (they stop where the
@@ -109,14 +145,17 @@ AckResult Controller::handle(const Message& m, uint16_t seq, uint32_t now_us) {
         case ENABLE:
             if (v[0].i == 0) {
                 if (state == ENABLED) state = IDLE;
+                releasing_ = false;
                 return OK;
             }
             if (state != IDLE) return REJECTED;
-            state = ENABLED;
-            has_target_ = false;  // hold where the joints are until a setpoint arrives
-            aligned_ = false;     // re-align the step generators with the encoders
-            for (float& i : integral_) i = 0.0f;
-            last_heard_us_ = now_us;
+            if (!brake) {  // still decelerating from a disable: drives and brakes as enabled
+                enabled(now_us);
+            } else if (!releasing_) {  // powered now, ENABLED once the brakes are free
+                releasing_ = true;
+                drives = true;
+                released_us_ = now_us;
+            }
             return OK;
         case CONVEYOR:
             belt = static_cast<uint8_t>(v[0].i);
@@ -166,6 +205,7 @@ AckResult Controller::handle(const Message& m, uint16_t seq, uint32_t now_us) {
 
 void Controller::tick(uint32_t now_us, const int32_t counts[kJoints], uint8_t inputs,
                       int32_t steps[kJoints]) {
+    if (releasing_ && now_us - released_us_ >= kBrakeReleaseUs) enabled(now_us);
     if (!aligned_) {
         for (int j = 0; j < kJoints; ++j) steps_[j] = static_cast<float>(counts[j]);
         aligned_ = true;
@@ -257,6 +297,7 @@ void Controller::tick(uint32_t now_us, const int32_t counts[kJoints], uint8_t in
             steps_[j] = next;
         }
     }
+    power(now_us);
     for (int j = 0; j < kJoints; ++j) steps[j] = static_cast<int32_t>(lrintf(steps_[j]));
 }
 

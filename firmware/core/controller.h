@@ -22,6 +22,19 @@ constexpr uint32_t kBootUs = 100000;          // power-up to IDLE
 // started: the arm powers up parked in the URDF's "home" pose (rad), on its park bracket
 constexpr float kParkPose[kJoints] = {0.0f, 1.2f, -1.6f, -1.1707963267948966f};
 constexpr uint32_t kSetpointHorizonUs = 50000; // a setpoint runs on with its velocity this long
+// The joints' holding brakes (spring-applied, released while their coil is powered: the
+// brake output, firmware/README.md "Brakes"): ENABLE powers the drives at once and releases
+// the brakes; the state turns ENABLED this long after, once they are free. Stopped outside
+// ENABLED, the brakes engage first and the drives lose power this long after, once the brakes
+// hold. Not a datasheet's figures (no brake part is chosen yet): set both to the part's
+// release and engage times with a margin.
+constexpr uint32_t kBrakeReleaseUs = 50000;
+constexpr uint32_t kBrakeEngageUs = 50000;
+// The brakes engage this long after the last commanded step, once the motors have settled
+// on their steps (a joint stopped hard, at a limit switch, overshoots and is pulled back by
+// its motor; braked at once, it would stay where it overshot, steps the firmware believes
+// it made)
+constexpr uint32_t kSettleUs = 100000;
 
 enum State : uint8_t { BOOT = 0, IDLE = 1, ENABLED = 2, FAULT = 3, ESTOPPED = 4 };
 enum FaultCode : uint8_t { NONE = 0, COMMS_TIMEOUT = 1, LIMIT_SWITCH = 2, BAD_SETPOINT = 3,
@@ -57,6 +70,10 @@ public:
     bool suction = false;
     uint8_t belt = 0;
     uint16_t last_setpoint = 0;
+    // The outputs' power states: the drivers enabled; the brakes engaged (their coils off).
+    // Drives off from power-up until ENABLE; an ESTOP or BOOT has both off at once.
+    bool drives = false;
+    bool brake = true;
     Settings settings;
     // The commanded velocity of joint j, rad/s (the step rate the drivers are given).
     float velocity(int j) const;
@@ -65,6 +82,8 @@ private:
     void estop(FaultCode why);
     void fail(FaultCode why);
     void hard_limit(const int32_t counts[kJoints]);
+    void enabled(uint32_t now_us);  // the brakes free: ENABLED, holding where the joints are
+    void power(uint32_t now_us);    // the drives and brakes for the state, each period
     void derive();  // the settings in counts (the control period works in counts: an AVR
                     // multiplies floats in software, ~150 cycles each)
     float lower_[kJoints], upper_[kJoints], max_rate_[kJoints], max_slew_[kJoints];
@@ -78,6 +97,9 @@ private:
     uint8_t uses_ki_ = 0, uses_kd_ = 0;  // the joints with an integral, a derivative term
     uint32_t boot_us_, last_heard_us_, target_us_ = 0, last_tick_us_ = 0;
     bool ticked_ = false, has_target_ = false, aligned_ = false, button_ = false;
+    bool releasing_ = false;  // ENABLE taken: the drives on, the brakes releasing
+    uint32_t released_us_ = 0, engaged_us_ = 0;  // when the brakes were told to release, engage
+    uint32_t moved_us_ = 0;  // the last period with a step rate
     // the setpoint (counts, counts/s) and the PID's state (counts s, counts)
     float target_[kJoints] = {}, feedforward_[kJoints] = {}, integral_[kJoints] = {};
     float last_error_[kJoints] = {}, steps_[kJoints] = {};

@@ -116,7 +116,7 @@ static void on_pin(avr_irq_t *irq, uint32_t value, void *param) {
     chip_t *c = r->chip;
     int i = r->index;
     if (i < 4) {
-        if (value) {
+        if (value && c->enable_low[i]) { /* a disabled driver ignores its step pin */
             c->counts[i] += c->dir[i] ? 1 : -1;
             c->last_step = c->avr->cycle;
             /* a pulse that carries the joint past opens its switch there and then; closing
@@ -344,10 +344,14 @@ uint64_t chip_cycle(chip_t *c) { return c->avr->cycle; }
 
 void chip_counts(chip_t *c, int32_t out[4]) { memcpy(out, c->counts, sizeof c->counts); }
 
-/* bit 0: every driver enabled; 1: pump; 2: valve; 3: belt motor; 4: flush gate */
+/* bit 0: every driver enabled; 1: pump; 2: valve; 3: belt motor; 4: flush gate; 5: the
+ * brakes released: D6 (PH3) an output driven high, read from DDRH and PORTH as they are (a
+ * reset makes it an input: floating, the brake module's pull-down engages them) */
 uint32_t chip_outputs(chip_t *c) {
     uint32_t bits = c->enable_low[0] && c->enable_low[1] && c->enable_low[2] && c->enable_low[3];
     for (int i = 0; i < 4; i++) bits |= (uint32_t)c->outputs[i] << (i + 1);
+    const uint8_t *r = c->avr->data;
+    if ((r[0x101] & 0x08) && (r[0x102] & 0x08)) bits |= 0x20; /* DDRH, PORTH bit 3 */
     return bits;
 }
 

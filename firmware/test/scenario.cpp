@@ -3,7 +3,7 @@
 // are ideal: the encoders read what the step generators were told last tick. One line each:
 //   new NOW C1 C2 C3 C4      power-up at NOW (us) with the joints at C (counts)
 //   frame NOW HEX            a host frame on the wire: "ack KIND SEQ RESULT" or "refused"
-//   tick NOW INPUTS          a control period: "tick S1 S2 S3 S4 STATE FAULT"
+//   tick NOW INPUTS          a control period: "tick S1 S2 S3 S4 STATE FAULT DRIVES BRAKE"
 #include <stdio.h>
 #include <string.h>
 
@@ -51,8 +51,8 @@ int main() {
             controller.tick(static_cast<uint32_t>(now), counts, static_cast<uint8_t>(inputs),
                              steps);
             for (int j = 0; j < kJoints; ++j) counts[j] = steps[j];
-            printf("tick %d %d %d %d %u %u\n", steps[0], steps[1], steps[2], steps[3],
-                   controller.state, controller.fault);
+            printf("tick %d %d %d %d %u %u %u %u\n", steps[0], steps[1], steps[2], steps[3],
+                   controller.state, controller.fault, controller.drives, controller.brake);
         }
     }
     return 0;

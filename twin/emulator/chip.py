@@ -166,12 +166,12 @@ class Chip:
         self._lib.chip_counts(self._chip, self._counts)
         return np.array(self._counts[:], dtype=float)
 
-    def outputs(self) -> tuple[bool, bool, BeltMode]:
-        """(drives enabled, vacuum pump on, conveyor mode) from the pins."""
+    def outputs(self) -> tuple[bool, bool, bool, BeltMode]:
+        """(drives enabled, brakes released, vacuum pump on, conveyor mode) from the pins."""
         bits = self._lib.chip_outputs(self._chip)
         belt = BeltMode.STOP if not bits & 0x08 else (
             BeltMode.FLUSH if bits & 0x10 else BeltMode.INDEX)
-        return bool(bits & 0x01), bool(bits & 0x02), belt
+        return bool(bits & 0x01), bool(bits & 0x20), bool(bits & 0x02), belt
 
     def set_sensors(self, vacuum_kpa: float, force_n: float) -> None:
         """The vacuum gauge (kPa, gauge) and the load cell (N) as their sensors' voltages."""

@@ -36,6 +36,14 @@ from ..link.protocol import (
 
 #: time from power-up to IDLE, us
 BOOT_US = 100_000
+#: the holding brakes' release and engage times, us: ENABLE powers the drives and releases the
+#: brakes, ENABLED this long after; stopped outside ENABLED, the brakes engage and the drives
+#: lose power this long after (firmware/core/controller.h kBrakeReleaseUs, kBrakeEngageUs)
+BRAKE_RELEASE_US = 50_000
+BRAKE_ENGAGE_US = 50_000
+#: the brakes engage this long after the last commanded step, once the motors have settled
+#: on their steps (kSettleUs)
+SETTLE_US = 100_000
 #: position errors below one encoder count are not corrected (rad): no hunting around the
 #: last count, and a hold within 0.39 mrad a joint (under 1 mm at the tool)
 DEADBAND = 1.0 / COUNTS_PER_RAD
@@ -70,6 +78,12 @@ class Controller:
         self.fault = FaultCode.NONE
         self.suction = False
         self.belt = BeltMode.STOP
+        self.drives = False  # the drivers enabled: off from power-up until ENABLE
+        self.brake = True  # the holding brakes engaged (their coils off)
+        self._releasing = False  # ENABLE taken: the drives on, the brakes releasing
+        self._released_us = 0  # when the brakes were told to release
+        self._engaged_us = now_us  # when they were told to engage
+        self._moved_us = now_us  # the last period with a step rate
         self.boot_us = now_us
         self.last_heard_us = now_us
         self.last_setpoint = 0
@@ -113,14 +127,14 @@ class Controller:
             if not message.on:
                 if self.state == ControllerState.ENABLED:
                     self.state = ControllerState.IDLE
+                self._releasing = False
                 return AckResult.OK
             if self.state != ControllerState.IDLE:
                 return AckResult.REJECTED
-            self.state = ControllerState.ENABLED
-            self._target = None  # hold where the joints are until a setpoint arrives
-            self._steps = None  # re-align the step generators with the encoders
-            self._integral[:] = 0.0
-            self.last_heard_us = now_us
+            if not self.brake:  # still decelerating from a disable: as enabled
+                self._enabled(now_us)
+            elif not self._releasing:  # powered now, ENABLED once the brakes are free
+                self._releasing, self.drives, self._released_us = True, True, now_us
             return AckResult.OK
         if isinstance(message, Conveyor):
             self.belt = message.mode
@@ -156,17 +170,48 @@ class Controller:
     _button = False
 
     def estop(self, fault: FaultCode) -> None:
-        """Stop category 0: the drives stop at once; latched as ESTOP."""
+        """Stop category 0: the drives lose power at once and the brakes engage; latched as
+        ESTOP."""
         self.state = ControllerState.ESTOP
         self.fault = fault  # the vacuum valve is not a drive: a held part stays held
         self._rate[:] = 0.0
         self._target = None
+        self._releasing, self.drives, self.brake = False, False, True
 
     def _fail(self, fault: FaultCode) -> None:
-        """A controlled stop (category 1): decelerate at the limits, then hold; latched."""
+        """A controlled stop (category 1): decelerate at the limits, then the brakes and the
+        drives off (`_power`); latched."""
         if self.state != ControllerState.ESTOP:
             self.state, self.fault = ControllerState.FAULT, fault
         self._target = None
+        self._releasing = False
+
+    def _enabled(self, now_us: int) -> None:
+        """The brakes free: ENABLED, holding where the joints are until a setpoint."""
+        self.state = ControllerState.ENABLED
+        self._releasing, self.brake = False, False
+        self._target = None
+        self._steps = None  # re-align the step generators with the encoders
+        self._integral[:] = 0.0
+        self.last_heard_us = now_us
+
+    def _power(self, now_us: int) -> None:
+        """The drives and brakes outside ENABLED: a joint still decelerating keeps both;
+        once every joint has stopped the brakes engage, and BRAKE_ENGAGE_US later the drives lose
+        power (as the firmware's Controller::power), SETTLE_US after the last step rate."""
+        if np.any(self._rate != 0.0):
+            self._moved_us = now_us
+        if self.state == ControllerState.ENABLED or self._releasing:
+            return
+        if self.state in (ControllerState.BOOT, ControllerState.ESTOP):
+            self.drives, self.brake = False, True
+            return
+        if now_us - self._moved_us < SETTLE_US:
+            return
+        if not self.brake:
+            self.brake, self._engaged_us = True, now_us
+        if self.drives and now_us - self._engaged_us >= BRAKE_ENGAGE_US:
+            self.drives = False
 
     def _hard_limit(self, counts: np.ndarray) -> None:
         """A limit switch tripped: the step generators stop where the joints are (stop
@@ -180,6 +225,8 @@ class Controller:
     def tick(self, now_us: int, counts: np.ndarray, inputs: Inputs) -> np.ndarray:
         """One control period: returns the step generators' positions, counts (4,)."""
         position = counts / COUNTS_PER_RAD
+        if self._releasing and now_us - self._released_us >= BRAKE_RELEASE_US:
+            self._enabled(now_us)
         if self._steps is None:
             self._steps = counts.astype(float)
         dt = 0.0 if self._last_tick_us is None else (now_us - self._last_tick_us) * 1e-6
@@ -201,6 +248,7 @@ class Controller:
                 and now_us - self.last_heard_us > self.settings.watchdog_ms * 1000):
             self._fail(FaultCode.COMMS_TIMEOUT)
         if dt <= 0.0:
+            self._power(now_us)
             return np.rint(self._steps)
         s = self.settings
         # the soft limits in counts, and the last whole counts inside them
@@ -252,6 +300,7 @@ class Controller:
                              np.where(under, np.minimum(steps, low), following))
         self._rate[over | under] = 0.0
         self._steps = following
+        self._power(now_us)
         return np.rint(self._steps)
 
     @property

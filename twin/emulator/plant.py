@@ -173,7 +173,8 @@ class Plant:
         for j, value in zip(self.joints, q, strict=True):
             pybullet.resetJointState(self.arm, j, float(value), 0.0, physicsClientId=self.client)
         self._targets = np.asarray(q, dtype=float).copy()
-        self._lost = np.zeros(4)  # per joint, the steps a stall cost (rad): never made up
+        self._lost = np.zeros(4)  # per joint, steps that did not move it (rad): never made up
+        self._anchored = False  # the drives' steps not yet taken up where the joints are
 
     def joint_state(self) -> tuple[np.ndarray, np.ndarray]:
         """True joint positions (rad) and velocities (rad/s)."""
@@ -186,17 +187,25 @@ class Plant:
                                       physicsClientId=self.client)
         return np.array(state[4])
 
-    def step(self, drive_targets: np.ndarray | None) -> None:
-        """Advance dt: motors track `drive_targets` (rad); None: drives off, the holding
-        brakes stop the joints (at up to the effort limit) and hold them."""
+    def step(self, drive_targets: np.ndarray | None, braked: bool) -> None:
+        """Advance dt under the drives and the holding brakes: `drive_targets` (rad), the
+        motors' step positions, None with the drives off. Braked, the brakes stop the
+        joints (at up to the effort limit) and hold them, and steps sent meanwhile are lost
+        against them; released with the drives off, nothing holds the joints: they fall
+        under gravity. Drives that gain power (or the brakes' release) hold where the joints
+        are: their later steps move them from there."""
         c = self.client
-        if drive_targets is None:  # holding brakes at the effort limit stop the joints
+        if braked or drive_targets is None:
+            force = self.effort if braked else [0.0] * 4
             pybullet.setJointMotorControlArray(
                 self.arm, self.joints, pybullet.VELOCITY_CONTROL, targetVelocities=[0.0] * 4,
-                forces=self.effort, physicsClientId=c)
-            self._targets = self.joint_state()[0]  # on power-up the drives hold here
-            self._lost[:] = 0.0  # and the step generators start from the encoders
+                forces=force, physicsClientId=c)
+            self._anchored = False
         else:
+            if not self._anchored:  # the rotors take up their steps where the joints are
+                self._targets = self.joint_state()[0]
+                self._lost = drive_targets - self._targets
+                self._anchored = True
             for i, stalled in enumerate(self.stalled):
                 if stalled:  # the rotor slips: the steps sent to it are lost
                     self._lost[i] = drive_targets[i] - self._targets[i]

@@ -424,8 +424,10 @@ class Emulator:
             return
         controller = self._model()
         steps = controller.tick(self.now_us(), self._counts(), self._inputs())
-        drives_on = controller.state not in (ControllerState.ESTOP, ControllerState.BOOT)
-        self._drive(drives_on, controller.suction, controller.belt, steps / COUNTS_PER_RAD)
+        belt = controller.belt if controller.state not in (
+            ControllerState.ESTOP, ControllerState.BOOT) else BeltMode.STOP
+        self._drive(controller.drives, not controller.brake, controller.suction, belt,
+                    steps / COUNTS_PER_RAD)
 
     def _powered(self) -> bool:
         """Apply the injected plant faults; without power (vanished) the brakes hold and the
@@ -436,17 +438,19 @@ class Emulator:
             return True
         self.plant.pump = False
         self.plant.belt_mode = BeltMode.STOP
-        self.plant.step(None)
+        self.plant.step(None, braked=True)  # no power: the brakes' springs hold
         return False
 
-    def _drive(self, drives_on: bool, pump: bool, belt: BeltMode, target: np.ndarray) -> None:
+    def _drive(self, drives_on: bool, released: bool, pump: bool, belt: BeltMode,
+               target: np.ndarray) -> None:
         """One period of the plant under the controller's outputs: the joints to `target`
-        (rad) while the drives have power, held by their brakes when not."""
+        (rad) while the drives have power and the brakes are `released`; held by the
+        brakes while they are engaged."""
         self.plant.pump = pump
-        self.plant.belt_mode = belt if drives_on else BeltMode.STOP
+        self.plant.belt_mode = belt
         self.feeder.step()
         self.steps = target.copy()
-        self.plant.step(target if drives_on else None)
+        self.plant.step(target if drives_on else None, braked=not released)
 
     def _send_state(self) -> None:
         c = self._model()
