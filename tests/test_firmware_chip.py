@@ -437,8 +437,8 @@ def test_a_hung_main_loop_resets_the_chip_with_the_drives_off(elf):
         board.run_to(200_000)
         kind, payload = encode(Enable(True))
         board.write(encode_frame(kind, next(numbers), payload))
-        board.run_to(220_000)
-        assert board.outputs()[0]  # powered, ENABLED
+        board.run_to(260_000)  # the brakes' 50 ms release: ENABLED
+        assert board.outputs()[:2] == (True, True)  # powered, the brakes released
         board.hang()
         hung = board.cycle
         board.read()
@@ -452,8 +452,61 @@ def test_a_hung_main_loop_resets_the_chip_with_the_drives_off(elf):
         assert states and states[0].state == ControllerState.BOOT
         assert states[0].device_time_us < 40_000  # its own clock, started again
         assert states[-1].state == ControllerState.IDLE
-        # unpowered through BOOT (IDLE powers the drives again: issue 26's power states)
+        # unpowered through BOOT and IDLE, the brakes engaged: no ENABLE since the reset
         ons = [cycle for cycle, _, powered in board.power_log() if cycle > min(offs) and powered]
-        assert not ons or (min(ons) - min(offs)) / 16_000 > 95.0, ons
+        assert not ons and board.outputs()[:2] == (False, False), ons
+    finally:
+        board.close()
+
+
+def test_the_drives_are_unpowered_until_enable_and_a_reset_moves_nothing(elf):
+    """On the simulated chip: from power-up through BOOT and IDLE no enable pin goes low and
+    D6 keeps the brakes engaged; ENABLE powers the drives at once and frees the brakes 50 ms
+    on, when the firmware reports ENABLED; an ESTOP cuts both; a RESET and 300 ms of
+    heartbeats after it make no step and power nothing. (Before: the drives were powered from
+    100 ms after power-up with no ENABLE, and in IDLE after a RESET.)"""
+    numbers = itertools.count(1)
+    board = Chip(elf)
+
+    def send(message) -> None:
+        kind, payload = encode(message)
+        board.write(encode_frame(kind, next(numbers), payload))
+
+    def states() -> list[State]:
+        return [m for m in map(decode, Decoder().feed(board.read())) if isinstance(m, State)]
+
+    try:
+        board.set_inputs(0)
+        board.set_sensors(0.0, 0.0)
+        board.run_to(300_000)
+        assert states()[-1].state == ControllerState.IDLE
+        assert not board.power_log() and board.outputs()[:2] == (False, False)
+        send(Enable(True))
+        board.run_to(340_000)  # 40 ms on: powered, still braked, not yet ENABLED
+        assert board.outputs()[:2] == (True, False)
+        assert states()[-1].state == ControllerState.IDLE
+        board.run_to(360_000)
+        assert board.outputs()[:2] == (True, True)
+        assert states()[-1].state == ControllerState.ENABLED
+        start = board.counts().copy()  # (the driver's counts start at 0 in the park pose)
+        park = np.array([0.0, 1.2, -1.6, -1.1707963267948966])
+        for k in range(20):  # j1 0.05 rad on, at 100 Hz
+            target = park + np.array([0.0025 * (k + 1), 0.0, 0.0, 0.0])
+            send(Setpoint(int(board.now_us), tuple(target), (0.0,) * 4))
+            board.run_to(board.now_us + 10_000)
+        assert np.any(board.counts() != start)  # it moved while ENABLED
+        send(EStop())
+        board.run_to(board.now_us + 1_000)
+        assert board.outputs()[:2] == (False, False)
+        stopped = board.counts().copy()
+        send(Reset())
+        board.run_to(board.now_us + 10_000)
+        assert states()[-1].state == ControllerState.IDLE
+        for _ in range(30):
+            send(Heartbeat(int(board.now_us)))
+            board.run_to(board.now_us + 10_000)
+        assert np.all(board.counts() == stopped)
+        assert board.outputs()[:2] == (False, False)
+        assert states()[-1].state == ControllerState.IDLE
     finally:
         board.close()

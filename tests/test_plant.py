@@ -140,10 +140,14 @@ def test_only_the_brakes_or_powered_drives_hold_the_arm_and_steps_against_a_brak
         plant, model):
     q = model.pose("home")
     plant.set_joints(q)
-    for _ in range(500):  # drives off, brakes on: held where it was
+    for _ in range(100):
+        plant.step(None, braked=True)
+    rest, _ = plant.joint_state()
+    for _ in range(3000):  # drives off, brakes on: held where it was, without creeping
         plant.step(None, braked=True)
     held, _ = plant.joint_state()
     assert np.max(np.abs(held - q)) < 1e-3
+    assert np.max(np.abs(held - rest)) < 2e-5  # (a velocity motor alone: 0.45 mrad on j4)
     ahead = q + np.array([0.0, 0.2, 0.0, 0.0])
     for _ in range(200):  # steps sent while the brakes hold move nothing
         plant.step(ahead, braked=True)

@@ -30,6 +30,10 @@ inline void set(volatile uint8_t& port, uint8_t bit, bool high) {
 
 void stepper_begin(const int32_t start[4]) {
     for (uint8_t j = 0; j < 4; ++j) position_[j] = goal_[j] = start[j];
+    // the enable pins' levels (off: high) before they become outputs: an output's reset
+    // level is low, which enabled every driver for ~2 us of setup() (the simulated board's
+    // power log showed it)
+    stepper_enable(false, false);
     DDRF |= _BV(J1_STEP_BIT) | _BV(J1_DIR_BIT) | _BV(J2_STEP_BIT) | _BV(J2_DIR_BIT) |
             _BV(J2_EN_BIT);
     DDRD |= _BV(J1_EN_BIT);
@@ -39,7 +43,6 @@ void stepper_begin(const int32_t start[4]) {
     BRAKE_DDR |= _BV(BRAKE_BIT);
     DDRB |= _BV(PROBE_ISR_BIT) | _BV(PROBE_CONTROL_BIT) | _BV(PROBE_WORK_BIT) |
             _BV(PROBE_UART_BIT) | _BV(PROBE_LOOP_BIT);
-    stepper_enable(false, false);
     TCCR1A = 0;
     TCCR1B = _BV(WGM12) | _BV(CS10);  // CTC on OCR1A, no prescaler
     OCR1A = kTop;

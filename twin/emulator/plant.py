@@ -63,6 +63,11 @@ class VacuumModel:
     released_kpa: float = -30.0  # ... and drops above this (hysteresis)
 
 
+#: joint speeds under which an engaged brake has brought the arm to rest, rad/s: from there it
+#: holds the joints where they are (pybullet's velocity motor alone lets a loaded joint creep,
+#: 0.15 mrad/s on j4)
+BRAKE_REST = 1e-3
+
 class Plant:
     """The physical arm, conveyors and pieces; stepped at a fixed dt (s)."""
 
@@ -175,6 +180,7 @@ class Plant:
         self._targets = np.asarray(q, dtype=float).copy()
         self._lost = np.zeros(4)  # per joint, steps that did not move it (rad): never made up
         self._anchored = False  # the drives' steps not yet taken up where the joints are
+        self._braked_at: np.ndarray | None = None  # where the brakes brought the joints to rest
 
     def joint_state(self) -> tuple[np.ndarray, np.ndarray]:
         """True joint positions (rad) and velocities (rad/s)."""
@@ -195,13 +201,28 @@ class Plant:
         under gravity. Drives that gain power (or the brakes' release) hold where the joints
         are: their later steps move them from there."""
         c = self.client
-        if braked or drive_targets is None:
-            force = self.effort if braked else [0.0] * 4
+        if braked:
+            q, v = self.joint_state()
+            if self._braked_at is None and np.all(np.abs(v) < BRAKE_REST):
+                self._braked_at = q  # at rest: the brake holds it there, without creep
+            if self._braked_at is None:  # still moving: the brakes stop it
+                pybullet.setJointMotorControlArray(
+                    self.arm, self.joints, pybullet.VELOCITY_CONTROL,
+                    targetVelocities=[0.0] * 4, forces=self.effort, physicsClientId=c)
+            else:
+                pybullet.setJointMotorControlArray(
+                    self.arm, self.joints, pybullet.POSITION_CONTROL,
+                    targetPositions=self._braked_at.tolist(), positionGains=[1.0] * 4,
+                    forces=self.effort, physicsClientId=c)
+            self._anchored = False
+        elif drive_targets is None:  # nothing holds the joints
             pybullet.setJointMotorControlArray(
                 self.arm, self.joints, pybullet.VELOCITY_CONTROL, targetVelocities=[0.0] * 4,
-                forces=force, physicsClientId=c)
+                forces=[0.0] * 4, physicsClientId=c)
+            self._braked_at = None
             self._anchored = False
         else:
+            self._braked_at = None
             if not self._anchored:  # the rotors take up their steps where the joints are
                 self._targets = self.joint_state()[0]
                 self._lost = drive_targets - self._targets
