@@ -1,8 +1,9 @@
 # The controller's firmware for an Arduino Mega 2560 with Debian's toolchain only (gcc-avr,
 # avr-libc, arduino-core-avr, arduino-mk): `make` writes build/armtwin.elf and .hex, and the
 # simulated board (sim/chip.c against simavr) as build/libarmtwin_chip.so for the emulator;
-# `make upload MONITOR_PORT=/dev/ttyACM0` flashes the board with avrdude (the top-level
-# Makefile's `make flash PORT=...`).
+# `make upload MONITOR_PORT=/dev/ttyACM0` flashes the board with avrdude through the Mega's
+# own stk500v2 bootloader, and verifies it (the top-level Makefile's `make flash PORT=...`;
+# tests/test_flash.py runs it against the bootloader on the simulated chip).
 BOARD_TAG = mega
 BOARD_SUB = atmega2560
 ARDUINO_DIR = /usr/share/arduino
@@ -21,6 +22,12 @@ OPTIMIZATION_LEVEL = 2
 # does not ship (/usr/share/arduino/hardware/tools/avr/etc/avrdude.conf)
 AVRDUDE = /usr/bin/avrdude
 AVRDUDE_CONF = /etc/avrdude.conf
+# verify what was written (Arduino.mk's default, -q -V, skips it)
+AVRDUDE_OPTS = -q
+# avrdude's wiring programmer (-c wiring, the Mega's) pulses DTR itself as it opens the port,
+# which resets the board into its bootloader; Arduino.mk's separate reset (ard-reset-arduino)
+# is a second pulse, and fails outright on a port without modem lines (a pty: ENOTTY)
+RESET_CMD = true
 include /usr/share/arduino/Arduino.mk
 
 SIM_LIB = $(OBJDIR)/libarmtwin_chip.so

@@ -200,11 +200,12 @@ def test_estop_frame_stops_the_joints_and_latches(link, model):
         link.send(Setpoint(k, (q[0] + 0.01 * k, *q[1:]), (1.0, 0.0, 0.0, 0.0)))
         time.sleep(0.01)
     assert abs(link.latest()[0].velocity[0]) > 0.3
-    moving = link.latest()[0]
     assert link.wait_ack(link.send(EStop()), 1.0).result == AckResult.OK
     state = link.wait_state(lambda s: s.state == ControllerState.ESTOP, 1.0)
     stopped = link.wait_state(lambda s: abs(s.velocity[0]) < 0.05, 1.0)
-    assert device_seconds(moving, stopped) < 0.1  # on the controller's clock
+    # on the controller's clock, from its first report of the e-stop (not from a STATE the
+    # host read before it sent it: a host held up counted against the controller)
+    assert device_seconds(state, stopped) < 0.1
     assert state.state == ControllerState.ESTOP
     assert link.wait_ack(link.send(Enable(True)), 1.0).result == AckResult.REJECTED
     held = np.array(settle(link, 0.1).position)

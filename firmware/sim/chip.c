@@ -16,6 +16,7 @@
 #include "avr_uart.h"
 #include "sim_avr.h"
 #include "sim_elf.h"
+#include "sim_hex.h"
 #include "sim_irq.h"
 
 #define QUEUE 65536 /* bytes each way */
@@ -194,10 +195,40 @@ static void set_pin(chip_t *c, char port, int bit, int level) {
     avr_raise_irq(irq, level ? 1 : 0);
 }
 
+/* The board around a chip whose flash holds `firmware` (an ELF's, or a bootloader's image
+ * when `boot` is not 0: the reset vector at `boot`, as the BOOTRST fuse puts it). */
+static chip_t *chip_make(elf_firmware_t *firmware, uint32_t hz, uint32_t boot);
+
 chip_t *chip_open(const char *elf, uint32_t hz) {
     elf_firmware_t firmware;
     memset(&firmware, 0, sizeof firmware);
     if (elf_read_firmware(elf, &firmware) != 0) return NULL;
+    return chip_make(&firmware, hz, 0);
+}
+
+/* A chip as the Arduino Mega 2560 leaves the factory: its flash erased but for the
+ * bootloader (an Intel hex file, e.g. Debian's stk500boot_v2_mega2560.hex at 0x3E000), which
+ * the BOOTRST fuse runs at every reset, and which writes the application into the flash with
+ * SPM as avrdude sends it, then starts it. */
+chip_t *chip_open_bootloader(const char *hex, uint32_t hz) {
+    uint32_t size = 0, base = 0;
+    uint8_t *image = read_ihex_file(hex, &size, &base);
+    if (!image) return NULL;
+    elf_firmware_t firmware;
+    memset(&firmware, 0, sizeof firmware);
+    chip_t *c = NULL;
+    if (base >= 0x20000 && base + size <= 0x40000) { /* in the boot section, or not ours */
+        firmware.flash = image;
+        firmware.flashsize = size;
+        firmware.flashbase = base;
+        c = chip_make(&firmware, hz, base);
+    }
+    free(image);
+    return c;
+}
+
+static chip_t *chip_make(elf_firmware_t *firmware_in, uint32_t hz, uint32_t boot) {
+    elf_firmware_t firmware = *firmware_in;
     avr_t *avr = avr_make_mcu_by_name("atmega2560");
     if (!avr) return NULL;
     chip_t *c = calloc(1, sizeof *c);
@@ -217,6 +248,11 @@ chip_t *chip_open(const char *elf, uint32_t hz) {
     avr->log = 0;
     avr_load_firmware(avr, &firmware);
     avr->frequency = hz;
+    if (boot) { /* the application's flash is erased; every reset starts the bootloader */
+        avr->codeend = avr->flashend;
+        avr->reset_pc = boot;
+        avr->pc = boot;
+    }
     /* the limit switches sit on INT3..INT5 (masked: the firmware polls them); simavr 1.6
      * re-checks a low external interrupt pin every cycle unless told it need not (5x slower) */
     for (int n = 0; n < 8; n++) avr_extint_set_strict_lvl_trig(avr, n, 0);

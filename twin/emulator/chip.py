@@ -65,6 +65,7 @@ def _library(path: Path) -> ctypes.CDLL:
     handle, u32, u64 = ctypes.c_void_p, ctypes.c_uint32, ctypes.c_uint64
     signatures = {
         "chip_open": ([ctypes.c_char_p, u32], handle),
+        "chip_open_bootloader": ([ctypes.c_char_p, u32], handle),
         "chip_close": ([handle], None),
         "chip_run_until": ([handle, u64], ctypes.c_int),
         "chip_cycle": ([handle], u64),
@@ -92,9 +93,13 @@ def _library(path: Path) -> ctypes.CDLL:
 
 
 class Chip:
-    """One powered-up board running `elf`; `close()` is the power going off."""
+    """One powered-up board running `elf`; `close()` is the power going off. With
+    `bootloader` (an Intel hex file, e.g. Debian's stk500boot_v2_mega2560.hex), a board as it
+    leaves the factory instead: its flash erased but for that bootloader, which every reset
+    starts and which programs the application sent to it over UART0 (`elf` then names only
+    where the board's library, built beside the ELF, lies)."""
 
-    def __init__(self, elf: Path) -> None:
+    def __init__(self, elf: Path, bootloader: Path | None = None) -> None:
         elf = Path(elf)
         library = elf.with_name(LIBRARY)
         if not elf.is_file():
@@ -102,9 +107,14 @@ class Chip:
         if not library.is_file():
             raise InvalidInput(f"no {LIBRARY} beside {elf}: build it with `make firmware`")
         self._lib = _library(library)
-        self._chip = self._lib.chip_open(str(elf).encode(), CLOCK_HZ)
+        if bootloader is None:
+            self._chip = self._lib.chip_open(str(elf).encode(), CLOCK_HZ)
+        elif not Path(bootloader).is_file():
+            raise InvalidInput(f"no bootloader at {bootloader}")
+        else:
+            self._chip = self._lib.chip_open_bootloader(str(bootloader).encode(), CLOCK_HZ)
         if not self._chip:
-            raise InvalidInput(f"simavr could not load {elf} as an ATmega2560")
+            raise InvalidInput(f"simavr could not load {bootloader or elf} as an ATmega2560's")
         self._counts = (ctypes.c_int32 * 4)()
         self._buffer = ctypes.create_string_buffer(65536)
         self.crashed = False
