@@ -46,7 +46,7 @@ from twin.sync.settings import SyncSettings
 from twin.sync.snapshot import LoopStats, MotionStatus, Snapshot, SnapshotSource
 from twin.sync.station import Belt, Marking, PieceReport
 
-LINK = LinkStats(0, 0, 0, 0, 0, 0, 0, 0, 0, "", 0, None, None, 0, True, "")
+LINK = LinkStats(0, 0, 0, 0, 0, 0, 0, 0, 0, "", 0, 0, 0, None, None, None, 0, True, "")
 LOOP = LoopStats(0, 100.0, 0.0, 0.0, 0.0, 0)
 #: s from the station emptying to the next piece's arrival there
 ARRIVAL_S = 0.05

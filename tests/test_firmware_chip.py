@@ -23,6 +23,7 @@ from twin.emulator.process import EmulatorProcess
 from twin.link.framing import Decoder, encode_frame
 from twin.link.protocol import (
     COUNTS_PER_RAD,
+    Ack,
     AckResult,
     BeltMode,
     Configure,
@@ -34,8 +35,10 @@ from twin.link.protocol import (
     Heartbeat,
     Kind,
     Reset,
+    ResetCause,
     Setpoint,
     State,
+    Status,
     Suction,
     decode,
     encode,
@@ -134,10 +137,11 @@ def test_state_comes_at_the_configured_rate_without_gaps(link):
         before, first = counted(link)
         time.sleep(seconds)
         after, last = counted(link)
-        frames = after.frames_rx - before.frames_rx  # nothing else was sent: STATE only
         span_us = (last.device_time_us - first.device_time_us) % (1 << 32)
+        # nothing else was sent: STATE, and STATUS once a second (its phase: one either way)
+        frames = after.frames_rx - before.frames_rx - span_us / 1e6
         assert after.dropped == before.dropped and after.replayed == before.replayed
-        assert frames == pytest.approx(span_us * rate_hz / 1e6, abs=1)  # no gap, no extra
+        assert frames == pytest.approx(span_us * rate_hz / 1e6, abs=2)  # no gap, no extra
         assert frames > 0.9 * seconds * rate_hz  # and the chip kept real time
         assert last.state == ControllerState.IDLE
 
@@ -452,6 +456,10 @@ def test_a_hung_main_loop_resets_the_chip_with_the_drives_off(elf):
         assert states and states[0].state == ControllerState.BOOT
         assert states[0].device_time_us < 40_000  # its own clock, started again
         assert states[-1].state == ControllerState.IDLE
+        board.run_to_cycle(hung + 1_500 * 16_000)  # its first STATUS says why it reset
+        (status, *_) = [m for m in map(decode, Decoder().feed(board.read()))
+                        if isinstance(m, Status)]
+        assert status.reset_cause == ResetCause.WATCHDOG
         # unpowered through BOOT and IDLE, the brakes engaged: no ENABLE since the reset
         ons = [cycle for cycle, _, powered in board.power_log() if cycle > min(offs) and powered]
         assert not ons and board.outputs()[:2] == (False, False), ons
@@ -508,5 +516,45 @@ def test_the_drives_are_unpowered_until_enable_and_a_reset_moves_nothing(elf):
         assert np.all(board.counts() == stopped)
         assert board.outputs()[:2] == (False, False)
         assert states()[-1].state == ControllerState.IDLE
+    finally:
+        board.close()
+
+
+def test_a_late_receive_interrupt_overruns_the_uart_and_the_firmware_reports_it(elf):
+    """The simulated UART holds what the ATmega2560's does: a 2-byte FIFO and the shift
+    register. With the receive interrupt held off (RXCIE0 cleared, as a long section with
+    interrupts off would), 26 bytes of two heartbeats leave 3 in the UART and overrun 23;
+    the firmware reads DOR0 with the next byte and its STATUS reports one overrun, its reset
+    cause power-on; the line then works again. (Before: simavr's receive FIFO held 64 bytes,
+    its overrun flag read 0, and the firmware read neither DOR0 nor FE0 nor said anything.)"""
+    board = Chip(elf)
+
+    def frame(message, seq: int) -> bytes:
+        kind, payload = encode(message)
+        return encode_frame(kind, seq, payload)
+
+    def messages() -> list:
+        return [m for m in map(decode, Decoder().feed(board.read()))]
+
+    try:
+        board.set_inputs(0)
+        board.set_sensors(0.0, 0.0)
+        board.run_to(1_100_000)
+        statuses = [m for m in messages() if isinstance(m, Status)]
+        assert statuses[0] == Status(ResetCause.POWER_ON, 0, 0, 0, 0, 0)
+        ucsr0b = 0xC1
+        board.poke(ucsr0b, board.peek(ucsr0b) & ~0x80)  # RXCIE0 off
+        data = frame(Heartbeat(1), 1) + frame(Heartbeat(2), 2)
+        board.write(data)
+        board.run_to(board.now_us + 2_000)
+        assert len(data) == 26 and board.overruns == 23
+        board.poke(ucsr0b, board.peek(ucsr0b) | 0x80)
+        board.run_to(board.now_us + 1_100_000)
+        statuses = [m for m in messages() if isinstance(m, Status)]
+        assert statuses[-1].rx_overruns == 1 and statuses[-1].reset_cause == ResetCause.POWER_ON
+        board.write(frame(Heartbeat(3), 3))
+        board.run_to(board.now_us + 10_000)
+        acks = [m for m in messages() if isinstance(m, Ack)]
+        assert [(a.seq, a.result) for a in acks] == [(3, AckResult.OK)]
     finally:
         board.close()

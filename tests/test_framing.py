@@ -28,8 +28,10 @@ from twin.link.protocol import (
     PieceKind,
     ProtocolError,
     Reset,
+    ResetCause,
     Setpoint,
     State,
+    Status,
     Suction,
     decode,
     encode,
@@ -46,6 +48,7 @@ MESSAGES = [
     Ack(Kind.SETPOINT, 17, AckResult.REJECTED),
     Conveyor(BeltMode.FLUSH),
     Part(4_000_000_001, PieceKind.UNKNOWN, 0.125, 0.01, 0.9, -0.5),
+    Status(ResetCause.WATCHDOG | ResetCause.POWER_ON, 65535, 2, 300, 40_000, 7),
 ]
 
 

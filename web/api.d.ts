@@ -1201,14 +1201,24 @@ export interface components {
          *     implausible: state frames whose values no arm could have (twin/link/plausibility.py: never
          *     delivered), and last_implausible why the last one was refused; controller_restarts:
          *     times the controller's device clock started again (a reboot: its position is lost);
+         *     controller_rx_overruns, controller_rx_errors: what the controller's receiver lost, from its
+         *     STATUS frames, summed since start (overruns: bytes its UART lost; errors: those, framing
+         *     errors, bytes its receive ring had no room for, and frames it refused), and
+         *     controller_reset_cause why it last reset (ResetCause bits; None before a STATUS);
          *     rtt_ms_p50/p99: send-to-acknowledgement round trip over the last LATENCY_WINDOW
          *     commands; reconnects; connected; last_error.
          */
         LinkState: {
             /** Connected */
             connected: boolean;
+            /** Controller Reset Cause */
+            controller_reset_cause: number | null;
             /** Controller Restarts */
             controller_restarts: number;
+            /** Controller Rx Errors */
+            controller_rx_errors: number;
+            /** Controller Rx Overruns */
+            controller_rx_overruns: number;
             /** Crc Errors */
             crc_errors: number;
             /** Dropped */
@@ -1247,14 +1257,24 @@ export interface components {
          *     implausible: state frames whose values no arm could have (twin/link/plausibility.py: never
          *     delivered), and last_implausible why the last one was refused; controller_restarts:
          *     times the controller's device clock started again (a reboot: its position is lost);
+         *     controller_rx_overruns, controller_rx_errors: what the controller's receiver lost, from its
+         *     STATUS frames, summed since start (overruns: bytes its UART lost; errors: those, framing
+         *     errors, bytes its receive ring had no room for, and frames it refused), and
+         *     controller_reset_cause why it last reset (ResetCause bits; None before a STATUS);
          *     rtt_ms_p50/p99: send-to-acknowledgement round trip over the last LATENCY_WINDOW
          *     commands; reconnects; connected; last_error.
          */
         LinkStats: {
             /** Connected */
             connected: boolean;
+            /** Controller Reset Cause */
+            controller_reset_cause: number | null;
             /** Controller Restarts */
             controller_restarts: number;
+            /** Controller Rx Errors */
+            controller_rx_errors: number;
+            /** Controller Rx Overruns */
+            controller_rx_overruns: number;
             /** Crc Errors */
             crc_errors: number;
             /** Dropped */

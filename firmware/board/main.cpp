@@ -32,8 +32,12 @@ constexpr uint8_t kWatchdog = WDTO_250MS;
 
 // A watchdog reset leaves the watchdog on at its shortest timeout (15 ms): it is off before
 // the C runtime clears the RAM, and on again at the end of setup() (avr-libc's advice).
+// MCUSR says why the chip reset (power-on, external, brown-out, watchdog); it is kept for
+// STATUS before it is cleared, in a variable the C runtime does not zero.
+uint8_t reset_cause __attribute__((section(".noinit")));
 extern "C" void watchdog_off_at_reset() __attribute__((naked, used, section(".init3")));
 extern "C" void watchdog_off_at_reset() {
+    reset_cause = MCUSR;
     MCUSR = 0;
     wdt_disable();
 }
@@ -50,8 +54,9 @@ Controller* const controller = &instance;
 Decoder decoder;
 Frame frame;
 Message message;
-uint16_t tx_seq[2];  // STATE, ACK: each type numbered on its own (losses show as gaps)
-uint32_t next_control_us, next_state_us;
+uint16_t tx_seq[3];  // STATE, ACK, STATUS: each type numbered on its own (losses: gaps)
+uint32_t next_control_us, next_state_us, next_status_us;
+constexpr uint32_t kStatusUs = 1000000;  // STATUS once a second
 uint8_t wire[kMaxFrame];
 
 // The work probe (pins.h) up or down.
@@ -106,6 +111,23 @@ void send_state(uint32_t now_us) {
     put(at, static_cast<uint8_t>(controller->state));
     put(at, static_cast<uint8_t>(controller->fault));
     put(at, controller->last_setpoint);
+    send(body, at);
+}
+
+// STATUS ("BHHHHH"): why the chip last reset, and what its receiver lost since.
+void send_status() {
+    uint8_t body[kHeader + 11 + kCrc];
+    board::UartLosses lost = board::uart_losses();
+    uint8_t* at = body;
+    put(at, static_cast<uint8_t>(STATUS));
+    put(at, ++tx_seq[2]);
+    put(at, static_cast<uint8_t>(11));
+    put(at, reset_cause);
+    put(at, lost.overruns);
+    put(at, lost.framing);
+    put(at, lost.dropped);
+    put(at, static_cast<uint16_t>(decoder.stats.crc_errors));
+    put(at, static_cast<uint16_t>(decoder.stats.malformed));
     send(body, at);
 }
 
@@ -190,7 +212,7 @@ void setup() {
     board::stepper_begin(park);
     drive_outputs();
     board::uart_begin();
-    next_control_us = next_state_us = micros();
+    next_control_us = next_state_us = next_status_us = micros();
     wdt_enable(kWatchdog);
 }
 
@@ -220,6 +242,10 @@ void loop() {
         if (static_cast<int32_t>(now - next_state_us) > 0) next_state_us = now + period;
         send_state(now);
         working(false);
+    }
+    if (static_cast<int32_t>(now - next_status_us) >= 0) {
+        next_status_us += kStatusUs;
+        send_status();
     }
     idle();
 }

@@ -146,7 +146,14 @@ void stepper_position(int32_t out[4]) {
 // j4 PE4, high when a switch is open (tripped, or a broken wire).
 #define SWITCH_PINS() static_cast<uint8_t>((PINE & 0x30) | (PINJ & 0x02) | (PIND & 0x08))
 
-ISR(TIMER1_COMPA_vect) {
+// Interrupts on from its first instruction (ISR_NOBLOCK, as GRBL's stepper interrupt enables
+// them early): the UART's receive interrupt must read a byte within two byte times (20 us,
+// 320 cycles at 1,000,000 baud) of its arrival or the UART overruns, and this interrupt's
+// ~316 cycles with the receive interrupt's own entry overran it: the simulated UART, given
+// the ATmega2560's 2-byte FIFO, lost the first heartbeat a host sent. Nothing it shares is
+// written by an interrupt that may nest in it but the e-stop's halt (Timer3's watch), which
+// it may then follow by the one step in flight.
+ISR(TIMER1_COMPA_vect, ISR_NOBLOCK) {
     using namespace board;
     PROBE_ISR_PORT |= _BV(PROBE_ISR_BIT);
     uint8_t pins = SWITCH_PINS();

@@ -40,6 +40,7 @@ uint8_t run_[kEstopEncoded];        // the bytes since the last delimiter (the i
 uint8_t run_length_ = kEstopEncoded + 1;  // capped; none counted before the first delimiter
 uint8_t watched_[kEstopEncoded];    // the run the watch checks
 volatile bool estop_seen_ = false;
+UartLosses losses_;  // the receive interrupt's (read with interrupts off)
 
 void watch_estop() {
     uint8_t raw[kEstopEncoded];
@@ -98,6 +99,14 @@ bool uart_estop_pending() { return estop_seen_; }
 
 bool uart_work_waiting() { return estop_seen_ || rx_head_ != rx_tail_; }
 
+UartLosses uart_losses() {
+    uint8_t sreg = SREG;
+    cli();
+    UartLosses copy = losses_;
+    SREG = sreg;
+    return copy;
+}
+
 bool uart_take_estop() {
     uint8_t sreg = SREG;
     cli();
@@ -112,12 +121,19 @@ bool uart_take_estop() {
 ISR(USART0_RX_vect) {  // buffers only: no call, so few registers to save
     using namespace board;
     PROBE_UART_PORT |= _BV(PROBE_UART_BIT);
+    uint8_t flags = UCSR0A;  // its error flags belong to the byte in UDR0: read them first
     uint8_t byte = UDR0;
+    if (flags & (_BV(DOR0) | _BV(FE0))) {  // a byte lost before this one; this one garbled
+        if (flags & _BV(DOR0)) ++losses_.overruns;
+        if (flags & _BV(FE0)) ++losses_.framing;
+    }
     uint16_t head = rx_head_;
     uint16_t next = static_cast<uint16_t>((head + 1) & (kRx - 1));
     if (next != rx_tail_) {  // a full ring drops the byte: the frame fails its CRC
         rx_[head] = byte;
         rx_head_ = next;
+    } else {
+        ++losses_.dropped;
     }
     uint8_t length = run_length_;
     if (byte != 0) {

@@ -20,4 +20,12 @@ bool uart_take_estop();
 // A received byte or an e-stop the loop has not taken yet (call with interrupts off).
 bool uart_work_waiting();
 
+// What the receiver lost since power-up (each wraps at 2^16): bytes overrun in the UART
+// (DOR0: the receive interrupt came more than two bytes late), bytes with a framing error
+// (FE0), and bytes the receive ring had no room for.
+struct UartLosses {
+    uint16_t overruns, framing, dropped;
+};
+UartLosses uart_losses();
+
 }  // namespace board

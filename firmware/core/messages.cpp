@@ -15,6 +15,7 @@ const char* layout(uint8_t kind) {
         case STATE: return "I4i4fffBBBH";
         case ACK: return "BHB";
         case PART: return "IB4f";
+        case STATUS: return "BHHHHH";
         default: return nullptr;
     }
 }

@@ -38,7 +38,12 @@ typedef struct chip {
     int32_t counts[4];
     uint8_t dir[4], enable_low[4], outputs[4]; /* outputs: pump, valve, belt, flush */
     queue_t rx, tx;                            /* rx: host -> chip, tx: chip -> host */
-    int xon;
+    /* the receive line (line()): a byte starts every byte time while the host has sent one;
+     * the UART holds 3 unread (its 2-byte FIFO and the shift register) */
+    int line_busy;
+    uint64_t delivered, taken, overruns;
+    avr_io_read_t udr_read; /* simavr's UDR0 read handler, which the board's wraps */
+    void *udr_param;
     int32_t input_bits; /* the input bits last given (-1: none yet) */
     /* the limit switches: each trips where its joint passes a limit, at the step pulse that
      * carries it there, closing at the period's start (lo/hi in the step counts, set each
@@ -72,20 +77,49 @@ static void keep_time(avr_t *avr, avr_cycle_count_t how_long) {
 
 static uint32_t queue_size(const queue_t *q) { return q->head - q->tail; }
 
-static void feed(chip_t *c) {
-    while (c->xon && queue_size(&c->rx)) {
-        uint8_t byte = c->rx.data[c->rx.tail++ % QUEUE];
-        avr_raise_irq(c->uart_in, byte);
-    }
-}
-
-static void on_xon(avr_irq_t *irq, uint32_t value, void *param) {
+/* The receive line: each byte time the next byte the host sent starts on the wire (simavr's
+ * UART then holds it for a byte time before the firmware may read it: its stop bit). A byte
+ * that starts while the UART holds three unread (the 2-byte FIFO full, the shift register
+ * done) is overrun: lost, and DOR0 set for the firmware's next read, as the ATmega2560 does
+ * (simavr's own FIFO holds 64, and its DOR0 only when those are full). A receiver not yet
+ * enabled loses what arrives, as the real one. */
+#define UCSR0A 0xC0
+#define UCSR0B 0xC1
+#define UDR0 0xC6
+static avr_cycle_count_t line(avr_t *avr, avr_cycle_count_t when, void *param) {
     chip_t *c = param;
-    c->xon = 1;
-    feed(c);
+    if (!queue_size(&c->rx)) {
+        c->line_busy = 0;
+        return 0;
+    }
+    uint8_t byte = c->rx.data[c->rx.tail++ % QUEUE];
+    if (avr->data[UCSR0B] & 0x10) { /* RXEN0 */
+        if (c->delivered - c->taken >= 3) {
+            c->overruns++;
+            avr->data[UCSR0A] |= 0x08; /* DOR0 */
+        } else {
+            avr_raise_irq(c->uart_in, byte);
+            c->delivered++;
+        }
+    }
+    uint32_t per_byte = c->uart0 ? c->uart0->cycles_per_byte : 160;
+    return when + (per_byte ? per_byte : 160);
 }
 
-static void on_xoff(avr_irq_t *irq, uint32_t value, void *param) { ((chip_t *)param)->xon = 0; }
+static void start_line(chip_t *c) {
+    if (c->line_busy || !queue_size(&c->rx)) return;
+    c->line_busy = 1;
+    avr_cycle_timer_register(c->avr, 1, line, c);
+}
+
+/* UDR0 read by the firmware: simavr's handler, and a byte taken if one was there (RXC0). */
+static uint8_t on_udr_read(avr_t *avr, avr_io_addr_t addr, void *param) {
+    chip_t *c = param;
+    int waiting = (avr->data[UCSR0A] & 0x80) != 0;
+    uint8_t v = c->udr_read(avr, addr, c->udr_param);
+    if (waiting && c->taken < c->delivered) c->taken++;
+    return v;
+}
 
 static void on_uart_out(avr_irq_t *irq, uint32_t value, void *param) {
     chip_t *c = param;
@@ -266,10 +300,11 @@ static chip_t *chip_make(elf_firmware_t *firmware_in, uint32_t hz, uint32_t boot
             c->uart0 = (avr_uart_t *)io;
     avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_UART_GETIRQ('0'), UART_IRQ_OUTPUT),
                             on_uart_out, c);
-    avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_UART_GETIRQ('0'), UART_IRQ_OUT_XON),
-                            on_xon, c);
-    avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_UART_GETIRQ('0'), UART_IRQ_OUT_XOFF),
-                            on_xoff, c);
+    avr_io_addr_t udr = AVR_DATA_TO_IO(UDR0); /* wrapped: the board counts what is taken */
+    c->udr_read = avr->io[udr].r.c;
+    c->udr_param = avr->io[udr].r.param;
+    avr->io[udr].r.c = on_udr_read;
+    avr->io[udr].r.param = c;
     /* RAMPS 1.4: X, Y, Z, E0 step / dir / enable (firmware/board/pins.h) */
     const char step_port[4] = {'F', 'F', 'L', 'A'}, dir_port[4] = {'F', 'F', 'L', 'A'};
     const int step_bit[4] = {0, 6, 3, 4}, dir_bit[4] = {1, 7, 1, 6};
@@ -430,11 +465,20 @@ void chip_set_switches(chip_t *c, const double lo[4], const double hi[4]) {
 /* The cycles one byte takes on UART0's line: 0 before UART0 is set up. */
 uint64_t chip_uart_cycles_per_byte(chip_t *c) { return c->uart0 ? c->uart0->cycles_per_byte : 0; }
 
+/* A byte of the chip's data space (registers, I/O, RAM) read or written as the hardware
+ * holds it, no I/O handler called: for tests that put the chip in a state (an interrupt
+ * masked, say) no input can. */
+uint8_t chip_peek(chip_t *c, uint16_t addr) { return c->avr->data[addr]; }
+void chip_poke(chip_t *c, uint16_t addr, uint8_t value) { c->avr->data[addr] = value; }
+
+/* Bytes the host sent that the UART overran (lost) since power-up. */
+uint64_t chip_uart_overruns(chip_t *c) { return c->overruns; }
+
 /* Queue host bytes for UART0's receiver; how many fit. */
 uint32_t chip_uart_write(chip_t *c, const uint8_t *data, uint32_t n) {
     uint32_t i = 0;
     for (; i < n && queue_size(&c->rx) < QUEUE; i++) c->rx.data[c->rx.head++ % QUEUE] = data[i];
-    feed(c);
+    start_line(c);
     return i;
 }
 

@@ -82,14 +82,16 @@ def full_speed(seconds: float, feedback_hz: int) -> dict[str, float]:
     chip.run_to(210_000)
     start = model.pose("home")
     velocity = limits.velocity * np.array([1, -1, 1, 1])  # away from each joint's near limit
-    t_us, seq, sent = 210_000.0, 3, 0
+    t_us, seq, sent, written = 210_000.0, 3, 0, 0
     measured_from = t_us + 0.6e6
     counts_from = None
     chip.read()
     while t_us < 210_000 + seconds * 1e6:
         elapsed = (t_us - 210_000) * 1e-6
         q = start + velocity * elapsed
-        chip.write(frame(Setpoint(int(t_us), tuple(q), tuple(velocity)), seq))
+        setpoint = frame(Setpoint(int(t_us), tuple(q), tuple(velocity)), seq)
+        chip.write(setpoint)
+        written += len(setpoint)
         seq += 1
         t_us += 10_000  # setpoints at 100 Hz, as the twin streams them
         if counts_from is None and t_us >= measured_from:
@@ -104,6 +106,7 @@ def full_speed(seconds: float, feedback_hz: int) -> dict[str, float]:
     probes = chip.probes()
     histogram = chip.loop_histogram()
     steps = (chip.counts() - counts_from) / span
+    overruns, byte_us = chip.overruns, chip.byte_us()
     chip.close()
     cumulative = np.cumsum(histogram) / histogram.sum()
     cycles = span * CLOCK_HZ
@@ -120,6 +123,9 @@ def full_speed(seconds: float, feedback_hz: int) -> dict[str, float]:
         "loop_p99_us": float(np.searchsorted(cumulative, 0.99)),
         "loop_worst_us": probes.worst_loop_cycles / (CLOCK_HZ / 1e6),
         "uart_bytes_s": sent / span,
+        "overruns": overruns,
+        "written": written,
+        "byte_us": byte_us,
         "steps": steps,
         "rad_s": steps / COUNTS_PER_RAD,
     }
@@ -244,6 +250,11 @@ def main() -> None:
          f"{fast['loop_p99_us']:.0f} us, {fast['loop_worst_us']:.0f} us", ""),
         ("UART load at 1,000,000 baud, STATE at 500 Hz",
          f"{fast['uart_bytes_s']:,.0f} B/s ({fast['uart_bytes_s'] / 100_000:.1%})", "< 50 %"),
+        ("the simulated line's byte time (1,000,000 baud 8N1: 10 us)",
+         f"{fast['byte_us']:.2f} us", "10 us"),
+        ("host bytes the UART overran (2-byte FIFO and shift register), setpoints at "
+         "100 Hz, STATE at 500 Hz, 250 Hz",
+         f"{fast['overruns']} and {usual['overruns']} of {fast['written']:,} each", "0"),
         (f"setpoint -> ack round trip over the pty, {frames} frames: Python model",
          pct(model_rtt), "(wall time)"),
         ("... the same on the firmware", pct(chip_rtt), "(wall time)"),

@@ -81,6 +81,9 @@ def _library(path: Path) -> ctypes.CDLL:
         "chip_reset_probes": ([handle], None),
         "chip_loop_histogram": ([handle, ctypes.POINTER(u32), u32], u32),
         "chip_uart_cycles_per_byte": ([handle], u64),
+        "chip_uart_overruns": ([handle], u64),
+        "chip_peek": ([handle, ctypes.c_uint16], ctypes.c_uint8),
+        "chip_poke": ([handle, ctypes.c_uint16, ctypes.c_uint8], None),
         "chip_run_to_pc": ([handle, u32, u32, u64], u64),
         "chip_power_log": ([handle, ctypes.POINTER(u64), u32], u32),
         "chip_jump": ([handle, u32], None),
@@ -215,6 +218,21 @@ class Chip:
         """How long one byte takes on UART0's simulated line, us, as the board keeps it to
         the UART's registers after each run (firmware/sim/chip.c line_time)."""
         return self._lib.chip_uart_cycles_per_byte(self._chip) / (CLOCK_HZ / 1e6)
+
+    def peek(self, address: int) -> int:
+        """A byte of the data space (registers, I/O, RAM), as the hardware holds it."""
+        return int(self._lib.chip_peek(self._chip, address))
+
+    def poke(self, address: int, value: int) -> None:
+        """Write a byte of the data space directly, no I/O handler called (a test puts the
+        chip in a state no input can: an interrupt masked, say)."""
+        self._lib.chip_poke(self._chip, address, value)
+
+    @property
+    def overruns(self) -> int:
+        """Bytes the host sent that the UART lost because the firmware had not read the three
+        before them (its 2-byte FIFO and shift register full: DOR0), since power-up."""
+        return int(self._lib.chip_uart_overruns(self._chip))
 
     def probes(self) -> Probes:
         out = (ctypes.c_uint64 * 13)()

@@ -191,6 +191,9 @@ class FirmwareEmulator(Emulator):
     def _send_state(self) -> None:
         """The firmware sends its own STATE at its configured rate."""
 
+    def _send_status(self) -> None:
+        """And its own STATUS."""
+
     def _tick(self) -> None:
         chip = self.chip
         assert chip is not None

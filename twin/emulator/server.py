@@ -60,8 +60,10 @@ from ..link.protocol import (
     Part,
     PieceKind,
     ProtocolError,
+    ResetCause,
     Setpoint,
     State,
+    Status,
     decode,
     encode,
 )
@@ -77,6 +79,8 @@ DRIVE_HEADROOM = 1.1
 #: priority (above the loop's), else nice
 EMULATOR_FIFO = 20
 EMULATOR_NICE = -10
+#: the controller's STATUS period, us (the firmware's kStatusUs)
+STATUS_US = 1_000_000
 #: held up for longer than this (us), the emulator gives the time up instead of catching up
 MAX_BEHIND_US = 1_000_000
 #: catching up, at most this many periods run back to back before the link is served again
@@ -223,7 +227,7 @@ class Emulator:
     def run(self) -> None:
         period_us = round(1e6 / self.settings.rate_hz)
         self.clock_us = self.wall_us()
-        next_feedback = next_part = self.clock_us
+        next_feedback = next_part = next_status = self.clock_us
         next_parent_check = 0.0
         next_report = 0.0
         while self.running:
@@ -264,6 +268,9 @@ class Emulator:
             ticked = self.clock.now()
             self.counters["ticks"] += due
             self.counters["caught_up_ticks"] += due - 1
+            if self.port is not None and self.clock_us >= next_status:
+                next_status = self.clock_us + STATUS_US
+                self._send_status()
             if self.port is not None and self.clock_us >= next_part:
                 next_part = self.clock_us + 100_000
                 report = self.feeder.report()
@@ -452,6 +459,13 @@ class Emulator:
         self.steps = target.copy()
         self.plant.step(target if drives_on else None, braked=not released)
 
+    def _send_status(self) -> None:
+        """The controller's STATUS: the model's receiver has no UART to overrun; what its
+        decoder refused since it powered up."""
+        stats = self.decoder.stats
+        self._queue(Status(ResetCause.POWER_ON, 0, 0, 0, stats.crc_errors & 0xFFFF,
+                           stats.malformed & 0xFFFF))
+
     def _send_state(self) -> None:
         c = self._model()
         counts = self._counts().astype(int)
@@ -462,7 +476,7 @@ class Emulator:
                       c.last_setpoint)
         self._queue(state)
 
-    def _queue(self, message: State | Ack | Part, first: bool = False) -> None:
+    def _queue(self, message: State | Ack | Part | Status, first: bool = False) -> None:
         kind, payload = encode(message)
         seq = self.tx_seq[kind] = (self.tx_seq.get(kind, 0) + 1) & 0xFFFF
         self._queue_frame(bytearray(encode_frame(kind, seq, payload)), first)

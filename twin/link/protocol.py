@@ -46,6 +46,7 @@ class Kind(IntEnum):
     STATE = 0x81
     ACK = 0x82
     PART = 0x83
+    STATUS = 0x84
 
 
 class ControllerState(IntEnum):
@@ -211,13 +212,39 @@ class Ack:
     result: AckResult
 
 
+class ResetCause(IntFlag):
+    """Why the controller last came out of reset (the ATmega2560's MCUSR bits)."""
+
+    POWER_ON = 0x01
+    EXTERNAL = 0x02
+    BROWN_OUT = 0x04
+    WATCHDOG = 0x08
+
+
+@dataclass(frozen=True)
+class Status:
+    """The controller's own health, once a second: why it last reset, and what its receiver
+    lost since then (counts wrap at 2^16): bytes overrun in the UART (DOR0: the receive
+    interrupt came too late), bytes with a framing error (FE0: noise, a wrong baud rate, a
+    break), bytes its receive ring had no room for, and frames its decoder refused (a bad CRC,
+    malformed)."""
+
+    reset_cause: ResetCause
+    rx_overruns: int
+    rx_framing_errors: int
+    rx_dropped: int
+    crc_errors: int
+    malformed: int
+
+
 Message = (Setpoint | Suction | Enable | EStop | Reset | Heartbeat | Configure | Conveyor
-           | State | Ack | Part)
+           | State | Ack | Part | Status)
 
 KIND_OF: dict[type, Kind] = {
     Setpoint: Kind.SETPOINT, Suction: Kind.SUCTION, Enable: Kind.ENABLE, EStop: Kind.ESTOP,
     Reset: Kind.RESET, Heartbeat: Kind.HEARTBEAT, Configure: Kind.CONFIGURE,
     Conveyor: Kind.CONVEYOR, State: Kind.STATE, Ack: Kind.ACK, Part: Kind.PART,
+    Status: Kind.STATUS,
 }
 CLASS_OF = {kind: cls for cls, kind in KIND_OF.items()}
 FORMATS = {
@@ -227,6 +254,7 @@ FORMATS = {
     Kind.CONFIGURE: struct.Struct("<4f4f4f4f4f4f4fHH"),
     Kind.CONVEYOR: struct.Struct("<B"), Kind.STATE: struct.Struct("<I4i4fffBBBH"),
     Kind.ACK: struct.Struct("<BHB"), Kind.PART: struct.Struct("<IB4f"),
+    Kind.STATUS: struct.Struct("<BHHHHH"),
 }
 """the payload layout of each message type"""
 
@@ -268,6 +296,10 @@ def encode(message: Message) -> tuple[int, bytes]:
                                   int(message.state), int(message.fault), message.last_setpoint)
         case Ack(k, seq, result):
             return kind, fmt.pack(int(k), seq, int(result))
+        case Status():
+            return kind, fmt.pack(int(message.reset_cause), message.rx_overruns,
+                                  message.rx_framing_errors, message.rx_dropped,
+                                  message.crc_errors, message.malformed)
     raise ProtocolError(f"cannot encode {message!r}")  # pragma: no cover - exhaustive match
 
 
@@ -309,6 +341,8 @@ def decode(frame: Frame) -> Message:
         if kind == Kind.STATE:
             return State(v[0], v[1:5], v[5:9], v[9], v[10], Inputs(v[11]),
                          ControllerState(v[12]), FaultCode(v[13]), v[14])
+        if kind == Kind.STATUS:
+            return Status(ResetCause(v[0]), *v[1:])
         return Ack(Kind(v[0]), v[1], AckResult(v[2]))
     except ValueError as exc:
         raise ProtocolError(f"{cls.__name__}: {exc}") from None

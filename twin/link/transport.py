@@ -27,7 +27,17 @@ from ..clock import REAL, Clock
 from ..errors import LinkDown, LinkTimeout
 from .framing import Decoder, DecoderStats, encode_frame
 from .plausibility import Plausibility
-from .protocol import Ack, ControllerState, Message, Part, ProtocolError, State, decode, encode
+from .protocol import (
+    Ack,
+    ControllerState,
+    Message,
+    Part,
+    ProtocolError,
+    State,
+    Status,
+    decode,
+    encode,
+)
 
 #: a command frame's acknowledgement times kept for the latency figures
 LATENCY_WINDOW = 10_000
@@ -52,6 +62,10 @@ class LinkStats:
     implausible: state frames whose values no arm could have (twin/link/plausibility.py: never
     delivered), and last_implausible why the last one was refused; controller_restarts:
     times the controller's device clock started again (a reboot: its position is lost);
+    controller_rx_overruns, controller_rx_errors: what the controller's receiver lost, from its
+    STATUS frames, summed since start (overruns: bytes its UART lost; errors: those, framing
+    errors, bytes its receive ring had no room for, and frames it refused), and
+    controller_reset_cause why it last reset (ResetCause bits; None before a STATUS);
     rtt_ms_p50/p99: send-to-acknowledgement round trip over the last LATENCY_WINDOW
     commands; reconnects; connected; last_error."""
 
@@ -66,6 +80,9 @@ class LinkStats:
     implausible: int
     last_implausible: str
     controller_restarts: int
+    controller_rx_overruns: int
+    controller_rx_errors: int
+    controller_reset_cause: int | None
     rtt_ms_p50: float | None
     rtt_ms_p99: float | None
     reconnects: int
@@ -112,6 +129,8 @@ class SerialLink:
         self._dropped = 0
         self._replayed = 0
         self._restarts = 0
+        self._status: Status | None = None  # the controller's last STATUS
+        self._controller_lost = [0, 0]  # its overruns, and every receive loss: summed
         self._protocol_errors = 0
         self._implausible = 0
         self._last_implausible = ""
@@ -221,6 +240,10 @@ class SerialLink:
                 replayed=self._replayed, protocol_errors=self._protocol_errors,
                 implausible=self._implausible, last_implausible=self._last_implausible,
                 controller_restarts=self._restarts,
+                controller_rx_overruns=self._controller_lost[0],
+                controller_rx_errors=self._controller_lost[1],
+                controller_reset_cause=None if self._status is None
+                else int(self._status.reset_cause),
                 rtt_ms_p50=self._percentiles[0], rtt_ms_p99=self._percentiles[1],
                 reconnects=max(self._reconnects, 0), connected=self._port is not None,
                 last_error=self._last_error)
@@ -297,6 +320,8 @@ class SerialLink:
                         self._latest = (message, now)
                 elif isinstance(message, Part):
                     self._part = (message, now)
+                elif isinstance(message, Status):
+                    self._take_status(message)
                 elif isinstance(message, Ack):
                     sent = self._sent.pop(message.seq, None)
                     if sent is not None:
@@ -305,6 +330,19 @@ class SerialLink:
                     if len(self._acks) > 4096:
                         self._acks.pop(next(iter(self._acks)))
             self._changed.notify_all()
+
+    def _take_status(self, status: Status) -> None:
+        """Add what the controller's receiver lost since its last STATUS (call with the lock):
+        its counters wrap at 2^16 and start again at a restart (a count that went back)."""
+        last = self._status
+        lost = (status.rx_overruns, status.rx_overruns + status.rx_framing_errors
+                + status.rx_dropped + status.crc_errors + status.malformed)
+        before = (0, 0) if last is None else (
+            last.rx_overruns, last.rx_overruns + last.rx_framing_errors + last.rx_dropped
+            + last.crc_errors + last.malformed)
+        for i in range(2):
+            self._controller_lost[i] += lost[i] - before[i] if lost[i] >= before[i] else lost[i]
+        self._status = status
 
     def _take_state(self, seq: int, state: State, now: float) -> bool:
         """Whether a STATE frame is newer than the last one taken (call with the lock).
