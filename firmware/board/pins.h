@@ -64,3 +64,6 @@ constexpr uint8_t kAdcForce = 4;                   // A4 (AUX-1): the load cell 
 #define PROBE_WORK_BIT 0
 #define PROBE_LOOP_PORT PORTB
 #define PROBE_LOOP_BIT 5
+// high while the e-stop watch (Timer3's compare interrupt) runs: D51 (PB2, AUX-3's MOSI)
+#define PROBE_WATCH_PORT PORTB
+#define PROBE_WATCH_BIT 2

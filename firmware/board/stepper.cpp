@@ -42,7 +42,7 @@ void stepper_begin(const int32_t start[4]) {
     DDRA |= _BV(J4_STEP_BIT) | _BV(J4_DIR_BIT) | _BV(J4_EN_BIT);
     BRAKE_DDR |= _BV(BRAKE_BIT);
     DDRB |= _BV(PROBE_ISR_BIT) | _BV(PROBE_CONTROL_BIT) | _BV(PROBE_WORK_BIT) |
-            _BV(PROBE_UART_BIT) | _BV(PROBE_LOOP_BIT);
+            _BV(PROBE_UART_BIT) | _BV(PROBE_LOOP_BIT) | _BV(PROBE_WATCH_BIT);
     TCCR1A = 0;
     TCCR1B = _BV(WGM12) | _BV(CS10);  // CTC on OCR1A, no prescaler
     OCR1A = kTop;
@@ -152,9 +152,15 @@ void stepper_position(int32_t out[4]) {
 // ~316 cycles with the receive interrupt's own entry overran it: the simulated UART, given
 // the ATmega2560's 2-byte FIFO, lost the first heartbeat a host sent. Nothing it shares is
 // written by an interrupt that may nest in it but the e-stop's halt (Timer3's watch), which
-// it may then follow by the one step in flight.
+// it may then follow by the one step in flight. It masks its own compare while it runs (as
+// GRBL's does): with both UART directions at the line's rate, the interrupts nested in it
+// stretched it past its 1,000-cycle period, it nested in itself, and two pulses on one pin
+// merged into one edge: j3's driver made 3 steps fewer than the firmware counted in the
+// seed's first move (tests/test_lockstep.py, on the simulated chip). A compare that comes
+// while it is masked runs as soon as it ends.
 ISR(TIMER1_COMPA_vect, ISR_NOBLOCK) {
     using namespace board;
+    TIMSK1 &= static_cast<uint8_t>(~_BV(OCIE1A));  // within ~40 cycles of the compare
     PROBE_ISR_PORT |= _BV(PROBE_ISR_BIT);
     uint8_t pins = SWITCH_PINS();
     uint8_t tripped = static_cast<uint8_t>(pins & ~switches_);
@@ -184,4 +190,6 @@ ISR(TIMER1_COMPA_vect, ISR_NOBLOCK) {
         J4_STEP_PORT &= static_cast<uint8_t>(~a);
     }
     PROBE_ISR_PORT &= static_cast<uint8_t>(~_BV(PROBE_ISR_BIT));
+    cli();  // unmasked with interrupts off: the return enables them (no nesting in between)
+    TIMSK1 |= _BV(OCIE1A);
 }

@@ -157,7 +157,9 @@ ISR(TIMER3_COMPA_vect, ISR_NOBLOCK) {
     // (ISR_NOBLOCK's sei comes first: entering cleared OCF3A, and the source goes off
     // before the compare can match again, 4 ms on)
     TIMSK3 &= static_cast<uint8_t>(~_BV(OCIE3A));
+    PROBE_WATCH_PORT |= _BV(PROBE_WATCH_BIT);
     watch_estop();
+    PROBE_WATCH_PORT &= static_cast<uint8_t>(~_BV(PROBE_WATCH_BIT));
 }
 
 ISR(USART0_UDRE_vect) {

@@ -29,7 +29,8 @@ typedef struct { uint8_t data[QUEUE]; uint32_t head, tail; } queue_t;
 typedef struct busy {
     struct chip *chip;
     struct busy *within; /* time spent while this other probe was high is counted apart */
-    uint64_t rise, busy, count, worst, nested;
+    struct busy *outer;  /* a probe whose spells this one's nest in: not counted in them */
+    uint64_t rise, busy, count, worst, nested, inner;
     int high;
 } busy_t;
 
@@ -61,7 +62,8 @@ typedef struct chip {
     avr_uart_t *uart0;  /* simavr's UART0, whose byte time line_time() keeps to the registers */
     avr_symbol_t **symbol; /* the ELF's symbols (their names as the linker has them) */
     uint32_t symbols;
-    busy_t isr, uart, control, work; /* the step interrupt (PB7), the UART's (PB1), the
+    busy_t isr, uart, watch, control, work; /* the step interrupt (PB7), the UART's (PB1),
+                                             * the e-stop watch (Timer3's, PB2), the
                                       * control period (PB6) and the main loop's work (PB0) */
     uint64_t loop_last, loop_count, loop_worst;
     uint32_t loop_bins[LOOP_BINS];
@@ -186,7 +188,9 @@ static void on_busy_probe(avr_irq_t *irq, uint32_t value, void *param) {
     }
     if (!b->high) return; /* the pin's setup, not a busy spell */
     b->high = 0;
-    uint64_t busy = b->chip->avr->cycle - b->rise;
+    uint64_t busy = b->chip->avr->cycle - b->rise - b->inner;
+    b->inner = 0;
+    if (b->outer && b->outer->high) b->outer->inner += busy;
     b->busy += busy;
     b->count++;
     if (busy > b->worst) b->worst = busy;
@@ -321,8 +325,11 @@ static chip_t *chip_make(elf_firmware_t *firmware_in, uint32_t hz, uint32_t boot
     watch(c, 'H', 6, 13);
     watch(c, 'H', 5, 14);
     watch(c, 'E', 3, 15);
-    c->isr.chip = c->uart.chip = c->control.chip = c->work.chip = c;
-    c->isr.within = c->uart.within = &c->work;
+    c->isr.chip = c->uart.chip = c->watch.chip = c->control.chip = c->work.chip = c;
+    c->isr.within = c->uart.within = c->watch.within = &c->work;
+    c->uart.outer = c->watch.outer = &c->isr; /* the step interrupt lets them nest in it */
+    avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ('B'), 2), on_busy_probe,
+                            &c->watch);
     avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ('B'), 7), on_busy_probe,
                             &c->isr);
     avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ('B'), 6), on_busy_probe,
@@ -507,8 +514,8 @@ void chip_probes(chip_t *c, uint64_t out[13]) {
     out[7] = c->control.busy;
     out[8] = c->control.worst;
     out[9] = c->work.busy;
-    out[10] = c->isr.nested + c->uart.nested;
-    out[11] = c->uart.busy;
+    out[10] = c->isr.nested + c->uart.nested + c->watch.nested;
+    out[11] = c->uart.busy + c->watch.busy; /* the UART's interrupts and the e-stop watch */
     out[12] = c->avr->ramend - c->lowest_sp; /* the stack's deepest, bytes */
 }
 
@@ -518,6 +525,7 @@ void chip_reset_probes(chip_t *c) {
     c->control.busy = c->control.count = c->control.worst = 0;
     c->work.busy = c->work.count = c->work.worst = c->isr.nested = 0;
     c->uart.busy = c->uart.count = c->uart.worst = c->uart.nested = 0;
+    c->watch.busy = c->watch.count = c->watch.worst = c->watch.nested = 0;
     c->loop_last = c->loop_count = c->loop_worst = 0;
     memset(c->loop_bins, 0, sizeof c->loop_bins);
 }
