@@ -15,7 +15,7 @@ from twin.arm.line import plan_line
 from twin.arm.trajectory import plan_joint
 from twin.cli import SEED_P1, SEED_P2, SEED_P3, SEED_PITCH
 from twin.clock import VirtualClock
-from twin.link.protocol import Kind
+from twin.link.protocol import COUNTS_PER_RAD, Kind
 from twin.link.wire import Wire
 from twin.lockstep import Lockstep
 from twin.sync.lifecycle import Lifecycle
@@ -99,6 +99,12 @@ def seed_run(model, firmware=None) -> tuple[bytes, bytes, list[tuple[float, ...]
         estimate = np.array(loop.snapshot().q + loop.snapshot().qd).tobytes()
         assert rig.emulator.counters["late_ticks"] == 0  # virtual time is never late
         assert loop.snapshot().lifecycle == Lifecycle.ENABLED
+        if firmware is not None:  # every step the firmware counted reached its driver (it
+            # once merged two pulses on a pin when its step interrupt nested in itself: j3
+            # made 3 steps fewer than the firmware reported)
+            reported = np.array(rig.link.latest()[0].counts)
+            driven = np.rint(rig.emulator.steps * COUNTS_PER_RAD)
+            assert np.array_equal(reported, driven), (reported, driven)
         return truth, estimate, ends, clock.now()
 
 
