@@ -55,6 +55,10 @@ typedef struct chip {
     uint8_t external_mask[12], external_value[12]; /* by port, A..L: the switches' pins */
     avr_irq_t *uart_in;
     uint64_t last_step; /* the cycle of the last step pulse on any driver */
+    /* per driver since the probes' reset: its first and last step's cycles, steps, and the
+     * shortest and longest interval between two steps the same way */
+    uint64_t step_first[4], step_last[4], step_count[4], step_min[4], step_max[4];
+    uint8_t step_dir[4];
     /* the drivers' enable pins' changes, newest last: cycle << 4 | driver << 1 | powered */
     uint64_t power_log[POWER_LOG];
     uint32_t power_logged;
@@ -156,6 +160,17 @@ static void on_pin(avr_irq_t *irq, uint32_t value, void *param) {
         if (value && c->enable_low[i]) { /* a disabled driver ignores its step pin */
             c->counts[i] += c->dir[i] ? 1 : -1;
             c->last_step = c->avr->cycle;
+            uint64_t now = c->avr->cycle;
+            if (c->step_count[i] && c->step_dir[i] == c->dir[i]) {
+                uint64_t interval = now - c->step_last[i];
+                if (interval < c->step_min[i]) c->step_min[i] = interval;
+                if (interval > c->step_max[i]) c->step_max[i] = interval;
+            } else if (!c->step_count[i]) {
+                c->step_first[i] = now;
+            }
+            c->step_dir[i] = c->dir[i];
+            c->step_last[i] = now;
+            c->step_count[i]++;
             /* a pulse that carries the joint past opens its switch there and then; closing
              * is judged at each period from where the plant's joint is (chip_set_switches):
              * with a stale lag a pulse could close it early, and the next period open it
@@ -278,6 +293,7 @@ static chip_t *chip_make(elf_firmware_t *firmware_in, uint32_t hz, uint32_t boot
     for (int j = 0; j < 4; j++) { /* no switch anywhere until the caller places them */
         c->switch_lo[j] = -1e300;
         c->switch_hi[j] = 1e300;
+        c->step_min[j] = UINT64_MAX;
     }
     avr_init(avr);
     avr->sleep = keep_time; /* a sleeping chip skips to its next event; the caller paces */
@@ -528,6 +544,21 @@ void chip_reset_probes(chip_t *c) {
     c->watch.busy = c->watch.count = c->watch.worst = c->watch.nested = 0;
     c->loop_last = c->loop_count = c->loop_worst = 0;
     memset(c->loop_bins, 0, sizeof c->loop_bins);
+    for (int j = 0; j < 4; j++) {
+        c->step_count[j] = c->step_max[j] = 0;
+        c->step_min[j] = UINT64_MAX;
+    }
+}
+
+/* Per driver since the probes' reset: steps, the cycles from the first to the last, and
+ * the shortest and longest interval between two steps the same way (cycles): out[4 * j..]. */
+void chip_step_intervals(chip_t *c, uint64_t out[16]) {
+    for (int j = 0; j < 4; j++) {
+        out[4 * j] = c->step_count[j];
+        out[4 * j + 1] = c->step_count[j] ? c->step_last[j] - c->step_first[j] : 0;
+        out[4 * j + 2] = c->step_count[j] > 1 ? c->step_min[j] : 0;
+        out[4 * j + 3] = c->step_max[j];
+    }
 }
 
 uint32_t chip_loop_histogram(chip_t *c, uint32_t *out, uint32_t n) {

@@ -131,6 +131,36 @@ def full_speed(seconds: float, feedback_hz: int) -> dict[str, float]:
     }
 
 
+def step_evenness(velocity: np.ndarray, seconds: float = 1.1) -> list[tuple[float, ...]]:
+    """Each joint at its own constant velocity (rad/s) from the home pose, setpoints at
+    100 Hz: per joint (its step rate, the ideal interval, the shortest and longest measured
+    between two steps at the STEP pin, us), over the run's last 0.6 s."""
+    chip = Chip(ELF)
+    chip.set_inputs(0)
+    chip.set_sensors(0.0, 0.0)
+    chip.run_to(200_000)
+    chip.write(frame(Enable(True), 1))
+    chip.run_to(260_000)  # ENABLED once the brakes are free
+    start = load_model().pose("home")
+    t_us, seq = 260_000.0, 2
+    while t_us < 260_000 + seconds * 1e6:
+        q = start + velocity * (t_us - 260_000) * 1e-6
+        chip.write(frame(Setpoint(int(t_us), tuple(q), tuple(velocity)), seq))
+        seq += 1
+        t_us += 10_000
+        if abs(t_us - (260_000 + (seconds - 0.6) * 1e6)) < 5_000:
+            chip.run_to(t_us)
+            chip.reset_probes()
+        chip.run_to(t_us)
+    measured = chip.step_intervals()
+    chip.close()
+    rows = []
+    for v, (_, _, shortest, longest) in zip(velocity, measured, strict=True):
+        rate = abs(v) * COUNTS_PER_RAD
+        rows.append((rate, 1e6 / rate, shortest, longest))
+    return rows
+
+
 def pty_round_trips(controller: tuple[str, ...], frames: int) -> list[float]:
     """Setpoint -> ack over the pty through SerialLink, seconds."""
     with tempfile.TemporaryDirectory() as folder:
@@ -221,6 +251,8 @@ def main() -> None:
     towards = {0: True, 1: True, 2: False, 3: False}
     switch = [limit_overtravel(j, up, 1.0) for j, up in towards.items()]
     soft = [limit_overtravel(j, up, 0.0) for j, up in towards.items()]
+    # four rates at once, j1..j4, from ~500 to ~7,600 steps/s (j4 near its top speed)
+    evenness = step_evenness(np.array([0.2, 0.8, 2.0, 3.0]))
 
     def pct(rtts: list[float]) -> str:
         return f"p50 {statistics.median(rtts) * 1e3:.2f} ms, p99 " \
@@ -263,6 +295,12 @@ def main() -> None:
         ("steps past a limit switch at the joint's URDF speed (soft limit 1 rad beyond), "
          "j1..j4", ", ".join(f"{v:.2f}" for v in switch) + " mrad",
          f"< 1 mrad (a count: {1e3 / COUNTS_PER_RAD:.2f})"),
+        *((f"step intervals at {rate:,.0f} steps/s (ideal {ideal:.1f} us)",
+           f"{shortest:.1f} to {longest:.1f} us: worst error "
+           f"{max(ideal - shortest, longest - ideal):.1f} us "
+           f"({max(ideal - shortest, longest - ideal) / ideal:.0%})",
+           "even (the 16 kHz DDA quantises to 62.5 us)")
+          for rate, ideal, shortest, longest in evenness),
         ("steps past a soft limit, a stale feed-forward at the URDF speed, j1..j4",
          ", ".join(f"{v / 1e3 * COUNTS_PER_RAD:.0f}" for v in soft) + " counts", "0 counts"),
     ])

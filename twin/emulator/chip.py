@@ -83,6 +83,7 @@ def _library(path: Path) -> ctypes.CDLL:
         "chip_uart_cycles_per_byte": ([handle], u64),
         "chip_uart_overruns": ([handle], u64),
         "chip_peek": ([handle, ctypes.c_uint16], ctypes.c_uint8),
+        "chip_step_intervals": ([handle, ctypes.POINTER(u64)], None),
         "chip_poke": ([handle, ctypes.c_uint16, ctypes.c_uint8], None),
         "chip_run_to_pc": ([handle, u32, u32, u64], u64),
         "chip_power_log": ([handle, ctypes.POINTER(u64), u32], u32),
@@ -218,6 +219,15 @@ class Chip:
         """How long one byte takes on UART0's simulated line, us, as the board keeps it to
         the UART's registers after each run (firmware/sim/chip.c line_time)."""
         return self._lib.chip_uart_cycles_per_byte(self._chip) / (CLOCK_HZ / 1e6)
+
+    def step_intervals(self) -> list[tuple[int, float, float, float]]:
+        """Per driver since `reset_probes()`: (steps, their mean interval, the shortest and
+        the longest interval between two steps the same way), intervals in us."""
+        out = (ctypes.c_uint64 * 16)()
+        self._lib.chip_step_intervals(self._chip, out)
+        per_us = CLOCK_HZ / 1e6
+        return [(int(out[4 * j]), out[4 * j + 1] / per_us / max(int(out[4 * j]) - 1, 1),
+                 out[4 * j + 2] / per_us, out[4 * j + 3] / per_us) for j in range(4)]
 
     def peek(self, address: int) -> int:
         """A byte of the data space (registers, I/O, RAM), as the hardware holds it."""
