@@ -176,7 +176,11 @@ void control(uint32_t now_us) {
         // out of ESTOP (reset) or never in it; an e-stop the receive interrupt caught but
         // the loop has not decoded yet keeps the steppers halted
         if (board::stepper_halted()) board::stepper_release(board::uart_estop_pending);
-        board::stepper_goal(goal, kControlUs);
+        // the commanded rates, reaching at most a period and a half on: a bound for a period
+        // that comes late (up to a loop pass), not a goal the steps wait at
+        uint16_t rate[kJoints];
+        controller->step_rates(board::kStepHz, 1.5f * kControlUs * 1e-6f, rate, goal);
+        board::stepper_goal(goal, rate);
     }
     drive_outputs();
     PROBE_CONTROL_PORT &= static_cast<uint8_t>(~_BV(PROBE_CONTROL_BIT));

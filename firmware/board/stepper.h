@@ -12,8 +12,9 @@ constexpr uint32_t kStepHz = 16000;  // interrupts per second: the fastest step 
 
 // Start with the step generators at `start` (counts), the drivers off.
 void stepper_begin(const int32_t start[4]);
-// The goals (counts) for the next `period_us` microseconds.
-void stepper_goal(const int32_t goal[4], uint32_t period_us);
+// Each joint's rate (steps per interrupt, 0.16 fixed point: evenly spaced steps) and its
+// goal (counts, 16.16 fixed point), whose whole count it never steps past.
+void stepper_goal(const int32_t goal[4], const uint16_t rate[4]);
 // Stop stepping at once, cut the drivers' power and engage the brakes (e-stop; safe in an
 // interrupt): the goals
 // become where each joint is, and goals and enabling are ignored until stepper_release().

@@ -53,6 +53,17 @@ void Controller::derive() {
 
 float Controller::velocity(int j) const { return rate_[j] * kRadPerCount; }
 
+void Controller::step_rates(float step_hz, float ahead_s, uint16_t rate[kJoints],
+                            int32_t reach[kJoints]) const {
+    float per_step = 65536.0f / step_hz;
+    for (int j = 0; j < kJoints; ++j) {
+        float r = fabsf(rate_[j]) * per_step;
+        rate[j] = order(r) >= order(65535.0f) ? 0xFFFF : static_cast<uint16_t>(r);
+        float to = clamp(steps_[j] + rate_[j] * ahead_s, low_steps_[j], high_steps_[j]);
+        reach[j] = static_cast<int32_t>(lrintf(to * 65536.0f));
+    }
+}
+
 void Controller::estop(FaultCode why) {
     state = ESTOPPED;  // the drives lose power at once, the brakes engage; the vacuum valve
     fault = why;       // is not a drive
