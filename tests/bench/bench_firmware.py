@@ -131,10 +131,12 @@ def full_speed(seconds: float, feedback_hz: int) -> dict[str, float]:
     }
 
 
-def step_evenness(velocity: np.ndarray, seconds: float = 1.1) -> list[tuple[float, ...]]:
+def step_evenness(velocity: np.ndarray, seconds: float = 1.2) -> list[tuple[float, ...]]:
     """Each joint at its own constant velocity (rad/s) from the home pose, setpoints at
     100 Hz: per joint (its step rate, the ideal interval, the shortest and longest measured
-    between two steps at the STEP pin, us), over the run's last 0.6 s."""
+    between two steps at the STEP pin, us), over the run's last 0.35 s (a step in velocity
+    from rest: the position loop catches up and settles in ~0.5 s, at the acceleration
+    limits; j4 runs out of travel at 3 rad/s in 1.26 s)."""
     chip = Chip(ELF)
     chip.set_inputs(0)
     chip.set_sensors(0.0, 0.0)
@@ -148,7 +150,7 @@ def step_evenness(velocity: np.ndarray, seconds: float = 1.1) -> list[tuple[floa
         chip.write(frame(Setpoint(int(t_us), tuple(q), tuple(velocity)), seq))
         seq += 1
         t_us += 10_000
-        if abs(t_us - (260_000 + (seconds - 0.6) * 1e6)) < 5_000:
+        if abs(t_us - (260_000 + (seconds - 0.35) * 1e6)) < 5_000:
             chip.run_to(t_us)
             chip.reset_probes()
         chip.run_to(t_us)
