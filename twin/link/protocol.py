@@ -236,6 +236,12 @@ class Status:
     crc_errors: int
     malformed: int
 
+    @property
+    def lost(self) -> tuple[int, int]:
+        """(the overruns, every loss counted: overruns, framing errors, drops, refusals)."""
+        return self.rx_overruns, (self.rx_overruns + self.rx_framing_errors + self.rx_dropped
+                                  + self.crc_errors + self.malformed)
+
 
 Message = (Setpoint | Suction | Enable | EStop | Reset | Heartbeat | Configure | Conveyor
            | State | Ack | Part | Status)

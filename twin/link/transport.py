@@ -62,10 +62,8 @@ class LinkStats:
     implausible: state frames whose values no arm could have (twin/link/plausibility.py: never
     delivered), and last_implausible why the last one was refused; controller_restarts:
     times the controller's device clock started again (a reboot: its position is lost);
-    controller_rx_overruns, controller_rx_errors: what the controller's receiver lost, from its
-    STATUS frames, summed since start (overruns: bytes its UART lost; errors: those, framing
-    errors, bytes its receive ring had no room for, and frames it refused), and
-    controller_reset_cause why it last reset (ResetCause bits; None before a STATUS);
+    controller_rx_overruns, controller_rx_errors, controller_reset_cause: from its STATUS
+    frames, its UART's overruns and every receive loss, summed, and its last reset's cause;
     rtt_ms_p50/p99: send-to-acknowledgement round trip over the last LATENCY_WINDOW
     commands; reconnects; connected; last_error."""
 
@@ -129,8 +127,8 @@ class SerialLink:
         self._dropped = 0
         self._replayed = 0
         self._restarts = 0
-        self._status: Status | None = None  # the controller's last STATUS
-        self._controller_lost = [0, 0]  # its overruns, and every receive loss: summed
+        self._status: Status | None = None  # the last STATUS; its losses summed:
+        self._controller_lost = [0, 0]
         self._protocol_errors = 0
         self._implausible = 0
         self._last_implausible = ""
@@ -332,16 +330,11 @@ class SerialLink:
             self._changed.notify_all()
 
     def _take_status(self, status: Status) -> None:
-        """Add what the controller's receiver lost since its last STATUS (call with the lock):
-        its counters wrap at 2^16 and start again at a restart (a count that went back)."""
-        last = self._status
-        lost = (status.rx_overruns, status.rx_overruns + status.rx_framing_errors
-                + status.rx_dropped + status.crc_errors + status.malformed)
-        before = (0, 0) if last is None else (
-            last.rx_overruns, last.rx_overruns + last.rx_framing_errors + last.rx_dropped
-            + last.crc_errors + last.malformed)
-        for i in range(2):
-            self._controller_lost[i] += lost[i] - before[i] if lost[i] >= before[i] else lost[i]
+        """Add what the controller lost since its last STATUS (call with the lock); a count
+        that went back wrapped or restarted."""
+        last = (0, 0) if self._status is None else self._status.lost
+        for i, (now, before) in enumerate(zip(status.lost, last, strict=True)):
+            self._controller_lost[i] += now - before if now >= before else now
         self._status = status
 
     def _take_state(self, seq: int, state: State, now: float) -> bool:
