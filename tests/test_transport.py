@@ -20,7 +20,9 @@ from twin.link.protocol import (
     FaultCode,
     Inputs,
     Kind,
+    ResetCause,
     State,
+    Status,
     encode,
 )
 from twin.link.transport import SerialLink
@@ -198,3 +200,31 @@ def test_a_frame_from_the_future_is_rebased_after_half_a_second(wire):
         time.sleep(0.01)
     assert link.stats().controller_restarts == 1 and 0.5 <= time.monotonic() - start < 1.0
     assert link.latest()[0].device_time_us < 1_500_000_000
+
+
+def test_the_controllers_status_is_summed_across_its_restarts():
+    """STATUS frames (once a second from the controller): what its receiver lost is summed
+    into the link's counters, a count that went back (the controller restarted) taken from
+    zero, and the last reset's cause kept."""
+    master, slave = os.openpty()
+    tty.setraw(master)
+    tty.setraw(slave)
+    link = SerialLink(os.ttyname(slave))
+    link.start()
+    try:
+        link.wait_connected(2.0)
+        assert link.stats().controller_reset_cause is None
+        sent = [Status(ResetCause.POWER_ON, 2, 1, 0, 3, 0),
+                Status(ResetCause.POWER_ON, 5, 1, 0, 3, 0),
+                Status(ResetCause.WATCHDOG, 1, 0, 0, 0, 0)]  # restarted: from zero again
+        for seq, status in enumerate(sent, start=1):
+            os.write(master, encode_frame(Kind.STATUS, seq, encode(status)[1]))
+        settle(link, 3)
+        stats = link.stats()
+        assert (stats.controller_rx_overruns, stats.controller_rx_errors) == (6, 10)
+        assert stats.controller_reset_cause == ResetCause.WATCHDOG
+        assert stats.protocol_errors == 0
+    finally:
+        link.close()
+        os.close(master)
+        os.close(slave)
