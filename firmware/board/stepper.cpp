@@ -65,19 +65,32 @@ void stepper_enable(bool on, bool release) {
     }
 }
 
-void stepper_goal(const int32_t goal[4], const uint16_t rate[4]) {
+void stepper_goal(const int32_t rate[4], const int32_t now[4], const int32_t goal[4]) {
     if (halted_ || limits_) return;  // (checked again where the goals are written)
-    // the rate is the commanded velocity's, so steps are evenly spaced across periods (a
-    // rate from each period's whole counts, 2 or 3 at 500 steps/s, spaced them 1.0 to
-    // 2.7 ms for 1.96); the goal only bounds them
+    // the commanded rate, and a quarter of the lag per period: steps evenly spaced across
+    // periods (a rate from each period's whole counts, 2 or 3 at 500 steps/s, spaced them
+    // 1.0 to 5.3 ms for 1.96, and a carry at the goal was dropped; the whole lag each
+    // period made the period's jitter the steps')
     int32_t position[4], clamp[4];
+    uint16_t phase[4], per_tick[4];
     bool up[4];
-    stepper_position(position);
+    ATOMIC_BLOCK(ATOMIC_RESTORESTATE) {
+        for (uint8_t j = 0; j < 4; ++j) {
+            position[j] = position_[j];
+            phase[j] = phase_[j];
+        }
+    }
     for (uint8_t j = 0; j < 4; ++j) {
-        int32_t d = goal[j] - static_cast<int32_t>(position[j] * 65536L);
-        up[j] = d > 0 || (d == 0 && up_[j]);
+        int32_t at = static_cast<int32_t>(position[j] * 65536L) +
+                     (up_[j] ? static_cast<int32_t>(phase[j]) : -static_cast<int32_t>(phase[j]));
+        int32_t v = rate[j] + (now[j] - at) / 256;
+        up[j] = v > 0 || (v == 0 && up_[j]);
+        uint32_t speed = static_cast<uint32_t>(v < 0 ? -v : v);
+        per_tick[j] = speed > 0xFFFF ? 0xFFFF : static_cast<uint16_t>(speed);
         // the whole count the joint may reach: the goal's, rounded back towards the joint
-        clamp[j] = up[j] ? (goal[j] >> 16) : -((-goal[j]) >> 16);
+        // (and never one the other way: a goal behind it holds it where it is)
+        int32_t g = up[j] ? (goal[j] >> 16) : -((-goal[j]) >> 16);
+        clamp[j] = up[j] ? (g < position[j] ? position[j] : g) : (g > position[j] ? position[j] : g);
     }
     ATOMIC_BLOCK(ATOMIC_RESTORESTATE) {
         if (halted_ || limits_) return;  // an e-stop or a switch came while this was worked out
@@ -85,7 +98,7 @@ void stepper_goal(const int32_t goal[4], const uint16_t rate[4]) {
             if (up[j] != up_[j]) phase_[j] = 0;  // reversing: the phase ran the other way
             up_[j] = up[j];
             goal_[j] = clamp[j];
-            rate_[j] = rate[j];
+            rate_[j] = per_tick[j];
         }
     }
 }

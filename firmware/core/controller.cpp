@@ -53,14 +53,14 @@ void Controller::derive() {
 
 float Controller::velocity(int j) const { return rate_[j] * kRadPerCount; }
 
-void Controller::step_rates(float step_hz, float ahead_s, uint16_t rate[kJoints],
-                            int32_t reach[kJoints]) const {
+void Controller::step_targets(float step_hz, float bound_s, int32_t rate[kJoints],
+                              int32_t now[kJoints], int32_t bound[kJoints]) const {
     float per_step = 65536.0f / step_hz;
     for (int j = 0; j < kJoints; ++j) {
-        float r = fabsf(rate_[j]) * per_step;
-        rate[j] = order(r) >= order(65535.0f) ? 0xFFFF : static_cast<uint16_t>(r);
-        float to = clamp(steps_[j] + rate_[j] * ahead_s, low_steps_[j], high_steps_[j]);
-        reach[j] = static_cast<int32_t>(lrintf(to * 65536.0f));
+        rate[j] = static_cast<int32_t>(lrintf(rate_[j] * per_step));
+        now[j] = static_cast<int32_t>(lrintf(steps_[j] * 65536.0f));
+        float most = clamp(steps_[j] + rate_[j] * bound_s, low_steps_[j], high_steps_[j]);
+        bound[j] = static_cast<int32_t>(lrintf(most * 65536.0f));
     }
 }
 
