@@ -273,6 +273,7 @@ def test_garbage_and_corrupted_frames_never_reset_the_chip(chip, held_up):
             take()
             time.sleep(0.01)
         counters = chip.command(cmd="truth")["counters"]
+        counters["uart_overruns"] = chip.command(cmd="chip")["overruns"]
     finally:
         port.close()
     # every intact frame answered (the emulator's counters say where a lost one went: the
@@ -337,8 +338,9 @@ def test_an_estop_wins_every_race_with_the_enable_path(elf):
     the last one, was undone: the drives were powered until the loop's next pass.)"""
     tick, goal, enable, halt, received = entry_points(
         elf, "armtwin::Controller::tick(unsigned long, long const*, unsigned char, long*)",
-        "board::stepper_goal(long const*, unsigned int const*)", "board::stepper_enable(bool, bool)",
-        "board::stepper_halt()", "__vector_25")  # USART0_RX_vect
+        "board::stepper_goal(long const*, long const*, long const*)",
+        "board::stepper_enable(bool, bool)", "board::stepper_halt()",
+        "__vector_25")  # USART0_RX_vect
     numbers = itertools.count(1)
     never = 1e12  # run_to_code's bound, us: the code is always reached within a period
 

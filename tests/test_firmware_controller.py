@@ -191,7 +191,7 @@ def test_the_drives_have_power_only_from_enable_and_the_brakes_hold_whenever_the
     script.run(100_000)
     mark("disable")
     script.send(Enable(False))  # mid-move: a controlled stop, then the brakes, then power off
-    script.run(400_000)
+    script.run(600_000)
     mark("enable again")
     script.send(Enable(True))
     script.run(100_000, every=lambda now: script.send(Heartbeat(now)))
@@ -224,16 +224,16 @@ def test_the_drives_have_power_only_from_enable_and_the_brakes_hold_whenever_the
     braked = first("disable", lambda k: power[k][1] == 1)
     unpowered = first("disable", lambda k: power[k][0] == 0)
     assert state[marks["disable"]] == 1 and moving > 10
-    # (braked once it has settled, 100 ms after its last step rate: its last periods ask
+    # (braked once it has settled, 250 ms after its last step rate: its last periods ask
     # less than a count)
-    assert 100 <= braked - moving < 120 and unpowered - braked == 50
+    assert 250 <= braked - moving < 270 and unpowered - braked == 50
     # an e-stop: power off and brakes on in the same period; a reset moves nothing
     assert power[marks["estop"]] == (0, 1) and state[marks["estop"]] == 4
     assert np.all(steps[marks["estop"]:marks["switch"]] == steps[marks["estop"]])
     assert set(power[marks["reset"]:marks["switch"]]) == {(0, 1)}
     assert state[marks["switch"] - 1] == 1  # IDLE after the reset
     # a limit switch on a joint at rest (a broken wire, say): FAULT, the brakes on at once
-    # (nothing has moved for 100 ms), the drives off 50 ms on
+    # (nothing has moved for 250 ms), the drives off 50 ms on
     tripped = first("switch", lambda k: state[k] == 3) + marks["switch"]
     assert power[tripped] == (1, 1) and power[tripped + 49] == (1, 1)
     assert power[tripped + 50] == (0, 1)

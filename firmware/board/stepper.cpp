@@ -83,7 +83,9 @@ void stepper_goal(const int32_t rate[4], const int32_t now[4], const int32_t goa
     for (uint8_t j = 0; j < 4; ++j) {
         int32_t at = static_cast<int32_t>(position[j] * 65536L) +
                      (up_[j] ? static_cast<int32_t>(phase[j]) : -static_cast<int32_t>(phase[j]));
-        int32_t v = rate[j] + (now[j] - at) / 256;
+        int32_t lag = now[j] - at;
+        if (rate[j] == 0 && lag > -65536 && lag < 65536) lag = 0;  // at rest: no chasing a
+        int32_t v = rate[j] + lag / 256;                             // fraction of a step
         up[j] = v > 0 || (v == 0 && up_[j]);
         uint32_t speed = static_cast<uint32_t>(v < 0 ? -v : v);
         per_tick[j] = speed > 0xFFFF ? 0xFFFF : static_cast<uint16_t>(speed);

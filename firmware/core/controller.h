@@ -32,9 +32,9 @@ constexpr uint32_t kBrakeReleaseUs = 50000;
 constexpr uint32_t kBrakeEngageUs = 50000;
 // The brakes engage this long after the last commanded step, once the motors have settled
 // on their steps (a joint stopped hard, at a limit switch, overshoots and is pulled back by
-// its motor; braked at once, it would stay where it overshot, steps the firmware believes
-// it made)
-constexpr uint32_t kSettleUs = 100000;
+// its motor, ringing: braked at once it stayed ~13 mrad from the steps the firmware believes
+// it made, at 100 ms 2.7 mrad, at 250 ms on them, in tests/test_limits.py's plant)
+constexpr uint32_t kSettleUs = 250000;
 
 enum State : uint8_t { BOOT = 0, IDLE = 1, ENABLED = 2, FAULT = 3, ESTOPPED = 4 };
 enum FaultCode : uint8_t { NONE = 0, COMMS_TIMEOUT = 1, LIMIT_SWITCH = 2, BAD_SETPOINT = 3,

@@ -43,7 +43,7 @@ BRAKE_RELEASE_US = 50_000
 BRAKE_ENGAGE_US = 50_000
 #: the brakes engage this long after the last commanded step, once the motors have settled
 #: on their steps (kSettleUs)
-SETTLE_US = 100_000
+SETTLE_US = 250_000
 #: position errors below one encoder count are not corrected (rad): no hunting around the
 #: last count, and a hold within 0.39 mrad a joint (under 1 mm at the tool)
 DEADBAND = 1.0 / COUNTS_PER_RAD

@@ -121,7 +121,7 @@ class FirmwareEmulator(Emulator):
         if name != "chip" or self.chip is None:
             return super()._command(line)
         return {"ok": True, "now_us": self.chip.now_us, "clock_hz": CLOCK_HZ,
-                "crashed": self.chip.crashed,
+                "crashed": self.chip.crashed, "overruns": self.chip.overruns,
                 "probes": asdict(self.chip.probes()),
                 "written_us": {str(k): v for k, v in self._written.items()},
                 "entered_us": dict(self._entered)}
