@@ -43,8 +43,11 @@ typedef struct chip {
      * the UART holds 3 unread (its 2-byte FIFO and the shift register) */
     int line_busy;
     uint64_t delivered, taken, overruns;
-    avr_io_read_t udr_read; /* simavr's UDR0 read handler, which the board's wraps */
-    void *udr_param;
+    avr_io_read_t udr_read; /* simavr's UDR0 and UCSR0A read handlers, which the board's */
+    void *udr_param;        /* wrap */
+    avr_io_read_t ucsr_read;
+    void *ucsr_param;
+    int dor_pending, dor_seen; /* an overrun the firmware has not yet read DOR0 for */
     int32_t input_bits; /* the input bits last given (-1: none yet) */
     /* the limit switches: each trips where its joint passes a limit, at the step pulse that
      * carries it there, closing at the period's start (lo/hi in the step counts, set each
@@ -102,7 +105,8 @@ static avr_cycle_count_t line(avr_t *avr, avr_cycle_count_t when, void *param) {
     if (avr->data[UCSR0B] & 0x10) { /* RXEN0 */
         if (c->delivered - c->taken >= 3) {
             c->overruns++;
-            avr->data[UCSR0A] |= 0x08; /* DOR0 */
+            c->dor_pending = 1; /* DOR0 reads set until the next byte is taken after it */
+            avr->data[UCSR0A] |= 0x08;
         } else {
             avr_raise_irq(c->uart_in, byte);
             c->delivered++;
@@ -118,12 +122,26 @@ static void start_line(chip_t *c) {
     avr_cycle_timer_register(c->avr, 1, line, c);
 }
 
-/* UDR0 read by the firmware: simavr's handler, and a byte taken if one was there (RXC0). */
+/* UDR0 read by the firmware: simavr's handler, and a byte taken if one was there (RXC0).
+ * simavr clears DOR0 at every UDR0 read; the chip keeps it until the byte read with it,
+ * the one after the overrun, is taken (a firmware that read UCSR0A just before the loss
+ * then sees it with the next byte, as on the ATmega2560). */
 static uint8_t on_udr_read(avr_t *avr, avr_io_addr_t addr, void *param) {
     chip_t *c = param;
     int waiting = (avr->data[UCSR0A] & 0x80) != 0;
     uint8_t v = c->udr_read(avr, addr, c->udr_param);
     if (waiting && c->taken < c->delivered) c->taken++;
+    if (c->dor_pending && c->dor_seen) c->dor_pending = c->dor_seen = 0;
+    if (c->dor_pending) avr->data[UCSR0A] |= 0x08;
+    return v;
+}
+
+/* UCSR0A read by the firmware: whether it saw a pending overrun's DOR0. */
+static uint8_t on_ucsr_read(avr_t *avr, avr_io_addr_t addr, void *param) {
+    chip_t *c = param;
+    if (c->dor_pending) avr->data[UCSR0A] |= 0x08;
+    uint8_t v = c->ucsr_read ? c->ucsr_read(avr, addr, c->ucsr_param) : avr->data[addr];
+    if (c->dor_pending && (v & 0x08)) c->dor_seen = 1;
     return v;
 }
 
@@ -325,6 +343,11 @@ static chip_t *chip_make(elf_firmware_t *firmware_in, uint32_t hz, uint32_t boot
     c->udr_param = avr->io[udr].r.param;
     avr->io[udr].r.c = on_udr_read;
     avr->io[udr].r.param = c;
+    avr_io_addr_t ucsr = AVR_DATA_TO_IO(UCSR0A);
+    c->ucsr_read = avr->io[ucsr].r.c;
+    c->ucsr_param = avr->io[ucsr].r.param;
+    avr->io[ucsr].r.c = on_ucsr_read;
+    avr->io[ucsr].r.param = c;
     /* RAMPS 1.4: X, Y, Z, E0 step / dir / enable (firmware/board/pins.h) */
     const char step_port[4] = {'F', 'F', 'L', 'A'}, dir_port[4] = {'F', 'F', 'L', 'A'};
     const int step_bit[4] = {0, 6, 3, 4}, dir_bit[4] = {1, 7, 1, 6};

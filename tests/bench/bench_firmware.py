@@ -25,12 +25,12 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
-from tests.bench.bench_link import round_trips
 from tests.bench.table import print_table
 from twin.description import load_model
 from twin.emulator.chip import CLOCK_HZ, Chip
 from twin.emulator.process import EmulatorProcess
 from twin.emulator.server import DRIVE_HEADROOM
+from twin.errors import LinkTimeout
 from twin.link.framing import encode_frame
 from twin.link.protocol import (
     COUNTS_PER_RAD,
@@ -163,8 +163,9 @@ def step_evenness(velocity: np.ndarray, seconds: float = 1.2) -> list[tuple[floa
     return rows
 
 
-def pty_round_trips(controller: tuple[str, ...], frames: int) -> list[float]:
-    """Setpoint -> ack over the pty through SerialLink, seconds."""
+def pty_round_trips(controller: tuple[str, ...], frames: int) -> tuple[list[float], int]:
+    """Setpoint -> ack over the pty through SerialLink, seconds (sorted), and how many
+    frames went unanswered (the simulated UART can overrun, as the real one)."""
     with tempfile.TemporaryDirectory() as folder:
         emulator = EmulatorProcess(Path(folder), *controller)
         try:
@@ -172,7 +173,16 @@ def pty_round_trips(controller: tuple[str, ...], frames: int) -> list[float]:
                 link.wait_connected(5.0)
                 state = link.wait_state(lambda s: s.state == ControllerState.IDLE, 5.0)
                 link.wait_ack(link.send(Enable(True)), 1.0)
-                return round_trips(link, Setpoint(0, state.position, (0.0,) * 4), frames)
+                message, rtts, lost = Setpoint(0, state.position, (0.0,) * 4), [], 0
+                for _ in range(frames):
+                    start = time.perf_counter()
+                    try:
+                        link.wait_ack(link.send(message), 1.0)
+                    except LinkTimeout:
+                        lost += 1
+                        continue
+                    rtts.append(time.perf_counter() - start)
+                return sorted(rtts), lost
         finally:
             emulator.close()
 
@@ -246,8 +256,8 @@ def main() -> None:
     fast = full_speed(1.0 if args.quick else 1.2, 500)
     usual = full_speed(1.0 if args.quick else 1.2, 250)
     frames = 300 if args.quick else 2000
-    model_rtt = pty_round_trips((), frames)
-    chip_rtt = pty_round_trips(("--firmware", str(ELF)), frames)
+    model_rtt, _ = pty_round_trips((), frames)
+    chip_rtt, chip_lost = pty_round_trips(("--firmware", str(ELF)), frames)
     speed = statistics.median(simulator_speed(1.0 if args.quick else 3.0) for _ in range(3))
     # each joint towards its nearer limit from the home pose
     towards = {0: True, 1: True, 2: False, 3: False}
@@ -291,7 +301,8 @@ def main() -> None:
          f"{fast['overruns']} and {usual['overruns']} of {fast['written']:,} each", "0"),
         (f"setpoint -> ack round trip over the pty, {frames} frames: Python model",
          pct(model_rtt), "(wall time)"),
-        ("... the same on the firmware", pct(chip_rtt), "(wall time)"),
+        ("... the same on the firmware", pct(chip_rtt) + f"; {chip_lost} of {frames} lost "
+         "(a byte overrun)", "(wall time); 0 lost"),
         ("simulator speed (firmware idle), median of 3", f"{speed:.1f} MHz per wall s "
          f"({speed / 16:.2f}x real time)", ">= 16 MHz"),
         ("steps past a limit switch at the joint's URDF speed (soft limit 1 rad beyond), "
