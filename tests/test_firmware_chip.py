@@ -340,7 +340,7 @@ def test_an_estop_wins_every_race_with_the_enable_path(elf):
     the last one, was undone: the drives were powered until the loop's next pass.)"""
     tick, goal, enable, halt, received = entry_points(
         elf, "armtwin::Controller::tick(unsigned long, long const*, unsigned char, long*)",
-        "board::stepper_goal(long const*, long const*, long const*)",
+        "board::stepper_goal(long const*, unsigned long)",
         "board::stepper_enable(bool, bool)", "board::stepper_halt()",
         "__vector_25")  # USART0_RX_vect
     numbers = itertools.count(1)

@@ -176,12 +176,7 @@ void control(uint32_t now_us) {
         // out of ESTOP (reset) or never in it; an e-stop the receive interrupt caught but
         // the loop has not decoded yet keeps the steppers halted
         if (board::stepper_halted()) board::stepper_release(board::uart_estop_pending);
-        // the step generators at the commanded rates, closing what they lag the controller
-        // over four periods, bounded a period and a half on (a late period waits no more)
-        int32_t rate[kJoints], now_steps[kJoints];
-        controller->step_targets(board::kStepHz, 1.5f * kControlUs * 1e-6f, rate, now_steps,
-                                 goal);
-        board::stepper_goal(rate, now_steps, goal);
+        board::stepper_goal(goal, kControlUs);
     }
     drive_outputs();
     PROBE_CONTROL_PORT &= static_cast<uint8_t>(~_BV(PROBE_CONTROL_BIT));

@@ -16,8 +16,7 @@ constexpr uint8_t kPulseCycles = F_CPU / 500000;
 volatile int32_t position_[4];  // counts, written by the interrupt only
 volatile int32_t goal_[4];
 volatile uint16_t rate_[4];     // steps per interrupt, 0.16 fixed point
-volatile uint16_t phase_[4];    // the fraction of a step made towards the next (0.16)
-bool up_[4];                    // the way each joint last went (what its phase runs towards)
+uint16_t phase_[4];             // the interrupt's own
 volatile bool halted_ = false;  // an e-stop latched until the controller leaves ESTOP
 volatile uint8_t limits_ = 0;   // the switches that stopped the steps (protocol bits)
 uint8_t switches_ = 0;          // the switch pins at the last interrupt (the interrupt's own)
@@ -65,42 +64,26 @@ void stepper_enable(bool on, bool release) {
     }
 }
 
-void stepper_goal(const int32_t rate[4], const int32_t now[4], const int32_t goal[4]) {
+void stepper_goal(const int32_t goal[4], uint32_t period_us) {
     if (halted_ || limits_) return;  // (checked again where the goals are written)
-    // the commanded rate, and a quarter of the lag per period: steps evenly spaced across
-    // periods (a rate from each period's whole counts, 2 or 3 at 500 steps/s, spaced them
-    // 1.0 to 5.3 ms for 1.96, and a carry at the goal was dropped; the whole lag each
-    // period made the period's jitter the steps')
-    int32_t position[4], clamp[4];
-    uint16_t phase[4], per_tick[4];
-    bool up[4];
-    ATOMIC_BLOCK(ATOMIC_RESTORESTATE) {
-        for (uint8_t j = 0; j < 4; ++j) {
-            position[j] = position_[j];
-            phase[j] = phase_[j];
-        }
-    }
+    // interrupts in the period; the rate covers the distance in them (or saturates at one
+    // step per interrupt, and the goal is reached in later periods)
+    uint32_t ticks = period_us * (kStepHz / 1000) / 1000;
+    if (ticks == 0) ticks = 1;
+    uint16_t per_count = static_cast<uint16_t>(65535 / ticks);  // phase per step, one divide
+    int32_t position[4];
+    stepper_position(position);
+    uint16_t rate[4];
     for (uint8_t j = 0; j < 4; ++j) {
-        int32_t at = static_cast<int32_t>(position[j] * 65536L) +
-                     (up_[j] ? static_cast<int32_t>(phase[j]) : -static_cast<int32_t>(phase[j]));
-        int32_t lag = now[j] - at;
-        if (rate[j] == 0 && lag > -65536 && lag < 65536) lag = 0;  // at rest: no chasing a
-        int32_t v = rate[j] + lag / 256;                             // fraction of a step
-        up[j] = v > 0 || (v == 0 && up_[j]);
-        uint32_t speed = static_cast<uint32_t>(v < 0 ? -v : v);
-        per_tick[j] = speed > 0xFFFF ? 0xFFFF : static_cast<uint16_t>(speed);
-        // the whole count the joint may reach: the goal's, rounded back towards the joint
-        // (and never one the other way: a goal behind it holds it where it is)
-        int32_t g = up[j] ? (goal[j] >> 16) : -((-goal[j]) >> 16);
-        clamp[j] = up[j] ? (g < position[j] ? position[j] : g) : (g > position[j] ? position[j] : g);
+        int32_t d = goal[j] - position[j];
+        uint32_t distance = static_cast<uint32_t>(d < 0 ? -d : d);
+        rate[j] = distance >= ticks ? 0xFFFF : static_cast<uint16_t>(distance * per_count);
     }
     ATOMIC_BLOCK(ATOMIC_RESTORESTATE) {
         if (halted_ || limits_) return;  // an e-stop or a switch came while this was worked out
         for (uint8_t j = 0; j < 4; ++j) {
-            if (up[j] != up_[j]) phase_[j] = 0;  // reversing: the phase ran the other way
-            up_[j] = up[j];
-            goal_[j] = clamp[j];
-            rate_[j] = per_tick[j];
+            goal_[j] = goal[j];
+            rate_[j] = rate[j];
         }
     }
 }
@@ -139,8 +122,7 @@ void stepper_position(int32_t out[4]) {
 }  // namespace board
 
 // One joint's share of an interrupt: advance its phase; on a carry, set the direction and
-// mark the step toward the goal in that port's pulse mask; at the goal, hold the phase just
-// short of the carry (a carry dropped there lost a step's time: a gap, then a burst). (At the full rate, 0xFFFF, the
+// mark the step toward the goal in that port's pulse mask. (At the full rate, 0xFFFF, the
 // phase carries on every interrupt but the first.)
 #define STEP_JOINT(J, MASK, STEP_BIT, DIR_PORT, DIR_BIT)                                \
     do {                                                                              \
@@ -156,8 +138,6 @@ void stepper_position(int32_t out[4]) {
                 DIR_PORT &= static_cast<uint8_t>(~_BV(DIR_BIT));                      \
                 MASK |= _BV(STEP_BIT);                                                \
                 position_[J] = p - 1;                                                 \
-            } else {                                                                  \
-                phase_[J] = 0xFFFF;  /* at the goal: the step waits, its time kept */  \
             }                                                                         \
         }                                                                             \
     } while (0)

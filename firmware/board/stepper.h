@@ -12,10 +12,8 @@ constexpr uint32_t kStepHz = 16000;  // interrupts per second: the fastest step 
 
 // Start with the step generators at `start` (counts), the drivers off.
 void stepper_begin(const int32_t start[4]);
-// Each joint steps evenly at `rate` (steps per interrupt, 0.16 fixed point, signed), plus
-// what closes its lag behind `now` (where the controller has it) over four control periods
-// (256 interrupts), and never past `goal`'s whole count (counts, 16.16 fixed point).
-void stepper_goal(const int32_t rate[4], const int32_t now[4], const int32_t goal[4]);
+// The goals (counts) for the next `period_us` microseconds.
+void stepper_goal(const int32_t goal[4], uint32_t period_us);
 // Stop stepping at once, cut the drivers' power and engage the brakes (e-stop; safe in an
 // interrupt): the goals
 // become where each joint is, and goals and enabling are ignored until stepper_release().

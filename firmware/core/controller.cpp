@@ -53,17 +53,6 @@ void Controller::derive() {
 
 float Controller::velocity(int j) const { return rate_[j] * kRadPerCount; }
 
-void Controller::step_targets(float step_hz, float bound_s, int32_t rate[kJoints],
-                              int32_t now[kJoints], int32_t bound[kJoints]) const {
-    float per_step = 65536.0f / step_hz;
-    for (int j = 0; j < kJoints; ++j) {
-        rate[j] = static_cast<int32_t>(lrintf(rate_[j] * per_step));
-        now[j] = static_cast<int32_t>(lrintf(steps_[j] * 65536.0f));
-        float most = clamp(steps_[j] + rate_[j] * bound_s, low_steps_[j], high_steps_[j]);
-        bound[j] = static_cast<int32_t>(lrintf(most * 65536.0f));
-    }
-}
-
 void Controller::estop(FaultCode why) {
     state = ESTOPPED;  // the drives lose power at once, the brakes engage; the vacuum valve
     fault = why;       // is not a drive

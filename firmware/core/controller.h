@@ -77,12 +77,6 @@ public:
     Settings settings;
     // The commanded velocity of joint j, rad/s (the step rate the drivers are given).
     float velocity(int j) const;
-    // For the step generators after a tick: each joint's commanded rate (steps per
-    // interrupt of a `step_hz` step interrupt, 0.16 fixed point, signed), where the
-    // controller has it now, and how far it may go: where it should be `bound_s` on, within
-    // its soft limits (counts, 16.16 fixed point).
-    void step_targets(float step_hz, float bound_s, int32_t rate[kJoints], int32_t now[kJoints],
-                      int32_t bound[kJoints]) const;
 
 private:
     void estop(FaultCode why);
