@@ -1201,10 +1201,8 @@ export interface components {
          *     implausible: state frames whose values no arm could have (twin/link/plausibility.py: never
          *     delivered), and last_implausible why the last one was refused; controller_restarts:
          *     times the controller's device clock started again (a reboot: its position is lost);
-         *     controller_rx_overruns, controller_rx_errors: what the controller's receiver lost, from its
-         *     STATUS frames, summed since start (overruns: bytes its UART lost; errors: those, framing
-         *     errors, bytes its receive ring had no room for, and frames it refused), and
-         *     controller_reset_cause why it last reset (ResetCause bits; None before a STATUS);
+         *     controller_rx_overruns, controller_rx_errors, controller_reset_cause: from its STATUS
+         *     frames, its UART's overruns and every receive loss, summed, and its last reset's cause;
          *     rtt_ms_p50/p99: send-to-acknowledgement round trip over the last LATENCY_WINDOW
          *     commands; reconnects; connected; last_error.
          */
@@ -1257,10 +1255,8 @@ export interface components {
          *     implausible: state frames whose values no arm could have (twin/link/plausibility.py: never
          *     delivered), and last_implausible why the last one was refused; controller_restarts:
          *     times the controller's device clock started again (a reboot: its position is lost);
-         *     controller_rx_overruns, controller_rx_errors: what the controller's receiver lost, from its
-         *     STATUS frames, summed since start (overruns: bytes its UART lost; errors: those, framing
-         *     errors, bytes its receive ring had no room for, and frames it refused), and
-         *     controller_reset_cause why it last reset (ResetCause bits; None before a STATUS);
+         *     controller_rx_overruns, controller_rx_errors, controller_reset_cause: from its STATUS
+         *     frames, its UART's overruns and every receive loss, summed, and its last reset's cause;
          *     rtt_ms_p50/p99: send-to-acknowledgement round trip over the last LATENCY_WINDOW
          *     commands; reconnects; connected; last_error.
          */
