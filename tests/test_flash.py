@@ -81,6 +81,11 @@ class Bridge:
         with self._lock:
             self.sent.clear()
 
+    def messages(self) -> list:
+        """The messages in what the chip sent since `mark()`."""
+        with self._lock:
+            return frames(bytes(self.sent))
+
     def close(self) -> None:
         self._stop.set()
         self._thread.join(5)
@@ -118,10 +123,8 @@ def test_make_flash_writes_and_verifies_the_firmware_through_the_megas_bootloade
         while time.monotonic() < deadline and not any(
                 s.state == ControllerState.IDLE for s in states):
             time.sleep(0.05)
-            with bridge._lock:
-                sent = bytes(bridge.sent)
-            states = [m for m in frames(sent) if isinstance(m, State)]
-        assert any(s.state == ControllerState.IDLE for s in states), sent[:200]
+            states = [m for m in bridge.messages() if isinstance(m, State)]
+        assert any(s.state == ControllerState.IDLE for s in states), states
         kind, payload = encode(Enable(True))
         bridge.mark()
         os.write(bridge.slave, encode_frame(kind, 7, payload))
@@ -129,9 +132,7 @@ def test_make_flash_writes_and_verifies_the_firmware_through_the_megas_bootloade
         acks: list[Ack] = []
         while time.monotonic() < deadline and not acks:
             time.sleep(0.05)
-            with bridge._lock:
-                sent = bytes(bridge.sent)
-            acks = [m for m in frames(sent) if isinstance(m, Ack)]
+            acks = [m for m in bridge.messages() if isinstance(m, Ack)]
         assert acks and (acks[0].seq, acks[0].result) == (7, AckResult.OK)
     finally:
         bridge.close()

@@ -112,8 +112,8 @@ static avr_cycle_count_t line(avr_t *avr, avr_cycle_count_t when, void *param) {
             c->delivered++;
         }
     }
-    uint32_t per_byte = c->uart0 ? c->uart0->cycles_per_byte : 160;
-    return when + (per_byte ? per_byte : 160);
+    uint32_t per_byte = c->uart0 ? c->uart0->cycles_per_byte : 0;
+    return when + (per_byte ? per_byte : 160); /* (160: 10 bits at 1 Mbaud) */
 }
 
 static void start_line(chip_t *c) {
