@@ -48,7 +48,7 @@ from twin.link.transport import SerialLink
 from .firmware_host import firmware_elf
 
 #: the firmware's control period and its UART's byte time at 1,000,000 baud, us
-CONTROL_US = 4000
+CONTROL_US = 6000
 BYTE_US = 10
 
 
@@ -340,7 +340,7 @@ def test_an_estop_wins_every_race_with_the_enable_path(elf):
     the last one, was undone: the drives were powered until the loop's next pass.)"""
     tick, goal, enable, halt, received = entry_points(
         elf, "armtwin::Controller::tick(unsigned long, long const*, unsigned char, long*)",
-        "board::stepper_goal(long const*, unsigned long)",
+        "board::stepper_segment(long const*)",
         "board::stepper_enable(bool, bool)", "board::stepper_halt()",
         "__vector_25")  # USART0_RX_vect
     numbers = itertools.count(1)
@@ -373,7 +373,7 @@ def test_an_estop_wins_every_race_with_the_enable_path(elf):
 
     def window() -> tuple[int, int]:
         """A dry run of the next period's path, with a trial's early bytes (their receive
-        interrupts take their cycles): stepper_goal's entry and stepper_enable's end, cycles
+        interrupts take their cycles): stepper_segment's entry and stepper_enable's end, cycles
         after the tick's entry."""
         t0 = board.run_to_code(*tick, never)
         board.write(estop[:-1])

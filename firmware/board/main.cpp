@@ -1,7 +1,8 @@
 // The board layer: the Arduino core's setup() and loop() around the portable controller
 // (core/). The main loop reads the UART, answers every intact frame, runs the control period
-// every kControlUs, sends STATE at the configured rate, reads the inputs and drives the
-// outputs; the step interrupt (stepper.cpp) makes the pulses. An ESTOP halts the steppers in
+// every board::kSegmentUs (planning the step generators' next segment), sends STATE at the
+// configured rate, reads the inputs and drives the outputs; the step interrupts
+// (stepper.cpp) make the pulses. An ESTOP halts the steppers in
 // the receive interrupt as its last byte arrives (uart.cpp); the loop latches it in the
 // controller and acknowledges it when it decodes the frame.
 #include <Arduino.h>
@@ -26,8 +27,8 @@ using namespace armtwin;
 // rate leaves the loop only what the interrupts do not take, and passes of 17 ms were
 // measured then (32 ms before the receive interrupt only buffered; firmware/README.md):
 // 30 ms reset the chip in a flood, which a hostile wire must never do. Meanwhile the step
-// interrupt runs on only to its last goal (one control period of motion) and the receive
-// interrupt's e-stop still works.
+// interrupts run on only to the end of the segments planned (two control periods of motion
+// at most) and the receive interrupt's e-stop still works.
 constexpr uint8_t kWatchdog = WDTO_250MS;
 
 // A watchdog reset leaves the watchdog on at its shortest timeout (15 ms): it is off before
@@ -44,10 +45,8 @@ extern "C" void watchdog_off_at_reset() {
 
 namespace {
 
-// the control period (PID, slew, step goals): 250 Hz. Its software floats take ~15,000
-// cycles a period (~19,600 with the interrupts in it): 31 % of the chip at 250 Hz, more than
-// the whole chip at 1 kHz (tests/bench/bench_firmware.py)
-constexpr uint32_t kControlUs = 4000;
+// the control period (PID, slew, the next segment's goals) runs every board::kSegmentUs,
+// 166.7 Hz: its software floats take ~15,000 cycles (tests/bench/bench_firmware.py)
 
 Controller instance(0);  // powered up at 0 us of the chip's clock (micros())
 Controller* const controller = &instance;
@@ -55,7 +54,7 @@ Decoder decoder;
 Frame frame;
 Message message;
 uint16_t tx_seq[3];  // STATE, ACK, STATUS: each type numbered on its own (losses: gaps)
-uint32_t next_control_us, next_state_us, next_status_us;
+uint32_t next_state_us, next_status_us;
 constexpr uint32_t kStatusUs = 1000000;  // STATUS once a second
 uint8_t wire[kMaxFrame];
 
@@ -165,27 +164,30 @@ void control(uint32_t now_us) {
     PROBE_CONTROL_PORT |= _BV(PROBE_CONTROL_BIT);
     int32_t counts[kJoints], goal[kJoints];
     // a switch the step interrupt stopped on is an input even if it has closed again since;
-    // read before the counts, so they are where the joints stopped
+    // read before the counts, so they are where the joints stopped (the plan is dropped)
     uint8_t limits = board::stepper_limits();
-    board::stepper_position(counts);
-    controller->tick(now_us, counts, board::inputs() | limits, goal);
+    board::stepper_planned(counts);
+    controller->tick(now_us, counts, board::inputs() | limits, nullptr);
     if (limits) board::stepper_clear_limits(limits);  // taken: the controller holds there
     if (controller->state == ESTOPPED || controller->state == BOOT) {
         board::stepper_halt();
-    } else {
+    } else if (board::stepper_halted()) {
         // out of ESTOP (reset) or never in it; an e-stop the receive interrupt caught but
         // the loop has not decoded yet keeps the steppers halted
-        if (board::stepper_halted()) board::stepper_release(board::uart_estop_pending);
-        board::stepper_goal(goal, kControlUs);
+        board::stepper_release(board::uart_estop_pending);
     }
+    // the next segment's goals: the controller's continuous positions, in 1/256 counts
+    for (int j = 0; j < kJoints; ++j) goal[j] = lrintf(ldexpf(controller->position(j), 8));
+    board::stepper_segment(goal);  // (ignored while halted: the schedule runs on)
     drive_outputs();
     PROBE_CONTROL_PORT &= static_cast<uint8_t>(~_BV(PROBE_CONTROL_BIT));
 }
 
 // Sleep until the next interrupt unless the receive interrupt left work (a byte, an e-stop).
-// Idle mode: the timers and the UART run on, and the 16 kHz step interrupt wakes the loop at
-// least every 62.5 us. Interrupts stay off from the check to SLEEP (the instruction after
-// SEI runs before any interrupt), so a byte that comes after the check wakes the sleep.
+// Idle mode: the timers and the UART run on; the step generator's alarm wakes the loop for
+// each control period, Timer0's overflow (millis) at least every 1.024 ms. Interrupts stay
+// off from the check to SLEEP (the instruction after SEI runs before any interrupt), so a
+// byte that comes after the check wakes the sleep.
 void idle() {
     cli();
     if (board::uart_work_waiting()) {
@@ -209,10 +211,10 @@ void setup() {
     board::sensors_begin();
     int32_t park[kJoints];
     for (int j = 0; j < kJoints; ++j) park[j] = static_cast<int32_t>(lrintf(kParkPose[j] * kCountsPerRad));
-    board::stepper_begin(park);
+    board::stepper_begin(park, micros());
     drive_outputs();
     board::uart_begin();
-    next_control_us = next_state_us = next_status_us = micros();
+    next_state_us = next_status_us = micros();
     wdt_enable(kWatchdog);
 }
 
@@ -220,19 +222,21 @@ void loop() {
     wdt_reset();
     PROBE_LOOP_PORT ^= _BV(PROBE_LOOP_BIT);
     uint32_t now = micros();
+    // the control periods run on their own clock (stepper_due_us), and a frame is stamped no
+    // later than the period that takes it: the controller never sees time run backwards
+    uint32_t period_us = board::stepper_due_us();
+    uint32_t stamp = static_cast<int32_t>(now - period_us) > 0 ? period_us : now;
     if (board::uart_take_estop()) {  // the receive interrupt halted the steppers on an ESTOP:
         Message stop{};              // latch it now (its frame is acknowledged when decoded)
         stop.kind = ESTOP;
-        controller->handle(stop, 0, now);
+        controller->handle(stop, 0, stamp);
         drive_outputs();
     }
-    receive(now);
+    receive(stamp);
     board::sensors_poll();
-    if (static_cast<int32_t>(now - next_control_us) >= 0) {
+    if (board::stepper_due()) {  // a segment ahead of the step generators (stepper.h)
         working(true);
-        next_control_us += kControlUs;
-        if (static_cast<int32_t>(now - next_control_us) > 0) next_control_us = now + kControlUs;
-        control(now);
+        control(period_us);
         working(false);
     }
     if (static_cast<int32_t>(now - next_state_us) >= 0) {

@@ -9,27 +9,198 @@ namespace board {
 
 namespace {
 
-constexpr uint16_t kTop = F_CPU / kStepHz - 1;  // Timer1 counts at F_CPU: 999 for 16 kHz
-// a step pulse's high time: 2 us (A4988 needs 1 us, DRV8825 1.9 us, TMC2209 0.1 us)
-constexpr uint8_t kPulseCycles = F_CPU / 500000;
+constexpr uint16_t kTicksPerUs = F_CPU / 8 / 1000000;  // Timer1 (and Timer5) at F_CPU / 8
+constexpr uint16_t kSegmentTicks = kSegmentUs * kTicksPerUs;  // 12,000
+constexpr uint16_t kLeadTicks = kLeadUs * kTicksPerUs;
+// a step whose time has passed (its interrupt came late) comes this soon instead: 2 us, past
+// the drivers' direction set-up time (DRV8825 650 ns)
+constexpr uint16_t kSoonTicks = 4;
+// steps per joint per segment at most: 10,667 steps/s, 1.27 times the fastest joint's (j4 at
+// 3.3 rad/s, 8,400 steps/s); a goal further on is reached in later segments
+constexpr uint8_t kMaxSteps = 64;
+// the step pulse's high time is the work between its edges (>= 12 cycles on every path) and
+// this: >= 2 us (A4988 needs 1 us, DRV8825 1.9 us, TMC2209 0.1 us)
+constexpr uint8_t kPulseTailCycles = 24;
 
-volatile int32_t position_[4];  // counts, written by the interrupt only
-volatile int32_t goal_[4];
-volatile uint16_t rate_[4];     // steps per interrupt, 0.16 fixed point
-uint16_t phase_[4];             // the interrupt's own
+// One segment's steps for a joint: the first at `at` (Timer ticks), then every `interval`
+// ticks and `fraction` 256ths, `count` of them, up or down.
+struct Plan {
+    uint16_t at, interval;
+    uint8_t fraction, count;
+    bool up;
+};
+
+// A joint's step interrupt's state (the main loop's only with interrupts off).
+struct Run {
+    uint8_t left;  // steps left in the segment being run (its interrupt armed while > 0)
+    int8_t dir;
+    uint16_t interval;
+    uint8_t fraction, carry;  // the 256ths of a tick accumulated
+    bool queued;              // `next` holds the segment after it
+    Plan next;
+};
+
+// counts: the steps made (16 bits hold every joint's travel, +-7,560 counts, and spare the
+// step interrupt two registers)
+volatile int16_t position_[4];
+Run run_[4];
 volatile bool halted_ = false;  // an e-stop latched until the controller leaves ESTOP
 volatile uint8_t limits_ = 0;   // the switches that stopped the steps (protocol bits)
-uint8_t switches_ = 0;          // the switch pins at the last interrupt (the interrupt's own)
-// (rate_ and the goals change only under ATOMIC_BLOCK: the interrupt may read them plainly)
+uint8_t switches_ = 0;          // the switch pins at the last step interrupt
+uint8_t depth_ = 0;             // step interrupts running (they nest): the probe's
+// the main loop's: the next segment's start (Timer ticks); per joint where it will be once
+// every step planned is made (counts) and its continuous position there (1/256 counts);
+// `resync_` (set by stop_all, wherever it runs): a halt or a switch dropped planned steps, so
+// plan again from the steps made
+uint16_t start_;
+uint32_t due_us_;  // when the next control period is due (us)
+int32_t end_[4], x_end_[4];
+volatile bool resync_ = false;
+// j2's next step (Timer1 ticks) and how many of Timer2's compare matches (one every 256
+// ticks) come before it: its compare is emulated on Timer2 (arm_j2)
+uint16_t j2_at_;
+volatile uint8_t j2_wraps_;
+// per joint the last segment's span (1/256 counts) and its ticks per count (x 256): a steady
+// rate plans the same span again without the division (~600 cycles on the AVR)
+uint32_t span_[4], per_[4];
 
 inline void set(volatile uint8_t& port, uint8_t bit, bool high) {
     if (high) port |= static_cast<uint8_t>(1u << bit); else port &= static_cast<uint8_t>(~(1u << bit));
 }
 
+// `at`, or soon if its time has passed (a 16-bit timeline: every time planned is within a
+// lead and a segment, 9 ms, of now)
+inline __attribute__((always_inline)) uint16_t due(uint16_t at, uint16_t now) {
+    return static_cast<int16_t>(at - now) < static_cast<int16_t>(kSoonTicks)
+        ? static_cast<uint16_t>(now + kSoonTicks) : at;
+}
+
+// j2's step at `at` (Timer1 ticks; interrupts off). j2's compare is Timer2's (8-bit, at
+// F_CPU / 32: 2 us ticks), the one timer whose interrupts the AVR serves before Timer1's and
+// the UART's: Timer4's came after the UART's, and while a frame arrived during a STATE the
+// two UART interrupts kept it waiting up to 260 us (a step interval 30 % off). Its compare
+// matches every 256 ticks (512 us); the matches before `at` are counted off in its
+// interrupt. `at` is rounded to Timer2's 2 us, and a match is never set for the tick Timer2
+// is in or the next (it could come at once): such a step comes up to 4 us later.
+inline __attribute__((always_inline)) void arm_j2(uint16_t at) {
+    uint16_t now = TCNT1;
+    uint8_t now2 = TCNT2;
+    // in Timer2's ticks (4 of Timer1's), rounded to the nearest
+    uint16_t delta = static_cast<uint16_t>((due(at, now) - now + 2) >> 2);
+    if ((delta & 0xFF) < 2) delta = static_cast<uint16_t>(delta + 2);
+    j2_at_ = static_cast<uint16_t>(now + (delta << 2));
+    OCR2A = static_cast<uint8_t>(now2 + delta);
+    uint16_t first = static_cast<uint16_t>(((delta - 1) & 0xFF) + 1);
+    j2_wraps_ = static_cast<uint8_t>((delta - first) >> 8);
+    TIFR2 = _BV(OCF2A);
+    TIMSK2 |= _BV(OCIE2A);
+}
+
+// Start joint j's segment `p` (interrupts off): its direction, then its compare at the first
+// step (a stale compare flag cleared, so it does not fire at once).
+inline __attribute__((always_inline)) void load(uint8_t j, const Plan& p) {
+    Run& r = run_[j];
+    r.left = p.count;
+    r.dir = p.up ? 1 : -1;
+    r.interval = p.interval;
+    r.fraction = p.fraction;
+    r.carry = 0;
+    switch (j) {  // (the channels by speed: the AVR serves a lower vector first)
+        case 0:
+            set(J1_DIR_PORT, J1_DIR_BIT, p.up);
+            OCR1B = due(p.at, TCNT1);
+            TIFR1 = _BV(OCF1B);
+            TIMSK1 |= _BV(OCIE1B);
+            break;
+        case 1:
+            set(J2_DIR_PORT, J2_DIR_BIT, p.up);
+            arm_j2(p.at);
+            break;
+        case 2:
+            set(J3_DIR_PORT, J3_DIR_BIT, p.up);
+            OCR1C = due(p.at, TCNT1);
+            TIFR1 = _BV(OCF1C);
+            TIMSK1 |= _BV(OCIE1C);
+            break;
+        default:
+            set(J4_DIR_PORT, J4_DIR_BIT, p.up);
+            OCR1A = due(p.at, TCNT1);
+            TIFR1 = _BV(OCF1A);
+            TIMSK1 |= _BV(OCIE1A);
+            break;
+    }
+}
+
+bool armed(uint8_t j) {
+    switch (j) {
+        case 0: return TIMSK1 & _BV(OCIE1B);
+        case 1: return TIMSK2 & _BV(OCIE2A);
+        case 2: return TIMSK1 & _BV(OCIE1C);
+        default: return TIMSK1 & _BV(OCIE1A);
+    }
+}
+
+// Every joint's steps stop (interrupts off): the compares disarmed, the plans dropped.
+void stop_all() {
+    resync_ = true;
+    TIMSK1 &= static_cast<uint8_t>(~(_BV(OCIE1A) | _BV(OCIE1B) | _BV(OCIE1C)));
+    TIMSK2 &= static_cast<uint8_t>(~_BV(OCIE2A));
+    for (Run& r : run_) {
+        r.left = 0;
+        r.queued = false;
+    }
+}
+
+// Joint j's steps for the segment from `start`, from x_end_[j] to `x1` (1/256 counts).
+// Planned smooth, where the continuous position crosses each count's half-way point at the
+// segment's constant rate, when the steps planned before end where that position rounds to
+// (a steady rate is then evenly stepped across segments); else spread evenly over it.
+// Returns the steps (0: none).
+uint8_t plan(uint8_t j, int32_t x1, uint16_t start, bool smooth, Plan& p) {
+    int32_t from = end_[j], x0 = x_end_[j];
+    int32_t count = ((x1 + 128) >> 8) - from;
+    bool capped = count > kMaxSteps || count < -kMaxSteps;
+    if (capped) count = count > 0 ? kMaxSteps : -kMaxSteps;
+    end_[j] = from + count;
+    x_end_[j] = capped ? end_[j] * 256 : x1;  // (capped: from a whole count next time)
+    if (count == 0) return 0;
+    p.up = count > 0;
+    p.count = static_cast<uint8_t>(p.up ? count : -count);
+    if (smooth && !capped && ((x0 + 128) >> 8) == from) {
+        uint32_t span = static_cast<uint32_t>(p.up ? x1 - x0 : x0 - x1);  // 1/256 counts
+        // to the first half-way point: (0, 256] 256ths of a count
+        uint32_t first = static_cast<uint32_t>(p.up ? from * 256 + 128 - x0
+                                                    : x0 - (from * 256 - 128));
+        if (p.count == 1) {
+            p.at = static_cast<uint16_t>(start + first * kSegmentTicks / span);
+            p.interval = p.fraction = 0;
+        } else {  // span > 256: ticks per count (x 256) below 3,060,000
+            if (span != span_[j]) {
+                span_[j] = span;
+                per_[j] = (static_cast<uint32_t>(kSegmentTicks) << 16) / span;
+            }
+            uint32_t per = per_[j];
+            p.at = static_cast<uint16_t>(start + ((first * per) >> 16));
+            p.interval = static_cast<uint16_t>(per >> 8);
+            p.fraction = static_cast<uint8_t>(per);
+        }
+    } else {
+        uint32_t per = (static_cast<uint32_t>(kSegmentTicks) << 8) / p.count;
+        p.at = static_cast<uint16_t>(start + (per >> 9));  // half an interval in
+        p.interval = static_cast<uint16_t>(per >> 8);
+        p.fraction = static_cast<uint8_t>(per);
+    }
+    return p.count;
+}
+
 }  // namespace
 
-void stepper_begin(const int32_t start[4]) {
-    for (uint8_t j = 0; j < 4; ++j) position_[j] = goal_[j] = start[j];
+void stepper_begin(const int32_t start[4], uint32_t now_us) {
+    for (uint8_t j = 0; j < 4; ++j) {
+        end_[j] = start[j];
+        position_[j] = static_cast<int16_t>(start[j]);
+        x_end_[j] = start[j] * 256;
+    }
     // the enable pins' levels (off: high) before they become outputs: an output's reset
     // level is low, which enabled every driver for ~2 us of setup() (the simulated board's
     // power log showed it)
@@ -43,11 +214,28 @@ void stepper_begin(const int32_t start[4]) {
     BRAKE_DDR |= _BV(BRAKE_BIT);
     DDRB |= _BV(PROBE_ISR_BIT) | _BV(PROBE_CONTROL_BIT) | _BV(PROBE_WORK_BIT) |
             _BV(PROBE_UART_BIT) | _BV(PROBE_LOOP_BIT) | _BV(PROBE_WATCH_BIT);
-    TCCR1A = 0;
-    TCCR1B = _BV(WGM12) | _BV(CS10);  // CTC on OCR1A, no prescaler
-    OCR1A = kTop;
-    TCNT1 = 0;
-    TIMSK1 |= _BV(OCIE1A);
+    // Timer1 (steps), Timer2 (j2's steps) and Timer5 (the loop's alarm) free-running in normal
+    // mode (the Arduino core set them up for PWM: no output compare pin stays connected, the
+    // pump's and the valve's on Timer2 among them), started together with their prescalers
+    // held
+    ATOMIC_BLOCK(ATOMIC_RESTORESTATE) {
+        GTCCR = _BV(TSM) | _BV(PSRASY) | _BV(PSRSYNC);
+        TCCR1A = TCCR5A = TCCR2A = 0;
+        TCCR1C = TCCR5C = 0;
+        TCCR1B = _BV(CS11);
+        TCCR5B = _BV(CS51);
+        TCCR2B = _BV(CS21) | _BV(CS20);  // F_CPU / 32
+        TCNT1 = TCNT5 = 0;
+        TCNT2 = 0;
+        TIMSK2 = 0;
+        TIMSK1 = 0;
+        start_ = kLeadTicks;
+        due_us_ = now_us;
+        OCR5A = 0;  // the main loop's alarm for the first segment
+        TIFR5 = _BV(OCF5A);
+        TIMSK5 = _BV(OCIE5A);
+        GTCCR = 0;
+    }
 }
 
 void stepper_enable(bool on, bool release) {
@@ -64,26 +252,50 @@ void stepper_enable(bool on, bool release) {
     }
 }
 
-void stepper_goal(const int32_t goal[4], uint32_t period_us) {
-    if (halted_ || limits_) return;  // (checked again where the goals are written)
-    // interrupts in the period; the rate covers the distance in them (or saturates at one
-    // step per interrupt, and the goal is reached in later periods)
-    uint32_t ticks = period_us * (kStepHz / 1000) / 1000;
-    if (ticks == 0) ticks = 1;
-    uint16_t per_count = static_cast<uint16_t>(65535 / ticks);  // phase per step, one divide
-    int32_t position[4];
-    stepper_position(position);
-    uint16_t rate[4];
-    for (uint8_t j = 0; j < 4; ++j) {
-        int32_t d = goal[j] - position[j];
-        uint32_t distance = static_cast<uint32_t>(d < 0 ? -d : d);
-        rate[j] = distance >= ticks ? 0xFFFF : static_cast<uint16_t>(distance * per_count);
-    }
+uint32_t stepper_due_us() { return due_us_; }
+
+bool stepper_due() {
+    uint16_t now;
+    ATOMIC_BLOCK(ATOMIC_RESTORESTATE) { now = TCNT1; }  // (the interrupts use its TEMP too)
+    return static_cast<int16_t>(now - static_cast<uint16_t>(start_ - kLeadTicks)) >= 0;
+}
+
+void stepper_segment(const int32_t goal[4]) {
+    uint16_t start = start_, now;
+    ATOMIC_BLOCK(ATOMIC_RESTORESTATE) { now = TCNT1; }
+    // planned late (past its lead): from now on, not from where the last segment ended
+    bool late = static_cast<int16_t>(start - now) < static_cast<int16_t>(kSoonTicks);
+    if (late) start = static_cast<uint16_t>(now + kSoonTicks);
+    // (late, the periods' clock keeps its pace: a late period is seen as a late loop)
+    start_ = static_cast<uint16_t>(start + kSegmentTicks);
+    due_us_ += kSegmentUs;
     ATOMIC_BLOCK(ATOMIC_RESTORESTATE) {
-        if (halted_ || limits_) return;  // an e-stop or a switch came while this was worked out
-        for (uint8_t j = 0; j < 4; ++j) {
-            goal_[j] = goal[j];
-            rate_[j] = rate[j];
+        OCR5A = static_cast<uint16_t>(start_ - kLeadTicks);  // wake the loop for the next
+        if (resync_ && !halted_ && !limits_) {  // every joint stopped: from the steps made
+            for (uint8_t j = 0; j < 4; ++j) {
+                end_[j] = position_[j];
+                x_end_[j] = end_[j] * 256;
+            }
+            resync_ = false;
+            late = true;  // (spread evenly: no continuous position to go on from)
+        }
+    }
+    if (resync_) return;
+    for (uint8_t j = 0; j < 4; ++j) {
+        Plan p;
+        if (!plan(j, goal[j], start, !late, p)) continue;
+        ATOMIC_BLOCK(ATOMIC_RESTORESTATE) {
+            if (resync_) {
+                // an e-stop or a switch came while this was planned: it is dropped
+            } else if (!armed(j)) {
+                load(j, p);
+            } else if (!run_[j].queued) {
+                run_[j].next = p;
+                run_[j].queued = true;
+            } else {  // the last segment's steps still queued (never when on time): this
+                end_[j] = p.up ? end_[j] - p.count : end_[j] + p.count;  // one's come later
+                x_end_[j] = end_[j] * 256;
+            }
         }
     }
 }
@@ -91,10 +303,7 @@ void stepper_goal(const int32_t goal[4], uint32_t period_us) {
 void stepper_halt() {
     ATOMIC_BLOCK(ATOMIC_RESTORESTATE) {
         halted_ = true;
-        for (uint8_t j = 0; j < 4; ++j) {
-            goal_[j] = position_[j];
-            rate_[j] = 0;
-        }
+        stop_all();
         stepper_enable(false, false);
     }
 }
@@ -119,77 +328,151 @@ void stepper_position(int32_t out[4]) {
     }
 }
 
-}  // namespace board
+void stepper_planned(int32_t out[4]) {
+    if (resync_ || halted_ || limits_) {
+        stepper_position(out);
+        return;
+    }
+    for (uint8_t j = 0; j < 4; ++j) out[j] = end_[j];
+}
 
-// One joint's share of an interrupt: advance its phase; on a carry, set the direction and
-// mark the step toward the goal in that port's pulse mask. (At the full rate, 0xFFFF, the
-// phase carries on every interrupt but the first.)
-#define STEP_JOINT(J, MASK, STEP_BIT, DIR_PORT, DIR_BIT)                                \
-    do {                                                                              \
-        uint16_t before = phase_[J];                                                  \
-        phase_[J] = before + rate_[J];                                                \
-        if (phase_[J] < before) {                                                     \
-            int32_t p = position_[J], g = goal_[J];                                   \
-            if (p < g) {                                                              \
-                DIR_PORT |= _BV(DIR_BIT);                                             \
-                MASK |= _BV(STEP_BIT);                                                \
-                position_[J] = p + 1;                                                 \
-            } else if (p > g) {                                                       \
-                DIR_PORT &= static_cast<uint8_t>(~_BV(DIR_BIT));                      \
-                MASK |= _BV(STEP_BIT);                                                \
-                position_[J] = p - 1;                                                 \
-            }                                                                         \
-        }                                                                             \
-    } while (0)
+}  // namespace board
 
 // The four limit switches' pins in one byte (they share no bit): j1 PE5, j2 PJ1, j3 PD3,
 // j4 PE4, high when a switch is open (tripped, or a broken wire).
 #define SWITCH_PINS() static_cast<uint8_t>((PINE & 0x30) | (PINJ & 0x02) | (PIND & 0x08))
 
-// Interrupts on from its first instruction (ISR_NOBLOCK, as GRBL's stepper interrupt enables
-// them early): the UART's receive interrupt must read a byte within two byte times (20 us,
-// 320 cycles at 1,000,000 baud) of its arrival or the UART overruns, and this interrupt's
-// ~316 cycles with the receive interrupt's own entry overran it: the simulated UART, given
-// the ATmega2560's 2-byte FIFO, lost the first heartbeat a host sent. Nothing it shares is
-// written by an interrupt that may nest in it but the e-stop's halt (Timer3's watch), which
-// it may then follow by the one step in flight. It masks its own compare while it runs (as
-// GRBL's does): with both UART directions at the line's rate, the interrupts nested in it
-// stretched it past its 1,000-cycle period, it nested in itself, and two pulses on one pin
-// merged into one edge: j3's driver made 3 steps fewer than the firmware counted in the
-// seed's first move (tests/test_lockstep.py, on the simulated chip). A compare that comes
-// while it is masked runs as soon as it ends.
-ISR(TIMER1_COMPA_vect, ISR_NOBLOCK) {
-    using namespace board;
-    TIMSK1 &= static_cast<uint8_t>(~_BV(OCIE1A));  // within ~40 cycles of the compare
-    PROBE_ISR_PORT |= _BV(PROBE_ISR_BIT);
-    uint8_t pins = SWITCH_PINS();
-    uint8_t tripped = static_cast<uint8_t>(pins & ~switches_);
-    switches_ = pins;
-    if (tripped) {  // a hard limit, as GRBL's: no joint steps again until the controller
-        for (uint8_t j = 0; j < 4; ++j) {  // has taken it (the drivers keep holding)
-            goal_[j] = position_[j];
-            rate_[j] = 0;
-        }
-        limits_ |= static_cast<uint8_t>(((tripped & 0x20) ? 0x04 : 0) |
-                                        ((tripped & 0x02) ? 0x08 : 0) |
-                                        ((tripped & 0x08) ? 0x10 : 0) |
-                                        ((tripped & 0x10) ? 0x20 : 0));
-    }
-    uint8_t f = 0, l = 0, a = 0;  // the step pins to pulse, by port
-    STEP_JOINT(0, f, J1_STEP_BIT, J1_DIR_PORT, J1_DIR_BIT);
-    STEP_JOINT(1, f, J2_STEP_BIT, J2_DIR_PORT, J2_DIR_BIT);
-    STEP_JOINT(2, l, J3_STEP_BIT, J3_DIR_PORT, J3_DIR_BIT);
-    STEP_JOINT(3, a, J4_STEP_BIT, J4_DIR_PORT, J4_DIR_BIT);
-    if (f | l | a) {  // the directions settled above (>= 200 ns before the edge)
-        J1_STEP_PORT |= f;
-        J3_STEP_PORT |= l;
-        J4_STEP_PORT |= a;
-        __builtin_avr_delay_cycles(kPulseCycles);  // the drivers' minimum high time
-        J1_STEP_PORT &= static_cast<uint8_t>(~f);
-        J3_STEP_PORT &= static_cast<uint8_t>(~l);
-        J4_STEP_PORT &= static_cast<uint8_t>(~a);
-    }
-    PROBE_ISR_PORT &= static_cast<uint8_t>(~_BV(PROBE_ISR_BIT));
-    cli();  // unmasked with interrupts off: the return enables them (no nesting in between)
-    TIMSK1 |= _BV(OCIE1A);
+// A joint's step interrupt, in two parts. The vector's own (naked, interrupts off, ~25 cycles
+// from the compare): with every switch closed and steps left in the joint's segment it raises
+// the step pin at once, then hands over to the rest. That runs with interrupts on from its
+// first instruction (as GRBL's stepper interrupt enables them early): the UART's receive
+// interrupt must read a byte within two byte times (20 us at 1,000,000 baud) or the UART
+// overruns, and while a frame arrives during a STATE the two UART interrupts take ~170 of
+// every 160 cycles; a step interrupt that held them off for its ~110 cycles of work overran
+// the UART, and one that let them in before its step pin rose came up to 75 us late. Only
+// its work runs with interrupts off (~3 us each part): it reads the switches (a hard limit,
+// as GRBL's: one that trips stops every joint's steps here, the drivers holding, until the
+// controller has taken it), raises the step pin unless the vector did, and counts the step
+// (a step whose pin is up is always counted, a halt or a switch meanwhile or not); the pin
+// falls; then, unless a halt or a switch stopped every joint meanwhile, it sets the compare
+// for the next (the 16-bit compare and count registers share one byte buffer: no other step
+// interrupt may come between their two bytes), or starts the queued segment, or disarms. The
+// direction pins change only between segments, >= 2 us before a step.
+#define STEP_INTERRUPT(J, BASE, SET_NEXT, TIMSK, OCIE, STEP_PORT, STEP_BIT)             \
+    do {                                                                             \
+        using namespace board;                                                       \
+        Run& r = run_[J];                                                            \
+        cli();                                                                       \
+        if (depth_++ == 0) PROBE_ISR_PORT |= _BV(PROBE_ISR_BIT);                      \
+        uint8_t pins = SWITCH_PINS();                                                \
+        uint8_t tripped = static_cast<uint8_t>(pins & ~switches_);                   \
+        switches_ = pins;                                                            \
+        bool raised = STEP_PORT & _BV(STEP_BIT);                                     \
+        if (tripped) {                                                               \
+            stop_all();                                                              \
+            limits_ |= static_cast<uint8_t>(((tripped & 0x20) ? 0x04 : 0) |          \
+                                            ((tripped & 0x02) ? 0x08 : 0) |          \
+                                            ((tripped & 0x08) ? 0x10 : 0) |          \
+                                            ((tripped & 0x10) ? 0x20 : 0));          \
+        } else if (!raised && r.left) {                                              \
+            STEP_PORT |= _BV(STEP_BIT);                                              \
+            raised = true;                                                           \
+        }                                                                            \
+        if (raised) {                                                                \
+            position_[J] += r.dir;                                                   \
+            uint8_t left = r.left ? --r.left : 0;                                    \
+            sei();  /* the next step's time (an OCR read needs no byte buffer) */    \
+            uint16_t at = 0;                                                         \
+            if (left) {                                                              \
+                uint8_t carry = r.carry;                                             \
+                r.carry = static_cast<uint8_t>(carry + r.fraction);                  \
+                at = static_cast<uint16_t>(BASE + r.interval + (r.carry < carry ? 1 : 0)); \
+            }                                                                        \
+            __builtin_avr_delay_cycles(kPulseTailCycles);                            \
+            STEP_PORT &= static_cast<uint8_t>(~_BV(STEP_BIT));                       \
+            cli();  /* the pin is down before the compare can come again */          \
+            if (halted_ || limits_) {                                                \
+                /* stopped meanwhile (stop_all disarmed it): nothing more */         \
+            } else if (left) {                                                       \
+                SET_NEXT(at);                                                        \
+            } else if (r.queued) {                                                   \
+                r.queued = false;                                                    \
+                load(J, r.next);                                                     \
+            } else {                                                                 \
+                TIMSK &= static_cast<uint8_t>(~_BV(OCIE));                           \
+            }                                                                        \
+        }                                                                            \
+        if (--depth_ == 0) PROBE_ISR_PORT &= static_cast<uint8_t>(~_BV(PROBE_ISR_BIT)); \
+        sei(); /* the registers' restore with interrupts on too */                   \
+    } while (0)
+
+// The vector's part: the step pin up at once when every switch is closed (PJ1 is beyond
+// SBIC's reach: read into r24) and the joint has steps left, then the jump to the rest (an
+// interrupt routine of its own, interrupts on from its first instruction), with SREG and r24
+// as the vector found them. `RAISE` sets the pin (%[port], %[bit]); j3's port, PORTL, is
+// beyond SBI's reach too.
+#define RAISE_IO "sbi %[port], %[bit]\n\t"
+#define RAISE_MEM "lds r24, %[port]\n\tori r24, %[mask]\n\tsts %[port], r24\n\t"
+// (j2's) a match before the step's: one fewer to come, and back (label 2)
+#define SKIP_WRAPS "lds r24, %[wraps]\n\tsubi r24, 1\n\tbrcs 3f\n\tsts %[wraps], r24\n\trjmp 2f\n\t3:\n\t"
+#define STEP_VECTOR(VECTOR, J, REST, SKIP, RAISE, PORT_ADDRESS, BIT)                     \
+    extern "C" void REST() __attribute__((interrupt, used));                         \
+    ISR(VECTOR, ISR_NAKED) {                                                         \
+        asm volatile(                                                                \
+            "push r24\n\t"                                                           \
+            "in r24, __SREG__\n\t"                                                   \
+            "push r24\n\t"                                                           \
+            SKIP                                                                     \
+            "lds r24, %[pinj]\n\t"                                                   \
+            "andi r24, 0x02\n\t"                                                     \
+            "brne 1f\n\t"                                                            \
+            "sbic %[pine], 5\n\t"                                                    \
+            "rjmp 1f\n\t"                                                            \
+            "sbic %[pine], 4\n\t"                                                    \
+            "rjmp 1f\n\t"                                                            \
+            "sbic %[pind], 3\n\t"                                                    \
+            "rjmp 1f\n\t"                                                            \
+            "lds r24, %[left]\n\t"                                                   \
+            "tst r24\n\t"                                                            \
+            "breq 1f\n\t"                                                            \
+            RAISE                                                                    \
+            "1: pop r24\n\t"                                                         \
+            "out __SREG__, r24\n\t"                                                  \
+            "pop r24\n\t"                                                            \
+            "jmp " #REST "\n\t"                                                      \
+            "2: pop r24\n\t"                                                         \
+            "out __SREG__, r24\n\t"                                                  \
+            "pop r24\n\t"                                                            \
+            "reti\n\t"                                                               \
+            :: [pinj] "n"(_SFR_MEM_ADDR(PINJ)), [pine] "I"(_SFR_IO_ADDR(PINE)),      \
+               [pind] "I"(_SFR_IO_ADDR(PIND)), [left] "i"(&board::run_[J].left),     \
+               [port] "n"(PORT_ADDRESS), [bit] "I"(BIT), [mask] "n"(1 << (BIT)),     \
+               [wraps] "i"(&board::j2_wraps_));                                      \
+    }                                                                                \
+    void REST()
+
+#define SET_OCR1A(at) OCR1A = due(at, TCNT1)
+#define SET_OCR1B(at) OCR1B = due(at, TCNT1)
+#define SET_OCR1C(at) OCR1C = due(at, TCNT1)
+
+// the channels by speed among Timer1's (the AVR serves a lower vector first): j4 (8,400
+// steps/s at its top speed), j1, j3; j2 (4,200) on Timer2 (arm_j2), whose vector comes first,
+// after the matches before its step are counted off
+STEP_VECTOR(TIMER1_COMPA_vect, 3, __vector_step_j4, "", RAISE_IO, _SFR_IO_ADDR(J4_STEP_PORT),
+            J4_STEP_BIT) {
+    STEP_INTERRUPT(3, OCR1A, SET_OCR1A, TIMSK1, OCIE1A, J4_STEP_PORT, J4_STEP_BIT);
 }
+STEP_VECTOR(TIMER1_COMPB_vect, 0, __vector_step_j1, "", RAISE_IO, _SFR_IO_ADDR(J1_STEP_PORT),
+            J1_STEP_BIT) {
+    STEP_INTERRUPT(0, OCR1B, SET_OCR1B, TIMSK1, OCIE1B, J1_STEP_PORT, J1_STEP_BIT);
+}
+STEP_VECTOR(TIMER1_COMPC_vect, 2, __vector_step_j3, "", RAISE_MEM, _SFR_MEM_ADDR(J3_STEP_PORT),
+            J3_STEP_BIT) {
+    STEP_INTERRUPT(2, OCR1C, SET_OCR1C, TIMSK1, OCIE1C, J3_STEP_PORT, J3_STEP_BIT);
+}
+STEP_VECTOR(TIMER2_COMPA_vect, 1, __vector_step_j2, SKIP_WRAPS, RAISE_IO,
+            _SFR_IO_ADDR(J2_STEP_PORT), J2_STEP_BIT) {
+    STEP_INTERRUPT(1, board::j2_at_, board::arm_j2, TIMSK2, OCIE2A, J2_STEP_PORT, J2_STEP_BIT);
+}
+// the main loop's alarm: the next segment is due to be planned (waking it from its sleep)
+EMPTY_INTERRUPT(TIMER5_COMPA_vect);

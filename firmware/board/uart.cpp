@@ -30,15 +30,19 @@ volatile uint8_t tx_head_ = 0, tx_tail_ = 0;
 // frame: COBS of type, seq, length 0 and CRC, 6 bytes; a RESET's too) hands them to the
 // watch and arms Timer3's compare to run it a few cycles on, with interrupts on (the next
 // byte is never held up); for a CRC-valid ESTOP it halts the steppers there and then, ahead
-// of the main loop, which may be a whole control period (~1.4 ms) away from reading it. The
+// of the main loop, which may be a whole control period (~1.7 ms) away from reading it. The
 // loop still decodes the same frame, latches ESTOP and acknowledges it. (The receive
 // interrupt decoded them itself before: its calls made it save 18 registers for every byte,
 // and a flood at the line's rate spent ~68 % of the chip in it, leaving the main loop passes
 // of 22-32 ms.) A watch takes ~30 us; the next run of 7 closes 80 us on at the earliest.
 constexpr uint8_t kEstopEncoded = 7;
-uint8_t run_[kEstopEncoded];        // the bytes since the last delimiter (the interrupt's)
+// the bytes since the last delimiter: the interrupt fills one buffer while the watch checks
+// the other (they swap as a run of 7 closes: no copy in the interrupt, whose memcpy had it
+// save three more registers for every byte)
+uint8_t runs_[2][kEstopEncoded];
+uint8_t* filling_ = runs_[0];
+uint8_t* watched_ = runs_[1];
 uint8_t run_length_ = kEstopEncoded + 1;  // capped; none counted before the first delimiter
-uint8_t watched_[kEstopEncoded];    // the run the watch checks
 volatile bool estop_seen_ = false;
 UartLosses losses_;  // the receive interrupt's (read with interrupts off)
 
@@ -137,11 +141,13 @@ ISR(USART0_RX_vect) {  // buffers only: no call, so few registers to save
     }
     uint8_t length = run_length_;
     if (byte != 0) {
-        if (length < kEstopEncoded) run_[length] = byte;
+        if (length < kEstopEncoded) filling_[length] = byte;
         if (length <= kEstopEncoded) run_length_ = static_cast<uint8_t>(length + 1);
     } else {
         if (length == kEstopEncoded) {  // an ESTOP's length: the watch checks it at once
-            memcpy(watched_, run_, kEstopEncoded);
+            uint8_t* full = filling_;
+            filling_ = watched_;
+            watched_ = full;
             OCR3A = static_cast<uint16_t>(TCNT3 + 16);
             TIFR3 = _BV(OCF3A);
             TIMSK3 |= _BV(OCIE3A);

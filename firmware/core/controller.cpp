@@ -233,7 +233,8 @@ void Controller::tick(uint32_t now_us, const int32_t counts[kJoints], uint8_t in
         bool running_on = now_us - target_us_ < kSetpointHorizonUs;
         float age = static_cast<float>(running_on ? now_us - target_us_ : kSetpointHorizonUs)
             * 1e-6f;
-        float per_dt = 1.0f / dt;  // one division per period (an AVR divides in ~500 cycles)
+        // one division per period, only for a derivative term (an AVR divides in ~500 cycles)
+        float per_dt = uses_kd_ ? 1.0f / dt : 0.0f;
         for (int j = 0; j < kJoints; ++j) {  // in counts and counts/s
             float wanted = 0.0f;
             if (state == ENABLED) {
@@ -298,7 +299,9 @@ void Controller::tick(uint32_t now_us, const int32_t counts[kJoints], uint8_t in
         }
     }
     power(now_us);
-    for (int j = 0; j < kJoints; ++j) steps[j] = static_cast<int32_t>(lrintf(steps_[j]));
+    if (steps) {
+        for (int j = 0; j < kJoints; ++j) steps[j] = static_cast<int32_t>(lrintf(steps_[j]));
+    }
 }
 
 }  // namespace armtwin

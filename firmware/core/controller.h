@@ -61,7 +61,8 @@ public:
     explicit Controller(uint32_t now_us);
     // Apply one host message (decoded); every frame is acknowledged with the result.
     AckResult handle(const Message& message, uint16_t seq, uint32_t now_us);
-    // One control period: the step generators' positions (counts) for the drivers.
+    // One control period: the step generators' positions (counts) for the drivers, rounded
+    // into `steps` unless it is null (position() has them unrounded).
     void tick(uint32_t now_us, const int32_t counts[kJoints], uint8_t inputs,
               int32_t steps[kJoints]);
 
@@ -77,6 +78,9 @@ public:
     Settings settings;
     // The commanded velocity of joint j, rad/s (the step rate the drivers are given).
     float velocity(int j) const;
+    // Where joint j's step generator is to be at the end of the coming period, counts (the
+    // unrounded position `tick` rounds for its `steps`).
+    float position(int j) const { return steps_[j]; }
 
 private:
     void estop(FaultCode why);

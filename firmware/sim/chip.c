@@ -13,6 +13,7 @@
 #include "avr_adc.h"
 #include "avr_extint.h"
 #include "avr_ioport.h"
+#include "avr_timer.h"
 #include "avr_uart.h"
 #include "sim_avr.h"
 #include "sim_elf.h"
@@ -266,6 +267,33 @@ static void set_pin(chip_t *c, char port, int bit, int level) {
     avr_raise_irq(irq, level ? 1 : 0);
 }
 
+/* simavr 1.6 clears every raised flag of a timer when its TIFR is written: a write that
+ * clears one compare's stale flag (before arming it) dropped another's pending match, and
+ * that joint's next step came only when the timer wrapped. The chip clears only the flags
+ * written with a one (the datasheet's TIFRn: "cleared by writing a logic one to its bit"). */
+static void on_tifr_write(avr_t *avr, avr_io_addr_t addr, uint8_t v, void *param) {
+    avr_timer_t *t = param;
+    avr_int_vector_t *vectors[2 + AVR_TIMER_COMP_COUNT] = {&t->overflow, &t->icr};
+    for (int i = 0; i < AVR_TIMER_COMP_COUNT; i++) vectors[2 + i] = &t->comp[i].interrupt;
+    for (int i = 0; i < 2 + AVR_TIMER_COMP_COUNT; i++) {
+        avr_int_vector_t *vector = vectors[i];
+        if (vector->raised.reg == addr && (v >> vector->raised.bit & 1) &&
+            avr_regbit_get(avr, vector->raised))
+            avr_clear_interrupt(avr, vector);
+    }
+}
+
+static void watch_timer_flags(chip_t *c) {
+    for (avr_io_t *io = c->avr->io_port; io; io = io->next) { /* the timer's io is its first */
+        if (!io->kind || strcmp(io->kind, "timer")) continue;          /* member */
+        avr_timer_t *t = (avr_timer_t *)io;
+        if (!t->overflow.raised.reg) continue;
+        avr_io_addr_t tifr = AVR_DATA_TO_IO(t->overflow.raised.reg);
+        c->avr->io[tifr].w.c = on_tifr_write;
+        c->avr->io[tifr].w.param = t;
+    }
+}
+
 /* The board around a chip whose flash holds `firmware` (an ELF's, or a bootloader's image
  * when `boot` is not 0: the reset vector at `boot`, as the BOOTRST fuse puts it). */
 static chip_t *chip_make(elf_firmware_t *firmware, uint32_t hz, uint32_t boot);
@@ -378,6 +406,7 @@ static chip_t *chip_make(elf_firmware_t *firmware_in, uint32_t hz, uint32_t boot
     avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ('B'), 1), on_busy_probe,
                             &c->uart);
     avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ('B'), 5), on_loop_probe, c);
+    watch_timer_flags(c);
     return c;
 }
 

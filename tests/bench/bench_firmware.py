@@ -7,8 +7,9 @@ limits together and STATE at 500 Hz: the step interrupt's worst cycles and CPU s
 control period's cycles and share, the UART interrupts' share, the CPU's load (and at
 250 Hz), the main loop's period p99, the UART's load, the step rates; the setpoint -> ack
 round trip over the pty, the firmware against the Python model in the same run; the
-simulator's speed here (simulated MHz per wall second); and per joint, the steps past its
-limit switch at its URDF speed and past a soft limit.
+simulator's speed here (simulated MHz per wall second); per joint, the steps past its
+limit switch at its URDF speed and past a soft limit; and the intervals between steps at the
+STEP pins, the four joints together and each alone at its top speed.
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
 from tests.bench.table import print_table
+from tests.test_steps import steady_intervals
 from twin.description import load_model
 from twin.emulator.chip import CLOCK_HZ, Chip
 from twin.emulator.process import EmulatorProcess
@@ -47,8 +49,9 @@ from twin.link.transport import SerialLink
 ROOT = Path(__file__).resolve().parents[2]
 ELF = ROOT / "firmware" / "build" / "armtwin.elf"
 FLASH_BYTES, RAM_BYTES = 256 * 1024, 8 * 1024
-#: the firmware's own periods (firmware/board/main.cpp, stepper.h), us
-CONTROL_US, STEP_HZ = 4000, 16_000
+#: the firmware's control period (a segment of steps) and the most steps a joint makes in
+#: one (firmware/board/stepper.h, stepper.cpp)
+CONTROL_US, SEGMENT_STEPS = 6000, 64
 
 
 def sizes() -> tuple[int, int]:
@@ -131,35 +134,15 @@ def full_speed(seconds: float, feedback_hz: int) -> dict[str, float]:
     }
 
 
-def step_evenness(velocity: np.ndarray, seconds: float = 1.2) -> list[tuple[float, ...]]:
-    """Each joint at its own constant velocity (rad/s) from the home pose, setpoints at
-    100 Hz: per joint (its step rate, the ideal interval, the shortest and longest measured
-    between two steps at the STEP pin, us), over the run's last 0.35 s (a step in velocity
-    from rest: the position loop catches up and settles in ~0.5 s, at the acceleration
-    limits; j4 runs out of travel at 3 rad/s in 1.26 s)."""
-    chip = Chip(ELF)
-    chip.set_inputs(0)
-    chip.set_sensors(0.0, 0.0)
-    chip.run_to(200_000)
-    chip.write(frame(Enable(True), 1))
-    chip.run_to(260_000)  # ENABLED once the brakes are free
-    start = load_model().pose("home")
-    t_us, seq = 260_000.0, 2
-    while t_us < 260_000 + seconds * 1e6:
-        q = start + velocity * (t_us - 260_000) * 1e-6
-        chip.write(frame(Setpoint(int(t_us), tuple(q), tuple(velocity)), seq))
-        seq += 1
-        t_us += 10_000
-        if abs(t_us - (260_000 + (seconds - 0.35) * 1e6)) < 5_000:
-            chip.run_to(t_us)
-            chip.reset_probes()
-        chip.run_to(t_us)
-    measured = chip.step_intervals()
-    chip.close()
+def step_evenness(speeds: np.ndarray) -> list[tuple[float, float, float, float]]:
+    """The joints at `speeds` (rad/s) together, steady (tests/test_steps.py): per moving joint
+    (its step rate, the ideal interval, the shortest and longest measured between two steps
+    at the STEP pin, us)."""
     rows = []
-    for v, (_, _, shortest, longest) in zip(velocity, measured, strict=True):
-        rate = abs(v) * COUNTS_PER_RAD
-        rows.append((rate, 1e6 / rate, shortest, longest))
+    for v, (_, shortest, longest) in zip(speeds, steady_intervals(ELF, speeds), strict=True):
+        if v:
+            rate = abs(v) * COUNTS_PER_RAD
+            rows.append((rate, 1e6 / rate, shortest, longest))
     return rows
 
 
@@ -263,8 +246,11 @@ def main() -> None:
     towards = {0: True, 1: True, 2: False, 3: False}
     switch = [limit_overtravel(j, up, 1.0) for j, up in towards.items()]
     soft = [limit_overtravel(j, up, 0.0) for j, up in towards.items()]
-    # four rates at once, j1..j4, from ~500 to ~7,600 steps/s (j4 near its top speed)
-    evenness = step_evenness(np.array([0.2, 0.8, 2.0, 3.0]))
+    # four rates at once, j1..j4, from ~500 to ~7,600 steps/s (j4 at its top speed); then
+    # each joint alone at its top speed
+    together = step_evenness(np.array([0.2, -0.8, 2.0, 3.0]))
+    top = load_model().limits.velocity * np.array([1, -1, 1, 1])
+    alone = [step_evenness(np.where(np.arange(4) == j, top, 0.0))[0] for j in range(4)]
 
     def pct(rtts: list[float]) -> str:
         return f"p50 {statistics.median(rtts) * 1e3:.2f} ms, p99 " \
@@ -278,10 +264,10 @@ def main() -> None:
         ("step rates, all joints at their limits",
          ", ".join(f"{s:,.0f}" for s in fast["steps"]) + " steps/s ("
          + ", ".join(f"{v:.2f}" for v in fast["rad_s"]) + " rad/s)",
-         f"<= 70 % of {STEP_HZ:,}/s"),
-        ("step interrupt: worst, CPU share",
+         f"<= {SEGMENT_STEPS * 1e6 / CONTROL_US:,.0f}/s ({SEGMENT_STEPS} a segment)"),
+        ("step interrupts: worst spell (nested ones in it), CPU share",
          f"{fast['isr_worst']} cycles, {fast['isr_share']:.1%} "
-         f"({fast['isr_rate']:,.0f}/s)", f"< {16_000_000 // STEP_HZ} cycles (its period)"),
+         f"({fast['isr_rate']:,.0f}/s)", ""),
         (f"control period ({1e6 / CONTROL_US:.0f} Hz): mean, worst, share",
          f"{fast['control_mean']:,.0f}, {fast['control_worst']:,} cycles, "
          f"{fast['control_share']:.1%}", ""),
@@ -308,12 +294,14 @@ def main() -> None:
         ("steps past a limit switch at the joint's URDF speed (soft limit 1 rad beyond), "
          "j1..j4", ", ".join(f"{v:.2f}" for v in switch) + " mrad",
          f"< 1 mrad (a count: {1e3 / COUNTS_PER_RAD:.2f})"),
-        *((f"step intervals at {rate:,.0f} steps/s (ideal {ideal:.1f} us)",
+        *((f"step intervals at {rate:,.0f} steps/s (ideal {ideal:.1f} us), {how}",
            f"{shortest:.1f} to {longest:.1f} us: worst error "
            f"{max(ideal - shortest, longest - ideal):.1f} us "
            f"({max(ideal - shortest, longest - ideal) / ideal:.0%})",
-           "even (the 16 kHz DDA quantises to 62.5 us)")
-          for rate, ideal, shortest, longest in evenness),
+           "within 3 % alone (tests/test_steps.py)")
+          for how, rows in (("all four joints together", together),
+                            ("the joint alone at its top speed", alone))
+          for rate, ideal, shortest, longest in rows),
         ("steps past a soft limit, a stale feed-forward at the URDF speed, j1..j4",
          ", ".join(f"{v / 1e3 * COUNTS_PER_RAD:.0f}" for v in soft) + " counts", "0 counts"),
     ])
