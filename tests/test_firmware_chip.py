@@ -48,7 +48,7 @@ from twin.link.transport import SerialLink
 from .firmware_host import firmware_elf
 
 #: the firmware's control period and its UART's byte time at 1,000,000 baud, us
-CONTROL_US = 6000
+CONTROL_US = 4000
 BYTE_US = 10
 
 
@@ -339,7 +339,9 @@ def test_an_estop_wins_every_race_with_the_enable_path(elf):
     and its pin writes, or between the loop's check of a pending e-stop and its release of
     the last one, was undone: the drives were powered until the loop's next pass.)"""
     tick, goal, enable, halt, received = entry_points(
-        elf, "armtwin::Controller::tick(unsigned long, long const*, unsigned char, long*)",
+        elf,
+        "armtwin::Controller::tick(unsigned long, long const*, unsigned char, long*, "
+        "unsigned long)",
         "board::stepper_segment(long const*)",
         "board::stepper_enable(bool, bool)", "board::stepper_halt()",
         "__vector_25")  # USART0_RX_vect

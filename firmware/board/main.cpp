@@ -46,7 +46,7 @@ extern "C" void watchdog_off_at_reset() {
 namespace {
 
 // the control period (PID, slew, the next segment's goals) runs every board::kSegmentUs,
-// 166.7 Hz: its software floats take ~15,000 cycles (tests/bench/bench_firmware.py)
+// 250 Hz: its software floats take ~15,000 cycles (tests/bench/bench_firmware.py)
 
 Controller instance(0);  // powered up at 0 us of the chip's clock (micros())
 Controller* const controller = &instance;
@@ -164,10 +164,17 @@ void control(uint32_t now_us) {
     PROBE_CONTROL_PORT |= _BV(PROBE_CONTROL_BIT);
     int32_t counts[kJoints], goal[kJoints];
     // a switch the step interrupt stopped on is an input even if it has closed again since;
-    // read before the counts, so they are where the joints stopped (the plan is dropped)
+    // read before the counts, so they are where the joints stopped
     uint8_t limits = board::stepper_limits();
-    board::stepper_planned(counts);
-    controller->tick(now_us, counts, board::inputs() | limits, nullptr);
+    uint8_t inputs = board::inputs() | limits;
+    // from where the steps planned will have taken the joints; but with a switch open (which
+    // the step interrupts may not have met yet) from where they are, so that a hard limit
+    // stops the controller there and not where the dropped plan would have gone
+    if (inputs & LIMITS) board::stepper_position(counts);
+    else board::stepper_planned(counts);
+    // its time step the segment's: however late the loop takes a period, the segment it
+    // plans lasts kSegmentUs (a period 2 ms late made one 50 % faster)
+    controller->tick(now_us, counts, inputs, nullptr, board::kSegmentUs);
     if (limits) board::stepper_clear_limits(limits);  // taken: the controller holds there
     if (controller->state == ESTOPPED || controller->state == BOOT) {
         board::stepper_halt();
@@ -211,7 +218,7 @@ void setup() {
     board::sensors_begin();
     int32_t park[kJoints];
     for (int j = 0; j < kJoints; ++j) park[j] = static_cast<int32_t>(lrintf(kParkPose[j] * kCountsPerRad));
-    board::stepper_begin(park, micros());
+    board::stepper_begin(park);
     drive_outputs();
     board::uart_begin();
     next_state_us = next_status_us = micros();
@@ -222,21 +229,17 @@ void loop() {
     wdt_reset();
     PROBE_LOOP_PORT ^= _BV(PROBE_LOOP_BIT);
     uint32_t now = micros();
-    // the control periods run on their own clock (stepper_due_us), and a frame is stamped no
-    // later than the period that takes it: the controller never sees time run backwards
-    uint32_t period_us = board::stepper_due_us();
-    uint32_t stamp = static_cast<int32_t>(now - period_us) > 0 ? period_us : now;
     if (board::uart_take_estop()) {  // the receive interrupt halted the steppers on an ESTOP:
         Message stop{};              // latch it now (its frame is acknowledged when decoded)
         stop.kind = ESTOP;
-        controller->handle(stop, 0, stamp);
+        controller->handle(stop, 0, now);
         drive_outputs();
     }
-    receive(stamp);
+    receive(now);
     board::sensors_poll();
     if (board::stepper_due()) {  // a segment ahead of the step generators (stepper.h)
         working(true);
-        control(period_us);
+        control(now);
         working(false);
     }
     if (static_cast<int32_t>(now - next_state_us) >= 0) {

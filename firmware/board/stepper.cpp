@@ -1,6 +1,7 @@
 #include "stepper.h"
 
 #include <avr/interrupt.h>
+#include <stddef.h>
 #include <util/atomic.h>
 
 #include "pins.h"
@@ -10,12 +11,12 @@ namespace board {
 namespace {
 
 constexpr uint16_t kTicksPerUs = F_CPU / 8 / 1000000;  // Timer1 (and Timer5) at F_CPU / 8
-constexpr uint16_t kSegmentTicks = kSegmentUs * kTicksPerUs;  // 12,000
+constexpr uint16_t kSegmentTicks = kSegmentUs * kTicksPerUs;  // 8,000
 constexpr uint16_t kLeadTicks = kLeadUs * kTicksPerUs;
 // a step whose time has passed (its interrupt came late) comes this soon instead: 2 us, past
 // the drivers' direction set-up time (DRV8825 650 ns)
 constexpr uint16_t kSoonTicks = 4;
-// steps per joint per segment at most: 10,667 steps/s, 1.27 times the fastest joint's (j4 at
+// steps per joint per segment at most: 16,000 steps/s, 1.9 times the fastest joint's (j4 at
 // 3.3 rad/s, 8,400 steps/s); a goal further on is reached in later segments
 constexpr uint8_t kMaxSteps = 64;
 // the step pulse's high time is the work between its edges (>= 12 cycles on every path) and
@@ -44,6 +45,12 @@ struct Run {
 // step interrupt two registers)
 volatile int16_t position_[4];
 Run run_[4];
+// the step vectors' assembly reads a Run by these offsets
+static_assert(offsetof(Run, dir) == 1 && offsetof(Run, interval) == 2 &&
+              offsetof(Run, fraction) == 4 && offsetof(Run, carry) == 5 &&
+              offsetof(Run, queued) == 6 && offsetof(Run, next) == 7 &&
+              offsetof(Plan, interval) == 2 && offsetof(Plan, fraction) == 4 &&
+              offsetof(Plan, count) == 5 && offsetof(Plan, up) == 6, "Run's layout");
 volatile bool halted_ = false;  // an e-stop latched until the controller leaves ESTOP
 volatile uint8_t limits_ = 0;   // the switches that stopped the steps (protocol bits)
 uint8_t switches_ = 0;          // the switch pins at the last step interrupt
@@ -53,7 +60,6 @@ uint8_t depth_ = 0;             // step interrupts running (they nest): the prob
 // `resync_` (set by stop_all, wherever it runs): a halt or a switch dropped planned steps, so
 // plan again from the steps made
 uint16_t start_;
-uint32_t due_us_;  // when the next control period is due (us)
 int32_t end_[4], x_end_[4];
 volatile bool resync_ = false;
 // j2's next step (Timer1 ticks) and how many of Timer2's compare matches (one every 256
@@ -69,7 +75,7 @@ inline void set(volatile uint8_t& port, uint8_t bit, bool high) {
 }
 
 // `at`, or soon if its time has passed (a 16-bit timeline: every time planned is within a
-// lead and a segment, 9 ms, of now)
+// lead and a segment, 7 ms, of now)
 inline __attribute__((always_inline)) uint16_t due(uint16_t at, uint16_t now) {
     return static_cast<int16_t>(at - now) < static_cast<int16_t>(kSoonTicks)
         ? static_cast<uint16_t>(now + kSoonTicks) : at;
@@ -174,7 +180,7 @@ uint8_t plan(uint8_t j, int32_t x1, uint16_t start, bool smooth, Plan& p) {
         if (p.count == 1) {
             p.at = static_cast<uint16_t>(start + first * kSegmentTicks / span);
             p.interval = p.fraction = 0;
-        } else {  // span > 256: ticks per count (x 256) below 3,060,000
+        } else {  // span > 256: ticks per count (x 256) below 2,040,000
             if (span != span_[j]) {
                 span_[j] = span;
                 per_[j] = (static_cast<uint32_t>(kSegmentTicks) << 16) / span;
@@ -195,7 +201,7 @@ uint8_t plan(uint8_t j, int32_t x1, uint16_t start, bool smooth, Plan& p) {
 
 }  // namespace
 
-void stepper_begin(const int32_t start[4], uint32_t now_us) {
+void stepper_begin(const int32_t start[4]) {
     for (uint8_t j = 0; j < 4; ++j) {
         end_[j] = start[j];
         position_[j] = static_cast<int16_t>(start[j]);
@@ -230,7 +236,6 @@ void stepper_begin(const int32_t start[4], uint32_t now_us) {
         TIMSK2 = 0;
         TIMSK1 = 0;
         start_ = kLeadTicks;
-        due_us_ = now_us;
         OCR5A = 0;  // the main loop's alarm for the first segment
         TIFR5 = _BV(OCF5A);
         TIMSK5 = _BV(OCIE5A);
@@ -252,8 +257,6 @@ void stepper_enable(bool on, bool release) {
     }
 }
 
-uint32_t stepper_due_us() { return due_us_; }
-
 bool stepper_due() {
     uint16_t now;
     ATOMIC_BLOCK(ATOMIC_RESTORESTATE) { now = TCNT1; }  // (the interrupts use its TEMP too)
@@ -266,9 +269,7 @@ void stepper_segment(const int32_t goal[4]) {
     // planned late (past its lead): from now on, not from where the last segment ended
     bool late = static_cast<int16_t>(start - now) < static_cast<int16_t>(kSoonTicks);
     if (late) start = static_cast<uint16_t>(now + kSoonTicks);
-    // (late, the periods' clock keeps its pace: a late period is seen as a late loop)
     start_ = static_cast<uint16_t>(start + kSegmentTicks);
-    due_us_ += kSegmentUs;
     ATOMIC_BLOCK(ATOMIC_RESTORESTATE) {
         OCR5A = static_cast<uint16_t>(start_ - kLeadTicks);  // wake the loop for the next
         if (resync_ && !halted_ && !limits_) {  // every joint stopped: from the steps made
@@ -342,22 +343,25 @@ void stepper_planned(int32_t out[4]) {
 // j4 PE4, high when a switch is open (tripped, or a broken wire).
 #define SWITCH_PINS() static_cast<uint8_t>((PINE & 0x30) | (PINJ & 0x02) | (PIND & 0x08))
 
-// A joint's step interrupt, in two parts. The vector's own (naked, interrupts off, ~25 cycles
-// from the compare): with every switch closed and steps left in the joint's segment it raises
-// the step pin at once, then hands over to the rest. That runs with interrupts on from its
-// first instruction (as GRBL's stepper interrupt enables them early): the UART's receive
-// interrupt must read a byte within two byte times (20 us at 1,000,000 baud) or the UART
-// overruns, and while a frame arrives during a STATE the two UART interrupts take ~170 of
-// every 160 cycles; a step interrupt that held them off for its ~110 cycles of work overran
-// the UART, and one that let them in before its step pin rose came up to 75 us late. Only
-// its work runs with interrupts off (~3 us each part): it reads the switches (a hard limit,
-// as GRBL's: one that trips stops every joint's steps here, the drivers holding, until the
-// controller has taken it), raises the step pin unless the vector did, and counts the step
-// (a step whose pin is up is always counted, a halt or a switch meanwhile or not); the pin
-// falls; then, unless a halt or a switch stopped every joint meanwhile, it sets the compare
-// for the next (the 16-bit compare and count registers share one byte buffer: no other step
-// interrupt may come between their two bytes), or starts the queued segment, or disarms. The
-// direction pins change only between segments, >= 2 us before a step.
+// The step interrupts. Each joint's compare vector is naked assembly (below); for j4, j1 and
+// j3 (Timer1) it makes the whole step with interrupts off, ~75 cycles, whenever every
+// switch is closed: the usual case. What it cannot do it hands to "the rest", this C, an
+// interrupt routine of its own: a switch open or tripping, a joint stopped, and for j2 every
+// step (its vector only raises the pin: Timer2's compare in C, arm_j2). Why so: at
+// 1,000,000 baud a frame arriving while STATE goes out kept the UART's two interrupts ~170 of
+// every 160 cycles busy (~125 since they are assembly too, uart.cpp), and any step code
+// that let them in (as GRBL's stepper interrupt does) crawled at one instruction per
+// interrupt: its next compare came up to 0.5 ms late, two steps then 15 us apart; step code
+// that held them off for its ~110 cycles of C overran the UART. The rest runs with interrupts
+// on from its first instruction, and off only for its work (~3 us each part): it reads the
+// switches (a hard limit, as GRBL's: one that trips stops every joint's steps here, the
+// drivers holding, until the controller has taken it), raises the step pin unless the
+// vector did, and counts the step (a step whose pin is up is always counted, a halt or a
+// switch meanwhile or not); the pin falls; then, unless a halt or a switch stopped every
+// joint meanwhile, it sets the compare for the next (the 16-bit compare and count registers
+// share one byte buffer: no other step interrupt may come between their two bytes), or
+// starts the queued segment, or disarms. The direction pins change only between segments,
+// >= 2 us before a step.
 #define STEP_INTERRUPT(J, BASE, SET_NEXT, TIMSK, OCIE, STEP_PORT, STEP_BIT)             \
     do {                                                                             \
         using namespace board;                                                       \
@@ -406,11 +410,10 @@ void stepper_planned(int32_t out[4]) {
         sei(); /* the registers' restore with interrupts on too */                   \
     } while (0)
 
-// The vector's part: the step pin up at once when every switch is closed (PJ1 is beyond
-// SBIC's reach: read into r24) and the joint has steps left, then the jump to the rest (an
-// interrupt routine of its own, interrupts on from its first instruction), with SREG and r24
-// as the vector found them. `RAISE` sets the pin (%[port], %[bit]); j3's port, PORTL, is
-// beyond SBI's reach too.
+// j2's vector (and the pins' macros both kinds use): the step pin up at once when every switch
+// is closed (PJ1 is beyond SBIC's reach: read into r24) and the joint has steps left, then
+// the jump to the rest, with SREG and r24 as the vector found them. `RAISE` sets the pin
+// (%[port], %[bit]); j3's ports, PORTL, are beyond SBI's reach too.
 #define RAISE_IO "sbi %[port], %[bit]\n\t"
 #define RAISE_MEM "lds r24, %[port]\n\tori r24, %[mask]\n\tsts %[port], r24\n\t"
 // (j2's) a match before the step's: one fewer to come, and back (label 2)
@@ -454,20 +457,177 @@ void stepper_planned(int32_t out[4]) {
 #define SET_OCR1A(at) OCR1A = due(at, TCNT1)
 #define SET_OCR1B(at) OCR1B = due(at, TCNT1)
 #define SET_OCR1C(at) OCR1C = due(at, TCNT1)
+#define LOWER_IO "cbi %[port], %[bit]\n\t"
+#define LOWER_MEM "lds r24, %[port]\n\tandi r24, %[unmask]\n\tsts %[port], r24\n\t"
+#define DIR_UP_IO "sbi %[dport], %[dbit]\n\t"
+#define DIR_DOWN_IO "cbi %[dport], %[dbit]\n\t"
+#define DIR_UP_MEM "lds r24, %[dport]\n\tori r24, %[dmask]\n\tsts %[dport], r24\n\t"
+#define DIR_DOWN_MEM "lds r24, %[dport]\n\tandi r24, %[dunmask]\n\tsts %[dport], r24\n\t"
+
+// A Timer1 joint's vector: with every switch closed and steps left in its segment, the whole
+// step with interrupts off. A byte the UART received and no interrupt has read yet is read
+// first, by the receive interrupt's own code called here (its RETI sets I; the CLI after it
+// runs before any interrupt can come): the UART never waits behind a step (with three
+// joints' steps due at once it overran 0.7 % of a setpoint stream's bytes). Then: the pin
+// up; the step counted; the next compare at the last one + the interval (and the
+// fraction's carry), or, the segment's last step made, the queued segment's first (its
+// direction pin set, >= 2 us before it) or the compare disarmed; soon if that time has
+// passed; the pin down (>= 2 us up); the probe raised only if it was down (T remembers);
+// the registers restored with interrupts on. A Run is read by its fields' offsets
+// (static_assert above).
+#define FAST_STEP_VECTOR(VECTOR, J, REST, OCR, OCIE, RAISE, LOWER, PORT_ADDRESS, BIT,     \
+                         DIR_UP, DIR_DOWN, DIR_ADDRESS, DIR_BIT)                     \
+    extern "C" void REST() __attribute__((interrupt, used));                         \
+    ISR(VECTOR, ISR_NAKED) {                                                         \
+        asm volatile(                                                                \
+            "push r24\n\t"                                                           \
+            "in r24, __SREG__\n\t"                                                   \
+            "push r24\n\t"                                                           \
+            "lds r24, %[pinj]\n\t"                                                   \
+            "andi r24, 0x02\n\t"                                                     \
+            "breq 8f\n\t"                                                            \
+            "rjmp 1f\n\t"                                                            \
+            "8: sbic %[pine], 5\n\t"                                                 \
+            "rjmp 1f\n\t"                                                            \
+            "sbic %[pine], 4\n\t"                                                    \
+            "rjmp 1f\n\t"                                                            \
+            "sbic %[pind], 3\n\t"                                                    \
+            "rjmp 1f\n\t"                                                            \
+            "sts %[switches], r24\n\t" /* all closed (r24 is 0): as the rest would */ \
+            "lds r24, %[ucsra]\n\t"  /* a received byte waiting: the receive */      \
+            "sbrs r24, %[rxc]\n\t"   /* interrupt's work first, here (its RETI sets */ \
+            "rjmp 11f\n\t"           /* I: the next instruction, CLI, runs before any */ \
+            "call __vector_25\n\t"   /* interrupt) */                                \
+            "cli\n\t"                                                                \
+            "11:\n\t"                                                                \
+            "lds r24, %[run]\n\t"                                                   \
+            "tst r24\n\t"                                                            \
+            "brne 9f\n\t"                                                            \
+            "rjmp 1f\n\t" /* stopped: the rest */                                    \
+            "9:\n\t"                                                                 \
+            RAISE                                                                    \
+            "clt\n\t"                                                                \
+            "sbic %[probe], %[pbit]\n\t"                                             \
+            "rjmp 2f\n\t"                                                            \
+            "sbi %[probe], %[pbit]\n\t"                                              \
+            "set\n\t"                                                                \
+            "2: push r25\n\t"                                                        \
+            "push r30\n\t"                                                           \
+            "push r31\n\t"                                                           \
+            "lds r30, %[pos]\n\t"                                                    \
+            "lds r31, %[pos]+1\n\t"                                                  \
+            "lds r25, %[run]+1\n\t"                                                    \
+            "sbrc r25, 7\n\t"                                                        \
+            "rjmp 3f\n\t"                                                            \
+            "adiw r30, 1\n\t"                                                        \
+            "rjmp 4f\n\t"                                                            \
+            "3: sbiw r30, 1\n\t"                                                     \
+            "4: sts %[pos]+1, r31\n\t"                                               \
+            "sts %[pos], r30\n\t"                                                    \
+            "lds r24, %[run]\n\t"                                                   \
+            "dec r24\n\t"                                                            \
+            "sts %[run], r24\n\t"                                                   \
+            "breq 12f\n\t" /* its segment's last step */                             \
+            "lds r30, %[ocr]\n\t" /* the next: the last + the interval */            \
+            "lds r31, %[ocr]+1\n\t"                                                  \
+            "lds r24, %[run]+2\n\t"                                               \
+            "lds r25, %[run]+3\n\t"                                             \
+            "add r30, r24\n\t"                                                       \
+            "adc r31, r25\n\t"                                                       \
+            "lds r24, %[run]+5\n\t"                                                  \
+            "lds r25, %[run]+4\n\t"                                               \
+            "add r24, r25\n\t"                                                       \
+            "sts %[run]+5, r24\n\t"                                                  \
+            "brcc 5f\n\t"                                                            \
+            "adiw r30, 1\n\t"                                                        \
+            "5: lds r24, %[tcnt]\n\t" /* or soon if that has passed */               \
+            "lds r25, %[tcnt]+1\n\t"                                                 \
+            "adiw r24, %[soon]\n\t"                                                  \
+            "cp r30, r24\n\t"                                                        \
+            "cpc r31, r25\n\t"                                                       \
+            "brpl 6f\n\t"                                                            \
+            "movw r30, r24\n\t"                                                      \
+            "6: sts %[ocr]+1, r31\n\t"                                               \
+            "sts %[ocr], r30\n\t"                                                    \
+            "rjmp 14f\n\t"                                                           \
+            "12: lds r25, %[run]+6\n\t"                                             \
+            "tst r25\n\t"                                                            \
+            "brne 13f\n\t"                                                           \
+            "lds r25, %[timsk]\n\t" /* none queued: disarmed */                      \
+            "andi r25, %[quiet]\n\t"                                                 \
+            "sts %[timsk], r25\n\t"                                                  \
+            "rjmp 14f\n\t"                                                           \
+            "13: sts %[run]+6, r24\n\t" /* the queued one starts (r24 is 0) */      \
+            "lds r24, %[run]+12\n\t"                                                 \
+            "sts %[run], r24\n\t"                                                   \
+            "lds r24, %[run]+9\n\t"                                              \
+            "sts %[run]+2, r24\n\t"                                               \
+            "lds r24, %[run]+10\n\t"                                            \
+            "sts %[run]+3, r24\n\t"                                             \
+            "lds r24, %[run]+11\n\t"                                              \
+            "sts %[run]+4, r24\n\t"                                               \
+            "ldi r24, 0\n\t"                                                         \
+            "sts %[run]+5, r24\n\t"                                                  \
+            "ldi r25, 1\n\t"                                                         \
+            "lds r24, %[run]+13\n\t"                                                    \
+            "tst r24\n\t"                                                            \
+            "brne 15f\n\t"                                                           \
+            "ldi r25, 0xFF\n\t"                                                      \
+            DIR_DOWN                                                                 \
+            "rjmp 16f\n\t"                                                           \
+            "15:\n\t"                                                                \
+            DIR_UP                                                                   \
+            "16: sts %[run]+1, r25\n\t"                                                \
+            "lds r30, %[run]+7\n\t" /* its first step, or soon */                      \
+            "lds r31, %[run]+8\n\t"                                                  \
+            "rjmp 5b\n\t"                                                            \
+            "14:\n\t"                                                                \
+            LOWER                                                                    \
+            "brtc 7f\n\t"                                                            \
+            "cbi %[probe], %[pbit]\n\t"                                              \
+            "7: sei\n\t"  /* the restore with interrupts on: the UART's next */       \
+            "pop r31\n\t"                                                            \
+            "pop r30\n\t"                                                            \
+            "pop r25\n\t"                                                            \
+            "pop r24\n\t"                                                            \
+            "out __SREG__, r24\n\t"                                                  \
+            "pop r24\n\t"                                                            \
+            "reti\n\t"                                                               \
+            "1: pop r24\n\t"                                                         \
+            "out __SREG__, r24\n\t"                                                  \
+            "pop r24\n\t"                                                            \
+            "jmp " #REST "\n\t"                                                      \
+            :: [pinj] "n"(_SFR_MEM_ADDR(PINJ)), [pine] "I"(_SFR_IO_ADDR(PINE)),      \
+               [pind] "I"(_SFR_IO_ADDR(PIND)), [run] "i"(&board::run_[J]),           \
+               [pos] "i"(&board::position_[J]),                                      \
+               [ocr] "n"(_SFR_MEM_ADDR(OCR)), [tcnt] "n"(_SFR_MEM_ADDR(TCNT1)),      \
+               [soon] "I"(board::kSoonTicks), [probe] "I"(_SFR_IO_ADDR(PROBE_ISR_PORT)), \
+               [pbit] "I"(PROBE_ISR_BIT), [port] "n"(PORT_ADDRESS), [bit] "I"(BIT),  \
+               [mask] "n"(1 << (BIT)), [unmask] "n"(0xFF & ~(1 << (BIT))),           \
+               [switches] "i"(&board::switches_), [ucsra] "n"(_SFR_MEM_ADDR(UCSR0A)),  \
+               [rxc] "I"(RXC0),                                                      \
+               [timsk] "n"(_SFR_MEM_ADDR(TIMSK1)), [quiet] "M"(0xFF & ~_BV(OCIE)),   \
+               [dport] "n"(DIR_ADDRESS), [dbit] "I"(DIR_BIT), [dmask] "M"(1 << (DIR_BIT)), \
+               [dunmask] "M"(0xFF & ~(1 << (DIR_BIT))));                             \
+    }                                                                                \
+    void REST()
 
 // the channels by speed among Timer1's (the AVR serves a lower vector first): j4 (8,400
 // steps/s at its top speed), j1, j3; j2 (4,200) on Timer2 (arm_j2), whose vector comes first,
 // after the matches before its step are counted off
-STEP_VECTOR(TIMER1_COMPA_vect, 3, __vector_step_j4, "", RAISE_IO, _SFR_IO_ADDR(J4_STEP_PORT),
-            J4_STEP_BIT) {
+FAST_STEP_VECTOR(TIMER1_COMPA_vect, 3, __vector_step_j4, OCR1A, OCIE1A, RAISE_IO, LOWER_IO,
+                 _SFR_IO_ADDR(J4_STEP_PORT), J4_STEP_BIT, DIR_UP_IO, DIR_DOWN_IO,
+                 _SFR_IO_ADDR(J4_DIR_PORT), J4_DIR_BIT) {
     STEP_INTERRUPT(3, OCR1A, SET_OCR1A, TIMSK1, OCIE1A, J4_STEP_PORT, J4_STEP_BIT);
 }
-STEP_VECTOR(TIMER1_COMPB_vect, 0, __vector_step_j1, "", RAISE_IO, _SFR_IO_ADDR(J1_STEP_PORT),
-            J1_STEP_BIT) {
+FAST_STEP_VECTOR(TIMER1_COMPB_vect, 0, __vector_step_j1, OCR1B, OCIE1B, RAISE_IO, LOWER_IO,
+                 _SFR_IO_ADDR(J1_STEP_PORT), J1_STEP_BIT, DIR_UP_IO, DIR_DOWN_IO,
+                 _SFR_IO_ADDR(J1_DIR_PORT), J1_DIR_BIT) {
     STEP_INTERRUPT(0, OCR1B, SET_OCR1B, TIMSK1, OCIE1B, J1_STEP_PORT, J1_STEP_BIT);
 }
-STEP_VECTOR(TIMER1_COMPC_vect, 2, __vector_step_j3, "", RAISE_MEM, _SFR_MEM_ADDR(J3_STEP_PORT),
-            J3_STEP_BIT) {
+FAST_STEP_VECTOR(TIMER1_COMPC_vect, 2, __vector_step_j3, OCR1C, OCIE1C, RAISE_MEM, LOWER_MEM,
+                 _SFR_MEM_ADDR(J3_STEP_PORT), J3_STEP_BIT, DIR_UP_MEM, DIR_DOWN_MEM,
+                 _SFR_MEM_ADDR(J3_DIR_PORT), J3_DIR_BIT) {
     STEP_INTERRUPT(2, OCR1C, SET_OCR1C, TIMSK1, OCIE1C, J3_STEP_PORT, J3_STEP_BIT);
 }
 STEP_VECTOR(TIMER2_COMPA_vect, 1, __vector_step_j2, SKIP_WRAPS, RAISE_IO,

@@ -13,24 +13,18 @@
 
 namespace board {
 
-// the control period: one segment of motion each, 166.7 Hz (at 250 Hz its software floats
-// left the chip 27 % headroom with STATE at 250 Hz and every joint at its top speed, against
-// the 30 % asked; GRBL plans its segments at 100 Hz)
-constexpr uint32_t kSegmentUs = 6000;
+// the control period: one segment of motion each, 250 Hz
+constexpr uint32_t kSegmentUs = 4000;
 // a segment's motion starts this long after the control period that planned it was due
 // (the period's own cycles, up to ~1.7 ms with the interrupts in it, fit; one that comes
 // later than that starts its segment from when it comes)
 constexpr uint32_t kLeadUs = 3000;
 
-// Start with the step generators at `start` (counts), the drivers off, at `now_us`.
-void stepper_begin(const int32_t start[4], uint32_t now_us);
+// Start with the step generators at `start` (counts), the drivers off.
+void stepper_begin(const int32_t start[4]);
 // Time for the main loop to plan the next segment (the alarm that wakes the loop for it is
 // set each segment).
 bool stepper_due();
-// When the next control period is due, us on the chip's clock (micros()): the periods' own
-// clock, exactly kSegmentUs apart however late the loop takes them, so the control law's
-// time step is the segment's (a loop taking a period 2 ms late made one segment 50 % faster).
-uint32_t stepper_due_us();
 // The next segment: where each joint's continuous position will be at its end, in 1/256
 // counts. Ignored while halted or on a tripped limit switch (the schedule runs on).
 void stepper_segment(const int32_t goal[4]);

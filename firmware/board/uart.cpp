@@ -122,39 +122,119 @@ bool uart_take_estop() {
 
 }  // namespace board
 
-ISR(USART0_RX_vect) {  // buffers only: no call, so few registers to save
+// The receive interrupt, in assembly: it only buffers, as the C it replaces did line by line
+// (kept in the comments), in ~80 cycles where the C took ~115 with its register saves. A
+// frame arrives at the line's full rate, a byte every 160 cycles, and while STATE goes out
+// the transmit interrupt takes ~50 of them too: with the C's 115 the two left nothing for
+// the step interrupts, whose steps then came up to 0.5 ms late (firmware/README.md, "Even
+// steps"). r1 is not relied on (an interrupt can come in the middle of a multiplication).
+ISR(USART0_RX_vect, ISR_NAKED) {
     using namespace board;
-    PROBE_UART_PORT |= _BV(PROBE_UART_BIT);
-    uint8_t flags = UCSR0A;  // its error flags belong to the byte in UDR0: read them first
-    uint8_t byte = UDR0;
-    if (flags & (_BV(DOR0) | _BV(FE0))) {  // a byte lost before this one; this one garbled
-        if (flags & _BV(DOR0)) ++losses_.overruns;
-        if (flags & _BV(FE0)) ++losses_.framing;
-    }
-    uint16_t head = rx_head_;
-    uint16_t next = static_cast<uint16_t>((head + 1) & (kRx - 1));
-    if (next != rx_tail_) {  // a full ring drops the byte: the frame fails its CRC
-        rx_[head] = byte;
-        rx_head_ = next;
-    } else {
-        ++losses_.dropped;
-    }
-    uint8_t length = run_length_;
-    if (byte != 0) {
-        if (length < kEstopEncoded) filling_[length] = byte;
-        if (length <= kEstopEncoded) run_length_ = static_cast<uint8_t>(length + 1);
-    } else {
-        if (length == kEstopEncoded) {  // an ESTOP's length: the watch checks it at once
-            uint8_t* full = filling_;
-            filling_ = watched_;
-            watched_ = full;
-            OCR3A = static_cast<uint16_t>(TCNT3 + 16);
-            TIFR3 = _BV(OCF3A);
-            TIMSK3 |= _BV(OCIE3A);
-        }
-        run_length_ = 0;
-    }
-    PROBE_UART_PORT &= static_cast<uint8_t>(~_BV(PROBE_UART_BIT));
+    asm volatile(
+        "push r24\n\t"
+        "in r24, __SREG__\n\t"
+        "push r24\n\t"
+        "push r25\n\t"
+        "push r30\n\t"
+        "push r31\n\t"
+        "sbi %[probe], %[pbit]\n\t"
+        "lds r25, %[ucsra]\n\t"     // its error flags belong to the byte in UDR0: first
+        "lds r24, %[udr]\n\t"
+        "andi r25, %[errors]\n\t"
+        "breq 1f\n\t"               // a byte lost before this one (DOR0); this one garbled
+        "sbrs r25, %[dor]\n\t"
+        "rjmp 2f\n\t"
+        "lds r30, %[overruns]\n\t"  // ++losses_.overruns
+        "lds r31, %[overruns]+1\n\t"
+        "adiw r30, 1\n\t"
+        "sts %[overruns]+1, r31\n\t"
+        "sts %[overruns], r30\n\t"
+        "2: sbrs r25, %[fe]\n\t"
+        "rjmp 1f\n\t"
+        "lds r30, %[framing]\n\t"   // ++losses_.framing
+        "lds r31, %[framing]+1\n\t"
+        "adiw r30, 1\n\t"
+        "sts %[framing]+1, r31\n\t"
+        "sts %[framing], r30\n\t"
+        "1: lds r30, %[head]\n\t"   // next = (rx_head_ + 1) & (kRx - 1)
+        "lds r31, %[head]+1\n\t"
+        "adiw r30, 1\n\t"
+        "andi r31, %[himask]\n\t"
+        "lds r25, %[tail]\n\t"      // next == rx_tail_: the ring is full, the byte dropped
+        "cp r30, r25\n\t"
+        "lds r25, %[tail]+1\n\t"
+        "cpc r31, r25\n\t"
+        "brne 10f\n\t"
+        "rjmp 7f\n\t"
+        "10: sts %[head]+1, r31\n\t" // rx_head_ = next; rx_[head] = byte
+        "sts %[head], r30\n\t"
+        "sbiw r30, 1\n\t"
+        "andi r31, %[himask]\n\t"
+        "subi r30, lo8(-(%[ring]))\n\t"
+        "sbci r31, hi8(-(%[ring]))\n\t"
+        "st Z, r24\n\t"
+        "3: lds r25, %[length]\n\t" // the run since the last delimiter
+        "tst r24\n\t"
+        "breq 5f\n\t"
+        "cpi r25, %[estop]\n\t"     // a byte: filling_[length] = byte while length < 7
+        "brsh 4f\n\t"
+        "lds r30, %[filling]\n\t"
+        "lds r31, %[filling]+1\n\t"
+        "add r30, r25\n\t"
+        "brcc 8f\n\t"
+        "inc r31\n\t"
+        "8: st Z, r24\n\t"
+        "4: cpi r25, %[estop]+1\n\t" // run_length_ = length + 1 while length <= 7
+        "brsh 6f\n\t"
+        "inc r25\n\t"
+        "sts %[length], r25\n\t"
+        "rjmp 6f\n\t"
+        "5: cpi r25, %[estop]\n\t"  // a delimiter closing a run of an ESTOP's length
+        "brne 9f\n\t"
+        "lds r30, %[filling]\n\t"   // swap filling_ and watched_
+        "lds r31, %[filling]+1\n\t"
+        "lds r24, %[watched]\n\t"
+        "sts %[filling], r24\n\t"
+        "lds r24, %[watched]+1\n\t"
+        "sts %[filling]+1, r24\n\t"
+        "sts %[watched], r30\n\t"
+        "sts %[watched]+1, r31\n\t"
+        "lds r30, %[tcnt3]\n\t"     // the watch at once: OCR3A = TCNT3 + 16, armed
+        "lds r31, %[tcnt3]+1\n\t"
+        "adiw r30, 16\n\t"
+        "sts %[ocr3a]+1, r31\n\t"
+        "sts %[ocr3a], r30\n\t"
+        "ldi r24, %[ocf3a]\n\t"
+        "out %[tifr3], r24\n\t"
+        "lds r24, %[timsk3]\n\t"
+        "ori r24, %[ocie3a]\n\t"
+        "sts %[timsk3], r24\n\t"
+        "9: ldi r25, 0\n\t"         // run_length_ = 0
+        "sts %[length], r25\n\t"
+        "6: cbi %[probe], %[pbit]\n\t"
+        "pop r31\n\t"
+        "pop r30\n\t"
+        "pop r25\n\t"
+        "pop r24\n\t"
+        "out __SREG__, r24\n\t"
+        "pop r24\n\t"
+        "reti\n\t"
+        "7: lds r30, %[dropped]\n\t" // ++losses_.dropped
+        "lds r31, %[dropped]+1\n\t"
+        "adiw r30, 1\n\t"
+        "sts %[dropped]+1, r31\n\t"
+        "sts %[dropped], r30\n\t"
+        "rjmp 3b\n\t"
+        :: [probe] "I"(_SFR_IO_ADDR(PROBE_UART_PORT)), [pbit] "I"(PROBE_UART_BIT),
+           [ucsra] "n"(_SFR_MEM_ADDR(UCSR0A)), [udr] "n"(_SFR_MEM_ADDR(UDR0)),
+           [errors] "M"(_BV(DOR0) | _BV(FE0)), [dor] "I"(DOR0), [fe] "I"(FE0),
+           [overruns] "i"(&losses_.overruns), [framing] "i"(&losses_.framing),
+           [dropped] "i"(&losses_.dropped), [head] "i"(&rx_head_), [tail] "i"(&rx_tail_),
+           [himask] "M"((kRx - 1) >> 8), [ring] "i"(rx_), [length] "i"(&run_length_),
+           [estop] "M"(kEstopEncoded), [filling] "i"(&filling_), [watched] "i"(&watched_),
+           [tcnt3] "n"(_SFR_MEM_ADDR(TCNT3)), [ocr3a] "n"(_SFR_MEM_ADDR(OCR3A)),
+           [ocf3a] "M"(_BV(OCF3A)), [tifr3] "I"(_SFR_IO_ADDR(TIFR3)),
+           [timsk3] "n"(_SFR_MEM_ADDR(TIMSK3)), [ocie3a] "M"(_BV(OCIE3A)));
 }
 
 // the e-stop watch, armed by the receive interrupt; interrupts on, so bytes keep coming
@@ -168,15 +248,42 @@ ISR(TIMER3_COMPA_vect, ISR_NOBLOCK) {
     PROBE_WATCH_PORT &= static_cast<uint8_t>(~_BV(PROBE_WATCH_BIT));
 }
 
-ISR(USART0_UDRE_vect) {
+// The transmit interrupt, in assembly (~45 cycles, ~62 in C): the next byte of the ring
+// into UDR0, or, the ring empty, this interrupt off (UDRIE0).
+ISR(USART0_UDRE_vect, ISR_NAKED) {
     using namespace board;
-    PROBE_UART_PORT |= _BV(PROBE_UART_BIT);
-    uint8_t tail = tx_tail_;
-    if (tail == tx_head_) {
-        UCSR0B &= static_cast<uint8_t>(~_BV(UDRIE0));  // nothing left: quiet
-    } else {
-        UDR0 = tx_[tail];
-        tx_tail_ = static_cast<uint8_t>(tail + 1);
-    }
-    PROBE_UART_PORT &= static_cast<uint8_t>(~_BV(PROBE_UART_BIT));
+    asm volatile(
+        "push r24\n\t"
+        "in r24, __SREG__\n\t"
+        "push r24\n\t"
+        "push r30\n\t"
+        "push r31\n\t"
+        "sbi %[probe], %[pbit]\n\t"
+        "lds r30, %[tail]\n\t"
+        "lds r24, %[head]\n\t"
+        "cp r30, r24\n\t"
+        "breq 1f\n\t"
+        "ldi r31, 0\n\t"            // UDR0 = tx_[tail]; tx_tail_ = tail + 1 (a byte wraps)
+        "subi r30, lo8(-(%[ring]))\n\t"
+        "sbci r31, hi8(-(%[ring]))\n\t"
+        "ld r24, Z\n\t"
+        "sts %[udr], r24\n\t"
+        "lds r24, %[tail]\n\t"
+        "inc r24\n\t"
+        "sts %[tail], r24\n\t"
+        "rjmp 2f\n\t"
+        "1: lds r24, %[ucsrb]\n\t"  // nothing left: quiet
+        "andi r24, %[quiet]\n\t"
+        "sts %[ucsrb], r24\n\t"
+        "2: cbi %[probe], %[pbit]\n\t"
+        "pop r31\n\t"
+        "pop r30\n\t"
+        "pop r24\n\t"
+        "out __SREG__, r24\n\t"
+        "pop r24\n\t"
+        "reti\n\t"
+        :: [probe] "I"(_SFR_IO_ADDR(PROBE_UART_PORT)), [pbit] "I"(PROBE_UART_BIT),
+           [tail] "i"(&tx_tail_), [head] "i"(&tx_head_), [ring] "i"(tx_),
+           [udr] "n"(_SFR_MEM_ADDR(UDR0)), [ucsrb] "n"(_SFR_MEM_ADDR(UCSR0B)),
+           [quiet] "M"(0xFF & ~_BV(UDRIE0)));
 }

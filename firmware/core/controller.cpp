@@ -204,13 +204,14 @@ AckResult Controller::handle(const Message& m, uint16_t seq, uint32_t now_us) {
 }
 
 void Controller::tick(uint32_t now_us, const int32_t counts[kJoints], uint8_t inputs,
-                      int32_t steps[kJoints]) {
+                      int32_t steps[kJoints], uint32_t period_us) {
     if (releasing_ && now_us - released_us_ >= kBrakeReleaseUs) enabled(now_us);
     if (!aligned_) {
         for (int j = 0; j < kJoints; ++j) steps_[j] = static_cast<float>(counts[j]);
         aligned_ = true;
     }
-    float dt = ticked_ ? static_cast<float>(now_us - last_tick_us_) * 1e-6f : 0.0f;
+    uint32_t elapsed = period_us ? period_us : now_us - last_tick_us_;
+    float dt = ticked_ ? static_cast<float>(elapsed) * 1e-6f : 0.0f;
     ticked_ = true;
     last_tick_us_ = now_us;
     button_ = (inputs & ESTOP_PRESSED) != 0;

@@ -62,9 +62,11 @@ public:
     // Apply one host message (decoded); every frame is acknowledged with the result.
     AckResult handle(const Message& message, uint16_t seq, uint32_t now_us);
     // One control period: the step generators' positions (counts) for the drivers, rounded
-    // into `steps` unless it is null (position() has them unrounded).
+    // into `steps` unless it is null (position() has them unrounded). Its time step is the
+    // time since the last period, or `period_us` if given: a board whose periods are exactly
+    // that apart on its own timeline, however late its loop takes them (board/stepper.h).
     void tick(uint32_t now_us, const int32_t counts[kJoints], uint8_t inputs,
-              int32_t steps[kJoints]);
+              int32_t steps[kJoints], uint32_t period_us = 0);
 
     State state = BOOT;
     FaultCode fault = NONE;

@@ -51,7 +51,7 @@ ELF = ROOT / "firmware" / "build" / "armtwin.elf"
 FLASH_BYTES, RAM_BYTES = 256 * 1024, 8 * 1024
 #: the firmware's control period (a segment of steps) and the most steps a joint makes in
 #: one (firmware/board/stepper.h, stepper.cpp)
-CONTROL_US, SEGMENT_STEPS = 6000, 64
+CONTROL_US, SEGMENT_STEPS = 4000, 64
 
 
 def sizes() -> tuple[int, int]:
