@@ -585,7 +585,11 @@ void stepper_planned(int32_t out[4]) {
             LOWER                                                                    \
             "brtc 7f\n\t"                                                            \
             "cbi %[probe], %[pbit]\n\t"                                              \
-            "7: sei\n\t"  /* the restore with interrupts on: the UART's next */       \
+            "7: lds r24, %[ucsra]\n\t"  /* and a byte that came meanwhile */        \
+            "sbrs r24, %[rxc]\n\t"                                                   \
+            "rjmp 17f\n\t"                                                           \
+            "call __vector_25\n\t"                                                   \
+            "17: sei\n\t"  /* the restore with interrupts on: the UART's next */      \
             "pop r31\n\t"                                                            \
             "pop r30\n\t"                                                            \
             "pop r25\n\t"                                                            \
