@@ -298,7 +298,7 @@ def main() -> None:
            f"{shortest:.1f} to {longest:.1f} us: worst error "
            f"{max(ideal - shortest, longest - ideal):.1f} us "
            f"({max(ideal - shortest, longest - ideal) / ideal:.0%})",
-           "within 3 % alone (tests/test_steps.py)")
+           "alone: 2 % + 15 us (tests/test_steps.py)")
           for how, rows in (("all four joints together", together),
                             ("the joint alone at its top speed", alone))
           for rate, ideal, shortest, longest in rows),
