@@ -111,12 +111,15 @@ inline __attribute__((always_inline)) void load(uint8_t j, const Plan& p) {
     r.interval = p.interval;
     r.fraction = p.fraction;
     r.carry = 0;
+    // a Timer1 channel's compare at the first step, its stale flag cleared, armed
+#define ARM_TIMER1(OCR, OCF, OCIE)      \
+    OCR = due(p.at, TCNT1);             \
+    TIFR1 = _BV(OCF);                   \
+    TIMSK1 |= _BV(OCIE)
     switch (j) {  // (the channels by speed: the AVR serves a lower vector first)
         case 0:
             set(J1_DIR_PORT, J1_DIR_BIT, p.up);
-            OCR1B = due(p.at, TCNT1);
-            TIFR1 = _BV(OCF1B);
-            TIMSK1 |= _BV(OCIE1B);
+            ARM_TIMER1(OCR1B, OCF1B, OCIE1B);
             break;
         case 1:
             set(J2_DIR_PORT, J2_DIR_BIT, p.up);
@@ -124,17 +127,14 @@ inline __attribute__((always_inline)) void load(uint8_t j, const Plan& p) {
             break;
         case 2:
             set(J3_DIR_PORT, J3_DIR_BIT, p.up);
-            OCR1C = due(p.at, TCNT1);
-            TIFR1 = _BV(OCF1C);
-            TIMSK1 |= _BV(OCIE1C);
+            ARM_TIMER1(OCR1C, OCF1C, OCIE1C);
             break;
         default:
             set(J4_DIR_PORT, J4_DIR_BIT, p.up);
-            OCR1A = due(p.at, TCNT1);
-            TIFR1 = _BV(OCF1A);
-            TIMSK1 |= _BV(OCIE1A);
+            ARM_TIMER1(OCR1A, OCF1A, OCIE1A);
             break;
     }
+#undef ARM_TIMER1
 }
 
 bool armed(uint8_t j) {
@@ -416,15 +416,16 @@ void stepper_planned(int32_t out[4]) {
 // (%[port], %[bit]); j3's ports, PORTL, are beyond SBI's reach too.
 #define RAISE_IO "sbi %[port], %[bit]\n\t"
 #define RAISE_MEM "lds r24, %[port]\n\tori r24, %[mask]\n\tsts %[port], r24\n\t"
+// a naked vector's entry and exit: r24 and SREG saved, and restored as the vector found them
+#define SAVE_R24_SREG "push r24\n\tin r24, __SREG__\n\tpush r24\n\t"
+#define RESTORE_R24_SREG "pop r24\n\tout __SREG__, r24\n\tpop r24\n\t"
 // (j2's) a match before the step's: one fewer to come, and back (label 2)
 #define SKIP_WRAPS "lds r24, %[wraps]\n\tsubi r24, 1\n\tbrcs 3f\n\tsts %[wraps], r24\n\trjmp 2f\n\t3:\n\t"
 #define STEP_VECTOR(VECTOR, J, REST, SKIP, RAISE, PORT_ADDRESS, BIT)                     \
     extern "C" void REST() __attribute__((interrupt, used));                         \
     ISR(VECTOR, ISR_NAKED) {                                                         \
         asm volatile(                                                                \
-            "push r24\n\t"                                                           \
-            "in r24, __SREG__\n\t"                                                   \
-            "push r24\n\t"                                                           \
+            SAVE_R24_SREG                                                            \
             SKIP                                                                     \
             "lds r24, %[pinj]\n\t"                                                   \
             "andi r24, 0x02\n\t"                                                     \
@@ -439,13 +440,11 @@ void stepper_planned(int32_t out[4]) {
             "tst r24\n\t"                                                            \
             "breq 1f\n\t"                                                            \
             RAISE                                                                    \
-            "1: pop r24\n\t"                                                         \
-            "out __SREG__, r24\n\t"                                                  \
-            "pop r24\n\t"                                                            \
+            "1:\n\t"                                                                 \
+            RESTORE_R24_SREG                                                         \
             "jmp " #REST "\n\t"                                                      \
-            "2: pop r24\n\t"                                                         \
-            "out __SREG__, r24\n\t"                                                  \
-            "pop r24\n\t"                                                            \
+            "2:\n\t"                                                                 \
+            RESTORE_R24_SREG                                                         \
             "reti\n\t"                                                               \
             :: [pinj] "n"(_SFR_MEM_ADDR(PINJ)), [pine] "I"(_SFR_IO_ADDR(PINE)),      \
                [pind] "I"(_SFR_IO_ADDR(PIND)), [left] "i"(&board::run_[J].left),     \
@@ -480,9 +479,7 @@ void stepper_planned(int32_t out[4]) {
     extern "C" void REST() __attribute__((interrupt, used));                         \
     ISR(VECTOR, ISR_NAKED) {                                                         \
         asm volatile(                                                                \
-            "push r24\n\t"                                                           \
-            "in r24, __SREG__\n\t"                                                   \
-            "push r24\n\t"                                                           \
+            SAVE_R24_SREG                                                            \
             "lds r24, %[pinj]\n\t"                                                   \
             "andi r24, 0x02\n\t"                                                     \
             "breq 8f\n\t"                                                            \
@@ -593,13 +590,10 @@ void stepper_planned(int32_t out[4]) {
             "pop r31\n\t"                                                            \
             "pop r30\n\t"                                                            \
             "pop r25\n\t"                                                            \
-            "pop r24\n\t"                                                            \
-            "out __SREG__, r24\n\t"                                                  \
-            "pop r24\n\t"                                                            \
+            RESTORE_R24_SREG                                                         \
             "reti\n\t"                                                               \
-            "1: pop r24\n\t"                                                         \
-            "out __SREG__, r24\n\t"                                                  \
-            "pop r24\n\t"                                                            \
+            "1:\n\t"                                                                 \
+            RESTORE_R24_SREG                                                         \
             "jmp " #REST "\n\t"                                                      \
             :: [pinj] "n"(_SFR_MEM_ADDR(PINJ)), [pine] "I"(_SFR_IO_ADDR(PINE)),      \
                [pind] "I"(_SFR_IO_ADDR(PIND)), [run] "i"(&board::run_[J]),           \
