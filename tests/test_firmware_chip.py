@@ -184,10 +184,12 @@ def test_watchdog_stops_at_200_ms_of_chip_time(link, chip):
     quiet_ms = (fault_us - last_heard) / 1e3
     # the frame's last byte is read ~0.45 ms after it entered the UART; the watchdog fires
     # at the first control period (4 ms) past 200 ms; a STATE (1 ms) reports it, within a
-    # loop pass (~1.5 ms). The firmware's clock (micros(), in STATE) starts up to 1 ms after
-    # the chip's (its C runtime first clears RAM), so the quiet time reads up to 1 ms short
+    # loop pass (~1.5 ms). The firmware's clock (micros(), in STATE) starts 1.9 ms after the
+    # chip's (its C runtime clears RAM and the Arduino core's init() runs first: measured
+    # 1,908-1,924 us at 240 ms of chip time, 2026-12-24, this firmware and the one before the
+    # even steps alike), so the quiet time reads up to 2 ms short (it read 199.02 ms once)
     bytes_ms = setpoint_bytes * BYTE_US / 1e3
-    assert 200.0 + bytes_ms - 1.0 <= quiet_ms <= 200.0 + bytes_ms + CONTROL_US / 1e3 + 2.5, \
+    assert 200.0 + bytes_ms - 2.0 <= quiet_ms <= 200.0 + bytes_ms + CONTROL_US / 1e3 + 2.5, \
         quiet_ms
 
 

@@ -55,12 +55,12 @@ volatile bool halted_ = false;  // an e-stop latched until the controller leaves
 volatile uint8_t limits_ = 0;   // the switches that stopped the steps (protocol bits)
 uint8_t switches_ = 0;          // the switch pins at the last step interrupt
 uint8_t depth_ = 0;             // step interrupts running (they nest): the probe's
-// the main loop's: the next segment's start (Timer ticks); per joint where it will be once
-// every step planned is made (counts) and its continuous position there (1/256 counts);
+// the main loop's: the next segment's start (Timer ticks); per joint its continuous position
+// once every step planned is made (1/256 counts; it rounds to the count it will be at);
 // `resync_` (set by stop_all, wherever it runs): a halt or a switch dropped planned steps, so
 // plan again from the steps made
 uint16_t start_;
-int32_t end_[4], x_end_[4];
+int32_t x_end_[4];
 volatile bool resync_ = false;
 // j2's next step (Timer1 ticks) and how many of Timer2's compare matches (one every 256
 // ticks) come before it: its compare is emulated on Timer2 (arm_j2)
@@ -69,6 +69,9 @@ volatile uint8_t j2_wraps_;
 // per joint the last segment's span (1/256 counts) and its ticks per count (x 256): a steady
 // rate plans the same span again without the division (~600 cycles on the AVR)
 uint32_t span_[4], per_[4];
+
+// the count a continuous position (1/256 counts) rounds to, halves up
+inline int32_t rounded(int32_t x) { return (x + 128) >> 8; }
 
 inline void set(volatile uint8_t& port, uint8_t bit, bool high) {
     if (high) port |= static_cast<uint8_t>(1u << bit); else port &= static_cast<uint8_t>(~(1u << bit));
@@ -159,20 +162,18 @@ void stop_all() {
 
 // Joint j's steps for the segment from `start`, from x_end_[j] to `x1` (1/256 counts).
 // Planned smooth, where the continuous position crosses each count's half-way point at the
-// segment's constant rate, when the steps planned before end where that position rounds to
-// (a steady rate is then evenly stepped across segments); else spread evenly over it.
-// Returns the steps (0: none).
+// segment's constant rate (a steady rate is then evenly stepped across segments); else (late,
+// after a resync, capped) spread evenly over it. Returns the steps (0: none).
 uint8_t plan(uint8_t j, int32_t x1, uint16_t start, bool smooth, Plan& p) {
-    int32_t from = end_[j], x0 = x_end_[j];
-    int32_t count = ((x1 + 128) >> 8) - from;
+    int32_t x0 = x_end_[j], from = rounded(x0);
+    int32_t count = rounded(x1) - from;
     bool capped = count > kMaxSteps || count < -kMaxSteps;
     if (capped) count = count > 0 ? kMaxSteps : -kMaxSteps;
-    end_[j] = from + count;
-    x_end_[j] = capped ? end_[j] * 256 : x1;  // (capped: from a whole count next time)
+    x_end_[j] = capped ? (from + count) * 256 : x1;  // (capped: from a whole count next time)
     if (count == 0) return 0;
     p.up = count > 0;
     p.count = static_cast<uint8_t>(p.up ? count : -count);
-    if (smooth && !capped && ((x0 + 128) >> 8) == from) {
+    if (smooth && !capped) {
         uint32_t span = static_cast<uint32_t>(p.up ? x1 - x0 : x0 - x1);  // 1/256 counts
         // to the first half-way point: (0, 256] 256ths of a count
         uint32_t first = static_cast<uint32_t>(p.up ? from * 256 + 128 - x0
@@ -203,7 +204,6 @@ uint8_t plan(uint8_t j, int32_t x1, uint16_t start, bool smooth, Plan& p) {
 
 void stepper_begin(const int32_t start[4]) {
     for (uint8_t j = 0; j < 4; ++j) {
-        end_[j] = start[j];
         position_[j] = static_cast<int16_t>(start[j]);
         x_end_[j] = start[j] * 256;
     }
@@ -274,8 +274,7 @@ void stepper_segment(const int32_t goal[4]) {
         OCR5A = static_cast<uint16_t>(start_ - kLeadTicks);  // wake the loop for the next
         if (resync_ && !halted_ && !limits_) {  // every joint stopped: from the steps made
             for (uint8_t j = 0; j < 4; ++j) {
-                end_[j] = position_[j];
-                x_end_[j] = end_[j] * 256;
+                x_end_[j] = static_cast<int32_t>(position_[j]) * 256;
             }
             resync_ = false;
             late = true;  // (spread evenly: no continuous position to go on from)
@@ -294,8 +293,8 @@ void stepper_segment(const int32_t goal[4]) {
                 run_[j].next = p;
                 run_[j].queued = true;
             } else {  // the last segment's steps still queued (never when on time): this
-                end_[j] = p.up ? end_[j] - p.count : end_[j] + p.count;  // one's come later
-                x_end_[j] = end_[j] * 256;
+                int32_t back = rounded(x_end_[j]) - (p.up ? p.count : -p.count);
+                x_end_[j] = back * 256;  // one's come later
             }
         }
     }
@@ -334,7 +333,7 @@ void stepper_planned(int32_t out[4]) {
         stepper_position(out);
         return;
     }
-    for (uint8_t j = 0; j < 4; ++j) out[j] = end_[j];
+    for (uint8_t j = 0; j < 4; ++j) out[j] = rounded(x_end_[j]);
 }
 
 }  // namespace board
