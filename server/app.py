@@ -47,6 +47,8 @@ from .recorded_twin import RecordedTwin
 from .routes import cell as cell_routes
 from .routes import kinematics, motion, twin
 from .routes import poses as pose_routes
+from .routes import scenarios as scenario_routes
+from .scenarios import ScenarioRunner
 from .settings import Settings
 from .telemetry import Broadcaster, telemetry
 from .view import View
@@ -111,9 +113,12 @@ def _start(app: FastAPI, settings: Settings, stack: contextlib.ExitStack) -> Non
     stack.callback(work.close)
     poses = PoseStore(data / "poses.db", model)
     stack.callback(poses.close)
+    scenarios = ScenarioRunner(settings.scenarios_dir, data / "scenarios")
+    stack.callback(scenarios.close)
     make_private(data)  # the databases made since
     ctx = Context(settings, model, layout, process, tokens, ControlLease(settings.lease_seconds),
-                  recorder, ledger, cell, work, poses, OperatingMode(settings.mode), emulator)
+                  recorder, ledger, cell, work, poses, OperatingMode(settings.mode), scenarios,
+                  emulator)
     app.state.context = ctx
     view_plans: list[int] = []
 
@@ -158,7 +163,7 @@ def create_app(settings: Settings) -> FastAPI:
                               "operators and MES/PLC gateways, WebSocket telemetry. "
                               "Authorize with an armtwin token (bearer).")
     problems.install(app)
-    for module in (kinematics, motion, pose_routes, twin, cell_routes):
+    for module in (kinematics, motion, pose_routes, twin, cell_routes, scenario_routes):
         problems.document(module.router)
         app.include_router(module.router, prefix=API)
     app.add_api_websocket_route(f"{API}/telemetry", telemetry)

@@ -1,6 +1,6 @@
 """What the routes share: settings, the twin (its loop in a child process), tokens, the
 lease, the stored plans, the recorder, the cell and its ledger, the worker process for heavy
-requests; and the FastAPI dependencies over them."""
+requests, the scenario runs; and the FastAPI dependencies over them."""
 
 from __future__ import annotations
 
@@ -33,6 +33,7 @@ from .lease import ControlLease, ReleasedHolds
 from .mode import OperatingMode
 from .offload import Offload
 from .poses import PoseStore
+from .scenarios import ScenarioRunner
 from .settings import Settings
 
 if TYPE_CHECKING:
@@ -82,6 +83,7 @@ class Context:
     offload: Offload
     poses: PoseStore
     mode: OperatingMode
+    scenarios: ScenarioRunner
     emulator: EmulatorProcess | None = None
     view: View | None = None  # the viser 3D view (its ghost previews plans)
     session: str = field(default_factory=lambda: uuid.uuid4().hex)

@@ -10,6 +10,7 @@ from pydantic import AliasChoices, BaseModel, ConfigDict, Field, model_validator
 from twin.arm.line import Timing
 from twin.arm.trajectory import Profile
 from twin.cell.ledger import Piece
+from twin.cell.settings import CellSettings
 from twin.cell.status import CellStatus
 from twin.link.transport import LinkStats
 from twin.record.faults import Fault
@@ -18,6 +19,7 @@ from twin.sync.snapshot import Snapshot
 from .auth import TokenInfo
 from .mode import ModeState
 from .poses import Pose
+from .scenarios import MAX_TEXT, NAME, ScenarioFile, ScenarioRun
 from .shapes import api_model
 
 Joints = Annotated[list[float], Field(min_length=4, max_length=4,
@@ -350,6 +352,21 @@ ModeModel = api_model(ModeState, "OperatingMode")
 #: a named pose (server/poses.py): joints rad; taught (epoch s) and taught_by null for the
 #: model's own
 PoseModel = api_model(Pose, "Pose")
+#: the cell's settings (twin/cell/settings.py): m, m/s, N, s, kPa
+CellSettingsModel = api_model(CellSettings, "CellSettings")
+#: a scenario file the server offers, and a run of one (server/scenarios.py)
+ScenarioFileModel = api_model(ScenarioFile, "ScenarioFile")
+ScenarioRunModel = api_model(ScenarioRun, "ScenarioRun", types={"cell": CellSettingsModel})
+
+
+class ScenarioRequest(Model):
+    """A run of a scenario file the server offers, or of its text as edited."""
+
+    scenario: str = Field(pattern=NAME.pattern, examples=["quick.toml"],
+                          description="a file of GET /scenarios")
+    text: str | None = Field(None, max_length=MAX_TEXT,
+                             description="the TOML to run in its place (edited); none: the "
+                                         "file's")
 
 
 class TeachRequest(Model):

@@ -56,11 +56,12 @@ def _worker_start(server_pid: int) -> None:
     server killed outright (kill -9) cannot: the worker, which holds its own end of the
     pool's queues and so never reads their end, watches its parent and ends with it."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    threading.Thread(target=_end_with, args=(server_pid,), name="offload-orphan-watch",
+    threading.Thread(target=end_with, args=(server_pid,), name="offload-orphan-watch",
                      daemon=True).start()
 
 
-def _end_with(server_pid: int) -> None:
+def end_with(server_pid: int) -> None:
+    """End this process (a worker) once the server `server_pid` is no longer its parent."""
     while os.getppid() == server_pid:
         time.sleep(PARENT_CHECK_S)
     os._exit(1)

@@ -116,7 +116,7 @@ def install(app: FastAPI) -> None:
 TWIN_COMMANDS = ("/motion/", "/suction", "/faults/{fault_id}/ack", "/cell/start",
                  "/cell/resume", "/cell/step", "/cell/resolve")
 STATE_CONFLICTS = ("/twin/state", "/twin/link", "/faults", "/lease", "/cell/pause",
-                   "/cell/stop", "/cell/jobs", "/trajectories")
+                   "/cell/stop", "/cell/jobs", "/trajectories", "/scenarios/runs")
 
 
 def document(router: APIRouter) -> None:
@@ -148,7 +148,8 @@ def document(router: APIRouter) -> None:
         elif path.startswith(TWIN_COMMANDS) and path != "/motion/estop":  # e-stop: never fails
             codes |= {409, 503, 504}
         if (path.startswith(STATE_CONFLICTS) and methods != {"GET"}) or \
-                path in ("/twin/state", "/twin/link", "/faults"):
+                path in ("/twin/state", "/twin/link", "/faults") or \
+                path.endswith(("/report", "/report.html")):
             codes.add(409)
         if path.startswith(("/cell/jobs", "/cell/start")) and "POST" in methods:
             codes.add(507)

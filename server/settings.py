@@ -49,6 +49,9 @@ class Settings(BaseSettings):
                                "through the API at /view/")
     data_dir: Path = _setting(Path("data"), "SQLite files (twin.db, cell.db, tokens.db), the "
                               "emulator's pty link and log; 0700")
+    scenarios_dir: Path = _setting(Path("scenarios"), "the scenario files (TOML) the "
+                                   "dashboard's Scenarios panel and POST /scenarios/runs "
+                                   "offer; runs are kept in <data_dir>/scenarios")
     serial_port: str | None = _setting(None, "a real controller (/dev/ttyACM0, "
                                        "/dev/serial/by-id/..., any pyserial URL); unset: the "
                                        "emulator")

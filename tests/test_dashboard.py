@@ -19,13 +19,18 @@ from .browser import ARTIFACTS, chromium, view_off
 from .served import recovered, serve_for_tests, wait_for
 
 ADMIN = "dashboard-admin-token-0123456789"
+#: the Scenarios panel's file: one piece on the Python model
+ONE_PIECE = "[run]\nseed = 2\npieces = 1\nmax_time = 120.0\n\n[cell]\nspeed = 0.8\n"
 
 
 @pytest.fixture(scope="module")
 def browser_page(tmp_path_factory):
     # a 10 s lease: the page renews it every few seconds even on a loaded machine
+    scenarios = tmp_path_factory.mktemp("dashboard-scenarios")
+    (scenarios / "one.toml").write_text(ONE_PIECE)
     for served in serve_for_tests(tmp_path_factory.mktemp("dashboard"), ADMIN,
                                   "--lease-seconds", "10", "--holed", "0",
+                                  "--scenarios-dir", str(scenarios),
                                   # Chromium shares the 2 cores with the real-time emulator:
                                   # the cell runs at a 60 % speed override here
                                   "--cell-speed", "0.6"):
@@ -786,3 +791,56 @@ def test_a_recorded_minute_is_replayed_on_one_timeline(browser_page, api):
     assert end - 62 < first and first + float(slider.get_attribute("max")) <= end + 0.2
     page.click("#replay-live")
     expect(player).to_have_attribute("data-state", "live")
+
+
+def test_a_scenario_is_run_from_the_page_compared_and_its_settings_applied(browser_page, api,
+                                                                         tmp_path):
+    """The Scenarios panel: the file's text edited (a slower speed), run on the server's
+    worker with its progress in the runs' table, its report opened (figures, the cycle's
+    phases, pieces over time) and downloaded as a page, and its settings applied to the
+    stopped live cell, which then reports them. (Last: the live cell keeps them.)"""
+    base, page = browser_page
+    let_go(page, api)
+    in_control(page, base)
+    expect(page.locator("#scenario-file")).to_have_value("one.toml", timeout=10000)
+    expect(page.locator("#cell-settings")).to_contain_text("speed 0.6,")
+    expect(page.locator("#scenario-apply")).to_be_hidden()  # (no report open yet)
+    page.click("#scenario-edit")
+    text = page.locator("#scenario-text")
+    expect(text).to_be_visible()
+    assert text.input_value() == ONE_PIECE
+    text.fill(ONE_PIECE.replace("speed = 0.8", "speed = 0.7"))
+    page.click("#scenario-run")
+    expect(page.locator("#message")).to_have_text("run scenario: done", timeout=10000)
+    row = page.locator("#scenario-runs tbody tr").first
+    expect(row).to_contain_text("one.toml (edited)")
+    expect(row).to_contain_text("speed 0.7", timeout=5000)  # against the live cell's 0.6
+    expect(row).to_have_attribute("data-state", "running", timeout=30000)
+    expect(row).to_have_attribute("data-state", "done", timeout=180000)
+    run_id = int(row.get_attribute("data-run"))
+    summary = api.get(f"/scenarios/runs/{run_id}").json()["summary"]
+    expect(row).to_contain_text(f"{summary['picks_per_minute']:.2f}")
+    page.click(f"#scenario-open-{run_id}")
+    expect(page.locator("#scenario-report-title")).to_have_text(
+        f"Run {run_id}, one.toml: done", timeout=10000)
+    report = api.get(f"/scenarios/runs/{run_id}/report").json()
+    expect(page.locator("#scenario-phases .phase")).to_have_count(len(report["phases"]))
+    expect(page.locator("#scenario-plot canvas")).to_be_visible()
+    expect(page.locator("#scenario-figures")).to_contain_text(
+        f"{report['picks_per_minute']:.2f}")
+    page.locator("#scenarios-panel").screenshot(path=ARTIFACTS / "scenario-report.png")
+    with page.expect_download() as downloading:
+        page.click("#scenario-download")
+    saved = tmp_path / "report.html"
+    downloading.value.save_as(saved)
+    assert saved.read_text().count("<svg") == 2
+    apply = page.locator("#scenario-apply")
+    expect(apply).to_be_enabled(timeout=5000)
+    apply.click()
+    expect(page.locator("#message")).to_have_text("apply the run's settings: done",
+                                                  timeout=10000)
+    expect(page.locator("#cell-settings")).to_contain_text("speed 0.7,")
+    assert api.get("/cell/settings").json()["speed"] == 0.7
+    events = api.get("/events", params={"limit": 20}).json()
+    assert any(e["source"] == "admin" and f"scenario run {run_id} applied" in e["message"]
+               for e in events)

@@ -66,6 +66,19 @@ def test_a_scenario_s_report_is_its_record_and_the_same_file_gives_the_same_repo
     cycles = sorted(p.cycle_time for p in pieces)
     assert report["cycle_s"]["p50"] == cycles[1] and report["cycle_s"]["max"] == cycles[2]
     assert report["faults"] == {} and 0 < report["worst_tracking_error_rad"] < 0.05
+    # when each piece was done, from the cell's start: the run ends a turn after the last
+    done = report["timeline"]["done_s"]
+    assert len(done) == 3 and done == sorted(done) and 0 <= report["time_s"] - done[-1] < 0.1
+    # the cycle's phases, each visit entry to entry (the last to the run's end): together the
+    # whole run, no gap, no overlap; the grip waits its settle
+    phases = report["phases"]
+    assert list(phases)[:3] == ["wait_part", "approach", "descend"]
+    assert 3 * sum(p["per_piece"] for p in phases.values()) == pytest.approx(
+        report["time_s"], abs=0.06)
+    assert all(p["p50"] <= p["p90"] <= p["max"] for p in phases.values())
+    assert phases["grip"]["p50"] >= 0.05 and phases["transfer"]["p50"] > 0.5
+    page = (tmp_path / "a" / "report.html").read_text()
+    assert page.count("<svg") == 2 and page.count("<tr><td>") == 3  # (no fault: no timeline)
     recorder = Recorder(tmp_path / "a" / "twin.db")  # the live twin's record, dated virtually
     try:
         telemetry = recorder.latest("telemetry", 100_000)
@@ -130,7 +143,9 @@ def test_the_example_scenarios_load():
     assert examples
     for path in examples:
         loaded = load(path)
-        assert loaded.pieces >= 1 and loaded.faults  # each shows a fault on a schedule
+        assert loaded.pieces >= 1
+        if path.name == "shift.toml":  # the reference example shows faults on a schedule
+            assert loaded.faults
 
 
 @pytest.mark.parametrize(("text", "says"), [

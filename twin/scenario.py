@@ -23,14 +23,17 @@ run has enabled and homed the arm (`homing_s` in the report: when that was).
 
 `run(path, out)` writes into `out` the record the live twin keeps (twin.db, cell.db: the
 dashboard's replay opens them) and `report.json`: the verdict, the pieces, picks per minute,
-cycle times, retries, the operator's answers, the faults raised by code, the worst tracking
-error, every piece's fate, and how much faster than real time it ran. The same file gives
-the same report, but for that last figure.
+cycle times, each phase of the cycle's times (p50, p90, max, and per piece), retries, the
+operator's answers, the faults raised by code, the worst tracking error, every piece's fate,
+when each piece was done and each fault raised, and how much faster than real time it ran;
+and `report.html`, the same on one page with its plots (twin/scenario_page.py). The same
+file gives the same report, but for that last figure.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import json
 import re
 import statistics
@@ -52,6 +55,7 @@ from .emulator.server import EmulatorSettings
 from .errors import ArmtwinError, Conflict, InvalidInput
 from .lockstep import Lockstep
 from .record.store import Recorder
+from .scenario_page import page
 from .sync.lifecycle import Lifecycle
 
 #: what the operator answers a prompt the file does not name (an answer it offers)
@@ -87,10 +91,12 @@ class Scenario:
     faults: tuple[Fault, ...] = ()
 
 
-def load(path: Path, overrides: dict[str, Any] | None = None) -> Scenario:
+def load(path: Path, overrides: dict[str, Any] | None = None,
+         folder: Path | None = None) -> Scenario:
     """The scenario in `path`, with `overrides` ("table.key": value, a sweep's) in place of
-    the file's values; InvalidInput naming the key (and its line, or the override) for an
-    unknown key, a bad value or an impossible combination, before anything runs."""
+    the file's values, its firmware's path relative to `folder` (default: the file's);
+    InvalidInput naming the key (and its line, or the override) for an unknown key, a bad
+    value or an impossible combination, before anything runs."""
     text = Path(path).read_text()
     try:
         data = tomllib.loads(text)
@@ -132,7 +138,8 @@ def load(path: Path, overrides: dict[str, Any] | None = None) -> Scenario:
     controller = run.get("controller", "model")
     if controller not in ("model", "firmware"):
         raise bad("run", "controller", f"\"model\" or \"firmware\", got {controller!r}")
-    firmware = Path(path).resolve().parent / run["firmware"] if "firmware" in run else None
+    folder = folder or Path(path).resolve().parent
+    firmware = folder / run["firmware"] if "firmware" in run else None
     if controller == "firmware":
         if firmware is None or not firmware.is_file():
             raise bad("run", "firmware", f"the ELF (built by make firmware) is needed with "
@@ -254,12 +261,13 @@ class _Operator:
 
 
 def run(path: Path, out: Path, progress: Callable[[str], None] | None = None,
-        overrides: dict[str, Any] | None = None) -> dict[str, Any]:
-    """Run the scenario in `path` (with `overrides`, as `load`), writing its record and
-    report.json into `out`; the report. `progress` gets a line as each piece is done."""
-    scenario = load(path, overrides)
+        overrides: dict[str, Any] | None = None, folder: Path | None = None) -> dict[str, Any]:
+    """Run the scenario in `path` (with `overrides` and `folder`, as `load`), writing its
+    record, report.json and report.html into `out`; the report. `progress` gets a line as
+    each piece is done."""
+    scenario = load(path, overrides, folder)
     out.mkdir(parents=True, exist_ok=True)
-    for name in ("twin.db", "cell.db", "report.json"):
+    for name in ("twin.db", "cell.db", "report.json", "report.html"):
         for stale in out.glob(name + "*"):
             stale.unlink()
     clock = VirtualClock()
@@ -276,14 +284,19 @@ def run(path: Path, out: Path, progress: Callable[[str], None] | None = None,
                     rig.emulator.command(cmd="empty_rack", rack=rack.name)
 
             cell = Cell(rig.loop, ledger, scenario.cell, on_racks_emptied=empty_racks)
+            phases: list[tuple[float, str]] = []  # (wall s, the phase entered)
+            cell.on_change(lambda s: phases.append((s.time, s.phase.value))
+                           if not phases or phases[-1][1] != s.phase.value else None)
             operator = _Operator(scenario, rig, cell)
             faults = list(scenario.faults)
-            done, t0 = 0, 0.0  # the run's time counts from the cell's start ...
+            # the run's time counts from the cell's start (t0 s, wall0 epoch s) ...
+            done, t0, wall0 = 0, 0.0, clock.wall()
             homing: float | None = None  # ... after the arm is homed (s of the cell's time)
             try:
                 clock.result(rig.loop.enable(), 5)  # as the operator after power-up: the
                 clock.result(rig.loop.home(), 40)   # cell runs in auto on a homed arm only
                 homing = t0 = round(clock.now(), 6)
+                wall0 = clock.wall()
                 cell.start()
                 while True:
                     counts = cell.status().metrics.counts
@@ -307,16 +320,47 @@ def run(path: Path, out: Path, progress: Callable[[str], None] | None = None,
             except ArmtwinError as exc:
                 verdict = f"stopped: {exc}"
             took = clock.now() - t0
+            visits = [*phases, (clock.wall(), "end")]  # (the cell's closing is not the run's)
             cell.close()
         real = REAL.now() - started
         report = _report(scenario, path, verdict, took, real, ledger, recorder,
                          operator.answers, overrides)
         report["homing_s"] = homing
+        report["phases"] = _phases(visits, report["pieces_done"])
+        report["timeline"] = _timeline(report, recorder, wall0)
     finally:
         recorder.close()
         ledger.close()
     (out / "report.json").write_text(json.dumps(report, indent=1) + "\n")
+    (out / "report.html").write_text(page(report))
     return report
+
+
+def _phases(entries: list[tuple[float, str]], pieces: int) -> dict[str, dict[str, float]]:
+    """Per phase of the cycle (entry to the next phase's entry, or the run's end, s): each
+    visit's p50, p90 and max, and the time spent in it per piece done."""
+    spent: dict[str, list[float]] = {}
+    for (t0, phase), (t1, _) in itertools.pairwise(entries):
+        if phase != "idle":
+            spent.setdefault(phase, []).append(t1 - t0)
+    return {phase: {k: round(v, 6) for k, v in (
+                ("p50", statistics.median(times)), ("p90", sorted(times)[int(0.9 * len(times))]),
+                ("max", max(times)), ("per_piece", sum(times) / max(pieces, 1)))}
+            for phase, times in spent.items()}
+
+
+def _timeline(report: dict[str, Any], recorder: Recorder, wall0: float) -> dict[str, Any]:
+    """When each piece was done and each fault raised, s of the run's time."""
+    done = sorted(p["finished"] - wall0 for p in report["pieces"]
+                  if p["finished"] is not None and p["status"] != "in_cell")
+    faults = [{"t": f["t"] - wall0, "code": f["code"]}
+              for f in reversed(recorder.latest("faults", 100_000)) if f["action"] == "raised"]
+    return {"done_s": [round(t, 6) for t in done],
+            "faults": [f | {"t": round(f["t"], 6)} for f in faults]}
+
+
+def _quantile(ordered: list[float], q: float) -> float | None:
+    return ordered[min(len(ordered) - 1, int(q * len(ordered)))] if ordered else None
 
 
 def _report(scenario: Scenario, path: Path, verdict: str, took: float, real: float,
@@ -332,15 +376,12 @@ def _report(scenario: Scenario, path: Path, verdict: str, took: float, real: flo
     counts = ledger.counts()
     done = sum(counts.get(k, 0) for k in ("placed", "scrapped", "failed"))
 
-    def quantile(q: float) -> float | None:
-        return cycles[min(len(cycles) - 1, int(q * len(cycles)))] if cycles else None
-
     return {
         "scenario": str(path), "settings": dict(sorted((overrides or {}).items())),
         "verdict": verdict, "pieces_done": done,
         "time_s": round(took, 6), "picks_per_minute": 60.0 * done / took if took else None,
         "cycle_s": {"p50": statistics.median(cycles) if cycles else None,
-                    "p90": quantile(0.9), "max": cycles[-1] if cycles else None},
+                    "p90": _quantile(cycles, 0.9), "max": cycles[-1] if cycles else None},
         "counts": counts, "retries": sum(p.retries for p in pieces),
         "rejected": sum(p.destination == "reject chute" for p in pieces),
         "answers": dict(sorted(answers.items())), "faults": dict(sorted(faults.items())),

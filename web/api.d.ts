@@ -124,6 +124,23 @@ export interface paths {
         patch?: never;
         trace?: never;
     };
+    "/api/v1/cell/settings": {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        /** The cell's settings (m, m/s, N, s, kPa; a scenario run's may be applied) */
+        get: operations["settings_api_v1_cell_settings_get"];
+        put?: never;
+        post?: never;
+        delete?: never;
+        options?: never;
+        head?: never;
+        patch?: never;
+        trace?: never;
+    };
     "/api/v1/cell/start": {
         parameters: {
             query?: never;
@@ -576,6 +593,110 @@ export interface paths {
         patch?: never;
         trace?: never;
     };
+    "/api/v1/scenarios": {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        /** The scenario files offered (the server's scenarios folder) */
+        get: operations["files_api_v1_scenarios_get"];
+        put?: never;
+        post?: never;
+        delete?: never;
+        options?: never;
+        head?: never;
+        patch?: never;
+        trace?: never;
+    };
+    "/api/v1/scenarios/runs": {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        /** The scenario runs kept, newest first */
+        get: operations["runs_api_v1_scenarios_runs_get"];
+        put?: never;
+        /** Run a scenario in virtual time on the server's worker (queued; 422 for a file that cannot run, naming its key and line) */
+        post: operations["submit_api_v1_scenarios_runs_post"];
+        delete?: never;
+        options?: never;
+        head?: never;
+        patch?: never;
+        trace?: never;
+    };
+    "/api/v1/scenarios/runs/{run_id}": {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        /** A scenario run: its state, progress and figures */
+        get: operations["run_api_v1_scenarios_runs__run_id__get"];
+        put?: never;
+        post?: never;
+        /** Cancel a queued scenario run, or stop a running one */
+        delete: operations["cancel_api_v1_scenarios_runs__run_id__delete"];
+        options?: never;
+        head?: never;
+        patch?: never;
+        trace?: never;
+    };
+    "/api/v1/scenarios/runs/{run_id}/apply": {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        get?: never;
+        put?: never;
+        /** Apply a run's cell settings to the live cell (the cell stopped; recorded) */
+        post: operations["apply_api_v1_scenarios_runs__run_id__apply_post"];
+        delete?: never;
+        options?: never;
+        head?: never;
+        patch?: never;
+        trace?: never;
+    };
+    "/api/v1/scenarios/runs/{run_id}/report": {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        /** A finished run's report.json (409 before it is done): phases, timeline, every piece's fate */
+        get: operations["report_api_v1_scenarios_runs__run_id__report_get"];
+        put?: never;
+        post?: never;
+        delete?: never;
+        options?: never;
+        head?: never;
+        patch?: never;
+        trace?: never;
+    };
+    "/api/v1/scenarios/runs/{run_id}/report.html": {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        /** A finished run's report as one page with its plots (a download) */
+        get: operations["report_page_api_v1_scenarios_runs__run_id__report_html_get"];
+        put?: never;
+        post?: never;
+        delete?: never;
+        options?: never;
+        head?: never;
+        patch?: never;
+        trace?: never;
+    };
     "/api/v1/suction": {
         parameters: {
             query?: never;
@@ -753,6 +874,86 @@ export interface paths {
 export type webhooks = Record<string, never>;
 export interface components {
     schemas: {
+        /**
+         * CellSettings
+         * @description Heights in m (base frame), speeds m/s, forces N, times s.
+         *
+         *     speed: moves are planned minimum-time at this fraction of the joints' limits (exact time
+         *     scaling: 1 / speed as long), the drives' headroom to follow them;
+         *     approach_clearance: the lip's height above the belt at the end of the approach;
+         *     thickest: the thickest piece the line cuts (m): the descent runs fast to touch_margin
+         *     above it and guarded from there; transfer_z: the lip's height for moves between
+         *     stations; retract_radius: how far from the base axis a transfer passes when the direct
+         *     way would take the piece into the cell's objects; overtravel:
+         *     how far below the belt's top the descent aims (it ends on touch long before);
+         *     touch_speed / touch_force: the guarded descent; settle: wait before judging the vacuum;
+         *     grip_timeout / release_timeout: how long the vacuum may take; search_offset: how far
+         *     beside the first point a retry goes; retries: search points before asking the operator;
+         *     place_gap: the piece's height above the surface when it is let go; place_guarded:
+         *     the last part of the way down to it, run guarded at the touch speed; released_kpa: the
+         *     vacuum (kPa) above which a piece counts as let go (the held threshold, -40 kPa, is the
+         *     twin's: hysteresis); profile: joint moves
+         *     (time-optimal: "jerk" is ruckig's, "trapezoid" the velocity/acceleration one) and
+         *     line_timing; joint_duration / line_duration: fixed move times instead of the minimum
+         *     (the seed's 5 s and 3 s are the benchmark's baseline; a fixed line time also sets the
+         *     descent's speed); blend: sweep between stations without stopping at the travel height
+         *     (a piece lifted lift_clearance straight off the belt first, and lowered straight onto
+         *     its place over the last place_clearance, the cup as far off a placed piece; the sweep
+         *     passes over the travel height, and the cell checks its path against its scrap stacks,
+         *     `widest` the largest side of a piece the line cuts), else stop at each corner.
+         */
+        CellSettings: {
+            /** Approach Clearance */
+            approach_clearance: number;
+            /** Blend */
+            blend: boolean;
+            /** Grip Timeout */
+            grip_timeout: number;
+            /** Joint Duration */
+            joint_duration: number | null;
+            /** Lift Clearance */
+            lift_clearance: number;
+            /** Line Duration */
+            line_duration: number | null;
+            /** Line Timing */
+            line_timing: string;
+            /** Overtravel */
+            overtravel: number;
+            /** Place Clearance */
+            place_clearance: number;
+            /** Place Gap */
+            place_gap: number;
+            /** Place Guarded */
+            place_guarded: number;
+            /** Profile */
+            profile: string;
+            /** Release Timeout */
+            release_timeout: number;
+            /** Released Kpa */
+            released_kpa: number;
+            /** Retract Radius */
+            retract_radius: number;
+            /** Retries */
+            retries: number;
+            /** Search Offset */
+            search_offset: number;
+            /** Settle */
+            settle: number;
+            /** Speed */
+            speed: number;
+            /** Thickest */
+            thickest: number;
+            /** Touch Force */
+            touch_force: number;
+            /** Touch Margin */
+            touch_margin: number;
+            /** Touch Speed */
+            touch_speed: number;
+            /** Transfer Z */
+            transfer_z: number;
+            /** Widest */
+            widest: number;
+        };
         /**
          * CellState
          * @description The cell as the API and the dashboard show it.
@@ -1882,6 +2083,109 @@ export interface components {
                 [key: string]: number[];
             };
         };
+        /**
+         * ScenarioFile
+         * @description A scenario file the server offers.
+         */
+        ScenarioFile: {
+            /**
+             * Name
+             * @description its file name in the scenarios folder
+             */
+            name: string;
+            /**
+             * Text
+             * @description its TOML
+             */
+            text: string;
+        };
+        /**
+         * ScenarioRequest
+         * @description A run of a scenario file the server offers, or of its text as edited.
+         */
+        ScenarioRequest: {
+            /**
+             * Scenario
+             * @description a file of GET /scenarios
+             * @example quick.toml
+             */
+            scenario: string;
+            /**
+             * Text
+             * @description the TOML to run in its place (edited); none: the file's
+             */
+            text?: string | null;
+        };
+        /**
+         * ScenarioRun
+         * @description One run of a scenario on the server's worker.
+         */
+        ScenarioRun: {
+            /**
+             * By
+             * @description who asked for it
+             */
+            by: string;
+            /** @description the cell's settings it ran with (twin/cell/settings.py) */
+            cell: components["schemas"]["CellSettings"];
+            /**
+             * Done
+             * @description pieces done so far
+             */
+            done: number;
+            /**
+             * Edited
+             * @description the text was edited before the run
+             */
+            edited: boolean;
+            /**
+             * Ended
+             * @description s since the epoch
+             */
+            ended: number | null;
+            /**
+             * Id
+             * @description the run's number, never reused
+             */
+            id: number;
+            /**
+             * Message
+             * @description why it failed, or what it is doing
+             */
+            message: string;
+            /**
+             * Pieces
+             * @description the pieces the run ends after
+             */
+            pieces: number;
+            /**
+             * Scenario
+             * @description the file it ran (edited: its text differs from the file's)
+             */
+            scenario: string;
+            /**
+             * Started
+             * @description s since the epoch
+             */
+            started: number | null;
+            /**
+             * State
+             * @description queued, running, done (its report is written), failed, cancelled or interrupted (the server stopped)
+             */
+            state: string;
+            /**
+             * Submitted
+             * @description s since the epoch
+             */
+            submitted: number;
+            /**
+             * Summary
+             * @description its report's figures (report.json: verdict, picks_per_minute, cycle_s, counts, faults, ...), once done
+             */
+            summary: {
+                [key: string]: unknown;
+            } | null;
+        };
         /** SuctionRequest */
         SuctionRequest: {
             /** On */
@@ -2565,6 +2869,46 @@ export interface operations {
             };
             /** @description Controller timeout */
             504: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+        };
+    };
+    settings_api_v1_cell_settings_get: {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        requestBody?: never;
+        responses: {
+            /** @description Successful Response */
+            200: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["CellSettings"];
+                };
+            };
+            /** @description No or unknown bearer token */
+            401: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description Too many wrong tokens from this address */
+            429: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -4637,6 +4981,545 @@ export interface operations {
             };
             /** @description No or unknown bearer token */
             401: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description Too many wrong tokens from this address */
+            429: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+        };
+    };
+    files_api_v1_scenarios_get: {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        requestBody?: never;
+        responses: {
+            /** @description Successful Response */
+            200: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ScenarioFile"][];
+                };
+            };
+            /** @description No or unknown bearer token */
+            401: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description Too many wrong tokens from this address */
+            429: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+        };
+    };
+    runs_api_v1_scenarios_runs_get: {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        requestBody?: never;
+        responses: {
+            /** @description Successful Response */
+            200: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ScenarioRun"][];
+                };
+            };
+            /** @description No or unknown bearer token */
+            401: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description Too many wrong tokens from this address */
+            429: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+        };
+    };
+    submit_api_v1_scenarios_runs_post: {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        requestBody: {
+            content: {
+                "application/json": components["schemas"]["ScenarioRequest"];
+            };
+        };
+        responses: {
+            /** @description Successful Response */
+            202: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ScenarioRun"];
+                };
+            };
+            /** @description No or unknown bearer token */
+            401: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description Role too low */
+            403: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The twin's state does not allow this */
+            409: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description Body too large */
+            413: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description Invalid input */
+            422: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description Too many wrong tokens from this address */
+            429: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+        };
+    };
+    run_api_v1_scenarios_runs__run_id__get: {
+        parameters: {
+            query?: never;
+            header?: never;
+            path: {
+                run_id: number;
+            };
+            cookie?: never;
+        };
+        requestBody?: never;
+        responses: {
+            /** @description Successful Response */
+            200: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ScenarioRun"];
+                };
+            };
+            /** @description No or unknown bearer token */
+            401: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description Not found */
+            404: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description Invalid input */
+            422: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description Too many wrong tokens from this address */
+            429: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+        };
+    };
+    cancel_api_v1_scenarios_runs__run_id__delete: {
+        parameters: {
+            query?: never;
+            header?: never;
+            path: {
+                run_id: number;
+            };
+            cookie?: never;
+        };
+        requestBody?: never;
+        responses: {
+            /** @description Successful Response */
+            200: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ScenarioRun"];
+                };
+            };
+            /** @description No or unknown bearer token */
+            401: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description Role too low */
+            403: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description Not found */
+            404: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The twin's state does not allow this */
+            409: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description Invalid input */
+            422: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description Too many wrong tokens from this address */
+            429: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+        };
+    };
+    apply_api_v1_scenarios_runs__run_id__apply_post: {
+        parameters: {
+            query?: never;
+            header?: {
+                /** @description the control lease's id (motion commands) */
+                "X-Lease"?: string | null;
+            };
+            path: {
+                run_id: number;
+            };
+            cookie?: never;
+        };
+        requestBody?: never;
+        responses: {
+            /** @description Successful Response */
+            200: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["CellSettings"];
+                };
+            };
+            /** @description No or unknown bearer token */
+            401: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description Role too low */
+            403: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description Not found */
+            404: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The twin's state does not allow this */
+            409: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description Invalid input */
+            422: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description Too many wrong tokens from this address */
+            429: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+        };
+    };
+    report_api_v1_scenarios_runs__run_id__report_get: {
+        parameters: {
+            query?: never;
+            header?: never;
+            path: {
+                run_id: number;
+            };
+            cookie?: never;
+        };
+        requestBody?: never;
+        responses: {
+            /** @description Successful Response */
+            200: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": {
+                        [key: string]: unknown;
+                    };
+                };
+            };
+            /** @description No or unknown bearer token */
+            401: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description Not found */
+            404: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The twin's state does not allow this */
+            409: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description Invalid input */
+            422: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description Too many wrong tokens from this address */
+            429: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+        };
+    };
+    report_page_api_v1_scenarios_runs__run_id__report_html_get: {
+        parameters: {
+            query?: never;
+            header?: never;
+            path: {
+                run_id: number;
+            };
+            cookie?: never;
+        };
+        requestBody?: never;
+        responses: {
+            /** @description Successful Response */
+            200: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "text/html": unknown;
+                };
+            };
+            /** @description No or unknown bearer token */
+            401: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description Not found */
+            404: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The twin's state does not allow this */
+            409: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description Invalid input */
+            422: {
                 headers: {
                     [name: string]: unknown;
                 };

@@ -6,7 +6,7 @@
 // tsc --checkJs in the tests; the browser runs these modules as they are (no build step).
 // The panels: banner.js (the state banner), controls.js (what may be pressed now),
 // alarms.js, events.js, jog.js, plan.js, plots.js, cell.js, replay.js (the record played
-// back); live.js holds what the page knows.
+// back), scenarios.js (runs in virtual time); live.js holds what the page knows.
 
 import { act, say } from "./act.js";
 import { setupAlarms, showAlarms } from "./alarms.js";
@@ -20,6 +20,7 @@ import { changed, live, onChange } from "./live.js";
 import { refreshPoses, setupPlan } from "./plan.js";
 import { plotCell, plotState } from "./plots.js";
 import { setupReplay } from "./replay.js";
+import { refreshScenarios, setupScenarios } from "./scenarios.js";
 
 /** @typedef {import("./api").components["schemas"]} Schemas */
 /** @typedef {import("./live.js").TwinState} TwinState */
@@ -243,6 +244,7 @@ async function start() {
   refreshLease();
   setInterval(refreshLease, 1000);
   refreshPoses();
+  refreshScenarios().catch(() => {});
   /** @type {ViewLink} */
   const view = await call("GET", "/view");
   // the view sits behind the same token: the first load sets it as its cookie
@@ -271,6 +273,7 @@ setupEvents();
 setupPlan();
 setupCell();
 setupReplay();
+setupScenarios();
 
 const fromUrl = new URLSearchParams(location.search).get("token");
 if (fromUrl) {

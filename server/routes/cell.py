@@ -17,7 +17,7 @@ from twin.cell.status import CellStatus
 from twin.errors import InvalidInput
 
 from ..context import Ctx, LeaseId, Operator, Principal, Viewer
-from ..models import CellState, Job, JobRequest, PieceRecord, ResolveRequest
+from ..models import CellSettingsModel, CellState, Job, JobRequest, PieceRecord, ResolveRequest
 from ..shapes import as_json
 
 router = APIRouter(prefix="/cell", tags=["cell"])
@@ -35,6 +35,13 @@ def _command(ctx: Ctx, who: Principal, name: str, status: CellStatus, **params: 
 @router.get("", response_model=CellState, summary="The cell's state, metrics and racks")
 def cell_state(ctx: Ctx, _: Viewer) -> BaseModel:
     return _state(ctx.cell.status())
+
+
+@router.get("/settings", response_model=CellSettingsModel,
+            summary="The cell's settings (m, m/s, N, s, kPa; a scenario run's may be applied)")
+def settings(ctx: Ctx, _: Viewer) -> dict[str, Any]:
+    data: dict[str, Any] = as_json(ctx.cell.settings)
+    return data
 
 
 @router.post("/start", response_model=CellState,

@@ -175,6 +175,20 @@ class Cell:
         if self._thread is not None:
             self.clock.join(self._thread, 10)
 
+    def configure(self, settings: CellSettings) -> None:
+        """Run the next start on `settings`; Conflict unless the cell is stopped (its last
+        cycle ended), ArmtwinError for a speed the arm cannot take (nothing changes)."""
+        model = self.twin.model.scaled(settings.speed)
+        with self._lock:
+            if self._mode != Mode.STOPPED or (self._thread is not None and
+                                              self._thread.is_alive()):
+                raise Conflict(f"the cell is {self._mode.value}: its settings change only "
+                               "while it is stopped", state=self._mode.value)
+            self.settings, self.model = settings, model
+            self.cycle = PieceCycle(self.twin, self.ledger, settings,
+                                    Mover(self.twin, model, settings, self), self,
+                                    self.cycle.on_racks_emptied)
+
     def on_change(self, callback: Callable[[CellStatus], None]) -> None:
         self._listeners.append(callback)
 
