@@ -15,11 +15,6 @@ import sys
 import threading
 from pathlib import Path
 
-from twin.errors import ArmtwinError
-from twin.scenario import run
-
-from .offload import end_with
-
 
 def _progress(line: str) -> None:
     done = re.match(r"(\d+)/(\d+) pieces", line)
@@ -29,7 +24,14 @@ def _progress(line: str) -> None:
 
 def main(argv: list[str]) -> int:
     path, out, folder, server_pid = Path(argv[0]), Path(argv[1]), Path(argv[2]), int(argv[3])
+    # a policy is a thread's own: set before the imports start any (numpy's BLAS pool), and
+    # inherited by every thread started since
     os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+    from twin.errors import ArmtwinError
+    from twin.scenario import run
+
+    from .offload import end_with
+
     threading.Thread(target=end_with, args=(server_pid,), daemon=True,
                      name="scenario-orphan-watch").start()
     try:

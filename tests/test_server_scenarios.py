@@ -8,16 +8,18 @@ restart (tested on the runner itself)."""
 from __future__ import annotations
 
 import json
+import os
 import re
 import threading
 import time
+from pathlib import Path
 
 import pytest
 
 from server.scenarios import ScenarioRunner
 from twin import scenario
 
-from .served import serve_for_tests, wait_for
+from .served import processes, serve_for_tests, server_pid, wait_for
 from .test_server import ADMIN, client, problem
 
 #: one piece on the Python model, the cell slower than its default (0.96)
@@ -136,7 +138,7 @@ def test_a_file_that_cannot_run_is_refused_naming_its_line_and_queues_nothing(se
 
 @pytest.mark.timeout(300)
 def test_runs_are_cancelled_and_a_runs_settings_are_applied_to_the_stopped_cell(server):
-    (base, _, _), _ = server
+    (base, port, _), _ = server
     made = tokens(base)
     with client(base, made["operator"]) as api, client(base, made["viewer"]) as viewer:
         first = api.post("/scenarios/runs", json={"scenario": "two.toml"}).json()
@@ -146,10 +148,21 @@ def test_runs_are_cancelled_and_a_runs_settings_are_applied_to_the_stopped_cell(
         wait_for(viewer, f"/scenarios/runs/{first['id']}", lambda r: r["state"] == "running",
                  60, period=0.2)
         assert viewer.get(f"/scenarios/runs/{second['id']}").json()["state"] == "queued"
+        # the run's process, and every thread of it, at the lowest CPU priority
+        worker = [pid for pid, (parent, argv) in processes().items()
+                  if b"server.scenario_worker" in argv and parent == server_pid(port)]
+        assert len(worker) == 1, worker
+        deadline = time.monotonic() + 60
+        while len(threads := [int(t.name) for t in Path(f"/proc/{worker[0]}/task").iterdir()
+                              ]) < 4:  # (the lockstep's emulator, loop and cell among them)
+            assert time.monotonic() < deadline, threads
+            time.sleep(0.2)
+        assert {os.sched_getscheduler(t) for t in threads} == {os.SCHED_IDLE}
         assert api.delete(f"/scenarios/runs/{first['id']}").status_code == 200
         stopped = wait_for(viewer, f"/scenarios/runs/{first['id']}",
                            lambda r: r["state"] != "running", 30, period=0.2)
         assert stopped["state"] == "cancelled", stopped
+        assert worker[0] not in processes()  # (ended, and reaped)
         problem(api.delete(f"/scenarios/runs/{first['id']}"), 409, "conflict")
         done = wait_for(viewer, f"/scenarios/runs/{second['id']}",
                         lambda r: r["state"] not in ("queued", "running"), 300, period=0.5)
