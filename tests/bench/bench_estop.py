@@ -15,14 +15,17 @@ its button is pressed), with load or attackers in a process of their own beside 
   (`--max-connections 20`, `--body-timeout 2`);
 - slow headers: 50 connections that send half a request's headers and stop, opened again
   as the header timeout closes them;
-- token guessing: a client sending wrong tokens as fast as it can (throttled: 429s).
+- token guessing: a client sending wrong tokens as fast as it can (throttled: 429s);
+- a production scenario (scenarios/shift.toml) running on the server's scenario worker.
+Beside each row, the control loop's own start-time jitter (p99 / max, ms, the twin's loop
+stats over its last cycles), read as the row's trials end.
 Target: p99 <= 20 ms under every one. The attackers connect from 127.0.0.2, another address
 than the operator's (the server limits the e-stop's reserve and the guesses per address; an
 attacker on the operator's own address can take that address's 8 reserved connections, as
 the README says). The wire's attacks (forged, replayed frames) do not touch the e-stop's
 path (host to controller) and are not here.
 
-Run: `make bench` or `.venv/bin/python tests/bench/bench_estop.py [--quick]`.
+Run: `make bench` or `.venv/bin/python tests/bench/bench_estop.py [--quick] [--scenario-only]`.
 """
 
 from __future__ import annotations
@@ -213,6 +216,27 @@ def trials(api: httpx.Client, emulator: Emulator, n: int) -> Trials:
     return found
 
 
+def jitter(api: httpx.Client) -> str:
+    """The control loop's start-time jitter now (its stats over its last cycles)."""
+    loop = patiently(lambda: api.get("/twin/state")).json()["loop"]
+    return f"loop jitter p99 {loop['jitter_p99_ms']:.2f} / max {loop['jitter_max_ms']:.2f} ms"
+
+
+def scenario_trials(api: httpx.Client, emulator: Emulator, n: int) -> tuple[Trials, str]:
+    """Trials while scenarios/shift.toml runs on the server's worker (started, its lockstep
+    under way, and still running when they end), and what the run did meanwhile."""
+    run = patiently(lambda: api.post("/scenarios/runs", json={"scenario": "shift.toml"})).json()
+    path = f"/scenarios/runs/{run['id']}"
+    while patiently(lambda: api.get(path)).json()["done"] < 1:  # its lockstep under way
+        time.sleep(0.5)
+    found = trials(api, emulator, n)
+    after = patiently(lambda: api.get(path)).json()
+    if after["state"] != "running":
+        raise SystemExit(f"the scenario ended before the trials did: {after}")
+    patiently(lambda: api.delete(path))
+    return found, f"{after['done']} of its pieces done"
+
+
 def row(what: str, found: Trials, target: str) -> tuple[str, str, str, str]:
     def stats(values: list[float]) -> str:
         ordered = sorted(values)
@@ -227,19 +251,31 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true",
                         help="15 trials a row on each kind of connection, not 60")
+    parser.add_argument("--scenario-only", action="store_true",
+                        help="only the idle row and the scenario's")
     args = parser.parse_args()
     n = 15 if args.quick else 60
+    scenarios = Path(__file__).resolve().parents[2] / "scenarios"
     with tempfile.TemporaryDirectory() as folder:
         for base, port, data in serve_for_tests(  # a real armtwin serve
                 Path(folder), TOKEN, "--max-connections", "20", "--body-timeout", "2",
-                "--lease-seconds", "60"):  # (a trial under attack may outlast 3 s)
+                "--lease-seconds", "60",  # (a trial under attack may outlast 3 s)
+                "--scenarios-dir", str(scenarios)):
             emulator = Emulator(Path(data) / "emulator" / "emulator.sock")
             with httpx.Client(base_url=f"{base}/api/v1", timeout=30,
                               headers={"Authorization": f"Bearer {TOKEN}"}) as api:
                 viewer = api.post("/tokens", json={"name": "viewer", "role": "viewer"}).json()
                 time.sleep(5.0)  # the server's start-up over (the first row ran 2x slower)
                 trials(api, emulator, 3)  # and each path warmed, unmeasured
-                rows = [row("idle", trials(api, emulator, n), "")]
+                idle = trials(api, emulator, n)
+                rows = [row(f"idle ({jitter(api)})", idle, "")]
+                found, what = scenario_trials(api, emulator, n)
+                rows.append(row(f"a scenario on the worker ({what}; {jitter(api)})", found,
+                                "p99 <= 20 ms"))
+                if args.scenario_only:
+                    print_table(("e-stop: call -> controller ESTOP, p50 / p99 / max",
+                                 "kept-alive connection", "new connection", "target"), rows)
+                    return
                 spawn = multiprocessing.get_context("spawn")
                 counts: multiprocessing.Queue = spawn.Queue()
                 seconds = 3.0 + n * 0.5
