@@ -319,11 +319,11 @@ def run(path: Path, out: Path, progress: Callable[[str], None] | None = None,
                     clock.sleep(0.05)
             except ArmtwinError as exc:
                 verdict = f"stopped: {exc}"
-            took = clock.now() - t0
+            took, simulated = clock.now() - t0, clock.now()  # (the latter with the homing)
             visits = [*phases, (clock.wall(), "end")]  # (the cell's closing is not the run's)
             cell.close()
         real = REAL.now() - started
-        report = _report(scenario, path, verdict, took, real, ledger, recorder,
+        report = _report(scenario, path, verdict, took, (simulated, real), ledger, recorder,
                          operator.answers, overrides)
         report["homing_s"] = homing
         report["phases"] = _phases(visits, report["pieces_done"])
@@ -363,7 +363,8 @@ def _quantile(ordered: list[float], q: float) -> float | None:
     return ordered[min(len(ordered) - 1, int(q * len(ordered)))] if ordered else None
 
 
-def _report(scenario: Scenario, path: Path, verdict: str, took: float, real: float,
+def _report(scenario: Scenario, path: Path, verdict: str, took: float,
+            pace: tuple[float, float],
             ledger: Ledger, recorder: Recorder, answers: Counter[str],
             overrides: dict[str, Any] | None) -> dict[str, Any]:
     pieces = ledger.history(limit=100_000)
@@ -387,5 +388,7 @@ def _report(scenario: Scenario, path: Path, verdict: str, took: float, real: flo
         "answers": dict(sorted(answers.items())), "faults": dict(sorted(faults.items())),
         "worst_tracking_error_rad": worst,
         "pieces": [dataclasses.asdict(p) for p in sorted(pieces, key=lambda p: p.record)],
-        "real_s": round(real, 3), "x_real_time": round(took / real, 2) if real else None}
+        # how much faster than real time: the cell's time (its homing too) over the machine's
+        "real_s": round(pace[1], 3), "x_real_time": round(pace[0] / pace[1], 2)
+        if pace[1] else None}
 
