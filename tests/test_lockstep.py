@@ -17,8 +17,10 @@ from twin.cli import SEED_P1, SEED_P2, SEED_P3, SEED_PITCH
 from twin.clock import VirtualClock
 from twin.link.protocol import COUNTS_PER_RAD, Kind
 from twin.link.wire import Wire
-from twin.lockstep import Lockstep
+from twin.lockstep import CHECK_QUERY_S, Lockstep
+from twin.sim.shadow import MOVING, SELF_PAIRS
 from twin.sync.lifecycle import Lifecycle
+from twin.sync.settings import SyncSettings
 
 from .firmware_host import firmware_elf
 
@@ -139,6 +141,27 @@ def test_every_frame_the_controller_sends_reaches_the_link(model):
         assert 0 <= (emulator.counters["tx_frames"] - sent) - (link.frames_rx - received) <= 1
         assert link.crc_errors == link.malformed == link.dropped == 0
 
+
+
+def test_a_plans_check_takes_the_hosts_time_in_lockstep_as_it_does_live(model):
+    """The plan check's distance queries cost the caller CHECK_QUERY_S each of virtual
+    time (live, the check takes the host's CPU while the arm waits): 29 a sample here, a
+    sample every 10 ms of the plan; with the charge off, none."""
+    for charge in (CHECK_QUERY_S, 0.0):
+        with Lockstep(model, sync=SyncSettings(check_query_s=charge)) as rig:
+            clock, loop = rig.clock, rig.loop
+            clock.result(loop.enable(), 5)
+            start = np.array(loop.snapshot().q)
+            plan = plan_joint(model, start, start + np.array([0.3, -0.1, 0.1, 0.0]))
+            samples = len(plan.sample(0.01).t)
+            queries = samples * (len(MOVING) * len(rig.layout.fixed_boxes()) + len(SELF_PAIRS))
+            before = clock.now()
+            motion = clock.result(loop.execute(plan), 5)
+            took = clock.now() - before
+            assert loop.wait_motion(motion, plan.duration + 5).outcome == "succeeded"
+        assert took >= queries * charge  # (the loop's next cycle accepts it: up to 10 ms)
+        assert took < queries * charge + 0.0101, (took, queries)
+    assert samples > 30 and queries * CHECK_QUERY_S > 0.02
 
 
 def test_a_hung_firmware_is_reset_by_its_watchdog_and_the_twin_raises_the_restart(model):

@@ -34,6 +34,13 @@ from .sync.settings import SyncSettings
 
 #: the line's rate, as the live link opens the port (bit/s)
 BAUDRATE = 1_000_000
+#: what one distance query of a plan's check costs the host live, s: 18 us, measured with the
+#: live stack on this 2-core machine (the cell's process beside the emulator's and the
+#: loop's SCHED_FIFO processes: a plan's check took 0.53 ms a sample, 29 queries, 0.67 ms
+#: with a held piece, 34; alone it takes 0.15 ms a sample). On the virtual clock the check
+#: takes no time; charged, the cell waits for it as it does live (README, "Speed and
+#: agreement")
+CHECK_QUERY_S = 18e-6
 
 
 class Lockstep:
@@ -58,8 +65,9 @@ class Lockstep:
         self.link = SerialLink("wire://emulator", BAUDRATE, clock=self.clock,
                                opener=self.wire.host)
         self.link.start()
-        self.loop = SyncLoop(model, self.link, replace(sync or SyncSettings(), clock=self.clock),
-                             recorder, self.layout)
+        sync = sync or SyncSettings(check_query_s=CHECK_QUERY_S)
+        self.loop = SyncLoop(model, self.link, replace(sync, clock=self.clock), recorder,
+                             self.layout)
         self.loop.start()
         try:
             self.loop.wait_for(lambda s: s.lifecycle == Lifecycle.CONNECTED

@@ -9,9 +9,11 @@ Run: `make bench` (all benchmarks) or `.venv/bin/python tests/bench/bench_lockst
 lockstep), the machine's time and the ratio of the two (how much faster than real time), the
 picks per minute and the median cycle, the tool's tracking error (RMS while moving, mm: the
 twin's estimate against its command, from the record's 10 Hz telemetry) and the faults
-raised; then how far the lockstep runs lie from the live run (the peer: if they differ, the
-virtual run is the suspect), against issue 27's bounds: picks per minute within 2 %, the
-same fault codes, the tracking error within 0.1 mm RMS. It exits 1 when a bound is broken.
+raised; then how far the lockstep runs lie from the live runs' mean (the peer: if they
+differ, the virtual run is the suspect; live runs differ from each other, so the peer is
+their mean over --live-runs, and their spread is printed), against issue 27's bounds: picks
+per minute within 2 %, the same fault codes, the tracking error within 0.1 mm RMS. It exits
+1 when a bound is broken.
 """
 
 from __future__ import annotations
@@ -35,6 +37,7 @@ from twin.arm.kinematics import tool_point
 from twin.cell.ledger import Ledger
 from twin.cell.sequencer import Cell
 from twin.cell.settings import CellSettings
+from twin.cell.status import Mode
 from twin.clock import REAL, Clock, VirtualClock
 from twin.description import load_model
 from twin.emulator.feeder import StreamSettings
@@ -59,6 +62,8 @@ def sort(cell: Cell, clock: Clock, pieces: int) -> float:
     time taken, s on `clock`."""
     clock.result(cell.twin.enable(), 5)  # the cell needs a homed arm: before the timing
     clock.result(cell.twin.home(), 40)
+    # (the homing's answer may come before the state that says its park move ended)
+    cell.twin.wait_for(lambda s: s.lifecycle == Lifecycle.ENABLED and all(s.homed), 30)
     started = clock.now()
     cell.start()
     while True:
@@ -68,6 +73,8 @@ def sort(cell: Cell, clock: Clock, pieces: int) -> float:
             return clock.now() - started
         if status.prompt is not None:
             raise RuntimeError(f"the cell asked the operator: {status.prompt}")
+        if status.mode == Mode.STOPPED:
+            raise RuntimeError(f"the cell stopped: {status.message}")
         if clock.now() - started > 60 * pieces:
             raise RuntimeError(f"not done in {60 * pieces} s: {status}")
         clock.sleep(0.05)
@@ -78,9 +85,13 @@ def outcome(ledger: Ledger, recorder: Recorder, took: float, real: float) -> dic
     recorder.flush()
     faults = Counter(f["code"] for f in recorder.latest("faults", 10_000)
                      if f["action"] == "raised")
+    rows = recorder.latest("telemetry", 1_000_000)
+    span = rows[0]["t"] - rows[-1]["t"] if rows else 0.0
+    still = sum(r["data"]["lifecycle"] == "enabled" for r in rows) / max(len(rows), 1)
     return {"done": len(cycles), "took": took, "real": real,
             "per_minute": 60.0 * len(cycles) / took, "cycle": statistics.median(cycles),
-            "tracking_mm": tracking_rms_mm(recorder), "faults": dict(faults)}
+            "tracking_mm": tracking_rms_mm(recorder), "faults": dict(faults),
+            "still_s": still * span / max(len(cycles), 1)}
 
 
 def tracking_rms_mm(recorder: Recorder) -> float:
@@ -158,30 +169,40 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="3 pieces instead of 10")
     parser.add_argument("--no-firmware", action="store_true")
+    parser.add_argument("--live-runs", type=int, default=3, help="live runs (default 3): the "
+                        "peer is their mean, and their spread is shown")
     args = parser.parse_args()
     pieces = 3 if args.quick else 10
     runs: dict[str, Callable[[], dict[str, Any]]] = {
-        "live (processes, pty, wall clock)": lambda: live(pieces),
-        "lockstep, Python controller model": lambda: lockstep(pieces, None)}
+        f"live {i + 1} (processes, pty, wall clock)": lambda: live(pieces)
+        for i in range(args.live_runs)}
+    runs["lockstep, Python controller model"] = lambda: lockstep(pieces, None)
     if not args.no_firmware:
         runs["lockstep, firmware on the simulated chip"] = lambda: lockstep(pieces,
                                                                            firmware_elf())
     results = {name: run() for name, run in runs.items()}
     print_table(["run", "pieces", "cell's time s", "machine's s", "x real time", "picks/min",
-                 "cycle p50 s", "tracking mm RMS", "faults raised"], [
+                 "cycle p50 s", "tracking mm RMS", "at rest s/piece", "faults raised"], [
         [name, str(r["done"]), f"{r['took']:.1f}", f"{r['real']:.1f}",
          f"{r['took'] / r['real']:.2f}", f"{r['per_minute']:.2f}", f"{r['cycle']:.2f}",
-         f"{r['tracking_mm']:.3f}",
+         f"{r['tracking_mm']:.3f}", f"{r['still_s']:.2f}",
          ", ".join(f"{k} {v}" for k, v in sorted(r["faults"].items())) or "none"]
         for name, r in results.items()])
-    peer = next(iter(results.values()))
+    lives = [r for name, r in results.items() if name.startswith("live")]
+    peer = {key: statistics.mean(r[key] for r in lives)
+            for key in ("per_minute", "cycle", "tracking_mm")}
+    peer["faults"] = {code: 1 for r in lives for code in r["faults"]}
+    print(f"live, {len(lives)} runs: picks/min {peer['per_minute']:.2f} mean ("
+          f"{min(r['per_minute'] for r in lives):.2f} .. {max(r['per_minute'] for r in lives):.2f}), "
+          f"tracking {peer['tracking_mm']:.3f} mm RMS mean ({min(r['tracking_mm'] for r in lives):.3f}"
+          f" .. {max(r['tracking_mm'] for r in lives):.3f})")
     unfaithful = False
-    for name, r in list(results.items())[1:]:
+    for name, r in list(results.items())[len(lives):]:
         broken = broken_bounds(r, peer)
         unfaithful |= bool(broken)
         print(f"{name}: picks/min {100 * (r['per_minute'] / peer['per_minute'] - 1):+.1f} %, "
               f"cycle p50 {100 * (r['cycle'] / peer['cycle'] - 1):+.1f} %, tracking "
-              f"{r['tracking_mm'] - peer['tracking_mm']:+.3f} mm RMS against live: "
+              f"{r['tracking_mm'] - peer['tracking_mm']:+.3f} mm RMS against the live mean: "
               + ("; ".join(broken) if broken else "within the bounds"))
     if unfaithful:
         sys.exit(1)

@@ -67,6 +67,8 @@ class Shadow:
         self.arm, self.link = self.body.body, self.body.links
         self.objects = [self._box(box) for box in self.layout.fixed_boxes()]
         self._payload: tuple[Payload, int] | None = None
+        #: distance queries made so far (a plan check's cost is their count: lockstep.py)
+        self.queries = 0
 
     def _box(self, box: Box) -> int:
         shape = pybullet.createCollisionShape(pybullet.GEOM_BOX, halfExtents=box.half_extents,
@@ -85,6 +87,7 @@ class Shadow:
         return self.body.pose(TOOL_LINK)
 
     def _distance(self, body_b: int, link_a: str, link_b: int) -> float:
+        self.queries += 1
         points = pybullet.getClosestPoints(self.arm, body_b, HORIZON, self.link[link_a], link_b,
                                            physicsClientId=self.client)
         return min((p[8] for p in points), default=HORIZON)
@@ -123,6 +126,7 @@ class Shadow:
         quaternion = (x / norm, y / norm, z / norm, w / norm)
         pybullet.resetBasePositionAndOrientation(body, centre.tolist(), quaternion,
                                                  physicsClientId=self.client)
+        self.queries += len(self.objects)
         return min((p[8] for obj in self.objects for p in pybullet.getClosestPoints(
             body, obj, HORIZON, physicsClientId=self.client)), default=HORIZON)
 

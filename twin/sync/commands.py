@@ -208,7 +208,9 @@ class TwinCommands:
         limit = self.settings.force_limit_n
         if guard_n is not None and not 0.0 < guard_n < limit:
             raise InvalidInput(f"guard_n must be in (0, {limit}) N, got {guard_n}")
-        check_plan(self.model, self.layout, trajectory, check_dt, payload)
+        queries = check_plan(self.model, self.layout, trajectory, check_dt, payload)
+        if self.settings.check_query_s > 0.0:  # (a virtual clock's: the check takes no time)
+            self.settings.clock.sleep(queries * self.settings.check_query_s)
         return self.dispatch(RunPlan(trajectory, guard_n))
 
     def conveyor(self, mode: Belt | str) -> Future[Any]:
@@ -258,11 +260,13 @@ _CHECKERS = threading.local()
 
 
 def check_plan(model: ArmModel, layout: CellLayout, trajectory: JointTrajectory,
-               check_dt: float = 0.01, payload: Payload | None = None) -> None:
+               check_dt: float = 0.01, payload: Payload | None = None) -> int:
     """Check a plan every check_dt s in a shadow owned by the calling thread (pybullet
-    objects belong to one thread)."""
+    objects belong to one thread); the distance queries it took (its cost)."""
     checker = getattr(_CHECKERS, "shadow", None)
     if checker is None or checker.layout != layout or checker.model is not model:
         checker = _CHECKERS.shadow = Shadow(model, layout)
     samples = trajectory.sample(check_dt)
+    before = checker.queries
     checker.check_plan(samples.t, samples.q, payload)
+    return checker.queries - before

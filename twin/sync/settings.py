@@ -21,7 +21,10 @@ class SyncSettings:
     limit (N) while commanding (OVERFORCE); jitter_window: cycles in the loop statistics;
     standstill_window: how far (rad) a holding joint may stray from its hold point for
     standstill_cycles cycles before STANDSTILL (a drive's safe operating stop, IEC
-    61800-5-2); clock: the twin's (twin/clock.py)."""
+    61800-5-2); clock: the twin's (twin/clock.py); check_query_s: on a virtual clock, the
+    time one distance query of a plan's check takes the host (s): a caller's `execute` waits
+    that long per query, as the check takes the host's CPU live (0: the check takes no
+    time, as on the real clock, where it takes its own)."""
 
     rate_hz: float = 100.0
     stale_after: float = 0.05
@@ -39,3 +42,4 @@ class SyncSettings:
     standstill_window: float = 0.05
     standstill_cycles: int = 3
     clock: Clock = REAL
+    check_query_s: float = 0.0
