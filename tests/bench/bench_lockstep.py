@@ -192,10 +192,12 @@ def main() -> None:
     peer = {key: statistics.mean(r[key] for r in lives)
             for key in ("per_minute", "cycle", "tracking_mm")}
     peer["faults"] = {code: 1 for r in lives for code in r["faults"]}
-    print(f"live, {len(lives)} runs: picks/min {peer['per_minute']:.2f} mean ("
-          f"{min(r['per_minute'] for r in lives):.2f} .. {max(r['per_minute'] for r in lives):.2f}), "
-          f"tracking {peer['tracking_mm']:.3f} mm RMS mean ({min(r['tracking_mm'] for r in lives):.3f}"
-          f" .. {max(r['tracking_mm'] for r in lives):.3f})")
+    def spread(key: str) -> str:
+        values = [r[key] for r in lives]
+        return f"{peer[key]:.3f} mean ({min(values):.3f} .. {max(values):.3f})"
+
+    print(f"live, {len(lives)} runs: picks/min {spread('per_minute')}, tracking "
+          f"{spread('tracking_mm')} mm RMS")
     unfaithful = False
     for name, r in list(results.items())[len(lives):]:
         broken = broken_bounds(r, peer)
