@@ -2,7 +2,8 @@
 pieces (the emulator's line, one seed), once live (the emulator and the loop as processes of
 their own on a pty, on the wall clock, as `armtwin serve` runs them) and once in lockstep on
 a virtual clock (twin/lockstep.py), with the Python controller model and, unless --no-firmware,
-with the firmware on the simulated chip.
+with the firmware on the simulated chip (live: `armtwin emulate --firmware`, simavr paced to
+real time; each controller is judged against live runs of its own).
 
 Run: `make bench` (all benchmarks) or `.venv/bin/python tests/bench/bench_lockstep.py
 [--quick] [--no-firmware]`. Reported per run: the pieces done, the cell's time (virtual s in
@@ -25,7 +26,6 @@ import sys
 import tempfile
 import time
 from collections import Counter
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -117,10 +117,11 @@ def broken_bounds(run: dict[str, Any], peer: dict[str, Any]) -> list[str]:
     return broken
 
 
-def live(pieces: int) -> dict[str, Any]:
+def live(pieces: int, firmware: Path | None) -> dict[str, Any]:
     with tempfile.TemporaryDirectory() as name:
         folder = Path(name)
-        emulator = EmulatorProcess(folder, "--pieces", str(pieces), "--seed", str(SEED))
+        chip = ("--firmware", str(firmware)) if firmware is not None else ()
+        emulator = EmulatorProcess(folder, "--pieces", str(pieces), "--seed", str(SEED), *chip)
         twin = SyncProcess(ProcessConfig(MODEL, str(emulator.link), 1_000_000, SyncSettings(),
                                          load_layout(), folder / "twin.db"))
         twin.start()
@@ -173,14 +174,15 @@ def main() -> None:
                         "peer is their mean, and their spread is shown")
     args = parser.parse_args()
     pieces = 3 if args.quick else 10
-    runs: dict[str, Callable[[], dict[str, Any]]] = {
-        f"live {i + 1} (processes, pty, wall clock)": lambda: live(pieces)
-        for i in range(args.live_runs)}
-    runs["lockstep, Python controller model"] = lambda: lockstep(pieces, None)
+    controllers: dict[str, Path | None] = {"Python controller model": None}
     if not args.no_firmware:
-        runs["lockstep, firmware on the simulated chip"] = lambda: lockstep(pieces,
-                                                                           firmware_elf())
-    results = {name: run() for name, run in runs.items()}
+        controllers["firmware on the simulated chip"] = firmware_elf()
+    results: dict[str, dict[str, Any]] = {}
+    for controller, elf in controllers.items():  # each against live runs of its own kind
+        for i in range(args.live_runs):
+            results[f"live {i + 1}, {controller} (processes, pty, wall clock)"] = live(
+                pieces, elf)
+        results[f"lockstep, {controller}"] = lockstep(pieces, elf)
     print_table(["run", "pieces", "cell's time s", "machine's s", "x real time", "picks/min",
                  "cycle p50 s", "tracking mm RMS", "at rest s/piece", "faults raised"], [
         [name, str(r["done"]), f"{r['took']:.1f}", f"{r['real']:.1f}",
@@ -188,22 +190,26 @@ def main() -> None:
          f"{r['tracking_mm']:.3f}", f"{r['still_s']:.2f}",
          ", ".join(f"{k} {v}" for k, v in sorted(r["faults"].items())) or "none"]
         for name, r in results.items()])
-    lives = [r for name, r in results.items() if name.startswith("live")]
-    peer = {key: statistics.mean(r[key] for r in lives)
-            for key in ("per_minute", "cycle", "tracking_mm")}
-    peer["faults"] = {code: 1 for r in lives for code in r["faults"]}
-    def spread(key: str) -> str:
-        values = [r[key] for r in lives]
-        return f"{peer[key]:.3f} mean ({min(values):.3f} .. {max(values):.3f})"
-
-    print(f"live, {len(lives)} runs: picks/min {spread('per_minute')}, tracking "
-          f"{spread('tracking_mm')} mm RMS")
     unfaithful = False
-    for name, r in list(results.items())[len(lives):]:
+    for controller in controllers:
+        lives = [r for name, r in results.items()
+                 if name.startswith("live") and controller in name]
+        peer: dict[str, Any] = {key: statistics.mean(r[key] for r in lives)
+                                for key in ("per_minute", "cycle", "tracking_mm")}
+        peer["faults"] = {code: 1 for r in lives for code in r["faults"]}
+
+        def spread(key: str, lives: list[dict[str, Any]] = lives,
+                   peer: dict[str, Any] = peer) -> str:
+            values = [r[key] for r in lives]
+            return f"{peer[key]:.3f} mean ({min(values):.3f} .. {max(values):.3f})"
+
+        r = results[f"lockstep, {controller}"]
         broken = broken_bounds(r, peer)
         unfaithful |= bool(broken)
-        print(f"{name}: picks/min {100 * (r['per_minute'] / peer['per_minute'] - 1):+.1f} %, "
-              f"cycle p50 {100 * (r['cycle'] / peer['cycle'] - 1):+.1f} %, tracking "
+        print(f"{controller}, live, {len(lives)} runs: picks/min {spread('per_minute')}, "
+              f"tracking {spread('tracking_mm')} mm RMS; lockstep: picks/min "
+              f"{100 * (r['per_minute'] / peer['per_minute'] - 1):+.1f} %, cycle p50 "
+              f"{100 * (r['cycle'] / peer['cycle'] - 1):+.1f} %, tracking "
               f"{r['tracking_mm'] - peer['tracking_mm']:+.3f} mm RMS against the live mean: "
               + ("; ".join(broken) if broken else "within the bounds"))
     if unfaithful:
