@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -79,7 +80,11 @@ def openapi(argv: Sequence[str]) -> int:
 
     # (the defaults: building the app touches no file; only its start would)
     document = create_app(Settings.load([], {})).openapi()
-    print(json.dumps(document, indent=2, sort_keys=True))
+    try:
+        print(json.dumps(document, indent=2, sort_keys=True), flush=True)
+    except BrokenPipeError:  # a reader that took what it wanted (`| head`): no traceback
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # (for the exit's
+        # flush of what is left: Python's own recipe)
     return 0
 
 

@@ -93,7 +93,7 @@ class PoseStore:
         return Pose(name, tuple(float(v) for v in q), "taught", by, now)
 
     def forget(self, name: str) -> None:
-        """Remove a taught pose; InvalidInput for an unknown one, Conflict for the model's."""
+        """Remove a taught pose; LookupError for one not taught, Conflict for the model's."""
         if name in self.model.named_poses:
             raise Conflict(f"{name!r} is the model's own pose: it cannot be removed",
                            state="model pose")
@@ -104,7 +104,7 @@ class PoseStore:
                 raise StorageError(f"the pose cannot be removed: {exc}", reason=str(exc)) \
                     from None
         if not removed:
-            raise InvalidInput(f"no taught pose {name!r}")
+            raise LookupError(f"no taught pose {name!r}")
 
     def close(self) -> None:
         with self._lock:

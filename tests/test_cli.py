@@ -155,3 +155,20 @@ def test_the_readme_lists_the_settings_as_the_server_describes_them():
 
     readme = (Path(__file__).parents[1] / "README.md").read_text()
     assert settings_table() in readme  # regenerate with server.settings.settings_table()
+
+
+def test_the_openapi_document_piped_into_a_reader_that_stops_early_ends_quietly():
+    """`armtwin openapi | head`: the reader closes the pipe after a few bytes; the command
+    ends 0 without a traceback (it once ended in a BrokenPipeError traceback, exit 1)."""
+    command = subprocess.Popen([sys.executable, "-m", "server.cli", "openapi"],
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    assert command.stdout is not None and command.stderr is not None
+    assert command.stdout.read(10) == b'{\n  "compo'  # (the document is far over a pipe's)
+    command.stdout.close()
+    assert command.wait(timeout=60) == 0
+    said = command.stderr.read().decode()
+    command.stderr.close()
+    assert "Traceback" not in said and "Error" not in said, said  # (pybullet's banner only)
+    whole = subprocess.run([sys.executable, "-m", "server.cli", "openapi"],
+                           capture_output=True, check=True, timeout=60)
+    assert json.loads(whole.stdout)["info"]["title"] == "armtwin"

@@ -445,6 +445,8 @@ def test_poses_are_taught_from_the_arm_and_planned_to(server, tokens):
                                                "goal": {"pose": "beside"}})
         assert "unknown pose 'beside'" in problem(gone, 422, "invalid-input")["detail"]
         problem(api.delete("/poses/home"), 409, "conflict")
+        assert "no taught pose 'beside'" in problem(api.delete("/poses/beside"), 404,
+                                                    "not-found")["detail"]  # (gone already)
 
 
 def test_a_stalled_client_does_not_slow_the_others(server):

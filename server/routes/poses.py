@@ -6,7 +6,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from fastapi import APIRouter, Path
+from fastapi import APIRouter, HTTPException, Path
 
 from twin.errors import Conflict
 
@@ -44,5 +44,8 @@ def teach(ctx: Ctx, who: Operator, body: TeachRequest | None = None,
 
 @router.delete("/poses/{name}", status_code=204, summary="Forget a taught pose")
 def forget(ctx: Ctx, who: Operator, name: str = PoseName) -> None:
-    ctx.poses.forget(name)
+    try:
+        ctx.poses.forget(name)
+    except LookupError as exc:
+        raise HTTPException(404, str(exc)) from None
     ctx.recorder.command("forget", who.name, {"name": name}, "ok")
