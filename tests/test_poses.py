@@ -44,7 +44,7 @@ def test_bad_poses_are_refused_and_change_nothing(tmp_path, model, monkeypatch):
         store.teach("a", (9.0, 0.9, -1.4, -1.1), "op")
     with pytest.raises(InvalidInput):
         store.teach("b", (float("nan"), 0.9, -1.4, -1.1), "op")
-    with pytest.raises(InvalidInput, match="no taught pose 'c'"):
+    with pytest.raises(LookupError, match="no taught pose 'c'"):  # (404 over REST)
         store.forget("c")
     monkeypatch.setattr(poses_module, "MAX_POSES", 1)
     with pytest.raises(Conflict, match="1 poses are taught already"):
