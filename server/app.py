@@ -36,7 +36,7 @@ from twin.sync.settings import SyncSettings
 
 from . import problems, view_proxy
 from .auth import Role, TokenStore
-from .connections import guarded_http
+from .connections import BoundedWebSockets, guarded_http
 from .context import Context
 from .hosts import HostAllowList, allowed_hosts
 from .lease import ControlLease
@@ -301,7 +301,7 @@ def serve(argv: Sequence[str]) -> int:
     # no per-message deflate on the telemetry WebSocket: compressing every frame for every
     # client costs the controller PC's CPU, and the API serves a plant network, not the web
     uvicorn.run(create_app(settings), host=settings.host, port=settings.port,
-                log_level="warning", ws_per_message_deflate=False,
+                log_level="warning", ws_per_message_deflate=False, ws=BoundedWebSockets,
                 http=guarded_http(settings.header_timeout, settings.body_timeout,
                                   settings.max_connections))
     return 0

@@ -16,17 +16,25 @@ and whoever holds the connections often share an address (a NAT, one HMI PC, loo
 a second port is one more thing every integrator must know and open. The e-stop keeps its
 usual URL and token; a flood of connections can delay it by at most the reserve's header
 timeout, never lock it out.
+
+Below the telemetry's queue, a WebSocket's socket buffers hold only a few frames
+(`BoundedWebSockets`): the kernel's and uvloop's buffers would otherwise take a megabyte of
+frames from a client that reads slowly, each waiting behind the older ones, where the queue
+lets a newer state frame supersede an older one.
 """
 
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import logging
+import socket
 from collections import Counter
-from typing import Any
+from typing import Any, cast
 
 from uvicorn.protocols.http.httptools_impl import HttpToolsProtocol
+from uvicorn.protocols.websockets.websockets_sansio_impl import WebSocketsSansIOProtocol
 
 LOG = logging.getLogger("armtwin.connections")
 
@@ -38,6 +46,12 @@ ESTOP_RESERVE_PER_CLIENT = 8
 ESTOP_HEADER_TIMEOUT = 1.0
 #: the one request a reserved connection serves
 ESTOP_PATH = "/api/v1/motion/estop"
+#: a WebSocket's bytes in the server's own write buffer before its sender waits (about eleven
+#: state frames of 1.4 kB)
+WS_WRITE_HIGH = 16384
+#: and its bytes the kernel holds unsent, the peer's window being full (Linux's
+#: TCP_NOTSENT_LOWAT; without it, up to the socket's send buffer: megabytes on loopback)
+WS_NOTSENT_LOWAT = 16384
 
 
 BUSY = json.dumps({"type": "/problems/busy", "status": 503,
@@ -134,3 +148,19 @@ def guarded_http(header_timeout: float, body_timeout: float,
                 self.transport.close()
 
     return GuardedHttp
+
+
+class BoundedWebSockets(WebSocketsSansIOProtocol):
+    """uvicorn's WebSocket protocol whose sends wait once a few frames are buffered below
+    the app (pass it as uvicorn's `ws`): a backlog then waits in the telemetry's queue,
+    where a newer state supersedes an older one, not in the socket's buffers."""
+
+    def connection_made(self, transport: asyncio.BaseTransport) -> None:
+        super().connection_made(transport)
+        # uvloop's transport is no asyncio.WriteTransport by class, but has its methods
+        cast(asyncio.WriteTransport, transport).set_write_buffer_limits(high=WS_WRITE_HIGH)
+        peer = transport.get_extra_info("socket")
+        if peer is not None and hasattr(socket, "TCP_NOTSENT_LOWAT"):  # Linux, macOS
+            with contextlib.suppress(OSError):
+                peer.setsockopt(socket.IPPROTO_TCP, socket.TCP_NOTSENT_LOWAT,
+                                WS_NOTSENT_LOWAT)

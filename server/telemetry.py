@@ -7,12 +7,16 @@ Every message is {"topic", "seq" (per connection, monotonic), "time" (s, server 
 "session", "data"}; a "hello" answers the subscription and tells the session id, so a
 client notices a server restart.
 
-Each client has its own bounded queue of data frames: when it is full (or a frame is older
-than MAX_AGE) the oldest frames are dropped and the client is told how many, in a "dropped"
-control message. (On loopback the kernel's socket buffers absorb megabytes first: a stalled
-local client fills them before its queue.) Control messages (hello, dropped, error) are
-never dropped. One broadcaster task reads the twin's snapshots; a slow client never slows
-it or the other clients.
+Each client has its own bounded queue of data frames. The topics that say what is now
+(LATEST: state, faults, motion, link) keep at most one unsent frame each: a newer one
+supersedes it, so a client the server (or its machine) falls behind on gets the newest state
+late by one send, never a backlog of old ones. When the queue is full (or a frame is older
+than MAX_AGE) the oldest frames are dropped; superseded and dropped frames are counted to the
+client in a "dropped" control message, at most every DROPPED_PERIOD (a client that falls
+behind is not sent twice the messages). Below the queue, the socket's buffers hold only a few
+frames (server/connections.py BoundedWebSockets), so the queue is where a backlog waits.
+Control messages (hello, dropped, error) are never dropped. One broadcaster task reads the
+twin's snapshots; a slow client never slows it or the other clients.
 """
 
 from __future__ import annotations
@@ -37,6 +41,11 @@ TOPICS = ("state", "faults", "events", "motion", "link", "cell")
 CELL_PERIOD = 0.25
 MAX_RATE = 100.0
 MAX_AGE = 1.0  # s: a data frame older than this is dropped rather than sent
+#: the shortest time between two "dropped" messages to a client, s (the count sums them)
+DROPPED_PERIOD = 1.0
+#: topics whose newest message supersedes an unsent older one (each tells what is now; the
+#: events and the cell's changes are a history: every one is sent)
+LATEST = frozenset({"state", "faults", "motion", "link"})
 #: the most events one poll (every 0.5 s) sends: a burst beyond it follows in the next ones
 EVENTS_PER_POLL = 1000
 
@@ -47,17 +56,25 @@ class Client:
     rate_hz: float
     capacity: int
     token_id: int = 0  # whose token opened it (a revoked token closes it)
-    frames: deque[tuple[float, str]] = field(default_factory=deque)
+    frames: deque[tuple[float, str, str]] = field(default_factory=deque)  # (s, topic, JSON)
     control: deque[str] = field(default_factory=deque)
     wake: asyncio.Event = field(default_factory=asyncio.Event)
     seq: int = 0
-    dropped: int = 0
+    dropped: int = 0  # frames superseded or dropped since the last "dropped" message
+    dropped_told: float = -DROPPED_PERIOD  # when that was sent (s, monotonic)
     next_state: float = 0.0  # when the next state frame is due (s, monotonic)
     closed: bool = False  # the client went away (its sender stops)
     revoked: bool = False  # its token was revoked: the server closes it
 
-    def offer(self, message: str, now: float) -> None:
-        self.frames.append((now, message))
+    def offer(self, topic: str, message: str, now: float) -> None:
+        """Queue a data frame made at `now` (s, monotonic)."""
+        if topic in LATEST:
+            for i, (_, queued, _) in enumerate(self.frames):
+                if queued == topic:  # not sent yet: the newer one takes its turn at the end
+                    del self.frames[i]
+                    self.dropped += 1
+                    break
+        self.frames.append((now, topic, message))
         while len(self.frames) > self.capacity or (self.frames and
                                                    now - self.frames[0][0] > MAX_AGE):
             self.frames.popleft()
@@ -135,7 +152,7 @@ class Broadcaster:
         message, now = self.message("cell", cell), time.monotonic()
         for client in list(self.clients):
             if "cell" in client.topics:
-                client.offer(message, now)
+                client.offer("cell", message, now)
 
     def tick(self, now: float) -> None:
         snapshot = self.ctx.twin.snapshot()
@@ -180,7 +197,7 @@ class Broadcaster:
                         continue
                     period = 1.0 / client.rate_hz
                     client.next_state = max(client.next_state + period, now - period / 2)
-                client.offer(message, now)
+                client.offer(topic, message, now)
 
 
 async def telemetry(websocket: WebSocket) -> None:
@@ -222,8 +239,8 @@ async def telemetry(websocket: WebSocket) -> None:
     client.control.append(broadcaster.message("hello", {
         "session": ctx.session, "topics": sorted(topics), "rate_hz": rate}))
     if "cell" in topics:  # where the cell is now, then every change
-        client.offer(broadcaster.message("cell", broadcaster.cell_data(ctx.cell.status())),
-                     time.monotonic())
+        client.offer("cell", broadcaster.message("cell", broadcaster.cell_data(
+            ctx.cell.status())), time.monotonic())
     broadcaster.clients.add(client)
     receiver = asyncio.create_task(_drain(websocket, client))
     try:
@@ -232,10 +249,10 @@ async def telemetry(websocket: WebSocket) -> None:
                 client.wake.clear()
                 await client.wake.wait()
                 continue
-            if client.dropped:
+            if client.dropped and time.monotonic() - client.dropped_told >= DROPPED_PERIOD:
                 client.control.append(broadcaster.message("dropped", {"frames": client.dropped}))
-                client.dropped = 0
-            message = client.control.popleft() if client.control else client.frames.popleft()[1]
+                client.dropped, client.dropped_told = 0, time.monotonic()
+            message = client.control.popleft() if client.control else client.frames.popleft()[2]
             client.seq += 1
             await websocket.send_text(stamp(message, client.seq))
         if client.revoked:

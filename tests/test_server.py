@@ -6,6 +6,7 @@ from __future__ import annotations
 import base64
 import json
 import math
+import socket
 import time
 
 import httpx
@@ -13,8 +14,13 @@ import numpy as np
 import pytest
 import viser
 from prometheus_client.parser import text_string_to_metric_families
+from websockets.client import ClientProtocol
 from websockets.exceptions import InvalidStatus
+from websockets.frames import Frame, Opcode
+from websockets.http11 import Response
+from websockets.protocol import State
 from websockets.sync.client import connect
+from websockets.uri import parse_uri
 
 from server.lease import ReleasedHolds
 from twin.arm.ik import ik_closed_form
@@ -469,12 +475,79 @@ def test_a_stalled_client_does_not_slow_the_others(server):
 def test_client_queue_drops_oldest_frames_and_counts():
     from server.telemetry import MAX_AGE, Client
 
-    client = Client({"state"}, 100.0, capacity=8)
-    for k in range(20):
-        client.offer({"k": k}, now=100.0)
-    assert [m["k"] for _, m in client.frames] == list(range(12, 20)) and client.dropped == 12
-    client.offer({"k": 20}, now=100.0 + MAX_AGE + 0.1)  # everything older is stale
-    assert [m["k"] for _, m in client.frames] == [20] and client.dropped == 20
+    client = Client({"events"}, 100.0, capacity=8)
+    for k in range(20):  # a history: every message kept while it fits
+        client.offer("events", f"{k}", now=100.0)
+    assert [m for _, _, m in client.frames] == [f"{k}" for k in range(12, 20)]
+    assert client.dropped == 12
+    client.offer("events", "20", now=100.0 + MAX_AGE + 0.1)  # everything older is stale
+    assert [m for _, _, m in client.frames] == ["20"] and client.dropped == 20
+
+
+def test_a_newer_state_supersedes_an_unsent_one_and_history_is_kept():
+    from server.telemetry import Client
+
+    client = Client({"state", "faults", "events"}, 100.0, capacity=64)
+    for k in range(5):
+        client.offer("state", f"s{k}", now=100.0)
+        client.offer("events", f"e{k}", now=100.0)
+    client.offer("faults", "f0", now=100.0)
+    client.offer("faults", "f1", now=100.0)
+    assert [m for _, _, m in client.frames] == ["e0", "e1", "e2", "e3", "s4", "e4", "f1"]
+    assert client.dropped == 5  # four states and a fault list superseded, each counted
+
+
+def raw_subscriber(port: int, receive_buffer: int) -> tuple[socket.socket, ClientProtocol]:
+    """A telemetry client that reads its socket only when told: the kernel holds what it
+    has not read (`receive_buffer` bytes asked of SO_RCVBUF), as a busy client's does."""
+    protocol = ClientProtocol(parse_uri(f"ws://127.0.0.1:{port}/api/v1/telemetry?token="
+                                        f"{ADMIN}"), max_size=None)
+    peer = socket.socket()
+    peer.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, receive_buffer)
+    peer.connect(("127.0.0.1", port))
+    protocol.send_request(protocol.connect())
+    peer.sendall(b"".join(protocol.data_to_send()))
+    peer.settimeout(5.0)
+    while not any(isinstance(e, Response) for e in protocol.events_received()):
+        protocol.receive_data(peer.recv(4096))  # the handshake's answer
+    assert protocol.state == State.OPEN, protocol.handshake_exc
+    return peer, protocol
+
+
+def read_messages(peer: socket.socket, protocol: ClientProtocol, count: int,
+                  timeout: float = 5.0) -> list[tuple[float, dict]]:
+    """The next `count` messages, each with the client's wall clock as it was parsed."""
+    messages: list[tuple[float, dict]] = []
+    peer.settimeout(timeout)
+    while len(messages) < count:
+        protocol.receive_data(peer.recv(4096))
+        peer.sendall(b"".join(protocol.data_to_send()))  # pongs
+        for event in protocol.events_received():
+            if isinstance(event, Frame) and event.opcode == Opcode.TEXT:
+                messages.append((time.time(), json.loads(event.data)))
+    return messages
+
+
+def test_a_client_that_falls_behind_gets_the_newest_state_not_a_backlog(server):
+    """A client that reads nothing for 3 s (its machine busy), then reads again: after the
+    few frames its socket's buffers held, the next state is the newest, and it is told how
+    many it missed. Before: up to a second of old frames waited in the server's queue, and
+    more in the socket's buffers (the report of issue 32: p99 0.5-1.1 s)."""
+    _, port, _ = server
+    peer, protocol = raw_subscriber(port, receive_buffer=4096)
+    with peer:
+        protocol.send_text(json.dumps({"subscribe": ["state"], "rate_hz": 50}).encode())
+        peer.sendall(b"".join(protocol.data_to_send()))
+        assert read_messages(peer, protocol, 1)[0][1]["topic"] == "hello"
+        read_messages(peer, protocol, 25)  # keeping up
+        time.sleep(3.0)  # 150 state frames due meanwhile
+        after = read_messages(peer, protocol, 60)
+    ages = [(arrived - m["time"]) for arrived, m in after if m["topic"] == "state"]
+    stale = next((i for i, age in enumerate(ages) if age < 0.25), len(ages))
+    assert stale <= 40, f"{stale} old frames before a fresh one (ages {ages[:stale + 1]})"
+    assert max(ages[stale:]) < 0.25
+    missed = sum(m["data"]["frames"] for _, m in after if m["topic"] == "dropped")
+    assert missed >= 100, missed
 
 
 def test_released_holds_are_bounded():

@@ -31,8 +31,12 @@ from tests.bench.table import print_table
 TOKEN = "bench-admin-token-0123456789abcdef"
 
 
-async def _clients(url: str, count: int, seconds: float) -> dict[str, object]:
-    """`count` clients for `seconds`: their latencies (s) and message counts."""
+async def _clients(url: str, count: int, seconds: float, decoded: bool
+                   ) -> dict[str, object]:
+    """`count` clients for `seconds`: their latencies (s) and message counts. `decoded`:
+    timed as issue 32's clients were, after decoding, from the envelope's `time` (the
+    server's wall clock when it made the message); else before decoding, from the loop's
+    publish."""
     import websockets
 
     latencies: list[float] = []
@@ -49,7 +53,8 @@ async def _clients(url: str, count: int, seconds: float) -> dict[str, object]:
                 arrived = time.monotonic()  # before decoding: the client's own work apart
                 message = json.loads(raw)
                 if message["topic"] == "state":
-                    latencies.append(arrived - message["data"]["monotonic_time"])
+                    latencies.append(time.time() - message["time"] if decoded else
+                                     arrived - message["data"]["monotonic_time"])
                     received += 1
         counts.append(received)
 
@@ -59,7 +64,7 @@ async def _clients(url: str, count: int, seconds: float) -> dict[str, object]:
             "cpu": (time.process_time() - began) / seconds}
 
 
-def fan_out(port: int, clients: int, seconds: float
+def fan_out(port: int, clients: int, seconds: float, decoded: bool = False
             ) -> tuple[list[float], list[int], list[float]]:
     """(latencies s, messages per client, each client process's CPU in cores)."""
     url = f"ws://127.0.0.1:{port}/api/v1/telemetry?token={TOKEN}"
@@ -70,7 +75,7 @@ def fan_out(port: int, clients: int, seconds: float
     with tempfile.TemporaryDirectory() as folder:
         outputs = [Path(folder) / f"worker{i}.json" for i in range(len(halves))]
         workers = [subprocess.Popen([sys.executable, __file__, "--worker", url, str(n),
-                                     str(seconds), str(output)])
+                                     str(seconds), str(output), str(int(decoded))])
                    for n, output in zip(halves, outputs, strict=True)]
         for worker, output in zip(workers, outputs, strict=True):
             if worker.wait(timeout=seconds + 60) != 0:
@@ -111,16 +116,19 @@ def rest_rate(base: str, seconds: float, threads: int) -> tuple[float, float]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="3 s per row")
-    parser.add_argument("--worker", nargs=4, help=argparse.SUPPRESS)
+    parser.add_argument("--worker", nargs=5, help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.worker:  # the subscribers stand in for other machines: as fast as they can be
-        url, count, seconds, output = args.worker
-        try:
-            import uvloop
-            run = uvloop.run
-        except ImportError:
-            run = asyncio.run
-        Path(output).write_text(json.dumps(run(_clients(url, int(count), float(seconds)))))
+        url, count, seconds, output, decoded = args.worker
+        run = asyncio.run
+        if decoded == "0":  # else as issue 32's clients: plain asyncio
+            try:
+                import uvloop
+                run = uvloop.run
+            except ImportError:
+                pass
+        Path(output).write_text(json.dumps(run(_clients(url, int(count), float(seconds),
+                                                        decoded == "1"))))
         return
     seconds = 3.0 if args.quick else 10.0
     with socket.socket() as s:
@@ -160,18 +168,19 @@ def main() -> None:
             rows.append(("loop with no telemetry clients",
                          f"jitter p99 {quiet['jitter_p99_ms']:.3f} ms, max "
                          f"{quiet['jitter_max_ms']:.2f} ms", ""))
-            for clients in (1, 10, 100):
-                latencies, counts, cpu = fan_out(port, clients, seconds)
+            for clients, decoded in ((1, False), (10, False), (100, False), (100, True)):
+                latencies, counts, cpu = fan_out(port, clients, seconds, decoded)
                 busy = loop_stats()
                 p99 = latencies[int(0.99 * len(latencies))] * 1e3
                 rate = statistics.median(counts) / seconds
-                rows.append((f"telemetry to {clients} client(s) at 50 Hz",
+                how = ", timed after decoding (plain asyncio)" if decoded else ""
+                rows.append((f"telemetry to {clients} client(s) at 50 Hz{how}",
                              f"{min(counts) / seconds:.1f}-{max(counts) / seconds:.1f} Hz "
                              f"(median {rate:.1f}), latency p50 "
                              f"{statistics.median(latencies) * 1e3:.2f} / p99 {p99:.2f} ms; "
                              f"loop jitter p99 {busy['jitter_p99_ms']:.3f} ms; client "
                              f"processes {', '.join(f'{c:.0%}' for c in cpu)} of a core",
-                             "p99 <= 20 ms" if clients == 100 else ""))
+                             "p99 <= 20 ms" if clients == 100 and not decoded else ""))
         finally:
             server.terminate()
             server.wait(timeout=30)
