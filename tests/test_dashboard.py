@@ -294,16 +294,18 @@ def stall(page, seconds: float) -> None:
 
 def test_a_page_that_stalls_keeps_control_within_the_lease_and_says_when_it_lost_it(
         browser_page, request):
-    """The page in control (a 10 s lease, renewed every ~3 s by its worker's timer) has its
-    main thread busy for 5 s: it keeps control throughout, checked from outside. Busy for
-    13 s, longer than the lease: the lease lapses, and the page says so when it wakes."""
+    """The page in control (a 10 s lease, renewed every 2 s by its worker's timer) has its
+    main thread busy for 6 s (issue 32's report: the lease was gone a second later; with
+    renewals every 3.3 s, 0.7 s were left in the worst case): it keeps control throughout,
+    checked from outside. Busy for 13 s, longer than the lease: the lease lapses, and the
+    page says so when it wakes."""
     base, page = browser_page
     api = httpx.Client(base_url=f"{base}/api/v1", headers={"Authorization": f"Bearer {ADMIN}"})
     request.addfinalizer(api.close)
     in_control(page, base)
     lease = page.locator("#lease").get_attribute("data-lease")
-    stall(page, 5.0)
-    deadline = time.monotonic() + 8.0  # the stall and 3 s after it
+    stall(page, 6.0)
+    deadline = time.monotonic() + 9.0  # the stall and 3 s after it
     while time.monotonic() < deadline:
         current = api.get("/lease").json()
         assert current["holder"] == "admin" and current["expires_in"] > 0, current

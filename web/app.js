@@ -73,7 +73,9 @@ async function takeControl() {
   $("lease").dataset.lease = got.id; // (what the tests read; the page's own capability)
   $("lease").textContent = got.holder;
   $("lease-lost").hidden = true;
-  ticker.postMessage(Math.max(1000, (got.expires_in * 1000) / 3));
+  // five renewals a lease's life: a page whose main thread stalls (a long render, a
+  // collection, a slow machine) for up to 4/5 of it keeps control
+  ticker.postMessage(Math.max(1000, (got.expires_in * 1000) / 5));
   changed();
 }
 
