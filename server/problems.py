@@ -53,6 +53,19 @@ def problem(status: int, slug: str, title: str, detail: str,
     return JSONResponse(body, status_code=status, media_type=MEDIA_TYPE)
 
 
+def http_problem(error: HTTPException) -> JSONResponse:
+    """An HTTPException as problem+json (REST's answer, and a refused WebSocket's)."""
+    slugs = {401: "unauthorized", 403: "forbidden", 404: "not-found", 405: "not-allowed",
+             413: "too-large"}
+    response = problem(error.status_code, slugs.get(error.status_code, "http"),
+                       str(error.detail), str(error.detail))
+    for name, value in (error.headers or {}).items():  # Retry-After, say
+        response.headers[name] = value
+    if error.status_code == 401:
+        response.headers["WWW-Authenticate"] = "Bearer"
+    return response
+
+
 def for_error(error: ArmtwinError) -> JSONResponse:
     for cls, status, slug, title in MAPPING:
         if isinstance(error, cls):
@@ -100,15 +113,7 @@ def install(app: FastAPI) -> None:
 
     @app.exception_handler(HTTPException)
     async def http_error(_: Request, error: HTTPException) -> JSONResponse:
-        slugs = {401: "unauthorized", 403: "forbidden", 404: "not-found", 405: "not-allowed",
-                 413: "too-large"}
-        response = problem(error.status_code, slugs.get(error.status_code, "http"),
-                           str(error.detail), str(error.detail))
-        for name, value in (error.headers or {}).items():  # Retry-After, say
-            response.headers[name] = value
-        if error.status_code == 401:
-            response.headers["WWW-Authenticate"] = "Bearer"
-        return response
+        return http_problem(error)
 
 
 #: routes that wait for the control loop (409 when its state refuses, 503 without a

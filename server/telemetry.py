@@ -30,9 +30,11 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from fastapi import WebSocket, WebSocketDisconnect
+from starlette.exceptions import HTTPException
 
 from .context import SUBPROTOCOL, Context, origin_allowed, websocket_principal
 from .models import RecordRow
+from .problems import http_problem
 from .serialize import fault_json, snapshot_json
 from .shapes import as_json
 
@@ -41,6 +43,8 @@ TOPICS = ("state", "faults", "events", "motion", "link", "cell")
 CELL_PERIOD = 0.25
 MAX_RATE = 100.0
 MAX_AGE = 1.0  # s: a data frame older than this is dropped rather than sent
+#: how long a new connection may take to send its subscription, s
+SUBSCRIBE_WAIT = 5.0
 #: the shortest time between two "dropped" messages to a client, s (the count sums them)
 DROPPED_PERIOD = 1.0
 #: topics whose newest message supersedes an unsent older one (each tells what is now; the
@@ -206,11 +210,12 @@ async def telemetry(websocket: WebSocket) -> None:
     ctx: Context = websocket.app.state.context
     try:
         who = websocket_principal(websocket)
-    except Exception:  # an HTTPException: refuse the handshake with a policy violation
-        await websocket.close(code=1008)
+    except HTTPException as refused:  # the handshake answered as REST would: 401 or 429
+        await websocket.send_denial_response(http_problem(refused))
         return
     if not origin_allowed(websocket, ctx.settings.cors_origins):
-        await websocket.close(code=1008)  # a page of another site, with a stolen token
+        await websocket.send_denial_response(http_problem(HTTPException(
+            403, "a WebSocket from another site's page is refused (its Origin)")))
         return
     # a browser that offered subprotocols (the token among them) closes a socket whose
     # answer names none of them
@@ -219,8 +224,13 @@ async def telemetry(websocket: WebSocket) -> None:
     broadcaster: Broadcaster = websocket.app.state.broadcaster
     client = Client({"state"}, 10.0, ctx.settings.telemetry_queue, who.token_id)
     try:
-        async with asyncio.timeout(5.0):
-            first = await websocket.receive()
+        try:
+            async with asyncio.timeout(SUBSCRIBE_WAIT):
+                first = await websocket.receive()
+        except TimeoutError:
+            raise TimeoutError(f"no subscription within {SUBSCRIBE_WAIT:.0f} s: send "
+                               f'{{"subscribe": [topics], "rate_hz": Hz}} first; the '
+                               f"hello answers it") from None
         if first["type"] == "websocket.disconnect":
             return  # gone before subscribing: nothing to say
         if first.get("text") is None:
@@ -232,12 +242,19 @@ async def telemetry(websocket: WebSocket) -> None:
             raise ValueError(f"topics must be among {TOPICS}, rate_hz in [0.1, {MAX_RATE}]")
         client.topics, client.rate_hz = topics, rate
     except (TimeoutError, ValueError, TypeError, AttributeError) as exc:
+        reason = str(exc) or type(exc).__name__
         with contextlib.suppress(WebSocketDisconnect, RuntimeError):
-            await websocket.send_text(stamp(broadcaster.message("error", str(exc)), 0))
-            await websocket.close(code=1003)
+            await websocket.send_text(stamp(broadcaster.message("error", reason), 0))
+            # 1008 for the silence, 1003 for what was sent; a close reason is <= 123 bytes
+            await websocket.close(code=1008 if isinstance(exc, TimeoutError) else 1003,
+                                  reason=reason.encode()[:123].decode(errors="ignore"))
         return
     client.control.append(broadcaster.message("hello", {
         "session": ctx.session, "topics": sorted(topics), "rate_hz": rate}))
+    snapshot = ctx.twin.snapshot()
+    if "faults" in topics and snapshot is not None:  # the active list now, then each change
+        client.offer("faults", broadcaster.message("faults", [
+            fault_json(f) for f in snapshot.faults]), time.monotonic())
     if "cell" in topics:  # where the cell is now, then every change
         client.offer("cell", broadcaster.message("cell", broadcaster.cell_data(
             ctx.cell.status())), time.monotonic())

@@ -15,7 +15,7 @@ import pytest
 import viser
 from prometheus_client.parser import text_string_to_metric_families
 from websockets.client import ClientProtocol
-from websockets.exceptions import InvalidStatus
+from websockets.exceptions import ConnectionClosed, InvalidStatus
 from websockets.frames import Frame, Opcode
 from websockets.http11 import Response
 from websockets.protocol import State
@@ -326,14 +326,57 @@ def test_telemetry_topics_seq_and_session(server):
     assert len(states[0]["data"]["q"]) == 4
 
 
+def refusal(refused: pytest.ExceptionInfo[InvalidStatus], status: int, slug: str) -> dict:
+    """A refused WebSocket handshake's answer: problem+json, as REST's."""
+    response = refused.value.response
+    assert response.status_code == status
+    assert response.headers["content-type"].startswith("application/problem+json")
+    body = json.loads(response.body)
+    assert body["type"] == f"/problems/{slug}" and body["status"] == status
+    return body
+
+
 def test_telemetry_needs_a_token_and_valid_topics(server):
+    """A wrong or missing token is refused at the handshake with REST's 401 problem+json; a
+    bad subscription gets an error naming what is allowed; a client that waits for the hello
+    before subscribing is told, after 5 s, to subscribe first (1008 with that reason)."""
     _, port, _ = server
-    with pytest.raises(InvalidStatus) as refused:  # the handshake is refused: HTTP 403
-        connect(f"ws://127.0.0.1:{port}/api/v1/telemetry?token=wrong")
-    assert refused.value.response.status_code == 403
-    with connect(f"ws://127.0.0.1:{port}/api/v1/telemetry?token={ADMIN}") as ws:
+    url = f"ws://127.0.0.1:{port}/api/v1/telemetry"
+    with pytest.raises(InvalidStatus) as refused:
+        connect(f"{url}?token=wrong")
+    assert refusal(refused, 401, "unauthorized")["detail"] == "unknown token"
+    with pytest.raises(InvalidStatus) as refused:
+        connect(url)
+    assert "token is required" in refusal(refused, 401, "unauthorized")["detail"]
+    with connect(f"{url}?token={ADMIN}") as ws:
         ws.send(json.dumps({"subscribe": ["weather"]}))
-        assert json.loads(ws.recv(timeout=5))["topic"] == "error"
+        error = json.loads(ws.recv(timeout=5))
+        assert error["topic"] == "error" and "topics must be among" in error["data"]
+    with connect(f"{url}?token={ADMIN}") as ws:
+        began = time.monotonic()
+        error = json.loads(ws.recv(timeout=15))  # waiting for a hello that answers nothing
+        assert error["topic"] == "error" and "no subscription within 5 s" in error["data"]
+        assert 4.5 < time.monotonic() - began < 10
+        with pytest.raises(ConnectionClosed) as closed:
+            ws.recv(timeout=5)
+        assert closed.value.rcvd.code == 1008
+        assert closed.value.rcvd.reason.startswith("no subscription within 5 s")
+
+
+def test_a_new_faults_subscriber_gets_the_active_list_at_once(server):
+    """The faults topic sends the active list on subscribing, as the cell topic its state
+    (before, nothing until the list changed: a gateway that connects after a fault did not
+    know of it)."""
+    base, port, _ = server
+    with client(base) as api:
+        active = {f["code"] for f in api.get("/faults").json()}
+    for _ in range(2):  # the server's first subscriber, and one after it
+        with connect(f"ws://127.0.0.1:{port}/api/v1/telemetry?token={ADMIN}") as ws:
+            ws.send(json.dumps({"subscribe": ["faults"]}))
+            assert json.loads(ws.recv(timeout=5))["topic"] == "hello"
+            first = json.loads(ws.recv(timeout=2))
+        assert first["topic"] == "faults"
+        assert {f["code"] for f in first["data"]} == active
 
 
 def offered_token(token: str) -> list[str]:
@@ -351,7 +394,7 @@ def test_telemetry_takes_the_token_as_a_subprotocol_and_faults_say_who_acknowled
     url = f"ws://127.0.0.1:{port}/api/v1/telemetry"
     with pytest.raises(InvalidStatus) as refused:
         connect(url, subprotocols=offered_token("wrong"))
-    assert refused.value.response.status_code == 403
+    refusal(refused, 401, "unauthorized")
     with pytest.raises(InvalidStatus):  # not base64 at all: refused, not an error
         connect(url, subprotocols=["armtwin", "armtwin.token.%%%"])
 
