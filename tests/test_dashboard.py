@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import re
+import socket
 import time
 from pathlib import Path
 
@@ -24,20 +25,36 @@ ONE_PIECE = "[run]\nseed = 2\npieces = 1\nmax_time = 120.0\n\n[cell]\nspeed = 0.
 
 
 @pytest.fixture(scope="module")
-def browser_page(tmp_path_factory):
+def served(tmp_path_factory):
+    """The server the pages use: (base URL, port, data folder)."""
     # a 10 s lease: the page renews it every few seconds even on a loaded machine
     scenarios = tmp_path_factory.mktemp("dashboard-scenarios")
     (scenarios / "one.toml").write_text(ONE_PIECE)
-    for served in serve_for_tests(tmp_path_factory.mktemp("dashboard"), ADMIN,
-                                  "--lease-seconds", "10", "--holed", "0",
-                                  "--scenarios-dir", str(scenarios),
-                                  # Chromium shares the 2 cores with the real-time emulator:
-                                  # the cell runs at a 60 % speed override here
-                                  "--cell-speed", "0.6"):
-        for browser in chromium():
-            # (a context of its own, so that a test can open a second tab beside the page)
-            yield served[0], browser.new_context(viewport={"width": 1280, "height": 900}
-                                                 ).new_page()
+    yield from serve_for_tests(tmp_path_factory.mktemp("dashboard"), ADMIN,
+                               "--lease-seconds", "10", "--holed", "0",
+                               "--scenarios-dir", str(scenarios),
+                               # Chromium shares the 2 cores with the real-time emulator:
+                               # the cell runs at a 60 % speed override here
+                               "--cell-speed", "0.6")
+
+
+@pytest.fixture(scope="module")
+def browser_page(served):
+    for browser in chromium():
+        # (a context of its own, so that a test can open a second tab beside the page)
+        yield served[0], browser.new_context(viewport={"width": 1280, "height": 900}
+                                             ).new_page()
+
+
+def emulator_command(data: Path, **command: object) -> dict:
+    """A command on the server's emulator's control socket (its fault injection)."""
+    with socket.socket(socket.AF_UNIX) as control:
+        control.settimeout(10)
+        control.connect(str(data / "emulator" / "emulator.sock"))
+        control.sendall((json.dumps(command) + "\n").encode())
+        reply = json.loads(control.makefile().readline())
+    assert reply["ok"], reply
+    return reply
 
 
 def test_dashboard_login_jog_estop_and_reset(browser_page):
@@ -211,6 +228,9 @@ def test_login_form_and_bad_token(browser_page):
     fresh = context.new_page()
     fresh.goto(f"{base}/")
     expect(fresh.locator("#login")).to_be_visible()
+    # the server is up: the banner asks for the token (it said DISCONNECTED, in magenta)
+    expect(fresh.locator("#state-banner")).to_contain_text("LOG IN")
+    assert fresh.locator("#state-banner").get_attribute("data-level") == "normal"
     fresh.fill("#token", "not-a-token")
     fresh.click("#login-form button")
     expect(fresh.locator("#login-error")).to_contain_text("unknown token")
@@ -846,3 +866,71 @@ def test_a_scenario_is_run_from_the_page_compared_and_its_settings_applied(brows
     events = api.get("/events", params={"limit": 20}).json()
     assert any(e["source"] == "admin" and f"scenario run {run_id} applied" in e["message"]
                for e in events)
+
+
+CLOCK = re.compile(r"^\d\d:\d\d:\d\d$")  # 24-hour, whatever the browser's locale
+
+
+def test_the_link_alarms_at_1366_put_the_error_first_and_gate_the_jog(served, browser_page,
+                                                                      api):
+    """The link lost for 1.5 s (the controller restarts behind it), then corrupted frames:
+    LINK_DOWN and CONTROLLER_RESTARTED (errors, stops) and LINK_ERRORS (a warning, raised
+    after them). At 1366x768 the banner names an error, not the newer warning; every Ack
+    button shows its whole word inside the panel; the alarm list and the event log tell the
+    time alike (24-hour, in a 12-hour locale); no number shows as numpy's repr; with every
+    alarm acknowledged and nothing pressing, the jog buttons say to reset (the server would
+    refuse: "nothing to relieve"). Last in the module: the controller's restart unhomes."""
+    base, _ = browser_page
+    data = served[2]
+    let_go(browser_page[1], api)
+    context = browser_page[1].context.browser.new_context(
+        viewport={"width": 1366, "height": 768}, locale="en-US")  # a 12-hour locale
+    page = context.new_page()
+    try:
+        page.goto(f"{base}/?token={ADMIN}")
+        expect(page.locator("#lifecycle")).not_to_have_text("-", timeout=15000)
+        view_off(page)
+        page.click("#take")
+        expect(page.locator("#lease")).to_have_text("admin", timeout=10000)
+        emulator_command(data, cmd="vanish", seconds=1.5)
+        expect(page.locator('#faults tr[data-code="LINK_DOWN"]')).to_be_visible(timeout=10000)
+        expect(page.locator("#lifecycle")).not_to_have_text("disconnected", timeout=15000)
+        emulator_command(data, cmd="faults", corrupt=0.5)
+        try:
+            expect(page.locator('#faults tr[data-code="LINK_ERRORS"]')).to_be_visible(
+                timeout=15000)
+        finally:
+            emulator_command(data, cmd="faults", corrupt=0.0)
+        page.screenshot(path=ARTIFACTS / "link-alarms-1366x768.png")
+        shown = page.locator("#alarm-banner").get_attribute("data-code")
+        severities = dict(zip(page.locator("#faults tr[data-code]").evaluate_all(
+            "rows => rows.map(r => r.dataset.code)"), page.locator("#faults tr[data-code]")
+            .evaluate_all("rows => rows.map(r => r.className)"), strict=True))
+        assert "severity-error" in severities[shown], (shown, severities)  # not LINK_ERRORS
+        assert "np.float64" not in page.locator("#faults").inner_text()  # numbers as numbers
+        buttons = page.evaluate(
+            "(() => { const panel = document.getElementById('faults').parentElement"
+            ".getBoundingClientRect().right; return [...document.querySelectorAll("
+            "'#faults button.ack-one')].filter(b => !b.hidden).map(b => [b.innerText, "
+            "b.scrollWidth, b.clientWidth, b.getBoundingClientRect().right, panel]); })()")
+        assert len(buttons) >= 2, buttons
+        for text, scroll, client, right, panel in buttons:  # whole, inside the panel
+            assert text == "Ack" and scroll <= client and right <= panel, buttons
+        times = page.locator("#faults td.first").all_inner_texts() + [
+            t.split(" ")[0] for t in page.locator("#events li").all_inner_texts()[:5]]
+        assert times and all(CLOCK.match(t) for t in times), times
+        page.click("#ack-all")
+        expect(page.locator("#alarm-banner")).to_be_hidden(timeout=5000)
+        if page.locator("#lifecycle").inner_text() == "fault":
+            assert "nothing to relieve: press Reset" in gated(page, "#jog-j1-plus")
+        else:  # (the twin's fault may have ended in a reset of the loop's own)
+            pytest.fail(f"no fault to judge: {page.locator('#lifecycle').inner_text()}")
+    finally:
+        context.close()
+        lease = api.post("/lease", params={"takeover": True}).json()["id"]
+        api.post("/faults/ack")
+        deadline = time.monotonic() + 15  # (a reset waits for fresh feedback, the arm at rest)
+        while api.post("/motion/reset", headers={"X-Lease": lease}).status_code != 200:
+            assert time.monotonic() < deadline, api.get("/faults").json()
+            time.sleep(0.2)
+        api.delete(f"/lease/{lease}")

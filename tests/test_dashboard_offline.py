@@ -45,7 +45,7 @@ def test_a_lost_server_is_shown_over_everything_within_a_second_and_recovers(
         assert shown - ended < 1000, shown - ended  # (or before: its socket closed first)
         page.screenshot(path=ARTIFACTS / "offline.png")
         assert page.locator("#lifecycle").inner_text() == "-"
-        for control in ("#take", "#enable", "#stop", "#reset", "#cell-start"):
+        for control in ("#take", "#enable", "#stop", "#reset", "#cell-start", "#replay-load"):
             assert page.locator(control).is_disabled(), control
         assert page.locator("#estop").is_enabled()
         again = serve_for_tests(data, ADMIN, "--holed", "0", port=port)

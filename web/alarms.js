@@ -1,19 +1,17 @@
 // @ts-check
 // Alarms: the list of active faults from the faults topic (first and last time, count, who
 // acknowledged it and when), Acknowledge per alarm and Acknowledge all, and a banner for the
-// newest alarm not acknowledged yet. Rows are kept and updated in place, keyed by the
+// most severe alarm not acknowledged yet (the newest of those). Rows are kept and updated in place, keyed by the
 // fault's id, so a button never moves under the pointer while state frames stream.
 
 import { call } from "./rest.js";
+import { clockTime as clock } from "./clock.js";
 import { live, unacknowledged } from "./live.js";
 
 /** @typedef {import("./live.js").Fault} Fault */
 
 /** @type {(what: string, fn: () => Promise<unknown>) => void} */
 let act = () => {};
-
-/** @param {number} t wall-clock epoch s */
-const clock = (t) => new Date(t * 1000).toLocaleTimeString([], { hour12: false });
 
 /** @param {(what: string, fn: () => Promise<unknown>) => void} runner how a click runs */
 export function setupAlarms(runner) {
@@ -34,6 +32,11 @@ function row(f) {
   tr.innerHTML = "<td class=code></td><td class=message></td><td class=first></td>" +
     "<td class=last></td><td class=count></td><td class=ack></td>" +
     "<td><button type=button class=ack-one aria-label=\"Ack: acknowledge this alarm\">Ack</button></td>";
+  // a long code may break after each underscore (<wbr>: its text stays the code), so the
+  // table keeps its Ack buttons inside the panel at 1366x768
+  const parts = f.code.split("_");
+  /** @type {HTMLElement} */ (tr.querySelector(".code")).replaceChildren(...parts.flatMap(
+    (part, i) => (i < parts.length - 1 ? [`${part}_`, document.createElement("wbr")] : [part])));
   const button = /** @type {HTMLButtonElement} */ (tr.querySelector("button"));
   button.addEventListener("click", () => act("acknowledge", () =>
     call("POST", `/faults/${f.id}/ack`)));
@@ -61,7 +64,6 @@ export function showAlarms() {
     }
     tr.dataset.code = f.code;
     tr.className = `severity-${f.severity}${f.acknowledged ? " acknowledged" : ""}`;
-    put(tr, "code", f.code);
     tr.title = `${f.severity}, from ${f.source}; clears when ${f.clears_when}`;
     put(tr, "message", f.message + (f.condition_active ? "" : " (cleared)"));
     put(tr, "first", clock(f.first_time));

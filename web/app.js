@@ -229,11 +229,13 @@ async function start() {
   } catch (error) {
     sessionStorage.removeItem("armtwin-token");
     $("login").hidden = false;
+    showBanner();
     $("login-error").textContent = /** @type {Error} */ (error).message;
     return;
   }
   $("login").hidden = true;
   $("app").hidden = false;
+  live.loggedIn = true;
   setupJog();
   changed();
   /** @type {import("./events.js").RecordRow[]} */
@@ -283,4 +285,7 @@ if (fromUrl) {
   history.replaceState(null, "", location.pathname); // the token leaves the URL
 }
 session.token = sessionStorage.getItem("armtwin-token");
-if (session.token) start(); else $("login").hidden = false;
+if (session.token) start(); else {
+  $("login").hidden = false;
+  showBanner();
+}

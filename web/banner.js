@@ -14,6 +14,13 @@ export function banner() {
   const c = live.cell;
   const control = live.inControl ? "" : "Take control, then ";
   const lower = (text) => (control ? text : text[0].toUpperCase() + text.slice(1));
+  if (!live.loggedIn) {
+    return { level: "normal", title: "LOG IN",
+      action: "Log in with your token to see and command the twin." };
+  }
+  if (live.online === null) {
+    return { level: "normal", title: "CONNECTING", action: "Connecting to the twin..." };
+  }
   if (!live.online || s === null) {
     return { level: "offline", title: "DISCONNECTED",
       action: "This page has lost the twin: what it shows is out of date. It reconnects by " +

@@ -6,6 +6,8 @@
 import { live, unacknowledged } from "./live.js";
 
 const UNDER_WAY = ["moving", "jogging", "homing"];
+/** stopping faults that only a motion removes: a relief jog frees them (twin/sync/relief.py) */
+const RELIEVABLE = ["OVERFORCE"];
 
 /** Why each control may not be used now ("" when it may), by element id (jog buttons under
  * "jog").
@@ -17,7 +19,7 @@ export function reasons() {
   const why = {};
   const ids = ["take", "enable", "home", "stop", "reset", "jog", "plan", "execute", "cell-start",
     "cell-pause", "cell-resume", "cell-step", "cell-stop", "ack-all", "teach", "mode-manual",
-    "mode-auto"];
+    "mode-auto", "replay-load"];
   if (!live.online || s === null) {
     for (const id of ids) why[id] = "disconnected from the twin";
     return why;
@@ -50,9 +52,12 @@ export function reasons() {
     : unacknowledged().length ? "acknowledge the alarms first"
       : s.estop_button ? "release the e-stop button first" : "");
   // a relief jog is allowed in a fault: that is how an arm pressing on something is freed
-  why.jog = control || cellOwns || inAuto || (["enabled", "jogging", "fault"].includes(life) ? ""
-    : life === "connected" ? "press Enable first" : `the arm is ${life}`);
+  // (twin/sync/relief.py: every stopping fault acknowledged, only OVERFORCE still active)
+  why.jog = control || cellOwns || inAuto || (life === "fault" ? relief()
+    : ["enabled", "jogging"].includes(life) ? ""
+      : life === "connected" ? "press Enable first" : `the arm is ${life}`);
   why.plan = "";
+  why["replay-load"] = ""; // (the record is the server's: offline, nothing to load)
   why.teach = ""; // (nothing moves: no control needed; the operator role is the server's)
   const plan = live.plan;
   const newest = s.motion ? s.motion.id : 0;
@@ -78,6 +83,16 @@ export function reasons() {
     : mode === "operator" ? "answer the cell's prompt first" : `the cell is ${mode}`;
   why["ack-all"] = unacknowledged().length ? "" : "no alarm to acknowledge";
   return why;
+}
+
+/** Why a relief jog may not run in this fault ("" when it may), as the server judges it. */
+function relief() {
+  const stopping = live.faults.filter((f) => f.stop_category !== null);
+  const others = stopping.filter((f) => f.condition_active && !RELIEVABLE.includes(f.code));
+  return stopping.some((f) => !f.acknowledged) ? "acknowledge the alarms first"
+    : others.length ? `${others.map((f) => f.code).join(", ")} must clear first, then Reset`
+      : stopping.some((f) => f.condition_active) ? ""
+        : "nothing to relieve: press Reset";
 }
 
 /** Enable or disable every gated control, with the reason as its tooltip. */

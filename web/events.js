@@ -4,6 +4,8 @@
 // replay a second list shows the record's events up to the replayed time; the live list
 // keeps filling behind it.
 
+import { clockTime } from "./clock.js";
+
 /** @typedef {import("./api").components["schemas"]["RecordRow"]} RecordRow */
 
 export const MAX_EVENTS = 200;
@@ -34,7 +36,7 @@ export function setupEvents() {
 function prepend(into, rows) {
   for (const row of rows) {
     const kind = kindOf(row);
-    const text = `${new Date(row.t * 1000).toLocaleTimeString()} ${kind} (${row.source}): ` +
+    const text = `${clockTime(row.t)} ${kind} (${row.source}): ` +
       `${row.message}`;
     const top = /** @type {HTMLElement | null} */ (into.firstElementChild);
     if (kind === "lifecycle" && top !== null && top.dataset.kind === "lifecycle") {

@@ -8,6 +8,8 @@
 /** @typedef {Schemas["Fault"]} Fault */
 
 export const live = {
+  /** the token was accepted (the login form is gone) */
+  loggedIn: false,
   /** @type {boolean | null} null until the first message or the first loss */
   online: null,
   /** @type {TwinState | null} */
@@ -42,8 +44,11 @@ export function changed() {
   for (const listener of listeners) listener();
 }
 
-/** The alarms not acknowledged yet, newest first. */
+const SEVERITY = { critical: 3, error: 2, warning: 1, info: 0 };
+
+/** The alarms not acknowledged yet, the most severe first, the newest first among equals
+ * (the banner shows the first: an error before a warning raised after it). */
 export function unacknowledged() {
   return live.faults.filter((f) => !f.acknowledged)
-    .sort((a, b) => b.last_time - a.last_time);
+    .sort((a, b) => SEVERITY[b.severity] - SEVERITY[a.severity] || b.last_time - a.last_time);
 }

@@ -6,6 +6,7 @@
 // live throughout: a replay never hides what the arm does now.
 
 import { say } from "./act.js";
+import { clockTime } from "./clock.js";
 import { endReplayEvents, replayEvents } from "./events.js";
 import { endReplayPlot, plotReplay, replayCursor } from "./plots.js";
 import { call, operatorWords } from "./rest.js";
@@ -66,10 +67,7 @@ function countUpTo(times, t) {
 }
 
 /** @param {number} t epoch s */
-const clock = (t) => {
-  const d = new Date(t * 1000);
-  return `${d.toLocaleTimeString([], { hour12: false })}.${Math.floor((t * 10) % 10)}`;
-};
+const clock = (t) => clockTime(t, true);
 
 /** Everything on the timeline to `t` (epoch s, clamped to the range).
  * @param {number} t @param {boolean} [settled] the cursor stopped: draw and pose now */

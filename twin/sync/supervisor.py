@@ -167,7 +167,7 @@ class Supervisor:
         if stats.controller_restarts > self._restarts_seen:
             self._restarts_seen = stats.controller_restarts
             self.raise_fault("CONTROLLER_RESTARTED", now,
-                             q=[round(v, 4) for v in self.executor.hold])
+                             q=[round(float(v), 4) for v in self.executor.hold])
         if stats.implausible > self._implausible_seen:
             self._implausible_seen = stats.implausible
             self.raise_fault("FEEDBACK_IMPLAUSIBLE", now, why=stats.last_implausible)
