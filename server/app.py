@@ -166,6 +166,7 @@ def create_app(settings: Settings) -> FastAPI:
     for module in (kinematics, motion, pose_routes, twin, cell_routes, scenario_routes):
         problems.document(module.router)
         app.include_router(module.router, prefix=API)
+    problems.problems_only(app)
     app.add_api_websocket_route(f"{API}/telemetry", telemetry)
     app.include_router(view_proxy.router)
     app.add_api_websocket_route("/view", view_proxy.socket)

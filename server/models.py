@@ -1,11 +1,13 @@
 """The HTTP boundary's pydantic models (field names as in the CLI's --json). Floats must be
-finite; joint vectors have exactly 4 values, points 3."""
+finite; joint vectors have exactly 4 values, points 3. A request's numbers and flags are
+strict: "0.1" or true where a number is due, or "true" where a flag is, are 422s (pydantic's
+lax mode took them), while an integer stands for a float."""
 
 from __future__ import annotations
 
 from typing import Annotated, Literal
 
-from pydantic import AliasChoices, BaseModel, ConfigDict, Field, model_validator
+from pydantic import AliasChoices, BaseModel, ConfigDict, Field, Strict, model_validator
 
 from twin.arm.line import Timing
 from twin.arm.trajectory import Profile
@@ -22,9 +24,14 @@ from .poses import Pose
 from .scenarios import MAX_TEXT, NAME, ScenarioFile, ScenarioRun
 from .shapes import api_model
 
-Joints = Annotated[list[float], Field(min_length=4, max_length=4,
-                                      examples=[[0.0, 1.2, -1.6, -1.1708]])]
-Point = Annotated[list[float], Field(min_length=3, max_length=3, examples=[[0.0, 0.9, 0.3]])]
+#: a number as JSON has it (not a string of one, not a boolean)
+Number = Annotated[float, Strict()]
+Integer = Annotated[int, Strict()]
+Flag = Annotated[bool, Strict()]
+Joints = Annotated[list[Number], Field(min_length=4, max_length=4,
+                                       examples=[[0.0, 1.2, -1.6, -1.1708]])]
+Point = Annotated[list[Number], Field(min_length=3, max_length=3,
+                                      examples=[[0.0, 0.9, 0.3]])]
 
 
 class Model(BaseModel):
@@ -46,11 +53,11 @@ class IKRequest(Model):
     point: Point = Field(validation_alias=AliasChoices("point", "position"),
                          description="the tool point, m, base frame (`position`, its old name, "
                          "is accepted too)")
-    pitch: float | None = Field(None, description="rad; null: position-only numeric IK",
-                                examples=[-1.5707963267948966])
+    pitch: Number | None = Field(None, description="rad; null: position-only numeric IK",
+                                 examples=[-1.5707963267948966])
     near: Joints | None = None
     method: Literal["closed", "numeric"] = "closed"
-    all: bool = Field(False, description="every solution, not only the best")
+    all: Flag = Field(False, description="every solution, not only the best")
 
 
 class IKSolutionModel(Model):
@@ -78,7 +85,7 @@ class JacobianResponse(Model):
 class PlanPoint(Model):
     """Exactly one of: current (the twin's state), pose (a named pose), joints, point."""
 
-    current: bool = False
+    current: Flag = False
     pose: str | None = Field(None, examples=["home"])
     joints: Joints | None = None
     point: Point | None = None
@@ -98,9 +105,9 @@ class PlanRequest(Model):
     goal: PlanPoint = Field(examples=[{"point": [0.0, 0.9, 0.3]}])
     profile: Profile = "quintic"
     timing: Timing = "quintic"
-    pitch: float = Field(-1.5707963267948966, description="tool pitch for points, rad")
-    duration: float | None = Field(None, gt=0, le=600, description="s; null: minimum time")
-    dt: float = Field(0.01, ge=1e-4, le=1.0, description="sample period of the stored plan, s "
+    pitch: Number = Field(-1.5707963267948966, description="tool pitch for points, rad")
+    duration: Number | None = Field(None, gt=0, le=600, description="s; null: minimum time")
+    dt: Number = Field(0.01, ge=1e-4, le=1.0, description="sample period of the stored plan, s "
                       "(a plan has at most 200,000 samples: duration / dt < 200,000)")
 
 
@@ -145,21 +152,21 @@ class MotionPlan(Model):
 
 
 class ExecuteRequest(Model):
-    plan_id: int
+    plan_id: Integer
 
 
 class JogRequest(Model):
     mode: Literal["joint", "cartesian"]
-    velocity: list[float] = Field(min_length=3, max_length=4, examples=[[0.0, 0.0, 0.05]],
-                                  description="joint: 4 rad/s; cartesian: 3 m/s")
-    pitch_rate: float = 0.0
+    velocity: list[Number] = Field(min_length=3, max_length=4, examples=[[0.0, 0.0, 0.05]],
+                                   description="joint: 4 rad/s; cartesian: 3 m/s")
+    pitch_rate: Number = 0.0
     hold: str | None = Field(None, min_length=1, max_length=64, description="the hold's id "
                              "(one per press of a hold-to-run button): once a stop names it, "
                              "its renewals are refused, even one that overtook the stop")
 
 
 class SuctionRequest(Model):
-    on: bool
+    on: Flag
 
 
 class LeaseModel(Model):
@@ -187,7 +194,7 @@ class ResolveRequest(Model):
 
 
 class JobPiece(Model):
-    id: int = Field(ge=0, lt=2**32, examples=[1001])
+    id: Integer = Field(ge=0, lt=2**32, examples=[1001])
     kind: Literal["blank", "scrap"]
 
 
@@ -198,7 +205,7 @@ class JobRequest(Model):
                     examples=["MES-2026-12-13-001"])
     pieces: list[JobPiece] | None = Field(None, min_length=1, max_length=10_000,
                                           description="the pieces by id, with their kind")
-    next: int | None = Field(None, ge=1, le=10_000, description="instead of `pieces`: the "
+    next: Integer | None = Field(None, ge=1, le=10_000, description="instead of `pieces`: the "
                              "next N new pieces the line brings, sorted by their marking")
     at_end: Literal["stop", "run_on"] = Field(
         "stop", description="once every piece is done: the cell stops (the default), or runs "
@@ -288,7 +295,7 @@ class ReplayPose(Model):
     """The arm's joints (rad) as the record has them at `time`: the 3D view's replay arm."""
 
     joints: Joints
-    time: float = Field(ge=0.0, le=1e11, description="the replayed time, epoch s")
+    time: Number = Field(ge=0.0, le=1e11, description="the replayed time, epoch s")
 
 
 class ReplayShown(Model):

@@ -53,6 +53,19 @@ def problem(status: int, slug: str, title: str, detail: str,
     return JSONResponse(body, status_code=status, media_type=MEDIA_TYPE)
 
 
+def _field_error(error: dict[str, Any]) -> dict[str, str]:
+    """One of pydantic's errors as {field, message}: the field's dotted path in the body or
+    the request (a body that is not JSON at all names no field, and says where it broke)."""
+    loc = error.get("loc", ())
+    if error.get("type") == "json_invalid":  # loc: ("body", offset)
+        at = f" at character {loc[-1]}" if len(loc) > 1 else ""
+        why = error.get("ctx", {}).get("error", "")
+        return {"field": "", "message": f"the body is not valid JSON{at}"
+                                        f"{': ' + why if why else ''}"}
+    return {"field": ".".join(str(p) for p in loc if p != "body"),
+            "message": error.get("msg", "")}
+
+
 def http_problem(error: HTTPException) -> JSONResponse:
     """An HTTPException as problem+json (REST's answer, and a refused WebSocket's)."""
     slugs = {401: "unauthorized", 403: "forbidden", 404: "not-found", 405: "not-allowed",
@@ -106,9 +119,9 @@ def install(app: FastAPI) -> None:
 
     @app.exception_handler(RequestValidationError)
     async def validation_error(_: Request, error: RequestValidationError) -> JSONResponse:
-        errors = [{"field": ".".join(str(p) for p in e.get("loc", ()) if p != "body"),
-                   "message": e.get("msg", "")} for e in error.errors()]
-        detail = "; ".join(f"{e['field']}: {e['message']}" for e in errors) or "invalid"
+        errors = [_field_error(e) for e in error.errors()]
+        detail = "; ".join(f"{e['field']}: {e['message']}" if e["field"] else e["message"]
+                           for e in errors) or "invalid"
         return problem(422, "validation", "The request is not valid", detail, errors=errors)
 
     @app.exception_handler(HTTPException)
@@ -122,6 +135,31 @@ TWIN_COMMANDS = ("/motion/", "/suction", "/faults/{fault_id}/ack", "/cell/start"
                  "/cell/resume", "/cell/step", "/cell/resolve")
 STATE_CONFLICTS = ("/twin/state", "/twin/link", "/faults", "/lease", "/cell/pause",
                    "/cell/stop", "/cell/jobs", "/trajectories", "/scenarios/runs")
+
+
+def problems_only(app: FastAPI) -> None:
+    """The OpenAPI says what an error's body is: problem+json alone (FastAPI lists its own
+    application/json HTTPValidationError for a 422, and each problem's model as JSON beside
+    it, neither of which the server sends). /health's 503 is its Health body, kept."""
+    generate = app.openapi
+    problem = {MEDIA_TYPE: {"schema": {"$ref": "#/components/schemas/Problem"}}}
+
+    def openapi() -> dict[str, Any]:
+        if app.openapi_schema is None:
+            schema = generate()  # (cached by FastAPI: changed here once)
+            for operations in schema.get("paths", {}).values():
+                for operation in operations.values():
+                    for status, response in operation.get("responses", {}).items():
+                        refs = {c.get("schema", {}).get("$ref", "")
+                                for c in response.get("content", {}).values()}
+                        if status[:1] in "45" and refs <= {
+                                "#/components/schemas/Problem",
+                                "#/components/schemas/HTTPValidationError"}:
+                            response["content"] = problem
+            schema.get("components", {}).get("schemas", {}).pop("HTTPValidationError", None)
+        return generate()
+
+    app.openapi = openapi  # type: ignore[method-assign]
 
 
 def document(router: APIRouter) -> None:
@@ -146,7 +184,7 @@ def document(router: APIRouter) -> None:
             codes |= {404, 422}
         if dependant.body_params:
             codes |= {413, 422}
-        if dependant.query_params or any(p.name == "X-Lease" for p in dependant.header_params):
+        if dependant.query_params or any(p.alias == "X-Lease" for p in dependant.header_params):
             codes.add(422)
         if path == "/motion/stop":  # always allowed: only the loop's silence stands in the way
             codes |= {503, 504}

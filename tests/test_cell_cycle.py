@@ -182,7 +182,8 @@ def test_a_pick_that_does_not_seal_searches_beside_it_then_asks(bench):
     for (ex, ey), point in zip(expected, descents, strict=True):
         assert point[:2] == pytest.approx((ex, ey), abs=1e-6)
     assert len({(round(px, 6), round(py, 6)) for px, py in expected}) == len(expected)
-    bench.cell.resolve("retry")
+    answered = bench.cell.resolve("retry")  # the state after the answer, not before it
+    assert answered.prompt is None and answered.mode.value == "running", answered
     bench.done(1)
     piece = bench.ledger.piece(1)
     assert (piece.status, piece.attempts) == ("placed", settings.retries + 2)

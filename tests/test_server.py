@@ -157,6 +157,46 @@ def test_bad_input_is_422_naming_the_field(server):
         big = api.post("/kinematics/fk", content=b"x" * 2_000_000,
                        headers={"content-type": "application/json"})
         problem(big, 413, "too-large")
+        # a body that is not JSON says where it broke, naming no field (it said "18: JSON
+        # decode error", the offset shown as a field)
+        broken = problem(api.post("/kinematics/fk", content='{"joints": [0, 1',
+                                  headers={"content-type": "application/json"}), 422,
+                         "validation")
+        assert broken["detail"].startswith("the body is not valid JSON at character 16")
+        assert broken["errors"][0]["field"] == ""
+        # numbers and flags as JSON has them: a string of one is refused (it was taken),
+        # an integer stands for a float
+        for body, field in (({"joints": ["0.1", 0, 0, 0]}, "joints.0"),
+                            ({"joints": [True, 0, 0, 0]}, "joints.0"),
+                            ({"point": [0.5, 0, 0.3], "pitch": "0"}, "pitch"),
+                            ({"point": [0.5, 0, 0.3], "all": "yes"}, "all")):
+            route = "/kinematics/fk" if "joints" in body else "/kinematics/ik"
+            refused = problem(api.post(route, json=body), 422, "validation")
+            assert [e["field"] for e in refused["errors"]] == [field], refused
+        assert api.post("/kinematics/fk", json={"joints": [0, 1, -1, 0]}).status_code == 200
+
+
+def test_the_openapi_says_every_error_is_problem_json(server):
+    """Every documented 4xx and 5xx is application/problem+json alone, as the server
+    answers (FastAPI listed its HTTPValidationError as application/json beside it, and only
+    that on enable, home, reset and the cell's start, resume and step); /health's 503 is its
+    own Health body. Every route that takes X-Lease documents 422."""
+    base, _, _ = server
+    document = httpx.get(f"{base}/openapi.json", timeout=10).json()
+    wrong = []
+    for path, operations in document["paths"].items():
+        for method, operation in operations.items():
+            responses = operation["responses"]
+            for status, response in responses.items():
+                types = list(response.get("content", {}))
+                if status[0] in "45" and types != ["application/problem+json"] and \
+                        not (path.endswith("/health") and status == "503"):
+                    wrong.append((method, path, status, types))
+            if any(p["name"] == "X-Lease" for p in operation.get("parameters", [])) and \
+                    "422" not in responses:
+                wrong.append((method, path, "no 422"))
+    assert not wrong, wrong
+    assert "HTTPValidationError" not in json.dumps(document)
 
 
 def test_plans_are_stored_with_samples_and_csv(server):

@@ -28,6 +28,9 @@ from .mover import Mover, Twin
 from .settings import CellSettings
 from .status import CellStatus, Mode, Phase, Prompt, RackSlot
 
+#: how long an answer to a prompt waits for the cell's thread to take it, s
+RESOLVE_WAIT = 2.0
+
 
 class Cell:
     """The pick-and-place cell's sequencer (its own thread)."""
@@ -166,6 +169,10 @@ class Cell:
                                f"it first", state=snapshot.lifecycle.value)
             self._answer = action
             self._lock.notify_all()
+            # the answer carries the state after it: the cell's thread has taken the answer
+            # (the prompt gone, the mode back), not the prompt still up
+            self.clock.wait_for(self._lock, lambda: self._prompt is not prompt or self._closing,
+                                RESOLVE_WAIT)
         return self.status()
 
     def close(self) -> None:
