@@ -231,6 +231,9 @@ class Job(Model):
     pieces: list[JobPieceStatus]
     done: int
     complete: bool
+    cancelled: float | None = Field(description="when it was cancelled (epoch s); null: it "
+                                    "was not")
+    cancelled_by: str = Field(description="who cancelled it ('' if nobody)")
 
 
 class Result(Model):

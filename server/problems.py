@@ -194,7 +194,7 @@ def document(router: APIRouter) -> None:
                 path in ("/twin/state", "/twin/link", "/faults") or \
                 path.endswith(("/report", "/report.html")):
             codes.add(409)
-        if path.startswith(("/cell/jobs", "/cell/start")) and "POST" in methods:
+        if path.startswith(("/cell/jobs", "/cell/start")) and methods & {"POST", "DELETE"}:
             codes.add(507)
         route.responses = {**{c: PROBLEMS[c] for c in sorted(codes)}, **route.responses}
 

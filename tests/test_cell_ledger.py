@@ -244,6 +244,47 @@ def test_a_job_says_whether_the_cell_stops_at_its_end(ledger, tmp_path):
     assert "BAD" not in ledger.jobs()
 
 
+def test_a_cancelled_job_claims_expects_and_stops_nothing_and_is_kept(ledger, clock, tmp_path):
+    """MES cancels a job: a piece it listed, still in the cell, falls back on an older job's
+    word (or none); the line's next pieces are no longer claimed by a cancelled "next N"
+    job; it no longer stops the cell at its end; it is kept, saying when and by whom.
+    Cancelling one unknown, complete or cancelled already is refused and changes nothing."""
+    ledger.submit_job("OLDER", [(5, "blank")], at_end="run_on")
+    ledger.submit_job("LISTS", [(5, "scrap"), (6, "scrap")], at_end="stop")
+    ledger.submit_job("NEXT", [], count=3)
+    ledger.enter(5, "blank", 0.1)
+    assert ledger.piece(5).expected == "scrap"  # the newest job's word
+    clock.sleep(5.0)
+    cancelled = ledger.cancel_job("LISTS", "mes-gateway")
+    assert (cancelled["cancelled"], cancelled["cancelled_by"]) == (1005.0, "mes-gateway")
+    assert ledger.piece(5).expected == "blank"  # the older job's, again
+    assert ledger.enter(6, "blank", 0.1).expected is None  # nobody else lists it
+    assert [p["id"] for p in ledger.job("NEXT")["pieces"]] == [5, 6]  # new pieces, claimed
+    ledger.cancel_job("NEXT", "mes-gateway")
+    ledger.enter(7, "blank", 0.1)
+    assert [p["id"] for p in ledger.job("NEXT")["pieces"]] == [5, 6]  # 7 is nobody's
+    ledger.update(5, status="scrapped")
+    ledger.update(6, status="scrapped")
+    assert ledger.stopping_jobs(6) == []  # LISTS is done but cancelled: it stops nothing
+    assert ledger.jobs() == ["OLDER", "LISTS", "NEXT"]  # kept
+    with pytest.raises(Conflict, match="cancelled already"):
+        ledger.cancel_job("LISTS", "someone")
+    ledger.update(5, status="placed")
+    assert ledger.job("OLDER")["complete"]
+    with pytest.raises(Conflict, match="complete"):
+        ledger.cancel_job("OLDER", "someone")
+    with pytest.raises(LookupError):
+        ledger.cancel_job("NONE", "someone")
+    assert ledger.job("OLDER")["cancelled"] is None
+    assert ledger.job("LISTS")["cancelled_by"] == "mes-gateway"
+    ledger.close()
+    again = Ledger(tmp_path / "cell.db", clock)  # and after a restart
+    try:
+        assert again.job("LISTS")["cancelled"] == 1005.0
+    finally:
+        again.close()
+
+
 def test_a_record_from_before_at_end_opens_and_its_jobs_run_on(tmp_path):
     import sqlite3
 

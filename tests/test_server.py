@@ -176,6 +176,28 @@ def test_bad_input_is_422_naming_the_field(server):
         assert api.post("/kinematics/fk", json={"joints": [0, 1, -1, 0]}).status_code == 200
 
 
+def test_a_mes_job_is_cancelled_over_rest_and_kept(server, tokens):
+    """DELETE /cell/jobs/{id}: the operator's (a viewer's is 403), answered with the job as
+    it is now (cancelled, when, by whom), recorded; again, 409; unknown, 404."""
+    base, _, _ = server
+    with client(base, tokens["operator"]) as mes, client(base, tokens["viewer"]) as screen:
+        made = mes.post("/cell/jobs", json={"id": "CANCEL-ME", "next": 5})
+        assert made.status_code == 201 and made.json()["cancelled"] is None
+        problem(screen.delete("/cell/jobs/CANCEL-ME"), 403, "forbidden")
+        before = time.time()
+        cancelled = mes.delete("/cell/jobs/CANCEL-ME")
+        assert cancelled.status_code == 200, cancelled.text
+        job = cancelled.json()
+        assert job["cancelled_by"] == "operator-1" and before - 1 < job["cancelled"] < \
+            time.time() + 1
+        assert mes.get("/cell/jobs/CANCEL-ME").json() == job
+        assert "cancelled already" in problem(mes.delete("/cell/jobs/CANCEL-ME"), 409,
+                                              "conflict")["detail"]
+        problem(mes.delete("/cell/jobs/NO-SUCH-JOB"), 404, "not-found")
+        events = [e["message"] for e in screen.get("/events").json()]
+        assert "job 'CANCEL-ME' cancelled with 0 of 5 pieces done" in events
+
+
 def test_the_openapi_says_every_error_is_problem_json(server):
     """Every documented 4xx and 5xx is application/problem+json alone, as the server
     answers (FastAPI listed its HTTPValidationError as application/json beside it, and only

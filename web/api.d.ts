@@ -50,7 +50,8 @@ export interface paths {
         get: operations["job_api_v1_cell_jobs__job_id__get"];
         put?: never;
         post?: never;
-        delete?: never;
+        /** Cancel a job not complete: it claims and expects no more pieces */
+        delete: operations["cancel_job_api_v1_cell_jobs__job_id__delete"];
         options?: never;
         head?: never;
         patch?: never;
@@ -1241,6 +1242,16 @@ export interface components {
              * @description what the cell does once the job is complete: stop or run_on
              */
             at_end: string;
+            /**
+             * Cancelled
+             * @description when it was cancelled (epoch s); null: it was not
+             */
+            cancelled: number | null;
+            /**
+             * Cancelled By
+             * @description who cancelled it ('' if nobody)
+             */
+            cancelled_by: string;
             /** Complete */
             complete: boolean;
             /**
@@ -2534,6 +2545,91 @@ export interface operations {
             };
             /** @description Too many wrong tokens from this address */
             429: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+        };
+    };
+    cancel_job_api_v1_cell_jobs__job_id__delete: {
+        parameters: {
+            query?: never;
+            header?: never;
+            path: {
+                job_id: string;
+            };
+            cookie?: never;
+        };
+        requestBody?: never;
+        responses: {
+            /** @description Successful Response */
+            200: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Job"];
+                };
+            };
+            /** @description No or unknown bearer token */
+            401: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description Role too low */
+            403: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description Not found */
+            404: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The twin's state does not allow this */
+            409: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description Invalid input */
+            422: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description Too many wrong tokens from this address */
+            429: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The record cannot be written (disk full) */
+            507: {
                 headers: {
                     [name: string]: unknown;
                 };

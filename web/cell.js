@@ -71,10 +71,12 @@ function refreshSoon() {
 /** Job ids seen incomplete: their completion is announced once. */
 const open = new Set();
 
-/** A job's place in the queue: pending (nothing of it seen yet), running, or done.
+/** A job's place in the queue: pending (nothing of it seen yet), running, done, or
+ * cancelled.
  * @param {Job} job */
 function jobState(job) {
   if (job.complete) return "done";
+  if (job.cancelled !== null) return `cancelled by ${job.cancelled_by}`;
   return job.done > 0 || job.pieces.some((p) => p.status === "in_cell") ? "running"
     : "pending";
 }

@@ -112,6 +112,19 @@ def job(job_id: str, ctx: Ctx, _: Viewer) -> Job:
         raise HTTPException(404, f"no job {job_id!r}") from None
 
 
+@router.delete("/jobs/{job_id}", response_model=Job,
+               summary="Cancel a job not complete: it claims and expects no more pieces")
+def cancel_job(job_id: str, ctx: Ctx, who: Operator) -> Job:
+    try:
+        job = Job.model_validate(ctx.ledger.cancel_job(job_id, who.name))
+    except LookupError:
+        raise HTTPException(404, f"no job {job_id!r}") from None
+    ctx.recorder.command("cell.cancel_job", who.name, {"job": job_id}, "cancelled")
+    ctx.recorder.event("job", who.name, f"job {job_id!r} cancelled with {job.done} of "
+                       f"{job.count or len(job.pieces)} pieces done", job=job_id)
+    return job
+
+
 @router.get("/parts", response_model=list[PieceRecord],  # type: ignore[valid-type]  # (generated)
             summary="The pieces that entered the cell, newest first")
 def parts(ctx: Ctx, _: Viewer,

@@ -67,6 +67,8 @@ _SCHEMA = (
     DROP TABLE pieces;
     ALTER TABLE pieces_by_record RENAME TO pieces;
     CREATE INDEX pieces_id ON pieces (id, record)""",
+    add_column("jobs", "cancelled", "REAL"),  # when the MES cancelled it (epoch s)
+    add_column("jobs", "cancelled_by", "TEXT NOT NULL DEFAULT ''"),
 )
 #: the newest record with a line's id (an SQL condition on one parameter: the id)
 _NEWEST = "record = (SELECT MAX(record) FROM pieces WHERE id = ?)"
@@ -115,10 +117,14 @@ class Metrics:
     retries: int
 
 
+#: what the newest job that lists a piece (the parameter: its id), not cancelled, says it is
+_EXPECTED = ("SELECT p.kind FROM job_pieces p JOIN jobs j ON j.id = p.job WHERE p.piece = ? AND "
+             "p.kind != 'marked' AND j.cancelled IS NULL ORDER BY p.rowid DESC LIMIT 1")
 #: a new piece claimed by the oldest job that takes the next N pieces and has room ({new}:
 #: whether the piece's record was new)
 _CLAIM = ("INSERT OR IGNORE INTO job_pieces (job, piece, kind) SELECT j.id, ?, 'marked' FROM "
-          "jobs j WHERE {new} AND j.count IS NOT NULL AND (SELECT COUNT(*) FROM job_pieces p "
+          "jobs j WHERE {new} AND j.count IS NOT NULL AND j.cancelled IS NULL AND "
+          "(SELECT COUNT(*) FROM job_pieces p "
           "WHERE p.job = j.id) < j.count ORDER BY j.created, j.rowid LIMIT 1")
 
 
@@ -191,8 +197,7 @@ class Ledger:
             try:
                 new = self._write(
                     "INSERT INTO pieces (id, entered, status, reported, size, reason, "
-                    "expected) SELECT ?, ?, 'in_cell', ?, ?, ?, (SELECT kind FROM job_pieces "
-                    "WHERE piece = ? AND kind != 'marked' ORDER BY rowid DESC LIMIT 1) WHERE "
+                    f"expected) SELECT ?, ?, 'in_cell', ?, ?, ?, ({_EXPECTED}) WHERE "
                     "? OR NOT EXISTS (SELECT 1 FROM pieces WHERE id = ?)",
                     (piece_id, self.clock.wall(), reported, size, note, piece_id, again,
                      piece_id))
@@ -323,21 +328,47 @@ class Ledger:
         return self.job(job_id)
 
     def expected(self, piece_id: int) -> str | None:
-        """What the newest job that lists the piece says it is."""
+        """What the newest job that lists the piece, not cancelled, says it is."""
         with self._lock:
-            row = self._db.execute("SELECT kind FROM job_pieces WHERE piece = ? AND kind != "
-                                   "'marked' ORDER BY rowid DESC LIMIT 1",
-                                   (piece_id,)).fetchone()
+            row = self._db.execute(_EXPECTED, (piece_id,)).fetchone()
         return row[0] if row else None
 
-    def job(self, job_id: str) -> dict[str, Any]:
-        """A job with each piece's status ("pending" until the piece is seen; the newest
-        record with its id)."""
+    def cancel_job(self, job_id: str, by: str) -> dict[str, Any]:
+        """Cancel a job that is not complete: it claims no more pieces, its pieces are no
+        longer expected to be what it said (a piece in the cell falls back on an older job's
+        word, or on its marking), it stops nothing at its end; kept, with when and by whom.
+        LookupError for no such job, Conflict for one complete or cancelled already."""
+        job = self.job(job_id, missing=LookupError)
+        if job["cancelled"] is not None:
+            raise Conflict(f"job {job_id!r} was cancelled already", state="cancelled")
+        if job["complete"]:
+            raise Conflict(f"job {job_id!r} is complete", state="complete")
         with self._lock:
-            job = self._db.execute("SELECT id, created, at_end, count FROM jobs WHERE id = ?",
-                                   (job_id,)).fetchone()
+            self._flush()
+            try:
+                self._db.execute("BEGIN")
+                self._db.execute("UPDATE jobs SET cancelled = ?, cancelled_by = ? WHERE id = ?",
+                                 (self.clock.wall(), by, job_id))
+                self._db.execute(
+                    f"UPDATE pieces SET expected = ({_EXPECTED.replace('?', 'pieces.id')}) "
+                    "WHERE status = 'in_cell' AND id IN (SELECT piece FROM job_pieces WHERE "
+                    "job = ?)", (job_id,))
+                self._db.execute("COMMIT")
+            except sqlite3.OperationalError as exc:
+                if self._db.in_transaction:
+                    self._db.execute("ROLLBACK")
+                raise StorageError(f"job {job_id!r} could not be cancelled ({exc})",
+                                   reason=str(exc)) from None
+        return self.job(job_id)
+
+    def job(self, job_id: str, missing: type[Exception] = InvalidInput) -> dict[str, Any]:
+        """A job with each piece's status ("pending" until the piece is seen; the newest
+        record with its id); `missing` raised for no such job."""
+        with self._lock:
+            job = self._db.execute("SELECT id, created, at_end, count, cancelled, cancelled_by "
+                                   "FROM jobs WHERE id = ?", (job_id,)).fetchone()
             if job is None:
-                raise InvalidInput(f"no job {job_id!r}")
+                raise missing(f"no job {job_id!r}")
             rows = self._db.execute(
                 "SELECT j.piece, j.kind, p.status, p.sorted_as, p.destination, p.reason FROM "
                 "job_pieces j LEFT JOIN pieces p ON p.record = (SELECT MAX(record) FROM pieces "
@@ -348,14 +379,15 @@ class Ledger:
         done = sum(p["status"] in ("placed", "scrapped", "failed") for p in pieces)
         wanted = job[3] if job[3] is not None else len(pieces)
         return {"id": job[0], "created": job[1], "at_end": job[2], "count": job[3],
-                "pieces": pieces, "done": done, "complete": done == wanted}
+                "pieces": pieces, "done": done, "complete": done == wanted,
+                "cancelled": job[4], "cancelled_by": job[5]}
 
     def stopping_jobs(self, piece_id: int) -> list[str]:
         """The jobs that list `piece_id`, say "stop" at their end, and are now complete."""
         with self._lock:
             ids = [r[0] for r in self._db.execute(
                 "SELECT DISTINCT j.id FROM jobs j JOIN job_pieces p ON p.job = j.id WHERE "
-                "p.piece = ? AND j.at_end = 'stop'", (piece_id,))]
+                "p.piece = ? AND j.at_end = 'stop' AND j.cancelled IS NULL", (piece_id,))]
         return [job for job in ids if self.job(job)["complete"]]
 
     def jobs(self) -> list[str]:
