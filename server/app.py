@@ -141,6 +141,8 @@ def _start(app: FastAPI, settings: Settings, stack: contextlib.ExitStack) -> Non
     stack.callback(fan_out.cancel)
     generated = bootstrap_tokens(tokens, settings)
     recorder.event("server", "server", f"started; controller at {url}", session=ctx.session)
+    # the first thing a stop does (Ctrl-C, SIGTERM): said in the record while it is open
+    stack.callback(recorder.event, "server", "server", "stopped", session=ctx.session)
     base = f"http://{settings.host}:{settings.port}/"
     way_in = f"?token={generated}" if generated else ""
     print(f"armtwin: dashboard {base}{way_in} (API {base}api/v1, docs {base}docs, 3D view "

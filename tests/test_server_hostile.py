@@ -12,6 +12,7 @@ import json
 import os
 import signal
 import socket
+import sqlite3
 import stat
 import subprocess
 import sys
@@ -434,3 +435,55 @@ def test_a_server_killed_outright_leaves_no_process_behind(tmp_path):
         while (left := below & set(processes())) and time.monotonic() < deadline:
             time.sleep(0.1)
         assert not left, [b" ".join(processes()[pid][1]) for pid in left if pid in processes()]
+
+
+def test_ctrl_c_closes_the_telemetry_without_a_fault_and_records_the_stop(tmp_path):
+    """Ctrl-C in the server's terminal reaches its whole process group (the emulator's
+    child too). A subscriber then sees no new fault before the close (1012, uvicorn's
+    restart code: the dashboard reconnects), the server ends with its children, and the
+    record says "stopped". Before: the emulator ended first, every subscriber was sent a
+    LINK_DOWN, and the record said nothing."""
+    from .served import free_port
+
+    port = free_port()
+    env = {**os.environ, "ARMTWIN_ADMIN_TOKEN": ADMIN, "ARMTWIN_DATA_DIR": str(tmp_path)}
+    with (tmp_path / "server.log").open("w") as log:
+        server = subprocess.Popen(  # a terminal's foreground process group of its own
+            [sys.executable, "-m", "server.cli", "serve", "--port", str(port), "--viser-port",
+             str(free_port())], env=env, stdout=log, stderr=subprocess.STDOUT,
+            start_new_session=True)
+    try:
+        deadline = time.monotonic() + 60
+        while True:
+            with contextlib.suppress(httpx.HTTPError):
+                if httpx.get(f"http://127.0.0.1:{port}/api/v1/health", timeout=1
+                             ).status_code == 200:
+                    break
+            assert time.monotonic() < deadline and server.poll() is None, "no server"
+            time.sleep(0.2)
+        below = descendants(server.pid)
+        with connect(telemetry_url(port, ADMIN)) as ws:
+            ws.send(json.dumps({"subscribe": ["faults"]}))
+            assert json.loads(ws.recv(5))["topic"] == "hello"
+            before = {f["code"] for f in json.loads(ws.recv(5))["data"]}
+            os.killpg(server.pid, signal.SIGINT)
+            seen = []
+            with pytest.raises(ConnectionClosed) as closed:
+                while True:
+                    seen.append(json.loads(ws.recv(10)))
+        raised = {f["code"] for m in seen if m["topic"] == "faults" for f in m["data"]}
+        assert raised <= before, (raised - before, seen)
+        assert closed.value.rcvd is not None and closed.value.rcvd.code == 1012
+        assert server.wait(timeout=30) == 0
+        deadline = time.monotonic() + 10  # a child notices within a second or two
+        while (left := below & set(processes())) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert not left, [b" ".join(processes()[pid][1]) for pid in left if pid in processes()]
+    finally:
+        if server.poll() is None:
+            os.killpg(server.pid, signal.SIGKILL)
+            server.wait()
+    with contextlib.closing(sqlite3.connect(tmp_path / "twin.db")) as db:
+        said = [m for (m,) in db.execute("SELECT message FROM events WHERE kind = 'server' "
+                                         "ORDER BY id")]
+    assert said[0].startswith("started") and said[-1] == "stopped", said

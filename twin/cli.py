@@ -202,8 +202,12 @@ def _emulate(args: argparse.Namespace) -> int:
         emulator: Emulator = FirmwareEmulator(settings, args.firmware)
     else:
         emulator = Emulator(settings)
-    for sig in (signal.SIGTERM, signal.SIGINT):
-        signal.signal(sig, lambda *_: emulator.stop())
+    signal.signal(signal.SIGTERM, lambda *_: emulator.stop())
+    # a child of the server (--parent-pid) is stopped by the server once its API has closed
+    # its clients: the terminal's Ctrl-C reaches the whole process group, and a controller
+    # gone first sent every subscriber a LINK_DOWN as the server went down
+    signal.signal(signal.SIGINT, signal.SIG_IGN if args.parent_pid else
+                  lambda *_: emulator.stop())
     # the emulator stands in for a microcontroller that never waits for a CPU: ahead of the
     # control loop and everything else when allowed
     print(f"armtwin emulator: scheduling {prefer_realtime(EMULATOR_FIFO, EMULATOR_NICE)}",
