@@ -343,6 +343,28 @@ def test_a_piece_with_a_reused_id_gets_a_record_of_its_own(ledger, clock):
     assert ledger.counts() == {"in_cell": 0, "placed": 1, "scrapped": 1, "failed": 0}
 
 
+def test_a_job_is_not_complete_with_pieces_done_before_it_came(ledger, clock):
+    """A line that numbers again from 1001 (a restarted one) brings ids the record holds
+    finished already: a job that lists them waits for the pieces to come, and a piece still
+    in the cell when the job comes is the job's (it was complete at once with the old
+    records, and stopped the cell at its end before any of its pieces came)."""
+    for piece_id in (1001, 1002):
+        ledger.enter(piece_id, "blank", 0.1)
+    ledger.update(1001, status="placed", destination="output", cycle_time=5.0)
+    clock.t += 60
+    job = ledger.submit_job("AFTER", [(1001, "scrap"), (1002, "scrap")], at_end="stop")
+    assert [p["status"] for p in job["pieces"]] == ["pending", "in_cell"]
+    ledger.update(1002, status="scrapped", destination="reject chute")
+    assert not ledger.job("AFTER")["complete"] and ledger.stopping_jobs(1002) == []
+    clock.t += 5
+    ledger.enter_again(1001, "scrap", 0.1, "id reused: an earlier piece 1001 was placed")
+    assert ledger.piece(1001).expected == "scrap"
+    ledger.update(1001, status="scrapped", destination="reject chute")
+    done = ledger.job("AFTER")
+    assert done["complete"] and [p["status"] for p in done["pieces"]] == ["scrapped"] * 2
+    assert ledger.stopping_jobs(1001) == ["AFTER"]
+
+
 def test_a_record_from_before_records_opens_with_its_pieces(tmp_path):
     """A ledger written when the line's id was the key (schema step 3) is brought up to
     date: each piece keeps its fields and gets a record, in the order they entered."""

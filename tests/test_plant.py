@@ -67,6 +67,26 @@ def test_the_belt_indexes_a_piece_to_the_station_and_the_vision_reports_it(plant
     assert abs(turn) < 0.02
 
 
+def test_the_line_numbers_on_across_restarts_with_its_counter_file(plant, tmp_path, capfd):
+    """A real line's numbering does not start again when the twin restarts: with a counter
+    file the next feeder goes on where the last one stopped (it started at 1001 each time,
+    and every piece after a restart was one the record had finished already). A file that
+    holds no id is said and numbering starts from the first id."""
+    counter = tmp_path / "line-counter"
+    settings = StreamSettings(count=3)
+    first = Feeder(plant, settings, counter)
+    for _ in range(2):
+        first._lay_down()
+    assert [p.id for p in first.log] == [1001, 1002] and counter.read_text() == "1003\n"
+    again = Feeder(plant, settings, counter)
+    again._lay_down()
+    assert [p.id for p in again.log] == [1003] and counter.read_text() == "1004\n"
+    assert Feeder(plant, settings).first_id == 1001  # no file: the stream's own
+    counter.write_text("12x\n")
+    assert Feeder(plant, settings, counter).first_id == 1001
+    assert "holds '12x', not an id" in capfd.readouterr().err
+
+
 def test_the_piece_stream_is_the_same_for_a_seed_however_often_the_vision_looks(plant):
     """A test's seed names its pieces: vision noise must not shift the stream's draws."""
     station = LAYOUT.pick_station

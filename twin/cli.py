@@ -194,8 +194,9 @@ def _emulate(args: argparse.Namespace) -> int:
             from None
     settings = EmulatorSettings(link=args.link, pty_file=args.pty_file, control=args.control,
                                 rate_hz=args.rate, feedback_hz=args.feedback_hz, parts=parts,
-                                stream=stream, seed=args.seed, parent_pid=args.parent_pid,
-                                faults=faults, start=_start(args.start))
+                                stream=stream, line_counter=args.line_counter, seed=args.seed,
+                                parent_pid=args.parent_pid, faults=faults,
+                                start=_start(args.start))
     if args.firmware is not None:
         from .emulator.firmware import FirmwareEmulator
 
@@ -306,6 +307,9 @@ def _parser(more: Mapping[str, str]) -> argparse.ArgumentParser:
                          help="fraction of pieces whose marking cannot be read")
     emulate.add_argument("--holed", type=float, default=0.0,
                          help="fraction of pieces with a hole under the first pick point")
+    emulate.add_argument("--line-counter", type=Path, metavar="FILE",
+                         help="keep the line's next piece id here: its numbering goes on "
+                         "across restarts, as a real line's does (default: from 1001)")
     emulate.add_argument("--seed", type=int, default=0, help="random seed of the stream "
                          "and the fault injection")
     emulate.add_argument("--parent-pid", type=int, help="exit when this process is gone")

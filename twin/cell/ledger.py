@@ -362,8 +362,9 @@ class Ledger:
         return self.job(job_id)
 
     def job(self, job_id: str, missing: type[Exception] = InvalidInput) -> dict[str, Any]:
-        """A job with each piece's status ("pending" until the piece is seen; the newest
-        record with its id); `missing` raised for no such job."""
+        """A job with each piece's status: the newest record with its id that had not
+        finished when the job came ("pending" until there is one: a piece done before the
+        job is not the job's, though its id be the same); `missing` raised for no such job."""
         with self._lock:
             job = self._db.execute("SELECT id, created, at_end, count, cancelled, cancelled_by "
                                    "FROM jobs WHERE id = ?", (job_id,)).fetchone()
@@ -372,8 +373,8 @@ class Ledger:
             rows = self._db.execute(
                 "SELECT j.piece, j.kind, p.status, p.sorted_as, p.destination, p.reason FROM "
                 "job_pieces j LEFT JOIN pieces p ON p.record = (SELECT MAX(record) FROM pieces "
-                "WHERE id = j.piece) WHERE j.job = ? ORDER BY "
-                "j.rowid", (job_id,)).fetchall()
+                "WHERE id = j.piece AND (finished IS NULL OR finished >= ?)) WHERE j.job = ? "
+                "ORDER BY j.rowid", (job[1], job_id)).fetchall()
         pieces = [{"id": p, "kind": k, "status": s or "pending", "sorted_as": a,
                    "destination": d or "", "reason": r or ""} for p, k, s, a, d, r in rows]
         done = sum(p["status"] in ("placed", "scrapped", "failed") for p in pieces)

@@ -6,13 +6,19 @@ offset a little. Some pieces have a punched hole at their centre, where the cup 
 the cup leaks there and the sequencer has to search beside it (the injected pick failures).
 The vision sensor reports the piece lying at the station: id, marking, side, centre and yaw,
 with a little noise; never its thickness.
+
+A real line's numbering does not start again when the twin does: given a counter file, the
+feeder numbers on from the id it holds and writes the next one after each piece it lays down.
 """
 
 from __future__ import annotations
 
 import math
+import os
 import random
+import sys
 from dataclasses import dataclass
+from pathlib import Path
 
 from ..link.protocol import BeltMode, Part, PieceKind
 from .plant import Piece, Plant
@@ -49,9 +55,14 @@ class Feeder:
     """Lays the stream's pieces on the input belt while it indexes and an empty belt asks for
     one; reports the piece at the station."""
 
-    def __init__(self, plant: Plant, settings: StreamSettings) -> None:
+    def __init__(self, plant: Plant, settings: StreamSettings, counter: Path | None = None
+                 ) -> None:
+        """counter: a file holding the line's next id, kept across restarts (None: the
+        stream's own first_id every time)."""
         self.plant = plant
         self.settings = settings
+        self.counter = counter
+        self.first_id = _next_id(counter, settings.first_id)
         self.random = random.Random(settings.seed)  # the piece stream: the same for a seed
         self.noise = random.Random(settings.seed + 1)  # vision noise, drawn per report
         self.fed = 0
@@ -79,7 +90,7 @@ class Feeder:
         size = r.uniform(*s.sizes)
         thickness = r.uniform(*s.thickness)
         kind = PieceKind.SCRAP if r.random() < s.scrap else PieceKind.BLANK
-        piece_id = s.first_id + self.fed
+        piece_id = self.first_id + self.fed
         if r.random() < s.unknown:
             self.unreadable.add(piece_id)
         hole = s.hole_radius if r.random() < s.holed else 0.0
@@ -90,6 +101,8 @@ class Feeder:
                                 kind, piece_id, hole)
         self.log.append(plant.pieces[body])
         self.fed += 1
+        if self.counter is not None:
+            _keep_next_id(self.counter, piece_id + 1)
 
     def report(self) -> Part | None:
         """The vision sensor's view of the piece lying still at the station, if any."""
@@ -108,3 +121,28 @@ class Feeder:
         return Part(piece.id, kind, piece.size + r.gauss(0.0, VISION_NOISE_M),
                     position[0] + r.gauss(0.0, VISION_NOISE_M),
                     position[1] + r.gauss(0.0, VISION_NOISE_M), yaw)
+
+
+def _next_id(counter: Path | None, first: int) -> int:
+    """The id a counter file holds; `first` without one, or for a file that is not an id
+    (said on stderr: the emulator's log)."""
+    if counter is None or not counter.exists():
+        return first
+    text = counter.read_text(errors="replace").strip()
+    if text.isdigit() and int(text) < 2**32:
+        return int(text)
+    print(f"armtwin emulator: the line's counter {counter} holds {text[:40]!r}, not an id: "
+          f"numbering from {first}", file=sys.stderr)
+    return first
+
+
+def _keep_next_id(counter: Path, next_id: int) -> None:
+    """Write the line's next id whole or not at all (a new file renamed over the old one);
+    a disk that refuses is said once per piece on stderr, and the line runs on."""
+    fresh = counter.with_name(counter.name + ".new")
+    try:
+        fresh.write_text(f"{next_id}\n")
+        os.replace(fresh, counter)
+    except OSError as exc:
+        print(f"armtwin emulator: the line's counter {counter} cannot be written: {exc}",
+              file=sys.stderr)

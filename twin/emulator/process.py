@@ -19,7 +19,8 @@ from ..errors import ArmtwinError, LinkDown
 
 
 class EmulatorProcess:
-    """`armtwin emulate` in a subprocess; its pty link, control socket and log in `folder`."""
+    """`armtwin emulate` in a subprocess; its pty link, control socket, log and the line's
+    piece counter (its numbering goes on where the last run's stopped) in `folder`."""
 
     def __init__(self, folder: Path, *args: str, timeout: float = 20.0) -> None:
         folder.mkdir(parents=True, exist_ok=True)
@@ -32,7 +33,8 @@ class EmulatorProcess:
         with self.log.open("w") as log:
             self.process = subprocess.Popen(
                 [sys.executable, "-m", "twin.cli", "emulate", "--link", str(self.link),
-                 "--control", str(self.control_path), "--parent-pid", str(os.getpid()), *args],
+                 "--control", str(self.control_path), "--line-counter",
+                 str(folder / "line-counter"), "--parent-pid", str(os.getpid()), *args],
                 stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
         deadline = REAL.now() + timeout
         while not (self.link.exists() and self.control_path.exists()):

@@ -127,6 +127,8 @@ class EmulatorSettings:
     layout: CellLayout = field(default_factory=load_layout)
     parts: tuple[tuple[float, float, float, float], ...] = ()  # (x, y, size, thickness), m
     stream: StreamSettings = field(default_factory=StreamSettings)
+    #: the line's counter file: its numbering goes on across restarts (None: from first_id)
+    line_counter: Path | None = None
     faults: Faults = field(default_factory=Faults)
     #: the sensors' noise in each reading (firmware/README.md "Sensors"), seeded by `seed`
     noise: bool = True
@@ -154,7 +156,7 @@ class Emulator:
         self.plant.set_joints(start)
         #: where the drivers were last told the joints are (the step generators), rad
         self.steps = start.copy()
-        self.feeder = Feeder(self.plant, settings.stream)
+        self.feeder = Feeder(self.plant, settings.stream, settings.line_counter)
         self.sensors = Sensors(settings.noise, settings.seed)  # as the model's ADC reads them
         self.start = self.clock.now()
         self.clock_us = 0  # the device's clock: the time of the current control period, us
