@@ -53,6 +53,7 @@ from .settings import Settings
 from .telemetry import Broadcaster, telemetry
 from .view import View
 from .view_proxy import ViewProxy
+from .webhooks import Webhooks, announce
 
 API = "/api/v1"
 #: the dashboard and its browser libraries (web/ in the repository, package data `server.web`)
@@ -97,6 +98,12 @@ def _start(app: FastAPI, settings: Settings, stack: contextlib.ExitStack) -> Non
     stack.callback(recorder.close)
     ledger = Ledger(data / "cell.db")
     stack.callback(ledger.close)
+    hooks = None
+    if settings.webhooks:
+        hooks = Webhooks(settings.webhooks, settings.webhook_secret or "",
+                         lambda said: recorder.event("webhook", "server", said))
+        stack.callback(hooks.close)
+    announce(ledger, recorder, hooks)
     process = SyncProcess(ProcessConfig(model, url, settings.baudrate,
                                         SyncSettings(rate_hz=settings.rate_hz), layout, database))
     process.start()
@@ -168,7 +175,7 @@ def create_app(settings: Settings) -> FastAPI:
     for module in (kinematics, motion, pose_routes, twin, cell_routes, scenario_routes):
         problems.document(module.router)
         app.include_router(module.router, prefix=API)
-    problems.problems_only(app)
+    problems.as_served(app)
     app.add_api_websocket_route(f"{API}/telemetry", telemetry)
     app.include_router(view_proxy.router)
     app.add_api_websocket_route("/view", view_proxy.socket)

@@ -200,8 +200,9 @@ Ctx = Annotated[Context, Depends(context)]
 Viewer = Annotated[Principal, Depends(role(Role.VIEWER))]
 Operator = Annotated[Principal, Depends(role(Role.OPERATOR))]
 Admin = Annotated[Principal, Depends(role(Role.ADMIN))]
-LeaseId = Annotated[str | None, Header(alias="X-Lease",
-                                       description="the control lease's id (motion commands)")]
+LeaseId = Annotated[str | None, Header(
+    alias="X-Lease", description="the control lease's id: a route that takes it refuses a call "
+    "without it (409: take the lease first)")]
 
 
 def origin_allowed(websocket: WebSocket, allowed: tuple[str, ...]) -> bool:

@@ -11,7 +11,7 @@ from pydantic import AliasChoices, BaseModel, ConfigDict, Field, Strict, model_v
 
 from twin.arm.line import Timing
 from twin.arm.trajectory import Profile
-from twin.cell.ledger import Piece
+from twin.cell.piece import Piece
 from twin.cell.settings import CellSettings
 from twin.cell.status import CellStatus
 from twin.link.transport import LinkStats
@@ -213,11 +213,19 @@ class JobRequest(Model):
 
 
 class JobPieceStatus(Model):
-    id: int
+    id: int = Field(description="the line's id for the piece")
     kind: str
     status: str = Field(description="pending until the piece is seen, then as in the record")
+    record: int | None = Field(description="its record in the cell (`/cell/parts`: the twin's "
+                               "own id, unique across restarts); null while pending")
     sorted_as: str | None
-    destination: str
+    destination_kind: Literal["output", "rack", "reject_chute"] | None = Field(
+        description="where it was put down (rack: see rack and slot); null until then, and "
+        "for one that failed")
+    rack: str | None
+    slot: int | None
+    destination: str = Field(deprecated=True, description="deprecated: use destination_kind, "
+                             "rack and slot. As recorded: output, rack:slot or reject chute")
     reason: str
 
 
@@ -234,6 +242,8 @@ class Job(Model):
     cancelled: float | None = Field(description="when it was cancelled (epoch s); null: it "
                                     "was not")
     cancelled_by: str = Field(description="who cancelled it ('' if nobody)")
+    completed: float | None = Field(description="when its last piece was done (epoch s); "
+                                    "null: not yet (or cancelled before)")
 
 
 class Result(Model):
@@ -354,9 +364,10 @@ LinkState = api_model(LinkStats, "LinkState")
 #: a stored token, never its secret (server/auth.py)
 TokenModel = api_model(TokenInfo, "Token")
 #: a piece in the cell's record (twin/cell/ledger.py)
-PieceRecord = api_model(Piece, "PieceRecord")
+PieceRecord = api_model(Piece, "PieceRecord", deprecated={
+    "flags": "flag_list", "destination": "destination_kind, rack and slot"})
 #: the cell (twin/cell/status.py): its piece in hand is a row of the record (PieceRecord)
-CellState = api_model(CellStatus, "CellState")
+CellState = api_model(CellStatus, "CellState", deprecated={"mode": "run_state"})
 #: the operating mode (server/mode.py): since is epoch s, by who switched it ("" at start)
 ModeModel = api_model(ModeState, "OperatingMode")
 #: a named pose (server/poses.py): joints rad; taught (epoch s) and taught_by null for the

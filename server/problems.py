@@ -137,10 +137,12 @@ STATE_CONFLICTS = ("/twin/state", "/twin/link", "/faults", "/lease", "/cell/paus
                    "/cell/stop", "/cell/jobs", "/trajectories", "/scenarios/runs")
 
 
-def problems_only(app: FastAPI) -> None:
-    """The OpenAPI says what an error's body is: problem+json alone (FastAPI lists its own
-    application/json HTTPValidationError for a 422, and each problem's model as JSON beside
-    it, neither of which the server sends). /health's 503 is its Health body, kept."""
+def as_served(app: FastAPI) -> None:
+    """The OpenAPI says what the server does. An error's body is problem+json alone (FastAPI
+    lists its own application/json HTTPValidationError for a 422, and each problem's model
+    as JSON beside it, neither of which the server sends); /health's 503 is its Health body,
+    kept. X-Lease is required where it is taken: every such route refuses a call without it
+    (409, take the lease first: the state a client acts on, as for another's lease)."""
     generate = app.openapi
     problem = {MEDIA_TYPE: {"schema": {"$ref": "#/components/schemas/Problem"}}}
 
@@ -156,6 +158,10 @@ def problems_only(app: FastAPI) -> None:
                                 "#/components/schemas/Problem",
                                 "#/components/schemas/HTTPValidationError"}:
                             response["content"] = problem
+                    for parameter in operation.get("parameters", []):
+                        if parameter["name"] == "X-Lease" and parameter["in"] == "header":
+                            parameter["required"] = True
+                            parameter["schema"] = {"type": "string"}
             schema.get("components", {}).get("schemas", {}).pop("HTTPValidationError", None)
         return generate()
 
@@ -184,8 +190,10 @@ def document(router: APIRouter) -> None:
             codes |= {404, 422}
         if dependant.body_params:
             codes |= {413, 422}
-        if dependant.query_params or any(p.alias == "X-Lease" for p in dependant.header_params):
+        if dependant.query_params:
             codes.add(422)
+        if any(p.alias == "X-Lease" for p in dependant.header_params):
+            codes |= {409, 422}  # 409: without the lease, or another's
         if path == "/motion/stop":  # always allowed: only the loop's silence stands in the way
             codes |= {503, 504}
         elif path.startswith(TWIN_COMMANDS) and path != "/motion/estop":  # e-stop: never fails

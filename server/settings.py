@@ -9,6 +9,7 @@ from collections.abc import Mapping, Sequence
 from contextvars import ContextVar
 from pathlib import Path
 from typing import Annotated, Any, Literal
+from urllib.parse import urlsplit
 
 from pydantic import Field, ValidationError, field_validator, model_validator
 from pydantic_settings import (
@@ -22,6 +23,8 @@ from pydantic_settings import (
 from twin.cli import Parser
 from twin.errors import InvalidInput
 
+#: settings that are secrets: never a flag, which every user of the machine sees in `ps`
+SECRETS = ("admin_token", "webhook_secret")
 #: the environment `Settings.load` reads (None: the process's own)
 _ENVIRON: ContextVar[Mapping[str, str] | None] = ContextVar("environ", default=None)
 
@@ -91,8 +94,13 @@ class Settings(BaseSettings):
     max_connections: int = _setting(1000, "open connections at most for any request; 32 "
                                     "more serve only the e-stop; a new one beyond is closed "
                                     "at once")
+    webhooks: Annotated[tuple[str, ...], NoDecode] = _setting(
+        (), "comma-separated http(s) URLs told of each piece done and each job complete "
+        "(signed with ARMTWIN_WEBHOOK_SECRET, retried with backoff; README: Webhooks)")
+    webhook_secret: str | None = _setting(None, "the webhooks' shared secret (16+ "
+                                          "characters), from ARMTWIN_WEBHOOK_SECRET only")
 
-    @field_validator("cors_origins", "allowed_hosts", mode="before")
+    @field_validator("cors_origins", "allowed_hosts", "webhooks", mode="before")
     @classmethod
     def _origins(cls, value: object) -> object:
         if isinstance(value, str):
@@ -100,7 +108,7 @@ class Settings(BaseSettings):
         return value
 
     @field_validator("serial_port", "admin_token", "firmware", "admin_token_file",
-                     mode="before")
+                     "webhook_secret", mode="before")
     @classmethod
     def _unset(cls, value: object) -> object:
         return None if value == "" else value  # an empty variable is an unset one
@@ -123,6 +131,13 @@ class Settings(BaseSettings):
             raise InvalidInput("cell_speed must be in [0.05, 1]")
         if self.admin_token is not None and len(self.admin_token) < 16:
             raise InvalidInput("ARMTWIN_ADMIN_TOKEN must have at least 16 characters")
+        for url in self.webhooks:
+            parts = urlsplit(url)
+            if parts.scheme not in ("http", "https") or not parts.hostname:
+                raise InvalidInput(f"webhooks: {url!r} is not an http(s) URL")
+        if self.webhooks and (self.webhook_secret is None or len(self.webhook_secret) < 16):
+            raise InvalidInput("webhooks need ARMTWIN_WEBHOOK_SECRET, 16+ characters: the "
+                               "receiver checks each call's signature with it")
         if not 0.1 <= self.header_timeout <= 600 or not 0.1 <= self.body_timeout <= 3600 or \
                 self.max_connections < 10:
             raise InvalidInput("header_timeout in [0.1, 600] s, body_timeout in [0.1, 3600] s, "
@@ -150,6 +165,9 @@ class Settings(BaseSettings):
         if any(a == "--admin-token" or a.startswith("--admin-token=") for a in argv):
             raise InvalidInput("--admin-token would show the secret in `ps`: set "
                                "ARMTWIN_ADMIN_TOKEN or pass --admin-token-file FILE")
+        if any(a == "--webhook-secret" or a.startswith("--webhook-secret=") for a in argv):
+            raise InvalidInput("--webhook-secret would show the secret in `ps`: set "
+                               "ARMTWIN_WEBHOOK_SECRET")
         parsed, unknown = parser().parse_known_args(argv)
         if unknown:
             raise InvalidInput(f"unknown option(s): {' '.join(unknown)} (armtwin serve --help "
@@ -202,8 +220,8 @@ def parser() -> argparse.ArgumentParser:
                     "HTTP API, the dashboard and the 3D view. Every setting is also read from "
                     "ARMTWIN_<NAME> (flags win).")
     for name, f in Settings.model_fields.items():
-        if name == "admin_token":
-            continue  # a secret: the environment or --admin-token-file only
+        if name in SECRETS:
+            continue  # a secret: the environment (or --admin-token-file) only
         described.add_argument(f"--{name.replace('_', '-')}", dest=name, default=None,
                                metavar=name.upper(), help=f"{f.description} "
                                f"(default: {_shown(f.default, 'unset')}; "
@@ -217,7 +235,7 @@ def settings_table() -> str:
             "`armtwin serve --help`\nprints the same, from `server/settings.py`):", "",
             "| flag | default | meaning |", "| --- | --- | --- |"]
     for name, f in Settings.model_fields.items():
-        flag = ("`ARMTWIN_ADMIN_TOKEN` (environment only)" if name == "admin_token"
+        flag = (f"`ARMTWIN_{name.upper()}` (environment only)" if name in SECRETS
                 else f"`--{name.replace('_', '-')}`")
         rows.append(f"| {flag} | {_shown(f.default, '(unset)')} | {f.description} |")
     return "\n".join(rows)

@@ -18,7 +18,7 @@ import types
 import typing
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, create_model
+from pydantic import AliasChoices, BaseModel, BeforeValidator, ConfigDict, Field, create_model
 
 _MADE: dict[str, type[BaseModel]] = {}
 #: a class's plain model (no fields added or changed), under the name it was first given:
@@ -60,10 +60,12 @@ def _json_type(hint: Any) -> Any:
 
 
 def api_model(cls: type, name: str | None = None, *, extra: dict[str, Any] | None = None,
-              types: dict[str, Any] | None = None,
-              nullable: tuple[str, ...] = ()) -> type[BaseModel]:
+              types: dict[str, Any] | None = None, nullable: tuple[str, ...] = (),
+              deprecated: dict[str, str] | None = None) -> type[BaseModel]:
     """The pydantic model of `cls`'s JSON (a stdlib dataclass), named `name` (default: the
-    class's); made once per name."""
+    class's); made once per name. `deprecated`: a JSON name kept within /api/v1 for clients
+    written against it -> what replaces it: a field of `cls` stays as it is, a name that is
+    not one (a field renamed) is sent with its new field's value; both marked deprecated."""
     name = name or cls.__name__
     if name in _MADE:
         return _MADE[name]
@@ -80,6 +82,15 @@ def api_model(cls: type, name: str | None = None, *, extra: dict[str, Any] | Non
         fields[field.name] = (kind, Field(description=about))
     for key, kind in (extra or {}).items():
         fields[key] = (kind, ...)
+    for old, new in (deprecated or {}).items():
+        if old in fields:
+            kind, about = fields[old][0], fields[old][1].description
+            about = f"deprecated: use {new}. {about or ''}".strip()
+            fields[old] = (kind, Field(description=about, deprecated=True))
+        else:
+            fields[old] = (fields[new][0], Field(  # read as itself from JSON, as `new` from cls
+                description=f"deprecated: the same as `{new}`",
+                validation_alias=AliasChoices(old, new), deprecated=True))
     model = create_model(name, __base__=_Shape, __doc__=cls.__doc__, **fields)
     _MADE[name] = model
     if not (extra or types or nullable):

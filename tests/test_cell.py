@@ -17,7 +17,7 @@ import pytest
 from twin.cell.ledger import Ledger
 from twin.cell.sequencer import Cell
 from twin.cell.settings import CellSettings
-from twin.cell.status import Mode, Phase
+from twin.cell.status import Phase, RunState
 from twin.clock import VirtualClock
 from twin.emulator.feeder import StreamSettings
 from twin.emulator.server import EmulatorSettings
@@ -66,7 +66,7 @@ class Rig:
             counts = status.metrics.counts
             if counts["placed"] + counts["scrapped"] + counts["failed"] >= count:
                 return
-            if status.mode == Mode.STOPPED:  # by itself: nobody here stops it
+            if status.run_state == RunState.STOPPED:  # by itself: nobody here stops it
                 raise AssertionError(f"the cell stopped: {status.message}: {status}")
             if during is not None:
                 during(status)
@@ -211,7 +211,7 @@ def test_a_full_rack_waits_for_the_operator_and_jobs_decide_the_sort(tmp_path, m
         rig.operate(6, 500)
         status = rig.cell.status()
         rig.cell.stop()
-        wait_cell(rig, lambda c: c.mode == Mode.STOPPED)
+        wait_cell(rig, lambda c: c.run_state == RunState.STOPPED)
         job = rig.ledger.job("MES-1")
         truth = rig.emulator.command(cmd="pieces")
     finally:
@@ -250,7 +250,7 @@ def test_a_full_disk_stops_the_cell_safely_and_keeps_the_record(tmp_path, small_
             rig.clock.sleep(0.02)
         piece = rig.cell.status().piece.id
         small_disk.fill()
-        while rig.cell.status().mode != Mode.STOPPED:
+        while rig.cell.status().run_state != RunState.STOPPED:
             assert rig.clock.now() < deadline, rig.cell.status()
             rig.clock.sleep(0.05)
         status = rig.cell.status()

@@ -20,7 +20,7 @@ from twin.cell.ledger import Ledger
 from twin.cell.mover import DOWN
 from twin.cell.sequencer import Cell
 from twin.cell.settings import CellSettings
-from twin.cell.status import Mode, Phase
+from twin.cell.status import Phase, RunState
 from twin.clock import VIRTUAL_EPOCH, VirtualClock
 from twin.errors import Conflict, InvalidInput
 from twin.layout import load_layout
@@ -62,7 +62,7 @@ class Bench:
         while not predicate():
             if self.clock.now() > deadline:
                 status = self.cell.status()
-                raise AssertionError(f"timed out waiting for {what}: cell {status.mode} "
+                raise AssertionError(f"timed out waiting for {what}: cell {status.run_state} "
                                      f"{status.phase} {status.message!r}")
             self.clock.sleep(0.005)
 
@@ -161,7 +161,7 @@ def test_a_blank_goes_to_the_output_and_scrap_to_a_rack_slot(bench):
         assert bench.end_point(fast)[2] == pytest.approx(
             layout.belt.top + s.thickest + s.touch_margin, abs=1e-9)
     status = bench.cell.status()
-    assert status.cycles == 2 and status.mode == Mode.RUNNING
+    assert status.cycles == 2 and status.run_state == RunState.RUNNING
     assert [(r.rack, r.slot, r.pieces) for r in status.racks][:2] == [("scrap-A", 0, 1),
                                                                       ("scrap-A", 1, 0)]
 
@@ -183,7 +183,7 @@ def test_a_pick_that_does_not_seal_searches_beside_it_then_asks(bench):
         assert point[:2] == pytest.approx((ex, ey), abs=1e-6)
     assert len({(round(px, 6), round(py, 6)) for px, py in expected}) == len(expected)
     answered = bench.cell.resolve("retry")  # the state after the answer, not before it
-    assert answered.prompt is None and answered.mode.value == "running", answered
+    assert answered.prompt is None and answered.run_state.value == "running", answered
     bench.done(1)
     piece = bench.ledger.piece(1)
     assert (piece.status, piece.attempts) == ("placed", settings.retries + 2)
@@ -377,7 +377,7 @@ def test_abort_stops_the_cell_and_the_belt(bench):
     bench.cell.start()
     bench.prompt("PICK_FAILED")
     bench.cell.resolve("abort")
-    bench.until(lambda: bench.cell.status().mode == Mode.STOPPED, what="stopped")
+    bench.until(lambda: bench.cell.status().run_state == RunState.STOPPED, what="stopped")
     bench.until(lambda: isinstance(bench.twin.commands[-1], SetBelt))
     assert bench.twin.commands[-1] == SetBelt(Belt.STOP)
     assert bench.cell.status().message == "aborted by the operator"
@@ -400,14 +400,14 @@ def test_pause_holds_at_a_phase_boundary_and_steps_one_phase_at_a_time(bench):
         bench.cell.start()
     bench.cell.resume()
     bench.done(1)
-    assert bench.cell.status().mode == Mode.RUNNING
+    assert bench.cell.status().run_state == RunState.RUNNING
 
 
 def test_a_job_that_stops_at_its_end_stops_the_cell(bench):
     bench.ledger.submit_job("J1", [(1, "scrap")], at_end="stop")
     bench.twin.feed(Piece(1, Marking.BLANK), Piece(2))
     bench.cell.start()
-    bench.until(lambda: bench.cell.status().mode == Mode.STOPPED, what="stopped")
+    bench.until(lambda: bench.cell.status().run_state == RunState.STOPPED, what="stopped")
     piece = bench.ledger.piece(1)
     # the job's word beats the marking, flagged as a mismatch
     assert (piece.sorted_as, piece.flags, piece.status) == ("scrap", "mismatch", "scrapped")
@@ -422,12 +422,12 @@ def test_commands_in_the_wrong_state_are_refused_and_change_nothing(bench):
     for refused in (cell.pause, cell.step, cell.resume, lambda: cell.resolve("retry")):
         with pytest.raises(Conflict):
             refused()
-    assert cell.status().mode == Mode.STOPPED and not twin.commands
+    assert cell.status().run_state == RunState.STOPPED and not twin.commands
     twin.lifecycle = Lifecycle.ESTOP
     twin.publish()
     with pytest.raises(Conflict, match="estop"):
         cell.start()  # a latched twin does not start the cell
-    assert cell.status().mode == Mode.STOPPED and not twin.commands
+    assert cell.status().run_state == RunState.STOPPED and not twin.commands
     twin.lifecycle, twin.suction_on = Lifecycle.CONNECTED, True
     twin.publish()
     with pytest.raises(Conflict, match="holds a piece"):
@@ -436,7 +436,7 @@ def test_commands_in_the_wrong_state_are_refused_and_change_nothing(bench):
     twin.publish()
     with pytest.raises(Conflict, match="not homed"):
         cell.start()  # after power-up or a restart: the operator homes the arm first
-    assert cell.status().mode == Mode.STOPPED and not twin.commands
+    assert cell.status().run_state == RunState.STOPPED and not twin.commands
     twin.homed = True
     twin.publish()
     cell.start()  # enables the drives; no pieces: it waits at the station
@@ -445,10 +445,10 @@ def test_commands_in_the_wrong_state_are_refused_and_change_nothing(bench):
         cell.start()
     bench.until(lambda: cell.status().phase == Phase.WAIT_PART, what="waiting")
     cell.pause()
-    assert cell.status().mode == Mode.PAUSED
+    assert cell.status().run_state == RunState.PAUSED
     cell.resume()
     cell.stop()  # waiting for a piece: stops at once
-    bench.until(lambda: cell.status().mode == Mode.STOPPED and cell.status().phase ==
+    bench.until(lambda: cell.status().run_state == RunState.STOPPED and cell.status().phase ==
                 Phase.IDLE, what="stopped")
     assert twin.commands[-1] == SetBelt(Belt.STOP)
 
@@ -468,7 +468,7 @@ def test_a_job_sorts_against_the_marking_and_full_racks_are_emptied_once(tmp_pat
         bench.prompt("RACK_FULL")
         assert bench.ledger.counts().get("scrapped") == 4
         bench.cell.resolve("emptied")
-        bench.until(lambda: bench.cell.status().mode == Mode.STOPPED, what="the job's end")
+        bench.until(lambda: bench.cell.status().run_state == RunState.STOPPED, what="the job's end")
         job = bench.ledger.job("MES-1")
         assert job["complete"] and bench.racks_emptied == 1
         for piece in job["pieces"]:

@@ -53,6 +53,29 @@ def test_pieces_and_counts_survive_a_restart(tmp_path, clock):
         again.close()
 
 
+def test_a_pieces_flags_and_destination_are_structured_beside_their_text(ledger):
+    """An integrator reads lists and kinds, not text to split: "unknown,mismatch" is
+    ("unknown", "mismatch"), "scrap-A:0" a rack (with rack and slot), "reject chute" the
+    chute; the text stays (deprecated in the API)."""
+    for piece_id in (1, 2, 3, 4):
+        ledger.enter(piece_id, "unknown", 0.1)
+    ledger.update(1, status="placed", destination="output")
+    ledger.update(2, status="scrapped", destination="scrap-A:0", rack="scrap-A", slot=0,
+                  flags="unknown,mismatch")
+    ledger.update(3, status="scrapped", destination="reject chute", flags="unknown")
+    pieces = {p.id: p for p in ledger.history()}
+    assert [(pieces[i].destination_kind, pieces[i].flag_list) for i in (1, 2, 3, 4)] == [
+        ("output", ()), ("rack", ("unknown", "mismatch")), ("reject_chute", ("unknown",)),
+        (None, ())]
+    assert (pieces[2].rack, pieces[2].slot) == ("scrap-A", 0)
+    ledger.submit_job("J", [(2, "scrap")])
+    (listed,) = ledger.job("J")["pieces"]
+    assert (listed["destination_kind"], listed["rack"], listed["slot"], listed["record"]) == (
+        "rack", "scrap-A", 0, pieces[2].record)
+    with pytest.raises(InvalidInput):  # derived: not a column to write
+        ledger.update(1, flag_list=("x",))
+
+
 def test_jobs_say_what_pieces_are_and_report_their_status(ledger):
     ledger.enter(7, "blank", 0.1)  # seen before the job arrived
     job = ledger.submit_job("J-1", [(7, "scrap"), (8, "blank")])

@@ -202,7 +202,8 @@ def test_the_openapi_says_every_error_is_problem_json(server):
     """Every documented 4xx and 5xx is application/problem+json alone, as the server
     answers (FastAPI listed its HTTPValidationError as application/json beside it, and only
     that on enable, home, reset and the cell's start, resume and step); /health's 503 is its
-    own Health body. Every route that takes X-Lease documents 422."""
+    own Health body. Every route that takes X-Lease requires it (each refuses a call
+without it: 409) and documents its 409 and 422 (it was optional on all 12)."""
     base, _, _ = server
     document = httpx.get(f"{base}/openapi.json", timeout=10).json()
     wrong = []
@@ -214,9 +215,9 @@ def test_the_openapi_says_every_error_is_problem_json(server):
                 if status[0] in "45" and types != ["application/problem+json"] and \
                         not (path.endswith("/health") and status == "503"):
                     wrong.append((method, path, status, types))
-            if any(p["name"] == "X-Lease" for p in operation.get("parameters", [])) and \
-                    "422" not in responses:
-                wrong.append((method, path, "no 422"))
+            lease = [p for p in operation.get("parameters", []) if p["name"] == "X-Lease"]
+            if lease and not ({"409", "422"} <= set(responses) and lease[0]["required"]):
+                wrong.append((method, path, "X-Lease optional, or no 409 or 422"))
     assert not wrong, wrong
     assert "HTTPValidationError" not in json.dumps(document)
 

@@ -82,11 +82,12 @@ def test_the_cell_runs_a_mes_job_over_rest(server):
             ws.send(json.dumps({"subscribe": ["cell"], "rate_hz": 10}))
             assert json.loads(ws.recv(timeout=5))["topic"] == "hello"
             now = json.loads(ws.recv(timeout=5))  # where the cell is, at once
-            assert now["topic"] == "cell" and now["data"]["mode"] == "stopped"
+            assert now["topic"] == "cell" and now["data"]["run_state"] == "stopped"
+            assert now["data"]["mode"] == "stopped"  # its old name, deprecated, kept in v1
             started_at = time.monotonic()
             started = mes.post("/cell/start")
             assert started.status_code == 200, started.text
-            assert started.json()["mode"] == "running"
+            assert started.json()["run_state"] == started.json()["mode"] == "running"
             phases = set()
             deadline = time.monotonic() + 60
             while not {"descend", "grip", "transfer"} <= phases:
@@ -109,7 +110,7 @@ def test_the_cell_runs_a_mes_job_over_rest(server):
                          + s["metrics"]["counts"]["scrapped"] == 3)
         assert done["metrics"]["picks_per_minute"] > 3
         # the job says "stop" at its end (the default): the cell takes no 4th piece
-        ended = wait_cell(viewer, lambda s: s["mode"] == "stopped", 30)
+        ended = wait_cell(viewer, lambda s: s["run_state"] == "stopped", 30)
         assert "job MES-1 complete" in ended["message"] and ended["cycles"] == 3
         # the rate over the cell's running time: between the pieces' own cycle times and the
         # wall time from the start to now
@@ -134,9 +135,14 @@ def test_the_cell_runs_a_mes_job_over_rest(server):
         assert job["at_end"] == "stop"
         assert job["complete"] and [p["sorted_as"] for p in job["pieces"]] == [
             "scrap", "blank", "blank"]
-        assert job["pieces"][0]["destination"].startswith("scrap-")
+        scrap = job["pieces"][0]
+        assert (scrap["destination_kind"], scrap["rack"][:6]) == ("rack", "scrap-")
+        assert scrap["destination"] == f"{scrap['rack']}:{scrap['slot']}"  # deprecated, kept
         parts = viewer.get("/cell/parts", params={"status": "placed"}).json()
         assert sorted(p["id"] for p in parts) == [1002, 1003]
+        assert {(p["destination_kind"], p["destination"]) for p in parts} == {
+            ("output", "output")}
+        assert scrap["record"] in {p["record"] for p in viewer.get("/cell/parts").json()}
         assert all(0.002 < p["thickness"] < 0.022 and p["peak_force"] >= 4.0 for p in parts)
         problem(viewer.get("/cell/parts", params={"status": "lost"}), 422, "validation")
         metrics = viewer.get("/metrics").text

@@ -47,7 +47,7 @@ from typing import Any
 from .cell.ledger import Ledger
 from .cell.sequencer import Cell
 from .cell.settings import CellSettings
-from .cell.status import Mode
+from .cell.status import RunState
 from .clock import REAL, VirtualClock
 from .description import load_model
 from .emulator.feeder import StreamSettings
@@ -310,7 +310,7 @@ def run(path: Path, out: Path, progress: Callable[[str], None] | None = None,
                     if clock.now() - t0 >= scenario.max_time:
                         verdict = f"not done in {scenario.max_time:g} s: {done} pieces"
                         break
-                    if cell.status().mode == Mode.STOPPED:
+                    if cell.status().run_state == RunState.STOPPED:
                         verdict = f"the cell stopped: {cell.status().message}"
                         break
                     while faults and t0 + faults[0].at <= clock.now():
@@ -387,7 +387,8 @@ def _report(scenario: Scenario, path: Path, verdict: str, took: float,
         "rejected": sum(p.destination == "reject chute" for p in pieces),
         "answers": dict(sorted(answers.items())), "faults": dict(sorted(faults.items())),
         "worst_tracking_error_rad": worst,
-        "pieces": [dataclasses.asdict(p) for p in sorted(pieces, key=lambda p: p.record)],
+        "pieces": [{**dataclasses.asdict(p), "flag_list": list(p.flag_list)}  # (as JSON)
+                   for p in sorted(pieces, key=lambda p: p.record)],
         # how much faster than real time: the cell's time (its homing too) over the machine's
         "real_s": round(pace[1], 3), "x_real_time": round(pace[0] / pace[1], 2)
         if pace[1] else None}

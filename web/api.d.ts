@@ -500,7 +500,10 @@ export interface paths {
         };
         get?: never;
         put?: never;
-        /** Reset acknowledged faults (the twin and the controller) */
+        /**
+         * Reset acknowledged faults (the twin and the controller)
+         * @description After the fault's cause is gone and `POST /faults/ack`. Answers the lifecycle after the reset: `enabled` when the drives stayed on, `connected` when they went off (then `POST /motion/enable`, and `POST /motion/home` where a joint is not homed). 409 for faults not acknowledged, or a cause still there after 2 s. A cell run's prompt is then answered with `POST /cell/resolve`.
+         */
         post: operations["reset_api_v1_motion_reset_post"];
         delete?: never;
         options?: never;
@@ -967,6 +970,8 @@ export interface components {
             metrics: components["schemas"]["Metrics"];
             /**
              * Mode
+             * @deprecated
+             * @description deprecated: the same as `run_state`
              * @enum {string}
              */
             mode: "stopped" | "running" | "paused" | "stopping" | "operator";
@@ -981,6 +986,11 @@ export interface components {
             prompt: components["schemas"]["Prompt"] | null;
             /** Racks */
             racks: components["schemas"]["RackSlot"][];
+            /**
+             * Run State
+             * @enum {string}
+             */
+            run_state: "stopped" | "running" | "paused" | "stopping" | "operator";
             /** Running S */
             running_s: number;
             /** Time */
@@ -1255,6 +1265,11 @@ export interface components {
             /** Complete */
             complete: boolean;
             /**
+             * Completed
+             * @description when its last piece was done (epoch s); null: not yet (or cancelled before)
+             */
+            completed: number | null;
+            /**
              * Count
              * @description a job of the next N pieces: N (its pieces are listed as they come, kind `marked`)
              */
@@ -1283,14 +1298,35 @@ export interface components {
         };
         /** JobPieceStatus */
         JobPieceStatus: {
-            /** Destination */
+            /**
+             * Destination
+             * @deprecated
+             * @description deprecated: use destination_kind, rack and slot. As recorded: output, rack:slot or reject chute
+             */
             destination: string;
-            /** Id */
+            /**
+             * Destination Kind
+             * @description where it was put down (rack: see rack and slot); null until then, and for one that failed
+             */
+            destination_kind: ("output" | "rack" | "reject_chute") | null;
+            /**
+             * Id
+             * @description the line's id for the piece
+             */
             id: number;
             /** Kind */
             kind: string;
+            /** Rack */
+            rack: string | null;
             /** Reason */
             reason: string;
+            /**
+             * Record
+             * @description its record in the cell (`/cell/parts`: the twin's own id, unique across restarts); null while pending
+             */
+            record: number | null;
+            /** Slot */
+            slot: number | null;
             /** Sorted As */
             sorted_as: string | null;
             /**
@@ -1678,9 +1714,15 @@ export interface components {
             cycle_time: number | null;
             /**
              * Destination
-             * @description output, rack:slot or reject chute
+             * @deprecated
+             * @description deprecated: use destination_kind, rack and slot. output, rack:slot or reject chute
              */
             destination: string;
+            /**
+             * Destination Kind
+             * @description where it was put down: output (the conveyor), rack (see rack and slot) or reject_chute; null while in the cell, and for one that failed
+             */
+            destination_kind: ("output" | "rack" | "reject_chute") | null;
             /**
              * Emptied
              * @description 1 once the operator emptied its rack
@@ -1702,8 +1744,14 @@ export interface components {
              */
             finished: number | null;
             /**
+             * Flag List
+             * @description what the cell noticed: unknown (the marking could not be read), mismatch (a job and the marking disagree)
+             */
+            flag_list: string[];
+            /**
              * Flags
-             * @description comma-separated: unknown, mismatch
+             * @deprecated
+             * @description deprecated: use flag_list. comma-separated: unknown, mismatch
              */
             flags: string;
             /**
@@ -2740,9 +2788,9 @@ export interface operations {
     resolve_api_v1_cell_resolve_post: {
         parameters: {
             query?: never;
-            header?: {
-                /** @description the control lease's id (motion commands) */
-                "X-Lease"?: string | null;
+            header: {
+                /** @description the control lease's id: a route that takes it refuses a call without it (409: take the lease first) */
+                "X-Lease": string;
             };
             path?: never;
             cookie?: never;
@@ -2839,9 +2887,9 @@ export interface operations {
     resume_api_v1_cell_resume_post: {
         parameters: {
             query?: never;
-            header?: {
-                /** @description the control lease's id (motion commands) */
-                "X-Lease"?: string | null;
+            header: {
+                /** @description the control lease's id: a route that takes it refuses a call without it (409: take the lease first) */
+                "X-Lease": string;
             };
             path?: never;
             cookie?: never;
@@ -2963,9 +3011,9 @@ export interface operations {
     start_api_v1_cell_start_post: {
         parameters: {
             query?: never;
-            header?: {
-                /** @description the control lease's id (motion commands) */
-                "X-Lease"?: string | null;
+            header: {
+                /** @description the control lease's id: a route that takes it refuses a call without it (409: take the lease first) */
+                "X-Lease": string;
             };
             path?: never;
             cookie?: never;
@@ -3058,9 +3106,9 @@ export interface operations {
     step_api_v1_cell_step_post: {
         parameters: {
             query?: never;
-            header?: {
-                /** @description the control lease's id (motion commands) */
-                "X-Lease"?: string | null;
+            header: {
+                /** @description the control lease's id: a route that takes it refuses a call without it (409: take the lease first) */
+                "X-Lease": string;
             };
             path?: never;
             cookie?: never;
@@ -3968,9 +4016,9 @@ export interface operations {
     switch_mode_api_v1_mode_put: {
         parameters: {
             query?: never;
-            header?: {
-                /** @description the control lease's id (motion commands) */
-                "X-Lease"?: string | null;
+            header: {
+                /** @description the control lease's id: a route that takes it refuses a call without it (409: take the lease first) */
+                "X-Lease": string;
             };
             path?: never;
             cookie?: never;
@@ -4001,6 +4049,15 @@ export interface operations {
             };
             /** @description Role too low */
             403: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The twin's state does not allow this */
+            409: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -4040,9 +4097,9 @@ export interface operations {
     enable_api_v1_motion_enable_post: {
         parameters: {
             query?: never;
-            header?: {
-                /** @description the control lease's id (motion commands) */
-                "X-Lease"?: string | null;
+            header: {
+                /** @description the control lease's id: a route that takes it refuses a call without it (409: take the lease first) */
+                "X-Lease": string;
             };
             path?: never;
             cookie?: never;
@@ -4164,9 +4221,9 @@ export interface operations {
     execute_api_v1_motion_execute_post: {
         parameters: {
             query?: never;
-            header?: {
-                /** @description the control lease's id (motion commands) */
-                "X-Lease"?: string | null;
+            header: {
+                /** @description the control lease's id: a route that takes it refuses a call without it (409: take the lease first) */
+                "X-Lease": string;
             };
             path?: never;
             cookie?: never;
@@ -4263,9 +4320,9 @@ export interface operations {
     home_api_v1_motion_home_post: {
         parameters: {
             query?: never;
-            header?: {
-                /** @description the control lease's id (motion commands) */
-                "X-Lease"?: string | null;
+            header: {
+                /** @description the control lease's id: a route that takes it refuses a call without it (409: take the lease first) */
+                "X-Lease": string;
             };
             path?: never;
             cookie?: never;
@@ -4349,9 +4406,9 @@ export interface operations {
     jog_api_v1_motion_jog_post: {
         parameters: {
             query?: never;
-            header?: {
-                /** @description the control lease's id (motion commands) */
-                "X-Lease"?: string | null;
+            header: {
+                /** @description the control lease's id: a route that takes it refuses a call without it (409: take the lease first) */
+                "X-Lease": string;
             };
             path?: never;
             cookie?: never;
@@ -4448,9 +4505,9 @@ export interface operations {
     reset_api_v1_motion_reset_post: {
         parameters: {
             query?: never;
-            header?: {
-                /** @description the control lease's id (motion commands) */
-                "X-Lease"?: string | null;
+            header: {
+                /** @description the control lease's id: a route that takes it refuses a call without it (409: take the lease first) */
+                "X-Lease": string;
             };
             path?: never;
             cookie?: never;
@@ -5198,9 +5255,9 @@ export interface operations {
     apply_api_v1_scenarios_runs__run_id__apply_post: {
         parameters: {
             query?: never;
-            header?: {
-                /** @description the control lease's id (motion commands) */
-                "X-Lease"?: string | null;
+            header: {
+                /** @description the control lease's id: a route that takes it refuses a call without it (409: take the lease first) */
+                "X-Lease": string;
             };
             path: {
                 run_id: number;
@@ -5413,9 +5470,9 @@ export interface operations {
     suction_api_v1_suction_post: {
         parameters: {
             query?: never;
-            header?: {
-                /** @description the control lease's id (motion commands) */
-                "X-Lease"?: string | null;
+            header: {
+                /** @description the control lease's id: a route that takes it refuses a call without it (409: take the lease first) */
+                "X-Lease": string;
             };
             path?: never;
             cookie?: never;

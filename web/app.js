@@ -203,7 +203,7 @@ function connect() {
     if (message.topic === "cell") {
       live.cell = message.data;
       showCell(message.data);
-      plotCell(message.data.mode);
+      plotCell(message.data.run_state);
       changed();
     }
     if (message.topic === "events") showEvents(message.data);

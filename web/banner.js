@@ -49,13 +49,13 @@ export function banner() {
     return { level: "attention", title: "NO CONTROLLER",
       action: "The controller does not answer: check its power and the serial cable." };
   }
-  if (c && c.mode === "paused") {
+  if (c && c.run_state === "paused") {
     return { level: "attention", title: "CELL PAUSED",
       action: "Press Resume to go on, Step for one phase, or Stop at end of cycle." };
   }
-  if (c && (c.mode === "running" || c.mode === "stopping")) {
+  if (c && (c.run_state === "running" || c.run_state === "stopping")) {
     const piece = c.piece ? `piece ${c.piece.id}` : "waiting for a piece";
-    return { level: "running", title: c.mode === "running" ? "CELL RUNNING" : "CELL STOPPING",
+    return { level: "running", title: c.run_state === "running" ? "CELL RUNNING" : "CELL STOPPING",
       action: `${piece}, ${c.phase.replace("_", " ")}. Pause or Stop at end of cycle to ` +
         "take the arm back." };
   }

@@ -17,7 +17,7 @@ const fixed = (v, digits) => (v === null || v === undefined ? "-" : v.toFixed(di
 
 /** @param {CellState} c */
 export function showCell(c) {
-  byId("cell-mode").textContent = c.mode;
+  byId("cell-mode").textContent = c.run_state;
   byId("cell-phase").textContent = c.phase;
   byId("cell-piece").textContent = c.piece ? `${c.piece.id} (${c.piece.sorted_as || "?"})`
     : "-";
@@ -121,6 +121,14 @@ function announce(job) {
   byId("job-notice").hidden = false;
 }
 
+/** Where a piece was put down, from the record's structured fields.
+ * @param {PieceRecord} p */
+function placedAt(p) {
+  if (p.destination_kind === "rack") return `${p.rack}:${p.slot}`;
+  if (p.destination_kind === "reject_chute") return "reject chute";
+  return p.destination_kind || "-";
+}
+
 async function refreshPieces() {
   refreshJobs();
   /** @type {PieceRecord[]} */
@@ -130,8 +138,8 @@ async function refreshPieces() {
   for (const p of pieces) {
     const row = document.createElement("tr");
     row.className = p.status;
-    row.title = [p.flags, p.reason].filter(Boolean).join("; ");
-    for (const text of [String(p.id), p.status, p.sorted_as || "-", p.destination || "-",
+    row.title = [p.flag_list.join(", "), p.reason].filter(Boolean).join("; ");
+    for (const text of [String(p.id), p.status, p.sorted_as || "-", placedAt(p),
       p.thickness === null ? "-" : (1000 * p.thickness).toFixed(1), fixed(p.peak_force, 1)]) {
       const cell = document.createElement("td");
       cell.textContent = text;

@@ -27,14 +27,14 @@ export function reasons() {
   const life = s.lifecycle;
   const control = live.inControl ? "" : "take control first";
   // manual motion needs the cell stopped: the sequencer owns the arm otherwise
-  const cellOwns = c !== null && c.mode !== "stopped"
-    ? `the cell has the arm (${c.mode}): stop the cell first` : "";
+  const cellOwns = c !== null && c.run_state !== "stopped"
+    ? `the cell has the arm (${c.run_state}): stop the cell first` : "";
   // the operating mode: manual motion in manual, the cell's runs in auto
   const inAuto = live.mode === "auto" ? "auto mode: switch to Manual first" : "";
   const inManual = live.mode === "manual" ? "manual mode: switch to Auto first" : "";
   for (const to of /** @type {const} */ (["manual", "auto"])) {
     why[`mode-${to}`] = control || (live.mode === to ? `the mode is ${to}`
-      : c !== null && c.mode !== "stopped" ? `the cell is ${c.mode}: stop it first`
+      : c !== null && c.run_state !== "stopped" ? `the cell is ${c.run_state}: stop it first`
         : UNDER_WAY.includes(life) ? "the arm is moving: stop it first" : "");
   }
   // (a lease of this page's own token, from before a reload or in another tab, is taken
@@ -66,7 +66,7 @@ export function reasons() {
       : plan.after !== newest ? "the arm moved since: plan again from here"
         : control || cellOwns || inAuto || (life === "enabled" ? "" : life === "connected"
           ? "press Enable first" : `the arm is ${life}`);
-  const mode = c ? c.mode : "stopped";
+  const mode = c ? c.run_state : "stopped";
   why["cell-start"] = control || (mode !== "stopped" ? `the cell is ${mode}`
     : ["estop", "fault"].includes(life) ? "acknowledge the alarms and press Reset first"
       : life === "disconnected" ? "the controller does not answer"

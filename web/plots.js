@@ -178,10 +178,10 @@ export function plotState(s) {
   }
 }
 
-/** The cell's mode: while it runs, its moves replace a manual plan.
- * @param {string} mode */
-export function plotCell(mode) {
-  if (mode !== "stopped" && shown.mode !== "cell" && shown.mode !== "replay") {
+/** The cell's run state: while it runs, its moves replace a manual plan.
+ * @param {string} runState */
+export function plotCell(runState) {
+  if (runState !== "stopped" && shown.mode !== "cell" && shown.mode !== "replay") {
     load({ t: [], q: [], qd: [] }, 0, 0);
     asked = 0;
     build("cell");

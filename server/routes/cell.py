@@ -28,7 +28,7 @@ def _state(status: CellStatus) -> BaseModel:
 
 
 def _command(ctx: Ctx, who: Principal, name: str, status: CellStatus, **params: Any) -> BaseModel:
-    ctx.recorder.command(f"cell.{name}", who.name, params, status.mode.value)
+    ctx.recorder.command(f"cell.{name}", who.name, params, status.run_state.value)
     return _state(status)
 
 

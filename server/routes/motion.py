@@ -45,7 +45,7 @@ def _manual(ctx: Ctx, who: Principal, lease: str | None) -> None:
 
 
 def _cell_stopped(ctx: Ctx) -> None:
-    mode = ctx.cell.status().mode
+    mode = ctx.cell.status().run_state
     if mode.value != "stopped":
         raise Conflict(f"the cell is {mode.value}: stop it first (manual motion while the "
                        "sequencer runs would fight it)", state=f"cell {mode.value}")
@@ -73,7 +73,7 @@ def switch_mode(body: ModeRequest, ctx: Ctx, who: Operator,
     _leased(ctx, who, x_lease)
     snapshot = ctx.twin.snapshot()
     before = ctx.mode.current().mode
-    state = ctx.mode.switch(body.mode, who.name, ctx.cell.status().mode.value,
+    state = ctx.mode.switch(body.mode, who.name, ctx.cell.status().run_state.value,
                             snapshot.lifecycle.value if snapshot is not None else "")
     if state.mode != before:
         ctx.recorder.event("mode", who.name, f"{before} -> {state.mode}")
@@ -204,7 +204,12 @@ async def estop(ctx: Ctx, who: Viewer) -> Result:
 
 
 @router.post("/motion/reset", response_model=Result,
-             summary="Reset acknowledged faults (the twin and the controller)")
+             summary="Reset acknowledged faults (the twin and the controller)",
+             description="After the fault's cause is gone and `POST /faults/ack`. Answers the "
+             "lifecycle after the reset: `enabled` when the drives stayed on, `connected` when "
+             "they went off (then `POST /motion/enable`, and `POST /motion/home` where a joint "
+             "is not homed). 409 for faults not acknowledged, or a cause still there after 2 s. "
+             "A cell run's prompt is then answered with `POST /cell/resolve`.")
 def reset(ctx: Ctx, who: Operator, x_lease: LeaseId = None) -> Result:
     _leased(ctx, who, x_lease)
     result = ctx.twin.reset().result(TIMEOUT)

@@ -37,7 +37,7 @@ from twin.arm.kinematics import tool_point
 from twin.cell.ledger import Ledger
 from twin.cell.sequencer import Cell
 from twin.cell.settings import CellSettings
-from twin.cell.status import Mode
+from twin.cell.status import RunState
 from twin.clock import REAL, Clock, VirtualClock
 from twin.description import load_model
 from twin.emulator.feeder import StreamSettings
@@ -73,7 +73,7 @@ def sort(cell: Cell, clock: Clock, pieces: int) -> float:
             return clock.now() - started
         if status.prompt is not None:
             raise RuntimeError(f"the cell asked the operator: {status.prompt}")
-        if status.mode == Mode.STOPPED:
+        if status.run_state == RunState.STOPPED:
             raise RuntimeError(f"the cell stopped: {status.message}")
         if clock.now() - started > 60 * pieces:
             raise RuntimeError(f"not done in {60 * pieces} s: {status}")

@@ -33,8 +33,9 @@ from .decisions import (
     sort_piece,
     travel_z,
 )
-from .ledger import Ledger, Piece
+from .ledger import Ledger
 from .mover import MoveFailed, Mover, Operator, Twin
+from .piece import Piece
 from .settings import CellSettings
 from .status import Phase
 

@@ -4,11 +4,7 @@ newest record with an id is that piece's), the MES jobs, and what lies in the sc
 It survives a restart (WAL, one commit per change), so counts and rack contents carry over.
 A write that fails (a full disk) raises StorageError and is kept in memory, in order, until
 `retry()` writes it: nothing already committed is lost, and the piece's final status is
-written once space returns.
-
-A piece's status: "in_cell" (seen at the station, not yet done), "placed" (a blank on the
-output conveyor), "scrapped" (in a rack slot, or flushed into the reject chute), "failed"
-(with the reason: dropped, missing, aborted).
+written once space returns. A piece's record and its statuses: twin/cell/piece.py.
 """
 
 from __future__ import annotations
@@ -17,16 +13,15 @@ import dataclasses
 import json
 import sqlite3
 import threading
-from dataclasses import dataclass
+from collections.abc import Callable
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Any
 
 from ..clock import REAL, Clock
 from ..errors import Conflict, InvalidInput, StorageError
 from ..record.database import add_column, open_database
+from .piece import STATUSES, Metrics, Piece, destination_kind
 
-Status = Literal["in_cell", "placed", "scrapped", "failed"]
-STATUSES: tuple[Status, ...] = ("in_cell", "placed", "scrapped", "failed")
 #: what the cell does when a job's last piece is done: stop, or run on with the line
 AT_END = ("stop", "run_on")
 KINDS = ("blank", "scrap")
@@ -69,52 +64,13 @@ _SCHEMA = (
     CREATE INDEX pieces_id ON pieces (id, record)""",
     add_column("jobs", "cancelled", "REAL"),  # when the MES cancelled it (epoch s)
     add_column("jobs", "cancelled_by", "TEXT NOT NULL DEFAULT ''"),
+    add_column("jobs", "completed", "REAL"),  # when its last piece was done (epoch s)
 )
 #: the newest record with a line's id (an SQL condition on one parameter: the id)
 _NEWEST = "record = (SELECT MAX(record) FROM pieces WHERE id = ?)"
 
-@dataclass(frozen=True)
-class Piece:
-    """A piece in the cell's record (a row of the pieces table): status in_cell, placed,
-    scrapped or failed."""
-
-    id: Annotated[int, "the line's id for the piece (it may come again: see record)"]
-    record: Annotated[int, "the record's own number, never reused"]
-    entered: Annotated[float, "s since the epoch"]
-    finished: Annotated[float | None, "s since the epoch, once the piece is done"]
-    status: Annotated[Status, "in_cell until the piece is placed, scrapped or failed"]
-    reported: Annotated[str, "the line's marking: blank, scrap or unknown"]
-    expected: Annotated[str | None, "what the MES job says, if one lists the piece"]
-    sorted_as: Annotated[str | None, "blank or scrap, as the cell sorted it"]
-    flags: Annotated[str, "comma-separated: unknown, mismatch"]
-    reason: Annotated[str, "why it was scrapped or failed"]
-    destination: Annotated[str, "output, rack:slot or reject chute"]
-    rack: Annotated[str | None, "the scrap rack it lies in"]
-    slot: Annotated[int | None, "the rack's slot"]
-    emptied: Annotated[int, "1 once the operator emptied its rack"]
-    size: Annotated[float | None, "m, measured by the vision"]
-    thickness: Annotated[float | None, "m, measured by the touch"]
-    attempts: Annotated[int, "picks tried"]
-    retries: Annotated[int, "picks retried"]
-    peak_force: Annotated[float | None, "N, the load cell's peak on the descents"]
-    cycle_time: Annotated[float | None, "s"]
-
-
-_FIELDS = tuple(f.name for f in dataclasses.fields(Piece))
-
-
-@dataclass(frozen=True)
-class Metrics:
-    """Over the finished pieces: counts per status; cycle time median and last (s); picks
-    per minute over the last `window` finished cycles; the share of picks that held on the
-    first attempt; retries in all."""
-
-    counts: dict[str, int]
-    cycle_time_median_s: float | None
-    cycle_time_last_s: float | None
-    picks_per_minute: float | None
-    first_try_rate: float | None
-    retries: int
+#: the record's columns (the derived fields are not columns)
+_FIELDS = tuple(f.name for f in dataclasses.fields(Piece) if f.init)
 
 
 #: what the newest job that lists a piece (the parameter: its id), not cancelled, says it is
@@ -138,6 +94,17 @@ class Ledger:
         self._lock = threading.Lock()
         self._db = open_database(path, _SCHEMA, isolation_level=None)
         self._pending: list[tuple[str, tuple[Any, ...]]] = []  # writes not yet committed
+        self._on_done: list[Callable[[Piece], None]] = []
+        self._on_complete: list[Callable[[dict[str, Any]], None]] = []
+
+    def on_done(self, piece: Callable[[Piece], None],
+                job: Callable[[dict[str, Any]], None]) -> None:
+        """Call `piece` with each piece's record when it gets its final status, and `job`
+        with each job when its last piece is done (once: the job's `completed` is stamped);
+        in the writer's thread, after the write (a write that waits for disk space says
+        nothing when it lands)."""
+        self._on_done.append(piece)
+        self._on_complete.append(job)
 
     @property
     def pending(self) -> int:
@@ -223,7 +190,29 @@ class Ledger:
         with self._lock:
             self._write(f"UPDATE pieces SET {columns} WHERE {_NEWEST}",
                         (*fields.values(), piece_id))
-        return self.piece(piece_id)
+        record = self.piece(piece_id)
+        if "finished" in fields:
+            for call in self._on_done:
+                call(record)
+            self._complete(piece_id)
+        return record
+
+    def _complete(self, piece_id: int) -> None:
+        """Stamp and announce the jobs that list the piece and are complete now."""
+        with self._lock:
+            listing = [r[0] for r in self._db.execute(
+                "SELECT DISTINCT j.id FROM jobs j JOIN job_pieces p ON p.job = j.id WHERE "
+                "p.piece = ? AND j.cancelled IS NULL AND j.completed IS NULL", (piece_id,))]
+        for job_id in listing:
+            if not self.job(job_id)["complete"]:
+                continue
+            with self._lock:
+                if not self._write("UPDATE jobs SET completed = ? WHERE id = ? AND completed "
+                                   "IS NULL", (self.clock.wall(), job_id)):
+                    continue
+            job = self.job(job_id)
+            for call in self._on_complete:
+                call(job)
 
     def piece(self, piece_id: int) -> Piece:
         with self._lock:
@@ -366,22 +355,25 @@ class Ledger:
         finished when the job came ("pending" until there is one: a piece done before the
         job is not the job's, though its id be the same); `missing` raised for no such job."""
         with self._lock:
-            job = self._db.execute("SELECT id, created, at_end, count, cancelled, cancelled_by "
-                                   "FROM jobs WHERE id = ?", (job_id,)).fetchone()
+            job = self._db.execute("SELECT id, created, at_end, count, cancelled, cancelled_by, "
+                                   "completed FROM jobs WHERE id = ?", (job_id,)).fetchone()
             if job is None:
                 raise missing(f"no job {job_id!r}")
             rows = self._db.execute(
-                "SELECT j.piece, j.kind, p.status, p.sorted_as, p.destination, p.reason FROM "
+                "SELECT j.piece, j.kind, p.status, p.sorted_as, p.destination, p.reason, "
+                "p.record, p.rack, p.slot FROM "
                 "job_pieces j LEFT JOIN pieces p ON p.record = (SELECT MAX(record) FROM pieces "
                 "WHERE id = j.piece AND (finished IS NULL OR finished >= ?)) WHERE j.job = ? "
                 "ORDER BY j.rowid", (job[1], job_id)).fetchall()
         pieces = [{"id": p, "kind": k, "status": s or "pending", "sorted_as": a,
-                   "destination": d or "", "reason": r or ""} for p, k, s, a, d, r in rows]
+                   "destination": d or "", "reason": r or "", "record": n, "rack": rack,
+                   "slot": slot, "destination_kind": destination_kind(d or "", rack)}
+                  for p, k, s, a, d, r, n, rack, slot in rows]
         done = sum(p["status"] in ("placed", "scrapped", "failed") for p in pieces)
         wanted = job[3] if job[3] is not None else len(pieces)
         return {"id": job[0], "created": job[1], "at_end": job[2], "count": job[3],
                 "pieces": pieces, "done": done, "complete": done == wanted,
-                "cancelled": job[4], "cancelled_by": job[5]}
+                "cancelled": job[4], "cancelled_by": job[5], "completed": job[6]}
 
     def stopping_jobs(self, piece_id: int) -> list[str]:
         """The jobs that list `piece_id`, say "stop" at their end, and are now complete."""

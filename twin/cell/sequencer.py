@@ -23,10 +23,11 @@ from ..sync.lifecycle import Lifecycle
 from ..sync.station import Belt
 from .cycle import Aborted, PieceCycle, Stopped
 from .faults import CELL_FAULTS
-from .ledger import Ledger, Piece
+from .ledger import Ledger
 from .mover import Mover, Twin
+from .piece import Piece
 from .settings import CellSettings
-from .status import CellStatus, Mode, Phase, Prompt, RackSlot
+from .status import CellStatus, Phase, Prompt, RackSlot, RunState
 
 #: how long an answer to a prompt waits for the cell's thread to take it, s
 RESOLVE_WAIT = 2.0
@@ -47,9 +48,9 @@ class Cell:
                                 Mover(twin, self.model, self.settings, self), self,
                                 on_racks_emptied)
         self._lock = threading.Condition()
-        self._mode = Mode.STOPPED
+        self._state = RunState.STOPPED
         self._phase = Phase.IDLE
-        self._resume_mode = Mode.RUNNING
+        self._resume = RunState.RUNNING
         self._steps = 0
         self._prompt: Prompt | None = None
         self._answer: str | None = None
@@ -67,13 +68,13 @@ class Cell:
     def start(self) -> CellStatus:
         """Start (or restart after a stop): enables the drives if needed, runs the belt."""
         with self._lock:
-            if self._mode != Mode.STOPPED:
-                raise Conflict(f"the cell is {self._mode.value}", state=self._mode.value)
+            if self._state != RunState.STOPPED:
+                raise Conflict(f"the cell is {self._state.value}", state=self._state.value)
             thread = self._thread
         if thread is not None:
             self.clock.join(thread, 10)  # a stop's last steps (the belt, the fault) finish first
             if thread.is_alive():
-                raise Conflict("the cell is still stopping", state=self._mode.value)
+                raise Conflict("the cell is still stopping", state=self._state.value)
         snapshot = self.twin.snapshot()
         life = snapshot.lifecycle if snapshot else Lifecycle.DISCONNECTED
         if life in (Lifecycle.FAULT, Lifecycle.ESTOP, Lifecycle.DISCONNECTED):
@@ -102,7 +103,7 @@ class Cell:
         if life == Lifecycle.CONNECTED:
             self.clock.result(self.twin.enable(), 5)
         with self._lock:
-            self._mode = Mode.RUNNING
+            self._state = RunState.RUNNING
             self._message = "started"
             self._run_started = self.clock.now()
             self._thread = self.clock.thread(self._main, "cell")
@@ -114,20 +115,20 @@ class Cell:
     def pause(self) -> CellStatus:
         """Pause at the next phase boundary (the running move ends first)."""
         with self._lock:
-            if self._mode in (Mode.RUNNING, Mode.STOPPING):
-                self._resume_mode, self._mode = self._mode, Mode.PAUSED
+            if self._state in (RunState.RUNNING, RunState.STOPPING):
+                self._resume, self._state = self._state, RunState.PAUSED
                 self._message = "paused"
-            elif self._mode != Mode.PAUSED:
-                raise Conflict(f"cannot pause while {self._mode.value}", state=self._mode.value)
+            elif self._state != RunState.PAUSED:
+                raise Conflict(f"cannot pause while {self._state.value}", state=self._state.value)
             self._lock.notify_all()
         self._publish()
         return self.status()
 
     def resume(self) -> CellStatus:
         with self._lock:
-            if self._mode != Mode.PAUSED:
-                raise Conflict(f"cannot resume while {self._mode.value}", state=self._mode.value)
-            self._mode, self._message = self._resume_mode, "resumed"
+            if self._state != RunState.PAUSED:
+                raise Conflict(f"cannot resume while {self._state.value}", state=self._state.value)
+            self._state, self._message = self._resume, "resumed"
             self._lock.notify_all()
         self._publish()
         return self.status()
@@ -135,11 +136,11 @@ class Cell:
     def stop(self) -> CellStatus:
         """Stop at the end of the cycle (at once if waiting for a piece)."""
         with self._lock:
-            if self._mode in (Mode.RUNNING, Mode.PAUSED):
-                self._mode, self._message = Mode.STOPPING, "stopping at the end of the cycle"
-            elif self._mode == Mode.OPERATOR:
+            if self._state in (RunState.RUNNING, RunState.PAUSED):
+                self._state, self._message = RunState.STOPPING, "stopping at the end of the cycle"
+            elif self._state == RunState.OPERATOR:
                 raise Conflict("answer the operator prompt first (abort stops the cell)",
-                               state=self._mode.value)
+                               state=self._state.value)
             self._lock.notify_all()
         self._publish()
         return self.status()
@@ -147,8 +148,8 @@ class Cell:
     def step(self) -> CellStatus:
         """While paused: run one phase, then pause again."""
         with self._lock:
-            if self._mode != Mode.PAUSED:
-                raise Conflict("single steps are taken while paused", state=self._mode.value)
+            if self._state != RunState.PAUSED:
+                raise Conflict("single steps are taken while paused", state=self._state.value)
             self._steps += 1
             self._lock.notify_all()
         return self.status()
@@ -159,7 +160,7 @@ class Cell:
         with self._lock:
             prompt = self._prompt
             if prompt is None:
-                raise Conflict("nothing to resolve", state=self._mode.value)
+                raise Conflict("nothing to resolve", state=self._state.value)
             if action not in prompt.actions:
                 raise InvalidInput(f"{prompt.code}: answer one of {', '.join(prompt.actions)}")
             snapshot = self.twin.snapshot()
@@ -187,10 +188,10 @@ class Cell:
         cycle ended), ArmtwinError for a speed the arm cannot take (nothing changes)."""
         model = self.twin.model.scaled(settings.speed)
         with self._lock:
-            if self._mode != Mode.STOPPED or (self._thread is not None and
+            if self._state != RunState.STOPPED or (self._thread is not None and
                                               self._thread.is_alive()):
-                raise Conflict(f"the cell is {self._mode.value}: its settings change only "
-                               "while it is stopped", state=self._mode.value)
+                raise Conflict(f"the cell is {self._state.value}: its settings change only "
+                               "while it is stopped", state=self._state.value)
             self.settings, self.model = settings, model
             self.cycle = PieceCycle(self.twin, self.ledger, settings,
                                     Mover(self.twin, model, settings, self), self,
@@ -210,9 +211,9 @@ class Cell:
             running = self._ran_s + (self.clock.now() - self._run_started
                                      if self._run_started is not None else 0.0)
             rate = 60.0 * self._cycles / running if self._cycles and running > 0 else None
-            return CellStatus(self._mode, self._phase, self._piece, self._prompt, self._cycles,
-                              self.ledger.metrics(), tuple(racks), self._message, running,
-                              rate, self.clock.wall())
+            return CellStatus(self._state, self._phase, self._piece, self._prompt,
+                              self._cycles, self.ledger.metrics(), tuple(racks),
+                              self._message, running, rate, self.clock.wall())
 
     # -- the thread ------------------------------------------------------------------------------
 
@@ -230,13 +231,13 @@ class Cell:
                 with self._lock:
                     if self._closing:
                         return
-                    stopping = self._mode in (Mode.STOPPING, Mode.STOPPED)
+                    stopping = self._state in (RunState.STOPPING, RunState.STOPPED)
                 if stopping:
                     # the last cycle's retreat, if left: "stopped" once the arm is away and
                     # at rest (the operator's motion and the mode selector wait for that)
                     self.cycle.leave(phase=False)
                     with self._lock:
-                        self._mode = Mode.STOPPED
+                        self._state = RunState.STOPPED
                         self._phase, self._piece = Phase.IDLE, None
                     break
                 self._publish()
@@ -245,7 +246,7 @@ class Cell:
                     self._job_end()
                 except Aborted:
                     with self._lock:
-                        self._mode = Mode.STOPPED
+                        self._state = RunState.STOPPED
                         self._message = "closed" if self._closing else "aborted by the operator"
                 except Stopped:
                     pass
@@ -254,7 +255,7 @@ class Cell:
             # refuses until the record can be written and the cup is empty
             kept = self._piece
             with self._lock:
-                self._mode = Mode.STOPPED
+                self._state = RunState.STOPPED
                 self._message = (f"stopped: {exc}" + (f"; piece {kept.id} was in hand "
                                  f"during {self._phase.value}" if kept else ""))
             with contextlib.suppress(ArmtwinError):
@@ -262,10 +263,10 @@ class Cell:
                     CELL_FAULTS["CELL_RECORD_FAILED"], {"reason": exc.reason or str(exc)}), 5)
         except ArmtwinError as exc:
             with self._lock:
-                self._mode, self._message = Mode.STOPPED, f"stopped: {exc}"
+                self._state, self._message = RunState.STOPPED, f"stopped: {exc}"
         except Exception as exc:  # a bug must not leave the cell "running" with no thread
             with self._lock:
-                self._mode, self._message = Mode.STOPPED, f"stopped by an internal error: " \
+                self._state, self._message = RunState.STOPPED, f"stopped by an internal error: " \
                                                           f"{type(exc).__name__}: {exc}"
             raise
         finally:
@@ -274,8 +275,8 @@ class Cell:
                     self._ran_s += self.clock.now() - self._run_started
                     self._run_started = None
                 self._phase, self._piece = Phase.IDLE, None
-                if self._mode != Mode.STOPPED and not self._closing:
-                    self._mode = Mode.STOPPED
+                if self._state != RunState.STOPPED and not self._closing:
+                    self._state = RunState.STOPPED
             # if the twin is gone, its controller's watchdog stops the belt
             with contextlib.suppress(ArmtwinError):
                 self.clock.result(self.twin.conveyor(Belt.STOP), 5)
@@ -290,13 +291,13 @@ class Cell:
             while True:
                 if self._closing:
                     raise Aborted()
-                if self._mode != Mode.PAUSED:
+                if self._state != RunState.PAUSED:
                     break
                 if self._steps > 0:
                     self._steps -= 1
                     break
                 self.clock.wait_for(self._lock, lambda: self._closing or self._steps > 0
-                                    or self._mode != Mode.PAUSED, 0.5)
+                                    or self._state != RunState.PAUSED, 0.5)
         self._publish()
 
     def ask(self, code: str, piece_id: int | None, message: str, actions: tuple[str, ...],
@@ -304,10 +305,10 @@ class Cell:
         """Raise the cell fault, wait for the operator's answer, resolve the fault."""
         self.clock.result(self.twin.raise_fault(CELL_FAULTS[code], details), 5)
         with self._lock:
-            before = self._mode if self._mode != Mode.OPERATOR else Mode.RUNNING
+            before = self._state if self._state != RunState.OPERATOR else RunState.RUNNING
             self._prompt = Prompt(code, piece_id, message, actions)
             self._answer = None
-            self._mode, self._message = Mode.OPERATOR, message
+            self._state, self._message = RunState.OPERATOR, message
         self._publish()
         with self._lock:
             while not self.clock.wait_for(
@@ -315,7 +316,7 @@ class Cell:
                 pass
             answer = self._answer or "abort"
             self._prompt, self._answer = None, None
-            self._mode = before
+            self._state = before
             self._message = f"{code}: {answer}"
         self.clock.result(self.twin.resolve_fault(code, answer), 5)
         self._publish()
@@ -333,15 +334,15 @@ class Cell:
     def running(self) -> bool:
         """Running on (not pausing, stopping or asking the operator)."""
         with self._lock:
-            return self._mode == Mode.RUNNING
+            return self._state == RunState.RUNNING
 
     def keep_waiting(self) -> None:
         """While waiting for a piece: Aborted when closing, Stopped when stopping."""
         with self._lock:
             if self._closing:
                 raise Aborted()
-            if self._mode == Mode.STOPPING:
-                self._mode = Mode.STOPPED
+            if self._state == RunState.STOPPING:
+                self._state = RunState.STOPPED
                 raise Stopped()
 
     def working_on(self, record: Piece) -> None:
@@ -361,6 +362,6 @@ class Cell:
         jobs = self.ledger.stopping_jobs(piece) if piece is not None else []
         if jobs:
             with self._lock:
-                if self._mode in (Mode.RUNNING, Mode.PAUSED, Mode.STOPPING):
-                    self._mode = Mode.STOPPING
+                if self._state in (RunState.RUNNING, RunState.PAUSED, RunState.STOPPING):
+                    self._state = RunState.STOPPING
                     self._message = f"job {', '.join(jobs)} complete: the cell stops"

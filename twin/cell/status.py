@@ -1,15 +1,18 @@
-"""The cell's state as the API and the dashboard show it: its mode (the operator's), its
-phase (the cycle's), the operator's prompt and the racks."""
+"""The cell's state as the API and the dashboard show it: its run state (stopped, running,
+paused, stopping, or waiting for the operator: not the operating mode, manual or auto, which
+server/mode.py holds), its phase (the cycle's), the operator's prompt and the racks."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 from enum import StrEnum
 
-from .ledger import Metrics, Piece
+from .piece import Metrics, Piece
 
 
-class Mode(StrEnum):
+class RunState(StrEnum):
+    """Whether the cell runs: the operator's start, pause and stop, and its prompts."""
+
     STOPPED = "stopped"
     RUNNING = "running"
     PAUSED = "paused"
@@ -54,7 +57,7 @@ class RackSlot:
 class CellStatus:
     """The cell as the API and the dashboard show it."""
 
-    mode: Mode
+    run_state: RunState
     phase: Phase
     piece: Piece | None
     prompt: Prompt | None
