@@ -63,3 +63,30 @@ def test_a_dead_process_fails_its_callers(twin):
     process._process.join()
     with pytest.raises(LinkDown):
         process.enable().result(5)
+
+
+def test_a_child_that_ran_plans_ends_with_nothing_left_alive(tmp_path, model, capfd):
+    """The child's loop and the plans it ran are freed before its interpreter ends (they
+    were frozen out of the collector, and its e-stop thread held the loop: every ruckig
+    trajectory it had run was named in a "nanobind: leaked" line on each Ctrl-C). An e-stop
+    asked after the stop reaches nothing, quietly."""
+    emulator = EmulatorProcess(tmp_path)
+    process = SyncProcess(ProcessConfig(model, str(emulator.link), 1_000_000, SyncSettings(),
+                                        load_layout(), None))
+    try:
+        process.start()
+        process.wait_for(lambda s: s.lifecycle == Lifecycle.CONNECTED, 30)
+        assert process.enable().result(10) == "enabled"
+        q = np.array(process.snapshot().q)
+        for goal in (q + np.array([0.2, -0.1, 0.1, 0.0]), q):
+            motion = process.execute(plan_joint(model, np.array(process.snapshot().q), goal,
+                                                "jerk")).result(5)
+            assert process.wait_motion(motion, 10).outcome == "succeeded"
+    finally:
+        process.stop()
+        emulator.close()
+    process.estop("after the stop")
+    assert process._process.exitcode == 0
+    said = capfd.readouterr().err
+    assert "armtwin control loop" in said  # (the child's stderr is seen here)
+    assert "nanobind" not in said, said[-2000:]

@@ -98,11 +98,12 @@ class SyncProcess(TwinCommands, SnapshotSource):
         self._stopped = True
         with contextlib.suppress(ArmtwinError, TimeoutError, OSError):
             self._call(SHUTDOWN).result(10)
+        self._estop_pipe.close()  # the child's e-stop thread ends with it (its loop is gone)
         self._process.join(timeout=10)
         if self._process.is_alive():
             self._process.kill()
             self._process.join()
-        for connection in (self._requests, self._events, self._estop_pipe):
+        for connection in (self._requests, self._events):
             connection.close()
 
     @property
@@ -164,7 +165,20 @@ class SyncProcess(TwinCommands, SnapshotSource):
 
 def _serve(config: ProcessConfig, requests: Connection, events: Connection,
            estop: Connection) -> None:
-    """The child: build the link, recorder and loop; serve requests until shutdown."""
+    """The child: serve the loop until shutdown, then collect what it held before the
+    interpreter ends. It was frozen out of the collector, and a frozen cycle is never
+    collected, so the plans in it (ruckig's trajectories) were alive at exit, each named in a
+    "nanobind: leaked" line on Ctrl-C."""
+    try:
+        _serve_loop(config, requests, events, estop)
+    finally:
+        gc.unfreeze()
+        gc.collect()
+
+
+def _serve_loop(config: ProcessConfig, requests: Connection, events: Connection,
+                estop: Connection) -> None:
+    """Build the link, recorder and loop; serve requests until shutdown."""
     from ..link.transport import SerialLink
     from ..record.store import Recorder
 
@@ -212,8 +226,10 @@ def _serve(config: ProcessConfig, requests: Connection, events: Connection,
                 return
             loop.estop(origin)
 
-    threading.Thread(target=publish, name="publish", daemon=True).start()
-    threading.Thread(target=estops, name="estop", daemon=True).start()
+    publisher = threading.Thread(target=publish, name="publish", daemon=True)
+    publisher.start()
+    stopper = threading.Thread(target=estops, name="estop", daemon=True)
+    stopper.start()
     try:
         while True:
             try:
@@ -236,3 +252,5 @@ def _serve(config: ProcessConfig, requests: Connection, events: Connection,
         link.close()
         if recorder is not None:
             recorder.close()
+        publisher.join(1.0)
+        stopper.join(1.0)  # (it ends with its pipe: the parent closes it once this is asked)
