@@ -254,6 +254,9 @@ class Health(Model):
     live: bool
     ready: bool
     reasons: list[str] = Field(description="why not ready (empty when ready)")
+    degraded: list[str] = Field(description="why the twin, though it may be ready, is less to "
+                                "be trusted now: a control loop that cannot keep its rate "
+                                "(LOOP_SLOW), a noisy link (LINK_ERRORS); empty when neither")
     session: str
 
 

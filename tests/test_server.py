@@ -68,6 +68,7 @@ def test_health_and_metrics(server):
     base, _, _ = server
     health = httpx.get(f"{base}/api/v1/health").json()
     assert health["live"] and health["ready"] and len(health["session"]) == 32
+    assert health["degraded"] == []  # the loop keeps its rate, the link is clean
     metrics = httpx.get(f"{base}/api/v1/metrics").text
     assert "armtwin_up 1" in metrics and 'armtwin_joint_position_rad{joint="j2"}' in metrics
     families = {f.name: f for f in text_string_to_metric_families(metrics)}  # Prometheus's

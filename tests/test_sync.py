@@ -15,10 +15,11 @@ from twin.arm.kinematics import jacobian_position
 from twin.arm.line import plan_line
 from twin.arm.trajectory import plan_joint
 from twin.cli import SEED_P1, SEED_P2, SEED_P3, SEED_PITCH
+from twin.clock import RealClock
 from twin.emulator.process import EmulatorProcess
 from twin.errors import Conflict, InvalidInput, TrajectoryRefused
 from twin.link.transport import SerialLink
-from twin.record.faults import CATALOGUE
+from twin.record.faults import CATALOGUE, Severity
 from twin.record.store import Recorder
 from twin.sync.jog import DEADMAN
 from twin.sync.lifecycle import Lifecycle
@@ -287,6 +288,39 @@ def test_a_held_up_host_loop_leaves_the_move_on_plan(cell, model):
     assert max(status.worst_error) < 0.025  # rad: half the path tolerance
     time.sleep(1.1)  # the loop's statistics are refreshed once a second
     assert loop.snapshot().loop.jitter_max_ms > 35.0  # it was held up
+
+
+class Oversleeping(RealClock):
+    """The machine's clocks on a machine too busy for the loop: each of its waits ends
+    `late` s after it was due (another process had the core)."""
+
+    late = 0.012
+
+    def wait(self, event, timeout: float) -> bool:
+        fired = super().wait(event, timeout)
+        time.sleep(self.late)
+        return fired
+
+
+def test_a_loop_that_cannot_keep_its_rate_says_so_and_stops_nothing(tmp_path, model):
+    """Every cycle of the loop starting 12 ms late (a starved machine: at load 10-23 the loop
+    ran at 77 Hz, p99 75 ms, and nothing said so) raises LOOP_SLOW, a warning with the
+    measured rate and jitter that stops nothing; it clears when the loop keeps its rate
+    again. (jitter_window 100: judged within a second or two.)"""
+    clock = Oversleeping()
+    settings = SyncSettings(clock=clock, jitter_window=100)
+    for _, loop, _ in enabled_cell(tmp_path, model, settings):
+        slow = loop.wait_for(lambda s: any(f.code == "LOOP_SLOW" and f.condition_active
+                                           for f in s.faults), 10)
+        (fault,) = [f for f in slow.faults if f.code == "LOOP_SLOW"]
+        assert fault.severity == Severity.WARNING and fault.stop_category is None
+        assert "Hz of 100" in fault.message and slow.loop.jitter_p99_ms > 10.0, fault.message
+        assert slow.loop.rate_hz < 90.0
+        assert slow.lifecycle == Lifecycle.ENABLED  # nothing stopped
+        clock.late = 0.0
+        kept = loop.wait_for(lambda s: not any(f.code == "LOOP_SLOW" and f.condition_active
+                                               for f in s.faults), 10)
+        assert kept.loop.jitter_p99_ms < 10.0 and kept.lifecycle == Lifecycle.ENABLED
 
 
 def test_refused_plans_change_nothing(cell, model):

@@ -1130,6 +1130,11 @@ export interface components {
         };
         /** Health */
         Health: {
+            /**
+             * Degraded
+             * @description why the twin, though it may be ready, is less to be trusted now: a control loop that cannot keep its rate (LOOP_SLOW), a noisy link (LINK_ERRORS); empty when neither
+             */
+            degraded: string[];
             /** Live */
             live: boolean;
             /** Ready */

@@ -40,6 +40,8 @@ router = APIRouter(tags=["twin"])
 MAX_OFFSET = 10_000
 #: faults that make the twin "not ready" though it publishes: what it shows is in doubt
 NOT_READY = ("TWIN_ERROR", "RECORD_FAILED", "CELL_RECORD_FAILED", "CONTROLLER_RESTARTED")
+#: warnings while their condition lasts: ready, but the twin lags or the wire is noisy
+DEGRADED = ("LOOP_SLOW", "LINK_ERRORS")
 
 
 def silent_after(ctx: Ctx) -> float:
@@ -148,7 +150,7 @@ def replay_end(ctx: Ctx, _: Viewer) -> ReplayShown:
             responses={503: {"model": Health, "description": "Live but not ready"}})
 def health(ctx: Ctx) -> JSONResponse:
     snapshot = ctx.twin.snapshot()
-    reasons = []
+    reasons, degraded = [], []
     if not ctx.twin.alive:
         reasons.append("the control loop's process is not running")
     if snapshot is None:
@@ -160,6 +162,8 @@ def health(ctx: Ctx) -> JSONResponse:
                            f"(limit {limit * 1e3:.0f} ms: 3 periods)")
         reasons += [f.message for f in snapshot.faults
                     if f.code in NOT_READY and f.condition_active]
+        degraded = [f.message for f in snapshot.faults
+                    if f.code in DEGRADED and f.condition_active]
         if snapshot.stale:
             reasons.append(f"controller feedback is {snapshot.feedback_age:.2f} s old")
         if snapshot.lifecycle.value in ("fault", "estop"):
@@ -168,7 +172,8 @@ def health(ctx: Ctx) -> JSONResponse:
         reasons.append(f"the server's record cannot be written: {ctx.recorder.failure}")
     ready = not reasons
     return JSONResponse({"live": True, "ready": ready, "reasons": reasons,
-                         "session": ctx.session}, status_code=200 if ready else 503)
+                         "degraded": degraded, "session": ctx.session},
+                        status_code=200 if ready else 503)
 
 
 @router.get("/metrics", response_class=PlainTextResponse, tags=["health"],

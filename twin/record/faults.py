@@ -44,6 +44,10 @@ CATALOGUE: dict[str, FaultSpec] = {spec.code: spec for spec in (
               "no controller feedback for {age_ms:.0f} ms", "feedback arrives again"),
     FaultSpec("LINK_DOWN", Severity.ERROR, 1, "link", "serial link down: {reason}",
               "the port is open again"),
+    FaultSpec("LOOP_SLOW", Severity.WARNING, None, "sync",
+              "the control loop runs at {rate_hz:.0f} Hz of {target_hz:.0f}, its start "
+              "jitter p99 {jitter_p99_ms:.1f} ms: the machine is too busy for it, and the "
+              "twin's state lags the arm", "the rate and the jitter are back within bounds"),
     FaultSpec("LINK_ERRORS", Severity.WARNING, None, "link",
               "{rate:.1f} link errors/s, above {limit:.1f}/s", "the error rate falls below "
               "the limit"),

@@ -76,6 +76,11 @@ from .supervisor import Supervisor
 
 #: a vision report older than this (s) no longer says a piece lies at the station
 PART_FRESH_S = 0.35
+#: LOOP_SLOW below this share of the set rate, or with a start jitter p99 above this share of
+#: a period (at 100 Hz: under 90 Hz, or 1 % of the cycles starting a period late; on an idle
+#: machine here the loop keeps 100.0 Hz, p99 0.2-0.4 ms; at load 10-23 it ran 77 Hz, p99 75 ms)
+SLOW_RATE = 0.9
+SLOW_JITTER = 1.0
 #: the station's types translated at the loop, the one place the wire's meet the twin's
 BELT_ON_THE_WIRE = {Belt.STOP: BeltMode.STOP, Belt.INDEX: BeltMode.INDEX,
                     Belt.FLUSH: BeltMode.FLUSH}
@@ -362,7 +367,7 @@ class SyncLoop(TwinCommands, SnapshotSource):
 
     def _loop_stats(self, now: float) -> LoopStats:
         """The loop's statistics, recomputed once a second (sorting the window every cycle
-        would itself cost cycles)."""
+        would itself cost cycles), and judged then."""
         if self._stats is not None and now - self._stats_time < 1.0:
             return replace(self._stats, cycles=self._cycles, overruns=self._overruns,
                            cycle_ms=self._cycle_ms, failed_cycles=self._failed_cycles)
@@ -375,7 +380,23 @@ class SyncLoop(TwinCommands, SnapshotSource):
                                 jitter[min(len(jitter) - 1, int(0.99 * len(jitter)))] * 1e3,
                                 jitter[-1] * 1e3, self._overruns, self._cycle_ms,
                                 self._failed_cycles)
+        self._judge_rate(self._stats, now)
         return self._stats
+
+    def _judge_rate(self, stats: LoopStats, now: float) -> None:
+        """LOOP_SLOW (a warning: it stops nothing) while the loop cannot keep its rate: over
+        a window at least half full, a rate under SLOW_RATE of the set one or a start jitter
+        p99 above SLOW_JITTER of a period. The machine is starved then (other load, no
+        real-time class), and the twin's state, its timeouts and the jog's renewals lag."""
+        if len(self._starts) < (self._starts.maxlen or 0) // 2:
+            return  # too few cycles to judge (just started)
+        target = self.settings.rate_hz
+        if stats.rate_hz < SLOW_RATE * target or \
+                stats.jitter_p99_ms > SLOW_JITTER * 1e3 / target:
+            self.supervisor.raise_fault("LOOP_SLOW", now, rate_hz=stats.rate_hz,
+                                        target_hz=target, jitter_p99_ms=stats.jitter_p99_ms)
+        else:
+            self.faults.condition_cleared("LOOP_SLOW")
 
     def _fresh_part(self, now: float) -> PieceReport | None:
         """The station's last vision report, if it came within PART_FRESH_S, in the twin's
