@@ -125,7 +125,7 @@ def _start(app: FastAPI, settings: Settings, stack: contextlib.ExitStack) -> Non
     make_private(data)  # the databases made since
     ctx = Context(settings, model, layout, process, tokens, ControlLease(settings.lease_seconds),
                   recorder, ledger, cell, work, poses, OperatingMode(settings.mode), scenarios,
-                  emulator)
+                  emulator, webhooks=hooks)
     app.state.context = ctx
     view_plans: list[int] = []
 

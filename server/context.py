@@ -38,6 +38,7 @@ from .settings import Settings
 
 if TYPE_CHECKING:
     from .view import View
+    from .webhooks import Webhooks
 
 #: stored plans kept (oldest dropped first)
 MAX_PLANS = 200
@@ -86,6 +87,7 @@ class Context:
     scenarios: ScenarioRunner
     emulator: EmulatorProcess | None = None
     view: View | None = None  # the viser 3D view (its ghost previews plans)
+    webhooks: Webhooks | None = None  # the MES's webhooks (--webhooks), if any
     session: str = field(default_factory=lambda: uuid.uuid4().hex)
     throttle: AuthThrottle = field(default_factory=AuthThrottle)
     released_holds: ReleasedHolds = field(default_factory=ReleasedHolds)

@@ -12,12 +12,23 @@ from websockets.sync.client import connect
 
 from .served import serve_for_tests, wait_for
 from .test_server import ADMIN, client, problem
+from .test_webhooks import SECRET, Receiver, verified
 
 
 @pytest.fixture(scope="module")
-def server(tmp_path_factory):
-    yield from serve_for_tests(tmp_path_factory.mktemp("cell-server"), ADMIN, "--pieces", "3",
-                               "--holed", "0")
+def receiver():
+    """The MES's webhook receiver (a real HTTP server on loopback)."""
+    server = Receiver()
+    yield server
+    server.close()
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory, receiver):
+    with pytest.MonkeyPatch.context() as env:
+        env.setenv("ARMTWIN_WEBHOOK_SECRET", SECRET)
+        yield from serve_for_tests(tmp_path_factory.mktemp("cell-server"), ADMIN, "--pieces",
+                                   "3", "--holed", "0", "--webhooks", receiver.url)
 
 
 def wait_cell(api, predicate, timeout: float = 120.0) -> dict:
@@ -25,7 +36,7 @@ def wait_cell(api, predicate, timeout: float = 120.0) -> dict:
 
 
 @pytest.mark.timeout(400)
-def test_the_cell_runs_a_mes_job_over_rest(server):
+def test_the_cell_runs_a_mes_job_over_rest(server, receiver):
     base, port, _ = server
     with client(base) as admin:
         tokens = {role: admin.post("/tokens", json={"name": f"{role}-c", "role": role})
@@ -148,3 +159,14 @@ def test_the_cell_runs_a_mes_job_over_rest(server):
         metrics = viewer.get("/metrics").text
         assert 'armtwin_cell_pieces{status="placed"} 2' in metrics
         assert "armtwin_cell_picks_per_minute" in metrics
+        # the MES was told, signed, without polling: each piece, then the job once
+        calls = receiver.wait(4)
+        assert all(verified(headers, body) for _, headers, body in calls)
+        told = [json.loads(body) for _, _, body in calls]
+        assert [(t["event"], t["data"]["id"]) for t in told] == [
+            ("piece.done", 1001), ("piece.done", 1002), ("piece.done", 1003),
+            ("job.completed", "MES-1")]
+        assert told[3]["data"]["complete"] and told[3]["data"]["completed"] is not None
+        assert told[0]["data"]["destination_kind"] == "rack"
+        assert 'armtwin_webhook_deliveries_total{outcome="delivered"} 4.0' in \
+            viewer.get("/metrics").text

@@ -253,6 +253,15 @@ class TwinMetrics:
             if cell_value is not None:
                 yield GaugeMetricFamily(name, text, value=cell_value)
         yield CounterMetricFamily("armtwin_cell_retries", "pick retries", value=cell.retries)
+        if ctx.webhooks is not None:
+            hooks = CounterMetricFamily("armtwin_webhook_deliveries", "webhook deliveries by "
+                                        "outcome (retried: attempts after a failure)",
+                                        labels=["outcome"])
+            for outcome, count in (("delivered", ctx.webhooks.delivered),
+                                   ("retried", ctx.webhooks.retried),
+                                   ("failed", ctx.webhooks.failed)):
+                hooks.add_metric([outcome], count)
+            yield hooks
 
 
 @router.post("/tokens", response_model=TokenCreated, status_code=201, tags=["admin"],

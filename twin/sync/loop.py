@@ -16,11 +16,9 @@ from __future__ import annotations
 
 import contextlib
 import queue
-import statistics
 import sys
 import threading
 import traceback
-from collections import deque
 from collections.abc import Callable
 from concurrent.futures import Future
 from dataclasses import replace
@@ -69,6 +67,7 @@ from .estimator import Estimate, Estimator
 from .executor import PENDING, Executor
 from .homing import home, park
 from .lifecycle import COMMANDING, Lifecycle, LifecycleTracker
+from .pace import Pace
 from .settings import SyncSettings
 from .snapshot import LoopStats, Snapshot, SnapshotSource
 from .station import Belt, Marking, PieceReport
@@ -76,11 +75,6 @@ from .supervisor import Supervisor
 
 #: a vision report older than this (s) no longer says a piece lies at the station
 PART_FRESH_S = 0.35
-#: LOOP_SLOW below this share of the set rate, or with a start jitter p99 above this share of
-#: a period (at 100 Hz: under 90 Hz, or 1 % of the cycles starting a period late; on an idle
-#: machine here the loop keeps 100.0 Hz, p99 0.2-0.4 ms; at load 10-23 it ran 77 Hz, p99 75 ms)
-SLOW_RATE = 0.9
-SLOW_JITTER = 1.0
 #: the station's types translated at the loop, the one place the wire's meet the twin's
 BELT_ON_THE_WIRE = {Belt.STOP: BeltMode.STOP, Belt.INDEX: BeltMode.INDEX,
                     Belt.FLUSH: BeltMode.FLUSH}
@@ -134,12 +128,8 @@ class SyncLoop(TwinCommands, SnapshotSource):
         self._shadow: Shadow | None = None
         self._snapshot: Snapshot | None = None
         self._listeners = []
-        self._starts: deque[float] = deque(maxlen=self.settings.jitter_window)
-        self._jitter: deque[float] = deque(maxlen=self.settings.jitter_window)
-        self._overruns = 0
+        self._pace = Pace(self.settings.rate_hz, self.settings.jitter_window)
         self._cycles = 0
-        self._stats: LoopStats | None = None
-        self._stats_time = 0.0
         self._last_cycle = 0.0
         self._failed_cycles = 0
         self._cycle_ms = 0.0
@@ -170,11 +160,8 @@ class SyncLoop(TwinCommands, SnapshotSource):
         try:
             while self._running:
                 start = clock.now()
-                self._jitter.append(max(0.0, start - deadline))
-                if start - deadline > period:
-                    self._overruns += 1
+                if self._pace.started(start, deadline):
                     deadline = start
-                self._starts.append(start)
                 try:
                     self.cycle(start)
                     self.faults.condition_cleared("TWIN_ERROR")
@@ -366,37 +353,19 @@ class SyncLoop(TwinCommands, SnapshotSource):
     # -- publishing ----------------------------------------------------------------------------
 
     def _loop_stats(self, now: float) -> LoopStats:
-        """The loop's statistics, recomputed once a second (sorting the window every cycle
-        would itself cost cycles), and judged then."""
-        if self._stats is not None and now - self._stats_time < 1.0:
-            return replace(self._stats, cycles=self._cycles, overruns=self._overruns,
-                           cycle_ms=self._cycle_ms, failed_cycles=self._failed_cycles)
-        self._stats_time = now
-        starts = list(self._starts)
-        rate = (len(starts) - 1) / (starts[-1] - starts[0]) if len(starts) > 1 and \
-            starts[-1] > starts[0] else 0.0
-        jitter = sorted(self._jitter) or [0.0]
-        self._stats = LoopStats(self._cycles, rate, statistics.median(jitter) * 1e3,
-                                jitter[min(len(jitter) - 1, int(0.99 * len(jitter)))] * 1e3,
-                                jitter[-1] * 1e3, self._overruns, self._cycle_ms,
-                                self._failed_cycles)
-        self._judge_rate(self._stats, now)
-        return self._stats
-
-    def _judge_rate(self, stats: LoopStats, now: float) -> None:
-        """LOOP_SLOW (a warning: it stops nothing) while the loop cannot keep its rate: over
-        a window at least half full, a rate under SLOW_RATE of the set one or a start jitter
-        p99 above SLOW_JITTER of a period. The machine is starved then (other load, no
-        real-time class), and the twin's state, its timeouts and the jog's renewals lag."""
-        if len(self._starts) < (self._starts.maxlen or 0) // 2:
-            return  # too few cycles to judge (just started)
-        target = self.settings.rate_hz
-        if stats.rate_hz < SLOW_RATE * target or \
-                stats.jitter_p99_ms > SLOW_JITTER * 1e3 / target:
+        """The loop's statistics; judged each time the window's figures are recomputed:
+        LOOP_SLOW (a warning, it stops nothing) while the loop cannot keep its rate. The
+        machine is starved then (other load, no real-time class), and the twin's state, its
+        timeouts and the jog's renewals lag."""
+        stats, fresh = self._pace.stats(now, self._cycles, self._cycle_ms, self._failed_cycles)
+        slow = self._pace.slow(stats) if fresh else None
+        if slow:
             self.supervisor.raise_fault("LOOP_SLOW", now, rate_hz=stats.rate_hz,
-                                        target_hz=target, jitter_p99_ms=stats.jitter_p99_ms)
-        else:
+                                        target_hz=self.settings.rate_hz,
+                                        jitter_p99_ms=stats.jitter_p99_ms)
+        elif slow is not None:
             self.faults.condition_cleared("LOOP_SLOW")
+        return stats
 
     def _fresh_part(self, now: float) -> PieceReport | None:
         """The station's last vision report, if it came within PART_FRESH_S, in the twin's
