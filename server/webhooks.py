@@ -37,6 +37,9 @@ from twin.cell.ledger import Ledger
 from twin.cell.piece import Piece
 from twin.record.store import Recorder
 
+from .models import Job
+from .shapes import as_json
+
 #: records a delivery given up or dropped (the message; the server's recorder)
 Say = Callable[[str], object]
 
@@ -89,9 +92,9 @@ class Webhooks:
                 self._queue.append(_Delivery(url, event, delivery_id, body))
                 while len(self._queue) > self.limit:
                     dropped.append(self._queue.popleft())
+            self.failed += len(dropped)  # (counted under the lock: the sender counts too)
             self._wake.notify()
         for old in dropped:
-            self.failed += 1
             self.say(f"{old.event} {old.id} to {old.url} dropped: more than {self.limit} "
                      f"deliveries waiting")
 
@@ -136,7 +139,8 @@ class Webhooks:
         except (OSError, ValueError) as exc:  # refused, unreachable, timed out, bad answer
             delivery.last_error = str(getattr(exc, "reason", exc))
         if delivery.attempt >= self.attempts:
-            self.failed += 1
+            with self._wake:
+                self.failed += 1
             self.say(f"{delivery.event} {delivery.id} to {delivery.url} given up after "
                      f"{delivery.attempt} attempts: {delivery.last_error}")
             return
@@ -150,8 +154,6 @@ class Webhooks:
 def announce(ledger: Ledger, recorder: Recorder, hooks: Webhooks | None) -> None:
     """Record each job's completion as a `job` event, and post both kinds of event to the
     webhooks (if any) as the API shows them."""
-    from .models import Job
-    from .shapes import as_json
 
     def piece_done(piece: Piece) -> None:
         if hooks is not None:

@@ -204,15 +204,16 @@ class Ledger:
                 "SELECT DISTINCT j.id FROM jobs j JOIN job_pieces p ON p.job = j.id WHERE "
                 "p.piece = ? AND j.cancelled IS NULL AND j.completed IS NULL", (piece_id,))]
         for job_id in listing:
-            if not self.job(job_id)["complete"]:
+            job = self.job(job_id)
+            if not job["complete"]:
                 continue
+            stamp = self.clock.wall()
             with self._lock:
                 if not self._write("UPDATE jobs SET completed = ? WHERE id = ? AND completed "
-                                   "IS NULL", (self.clock.wall(), job_id)):
+                                   "IS NULL", (stamp, job_id)):
                     continue
-            job = self.job(job_id)
             for call in self._on_complete:
-                call(job)
+                call({**job, "completed": stamp})
 
     def piece(self, piece_id: int) -> Piece:
         with self._lock:
