@@ -9,8 +9,7 @@ from typing import Annotated, Literal
 
 from pydantic import AliasChoices, BaseModel, ConfigDict, Field, Strict, model_validator
 
-from twin.arm.line import Timing
-from twin.arm.trajectory import Profile
+from twin.arm.names import Profile, Timing
 from twin.cell.piece import Piece
 from twin.cell.settings import CellSettings
 from twin.cell.status import CellStatus

@@ -172,3 +172,18 @@ def test_the_openapi_document_piped_into_a_reader_that_stops_early_ends_quietly(
     whole = subprocess.run([sys.executable, "-m", "server.cli", "openapi"],
                            capture_output=True, check=True, timeout=60)
     assert json.loads(whole.stdout)["info"]["title"] == "armtwin"
+
+
+def test_help_loads_no_numerics():
+    """`armtwin --help` and a command's help import what parsing needs and no more: no
+    numpy, pybullet or the server's app (it took 1.7-7.7 s on a busy machine when the
+    package loaded its maths eagerly)."""
+    for args in (("--help",), ("fk", "--help"), ("scenario", "run", "--help"),
+                 ("emulate", "--help"), ("openapi", "--help")):
+        run = subprocess.run([sys.executable, "-X", "importtime", "-m", "server.cli", *args],
+                             capture_output=True, text=True, check=False, timeout=60)
+        assert run.returncode == 0 and "usage: armtwin" in run.stdout, args
+        loaded = {line.split("|")[-1].strip() for line in run.stderr.splitlines()
+                  if line.startswith("import time:")}
+        assert {"numpy", "pybullet", "fastapi", "twin.arm.kinematics"}.isdisjoint(loaded), \
+            (args, sorted(loaded & {"numpy", "pybullet", "fastapi", "twin.arm.kinematics"}))

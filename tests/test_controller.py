@@ -36,7 +36,7 @@ class Bench:
     def run(self, ms: int) -> None:
         for _ in range(ms):
             self.now += DT_US
-            self.counts = self.c.tick(self.now, self.counts, self.inputs)
+            self.counts = np.array(self.c.tick(self.now, self.counts, self.inputs))
 
     def send(self, message) -> AckResult:
         self.seq += 1

@@ -10,11 +10,6 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-#: the pure maths: numpy, ruckig, the standard library and each other only
-MATHS = {"twin.arm", "twin.arm.model", "twin.arm.kinematics", "twin.arm.ik", "twin.arm.pitches",
-         "twin.arm._scalar",  # (C: the CPython and numpy C APIs and libm only)
-         "twin.arm.timing",
-         "twin.arm.trajectory", "twin.arm.line"}
 
 
 def module_name(path: Path) -> str:
@@ -43,6 +38,11 @@ def imports(path: Path) -> list[tuple[str, list[str], int]]:
 
 SOURCES = {module_name(p): p for folder in ("twin", "server")
            for p in sorted((ROOT / folder).rglob("*.py"))}
+#: the pure maths, every module of twin/arm as the tree holds them: numpy, ruckig, the
+#: standard library and each other only (twin.arm._scalar is C: the CPython and numpy C APIs
+#: and libm only)
+MATHS = {name for name in SOURCES if name == "twin.arm" or name.startswith("twin.arm.")} | {
+    "twin.arm._scalar"}
 
 
 def violations(rule) -> list[str]:
@@ -57,6 +57,7 @@ def under(module: str, *packages: str) -> bool:
 
 def test_the_module_names_resolve():
     assert {"twin.arm.kinematics", "twin.sync.loop", "server.app", "twin.emulator"} <= set(SOURCES)
+    assert {"twin.arm", "twin.arm.ik", "twin.arm.line", "twin.arm.names"} <= MATHS
     found = {module: names for module, names, _ in imports(SOURCES["twin.emulator.firmware"])}
     assert found["twin.emulator.chip"] == ["CLOCK_HZ", "Chip"]  # from .chip import ...
     assert "decode" in found["twin.link.protocol"]  # from ..link.protocol import ...

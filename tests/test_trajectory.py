@@ -7,8 +7,9 @@ import math
 import numpy as np
 import pytest
 
+from twin.arm.names import PROFILES
 from twin.arm.timing import TimeLaw
-from twin.arm.trajectory import PROFILES, plan_joint, plan_waypoints, sample_times
+from twin.arm.trajectory import plan_joint, plan_waypoints, sample_times
 from twin.errors import InvalidInput, JointLimitError, TrajectoryRefused
 
 # the seed's printed joint polynomials: q = a5 t^5 + a4 t^4 + a3 t^3 + a0, T = 5 s

@@ -233,6 +233,8 @@ class VirtualClock:
                 while self._ns < when and not (event is not None and event.is_set()):
                     self._moved.wait(self.stuck_after)
             return
+        if event is None and check is None and self._next_alone(when):
+            return  # nobody is due before then: the turn stays here, time jumps to `when`
         turn = _Turn(event, check)
         with self._lock:
             heapq.heappush(self._queue, (when, next(self._order), turn))
@@ -240,6 +242,23 @@ class VirtualClock:
                 self._watching.append(turn)
             self._pass_locked()
         self._await(turn)
+
+    def _next_alone(self, when: int) -> bool:
+        """If no other participant is due by `when` (ns; one due then too was queued first,
+        and goes first) nor waits on something come: time moves to `when` and True, as the
+        turn passed back to its holder would (the emulator's every period, most often)."""
+        with self._lock:
+            queue = self._queue
+            while queue and not queue[0][2].due:
+                heapq.heappop(queue)  # woken already (its event came first)
+            if queue and queue[0][0] <= when:
+                return False
+            if any(turn.due and turn.ready() for turn in self._watching):
+                return False
+            if when > self._ns:
+                self._ns = when
+                self._moved.notify_all()
+            return True
 
     def _await(self, turn: _Turn) -> None:
         if not turn.go.wait(self.stuck_after):

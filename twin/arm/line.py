@@ -16,7 +16,6 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Literal, get_args
 
 import numpy as np
 
@@ -30,12 +29,10 @@ from .kinematics import (
     task_rates_batch,
 )
 from .model import ArmModel
+from .names import TIMINGS
 from .timing import TimeLaw
 from .trajectory import LIMIT_SLACK, JointTrajectory, check_duration, sample_times
 
-#: a line's timing along its path (the API's request type is this one declaration)
-Timing = Literal["constant", "quintic", "trapezoid"]
-TIMINGS: tuple[str, ...] = get_args(Timing)
 #: samples per second used to check a line (and find its minimum duration) besides dt
 CHECK_RATE = 100.0
 #: fewest and most check samples of a line, whatever its duration (the path's geometry

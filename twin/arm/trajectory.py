@@ -22,7 +22,6 @@ from abc import ABC, abstractmethod
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
-from typing import Literal, get_args
 
 import numpy as np
 import ruckig
@@ -30,11 +29,9 @@ import ruckig
 from ..errors import InvalidInput, TrajectoryRefused
 from .kinematics import JointsLike, tool_pitch_batch, tool_points_batch
 from .model import N_JOINTS, ArmModel
+from .names import PROFILES
 from .timing import TimeLaw, trapezoid_for_limits
 
-#: a point-to-point move's profile (the API's request type is this one declaration)
-Profile = Literal["quintic", "cubic", "trapezoid", "jerk"]
-PROFILES: tuple[str, ...] = get_args(Profile)
 #: relative slack when comparing a motion with its limits (round-off only)
 LIMIT_SLACK = 1e-9
 

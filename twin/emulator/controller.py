@@ -8,6 +8,8 @@ the plant. Time is the device's own microsecond clock.
 
 from __future__ import annotations
 
+import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -71,6 +73,34 @@ class Settings:
     watchdog_ms: int = 200
 
 
+@dataclass(frozen=True)
+class _Scalars:
+    """A Settings' limits and gains as plain floats per joint, for the control tick; the
+    soft limits in counts too, and the last whole counts inside them."""
+
+    kp: list[float]
+    ki: list[float]
+    kd: list[float]
+    max_velocity: list[float]
+    max_acceleration: list[float]
+    lower: list[float]
+    upper: list[float]
+    lower_counts: list[float]
+    upper_counts: list[float]
+    low: list[float]
+    high: list[float]
+
+    @classmethod
+    def of(cls, s: Settings) -> _Scalars:
+        lower = [float(v) * COUNTS_PER_RAD for v in s.lower]
+        upper = [float(v) * COUNTS_PER_RAD for v in s.upper]
+        return cls([float(v) for v in s.kp], [float(v) for v in s.ki],
+                   [float(v) for v in s.kd], [float(v) for v in s.max_velocity],
+                   [float(v) for v in s.max_acceleration], [float(v) for v in s.lower],
+                   [float(v) for v in s.upper], lower, upper,
+                   [float(math.ceil(v)) for v in lower], [float(math.floor(v)) for v in upper])
+
+
 class Controller(HomingCycle):
     """The firmware's state: BOOT -> IDLE -> ENABLED, FAULT and ESTOP latched until RESET."""
 
@@ -89,24 +119,26 @@ class Controller(HomingCycle):
         self.boot_us = now_us
         self.last_heard_us = now_us
         self.last_setpoint = 0
-        self._target: np.ndarray | None = None  # setpoint position, rad
-        self._feedforward = np.zeros(N_JOINTS)  # setpoint velocity, rad/s
+        self._target: list[float] | None = None  # setpoint position, rad
+        self._feedforward = [0.0] * N_JOINTS  # setpoint velocity, rad/s
         self._target_us = 0  # when the setpoint arrived
-        self._rate = np.zeros(N_JOINTS)  # commanded joint velocity, rad/s
-        self._integral = np.zeros(N_JOINTS)
-        self._last_error = np.zeros(N_JOINTS)
-        self._steps: np.ndarray | None = None  # step generator position, counts (float)
+        self._rate = [0.0] * N_JOINTS  # commanded joint velocity, rad/s
+        self._integral = [0.0] * N_JOINTS
+        self._last_error = [0.0] * N_JOINTS
+        self._steps: list[float] | None = None  # step generator position, counts (float)
         self._last_tick_us: int | None = None
         self._switches = 0  # the limit switches open at the last tick (Inputs' bits)
         #: bit j: joint j's position known from its switch (firmware's `homed`)
         self.homed = 0
         #: the encoders' counts + origin = the joints' counts (set by homing; the encoders
         #: are absolute, so homing finds it within a count of 0)
-        self.origin = np.zeros(N_JOINTS)
+        self.origin = [0.0] * N_JOINTS
         self._home_index = 0  # HOME_ORDER's joint being homed
         self._phase = "seek"  # seek, clear, back, locate, pulloff
         self._home_from = 0.0  # counts: where the phase began ...
         self._home_goal = 0.0  # ... and where it ends
+        self._scalars_of = self.settings  # what _scalars_cache was made of
+        self._scalars_cache = _Scalars.of(self.settings)
 
     # -- frames from the host -------------------------------------------------------------
 
@@ -138,7 +170,8 @@ class Controller(HomingCycle):
                     or np.any(np.abs(message.velocity) > self.settings.max_velocity):
                 self._fail(FaultCode.BAD_SETPOINT)  # beyond a limit, or faster than the drive
                 return AckResult.INVALID
-            self._target, self._feedforward = target, np.array(message.velocity)
+            self._target = [float(p) for p in message.position]
+            self._feedforward = [float(v) for v in message.velocity]
             self._target_us = now_us
             self.last_setpoint = seq
             self.last_heard_us = now_us
@@ -194,11 +227,11 @@ class Controller(HomingCycle):
     def estop(self, fault: FaultCode) -> None:
         """Stop category 0: the drives lose power at once and the brakes engage; latched as
         ESTOP. A joint stopped dead from speed may lose steps: no longer homed."""
-        if np.any(self._rate != 0.0) or self.state == ControllerState.HOMING:
+        if any(rate != 0.0 for rate in self._rate) or self.state == ControllerState.HOMING:
             self.homed = 0
         self.state = ControllerState.ESTOP
         self.fault = fault  # the vacuum valve is not a drive: a held part stays held
-        self._rate[:] = 0.0
+        self._rate = [0.0] * N_JOINTS
         self._target = None
         self._releasing, self.drives, self.brake = False, False, True
 
@@ -218,14 +251,14 @@ class Controller(HomingCycle):
         self._releasing, self.brake = False, False
         self._target = None
         self._steps = None  # re-align the step generators with the encoders
-        self._integral[:] = 0.0
+        self._integral = [0.0] * N_JOINTS
         self.last_heard_us = now_us
 
     def _power(self, now_us: int) -> None:
         """The drives and brakes outside ENABLED: a joint still decelerating keeps both;
         once every joint has stopped the brakes engage, and BRAKE_ENGAGE_US later the drives lose
         power (as the firmware's Controller::power), SETTLE_US after the last step rate."""
-        if np.any(self._rate != 0.0):
+        if any(rate != 0.0 for rate in self._rate):
             self._moved_us = now_us
         if self.state in (ControllerState.ENABLED, ControllerState.HOMING) or self._releasing:
             return
@@ -239,25 +272,27 @@ class Controller(HomingCycle):
         if self.drives and now_us - self._engaged_us >= BRAKE_ENGAGE_US:
             self.drives = False
 
-    def _hard_limit(self, counts: np.ndarray) -> None:
+    def _hard_limit(self, counts: list[float]) -> None:
         """A limit switch tripped: the step generators stop where the joints are (stop
         category 0 for the steps, the drives still holding); latched as LIMIT_SWITCH."""
         self._fail(FaultCode.LIMIT_SWITCH)
         self.homed = 0  # GRBL's alarm: the steps stopped dead
-        self._rate[:] = 0.0
-        self._steps = counts.astype(float)
+        self._rate = [0.0] * N_JOINTS
+        self._steps = [float(c) for c in counts]
 
     # -- the control tick -------------------------------------------------------------------
 
-    def tick(self, now_us: int, counts: np.ndarray, inputs: Inputs) -> np.ndarray:
+    def tick(self, now_us: int, counts: Sequence[float], inputs: Inputs | int) -> list[float]:
         """One control period from the encoders' `counts`: returns the step generators'
-        positions in the encoders' counts (4,)."""
-        counts = counts + self.origin  # the joints' counts
-        position = counts / COUNTS_PER_RAD
+        positions in the encoders' counts (4 whole numbers, as floats). Joint by joint in
+        plain floats: the same IEEE operations in the same order as array arithmetic would
+        do, a tenth of its cost on four joints (the emulator ticks 1,000 times a second)."""
+        counts = [c + o for c, o in zip(counts, self.origin, strict=True)]  # the joints'
+        position = [c / COUNTS_PER_RAD for c in counts]
         if self._releasing and now_us - self._released_us >= BRAKE_RELEASE_US:
             self._enabled(now_us)
         if self._steps is None:
-            self._steps = counts.astype(float)
+            self._steps = [float(c) for c in counts]
         dt = 0.0 if self._last_tick_us is None else (now_us - self._last_tick_us) * 1e-6
         self._last_tick_us = now_us
         raw = int(inputs)
@@ -282,71 +317,103 @@ class Controller(HomingCycle):
             self._fail(FaultCode.COMMS_TIMEOUT)
         if dt <= 0.0:
             self._power(now_us)
-            return np.rint(self._steps - self.origin)
-        s = self.settings
-        # the soft limits in counts, and the last whole counts inside them
-        lower, upper = s.lower * COUNTS_PER_RAD, s.upper * COUNTS_PER_RAD
-        low, high = np.ceil(lower), np.floor(upper)
+            return self._step_counts()
+        s = self._scalars()
         if self.state == ControllerState.ENABLED:
-            feedforward = np.zeros(N_JOINTS)
-            if self._target is None:
-                target = position
-            else:  # the setpoint moves on with its velocity until the next one arrives
-                age_us = now_us - self._target_us
-                ahead = self._target + self._feedforward * min(age_us, SETPOINT_HORIZON_US) * 1e-6
-                target = np.clip(ahead, s.lower, s.upper)
-                # the feed-forward as long as the setpoint runs on, and never past a limit
-                if age_us < SETPOINT_HORIZON_US:
-                    feedforward = np.where(target == ahead, self._feedforward, 0.0)
-            error = target - position
-            # errors under a count are not corrected: no hunting around the encoder's last
-            # count (the firmware's deadband is continuous: its feedback is its own plan, a
-            # lead ahead; an encoder's is the plant, whose lag a continuous deadband leaves
-            # creeping a count for half a second after a stop)
-            error[np.abs(error) < DEADBAND] = 0.0
-            self._integral += error * dt
-            derivative = (error - self._last_error) / dt
-            self._last_error = error
-            wanted = feedforward + s.kp * error + s.ki * self._integral + s.kd * derivative
+            wanted = self._follow(position, now_us, dt, s)
         else:
-            wanted = np.zeros(N_JOINTS)  # decelerate to a stop
-            self._integral[:] = 0.0
-        homing = np.zeros(N_JOINTS, dtype=bool)  # the joint the cycle homes: no soft limits
+            wanted = [0.0] * N_JOINTS  # decelerate to a stop
+            self._integral = [0.0] * N_JOINTS
+        homing = [False] * N_JOINTS  # the joint the cycle homes: no soft limits
         if self.state == ControllerState.HOMING:
             j = HOME_ORDER[self._home_index]
             homing[j] = True
             wanted[j] = self._home_rate(j, limits)
-        if self.state == ControllerState.ESTOP:
-            self._rate[:] = 0.0
-        else:
-            wanted = np.clip(wanted, -s.max_velocity, s.max_velocity)
-            # brake for the soft limits: once stopping at the acceleration limit from a period
-            # ahead would take the joint to one, nothing more towards it (as the firmware)
-            rate = self._rate * COUNTS_PER_RAD
-            ahead = self._steps + rate * dt
-            room = np.where(rate > 0, high - ahead, ahead - low)
-            braking = ~homing & (rate != 0) & ((rate > 0) == (wanted > 0)) & (
-                rate * rate >= 2.0 * s.max_acceleration * COUNTS_PER_RAD * room)
-            wanted = np.where(braking, 0.0, wanted)
-            step = s.max_acceleration * dt
-            self._rate += np.clip(wanted - self._rate, -step, step)
+        rates = self._rate
         steps = self._steps
-        on_switch = np.array([limits & bit != 0 for bit in LIMIT_BITS])  # only away from it
-        towards = np.where(steps > 0.5 * (lower + upper), self._rate > 0, self._rate < 0)
-        self._rate[on_switch & towards & ~homing] = 0.0
-        # the soft limits: never a step outward past them (whole counts inside); a joint
-        # beyond one may only come back
-        following = steps + self._rate * dt * COUNTS_PER_RAD
-        over = ~homing & (following > high) & (self._rate > 0)
-        under = ~homing & (following < low) & (self._rate < 0)
-        following = np.where(over, np.maximum(steps, high),
-                             np.where(under, np.minimum(steps, low), following))
-        self._rate[over | under] = 0.0
+        if self.state == ControllerState.ESTOP:
+            rates = [0.0] * N_JOINTS
+        else:
+            for i in range(N_JOINTS):
+                want = min(max(wanted[i], -s.max_velocity[i]), s.max_velocity[i])
+                # brake for the soft limits: once stopping at the acceleration limit from a
+                # period ahead would take the joint to one, nothing more towards it (as the
+                # firmware)
+                rate = rates[i] * COUNTS_PER_RAD
+                ahead = steps[i] + rate * dt
+                room = s.high[i] - ahead if rate > 0 else ahead - s.low[i]
+                if (not homing[i] and rate != 0 and (rate > 0) == (want > 0)
+                        and rate * rate >= 2.0 * s.max_acceleration[i] * COUNTS_PER_RAD * room):
+                    want = 0.0
+                step = s.max_acceleration[i] * dt
+                rates[i] += min(max(want - rates[i], -step), step)
+        following = [0.0] * N_JOINTS
+        for i, bit in enumerate(LIMIT_BITS):
+            at = steps[i]
+            towards = rates[i] > 0 if at > 0.5 * (s.lower_counts[i] + s.upper_counts[i]) \
+                else rates[i] < 0
+            if limits & bit and towards and not homing[i]:  # only away from its switch
+                rates[i] = 0.0
+            # the soft limits: never a step outward past them (whole counts inside); a joint
+            # beyond one may only come back
+            then = at + rates[i] * dt * COUNTS_PER_RAD
+            if not homing[i] and then > s.high[i] and rates[i] > 0:
+                then, rates[i] = max(at, s.high[i]), 0.0
+            elif not homing[i] and then < s.low[i] and rates[i] < 0:
+                then, rates[i] = min(at, s.low[i]), 0.0
+            following[i] = then
+        self._rate = rates
         self._steps = following
         self._power(now_us)
-        return np.rint(self._steps - self.origin)
+        return self._step_counts()
+
+    def _follow(self, position: list[float], now_us: int, dt: float,
+                s: _Scalars) -> list[float]:
+        """ENABLED: the rates (rad/s) the position loop wants toward the setpoint, which
+        moves on with its velocity until the next one arrives (the joints themselves
+        without one)."""
+        feedforward = [0.0] * N_JOINTS
+        if self._target is None:
+            target = position
+        else:
+            age_us = now_us - self._target_us
+            run_us = min(age_us, SETPOINT_HORIZON_US)
+            target = []
+            for i in range(N_JOINTS):
+                ahead = self._target[i] + self._feedforward[i] * run_us * 1e-6
+                at = min(max(ahead, s.lower[i]), s.upper[i])
+                target.append(at)
+                # the feed-forward as long as the setpoint runs on, and never past a limit
+                if age_us < SETPOINT_HORIZON_US and at == ahead:
+                    feedforward[i] = self._feedforward[i]
+        wanted = []
+        for i in range(N_JOINTS):
+            error = target[i] - position[i]
+            # errors under a count are not corrected: no hunting around the encoder's last
+            # count (the firmware's deadband is continuous: its feedback is its own plan, a
+            # lead ahead; an encoder's is the plant, whose lag a continuous deadband leaves
+            # creeping a count for half a second after a stop)
+            if abs(error) < DEADBAND:
+                error = 0.0
+            self._integral[i] += error * dt
+            derivative = (error - self._last_error[i]) / dt
+            self._last_error[i] = error
+            wanted.append(feedforward[i] + s.kp[i] * error + s.ki[i] * self._integral[i]
+                          + s.kd[i] * derivative)
+        return wanted
+
+    def _step_counts(self) -> list[float]:
+        """The step generators' positions in the encoders' counts, whole."""
+        assert self._steps is not None
+        return [float(round(s - o)) for s, o in zip(self._steps, self.origin, strict=True)]
+
+    def _scalars(self) -> _Scalars:
+        """The settings as plain floats, made once per settings."""
+        if self._scalars_of is not self.settings:
+            self._scalars_of, self._scalars_cache = self.settings, _Scalars.of(self.settings)
+        return self._scalars_cache
 
     @property
     def velocity(self) -> np.ndarray:
         """The commanded joint velocities, rad/s (what the step rates are)."""
-        return self._rate.copy()
+        return np.array(self._rate)

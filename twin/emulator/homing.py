@@ -5,10 +5,9 @@ from there. A mixin of the model's Controller, whose state it reads and moves.""
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from typing import Any
-
-import numpy as np
 
 from ..link.protocol import COUNTS_PER_RAD, N_JOINTS, ControllerState, FaultCode, Inputs
 
@@ -31,17 +30,17 @@ class HomingCycle:
     settings: Any
     state: ControllerState
     homed: int
-    origin: np.ndarray
-    _steps: np.ndarray | None
-    _rate: np.ndarray
-    _target: np.ndarray | None
+    origin: list[float]
+    _steps: list[float] | None
+    _rate: list[float]
+    _target: list[float] | None
     _home_index: int
     _phase: str
     _home_from: float
     _home_goal: float
     _fail: Callable[[FaultCode], None]  # the Controller's controlled stop, latched
 
-    def _home_switch(self, opened: int, counts: np.ndarray) -> int:
+    def _home_switch(self, opened: int, counts: list[float]) -> int:
         """The cycle's switch events: the joint being homed opening its switch ends its seek
         (back off) and its locate (it is at its limit: the counts are set from there);
         returns the opened switches the cycle did not expect."""
@@ -55,8 +54,8 @@ class HomingCycle:
             self._phase = "clear"
         else:  # the first count past the limit, as the switch opened at
             s = self.settings
-            edge = (np.floor(s.upper[j] * COUNTS_PER_RAD) + 1.0 if HOME_UPPER[j]
-                    else np.ceil(s.lower[j] * COUNTS_PER_RAD) - 1.0)
+            edge = (math.floor(s.upper[j] * COUNTS_PER_RAD) + 1.0 if HOME_UPPER[j]
+                    else math.ceil(s.lower[j] * COUNTS_PER_RAD) - 1.0)
             self.origin[j] += edge - counts[j]
             self.homed |= 1 << j  # (in the STATE whose counts moved by it)
             self._steps[j] = edge
@@ -102,7 +101,7 @@ class HomingCycle:
             else:
                 self._home_next()
             return 0.0
-        return float(np.clip(s.kp[j] * error / COUNTS_PER_RAD, -HOME_BACK, HOME_BACK))
+        return min(max(float(s.kp[j]) * error / COUNTS_PER_RAD, -HOME_BACK), HOME_BACK)
 
     def _home_next(self) -> None:
         """The joint pulled off its switch: the next, or ENABLED holding where they are."""

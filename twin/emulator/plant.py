@@ -16,6 +16,7 @@ Frames: pybullet's world frame is the arm's base frame (DH frame 0), z up, m.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -24,6 +25,7 @@ import pybullet
 from ..layout import Box, CellLayout, load_layout
 from ..link.protocol import BeltMode, PieceKind
 from ..sim.pybullet_arm import load_arm
+from .vacuum import VacuumModel
 
 #: gravity, m/s^2
 GRAVITY = 9.81
@@ -32,6 +34,9 @@ GRAVITY = 9.81
 #: not stop there runs on into the stop (pybullet would otherwise stop it at the limit itself,
 #: hiding any overtravel past the switch)
 END_STOP_MARGIN = 0.1
+#: how far above the highest thing in the world (m) the cup's ray is not cast: a margin over
+#: the shapes' own (bullet's convex margin is 4 mm, inside a box's extents)
+RAY_MARGIN = 0.01
 
 
 @dataclass(frozen=True)
@@ -43,24 +48,6 @@ class Piece:
     size: float
     thickness: float
     hole: float = 0.0  # radius (m) of a punched hole at the centre: the cup leaks over it
-
-
-@dataclass
-class VacuumModel:
-    """Pressure in kPa gauge (negative is suction) with time constants in s.
-
-    Pumping on a sealed cup tends to `sealed_kpa`, on an open cup to `open_kpa`; with the
-    pump off the release valve vents towards 0. A leak (fault injection) raises the sealed
-    level to `leak_kpa`, too weak to hold.
-    """
-
-    sealed_kpa: float = -75.0
-    open_kpa: float = -6.0
-    leak_kpa: float = -22.0
-    tau_pump_s: float = 0.15
-    tau_vent_s: float = 0.08
-    held_kpa: float = -40.0  # a part sticks below this
-    released_kpa: float = -30.0  # ... and drops above this (hysteresis)
 
 
 #: joint speeds under which an engaged brake has brought the arm to rest, rad/s: from there it
@@ -94,6 +81,8 @@ class Plant:
                                     physicsClientId=c)
         lay = self.layout
         self.fixed = [_static_box(c, box) for box in lay.fixed_boxes()]
+        #: the top of everything fixed, the floor's too, m (the cup's ray cannot reach below)
+        self._fixed_top = max([lay.floor_z] + [box.top for box in lay.fixed_boxes()])
         self.floor = _static_box(c, Box((0.0, 0.0, lay.floor_z - 0.05), (3.0, 3.0, 0.05)))
         self.pieces: dict[int, Piece] = {}  # body -> piece
         self.delivered: list[int] = []  # ids carried off the output conveyor's end
@@ -106,7 +95,9 @@ class Plant:
         self.pump = False
         self.leak = False
         self.held: tuple[int, int] | None = None  # (piece body, constraint)
-        self._cup: tuple[int, np.ndarray, float] | None = None  # (body, hit point, gap m)
+        # what is under the cup this step: (body, hit point, gap m)
+        self._cup: tuple[int, tuple[float, float, float], float] | None = None
+        self._axis = (0.0, 0.0, -1.0)  # the cup's axis in the base frame, this step
         self.set_joints(np.array([0.0, 1.2, -1.6, -math.pi / 2 + 0.4]))
 
     def close(self) -> None:
@@ -177,18 +168,24 @@ class Plant:
         """Place the arm (rad) at rest: power-up position, before any stepping."""
         for j, value in zip(self.joints, q, strict=True):
             pybullet.resetJointState(self.arm, j, float(value), 0.0, physicsClientId=self.client)
-        self._joints: tuple[np.ndarray, np.ndarray] | None = None  # as read since
-        self._targets = np.asarray(q, dtype=float).copy()
-        self._lost = np.zeros(4)  # per joint, steps that did not move it (rad): never made up
+        self._joints: tuple[tuple[float, ...], tuple[float, ...]] | None = None  # read since
+        self._targets = [float(v) for v in q]  # the motors' positions, rad
+        self._lost = [0.0] * 4  # per joint, steps that did not move it (rad): never made up
         self._anchored = False  # the drives' steps not yet taken up where the joints are
-        self._braked_at: np.ndarray | None = None  # where the brakes brought the joints to rest
+        self._braked_at: list[float] | None = None  # where the brakes brought the joints to rest
 
-    def joint_state(self) -> tuple[np.ndarray, np.ndarray]:
-        """True joint positions (rad) and velocities (rad/s) (read once a step: copies)."""
+    def joint_values(self) -> tuple[tuple[float, ...], tuple[float, ...]]:
+        """True joint positions (rad) and velocities (rad/s), read once a step (what the
+        emulator's period reads several times, as plain floats)."""
         if self._joints is None:
             states = pybullet.getJointStates(self.arm, self.joints, physicsClientId=self.client)
-            self._joints = (np.array([s[0] for s in states]), np.array([s[1] for s in states]))
-        return self._joints[0].copy(), self._joints[1].copy()
+            self._joints = (tuple(s[0] for s in states), tuple(s[1] for s in states))
+        return self._joints
+
+    def joint_state(self) -> tuple[np.ndarray, np.ndarray]:
+        """True joint positions (rad) and velocities (rad/s), as arrays of their own."""
+        q, v = self.joint_values()
+        return np.array(q), np.array(v)
 
     def tool_point(self) -> np.ndarray:
         """The bellows' lip in the base frame, m (pybullet's own forward kinematics)."""
@@ -196,7 +193,7 @@ class Plant:
                                       physicsClientId=self.client)
         return np.array(state[4])
 
-    def step(self, drive_targets: np.ndarray | None, braked: bool) -> None:
+    def step(self, drive_targets: Sequence[float] | None, braked: bool) -> None:
         """Advance dt under the drives and the holding brakes: `drive_targets` (rad), the
         motors' step positions, None with the drives off. Braked, the brakes stop the
         joints (at up to the effort limit) and hold them, and steps sent meanwhile are lost
@@ -205,9 +202,9 @@ class Plant:
         are: their later steps move them from there."""
         c = self.client
         if braked:
-            q, v = self.joint_state()
-            if self._braked_at is None and np.all(np.abs(v) < BRAKE_REST):
-                self._braked_at = q  # at rest: the brake holds it there, without creep
+            q, v = self.joint_values()
+            if self._braked_at is None and all(abs(rate) < BRAKE_REST for rate in v):
+                self._braked_at = list(q)  # at rest: the brake holds it there, without creep
             if self._braked_at is None:  # still moving: the brakes stop it
                 pybullet.setJointMotorControlArray(
                     self.arm, self.joints, pybullet.VELOCITY_CONTROL,
@@ -215,7 +212,7 @@ class Plant:
             else:
                 pybullet.setJointMotorControlArray(
                     self.arm, self.joints, pybullet.POSITION_CONTROL,
-                    targetPositions=self._braked_at.tolist(), positionGains=[1.0] * 4,
+                    targetPositions=self._braked_at, positionGains=[1.0] * 4,
                     forces=self.effort, physicsClientId=c)
             self._anchored = False
         elif drive_targets is None:  # nothing holds the joints
@@ -227,8 +224,8 @@ class Plant:
         else:
             self._braked_at = None
             if not self._anchored:  # the rotors take up their steps where the joints are
-                self._targets = self.joint_state()[0]
-                self._lost = drive_targets - self._targets
+                self._targets = list(self.joint_values()[0])
+                self._lost = [d - t for d, t in zip(drive_targets, self._targets, strict=True)]
                 self._anchored = True
             for i, stalled in enumerate(self.stalled):
                 if stalled:  # the rotor slips: the steps sent to it are lost
@@ -237,7 +234,7 @@ class Plant:
                     self._targets[i] = drive_targets[i] - self._lost[i]
             pybullet.setJointMotorControlArray(
                 self.arm, self.joints, pybullet.POSITION_CONTROL,
-                targetPositions=self._targets.tolist(), positionGains=[0.5] * 4,
+                targetPositions=self._targets, positionGains=[0.5] * 4,
                 forces=self.effort, physicsClientId=c)
         self._cup = self._cup_contact()
         self._bellows_push()
@@ -248,23 +245,31 @@ class Plant:
         self._poses = {b: pybullet.getBasePositionAndOrientation(b, physicsClientId=c)[0]
                        for b in self.pieces}
 
-    def _cup_contact(self) -> tuple[int, np.ndarray, float] | None:
+    def _cup_contact(self) -> tuple[int, tuple[float, float, float], float] | None:
         """What is under the bellows: (body, hit point, gap from the lip in m, negative when
-        compressed), along the cup's axis; None if nothing within the seal gap."""
+        compressed), along the cup's axis; None if nothing within the seal gap. The ray is
+        cast only when the cup is low enough to meet something: above every fixed top and
+        every piece (its centre plus its side and thickness, however it lies) it cannot."""
         c = self.client
         state = pybullet.getLinkState(self.arm, self.tool, computeForwardKinematics=1,
                                       physicsClientId=c)
-        lip = np.array(state[4])
-        axis = np.reshape(pybullet.getMatrixFromQuaternion(state[5]), (3, 3))[:, 0]
+        lip = state[4]
+        matrix = pybullet.getMatrixFromQuaternion(state[5])
+        self._axis = axis = (matrix[0], matrix[3], matrix[6])  # the link's x, in the base frame
         stroke = self.cup.stroke - 0.0005  # the ray starts just outside the rigid holder
-        start = lip - axis * stroke
-        end = lip + axis * self.cup.seal_gap
-        body, _, fraction, point, _ = pybullet.rayTest(start.tolist(), end.tolist(),
-                                                       physicsClientId=c)[0]
+        start = [p - a * stroke for p, a in zip(lip, axis, strict=True)]
+        end = [p + a * self.cup.seal_gap for p, a in zip(lip, axis, strict=True)]
+        top = self._fixed_top
+        for body, centre in self._poses.items():
+            piece = self.pieces[body]
+            top = max(top, centre[2] + piece.size + piece.thickness)
+        if min(start[2], end[2]) > top + RAY_MARGIN:
+            return None
+        body, _, fraction, point, _ = pybullet.rayTest(start, end, physicsClientId=c)[0]
         if body < 0 or body == self.arm:
             return None
-        gap = fraction * float(np.linalg.norm(end - start)) - stroke
-        return body, np.array(point), gap
+        gap = fraction * float(np.linalg.norm(np.subtract(end, start))) - stroke
+        return body, point, gap
 
     def _bellows_push(self) -> None:
         """The compressed bellows pushes the piece under it down."""
@@ -273,7 +278,7 @@ class Plant:
         body, point, gap = self._cup
         if body in self.pieces and gap < 0.0:
             pybullet.applyExternalForce(body, -1, (0.0, 0.0, self.cup.rate * gap),
-                                        point.tolist(), pybullet.WORLD_FRAME,
+                                        point, pybullet.WORLD_FRAME,
                                         physicsClientId=self.client)
 
     def _sealed_part(self) -> int | None:
@@ -284,11 +289,7 @@ class Plant:
             return self.held[0]
         if self._cup is None or self._cup[0] not in self.pieces:
             return None
-        c = self.client
-        state = pybullet.getLinkState(self.arm, self.tool, computeForwardKinematics=1,
-                                      physicsClientId=c)
-        axis = np.reshape(pybullet.getMatrixFromQuaternion(state[5]), (3, 3))[:, 0]
-        if axis[2] > -0.96:
+        if self._axis[2] > -0.96:  # (the axis _cup_contact found this step)
             return None
         body, point, _ = self._cup
         centre, yaw = self.piece_pose(body)
@@ -306,13 +307,8 @@ class Plant:
     def _vacuum(self) -> None:
         m = self.vacuum_model
         part = self._sealed_part() if self.pump else None
-        if not self.pump:
-            target, tau = 0.0, m.tau_vent_s
-        elif part is None:
-            target, tau = m.open_kpa, m.tau_pump_s
-        else:
-            target, tau = (m.leak_kpa if self.leak else m.sealed_kpa), m.tau_pump_s
-        self.pressure_kpa += (target - self.pressure_kpa) * (1.0 - math.exp(-self.dt / tau))
+        self.pressure_kpa = m.after(self.pressure_kpa, self.dt, self.pump, part is not None,
+                                    self.leak)
         c = self.client
         if self.held is None and part is not None and self.pressure_kpa < m.held_kpa:
             tool = pybullet.getLinkState(self.arm, self.tool, computeForwardKinematics=1,

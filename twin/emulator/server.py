@@ -38,6 +38,7 @@ import resource
 import socket
 import sys
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -150,6 +151,9 @@ class Emulator:
         self.faults = settings.faults
         self.random = random.Random(settings.seed)
         self.model = load_model()
+        #: the joints' limits, rad, where the limit switches open (plain floats: read each period)
+        self._lower = tuple(float(v) for v in self.model.limits.lower)
+        self._upper = tuple(float(v) for v in self.model.limits.upper)
         self.plant = Plant(1.0 / settings.rate_hz, settings.layout, settings.parts)
         start = (self.model.pose("home") if settings.start is None
                  else np.array(settings.start, dtype=float))
@@ -429,16 +433,15 @@ class Emulator:
         if self.faults.estop_button:
             bits |= Inputs.ESTOP_BUTTON.value
         if switches:
-            q, _ = self.plant.joint_state()
-            lo, hi = self.model.limits.lower, self.model.limits.upper
+            q, _ = self.plant.joint_values()
             for i, bit in enumerate(LIMIT_BITS):
-                if q[i] < lo[i] or q[i] > hi[i]:
+                if q[i] < self._lower[i] or q[i] > self._upper[i]:
                     bits |= bit
         return Inputs(bits)
 
-    def _counts(self) -> np.ndarray:
-        q, _ = self.plant.joint_state()
-        return np.rint(q * COUNTS_PER_RAD)
+    def _counts(self) -> list[float]:
+        """The encoders' counts now, whole."""
+        return [float(round(q * COUNTS_PER_RAD)) for q in self.plant.joint_values()[0]]
 
     def _tick(self) -> None:
         if not self._powered():
@@ -448,7 +451,7 @@ class Emulator:
         belt = controller.belt if controller.state not in (
             ControllerState.ESTOP, ControllerState.BOOT) else BeltMode.STOP
         self._drive(controller.drives, not controller.brake, controller.suction, belt,
-                    steps / COUNTS_PER_RAD)
+                    [count / COUNTS_PER_RAD for count in steps])
 
     def _powered(self) -> bool:
         """Apply the injected plant faults; without power (vanished) the brakes hold and the
@@ -463,14 +466,14 @@ class Emulator:
         return False
 
     def _drive(self, drives_on: bool, released: bool, pump: bool, belt: BeltMode,
-               target: np.ndarray) -> None:
+               target: Sequence[float]) -> None:
         """One period of the plant under the controller's outputs: the joints to `target`
         (rad) while the drives have power and the brakes are `released`; held by the
         brakes while they are engaged."""
         self.plant.pump = pump
         self.plant.belt_mode = belt
         self.feeder.step()
-        self.steps = target.copy()
+        self.steps = np.array(target, dtype=float)
         self.plant.step(target if drives_on else None, braked=not released)
 
     def _send_status(self) -> None:
@@ -482,10 +485,10 @@ class Emulator:
 
     def _send_state(self) -> None:
         c = self._model()
-        counts = (self._counts() + c.origin).astype(int)  # as homing found the joints
-        _, velocity = self.plant.joint_state()
-        state = State(self.now_us() % (1 << 32), tuple(int(v) for v in counts),
-                      tuple(float(v) for v in velocity),
+        counts = tuple(int(count + origin) for count, origin in  # as homing found the joints
+                       zip(self._counts(), c.origin, strict=True))
+        _, velocity = self.plant.joint_values()
+        state = State(self.now_us() % (1 << 32), counts, velocity,
                       self.sensors.vacuum_kpa(self.plant.pressure_kpa),
                       self.sensors.force_n(self.plant.contact_force()), self._inputs(),
                       c.state, c.fault, c.last_setpoint, c.homed)
