@@ -183,3 +183,47 @@ def test_only_the_brakes_or_powered_drives_hold_the_arm_and_steps_against_a_brak
         plant.step(None, braked=False)
     sagged = plant.joint_state()[0] - before
     assert np.max(np.abs(sagged[1:])) > 0.05  # a pitch joint falls under gravity
+
+
+def test_the_cups_ray_is_cast_only_where_it_can_meet_something_and_finds_the_same(model,
+                                                                                  monkeypatch):
+    """A descent onto a piece (30 mm off its centre), a seal and a lift: what is under the cup, the vacuum and the
+    joints, step by step, are the same whether the ray is cast every step or only when the
+    cup is low enough to meet something (twin/emulator/plant.py RAY_MARGIN); high above,
+    it is not cast."""
+    import twin.emulator.plant as plant_module
+
+    cast = {"count": 0}
+    ray = pybullet.rayTest
+
+    def counted(*args, **kwargs):
+        cast["count"] += 1
+        return ray(*args, **kwargs)
+
+    monkeypatch.setattr(pybullet, "rayTest", counted)
+    heights = [*np.linspace(TOP + 0.3, TOP + 0.007, 40), *np.linspace(TOP + 0.007, TOP + 0.3, 40)]
+    poses = [ik_closed_form(model, (0.03, 0.9, z), DOWN, near=model.pose("home")).joints
+             for z in heights]
+
+    def trace() -> list:
+        world = Plant(layout=LAYOUT)
+        try:
+            world.spawn_part(0.0, 0.9, 0.1, 0.01)
+            world.set_joints(poses[0])
+            cast["count"], out = 0, []
+            for k, q in enumerate(poses):
+                world.pump = k >= 40  # on at the bottom, held there 0.5 s, then lifted
+                for _ in range(500 if k == 40 else 25):
+                    world.step(q, braked=False)
+                    out.append((world._cup, world.pressure_kpa, world.joint_values()))
+            return [out, cast["count"]]
+        finally:
+            world.close()
+
+    skipping, skipped = trace()
+    monkeypatch.setattr(plant_module, "RAY_MARGIN", math.inf)  # never skipped
+    every, all_cast = trace()
+    assert skipping == every
+    assert all_cast == len(every) and skipped < all_cast - 400  # (1,884 of 2,475 cast)
+    assert any(cup is not None for cup, _, _ in every)  # it met the piece ...
+    assert min(p for _, p, _ in every) < -60.0 and every[-1][1] < -60.0  # sealed, lifted

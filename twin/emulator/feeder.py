@@ -21,7 +21,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ..link.protocol import BeltMode, Part, PieceKind
-from .plant import Piece, Plant
+from .bodies import Piece
+from .plant import Plant
 
 #: how far (m) from the belt's upstream end a new piece is laid down
 LAY_DOWN = 0.03

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
 
 import numpy as np
 import pybullet
@@ -25,6 +24,7 @@ import pybullet
 from ..layout import Box, CellLayout, load_layout
 from ..link.protocol import BeltMode, PieceKind
 from ..sim.pybullet_arm import load_arm
+from .bodies import Piece, bounds, static_box
 from .vacuum import VacuumModel
 
 #: gravity, m/s^2
@@ -34,20 +34,9 @@ GRAVITY = 9.81
 #: not stop there runs on into the stop (pybullet would otherwise stop it at the limit itself,
 #: hiding any overtravel past the switch)
 END_STOP_MARGIN = 0.1
-#: how far above the highest thing in the world (m) the cup's ray is not cast: a margin over
-#: the shapes' own (bullet's convex margin is 4 mm, inside a box's extents)
+#: how far apart the cup's ray and a body's bounds must be (m) for the ray not to be cast: a
+#: margin over the shapes' own (bullet's convex margin is 4 mm, inside a box's extents)
 RAY_MARGIN = 0.01
-
-
-@dataclass(frozen=True)
-class Piece:
-    """A cut piece: id from the line, its true kind, square side and thickness (m)."""
-
-    id: int
-    kind: PieceKind
-    size: float
-    thickness: float
-    hole: float = 0.0  # radius (m) of a punched hole at the centre: the cup leaks over it
 
 
 #: joint speeds under which an engaged brake has brought the arm to rest, rad/s: from there it
@@ -80,10 +69,10 @@ class Plant:
                                     jointUpperLimit=upper + END_STOP_MARGIN,
                                     physicsClientId=c)
         lay = self.layout
-        self.fixed = [_static_box(c, box) for box in lay.fixed_boxes()]
-        #: the top of everything fixed, the floor's too, m (the cup's ray cannot reach below)
-        self._fixed_top = max([lay.floor_z] + [box.top for box in lay.fixed_boxes()])
-        self.floor = _static_box(c, Box((0.0, 0.0, lay.floor_z - 0.05), (3.0, 3.0, 0.05)))
+        self.fixed = [static_box(c, box) for box in lay.fixed_boxes()]
+        #: the fixed boxes' bounds, the floor's too, m ((low corner, high corner) each)
+        self._fixed_bounds = [bounds(box) for box in (*lay.fixed_boxes(), self._floor_box())]
+        self.floor = static_box(c, self._floor_box())
         self.pieces: dict[int, Piece] = {}  # body -> piece
         self.delivered: list[int] = []  # ids carried off the output conveyor's end
         self.belt_mode = BeltMode.STOP
@@ -102,6 +91,10 @@ class Plant:
 
     def close(self) -> None:
         pybullet.disconnect(self.client)
+
+    def _floor_box(self) -> Box:
+        """The floor, a slab whose top is the layout's floor."""
+        return Box((0.0, 0.0, self.layout.floor_z - 0.05), (3.0, 3.0, 0.05))
 
     def spawn_part(self, x: float, y: float, size: float = 0.08, thickness: float = 0.01,
                    yaw: float = 0.0, kind: PieceKind = PieceKind.BLANK,
@@ -248,8 +241,8 @@ class Plant:
     def _cup_contact(self) -> tuple[int, tuple[float, float, float], float] | None:
         """What is under the bellows: (body, hit point, gap from the lip in m, negative when
         compressed), along the cup's axis; None if nothing within the seal gap. The ray is
-        cast only when the cup is low enough to meet something: above every fixed top and
-        every piece (its centre plus its side and thickness, however it lies) it cannot."""
+        cast only when it can meet something: when its bounds overlap a fixed box's or a
+        piece's (its centre, plus its side and thickness however it lies)."""
         c = self.client
         state = pybullet.getLinkState(self.arm, self.tool, computeForwardKinematics=1,
                                       physicsClientId=c)
@@ -259,17 +252,29 @@ class Plant:
         stroke = self.cup.stroke - 0.0005  # the ray starts just outside the rigid holder
         start = [p - a * stroke for p, a in zip(lip, axis, strict=True)]
         end = [p + a * self.cup.seal_gap for p, a in zip(lip, axis, strict=True)]
-        top = self._fixed_top
-        for body, centre in self._poses.items():
-            piece = self.pieces[body]
-            top = max(top, centre[2] + piece.size + piece.thickness)
-        if min(start[2], end[2]) > top + RAY_MARGIN:
+        if not self._may_meet(start, end):
             return None
         body, _, fraction, point, _ = pybullet.rayTest(start, end, physicsClientId=c)[0]
         if body < 0 or body == self.arm:
             return None
         gap = fraction * float(np.linalg.norm(np.subtract(end, start))) - stroke
         return body, point, gap
+
+    def _may_meet(self, start: list[float], end: list[float]) -> bool:
+        """Whether a ray from `start` to `end` (m) may meet a body: its bounds overlap a
+        fixed box's, the floor's or a piece's (its centre, plus its side and thickness
+        however it lies)."""
+        low = [min(a, b) - RAY_MARGIN for a, b in zip(start, end, strict=True)]
+        high = [max(a, b) + RAY_MARGIN for a, b in zip(start, end, strict=True)]
+        for lo, hi in self._fixed_bounds:
+            if all(a <= d and c <= b for a, b, c, d in zip(low, high, lo, hi, strict=True)):
+                return True
+        for body, centre in self._poses.items():
+            reach = self.pieces[body].size + self.pieces[body].thickness
+            if all(a <= v + reach and v - reach <= b
+                   for a, b, v in zip(low, high, centre, strict=True)):
+                return True
+        return False
 
     def _bellows_push(self) -> None:
         """The compressed bellows pushes the piece under it down."""
@@ -406,10 +411,3 @@ class Plant:
                     and self._on(self.layout.belt, body, p):
                 return body
         return None
-
-
-def _static_box(client: int, box: Box) -> int:
-    """A fixed (mass 0) box body in a pybullet world."""
-    shape = pybullet.createCollisionShape(pybullet.GEOM_BOX, halfExtents=box.half_extents,
-                                          physicsClientId=client)
-    return pybullet.createMultiBody(0, shape, basePosition=box.center, physicsClientId=client)
