@@ -36,6 +36,35 @@ def test_time_moves_only_to_the_next_participant_due():
     assert clock.failures == []
 
 
+def test_a_participant_keeps_its_turn_only_while_nobody_else_is_due_or_woken():
+    """A participant whose next wait ends before anyone else's is due goes on without giving
+    up its turn; one due at the same time was queued first and goes first, and one whose
+    event it set runs before it goes on."""
+    clock = VirtualClock()
+    seen: list[tuple[str, float]] = []
+    event = threading.Event()
+
+    def ticker() -> None:
+        for k in range(1, 6):
+            if k == 3:
+                event.set()
+            clock.sleep(0.1)
+            seen.append(("tick", round(clock.now(), 9)))
+
+    def other() -> None:
+        clock.sleep(0.2)
+        seen.append(("other", round(clock.now(), 9)))
+        clock.wait(event, 10.0)
+        seen.append(("woken", round(clock.now(), 9)))
+
+    clock.thread(other, "other").start()
+    clock.thread(ticker, "ticker").start()
+    clock.sleep(1.0)
+    assert seen == [("tick", 0.1), ("other", 0.2), ("tick", 0.2), ("woken", 0.2),
+                    ("tick", 0.3), ("tick", 0.4), ("tick", 0.5)]
+    assert clock.failures == []
+
+
 def test_an_event_ends_a_wait_when_it_is_set_and_a_timeout_when_it_is_not():
     clock = VirtualClock()
     event = threading.Event()

@@ -187,10 +187,10 @@ def test_only_the_brakes_or_powered_drives_hold_the_arm_and_steps_against_a_brak
 
 def test_the_cups_ray_is_cast_only_where_it_can_meet_something_and_finds_the_same(model,
                                                                                   monkeypatch):
-    """A descent onto a piece (30 mm off its centre), a seal and a lift: what is under the cup, the vacuum and the
-    joints, step by step, are the same whether the ray is cast every step or only when the
-    cup is low enough to meet something (twin/emulator/plant.py RAY_MARGIN); high above,
-    it is not cast."""
+    """A descent onto a piece (30 mm off its centre), a seal and a lift: what is under the
+    cup, the vacuum and the joints, step by step, are the same whether the ray is cast every
+    step or only when its bounds overlap a body's (twin/emulator/plant.py `_may_meet`); high
+    above, it is not cast."""
     import twin.emulator.plant as plant_module
 
     cast = {"count": 0}
