@@ -66,7 +66,8 @@ run: $(VENV)/.installed $(WEB_DEPS)
 test: $(VENV)/.installed-test $(WEB_DEPS) system-deps firmware
 	$(BIN)/ruff check .
 	$(BIN)/mypy
-	$(BIN)/python -m pytest -q --durations=15
+	$(BIN)/python -m pytest -q -m lockstep -n 2 --durations=10
+	$(BIN)/python -m pytest -q -m "not lockstep" --durations=15
 
 # The end-to-end tests (server, cell, dashboard) with two busy-loop processes beside them.
 test-load: $(VENV)/.installed-test $(WEB_DEPS) system-deps

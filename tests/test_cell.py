@@ -27,6 +27,8 @@ from twin.lockstep import Lockstep
 from twin.record.store import Recorder
 from twin.sync.lifecycle import Lifecycle
 
+pytestmark = pytest.mark.lockstep  # virtual time only: make test runs two at a time
+
 
 class Rig:
     """Emulator + twin + record + ledger + cell in lockstep, closed in reverse order; its

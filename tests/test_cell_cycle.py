@@ -31,6 +31,8 @@ from twin.sync.station import Belt, Marking, PieceReport
 from . import fake_twin
 from .fake_twin import FakeTwin, Piece
 
+pytestmark = pytest.mark.lockstep  # virtual time only: make test runs two at a time
+
 #: quick vacuum timings: a failed grip costs 60 ms here, not 0.7 s
 QUICK = CellSettings(settle=0.01, grip_timeout=0.05, release_timeout=0.2)
 

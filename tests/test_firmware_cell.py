@@ -56,6 +56,7 @@ def test_the_seed_joint_move_and_line_through_armtwin_serve(tmp_path):
             assert not done["faults"] and done["link"]["crc_errors"] == 0
 
 
+@pytest.mark.lockstep
 @pytest.mark.timeout(900)
 def test_ten_pieces_sorted_on_the_firmware(tmp_path, model):
     rig = Rig(tmp_path, model, StreamSettings(count=10, seed=5), firmware=firmware_elf())

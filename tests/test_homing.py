@@ -26,6 +26,8 @@ from twin.sync.lifecycle import Lifecycle
 
 from .firmware_host import firmware_elf
 
+pytestmark = pytest.mark.lockstep  # virtual time only: make test runs two at a time
+
 #: where the arm stands at power-up against the park pose, rad (as after a power loss)
 OFF_PARK = np.array([-0.4, 0.3, 0.25, -0.5])
 

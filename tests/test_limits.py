@@ -32,6 +32,8 @@ from twin.link.wire import Wire
 
 from .firmware_host import firmware_elf
 
+pytestmark = pytest.mark.lockstep  # virtual time only: make test runs two at a time
+
 BAUDRATE = 1_000_000
 
 

@@ -24,6 +24,8 @@ from twin.sync.settings import SyncSettings
 
 from .firmware_host import firmware_elf
 
+pytestmark = pytest.mark.lockstep  # virtual time only: make test runs two at a time
+
 
 def test_the_wire_carries_a_byte_every_ten_bit_times_and_usb_packets_to_the_host():
     clock = VirtualClock()

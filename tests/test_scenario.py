@@ -17,6 +17,8 @@ from twin.errors import InvalidInput
 from twin.record.store import Recorder
 from twin.scenario import load
 
+pytestmark = pytest.mark.lockstep  # virtual time only: make test runs two at a time
+
 ROOT = Path(__file__).resolve().parents[1]
 
 

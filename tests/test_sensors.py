@@ -16,6 +16,8 @@ from twin.lockstep import Lockstep
 
 from .firmware_host import firmware_elf
 
+pytestmark = pytest.mark.lockstep  # virtual time only: make test runs two at a time
+
 
 def readings(model, firmware, noise: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The STATE frames' vacuum (kPa) and force (N) while j1 and j2 sweep at their top
