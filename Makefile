@@ -87,6 +87,7 @@ bench: $(VENV)/.installed-peers firmware
 	$(BIN)/python tests/bench/bench_throughput.py
 	$(BIN)/python tests/bench/bench_firmware.py
 	$(BIN)/python tests/bench/bench_lockstep.py
+	$(BIN)/python tests/bench/bench_load.py
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache .hypothesis firmware/build build twin/arm/_scalar.*.so

@@ -161,7 +161,9 @@ class JogRequest(Model):
     pitch_rate: Number = 0.0
     hold: str | None = Field(None, min_length=1, max_length=64, description="the hold's id "
                              "(one per press of a hold-to-run button): once a stop names it, "
-                             "its renewals are refused, even one that overtook the stop")
+                             "its renewals are refused, even one that overtook the stop, and "
+                             "once its deadman ended it (renewals more than 0.2 s apart), its "
+                             "late renewals are refused (409, state `expired`): press again")
 
 
 class SuctionRequest(Model):

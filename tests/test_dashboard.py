@@ -510,6 +510,21 @@ def test_the_state_banner_and_the_controls_follow_the_state(browser_page, api):
     assert "the drives are on" in gated(page, "#enable")
     expect(page.locator("#jog-j1-plus")).to_be_enabled()
     page.screenshot(path=ARTIFACTS / "state-2-ready.png")
+    # measured moving with nothing commanded (a brake's last millimetres, an arm pushed):
+    # the banner and Stop follow the measurement (the page's own modules, on a state frame
+    # as the server sends it with `moving` set; nothing else runs in between)
+    judged = page.evaluate("""async () => {
+      const { live } = await import("./live.js");
+      const { banner } = await import("./banner.js");
+      const { reasons } = await import("./controls.js");
+      const real = live.state;
+      live.state = { ...real, moving: true };
+      const moving = [banner().title, reasons().stop];
+      live.state = { ...real, moving: false };
+      const still = [banner().title, reasons().stop];
+      live.state = real;
+      return [moving, still]; }""")
+    assert judged == [["MOVING", ""], ["READY", "nothing is moving"]], judged
 
     # a plan from here may run once; after it ran, the arm is elsewhere: plan again
     page.fill("#goal-z", "0.25")

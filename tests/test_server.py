@@ -499,7 +499,7 @@ def test_telemetry_takes_the_token_as_a_subprotocol_and_faults_say_who_acknowled
 def test_a_stop_wins_over_the_renewals_of_its_hold(server):
     """A jog's renewals name their hold; once a stop named it, a renewal of it (one that
     overtook the stop on another connection) is refused and the arm stays stopped; a new
-    hold jogs again."""
+    hold jogs again; a hold whose deadman ended its jog is not restarted by a late one."""
     base, _, _ = server
     with client(base) as api:
         wait_for(api, "/lease", lambda lease: lease["holder"] is None, 10)  # (3 s leases)
@@ -522,6 +522,14 @@ def test_a_stop_wins_over_the_renewals_of_its_hold(server):
         wait_state(api, lambda s: s["lifecycle"] == "jogging")
         api.post("/motion/stop", params={"hold": "press-2"})
         wait_state(api, lambda s: s["lifecycle"] == "enabled")
+        # a press whose renewals stopped coming: its deadman ended the jog, and a renewal
+        # that comes late is refused (the arm would stop and go): the operator presses again
+        assert api.post("/motion/jog", json={**jog, "hold": "press-3"}).status_code == 200
+        wait_state(api, lambda s: s["lifecycle"] == "enabled")
+        late = api.post("/motion/jog", json={**jog, "hold": "press-3"})
+        assert problem(late, 409, "conflict")["state"] == "expired"
+        assert "release and press again" in late.json()["detail"]
+        assert state(api)["lifecycle"] == "enabled"
         problem(api.post("/motion/jog", json={**jog, "hold": ""}), 422, "validation")
         api.delete(f"/lease/{api.headers['X-Lease']}")
 

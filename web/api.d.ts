@@ -1372,7 +1372,7 @@ export interface components {
         JogRequest: {
             /**
              * Hold
-             * @description the hold's id (one per press of a hold-to-run button): once a stop names it, its renewals are refused, even one that overtook the stop
+             * @description the hold's id (one per press of a hold-to-run button): once a stop names it, its renewals are refused, even one that overtook the stop, and once its deadman ended it (renewals more than 0.2 s apart), its late renewals are refused (409, state `expired`): press again
              */
             hold?: string | null;
             /**
@@ -2307,7 +2307,9 @@ export interface components {
          *     setpoint; tool: FK of the estimate (m, base frame); stale with feedback_age (s); part:
          *     the station's vision report of the piece lying there (None when none is fresh); homed:
          *     per joint, whether the controller knows its position from its limit switch (until then
-         *     q counts from where the controller woke, and the cell does not run in auto).
+         *     q counts from where the controller woke, and the cell does not run in auto); moving:
+         *     the arm is measured moving (a joint of the estimate faster than the settings'
+         *     start_velocity_tolerance), whatever it was commanded: a stop is never pointless then.
          */
         TwinState: {
             clearance: components["schemas"]["Clearance"] | null;
@@ -2341,6 +2343,8 @@ export interface components {
             /** Monotonic Time */
             monotonic_time: number;
             motion: components["schemas"]["MotionStatus"] | null;
+            /** Moving */
+            moving: boolean;
             part: components["schemas"]["PieceReport"] | null;
             /** Part Present */
             part_present: boolean;

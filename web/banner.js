@@ -63,9 +63,11 @@ export function banner() {
     return { level: "running", title: "HOMING",
       action: "Each joint finds its limit switch, j4 first. Stop ends it; E-STOP in danger." };
   }
-  if (s.lifecycle === "moving" || s.lifecycle === "jogging") {
-    const what = s.lifecycle === "jogging" ? "JOGGING" : `MOVING${s.motion ? ` #${s.motion.id}`
-      : ""}`;
+  if (s.lifecycle === "moving" || s.lifecycle === "jogging" ||
+    (s.lifecycle === "enabled" && s.moving)) {
+    // (measured moving while enabled: a brake's end, an arm pushed: never READY then)
+    const what = s.lifecycle === "jogging" ? "JOGGING" : s.lifecycle !== "moving" ? "MOVING"
+      : `MOVING${s.motion ? ` #${s.motion.id}` : ""}`;
     return { level: "running", title: what, action: "Stop halts the arm; E-STOP in danger." };
   }
   if (alarms.length) {

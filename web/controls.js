@@ -25,6 +25,10 @@ export function reasons() {
     return why;
   }
   const life = s.lifecycle;
+  // under way: commanded to move, or measured moving with the drives on whatever was
+  // commanded (a brake's last millimetres, a fault's brake, an arm pushed): Stop is never
+  // disabled while anything moves
+  const moving = UNDER_WAY.includes(life) || (s.moving && ["enabled", "fault"].includes(life));
   const control = live.inControl ? "" : "take control first";
   // manual motion needs the cell stopped: the sequencer owns the arm otherwise
   const cellOwns = c !== null && c.run_state !== "stopped"
@@ -35,7 +39,7 @@ export function reasons() {
   for (const to of /** @type {const} */ (["manual", "auto"])) {
     why[`mode-${to}`] = control || (live.mode === to ? `the mode is ${to}`
       : c !== null && c.run_state !== "stopped" ? `the cell is ${c.run_state}: stop it first`
-        : UNDER_WAY.includes(life) ? "the arm is moving: stop it first" : "");
+        : moving ? "the arm is moving: stop it first" : "");
   }
   // (a lease of this page's own token, from before a reload or in another tab, is taken
   // back: the server gives it to the same token without a takeover)
@@ -47,7 +51,7 @@ export function reasons() {
         : "the drives are on");
   why.home = control || cellOwns || (life === "enabled" ? ""
     : life === "connected" ? "press Enable first" : `the arm is ${life}`);
-  why.stop = UNDER_WAY.includes(life) ? "" : "nothing is moving";
+  why.stop = moving ? "" : "nothing is moving";
   why.reset = control || (!["estop", "fault"].includes(life) ? "nothing to reset"
     : unacknowledged().length ? "acknowledge the alarms first"
       : s.estop_button ? "release the e-stop button first" : "");
@@ -70,7 +74,7 @@ export function reasons() {
   why["cell-start"] = control || (mode !== "stopped" ? `the cell is ${mode}`
     : ["estop", "fault"].includes(life) ? "acknowledge the alarms and press Reset first"
       : life === "disconnected" ? "the controller does not answer"
-        : UNDER_WAY.includes(life) ? "the arm is moving: stop it first"
+        : moving ? "the arm is moving: stop it first"
           : s.suction || s.holding ? "the cup holds a piece: set it down and switch the " +
             "suction off first"
             : life === "homing" ? "the arm is homing"

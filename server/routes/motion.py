@@ -172,7 +172,7 @@ def jog(body: JogRequest, ctx: Ctx, who: Operator, x_lease: LeaseId = None) -> R
     holds = ctx.released_holds
     if holds.released(body.hold):
         raise Conflict("this jog was released: press the button again", state="released")
-    result = ctx.twin.jog(body.mode, body.velocity, body.pitch_rate)
+    result = ctx.twin.jog(body.mode, body.velocity, body.pitch_rate, body.hold or "")
     if holds.released(body.hold):  # its stop came while it was on its way: stop again
         ctx.twin.stop_motion()
         raise Conflict("this jog was released: press the button again", state="released")

@@ -227,10 +227,11 @@ class TwinCommands:
         return self.dispatch(StopMotion())
 
     def jog(self, mode: str, velocity: list[float] | tuple[float, ...],
-            pitch_rate: float = 0.0) -> Future[Any]:
-        """Start or renew a jog (deadman: it expires 0.2 s after the last renewal)."""
+            pitch_rate: float = 0.0, hold: str = "") -> Future[Any]:
+        """Start or renew a jog (deadman: it expires 0.2 s after the last renewal); `hold`
+        names the press: once its deadman ended it, its renewals are refused (Conflict)."""
         return self.dispatch(RenewJog(make_jog(self.model, mode, velocity, pitch_rate,
-                                               self.settings.clock.now())))
+                                               self.settings.clock.now(), hold)))
 
     def suction(self, on: bool) -> Future[Any]:
         return self.dispatch(SetSuction(bool(on)))

@@ -26,7 +26,7 @@ from ..link.protocol import SETPOINT_HORIZON_US
 from ..record.faults import Fault
 from ..record.store import Recorder
 from .estimator import Estimate
-from .jog import Jog, jog_velocity
+from .jog import DEADMAN, Jog, jog_velocity
 from .lifecycle import Lifecycle, LifecycleTracker
 from .monitor import MotionMonitor, Outcome, Verdict
 from .relief import Relief
@@ -102,8 +102,10 @@ class Executor:
         self.last_motion: MotionStatus | None = None
         self.jog: Jog | None = None
         self.jog_reason = ""
+        self.expired_hold = ""  # the last press whose jog its deadman ended
         self.relief = Relief()
         self._ids = 0
+        self._rested_at: float | None = None  # when a brake's command came to rest (s)
 
     # -- what the snapshot shows ---------------------------------------------------------------
 
@@ -159,15 +161,25 @@ class Executor:
         life = self.lifecycle.now
         if life not in (Lifecycle.ENABLED, Lifecycle.JOGGING):
             raise Conflict(f"cannot jog while {life.value}", state=life.value)
+        self._refuse_expired(jog)
         self.jog = jog
         self.lifecycle.set(Lifecycle.JOGGING, f"{jog.mode} jog")
 
     def relief_jog(self, jog: Jog, faults: tuple[Fault, ...], drives_on: bool,
                    force: float) -> None:
         """Start or renew a jog in FAULT (see relief.py); Conflict says why not."""
+        self._refuse_expired(jog)
         self.relief.admit(jog, faults, drives_on, bool(self.braking), self.jog is not None,
                           force)
         self.jog = jog
+
+    def _refuse_expired(self, jog: Jog) -> None:
+        """A press whose jog its deadman ended does not start again on a late renewal (the
+        arm would stop and go): the operator presses again."""
+        if jog.hold and jog.hold == self.expired_hold:
+            raise Conflict(f"this jog stopped: its renewals came more than {DEADMAN} s apart "
+                           f"(a slow network or a busy machine): release and press again",
+                           state="expired")
 
     # -- the supervisor's stops ----------------------------------------------------------------
 
@@ -279,7 +291,10 @@ class Executor:
                     self.lifecycle.event("jog", stopped, force_n=force)
                     self.jog = None
                     self.braking = self.braking or Braking.JOG
-            if self.jog_reason == "deadman expired":
+            if self.jog is not None and self.jog_reason == "deadman expired":
+                self.expired_hold = self.jog.hold
+                self.lifecycle.event("jog", f"deadman expired: no renewal for {DEADMAN} s",
+                                     hold=self.jog.hold)
                 self.jog = None
                 self.braking = self.braking or Braking.JOG
         step = limits.acceleration * dt
@@ -287,10 +302,20 @@ class Executor:
         self.q_cmd = np.clip(self.q_cmd + self.qd_cmd * dt, limits.lower, limits.upper)
         if self.jog is None and not np.any(self.qd_cmd):
             self.hold = self.q_cmd.copy()
-            self._finish_braking(force)
+            # the brake is over when the arm is measured at rest, not its command: the
+            # lifecycle never says "enabled" (READY) while a joint still moves; an arm still
+            # moving brake_settle s after its command stopped is the standstill watch's
+            if self._rested_at is None:
+                self._rested_at = now
+            if self.moving_joint() is None or now - self._rested_at >= \
+                    self.settings.brake_settle:
+                self._finish_braking(force)
+        else:
+            self._rested_at = None
 
     def _finish_braking(self, force: float) -> None:
         outcome, self.braking = self.braking, Braking.NONE
+        self._rested_at = None
         if self.lifecycle.now in (Lifecycle.JOGGING, Lifecycle.MOVING):
             self.lifecycle.set(Lifecycle.ENABLED, f"stopped ({outcome})")
         if self.queued is not None and self.lifecycle.now == Lifecycle.ENABLED:

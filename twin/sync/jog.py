@@ -27,16 +27,18 @@ SLOW_MANIPULABILITY = 0.02
 @dataclass(frozen=True)
 class Jog:
     """mode "joint": velocity (4,) rad/s; mode "cartesian": velocity (3,) m/s of the tool
-    point in the base frame and pitch_rate rad/s. issued: the renewal time (s)."""
+    point in the base frame and pitch_rate rad/s. issued: the renewal time (s); hold: the
+    press it renews ("" for none: then a renewal after the deadman starts it again)."""
 
     mode: str
     velocity: tuple[float, ...]
     pitch_rate: float
     issued: float
+    hold: str = ""
 
 
 def make_jog(model: ArmModel, mode: str, velocity: list[float] | tuple[float, ...],
-             pitch_rate: float, now: float) -> Jog:
+             pitch_rate: float, now: float, hold: str = "") -> Jog:
     """A validated jog command; InvalidInput names the bad field."""
     values = tuple(float(v) for v in velocity)
     if mode == "joint":
@@ -55,7 +57,7 @@ def make_jog(model: ArmModel, mode: str, velocity: list[float] | tuple[float, ..
             j = int(np.argmax(over))
             raise InvalidInput(f"{model.joint_names[j]} jog {values[j]} rad/s exceeds its "
                                f"limit {model.limits.velocity[j]} rad/s")
-    return Jog(mode, values, float(pitch_rate), now)
+    return Jog(mode, values, float(pitch_rate), now, hold)
 
 
 def jog_velocity(model: ArmModel, jog: Jog, q: np.ndarray,

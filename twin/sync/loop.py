@@ -403,6 +403,7 @@ class SyncLoop(TwinCommands, SnapshotSource):
             part=self._fresh_part(now), suction=self.supervisor.suction,
             holding=self.supervisor.holding, faults=self.faults.active(),
             clearance=clearance, loop=self._loop_stats(now), link=link_stats,
-            homed=tuple(bool(state is not None and state.homed >> j & 1) for j in range(4)))
+            homed=tuple(bool(state is not None and state.homed >> j & 1) for j in range(4)),
+            moving=executor.moving_joint() is not None)
         self._published(snapshot)
         return snapshot

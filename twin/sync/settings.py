@@ -14,11 +14,13 @@ class SyncSettings:
     stale_cycles: that many stale cycles raise FEEDBACK_TIMEOUT; link_error_rate: errors/s
     that raise LINK_ERRORS; start_tolerance: how far (rad) a plan may start from the hold
     point; start_velocity_tolerance: the arm's speed (rad/s) under which it counts as at
-    rest for a new plan and for a reset; reset_settle: how long (s) the arm must have been
-    at rest before a reset completes and takes the hold point; vacuum thresholds (kPa) for
-    "holding a part";
-    command_timeout: how long enable and reset may take (s); force_limit_n: the load cell's
-    limit (N) while commanding (OVERFORCE); jitter_window: cycles in the loop statistics;
+    rest for a new plan, for a reset and for a brake to end (the lifecycle leaves MOVING or
+    JOGGING only then); brake_settle: how long (s) a brake whose command is at rest waits
+    for the arm to be measured at rest before it holds; reset_settle: how long (s) the arm
+    must have been at rest before a reset completes and takes the hold point; vacuum
+    thresholds (kPa) for "holding a part"; command_timeout: how long enable and reset may
+    take (s); force_limit_n: the load cell's limit (N) while commanding (OVERFORCE);
+    jitter_window: cycles in the loop statistics;
     standstill_window: how far (rad) a holding joint may stray from its hold point for
     standstill_cycles cycles before STANDSTILL (a drive's safe operating stop, IEC
     61800-5-2); clock: the twin's (twin/clock.py); check_query_s: on a virtual clock, the
@@ -33,6 +35,7 @@ class SyncSettings:
     tolerances: Tolerances = field(default_factory=Tolerances)
     start_tolerance: float = 0.05
     start_velocity_tolerance: float = 0.2  # a holding stepper hunts at up to ~0.06
+    brake_settle: float = 0.5
     reset_settle: float = 0.1
     vacuum_held_kpa: float = -40.0
     vacuum_released_kpa: float = -30.0

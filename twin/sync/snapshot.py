@@ -61,7 +61,9 @@ class Snapshot:
     setpoint; tool: FK of the estimate (m, base frame); stale with feedback_age (s); part:
     the station's vision report of the piece lying there (None when none is fresh); homed:
     per joint, whether the controller knows its position from its limit switch (until then
-    q counts from where the controller woke, and the cell does not run in auto)."""
+    q counts from where the controller woke, and the cell does not run in auto); moving:
+    the arm is measured moving (a joint of the estimate faster than the settings'
+    start_velocity_tolerance), whatever it was commanded: a stop is never pointless then."""
 
     seq: int
     time: float
@@ -91,6 +93,7 @@ class Snapshot:
     loop: LoopStats
     link: LinkStats
     homed: tuple[bool, ...] = (False,) * 4
+    moving: bool = False
 
 
 class SnapshotSource:
