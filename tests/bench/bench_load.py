@@ -1,8 +1,9 @@
 """Benchmark of the twin's truth on a busy machine (issue 28): a real `armtwin serve` on the
 emulator, jogged over REST as the dashboard jogs (a renewal every 100 ms naming its press,
 held 1.5 s, released with a stop), first on a quiet machine, then with both cores busy
-(two busy loops) and one other real-time process (SCHED_FIFO at the control loop's
-priority, busy 3 ms of every 10). Measured in each phase:
+(BUSY_LOOPS busy loops: a load of ~10, as the report's machine had) and one other
+real-time process (SCHED_FIFO at the control loop's priority, busy 3 ms of every 10).
+Measured in each phase:
 
 - the loop's rate and start jitter p99 (its own statistics, sampled through the phase);
 - faults raised (per hour of the phase; on a healthy arm each is a false one, LOOP_SLOW
@@ -10,7 +11,8 @@ priority, busy 3 ms of every 10). Measured in each phase:
 - banner truth: the twin's state sampled every 20 ms between two readings of the
   emulator's truth channel (the plant's joint speeds): a lie is a sample whose banner
   would say READY (enabled and not measured moving) or whose Stop would be disabled while
-  both truth readings have a joint faster than 0.1 rad/s;
+  both truth readings have a joint faster than the twin's standstill tolerance (0.2 rad/s);
+  beside it the fastest truth seen under READY (the plant settling after a stop);
 - the jog: presses refused as late ("expired", the deadman ended them) and, within a
   press, the lifecycle leaving "jogging" and coming back (the flicker).
 
@@ -40,10 +42,14 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 from tests.bench.table import print_table
 from tests.served import free_port
 from twin.sync.process import LOOP_FIFO
+from twin.sync.settings import SyncSettings
 
 TOKEN = "bench-admin-token-0123456789abcdef"
-MOVING_RAD_S = 0.1  # the truth's joint speed above which the arm moves
+#: the truth's joint speed above which the arm moves: the twin's own standstill tolerance (a
+#: holding stepper hunts at up to ~0.06 rad/s; the plant settles through it after a stop)
+MOVING_RAD_S = SyncSettings().start_velocity_tolerance
 SAMPLE_S = 0.02
+BUSY_LOOPS = 8
 BUSY = "import time\nend = time.monotonic() + {limit}\nwhile time.monotonic() < end:\n    pass\n"
 #: another real-time job on the controller PC: 3 ms of work every 10 ms at the loop's priority
 REAL_TIME = ("import os, time\nos.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param({prio}))"
@@ -90,9 +96,9 @@ def ready(api: httpx.Client) -> None:
     """Faults acknowledged and reset, drives on, homed, the lease held (X-Lease set)."""
     if "X-Lease" not in api.headers:
         api.headers["X-Lease"] = api.post("/lease").json()["id"]
-    api.put(f"/lease/{api.headers['X-Lease']}")
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline:
+        api.put(f"/lease/{api.headers['X-Lease']}")  # (homing outlasts a lease)
         s = api.get("/twin/state").json()
         life = s["lifecycle"]
         if life in ("fault", "estop"):
@@ -120,13 +126,15 @@ def phase(base: str, data: Path, seconds: float) -> dict[str, float]:
     truth = Truth(data)
     stop = threading.Event()
     pressed = threading.Event()
-    samples = {"n": 0, "moving": 0, "ready_lies": 0, "stop_lies": 0, "flicker": 0}
+    samples = {"n": 0, "moving": 0, "ready_lies": 0, "stop_lies": 0, "flicker": 0,
+               "ready_truth": 0.0}
     rates: list[float] = []
     jitters: list[float] = []
+    lies: list[str] = []
     raised: dict[int, str] = {}  # fault id: code, as the samples saw them (latched till acked)
 
     def sample() -> None:
-        left_jogging = False
+        left_jogging = seen_jogging = False
         while not stop.is_set():
             before = truth.speed()
             s = sampler.get("/twin/state").json()
@@ -137,17 +145,22 @@ def phase(base: str, data: Path, seconds: float) -> dict[str, float]:
             raised.update((f["id"], f["code"]) for f in s["faults"] if f["id"] not in known)
             life = s["lifecycle"]
             if pressed.is_set():
-                if life != "jogging":
+                if life == "jogging":
+                    if left_jogging:  # back to jogging within one press: the flicker
+                        samples["flicker"] += 1
+                    seen_jogging, left_jogging = True, False
+                elif seen_jogging:
                     left_jogging = True
-                elif left_jogging:  # back to jogging within one press: the flicker
-                    samples["flicker"] += 1
-                    left_jogging = False
             else:
-                left_jogging = False
+                left_jogging = seen_jogging = False
+            if life == "enabled" and not s["moving"]:  # READY: the truth's speed then
+                samples["ready_truth"] = max(samples["ready_truth"], min(before, after))
             if min(before, after) > MOVING_RAD_S:
                 samples["moving"] += 1
                 if life == "enabled" and not s["moving"]:
                     samples["ready_lies"] += 1
+                    lies.append(f"{before:.3f} {after:.3f} {s['lifecycle']} {s['moving']} "
+                                f"{s['motion'] and s['motion']['outcome']} {s['qd']}")
                 if not (life in ("moving", "jogging", "homing") or
                         (s["moving"] and life in ("enabled", "fault"))):
                     samples["stop_lies"] += 1
@@ -156,6 +169,7 @@ def phase(base: str, data: Path, seconds: float) -> dict[str, float]:
     watcher = threading.Thread(target=sample, daemon=True)
     watcher.start()
     presses = expired = 0
+    refused: list[str] = []
     end = time.monotonic() + seconds
     sign = 1.0
     while time.monotonic() < end:
@@ -171,6 +185,7 @@ def phase(base: str, data: Path, seconds: float) -> dict[str, float]:
                 expired += 1
                 break
             if answer.status_code != 200:
+                refused.append(f"{answer.status_code} {answer.text[:160]}")
                 break  # a fault: recovered below
             time.sleep(0.1)
         pressed.clear()
@@ -187,7 +202,9 @@ def phase(base: str, data: Path, seconds: float) -> dict[str, float]:
             "faults": ",".join(sorted(set(raised.values()))),
             "samples": samples["n"], "moving": samples["moving"],
             "ready_lies": samples["ready_lies"], "stop_lies": samples["stop_lies"],
-            "presses": presses, "expired": expired, "flicker": samples["flicker"]}
+            "ready_truth": samples["ready_truth"],
+            "presses": presses, "expired": expired, "flicker": samples["flicker"],
+            "refused": refused, "lies": lies}
 
 
 def main() -> None:
@@ -205,7 +222,7 @@ def main() -> None:
             results = {"quiet": phase(base, data, seconds)}
             limit = seconds + 30
             load = [subprocess.Popen([sys.executable, "-c", BUSY.format(limit=limit)])
-                    for _ in range(2)]
+                    for _ in range(BUSY_LOOPS)]
             load.append(subprocess.Popen([sys.executable, "-c",
                                           REAL_TIME.format(prio=LOOP_FIFO, limit=limit)]))
             try:
@@ -220,12 +237,19 @@ def main() -> None:
     for name, r in results.items():
         rows.append([name, f"{r['rate_hz']:.1f}", f"{r['jitter_p99_ms']:.1f}",
                      f"{r['false_per_h']:.0f}", r["faults"] or "-",
-                     f"{r['ready_lies']}/{r['moving']}", f"{r['stop_lies']}/{r['moving']}",
+                     f"{r['ready_lies']}/{r['moving']}", f"{r['ready_truth']:.2f}",
+                     f"{r['stop_lies']}/{r['moving']}",
                      f"{r['expired']}/{r['presses']}", str(r["flicker"])])
     print(f"{seconds:.0f} s per phase; lies: samples of {SAMPLE_S * 1e3:.0f} ms with the "
           f"truth above {MOVING_RAD_S} rad/s")
     print_table(["machine", "loop Hz", "jitter p99 ms", "false faults/h", "faults raised",
-                 "READY lies", "Stop-disabled lies", "presses expired", "flicker"], rows)
+                 "READY lies", "truth at READY rad/s", "Stop-disabled lies",
+                 "presses expired", "flicker"], rows)
+    for name, r in results.items():
+        for answer in sorted(set(r["refused"])):
+            print(f"{name}: a press refused {r['refused'].count(answer)}x: {answer}")
+        for lie in r["lies"][:10]:
+            print(f"{name}: READY over truth (before after lifecycle moving motion qd): {lie}")
 
 
 if __name__ == "__main__":
