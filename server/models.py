@@ -46,6 +46,8 @@ class FKResponse(Model):
     point: Point = Field(description="the tool point, m, base frame (as plans call it)")
     pitch: float = Field(examples=[-1.5708])
     T: list[list[float]] = Field(description="T_base_tool, 4x4, m")
+    position: Point = Field(deprecated=True, description="deprecated: the same as `point` "
+                            "(its name before; kept within /api/v1)")
 
 
 class IKRequest(Model):
@@ -70,6 +72,8 @@ class IKResponse(Model):
     pitch: float | None
     iterations: int
     solutions: list[IKSolutionModel]
+    position: Point = Field(deprecated=True, description="deprecated: the same as `point` "
+                            "(its name before; kept within /api/v1)")
 
 
 class JacobianResponse(Model):

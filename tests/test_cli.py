@@ -22,7 +22,8 @@ def test_fk_json(model):
     out = armtwin("fk", "0.1", "0.2", "-0.3", "0.4", "--json")
     assert out.returncode == 0, out.stderr
     doc = json.loads(out.stdout)
-    assert set(doc) == {"joints", "point", "pitch", "T"}
+    assert set(doc) == {"joints", "point", "pitch", "T", "position"}
+    assert doc["position"] == doc["point"]  # its name before, kept for scripts reading it
     assert np.allclose(doc["point"], tool_point(model, [0.1, 0.2, -0.3, 0.4]), atol=1e-15)
     assert math.isclose(doc["pitch"], 0.3)
     assert np.allclose(np.array(doc["T"])[:3, 3], doc["point"])
@@ -35,6 +36,7 @@ def test_ik_json_all_solutions_and_near(model):
     assert [s["branch"] for s in doc["solutions"]] == ["front/elbow-down", "front/elbow-up"]
     for s in doc["solutions"]:
         assert np.allclose(tool_point(model, s["joints"]), [0, 0.9, 0.3], atol=1e-12)
+    assert doc["point"] == doc["position"] == [0, 0.9, 0.3]
     numeric = json.loads(armtwin("ik", "0", "0.9", "0.3", "--json").stdout)
     assert numeric["solutions"][0]["residual"] < 1e-9
 

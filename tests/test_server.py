@@ -127,7 +127,11 @@ def test_kinematics_routes_match_the_core(server):
                                                "all": True}).json()
         assert len(ik["solutions"]) == 2 and ik["point"] == list(SEED_P2)
         old = api.post("/kinematics/ik", json={"position": list(SEED_P2), "pitch": SEED_PITCH})
-        assert old.status_code == 200  # the old name still works
+        assert old.status_code == 200  # the old name still works, asked and answered:
+        assert old.json()["position"] == ik["point"] and fk["position"] == fk["point"]
+        spec = httpx.get(f"{base}/openapi.json", timeout=10).json()["components"]["schemas"]
+        assert all(spec[s]["properties"]["position"]["deprecated"]
+                   for s in ("FKResponse", "IKResponse"))
         for s in ik["solutions"]:
             assert np.allclose(tool_point(MODEL, s["joints"]), SEED_P2, atol=1e-12)
         jac = api.post("/kinematics/jacobian", json={"joints": [0, 0.3, 0, 0.2]}).json()

@@ -77,8 +77,9 @@ def _joints(model: ArmModel, values: Sequence[str], what: str, pitch: float = SE
 
 def _fk(model: ArmModel, args: argparse.Namespace) -> dict[str, Any]:
     q = model.check_joints(_numbers(args.joints, 4, "joints"))
-    return {"joints": q.tolist(), "point": tool_point(model, q).tolist(),
-            "pitch": tool_pitch(model, q), "T": tool_pose(model, q).tolist()}
+    point = tool_point(model, q).tolist()
+    return {"joints": q.tolist(), "point": point, "pitch": tool_pitch(model, q),
+            "T": tool_pose(model, q).tolist(), "position": point}  # (point's name before)
 
 
 def _ik(model: ArmModel, args: argparse.Namespace) -> dict[str, Any]:
@@ -94,7 +95,8 @@ def _ik(model: ArmModel, args: argparse.Namespace) -> dict[str, Any]:
     chosen = result.solutions if args.all else result.solutions[:1]
     return {"point": target, "pitch": args.pitch, "iterations": result.iterations,
             "solutions": [{"joints": s.joints.tolist(), "residual": s.residual,
-                           "branch": s.branch} for s in chosen]}
+                           "branch": s.branch} for s in chosen],
+            "position": target}  # (point's name before)
 
 
 def _plan(model: ArmModel, args: argparse.Namespace) -> JointTrajectory:

@@ -1086,6 +1086,17 @@ export interface components {
              *     ]
              */
             point: number[];
+            /**
+             * Position
+             * @deprecated
+             * @description deprecated: the same as `point` (its name before; kept within /api/v1)
+             * @example [
+             *       0,
+             *       0.9,
+             *       0.3
+             *     ]
+             */
+            position: number[];
         };
         /**
          * Fault
@@ -1195,6 +1206,17 @@ export interface components {
              *     ]
              */
             point: number[];
+            /**
+             * Position
+             * @deprecated
+             * @description deprecated: the same as `point` (its name before; kept within /api/v1)
+             * @example [
+             *       0,
+             *       0.9,
+             *       0.3
+             *     ]
+             */
+            position: number[];
             /** Solutions */
             solutions: components["schemas"]["IKSolutionModel"][];
         };

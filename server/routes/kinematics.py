@@ -63,7 +63,8 @@ async def robot(ctx: Ctx, _: Viewer) -> dict[str, object]:
 @router.post("/kinematics/fk", response_model=FKResponse, summary="Forward kinematics")
 async def fk(body: FKRequest, ctx: Ctx, _: Viewer) -> FKResponse:
     q = ctx.model.check_joints(body.joints)
-    return FKResponse(joints=q.tolist(), point=tool_point(ctx.model, q).tolist(),
+    point = tool_point(ctx.model, q).tolist()
+    return FKResponse(joints=q.tolist(), point=point, position=point,
                       pitch=tool_pitch(ctx.model, q), T=tool_pose(ctx.model, q).tolist())
 
 
@@ -78,7 +79,8 @@ def ik(body: IKRequest, ctx: Ctx, _: Viewer) -> IKResponse:
     if not result.success:
         raise InvalidInput(result.reason)
     chosen = result.solutions if body.all else result.solutions[:1]
-    return IKResponse(point=body.point, pitch=body.pitch, iterations=result.iterations,
+    return IKResponse(point=body.point, position=body.point, pitch=body.pitch,
+                      iterations=result.iterations,
                       solutions=[IKSolutionModel(joints=s.joints.tolist(), residual=s.residual,
                                                  branch=s.branch) for s in chosen])
 
