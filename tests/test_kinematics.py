@@ -46,10 +46,12 @@ def test_closed_form_pose_equals_the_dh_product(model, random_q):
         assert np.allclose(F[-1][:3, 3], kin.tool_point(model, q), atol=1e-14)
         R = F[-1][:3, :3]
         assert np.allclose(R @ R.T, np.eye(3), atol=1e-14)
-        pitch = math.atan2(R[2, 0], math.hypot(R[0, 0], R[1, 0]))  # x_tool's elevation
-        assert math.isclose(kin.tool_pitch(model, q), kin.wrap_angle(q[1:].sum()), abs_tol=1e-14)
-        if abs(kin.wrap_angle(q[1:].sum())) < math.pi / 2 - 1e-6:
-            assert math.isclose(pitch, kin.tool_pitch(model, q), abs_tol=1e-9)
+        # the DH product's x_tool in the arm's vertical plane: its elevation over the radial
+        # direction (cos q1, sin q1, 0), signed, so every quadrant of the pitch is checked
+        radial = R[0, 0] * math.cos(q[0]) + R[1, 0] * math.sin(q[0])
+        pitch = math.atan2(R[2, 0], radial)
+        assert abs(kin.wrap_angle(pitch - kin.tool_pitch(model, q))) < 1e-12
+        assert -math.pi <= kin.tool_pitch(model, q) < math.pi
 
 
 def test_cup_points_straight_down_at_pitch_minus_half_pi(model):

@@ -257,12 +257,6 @@ def check_duration(value: float | None) -> float | None:
     return float(value)
 
 
-def minimum_duration(model: ArmModel, start: JointsLike, goal: JointsLike,
-                     profile: str = "quintic") -> float:
-    """The shortest duration (s) of a point-to-point move within the joints' limits."""
-    return plan_joint(model, start, goal, profile).duration
-
-
 def plan_joint(
     model: ArmModel,
     start: JointsLike,

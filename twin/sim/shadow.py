@@ -23,7 +23,6 @@ from .pybullet_arm import load_arm
 
 #: how far (m) the clearance queries look; beyond it a clearance is reported as this
 HORIZON = 0.5
-LINKS = ("base_link", "link1", "link2", "link3", "link4", TOOL_LINK)
 #: link pairs that can touch: not neighbours in the chain (link4-tool are one rigid body)
 SELF_PAIRS = (("base_link", "link2"), ("base_link", "link3"), ("base_link", "link4"),
               ("base_link", TOOL_LINK), ("link1", "link3"), ("link1", "link4"),

@@ -103,7 +103,7 @@ class SyncLoop(TwinCommands, SnapshotSource):
                                      self.estimator, recorder)
         self.faults = self.supervisor.faults
         self._handlers: dict[type, Callable[[Any, Future[Any], float], object]] = {
-            StopMotion: lambda c, f, now: self._stop(),
+            StopMotion: lambda c, f, now: self._stop_motion(),
             Acknowledge: lambda c, f, now: self.supervisor.acknowledge(c, now),
             ResetFaults: lambda c, f, now: self.supervisor.reset(f, now),
             RaiseFault: lambda c, f, now: self.supervisor.raise_for(c, now),
@@ -147,6 +147,7 @@ class SyncLoop(TwinCommands, SnapshotSource):
             self._thread.start()
 
     def stop(self) -> None:
+        """End the loop's thread (the loop, not the arm: a StopMotion command stops that)."""
         self._running = False
         if self._thread is not None:
             self.settings.clock.join(self._thread, 5.0)
@@ -227,7 +228,8 @@ class SyncLoop(TwinCommands, SnapshotSource):
         return park(self.model, self._shadow, self.executor, self.settings.clock.now(),
                     self._force())
 
-    def _stop(self) -> str:
+    def _stop_motion(self) -> str:
+        """StopMotion: the move or jog braked to rest (homing: the drives off)."""
         life = self.lifecycle
         if life == Lifecycle.HOMING:  # the controller's cycle: a controlled stop, drives off
             return self.supervisor.disable()
