@@ -208,3 +208,26 @@ def test_numeric_ik_finds_a_target_reached_at_one_pitch_only(model):
     assert result.success and result.residual < 1e-9 and result.searches == 2
     assert np.allclose(tool_point(model, result.joints), target, atol=1e-9)
     assert tool_pitch(model, result.joints) == pytest.approx(0.7, abs=1e-4)
+
+
+def test_a_search_to_a_target_on_a_joint_limit_takes_the_joint_out_and_converges(model):
+    """The active set: targets whose configuration has a pitch joint exactly on a limit,
+    searched from 0.3 rad around it (one search, no restart). The step pushes that joint
+    outwards, so the search takes it out of the system and solves the task with the other
+    two: every search converges (without the active set 122 of these 800 did not, stuck on
+    the limit, and the rest took 2.3x the iterations)."""
+    rng = np.random.default_rng(3)
+    lo, hi = model.limits.lower, model.limits.upper
+    Q = rng.uniform(lo, hi, (400, 4))
+    for i, q in enumerate(Q):
+        q[1 + i % 3] = lo[1 + i % 3] if i % 2 else hi[1 + i % 3]
+    failed, iterations = [], 0
+    for p, q in zip(tool_points_batch(model, Q), Q, strict=True):
+        for pitch in (None, float(q[1:].sum())):
+            start = np.clip(q + rng.normal(0, 0.3, 4), lo, hi)
+            result = ik_numeric(model, p, pitch, q0=start, restart=False)
+            iterations += result.iterations
+            if not result.success:
+                failed.append((p.tolist(), pitch, start.tolist()))
+    assert not failed, f"{len(failed)} of 800 did not converge, the first {failed[0]}"
+    assert iterations < 5000  # (3,565 here)

@@ -1,21 +1,87 @@
-"""The compiled scalar kinematics (twin/arm/_scalar.c) at its boundary: its results against
-numpy's batch functions, which share no code with it; what it returns is a fresh array each
-time; bad arguments are a TypeError (never a crash); and no call, failed or not, leaks a
-reference. (The maths themselves: tests/test_kinematics.py, tests/test_ik.py and, for the
+"""The compiled scalar kinematics (twin/arm/_scalar.c) at its boundary: every call the
+kinematics and both IKs make equals, bit for bit, the same algorithms written in plain Python
+(tests/scalar_reference.py, the C's specification); its results against numpy's batch
+functions, which share no code with it; what it returns is a fresh array each time; bad
+arguments are a TypeError (never a crash); and no call, failed or not, leaks a reference or
+an allocation. (The maths themselves: tests/test_kinematics.py, tests/test_ik.py and, for the
 critical pitches and the scan, tests/test_pitches.py against a dense grid of pitches.)"""
 
 from __future__ import annotations
 
+import contextlib
 import math
 import sys
+import tracemalloc
+from typing import Any
 
 import numpy as np
 import pytest
 
-from twin.arm import _scalar
-from twin.arm.ik import BRANCHES, ik_closed_form_batch
+from tests import scalar_reference
+from twin.arm import _scalar, ik, kinematics, pitches
+from twin.arm.ik import BRANCHES, ik_closed_form, ik_closed_form_batch, ik_numeric
 from twin.arm.kinematics import jacobian_task_batch, tool_points_batch
 from twin.arm.model import LIMIT_ROUNDING
+from twin.errors import Unreachable
+
+#: where the library holds each compiled function: (module, its name there, _scalar's name)
+CALLERS = ((kinematics, "planar", "planar"), (kinematics, "point_of", "tool_point"),
+           (kinematics, "jacobian_of", "jacobian"), (ik, "closed_form", "closed_form"),
+           (ik, "dls", "dls"), (pitches, "critical", "critical"), (pitches, "scan", "scan"))
+
+
+def same(a: Any, b: Any) -> bool:
+    """Bit for bit: floats by their bits (0.0 is not -0.0), arrays by dtype, shape and bytes."""
+    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+        return (isinstance(a, np.ndarray) and isinstance(b, np.ndarray) and a.dtype == b.dtype
+                and a.shape == b.shape and a.tobytes() == b.tobytes())
+    if isinstance(a, float) or isinstance(b, float):
+        return type(a) is type(b) and a.hex() == b.hex()
+    if isinstance(a, tuple | list):
+        return (type(a) is type(b) and len(a) == len(b)
+                and all(same(x, y) for x, y in zip(a, b, strict=True)))
+    return type(a) is type(b) and a == b
+
+
+def test_every_call_equals_the_python_reference_bit_for_bit(model, random_q, monkeypatch):
+    """The calls the library makes (the tool point, the Jacobian, the closed form with and
+    without near, the numeric IK with its restarts, critical pitches and scans, its active set
+    on the limits) recorded, then each made again on the reference: the same bits."""
+    calls: list[tuple[str, tuple[Any, ...], Any]] = []
+    for module, held, name in CALLERS:
+        compiled = getattr(_scalar, name)
+
+        def record(*args: Any, _name: str = name, _compiled: Any = compiled) -> Any:
+            result = _compiled(*args)
+            calls.append((_name, args, result))
+            return result
+
+        monkeypatch.setattr(module, held, record)
+    rng = np.random.default_rng(29)
+    Q = random_q(150, seed=29)
+    for q in Q:
+        kinematics.tool_point(model, q)
+        kinematics.jacobian(model, q)
+        kinematics.jacobian_position(model, q)
+    # targets the arm reaches, some only with a joint on its limit, and some it cannot
+    wide = rng.uniform(-math.pi, math.pi, (150, 4))
+    P = np.vstack([tool_points_batch(model, Q), tool_points_batch(model, wide, check_limits=False)])
+    for k, p in enumerate(P.tolist()):
+        near = Q[(k + 1) % len(Q)]
+        for pitch in (-math.pi / 2, float(rng.uniform(-3, 3))):
+            for keyword in ({}, {"near": near}):
+                with contextlib.suppress(Unreachable):  # (refused before or in the call)
+                    ik_closed_form(model, p, pitch, **keyword)
+        starts = (near if k % 2 else None, model.limits.lower, model.limits.upper)
+        for pitch, q0 in ((None, starts[0]), (-math.pi / 2, starts[0]), (None, starts[1]),
+                          (None, starts[2])):  # (from a limit: stuck there, restarted)
+            with contextlib.suppress(Unreachable):
+                ik_numeric(model, p, pitch, q0=q0)
+    counted = {name: sum(1 for c in calls if c[0] == name) for _, _, name in CALLERS}
+    assert min(counted.values()) >= 100, str(counted)  # (each was exercised)
+    differ = [(name, args) for name, args, result in calls
+              if not same(getattr(scalar_reference, name)(*args), result)]
+    assert not differ, f"{len(differ)} of {len(calls)} differ, the first: {differ[0]}"
 
 
 def test_the_chain_agrees_with_the_batch_functions(model, random_q):
@@ -102,6 +168,36 @@ def test_bad_arguments_are_a_type_error(call, args):
         getattr(_scalar, call)(*args)
 
 
+def every_kind_of_call(model: Any) -> None:
+    """Each compiled function once or more, with good arguments and bad."""
+    L, lo, hi = model.lengths, model.limits.lower_floats, model.limits.upper_floats
+    _scalar.planar(L, 0.1, 0.2, 0.3)
+    _scalar.tool_point(L, 0.0, 0.1, 0.2, 0.3)
+    _scalar.jacobian(L, 0.0, 0.1, 0.2, 0.3)
+    for phi in (-1.5, 0.4, 3.0):  # kept, rejected and unreachable branches
+        for near in (None, (0.3, 0.5, -0.5, 0.0)):
+            _scalar.closed_form(L, lo, hi, 0.3, 0.1, 0.2, math.hypot(0.3, 0.1), phi, True,
+                                LIMIT_ROUNDING, BRANCHES, near)
+    _scalar.dls(L, lo, hi, (0.3, 0.1, 0.2), None, [0.0, 0.5, -0.5, 0.0], 1e-9, 50,
+                math.inf, 0.1, 1e-9)
+    _scalar.dls(L, lo, hi, (0.3, 0.1, 0.2), -1.5, [0.0, 0.5, -0.5, 0.0], 1e-9, 50,
+                math.inf, 0.1, 1e-9)
+    _scalar.dls(L, lo, hi, (5.0, 0.1, 0.2), None, [0.0, 0.5, -0.5, 0.0], 1e-9, 5,
+                math.inf, 0.1, 1e-9)  # (not converged)
+    for z in (0.2, 5.0):  # a scan with solutions, and one refused
+        radial = [0.3 - L[0], -0.3 - L[0]]
+        _scalar.scan(L, lo, hi, z, [0.0, -math.pi], radial,
+                     _scalar.critical(L, lo, hi, z, radial), [0.0, 0.5, -0.5, 0.0], 1,
+                     LIMIT_ROUNDING)
+    try:  # (not pytest.raises: its traceback would hold the locals)
+        _scalar.closed_form(L, lo, hi, 0.3, 0.1, 0.2, 0.3, -1.5, True, 1e-9, BRANCHES[:2],
+                            None)
+    except TypeError:
+        pass
+    else:
+        raise AssertionError("two names were taken")
+
+
 def test_no_call_leaks_a_reference(model):
     """The objects the module is handed or hands back borrowed (the lengths, the limits, the
     branch names) have the same reference counts after many calls, good and bad ones."""
@@ -109,27 +205,24 @@ def test_no_call_leaks_a_reference(model):
     watched = (L, lo, hi, *BRANCHES, True, False, None)
     before = [sys.getrefcount(obj) for obj in watched]
     for _ in range(2000):
-        _scalar.planar(L, 0.1, 0.2, 0.3)
-        _scalar.tool_point(L, 0.0, 0.1, 0.2, 0.3)
-        _scalar.jacobian(L, 0.0, 0.1, 0.2, 0.3)
-        for phi in (-1.5, 0.4, 3.0):  # kept, rejected and unreachable branches
-            for near in (None, (0.3, 0.5, -0.5, 0.0)):
-                _scalar.closed_form(L, lo, hi, 0.3, 0.1, 0.2, math.hypot(0.3, 0.1), phi, True,
-                                    LIMIT_ROUNDING, BRANCHES, near)
-        _scalar.dls(L, lo, hi, (0.3, 0.1, 0.2), None, [0.0, 0.5, -0.5, 0.0], 1e-9, 50,
-                    math.inf, 0.1, 1e-9)
-        _scalar.dls(L, lo, hi, (0.3, 0.1, 0.2), -1.5, [0.0, 0.5, -0.5, 0.0], 1e-9, 50,
-                    math.inf, 0.1, 1e-9)
-        for z in (0.2, 5.0):  # a scan with solutions, and one refused
-            radial = [0.3 - L[0], -0.3 - L[0]]
-            _scalar.scan(L, lo, hi, z, [0.0, -math.pi], radial,
-                         _scalar.critical(L, lo, hi, z, radial), [0.0, 0.5, -0.5, 0.0], 1,
-                         LIMIT_ROUNDING)
-        try:  # (not pytest.raises: its traceback would hold the locals)
-            _scalar.closed_form(L, lo, hi, 0.3, 0.1, 0.2, 0.3, -1.5, True, 1e-9, BRANCHES[:2],
-                                None)
-        except TypeError:
-            pass
-        else:
-            raise AssertionError("two names were taken")
+        every_kind_of_call(model)
     assert [sys.getrefcount(obj) for obj in watched] == before
+
+
+def test_no_call_leaks_an_allocation(model):
+    """What the calls allocate (their arrays, tuples, floats, lists, the scan's buffers) is
+    all freed: the memory tracemalloc traces (Python's allocators and numpy's array data)
+    and the count of Python's allocated blocks are where they were after 2,000 rounds. (An
+    array leaked per search would be ~0.4 MB and 6,000 blocks here.)"""
+    for _ in range(200):  # (caches and free lists warmed up)
+        every_kind_of_call(model)
+    tracemalloc.start()
+    try:
+        memory, blocks = tracemalloc.get_traced_memory()[0], sys.getallocatedblocks()
+        for _ in range(2000):
+            every_kind_of_call(model)
+        grown = tracemalloc.get_traced_memory()[0] - memory
+        more_blocks = sys.getallocatedblocks() - blocks
+    finally:
+        tracemalloc.stop()
+    assert grown < 16_000 and more_blocks < 200, (grown, more_blocks)

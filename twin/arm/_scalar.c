@@ -7,8 +7,10 @@
  * Every expression is Python's own, in Python's order: IEEE doubles, libm's cos, sin, atan2
  * and sqrt (what the math module calls), `%` as Python's float remainder, and no fused
  * multiply-add (built with -ffp-contract=off). So the results are bit for bit those of the
- * same maths written in Python (tests/test_scalar.py checks them against numpy's batch
- * functions and finite differences, which share no code with this file).
+ * same maths written in Python: tests/scalar_reference.py is that Python, this file's
+ * specification, and tests/test_scalar.py compares every call the kinematics and the IKs
+ * make with it, bit for bit (and the results with numpy's batch functions, which share no
+ * code with either).
  *
  * Lengths L1..L4 (m) come as the model's 4-tuple of floats, limits as 4-tuples (rad), joints
  * and points as floats (rad, m). Frames: the base frame; the planar chain is in the arm's

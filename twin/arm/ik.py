@@ -403,8 +403,9 @@ def _dls(model: ArmModel, target: tuple[float, float, float], phi: float | None,
     Damping lambda = MU |e|^2 + LAMBDA_MIN. Active set: a joint on a limit that the step
     pushes outwards is held (j1) or taken out of the system (j2..j4, solved again without
     it); the step is halved up to 4 times until the error falls, each trial clamped to the
-    limits; a step that never does ends the search (stuck). Compiled (`_scalar.dls`): the
-    same expressions, in the same order, as this loop written in Python.
+    limits; a step that never does ends the search (stuck). Compiled (`_scalar.dls`);
+    tests/scalar_reference.py writes the same search in Python, which the C equals bit for
+    bit (tests/test_scalar.py).
     """
     return dls(model.lengths, lo, hi, target, phi, q, tolerance, max_iterations, stall, MU,
                LAMBDA_MIN)
