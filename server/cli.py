@@ -12,6 +12,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from twin import cli as twin_cli
+from twin.arguments import Parser
 from twin.errors import ArmtwinError
 
 SERVER_COMMANDS = {
@@ -24,7 +25,7 @@ SERVER_COMMANDS = {
 
 
 def _token_parser() -> argparse.ArgumentParser:
-    parser = twin_cli.Parser(prog="armtwin token", description=SERVER_COMMANDS["token"]
+    parser = Parser(prog="armtwin token", description=SERVER_COMMANDS["token"]
                                      + "; a running server takes a new token at once")
     sub = parser.add_subparsers(dest="action", required=True)
     create = sub.add_parser("create", help="make a token and print it (only its SHA-256 is "
@@ -73,7 +74,7 @@ def token(argv: Sequence[str]) -> int:
 
 def openapi(argv: Sequence[str]) -> int:
     """Print the OpenAPI document of the app `armtwin serve` would run (nothing started)."""
-    twin_cli.Parser(prog="armtwin openapi", description=SERVER_COMMANDS["openapi"]
+    Parser(prog="armtwin openapi", description=SERVER_COMMANDS["openapi"]
                     ).parse_args(argv)
     from .app import create_app
     from .settings import Settings

@@ -20,7 +20,7 @@ from pydantic_settings import (
     SettingsConfigDict,
 )
 
-from twin.cli import Parser
+from twin.arguments import Parser
 from twin.errors import InvalidInput
 
 #: settings that are secrets: never a flag, which every user of the machine sees in `ps`

@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 
 from twin.arm.ik import ik_closed_form
+from twin.arm.seed import SEED_P1, SEED_P2, SEED_PITCH
 from twin.arm.trajectory import JointTrajectory, plan_joint
-from twin.cli import SEED_P1, SEED_P2, SEED_PITCH
 from twin.emulator.process import EmulatorProcess
 from twin.errors import LinkDown, LinkTimeout
 from twin.link.protocol import (

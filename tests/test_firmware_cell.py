@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from twin.arm.ik import ik_closed_form
+from twin.arm.seed import SEED_P2, SEED_P3, SEED_PITCH
 from twin.cell.ledger import Ledger
-from twin.cli import SEED_P2, SEED_P3, SEED_PITCH
 from twin.description import load_model
 from twin.emulator.feeder import StreamSettings
 

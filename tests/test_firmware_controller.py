@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 from twin.arm.ik import ik_closed_form
+from twin.arm.seed import SEED_P1, SEED_P2, SEED_PITCH
 from twin.arm.trajectory import plan_joint
-from twin.cli import SEED_P1, SEED_P2, SEED_PITCH
 from twin.emulator.controller import Controller
 from twin.link.framing import Decoder, encode_frame
 from twin.link.protocol import (

@@ -4,10 +4,9 @@ import inside a function counts too): who may import whom."""
 from __future__ import annotations
 
 import ast
+import re
 import sys
 from pathlib import Path
-
-import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -21,7 +20,7 @@ def module_name(path: Path) -> str:
 
 def imports(path: Path) -> list[tuple[str, list[str], int]]:
     """(module imported, the names taken from it, line) for every import in `path`,
-    relative ones resolved."""
+    relative ones resolved; `from package import module` counts as importing the module."""
     package = module_name(path).split(".")
     if path.name != "__init__.py":
         package.pop()
@@ -32,17 +31,59 @@ def imports(path: Path) -> list[tuple[str, list[str], int]]:
         elif isinstance(node, ast.ImportFrom):
             base = package[:len(package) - node.level + 1] if node.level else []
             module = ".".join([*base, *([node.module] if node.module else [])])
-            found.append((module, [alias.name for alias in node.names], node.lineno))
+            names = [alias.name for alias in node.names]
+            submodules = [n for n in names if f"{module}.{n}" in SOURCES]
+            found += [(f"{module}.{n}", [], node.lineno) for n in submodules]
+            if len(submodules) < len(names):
+                found.append((module, [n for n in names if n not in submodules], node.lineno))
     return found
 
 
 SOURCES = {module_name(p): p for folder in ("twin", "server")
            for p in sorted((ROOT / folder).rglob("*.py"))}
-#: the pure maths, every module of twin/arm as the tree holds them: numpy, ruckig, the
-#: standard library and each other only (twin.arm._scalar is C: the CPython and numpy C APIs
-#: and libm only)
-MATHS = {name for name in SOURCES if name == "twin.arm" or name.startswith("twin.arm.")} | {
-    "twin.arm._scalar"}
+#: the one module in C (the maths' compiled scalar kinematics)
+SCALAR_C = ROOT / "twin" / "arm" / "_scalar.c"
+
+#: DESIGN.md's layers, lowest first: each a tuple of places (a package or a module, with
+#: everything under it). A module belongs to the longest place that holds it; it imports
+#: its own place and lower layers only, never a place beside it in its layer (siblings stay
+#: apart) nor above it. Every module of the tree has a place: a new one is checked the day
+#: it lands.
+LAYERS: tuple[tuple[str, ...], ...] = (
+    ("twin.errors", "twin.clock", "twin.priority", "twin.arguments"),  # the standard library
+    ("twin.arm",),  # the pure maths
+    ("twin.description",),  # the robot, as its URDF says
+    ("twin.layout",),  # its cell, as the layout file says
+    ("twin",),  # the package's exports (the maths and the description, loaded on first use)
+    ("twin.sim", "twin.record", "twin.link"),  # the shadow (pybullet), the record, the wire
+    ("twin.emulator", "twin.sync"),  # the hardware's stand-in and the twin's loop
+    ("twin.cell",),  # the pick-and-place cell, on the loop
+    ("twin.lockstep",),  # the loop and the emulator on one clock
+    ("twin.scenario_page",),
+    ("twin.scenario",),
+    ("twin.sweep", "twin.cli_maths"),
+    ("twin.cli", "server"),  # the command line and the server: neither uses the other ...
+    ("server.cli",),  # ... but `armtwin` is both: twin's commands and serve
+)
+#: what the layers' order allows but DESIGN.md does not: the cell works in the twin's terms,
+#: never the wire's
+NEVER = {"twin.cell": ("twin.link",)}
+#: the pure maths: numpy, ruckig, the standard library and each other only (_scalar.c: the
+#: CPython and numpy C APIs and libm)
+MATHS_IMPORTS = ("numpy", "ruckig", "twin.errors", "__future__")
+SCALAR_INCLUDES = ["Python.h", "math.h", "numpy/arrayobject.h"]
+
+
+def place(module: str) -> str | None:
+    """The layer entry a module belongs to (its longest matching place), or None. ("twin"
+    is the package's own module: what lies under it are the layers.)"""
+    held = [p for layer in LAYERS for p in layer if module == p or
+            (p != "twin" and module.startswith(p + "."))]
+    return max(held, key=len) if held else None
+
+
+def level(entry: str) -> int:
+    return next(k for k, layer in enumerate(LAYERS) if entry in layer)
 
 
 def violations(rule) -> list[str]:
@@ -55,44 +96,51 @@ def under(module: str, *packages: str) -> bool:
     return any(module == p or module.startswith(p + ".") for p in packages)
 
 
-def test_the_module_names_resolve():
+def allowed(name: str, imported: str) -> bool:
+    """The layers' rule for `name` importing `imported` (anything outside twin and server:
+    the third-party rules below)."""
+    if not under(imported, "twin", "server"):
+        return True
+    mine, theirs = place(name), place(imported)
+    assert mine is not None and theirs is not None, (name, imported)
+    if under(imported, *NEVER.get(mine, ())):
+        return False
+    return mine == theirs or level(theirs) < level(mine)
+
+
+def test_every_module_has_a_place_and_the_rules_see_the_tree():
+    assert [name for name in SOURCES if place(name) is None] == []
+    assert len({p for layer in LAYERS for p in layer}) == sum(len(layer) for layer in LAYERS)
     assert {"twin.arm.kinematics", "twin.sync.loop", "server.app", "twin.emulator"} <= set(SOURCES)
-    assert {"twin.arm", "twin.arm.ik", "twin.arm.line", "twin.arm.names"} <= MATHS
+    assert place("twin.arm.ik") == "twin.arm" and place("server.cli") == "server.cli"
+    assert place("twin.fleet") is None and place("twin") == "twin"  # (a new package: no place)
     found = {module: names for module, names, _ in imports(SOURCES["twin.emulator.firmware"])}
     assert found["twin.emulator.chip"] == ["CLOCK_HZ", "Chip"]  # from .chip import ...
     assert "decode" in found["twin.link.protocol"]  # from ..link.protocol import ...
     lazy = {module for module, _, _ in imports(SOURCES["twin.cli"])}
     assert "twin.emulator.firmware" in lazy  # an import inside a function counts
+    taken = {module for module, _, _ in imports(SOURCES["server.cli"])}
+    assert "twin.cli" in taken  # from twin import cli
+    # the rule refuses what it should: upwards, sideways, the declared exception
+    assert not allowed("twin.record.store", "twin.cell.sequencer")
+    assert not allowed("twin.sync.loop", "twin.emulator.plant")
+    assert not allowed("twin.cell.cycle", "twin.link.protocol")
+    assert not allowed("server.settings", "twin.cli")
+    assert not allowed("twin.arm.ik", "server.app")
+    assert allowed("twin.cell.cycle", "twin.sync.loop") and allowed("twin.arm.ik", "twin.arm")
 
 
-def test_twin_never_imports_server():
-    assert violations(lambda name, imported: not (under(name, "twin")
-                                                  and under(imported, "server"))) == []
+def test_every_import_goes_down_the_layers():
+    assert violations(allowed) == []
 
 
 def test_the_maths_imports_only_numpy_ruckig_and_itself():
-    allowed = MATHS | {"twin.errors", "numpy", "ruckig", "__future__"}
-
     def rule(name: str, imported: str) -> bool:
-        return name not in MATHS or imported in allowed or \
+        return place(name) != "twin.arm" or under(imported, "twin.arm", *MATHS_IMPORTS) or \
             imported.split(".")[0] in sys.stdlib_module_names
     assert violations(rule) == []
-
-
-@pytest.mark.parametrize(("layer", "never"), [
-    # the emulator is the hardware: it never sees the twin (its loop, shadow, cell, record)
-    ("twin.emulator", ("twin.sync", "twin.sim.shadow", "twin.cell", "twin.record")),
-    ("twin.link", ("twin.sync", "twin.cell", "twin.emulator")),  # the wire is below them
-    ("twin.sync", ("twin.cell", "twin.emulator")),  # the loop is below the cell
-    ("twin.cell", ("twin.link", "twin.emulator")),  # the cell works in the twin's terms
-    # the command, the lockstep rig and the scenarios sit on top of it all, beside server/
-    *((layer, ("twin.cli", "twin.lockstep", "twin.scenario")) for layer in (
-        "twin.arm", "twin.link", "twin.emulator", "twin.sim", "twin.record", "twin.sync",
-        "twin.cell")),
-])
-def test_a_layer_never_reaches_up(layer, never):
-    assert violations(lambda name, imported: not (under(name, layer)
-                                                  and under(imported, *never))) == []
+    includes = re.findall(r'^#include [<"]([^>"]+)[>"]', SCALAR_C.read_text(), re.MULTILINE)
+    assert includes == SCALAR_INCLUDES
 
 
 def test_no_module_takes_another_ones_private_names():
@@ -102,16 +150,29 @@ def test_no_module_takes_another_ones_private_names():
     assert taken == []
 
 
-def test_no_source_file_is_long_without_saying_why():
-    """~400 lines is what a reader takes in one sitting; a longer module says why in its
-    docstring ("Long (...) for a reason: ...")."""
-    long = []
-    for path in SOURCES.values():
-        text = path.read_text()
-        if text.count("\n") > 420 and "for a reason:" not in (ast.get_docstring(
-                ast.parse(text)) or ""):
-            long.append(f"{path.relative_to(ROOT)}: {text.count(chr(10))} lines")
-    assert long == []
+#: ~400 lines is what a reader takes in one sitting: the files allowed longer, each with its
+#: reason and the length it may not grow past (a file that shrinks under LONG_LINES leaves)
+LONG_LINES = 420
+LONG = {
+    # FK, the Jacobians, singularities and velocity kinematics, single and batch, share the
+    # input checks and the batch's planar-chain helpers
+    "twin/arm/kinematics.py": 469,
+    # every kind of joint trajectory shares the one base class, the sampling, the limit
+    # budgets and the planners' one entry, plan_joint
+    "twin/arm/trajectory.py": 455,
+    # the emulator's scheduler, pty, frame timing, fault injection and truth channel in one
+    # class: to be split (issue 29's "classes with one job")
+    "twin/emulator/server.py": 621,
+}
+
+
+def test_no_source_file_is_long_unless_listed_and_none_grows_past_its_length():
+    lengths = {str(path.relative_to(ROOT)): path.read_text().count("\n")
+               for path in SOURCES.values()}
+    unlisted = {f: n for f, n in lengths.items() if n > LONG_LINES and f not in LONG}
+    grown = {f: (lengths[f], cap) for f, cap in LONG.items() if lengths[f] > cap}
+    shrunk = [f for f in LONG if lengths[f] <= LONG_LINES]
+    assert (unlisted, grown, shrunk) == ({}, {}, [])
 
 
 #: what reads the machine's clocks or waits on them

@@ -12,8 +12,8 @@ import serial
 from twin.arm.ik import ik_closed_form
 from twin.arm.kinematics import tool_point
 from twin.arm.line import plan_line
+from twin.arm.seed import SEED_P1, SEED_P2, SEED_P3, SEED_PITCH
 from twin.arm.trajectory import plan_joint
-from twin.cli import SEED_P1, SEED_P2, SEED_P3, SEED_PITCH
 from twin.clock import VirtualClock
 from twin.link.protocol import COUNTS_PER_RAD, Kind
 from twin.link.wire import Wire

@@ -25,7 +25,7 @@ from websockets.uri import parse_uri
 from server.lease import ReleasedHolds
 from twin.arm.ik import ik_closed_form
 from twin.arm.kinematics import jacobian_position, tool_point
-from twin.cli import SEED_P2, SEED_P3, SEED_PITCH
+from twin.arm.seed import SEED_P2, SEED_P3, SEED_PITCH
 from twin.description import load_model
 from twin.link.protocol import COUNTS_PER_RAD
 

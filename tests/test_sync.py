@@ -13,8 +13,8 @@ import pytest
 from twin.arm.ik import ik_closed_form
 from twin.arm.kinematics import jacobian_position
 from twin.arm.line import plan_line
+from twin.arm.seed import SEED_P1, SEED_P2, SEED_P3, SEED_PITCH
 from twin.arm.trajectory import plan_joint
-from twin.cli import SEED_P1, SEED_P2, SEED_P3, SEED_PITCH
 from twin.clock import RealClock
 from twin.emulator.process import EmulatorProcess
 from twin.errors import Conflict, InvalidInput, TrajectoryRefused

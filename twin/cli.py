@@ -11,20 +11,14 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import NoReturn
 
+from .arguments import Parser
 from .arm.names import PROFILES, TIMINGS
+from .arm.seed import SEED_PITCH
 from .errors import ArmtwinError, InvalidInput
-
-#: the seed's Cartesian points (m): joint move P1 -> P2 over 5 s, then line P2 -> P3 over 3 s
-SEED_P1 = (0.91971765, -0.03076838, 0.27)
-SEED_P2 = (0.0, 0.9, 0.3)
-SEED_P3 = (0.0, 0.9, 0.0)
-SEED_PITCH = -math.pi / 2
 
 
 def _start(values: list[float] | None) -> tuple[float, ...] | None:
@@ -115,13 +109,6 @@ def _emulate(args: argparse.Namespace) -> int:
     gc.freeze()
     emulator.run()
     return 0
-
-
-class Parser(argparse.ArgumentParser):
-    """argparse with one-line errors (exit status 2), like every other error here."""
-
-    def error(self, message: str) -> NoReturn:
-        self.exit(2, f"{self.prog}: {message} (see {self.prog} --help)\n")
 
 
 def _parser(more: Mapping[str, str]) -> argparse.ArgumentParser:

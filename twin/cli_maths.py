@@ -16,8 +16,8 @@ from .arm.ik import ik_closed_form, ik_numeric
 from .arm.kinematics import tool_pitch, tool_point, tool_pose
 from .arm.line import plan_line
 from .arm.model import ArmModel
+from .arm.seed import SEED_P1, SEED_P2, SEED_P3, SEED_PITCH
 from .arm.trajectory import JointTrajectory, PointToPoint, plan_joint
-from .cli import SEED_P1, SEED_P2, SEED_P3, SEED_PITCH
 from .errors import InvalidInput
 
 

@@ -16,7 +16,7 @@ to `_scalar` (twin/arm/_scalar.c, the same expressions compiled: in CPython each
 operation costs more than the whole chain in C); the `*_batch` functions take (N, 4) arrays,
 in numpy, and share no code with it.
 
-Long (~470 lines) for a reason: FK, the Jacobians, singularities and the velocity
+Long (tests/test_layers.py LONG allows it): FK, the Jacobians, singularities and the velocity
 kinematics, single and batch, share the input checks and the batch's planar-chain helpers;
 apart, each would re-derive them.
 """

@@ -8,7 +8,7 @@ with V = min_j vmax_j / |dq_j| and A = min_j amax_j / |dq_j| (the unit path's sp
 acceleration budgets), T = max(peak_rate / V, sqrt(peak_curvature / A)); the trapezoid picks
 its blend to be time-optimal. The `jerk` profile is ruckig's time-optimal jerk-limited motion.
 
-Long (~450 lines) for a reason: every kind of joint trajectory (time law, jerk-limited,
+Long (tests/test_layers.py LONG allows it): every kind of joint trajectory (time law, jerk-limited,
 jerk-limited through via points, spline) shares the one base class, the sampling and the
 limit budgets here, and the planners' one entry, plan_joint.
 """

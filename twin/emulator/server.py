@@ -23,9 +23,9 @@ answers {"cmd": "truth"} with the plant's own joint state and tool point, and {"
 "rack": name} is the operator emptying a scrap rack, {"cmd": "remove_piece", "id": N} the
 operator taking a piece out of the cell.
 
-Long (~530 lines) for a reason: the real-time schedule, the pty, the frames' delivery at
-their send times and the control socket all work on the same clock and queues; the firmware
-emulator (firmware.py) overrides its steps one by one.
+Long (tests/test_layers.py LONG allows it, to be split): the real-time schedule, the pty,
+the frames' delivery at their send times and the control socket all work on the same clock
+and queues; the firmware emulator (firmware.py) overrides its steps one by one.
 """
 
 from __future__ import annotations
