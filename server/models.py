@@ -10,6 +10,7 @@ from typing import Annotated, Literal
 from pydantic import AliasChoices, BaseModel, ConfigDict, Field, Strict, model_validator
 
 from twin.arm.names import Profile, Timing
+from twin.cell import job as jobs
 from twin.cell.piece import Piece
 from twin.cell.settings import CellSettings
 from twin.cell.status import CellStatus
@@ -212,43 +213,9 @@ class JobRequest(Model):
                                           description="the pieces by id, with their kind")
     next: Integer | None = Field(None, ge=1, le=10_000, description="instead of `pieces`: the "
                              "next N new pieces the line brings, sorted by their marking")
-    at_end: Literal["stop", "run_on"] = Field(
-        "stop", description="once every piece is done: the cell stops (the default), or runs "
-        "on with the line's next pieces")
-
-
-class JobPieceStatus(Model):
-    id: int = Field(description="the line's id for the piece")
-    kind: str
-    status: str = Field(description="pending until the piece is seen, then as in the record")
-    record: int | None = Field(description="its record in the cell (`/cell/parts`: the twin's "
-                               "own id, unique across restarts); null while pending")
-    sorted_as: str | None
-    destination_kind: Literal["output", "rack", "reject_chute"] | None = Field(
-        description="where it was put down (rack: see rack and slot); null until then, and "
-        "for one that failed")
-    rack: str | None
-    slot: int | None
-    destination: str = Field(deprecated=True, description="deprecated: use destination_kind, "
-                             "rack and slot. As recorded: output, rack:slot or reject chute")
-    reason: str
-
-
-class Job(Model):
-    id: str
-    created: float
-    at_end: str = Field(description="what the cell does once the job is complete: stop or "
-                        "run_on")
-    count: int | None = Field(description="a job of the next N pieces: N (its pieces are "
-                              "listed as they come, kind `marked`)")
-    pieces: list[JobPieceStatus]
-    done: int
-    complete: bool
-    cancelled: float | None = Field(description="when it was cancelled (epoch s); null: it "
-                                    "was not")
-    cancelled_by: str = Field(description="who cancelled it ('' if nobody)")
-    completed: float | None = Field(description="when its last piece was done (epoch s); "
-                                    "null: not yet (or cancelled before)")
+    at_end: jobs.AtEnd = Field(
+        jobs.AT_END_DEFAULT, description="once every piece is done: the cell stops (the default), "
+        "or runs on with the line's next pieces")
 
 
 class Result(Model):
@@ -374,6 +341,10 @@ TokenModel = api_model(TokenInfo, "Token")
 #: a piece in the cell's record (twin/cell/ledger.py)
 PieceRecord = api_model(Piece, "PieceRecord", deprecated={
     "flags": "flag_list", "destination": "destination_kind, rack and slot"})
+#: a MES job and its pieces' statuses (twin/cell/job.py)
+JobPieceStatus = api_model(jobs.JobPiece, "JobPieceStatus", deprecated={
+    "destination": "destination_kind, rack and slot"})
+Job = api_model(jobs.Job, "Job")
 #: the cell (twin/cell/status.py): its piece in hand is a row of the record (PieceRecord)
 CellState = api_model(CellStatus, "CellState", deprecated={"mode": "run_state"})
 #: the operating mode (server/mode.py): since is epoch s, by who switched it ("" at start)

@@ -33,11 +33,11 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
+from twin.cell.job import Job
 from twin.cell.ledger import Ledger
 from twin.cell.piece import Piece
 from twin.record.store import Recorder
 
-from .models import Job
 from .shapes import as_json
 
 #: records a delivery given up or dropped (the message; the server's recorder)
@@ -159,11 +159,10 @@ def announce(ledger: Ledger, recorder: Recorder, hooks: Webhooks | None) -> None
         if hooks is not None:
             hooks.send("piece.done", as_json(piece))
 
-    def job_completed(job: dict[str, Any]) -> None:
-        wanted = job["count"] or len(job["pieces"])
-        recorder.event("job", "cell", f"job {job['id']!r} complete: {wanted} pieces done",
-                       job=job["id"])
+    def job_completed(job: Job) -> None:
+        recorder.event("job", "cell", f"job {job.id!r} complete: {job.wanted} pieces done",
+                       job=job.id)
         if hooks is not None:
-            hooks.send("job.completed", Job.model_validate(job).model_dump(mode="json"))
+            hooks.send("job.completed", as_json(job))
 
     ledger.on_done(piece_done, job_completed)

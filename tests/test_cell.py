@@ -219,8 +219,8 @@ def test_a_full_rack_waits_for_the_operator_and_jobs_decide_the_sort(tmp_path, m
     finally:
         rig.close()
     assert rig.answers["RACK_FULL"] == 1  # 4 slots of 1: the fifth piece waits for emptying
-    assert job["complete"] and all(p["sorted_as"] == "scrap" and "mismatch" in
-                                   _flags(tmp_path, p["id"]) for p in job["pieces"])
+    assert job.complete and all(p.sorted_as == "scrap" and "mismatch" in
+                                   _flags(tmp_path, p.id) for p in job.pieces)
     assert status.metrics.counts["scrapped"] == 6
     in_racks = [p for p in truth["pieces"] if p["where"].startswith("scrap-")]
     assert len(in_racks) == 2  # four were emptied out, two placed since

@@ -472,9 +472,9 @@ def test_a_job_sorts_against_the_marking_and_full_racks_are_emptied_once(tmp_pat
         bench.cell.resolve("emptied")
         bench.until(lambda: bench.cell.status().run_state == RunState.STOPPED, what="the job's end")
         job = bench.ledger.job("MES-1")
-        assert job["complete"] and bench.racks_emptied == 1
-        for piece in job["pieces"]:
-            record = bench.ledger.piece(piece["id"])
+        assert job.complete and bench.racks_emptied == 1
+        for piece in job.pieces:
+            record = bench.ledger.piece(piece.id)
             assert (record.sorted_as, record.status) == ("scrap", "scrapped")
             assert "mismatch" in record.flags
         codes = [c.spec.code for c in bench.twin.commands if isinstance(c, RaiseFault)]

@@ -9,6 +9,7 @@ import math
 import numpy as np
 import pytest
 
+from server.models import JobRequest
 from twin.cell.decisions import clear_of_stacks, search_points, sort_piece
 from twin.cell.ledger import Ledger
 from twin.errors import Conflict, InvalidInput, StorageError
@@ -69,8 +70,8 @@ def test_a_pieces_flags_and_destination_are_structured_beside_their_text(ledger)
         (None, ())]
     assert (pieces[2].rack, pieces[2].slot) == ("scrap-A", 0)
     ledger.submit_job("J", [(2, "scrap")])
-    (listed,) = ledger.job("J")["pieces"]
-    assert (listed["destination_kind"], listed["rack"], listed["slot"], listed["record"]) == (
+    (listed,) = ledger.job("J").pieces
+    assert (listed.destination_kind, listed.rack, listed.slot, listed.record) == (
         "rack", "scrap-A", 0, pieces[2].record)
     with pytest.raises(InvalidInput):  # derived: not a column to write
         ledger.update(1, flag_list=("x",))
@@ -79,7 +80,7 @@ def test_a_pieces_flags_and_destination_are_structured_beside_their_text(ledger)
 def test_jobs_say_what_pieces_are_and_report_their_status(ledger):
     ledger.enter(7, "blank", 0.1)  # seen before the job arrived
     job = ledger.submit_job("J-1", [(7, "scrap"), (8, "blank")])
-    assert [p["status"] for p in job["pieces"]] == ["in_cell", "pending"]
+    assert [p.status for p in job.pieces] == ["in_cell", "pending"]
     assert ledger.piece(7).expected == "scrap"
     assert ledger.enter(8, "unknown", 0.1).expected == "blank"
     assert ledger.flushed() == 0
@@ -88,7 +89,7 @@ def test_jobs_say_what_pieces_are_and_report_their_status(ledger):
     ledger.update(9, status="scrapped", destination="scrap-A:0", rack="scrap-A", slot=0)
     assert ledger.flushed() == 1  # the chute's, not the rack's
     job = ledger.job("J-1")
-    assert job["done"] == 1 and not job["complete"]
+    assert job.done == 1 and not job.complete
     assert ledger.jobs() == ["J-1"]
 
 
@@ -246,7 +247,7 @@ def test_a_piece_that_enters_with_writes_pending_is_still_claimed_by_its_job(sma
         ledger.retry()
         ledger.enter(8, "scrap", 0.1)  # seen again: not claimed twice
         job = ledger.job("NEXT-3")
-        assert [p["id"] for p in job["pieces"]] == [7, 8, 9]
+        assert [p.id for p in job.pieces] == [7, 8, 9]
         assert ledger.piece(9).status == "in_cell" and ledger.piece(7).peak_force == 2.0
     finally:
         ledger.close()
@@ -255,7 +256,7 @@ def test_a_piece_that_enters_with_writes_pending_is_still_claimed_by_its_job(sma
 def test_a_job_says_whether_the_cell_stops_at_its_end(ledger, tmp_path):
     ledger.submit_job("STOPS", [(1, "blank"), (2, "scrap")], at_end="stop")
     ledger.submit_job("RUNS-ON", [(2, "scrap")], at_end="run_on")
-    assert ledger.job("STOPS")["at_end"] == "stop"
+    assert ledger.job("STOPS").at_end == "stop"
     for piece in (1, 2):
         ledger.enter(piece, "blank", 0.1)
     ledger.update(1, status="placed")
@@ -279,13 +280,13 @@ def test_a_cancelled_job_claims_expects_and_stops_nothing_and_is_kept(ledger, cl
     assert ledger.piece(5).expected == "scrap"  # the newest job's word
     clock.sleep(5.0)
     cancelled = ledger.cancel_job("LISTS", "mes-gateway")
-    assert (cancelled["cancelled"], cancelled["cancelled_by"]) == (1005.0, "mes-gateway")
+    assert (cancelled.cancelled, cancelled.cancelled_by) == (1005.0, "mes-gateway")
     assert ledger.piece(5).expected == "blank"  # the older job's, again
     assert ledger.enter(6, "blank", 0.1).expected is None  # nobody else lists it
-    assert [p["id"] for p in ledger.job("NEXT")["pieces"]] == [5, 6]  # new pieces, claimed
+    assert [p.id for p in ledger.job("NEXT").pieces] == [5, 6]  # new pieces, claimed
     ledger.cancel_job("NEXT", "mes-gateway")
     ledger.enter(7, "blank", 0.1)
-    assert [p["id"] for p in ledger.job("NEXT")["pieces"]] == [5, 6]  # 7 is nobody's
+    assert [p.id for p in ledger.job("NEXT").pieces] == [5, 6]  # 7 is nobody's
     ledger.update(5, status="scrapped")
     ledger.update(6, status="scrapped")
     assert ledger.stopping_jobs(6) == []  # LISTS is done but cancelled: it stops nothing
@@ -293,17 +294,17 @@ def test_a_cancelled_job_claims_expects_and_stops_nothing_and_is_kept(ledger, cl
     with pytest.raises(Conflict, match="cancelled already"):
         ledger.cancel_job("LISTS", "someone")
     ledger.update(5, status="placed")
-    assert ledger.job("OLDER")["complete"]
+    assert ledger.job("OLDER").complete
     with pytest.raises(Conflict, match="complete"):
         ledger.cancel_job("OLDER", "someone")
     with pytest.raises(LookupError):
         ledger.cancel_job("NONE", "someone")
-    assert ledger.job("OLDER")["cancelled"] is None
-    assert ledger.job("LISTS")["cancelled_by"] == "mes-gateway"
+    assert ledger.job("OLDER").cancelled is None
+    assert ledger.job("LISTS").cancelled_by == "mes-gateway"
     ledger.close()
     again = Ledger(tmp_path / "cell.db", clock)  # and after a restart
     try:
-        assert again.job("LISTS")["cancelled"] == 1005.0
+        assert again.job("LISTS").cancelled == 1005.0
     finally:
         again.close()
 
@@ -319,7 +320,7 @@ def test_a_record_from_before_at_end_opens_and_its_jobs_run_on(tmp_path):
     old.close()
     book = Ledger(tmp_path / "cell.db")
     try:
-        assert book.job("OLD")["at_end"] == "run_on"
+        assert book.job("OLD").at_end == "run_on"
     finally:
         book.close()
 
@@ -327,18 +328,18 @@ def test_a_record_from_before_at_end_opens_and_its_jobs_run_on(tmp_path):
 def test_a_job_can_take_the_next_n_pieces(ledger):
     ledger.enter(7, "blank", 0.1)  # seen before the job: not the job's
     ledger.submit_job("NEXT-2", [], at_end="stop", count=2)
-    assert ledger.job("NEXT-2")["pieces"] == [] and not ledger.job("NEXT-2")["complete"]
+    assert ledger.job("NEXT-2").pieces == () and not ledger.job("NEXT-2").complete
     for piece, marking in ((8, "scrap"), (9, "blank"), (10, "blank")):
         ledger.enter(piece, marking, 0.1)
     job = ledger.job("NEXT-2")
-    assert [p["id"] for p in job["pieces"]] == [8, 9] and job["count"] == 2
-    assert {p["kind"] for p in job["pieces"]} == {"marked"}
+    assert [p.id for p in job.pieces] == [8, 9] and job.count == 2
+    assert {p.kind for p in job.pieces} == {"marked"}
     assert ledger.piece(8).expected is None  # sorted by its own marking
     ledger.enter(8, "scrap", 0.1)  # seen again: claimed once
-    assert len(ledger.job("NEXT-2")["pieces"]) == 2
+    assert len(ledger.job("NEXT-2").pieces) == 2
     ledger.update(8, status="scrapped")
     ledger.update(9, status="placed")
-    assert ledger.job("NEXT-2")["complete"] and ledger.stopping_jobs(9) == ["NEXT-2"]
+    assert ledger.job("NEXT-2").complete and ledger.stopping_jobs(9) == ["NEXT-2"]
     for bad in ({"pieces": [(1, "blank")], "count": 2}, {"pieces": [], "count": 0}):
         with pytest.raises(InvalidInput):
             ledger.submit_job("BAD", bad["pieces"], count=bad["count"])
@@ -357,7 +358,7 @@ def test_a_piece_with_a_reused_id_gets_a_record_of_its_own(ledger, clock):
     assert second.record > first.record and second.status == "in_cell"
     assert second.expected == "blank"
     assert ledger.piece(1) == second  # the newest record is the piece's
-    assert ledger.job("J")["pieces"][0]["status"] == "in_cell"
+    assert ledger.job("J").pieces[0].status == "in_cell"
     ledger.update(1, status="scrapped", destination="reject chute")
     records = ledger.history()
     assert [(p.record, p.status) for p in records] == [(second.record, "scrapped"),
@@ -376,15 +377,15 @@ def test_a_job_is_not_complete_with_pieces_done_before_it_came(ledger, clock):
     ledger.update(1001, status="placed", destination="output", cycle_time=5.0)
     clock.t += 60
     job = ledger.submit_job("AFTER", [(1001, "scrap"), (1002, "scrap")], at_end="stop")
-    assert [p["status"] for p in job["pieces"]] == ["pending", "in_cell"]
+    assert [p.status for p in job.pieces] == ["pending", "in_cell"]
     ledger.update(1002, status="scrapped", destination="reject chute")
-    assert not ledger.job("AFTER")["complete"] and ledger.stopping_jobs(1002) == []
+    assert not ledger.job("AFTER").complete and ledger.stopping_jobs(1002) == []
     clock.t += 5
     ledger.enter_again(1001, "scrap", 0.1, "id reused: an earlier piece 1001 was placed")
     assert ledger.piece(1001).expected == "scrap"
     ledger.update(1001, status="scrapped", destination="reject chute")
     done = ledger.job("AFTER")
-    assert done["complete"] and [p["status"] for p in done["pieces"]] == ["scrapped"] * 2
+    assert done.complete and [p.status for p in done.pieces] == ["scrapped"] * 2
     assert ledger.stopping_jobs(1001) == ["AFTER"]
 
 
@@ -409,3 +410,13 @@ def test_a_record_from_before_records_opens_with_its_pieces(tmp_path):
         assert book.enter_again(9, "blank", 0.1, "again").record == 3
     finally:
         book.close()
+
+
+def test_a_job_that_does_not_say_stops_the_cell_at_its_end_in_the_library_as_in_the_api(ledger):
+    """One default, declared once (twin/cell/job.py): the library's was run_on, the API's
+    stop."""
+    job = ledger.submit_job("QUIET", [(1, "blank")])
+    assert job.at_end == "stop" == JobRequest(id="Q", next=1).at_end
+    ledger.enter(1, "blank", 0.1)
+    ledger.update(1, status="placed", destination="output")
+    assert ledger.stopping_jobs(1) == ["QUIET"]

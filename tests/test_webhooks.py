@@ -43,12 +43,13 @@ class Receiver:
             def do_POST(self) -> None:  # (the standard library's name)
                 body = self.rfile.read(int(self.headers["Content-Length"]))
                 status = receiver.answers.pop(0) if receiver.answers else 204
+                with receiver.arrived:  # (before the answer: the sender's next post waits
+                    # for it, so the calls are kept in the order they were sent)
+                    receiver.calls.append((time.monotonic(), dict(self.headers), body))
+                    receiver.arrived.notify_all()
                 self.send_response(status)
                 self.send_header("Content-Length", "0")
                 self.end_headers()
-                with receiver.arrived:
-                    receiver.calls.append((time.monotonic(), dict(self.headers), body))
-                    receiver.arrived.notify_all()
 
             def log_message(self, *_: object) -> None:
                 pass
@@ -181,7 +182,7 @@ def test_a_jobs_pieces_and_its_completion_are_announced_and_recorded(tmp_path, r
                 for e in events[:2]] == [(1, "placed", "output"), (2, "scrapped", "rack")]
         job = events[2]["data"]
         assert (job["id"], job["complete"], job["done"]) == ("MES-7", True, 2)
-        assert job["completed"] is not None and ledger.job("MES-7")["completed"] is not None
+        assert job["completed"] is not None and ledger.job("MES-7").completed is not None
         ledger.update(2, status="scrapped", destination="scrap-A:0")  # finished again
         time.sleep(0.3)
         assert [json.loads(b)["event"] for _, _, b in receiver.calls].count(

@@ -1272,13 +1272,17 @@ export interface components {
             /** Singular */
             singular: boolean;
         };
-        /** Job */
+        /**
+         * Job
+         * @description A MES job and each of its pieces' status.
+         */
         Job: {
             /**
              * At End
              * @description what the cell does once the job is complete: stop or run_on
+             * @enum {string}
              */
-            at_end: string;
+            at_end: "stop" | "run_on";
             /**
              * Cancelled
              * @description when it was cancelled (epoch s); null: it was not
@@ -1289,7 +1293,10 @@ export interface components {
              * @description who cancelled it ('' if nobody)
              */
             cancelled_by: string;
-            /** Complete */
+            /**
+             * Complete
+             * @description every piece it asked for is done
+             */
             complete: boolean;
             /**
              * Completed
@@ -1301,11 +1308,20 @@ export interface components {
              * @description a job of the next N pieces: N (its pieces are listed as they come, kind `marked`)
              */
             count: number | null;
-            /** Created */
+            /**
+             * Created
+             * @description when it came (epoch s)
+             */
             created: number;
-            /** Done */
+            /**
+             * Done
+             * @description its pieces placed, scrapped or failed
+             */
             done: number;
-            /** Id */
+            /**
+             * Id
+             * @description the MES's id for it
+             */
             id: string;
             /** Pieces */
             pieces: components["schemas"]["JobPieceStatus"][];
@@ -1323,12 +1339,16 @@ export interface components {
              */
             kind: "blank" | "scrap";
         };
-        /** JobPieceStatus */
+        /**
+         * JobPieceStatus
+         * @description A piece a job lists, with what became of it: the newest record with its id that had
+         *     not finished when the job came.
+         */
         JobPieceStatus: {
             /**
              * Destination
              * @deprecated
-             * @description deprecated: use destination_kind, rack and slot. As recorded: output, rack:slot or reject chute
+             * @description deprecated: use destination_kind, rack and slot. as recorded: output, rack:slot or reject chute
              */
             destination: string;
             /**
@@ -1341,20 +1361,35 @@ export interface components {
              * @description the line's id for the piece
              */
             id: number;
-            /** Kind */
+            /**
+             * Kind
+             * @description blank or scrap as the job says; marked: a piece a next-N job claimed, sorted by its marking
+             */
             kind: string;
-            /** Rack */
+            /**
+             * Rack
+             * @description the scrap rack it lies in
+             */
             rack: string | null;
-            /** Reason */
+            /**
+             * Reason
+             * @description why it was scrapped or failed
+             */
             reason: string;
             /**
              * Record
              * @description its record in the cell (`/cell/parts`: the twin's own id, unique across restarts); null while pending
              */
             record: number | null;
-            /** Slot */
+            /**
+             * Slot
+             * @description the rack's slot
+             */
             slot: number | null;
-            /** Sorted As */
+            /**
+             * Sorted As
+             * @description blank or scrap, as the cell sorted it
+             */
             sorted_as: string | null;
             /**
              * Status

@@ -93,7 +93,7 @@ def jobs(ctx: Ctx, _: Viewer) -> list[str]:
 
 @router.post("/jobs", response_model=Job, status_code=201,
              summary="Submit a MES job: the pieces to expect, blank or scrap")
-def submit_job(body: JobRequest, ctx: Ctx, who: Operator) -> Job:
+def submit_job(body: JobRequest, ctx: Ctx, who: Operator) -> Any:
     if (body.pieces is None) == (body.next is None):
         raise InvalidInput("a job gives either `pieces` (ids and kinds) or `next` (the next N "
                            "pieces)")
@@ -101,28 +101,28 @@ def submit_job(body: JobRequest, ctx: Ctx, who: Operator) -> Job:
     job = ctx.ledger.submit_job(body.id, pieces, body.at_end, body.next)
     what = f"{len(pieces)} pieces" if body.next is None else f"the next {body.next} pieces"
     ctx.recorder.event("job", who.name, f"job {body.id!r} with {what}", job=body.id)
-    return Job.model_validate(job)
+    return as_json(job)
 
 
 @router.get("/jobs/{job_id}", response_model=Job, summary="A job and each piece's status")
-def job(job_id: str, ctx: Ctx, _: Viewer) -> Job:
+def job(job_id: str, ctx: Ctx, _: Viewer) -> Any:
     try:
-        return Job.model_validate(ctx.ledger.job(job_id))
+        return as_json(ctx.ledger.job(job_id))
     except InvalidInput:
         raise HTTPException(404, f"no job {job_id!r}") from None
 
 
 @router.delete("/jobs/{job_id}", response_model=Job,
                summary="Cancel a job not complete: it claims and expects no more pieces")
-def cancel_job(job_id: str, ctx: Ctx, who: Operator) -> Job:
+def cancel_job(job_id: str, ctx: Ctx, who: Operator) -> Any:
     try:
-        job = Job.model_validate(ctx.ledger.cancel_job(job_id, who.name))
+        job = ctx.ledger.cancel_job(job_id, who.name)
     except LookupError:
         raise HTTPException(404, f"no job {job_id!r}") from None
     ctx.recorder.command("cell.cancel_job", who.name, {"job": job_id}, "cancelled")
     ctx.recorder.event("job", who.name, f"job {job_id!r} cancelled with {job.done} of "
-                       f"{job.count or len(job.pieces)} pieces done", job=job_id)
-    return job
+                       f"{job.wanted} pieces done", job=job_id)
+    return as_json(job)
 
 
 @router.get("/parts", response_model=list[PieceRecord],  # type: ignore[valid-type]  # (generated)

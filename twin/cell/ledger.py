@@ -20,11 +20,8 @@ from typing import Any
 from ..clock import REAL, Clock
 from ..errors import Conflict, InvalidInput, StorageError
 from ..record.database import add_column, open_database
-from .piece import STATUSES, Metrics, Piece, destination_kind
-
-#: what the cell does when a job's last piece is done: stop, or run on with the line
-AT_END = ("stop", "run_on")
-KINDS = ("blank", "scrap")
+from .job import AT_END, AT_END_DEFAULT, KINDS, Job, JobPiece
+from .piece import STATUSES, Metrics, Piece
 
 #: the pieces table's columns before each piece had a record of its own
 _OLD_COLUMNS = ("id, entered, finished, status, reported, expected, sorted_as, flags, reason, "
@@ -95,10 +92,9 @@ class Ledger:
         self._db = open_database(path, _SCHEMA, isolation_level=None)
         self._pending: list[tuple[str, tuple[Any, ...]]] = []  # writes not yet committed
         self._on_done: list[Callable[[Piece], None]] = []
-        self._on_complete: list[Callable[[dict[str, Any]], None]] = []
+        self._on_complete: list[Callable[[Job], None]] = []
 
-    def on_done(self, piece: Callable[[Piece], None],
-                job: Callable[[dict[str, Any]], None]) -> None:
+    def on_done(self, piece: Callable[[Piece], None], job: Callable[[Job], None]) -> None:
         """Call `piece` with each piece's record when it gets its final status, and `job`
         with each job when its last piece is done (once: the job's `completed` is stamped);
         in the writer's thread, after the write (a write that waits for disk space says
@@ -205,7 +201,7 @@ class Ledger:
                 "p.piece = ? AND j.cancelled IS NULL AND j.completed IS NULL", (piece_id,))]
         for job_id in listing:
             job = self.job(job_id)
-            if not job["complete"]:
+            if not job.complete:
                 continue
             stamp = self.clock.wall()
             with self._lock:
@@ -213,7 +209,7 @@ class Ledger:
                                    "IS NULL", (stamp, job_id)):
                     continue
             for call in self._on_complete:
-                call({**job, "completed": stamp})
+                call(dataclasses.replace(job, completed=stamp))
 
     def piece(self, piece_id: int) -> Piece:
         with self._lock:
@@ -273,8 +269,8 @@ class Ledger:
 
     # -- jobs ------------------------------------------------------------------------------------
 
-    def submit_job(self, job_id: str, pieces: list[tuple[int, str]], at_end: str = "run_on",
-                   count: int | None = None) -> dict[str, Any]:
+    def submit_job(self, job_id: str, pieces: list[tuple[int, str]],
+                   at_end: str = AT_END_DEFAULT, count: int | None = None) -> Job:
         """An MES job: the pieces it expects, (id, "blank" | "scrap"), or (with `count` and
         no pieces) the next `count` new pieces the line brings, sorted by their marking; and
         what the cell does once they are all done (at_end: "stop" or "run_on"). Conflict if
@@ -323,15 +319,15 @@ class Ledger:
             row = self._db.execute(_EXPECTED, (piece_id,)).fetchone()
         return row[0] if row else None
 
-    def cancel_job(self, job_id: str, by: str) -> dict[str, Any]:
+    def cancel_job(self, job_id: str, by: str) -> Job:
         """Cancel a job that is not complete: it claims no more pieces, its pieces are no
         longer expected to be what it said (a piece in the cell falls back on an older job's
         word, or on its marking), it stops nothing at its end; kept, with when and by whom.
         LookupError for no such job, Conflict for one complete or cancelled already."""
         job = self.job(job_id, missing=LookupError)
-        if job["cancelled"] is not None:
+        if job.cancelled is not None:
             raise Conflict(f"job {job_id!r} was cancelled already", state="cancelled")
-        if job["complete"]:
+        if job.complete:
             raise Conflict(f"job {job_id!r} is complete", state="complete")
         with self._lock:
             self._flush()
@@ -351,7 +347,7 @@ class Ledger:
                                    reason=str(exc)) from None
         return self.job(job_id)
 
-    def job(self, job_id: str, missing: type[Exception] = InvalidInput) -> dict[str, Any]:
+    def job(self, job_id: str, missing: type[Exception] = InvalidInput) -> Job:
         """A job with each piece's status: the newest record with its id that had not
         finished when the job came ("pending" until there is one: a piece done before the
         job is not the job's, though its id be the same); `missing` raised for no such job."""
@@ -366,15 +362,12 @@ class Ledger:
                 "job_pieces j LEFT JOIN pieces p ON p.record = (SELECT MAX(record) FROM pieces "
                 "WHERE id = j.piece AND (finished IS NULL OR finished >= ?)) WHERE j.job = ? "
                 "ORDER BY j.rowid", (job[1], job_id)).fetchall()
-        pieces = [{"id": p, "kind": k, "status": s or "pending", "sorted_as": a,
-                   "destination": d or "", "reason": r or "", "record": n, "rack": rack,
-                   "slot": slot, "destination_kind": destination_kind(d or "", rack)}
-                  for p, k, s, a, d, r, n, rack, slot in rows]
-        done = sum(p["status"] in ("placed", "scrapped", "failed") for p in pieces)
+        pieces = tuple(JobPiece(p, k, s or "pending", n, a, d or "", r or "", rack, slot)
+                       for p, k, s, a, d, r, n, rack, slot in rows)
+        done = sum(p.status in ("placed", "scrapped", "failed") for p in pieces)
         wanted = job[3] if job[3] is not None else len(pieces)
-        return {"id": job[0], "created": job[1], "at_end": job[2], "count": job[3],
-                "pieces": pieces, "done": done, "complete": done == wanted,
-                "cancelled": job[4], "cancelled_by": job[5], "completed": job[6]}
+        return Job(job[0], job[1], job[2], job[3], pieces, done, done == wanted, job[4],
+                   job[5], job[6])
 
     def stopping_jobs(self, piece_id: int) -> list[str]:
         """The jobs that list `piece_id`, say "stop" at their end, and are now complete."""
@@ -382,7 +375,7 @@ class Ledger:
             ids = [r[0] for r in self._db.execute(
                 "SELECT DISTINCT j.id FROM jobs j JOIN job_pieces p ON p.job = j.id WHERE "
                 "p.piece = ? AND j.at_end = 'stop' AND j.cancelled IS NULL", (piece_id,))]
-        return [job for job in ids if self.job(job)["complete"]]
+        return [job for job in ids if self.job(job).complete]
 
     def jobs(self) -> list[str]:
         with self._lock:
