@@ -9,6 +9,8 @@ from typing import Annotated, Literal
 
 from pydantic import AliasChoices, BaseModel, ConfigDict, Field, Strict, model_validator
 
+from twin.arm.ik import IKSolution
+from twin.arm.model import DHRow
 from twin.arm.names import Profile, Timing
 from twin.cell import job as jobs
 from twin.cell.piece import Piece
@@ -62,17 +64,15 @@ class IKRequest(Model):
     all: Flag = Field(False, description="every solution, not only the best")
 
 
-class IKSolutionModel(Model):
-    joints: Joints
-    residual: float = Field(description="tool point error, m")
-    branch: str = Field(examples=["front/elbow-up"])
+#: one IK solution (twin/arm/ik.py)
+IKSolutionModel = api_model(IKSolution, "IKSolutionModel", types={"joints": list[float]})
 
 
 class IKResponse(Model):
     point: Point
     pitch: float | None
     iterations: int
-    solutions: list[IKSolutionModel]
+    solutions: list[IKSolutionModel]  # type: ignore[valid-type]  # (generated)
     position: Point = Field(deprecated=True, description="deprecated: the same as `point` "
                             "(its name before; kept within /api/v1)")
 
@@ -254,19 +254,15 @@ class JointInfo(Model):
     effort: float = Field(description="N m")
 
 
-class DHRowModel(Model):
-    joint: str
-    theta_offset: float = Field(description="rad (theta = q + offset)")
-    d: float = Field(description="m")
-    a: float = Field(description="m")
-    alpha: float = Field(description="rad")
+#: one row of the DH table (twin/arm/model.py)
+DHRowModel = api_model(DHRow, "DHRowModel")
 
 
 class RobotInfo(Model):
     name: str
     joints: list[JointInfo]
     dimensions: dict[str, float] = Field(description="L1..L4 and the reach, m")
-    dh_table: list[DHRowModel]
+    dh_table: list[DHRowModel]  # type: ignore[valid-type]  # (generated)
     named_poses: dict[str, list[float]] = Field(description="rad")
 
 

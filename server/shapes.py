@@ -62,24 +62,27 @@ def _json_type(hint: Any) -> Any:
 def api_model(cls: type, name: str | None = None, *, extra: dict[str, Any] | None = None,
               types: dict[str, Any] | None = None, nullable: tuple[str, ...] = (),
               deprecated: dict[str, str] | None = None) -> type[BaseModel]:
-    """The pydantic model of `cls`'s JSON (a stdlib dataclass), named `name` (default: the
-    class's); made once per name. `deprecated`: a JSON name kept within /api/v1 for clients
-    written against it -> what replaces it: a field of `cls` stays as it is, a name that is
-    not one (a field renamed) is sent with its new field's value; both marked deprecated."""
+    """The pydantic model of `cls`'s JSON (a stdlib dataclass or a NamedTuple), named `name`
+    (default: the class's); made once per name. `deprecated`: a JSON name kept within /api/v1
+    for clients written against it -> what replaces it: a field of `cls` stays as it is, a
+    name that is not one (a field renamed) is sent with its new field's value; both marked
+    deprecated."""
     name = name or cls.__name__
     if name in _MADE:
         return _MADE[name]
     hints = typing.get_type_hints(cls, include_extras=True)
     fields: dict[str, Any] = {}
-    for field in dataclasses.fields(cls):
-        hint, about = hints[field.name], None
+    names = [f.name for f in dataclasses.fields(cls)] if dataclasses.is_dataclass(cls) else \
+        list(cls._fields)  # type: ignore[attr-defined]  # (a NamedTuple)
+    for field in names:
+        hint, about = hints[field], None
         if typing.get_origin(hint) is Annotated:
             about = next((m for m in hint.__metadata__ if isinstance(m, str)), None)
             hint = typing.get_args(hint)[0]
-        kind = (types or {}).get(field.name, _json_type(hint))
-        if field.name in nullable:
+        kind = (types or {}).get(field) or _json_type(hint)
+        if field in nullable:
             kind = kind | None
-        fields[field.name] = (kind, Field(description=about))
+        fields[field] = (kind, Field(description=about))
     for key, kind in (extra or {}).items():
         fields[key] = (kind, ...)
     for old, new in (deprecated or {}).items():

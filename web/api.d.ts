@@ -1011,7 +1011,10 @@ export interface components {
             /** Self Pair */
             self_pair: string[];
         };
-        /** DHRowModel */
+        /**
+         * DHRowModel
+         * @description One DH row: theta = q + theta_offset (rad), d (m), a (m), alpha (rad).
+         */
         DHRowModel: {
             /**
              * A
@@ -1028,7 +1031,10 @@ export interface components {
              * @description m
              */
             d: number;
-            /** Joint */
+            /**
+             * Joint
+             * @description the joint's name in the URDF
+             */
             joint: string;
             /**
              * Theta Offset
@@ -1220,21 +1226,26 @@ export interface components {
             /** Solutions */
             solutions: components["schemas"]["IKSolutionModel"][];
         };
-        /** IKSolutionModel */
+        /**
+         * IKSolutionModel
+         * @description One joint configuration (rad) reaching the target; residual: tool point error, m;
+         *     branch: one of BRANCHES ("numeric" for the numeric solver); distance: Euclidean joint-space
+         *     distance (rad) from the configuration the solutions were sorted by.
+         */
         IKSolutionModel: {
             /**
              * Branch
-             * @example front/elbow-up
+             * @description front/elbow-up, front/elbow-down, back/elbow-up, back/elbow-down or numeric
              */
             branch: string;
             /**
+             * Distance
+             * @description joint-space distance (rad) from the configuration the solutions were sorted by (near), or the solution's place (0, 1, ...)
+             */
+            distance: number;
+            /**
              * Joints
-             * @example [
-             *       0,
-             *       1.2,
-             *       -1.6,
-             *       -1.1708
-             *     ]
+             * @description rad, j1..j4
              */
             joints: number[];
             /**

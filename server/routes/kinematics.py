@@ -81,8 +81,8 @@ def ik(body: IKRequest, ctx: Ctx, _: Viewer) -> IKResponse:
     chosen = result.solutions if body.all else result.solutions[:1]
     return IKResponse(point=body.point, position=body.point, pitch=body.pitch,
                       iterations=result.iterations,
-                      solutions=[IKSolutionModel(joints=s.joints.tolist(), residual=s.residual,
-                                                 branch=s.branch) for s in chosen])
+                      solutions=[IKSolutionModel.model_validate(s, from_attributes=True)
+                                 for s in chosen])
 
 
 @router.post("/kinematics/jacobian", response_model=JacobianResponse,

@@ -31,7 +31,7 @@ import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import Annotated, NamedTuple
 
 import numpy as np
 
@@ -51,10 +51,12 @@ class IKSolution(NamedTuple):
     branch: one of BRANCHES ("numeric" for the numeric solver); distance: Euclidean joint-space
     distance (rad) from the configuration the solutions were sorted by."""
 
-    joints: np.ndarray
-    residual: float
-    branch: str
-    distance: float
+    joints: Annotated[np.ndarray, "rad, j1..j4"]
+    residual: Annotated[float, "tool point error, m"]
+    branch: Annotated[str, "front/elbow-up, front/elbow-down, back/elbow-up, back/elbow-down "
+                      "or numeric"]
+    distance: Annotated[float, "joint-space distance (rad) from the configuration the "
+                        "solutions were sorted by (near), or the solution's place (0, 1, ...)"]
 
 
 class IKResult(NamedTuple):

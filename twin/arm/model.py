@@ -22,7 +22,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
-from typing import NamedTuple
+from typing import Annotated, NamedTuple
 
 import numpy as np
 
@@ -51,11 +51,11 @@ def _frozen(values: Sequence[float] | np.ndarray, name: str) -> np.ndarray:
 class DHRow(NamedTuple):
     """One DH row: theta = q + theta_offset (rad), d (m), a (m), alpha (rad)."""
 
-    joint: str
-    theta_offset: float
-    d: float
-    a: float
-    alpha: float
+    joint: Annotated[str, "the joint's name in the URDF"]
+    theta_offset: Annotated[float, "rad (theta = q + offset)"]
+    d: Annotated[float, "m"]
+    a: Annotated[float, "m"]
+    alpha: Annotated[float, "rad"]
 
 
 @dataclass(frozen=True)
