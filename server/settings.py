@@ -1,6 +1,6 @@
 """One Settings object for the server (pydantic-settings), from ARMTWIN_* environment
 variables and flags (flags win). Each field carries its help text: `armtwin serve --help`
-prints them, and the README's table is made from them."""
+prints them, and the table in docs/server.md is made from them."""
 
 from __future__ import annotations
 
@@ -37,7 +37,7 @@ def _setting(default: object, text: str) -> Any:
 class Settings(BaseSettings):
     """The server's settings: defaults, then ARMTWIN_<NAME> environment variables, then
     --<name> flags. Each field's help text is its documentation (`armtwin serve --help`
-    prints it; the README's table is checked against it).
+    prints it; docs/server.md's table is checked against it).
 
     The admin token is a secret: it comes from ARMTWIN_ADMIN_TOKEN or from a file
     (--admin-token-file), never a flag, which every user of the machine would see in `ps`."""
@@ -96,7 +96,7 @@ class Settings(BaseSettings):
                                     "at once")
     webhooks: Annotated[tuple[str, ...], NoDecode] = _setting(
         (), "comma-separated http(s) URLs told of each piece done and each job complete "
-        "(signed with ARMTWIN_WEBHOOK_SECRET, retried with backoff; README: Webhooks)")
+        "(signed with ARMTWIN_WEBHOOK_SECRET, retried with backoff; docs/server.md: webhooks)")
     webhook_secret: str | None = _setting(None, "the webhooks' shared secret (16+ "
                                           "characters), from ARMTWIN_WEBHOOK_SECRET only")
 
@@ -230,7 +230,7 @@ def parser() -> argparse.ArgumentParser:
 
 
 def settings_table() -> str:
-    """The settings as the README's Markdown table (a test keeps the README equal to it)."""
+    """The settings as docs/server.md's Markdown table (a test keeps the page equal to it)."""
     rows = ["Settings (flag, or the environment variable `ARMTWIN_<NAME>`; flags win; "
             "`armtwin serve --help`\nprints the same, from `server/settings.py`):", "",
             "| flag | default | meaning |", "| --- | --- | --- |"]
@@ -242,7 +242,7 @@ def settings_table() -> str:
 
 
 def _shown(default: object, unset: str) -> str:
-    """A setting's default as the help and the README show it."""
+    """A setting's default as the help and docs/server.md show it."""
     if isinstance(default, tuple):
         default = ",".join(default)
     return unset if default in (None, "") else str(default)

@@ -150,13 +150,13 @@ def test_the_core_refuses_what_would_overflow(model):
     assert long.duration == 1e6
 
 
-def test_the_readme_lists_the_settings_as_the_server_describes_them():
+def test_the_docs_list_the_settings_as_the_server_describes_them():
     from pathlib import Path
 
     from server.settings import settings_table
 
-    readme = (Path(__file__).parents[1] / "README.md").read_text()
-    assert settings_table() in readme  # regenerate with server.settings.settings_table()
+    page = (Path(__file__).parents[1] / "docs" / "server.md").read_text()
+    assert settings_table() in page  # regenerate with server.settings.settings_table()
 
 
 def test_the_openapi_document_piped_into_a_reader_that_stops_early_ends_quietly():

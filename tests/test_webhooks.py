@@ -86,7 +86,7 @@ def until(predicate, timeout: float = 10.0) -> bool:
 
 
 def verified(headers: dict[str, str], body: bytes, secret: str = SECRET) -> bool:
-    """The receiver's check, written from the README: HMAC-SHA256 of "t.body"."""
+    """The receiver's check, written from docs/server.md: HMAC-SHA256 of "t.body"."""
     fields = dict(part.split("=", 1) for part in headers["X-Armtwin-Signature"].split(","))
     expected = hmac.new(secret.encode(), fields["t"].encode() + b"." + body,
                         hashlib.sha256).hexdigest()

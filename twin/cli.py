@@ -4,7 +4,7 @@ twin/cli_maths.py), scenario and emulate. `armtwin serve` (the server) is added 
 --help` loads no numpy (70 ms, not 0.3 to 7 s on a busy machine).
 
 Every subcommand takes --json for scripts: one JSON document on stdout, field names as in
-the README. Errors print one line on stderr and exit with status 2.
+docs/cli.md. Errors print one line on stderr and exit with status 2.
 """
 
 from __future__ import annotations

@@ -1,5 +1,5 @@
 """The command line's maths: fk, ik, plan and demo (twin/cli.py parses them), on the arm
-model; one JSON document with --json, as the README names its fields."""
+model; one JSON document with --json, as docs/cli.md names its fields."""
 
 from __future__ import annotations
 
@@ -43,7 +43,8 @@ def run_maths(model: ArmModel, args: argparse.Namespace) -> int:
         document = (_fk if args.command == "fk" else _ik)(model, args)
         if not args.json:
             for key, value in document.items():
-                print(f"{key}: {json.dumps(value)}")
+                if key != "position":  # (the JSON's deprecated alias of point)
+                    print(f"{key}: {json.dumps(value)}")
             return 0
     json.dump(document, sys.stdout)
     print()

@@ -38,8 +38,8 @@ BAUDRATE = 1_000_000
 #: live stack on this 2-core machine (the cell's process beside the emulator's and the
 #: loop's SCHED_FIFO processes: a plan's check took 0.53 ms a sample, 29 queries, 0.67 ms
 #: with a held piece, 34; alone it takes 0.15 ms a sample). On the virtual clock the check
-#: takes no time; charged, the cell waits for it as it does live (README, "Speed and
-#: agreement")
+#: takes no time; charged, the cell waits for it as it does live (docs/virtual-time.md,
+#: "Speed and agreement")
 CHECK_QUERY_S = 18e-6
 
 

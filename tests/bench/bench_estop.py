@@ -22,7 +22,7 @@ stats over its last cycles), read as the row's trials end.
 Target: p99 <= 20 ms under every one. The attackers connect from 127.0.0.2, another address
 than the operator's (the server limits the e-stop's reserve and the guesses per address; an
 attacker on the operator's own address can take that address's 8 reserved connections, as
-the README says). The wire's attacks (forged, replayed frames) do not touch the e-stop's
+docs/reliability.md says). The wire's attacks (forged, replayed frames) do not touch the e-stop's
 path (host to controller) and are not here.
 
 Run: `make bench` or `.venv/bin/python tests/bench/bench_estop.py [--quick] [--scenario-only]`.

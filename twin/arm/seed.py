@@ -1,4 +1,4 @@
-"""The seed's worked example (its printed motions, the README's demo): points in the base
+"""The seed's worked example (its printed motions, `armtwin demo`): points in the base
 frame (m) and the cup's pitch (rad). Joint move P1 -> P2 over 5 s, then a line P2 -> P3 over
 3 s, the cup pointing down."""
 

@@ -65,7 +65,7 @@ class EmulatorProcess:
             return client
 
     def command(self, **command: Any) -> dict[str, Any]:
-        """Send one control command (see README) and return its JSON answer."""
+        """Send one control command (docs/link.md) and return its JSON answer."""
         self._socket.sendall((json.dumps(command) + "\n").encode())
         while b"\n" not in self._buffer:
             chunk = self._socket.recv(65536)
