@@ -182,9 +182,9 @@ class FirmwareEmulator(Emulator):
         if self._powered_us is not None:
             self._powered_us += us
 
-    def _host_to_device_us(self) -> int | None:
+    def host_to_device_us(self) -> int | None:
         """As the emulator's, on the chip's clock (its time since power-up)."""
-        offset = super()._host_to_device_us()
+        offset = super().host_to_device_us()
         if offset is None or self._powered_us is None:
             return None
         return offset - self._powered_us

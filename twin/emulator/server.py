@@ -15,27 +15,20 @@ runs one period per turn and is never late.
 
 The host opens the pty's slave path (or the stable symlink given with --link, like
 /dev/serial/by-id/...) exactly as it opens /dev/ttyACM0. Faults are injected by flags at
-start and at run time through a control socket (JSON lines on a UNIX socket): drop or
-corrupt frames, add latency, stall a joint, leak vacuum, press the e-stop button, vanish
-(close the pty) and come back (a new pty behind the same symlink). The control socket also
-answers {"cmd": "truth"} with the plant's own joint state and tool point, and {"cmd":
-"pieces"} with every piece and where it lies: test-only channels. {"cmd": "empty_rack",
-"rack": name} is the operator emptying a scrap rack, {"cmd": "remove_piece", "id": N} the
-operator taking a piece out of the cell.
+start and at run time through the control channel (twin/emulator/control.py: a UNIX socket
+of JSON lines), which also answers the test-only truth and takes the operator's hands.
 
-Long (tests/test_layers.py LONG allows it, to be split): the real-time schedule, the pty,
-the frames' delivery at their send times and the control socket all work on the same clock
-and queues; the firmware emulator (firmware.py) overrides its steps one by one.
+Long (tests/test_layers.py LONG allows it, to be split): the real-time schedule, the pty
+and the frames' delivery at their send times work on the same clock and queues; the
+firmware emulator (firmware.py) overrides its steps one by one.
 """
 
 from __future__ import annotations
 
-import contextlib
 import json
 import os
 import random
 import resource
-import socket
 import sys
 from collections import deque
 from collections.abc import Sequence
@@ -59,7 +52,6 @@ from ..link.protocol import (
     Inputs,
     Message,
     Part,
-    PieceKind,
     ProtocolError,
     ResetCause,
     Setpoint,
@@ -68,6 +60,8 @@ from ..link.protocol import (
     decode,
     encode,
 )
+from . import control
+from .control import Faults
 from .controller import Controller, Settings
 from .feeder import Feeder, StreamSettings
 from .homing import LIMIT_BITS
@@ -92,26 +86,6 @@ MAX_BEHIND_US = 1_000_000
 CATCH_UP_PERIODS = 20
 #: a host stamp further than this (us) from the offset learnt so far: the host's clock changed
 HOST_CLOCK_JUMP_US = 500_000
-
-
-@dataclass
-class Faults:
-    """Fault injection, settable at start (flags) and at run time (control socket).
-
-    drop: probability of dropping each frame, both directions; corrupt: probability of
-    flipping one byte of each outgoing frame; latency_ms: delay added to outgoing frames;
-    stalled: joints (0-based) that miss their steps; leak: vacuum leak; estop_button: the
-    cell's e-stop button pressed; freeze_ms: the emulator's process stops for this long once
-    (as when the machine does not run it), then catches up.
-    """
-
-    drop: float = 0.0
-    corrupt: float = 0.0
-    latency_ms: float = 0.0
-    stalled: set[int] = field(default_factory=set)
-    leak: bool = False
-    estop_button: bool = False
-    freeze_ms: float = 0.0
 
 
 @dataclass
@@ -177,21 +151,14 @@ class Emulator:
         self.tx_seq: dict[int, int] = {}  # per message type, so gaps in STATE show loss
         self.running = True
         self.vanished_until: float | None = None
-        self.clients: list[socket.socket] = []
         # link counters, and the control tick's timing: periods that started > 2 ms late
         self.counters = {"rx_frames": 0, "tx_frames": 0, "tx_dropped": 0, "rx_dropped": 0,
                          "tx_overflow": 0, "protocol_errors": 0, "ticks": 0, "late_ticks": 0,
                          "max_late_us": 0, "caught_up_ticks": 0, "lost_us": 0,
                          "max_behind_us": 0}
         self._open_pty()
-        self.listener: socket.socket | None = None
-        if settings.control:
-            with contextlib.suppress(FileNotFoundError):
-                settings.control.unlink()
-            self.listener = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
-            self.listener.bind(str(settings.control))
-            self.listener.listen(4)
-            self.listener.setblocking(False)
+        self.control = control.ControlSocket(settings.control, self._command) \
+            if settings.control else None
 
     def now_us(self) -> int:
         """The device's clock, us: the time of the control period being run (real time, or
@@ -258,7 +225,8 @@ class Emulator:
                 self._power_up()  # powered up again: BOOT
                 self.decoder = Decoder()
                 self._open_pty()
-            self._serve_control()
+            if self.control is not None:
+                self.control.serve()
             served = self.clock.now()
             behind = self.wall_us() - self.clock_us
             self.counters["max_behind_us"] = max(self.counters["max_behind_us"], behind)
@@ -407,7 +375,7 @@ class Emulator:
             arrivals.append(floor)
         return arrivals
 
-    def _host_to_device_us(self) -> int | None:
+    def host_to_device_us(self) -> int | None:
         """Where the host's stamps fall on the controller's clock (as its STATE frames stamp
         it): a frame the host stamped s (us, its last clock) reached the controller at s plus
         this, learnt from the least-delayed frame; None before a stamped frame."""
@@ -521,41 +489,7 @@ class Emulator:
             else:  # the host is not reading: its buffer is full
                 self.counters["tx_overflow"] += 1
 
-    # -- the control socket -------------------------------------------------------------------
-
-    def _serve_control(self) -> None:
-        if self.listener is None:
-            return
-        with contextlib.suppress(BlockingIOError):
-            client, _ = self.listener.accept()
-            client.setblocking(False)
-            self.clients.append(client)
-        for client in list(self.clients):
-            try:
-                data = client.recv(65536)
-            except BlockingIOError:
-                continue
-            except OSError:
-                data = b""
-            if not data:
-                self.clients.remove(client)
-                client.close()
-                continue
-            for line in data.decode(errors="replace").splitlines():
-                reply = self._command(line)
-                with contextlib.suppress(OSError):
-                    client.sendall((json.dumps(reply) + "\n").encode())
-
-    def _pieces(self) -> list[dict[str, Any]]:
-        """Every piece in the world and where it lies (a test-only channel, like truth)."""
-        out = []
-        for body, piece in self.plant.pieces.items():
-            position, yaw = self.plant.piece_pose(body)
-            out.append({"id": piece.id, "kind": piece.kind.name.lower(), "size": piece.size,
-                        "thickness": piece.thickness, "hole": piece.hole,
-                        "position": position.tolist(), "yaw": yaw,
-                        "where": self.plant.where(body)})
-        return out
+    # -- the control channel (twin/emulator/control.py) ------------------------------------
 
     def command(self, **fields: Any) -> dict[str, Any]:
         """A control-socket command from this process (in lockstep: on the clock's turn),
@@ -563,59 +497,5 @@ class Emulator:
         return self._command(json.dumps(fields))
 
     def _command(self, line: str) -> dict[str, Any]:
-        try:
-            command = json.loads(line)
-            name = command["cmd"]
-        except (json.JSONDecodeError, KeyError, TypeError):
-            return {"ok": False, "error": f"not a command: {line[:80]!r}"}
-        f = self.faults
-        try:
-            if name == "faults":
-                f.drop = float(command.get("drop", f.drop))
-                f.corrupt = float(command.get("corrupt", f.corrupt))
-                f.latency_ms = float(command.get("latency_ms", f.latency_ms))
-                f.leak = bool(command.get("leak", f.leak))
-                f.estop_button = bool(command.get("estop_button", f.estop_button))
-                f.freeze_ms = float(command.get("freeze_ms", f.freeze_ms))
-                if "stalled" in command:
-                    f.stalled = {int(j) for j in command["stalled"]}
-            elif name == "vanish":
-                self.vanish(float(command.get("seconds", 1.0)))
-            elif name == "spawn_part":
-                self.plant.spawn_part(float(command["x"]), float(command["y"]),
-                                      float(command.get("size", 0.08)),
-                                      float(command.get("thickness", 0.01)),
-                                      float(command.get("yaw", 0.0)),
-                                      PieceKind(int(command.get("kind", PieceKind.BLANK))),
-                                      command.get("id"), float(command.get("hole", 0.0)))
-            elif name == "pieces":
-                fed = [{"id": p.id, "kind": p.kind.name.lower(), "size": p.size,
-                        "thickness": p.thickness, "hole": p.hole} for p in self.feeder.log]
-                return {"ok": True, "pieces": self._pieces(),
-                        "delivered": self.plant.delivered, "fed": fed,
-                        "remaining": self.feeder.remaining}
-            elif name == "remove_piece":  # the operator takes a piece out of the cell
-                for body, piece in list(self.plant.pieces.items()):
-                    if piece.id == int(command["id"]):
-                        self.plant.remove_piece(body)
-            elif name == "empty_rack":
-                rack = str(command["rack"])
-                for body in list(self.plant.pieces):
-                    if self.plant.where(body) == rack:
-                        self.plant.remove_piece(body)
-            elif name == "truth":
-                q, qd = self.plant.joint_state()
-                return {"ok": True, "time_us": self.now_us(), "q": q.tolist(),
-                        "qd": qd.tolist(), "steps": self.steps.tolist(),
-                        "tool": self.plant.tool_point().tolist(),
-                        "pressure_kpa": self.plant.pressure_kpa,
-                        "held": self.plant.held is not None,
-                        "state": self.controller_state(), "counters": self.counters,
-                        "host_to_device_us": self._host_to_device_us()}
-            elif name == "stop":
-                self.stop()
-            else:
-                return {"ok": False, "error": f"unknown command {name!r}"}
-        except (KeyError, TypeError, ValueError) as exc:
-            return {"ok": False, "error": str(exc)}
-        return {"ok": True}
+        """One control command's answer (the firmware emulator adds its own)."""
+        return control.answer(self, line)
