@@ -13,8 +13,8 @@ FastAPI), so the view is started in the app's lifespan and stopped on shutdown; 
 the twin's snapshots. It listens on loopback only: browsers reach it through the API server's
 /view/ (server/view_proxy.py), behind the same tokens. If the port is busy viser takes the
 next one: `port` is the real one. Executing a plan needs the control lease, so the view only
-plans: the dashboard executes. Scene updates come from viser's callback threads and the
-view's own: one lock serialises them.
+plans (server/view_target.py): the dashboard executes. Scene updates come from viser's
+callback threads and the view's own: one lock serialises them.
 """
 
 from __future__ import annotations
@@ -29,9 +29,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from twin.arm.ik import ik_closed_form
 from twin.arm.model import ArmModel
-from twin.arm.trajectory import JointTrajectory, plan_joint
+from twin.arm.trajectory import JointTrajectory
 from twin.cell.decisions import Stacks
 from twin.description import DEFAULT_URDF
 from twin.errors import ArmtwinError
@@ -39,6 +38,7 @@ from twin.layout import Box, CellLayout
 from twin.sync.snapshot import Snapshot, SnapshotSource
 
 from .view_guard import guarded_viser, new_secret
+from .view_target import plan_to, target_solution
 
 if TYPE_CHECKING:
     from viser import BoxHandle
@@ -58,7 +58,6 @@ TRACE_S = 10.0
 TRACE_HZ = 5.0
 #: a replayed pose not renewed for this long (s) goes (its page went live or closed)
 REPLAY_HOLD_S = 5.0
-DOWN = -math.pi / 2
 
 
 class View:
@@ -221,18 +220,8 @@ class View:
     # -- the draggable target ------------------------------------------------------------------
 
     def _target_solution(self) -> tuple[np.ndarray | None, str]:
-        snapshot = self.twin.snapshot()
-        near = np.array(snapshot.q) if snapshot is not None else self.model.pose("home")
-        point = np.asarray(self.target.position, dtype=float)
-        where = ", ".join(f"{v:.3f}" for v in point)
-        try:
-            result = ik_closed_form(self.model, point, DOWN, near=near)
-        except ArmtwinError as exc:  # out of reach: how far, in the message
-            return None, f"target ({where}) m: **{exc}**"
-        if not result.success:
-            return None, f"target ({where}) m: **{result.reason}**"
-        q = result.joints
-        return q, f"target ({where}) m: q = ({', '.join(f'{v:.3f}' for v in q)}) rad"
+        return target_solution(self.model, self.twin.snapshot(),
+                               np.asarray(self.target.position, dtype=float))
 
     def show_target(self) -> None:
         """The ghost at the target's cup-down IK solution (or why there is none)."""
@@ -257,7 +246,7 @@ class View:
             self.ik_text.content = text
             return None
         try:
-            trajectory = plan_joint(self.model, np.array(snapshot.q_command), q, "quintic")
+            trajectory = plan_to(self.model, snapshot, q)
         except ArmtwinError as exc:
             self.ik_text.content = f"cannot plan: {exc}"
             return None
