@@ -830,6 +830,7 @@ def test_a_recorded_minute_is_replayed_on_one_timeline(browser_page, api):
     expect(player).to_have_attribute("data-state", "live")
 
 
+@pytest.mark.background  # (a run at SCHED_IDLE waits while the machine is busy)
 def test_a_scenario_is_run_from_the_page_compared_and_its_settings_applied(browser_page, api,
                                                                          tmp_path):
     """The Scenarios panel: the file's text edited (a slower speed), run on the server's

@@ -29,8 +29,10 @@ def main() -> int:
     loops = [subprocess.Popen([sys.executable, "-c", BUSY.format(limit=args.limit)])
              for _ in range(args.busy)]
     try:
+        # (a scenario run is SCHED_IDLE: beside the busy loops it waits; marked background)
         return subprocess.call([sys.executable, "-m", "pytest", "-q",
-                                *(pytest_args or END_TO_END)], cwd=ROOT)
+                                *(pytest_args or [*END_TO_END, "-m", "not background"])],
+                               cwd=ROOT)
     finally:
         for loop in loops:
             loop.kill()
