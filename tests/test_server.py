@@ -310,7 +310,11 @@ def test_lease_rules(server, tokens):
         problem(first.put(f"/lease/{lease['id']}"), 409, "conflict")  # taken over, gone
         time.sleep(0.1)
         again = second.post("/lease").json()
-        time.sleep(3.2)  # not renewed: it expires on the server's own clock
+        deadline = time.monotonic() + 5  # not renewed: it expires on the server's own clock
+        while second.get("/lease").json()["holder"] is not None:
+            assert time.monotonic() < deadline, "the lease was not given up in 3 s"
+            time.sleep(0.05)
+        assert time.monotonic() > deadline - 5 + 2.9  # (and not before its 3 s)
         assert first.post("/lease").json()["holder"] == "operator-1"
         problem(second.put(f"/lease/{again['id']}"), 409, "conflict")
         with client(base) as admin:
@@ -322,8 +326,10 @@ def test_execute_the_seed_line_then_estop_and_reset(server, tokens):
     base, _, _ = server
     with client(base, tokens["operator"]) as api:
         lease = api.post("/lease", params={"takeover": False})
-        if lease.status_code == 409:  # an earlier test's lease may still run
-            time.sleep(3.2)
+        deadline = time.monotonic() + 5
+        while lease.status_code == 409:  # an earlier test's lease may still run (3 s)
+            assert time.monotonic() < deadline, lease.text
+            time.sleep(0.1)
             lease = api.post("/lease")
         lease_id = lease.json()["id"]
         api.headers["X-Lease"] = lease_id

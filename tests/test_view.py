@@ -172,8 +172,10 @@ def test_the_motion_path_the_live_trace_and_the_replay_arm(view, model, monkeypa
         time.sleep(0.05)
     motion = loop.wait_motion(motion_id, 10)
     assert motion.outcome == "succeeded", motion
-    time.sleep(1.0)  # the view's loop (2 Hz with no page open) has drawn the end
-    assert shown.path_of is None  # and taken the path away
+    deadline = time.monotonic() + 2  # (the view's loop runs at 2 Hz with no page open)
+    while shown.path_of is not None:  # it draws the end and takes the path away
+        assert time.monotonic() < deadline, "the finished motion's path stayed"
+        time.sleep(0.05)
     trace, path = shown.trace, plan.sample(0.002).tool
     assert len(trace) >= 4, trace
     off_path = [float(np.min(np.linalg.norm(path - point, axis=1))) for point in trace]
