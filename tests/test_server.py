@@ -534,7 +534,13 @@ def test_a_stop_wins_over_the_renewals_of_its_hold(server):
         wait_state(api, lambda s: s["lifecycle"] == "enabled")
         # a press whose renewals stopped coming: its deadman ended the jog, and a renewal
         # that comes late is refused (the arm would stop and go): the operator presses again
+        newest = api.get("/events", params={"limit": 1}).json()
+        seen = newest[0]["id"] if newest else 0
         assert api.post("/motion/jog", json={**jog, "hold": "press-3"}).status_code == 200
+        # the deadman's end, recorded (the state alone can read enabled before the jog began:
+        # so it did under load, and the renewal then was a live one)
+        wait_for(api, "/events?limit=20", lambda events: any(
+            e["id"] > seen and "deadman expired" in e["message"] for e in events), 10)
         wait_state(api, lambda s: s["lifecycle"] == "enabled")
         late = api.post("/motion/jog", json={**jog, "hold": "press-3"})
         assert problem(late, 409, "conflict")["state"] == "expired"
