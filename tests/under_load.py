@@ -20,14 +20,19 @@ END_TO_END = ["tests/test_server.py", "tests/test_server_cell.py", "tests/test_d
 BUSY = "import time\nend = time.monotonic() + {limit}\nwhile time.monotonic() < end:\n    pass\n"
 
 
+def busy_loops(count: int, limit: float) -> list[subprocess.Popen[bytes]]:
+    """`count` busy-loop processes, each ending by itself after `limit` s (kill them sooner)."""
+    return [subprocess.Popen([sys.executable, "-c", BUSY.format(limit=limit)])
+            for _ in range(count)]
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--busy", type=int, default=2, help="busy-loop processes (2)")
     parser.add_argument("--limit", type=float, default=3600.0,
                         help="seconds after which each busy loop stops by itself (3600)")
     args, pytest_args = parser.parse_known_args()
-    loops = [subprocess.Popen([sys.executable, "-c", BUSY.format(limit=args.limit)])
-             for _ in range(args.busy)]
+    loops = busy_loops(args.busy, args.limit)
     try:
         # (a scenario run is SCHED_IDLE: beside the busy loops it waits; marked background)
         return subprocess.call([sys.executable, "-m", "pytest", "-q",

@@ -74,7 +74,6 @@ if TYPE_CHECKING:  # the same names, for type checkers and editors
     from .errors import Unreachable as Unreachable
 
 
-
 def __getattr__(name: str) -> Any:
     """A public name, imported from its module on first use (then kept here)."""
     module = _EXPORTS.get(name)

@@ -41,6 +41,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
 from tests.bench.table import print_table
 from tests.served import free_port
+from tests.under_load import busy_loops
 from twin.sync.process import LOOP_FIFO
 from twin.sync.settings import SyncSettings
 
@@ -50,7 +51,6 @@ TOKEN = "bench-admin-token-0123456789abcdef"
 MOVING_RAD_S = SyncSettings().start_velocity_tolerance
 SAMPLE_S = 0.02
 BUSY_LOOPS = 8
-BUSY = "import time\nend = time.monotonic() + {limit}\nwhile time.monotonic() < end:\n    pass\n"
 #: another real-time job on the controller PC: 3 ms of work every 10 ms at the loop's priority
 REAL_TIME = ("import os, time\nos.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param({prio}))"
              "\nend = time.monotonic() + {limit}\nwhile time.monotonic() < end:\n"
@@ -221,8 +221,7 @@ def main() -> None:
         try:
             results = {"quiet": phase(base, data, seconds)}
             limit = seconds + 30
-            load = [subprocess.Popen([sys.executable, "-c", BUSY.format(limit=limit)])
-                    for _ in range(BUSY_LOOPS)]
+            load = busy_loops(BUSY_LOOPS, limit)
             load.append(subprocess.Popen([sys.executable, "-c",
                                           REAL_TIME.format(prio=LOOP_FIFO, limit=limit)]))
             try:

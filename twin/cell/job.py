@@ -55,12 +55,20 @@ class Job:
     count: Annotated[int | None, "a job of the next N pieces: N (its pieces are listed as "
                      "they come, kind `marked`)"]
     pieces: tuple[JobPiece, ...]
-    done: Annotated[int, "its pieces placed, scrapped or failed"]
-    complete: Annotated[bool, "every piece it asked for is done"]
     cancelled: Annotated[float | None, "when it was cancelled (epoch s); null: it was not"]
     cancelled_by: Annotated[str, "who cancelled it ('' if nobody)"]
     completed: Annotated[float | None, "when its last piece was done (epoch s); null: not yet "
                          "(or cancelled before)"]
+    # derived from the pieces
+    done: Annotated[int, "its pieces placed, scrapped or failed"] = dataclasses.field(
+        init=False)
+    complete: Annotated[bool, "every piece it asked for is done"] = dataclasses.field(
+        init=False)
+
+    def __post_init__(self) -> None:
+        done = sum(p.status in ("placed", "scrapped", "failed") for p in self.pieces)
+        object.__setattr__(self, "done", done)
+        object.__setattr__(self, "complete", done == self.wanted)
 
     @property
     def wanted(self) -> int:

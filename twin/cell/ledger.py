@@ -364,10 +364,7 @@ class Ledger:
                 "ORDER BY j.rowid", (job[1], job_id)).fetchall()
         pieces = tuple(JobPiece(p, k, s or "pending", n, a, d or "", r or "", rack, slot)
                        for p, k, s, a, d, r, n, rack, slot in rows)
-        done = sum(p.status in ("placed", "scrapped", "failed") for p in pieces)
-        wanted = job[3] if job[3] is not None else len(pieces)
-        return Job(job[0], job[1], job[2], job[3], pieces, done, done == wanted, job[4],
-                   job[5], job[6])
+        return Job(job[0], job[1], job[2], job[3], pieces, job[4], job[5], job[6])
 
     def stopping_jobs(self, piece_id: int) -> list[str]:
         """The jobs that list `piece_id`, say "stop" at their end, and are now complete."""
