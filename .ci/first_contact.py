@@ -105,6 +105,14 @@ def main() -> None:
         check_served([str(venv / "bin" / "armtwin"), "serve", "--port", str(free_port()),
                       "--viser-port", str(free_port())], elsewhere, env,
                      f"{wheel.name} in a clean venv")
+        carried = subprocess.run([str(venv / "bin" / "python"), "-c",  # (OPC UA's nodesets)
+                                  "from server.opcua.space import nodeset_paths; "
+                                  "print(len(nodeset_paths()))"], cwd=elsewhere, env=env,
+                                 capture_output=True, text=True, check=False)
+        if carried.returncode != 0 or carried.stdout.strip() != "3":
+            raise SystemExit(f"first contact: the wheel lacks the OPC UA nodesets: "
+                             f"{carried.stdout}{carried.stderr}")
+        print(f"first contact, {wheel.name}: the OPC UA nodesets are in the wheel")
 
 
 if __name__ == "__main__":

@@ -42,6 +42,7 @@ from .hosts import HostAllowList, allowed_hosts
 from .lease import ControlLease
 from .mode import OperatingMode
 from .offload import Offload
+from .opcua import OpcUa
 from .poses import PoseStore
 from .recorded_twin import RecordedTwin
 from .routes import cell as cell_routes
@@ -147,6 +148,10 @@ def _start(app: FastAPI, settings: Settings, stack: contextlib.ExitStack) -> Non
     fan_out = asyncio.get_running_loop().create_task(broadcaster.run())
     stack.callback(fan_out.cancel)
     generated = bootstrap_tokens(tokens, settings)
+    if settings.opcua_port is not None:
+        opcua = OpcUa(settings, tokens, data, emulated=emulator is not None,
+                      said=lambda text: recorder.event("opcua", "server", text))
+        stack.callback(opcua.stop)
     recorder.event("server", "server", f"started; controller at {url}", session=ctx.session)
     # the first thing a stop does (Ctrl-C, SIGTERM): said in the record while it is open
     stack.callback(recorder.event, "server", "server", "stopped", session=ctx.session)

@@ -99,6 +99,15 @@ class Settings(BaseSettings):
         "(signed with ARMTWIN_WEBHOOK_SECRET, retried with backoff; docs/server.md: webhooks)")
     webhook_secret: str | None = _setting(None, "the webhooks' shared secret (16+ "
                                           "characters), from ARMTWIN_WEBHOOK_SECRET only")
+    opcua_port: int | None = _setting(None, "serve OPC UA (the Robotics companion "
+                                      "specification and the cell; docs/plant-floor.md) on "
+                                      "this port; unset: no OPC UA")
+    opcua_host: str = _setting("127.0.0.1", "where OPC UA listens: loopback only until its "
+                               "encrypted policy (Basic256Sha256) is built")
+    robot_manufacturer: str = _setting("armtwin", "the arm's manufacturer, as OPC UA tells it")
+    robot_model: str = _setting("armtwin 4-axis suction handler", "the arm's model, as OPC UA "
+                                "tells it")
+    robot_serial: str = _setting("", "the arm's serial number, as OPC UA tells it")
 
     @field_validator("cors_origins", "allowed_hosts", "webhooks", mode="before")
     @classmethod
@@ -117,6 +126,12 @@ class Settings(BaseSettings):
     def _check(self) -> Settings:
         if not 0 < self.port < 65536 or not 0 < self.viser_port < 65536:
             raise InvalidInput("ports must be in 1..65535")
+        if self.opcua_port is not None and not 0 < self.opcua_port < 65536:
+            raise InvalidInput("opcua_port must be in 1..65535")
+        if self.opcua_host not in ("127.0.0.1", "localhost", "::1"):
+            raise InvalidInput(f"opcua_host: {self.opcua_host} is not loopback; OPC UA is "
+                               f"served without encryption, on loopback only (Basic256Sha256, "
+                               f"for the plant network, is not built yet)")
         if not 1.0 <= self.rate_hz <= 1000.0:
             raise InvalidInput("rate_hz must be in [1, 1000]")
         if self.max_body_bytes < 1024 or self.lease_seconds <= 0 or self.telemetry_queue < 4:

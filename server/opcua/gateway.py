@@ -1,0 +1,377 @@
+"""The OPC UA gateway: a process of its own beside `armtwin serve` (never in the loop's or
+the server's: a flooding client slows only this process, at a lower CPU priority).
+
+It is a client of the server's own public interfaces, so nothing is trusted twice: the arm's
+values from the WebSocket telemetry (the "state" topic at STATE_HZ, with its time as each
+value's source timestamp), the cell's and the mode's from REST, polled; every method is the
+REST call an integrator would make, with the calling user's own token, so roles, the control
+lease and validation are the server's. Users are armtwin's tokens: user name the token's
+name, password the token (tokens.db, read here); anonymous sessions are refused. Security
+policy None: loopback only (the server refuses another host until Basic256Sha256 is built).
+
+While the server's telemetry is lost, every live value reads Bad_NoCommunication (never a
+stale value as a live one); a snapshot the twin itself says is stale reads
+Uncertain_NoCommunicationLastUsableValue.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextvars
+import json
+import logging
+import os
+import sys
+import urllib.error
+import urllib.request
+from collections.abc import Callable
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any, cast
+
+from asyncua import Server, ua
+from asyncua.crypto.permission_rules import SimpleRoleRuleset, User, UserRole
+from asyncua.server.user_managers import UserManager
+from websockets.asyncio.client import connect
+from websockets.exceptions import WebSocketException
+
+from ..auth import TokenStore
+from .space import AUTOMATIC, MANUAL_REDUCED_SPEED, Space, build, nid
+
+LOG = logging.getLogger("armtwin.opcua")
+#: the arm's values' rate from the telemetry, Hz (40010 asks >= 10)
+STATE_HZ = 20.0
+#: how often the cell's state and the mode are read, s
+POLL_S = 0.5
+#: the longest wait between two tries to reach the server, s
+BACKOFF_MAX_S = 5.0
+#: a REST call's time limit, s
+REST_TIMEOUT_S = 10.0
+#: REST's answers as OPC UA status codes
+STATUS = {401: ua.StatusCodes.BadUserAccessDenied, 403: ua.StatusCodes.BadUserAccessDenied,
+          404: ua.StatusCodes.BadNotFound, 409: ua.StatusCodes.BadInvalidState,
+          422: ua.StatusCodes.BadInvalidArgument, 429: ua.StatusCodes.BadTooManyOperations}
+#: the session user of the request being served (set where asyncua checks its permission)
+CALLER: contextvars.ContextVar[TokenUser | None] = contextvars.ContextVar("caller", default=None)
+
+
+@dataclass
+class TokenUser(User):
+    """An OPC UA session's user: an armtwin token (asyncua's role User: it may read, browse,
+    subscribe and call; what a call may do is the server's to say)."""
+
+    token: str = ""
+
+
+class TokenUsers(UserManager):
+    """asyncua's user manager over armtwin's tokens: user name and token must match."""
+
+    def __init__(self, tokens: TokenStore) -> None:
+        self.tokens = tokens
+        self.refused = 0
+
+    def get_user(self, iserver: Any, username: str | None = None, password: str | None = None,
+                 certificate: Any = None) -> User | None:
+        principal = self.tokens.verify(password) if username and password else None
+        if principal is None or principal.name != username:
+            self.refused += 1
+            LOG.warning("opcua: refused a session (%s)", "anonymous" if not username else
+                        f"user {username!r}: no such token of that name")
+            return None
+        return TokenUser(role=UserRole.User, name=username, token=password or "")
+
+
+class CallerRules(SimpleRoleRuleset):
+    """asyncua's role rules, noting who calls: a method runs as its session's user."""
+
+    def check_validity(self, user: Any, action_type_id: Any, body: Any) -> bool:
+        if isinstance(user, TokenUser):
+            CALLER.set(user)
+        return bool(super().check_validity(user, action_type_id, body))
+
+
+class Rest:
+    """The server's REST API under `base` (/api/v1), called off the event loop."""
+
+    def __init__(self, base: str) -> None:
+        self.base = base.rstrip("/")
+
+    def _call(self, method: str, path: str, token: str, body: Any = None,
+              headers: dict[str, str] | None = None) -> tuple[int, Any]:
+        data = None if body is None else json.dumps(body).encode()
+        request = urllib.request.Request(
+            f"{self.base}{path}", data=data, method=method,
+            headers={"Authorization": f"Bearer {token}", "Content-Type": "application/json",
+                     **(headers or {})})
+        try:
+            with urllib.request.urlopen(request, timeout=REST_TIMEOUT_S) as answer:
+                raw = answer.read()
+                return answer.status, json.loads(raw) if raw else None
+        except urllib.error.HTTPError as error:
+            raw = error.read()
+            try:
+                return error.code, json.loads(raw) if raw else None
+            except ValueError:
+                return error.code, None
+
+    async def call(self, method: str, path: str, token: str, body: Any = None,
+                   headers: dict[str, str] | None = None) -> tuple[int, Any]:
+        return await asyncio.to_thread(self._call, method, path, token, body, headers)
+
+
+def _when(epoch: float | None) -> ua.DateTime:
+    """A source timestamp: the telemetry's time (epoch s), or now."""
+    return cast(ua.DateTime, datetime.fromtimestamp(epoch, UTC) if epoch else datetime.now(UTC))
+
+
+def _status(code: int) -> ua.StatusCode:
+    return ua.StatusCode(ua.UInt32(code))
+
+
+class Gateway:
+    """The OPC UA server and the feeds that keep its values."""
+
+    def __init__(self, api: str, feed_token: str, tokens: TokenStore,
+                 identity: dict[str, str]) -> None:
+        self.rest = Rest(api)
+        self.telemetry = api.replace("http", "ws", 1).rstrip("/") + "/telemetry"
+        self.feed_token = feed_token
+        self.users = TokenUsers(tokens)
+        self.identity = identity
+        self.server = Server(user_manager=self.users)
+        self.space = Space()
+        self.leases: dict[str, str] = {}  # token -> the lease it holds
+        self.counters = {"method_calls": 0, "method_errors": 0, "feed_losses": 0}
+
+    async def start(self, host: str, port: int) -> None:
+        server = self.server
+        await server.init()
+        server.set_endpoint(f"opc.tcp://{host}:{port}/armtwin")
+        server.set_server_name("armtwin")
+        server.set_security_policy([ua.SecurityPolicyType.NoSecurity],
+                                   permission_ruleset=CallerRules())
+        server.set_security_IDs(["Username"])  # anonymous refused
+        self.space = await build(server, self.identity)
+        await self._methods()
+        await self._lost()
+        await server.start()
+
+    # -- the methods: each the REST call, as its caller -----------------------------------------
+
+    async def _methods(self) -> None:
+        cell = self.space.cell_object
+        assert cell is not None
+        own = self.space.index
+        lease_out = [ua.Argument(Name="lease", DataType=nid(ua.ObjectIds.String, 0),
+                                 ValueRank=-1, Description=ua.LocalizedText("the lease's id"))]
+        takeover = [ua.Argument(Name="takeover", DataType=nid(ua.ObjectIds.Boolean, 0),
+                                ValueRank=-1,
+                                Description=ua.LocalizedText("take it from its holder"))]
+        plain: dict[str, tuple[str, str]] = {
+            "StartCell": ("POST", "/cell/start"), "PauseCell": ("POST", "/cell/pause"),
+            "StopCell": ("POST", "/cell/stop"), "AcknowledgeAll": ("POST", "/faults/ack")}
+        for name, (method, path) in plain.items():
+            await cell.add_method(nid(f"Cell.{name}", own), ua.QualifiedName(name, own),
+                                  self._forward(name, method, path), [], [])
+        await cell.add_method(nid("Cell.TakeControl", own),
+                              ua.QualifiedName("TakeControl", own), self._take, takeover,
+                              lease_out)
+        await cell.add_method(nid("Cell.RenewControl", own),
+                              ua.QualifiedName("RenewControl", own), self._renew, [], [])
+        await cell.add_method(nid("Cell.ReleaseControl", own),
+                              ua.QualifiedName("ReleaseControl", own), self._release, [], [])
+
+    def _caller(self) -> TokenUser:
+        user = CALLER.get()
+        if user is None:  # (asyncua checks every call's permission first)
+            raise ua.UaStatusCodeError(ua.StatusCodes.BadUserAccessDenied)
+        return user
+
+    def _result(self, name: str, status: int, answer: Any) -> ua.StatusCode | None:
+        """None for a 2xx answer; else its status code, said in the log with its detail."""
+        self.counters["method_calls"] += 1
+        if 200 <= status < 300:
+            return None
+        self.counters["method_errors"] += 1
+        detail = answer.get("detail", "") if isinstance(answer, dict) else ""
+        LOG.warning("opcua: %s refused: %s %s", name, status, detail)
+        return _status(STATUS.get(status, ua.StatusCodes.BadInternalError))
+
+    def _forward(self, name: str, method: str, path: str) -> Callable[..., Any]:
+        async def call(parent: ua.NodeId) -> ua.StatusCode | list[Any]:
+            user = self._caller()
+            lease = self.leases.get(user.token)
+            status, answer = await self.rest.call(method, path, user.token,
+                                                  headers={"X-Lease": lease} if lease else None)
+            return self._result(name, status, answer) or []
+        return call
+
+    async def _take(self, parent: ua.NodeId, takeover: bool) -> ua.StatusCode | list[Any]:
+        user = self._caller()
+        status, answer = await self.rest.call(
+            "POST", f"/lease?takeover={'true' if takeover else 'false'}", user.token)
+        refused = self._result("TakeControl", status, answer)
+        if refused is not None:
+            return refused
+        self.leases[user.token] = answer["id"]
+        return [ua.Variant(answer["id"], ua.VariantType.String)]
+
+    async def _renew(self, parent: ua.NodeId) -> ua.StatusCode | list[Any]:
+        user = self._caller()
+        lease = self.leases.get(user.token, "none")
+        status, answer = await self.rest.call("PUT", f"/lease/{lease}", user.token)
+        return self._result("RenewControl", status, answer) or []
+
+    async def _release(self, parent: ua.NodeId) -> ua.StatusCode | list[Any]:
+        user = self._caller()
+        lease = self.leases.pop(user.token, "none")
+        status, answer = await self.rest.call("DELETE", f"/lease/{lease}", user.token)
+        return self._result("ReleaseControl", status, answer) or []
+
+    # -- the values ---------------------------------------------------------------------------
+
+    async def _write(self, node: Any, value: Any, variant: ua.VariantType,
+                     status: int = ua.StatusCodes.Good, when: float | None = None) -> None:
+        await self.server.write_attribute_value(node.nodeid, ua.DataValue(
+            ua.Variant(value, variant), StatusCode=_status(status),
+            SourceTimestamp=_when(when), ServerTimestamp=_when(None)))
+
+    async def _lost(self) -> None:
+        """Every live value: Bad_NoCommunication (at start, and while the feed is lost)."""
+        bad = ua.StatusCodes.BadNoCommunication
+        for node in (*self.space.positions, *self.space.speeds):
+            await self._write(node, 0.0, ua.VariantType.Double, bad)
+        for name, node in self.space.safety.items():
+            await self._write(node, *((MANUAL_REDUCED_SPEED, ua.VariantType.Int32)
+                                      if name == "OperationalMode"
+                                      else (False, ua.VariantType.Boolean)), bad)
+        for node in self.space.cell.values():
+            value = await node.read_data_value()
+            assert value.Value is not None
+            await self._write(node, value.Value.Value, value.Value.VariantType, bad)
+
+    async def state(self, data: dict[str, Any], mode: str | None) -> None:
+        """One telemetry snapshot (snapshot_json's shape) into the arm's nodes."""
+        status = ua.StatusCodes.UncertainNoCommunicationLastUsableValue if data.get("stale") \
+            else ua.StatusCodes.Good
+        when = data.get("time")
+        for node, value in zip(self.space.positions, data["q"], strict=True):
+            await self._write(node, float(value), ua.VariantType.Double, status, when)
+        for node, value in zip(self.space.speeds, data["qd"], strict=True):
+            await self._write(node, float(value), ua.VariantType.Double, status, when)
+        safety = self.space.safety
+        estop = bool(data.get("estop_button")) or data.get("controller") == "ESTOP" or \
+            data.get("lifecycle") == "estop"
+        await self._write(safety["EmergencyStop"], estop, ua.VariantType.Boolean, status, when)
+        await self._write(safety["ProtectiveStop"], data.get("lifecycle") == "fault",
+                          ua.VariantType.Boolean, status, when)
+        if mode is not None:
+            await self._write(safety["OperationalMode"],
+                              AUTOMATIC if mode == "auto" else MANUAL_REDUCED_SPEED,
+                              ua.VariantType.Int32, ua.StatusCodes.Good, when)
+        cell = self.space.cell
+        await self._write(cell["Lifecycle"], str(data.get("lifecycle", "")),
+                          ua.VariantType.String, status, when)
+        await self._write(cell["ActiveFaults"], ",".join(f["code"] for f in data["faults"]),
+                          ua.VariantType.String, status, when)
+
+    async def cell(self, data: dict[str, Any], mode: str) -> None:
+        """GET /cell's answer into the cell's nodes."""
+        cell, when = self.space.cell, data.get("time")
+        counts = data["metrics"]["counts"]
+        piece = data.get("piece")
+        prompt = data.get("prompt")
+        values: dict[str, tuple[Any, ua.VariantType]] = {
+            "RunState": (data["run_state"], ua.VariantType.String),
+            "Phase": (data["phase"], ua.VariantType.String),
+            "PieceInHand": (int(piece["id"]) if isinstance(piece, dict) and "id" in piece
+                            else -1, ua.VariantType.Int64),
+            "Placed": (int(counts["placed"]), ua.VariantType.Int64),
+            "Scrapped": (int(counts["scrapped"]), ua.VariantType.Int64),
+            "Failed": (int(counts["failed"]), ua.VariantType.Int64),
+            "PicksPerMinute": (float(data["metrics"]["picks_per_minute"] or 0.0),
+                               ua.VariantType.Double),
+            "Mode": (mode, ua.VariantType.String),
+            "Prompt": (prompt.get("code", "") if isinstance(prompt, dict) else str(prompt or ""),
+                       ua.VariantType.String)}
+        for name, (value, variant) in values.items():
+            await self._write(cell[name], value, variant, ua.StatusCodes.Good, when)
+
+    async def feed(self) -> None:
+        """Keep the values from the server, reconnecting with backoff; never returns."""
+        wait = 0.2
+        while True:
+            try:
+                await self._feed_once()
+                wait = 0.2
+            except (OSError, WebSocketException, ValueError, KeyError, TypeError) as error:
+                LOG.warning("opcua: the server's telemetry is lost (%r); retrying", error)
+            self.counters["feed_losses"] += 1
+            await self._lost()
+            await asyncio.sleep(wait)
+            wait = min(2 * wait, BACKOFF_MAX_S)
+
+    async def _feed_once(self) -> None:
+        mode: list[str | None] = [None]
+
+        async def poll() -> None:
+            while True:
+                status, answer = await self.rest.call("GET", "/mode", self.feed_token)
+                if status != 200:
+                    raise ConnectionError(f"GET /mode: {status}")
+                mode[0] = answer["mode"]
+                status, answer = await self.rest.call("GET", "/cell", self.feed_token)
+                if status != 200:
+                    raise ConnectionError(f"GET /cell: {status}")
+                await self.cell(answer, mode[0] or "")
+                await asyncio.sleep(POLL_S)
+
+        async with connect(self.telemetry, additional_headers={
+                "Authorization": f"Bearer {self.feed_token}"}, open_timeout=10) as socket:
+            await socket.send(json.dumps({"subscribe": ["state"], "rate_hz": STATE_HZ}))
+            poller = asyncio.create_task(poll())
+            try:
+                async for raw in socket:
+                    if poller.done():
+                        poller.result()  # (its error ends this feed)
+                    message = json.loads(raw)
+                    if message.get("topic") == "state":
+                        await self.state(message["data"], mode[0])
+            finally:
+                poller.cancel()
+
+
+async def serve(args: argparse.Namespace, feed_token: str) -> None:
+    tokens = TokenStore(args.tokens)
+    identity = {"manufacturer": args.manufacturer, "model": args.model, "serial": args.serial,
+                "controller": args.controller, "firmware": args.firmware}
+    gateway = Gateway(args.api, feed_token, tokens, identity)
+    await gateway.start(args.host, args.port)
+    print(f"armtwin opcua: opc.tcp://{args.host}:{args.port}/armtwin ready", flush=True)
+    parent_gone = asyncio.get_running_loop().run_in_executor(None, sys.stdin.readline)
+    feed = asyncio.create_task(gateway.feed())
+    await parent_gone  # the server closes the pipe (or dies): the gateway ends with it
+    feed.cancel()
+    await gateway.server.stop()
+    tokens.close()
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(prog="python -m server.opcua",
+                                     description="armtwin's OPC UA gateway (started by "
+                                                 "`armtwin serve --opcua-port`)")
+    parser.add_argument("--api", required=True, help="the server's REST base, .../api/v1")
+    parser.add_argument("--host", default="127.0.0.1")
+    parser.add_argument("--port", type=int, required=True)
+    parser.add_argument("--tokens", type=Path, required=True, help="the server's tokens.db")
+    for name in ("manufacturer", "model", "serial", "controller", "firmware"):
+        parser.add_argument(f"--{name}", default="")
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.WARNING, format="%(message)s")
+    for noisy in ("asyncua",):  # the nodesets' import warns of every reference it mends
+        logging.getLogger(noisy).setLevel(logging.ERROR)
+    feed_token = sys.stdin.readline().strip()  # the first line: the gateway's own token
+    os.nice(5)  # after the server and the loop, always
+    asyncio.run(serve(args, feed_token))

@@ -1,0 +1,306 @@
+"""OPC UA against a real `armtwin serve --opcua-port` (the gateway's process, the
+OPC Foundation's nodesets), read and called by asyncua's client as a PLC's would."""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import math
+import socket
+import time
+from datetime import UTC, datetime
+
+import httpx
+import pytest
+from asyncua import Client, ua
+
+from server.settings import Settings
+from twin.errors import InvalidInput
+
+from .served import children, free_port, serve_for_tests, server_pid
+
+ADMIN = "admin-token-for-the-opcua-tests-0123"
+ARMTWIN = "urn:armtwin"
+ROBOTICS = "http://opcfoundation.org/UA/Robotics/"
+DI = "http://opcfoundation.org/UA/DI/"
+logging.getLogger("asyncua").setLevel(logging.ERROR)  # (its client warns of the policy None)
+
+
+def client(base: str, token: str = ADMIN) -> httpx.Client:
+    return httpx.Client(base_url=f"{base}/api/v1", headers={"Authorization": f"Bearer {token}"},
+                        timeout=15)
+
+
+@pytest.fixture(scope="module")
+def served(tmp_path_factory):
+    port = free_port()
+    for base, api_port, data in serve_for_tests(tmp_path_factory.mktemp("opcua"), ADMIN,
+                                                "--opcua-port", str(port)):
+        url = f"opc.tcp://127.0.0.1:{port}/armtwin"
+        deadline = time.monotonic() + 90  # (the nodesets' import: seconds)
+        while not asyncio.run(_answers(url)):
+            assert time.monotonic() < deadline, (data / "opcua.log").read_text()[-3000:]
+            time.sleep(0.5)
+        with client(base) as admin:
+            tokens = {role: admin.post("/tokens", json={"name": f"plc-{role}", "role": role})
+                      .json()["token"] for role in ("viewer", "operator")}
+        yield base, url, tokens, api_port, data
+
+
+async def _answers(url: str) -> bool:
+    try:
+        async with _session(url, "admin", ADMIN):
+            return True
+    except (TimeoutError, OSError, ua.UaError):
+        return False
+
+
+def _session(url: str, user: str | None, password: str | None) -> Client:
+    session = Client(url, timeout=10)
+    if user is not None:
+        session.set_user(user)
+    if password is not None:
+        session.set_password(password)
+    return session
+
+
+async def _node(session: Client, ident: str):
+    return session.get_node(ua.NodeId(ident, await session.get_namespace_index(ARMTWIN)))
+
+
+def test_the_arm_is_a_robotics_motion_device_whose_axes_read_the_twin(served):
+    base, url, tokens, _, _ = served
+
+    async def read():
+        async with _session(url, "plc-viewer", tokens["viewer"]) as session:
+            rob = await session.get_namespace_index(ROBOTICS)
+            di = await session.get_namespace_index(DI)
+            device_set = await session.nodes.objects.get_child(f"{di}:DeviceSet")
+            system = await device_set.get_child(f"{(await session.get_namespace_index(ARMTWIN))}"
+                                                f":armtwin")
+            system_type = await system.read_type_definition()
+            assert (await session.get_node(system_type).read_browse_name()).Name == \
+                "MotionDeviceSystemType"
+            arm = await _node(session, "arm")
+            category = await (await arm.get_child(f"{rob}:MotionDeviceCategory")).read_value()
+            names = sorted([(await n.read_browse_name()).Name for n in await (
+                await arm.get_child(f"{rob}:Axes")).get_children()])
+            trains = sorted([(await n.read_browse_name()).Name for n in await (
+                await arm.get_child(f"{rob}:PowerTrains")).get_children()])
+            placeholders = [(await n.read_browse_name()).Name for n in await arm.get_children()
+                            if (await n.read_browse_name()).Name.startswith("<")]
+            axes, units = [], None
+            for joint in ("j1", "j2", "j3", "j4"):
+                position = await _node(session, f"arm.Axes.{joint}.ParameterSet.ActualPosition")
+                speed = await _node(session, f"arm.Axes.{joint}.ParameterSet.ActualSpeed")
+                axes.append((await position.read_data_value(), await speed.read_data_value()))
+                units = await (await position.get_child("0:EngineeringUnits")).read_value()
+                profile = await (await _node(session, f"arm.Axes.{joint}")).get_child(
+                    f"{rob}:MotionProfile")
+                assert await profile.read_value() == 1  # ROTARY
+            mode = await _node(session, "safety.ParameterSet.OperationalMode")
+            return category, names, trains, placeholders, axes, units, \
+                await mode.read_value()
+
+    category, names, trains, placeholders, axes, units, mode = asyncio.run(read())
+    assert category == 1  # ARTICULATED_ROBOT
+    assert names == ["j1", "j2", "j3", "j4"] and placeholders == []
+    assert trains == ["pt_j1", "pt_j2", "pt_j3", "pt_j4"]
+    assert units.DisplayName.Text == "rad" and units.UnitId == 4405297  # UNECE C81
+    with client(base, tokens["viewer"]) as viewer:
+        state = viewer.get("/twin/state").json()
+        assert viewer.get("/mode").json()["mode"] == "manual"
+    assert mode == 1  # MANUAL_REDUCED_SPEED
+    now = datetime.now(UTC)
+    for (position, speed), q, qd in zip(axes, state["q"], state["qd"], strict=True):
+        assert position.StatusCode.is_good() and speed.StatusCode.is_good()
+        assert math.isclose(position.Value.Value, q, abs_tol=1e-6)  # (the arm at rest)
+        assert math.isclose(speed.Value.Value, qd, abs_tol=1e-3)
+        assert abs((now - position.SourceTimestamp).total_seconds()) < 1.0  # live, >= 10 Hz
+
+
+def test_values_arrive_at_the_telemetry_rate_with_source_timestamps(served):
+    _, url, tokens, _, _ = served
+
+    async def sample():
+        async with _session(url, "plc-viewer", tokens["viewer"]) as session:
+            node = await _node(session, "arm.Axes.j1.ParameterSet.ActualPosition")
+            stamps = set()
+            end = time.monotonic() + 2.0
+            while time.monotonic() < end:
+                stamps.add((await node.read_data_value()).SourceTimestamp)
+                await asyncio.sleep(0.02)
+            return stamps
+
+    stamps = sorted(asyncio.run(sample()))
+    assert len(stamps) >= 20, len(stamps)  # >= 10 Hz over 2 s
+    assert (stamps[-1] - stamps[0]).total_seconds() > 1.5
+
+
+def test_methods_run_as_their_caller_with_the_lease_as_over_rest(served):
+    base, url, tokens, _, _ = served
+
+    async def call(user: str, token: str, name: str, *args):
+        async with _session(url, user, token) as session:
+            cell = await _node(session, "Cell")
+            own = await session.get_namespace_index(ARMTWIN)
+            try:
+                return await cell.call_method(f"{own}:{name}", *args)
+            except ua.UaStatusCodeError as error:
+                return type(error).__name__
+
+    async def as_operator():
+        async with _session(url, "plc-operator", tokens["operator"]) as session:
+            cell = await _node(session, "Cell")
+            own = await session.get_namespace_index(ARMTWIN)
+            results = {}
+            for name in ("StartCell", "TakeControl", "StopCell", "AcknowledgeAll",
+                         "RenewControl"):
+                try:
+                    args = (False,) if name == "TakeControl" else ()
+                    results.setdefault(name, []).append(
+                        await cell.call_method(f"{own}:{name}", *args))
+                except ua.UaStatusCodeError as error:
+                    results.setdefault(name, []).append(type(error).__name__)
+                if name == "TakeControl":
+                    with client(base, tokens["viewer"]) as viewer:
+                        results["holder"] = viewer.get("/lease").json()
+            results["ReleaseControl"] = await cell.call_method(f"{own}:ReleaseControl")
+            return results
+
+    assert asyncio.run(call("plc-viewer", tokens["viewer"], "StartCell")) == \
+        "BadUserAccessDenied"  # a viewer's REST answer: 403
+    assert asyncio.run(call("plc-viewer", tokens["viewer"], "TakeControl", False)) == \
+        "BadUserAccessDenied"
+    results = asyncio.run(as_operator())
+    assert results["StartCell"][0] == "BadInvalidState"  # no lease yet: REST's 409
+    lease = results["TakeControl"][0]
+    assert isinstance(lease, str) and len(lease) > 8
+    assert results["holder"]["holder"] == "plc-operator", results["holder"]
+    assert results["StopCell"][0] in (None, [])
+    assert results["AcknowledgeAll"][0] in (None, [])
+    assert results["RenewControl"][0] in (None, [])
+    with client(base, tokens["viewer"]) as viewer:
+        assert viewer.get("/lease").json().get("holder") is None  # released
+    with client(base, ADMIN) as admin:  # each call is the operator's own, in the record
+        events = admin.get("/events", params={"limit": 200}).json()
+        assert any("plc-operator" in str(e) for e in events)
+
+
+def test_the_operating_mode_follows_the_twin(served):
+    base, url, tokens, _, _ = served
+    with client(base, tokens["operator"]) as operator:
+        lease = operator.post("/lease").json()["id"]
+        operator.headers["X-Lease"] = lease
+        assert operator.put("/mode", json={"mode": "auto"}).status_code == 200
+
+        async def mode():
+            async with _session(url, "plc-viewer", tokens["viewer"]) as session:
+                node = await _node(session, "safety.ParameterSet.OperationalMode")
+                cell_mode = await _node(session, "Cell.Mode")
+                end = time.monotonic() + 5
+                while time.monotonic() < end:
+                    if await node.read_value() == 3 and await cell_mode.read_value() == "auto":
+                        return True
+                    await asyncio.sleep(0.1)
+                return False
+
+        try:
+            assert asyncio.run(mode())  # AUTOMATIC
+        finally:
+            assert operator.put("/mode", json={"mode": "manual"}).status_code == 200
+            operator.delete(f"/lease/{lease}")
+
+
+def test_anonymous_and_wrong_users_are_refused_and_nothing_is_writable(served):
+    base, url, tokens, _, _ = served
+
+    async def refused(user, password) -> bool:
+        try:
+            async with _session(url, user, password):
+                return False
+        except ua.UaStatusCodeError:
+            return True
+
+    assert asyncio.run(refused(None, None))  # anonymous
+    assert asyncio.run(refused("plc-viewer", "not-a-token"))
+    assert asyncio.run(refused("someone-else", tokens["viewer"]))  # the name must match
+    assert asyncio.run(refused("plc-viewer", tokens["operator"]))
+
+    async def write():
+        async with _session(url, "plc-operator", tokens["operator"]) as session:
+            node = await _node(session, "arm.Axes.j2.ParameterSet.ActualPosition")
+            before = await node.read_value()
+            try:
+                await node.write_value(before + 1.0)
+                said = "written"
+            except ua.UaStatusCodeError as error:
+                said = type(error).__name__
+            return said, before, await node.read_value()
+
+    said, before, after = asyncio.run(write())
+    assert said == "BadUserAccessDenied"
+    assert abs(after - before) < 1e-3  # (the arm at rest; never the written value)
+    with client(base, tokens["viewer"]) as viewer:
+        q = viewer.get("/twin/state").json()["q"][1]
+    assert abs(q - before) < 1e-3
+
+
+def events(base: str) -> list[str]:
+    with client(base) as admin:
+        return [e["message"] for e in admin.get("/events", params={"limit": 500}).json()]
+
+
+def test_the_gateway_says_it_serves_and_ends_with_the_server(served, tmp_path):
+    base, url, _, _, _ = served
+    assert f"armtwin opcua: {url} ready" in events(base)
+    port = free_port()
+    for _, api_port, _ in serve_for_tests(tmp_path, ADMIN, "--opcua-port", str(port)):
+        pid = server_pid(api_port)
+        gateway = [child for child in children(pid) if _is_gateway(child)]
+        assert len(gateway) == 1
+    deadline = time.monotonic() + 15
+    while _alive(gateway[0]):
+        assert time.monotonic() < deadline, "the gateway outlived the server"
+        time.sleep(0.1)
+
+
+def test_a_gateway_that_cannot_serve_is_said_in_the_record_and_the_server_runs_on(tmp_path):
+    with socket.socket() as taken:  # another program has the port
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        for base, _, data in serve_for_tests(tmp_path, ADMIN, "--opcua-port", str(port)):
+            deadline = time.monotonic() + 90
+            while not any("the gateway ended" in e for e in events(base)):
+                assert time.monotonic() < deadline, (data / "opcua.log").read_text()[-2000:]
+                time.sleep(0.5)
+            assert "address already in use" in (data / "opcua.log").read_text().lower()
+            with client(base) as admin:
+                assert admin.get("/health").status_code == 200
+
+
+def _is_gateway(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/cmdline", "rb") as f:
+            return b"server.opcua" in f.read()
+    except OSError:
+        return False
+
+
+def _alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+@pytest.mark.parametrize(("flags", "said"), [
+    (["--opcua-host", "0.0.0.0", "--opcua-port", "4840"], "not loopback"),
+    (["--opcua-port", "70000"], "opcua_port"),
+])
+def test_an_opcua_setting_that_cannot_work_is_refused_before_anything_starts(flags, said):
+    with pytest.raises(InvalidInput, match=said):
+        Settings.load(flags, environ={})
+
