@@ -4,6 +4,7 @@ OPC Foundation's nodesets), read and called by asyncua's client as a PLC's would
 from __future__ import annotations
 
 import asyncio
+import json
 import logging
 import math
 import socket
@@ -185,6 +186,59 @@ def test_methods_run_as_their_caller_with_the_lease_as_over_rest(served):
     with client(base, ADMIN) as admin:  # each call is the operator's own, in the record
         events = admin.get("/events", params={"limit": 200}).json()
         assert any("plc-operator" in str(e) for e in events)
+
+
+def test_a_lease_held_elsewhere_is_taken_only_with_takeover(served):
+    base, url, tokens, _, _ = served
+    with client(base, ADMIN) as admin:
+        held = admin.post("/lease").json()["id"]
+
+    async def take():
+        async with _session(url, "plc-operator", tokens["operator"]) as session:
+            cell = await _node(session, "Cell")
+            own = await session.get_namespace_index(ARMTWIN)
+            said = []
+            for takeover in (False, "yes", True):
+                try:
+                    said.append(await cell.call_method(f"{own}:TakeControl", takeover))
+                except ua.UaStatusCodeError as error:
+                    said.append(type(error).__name__)
+            await cell.call_method(f"{own}:ReleaseControl")
+            return said
+
+    try:
+        refused, wrong, taken = asyncio.run(take())
+    finally:
+        with client(base, ADMIN) as admin:
+            admin.delete(f"/lease/{held}")
+    assert (refused, wrong) == ("BadInvalidState", "BadInvalidArgument")  # 409; not a Boolean
+    assert isinstance(taken, str) and taken != held
+
+
+def test_a_job_is_submitted_as_over_rest_and_a_bad_one_refused_storing_nothing(served):
+    base, url, tokens, _, _ = served
+
+    async def submit(*jobs: str | int):
+        async with _session(url, "plc-operator", tokens["operator"]) as session:
+            cell = await _node(session, "Cell")
+            own = await session.get_namespace_index(ARMTWIN)
+            said = []
+            for job in jobs:
+                try:
+                    said.append(await cell.call_method(f"{own}:SubmitJob", job))
+                except ua.UaStatusCodeError as error:
+                    said.append(type(error).__name__)
+            return said
+
+    good = json.dumps({"id": "PLC-1", "pieces": [{"id": 501, "kind": "blank"}]})
+    bad, worse = json.dumps({"id": "PLC 2", "pieces": []}), "{not json"
+    stored, refused, broken, again, number = asyncio.run(submit(good, bad, worse, good, 7))
+    assert json.loads(stored)["id"] == "PLC-1"
+    assert json.loads(stored)["pieces"][0]["status"] == "pending"
+    assert (refused, broken, again, number) == (  # 422, not JSON, 409 (a second), not a String
+        "BadInvalidArgument", "BadInvalidArgument", "BadInvalidState", "BadInvalidArgument")
+    with client(base, tokens["viewer"]) as viewer:
+        assert viewer.get("/cell/jobs").json() == ["PLC-1"]
 
 
 def test_the_operating_mode_follows_the_twin(served):

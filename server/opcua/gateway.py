@@ -178,6 +178,13 @@ class Gateway:
         await cell.add_method(nid("Cell.TakeControl", own),
                               ua.QualifiedName("TakeControl", own), self._take, takeover,
                               lease_out)
+        job_in = [ua.Argument(Name="job", DataType=nid(ua.ObjectIds.String, 0), ValueRank=-1,
+                              Description=ua.LocalizedText(
+                                  "the job as JSON: POST /cell/jobs' body"))]
+        job_out = [ua.Argument(Name="job", DataType=nid(ua.ObjectIds.String, 0), ValueRank=-1,
+                               Description=ua.LocalizedText("the job as stored, JSON"))]
+        await cell.add_method(nid("Cell.SubmitJob", own), ua.QualifiedName("SubmitJob", own),
+                              self._submit, job_in, job_out)
         await cell.add_method(nid("Cell.RenewControl", own),
                               ua.QualifiedName("RenewControl", own), self._renew, [], [])
         await cell.add_method(nid("Cell.ReleaseControl", own),
@@ -199,6 +206,13 @@ class Gateway:
         LOG.warning("opcua: %s refused: %s %s", name, status, detail)
         return _status(STATUS.get(status, ua.StatusCodes.BadInternalError))
 
+    def _bad_argument(self, name: str, why: str) -> ua.StatusCode:
+        """A call refused here, before any REST call: Bad_InvalidArgument, said in the log."""
+        self.counters["method_calls"] += 1
+        self.counters["method_errors"] += 1
+        LOG.warning("opcua: %s refused: %s", name, why)
+        return _status(ua.StatusCodes.BadInvalidArgument)
+
     def _forward(self, name: str, method: str, path: str) -> Callable[..., Any]:
         async def call(parent: ua.NodeId) -> ua.StatusCode | list[Any]:
             user = self._caller()
@@ -208,15 +222,31 @@ class Gateway:
             return self._result(name, status, answer) or []
         return call
 
-    async def _take(self, parent: ua.NodeId, takeover: bool) -> ua.StatusCode | list[Any]:
+    async def _take(self, parent: ua.NodeId, takeover: ua.Variant) -> ua.StatusCode | list[Any]:
         user = self._caller()
+        if not isinstance(takeover.Value, bool):
+            return self._bad_argument("TakeControl", "takeover must be a Boolean")
         status, answer = await self.rest.call(
-            "POST", f"/lease?takeover={'true' if takeover else 'false'}", user.token)
+            "POST", f"/lease?takeover={'true' if takeover.Value else 'false'}", user.token)
         refused = self._result("TakeControl", status, answer)
         if refused is not None:
             return refused
         self.leases[user.token] = answer["id"]
         return [ua.Variant(answer["id"], ua.VariantType.String)]
+
+    async def _submit(self, parent: ua.NodeId, job: ua.Variant) -> ua.StatusCode | list[Any]:
+        user = self._caller()
+        try:
+            body = json.loads(job.Value) if isinstance(job.Value, str) else None
+        except ValueError as error:
+            return self._bad_argument("SubmitJob", f"its job is not JSON ({error})")
+        if not isinstance(body, dict):
+            return self._bad_argument("SubmitJob", "its job must be a JSON object (a String)")
+        status, answer = await self.rest.call("POST", "/cell/jobs", user.token, body)
+        refused = self._result("SubmitJob", status, answer)
+        if refused is not None:
+            return refused
+        return [ua.Variant(json.dumps(answer), ua.VariantType.String)]
 
     async def _renew(self, parent: ua.NodeId) -> ua.StatusCode | list[Any]:
         user = self._caller()
