@@ -188,13 +188,13 @@ def test_methods_run_as_their_caller_with_the_lease_as_over_rest(served):
         assert any("plc-operator" in str(e) for e in events)
 
 
-def test_a_lease_held_elsewhere_is_taken_only_with_takeover(served):
+def test_a_lease_held_elsewhere_is_taken_only_by_an_admin_with_takeover(served):
     base, url, tokens, _, _ = served
-    with client(base, ADMIN) as admin:
-        held = admin.post("/lease").json()["id"]
+    with client(base, tokens["operator"]) as operator:
+        held = operator.post("/lease").json()["id"]  # the operator's page has it
 
     async def take():
-        async with _session(url, "plc-operator", tokens["operator"]) as session:
+        async with _session(url, "admin", ADMIN) as session:  # the admin's PLC
             cell = await _node(session, "Cell")
             own = await session.get_namespace_index(ARMTWIN)
             said = []
@@ -206,13 +206,11 @@ def test_a_lease_held_elsewhere_is_taken_only_with_takeover(served):
             await cell.call_method(f"{own}:ReleaseControl")
             return said
 
-    try:
-        refused, wrong, taken = asyncio.run(take())
-    finally:
-        with client(base, ADMIN) as admin:
-            admin.delete(f"/lease/{held}")
+    refused, wrong, taken = asyncio.run(take())
     assert (refused, wrong) == ("BadInvalidState", "BadInvalidArgument")  # 409; not a Boolean
     assert isinstance(taken, str) and taken != held
+    with client(base, tokens["operator"]) as operator:  # taken from the operator: gone
+        assert operator.put(f"/lease/{held}").status_code in (404, 409)
 
 
 def test_a_job_is_submitted_as_over_rest_and_a_bad_one_refused_storing_nothing(served):
