@@ -1,5 +1,6 @@
 """The `armtwin` command: `armtwin serve` runs the server, `armtwin token` makes and lists
-tokens, `armtwin openapi` prints the API's document; every other subcommand is the core's
+tokens, `armtwin opcua` keeps the OPC UA gateway's certificates, `armtwin openapi` prints the
+API's document; every other subcommand is the core's
 (`twin.cli`: fk, ik, plan, demo, emulate), which knows nothing of the server."""
 
 from __future__ import annotations
@@ -19,6 +20,8 @@ SERVER_COMMANDS = {
     "serve": "run the twin: emulator (or --serial-port), control loop, API, dashboard, 3D view "
              "(armtwin serve --help lists its settings)",
     "token": "create or list tokens in the data folder (e.g. a new admin token)",
+    "opcua": "the OPC UA gateway's certificates: trust a client's, list them, print the "
+             "server's (for the PLC's trust list)",
     "openapi": "print the API's OpenAPI document (JSON) without starting anything: for a "
                "gateway's integrator, and the dashboard's generated types (web/api.d.ts)",
 }
@@ -72,6 +75,56 @@ def token(argv: Sequence[str]) -> int:
     return 0
 
 
+def _opcua_parser() -> argparse.ArgumentParser:
+    parser = Parser(prog="armtwin opcua", description=SERVER_COMMANDS["opcua"]
+                    + "; a running gateway honours a change at the next connection")
+    sub = parser.add_subparsers(dest="action", required=True)
+    trust = sub.add_parser("trust", help="trust a client's certificate (DER or PEM) for "
+                           "Basic256Sha256; prints its SHA-256 fingerprint")
+    trust.add_argument("file", type=Path)
+    untrust = sub.add_parser("untrust", help="trust a certificate no more, by its fingerprint")
+    untrust.add_argument("fingerprint")
+    listing = sub.add_parser("list", help="the trusted certificates: fingerprint, subject, "
+                             "end of validity")
+    certificate = sub.add_parser("certificate", help="the gateway's own certificate (made on "
+                                 "the first start, or now): its path and fingerprint")
+    for command in (trust, untrust, listing, certificate):
+        command.add_argument("--data-dir", type=Path, default=Path("data"),
+                             help="the server's data folder (default: data)")
+    return parser
+
+
+def opcua(argv: Sequence[str]) -> int:
+    """`armtwin opcua trust|untrust|list|certificate ...`."""
+    import asyncio
+
+    from twin.record.database import make_private
+
+    from .opcua import pki
+
+    args = _opcua_parser().parse_args(argv)
+    make_private(args.data_dir)
+    try:
+        if args.action == "trust":
+            print(pki.trust(args.data_dir, args.file))
+        elif args.action == "untrust":
+            if not pki.untrust(args.data_dir, args.fingerprint):
+                print(f"armtwin opcua: no trusted certificate {args.fingerprint}",
+                      file=sys.stderr)
+                return 2
+        elif args.action == "list":
+            for digest, found in pki.trusted(args.data_dir).items():
+                print(f"{digest}\t{found.subject.rfc4514_string()}\t"
+                      f"{found.not_valid_after_utc:%Y-%m-%d}")
+        else:
+            _, path = asyncio.run(pki.ensure_server_certificate(args.data_dir))
+            print(f"{path}\t{pki.fingerprint(pki.load(path))}")
+    except ArmtwinError as exc:
+        print(f"armtwin opcua: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
 def openapi(argv: Sequence[str]) -> int:
     """Print the OpenAPI document of the app `armtwin serve` would run (nothing started)."""
     Parser(prog="armtwin openapi", description=SERVER_COMMANDS["openapi"]
@@ -104,6 +157,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return token(args[1:])
     if args[:1] == ["openapi"]:
         return openapi(args[1:])
+    if args[:1] == ["opcua"]:
+        return opcua(args[1:])
     return twin_cli.main(args, SERVER_COMMANDS)
 
 

@@ -102,8 +102,9 @@ class Settings(BaseSettings):
     opcua_port: int | None = _setting(None, "serve OPC UA (the Robotics companion "
                                       "specification and the cell; docs/plant-floor.md) on "
                                       "this port; unset: no OPC UA")
-    opcua_host: str = _setting("127.0.0.1", "where OPC UA listens: loopback only until its "
-                               "encrypted policy (Basic256Sha256) is built")
+    opcua_host: str = _setting("127.0.0.1", "where OPC UA listens (loopback by default); "
+                               "beyond loopback only Basic256Sha256 with trusted client "
+                               "certificates is offered (`armtwin opcua trust`)")
     robot_manufacturer: str = _setting("armtwin", "the arm's manufacturer, as OPC UA tells it")
     robot_model: str = _setting("armtwin 4-axis suction handler", "the arm's model, as OPC UA "
                                 "tells it")
@@ -128,10 +129,6 @@ class Settings(BaseSettings):
             raise InvalidInput("ports must be in 1..65535")
         if self.opcua_port is not None and not 0 < self.opcua_port < 65536:
             raise InvalidInput("opcua_port must be in 1..65535")
-        if self.opcua_host not in ("127.0.0.1", "localhost", "::1"):
-            raise InvalidInput(f"opcua_host: {self.opcua_host} is not loopback; OPC UA is "
-                               f"served without encryption, on loopback only (Basic256Sha256, "
-                               f"for the plant network, is not built yet)")
         if not 1.0 <= self.rate_hz <= 1000.0:
             raise InvalidInput("rate_hz must be in [1, 1000]")
         if self.max_body_bytes < 1024 or self.lease_seconds <= 0 or self.telemetry_queue < 4:

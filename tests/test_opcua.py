@@ -8,13 +8,19 @@ import json
 import logging
 import math
 import socket
+import subprocess
+import sys
 import time
 from datetime import UTC, datetime
 
 import httpx
 import pytest
 from asyncua import Client, ua
+from asyncua.crypto.cert_gen import setup_self_signed_certificate
+from asyncua.crypto.security_policies import SecurityPolicyBasic256Sha256
+from cryptography.x509.oid import ExtendedKeyUsageOID
 
+from server.opcua.gateway import policies
 from server.settings import Settings
 from twin.errors import InvalidInput
 
@@ -298,6 +304,55 @@ def test_anonymous_and_wrong_users_are_refused_and_nothing_is_writable(served):
     assert abs(q - before) < 1e-3
 
 
+def test_basic256sha256_takes_only_the_client_certificates_an_admin_trusted(served, tmp_path):
+    _, url, tokens, _, data = served
+    key, certificate = tmp_path / "plc_key.pem", tmp_path / "plc_cert.der"
+    asyncio.run(setup_self_signed_certificate(
+        key, certificate, "urn:plc:line-3", "plc-line-3", [ExtendedKeyUsageOID.CLIENT_AUTH],
+        {"commonName": "plc-line-3"}))
+    server_certificate = data / "opcua" / "server_cert.der"
+    assert server_certificate.stat().st_mode & 0o777 == 0o600
+    assert (data / "opcua" / "server_key.pem").stat().st_mode & 0o777 == 0o600
+
+    async def read() -> str:
+        session = _session(url, "plc-viewer", tokens["viewer"])
+        session.application_uri = "urn:plc:line-3"
+        await session.set_security(SecurityPolicyBasic256Sha256, str(certificate), str(key),
+                                   server_certificate=str(server_certificate),
+                                   mode=ua.MessageSecurityMode.SignAndEncrypt)
+        try:
+            async with session:
+                node = await _node(session, "arm.Axes.j1.ParameterSet.ActualPosition")
+                return "read" if (await node.read_data_value()).StatusCode.is_good() else "bad"
+        except (ua.UaError, OSError, TimeoutError) as error:
+            return type(error).__name__
+
+    def armtwin(*args: str) -> subprocess.CompletedProcess:
+        return subprocess.run([sys.executable, "-m", "server.cli", "opcua", *args,
+                               "--data-dir", str(data)], capture_output=True, text=True,
+                              timeout=60)
+
+    assert asyncio.run(read()) == "BadCertificateUntrusted"
+    trusted = armtwin("trust", str(certificate))
+    assert trusted.returncode == 0, trusted.stderr
+    digest = trusted.stdout.strip()
+    assert len(digest) == 64 and digest in armtwin("list").stdout
+    assert asyncio.run(read()) == "read"  # encrypted, signed, as its user
+    assert armtwin("untrust", digest).returncode == 0
+    assert asyncio.run(read()) == "BadCertificateUntrusted"
+    refused = armtwin("trust", str(key))  # a key is no certificate: refused, nothing trusted
+    assert refused.returncode == 2 and "not a certificate" in refused.stderr
+    assert armtwin("list").stdout == ""
+    assert "untrusted client certificate" in (data / "opcua.log").read_text()
+
+
+def test_policy_none_is_offered_on_loopback_only():
+    none = ua.SecurityPolicyType.NoSecurity
+    assert none in policies("127.0.0.1")
+    assert none not in policies("0.0.0.0") and none not in policies("192.168.0.10")
+    assert ua.SecurityPolicyType.Basic256Sha256_SignAndEncrypt in policies("0.0.0.0")
+
+
 def events(base: str) -> list[str]:
     with client(base) as admin:
         return [e["message"] for e in admin.get("/events", params={"limit": 500}).json()]
@@ -348,11 +403,7 @@ def _alive(pid: int) -> bool:
         return False
 
 
-@pytest.mark.parametrize(("flags", "said"), [
-    (["--opcua-host", "0.0.0.0", "--opcua-port", "4840"], "not loopback"),
-    (["--opcua-port", "70000"], "opcua_port"),
-])
-def test_an_opcua_setting_that_cannot_work_is_refused_before_anything_starts(flags, said):
-    with pytest.raises(InvalidInput, match=said):
-        Settings.load(flags, environ={})
+def test_an_opcua_port_that_cannot_be_is_refused_before_anything_starts():
+    with pytest.raises(InvalidInput, match="opcua_port"):
+        Settings.load(["--opcua-port", "70000"], environ={})
 

@@ -6,8 +6,9 @@ values from the WebSocket telemetry (the "state" topic at STATE_HZ, with its tim
 value's source timestamp), the cell's and the mode's from REST, polled; every method is the
 REST call an integrator would make, with the calling user's own token, so roles, the control
 lease and validation are the server's. Users are armtwin's tokens: user name the token's
-name, password the token (tokens.db, read here); anonymous sessions are refused. Security
-policy None: loopback only (the server refuses another host until Basic256Sha256 is built).
+name, password the token (tokens.db, read here); anonymous sessions are refused. Security:
+Basic256Sha256 (Sign, SignAndEncrypt) with the gateway's own certificate and the clients'
+an admin trusted (pki.py); policy None beside them only when it listens on loopback.
 
 While the server's telemetry is lost, every live value reads Bad_NoCommunication (never a
 stale value as a live one); a snapshot the twin itself says is stale reads
@@ -18,107 +19,45 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import contextvars
 import json
 import logging
 import os
 import sys
-import urllib.error
-import urllib.request
 from collections.abc import Callable
-from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any, cast
 
 from asyncua import Server, ua
-from asyncua.crypto.permission_rules import SimpleRoleRuleset, User, UserRole
-from asyncua.server.user_managers import UserManager
+from asyncua.common.utils import ServiceError
 from websockets.asyncio.client import connect
 from websockets.exceptions import WebSocketException
 
 from ..auth import TokenStore
+from .pki import APPLICATION_URI, ensure_server_certificate, fingerprint, trusted
+from .rest import STATUS, Rest
 from .space import AUTOMATIC, MANUAL_REDUCED_SPEED, Space, build, nid
+from .users import CALLER, CallerRules, TokenUser, TokenUsers
 
 LOG = logging.getLogger("armtwin.opcua")
+#: the hosts on which security policy None is offered beside Basic256Sha256
+LOOPBACK = ("127.0.0.1", "localhost", "::1")
 #: the arm's values' rate from the telemetry, Hz (40010 asks >= 10)
 STATE_HZ = 20.0
 #: how often the cell's state and the mode are read, s
 POLL_S = 0.5
 #: the longest wait between two tries to reach the server, s
 BACKOFF_MAX_S = 5.0
-#: a REST call's time limit, s
-REST_TIMEOUT_S = 10.0
-#: REST's answers as OPC UA status codes
-STATUS = {401: ua.StatusCodes.BadUserAccessDenied, 403: ua.StatusCodes.BadUserAccessDenied,
-          404: ua.StatusCodes.BadNotFound, 409: ua.StatusCodes.BadInvalidState,
-          422: ua.StatusCodes.BadInvalidArgument, 429: ua.StatusCodes.BadTooManyOperations}
-#: the session user of the request being served (set where asyncua checks its permission)
-CALLER: contextvars.ContextVar[TokenUser | None] = contextvars.ContextVar("caller", default=None)
 
 
-@dataclass
-class TokenUser(User):
-    """An OPC UA session's user: an armtwin token (asyncua's role User: it may read, browse,
-    subscribe and call; what a call may do is the server's to say)."""
-
-    token: str = ""
-
-
-class TokenUsers(UserManager):
-    """asyncua's user manager over armtwin's tokens: user name and token must match."""
-
-    def __init__(self, tokens: TokenStore) -> None:
-        self.tokens = tokens
-        self.refused = 0
-
-    def get_user(self, iserver: Any, username: str | None = None, password: str | None = None,
-                 certificate: Any = None) -> User | None:
-        principal = self.tokens.verify(password) if username and password else None
-        if principal is None or principal.name != username:
-            self.refused += 1
-            LOG.warning("opcua: refused a session (%s)", "anonymous" if not username else
-                        f"user {username!r}: no such token of that name")
-            return None
-        return TokenUser(role=UserRole.User, name=username, token=password or "")
-
-
-class CallerRules(SimpleRoleRuleset):
-    """asyncua's role rules, noting who calls: a method runs as its session's user."""
-
-    def check_validity(self, user: Any, action_type_id: Any, body: Any) -> bool:
-        if isinstance(user, TokenUser):
-            CALLER.set(user)
-        return bool(super().check_validity(user, action_type_id, body))
-
-
-class Rest:
-    """The server's REST API under `base` (/api/v1), called off the event loop."""
-
-    def __init__(self, base: str) -> None:
-        self.base = base.rstrip("/")
-
-    def _call(self, method: str, path: str, token: str, body: Any = None,
-              headers: dict[str, str] | None = None) -> tuple[int, Any]:
-        data = None if body is None else json.dumps(body).encode()
-        request = urllib.request.Request(
-            f"{self.base}{path}", data=data, method=method,
-            headers={"Authorization": f"Bearer {token}", "Content-Type": "application/json",
-                     **(headers or {})})
-        try:
-            with urllib.request.urlopen(request, timeout=REST_TIMEOUT_S) as answer:
-                raw = answer.read()
-                return answer.status, json.loads(raw) if raw else None
-        except urllib.error.HTTPError as error:
-            raw = error.read()
-            try:
-                return error.code, json.loads(raw) if raw else None
-            except ValueError:
-                return error.code, None
-
-    async def call(self, method: str, path: str, token: str, body: Any = None,
-                   headers: dict[str, str] | None = None) -> tuple[int, Any]:
-        return await asyncio.to_thread(self._call, method, path, token, body, headers)
+def policies(host: str) -> list[ua.SecurityPolicyType]:
+    """The security policies offered on `host`: Basic256Sha256 (SignAndEncrypt, Sign)
+    everywhere, None beside them only on loopback (nothing leaves the machine)."""
+    offered = [ua.SecurityPolicyType.Basic256Sha256_SignAndEncrypt,
+               ua.SecurityPolicyType.Basic256Sha256_Sign]
+    if host in LOOPBACK:
+        offered.append(ua.SecurityPolicyType.NoSecurity)
+    return offered
 
 
 def _when(epoch: float | None) -> ua.DateTime:
@@ -134,29 +73,48 @@ class Gateway:
     """The OPC UA server and the feeds that keep its values."""
 
     def __init__(self, api: str, feed_token: str, tokens: TokenStore,
-                 identity: dict[str, str]) -> None:
+                 identity: dict[str, str], data: Path) -> None:
         self.rest = Rest(api)
         self.telemetry = api.replace("http", "ws", 1).rstrip("/") + "/telemetry"
         self.feed_token = feed_token
         self.users = TokenUsers(tokens)
         self.identity = identity
+        self.data = data
         self.server = Server(user_manager=self.users)
         self.space = Space()
         self.leases: dict[str, str] = {}  # token -> the lease it holds
-        self.counters = {"method_calls": 0, "method_errors": 0, "feed_losses": 0}
+        self.counters = {"method_calls": 0, "method_errors": 0, "feed_losses": 0,
+                         "untrusted_certificates": 0}
 
     async def start(self, host: str, port: int) -> None:
         server = self.server
         await server.init()
         server.set_endpoint(f"opc.tcp://{host}:{port}/armtwin")
         server.set_server_name("armtwin")
-        server.set_security_policy([ua.SecurityPolicyType.NoSecurity],
-                                   permission_ruleset=CallerRules())
-        server.set_security_IDs(["Username"])  # anonymous refused
+        await server.set_application_uri(APPLICATION_URI)
+        key, certificate = await ensure_server_certificate(self.data)
+        await server.load_certificate(str(certificate))
+        await server.load_private_key(str(key))
+        server.set_security_policy(policies(host), permission_ruleset=CallerRules())
+        server.set_identity_tokens([ua.UserNameIdentityToken])  # anonymous refused
+        server.set_certificate_validator(self._validate)
         self.space = await build(server, self.identity)
         await self._methods()
         await self._lost()
         await server.start()
+
+    async def _validate(self, certificate: Any, application: Any) -> None:
+        """A client's certificate (Basic256Sha256): one an admin trusted, within its dates."""
+        digest = fingerprint(certificate)
+        now = datetime.now(UTC)
+        if digest not in trusted(self.data):
+            self.counters["untrusted_certificates"] += 1
+            LOG.warning("opcua: refused an untrusted client certificate %s (%s): `armtwin "
+                        "opcua trust FILE` trusts it", digest, certificate.subject.rfc4514_string())
+            raise ServiceError(ua.StatusCodes.BadCertificateUntrusted)
+        if not certificate.not_valid_before_utc <= now <= certificate.not_valid_after_utc:
+            LOG.warning("opcua: refused client certificate %s: outside its dates", digest)
+            raise ServiceError(ua.StatusCodes.BadCertificateTimeInvalid)
 
     # -- the methods: each the REST call, as its caller -----------------------------------------
 
@@ -377,7 +335,7 @@ async def serve(args: argparse.Namespace, feed_token: str) -> None:
     tokens = TokenStore(args.tokens)
     identity = {"manufacturer": args.manufacturer, "model": args.model, "serial": args.serial,
                 "controller": args.controller, "firmware": args.firmware}
-    gateway = Gateway(args.api, feed_token, tokens, identity)
+    gateway = Gateway(args.api, feed_token, tokens, identity, args.tokens.parent)
     await gateway.start(args.host, args.port)
     print(f"armtwin opcua: opc.tcp://{args.host}:{args.port}/armtwin ready", flush=True)
     parent_gone = asyncio.get_running_loop().run_in_executor(None, sys.stdin.readline)
@@ -403,5 +361,5 @@ def main(argv: list[str] | None = None) -> None:
     for noisy in ("asyncua",):  # the nodesets' import warns of every reference it mends
         logging.getLogger(noisy).setLevel(logging.ERROR)
     feed_token = sys.stdin.readline().strip()  # the first line: the gateway's own token
-    os.nice(5)  # after the server and the loop, always
+    os.nice(10)  # after the server and the loop, always
     asyncio.run(serve(args, feed_token))

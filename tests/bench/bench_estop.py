@@ -16,7 +16,9 @@ its button is pressed), with load or attackers in a process of their own beside 
 - slow headers: 50 connections that send half a request's headers and stop, opened again
   as the header timeout closes them;
 - token guessing: a client sending wrong tokens as fast as it can (throttled: 429s);
-- a production scenario (scenarios/shift.toml) running on the server's scenario worker.
+- a production scenario (scenarios/shift.toml) running on the server's scenario worker;
+- OPC UA clients flooding the gateway (`--opcua-port`): 4 sessions, each with 25
+  subscriptions of every axis value at 10 ms, reading all of them as fast as it can.
 Beside each row, the control loop's own start-time jitter (p99 / max, ms, the twin's loop
 stats over its last cycles), read as the row's trials end.
 Target: p99 <= 20 ms under every one. The attackers connect from 127.0.0.2, another address
@@ -25,7 +27,8 @@ attacker on the operator's own address can take that address's 8 reserved connec
 docs/reliability.md says). The wire's attacks (forged, replayed frames) do not touch the e-stop's
 path (host to controller) and are not here.
 
-Run: `make bench` or `.venv/bin/python tests/bench/bench_estop.py [--quick] [--scenario-only]`.
+Run: `make bench` or `.venv/bin/python tests/bench/bench_estop.py [--quick] [--scenario-only]
+[--opcua-only]`.
 """
 
 from __future__ import annotations
@@ -48,7 +51,7 @@ import httpx
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
 from tests.bench.table import print_table
-from tests.served import serve_for_tests
+from tests.served import free_port, serve_for_tests
 
 TOKEN = "bench-admin-token-0123456789abcdef"
 #: where the attackers connect from (all of 127/8 is loopback on Linux)
@@ -135,6 +138,84 @@ def guesses(port: int, token: str, seconds: float) -> None:
                       headers={"Authorization": "Bearer wrong-token-0123456789"}) as api:
         while time.monotonic() < end:
             api.get("/twin/state")
+
+
+#: the OPC UA flood: sessions, subscriptions each, their publishing interval (ms)
+FLOOD_SESSIONS, FLOOD_SUBSCRIPTIONS, FLOOD_MS = 4, 25, 10.0
+
+
+def opcua_flood(url: str, token: str, seconds: float, counts: multiprocessing.Queue) -> None:
+    """FLOOD_SESSIONS sessions as the admin: each FLOOD_SUBSCRIPTIONS subscriptions of the
+    eight axis values at FLOOD_MS, and reads of all eight back to back, for `seconds`; a
+    session the gateway drops (more than it can publish) connects again. Puts (reads,
+    notifications, sessions lost)."""
+    import asyncio
+    import logging
+
+    from asyncua import Client, ua
+    logging.disable(logging.CRITICAL)  # (asyncua's client logs every publish it lost)
+    got = [0, 0, 0]
+
+    class Count:
+        def datachange_notification(self, *_: object) -> None:
+            got[1] += 1
+
+        def status_change_notification(self, *_: object) -> None:
+            pass
+
+    async def once(end: float) -> None:
+        client = Client(url, timeout=10)
+        client.set_user("admin")
+        client.set_password(token)
+        async with client:
+            ns = await client.get_namespace_index("urn:armtwin")
+            nodes = [client.get_node(ua.NodeId(f"arm.Axes.j{i}.ParameterSet.{name}", ns))
+                     for i in range(1, 5) for name in ("ActualPosition", "ActualSpeed")]
+            for _ in range(FLOOD_SUBSCRIPTIONS):
+                subscription = await client.create_subscription(FLOOD_MS, Count())
+                await subscription.subscribe_data_change(nodes, sampling_interval=FLOOD_MS)
+            while time.monotonic() < end:
+                await client.read_values(nodes)
+                got[0] += 1
+
+    async def session(end: float) -> None:
+        while time.monotonic() < end:
+            try:
+                await asyncio.wait_for(once(end), timeout=max(1.0, end - time.monotonic()))
+            except Exception:  # (dropped, timed out: the flood goes on)
+                got[2] += 1
+                await asyncio.sleep(0.2)
+
+    async def flood() -> None:
+        end = time.monotonic() + seconds
+        await asyncio.gather(*(session(end) for _ in range(FLOOD_SESSIONS)))
+
+    asyncio.run(flood())
+    counts.put(tuple(got))
+
+
+def opcua_ready(url: str, token: str, wait: float = 120.0) -> None:
+    """Until the gateway serves (its nodesets take seconds to import)."""
+    import asyncio
+
+    from asyncua import Client
+
+    async def once() -> None:
+        client = Client(url, timeout=5)
+        client.set_user("admin")
+        client.set_password(token)
+        async with client:
+            pass
+
+    end = time.monotonic() + wait
+    while True:
+        try:
+            asyncio.run(once())
+            return
+        except Exception:  # (not up yet: refused, timed out)
+            if time.monotonic() > end:
+                raise
+            time.sleep(0.5)
 
 
 class Emulator:
@@ -253,14 +334,17 @@ def main() -> None:
                         help="15 trials a row on each kind of connection, not 60")
     parser.add_argument("--scenario-only", action="store_true",
                         help="only the idle row and the scenario's")
+    parser.add_argument("--opcua-only", action="store_true",
+                        help="only the idle row and the OPC UA flood's")
     args = parser.parse_args()
     n = 15 if args.quick else 60
     scenarios = Path(__file__).resolve().parents[2] / "scenarios"
+    opcua_port = free_port()
     with tempfile.TemporaryDirectory() as folder:
         for base, port, data in serve_for_tests(  # a real armtwin serve
                 Path(folder), TOKEN, "--max-connections", "20", "--body-timeout", "2",
                 "--lease-seconds", "60",  # (a trial under attack may outlast 3 s)
-                "--scenarios-dir", str(scenarios)):
+                "--scenarios-dir", str(scenarios), "--opcua-port", str(opcua_port)):
             emulator = Emulator(Path(data) / "emulator" / "emulator.sock")
             with httpx.Client(base_url=f"{base}/api/v1", timeout=30,
                               headers={"Authorization": f"Bearer {TOKEN}"}) as api:
@@ -269,6 +353,26 @@ def main() -> None:
                 trials(api, emulator, 3)  # and each path warmed, unmeasured
                 idle = trials(api, emulator, n)
                 rows = [row(f"idle ({jitter(api)})", idle, "")]
+                spawn = multiprocessing.get_context("spawn")
+                counts: multiprocessing.Queue = spawn.Queue()
+                url = f"opc.tcp://127.0.0.1:{opcua_port}/armtwin"
+                opcua_ready(url, TOKEN)
+                seconds = 10.0 + n * 0.5
+                flooder = spawn.Process(target=opcua_flood, args=(url, TOKEN, seconds, counts))
+                flooder.start()
+                time.sleep(8.0)  # the sessions and their subscriptions made
+                flooded = trials(api, emulator, n)
+                flooder.join(seconds + 60)
+                reads, changes, lost = counts.get(timeout=30)
+                rows.append(row(f"OPC UA: {FLOOD_SESSIONS} sessions x {FLOOD_SUBSCRIPTIONS} "
+                                f"subscriptions at {FLOOD_MS:.0f} ms ({reads} reads of 8 "
+                                f"values, {changes} notifications, {lost} sessions dropped "
+                                f"in {seconds:.0f} s; {jitter(api)})", flooded,
+                                "p99 <= 20 ms"))
+                if args.opcua_only:
+                    print_table(("e-stop: call -> controller ESTOP, p50 / p99 / max",
+                                 "kept-alive connection", "new connection", "target"), rows)
+                    return
                 found, what = scenario_trials(api, emulator, n)
                 rows.append(row(f"a scenario on the worker ({what}; {jitter(api)})", found,
                                 "p99 <= 20 ms"))
@@ -276,8 +380,6 @@ def main() -> None:
                     print_table(("e-stop: call -> controller ESTOP, p50 / p99 / max",
                                  "kept-alive connection", "new connection", "target"), rows)
                     return
-                spawn = multiprocessing.get_context("spawn")
-                counts: multiprocessing.Queue = spawn.Queue()
                 seconds = 3.0 + n * 0.5
                 loader = spawn.Process(
                     target=load, args=(base, viewer["token"], 4, seconds, counts))
