@@ -23,6 +23,7 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from twin.arm.trajectory import JointTrajectory
 from twin.cell.ledger import Ledger
+from twin.cell.packml import ShiftLedger, Shifts, packml_state
 from twin.cell.sequencer import Cell
 from twin.cell.settings import CellSettings
 from twin.description import load_model
@@ -128,6 +129,17 @@ def _start(app: FastAPI, settings: Settings, stack: contextlib.ExitStack) -> Non
                   recorder, ledger, cell, work, poses, OperatingMode(settings.mode), scenarios,
                   emulator, webhooks=hooks)
     app.state.context = ctx
+    ctx.line = line = ShiftLedger(Shifts(settings.shifts), settings.ideal_cycle_s)
+
+    def observe_line() -> None:  # (on each snapshot, in the twin's reader thread)
+        snapshot = process.snapshot()
+        if snapshot is not None:
+            run_state, phase = cell.activity()
+            line.observe(packml_state(snapshot.lifecycle,
+                                      any(not f.acknowledged for f in snapshot.faults),
+                                      run_state, phase), cell.clock.now(), cell.clock.wall())
+
+    process.on_snapshot(observe_line)
     view_plans: list[int] = []
 
     def store_view_plan(trajectory: JointTrajectory) -> int:

@@ -21,6 +21,7 @@ from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from twin.arm.model import ArmModel
 from twin.arm.trajectory import JointTrajectory, sample_count
 from twin.cell.ledger import Ledger
+from twin.cell.packml import ShiftLedger
 from twin.cell.sequencer import Cell
 from twin.emulator.process import EmulatorProcess
 from twin.errors import InvalidInput
@@ -88,6 +89,7 @@ class Context:
     emulator: EmulatorProcess | None = None
     view: View | None = None  # the viser 3D view (its ghost previews plans)
     webhooks: Webhooks | None = None  # the MES's webhooks (--webhooks), if any
+    line: ShiftLedger | None = None  # the cell as a line machine: PackML, the shift's OEE
     session: str = field(default_factory=lambda: uuid.uuid4().hex)
     throttle: AuthThrottle = field(default_factory=AuthThrottle)
     released_holds: ReleasedHolds = field(default_factory=ReleasedHolds)

@@ -13,6 +13,7 @@ from twin.arm.ik import IKSolution
 from twin.arm.model import DHRow
 from twin.arm.names import Profile, Timing
 from twin.cell import job as jobs
+from twin.cell.packml import LineStatus
 from twin.cell.piece import Piece
 from twin.cell.settings import CellSettings
 from twin.cell.status import CellStatus
@@ -343,6 +344,8 @@ JobPieceStatus = api_model(jobs.JobPiece, "JobPieceStatus", deprecated={
 Job = api_model(jobs.Job, "Job")
 #: the cell (twin/cell/status.py): its piece in hand is a row of the record (PieceRecord)
 CellState = api_model(CellStatus, "CellState", deprecated={"mode": "run_state"})
+#: the cell as a line machine (twin/cell/packml.py): PackML's state, the shift's OEE; times epoch s
+LineState = api_model(LineStatus, "LineState")
 #: the operating mode (server/mode.py): since is epoch s, by who switched it ("" at start)
 ModeModel = api_model(ModeState, "OperatingMode")
 #: a named pose (server/poses.py): joints rad; taught (epoch s) and taught_by null for the

@@ -21,6 +21,7 @@ from pydantic_settings import (
 )
 
 from twin.arguments import Parser
+from twin.cell.packml import Shifts
 from twin.errors import InvalidInput
 
 #: settings that are secrets: never a flag, which every user of the machine sees in `ps`
@@ -109,8 +110,13 @@ class Settings(BaseSettings):
     robot_model: str = _setting("armtwin 4-axis suction handler", "the arm's model, as OPC UA "
                                 "tells it")
     robot_serial: str = _setting("", "the arm's serial number, as OPC UA tells it")
+    shifts: Annotated[tuple[str, ...], NoDecode] = _setting(
+        ("06:00", "14:00", "22:00"), "comma-separated local times of day (HH:MM) the shifts "
+        "start at: the OEE's periods (docs/plant-floor.md: the cell as a line machine)")
+    ideal_cycle_s: float = _setting(5.0, "the cell's ideal cycle time, s a piece: the OEE's "
+                                    "performance is measured against it")
 
-    @field_validator("cors_origins", "allowed_hosts", "webhooks", mode="before")
+    @field_validator("cors_origins", "allowed_hosts", "webhooks", "shifts", mode="before")
     @classmethod
     def _origins(cls, value: object) -> object:
         if isinstance(value, str):
@@ -154,6 +160,9 @@ class Settings(BaseSettings):
                 self.max_connections < 10:
             raise InvalidInput("header_timeout in [0.1, 600] s, body_timeout in [0.1, 3600] s, "
                                "max_connections >= 10")
+        Shifts(self.shifts)  # (InvalidInput names the bad one)
+        if not 0.1 <= self.ideal_cycle_s <= 3600:
+            raise InvalidInput("ideal_cycle_s must be in [0.1, 3600]")
         return self
 
     @classmethod

@@ -15,13 +15,16 @@ from datetime import UTC, datetime
 
 import httpx
 import pytest
-from asyncua import Client, ua
+from asyncua import Client, Server, ua
 from asyncua.crypto.cert_gen import setup_self_signed_certificate
 from asyncua.crypto.security_policies import SecurityPolicyBasic256Sha256
 from cryptography.x509.oid import ExtendedKeyUsageOID
 
+from server.opcua.alarms import EVENT_SEVERITY, Alarms
 from server.opcua.gateway import policies
+from server.opcua.space import Space
 from server.settings import Settings
+from twin.cell.packml import Shifts
 from twin.errors import InvalidInput
 
 from .served import children, free_port, serve_for_tests, server_pid
@@ -270,6 +273,177 @@ def test_the_operating_mode_follows_the_twin(served):
             operator.delete(f"/lease/{lease}")
 
 
+class Collected:
+    """An event subscription's handler: the events as they arrive."""
+
+    def __init__(self) -> None:
+        self.events: list = []
+
+    def event_notification(self, event) -> None:
+        self.events.append(event)
+
+
+async def _until(collected: Collected, test, what: str, timeout: float = 10.0):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        found = [e for e in collected.events if test(e)]
+        if found:
+            return found[-1]
+        await asyncio.sleep(0.05)
+    raise AssertionError(f"no event {what} in {len(collected.events)}: {collected.events[-3:]}")
+
+
+def _field(event, name: str):
+    return getattr(event, name, None)
+
+
+def test_faults_are_alarms_acknowledged_over_opcua_as_their_caller(served):
+    """An e-stop is an AlarmConditionType condition on the Server object; Acknowledge is the
+    operator's own POST /faults/{id}/ack; a viewer, a stale EventId and a second Acknowledge
+    are refused; ConditionRefresh sends it again; the record's events arrive as events."""
+    base, url, tokens, _, _ = served
+    acknowledge = ua.NodeId(ua.ObjectIds.AcknowledgeableConditionType_Acknowledge)
+
+    def post(path: str, token: str = ADMIN) -> httpx.Response:
+        with client(base, token) as api:
+            return api.post(path)
+
+    def faults() -> list:
+        with client(base) as api:
+            return api.get("/faults").json()
+
+    async def run():
+        async with _session(url, "plc-operator", tokens["operator"]) as session, \
+                _session(url, "plc-viewer", tokens["viewer"]) as watcher:
+            alarms, record = Collected(), Collected()
+            subscription = await session.create_subscription(20, alarms)
+            await subscription.subscribe_events(session.nodes.server,
+                                                ua.ObjectIds.AlarmConditionType, queuesize=100)
+            await (await session.create_subscription(20, record)).subscribe_events(
+                session.nodes.server, ua.ObjectIds.BaseEventType, queuesize=100)
+            assert (await asyncio.to_thread(post, "/motion/estop")).status_code == 200
+            raised = await _until(alarms, lambda e: e.ConditionName == "ESTOP" and
+                                  _field(e, "ActiveState/Id"), "ESTOP active")
+            result = {"raised": raised, "faults": await asyncio.to_thread(faults)}
+            condition = session.get_node(raised.NodeId)
+            viewed = watcher.get_node(raised.NodeId)
+            event_id = ua.Variant(raised.EventId, ua.VariantType.ByteString)
+            for name, node, args in (
+                    ("viewer", viewed, (event_id, ua.LocalizedText("no"))),
+                    ("stale", condition, (ua.Variant(b"not-its-event", ua.VariantType.ByteString),
+                                          ua.LocalizedText("no")))):
+                try:
+                    await node.call_method(acknowledge, *args)
+                    result[name] = "done"
+                except ua.UaStatusCodeError as error:
+                    result[name] = type(error).__name__
+            result["unacked"] = await asyncio.to_thread(faults)
+            await condition.call_method(acknowledge, event_id,
+                                        ua.LocalizedText("line 3 checked the guard"))
+            result["acked"] = await _until(alarms, lambda e: e.ConditionName == "ESTOP" and
+                                           _field(e, "AckedState/Id"), "ESTOP acknowledged")
+            try:
+                await condition.call_method(acknowledge, ua.Variant(
+                    result["acked"].EventId, ua.VariantType.ByteString), ua.LocalizedText(""))
+                result["again"] = "done"
+            except ua.UaStatusCodeError as error:
+                result["again"] = type(error).__name__
+            before = len(alarms.events)
+            await session.nodes.server.call_method(
+                ua.NodeId(ua.ObjectIds.ConditionType_ConditionRefresh),
+                ua.Variant(subscription.subscription_id, ua.VariantType.UInt32))
+            result["refreshed"] = await _until(
+                alarms, lambda e: alarms.events.index(e) >= before and
+                e.ConditionName == "ESTOP", "ESTOP refreshed")
+            result["record"] = await _until(record, lambda e: "estop" in e.Message.Text and
+                                            e.Message.Text.startswith("lifecycle"),
+                                            "the e-stop's lifecycle event")
+            with client(base) as api:  # as it was: reset
+                lease = api.post("/lease").json()["id"]
+                api.headers["X-Lease"] = lease
+                api.post("/faults/ack")
+                result["reset"] = api.post("/motion/reset").status_code
+                api.delete(f"/lease/{lease}")
+            result["gone"] = await _until(alarms, lambda e: e.ConditionName == "ESTOP" and
+                                          not e.Retain, "ESTOP reset, not retained")
+            return result
+
+    result = asyncio.run(run())
+    raised, estop = result["raised"], next(f for f in result["faults"] if f["code"] == "ESTOP")
+    assert raised.Severity == 900 and estop["severity"] == "critical"  # the catalogue's
+    assert raised.Retain and not _field(raised, "AckedState/Id")
+    assert raised.Message.Text == estop["message"] and raised.SourceName == estop["source"]
+    assert abs(raised.Time.timestamp() - estop["last_time"]) < 1e-3
+    assert result["viewer"] == "BadUserAccessDenied" and result["stale"] == "BadEventIdUnknown"
+    assert not next(f for f in result["unacked"] if f["code"] == "ESTOP")["acknowledged"]
+    acked = result["acked"]
+    assert acked.ClientUserId == "plc-operator" and acked.Retain
+    assert acked.Comment.Text == "line 3 checked the guard"
+    assert result["again"] == "BadConditionBranchAlreadyAcked"
+    assert _field(result["refreshed"], "AckedState/Id") and result["refreshed"].Retain
+    assert result["reset"] == 200
+    assert not result["gone"].Retain and not _field(result["gone"], "ActiveState/Id")
+    with client(base) as api:
+        assert api.get("/twin/state").json()["lifecycle"] != "estop"
+
+
+def test_the_cell_as_a_line_machine_reads_the_same_over_rest_and_opcua(served):
+    """PackML's state and the shift's figures: GET /cell/line and the Cell's nodes agree,
+    an e-stop is Aborted until acknowledged, then Stopped; a figure not defined yet is null
+    over REST and Bad_WaitingForInitialData over OPC UA."""
+    base, url, tokens, _, _ = served
+    names = ("PackMLState", "PackMLStateCurrent", "UnitMode", "ShiftStart", "Availability",
+             "Performance")
+
+    def line() -> dict:
+        with client(base, tokens["viewer"]) as viewer:
+            answer = viewer.get("/cell/line")
+            assert answer.status_code == 200, answer.text
+            return answer.json()
+
+    async def agree(state: str) -> tuple[dict, dict]:
+        async with _session(url, "plc-viewer", tokens["viewer"]) as session:
+            deadline = time.monotonic() + 10
+            while True:
+                rest = await asyncio.to_thread(line)
+                read = {n: await (await _node(session, f"Cell.{n}")).read_data_value(False)
+                        for n in names}
+                if rest["state"] == state and read["PackMLState"].Value.Value == state:
+                    return rest, read
+                assert time.monotonic() < deadline, (state, rest["state"], read)
+                await asyncio.sleep(0.2)
+
+    with client(base) as api:
+        if api.get("/twin/state").json()["lifecycle"] == "estop":
+            api.post("/faults/ack")
+    rest, read = asyncio.run(agree(line()["state"]))
+    assert rest["state"] in ("Stopped", "Idle")  # (the cell is not started in this module)
+    assert read["PackMLStateCurrent"].Value.Value == rest["state_current"] == \
+        {"Stopped": 2, "Idle": 4}[rest["state"]]
+    assert rest["unit_mode"] == read["UnitMode"].Value.Value == "Manual"
+    assert rest["unit_mode_current"] == 3
+    shift = rest["shift"]
+    assert shift["start"] == Shifts().start_of(time.time())
+    assert read["ShiftStart"].Value.Value.timestamp() == shift["start"]
+    assert shift["planned_s"] > 0 and shift["availability"] == 0.0  # no Execute yet
+    assert read["Availability"].Value.Value == 0.0 and read["Availability"].StatusCode.is_good()
+    assert shift["performance"] is None and shift["oee"] is None
+    assert read["Performance"].StatusCode.value == ua.StatusCodes.BadWaitingForInitialData
+    with client(base, tokens["operator"]) as operator:
+        assert operator.post("/motion/estop").status_code == 200
+    rest, read = asyncio.run(agree("Aborted"))
+    assert rest["state_current"] == read["PackMLStateCurrent"].Value.Value == 9
+    with client(base, tokens["operator"]) as operator:
+        operator.post("/faults/ack")
+    asyncio.run(agree("Stopped"))  # cleared, waiting for its reset
+    with client(base) as api:  # as it was: reset
+        lease = api.post("/lease").json()["id"]
+        api.headers["X-Lease"] = lease
+        assert api.post("/motion/reset").status_code == 200
+        api.delete(f"/lease/{lease}")
+    assert line()["shift"]["state_s"]["Aborted"] > 0
+
+
 def test_anonymous_and_wrong_users_are_refused_and_nothing_is_writable(served):
     base, url, tokens, _, _ = served
 
@@ -351,6 +525,61 @@ def test_policy_none_is_offered_on_loopback_only():
     assert none in policies("127.0.0.1")
     assert none not in policies("0.0.0.0") and none not in policies("192.168.0.10")
     assert ua.SecurityPolicyType.Basic256Sha256_SignAndEncrypt in policies("0.0.0.0")
+
+
+def test_conditions_say_a_lost_feed_come_back_whole_and_record_rows_are_sent_once():
+    """Alarms on a real asyncua server, read by its client: a lost feed sends each condition
+    once with Quality Bad_NoCommunication, its return every one again; a reset one is sent
+    not retained; the record's rows from before the first connection are not sent, later
+    ones once each."""
+    port = free_port()
+    fault = {"id": 7, "code": "LINK_ERRORS", "severity": "warning", "source": "link",
+             "message": "3 bad frames", "acknowledged": False, "condition_active": True,
+             "first_time": 1.8e9, "last_time": 1.8e9 + 5, "acknowledged_by": ""}
+
+    async def run():
+        server = Server()
+        await server.init()
+        server.set_endpoint(f"opc.tcp://127.0.0.1:{port}/alarms")
+        own = await server.register_namespace(ARMTWIN)
+        space = Space(index=own, system=await server.nodes.objects.add_object(
+            ua.NodeId("system", own), "armtwin"))
+        space.alarms = await server.nodes.objects.add_folder(ua.NodeId("Alarms", own), "Alarms")
+        alarms = Alarms(server, space)
+        async with server, Client(f"opc.tcp://127.0.0.1:{port}/alarms", timeout=10) as session:
+            seen, record = Collected(), Collected()
+            await (await session.create_subscription(10, seen)).subscribe_events(
+                session.nodes.server, ua.ObjectIds.AlarmConditionType, queuesize=100)
+            await (await session.create_subscription(10, record)).subscribe_events(
+                session.nodes.server, ua.ObjectIds.BaseEventType, queuesize=100)
+            await alarms.faults([fault])
+            await alarms.faults([fault])  # unchanged: nothing sent
+            await alarms.lost()
+            await alarms.lost()  # still lost: nothing more
+            await alarms.faults([fault])
+            await alarms.faults([])
+            rows = [{"id": i, "t": 1.8e9 + i, "kind": "lifecycle", "source": "sync",
+                     "message": f"row {i}"} for i in (1, 2)]
+            await alarms.record(rows)  # the first connection's start: the past
+            await alarms.record([*rows, {**rows[1], "id": 3, "message": "row 3"}])
+            await alarms.record([{**rows[1], "id": 3, "message": "row 3"}])  # again: not sent
+            await _until(seen, lambda e: not e.Retain, "the reset")
+            await _until(record, lambda e: e.Message.Text.endswith("row 3"), "row 3")
+            await asyncio.sleep(0.3)
+            return seen.events, [e for e in record.events if e.Severity == EVENT_SEVERITY]
+
+    conditions, rows = asyncio.run(run())
+    quality = [(e.Quality.value, e.Retain, e.Severity) for e in conditions]
+    good, bad = ua.StatusCodes.Good, ua.StatusCodes.BadNoCommunication
+    assert quality == [(good, True, 400), (bad, True, 400), (good, True, 400),
+                       (good, False, 400)], quality
+    assert conditions[0].Message.Text == "3 bad frames" and conditions[0].SourceName == "link"
+    assert conditions[0].Time.timestamp() == 1.8e9 + 5
+    assert {e.NodeId for e in conditions} == {ua.NodeId("Alarms.LINK_ERRORS",
+                                                        conditions[0].NodeId.NamespaceIndex)}
+    assert len({e.EventId for e in conditions}) == 4  # each its own
+    assert [e.Message.Text for e in rows] == ["lifecycle: row 3"]
+    assert rows[0].Time.timestamp() == 1.8e9 + 2 and rows[0].SourceName == "sync"
 
 
 def events(base: str) -> list[str]:

@@ -57,6 +57,23 @@ export interface paths {
         patch?: never;
         trace?: never;
     };
+    "/api/v1/cell/line": {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        /** The cell as a line machine: its PackML state and unit mode, this shift's time per state and OEE, and the last shift's (docs/plant-floor.md) */
+        get: operations["line_api_v1_cell_line_get"];
+        put?: never;
+        post?: never;
+        delete?: never;
+        options?: never;
+        head?: never;
+        patch?: never;
+        trace?: never;
+    };
     "/api/v1/cell/parts": {
         parameters: {
             query?: never;
@@ -1532,6 +1549,23 @@ export interface components {
             yours: boolean;
         };
         /**
+         * LineState
+         * @description The cell as a line machine: its PackML state and unit mode, this shift's figures and
+         *     the last shift's.
+         */
+        LineState: {
+            previous: components["schemas"]["ShiftFigures"] | null;
+            shift: components["schemas"]["ShiftFigures"];
+            /** State */
+            state: string;
+            /** State Current */
+            state_current: number;
+            /** Unit Mode */
+            unit_mode: string;
+            /** Unit Mode Current */
+            unit_mode_current: number;
+        };
+        /**
          * LinkState
          * @description Counters since start. frames_rx/tx: good frames; crc_errors, malformed, resyncs: from
          *     the decoder; dropped: state frames missing from the controller's sequence; replayed: state
@@ -2313,6 +2347,40 @@ export interface components {
                 [key: string]: unknown;
             } | null;
         };
+        /**
+         * ShiftFigures
+         * @description One shift's time per PackML state (s, as observed) and its OEE.
+         */
+        ShiftFigures: {
+            /** Availability */
+            availability: number | null;
+            /** End */
+            end: number | null;
+            /** Failed */
+            failed: number;
+            /** Good */
+            good: number;
+            /** Handled */
+            handled: number;
+            /** Ideal Cycle S */
+            ideal_cycle_s: number;
+            /** Observed From */
+            observed_from: number;
+            /** Oee */
+            oee: number | null;
+            /** Performance */
+            performance: number | null;
+            /** Planned S */
+            planned_s: number;
+            /** Quality */
+            quality: number | null;
+            /** Start */
+            start: number;
+            /** State S */
+            state_s: {
+                [key: string]: number;
+            };
+        };
         /** SuctionRequest */
         SuctionRequest: {
             /** On */
@@ -2755,6 +2823,44 @@ export interface operations {
             };
             /** @description The record cannot be written (disk full) */
             507: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+        };
+    };
+    line_api_v1_cell_line_get: {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        requestBody?: never;
+        responses: {
+            /** @description Successful Response */
+            200: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["LineState"];
+                };
+            };
+            /** @description No or unknown bearer token */
+            401: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description Too many wrong tokens from this address */
+            429: {
                 headers: {
                     [name: string]: unknown;
                 };

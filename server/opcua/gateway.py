@@ -26,7 +26,7 @@ import sys
 from collections.abc import Callable
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any, cast
+from typing import Any
 
 from asyncua import Server, ua
 from asyncua.common.utils import ServiceError
@@ -34,10 +34,12 @@ from websockets.asyncio.client import connect
 from websockets.exceptions import WebSocketException
 
 from ..auth import TokenStore
+from .alarms import EVENT_SEVERITY, Alarms
 from .pki import APPLICATION_URI, ensure_server_certificate, fingerprint, trusted
 from .rest import STATUS, Rest
-from .space import AUTOMATIC, MANUAL_REDUCED_SPEED, Space, build, nid
+from .space import Space, build, nid
 from .users import CALLER, CallerRules, TokenUser, TokenUsers
+from .values import Values, status_code
 
 LOG = logging.getLogger("armtwin.opcua")
 #: the hosts on which security policy None is offered beside Basic256Sha256
@@ -60,15 +62,6 @@ def policies(host: str) -> list[ua.SecurityPolicyType]:
     return offered
 
 
-def _when(epoch: float | None) -> ua.DateTime:
-    """A source timestamp: the telemetry's time (epoch s), or now."""
-    return cast(ua.DateTime, datetime.fromtimestamp(epoch, UTC) if epoch else datetime.now(UTC))
-
-
-def _status(code: int) -> ua.StatusCode:
-    return ua.StatusCode(ua.UInt32(code))
-
-
 class Gateway:
     """The OPC UA server and the feeds that keep its values."""
 
@@ -82,12 +75,17 @@ class Gateway:
         self.data = data
         self.server = Server(user_manager=self.users)
         self.space = Space()
+        self.alarms = Alarms(self.server, self.space)
+        self.values = Values(self.server, self.space, self.alarms)
         self.leases: dict[str, str] = {}  # token -> the lease it holds
         self.counters = {"method_calls": 0, "method_errors": 0, "feed_losses": 0,
                          "untrusted_certificates": 0}
 
     async def start(self, host: str, port: int) -> None:
         server = self.server
+        # ConditionRefresh (asyncua's, off by default), its start and end events at this
+        # severity
+        server.iserver.bind_condition_methods = EVENT_SEVERITY
         await server.init()
         server.set_endpoint(f"opc.tcp://{host}:{port}/armtwin")
         server.set_server_name("armtwin")
@@ -99,8 +97,12 @@ class Gateway:
         server.set_identity_tokens([ua.UserNameIdentityToken])  # anonymous refused
         server.set_certificate_validator(self._validate)
         self.space = await build(server, self.identity)
+        self.alarms = Alarms(server, self.space)
+        self.values = Values(server, self.space, self.alarms)
         await self._methods()
-        await self._lost()
+        server.link_method(server.get_node(nid(ua.ObjectIds.AcknowledgeableConditionType_Acknowledge,
+                                               0)), self._acknowledge)
+        await self.values.lost()
         await server.start()
 
     async def _validate(self, certificate: Any, application: Any) -> None:
@@ -162,14 +164,17 @@ class Gateway:
         self.counters["method_errors"] += 1
         detail = answer.get("detail", "") if isinstance(answer, dict) else ""
         LOG.warning("opcua: %s refused: %s %s", name, status, detail)
-        return _status(STATUS.get(status, ua.StatusCodes.BadInternalError))
+        return status_code(STATUS.get(status, ua.StatusCodes.BadInternalError))
 
-    def _bad_argument(self, name: str, why: str) -> ua.StatusCode:
-        """A call refused here, before any REST call: Bad_InvalidArgument, said in the log."""
+    def _refused(self, name: str, code: int, why: str) -> ua.StatusCode:
+        """A call refused here, before any REST call: `code`, said in the log."""
         self.counters["method_calls"] += 1
         self.counters["method_errors"] += 1
         LOG.warning("opcua: %s refused: %s", name, why)
-        return _status(ua.StatusCodes.BadInvalidArgument)
+        return status_code(code)
+
+    def _bad_argument(self, name: str, why: str) -> ua.StatusCode:
+        return self._refused(name, ua.StatusCodes.BadInvalidArgument, why)
 
     def _forward(self, name: str, method: str, path: str) -> Callable[..., Any]:
         async def call(parent: ua.NodeId) -> ua.StatusCode | list[Any]:
@@ -206,6 +211,35 @@ class Gateway:
             return refused
         return [ua.Variant(json.dumps(answer), ua.VariantType.String)]
 
+    async def _acknowledge(self, parent: ua.NodeId, event_id: ua.Variant,
+                           comment: ua.Variant) -> ua.StatusCode | list[Any]:
+        """Part 9's Acknowledge of a fault's condition: POST /faults/{id}/ack as the caller."""
+        user = self._caller()
+        condition = self.alarms.find(parent)
+        if condition is None:
+            return self._refused("Acknowledge", ua.StatusCodes.BadNodeIdUnknown,
+                                 f"{parent.to_string()} is no active fault's condition")
+        if not isinstance(event_id.Value, bytes) or event_id.Value != condition.event_id:
+            return self._refused("Acknowledge", ua.StatusCodes.BadEventIdUnknown,
+                                 f"{condition.code}: not its latest event")
+        if condition.acked:
+            return self._refused("Acknowledge", ua.StatusCodes.BadConditionBranchAlreadyAcked,
+                                 f"{condition.code} is acknowledged already")
+        text = comment.Value.Text if isinstance(comment.Value, ua.LocalizedText) else ""
+        lease = self.leases.get(user.token)
+        # the comment first: the acknowledged fault's event may come before the REST answer
+        earlier, condition.comment = condition.comment, text or ""
+        status, answer = await self.rest.call("POST", f"/faults/{condition.fault_id}/ack",
+                                              user.token,
+                                              headers={"X-Lease": lease} if lease else None)
+        refused = self._result("Acknowledge", status, answer)
+        if refused is not None:
+            condition.comment = earlier
+            return refused
+        LOG.warning("opcua: %s acknowledged %s (fault %d)%s", user.name, condition.code,
+                    condition.fault_id, f": {text}" if text else "")
+        return []
+
     async def _renew(self, parent: ua.NodeId) -> ua.StatusCode | list[Any]:
         user = self._caller()
         lease = self.leases.get(user.token, "none")
@@ -218,75 +252,6 @@ class Gateway:
         status, answer = await self.rest.call("DELETE", f"/lease/{lease}", user.token)
         return self._result("ReleaseControl", status, answer) or []
 
-    # -- the values ---------------------------------------------------------------------------
-
-    async def _write(self, node: Any, value: Any, variant: ua.VariantType,
-                     status: int = ua.StatusCodes.Good, when: float | None = None) -> None:
-        await self.server.write_attribute_value(node.nodeid, ua.DataValue(
-            ua.Variant(value, variant), StatusCode=_status(status),
-            SourceTimestamp=_when(when), ServerTimestamp=_when(None)))
-
-    async def _lost(self) -> None:
-        """Every live value: Bad_NoCommunication (at start, and while the feed is lost)."""
-        bad = ua.StatusCodes.BadNoCommunication
-        for node in (*self.space.positions, *self.space.speeds):
-            await self._write(node, 0.0, ua.VariantType.Double, bad)
-        for name, node in self.space.safety.items():
-            await self._write(node, *((MANUAL_REDUCED_SPEED, ua.VariantType.Int32)
-                                      if name == "OperationalMode"
-                                      else (False, ua.VariantType.Boolean)), bad)
-        for node in self.space.cell.values():
-            value = await node.read_data_value()
-            assert value.Value is not None
-            await self._write(node, value.Value.Value, value.Value.VariantType, bad)
-
-    async def state(self, data: dict[str, Any], mode: str | None) -> None:
-        """One telemetry snapshot (snapshot_json's shape) into the arm's nodes."""
-        status = ua.StatusCodes.UncertainNoCommunicationLastUsableValue if data.get("stale") \
-            else ua.StatusCodes.Good
-        when = data.get("time")
-        for node, value in zip(self.space.positions, data["q"], strict=True):
-            await self._write(node, float(value), ua.VariantType.Double, status, when)
-        for node, value in zip(self.space.speeds, data["qd"], strict=True):
-            await self._write(node, float(value), ua.VariantType.Double, status, when)
-        safety = self.space.safety
-        estop = bool(data.get("estop_button")) or data.get("controller") == "ESTOP" or \
-            data.get("lifecycle") == "estop"
-        await self._write(safety["EmergencyStop"], estop, ua.VariantType.Boolean, status, when)
-        await self._write(safety["ProtectiveStop"], data.get("lifecycle") == "fault",
-                          ua.VariantType.Boolean, status, when)
-        if mode is not None:
-            await self._write(safety["OperationalMode"],
-                              AUTOMATIC if mode == "auto" else MANUAL_REDUCED_SPEED,
-                              ua.VariantType.Int32, ua.StatusCodes.Good, when)
-        cell = self.space.cell
-        await self._write(cell["Lifecycle"], str(data.get("lifecycle", "")),
-                          ua.VariantType.String, status, when)
-        await self._write(cell["ActiveFaults"], ",".join(f["code"] for f in data["faults"]),
-                          ua.VariantType.String, status, when)
-
-    async def cell(self, data: dict[str, Any], mode: str) -> None:
-        """GET /cell's answer into the cell's nodes."""
-        cell, when = self.space.cell, data.get("time")
-        counts = data["metrics"]["counts"]
-        piece = data.get("piece")
-        prompt = data.get("prompt")
-        values: dict[str, tuple[Any, ua.VariantType]] = {
-            "RunState": (data["run_state"], ua.VariantType.String),
-            "Phase": (data["phase"], ua.VariantType.String),
-            "PieceInHand": (int(piece["id"]) if isinstance(piece, dict) and "id" in piece
-                            else -1, ua.VariantType.Int64),
-            "Placed": (int(counts["placed"]), ua.VariantType.Int64),
-            "Scrapped": (int(counts["scrapped"]), ua.VariantType.Int64),
-            "Failed": (int(counts["failed"]), ua.VariantType.Int64),
-            "PicksPerMinute": (float(data["metrics"]["picks_per_minute"] or 0.0),
-                               ua.VariantType.Double),
-            "Mode": (mode, ua.VariantType.String),
-            "Prompt": (prompt.get("code", "") if isinstance(prompt, dict) else str(prompt or ""),
-                       ua.VariantType.String)}
-        for name, (value, variant) in values.items():
-            await self._write(cell[name], value, variant, ua.StatusCodes.Good, when)
-
     async def feed(self) -> None:
         """Keep the values from the server, reconnecting with backoff; never returns."""
         wait = 0.2
@@ -297,7 +262,7 @@ class Gateway:
             except (OSError, WebSocketException, ValueError, KeyError, TypeError) as error:
                 LOG.warning("opcua: the server's telemetry is lost (%r); retrying", error)
             self.counters["feed_losses"] += 1
-            await self._lost()
+            await self.values.lost()
             await asyncio.sleep(wait)
             wait = min(2 * wait, BACKOFF_MAX_S)
 
@@ -313,12 +278,16 @@ class Gateway:
                 status, answer = await self.rest.call("GET", "/cell", self.feed_token)
                 if status != 200:
                     raise ConnectionError(f"GET /cell: {status}")
-                await self.cell(answer, mode[0] or "")
+                await self.values.cell(answer, mode[0] or "")
+                status, answer = await self.rest.call("GET", "/cell/line", self.feed_token)
+                if status != 200:
+                    raise ConnectionError(f"GET /cell/line: {status}")
+                await self.values.line(answer)
                 await asyncio.sleep(POLL_S)
 
         async with connect(self.telemetry, additional_headers={
                 "Authorization": f"Bearer {self.feed_token}"}, open_timeout=10) as socket:
-            await socket.send(json.dumps({"subscribe": ["state"], "rate_hz": STATE_HZ}))
+            await socket.send(json.dumps({"subscribe": ["state", "events"], "rate_hz": STATE_HZ}))
             poller = asyncio.create_task(poll())
             try:
                 async for raw in socket:
@@ -326,7 +295,9 @@ class Gateway:
                         poller.result()  # (its error ends this feed)
                     message = json.loads(raw)
                     if message.get("topic") == "state":
-                        await self.state(message["data"], mode[0])
+                        await self.values.state(message["data"], mode[0])
+                    elif message.get("topic") == "events":
+                        await self.alarms.record(message["data"])
             finally:
                 poller.cancel()
 

@@ -12,6 +12,8 @@ device system for the arm, and armtwin's own namespace for the cell.
                                             ProtectiveStop
     Objects/Cell                            armtwin (urn:armtwin): the cell's state and
                                             counters, its methods
+    Objects/Alarms/<CODE>                   each fault's condition (its ConditionId; the
+                                            AlarmConditionType events come from Server)
 
 The nodesets are the OPC Foundation's (npm's node-opcua-nodesets, installed by `npm ci
 --prefix web` and carried in the wheel as the dashboard's libraries are), imported DI, IA,
@@ -23,6 +25,7 @@ armtwin's namespace ("arm.Axes.j1.ParameterSet.ActualPosition"), the same on eve
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from datetime import UTC, datetime
 from importlib import resources
 from pathlib import Path
 
@@ -64,9 +67,21 @@ CELL_VARIABLES = {
     "Lifecycle": (ua.VariantType.String, "the twin's state (connected, enabled, fault, ...)"),
     "ActiveFaults": (ua.VariantType.String, "the latched faults' codes, comma-separated"),
     "Prompt": (ua.VariantType.String, "the question the cell waits on an answer to; '': none"),
+    "PackMLState": (ua.VariantType.String, "PackML's state (ISA-TR88.00.02): Idle, Execute, "
+                    "Held, Suspended, Stopped, Aborted, ..."),
+    "PackMLStateCurrent": (ua.VariantType.Int32, "PackTags StateCurrent: PackML's number"),
+    "UnitMode": (ua.VariantType.String, "PackML's unit mode: Production (auto) or Manual"),
+    "ShiftStart": (ua.VariantType.DateTime, "when this shift began"),
+    "Availability": (ua.VariantType.Double, "this shift's: Execute's time over the time "
+                     "observed (0..1)"),
+    "Performance": (ua.VariantType.Double, "this shift's: the ideal cycle time x pieces "
+                    "handled over Execute's time (0..1)"),
+    "Quality": (ua.VariantType.Double, "this shift's: good pieces over pieces handled (0..1)"),
+    "OEE": (ua.VariantType.Double, "this shift's availability x performance x quality"),
 }
 #: each variant type's value before the first telemetry (its status says it is not live)
-DEFAULTS = {ua.VariantType.String: "", ua.VariantType.Int64: -1, ua.VariantType.Double: 0.0}
+DEFAULTS = {ua.VariantType.String: "", ua.VariantType.Int64: -1, ua.VariantType.Double: 0.0,
+            ua.VariantType.Int32: 0, ua.VariantType.DateTime: datetime(1601, 1, 1, tzinfo=UTC)}
 
 
 def nid(ident: str | int, ns: int) -> ua.NodeId:
@@ -98,6 +113,8 @@ class Space:
     safety: dict[str, Node] = field(default_factory=dict)  # OperationalMode, EmergencyStop, ...
     cell: dict[str, Node] = field(default_factory=dict)  # CELL_VARIABLES' names
     cell_object: Node | None = None
+    system: Node | None = None  # the motion device system: the alarms' source
+    alarms: Node | None = None  # the folder of the faults' conditions
     index: int = 0  # armtwin's namespace index
 
 
@@ -150,8 +167,8 @@ async def build(server: Server, identity: dict[str, str]) -> Space:
     di = await server.get_namespace_index(DI)
     space = Space(index=own)
     device_set = await server.nodes.objects.get_child(f"{di}:DeviceSet")
-    system = await _instance(server, device_set, rob, MOTION_DEVICE_SYSTEM, "armtwin",
-                             "system", own)
+    system = space.system = await _instance(server, device_set, rob, MOTION_DEVICE_SYSTEM,
+                                            "armtwin", "system", own)
     devices = await _child(system, "MotionDevices", rob)
     arm = await _instance(server, devices, rob, MOTION_DEVICE, "arm", "arm", own)
     for name, value in (("Manufacturer", ua.LocalizedText(identity["manufacturer"])),
@@ -207,4 +224,6 @@ async def build(server: Server, identity: dict[str, str]) -> Space:
         await node.write_attribute(ua.AttributeIds.Description,
                                    ua.DataValue(ua.Variant(ua.LocalizedText(text))))
         space.cell[name] = node
+    space.alarms = await server.nodes.objects.add_folder(nid("Alarms", own),
+                                                         ua.QualifiedName("Alarms", own))
     return space

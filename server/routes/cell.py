@@ -14,10 +14,18 @@ from fastapi import APIRouter, HTTPException, Query
 from pydantic import BaseModel
 
 from twin.cell.status import CellStatus
-from twin.errors import InvalidInput
+from twin.errors import Conflict, InvalidInput
 
 from ..context import Ctx, LeaseId, Operator, Principal, Viewer
-from ..models import CellSettingsModel, CellState, Job, JobRequest, PieceRecord, ResolveRequest
+from ..models import (
+    CellSettingsModel,
+    CellState,
+    Job,
+    JobRequest,
+    LineState,
+    PieceRecord,
+    ResolveRequest,
+)
 from ..shapes import as_json
 
 router = APIRouter(prefix="/cell", tags=["cell"])
@@ -35,6 +43,16 @@ def _command(ctx: Ctx, who: Principal, name: str, status: CellStatus, **params: 
 @router.get("", response_model=CellState, summary="The cell's state, metrics and racks")
 def cell_state(ctx: Ctx, _: Viewer) -> BaseModel:
     return _state(ctx.cell.status())
+
+
+@router.get("/line", response_model=LineState,
+            summary="The cell as a line machine: its PackML state and unit mode, this shift's "
+            "time per state and OEE, and the last shift's (docs/plant-floor.md)")
+def line(ctx: Ctx, _: Viewer) -> BaseModel:
+    if ctx.line is None or ctx.line.state is None:
+        raise Conflict("the twin has no state yet", state="starting")
+    status = ctx.line.status(ctx.ledger.counts_between, ctx.mode.current().mode)
+    return LineState.model_validate(as_json(status))
 
 
 @router.get("/settings", response_model=CellSettingsModel,

@@ -239,6 +239,15 @@ class Ledger:
             found = dict(rows.fetchall())
         return {status: int(found.get(status, 0)) for status in STATUSES}
 
+    def counts_between(self, since: float, until: float | None = None) -> dict[str, int]:
+        """The pieces finished in [since, until) (epoch s; until None: now), by status."""
+        with self._lock:
+            rows = self._db.execute(
+                "SELECT status, COUNT(*) FROM pieces WHERE finished >= ? AND finished < ? "
+                "GROUP BY status", (since, float("inf") if until is None else until))
+            found = dict(rows.fetchall())
+        return {status: int(found.get(status, 0)) for status in STATUSES}
+
     # -- racks -----------------------------------------------------------------------------------
 
     def rack_stacks(self) -> dict[tuple[str, int], tuple[int, float]]:

@@ -200,6 +200,11 @@ class Cell:
     def on_change(self, callback: Callable[[CellStatus], None]) -> None:
         self._listeners.append(callback)
 
+    def activity(self) -> tuple[RunState, Phase]:
+        """The run state and the phase, without the lock (for a caller that must not wait,
+        the twin's publishing thread: each read is whole, the pair may be a step apart)."""
+        return self._state, self._phase
+
     def status(self) -> CellStatus:
         stacks = self.ledger.rack_stacks()
         racks = []
