@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import time
+from datetime import datetime, timedelta
 
 import pytest
 from websockets.sync.client import connect
@@ -27,8 +28,11 @@ def receiver():
 def server(tmp_path_factory, receiver):
     with pytest.MonkeyPatch.context() as env:
         env.setenv("ARMTWIN_WEBHOOK_SECRET", SECRET)
+        # one shift a day, its start 12 h from now: the test never crosses one
+        shift = (datetime.now() - timedelta(hours=12)).strftime("%H:%M")
         yield from serve_for_tests(tmp_path_factory.mktemp("cell-server"), ADMIN, "--pieces",
-                                   "3", "--holed", "0", "--webhooks", receiver.url)
+                                   "3", "--holed", "0", "--webhooks", receiver.url,
+                                   "--shifts", shift)
 
 
 def wait_cell(api, predicate, timeout: float = 120.0) -> dict:
@@ -129,6 +133,21 @@ def test_the_cell_runs_a_mes_job_over_rest(server, receiver):
         assert cycles <= ended["running_s"] <= time.monotonic() - started_at
         assert ended["picks_per_minute_running"] == pytest.approx(
             60 * 3 / ended["running_s"], rel=1e-9)
+        # as a line machine: Idle again; the time it ran is the cell's running time (the
+        # states it ran in, summed from the snapshots), its three pieces good
+        line = viewer.get("/cell/line").json()
+        assert (line["state"], line["state_current"], line["unit_mode"]) == (
+            "Idle", 4, "Production")
+        shift = line["shift"]
+        ran = sum(shift["state_s"].get(s, 0.0) for s in ("Execute", "Suspended", "Holding",
+                                                          "Held", "Stopping"))
+        assert ran == pytest.approx(ended["running_s"], abs=0.5), shift["state_s"]
+        execute = shift["state_s"]["Execute"]
+        assert (shift["handled"], shift["good"], shift["failed"], shift["quality"]) == (
+            3, 3, 0, 1.0)
+        assert shift["availability"] == pytest.approx(execute / shift["planned_s"])
+        assert shift["performance"] == pytest.approx(min(1.0, 5.0 * 3 / execute))
+        assert shift["oee"] == pytest.approx(shift["availability"] * shift["performance"])
         stopped = viewer.post("/cell/stop")  # any role may stop the cell, stopped or not
         assert stopped.status_code == 200
         mes.headers["X-Lease"] = mes.post("/lease").json()["id"]
