@@ -26,7 +26,7 @@ nav:
       - The dashboard: dashboard.md
       - The cell: cell.md
       - Virtual time: virtual-time.md
-      - The plant floor (OPC UA): plant-floor.md
+      - The plant floor (OPC UA, PackML, MCAP): plant-floor.md
   - How it works:
       - The link and the emulator: link.md
       - The synchroniser: sync.md

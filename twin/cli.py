@@ -111,6 +111,17 @@ def _emulate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _record(args: argparse.Namespace) -> int:
+    """`armtwin record export OUT`: the record as MCAP; what it wrote, on stdout."""
+    from .description import DEFAULT_URDF
+    from .record.export import export, moment
+
+    counts = export(args.data_dir / "twin.db", args.out, args.urdf or DEFAULT_URDF,
+                    moment(args.since), moment(args.until))
+    print(json.dumps({"out": str(args.out), "messages": counts}))
+    return 0
+
+
 def _parser(more: Mapping[str, str]) -> argparse.ArgumentParser:
     """The command line; `more`: further subcommands (name: help) that a wrapper handles
     (the server's), listed here so that `armtwin --help` shows them."""
@@ -162,6 +173,17 @@ def _parser(more: Mapping[str, str]) -> argparse.ArgumentParser:
     many.add_argument("--workers", type=int, default=2, help="runs at once (default 2)")
     many.add_argument("--out", type=Path, help="the sweep's folder (default: FILE without "
                       ".toml, + -sweep, beside it)")
+    record = sub.add_parser("record", help="the twin's record: export it for Foxglove")
+    exports = record.add_subparsers(dest="action", required=True, metavar="ACTION")
+    mcap = exports.add_parser("export", help="write the record as MCAP (joint states, the "
+                              "arm's frames, events and faults as logs, commands, motions; "
+                              "the URDF attached: twin/record/export.py)")
+    mcap.add_argument("out", type=Path, metavar="OUT.mcap")
+    mcap.add_argument("--since", default="-inf", help="from (epoch s, or ISO 8601 such as "
+                      "2026-12-24T14:00, local unless it says its zone); default: the start")
+    mcap.add_argument("--until", default="inf", help="to (as --since); default: the end")
+    mcap.add_argument("--data-dir", type=Path, default=Path("data"),
+                      help="the server's data folder, which holds twin.db (default: data)")
     emulate = sub.add_parser("emulate", help="run the emulated controller and cell on a pty")
     emulate.add_argument("--link", type=Path, help="keep a symlink to the pty here (stable "
                          "across vanish/return, like /dev/serial/by-id)")
@@ -215,6 +237,8 @@ def main(argv: Sequence[str] | None = None, more: Mapping[str, str] | None = Non
             return _emulate(args)
         if args.command == "scenario":
             return _scenario(args)
+        if args.command == "record":
+            return _record(args)
         from .cli_maths import run_maths
 
         return run_maths(model, args)
