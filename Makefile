@@ -26,12 +26,13 @@ $(WEB_DEPS): web/package.json web/package-lock.json
 
 # check_urdf (Debian's liburdfdom-tools) validates urdf/ in the tests; Debian's Chromium
 # runs the dashboard's browser tests (Playwright drives it; it downloads no browser); g++
-# builds the firmware's portable core for the host's tests.
+# builds the firmware's portable core for the host's tests; mosquitto is the MQTT broker the
+# Sparkplug B tests run against.
 system-deps: firmware-deps
 	@{ command -v check_urdf >/dev/null && command -v chromium >/dev/null && \
-		command -v g++ >/dev/null; } || { \
+		command -v g++ >/dev/null && command -v mosquitto >/dev/null; } || { \
 		apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq \
-		liburdfdom-tools chromium g++; }
+		liburdfdom-tools chromium g++ mosquitto; }
 
 # The firmware (firmware/README.md): Debian's AVR toolchain and Arduino core build it,
 # simavr runs it in the tests, avrdude flashes a board.

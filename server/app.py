@@ -43,7 +43,7 @@ from .hosts import HostAllowList, allowed_hosts
 from .lease import ControlLease
 from .mode import OperatingMode
 from .offload import Offload
-from .opcua import OpcUa
+from .opcua import opcua
 from .poses import PoseStore
 from .recorded_twin import RecordedTwin
 from .routes import cell as cell_routes
@@ -52,6 +52,7 @@ from .routes import poses as pose_routes
 from .routes import scenarios as scenario_routes
 from .scenarios import ScenarioRunner
 from .settings import Settings
+from .sparkplug import sparkplug
 from .telemetry import Broadcaster, telemetry
 from .view import View
 from .view_proxy import ViewProxy
@@ -161,9 +162,13 @@ def _start(app: FastAPI, settings: Settings, stack: contextlib.ExitStack) -> Non
     stack.callback(fan_out.cancel)
     generated = bootstrap_tokens(tokens, settings)
     if settings.opcua_port is not None:
-        opcua = OpcUa(settings, tokens, data, emulated=emulator is not None,
-                      said=lambda text: recorder.event("opcua", "server", text))
-        stack.callback(opcua.stop)
+        gateway = opcua(settings, tokens, data, emulated=emulator is not None,
+                        said=lambda text: recorder.event("opcua", "server", text))
+        stack.callback(gateway.stop)
+    if settings.mqtt_url is not None:
+        node = sparkplug(settings, tokens, data,
+                         said=lambda text: recorder.event("sparkplug", "server", text))
+        stack.callback(node.stop)
     recorder.event("server", "server", f"started; controller at {url}", session=ctx.session)
     # the first thing a stop does (Ctrl-C, SIGTERM): said in the record while it is open
     stack.callback(recorder.event, "server", "server", "stopped", session=ctx.session)

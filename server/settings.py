@@ -5,6 +5,7 @@ prints them, and the table in docs/server.md is made from them."""
 from __future__ import annotations
 
 import argparse
+import re
 from collections.abc import Mapping, Sequence
 from contextvars import ContextVar
 from pathlib import Path
@@ -23,6 +24,9 @@ from pydantic_settings import (
 from twin.arguments import Parser
 from twin.cell.packml import Shifts
 from twin.errors import InvalidInput
+
+#: a Sparkplug group, edge node or host id as armtwin takes them
+SPARKPLUG_ID = re.compile(r"[A-Za-z0-9_.-]{1,64}")
 
 #: settings that are secrets: never a flag, which every user of the machine sees in `ps`
 SECRETS = ("admin_token", "webhook_secret")
@@ -110,6 +114,18 @@ class Settings(BaseSettings):
     robot_model: str = _setting("armtwin 4-axis suction handler", "the arm's model, as OPC UA "
                                 "tells it")
     robot_serial: str = _setting("", "the arm's serial number, as OPC UA tells it")
+    mqtt_url: str | None = _setting(None, "be a Sparkplug B edge node on this MQTT broker "
+                                    "(mqtt://HOST[:PORT], mqtts:// with --mqtt-ca; "
+                                    "docs/plant-floor.md); unset: no MQTT")
+    mqtt_credentials: Path | None = _setting(None, "a file with the broker's user name and "
+                                             "password, a line each")
+    mqtt_ca: Path | None = _setting(None, "the CA certificate mqtts:// checks the broker with "
+                                    "(default: the system's)")
+    sparkplug_group: str = _setting("armtwin", "the Sparkplug group id (the line, the plant)")
+    sparkplug_node: str = _setting("cell-1", "the Sparkplug edge node id: this cell's name on "
+                                   "the broker")
+    sparkplug_primary_host: str | None = _setting(None, "the primary host application's id: "
+                                                  "births wait for its STATE online")
     shifts: Annotated[tuple[str, ...], NoDecode] = _setting(
         ("06:00", "14:00", "22:00"), "comma-separated local times of day (HH:MM) the shifts "
         "start at: the OEE's periods (docs/plant-floor.md: the cell as a line machine)")
@@ -124,7 +140,8 @@ class Settings(BaseSettings):
         return value
 
     @field_validator("serial_port", "admin_token", "firmware", "admin_token_file",
-                     "webhook_secret", mode="before")
+                     "webhook_secret", "mqtt_url", "mqtt_credentials", "mqtt_ca",
+                     "sparkplug_primary_host", mode="before")
     @classmethod
     def _unset(cls, value: object) -> object:
         return None if value == "" else value  # an empty variable is an unset one
@@ -161,6 +178,20 @@ class Settings(BaseSettings):
             raise InvalidInput("header_timeout in [0.1, 600] s, body_timeout in [0.1, 3600] s, "
                                "max_connections >= 10")
         Shifts(self.shifts)  # (InvalidInput names the bad one)
+        if self.mqtt_url is not None:
+            parts = urlsplit(self.mqtt_url)
+            if parts.scheme not in ("mqtt", "mqtts") or not parts.hostname:
+                raise InvalidInput(f"mqtt_url: {self.mqtt_url!r} is not mqtt://HOST[:PORT] "
+                                   f"or mqtts://HOST[:PORT]")
+        for name in ("mqtt_credentials", "mqtt_ca"):
+            path = getattr(self, name)
+            if path is not None and not path.is_file():
+                raise InvalidInput(f"{name}: {path} is not a file")
+        for name in ("sparkplug_group", "sparkplug_node", "sparkplug_primary_host"):
+            value = getattr(self, name)
+            if value is not None and not SPARKPLUG_ID.fullmatch(value):
+                raise InvalidInput(f"{name}: {value!r} must be 1-64 of A-Z a-z 0-9 _ - . "
+                                   f"(Sparkplug ids: no /, + or #)")
         if not 0.1 <= self.ideal_cycle_s <= 3600:
             raise InvalidInput("ideal_cycle_s must be in [0.1, 3600]")
         return self

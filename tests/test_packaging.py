@@ -33,3 +33,16 @@ def test_a_wheel_without_the_browser_libraries_is_refused_with_what_to_run(tmp_p
     assert built.returncode != 0, said
     assert "npm ci --prefix web" in said and "uPlot.iife.min.js" in said, said
     assert not list(dist.glob("*.whl"))
+
+
+def test_every_package_of_the_source_is_in_the_wheel():
+    """A package left out of pyproject's list installs without it (the wheel's `armtwin serve
+    --mqtt-url` would end on an ImportError): every folder with an __init__.py is named."""
+    import tomllib
+
+    listed = set(tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]
+                 ["packages"])
+    found = {".".join(init.parent.relative_to(ROOT).parts)
+             for top in ("twin", "server") for init in (ROOT / top).rglob("__init__.py")
+             if "__pycache__" not in init.parts}
+    assert found - listed == set(), "add these to [tool.setuptools] packages"

@@ -33,10 +33,11 @@ from asyncua.common.utils import ServiceError
 from websockets.asyncio.client import connect
 from websockets.exceptions import WebSocketException
 
+from ..api_client import Rest
 from ..auth import TokenStore
 from .alarms import EVENT_SEVERITY, Alarms
 from .pki import APPLICATION_URI, ensure_server_certificate, fingerprint, trusted
-from .rest import STATUS, Rest
+from .rest import STATUS
 from .space import Space, build, nid
 from .users import CALLER, CallerRules, TokenUser, TokenUsers
 from .values import Values, status_code

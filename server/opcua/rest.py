@@ -1,49 +1,10 @@
-"""The server's REST API as the gateway calls it (urllib in a thread: a slow answer holds no
-OPC UA session), and its answers' statuses as OPC UA status codes."""
+"""REST's answers (server/api_client.py calls the server) as OPC UA status codes."""
 
 from __future__ import annotations
 
-import asyncio
-import json
-import urllib.error
-import urllib.request
-from typing import Any
-
 from asyncua import ua
 
-#: a REST call's time limit, s
-REST_TIMEOUT_S = 10.0
 #: REST's answers as OPC UA status codes
 STATUS = {401: ua.StatusCodes.BadUserAccessDenied, 403: ua.StatusCodes.BadUserAccessDenied,
           404: ua.StatusCodes.BadNotFound, 409: ua.StatusCodes.BadInvalidState,
           422: ua.StatusCodes.BadInvalidArgument, 429: ua.StatusCodes.BadTooManyOperations}
-
-
-class Rest:
-    """The server's REST API under `base` (/api/v1), called off the event loop."""
-
-    def __init__(self, base: str) -> None:
-        self.base = base.rstrip("/")
-
-    def _call(self, method: str, path: str, token: str, body: Any = None,
-              headers: dict[str, str] | None = None) -> tuple[int, Any]:
-        data = None if body is None else json.dumps(body).encode()
-        request = urllib.request.Request(
-            f"{self.base}{path}", data=data, method=method,
-            headers={"Authorization": f"Bearer {token}", "Content-Type": "application/json",
-                     **(headers or {})})
-        try:
-            with urllib.request.urlopen(request, timeout=REST_TIMEOUT_S) as answer:
-                raw = answer.read()
-                return answer.status, json.loads(raw) if raw else None
-        except urllib.error.HTTPError as error:
-            raw = error.read()
-            try:
-                return error.code, json.loads(raw) if raw else None
-            except ValueError:
-                return error.code, None
-
-    async def call(self, method: str, path: str, token: str, body: Any = None,
-                   headers: dict[str, str] | None = None) -> tuple[int, Any]:
-        return await asyncio.to_thread(self._call, method, path, token, body, headers)
-

@@ -1,0 +1,55 @@
+"""The edge node's process (`armtwin serve --mqtt-url`, started by server/sidecar.py): its
+command line, its token on stdin, its end when stdin closes."""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import logging
+import os
+import sys
+from pathlib import Path
+
+from .node import EdgeNode
+
+
+def credentials(path: Path | None) -> tuple[str, str] | None:
+    """The broker's user name and password: a file's first two lines (None: no file)."""
+    if path is None:
+        return None
+    lines = path.read_text().splitlines()
+    if len(lines) < 2 or not lines[0].strip():
+        raise ValueError(f"{path}: the user name on its first line, the password on its "
+                         f"second")
+    return lines[0].strip(), lines[1].strip()
+
+
+async def serve(args: argparse.Namespace, feed_token: str) -> None:
+    node = EdgeNode(args.url, args.group, args.node, args.api, feed_token,
+                    credentials(args.credentials), str(args.ca) if args.ca else None,
+                    args.primary_host, args.version)
+    node.start()
+    parent_gone = asyncio.get_running_loop().run_in_executor(None, sys.stdin.readline)
+    feed = asyncio.create_task(node.run())
+    await parent_gone  # the server closes the pipe (or dies): the node ends with it
+    feed.cancel()
+    node.stop()
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(prog="python -m server.sparkplug",
+                                     description="armtwin's Sparkplug B edge node (started "
+                                                 "by `armtwin serve --mqtt-url`)")
+    parser.add_argument("--api", required=True, help="the server's REST base, .../api/v1")
+    parser.add_argument("--url", required=True, help="mqtt://HOST[:PORT] or mqtts://...")
+    parser.add_argument("--group", required=True)
+    parser.add_argument("--node", required=True)
+    parser.add_argument("--credentials", type=Path, help="user name and password, a line each")
+    parser.add_argument("--ca", type=Path, help="the broker's CA certificate (mqtts)")
+    parser.add_argument("--primary-host", help="wait for this host application's STATE")
+    parser.add_argument("--version", default="")
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.WARNING, format="%(message)s")
+    feed_token = sys.stdin.readline().strip()  # the first line: the node's own token
+    os.nice(10)  # after the server and the loop, always
+    asyncio.run(serve(args, feed_token))
