@@ -1,16 +1,26 @@
-"""The server's REST API as a gateway process calls it (server/sidecar.py): urllib in a
-thread, so a slow answer holds up nothing else of the gateway's."""
+"""The server as a gateway process (server/sidecar.py) reads it: its REST API (urllib in a
+thread, so a slow answer holds up nothing else of the gateway's), its telemetry followed
+with the REST reads beside it, and the end of the server that started the process."""
 
 from __future__ import annotations
 
 import asyncio
 import json
+import logging
+import sys
 import urllib.error
 import urllib.request
+from collections.abc import Awaitable, Callable, Sequence
 from typing import Any
 
-#: a REST call's time limit, s
-REST_TIMEOUT_S = 10.0
+from websockets.asyncio.client import connect
+from websockets.exceptions import WebSocketException
+
+LOG = logging.getLogger("armtwin.gateway")
+#: a REST call's time limit, s; how often `follow` reads REST, s; its longest retry wait, s
+REST_TIMEOUT_S, POLL_S, BACKOFF_MAX_S = 10.0, 0.5, 5.0
+#: what ends one session of `follow` (a lost socket, a bad message, a failed REST read)
+FEED_ERRORS = (OSError, WebSocketException, ValueError, KeyError, TypeError, IndexError)
 
 
 class Rest:
@@ -41,3 +51,58 @@ class Rest:
                    headers: dict[str, str] | None = None) -> tuple[int, Any]:
         return await asyncio.to_thread(self._call, method, path, token, body, headers)
 
+
+    async def read(self, path: str, token: str) -> Any:
+        """GET `path`'s JSON; anything but 200 is a ConnectionError (the feed is lost)."""
+        status, answer = await self.call("GET", path, token)
+        if status != 200:
+            raise ConnectionError(f"GET {path}: {status}")
+        return answer
+
+
+async def follow(telemetry: str, token: str, topics: Sequence[str], rate_hz: float,
+                 poll: Callable[[], Awaitable[None]],
+                 take: Callable[[str, Any], Awaitable[None]],
+                 lost: Callable[[], Awaitable[None]], name: str) -> None:
+    """Keep a gateway's values from the server; never returns. Each telemetry message's
+    (topic, data) goes to `take`, `poll` (the gateway's REST reads) runs every POLL_S beside
+    it; when either fails or the socket ends, `lost()`, and again after a backoff (0.2 s,
+    doubling to BACKOFF_MAX_S)."""
+    wait = 0.2
+    while True:
+        try:
+            await _follow_once(telemetry, token, topics, rate_hz, poll, take)
+            wait = 0.2
+        except FEED_ERRORS as error:
+            LOG.warning("%s: the server's telemetry is lost (%r); retrying", name, error)
+        await lost()
+        await asyncio.sleep(wait)
+        wait = min(2 * wait, BACKOFF_MAX_S)
+
+
+async def _follow_once(telemetry: str, token: str, topics: Sequence[str], rate_hz: float,
+                       poll: Callable[[], Awaitable[None]],
+                       take: Callable[[str, Any], Awaitable[None]]) -> None:
+    async def polling() -> None:
+        while True:
+            await poll()
+            await asyncio.sleep(POLL_S)
+
+    async with connect(telemetry, additional_headers={"Authorization": f"Bearer {token}"},
+                       open_timeout=10) as socket:
+        await socket.send(json.dumps({"subscribe": list(topics), "rate_hz": rate_hz}))
+        poller = asyncio.create_task(polling())
+        try:
+            async for raw in socket:
+                if poller.done():
+                    poller.result()  # (its error ends this session)
+                message = json.loads(raw)
+                if message.get("topic") in topics:
+                    await take(message["topic"], message["data"])
+        finally:
+            poller.cancel()
+
+
+async def parent_gone() -> None:
+    """Until the server that started this process closes its stdin (or dies)."""
+    await asyncio.get_running_loop().run_in_executor(None, sys.stdin.readline)

@@ -30,10 +30,8 @@ from typing import Any
 
 from asyncua import Server, ua
 from asyncua.common.utils import ServiceError
-from websockets.asyncio.client import connect
-from websockets.exceptions import WebSocketException
 
-from ..api_client import Rest
+from ..api_client import Rest, follow, parent_gone
 from ..auth import TokenStore
 from .alarms import EVENT_SEVERITY, Alarms
 from .pki import APPLICATION_URI, ensure_server_certificate, fingerprint, trusted
@@ -47,10 +45,6 @@ LOG = logging.getLogger("armtwin.opcua")
 LOOPBACK = ("127.0.0.1", "localhost", "::1")
 #: the arm's values' rate from the telemetry, Hz (40010 asks >= 10)
 STATE_HZ = 20.0
-#: how often the cell's state and the mode are read, s
-POLL_S = 0.5
-#: the longest wait between two tries to reach the server, s
-BACKOFF_MAX_S = 5.0
 
 
 def policies(host: str) -> list[ua.SecurityPolicyType]:
@@ -71,6 +65,7 @@ class Gateway:
         self.rest = Rest(api)
         self.telemetry = api.replace("http", "ws", 1).rstrip("/") + "/telemetry"
         self.feed_token = feed_token
+        self.mode = ""  # the twin's mode, as the feed last read it
         self.users = TokenUsers(tokens)
         self.identity = identity
         self.data = data
@@ -254,53 +249,24 @@ class Gateway:
         return self._result("ReleaseControl", status, answer) or []
 
     async def feed(self) -> None:
-        """Keep the values from the server, reconnecting with backoff; never returns."""
-        wait = 0.2
-        while True:
-            try:
-                await self._feed_once()
-                wait = 0.2
-            except (OSError, WebSocketException, ValueError, KeyError, TypeError) as error:
-                LOG.warning("opcua: the server's telemetry is lost (%r); retrying", error)
+        """Keep the values from the server (server/api_client.py follow); never returns."""
+        async def poll() -> None:
+            self.mode = (await self.rest.read("/mode", self.feed_token))["mode"]
+            await self.values.cell(await self.rest.read("/cell", self.feed_token), self.mode)
+            await self.values.line(await self.rest.read("/cell/line", self.feed_token))
+
+        async def take(topic: str, data: Any) -> None:
+            if topic == "state":
+                await self.values.state(data, self.mode or None)
+            else:
+                await self.alarms.record(data)
+
+        async def lost() -> None:
             self.counters["feed_losses"] += 1
             await self.values.lost()
-            await asyncio.sleep(wait)
-            wait = min(2 * wait, BACKOFF_MAX_S)
 
-    async def _feed_once(self) -> None:
-        mode: list[str | None] = [None]
-
-        async def poll() -> None:
-            while True:
-                status, answer = await self.rest.call("GET", "/mode", self.feed_token)
-                if status != 200:
-                    raise ConnectionError(f"GET /mode: {status}")
-                mode[0] = answer["mode"]
-                status, answer = await self.rest.call("GET", "/cell", self.feed_token)
-                if status != 200:
-                    raise ConnectionError(f"GET /cell: {status}")
-                await self.values.cell(answer, mode[0] or "")
-                status, answer = await self.rest.call("GET", "/cell/line", self.feed_token)
-                if status != 200:
-                    raise ConnectionError(f"GET /cell/line: {status}")
-                await self.values.line(answer)
-                await asyncio.sleep(POLL_S)
-
-        async with connect(self.telemetry, additional_headers={
-                "Authorization": f"Bearer {self.feed_token}"}, open_timeout=10) as socket:
-            await socket.send(json.dumps({"subscribe": ["state", "events"], "rate_hz": STATE_HZ}))
-            poller = asyncio.create_task(poll())
-            try:
-                async for raw in socket:
-                    if poller.done():
-                        poller.result()  # (its error ends this feed)
-                    message = json.loads(raw)
-                    if message.get("topic") == "state":
-                        await self.values.state(message["data"], mode[0])
-                    elif message.get("topic") == "events":
-                        await self.alarms.record(message["data"])
-            finally:
-                poller.cancel()
+        await follow(self.telemetry, self.feed_token, ("state", "events"), STATE_HZ, poll,
+                     take, lost, "opcua")
 
 
 async def serve(args: argparse.Namespace, feed_token: str) -> None:
@@ -310,9 +276,8 @@ async def serve(args: argparse.Namespace, feed_token: str) -> None:
     gateway = Gateway(args.api, feed_token, tokens, identity, args.tokens.parent)
     await gateway.start(args.host, args.port)
     print(f"armtwin opcua: opc.tcp://{args.host}:{args.port}/armtwin ready", flush=True)
-    parent_gone = asyncio.get_running_loop().run_in_executor(None, sys.stdin.readline)
     feed = asyncio.create_task(gateway.feed())
-    await parent_gone  # the server closes the pipe (or dies): the gateway ends with it
+    await parent_gone()  # the server closes the pipe (or dies): the gateway ends with it
     feed.cancel()
     await gateway.server.stop()
     tokens.close()

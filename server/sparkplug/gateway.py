@@ -10,6 +10,7 @@ import os
 import sys
 from pathlib import Path
 
+from ..api_client import parent_gone
 from .node import EdgeNode
 
 
@@ -29,9 +30,8 @@ async def serve(args: argparse.Namespace, feed_token: str) -> None:
                     credentials(args.credentials), str(args.ca) if args.ca else None,
                     args.primary_host, args.version)
     node.start()
-    parent_gone = asyncio.get_running_loop().run_in_executor(None, sys.stdin.readline)
     feed = asyncio.create_task(node.run())
-    await parent_gone  # the server closes the pipe (or dies): the node ends with it
+    await parent_gone()  # the server closes the pipe (or dies): the node ends with it
     feed.cancel()
     node.stop()
 

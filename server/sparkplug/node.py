@@ -40,18 +40,16 @@ from urllib.parse import urlsplit
 
 import paho.mqtt.client as mqtt
 from paho.mqtt.enums import CallbackAPIVersion
-from websockets.asyncio.client import connect
-from websockets.exceptions import WebSocketException
 
-from ..api_client import Rest
+from ..api_client import Rest, follow
 from .payload import BOOLEAN, DOUBLE, INT32, INT64, STRING, Payload, add_metric, metric_value
 
 LOG = logging.getLogger("armtwin.sparkplug")
 NAMESPACE = "spBv1.0"
 #: the telemetry's rate, Hz, and the fastest DDATA, s
 STATE_HZ, DATA_PERIOD_S = 10.0, 0.1
-#: how often the cell's state is read, s; the longest wait between tries to reach the server
-POLL_S, BACKOFF_MAX_S = 0.5, 5.0
+#: the broker's reconnect backoff, s (paho's, doubling)
+RECONNECT_S = (1, 30)
 REBIRTH = "Node Control/Rebirth"
 
 
@@ -146,7 +144,7 @@ class EdgeNode:
             self.client.username_pw_set(*credentials)
         if parts.scheme == "mqtts":
             self.client.tls_set(ca_certs=ca, cert_reqs=ssl.CERT_REQUIRED)
-        self.client.reconnect_delay_set(1, int(BACKOFF_MAX_S) * 6)
+        self.client.reconnect_delay_set(*RECONNECT_S)
         self.client.on_connect, self.client.on_disconnect = self._on_connect, self._on_disconnect
         self.client.on_message = self._on_message
         self.loop: asyncio.AbstractEventLoop | None = None
@@ -361,21 +359,24 @@ class EdgeNode:
     # -- the server's side --------------------------------------------------------------------
 
     async def run(self) -> None:
-        """Keep the values from the server, reconnecting with backoff; never returns."""
+        """Keep the values from the server (server/api_client.py follow); never returns."""
+        async def poll() -> None:
+            answers = {key: await self.rest.read(path, self.feed_token)
+                       for key, path in (("mode", "/mode"), ("cell", "/cell"),
+                                         ("line", "/cell/line"))}
+            self.update("cell", {**answers, "mode": answers["mode"]["mode"]})
+
+        async def take(topic: str, data: Any) -> None:
+            self.feed(True)
+            self.update("arm", data)
+
+        async def lost() -> None:
+            self.feed(False)
+
         ticker = asyncio.create_task(self._tick())
-        wait = 0.2
         try:
-            while True:
-                try:
-                    await self._feed_once()
-                    wait = 0.2
-                except (OSError, WebSocketException, ValueError, KeyError, TypeError,
-                        IndexError) as error:
-                    LOG.warning("sparkplug: the server's telemetry is lost (%r); retrying",
-                                error)
-                self.feed(False)
-                await asyncio.sleep(wait)
-                wait = min(2 * wait, BACKOFF_MAX_S)
+            await follow(self.telemetry, self.feed_token, ("state",), STATE_HZ, poll, take,
+                         lost, "sparkplug")
         finally:
             ticker.cancel()
 
@@ -384,29 +385,3 @@ class EdgeNode:
             await asyncio.sleep(DATA_PERIOD_S)
             if self.born:
                 self.data()
-
-    async def _feed_once(self) -> None:
-        async def poll() -> None:
-            while True:
-                answers = {}
-                for key, path in (("mode", "/mode"), ("cell", "/cell"), ("line", "/cell/line")):
-                    status, answers[key] = await self.rest.call("GET", path, self.feed_token)
-                    if status != 200:
-                        raise ConnectionError(f"GET {path}: {status}")
-                self.update("cell", {**answers, "mode": answers["mode"]["mode"]})
-                await asyncio.sleep(POLL_S)
-
-        async with connect(self.telemetry, additional_headers={
-                "Authorization": f"Bearer {self.feed_token}"}, open_timeout=10) as socket:
-            await socket.send(json.dumps({"subscribe": ["state"], "rate_hz": STATE_HZ}))
-            poller = asyncio.create_task(poll())
-            try:
-                async for raw in socket:
-                    if poller.done():
-                        poller.result()  # (its error ends this feed)
-                    message = json.loads(raw)
-                    if message.get("topic") == "state":
-                        self.feed(True)
-                        self.update("arm", message["data"])
-            finally:
-                poller.cancel()
