@@ -84,6 +84,7 @@ bench: $(VENV)/.installed-peers firmware
 	$(BIN)/python tests/bench/bench_sync.py
 	$(BIN)/python tests/bench/bench_server.py
 	$(BIN)/python tests/bench/bench_estop.py
+	$(BIN)/python tests/bench/bench_fleet.py
 	$(BIN)/python tests/bench/bench_cell.py
 	$(BIN)/python tests/bench/bench_throughput.py
 	$(BIN)/python tests/bench/bench_firmware.py

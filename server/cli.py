@@ -1,7 +1,8 @@
 """The `armtwin` command: `armtwin serve` runs the server, `armtwin token` makes and lists
-tokens, `armtwin opcua` keeps the OPC UA gateway's certificates, `armtwin openapi` prints the
-API's document; every other subcommand is the core's
-(`twin.cli`: fk, ik, plan, demo, emulate), which knows nothing of the server."""
+tokens, `armtwin opcua` keeps the OPC UA gateway's certificates, `armtwin fleet` watches
+every cell on an MQTT broker, `armtwin openapi` prints the API's document; every other
+subcommand is the core's (`twin.cli`: fk, ik, plan, demo, emulate), which knows nothing of
+the server."""
 
 from __future__ import annotations
 
@@ -22,6 +23,8 @@ SERVER_COMMANDS = {
     "token": "create or list tokens in the data folder (e.g. a new admin token)",
     "opcua": "the OPC UA gateway's certificates: trust a client's, list them, print the "
              "server's (for the PLC's trust list)",
+    "fleet": "every armtwin cell on an MQTT broker on one page (a Sparkplug B host "
+             "application: armtwin fleet --mqtt-url mqtt://HOST; armtwin fleet --help)",
     "openapi": "print the API's OpenAPI document (JSON) without starting anything: for a "
                "gateway's integrator, and the dashboard's generated types (web/api.d.ts)",
 }
@@ -159,6 +162,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         return openapi(args[1:])
     if args[:1] == ["opcua"]:
         return opcua(args[1:])
+    if args[:1] == ["fleet"]:
+        from .fleet.app import main as fleet
+
+        return fleet(args[1:])
     return twin_cli.main(args, SERVER_COMMANDS)
 
 

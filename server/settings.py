@@ -126,6 +126,10 @@ class Settings(BaseSettings):
                                    "the broker")
     sparkplug_primary_host: str | None = _setting(None, "the primary host application's id: "
                                                   "births wait for its STATE online")
+    dashboard_url: str | None = _setting(None, "where operators reach this cell's dashboard "
+                                         "(http[s]://...), told to the fleet (armtwin fleet) "
+                                         "in the Sparkplug birth; default: this server's own "
+                                         "address")
     shifts: Annotated[tuple[str, ...], NoDecode] = _setting(
         ("06:00", "14:00", "22:00"), "comma-separated local times of day (HH:MM) the shifts "
         "start at: the OEE's periods (docs/plant-floor.md: the cell as a line machine)")
@@ -141,7 +145,7 @@ class Settings(BaseSettings):
 
     @field_validator("serial_port", "admin_token", "firmware", "admin_token_file",
                      "webhook_secret", "mqtt_url", "mqtt_credentials", "mqtt_ca",
-                     "sparkplug_primary_host", mode="before")
+                     "sparkplug_primary_host", "dashboard_url", mode="before")
     @classmethod
     def _unset(cls, value: object) -> object:
         return None if value == "" else value  # an empty variable is an unset one
@@ -183,6 +187,10 @@ class Settings(BaseSettings):
             if parts.scheme not in ("mqtt", "mqtts") or not parts.hostname:
                 raise InvalidInput(f"mqtt_url: {self.mqtt_url!r} is not mqtt://HOST[:PORT] "
                                    f"or mqtts://HOST[:PORT]")
+        if self.dashboard_url is not None and (
+                urlsplit(self.dashboard_url).scheme not in ("http", "https") or
+                not urlsplit(self.dashboard_url).hostname):
+            raise InvalidInput(f"dashboard_url: {self.dashboard_url!r} is not http[s]://HOST...")
         for name in ("mqtt_credentials", "mqtt_ca"):
             path = getattr(self, name)
             if path is not None and not path.is_file():

@@ -6,12 +6,8 @@ paho-mqtt client as a plant's host application would."""
 from __future__ import annotations
 
 import json
-import shutil
-import signal
-import subprocess
 import threading
 import time
-from pathlib import Path
 
 import httpx
 import paho.mqtt.client as mqtt
@@ -21,49 +17,11 @@ from paho.mqtt.enums import CallbackAPIVersion
 from server.sparkplug.node import ARM_METRICS, CELL_METRICS
 from server.sparkplug.payload import BOOLEAN, Payload, add_metric, metric_value
 
-from .served import free_port, serve_for_tests
+from .broker import Broker
+from .served import serve_for_tests
 
 ADMIN = "admin-token-for-the-sparkplug-tests-01"
 GROUP, NODE = "line3", "cell-7"
-MOSQUITTO = shutil.which("mosquitto") or "/usr/sbin/mosquitto"
-
-
-class Broker:
-    """mosquitto on a free loopback port, its users in a password file; restartable."""
-
-    def __init__(self, folder: Path) -> None:
-        self.port, self.folder = free_port(), folder
-        passwords = folder / "passwords"
-        for user, password in (("cell", "cell-secret"), ("host", "host-secret")):
-            subprocess.run(["mosquitto_passwd", "-b", *(["-c"] if user == "cell" else []),
-                            str(passwords), user, password], check=True)
-        passwords.chmod(0o600)
-        self.config = folder / "mosquitto.conf"
-        # (user root: run as root, mosquitto would change to its own user, who cannot read a
-        # test's private folder; as anyone else it keeps who it is)
-        self.config.write_text(f"listener {self.port} 127.0.0.1\nallow_anonymous false\nuser root\n"
-                               f"password_file {passwords}\npersistence false\n")
-        self.process: subprocess.Popen[bytes] | None = None
-        self.start()
-
-    def start(self) -> None:
-        with (self.folder / "mosquitto.log").open("ab") as log:
-            self.process = subprocess.Popen([MOSQUITTO, "-c", str(self.config)], stdout=log,
-                                            stderr=subprocess.STDOUT)
-        deadline = time.monotonic() + 10
-        while not self._answers():
-            assert time.monotonic() < deadline, (self.folder / "mosquitto.log").read_text()
-            time.sleep(0.05)
-
-    def _answers(self) -> bool:
-        import socket
-        with socket.socket() as probe:
-            return probe.connect_ex(("127.0.0.1", self.port)) == 0
-
-    def stop(self) -> None:
-        assert self.process is not None
-        self.process.send_signal(signal.SIGTERM)
-        self.process.wait(timeout=10)
 
 
 class Host:

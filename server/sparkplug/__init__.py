@@ -23,7 +23,9 @@ def sparkplug(settings: Settings, tokens: TokenStore, data: Path,
         release = "0+unknown"
     args = ["--api", f"http://{local_host(settings.host)}:{settings.port}/api/v1",
             "--url", settings.mqtt_url, "--group", settings.sparkplug_group,
-            "--node", settings.sparkplug_node, "--version", release]
+            "--node", settings.sparkplug_node, "--version", release,
+            "--dashboard", settings.dashboard_url or
+            f"http://{local_host(settings.host)}:{settings.port}/"]
     for flag, value in (("--credentials", settings.mqtt_credentials),
                         ("--ca", settings.mqtt_ca),
                         ("--primary-host", settings.sparkplug_primary_host)):

@@ -11,24 +11,14 @@ import sys
 from pathlib import Path
 
 from ..api_client import parent_gone
+from .broker import credentials
 from .node import EdgeNode
-
-
-def credentials(path: Path | None) -> tuple[str, str] | None:
-    """The broker's user name and password: a file's first two lines (None: no file)."""
-    if path is None:
-        return None
-    lines = path.read_text().splitlines()
-    if len(lines) < 2 or not lines[0].strip():
-        raise ValueError(f"{path}: the user name on its first line, the password on its "
-                         f"second")
-    return lines[0].strip(), lines[1].strip()
 
 
 async def serve(args: argparse.Namespace, feed_token: str) -> None:
     node = EdgeNode(args.url, args.group, args.node, args.api, feed_token,
                     credentials(args.credentials), str(args.ca) if args.ca else None,
-                    args.primary_host, args.version)
+                    args.primary_host, args.version, args.dashboard)
     node.start()
     feed = asyncio.create_task(node.run())
     await parent_gone()  # the server closes the pipe (or dies): the node ends with it
@@ -48,6 +38,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--ca", type=Path, help="the broker's CA certificate (mqtts)")
     parser.add_argument("--primary-host", help="wait for this host application's STATE")
     parser.add_argument("--version", default="")
+    parser.add_argument("--dashboard", default="", help="the cell's dashboard's address")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format="%(message)s")
     feed_token = sys.stdin.readline().strip()  # the first line: the node's own token

@@ -5,7 +5,8 @@ values from the telemetry's `state` topic, the cell's from REST (`/cell`, `/cell
 `/mode`, every 0.5 s). On the broker (paho-mqtt, its network thread; everything else on
 this process's event loop):
 
-    spBv1.0/GROUP/NBIRTH/NODE        bdSeq, Node Control/Rebirth, Properties, Server/Connected
+    spBv1.0/GROUP/NBIRTH/NODE        bdSeq, Node Control/Rebirth, Properties (Software,
+                                     Dashboard), Server/Connected
     spBv1.0/GROUP/DBIRTH/NODE/arm    every arm metric (ARM_METRICS)
     spBv1.0/GROUP/DBIRTH/NODE/cell   every cell metric (CELL_METRICS)
     spBv1.0/GROUP/DDATA/NODE/DEVICE  what changed beyond its deadband, at most every 0.1 s
@@ -31,25 +32,18 @@ import asyncio
 import contextlib
 import json
 import logging
-import ssl
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
-from urllib.parse import urlsplit
-
-import paho.mqtt.client as mqtt
-from paho.mqtt.enums import CallbackAPIVersion
 
 from ..api_client import Rest, follow
+from .broker import NAMESPACE, broker_client
 from .payload import BOOLEAN, DOUBLE, INT32, INT64, STRING, Payload, add_metric, metric_value
 
 LOG = logging.getLogger("armtwin.sparkplug")
-NAMESPACE = "spBv1.0"
 #: the telemetry's rate, Hz, and the fastest DDATA, s
 STATE_HZ, DATA_PERIOD_S = 10.0, 0.1
-#: the broker's reconnect backoff, s (paho's, doubling)
-RECONNECT_S = (1, 30)
 REBIRTH = "Node Control/Rebirth"
 
 
@@ -127,24 +121,15 @@ class EdgeNode:
 
     def __init__(self, url: str, group: str, node: str, api: str, feed_token: str,
                  credentials: tuple[str, str] | None = None, ca: str | None = None,
-                 primary_host: str | None = None, version: str = "") -> None:
-        parts = urlsplit(url)
-        if parts.scheme not in ("mqtt", "mqtts") or not parts.hostname:
-            raise ValueError(f"{url!r}: mqtt://HOST[:PORT] or mqtts://HOST[:PORT]")
-        self.host, self.port = parts.hostname, parts.port or (8883 if parts.scheme == "mqtts"
-                                                             else 1883)
-        self.group, self.node, self.primary_host, self.version = group, node, primary_host, \
-            version
+                 primary_host: str | None = None, version: str = "",
+                 dashboard: str = "") -> None:
+        self.client, self.host, self.port = broker_client(
+            url, f"armtwin-{group}-{node}", credentials, ca)
+        self.group, self.node, self.primary_host = group, node, primary_host
+        self.version, self.dashboard = version, dashboard
         self.rest = Rest(api)
         self.telemetry = api.replace("http", "ws", 1).rstrip("/") + "/telemetry"
         self.feed_token = feed_token
-        self.client = mqtt.Client(CallbackAPIVersion.VERSION2,
-                                  client_id=f"armtwin-{group}-{node}", clean_session=True)
-        if credentials is not None:
-            self.client.username_pw_set(*credentials)
-        if parts.scheme == "mqtts":
-            self.client.tls_set(ca_certs=ca, cert_reqs=ssl.CERT_REQUIRED)
-        self.client.reconnect_delay_set(*RECONNECT_S)
         self.client.on_connect, self.client.on_disconnect = self._on_connect, self._on_disconnect
         self.client.on_message = self._on_message
         self.loop: asyncio.AbstractEventLoop | None = None
@@ -302,6 +287,7 @@ class EdgeNode:
         add_metric(payload, "bdSeq", INT64, self.bdseq, now)
         add_metric(payload, REBIRTH, BOOLEAN, False, now)
         add_metric(payload, "Properties/Software", STRING, f"armtwin {self.version}", now)
+        add_metric(payload, "Properties/Dashboard", STRING, self.dashboard, now)
         add_metric(payload, "Server/Connected", BOOLEAN, self.feed_up, now)
         self._publish("NBIRTH", payload)
         self.born, self.devices_born = True, set()

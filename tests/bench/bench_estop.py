@@ -42,6 +42,7 @@ import sys
 import tempfile
 import threading
 import time
+from collections import Counter
 from collections.abc import Callable
 from functools import partial
 from pathlib import Path
@@ -254,11 +255,13 @@ def patiently(send: Callable[[], httpx.Response]) -> httpx.Response:
 Trials = dict[str, list[float]]
 
 
-def trials(api: httpx.Client, emulator: Emulator, n: int) -> Trials:
+def trials(api: httpx.Client, emulator: Emulator, n: int,
+           raised: Counter[str] | None = None) -> Trials:
     """n e-stops, alternately on a kept-alive connection (as the dashboard's page holds
     one) and on a new one (no keep-alive: a panel that connects when its button is pressed;
     under the attacks, the pool is full and the e-stop has connections of its own): the
-    times (s) from the call to the controller in ESTOP, and to the API's answer, by kind."""
+    times (s) from the call to the controller in ESTOP, and to the API's answer, by kind;
+    the faults it acknowledged on the way counted by code in `raised`."""
     lease = patiently(lambda: api.post("/lease")).json()["id"]
     found: Trials = {f"{kind} {what}": [] for kind in ("kept", "new")
                      for what in ("estop", "answer")}
@@ -269,10 +272,18 @@ def trials(api: httpx.Client, emulator: Emulator, n: int) -> Trials:
     new = httpx.Client(base_url=api.base_url, headers=api.headers, timeout=30,
                        limits=httpx.Limits(max_keepalive_connections=0))
     for i in range(2 * n):
-        for fault in patiently(lambda: api.get("/faults")).json():
-            patiently(partial(api.post, f"/faults/{fault['id']}/ack"))
-        if emulator.state() != "IDLE":
-            patiently(lambda: api.post("/motion/reset", headers={"X-Lease": lease}))
+        for _ in range(10):  # (a fault raised between the ack and the reset: acked again)
+            for fault in patiently(lambda: api.get("/faults")).json():
+                patiently(partial(api.post, f"/faults/{fault['id']}/ack"))
+                if raised is not None:
+                    raised[fault["code"]] += 1
+            if emulator.state() == "IDLE":
+                break
+            reset = api.post("/motion/reset", headers={"X-Lease": lease})
+            if reset.status_code not in (409, 503):
+                reset.raise_for_status()
+                break
+            time.sleep(0.05)
         while emulator.state() != "IDLE":
             time.sleep(0.01)
         time.sleep(0.05)
