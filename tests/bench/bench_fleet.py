@@ -1,8 +1,8 @@
-"""Benchmark: the fleet (`armtwin fleet`) with a real armtwin cell and 100 simulated
-Sparkplug B edge nodes on one broker (Debian's mosquitto), the broker restarted mid-run; and
-the cell's e-stop beside it. (One real cell: on the floor each cell has its PC; three whole
-twins on this machine's two cores measured the e-stop's p99 at 224 ms with the broker idle,
-each loop raising LOOP_SLOW, the twin saying truly that its machine is too small.)
+"""Benchmark: the fleet (`armtwin fleet`) with real armtwin cells (`--cells`, 3) and 100
+simulated Sparkplug B edge nodes on one broker (Debian's mosquitto), the broker restarted
+mid-run; and the first cell's e-stop beside it. (On the floor each cell has its PC: three
+whole twins on this machine's two cores overload it, and their loops say so with LOOP_SLOW;
+`--cells 1` measures the e-stop beside the fleet on a machine the cell has to itself.)
 
 The simulated nodes (a process of their own, paho-mqtt clients: NBIRTH and two DBIRTHs at
 each connection and on a rebirth NCMD, with bdSeq one more each session, DDATA of a counter
@@ -18,7 +18,7 @@ every 1 s a node, the NDEATH as the will) and the fleet's page feed (its WebSock
   the cell on the broker, idle, then with the 100 nodes publishing and the broker
   restarted during the row. Target: p99 <= 20 ms.
 
-Run: `.venv/bin/python tests/bench/bench_fleet.py [--quick]` (bounded: ~3 min).
+Run: `.venv/bin/python tests/bench/bench_fleet.py [--quick] [--cells N]` (bounded: ~3 min).
 """
 
 from __future__ import annotations
@@ -49,7 +49,6 @@ from tests.served import free_port, serve_for_tests
 TOKEN = "bench-admin-token-0123456789abcdef"
 GROUP = "bench"
 SIMULATED = 100
-CELLS = 1
 
 
 def simulated_nodes(port: int, count: int, seconds: float, stop: EventType,
@@ -177,7 +176,10 @@ def stats(values: list[float]) -> str:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="15 e-stop trials, not 40")
+    parser.add_argument("--cells", type=int, default=3, choices=range(1, 6),
+                        help="real armtwin cells (3)")
     args = parser.parse_args()
+    count = args.cells
     n = 15 if args.quick else 40
     with tempfile.TemporaryDirectory() as folder, contextlib.ExitStack() as stack:
         root = Path(folder)
@@ -185,7 +187,7 @@ def main() -> None:
         stack.callback(lambda: broker.process is not None and broker.process.poll() is None
                        and broker.stop())
         cells = []
-        for i in range(CELLS):
+        for i in range(count):
             data = root / f"cell-{i}"
             data.mkdir()
             (data / "mqtt.txt").write_text("cell\ncell-secret\n")
@@ -204,7 +206,7 @@ def main() -> None:
         stack.callback(fleet.terminate)
         while True:
             try:
-                if len(httpx.get(f"http://127.0.0.1:{port}/api/fleet").json()["nodes"]) == CELLS:
+                if len(httpx.get(f"http://127.0.0.1:{port}/api/fleet").json()["nodes"]) == count:
                     break
             except httpx.HTTPError:
                 pass
@@ -216,7 +218,7 @@ def main() -> None:
                           headers={"Authorization": f"Bearer {TOKEN}"}) as api:
             trials(api, emulator, 3)  # (warmed, unmeasured)
             idle: Counter[str] = Counter()
-            rows = [row("the cell on the broker, idle", trials(api, emulator, n, idle), "")]
+            rows = [row(f"{count} cell(s) on the broker, idle", trials(api, emulator, n, idle), "")]
             spawn = multiprocessing.get_context("spawn")
             out: multiprocessing.Queue = spawn.Queue()
             stop, seconds = spawn.Event(), 300.0
@@ -256,7 +258,7 @@ def main() -> None:
         dark = next((t for t, _, live in page.frames if t > restart["stop"] and live == 0),
                     None)
         back = next((t for t, connected, live in page.frames
-                     if t > restart["start"] and live == CELLS + SIMULATED), None)
+                     if t > restart["start"] and live == count + SIMULATED), None)
         shown_live_while_down = sum(live for t, connected, live in page.frames
                                     if not connected and live)
         stuck = [n["node"] for n in final["nodes"] if not n["live"]]
@@ -265,7 +267,7 @@ def main() -> None:
         ("data -> the page (outside the restart's 15 s)", stats(data_latency)),
         ("broker stopped -> the page shows no cell live",
          f"{(dark - restart['stop']) * 1e3:.0f} ms" if dark else "never"),
-        (f"broker back -> all {CELLS + SIMULATED} live on the page",
+        (f"broker back -> all {count + SIMULATED} live on the page",
          f"{back - restart['start']:.1f} s" if back else "never"),
         ("cells shown live while the fleet's session was down", str(shown_live_while_down)),
         ("not live 15 s after the broker's return (stuck)",
@@ -273,9 +275,9 @@ def main() -> None:
         ("the fleet's counters", json.dumps(final["counters"])),
     ])
     print()
-    print_table(("e-stop of the cell: call -> controller ESTOP, p50 / p99 / max",
+    print_table(("e-stop of the first cell: call -> controller ESTOP, p50 / p99 / max",
                  "kept-alive connection", "new connection", "target"), rows)
-    print(f"\nfaults the cell raised beside its own e-stops: idle {dict(idle) or 'none'}, "
+    print(f"\nfaults the first cell raised beside its own e-stops: idle {dict(idle) or 'none'}, "
           f"loaded {dict(raised) or 'none'}")
 
 
