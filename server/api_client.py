@@ -19,6 +19,10 @@ from websockets.exceptions import WebSocketException
 LOG = logging.getLogger("armtwin.gateway")
 #: a REST call's time limit, s; how often `follow` reads REST, s; its longest retry wait, s
 REST_TIMEOUT_S, POLL_S, BACKOFF_MAX_S = 10.0, 0.5, 5.0
+#: the telemetry's longest silence, s, before `follow` calls it lost: the state topic comes at
+#: 10-20 Hz, so a server that stops answering (hung, stopped, swapped out) is not shown live
+#: for the socket's keepalive (20 s ping, 20 s to answer)
+SILENT_S = 3.0
 #: what ends one session of `follow` (a lost socket, a bad message, a failed REST read)
 FEED_ERRORS = (OSError, WebSocketException, ValueError, KeyError, TypeError, IndexError)
 
@@ -66,8 +70,8 @@ async def follow(telemetry: str, token: str, topics: Sequence[str], rate_hz: flo
                  lost: Callable[[], Awaitable[None]], name: str) -> None:
     """Keep a gateway's values from the server; never returns. Each telemetry message's
     (topic, data) goes to `take`, `poll` (the gateway's REST reads) runs every POLL_S beside
-    it; when either fails or the socket ends, `lost()`, and again after a backoff (0.2 s,
-    doubling to BACKOFF_MAX_S)."""
+    it; when either fails, the socket ends or nothing comes for SILENT_S, `lost()`, and
+    again after a backoff (0.2 s, doubling to BACKOFF_MAX_S)."""
     wait = 0.2
     while True:
         try:
@@ -89,11 +93,12 @@ async def _follow_once(telemetry: str, token: str, topics: Sequence[str], rate_h
             await asyncio.sleep(POLL_S)
 
     async with connect(telemetry, additional_headers={"Authorization": f"Bearer {token}"},
-                       open_timeout=10) as socket:
+                       open_timeout=10, close_timeout=1) as socket:  # (a hung server's close)
         await socket.send(json.dumps({"subscribe": list(topics), "rate_hz": rate_hz}))
         poller = asyncio.create_task(polling())
         try:
-            async for raw in socket:
+            while True:  # (a silence's TimeoutError, a closed socket's error: FEED_ERRORS)
+                raw = await asyncio.wait_for(socket.recv(), SILENT_S)
                 if poller.done():
                     poller.result()  # (its error ends this session)
                 message = json.loads(raw)

@@ -6,14 +6,18 @@ paho-mqtt client as a plant's host application would."""
 from __future__ import annotations
 
 import json
+import os
+import signal
 import threading
 import time
+from pathlib import Path
 
 import httpx
 import paho.mqtt.client as mqtt
 import pytest
 from paho.mqtt.enums import CallbackAPIVersion
 
+from server.api_client import SILENT_S
 from server.sparkplug.node import ARM_METRICS, CELL_METRICS
 from server.sparkplug.payload import BOOLEAN, Payload, add_metric, metric_value
 
@@ -218,6 +222,47 @@ def test_a_broker_restart_is_a_new_session_born_again_with_the_latest_values(cel
         state = rest.get("/twin/state").json()
     assert abs(arm["Joints/j2/Position"] - state["q"][1]) < 1e-3  # the latest, not stale
     assert time.monotonic() - restarted < 40
+
+
+def server_pid(port: int) -> int:
+    """The pid of the `armtwin serve --port PORT` this test process started."""
+    for proc in Path("/proc").iterdir():
+        try:
+            argv = (proc / "cmdline").read_bytes().split(b"\0")
+            parent = int((proc / "stat").read_text().rsplit(")", 1)[1].split()[1])
+        except (OSError, ValueError, IndexError):
+            continue
+        if parent == os.getpid() and b"serve" in argv and str(port).encode() in argv:
+            return int(proc.name)
+    raise AssertionError(f"no armtwin serve --port {port} under this process")
+
+
+def test_a_server_that_stops_answering_is_not_shown_live(cell):
+    """A server that stops answering (a hang; here SIGSTOP) is a lost feed within the
+    telemetry's longest silence (SILENT_S), not after the socket's keepalive (20-40 s of stale
+    values shown as live): each device's DDEATH and Server/Connected false; nothing as DDATA
+    until the server answers again and the devices are born again with the latest values."""
+    base, host, _ = cell
+    pid = server_pid(int(base.rsplit(":", 1)[1]))
+    mark = host.mark()
+    host.command(rebirth())  # (both devices born before the server stops)
+    host.wait(mark, topic("DBIRTH", "cell"))
+    mark = host.mark()
+    os.kill(pid, signal.SIGSTOP)
+    try:
+        host.wait(mark, topic("DDEATH", "arm"), timeout=SILENT_S + 9)
+        host.wait(mark, topic("DDEATH", "cell"), timeout=5)
+        host.wait(mark, topic("NDATA"), lambda p: metrics(p).get("Server/Connected") is False, 5)
+    finally:
+        os.kill(pid, signal.SIGCONT)
+    born = metrics(host.wait(mark, topic("DBIRTH", "arm"), timeout=30))
+    with api(base) as rest:
+        state = rest.get("/twin/state").json()
+    assert abs(born["Joints/j2/Position"] - state["q"][1]) < 1e-3
+    sent = [t for _, t, _ in host.since(mark)]
+    death, birth = sent.index(topic("DDEATH", "arm")), sent.index(topic("DBIRTH", "arm"))
+    assert death < birth and topic("DDATA", "arm") not in sent[death:birth], sent
+    host.wait(mark, topic("NDATA"), lambda p: metrics(p).get("Server/Connected") is True, 10)
 
 
 def test_refused_credentials_are_said_and_retried(tmp_path, broker):
