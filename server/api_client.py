@@ -5,12 +5,14 @@ with the REST reads beside it, and the end of the server that started the proces
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import logging
 import sys
+import threading
 import urllib.error
 import urllib.request
-from collections.abc import Awaitable, Callable, Sequence
+from collections.abc import Awaitable, Callable, Coroutine, Sequence
 from typing import Any
 
 from websockets.asyncio.client import connect
@@ -109,5 +111,35 @@ async def _follow_once(telemetry: str, token: str, topics: Sequence[str], rate_h
 
 
 async def parent_gone() -> None:
-    """Until the server that started this process closes its stdin (or dies)."""
-    await asyncio.get_running_loop().run_in_executor(None, sys.stdin.readline)
+    """Until the server that started this process closes its stdin (or dies). (Read in a
+    daemon thread: a process that ends otherwise does not wait for the read.)"""
+    loop = asyncio.get_running_loop()
+    gone = loop.create_future()
+
+    def settle() -> None:
+        if not gone.done():
+            gone.set_result(None)
+
+    def read() -> None:
+        sys.stdin.readline()
+        with contextlib.suppress(RuntimeError):  # (the loop closed: the process is ending)
+            loop.call_soon_threadsafe(settle)
+
+    threading.Thread(target=read, name="parent-gone", daemon=True).start()
+    await gone
+
+
+async def fed_until_parent_gone(feed: Coroutine[Any, Any, None]) -> None:
+    """Run a gateway's `feed` (its values from the server, never returning) until the server
+    that started it is gone. An error the feed did not expect ends the process with it (its
+    traceback in the gateway's log, and the server records that the gateway ended): never a
+    gateway serving values nothing feeds any more."""
+    fed, gone = asyncio.create_task(feed), asyncio.create_task(parent_gone())
+    await asyncio.wait({fed, gone}, return_when=asyncio.FIRST_COMPLETED)
+    if fed.done():
+        gone.cancel()
+        fed.result()  # (raises what ended it)
+        raise RuntimeError("the feed ended")
+    fed.cancel()
+    with contextlib.suppress(asyncio.CancelledError):
+        await fed

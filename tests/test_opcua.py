@@ -7,6 +7,8 @@ import asyncio
 import json
 import logging
 import math
+import os
+import signal
 import socket
 import subprocess
 import sys
@@ -20,6 +22,7 @@ from asyncua.crypto.cert_gen import setup_self_signed_certificate
 from asyncua.crypto.security_policies import SecurityPolicyBasic256Sha256
 from cryptography.x509.oid import ExtendedKeyUsageOID
 
+from server.api_client import SILENT_S
 from server.opcua.alarms import EVENT_SEVERITY, Alarms
 from server.opcua.gateway import policies
 from server.opcua.space import Space
@@ -580,6 +583,37 @@ def test_conditions_say_a_lost_feed_come_back_whole_and_record_rows_are_sent_onc
     assert len({e.EventId for e in conditions}) == 4  # each its own
     assert [e.Message.Text for e in rows] == ["lifecycle: row 3"]
     assert rows[0].Time.timestamp() == 1.8e9 + 2 and rows[0].SourceName == "sync"
+
+
+def test_a_server_that_stops_answering_reads_bad_no_communication(served):
+    """A server that stops answering (a hang; here SIGSTOP): within the telemetry's longest
+    silence the live values read Bad_NoCommunication (not 20-40 s of stale Good, the
+    socket's keepalive), and Good again, the latest, once it answers."""
+    base, url, tokens, api_port, _ = served
+    pid = server_pid(api_port)
+
+    async def until(good: bool, timeout: float):
+        async with _session(url, "plc-viewer", tokens["viewer"]) as session:
+            node = await _node(session, "arm.Axes.j2.ParameterSet.ActualPosition")
+            deadline = time.monotonic() + timeout
+            while True:
+                value = await node.read_data_value(raise_on_bad_status=False)
+                if value.StatusCode.is_good() == good:
+                    return value
+                assert time.monotonic() < deadline, value
+                await asyncio.sleep(0.1)
+
+    asyncio.run(until(True, 10))
+    os.kill(pid, signal.SIGSTOP)
+    try:
+        bad = asyncio.run(until(False, SILENT_S + 9))
+    finally:
+        os.kill(pid, signal.SIGCONT)
+    assert bad.StatusCode.value == ua.StatusCodes.BadNoCommunication
+    good = asyncio.run(until(True, 30))
+    with client(base, tokens["viewer"]) as viewer:
+        q = viewer.get("/twin/state").json()["q"]
+    assert math.isclose(good.Value.Value, q[1], abs_tol=1e-6)
 
 
 def events(base: str) -> list[str]:

@@ -10,7 +10,6 @@ import os
 import signal
 import threading
 import time
-from pathlib import Path
 
 import httpx
 import paho.mqtt.client as mqtt
@@ -22,7 +21,7 @@ from server.sparkplug.node import ARM_METRICS, CELL_METRICS
 from server.sparkplug.payload import BOOLEAN, Payload, add_metric, metric_value
 
 from .broker import Broker
-from .served import serve_for_tests
+from .served import serve_for_tests, server_pid
 
 ADMIN = "admin-token-for-the-sparkplug-tests-01"
 GROUP, NODE = "line3", "cell-7"
@@ -222,19 +221,6 @@ def test_a_broker_restart_is_a_new_session_born_again_with_the_latest_values(cel
         state = rest.get("/twin/state").json()
     assert abs(arm["Joints/j2/Position"] - state["q"][1]) < 1e-3  # the latest, not stale
     assert time.monotonic() - restarted < 40
-
-
-def server_pid(port: int) -> int:
-    """The pid of the `armtwin serve --port PORT` this test process started."""
-    for proc in Path("/proc").iterdir():
-        try:
-            argv = (proc / "cmdline").read_bytes().split(b"\0")
-            parent = int((proc / "stat").read_text().rsplit(")", 1)[1].split()[1])
-        except (OSError, ValueError, IndexError):
-            continue
-        if parent == os.getpid() and b"serve" in argv and str(port).encode() in argv:
-            return int(proc.name)
-    raise AssertionError(f"no armtwin serve --port {port} under this process")
 
 
 def test_a_server_that_stops_answering_is_not_shown_live(cell):

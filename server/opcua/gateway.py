@@ -31,7 +31,7 @@ from typing import Any
 from asyncua import Server, ua
 from asyncua.common.utils import ServiceError
 
-from ..api_client import Rest, follow, parent_gone
+from ..api_client import Rest, fed_until_parent_gone, follow
 from ..auth import TokenStore
 from .alarms import EVENT_SEVERITY, Alarms
 from .pki import APPLICATION_URI, ensure_server_certificate, fingerprint, trusted
@@ -276,11 +276,11 @@ async def serve(args: argparse.Namespace, feed_token: str) -> None:
     gateway = Gateway(args.api, feed_token, tokens, identity, args.tokens.parent)
     await gateway.start(args.host, args.port)
     print(f"armtwin opcua: opc.tcp://{args.host}:{args.port}/armtwin ready", flush=True)
-    feed = asyncio.create_task(gateway.feed())
-    await parent_gone()  # the server closes the pipe (or dies): the gateway ends with it
-    feed.cancel()
-    await gateway.server.stop()
-    tokens.close()
+    try:
+        await fed_until_parent_gone(gateway.feed())  # (the gateway ends with the server)
+    finally:
+        await gateway.server.stop()
+        tokens.close()
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -10,7 +10,7 @@ from typing import Any, cast
 from asyncua import Server, ua
 
 from .alarms import Alarms
-from .space import AUTOMATIC, MANUAL_REDUCED_SPEED, Space
+from .space import AUTOMATIC, CELL_VARIABLES, DEFAULTS, MANUAL_REDUCED_SPEED, Space
 
 
 def _when(epoch: float | None) -> ua.DateTime:
@@ -44,10 +44,11 @@ class Values:
             await self._write(node, *((MANUAL_REDUCED_SPEED, ua.VariantType.Int32)
                                       if name == "OperationalMode"
                                       else (False, ua.VariantType.Boolean)), bad)
-        for node in self.space.cell.values():
-            value = await node.read_data_value()
-            assert value.Value is not None
-            await self._write(node, value.Value.Value, value.Value.VariantType, bad)
+        for name, node in self.space.cell.items():  # (the last value kept, if it had one)
+            variant = CELL_VARIABLES[name][0]
+            last = (await node.read_data_value(raise_on_bad_status=False)).Value
+            await self._write(node, DEFAULTS[variant] if last is None or last.Value is None
+                              else last.Value, variant, bad)
         await self.alarms.lost()
 
     async def state(self, data: dict[str, Any], mode: str | None) -> None:

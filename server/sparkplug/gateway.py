@@ -10,7 +10,7 @@ import os
 import sys
 from pathlib import Path
 
-from ..api_client import parent_gone
+from ..api_client import fed_until_parent_gone
 from .broker import credentials
 from .node import EdgeNode
 
@@ -20,10 +20,10 @@ async def serve(args: argparse.Namespace, feed_token: str) -> None:
                     credentials(args.credentials), str(args.ca) if args.ca else None,
                     args.primary_host, args.version, args.dashboard)
     node.start()
-    feed = asyncio.create_task(node.run())
-    await parent_gone()  # the server closes the pipe (or dies): the node ends with it
-    feed.cancel()
-    node.stop()
+    try:
+        await fed_until_parent_gone(node.run())  # (the node ends with the server)
+    finally:
+        node.stop()
 
 
 def main(argv: list[str] | None = None) -> None:
