@@ -1,5 +1,5 @@
-"""Shared fixtures: the arm model from urdf/, random configurations inside its limits, and
-a small real filesystem to fill up."""
+"""Shared fixtures: the arm model from urdf/, random configurations inside its limits, a
+small real filesystem to fill up, and a module's MQTT broker (Debian's mosquitto)."""
 
 from __future__ import annotations
 
@@ -14,6 +14,8 @@ from hypothesis import settings
 
 from twin.arm.model import ArmModel
 from twin.description import load_model
+
+from .broker import Broker
 
 # the same examples on every run (CI included): a property test that fails, fails every time
 settings.register_profile("armtwin", derandomize=True, deadline=None)
@@ -67,3 +69,11 @@ class Disk:
 
     def free(self) -> None:
         self.filler.unlink(missing_ok=True)
+
+
+@pytest.fixture(scope="module")
+def broker(tmp_path_factory):
+    """mosquitto with armtwin's test users for one test module, stopped after it."""
+    broker = Broker(tmp_path_factory.mktemp("broker"))
+    yield broker
+    broker.stop()

@@ -21,7 +21,6 @@ from playwright.sync_api import expect
 
 from server.sparkplug.payload import BOOLEAN, DOUBLE, INT64, STRING, Payload, add_metric
 
-from .broker import Broker
 from .browser import chromium
 from .served import free_port, serve_for_tests
 
@@ -71,13 +70,6 @@ class SimNode:
     def close(self) -> None:
         self.client.loop_stop()
         self.client.disconnect()
-
-
-@pytest.fixture(scope="module")
-def broker(tmp_path_factory):
-    broker = Broker(tmp_path_factory.mktemp("broker"))
-    yield broker
-    broker.stop()
 
 
 @pytest.fixture(scope="module")

@@ -20,7 +20,6 @@ from server.api_client import SILENT_S
 from server.sparkplug.node import ARM_METRICS, CELL_METRICS
 from server.sparkplug.payload import BOOLEAN, Payload, add_metric, metric_value
 
-from .broker import Broker
 from .served import serve_for_tests, server_pid
 
 ADMIN = "admin-token-for-the-sparkplug-tests-01"
@@ -93,13 +92,6 @@ def rebirth() -> bytes:
     payload = Payload(timestamp=int(time.time() * 1000))
     add_metric(payload, "Node Control/Rebirth", BOOLEAN, True, payload.timestamp)
     return payload.SerializeToString()
-
-
-@pytest.fixture(scope="module")
-def broker(tmp_path_factory):
-    broker = Broker(tmp_path_factory.mktemp("broker"))
-    yield broker
-    broker.stop()
 
 
 @pytest.fixture(scope="module")
