@@ -10,6 +10,7 @@ import os
 import signal
 import threading
 import time
+from pathlib import Path
 
 import httpx
 import paho.mqtt.client as mqtt
@@ -20,7 +21,7 @@ from server.api_client import SILENT_S
 from server.sparkplug.node import ARM_METRICS, CELL_METRICS
 from server.sparkplug.payload import BOOLEAN, Payload, add_metric, metric_value
 
-from .served import serve_for_tests, server_pid
+from .served import children, serve_for_tests, server_pid
 
 ADMIN = "admin-token-for-the-sparkplug-tests-01"
 GROUP, NODE = "line3", "cell-7"
@@ -241,6 +242,29 @@ def test_a_server_that_stops_answering_is_not_shown_live(cell):
     death, birth = sent.index(topic("DDEATH", "arm")), sent.index(topic("DBIRTH", "arm"))
     assert death < birth and topic("DDATA", "arm") not in sent[death:birth], sent
     host.wait(mark, topic("NDATA"), lambda p: metrics(p).get("Server/Connected") is True, 10)
+
+
+def test_a_gateway_that_dies_is_said_and_started_again(cell):
+    """The edge node's process killed (a crash, the OOM killer): the broker sends its will,
+    the record says so, and the server starts it again, born anew with the latest values."""
+    base, host, _ = cell
+    server = server_pid(int(base.rsplit(":", 1)[1]))
+    (node,) = [pid for pid in children(server)
+               if b"server.sparkplug" in Path(f"/proc/{pid}/cmdline").read_bytes()]
+    mark = host.mark()
+    host.command(rebirth())  # (born, its will set, before it dies)
+    host.wait(mark, topic("DBIRTH", "cell"))
+    mark = host.mark()
+    os.kill(node, signal.SIGKILL)
+    host.wait(mark, topic("NDEATH"))
+    host.wait(mark, topic("NBIRTH"), timeout=30)
+    arm = metrics(host.wait(mark, topic("DBIRTH", "arm")))
+    with api(base) as rest:
+        state = rest.get("/twin/state").json()
+        said = [e["message"] for e in rest.get("/events", params={"limit": 200}).json()
+                if e["kind"] == "sparkplug"]
+    assert abs(arm["Joints/j2/Position"] - state["q"][1]) < 1e-3
+    assert any("the gateway ended (-9)" in e and "started again in 1 s" in e for e in said), said
 
 
 def test_refused_credentials_are_said_and_retried(tmp_path, broker):
