@@ -18,6 +18,7 @@ import paho.mqtt.client as mqtt
 import pytest
 from paho.mqtt.enums import CallbackAPIVersion
 from playwright.sync_api import expect
+from websockets.sync.client import connect
 
 from server.sparkplug.payload import BOOLEAN, DOUBLE, INT64, STRING, Payload, add_metric
 
@@ -72,9 +73,8 @@ class SimNode:
         self.client.disconnect()
 
 
-@pytest.fixture(scope="module")
-def fleet(tmp_path_factory, broker):
-    folder = tmp_path_factory.mktemp("fleet")
+def start_fleet(folder, broker, host_id: str = HOST_ID) -> tuple[str, subprocess.Popen]:
+    """`armtwin fleet` on a free port, once its broker session is up: (base URL, process)."""
     credentials = folder / "mqtt.txt"
     credentials.write_text("host\nhost-secret\n")
     port = free_port()
@@ -82,18 +82,24 @@ def fleet(tmp_path_factory, broker):
         process = subprocess.Popen(
             [sys.executable, "-m", "server.cli", "fleet", "--mqtt-url",
              f"mqtt://127.0.0.1:{broker.port}", "--mqtt-credentials", str(credentials),
-             "--host-id", HOST_ID, "--port", str(port)], stdout=log, stderr=subprocess.STDOUT)
+             "--host-id", host_id, "--port", str(port)], stdout=log, stderr=subprocess.STDOUT)
     base = f"http://127.0.0.1:{port}"
     deadline = time.monotonic() + 30
     while True:
         try:
             if httpx.get(f"{base}/api/fleet", timeout=1).json()["connected"]:
-                break
+                return base, process
         except httpx.HTTPError:
             pass
         assert process.poll() is None and time.monotonic() < deadline, \
             (folder / "fleet.log").read_text()
         time.sleep(0.1)
+
+
+@pytest.fixture(scope="module")
+def fleet(tmp_path_factory, broker):
+    folder = tmp_path_factory.mktemp("fleet")
+    base, process = start_fleet(folder, broker)
     yield base, process, folder
     if process.poll() is None:
         process.terminate()
@@ -236,6 +242,26 @@ def test_the_host_says_its_state_retained_and_its_will_says_offline(broker, flee
     finally:
         watcher.loop_stop()
         watcher.disconnect()
+
+
+def test_the_fleet_stops_at_sigterm_with_pages_open_and_gone(tmp_path, broker):
+    """A quiet fleet (nothing changing, so nothing sent) hears a page that left and ends at
+    SIGTERM with one still open: its push loop waited on a timer alone, so a left page's
+    handler lived on and the server's stop waited on it for ever."""
+    base, process = start_fleet(tmp_path, broker, "fleet-stops")
+    try:
+        url = base.replace("http", "ws") + "/api/fleet/ws"
+        with connect(url) as left:
+            json.loads(left.recv(timeout=5))
+        kept = connect(url)
+        json.loads(kept.recv(timeout=5))
+        process.terminate()
+        # (ended, by the signal uvicorn raises again after its graceful stop)
+        assert process.wait(timeout=10) in (0, -signal.SIGTERM)
+        kept.close()
+    finally:
+        process.kill()
+        process.wait(timeout=10)
 
 
 def test_bad_fleet_arguments_are_refused(broker):

@@ -75,7 +75,12 @@ def create_app(host: FleetHost, web: Path) -> FastAPI:
                     snapshot = host.snapshot()
                     sent = snapshot["version"]
                     await socket.send_json(snapshot)
-                await asyncio.sleep(PUSH_S)
+                try:  # (waits PUSH_S, and hears a page that left or the server's stop)
+                    heard = await asyncio.wait_for(socket.receive(), PUSH_S)
+                except TimeoutError:
+                    continue
+                if heard["type"] == "websocket.disconnect":
+                    return
 
     return app
 
