@@ -18,8 +18,8 @@ MOSQUITTO = shutil.which("mosquitto") or "/usr/sbin/mosquitto"
 class Broker:
     """mosquitto on a free loopback port, its users in a password file; restartable."""
 
-    def __init__(self, folder: Path) -> None:
-        self.port, self.folder = free_port(), folder
+    def __init__(self, folder: Path, port: int | None = None) -> None:
+        self.port, self.folder = port or free_port(), folder
         passwords = folder / "passwords"
         for user, password in (("cell", "cell-secret"), ("host", "host-secret")):
             subprocess.run(["mosquitto_passwd", "-b", *(["-c"] if user == "cell" else []),

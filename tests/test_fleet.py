@@ -22,6 +22,7 @@ from websockets.sync.client import connect
 
 from server.sparkplug.payload import BOOLEAN, DOUBLE, INT64, STRING, Payload, add_metric
 
+from .broker import Broker
 from .browser import chromium
 from .served import free_port, serve_for_tests
 
@@ -261,6 +262,40 @@ def test_the_fleet_stops_at_sigterm_with_pages_open_and_gone(tmp_path, broker):
         kept.close()
     finally:
         process.kill()
+        process.wait(timeout=10)
+
+
+def test_a_broker_not_there_yet_is_said_once_and_joined_when_it_comes(tmp_path):
+    port = free_port()  # (nothing listens there yet)
+    (tmp_path / "mqtt.txt").write_text("host\nhost-secret\n")
+    api = free_port()
+    with (tmp_path / "fleet.log").open("w") as log:
+        process = subprocess.Popen(
+            [sys.executable, "-m", "server.cli", "fleet", "--mqtt-url", f"mqtt://127.0.0.1:{port}",
+             "--mqtt-credentials", str(tmp_path / "mqtt.txt"), "--port", str(api)],
+            stdout=log, stderr=subprocess.STDOUT)
+    try:
+        deadline = time.monotonic() + 20
+        while "cannot be reached" not in (tmp_path / "fleet.log").read_text():
+            assert process.poll() is None and time.monotonic() < deadline
+            time.sleep(0.1)
+        time.sleep(3.5)  # (paho tries again after 1 s, then 2 s)
+        said = (tmp_path / "fleet.log").read_text()
+        assert said.count("cannot be reached") == 1, said  # once a streak
+        fleet = httpx.get(f"http://127.0.0.1:{api}/api/fleet", timeout=5).json()
+        assert not fleet["connected"] and fleet["counters"]["unreachable"] >= 2
+        (tmp_path / "broker").mkdir()
+        broker = Broker(tmp_path / "broker", port)
+        try:
+            deadline = time.monotonic() + 40  # (its next try: backing off 1, 2, 4 ... s)
+            while not httpx.get(f"http://127.0.0.1:{api}/api/fleet", timeout=5).json()[
+                    "connected"]:
+                assert time.monotonic() < deadline, (tmp_path / "fleet.log").read_text()
+                time.sleep(0.2)
+        finally:
+            broker.stop()
+    finally:
+        process.terminate()
         process.wait(timeout=10)
 
 

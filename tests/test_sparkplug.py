@@ -21,7 +21,8 @@ from server.api_client import SILENT_S
 from server.sparkplug.node import ARM_METRICS, CELL_METRICS
 from server.sparkplug.payload import BOOLEAN, Payload, add_metric, metric_value
 
-from .served import children, serve_for_tests, server_pid
+from .broker import Broker
+from .served import children, free_port, serve_for_tests, server_pid
 
 ADMIN = "admin-token-for-the-sparkplug-tests-01"
 GROUP, NODE = "line3", "cell-7"
@@ -261,10 +262,49 @@ def test_a_gateway_that_dies_is_said_and_started_again(cell):
     arm = metrics(host.wait(mark, topic("DBIRTH", "arm")))
     with api(base) as rest:
         state = rest.get("/twin/state").json()
-        said = [e["message"] for e in rest.get("/events", params={"limit": 200}).json()
-                if e["kind"] == "sparkplug"]
     assert abs(arm["Joints/j2/Position"] - state["q"][1]) < 1e-3
-    assert any("the gateway ended (-9)" in e and "started again in 1 s" in e for e in said), said
+    ended = [e for e in said(base) if "the gateway ended (-9)" in e]
+    assert ended and "started again in 1 s" in ended[-1], said(base)
+
+
+def said(base: str) -> list[str]:
+    """What the edge node said in the record (its events)."""
+    with api(base) as rest:
+        return [e["message"] for e in rest.get("/events", params={"limit": 200}).json()
+                if e["kind"] == "sparkplug"]
+
+
+def test_a_broker_not_there_yet_is_said_once_and_joined_when_it_comes(tmp_path):
+    port = free_port()  # (nothing listens there yet)
+    credentials = tmp_path / "mqtt.txt"
+    credentials.write_text("cell\ncell-secret\n")
+    for base, _, _ in serve_for_tests(
+            tmp_path, ADMIN, "--mqtt-url", f"mqtt://127.0.0.1:{port}", "--mqtt-credentials",
+            str(credentials), "--sparkplug-group", GROUP, "--sparkplug-node", "cell-6"):
+        deadline = time.monotonic() + 20
+        while not any("cannot be reached" in e for e in said(base)):
+            assert time.monotonic() < deadline, said(base)
+            time.sleep(0.2)
+        time.sleep(3.5)  # (paho tries again after 1 s, then 2 s)
+        assert sum("cannot be reached" in e for e in said(base)) == 1  # once a streak
+        (tmp_path / "broker").mkdir()
+        broker = Broker(tmp_path / "broker", port)
+        host = Host(broker.port, node="cell-6")
+        try:
+            deadline = time.monotonic() + 40
+            while True:  # (the node's next try: paho backs off 1, 2, 4 ... s)
+                mark = host.mark()
+                host.command(rebirth())
+                try:
+                    host.wait(mark, topic("DBIRTH", "arm", node="cell-6"), timeout=2)
+                    break
+                except AssertionError:
+                    assert time.monotonic() < deadline, \
+                        (broker.folder / "mosquitto.log").read_text()
+            assert any("edge node line3/cell-6 connected" in e for e in said(base)), said(base)
+        finally:
+            host.close()
+            broker.stop()
 
 
 def test_refused_credentials_are_said_and_retried(tmp_path, broker):
@@ -275,9 +315,7 @@ def test_refused_credentials_are_said_and_retried(tmp_path, broker):
             "--mqtt-credentials", str(credentials), "--sparkplug-node", "cell-8"):
         deadline = time.monotonic() + 20
         while True:
-            with api(base) as rest:
-                events = [e["message"] for e in rest.get("/events", params={"limit": 200})
-                          .json() if e["kind"] == "sparkplug"]
+            events = said(base)
             if any("refused the connection" in e for e in events):
                 break
             assert time.monotonic() < deadline, events

@@ -90,10 +90,12 @@ class FleetHost:
         self.connected = False
         self.version = 0  # one more at every change the page should see
         self.counters = {"messages": 0, "bad_messages": 0, "seq_gaps": 0, "rebirths_asked": 0,
-                         "stale_deaths": 0, "sessions": 0}
+                         "stale_deaths": 0, "sessions": 0, "unreachable": 0}
+        self.unreachable = False  # the last try could not reach the broker (said once)
         self._stamp = _ms()
         self._will()
         self.client.on_connect, self.client.on_disconnect = self._on_connect, self._on_disconnect
+        self.client.on_connect_fail = self._on_connect_fail
         self.client.on_message = self._on_message
 
     def _state(self, online: bool) -> bytes:
@@ -130,6 +132,7 @@ class FleetHost:
             LOG.warning("fleet: the broker %s:%s refused the connection: %s", self.broker,
                         self.port, reason)
             return
+        self.unreachable = False
         group = self.group or "+"
         client.subscribe([(f"{NAMESPACE}/{group}/+/+", 1), (f"{NAMESPACE}/{group}/+/+/+", 1)])
         client.publish(self.state_topic, self._state(True), qos=1, retain=True)
@@ -141,6 +144,14 @@ class FleetHost:
                 self._ask_rebirth(node, force=True)
             self.version += 1
         LOG.warning("fleet: host %s on %s:%s", self.host_id, self.broker, self.port)
+
+    def _on_connect_fail(self, client: Any, userdata: Any) -> None:
+        with self.lock:
+            self.counters["unreachable"] += 1
+        if not self.unreachable:  # (once a streak: paho tries again, backing off)
+            LOG.warning("fleet: the broker %s:%s cannot be reached; trying again",
+                        self.broker, self.port)
+        self.unreachable = True
 
     def _on_disconnect(self, client: Any, userdata: Any, flags: Any, reason: Any,
                        properties: Any) -> None:

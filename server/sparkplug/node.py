@@ -131,19 +131,20 @@ class EdgeNode:
         self.telemetry = api.replace("http", "ws", 1).rstrip("/") + "/telemetry"
         self.feed_token = feed_token
         self.client.on_connect, self.client.on_disconnect = self._on_connect, self._on_disconnect
+        self.client.on_connect_fail = self._on_connect_fail
         self.client.on_message = self._on_message
         self.loop: asyncio.AbstractEventLoop | None = None
         self.bdseq, self.seq = 0, 0
         self.connected = False  # the MQTT session is up
-        self.refused = False  # the broker refused the last try
+        self.refused = False  # the broker refused, or could not be reached at, the last try
         self.host_online = primary_host is None
         self.born = False  # NBIRTH sent in this session
         self.devices_born: set[str] = set()
         self.values: dict[str, dict[str, Any]] = {d: {} for d in DEVICES}  # latest, by device
         self.sent: dict[str, dict[str, Any]] = {d: {} for d in DEVICES}  # last published
         self.feed_up = False
-        self.counters = {"refused_connections": 0, "bad_commands": 0, "rebirths": 0,
-                         "messages": 0, "feed_losses": 0}
+        self.counters = {"refused_connections": 0, "unreachable": 0, "bad_commands": 0,
+                         "rebirths": 0, "messages": 0, "feed_losses": 0}
 
     # -- topics and payloads ------------------------------------------------------------------
 
@@ -197,8 +198,18 @@ class EdgeNode:
         client.will_set(self.topic("NDEATH"), self._death(), qos=1, retain=False)
         self._soon(self._disconnected, reason)
 
+    def _on_connect_fail(self, client: Any, userdata: Any) -> None:
+        self._soon(self._unreachable)
+
     def _on_message(self, client: Any, userdata: Any, message: Any) -> None:
         self._soon(self._message, message.topic, bytes(message.payload))
+
+    def _unreachable(self) -> None:
+        self.counters["unreachable"] += 1
+        if not self.refused:  # (said once a streak: paho tries again, backing off)
+            print(f"armtwin sparkplug: the broker {self.host}:{self.port} cannot be reached; "
+                  f"trying again", flush=True)
+        self.refused = True
 
     def _connected(self, reason: Any) -> None:
         if reason.is_failure:
