@@ -259,6 +259,7 @@ def test_the_fleet_stops_at_sigterm_with_pages_open_and_gone(tmp_path, broker):
         process.terminate()
         # (ended, by the signal uvicorn raises again after its graceful stop)
         assert process.wait(timeout=10) in (0, -signal.SIGTERM)
+        assert "lost" not in (tmp_path / "fleet.log").read_text()  # (its own stop is not)
         kept.close()
     finally:
         process.kill()

@@ -92,6 +92,7 @@ class FleetHost:
         self.counters = {"messages": 0, "bad_messages": 0, "seq_gaps": 0, "rebirths_asked": 0,
                          "stale_deaths": 0, "sessions": 0, "unreachable": 0}
         self.unreachable = False  # the last try could not reach the broker (said once)
+        self.stopping = False
         self._stamp = _ms()
         self._will()
         self.client.on_connect, self.client.on_disconnect = self._on_connect, self._on_disconnect
@@ -109,6 +110,7 @@ class FleetHost:
         self.client.loop_start()
 
     def stop(self) -> None:
+        self.stopping = True  # (its own disconnect is not a lost connection)
         if self.connected:
             info = self.client.publish(self.state_topic, self._state(False), qos=1, retain=True)
             with contextlib.suppress(RuntimeError, ValueError):
@@ -158,7 +160,7 @@ class FleetHost:
         self._stamp = _ms()  # the next session's STATE, its will with the same timestamp
         self._will()
         with self.lock:
-            if self.connected:
+            if self.connected and not self.stopping:
                 LOG.warning("fleet: the broker connection is lost (%s)", reason)
             self.connected = False
             for node in self.nodes.values():  # nothing it shows is known live any more
