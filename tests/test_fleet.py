@@ -18,6 +18,7 @@ import paho.mqtt.client as mqtt
 import pytest
 from paho.mqtt.enums import CallbackAPIVersion
 from playwright.sync_api import expect
+from websockets.exceptions import InvalidStatus
 from websockets.sync.client import connect
 
 from server.sparkplug.payload import BOOLEAN, DOUBLE, INT64, STRING, Payload, add_metric
@@ -74,7 +75,8 @@ class SimNode:
         self.client.disconnect()
 
 
-def start_fleet(folder, broker, host_id: str = HOST_ID) -> tuple[str, subprocess.Popen]:
+def start_fleet(folder, broker, host_id: str = HOST_ID, *extra: str, token: str | None = None
+                ) -> tuple[str, subprocess.Popen]:
     """`armtwin fleet` on a free port, once its broker session is up: (base URL, process)."""
     credentials = folder / "mqtt.txt"
     credentials.write_text("host\nhost-secret\n")
@@ -83,12 +85,14 @@ def start_fleet(folder, broker, host_id: str = HOST_ID) -> tuple[str, subprocess
         process = subprocess.Popen(
             [sys.executable, "-m", "server.cli", "fleet", "--mqtt-url",
              f"mqtt://127.0.0.1:{broker.port}", "--mqtt-credentials", str(credentials),
-             "--host-id", host_id, "--port", str(port)], stdout=log, stderr=subprocess.STDOUT)
+             "--host-id", host_id, "--port", str(port), *extra], stdout=log,
+            stderr=subprocess.STDOUT)
     base = f"http://127.0.0.1:{port}"
     deadline = time.monotonic() + 30
     while True:
         try:
-            if httpx.get(f"{base}/api/fleet", timeout=1).json()["connected"]:
+            if httpx.get(f"{base}/api/fleet", params={"token": token} if token else {},
+                         timeout=1).json()["connected"]:
                 return base, process
         except httpx.HTTPError:
             pass
@@ -300,6 +304,35 @@ def test_a_broker_not_there_yet_is_said_once_and_joined_when_it_comes(tmp_path):
         process.wait(timeout=10)
 
 
+def test_with_a_token_the_page_its_api_and_feed_want_it(tmp_path, broker):
+    """--token-file: the page, /api/fleet and its feed answer only with the token (its code
+    and style are public: no fleet data in them); the page passes its own on to the feed."""
+    token = "fleet-page-token-0123456789"
+    (tmp_path / "token.txt").write_text(token + "\n")
+    base, process = start_fleet(tmp_path, broker, "fleet-signed", "--token-file",
+                                str(tmp_path / "token.txt"), token=token)
+    try:
+        for path in ("/", "/api/fleet", "/api/fleet?token=wrong-token-0123456789"):
+            refused = httpx.get(base + path, timeout=5)
+            assert refused.status_code == 401 and "token" in refused.json()["detail"], path
+        assert httpx.get(f"{base}/api/fleet", headers={"Authorization": f"Bearer {token}"},
+                         timeout=5).json()["connected"]
+        assert httpx.get(f"{base}/fleet.js", timeout=5).status_code == 200
+        url = base.replace("http", "ws") + "/api/fleet/ws"
+        with pytest.raises(InvalidStatus):
+            connect(url).close()
+        with connect(f"{url}?token={token}") as feed:
+            assert json.loads(feed.recv(timeout=5))["host"] == "fleet-signed"
+        for browser in chromium():
+            page = browser.new_page()
+            page.goto(f"{base}/?token={token}")
+            expect(page.locator("#broker")).to_have_text("connected", timeout=10_000)
+            expect(page.locator("#offline")).to_be_hidden()
+    finally:
+        process.terminate()
+        process.wait(timeout=10)
+
+
 def test_bad_fleet_arguments_are_refused(broker):
     for args, said in ((["--host-id", "a/b"], "--host-id"),
                        (["--mqtt-credentials", "/nonexistent/file"], "nonexistent")):
@@ -310,3 +343,10 @@ def test_bad_fleet_arguments_are_refused(broker):
     done = subprocess.run([sys.executable, "-m", "server.cli", "fleet", "--mqtt-url",
                            "http://broker"], capture_output=True, text=True, timeout=60)
     assert done.returncode == 2 and "mqtt://HOST" in done.stderr
+    for args, said in ((["--host", "0.0.0.0"], "--token-file"),
+                       (["--token-file", "/nonexistent/token"], "nonexistent"),
+                       (["--token-file", "/dev/null"], "at least 16")):
+        done = subprocess.run([sys.executable, "-m", "server.cli", "fleet", "--mqtt-url",
+                               f"mqtt://127.0.0.1:{broker.port}", *args],
+                              capture_output=True, text=True, timeout=60)
+        assert done.returncode == 2 and said in done.stderr, (args, done.stderr)

@@ -61,7 +61,9 @@ function render(fleet) {
 }
 
 function connect() {
-  const socket = new WebSocket(`${location.origin.replace("http", "ws")}/api/fleet/ws`);
+  const token = new URLSearchParams(location.search).get("token"); // (the page's, if set)
+  const query = token ? `?token=${encodeURIComponent(token)}` : "";
+  const socket = new WebSocket(`${location.origin.replace("http", "ws")}/api/fleet/ws${query}`);
   socket.onmessage = (event) => {
     byId("offline").hidden = true;
     render(JSON.parse(event.data));
