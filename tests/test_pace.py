@@ -38,15 +38,18 @@ def test_cycles_a_period_late_are_overruns_and_the_loop_is_slow():
     assert stats.jitter_max_ms == pytest.approx(12.0) and pace.slow(stats) is True
 
 
-def test_a_rate_kept_with_late_starts_is_slow_by_its_jitter_alone():
-    """On time on average, but every tenth cycle starts 11 ms late (then catches up): the
-    rate is 100 Hz, the p99 above a period."""
+@pytest.mark.parametrize(("late", "slow"), [(0.026, True), (0.011, False)])
+def test_a_rate_kept_with_late_starts_is_slow_by_its_jitter_alone(late, slow):
+    """On time on average, but every tenth cycle starts `late` (then catches up): the rate
+    is 100 Hz, and the loop is slow by its p99 when that is over 2.5 periods (26 ms), not
+    for a shared machine's hiccups of a period (11 ms)."""
     pace = Pace(100.0, window=100)
-    starts = [0.01 * k + (0.011 if k % 10 == 5 else 0.0) for k in range(100)]
+    starts = [0.01 * k + (late if k % 10 == 5 else 0.0) for k in range(100)]
     deadline = 0.0
     for start in starts:
         pace.started(start, deadline)
         deadline += 0.01  # (the schedule kept: a late start is not a restart here)
     stats, _ = pace.stats(1.0, 100, 0.5, 0)
-    assert stats.rate_hz == pytest.approx(100.0) and stats.jitter_p99_ms == pytest.approx(11.0)
-    assert pace.slow(stats) is True
+    assert stats.rate_hz == pytest.approx(100.0)
+    assert stats.jitter_p99_ms == pytest.approx(late * 1e3)
+    assert pace.slow(stats) is slow

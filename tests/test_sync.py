@@ -25,6 +25,7 @@ from twin.sync.jog import DEADMAN
 from twin.sync.lifecycle import Lifecycle
 from twin.sync.loop import SyncLoop
 from twin.sync.monitor import Tolerances
+from twin.sync.pace import SLOW_JITTER
 from twin.sync.settings import SyncSettings
 
 
@@ -320,7 +321,8 @@ def test_a_loop_that_cannot_keep_its_rate_says_so_and_stops_nothing(tmp_path, mo
         clock.late = 0.0
         kept = loop.wait_for(lambda s: not any(f.code == "LOOP_SLOW" and f.condition_active
                                                for f in s.faults), 10)
-        assert kept.loop.jitter_p99_ms < 10.0 and kept.lifecycle == Lifecycle.ENABLED
+        assert kept.loop.jitter_p99_ms <= SLOW_JITTER * 10.0  # (ms: a period is 10 ms)
+        assert kept.loop.rate_hz >= 90.0 and kept.lifecycle == Lifecycle.ENABLED
 
 
 def test_refused_plans_change_nothing(cell, model):

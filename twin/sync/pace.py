@@ -11,10 +11,12 @@ from dataclasses import replace
 from .snapshot import LoopStats
 
 #: slow below this share of the set rate, or with a start jitter p99 above this share of a
-#: period (at 100 Hz: under 90 Hz, or 1 % of the cycles starting a period late; on an idle
-#: machine here the loop keeps 100.0 Hz, p99 0.2-0.4 ms; at load 10-23 it ran 77 Hz, p99 75 ms)
+#: period (at 100 Hz: under 90 Hz, or 1 % of the cycles starting 25 ms late; on an idle
+#: machine here the loop keeps 100.0 Hz, p99 0.2-0.4 ms; at load 10-23 it ran 77 Hz, p99 75 ms;
+#: at one period, 10 ms, a quiet shared VM's hiccups raised it with nothing wrong: p99 13.3 ms
+#: in bench_load's quiet phase, and in 2 of 4 fresh-clone CI runs beside Chromium)
 SLOW_RATE = 0.9
-SLOW_JITTER = 1.0
+SLOW_JITTER = 2.5
 #: how often (s) the statistics are recomputed: sorting the window every cycle would itself
 #: cost cycles
 STATS_PERIOD = 1.0
