@@ -18,12 +18,11 @@ import contextlib
 import json
 import logging
 import threading
-import time
 from dataclasses import dataclass, field
 from typing import Any
 
 from ..sparkplug.broker import NAMESPACE, broker_client
-from ..sparkplug.payload import BOOLEAN, Payload, add_metric, metric_value
+from ..sparkplug.payload import BOOLEAN, Payload, add_metric, metric_value, now_ms
 
 LOG = logging.getLogger("armtwin.fleet")
 #: the least time between two rebirth requests to one node, s
@@ -35,10 +34,6 @@ SHOWN = (("run_state", "cell", "Run State"), ("phase", "cell", "Phase"),
          ("oee", "cell", "OEE/OEE"), ("alarms", "arm", "Alarms/Active"),
          ("e_stop", "arm", "E-Stop"), ("link", "arm", "Link/Connected"),
          ("lifecycle", "arm", "Lifecycle"))
-
-
-def _ms() -> int:
-    return int(time.time() * 1000)
 
 
 @dataclass
@@ -93,7 +88,7 @@ class FleetHost:
                          "stale_deaths": 0, "sessions": 0, "unreachable": 0}
         self.unreachable = False  # the last try could not reach the broker (said once)
         self.stopping = False
-        self._stamp = _ms()
+        self._stamp = now_ms()
         self._will()
         self.client.on_connect, self.client.on_disconnect = self._on_connect, self._on_disconnect
         self.client.on_connect_fail = self._on_connect_fail
@@ -157,7 +152,7 @@ class FleetHost:
 
     def _on_disconnect(self, client: Any, userdata: Any, flags: Any, reason: Any,
                        properties: Any) -> None:
-        self._stamp = _ms()  # the next session's STATE, its will with the same timestamp
+        self._stamp = now_ms()  # the next session's STATE, its will with the same timestamp
         self._will()
         with self.lock:
             if self.connected and not self.stopping:
@@ -191,7 +186,7 @@ class FleetHost:
               payload: Any) -> None:
         node = self.nodes.setdefault((group, name), Node(group, name))
         values = {m.name: metric_value(m) for m in payload.metrics if m.name}
-        now = _ms()
+        now = now_ms()
         if kind == "NDEATH":
             if node.bdseq is not None and values.get("bdSeq") != node.bdseq:
                 self.counters["stale_deaths"] += 1  # an older session's will
@@ -226,7 +221,7 @@ class FleetHost:
             node.devices_live.discard(device)
 
     def _ask_rebirth(self, node: Node, force: bool = False) -> None:
-        now = _ms()
+        now = now_ms()
         if not force and now - node.asked_ms < REBIRTH_EVERY_S * 1000:
             return
         node.asked_ms = now

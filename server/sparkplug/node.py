@@ -32,14 +32,23 @@ import asyncio
 import contextlib
 import json
 import logging
-import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
 from ..api_client import Rest, follow
 from .broker import NAMESPACE, broker_client
-from .payload import BOOLEAN, DOUBLE, INT32, INT64, STRING, Payload, add_metric, metric_value
+from .payload import (
+    BOOLEAN,
+    DOUBLE,
+    INT32,
+    INT64,
+    STRING,
+    Payload,
+    add_metric,
+    metric_value,
+    now_ms,
+)
 
 LOG = logging.getLogger("armtwin.sparkplug")
 #: the telemetry's rate, Hz, and the fastest DDATA, s
@@ -106,10 +115,6 @@ CELL_METRICS = [
 DEVICES = {"arm": ARM_METRICS, "cell": CELL_METRICS}
 
 
-def _now_ms() -> int:
-    return int(time.time() * 1000)
-
-
 def _changed(metric: Metric, old: Any, new: Any) -> bool:
     if old is None or new is None or metric.datatype != DOUBLE:
         return bool(old != new)
@@ -152,7 +157,7 @@ class EdgeNode:
         return f"{NAMESPACE}/{self.group}/{kind}/{self.node}" + (f"/{device}" if device else "")
 
     def _payload(self, seq: bool = True) -> Any:
-        payload = Payload(timestamp=_now_ms())
+        payload = Payload(timestamp=now_ms())
         if seq:
             payload.seq = self.seq
             self.seq = (self.seq + 1) % 256
@@ -163,8 +168,8 @@ class EdgeNode:
         self.counters["messages"] += 1
 
     def _death(self) -> bytes:
-        payload = Payload(timestamp=_now_ms())
-        add_metric(payload, "bdSeq", INT64, self.bdseq, _now_ms())
+        payload = Payload(timestamp=now_ms())
+        add_metric(payload, "bdSeq", INT64, self.bdseq, now_ms())
         return bytes(payload.SerializeToString())
 
     # -- the broker (paho's thread hands each callback to the event loop) ----------------------
@@ -293,7 +298,7 @@ class EdgeNode:
         """NBIRTH (seq 0), then a DBIRTH for each device whose values are live."""
         if not self.connected or not self.host_online:
             return
-        self.seq, now = 0, _now_ms()
+        self.seq, now = 0, now_ms()
         payload = self._payload()
         add_metric(payload, "bdSeq", INT64, self.bdseq, now)
         add_metric(payload, REBIRTH, BOOLEAN, False, now)
@@ -309,7 +314,7 @@ class EdgeNode:
         values = self.values[device]
         if not self.born or not self.feed_up or len(values) < len(DEVICES[device]):
             return
-        payload, now = self._payload(), _now_ms()
+        payload, now = self._payload(), now_ms()
         for metric in DEVICES[device]:
             add_metric(payload, metric.name, metric.datatype, values[metric.name], now)
         self._publish("DBIRTH", payload, device)
@@ -324,7 +329,7 @@ class EdgeNode:
 
     def data(self) -> None:
         """DDATA for each born device: what changed beyond its deadband."""
-        now = _now_ms()
+        now = now_ms()
         for device in sorted(self.devices_born):
             changed = [m for m in DEVICES[device] if _changed(
                 m, self.sent[device].get(m.name), self.values[device].get(m.name))]
@@ -350,7 +355,7 @@ class EdgeNode:
             self.values = {d: {} for d in DEVICES}
         if self.born:
             payload = self._payload()
-            add_metric(payload, "Server/Connected", BOOLEAN, up, _now_ms())
+            add_metric(payload, "Server/Connected", BOOLEAN, up, now_ms())
             self._publish("NDATA", payload)
 
     # -- the server's side --------------------------------------------------------------------

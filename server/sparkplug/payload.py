@@ -11,6 +11,7 @@ host's (Ignition's MQTT Engine, Tahu).
 
 from __future__ import annotations
 
+import time
 from typing import Any
 
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
@@ -61,6 +62,11 @@ Payload = _build()
 _FIELDS = {INT32: "int_value", INT64: "long_value", UINT64: "long_value",
            DOUBLE: "double_value", BOOLEAN: "boolean_value", STRING: "string_value",
            DATETIME: "long_value"}
+
+
+def now_ms() -> int:
+    """Now as Sparkplug stamps it: ms since the Unix epoch (UTC)."""
+    return int(time.time() * 1000)
 
 
 def add_metric(payload: Any, name: str | None, datatype: int, value: Any,

@@ -58,7 +58,7 @@ def simulated_nodes(port: int, count: int, seconds: float, stop: EventType,
     import paho.mqtt.client as mqtt
     from paho.mqtt.enums import CallbackAPIVersion
 
-    from server.sparkplug.payload import BOOLEAN, DOUBLE, INT64, Payload, add_metric
+    from server.sparkplug.payload import BOOLEAN, DOUBLE, INT64, Payload, add_metric, now_ms
 
     births: dict[str, float] = {}
     data: dict[str, float] = {}
@@ -79,7 +79,7 @@ def simulated_nodes(port: int, count: int, seconds: float, stop: EventType,
 
         def will(self) -> None:
             self.bdseq = (self.bdseq + 1) % 256
-            death = Payload(timestamp=int(time.time() * 1000))
+            death = Payload(timestamp=now_ms())
             add_metric(death, "bdSeq", INT64, self.bdseq, death.timestamp)
             self.client.will_set(self.topic("NDEATH"), death.SerializeToString(), qos=1)
 
@@ -87,7 +87,7 @@ def simulated_nodes(port: int, count: int, seconds: float, stop: EventType,
             return f"spBv1.0/{GROUP}/{kind}/{self.name}" + (f"/{device}" if device else "")
 
         def send(self, kind: str, metrics: dict, device: str | None = None) -> None:
-            payload = Payload(timestamp=int(time.time() * 1000), seq=self.seq)
+            payload = Payload(timestamp=now_ms(), seq=self.seq)
             self.seq = (self.seq + 1) % 256
             for name, (datatype, value) in metrics.items():
                 add_metric(payload, name, datatype, value, payload.timestamp)
