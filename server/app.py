@@ -29,6 +29,7 @@ from twin.cell.settings import CellSettings
 from twin.description import load_model
 from twin.emulator.process import EmulatorProcess
 from twin.errors import ArmtwinError
+from twin.health.monitor import HealthMonitor
 from twin.layout import load_layout
 from twin.record.database import make_private
 from twin.record.store import Recorder
@@ -47,6 +48,7 @@ from .opcua import opcua
 from .poses import PoseStore
 from .recorded_twin import RecordedTwin
 from .routes import cell as cell_routes
+from .routes import health as health_routes
 from .routes import kinematics, motion, twin
 from .routes import poses as pose_routes
 from .routes import scenarios as scenario_routes
@@ -119,6 +121,7 @@ def _start(app: FastAPI, settings: Settings, stack: contextlib.ExitStack) -> Non
     cell = Cell(RecordedTwin(process, recorder), ledger, CellSettings(speed=settings.cell_speed),
                 on_racks_emptied=racks_emptied if emulator else None)
     stack.callback(cell.close)
+    health = HealthMonitor(process, recorder, layout)
     work = Offload()
     stack.callback(work.close)
     poses = PoseStore(data / "poses.db", model)
@@ -128,7 +131,7 @@ def _start(app: FastAPI, settings: Settings, stack: contextlib.ExitStack) -> Non
     make_private(data)  # the databases made since
     ctx = Context(settings, model, layout, process, tokens, ControlLease(settings.lease_seconds),
                   recorder, ledger, cell, work, poses, OperatingMode(settings.mode), scenarios,
-                  emulator, webhooks=hooks)
+                  health, emulator, webhooks=hooks)
     app.state.context = ctx
     ctx.line = line = ShiftLedger(Shifts(settings.shifts), settings.ideal_cycle_s)
 
@@ -194,7 +197,8 @@ def create_app(settings: Settings) -> FastAPI:
                               "operators and MES/PLC gateways, WebSocket telemetry. "
                               "Authorize with an armtwin token (bearer).")
     problems.install(app)
-    for module in (kinematics, motion, pose_routes, twin, cell_routes, scenario_routes):
+    for module in (kinematics, motion, pose_routes, twin, cell_routes, scenario_routes,
+                   health_routes):
         problems.document(module.router)
         app.include_router(module.router, prefix=API)
     problems.as_served(app)

@@ -25,6 +25,7 @@ from twin.cell.packml import ShiftLedger
 from twin.cell.sequencer import Cell
 from twin.emulator.process import EmulatorProcess
 from twin.errors import InvalidInput
+from twin.health.monitor import HealthMonitor
 from twin.layout import CellLayout
 from twin.record.store import Recorder
 from twin.sync.process import SyncProcess
@@ -86,6 +87,7 @@ class Context:
     poses: PoseStore
     mode: OperatingMode
     scenarios: ScenarioRunner
+    health: HealthMonitor
     emulator: EmulatorProcess | None = None
     view: View | None = None  # the viser 3D view (its ghost previews plans)
     webhooks: Webhooks | None = None  # the MES's webhooks (--webhooks), if any

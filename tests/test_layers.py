@@ -57,7 +57,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("twin",),  # the package's exports (the maths and the description, loaded on first use)
     ("twin.sim", "twin.record", "twin.link"),  # the shadow (pybullet), the record, the wire
     ("twin.emulator", "twin.sync"),  # the hardware's stand-in and the twin's loop
-    ("twin.cell",),  # the pick-and-place cell, on the loop
+    ("twin.cell", "twin.health"),  # the pick-and-place cell and its condition monitor
     ("twin.lockstep",),  # the loop and the emulator on one clock
     ("twin.scenario_page",),
     ("twin.scenario",),

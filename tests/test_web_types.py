@@ -34,8 +34,8 @@ def test_the_dashboards_types_are_generated_from_todays_openapi(tmp_path):
     assert schemas["TwinState"]["additionalProperties"] is False
     assert set(schemas["TwinState"]["required"]) >= {"q", "motion", "faults", "clearance",
                                                      "loop", "link", "part", "session"}
-    assert schemas["Fault"]["properties"]["severity"]["enum"] == ["info", "warning", "error",
-                                                                  "critical"]
+    assert schemas["Fault"]["properties"]["severity"]["enum"] == [
+        "info", "advisory", "warning", "error", "critical"]
 
 
 def test_the_dashboard_type_checks_against_the_api():

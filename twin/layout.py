@@ -62,13 +62,17 @@ class Rack:
 @dataclass(frozen=True)
 class Cup:
     """The bellows suction cup: lip radius, stroke and spring rate (N/m), and the seal's
-    gap and edge overhang tolerances, m."""
+    gap and edge overhang tolerances, m; its wear limits (the condition monitor's,
+    twin/health/): worn when the vacuum it holds a piece with is weaker than `worn_kpa`
+    (gauge) or when it takes longer than `worn_evacuation_s` to seal."""
 
     radius: float
     stroke: float
     rate: float
     seal_gap: float
     seal_overhang: float
+    worn_kpa: float = -50.0
+    worn_evacuation_s: float = 0.25
 
     @property
     def area(self) -> float:
@@ -157,10 +161,14 @@ def _rack(data: dict[str, Any]) -> Rack:
 
 
 def _cup(data: dict[str, Any]) -> Cup:
+    wear = {k: float(data[k]) for k in ("worn_kpa", "worn_evacuation_s") if k in data}
     cup = Cup(*(float(data[k]) for k in ("radius", "stroke", "rate", "seal_gap",
-                                         "seal_overhang")))
+                                         "seal_overhang")), **wear)
     if min(cup.radius, cup.stroke, cup.rate, cup.seal_gap) <= 0 or cup.seal_overhang < 0:
         raise ValueError(f"cup values must be positive, got {cup}")
+    if not (-100.0 < cup.worn_kpa < 0.0 and 0.0 < cup.worn_evacuation_s < 10.0):
+        raise ValueError(f"the cup's wear limits are out of range (worn_kpa in (-100, 0) "
+                         f"kPa, worn_evacuation_s in (0, 10) s), got {cup}")
     return cup
 
 

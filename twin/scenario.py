@@ -16,7 +16,10 @@ A scenario file (TOML; `scenarios/` holds examples) has these tables, every key 
                 code the answer (PICK_FAILED = "scrap", ...); the answer is one the prompt
                 offers, else the run stops with that verdict
     [[fault]]   at (s), cmd and its fields: an emulator control command at that time
-                (cmd = "faults", leak = true; cmd = "faults", stalled = [2]; ...)
+                (cmd = "faults", leak = true; cmd = "faults", stalled = [2]; a cup that
+                wears: cmd = "faults", wear_per_grip = 0.00025, tear_at = 0.5; ...)
+    [health]    the condition monitor's settings (twin/health/assets.py: baseline, window,
+                trust, horizon, repeat, hold_after_s)
 
 The run's times (max_time, a fault's at, the report's) count from the cell's start, once the
 run has enabled and homed the arm (`homing_s` in the report: when that was).
@@ -24,7 +27,8 @@ run has enabled and homed the arm (`homing_s` in the report: when that was).
 `run(path, out)` writes into `out` the record the live twin keeps (twin.db, cell.db: the
 dashboard's replay opens them) and `report.json`: the verdict, the pieces, picks per minute,
 cycle times, each phase of the cycle's times (p50, p90, max, and per piece), retries, the
-operator's answers, the faults raised by code, the worst tracking error, every piece's fate,
+operator's answers, the faults raised by code (the condition monitor's advisories too), each
+asset's health at the end, the worst tracking error, every piece's fate,
 when each piece was done and each fault raised, and how much faster than real time it ran;
 and `report.html`, the same on one page with its plots (twin/scenario_page.py). The same
 file gives the same report, but for that last figure.
@@ -53,6 +57,8 @@ from .description import load_model
 from .emulator.feeder import StreamSettings
 from .emulator.server import EmulatorSettings
 from .errors import ArmtwinError, Conflict, InvalidInput
+from .health.assets import HealthSettings
+from .health.monitor import HealthMonitor, health_json
 from .lockstep import Lockstep
 from .record.store import Recorder
 from .scenario_page import page
@@ -89,6 +95,7 @@ class Scenario:
     after: float = 5.0
     answers: dict[str, str] = field(default_factory=dict)
     faults: tuple[Fault, ...] = ()
+    health: HealthSettings = field(default_factory=HealthSettings)
 
 
 def load(path: Path, overrides: dict[str, Any] | None = None,
@@ -120,11 +127,11 @@ def load(path: Path, overrides: dict[str, Any] | None = None,
             raise bad(table, key, f"must be {kind.__name__}, got {value!r}")
         return value
 
-    unknown = set(data) - {"run", "line", "cell", "operator", "fault"}
+    unknown = set(data) - {"run", "line", "cell", "operator", "fault", "health"}
     if unknown:
         key = sorted(unknown)[0]
         raise InvalidInput(f"{path}:{_line(text, key, '')}: unknown table [{key}]; the tables "
-                           "are run, line, cell, operator and [[fault]]")
+                           "are run, line, cell, operator, health and [[fault]]")
     def known(name: str, keys: dict[str, type]) -> dict[str, Any]:
         """A table of known keys, each of its type."""
         values = {}
@@ -182,8 +189,15 @@ def load(path: Path, overrides: dict[str, Any] | None = None,
         if "cmd" not in entry or not 0.0 <= at <= max_time:
             raise bad("fault", "at", "each [[fault]] needs at (s, within max_time) and cmd")
         faults.append(Fault(at, entry))
+    health_keys = {f.name: type(getattr(HealthSettings(), f.name))
+                   for f in dataclasses.fields(HealthSettings)}
+    health_values = known("health", health_keys)
+    try:
+        health = HealthSettings(**health_values)
+    except ValueError as exc:
+        raise bad("health", next(iter(health_values), ""), str(exc)) from None
     return Scenario(run.get("seed", 0), firmware, start, pieces, max_time, stream, cell, after,
-                    operator, tuple(sorted(faults, key=lambda f: f.at)))
+                    operator, tuple(sorted(faults, key=lambda f: f.at)), health)
 
 
 def _cell(table: dict[str, Any], bad: Callable[[str, str, str], InvalidInput],
@@ -284,6 +298,7 @@ def run(path: Path, out: Path, progress: Callable[[str], None] | None = None,
                     rig.emulator.command(cmd="empty_rack", rack=rack.name)
 
             cell = Cell(rig.loop, ledger, scenario.cell, on_racks_emptied=empty_racks)
+            monitor = HealthMonitor(rig.loop, recorder, rig.layout, scenario.health)
             phases: list[tuple[float, str]] = []  # (wall s, the phase entered)
             cell.on_change(lambda s: phases.append((s.time, s.phase.value))
                            if not phases or phases[-1][1] != s.phase.value else None)
@@ -314,7 +329,11 @@ def run(path: Path, out: Path, progress: Callable[[str], None] | None = None,
                         verdict = f"the cell stopped: {cell.status().message}"
                         break
                     while faults and t0 + faults[0].at <= clock.now():
-                        rig.emulator.command(**faults.pop(0).command)
+                        fault = faults.pop(0)
+                        answer = rig.emulator.command(**fault.command)
+                        if not answer.get("ok"):
+                            raise InvalidInput(f"the [[fault]] at {fault.at:g} s: "
+                                               f"{answer.get('error')}")
                     operator.tend()
                     clock.sleep(0.05)
             except ArmtwinError as exc:
@@ -326,6 +345,7 @@ def run(path: Path, out: Path, progress: Callable[[str], None] | None = None,
         report = _report(scenario, path, verdict, took, (simulated, real), ledger, recorder,
                          operator.answers, overrides)
         report["homing_s"] = homing
+        report["health"] = [health_json(h) for h in monitor.health()]
         report["phases"] = _phases(visits, report["pieces_done"])
         report["timeline"] = _timeline(report, recorder, wall0)
     finally:

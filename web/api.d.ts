@@ -295,6 +295,40 @@ export interface paths {
         patch?: never;
         trace?: never;
     };
+    "/api/v1/health/assets": {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        /** Each asset's condition: counters, metrics against their limits and baselines, the trend's remaining useful life */
+        get: operations["assets_api_v1_health_assets_get"];
+        put?: never;
+        post?: never;
+        delete?: never;
+        options?: never;
+        head?: never;
+        patch?: never;
+        trace?: never;
+    };
+    "/api/v1/health/assets/{asset}/maintenance": {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        get?: never;
+        put?: never;
+        /** Maintenance done on an asset (the cup changed): its trend starts afresh, its advisory is resolved; recorded as who and when */
+        post: operations["maintenance_api_v1_health_assets__asset__maintenance_post"];
+        delete?: never;
+        options?: never;
+        head?: never;
+        patch?: never;
+        trace?: never;
+    };
     "/api/v1/kinematics/fk": {
         parameters: {
             query?: never;
@@ -896,6 +930,36 @@ export type webhooks = Record<string, never>;
 export interface components {
     schemas: {
         /**
+         * AssetHealth
+         * @description An asset now: `count` samples (picks, moves) since its maintenance at `since` (wall s,
+         *     None: none recorded), by whom; its counters; its metrics; its RUL (the soonest metric's,
+         *     samples, and hours at the recent rate); `advise`: why it is due, "" while it is not.
+         */
+        AssetHealth: {
+            /** Advise */
+            advise: string;
+            /** By */
+            by: string;
+            /** Count */
+            count: number;
+            /** Counters */
+            counters: {
+                [key: string]: number;
+            };
+            /** Metrics */
+            metrics: components["schemas"]["MetricHealth"][];
+            /** Name */
+            name: string;
+            /** Rul */
+            rul: number | null;
+            /** Rul Hours */
+            rul_hours: number | null;
+            /** Since */
+            since: number | null;
+            /** Unit */
+            unit: string;
+        };
+        /**
          * CellSettings
          * @description Heights in m (base frame), speeds m/s, forces N, times s.
          *
@@ -1156,7 +1220,7 @@ export interface components {
              * Severity
              * @enum {string}
              */
-            severity: "info" | "warning" | "error" | "critical";
+            severity: "info" | "advisory" | "warning" | "error" | "critical";
             /** Source */
             source: string;
             /** Stop Category */
@@ -1696,6 +1760,28 @@ export interface components {
             overruns: number;
             /** Rate Hz */
             rate_hz: number;
+        };
+        /**
+         * MetricHealth
+         * @description A metric now: the median of its last samples, its baseline, its limit, its trend's
+         *     slope (unit per sample) and where the trend meets the limit: `rul` samples from now
+         *     (None: it does not head there, or too few samples yet; 0: past it).
+         */
+        MetricHealth: {
+            /** Baseline */
+            baseline: number | null;
+            /** Limit */
+            limit: number;
+            /** Name */
+            name: string;
+            /** Rul */
+            rul: number | null;
+            /** Slope */
+            slope: number | null;
+            /** Unit */
+            unit: string;
+            /** Value */
+            value: number | null;
         };
         /**
          * Metrics
@@ -3699,6 +3785,111 @@ export interface operations {
                 };
                 content: {
                     "application/json": components["schemas"]["Health"];
+                };
+            };
+        };
+    };
+    assets_api_v1_health_assets_get: {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        requestBody?: never;
+        responses: {
+            /** @description Successful Response */
+            200: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["AssetHealth"][];
+                };
+            };
+            /** @description No or unknown bearer token */
+            401: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description Too many wrong tokens from this address */
+            429: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+        };
+    };
+    maintenance_api_v1_health_assets__asset__maintenance_post: {
+        parameters: {
+            query?: never;
+            header?: never;
+            path: {
+                asset: "cup";
+            };
+            cookie?: never;
+        };
+        requestBody?: never;
+        responses: {
+            /** @description Successful Response */
+            200: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["AssetHealth"];
+                };
+            };
+            /** @description No or unknown bearer token */
+            401: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description Role too low */
+            403: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description Not found */
+            404: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description Invalid input */
+            422: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description Too many wrong tokens from this address */
+            429: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
                 };
             };
         };

@@ -183,6 +183,33 @@ def metrics(ctx: Ctx) -> PlainTextResponse:
                              media_type=CONTENT_TYPE_LATEST)
 
 
+def asset_metrics(ctx: Context) -> Iterator[Metric]:
+    """The condition monitor's figures (twin/health/): each asset's samples since its
+    maintenance, its counters, its metrics with their limits, its remaining useful life."""
+    count = GaugeMetricFamily("armtwin_asset_samples", "samples since the asset's maintenance "
+                              "(picks for the cup)", labels=["asset"])
+    counters = GaugeMetricFamily("armtwin_asset_counter", "an asset's counter since its "
+                                 "maintenance", labels=["asset", "counter"])
+    value = GaugeMetricFamily("armtwin_asset_metric", "an asset's metric now (the median of "
+                              "its last samples), in its unit", labels=["asset", "metric"])
+    limit = GaugeMetricFamily("armtwin_asset_metric_limit", "where the metric says the asset "
+                              "is worn", labels=["asset", "metric"])
+    rul = GaugeMetricFamily("armtwin_asset_rul", "remaining useful life the trend predicts, in "
+                            "the asset's unit (absent: no trend towards a limit)",
+                            labels=["asset"])
+    for health in ctx.health.health():
+        count.add_metric([health.name], health.count)
+        for name, figure in health.counters.items():
+            counters.add_metric([health.name, name], figure)
+        for metric in health.metrics:
+            limit.add_metric([health.name, metric.name], metric.limit)
+            if metric.value is not None:
+                value.add_metric([health.name, metric.name], metric.value)
+        if health.rul is not None:
+            rul.add_metric([health.name], health.rul)
+    yield from (count, counters, value, limit, rul)
+
+
 class TwinMetrics:
     """The twin's figures for one scrape, as prometheus_client families (it writes the text
     format, HELP lines and escaping), read from the newest snapshot and the ledger."""
@@ -253,6 +280,7 @@ class TwinMetrics:
             if cell_value is not None:
                 yield GaugeMetricFamily(name, text, value=cell_value)
         yield CounterMetricFamily("armtwin_cell_retries", "pick retries", value=cell.retries)
+        yield from asset_metrics(ctx)
         if ctx.webhooks is not None:
             hooks = CounterMetricFamily("armtwin_webhook_deliveries", "webhook deliveries by "
                                         "outcome (retried: attempts after a failure)",

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import math
 import socket
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -30,9 +31,10 @@ class Faults:
 
     drop: probability of dropping each frame, both directions; corrupt: probability of
     flipping one byte of each outgoing frame; latency_ms: delay added to outgoing frames;
-    stalled: joints (0-based) that miss their steps; leak: vacuum leak; estop_button: the
-    cell's e-stop button pressed; freeze_ms: the emulator's process stops for this long once
-    (as when the machine does not run it), then catches up.
+    stalled: joints (0-based) that miss their steps; leak: vacuum leak (a torn seal);
+    estop_button: the cell's e-stop button pressed; freeze_ms: the emulator's process stops
+    for this long once (as when the machine does not run it), then catches up. (The cup's
+    wear is the plant's: Plant.wear.)
     """
 
     drop: float = 0.0
@@ -102,6 +104,11 @@ def answer(emulator: Emulator, line: str) -> dict[str, Any]:
     f, plant = emulator.faults, emulator.plant
     try:
         if name == "faults":
+            wear = [float(command.get(k, getattr(plant.wear, k)))
+                    for k in ("wear", "wear_per_grip", "tear_at")]
+            if not all(0.0 <= v < math.inf for v in wear):  # (refused: nothing set)
+                raise ValueError(f"wear, wear_per_grip and tear_at must be finite and >= 0, "
+                                 f"got {wear}")
             f.drop = float(command.get("drop", f.drop))
             f.corrupt = float(command.get("corrupt", f.corrupt))
             f.latency_ms = float(command.get("latency_ms", f.latency_ms))
@@ -110,6 +117,8 @@ def answer(emulator: Emulator, line: str) -> dict[str, Any]:
             f.freeze_ms = float(command.get("freeze_ms", f.freeze_ms))
             if "stalled" in command:
                 f.stalled = {int(j) for j in command["stalled"]}
+            plant.wear.wear, plant.wear.wear_per_grip, plant.wear.tear_at = wear
+            plant.wear.torn = plant.wear.tear_at > 0.0 and plant.wear.wear >= plant.wear.tear_at
         elif name == "vanish":
             emulator.vanish(float(command.get("seconds", 1.0)))
         elif name == "spawn_part":

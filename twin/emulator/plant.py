@@ -25,7 +25,7 @@ from ..layout import Box, CellLayout, load_layout
 from ..link.protocol import BeltMode, PieceKind
 from ..sim.pybullet_arm import load_arm
 from .bodies import Piece, bounds, static_box
-from .vacuum import VacuumModel
+from .vacuum import CupWear, VacuumModel
 
 #: gravity, m/s^2
 GRAVITY = 9.81
@@ -83,6 +83,7 @@ class Plant:
         self.pressure_kpa = 0.0
         self.pump = False
         self.leak = False
+        self.wear = CupWear()  # the cup's lip (twin/emulator/vacuum.py)
         self.held: tuple[int, int] | None = None  # (piece body, constraint)
         # what is under the cup this step: (body, hit point, gap m)
         self._cup: tuple[int, tuple[float, float, float], float] | None = None
@@ -313,7 +314,7 @@ class Plant:
         m = self.vacuum_model
         part = self._sealed_part() if self.pump else None
         self.pressure_kpa = m.after(self.pressure_kpa, self.dt, self.pump, part is not None,
-                                    self.leak)
+                                    self.leak or self.wear.torn, self.wear.wear)
         c = self.client
         if self.held is None and part is not None and self.pressure_kpa < m.held_kpa:
             tool = pybullet.getLinkState(self.arm, self.tool, computeForwardKinematics=1,
@@ -326,6 +327,7 @@ class Plant:
                 self.arm, self.tool, part, -1, pybullet.JOINT_FIXED, (0, 0, 0), local[0],
                 (0, 0, 0), local[1], physicsClientId=c)
             self.held = (part, constraint)
+            self.wear.sealed()
         if self.held is not None:
             if self.pressure_kpa > m.released_kpa:
                 pybullet.removeConstraint(self.held[1], physicsClientId=c)

@@ -20,10 +20,15 @@ from ..errors import InvalidInput
 
 
 class Severity(IntEnum):
+    """ISA-18.2's priorities, lowest first: an ADVISORY (the condition monitor's: an asset
+    due for maintenance) is an alarm of its own, recorded and acknowledged, and never
+    stops anything nor stands in a reset's way."""
+
     INFO = 0
-    WARNING = 1
-    ERROR = 2
-    CRITICAL = 3
+    ADVISORY = 1
+    WARNING = 2
+    ERROR = 3
+    CRITICAL = 4
 
 
 @dataclass(frozen=True)

@@ -1,7 +1,8 @@
 """The recorder: what the twin saw and did, in SQLite (the embedded default).
 
-Tables: events, faults, commands, motions (plan and outcome) and telemetry (down-sampled to
-`telemetry_hz`, kept for `retention_s`). One writer thread owns the connection and commits in
+Tables: events, faults, commands, motions (plan and outcome), telemetry (down-sampled to
+`telemetry_hz`, kept for `retention_s`) and health (each asset's samples, twin/health/: kept,
+as the trends they show outlive the telemetry). One writer thread owns the connection and commits in
 batches; every `record` call returns a Receipt whose `wait()` is true once the row is
 committed. The database runs in WAL mode with synchronous=NORMAL: a process crash (kill -9)
 loses nothing that was committed (power loss may lose the last batch; `durable=True` uses
@@ -50,8 +51,13 @@ CREATE INDEX IF NOT EXISTS faults_t ON faults (t);
 CREATE INDEX IF NOT EXISTS commands_t ON commands (t);
 CREATE INDEX IF NOT EXISTS motions_t ON motions (t);
 CREATE INDEX IF NOT EXISTS telemetry_t ON telemetry (t);
-""",)
-TABLES = ("events", "faults", "commands", "motions", "telemetry")
+""", """
+CREATE TABLE health (
+    id INTEGER PRIMARY KEY, t REAL NOT NULL, asset TEXT NOT NULL, n INTEGER NOT NULL,
+    data TEXT NOT NULL);
+CREATE INDEX health_asset ON health (asset, id);
+""")
+TABLES = ("events", "faults", "commands", "motions", "telemetry", "health")
 #: rows committed per transaction at most
 BATCH = 512
 #: rows waiting for the writer at most (beyond, new rows are dropped and counted)
@@ -140,6 +146,11 @@ class Recorder:
         self._last_telemetry = t
         return self._put("telemetry", (t, json.dumps(data)))
 
+    def health(self, asset: str, n: int, data: dict[str, Any]) -> Receipt:
+        """An asset's `n`th sample since its maintenance (n = 0: the maintenance itself), its
+        metrics and counters in `data` (twin/health/monitor.py)."""
+        return self._put("health", (self.clock.wall(), asset, n, json.dumps(data)))
+
     def flush(self, timeout: float = 5.0) -> bool:
         """Wait until everything queued so far is committed."""
         return self._put("flush", ()).wait(timeout)
@@ -156,6 +167,7 @@ class Recorder:
             "commands": "t, name, source, params, result",
             "motions": "t, motion_id, profile, duration, outcome, reason, plan",
             "telemetry": "t, data",
+            "health": "t, asset, n, data",
         }
         last_prune = -float("inf")  # the first batch with telemetry prunes
         stopping = False
@@ -221,6 +233,20 @@ class Recorder:
         return self._query(table, "WHERE t BETWEEN ? AND ? AND id > ? ORDER BY id "
                            "LIMIT ? OFFSET ?", (t0, t1, 0 if after_id is None else after_id,
                                                 limit, offset))
+
+    def health_history(self, asset: str, first: int, last: int
+                       ) -> tuple[dict[str, Any] | None, list[dict[str, Any]],
+                                  list[dict[str, Any]]]:
+        """An asset's record since its last maintenance: that row (None if none), its first
+        `first` samples and its last `last`, oldest first."""
+        mark = self._query("health", "WHERE asset = ? AND n = 0 ORDER BY id DESC LIMIT 1",
+                           (asset,))
+        after = mark[0]["id"] if mark else 0
+        head = self._query("health", "WHERE asset = ? AND id > ? ORDER BY id LIMIT ?",
+                           (asset, after, first))
+        tail = self._query("health", "WHERE asset = ? AND id > ? ORDER BY id DESC LIMIT ?",
+                           (asset, after, last))
+        return (mark[0] if mark else None), head, tail[::-1]
 
     def _query(self, table: str, clause: str, args: tuple[Any, ...]) -> list[dict[str, Any]]:
         if table not in TABLES:

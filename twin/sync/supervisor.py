@@ -23,7 +23,7 @@ from ..arm.model import ArmModel
 from ..errors import ArmtwinError, Conflict, LinkDown, LinkTimeout
 from ..link.protocol import ControllerState, Enable, FaultCode, Inputs, Reset, State
 from ..link.transport import LinkStats, SerialLink
-from ..record.faults import Fault, FaultManager, FaultSpec
+from ..record.faults import Fault, FaultManager, FaultSpec, Severity
 from ..record.store import Recorder
 from ..sim.shadow import Clearance
 from .commands import Acknowledge, RaiseFault, ResolveFault
@@ -67,9 +67,11 @@ class Supervisor:
     def raise_fault(self, spec: str | FaultSpec, now: float, /, **details: Any) -> None:
         """Raise a fault (a catalogue code, or another part's spec) on its rising edge (a
         condition that persists is one occurrence); a stopping one stops the arm and latches
-        FAULT (ESTOP for the e-stop)."""
+        FAULT (ESTOP for the e-stop). An advisory raised again while present is counted and
+        says its new details (the condition monitor's latest estimate of the useful life)."""
         code = spec.code if isinstance(spec, FaultSpec) else spec
-        if self.faults.present(code):
+        advisory = isinstance(spec, FaultSpec) and spec.severity == Severity.ADVISORY
+        if self.faults.present(code) and not advisory:
             return
         fault, new = self.faults.raise_fault(spec, now, **details)
         self._record(fault, "raised" if new else "repeated", **details)
@@ -257,7 +259,8 @@ class Supervisor:
 
     def reset(self, future: Future[Any], now: float) -> object:
         life = self.lifecycle.now
-        unacknowledged = [f.code for f in self.faults.active() if not f.acknowledged]
+        unacknowledged = [f.code for f in self.faults.active()  # (an advisory stops nothing)
+                          if not f.acknowledged and f.severity > Severity.ADVISORY]
         if unacknowledged:
             raise Conflict(f"acknowledge first: {', '.join(unacknowledged)}", state=life.value)
         latest = self.link.latest()

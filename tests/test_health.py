@@ -1,0 +1,148 @@
+"""Condition monitoring (twin/health/): the robust trend, an asset's remaining useful life, and
+a cup wearing on the emulated cell in virtual time, raising its advisory before it fails."""
+
+from __future__ import annotations
+
+import itertools
+import json
+import random
+import sqlite3
+import statistics
+
+import numpy as np
+import pytest
+
+from twin.emulator.vacuum import VacuumModel
+from twin.errors import InvalidInput
+from twin.health.assets import Asset, HealthSettings, Metric
+from twin.health.trend import crossing, theil_sen
+from twin.scenario import run
+
+
+def reference_theil_sen(x: list[float], y: list[float]) -> tuple[float, float]:
+    """Sen's estimator as written: the median of the pairwise slopes, in plain Python."""
+    slopes = [(y[j] - y[i]) / (x[j] - x[i])
+              for i, j in itertools.combinations(range(len(x)), 2) if x[j] != x[i]]
+    slope = statistics.median(slopes)
+    return slope, statistics.median(v - slope * u for u, v in zip(x, y, strict=True))
+
+
+def test_the_trend_is_sen_s_estimator_and_shrugs_off_wild_samples():
+    rng = random.Random(4)
+    x = [float(i) for i in range(60)] + [float(rng.randrange(60)) for _ in range(20)]
+    y = [0.3 * u - 2.0 + rng.gauss(0.0, 0.05) for u in x]
+    for k in rng.sample(range(len(y)), 15):  # 19 % wild
+        y[k] += rng.choice((-1.0, 1.0)) * rng.uniform(5.0, 50.0)
+    slope, intercept = theil_sen(np.array(x), np.array(y))
+    expected = reference_theil_sen(x, y)
+    assert slope == pytest.approx(expected[0], abs=1e-12)
+    assert intercept == pytest.approx(expected[1], abs=1e-12)
+    assert slope == pytest.approx(0.3, abs=0.01)  # least squares is thrown far off by them
+    assert abs(np.polyfit(x, y, 1)[0] - 0.3) > 3 * abs(slope - 0.3)
+
+
+@pytest.mark.parametrize(("x", "y", "says"), [
+    ([1.0, 2.0], [1.0], "one length"), ([1.0, 1.0], [1.0, 2.0], "two distinct"),
+    ([1.0, float("nan")], [1.0, 2.0], "finite"), ([[1.0, 2.0]], [[1.0, 2.0]], "1-D")])
+def test_a_trend_of_bad_samples_is_refused(x, y, says):
+    with pytest.raises(InvalidInput, match=says):
+        theil_sen(np.array(x), np.array(y))
+
+
+def test_a_line_meets_its_limit_only_heading_that_way():
+    assert crossing(0.5, -70.0, -50.0, +1) == pytest.approx(40.0)
+    assert crossing(-0.5, -70.0, -50.0, +1) is None  # getting better
+    assert crossing(0.0, -70.0, -50.0, +1) is None
+    assert crossing(-2.0, 100.0, 20.0, -1) == pytest.approx(40.0)
+
+
+def asset(**settings: int) -> Asset:
+    return Asset("cup", "picks", (Metric("held_kpa", "kPa", -50.0, +1),),
+                 HealthSettings(**settings))
+
+
+def test_a_wearing_asset_s_rul_is_where_its_trend_meets_the_limit():
+    cup = asset(baseline=10, trust=20, window=50, horizon=30)
+    rng = random.Random(1)
+    for n in range(1, 121):  # -75 kPa new, 0.2 kPa a pick weaker: -50 at pick 125
+        cup.add({"held_kpa": -75.0 + 0.2 * n + rng.gauss(0.0, 0.1)}, 6.0 * n)
+        health = cup.health()
+        if n < 20:
+            assert health.rul is None  # too few samples to trust a trend
+    assert health.metrics[0].baseline == pytest.approx(-75.0 + 0.2 * 5.5, abs=0.1)
+    assert health.metrics[0].slope == pytest.approx(0.2, abs=0.005)
+    assert health.rul == pytest.approx(5.0, abs=1.5)
+    assert health.rul_hours == pytest.approx(health.rul * 6.0 / 3600.0)
+    assert "heads for its limit" in health.advise
+    cup.add({"held_kpa": -49.0}, 726.0)
+    cup.add({"held_kpa": -49.0}, 732.0)
+    cup.add({"held_kpa": -49.0}, 738.0)
+    assert cup.health().rul == 0.0 and "past its limit" in cup.health().advise
+
+
+def test_a_steady_asset_with_noise_is_never_advised():
+    cup = asset(baseline=10, trust=20, window=200, horizon=300)
+    rng = random.Random(2)
+    for n in range(1, 2001):
+        cup.add({"held_kpa": -72.0 + rng.gauss(0.0, 0.3)}, float(n))
+        assert not cup.health().advise, n
+
+
+@pytest.mark.parametrize("bad", [{"baseline": 1}, {"trust": 500}, {"horizon": 0},
+                                 {"hold_after_s": -1.0}])
+def test_bad_health_settings_are_refused(bad):
+    with pytest.raises(ValueError, match="out of range"):
+        HealthSettings(**bad)
+
+
+WEARING = """
+[run]
+seed = 5
+pieces = 12
+max_time = 600.0
+[line]
+scrap = 0.3
+holed = 0.0
+unknown = 0.0
+[health]
+baseline = 3
+trust = 5
+window = 12
+horizon = 6
+repeat = 2
+[[fault]]
+at = 0.0
+cmd = "faults"
+wear_per_grip = 0.05
+tear_at = 0.55
+"""
+
+
+@pytest.mark.lockstep
+def test_a_wearing_cup_is_advised_before_its_seal_tears_and_the_monitor_reads_its_wear(
+        tmp_path):
+    path = tmp_path / "wear.toml"
+    path.write_text(WEARING)
+    report = run(path, tmp_path / "out")
+    with sqlite3.connect(tmp_path / "out" / "twin.db") as db:
+        rows = db.execute("SELECT n, data FROM health WHERE asset = 'cup' ORDER BY id").fetchall()
+        faults = db.execute("SELECT code, action, data FROM faults ORDER BY id").fetchall()
+    # each pick's held vacuum, measured through the gauge, the wire and the twin, is the
+    # worn cup's (twin/emulator/vacuum.py): -75 kPa over 1 + the wear it had then
+    vacuum = VacuumModel()
+    held = [(n, json.loads(data)["held_kpa"]) for n, data in rows]
+    assert [n for n, _ in held] == list(range(1, len(held) + 1)) and len(held) >= 10
+    for n, kpa in held:
+        assert kpa == pytest.approx(vacuum.sealed_kpa / (1.0 + 0.05 * n), abs=0.6), n
+    # the seal tears at the 11th seal (wear 0.55): the 12th pick fails; the advisory came
+    # picks before, with the picks left that the trend gave
+    failed = next(k for k, (code, _, _) in enumerate(faults) if code == "PICK_FAILED")
+    advised = [k for k, (code, action, _) in enumerate(faults)
+               if code == "CUP_WORN" and action in ("raised", "repeated")]
+    assert advised and advised[0] < failed
+    first = json.loads(faults[advised[0]][2])  # (the same file, the same run: deterministic)
+    assert first["count"] <= 7 and 0.0 < first["rul"] <= 6 and "heads for" in first["why"]
+    cup = next(h for h in report["health"] if h["name"] == "cup")
+    assert cup["metrics"][0]["rul"] == 0.0 and "past its limit" in cup["advise"]
+    assert cup["counters"]["failed_grips"] >= 1
+    assert report["faults"]["CUP_WORN"] == 1  # raised once, repeated as its estimate moved

@@ -1,0 +1,182 @@
+"""The condition monitor: it watches the twin's snapshots (every cycle), measures each grip
+and the link, keeps each asset's samples in the record, and raises an advisory when an
+asset's trend says it is due for maintenance (docs/health.md).
+
+    monitor = HealthMonitor(twin, recorder, layout)   # twin: the loop or its process
+    monitor.health()                                  # every asset now
+    monitor.maintenance("cup", by="alice")            # the cup was changed
+
+What it measures, per grip that held (a pick): the evacuation time (from the suction's
+command to the first cycle holding, s) and the vacuum the cup holds the piece with (the
+mean from `hold_after_s` after the seal until the suction goes off, kPa gauge); per grip
+that did not hold, a count. Per cycle: the pump's on time and the link's CRC errors and
+the controller's receive overruns. The samples are the record's (the health table), so a
+restart goes on from them; a maintenance starts the asset afresh and resolves its advisory.
+It never commands the arm: an advisory stops nothing."""
+
+from __future__ import annotations
+
+import threading
+from dataclasses import asdict
+from typing import Any, Protocol
+
+from ..clock import Clock
+from ..layout import CellLayout
+from ..record.faults import FaultSpec, Severity
+from ..record.store import Recorder
+from ..sync.snapshot import Snapshot
+from .assets import Asset, AssetHealth, HealthSettings, Metric
+
+
+class Watched(Protocol):
+    """What the monitor needs of the twin (the loop, its process proxy, a recorded twin)."""
+
+    def snapshot(self) -> Snapshot | None: ...
+    def on_snapshot(self, callback: Any) -> None: ...
+    def raise_fault(self, spec: FaultSpec, details: dict[str, Any]) -> Any: ...
+    def resolve_fault(self, code: str, how: str) -> Any: ...
+
+
+HEALTH_FAULTS: dict[str, FaultSpec] = {spec.code: spec for spec in (
+    FaultSpec("CUP_WORN", Severity.ADVISORY, None, "health",
+              "the suction cup is due for a change: {why} (RUL ~{rul:.0f} picks{hours})",
+              "maintenance done: the cup changed (the health panel)"),
+)}
+#: the asset each advisory is about
+ADVISED = {"cup": "CUP_WORN"}
+
+
+class HealthMonitor:
+    """Each asset's health from the twin's snapshots (see the module's docstring)."""
+
+    def __init__(self, twin: Watched, recorder: Recorder, layout: CellLayout,
+                 settings: HealthSettings | None = None) -> None:
+        self.twin = twin
+        self.recorder = recorder
+        self.clock: Clock = recorder.clock
+        self.settings = s = settings or HealthSettings()
+        cup = layout.cup
+        self._lock = threading.Lock()
+        self.assets = {
+            "cup": Asset("cup", "picks", (
+                Metric("held_kpa", "kPa", cup.worn_kpa, +1),
+                Metric("evacuation_s", "s", cup.worn_evacuation_s, +1)), s,
+                counters={"failed_grips": 0.0, "pump_on_s": 0.0}),
+        }
+        self._load(self.assets["cup"])
+        # (since the monitor started: a link has no maintenance, and no trend yet)
+        self.assets["link"] = Asset("link", "hours", (), s,
+                                    counters={"crc_errors": 0.0, "rx_overruns": 0.0})
+        self._last: Snapshot | None = None
+        self._grip: tuple[float, float | None, list[float]] | None = None  # (on, held, kPa)
+        self._advised: dict[str, int] = {}  # asset -> its count when last advised
+        twin.on_snapshot(self._observe)
+
+    # -- the API (any thread) ------------------------------------------------------------------
+
+    def health(self) -> list[AssetHealth]:
+        with self._lock:
+            return [asset.health() for asset in self.assets.values()]
+
+    def maintenance(self, name: str, by: str) -> AssetHealth:
+        """`name`'s maintenance is done (by `by`, now): it starts afresh, its counters at zero,
+        its advisory resolved. KeyError for an unknown asset."""
+        with self._lock:
+            asset = self.assets[name]
+            asset.maintained(self.clock.wall(), by, dict.fromkeys(asset.counters, 0.0))
+            self._advised.pop(name, None)
+            self.recorder.health(name, 0, {"maintenance": by})
+            self.recorder.event("maintenance", "health", f"{name}: maintenance done by {by}",
+                                asset=name, by=by)
+            health = asset.health()
+        if name in ADVISED:
+            self.twin.resolve_fault(ADVISED[name], f"maintenance done by {by}")
+        return health
+
+    # -- watching (the publishing thread) ------------------------------------------------------
+
+    def _observe(self) -> None:
+        snapshot = self.twin.snapshot()
+        last = self._last
+        if snapshot is None or (last is not None and snapshot.seq <= last.seq):
+            return
+        self._last = snapshot
+        if last is None:
+            return
+        with self._lock:
+            self._link(last, snapshot)
+            cup = self.assets["cup"]
+            if last.suction:
+                cup.counters["pump_on_s"] += snapshot.time - last.time
+            sample = self._cup(snapshot)
+            if sample is not None:
+                self._add(cup, sample)
+
+    def _cup(self, s: Snapshot) -> dict[str, float | None] | None:
+        """Follow a grip; its sample when it ends (None meanwhile, and for a failed one)."""
+        if self._grip is None:
+            if s.suction:
+                self._grip = (s.time, s.time if s.holding else None, [])
+            return None
+        on, held, kpa = self._grip
+        if s.suction:
+            if held is None and s.holding:
+                self._grip = (on, s.time, kpa)
+            elif held is not None and s.holding and s.time - held >= self.settings.hold_after_s:
+                kpa.append(s.vacuum_kpa)
+            return None
+        self._grip = None
+        if held is None:
+            self.assets["cup"].counters["failed_grips"] += 1
+            return None
+        return {"evacuation_s": held - on,
+                "held_kpa": sum(kpa) / len(kpa) if len(kpa) >= 5 else None}
+
+    def _link(self, last: Snapshot, s: Snapshot) -> None:
+        counters = self.assets["link"].counters
+        for key, before, now in (
+                ("crc_errors", last.link.crc_errors, s.link.crc_errors),
+                ("rx_overruns", last.link.controller_rx_overruns,
+                 s.link.controller_rx_overruns)):
+            counters[key] += max(now - before, 0)  # (a new port counts from zero)
+
+    def _add(self, asset: Asset, sample: dict[str, float | None]) -> None:
+        asset.add(sample, self.clock.wall())
+        self.recorder.health(asset.name, asset.count, {**sample, "counters": asset.counters})
+        code = ADVISED.get(asset.name)
+        if code is None:
+            return
+        health = asset.health()
+        if not health.advise:
+            return
+        since = self._advised.get(asset.name)
+        if since is not None and asset.count - since < self.settings.repeat:
+            return
+        self._advised[asset.name] = asset.count
+        rul = health.rul or 0.0
+        hours = "" if health.rul_hours is None else f", ~{health.rul_hours:.1f} h" \
+            if health.rul_hours >= 1.0 else f", ~{health.rul_hours * 60.0:.0f} min"
+        self.twin.raise_fault(HEALTH_FAULTS[code], {
+            "why": health.advise, "rul": rul, "hours": hours, "asset": asset.name,
+            "count": asset.count, "rul_hours": health.rul_hours})
+
+    # -- the record ----------------------------------------------------------------------------
+
+    def _load(self, asset: Asset) -> None:
+        """Go on from the record: the asset's samples since its last maintenance."""
+        mark, head, tail = self.recorder.health_history(asset.name, self.settings.baseline,
+                                                        self.settings.window)
+        by = mark["data"].get("maintenance", "") if mark else ""
+        asset.maintained(mark["t"] if mark else None, str(by), asset.counters)
+        for row in head:  # the baseline's samples first, then the recent ones after them
+            asset.first_from(row["data"])
+        for row in tail:
+            asset.recent_from(row["n"], row["data"], row["t"])
+        if tail:
+            asset.count = int(tail[-1]["n"])
+            asset.counters.update(tail[-1]["data"].get("counters", {}))
+
+
+def health_json(health: AssetHealth) -> dict[str, Any]:
+    """An asset's health as JSON."""
+    return asdict(health)
