@@ -17,7 +17,7 @@ from twin.cell.packml import LineStatus
 from twin.cell.piece import Piece
 from twin.cell.settings import CellSettings
 from twin.cell.status import CellStatus
-from twin.health.assets import AssetHealth
+from twin.health.assets import AssetHealth, MetricTrend
 from twin.link.transport import LinkStats
 from twin.record.faults import Fault
 from twin.sync.snapshot import Snapshot
@@ -337,6 +337,8 @@ LinkState = api_model(LinkStats, "LinkState")
 #: an asset's condition (twin/health/assets.py): `since` wall clock, epoch s; `rul` in the
 #: asset's unit (picks for the cup), `rul_hours` at the recent rate
 AssetHealthModel = api_model(AssetHealth, "AssetHealth")
+#: a metric's recent samples and its Theil-Sen line (twin/health/trend.py)
+MetricTrendModel = api_model(MetricTrend, "MetricTrend")
 #: a stored token, never its secret (server/auth.py)
 TokenModel = api_model(TokenInfo, "Token")
 #: a piece in the cell's record (twin/cell/ledger.py)

@@ -884,6 +884,32 @@ def test_a_scenario_is_run_from_the_page_compared_and_its_settings_applied(brows
                for e in events)
 
 
+def test_the_health_panel_shows_the_assets_and_records_a_maintenance(browser_page, api):
+    """The Health panel: a row per asset as GET /health/assets has it (the cup's limits,
+    its samples since its maintenance), and "Maintenance done" said by the page's operator:
+    recorded as who and when, the row saying it."""
+    base, page = browser_page
+    let_go(page, api)
+    in_control(page, base)
+    cup = page.locator("#health-cup")
+    expect(cup).to_be_visible(timeout=10000)
+    expect(page.locator("#health-link")).to_be_visible()
+    health = {a["name"]: a for a in api.get("/health/assets").json()}["cup"]
+    expect(cup).to_contain_text(f"{health['count']} picks")
+    expect(cup).to_contain_text("limit -50")
+    expect(cup).to_contain_text("never recorded" if health["since"] is None else "by")
+    page.click("#health-maintenance-cup")
+    expect(page.locator("#message")).to_have_text("cup maintenance: done", timeout=10000)
+    expect(cup).to_contain_text("by admin", timeout=10000)
+    expect(cup).to_contain_text("0 picks")
+    after = {a["name"]: a for a in api.get("/health/assets").json()}["cup"]
+    assert after["by"] == "admin" and after["count"] == 0 and after["since"] is not None
+    events = api.get("/events", params={"limit": 20}).json()
+    assert any(e["kind"] == "maintenance" and e["data"] == {"asset": "cup", "by": "admin"}
+               for e in events)
+    expect(page.locator("#health-plot")).to_have_attribute("data-samples", "0")
+
+
 CLOCK = re.compile(r"^\d\d:\d\d:\d\d$")  # 24-hour, whatever the browser's locale
 
 

@@ -15,8 +15,12 @@ import pytest
 from twin.emulator.vacuum import VacuumModel
 from twin.errors import InvalidInput
 from twin.health.assets import Asset, HealthSettings, Metric
+from twin.health.monitor import HEALTH_FAULTS
 from twin.health.trend import crossing, theil_sen
+from twin.lockstep import Lockstep
+from twin.record.faults import Severity
 from twin.scenario import run
+from twin.sync.lifecycle import Lifecycle
 
 
 def reference_theil_sen(x: list[float], y: list[float]) -> tuple[float, float]:
@@ -146,3 +150,32 @@ def test_a_wearing_cup_is_advised_before_its_seal_tears_and_the_monitor_reads_it
     assert cup["metrics"][0]["rul"] == 0.0 and "past its limit" in cup["advise"]
     assert cup["counters"]["failed_grips"] >= 1
     assert report["faults"]["CUP_WORN"] == 1  # raised once, repeated as its estimate moved
+
+
+def advice(rul: float) -> dict[str, object]:
+    return {"why": f"held_kpa heads for its limit within ~{rul:.0f} picks", "rul": rul,
+            "hours": "", "asset": "cup", "count": 100, "rul_hours": None}
+
+
+@pytest.mark.lockstep
+def test_an_advisory_stops_nothing_never_blocks_a_reset_and_says_its_latest_estimate(model):
+    with Lockstep(model) as rig:
+        loop, clock = rig.loop, rig.clock
+        clock.result(loop.enable(), 5)
+        spec = HEALTH_FAULTS["CUP_WORN"]
+        clock.result(loop.raise_fault(spec, advice(120.0)), 5)
+        clock.result(loop.raise_fault(spec, advice(80.0)), 5)
+        snapshot = loop.wait_for(lambda s: any(f.count == 2 for f in s.faults), 1)
+        (advisory,) = snapshot.faults
+        assert advisory.severity == Severity.ADVISORY and advisory.stop_category is None
+        assert "RUL ~80 picks" in advisory.message and advisory.details["rul"] == 80.0
+        assert snapshot.lifecycle == Lifecycle.ENABLED  # it stopped nothing
+        loop.estop()
+        stopped = loop.wait_for(lambda s: s.lifecycle == Lifecycle.ESTOP, 1)
+        estop = next(f for f in stopped.faults if f.code == "ESTOP")
+        clock.result(loop.acknowledge(estop.id, "fitter"), 5)  # the e-stop's alone
+        assert clock.result(loop.reset(), 10) == "connected"
+        (kept,) = loop.snapshot().faults  # the advisory stays, unacknowledged, until done
+        assert (kept.code, kept.acknowledged) == ("CUP_WORN", False)
+        assert clock.result(loop.resolve_fault("CUP_WORN", "maintenance done by fitter"), 5)
+        assert loop.wait_for(lambda s: not s.faults, 1).faults == ()

@@ -191,3 +191,45 @@ def test_the_cell_runs_a_mes_job_over_rest(server, receiver):
         assert told[0]["data"]["destination_kind"] == "rack"
         assert 'armtwin_webhook_deliveries_total{outcome="delivered"} 4.0' in \
             viewer.get("/metrics").text
+
+
+def test_the_cell_s_picks_are_the_cup_s_health_and_an_operator_says_its_maintenance(server):
+    """After the MES job above (three pieces, each a grip that held): the cup's samples, read
+    through the emulator's gauge, the pty and the twin; a maintenance said by an operator."""
+    base, _, _ = server
+    with client(base) as admin:
+        tokens = {role: admin.post("/tokens", json={"name": f"{role}-h", "role": role})
+                  .json()["token"] for role in ("viewer", "operator")}
+    with client(base, tokens["operator"]) as fitter, client(base, tokens["viewer"]) as viewer:
+        counts = viewer.get("/cell").json()["metrics"]["counts"]
+        picks = counts["placed"] + counts["scrapped"]
+        assets = {a["name"]: a for a in viewer.get("/health/assets").json()}
+        assert set(assets) == {"cup", "link"}
+        cup = assets["cup"]
+        assert cup["unit"] == "picks" and cup["count"] == picks == 3
+        metrics = {m["name"]: m for m in cup["metrics"]}
+        # a new cup (twin/emulator/vacuum.py): -75 kPa sealed, ~0.12 s to seal at -40 kPa
+        assert metrics["held_kpa"]["value"] == pytest.approx(-75.0, abs=1.0)
+        assert 0.08 < metrics["evacuation_s"]["value"] < 0.2
+        assert metrics["held_kpa"]["limit"] == -50.0 and cup["advise"] == ""
+        assert cup["rul"] is None and cup["counters"]["pump_on_s"] > 1.0
+        trend = viewer.get("/health/assets/cup/trend").json()
+        assert [t["name"] for t in trend] == ["held_kpa", "evacuation_s"]
+        assert trend[0]["n"] == [1, 2, 3] and trend[0]["slope"] is None  # too few to fit
+        problem(viewer.post("/health/assets/cup/maintenance"), 403, "forbidden")
+        problem(fitter.post("/health/assets/belt/maintenance"), 422, "validation")
+        problem(fitter.post("/health/assets/link/maintenance"), 422, "validation")
+        assert viewer.get("/health/assets").json()[0]["count"] == 3  # refused: unchanged
+        done = fitter.post("/health/assets/cup/maintenance")
+        assert done.status_code == 200, done.text
+        fresh = done.json()
+        assert (fresh["count"], fresh["by"], fresh["counters"]["pump_on_s"]) == (
+            0, "operator-h", 0.0)
+        assert abs(fresh["since"] - time.time()) < 30
+        said = wait_for(viewer, "/events", lambda events: any(
+            e["kind"] == "maintenance" for e in events), 5.0, period=0.1)
+        event = next(e for e in said if e["kind"] == "maintenance")
+        assert event["data"] == {"asset": "cup", "by": "operator-h"}
+        families = viewer.get("/metrics").text
+        assert 'armtwin_asset_samples{asset="cup"} 0.0' in families
+        assert 'armtwin_asset_metric_limit{asset="cup",metric="held_kpa"} -50.0' in families

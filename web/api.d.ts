@@ -329,6 +329,23 @@ export interface paths {
         patch?: never;
         trace?: never;
     };
+    "/api/v1/health/assets/{asset}/trend": {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        /** An asset's metrics: their recent samples and the trend fitted to them */
+        get: operations["trend_api_v1_health_assets__asset__trend_get"];
+        put?: never;
+        post?: never;
+        delete?: never;
+        options?: never;
+        head?: never;
+        patch?: never;
+        trace?: never;
+    };
     "/api/v1/kinematics/fk": {
         parameters: {
             query?: never;
@@ -1782,6 +1799,27 @@ export interface components {
             unit: string;
             /** Value */
             value: number | null;
+        };
+        /**
+         * MetricTrend
+         * @description A metric's recent samples (`n`: each one's number since the maintenance, `value`)
+         *     and its trend: the Theil-Sen line `slope` n + `intercept` (None: too few samples).
+         */
+        MetricTrend: {
+            /** Intercept */
+            intercept: number | null;
+            /** Limit */
+            limit: number;
+            /** N */
+            n: number[];
+            /** Name */
+            name: string;
+            /** Slope */
+            slope: number | null;
+            /** Unit */
+            unit: string;
+            /** Value */
+            value: number[];
         };
         /**
          * Metrics
@@ -3858,6 +3896,64 @@ export interface operations {
             };
             /** @description Role too low */
             403: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description Not found */
+            404: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description Invalid input */
+            422: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description Too many wrong tokens from this address */
+            429: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+        };
+    };
+    trend_api_v1_health_assets__asset__trend_get: {
+        parameters: {
+            query?: never;
+            header?: never;
+            path: {
+                asset: "cup" | "link";
+            };
+            cookie?: never;
+        };
+        requestBody?: never;
+        responses: {
+            /** @description Successful Response */
+            200: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["MetricTrend"][];
+                };
+            };
+            /** @description No or unknown bearer token */
+            401: {
                 headers: {
                     [name: string]: unknown;
                 };

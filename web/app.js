@@ -5,8 +5,9 @@
 // URL. The API's shapes are the OpenAPI's (api.d.ts, generated: make web-types), checked by
 // tsc --checkJs in the tests; the browser runs these modules as they are (no build step).
 // The panels: banner.js (the state banner), controls.js (what may be pressed now),
-// alarms.js, events.js, jog.js, plan.js, plots.js, cell.js, replay.js (the record played
-// back), scenarios.js (runs in virtual time); live.js holds what the page knows.
+// alarms.js, events.js, jog.js, plan.js, plots.js, cell.js, health.js (the wearing parts),
+// replay.js (the record played back), scenarios.js (runs in virtual time); live.js holds what
+// the page knows.
 
 import { act, say } from "./act.js";
 import { setupAlarms, showAlarms } from "./alarms.js";
@@ -15,6 +16,7 @@ import { showBanner } from "./banner.js";
 import { setupCell, showCell } from "./cell.js";
 import { applyControls, reasons } from "./controls.js";
 import { setupEvents, showEvents } from "./events.js";
+import { setupHealth } from "./health.js";
 import { setupJog, stopJog } from "./jog.js";
 import { changed, live, onChange } from "./live.js";
 import { refreshPoses, setupPlan } from "./plan.js";
@@ -249,6 +251,7 @@ async function start() {
   setInterval(refreshLease, 1000);
   refreshPoses();
   refreshScenarios().catch(() => {});
+  setupHealth();
   /** @type {ViewLink} */
   const view = await call("GET", "/view");
   // the view sits behind the same token: the first load sets it as its cookie

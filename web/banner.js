@@ -3,7 +3,7 @@
 // in words and one colour, and the next action in words. ISA-101: grey while all is normal,
 // colour only when something needs the operator.
 
-import { live, unacknowledged } from "./live.js";
+import { live, unacknowledged, unacknowledgedStopping } from "./live.js";
 
 /** @typedef {"normal" | "running" | "attention" | "alarm" | "offline"} Level */
 
@@ -26,7 +26,7 @@ export function banner() {
       action: "This page has lost the twin: what it shows is out of date. It reconnects by " +
         "itself; check the server and the network." };
   }
-  const alarms = unacknowledged();
+  const alarms = unacknowledgedStopping();
   if (s.lifecycle === "estop") {
     const steps = [s.estop_button ? "release the e-stop button" : "",
       alarms.length ? "acknowledge the alarms" : "", "press Reset"].filter(Boolean);

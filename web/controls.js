@@ -3,7 +3,7 @@
 // allowed in the state the page knows (the server checks again), and a disabled one says
 // why on hover. The E-STOP is never gated.
 
-import { live, unacknowledged } from "./live.js";
+import { live, unacknowledged, unacknowledgedStopping } from "./live.js";
 
 const UNDER_WAY = ["moving", "jogging", "homing"];
 /** stopping faults that only a motion removes: a relief jog frees them (twin/sync/relief.py) */
@@ -53,7 +53,7 @@ export function reasons() {
     : life === "connected" ? "press Enable first" : `the arm is ${life}`);
   why.stop = moving ? "" : "nothing is moving";
   why.reset = control || (!["estop", "fault"].includes(life) ? "nothing to reset"
-    : unacknowledged().length ? "acknowledge the alarms first"
+    : unacknowledgedStopping().length ? "acknowledge the alarms first"
       : s.estop_button ? "release the e-stop button first" : "");
   // a relief jog is allowed in a fault: that is how an arm pressing on something is freed
   // (twin/sync/relief.py: every stopping fault acknowledged, only OVERFORCE still active)

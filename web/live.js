@@ -44,11 +44,17 @@ export function changed() {
   for (const listener of listeners) listener();
 }
 
-const SEVERITY = { critical: 3, error: 2, warning: 1, info: 0 };
+const SEVERITY = { critical: 4, error: 3, warning: 2, advisory: 1, info: 0 };
 
 /** The alarms not acknowledged yet, the most severe first, the newest first among equals
  * (the banner shows the first: an error before a warning raised after it). */
 export function unacknowledged() {
   return live.faults.filter((f) => !f.acknowledged)
     .sort((a, b) => SEVERITY[b.severity] - SEVERITY[a.severity] || b.last_time - a.last_time);
+}
+
+/** The unacknowledged alarms a reset waits for: every one but the advisories (a wearing
+ * part's: they stop nothing and never stand in a reset's way, as the server has it). */
+export function unacknowledgedStopping() {
+  return unacknowledged().filter((f) => f.severity !== "advisory" && f.severity !== "info");
 }

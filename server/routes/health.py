@@ -13,11 +13,12 @@ from typing import Any, Literal
 from fastapi import APIRouter
 
 from ..context import Ctx, Operator, Viewer
-from ..models import AssetHealthModel
+from ..models import AssetHealthModel, MetricTrendModel
 from ..shapes import as_json
 
 router = APIRouter(tags=["health"])
-#: the assets a maintenance can be said for
+#: the assets watched, and those a maintenance can be said for
+Asset = Literal["cup", "link"]
 Maintained = Literal["cup"]
 
 
@@ -26,6 +27,12 @@ Maintained = Literal["cup"]
             "baselines, the trend's remaining useful life")
 def assets(ctx: Ctx, _: Viewer) -> list[dict[str, Any]]:
     return [as_json(h) for h in ctx.health.health()]
+
+
+@router.get("/health/assets/{asset}/trend", response_model=list[MetricTrendModel],  # type: ignore[valid-type]
+            summary="An asset's metrics: their recent samples and the trend fitted to them")
+def trend(ctx: Ctx, _: Viewer, asset: Asset) -> list[dict[str, Any]]:
+    return [as_json(t) for t in ctx.health.trends(asset)]
 
 
 @router.post("/health/assets/{asset}/maintenance", response_model=AssetHealthModel,

@@ -79,6 +79,20 @@ class AssetHealth:
     advise: str
 
 
+@dataclass(frozen=True)
+class MetricTrend:
+    """A metric's recent samples (`n`: each one's number since the maintenance, `value`)
+    and its trend: the Theil-Sen line `slope` n + `intercept` (None: too few samples)."""
+
+    name: str
+    unit: str
+    limit: float
+    n: tuple[int, ...]
+    value: tuple[float, ...]
+    slope: float | None
+    intercept: float | None
+
+
 #: samples whose median is a metric's value now
 RECENT = 5
 
@@ -165,6 +179,18 @@ class Asset:
         rul = min(ruls) if ruls else None
         return AssetHealth(self.name, self.unit, self.count, self.since, self.by,
                            dict(self.counters), tuple(metrics), rul, self._hours(rul), advise)
+
+    def trends(self) -> tuple[MetricTrend, ...]:
+        """Each metric's recent samples and its fitted line (what the health panel plots)."""
+        out = []
+        for metric in self.metrics:
+            recent = list(self.recent[metric.name])
+            line = theil_sen(*np.array(recent, dtype=float).T) \
+                if len(recent) >= self.settings.trust else (None, None)
+            out.append(MetricTrend(metric.name, metric.unit, metric.limit,
+                                   tuple(n for n, _ in recent), tuple(v for _, v in recent),
+                                   *line))
+        return tuple(out)
 
     def _hours(self, samples: float | None) -> float | None:
         """`samples` as hours at the recent rate (the median time between samples)."""

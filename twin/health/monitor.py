@@ -25,7 +25,7 @@ from ..layout import CellLayout
 from ..record.faults import FaultSpec, Severity
 from ..record.store import Recorder
 from ..sync.snapshot import Snapshot
-from .assets import Asset, AssetHealth, HealthSettings, Metric
+from .assets import Asset, AssetHealth, HealthSettings, Metric, MetricTrend
 
 
 class Watched(Protocol):
@@ -77,6 +77,11 @@ class HealthMonitor:
     def health(self) -> list[AssetHealth]:
         with self._lock:
             return [asset.health() for asset in self.assets.values()]
+
+    def trends(self, name: str) -> tuple[MetricTrend, ...]:
+        """`name`'s metrics' recent samples and trends; KeyError for an unknown asset."""
+        with self._lock:
+            return self.assets[name].trends()
 
     def maintenance(self, name: str, by: str) -> AssetHealth:
         """`name`'s maintenance is done (by `by`, now): it starts afresh, its counters at zero,
