@@ -25,6 +25,7 @@ nav:
       - The server: server.md
       - The dashboard: dashboard.md
       - The cell: cell.md
+      - Condition monitoring: health.md
       - Virtual time: virtual-time.md
       - The plant floor (OPC UA, PackML, MCAP): plant-floor.md
   - How it works:

@@ -38,8 +38,9 @@ def record(tmp_path_factory):
                                           "tool": [0.5, 0.0, 0.2], "vacuum_kpa": 0.0,
                                           "force_n": 0.0, "stale": False})
     recorder.event("lifecycle", "sync", "enabled -> moving: motion 3")
-    recorder.fault(1, "ESTOP", "raised", "critical", 1, "emergency stop: button")
-    recorder.fault(1, "ESTOP", "acknowledged", "critical", 1, "emergency stop: button",
+    # (as the supervisor records a fault: its severity's name, Severity.CRITICAL.name)
+    recorder.fault(1, "ESTOP", "raised", "CRITICAL", 1, "emergency stop: button")
+    recorder.fault(1, "ESTOP", "acknowledged", "CRITICAL", 1, "emergency stop: button",
                    by="operator-1")
     recorder.command("estop", "operator-1", {"origin": "button"}, "estop")
     recorder.motion(3, "quintic", 2.5, "aborted", "estop", {"kind": "joint"})
@@ -106,7 +107,7 @@ def test_the_record_is_mcap_foxglove_reads_and_the_frames_are_the_arm_s(record, 
                     (Log.INFO, "ESTOP acknowledged: emergency stop: button", "faults")]
     fault = next(m for topic, _, m in messages if topic == "/faults")
     assert (fault["code"], fault["action"], fault["severity"]) == ("ESTOP", "raised",
-                                                                   "critical")
+                                                                   "CRITICAL")
     command = next(m for topic, _, m in messages if topic == "/commands")
     assert command["params"] == {"origin": "button"} and command["source"] == "operator-1"
     assert next(m for topic, _, m in messages if topic == "/motions")["outcome"] == "aborted"

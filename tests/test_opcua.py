@@ -670,3 +670,31 @@ def test_an_opcua_port_that_cannot_be_is_refused_before_anything_starts():
     with pytest.raises(InvalidInput, match="opcua_port"):
         Settings.load(["--opcua-port", "70000"], environ={})
 
+
+
+def test_the_cup_s_health_reads_the_same_over_rest_and_opcua(served):
+    """The condition monitor's cup (GET /health/assets) in the Cell's nodes: its picks and
+    its advisory; a figure not measured yet (no pick in this module) is null over REST and
+    Bad_WaitingForInitialData over OPC UA."""
+    base, url, tokens, _, _ = served
+    with client(base, tokens["viewer"]) as viewer:
+        cup = next(a for a in viewer.get("/health/assets").json() if a["name"] == "cup")
+    held = next(m for m in cup["metrics"] if m["name"] == "held_kpa")
+
+    async def read() -> dict:
+        async with _session(url, "plc-viewer", tokens["viewer"]) as session:
+            deadline = time.monotonic() + 10
+            while True:
+                values = {n: await (await _node(session, f"Cell.{n}")).read_data_value(False)
+                          for n in ("CupPicks", "CupHeldVacuum", "CupRUL", "CupAdvisory")}
+                if values["CupPicks"].StatusCode.is_good():
+                    return values
+                assert time.monotonic() < deadline, values
+                await asyncio.sleep(0.2)
+
+    values = asyncio.run(read())
+    assert values["CupPicks"].Value.Value == cup["count"] == 0
+    assert values["CupAdvisory"].Value.Value == cup["advise"] == ""
+    assert held["value"] is None and cup["rul"] is None
+    for name in ("CupHeldVacuum", "CupRUL"):
+        assert values[name].StatusCode.value == ua.StatusCodes.BadWaitingForInitialData

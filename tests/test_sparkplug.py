@@ -144,6 +144,10 @@ def test_births_carry_every_metric_and_data_comes_by_exception_in_sequence(cell)
     assert values["Lifecycle"] == state["lifecycle"] and values["E-Stop"] is False
     assert metrics(line)["Counts/Placed"] == cell_state["metrics"]["counts"]["placed"]
     assert metrics(line)["PackML/State"] == line_state["state"]
+    with api(base) as rest:
+        cup = next(a for a in rest.get("/health/assets").json() if a["name"] == "cup")
+    assert metrics(line)["Health/Cup/Picks"] == cup["count"]
+    assert metrics(line)["Health/Cup/Advisory"] == cup["advise"] == ""
     mark = host.mark()
     with api(base) as rest:
         assert rest.post("/motion/estop").status_code == 200

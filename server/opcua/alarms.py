@@ -28,7 +28,7 @@ from asyncua.server.event_generator import EventGenerator
 from .space import Space, nid
 
 #: the catalogue's severities as OPC UA's (1..1000; Part 9's bands: low, medium, high, urgent)
-SEVERITY = {"info": 200, "warning": 400, "error": 700, "critical": 900}
+SEVERITY = {"info": 200, "advisory": 300, "warning": 400, "error": 700, "critical": 900}
 #: the record's events' severity
 EVENT_SEVERITY = 100
 

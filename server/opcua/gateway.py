@@ -254,6 +254,7 @@ class Gateway:
             self.mode = (await self.rest.read("/mode", self.feed_token))["mode"]
             await self.values.cell(await self.rest.read("/cell", self.feed_token), self.mode)
             await self.values.line(await self.rest.read("/cell/line", self.feed_token))
+            await self.values.health(await self.rest.read("/health/assets", self.feed_token))
 
         async def take(topic: str, data: Any) -> None:
             if topic == "state":

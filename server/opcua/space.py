@@ -78,6 +78,13 @@ CELL_VARIABLES = {
                     "handled over Execute's time (0..1)"),
     "Quality": (ua.VariantType.Double, "this shift's: good pieces over pieces handled (0..1)"),
     "OEE": (ua.VariantType.Double, "this shift's availability x performance x quality"),
+    "CupPicks": (ua.VariantType.Int64, "the suction cup's picks since its maintenance"),
+    "CupHeldVacuum": (ua.VariantType.Double, "the vacuum the cup holds a piece with now, kPa "
+                      "gauge (the median of its last picks; worn past its limit)"),
+    "CupEvacuationTime": (ua.VariantType.Double, "how long the cup takes to seal now, s"),
+    "CupRUL": (ua.VariantType.Double, "the cup's remaining useful life its trend predicts, "
+               "picks (Bad_WaitingForInitialData: no trend towards a limit)"),
+    "CupAdvisory": (ua.VariantType.String, "why the cup is due for a change; '': it is not"),
 }
 #: each variant type's value before the first telemetry (its status says it is not live)
 DEFAULTS = {ua.VariantType.String: "", ua.VariantType.Int64: -1, ua.VariantType.Double: 0.0,

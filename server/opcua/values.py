@@ -114,3 +114,18 @@ class Values:
             value = shift[key]
             await self._write(cell[name], float(value or 0.0), ua.VariantType.Double,
                               good if value is not None else waiting)
+
+    async def health(self, assets: list[dict[str, Any]]) -> None:
+        """GET /health/assets' answer into the cup's nodes (a figure not measured yet reads
+        Bad_WaitingForInitialData)."""
+        cell = self.space.cell
+        cup = next(a for a in assets if a["name"] == "cup")
+        figures = {m["name"]: m["value"] for m in cup["metrics"]}
+        good, waiting = ua.StatusCodes.Good, ua.StatusCodes.BadWaitingForInitialData
+        await self._write(cell["CupPicks"], int(cup["count"]), ua.VariantType.Int64)
+        for name, value in (("CupHeldVacuum", figures.get("held_kpa")),
+                            ("CupEvacuationTime", figures.get("evacuation_s")),
+                            ("CupRUL", cup["rul"])):
+            await self._write(cell[name], float(value or 0.0), ua.VariantType.Double,
+                              good if value is not None else waiting)
+        await self._write(cell["CupAdvisory"], cup["advise"], ua.VariantType.String)

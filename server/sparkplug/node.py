@@ -2,8 +2,8 @@
 
 Like the OPC UA gateway it is a client of the server's own public interfaces: the arm's
 values from the telemetry's `state` topic, the cell's from REST (`/cell`, `/cell/line`,
-`/mode`, every 0.5 s). On the broker (paho-mqtt, its network thread; everything else on
-this process's event loop):
+`/mode`, `/health/assets`, every 0.5 s). On the broker (paho-mqtt, its network thread;
+everything else on this process's event loop):
 
     spBv1.0/GROUP/NBIRTH/NODE        bdSeq, Node Control/Rebirth, Properties (Software,
                                      Dashboard), Server/Connected
@@ -72,6 +72,14 @@ def _estop(s: dict[str, Any]) -> bool:
         s.get("lifecycle") == "estop"
 
 
+def _asset(c: dict[str, Any], name: str) -> dict[str, Any]:
+    return next(a for a in c["health"] if a["name"] == name)
+
+
+def _figure(c: dict[str, Any], asset: str, metric: str) -> Any:
+    return next(m for m in _asset(c, asset)["metrics"] if m["name"] == metric)["value"]
+
+
 def _path(*keys: str | int) -> Callable[[dict[str, Any]], Any]:
     """A reader of the value at `keys` in a JSON document."""
     def read(document: dict[str, Any]) -> Any:
@@ -111,6 +119,14 @@ CELL_METRICS = [
     Metric("PackML/UnitMode", STRING, 0, lambda c: c["line"]["unit_mode"]),
     *(Metric(f"OEE/{name}", DOUBLE, 0.001, _path("line", "shift", name.lower()))
       for name in ("Availability", "Performance", "Quality", "OEE")),
+    # the condition monitor's (/health/assets): the cup's wear, its RUL (null: no trend
+    # towards a limit) and the advisory's reason ("" while none)
+    Metric("Health/Cup/Picks", INT64, 0, lambda c: _asset(c, "cup")["count"]),
+    Metric("Health/Cup/Held kPa", DOUBLE, 0.5, lambda c: _figure(c, "cup", "held_kpa")),
+    Metric("Health/Cup/Evacuation s", DOUBLE, 0.005,
+           lambda c: _figure(c, "cup", "evacuation_s")),
+    Metric("Health/Cup/RUL Picks", DOUBLE, 1.0, lambda c: _asset(c, "cup")["rul"]),
+    Metric("Health/Cup/Advisory", STRING, 0, lambda c: _asset(c, "cup")["advise"]),
 ]
 DEVICES = {"arm": ARM_METRICS, "cell": CELL_METRICS}
 
@@ -365,7 +381,8 @@ class EdgeNode:
         async def poll() -> None:
             answers = {key: await self.rest.read(path, self.feed_token)
                        for key, path in (("mode", "/mode"), ("cell", "/cell"),
-                                         ("line", "/cell/line"))}
+                                         ("line", "/cell/line"),
+                                         ("health", "/health/assets"))}
             self.update("cell", {**answers, "mode": answers["mode"]["mode"]})
 
         async def take(topic: str, data: Any) -> None:

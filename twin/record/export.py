@@ -66,7 +66,8 @@ JSON_SCHEMAS: dict[str, dict[str, Any]] = {
         "reason": {"type": "string"}}},
 }
 #: the fault rows' severities as Foxglove's log levels
-LEVELS = {"info": Log.INFO, "warning": Log.WARNING, "error": Log.ERROR, "critical": Log.FATAL}
+LEVELS = {"info": Log.INFO, "advisory": Log.INFO, "warning": Log.WARNING, "error": Log.ERROR,
+          "critical": Log.FATAL}
 #: rows read from SQLite at a time
 PAGE = 2000
 
@@ -235,8 +236,8 @@ def _event(row: dict[str, Any]) -> Messages:
 
 
 def _fault(row: dict[str, Any]) -> Messages:
-    level = LEVELS.get(row["severity"], Log.ERROR) if row["action"] in ("raised", "repeated") \
-        else Log.INFO
+    level = LEVELS.get(str(row["severity"]).lower(), Log.ERROR) \
+        if row["action"] in ("raised", "repeated") else Log.INFO  # (recorded as its name)
     return [("/log", _log(row["t"], level, f"{row['code']} {row['action']}: {row['message']}",
                           "faults")),
             ("/faults", _json(row, ("fault_id", "code", "action", "severity", "count",
