@@ -67,6 +67,26 @@ def test_the_belt_indexes_a_piece_to_the_station_and_the_vision_reports_it(plant
     assert abs(turn) < 0.02
 
 
+def test_a_piece_on_the_floor_under_the_belt_s_end_does_not_stop_the_line(plant):
+    """A piece flushed off the belt's end lies on the floor under it (within the belt's
+    footprint, 0.7 m down): the line lays the next piece down all the same (it waited for
+    ever, and a scenario's cell with it, after two flushed pieces fell there)."""
+    feeder = Feeder(plant, StreamSettings(count=2, seed=4, scrap=0.0, unknown=0.0))
+    belt = LAYOUT.belt
+    end = belt.center[0] + belt.half_extents[0] - 0.04
+    plant.spawn_part(end, belt.center[1])
+    body = max(plant.pieces)
+    pybullet.resetBasePositionAndOrientation(body, (end, belt.center[1], LAYOUT.floor_z + 0.005),
+                                             (0, 0, 0, 1), physicsClientId=plant.client)
+    run(plant, 50)
+    assert plant.where(body) == "floor"
+    plant.belt_mode = BeltMode.INDEX
+    run(plant, 20, feeder)
+    assert feeder.fed == 1
+    run(plant, 20, feeder)
+    assert feeder.fed == 1  # and the piece it laid down holds the next back
+
+
 def test_the_line_numbers_on_across_restarts_with_its_counter_file(plant, tmp_path, capfd):
     """A real line's numbering does not start again when the twin restarts: with a counter
     file the next feeder goes on where the last one stopped (it started at 1001 each time,

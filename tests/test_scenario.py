@@ -5,6 +5,7 @@ runs."""
 
 from __future__ import annotations
 
+import ast
 import json
 import subprocess
 import sys
@@ -15,7 +16,7 @@ import pytest
 from twin.cell.ledger import Ledger
 from twin.errors import InvalidInput
 from twin.record.store import Recorder
-from twin.scenario import load
+from twin.scenario import DEFAULT_ANSWERS, load
 
 pytestmark = pytest.mark.lockstep  # virtual time only: make test runs two at a time
 
@@ -203,3 +204,21 @@ def test_a_sweep_with_a_bad_value_is_refused_before_anything_runs(tmp_path):
                           capture_output=True, text=True, timeout=120, cwd=ROOT)
     assert done.returncode == 2 and "--set cell.speed:" in done.stderr
     assert not out.exists()
+
+
+def test_every_default_answer_is_one_its_prompt_offers():
+    """The operator's default answers against the prompts as the cell asks them (each
+    `ask(code, ..., actions, ...)` call in twin/cell/, read from the source): a default the
+    prompt does not offer stopped a run on its first drop ("retry" for PART_DROPPED)."""
+    offered: dict[str, set[str]] = {}
+    for path in (ROOT / "twin" / "cell").glob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Call) and getattr(node.func, "attr", "") == "ask" and \
+                    isinstance(node.args[0], ast.Constant):
+                actions = node.args[3]
+                assert isinstance(actions, ast.Tuple), ast.dump(actions)
+                offered.setdefault(node.args[0].value, set()).update(
+                    e.value for e in actions.elts)  # type: ignore[attr-defined]
+    assert set(offered) == set(DEFAULT_ANSWERS)
+    assert {code: answer for code, answer in DEFAULT_ANSWERS.items()
+            if answer not in offered[code]} == {}

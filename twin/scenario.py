@@ -65,7 +65,7 @@ from .scenario_page import page
 from .sync.lifecycle import Lifecycle
 
 #: what the operator answers a prompt the file does not name (an answer it offers)
-DEFAULT_ANSWERS = {"PICK_FAILED": "scrap", "RACK_FULL": "emptied", "PART_DROPPED": "retry",
+DEFAULT_ANSWERS = {"PICK_FAILED": "scrap", "RACK_FULL": "emptied", "PART_DROPPED": "continue",
                    "MOTION_FAILED": "retry", "PART_MISSING": "continue",
                    "PIECE_UNACCOUNTED": "continue", "PIECE_REPEATED": "scrap"}
 RUN_KEYS: dict[str, type] = {"seed": int, "controller": str, "firmware": str, "pieces": int,

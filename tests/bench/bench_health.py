@@ -45,7 +45,7 @@ def scenario(picks: int, wear: bool, seed: int) -> str:
 [run]
 seed = {seed}
 pieces = {picks + (2 if wear else 0)}
-max_time = {12.0 * (picks + 100):.1f}
+max_time = {7.0 * (picks + 10):.1f}
 [line]
 scrap = 0.3
 holed = 0.0

@@ -52,6 +52,11 @@ class StreamSettings:
             raise ValueError("count >= 0 and fractions in [0, 1]")
 
 
+#: how far below the belt's top a piece's centre may lie and still be on the belt, m (a
+#: piece flushed off its end lies on the floor under it, 0.7 m below: the line feeds on)
+BELT_BAND = 0.02
+
+
 class Feeder:
     """Lays the stream's pieces on the input belt while it indexes and an empty belt asks for
     one; reports the piece at the station."""
@@ -82,8 +87,8 @@ class Feeder:
         held = plant.held[0] if plant.held else None
         for body, position in plant.positions():
             if body != held and belt.contains_xy(position[0], position[1]) and \
-                    position[2] < belt.top + 0.05:
-                return  # one piece on the belt at a time
+                    belt.top - BELT_BAND < position[2] < belt.top + 0.05:
+                return  # one piece on the belt at a time (not one on the floor under it)
         self._lay_down()
 
     def _lay_down(self) -> None:
