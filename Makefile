@@ -90,6 +90,7 @@ bench: $(VENV)/.installed-peers firmware
 	$(BIN)/python tests/bench/bench_firmware.py
 	$(BIN)/python tests/bench/bench_lockstep.py
 	$(BIN)/python tests/bench/bench_load.py
+	$(BIN)/python tests/bench/bench_health.py
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache .hypothesis firmware/build build twin/arm/_scalar.*.so

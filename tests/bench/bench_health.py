@@ -11,8 +11,10 @@ urdf/cell.toml:
 - clean: --clean picks with a new cup that does not wear: advisories raised (bound: none).
 
 Run: `.venv/bin/python tests/bench/bench_health.py [--picks 2000] [--clean 5000] [--only
-wear|clean]`; each scenario runs in a process of its own, both at once (two cores). Exits 1
-when a bound is broken. The scenarios' reports stay in --out (report.json, twin.db).
+wear|clean]`; each scenario runs in a process of its own, both at once (two cores): at ~20
+picks a minute of the machine's time (2.3x real time), ~1.7 h for the wear and ~4 h for the
+5,000-pick shift. Exits 1 when a bound is broken. The scenarios' reports stay in --out
+(report.json, twin.db).
 """
 
 from __future__ import annotations
