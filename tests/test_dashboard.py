@@ -894,6 +894,7 @@ def test_the_health_panel_shows_the_assets_and_records_a_maintenance(browser_pag
     cup = page.locator("#health-cup")
     expect(cup).to_be_visible(timeout=10000)
     expect(page.locator("#health-link")).to_be_visible()
+    expect(page.locator("#health-vacuum_gauge")).to_contain_text("limit 2")
     health = {a["name"]: a for a in api.get("/health/assets").json()}["cup"]
     expect(cup).to_contain_text(f"{health['count']} picks")
     expect(cup).to_contain_text("limit -50")

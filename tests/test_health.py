@@ -119,17 +119,24 @@ at = 0.0
 cmd = "faults"
 wear_per_grip = 0.05
 tear_at = 0.55
+rate_kpa_per_h = 100.0
+offset_kpa = 0.5
 """
 
 
 @pytest.mark.lockstep
 def test_a_wearing_cup_is_advised_before_its_seal_tears_and_the_monitor_reads_its_wear(
         tmp_path):
+    """A cup that wears to a torn seal in a dozen picks, read through a vacuum gauge whose
+    zero drifts (0.5 kPa off, 100 kPa/h more): both advised, the cup's figures read from the
+    gauge's zero as the cup truly wore."""
     path = tmp_path / "wear.toml"
     path.write_text(WEARING)
     report = run(path, tmp_path / "out")
     with sqlite3.connect(tmp_path / "out" / "twin.db") as db:
         rows = db.execute("SELECT n, data FROM health WHERE asset = 'cup' ORDER BY id").fetchall()
+        zeros = db.execute("SELECT t, data FROM health WHERE asset = 'vacuum_gauge' "
+                           "ORDER BY id").fetchall()
         faults = db.execute("SELECT code, action, data FROM faults ORDER BY id").fetchall()
     # each pick's held vacuum, measured through the gauge, the wire and the twin, is the
     # worn cup's (twin/emulator/vacuum.py): -75 kPa over 1 + the wear it had then
@@ -150,6 +157,16 @@ def test_a_wearing_cup_is_advised_before_its_seal_tears_and_the_monitor_reads_it
     assert cup["metrics"][0]["rul"] == 0.0 and "past its limit" in cup["advise"]
     assert cup["counters"]["failed_grips"] >= 1
     assert report["faults"]["CUP_WORN"] == 1  # raised once, repeated as its estimate moved
+    # the gauge's zero, read vented before each grip: its offset then (0.5 kPa at the run's
+    # start, 100 kPa/h more), within the gauge's noise
+    drift = [(t, json.loads(data)["zero_kpa"]) for t, data in zeros]
+    assert len(drift) >= len(held)
+    rates = [(b - a) / (u - s) * 3600.0 for (s, a), (u, b) in itertools.pairwise(drift)]
+    assert statistics.median(rates) == pytest.approx(100.0, rel=0.15)
+    assert 0.5 < drift[0][1] < 0.8 and drift[-1][1] > 2.0
+    assert report["faults"]["GAUGE_DRIFT"] == 1
+    gauge = next(h for h in report["health"] if h["name"] == "vacuum_gauge")
+    assert "past its limit" in gauge["advise"] or "heads for" in gauge["advise"]
 
 
 def advice(rul: float) -> dict[str, object]:

@@ -686,7 +686,8 @@ def test_the_cup_s_health_reads_the_same_over_rest_and_opcua(served):
             deadline = time.monotonic() + 10
             while True:
                 values = {n: await (await _node(session, f"Cell.{n}")).read_data_value(False)
-                          for n in ("CupPicks", "CupHeldVacuum", "CupRUL", "CupAdvisory")}
+                          for n in ("CupPicks", "CupHeldVacuum", "CupRUL", "CupAdvisory",
+                                    "GaugeZero", "GaugeAdvisory")}
                 if values["CupPicks"].StatusCode.is_good():
                     return values
                 assert time.monotonic() < deadline, values
@@ -696,5 +697,6 @@ def test_the_cup_s_health_reads_the_same_over_rest_and_opcua(served):
     assert values["CupPicks"].Value.Value == cup["count"] == 0
     assert values["CupAdvisory"].Value.Value == cup["advise"] == ""
     assert held["value"] is None and cup["rul"] is None
-    for name in ("CupHeldVacuum", "CupRUL"):
+    assert values["GaugeAdvisory"].Value.Value == ""
+    for name in ("CupHeldVacuum", "CupRUL", "GaugeZero"):
         assert values[name].StatusCode.value == ua.StatusCodes.BadWaitingForInitialData

@@ -204,7 +204,9 @@ def test_the_cell_s_picks_are_the_cup_s_health_and_an_operator_says_its_maintena
         counts = viewer.get("/cell").json()["metrics"]["counts"]
         picks = counts["placed"] + counts["scrapped"]
         assets = {a["name"]: a for a in viewer.get("/health/assets").json()}
-        assert set(assets) == {"cup", "link"}
+        assert set(assets) == {"cup", "vacuum_gauge", "link"}
+        zero = assets["vacuum_gauge"]["metrics"][0]  # read vented before each grip
+        assert assets["vacuum_gauge"]["count"] >= 3 and zero["value"] < 0.3
         cup = assets["cup"]
         assert cup["unit"] == "picks" and cup["count"] == picks == 3
         metrics = {m["name"]: m for m in cup["metrics"]}

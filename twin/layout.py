@@ -64,7 +64,8 @@ class Cup:
     """The bellows suction cup: lip radius, stroke and spring rate (N/m), and the seal's
     gap and edge overhang tolerances, m; its wear limits (the condition monitor's,
     twin/health/): worn when the vacuum it holds a piece with is weaker than `worn_kpa`
-    (gauge) or when it takes longer than `worn_evacuation_s` to seal."""
+    (gauge) or when it takes longer than `worn_evacuation_s` to seal; its vacuum gauge is
+    due for zeroing once it reads more than `gauge_zero_kpa` off at atmosphere."""
 
     radius: float
     stroke: float
@@ -73,6 +74,7 @@ class Cup:
     seal_overhang: float
     worn_kpa: float = -50.0
     worn_evacuation_s: float = 0.25
+    gauge_zero_kpa: float = 2.0
 
     @property
     def area(self) -> float:
@@ -161,14 +163,17 @@ def _rack(data: dict[str, Any]) -> Rack:
 
 
 def _cup(data: dict[str, Any]) -> Cup:
-    wear = {k: float(data[k]) for k in ("worn_kpa", "worn_evacuation_s") if k in data}
+    wear = {k: float(data[k]) for k in ("worn_kpa", "worn_evacuation_s", "gauge_zero_kpa")
+            if k in data}
     cup = Cup(*(float(data[k]) for k in ("radius", "stroke", "rate", "seal_gap",
                                          "seal_overhang")), **wear)
     if min(cup.radius, cup.stroke, cup.rate, cup.seal_gap) <= 0 or cup.seal_overhang < 0:
         raise ValueError(f"cup values must be positive, got {cup}")
-    if not (-100.0 < cup.worn_kpa < 0.0 and 0.0 < cup.worn_evacuation_s < 10.0):
+    if not (-100.0 < cup.worn_kpa < 0.0 and 0.0 < cup.worn_evacuation_s < 10.0
+            and 0.0 < cup.gauge_zero_kpa < 20.0):
         raise ValueError(f"the cup's wear limits are out of range (worn_kpa in (-100, 0) "
-                         f"kPa, worn_evacuation_s in (0, 10) s), got {cup}")
+                         f"kPa, worn_evacuation_s in (0, 10) s, gauge_zero_kpa in (0, 20) "
+                         f"kPa), got {cup}")
     return cup
 
 

@@ -49,12 +49,13 @@ export function showHealth(assets) {
       row.appendChild(cell);
     }
     const action = document.createElement("td");
-    if (a.name === "cup") {
+    if (a.name !== "link") { // (the link has no maintenance: its counters run on)
       const button = document.createElement("button");
       button.id = `health-maintenance-${a.name}`;
       button.type = "button";
       button.textContent = "Maintenance done";
-      button.title = "the cup was changed: its trend starts afresh and its advisory is resolved";
+      button.title = `${a.name === "cup" ? "the cup was changed" : "the gauge was zeroed"}: ` +
+        "its trend starts afresh and its advisory is resolved";
       button.addEventListener("click", () => act(`${a.name} maintenance`, async () => {
         await call("POST", `/health/assets/${a.name}/maintenance`);
         await refreshHealth();

@@ -85,6 +85,9 @@ CELL_VARIABLES = {
     "CupRUL": (ua.VariantType.Double, "the cup's remaining useful life its trend predicts, "
                "picks (Bad_WaitingForInitialData: no trend towards a limit)"),
     "CupAdvisory": (ua.VariantType.String, "why the cup is due for a change; '': it is not"),
+    "GaugeZero": (ua.VariantType.Double, "what the vacuum gauge reads at atmosphere now, kPa "
+                  "(its zero's drift, unsigned)"),
+    "GaugeAdvisory": (ua.VariantType.String, "why the gauge is due for zeroing; '': it is not"),
 }
 #: each variant type's value before the first telemetry (its status says it is not live)
 DEFAULTS = {ua.VariantType.String: "", ua.VariantType.Int64: -1, ua.VariantType.Double: 0.0,

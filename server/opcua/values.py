@@ -116,8 +116,8 @@ class Values:
                               good if value is not None else waiting)
 
     async def health(self, assets: list[dict[str, Any]]) -> None:
-        """GET /health/assets' answer into the cup's nodes (a figure not measured yet reads
-        Bad_WaitingForInitialData)."""
+        """GET /health/assets' answer into the cup's and the gauge's nodes (a figure not
+        measured yet reads Bad_WaitingForInitialData)."""
         cell = self.space.cell
         cup = next(a for a in assets if a["name"] == "cup")
         figures = {m["name"]: m["value"] for m in cup["metrics"]}
@@ -129,3 +129,8 @@ class Values:
             await self._write(cell[name], float(value or 0.0), ua.VariantType.Double,
                               good if value is not None else waiting)
         await self._write(cell["CupAdvisory"], cup["advise"], ua.VariantType.String)
+        gauge = next(a for a in assets if a["name"] == "vacuum_gauge")
+        zero = gauge["metrics"][0]["value"]
+        await self._write(cell["GaugeZero"], float(zero or 0.0), ua.VariantType.Double,
+                          good if zero is not None else waiting)
+        await self._write(cell["GaugeAdvisory"], gauge["advise"], ua.VariantType.String)

@@ -18,8 +18,8 @@ from ..shapes import as_json
 
 router = APIRouter(tags=["health"])
 #: the assets watched, and those a maintenance can be said for
-Asset = Literal["cup", "link"]
-Maintained = Literal["cup"]
+Asset = Literal["cup", "vacuum_gauge", "link"]
+Maintained = Literal["cup", "vacuum_gauge"]
 
 
 @router.get("/health/assets", response_model=list[AssetHealthModel],  # type: ignore[valid-type]
@@ -36,8 +36,8 @@ def trend(ctx: Ctx, _: Viewer, asset: Asset) -> list[dict[str, Any]]:
 
 
 @router.post("/health/assets/{asset}/maintenance", response_model=AssetHealthModel,
-             summary="Maintenance done on an asset (the cup changed): its trend starts "
-             "afresh, its advisory is resolved; recorded as who and when")
+             summary="Maintenance done on an asset (the cup changed, the gauge zeroed): its "
+             "trend starts afresh, its advisory is resolved; recorded as who and when")
 def maintenance(ctx: Ctx, who: Operator, asset: Maintained) -> dict[str, Any]:
     health = ctx.health.maintenance(asset, who.name)
     ctx.recorder.command("maintenance", who.name, {"asset": asset}, "ok")

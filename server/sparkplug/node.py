@@ -127,6 +127,9 @@ CELL_METRICS = [
            lambda c: _figure(c, "cup", "evacuation_s")),
     Metric("Health/Cup/RUL Picks", DOUBLE, 1.0, lambda c: _asset(c, "cup")["rul"]),
     Metric("Health/Cup/Advisory", STRING, 0, lambda c: _asset(c, "cup")["advise"]),
+    Metric("Health/Gauge/Zero kPa", DOUBLE, 0.1, lambda c: _figure(c, "vacuum_gauge",
+                                                                    "zero_kpa")),
+    Metric("Health/Gauge/Advisory", STRING, 0, lambda c: _asset(c, "vacuum_gauge")["advise"]),
 ]
 DEVICES = {"arm": ARM_METRICS, "cell": CELL_METRICS}
 

@@ -34,7 +34,7 @@ class Faults:
     stalled: joints (0-based) that miss their steps; leak: vacuum leak (a torn seal);
     estop_button: the cell's e-stop button pressed; freeze_ms: the emulator's process stops
     for this long once (as when the machine does not run it), then catches up. (The cup's
-    wear is the plant's: Plant.wear.)
+    wear and the vacuum gauge's drift are the plant's: Plant.wear, Plant.gauge.)
     """
 
     drop: float = 0.0
@@ -106,9 +106,13 @@ def answer(emulator: Emulator, line: str) -> dict[str, Any]:
         if name == "faults":
             wear = [float(command.get(k, getattr(plant.wear, k)))
                     for k in ("wear", "wear_per_grip", "tear_at")]
-            if not all(0.0 <= v < math.inf for v in wear):  # (refused: nothing set)
+            gauge = [float(command.get(k, getattr(plant.gauge, k)))
+                     for k in ("rate_kpa_per_h", "offset_kpa")]
+            if not all(0.0 <= v < math.inf for v in wear) or \
+                    not all(abs(v) <= 100.0 for v in gauge):  # (refused: nothing set)
                 raise ValueError(f"wear, wear_per_grip and tear_at must be finite and >= 0, "
-                                 f"got {wear}")
+                                 f"the gauge's rate_kpa_per_h and offset_kpa within 100, got "
+                                 f"{wear}, {gauge}")
             f.drop = float(command.get("drop", f.drop))
             f.corrupt = float(command.get("corrupt", f.corrupt))
             f.latency_ms = float(command.get("latency_ms", f.latency_ms))
@@ -119,6 +123,7 @@ def answer(emulator: Emulator, line: str) -> dict[str, Any]:
                 f.stalled = {int(j) for j in command["stalled"]}
             plant.wear.wear, plant.wear.wear_per_grip, plant.wear.tear_at = wear
             plant.wear.torn = plant.wear.tear_at > 0.0 and plant.wear.wear >= plant.wear.tear_at
+            plant.gauge.rate_kpa_per_h, plant.gauge.offset_kpa = gauge
         elif name == "vanish":
             emulator.vanish(float(command.get("seconds", 1.0)))
         elif name == "spawn_part":

@@ -210,7 +210,8 @@ class FirmwareEmulator(Emulator):
         limits = self.model.limits
         chip.set_switches(limits.lower * COUNTS_PER_RAD - ahead,
                           limits.upper * COUNTS_PER_RAD - ahead)
-        chip.set_sensors(self.plant.pressure_kpa, self.plant.contact_force())
+        chip.set_sensors(self.plant.gauge.sensed(self.plant.pressure_kpa),
+                         self.plant.contact_force())
         if self._powered_us is None:
             self._powered_us = self.clock_us
         chip.run_to(self.clock_us - self._powered_us)

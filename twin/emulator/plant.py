@@ -25,7 +25,7 @@ from ..layout import Box, CellLayout, load_layout
 from ..link.protocol import BeltMode, PieceKind
 from ..sim.pybullet_arm import load_arm
 from .bodies import Piece, bounds, static_box
-from .vacuum import CupWear, VacuumModel
+from .vacuum import CupWear, GaugeDrift, VacuumModel
 
 #: gravity, m/s^2
 GRAVITY = 9.81
@@ -84,6 +84,7 @@ class Plant:
         self.pump = False
         self.leak = False
         self.wear = CupWear()  # the cup's lip (twin/emulator/vacuum.py)
+        self.gauge = GaugeDrift()  # the vacuum gauge's zero
         self.held: tuple[int, int] | None = None  # (piece body, constraint)
         # what is under the cup this step: (body, hit point, gap m)
         self._cup: tuple[int, tuple[float, float, float], float] | None = None
@@ -233,6 +234,7 @@ class Plant:
         self._cup = self._cup_contact()
         self._bellows_push()
         self._vacuum()
+        self.gauge.step(self.dt)
         self._convey()
         pybullet.stepSimulation(physicsClientId=c)
         self._joints = None

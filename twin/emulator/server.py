@@ -455,10 +455,10 @@ class Emulator:
         c = self._model()
         counts = tuple(int(count + origin) for count, origin in  # as homing found the joints
                        zip(self._counts(), c.origin, strict=True))
-        _, velocity = self.plant.joint_values()
+        p, (_, velocity) = self.plant, self.plant.joint_values()
         state = State(self.now_us() % (1 << 32), counts, velocity,
-                      self.sensors.vacuum_kpa(self.plant.pressure_kpa),
-                      self.sensors.force_n(self.plant.contact_force()), self._inputs(),
+                      self.sensors.vacuum_kpa(p.gauge.sensed(p.pressure_kpa)),
+                      self.sensors.force_n(p.contact_force()), self._inputs(),
                       c.state, c.fault, c.last_setpoint, c.homed)
         self._queue(state)
 

@@ -58,3 +58,21 @@ class CupWear:
         """The cup sealed on a piece: it wears, and tears once worn through."""
         self.wear += self.wear_per_grip
         self.torn = self.torn or (self.tear_at > 0.0 and self.wear >= self.tear_at)
+
+
+@dataclass
+class GaugeDrift:
+    """The vacuum gauge's zero drifting (set by the control channel, a scenario's [[fault]]):
+    `rate_kpa_per_h`, and the offset it has reached, kPa (what the gauge reads at
+    atmosphere): the sensor's reading is the pressure plus it."""
+
+    rate_kpa_per_h: float = 0.0
+    offset_kpa: float = 0.0
+
+    def step(self, dt: float) -> None:
+        """`dt` s pass."""
+        self.offset_kpa += self.rate_kpa_per_h * dt / 3600.0
+
+    def sensed(self, kpa: float) -> float:
+        """What the gauge senses of a true pressure `kpa` (gauge): off by its drift."""
+        return kpa + self.offset_kpa

@@ -8,15 +8,18 @@ asset's trend says it is due for maintenance (docs/health.md).
 
 What it measures, per grip that held (a pick): the evacuation time (from the suction's
 command to the first cycle holding, s) and the vacuum the cup holds the piece with (the
-mean from `hold_after_s` after the seal until the suction goes off, kPa gauge); per grip
-that did not hold, a count. Per cycle: the pump's on time and the link's CRC errors and
-the controller's receive overruns. The samples are the record's (the health table), so a
-restart goes on from them; a maintenance starts the asset afresh and resolves its advisory.
-It never commands the arm: an advisory stops nothing."""
+mean from `hold_after_s` after the seal until the suction goes off, kPa gauge, from the
+gauge's zero); per grip that did not hold, a count. Per grip, the vacuum gauge's zero: what
+it reads with the cup vented, before the suction comes on (a gauge that drifts would
+otherwise pass for a cup that wears, or hide one). Per cycle: the pump's on time and the
+link's CRC errors and the controller's receive overruns. The samples are the record's (the
+health table), so a restart goes on from them; a maintenance starts the asset afresh and
+resolves its advisory. It never commands the arm: an advisory stops nothing."""
 
 from __future__ import annotations
 
 import threading
+from collections import deque
 from dataclasses import asdict
 from typing import Any, Protocol
 
@@ -41,9 +44,16 @@ HEALTH_FAULTS: dict[str, FaultSpec] = {spec.code: spec for spec in (
     FaultSpec("CUP_WORN", Severity.ADVISORY, None, "health",
               "the suction cup is due for a change: {why} (RUL ~{rul:.0f} picks{hours})",
               "maintenance done: the cup changed (the health panel)"),
+    FaultSpec("GAUGE_DRIFT", Severity.ADVISORY, None, "health",
+              "the vacuum gauge's zero drifts: {why} (RUL ~{rul:.0f} grips{hours}); the cup's "
+              "figures are read from its zero meanwhile", "maintenance done: the gauge "
+              "zeroed again (the health panel)"),
 )}
 #: the asset each advisory is about
-ADVISED = {"cup": "CUP_WORN"}
+ADVISED = {"cup": "CUP_WORN", "vacuum_gauge": "GAUGE_DRIFT"}
+#: the gauge's zero is read this long after the suction went off (s: vented to 0.2 % of a
+#: held vacuum, the valve's time constant 0.08 s), from up to ZERO_READINGS cycles
+VENTED_S, ZERO_READINGS = 0.5, 30
 
 
 class HealthMonitor:
@@ -63,12 +73,18 @@ class HealthMonitor:
                 Metric("evacuation_s", "s", cup.worn_evacuation_s, +1)), s,
                 counters={"failed_grips": 0.0, "pump_on_s": 0.0}),
         }
-        self._load(self.assets["cup"])
+        self.assets["vacuum_gauge"] = Asset("vacuum_gauge", "grips", (
+            Metric("zero_kpa", "kPa", cup.gauge_zero_kpa, +1),), s)
+        for name in ("cup", "vacuum_gauge"):
+            self._load(self.assets[name])
         # (since the monitor started: a link has no maintenance, and no trend yet)
         self.assets["link"] = Asset("link", "hours", (), s,
                                     counters={"crc_errors": 0.0, "rx_overruns": 0.0})
         self._last: Snapshot | None = None
         self._grip: tuple[float, float | None, list[float]] | None = None  # (on, held, kPa)
+        self._off_since: float | None = None  # when the suction went off (s, the twin's)
+        self._vented: deque[float] = deque(maxlen=ZERO_READINGS)  # readings at atmosphere
+        self._zero = 0.0  # the gauge's last zero reading, kPa: the cup's figures from it
         self._advised: dict[str, int] = {}  # asset -> its count when last advised
         twin.on_snapshot(self._observe)
 
@@ -113,9 +129,25 @@ class HealthMonitor:
             cup = self.assets["cup"]
             if last.suction:
                 cup.counters["pump_on_s"] += snapshot.time - last.time
+            self._gauge(last, snapshot)
             sample = self._cup(snapshot)
             if sample is not None:
                 self._add(cup, sample)
+
+    def _gauge(self, last: Snapshot, s: Snapshot) -> None:
+        """The gauge's zero: what it reads with the cup vented (from VENTED_S after the
+        suction went off until it comes on again), taken as the suction comes on."""
+        if not s.suction:
+            self._off_since = s.time if last.suction or self._off_since is None \
+                else self._off_since
+            if s.time - self._off_since >= VENTED_S:
+                self._vented.append(s.vacuum_kpa)
+            return
+        if last.suction or len(self._vented) < 5:
+            return
+        self._zero = sum(self._vented) / len(self._vented)
+        self._vented.clear()
+        self._add(self.assets["vacuum_gauge"], {"zero_kpa": abs(self._zero)})
 
     def _cup(self, s: Snapshot) -> dict[str, float | None] | None:
         """Follow a grip; its sample when it ends (None meanwhile, and for a failed one)."""
@@ -135,7 +167,7 @@ class HealthMonitor:
             self.assets["cup"].counters["failed_grips"] += 1
             return None
         return {"evacuation_s": held - on,
-                "held_kpa": sum(kpa) / len(kpa) if len(kpa) >= 5 else None}
+                "held_kpa": sum(kpa) / len(kpa) - self._zero if len(kpa) >= 5 else None}
 
     def _link(self, last: Snapshot, s: Snapshot) -> None:
         counters = self.assets["link"].counters
