@@ -207,6 +207,9 @@ def test_the_cell_s_picks_are_the_cup_s_health_and_an_operator_says_its_maintena
         assert set(assets) == {"cup", "vacuum_gauge", "link"}
         zero = assets["vacuum_gauge"]["metrics"][0]  # read vented before each grip
         assert assets["vacuum_gauge"]["count"] >= 3 and zero["value"] < 0.3
+        link = assets["link"]["counters"]
+        assert 0.001 < link["hours"] < 1.0  # (the server's minutes so far)
+        assert link["crc_errors_per_h"] == pytest.approx(link["crc_errors"] / link["hours"])
         cup = assets["cup"]
         assert cup["unit"] == "picks" and cup["count"] == picks == 3
         metrics = {m["name"]: m for m in cup["metrics"]}

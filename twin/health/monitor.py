@@ -78,8 +78,9 @@ class HealthMonitor:
         for name in ("cup", "vacuum_gauge"):
             self._load(self.assets[name])
         # (since the monitor started: a link has no maintenance, and no trend yet)
-        self.assets["link"] = Asset("link", "hours", (), s,
-                                    counters={"crc_errors": 0.0, "rx_overruns": 0.0})
+        self.assets["link"] = Asset("link", "hours", (), s, counters=dict.fromkeys(
+            ("hours", "crc_errors", "rx_overruns", "crc_errors_per_h", "rx_overruns_per_h"),
+            0.0))
         self._last: Snapshot | None = None
         self._grip: tuple[float, float | None, list[float]] | None = None  # (on, held, kPa)
         self._off_since: float | None = None  # when the suction went off (s, the twin's)
@@ -170,12 +171,15 @@ class HealthMonitor:
                 "held_kpa": sum(kpa) / len(kpa) - self._zero if len(kpa) >= 5 else None}
 
     def _link(self, last: Snapshot, s: Snapshot) -> None:
+        """The link's errors, and their rates over the hours it has been watched."""
         counters = self.assets["link"].counters
+        counters["hours"] += (s.time - last.time) / 3600.0
         for key, before, now in (
                 ("crc_errors", last.link.crc_errors, s.link.crc_errors),
                 ("rx_overruns", last.link.controller_rx_overruns,
                  s.link.controller_rx_overruns)):
             counters[key] += max(now - before, 0)  # (a new port counts from zero)
+            counters[f"{key}_per_h"] = counters[key] / max(counters["hours"], 1e-9)
 
     def _add(self, asset: Asset, sample: dict[str, float | None]) -> None:
         asset.add(sample, self.clock.wall())
