@@ -204,7 +204,13 @@ def test_the_cell_s_picks_are_the_cup_s_health_and_an_operator_says_its_maintena
         counts = viewer.get("/cell").json()["metrics"]["counts"]
         picks = counts["placed"] + counts["scrapped"]
         assets = {a["name"]: a for a in viewer.get("/health/assets").json()}
-        assert set(assets) == {"cup", "vacuum_gauge", "link"}
+        assert set(assets) == {"cup", "vacuum_gauge", "link", "j1", "j2", "j3", "j4"}
+        j1 = assets["j1"]  # each motion's following error; the yaw turned to and fro
+        assert j1["unit"] == "moves" and j1["count"] > 10 and j1["counters"]["reversals"] >= 2
+        assert j1["counters"]["travel_rad"] > 3.0 and j1["counters"]["hours_powered"] > 0.0
+        following = {m["name"]: m for m in j1["metrics"]}
+        assert 0.0 < following["following_rms"]["value"] <= following["following_peak"][
+            "value"] < 0.05 and following["following_rms"]["limit"] is None
         zero = assets["vacuum_gauge"]["metrics"][0]  # read vented before each grip
         assert assets["vacuum_gauge"]["count"] >= 3 and zero["value"] < 0.3
         link = assets["link"]["counters"]

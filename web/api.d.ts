@@ -1788,7 +1788,7 @@ export interface components {
             /** Baseline */
             baseline: number | null;
             /** Limit */
-            limit: number;
+            limit: number | null;
             /** Name */
             name: string;
             /** Rul */
@@ -1809,7 +1809,7 @@ export interface components {
             /** Intercept */
             intercept: number | null;
             /** Limit */
-            limit: number;
+            limit: number | null;
             /** N */
             n: number[];
             /** Name */
@@ -3937,7 +3937,7 @@ export interface operations {
             query?: never;
             header?: never;
             path: {
-                asset: "cup" | "vacuum_gauge" | "link";
+                asset: "cup" | "vacuum_gauge" | "link" | "j1" | "j2" | "j3" | "j4";
             };
             cookie?: never;
         };

@@ -36,8 +36,9 @@ export function showHealth(assets) {
     const row = document.createElement("tr");
     row.id = `health-${a.name}`;
     row.className = a.advise ? "advised" : "";
-    const metrics = a.metrics.map((m) => `${m.name} ${fixed(m.value, 3)} ${m.unit} ` +
-      `(new ${fixed(m.baseline, 3)}, limit ${m.limit})`).join("; ");
+    const metrics = a.metrics.map((m) => `${m.name} ${fixed(m.value, 4)} ${m.unit} ` +
+      `(new ${fixed(m.baseline, 4)}, ${m.limit === null ? "no limit yet" : `limit ${m.limit}`})`)
+      .join("; ");
     const counters = Object.entries(a.counters).map(([k, v]) =>
       `${k.replaceAll("_", " ")} ${Number.isInteger(v) ? v : v.toFixed(0)}`).join(", ");
     const since = a.since === null ? "never recorded"
@@ -49,7 +50,7 @@ export function showHealth(assets) {
       row.appendChild(cell);
     }
     const action = document.createElement("td");
-    if (a.name !== "link") { // (the link has no maintenance: its counters run on)
+    if (a.name === "cup" || a.name === "vacuum_gauge") { // (the link's counters run on)
       const button = document.createElement("button");
       button.id = `health-maintenance-${a.name}`;
       button.type = "button";
@@ -77,13 +78,14 @@ function plotCup(trends) {
   const n = held.n;
   let end = n[n.length - 1];
   if (held.slope !== null && held.intercept !== null && held.slope > 0) {
-    end = Math.max(end, Math.min((held.limit - held.intercept) / held.slope, end + 5 * n.length));
+    const limit = held.limit ?? held.intercept;
+    end = Math.max(end, Math.min((limit - held.intercept) / held.slope, end + 5 * n.length));
   }
   const x = [...n, end];
   const values = [...held.value, null];
   const line = held.slope === null || held.intercept === null ? x.map(() => null)
     : x.map((v) => /** @type {number} */ (held.slope) * v + /** @type {number} */ (held.intercept));
-  const limit = x.map(() => held.limit);
+  const limit = x.map(() => held.limit);  // (the cup's held vacuum always has one)
   if (!chart) {
     chart = new uPlot({
       title: "cup: held vacuum per pick, kPa", width: Math.max(240, box.clientWidth - 8),

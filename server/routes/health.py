@@ -18,7 +18,7 @@ from ..shapes import as_json
 
 router = APIRouter(tags=["health"])
 #: the assets watched, and those a maintenance can be said for
-Asset = Literal["cup", "vacuum_gauge", "link"]
+Asset = Literal["cup", "vacuum_gauge", "link", "j1", "j2", "j3", "j4"]
 Maintained = Literal["cup", "vacuum_gauge"]
 
 

@@ -202,7 +202,8 @@ def asset_metrics(ctx: Context) -> Iterator[Metric]:
         for name, figure in health.counters.items():
             counters.add_metric([health.name, name], figure)
         for metric in health.metrics:
-            limit.add_metric([health.name, metric.name], metric.limit)
+            if metric.limit is not None:
+                limit.add_metric([health.name, metric.name], metric.limit)
             if metric.value is not None:
                 value.add_metric([health.name, metric.name], metric.value)
         if health.rul is not None:

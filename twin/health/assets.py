@@ -16,12 +16,13 @@ from .trend import crossing, theil_sen
 
 @dataclass(frozen=True)
 class Metric:
-    """A measured figure of an asset: its unit, the limit where the asset is worn, and which
-    way is worse (+1: a rise, -1: a fall)."""
+    """A measured figure of an asset: its unit, the limit where the asset is worn (None:
+    watched and trended, no limit known yet: never advised), and which way is worse (+1: a
+    rise, -1: a fall)."""
 
     name: str
     unit: str
-    limit: float
+    limit: float | None
     worse: int = 1
 
 
@@ -56,7 +57,7 @@ class MetricHealth:
     unit: str
     value: float | None
     baseline: float | None
-    limit: float
+    limit: float | None
     slope: float | None
     rul: float | None
 
@@ -86,7 +87,7 @@ class MetricTrend:
 
     name: str
     unit: str
-    limit: float
+    limit: float | None
     n: tuple[int, ...]
     value: tuple[float, ...]
     slope: float | None
@@ -161,20 +162,21 @@ class Asset:
             value = statistics.median(v for _, v in list(recent)[-RECENT:]) if recent else None
             baseline = statistics.median(first) if len(first) >= s.baseline else None
             slope = rul = None
-            if value is not None and (value - metric.limit) * metric.worse >= 0.0:
+            limit = metric.limit
+            if value is not None and limit is not None and (value - limit) * metric.worse >= 0:
                 rul = 0.0
             elif len(recent) >= s.trust:
                 x, y = np.array(recent, dtype=float).T
                 slope, intercept = theil_sen(x, y)
-                at = crossing(slope, intercept, metric.limit, metric.worse)
+                at = None if limit is None else crossing(slope, intercept, limit, metric.worse)
                 rul = None if at is None else max(at - self.count, 0.0)
             metrics.append(MetricHealth(metric.name, metric.unit, value, baseline,
                                         metric.limit, slope, rul))
             if not advise and rul is not None and rul <= s.horizon:
                 advise = (f"{metric.name} {value:.3g} {metric.unit} is past its limit "
-                          f"{metric.limit:.3g}" if rul == 0.0 else
+                          f"{limit:.3g}" if rul == 0.0 else
                           f"{metric.name} {value:.3g} {metric.unit} heads for its limit "
-                          f"{metric.limit:.3g} within ~{rul:.0f} {self.unit}")
+                          f"{limit:.3g} within ~{rul:.0f} {self.unit}")
         ruls = [m.rul for m in metrics if m.rul is not None]
         rul = min(ruls) if ruls else None
         return AssetHealth(self.name, self.unit, self.count, self.since, self.by,

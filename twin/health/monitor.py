@@ -12,12 +12,15 @@ mean from `hold_after_s` after the seal until the suction goes off, kPa gauge, f
 gauge's zero); per grip that did not hold, a count. Per grip, the vacuum gauge's zero: what
 it reads with the cup vented, before the suction comes on (a gauge that drifts would
 otherwise pass for a cup that wears, or hide one). Per cycle: the pump's on time and the
-link's CRC errors and the controller's receive overruns. The samples are the record's (the
-health table), so a restart goes on from them; a maintenance starts the asset afresh and
-resolves its advisory. It never commands the arm: an advisory stops nothing."""
+link's CRC errors and the controller's receive overruns; each joint's travel, reversals and
+hours powered, and per motion its following error (RMS and peak: watched, no limit yet).
+The samples are the record's (the health table), so a restart goes on from them; a
+maintenance starts the asset afresh and resolves its advisory. It never commands the arm:
+an advisory stops nothing."""
 
 from __future__ import annotations
 
+import math
 import threading
 from collections import deque
 from dataclasses import asdict
@@ -27,6 +30,8 @@ from ..clock import Clock
 from ..layout import CellLayout
 from ..record.faults import FaultSpec, Severity
 from ..record.store import Recorder
+from ..sync.lifecycle import Lifecycle
+from ..sync.monitor import Outcome
 from ..sync.snapshot import Snapshot
 from .assets import Asset, AssetHealth, HealthSettings, Metric, MetricTrend
 
@@ -51,6 +56,10 @@ HEALTH_FAULTS: dict[str, FaultSpec] = {spec.code: spec for spec in (
 )}
 #: the asset each advisory is about
 ADVISED = {"cup": "CUP_WORN", "vacuum_gauge": "GAUGE_DRIFT"}
+#: the joints' assets; a move's following error counts once it ran this many cycles; a joint
+#: turns when it runs faster than this the other way (rad/s); powered: the drives on
+JOINTS, MOVE_CYCLES, TURNING_RAD_S = ("j1", "j2", "j3", "j4"), 5, 0.05
+POWERED = (Lifecycle.ENABLED, Lifecycle.MOVING, Lifecycle.JOGGING, Lifecycle.HOMING)
 #: the gauge's zero is read this long after the suction went off (s: vented to 0.2 % of a
 #: held vacuum, the valve's time constant 0.08 s), from up to ZERO_READINGS cycles
 VENTED_S, ZERO_READINGS = 0.5, 30
@@ -75,7 +84,11 @@ class HealthMonitor:
         }
         self.assets["vacuum_gauge"] = Asset("vacuum_gauge", "grips", (
             Metric("zero_kpa", "kPa", cup.gauge_zero_kpa, +1),), s)
-        for name in ("cup", "vacuum_gauge"):
+        for j in JOINTS:  # watched, no limits yet: the plant's joints have no friction to grow
+            self.assets[j] = Asset(j, "moves", (
+                Metric("following_rms", "rad", None), Metric("following_peak", "rad", None)),
+                s, counters=dict.fromkeys(("travel_rad", "reversals", "hours_powered"), 0.0))
+        for name in ("cup", "vacuum_gauge", *JOINTS):
             self._load(self.assets[name])
         # (since the monitor started: a link has no maintenance, and no trend yet)
         self.assets["link"] = Asset("link", "hours", (), s, counters=dict.fromkeys(
@@ -86,6 +99,8 @@ class HealthMonitor:
         self._off_since: float | None = None  # when the suction went off (s, the twin's)
         self._vented: deque[float] = deque(maxlen=ZERO_READINGS)  # readings at atmosphere
         self._zero = 0.0  # the gauge's last zero reading, kPa: the cup's figures from it
+        self._move: tuple[int, list[float], list[float], int] | None = None  # id, sums, peaks
+        self._turning = [0] * len(JOINTS)  # each joint's last direction (+1, -1; 0: none yet)
         self._advised: dict[str, int] = {}  # asset -> its count when last advised
         twin.on_snapshot(self._observe)
 
@@ -131,6 +146,7 @@ class HealthMonitor:
             if last.suction:
                 cup.counters["pump_on_s"] += snapshot.time - last.time
             self._gauge(last, snapshot)
+            self._joints(last, snapshot)
             sample = self._cup(snapshot)
             if sample is not None:
                 self._add(cup, sample)
@@ -149,6 +165,39 @@ class HealthMonitor:
         self._zero = sum(self._vented) / len(self._vented)
         self._vented.clear()
         self._add(self.assets["vacuum_gauge"], {"zero_kpa": abs(self._zero)})
+
+    def _joints(self, last: Snapshot, s: Snapshot) -> None:
+        """Each joint's travel, reversals and hours powered; its following error (command
+        less estimate) over each motion, as the motion's sample when it ends."""
+        powered = s.lifecycle in POWERED
+        for i, j in enumerate(JOINTS):
+            counters = self.assets[j].counters
+            if powered:
+                counters["hours_powered"] += (s.time - last.time) / 3600.0
+                counters["travel_rad"] += abs(s.q[i] - last.q[i])
+            if abs(s.qd[i]) > TURNING_RAD_S:
+                way = 1 if s.qd[i] > 0 else -1
+                counters["reversals"] += self._turning[i] == -way
+                self._turning[i] = way
+        running = s.motion if s.motion is not None and s.motion.outcome == Outcome.RUNNING \
+            else None
+        move = self._move
+        if move is not None and (running is None or running.id != move[0]):
+            self._move = None
+            if move[3] >= MOVE_CYCLES:
+                for i, j in enumerate(JOINTS):
+                    self._add(self.assets[j], {"following_rms": math.sqrt(move[1][i] / move[3]),
+                                               "following_peak": move[2][i]})
+        if running is None:
+            return
+        if self._move is None:
+            self._move = (running.id, [0.0] * len(JOINTS), [0.0] * len(JOINTS), 0)
+        _, sums, peaks, cycles = self._move
+        for i in range(len(JOINTS)):
+            error = abs(s.q_command[i] - s.q[i])
+            sums[i] += error * error
+            peaks[i] = max(peaks[i], error)
+        self._move = (running.id, sums, peaks, cycles + 1)
 
     def _cup(self, s: Snapshot) -> dict[str, float | None] | None:
         """Follow a grip; its sample when it ends (None meanwhile, and for a failed one)."""
