@@ -10,6 +10,10 @@ urdf/cell.toml:
   the advisory at least 200 picks before the failure, its RUL within 25 % of the truth.
 - clean: --clean picks with a new cup that does not wear: advisories raised (bound: none).
 
+Beside them, the picks per minute over the 200 picks before the wear's first advisory and
+the 200 after, in both runs (an advisory never slows the cell: the clean run's change over
+the same picks is the noise).
+
 Run: `.venv/bin/python tests/bench/bench_health.py [--picks 2000] [--clean 5000] [--only
 wear|clean]`; each scenario runs in a process of its own, both at once (two cores): at ~20
 picks a minute of the machine's time (2.3x real time), ~1.7 h for the wear and ~4 h for the
@@ -38,6 +42,8 @@ from twin.scenario import run
 ADVISED_BEFORE = 200  # picks, at least
 RUL_BOUND = 0.25  # relative
 FAILURES = ("PICK_FAILED", "PART_DROPPED", "VACUUM_LOST")
+ADVISORIES = ("CUP_WORN", "GAUGE_DRIFT")  # the condition monitor's (twin/health/monitor.py)
+AROUND = 200  # picks before and after the advisory whose rate is compared
 
 
 def scenario(picks: int, wear: bool, seed: int) -> str:
@@ -73,23 +79,41 @@ def one(kind: str, picks: int, out: Path, seed: int) -> dict[str, Any]:
     path = folder / "scenario.toml"
     path.write_text(scenario(picks, kind == "wear", seed))
     started = time.monotonic()
-    report = run(path, folder / "report", folder=folder)
-    took = time.monotonic() - started
+    run(path, folder / "report", folder=folder)
+    return figures(kind, picks, folder, time.monotonic() - started)
+
+
+def figures(kind: str, picks: int, folder: Path, took: float | None) -> dict[str, Any]:
+    """A run's figures from its report and record (in `folder`): the first advisory (the
+    pick it came at, its RUL), the first failed pick, and picks per minute over the 200
+    picks before and after `advised at` (the clean run: at the wear run's pick, if given)."""
+    report = json.loads((folder / "report" / "report.json").read_text())
     with sqlite3.connect(folder / "report" / "twin.db") as db:
         faults = db.execute("SELECT t, code, action, data FROM faults ORDER BY id").fetchall()
         samples = db.execute("SELECT t, n FROM health WHERE asset = 'cup' ORDER BY id").fetchall()
-    advisories = [(t, json.loads(data)) for t, code, action, data in faults
-                  if code == "CUP_WORN" and action == "raised"]
+    with sqlite3.connect(folder / "report" / "cell.db") as db:
+        done = [t for (t,) in db.execute("SELECT finished FROM pieces WHERE finished IS NOT "
+                                         "NULL ORDER BY finished")]
+    advisories = [(t, code, json.loads(data)) for t, code, action, data in faults
+                  if code in ADVISORIES and action == "raised"]
+    cup = [data for _, code, data in advisories if code == "CUP_WORN"]
     failed = next((t for t, code, action, _ in faults
                    if code in FAILURES and action == "raised"), None)
     # the picks done by then: the samples (each a grip that held) before that time
     failed_at = None if failed is None else sum(1 for t, _ in samples if t < failed)
     return {"kind": kind, "picks": picks, "verdict": report["verdict"],
-            "done": report["pieces_done"], "real_s": took, "x": report["x_real_time"],
-            "advisories": len(advisories),
-            "advised_at": advisories[0][1]["count"] if advisories else None,
-            "rul": advisories[0][1]["rul"] if advisories else None,
-            "failed_at": failed_at, "faults": report["faults"]}
+            "done": report["pieces_done"], "real_s": took or report["real_s"],
+            "x": report["x_real_time"], "advisories": len(advisories),
+            "advised_at": cup[0]["count"] if cup else None,
+            "rul": cup[0]["rul"] if cup else None,
+            "failed_at": failed_at, "faults": report["faults"], "done_times": done}
+
+
+def rate(done: list[float], first: int, last: int) -> float | None:
+    """Picks per minute from piece `first` to piece `last` done (0-based), None if short."""
+    if first < 0 or last >= len(done) or last <= first:
+        return None
+    return 60.0 * (last - first) / (done[last] - done[first])
 
 
 def main() -> None:
@@ -99,12 +123,18 @@ def main() -> None:
     parser.add_argument("--only", choices=("wear", "clean"))
     parser.add_argument("--seed", type=int, default=7)
     parser.add_argument("--out", type=Path, default=Path("/tmp/bench_health"))
+    parser.add_argument("--figures", action="store_true", help="the figures of the runs in "
+                        "--out, made before (no new run)")
     args = parser.parse_args()
     runs = [(k, n) for k, n in (("wear", args.picks), ("clean", args.clean))
             if args.only in (None, k)]
-    with ProcessPoolExecutor(len(runs)) as pool:
-        results = list(pool.map(one, *zip(*runs, strict=True),
-                                [args.out] * len(runs), [args.seed] * len(runs)))
+    if args.figures:  # (the runs in --out, made before: their figures only)
+        results = [figures(k, n, args.out / k, None) for k, n in runs]
+    else:
+        with ProcessPoolExecutor(len(runs)) as pool:
+            results = list(pool.map(one, *zip(*runs, strict=True),
+                                    [args.out] * len(runs), [args.seed] * len(runs)))
+    advised = next((r["advised_at"] for r in results if r["kind"] == "wear"), None)
     rows, broken = [], []
     for r in results:
         error = None
@@ -119,12 +149,17 @@ def main() -> None:
                                   f"{r['rul']:.0f} off by {error:+.0%}")
         elif r["advisories"]:
             broken.append(f"clean: {r['advisories']} advisories")
+        at = advised if advised is not None else r["done"] // 2
+        before = rate(r["done_times"], at - AROUND, at - 1)
+        after = rate(r["done_times"], at, at + AROUND - 1)
+        speeds = "-" if before is None or after is None else f"{before:.2f} / {after:.2f}"
         rows.append([r["kind"], str(r["picks"]), str(r["done"]), str(r["advisories"]),
                      str(r["advised_at"]), "-" if r["rul"] is None else f"{r['rul']:.0f}",
                      str(r["failed_at"]), "-" if error is None else f"{error:+.1%}",
-                     f"{r['real_s']:.0f}", f"{r['x']}", r["verdict"]])
+                     speeds, f"{r['real_s']:.0f}", f"{r['x']}", r["verdict"]])
     print_table(["run", "picks", "done", "advisories", "advised at pick", "RUL (picks)",
-                 "failed at pick", "RUL error", "real s", "x real time", "verdict"], rows)
+                 "failed at pick", "RUL error", f"picks/min {AROUND} before / after",
+                 "real s", "x real time", "verdict"], rows)
     for r in results:
         print(f"{r['kind']}: faults {r['faults']}")
     if broken:
