@@ -93,7 +93,7 @@ def test_a_steady_asset_with_noise_is_never_advised():
 
 
 @pytest.mark.parametrize("bad", [{"baseline": 1}, {"trust": 500}, {"horizon": 0},
-                                 {"hold_after_s": -1.0}])
+                                 {"hold_after_s": -1.0}, {"hold_window_s": 0.0}])
 def test_bad_health_settings_are_refused(bad):
     with pytest.raises(ValueError, match="out of range"):
         HealthSettings(**bad)
@@ -144,7 +144,7 @@ def test_a_wearing_cup_is_advised_before_its_seal_tears_and_the_monitor_reads_it
     held = [(n, json.loads(data)["held_kpa"]) for n, data in rows]
     assert [n for n, _ in held] == list(range(1, len(held) + 1)) and len(held) >= 10
     for n, kpa in held:
-        assert kpa == pytest.approx(vacuum.sealed_kpa / (1.0 + 0.05 * n), abs=0.6), n
+        assert kpa == pytest.approx(vacuum.sealed_kpa / (1.0 + 0.05 * n), abs=0.2), n
     # the seal tears at the 11th seal (wear 0.55): the 12th pick fails; the advisory came
     # picks before, with the picks left that the trend gave
     failed = next(k for k, (code, _, _) in enumerate(faults) if code == "PICK_FAILED")

@@ -32,7 +32,9 @@ class HealthSettings:
     samples a trend is fitted over; trust: the samples a trend needs before it predicts;
     horizon: an advisory when a limit is predicted within this many samples (picks for the
     cup); repeat: an active advisory's RUL is said again after this many samples;
-    hold_after_s: the held vacuum is judged from this long after the seal (s)."""
+    hold_after_s: the held vacuum is judged from this long after the seal (s), over the
+    hold's last hold_window_s (s: the seal's transient, tau 0.15 s, is 0.7 kPa of the mean
+    of a whole 2 s hold, 0.01 of its last half second)."""
 
     baseline: int = 20
     window: int = 200
@@ -40,10 +42,12 @@ class HealthSettings:
     horizon: int = 300
     repeat: int = 50
     hold_after_s: float = 0.2
+    hold_window_s: float = 0.5
 
     def __post_init__(self) -> None:
         if not (2 <= self.baseline and 3 <= self.trust <= self.window and self.horizon > 0
-                and self.repeat > 0 and 0.0 <= self.hold_after_s < 10.0):
+                and self.repeat > 0 and 0.0 <= self.hold_after_s < 10.0
+                and 0.05 <= self.hold_window_s < 10.0):
             raise ValueError(f"health settings out of range: {self}")
 
 

@@ -8,10 +8,11 @@ asset's trend says it is due for maintenance (docs/health.md).
 
 What it measures, per grip that held (a pick): the evacuation time (from the suction's
 command to the first cycle holding, s) and the vacuum the cup holds the piece with (the
-mean from `hold_after_s` after the seal until the suction goes off, kPa gauge, from the
-gauge's zero); per grip that did not hold, a count. Per grip, the vacuum gauge's zero: what
-it reads with the cup vented, before the suction comes on (a gauge that drifts would
-otherwise pass for a cup that wears, or hide one). Per cycle: the pump's on time and the
+mean over the hold's last `hold_window_s`, from `hold_after_s` after the seal at the
+earliest, until the suction goes off, kPa gauge, from the gauge's zero); per grip that did
+not hold, a count. Per grip, the vacuum gauge's zero: what it reads with the cup vented,
+before the suction comes on (a gauge that drifts would otherwise pass for a cup that
+wears, or hide one). Per cycle: the pump's on time and the
 link's CRC errors and the controller's receive overruns; each joint's travel, reversals and
 hours powered, and per motion its following error (RMS and peak: watched, no limit yet).
 The samples are the record's (the health table), so a restart goes on from them; a
@@ -95,7 +96,8 @@ class HealthMonitor:
             ("hours", "crc_errors", "rx_overruns", "crc_errors_per_h", "rx_overruns_per_h"),
             0.0))
         self._last: Snapshot | None = None
-        self._grip: tuple[float, float | None, list[float]] | None = None  # (on, held, kPa)
+        # a grip: when the suction came on, when it held, (time, kPa) readings since
+        self._grip: tuple[float, float | None, list[tuple[float, float]]] | None = None
         self._off_since: float | None = None  # when the suction went off (s, the twin's)
         self._vented: deque[float] = deque(maxlen=ZERO_READINGS)  # readings at atmosphere
         self._zero = 0.0  # the gauge's last zero reading, kPa: the cup's figures from it
@@ -210,14 +212,17 @@ class HealthMonitor:
             if held is None and s.holding:
                 self._grip = (on, s.time, kpa)
             elif held is not None and s.holding and s.time - held >= self.settings.hold_after_s:
-                kpa.append(s.vacuum_kpa)
+                kpa.append((s.time, s.vacuum_kpa))
             return None
         self._grip = None
         if held is None:
             self.assets["cup"].counters["failed_grips"] += 1
             return None
-        return {"evacuation_s": held - on,
-                "held_kpa": sum(kpa) / len(kpa) - self._zero if len(kpa) >= 5 else None}
+        # the level it settled to: the hold's last hold_window_s (the seal's transient gone)
+        steady = [v for t, v in kpa if t >= kpa[-1][0] - self.settings.hold_window_s] \
+            if kpa else []
+        return {"evacuation_s": held - on, "held_kpa": sum(steady) / len(steady) - self._zero
+                if len(steady) >= 5 else None}
 
     def _link(self, last: Snapshot, s: Snapshot) -> None:
         """The link's errors, and their rates over the hours it has been watched."""
