@@ -273,5 +273,6 @@ class HealthMonitor:
 
 
 def health_json(health: AssetHealth) -> dict[str, Any]:
-    """An asset's health as JSON."""
-    return asdict(health)
+    """An asset's health as JSON (its metrics a list, as a report read back has them)."""
+    shape = asdict(health)
+    return {**shape, "metrics": list(shape["metrics"])}
