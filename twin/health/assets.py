@@ -117,6 +117,8 @@ class Asset:
     first: dict[str, list[float]] = field(default_factory=dict)
     recent: dict[str, deque[tuple[int, float]]] = field(default_factory=dict)
     times: deque[float] = field(default_factory=deque)  # the recent samples' times (s)
+    _fits: dict[str, tuple[tuple[int, tuple[int, float]], tuple[float, float]]] = field(
+        default_factory=dict)  # metric -> (its samples' (count, last), its line)
 
     def __post_init__(self) -> None:
         self.maintained(self.since, self.by, dict(self.counters))
@@ -128,6 +130,7 @@ class Asset:
         self.first = {m.name: [] for m in self.metrics}
         self.recent = {m.name: deque(maxlen=self.settings.window) for m in self.metrics}
         self.times = deque(maxlen=self.settings.window)
+        self._fits = {}
 
     def add(self, values: dict[str, float | None], t: float) -> None:
         """One sample (a metric None: not measured this time), taken at `t` (wall s)."""
@@ -170,8 +173,7 @@ class Asset:
             if value is not None and limit is not None and (value - limit) * metric.worse >= 0:
                 rul = 0.0
             elif len(recent) >= s.trust:
-                x, y = np.array(recent, dtype=float).T
-                slope, intercept = theil_sen(x, y)
+                slope, intercept = self._fit(metric.name)
                 at = None if limit is None else crossing(slope, intercept, limit, metric.worse)
                 rul = None if at is None else max(at - self.count, 0.0)
             metrics.append(MetricHealth(metric.name, metric.unit, value, baseline,
@@ -191,12 +193,24 @@ class Asset:
         out = []
         for metric in self.metrics:
             recent = list(self.recent[metric.name])
-            line = theil_sen(*np.array(recent, dtype=float).T) \
-                if len(recent) >= self.settings.trust else (None, None)
+            line = self._fit(metric.name) if len(recent) >= self.settings.trust \
+                else (None, None)
             out.append(MetricTrend(metric.name, metric.unit, metric.limit,
                                    tuple(n for n, _ in recent), tuple(v for _, v in recent),
                                    *line))
         return tuple(out)
+
+    def _fit(self, name: str) -> tuple[float, float]:
+        """The Theil-Sen line through a metric's recent samples, fitted once per new sample
+        (health is read twice a second by the gateways, under the monitor's lock that the
+        snapshots' thread takes too)."""
+        recent = self.recent[name]
+        key = (len(recent), recent[-1])
+        cached = self._fits.get(name)
+        if cached is None or cached[0] != key:
+            cached = (key, theil_sen(*np.array(recent, dtype=float).T))
+            self._fits[name] = cached
+        return cached[1]
 
     def _hours(self, samples: float | None) -> float | None:
         """`samples` as hours at the recent rate (the median time between samples)."""
