@@ -14,7 +14,9 @@ import numpy as np
 import pytest
 
 from twin.clock import VirtualClock
+from twin.emulator.plant import END_STOP_MARGIN
 from twin.emulator.server import Emulator, EmulatorSettings
+from twin.emulator.stepper import PITCH
 from twin.link.protocol import (
     COUNTS_PER_RAD,
     AckResult,
@@ -143,7 +145,10 @@ def test_a_limit_switch_stops_the_steps_at_once_and_latches(model, controller):
     FAULT LIMIT_SWITCH, the drives holding. The firmware's step interrupt reads the switches
     before it steps, so no step follows the 1 ms period in which j1 reached its switch (but
     one in flight); the model stops at its next 1 ms period. The arm's own momentum then carries
-    j1 on ~20 mrad (the plant's joint stops at its motor's effort limit). (Before: a
+    j1 on, short of its end stop: its rotor runs past its stopped field and slips, tooth by
+    tooth, each half pulled back and half pulled on (38 mrad on the model, 84 on the firmware;
+    20 mrad when the plant's motors followed their steps with their whole effort at any
+    speed, a stepper's field stops a rotor no such way). (Before: a
     controlled stop at the acceleration limit: the steps ran 0.44 rad past the switch at
     2 rad/s, into the end stop.)"""
     switch = float(model.limits.upper[0])
@@ -159,14 +164,16 @@ def test_a_limit_switch_stops_the_steps_at_once_and_latches(model, controller):
         late = max(s[0] for _, s in trace) - trace[crossed][1][0]
         coast = max(q[0] for q, _ in trace) - switch
         assert late <= (1.0 / COUNTS_PER_RAD if controller else 2.5e-3), late
-        assert 0.0 < coast < 0.03, coast
+        assert 0.0 < coast < END_STOP_MARGIN, coast
         assert abs(after[-1][0][0] - after[-100][0][0]) < 1e-3  # stopped and held there
 
 
 def test_the_joint_is_driven_off_its_switch_and_never_further(model, controller):
     """After the stop: RESET, ENABLE with the switch still open (it does not trip again);
     a setpoint further out moves nothing outward, one back inside carries j1 off the
-    switch, and the controller stays ENABLED."""
+    switch, and the controller stays ENABLED: where it is told on the model, which reads its
+    encoders; whole tooth pitches off on the firmware, which counts its steps and cannot know
+    those its rotor slipped in the stop (as the real board: the stop unhomed it)."""
     switch = float(model.limits.upper[0])
     with rig(controller) as r:
         assert r.link.wait_ack(r.link.send(widened(model, 0, 1.0)), 1.0).result == AckResult.OK
@@ -191,7 +198,10 @@ def test_the_joint_is_driven_off_its_switch_and_never_further(model, controller)
         state = r.link.latest()[0]
         assert (state.state, state.fault) == (ControllerState.ENABLED, FaultCode.NONE)
         assert not state.inputs & Inputs.LIMIT_J1
-        assert abs(r.truth()[0] - inside[0]) < 2e-3
+        off = r.truth()[0] - inside[0]
+        slipped = round(off / PITCH) if controller else 0
+        assert abs(off - slipped * PITCH) < 2e-3, off
+        assert not state.homed & 1
 
 
 def test_no_command_steps_a_joint_past_its_soft_limit(model, controller):

@@ -195,8 +195,9 @@ def test_only_the_brakes_or_powered_drives_hold_the_arm_and_steps_against_a_brak
     for _ in range(500):  # released, the drives hold where the joints are: the steps lost
         plant.step(ahead, braked=False)
     assert np.max(np.abs(plant.joint_state()[0] - q)) < 1e-3
-    for _ in range(500):  # and later steps move them from there
-        plant.step(ahead + np.array([0.1, 0.0, 0.0, 0.0]), braked=False)
+    for k in range(500):  # and later steps move them from there (a ramp the rotor follows)
+        plant.step(ahead + np.array([0.1 * min(1.0, (k + 1) / 250), 0.0, 0.0, 0.0]),
+                   braked=False)
     assert plant.joint_state()[0][0] == pytest.approx(q[0] + 0.1, abs=2e-3)
     before, _ = plant.joint_state()
     for _ in range(300):  # nothing holds it: drives off, brakes released (0.3 s)
@@ -233,8 +234,11 @@ def test_the_cups_ray_is_cast_only_where_it_can_meet_something_and_finds_the_sam
             cast["count"], out = 0, []
             for k, q in enumerate(poses):
                 world.pump = k >= 40  # on at the bottom, held there 0.5 s, then lifted
-                for _ in range(500 if k == 40 else 25):
-                    world.step(q, braked=False)
+                steps = 500 if k == 40 else 25
+                for n in range(steps):  # (from the last pose: a ramp the steppers follow)
+                    share = min(1.0, (n + 1) / 25)
+                    world.step(poses[k - 1] + share * (q - poses[k - 1]) if k else q,
+                               braked=False)
                     out.append((world._cup, world.pressure_kpa, world.joint_values()))
             return [out, cast["count"]]
         finally:

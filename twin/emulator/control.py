@@ -34,7 +34,8 @@ class Faults:
     stalled: joints (0-based) that miss their steps; leak: vacuum leak (a torn seal);
     estop_button: the cell's e-stop button pressed; freeze_ms: the emulator's process stops
     for this long once (as when the machine does not run it), then catches up. (The cup's
-    wear and the vacuum gauge's drift are the plant's: Plant.wear, Plant.gauge.)
+    wear, the vacuum gauge's drift and the reducers' friction are the plant's: Plant.wear,
+    Plant.gauge, Plant.drives.)
     """
 
     drop: float = 0.0
@@ -94,6 +95,17 @@ def pieces(emulator: Emulator) -> list[dict[str, Any]]:
     return out
 
 
+def friction_factors(value: Any) -> list[float]:
+    """The reducers' friction over the new ones', j1..j4: four factors within 0..10."""
+    try:
+        factors = [float(v) for v in value]
+    except (TypeError, ValueError):
+        factors = []
+    if len(factors) != 4 or not all(0.0 <= v <= 10.0 for v in factors):
+        raise ValueError(f"friction must be 4 factors within 0..10 (j1..j4), got {value!r}")
+    return factors
+
+
 def answer(emulator: Emulator, line: str) -> dict[str, Any]:
     """One command's answer: {"ok": True, ...} or {"ok": False, "error": why}."""
     try:
@@ -108,6 +120,8 @@ def answer(emulator: Emulator, line: str) -> dict[str, Any]:
                     for k in ("wear", "wear_per_grip", "tear_at")]
             gauge = [float(command.get(k, getattr(plant.gauge, k)))
                      for k in ("rate_kpa_per_h", "offset_kpa")]
+            friction = friction_factors(command.get("friction",
+                                                    [d.factor for d in plant.drives]))
             if not all(0.0 <= v < math.inf for v in wear) or \
                     not all(abs(v) <= 100.0 for v in gauge):  # (refused: nothing set)
                 raise ValueError(f"wear, wear_per_grip and tear_at must be finite and >= 0, "
@@ -124,6 +138,8 @@ def answer(emulator: Emulator, line: str) -> dict[str, Any]:
             plant.wear.wear, plant.wear.wear_per_grip, plant.wear.tear_at = wear
             plant.wear.torn = plant.wear.tear_at > 0.0 and plant.wear.wear >= plant.wear.tear_at
             plant.gauge.rate_kpa_per_h, plant.gauge.offset_kpa = gauge
+            for drive, factor in zip(plant.drives, friction, strict=True):
+                drive.factor = factor
         elif name == "vanish":
             emulator.vanish(float(command.get("seconds", 1.0)))
         elif name == "spawn_part":

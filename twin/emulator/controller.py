@@ -8,9 +8,7 @@ the plant. Time is the device's own microsecond clock.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -36,6 +34,7 @@ from ..link.protocol import (
     Setpoint,
     Suction,
 )
+from .controller_settings import Scalars, Settings
 from .homing import HOME_ORDER, LIMIT_BITS, HomingCycle
 
 #: time from power-up to IDLE, us
@@ -53,52 +52,6 @@ SETTLE_US = 250_000
 DEADBAND = 1.0 / COUNTS_PER_RAD
 ESTOP_BIT = int(Inputs.ESTOP_BUTTON)
 LIMIT_MASK = sum(LIMIT_BITS)
-
-
-@dataclass
-class Settings:
-    """Configurable at run time by a CONFIGURE frame; units as in `Configure`."""
-
-    kp: np.ndarray = field(default_factory=lambda: np.full(N_JOINTS, 25.0))
-    ki: np.ndarray = field(default_factory=lambda: np.zeros(N_JOINTS))
-    kd: np.ndarray = field(default_factory=lambda: np.zeros(N_JOINTS))
-    # the drives' clamps: the URDF's limits x DRIVE_HEADROOM (1.1), as the firmware's
-    max_velocity: np.ndarray = field(default_factory=lambda: np.array([2.2, 1.65, 2.2, 3.3]))
-    max_acceleration: np.ndarray = field(default_factory=lambda: np.array([5.5, 4.4, 5.5, 8.8]))
-    lower: np.ndarray = field(default_factory=lambda: np.array([-2.96706, -1.5708, -2.61799,
-                                                                -2.61799]))
-    upper: np.ndarray = field(default_factory=lambda: np.array([2.96706, 2.61799, 2.61799,
-                                                                2.61799]))
-    feedback_hz: int = 250
-    watchdog_ms: int = 200
-
-
-@dataclass(frozen=True)
-class _Scalars:
-    """A Settings' limits and gains as plain floats per joint, for the control tick; the
-    soft limits in counts too, and the last whole counts inside them."""
-
-    kp: list[float]
-    ki: list[float]
-    kd: list[float]
-    max_velocity: list[float]
-    max_acceleration: list[float]
-    lower: list[float]
-    upper: list[float]
-    lower_counts: list[float]
-    upper_counts: list[float]
-    low: list[float]
-    high: list[float]
-
-    @classmethod
-    def of(cls, s: Settings) -> _Scalars:
-        lower = [float(v) * COUNTS_PER_RAD for v in s.lower]
-        upper = [float(v) * COUNTS_PER_RAD for v in s.upper]
-        return cls([float(v) for v in s.kp], [float(v) for v in s.ki],
-                   [float(v) for v in s.kd], [float(v) for v in s.max_velocity],
-                   [float(v) for v in s.max_acceleration], [float(v) for v in s.lower],
-                   [float(v) for v in s.upper], lower, upper,
-                   [float(math.ceil(v)) for v in lower], [float(math.floor(v)) for v in upper])
 
 
 class Controller(HomingCycle):
@@ -126,6 +79,9 @@ class Controller(HomingCycle):
         self._integral = [0.0] * N_JOINTS
         self._last_error = [0.0] * N_JOINTS
         self._steps: list[float] | None = None  # step generator position, counts (float)
+        #: where the drivers' steps put them (the encoders' counts, float): a step generator
+        #: set to the encoders (homing, a reset, ENABLE, a limit switch) sends no step
+        self._driven: list[float] | None = None
         self._last_tick_us: int | None = None
         self._switches = 0  # the limit switches open at the last tick (Inputs' bits)
         #: bit j: joint j's position known from its switch (firmware's `homed`)
@@ -138,7 +94,7 @@ class Controller(HomingCycle):
         self._home_from = 0.0  # counts: where the phase began ...
         self._home_goal = 0.0  # ... and where it ends
         self._scalars_of = self.settings  # what _scalars_cache was made of
-        self._scalars_cache = _Scalars.of(self.settings)
+        self._scalars_cache = Scalars.of(self.settings)
 
     # -- frames from the host -------------------------------------------------------------
 
@@ -283,8 +239,9 @@ class Controller(HomingCycle):
     # -- the control tick -------------------------------------------------------------------
 
     def tick(self, now_us: int, counts: Sequence[float], inputs: Inputs | int) -> list[float]:
-        """One control period from the encoders' `counts`: returns the step generators'
-        positions in the encoders' counts (4 whole numbers, as floats). Joint by joint in
+        """One control period from the encoders' `counts`: returns the drivers' positions,
+        the steps sent to them from their encoders' counts at power-up (4 whole numbers, as
+        floats). Joint by joint in
         plain floats: the same IEEE operations in the same order as array arithmetic would
         do, a tenth of its cost on four joints (the emulator ticks 1,000 times a second)."""
         counts = [c + o for c, o in zip(counts, self.origin, strict=True)]  # the joints'
@@ -293,6 +250,8 @@ class Controller(HomingCycle):
             self._enabled(now_us)
         if self._steps is None:
             self._steps = [float(c) for c in counts]
+        if self._driven is None:
+            self._driven = [st - o for st, o in zip(self._steps, self.origin, strict=True)]
         dt = 0.0 if self._last_tick_us is None else (now_us - self._last_tick_us) * 1e-6
         self._last_tick_us = now_us
         raw = int(inputs)
@@ -362,13 +321,14 @@ class Controller(HomingCycle):
             elif not homing[i] and then < s.low[i] and rates[i] < 0:
                 then, rates[i] = min(at, s.low[i]), 0.0
             following[i] = then
+            self._driven[i] += then - at
         self._rate = rates
         self._steps = following
         self._power(now_us)
         return self._step_counts()
 
     def _follow(self, position: list[float], now_us: int, dt: float,
-                s: _Scalars) -> list[float]:
+                s: Scalars) -> list[float]:
         """ENABLED: the rates (rad/s) the position loop wants toward the setpoint, which
         moves on with its velocity until the next one arrives (the joints themselves
         without one)."""
@@ -403,14 +363,15 @@ class Controller(HomingCycle):
         return wanted
 
     def _step_counts(self) -> list[float]:
-        """The step generators' positions in the encoders' counts, whole."""
-        assert self._steps is not None
-        return [float(round(s - o)) for s, o in zip(self._steps, self.origin, strict=True)]
+        """The drivers' positions, whole counts: the steps they were sent, from the encoders'
+        counts at power-up."""
+        assert self._driven is not None
+        return [float(round(d)) for d in self._driven]
 
-    def _scalars(self) -> _Scalars:
+    def _scalars(self) -> Scalars:
         """The settings as plain floats, made once per settings."""
         if self._scalars_of is not self.settings:
-            self._scalars_of, self._scalars_cache = self.settings, _Scalars.of(self.settings)
+            self._scalars_of, self._scalars_cache = self.settings, Scalars.of(self.settings)
         return self._scalars_cache
 
     @property

@@ -1,8 +1,9 @@
 """The plant: the arm and its cell as physics, in a pybullet world the emulator owns.
 
-Joints are stepper-driven: each joint's motor tracks the step generator's position (stiff
-position control within the URDF's effort limit); a stalled joint (missed steps) stops
-following, and the steps it missed stay missed when it turns again (the encoder shows it).
+Joints are steppers through reducers (twin/emulator/stepper.py): each rotor lags its step by
+its load angle, within a pull-out torque that falls with speed; overloaded it slips whole
+tooth pitches, and an injected stall (missed steps) stops it following: steps lost stay lost
+when it turns again (the encoder shows it).
 The suction cup's bellows is a spring (the load cell reads its compression) and seals only
 when its lip sits on a piece, fully inside the piece's edges; the vacuum pump's pressure
 follows first-order dynamics; a sealed piece is held by a constraint whose strength follows
@@ -25,6 +26,7 @@ from ..layout import Box, CellLayout, load_layout
 from ..link.protocol import BeltMode, PieceKind
 from ..sim.pybullet_arm import load_arm
 from .bodies import Piece, bounds, static_box
+from .stepper import steppers
 from .vacuum import CupWear, GaugeDrift, VacuumModel
 
 #: gravity, m/s^2
@@ -61,8 +63,9 @@ class Plant:
         pybullet.setTimeStep(dt, physicsClientId=c)
         arm = load_arm(c)
         self.arm, self.joints, self.tool = arm.body, list(arm.joints), arm.tool
-        self.effort = [pybullet.getJointInfo(self.arm, j, physicsClientId=c)[10]
-                       for j in self.joints]
+        info = [pybullet.getJointInfo(self.arm, j, physicsClientId=c) for j in self.joints]
+        self.effort = [i[10] for i in info]
+        self.drives = steppers(self.effort, [i[11] for i in info])  # URDF effort, velocity
         for j in self.joints:  # the end stops, beyond the limits and their switches
             lower, upper = pybullet.getJointInfo(self.arm, j, physicsClientId=c)[8:10]
             pybullet.changeDynamics(self.arm, j, jointLowerLimit=lower - END_STOP_MARGIN,
@@ -164,10 +167,10 @@ class Plant:
         for j, value in zip(self.joints, q, strict=True):
             pybullet.resetJointState(self.arm, j, float(value), 0.0, physicsClientId=self.client)
         self._joints: tuple[tuple[float, ...], tuple[float, ...]] | None = None  # read since
-        self._targets = [float(v) for v in q]  # the motors' positions, rad
-        self._lost = [0.0] * 4  # per joint, steps that did not move it (rad): never made up
         self._anchored = False  # the drives' steps not yet taken up where the joints are
         self._braked_at: list[float] | None = None  # where the brakes brought the joints to rest
+        for drive, at in zip(self.drives, q, strict=True):
+            drive.anchor(float(at), float(at))
 
     def joint_values(self) -> tuple[tuple[float, ...], tuple[float, ...]]:
         """True joint positions (rad) and velocities (rad/s), read once a step (what the
@@ -175,6 +178,7 @@ class Plant:
         if self._joints is None:
             states = pybullet.getJointStates(self.arm, self.joints, physicsClientId=self.client)
             self._joints = (tuple(s[0] for s in states), tuple(s[1] for s in states))
+            self._torques = [s[3] for s in states]  # the motors' torques, the last step
         return self._joints
 
     def joint_state(self) -> tuple[np.ndarray, np.ndarray]:
@@ -210,27 +214,26 @@ class Plant:
                     targetPositions=self._braked_at, positionGains=[1.0] * 4,
                     forces=self.effort, physicsClientId=c)
             self._anchored = False
-        elif drive_targets is None:  # nothing holds the joints
+        elif drive_targets is None:  # nothing holds the joints but the reducers' friction
             pybullet.setJointMotorControlArray(
                 self.arm, self.joints, pybullet.VELOCITY_CONTROL, targetVelocities=[0.0] * 4,
-                forces=[0.0] * 4, physicsClientId=c)
+                forces=[d.factor * d.coulomb_nm for d in self.drives], physicsClientId=c)
             self._braked_at = None
             self._anchored = False
         else:
-            self._braked_at = None
+            self._braked_at = None  # the drives' motors (twin/emulator/stepper.py)
+            q, v = self.joint_values()
             if not self._anchored:  # the rotors take up their steps where the joints are
-                self._targets = list(self.joint_values()[0])
-                self._lost = [d - t for d, t in zip(drive_targets, self._targets, strict=True)]
+                for drive, steps, at in zip(self.drives, drive_targets, q, strict=True):
+                    drive.anchor(steps, at)
                 self._anchored = True
-            for i, stalled in enumerate(self.stalled):
-                if stalled:  # the rotor slips: the steps sent to it are lost
-                    self._lost[i] = drive_targets[i] - self._targets[i]
-                else:
-                    self._targets[i] = drive_targets[i] - self._lost[i]
+            rates, forces = zip(*(drive.command(steps, stalled, at, speed, torque, self.dt)
+                                  for drive, steps, stalled, at, speed, torque in zip(
+                                      self.drives, drive_targets, self.stalled, q, v,
+                                      self._torques, strict=True)), strict=True)
             pybullet.setJointMotorControlArray(
-                self.arm, self.joints, pybullet.POSITION_CONTROL,
-                targetPositions=self._targets, positionGains=[0.5] * 4,
-                forces=self.effort, physicsClientId=c)
+                self.arm, self.joints, pybullet.VELOCITY_CONTROL, targetVelocities=rates,
+                forces=forces, physicsClientId=c)
         self._cup = self._cup_contact()
         self._bellows_push()
         self._vacuum()
