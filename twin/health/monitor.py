@@ -14,7 +14,8 @@ not hold, a count. Per grip, the vacuum gauge's zero: what it reads with the cup
 before the suction comes on (a gauge that drifts would otherwise pass for a cup that
 wears, or hide one). Per cycle: the pump's on time and the
 link's CRC errors and the controller's receive overruns; each joint's travel, reversals and
-hours powered, and per motion its following error (RMS and peak: watched, no limit yet).
+hours powered, and per motion its following error (RMS and peak: watched, no limit, as a
+stepper's load angle barely shows a reducer's friction: docs/health.md).
 The samples are the record's (the health table), so a restart goes on from them; a
 maintenance starts the asset afresh and resolves its advisory. It never commands the arm:
 an advisory stops nothing."""
@@ -85,7 +86,7 @@ class HealthMonitor:
         }
         self.assets["vacuum_gauge"] = Asset("vacuum_gauge", "grips", (
             Metric("zero_kpa", "kPa", cup.gauge_zero_kpa, +1),), s)
-        for j in JOINTS:  # watched, no limits yet: the plant's joints have no friction to grow
+        for j in JOINTS:  # watched, no limits: a reducer's friction barely moves a load angle
             self.assets[j] = Asset(j, "moves", (
                 Metric("following_rms", "rad", None), Metric("following_peak", "rad", None)),
                 s, counters=dict.fromkeys(("travel_rad", "reversals", "hours_powered"), 0.0))
