@@ -160,9 +160,6 @@ LONG = {
     # every kind of joint trajectory shares the one base class, the sampling, the limit
     # budgets and the planners' one entry, plan_joint
     "twin/arm/trajectory.py": 455,
-    # the emulator's schedule, pty and frame timing in one class (its control channel is
-    # twin/emulator/control.py): to be split further
-    "twin/emulator/server.py": 501,
 }
 
 

@@ -134,11 +134,11 @@ def test_the_same_settings_give_the_same_run_bit_for_bit(model, controller):
 def test_every_frame_the_controller_sends_reaches_the_link(model):
     with Lockstep(model) as rig:
         emulator, link = rig.emulator, rig.link.stats()  # (the snapshot's are a cycle old)
-        sent, states, received = (emulator.counters["tx_frames"], emulator.tx_seq[Kind.STATE],
+        sent, states, received = (emulator.counters["tx_frames"], emulator.outbox.seq[Kind.STATE],
                                   link.frames_rx)
         rig.clock.sleep(1.0)
         link = rig.link.stats()
-        assert emulator.tx_seq[Kind.STATE] - states == 250  # the feedback rate, exactly
+        assert emulator.outbox.seq[Kind.STATE] - states == 250  # the feedback rate, exactly
         # all of them (and the acks), but for at most one still on the line
         assert 0 <= (emulator.counters["tx_frames"] - sent) - (link.frames_rx - received) <= 1
         assert link.crc_errors == link.malformed == link.dropped == 0

@@ -159,8 +159,8 @@ class FirmwareEmulator(Emulator):
             self._rx += rest
             read.append((rest, None, None))
         floor = self._wire[-1][0] if self._wire else self.clock_us
-        arrivals = self._arrivals([message for _, _, message in read], floor, since,
-                                  [len(piece) for piece, _, _ in read])
+        arrivals = self.arrivals.times([message for _, _, message in read], floor, since,
+                                       self.wall_us(), [len(piece) for piece, _, _ in read])
         self._wire.extend((at, piece, kind) for at, (piece, kind, _) in zip(arrivals, read,
                                                                             strict=True))
 
@@ -234,4 +234,4 @@ class FirmwareEmulator(Emulator):
                                                                   "little")
                         self._state = state
             if self.port is not None:
-                self._queue_frame(bytearray(frame))
+                self.outbox.frame(bytearray(frame))

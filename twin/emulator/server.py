@@ -18,9 +18,8 @@ The host opens the pty's slave path (or the stable symlink given with --link, li
 start and at run time through the control channel (twin/emulator/control.py: a UNIX socket
 of JSON lines), which also answers the test-only truth and takes the operator's hands.
 
-Long (tests/test_layers.py LONG allows it, to be split): the real-time schedule, the pty
-and the frames' delivery at their send times work on the same clock and queues; the
-firmware emulator (firmware.py) overrides its steps one by one.
+When frames reached the controller: arrivals.py; frames to the host: outbox.py. The firmware
+emulator (firmware.py) overrides this loop's steps one by one.
 """
 
 from __future__ import annotations
@@ -41,30 +40,27 @@ import numpy as np
 from ..clock import REAL, Clock
 from ..description import load_model
 from ..layout import CellLayout, load_layout
-from ..link.framing import Decoder, encode_frame
+from ..link.framing import Decoder
 from ..link.protocol import (
     COUNTS_PER_RAD,
-    Ack,
     BeltMode,
     ControllerState,
     EStop,
-    Heartbeat,
     Inputs,
     Message,
-    Part,
     ProtocolError,
     ResetCause,
-    Setpoint,
     State,
     Status,
     decode,
-    encode,
 )
 from . import control
+from .arrivals import Arrivals
 from .control import Faults
 from .controller import Controller, Settings
 from .feeder import Feeder, StreamSettings
 from .homing import LIMIT_BITS
+from .outbox import Outbox
 from .plant import Plant
 from .port import DevicePort, DeviceWire, PtyPort
 from .sensors import Sensors
@@ -84,8 +80,6 @@ MAX_BEHIND_US = 1_000_000
 #: (read, and what was sent flushed): a catch-up of a second would otherwise leave the host
 #: a second without a frame
 CATCH_UP_PERIODS = 20
-#: a host stamp further than this (us) from the offset learnt so far: the host's clock changed
-HOST_CLOCK_JUMP_US = 500_000
 
 
 @dataclass
@@ -139,16 +133,12 @@ class Emulator:
         self.start = self.clock.now()
         self.clock_us = 0  # the device's clock: the time of the current control period, us
         self.inbox: deque[tuple[int, Message, int]] = deque()  # (arrival us, message, seq)
-        self._host_offset: int | None = None  # arrival - host stamp, the smallest seen, us
-        self._host_raw: int | None = None  # the last host stamp (u32) ...
-        self._host_us = 0  # ... and unwrapped
+        self.arrivals = Arrivals()  # the host's clock, learnt from its frames' stamps
         self._read_us = 0  # when the pty was last read (wall, us): what is read came since
         self.controller: Controller | None = None  # the Python model's, while powered
         self._power_up()
         self.decoder = Decoder()
         self.port: DevicePort | None = None  # the line, while plugged in
-        self.outgoing: deque[tuple[float, bytes]] = deque()
-        self.tx_seq: dict[int, int] = {}  # per message type, so gaps in STATE show loss
         self.running = True
         self.vanished_until: float | None = None
         # link counters, and the control tick's timing: periods that started > 2 ms late
@@ -156,6 +146,7 @@ class Emulator:
                          "tx_overflow": 0, "protocol_errors": 0, "ticks": 0, "late_ticks": 0,
                          "max_late_us": 0, "caught_up_ticks": 0, "lost_us": 0,
                          "max_behind_us": 0}
+        self.outbox = Outbox(self.faults, self.random, clock, self.counters)
         self._open_pty()
         self.control = control.ControlSocket(settings.control, self._command) \
             if settings.control else None
@@ -198,7 +189,7 @@ class Emulator:
         if self.port is not None:
             self.port.close()
         self.port = None
-        self.outgoing.clear()
+        self.outbox.frames.clear()
 
     def vanish(self, seconds: float) -> None:
         """Unplug the USB cable for `seconds`: the pty closes, the controller loses power."""
@@ -259,8 +250,8 @@ class Emulator:
                 next_part = self.clock_us + 100_000
                 report = self.feeder.report()
                 if report is not None:
-                    self._queue(report)
-            self._flush()
+                    self.outbox.message(report)
+            self.outbox.flush(self.port)
             if self.faults.freeze_ms > 0:  # injected: the machine stops running us
                 self.clock.sleep(self.faults.freeze_ms / 1000.0)
                 self.faults.freeze_ms = 0.0
@@ -329,59 +320,14 @@ class Emulator:
             except ProtocolError:
                 self.counters["protocol_errors"] += 1
         floor = self.inbox[-1][0] if self.inbox else self.clock_us
-        arrivals = self._arrivals([message for message, _ in read], floor, since)
+        arrivals = self.arrivals.times([message for message, _ in read], floor, since,
+                                       self.wall_us())
         self.inbox.extend((at, message, seq) for at, (message, seq) in zip(arrivals, read,
                                                                            strict=True))
 
-    def _arrivals(self, messages: list[Message | None], floor: int, since: int,
-                  sizes: list[int] | None = None) -> list[int]:
-        """When each of the frames read now reached the device, on its clock (us): on time,
-        now; after a hold-up, when it was sent. A stamped frame (setpoint, heartbeat) at its
-        host stamp plus the smallest (arrival - stamp) seen; other frames (and those of a
-        host clock that has since changed) spread, in order and by their `sizes` (bytes;
-        default one each), over the time since the last read, `since` (wall, us), in which
-        they were written: after a hold-up, a host that wrote every 10 ms is not heard as
-        one burst. Never before `floor` (the last frame's arrival), never after now. The offset
-        is learnt from the whole batch first: of the frames read at once after a hold-up
-        the newest waited least."""
-        now = self.wall_us()
-        weights = sizes if sizes is not None else [1] * len(messages)
-        total = sum(weights) or 1
-        stamps: list[int | None] = []
-        relearnt = False
-        for message in messages:
-            if not isinstance(message, Setpoint | Heartbeat):
-                stamps.append(None)
-                continue
-            delta = (message.host_time_us - (self._host_raw or 0)) & 0xFFFFFFFF
-            self._host_us += delta - (1 << 32) if delta >= 1 << 31 else delta
-            self._host_raw = message.host_time_us
-            offset = now - self._host_us
-            if self._host_offset is None or abs(offset - self._host_offset) > HOST_CLOCK_JUMP_US:
-                self._host_offset = offset  # the first stamp, or a host with another clock
-                relearnt = True
-            else:
-                self._host_offset = min(self._host_offset, offset)
-            stamps.append(self._host_us)
-        if relearnt:  # learnt from, but not trusted: read now, this batch may have waited
-            stamps = [None] * len(stamps)
-        arrivals, read = [], 0
-        for host_us, weight in zip(stamps, weights, strict=True):
-            read += weight
-            if host_us is not None and self._host_offset is not None:
-                floor = min(max(host_us + self._host_offset, floor), now)
-            else:
-                floor = min(max(since + (now - since) * read // total, floor), now)
-            arrivals.append(floor)
-        return arrivals
-
     def host_to_device_us(self) -> int | None:
-        """Where the host's stamps fall on the controller's clock (as its STATE frames stamp
-        it): a frame the host stamped s (us, its last clock) reached the controller at s plus
-        this, learnt from the least-delayed frame; None before a stamped frame."""
-        if self._host_offset is None or self._host_raw is None:
-            return None
-        return self._host_offset + self._host_us - self._host_raw
+        """Where the host's stamps fall on the controller's clock (Arrivals')."""
+        return self.arrivals.host_to_device_us()
 
     def _deliver(self, until_us: int) -> None:
         """Hand the frames that arrived by `until_us` to the controller, in order, at this
@@ -389,7 +335,7 @@ class Emulator:
         while self.inbox and self.inbox[0][0] <= until_us:
             _, message, seq = self.inbox.popleft()
             ack = self._model().handle(message, seq, self.clock_us)
-            self._queue(ack, first=isinstance(message, EStop))
+            self.outbox.message(ack, first=isinstance(message, EStop))
 
     def _inputs(self, switches: bool = True) -> Inputs:
         """The cell's inputs as the controller reads them now; the limit switches (each
@@ -448,7 +394,7 @@ class Emulator:
         """The controller's STATUS: the model's receiver has no UART to overrun; what its
         decoder refused since it powered up."""
         stats = self.decoder.stats
-        self._queue(Status(ResetCause.POWER_ON, 0, 0, 0, stats.crc_errors & 0xFFFF,
+        self.outbox.message(Status(ResetCause.POWER_ON, 0, 0, 0, stats.crc_errors & 0xFFFF,
                            stats.malformed & 0xFFFF))
 
     def _send_state(self) -> None:
@@ -460,34 +406,7 @@ class Emulator:
                       self.sensors.vacuum_kpa(p.gauge.sensed(p.pressure_kpa)),
                       self.sensors.force_n(p.contact_force()), self._inputs(),
                       c.state, c.fault, c.last_setpoint, c.homed)
-        self._queue(state)
-
-    def _queue(self, message: State | Ack | Part | Status, first: bool = False) -> None:
-        kind, payload = encode(message)
-        seq = self.tx_seq[kind] = (self.tx_seq.get(kind, 0) + 1) & 0xFFFF
-        self._queue_frame(bytearray(encode_frame(kind, seq, payload)), first)
-
-    def _queue_frame(self, frame: bytearray, first: bool = False) -> None:
-        """One outgoing frame's bytes through the injected faults to the outgoing queue."""
-        if self.random.random() < self.faults.drop:
-            self.counters["tx_dropped"] += 1
-            return
-        if self.random.random() < self.faults.corrupt:
-            frame[self.random.randrange(1, len(frame) - 1)] ^= 1 << self.random.randrange(8)
-        entry = (self.clock.now() + self.faults.latency_ms / 1000.0, bytes(frame))
-        if first:
-            self.outgoing.appendleft(entry)
-        else:
-            self.outgoing.append(entry)
-
-    def _flush(self) -> None:
-        now = self.clock.now()
-        while self.outgoing and self.outgoing[0][0] <= now and self.port is not None:
-            _, frame = self.outgoing.popleft()
-            if self.port.write(frame):
-                self.counters["tx_frames"] += 1
-            else:  # the host is not reading: its buffer is full
-                self.counters["tx_overflow"] += 1
+        self.outbox.message(state)
 
     # -- the control channel (twin/emulator/control.py) ------------------------------------
 
