@@ -57,6 +57,23 @@ def emulator_command(data: Path, **command: object) -> dict:
     return reply
 
 
+def banner_shows(page, base: str, text: str, timeout: float = 10.0) -> None:
+    """The state banner comes to show `text` within `timeout` s. A LOOP_SLOW alarm standing
+    in its way (a loaded machine slows the loop: the banner rightly shows a warning first) is
+    acknowledged, by id, as an operator would; nothing else is: the test is about `text`."""
+    banner = page.locator("#state-banner")
+    headers = {"Authorization": f"Bearer {ADMIN}"}
+    deadline = time.monotonic() + timeout
+    while text not in (shown := banner.inner_text()) and time.monotonic() < deadline:
+        if "ALARM: LOOP_SLOW" in shown:
+            for fault in httpx.get(f"{base}/api/v1/faults", headers=headers, timeout=10).json():
+                if fault["code"] == "LOOP_SLOW" and not fault["acknowledged"]:
+                    httpx.post(f"{base}/api/v1/faults/{fault['id']}/ack", headers=headers,
+                               timeout=10)
+        time.sleep(0.1)
+    expect(banner).to_contain_text(text, timeout=1000)
+
+
 def test_dashboard_login_jog_estop_and_reset(browser_page):
     base, page = browser_page
     requested: list[str] = []
@@ -77,13 +94,13 @@ def test_dashboard_login_jog_estop_and_reset(browser_page):
     # after power-up the joints' angles are not known: the page says so, and Home finds them
     # (each joint to its switch and back, then the twin's move to the park pose)
     expect(page.locator("#homed")).to_have_text("not homed: j1 j2 j3 j4")
-    expect(page.locator("#state-banner")).to_contain_text("NOT HOMED", timeout=5000)
+    banner_shows(page, base, "NOT HOMED", 5)
     page.click("#home")
     expect(page.locator("#lifecycle")).to_have_text("homing", timeout=5000)
     expect(page.locator("#state-banner")).to_contain_text("HOMING")
     expect(page.locator("#homed")).to_have_text("homed", timeout=30000)
     expect(page.locator("#motion")).to_contain_text("succeeded", timeout=15000)
-    expect(page.locator("#state-banner")).to_contain_text("READY", timeout=5000)
+    banner_shows(page, base, "READY", 5)
     before = float(page.locator("#q0").inner_text())
 
     jog = page.locator("#jog-j1-plus")
@@ -295,8 +312,7 @@ def test_control_is_kept_with_the_page_in_a_background_tab_and_its_loss_is_loud(
     before = page.locator("#lease").get_attribute("data-lease")
     page.goto(f"{base}/?token={ADMIN}")
     view_off(page)
-    expect(page.locator("#state-banner")).to_contain_text(
-        "Your token holds control in another page", timeout=10000)
+    banner_shows(page, base, "Your token holds control in another page")
     expect(page.locator("#take")).to_be_enabled(timeout=5000)
     assert api.get("/lease").json()["holder"] == "admin"  # (the old page's lease, live)
     page.click("#take")

@@ -17,7 +17,8 @@ A scenario file (TOML; `scenarios/` holds examples) has these tables, every key 
                 offers, else the run stops with that verdict
     [[fault]]   at (s), cmd and its fields: an emulator control command at that time
                 (cmd = "faults", leak = true; cmd = "faults", stalled = [2]; a cup that
-                wears: cmd = "faults", wear_per_grip = 0.00025, tear_at = 0.5; ...)
+                wears: cmd = "faults", wear_per_grip = 0.00025, tear_at = 0.5; j2's
+                reducer 30 % stiffer: cmd = "faults", friction = [1, 1.3, 1, 1]; ...)
     [health]    the condition monitor's settings (twin/health/assets.py: baseline, window,
                 trust, horizon, repeat, hold_after_s)
 

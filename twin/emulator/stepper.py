@@ -37,7 +37,7 @@ LOAD_TAU_S = 0.02
 #: period at 1.1 rad/s, alternating 2 and 3), and a motor that followed each within a period
 #: would swing the arm's whole inertia at each, where the field's spring and the rotor's
 #: inertia smooth them (the plant's torques still swing +-35 N m on j1 at a steady speed,
-#: as they did before the drives were steppers: pybullet's motor is stiffer than a field)
+#: +-54 before the drives were steppers: pybullet's motor is stiffer than a field)
 RATE_TAU_S = 0.005
 #: the share of a joint's distance from its rotor's place its motor takes up in a period
 TAKE_UP = 0.5
