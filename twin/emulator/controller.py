@@ -241,9 +241,9 @@ class Controller(HomingCycle):
     def tick(self, now_us: int, counts: Sequence[float], inputs: Inputs | int) -> list[float]:
         """One control period from the encoders' `counts`: returns the drivers' positions,
         the steps sent to them from their encoders' counts at power-up (4 whole numbers, as
-        floats). Joint by joint in
-        plain floats: the same IEEE operations in the same order as array arithmetic would
-        do, a tenth of its cost on four joints (the emulator ticks 1,000 times a second)."""
+        floats). Joint by joint in plain floats: the same IEEE operations in the same order
+        as array arithmetic would do, a tenth of its cost on four joints (the emulator ticks
+        1,000 times a second)."""
         counts = [c + o for c, o in zip(counts, self.origin, strict=True)]  # the joints'
         position = [c / COUNTS_PER_RAD for c in counts]
         if self._releasing and now_us - self._released_us >= BRAKE_RELEASE_US:

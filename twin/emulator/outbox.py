@@ -42,6 +42,10 @@ class Outbox:
         else:
             self.frames.append(entry)
 
+    def clear(self) -> None:
+        """Unplugged: what waited is gone with the line."""
+        self.frames.clear()
+
     def flush(self, port: DevicePort | None) -> None:
         """Write the frames that are due to `port` (none while unplugged)."""
         now = self.clock.now()

@@ -66,8 +66,8 @@ class Plant:
         info = [pybullet.getJointInfo(self.arm, j, physicsClientId=c) for j in self.joints]
         self.effort = [i[10] for i in info]
         self.drives = steppers(self.effort, [i[11] for i in info])  # URDF effort, velocity
-        for j in self.joints:  # the end stops, beyond the limits and their switches
-            lower, upper = pybullet.getJointInfo(self.arm, j, physicsClientId=c)[8:10]
+        for j, joint in zip(self.joints, info, strict=True):  # the end stops, beyond the
+            lower, upper = joint[8:10]  # limits and their switches
             pybullet.changeDynamics(self.arm, j, jointLowerLimit=lower - END_STOP_MARGIN,
                                     jointUpperLimit=upper + END_STOP_MARGIN,
                                     physicsClientId=c)

@@ -189,7 +189,7 @@ class Emulator:
         if self.port is not None:
             self.port.close()
         self.port = None
-        self.outbox.frames.clear()
+        self.outbox.clear()
 
     def vanish(self, seconds: float) -> None:
         """Unplug the USB cable for `seconds`: the pty closes, the controller loses power."""

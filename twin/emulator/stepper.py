@@ -82,10 +82,9 @@ class Stepper:
         if slip and self.smoothed is not None:
             self.smoothed -= slip  # (the rotor took another tooth: the field did not move)
         field, rate = self.follow(self.step, self.step + slip - before, dt)
-        friction = self.friction_nm(speed)
-        rotor = field - self.lag(torque + friction, speed, dt)
-        return (rate + TAKE_UP * (rotor - at - rate * dt) / dt,
-                max(0.0, self.pullout_nm(speed) - abs(friction)))
+        friction, pullout = self.friction_nm(speed), self.pullout_nm(speed)
+        rotor = field - self.lag(torque + friction, pullout, dt)
+        return rate + TAKE_UP * (rotor - at - rate * dt) / dt, max(0.0, pullout - abs(friction))
 
     def pullout_nm(self, speed: float) -> float:
         """The most torque the motor gives at `speed` (rad/s) before its rotor slips."""
@@ -110,11 +109,11 @@ class Stepper:
         self.smoothed += speed * dt
         return self.smoothed, speed
 
-    def lag(self, load_nm: float, speed: float, dt: float) -> float:
+    def lag(self, load_nm: float, pullout_nm: float, dt: float) -> float:
         """The rotor's lag behind its step (rad), the load (N m) it gave over the last `dt`
-        s at `speed` (rad/s) smoothed in: where the field's torque meets it."""
+        s smoothed in: where the field's torque, `pullout_nm` at most, meets it."""
         self.load_nm += (load_nm - self.load_nm) * min(1.0, dt / LOAD_TAU_S)
-        share = max(-1.0, min(1.0, self.load_nm / self.pullout_nm(speed)))
+        share = max(-1.0, min(1.0, self.load_nm / pullout_nm))
         return math.asin(share) * PITCH / (2.0 * math.pi)
 
 
