@@ -911,6 +911,11 @@ def test_the_health_panel_shows_the_assets_and_records_a_maintenance(browser_pag
     expect(cup).to_be_visible(timeout=10000)
     expect(page.locator("#health-link")).to_be_visible()
     expect(page.locator("#health-vacuum_gauge")).to_contain_text("limit 2")
+    expect(page.locator("#health-vacuum_pump")).to_contain_text("limit 5000")
+    expect(page.locator("#health-link")).to_contain_text("limit 60")
+    for maintained in ("cup", "vacuum_gauge", "vacuum_pump", "link"):
+        expect(page.locator(f"#health-maintenance-{maintained}")).to_be_visible()
+    expect(page.locator("#health-maintenance-j1")).to_have_count(0)  # (its figures run on)
     health = {a["name"]: a for a in api.get("/health/assets").json()}["cup"]
     expect(cup).to_contain_text(f"{health['count']} picks")
     expect(cup).to_contain_text("limit -50")

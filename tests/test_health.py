@@ -8,17 +8,21 @@ import json
 import random
 import sqlite3
 import statistics
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
+from twin.clock import VirtualClock
 from twin.emulator.vacuum import VacuumModel
 from twin.errors import InvalidInput
 from twin.health.assets import Asset, HealthSettings, Metric
-from twin.health.monitor import HEALTH_FAULTS
+from twin.health.monitor import HEALTH_FAULTS, HealthMonitor
 from twin.health.trend import crossing, theil_sen
+from twin.layout import load_layout
 from twin.lockstep import Lockstep
 from twin.record.faults import Severity
+from twin.record.store import Recorder
 from twin.scenario import run
 from twin.sync.lifecycle import Lifecycle
 
@@ -82,6 +86,18 @@ def test_a_wearing_asset_s_rul_is_where_its_trend_meets_the_limit():
     cup.add({"held_kpa": -49.0}, 732.0)
     cup.add({"held_kpa": -49.0}, 738.0)
     assert cup.health().rul == 0.0 and "past its limit" in cup.health().advise
+
+
+def test_a_trend_at_its_limit_is_not_said_to_be_a_value_past_it():
+    """A rate that jumped in its last samples: its line is past the limit, the median of its
+    last samples (what it reads) is not."""
+    link = Asset("link", "windows", (Metric("errors_per_h", "/h", 3600.0, +1),),
+                 HealthSettings(baseline=3, trust=5, window=12))
+    for n, rate in enumerate((0.0, 0.0, 0.0, 0.0, 3000.0, 5400.0), 1):
+        link.add({"errors_per_h": rate}, 4.0 * n)
+    health = link.health()
+    assert health.metrics[0].value == 0.0 and health.rul == 0.0
+    assert health.advise == "errors_per_h 0 /h: its trend is at its limit 3600"
 
 
 def test_a_steady_asset_with_noise_is_never_advised():
@@ -154,7 +170,9 @@ def test_a_wearing_cup_is_advised_before_its_seal_tears_and_the_monitor_reads_it
     first = json.loads(faults[advised[0]][2])  # (the same file, the same run: deterministic)
     assert first["count"] <= 7 and 0.0 < first["rul"] <= 6 and "heads for" in first["why"]
     cup = next(h for h in report["health"] if h["name"] == "cup")
-    assert cup["metrics"][0]["rul"] == 0.0 and "past its limit" in cup["advise"]
+    held_now = cup["metrics"][0]  # (the median of the last picks may not be past it yet)
+    assert held_now["rul"] == 0.0 and ("past its limit" if held_now["value"] >= -50.0
+                                       else "its trend is at its limit") in cup["advise"]
     assert cup["counters"]["failed_grips"] >= 1
     assert report["faults"]["CUP_WORN"] == 1  # raised once, repeated as its estimate moved
     # the gauge's zero, read vented before each grip: its offset then (0.5 kPa at the run's
@@ -196,3 +214,62 @@ def test_an_advisory_stops_nothing_never_blocks_a_reset_and_says_its_latest_esti
         assert (kept.code, kept.acknowledged) == ("CUP_WORN", False)
         assert clock.result(loop.resolve_fault("CUP_WORN", "maintenance done by fitter"), 5)
         assert loop.wait_for(lambda s: not s.faults, 1).faults == ()
+
+
+@pytest.mark.lockstep
+def test_a_pump_near_its_service_and_a_link_whose_errors_rise_are_advised_in_time(
+        model, tmp_path):
+    """The pump's hours running, summed grip by grip (1 s on, 0.5 s off), advised within the
+    horizon of a service set at 30 s; the link's errors per window (3 s) as a line that
+    corrupts more frames every grip worsens, advised before its rate reaches the limit; a
+    maintenance starts it afresh and resolves its advisory."""
+    layout = load_layout()
+    layout = replace(layout, cup=replace(layout.cup, pump_service_h=30.0 / 3600.0),
+                     link_errors_per_h=7200.0)
+    settings = HealthSettings(baseline=3, trust=5, window=12, horizon=6, repeat=50,
+                              link_window_s=3.0)
+    clock = VirtualClock()
+    recorder = Recorder(tmp_path / "twin.db", clock=clock)
+    with Lockstep(model, recorder=recorder, clock=clock) as rig:
+        monitor = HealthMonitor(rig.loop, recorder, layout, settings)
+        clock.sleep(0.1)  # (watching before the first grip)
+        for grip in range(28):
+            clock.result(rig.loop.suction(True), 5)
+            clock.sleep(1.0)
+            clock.result(rig.loop.suction(False), 5)
+            clock.sleep(0.5)
+            rig.emulator.command(cmd="faults", corrupt=0.0002 * (grip + 1))
+        assert recorder.flush()
+        faults = recorder.since("faults", 0)
+        health = {h.name: h for h in monitor.health()}
+        trend = {t.name: t for t in monitor.trends("link")}
+        done = monitor.maintenance("link", by="fitter")
+        clock.sleep(0.2)
+        after = rig.loop.snapshot().faults
+    pump = health["vacuum_pump"]
+    assert (pump.count, pump.counters["starts"]) == (28, 28.0)
+    # each grip ran the pump 1 s, within a loop cycle (10 ms): the service at grip 30
+    assert pump.counters["hours_on"] * 3600.0 == pytest.approx(28.0, abs=28 * 0.01)
+    advised = [f for f in faults if f["code"] == "PUMP_SERVICE"]
+    assert advised, [f["code"] for f in faults]
+    first = advised[0]["data"]
+    assert first["count"] == 24 and first["count"] + first["rul"] == pytest.approx(30.0,
+                                                                                  abs=0.5)
+    assert "hours_on" in first["why"] and "heads for" in first["why"]
+    # the link: each window's rate is its errors over its length, rising with the corruption
+    link = health["link"]
+    rates = trend["errors_per_h"].value
+    assert link.count >= len(rates) == 12 and trend["errors_per_h"].slope > 0.0
+    assert statistics.median(rates[-4:]) > 7200.0 > statistics.median(rates[:4])
+    with sqlite3.connect(tmp_path / "twin.db") as db:
+        samples = [json.loads(data) for (data,) in db.execute(
+            "SELECT data FROM health WHERE asset = 'link' AND n > 0 ORDER BY id")]
+    # every error the link counted (LinkStats.errors) is in one window's rate (a window ends
+    # on the first snapshot 3 s on: 3 s and up to a cycle, 10 ms)
+    assert sum(d["errors_per_h"] for d in samples) * 3.0 / 3600.0 == pytest.approx(
+        samples[-1]["counters"]["errors"], rel=0.004) and samples[-1]["counters"]["errors"] > 20
+    degraded = [f["data"] for f in faults if f["code"] == "LINK_DEGRADED"]
+    assert degraded, rates
+    assert degraded[0]["rul"] > 0.0 and "heads for" in degraded[0]["why"]  # foreseen
+    assert (done.count, done.counters["errors"]) == (0, 0.0)
+    assert "LINK_DEGRADED" not in [f.code for f in after]

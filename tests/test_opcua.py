@@ -678,7 +678,8 @@ def test_the_cup_s_health_reads_the_same_over_rest_and_opcua(served):
     Bad_WaitingForInitialData over OPC UA."""
     base, url, tokens, _, _ = served
     with client(base, tokens["viewer"]) as viewer:
-        cup = next(a for a in viewer.get("/health/assets").json() if a["name"] == "cup")
+        assets = {a["name"]: a for a in viewer.get("/health/assets").json()}
+    cup, pump, link = assets["cup"], assets["vacuum_pump"], assets["link"]
     held = next(m for m in cup["metrics"] if m["name"] == "held_kpa")
 
     async def read() -> dict:
@@ -687,7 +688,8 @@ def test_the_cup_s_health_reads_the_same_over_rest_and_opcua(served):
             while True:
                 values = {n: await (await _node(session, f"Cell.{n}")).read_data_value(False)
                           for n in ("CupPicks", "CupHeldVacuum", "CupRUL", "CupAdvisory",
-                                    "GaugeZero", "GaugeAdvisory")}
+                                    "GaugeZero", "GaugeAdvisory", "PumpHours", "PumpAdvisory",
+                                    "LinkErrorRate", "LinkAdvisory")}
                 if values["CupPicks"].StatusCode.is_good():
                     return values
                 assert time.monotonic() < deadline, values
@@ -698,5 +700,9 @@ def test_the_cup_s_health_reads_the_same_over_rest_and_opcua(served):
     assert values["CupAdvisory"].Value.Value == cup["advise"] == ""
     assert held["value"] is None and cup["rul"] is None
     assert values["GaugeAdvisory"].Value.Value == ""
-    for name in ("CupHeldVacuum", "CupRUL", "GaugeZero"):
+    assert values["PumpHours"].Value.Value == pump["counters"]["hours_on"] == 0.0
+    assert values["PumpAdvisory"].Value.Value == pump["advise"] == ""
+    assert values["LinkAdvisory"].Value.Value == link["advise"] == ""
+    assert link["metrics"][0]["value"] is None  # (no window of 10 min watched yet)
+    for name in ("CupHeldVacuum", "CupRUL", "GaugeZero", "LinkErrorRate"):
         assert values[name].StatusCode.value == ua.StatusCodes.BadWaitingForInitialData

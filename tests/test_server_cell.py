@@ -204,7 +204,8 @@ def test_the_cell_s_picks_are_the_cup_s_health_and_an_operator_says_its_maintena
         counts = viewer.get("/cell").json()["metrics"]["counts"]
         picks = counts["placed"] + counts["scrapped"]
         assets = {a["name"]: a for a in viewer.get("/health/assets").json()}
-        assert set(assets) == {"cup", "vacuum_gauge", "link", "j1", "j2", "j3", "j4"}
+        assert set(assets) == {"cup", "vacuum_gauge", "vacuum_pump", "link", "j1", "j2", "j3",
+                               "j4"}
         j1 = assets["j1"]  # each motion's following error; the yaw turned to and fro
         assert j1["unit"] == "moves" and j1["count"] > 10 and j1["counters"]["reversals"] >= 2
         assert j1["counters"]["travel_rad"] > 3.0 and j1["counters"]["hours_powered"] > 0.0
@@ -216,6 +217,9 @@ def test_the_cell_s_picks_are_the_cup_s_health_and_an_operator_says_its_maintena
         link = assets["link"]["counters"]
         assert 0.001 < link["hours"] < 1.0  # (the server's minutes so far)
         assert link["crc_errors_per_h"] == pytest.approx(link["crc_errors"] / link["hours"])
+        assert assets["link"]["metrics"][0]["limit"] == 60.0  # urdf/cell.toml's [link]
+        pump = assets["vacuum_pump"]  # a sample a grip: its hours running since its service
+        assert pump["unit"] == "grips" and pump["count"] == pump["counters"]["starts"] >= 3
         cup = assets["cup"]
         assert cup["unit"] == "picks" and cup["count"] == picks == 3
         metrics = {m["name"]: m for m in cup["metrics"]}
@@ -224,12 +228,15 @@ def test_the_cell_s_picks_are_the_cup_s_health_and_an_operator_says_its_maintena
         assert 0.08 < metrics["evacuation_s"]["value"] < 0.2
         assert metrics["held_kpa"]["limit"] == -50.0 and cup["advise"] == ""
         assert cup["rul"] is None and cup["counters"]["pump_on_s"] > 1.0
+        assert pump["counters"]["hours_on"] * 3600.0 == pytest.approx(
+            cup["counters"]["pump_on_s"])  # (neither maintained yet)
+        assert pump["metrics"][0]["limit"] == 5000.0 and pump["advise"] == ""
         trend = viewer.get("/health/assets/cup/trend").json()
         assert [t["name"] for t in trend] == ["held_kpa", "evacuation_s"]
         assert trend[0]["n"] == [1, 2, 3] and trend[0]["slope"] is None  # too few to fit
         problem(viewer.post("/health/assets/cup/maintenance"), 403, "forbidden")
         problem(fitter.post("/health/assets/belt/maintenance"), 422, "validation")
-        problem(fitter.post("/health/assets/link/maintenance"), 422, "validation")
+        problem(fitter.post("/health/assets/j1/maintenance"), 422, "validation")
         assert viewer.get("/health/assets").json()[0]["count"] == 3  # refused: unchanged
         done = fitter.post("/health/assets/cup/maintenance")
         assert done.status_code == 200, done.text

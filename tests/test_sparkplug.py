@@ -145,9 +145,13 @@ def test_births_carry_every_metric_and_data_comes_by_exception_in_sequence(cell)
     assert metrics(line)["Counts/Placed"] == cell_state["metrics"]["counts"]["placed"]
     assert metrics(line)["PackML/State"] == line_state["state"]
     with api(base) as rest:
-        cup = next(a for a in rest.get("/health/assets").json() if a["name"] == "cup")
+        assets = {a["name"]: a for a in rest.get("/health/assets").json()}
+    cup, pump, link = assets["cup"], assets["vacuum_pump"], assets["link"]
     assert metrics(line)["Health/Cup/Picks"] == cup["count"]
     assert metrics(line)["Health/Cup/Advisory"] == cup["advise"] == ""
+    assert metrics(line)["Health/Pump/Hours On"] == pump["counters"]["hours_on"]
+    assert metrics(line)["Health/Pump/Advisory"] == pump["advise"] == ""
+    assert metrics(line)["Health/Link/Advisory"] == link["advise"] == ""
     mark = host.mark()
     with api(base) as rest:
         assert rest.post("/motion/estop").status_code == 200

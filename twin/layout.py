@@ -65,7 +65,8 @@ class Cup:
     gap and edge overhang tolerances, m; its wear limits (the condition monitor's,
     twin/health/): worn when the vacuum it holds a piece with is weaker than `worn_kpa`
     (gauge) or when it takes longer than `worn_evacuation_s` to seal; its vacuum gauge is
-    due for zeroing once it reads more than `gauge_zero_kpa` off at atmosphere."""
+    due for zeroing once it reads more than `gauge_zero_kpa` off at atmosphere; its vacuum
+    pump is due for its service after `pump_service_h` hours running."""
 
     radius: float
     stroke: float
@@ -75,6 +76,7 @@ class Cup:
     worn_kpa: float = -50.0
     worn_evacuation_s: float = 0.25
     gauge_zero_kpa: float = 2.0
+    pump_service_h: float = 5000.0
 
     @property
     def area(self) -> float:
@@ -86,7 +88,9 @@ class Cup:
 class CellLayout:
     """The cell: input and output conveyors, racks, obstacles, workspace box, floor height,
     the suction cup; sensor_radius: how close (m) to the station a piece's centre trips the
-    light barrier."""
+    light barrier; link_errors_per_h: the rate of the serial link's errors (CRC errors and the
+    controller's receive overruns, per hour) past which its cable is due for a look (the
+    condition monitor's, twin/health/)."""
 
     input: Conveyor
     output: Conveyor
@@ -96,6 +100,7 @@ class CellLayout:
     floor_z: float
     sensor_radius: float
     cup: Cup
+    link_errors_per_h: float = 60.0
 
     @property
     def belt(self) -> Box:
@@ -123,7 +128,8 @@ def load_layout(path: Path = DEFAULT_CELL) -> CellLayout:
             workspace=_box(data["workspace"]),
             floor_z=float(data["floor_z"]),
             sensor_radius=float(data["input"]["sensor_radius"]),
-            cup=_cup(data["cup"]))
+            cup=_cup(data["cup"]),
+            link_errors_per_h=_link_limit(data.get("link", {})))
     except (OSError, tomllib.TOMLDecodeError) as exc:
         raise DescriptionError(f"cannot read the cell file {path}: {exc}") from None
     except (KeyError, TypeError, ValueError) as exc:
@@ -163,18 +169,25 @@ def _rack(data: dict[str, Any]) -> Rack:
 
 
 def _cup(data: dict[str, Any]) -> Cup:
-    wear = {k: float(data[k]) for k in ("worn_kpa", "worn_evacuation_s", "gauge_zero_kpa")
-            if k in data}
+    wear = {k: float(data[k]) for k in ("worn_kpa", "worn_evacuation_s", "gauge_zero_kpa",
+                                         "pump_service_h") if k in data}
     cup = Cup(*(float(data[k]) for k in ("radius", "stroke", "rate", "seal_gap",
                                          "seal_overhang")), **wear)
     if min(cup.radius, cup.stroke, cup.rate, cup.seal_gap) <= 0 or cup.seal_overhang < 0:
         raise ValueError(f"cup values must be positive, got {cup}")
     if not (-100.0 < cup.worn_kpa < 0.0 and 0.0 < cup.worn_evacuation_s < 10.0
-            and 0.0 < cup.gauge_zero_kpa < 20.0):
+            and 0.0 < cup.gauge_zero_kpa < 20.0 and 0.0 < cup.pump_service_h < 1e6):
         raise ValueError(f"the cup's wear limits are out of range (worn_kpa in (-100, 0) "
                          f"kPa, worn_evacuation_s in (0, 10) s, gauge_zero_kpa in (0, 20) "
-                         f"kPa), got {cup}")
+                         f"kPa, pump_service_h in (0, 1e6) h), got {cup}")
     return cup
+
+
+def _link_limit(data: dict[str, Any]) -> float:
+    limit = float(data.get("errors_per_h", 60.0))
+    if not 0.0 < limit < 1e6:
+        raise ValueError(f"the link's errors_per_h must be in (0, 1e6) per hour, got {limit}")
+    return limit
 
 
 def _validate(layout: CellLayout, path: Path) -> None:

@@ -321,7 +321,7 @@ export interface paths {
         };
         get?: never;
         put?: never;
-        /** Maintenance done on an asset (the cup changed, the gauge zeroed): its trend starts afresh, its advisory is resolved; recorded as who and when */
+        /** Maintenance done on an asset (the cup changed, the gauge zeroed, the pump serviced, the link's cable seen to): its trend starts afresh, its advisory is resolved; recorded as who and when */
         post: operations["maintenance_api_v1_health_assets__asset__maintenance_post"];
         delete?: never;
         options?: never;
@@ -3870,7 +3870,7 @@ export interface operations {
             query?: never;
             header?: never;
             path: {
-                asset: "cup" | "vacuum_gauge";
+                asset: "cup" | "vacuum_gauge" | "vacuum_pump" | "link";
             };
             cookie?: never;
         };
@@ -3937,7 +3937,7 @@ export interface operations {
             query?: never;
             header?: never;
             path: {
-                asset: "cup" | "vacuum_gauge" | "link" | "j1" | "j2" | "j3" | "j4";
+                asset: "cup" | "vacuum_gauge" | "vacuum_pump" | "link" | "j1" | "j2" | "j3" | "j4";
             };
             cookie?: never;
         };

@@ -12,6 +12,11 @@ import { call } from "./rest.js";
 /** @typedef {Schemas["MetricTrend"]} MetricTrend */
 
 const REFRESH_MS = 5000; // an asset changes once a pick at most
+/** @type {Record<string, string>} the assets a maintenance can be said for, and what it was */
+const MAINTAINED = {
+  cup: "the cup was changed", vacuum_gauge: "the gauge was zeroed",
+  vacuum_pump: "the pump was serviced", link: "the link's cable was seen to",
+};
 const byId = (id) => /** @type {HTMLElement} */ (document.getElementById(id));
 /** @type {any} */
 let chart = null;
@@ -50,13 +55,13 @@ export function showHealth(assets) {
       row.appendChild(cell);
     }
     const action = document.createElement("td");
-    if (a.name === "cup" || a.name === "vacuum_gauge") { // (the link's counters run on)
+    const done = MAINTAINED[a.name];
+    if (done) { // (the joints' figures run on)
       const button = document.createElement("button");
       button.id = `health-maintenance-${a.name}`;
       button.type = "button";
       button.textContent = "Maintenance done";
-      button.title = `${a.name === "cup" ? "the cup was changed" : "the gauge was zeroed"}: ` +
-        "its trend starts afresh and its advisory is resolved";
+      button.title = `${done}: its trend starts afresh and its advisory is resolved`;
       button.addEventListener("click", () => act(`${a.name} maintenance`, async () => {
         await call("POST", `/health/assets/${a.name}/maintenance`);
         await refreshHealth();

@@ -88,6 +88,13 @@ CELL_VARIABLES = {
     "GaugeZero": (ua.VariantType.Double, "what the vacuum gauge reads at atmosphere now, kPa "
                   "(its zero's drift, unsigned)"),
     "GaugeAdvisory": (ua.VariantType.String, "why the gauge is due for zeroing; '': it is not"),
+    "PumpHours": (ua.VariantType.Double, "the vacuum pump's hours running since its service"),
+    "PumpAdvisory": (ua.VariantType.String, "why the pump is due for its service; '': it is "
+                     "not"),
+    "LinkErrorRate": (ua.VariantType.Double, "the serial link's errors an hour (CRC errors and "
+                      "the controller's receive overruns) over its last window"),
+    "LinkAdvisory": (ua.VariantType.String, "why the link's cable is due for a look; '': it "
+                     "is not"),
 }
 #: each variant type's value before the first telemetry (its status says it is not live)
 DEFAULTS = {ua.VariantType.String: "", ua.VariantType.Int64: -1, ua.VariantType.Double: 0.0,

@@ -116,8 +116,8 @@ class Values:
                               good if value is not None else waiting)
 
     async def health(self, assets: list[dict[str, Any]]) -> None:
-        """GET /health/assets' answer into the cup's and the gauge's nodes (a figure not
-        measured yet reads Bad_WaitingForInitialData)."""
+        """GET /health/assets' answer into the cup's, the gauge's, the pump's and the link's
+        nodes (a figure not measured yet reads Bad_WaitingForInitialData)."""
         cell = self.space.cell
         cup = next(a for a in assets if a["name"] == "cup")
         figures = {m["name"]: m["value"] for m in cup["metrics"]}
@@ -134,3 +134,12 @@ class Values:
         await self._write(cell["GaugeZero"], float(zero or 0.0), ua.VariantType.Double,
                           good if zero is not None else waiting)
         await self._write(cell["GaugeAdvisory"], gauge["advise"], ua.VariantType.String)
+        pump = next(a for a in assets if a["name"] == "vacuum_pump")
+        await self._write(cell["PumpHours"], float(pump["counters"]["hours_on"]),
+                          ua.VariantType.Double)
+        await self._write(cell["PumpAdvisory"], pump["advise"], ua.VariantType.String)
+        link = next(a for a in assets if a["name"] == "link")
+        rate = link["metrics"][0]["value"]
+        await self._write(cell["LinkErrorRate"], float(rate or 0.0), ua.VariantType.Double,
+                          good if rate is not None else waiting)
+        await self._write(cell["LinkAdvisory"], link["advise"], ua.VariantType.String)

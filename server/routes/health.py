@@ -18,8 +18,8 @@ from ..shapes import as_json
 
 router = APIRouter(tags=["health"])
 #: the assets watched, and those a maintenance can be said for
-Asset = Literal["cup", "vacuum_gauge", "link", "j1", "j2", "j3", "j4"]
-Maintained = Literal["cup", "vacuum_gauge"]
+Asset = Literal["cup", "vacuum_gauge", "vacuum_pump", "link", "j1", "j2", "j3", "j4"]
+Maintained = Literal["cup", "vacuum_gauge", "vacuum_pump", "link"]
 
 
 @router.get("/health/assets", response_model=list[AssetHealthModel],  # type: ignore[valid-type]
@@ -36,7 +36,8 @@ def trend(ctx: Ctx, _: Viewer, asset: Asset) -> list[dict[str, Any]]:
 
 
 @router.post("/health/assets/{asset}/maintenance", response_model=AssetHealthModel,
-             summary="Maintenance done on an asset (the cup changed, the gauge zeroed): its "
+             summary="Maintenance done on an asset (the cup changed, the gauge zeroed, the "
+             "pump serviced, the link's cable seen to): its "
              "trend starts afresh, its advisory is resolved; recorded as who and when")
 def maintenance(ctx: Ctx, who: Operator, asset: Maintained) -> dict[str, Any]:
     health = ctx.health.maintenance(asset, who.name)

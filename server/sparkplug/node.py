@@ -130,6 +130,12 @@ CELL_METRICS = [
     Metric("Health/Gauge/Zero kPa", DOUBLE, 0.1, lambda c: _figure(c, "vacuum_gauge",
                                                                     "zero_kpa")),
     Metric("Health/Gauge/Advisory", STRING, 0, lambda c: _asset(c, "vacuum_gauge")["advise"]),
+    Metric("Health/Pump/Hours On", DOUBLE, 0.01,
+           lambda c: _asset(c, "vacuum_pump")["counters"]["hours_on"]),
+    Metric("Health/Pump/Advisory", STRING, 0, lambda c: _asset(c, "vacuum_pump")["advise"]),
+    Metric("Health/Link/Errors per h", DOUBLE, 1.0, lambda c: _figure(c, "link",
+                                                                       "errors_per_h")),
+    Metric("Health/Link/Advisory", STRING, 0, lambda c: _asset(c, "link")["advise"]),
 ]
 DEVICES = {"arm": ARM_METRICS, "cell": CELL_METRICS}
 

@@ -34,7 +34,8 @@ class HealthSettings:
     cup); repeat: an active advisory's RUL is said again after this many samples;
     hold_after_s: the held vacuum is judged from this long after the seal (s), over the
     hold's last hold_window_s (s: the seal's transient, tau 0.15 s, is 0.7 kPa of the mean
-    of a whole 2 s hold, 0.01 of its last half second)."""
+    of a whole 2 s hold, 0.01 of its last half second); link_window_s: the link's error
+    rate is sampled over windows this long (s of the twin's time)."""
 
     baseline: int = 20
     window: int = 200
@@ -43,11 +44,13 @@ class HealthSettings:
     repeat: int = 50
     hold_after_s: float = 0.2
     hold_window_s: float = 0.5
+    link_window_s: float = 600.0
 
     def __post_init__(self) -> None:
         if not (2 <= self.baseline and 3 <= self.trust <= self.window and self.horizon > 0
                 and self.repeat > 0 and 0.0 <= self.hold_after_s < 10.0
-                and 0.05 <= self.hold_window_s < 10.0):
+                and 0.05 <= self.hold_window_s < 10.0
+                and 1.0 <= self.link_window_s <= 86_400.0):
             raise ValueError(f"health settings out of range: {self}")
 
 
@@ -100,6 +103,11 @@ class MetricTrend:
 
 #: samples whose median is a metric's value now
 RECENT = 5
+
+
+def _figure(value: float | None) -> str:
+    """A figure as an advisory says it: four digits, never in powers of ten."""
+    return "-" if value is None else f"{value:.4g}" if abs(value) < 1e4 else f"{value:.0f}"
 
 
 @dataclass
@@ -170,7 +178,8 @@ class Asset:
             baseline = statistics.median(first) if len(first) >= s.baseline else None
             slope = rul = None
             limit = metric.limit
-            if value is not None and limit is not None and (value - limit) * metric.worse >= 0:
+            past = value is not None and limit is not None and (value - limit) * metric.worse >= 0
+            if past:
                 rul = 0.0
             elif len(recent) >= s.trust:
                 slope, intercept = self._fit(metric.name)
@@ -179,10 +188,10 @@ class Asset:
             metrics.append(MetricHealth(metric.name, metric.unit, value, baseline,
                                         metric.limit, slope, rul))
             if not advise and rul is not None and rul <= s.horizon:
-                advise = (f"{metric.name} {value:.3g} {metric.unit} is past its limit "
-                          f"{limit:.3g}" if rul == 0.0 else
-                          f"{metric.name} {value:.3g} {metric.unit} heads for its limit "
-                          f"{limit:.3g} within ~{rul:.0f} {self.unit}")
+                now, bound = f"{metric.name} {_figure(value)} {metric.unit}", _figure(limit)
+                advise = (f"{now} is past its limit {bound}" if past else
+                          f"{now}: its trend is at its limit {bound}" if rul < 0.5 else
+                          f"{now} heads for its limit {bound} within ~{rul:.0f} {self.unit}")
         ruls = [m.rul for m in metrics if m.rul is not None]
         rul = min(ruls) if ruls else None
         return AssetHealth(self.name, self.unit, self.count, self.since, self.by,

@@ -12,9 +12,10 @@ mean over the hold's last `hold_window_s`, from `hold_after_s` after the seal at
 earliest, until the suction goes off, kPa gauge, from the gauge's zero); per grip that did
 not hold, a count. Per grip, the vacuum gauge's zero: what it reads with the cup vented,
 before the suction comes on (a gauge that drifts would otherwise pass for a cup that
-wears, or hide one). Per cycle: the pump's on time and the
-link's CRC errors and the controller's receive overruns; each joint's travel, reversals and
-hours powered, and per motion its following error (RMS and peak: watched, no limit, as a
+wears, or hide one), and the vacuum pump's hours running since its service. Per cycle: the
+link's errors (CRC errors, the controller's receive overruns, every frame lost or refused:
+their rate per hour sampled each `link_window_s`); each joint's travel, reversals and hours
+powered, and per motion its following error (RMS and peak: watched, no limit, as a
 stepper's load angle barely shows a reducer's friction: docs/health.md).
 The samples are the record's (the health table), so a restart goes on from them; a
 maintenance starts the asset afresh and resolves its advisory. It never commands the arm:
@@ -55,9 +56,17 @@ HEALTH_FAULTS: dict[str, FaultSpec] = {spec.code: spec for spec in (
               "the vacuum gauge's zero drifts: {why} (RUL ~{rul:.0f} grips{hours}); the cup's "
               "figures are read from its zero meanwhile", "maintenance done: the gauge "
               "zeroed again (the health panel)"),
+    FaultSpec("PUMP_SERVICE", Severity.ADVISORY, None, "health",
+              "the vacuum pump is due for its service: {why} (RUL ~{rul:.0f} grips{hours})",
+              "maintenance done: the pump serviced (the health panel)"),
+    FaultSpec("LINK_DEGRADED", Severity.ADVISORY, None, "health",
+              "the serial link's errors rise: {why} (RUL ~{rul:.0f} windows{hours}); look at "
+              "its cable, connectors and screen before it fails",
+              "maintenance done: the link's cable seen to (the health panel)"),
 )}
-#: the asset each advisory is about
-ADVISED = {"cup": "CUP_WORN", "vacuum_gauge": "GAUGE_DRIFT"}
+#: the asset each advisory is about (each can be said maintained)
+ADVISED = {"cup": "CUP_WORN", "vacuum_gauge": "GAUGE_DRIFT", "vacuum_pump": "PUMP_SERVICE",
+           "link": "LINK_DEGRADED"}
 #: the joints' assets; a move's following error counts once it ran this many cycles; a joint
 #: turns when it runs faster than this the other way (rad/s); powered: the drives on
 JOINTS, MOVE_CYCLES, TURNING_RAD_S = ("j1", "j2", "j3", "j4"), 5, 0.05
@@ -86,16 +95,23 @@ class HealthMonitor:
         }
         self.assets["vacuum_gauge"] = Asset("vacuum_gauge", "grips", (
             Metric("zero_kpa", "kPa", cup.gauge_zero_kpa, +1),), s)
+        self.assets["vacuum_pump"] = Asset("vacuum_pump", "grips", (
+            Metric("hours_on", "h", cup.pump_service_h, +1),), s,
+            counters={"hours_on": 0.0, "starts": 0.0})
+        # the link's errors (every frame lost or refused: LinkStats.errors) per hour over each
+        # window of link_window_s watched
+        self.assets["link"] = Asset("link", "windows", (
+            Metric("errors_per_h", "/h", layout.link_errors_per_h, +1),), s,
+            counters=dict.fromkeys(("hours", "crc_errors", "rx_overruns", "errors",
+                                    "crc_errors_per_h", "rx_overruns_per_h", "errors_per_h"),
+                                   0.0))
         for j in JOINTS:  # watched, no limits: a reducer's friction barely moves a load angle
             self.assets[j] = Asset(j, "moves", (
                 Metric("following_rms", "rad", None), Metric("following_peak", "rad", None)),
                 s, counters=dict.fromkeys(("travel_rad", "reversals", "hours_powered"), 0.0))
-        for name in ("cup", "vacuum_gauge", *JOINTS):
-            self._load(self.assets[name])
-        # (since the monitor started: a link has no maintenance, and no trend yet)
-        self.assets["link"] = Asset("link", "hours", (), s, counters=dict.fromkeys(
-            ("hours", "crc_errors", "rx_overruns", "crc_errors_per_h", "rx_overruns_per_h"),
-            0.0))
+        for asset in self.assets.values():
+            self._load(asset)
+        self._window = (0.0, 0)  # the link's current window: s watched, errors in it
         self._last: Snapshot | None = None
         # a grip: when the suction came on, when it held, (time, kPa) readings since
         self._grip: tuple[float, float | None, list[tuple[float, float]]] | None = None
@@ -125,6 +141,8 @@ class HealthMonitor:
             asset = self.assets[name]
             asset.maintained(self.clock.wall(), by, dict.fromkeys(asset.counters, 0.0))
             self._advised.pop(name, None)
+            if name == "link":
+                self._window = (0.0, 0)
             self.recorder.health(name, 0, {"maintenance": by})
             self.recorder.event("maintenance", "health", f"{name}: maintenance done by {by}",
                                 asset=name, by=by)
@@ -145,9 +163,14 @@ class HealthMonitor:
             return
         with self._lock:
             self._link(last, snapshot)
-            cup = self.assets["cup"]
+            cup, pump = self.assets["cup"], self.assets["vacuum_pump"]
             if last.suction:
                 cup.counters["pump_on_s"] += snapshot.time - last.time
+                pump.counters["hours_on"] += (snapshot.time - last.time) / 3600.0
+            if snapshot.suction and not last.suction:
+                pump.counters["starts"] += 1
+            elif last.suction and not snapshot.suction:  # a grip ends: the pump's sample
+                self._add(pump, {"hours_on": pump.counters["hours_on"]})
             self._gauge(last, snapshot)
             self._joints(last, snapshot)
             sample = self._cup(snapshot)
@@ -226,15 +249,25 @@ class HealthMonitor:
                 if len(steady) >= 5 else None}
 
     def _link(self, last: Snapshot, s: Snapshot) -> None:
-        """The link's errors, and their rates over the hours it has been watched."""
-        counters = self.assets["link"].counters
-        counters["hours"] += (s.time - last.time) / 3600.0
+        """The link's errors, their rates over the hours it has been watched since its
+        maintenance, and each window's rate (errors an hour) as its sample."""
+        link = self.assets["link"]
+        counters, dt = link.counters, s.time - last.time
+        counters["hours"] += dt / 3600.0
         for key, before, now in (
                 ("crc_errors", last.link.crc_errors, s.link.crc_errors),
                 ("rx_overruns", last.link.controller_rx_overruns,
-                 s.link.controller_rx_overruns)):
+                 s.link.controller_rx_overruns),
+                ("errors", last.link.errors, s.link.errors)):
             counters[key] += max(now - before, 0)  # (a new port counts from zero)
             counters[f"{key}_per_h"] = counters[key] / max(counters["hours"], 1e-9)
+        watched = self._window[0] + dt
+        seen = self._window[1] + max(s.link.errors - last.link.errors, 0)
+        if watched < self.settings.link_window_s:
+            self._window = (watched, seen)
+            return
+        self._window = (0.0, 0)
+        self._add(link, {"errors_per_h": seen * 3600.0 / watched})
 
     def _add(self, asset: Asset, sample: dict[str, float | None]) -> None:
         asset.add(sample, self.clock.wall())

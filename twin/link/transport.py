@@ -87,6 +87,14 @@ class LinkStats:
     connected: bool
     last_error: str
 
+    @property
+    def errors(self) -> int:
+        """Every frame lost or refused on the line, both ways (LINK_ERRORS' rate is of this):
+        the decoder's, the missing, replayed, malformed and implausible state frames and the
+        controller's receive losses."""
+        return (self.crc_errors + self.malformed + self.dropped + self.protocol_errors
+                + self.replayed + self.implausible + self.controller_rx_errors)
+
 
 class SerialLink:
     """A framed, checksummed link to the controller over a pyserial port."""

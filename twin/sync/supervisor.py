@@ -173,9 +173,7 @@ class Supervisor:
         if stats.implausible > self._implausible_seen:
             self._implausible_seen = stats.implausible
             self.raise_fault("FEEDBACK_IMPLAUSIBLE", now, why=stats.last_implausible)
-        self._errors.append((now, stats.crc_errors + stats.malformed + stats.dropped
-                             + stats.protocol_errors + stats.replayed + stats.implausible
-                             + stats.controller_rx_errors))
+        self._errors.append((now, stats.errors))
         t0, e0 = self._errors[0]
         if now - t0 >= 1.0:
             rate = (self._errors[-1][1] - e0) / (now - t0)
