@@ -89,9 +89,7 @@ class LinkStats:
 
     @property
     def errors(self) -> int:
-        """Every frame lost or refused on the line, both ways (LINK_ERRORS' rate is of this):
-        the decoder's, the missing, replayed, malformed and implausible state frames and the
-        controller's receive losses."""
+        """Every frame lost or refused on the line, both ways (what LINK_ERRORS' rate counts)."""
         return (self.crc_errors + self.malformed + self.dropped + self.protocol_errors
                 + self.replayed + self.implausible + self.controller_rx_errors)
 
@@ -106,12 +104,9 @@ class SerialLink:
         """plausibility: the bounds a STATE frame must keep to be delivered (None: any
         finite frame in order is); opener: opens the port instead of pyserial's URL handlers
         (an in-process wire's host end, twin/link/wire.py; `url` then only names it)."""
-        self.url = url
-        self.opener = opener
-        self.plausibility = plausibility
+        self.url, self.opener, self.plausibility = url, opener, plausibility
         self.baudrate = baudrate
-        self.backoff = backoff
-        self.max_backoff = max_backoff
+        self.backoff, self.max_backoff = backoff, max_backoff
         self.clock = clock
         self._port: serial.Serial | None = None
         self._lock = threading.Lock()  # guards the port and the counters below
