@@ -200,13 +200,19 @@ def every_kind_of_call(model: Any) -> None:
 
 def test_no_call_leaks_a_reference(model):
     """The objects the module is handed or hands back borrowed (the lengths, the limits, the
-    branch names) have the same reference counts after many calls, good and bad ones."""
+    branch names) have the same reference counts after many calls, good and bad ones; True,
+    False and None within a few (any other thread of the process, a server a test left
+    running, takes and drops them meanwhile: a reference leaked or lost per call would be
+    2,000)."""
     L, lo, hi = model.lengths, model.limits.lower_floats, model.limits.upper_floats
-    watched = (L, lo, hi, *BRANCHES, True, False, None)
-    before = [sys.getrefcount(obj) for obj in watched]
+    watched, shared = (L, lo, hi, *BRANCHES), (True, False, None)
+    before = [sys.getrefcount(obj) for obj in (*watched, *shared)]
     for _ in range(2000):
         every_kind_of_call(model)
-    assert [sys.getrefcount(obj) for obj in watched] == before
+    after = [sys.getrefcount(obj) for obj in (*watched, *shared)]
+    assert after[:len(watched)] == before[:len(watched)]
+    assert all(abs(a - b) < 200 for a, b in zip(after[len(watched):], before[len(watched):],
+                                                 strict=True)), (before, after)
 
 
 def test_no_call_leaks_an_allocation(model):
