@@ -15,7 +15,7 @@ from twin.arm.line import plan_line
 from twin.arm.seed import SEED_P1, SEED_P2, SEED_P3, SEED_PITCH
 from twin.arm.trajectory import plan_joint
 from twin.clock import VirtualClock
-from twin.link.protocol import COUNTS_PER_RAD, Kind
+from twin.link.protocol import COUNTS_PER_RAD, BeltMode, Kind
 from twin.link.wire import Wire
 from twin.lockstep import CHECK_QUERY_S, Lockstep
 from twin.sim.shadow import MOVING, SELF_PAIRS
@@ -183,3 +183,27 @@ def test_a_hung_firmware_is_reset_by_its_watchdog_and_the_twin_raises_the_restar
         assert snapshot.controller == "IDLE"
         after, _ = rig.emulator.plant.joint_state()
         assert np.max(np.abs(after - before)) < 2e-3
+
+
+def test_an_estop_s_reset_does_not_restart_the_belt(model, controller):
+    """The belt stops with an e-stop and stays stopped after its reset until it is asked to
+    run again (IEC 60204-1 9.2.5.4.2: resetting an emergency stop shall not restart the
+    machine). Before: the controller kept the belt's last mode through the e-stop and the
+    reset ran the belt again, with nobody asking."""
+    with Lockstep(model, firmware=controller) as rig:
+        clock, loop, plant = rig.clock, rig.loop, rig.emulator.plant
+        assert clock.result(loop.conveyor("index"), 5) == "index"
+        clock.sleep(0.05)
+        assert plant.belt_mode == BeltMode.INDEX
+        loop.estop()
+        stopped = loop.wait_for(lambda s: s.lifecycle == Lifecycle.ESTOP, 1)
+        clock.sleep(0.05)
+        assert plant.belt_mode == BeltMode.STOP
+        estop = next(f for f in stopped.faults if f.code == "ESTOP")
+        clock.result(loop.acknowledge(estop.id, "fitter"), 5)
+        assert clock.result(loop.reset(), 10) == "connected"
+        clock.sleep(0.5)
+        assert plant.belt_mode == BeltMode.STOP  # the reset ran nothing
+        assert clock.result(loop.conveyor("index"), 5) == "index"  # asked again: it runs
+        clock.sleep(0.05)
+        assert plant.belt_mode == BeltMode.INDEX

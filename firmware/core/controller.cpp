@@ -65,6 +65,8 @@ void Controller::estop(FaultCode why) {
     releasing_ = false;
     drives = false;
     brake = true;
+    belt = 0;  // stopped, and still after the reset until asked again: a reset restarts
+               // nothing (IEC 60204-1 9.2.5.4.2)
 }
 
 void Controller::fail(FaultCode why) {

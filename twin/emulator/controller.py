@@ -181,8 +181,9 @@ class Controller(HomingCycle):
     _button = False
 
     def estop(self, fault: FaultCode) -> None:
-        """Stop category 0: the drives lose power at once and the brakes engage; latched as
-        ESTOP. A joint stopped dead from speed may lose steps: no longer homed."""
+        """Stop category 0: the drives lose power at once and the brakes engage, the belt stops
+        and stays stopped after the reset until asked again; latched as ESTOP. A joint
+        stopped dead from speed may lose steps: no longer homed."""
         if any(rate != 0.0 for rate in self._rate) or self.state == ControllerState.HOMING:
             self.homed = 0
         self.state = ControllerState.ESTOP
@@ -190,6 +191,7 @@ class Controller(HomingCycle):
         self._rate = [0.0] * N_JOINTS
         self._target = None
         self._releasing, self.drives, self.brake = False, False, True
+        self.belt = BeltMode.STOP  # (a reset restarts nothing: IEC 60204-1 9.2.5.4.2)
 
     def _fail(self, fault: FaultCode) -> None:
         """A controlled stop (category 1): decelerate at the limits, then the brakes and the
