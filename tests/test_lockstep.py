@@ -207,3 +207,20 @@ def test_an_estop_s_reset_does_not_restart_the_belt(model, controller):
         assert clock.result(loop.conveyor("index"), 5) == "index"  # asked again: it runs
         clock.sleep(0.05)
         assert plant.belt_mode == BeltMode.INDEX
+
+
+def test_a_twin_gone_silent_stops_the_belt_with_the_arm(model, controller):
+    """The twin stops talking while the belt flushes a piece (its process died): the
+    controller's watchdog stops the arm (FAULT, COMMS_TIMEOUT) and the belt with it, and
+    the belt stays stopped after the reset. Before: the belt ran on in FLUSH, carrying
+    every piece that came into the reject chute, with nobody watching."""
+    with Lockstep(model, firmware=controller) as rig:
+        clock, loop, emulator = rig.clock, rig.loop, rig.emulator
+        assert clock.result(loop.enable(), 5) == "enabled"
+        assert clock.result(loop.conveyor("flush"), 5) == "flush"
+        clock.sleep(0.05)
+        assert emulator.plant.belt_mode == BeltMode.FLUSH
+        loop.stop()  # no more setpoints nor heartbeats
+        clock.sleep(0.5)  # the watchdog's 200 ms, and its controlled stop
+        assert emulator.controller_state() == "FAULT"
+        assert emulator.plant.belt_mode == BeltMode.STOP

@@ -77,6 +77,7 @@ void Controller::fail(FaultCode why) {
     }
     has_target_ = false;
     releasing_ = false;
+    belt = 0;  // the belt stops with the arm (the watchdog's too: nobody watches the cell)
 }
 
 void Controller::enabled(uint32_t now_us) {

@@ -195,13 +195,15 @@ class Controller(HomingCycle):
 
     def _fail(self, fault: FaultCode) -> None:
         """A controlled stop (category 1): decelerate at the limits, then the brakes and the
-        drives off (`_power`); latched."""
+        drives off (`_power`); latched. The belt stops with the arm (the watchdog's too:
+        nobody watches the cell) and stays stopped after the reset."""
         if self.state == ControllerState.HOMING:
             self.homed = 0
         if self.state != ControllerState.ESTOP:
             self.state, self.fault = ControllerState.FAULT, fault
         self._target = None
         self._releasing = False
+        self.belt = BeltMode.STOP
 
     def _enabled(self, now_us: int) -> None:
         """The brakes free: ENABLED, holding where the joints are until a setpoint."""
