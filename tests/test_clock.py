@@ -4,7 +4,10 @@ every time."""
 
 from __future__ import annotations
 
+import os
 import random
+import subprocess
+import sys
 import threading
 import time
 from concurrent.futures import Future
@@ -178,6 +181,54 @@ def test_a_participant_that_blocks_outside_the_clock_is_named():
     with pytest.raises(ClockStuck, match="'blocker'"):
         clock.sleep(1.0)
     release.set()
+
+
+def test_a_participant_that_computes_without_end_is_named():
+    clock = VirtualClock(stuck_after=0.3)
+    release = threading.Event()
+
+    def spin() -> None:
+        while not release.is_set():
+            pass
+
+    clock.thread(spin, "spinner").start()
+    with pytest.raises(ClockStuck, match="'spinner'"):
+        clock.sleep(1.0)
+    release.set()
+
+
+BUSY = ("import os, time\nos.sched_setaffinity(0, {{{cpu}}})\nend = time.monotonic() + {s}\n"
+        "while time.monotonic() < end:\n    pass\n")
+
+
+def test_a_run_the_machine_starves_waits_for_it_and_is_not_stuck():
+    """A participant at the lowest CPU priority (SCHED_IDLE) on a CPU a busy process holds
+    for 3 s, far longer than `stuck_after`: the run waits for the machine and goes on (a
+    scenario on the server's worker, beside a busy plant PC); before, ClockStuck after
+    0.5 s."""
+    cpu = min(os.sched_getaffinity(0))
+    clock = VirtualClock(stuck_after=0.5)
+    done: list[float] = []
+
+    def starved() -> None:
+        me = threading.get_native_id()
+        os.sched_setaffinity(me, {cpu})
+        os.sched_setscheduler(me, os.SCHED_IDLE, os.sched_param(0))
+        sum(range(3_000_000))  # ~0.1 s of a CPU's work, waiting for one
+        clock.sleep(0.1)
+        done.append(time.monotonic())
+
+    busy = subprocess.Popen([sys.executable, "-c", BUSY.format(cpu=cpu, s=3.0)])
+    try:
+        time.sleep(0.3)  # (the busy loop up, on its CPU)
+        started = time.monotonic()
+        clock.thread(starved, "starved").start()
+        clock.sleep(1.0)
+    finally:
+        busy.kill()
+        busy.wait()
+    assert done and done[0] - started > 1.0  # it was starved, for longer than stuck_after
+    assert clock.now() == 1.0 and clock.failures == []
 
 
 def test_the_same_participants_give_the_same_run():

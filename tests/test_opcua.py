@@ -635,6 +635,7 @@ def test_the_gateway_says_it_serves_and_ends_with_the_server(served, tmp_path):
         time.sleep(0.1)
 
 
+@pytest.mark.background  # (the gateway at nice 10 starts slowly while the machine is busy)
 def test_a_gateway_that_cannot_serve_is_said_in_the_record_and_the_server_runs_on(tmp_path):
     with socket.socket() as taken:  # another program has the port
         taken.bind(("127.0.0.1", 0))

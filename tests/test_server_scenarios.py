@@ -67,6 +67,7 @@ def same(report: dict, reference: dict) -> None:
             assert report[key] == reference[key], key
 
 
+@pytest.mark.background  # (the worker's run at SCHED_IDLE waits while the machine is busy)
 @pytest.mark.timeout(400)
 def test_a_run_on_the_worker_reports_what_the_command_reports_for_the_file(server,
                                                                            tmp_path):
@@ -137,6 +138,7 @@ def test_a_file_that_cannot_run_is_refused_naming_its_line_and_queues_nothing(se
 
 
 @pytest.mark.timeout(300)
+@pytest.mark.background  # (the worker's run at SCHED_IDLE waits while the machine is busy)
 def test_runs_are_cancelled_and_a_runs_settings_are_applied_to_the_stopped_cell(server):
     (base, port, _), _ = server
     made = tokens(base)

@@ -17,6 +17,8 @@ from __future__ import annotations
 
 import heapq
 import itertools
+import os
+import resource
 import threading
 import time
 from collections.abc import Callable
@@ -31,7 +33,41 @@ VIRTUAL_EPOCH = 1_767_225_600.0
 
 class ClockStuck(RuntimeError):
     """A participant of a virtual clock has held its turn too long (real time) without
-    waiting on the clock: it blocks on something the clock cannot see."""
+    waiting on the clock: it blocks on something the clock cannot see, or computes without
+    end."""
+
+
+def _threads_waiting_for_cpu() -> tuple[int, float, bool]:
+    """This process's threads but the caller's, as Linux's /proc has them (elsewhere, none):
+    how often the machine took a CPU from them while they could run (involuntary context
+    switches), how long they have waited for one (s, as of their last turn on one), and
+    whether one is runnable now."""
+    me, preempted, waited, runnable = threading.get_native_id(), 0, 0, False
+    try:
+        tasks = list(os.scandir("/proc/self/task"))
+    except OSError:
+        return 0, 0.0, False
+    for task in tasks:
+        try:
+            if int(task.name) == me:
+                continue
+            with open(f"{task.path}/status", "rb") as f:
+                for line in f:
+                    if line.startswith(b"State:"):
+                        runnable |= line.split()[1] == b"R"
+                    elif line.startswith(b"nonvoluntary_ctxt_switches:"):
+                        preempted += int(line.split()[1])
+            with open(f"{task.path}/schedstat", "rb") as f:
+                waited += int(f.read().split()[1])
+        except (OSError, ValueError, IndexError):
+            continue  # (a thread that ended meanwhile)
+    return preempted, waited / 1e9, runnable
+
+
+def _cpu_s() -> float:
+    """The CPU this process has used, s (its threads', user and system)."""
+    usage = resource.getrusage(resource.RUSAGE_SELF)
+    return usage.ru_utime + usage.ru_stime
 
 
 class Clock(Protocol):
@@ -160,7 +196,9 @@ class VirtualClock:
     participant that blocks on anything else (a lock held by a waiting participant, a real
     socket) stops the run: after `stuck_after` s of real time the waiting participants
     raise ClockStuck, naming the one that holds the turn. Threads that are not participants
-    may read the clock; their sleeps and waits end when virtual time has passed."""
+    may read the clock; their sleeps and waits end when virtual time has passed. A run the
+    machine starves is not stuck (`_starved`: a scenario at the lowest CPU priority on a busy
+    machine): it waits for the machine."""
 
     def __init__(self, wall: float = VIRTUAL_EPOCH, poll: float = 0.01,
                  stuck_after: float = 60.0) -> None:
@@ -261,10 +299,28 @@ class VirtualClock:
             return True
 
     def _await(self, turn: _Turn) -> None:
-        if not turn.go.wait(self.stuck_after):
-            raise ClockStuck(f"{self._holder!r} has held the virtual clock's turn for "
-                             f"{self.stuck_after} s of real time without waiting on it")
+        while not turn.go.wait(self.stuck_after):
+            if not self._starved(turn):
+                raise ClockStuck(f"{self._holder!r} has held the virtual clock's turn for "
+                                 f"{self.stuck_after} s of real time without waiting on it")
         self._holder = threading.current_thread().name
+
+    def _starved(self, turn: _Turn) -> bool:
+        """Whether the machine holds the run up, not the run itself: over the next `window`
+        s (at most 1) it ran less than half of it on a CPU, and its threads wanted one they
+        did not get (the machine took it from them, they waited for it, one waits now, or
+        this thread itself came back late: a starved thread held the GIL). True at once if
+        `turn` comes meanwhile."""
+        window = min(self.stuck_after, 1.0)
+        cpu, began = _cpu_s(), time.monotonic()
+        preempted, waited, _ = _threads_waiting_for_cpu()
+        if turn.go.wait(window):
+            return True
+        late = time.monotonic() - began - window
+        now_preempted, now_waited, runnable = _threads_waiting_for_cpu()
+        return _cpu_s() - cpu < window / 2 and (
+            runnable or late > window / 4 or now_preempted > preempted
+            or now_waited - waited > window / 4)
 
     def _pass_locked(self) -> None:
         """Hand the turn to the participant due soonest (a set event: due now)."""
