@@ -312,11 +312,11 @@ class VirtualClock:
         this thread itself came back late: a starved thread held the GIL). True at once if
         `turn` comes meanwhile."""
         window = min(self.stuck_after, 1.0)
-        cpu, began = _cpu_s(), time.monotonic()
+        cpu, began = _cpu_s(), REAL.now()
         preempted, waited, _ = _threads_waiting_for_cpu()
         if turn.go.wait(window):
             return True
-        late = time.monotonic() - began - window
+        late = REAL.now() - began - window
         now_preempted, now_waited, runnable = _threads_waiting_for_cpu()
         return _cpu_s() - cpu < window / 2 and (
             runnable or late > window / 4 or now_preempted > preempted

@@ -119,27 +119,20 @@ class Values:
         """GET /health/assets' answer into the cup's, the gauge's, the pump's and the link's
         nodes (a figure not measured yet reads Bad_WaitingForInitialData)."""
         cell = self.space.cell
-        cup = next(a for a in assets if a["name"] == "cup")
+        named = {a["name"]: a for a in assets}
+        cup = named["cup"]
         figures = {m["name"]: m["value"] for m in cup["metrics"]}
         good, waiting = ua.StatusCodes.Good, ua.StatusCodes.BadWaitingForInitialData
         await self._write(cell["CupPicks"], int(cup["count"]), ua.VariantType.Int64)
+        await self._write(cell["PumpHours"], float(named["vacuum_pump"]["counters"]["hours_on"]),
+                          ua.VariantType.Double)
         for name, value in (("CupHeldVacuum", figures.get("held_kpa")),
                             ("CupEvacuationTime", figures.get("evacuation_s")),
-                            ("CupRUL", cup["rul"])):
+                            ("CupRUL", cup["rul"]),
+                            ("GaugeZero", named["vacuum_gauge"]["metrics"][0]["value"]),
+                            ("LinkErrorRate", named["link"]["metrics"][0]["value"])):
             await self._write(cell[name], float(value or 0.0), ua.VariantType.Double,
                               good if value is not None else waiting)
-        await self._write(cell["CupAdvisory"], cup["advise"], ua.VariantType.String)
-        gauge = next(a for a in assets if a["name"] == "vacuum_gauge")
-        zero = gauge["metrics"][0]["value"]
-        await self._write(cell["GaugeZero"], float(zero or 0.0), ua.VariantType.Double,
-                          good if zero is not None else waiting)
-        await self._write(cell["GaugeAdvisory"], gauge["advise"], ua.VariantType.String)
-        pump = next(a for a in assets if a["name"] == "vacuum_pump")
-        await self._write(cell["PumpHours"], float(pump["counters"]["hours_on"]),
-                          ua.VariantType.Double)
-        await self._write(cell["PumpAdvisory"], pump["advise"], ua.VariantType.String)
-        link = next(a for a in assets if a["name"] == "link")
-        rate = link["metrics"][0]["value"]
-        await self._write(cell["LinkErrorRate"], float(rate or 0.0), ua.VariantType.Double,
-                          good if rate is not None else waiting)
-        await self._write(cell["LinkAdvisory"], link["advise"], ua.VariantType.String)
+        for asset, node in (("cup", "CupAdvisory"), ("vacuum_gauge", "GaugeAdvisory"),
+                            ("vacuum_pump", "PumpAdvisory"), ("link", "LinkAdvisory")):
+            await self._write(cell[node], named[asset]["advise"], ua.VariantType.String)
