@@ -254,6 +254,7 @@ class HealthMonitor:
         link = self.assets["link"]
         counters, dt = link.counters, s.time - last.time
         counters["hours"] += dt / 3600.0
+        errors = counters["errors"]
         for key, before, now in (
                 ("crc_errors", last.link.crc_errors, s.link.crc_errors),
                 ("rx_overruns", last.link.controller_rx_overruns,
@@ -262,7 +263,7 @@ class HealthMonitor:
             counters[key] += max(now - before, 0)  # (a new port counts from zero)
             counters[f"{key}_per_h"] = counters[key] / max(counters["hours"], 1e-9)
         watched = self._window[0] + dt
-        seen = self._window[1] + max(s.link.errors - last.link.errors, 0)
+        seen = self._window[1] + int(counters["errors"] - errors)  # (this snapshot's new ones)
         if watched < self.settings.link_window_s:
             self._window = (watched, seen)
             return
