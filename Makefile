@@ -70,8 +70,8 @@ test: $(VENV)/.installed-test $(WEB_DEPS) system-deps firmware
 	$(BIN)/python -m pytest -q -m lockstep -n 2 --durations=10
 	$(BIN)/python -m pytest -q -m "not lockstep" --durations=15
 
-# The end-to-end tests (server, cell, dashboard) with two busy-loop processes beside them.
-test-load: $(VENV)/.installed-test $(WEB_DEPS) system-deps
+# `make test`'s two runs with two busy-loop processes beside them (tests/under_load.py).
+test-load: $(VENV)/.installed-test $(WEB_DEPS) system-deps firmware
 	$(BIN)/python tests/under_load.py
 
 $(VENV)/.installed-peers: pyproject.toml $(VENV)/.installed-test
