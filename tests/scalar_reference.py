@@ -3,7 +3,7 @@ specification the C must equal bit for bit (tests/test_scalar.py compares them c
 
 Each function has the C function's name, arguments and results, and each expression the C's
 operations in the C's order on IEEE doubles: Python's float arithmetic, `%` for the C's
-py_mod (CPython's own float remainder), the math module's cos, sin, atan2, acos and sqrt (the
+py_mod (CPython's own float remainder), the math module's cos, sin, atan2 and sqrt (the
 C library's), and the C library's own hypot and fmax through ctypes (math.hypot is CPython's
 own algorithm, which may differ in the last bit). Lengths L (m), limits lo, hi (rad), joints
 (rad) and points (m, the base frame) as _scalar.c's header says; the planar chain is in the
@@ -75,6 +75,33 @@ def jacobian(L: Sequence[float], q1: float, q2: float, q3: float, q4: float) -> 
                      [1.0, 0.0, 0.0, 0.0]])
 
 
+def _two_link_core(d2: float, near: float, far: float) -> tuple[bool, float, float]:
+    """A planar two-link chain reaching a point at squared distance d2: whether it is within
+    reach, the elbow's angle and the turn from the line to the point to the near link."""
+    c = (d2 - near * near - far * far) / (2.0 * near * far)
+    reached = not (c > 1.0 + 1e-12 or c < -1.0 - 1e-12)
+    c = c if -1.0 < c else -1.0
+    c = c if c < 1.0 else 1.0
+    s = math.sqrt(1.0 - c * c)
+    return reached, math.atan2(s, c), math.atan2(far * s, near + far * c)
+
+
+def _wrist(L: Sequence[float], radial: float, z: float, phi: float, cphi: float, sphi: float
+           ) -> tuple[bool, list[list[float]]]:
+    """The closed form's arm plane: whether the wrist is reached; q2, q3, q4 of the elbow up
+    and down."""
+    L2, L3, L4 = L[1], L[2], L[3]
+    rw, zw = radial - L4 * cphi, z - L4 * sphi
+    reached, elbow, turn = _two_link_core(rw * rw + zw * zw, L2, L3)
+    base = math.atan2(zw, rw)
+    out = []
+    for down in (0, 1):
+        sign = -1.0 if (rw >= 0.0) == (not down) else 1.0
+        q2, q3 = (base - sign * turn + PI) % TWO_PI - PI, sign * elbow
+        out.append([q2, q3, (phi - q2 - q3 + PI) % TWO_PI - PI])
+    return reached, out
+
+
 def closed_form(L: Sequence[float], lo: Sequence[float], hi: Sequence[float], x: float,
                 y: float, z: float, rho: float, phi: float, within_limits: bool, e: float,
                 names: tuple[str, ...], near: Sequence[float] | None
@@ -82,29 +109,20 @@ def closed_form(L: Sequence[float], lo: Sequence[float], hi: Sequence[float], x:
     sort = near is not None
     yaw = math.atan2(y, x) if rho > 1e-12 else near[0] if near is not None else 0.0
     cphi, sphi = math.cos(phi), math.sin(phi)
-    L1, L2, L3, L4 = L
+    L1 = L[0]
     found: list[tuple[np.ndarray, float, str, float]] = []
     distances: list[float] = []
     rejected: list[str] = []
     reachable = False
-    zw = z - L4 * sphi
     for turned in (0, 1):
-        rw = (-rho if turned else rho) - L1 - L4 * cphi
-        c3 = (rw * rw + zw * zw - L2 * L2 - L3 * L3) / (2.0 * L2 * L3)
-        if c3 > 1.0 + 1e-12 or c3 < -1.0 - 1e-12:
+        reached, wrists = _wrist(L, (-rho if turned else rho) - L1, z, phi, cphi, sphi)
+        if not reached:
             continue
         reachable = True
-        c3 = c3 if -1.0 < c3 else -1.0
-        c3 = c3 if c3 < 1.0 else 1.0
-        s3_abs = math.sqrt(1.0 - c3 * c3)
-        base = math.atan2(zw, rw)
         yaw_branch = wrap(yaw + PI) if turned else yaw
         c1, s1 = math.cos(yaw_branch), math.sin(yaw_branch)
         for down in (0, 1):
-            s3 = -s3_abs if (rw >= 0.0) == (not down) else s3_abs
-            q = [yaw_branch, (base - math.atan2(L3 * s3, L2 + L3 * c3) + PI) % TWO_PI - PI,
-                 math.atan2(s3, c3), 0.0]
-            q[3] = (phi - q[1] - q[2] + PI) % TWO_PI - PI
+            q = [yaw_branch, *wrists[down]]
             name = names[2 * turned + down]
             if within_limits and not all(lo[k] <= q[k] <= hi[k] for k in range(4)):
                 if not all(lo[k] - e <= q[k] <= hi[k] + e for k in range(4)):
@@ -214,18 +232,16 @@ def dls(L: Sequence[float], lo: Sequence[float], hi: Sequence[float], t: Sequenc
     return np.array(q), math.sqrt(s["err2"]), INF, iteration, False
 
 
-def _two_link(d2: float, angle: float, near: float, far: float, out: list[float]) -> None:
+def _far_link_angles(d2: float, angle: float, near: float, far: float, out: list[float]) -> None:
     """The far link's absolute angles of a planar two-link chain reaching the point at squared
     distance d2 and `angle` from its base, both elbows; nothing out of its reach."""
     if near * far == 0.0:
         if abs(math.sqrt(d2) - near - far) <= 1e-12:
             out.append(angle)
         return
-    k = (d2 - near * near - far * far) / (2.0 * near * far)
-    if not (-1.0 - 1e-12 <= k <= 1.0 + 1e-12):
+    reached, elbow, turn = _two_link_core(d2, near, far)
+    if not reached:
         return
-    elbow = math.acos(1.0 if k > 1.0 else -1.0 if k < -1.0 else k)
-    turn = math.atan2(far * math.sin(elbow), near + far * math.cos(elbow))
     out.append(angle - turn + elbow)
     out.append(angle + turn - elbow)
 
@@ -237,20 +253,20 @@ def critical(L: Sequence[float], lo: Sequence[float], hi: Sequence[float], z: fl
     found: list[float] = []
     for a in radial:
         d2, angle = a * a + z * z, math.atan2(z, a)
-        _two_link(d2, angle, L2 + L3, L4, found)
-        _two_link(d2, angle, abs(L2 - L3), L4, found)
+        _far_link_angles(d2, angle, L2 + L3, L4, found)
+        _far_link_angles(d2, angle, abs(L2 - L3), L4, found)
         for held in (lo[2], hi[2]):  # q3 held: links 2 and 3 one rigid link
-            _two_link(d2, angle, hypot(L2 + L3 * math.cos(held), L3 * math.sin(held)), L4,
+            _far_link_angles(d2, angle, hypot(L2 + L3 * math.cos(held), L3 * math.sin(held)), L4,
                       found)
         for held in (lo[3], hi[3]):  # q4 held: links 3 and 4 one, at mu to link 3
             mx, mz = L3 + L4 * math.cos(held), L4 * math.sin(held)
             first = len(found)
-            _two_link(d2, angle, L2, hypot(mx, mz), found)
+            _far_link_angles(d2, angle, L2, hypot(mx, mz), found)
             shift = held - math.atan2(mz, mx)
             found[first:] = [v + shift for v in found[first:]]
         for held in (lo[1], hi[1]):  # q2 held: links 3 and 4 from the elbow
             vx, vz = a - L2 * math.cos(held), z - L2 * math.sin(held)
-            _two_link(vx * vx + vz * vz, math.atan2(vz, vx), L3, L4, found)
+            _far_link_angles(vx * vx + vz * vz, math.atan2(vz, vx), L3, L4, found)
     if not found:
         return [0.0]
     found = sorted(wrap(v) for v in found)
@@ -262,23 +278,13 @@ def scan(L: Sequence[float], lo: Sequence[float], hi: Sequence[float], z: float,
          yaws: list[float], radial: list[float], pitches: list[float], ref: Sequence[float],
          preferred: int, e: float) -> tuple[np.ndarray | None, float]:
     """Every closed-form branch at each pitch on each side; the one nearest ref."""
-    L2, L3, L4 = L[1], L[2], L[3]
     branches: dict[tuple[int, int, int], tuple[list[float], float, bool, bool]] = {}
     first_preferred = -1
     for k, a in enumerate(radial):
         for j, phi in enumerate(pitches):
-            rw, zw = a - L4 * math.cos(phi), z - L4 * math.sin(phi)
-            c3 = (rw * rw + (zw * zw - (L2 * L2 + L3 * L3))) * (0.5 / (L2 * L3))
-            reached = abs(c3) <= 1.0 + 1e-12
-            c3 = c3 if c3 < 1.0 else 1.0
-            c3 = c3 if c3 > -1.0 else -1.0
-            up = -math.copysign(math.acos(c3), rw)
-            offset = math.atan2(L3 * math.sin(up), L2 + L3 * c3)
-            base = math.atan2(zw, rw) + PI
+            reached, wrists = _wrist(L, a, z, phi, math.cos(phi), math.sin(phi))
             for down in (0, 1):
-                q2, q3 = (base + offset, -up) if down else (base - offset, up)
-                q4 = phi + PI - q2 - q3 + PI
-                q = [q2 % TWO_PI - PI, q3, q4 % TWO_PI - PI]
+                q = wrists[down]
                 over = -INF
                 for i in range(3):
                     excess = fmax(lo[i + 1] - q[i], q[i] - hi[i + 1])
@@ -305,3 +311,20 @@ def scan(L: Sequence[float], lo: Sequence[float], hi: Sequence[float], z: float,
                 if d2 < best_d2:  # (the first of equals)
                     best_d2, best = d2, c
     return np.array(best), 0.0
+
+
+def branches(L: Sequence[float], x: np.ndarray, y: np.ndarray, z: np.ndarray, phi: np.ndarray,
+             indices: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
+    """The closed form's branches `indices` for each target, limits not applied."""
+    joints = np.empty((len(indices), len(x), 4))
+    reached = np.empty((len(indices), len(x)), dtype=bool)
+    for i, (xi, yi, zi, p) in enumerate(zip(x.tolist(), y.tolist(), z.tolist(), phi.tolist(),
+                                            strict=True)):
+        rho, yaw = hypot(xi, yi), math.atan2(yi, xi)
+        cphi, sphi = math.cos(p), math.sin(p)
+        for b, index in enumerate(indices):
+            turned, down = divmod(index, 2)
+            ok, wrists = _wrist(L, (-rho if turned else rho) - L[0], zi, p, cphi, sphi)
+            joints[b, i] = [wrap(yaw + PI) if turned else yaw, *wrists[down]]
+            reached[b, i] = ok
+    return joints, reached

@@ -1,14 +1,16 @@
-"""The compiled scalar kinematics (twin/arm/_scalar.c) at its boundary: every call the
-kinematics and both IKs make equals, bit for bit, the same algorithms written in plain Python
-(tests/scalar_reference.py, the C's specification); its results against numpy's batch
-functions, which share no code with it; what it returns is a fresh array each time; bad
-arguments are a TypeError (never a crash); and no call, failed or not, leaks a reference or
-an allocation. (The maths themselves: tests/test_kinematics.py, tests/test_ik.py and, for the
-critical pitches and the scan, tests/test_pitches.py against a dense grid of pitches.)"""
+"""The compiled kinematics (twin/arm/_scalar.c) at its boundary: every call the kinematics
+and both IKs make equals, bit for bit, the same algorithms written in plain Python
+(tests/scalar_reference.py, the C's specification); the tool point and the Jacobian against
+numpy's batch functions, which share no code with it; what it returns is a fresh array each
+time; bad arguments are a TypeError (never a crash); and no call, failed or not, leaks a
+reference or an allocation. (The maths themselves: tests/test_kinematics.py, tests/test_ik.py
+and, for the critical pitches and the scan, tests/test_pitches.py against a dense grid of
+pitches.)"""
 
 from __future__ import annotations
 
 import contextlib
+import copy
 import math
 import sys
 import tracemalloc
@@ -27,7 +29,8 @@ from twin.errors import Unreachable
 #: where the library holds each compiled function: (module, its name there, _scalar's name)
 CALLERS = ((kinematics, "planar", "planar"), (kinematics, "point_of", "tool_point"),
            (kinematics, "jacobian_of", "jacobian"), (ik, "closed_form", "closed_form"),
-           (ik, "dls", "dls"), (pitches, "critical", "critical"), (pitches, "scan", "scan"))
+           (ik, "dls", "dls"), (pitches, "critical", "critical"), (pitches, "scan", "scan"),
+           (ik, "branches", "branches"))
 
 
 def same(a: Any, b: Any) -> bool:
@@ -53,7 +56,7 @@ def test_every_call_equals_the_python_reference_bit_for_bit(model, random_q, mon
 
         def record(*args: Any, _name: str = name, _compiled: Any = compiled) -> Any:
             result = _compiled(*args)
-            calls.append((_name, args, result))
+            calls.append((_name, args, copy.deepcopy(result)))  # (the batch's, changed after)
             return result
 
         monkeypatch.setattr(module, held, record)
@@ -73,6 +76,10 @@ def test_every_call_equals_the_python_reference_bit_for_bit(model, random_q, mon
                 with contextlib.suppress(Unreachable):  # (refused before or in the call)
                     ik_closed_form(model, p, pitch, **keyword)
         starts = (near if k % 2 else None, model.limits.lower, model.limits.upper)
+        if k % 3 == 0:  # the batch: every branch, and one, on a stretch of the targets
+            ik_closed_form_batch(model, P[k:k + 10], float(rng.uniform(-3, 3)), near=near)
+            ik_closed_form_batch(model, P[k:k + 10], P[k:k + 10, 2], branch=k % 4,
+                                 within_limits=False)
         for pitch, q0 in ((None, starts[0]), (-math.pi / 2, starts[0]), (None, starts[1]),
                           (None, starts[2])):  # (from a limit: stuck there, restarted)
             with contextlib.suppress(Unreachable):
@@ -162,6 +169,9 @@ def test_every_array_is_a_fresh_writable_float64_array(model):
               [0.0] * 4, 1, 1e-9)),  # the pitches a tuple
     ("scan", ((0.1, 0.2, 0.3, 0.4), (0.0,) * 4, (1.0,) * 4, 0.1, [0.0], [0.2], [0.5, None],
               [0.0] * 4, 1, 1e-9)),
+    ("branches", ((0.1, 0.2, 0.3, 0.4), *[np.zeros(2)] * 4, [0, 1])),  # indices a list
+    ("branches", ((0.1, 0.2, 0.3, 0.4), *[np.zeros(2)] * 4, ())),  # no branch
+    ("branches", ((0.1, 0.2, 0.3, 0.4), *[np.zeros(2)] * 3, [{}, {}], (0,))),
 ])
 def test_bad_arguments_are_a_type_error(call, args):
     with pytest.raises(TypeError):
@@ -189,6 +199,17 @@ def every_kind_of_call(model: Any) -> None:
         _scalar.scan(L, lo, hi, z, [0.0, -math.pi], radial,
                      _scalar.critical(L, lo, hi, z, radial), [0.0, 0.5, -0.5, 0.0], 1,
                      LIMIT_ROUNDING)
+    xyz = np.array([[0.3, 0.1, 0.2], [5.0, 0.0, 0.1], [0.0, 0.0, 0.3]])  # (reached or not)
+    for indices in ((0, 1, 2, 3), (3,)):
+        _scalar.branches(L, xyz[:, 0], xyz[:, 1], xyz[:, 2], np.array([-1.5, 0.4, 3.0]),
+                         indices)
+    for bad in ((np.zeros(3), (0, 4)), (np.zeros(2), (0,))):  # a branch 4, lengths apart
+        try:
+            _scalar.branches(L, xyz[:, 0], xyz[:, 1], xyz[:, 2], *bad)
+        except ValueError:
+            pass
+        else:
+            raise AssertionError(f"branches took {bad}")
     try:  # (not pytest.raises: its traceback would hold the locals)
         _scalar.closed_form(L, lo, hi, 0.3, 0.1, 0.2, 0.3, -1.5, True, 1e-9, BRANCHES[:2],
                             None)

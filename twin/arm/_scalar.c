@@ -1,16 +1,19 @@
-/* The arm's single-configuration kinematics, compiled: the planar chain with its partials,
- * the tool point, the 6 x 4 Jacobian, the closed-form IK's four branches, the numeric IK's
- * damped least squares search, and its restarts' critical tool pitches and scan over them. kinematics.py and ik.py check the inputs and build the
- * results; this file is only the arithmetic that CPython's per-operation cost made the
- * scalar paths' whole time (a 5 us closed form is ~150 float operations).
+/* The arm's kinematics' arithmetic, compiled: the planar chain with its partials, the tool
+ * point, the 6 x 4 Jacobian, the closed-form IK's four branches (for one target, and for a
+ * batch of targets), the numeric IK's damped least squares search, and its restarts'
+ * critical tool pitches and scan over them. The planar two-link solution is written once
+ * (two_link_core; the closed form's arm plane: wrist) and every closed form here uses it.
+ * kinematics.py, ik.py and pitches.py check the inputs and build the results; this file is
+ * only the arithmetic that CPython's per-operation cost made the whole time (a 5 us closed
+ * form is ~150 float operations).
  *
  * Every expression is Python's own, in Python's order: IEEE doubles, libm's cos, sin, atan2
  * and sqrt (what the math module calls), `%` as Python's float remainder, and no fused
  * multiply-add (built with -ffp-contract=off). So the results are bit for bit those of the
  * same maths written in Python: tests/scalar_reference.py is that Python, this file's
  * specification, and tests/test_scalar.py compares every call the kinematics and the IKs
- * make with it, bit for bit (and the results with numpy's batch functions, which share no
- * code with either).
+ * make with it, bit for bit (and the tool point and the Jacobian with numpy's batch
+ * functions, which share no code with either).
  *
  * Lengths L1..L4 (m) come as the model's 4-tuple of floats, limits as 4-tuples (rad), joints
  * and points as floats (rad, m). Frames: the base frame; the planar chain is in the arm's
@@ -169,6 +172,47 @@ static PyObject *jacobian(PyObject *self, PyObject *const *args, Py_ssize_t n) {
     return array_of(J, 2, shape);
 }
 
+/* A planar two-link chain (links near and far, m, both of some length) reaching a point at
+ * squared distance d2 (m^2) from its base, written once for every closed form here: the
+ * elbow's angle (rad, in [0, pi]: the far link's turn from the near one's line) and the turn
+ * (rad, in [0, pi]) from the line to the point to the near link, for the elbow turned that
+ * way (the other elbow is the mirror: both angles negated). Returns whether the point is
+ * within reach (within 1e-12 of the cosine's range); beyond it, the chain stretched or folded
+ * toward it. */
+static int two_link_core(double d2, double near, double far, double *elbow, double *turn) {
+    double c = (d2 - near * near - far * far) / (2.0 * near * far);
+    int reached = !(c > 1.0 + 1e-12 || c < -1.0 - 1e-12);
+    c = -1.0 < c ? c : -1.0;  /* min(1.0, max(-1.0, c)) */
+    c = c < 1.0 ? c : 1.0;
+    double s = sqrt(1.0 - c * c);
+    *elbow = atan2(s, c);
+    *turn = atan2(far * s, near + far * c);
+    return reached;
+}
+
+/* The closed form's arm-plane part, written once (closed_form, scan, branches): for a target
+ * at `radial` m from the shoulder's axis (signed: +-rho - L1, negative across the base) and
+ * height z m, at tool pitch phi rad (cphi, sphi its cosine and sine), q2, q3, q4 (rad, q2 and
+ * q4 wrapped into [-pi, pi)) of the elbow up (q[0]) and down (q[1]). Returns whether the
+ * wrist is within reach (two_link_core); beyond it, the chain stretched or folded toward it. */
+static int wrist(const double L[4], double radial, double z, double phi, double cphi,
+                 double sphi, double q[2][3]) {
+    double L2 = L[1], L3 = L[2], L4 = L[3];
+    double rw = radial - L4 * cphi, zw = z - L4 * sphi;
+    double elbow, turn;
+    int reached = two_link_core(rw * rw + zw * zw, L2, L3, &elbow, &turn);
+    double base = atan2(zw, rw);
+    for (int down = 0; down < 2; down++) {
+        /* elbow above the shoulder-wrist line <=> rw * sin(q3) < 0 */
+        double sign = ((rw >= 0.0) == !down) ? -1.0 : 1.0;
+        double q2 = py_mod(base - sign * turn + PI, TWO_PI) - PI, q3 = sign * elbow;
+        q[down][0] = q2;
+        q[down][1] = q3;
+        q[down][2] = py_mod(phi - q2 - q3 + PI, TWO_PI) - PI;
+    }
+    return reached;
+}
+
 PyDoc_STRVAR(closed_form_doc,
     "closed_form(lengths, lower, upper, x, y, z, rho, phi, within_limits, rounding, names, "
     "near) -> (reachable, solutions, rejected)\n\n"
@@ -198,29 +242,18 @@ static PyObject *closed_form(PyObject *self, PyObject *const *args, Py_ssize_t n
     double x = v[0], y = v[1], z = v[2], rho = v[3], phi = v[4];
     double yaw = rho > 1e-12 ? atan2(y, x) : sort ? near[0] : 0.0;
     double cphi = cos(phi), sphi = sin(phi);
-    double L1 = L[0], L2 = L[1], L3 = L[2], L4 = L[3];
+    double L1 = L[0];
     PyObject *found = PyList_New(0), *rejected = PyList_New(0);
     if (found == NULL || rejected == NULL) goto fail;
     int reachable = 0;
-    double zw = z - L4 * sphi;
     for (int turned = 0; turned < 2; turned++) {
-        double rw = (turned ? -rho : rho) - L1 - L4 * cphi;
-        double c3 = (rw * rw + zw * zw - L2 * L2 - L3 * L3) / (2.0 * L2 * L3);
-        if (c3 > 1.0 + 1e-12 || c3 < -1.0 - 1e-12) continue;
+        double q[2][3];
+        if (!wrist(L, (turned ? -rho : rho) - L1, z, phi, cphi, sphi, q)) continue;
         reachable = 1;
-        c3 = -1.0 < c3 ? c3 : -1.0;  /* min(1.0, max(-1.0, c3)) */
-        c3 = c3 < 1.0 ? c3 : 1.0;
-        double s3_abs = sqrt(1.0 - c3 * c3);
-        double base = atan2(zw, rw);
         double yaw_branch = turned ? wrap(yaw + PI) : yaw;
         double c1 = cos(yaw_branch), s1 = sin(yaw_branch);
         for (int down = 0; down < 2; down++) {
-            /* elbow above the shoulder-wrist line <=> rw * sin(q3) < 0 */
-            double s3 = ((rw >= 0.0) == !down) ? -s3_abs : s3_abs;
-            double q1 = yaw_branch;
-            double q2 = py_mod(base - atan2(L3 * s3, L2 + L3 * c3) + PI, TWO_PI) - PI;
-            double q3 = atan2(s3, c3);
-            double q4 = py_mod(phi - q2 - q3 + PI, TWO_PI) - PI;
+            double q1 = yaw_branch, q2 = q[down][0], q3 = q[down][1], q4 = q[down][2];
             PyObject *name = PyTuple_GET_ITEM(names, 2 * turned + down);
             if (within_limits && !(lo[0] <= q1 && q1 <= hi[0] && lo[1] <= q2 && q2 <= hi[1]
                                    && lo[2] <= q3 && q3 <= hi[2] && lo[3] <= q4 && q4 <= hi[3])) {
@@ -395,15 +428,13 @@ static PyObject *dls(PyObject *self, PyObject *const *args, Py_ssize_t n) {
 /* Appends to out[*n] the far link's absolute angles (rad) of a planar two-link chain (link
  * lengths near, far, m) reaching the point at squared distance d2 (m^2) and `angle` (rad)
  * from its base, both elbows; nothing when the point is out of its reach (pitches._two_link) */
-static void two_link(double d2, double angle, double near, double far, double *out, int *n) {
+static void far_link_angles(double d2, double angle, double near, double far, double *out, int *n) {
     if (near * far == 0.0) {  /* one link of no length: the point at the other's length */
         if (fabs(sqrt(d2) - near - far) <= 1e-12) out[(*n)++] = angle;
         return;
     }
-    double k = (d2 - near * near - far * far) / (2.0 * near * far);
-    if (!(-1.0 - 1e-12 <= k && k <= 1.0 + 1e-12)) return;
-    double elbow = acos(k > 1.0 ? 1.0 : k < -1.0 ? -1.0 : k);
-    double turn = atan2(far * sin(elbow), near + far * cos(elbow));
+    double elbow, turn;
+    if (!two_link_core(d2, near, far, &elbow, &turn)) return;
     out[(*n)++] = angle - turn + elbow;
     out[(*n)++] = angle + turn - elbow;
 }
@@ -439,24 +470,24 @@ static PyObject *critical(PyObject *self, PyObject *const *args, Py_ssize_t n) {
     int count = 0;
     for (Py_ssize_t k = 0; k < sides; k++) {
         double a = radial[k], d2 = a * a + z * z, angle = atan2(z, a);
-        two_link(d2, angle, L2 + L3, L4, found, &count);
-        two_link(d2, angle, fabs(L2 - L3), L4, found, &count);
+        far_link_angles(d2, angle, L2 + L3, L4, found, &count);
+        far_link_angles(d2, angle, fabs(L2 - L3), L4, found, &count);
         for (int h = 0; h < 2; h++) {  /* q3 held: links 2 and 3 one rigid link */
             double held = h ? hi[2] : lo[2];
-            two_link(d2, angle, hypot(L2 + L3 * cos(held), L3 * sin(held)), L4, found, &count);
+            far_link_angles(d2, angle, hypot(L2 + L3 * cos(held), L3 * sin(held)), L4, found, &count);
         }
         for (int h = 0; h < 2; h++) {  /* q4 held: links 3 and 4 one, at mu to link 3 */
             double held = h ? hi[3] : lo[3];
             double mx = L3 + L4 * cos(held), mz = L4 * sin(held);
             int first = count;
-            two_link(d2, angle, L2, hypot(mx, mz), found, &count);
+            far_link_angles(d2, angle, L2, hypot(mx, mz), found, &count);
             double shift = held - atan2(mz, mx);
             for (int j = first; j < count; j++) found[j] = found[j] + shift;
         }
         for (int h = 0; h < 2; h++) {  /* q2 held: links 3 and 4 from the elbow */
             double held = h ? hi[1] : lo[1];
             double vx = a - L2 * cos(held), vz = z - L2 * sin(held);
-            two_link(vx * vx + vz * vz, atan2(vz, vx), L3, L4, found, &count);
+            far_link_angles(vx * vx + vz * vz, atan2(vz, vx), L3, L4, found, &count);
         }
     }
     if (count == 0) return Py_BuildValue("[d]", 0.0);  /* nothing changes with the pitch */
@@ -534,27 +565,16 @@ static PyObject *scan(PyObject *self, PyObject *const *args, Py_ssize_t n) {
         return PyErr_NoMemory();
     }
 #define AT(k, down, j) branches[((k) * 2 + (down)) * count + (j)]
-    double L2 = L[1], L3 = L[2], L4 = L[3];
     int any = 0;
     Py_ssize_t first_preferred = -1;
     for (Py_ssize_t k = 0; k < sides; k++) {
         for (Py_ssize_t j = 0; j < count; j++) {
             double phi = pitches[j];
-            double rw = radial[k] - L4 * cos(phi), zw = z - L4 * sin(phi);  /* the wrist */
-            double c3 = (rw * rw + (zw * zw - (L2 * L2 + L3 * L3))) * (0.5 / (L2 * L3));
-            char reached = fabs(c3) <= 1.0 + 1e-12;
-            c3 = c3 < 1.0 ? c3 : 1.0;
-            c3 = c3 > -1.0 ? c3 : -1.0;
-            double up = -copysign(acos(c3), rw);  /* elbow up: rw * sin(q3) < 0 */
-            double offset = atan2(L3 * sin(up), L2 + L3 * c3);
-            double base = atan2(zw, rw) + PI;  /* (the pi that q2 is wrapped by) */
+            double q[2][3];
+            char reached = (char)wrist(L, radial[k], z, phi, cos(phi), sin(phi), q);
             for (int down = 0; down < 2; down++) {
                 Branch *b = &AT(k, down, j);
-                double q2 = down ? base + offset : base - offset, q3 = down ? -up : up;
-                double q4 = phi + PI - q2 - q3 + PI;
-                b->q[0] = py_mod(q2, TWO_PI) - PI;
-                b->q[1] = q3;
-                b->q[2] = py_mod(q4, TWO_PI) - PI;
+                memcpy(b->q, q[down], sizeof b->q);
                 b->over = -INFINITY;
                 for (int i = 0; i < 3; i++) {
                     double excess = fmax(lo[i + 1] - b->q[i], b->q[i] - hi[i + 1]);
@@ -607,6 +627,81 @@ static PyObject *scan(PyObject *self, PyObject *const *args, Py_ssize_t n) {
     return result;
 }
 
+PyDoc_STRVAR(branches_doc,
+    "branches(lengths, x, y, z, phi, indices) -> (joints, reached)\n\n"
+    "ik._branches (ik_closed_form_batch's arithmetic): the closed form's branches `indices` "
+    "(a tuple of 1 to 4 indices into ik.BRANCHES, 2 * turned + down) for N targets at x, y, z "
+    "(m) and tool pitch phi (rad), each a 1-D array of N floats, the limits not applied: "
+    "joints a new (B, N, 4) float64 array (rad; j1 at atan2(y, x), turned: its opposite), "
+    "reached a new (B, N) bool array (the wrist within reach: beyond it, the joints of the "
+    "chain stretched or folded toward it).");
+
+static PyObject *branches(PyObject *self, PyObject *const *args, Py_ssize_t n) {
+    double L[4];
+    if (!arity("branches", n, 6) || !four(args[0], L)) return NULL;
+    PyObject *indices = args[5];
+    Py_ssize_t count = PyTuple_CheckExact(indices) ? PyTuple_GET_SIZE(indices) : 0;
+    if (count < 1 || count > 4) {
+        PyErr_SetString(PyExc_TypeError, "indices must be a tuple of 1 to 4 branch indices");
+        return NULL;
+    }
+    int which[4];
+    for (Py_ssize_t b = 0; b < count; b++) {
+        long index = PyLong_AsLong(PyTuple_GET_ITEM(indices, b));
+        if (index == -1 && PyErr_Occurred()) return NULL;
+        if (index < 0 || index > 3) {
+            PyErr_SetString(PyExc_ValueError, "a branch index must be 0..3");
+            return NULL;
+        }
+        which[b] = (int)index;
+    }
+    PyArrayObject *in[4] = {NULL, NULL, NULL, NULL};
+    PyObject *joints = NULL, *reached = NULL;
+    for (int k = 0; k < 4; k++) {
+        in[k] = (PyArrayObject *)PyArray_FROMANY(args[1 + k], NPY_DOUBLE, 1, 1,
+                                                 NPY_ARRAY_IN_ARRAY);
+        if (in[k] == NULL) goto fail;
+    }
+    npy_intp N = PyArray_DIM(in[0], 0);
+    for (int k = 1; k < 4; k++) {
+        if (PyArray_DIM(in[k], 0) != N) {
+            PyErr_SetString(PyExc_ValueError, "x, y, z and phi must have one length");
+            goto fail;
+        }
+    }
+    npy_intp qshape[3] = {count, N, 4}, rshape[2] = {count, N};
+    joints = PyArray_SimpleNew(3, qshape, NPY_DOUBLE);
+    reached = PyArray_SimpleNew(2, rshape, NPY_BOOL);
+    if (joints == NULL || reached == NULL) goto fail;
+    const double *x = PyArray_DATA(in[0]), *y = PyArray_DATA(in[1]), *z = PyArray_DATA(in[2]),
+                 *phi = PyArray_DATA(in[3]);
+    double *q = PyArray_DATA((PyArrayObject *)joints);
+    npy_bool *r = PyArray_DATA((PyArrayObject *)reached);
+    for (npy_intp i = 0; i < N; i++) {
+        double rho = hypot(x[i], y[i]), yaw = atan2(y[i], x[i]);
+        double cphi = cos(phi[i]), sphi = sin(phi[i]);
+        double w[2][2][3];
+        int within[2] = {-1, -1};  /* each side's wrist, solved when a branch needs it */
+        for (Py_ssize_t b = 0; b < count; b++) {
+            int turned = which[b] / 2, down = which[b] % 2;
+            if (within[turned] < 0)
+                within[turned] = wrist(L, (turned ? -rho : rho) - L[0], z[i], phi[i], cphi,
+                                       sphi, w[turned]);
+            double *out = q + (b * N + i) * 4;
+            out[0] = turned ? wrap(yaw + PI) : yaw;
+            memcpy(out + 1, w[turned][down], 3 * sizeof(double));
+            r[b * N + i] = (npy_bool)within[turned];
+        }
+    }
+    for (int k = 0; k < 4; k++) Py_DECREF(in[k]);
+    return Py_BuildValue("(NN)", joints, reached);
+fail:
+    for (int k = 0; k < 4; k++) Py_XDECREF(in[k]);
+    Py_XDECREF(joints);
+    Py_XDECREF(reached);
+    return NULL;
+}
+
 static PyMethodDef methods[] = {
     {"planar", (PyCFunction)(void (*)(void))planar, METH_FASTCALL, planar_doc},
     {"tool_point", (PyCFunction)(void (*)(void))tool_point, METH_FASTCALL, tool_point_doc},
@@ -615,6 +710,7 @@ static PyMethodDef methods[] = {
     {"dls", (PyCFunction)(void (*)(void))dls, METH_FASTCALL, dls_doc},
     {"critical", (PyCFunction)(void (*)(void))critical, METH_FASTCALL, critical_doc},
     {"scan", (PyCFunction)(void (*)(void))scan, METH_FASTCALL, scan_doc},
+    {"branches", (PyCFunction)(void (*)(void))branches, METH_FASTCALL, branches_doc},
     {NULL, NULL, 0, NULL},
 };
 

@@ -1,4 +1,4 @@
-"""Types of twin/arm/_scalar.c: the arm's single-configuration kinematics, compiled."""
+"""Types of twin/arm/_scalar.c: the arm's kinematics' arithmetic, compiled."""
 
 from collections.abc import Sequence
 
@@ -23,3 +23,5 @@ def critical(lengths: Four, lower: tuple[float, ...], upper: tuple[float, ...], 
 def scan(lengths: Four, lower: tuple[float, ...], upper: tuple[float, ...], z: float,
          yaws: list[float], radial: list[float], pitches: list[float], ref: Sequence[float],
          preferred: int, rounding: float) -> tuple[np.ndarray | None, float]: ...
+def branches(lengths: Four, x: np.ndarray, y: np.ndarray, z: np.ndarray, phi: np.ndarray,
+             indices: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]: ...

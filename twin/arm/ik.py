@@ -20,8 +20,8 @@ the verdict at a tool pitch changes only at the critical pitches where a joint i
 or the wrist at full stretch or fold, each a two-link solution, so a few dozen pitches decide
 every pitch. No random restarts, no sampling, no long refusals.
 
-The closed form's and the search's arithmetic is in `_scalar.c`; this module checks the
-inputs, builds the results, and holds the batch closed form and the aimed restarts.
+The closed form's (one target and a batch) and the search's arithmetic is in `_scalar.c`; this
+module checks the inputs, builds the results, and holds the aimed restarts.
 """
 
 from __future__ import annotations
@@ -36,14 +36,13 @@ from typing import Annotated, NamedTuple
 import numpy as np
 
 from ..errors import InvalidInput, Unreachable
-from ._scalar import closed_form, dls
+from ._scalar import branches, closed_form, dls
 from .kinematics import JointsLike, check_batch, check_point, unpack
-from .model import LIMIT_ROUNDING, N_JOINTS, ArmModel
+from .model import LIMIT_ROUNDING, ArmModel
 from .pitches import base_sides, critical_pitches, pitch_scan
 
 #: closed-form branches in the order (base turned, elbow up)
 BRANCHES = ("front/elbow-up", "front/elbow-down", "back/elbow-up", "back/elbow-down")
-_TWO_PI = 2.0 * math.pi
 
 
 class IKSolution(NamedTuple):
@@ -183,41 +182,9 @@ def _branches(model: ArmModel, P: np.ndarray, phi: np.ndarray,
               indices: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:
     """The closed form's solutions of the branches `indices` (into BRANCHES) for positions
     P (N, 3) m at pitches phi (N,) rad, limits not applied: joints (B, N, 4) rad and whether
-    the branch reaches each target (B, N).
-
-    The rows of the work arrays are the sides the branches need (base front, turned); the
-    elbow-down solution is the elbow-up one mirrored (q3 -> -q3, q2 -> base + offset), so
-    each transcendental is taken once per side used. A pitch that is one value for every
-    target (a broadcast scalar) has its sine and cosine taken once."""
-    L1, L2, L3, L4 = model.lengths
-    rho = np.hypot(P[:, 0], P[:, 1])
-    yaw = np.arctan2(P[:, 1], P[:, 0])
-    if phi.strides == (0,) and len(phi):
-        zw = P[:, 2] - L4 * math.sin(float(phi[0]))
-        reach: float | np.ndarray = L1 + L4 * math.cos(float(phi[0]))
-    else:
-        zw = P[:, 2] - L4 * np.sin(phi)
-        reach = L1 + L4 * np.cos(phi)
-    sides = sorted({index // 2 for index in indices})
-    row = {side: k for k, side in enumerate(sides)}
-    rw = np.stack([-rho - reach if side else rho - reach for side in sides])  # (sides, N)
-    c3 = (rw * rw + zw * zw - L2 * L2 - L3 * L3) / (2.0 * L2 * L3)
-    reached = np.abs(c3) <= 1.0 + 1e-12
-    np.clip(c3, -1.0, 1.0, out=c3)
-    s3 = np.sqrt(1.0 - c3 * c3)
-    # elbow above the shoulder-wrist line <=> rw * sin(q3) < 0
-    np.negative(s3, out=s3, where=rw >= 0.0)
-    base, q3, offset = np.arctan2(zw, rw), np.arctan2(s3, c3), np.arctan2(L3 * s3, L2 + L3 * c3)
-    q = np.empty((len(indices), len(P), N_JOINTS))
-    for slot, index in enumerate(indices):
-        side, down = divmod(index, 2)
-        k = row[side]
-        sign = -1.0 if down else 1.0
-        q[slot, :, 0] = (yaw + _TWO_PI) % _TWO_PI - math.pi if side else yaw
-        q[slot, :, 2] = sign * q3[k]
-        q[slot, :, 1] = (base[k] - sign * offset[k] + math.pi) % _TWO_PI - math.pi
-        q[slot, :, 3] = (phi - q[slot, :, 1] - q[slot, :, 2] + math.pi) % _TWO_PI - math.pi
-    return q, reached[[row[index // 2] for index in indices]]
+    the branch reaches each target (B, N). Compiled (`_scalar.branches`: the same two-link
+    solution as the single target's closed form, in one loop over the targets)."""
+    return branches(model.lengths, P[:, 0], P[:, 1], P[:, 2], phi, tuple(indices))
 
 
 def ik_closed_form_batch(
