@@ -361,8 +361,12 @@ def test_execute_the_seed_line_then_estop_and_reset(server, tokens):
         # then settles each drive within its 1-count deadband: 0.93 mm at the tool at most,
         # one count a joint through the Jacobian (1.0476 mm was seen once at the moment of
         # success)
-        time.sleep(0.5)
+        deadline = time.monotonic() + 2
         settled = state(api)
+        while np.linalg.norm(np.array(settled["tool"]) - SEED_P3) >= 1e-3:  # settling
+            assert time.monotonic() < deadline, (done["tool"], settled["tool"])
+            time.sleep(0.05)
+            settled = state(api)
         q = np.array(settled["q"])
         worst = float(np.sum(np.linalg.norm(jacobian_position(MODEL, q), axis=0))
                       / COUNTS_PER_RAD)

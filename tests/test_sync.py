@@ -95,9 +95,10 @@ def test_seed_motions_reach_their_targets_within_1_mm(cell, model):
     snapshot = loop.snapshot()
     assert np.linalg.norm(np.array(snapshot.tool) - SEED_P2) < 1e-3
     succeeds(loop, plan_line(model, SEED_P2, SEED_P3, SEED_PITCH, "constant", 3.0, near=q2))
-    time.sleep(0.1)
-    truth = emulator.command(cmd="truth")
-    assert np.linalg.norm(np.array(truth["tool"]) - SEED_P3) < 1e-3
+    deadline = time.monotonic() + 2  # (the truth: the emulator's own, its drives settling)
+    while np.linalg.norm(np.array(emulator.command(cmd="truth")["tool"]) - SEED_P3) >= 1e-3:
+        assert time.monotonic() < deadline, emulator.command(cmd="truth")["tool"]
+        time.sleep(0.02)
     assert np.linalg.norm(np.array(loop.snapshot().tool) - SEED_P3) < 1e-3
 
 
@@ -203,7 +204,7 @@ def test_joint_jog_moves_while_renewed_and_stops_on_release(cell, model):
     released = time.monotonic()
     loop.wait_for(lambda s: s.lifecycle == Lifecycle.ENABLED, 2)
     assert time.monotonic() - released < 0.2 + 0.1 + 0.15  # deadman + deceleration + slack
-    time.sleep(0.3)  # the arm settles on the hold point
+    loop.wait_for(lambda s: max(map(abs, s.qd)) < 0.01, 2)  # it settles on the hold point
     moved = here(loop)[0] - start[0]
     assert 0.2 < moved < 0.45  # about 0.5 rad/s for 0.6 s plus the deadman's tail
     assert abs(loop.snapshot().q_command[0] - here(loop)[0]) < 2e-3
@@ -287,8 +288,8 @@ def test_a_held_up_host_loop_leaves_the_move_on_plan(cell, model):
     status = loop.wait_motion(motion, 10)
     assert status.outcome == "succeeded", why(loop, status)
     assert max(status.worst_error) < 0.025  # rad: half the path tolerance
-    time.sleep(1.1)  # the loop's statistics are refreshed once a second
-    assert loop.snapshot().loop.jitter_max_ms > 35.0  # it was held up
+    # it was held up (the loop's statistics are refreshed once a second)
+    loop.wait_for(lambda s: s.loop.jitter_max_ms > 35.0, 3)
 
 
 class Oversleeping(RealClock):
