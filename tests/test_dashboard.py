@@ -84,6 +84,9 @@ def test_dashboard_login_jog_estop_and_reset(browser_page):
     page.screenshot(path=ARTIFACTS / "0-opened.png")
     view_off(page)  # (the next test draws the view)
     expect(page.locator("#lifecycle")).to_have_text("connected", timeout=15000)
+    # what the controller drives, from its STATE: nothing yet
+    expect(page.locator("#pump")).to_have_text("off")
+    expect(page.locator("#belt")).to_have_text("stop")
     page.screenshot(path=ARTIFACTS / "1-connected.png")
 
     page.click("#take")
@@ -913,7 +916,8 @@ def test_the_health_panel_shows_the_assets_and_records_a_maintenance(browser_pag
     expect(page.locator("#health-vacuum_gauge")).to_contain_text("limit 2")
     expect(page.locator("#health-vacuum_pump")).to_contain_text("limit 5000")
     expect(page.locator("#health-link")).to_contain_text("limit 60")
-    for maintained in ("cup", "vacuum_gauge", "vacuum_pump", "link"):
+    expect(page.locator("#health-input_belt")).to_contain_text("limit 2000")
+    for maintained in ("cup", "vacuum_gauge", "vacuum_pump", "input_belt", "link"):
         expect(page.locator(f"#health-maintenance-{maintained}")).to_be_visible()
     expect(page.locator("#health-maintenance-j1")).to_have_count(0)  # (its figures run on)
     health = {a["name"]: a for a in api.get("/health/assets").json()}["cup"]

@@ -56,6 +56,10 @@ def test_what_python_refuses_the_firmware_refuses(vectors):
     bad_state = values.copy()
     bad_state[12] = 9  # no controller state 9
     cases.append((state_kind, FORMATS[state_kind].pack(*bad_state), "enum_range"))
+    for outputs in (0x20, 0x10):  # no such output; the belt flushing, not running
+        bad_state = values.copy()
+        bad_state[16] = outputs
+        cases.append((state_kind, FORMATS[state_kind].pack(*bad_state), "enum_range"))
     cases.append((Kind.SETPOINT, b"abc", "length"))
     cases.append((0x55, b"", "unknown_kind"))
     cases.append((Kind.CONVEYOR, b"\x07", "enum_range"))

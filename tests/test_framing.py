@@ -24,6 +24,7 @@ from twin.link.protocol import (
     Heartbeat,
     Inputs,
     Kind,
+    Outputs,
     Part,
     PieceKind,
     ProtocolError,
@@ -44,7 +45,8 @@ MESSAGES = [
     Configure((25.0,) * 4, (0.0,) * 4, (0.5,) * 4, (2.0, 1.5, 2.0, 3.0), (5.0, 4.0, 5.0, 8.0),
               (-2.5,) * 4, (2.5,) * 4, 250, 200),
     State(99, (10, -20, 30000, -40000), (0.5, -0.25, 0.0, 1.0), -62.5, 3.25,
-          Inputs.PART_PRESENT | Inputs.LIMIT_J3, ControllerState.ENABLED, FaultCode.NONE, 65535),
+          Inputs.PART_PRESENT | Inputs.LIMIT_J3, ControllerState.ENABLED, FaultCode.NONE, 65535,
+          0b0101, Outputs.DRIVES | Outputs.BRAKES_RELEASED | Outputs.BELT | Outputs.BELT_FLUSH),
     Ack(Kind.SETPOINT, 17, AckResult.REJECTED),
     Conveyor(BeltMode.FLUSH),
     Part(4_000_000_001, PieceKind.UNKNOWN, 0.125, 0.01, 0.9, -0.5),
@@ -98,7 +100,7 @@ def test_bad_payloads_are_protocol_errors():
         decode(Frame(0x55, 1, b""))
     state_kind, payload = encode(MESSAGES[9])
     bad_state = bytearray(payload)
-    bad_state[-4] = 9  # controller state 9 does not exist
+    bad_state[-5] = 9  # controller state 9 does not exist
     with pytest.raises(ProtocolError):
         decode(Frame(state_kind, 1, bytes(bad_state)))
     with pytest.raises(ProtocolError):
@@ -107,6 +109,11 @@ def test_bad_payloads_are_protocol_errors():
         encode(Part(1, PieceKind.BLANK, 0.1, float("inf"), 0.0, 0.0))
     with pytest.raises(ProtocolError):
         decode(Frame(Kind.CONVEYOR, 1, b"\x07"))  # belt mode 7 does not exist
+    for outputs in (0x20, 0x80, int(Outputs.BELT_FLUSH)):  # no such output; flush, no belt
+        with pytest.raises(ProtocolError, match="outputs"):
+            decode(Frame(state_kind, 1, payload[:-1] + bytes([outputs])))
+    assert decode(Frame(state_kind, 1, payload[:-1] + b"\x1f")).outputs.belt == BeltMode.FLUSH
+    assert decode(Frame(state_kind, 1, payload[:-1] + b"\x08")).outputs.belt == BeltMode.INDEX
 
 
 FLOAT_MESSAGES = [m for m in MESSAGES if isinstance(m, Setpoint | Configure | State | Part)]

@@ -273,3 +273,47 @@ def test_a_pump_near_its_service_and_a_link_whose_errors_rise_are_advised_in_tim
     assert degraded[0]["rul"] > 0.0 and "heads for" in degraded[0]["why"]  # foreseen
     assert (done.count, done.counters["errors"]) == (0, 0.0)
     assert "LINK_DEGRADED" not in [f.code for f in after]
+
+
+@pytest.mark.lockstep
+def test_the_input_belt_s_hours_are_what_the_controller_drives_and_advised_in_time(
+        model, tmp_path):
+    """The input belt's hours running, from STATE's outputs (indexing and flushing alike), a
+    sample as each run in one mode ends: serviced at 36 s of running, run 2 s indexing then
+    1 s flushing a round (1.5 s a run), it is advised before it is due with an RUL that
+    meets its 24th run; an e-stop stops its hours with the belt; its maintenance starts it
+    afresh and resolves the advisory."""
+    layout = load_layout()
+    layout = replace(layout, input=replace(layout.input, service_h=36.0 / 3600.0))
+    settings = HealthSettings(baseline=3, trust=5, window=12, horizon=6, repeat=50)
+    clock = VirtualClock()
+    recorder = Recorder(tmp_path / "twin.db", clock=clock)
+    with Lockstep(model, recorder=recorder, clock=clock) as rig:
+        loop = rig.loop
+        monitor = HealthMonitor(loop, recorder, layout, settings)
+        clock.sleep(0.1)
+        for _ in range(10):
+            clock.result(loop.conveyor("index"), 5)
+            clock.sleep(2.0)
+            clock.result(loop.conveyor("flush"), 5)
+            clock.sleep(1.0)
+        clock.result(loop.conveyor("index"), 5)
+        clock.sleep(0.5)
+        loop.estop()  # the controller stops the belt: its hours stop with it
+        loop.wait_for(lambda s: s.lifecycle == Lifecycle.ESTOP, 1)
+        clock.sleep(2.0)
+        assert recorder.flush()
+        faults = recorder.since("faults", 0)
+        (belt,) = [h for h in monitor.health() if h.name == "input_belt"]
+        done = monitor.maintenance("input_belt", by="fitter")
+        clock.sleep(0.2)
+        after = loop.snapshot().faults
+    # 30.5 s running (the belt's mode as STATE says it, within a cycle a change, 10 ms)
+    assert belt.counters["hours_run"] * 3600.0 == pytest.approx(30.5, abs=21 * 0.01)
+    assert (belt.counters["indexes"], belt.counters["flushes"], belt.count) == (11, 10, 21)
+    advised = [f["data"] for f in faults if f["code"] == "BELT_SERVICE"]
+    assert advised, [f["code"] for f in faults]
+    first = advised[0]
+    assert first["count"] < 24 and first["count"] + first["rul"] == pytest.approx(24.0, abs=1.0)
+    assert (done.count, done.counters["hours_run"]) == (0, 0.0)
+    assert "BELT_SERVICE" not in [f.code for f in after]

@@ -209,6 +209,33 @@ def test_an_estop_s_reset_does_not_restart_the_belt(model, controller):
         assert plant.belt_mode == BeltMode.INDEX
 
 
+def test_the_twin_sees_the_outputs_the_controller_drives(model, controller):
+    """STATE's outputs are the controller's pins as the plant gets them (the model's levels,
+    the chip's pins), not what the twin asked: the drives and brakes with the power states,
+    the pump, the belt's mode; an e-stop takes the drives, the brakes and the belt at once
+    and leaves the vacuum (a held part stays held)."""
+    with Lockstep(model, firmware=controller) as rig:
+        clock, loop, plant = rig.clock, rig.loop, rig.emulator.plant
+
+        def seen() -> tuple[bool, bool, bool, str]:
+            clock.sleep(0.1)  # (a STATE or two on)
+            o = loop.snapshot().outputs
+            assert (o.pump, o.belt.value) == (plant.pump, plant.belt_mode.name.lower())
+            return o.drives, o.brakes_released, o.pump, o.belt.value
+
+        assert seen() == (False, False, False, "stop")  # IDLE: nothing powered
+        clock.result(loop.enable(), 5)
+        assert seen() == (True, True, False, "stop")
+        clock.result(loop.suction(True), 5)
+        clock.result(loop.conveyor("index"), 5)
+        assert seen() == (True, True, True, "index")
+        clock.result(loop.conveyor("flush"), 5)
+        assert seen() == (True, True, True, "flush")
+        loop.estop()
+        loop.wait_for(lambda s: s.lifecycle == Lifecycle.ESTOP, 1)
+        assert seen() == (False, False, True, "stop")
+
+
 def test_a_twin_gone_silent_stops_the_belt_with_the_arm(model, controller):
     """The twin stops talking while the belt flushes a piece (its process died): the
     controller's watchdog stops the arm (FAULT, COMMS_TIMEOUT) and the belt with it, and

@@ -681,6 +681,7 @@ def test_the_cup_s_health_reads_the_same_over_rest_and_opcua(served):
     with client(base, tokens["viewer"]) as viewer:
         assets = {a["name"]: a for a in viewer.get("/health/assets").json()}
     cup, pump, link = assets["cup"], assets["vacuum_pump"], assets["link"]
+    belt = assets["input_belt"]
     held = next(m for m in cup["metrics"] if m["name"] == "held_kpa")
 
     async def read() -> dict:
@@ -690,7 +691,8 @@ def test_the_cup_s_health_reads_the_same_over_rest_and_opcua(served):
                 values = {n: await (await _node(session, f"Cell.{n}")).read_data_value(False)
                           for n in ("CupPicks", "CupHeldVacuum", "CupRUL", "CupAdvisory",
                                     "GaugeZero", "GaugeAdvisory", "PumpHours", "PumpAdvisory",
-                                    "LinkErrorRate", "LinkAdvisory")}
+                                    "BeltHours", "BeltAdvisory", "LinkErrorRate",
+                                    "LinkAdvisory")}
                 if values["CupPicks"].StatusCode.is_good():
                     return values
                 assert time.monotonic() < deadline, values
@@ -703,6 +705,8 @@ def test_the_cup_s_health_reads_the_same_over_rest_and_opcua(served):
     assert values["GaugeAdvisory"].Value.Value == ""
     assert values["PumpHours"].Value.Value == pump["counters"]["hours_on"] == 0.0
     assert values["PumpAdvisory"].Value.Value == pump["advise"] == ""
+    assert values["BeltHours"].Value.Value == belt["counters"]["hours_run"] == 0.0
+    assert values["BeltAdvisory"].Value.Value == belt["advise"] == ""
     assert values["LinkAdvisory"].Value.Value == link["advise"] == ""
     assert link["metrics"][0]["value"] is None  # (no window of 10 min watched yet)
     for name in ("CupHeldVacuum", "CupRUL", "GaugeZero", "LinkErrorRate"):

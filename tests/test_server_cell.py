@@ -204,8 +204,8 @@ def test_the_cell_s_picks_are_the_cup_s_health_and_an_operator_says_its_maintena
         counts = viewer.get("/cell").json()["metrics"]["counts"]
         picks = counts["placed"] + counts["scrapped"]
         assets = {a["name"]: a for a in viewer.get("/health/assets").json()}
-        assert set(assets) == {"cup", "vacuum_gauge", "vacuum_pump", "link", "j1", "j2", "j3",
-                               "j4"}
+        assert set(assets) == {"cup", "vacuum_gauge", "vacuum_pump", "input_belt", "link", "j1",
+                               "j2", "j3", "j4"}
         j1 = assets["j1"]  # each motion's following error; the yaw turned to and fro
         assert j1["unit"] == "moves" and j1["count"] > 10 and j1["counters"]["reversals"] >= 2
         assert j1["counters"]["travel_rad"] > 3.0 and j1["counters"]["hours_powered"] > 0.0
@@ -220,6 +220,9 @@ def test_the_cell_s_picks_are_the_cup_s_health_and_an_operator_says_its_maintena
         assert assets["link"]["metrics"][0]["limit"] == 60.0  # urdf/cell.toml's [link]
         pump = assets["vacuum_pump"]  # a sample a grip: its hours running since its service
         assert pump["unit"] == "grips" and pump["count"] == pump["counters"]["starts"] >= 3
+        belt = assets["input_belt"]  # indexing while the cell ran, a flush a scrap
+        assert belt["unit"] == "runs" and belt["counters"]["indexes"] >= 1
+        assert belt["counters"]["hours_run"] > 0.0 and belt["metrics"][0]["limit"] == 2000.0
         cup = assets["cup"]
         assert cup["unit"] == "picks" and cup["count"] == picks == 3
         metrics = {m["name"]: m for m in cup["metrics"]}

@@ -151,6 +151,9 @@ def test_births_carry_every_metric_and_data_comes_by_exception_in_sequence(cell)
     assert metrics(line)["Health/Cup/Advisory"] == cup["advise"] == ""
     assert metrics(line)["Health/Pump/Hours On"] == pump["counters"]["hours_on"]
     assert metrics(line)["Health/Pump/Advisory"] == pump["advise"] == ""
+    belt = assets["input_belt"]
+    assert metrics(line)["Health/Belt/Hours Run"] == belt["counters"]["hours_run"]
+    assert metrics(line)["Health/Belt/Advisory"] == belt["advise"] == ""
     assert metrics(line)["Health/Link/Advisory"] == link["advise"] == ""
     mark = host.mark()
     with api(base) as rest:

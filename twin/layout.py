@@ -40,12 +40,15 @@ class Box:
 @dataclass(frozen=True)
 class Conveyor:
     """A belt (its box's top is the surface) running along `direction` (unit (x, y)) at
-    `speed` m/s; `spot` is the pick station (input) or the place spot (output), (x, y)."""
+    `speed` m/s; `spot` is the pick station (input) or the place spot (output), (x, y); the
+    input belt, which the controller drives, is due for its service after `service_h` hours
+    running (the condition monitor's)."""
 
     box: Box
     speed: float
     spot: tuple[float, float]
     direction: tuple[float, float]
+    service_h: float = 2000.0
 
 
 @dataclass(frozen=True)
@@ -154,10 +157,13 @@ def _box(data: dict[str, Any]) -> Box:
 
 
 def _conveyor(data: dict[str, Any], spot: str, direction: tuple[float, float]) -> Conveyor:
-    speed = float(data["speed"])
+    speed, service_h = float(data["speed"]), float(data.get("service_h", 2000.0))
     if not 0 < speed <= 2.0:
         raise ValueError(f"speed must be in (0, 2] m/s, got {speed}")
-    return Conveyor(_box(data), speed, _floats(data[spot], 2, spot), direction)  # type: ignore[arg-type]
+    if not 0.0 < service_h < 1e6:
+        raise ValueError(f"service_h must be in (0, 1e6) h, got {service_h}")
+    return Conveyor(_box(data), speed, _floats(data[spot], 2, spot), direction,  # type: ignore[arg-type]
+                    service_h)
 
 
 def _rack(data: dict[str, Any]) -> Rack:

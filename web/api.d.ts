@@ -1110,6 +1110,25 @@ export interface components {
             self_pair: string[];
         };
         /**
+         * ControllerOutputs
+         * @description The controller's outputs as its last STATE says it drives them (its pins, not what the
+         *     twin asked): the drives powered, the brakes released, the vacuum pump on, and the input
+         *     conveyor's mode as it runs.
+         */
+        ControllerOutputs: {
+            /**
+             * Belt
+             * @enum {string}
+             */
+            belt: "stop" | "index" | "flush";
+            /** Brakes Released */
+            brakes_released: boolean;
+            /** Drives */
+            drives: boolean;
+            /** Pump */
+            pump: boolean;
+        };
+        /**
          * DHRowModel
          * @description One DH row: theta = q + theta_offset (rad), d (m), a (m), alpha (rad).
          */
@@ -2569,7 +2588,8 @@ export interface components {
          *     per joint, whether the controller knows its position from its limit switch (until then
          *     q counts from where the controller woke, and the cell does not run in auto); moving:
          *     the arm is measured moving (a joint of the estimate faster than the settings'
-         *     start_velocity_tolerance), whatever it was commanded: a stop is never pointless then.
+         *     start_velocity_tolerance), whatever it was commanded: a stop is never pointless then;
+         *     suction: what the twin commanded, outputs: what the controller drives.
          */
         TwinState: {
             clearance: components["schemas"]["Clearance"] | null;
@@ -2605,6 +2625,7 @@ export interface components {
             motion: components["schemas"]["MotionStatus"] | null;
             /** Moving */
             moving: boolean;
+            outputs: components["schemas"]["ControllerOutputs"];
             part: components["schemas"]["PieceReport"] | null;
             /** Part Present */
             part_present: boolean;
@@ -3870,7 +3891,7 @@ export interface operations {
             query?: never;
             header?: never;
             path: {
-                asset: "cup" | "vacuum_gauge" | "vacuum_pump" | "link";
+                asset: "cup" | "vacuum_gauge" | "vacuum_pump" | "input_belt" | "link";
             };
             cookie?: never;
         };
@@ -3937,7 +3958,7 @@ export interface operations {
             query?: never;
             header?: never;
             path: {
-                asset: "cup" | "vacuum_gauge" | "vacuum_pump" | "link" | "j1" | "j2" | "j3" | "j4";
+                asset: "cup" | "vacuum_gauge" | "vacuum_pump" | "input_belt" | "link" | "j1" | "j2" | "j3" | "j4";
             };
             cookie?: never;
         };

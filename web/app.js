@@ -121,6 +121,8 @@ function showState(s) {
   put("link", s.stale ? `stale, ${s.feedback_age === null ? "no feedback yet"
     : `${s.feedback_age.toFixed(2)} s`}`
     : `ok, ${s.link.crc_errors} crc errors`);
+  put("pump", s.outputs.pump ? "on" : "off");
+  put("belt", s.outputs.belt);
   s.q.forEach((v, i) => put(`q${i}`, v.toFixed(4)));
   // a joint not homed counts from where the controller woke: its angle is not the arm's
   const unknown = s.homed.flatMap((known, i) => (known ? [] : [`j${i + 1}`]));

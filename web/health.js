@@ -15,7 +15,8 @@ const REFRESH_MS = 5000; // an asset changes once a pick at most
 /** @type {Record<string, string>} the assets a maintenance can be said for, and what it was */
 const MAINTAINED = {
   cup: "the cup was changed", vacuum_gauge: "the gauge was zeroed",
-  vacuum_pump: "the pump was serviced", link: "the link's cable was seen to",
+  vacuum_pump: "the pump was serviced", input_belt: "the belt was serviced",
+  link: "the link's cable was seen to",
 };
 const byId = (id) => /** @type {HTMLElement} */ (document.getElementById(id));
 /** @type {any} */

@@ -53,6 +53,10 @@ Controller* const controller = &instance;
 Decoder decoder;
 Frame frame;
 Message message;
+// the output pins' levels as drive_outputs() last set them (STATE's outputs: protocol bits)
+const uint8_t kOutDrives = 0x01, kOutBrakesReleased = 0x02, kOutPump = 0x04, kOutBelt = 0x08,
+              kOutBeltFlush = 0x10;
+uint8_t outputs = 0;
 uint16_t tx_seq[3];  // STATE, ACK, STATUS: each type numbered on its own (losses: gaps)
 uint32_t next_state_us, next_status_us;
 constexpr uint32_t kStatusUs = 1000000;  // STATUS once a second
@@ -91,16 +95,16 @@ void ack(uint8_t kind, uint16_t seq, AckResult result) {
     send(body, at);
 }
 
-// STATE, packed field by field into the frame's body ("I4i4fffBBBHB", as messages.cpp's
+// STATE, packed field by field into the frame's body ("I4i4fffBBBHBB", as messages.cpp's
 // layout): the generic encoder's Message and copies cost ~12,000 cycles more a frame.
 void send_state(uint32_t now_us) {
-    uint8_t body[kHeader + 50 + kCrc];
+    uint8_t body[kHeader + 51 + kCrc];
     int32_t counts[kJoints];
     board::stepper_position(counts);
     uint8_t* at = body;
     put(at, static_cast<uint8_t>(STATE));
     put(at, ++tx_seq[0]);
-    put(at, static_cast<uint8_t>(50));
+    put(at, static_cast<uint8_t>(51));
     put(at, now_us);
     for (int j = 0; j < kJoints; ++j) put(at, controller->joint_count(j, counts[j]));
     for (int j = 0; j < kJoints; ++j) put(at, controller->velocity(j));  // no encoders: the
@@ -111,6 +115,7 @@ void send_state(uint32_t now_us) {
     put(at, static_cast<uint8_t>(controller->fault));
     put(at, controller->last_setpoint);
     put(at, controller->homed);
+    put(at, outputs);
     send(body, at);
 }
 
@@ -139,6 +144,10 @@ void drive_outputs() {
     uint8_t belt = s != BOOT && s != ESTOPPED ? controller->belt : 0;  // category 0: no belt
     digitalWrite(kPinBelt, belt != 0 ? HIGH : LOW);
     digitalWrite(kPinBeltFlush, belt == 2 ? HIGH : LOW);
+    outputs = static_cast<uint8_t>((controller->drives ? kOutDrives : 0)
+                                   | (!controller->brake ? kOutBrakesReleased : 0)
+                                   | (controller->suction ? kOutPump : 0)
+                                   | (belt != 0 ? kOutBelt : 0) | (belt == 2 ? kOutBeltFlush : 0));
 }
 
 void receive(uint32_t now_us) {

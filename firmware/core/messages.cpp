@@ -12,7 +12,7 @@ const char* layout(uint8_t kind) {
         case ESTOP: case RESET: case HOME: return "";
         case HEARTBEAT: return "I";
         case CONFIGURE: return "4f4f4f4f4f4f4fHH";
-        case STATE: return "I4i4fffBBBHB";
+        case STATE: return "I4i4fffBBBHBB";
         case ACK: return "BHB";
         case PART: return "IB4f";
         case STATUS: return "BHHHHH";
@@ -54,8 +54,10 @@ bool enums_ok(const Message& m) {
     switch (m.kind) {
         case CONVEYOR: return v[0].i <= 2;                    // BeltMode
         case PART: return v[1].i <= 2;                        // PieceKind
-        case STATE:  // ControllerState, FaultCode, the homed joints' bits
-            return v[12].i <= 5 && v[13].i <= 5 && v[15].i <= 0x0F;
+        case STATE:  // ControllerState, FaultCode, the homed joints' bits, the outputs' bits
+                     // (BELT_FLUSH only with BELT)
+            return v[12].i <= 5 && v[13].i <= 5 && v[15].i <= 0x0F && v[16].i <= 0x1F
+                && (v[16].i & 0x18) != 0x10;
         case ACK: return is_kind(v[0].i) && v[2].i <= 2;      // Kind, AckResult
         default: return true;
     }

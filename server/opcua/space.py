@@ -91,6 +91,9 @@ CELL_VARIABLES = {
     "PumpHours": (ua.VariantType.Double, "the vacuum pump's hours running since its service"),
     "PumpAdvisory": (ua.VariantType.String, "why the pump is due for its service; '': it is "
                      "not"),
+    "BeltHours": (ua.VariantType.Double, "the input belt's hours running since its service"),
+    "BeltAdvisory": (ua.VariantType.String, "why the input belt is due for its service; '': "
+                     "it is not"),
     "LinkErrorRate": (ua.VariantType.Double, "the serial link's errors an hour (CRC errors and "
                       "the controller's receive overruns) over its last window"),
     "LinkAdvisory": (ua.VariantType.String, "why the link's cable is due for a look; '': it "

@@ -116,8 +116,8 @@ class Values:
                               good if value is not None else waiting)
 
     async def health(self, assets: list[dict[str, Any]]) -> None:
-        """GET /health/assets' answer into the cup's, the gauge's, the pump's and the link's
-        nodes (a figure not measured yet reads Bad_WaitingForInitialData)."""
+        """GET /health/assets' answer into the cup's, the gauge's, the pump's, the belt's and
+        the link's nodes (a figure not measured yet reads Bad_WaitingForInitialData)."""
         cell = self.space.cell
         named = {a["name"]: a for a in assets}
         cup = named["cup"]
@@ -125,6 +125,8 @@ class Values:
         good, waiting = ua.StatusCodes.Good, ua.StatusCodes.BadWaitingForInitialData
         await self._write(cell["CupPicks"], int(cup["count"]), ua.VariantType.Int64)
         await self._write(cell["PumpHours"], float(named["vacuum_pump"]["counters"]["hours_on"]),
+                          ua.VariantType.Double)
+        await self._write(cell["BeltHours"], float(named["input_belt"]["counters"]["hours_run"]),
                           ua.VariantType.Double)
         for name, value in (("CupHeldVacuum", figures.get("held_kpa")),
                             ("CupEvacuationTime", figures.get("evacuation_s")),
@@ -134,5 +136,6 @@ class Values:
             await self._write(cell[name], float(value or 0.0), ua.VariantType.Double,
                               good if value is not None else waiting)
         for asset, node in (("cup", "CupAdvisory"), ("vacuum_gauge", "GaugeAdvisory"),
-                            ("vacuum_pump", "PumpAdvisory"), ("link", "LinkAdvisory")):
+                            ("vacuum_pump", "PumpAdvisory"), ("input_belt", "BeltAdvisory"),
+                            ("link", "LinkAdvisory")):
             await self._write(cell[node], named[asset]["advise"], ua.VariantType.String)

@@ -18,8 +18,9 @@ from ..shapes import as_json
 
 router = APIRouter(tags=["health"])
 #: the assets watched, and those a maintenance can be said for
-Asset = Literal["cup", "vacuum_gauge", "vacuum_pump", "link", "j1", "j2", "j3", "j4"]
-Maintained = Literal["cup", "vacuum_gauge", "vacuum_pump", "link"]
+Asset = Literal["cup", "vacuum_gauge", "vacuum_pump", "input_belt", "link", "j1", "j2", "j3",
+                "j4"]
+Maintained = Literal["cup", "vacuum_gauge", "vacuum_pump", "input_belt", "link"]
 
 
 @router.get("/health/assets", response_model=list[AssetHealthModel],  # type: ignore[valid-type]

@@ -53,6 +53,7 @@ from ..link.protocol import (
     State,
     Status,
     decode,
+    outputs_of,
 )
 from . import control
 from .arrivals import Arrivals
@@ -126,8 +127,9 @@ class Emulator:
         start = (self.model.pose("home") if settings.start is None
                  else np.array(settings.start, dtype=float))
         self.plant.set_joints(start)
-        #: where the drivers were last told the joints are (the step generators), rad
-        self.steps = start.copy()
+        #: where the drivers were last told the joints are (the step generators), rad, and
+        #: the output pins' last levels (drives, brakes released, pump, belt: STATE's outputs)
+        self.steps, self.levels = start.copy(), (False, False, False, BeltMode.STOP)
         self.feeder = Feeder(self.plant, settings.stream, settings.line_counter)
         self.sensors = Sensors(settings.noise, settings.seed)  # as the model's ADC reads them
         self.start = self.clock.now()
@@ -142,10 +144,9 @@ class Emulator:
         self.running = True
         self.vanished_until: float | None = None
         # link counters, and the control tick's timing: periods that started > 2 ms late
-        self.counters = {"rx_frames": 0, "tx_frames": 0, "tx_dropped": 0, "rx_dropped": 0,
-                         "tx_overflow": 0, "protocol_errors": 0, "ticks": 0, "late_ticks": 0,
-                         "max_late_us": 0, "caught_up_ticks": 0, "lost_us": 0,
-                         "max_behind_us": 0}
+        self.counters = dict.fromkeys((
+            "rx_frames", "tx_frames", "tx_dropped", "rx_dropped", "tx_overflow", "protocol_errors",
+            "ticks", "late_ticks", "max_late_us", "caught_up_ticks", "lost_us", "max_behind_us"), 0)
         self.outbox = Outbox(self.faults, self.random, clock, self.counters)
         self._open_pty()
         self.control = control.ControlSocket(settings.control, self._command) \
@@ -169,8 +170,8 @@ class Emulator:
         lim = self.model.limits
         settings = Settings(max_velocity=lim.velocity * DRIVE_HEADROOM,
                             max_acceleration=lim.acceleration * DRIVE_HEADROOM,
-                            lower=lim.lower.copy(),
-                            upper=lim.upper.copy(), feedback_hz=self.settings.feedback_hz)
+                            lower=lim.lower.copy(), upper=lim.upper.copy(),
+                            feedback_hz=self.settings.feedback_hz)
         return Controller(self.now_us(), settings)
 
     # -- the pty ------------------------------------------------------------------------------
@@ -180,8 +181,7 @@ class Emulator:
             self.wire.open()
             self.port = self.wire
             return
-        pty = PtyPort(self.settings.link, self.settings.pty_file)
-        self.port = pty
+        self.port = pty = PtyPort(self.settings.link, self.settings.pty_file)
         print(f"armtwin emulator: serving on {pty.path}"
               + (f" (link {self.settings.link})" if self.settings.link else ""), flush=True)
 
@@ -384,8 +384,8 @@ class Emulator:
         """One period of the plant under the controller's outputs: the joints to `target`
         (rad) while the drives have power and the brakes are `released`; held by the
         brakes while they are engaged."""
-        self.plant.pump = pump
-        self.plant.belt_mode = belt
+        self.plant.pump, self.plant.belt_mode = pump, belt
+        self.levels = (drives_on, released, pump, belt)
         self.feeder.step()
         self.steps = np.array(target, dtype=float)
         self.plant.step(target if drives_on else None, braked=not released)
@@ -402,11 +402,11 @@ class Emulator:
         counts = tuple(int(count + origin) for count, origin in  # as homing found the joints
                        zip(self._counts(), c.origin, strict=True))
         p, (_, velocity) = self.plant, self.plant.joint_values()
-        state = State(self.now_us() % (1 << 32), counts, velocity,
-                      self.sensors.vacuum_kpa(p.gauge.sensed(p.pressure_kpa)),
-                      self.sensors.force_n(p.contact_force()), self._inputs(),
-                      c.state, c.fault, c.last_setpoint, c.homed)
-        self.outbox.message(state)
+        self.outbox.message(State(
+            self.now_us() % (1 << 32), counts, velocity,
+            self.sensors.vacuum_kpa(p.gauge.sensed(p.pressure_kpa)),
+            self.sensors.force_n(p.contact_force()), self._inputs(), c.state, c.fault,
+            c.last_setpoint, c.homed, outputs_of(*self.levels)))
 
     # -- the control channel (twin/emulator/control.py) ------------------------------------
 

@@ -12,7 +12,8 @@ mean over the hold's last `hold_window_s`, from `hold_after_s` after the seal at
 earliest, until the suction goes off, kPa gauge, from the gauge's zero); per grip that did
 not hold, a count. Per grip, the vacuum gauge's zero: what it reads with the cup vented,
 before the suction comes on (a gauge that drifts would otherwise pass for a cup that
-wears, or hide one), and the vacuum pump's hours running since its service. Per cycle: the
+wears, or hide one). Per run of each, the vacuum pump's and the input belt's hours running
+since their service, as the controller drives them (its STATE's outputs). Per cycle: the
 link's errors (CRC errors, the controller's receive overruns, every frame lost or refused:
 their rate per hour sampled each `link_window_s`); each joint's travel, reversals and hours
 powered, and per motion its following error (RMS and peak: watched, no limit, as a
@@ -36,6 +37,7 @@ from ..record.store import Recorder
 from ..sync.lifecycle import Lifecycle
 from ..sync.monitor import Outcome
 from ..sync.snapshot import Snapshot
+from ..sync.station import Belt
 from .assets import Asset, AssetHealth, HealthSettings, Metric, MetricTrend
 
 
@@ -59,6 +61,9 @@ HEALTH_FAULTS: dict[str, FaultSpec] = {spec.code: spec for spec in (
     FaultSpec("PUMP_SERVICE", Severity.ADVISORY, None, "health",
               "the vacuum pump is due for its service: {why} (RUL ~{rul:.0f} grips{hours})",
               "maintenance done: the pump serviced (the health panel)"),
+    FaultSpec("BELT_SERVICE", Severity.ADVISORY, None, "health",
+              "the input belt is due for its service: {why} (RUL ~{rul:.0f} runs{hours})",
+              "maintenance done: the belt serviced (the health panel)"),
     FaultSpec("LINK_DEGRADED", Severity.ADVISORY, None, "health",
               "the serial link's errors rise: {why} (RUL ~{rul:.0f} windows{hours}); look at "
               "its cable, connectors and screen before it fails",
@@ -66,7 +71,7 @@ HEALTH_FAULTS: dict[str, FaultSpec] = {spec.code: spec for spec in (
 )}
 #: the asset each advisory is about (each can be said maintained)
 ADVISED = {"cup": "CUP_WORN", "vacuum_gauge": "GAUGE_DRIFT", "vacuum_pump": "PUMP_SERVICE",
-           "link": "LINK_DEGRADED"}
+           "input_belt": "BELT_SERVICE", "link": "LINK_DEGRADED"}
 #: the joints' assets; a move's following error counts once it ran this many cycles; a joint
 #: turns when it runs faster than this the other way (rad/s); powered: the drives on
 JOINTS, MOVE_CYCLES, TURNING_RAD_S = ("j1", "j2", "j3", "j4"), 5, 0.05
@@ -98,6 +103,11 @@ class HealthMonitor:
         self.assets["vacuum_pump"] = Asset("vacuum_pump", "grips", (
             Metric("hours_on", "h", cup.pump_service_h, +1),), s,
             counters={"hours_on": 0.0, "starts": 0.0})
+        # the input belt's hours running (as the controller drives it), a sample a run (its
+        # time in one mode: index or flush)
+        self.assets["input_belt"] = Asset("input_belt", "runs", (
+            Metric("hours_run", "h", layout.input.service_h, +1),), s,
+            counters={"hours_run": 0.0, "indexes": 0.0, "flushes": 0.0})
         # the link's errors (every frame lost or refused: LinkStats.errors) per hour over each
         # window of link_window_s watched
         self.assets["link"] = Asset("link", "windows", (
@@ -163,19 +173,34 @@ class HealthMonitor:
             return
         with self._lock:
             self._link(last, snapshot)
-            cup, pump = self.assets["cup"], self.assets["vacuum_pump"]
             if last.suction:
-                cup.counters["pump_on_s"] += snapshot.time - last.time
-                pump.counters["hours_on"] += (snapshot.time - last.time) / 3600.0
-            if snapshot.suction and not last.suction:
-                pump.counters["starts"] += 1
-            elif last.suction and not snapshot.suction:  # a grip ends: the pump's sample
-                self._add(pump, {"hours_on": pump.counters["hours_on"]})
+                self.assets["cup"].counters["pump_on_s"] += snapshot.time - last.time
+            self._outputs(last, snapshot)
             self._gauge(last, snapshot)
             self._joints(last, snapshot)
             sample = self._cup(snapshot)
             if sample is not None:
-                self._add(cup, sample)
+                self._add(self.assets["cup"], sample)
+
+    def _outputs(self, last: Snapshot, s: Snapshot) -> None:
+        """The pump's and the input belt's hours running and their starts, as the controller
+        drives them (STATE's outputs: not what the twin asked); the pump's sample as it stops,
+        the belt's as a run in one mode (index, flush) ends."""
+        dt_h = (s.time - last.time) / 3600.0
+        pump, belt = self.assets["vacuum_pump"], self.assets["input_belt"]
+        was, now = last.outputs, s.outputs
+        if was.pump:
+            pump.counters["hours_on"] += dt_h
+        if now.pump and not was.pump:
+            pump.counters["starts"] += 1
+        elif was.pump and not now.pump:  # a grip ends: the pump's sample
+            self._add(pump, {"hours_on": pump.counters["hours_on"]})
+        if was.belt != Belt.STOP:
+            belt.counters["hours_run"] += dt_h
+        if now.belt != was.belt and now.belt != Belt.STOP:
+            belt.counters["indexes" if now.belt == Belt.INDEX else "flushes"] += 1
+        if was.belt != Belt.STOP and now.belt != was.belt:  # a run ends: the belt's sample
+            self._add(belt, {"hours_run": belt.counters["hours_run"]})
 
     def _gauge(self, last: Snapshot, s: Snapshot) -> None:
         """The gauge's zero: what it reads with the cup vented (from VENTED_S after the

@@ -102,6 +102,41 @@ class Inputs(IntFlag):
     LIMIT_J4 = 0x20
 
 
+class Outputs(IntFlag):
+    """The controller's outputs as it drives them, in the state frame (its output pins): the
+    drivers enabled, the brakes released (their coils powered), the vacuum pump on (the
+    valve closed; off, it vents), the input conveyor running, and running to flush (the
+    piece at the station on into the reject chute; only with BELT)."""
+
+    NONE = 0x00
+    DRIVES = 0x01
+    BRAKES_RELEASED = 0x02
+    PUMP = 0x04
+    BELT = 0x08
+    BELT_FLUSH = 0x10
+
+    @property
+    def belt(self) -> BeltMode:
+        """The conveyor's mode as it runs."""
+        if not self & Outputs.BELT:
+            return BeltMode.STOP
+        return BeltMode.FLUSH if self & Outputs.BELT_FLUSH else BeltMode.INDEX
+
+
+#: every output bit
+ALL_OUTPUTS = int(Outputs.DRIVES | Outputs.BRAKES_RELEASED | Outputs.PUMP | Outputs.BELT
+                  | Outputs.BELT_FLUSH)
+
+
+def outputs_of(drives: bool, brakes_released: bool, pump: bool, belt: BeltMode) -> Outputs:
+    """The outputs' bits for the output pins' levels."""
+    bits = (Outputs.DRIVES if drives else 0) | (Outputs.BRAKES_RELEASED if brakes_released
+                                                else 0) | (Outputs.PUMP if pump else 0)
+    if belt != BeltMode.STOP:
+        bits |= Outputs.BELT | (Outputs.BELT_FLUSH if belt == BeltMode.FLUSH else 0)
+    return Outputs(bits)
+
+
 def _floats(values: tuple[float, ...] | list[float], what: str) -> tuple[float, ...]:
     out = tuple(float(v) for v in values)
     if len(out) != N_JOINTS or not all(math.isfinite(v) for v in out):
@@ -195,7 +230,8 @@ class State:
     velocities (rad/s), vacuum (kPa gauge, negative is suction), contact force at the cup (N),
     digital inputs, controller state, fault code, seq of the last applied setpoint, and the
     joints whose position the controller knows from their switches (bit j: joint j+1 homed;
-    the others' counts are from where the controller woke)."""
+    the others' counts are from where the controller woke), and its outputs as it drives
+    them."""
 
     device_time_us: int
     counts: tuple[int, ...]
@@ -207,6 +243,7 @@ class State:
     fault: FaultCode
     last_setpoint: int
     homed: int = 0
+    outputs: Outputs = Outputs.NONE
 
     @property
     def position(self) -> tuple[float, ...]:
@@ -271,7 +308,7 @@ FORMATS = {
     Kind.RESET: struct.Struct("<"), Kind.HOME: struct.Struct("<"),
     Kind.HEARTBEAT: struct.Struct("<I"),
     Kind.CONFIGURE: struct.Struct("<4f4f4f4f4f4f4fHH"),
-    Kind.CONVEYOR: struct.Struct("<B"), Kind.STATE: struct.Struct("<I4i4fffBBBHB"),
+    Kind.CONVEYOR: struct.Struct("<B"), Kind.STATE: struct.Struct("<I4i4fffBBBHBB"),
     Kind.ACK: struct.Struct("<BHB"), Kind.PART: struct.Struct("<IB4f"),
     Kind.STATUS: struct.Struct("<BHHHHH"),
 }
@@ -313,7 +350,7 @@ def encode(message: Message) -> tuple[int, bytes]:
             return kind, fmt.pack(message.device_time_us, *message.counts, *message.velocity,
                                   message.vacuum_kpa, message.force_n, int(message.inputs),
                                   int(message.state), int(message.fault), message.last_setpoint,
-                                  message.homed)
+                                  message.homed, int(message.outputs))
         case Ack(k, seq, result):
             return kind, fmt.pack(int(k), seq, int(result))
         case Status():
@@ -363,8 +400,12 @@ def decode(frame: Frame) -> Message:
         if kind == Kind.STATE:
             if v[15] >> N_JOINTS:
                 raise ValueError(f"homed 0x{v[15]:02x} names joints the arm does not have")
+            flush_only = v[16] & (Outputs.BELT | Outputs.BELT_FLUSH) == Outputs.BELT_FLUSH
+            if v[16] & ~ALL_OUTPUTS or flush_only:
+                raise ValueError(f"outputs 0x{v[16]:02x} are not outputs the controller has")
             return State(v[0], v[1:5], v[5:9], v[9], v[10], Inputs(v[11]),
-                         ControllerState(v[12]), FaultCode(v[13]), v[14], v[15])
+                         ControllerState(v[12]), FaultCode(v[13]), v[14], v[15],
+                         Outputs(v[16]))
         if kind == Kind.STATUS:
             return Status(ResetCause(v[0]), *v[1:])
         return Ack(Kind(v[0]), v[1], AckResult(v[2]))

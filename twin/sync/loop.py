@@ -69,7 +69,7 @@ from .homing import home, park
 from .lifecycle import COMMANDING, Lifecycle, LifecycleTracker
 from .pace import Pace
 from .settings import SyncSettings
-from .snapshot import LoopStats, Snapshot, SnapshotSource
+from .snapshot import ControllerOutputs, LoopStats, Snapshot, SnapshotSource
 from .station import Belt, Marking, PieceReport
 from .supervisor import Supervisor
 
@@ -406,6 +406,8 @@ class SyncLoop(TwinCommands, SnapshotSource):
             holding=self.supervisor.holding, faults=self.faults.active(),
             clearance=clearance, loop=self._loop_stats(now), link=link_stats,
             homed=tuple(bool(state is not None and state.homed >> j & 1) for j in range(4)),
-            moving=executor.moving_joint() is not None)
+            moving=executor.moving_joint() is not None,
+            outputs=ControllerOutputs.of(state.outputs) if state is not None
+            else ControllerOutputs())
         self._published(snapshot)
         return snapshot

@@ -8,16 +8,17 @@ import math
 import sys
 import threading
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from ..errors import LinkTimeout
+from ..link.protocol import Outputs
 from ..link.transport import LinkStats
 from ..record.faults import Fault
 from ..sim.shadow import Clearance
 from .lifecycle import Lifecycle
 from .monitor import Outcome
 from .settings import SyncSettings
-from .station import PieceReport
+from .station import Belt, PieceReport
 
 
 @dataclass(frozen=True)
@@ -54,6 +55,24 @@ class LoopStats:
 
 
 @dataclass(frozen=True)
+class ControllerOutputs:
+    """The controller's outputs as its last STATE says it drives them (its pins, not what the
+    twin asked): the drives powered, the brakes released, the vacuum pump on, and the input
+    conveyor's mode as it runs."""
+
+    drives: bool = False
+    brakes_released: bool = False
+    pump: bool = False
+    belt: Belt = Belt.STOP
+
+    @staticmethod
+    def of(bits: Outputs) -> ControllerOutputs:
+        """From STATE's outputs bits."""
+        return ControllerOutputs(bool(bits & Outputs.DRIVES), bool(bits & Outputs.BRAKES_RELEASED),
+                                 bool(bits & Outputs.PUMP), Belt(bits.belt.name.lower()))
+
+
+@dataclass(frozen=True)
 class Snapshot:
     """Everything the twin knows at one cycle; immutable, safe to share across threads.
 
@@ -63,7 +82,8 @@ class Snapshot:
     per joint, whether the controller knows its position from its limit switch (until then
     q counts from where the controller woke, and the cell does not run in auto); moving:
     the arm is measured moving (a joint of the estimate faster than the settings'
-    start_velocity_tolerance), whatever it was commanded: a stop is never pointless then."""
+    start_velocity_tolerance), whatever it was commanded: a stop is never pointless then;
+    suction: what the twin commanded, outputs: what the controller drives."""
 
     seq: int
     time: float
@@ -94,6 +114,7 @@ class Snapshot:
     link: LinkStats
     homed: tuple[bool, ...] = (False,) * 4
     moving: bool = False
+    outputs: ControllerOutputs = field(default_factory=ControllerOutputs)
 
 
 class SnapshotSource:
