@@ -231,8 +231,10 @@ def test_the_cell_s_picks_are_the_cup_s_health_and_an_operator_says_its_maintena
         assert 0.08 < metrics["evacuation_s"]["value"] < 0.2
         assert metrics["held_kpa"]["limit"] == -50.0 and cup["advise"] == ""
         assert cup["rul"] is None and cup["counters"]["pump_on_s"] > 1.0
+        # the pump's hours as the controller ran it (STATE's outputs), the cup's as the twin
+        # asked: the same within a loop cycle a grip (neither maintained yet)
         assert pump["counters"]["hours_on"] * 3600.0 == pytest.approx(
-            cup["counters"]["pump_on_s"])  # (neither maintained yet)
+            cup["counters"]["pump_on_s"], abs=0.01 * pump["count"])
         assert pump["metrics"][0]["limit"] == 5000.0 and pump["advise"] == ""
         trend = viewer.get("/health/assets/cup/trend").json()
         assert [t["name"] for t in trend] == ["held_kpa", "evacuation_s"]
