@@ -329,11 +329,15 @@ def test_a_stalled_joint_stays_put_while_the_others_move(link, emulator, model, 
 
 def test_dropped_and_corrupted_frames_are_counted_not_fatal(link, emulator):
     emulator.command(cmd="faults", drop=0.2, corrupt=0.2)
-    time.sleep(1.0)
-    stats = link.stats()
-    assert stats.crc_errors + stats.malformed > 10
-    assert stats.dropped > 10
-    assert stats.frames_rx > 100  # feedback keeps coming
+    begun, deadline = link.stats(), time.monotonic() + 5.0  # (~1 s at 250 STATEs a second)
+    while True:
+        stats = link.stats()
+        if (stats.crc_errors + stats.malformed - begun.crc_errors - begun.malformed > 10
+                and stats.dropped - begun.dropped > 10
+                and stats.frames_rx - begun.frames_rx > 100):  # feedback keeps coming
+            break
+        assert time.monotonic() < deadline, stats
+        time.sleep(0.05)
     emulator.command(cmd="faults", drop=0.0, corrupt=0.0)
     assert link.wait_state(lambda s: s.state == ControllerState.IDLE, 1.0)
 
