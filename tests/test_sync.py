@@ -95,11 +95,14 @@ def test_seed_motions_reach_their_targets_within_1_mm(cell, model):
     snapshot = loop.snapshot()
     assert np.linalg.norm(np.array(snapshot.tool) - SEED_P2) < 1e-3
     succeeds(loop, plan_line(model, SEED_P2, SEED_P3, SEED_PITCH, "constant", 3.0, near=q2))
-    deadline = time.monotonic() + 2  # (the truth: the emulator's own, its drives settling)
-    while np.linalg.norm(np.array(emulator.command(cmd="truth")["tool"]) - SEED_P3) >= 1e-3:
-        assert time.monotonic() < deadline, emulator.command(cmd="truth")["tool"]
+    deadline = time.monotonic() + 2  # the drives settling: the truth (the emulator's own)
+    while True:  # and the twin's estimate of it, each within 1 mm
+        truth = np.array(emulator.command(cmd="truth")["tool"])
+        estimate = np.array(loop.snapshot().tool)
+        if max(np.linalg.norm(truth - SEED_P3), np.linalg.norm(estimate - SEED_P3)) < 1e-3:
+            break
+        assert time.monotonic() < deadline, (truth, estimate)
         time.sleep(0.02)
-    assert np.linalg.norm(np.array(loop.snapshot().tool) - SEED_P3) < 1e-3
 
 
 def test_twin_tool_point_follows_the_plant_within_1_mm_rms(cell, model):
